@@ -1,0 +1,95 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The scene's SH lighting: where it is stored, how it is read, and the shared node group it drives.
+
+Storage (on the Scene, survives save/load):
+- ``scene["prt_lighting_raw"]``: the converted, *unrotated* RGB coefficients, flat (order**2 * 3) doubles, row-major
+  (coefficient i, channel c) at ``3*i + c``; ``scene["prt_lighting_order"]``: the order n.
+- ``scene.prt.lighting_source`` and ``scene.prt.lighting_hash``: provenance, and the hash of the inputs.
+- ``scene.prt.env_rotation`` (Euler XYZ) and ``scene.prt.strength`` are applied on read:
+  lighting = strength * D(R) @ raw, with D = sh.rotation(R, order).
+
+Semantics: the coefficients are of the radiance L(w) (not irradiance) in the add-on's SH convention; transfer vectors
+(which already contain the clamped cosine and 1/pi) dot these to give lighting = (1/pi) int L V cos.
+
+Read it from Python with :func:`scene_lighting` -> (order**2, 3) float64 array.
+"""
+
+import numpy as np
+
+from .. import sh
+
+MAX_ORDER = 16          # supported by the whole pipeline (the sh core itself goes far beyond)
+GROUP_NAME = "PRT Lighting"
+RAW_KEY = "prt_lighting_raw"
+ORDER_KEY = "prt_lighting_order"
+
+
+def lighting_order(scene):
+    """The order of the stored lighting, or 0 when the scene has none."""
+    return int(scene.get(ORDER_KEY, 0))
+
+
+def raw_lighting(scene):
+    """The stored, unrotated coefficients (order**2, 3), or None."""
+    n = lighting_order(scene)
+    raw = scene.get(RAW_KEY)
+    if not n or raw is None:
+        return None
+    arr = np.asarray(raw, dtype=np.float64)
+    if arr.size != n * n * 3:
+        return None
+    return arr.reshape(n * n, 3)
+
+
+def rotation_matrix(scene):
+    """The environment rotation of the scene as a 3x3 matrix."""
+    return np.array(scene.prt.env_rotation.to_matrix(), dtype=np.float64)
+
+
+def scene_lighting(scene):
+    """The scene's current SH lighting: (order**2, 3) float64 = strength * D(env_rotation) @ raw, or None.
+
+    This is what the shading and ``apply_lighting`` use (before any keyframed animation of the node group).
+    """
+    raw = raw_lighting(scene)
+    if raw is None:
+        return None
+    n = lighting_order(scene)
+    R = rotation_matrix(scene)
+    if not np.allclose(R, np.eye(3), atol=1e-12):
+        raw = sh.rotation(R, n) @ raw
+    return raw * float(scene.prt.strength)
+
+
+def store(scene, coeffs, source, input_hash):
+    """Store converted (unrotated) lighting on the scene and push it to the shared node group."""
+    coeffs = np.asarray(coeffs, dtype=np.float64)
+    if coeffs.ndim != 2 or coeffs.shape[1] != 3:
+        raise ValueError(f"lighting must be (order**2, 3), got {coeffs.shape}")
+    n = int(round(np.sqrt(coeffs.shape[0])))
+    if n * n != coeffs.shape[0]:
+        raise ValueError(f"{coeffs.shape[0]} coefficients is not a square number")
+    if not np.all(np.isfinite(coeffs)):
+        raise ValueError("lighting coefficients are not finite")
+    scene[RAW_KEY] = coeffs.ravel().tolist()
+    scene[ORDER_KEY] = n
+    scene.prt.lighting_source = source
+    scene.prt.lighting_hash = input_hash
+    refresh(scene)
+
+
+def refresh(scene):
+    """Push the scene's current lighting into the shared node group (creating it when missing)."""
+    coeffs = scene_lighting(scene)
+    if coeffs is None:
+        return None
+    return push_to_group(coeffs)
+
+
+def push_to_group(coeffs):
+    """Write (n*n, 3) coefficients into the shared "PRT Lighting" node group, growing it to the order."""
+    import bpy
+    from . import nodes
+    group = nodes.ensure_lighting_group(coeffs.shape[0])
+    nodes.set_lighting_values(group, coeffs)
+    return group

@@ -1,0 +1,104 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Node trees built by the add-on. The shared lighting group holds the scene's SH lighting.
+
+"PRT Lighting" (a shader node group) has one Vector output per SH coefficient, named ``L<i>`` with i = l(l+1)+m,
+whose X, Y, Z are the coefficient's R, G, B. Inside, each coefficient is a Combine XYZ node named ``L<i>`` (signed
+values: an RGB node would clamp negatives to 0). One change, or one keyframe, of this group relights every material
+that uses it.
+"""
+
+import bpy
+
+GROUP_NAME = "PRT Lighting"
+_OUT = "Group Output"
+
+
+def coefficient_label(i):
+    l = int(i ** 0.5)
+    m = i - l * (l + 1)
+    return f"L{l},{m:+d}" if m else f"L{l},0"
+
+
+def _interface_outputs(group):
+    return [item for item in group.interface.items_tree
+            if getattr(item, "item_type", "SOCKET") == 'SOCKET' and item.in_out == 'OUTPUT']
+
+
+def ensure_lighting_group(count):
+    """The shared lighting node group with at least ``count`` coefficient outputs (created or grown as needed)."""
+    group = bpy.data.node_groups.get(GROUP_NAME)
+    if group is not None and group.bl_idname != 'ShaderNodeTree':
+        raise RuntimeError(f"a node group named '{GROUP_NAME}' exists but is not a shader node group; rename it")
+    if group is None:
+        group = bpy.data.node_groups.new(GROUP_NAME, 'ShaderNodeTree')
+        group.use_fake_user = True
+    nodes = group.nodes
+    out = nodes.get(_OUT)
+    if out is None:
+        out = nodes.new('NodeGroupOutput')
+        out.name = _OUT
+    have = {item.name for item in _interface_outputs(group)}
+    for i in range(count):
+        name = f"L{i}"
+        if name not in have:
+            sock = group.interface.new_socket(name, in_out='OUTPUT', socket_type='NodeSocketVector')
+            sock.description = f"SH lighting coefficient {coefficient_label(i)} (X, Y, Z = R, G, B)"
+        node = nodes.get(name)
+        if node is None:
+            l = int(i ** 0.5)
+            m = i - l * (l + 1)
+            frame = _band_frame(group, l)
+            node = nodes.new('ShaderNodeCombineXYZ')
+            node.name = name
+            node.label = coefficient_label(i)
+            node.parent = frame
+            node.location = (200.0 * (m + l), -170.0 * l)
+            node.hide = False
+        if not node.outputs[0].links:
+            group.links.new(node.outputs[0], out.inputs[name])
+    out.location = (200.0 * (2 * _order_of(count)) + 200.0, 0.0)
+    return group
+
+
+def _order_of(count):
+    n = int(round(count ** 0.5))
+    return n if n * n >= count else n + 1
+
+
+def _band_frame(group, l):
+    name = f"Band {l}"
+    frame = group.nodes.get(name)
+    if frame is None:
+        frame = group.nodes.new('NodeFrame')
+        frame.name = name
+        frame.label = f"Band l = {l}"
+    return frame
+
+
+def set_lighting_values(group, coeffs):
+    """Write (n*n, 3) coefficients into the group; coefficients beyond n*n are set to zero."""
+    nodes = group.nodes
+    k = coeffs.shape[0]
+    i = 0
+    while True:
+        node = nodes.get(f"L{i}")
+        if node is None:
+            break
+        rgb = coeffs[i] if i < k else (0.0, 0.0, 0.0)
+        for c in range(3):
+            node.inputs[c].default_value = float(rgb[c])
+        i += 1
+
+
+def group_values(group=None):
+    """The coefficients currently held by the group (count, 3), as node values (no animation evaluated)."""
+    import numpy as np
+    group = group or bpy.data.node_groups.get(GROUP_NAME)
+    if group is None:
+        return None
+    vals = []
+    i = 0
+    while (node := group.nodes.get(f"L{i}")) is not None:
+        vals.append([node.inputs[c].default_value for c in range(3)])
+        i += 1
+    return np.array(vals, dtype=np.float64).reshape(-1, 3)

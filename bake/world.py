@@ -1,0 +1,506 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Read ``scene.world`` the way Cycles renders it, and convert it to SH lighting.
+
+Three paths, chosen by :func:`analyze`:
+- ``IMAGE``: World Output <- Background <- Environment Texture (equirectangular or mirror ball), optionally through a
+  Mapping node (Point, Texture or Vector type; rotation and uniform scale; Generated or no Texture Coordinate).
+  The image's pixels are projected directly; the Mapping rotation is applied with ``sh.rotation`` and the Background
+  Strength (and a constant color multiplier, if any) scales the result.
+- ``COLOR``: a constant Background color: one analytic coefficient.
+- ``RENDER``: anything else (Sky Texture, gradients, mixes): Cycles renders the world to an equirectangular image with
+  a panoramic camera, which is then projected.
+
+Errors a user can fix raise :class:`WorldError` with a message that says what to do; nothing is changed then.
+"""
+
+import math
+import os
+import tempfile
+import zlib
+import hashlib
+
+import numpy as np
+
+from .. import sh
+from . import lighting
+
+MAX_PROJECT_WIDTH = 4096   # larger maps are box-downsampled (flux preserving) before projection
+
+
+class WorldError(Exception):
+    """A world the add-on cannot convert, with a message for the user."""
+
+
+class WorldSource:
+    """What :func:`analyze` found: kind ('IMAGE', 'COLOR', 'RENDER') and the parameters of that path."""
+
+    def __init__(self, kind, **kw):
+        self.kind = kind
+        self.image = kw.get("image")
+        self.projection = kw.get("projection", 'EQUIRECTANGULAR')
+        self.lookup = kw.get("lookup", np.eye(3))   # env texture looked up at lookup @ d for world direction d
+        self.scale = kw.get("scale", np.ones(3))    # RGB multiplier (Background strength x constant colors)
+        self.color = kw.get("color")
+        self.reason = kw.get("reason", "")
+        self.sky_nodes = kw.get("sky_nodes", ())
+
+    def describe(self):
+        if self.kind == 'IMAGE':
+            return self.image.name
+        if self.kind == 'COLOR':
+            return "color"
+        return "rendered"
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Analysis of the world node tree
+
+def _active_output(tree):
+    outs = [n for n in tree.nodes if n.bl_idname == 'ShaderNodeOutputWorld']
+    if not outs:
+        return None
+    for n in outs:
+        if n.is_active_output and n.target in {'ALL', 'CYCLES'}:
+            return n
+    for n in outs:
+        if n.target in {'ALL', 'CYCLES'}:
+            return n
+    return outs[0]
+
+
+def _link_from(socket):
+    """The (node, output socket) feeding an input socket, skipping reroutes and muted links; or (None, None)."""
+    while socket.is_linked:
+        link = socket.links[0]
+        if link.is_muted or not link.is_valid:
+            return None, None
+        node = link.from_node
+        if node.bl_idname == 'NodeReroute':
+            socket = node.inputs[0]
+            continue
+        if node.mute:
+            return None, None
+        return node, link.from_socket
+    return None, None
+
+
+def _euler_matrix(rot):
+    from mathutils import Euler
+    return np.array(Euler(tuple(rot), 'XYZ').to_matrix(), dtype=np.float64)
+
+
+def _mapping_lookup(node):
+    """Direction transform of a Mapping node as a 3x3 matrix, or a reason string when it is not a rotation."""
+    vtype = node.vector_type
+    loc_in, rot_in, scale_in = node.inputs.get("Location"), node.inputs["Rotation"], node.inputs["Scale"]
+    for s in (rot_in, scale_in) + ((loc_in,) if loc_in is not None else ()):
+        if s.is_linked:
+            return f"the Mapping node's {s.name} is linked"
+    R = _euler_matrix(rot_in.default_value)
+    S = np.array(scale_in.default_value, dtype=np.float64)
+    if vtype in {'POINT', 'TEXTURE'} and loc_in is not None and np.any(np.abs(loc_in.default_value) > 1e-12):
+        return "the Mapping node has a Location offset"
+    if vtype == 'NORMAL':
+        return "Mapping of type Normal"
+    if np.any(S <= 0) or np.ptp(S) > 1e-9 * max(1.0, float(np.max(np.abs(S)))):
+        return "the Mapping node has a non-uniform or negative scale"
+    # A uniform positive scale does not change the normalized lookup direction.
+    if vtype == 'TEXTURE':
+        return R.T
+    return R
+
+
+def analyze(scene):
+    """Find how ``scene.world`` lights the scene; raises WorldError when it cannot be converted at all."""
+    world = scene.world
+    if world is None:
+        raise WorldError("The scene has no world: add one in the World properties, or use Load HDRI")
+    if not world.use_nodes or world.node_tree is None:
+        # Without nodes Cycles renders the plain world color.
+        return WorldSource('COLOR', color=np.array(world.color[:3], dtype=np.float64))
+    tree = world.node_tree
+    out = _active_output(tree)
+    if out is None:
+        raise WorldError(f"World '{world.name}' has no World Output node: add one, connected to a Background")
+    node, _sock = _link_from(out.inputs["Surface"])
+    if node is None:
+        if out.inputs["Surface"].is_linked:
+            return WorldSource('RENDER', reason="a muted link or node feeds the World Output")
+        # Nothing connected: Cycles renders black.
+        return WorldSource('COLOR', color=np.zeros(3))
+    if node.bl_idname != 'ShaderNodeBackground':
+        return WorldSource('RENDER', reason=f"the World Output is fed by a {node.bl_label} node")
+    strength_in = node.inputs["Strength"]
+    if strength_in.is_linked:
+        return WorldSource('RENDER', reason="the Background Strength is linked")
+    strength = float(strength_in.default_value)
+    color_in = node.inputs["Color"]
+    src, _ = _link_from(color_in)
+    if src is None:
+        if color_in.is_linked:
+            return WorldSource('RENDER', reason="a muted node feeds the Background color")
+        return WorldSource('COLOR', color=np.array(color_in.default_value[:3], dtype=np.float64) * strength)
+    if src.bl_idname != 'ShaderNodeTexEnvironment':
+        sky = tuple(n for n in tree.nodes if n.bl_idname == 'ShaderNodeTexSky')
+        return WorldSource('RENDER', reason=f"the Background color comes from a {src.bl_label} node", sky_nodes=sky)
+    image = src.image
+    if image is None:
+        raise WorldError(f"The Environment Texture node '{src.name}' has no image: open an HDRI in it")
+    if src.projection not in {'EQUIRECTANGULAR', 'MIRROR_BALL'}:
+        raise WorldError(f"Environment Texture projection '{src.projection}' is not supported")
+    lookup = np.eye(3)
+    vec_node, vec_sock = _link_from(src.inputs["Vector"])
+    if vec_node is None and src.inputs["Vector"].is_linked:
+        return WorldSource('RENDER', reason="a muted node feeds the Environment Texture vector")
+    if vec_node is not None and vec_node.bl_idname == 'ShaderNodeMapping':
+        m = _mapping_lookup(vec_node)
+        if isinstance(m, str):
+            return WorldSource('RENDER', reason=m)
+        lookup = m
+        vec_node, vec_sock = _link_from(vec_node.inputs["Vector"])
+        if vec_node is None and vec_node is not None:
+            pass
+    if vec_node is not None:
+        if not (vec_node.bl_idname == 'ShaderNodeTexCoord' and vec_sock.name == 'Generated'):
+            return WorldSource('RENDER', reason=f"the texture vector comes from {vec_node.bl_label}")
+    return WorldSource('IMAGE', image=image, projection=src.projection, lookup=lookup,
+                       scale=np.full(3, strength))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Pixels
+
+def _srgb_to_linear(x):
+    x = np.asarray(x, dtype=np.float32)
+    return np.where(x <= 0.04045, x / 12.92, ((np.maximum(x, 0.04045) + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def image_pixels(image):
+    """Linear RGB pixels (H, W, 3) float32 with row 0 at the top (+Z), as Cycles sees the image."""
+    if image.source == 'FILE' and image.packed_file is None:
+        path = image.filepath_from_user() if hasattr(image, "filepath_from_user") else image.filepath
+        import bpy
+        path = bpy.path.abspath(path)
+        if not os.path.isfile(path):
+            raise WorldError(f"The image file of '{image.name}' is missing: {path!r}. Relink it "
+                             "(File > External Data) or open another HDRI")
+    w, h = image.size
+    if w == 0 or h == 0 or not image.has_data and not _try_load(image):
+        raise WorldError(f"Image '{image.name}' has no pixels (it could not be loaded)")
+    w, h = image.size
+    ch = image.channels
+    buf = np.empty(w * h * ch, dtype=np.float32)
+    image.pixels.foreach_get(buf)
+    px = buf.reshape(h, w, ch)[::-1]
+    if ch >= 3:
+        rgb = px[..., :3]
+    else:
+        rgb = np.repeat(px[..., :1], 3, axis=2)
+    if not image.is_float and image.colorspace_settings.name == 'sRGB':
+        rgb = _srgb_to_linear(rgb)
+    return np.ascontiguousarray(rgb)
+
+
+def _try_load(image):
+    try:
+        image.reload() if image.source == 'FILE' else None
+        _ = image.pixels[0]
+    except Exception:
+        return False
+    return image.has_data and image.size[0] > 0
+
+
+def sanitize(pixels):
+    """Replace non-finite pixels by 0; returns (pixels, number of non-finite values, number of negative values)."""
+    bad = ~np.isfinite(pixels)
+    nbad = int(np.count_nonzero(bad))
+    if nbad:
+        pixels = np.where(bad, np.float32(0.0), pixels)
+    nneg = int(np.count_nonzero(pixels < 0))
+    return pixels, nbad, nneg
+
+
+def downsample(pixels, max_width=MAX_PROJECT_WIDTH):
+    """Box-average (flux preserving) by an integer factor until the width is <= max_width."""
+    h, w, c = pixels.shape
+    f = 1
+    while w // f > max_width and (w % (2 * f) == 0) and (h % (2 * f) == 0):
+        f *= 2
+    if f == 1:
+        return pixels
+    return pixels.reshape(h // f, f, w // f, f, c).mean(axis=(1, 3), dtype=np.float64)
+
+
+def mirror_ball_to_equirect(pixels, height=None):
+    """Resample a mirror-ball image (H, W, C; row 0 top) to an equirectangular map (bilinear), as Cycles maps it."""
+    h, w, c = pixels.shape
+    H = height or max(8, min(h, 1024) // 2 * 2)
+    d = sh.equirect_directions(H, 2 * H).reshape(-1, 3)
+    # Cycles direction_to_mirrorball: y -= 1; d /= 2 sqrt(max(-y/2, 0)); u = (x+1)/2, v = (z+1)/2.
+    x, y, z = d[:, 0], d[:, 1] - 1.0, d[:, 2]
+    div = 2.0 * np.sqrt(np.maximum(-0.5 * y, 0.0))
+    div = np.where(div > 0, div, 1.0)
+    u = 0.5 * (x / div + 1.0)
+    v = 0.5 * (z / div + 1.0)
+    # image coordinates: v = 0 at the bottom row
+    fx = np.clip(u * w - 0.5, 0, w - 1)
+    fy = np.clip((1.0 - v) * h - 0.5, 0, h - 1)
+    x0, y0 = np.floor(fx).astype(int), np.floor(fy).astype(int)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    tx, ty = (fx - x0)[:, None], (fy - y0)[:, None]
+    p = pixels.astype(np.float64)
+    out = (p[y0, x0] * (1 - tx) * (1 - ty) + p[y0, x1] * tx * (1 - ty)
+           + p[y1, x0] * (1 - tx) * ty + p[y1, x1] * tx * ty)
+    return out.reshape(H, 2 * H, c)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Hash of the inputs
+
+def input_hash(scene, source, order, extra=()):
+    """A hash of everything the conversion depends on, so an unchanged world is not converted again."""
+    h = hashlib.sha1()
+    h.update(f"v1|{source.kind}|{order}|{source.projection}|".encode())
+    h.update(np.asarray(source.lookup, dtype=np.float64).round(12).tobytes())
+    h.update(np.asarray(source.scale, dtype=np.float64).round(12).tobytes())
+    if source.color is not None:
+        h.update(np.asarray(source.color, dtype=np.float64).tobytes())
+    img = source.image
+    if img is not None:
+        h.update(f"{img.name}|{img.filepath}|{tuple(img.size)}|{img.source}|{img.colorspace_settings.name}|"
+                 f"{img.is_float}|{img.packed_file.size if img.packed_file else -1}".encode())
+        try:
+            import bpy
+            st = os.stat(bpy.path.abspath(img.filepath))
+            h.update(f"{st.st_mtime_ns}|{st.st_size}".encode())
+        except (OSError, ValueError):
+            pass
+        if img.is_dirty or img.source == 'GENERATED':
+            buf = np.empty(len(img.pixels), dtype=np.float32)
+            img.pixels.foreach_get(buf)
+            h.update(zlib.crc32(buf.tobytes()).to_bytes(4, "little"))
+    if source.kind == 'RENDER':
+        # Everything in the world tree: node types, settings and socket values.
+        h.update(_tree_signature(scene.world.node_tree).encode())
+    for e in extra:
+        h.update(repr(e).encode())
+    return h.hexdigest()
+
+
+def _tree_signature(tree):
+    parts = []
+    for n in sorted(tree.nodes, key=lambda n: n.name):
+        parts.append(f"{n.name}:{n.bl_idname}:{n.mute}")
+        for prop in n.bl_rna.properties:
+            if prop.identifier in {"rna_type", "location", "width", "height", "dimensions", "select", "name",
+                                   "label", "color", "use_custom_color", "show_options", "show_preview", "hide",
+                                   "show_texture", "parent", "location_absolute", "warning_propagation"}:
+                continue
+            if prop.type in {'POINTER', 'COLLECTION'}:
+                if prop.type == 'POINTER':
+                    v = getattr(n, prop.identifier, None)
+                    parts.append(f"{prop.identifier}={getattr(v, 'name', None)}")
+                continue
+            try:
+                v = getattr(n, prop.identifier)
+                parts.append(f"{prop.identifier}={v[:] if hasattr(v, '__len__') and not isinstance(v, str) else v}")
+            except Exception:
+                pass
+        for s in n.inputs:
+            if hasattr(s, "default_value") and not s.is_linked:
+                v = s.default_value
+                parts.append(f"{s.identifier}={tuple(v) if hasattr(v, '__len__') else v}")
+    for link in tree.links:
+        parts.append(f"{link.from_node.name}.{link.from_socket.identifier}>{link.to_node.name}."
+                     f"{link.to_socket.identifier}:{link.is_muted}")
+    return "|".join(parts)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Rendering a procedural world
+
+def render_world(scene, width=256, samples=16, progress=None):
+    """Render ``scene.world`` with Cycles to an equirectangular (width/2, width, 3) float32 array, row 0 at top.
+
+    A temporary scene (sharing the world) with a panoramic equirectangular camera renders to a temporary EXR; the
+    temporary scene, camera and image are removed afterwards, whatever happens.
+    """
+    import bpy
+    width = max(8, int(width) // 2 * 2)
+    tmp_scene = bpy.data.scenes.new("PRT World Render")
+    cam_data = bpy.data.cameras.new("PRT World Camera")
+    cam_obj = bpy.data.objects.new("PRT World Camera", cam_data)
+    path = os.path.join(tempfile.mkdtemp(prefix="prt_world_"), "world.exr")
+    img = None
+    try:
+        tmp_scene.world = scene.world
+        tmp_scene.collection.objects.link(cam_obj)
+        tmp_scene.camera = cam_obj
+        cam_data.type = 'PANO'
+        if hasattr(cam_data, "panorama_type"):
+            cam_data.panorama_type = 'EQUIRECTANGULAR'
+        else:
+            cam_data.cycles.panorama_type = 'EQUIRECTANGULAR'
+        cam_obj.rotation_euler = (math.pi / 2, 0.0, -math.pi / 2)
+        r = tmp_scene.render
+        r.engine = 'CYCLES'
+        r.resolution_x, r.resolution_y, r.resolution_percentage = width, width // 2, 100
+        r.film_transparent = False
+        r.use_compositing = False
+        r.use_sequencer = False
+        r.image_settings.file_format = 'OPEN_EXR'
+        r.image_settings.color_depth = '32'
+        r.filepath = path
+        c = tmp_scene.cycles
+        c.device = 'CPU'
+        c.samples = int(samples)
+        c.use_denoising = False
+        c.pixel_filter_type = 'BOX'
+        c.filter_width = 1.0
+        c.max_bounces = 0
+        if hasattr(c, "use_adaptive_sampling"):
+            c.use_adaptive_sampling = False
+        tmp_scene.view_settings.view_transform = 'Standard'
+        tmp_scene.view_settings.look = 'None'
+        tmp_scene.view_settings.exposure = 0.0
+        tmp_scene.view_settings.gamma = 1.0
+        if progress:
+            progress(f"rendering world '{scene.world.name}' {width}x{width // 2} at {samples} spp")
+        bpy.ops.render.render(write_still=True, scene=tmp_scene.name)
+        img = bpy.data.images.load(path, check_existing=False)
+        img.colorspace_settings.name = 'Linear Rec.709' if 'Linear Rec.709' in _colorspaces(img) else \
+            img.colorspace_settings.name
+        return image_pixels(img)
+    finally:
+        if img is not None:
+            bpy.data.images.remove(img)
+        bpy.data.objects.remove(cam_obj)
+        bpy.data.cameras.remove(cam_data)
+        bpy.data.scenes.remove(tmp_scene)
+        try:
+            os.remove(path)
+            os.rmdir(os.path.dirname(path))
+        except OSError:
+            pass
+
+
+def _colorspaces(img):
+    return {item.identifier for item in img.colorspace_settings.bl_rna.properties["name"].enum_items}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Conversion
+
+class Conversion:
+    """The result of :func:`convert`: coefficients (order**2, 3) and what happened on the way."""
+
+    def __init__(self, coeffs, source, input_hash, warnings, reused=False, seconds=0.0):
+        self.coeffs = coeffs
+        self.source = source
+        self.input_hash = input_hash
+        self.warnings = warnings
+        self.reused = reused
+        self.seconds = seconds
+
+
+def check_order(order):
+    order = int(order)
+    if order < 1 or order > lighting.MAX_ORDER:
+        raise WorldError(f"Order {order} is out of range: PRT Bake supports orders 1 to {lighting.MAX_ORDER}")
+    return order
+
+
+def convert(scene, order=3, force=False, render_width=None, render_samples=None, progress=None):
+    """Convert ``scene.world`` to (order**2, 3) SH radiance coefficients (unrotated by the scene's env rotation).
+
+    Returns a :class:`Conversion`; stores nothing (see :func:`convert_and_store`). Raises WorldError.
+    """
+    import time
+    t0 = time.perf_counter()
+    order = check_order(order)
+    source = analyze(scene)
+    settings = scene.prt
+    rw = int(render_width or settings.render_resolution)
+    rs = int(render_samples or settings.render_samples)
+    key = input_hash(scene, source, order, extra=(rw, rs) if source.kind == 'RENDER' else ())
+    if not force and key == settings.lighting_hash and lighting.lighting_order(scene) == order:
+        return Conversion(lighting.raw_lighting(scene), source, key, [], reused=True)
+    warnings = []
+    if source.kind == 'COLOR':
+        coeffs = np.zeros((order * order, 3))
+        coeffs[0] = np.asarray(source.color, dtype=np.float64) * math.sqrt(4.0 * math.pi)
+    else:
+        if source.kind == 'IMAGE':
+            px = image_pixels(source.image)
+            if source.projection == 'MIRROR_BALL':
+                px = mirror_ball_to_equirect(px)
+        else:
+            if source.sky_nodes and any(getattr(n, "sun_disc", False) for n in source.sky_nodes):
+                warnings.append("the Sky Texture's sun disc is smaller than a pixel of the world render: its "
+                                "direct light may be missed; raise Render Resolution or disable Sun Disc")
+            px = render_world(scene, rw, rs, progress)
+        px, nbad, nneg = sanitize(px)
+        if nbad:
+            warnings.append(f"{nbad} non-finite (NaN/Inf) pixel values were replaced by 0")
+        if nneg:
+            warnings.append(f"{nneg} negative pixel values were kept (they subtract light)")
+        h, w = px.shape[:2]
+        if w < 2 or h < 1:
+            raise WorldError(f"The world image is too small ({w}x{h}) to convert")
+        if h < 2 * order - 1:
+            warnings.append(f"the world image has only {h} rows: order {order} needs at least {2 * order - 1} for "
+                            "an accurate projection")
+        px = downsample(px)
+        coeffs = sh.project_equirect(px, order)
+        if source.kind == 'IMAGE':
+            if not np.allclose(source.lookup, np.eye(3), atol=1e-12):
+                # World direction d sees the image at M d: f(w) = E(M w) = E(R'^T w) with R' = M^T.
+                coeffs = sh.rotation(source.lookup.T, order) @ coeffs
+            coeffs = coeffs * np.asarray(source.scale, dtype=np.float64)[None, :]
+    if not np.all(np.isfinite(coeffs)):
+        raise WorldError("The world's SH coefficients are not finite (values too large?)")
+    return Conversion(np.asarray(coeffs, dtype=np.float64), source, key, warnings,
+                      seconds=time.perf_counter() - t0)
+
+
+def convert_and_store(scene, order=3, force=False, **kw):
+    """Convert the world and store the result on the scene (and in the shared node group)."""
+    conv = convert(scene, order, force=force, **kw)
+    if not conv.reused:
+        lighting.store(scene, conv.coeffs, conv.source.describe(), conv.input_hash)
+    else:
+        lighting.refresh(scene)
+    return conv
+
+
+def setup_hdri_world(filepath, name=None):
+    """A new world lighting the scene with the HDRI file (Environment Texture -> Background); returns it.
+
+    The image is loaded (reusing an already loaded one); a missing or unreadable file raises WorldError and creates
+    nothing.
+    """
+    import bpy
+    path = bpy.path.abspath(filepath)
+    if not path or not os.path.isfile(path):
+        raise WorldError(f"HDRI file not found: {filepath!r}")
+    try:
+        img = bpy.data.images.load(path, check_existing=True)
+    except RuntimeError as ex:
+        raise WorldError(f"Cannot read {filepath!r} as an image: {ex}") from None
+    if img.size[0] == 0:
+        raise WorldError(f"Cannot read {filepath!r} as an image")
+    world = bpy.data.worlds.new(name or f"PRT {os.path.basename(path)}")
+    world.use_nodes = True
+    tree = world.node_tree
+    for n in list(tree.nodes):
+        tree.nodes.remove(n)
+    out = tree.nodes.new('ShaderNodeOutputWorld')
+    out.location = (300, 0)
+    bg = tree.nodes.new('ShaderNodeBackground')
+    bg.location = (100, 0)
+    env = tree.nodes.new('ShaderNodeTexEnvironment')
+    env.location = (-200, 0)
+    env.image = img
+    tree.links.new(env.outputs["Color"], bg.inputs["Color"])
+    tree.links.new(bg.outputs["Background"], out.inputs["Surface"])
+    return world

@@ -1,0 +1,106 @@
+#!/usr/bin/env python3.11
+"""One entry point for developers and CI. Creates its own virtual environments, then runs a job.
+
+    python3.11 tools/dev.py demo            # the main job: build, bake and relight a scene (see README)
+    python3.11 tools/dev.py test            # the whole suite on bpy 5.0.1 and on bpy 4.2 LTS
+    python3.11 tools/dev.py test --blender 5.0.1 -- -k world   # one Blender, extra pytest arguments
+    python3.11 tools/dev.py bench [name]    # benchmarks under bench/ (prints numbers)
+    python3.11 tools/dev.py build           # validate, build dist/prt_bake-<version>.zip, validate the zip
+
+Virtual environments live in .venv/bpy-<version> (pinned bpy from PyPI, numpy, OpenEXR, and test-only packages),
+created on first use and reused while the pins are unchanged.
+"""
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BLENDERS = ("5.0.1", "4.2.23")          # Blender 5.0 and the newest 4.2 LTS on PyPI
+RUNTIME = ["numpy==1.26.4", "OpenEXR==3.5.3"]   # numpy 1.26.4 is what both Blenders bundle
+TESTING = ["pytest==9.2.0", "scipy==1.17.1"]    # scipy is a test-only oracle
+
+
+def venv_python(version):
+    return os.path.join(ROOT, ".venv", f"bpy-{version}", "bin", "python")
+
+
+def ensure_venv(version):
+    """Create (or update) .venv/bpy-<version> with the pinned packages; return its python."""
+    if sys.version_info[:2] != (3, 11):
+        raise SystemExit(f"the bpy {version} wheel needs Python 3.11; run this script with python3.11 "
+                         f"(this is {sys.version.split()[0]})")
+    env_dir = os.path.join(ROOT, ".venv", f"bpy-{version}")
+    py = venv_python(version)
+    pins = [f"bpy=={version}", *RUNTIME, *TESTING]
+    stamp = os.path.join(env_dir, ".prt-pins")
+    want = "\n".join(pins)
+    if os.path.exists(py) and os.path.exists(stamp) and open(stamp).read() == want:
+        return py
+    print(f"[dev] setting up {env_dir} ({', '.join(pins)})", flush=True)
+    if not os.path.exists(py):
+        subprocess.run([sys.executable, "-m", "venv", env_dir], check=True)
+    subprocess.run([py, "-m", "pip", "install", "--disable-pip-version-check", "-q", *pins], check=True)
+    with open(stamp, "w") as f:
+        f.write(want)
+    return py
+
+
+def run(py, args, **kw):
+    print("[dev] $", os.path.relpath(py, ROOT), *args, flush=True)
+    return subprocess.run([py, *args], cwd=ROOT, **kw).returncode
+
+
+def cmd_test(opts, extra):
+    versions = BLENDERS if opts.blender == "all" else (opts.blender,)
+    results = {}
+    for v in versions:
+        py = ensure_venv(v)
+        t0 = time.time()
+        code = run(py, ["-m", "pytest", "-c", "tests/pytest.ini", "--rootdir", "tests", "tests", *extra])
+        results[v] = (code, time.time() - t0)
+    print("\n[dev] test summary")
+    for v, (code, secs) in results.items():
+        print(f"[dev]   bpy {v}: {'passed' if code == 0 else f'FAILED (exit {code})'} in {secs:.0f} s")
+    return 0 if all(c == 0 for c, _ in results.values()) else 1
+
+
+def cmd_demo(opts, extra):
+    py = ensure_venv(BLENDERS[0] if opts.blender == "all" else opts.blender)
+    return run(py, ["tools/demo.py", *extra])
+
+
+def cmd_bench(opts, extra):
+    py = ensure_venv(BLENDERS[0] if opts.blender == "all" else opts.blender)
+    names = extra or sorted(f[:-3] for f in os.listdir(os.path.join(ROOT, "bench"))
+                            if f.startswith("bench_") and f.endswith(".py"))
+    code = 0
+    for name in names:
+        name = name if name.startswith("bench_") else f"bench_{name}"
+        code |= run(py, [os.path.join("bench", name.removesuffix(".py") + ".py")])
+    return code
+
+
+def cmd_build(opts, extra):
+    py = ensure_venv(BLENDERS[0] if opts.blender == "all" else opts.blender)
+    return run(py, ["tools/build.py", *extra])
+
+
+def main():
+    ap = argparse.ArgumentParser(description="PRT Bake developer commands (sets up its own virtual environments)")
+    ap.add_argument("command", choices=("test", "demo", "bench", "build", "setup"))
+    ap.add_argument("--blender", default="all", choices=("all", *BLENDERS),
+                    help="which bpy version(s) to use (default: all for test, the newest otherwise)")
+    args, extra = ap.parse_known_args()
+    extra = [a for a in extra if a != "--"]
+    if args.command == "setup":
+        for v in (BLENDERS if args.blender == "all" else (args.blender,)):
+            ensure_venv(v)
+        return 0
+    return {"test": cmd_test, "demo": cmd_demo, "bench": cmd_bench, "build": cmd_build}[args.command](args, extra)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
