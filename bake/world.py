@@ -24,6 +24,9 @@ import numpy as np
 from .. import sh
 from . import lighting
 
+import bpy as _bpy
+
+_HAS_USE_NODES = _bpy.app.version < (5, 0, 0)   # 5.0 deprecates World.use_nodes: worlds always use nodes
 MAX_PROJECT_WIDTH = 4096   # larger maps are box-downsampled (flux preserving) before projection
 
 
@@ -115,8 +118,8 @@ def analyze(scene):
     world = scene.world
     if world is None:
         raise WorldError("The scene has no world: add one in the World properties, or use Load HDRI")
-    if not world.use_nodes or world.node_tree is None:
-        # Without nodes Cycles renders the plain world color.
+    if world.node_tree is None or (_HAS_USE_NODES and not world.use_nodes):
+        # Without nodes (Blender < 5.0) Cycles renders the plain world color.
         return WorldSource('COLOR', color=np.array(world.color[:3], dtype=np.float64))
     tree = world.node_tree
     out = _active_output(tree)
@@ -211,12 +214,24 @@ def _try_load(image):
 
 
 def sanitize(pixels):
-    """Replace non-finite pixels by 0; returns (pixels, number of non-finite values, number of negative values)."""
+    """Replace non-finite pixels by 0; returns (pixels, non-finite count, count of significant negative values).
+
+    Negative values are kept (they are data, and Cycles uses them); they are counted only when their energy exceeds
+    1e-4 of the positive energy, so compression noise in ordinary HDRIs raises no warning.
+    """
     bad = ~np.isfinite(pixels)
     nbad = int(np.count_nonzero(bad))
     if nbad:
         pixels = np.where(bad, np.float32(0.0), pixels)
-    nneg = int(np.count_nonzero(pixels < 0))
+    neg = pixels < 0
+    nneg = int(np.count_nonzero(neg))
+    if nneg:
+        # Lossy EXR compression leaves tiny negative values in many HDRIs: only report negatives that matter
+        # (more than 0.01% of the positive energy).
+        neg_energy = -float(np.sum(pixels[neg], dtype=np.float64))
+        pos_energy = float(np.sum(np.maximum(pixels, 0), dtype=np.float64))
+        if neg_energy <= 1e-4 * pos_energy:
+            nneg = 0
     return pixels, nbad, nneg
 
 
@@ -490,7 +505,8 @@ def setup_hdri_world(filepath, name=None):
     if img.size[0] == 0:
         raise WorldError(f"Cannot read {filepath!r} as an image")
     world = bpy.data.worlds.new(name or f"PRT {os.path.basename(path)}")
-    world.use_nodes = True
+    if _HAS_USE_NODES:
+        world.use_nodes = True
     tree = world.node_tree
     for n in list(tree.nodes):
         tree.nodes.remove(n)

@@ -34,7 +34,7 @@ class PRT_OT_world_to_sh(bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     order: IntProperty(name="Order", description="SH order n: bands 0..n-1, n*n coefficients (0 = the scene's "
-                       "Lighting order setting)", default=0, min=0, max=lighting.MAX_ORDER, soft_max=9)
+                       "Lighting order setting)", default=0, min=0, max=64, soft_max=9)
     force: BoolProperty(name="Force", description="Convert even when the world is unchanged since the last "
                         "conversion", default=False)
 
@@ -61,7 +61,7 @@ class PRT_OT_load_hdri(bpy.types.Operator):
     filepath: StringProperty(name="File Path", description="HDRI image (EXR, HDR, ...)", subtype='FILE_PATH')
     filter_glob: StringProperty(default="*.exr;*.hdr;*.png;*.jpg;*.jpeg;*.tif;*.tiff", options={'HIDDEN'})
     order: IntProperty(name="Order", description="SH order (0 = the scene's Lighting order setting)", default=0,
-                       min=0, max=lighting.MAX_ORDER, soft_max=9)
+                       min=0, max=64, soft_max=9)
 
     @classmethod
     def poll(cls, context):

@@ -24,10 +24,10 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
         subtype='EULER', size=3, default=(0.0, 0.0, 0.0), update=_rotation_changed)
     render_resolution: IntProperty(
         name="Render Resolution", description="Width of the equirectangular render of procedural worlds "
-        "(height is half)", default=256, min=8, soft_max=2048)
+        "(height is half). A small bright sun needs 512 or more", default=512, min=8, soft_max=2048)
     render_samples: IntProperty(
         name="Render Samples", description="Cycles samples per pixel when rendering a procedural world",
-        default=16, min=1, soft_max=1024)
+        default=32, min=1, soft_max=1024)
     # Read-only state written by world_to_sh (shown in the panel).
     lighting_source: StringProperty(
         name="Source", description="Where the current lighting came from (image name, 'color' or 'rendered')")
