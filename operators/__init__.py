@@ -6,6 +6,7 @@ import bpy
 from . import world
 
 _modules = (world,)
+from . import bake; _modules += (bake,)  # noqa: E402,E702 (transfer baking, issue 4)
 
 
 def register():

@@ -163,15 +163,17 @@ def project_equirect(pixels, order):
     K = trig_t.shape[0]
     # Row trig moments, float64: mom[j, k, c] = sum_i trig[i, k] px[j, i, c]
     mom = np.empty((H, K, C))
-    if px.dtype == np.float64:
-        np.matmul(trig_t, px, out=mom)
-    else:
-        for j0 in range(0, H, _ROW_BLOCK):
-            j1 = min(j0 + _ROW_BLOCK, H)
-            np.matmul(trig_t, px[j0:j1].astype(np.float64), out=mom[j0:j1])
+    with np.errstate(invalid="ignore", over="ignore"):
+        if px.dtype == np.float64:
+            np.matmul(trig_t, px, out=mom)
+        else:
+            for j0 in range(0, H, _ROW_BLOCK):
+                j1 = min(j0 + _ROW_BLOCK, H)
+                np.matmul(trig_t, px[j0:j1].astype(np.float64), out=mom[j0:j1])
     out = np.empty((order * order, C))
-    for k, idx, leg in groups:
-        out[idx] = leg @ mom[:, k, :]
+    with np.errstate(invalid="ignore", over="ignore"):
+        for k, idx, leg in groups:
+            out[idx] = leg @ mom[:, k, :]
     if not np.isfinite(out).all():
         bad = int(np.count_nonzero(~np.isfinite(px)))
         if bad:

@@ -62,6 +62,48 @@ def _check_basis(order, n_check):
     return _basis_unit(fibonacci_sphere(n_check), order)
 
 
+def _bisect(ok, lo, hi, max_iter):
+    """Smallest feasible lambda (to ~1e-6 relative) given lo infeasible (or 0)."""
+    if ok(hi):
+        if lo == 0.0:
+            while hi > 1e-300 and ok(hi / 8.0):
+                hi /= 8.0
+            lo = hi / 8.0
+    else:
+        while not ok(hi):
+            lo = hi
+            hi *= 8.0
+            if hi > 1e30:
+                raise ValueError("could not find a non-negative window")
+    lo = max(lo, hi / 8.0)
+    for _ in range(max_iter):
+        if hi / lo < 1.0 + 1e-6:
+            break
+        mid = np.sqrt(lo * hi)
+        if ok(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def _worst_dirs(f, n_check, k=8):
+    idx = np.argsort(f)[:k]
+    return fibonacci_sphere(n_check)[idx]
+
+
+def fibonacci_directions_near(centres, radius, n=49):
+    """Small patches of n directions (7x7 grid) within `radius` around each centre. Internal."""
+    from .sampling import tangent_frames
+
+    g = np.linspace(-radius, radius, int(round(np.sqrt(n))))
+    gx, gy = np.meshgrid(g, g)
+    local = np.stack([gx.ravel(), gy.ravel(), np.ones(gx.size)], -1)
+    local /= np.linalg.norm(local, axis=1)[:, None]
+    F = tangent_frames(centres)
+    return np.einsum("cij,kj->cki", F, local).reshape(-1, 3)
+
+
 def dering(coeffs, n_check=None, tol=1e-12, return_lambda=False, max_iter=60):
     """Minimal Sloan window that makes the reconstruction non-negative, per channel.
 
@@ -76,46 +118,40 @@ def dering(coeffs, n_check=None, tol=1e-12, return_lambda=False, max_iter=60):
     n_check = default_check_count(order) if n_check is None else int(n_check)
     if n_check < 1:
         raise ValueError(f"n_check must be >= 1, got {n_check}")
-    B = _check_basis(order, n_check)
+    B0 = _check_basis(order, n_check)
     cols = c[:, None] if c.ndim == 1 else c
     out = cols.copy()
     l = np.arange(order, dtype=np.float64)
     lw = per_coefficient(l * l * (l + 1.0) ** 2)
     lambdas = np.zeros(cols.shape[1])
     y00 = 0.5 / np.sqrt(np.pi)
+    spacing = np.sqrt(4.0 * np.pi / n_check)
     for ch in range(cols.shape[1]):
         cc = cols[:, ch]
         floor = -tol * abs(cc[0]) * y00
+        B = B0
 
         def ok(lam):
             return (B @ (cc / (1.0 + lam * lw))).min() >= floor
 
         if ok(0.0):
             continue
-        if cc[0] < 0 or (order > 1 and cc[0] == 0 and np.any(cc[1:] != 0)):
+        if cc[0] <= 0:
             raise ValueError(
                 f"channel {ch}: mean (c_0 = {cc[0]:.6g}) is not positive, so no window can make "
                 "the reconstruction non-negative")
-        # bracket [lo, hi] with lo infeasible, hi feasible, then bisect in log(lambda)
-        hi = 1e-3
-        if ok(hi):
-            while hi > 1e-300 and ok(hi / 8.0):
-                hi /= 8.0
-            lo = hi / 8.0
-        else:
-            while not ok(hi):
-                hi *= 8.0
-                if hi > 1e30:
-                    raise ValueError(f"channel {ch}: could not find a non-negative window")
-            lo = hi / 8.0
-        for _ in range(max_iter):
-            if hi / lo < 1.0 + 1e-6:
+        lo, hi = 0.0, 1e-3
+        for _refine in range(4):
+            hi = _bisect(ok, lo, hi, max_iter)
+            # refine the check set around its lowest points (the minimum lies between them)
+            f = B0 @ (cc / (1.0 + hi * lw))
+            worst = fibonacci_directions_near(np.asarray(_worst_dirs(f, n_check)), spacing)
+            Bp = _basis_unit(worst, order)
+            if (Bp @ (cc / (1.0 + hi * lw))).min() >= floor:
                 break
-            mid = np.sqrt(lo * hi)
-            if ok(mid):
-                hi = mid
-            else:
-                lo = mid
+            B = np.concatenate([B, Bp])
+            lo = hi
+            hi = hi * 2.0
         lambdas[ch] = hi
         out[:, ch] = cc / (1.0 + hi * lw)
     out = out[:, 0] if c.ndim == 1 else out

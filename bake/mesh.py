@@ -1,0 +1,182 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Scene -> numpy arrays for baking: evaluated world-space geometry, normals, triangles and albedo.
+
+Conventions:
+- Everything is in **world space**, evaluated with modifiers (the view layer's depsgraph), float64.
+- Vertex normals are the evaluated mesh's vertex normals transformed by the inverse transpose of ``matrix_world`` and
+  renormalized. A normal that is zero (loose vertex, degenerate faces) or not finite is returned as (0, 0, 0) and
+  flagged in ``valid`` = False; such vertices get zero transfer.
+- Triangles are the evaluated mesh's loop triangles, indices into the object's own vertices
+  (:class:`MeshArrays`) or into the concatenated scene vertices (:class:`SceneGeometry`).
+- Triangle normals are geometric (unit cross products of the world-space corners), oriented like the vertex normals
+  (flipped for objects with a negative-determinant ``matrix_world``, whose transform reverses the winding).
+- Albedo per triangle (linear RGB) comes from the material at the triangle's ``material_index``: see
+  :func:`material_albedo`.
+"""
+
+import numpy as np
+
+DEFAULT_ALBEDO = (0.8, 0.8, 0.8)   # what Cycles renders for a mesh without material
+
+
+def material_albedo(mat):
+    """Diffuse albedo (linear RGB tuple) of a material, as the bake uses it for bounced light.
+
+    Order of preference: the Base Color of the Principled BSDF (or Color of a Diffuse BSDF) feeding the active
+    Material Output, then any Principled/Diffuse BSDF in the tree, then the viewport ``diffuse_color``; no material
+    gives 0.8 grey (Cycles' default). Linked colors (textures) are not evaluated: their socket default is used.
+    """
+    if mat is None:
+        return DEFAULT_ALBEDO
+    tree = mat.node_tree if getattr(mat, "use_nodes", True) else None
+    if tree is not None:
+        bsdf = _surface_bsdf(tree)
+        if bsdf is not None:
+            sock = bsdf.inputs.get("Base Color") or bsdf.inputs.get("Color")
+            if sock is not None:
+                return tuple(float(c) for c in sock.default_value[:3])
+    return tuple(float(c) for c in mat.diffuse_color[:3])
+
+
+def _surface_bsdf(tree):
+    kinds = {'ShaderNodeBsdfPrincipled', 'ShaderNodeBsdfDiffuse'}
+    outs = [n for n in tree.nodes if n.bl_idname == 'ShaderNodeOutputMaterial']
+    outs.sort(key=lambda n: not n.is_active_output)
+    for out in outs:
+        sock = out.inputs.get("Surface")
+        if sock is not None and sock.is_linked:
+            node = sock.links[0].from_node
+            while node.bl_idname == 'NodeReroute' and node.inputs[0].is_linked:
+                node = node.inputs[0].links[0].from_node
+            if node.bl_idname in kinds:
+                return node
+    for n in tree.nodes:
+        if n.bl_idname in kinds:
+            return n
+    return None
+
+
+class MeshArrays:
+    """One evaluated object in world space.
+
+    Attributes: ``name`` (object name), ``mesh_name`` (original mesh datablock name), ``positions`` (V, 3),
+    ``normals`` (V, 3) unit or zero, ``valid`` (V,) bool, ``triangles`` (T, 3) int32 local vertex indices,
+    ``tri_albedo`` (T, 3), ``original_vertex_count`` (vertices of the original, unevaluated mesh).
+    """
+
+    def __init__(self, name, mesh_name, positions, normals, valid, triangles, tri_albedo, original_vertex_count):
+        self.name = name
+        self.mesh_name = mesh_name
+        self.positions = positions
+        self.normals = normals
+        self.valid = valid
+        self.triangles = triangles
+        self.tri_albedo = tri_albedo
+        self.original_vertex_count = original_vertex_count
+
+    @property
+    def vertex_count(self):
+        return len(self.positions)
+
+
+def object_arrays(obj, depsgraph):
+    """Evaluate a mesh object (modifiers applied) into world-space :class:`MeshArrays`."""
+    ob_eval = obj.evaluated_get(depsgraph)
+    me = ob_eval.to_mesh()
+    try:
+        nv = len(me.vertices)
+        co = np.empty(nv * 3, dtype=np.float32)
+        me.vertices.foreach_get("co", co)
+        nrm = np.empty(nv * 3, dtype=np.float32)
+        me.vertex_normals.foreach_get("vector", nrm)
+        me.calc_loop_triangles()
+        nt = len(me.loop_triangles)
+        tris = np.empty(nt * 3, dtype=np.int32)
+        me.loop_triangles.foreach_get("vertices", tris)
+        mat_idx = np.empty(nt, dtype=np.int32)
+        me.loop_triangles.foreach_get("material_index", mat_idx)
+        slots = [material_albedo(s.material) for s in ob_eval.material_slots] or [DEFAULT_ALBEDO]
+    finally:
+        ob_eval.to_mesh_clear()
+    M = np.array(ob_eval.matrix_world, dtype=np.float64)
+    A, t = M[:3, :3], M[:3, 3]
+    pos = co.reshape(nv, 3).astype(np.float64) @ A.T + t
+    try:
+        N = np.linalg.inv(A).T
+    except np.linalg.LinAlgError:
+        N = np.zeros((3, 3))        # degenerate (zero-scale) transform: no usable normals
+    nrm = nrm.reshape(nv, 3).astype(np.float64) @ N.T
+    length = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
+    valid = np.isfinite(length) & (length > 1e-12)
+    nrm = np.where(valid[:, None], nrm / np.where(valid, length, 1.0)[:, None], 0.0)
+    albedo_table = np.array(slots, dtype=np.float64)
+    tri_albedo = albedo_table[np.clip(mat_idx, 0, len(albedo_table) - 1)]
+    return MeshArrays(obj.name, obj.data.name, pos, nrm, valid, tris.reshape(nt, 3), tri_albedo,
+                      len(obj.data.vertices))
+
+
+class SceneGeometry:
+    """All occluding objects concatenated: the arrays the bake casts rays against.
+
+    ``objects``: list of :class:`MeshArrays`; ``vertex_offset[i]`` / ``triangle_offset[i]``: where object i starts in
+    the concatenated ``positions``/``normals``/``valid`` (V, ...) and ``triangles`` (T, 3, global vertex indices),
+    ``tri_albedo`` (T, 3), ``tri_normals`` (T, 3, unit, zero for degenerate triangles). ``diagonal``: length of the
+    world-space bounding-box diagonal of all vertices (the scale of the scene, for ray offsets).
+    """
+
+    def __init__(self, objects, det_signs):
+        self.objects = objects
+        counts = [o.vertex_count for o in objects]
+        tcounts = [len(o.triangles) for o in objects]
+        self.vertex_offset = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.triangle_offset = np.concatenate([[0], np.cumsum(tcounts)]).astype(np.int64)
+        cat = (lambda xs, shape, dt: np.concatenate(xs) if xs else np.zeros(shape, dt))
+        self.positions = cat([o.positions for o in objects], (0, 3), np.float64)
+        self.normals = cat([o.normals for o in objects], (0, 3), np.float64)
+        self.valid = cat([o.valid for o in objects], (0,), bool)
+        self.triangles = cat([o.triangles.astype(np.int64) + off for o, off in zip(objects, self.vertex_offset)],
+                             (0, 3), np.int64)
+        self.tri_albedo = cat([o.tri_albedo for o in objects], (0, 3), np.float64)
+        p = self.positions[self.triangles] if len(self.triangles) else np.zeros((0, 3, 3))
+        n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        sign = np.repeat(np.asarray(det_signs, dtype=np.float64), tcounts) if tcounts else np.zeros(0)
+        ln = np.sqrt(np.einsum("ij,ij->i", n, n))
+        self.tri_normals = np.where(ln[:, None] > 0, n * (sign / np.where(ln > 0, ln, 1.0))[:, None], 0.0)
+        if len(self.positions):
+            self.diagonal = float(np.linalg.norm(self.positions.max(axis=0) - self.positions.min(axis=0)))
+        else:
+            self.diagonal = 0.0
+
+    @property
+    def vertex_count(self):
+        return len(self.positions)
+
+    def index_of(self, name):
+        for i, o in enumerate(self.objects):
+            if o.name == name:
+                return i
+        return -1
+
+    def bvh(self):
+        """A ``mathutils.bvhtree.BVHTree`` over all world-space triangles (triangle index = row of ``triangles``)."""
+        from mathutils.bvhtree import BVHTree
+        return BVHTree.FromPolygons(self.positions.tolist(), self.triangles.tolist(), all_triangles=True,
+                                    epsilon=0.0)
+
+
+def occluder_objects(view_layer):
+    """The mesh objects that cast shadows and reflect light: every visible mesh object of the view layer."""
+    return [ob for ob in view_layer.objects if ob.type == 'MESH' and ob.visible_get(view_layer=view_layer)]
+
+
+def scene_geometry(depsgraph, objects):
+    """:class:`SceneGeometry` of the given mesh objects (order kept, duplicates removed)."""
+    seen, arrays, signs = set(), [], []
+    for ob in objects:
+        if ob.name in seen:
+            continue
+        seen.add(ob.name)
+        arr = object_arrays(ob, depsgraph)
+        arrays.append(arr)
+        signs.append(1.0 if ob.evaluated_get(depsgraph).matrix_world.determinant() >= 0 else -1.0)
+    return SceneGeometry(arrays, signs)

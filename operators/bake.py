@@ -1,0 +1,214 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Transfer operators: bake (modal with progress, or run to the end), apply lighting, clear."""
+
+import time
+
+import bpy
+from bpy.props import EnumProperty, IntProperty
+
+from ..bake import lighting, transfer
+
+
+def _selected_meshes(context):
+    return [ob for ob in context.selected_objects if ob.type == 'MESH']
+
+
+def _baked(context):
+    return [ob for ob in _selected_meshes(context) if transfer.is_baked(ob.data)]
+
+
+def _poll_selection(cls, context, need_baked=False):
+    if context.scene is None or context.view_layer is None:
+        return False
+    if not context.selected_objects:
+        cls.poll_message_set("Nothing is selected: select the mesh objects")
+        return False
+    if not _selected_meshes(context):
+        cls.poll_message_set("No mesh object is selected")
+        return False
+    if need_baked and not _baked(context):
+        cls.poll_message_set("No selected object has a PRT bake: run Bake Transfer first")
+        return False
+    return True
+
+
+def _fmt_time(seconds):
+    seconds = max(0, int(seconds + 0.5))
+    return f"{seconds // 60}:{seconds % 60:02d}"
+
+
+class PRT_OT_bake_transfer(bpy.types.Operator):
+    """Bake SH transfer (shadowing and interreflections) of the selected mesh objects into color attributes"""
+    bl_idname = "prt.bake_transfer"
+    bl_label = "Bake Transfer"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    order: IntProperty(name="Order", description="SH order n: bands 0..n-1, n*n coefficients per channel. Eevee "
+                       "shades scalar transfer up to order 7 and RGB (interreflected) up to order 4",
+                       default=3, min=1, max=transfer.MAX_ORDER, soft_max=8)
+    samples: IntProperty(name="Samples", description="Rays per vertex (a power of two is best)", default=256,
+                         min=1, soft_max=4096)
+    mode: EnumProperty(name="Mode", default='SHADOWED', items=(
+        ('UNSHADOWED', "Unshadowed", "Clamped cosine only, no rays (fast, no shadows)"),
+        ('SHADOWED', "Shadowed", "Visibility from ray casting: shadows from every visible mesh"),
+        ('INTERREFLECTED', "Interreflected", "Shadows plus light bounced by the surfaces (RGB, colored by the "
+         "materials' base color)"),
+    ))
+    bounces: IntProperty(name="Bounces", description="Indirect bounces (Interreflected mode)", default=2, min=0,
+                         soft_max=8)
+
+    _timer = None
+    _steps = None
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_selection(cls, context)
+
+    def _settings(self):
+        return transfer.BakeSettings(order=self.order, samples=self.samples, mode=self.mode, bounces=self.bounces)
+
+    def _finish(self, result):
+        for w in result.warnings:
+            self.report({'WARNING'}, w)
+        n = len(result.objects)
+        rate = f", {result.rays_per_second / 1e6:.2f} M rays/s" if result.rays else ""
+        self.report({'INFO'}, f"Baked {self.mode.lower()} order-{self.order} transfer of {n} object"
+                    f"{'s' if n != 1 else ''} in {result.seconds:.1f} s ({result.rays:,} rays{rate})")
+        return {'FINISHED'}
+
+    def execute(self, context):
+        objects = _selected_meshes(context)
+        last = [0.0]
+
+        def progress(fraction, message, rays):
+            now = time.perf_counter()
+            if now - last[0] >= 1.0 or fraction >= 1.0:
+                last[0] = now
+                print(f"PRT bake: {fraction * 100:5.1f}% {message} ({rays:,} rays)")
+
+        try:
+            result = transfer.bake(context, objects, self._settings(), progress=progress)
+        except transfer.BakeError as ex:
+            self.report({'ERROR'}, str(ex))
+            return {'CANCELLED'}
+        return self._finish(result)
+
+    def invoke(self, context, event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        try:
+            self._steps = transfer.bake_steps(context, _selected_meshes(context), self._settings())
+        except transfer.BakeError as ex:
+            self.report({'ERROR'}, str(ex))
+            return {'CANCELLED'}
+        self._t0 = time.perf_counter()
+        wm = context.window_manager
+        wm.progress_begin(0, 1000)
+        self._timer = wm.event_timer_add(0.02, window=context.window)
+        wm.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def _cleanup(self, context):
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+
+    def modal(self, context, event):
+        if event.type == 'ESC':
+            self._steps.close()          # nothing was written: every mesh is as before
+            self._cleanup(context)
+            self.report({'WARNING'}, "Bake cancelled: nothing was changed")
+            return {'CANCELLED'}
+        if event.type != 'TIMER':
+            return {'PASS_THROUGH'}
+        try:
+            fraction, message, rays = next(self._steps)
+        except StopIteration as stop:
+            self._cleanup(context)
+            return self._finish(stop.value)
+        except transfer.BakeError as ex:
+            self._cleanup(context)
+            self.report({'ERROR'}, str(ex))
+            return {'CANCELLED'}
+        except Exception:
+            self._cleanup(context)
+            raise
+        elapsed = time.perf_counter() - self._t0
+        context.window_manager.progress_update(int(1000 * fraction))
+        rate = rays / elapsed if elapsed > 0 else 0.0
+        eta = elapsed * (1.0 - fraction) / fraction if fraction > 0 else 0.0
+        if context.workspace is not None:
+            context.workspace.status_text_set(f"PRT bake {fraction * 100:.0f}%  {message}  {rate / 1e6:.2f} M rays/s"
+                                              f"  ETA {_fmt_time(eta)}  (Esc to cancel)")
+        return {'RUNNING_MODAL'}
+
+
+class PRT_OT_apply_lighting(bpy.types.Operator):
+    """Write the selected baked objects' lighting under the scene's SH lighting into the "prt_lighting" attribute"""
+    bl_idname = "prt.apply_lighting"
+    bl_label = "Apply Lighting"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_selection(cls, context, need_baked=True)
+
+    @staticmethod
+    def lighting_coefficients(context):
+        """The SH radiance (m*m, 3) to apply (the one place to change for animated lighting), or None."""
+        return lighting.scene_lighting(context.scene)
+
+    def execute(self, context):
+        coeffs = self.lighting_coefficients(context)
+        if coeffs is None:
+            self.report({'ERROR'}, "The scene has no SH lighting: run Convert World first")
+            return {'CANCELLED'}
+        done, errors = 0, []
+        for ob in _baked(context):
+            me = ob.data
+            try:
+                T, meta = transfer.read_transfer(me)
+                if int(meta.get("vertex_count", -1)) != len(me.vertices):
+                    raise transfer.BakeError(f"'{ob.name}' was edited since its bake ({meta.get('vertex_count')} -> "
+                                             f"{len(me.vertices)} vertices): bake it again")
+            except transfer.BakeError as ex:
+                errors.append(str(ex))
+                continue
+            if int(meta["order"]) != int(round(coeffs.shape[0] ** 0.5)):
+                self.report({'WARNING'}, f"'{ob.name}': bake order {meta['order']}, lighting order "
+                            f"{int(round(coeffs.shape[0] ** 0.5))}: using the common bands")
+            transfer.write_lighting(me, transfer.vertex_lighting(T, meta, coeffs))
+            done += 1
+        for e in errors:
+            self.report({'ERROR'}, e)
+        if not done:
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Applied lighting to {done} object{'s' if done != 1 else ''}")
+        return {'FINISHED'}
+
+
+class PRT_OT_clear_transfer(bpy.types.Operator):
+    """Remove the PRT transfer attributes and bake metadata from the selected objects"""
+    bl_idname = "prt.clear_transfer"
+    bl_label = "Clear Transfer"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_selection(cls, context, need_baked=True)
+
+    def execute(self, context):
+        n = 0
+        for ob in _baked(context):
+            transfer.clear_transfer(ob.data)
+            ob.data.update()
+            n += 1
+        self.report({'INFO'}, f"Cleared the transfer of {n} object{'s' if n != 1 else ''}")
+        return {'FINISHED'}
+
+
+classes = (PRT_OT_bake_transfer, PRT_OT_apply_lighting, PRT_OT_clear_transfer)
