@@ -92,7 +92,7 @@ def _worst_dirs(f, n_check, k=8):
     return fibonacci_sphere(n_check)[idx]
 
 
-def fibonacci_directions_near(centres, radius, n=49):
+def _patches(centres, radius, n=49):
     """Small patches of n directions (7x7 grid) within `radius` around each centre. Internal."""
     from .sampling import tangent_frames
 
@@ -109,7 +109,8 @@ def dering(coeffs, n_check=None, tol=1e-12, return_lambda=False, max_iter=60):
 
     Window h_l = 1/(1 + lambda l^2 (l+1)^2); lambda is the smallest value (bisection in
     log lambda to ~1e-6 relative) for which min f >= -tol*|c_0 y_0| on a dense spherical
-    Fibonacci check set of `n_check` points (default default_check_count(order)).
+    Fibonacci check set of `n_check` points (default default_check_count(order)), refined
+    with small patches around the lowest check points (the true minimum lies between them).
     A channel that is already non-negative there is returned unchanged (lambda = 0).
     coeffs (n*n,) or (n*n, C); returns the same shape (and lambda per channel if
     return_lambda).  A channel with negative mean (c_0 < 0) cannot be deringed: ValueError.
@@ -141,11 +142,13 @@ def dering(coeffs, n_check=None, tol=1e-12, return_lambda=False, max_iter=60):
                 f"channel {ch}: mean (c_0 = {cc[0]:.6g}) is not positive, so no window can make "
                 "the reconstruction non-negative")
         lo, hi = 0.0, 1e-3
-        for _refine in range(4):
+        for it in range(5):
             hi = _bisect(ok, lo, hi, max_iter)
+            if it == 4:
+                break
             # refine the check set around its lowest points (the minimum lies between them)
             f = B0 @ (cc / (1.0 + hi * lw))
-            worst = fibonacci_directions_near(np.asarray(_worst_dirs(f, n_check)), spacing)
+            worst = _patches(np.asarray(_worst_dirs(f, n_check)), spacing)
             Bp = _basis_unit(worst, order)
             if (Bp @ (cc / (1.0 + hi * lw))).min() >= floor:
                 break
