@@ -93,3 +93,25 @@ def push_to_group(coeffs):
     group = nodes.ensure_lighting_group(coeffs.shape[0])
     nodes.set_lighting_values(group, coeffs)
     return group
+
+
+def fit(coeffs, order):
+    """Truncate or zero-pad (k, 3) coefficients to order**2 rows."""
+    n2 = order * order
+    coeffs = np.asarray(coeffs, dtype=np.float64)
+    if coeffs.shape[0] >= n2:
+        return coeffs[:n2]
+    return np.vstack([coeffs, np.zeros((n2 - coeffs.shape[0], 3))])
+
+
+def current_lighting(scene, frame=None):
+    """The lighting the materials show at ``frame`` (default: the scene's current frame), (k, 3) float64 or None.
+
+    When the shared group is keyframed (daytime relighting), its F-curves are evaluated at the frame; otherwise this
+    is :func:`scene_lighting`.
+    """
+    from . import daytime
+    if daytime.is_animated():
+        f = scene.frame_current + scene.frame_subframe if frame is None else frame
+        return daytime.lighting_at(f)
+    return scene_lighting(scene)

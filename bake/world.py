@@ -425,21 +425,8 @@ def check_order(order):
     return order
 
 
-def convert(scene, order=3, force=False, render_width=None, render_samples=None, progress=None):
-    """Convert ``scene.world`` to (order**2, 3) SH radiance coefficients (unrotated by the scene's env rotation).
-
-    Returns a :class:`Conversion`; stores nothing (see :func:`convert_and_store`). Raises WorldError.
-    """
-    import time
-    t0 = time.perf_counter()
-    order = check_order(order)
-    source = analyze(scene)
-    settings = scene.prt
-    rw = int(render_width or settings.render_resolution)
-    rs = int(render_samples or settings.render_samples)
-    key = input_hash(scene, source, order, extra=(rw, rs) if source.kind == 'RENDER' else ())
-    if not force and key == settings.lighting_hash and lighting.lighting_order(scene) == order:
-        return Conversion(lighting.raw_lighting(scene), source, key, [], reused=True)
+def project_source(scene, source, order, render_width=512, render_samples=32, progress=None):
+    """SH radiance coefficients (order**2, 3) of an analyzed world source, and a list of warnings."""
     warnings = []
     if source.kind == 'COLOR':
         coeffs = np.zeros((order * order, 3))
@@ -453,7 +440,7 @@ def convert(scene, order=3, force=False, render_width=None, render_samples=None,
             if source.sky_nodes and any(getattr(n, "sun_disc", False) for n in source.sky_nodes):
                 warnings.append("the Sky Texture's sun disc is smaller than a pixel of the world render: its "
                                 "direct light may be missed; raise Render Resolution or disable Sun Disc")
-            px = render_world(scene, rw, rs, progress)
+            px = render_world(scene, render_width, render_samples, progress)
         px, nbad, nneg = sanitize(px)
         if nbad:
             warnings.append(f"{nbad} non-finite (NaN/Inf) pixel values were replaced by 0")
@@ -472,6 +459,25 @@ def convert(scene, order=3, force=False, render_width=None, render_samples=None,
                 # World direction d sees the image at M d: f(w) = E(M w) = E(R'^T w) with R' = M^T.
                 coeffs = sh.rotation(source.lookup.T, order) @ coeffs
             coeffs = coeffs * np.asarray(source.scale, dtype=np.float64)[None, :]
+    return coeffs, warnings
+
+
+def convert(scene, order=3, force=False, render_width=None, render_samples=None, progress=None):
+    """Convert ``scene.world`` to (order**2, 3) SH radiance coefficients (unrotated by the scene's env rotation).
+
+    Returns a :class:`Conversion`; stores nothing (see :func:`convert_and_store`). Raises WorldError.
+    """
+    import time
+    t0 = time.perf_counter()
+    order = check_order(order)
+    source = analyze(scene)
+    settings = scene.prt
+    rw = int(render_width or settings.render_resolution)
+    rs = int(render_samples or settings.render_samples)
+    key = input_hash(scene, source, order, extra=(rw, rs) if source.kind == 'RENDER' else ())
+    if not force and key == settings.lighting_hash and lighting.lighting_order(scene) == order:
+        return Conversion(lighting.raw_lighting(scene), source, key, [], reused=True)
+    coeffs, warnings = project_source(scene, source, order, rw, rs, progress)
     if not np.all(np.isfinite(coeffs)):
         raise WorldError("The world's SH coefficients are not finite (values too large?)")
     return Conversion(np.asarray(coeffs, dtype=np.float64), source, key, warnings,

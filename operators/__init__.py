@@ -3,10 +3,9 @@
 
 import bpy
 
-from . import world
+from . import bake, shading, world
 
-_modules = (world,)
-from . import bake; _modules += (bake,)  # noqa: E402,E702 (transfer baking, issue 4)
+_modules = (world, bake, shading)
 
 
 def register():

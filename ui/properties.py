@@ -2,7 +2,8 @@
 """Properties of the add-on: ``scene.prt`` (a PropertyGroup)."""
 
 import bpy
-from bpy.props import EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty, StringProperty
+from bpy.props import (CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty,
+                       PointerProperty, StringProperty)
 
 from ..bake import lighting
 
@@ -10,6 +11,17 @@ from ..bake import lighting
 def _rotation_changed(self, context):
     # Live: re-rotates the stored coefficients with sh.rotation and pushes them to the shared node group.
     lighting.refresh(self.id_data)
+
+
+class PRT_TimeKey(bpy.types.PropertyGroup):
+    """One key of a daytime relighting animation: an HDRI shown at a frame."""
+    # name (the list label) comes from PropertyGroup
+    frame: IntProperty(name="Frame", description="Frame at which this lighting is keyed", default=1)
+    filepath: StringProperty(name="HDRI", description="HDRI image file for this time of day", subtype='FILE_PATH')
+    strength: FloatProperty(name="Strength", description="Multiplier of this key's lighting", default=1.0, min=0.0,
+                            soft_max=10.0)
+    rotation_z: FloatProperty(name="Rotation", description="Rotation of this key's environment about Z (added to "
+                              "the scene's environment rotation)", subtype='ANGLE', default=0.0)
 
 
 class PRT_SceneSettings(bpy.types.PropertyGroup):
@@ -34,9 +46,19 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
     lighting_hash: StringProperty(
         name="Input Hash", description="Hash of the inputs of the current lighting; an unchanged world is not "
         "converted again")
+    time_keys: CollectionProperty(type=PRT_TimeKey, name="Time Keys",
+                                  description="Daytime relighting: HDRIs keyed at frames")
+    time_key_index: IntProperty(name="Active Time Key", description="The selected time key", default=0, min=0)
+    interpolation: EnumProperty(
+        name="Interpolation", description="How the lighting changes between keys",
+        items=(('LINEAR', "Linear", "Interpolate SH coefficients linearly, which interpolates the lighting "
+                "linearly (default)"),
+               ('BEZIER', "Bezier", "Ease in and out between keys"),
+               ('CONSTANT', "Constant", "Hold each key's lighting until the next key")),
+        default='LINEAR')
 
 
-classes = (PRT_SceneSettings,)
+classes = (PRT_TimeKey, PRT_SceneSettings)
 
 
 def register():

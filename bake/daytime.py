@@ -1,0 +1,154 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Keyframed lighting: daytime relighting animations of the shared "PRT Lighting" node group.
+
+Every SH coefficient of the group is keyed, with **linear** interpolation by default: interpolating SH
+coefficients linearly is interpolating the lighting (and, by linearity of transfer, every vertex's shading) linearly
+between the keys. Blender's default Bezier keys would ease in and out instead (still exact at the keys and at the
+midpoint of two keys, not elsewhere).
+
+Animation data differs between Blender versions: 4.2 has ``Action.fcurves``; 4.4+ has layered actions whose
+F-curves live in a channelbag per slot (5.0 removed ``Action.fcurves``). :func:`fcurves` hides the difference.
+
+``frame_set`` only evaluates a node group's animation while a material in the scene uses the group, so code that
+needs the lighting at a frame evaluates the F-curves itself (:func:`lighting_at`).
+"""
+
+import re
+
+import numpy as np
+
+from . import lighting, nodes
+
+_PATH = re.compile(r'^nodes\["L(\d+)"\]\.inputs\[(\d)\]\.default_value$')
+
+
+def fcurves(id_data):
+    """The F-curves of an ID's action (4.2 legacy actions and 4.4+/5.0 layered actions alike)."""
+    ad = getattr(id_data, "animation_data", None)
+    if ad is None or ad.action is None:
+        return []
+    act = ad.action
+    layers = getattr(act, "layers", None)
+    if layers is not None and len(layers):
+        slot = getattr(ad, "action_slot", None)
+        out = []
+        for layer in layers:
+            for strip in layer.strips:
+                cb = strip.channelbag(slot) if slot is not None else None
+                if cb is not None:
+                    out.extend(cb.fcurves)
+        return out
+    return list(getattr(act, "fcurves", ()))
+
+
+def is_animated(group=None):
+    group = group or _group()
+    return group is not None and any(_PATH.match(fc.data_path) for fc in fcurves(group))
+
+
+def _group():
+    import bpy
+    return bpy.data.node_groups.get(nodes.GROUP_NAME)
+
+
+def keyframe(frame, coeffs, interpolation='LINEAR'):
+    """Set the group to ``coeffs`` (n*n, 3) and key every coefficient at ``frame``. Returns the number of keys."""
+    group = lighting.push_to_group(np.asarray(coeffs, dtype=np.float64))
+    count = 0
+    i = 0
+    while (node := group.nodes.get(f"L{i}")) is not None:
+        for c in range(3):
+            node.inputs[c].keyframe_insert("default_value", frame=frame)
+            count += 1
+        i += 1
+    for fc in fcurves(group):
+        if _PATH.match(fc.data_path):
+            for kp in fc.keyframe_points:
+                if abs(kp.co[0] - frame) < 1e-6:
+                    kp.interpolation = interpolation
+            fc.update()
+    return count
+
+
+def clear():
+    """Remove every lighting keyframe of the group (its current values stay)."""
+    group = _group()
+    if group is None or group.animation_data is None:
+        return 0
+    n = len(fcurves(group))
+    group.animation_data_clear()
+    return n
+
+
+def keyed_frames(group=None):
+    group = group or _group()
+    frames = set()
+    for fc in fcurves(group) if group is not None else ():
+        if _PATH.match(fc.data_path):
+            frames.update(round(kp.co[0], 3) for kp in fc.keyframe_points)
+    return sorted(frames)
+
+
+def lighting_at(frame, group=None):
+    """The group's coefficients (count, 3) at ``frame``: F-curves evaluated where keyed, node values elsewhere."""
+    group = group or _group()
+    if group is None:
+        return None
+    values = nodes.group_values(group)
+    for fc in fcurves(group):
+        m = _PATH.match(fc.data_path)
+        if m:
+            i, c = int(m.group(1)), int(m.group(2))
+            if i < len(values) and c < 3:
+                values[i, c] = fc.evaluate(frame)
+    return values
+
+
+def key_coefficients(scene, key, order):
+    """(order**2, 3) lighting for one time key: its HDRI projected, scaled and rotated (key Z, then the scene's)."""
+    import os
+    import bpy
+    from mathutils import Matrix
+    from .. import sh
+    from . import world
+    path = bpy.path.abspath(key.filepath)
+    if not key.filepath or not os.path.isfile(path):
+        raise world.WorldError(f"Time key '{key.name}' (frame {key.frame}): HDRI file not found: {key.filepath!r}")
+    try:
+        img = bpy.data.images.load(path, check_existing=True)
+    except RuntimeError as ex:
+        raise world.WorldError(f"Time key '{key.name}': cannot read {key.filepath!r}: {ex}") from None
+    source = world.WorldSource('IMAGE', image=img, scale=np.full(3, float(key.strength)))
+    coeffs, warnings = world.project_source(scene, source, order)
+    R = np.array(scene.prt.env_rotation.to_matrix(), dtype=np.float64) @ \
+        np.array(Matrix.Rotation(key.rotation_z, 3, 'Z'), dtype=np.float64)
+    if not np.allclose(R, np.eye(3), atol=1e-12):
+        coeffs = sh.rotation(R, order) @ coeffs
+    return coeffs * float(scene.prt.strength), [f"time key '{key.name}': {w}" for w in warnings]
+
+
+def key_all(scene, order, interpolation='LINEAR'):
+    """Convert every time key of the scene and keyframe the shared group (replacing earlier lighting keys).
+
+    All keys are converted before anything is changed: a missing file changes nothing. Returns (keys, warnings).
+    """
+    from . import world
+    keys = list(scene.prt.time_keys)
+    if not keys:
+        raise world.WorldError("There are no time keys: add some in the Daytime panel")
+    frames = [k.frame for k in keys]
+    if len(set(frames)) != len(frames):
+        dup = sorted({f for f in frames if frames.count(f) > 1})
+        raise world.WorldError(f"Several time keys share frame(s) {dup}: give each key its own frame")
+    converted, warnings = [], []
+    for key in keys:
+        coeffs, w = key_coefficients(scene, key, order)
+        converted.append((key.frame, coeffs))
+        warnings.extend(w)
+    clear()
+    for frame, coeffs in sorted(converted, key=lambda fc: fc[0]):
+        keyframe(frame, coeffs, interpolation)
+    # Show the lighting of the current frame in the node values too.
+    group = _group()
+    nodes.set_lighting_values(group, lighting_at(scene.frame_current, group))
+    return len(converted), warnings

@@ -1,0 +1,329 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Materials that reconstruct PRT shading per vertex, in Eevee and Cycles.
+
+For a baked mesh (``bake.transfer`` layout ``flat4-v1``) and each of its materials M, :func:`setup` makes (or reuses)
+a PRT copy of M whose surface is
+
+    Emission(albedo * max(transfer . L, 0))
+
+where L is the shared "PRT Lighting" group (one Vector per SH coefficient, XYZ = RGB), transfer is read from the
+``prt_t<j>`` color attributes by a shared group "PRT Transfer o<n> <scalar|rgb>", and albedo is whatever fed the
+Principled BSDF's Base Color in M (a texture stays a texture). The original material is never modified: the PRT copy
+keeps a reference to it (``copy["prt_original"]``) and :func:`remove` puts the originals back.
+
+PRT copies are keyed by (original, order, channels), so a material shared by several objects baked with the same
+settings gets one shared PRT copy, and re-running setup is idempotent.
+"""
+
+import bpy
+
+from . import nodes, transfer
+
+ORIGINAL_KEY = "prt_original"
+LAYOUT_KEY = "prt_layout"
+FRAME_NAME = "PRT Shading"
+DEFAULT_ALBEDO = (0.8, 0.8, 0.8, 1.0)   # Blender's default surface color, for objects without a material
+
+
+class ShadingError(Exception):
+    """Setup that cannot run, with a message for the user."""
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The transfer group: attributes . lighting
+
+def transfer_group_name(order, channels):
+    return f"PRT Transfer o{order} {'rgb' if channels == 3 else 'scalar'}"
+
+
+def _new_group(name):
+    group = bpy.data.node_groups.new(name, 'ShaderNodeTree')
+    group.interface.new_socket("Albedo", in_out='INPUT', socket_type='NodeSocketColor')
+    group.interface.new_socket("Color", in_out='OUTPUT', socket_type='NodeSocketColor')
+    group.interface.new_socket("Lighting", in_out='OUTPUT', socket_type='NodeSocketVector')
+    for item in group.interface.items_tree:
+        if item.name == "Albedo":
+            item.default_value = (1.0, 1.0, 1.0, 1.0)
+            item.description = "Surface albedo (what fed the Principled BSDF's Base Color)"
+        elif item.name == "Color":
+            item.description = "albedo * max(lighting, 0): the shaded color"
+        elif item.name == "Lighting":
+            item.description = "(1/pi) int L V cos (+ bounces) reconstructed from SH: a Cycles Diffuse bake without Color"
+    return group
+
+
+def _framed(group, name, label, location):
+    frame = group.nodes.new('NodeFrame')
+    frame.name = name
+    frame.label = label
+    frame.location = location
+    return frame
+
+
+def ensure_transfer_group(order, channels):
+    """The node group computing lighting = transfer . L from the attributes, for this order and channel count."""
+    name = transfer_group_name(order, channels)
+    group = bpy.data.node_groups.get(name)
+    if group is not None and group.get(LAYOUT_KEY) == transfer.LAYOUT:
+        return group
+    if group is not None:
+        bpy.data.node_groups.remove(group)
+    group = _new_group(name)
+    group[LAYOUT_KEY] = transfer.LAYOUT
+    light = nodes.ensure_lighting_group(order * order)
+    N = group.nodes
+    L = group.links
+    gin = N.new('NodeGroupInput')
+    gout = N.new('NodeGroupOutput')
+    lnode = N.new('ShaderNodeGroup')
+    lnode.node_tree = light
+    lnode.label = "SH Lighting (shared)"
+    lnode.location = (-900, 0)
+    n2 = order * order
+    count = transfer.eevee_attribute_count(order, channels)
+    f_attr = _framed(group, "Transfer", f"Transfer attributes ({transfer.PREFIX}0..{count - 1})", (-600, 200))
+    f_dot = _framed(group, "Dot", "transfer . lighting", (-200, 200))
+    # One scalar socket per flat transfer value k = 4j + c.
+    flat = []
+    for j in range(count):
+        a = N.new('ShaderNodeAttribute')
+        a.attribute_type = 'GEOMETRY'
+        a.attribute_name = f"{transfer.PREFIX}{j}"
+        a.label = a.attribute_name
+        a.parent = f_attr
+        a.location = (-600, -220 * j)
+        sep = N.new('ShaderNodeSeparateXYZ')
+        sep.parent = f_attr
+        sep.location = (-400, -220 * j)
+        L.new(a.outputs["Vector"], sep.inputs[0])
+        flat.extend([sep.outputs[0], sep.outputs[1], sep.outputs[2], a.outputs["Alpha"]])
+    y = 0.0
+    if channels == 1:
+        acc = None
+        for i in range(n2):
+            sc = N.new('ShaderNodeVectorMath')
+            sc.operation = 'SCALE'
+            sc.parent = f_dot
+            sc.location = (-200, y)
+            sc.hide = True
+            L.new(lnode.outputs[f"L{i}"], sc.inputs[0])
+            L.new(flat[i], sc.inputs["Scale"])
+            if acc is None:
+                acc = sc.outputs[0]
+            else:
+                add = N.new('ShaderNodeVectorMath')
+                add.operation = 'ADD'
+                add.parent = f_dot
+                add.location = (0, y)
+                add.hide = True
+                L.new(acc, add.inputs[0])
+                L.new(sc.outputs[0], add.inputs[1])
+                acc = add.outputs[0]
+            y -= 40
+        lighting_out = acc
+    else:
+        seps = []
+        for i in range(n2):
+            s = N.new('ShaderNodeSeparateXYZ')
+            s.parent = f_dot
+            s.location = (-300, -40 * i)
+            s.hide = True
+            L.new(lnode.outputs[f"L{i}"], s.inputs[0])
+            seps.append(s)
+        comb = N.new('ShaderNodeCombineXYZ')
+        comb.location = (300, 0)
+        comb.label = "RGB lighting"
+        for c in range(3):
+            acc = None
+            for i in range(n2):
+                mul = N.new('ShaderNodeMath')
+                mul.operation = 'MULTIPLY'
+                mul.parent = f_dot
+                mul.location = (-100 + 150 * c, y)
+                mul.hide = True
+                L.new(flat[c * n2 + i], mul.inputs[0])
+                L.new(seps[i].outputs[c], mul.inputs[1])
+                if acc is None:
+                    acc = mul.outputs[0]
+                else:
+                    add = N.new('ShaderNodeMath')
+                    add.operation = 'ADD'
+                    add.parent = f_dot
+                    add.location = (0 + 150 * c, y)
+                    add.hide = True
+                    L.new(acc, add.inputs[0])
+                    L.new(mul.outputs[0], add.inputs[1])
+                    acc = add.outputs[0]
+                y -= 40
+            L.new(acc, comb.inputs[c])
+        lighting_out = comb.outputs[0]
+    clamp = N.new('ShaderNodeVectorMath')
+    clamp.operation = 'MAXIMUM'
+    clamp.label = "Clamp SH ringing below 0"
+    clamp.inputs[1].default_value = (0.0, 0.0, 0.0)
+    clamp.location = (500, 0)
+    L.new(lighting_out, clamp.inputs[0])
+    mult = N.new('ShaderNodeVectorMath')
+    mult.operation = 'MULTIPLY'
+    mult.label = "albedo * lighting"
+    mult.location = (700, 0)
+    L.new(gin.outputs["Albedo"], mult.inputs[0])
+    L.new(clamp.outputs[0], mult.inputs[1])
+    gin.location = (500, 200)
+    gout.location = (900, 0)
+    L.new(mult.outputs[0], gout.inputs["Color"])
+    L.new(clamp.outputs[0], gout.inputs["Lighting"])
+    return group
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Materials
+
+def _output_node(tree):
+    outs = [n for n in tree.nodes if n.bl_idname == 'ShaderNodeOutputMaterial']
+    for n in outs:
+        if n.is_active_output:
+            return n
+    return outs[0] if outs else None
+
+
+def _albedo_source(tree, mat):
+    """(socket or None, default RGBA) of what feeds the surface BSDF's base color."""
+    out = _output_node(tree)
+    bsdf = None
+    if out is not None and out.inputs["Surface"].is_linked:
+        bsdf = out.inputs["Surface"].links[0].from_node
+    if bsdf is None or bsdf.bl_idname not in {'ShaderNodeBsdfPrincipled', 'ShaderNodeBsdfDiffuse'}:
+        bsdf = next((n for n in tree.nodes if n.bl_idname == 'ShaderNodeBsdfPrincipled'), None) or \
+            next((n for n in tree.nodes if n.bl_idname == 'ShaderNodeBsdfDiffuse'), None)
+    if bsdf is None:
+        return None, tuple(mat.diffuse_color)
+    sock = bsdf.inputs["Base Color"] if "Base Color" in bsdf.inputs else bsdf.inputs["Color"]
+    if sock.is_linked:
+        return sock.links[0].from_socket, tuple(sock.default_value)
+    return None, tuple(sock.default_value)
+
+
+def prt_material_name(original, order, channels):
+    base = original.name if original is not None else "PRT Default"
+    return f"{base} PRT o{order}{' rgb' if channels == 3 else ''}"
+
+
+def _find_prt_copy(original, order, channels):
+    for m in bpy.data.materials:
+        if m.get(ORIGINAL_KEY, None) is original and m.get(LAYOUT_KEY) == f"{order}:{channels}" and \
+                (original is not None or m.name.startswith("PRT Default")):
+            return m
+    return None
+
+
+def is_prt_material(mat):
+    return mat is not None and LAYOUT_KEY in mat
+
+
+def ensure_prt_material(original, order, channels):
+    """The PRT copy of ``original`` (None: a default white material) for this layout; created once, then reused."""
+    mat = _find_prt_copy(original, order, channels)
+    if mat is not None:
+        return mat
+    if original is not None:
+        mat = original.copy()
+        mat.name = prt_material_name(original, order, channels)
+    else:
+        mat = bpy.data.materials.new(prt_material_name(None, order, channels))
+    if mat.node_tree is None or (bpy.app.version < (5, 0, 0) and not mat.use_nodes):
+        mat.use_nodes = True
+    if original is not None:
+        mat[ORIGINAL_KEY] = original
+    mat[LAYOUT_KEY] = f"{order}:{channels}"
+    tree = mat.node_tree
+    src, default = _albedo_source(tree, original or mat) if original is not None else (None, DEFAULT_ALBEDO)
+    out = _output_node(tree)
+    if out is None:
+        out = tree.nodes.new('ShaderNodeOutputMaterial')
+        out.location = (600, 0)
+    frame = tree.nodes.new('NodeFrame')
+    frame.name = FRAME_NAME
+    frame.label = "PRT shading (the original nodes are kept, disconnected)"
+    g = tree.nodes.new('ShaderNodeGroup')
+    g.node_tree = ensure_transfer_group(order, channels)
+    g.name = "PRT Transfer"
+    g.label = "PRT: albedo * SH lighting"
+    g.parent = frame
+    g.location = (out.location.x - 450, out.location.y - 250)
+    g.inputs["Albedo"].default_value = default
+    if src is not None:
+        tree.links.new(src, g.inputs["Albedo"])
+    em = tree.nodes.new('ShaderNodeEmission')
+    em.name = "PRT Emission"
+    em.parent = frame
+    em.location = (out.location.x - 200, out.location.y - 250)
+    em.inputs["Strength"].default_value = 1.0
+    tree.links.new(g.outputs["Color"], em.inputs["Color"])
+    tree.links.new(em.outputs["Emission"], out.inputs["Surface"])
+    return mat
+
+
+def check_object(obj):
+    """Raise ShadingError unless obj is a baked mesh whose vertex count still matches its bake."""
+    if obj.type != 'MESH':
+        raise ShadingError(f"'{obj.name}' is not a mesh")
+    meta = transfer.read_meta(obj.data)
+    if meta is None:
+        raise ShadingError(f"'{obj.name}' has no baked transfer: run Bake Transfer first")
+    if int(meta["vertex_count"]) != len(obj.data.vertices):
+        raise ShadingError(f"'{obj.name}' was edited after baking ({meta['vertex_count']} vertices baked, "
+                           f"{len(obj.data.vertices)} now): bake it again")
+    return meta
+
+
+def setup(objects):
+    """Give every baked object PRT materials. Returns warnings (list of str). Checks all objects before changing any."""
+    metas = [(obj, check_object(obj)) for obj in objects]
+    warnings = []
+    for obj, meta in metas:
+        order, channels = int(meta["order"]), int(meta["channels"])
+        count = transfer.eevee_attribute_count(order, channels)
+        if count > transfer.EEVEE_MAX_MESH_ATTRIBUTES:
+            warnings.append(f"'{obj.name}': order {order} {'RGB' if channels == 3 else 'scalar'} transfer needs "
+                            f"{count} attributes; Eevee allows {transfer.EEVEE_MAX_MESH_ATTRIBUTES} per material, so "
+                            "it renders only in Cycles (bake a lower order for Eevee)")
+        mesh = obj.data
+        if not obj.material_slots:
+            mesh.materials.append(ensure_prt_material(None, order, channels))
+            continue
+        for slot in obj.material_slots:
+            cur = slot.material
+            if is_prt_material(cur):
+                original = cur.get(ORIGINAL_KEY)
+                if cur.get(LAYOUT_KEY) == f"{order}:{channels}":
+                    continue            # already set up for this bake: idempotent
+            else:
+                original = cur
+            slot.material = ensure_prt_material(original, order, channels)
+    return warnings
+
+
+def remove(objects):
+    """Put the original materials back on the objects; delete PRT copies no one uses any more."""
+    restored = 0
+    for obj in objects:
+        if obj.type != 'MESH':
+            continue
+        mesh = obj.data
+        for i, slot in enumerate(obj.material_slots):
+            cur = slot.material
+            if not is_prt_material(cur):
+                continue
+            original = cur.get(ORIGINAL_KEY)
+            if original is None and cur.name.startswith("PRT Default") and slot.link == 'DATA':
+                mesh.materials[i] = None
+            else:
+                slot.material = original
+            restored += 1
+        # Drop trailing empty slots we added for objects that had no material.
+        while len(mesh.materials) and mesh.materials[-1] is None and all(m is None for m in mesh.materials):
+            mesh.materials.pop()
+    for mat in [m for m in bpy.data.materials if is_prt_material(m) and m.users == 0]:
+        bpy.data.materials.remove(mat)
+    return restored

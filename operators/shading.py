@@ -1,0 +1,219 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Shading and daytime operators: PRT materials, lighting keyframes, daytime keys."""
+
+import bpy
+from bpy.props import EnumProperty, IntProperty
+
+from ..bake import daytime, lighting, shading, transfer, world
+
+
+def _selected_meshes(context):
+    return [o for o in context.selected_objects if o.type == 'MESH']
+
+
+class PRT_OT_setup_shading(bpy.types.Operator):
+    """Give the selected baked objects PRT materials: albedo times the per-vertex SH lighting, shown as emission.
+The original materials are kept and come back with Remove Shading"""
+    bl_idname = "prt.setup_shading"
+    bl_label = "Set Up Shading"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        objs = _selected_meshes(context)
+        if not objs:
+            cls.poll_message_set("Select the baked mesh objects")
+            return False
+        if not any(transfer.is_baked(o.data) for o in objs):
+            cls.poll_message_set("No selected object is baked: run Bake Transfer first")
+            return False
+        return True
+
+    def execute(self, context):
+        objs = [o for o in _selected_meshes(context) if transfer.is_baked(o.data)]
+        skipped = len(_selected_meshes(context)) - len(objs)
+        try:
+            warnings = shading.setup(objs)
+        except shading.ShadingError as ex:
+            self.report({'ERROR'}, str(ex))
+            return {'CANCELLED'}
+        if lighting.lighting_order(context.scene) == 0:
+            warnings.append("The scene has no SH lighting yet: run Convert World (the objects show black until then)")
+        else:
+            lighting.refresh(context.scene) if not daytime.is_animated() else None
+        for w in warnings:
+            self.report({'WARNING'}, w)
+        msg = f"PRT shading on {len(objs)} object{'s' if len(objs) != 1 else ''}"
+        if skipped:
+            msg += f" ({skipped} selected mesh{'es' if skipped != 1 else ''} not baked, skipped)"
+        self.report({'INFO'}, msg)
+        return {'FINISHED'}
+
+
+class PRT_OT_remove_shading(bpy.types.Operator):
+    """Put the original materials back on the selected objects"""
+    bl_idname = "prt.remove_shading"
+    bl_label = "Remove Shading"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        objs = _selected_meshes(context)
+        if not any(shading.is_prt_material(s.material) for o in objs for s in o.material_slots):
+            cls.poll_message_set("No selected object has PRT shading")
+            return False
+        return True
+
+    def execute(self, context):
+        n = shading.remove(_selected_meshes(context))
+        self.report({'INFO'}, f"Restored {n} material slot{'s' if n != 1 else ''}")
+        return {'FINISHED'}
+
+
+_INTERP = (('LINEAR', "Linear", "Interpolate the lighting linearly between keys (default)"),
+           ('BEZIER', "Bezier", "Ease in and out"),
+           ('CONSTANT', "Constant", "Hold until the next key"))
+
+
+class PRT_OT_keyframe_lighting(bpy.types.Operator):
+    """Keyframe the current SH lighting (every coefficient of the shared "PRT Lighting" group) at a frame"""
+    bl_idname = "prt.keyframe_lighting"
+    bl_label = "Keyframe Lighting"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    frame: IntProperty(name="Frame", description="Frame to key (default: the current frame)", default=-(2 ** 30))
+    interpolation: EnumProperty(name="Interpolation", items=_INTERP, default='LINEAR',
+                                description="Interpolation of the new keys")
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None or lighting.lighting_order(context.scene) == 0:
+            cls.poll_message_set("The scene has no SH lighting: run Convert World first")
+            return False
+        return True
+
+    def execute(self, context):
+        scene = context.scene
+        frame = scene.frame_current if self.frame == -(2 ** 30) else self.frame
+        n = daytime.keyframe(frame, lighting.scene_lighting(scene), self.interpolation)
+        self.report({'INFO'}, f"Keyed {n} lighting values at frame {frame}")
+        return {'FINISHED'}
+
+
+class PRT_OT_clear_lighting_keys(bpy.types.Operator):
+    """Remove every keyframe of the SH lighting (the current values stay)"""
+    bl_idname = "prt.clear_lighting_keys"
+    bl_label = "Clear Lighting Keys"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        if not daytime.is_animated():
+            cls.poll_message_set("The lighting has no keyframes")
+            return False
+        return True
+
+    def execute(self, context):
+        daytime.clear()
+        return {'FINISHED'}
+
+
+class PRT_OT_time_key_add(bpy.types.Operator):
+    """Add a daytime key (an HDRI at a frame) after the selected one"""
+    bl_idname = "prt.time_key_add"
+    bl_label = "Add Time Key"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        s = context.scene.prt
+        last = max((k.frame for k in s.time_keys), default=context.scene.frame_start - 24)
+        key = s.time_keys.add()
+        key.name = f"Key {len(s.time_keys)}"
+        key.frame = last + 24
+        s.time_key_index = len(s.time_keys) - 1
+        return {'FINISHED'}
+
+
+class PRT_OT_time_key_remove(bpy.types.Operator):
+    """Remove the selected daytime key"""
+    bl_idname = "prt.time_key_remove"
+    bl_label = "Remove Time Key"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        s = context.scene.prt
+        if not 0 <= s.time_key_index < len(s.time_keys):
+            cls.poll_message_set("No time key selected")
+            return False
+        return True
+
+    def execute(self, context):
+        s = context.scene.prt
+        s.time_keys.remove(s.time_key_index)
+        s.time_key_index = min(s.time_key_index, max(0, len(s.time_keys) - 1))
+        return {'FINISHED'}
+
+
+class PRT_OT_time_key_move(bpy.types.Operator):
+    """Move the selected daytime key up or down the list"""
+    bl_idname = "prt.time_key_move"
+    bl_label = "Move Time Key"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    direction: EnumProperty(items=(('UP', "Up", "Move up"), ('DOWN', "Down", "Move down")), name="Direction",
+                            description="Where to move the key")
+
+    @classmethod
+    def poll(cls, context):
+        s = context.scene.prt
+        if len(s.time_keys) < 2:
+            cls.poll_message_set("Needs at least two time keys")
+            return False
+        return True
+
+    def execute(self, context):
+        s = context.scene.prt
+        i = s.time_key_index
+        j = i - 1 if self.direction == 'UP' else i + 1
+        if not 0 <= j < len(s.time_keys):
+            return {'CANCELLED'}
+        s.time_keys.move(i, j)
+        s.time_key_index = j
+        return {'FINISHED'}
+
+
+class PRT_OT_key_daytime(bpy.types.Operator):
+    """Convert every daytime key's HDRI to SH and keyframe the lighting at its frame (replacing earlier lighting
+keys), so the animation plays through the day"""
+    bl_idname = "prt.key_daytime"
+    bl_label = "Key All"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    order: IntProperty(name="Order", description="SH order (0 = the scene's Lighting order setting)", default=0,
+                       min=0, max=64, soft_max=9)
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None or not len(context.scene.prt.time_keys):
+            cls.poll_message_set("Add time keys first")
+            return False
+        return True
+
+    def execute(self, context):
+        scene = context.scene
+        order = self.order or scene.prt.order
+        try:
+            world.check_order(order)
+            n, warnings = daytime.key_all(scene, order, scene.prt.interpolation)
+        except world.WorldError as ex:
+            self.report({'ERROR'}, str(ex))
+            return {'CANCELLED'}
+        for w in warnings:
+            self.report({'WARNING'}, w)
+        self.report({'INFO'}, f"Keyed {n} time key{'s' if n != 1 else ''} at order {order}")
+        return {'FINISHED'}
+
+
+classes = (PRT_OT_setup_shading, PRT_OT_remove_shading, PRT_OT_keyframe_lighting, PRT_OT_clear_lighting_keys,
+           PRT_OT_time_key_add, PRT_OT_time_key_remove, PRT_OT_time_key_move, PRT_OT_key_daytime)
