@@ -3,7 +3,7 @@
 
 Conventions:
 - Everything is in **world space**, evaluated with modifiers (the view layer's depsgraph), float64.
-- Vertex normals are the evaluated mesh's vertex normals transformed by the inverse transpose of ``matrix_world`` and
+- Vertex normals are the evaluated mesh's vertex normals (of vertices used by a face) transformed by the inverse transpose of ``matrix_world`` and
   renormalized. A normal that is zero (loose vertex, degenerate faces) or not finite is returned as (0, 0, 0) and
   flagged in ``valid`` = False; such vertices get zero transfer.
 - Triangles are the evaluated mesh's loop triangles, indices into the object's own vertices
@@ -28,7 +28,9 @@ def material_albedo(mat):
     """
     if mat is None:
         return DEFAULT_ALBEDO
-    tree = mat.node_tree if getattr(mat, "use_nodes", True) else None
+    import bpy
+    # Blender 5.0 always uses nodes (``use_nodes`` is deprecated there).
+    tree = mat.node_tree if bpy.app.version >= (5, 0) or mat.use_nodes else None
     if tree is not None:
         bsdf = _surface_bsdf(tree)
         if bsdf is not None:
@@ -107,7 +109,9 @@ def object_arrays(obj, depsgraph):
         N = np.zeros((3, 3))        # degenerate (zero-scale) transform: no usable normals
     nrm = nrm.reshape(nv, 3).astype(np.float64) @ N.T
     length = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
-    valid = np.isfinite(length) & (length > 1e-12)
+    used = np.zeros(nv, dtype=bool)
+    used[tris] = True                 # Blender gives loose vertices their normalized position as "normal"
+    valid = np.isfinite(length) & (length > 1e-12) & used
     nrm = np.where(valid[:, None], nrm / np.where(valid, length, 1.0)[:, None], 0.0)
     albedo_table = np.array(slots, dtype=np.float64)
     tri_albedo = albedo_table[np.clip(mat_idx, 0, len(albedo_table) - 1)]

@@ -37,6 +37,7 @@ channels (1 or 3), count (attributes), layout, rays, seconds, version, vertex_co
 The work is the generator :func:`bake_steps`; results are written only after its last step (all or nothing).
 """
 
+import gc
 import math
 import time
 import zlib
@@ -59,6 +60,11 @@ BIAS_FACTOR = 1e-4
 EEVEE_MAX_MESH_ATTRIBUTES = 14
 CHUNK_RAYS = 1 << 16          # rays per step (a step takes ~0.1-0.2 s)
 ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
+_INDEX = itemgetter(2)
+_INDEX_DIST = itemgetter(2, 3)
+_FIRST, _SECOND = itemgetter(0), itemgetter(1)
+_MISS_INDEX = {None: -1}          # dict.get(key, key): None -> -1, an index -> itself
+_MISS_DIST = {None: math.nan}
 
 
 class BakeError(Exception):
@@ -160,16 +166,32 @@ def hemisphere_directions(normals, n, seed):
 def cast(ray_cast, origins, dirs, need_distance=False):
     """Cast ``len(origins) * S`` rays: origin i with each of its S directions ``dirs[i]`` (V, S, 3).
 
-    The loop is ``map(ray_cast, origins, directions)`` over Python lists (no per-ray Python code).
-    Returns (tri, dist): float64 (V*S,) hit triangle index (NaN = miss) and, when asked, the hit distance.
+    The loop is ``map(ray_cast, origins, directions)``: no per-ray Python bytecode. Directions are fed by
+    ``zip`` over three coordinate lists (zip reuses its result tuple: no per-ray allocation); origins repeat per
+    vertex; only the needed fields of each result are kept; the garbage collector is paused meanwhile (the
+    millions of short-lived objects would otherwise trigger needless collections).
+    Returns (tri, dist): int64 (V*S,) hit triangle index (-1 = miss) and, when asked, float64 hit distances.
     """
     S = dirs.shape[1]
-    olist = origins.tolist()
-    dlist = dirs.reshape(-1, 3).tolist()
-    res = list(map(ray_cast, chain.from_iterable(map(repeat, olist, repeat(S))), dlist))
-    tri = np.array(list(map(itemgetter(2), res)), dtype=np.float64)
-    dist = np.array(list(map(itemgetter(3), res)), dtype=np.float64) if need_distance else None
-    return tri, dist
+    n = dirs.shape[0] * S
+    d = dirs.reshape(-1, 3)
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        olist = origins.tolist()
+        dzip = zip(d[:, 0].tolist(), d[:, 1].tolist(), d[:, 2].tolist())
+        rays = map(ray_cast, chain.from_iterable(map(repeat, olist, repeat(S))), dzip)
+        if not need_distance:
+            idx = list(map(_INDEX, rays))
+            return np.fromiter(map(_MISS_INDEX.get, idx, idx), dtype=np.int64, count=n), None
+        res = list(map(_INDEX_DIST, rays))
+        idx = list(map(_FIRST, res))
+        dist = list(map(_SECOND, res))
+        return (np.fromiter(map(_MISS_INDEX.get, idx, idx), dtype=np.int64, count=n),
+                np.fromiter(map(_MISS_DIST.get, dist, dist), dtype=np.float64, count=n))
+    finally:
+        if gc_was:
+            gc.enable()
 
 
 def _chunk_seed(seed, name, start):
@@ -462,15 +484,8 @@ def bake_steps(context_or_scene, objects, settings, write=True):
                 nrm = arr.normals[vi]
                 dirs = hemisphere_directions(nrm, S, _chunk_seed(settings.seed, arr.name, start))
                 origins = arr.positions[vi] + bias * nrm
-                import gc
-                gc_was = gc.isenabled()
-                gc.disable()
-                try:
-                    tri, dist = cast(ray_cast, origins, dirs, need_distance=need_hits)
-                finally:
-                    if gc_was:
-                        gc.enable()
-                hit = np.flatnonzero(~np.isnan(tri))
+                tri, dist = cast(ray_cast, origins, dirs, need_distance=need_hits)
+                hit = np.flatnonzero(tri >= 0)
                 if hit.size:
                     rows = hit // S
                     hd = dirs.reshape(-1, 3)[hit]
@@ -478,7 +493,7 @@ def bake_steps(context_or_scene, objects, settings, write=True):
                     T[vi[u_rows]] -= sums * (1.0 / S)
                     if need_hits:
                         entries.append(_gather_entries(geo, voff + vi[rows], origins[rows], hd,
-                                                       tri[hit].astype(np.int64), dist[hit], S))
+                                                       tri[hit], dist[hit], S))
                 rays += vi.size * S
                 yield (0.95 * rays / total_rays, f"{arr.name}: {min(start + chunk_v, valid_idx.size)}/"
                        f"{valid_idx.size} vertices", rays)

@@ -161,8 +161,6 @@ def analyze(scene):
             return WorldSource('RENDER', reason=m)
         lookup = m
         vec_node, vec_sock = _link_from(vec_node.inputs["Vector"])
-        if vec_node is None and vec_node is not None:
-            pass
     if vec_node is not None:
         if not (vec_node.bl_idname == 'ShaderNodeTexCoord' and vec_sock.name == 'Generated'):
             return WorldSource('RENDER', reason=f"the texture vector comes from {vec_node.bl_label}")

@@ -160,7 +160,7 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
     @staticmethod
     def lighting_coefficients(context):
         """The SH radiance (m*m, 3) to apply (the one place to change for animated lighting), or None."""
-        return lighting.scene_lighting(context.scene)
+        return lighting.current_lighting(context.scene)   # keyframed (daytime) lighting at the current frame
 
     def execute(self, context):
         coeffs = self.lighting_coefficients(context)

@@ -1,0 +1,128 @@
+"""Benchmark of the transfer bake (prints everything in one run).
+
+    .venv/bpy-5.0.1/bin/python bench/bench_bake.py [--samples 256] [--big-vertices 250000]
+
+1. Scene: Suzanne with Subdivision level 2 (~7.9k vertices, deform-free modifier -> baked on an applied copy) on a
+   plane. Shadowed bake at --samples: wall time, rays/s.
+2. The same rays (same seeds, origins, directions) through a bare ``for o, d in zip(O, D): ray_cast(o, d)`` loop over
+   pre-built Python lists: the bake's overhead = bake ray phase / bare loop - 1 (target <= 15 %).
+3. Interreflected bake (2 bounces) of the same scene.
+4. Peak Python/numpy memory (tracemalloc) of a shadowed bake of a big grid (--big-vertices, few samples), to show
+   the chunked work keeps memory ~ the output, not vertices x samples.
+"""
+
+import argparse
+import gc
+import os
+import sys
+import time
+import tracemalloc
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(os.path.dirname(HERE), "tests"))
+
+import harness  # noqa: E402
+
+harness.ensure_addon()
+import bpy  # noqa: E402
+import numpy as np  # noqa: E402
+
+T = harness.addon_module("bake.transfer")
+M = harness.addon_module("bake.mesh")
+
+
+def suzanne_scene():
+    harness.reset()
+    bpy.ops.mesh.primitive_monkey_add(location=(0, 0, 1))
+    suz = bpy.context.object
+    mod = suz.modifiers.new("sub", 'SUBSURF')
+    mod.levels = 2
+    bpy.ops.object.modifier_apply(modifier=mod.name)
+    bpy.ops.object.shade_smooth()
+    bpy.ops.mesh.primitive_plane_add(size=8)
+    plane = bpy.context.object
+    return suz, plane
+
+
+def bare_loop(geo, obj_index, settings):
+    """The bake's exact rays for one object, cast by a bare Python loop; returns (rays, seconds)."""
+    arr = geo.objects[obj_index]
+    rc = geo.bvh().ray_cast
+    bias = T.scene_bias(geo.diagonal)
+    S = settings.samples
+    chunk_v = max(1, settings.chunk_rays // S)
+    vi_all = np.flatnonzero(arr.valid)
+    O, D = [], []
+    for start in range(0, vi_all.size, chunk_v):
+        vi = vi_all[start:start + chunk_v]
+        d = T.hemisphere_directions(arr.normals[vi], S, T._chunk_seed(settings.seed, arr.name, start))
+        o = arr.positions[vi] + bias * arr.normals[vi]
+        O.extend(np.repeat(o, S, axis=0).tolist())
+        D.extend(d.reshape(-1, 3).tolist())
+    gc.collect()
+    t0 = time.perf_counter()
+    for o, d in zip(O, D):
+        rc(o, d)
+    return len(O), time.perf_counter() - t0
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--samples", type=int, default=256)
+    ap.add_argument("--big-vertices", type=int, default=250_000)
+    ap.add_argument("--big-samples", type=int, default=4)
+    args = ap.parse_args(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:])
+
+    suz, plane = suzanne_scene()
+    nv = len(suz.data.vertices) + len(plane.data.vertices)
+    print(f"scene: Suzanne subsurf 2 ({len(suz.data.vertices)} verts) + plane, samples {args.samples}")
+    settings = T.BakeSettings(order=3, samples=args.samples, mode='SHADOWED')
+
+    # Ray phase of the bake, step by step (the first step evaluates the scene and builds the BVH).
+    steps = T.bake_steps(bpy.context, [suz], settings)
+    t0 = time.perf_counter()
+    next(steps)
+    t_setup = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    result = T.run(steps)
+    t_rays = time.perf_counter() - t1
+    total = result.seconds
+    print(f"shadowed bake: {total:.2f} s total ({t_setup:.2f} s scene+BVH, {t_rays:.2f} s rays+projection+write), "
+          f"{result.rays:,} rays, {result.rays / t_rays / 1e6:.3f} M rays/s")
+
+    dg = bpy.context.evaluated_depsgraph_get()
+    geo = M.scene_geometry(dg, [suz, plane])
+    n, t_bare = bare_loop(geo, 0, settings)
+    assert n == result.rays
+    print(f"bare ray_cast loop over the same rays: {t_bare:.2f} s, {n / t_bare / 1e6:.3f} M rays/s")
+    print(f"bake overhead vs bare loop: {(t_rays / t_bare - 1) * 100:+.1f} % (ray phase), "
+          f"{(total / t_bare - 1) * 100:+.1f} % (whole bake incl. scene evaluation and BVH)")
+
+    r2 = T.bake(bpy.context, [suz, plane], T.BakeSettings(order=3, samples=args.samples, mode='INTERREFLECTED',
+                                                          bounces=2))
+    print(f"interreflected bake (2 bounces, Suzanne + plane as receivers, {nv} verts): {r2.seconds:.2f} s, "
+          f"{r2.rays:,} rays")
+
+    # Memory: big grid, chunked.
+    harness.reset()
+    side = int(round(args.big_vertices ** 0.5))
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=side - 1, y_subdivisions=side - 1, size=10)
+    grid = bpy.context.object
+    V = len(grid.data.vertices)
+    gc.collect()
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    r3 = T.bake(bpy.context, [grid], T.BakeSettings(order=3, samples=args.big_samples, mode='SHADOWED'))
+    dt = time.perf_counter() - t0
+    cur, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    out_mb = V * 9 * 4 / 2**20
+    naive_mb = V * args.big_samples * 9 * 8 / 2**20
+    print(f"big grid {V:,} verts x {args.big_samples} samples: {dt:.1f} s, peak traced memory {peak / 2**20:.0f} MB "
+          f"(float64 geometry + result {V * (3 * 8 * 4 + 9 * 12) / 2**20:.0f} MB; output {out_mb:.0f} MB; "
+          f"one V x samples x n*n array would be {naive_mb:.0f} MB at these samples, "
+          f"{V * 256 * 9 * 8 / 2**20:.0f} MB at 256)")
+
+
+if __name__ == "__main__":
+    main()

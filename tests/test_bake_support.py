@@ -1,0 +1,202 @@
+"""Shared helpers for the transfer-bake tests (no tests here): scenes, a band-limited world, Cycles reference bakes.
+
+The world is an equirectangular float image of L(w) = 1 + 0.8 z + 0.5 x + 0.15 (3 z^2 - 1) (times a strength): it is
+band-limited to order 3, so order-3 lighting reproduces it exactly and any difference to Cycles comes from the
+transfer and from noise, not from SH truncation of the lighting.
+"""
+
+import math
+
+import numpy as np
+
+import harness
+
+
+def bpy():
+    import bpy as _bpy
+    return _bpy
+
+
+def world_radiance(d, strength=1.0):
+    d = np.asarray(d, dtype=np.float64)
+    x, z = d[..., 0], d[..., 2]
+    return strength * (1.0 + 0.8 * z + 0.5 * x + 0.15 * (3.0 * z * z - 1.0))
+
+
+def setup_world(scene, strength=1.0, width=256, tint=(1.0, 1.0, 1.0)):
+    """A world with the band-limited environment image; converts it to order-3 SH lighting on the scene."""
+    b = bpy()
+    H, W = width // 2, width
+    j = (np.arange(H) + 0.5) / H           # Blender rows: 0 at the bottom
+    i = (np.arange(W) + 0.5) / W
+    z = np.sin((j - 0.5) * math.pi)[:, None]
+    phi = ((0.5 - i) * 2.0 * math.pi)[None, :]
+    r = np.sqrt(1.0 - z * z)
+    d = np.stack(np.broadcast_arrays(r * np.cos(phi), r * np.sin(phi), z), axis=-1)
+    L = world_radiance(d, strength)
+    px = np.ones((H, W, 4), dtype=np.float32)
+    px[..., :3] = L[..., None] * np.asarray(tint, dtype=np.float32)
+    img = b.data.images.new("prt_test_env", W, H, alpha=True, float_buffer=True)
+    img.pixels.foreach_set(px.ravel())
+    img.pack()
+    world = b.data.worlds.new("prt_test_world")
+    if b.app.version < (5, 0):
+        world.use_nodes = True
+    tree = world.node_tree
+    tree.nodes.clear()
+    out = tree.nodes.new('ShaderNodeOutputWorld')
+    bg = tree.nodes.new('ShaderNodeBackground')
+    env = tree.nodes.new('ShaderNodeTexEnvironment')
+    env.image = img
+    env.interpolation = 'Linear'
+    tree.links.new(env.outputs["Color"], bg.inputs["Color"])
+    tree.links.new(bg.outputs["Background"], out.inputs["Surface"])
+    scene.world = world
+    harness.addon_module('bake.world').convert_and_store(scene, 3, force=True)
+    return world
+
+
+def diffuse_material(name, color=(0.8, 0.8, 0.8)):
+    b = bpy()
+    mat = b.data.materials.new(name)
+    if b.app.version < (5, 0) or mat.node_tree is None:
+        mat.use_nodes = True
+    tree = mat.node_tree
+    tree.nodes.clear()
+    out = tree.nodes.new('ShaderNodeOutputMaterial')
+    bsdf = tree.nodes.new('ShaderNodeBsdfDiffuse')
+    bsdf.inputs["Color"].default_value = (*color, 1.0)
+    tree.links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    mat.diffuse_color = (*color, 1.0)
+    return mat
+
+
+def link(obj, mat=None):
+    b = bpy()
+    b.context.scene.collection.objects.link(obj)
+    if mat is not None:
+        obj.data.materials.append(mat)
+    return obj
+
+
+def uv_sphere(name="Sphere", radius=1.0, location=(0, 0, 0), segments=16, rings=8, mat=None):
+    import bmesh
+    b = bpy()
+    me = b.data.meshes.new(name)
+    bm = bmesh.new()
+    bmesh.ops.create_uvsphere(bm, u_segments=segments, v_segments=rings, radius=radius)
+    bm.to_mesh(me)
+    bm.free()
+    for p in me.polygons:
+        p.use_smooth = True
+    ob = b.data.objects.new(name, me)
+    ob.location = location
+    return link(ob, mat)
+
+
+def grid(name, size=2.0, cuts=8, location=(0, 0, 0), rotation=(0, 0, 0), mat=None):
+    """A square grid in the XY plane (normal +Z before rotation), (cuts+1)^2 vertices."""
+    b = bpy()
+    n = cuts + 1
+    s = np.linspace(-size / 2, size / 2, n)
+    X, Y = np.meshgrid(s, s, indexing="ij")
+    verts = np.stack([X.ravel(), Y.ravel(), np.zeros(n * n)], axis=1)
+    faces = [(i * n + j, (i + 1) * n + j, (i + 1) * n + j + 1, i * n + j + 1) for i in range(cuts) for j in range(cuts)]
+    me = b.data.meshes.new(name)
+    me.from_pydata(verts.tolist(), [], faces)
+    me.update()
+    ob = b.data.objects.new(name, me)
+    ob.location = location
+    ob.rotation_euler = rotation
+    return link(ob, mat)
+
+
+def closed_box(name="Box", size=2.0, cuts=3, inward=True):
+    """A closed, welded, subdivided cube, normals facing in (or out)."""
+    import bmesh
+    b = bpy()
+    bm = bmesh.new()
+    bmesh.ops.create_cube(bm, size=size)
+    bmesh.ops.subdivide_edges(bm, edges=bm.edges[:], cuts=cuts, use_grid_fill=True)
+    if inward:
+        bmesh.ops.reverse_faces(bm, faces=bm.faces[:])
+    me = b.data.meshes.new(name)
+    bm.to_mesh(me)
+    bm.free()
+    return link(b.data.objects.new(name, me))
+
+
+def select_only(objects, active=None):
+    b = bpy()
+    vl = b.context.view_layer
+    for ob in vl.objects:
+        ob.select_set(False)
+    for ob in objects:
+        ob.select_set(True)
+    vl.objects.active = active or (objects[0] if objects else None)
+
+
+def cycles_bake(obj, samples=128, passes=frozenset({'DIRECT'}), diffuse_bounces=4):
+    """Cycles Diffuse bake (no Color) of one object's vertices: (V, 3) = (1/pi) int L V cos (+ indirect)."""
+    b = bpy()
+    scene = b.context.scene
+    scene.render.engine = 'CYCLES'
+    c = scene.cycles
+    c.device = 'CPU'
+    c.samples = samples
+    c.use_denoising = False
+    if hasattr(c, "use_adaptive_sampling"):
+        c.use_adaptive_sampling = False
+    c.diffuse_bounces = diffuse_bounces
+    c.max_bounces = max(c.max_bounces, diffuse_bounces)
+    c.seed = 1
+    me = obj.data
+    prev_sel = [o for o in b.context.view_layer.objects if o.select_get()]
+    prev_active = b.context.view_layer.objects.active
+    me.color_attributes.new("cycles_ref", 'FLOAT_COLOR', 'POINT')
+    me.color_attributes.active_color = me.color_attributes["cycles_ref"]
+    try:
+        select_only([obj])
+        r = b.ops.object.bake(type='DIFFUSE', pass_filter=set(passes), target='VERTEX_COLORS')
+        assert r == {'FINISHED'}, r
+        buf = np.empty(len(me.vertices) * 4, dtype=np.float32)
+        me.color_attributes["cycles_ref"].data.foreach_get("color", buf)
+    finally:
+        me.color_attributes.remove(me.color_attributes["cycles_ref"])
+        select_only(prev_sel, prev_active)
+    return buf.reshape(-1, 4)[:, :3].astype(np.float64)
+
+
+def prt_lighting(obj):
+    """Run bpy.ops.prt.apply_lighting on obj and read prt_lighting (V, 3)."""
+    b = bpy()
+    select_only([obj])
+    r = b.ops.prt.apply_lighting()
+    assert r == {'FINISHED'}, r
+    me = obj.data
+    buf = np.empty(len(me.vertices) * 4, dtype=np.float32)
+    me.attributes["prt_lighting"].data.foreach_get("color", buf)
+    return buf.reshape(-1, 4)[:, :3].astype(np.float64)
+
+
+def rel_error(a, ref, mask=None):
+    """mean |a - ref| / mean |ref| over the (masked) vertices and channels."""
+    a, ref = np.asarray(a), np.asarray(ref)
+    if mask is not None:
+        a, ref = a[mask], ref[mask]
+    return float(np.mean(np.abs(a - ref)) / np.mean(np.abs(ref)))
+
+
+def state(mesh):
+    """Everything a bake writes on a mesh: attribute names, the metadata and the prt_t* values."""
+    names = sorted(a.name for a in mesh.attributes)
+    meta = mesh.get("prt")
+    meta = meta.to_dict() if hasattr(meta, "to_dict") else meta
+    vals = {}
+    for n in names:
+        if n.startswith("prt_"):
+            a = mesh.attributes[n]
+            buf = np.empty(len(a.data) * 4, dtype=np.float32)
+            a.data.foreach_get("color", buf)
+            vals[n] = buf.tobytes()
+    return names, meta, vals

@@ -1,0 +1,323 @@
+"""Transfer baking without Cycles: storage layout, metadata, refusals, atomicity, invariances, operators."""
+
+import unittest
+
+import numpy as np
+
+import harness
+import test_bake_support as sup
+
+
+class BakeCase(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        import bpy
+        cls.bpy = bpy
+        cls.T = harness.addon_module('bake.transfer')
+        cls.sh = harness.addon_module('sh')
+
+    def bake_op(self, objects, **kw):
+        sup.select_only(objects)
+        return self.bpy.ops.prt.bake_transfer(**kw)
+
+    def settings(self, **kw):
+        return self.T.BakeSettings(**kw)
+
+
+class TestLayout(BakeCase):
+    def test_eevee_table(self):
+        T = self.T
+        expect = {(1, 1): 1, (3, 1): 3, (4, 1): 4, (7, 1): 13, (8, 1): 16, (3, 3): 7, (4, 3): 12, (5, 3): 19}
+        for (n, c), k in expect.items():
+            with self.subTest(order=n, channels=c):
+                self.assertEqual(T.eevee_attribute_count(n, c), k)
+        self.assertTrue(T.eevee_fits(7, 1))
+        self.assertFalse(T.eevee_fits(8, 1))
+        self.assertTrue(T.eevee_fits(4, 3))
+        self.assertFalse(T.eevee_fits(5, 3))
+
+    def test_storage_and_metadata(self):
+        harness.reset()
+        sphere = sup.uv_sphere(segments=8, rings=4)
+        for mode, order, ch in (('UNSHADOWED', 3, 1), ('SHADOWED', 4, 1), ('INTERREFLECTED', 2, 3)):
+            with self.subTest(mode=mode):
+                self.assertEqual(self.bake_op([sphere], mode=mode, order=order, samples=16, bounces=1),
+                                 {'FINISHED'})
+                me = sphere.data
+                meta = me["prt"].to_dict()
+                k = ch * order * order
+                count = -(-k // 4)
+                for key in ("order", "mode", "samples", "bounces", "channels", "count", "layout", "rays", "seconds",
+                            "version", "vertex_count"):
+                    self.assertIn(key, meta)
+                self.assertEqual((meta["order"], meta["mode"], meta["channels"], meta["count"], meta["layout"],
+                                  meta["vertex_count"]), (order, mode, ch, count, "flat4-v1", len(me.vertices)))
+                names = sorted(a.name for a in me.attributes if a.name.startswith("prt_t"))
+                self.assertEqual(names, sorted(f"prt_t{j}" for j in range(count)))
+                for n in names:
+                    a = me.attributes[n]
+                    self.assertEqual((a.domain, a.data_type), ('POINT', 'FLOAT_COLOR'))
+                flat, _ = self.T.read_transfer(me)
+                self.assertEqual(flat.shape, (len(me.vertices), k))
+                # zero padding of the last attribute
+                last = np.empty(len(me.vertices) * 4, np.float32)
+                me.attributes[f"prt_t{count - 1}"].data.foreach_get("color", last)
+                pad = 4 * count - k
+                if pad:
+                    self.assertTrue(np.all(last.reshape(-1, 4)[:, 4 - pad:] == 0))
+        # RGB transfer of an isolated object is channel-major and identical across channels (no bounce hits).
+        flat, _ = self.T.read_transfer(sphere.data)
+        rgb = flat.reshape(-1, 3, 4)
+        np.testing.assert_allclose(rgb[:, 0], rgb[:, 1])
+        np.testing.assert_allclose(rgb[:, 0], rgb[:, 2])
+
+    def test_unshadowed_is_cosine_lobe(self):
+        harness.reset()
+        sphere = sup.uv_sphere(segments=8, rings=4, location=(3, 1, 2))
+        sphere.scale = (1, 2, 0.5)          # non-uniform: normals need the inverse transpose
+        self.bake_op([sphere], mode='UNSHADOWED', order=5)
+        flat, _ = self.T.read_transfer(sphere.data)
+        M = np.array(sphere.matrix_world)[:3, :3]
+        n = np.array([v.normal for v in sphere.data.vertices]) @ np.linalg.inv(M)
+        np.testing.assert_allclose(flat, self.sh.cosine_lobe(n, 5) / np.pi, atol=2e-6)
+
+    def test_fast_directions_match_sh(self):
+        rng = np.random.default_rng(3)
+        nrm = rng.normal(size=(50, 3))
+        nrm[0] = (0, 0, -1)
+        nrm[1] = (0, 0, 1)
+        a = self.T.hemisphere_directions(nrm, 64, [1, 2, 3])
+        b = self.sh.hemisphere_directions(nrm, 64, np.random.default_rng([1, 2, 3]))
+        np.testing.assert_allclose(a, b, atol=1e-12)
+
+
+class TestShadowing(BakeCase):
+    def test_closed_box_interior_is_dark(self):
+        harness.reset()
+        box = sup.closed_box(size=2.0, cuts=2, inward=True)
+        ball = sup.uv_sphere(radius=0.4, segments=8, rings=4)
+        self.bake_op([box, ball], mode='SHADOWED', order=3, samples=64)
+        for ob in (box, ball):
+            with self.subTest(ob=ob.name):
+                flat, _ = self.T.read_transfer(ob.data)
+                # 0.282 is the DC term of an unoccluded vertex; inside, only the QMC error of the control variate.
+                self.assertLess(np.abs(flat[:, 0]).max(), 0.01)
+                self.assertLess(np.abs(flat).mean(), 0.003)
+
+    def test_isolated_sphere_shadowed_equals_unshadowed(self):
+        harness.reset()
+        sphere = sup.uv_sphere(segments=12, rings=6)
+        self.bake_op([sphere], mode='UNSHADOWED', order=3)
+        ref, _ = self.T.read_transfer(sphere.data)
+        self.bake_op([sphere], mode='SHADOWED', order=3, samples=32)
+        got, meta = self.T.read_transfer(sphere.data)
+        np.testing.assert_allclose(got, ref, atol=1e-6)   # convex: no ray hits, the analytic part is exact
+        self.assertEqual(meta["rays"], 32 * len(sphere.data.vertices))
+
+    def _scene(self, scale=1.0, offset=(0, 0, 0)):
+        harness.reset()
+        o = np.asarray(offset, dtype=np.float64)
+        sphere = sup.uv_sphere(segments=10, rings=5, location=tuple(o + scale * np.array([0, 0, 1.2])))
+        ground = sup.grid("Ground", size=4.0, cuts=8, location=tuple(o))
+        wall = sup.grid("Wall", size=4.0, cuts=4, location=tuple(o + scale * np.array([0, 1.7, 1.1])),
+                        rotation=(np.pi / 2, 0, 0))
+        for ob in (sphere, ground, wall):
+            ob.scale = (scale,) * 3
+        return sphere, ground, wall
+
+    def test_invariance_move_and_scale(self):
+        results = {}
+        for label, scale, offset in (("ref", 1.0, (0, 0, 0)), ("moved", 1.0, (30.0, -20.0, 5.0)),
+                                     ("1e-3", 1e-3, (0, 0, 0)), ("1e3", 1e3, (0, 0, 0))):
+            objs = self._scene(scale, offset)
+            self.assertEqual(self.bake_op(objs[:2], mode='INTERREFLECTED', order=3, samples=64, bounces=1),
+                             {'FINISHED'})
+            results[label] = np.concatenate([self.T.read_transfer(o.data)[0] for o in objs[:2]])
+        ref = results.pop("ref")
+        for label, got in results.items():
+            with self.subTest(case=label):
+                diff = np.abs(got - ref)
+                print(f"\ninvariance {label}: max |dT| {diff.max():.2e}, mean {diff.mean():.2e}")
+                # Same seeds -> the same rays; only float32 BVH rounding remains (rare grazing flips allowed).
+                self.assertLess(diff.mean(), 1e-5)
+                self.assertLess(np.mean(diff > 1e-3), 0.002)
+
+    def test_bias_scales_with_scene(self):
+        self.assertAlmostEqual(self.T.scene_bias(10.0), 1e-3)
+        self.assertAlmostEqual(self.T.scene_bias(1e-2), 1e-6)
+
+
+class TestSafety(BakeCase):
+    def _two(self):
+        harness.reset()
+        sphere = sup.uv_sphere(segments=8, rings=4, location=(0, 0, 1))
+        ground = sup.grid("Ground", size=4.0, cuts=4)
+        return sphere, ground
+
+    def test_cancel_leaves_meshes_unchanged(self):
+        sphere, ground = self._two()
+        self.bake_op([sphere], mode='SHADOWED', order=2, samples=8)
+        before = [sup.state(o.data) for o in (sphere, ground)]
+        steps = self.T.bake_steps(self.bpy.context, [sphere, ground],
+                                  self.settings(order=3, samples=64, mode='INTERREFLECTED', chunk_rays=512))
+        n = 0
+        for _ in range(4):
+            next(steps)
+            n += 1
+        steps.close()
+        self.assertEqual([sup.state(o.data) for o in (sphere, ground)], before)
+
+    def test_exception_in_step_rolls_back(self):
+        sphere, ground = self._two()
+        self.bake_op([sphere], mode='SHADOWED', order=2, samples=8)
+        before = [sup.state(o.data) for o in (sphere, ground)]
+        T = self.T
+        # 1) failure while casting
+        orig_cast = T.cast
+        calls = [0]
+
+        def failing_cast(*a, **k):
+            calls[0] += 1
+            if calls[0] == 2:
+                raise RuntimeError("boom")
+            return orig_cast(*a, **k)
+        T.cast = failing_cast
+        try:
+            with self.assertRaises(RuntimeError):
+                T.bake(self.bpy.context, [sphere, ground], self.settings(order=3, samples=32, chunk_rays=256))
+        finally:
+            T.cast = orig_cast
+        self.assertEqual([sup.state(o.data) for o in (sphere, ground)], before)
+        # 2) failure while writing the second mesh: the first one is restored too
+        orig_write = T.write_transfer
+        written = [0]
+
+        def failing_write(mesh, *a, **k):
+            written[0] += 1
+            orig_write(mesh, *a, **k)
+            if written[0] == 2:
+                raise RuntimeError("disk full")
+        T.write_transfer = failing_write
+        try:
+            with self.assertRaises(RuntimeError):
+                T.bake(self.bpy.context, [sphere, ground], self.settings(order=3, samples=8))
+        finally:
+            T.write_transfer = orig_write
+        self.assertEqual([sup.state(o.data) for o in (sphere, ground)], before)
+
+    def test_rebake_leaks_nothing(self):
+        sphere, ground = self._two()
+        for i, (mode, order) in enumerate([('INTERREFLECTED', 4), ('SHADOWED', 2), ('UNSHADOWED', 5)] * 3):
+            self.bake_op([sphere], mode=mode, order=order, samples=4, bounces=1)
+        names = [a.name for a in sphere.data.attributes if a.name.startswith("prt_")]
+        self.assertEqual(sorted(names), [f"prt_t{j}" for j in range(7)])   # order 5 scalar: 25 -> 7
+        self.assertEqual(len(self.bpy.data.meshes), 2)
+
+    def test_shared_mesh_refused(self):
+        sphere, ground = self._two()
+        twin = self.bpy.data.objects.new("Twin", sphere.data)
+        self.bpy.context.scene.collection.objects.link(twin)
+        before = sup.state(sphere.data)
+        with self.assertRaises(RuntimeError) as cm:
+            self.bake_op([sphere], mode='UNSHADOWED')
+        self.assertIn("single user", str(cm.exception))
+        self.assertEqual(sup.state(sphere.data), before)
+
+    def test_topology_modifier_refused_deform_accepted(self):
+        sphere, ground = self._two()
+        mod = sphere.modifiers.new("sub", 'SUBSURF')
+        mod.levels = 1
+        with self.assertRaises(RuntimeError) as cm:
+            self.bake_op([sphere], mode='UNSHADOWED')
+        self.assertIn("apply", str(cm.exception).lower())
+        sphere.modifiers.remove(mod)
+        # A deform-only modifier: baked at the evaluated (displaced) normals, written to the original mesh.
+        sphere.modifiers.new("tw", 'SIMPLE_DEFORM').deform_method = 'TWIST'
+        sphere.modifiers["tw"].angle = 1.0
+        self.assertEqual(self.bake_op([sphere], mode='UNSHADOWED', order=2), {'FINISHED'})
+        flat, _ = self.T.read_transfer(sphere.data)
+        dg = self.bpy.context.evaluated_depsgraph_get()
+        ev = sphere.evaluated_get(dg).data
+        n = np.array([v.normal for v in ev.vertices])
+        np.testing.assert_allclose(flat, self.sh.cosine_lobe(n, 2) / np.pi, atol=2e-6)
+
+    def test_zero_normals_get_zero_transfer(self):
+        harness.reset()
+        me = self.bpy.data.meshes.new("loose")
+        me.from_pydata([(0, 0, 0), (1, 0, 0), (0, 1, 0), (5, 5, 5)], [], [(0, 1, 2)])
+        ob = sup.link(self.bpy.data.objects.new("loose", me))
+        result = self.T.bake(self.bpy.context, [ob], self.settings(order=2, samples=8))
+        self.assertTrue(any("no normal" in w for w in result.warnings), result.warnings)
+        flat, _ = self.T.read_transfer(me)
+        self.assertTrue(np.all(flat[3] == 0))
+        self.assertGreater(flat[0, 0], 0.2)
+
+    def test_eevee_limit_warns(self):
+        harness.reset()
+        sphere = sup.uv_sphere(segments=6, rings=3)
+        result = self.T.bake(self.bpy.context, [sphere], self.settings(order=5, samples=4, mode='INTERREFLECTED',
+                                                                         bounces=0))
+        self.assertTrue(any("Eevee" in w for w in result.warnings), result.warnings)
+        self.assertEqual(sphere.data["prt"]["count"], 19)
+
+
+class TestOperators(BakeCase):
+    def test_polls(self):
+        harness.reset()
+        ops = self.bpy.ops.prt
+        self.assertFalse(ops.bake_transfer.poll())
+        cam = sup.link(self.bpy.data.objects.new("Empty", None))
+        sup.select_only([cam])
+        self.assertFalse(ops.bake_transfer.poll())
+        sphere = sup.uv_sphere(segments=6, rings=3)
+        sup.select_only([sphere])
+        self.assertTrue(ops.bake_transfer.poll())
+        self.assertFalse(ops.apply_lighting.poll())
+        self.assertFalse(ops.clear_transfer.poll())
+        ops.bake_transfer(mode='UNSHADOWED')
+        self.assertTrue(ops.apply_lighting.poll())
+        self.assertEqual(ops.clear_transfer(), {'FINISHED'})
+        self.assertNotIn("prt", sphere.data)
+        self.assertFalse([a.name for a in sphere.data.attributes if a.name.startswith("prt_t")])
+
+    def test_apply_lighting_errors_and_values(self):
+        scene = harness.reset()
+        sphere = sup.uv_sphere(segments=8, rings=4)
+        self.bake_op([sphere], mode='UNSHADOWED', order=3)
+        with self.assertRaises(RuntimeError) as cm:
+            self.bpy.ops.prt.apply_lighting()
+        self.assertIn("Convert World", str(cm.exception))
+        lighting = harness.addon_module('bake.lighting')
+        L = np.zeros((9, 3))
+        L[0] = (1.0, 2.0, 3.0)
+        L[2] = (0.5, 0.0, -0.5)
+        lighting.store(scene, L, "test", "x")
+        got = sup.prt_lighting(sphere)
+        flat, _ = self.T.read_transfer(sphere.data)
+        np.testing.assert_allclose(got, flat @ L, rtol=1e-5, atol=1e-6)
+        # RGB transfer, lighting of a higher order: the common bands are used.
+        self.bake_op([sphere], mode='INTERREFLECTED', order=2, samples=4, bounces=1)
+        L4 = np.zeros((16, 3))
+        L4[:9] = L
+        L4[10] = 5.0
+        lighting.store(scene, L4, "test", "y")
+        got = sup.prt_lighting(sphere)
+        flat, _ = self.T.read_transfer(sphere.data)
+        expect = np.einsum("vck,kc->vc", flat.reshape(-1, 3, 4), L4[:4])
+        np.testing.assert_allclose(got, expect, rtol=1e-5, atol=1e-6)
+        # edited mesh -> re-bake message
+        import bmesh
+        bm = bmesh.new()
+        bm.from_mesh(sphere.data)
+        bm.verts.new((0, 0, 5))
+        bm.to_mesh(sphere.data)
+        bm.free()
+        with self.assertRaises(RuntimeError) as cm:
+            sup.select_only([sphere])
+            self.bpy.ops.prt.apply_lighting()
+        self.assertIn("bake it again", str(cm.exception))
+
+
+if __name__ == "__main__":
+    unittest.main()
