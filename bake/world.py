@@ -8,7 +8,9 @@ Three paths, chosen by :func:`analyze`:
   Strength (and a constant color multiplier, if any) scales the result.
 - ``COLOR``: a constant Background color: one analytic coefficient.
 - ``RENDER``: anything else (Sky Texture, gradients, mixes): Cycles renders the world to an equirectangular image with
-  a panoramic camera, which is then projected.
+  a panoramic camera, which is then projected. A Sky Texture's sun disc (far smaller than a pixel) is rendered off
+  and added back as an exact directional term: its direction from the node's elevation/rotation, its flux (RGB
+  integral of the disc's radiance) measured from a narrow perspective render of the disc, on minus off.
 
 Errors a user can fix raise :class:`WorldError` with a message that says what to do; nothing is changed then.
 """
@@ -45,7 +47,6 @@ class WorldSource:
         self.scale = kw.get("scale", np.ones(3))    # RGB multiplier (Background strength x constant colors)
         self.color = kw.get("color")
         self.reason = kw.get("reason", "")
-        self.sky_nodes = kw.get("sky_nodes", ())
 
     def describe(self):
         if self.kind == 'IMAGE':
@@ -144,8 +145,7 @@ def analyze(scene):
             return WorldSource('RENDER', reason="a muted node feeds the Background color")
         return WorldSource('COLOR', color=np.array(color_in.default_value[:3], dtype=np.float64) * strength)
     if src.bl_idname != 'ShaderNodeTexEnvironment':
-        sky = tuple(n for n in tree.nodes if n.bl_idname == 'ShaderNodeTexSky')
-        return WorldSource('RENDER', reason=f"the Background color comes from a {src.bl_label} node", sky_nodes=sky)
+        return WorldSource('RENDER', reason=f"the Background color comes from a {src.bl_label} node")
     image = src.image
     if image is None:
         raise WorldError(f"The Environment Texture node '{src.name}' has no image: open an HDRI in it")
@@ -332,14 +332,54 @@ def _tree_signature(tree):
 # ----------------------------------------------------------------------------------------------------------------
 # Rendering a procedural world
 
-def render_world(scene, width=256, samples=16, progress=None):
-    """Render ``scene.world`` with Cycles to an equirectangular (width/2, width, 3) float32 array, row 0 at top.
+def render_world(scene, width=512, samples=32, progress=None):
+    """Render ``scene.world`` with Cycles to an equirectangular (width/2, width, 3) float32 array, row 0 at top."""
+    width = max(8, int(width) // 2 * 2)
 
-    A temporary scene (sharing the world) with a panoramic equirectangular camera renders to a temporary EXR; the
-    temporary scene, camera and image are removed afterwards, whatever happens.
+    def camera(cam_obj, cam_data):
+        cam_data.type = 'PANO'
+        if hasattr(cam_data, "panorama_type"):
+            cam_data.panorama_type = 'EQUIRECTANGULAR'
+        else:
+            cam_data.cycles.panorama_type = 'EQUIRECTANGULAR'
+        # Looking along +X with +Z up puts +X at the image centre, as the Environment Texture does.
+        cam_obj.rotation_euler = (math.pi / 2, 0.0, -math.pi / 2)
+
+    if progress:
+        progress(f"rendering world '{scene.world.name}' {width}x{width // 2} at {samples} spp")
+    return _render(scene, camera, width, width // 2, samples)
+
+
+def render_patch(scene, direction, fov, size=48, samples=16):
+    """Render the world seen by a square perspective camera looking along ``direction`` with field of view ``fov``.
+
+    Returns (pixels (size, size, 3) float32, per-pixel solid angles (size, size)): sum(pixels * solid angles) is
+    the integral of the radiance over the patch.
+    """
+    from mathutils import Vector
+
+    def camera(cam_obj, cam_data):
+        cam_data.type = 'PERSP'
+        cam_data.lens_unit = 'FOV'
+        cam_data.sensor_fit = 'HORIZONTAL'
+        cam_data.angle = fov
+        cam_obj.rotation_euler = Vector(direction).to_track_quat('-Z', 'Y').to_euler()
+
+    px = _render(scene, camera, size, size, samples)
+    # Pinhole with the image plane at distance 1: half-width t = tan(fov/2); pixel solid angle = A / r^3.
+    t = math.tan(fov / 2)
+    c = (np.arange(size) + 0.5) / size * 2 * t - t
+    x, y = np.meshgrid(c, c)
+    d_omega = (2 * t / size) ** 2 / (1 + x * x + y * y) ** 1.5
+    return px, d_omega
+
+
+def _render(scene, setup_camera, width, height, samples):
+    """Render only ``scene.world`` (a temporary scene sharing it) with Cycles through a temporary camera.
+
+    The temporary scene, camera, image and file are removed afterwards, whatever happens.
     """
     import bpy
-    width = max(8, int(width) // 2 * 2)
     tmp_scene = bpy.data.scenes.new("PRT World Render")
     cam_data = bpy.data.cameras.new("PRT World Camera")
     cam_obj = bpy.data.objects.new("PRT World Camera", cam_data)
@@ -349,15 +389,10 @@ def render_world(scene, width=256, samples=16, progress=None):
         tmp_scene.world = scene.world
         tmp_scene.collection.objects.link(cam_obj)
         tmp_scene.camera = cam_obj
-        cam_data.type = 'PANO'
-        if hasattr(cam_data, "panorama_type"):
-            cam_data.panorama_type = 'EQUIRECTANGULAR'
-        else:
-            cam_data.cycles.panorama_type = 'EQUIRECTANGULAR'
-        cam_obj.rotation_euler = (math.pi / 2, 0.0, -math.pi / 2)
+        setup_camera(cam_obj, cam_data)
         r = tmp_scene.render
         r.engine = 'CYCLES'
-        r.resolution_x, r.resolution_y, r.resolution_percentage = width, width // 2, 100
+        r.resolution_x, r.resolution_y, r.resolution_percentage = int(width), int(height), 100
         r.film_transparent = False
         r.use_compositing = False
         r.use_sequencer = False
@@ -377,12 +412,8 @@ def render_world(scene, width=256, samples=16, progress=None):
         tmp_scene.view_settings.look = 'None'
         tmp_scene.view_settings.exposure = 0.0
         tmp_scene.view_settings.gamma = 1.0
-        if progress:
-            progress(f"rendering world '{scene.world.name}' {width}x{width // 2} at {samples} spp")
         bpy.ops.render.render(write_still=True, scene=tmp_scene.name)
         img = bpy.data.images.load(path, check_existing=False)
-        img.colorspace_settings.name = 'Linear Rec.709' if 'Linear Rec.709' in _colorspaces(img) else \
-            img.colorspace_settings.name
         return image_pixels(img)
     finally:
         if img is not None:
@@ -397,8 +428,39 @@ def render_world(scene, width=256, samples=16, progress=None):
             pass
 
 
-def _colorspaces(img):
-    return {item.identifier for item in img.colorspace_settings.bl_rna.properties["name"].enum_items}
+# ----------------------------------------------------------------------------------------------------------------
+# Sky Texture suns
+
+SUN_SKY_TYPES = {'NISHITA', 'SINGLE_SCATTERING', 'MULTIPLE_SCATTERING'}
+
+
+def sky_sun_direction(node):
+    """World direction of a Sky Texture's sun (Cycles: rotation 0 puts the sun at +Y, 90 degrees at +X)."""
+    el, rot = float(node.sun_elevation), float(node.sun_rotation)
+    return np.array([math.cos(el) * math.sin(rot), math.cos(el) * math.cos(rot), math.sin(el)])
+
+
+def analytic_suns(tree):
+    """Sky Texture nodes whose sun disc can be split out as a directional term: the disc is on, the sky type has one,
+    and the texture vector is not remapped (so the sun's direction is known)."""
+    return [n for n in tree.nodes if n.bl_idname == 'ShaderNodeTexSky' and not n.mute
+            and getattr(n, "sky_type", "") in SUN_SKY_TYPES and getattr(n, "sun_disc", False)
+            and not (n.inputs.get("Vector") is not None and n.inputs["Vector"].is_linked)]
+
+
+def sun_flux(scene, node, samples=16):
+    """The integral of the rendered radiance of ``node``'s sun disc (RGB), measured by rendering a small patch
+    around the sun with the disc on and off (everything downstream - strength, mixes - included)."""
+    d = sky_sun_direction(node)
+    fov = max(3.0 * float(node.sun_size), math.radians(0.5))
+    on, d_omega = render_patch(scene, d, fov, samples=samples)
+    node.sun_disc = False
+    try:
+        off, _ = render_patch(scene, d, fov, samples=samples)
+    finally:
+        node.sun_disc = True
+    diff = (on.astype(np.float64) - off) * d_omega[..., None]
+    return d, diff.reshape(-1, 3).sum(axis=0)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -435,10 +497,7 @@ def project_source(scene, source, order, render_width=512, render_samples=32, pr
             if source.projection == 'MIRROR_BALL':
                 px = mirror_ball_to_equirect(px)
         else:
-            if source.sky_nodes and any(getattr(n, "sun_disc", False) for n in source.sky_nodes):
-                warnings.append("the Sky Texture's sun disc is smaller than a pixel of the world render: its "
-                                "direct light may be missed; raise Render Resolution or disable Sun Disc")
-            px = render_world(scene, render_width, render_samples, progress)
+            px, suns = _render_without_suns(scene, render_width, render_samples, progress, warnings)
         px, nbad, nneg = sanitize(px)
         if nbad:
             warnings.append(f"{nbad} non-finite (NaN/Inf) pixel values were replaced by 0")
@@ -457,7 +516,37 @@ def project_source(scene, source, order, render_width=512, render_samples=32, pr
                 # World direction d sees the image at M d: f(w) = E(M w) = E(R'^T w) with R' = M^T.
                 coeffs = sh.rotation(source.lookup.T, order) @ coeffs
             coeffs = coeffs * np.asarray(source.scale, dtype=np.float64)[None, :]
+        else:
+            for direction, flux in suns:
+                # A directional term: the projection of flux * delta(w - s) is flux * y(s).
+                coeffs = coeffs + sh.basis(direction, order)[0][:, None] * flux[None, :]
     return coeffs, warnings
+
+
+def _render_without_suns(scene, width, samples, progress, warnings):
+    """Render the world with every Sky Texture sun disc off; return (pixels, [(direction, flux RGB)])."""
+    tree = scene.world.node_tree
+    nodes = analytic_suns(tree)
+    others = [n for n in tree.nodes if n.bl_idname == 'ShaderNodeTexSky' and getattr(n, "sun_disc", False)
+              and n not in nodes]
+    if others:
+        warnings.append("a Sky Texture with a remapped vector keeps its sun disc in the world render, where a "
+                        "disc smaller than a pixel is missed or noisy: raise Render Resolution")
+    suns = []
+    for node in nodes:
+        if progress:
+            progress(f"measuring the sun of '{node.name}'")
+        d, flux = sun_flux(scene, node)
+        if np.any(flux > 0):
+            suns.append((d, np.maximum(flux, 0.0)))
+    for node in nodes:
+        node.sun_disc = False
+    try:
+        px = render_world(scene, width, samples, progress)
+    finally:
+        for node in nodes:
+            node.sun_disc = True
+    return px, suns
 
 
 def convert(scene, order=3, force=False, render_width=None, render_samples=None, progress=None):

@@ -240,8 +240,8 @@ class TestRenderedWorld(WorldTestCase):
                 self.assertLess(err, 0.01)
 
 
-class TestAgainstCycles(WorldTestCase):
-    """An isolated UV sphere lit by the world: SH irradiance vs a Cycles Diffuse Direct bake (no Color)."""
+class CyclesSphere:
+    """An isolated UV sphere and its Cycles Diffuse Direct bake (no Color): (1/pi) int L max(n.w, 0)."""
 
     def _sphere(self):
         bpy = self.bpy
@@ -275,6 +275,8 @@ class TestAgainstCycles(WorldTestCase):
         mesh.color_attributes["cycles"].data.foreach_get("color", out)
         return out.reshape(-1, 4)[:, :3].astype(np.float64)
 
+
+class TestAgainstCycles(CyclesSphere, WorldTestCase):
     def test_sphere_irradiance_matches_cycles(self):
         report = []
         for name in ("sunset", "forest", "courtyard", "sunrise"):
@@ -306,6 +308,73 @@ class TestAgainstCycles(WorldTestCase):
                     self.assertLessEqual(vs_cycles, trunc + noise + 0.005)
                 self.assertLess(noise, 0.03)
         print("\n" + "\n".join(report))
+
+
+class TestSkySun(CyclesSphere, WorldTestCase):
+    def _sky_world(self, elevation, rotation):
+        world = new_world(self.bpy, "sky")
+        tree = world.node_tree
+        sky = tree.nodes.new('ShaderNodeTexSky')
+        sky.sun_elevation, sky.sun_rotation = math.radians(elevation), math.radians(rotation)
+        tree.links.new(sky.outputs[0], tree.nodes["Background"].inputs["Color"])
+        self.scene.world = world
+        return sky
+
+    def test_sun_direction_convention(self):
+        """The disc really is where sky_sun_direction says: the centroid of (disc on - disc off) in a wide patch."""
+        sky = self._sky_world(35, 60)
+        sky.sun_size = math.radians(4)
+        d = self.world.sky_sun_direction(sky)
+        np.testing.assert_allclose(d, [math.cos(math.radians(35)) * math.sin(math.radians(60)),
+                                       math.cos(math.radians(35)) * math.cos(math.radians(60)),
+                                       math.sin(math.radians(35))], atol=1e-12)
+        on = self.world.render_world(self.scene, 128, 4)
+        sky.sun_disc = False
+        off = self.world.render_world(self.scene, 128, 4)
+        sky.sun_disc = True
+        diff = np.clip((on - off).sum(-1), 0, None)
+        dirs = sh.equirect_directions(*diff.shape)
+        m = (dirs * diff[..., None]).sum((0, 1))
+        np.testing.assert_allclose(m / np.linalg.norm(m), d, atol=0.01)
+
+    def test_sky_irradiance_matches_cycles(self):
+        """A Nishita-type sky with its sun: SH + analytic sun vs a Cycles Direct bake of an isolated sphere."""
+        sky = self._sky_world(30, 120)
+        obj = self._sphere()
+        cyc = self._cycles_bake(obj, 256)
+        n = np.empty(len(obj.data.vertices) * 3, dtype=np.float32)
+        obj.data.vertices.foreach_get("normal", n)
+        normals = n.reshape(-1, 3).astype(np.float64)
+        conv = self.world.convert_and_store(self.scene, 5, force=True)
+        self.assertEqual(sky.sun_disc, True, "the node is restored")
+        scale = np.sqrt(np.mean(cyc ** 2))
+
+        def rel(x):
+            return np.sqrt(np.mean((x - cyc) ** 2)) / scale
+
+        def exact(px):
+            H, W = px.shape[:2]
+            dirs = sh.equirect_directions(H, W).reshape(-1, 3)
+            w = (sh.fejer1_weights(H)[:, None] * np.full(W, 2 * math.pi / W)[None, :]).ravel()
+            return np.maximum(normals @ dirs.T, 0.0) @ (px.reshape(-1, 3).astype(np.float64) * w[:, None]) / math.pi
+
+        # No SH truncation: the sun-less render integrated exactly, plus the measured sun as a directional light.
+        sky.sun_disc = False
+        sky_only = exact(self.world.render_world(self.scene, 256, 16))
+        sky.sun_disc = True
+        d, flux = self.world.sun_flux(self.scene, sky)
+        with_sun = sky_only + np.maximum(normals @ d, 0.0)[:, None] * flux[None, :] / math.pi
+        # The disc left in a 512 px, 32 spp render instead.
+        naive = exact(self.world.render_world(self.scene, 512, 32))
+        prt = sh.evaluate(sh.irradiance(conv.coeffs), normals) / math.pi
+        trunc = np.sqrt(np.mean((prt - with_sun) ** 2)) / scale
+        print(f"\nsky with sun vs Cycles (relative RMS): sky + measured sun {rel(with_sun):.4f}, "
+              f"sky without its sun {rel(sky_only):.4f}, disc left in the render {rel(naive):.4f}; "
+              f"order-5 SH {rel(prt):.4f} (truncation {trunc:.4f})")
+        self.assertLess(rel(with_sun), 0.01)
+        self.assertLess(rel(with_sun), rel(naive))
+        self.assertGreater(rel(sky_only), 0.1, "the sun matters in this test")
+        self.assertLessEqual(rel(prt), trunc + rel(with_sun) + 0.005)
 
 
 class TestBadInput(WorldTestCase):
