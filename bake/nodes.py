@@ -76,18 +76,23 @@ def _band_frame(group, l):
 
 
 def set_lighting_values(group, coeffs):
-    """Write (n*n, 3) coefficients into the group; coefficients beyond n*n are set to zero."""
+    """Write (n*n, 3) coefficients into the group; coefficients beyond n*n are set to zero.
+
+    Sockets are written with ``foreach_set`` (~100x faster than one RNA assignment per value, which tags a node tree
+    update each time); one ordinary assignment at the end tags the update once so the viewport redraws.
+    """
     nodes = group.nodes
     k = coeffs.shape[0]
+    last = None
     i = 0
-    while True:
-        node = nodes.get(f"L{i}")
-        if node is None:
-            break
-        rgb = coeffs[i] if i < k else (0.0, 0.0, 0.0)
-        for c in range(3):
-            node.inputs[c].default_value = float(rgb[c])
+    while (node := nodes.get(f"L{i}")) is not None:
+        rgb = [float(v) for v in coeffs[i]] if i < k else [0.0, 0.0, 0.0]
+        node.inputs.foreach_set("default_value", rgb)
+        last = (node, rgb)
         i += 1
+    if last is not None:
+        node, rgb = last
+        node.inputs[2].default_value = rgb[2]
 
 
 def group_values(group=None):

@@ -29,7 +29,7 @@ from . import lighting
 import bpy as _bpy
 
 _HAS_USE_NODES = _bpy.app.version < (5, 0, 0)   # 5.0 deprecates World.use_nodes: worlds always use nodes
-MAX_PROJECT_WIDTH = 4096   # larger maps are box-downsampled (flux preserving) before projection
+MAX_PROJECT_WIDTH = 4096   # wider maps are box-averaged 2x2 (flux preserving) before projection
 
 
 class WorldError(Exception):
@@ -176,8 +176,13 @@ def _srgb_to_linear(x):
     return np.where(x <= 0.04045, x / 12.92, ((np.maximum(x, 0.04045) + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
-def image_pixels(image):
-    """Linear RGB pixels (H, W, 3) float32 with row 0 at the top (+Z), as Cycles sees the image."""
+def image_pixels(image, max_width=None):
+    """Linear RGB pixels (H, W, 3) float32 with row 0 at the top (+Z), as Cycles sees the image.
+
+    With ``max_width``, an image wider than that is box-averaged 2x2 (flux preserving, in place in the read buffer:
+    no further large allocation) until it fits; SH orders up to 16 need nowhere near 8K. The result may be a strided
+    view: callers must not assume a contiguous array.
+    """
     if image.source == 'FILE' and image.packed_file is None:
         path = image.filepath_from_user() if hasattr(image, "filepath_from_user") else image.filepath
         import bpy
@@ -192,14 +197,32 @@ def image_pixels(image):
     ch = image.channels
     buf = np.empty(w * h * ch, dtype=np.float32)
     image.pixels.foreach_get(buf)
-    px = buf.reshape(h, w, ch)[::-1]
+    px = buf.reshape(h, w, ch)
+    if max_width:
+        px = _halve_in_place(px, max_width)
+    px = px[::-1]
     if ch >= 3:
         rgb = px[..., :3]
     else:
         rgb = np.repeat(px[..., :1], 3, axis=2)
     if not image.is_float and image.colorspace_settings.name == 'sRGB':
         rgb = _srgb_to_linear(rgb)
-    return np.ascontiguousarray(rgb)
+    return rgb
+
+
+def _halve_in_place(px, max_width):
+    """2x2 box average, repeated while wider than max_width, writing into px itself; returns a view."""
+    scale = 1.0
+    while px.shape[1] > max_width and px.shape[0] % 2 == 0 and px.shape[1] % 2 == 0:
+        even = px[0::2]
+        np.add(even, px[1::2], out=even)
+        left = even[:, 0::2]
+        np.add(left, even[:, 1::2], out=left)
+        px = left
+        scale *= 0.25
+    if scale != 1.0:
+        px *= np.float32(scale)
+    return px
 
 
 def _try_load(image):
@@ -231,17 +254,6 @@ def sanitize(pixels):
         if neg_energy <= 1e-4 * pos_energy:
             nneg = 0
     return pixels, nbad, nneg
-
-
-def downsample(pixels, max_width=MAX_PROJECT_WIDTH):
-    """Box-average (flux preserving) by an integer factor until the width is <= max_width."""
-    h, w, c = pixels.shape
-    f = 1
-    while w // f > max_width and (w % (2 * f) == 0) and (h % (2 * f) == 0):
-        f *= 2
-    if f == 1:
-        return pixels
-    return pixels.reshape(h // f, f, w // f, f, c).mean(axis=(1, 3), dtype=np.float64)
 
 
 def mirror_ball_to_equirect(pixels, height=None):
@@ -493,9 +505,10 @@ def project_source(scene, source, order, render_width=512, render_samples=32, pr
         coeffs[0] = np.asarray(source.color, dtype=np.float64) * math.sqrt(4.0 * math.pi)
     else:
         if source.kind == 'IMAGE':
-            px = image_pixels(source.image)
             if source.projection == 'MIRROR_BALL':
-                px = mirror_ball_to_equirect(px)
+                px = mirror_ball_to_equirect(image_pixels(source.image))
+            else:
+                px = image_pixels(source.image, MAX_PROJECT_WIDTH)
         else:
             px, suns = _render_without_suns(scene, render_width, render_samples, progress, warnings)
         px, nbad, nneg = sanitize(px)
@@ -509,7 +522,6 @@ def project_source(scene, source, order, render_width=512, render_samples=32, pr
         if h < 2 * order - 1:
             warnings.append(f"the world image has only {h} rows: order {order} needs at least {2 * order - 1} for "
                             "an accurate projection")
-        px = downsample(px)
         coeffs = sh.project_equirect(px, order)
         if source.kind == 'IMAGE':
             if not np.allclose(source.lookup, np.eye(3), atol=1e-12):

@@ -473,13 +473,19 @@ class TestBadInput(WorldTestCase):
             self.bpy.ops.prt.world_to_sh(order=17)
 
     def test_large_map_downsampled_flux_preserved(self):
+        """A map wider than MAX_PROJECT_WIDTH is box-averaged before projection: same coefficients to 5e-4 of c0."""
         rng = np.random.default_rng(1)
-        px = rng.random((1024, 8192, 3), dtype=np.float32)
-        small = self.world.downsample(px)
-        self.assertEqual(small.shape, (512, 4096, 3))
-        c_full = sh.project_equirect(px, 3)
-        c_small = sh.project_equirect(small, 3)
-        np.testing.assert_allclose(c_small, c_full, rtol=1e-4, atol=1e-4)
+        px = rng.random((256, 8192, 3), dtype=np.float32)
+        px[100:102, 3000:3002] = 2e4                       # a sun survives the averaging (flux preserved)
+        world = image_world(self.bpy, hdri_path("studio"))
+        world.node_tree.nodes["Environment Texture"].image = self._float_image(px, "wide")
+        conv = self.world.convert(self.scene, 6, force=True)
+        self.assertGreater(px.shape[1], self.world.MAX_PROJECT_WIDTH)
+        ref = sh.project_equirect(px, 6)
+        np.testing.assert_allclose(conv.coeffs, ref, rtol=0, atol=5e-4 * np.abs(ref[0]).max())
+        # The averaging really happened (a 2x2 box): the half-resolution image projects to the same numbers.
+        half = px.reshape(128, 2, 4096, 2, 3).mean(axis=(1, 3))
+        np.testing.assert_allclose(conv.coeffs, sh.project_equirect(half, 6), rtol=1e-5, atol=1e-5)
 
     def test_load_hdri_missing_file_changes_nothing(self):
         worlds = len(self.bpy.data.worlds)
