@@ -1,43 +1,441 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The "PRT" tab of the 3D viewport sidebar."""
+"""The "PRT" tab of the 3D viewport sidebar: Lighting, Bake, Shading and Daytime panels.
+
+Drawing only reads state (scene.prt, the bake metadata of the meshes, window_manager.prt_progress); every change goes
+through a ``prt.*`` operator, whose poll says why a button is disabled. The tab's name comes from the add-on
+preferences (:func:`set_category` re-registers the panels when it changes).
+"""
+
+import os
+import textwrap
 
 import bpy
 
-from ..bake import lighting
+from ..bake import daytime, lighting, nodes, transfer, world
+
+DEFAULT_CATEGORY = "PRT"
+MAX_LISTED_OBJECTS = 8
+PREVIEW_COEFFICIENTS = 9          # bands l = 0..2
+Y00 = 0.28209479177387814         # the constant SH basis function: mean radiance = c0 * Y00
+
+_MODE_LABELS = {'UNSHADOWED': "Unshadowed", 'SHADOWED': "Shadowed", 'INTERREFLECTED': "Interreflected"}
 
 
-class PRT_PT_lighting(bpy.types.Panel):
-    bl_label = "Lighting"
-    bl_idname = "PRT_PT_lighting"
+# ----------------------------------------------------------------------------------------------------------------
+# Helpers (pure reads of the state, shared by the panels)
+
+def _selected_meshes(context):
+    return [ob for ob in (context.selected_objects or ()) if ob.type == 'MESH']
+
+
+def _split(layout):
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    return layout
+
+
+def _wrap_width(context):
+    region = getattr(context, "region", None)
+    if region is None or not getattr(region, "width", 0):
+        return 40
+    scale = context.preferences.system.ui_scale if context.preferences else 1.0
+    return max(20, int(region.width / (7.0 * scale)))
+
+
+def _label(layout, context, text, icon='NONE'):
+    """A label wrapped over several lines (Blender labels do not wrap); the icon on the first line."""
+    col = layout.column(align=True)
+    lines = textwrap.wrap(text, _wrap_width(context)) or [""]
+    for i, line in enumerate(lines):
+        col.label(text=line, icon=icon if i == 0 else ('BLANK1' if icon != 'NONE' else 'NONE'))
+    return col
+
+
+def _info(layout, key, value):
+    """A "key  value" row aligned like a property-split row."""
+    split = layout.split(factor=0.4)
+    left = split.row()
+    left.alignment = 'RIGHT'
+    left.label(text=key)
+    split.label(text=value)
+
+
+def _has_operator(idname):
+    module, name = idname.split(".")
+    return hasattr(bpy.types, f"{module.upper()}_OT_{name}")
+
+
+def bake_channels(mode):
+    return 3 if mode == 'INTERREFLECTED' else 1
+
+
+def eevee_max_order(channels):
+    """The highest order whose transfer fits Eevee's attribute limit (7 scalar, 4 RGB)."""
+    n = 1
+    while transfer.eevee_fits(n + 1, channels):
+        n += 1
+    return n
+
+
+def eevee_note(order, channels):
+    """None when a bake of this order/channels fits Eevee's 14 attributes, else the sentence that says it does not."""
+    count = transfer.eevee_attribute_count(order, channels)
+    if count <= transfer.EEVEE_MAX_MESH_ATTRIBUTES:
+        return None
+    kind = "RGB" if channels == 3 else "scalar"
+    return (f"Order {order} {kind} transfer needs {count} attributes: Eevee allows "
+            f"{transfer.EEVEE_MAX_MESH_ATTRIBUTES} per material, so it will not shade in Eevee (Cycles and Apply "
+            f"Lighting work). Eevee fits {kind} transfer up to order {eevee_max_order(channels)}")
+
+
+def bake_state(ob):
+    """(text, icon) describing whether a mesh object is baked, for the object list."""
+    me = ob.data
+    if me.users - int(me.use_fake_user) > 1:
+        return "Mesh shared: make single user", 'ERROR'
+    meta = transfer.read_meta(me)
+    if meta is None:
+        return "Not baked", 'DOT'
+    if int(meta.get("vertex_count", -1)) != len(me.vertices):
+        return "Edited since the bake", 'ERROR'
+    return f"{_MODE_LABELS.get(meta.get('mode'), meta.get('mode', '?'))}, order {meta.get('order', '?')}", 'CHECKMARK'
+
+
+def _world_summary(scene):
+    """(text, icon) telling how Convert World will read the scene's world."""
+    try:
+        source = world.analyze(scene)
+    except world.WorldError as ex:
+        return str(ex), 'ERROR'
+    if source.kind == 'IMAGE':
+        return f"Image '{source.image.name}'", 'IMAGE_DATA'
+    if source.kind == 'COLOR':
+        return "Constant color", 'COLOR'
+    return f"Procedural, rendered with Cycles: {source.reason}", 'RENDER_STILL'
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Panels
+
+class _PRTPanel:
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
-    bl_category = "PRT"
+    bl_category = DEFAULT_CATEGORY
+
+
+class PRT_PT_lighting(_PRTPanel, bpy.types.Panel):
+    """SH lighting of the scene: convert the world, scale and rotate it"""
+    bl_label = "Lighting"
+    bl_idname = "PRT_PT_lighting"
+
+    def draw(self, context):
+        layout = _split(self.layout)
+        scene = context.scene
+        settings = scene.prt
+        col = layout.column()
+        col.prop(scene, "world")
+        text, icon = _world_summary(scene)
+        _label(col, context, text, icon)
+        col.operator("prt.load_hdri", icon='FILE_IMAGE')
+        col = layout.column()
+        col.prop(settings, "order")
+        col.prop(settings, "strength")
+        col.prop(settings, "env_rotation", text="Rotation")
+        row = layout.row()
+        row.scale_y = 1.3
+        row.operator("prt.world_to_sh", icon='WORLD')
+        box = layout.box()
+        n = lighting.lighting_order(scene)
+        if n:
+            _label(box, context, f"Order {n} ({n * n} coefficients) from {settings.lighting_source or '?'}",
+                   'LIGHT_SUN')
+        else:
+            box.label(text="No lighting converted yet", icon='INFO')
+        if daytime.is_animated():
+            frames = daytime.keyed_frames()
+            _label(box, context, f"Keyframed at {len(frames)} frame{'s' if len(frames) != 1 else ''}: the "
+                   "materials follow the Daytime keys", 'KEYFRAME_HLT')
+
+
+class PRT_PT_lighting_world_render(_PRTPanel, bpy.types.Panel):
+    """How procedural worlds (sky textures, gradients) are rendered before conversion"""
+    bl_label = "Procedural World"
+    bl_idname = "PRT_PT_lighting_world_render"
+    bl_parent_id = "PRT_PT_lighting"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        layout = _split(self.layout)
+        col = layout.column()
+        col.prop(context.scene.prt, "render_resolution", text="Resolution")
+        col.prop(context.scene.prt, "render_samples", text="Samples")
+
+
+class PRT_PT_lighting_preview(_PRTPanel, bpy.types.Panel):
+    """The current SH lighting (rotated and scaled, as the materials see it)"""
+    bl_label = "Coefficients"
+    bl_idname = "PRT_PT_lighting_preview"
+    bl_parent_id = "PRT_PT_lighting"
+    bl_options = {'DEFAULT_CLOSED'}
 
     def draw(self, context):
         layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        coeffs = lighting.current_lighting(context.scene)
+        if coeffs is None or not len(coeffs):
+            layout.label(text="No lighting converted yet", icon='INFO')
+            return
+        mean = coeffs[0] * Y00
+        col = layout.column(align=True)
+        col.label(text=f"Mean radiance  {mean[0]:.3f}  {mean[1]:.3f}  {mean[2]:.3f}")
+        grid = layout.grid_flow(row_major=True, columns=4, even_columns=True, align=True)
+        for text in ("", "R", "G", "B"):
+            grid.label(text=text)
+        for i in range(min(PREVIEW_COEFFICIENTS, len(coeffs))):
+            grid.label(text=nodes.coefficient_label(i))
+            for c in range(3):
+                grid.label(text=f"{coeffs[i, c]:+.3f}")
+        if len(coeffs) > PREVIEW_COEFFICIENTS:
+            layout.label(text=f"+ {len(coeffs) - PREVIEW_COEFFICIENTS} coefficients of higher bands")
+
+
+class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
+    """Bake SH transfer of the selected meshes"""
+    bl_label = "Bake"
+    bl_idname = "PRT_PT_bake"
+
+    def draw(self, context):
+        layout = _split(self.layout)
+        settings = context.scene.prt
+        wm = context.window_manager
+        running = wm.prt_progress >= 0.0
+        if running:
+            col = layout.column(align=True)
+            col.progress(factor=min(1.0, wm.prt_progress), type='BAR',
+                         text=wm.prt_progress_text or f"Baking {wm.prt_progress * 100:.0f}%")
+            col.label(text="Press Esc to cancel (nothing is changed)", icon='CANCEL')
+            if _has_operator("prt.bake_cancel"):
+                col.operator("prt.bake_cancel", icon='CANCEL')
+        col = layout.column()
+        col.enabled = not running
+        col.prop(settings, "bake_mode")
+        col.prop(settings, "bake_order")
+        sub = col.column()
+        sub.active = settings.bake_mode != 'UNSHADOWED'      # no rays without shadows
+        sub.prop(settings, "bake_samples")
+        if settings.bake_mode == 'INTERREFLECTED':
+            col.prop(settings, "bake_bounces")
+        channels = bake_channels(settings.bake_mode)
+        note = eevee_note(settings.bake_order, channels)
+        if note:
+            box = layout.box()
+            box.alert = True
+            _label(box, context, note, 'ERROR')
+        else:
+            count = transfer.eevee_attribute_count(settings.bake_order, channels)
+            layout.label(text=f"{count} of Eevee's {transfer.EEVEE_MAX_MESH_ATTRIBUTES} mesh attributes",
+                         icon='INFO')
+        n = len(_selected_meshes(context))
+        row = layout.row()
+        row.enabled = not running
+        row.scale_y = 1.4
+        op = row.operator("prt.bake_transfer", text=f"Bake {n} Object{'s' if n != 1 else ''}" if n else "Bake",
+                          icon='RENDER_STILL')
+        op.mode = settings.bake_mode
+        op.order = settings.bake_order
+        op.samples = settings.bake_samples
+        op.bounces = settings.bake_bounces
+
+
+class PRT_PT_bake_objects(_PRTPanel, bpy.types.Panel):
+    """The selected meshes and their bake state"""
+    bl_label = "Selected Objects"
+    bl_idname = "PRT_PT_bake_objects"
+    bl_parent_id = "PRT_PT_bake"
+
+    def draw(self, context):
+        layout = self.layout
+        selected = list(context.selected_objects or ())
+        meshes = _selected_meshes(context)
+        if not selected:
+            layout.label(text="Select the mesh objects to bake", icon='INFO')
+            return
+        col = layout.column(align=True)
+        for ob in meshes[:MAX_LISTED_OBJECTS]:
+            text, icon = bake_state(ob)
+            split = col.split(factor=0.5)
+            split.label(text=ob.name, icon='OUTLINER_OB_MESH')
+            split.label(text=text, icon=icon)
+        if len(meshes) > MAX_LISTED_OBJECTS:
+            col.label(text=f"... and {len(meshes) - MAX_LISTED_OBJECTS} more")
+        others = len(selected) - len(meshes)
+        if others:
+            col.label(text=f"{others} selected object{'s are' if others != 1 else ' is'} not a mesh (ignored)",
+                      icon='INFO')
+        layout.operator("prt.clear_transfer", icon='TRASH')
+
+
+class PRT_PT_bake_info(_PRTPanel, bpy.types.Panel):
+    """The stored bake of the active object"""
+    bl_label = "Last Bake"
+    bl_idname = "PRT_PT_bake_info"
+    bl_parent_id = "PRT_PT_bake"
+
+    def draw(self, context):
+        layout = self.layout
+        ob = context.active_object
+        if ob is None or ob.type != 'MESH':
+            layout.label(text="The active object is not a mesh", icon='INFO')
+            return
+        meta = transfer.read_meta(ob.data)
+        if meta is None:
+            layout.label(text=f"'{ob.name}' is not baked", icon='INFO')
+            return
+        mode = meta.get("mode", "?")
+        order = int(meta.get("order", 0))
+        channels = int(meta.get("channels", 1))
+        count = int(meta.get("count", transfer.eevee_attribute_count(order, channels)))
+        rays = int(meta.get("rays", 0))
+        seconds = float(meta.get("seconds", 0.0))
+        col = layout.column(align=True)
+        _info(col, "Object", ob.name)
+        _info(col, "Mode", _MODE_LABELS.get(mode, mode))
+        _info(col, "Order", f"{order} ({order * order} coefficients{' x RGB' if channels == 3 else ''})")
+        if mode != 'UNSHADOWED':
+            _info(col, "Samples", f"{int(meta.get('samples', 0))} rays per vertex")
+        if mode == 'INTERREFLECTED':
+            _info(col, "Bounces", str(int(meta.get("bounces", 0))))
+        _info(col, "Attributes", f"{count}" + ("" if count <= transfer.EEVEE_MAX_MESH_ATTRIBUTES else
+                                                 f" (Eevee allows {transfer.EEVEE_MAX_MESH_ATTRIBUTES})"))
+        _info(col, "Vertices", f"{int(meta.get('vertex_count', 0)):,}")
+        col = layout.column(align=True)
+        _info(col, "Bake Time", f"{seconds:.2f} s")
+        if rays:
+            _info(col, "Rays", f"{rays:,}")
+            _info(col, "Rays/s", f"{rays / seconds / 1e6:.2f} M" if seconds > 0 else "-")
+        else:
+            _info(col, "Rays", "none (analytic)")
+        layout.label(text="Time and rays of the whole bake this object was part of")
+        if int(meta.get("vertex_count", -1)) != len(ob.data.vertices):
+            box = layout.box()
+            box.alert = True
+            _label(box, context, f"The mesh was edited since the bake ({meta.get('vertex_count')} -> "
+                   f"{len(ob.data.vertices)} vertices): bake it again", 'ERROR')
+        note = eevee_note(order, channels)
+        if note:
+            _label(layout, context, note, 'ERROR')
+
+
+class PRT_PT_shading(_PRTPanel, bpy.types.Panel):
+    """PRT materials and the lighting attribute of the selected baked objects"""
+    bl_label = "Shading"
+    bl_idname = "PRT_PT_shading"
+
+    def draw(self, context):
+        layout = self.layout
+        row = layout.row(align=True)
+        row.operator("prt.setup_shading", text="Set Up", icon='MATERIAL')
+        row.operator("prt.remove_shading", text="Remove", icon='X')
+        layout.operator("prt.apply_lighting", icon='LIGHT_SUN')
+        shading = getattr(getattr(context, "space_data", None), "shading", None)
+        kind = getattr(shading, "type", None)
+        if kind in {'SOLID', 'WIREFRAME'}:
+            _label(layout, context, "Use Material Preview or Rendered shading to see PRT", 'INFO')
+        elif kind == 'RENDERED' and context.scene.render.engine == 'BLENDER_WORKBENCH':
+            _label(layout, context, "Workbench does not show PRT materials: use Eevee or Cycles", 'INFO')
+        if daytime.is_animated():
+            _label(layout, context, f"Apply Lighting uses the keyframed lighting at frame "
+                   f"{context.scene.frame_current}", 'KEYFRAME_HLT')
+
+
+class PRT_UL_time_keys(bpy.types.UIList):
+    """Daytime keys: name, frame and HDRI file"""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0, flt_flag=0):
+        if self.layout_type in {'DEFAULT', 'COMPACT'}:
+            split = layout.split(factor=0.45, align=True)
+            split.prop(item, "name", text="", emboss=False, icon='TIME')
+            row = split.row(align=True)
+            row.label(text=str(item.frame))
+            found = bool(item.filepath) and os.path.isfile(bpy.path.abspath(item.filepath))
+            row.label(text=os.path.basename(item.filepath) or "no HDRI", icon='IMAGE_DATA' if found else 'ERROR')
+        else:
+            layout.alignment = 'CENTER'
+            layout.label(text=str(item.frame))
+
+
+class PRT_PT_daytime(_PRTPanel, bpy.types.Panel):
+    """Daytime relighting: HDRIs keyed at frames"""
+    bl_label = "Daytime"
+    bl_idname = "PRT_PT_daytime"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        layout = self.layout
         scene = context.scene
         settings = scene.prt
-        layout.prop(scene, "world")
-        layout.prop(settings, "order")
-        layout.prop(settings, "strength")
-        layout.prop(settings, "env_rotation")
-        row = layout.row(align=True)
-        row.operator("prt.world_to_sh", icon='WORLD')
-        row.operator("prt.load_hdri", icon='FILE_IMAGE')
-        n = lighting.lighting_order(scene)
-        col = layout.column(align=True)
-        if n:
-            col.label(text=f"Order {n} from {settings.lighting_source}")
-        else:
-            col.label(text="No lighting converted yet", icon='INFO')
+        keys = settings.time_keys
+        index = settings.time_key_index
+        row = layout.row()
+        row.template_list("PRT_UL_time_keys", "", settings, "time_keys", settings, "time_key_index",
+                          rows=4 if len(keys) else 2)
+        col = row.column(align=True)
+        col.operator("prt.time_key_add", icon='ADD', text="")
+        col.operator("prt.time_key_remove", icon='REMOVE', text="")
+        col.separator()
+        up = col.row(align=True)
+        up.enabled = index > 0
+        up.operator("prt.time_key_move", icon='TRIA_UP', text="").direction = 'UP'
+        down = col.row(align=True)
+        down.enabled = index < len(keys) - 1
+        down.operator("prt.time_key_move", icon='TRIA_DOWN', text="").direction = 'DOWN'
+
+        body = _split(layout.column())
+        if 0 <= index < len(keys):
+            key = keys[index]
+            col = body.column()
+            col.prop(key, "frame")
+            col.prop(key, "filepath")
+            col.prop(key, "strength")
+            col.prop(key, "rotation_z")
+            if not key.filepath or not os.path.isfile(bpy.path.abspath(key.filepath)):
+                col.label(text="HDRI file not found", icon='ERROR')
+            if sum(1 for k in keys if k.frame == key.frame) > 1:
+                col.label(text=f"Another key is at frame {key.frame}", icon='ERROR')
+        col = body.column()
+        col.prop(settings, "interpolation")
+        row = body.row()
+        row.scale_y = 1.3
+        row.operator("prt.key_daytime", icon='KEYINGSET')
+        row = body.row(align=True)
+        row.operator("prt.keyframe_lighting", icon='KEY_HLT').interpolation = settings.interpolation
+        row.operator("prt.clear_lighting_keys", icon='KEY_DEHLT')
+        frames = daytime.keyed_frames()
+        if frames:
+            body.label(text=f"Lighting keyed at {len(frames)} frame{'s' if len(frames) != 1 else ''} "
+                       f"({frames[0]:g} to {frames[-1]:g})", icon='KEYFRAME_HLT')
 
 
-classes = (PRT_PT_lighting,)
+panel_classes = (PRT_PT_lighting, PRT_PT_lighting_world_render, PRT_PT_lighting_preview,
+                 PRT_PT_bake, PRT_PT_bake_objects, PRT_PT_bake_info,
+                 PRT_PT_shading, PRT_PT_daytime)
+classes = (PRT_UL_time_keys,) + panel_classes
 
 
-def register():
+def set_category(category):
+    """Move the panels to the sidebar tab ``category`` (re-registers them, as Blender requires)."""
+    category = category.strip() or DEFAULT_CATEGORY
+    registered = [cls for cls in panel_classes if cls.is_registered]
+    for cls in reversed(registered):
+        bpy.utils.unregister_class(cls)
+    for cls in panel_classes:
+        cls.bl_category = category
+    for cls in registered:
+        bpy.utils.register_class(cls)
+
+
+def register(category=DEFAULT_CATEGORY):
+    for cls in panel_classes:
+        cls.bl_category = category.strip() or DEFAULT_CATEGORY
     for cls in classes:
         bpy.utils.register_class(cls)
 

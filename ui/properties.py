@@ -1,11 +1,25 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Properties of the add-on: ``scene.prt`` (a PropertyGroup)."""
+"""Properties of the add-on: ``scene.prt`` (a PropertyGroup) and the bake progress on the WindowManager.
+
+- ``scene.prt``: lighting conversion settings and state, the bake settings the Bake panel passes to
+  ``prt.bake_transfer``, and the daytime time keys. Nothing per object: a bake's settings are stored with the mesh
+  (``bake.transfer.read_meta``).
+- ``window_manager.prt_progress`` (-1 when idle, 0..1 while the modal bake runs) and ``prt_progress_text``: written by
+  the modal bake, drawn by the Bake panel. WindowManager properties are not saved in .blend files.
+"""
 
 import bpy
 from bpy.props import (CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty,
                        PointerProperty, StringProperty)
 
-from ..bake import lighting
+from ..bake import lighting, transfer
+
+BAKE_MODES = (
+    ('UNSHADOWED', "Unshadowed", "Clamped cosine only, no rays: fast, no shadows"),
+    ('SHADOWED', "Shadowed", "Visibility from ray casting: shadows from every visible mesh"),
+    ('INTERREFLECTED', "Interreflected", "Shadows plus light bounced between the surfaces (RGB transfer, colored "
+     "by the materials' base color)"),
+)
 
 
 def _rotation_changed(self, context):
@@ -56,6 +70,21 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
                ('BEZIER', "Bezier", "Ease in and out between keys"),
                ('CONSTANT', "Constant", "Hold each key's lighting until the next key")),
         default='LINEAR')
+    # Bake settings: the Bake panel passes them to prt.bake_transfer. Add-on preferences seed bake_order and
+    # bake_samples (ui/preferences.py: apply_preferences).
+    bake_mode: EnumProperty(
+        name="Mode", description="What the transfer captures: shadows, and light bounced between surfaces",
+        items=BAKE_MODES, default='SHADOWED')
+    bake_order: IntProperty(
+        name="Order", description="SH order n of the transfer: bands 0..n-1, n*n coefficients per channel. Eevee "
+        "shades scalar transfer up to order 7 and RGB (interreflected) transfer up to order 4",
+        default=3, min=1, max=transfer.MAX_ORDER, soft_max=8)
+    bake_samples: IntProperty(
+        name="Samples", description="Rays per vertex (a power of two is best; more rays, less noise)",
+        default=256, min=1, soft_min=16, soft_max=4096)
+    bake_bounces: IntProperty(
+        name="Bounces", description="Indirect bounces of light between the surfaces (Interreflected mode)",
+        default=2, min=0, soft_max=8)
 
 
 classes = (PRT_TimeKey, PRT_SceneSettings)
@@ -64,10 +93,18 @@ classes = (PRT_TimeKey, PRT_SceneSettings)
 def register():
     for cls in classes:
         bpy.utils.register_class(cls)
-    bpy.types.Scene.prt = PointerProperty(type=PRT_SceneSettings)
+    bpy.types.Scene.prt = PointerProperty(type=PRT_SceneSettings, name="PRT",
+                                          description="PRT Bake settings of the scene")
+    bpy.types.WindowManager.prt_progress = FloatProperty(
+        name="Bake Progress", description="Progress of the running PRT bake (0 to 1), -1 when no bake runs",
+        default=-1.0, min=-1.0, max=1.0)
+    bpy.types.WindowManager.prt_progress_text = StringProperty(
+        name="Bake Status", description="What the running PRT bake is doing")
 
 
 def unregister():
+    del bpy.types.WindowManager.prt_progress_text
+    del bpy.types.WindowManager.prt_progress
     del bpy.types.Scene.prt
     for cls in reversed(classes):
         bpy.utils.unregister_class(cls)
