@@ -6,7 +6,7 @@ import time
 import bpy
 from bpy.props import EnumProperty, IntProperty
 
-from ..bake import lighting, transfer
+from ..bake import daytime, lighting, transfer
 
 
 def _selected_meshes(context):
@@ -48,7 +48,8 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                        default=3, min=1, max=transfer.MAX_ORDER, soft_max=8)
     samples: IntProperty(name="Samples", description="Rays per vertex (a power of two is best)", default=256,
                          min=1, soft_max=4096)
-    mode: EnumProperty(name="Mode", default='SHADOWED', items=(
+    mode: EnumProperty(name="Mode", default='SHADOWED',
+                       description="What the transfer captures: shadows, and light bounced between surfaces", items=(
         ('UNSHADOWED', "Unshadowed", "Clamped cosine only, no rays (fast, no shadows)"),
         ('SHADOWED', "Shadowed", "Visibility from ray casting: shadows from every visible mesh"),
         ('INTERREFLECTED', "Interreflected", "Shadows plus light bounced by the surfaces (RGB, colored by the "
@@ -58,10 +59,13 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                          soft_max=8)
 
     _timer = None
-    _steps = None
+    _job = None
 
     @classmethod
     def poll(cls, context):
+        if BakeJob.current is not None:
+            cls.poll_message_set("A bake is running: press Esc to cancel it")
+            return False
         return _poll_selection(cls, context)
 
     def _settings(self):
@@ -97,11 +101,10 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         if bpy.app.background or context.window is None:
             return self.execute(context)
         try:
-            self._steps = transfer.bake_steps(context, _selected_meshes(context), self._settings())
+            self._job = BakeJob(context, _selected_meshes(context), self._settings())
         except transfer.BakeError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
-        self._t0 = time.perf_counter()
         wm = context.window_manager
         wm.progress_begin(0, 1000)
         self._timer = wm.event_timer_add(0.02, window=context.window)
@@ -118,18 +121,16 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
             context.workspace.status_text_set(None)
 
     def modal(self, context, event):
-        if event.type == 'ESC':
-            self._steps.close()          # nothing was written: every mesh is as before
+        job = self._job
+        if event.type == 'ESC' or job.cancel_requested:
+            job.cancel(context)
             self._cleanup(context)
             self.report({'WARNING'}, "Bake cancelled: nothing was changed")
             return {'CANCELLED'}
         if event.type != 'TIMER':
             return {'PASS_THROUGH'}
         try:
-            fraction, message, rays = next(self._steps)
-        except StopIteration as stop:
-            self._cleanup(context)
-            return self._finish(stop.value)
+            result = job.step(context)
         except transfer.BakeError as ex:
             self._cleanup(context)
             self.report({'ERROR'}, str(ex))
@@ -137,14 +138,91 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         except Exception:
             self._cleanup(context)
             raise
+        if result is not None:
+            self._cleanup(context)
+            return self._finish(result)
+        context.window_manager.progress_update(int(1000 * job.fraction))
+        if context.workspace is not None:
+            context.workspace.status_text_set(f"PRT bake {job.status}  (Esc to cancel)")
+        return {'RUNNING_MODAL'}
+
+
+class BakeJob:
+    """A running bake: advances ``transfer.bake_steps`` one step at a time and mirrors its progress in
+    ``window_manager.prt_progress`` / ``prt_progress_text`` (drawn by the Bake panel). The modal operator drives it;
+    tests drive it directly (timers never fire headless). Only one job runs at a time (``BakeJob.current``).
+    """
+
+    current = None
+
+    def __init__(self, context, objects, settings):
+        if BakeJob.current is not None:
+            raise transfer.BakeError("A bake is already running: press Esc to cancel it")
+        self._steps = transfer.bake_steps(context, objects, settings)
+        self._t0 = time.perf_counter()
+        self.fraction = 0.0
+        self.status = "starting"
+        self.cancel_requested = False
+        BakeJob.current = self
+        self._publish(context, 0.0, "Starting")
+
+    def step(self, context):
+        """Advance one step; returns the BakeResult when done, else None."""
+        try:
+            fraction, message, rays = next(self._steps)
+        except StopIteration as stop:
+            self._end(context)
+            return stop.value
+        except BaseException:
+            self._end(context)
+            raise
         elapsed = time.perf_counter() - self._t0
-        context.window_manager.progress_update(int(1000 * fraction))
         rate = rays / elapsed if elapsed > 0 else 0.0
         eta = elapsed * (1.0 - fraction) / fraction if fraction > 0 else 0.0
-        if context.workspace is not None:
-            context.workspace.status_text_set(f"PRT bake {fraction * 100:.0f}%  {message}  {rate / 1e6:.2f} M rays/s"
-                                              f"  ETA {_fmt_time(eta)}  (Esc to cancel)")
-        return {'RUNNING_MODAL'}
+        self.fraction = fraction
+        self.status = f"{fraction * 100:.0f}%  {message}  {rate / 1e6:.2f} M rays/s  ETA {_fmt_time(eta)}"
+        self._publish(context, fraction, self.status)
+        return None
+
+    def cancel(self, context):
+        """Stop the bake: nothing was written, every mesh is as before."""
+        self._steps.close()
+        self._end(context)
+
+    def _end(self, context):
+        if BakeJob.current is self:
+            BakeJob.current = None
+        self._publish(context, -1.0, "")
+
+    @staticmethod
+    def _publish(context, fraction, text):
+        wm = context.window_manager
+        if hasattr(wm, "prt_progress"):
+            wm.prt_progress = fraction
+            wm.prt_progress_text = text
+        for window in getattr(wm, "windows", ()):
+            for area in window.screen.areas:
+                if area.type == 'VIEW_3D':
+                    for region in area.regions:
+                        if region.type == 'UI':
+                            region.tag_redraw()
+
+
+class PRT_OT_bake_cancel(bpy.types.Operator):
+    """Stop the running bake; nothing is changed"""
+    bl_idname = "prt.bake_cancel"
+    bl_label = "Cancel Bake"
+
+    @classmethod
+    def poll(cls, context):
+        if BakeJob.current is None:
+            cls.poll_message_set("No bake is running")
+            return False
+        return True
+
+    def execute(self, context):
+        BakeJob.current.cancel_requested = True
+        return {'FINISHED'}
 
 
 class PRT_OT_apply_lighting(bpy.types.Operator):
@@ -155,7 +233,12 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return _poll_selection(cls, context, need_baked=True)
+        if not _poll_selection(cls, context, need_baked=True):
+            return False
+        if lighting.lighting_order(context.scene) == 0 and not daytime.is_animated():
+            cls.poll_message_set("The scene has no SH lighting: run Convert World first")
+            return False
+        return True
 
     @staticmethod
     def lighting_coefficients(context):
@@ -211,4 +294,4 @@ class PRT_OT_clear_transfer(bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (PRT_OT_bake_transfer, PRT_OT_apply_lighting, PRT_OT_clear_transfer)
+classes = (PRT_OT_bake_transfer, PRT_OT_bake_cancel, PRT_OT_apply_lighting, PRT_OT_clear_transfer)

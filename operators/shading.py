@@ -142,6 +142,8 @@ class PRT_OT_time_key_remove(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
+        if context.scene is None:
+            return False
         s = context.scene.prt
         if not 0 <= s.time_key_index < len(s.time_keys):
             cls.poll_message_set("No time key selected")
@@ -166,6 +168,8 @@ class PRT_OT_time_key_move(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
+        if context.scene is None:
+            return False
         s = context.scene.prt
         if len(s.time_keys) < 2:
             cls.poll_message_set("Needs at least two time keys")

@@ -276,6 +276,8 @@ class TestOperators(BakeCase):
         self.assertFalse(ops.apply_lighting.poll())
         self.assertFalse(ops.clear_transfer.poll())
         ops.bake_transfer(mode='UNSHADOWED')
+        self.assertFalse(ops.apply_lighting.poll(), "baked, but no lighting converted yet")
+        harness.addon_module("bake.lighting").store(self.bpy.context.scene, np.ones((9, 3)), "test", "h")
         self.assertTrue(ops.apply_lighting.poll())
         self.assertEqual(ops.clear_transfer(), {'FINISHED'})
         self.assertNotIn("prt", sphere.data)

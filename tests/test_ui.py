@@ -20,7 +20,7 @@ import sh
 HDRI = os.path.join(harness.DATA, "hdri")
 
 # Operator properties known to lack a tooltip, owned by other files (reported; delete an entry once fixed).
-KNOWN_MISSING_DESCRIPTIONS = {("prt.bake_transfer", "mode")}
+KNOWN_MISSING_DESCRIPTIONS = set()
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -537,13 +537,17 @@ class TestBakePanel(UICase):
         self.assertFalse(ops.setup_shading.poll())
         baked = self.baked_grid("baked")
         self.select(baked)
-        for name in ("bake_transfer", "setup_shading", "apply_lighting", "clear_transfer"):
+        for name in ("bake_transfer", "setup_shading", "clear_transfer"):
             self.assertTrue(getattr(ops, name).poll(), name)
+        self.assertFalse(ops.apply_lighting.poll(), "no lighting converted yet")
         self.assertFalse(ops.remove_shading.poll())
         self.assertFalse(ops.keyframe_lighting.poll())
         self.assertFalse(ops.clear_lighting_keys.poll())
         self.scene.world = None
         self.assertFalse(ops.world_to_sh.poll())
+        harness.addon_module("bake.lighting").store(self.scene, np.ones((9, 3)), "test", "h")
+        self.assertTrue(ops.apply_lighting.poll())
+        self.assertTrue(ops.keyframe_lighting.poll())
 
 
 class TestPropertiesAndOperators(UICase):
