@@ -42,7 +42,7 @@ import math
 import time
 import zlib
 from itertools import chain, repeat
-from operator import itemgetter
+from operator import itemgetter, truth
 
 import numpy as np
 
@@ -61,6 +61,7 @@ EEVEE_MAX_MESH_ATTRIBUTES = 14
 CHUNK_RAYS = 1 << 16          # rays per step (a step takes ~0.1-0.2 s)
 ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
 _INDEX = itemgetter(2)
+_DIST = itemgetter(3)
 _INDEX_DIST = itemgetter(2, 3)
 _FIRST, _SECOND = itemgetter(0), itemgetter(1)
 _MISS_INDEX = {None: -1}          # dict.get(key, key): None -> -1, an index -> itself
@@ -136,27 +137,31 @@ def _is_transfer_attr(name):
 # Sampling and ray casting
 
 def hemisphere_directions(normals, n, seed):
-    """Same directions as ``sh.hemisphere_directions(normals, n, seed)`` (to rounding), ~1.4x faster.
+    """The directions of ``sh.hemisphere_directions(normals, n, seed)`` computed in float32 (to ~1e-5), ~2.5x faster.
 
     Cosine-weighted Sobol points with a per-vertex digital shift and a per-vertex rotation about the normal
-    (folded into the azimuth), mapped with the Shirley-Chiu concentric map and Duff et al. frames. (V, n, 3).
+    (folded into the azimuth), mapped with the Shirley-Chiu concentric map and Duff et al. frames. (V, n, 3) float32:
+    single precision is ample for visibility rays (unit length to 2e-7) and halves the work of the bake's hot path.
     """
-    F = sh.tangent_frames(normals)
+    f32 = np.float32
+    F = sh.tangent_frames(normals).astype(f32)
     V = F.shape[0]
     rng = np.random.default_rng(seed)
     shifts = rng.integers(0, 2 ** 32, size=(V, 2), dtype=np.uint64).astype(np.uint32)
-    ang = rng.uniform(0.0, 2.0 * np.pi, size=V)
-    u = (sh.sobol_2d_uint(n)[None] ^ shifts[:, None, :]) * (2.0 / 2.0 ** 32) - 1.0
+    ang = rng.uniform(0.0, 2.0 * np.pi, size=V).astype(f32)
+    u = (sh.sobol_2d_uint(n)[None] ^ shifts[:, None, :]).astype(f32)
+    u *= f32(2.0 / 2.0 ** 32)
+    u -= f32(1.0)
     a, b = u[..., 0], u[..., 1]
     first = np.abs(a) > np.abs(b)
     r = np.where(first, a, b)
     with np.errstate(divide="ignore", invalid="ignore"):
-        phi = np.where(first, (np.pi / 4.0) * (b / a), np.pi / 2.0 - (np.pi / 4.0) * (a / b))
+        phi = np.where(first, f32(np.pi / 4.0) * (b / a), f32(np.pi / 2.0) - f32(np.pi / 4.0) * (a / b))
     phi[(a == 0) & (b == 0)] = 0.0
     phi += ang[:, None]
     x = r * np.cos(phi)
     y = r * np.sin(phi)
-    z = np.sqrt(np.maximum(0.0, 1.0 - x * x - y * y))
+    z = np.sqrt(np.maximum(f32(0.0), f32(1.0) - x * x - y * y))
     out = F[:, None, :, 0] * x[..., None]
     out += F[:, None, :, 1] * y[..., None]
     out += F[:, None, :, 2] * z[..., None]
@@ -171,6 +176,7 @@ def cast(ray_cast, origins, dirs, need_distance=False):
     vertex; only the needed fields of each result are kept; the garbage collector is paused meanwhile (the
     millions of short-lived objects would otherwise trigger needless collections).
     Returns (tri, dist): int64 (V*S,) hit triangle index (-1 = miss) and, when asked, float64 hit distances.
+    Without ``need_distance`` only visibility is kept: tri is 0 for a hit (any triangle) and -1 for a miss.
     """
     S = dirs.shape[1]
     n = dirs.shape[0] * S
@@ -182,8 +188,9 @@ def cast(ray_cast, origins, dirs, need_distance=False):
         dzip = zip(d[:, 0].tolist(), d[:, 1].tolist(), d[:, 2].tolist())
         rays = map(ray_cast, chain.from_iterable(map(repeat, olist, repeat(S))), dzip)
         if not need_distance:
-            idx = list(map(_INDEX, rays))
-            return np.fromiter(map(_MISS_INDEX.get, idx, idx), dtype=np.int64, count=n), None
+            # Visibility only: a hit has a (positive) distance, a miss None; operator.truth maps them to bool in C.
+            hit = np.fromiter(map(truth, map(_DIST, rays)), dtype=bool, count=n)
+            return np.where(hit, 0, -1), None
         res = list(map(_INDEX_DIST, rays))
         idx = list(map(_FIRST, res))
         dist = list(map(_SECOND, res))
@@ -489,7 +496,7 @@ def bake_steps(context_or_scene, objects, settings, write=True):
                 if hit.size:
                     rows = hit // S
                     hd = dirs.reshape(-1, 3)[hit]
-                    u_rows, sums = _segment_sums(rows, sh.basis(hd, order))
+                    u_rows, sums = _segment_sums(rows, sh.basis(hd, order, assume_unit=True))
                     T[vi[u_rows]] -= sums * (1.0 / S)
                     if need_hits:
                         entries.append(_gather_entries(geo, voff + vi[rows], origins[rows], hd,

@@ -71,6 +71,7 @@ def main():
     ap.add_argument("--samples", type=int, default=256)
     ap.add_argument("--big-vertices", type=int, default=250_000)
     ap.add_argument("--big-samples", type=int, default=4)
+    ap.add_argument("--repeat", type=int, default=5, help="bake/bare pairs for the overhead ratio")
     args = ap.parse_args(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:])
 
     suz, plane = suzanne_scene()
@@ -78,25 +79,30 @@ def main():
     print(f"scene: Suzanne subsurf 2 ({len(suz.data.vertices)} verts) + plane, samples {args.samples}")
     settings = T.BakeSettings(order=3, samples=args.samples, mode='SHADOWED')
 
-    # Ray phase of the bake, step by step (the first step evaluates the scene and builds the BVH).
-    steps = T.bake_steps(bpy.context, [suz], settings)
-    t0 = time.perf_counter()
-    next(steps)
-    t_setup = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    result = T.run(steps)
-    t_rays = time.perf_counter() - t1
-    total = result.seconds
-    print(f"shadowed bake: {total:.2f} s total ({t_setup:.2f} s scene+BVH, {t_rays:.2f} s rays+projection+write), "
-          f"{result.rays:,} rays, {result.rays / t_rays / 1e6:.3f} M rays/s")
-
+    # Ray phase of the bake (the first step evaluates the scene and builds the BVH) against the bare loop over the
+    # same rays, alternated --repeat times: the machine is shared, so the median of the per-pair ratios is reported.
     dg = bpy.context.evaluated_depsgraph_get()
     geo = M.scene_geometry(dg, [suz, plane])
-    n, t_bare = bare_loop(geo, 0, settings)
-    assert n == result.rays
-    print(f"bare ray_cast loop over the same rays: {t_bare:.2f} s, {n / t_bare / 1e6:.3f} M rays/s")
-    print(f"bake overhead vs bare loop: {(t_rays / t_bare - 1) * 100:+.1f} % (ray phase), "
-          f"{(total / t_bare - 1) * 100:+.1f} % (whole bake incl. scene evaluation and BVH)")
+    ratios = []
+    for rep in range(args.repeat):
+        steps = T.bake_steps(bpy.context, [suz], settings)
+        t0 = time.perf_counter()
+        next(steps)
+        t_setup = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        result = T.run(steps)
+        t_rays = time.perf_counter() - t1
+        total = result.seconds
+        n, t_bare = bare_loop(geo, 0, settings)
+        assert n == result.rays
+        ratios.append(t_rays / t_bare)
+        print(f"run {rep + 1}: shadowed bake {total:.2f} s ({t_setup:.2f} s scene+BVH, {t_rays:.2f} s "
+              f"rays+projection+write), {result.rays:,} rays, {result.rays / t_rays / 1e6:.3f} M rays/s; "
+              f"bare ray_cast loop {t_bare:.2f} s, {n / t_bare / 1e6:.3f} M rays/s; overhead "
+              f"{(t_rays / t_bare - 1) * 100:+.1f} %")
+    ratios.sort()
+    print(f"bake overhead vs bare loop (median of {len(ratios)}): {(ratios[len(ratios) // 2] - 1) * 100:+.1f} % "
+          f"(range {(ratios[0] - 1) * 100:+.1f} .. {(ratios[-1] - 1) * 100:+.1f} %; target <= 15 %)")
 
     r2 = T.bake(bpy.context, [suz, plane], T.BakeSettings(order=3, samples=args.samples, mode='INTERREFLECTED',
                                                           bounces=2))
@@ -116,12 +122,14 @@ def main():
     dt = time.perf_counter() - t0
     cur, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
+    import resource
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out_mb = V * 9 * 4 / 2**20
     naive_mb = V * args.big_samples * 9 * 8 / 2**20
     print(f"big grid {V:,} verts x {args.big_samples} samples: {dt:.1f} s, peak traced memory {peak / 2**20:.0f} MB "
           f"(float64 geometry + result {V * (3 * 8 * 4 + 9 * 12) / 2**20:.0f} MB; output {out_mb:.0f} MB; "
           f"one V x samples x n*n array would be {naive_mb:.0f} MB at these samples, "
-          f"{V * 256 * 9 * 8 / 2**20:.0f} MB at 256)")
+          f"{V * 256 * 9 * 8 / 2**20:.0f} MB at 256); process peak RSS {rss:.0f} MB")
 
 
 if __name__ == "__main__":

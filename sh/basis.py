@@ -80,8 +80,35 @@ def _basis_t(d, order):
     return out
 
 
+_K0 = 0.5 / np.sqrt(np.pi)                  # 0.282095
+_K1 = np.sqrt(3.0 / (4.0 * np.pi))           # 0.488603
+_K2 = 0.5 * np.sqrt(15.0 / np.pi)            # 1.092548
+_K3 = 0.25 * np.sqrt(5.0 / np.pi)            # 0.315392
+_K4 = 0.25 * np.sqrt(15.0 / np.pi)           # 0.546274
+
+
+def _basis_closed(d, order):
+    """Closed-form polynomials for order <= 3 (the hot path of shadowed bakes): (N, order**2)."""
+    out = np.empty((d.shape[0], order * order))
+    out[:, 0] = _K0
+    if order >= 2:
+        x, y, z = d[:, 0], d[:, 1], d[:, 2]
+        np.multiply(y, -_K1, out=out[:, 1])
+        np.multiply(z, _K1, out=out[:, 2])
+        np.multiply(x, -_K1, out=out[:, 3])
+        if order >= 3:
+            np.multiply(x * y, _K2, out=out[:, 4])
+            np.multiply(y * z, -_K2, out=out[:, 5])
+            np.multiply(3.0 * z * z - 1.0, _K3, out=out[:, 6])
+            np.multiply(x * z, -_K2, out=out[:, 7])
+            np.multiply(x * x - y * y, _K4, out=out[:, 8])
+    return out
+
+
 def _basis_unit(d, order):
     """Basis (N, order**2) for already-unit float64 directions (no validation). Internal."""
+    if order <= 3:
+        return _basis_closed(d, order)
     npts = d.shape[0]
     out = np.empty((npts, order * order))
     for start in range(0, npts, _CHUNK):
@@ -90,8 +117,11 @@ def _basis_unit(d, order):
     return out
 
 
-def basis(dirs, order):
+def basis(dirs, order, assume_unit=False):
     """Real SH basis values y_i(dirs), i = l(l+1)+m, Condon-Shortley phase.
+
+    Orders <= 3 use the closed-form polynomials (about 5x faster); higher orders the recurrence (both are
+    tested against scipy).
 
     Parameters
     ----------
@@ -100,6 +130,9 @@ def basis(dirs, order):
         non-finite vectors raise ValueError.
     order : int
         Number of bands n (1 <= n <= MAX_ORDER); returns n*n functions.
+    assume_unit : bool
+        Skip normalization and validation: the caller guarantees finite unit vectors (hot loops such as the
+        transfer bake, whose directions are unit by construction).
 
     Returns
     -------
@@ -107,6 +140,8 @@ def basis(dirs, order):
     y_0^0 = 0.282095, y_1^-1 = -0.488603 y, y_1^0 = 0.488603 z, y_1^1 = -0.488603 x.
     """
     order = check_order(order)
+    if assume_unit:
+        return _basis_unit(np.asarray(dirs, dtype=np.float64).reshape(-1, 3), order)
     d = unit_dirs(dirs)
     return _basis_unit(d, order)
 

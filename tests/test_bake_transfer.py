@@ -89,7 +89,11 @@ class TestLayout(BakeCase):
         nrm[1] = (0, 0, 1)
         a = self.T.hemisphere_directions(nrm, 64, [1, 2, 3])
         b = self.sh.hemisphere_directions(nrm, 64, np.random.default_rng([1, 2, 3]))
-        np.testing.assert_allclose(a, b, atol=1e-12)
+        self.assertEqual(a.dtype, np.float32)
+        np.testing.assert_allclose(a, b, atol=2e-5)       # the same directions, in single precision
+        nrm_u = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+        np.testing.assert_allclose(np.linalg.norm(a, axis=-1), 1.0, atol=1e-6)
+        self.assertTrue(np.all(np.einsum("vk,vsk->vs", nrm_u, a) >= -1e-6), "all in the hemisphere")
 
 
 class TestShadowing(BakeCase):
