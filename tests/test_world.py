@@ -226,6 +226,30 @@ class TestRenderedWorld(WorldTestCase):
         self.assertEqual(len(self.bpy.data.scenes), 1, "the temporary render scene is removed")
         self.assertFalse([o for o in self.bpy.data.objects if o.name.startswith("PRT World")])
 
+    def test_mirror_ball_matches_cycles(self):
+        """A mirror-ball Environment Texture: our resampling to equirect vs Cycles rendering the same world."""
+        n = 256
+        v, u = np.meshgrid((np.arange(n) + 0.5) / n, (np.arange(n) + 0.5) / n, indexing="ij")
+        px = np.stack([0.5 + 0.4 * u, 0.3 + 0.6 * v, 0.2 + 0.3 * u * v], axis=-1).astype(np.float32)
+        px[100:110, 180:190] = 30.0          # a bright spot, so direction errors show in the l = 1 bands
+        world = image_world(self.bpy, hdri_path("studio"))
+        env = world.node_tree.nodes["Environment Texture"]
+        img = self.bpy.data.images.new("ball", n, n, float_buffer=True, alpha=True)
+        img.pixels.foreach_set(np.concatenate([px[::-1], np.ones((n, n, 1), np.float32)], 2).ravel())
+        env.image = img
+        env.projection = 'MIRROR_BALL'
+        conv = self.world.convert(self.scene, 3, force=True)
+        self.assertEqual(conv.source.kind, 'IMAGE')
+        ours = conv.coeffs
+        rend = sh.project_equirect(self.world.render_world(self.scene, 512, 32), 3)
+        # The same image read as equirectangular would be far off: the test can tell the projections apart.
+        env.projection = 'EQUIRECTANGULAR'
+        wrong = self.world.convert(self.scene, 3, force=True).coeffs
+        self.assertGreater(np.abs(wrong - rend).max() / np.abs(rend[0]).max(), 0.1)
+        err = np.abs(ours - rend).max() / np.abs(rend[0]).max()
+        print(f"\nmirror ball, order 3: max |dc| / c0 = {err:.2e}")
+        self.assertLess(err, 0.02)
+
     def test_render_path_agrees_with_image_path(self):
         for name in ("sunset", "forest"):
             with self.subTest(hdri=name):
@@ -255,7 +279,8 @@ class CyclesSphere:
         obj = bpy.data.objects.new("sphere", mesh)
         self.scene.collection.objects.link(obj)
         mat = bpy.data.materials.new("white")
-        mat.use_nodes = True
+        if bpy.app.version < (5, 0, 0):
+            mat.use_nodes = True
         mesh.materials.append(mat)
         return obj
 
