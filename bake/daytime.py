@@ -111,20 +111,48 @@ def key_coefficients(scene, key, order):
     from mathutils import Matrix
     from .. import sh
     from . import world
-    path = bpy.path.abspath(key.filepath)
-    if not key.filepath or not os.path.isfile(path):
-        raise world.WorldError(f"Time key '{key.name}' (frame {key.frame}): HDRI file not found: {key.filepath!r}")
-    try:
-        img = bpy.data.images.load(path, check_existing=True)
-    except RuntimeError as ex:
-        raise world.WorldError(f"Time key '{key.name}': cannot read {key.filepath!r}: {ex}") from None
-    source = world.WorldSource('IMAGE', image=img, scale=np.full(3, float(key.strength)))
-    coeffs, warnings = world.project_source(scene, source, order)
+    if getattr(key, "source", 'HDRI') == 'SKY':
+        coeffs, warnings = _sky_coefficients(scene, key, order)
+    else:
+        path = bpy.path.abspath(key.filepath)
+        if not key.filepath or not os.path.isfile(path):
+            raise world.WorldError(f"Time key '{key.name}' (frame {key.frame}): HDRI file not found: "
+                                   f"{key.filepath!r}")
+        try:
+            img = bpy.data.images.load(path, check_existing=True)
+        except RuntimeError as ex:
+            raise world.WorldError(f"Time key '{key.name}': cannot read {key.filepath!r}: {ex}") from None
+        source = world.WorldSource('IMAGE', image=img, scale=np.full(3, float(key.strength)))
+        coeffs, warnings = world.project_source(scene, source, order)
     R = np.array(scene.prt.env_rotation.to_matrix(), dtype=np.float64) @ \
         np.array(Matrix.Rotation(key.rotation_z, 3, 'Z'), dtype=np.float64)
     if not np.allclose(R, np.eye(3), atol=1e-12):
         coeffs = sh.rotation(R, order) @ coeffs
     return coeffs * float(scene.prt.strength), [f"time key '{key.name}': {w}" for w in warnings]
+
+
+def _sky_coefficients(scene, key, order):
+    """SH of Blender's Sky Texture (its default physical model) at the key's sun position, with the sun disc as an
+    exact directional term (bake.world's render path). A temporary world is used; the scene's world is restored."""
+    import bpy
+    from . import world
+    tmp = bpy.data.worlds.new(f"PRT Sky key {key.name}")
+    old = scene.world
+    try:
+        if bpy.app.version < (5, 0, 0):
+            tmp.use_nodes = True
+        tree = tmp.node_tree
+        sky = tree.nodes.new('ShaderNodeTexSky')
+        sky.sun_elevation, sky.sun_rotation = key.sun_elevation, key.sun_rotation
+        bg = tree.nodes["Background"]
+        bg.inputs["Strength"].default_value = float(key.strength)
+        tree.links.new(sky.outputs["Color"], bg.inputs["Color"])
+        scene.world = tmp
+        s = scene.prt
+        return world.project_source(scene, world.analyze(scene), order, s.render_resolution, s.render_samples)
+    finally:
+        scene.world = old
+        bpy.data.worlds.remove(tmp)
 
 
 def key_all(scene, order, interpolation='LINEAR'):

@@ -309,6 +309,24 @@ class TestDaytime(ShadingCase):
         off = self.daytime.lighting_at(3)[:9]
         self.assertGreater(np.abs(off - (0.8 * k1 + 0.2 * k2)).max(), 1e-3)
 
+    def test_sky_key(self):
+        """A Sky Texture key: the sun, measured exactly, dominates the l = 1 band; the scene's world is untouched."""
+        s = self.scene.prt
+        s.render_resolution, s.render_samples = 128, 4
+        world = constant_world(self.bpy, self.scene, 0.2)
+        n_worlds = len(self.bpy.data.worlds)
+        k = s.time_keys.add()
+        k.name, k.frame, k.source = "noon", 1, 'SKY'
+        k.sun_elevation, k.sun_rotation = math.radians(40), math.radians(120)
+        self.assertEqual(self.bpy.ops.prt.key_daytime(order=2), {'FINISHED'})
+        c = self.daytime.lighting_at(1)[:4] @ np.array([0.2126, 0.7152, 0.0722])
+        d = np.array([-c[3], -c[1], c[2]])
+        sun = np.array([math.cos(math.radians(40)) * math.sin(math.radians(120)),
+                        math.cos(math.radians(40)) * math.cos(math.radians(120)), math.sin(math.radians(40))])
+        self.assertGreater(d @ sun / np.linalg.norm(d), math.cos(math.radians(15)))
+        self.assertIs(self.scene.world, world)
+        self.assertEqual(len(self.bpy.data.worlds), n_worlds, "the temporary sky world is removed")
+
     def test_missing_hdri_changes_nothing(self):
         k1, k2 = self._two_keys()
         frames = self.daytime.keyed_frames()

@@ -6,6 +6,7 @@ through a ``prt.*`` operator, whose poll says why a button is disabled. The tab'
 preferences (:func:`set_category` re-registers the panels when it changes).
 """
 
+import math
 import os
 import textwrap
 
@@ -356,8 +357,12 @@ class PRT_UL_time_keys(bpy.types.UIList):
             split.prop(item, "name", text="", emboss=False, icon='TIME')
             row = split.row(align=True)
             row.label(text=str(item.frame))
-            found = bool(item.filepath) and os.path.isfile(bpy.path.abspath(item.filepath))
-            row.label(text=os.path.basename(item.filepath) or "no HDRI", icon='IMAGE_DATA' if found else 'ERROR')
+            if item.source == 'SKY':
+                row.label(text=f"Sky, sun {math.degrees(item.sun_elevation):.0f} deg", icon='LIGHT_SUN')
+            else:
+                found = bool(item.filepath) and os.path.isfile(bpy.path.abspath(item.filepath))
+                row.label(text=os.path.basename(item.filepath) or "no HDRI",
+                          icon='IMAGE_DATA' if found else 'ERROR')
         else:
             layout.alignment = 'CENTER'
             layout.label(text=str(item.frame))
@@ -394,10 +399,15 @@ class PRT_PT_daytime(_PRTPanel, bpy.types.Panel):
             key = keys[index]
             col = body.column()
             col.prop(key, "frame")
-            col.prop(key, "filepath")
+            col.prop(key, "source")
+            if key.source == 'SKY':
+                col.prop(key, "sun_elevation")
+                col.prop(key, "sun_rotation")
+            else:
+                col.prop(key, "filepath")
             col.prop(key, "strength")
             col.prop(key, "rotation_z")
-            if not key.filepath or not os.path.isfile(bpy.path.abspath(key.filepath)):
+            if key.source == 'HDRI' and (not key.filepath or not os.path.isfile(bpy.path.abspath(key.filepath))):
                 col.label(text="HDRI file not found", icon='ERROR')
             if sum(1 for k in keys if k.frame == key.frame) > 1:
                 col.label(text=f"Another key is at frame {key.frame}", icon='ERROR')

@@ -28,10 +28,20 @@ def _rotation_changed(self, context):
 
 
 class PRT_TimeKey(bpy.types.PropertyGroup):
-    """One key of a daytime relighting animation: an HDRI shown at a frame."""
+    """One key of a daytime relighting animation: an HDRI, or a Sky Texture sun position, shown at a frame."""
     # name (the list label) comes from PropertyGroup
     frame: IntProperty(name="Frame", description="Frame at which this lighting is keyed", default=1)
+    source: EnumProperty(
+        name="Source", description="What lights this time of day",
+        items=(('HDRI', "HDRI", "An HDRI image file"),
+               ('SKY', "Sky", "Blender's physical Sky Texture at a sun position (rendered by Cycles, the sun disc "
+                "added exactly)")),
+        default='HDRI')
     filepath: StringProperty(name="HDRI", description="HDRI image file for this time of day", subtype='FILE_PATH')
+    sun_elevation: FloatProperty(name="Sun Elevation", description="Sun angle above the horizon (Sky source)",
+                                 subtype='ANGLE', default=0.5236, min=-1.5708, max=1.5708)
+    sun_rotation: FloatProperty(name="Sun Rotation", description="Sun rotation about the zenith: 0 puts the sun "
+                                "at +Y, 90 degrees at +X (Sky source)", subtype='ANGLE', default=0.0)
     strength: FloatProperty(name="Strength", description="Multiplier of this key's lighting", default=1.0, min=0.0,
                             soft_max=10.0)
     rotation_z: FloatProperty(name="Rotation", description="Rotation of this key's environment about Z (added to "
