@@ -12,6 +12,10 @@ Semantics: the coefficients are of the radiance L(w) (not irradiance) in the add
 (which already contain the clamped cosine and 1/pi) dot these to give lighting = (1/pi) int L V cos.
 
 Read it from Python with :func:`scene_lighting` -> (order**2, 3) float64 array.
+
+Split suns (``world_to_sh(split_sun=True)``, see ``sh.sun``): ``scene["prt_suns"]``, flat [dx, dy, dz, r, g, b] per
+sun (unrotated direction, RGB flux), read rotated and scaled like the coefficients by :func:`scene_suns`. They are
+replaced (or removed) by every :func:`store`. The full lighting is then SH + sum of flux * max(n.s, 0) V_s / pi.
 """
 
 import numpy as np
@@ -22,6 +26,7 @@ MAX_ORDER = 16          # supported by the whole pipeline (the sh core itself go
 GROUP_NAME = "PRT Lighting"
 RAW_KEY = "prt_lighting_raw"
 ORDER_KEY = "prt_lighting_order"
+SUNS_KEY = "prt_suns"
 
 
 def lighting_order(scene):
@@ -61,8 +66,25 @@ def scene_lighting(scene):
     return raw * float(scene.prt.strength)
 
 
-def store(scene, coeffs, source, input_hash):
-    """Store converted (unrotated) lighting on the scene and push it to the shared node group."""
+def raw_suns(scene):
+    """The stored, unrotated split suns: list of (direction (3,), flux (3,))."""
+    flat = scene.get(SUNS_KEY)
+    if flat is None:
+        return []
+    a = np.asarray(flat, dtype=np.float64).reshape(-1, 6)
+    return [(r[:3].copy(), r[3:].copy()) for r in a]
+
+
+def scene_suns(scene):
+    """The scene's split suns as the shading sees them: [(direction R @ d (3,), strength * flux (3,))]."""
+    R = rotation_matrix(scene)
+    k = float(scene.prt.strength)
+    return [(R @ d, f * k) for d, f in raw_suns(scene)]
+
+
+def store(scene, coeffs, source, input_hash, suns=None):
+    """Store converted (unrotated) lighting (and split suns: [(direction, flux)], or none) on the scene and push it
+    to the shared node group."""
     coeffs = np.asarray(coeffs, dtype=np.float64)
     if coeffs.ndim != 2 or coeffs.shape[1] != 3:
         raise ValueError(f"lighting must be (order**2, 3), got {coeffs.shape}")
@@ -73,6 +95,11 @@ def store(scene, coeffs, source, input_hash):
         raise ValueError("lighting coefficients are not finite")
     scene[RAW_KEY] = coeffs.ravel().tolist()
     scene[ORDER_KEY] = n
+    if suns:
+        scene[SUNS_KEY] = np.concatenate([np.r_[np.asarray(d, float), np.asarray(f, float)[:3]]
+                                          for d, f in suns]).tolist()
+    elif SUNS_KEY in scene:
+        del scene[SUNS_KEY]
     scene.prt.lighting_source = source
     scene.prt.lighting_hash = input_hash
     refresh(scene)
@@ -90,7 +117,7 @@ def push_to_group(coeffs):
     """Write (n*n, 3) coefficients into the shared "PRT Lighting" node group, growing it to the order."""
     import bpy
     from . import nodes
-    group = nodes.ensure_lighting_group(coeffs.shape[0])
+    group = nodes.lighting_group(coeffs.shape[0])
     nodes.set_lighting_values(group, coeffs)
     return group
 

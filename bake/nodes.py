@@ -24,6 +24,16 @@ def _interface_outputs(group):
             if getattr(item, "item_type", "SOCKET") == 'SOCKET' and item.in_out == 'OUTPUT']
 
 
+def lighting_group(count):
+    """The shared lighting group, as is when it already holds ``count`` coefficients (the live-update fast path),
+    else via :func:`ensure_lighting_group`."""
+    group = bpy.data.node_groups.get(GROUP_NAME)
+    if group is not None and group.bl_idname == 'ShaderNodeTree' and group.nodes.get(f"L{count - 1}") is not None \
+            and group.nodes.get(_OUT) is not None:
+        return group
+    return ensure_lighting_group(count)
+
+
 def ensure_lighting_group(count):
     """The shared lighting node group with at least ``count`` coefficient outputs (created or grown as needed)."""
     group = bpy.data.node_groups.get(GROUP_NAME)
@@ -38,6 +48,7 @@ def ensure_lighting_group(count):
         out = nodes.new('NodeGroupOutput')
         out.name = _OUT
     have = {item.name for item in _interface_outputs(group)}
+    linked = {link.to_socket.name for link in group.links if link.to_node == out}   # one pass over the links
     for i in range(count):
         name = f"L{i}"
         if name not in have:
@@ -54,7 +65,7 @@ def ensure_lighting_group(count):
             node.parent = frame
             node.location = (200.0 * (m + l), -170.0 * l)
             node.hide = False
-        if not node.outputs[0].links:
+        if name not in linked:
             group.links.new(node.outputs[0], out.inputs[name])
     out.location = (200.0 * (2 * _order_of(count)) + 200.0, 0.0)
     return group
