@@ -4,7 +4,8 @@
     python3.11 tools/dev.py demo            # the main job: build, bake and relight a scene (see README)
     python3.11 tools/dev.py test            # the whole suite on bpy 5.0.1 and on bpy 4.2 LTS
     python3.11 tools/dev.py test --blender 5.0.1 -- -k world   # one Blender, extra pytest arguments
-    python3.11 tools/dev.py bench [name]    # benchmarks under bench/ (prints numbers)
+    python3.11 tools/dev.py bench [name]    # benchmarks under bench/ (prints numbers); `bench cycles` for the
+                                            # long speed-against-error run against Cycles
     python3.11 tools/dev.py build           # validate, build dist/prt_bake-<version>.zip, validate the zip
 
 Virtual environments live in .venv/bpy-<version> (pinned bpy from PyPI, numpy, OpenEXR, and test-only packages),
@@ -20,7 +21,8 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BLENDERS = ("5.0.1", "4.2.23")          # Blender 5.0 and the newest 4.2 LTS on PyPI
 RUNTIME = ["numpy==1.26.4", "OpenEXR==3.5.3"]   # numpy 1.26.4 is what both Blenders bundle
-TESTING = ["pytest==9.2.0", "scipy==1.17.1"]    # scipy is a test-only oracle
+TESTING = ["pytest==9.2.0", "scipy==1.17.1",     # scipy is a test-only oracle
+           "matplotlib==3.10.8"]                 # the benchmark's plot (bench/bench_cycles.py)
 
 
 def venv_python(version):
@@ -74,8 +76,9 @@ def cmd_demo(opts, extra):
 
 def cmd_bench(opts, extra):
     py = ensure_venv(BLENDERS[0] if opts.blender == "all" else opts.blender)
+    # bench_cycles (about 20 minutes without its cache) runs only when named: tools/dev.py bench cycles
     names = extra or sorted(f[:-3] for f in os.listdir(os.path.join(ROOT, "bench"))
-                            if f.startswith("bench_") and f.endswith(".py"))
+                            if f.startswith("bench_") and f.endswith(".py") and f != "bench_cycles.py")
     code = 0
     for name in names:
         name = name if name.startswith("bench_") else f"bench_{name}"
