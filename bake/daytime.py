@@ -118,12 +118,17 @@ def key_coefficients(scene, key, order):
         if not key.filepath or not os.path.isfile(path):
             raise world.WorldError(f"Time key '{key.name}' (frame {key.frame}): HDRI file not found: "
                                    f"{key.filepath!r}")
+        had = set(bpy.data.images)
         try:
             img = bpy.data.images.load(path, check_existing=True)
         except RuntimeError as ex:
             raise world.WorldError(f"Time key '{key.name}': cannot read {key.filepath!r}: {ex}") from None
-        source = world.WorldSource('IMAGE', image=img, scale=np.full(3, float(key.strength)))
-        coeffs, warnings = world.project_source(scene, source, order)
+        try:
+            source = world.WorldSource('IMAGE', image=img, scale=np.full(3, float(key.strength)))
+            coeffs, warnings = world.project_source(scene, source, order)
+        finally:
+            if img not in had:
+                bpy.data.images.remove(img)     # loaded only to read its pixels: leave no image behind
     R = np.array(scene.prt.env_rotation.to_matrix(), dtype=np.float64) @ \
         np.array(Matrix.Rotation(key.rotation_z, 3, 'Z'), dtype=np.float64)
     if not np.allclose(R, np.eye(3), atol=1e-12):

@@ -93,6 +93,11 @@ def store(scene, coeffs, source, input_hash, suns=None):
         raise ValueError(f"{coeffs.shape[0]} coefficients is not a square number")
     if not np.all(np.isfinite(coeffs)):
         raise ValueError("lighting coefficients are not finite")
+    from . import nodes
+    conflict = nodes.lighting_group_conflict()
+    if conflict:                 # refuse before writing anything on the scene
+        from .world import WorldError
+        raise WorldError(conflict)
     scene[RAW_KEY] = coeffs.ravel().tolist()
     scene[ORDER_KEY] = n
     if suns:
@@ -110,7 +115,12 @@ def refresh(scene):
     coeffs = scene_lighting(scene)
     if coeffs is None:
         return None
-    return push_to_group(coeffs)
+    group = push_to_group(coeffs)
+    suns = scene_suns(scene)
+    if suns or group.nodes.get("Sun0") is not None:
+        from . import nodes
+        nodes.set_sun_values(group, [f for _d, f in suns])
+    return group
 
 
 def push_to_group(coeffs):

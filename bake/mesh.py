@@ -103,6 +103,14 @@ def object_arrays(obj, depsgraph):
     M = np.array(ob_eval.matrix_world, dtype=np.float64)
     A, t = M[:3, :3], M[:3, 3]
     pos = co.reshape(nv, 3).astype(np.float64) @ A.T + t
+    finite = np.isfinite(pos).all(axis=1)
+    if not finite.all():
+        # NaN/Inf vertices (and their triangles) are left out: no transfer, no shadow, not in the scene's size.
+        pos[~finite] = pos[finite][0] if finite.any() else 0.0
+        keep = finite[tris.reshape(nt, 3)].all(axis=1)
+        tris = tris.reshape(nt, 3)[keep].ravel()
+        mat_idx = mat_idx[keep]
+        nt = int(keep.sum())
     try:
         N = np.linalg.inv(A).T
     except np.linalg.LinAlgError:
@@ -111,7 +119,7 @@ def object_arrays(obj, depsgraph):
     length = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
     used = np.zeros(nv, dtype=bool)
     used[tris] = True                 # Blender gives loose vertices their normalized position as "normal"
-    valid = np.isfinite(length) & (length > 1e-12) & used
+    valid = np.isfinite(length) & (length > 1e-12) & used & finite
     nrm = np.where(valid[:, None], nrm / np.where(valid, length, 1.0)[:, None], 0.0)
     albedo_table = np.array(slots, dtype=np.float64)
     tri_albedo = albedo_table[np.clip(mat_idx, 0, len(albedo_table) - 1)]

@@ -34,11 +34,25 @@ def lighting_group(count):
     return ensure_lighting_group(count)
 
 
-def ensure_lighting_group(count):
-    """The shared lighting node group with at least ``count`` coefficient outputs (created or grown as needed)."""
+def lighting_group_conflict():
+    """A message when the name of the shared lighting group is taken by another kind of node group, else None."""
     group = bpy.data.node_groups.get(GROUP_NAME)
     if group is not None and group.bl_idname != 'ShaderNodeTree':
-        raise RuntimeError(f"a node group named '{GROUP_NAME}' exists but is not a shader node group; rename it")
+        return (f"A {group.bl_idname.replace('NodeTree', '').lower()} node group is named '{GROUP_NAME}', the name "
+                "PRT Bake needs for its lighting group: rename that node group")
+    return None
+
+
+def ensure_lighting_group(count):
+    """The shared lighting node group with at least ``count`` coefficient outputs (created or grown as needed).
+
+    Raises ``world.WorldError`` (a message for the user) when another kind of node group has its name.
+    """
+    conflict = lighting_group_conflict()
+    if conflict:
+        from .world import WorldError
+        raise WorldError(conflict)
+    group = bpy.data.node_groups.get(GROUP_NAME)
     if group is None:
         group = bpy.data.node_groups.new(GROUP_NAME, 'ShaderNodeTree')
         group.use_fake_user = True
@@ -118,3 +132,34 @@ def group_values(group=None):
         vals.append([node.inputs[c].default_value for c in range(3)])
         i += 1
     return np.array(vals, dtype=np.float64).reshape(-1, 3)
+
+
+def ensure_sun_outputs(group, count):
+    """Split suns: outputs ``Sun<s>`` (Vector, XYZ = RGB flux of sun s) for s < count, one Combine XYZ node each
+    (created as needed, zero until :func:`set_sun_values`). The transfer groups multiply them by the sun transfer."""
+    nodes = group.nodes
+    out = nodes.get(_OUT)
+    for s in range(count):
+        name = f"Sun{s}"
+        if nodes.get(name) is not None:
+            continue
+        if not any(item.name == name for item in _interface_outputs(group)):
+            sock = group.interface.new_socket(name, in_out='OUTPUT', socket_type='NodeSocketVector')
+            sock.description = f"Split sun {s}: RGB flux (X, Y, Z = R, G, B)"
+        node = nodes.new('ShaderNodeCombineXYZ')
+        node.name = name
+        node.label = f"Sun {s} flux"
+        node.location = (-300.0, -200.0 * s)
+        group.links.new(node.outputs[0], out.inputs[name])
+    return group
+
+
+def set_sun_values(group, fluxes):
+    """Write the split suns' RGB fluxes (suns, 3) into ``Sun<s>``; further existing suns are set to zero."""
+    ensure_sun_outputs(group, len(fluxes))
+    s = 0
+    while (node := group.nodes.get(f"Sun{s}")) is not None:
+        rgb = [float(v) for v in fluxes[s][:3]] if s < len(fluxes) else [0.0, 0.0, 0.0]
+        for c in range(3):
+            node.inputs[c].default_value = rgb[c]
+        s += 1

@@ -32,8 +32,12 @@ class ShadingError(Exception):
 # ----------------------------------------------------------------------------------------------------------------
 # The transfer group: attributes . lighting
 
-def transfer_group_name(order, channels):
-    return f"PRT Transfer o{order} {'rgb' if channels == 3 else 'scalar'}"
+def transfer_group_name(order, channels, suns=0):
+    return f"PRT Transfer o{order} {'rgb' if channels == 3 else 'scalar'}" + (f" sun{suns}" if suns else "")
+
+
+def _layout(order, channels, suns=0):
+    return f"{order}:{channels}" + (f":s{suns}" if suns else "")
 
 
 def _new_group(name):
@@ -60,9 +64,9 @@ def _framed(group, name, label, location):
     return frame
 
 
-def ensure_transfer_group(order, channels):
+def ensure_transfer_group(order, channels, suns=0):
     """The node group computing lighting = transfer . L from the attributes, for this order and channel count."""
-    name = transfer_group_name(order, channels)
+    name = transfer_group_name(order, channels, suns)
     group = bpy.data.node_groups.get(name)
     if group is not None and group.get(LAYOUT_KEY) == transfer.LAYOUT:
         return group
@@ -80,7 +84,9 @@ def ensure_transfer_group(order, channels):
     lnode.label = "SH Lighting (shared)"
     lnode.location = (-900, 0)
     n2 = order * order
-    count = transfer.eevee_attribute_count(order, channels)
+    count = transfer.eevee_attribute_count(order, channels, suns)
+    if suns:
+        nodes.ensure_sun_outputs(light, suns)
     f_attr = _framed(group, "Transfer", f"Transfer attributes ({transfer.PREFIX}0..{count - 1})", (-600, 200))
     f_dot = _framed(group, "Dot", "transfer . lighting", (-200, 200))
     # One scalar socket per flat transfer value k = 4j + c.
@@ -157,6 +163,33 @@ def ensure_transfer_group(order, channels):
                 y -= 40
             L.new(acc, comb.inputs[c])
         lighting_out = comb.outputs[0]
+    # Split suns: + sun transfer (flat values after the SH transfer, `channels` per sun) x the sun's RGB flux.
+    for s in range(suns):
+        k = channels * n2 + channels * s
+        mul = N.new('ShaderNodeVectorMath')
+        mul.location = (300, -300 - 60 * s)
+        mul.hide = True
+        if channels == 1:
+            mul.operation = 'SCALE'
+            L.new(lnode.outputs[f"Sun{s}"], mul.inputs[0])
+            L.new(flat[k], mul.inputs["Scale"])
+        else:
+            vis = N.new('ShaderNodeCombineXYZ')
+            vis.location = (150, -300 - 60 * s)
+            vis.hide = True
+            for c in range(3):
+                L.new(flat[k + c], vis.inputs[c])
+            mul.operation = 'MULTIPLY'
+            L.new(lnode.outputs[f"Sun{s}"], mul.inputs[0])
+            L.new(vis.outputs[0], mul.inputs[1])
+        mul.label = f"sun {s} transfer x flux"
+        add = N.new('ShaderNodeVectorMath')
+        add.operation = 'ADD'
+        add.location = (400, -300 - 60 * s)
+        add.hide = True
+        L.new(lighting_out, add.inputs[0])
+        L.new(mul.outputs[0], add.inputs[1])
+        lighting_out = add.outputs[0]
     clamp = N.new('ShaderNodeVectorMath')
     clamp.operation = 'MAXIMUM'
     clamp.label = "Clamp SH ringing below 0"
@@ -204,14 +237,14 @@ def _albedo_source(tree, mat):
     return None, tuple(sock.default_value)
 
 
-def prt_material_name(original, order, channels):
+def prt_material_name(original, order, channels, suns=0):
     base = original.name if original is not None else "PRT Default"
-    return f"{base} PRT o{order}{' rgb' if channels == 3 else ''}"
+    return f"{base} PRT o{order}{' rgb' if channels == 3 else ''}{f' sun{suns}' if suns else ''}"
 
 
-def _find_prt_copy(original, order, channels):
+def _find_prt_copy(original, order, channels, suns=0):
     for m in bpy.data.materials:
-        if m.get(ORIGINAL_KEY, None) is original and m.get(LAYOUT_KEY) == f"{order}:{channels}" and \
+        if m.get(ORIGINAL_KEY, None) is original and m.get(LAYOUT_KEY) == _layout(order, channels, suns) and \
                 (original is not None or m.name.startswith("PRT Default")):
             return m
     return None
@@ -221,21 +254,21 @@ def is_prt_material(mat):
     return mat is not None and LAYOUT_KEY in mat
 
 
-def ensure_prt_material(original, order, channels):
+def ensure_prt_material(original, order, channels, suns=0):
     """The PRT copy of ``original`` (None: a default white material) for this layout; created once, then reused."""
-    mat = _find_prt_copy(original, order, channels)
+    mat = _find_prt_copy(original, order, channels, suns)
     if mat is not None:
         return mat
     if original is not None:
         mat = original.copy()
-        mat.name = prt_material_name(original, order, channels)
+        mat.name = prt_material_name(original, order, channels, suns)
     else:
-        mat = bpy.data.materials.new(prt_material_name(None, order, channels))
+        mat = bpy.data.materials.new(prt_material_name(None, order, channels, suns))
     if mat.node_tree is None or (bpy.app.version < (5, 0, 0) and not mat.use_nodes):
         mat.use_nodes = True
     if original is not None:
         mat[ORIGINAL_KEY] = original
-    mat[LAYOUT_KEY] = f"{order}:{channels}"
+    mat[LAYOUT_KEY] = _layout(order, channels, suns)
     tree = mat.node_tree
     src, default = _albedo_source(tree, original or mat) if original is not None else (None, DEFAULT_ALBEDO)
     out = _output_node(tree)
@@ -246,7 +279,7 @@ def ensure_prt_material(original, order, channels):
     frame.name = FRAME_NAME
     frame.label = "PRT shading (the original nodes are kept, disconnected)"
     g = tree.nodes.new('ShaderNodeGroup')
-    g.node_tree = ensure_transfer_group(order, channels)
+    g.node_tree = ensure_transfer_group(order, channels, suns)
     g.name = "PRT Transfer"
     g.label = "PRT: albedo * SH lighting"
     g.parent = frame
@@ -271,36 +304,49 @@ def check_object(obj):
     meta = transfer.read_meta(obj.data)
     if meta is None:
         raise ShadingError(f"'{obj.name}' has no baked transfer: run Bake Transfer first")
-    if int(meta["vertex_count"]) != len(obj.data.vertices):
-        raise ShadingError(f"'{obj.name}' was edited after baking ({meta['vertex_count']} vertices baked, "
+    try:
+        baked_vertices, count = int(meta["vertex_count"]), int(meta["count"])
+        int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
+    except (KeyError, TypeError, ValueError):
+        raise ShadingError(f"'{obj.name}': its PRT bake data is damaged (metadata {sorted(meta)}): bake it again") \
+            from None
+    if baked_vertices != len(obj.data.vertices):
+        raise ShadingError(f"'{obj.name}' was edited after baking ({baked_vertices} vertices baked, "
                            f"{len(obj.data.vertices)} now): bake it again")
+    for name in transfer.attribute_names(count):
+        attr = obj.data.attributes.get(name)
+        if attr is None or attr.domain != 'POINT' or attr.data_type != 'FLOAT_COLOR':
+            raise ShadingError(f"'{obj.name}': transfer attribute {name!r} is missing or was changed: bake it again")
     return meta
 
 
 def setup(objects):
     """Give every baked object PRT materials. Returns warnings (list of str). Checks all objects before changing any."""
     metas = [(obj, check_object(obj)) for obj in objects]
+    conflict = nodes.lighting_group_conflict()
+    if conflict:
+        raise ShadingError(conflict)
     warnings = []
     for obj, meta in metas:
-        order, channels = int(meta["order"]), int(meta["channels"])
-        count = transfer.eevee_attribute_count(order, channels)
+        order, channels, suns = int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
+        count = transfer.eevee_attribute_count(order, channels, suns)
         if count > transfer.EEVEE_MAX_MESH_ATTRIBUTES:
             warnings.append(f"'{obj.name}': order {order} {'RGB' if channels == 3 else 'scalar'} transfer needs "
                             f"{count} attributes; Eevee allows {transfer.EEVEE_MAX_MESH_ATTRIBUTES} per material, so "
                             "it renders only in Cycles (bake a lower order for Eevee)")
         mesh = obj.data
         if not obj.material_slots:
-            mesh.materials.append(ensure_prt_material(None, order, channels))
+            mesh.materials.append(ensure_prt_material(None, order, channels, suns))
             continue
         for slot in obj.material_slots:
             cur = slot.material
             if is_prt_material(cur):
                 original = cur.get(ORIGINAL_KEY)
-                if cur.get(LAYOUT_KEY) == f"{order}:{channels}":
+                if cur.get(LAYOUT_KEY) == _layout(order, channels, suns):
                     continue            # already set up for this bake: idempotent
             else:
                 original = cur
-            slot.material = ensure_prt_material(original, order, channels)
+            slot.material = ensure_prt_material(original, order, channels, suns)
     return warnings
 
 
@@ -321,9 +367,11 @@ def remove(objects):
             else:
                 slot.material = original
             restored += 1
-        # Drop trailing empty slots we added for objects that had no material.
-        while len(mesh.materials) and mesh.materials[-1] is None and all(m is None for m in mesh.materials):
-            mesh.materials.pop()
+        # Drop the empty slots we added for objects that had no material. materials.clear(), not pop(): pop()
+        # leaves the objects using the mesh with a stale empty material slot (Blender 4.2 and 5.0).
+        if len(mesh.materials) and all(m is None for m in mesh.materials) and \
+                all(s.link == 'DATA' for s in obj.material_slots):
+            mesh.materials.clear()
     for mat in [m for m in bpy.data.materials if is_prt_material(m) and m.users == 0]:
         bpy.data.materials.remove(mat)
     return restored

@@ -23,16 +23,31 @@ Modes
   gathers nothing: per-vertex transfer describes the front side only. Hard edges need split vertices (the transfer of
   a vertex shared by a floor and a wall is computed about their averaged normal).
 
+Adaptive sampling (``BakeSettings.adaptive``, default): each vertex casts its Sobol sequence in batches
+[0, 32), [32, 64), [64, 128), ... up to ``samples`` (prefixes of length 2^k are (0, k, 2)-nets, so stopping after
+any batch keeps the stratification). A vertex stops when none of its first batch's rays hit anything (its transfer
+is then exactly the analytic one) or when its estimate changed by less than ``tolerance`` x |cosine_lobe/pi| over
+two consecutive batches; the estimate is then (1/N_v) over its own N_v rays (interreflection weights 1/N_v too).
+With the same seed, a vertex that casts all ``samples`` rays gets exactly the fixed bake's transfer.
+
+Split suns (``lighting.scene_suns``, ``BakeSettings.sun``): per vertex and sun one ray toward the sun gives
+V_s; the stored sun transfer is V_s max(n.s, 0)/pi (plus its bounces, RGB, for INTERREFLECTED), so that
+lighting += sun transfer x RGB flux.
+
 Rays start at the vertex offset by ``BIAS_FACTOR`` x the scene's bounding-box diagonal along the normal, so tiny and
-huge scenes bake the same. Vertices with a zero normal get zero transfer (counted in the result's warnings).
+huge scenes bake the same; where another surface lies within that offset (an object resting on the ground), the
+offset shrinks so rays never start beyond it (:func:`ray_origins`). Vertices with a zero normal get zero transfer (counted in the result's warnings).
 
 Storage (layout ``flat4-v1``)
 -----------------------------
 Per vertex a flat vector of K values: K = n*n (scalar transfer, UNSHADOWED/SHADOWED) or K = 3*n*n (RGB transfer,
 INTERREFLECTED, channel-major: all n*n red coefficients, then green, then blue; coefficient index i = l(l+1)+m).
-It is split into chunks of four: FLOAT_COLOR POINT attributes ``prt_t0``, ``prt_t1``, ... where attribute j holds
-values 4j..4j+3 as RGBA (the last one zero-padded). ``mesh["prt"]`` holds the metadata: order, mode, samples, bounces,
-channels (1 or 3), count (attributes), layout, rays, seconds, version, vertex_count.
+With S split suns, ``channels`` values per sun follow (index K + channels*s + c), in the last attribute's padding
+when it has room (order 3 scalar: 9 + 1 of 12 slots). It is split into chunks of four: FLOAT_COLOR POINT
+attributes ``prt_t0``, ``prt_t1``, ... where attribute j holds values 4j..4j+3 as RGBA (the last one zero-padded). ``mesh["prt"]`` holds the metadata: order, mode, samples, bounces,
+channels (1 or 3), count (attributes), layout, rays, seconds, version, vertex_count, adaptive, rays_per_vertex (mean
+over the vertices that cast), no_rays (auto mode skipped it), suns, sun_directions (flat, world space at bake time),
+and for an automatic order auto_order, error_budget, predicted_error (percent; -1 when unknown).
 
 The work is the generator :func:`bake_steps`; results are written only after its last step (all or nothing).
 """
@@ -42,7 +57,7 @@ import math
 import time
 import zlib
 from itertools import chain, repeat
-from operator import itemgetter, truth
+from operator import is_not, itemgetter
 
 import numpy as np
 
@@ -51,6 +66,9 @@ from . import mesh as meshdata
 
 MODES = ('UNSHADOWED', 'SHADOWED', 'INTERREFLECTED')
 MAX_ORDER = 16
+AUTO_ORDER = 0                # BakeSettings.order: choose from the scene's lighting under the error budget
+FIRST_BATCH = 32              # adaptive sampling: rays of the first batch (then doubling)
+DEFAULT_TOLERANCE = 0.02      # adaptive sampling: stop when |T_2N - T_N| < tolerance x |T_unshadowed| twice
 LAYOUT = "flat4-v1"
 VERSION = "0.1.0"
 PREFIX = "prt_t"
@@ -73,25 +91,51 @@ class BakeError(Exception):
 
 
 class BakeSettings:
-    """What to bake: SH order, samples (rays per vertex), mode, bounces (INTERREFLECTED), seed, rays per step."""
+    """What to bake.
 
-    def __init__(self, order=3, samples=256, mode='SHADOWED', bounces=2, seed=0, chunk_rays=CHUNK_RAYS):
+    - ``order``: SH order, or ``AUTO_ORDER`` (0): the lowest order whose predicted irradiance truncation error for the
+      scene's lighting (or the worst daytime key) is under ``error_budget`` percent (``bake.auto.bake_order``).
+    - ``samples``: rays per vertex (the maximum with ``adaptive``).
+    - ``adaptive`` (default True): rays are cast in batches along each vertex's Sobol sequence (``first_batch``
+      rays, then doubling up to ``samples``); a vertex stops when none of its first batch's rays hit anything (with
+      the control variate its transfer is then exactly the analytic one) or when its transfer changed by less than
+      ``tolerance`` x the norm of the unshadowed transfer between two batches. False: every vertex casts ``samples``.
+    - ``auto_mode``: objects that are convex and isolated (``bake.auto.needs_no_rays``) get the unshadowed transfer
+      without rays (it is exactly their shadowed and interreflected transfer).
+    - ``sun``: also bake the visibility of the scene's split suns (``lighting.scene_suns``), one ray per vertex
+      and sun, stored after the SH transfer (module docstring).
+    - ``mode``, ``bounces`` (INTERREFLECTED), ``seed``, ``chunk_rays`` (rays per step).
+    """
+
+    def __init__(self, order=3, samples=256, mode='SHADOWED', bounces=2, seed=0, chunk_rays=CHUNK_RAYS,
+                 adaptive=True, tolerance=DEFAULT_TOLERANCE, first_batch=FIRST_BATCH, error_budget=2.0,
+                 auto_mode=False, sun=True):
         self.order = int(order)
         self.samples = int(samples)
         self.mode = str(mode)
         self.bounces = int(bounces)
         self.seed = int(seed)
         self.chunk_rays = int(chunk_rays)
+        self.adaptive = bool(adaptive)
+        self.tolerance = float(tolerance)
+        self.first_batch = int(first_batch)
+        self.error_budget = float(error_budget)
+        self.auto_mode = bool(auto_mode)
+        self.sun = bool(sun)
 
     def validate(self):
-        if not 1 <= self.order <= MAX_ORDER:
-            raise BakeError(f"Order {self.order} is out of range: use 1 to {MAX_ORDER}")
+        if not (1 <= self.order <= MAX_ORDER or self.order == AUTO_ORDER):
+            raise BakeError(f"Order {self.order} is out of range: use 1 to {MAX_ORDER} (or 0 for automatic)")
         if self.mode not in MODES:
             raise BakeError(f"Unknown mode {self.mode!r}: use one of {', '.join(MODES)}")
         if self.samples < 1 and self.mode != 'UNSHADOWED':
             raise BakeError("Samples must be at least 1")
         if self.bounces < 0:
             raise BakeError("Bounces must be 0 or more")
+        if self.order == AUTO_ORDER and not self.error_budget > 0:
+            raise BakeError("The error budget must be above 0%")
+        if self.first_batch < 1 or self.first_batch & (self.first_batch - 1):
+            raise BakeError("The first batch of an adaptive bake must be a power of two")
         return self
 
     @property
@@ -99,7 +143,7 @@ class BakeSettings:
         return 3 if self.mode == 'INTERREFLECTED' else 1
 
 
-def eevee_attribute_count(order, channels):
+def eevee_attribute_count(order, channels, suns=0):
     """Number of ``prt_t*`` attributes a bake needs, ceil(channels * order**2 / 4); Eevee allows 14 per material.
 
     ====== ============== ==========  ======================================
@@ -116,13 +160,14 @@ def eevee_attribute_count(order, channels):
     ====== ============== ==========  ======================================
 
     Beyond the limit the bake still works (Cycles, apply_lighting, export) but Eevee cannot shade it.
+    With ``suns`` split suns, each adds ``channels`` values after the SH transfer (in the padding when it has room).
     """
-    return -(-int(channels) * int(order) ** 2 // 4)
+    return -(-int(channels) * (int(order) ** 2 + int(suns)) // 4)
 
 
-def eevee_fits(order, channels):
+def eevee_fits(order, channels, suns=0):
     """True when the bake's attributes fit Eevee's limit of 14 mesh attributes per material."""
-    return eevee_attribute_count(order, channels) <= EEVEE_MAX_MESH_ATTRIBUTES
+    return eevee_attribute_count(order, channels, suns) <= EEVEE_MAX_MESH_ATTRIBUTES
 
 
 def attribute_names(count):
@@ -136,20 +181,31 @@ def _is_transfer_attr(name):
 # ----------------------------------------------------------------------------------------------------------------
 # Sampling and ray casting
 
-def hemisphere_directions(normals, n, seed):
+def hemisphere_directions(normals, n, seed, start=0):
     """The directions of ``sh.hemisphere_directions(normals, n, seed)`` computed in float32 (to ~1e-5), ~2.5x faster.
 
     Cosine-weighted Sobol points with a per-vertex digital shift and a per-vertex rotation about the normal
     (folded into the azimuth), mapped with the Shirley-Chiu concentric map and Duff et al. frames. (V, n, 3) float32:
     single precision is ample for visibility rays (unit length to 2e-7) and halves the work of the bake's hot path.
+    With ``start``, only the points start..n-1 of the same per-vertex sequences: (V, n - start, 3).
     """
-    f32 = np.float32
-    F = sh.tangent_frames(normals).astype(f32)
-    V = F.shape[0]
+    F = sh.tangent_frames(normals).astype(np.float32)
+    shifts, ang = vertex_scrambles(F.shape[0], seed)
+    return sequence_directions(F, shifts, ang, start, n)
+
+
+def vertex_scrambles(V, seed):
+    """Per-vertex digital shifts (V, 2) uint32 and azimuth rotations (V,) float32 drawn from ``seed``."""
     rng = np.random.default_rng(seed)
     shifts = rng.integers(0, 2 ** 32, size=(V, 2), dtype=np.uint64).astype(np.uint32)
-    ang = rng.uniform(0.0, 2.0 * np.pi, size=V).astype(f32)
-    u = (sh.sobol_2d_uint(n)[None] ^ shifts[:, None, :]).astype(f32)
+    ang = rng.uniform(0.0, 2.0 * np.pi, size=V).astype(np.float32)
+    return shifts, ang
+
+
+def sequence_directions(F, shifts, ang, start, end):
+    """Directions start..end-1 (V, end - start, 3) float32 of each vertex's scrambled Sobol sequence (frames F)."""
+    f32 = np.float32
+    u = (sh.sobol_2d_uint(end)[start:][None] ^ shifts[:, None, :]).astype(f32)
     u *= f32(2.0 / 2.0 ** 32)
     u -= f32(1.0)
     a, b = u[..., 0], u[..., 1]
@@ -165,6 +221,21 @@ def hemisphere_directions(normals, n, seed):
     out = F[:, None, :, 0] * x[..., None]
     out += F[:, None, :, 1] * y[..., None]
     out += F[:, None, :, 2] * z[..., None]
+    return out
+
+
+def batch_bounds(samples, first=None):
+    """The Sobol index ranges an adaptive bake casts: [(0, first), (first, 2 first), (2 first, 4 first), ...,
+    (.., samples)]. Every prefix ending at a power of two (times ``first``, a power of two) is a (0, m, 2)-net, so
+    each vertex's rays stay stratified whenever it stops. ``first=None``: one batch (0, samples), the fixed bake."""
+    samples = int(samples)
+    if first is None or samples <= first:
+        return [(0, samples)]
+    out, a, b = [], 0, int(first)
+    while b < samples:
+        out.append((a, b))
+        a, b = b, 2 * b
+    out.append((a, samples))
     return out
 
 
@@ -188,8 +259,9 @@ def cast(ray_cast, origins, dirs, need_distance=False):
         dzip = zip(d[:, 0].tolist(), d[:, 1].tolist(), d[:, 2].tolist())
         rays = map(ray_cast, chain.from_iterable(map(repeat, olist, repeat(S))), dzip)
         if not need_distance:
-            # Visibility only: a hit has a (positive) distance, a miss None; operator.truth maps them to bool in C.
-            hit = np.fromiter(map(truth, map(_DIST, rays)), dtype=bool, count=n)
+            # Visibility only: a hit has a distance (possibly -0.0: a surface through the origin), a miss None;
+            # operator.is_not maps them to bool in C.
+            hit = np.fromiter(map(is_not, map(_DIST, rays), repeat(None)), dtype=bool, count=n)
             return np.where(hit, 0, -1), None
         res = list(map(_INDEX_DIST, rays))
         idx = list(map(_FIRST, res))
@@ -252,6 +324,11 @@ class BakeResult:
         self.seconds = 0.0
         self.warnings = []
         self.written = False
+        self.auto_order = None          # dict(order, predicted, basis) when the order was chosen automatically
+        self.no_ray_objects = []        # objects baked without rays (auto_mode: convex and isolated)
+        self.rays_per_vertex = 0.0      # mean transfer rays per ray-casting vertex
+        self.sun_rays = 0
+        self.sun_directions = np.zeros((0, 3))
 
     @property
     def rays_per_second(self):
@@ -266,6 +343,11 @@ def read_meta(mesh):
     meta = meta.to_dict()
     if meta.get("layout") != LAYOUT:
         return None
+    try:                     # a damaged (or hand-edited) bake counts as no bake: the user is told to bake again
+        for key in ("order", "channels", "count", "vertex_count"):
+            meta[key] = int(meta[key])
+    except (KeyError, TypeError, ValueError):
+        return None
     return meta
 
 
@@ -278,9 +360,32 @@ def read_transfer(mesh):
     meta = read_meta(mesh)
     if meta is None:
         raise BakeError(f"Mesh '{mesh.name}' has no PRT transfer: bake it first")
+    buf, meta = _read_flat(mesh, meta)
+    k = int(meta["channels"]) * int(meta["order"]) ** 2
+    return buf[:, :k], meta
+
+
+def read_sun_transfer(mesh):
+    """(sun transfer (V, suns * channels) float32, sun directions (suns, 3)) of a baked mesh; (V, 0) without suns.
+
+    Column ``channels * s + c``: V_s max(n.s, 0) / pi (+ its bounces, channel c, for INTERREFLECTED) of sun s.
+    """
+    meta = read_meta(mesh)
+    if meta is None:
+        raise BakeError(f"Mesh '{mesh.name}' has no PRT transfer: bake it first")
+    ns = int(meta.get("suns", 0))
+    dirs = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(ns, 3)
+    if not ns:
+        return np.zeros((len(mesh.vertices), 0), np.float32), dirs
+    buf, meta = _read_flat(mesh, meta)
+    ch = int(meta["channels"])
+    k = ch * int(meta["order"]) ** 2
+    return buf[:, k:k + ch * ns], dirs
+
+
+def _read_flat(mesh, meta):
     nv = len(mesh.vertices)
     count = int(meta["count"])
-    k = int(meta["channels"]) * int(meta["order"]) ** 2
     buf = np.empty((nv, 4 * count), dtype=np.float32)
     tmp = np.empty(nv * 4, dtype=np.float32)
     for j, name in enumerate(attribute_names(count)):
@@ -289,7 +394,7 @@ def read_transfer(mesh):
             raise BakeError(f"Mesh '{mesh.name}': transfer attribute {name!r} is missing: re-bake")
         attr.data.foreach_get("color", tmp)
         buf[:, 4 * j:4 * j + 4] = tmp.reshape(nv, 4)
-    return buf[:, :k], meta
+    return buf, meta
 
 
 def _snapshot(mesh):
@@ -351,12 +456,23 @@ def write_transfer(mesh, transfer, meta):
 # ----------------------------------------------------------------------------------------------------------------
 # Lighting
 
-def vertex_lighting(transfer, meta, coeffs):
-    """Per-vertex RGB lighting (V, 3) = transfer . coeffs; coeffs (m*m, 3) SH radiance.
+def vertex_lighting(transfer, meta, coeffs, sun_transfer=None, sun_fluxes=None):
+    """Per-vertex RGB lighting (V, 3) = transfer . coeffs (+ sum_s sun_transfer_s * flux_s); coeffs (m*m, 3).
 
     Uses the common bands min(order, m) (the SH basis is orthonormal, so truncating both sides is exact for the
-    common part). Scalar transfer is applied per color channel; RGB transfer channel by channel.
+    common part). Scalar transfer is applied per color channel; RGB transfer channel by channel. Split suns:
+    ``sun_transfer`` (V, suns * channels) from :func:`read_sun_transfer` and ``sun_fluxes`` (suns, 3) RGB.
     """
+    out = _sh_lighting(transfer, meta, coeffs)
+    if sun_transfer is not None and sun_fluxes is not None and len(sun_fluxes):
+        F = np.asarray(sun_fluxes, dtype=np.float64).reshape(-1, 3)
+        ch = int(meta["channels"])
+        St = np.asarray(sun_transfer, dtype=np.float64).reshape(len(out), len(F), ch)
+        out = out + np.einsum("vsc,sc->vc", np.broadcast_to(St, (len(out), len(F), 3)) if ch == 1 else St, F)
+    return out
+
+
+def _sh_lighting(transfer, meta, coeffs):
     n = int(meta["order"])
     ch = int(meta["channels"])
     coeffs = np.asarray(coeffs, dtype=np.float64)
@@ -433,6 +549,49 @@ def _resolve(context_or_scene):
     return scene, vl, dg
 
 
+def ray_origins(bvh, geo, vertex_ids, positions, normals, bias):
+    """Ray origins p + b n per vertex: b = ``bias``, except where another surface lies within the bias of the offset
+    point (an object resting on another: a sphere's lowest vertex on the ground). There the offset would put the
+    origin beyond that surface, whose far side the rays would then see through; b shrinks to half the distance from
+    the vertex to that surface instead (zero for exact contact: rays then start on both surfaces and hit them).
+
+    Faces adjacent to the vertex (its own triangles) are ignored; ``vertex_ids`` are global vertex indices into
+    ``geo.triangles``. One BVH range query per vertex (a few per 1000 rays of the bake).
+    """
+    starts = positions + bias * normals
+    offsets = np.full(len(positions), float(bias))
+    tris = geo.triangles
+    find = bvh.find_nearest_range
+    reach = 1.01 * bias         # a surface through the vertex itself (exact contact) is at distance bias
+    for k, (start, v) in enumerate(zip(starts.tolist(), vertex_ids.tolist())):
+        near = find(start, reach)
+        if len(near) == 0:
+            continue
+        foreign = [hit for hit in near if v not in tris[hit[2]]]
+        if foreign:
+            p = positions[k]
+            d = min(float(np.linalg.norm(np.asarray(hit[0]) - p)) for hit in foreign)
+            offsets[k] = min(bias, 0.5 * d)
+    return positions + offsets[:, None] * normals
+
+
+def _cast_pieces(ray_cast, origins, dirs, need_distance, chunk_rays, progress):
+    """:func:`cast` in pieces of at most ``chunk_rays`` rays, yielding ``progress(rays so far in this call)`` between
+    pieces (a sub-generator); returns (tri, dist) like cast."""
+    V, S = dirs.shape[:2]
+    per = max(1, int(chunk_rays) // max(1, S))
+    tris, dists = [], []
+    for s in range(0, V, per):
+        t, d = cast(ray_cast, origins[s:s + per], dirs[s:s + per], need_distance)
+        tris.append(t)
+        dists.append(d)
+        if s + per < V:
+            yield progress(min(s + per, V) * S)
+    tri = np.concatenate(tris) if tris else np.zeros(0, np.int64)
+    dist = np.concatenate(dists) if need_distance and dists else None
+    return tri, dist
+
+
 def bake_steps(context_or_scene, objects, settings, write=True):
     """Bake transfer for ``objects`` (mesh objects); a generator of steps.
 
@@ -442,6 +601,7 @@ def bake_steps(context_or_scene, objects, settings, write=True):
     exception leaves every mesh as it was. Raises BakeError for problems a user can fix.
     """
     import bpy
+    from . import auto, lighting
     t_start = time.perf_counter()
     settings = BakeSettings(**vars(settings)) if isinstance(settings, BakeSettings) else BakeSettings(**settings)
     settings.validate()
@@ -449,8 +609,21 @@ def bake_steps(context_or_scene, objects, settings, write=True):
     objects = list(objects)
     check_receivers(objects, depsgraph)
     result = BakeResult(settings)
+    if settings.order == AUTO_ORDER:
+        try:
+            order, predicted, basis_of, warnings = auto.bake_order(scene, settings.error_budget, MAX_ORDER)
+        except Exception as ex:                       # a missing daytime HDRI: tell the user
+            raise BakeError(f"Automatic order: {ex}") from None
+        result.warnings.extend(warnings)
+        result.auto_order = dict(order=order, predicted=predicted, basis=basis_of)
+        settings.order = order
     order, S, nn = settings.order, settings.samples, settings.order ** 2
     receiver_names = [ob.name for ob in objects]
+    suns = [(np.asarray(d, float) / np.linalg.norm(d), np.asarray(f, float)) for d, f in
+            (lighting.scene_suns(scene) if settings.sun else []) if np.linalg.norm(d) > 0]
+    ns = len(suns)
+    sun_dirs = np.array([d for d, _ in suns]).reshape(ns, 3)
+    result.sun_directions = sun_dirs
 
     if settings.mode == 'UNSHADOWED':
         geo = meshdata.scene_geometry(depsgraph, objects)
@@ -465,49 +638,118 @@ def bake_steps(context_or_scene, objects, settings, write=True):
         cast_objects = list(range(len(geo.objects)))
     else:
         cast_objects = [geo.index_of(n) for n in receiver_names]
-    T0 = {}                      # object index -> (V, nn) float64 bounce-0 transfer
+    skip = set()
+    if settings.auto_mode and settings.mode != 'UNSHADOWED':
+        skip = {oi for oi in cast_objects if auto.needs_no_rays(geo, oi)}
+        result.no_ray_objects = sorted(geo.objects[oi].name for oi in skip if geo.objects[oi].name in receiver_names)
+        for name in result.no_ray_objects:
+            result.warnings.append(f"'{name}' is convex and sees no other geometry: unshadowed transfer, no rays")
+    T0 = {}                      # object index -> (V, nn + ns) float64 bounce-0 transfer (SH, then suns)
     entries = []                 # interreflection gather entries per chunk: (rows, cols, w (E, 3))
-    total_rays = sum(int(geo.objects[i].valid.sum()) for i in cast_objects) * (S if settings.mode != 'UNSHADOWED'
-                                                                                 else 0)
-    rays = 0
-    ray_cast = None
-    if settings.mode != 'UNSHADOWED' and total_rays:
-        ray_cast = geo.bvh().ray_cast
+    ray_vertices = sum(int(geo.objects[i].valid.sum()) for i in cast_objects if i not in skip) \
+        if settings.mode != 'UNSHADOWED' else 0
+    rays = sun_rays = 0
+    done_vertices = 0
+    ray_cast = bvh = None
+    if (ray_vertices or ns) and settings.mode != 'UNSHADOWED':
+        bvh = geo.bvh()
+        ray_cast = bvh.ray_cast
     chunk_v = max(1, settings.chunk_rays // max(1, S))
     need_hits = settings.mode == 'INTERREFLECTED'
     inv_pi = 1.0 / math.pi
+    bounds = batch_bounds(S, settings.first_batch if settings.adaptive else None)
+    t_unshadowed = float(np.linalg.norm(sh.cosine_lobe(np.array([[0.0, 0.0, 1.0]]), order))) * inv_pi
+    tol = settings.tolerance * t_unshadowed
+    counts_all = []
 
     for oi in cast_objects:
         arr = geo.objects[oi]
         V = arr.vertex_count
-        T = np.zeros((V, nn))
+        T = np.zeros((V, nn + ns))
         valid_idx = np.flatnonzero(arr.valid)
         if valid_idx.size:
-            T[valid_idx] = sh.cosine_lobe(arr.normals[valid_idx], order) * inv_pi
-        if settings.mode != 'UNSHADOWED':
+            T[valid_idx, :nn] = sh.cosine_lobe(arr.normals[valid_idx], order) * inv_pi
+            if ns:
+                T[valid_idx, nn:] = np.maximum(arr.normals[valid_idx] @ sun_dirs.T, 0.0) * inv_pi
+        if settings.mode != 'UNSHADOWED' and oi not in skip:
             voff = int(geo.vertex_offset[oi])
             for start in range(0, valid_idx.size, chunk_v):
                 vi = valid_idx[start:start + chunk_v]
+                m = vi.size
                 nrm = arr.normals[vi]
-                dirs = hemisphere_directions(nrm, S, _chunk_seed(settings.seed, arr.name, start))
-                origins = arr.positions[vi] + bias * nrm
-                tri, dist = cast(ray_cast, origins, dirs, need_distance=need_hits)
-                hit = np.flatnonzero(tri >= 0)
-                if hit.size:
-                    rows = hit // S
-                    hd = dirs.reshape(-1, 3)[hit]
-                    u_rows, sums = _segment_sums(rows, sh.basis(hd, order, assume_unit=True))
-                    T[vi[u_rows]] -= sums * (1.0 / S)
-                    if need_hits:
-                        entries.append(_gather_entries(geo, voff + vi[rows], origins[rows], hd,
-                                                       tri[hit], dist[hit], S))
-                rays += vi.size * S
-                yield (0.95 * rays / total_rays, f"{arr.name}: {min(start + chunk_v, valid_idx.size)}/"
-                       f"{valid_idx.size} vertices", rays)
+                F = sh.tangent_frames(nrm).astype(np.float32)
+                shifts, ang = vertex_scrambles(m, _chunk_seed(settings.seed, arr.name, start))
+                origins = ray_origins(bvh, geo, voff + vi, arr.positions[vi], nrm, bias)
+                occ = np.zeros((m, nn))              # sum of y(w) over occluded rays
+                cnt = np.zeros(m, dtype=np.int64)    # rays cast per vertex
+                prev = None
+                calm = np.zeros(m, dtype=bool)        # the last change was already below the tolerance
+                active = np.arange(m)
+                hit_recs = []
+                for bi, (a, b) in enumerate(bounds):
+                    if not active.size:
+                        break
+                    dirs = sequence_directions(F[active], shifts[active], ang[active], a, b)
+                    L = b - a
+                    msg = f"{arr.name}: {min(start + chunk_v, valid_idx.size)}/{valid_idx.size} vertices"
+
+                    def progress(r, _base=rays, _msg=msg):
+                        frac = (done_vertices + m * (bi + 1) / len(bounds)) / max(1, ray_vertices)
+                        return 0.95 * min(1.0, frac), _msg, _base + r
+
+                    tri, dist = yield from _cast_pieces(ray_cast, origins[active], dirs, need_hits,
+                                                        settings.chunk_rays, progress)
+                    rays += active.size * L
+                    cnt[active] += L
+                    hit = np.flatnonzero(tri >= 0)
+                    nhits = np.bincount(hit // L, minlength=active.size)
+                    if hit.size:
+                        rows = active[hit // L]
+                        hd = dirs.reshape(-1, 3)[hit]
+                        u_rows, sums = _segment_sums(rows, sh.basis(hd, order, assume_unit=True))
+                        occ[u_rows] += sums
+                        if need_hits:
+                            hit_recs.append((rows, origins[rows], hd, tri[hit], dist[hit]))
+                    est = occ[active] / cnt[active, None]
+                    keep = np.ones(active.size, dtype=bool)
+                    if len(bounds) > 1:
+                        if bi == 0:
+                            keep &= nhits > 0                       # every ray escaped: exact analytic transfer
+                        elif prev is not None:
+                            small = np.linalg.norm(est - prev, axis=1) < tol
+                            keep &= ~(small & calm[active])      # two small changes in a row: converged
+                            calm[active] = small
+                    prev = est[keep]
+                    active = active[keep]
+                    yield 0.95 * min(1.0, (done_vertices + m * (bi + 1) / len(bounds)) / max(1, ray_vertices)), \
+                        msg, rays
+                T[vi, :nn] -= occ / np.maximum(cnt, 1)[:, None]
+                counts_all.append(cnt)
+                done_vertices += m
+                if need_hits and hit_recs:
+                    rows = np.concatenate([h[0] for h in hit_recs])
+                    entries.append(_gather_entries(geo, voff + vi[rows], np.concatenate([h[1] for h in hit_recs]),
+                                                   np.concatenate([h[2] for h in hit_recs]),
+                                                   np.concatenate([h[3] for h in hit_recs]),
+                                                   np.concatenate([h[4] for h in hit_recs]), cnt[rows]))
+        if ns and settings.mode != 'UNSHADOWED' and oi not in skip and valid_idx.size:
+            # Sun visibility: one ray per vertex and sun, toward the sun (vertices facing away get 0 anyway).
+            for k in range(ns):
+                lit = valid_idx[arr.normals[valid_idx] @ sun_dirs[k] > 0]
+                if not lit.size:
+                    continue
+                origins = ray_origins(bvh, geo, int(geo.vertex_offset[oi]) + lit, arr.positions[lit],
+                                      arr.normals[lit], bias)
+                dirs = np.broadcast_to(sun_dirs[k].astype(np.float32), (lit.size, 1, 3))
+                tri, _ = cast(ray_cast, origins, dirs)
+                T[lit[tri >= 0], nn + k] = 0.0
+                sun_rays += lit.size
+            yield 0.95 * min(1.0, done_vertices / max(1, ray_vertices)), f"{arr.name}: sun visibility", rays
         T0[oi] = T
 
+    kk = nn + ns
     if settings.mode == 'INTERREFLECTED':
-        Tall0 = np.zeros((geo.vertex_count, nn))
+        Tall0 = np.zeros((geo.vertex_count, kk))
         for oi, T in T0.items():
             Tall0[geo.vertex_offset[oi]:geo.vertex_offset[oi + 1]] = T
         rows = np.concatenate([e[0] for e in entries]) if entries else np.zeros(0, np.int64)
@@ -516,30 +758,40 @@ def bake_steps(context_or_scene, objects, settings, write=True):
         del entries
         X = Tall0[:, None, :]
         for b in range(settings.bounces):
-            G = np.zeros((geo.vertex_count, 3, nn))
+            G = np.zeros((geo.vertex_count, 3, kk))
             for s in range(0, len(rows), ENTRY_CHUNK):
                 r, c, ww = rows[s:s + ENTRY_CHUNK], cols[s:s + ENTRY_CHUNK], w[s:s + ENTRY_CHUNK]
                 u_rows, sums = _segment_sums(r, ww[:, :, None] * X[c])
                 G[u_rows] += sums
             X = Tall0[:, None, :] + G
             yield 0.95 + 0.05 * (b + 1) / max(1, settings.bounces), f"bounce {b + 1}/{settings.bounces}", rays
-        X = np.broadcast_to(X, (geo.vertex_count, 3, nn))
-        final = {geo.index_of(n): X[geo.vertex_offset[geo.index_of(n)]:geo.vertex_offset[geo.index_of(n) + 1]]
-                 .reshape(-1, 3 * nn) for n in receiver_names}
+        X = np.broadcast_to(X, (geo.vertex_count, 3, kk))
+        final = {}
+        for n in receiver_names:
+            oi = geo.index_of(n)
+            Xo = X[geo.vertex_offset[oi]:geo.vertex_offset[oi + 1]]
+            final[oi] = np.concatenate([Xo[:, :, :nn].reshape(len(Xo), 3 * nn),
+                                        Xo[:, :, nn:].transpose(0, 2, 1).reshape(len(Xo), 3 * ns)], axis=1)
     else:
         final = {geo.index_of(n): T0[geo.index_of(n)] for n in receiver_names}
 
     result.rays = rays
+    result.sun_rays = sun_rays
+    cast_counts = np.concatenate(counts_all) if counts_all else np.zeros(0)
+    result.rays_per_vertex = float(cast_counts.mean()) if cast_counts.size else 0.0
     for name in receiver_names:
         oi = geo.index_of(name)
         arr = geo.objects[oi]
         zero = int(np.count_nonzero(~arr.valid))
         result.objects.append(ObjectResult(name, arr.mesh_name, np.asarray(final[oi], dtype=np.float32), zero))
-        if zero:
-            result.warnings.append(f"'{name}': {zero} vertices have no normal (loose or degenerate): zero transfer")
+        if arr.vertex_count == 0:
+            result.warnings.append(f"'{name}': the mesh has no vertices: nothing to bake")
+        elif zero:
+            result.warnings.append(f"'{name}': {zero} vertices have no normal or a non-finite position (loose or "
+                                   "degenerate): zero transfer")
     ch = settings.channels
-    count = eevee_attribute_count(order, ch)
-    if not eevee_fits(order, ch):
+    count = eevee_attribute_count(order, ch, ns)
+    if count > EEVEE_MAX_MESH_ATTRIBUTES:
         result.warnings.append(
             f"Order {order} {'RGB' if ch == 3 else 'scalar'} transfer needs {count} attributes: more than Eevee's "
             f"{EEVEE_MAX_MESH_ATTRIBUTES} per material, so it will not shade in Eevee (Cycles and Apply Lighting "
@@ -553,10 +805,12 @@ def bake_steps(context_or_scene, objects, settings, write=True):
 def _gather_entries(geo, rows, origins, dirs, tri, dist, S):
     """Interreflection gather entries for hit rays: (rows, cols, weights (E, 3)), deduplicated and sorted by row.
 
-    Entry (p, q, w) means T_b(p) += w * T_{b-1}(q) (per channel): w = albedo(hit face) * barycentric(q) / S.
+    Entry (p, q, w) means T_b(p) += w * T_{b-1}(q) (per channel): w = albedo(hit face) * barycentric(q) / S, where
+    S is the number of rays vertex p cast (a scalar, or one value per hit for adaptive bakes).
     Back-face hits (ray along the face normal) gather nothing.
     """
     front = np.einsum("ij,ij->i", dirs, geo.tri_normals[tri]) < 0
+    S = np.broadcast_to(np.asarray(S, dtype=np.float64), rows.shape)[front]
     rows, origins, dirs, tri, dist = rows[front], origins[front], dirs[front], tri[front], dist[front]
     if rows.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
@@ -568,7 +822,7 @@ def _gather_entries(geo, rows, origins, dirs, tri, dist, S):
     bc = np.where(valid, bc, 0.0)                      # vertices without a normal carry no transfer
     key = (np.repeat(rows, 3) * np.int64(geo.vertex_count) + corners.ravel())
     uniq, inv = np.unique(key, return_inverse=True)
-    alb = np.repeat(geo.tri_albedo[tri], 3, axis=0) * (bc.ravel() / S)[:, None]
+    alb = np.repeat(geo.tri_albedo[tri], 3, axis=0) * (bc / S[:, None]).ravel()[:, None]
     w = np.stack([np.bincount(inv, alb[:, c], minlength=len(uniq)) for c in range(3)], axis=1)
     return uniq // geo.vertex_count, uniq % geo.vertex_count, w
 
@@ -591,10 +845,18 @@ def _commit(bpy, result):
     try:
         for me, r in zip(meshes, result.objects):
             done.append(me)
-            write_transfer(me, r.transfer, dict(order=s.order, mode=s.mode, samples=s.samples if s.mode !=
-                                                'UNSHADOWED' else 0, bounces=s.bounces if s.mode ==
-                                                'INTERREFLECTED' else 0, channels=s.channels,
-                                                rays=int(result.rays), seconds=float(result.seconds)))
+            meta = dict(order=s.order, mode=s.mode, samples=s.samples if s.mode != 'UNSHADOWED' else 0,
+                        bounces=s.bounces if s.mode == 'INTERREFLECTED' else 0, channels=s.channels,
+                        rays=int(result.rays), seconds=float(result.seconds),
+                        adaptive=bool(s.adaptive and s.mode != 'UNSHADOWED'),
+                        rays_per_vertex=float(result.rays_per_vertex),
+                        no_rays=r.name in result.no_ray_objects,
+                        suns=len(result.sun_directions), sun_directions=result.sun_directions.ravel().tolist())
+            if result.auto_order is not None:
+                meta.update(auto_order=True, error_budget=float(s.error_budget),
+                            predicted_error=-1.0 if result.auto_order["predicted"] is None else
+                            100.0 * float(result.auto_order["predicted"]))
+            write_transfer(me, r.transfer, meta)
     except BaseException:
         for me, snap in zip(done, snaps):
             _restore(me, snap)

@@ -497,8 +497,13 @@ def check_order(order):
     return order
 
 
-def project_source(scene, source, order, render_width=512, render_samples=32, progress=None):
-    """SH radiance coefficients (order**2, 3) of an analyzed world source, and a list of warnings."""
+def project_source(scene, source, order, render_width=512, render_samples=32, progress=None, suns=None):
+    """SH radiance coefficients (order**2, 3) of an analyzed world source, and a list of warnings.
+
+    ``suns``: a list to split suns out into instead of projecting them: an image's dominant sun (``sh.detect_sun``,
+    removed from the pixels) and a Sky Texture's measured sun are appended as (world direction (3,), RGB flux (3,))
+    and left out of the coefficients. None (default): everything is projected.
+    """
     warnings = []
     if source.kind == 'COLOR':
         coeffs = np.zeros((order * order, 3))
@@ -510,7 +515,7 @@ def project_source(scene, source, order, render_width=512, render_samples=32, pr
             else:
                 px = image_pixels(source.image, MAX_PROJECT_WIDTH)
         else:
-            px, suns = _render_without_suns(scene, render_width, render_samples, progress, warnings)
+            px, sky_suns = _render_without_suns(scene, render_width, render_samples, progress, warnings)
         px, nbad, nneg = sanitize(px)
         if nbad:
             warnings.append(f"{nbad} non-finite (NaN/Inf) pixel values were replaced by 0")
@@ -522,14 +527,23 @@ def project_source(scene, source, order, render_width=512, render_samples=32, pr
         if h < 2 * order - 1:
             warnings.append(f"the world image has only {h} rows: order {order} needs at least {2 * order - 1} for "
                             "an accurate projection")
+        image_sun = None
+        if suns is not None and source.kind == 'IMAGE':
+            px, image_sun = sh.detect_sun(px)
         coeffs = sh.project_equirect(px, order)
         if source.kind == 'IMAGE':
             if not np.allclose(source.lookup, np.eye(3), atol=1e-12):
                 # World direction d sees the image at M d: f(w) = E(M w) = E(R'^T w) with R' = M^T.
                 coeffs = sh.rotation(source.lookup.T, order) @ coeffs
             coeffs = coeffs * np.asarray(source.scale, dtype=np.float64)[None, :]
+            if image_sun is not None:
+                # The image direction u is seen from world direction M^T u.
+                suns.append((source.lookup.T @ image_sun.direction,
+                             image_sun.flux[:3] * np.asarray(source.scale, dtype=np.float64)))
+        elif suns is not None:
+            suns.extend(sky_suns)
         else:
-            for direction, flux in suns:
+            for direction, flux in sky_suns:
                 # A directional term: the projection of flux * delta(w - s) is flux * y(s).
                 coeffs = coeffs + sh.basis(direction, order)[0][:, None] * flux[None, :]
     return coeffs, warnings

@@ -4,7 +4,8 @@
 import time
 
 import bpy
-from bpy.props import EnumProperty, IntProperty
+import numpy as np
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
 from ..bake import daytime, lighting, transfer
 
@@ -37,17 +38,48 @@ def _fmt_time(seconds):
     return f"{seconds // 60}:{seconds % 60:02d}"
 
 
+def finish_message(result):
+    """The one-line report of a bake: what was baked, the automatic choices, rays per vertex, time."""
+    s = result.settings
+    n = len(result.objects)
+    parts = []
+    if result.auto_order is not None:
+        a = result.auto_order
+        pred = "" if a["predicted"] is None else f", predicted irradiance error {100 * a['predicted']:.2f}%"
+        parts.append(f"automatic order {a['order']} from {a['basis']} (budget {s.error_budget:g}%{pred})")
+    if result.rays:
+        how = f" (adaptive, max {s.samples})" if s.adaptive else ""
+        parts.append(f"{result.rays_per_vertex:.1f} rays/vertex{how}")
+    if len(result.sun_directions):
+        parts.append(f"{len(result.sun_directions)} sun visibilit{'ies' if len(result.sun_directions) > 1 else 'y'}")
+    if result.no_ray_objects:
+        parts.append(f"no rays for {', '.join(result.no_ray_objects)} (convex, isolated)")
+    rate = f", {result.rays_per_second / 1e6:.2f} M rays/s" if result.rays else ""
+    extra = ("; " + "; ".join(parts)) if parts else ""
+    return (f"Baked {s.mode.lower()} order-{s.order} transfer of {n} object{'s' if n != 1 else ''} in "
+            f"{result.seconds:.1f} s ({result.rays:,} rays{rate}){extra}")
+
+
 class PRT_OT_bake_transfer(bpy.types.Operator):
     """Bake SH transfer (shadowing and interreflections) of the selected mesh objects into color attributes"""
     bl_idname = "prt.bake_transfer"
     bl_label = "Bake Transfer"
     bl_options = {'REGISTER', 'UNDO'}
 
-    order: IntProperty(name="Order", description="SH order n: bands 0..n-1, n*n coefficients per channel. Eevee "
-                       "shades scalar transfer up to order 7 and RGB (interreflected) up to order 4",
-                       default=3, min=1, max=transfer.MAX_ORDER, soft_max=8)
-    samples: IntProperty(name="Samples", description="Rays per vertex (a power of two is best)", default=256,
-                         min=1, soft_max=4096)
+    order: IntProperty(name="Order", description="SH order n: bands 0..n-1, n*n coefficients per channel (0 = "
+                       "automatic: the lowest order whose predicted irradiance error for the scene's lighting, or "
+                       "its worst daytime key, is under the error budget). Eevee shades scalar transfer up to order "
+                       "7 and RGB (interreflected) up to order 4",
+                       default=3, min=0, max=transfer.MAX_ORDER, soft_max=8)
+    error_budget: FloatProperty(name="Error Budget", description="Automatic order: largest predicted truncation "
+                                "error (relative RMS of the unshadowed irradiance's luminance, percent)",
+                                default=2.0, min=0.01, soft_max=10.0, subtype='PERCENTAGE')
+    samples: IntProperty(name="Samples", description="Rays per vertex (the maximum with Adaptive; a power of two is "
+                         "best)", default=256, min=1, soft_max=4096)
+    adaptive: BoolProperty(name="Adaptive", description="Cast rays in doubling batches (32, 64, ...) and stop per "
+                           "vertex once nothing was hit or the transfer has converged", default=True)
+    auto_mode: BoolProperty(name="Skip Unshadowed Objects", description="Convex objects that see no other "
+                            "geometry get their exact unshadowed transfer without casting rays", default=False)
     mode: EnumProperty(name="Mode", default='SHADOWED',
                        description="What the transfer captures: shadows, and light bounced between surfaces", items=(
         ('UNSHADOWED', "Unshadowed", "Clamped cosine only, no rays (fast, no shadows)"),
@@ -69,15 +101,15 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         return _poll_selection(cls, context)
 
     def _settings(self):
-        return transfer.BakeSettings(order=self.order, samples=self.samples, mode=self.mode, bounces=self.bounces)
+        return transfer.BakeSettings(order=self.order, samples=self.samples, mode=self.mode, bounces=self.bounces,
+                                     adaptive=self.adaptive, error_budget=self.error_budget,
+                                     auto_mode=self.auto_mode)
 
     def _finish(self, result):
         for w in result.warnings:
             self.report({'WARNING'}, w)
         n = len(result.objects)
-        rate = f", {result.rays_per_second / 1e6:.2f} M rays/s" if result.rays else ""
-        self.report({'INFO'}, f"Baked {self.mode.lower()} order-{self.order} transfer of {n} object"
-                    f"{'s' if n != 1 else ''} in {result.seconds:.1f} s ({result.rays:,} rays{rate})")
+        self.report({'INFO'}, finish_message(result))
         return {'FINISHED'}
 
     def execute(self, context):
@@ -245,12 +277,25 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
         """The SH radiance (m*m, 3) to apply (the one place to change for animated lighting), or None."""
         return lighting.current_lighting(context.scene)   # keyframed (daytime) lighting at the current frame
 
+    @staticmethod
+    def sun_fluxes(context, baked_dirs, tol_degrees=0.5):
+        """The fluxes (suns, 3) of the scene's split suns matching the baked sun directions, or None."""
+        suns = lighting.scene_suns(context.scene)
+        if len(suns) != len(baked_dirs):
+            return None
+        out = []
+        for d0, (d, f) in zip(baked_dirs, suns):
+            if float(np.dot(d0, d / np.linalg.norm(d))) < np.cos(np.radians(tol_degrees)):
+                return None
+            out.append(f)
+        return np.array(out)
+
     def execute(self, context):
         coeffs = self.lighting_coefficients(context)
         if coeffs is None:
             self.report({'ERROR'}, "The scene has no SH lighting: run Convert World first")
             return {'CANCELLED'}
-        done, errors = 0, []
+        todo, errors = [], []
         for ob in _baked(context):
             me = ob.data
             try:
@@ -261,13 +306,25 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
             except transfer.BakeError as ex:
                 errors.append(str(ex))
                 continue
+            todo.append((ob, me, T, meta))
+        if errors:                  # check everything first: a refusal writes nothing
+            for e in errors:
+                self.report({'ERROR'}, e)
+            return {'CANCELLED'}
+        done = 0
+        for ob, me, T, meta in todo:
             if int(meta["order"]) != int(round(coeffs.shape[0] ** 0.5)):
                 self.report({'WARNING'}, f"'{ob.name}': bake order {meta['order']}, lighting order "
                             f"{int(round(coeffs.shape[0] ** 0.5))}: using the common bands")
-            transfer.write_lighting(me, transfer.vertex_lighting(T, meta, coeffs))
+            sun_t, sun_dirs = transfer.read_sun_transfer(me)
+            fluxes = None
+            if len(sun_dirs):
+                fluxes = self.sun_fluxes(context, sun_dirs)
+                if fluxes is None:
+                    self.report({'WARNING'}, f"'{ob.name}': baked with {len(sun_dirs)} sun(s) the scene's lighting "
+                                "does not have (in those directions): sun left out, bake again")
+            transfer.write_lighting(me, transfer.vertex_lighting(T, meta, coeffs, sun_t, fluxes))
             done += 1
-        for e in errors:
-            self.report({'ERROR'}, e)
         if not done:
             return {'CANCELLED'}
         self.report({'INFO'}, f"Applied lighting to {done} object{'s' if done != 1 else ''}")

@@ -95,7 +95,11 @@ class PRT_OT_keyframe_lighting(bpy.types.Operator):
     def execute(self, context):
         scene = context.scene
         frame = scene.frame_current if self.frame == -(2 ** 30) else self.frame
-        n = daytime.keyframe(frame, lighting.scene_lighting(scene), self.interpolation)
+        try:
+            n = daytime.keyframe(frame, lighting.scene_lighting(scene), self.interpolation)
+        except world.WorldError as ex:
+            self.report({'ERROR'}, str(ex))
+            return {'CANCELLED'}
         self.report({'INFO'}, f"Keyed {n} lighting values at frame {frame}")
         return {'FINISHED'}
 
@@ -174,6 +178,9 @@ class PRT_OT_time_key_move(bpy.types.Operator):
         if len(s.time_keys) < 2:
             cls.poll_message_set("Needs at least two time keys")
             return False
+        if not 0 <= s.time_key_index < len(s.time_keys):
+            cls.poll_message_set("No time key selected")
+            return False
         return True
 
     def execute(self, context):
@@ -181,6 +188,8 @@ class PRT_OT_time_key_move(bpy.types.Operator):
         i = s.time_key_index
         j = i - 1 if self.direction == 'UP' else i + 1
         if not 0 <= j < len(s.time_keys):
+            self.report({'WARNING'}, f"'{s.time_keys[i].name}' is already the {'first' if j < 0 else 'last'} "
+                        "time key")
             return {'CANCELLED'}
         s.time_keys.move(i, j)
         s.time_key_index = j

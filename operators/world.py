@@ -2,9 +2,9 @@
 """World lighting operators: convert the world to SH, load an HDRI."""
 
 import bpy
-from bpy.props import BoolProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
-from ..bake import lighting, world
+from ..bake import auto, lighting, world
 
 
 def _report_conversion(op, conv, order):
@@ -27,6 +27,25 @@ def _convert(op, context, order, force):
     return {'FINISHED'}
 
 
+def _convert_auto(op, context, order, budget, split_sun):
+    """Automatic order and/or sun split (bake.auto.convert_auto); reports the choice and the predicted error."""
+    try:
+        conv = auto.convert_auto(context.scene, budget, split_sun, order=order, progress=lambda s: print(f"PRT: {s}"))
+    except world.WorldError as ex:
+        op.report({'ERROR'}, str(ex))
+        return {'CANCELLED'}
+    for w in conv.warnings:
+        op.report({'WARNING'}, w)
+    how = f"automatic order {conv.order} (budget {budget:g}%)" if order is None else f"order {conv.order}"
+    sun = ""
+    if conv.suns:
+        sun = (f", sun split out as a directional light (without the split: "
+               f"{100 * conv.predicted_plain:.2f}%)")
+    op.report({'INFO'}, f"Converted {conv.source.describe()} to {how} SH in {conv.seconds * 1e3:.0f} ms: predicted "
+              f"irradiance error {100 * conv.predicted:.2f}%{sun}")
+    return {'FINISHED'}
+
+
 class PRT_OT_world_to_sh(bpy.types.Operator):
     """Convert the scene's world to SH lighting and store it on the scene (and in the shared "PRT Lighting" group)"""
     bl_idname = "prt.world_to_sh"
@@ -37,6 +56,15 @@ class PRT_OT_world_to_sh(bpy.types.Operator):
                        "Lighting order setting)", default=0, min=0, max=64, soft_max=9)
     force: BoolProperty(name="Force", description="Convert even when the world is unchanged since the last "
                         "conversion", default=False)
+    auto_order: BoolProperty(name="Auto Order", description="Choose the lowest order whose predicted irradiance "
+                             "error (relative RMS of the luminance over all normals, from an order-16 analysis) is "
+                             "under the error budget; ignores Order", default=False)
+    error_budget: FloatProperty(name="Error Budget", description="Automatic order: largest predicted truncation "
+                                "error of the unshadowed irradiance, percent", default=auto.DEFAULT_BUDGET,
+                                min=0.01, soft_max=10.0, subtype='PERCENTAGE')
+    split_sun: BoolProperty(name="Split Sun", description="Take the dominant sun out of the environment as an exact "
+                            "directional light (its own shadow ray in the bake) when that lowers the error",
+                            default=False)
 
     @classmethod
     def poll(cls, context):
@@ -48,6 +76,9 @@ class PRT_OT_world_to_sh(bpy.types.Operator):
         return True
 
     def execute(self, context):
+        if self.auto_order or self.split_sun:
+            return _convert_auto(self, context, None if self.auto_order else (self.order or context.scene.prt.order),
+                                 self.error_budget, self.split_sun)
         order = self.order or context.scene.prt.order
         return _convert(self, context, order, self.force)
 
@@ -74,10 +105,17 @@ class PRT_OT_load_hdri(bpy.types.Operator):
     def execute(self, context):
         scene = context.scene
         order = self.order or scene.prt.order
+        images = set(bpy.data.images)
+
+        def drop_new_images():
+            for img in set(bpy.data.images) - images:
+                bpy.data.images.remove(img)          # loaded by this refused call: leave nothing behind
+
         try:
             world.check_order(order)
             new_world = world.setup_hdri_world(self.filepath)
         except world.WorldError as ex:
+            drop_new_images()
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         old = scene.world
@@ -86,6 +124,7 @@ class PRT_OT_load_hdri(bpy.types.Operator):
         if result == {'CANCELLED'}:
             scene.world = old
             bpy.data.worlds.remove(new_world)
+            drop_new_images()
         return result
 
 

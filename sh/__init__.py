@@ -16,6 +16,9 @@ from .irradiance import (clamped_cosine_coeffs, convert_phase, cosine_convolutio
 from .sampling import (cosine_hemisphere, fibonacci_sphere, hemisphere_directions,
                        random_rotation, sobol_2d, sobol_2d_uint, tangent_frames)
 from .windowing import apply_window, dering, window
+from .truncation import (band_power, choose_order, irradiance_band_energy, irradiance_truncation_error,
+                         truncation_error_from_energy)
+from .sun import Sun, detect_sun, sun_coefficients, sun_lighting
 from .exr import read_exr, write_exr
 
 __all__ = [
@@ -28,5 +31,7 @@ __all__ = [
     "fibonacci_sphere", "sobol_2d", "sobol_2d_uint", "cosine_hemisphere", "tangent_frames",
     "hemisphere_directions", "random_rotation",
     "window", "apply_window", "dering",
+    "band_power", "irradiance_band_energy", "truncation_error_from_energy", "irradiance_truncation_error",
+    "choose_order", "Sun", "detect_sun", "sun_coefficients", "sun_lighting",
     "read_exr", "write_exr",
 ]

@@ -119,6 +119,26 @@ class TestShadowing(BakeCase):
         np.testing.assert_allclose(got, ref, atol=1e-6)   # convex: no ray hits, the analytic part is exact
         self.assertEqual(meta["rays"], 32 * len(sphere.data.vertices))
 
+    def test_object_resting_on_the_ground(self):
+        """A sphere touching the ground: the contact vertex must not see the sky through the ground.
+
+        A plain normal offset would put its ray origins below the ground (bug found by the Cycles benchmark: PRT
+        0.141 against Cycles 0.004); origins stop short of surfaces within the offset."""
+        harness.reset()
+        sup.setup_world(self.bpy.context.scene)
+        sphere = sup.uv_sphere(radius=1.0, segments=16, rings=8, location=(0, 0, 1.0))   # pole exactly at z = 0
+        ground = sup.grid("Ground", size=6.0, cuts=12)
+        self.bake_op([sphere, ground], mode='SHADOWED', order=3, samples=256)
+        co = np.empty(len(sphere.data.vertices) * 3, np.float32)
+        sphere.data.vertices.foreach_get("co", co)
+        bottom = int(np.argmin(co.reshape(-1, 3)[:, 2]))
+        self.bpy.ops.prt.apply_lighting()
+        lit = sup.prt_lighting(sphere)
+        top = int(np.argmax(co.reshape(-1, 3)[:, 2]))
+        self.assertLess(np.abs(lit[bottom]).max(), 0.02 * np.abs(lit[top]).max(), (lit[bottom], lit[top]))
+        ref = sup.cycles_bake(sphere, samples=64)
+        self.assertLess(np.abs(lit[bottom] - ref[bottom]).max(), 0.02 * np.abs(ref[top]).max())
+
     def _scene(self, scale=1.0, offset=(0, 0, 0)):
         harness.reset()
         o = np.asarray(offset, dtype=np.float64)

@@ -1,0 +1,220 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Automatic settings: model only what the scene needs (issue 8).
+
+Order
+-----
+The SH order is the lowest whose predicted truncation error of the **unshadowed irradiance** stays under an error
+budget (a percentage, default 2%): ``sh.irradiance_truncation_error`` (Parseval with the clamped-cosine multipliers
+A_l) on the lighting projected once at ``REFERENCE_ORDER`` (16), in **luminance** (relative RMS over all normals of
+the luminance of the irradiance; ``sh.truncation`` documents the alternatives). A split sun is exact and is not
+truncated: the error is then that of the remaining environment relative to the full lighting.
+
+- ``world_to_sh(auto_order=True, error_budget=2.0)``: :func:`convert_auto` projects the world at order 16 (also
+  with its dominant sun split out when ``split_sun``; the split is kept only when it lowers the error), picks the
+  order, stores the truncated coefficients (and the suns) as the scene's lighting and the choice in
+  ``scene["prt_auto"]`` (order, predicted error in %, budget, the band energies, ...).
+- ``bake_transfer(order=0)`` (AUTO): :func:`bake_order` picks the order from the scene's lighting: the daytime time
+  keys (each projected at 16, the worst key counts) when there are any, else the energies stored by an automatic
+  conversion of the current lighting, else the stored coefficients themselves (they cannot tell about bands beyond
+  their order, which the lighting does not have anyway); with no lighting at all order 3 and a warning.
+
+Mode
+----
+:func:`needs_no_rays`: an object that is convex (every vertex behind or on every face plane) and isolated (no
+vertex of its own and no bounding-box corner of any other visible mesh in front of the tangent plane of any of its
+vertices, so nothing can enter any of its hemispheres) has exactly the unshadowed transfer: with the bake's
+``auto_mode`` such objects get it without casting rays. The test is conservative (bounding boxes, a tolerance).
+"""
+
+import math
+
+import numpy as np
+
+from .. import sh
+from . import lighting, world
+
+REFERENCE_ORDER = 16
+DEFAULT_BUDGET = 2.0            # percent
+FALLBACK_ORDER = 3
+AUTO_KEY = "prt_auto"
+CHANNELS = "luminance"
+
+
+class AutoConversion:
+    """What :func:`convert_auto` did: chosen ``order``, ``predicted`` error (fraction) at it, ``predicted_plain``
+    (without the sun split), the ``suns`` kept [(direction, flux)], ``warnings``, ``source`` and ``seconds``."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def _errors(rest, total, orders):
+    return sh.irradiance_truncation_error(rest, orders, total=total, channels=CHANNELS)
+
+
+def convert_auto(scene, budget=DEFAULT_BUDGET, split_sun=False, max_order=REFERENCE_ORDER, progress=None,
+                 store=True, order=None):
+    """Convert ``scene.world`` at the lowest order meeting ``budget`` (percent) and store it (see the module doc).
+
+    With ``order`` given, that order is used (no choice; the split is kept when it lowers the error at that order)
+    and the predicted error is reported for it.
+    """
+    import time
+    t0 = time.perf_counter()
+    order_was_chosen = order is None
+    max_order = world.check_order(max_order)
+    if order is not None:
+        max_order = max(max_order, world.check_order(order))
+    budget = float(budget)
+    if not budget > 0:
+        raise world.WorldError("The error budget must be above 0%")
+    source = world.analyze(scene)
+    settings = scene.prt
+    rw, rs = int(settings.render_resolution), int(settings.render_samples)
+    ref = max(REFERENCE_ORDER, max_order)
+    plain, warnings = world.project_source(scene, source, ref, rw, rs, progress)
+    orders = np.arange(1, max_order + 1)
+    e_plain = _errors(plain, None, orders)
+    coeffs, suns, errs = plain, [], e_plain
+    if split_sun and source.kind != 'COLOR':
+        found = []
+        rest, _w = world.project_source(scene, source, ref, rw, rs, progress, suns=found)
+        if found:
+            total = rest + sum(sh.sun_coefficients(d, f, ref) for d, f in found)
+            e_split = _errors(rest, total, orders)
+            if order is not None:
+                n_p = n_s = int(order) - 1
+            else:
+                n_p = int(np.argmax(np.r_[e_plain <= budget / 100.0, True]))
+                n_s = int(np.argmax(np.r_[e_split <= budget / 100.0, True]))
+            if n_s < n_p or (n_s == n_p and e_split[min(n_s, len(orders) - 1)] < 0.9 *
+                             e_plain[min(n_p, len(orders) - 1)]):
+                coeffs, suns, errs = rest, found, e_split
+            else:
+                warnings.append("no sun worth splitting out: its split would not lower the error")
+        else:
+            warnings.append("split sun: no sun found in the world")
+    ok = np.flatnonzero(errs <= budget / 100.0)
+    i = int(ok[0]) if ok.size else len(orders) - 1
+    if order is not None:
+        i, ok = int(order) - 1, np.ones(1)
+    order = int(orders[i])
+    if not ok.size:
+        warnings.append(f"no order up to {max_order} meets the {budget:g}% budget: order {order} "
+                        f"({100 * errs[i]:.2f}%)")
+    total_coeffs = coeffs + sum(sh.sun_coefficients(d, f, ref) for d, f in suns) if suns else coeffs
+    conv = AutoConversion(order=order, predicted=float(errs[i]), predicted_plain=float(e_plain[i]), suns=suns,
+                          warnings=warnings, source=source, budget=budget,
+                          coeffs=np.asarray(coeffs[:order * order], dtype=np.float64),
+                          energy=sh.irradiance_band_energy(coeffs, CHANNELS),
+                          total_energy=sh.irradiance_band_energy(total_coeffs, CHANNELS),
+                          seconds=time.perf_counter() - t0)
+    if store:
+        key = world.input_hash(scene, source, ref, extra=("auto", budget, bool(suns), rw, rs))
+        lighting.store(scene, conv.coeffs, source.describe(), key, suns=suns)
+        scene[AUTO_KEY] = dict(order=order, automatic=order_was_chosen, predicted_error=100.0 * conv.predicted,
+                               predicted_error_without_split=100.0 * conv.predicted_plain, budget=budget,
+                               channels=CHANNELS, reference_order=ref, suns=len(suns),
+                               energy=conv.energy.tolist(), total_energy=conv.total_energy.tolist(),
+                               lighting_hash=key)
+    return conv
+
+
+def auto_info(scene):
+    """The scene's ``prt_auto`` record as a dict when it describes the current lighting, else None."""
+    meta = scene.get(AUTO_KEY)
+    if meta is None or not hasattr(meta, "to_dict"):
+        return None
+    meta = meta.to_dict()
+    if meta.get("lighting_hash") != scene.prt.lighting_hash or lighting.lighting_order(scene) == 0:
+        return None
+    return meta
+
+
+def bake_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER):
+    """(order, predicted error (fraction) or None, what it was based on, warnings) for an AUTO bake."""
+    from . import daytime
+    b = float(budget) / 100.0
+    keys = list(scene.prt.time_keys)
+    if keys and daytime.is_animated():
+        sets, warnings = [], []
+        for key in keys:
+            c, w = daytime.key_coefficients(scene, key, REFERENCE_ORDER)
+            sets.append(c)
+            warnings.extend(w)
+        n, e = sh.choose_order(sets, b, max_order=max_order, channels=CHANNELS)
+        return n, e, f"the worst of {len(keys)} daytime keys", warnings
+    info = auto_info(scene)
+    if info is not None:
+        errs = sh.truncation_error_from_energy(np.asarray(info["energy"]), np.arange(1, max_order + 1),
+                                               np.asarray(info["total_energy"]))
+        ok = np.flatnonzero(errs <= b)
+        i = int(ok[0]) if ok.size else len(errs) - 1
+        return i + 1, float(errs[i]), "the scene's lighting (order-16 analysis)", []
+    coeffs = lighting.scene_lighting(scene)
+    if coeffs is None:
+        return FALLBACK_ORDER, None, "no lighting", [
+            f"The scene has no SH lighting to choose the order from: baked order {FALLBACK_ORDER}. Convert the "
+            "world first (Auto order) to let the bake choose"]
+    stored = lighting.lighting_order(scene)
+    n, e = sh.choose_order([coeffs], b, max_order=min(max_order, stored), channels=CHANNELS)
+    return n, e, f"the scene's order-{stored} lighting", []
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Mode: convex and isolated objects need no rays
+
+def is_convex(positions, triangles, tri_normals, tol):
+    """Every vertex on the back side of (or on) every face plane, within ``tol``; degenerate faces are ignored."""
+    if len(triangles) == 0:
+        return False
+    ok = np.einsum("ij,ij->i", tri_normals, tri_normals) > 0.5
+    if not ok.any():
+        return False
+    n = tri_normals[ok]
+    p0 = positions[triangles[ok, 0]]
+    off = np.einsum("ij,ij->i", n, p0)                 # plane: n.x = off
+    for s in range(0, len(positions), 2048):
+        if np.any(positions[s:s + 2048] @ n.T - off[None, :] > tol):
+            return False
+    return True
+
+
+def is_isolated(positions, normals, valid, other_corners, tol):
+    """No point of ``other_corners`` (K, 3: bounding-box corners of every other visible mesh) in front of the tangent
+    plane of any valid vertex: then no other geometry is in any of the object's hemispheres (boxes are convex)."""
+    if len(other_corners) == 0:
+        return True
+    P, N = positions[valid], normals[valid]
+    for s in range(0, len(P), 2048):
+        d = (other_corners[None, :, :] - P[s:s + 2048, None, :])
+        if np.any(np.einsum("vkj,vj->vk", d, N[s:s + 2048]) > tol):
+            return False
+    return True
+
+
+def needs_no_rays(geo, index, tol_factor=1e-6):
+    """True when object ``index`` of a SceneGeometry is convex and isolated (its shadowed transfer is unshadowed)."""
+    arr = geo.objects[index]
+    if not arr.valid.any():
+        return True
+    tol = tol_factor * max(geo.diagonal, 1e-12)
+    t0, t1 = geo.triangle_offset[index], geo.triangle_offset[index + 1]
+    if not is_convex(arr.positions, arr.triangles.astype(np.int64), geo.tri_normals[t0:t1], tol):
+        return False
+    # The vertex normals must point out of the convex hull too (flipped normals look inward: never skip those).
+    centre = arr.positions.mean(axis=0)
+    if np.any(np.einsum("ij,ij->i", arr.positions[arr.valid] - centre, arr.normals[arr.valid]) < -tol):
+        return False
+    corners = []
+    for j, o in enumerate(geo.objects):
+        if j == index or o.vertex_count == 0:
+            continue
+        lo, hi = o.positions.min(axis=0), o.positions.max(axis=0)
+        corners.append(np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]))
+    corners = np.concatenate(corners) if corners else np.zeros((0, 3))
+    return is_isolated(arr.positions, arr.normals, arr.valid, corners, tol)
+
+
+def fmt_percent(x):
+    return "?" if x is None or not math.isfinite(x) else f"{100.0 * x:.2f}%"

@@ -1,0 +1,275 @@
+"""Issue 8: automatic order (world_to_sh and bake), adaptive samples, auto mode, split suns (against Cycles)."""
+
+import math
+import os
+import unittest
+
+import numpy as np
+
+import harness
+import test_bake_support as sup
+import sh
+
+HDRI = os.path.join(harness.DATA, "hdri")
+
+
+def hdri_world(bpy, name):
+    world = bpy.data.worlds.new(name)
+    if bpy.app.version < (5, 0, 0):
+        world.use_nodes = True
+    tree = world.node_tree
+    env = tree.nodes.new('ShaderNodeTexEnvironment')
+    env.image = bpy.data.images.load(os.path.join(HDRI, f"{name}.exr"), check_existing=True)
+    tree.links.new(env.outputs["Color"], tree.nodes["Background"].inputs["Color"])
+    bpy.context.scene.world = world
+    return world
+
+
+class AutoCase(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        import bpy
+        cls.bpy = bpy
+        cls.T = harness.addon_module("bake.transfer")
+        cls.L = harness.addon_module("bake.lighting")
+        cls.auto = harness.addon_module("bake.auto")
+
+    def setUp(self):
+        self.scene = harness.reset()
+
+    def lighting_of(self, obj):
+        """What apply_lighting computes (SH + split suns) for obj."""
+        T, meta = self.T.read_transfer(obj.data)
+        st, dirs = self.T.read_sun_transfer(obj.data)
+        fl = np.array([f for _d, f in self.L.scene_suns(self.scene)]) if len(dirs) else None
+        return self.T.vertex_lighting(T, meta, self.L.scene_lighting(self.scene), st, fl)
+
+
+class TestWorldAutoOrder(AutoCase):
+    def test_auto_order_per_hdri(self):
+        expect = {"sunset": 3, "sunrise": 7}
+        for name, order in expect.items():
+            with self.subTest(hdri=name):
+                hdri_world(self.bpy, name)
+                self.assertEqual(self.bpy.ops.prt.world_to_sh(auto_order=True, error_budget=2.0), {'FINISHED'})
+                info = self.auto.auto_info(self.scene)
+                self.assertIsNotNone(info)
+                self.assertEqual(self.L.lighting_order(self.scene), info["order"])
+                self.assertLessEqual(info["predicted_error"], 2.0)
+                L16 = sh.project_equirect(sh.read_exr(os.path.join(HDRI, f"{name}.exr"))[..., :3], 16)
+                self.assertEqual(info["order"], sh.choose_order([L16], 0.02)[0])
+                self.assertAlmostEqual(info["order"], order, delta=1)
+                np.testing.assert_allclose(self.L.scene_lighting(self.scene), L16[:info["order"] ** 2], rtol=1e-5,
+                                           atol=1e-6 * abs(L16[0]).max())
+
+    def test_order_zero_still_means_scene_setting(self):
+        hdri_world(self.bpy, "sunrise")
+        self.scene.prt.order = 4
+        self.bpy.ops.prt.world_to_sh(order=0)
+        self.assertEqual(self.L.lighting_order(self.scene), 4)
+        self.assertIsNone(self.auto.auto_info(self.scene), "a plain conversion is not described by prt_auto")
+
+    def test_split_sun_lowers_the_order(self):
+        hdri_world(self.bpy, "sunrise")
+        self.bpy.ops.prt.world_to_sh(auto_order=True, split_sun=True, error_budget=2.0)
+        info = self.auto.auto_info(self.scene)
+        self.assertEqual(info["suns"], 1)
+        self.assertLessEqual(info["order"], 3)
+        self.assertGreater(info["predicted_error_without_split"], 5.0)
+        (d, f), = self.L.scene_suns(self.scene)
+        self.assertAlmostEqual(float(np.linalg.norm(d)), 1.0, places=6)
+        self.assertTrue(0.05 < d[2] < 0.25, d)             # a low sunrise sun
+        # A plain conversion afterwards drops the sun.
+        self.bpy.ops.prt.world_to_sh(order=3)
+        self.assertEqual(self.L.scene_suns(self.scene), [])
+
+    def test_smooth_world_keeps_no_sun(self):
+        hdri_world(self.bpy, "courtyard")
+        self.bpy.ops.prt.world_to_sh(order=3, split_sun=True)
+        self.assertEqual(self.L.scene_suns(self.scene), [], "a split that does not help is not kept")
+
+
+class TestBakeAutoOrder(AutoCase):
+    def test_order_from_lighting_and_fallback(self):
+        sphere = sup.uv_sphere()
+        sup.select_only([sphere])
+        res = self.T.bake(self.bpy.context, [sphere], self.T.BakeSettings(order=0, mode='UNSHADOWED'))
+        self.assertEqual(res.settings.order, 3)
+        self.assertTrue(any("no SH lighting" in w for w in res.warnings), res.warnings)
+        hdri_world(self.bpy, "sunrise")
+        self.bpy.ops.prt.world_to_sh(auto_order=True, error_budget=4.0)
+        n = self.auto.auto_info(self.scene)["order"]
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(order=0, error_budget=4.0, mode='UNSHADOWED'), {'FINISHED'})
+        meta = self.T.read_meta(sphere.data)
+        self.assertEqual(meta["order"], n)
+        self.assertTrue(meta["auto_order"])
+        self.assertLessEqual(meta["predicted_error"], 4.0)
+        # From a fixed-order lighting: the order cannot exceed it; band 3 adds nothing to irradiance (A_3 = 0),
+        # so order 3 is as good as 4.
+        self.bpy.ops.prt.world_to_sh(order=4)
+        res = self.T.bake(self.bpy.context, [sphere], self.T.BakeSettings(order=0, mode='UNSHADOWED',
+                                                                          error_budget=0.5))
+        self.assertEqual(res.settings.order, 3)
+        self.bpy.ops.prt.world_to_sh(order=6)
+        res = self.T.bake(self.bpy.context, [sphere], self.T.BakeSettings(order=0, mode='UNSHADOWED',
+                                                                          error_budget=0.01))
+        self.assertEqual(res.settings.order, 5, "the budget cannot be met: the stored order's irradiance")
+
+
+class TestAdaptive(AutoCase):
+    def test_isolated_object_stops_after_first_batch_exactly(self):
+        sup.setup_world(self.scene)
+        sphere = sup.uv_sphere()
+        res = self.T.bake(self.bpy.context, [sphere], self.T.BakeSettings(order=3, samples=256), write=False)
+        self.assertEqual(res.rays_per_vertex, 32.0)
+        T = res.objects[0].transfer
+        arr = harness.addon_module("bake.mesh").object_arrays(sphere, self.bpy.context.evaluated_depsgraph_get())
+        np.testing.assert_allclose(T, sh.cosine_lobe(arr.normals, 3) / math.pi, atol=1e-6)
+
+    def test_adaptive_matches_fixed_where_it_casts_everything(self):
+        """Same per-vertex Sobol sequences: with tolerance 0 an adaptive bake equals the fixed one on every vertex
+        that kept casting, and is exactly analytic on those whose first batch escaped."""
+        sup.setup_world(self.scene)
+        sphere = sup.uv_sphere(location=(0, 0, 1.0))
+        ground = sup.grid("Ground", size=4.0, cuts=8)
+        objs = [sphere, ground]
+        fixed = self.T.bake(self.bpy.context, objs, self.T.BakeSettings(order=3, samples=128, adaptive=False),
+                            write=False)
+        ada = self.T.bake(self.bpy.context, objs, self.T.BakeSettings(order=3, samples=128, tolerance=0.0),
+                          write=False)
+        self.assertEqual(fixed.rays_per_vertex, 128.0)
+        self.assertLess(ada.rays_per_vertex, 128.0)
+        for f, a in zip(fixed.objects, ada.objects):
+            same = np.all(np.abs(f.transfer - a.transfer) < 1e-6, axis=1)
+            self.assertGreater(same.mean(), 0.3)
+            arr = harness.addon_module("bake.mesh").object_arrays(self.bpy.data.objects[f.name],
+                                                                   self.bpy.context.evaluated_depsgraph_get())
+            analytic = np.all(np.abs(a.transfer - sh.cosine_lobe(arr.normals, 3) / math.pi) < 1e-6, axis=1)
+            self.assertTrue(np.all(same | analytic))
+
+    def test_error_against_reference_for_fewer_rays(self):
+        sup.setup_world(self.scene)
+        sphere = sup.uv_sphere(location=(0, 0, 1.0))
+        ground = sup.grid("Ground", size=4.0, cuts=8)
+        objs = [sphere, ground]
+
+        def bake(**kw):
+            r = self.T.bake(self.bpy.context, objs, self.T.BakeSettings(order=3, **kw), write=False)
+            return np.concatenate([o.transfer for o in r.objects]), r
+
+        ref, _ = bake(samples=2048, adaptive=False, seed=7)
+        fixed, rf = bake(samples=256, adaptive=False)
+        ada, ra = bake(samples=256)
+        L = self.L.scene_lighting(self.scene)
+
+        def err(T):
+            return np.sqrt(np.mean(((T - ref) @ L) ** 2)) / np.sqrt(np.mean((ref @ L) ** 2))
+        print(f"\nadaptive {ra.rays_per_vertex:.1f} rays/vertex error {err(ada):.4f}; fixed 256: {err(fixed):.4f}")
+        self.assertLess(ra.rays_per_vertex, 0.85 * 256)         # every ground vertex sees the sphere here
+        self.assertLess(err(ada), 1.25 * err(fixed) + 0.001)
+
+    def test_interreflected_adaptive(self):
+        sup.setup_world(self.scene)
+        walls = [sup.grid("Floor", size=2.0, cuts=4, mat=sup.diffuse_material("w", (0.8, 0.2, 0.2))),
+                 sup.grid("Wall", size=2.0, cuts=4, location=(0, 1, 1), rotation=(math.pi / 2, 0, 0))]
+
+        def bake(**kw):
+            r = self.T.bake(self.bpy.context, walls, self.T.BakeSettings(order=3, mode='INTERREFLECTED', bounces=2,
+                                                                         **kw), write=False)
+            return np.concatenate([o.transfer for o in r.objects]), r
+        ref, _ = bake(samples=1024, adaptive=False, seed=3)
+        fixed, _ = bake(samples=128, adaptive=False)
+        ada, ra = bake(samples=128)
+        self.assertLessEqual(ra.rays_per_vertex, 128)
+        L = self.L.scene_lighting(self.scene)
+
+        def light(T):
+            n = T.shape[0]
+            return np.einsum("vck,kc->vc", T.reshape(n, 3, 9), L)
+
+        def err(T):
+            return np.sqrt(np.mean((light(T) - light(ref)) ** 2)) / np.sqrt(np.mean(light(ref) ** 2))
+        self.assertLess(err(ada), 1.5 * err(fixed) + 0.003)
+        # Bounced light is there (the red floor tints the wall's red channel).
+        self.assertGreater(light(ada)[25:, 0].mean(), light(ada)[25:, 1].mean())
+
+
+class TestAutoMode(AutoCase):
+    def test_convex_isolated_object_needs_no_rays(self):
+        sup.setup_world(self.scene)
+        sphere = sup.uv_sphere()
+        sup.select_only([sphere])
+        res = self.T.bake(self.bpy.context, [sphere], self.T.BakeSettings(order=3, auto_mode=True))
+        self.assertEqual(res.rays, 0)
+        self.assertEqual(res.no_ray_objects, ["Sphere"])
+        self.assertTrue(self.T.read_meta(sphere.data)["no_rays"])
+
+    def test_shadowed_or_concave_objects_cast(self):
+        sup.setup_world(self.scene)
+        sphere = sup.uv_sphere(location=(0, 0, 1.0))
+        ground = sup.grid("Ground", size=4.0, cuts=4)
+        res = self.T.bake(self.bpy.context, [sphere, ground], self.T.BakeSettings(order=3, auto_mode=True),
+                          write=False)
+        self.assertEqual(res.no_ray_objects, [], "the ground is in the sphere's lower hemispheres")
+        self.scene.collection.objects.unlink(ground)
+        self.bpy.context.view_layer.update()   # a stale view layer after unlink can crash the next bake (4.2)
+        box = sup.closed_box(inward=True)
+        res = self.T.bake(self.bpy.context, [box], self.T.BakeSettings(order=3, auto_mode=True), write=False)
+        self.assertEqual(res.no_ray_objects, [], "an inward box sees itself")
+        self.bpy.data.objects.remove(box)
+        self.bpy.data.objects.remove(sphere)
+        out_box = sup.closed_box("OutBox", inward=False)
+        res = self.T.bake(self.bpy.context, [out_box], self.T.BakeSettings(order=3, auto_mode=True), write=False)
+        self.assertEqual(res.no_ray_objects, ["OutBox"], "a convex box alone needs no rays")
+
+
+class TestSunAgainstCycles(AutoCase):
+    def test_sunrise_split_sun_vs_cycles(self):
+        """Cycles Direct bake of a sphere on a plane under sunrise.exr: order 3 with the sun split out (its own
+        shadow ray) against plain order 3 and order 5; and the isolated sphere (unshadowed) under 2%."""
+        hdri_world(self.bpy, "sunrise")
+        sphere = sup.uv_sphere(radius=0.5, location=(0, 0, 0.5), segments=24, rings=12)
+        ground = sup.grid("Ground", size=4.0, cuts=12)
+        objs = [sphere, ground]
+        ref = np.concatenate([sup.cycles_bake(o, samples=128) for o in objs])
+        scale = np.sqrt(np.mean(ref ** 2))
+        errors = {}
+        for split, order in ((False, 3), (False, 5), (True, 3)):
+            sup.select_only(objs)
+            self.assertEqual(self.bpy.ops.prt.world_to_sh(order=order, split_sun=split, force=True), {'FINISHED'})
+            self.assertEqual(len(self.L.scene_suns(self.scene)), int(split))
+            self.assertEqual(self.bpy.ops.prt.bake_transfer(order=order, samples=256, mode='SHADOWED'), {'FINISHED'})
+            if split:
+                meta = self.T.read_meta(sphere.data)
+                self.assertEqual((meta["suns"], meta["count"]), (1, 3), "the sun visibility fits in the padding")
+            got = np.concatenate([sup.prt_lighting(o) for o in objs])
+            errors[(split, order)] = np.sqrt(np.mean((got - ref) ** 2)) / scale
+        print("\nsunrise, sphere on a plane, vs Cycles (relative RMS): " +
+              ", ".join(f"order {o}{' + sun' if s else ''}: {e:.4f}" for (s, o), e in errors.items()))
+        self.assertLess(errors[(True, 3)], 0.5 * errors[(False, 5)])
+        self.assertLess(errors[(True, 3)], 0.06)
+        self.assertGreater(errors[(False, 3)], 0.12)
+        # The isolated sphere (no plane): unshadowed irradiance, order 3 + sun under 2%.
+        self.scene.collection.objects.unlink(ground)
+        self.bpy.context.view_layer.update()   # a stale view layer after unlink can crash the next bake (4.2)
+        ref_s = sup.cycles_bake(sphere, samples=128)
+        sup.select_only([sphere])
+        self.bpy.ops.prt.bake_transfer(order=3, samples=64, mode='SHADOWED')
+        got = sup.prt_lighting(sphere)
+        e = np.sqrt(np.mean((got - ref_s) ** 2)) / np.sqrt(np.mean(ref_s ** 2))
+        print(f"isolated sphere, order 3 + sun vs Cycles: {e:.4f}")
+        self.assertLess(e, 0.02)
+        # Shading: the material groups read the sun transfer and the shared group holds the flux.
+        self.assertEqual(self.bpy.ops.prt.setup_shading(), {'FINISHED'})
+        group = self.bpy.data.node_groups["PRT Lighting"]
+        flux = [group.nodes["Sun0"].inputs[c].default_value for c in range(3)]
+        np.testing.assert_allclose(flux, self.L.scene_suns(self.scene)[0][1], rtol=1e-5)
+        tg = self.bpy.data.node_groups.get("PRT Transfer o3 scalar sun1")
+        self.assertIsNotNone(tg)
+        self.assertTrue(any(n.bl_idname == 'ShaderNodeGroup' and n.outputs.get("Sun0") is not None
+                            and n.outputs["Sun0"].is_linked for n in tg.nodes))
+
+
+if __name__ == "__main__":
+    unittest.main()
