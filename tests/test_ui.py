@@ -453,6 +453,18 @@ class TestPanelsDraw(UICase):
 
 
 class TestBakePanel(UICase):
+    def test_automatic_settings_reach_the_operators(self):
+        s = self.scene.prt
+        s.auto_order, s.error_budget, s.split_sun = True, 3.5, True
+        rec = self.draw(self.panels.PRT_PT_bake)
+        op = dict(rec.operators())["prt.bake_transfer"]
+        self.assertEqual((op["order"], op["error_budget"]), (0, 3.5), "order 0 = automatic")
+        self.assertNotIn("bake_order", [n for d, n in rec.props() if d == s])
+        self.assertIn("Order: automatic (budget 3.5%)", rec.text())
+        lighting = self.draw(self.panels.PRT_PT_lighting)
+        op = dict(lighting.operators())["prt.world_to_sh"]
+        self.assertEqual((op["auto_order"], op["error_budget"], op["split_sun"]), (True, 3.5, True))
+
     def test_bake_button_carries_settings(self):
         s = self.scene.prt
         self.assertEqual((s.bake_mode, s.bake_order, s.bake_samples, s.bake_bounces), ('SHADOWED', 3, 256, 2))
@@ -462,11 +474,12 @@ class TestBakePanel(UICase):
                 s.bake_mode, s.bake_order, s.bake_samples, s.bake_bounces = mode, order, samples, bounces
                 rec = self.draw(self.panels.PRT_PT_bake)
                 ops = rec.operators()
-                self.assertEqual(ops[-1], ("prt.bake_transfer", dict(mode=mode, order=order, samples=samples,
-                                                                      bounces=bounces)))
+                self.assertEqual(ops[-1], ("prt.bake_transfer", dict(
+                    mode=mode, order=order, error_budget=2.0, samples=samples, adaptive=True, auto_mode=False,
+                    bounces=bounces)))
                 names = [n for d, n in rec.props() if d == s]
-                self.assertEqual(names, ["bake_mode", "bake_order", "bake_samples"] +
-                                 (["bake_bounces"] if mode == 'INTERREFLECTED' else []))
+                self.assertEqual(names, ["bake_mode", "bake_order", "bake_samples", "bake_adaptive",
+                                         "bake_auto_mode"] + (["bake_bounces"] if mode == 'INTERREFLECTED' else []))
                 self.assertEqual(rec.prop_call("bake_samples").layout.effective("active"), mode != 'UNSHADOWED')
                 self.assertTrue(rec.of("operator")[-1].layout.effective("enabled"))
 

@@ -139,12 +139,21 @@ class PRT_PT_lighting(_PRTPanel, bpy.types.Panel):
         _label(col, context, text, icon)
         col.operator("prt.load_hdri", icon='FILE_IMAGE')
         col = layout.column()
-        col.prop(settings, "order")
+        col.prop(settings, "auto_order")
+        sub = col.column()
+        if settings.auto_order:
+            sub.prop(settings, "error_budget")
+        else:
+            sub.prop(settings, "order")
+        col.prop(settings, "split_sun")
         col.prop(settings, "strength")
         col.prop(settings, "env_rotation", text="Rotation")
         row = layout.row()
         row.scale_y = 1.3
-        row.operator("prt.world_to_sh", icon='WORLD')
+        op = row.operator("prt.world_to_sh", icon='WORLD')
+        op.auto_order = settings.auto_order
+        op.error_budget = settings.error_budget
+        op.split_sun = settings.split_sun
         box = layout.box()
         n = lighting.lighting_order(scene)
         if n:
@@ -219,10 +228,15 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
         col = layout.column()
         col.enabled = not running
         col.prop(settings, "bake_mode")
-        col.prop(settings, "bake_order")
+        if settings.auto_order:
+            col.label(text=f"Order: automatic (budget {settings.error_budget:.1f}%)", icon='AUTO')
+        else:
+            col.prop(settings, "bake_order")
         sub = col.column()
         sub.active = settings.bake_mode != 'UNSHADOWED'      # no rays without shadows
         sub.prop(settings, "bake_samples")
+        sub.prop(settings, "bake_adaptive")
+        sub.prop(settings, "bake_auto_mode")
         if settings.bake_mode == 'INTERREFLECTED':
             col.prop(settings, "bake_bounces")
         channels = bake_channels(settings.bake_mode)
@@ -242,8 +256,11 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
         op = row.operator("prt.bake_transfer", text=f"Bake {n} Object{'s' if n != 1 else ''}" if n else "Bake",
                           icon='RENDER_STILL')
         op.mode = settings.bake_mode
-        op.order = settings.bake_order
+        op.order = 0 if settings.auto_order else settings.bake_order      # 0 = automatic
+        op.error_budget = settings.error_budget
         op.samples = settings.bake_samples
+        op.adaptive = settings.bake_adaptive
+        op.auto_mode = settings.bake_auto_mode
         op.bounces = settings.bake_bounces
 
 

@@ -9,7 +9,7 @@
 """
 
 import bpy
-from bpy.props import (CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty,
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty,
                        PointerProperty, StringProperty)
 
 from ..bake import lighting, transfer
@@ -95,6 +95,22 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
     bake_bounces: IntProperty(
         name="Bounces", description="Indirect bounces of light between the surfaces (Interreflected mode)",
         default=2, min=0, soft_max=8)
+    # Model only what the scene needs (automatic settings).
+    auto_order: BoolProperty(
+        name="Auto Order", description="Pick the lowest SH order whose predicted irradiance truncation error stays "
+        "under the error budget (Convert World, and Bake from the scene's lighting or daytime keys)", default=False)
+    error_budget: FloatProperty(
+        name="Error Budget", description="Largest predicted truncation error (relative RMS, percent) for Auto Order",
+        default=2.0, min=0.01, soft_max=20.0, subtype='PERCENTAGE')
+    split_sun: BoolProperty(
+        name="Split Sun", description="Take the dominant sun out of the environment as an exact directional light "
+        "with its own per-vertex shadow (kept only when it lowers the predicted error)", default=False)
+    bake_adaptive: BoolProperty(
+        name="Adaptive Samples", description="Cast rays in doubling batches and stop per vertex once its rays all "
+        "escaped or its transfer converged (Samples is then the maximum)", default=True)
+    bake_auto_mode: BoolProperty(
+        name="Skip Unshadowed Objects", description="Convex objects that see no other geometry get exact unshadowed "
+        "transfer without casting rays", default=False)
 
 
 classes = (PRT_TimeKey, PRT_SceneSettings)
