@@ -20,6 +20,7 @@ import numpy as np
 from . import lighting, nodes
 
 _PATH = re.compile(r'^nodes\["L(\d+)"\]\.inputs\[(\d)\]\.default_value$')
+_SUN_PATH = re.compile(r'^nodes\["Sun(\d+)"\]\.inputs\[(\d)\]\.default_value$')
 
 
 def fcurves(id_data):
@@ -51,18 +52,22 @@ def _group():
     return bpy.data.node_groups.get(nodes.GROUP_NAME)
 
 
-def keyframe(frame, coeffs, interpolation='LINEAR'):
-    """Set the group to ``coeffs`` (n*n, 3) and key every coefficient at ``frame``. Returns the number of keys."""
+def keyframe(frame, coeffs, interpolation='LINEAR', sun_fluxes=None):
+    """Set the group to ``coeffs`` (n*n, 3) (and the split suns' fluxes (suns, 3), when given) and key every
+    coefficient (and sun) at ``frame``. Returns the number of keys."""
     group = lighting.push_to_group(np.asarray(coeffs, dtype=np.float64))
+    if sun_fluxes is not None:
+        nodes.set_sun_values(group, sun_fluxes)
     count = 0
-    i = 0
-    while (node := group.nodes.get(f"L{i}")) is not None:
-        for c in range(3):
-            node.inputs[c].keyframe_insert("default_value", frame=frame)
-            count += 1
-        i += 1
+    for prefix in ("L", "Sun"):
+        i = 0
+        while (node := group.nodes.get(f"{prefix}{i}")) is not None:
+            for c in range(3):
+                node.inputs[c].keyframe_insert("default_value", frame=frame)
+                count += 1
+            i += 1
     for fc in fcurves(group):
-        if _PATH.match(fc.data_path):
+        if _PATH.match(fc.data_path) or _SUN_PATH.match(fc.data_path):
             for kp in fc.keyframe_points:
                 if abs(kp.co[0] - frame) < 1e-6:
                     kp.interpolation = interpolation
@@ -104,15 +109,38 @@ def lighting_at(frame, group=None):
     return values
 
 
-def key_coefficients(scene, key, order):
-    """(order**2, 3) lighting for one time key: its HDRI projected, scaled and rotated (key Z, then the scene's)."""
+def suns_at(frame, count, group=None):
+    """The split suns' RGB fluxes (count, 3) at ``frame``: F-curves evaluated where keyed, node values elsewhere."""
+    group = group or _group()
+    out = np.zeros((count, 3))
+    if group is None:
+        return out
+    for s in range(count):
+        node = group.nodes.get(f"Sun{s}")
+        if node is not None:
+            out[s] = [node.inputs[c].default_value for c in range(3)]
+    for fc in fcurves(group):
+        m = _SUN_PATH.match(fc.data_path)
+        if m and int(m.group(1)) < count and int(m.group(2)) < 3:
+            out[int(m.group(1)), int(m.group(2))] = fc.evaluate(frame)
+    return out
+
+
+def key_coefficients(scene, key, order, suns=None):
+    """(order**2, 3) lighting for one time key: its HDRI projected, scaled and rotated (key Z, then the scene's).
+
+    ``suns``: a list to split the key's dominant sun out into (see ``world.project_source``): appended as
+    (direction rotated by the key's Z rotation but not the scene's, flux scaled by the key's strength but not the
+    scene's), the form ``lighting.store`` keeps.
+    """
     import os
     import bpy
     from mathutils import Matrix
     from .. import sh
     from . import world
+    key_suns = [] if suns is not None else None
     if getattr(key, "source", 'HDRI') == 'SKY':
-        coeffs, warnings = _sky_coefficients(scene, key, order)
+        coeffs, warnings = _sky_coefficients(scene, key, order, key_suns)
     else:
         path = bpy.path.abspath(key.filepath)
         if not key.filepath or not os.path.isfile(path):
@@ -125,18 +153,20 @@ def key_coefficients(scene, key, order):
             raise world.WorldError(f"Time key '{key.name}': cannot read {key.filepath!r}: {ex}") from None
         try:
             source = world.WorldSource('IMAGE', image=img, scale=np.full(3, float(key.strength)))
-            coeffs, warnings = world.project_source(scene, source, order)
+            coeffs, warnings = world.project_source(scene, source, order, suns=key_suns)
         finally:
             if img not in had:
                 bpy.data.images.remove(img)     # loaded only to read its pixels: leave no image behind
-    R = np.array(scene.prt.env_rotation.to_matrix(), dtype=np.float64) @ \
-        np.array(Matrix.Rotation(key.rotation_z, 3, 'Z'), dtype=np.float64)
+    Rz = np.array(Matrix.Rotation(key.rotation_z, 3, 'Z'), dtype=np.float64)
+    R = np.array(scene.prt.env_rotation.to_matrix(), dtype=np.float64) @ Rz
     if not np.allclose(R, np.eye(3), atol=1e-12):
         coeffs = sh.rotation(R, order) @ coeffs
+    if key_suns:
+        suns.extend((Rz @ d, np.asarray(f, dtype=np.float64)) for d, f in key_suns)
     return coeffs * float(scene.prt.strength), [f"time key '{key.name}': {w}" for w in warnings]
 
 
-def _sky_coefficients(scene, key, order):
+def _sky_coefficients(scene, key, order, suns=None):
     """SH of Blender's Sky Texture (its default physical model) at the key's sun position, with the sun disc as an
     exact directional term (bake.world's render path). A temporary world is used; the scene's world is restored."""
     import bpy
@@ -154,7 +184,8 @@ def _sky_coefficients(scene, key, order):
         tree.links.new(sky.outputs["Color"], bg.inputs["Color"])
         scene.world = tmp
         s = scene.prt
-        return world.project_source(scene, world.analyze(scene), order, s.render_resolution, s.render_samples)
+        return world.project_source(scene, world.analyze(scene), order, s.render_resolution, s.render_samples,
+                                    suns=suns)
     finally:
         scene.world = old
         bpy.data.worlds.remove(tmp)
@@ -173,15 +204,37 @@ def key_all(scene, order, interpolation='LINEAR'):
     if len(set(frames)) != len(frames):
         dup = sorted({f for f in frames if frames.count(f) > 1})
         raise world.WorldError(f"Several time keys share frame(s) {dup}: give each key its own frame")
-    converted, warnings = [], []
+    split = bool(getattr(scene.prt, "split_sun", False))
+    converted, warnings, all_suns = [], [], []
     for key in keys:
-        coeffs, w = key_coefficients(scene, key, order)
-        converted.append((key.frame, coeffs))
+        key_suns = [] if split else None
+        coeffs, w = key_coefficients(scene, key, order, key_suns)
+        first = len(all_suns)
+        all_suns.extend(key_suns or ())
+        converted.append((key.frame, coeffs, range(first, len(all_suns))))
         warnings.extend(w)
+    # The scene's split suns are exactly the keys' suns (none without Split Sun): each key's sun shines at its key
+    # only, and linear keys fade one into the next, which is the linear interpolation of the whole lighting. The
+    # bake gives every one of them its own visibility.
+    lighting.store_suns(scene, all_suns)
+    k = float(scene.prt.strength)
     clear()
-    for frame, coeffs in sorted(converted, key=lambda fc: fc[0]):
-        keyframe(frame, coeffs, interpolation)
+    for frame, coeffs, own in sorted(converted, key=lambda fc: fc[0]):
+        fluxes = np.zeros((len(all_suns), 3))
+        for j in own:
+            fluxes[j] = all_suns[j][1] * k
+        keyframe(frame, coeffs, interpolation, sun_fluxes=fluxes if all_suns or _has_sun_nodes() else None)
     # Show the lighting of the current frame in the node values too.
     group = _group()
     nodes.set_lighting_values(group, lighting_at(scene.frame_current, group))
+    if all_suns:
+        nodes.set_sun_values(group, suns_at(scene.frame_current, len(all_suns), group))
+    if split:
+        warnings.append(f"{len(all_suns)} key sun{'s' if len(all_suns) != 1 else ''} split out: bake again so each "
+                        "gets its own shadow")
     return len(converted), warnings
+
+
+def _has_sun_nodes():
+    group = _group()
+    return group is not None and group.nodes.get("Sun0") is not None

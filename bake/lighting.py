@@ -100,14 +100,25 @@ def store(scene, coeffs, source, input_hash, suns=None):
         raise WorldError(conflict)
     scene[RAW_KEY] = coeffs.ravel().tolist()
     scene[ORDER_KEY] = n
+    store_suns(scene, suns)
+    scene.prt.lighting_source = source
+    scene.prt.lighting_hash = input_hash
+    refresh(scene)
+
+
+def store_suns(scene, suns):
+    """Replace the scene's split suns by ``suns`` ([(unrotated direction, flux)], may be empty); refuses (WorldError)
+    before writing anything when the lighting group's name is taken."""
+    from . import nodes
+    conflict = nodes.lighting_group_conflict()
+    if conflict:
+        from .world import WorldError
+        raise WorldError(conflict)
     if suns:
         scene[SUNS_KEY] = np.concatenate([np.r_[np.asarray(d, float), np.asarray(f, float)[:3]]
                                           for d, f in suns]).tolist()
     elif SUNS_KEY in scene:
         del scene[SUNS_KEY]
-    scene.prt.lighting_source = source
-    scene.prt.lighting_hash = input_hash
-    refresh(scene)
 
 
 def refresh(scene):

@@ -280,7 +280,8 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
     @staticmethod
     def sun_fluxes(context, baked_dirs, tol_degrees=0.5):
         """The fluxes (suns, 3) of the scene's split suns matching the baked sun directions, or None."""
-        suns = lighting.scene_suns(context.scene)
+        scene = context.scene
+        suns = lighting.scene_suns(scene)
         if len(suns) != len(baked_dirs):
             return None
         out = []
@@ -288,6 +289,9 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
             if float(np.dot(d0, d / np.linalg.norm(d))) < np.cos(np.radians(tol_degrees)):
                 return None
             out.append(f)
+        if daytime.is_animated():
+            # Daytime keys: each key's sun shines at its own key and fades to the next (keyframed fluxes).
+            return daytime.suns_at(scene.frame_current + scene.frame_subframe, len(suns))
         return np.array(out)
 
     def execute(self, context):

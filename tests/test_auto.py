@@ -273,3 +273,40 @@ class TestSunAgainstCycles(AutoCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class TestDaytimeSuns(AutoCase):
+    def test_each_key_sun_gets_its_own_shadow_and_fades_linearly(self):
+        """Daytime keys with Split Sun: each key's sun is an exact directional light with its own baked
+        visibility, keyed to shine at its key only; lighting between keys is the linear blend; at a key the result
+        matches a Cycles bake of that key's HDRI."""
+        hdri_world(self.bpy, "sunrise")          # the world Cycles renders for the reference at frame 1
+        sphere = sup.uv_sphere(radius=0.5, location=(0, 0, 0.5), segments=24, rings=12)
+        ground = sup.grid("Ground", size=4.0, cuts=12)
+        objs = [sphere, ground]
+        ref = np.concatenate([sup.cycles_bake(o, samples=128) for o in objs])
+        s = self.scene.prt
+        s.split_sun = True
+        for name, frame in (("sunrise", 1), ("sunset", 11)):
+            k = s.time_keys.add()
+            k.name, k.frame, k.filepath = name, frame, os.path.join(HDRI, f"{name}.exr")
+        self.assertEqual(self.bpy.ops.prt.key_daytime(order=3), {'FINISHED'})
+        suns = self.L.scene_suns(self.scene)
+        self.assertEqual(len(suns), 2)
+        D = harness.addon_module("bake.daytime")
+        np.testing.assert_allclose(D.suns_at(1, 2)[1], 0.0)
+        np.testing.assert_allclose(D.suns_at(11, 2)[0], 0.0)
+        np.testing.assert_allclose(D.suns_at(1, 2)[0], suns[0][1], rtol=1e-5)
+        sup.select_only(objs)
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(order=3, samples=256, mode='SHADOWED'), {'FINISHED'})
+        self.assertEqual(self.T.read_meta(sphere.data)["suns"], 2)
+        lit = {}
+        for frame in (1, 6, 11):
+            self.scene.frame_set(frame)
+            self.assertEqual(self.bpy.ops.prt.apply_lighting(), {'FINISHED'})
+            lit[frame] = np.concatenate([sup.prt_lighting(o) for o in objs])
+        np.testing.assert_allclose(lit[6], 0.5 * (lit[1] + lit[11]), rtol=1e-4, atol=1e-5)
+        err = np.sqrt(np.mean((lit[1] - ref) ** 2)) / np.sqrt(np.mean(ref ** 2))
+        print(f"\ndaytime key 1 (sunrise, order 3 + its sun) vs Cycles: {err:.4f}")
+        self.assertLess(err, 0.06)
+        self.assertGreater(np.abs(lit[11] - lit[1]).max(), 0.05, "the keys differ")
