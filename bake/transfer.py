@@ -559,19 +559,22 @@ def ray_origins(bvh, geo, vertex_ids, positions, normals, bias):
     ``geo.triangles``. One BVH range query per vertex (a few per 1000 rays of the bake).
     """
     starts = positions + bias * normals
-    offsets = np.full(len(positions), float(bias))
-    tris = geo.triangles
-    find = bvh.find_nearest_range
     reach = 1.01 * bias         # a surface through the vertex itself (exact contact) is at distance bias
-    for k, (start, v) in enumerate(zip(starts.tolist(), vertex_ids.tolist())):
-        near = find(start, reach)
-        if len(near) == 0:
-            continue
-        foreign = [hit for hit in near if v not in tris[hit[2]]]
-        if foreign:
-            p = positions[k]
-            d = min(float(np.linalg.norm(np.asarray(hit[0]) - p)) for hit in foreign)
-            offsets[k] = min(bias, 0.5 * d)
+    near = list(map(bvh.find_nearest_range, starts.tolist(), repeat(reach)))
+    counts = np.fromiter(map(len, near), dtype=np.int64, count=len(near))
+    if not counts.any():
+        return starts
+    flat = list(chain.from_iterable(near))
+    faces = np.fromiter(map(_INDEX, flat), dtype=np.int64, count=len(flat))
+    owner = np.repeat(np.arange(len(near)), counts)
+    foreign = np.flatnonzero(~(geo.triangles[faces] == np.asarray(vertex_ids)[owner, None]).any(axis=1))
+    if not foreign.size:
+        return starts
+    offsets = np.full(len(positions), float(bias))
+    locs = np.array([flat[i][0] for i in foreign.tolist()], dtype=np.float64)
+    rows = owner[foreign]
+    dist = np.linalg.norm(locs - positions[rows], axis=1)
+    np.minimum.at(offsets, rows, 0.5 * dist)
     return positions + offsets[:, None] * normals
 
 

@@ -77,7 +77,8 @@ def main():
     suz, plane = suzanne_scene()
     nv = len(suz.data.vertices) + len(plane.data.vertices)
     print(f"scene: Suzanne subsurf 2 ({len(suz.data.vertices)} verts) + plane, samples {args.samples}")
-    settings = T.BakeSettings(order=3, samples=args.samples, mode='SHADOWED')
+    # Fixed samples: the overhead is measured over exactly the same rays (adaptive sampling is compared below).
+    settings = T.BakeSettings(order=3, samples=args.samples, mode='SHADOWED', adaptive=False)
 
     # Ray phase of the bake (the first step evaluates the scene and builds the BVH) against the bare loop over the
     # same rays, alternated --repeat times: the machine is shared, so the median of the per-pair ratios is reported.
@@ -104,6 +105,9 @@ def main():
     print(f"bake overhead vs bare loop (median of {len(ratios)}): {(ratios[len(ratios) // 2] - 1) * 100:+.1f} % "
           f"(range {(ratios[0] - 1) * 100:+.1f} .. {(ratios[-1] - 1) * 100:+.1f} %; target <= 15 %)")
 
+    ra = T.bake(bpy.context, [suz], T.BakeSettings(order=3, samples=args.samples, mode='SHADOWED', adaptive=True))
+    print(f"adaptive shadowed bake (max {args.samples} rays): {ra.seconds:.2f} s, {ra.rays:,} rays, "
+          f"{ra.rays_per_vertex:.0f} rays per vertex on average")
     r2 = T.bake(bpy.context, [suz, plane], T.BakeSettings(order=3, samples=args.samples, mode='INTERREFLECTED',
                                                           bounces=2))
     print(f"interreflected bake (2 bounces, Suzanne + plane as receivers, {nv} verts): {r2.seconds:.2f} s, "
@@ -118,7 +122,8 @@ def main():
     gc.collect()
     tracemalloc.start()
     t0 = time.perf_counter()
-    r3 = T.bake(bpy.context, [grid], T.BakeSettings(order=3, samples=args.big_samples, mode='SHADOWED'))
+    r3 = T.bake(bpy.context, [grid], T.BakeSettings(order=3, samples=args.big_samples, mode='SHADOWED',
+                                                    adaptive=False))
     dt = time.perf_counter() - t0
     cur, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
