@@ -356,7 +356,8 @@ def prt_lighting(sc, coeffs):
 
 def prt_bake(sc, mode, order, samples):
     """A real bake (written to the meshes); returns (seconds, rays, peak MB, memory method)."""
-    settings = TR.BakeSettings(order=order, samples=samples, mode=mode, bounces=BOUNCES, seed=0)
+    # Fixed samples (adaptive=False): the grid is speed against error per ray count; bench_auto compares adaptive.
+    settings = TR.BakeSettings(order=order, samples=samples, mode=mode, bounces=BOUNCES, seed=0, adaptive=False)
     with PeakMemory() as mem:
         t0 = time.perf_counter()
         r = TR.bake(bpy.context.scene, sc.objects, settings)
