@@ -19,8 +19,8 @@ import math
 import numpy as np
 
 SCENES = ("sphere", "plane", "cluttered", "cornell")
-# Objects resting on a surface float GAP above it: a vertex exactly on another surface starts its rays behind that
-# surface (the ray offset pushes it through) and sees the sky below the ground; see the benchmark's report.
+# Objects resting on a surface float GAP above it. (Written when a vertex exactly on another surface started its rays
+# behind that surface; the bake's contact-aware ray origins fix that now, the gap keeps the scenes as measured.)
 GAP = 0.005
 
 
@@ -82,6 +82,22 @@ def _object(name, build, location=(0, 0, 0), rotation=(0, 0, 0), color=(0.8, 0.8
     return ob
 
 
+def _mesh_object(name, verts, faces, location, rotation, color, smooth):
+    """A mesh object from vertex and face lists, with the bench material of ``color``, linked to the scene."""
+    bpy = _bpy()
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(verts.tolist(), [], faces)
+    if smooth:
+        me.polygons.foreach_set("use_smooth", [True] * len(me.polygons))
+    me.update()
+    ob = bpy.data.objects.new(name, me)
+    ob.location = location
+    ob.rotation_euler = rotation
+    me.materials.append(material(f"bench {tuple(round(c, 3) for c in color)}", color))
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
 def uv_sphere(name, radius, location, segments, color=(0.8, 0.8, 0.8)):
     import bmesh
     return _object(name, lambda bm: bmesh.ops.create_uvsphere(bm, u_segments=segments, v_segments=segments // 2,
@@ -90,7 +106,6 @@ def uv_sphere(name, radius, location, segments, color=(0.8, 0.8, 0.8)):
 
 def torus(name, major, minor, location, segments, rotation=(0, 0, 0), color=(0.8, 0.8, 0.8)):
     """A torus about Z (major x minor radii), ``segments`` around the ring and segments // 3 around the tube."""
-    bpy = _bpy()
     n_major, n_minor = segments, max(6, segments // 3)
     u = np.arange(n_major) * 2 * math.pi / n_major
     v = np.arange(n_minor) * 2 * math.pi / n_minor
@@ -99,35 +114,17 @@ def torus(name, major, minor, location, segments, rotation=(0, 0, 0), color=(0.8
     verts = np.stack([r * np.cos(U), r * np.sin(U), minor * np.sin(Vv)], axis=-1).reshape(-1, 3)
     faces = [(i * n_minor + j, ((i + 1) % n_major) * n_minor + j, ((i + 1) % n_major) * n_minor + (j + 1) % n_minor,
               i * n_minor + (j + 1) % n_minor) for i in range(n_major) for j in range(n_minor)]
-    me = bpy.data.meshes.new(name)
-    me.from_pydata(verts.tolist(), [], faces)
-    me.polygons.foreach_set("use_smooth", [True] * len(me.polygons))
-    me.update()
-    ob = bpy.data.objects.new(name, me)
-    ob.location = location
-    ob.rotation_euler = rotation
-    me.materials.append(material(f"bench {tuple(round(c, 3) for c in color)}", color))
-    bpy.context.scene.collection.objects.link(ob)
-    return ob
+    return _mesh_object(name, verts, faces, location, rotation, color, smooth=True)
 
 
 def grid(name, size, cuts, location=(0, 0, 0), rotation=(0, 0, 0), color=(0.8, 0.8, 0.8)):
     """A square grid in the local XY plane (normal +Z before rotation), (cuts + 1)^2 vertices."""
-    bpy = _bpy()
     n = cuts + 1
     s = np.linspace(-size / 2, size / 2, n)
     X, Y = np.meshgrid(s, s, indexing="ij")
     verts = np.stack([X.ravel(), Y.ravel(), np.zeros(n * n)], axis=1)
     faces = [(i * n + j, (i + 1) * n + j, (i + 1) * n + j + 1, i * n + j + 1) for i in range(cuts) for j in range(cuts)]
-    me = bpy.data.meshes.new(name)
-    me.from_pydata(verts.tolist(), [], faces)
-    me.update()
-    ob = bpy.data.objects.new(name, me)
-    ob.location = location
-    ob.rotation_euler = rotation
-    me.materials.append(material(f"bench {tuple(round(c, 3) for c in color)}", color))
-    bpy.context.scene.collection.objects.link(ob)
-    return ob
+    return _mesh_object(name, verts, faces, location, rotation, color, smooth=False)
 
 
 def _all(ob):
