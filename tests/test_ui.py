@@ -453,6 +453,12 @@ class TestPanelsDraw(UICase):
 
 
 class TestBakePanel(UICase):
+    def test_split_sun_note(self):
+        lighting = harness.addon_module("bake.lighting")
+        self.assertNotIn("split sun", self.draw(self.panels.PRT_PT_lighting).text())
+        lighting.store(self.scene, np.ones((9, 3)), "test", "h", suns=[(np.array([0.0, 0.0, 1.0]), np.ones(3))])
+        self.assertIn("1 split sun: each has its own baked shadow", self.draw(self.panels.PRT_PT_lighting).text())
+
     def test_automatic_settings_reach_the_operators(self):
         s = self.scene.prt
         s.auto_order, s.error_budget, s.split_sun = True, 3.5, True

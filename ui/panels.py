@@ -165,6 +165,10 @@ class PRT_PT_lighting(_PRTPanel, bpy.types.Panel):
             frames = daytime.keyed_frames()
             _label(box, context, f"Keyframed at {len(frames)} frame{'s' if len(frames) != 1 else ''}: the "
                    "materials follow the Daytime keys", 'KEYFRAME_HLT')
+        suns = lighting.raw_suns(scene)
+        if suns:
+            _label(box, context, f"{len(suns)} split sun{'s' if len(suns) != 1 else ''}: each has its own baked "
+                   "shadow, so bake again after rotating the environment", 'LIGHT_SUN')
 
 
 class PRT_PT_lighting_world_render(_PRTPanel, bpy.types.Panel):
