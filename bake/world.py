@@ -226,10 +226,12 @@ def _halve_in_place(px, max_width):
 
 
 def _try_load(image):
+    """Make Blender load an image's pixels (has_data stays False until something reads them); True on success."""
     try:
-        image.reload() if image.source == 'FILE' else None
-        _ = image.pixels[0]
-    except Exception:
+        if image.source == 'FILE':
+            image.reload()
+        image.pixels[0]
+    except (RuntimeError, IndexError, ReferenceError):
         return False
     return image.has_data and image.size[0] > 0
 
