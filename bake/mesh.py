@@ -81,9 +81,9 @@ class MeshArrays:
         return len(self.positions)
 
 
-def object_arrays(obj, depsgraph):
-    """Evaluate a mesh object (modifiers applied) into world-space :class:`MeshArrays`."""
-    ob_eval = obj.evaluated_get(depsgraph)
+def _local_mesh(ob_eval):
+    """Local-space arrays of an evaluated object's mesh: (co (V,3) f32, normals (V,3) f32, triangles (T*3,) int32,
+    material index (T,) int32, albedo per slot)."""
     me = ob_eval.to_mesh()
     try:
         nv = len(me.vertices)
@@ -100,9 +100,21 @@ def object_arrays(obj, depsgraph):
         slots = [material_albedo(s.material) for s in ob_eval.material_slots] or [DEFAULT_ALBEDO]
     finally:
         ob_eval.to_mesh_clear()
-    M = np.array(ob_eval.matrix_world, dtype=np.float64)
+    return co.reshape(nv, 3), nrm.reshape(nv, 3), tris, mat_idx, slots
+
+
+def object_arrays(obj, depsgraph):
+    """Evaluate a mesh object (modifiers applied) into world-space :class:`MeshArrays`."""
+    ob_eval = obj.evaluated_get(depsgraph)
+    return _world_arrays(_local_mesh(ob_eval), np.array(ob_eval.matrix_world, dtype=np.float64), obj.name,
+                         obj.data.name, len(obj.data.vertices))
+
+
+def _world_arrays(local, M, name, mesh_name, original_vertex_count):
+    co, nrm, tris, mat_idx, slots = local
+    nv, nt = len(co), len(tris) // 3
     A, t = M[:3, :3], M[:3, 3]
-    pos = co.reshape(nv, 3).astype(np.float64) @ A.T + t
+    pos = co.astype(np.float64) @ A.T + t
     finite = np.isfinite(pos).all(axis=1)
     if not finite.all():
         # NaN/Inf vertices (and their triangles) are left out: no transfer, no shadow, not in the scene's size.
@@ -115,7 +127,7 @@ def object_arrays(obj, depsgraph):
         N = np.linalg.inv(A).T
     except np.linalg.LinAlgError:
         N = np.zeros((3, 3))        # degenerate (zero-scale) transform: no usable normals
-    nrm = nrm.reshape(nv, 3).astype(np.float64) @ N.T
+    nrm = nrm.astype(np.float64) @ N.T
     length = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
     used = np.zeros(nv, dtype=bool)
     used[tris] = True                 # Blender gives loose vertices their normalized position as "normal"
@@ -123,8 +135,30 @@ def object_arrays(obj, depsgraph):
     nrm = np.where(valid[:, None], nrm / np.where(valid, length, 1.0)[:, None], 0.0)
     albedo_table = np.array(slots, dtype=np.float64)
     tri_albedo = albedo_table[np.clip(mat_idx, 0, len(albedo_table) - 1)]
-    return MeshArrays(obj.name, obj.data.name, pos, nrm, valid, tris.reshape(nt, 3), tri_albedo,
-                      len(obj.data.vertices))
+    return MeshArrays(name, mesh_name, pos, nrm, valid, tris.reshape(nt, 3), tri_albedo, original_vertex_count)
+
+
+def instance_arrays(depsgraph):
+    """World-space :class:`MeshArrays` of every mesh *instance* of the depsgraph (collection instances, particle
+    and geometry-nodes instances): occluders that are not objects of the view layer. Each instanced mesh is read
+    once and placed by each instance's matrix; names are "<instancer>/<object>/<k>"."""
+    local, placed = {}, []
+    for inst in depsgraph.object_instances:
+        if not inst.is_instance:
+            continue
+        ob = inst.object
+        if ob.type != 'MESH':
+            continue
+        key = ob.name
+        if key not in local:
+            local[key] = _local_mesh(ob)
+        parent = inst.parent.name if inst.parent is not None else "instance"
+        placed.append((key, np.array(inst.matrix_world, dtype=np.float64), parent))
+    out = []
+    for k, (key, M, parent) in enumerate(placed):
+        arr = _world_arrays(local[key], M, f"{parent}/{key}/{k}", "", 0)
+        out.append((arr, 1.0 if np.linalg.det(M[:3, :3]) >= 0 else -1.0))
+    return out
 
 
 class SceneGeometry:
@@ -181,8 +215,9 @@ def occluder_objects(view_layer):
     return [ob for ob in view_layer.objects if ob.type == 'MESH' and ob.visible_get(view_layer=view_layer)]
 
 
-def scene_geometry(depsgraph, objects):
-    """:class:`SceneGeometry` of the given mesh objects (order kept, duplicates removed)."""
+def scene_geometry(depsgraph, objects, instances=False):
+    """:class:`SceneGeometry` of the given mesh objects (order kept, duplicates removed), followed by every mesh
+    instance of the depsgraph when ``instances`` (they cast shadows and reflect light, and are never receivers)."""
     seen, arrays, signs = set(), [], []
     for ob in objects:
         if ob.name in seen:
@@ -191,4 +226,8 @@ def scene_geometry(depsgraph, objects):
         arr = object_arrays(ob, depsgraph)
         arrays.append(arr)
         signs.append(1.0 if ob.evaluated_get(depsgraph).matrix_world.determinant() >= 0 else -1.0)
+    if instances:
+        for arr, sign in instance_arrays(depsgraph):
+            arrays.append(arr)
+            signs.append(sign)
     return SceneGeometry(arrays, signs)

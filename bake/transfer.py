@@ -632,7 +632,8 @@ def bake_steps(context_or_scene, objects, settings, write=True):
         geo = meshdata.scene_geometry(depsgraph, objects)
     else:
         occluders = meshdata.occluder_objects(view_layer)
-        geo = meshdata.scene_geometry(depsgraph, objects + [o for o in occluders if o.name not in receiver_names])
+        geo = meshdata.scene_geometry(depsgraph, objects + [o for o in occluders if o.name not in receiver_names],
+                                      instances=True)
     bias = scene_bias(geo.diagonal)
     yield 0.0, f"evaluated {len(geo.objects)} objects, {geo.vertex_count} vertices, {len(geo.triangles)} triangles", 0
 

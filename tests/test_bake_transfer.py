@@ -139,6 +139,30 @@ class TestShadowing(BakeCase):
         ref = sup.cycles_bake(sphere, samples=64)
         self.assertLess(np.abs(lit[bottom] - ref[bottom]).max(), 0.02 * np.abs(ref[top]).max())
 
+    def test_instanced_collection_casts_shadows(self):
+        """A roof that exists only as a collection instance (an empty instancing a hidden collection) shadows."""
+        b = self.bpy
+        harness.reset()
+        scene = b.context.scene
+        floor = sup.grid("Floor", size=2.0, cuts=4)
+        coll = b.data.collections.new("Props")           # not linked to the scene: only the instance shows it
+        roof_me = sup.grid("RoofSrc", size=8.0, cuts=2, location=(0, 0, 0.5))
+        scene.collection.objects.unlink(roof_me)
+        coll.objects.link(roof_me)
+        empty = b.data.objects.new("Roof instance", None)
+        empty.instance_type = 'COLLECTION'
+        empty.instance_collection = coll
+        scene.collection.objects.link(empty)
+        b.context.view_layer.update()
+        self.bake_op([floor], mode='SHADOWED', order=3, samples=64)
+        flat, _ = self.T.read_transfer(floor.data)
+        self.assertLess(np.abs(flat[:, 0]).max(), 0.01, "under an instanced roof: dark")
+        empty.hide_viewport = True
+        b.context.view_layer.update()
+        self.bake_op([floor], mode='SHADOWED', order=3, samples=64)
+        flat, _ = self.T.read_transfer(floor.data)
+        self.assertGreater(flat[:, 0].min(), 0.2, "the hidden instance casts nothing")
+
     def _scene(self, scale=1.0, offset=(0, 0, 0)):
         harness.reset()
         o = np.asarray(offset, dtype=np.float64)
