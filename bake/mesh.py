@@ -197,6 +197,17 @@ class SceneGeometry:
     def vertex_count(self):
         return len(self.positions)
 
+    def object_bounds(self):
+        """Per-object world bounding boxes: (lo (objects, 3), hi (objects, 3)); cached."""
+        if getattr(self, "_bounds", None) is None:
+            lo = np.full((len(self.objects), 3), np.inf)
+            hi = np.full((len(self.objects), 3), -np.inf)
+            for i, o in enumerate(self.objects):
+                if len(o.positions):
+                    lo[i], hi[i] = o.positions.min(axis=0), o.positions.max(axis=0)
+            self._bounds = (lo, hi)
+        return self._bounds
+
     def index_of(self, name):
         for i, o in enumerate(self.objects):
             if o.name == name:

@@ -556,18 +556,30 @@ def ray_origins(bvh, geo, vertex_ids, positions, normals, bias):
     the vertex to that surface instead (zero for exact contact: rays then start on both surfaces and hit them).
 
     Faces adjacent to the vertex (its own triangles) are ignored; ``vertex_ids`` are global vertex indices into
-    ``geo.triangles``. One BVH range query per vertex (a few per 1000 rays of the bake).
+    ``geo.triangles``. One BVH range query per vertex near another object's bounding box.
     """
     starts = positions + bias * normals
     reach = 1.01 * bias         # a surface through the vertex itself (exact contact) is at distance bias
-    near = list(map(bvh.find_nearest_range, starts.tolist(), repeat(reach)))
+    # Only vertices within reach of another object's bounding box can have a foreign surface that near (a surface
+    # of the vertex's own mesh folded back within 1e-4 of the scene size is not looked for).
+    vids = np.asarray(vertex_ids)
+    owner_obj = np.searchsorted(geo.vertex_offset, vids, side='right') - 1
+    lo, hi = geo.object_bounds()
+    close = np.zeros(len(starts), dtype=bool)
+    for oi in range(len(lo)):
+        inside = np.all((starts >= lo[oi] - reach) & (starts <= hi[oi] + reach), axis=1) & (owner_obj != oi)
+        close |= inside
+    idx = np.flatnonzero(close)
+    if not idx.size:
+        return starts
+    near = list(map(bvh.find_nearest_range, starts[idx].tolist(), repeat(reach)))
     counts = np.fromiter(map(len, near), dtype=np.int64, count=len(near))
     if not counts.any():
         return starts
     flat = list(chain.from_iterable(near))
     faces = np.fromiter(map(_INDEX, flat), dtype=np.int64, count=len(flat))
-    owner = np.repeat(np.arange(len(near)), counts)
-    foreign = np.flatnonzero(~(geo.triangles[faces] == np.asarray(vertex_ids)[owner, None]).any(axis=1))
+    owner = idx[np.repeat(np.arange(len(near)), counts)]
+    foreign = np.flatnonzero(~(geo.triangles[faces] == vids[owner, None]).any(axis=1))
     if not foreign.size:
         return starts
     offsets = np.full(len(positions), float(bias))
