@@ -164,6 +164,24 @@ def bake_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER):
 # ----------------------------------------------------------------------------------------------------------------
 # Mode: convex and isolated objects need no rays
 
+def lighting_sets(scene, order):
+    """The lightings a bake is judged under, at ``order``, as the shading sees them: each daytime key's, or the
+    scene's world re-projected (its split suns left out: they have their own exact term). [(order**2, 3)]."""
+    from . import daytime, world
+    keys = list(scene.prt.time_keys)
+    if keys and daytime.is_animated():
+        return [daytime.key_coefficients(scene, key, order)[0] for key in keys]
+    if scene.world is None:
+        return []
+    suns = [] if lighting.raw_suns(scene) else None
+    coeffs, _w = world.project_source(scene, world.analyze(scene), order, scene.prt.render_resolution,
+                                      scene.prt.render_samples, suns=suns)
+    R = lighting.rotation_matrix(scene)
+    if not np.allclose(R, np.eye(3), atol=1e-12):
+        coeffs = sh.rotation(R, order) @ coeffs
+    return [coeffs * float(scene.prt.strength)]
+
+
 def is_convex(positions, triangles, tri_normals, tol):
     """Every vertex on the back side of (or on) every face plane, within ``tol``; degenerate faces are ignored."""
     if len(triangles) == 0:

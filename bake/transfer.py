@@ -67,6 +67,7 @@ from . import mesh as meshdata
 MODES = ('UNSHADOWED', 'SHADOWED', 'INTERREFLECTED')
 MAX_ORDER = 16
 AUTO_ORDER = 0                # BakeSettings.order: choose from the scene's lighting under the error budget
+SHADOW_AWARE_ORDER = 8        # SHADOWED AUTO bakes at this order, then keeps the order its shadows need
 FIRST_BATCH = 32              # adaptive sampling: rays of the first batch (then doubling)
 DEFAULT_TOLERANCE = 0.02      # adaptive sampling: stop when |T_2N - T_N| < tolerance x |T_unshadowed| twice
 LAYOUT = "flat4-v1"
@@ -94,7 +95,9 @@ class BakeSettings:
     """What to bake.
 
     - ``order``: SH order, or ``AUTO_ORDER`` (0): the lowest order whose predicted irradiance truncation error for the
-      scene's lighting (or the worst daytime key) is under ``error_budget`` percent (``bake.auto.bake_order``).
+      scene's lighting (or the worst daytime key) is under ``error_budget`` percent (``bake.auto.bake_order``); for
+      SHADOWED, the rays are cast once at ``SHADOW_AWARE_ORDER`` and the order is raised until the baked transfer's
+      own truncation error (with the lighting, against the order-8 bake) is under the budget too.
     - ``samples``: rays per vertex (the maximum with ``adaptive``).
     - ``adaptive`` (default True): rays are cast in batches along each vertex's Sobol sequence (``first_batch``
       rays, then doubling up to ``samples``); a vertex stops when none of its first batch's rays hit anything (with
@@ -631,6 +634,11 @@ def bake_steps(context_or_scene, objects, settings, write=True):
             raise BakeError(f"Automatic order: {ex}") from None
         result.warnings.extend(warnings)
         result.auto_order = dict(order=order, predicted=predicted, basis=basis_of)
+        if settings.mode == 'SHADOWED' and order < SHADOW_AWARE_ORDER:
+            # Shadows need more bands than the lighting alone predicts: bake at SHADOW_AWARE_ORDER from the same
+            # rays, then keep the lowest order whose error against it (with the lighting) is under the budget.
+            result.auto_order["lighting_order"] = order
+            order = SHADOW_AWARE_ORDER
         settings.order = order
     order, S, nn = settings.order, settings.samples, settings.order ** 2
     receiver_names = [ob.name for ob in objects]
@@ -790,6 +798,9 @@ def bake_steps(context_or_scene, objects, settings, write=True):
                                         Xo[:, :, nn:].transpose(0, 2, 1).reshape(len(Xo), 3 * ns)], axis=1)
     else:
         final = {geo.index_of(n): T0[geo.index_of(n)] for n in receiver_names}
+        if result.auto_order is not None and "lighting_order" in result.auto_order:
+            order = _shadow_aware_order(scene, settings, result, final, receiver_names, geo, ns)
+            nn = order * order
 
     result.rays = rays
     result.sun_rays = sun_rays
@@ -816,6 +827,63 @@ def bake_steps(context_or_scene, objects, settings, write=True):
     if write:
         _commit(bpy, result)
     return result
+
+
+def _shadow_aware_order(scene, settings, result, final, receiver_names, geo, ns):
+    """Automatic order for SHADOWED bakes, from the baked (order SHADOW_AWARE_ORDER) transfer itself: the lowest
+    n >= the lighting-based order with err(n) = RMS_v |sum_{i >= n^2} T_i L_i| / RMS_v |T . L| under the budget for
+    every lighting (the scene's, or each daytime key), the order-SHADOW_AWARE_ORDER bake as the reference.
+    Truncates ``final`` in place (the sun columns are kept) and sets ``settings.order``; returns the order."""
+    from . import auto, daytime, lighting, world
+    hi = settings.order
+    n_hi = hi * hi
+    try:
+        sets = auto.lighting_sets(scene, hi)
+    except (world.WorldError, RuntimeError, ValueError) as ex:    # e.g. a world that cannot be read any more
+        result.warnings.append(f"Automatic order: could not check shadows ({ex}); kept order "
+                               f"{result.auto_order['lighting_order']}")
+        sets = None
+    T = np.concatenate([final[geo.index_of(n)][:, :n_hi] for n in receiver_names]) if receiver_names else None
+    n0 = int(result.auto_order["lighting_order"])
+    chosen, predicted = n0, result.auto_order.get("predicted")
+    stored = lighting.lighting_order(scene) if not (scene.prt.time_keys and daytime.is_animated()) else hi
+    if sets and T is not None and len(T):
+        budget = float(settings.error_budget) / 100.0
+        # The split suns' exact terms belong to the lighting the error is relative to (single lighting only).
+        sun_light = 0.0
+        if ns and len(sets) == 1:
+            Ts = np.concatenate([final[geo.index_of(n)][:, n_hi:n_hi + ns] for n in receiver_names])
+            sun_light = Ts @ np.array([f for _d, f in lighting.scene_suns(scene)][:ns]).reshape(ns, 3)
+        errors = {}
+        for n in range(n0, hi + 1):
+            worst = 0.0
+            for L in sets:
+                full = T @ L + sun_light
+                tail = T[:, n * n:] @ L[n * n:]
+                denom = float(np.sqrt(np.mean(np.sum(full * full, axis=1))))
+                worst = max(worst, float(np.sqrt(np.mean(np.sum(tail * tail, axis=1)))) / denom if denom > 0 else 0.0)
+            errors[n] = worst
+        ok = [n for n in range(n0, hi + 1) if errors[n] <= budget]
+        needed = ok[0] if ok else hi
+        # The shading uses the bands the transfer and the lighting share: no more than the stored lighting's.
+        chosen = max(n0, min(needed, stored))
+        predicted = errors[chosen]
+        if needed > chosen:
+            result.warnings.append(f"Automatic order: the shadows need order {needed} for the "
+                                   f"{settings.error_budget:.1f}% budget but the scene's lighting has order {stored}: "
+                                   f"baked order {chosen} ({100 * predicted:.1f}%); convert the world at order "
+                                   f"{needed} or more and bake again")
+        elif not ok:
+            result.warnings.append(f"Automatic order: even order {hi} leaves {100 * errors[hi]:.1f}% (against the "
+                                   f"order-{hi} bake) above the {settings.error_budget:.1f}% budget: hard shadows; "
+                                   "Split Sun helps with a strong sun")
+    for n in receiver_names:
+        oi = geo.index_of(n)
+        final[oi] = np.concatenate([final[oi][:, :chosen * chosen], final[oi][:, n_hi:n_hi + ns]], axis=1)
+    result.auto_order.update(order=chosen, predicted=predicted,
+                             basis=result.auto_order["basis"] + f" and the shadowed transfer (order-{hi} bake)")
+    settings.order = chosen
+    return chosen
 
 
 def _gather_entries(geo, rows, origins, dirs, tri, dist, S):

@@ -117,6 +117,36 @@ class TestBakeAutoOrder(AutoCase):
         self.assertEqual(res.settings.order, 5, "the budget cannot be met: the stored order's irradiance")
 
 
+class TestShadowAwareOrder(AutoCase):
+    def test_shadowed_auto_order_meets_the_budget(self):
+        """Sunset, sphere on a plane: the lighting alone says order 3 (unshadowed 1.2%), but the contact shadows
+        need more; the shadowed AUTO bake raises the order from its own transfer and lands near the budget."""
+        hdri_world(self.bpy, "sunset")
+        sphere = sup.uv_sphere(radius=0.5, location=(0, 0, 0.5), segments=24, rings=12)
+        ground = sup.grid("Ground", size=4.0, cuts=12)
+        objs = [sphere, ground]
+        ref = np.concatenate([sup.cycles_bake(o, samples=128) for o in objs])
+        self.bpy.ops.prt.world_to_sh(auto_order=True, error_budget=2.0)
+        self.assertEqual(self.auto.auto_info(self.scene)["order"], 3)
+        self.bpy.ops.prt.world_to_sh(order=8)               # the shading needs the bands the bake keeps
+        sup.select_only(objs)
+        res = self.T.bake(self.bpy.context, objs, self.T.BakeSettings(order=0, samples=256, mode='SHADOWED',
+                                                                      error_budget=2.0))
+        chosen = res.settings.order
+        self.assertGreater(chosen, 3)
+        self.assertLess(chosen, 8)
+        meta = self.T.read_meta(sphere.data)
+        self.assertEqual(meta["order"], chosen)
+        self.assertEqual(meta["count"], -(-chosen * chosen // 4))
+        self.assertIn("shadowed transfer", res.auto_order["basis"])
+        self.bpy.ops.prt.apply_lighting()
+        got = np.concatenate([sup.prt_lighting(o) for o in objs])
+        err = np.sqrt(np.mean((got - ref) ** 2)) / np.sqrt(np.mean(ref ** 2))
+        print(f"\nshadow-aware auto order: {chosen} (predicted {100 * res.auto_order['predicted']:.2f}%), "
+              f"vs Cycles {100 * err:.2f}%")
+        self.assertLess(err, 0.03)
+
+
 class TestAdaptive(AutoCase):
     def test_isolated_object_stops_after_first_batch_exactly(self):
         sup.setup_world(self.scene)
