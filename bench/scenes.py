@@ -46,11 +46,9 @@ def _bpy():
 
 
 def material(name, color):
-    """A Diffuse BSDF material of ``color`` (linear RGB), viewport color the same."""
-    bpy = _bpy()
-    mat = bpy.data.materials.get(name)
-    if mat is not None:
-        return mat
+    """A Diffuse BSDF material of ``color`` (linear RGB), viewport color the same; one per name."""
+    import test_bake_support as sup       # tests/ is on sys.path (bench_cycles.py puts it there)
+    return _bpy().data.materials.get(name) or sup.diffuse_material(name, color)
     mat = bpy.data.materials.new(name)
     if bpy.app.version < (5, 0) or mat.node_tree is None:
         mat.use_nodes = True

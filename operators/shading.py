@@ -5,10 +5,9 @@ import bpy
 from bpy.props import EnumProperty, IntProperty
 
 from ..bake import daytime, lighting, shading, transfer, world
+from .bake import _selected_meshes
 
 
-def _selected_meshes(context):
-    return [o for o in context.selected_objects if o.type == 'MESH']
 
 
 class PRT_OT_setup_shading(bpy.types.Operator):
