@@ -9,22 +9,7 @@ import harness
 import test_robustness_support as R
 
 
-class BugCase(unittest.TestCase):
-    @classmethod
-    def setUpClass(cls):
-        harness.ensure_addon()
-        import bpy
-        cls.bpy = bpy
-        cls.transfer = harness.addon_module("bake.transfer")
-        cls.world = harness.addon_module("bake.world")
-        cls.lighting = harness.addon_module("bake.lighting")
-
-    def setUp(self):
-        self.scene = harness.reset()
-        R.image_world(R.float_image("sky", R.sky_pixels()))
-        out = []
-        with R.captured_output(out):
-            self.world.convert_and_store(self.scene, 3, force=True)
+class BugCase(R.SkyCase):
 
     def bake(self, objs, **kw):
         R.select_only(objs)

@@ -16,22 +16,9 @@ import harness
 import test_robustness_support as R
 
 
-class FaultCase(unittest.TestCase):
-    @classmethod
-    def setUpClass(cls):
-        harness.ensure_addon()
-        import bpy
-        cls.bpy = bpy
-        cls.transfer = harness.addon_module("bake.transfer")
-        cls.world = harness.addon_module("bake.world")
-        cls.ops_bake = harness.addon_module("operators.bake")
-
+class FaultCase(R.SkyCase):
     def setUp(self):
-        self.scene = harness.reset()
-        R.image_world(R.float_image("sky", R.sky_pixels()))
-        out = []
-        with R.captured_output(out):
-            self.world.convert_and_store(self.scene, 3, force=True)
+        super().setUp()
         self.sphere = R.ico("Sphere", subdivisions=2)
         self.ground = R.grid_object("Ground", cuts=8, size=4.0, location=(0, 0, -1.0))
         R.select_only([self.sphere, self.ground])

@@ -38,21 +38,7 @@ def big_grid(name, n):
     return R.link(b.data.objects.new(name, me))
 
 
-class ScaleCase(unittest.TestCase):
-    @classmethod
-    def setUpClass(cls):
-        harness.ensure_addon()
-        import bpy
-        cls.bpy = bpy
-        cls.transfer = harness.addon_module("bake.transfer")
-        cls.world = harness.addon_module("bake.world")
-
-    def setUp(self):
-        self.scene = harness.reset()
-        R.image_world(R.float_image("sky", R.sky_pixels()))
-        out = []
-        with R.captured_output(out):
-            self.world.convert_and_store(self.scene, 3, force=True)
+class ScaleCase(R.SkyCase):
 
     def _big_bake(self, n, samples, budget_bytes_per_vertex):
         ob = big_grid("Big", n)

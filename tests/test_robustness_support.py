@@ -17,6 +17,7 @@ import math
 import os
 import sys
 import tempfile
+import unittest
 
 import numpy as np
 
@@ -451,3 +452,24 @@ def link_library(what="objects"):
     with b.data.libraries.load(path, link=True) as (src, dst):
         setattr(dst, what, [name])
     return getattr(dst, what)[0]
+
+
+class SkyCase(unittest.TestCase):
+    """A fresh scene lit by the synthetic sky (converted to order-3 SH), with the add-on's modules at hand."""
+
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        import bpy
+        cls.bpy = bpy
+        cls.transfer = harness.addon_module("bake.transfer")
+        cls.world = harness.addon_module("bake.world")
+        cls.lighting = harness.addon_module("bake.lighting")
+        cls.ops_bake = harness.addon_module("operators.bake")
+
+    def setUp(self):
+        self.scene = harness.reset()
+        image_world(float_image("sky", sky_pixels()))
+        out = []
+        with captured_output(out):
+            self.world.convert_and_store(self.scene, 3, force=True)
