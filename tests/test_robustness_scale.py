@@ -10,7 +10,6 @@ import unittest
 
 import numpy as np
 
-import harness
 import test_robustness_support as R
 
 SLOW = os.environ.get("PRT_SLOW") == "1"
