@@ -265,7 +265,7 @@ def cast(ray_cast, origins, dirs, need_distance=False):
             # Visibility only: a hit has a distance (possibly -0.0: a surface through the origin), a miss None;
             # operator.is_not maps them to bool in C.
             hit = np.fromiter(map(is_not, map(_DIST, rays), repeat(None)), dtype=bool, count=n)
-            return np.where(hit, 0, -1), None
+            return hit.view(np.int8) - np.int8(1), None          # 0 = hit, -1 = miss (int8: cheap to join)
         res = list(map(_INDEX_DIST, rays))
         idx = list(map(_FIRST, res))
         dist = list(map(_SECOND, res))
@@ -726,7 +726,7 @@ def bake_steps(context_or_scene, objects, settings, write=True):
                     rays += active.size * L
                     cnt[active] += L
                     hit = np.flatnonzero(tri >= 0)
-                    nhits = np.bincount(hit // L, minlength=active.size)
+                    nhits = np.bincount(hit // L, minlength=active.size) if len(bounds) > 1 else None
                     if hit.size:
                         rows = active[hit // L]
                         hd = dirs.reshape(-1, 3)[hit]
@@ -734,17 +734,17 @@ def bake_steps(context_or_scene, objects, settings, write=True):
                         occ[u_rows] += sums
                         if need_hits:
                             hit_recs.append((rows, origins[rows], hd, tri[hit], dist[hit]))
-                    est = occ[active] / cnt[active, None]
-                    keep = np.ones(active.size, dtype=bool)
-                    if len(bounds) > 1:
+                    if len(bounds) > 1:                       # adaptive: which vertices go on
+                        est = occ[active] / cnt[active, None]
+                        keep = np.ones(active.size, dtype=bool)
                         if bi == 0:
                             keep &= nhits > 0                       # every ray escaped: exact analytic transfer
                         elif prev is not None:
                             small = np.linalg.norm(est - prev, axis=1) < tol
                             keep &= ~(small & calm[active])      # two small changes in a row: converged
                             calm[active] = small
-                    prev = est[keep]
-                    active = active[keep]
+                        prev = est[keep]
+                        active = active[keep]
                     yield 0.95 * min(1.0, (done_vertices + m * (bi + 1) / len(bounds)) / max(1, ray_vertices)), \
                         msg, rays
                 T[vi, :nn] -= occ / np.maximum(cnt, 1)[:, None]
