@@ -52,6 +52,9 @@ def _errors(rest, total, orders):
     return sh.irradiance_truncation_error(rest, orders, total=total, channels=CHANNELS)
 
 
+STORE_MIN_ORDER = 8      # automatic conversions store the lighting with at least this many bands
+
+
 def convert_auto(scene, budget=DEFAULT_BUDGET, split_sun=False, max_order=REFERENCE_ORDER, progress=None,
                  store=True, order=None):
     """Convert ``scene.world`` at the lowest order meeting ``budget`` (percent) and store it (see the module doc).
@@ -111,7 +114,11 @@ def convert_auto(scene, budget=DEFAULT_BUDGET, split_sun=False, max_order=REFERE
                           seconds=time.perf_counter() - t0)
     if store:
         key = world.input_hash(scene, source, ref, extra=("auto", budget, bool(suns), rw, rs))
-        lighting.store(scene, conv.coeffs, source.describe(), key, suns=suns)
+        # A chosen order is what unshadowed irradiance needs; shadowed transfer may need more bands (the shadowed
+        # AUTO bake raises its order from its own transfer), and lighting bands cost only node sockets: store at
+        # least STORE_MIN_ORDER. An order the user gave is stored as given.
+        keep = max(order, STORE_MIN_ORDER) if order_was_chosen else order
+        lighting.store(scene, np.asarray(coeffs[:keep * keep], dtype=np.float64), source.describe(), key, suns=suns)
         scene[AUTO_KEY] = dict(order=order, automatic=order_was_chosen, predicted_error=100.0 * conv.predicted,
                                predicted_error_without_split=100.0 * conv.predicted_plain, budget=budget,
                                channels=CHANNELS, reference_order=ref, suns=len(suns),

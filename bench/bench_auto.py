@@ -10,8 +10,6 @@ lighting against Cycles, bake time (world conversion + transfer), rays per verte
 Configurations:
 - fixed o3/o5/o7: world and bake at that order, 256 rays per vertex, SHADOWED, no adaptivity, no sun split;
 - auto: world_to_sh(auto_order, split_sun), bake_transfer(order=0 (AUTO), adaptive, auto_mode), 2% budget, 256 max.
-- auto L8: the same with the lighting stored at order 8 (world_to_sh(auto_order, split_sun, order=8)), so the
-  shadowed AUTO bake can raise its order to what its shadows need.
 """
 
 import os
@@ -70,9 +68,7 @@ def run(objs, auto, order=3):
     sup.select_only(objs)
     t0 = time.perf_counter()
     if auto:
-        # "o8": the lighting kept at order 8 (cheap: node sockets), so a shadowed bake may use the bands its
-        # shadows need; else at the order the lighting alone needs.
-        A.convert_auto(sc, 2.0, split_sun=True, order=8 if auto == "o8" else None)
+        A.convert_auto(sc, 2.0, split_sun=True)
         settings = T.BakeSettings(order=0, samples=256, error_budget=2.0, adaptive=True, auto_mode=True)
     else:
         harness.addon_module("bake.world").convert_and_store(sc, order, force=True)
@@ -94,7 +90,7 @@ def main():
         tc = time.perf_counter() - t0
         scale = np.sqrt(np.mean(ref ** 2))
         for label, auto, order in (("fixed o3", False, 3), ("fixed o5", False, 5), ("fixed o7", False, 7),
-                                   ("auto", True, 0), ("auto L8", "o8", 0)):
+                                   ("auto", True, 0)):
             got, sec, res, count, n, ns = run(objs, auto, order)
             err = np.sqrt(np.mean((got - ref) ** 2)) / scale
             rows.append((f"{kind} / {hdri}", label, n, ns, err, sec, res.rays + res.sun_rays, res.rays_per_vertex,

@@ -55,12 +55,14 @@ class TestWorldAutoOrder(AutoCase):
                 self.assertEqual(self.bpy.ops.prt.world_to_sh(auto_order=True, error_budget=2.0), {'FINISHED'})
                 info = self.auto.auto_info(self.scene)
                 self.assertIsNotNone(info)
-                self.assertEqual(self.L.lighting_order(self.scene), info["order"])
+                # Stored with at least 8 bands (shadowed bakes may need them); the choice is in prt_auto.
+                self.assertEqual(self.L.lighting_order(self.scene), max(info["order"], self.auto.STORE_MIN_ORDER))
                 self.assertLessEqual(info["predicted_error"], 2.0)
                 L16 = sh.project_equirect(sh.read_exr(os.path.join(HDRI, f"{name}.exr"))[..., :3], 16)
                 self.assertEqual(info["order"], sh.choose_order([L16], 0.02)[0])
                 self.assertAlmostEqual(info["order"], order, delta=1)
-                np.testing.assert_allclose(self.L.scene_lighting(self.scene), L16[:info["order"] ** 2], rtol=1e-5,
+                kept = self.L.lighting_order(self.scene)
+                np.testing.assert_allclose(self.L.scene_lighting(self.scene), L16[:kept ** 2], rtol=1e-5,
                                            atol=1e-6 * abs(L16[0]).max())
 
     def test_order_zero_still_means_scene_setting(self):

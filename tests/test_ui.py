@@ -453,6 +453,16 @@ class TestPanelsDraw(UICase):
 
 
 class TestBakePanel(UICase):
+    def test_auto_order_note(self):
+        world = self.bpy.data.worlds.new("grey")
+        if self.bpy.app.version < (5, 0, 0):
+            world.use_nodes = True
+        self.scene.world = world
+        self.assertEqual(self.bpy.ops.prt.world_to_sh(auto_order=True, error_budget=2.0), {'FINISHED'})
+        text = self.draw(self.panels.PRT_PT_lighting).text()
+        self.assertIn("Auto: order 1 for unshadowed light", text)
+        self.assertIn("shadowed bakes choose up to order 8", text)
+
     def test_split_sun_note(self):
         lighting = harness.addon_module("bake.lighting")
         self.assertNotIn("split sun", self.draw(self.panels.PRT_PT_lighting).text())

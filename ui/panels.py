@@ -12,7 +12,7 @@ import textwrap
 
 import bpy
 
-from ..bake import daytime, lighting, nodes, transfer, world
+from ..bake import auto, daytime, lighting, nodes, transfer, world
 
 DEFAULT_CATEGORY = "PRT"
 MAX_LISTED_OBJECTS = 8
@@ -159,6 +159,10 @@ class PRT_PT_lighting(_PRTPanel, bpy.types.Panel):
         if n:
             _label(box, context, f"Order {n} ({n * n} coefficients) from {settings.lighting_source or '?'}",
                    'LIGHT_SUN')
+            info = auto.auto_info(scene)
+            if info is not None and info.get("automatic"):
+                _label(box, context, f"Auto: order {info['order']} for unshadowed light "
+                       f"({info['predicted_error']:.2f}% predicted); shadowed bakes choose up to order {n}", 'AUTO')
         else:
             box.label(text="No lighting converted yet", icon='INFO')
         if daytime.is_animated():
