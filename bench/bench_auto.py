@@ -25,28 +25,17 @@ harness.ensure_addon()
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
+import test_auto  # noqa: E402
 import test_bake_support as sup  # noqa: E402
 
 T = harness.addon_module("bake.transfer")
 L = harness.addon_module("bake.lighting")
 A = harness.addon_module("bake.auto")
-HDRI = os.path.join(harness.DATA, "hdri")
-
-
-def hdri_world(name):
-    world = bpy.data.worlds.new(name)
-    if bpy.app.version < (5, 0, 0):
-        world.use_nodes = True
-    tree = world.node_tree
-    env = tree.nodes.new('ShaderNodeTexEnvironment')
-    env.image = bpy.data.images.load(os.path.join(HDRI, f"{name}.exr"), check_existing=True)
-    tree.links.new(env.outputs["Color"], tree.nodes["Background"].inputs["Color"])
-    bpy.context.scene.world = world
 
 
 def scene(kind, hdri):
     harness.reset()
-    hdri_world(hdri)
+    test_auto.hdri_world(bpy, hdri)
     if kind == "sphere+plane":
         return [sup.uv_sphere(radius=0.5, location=(0, 0, 0.5), segments=24, rings=12),
                 sup.grid("Ground", size=12.0, cuts=24)]

@@ -49,17 +49,6 @@ def material(name, color):
     """A Diffuse BSDF material of ``color`` (linear RGB), viewport color the same; one per name."""
     import test_bake_support as sup       # tests/ is on sys.path (bench_cycles.py puts it there)
     return _bpy().data.materials.get(name) or sup.diffuse_material(name, color)
-    mat = bpy.data.materials.new(name)
-    if bpy.app.version < (5, 0) or mat.node_tree is None:
-        mat.use_nodes = True
-    tree = mat.node_tree
-    tree.nodes.clear()
-    out = tree.nodes.new('ShaderNodeOutputMaterial')
-    bsdf = tree.nodes.new('ShaderNodeBsdfDiffuse')
-    bsdf.inputs["Color"].default_value = (*color, 1.0)
-    tree.links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
-    mat.diffuse_color = (*color, 1.0)
-    return mat
 
 
 def _object(name, build, location=(0, 0, 0), rotation=(0, 0, 0), color=(0.8, 0.8, 0.8), smooth=True):
@@ -71,13 +60,7 @@ def _object(name, build, location=(0, 0, 0), rotation=(0, 0, 0), color=(0.8, 0.8
     bm.to_mesh(me)
     bm.free()
     me.polygons.foreach_set("use_smooth", [smooth] * len(me.polygons))
-    me.update()
-    ob = bpy.data.objects.new(name, me)
-    ob.location = location
-    ob.rotation_euler = rotation
-    me.materials.append(material(f"bench {tuple(round(c, 3) for c in color)}", color))
-    bpy.context.scene.collection.objects.link(ob)
-    return ob
+    return _finish(name, me, location, rotation, color)
 
 
 def _mesh_object(name, verts, faces, location, rotation, color, smooth):
@@ -87,6 +70,12 @@ def _mesh_object(name, verts, faces, location, rotation, color, smooth):
     me.from_pydata(verts.tolist(), [], faces)
     if smooth:
         me.polygons.foreach_set("use_smooth", [True] * len(me.polygons))
+    return _finish(name, me, location, rotation, color)
+
+
+def _finish(name, me, location, rotation, color):
+    """Object ``name`` of mesh ``me``, placed, with the bench material of ``color``, linked to the scene."""
+    bpy = _bpy()
     me.update()
     ob = bpy.data.objects.new(name, me)
     ob.location = location
