@@ -57,7 +57,7 @@ import math
 import time
 import zlib
 from itertools import chain, repeat
-from operator import is_not, itemgetter
+from operator import itemgetter
 
 import numpy as np
 
@@ -77,7 +77,7 @@ META_KEY = "prt"
 LIGHTING_ATTR = "prt_lighting"
 BIAS_FACTOR = 1e-4
 EEVEE_MAX_MESH_ATTRIBUTES = 14
-CHUNK_RAYS = 1 << 16          # rays per step (a step takes ~0.1-0.2 s)
+CHUNK_RAYS = 1 << 18          # rays per step (a step takes ~0.3 s; larger steps cast faster, bench_bake)
 ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
 _INDEX = itemgetter(2)
 _DIST = itemgetter(3)
@@ -185,7 +185,7 @@ def _is_transfer_attr(name):
 # Sampling and ray casting
 
 def hemisphere_directions(normals, n, seed, start=0):
-    """The directions of ``sh.hemisphere_directions(normals, n, seed)`` computed in float32 (to ~1e-5), ~2.5x faster.
+    """The directions of ``sh.hemisphere_directions(normals, n, seed)`` computed in float32 (to ~1e-5), ~5x faster.
 
     Cosine-weighted Sobol points with a per-vertex digital shift and a per-vertex rotation about the normal
     (folded into the azimuth), mapped with the Shirley-Chiu concentric map and Duff et al. frames. (V, n, 3) float32:
@@ -194,7 +194,7 @@ def hemisphere_directions(normals, n, seed, start=0):
     """
     F = sh.tangent_frames(normals).astype(np.float32)
     shifts, ang = vertex_scrambles(F.shape[0], seed)
-    return sequence_directions(F, shifts, ang, start, n)
+    return np.moveaxis(sequence_directions(F, shifts, ang, start, n), 0, -1)
 
 
 def vertex_scrambles(V, seed):
@@ -205,25 +205,52 @@ def vertex_scrambles(V, seed):
     return shifts, ang
 
 
+_TOP_BIT = np.uint32(0x80000000)
+
+
 def sequence_directions(F, shifts, ang, start, end):
-    """Directions start..end-1 (V, end - start, 3) float32 of each vertex's scrambled Sobol sequence (frames F)."""
+    """Directions start..end-1 of each vertex's scrambled Sobol sequence (frames F), component-major:
+    (3, V, end - start) float32, contiguous per component (what :func:`cast` turns into Python floats).
+
+    The shifted point u in [0, 1)^2 maps to 2u - 1 = (bits ^ 2^31 as int32) / 2^31 exactly; the per-vertex azimuth
+    rotation is applied to the frame's tangents (V work) instead of to every direction."""
     f32 = np.float32
-    u = (sh.sobol_2d_uint(end)[start:][None] ^ shifts[:, None, :]).astype(f32)
-    u *= f32(2.0 / 2.0 ** 32)
-    u -= f32(1.0)
-    a, b = u[..., 0], u[..., 1]
+    sob = sh.sobol_2d_uint(end)[start:]
+    V, L = F.shape[0], sob.shape[0]
+    sv = shifts ^ _TOP_BIT
+    a = (sob[None, :, 0] ^ sv[:, 0, None]).view(np.int32).astype(f32)
+    a *= f32(2.0 ** -31)
+    b = (sob[None, :, 1] ^ sv[:, 1, None]).view(np.int32).astype(f32)
+    b *= f32(2.0 ** -31)
+    # Concentric map: r = the larger coordinate (signed), phi = pi/4 b/a or pi/2 - pi/4 a/b.
     first = np.abs(a) > np.abs(b)
     r = np.where(first, a, b)
+    q = np.where(first, b, a)
     with np.errstate(divide="ignore", invalid="ignore"):
-        phi = np.where(first, f32(np.pi / 4.0) * (b / a), f32(np.pi / 2.0) - f32(np.pi / 4.0) * (a / b))
-    phi[(a == 0) & (b == 0)] = 0.0
-    phi += ang[:, None]
-    x = r * np.cos(phi)
-    y = r * np.sin(phi)
-    z = np.sqrt(np.maximum(f32(0.0), f32(1.0) - x * x - y * y))
-    out = F[:, None, :, 0] * x[..., None]
-    out += F[:, None, :, 1] * y[..., None]
-    out += F[:, None, :, 2] * z[..., None]
+        q /= r
+    q *= f32(np.pi / 4.0)
+    phi = np.where(first, q, f32(np.pi / 2.0) - q)
+    phi[r == 0] = 0.0                          # the centre (a = b = 0): 0/0
+    x = np.cos(phi)
+    x *= r
+    y = np.sin(phi)
+    y *= r
+    z = r * r
+    np.subtract(f32(1.0), z, out=z)
+    np.maximum(z, f32(0.0), out=z)
+    np.sqrt(z, out=z)
+    ca, sa = np.cos(ang)[:, None], np.sin(ang)[:, None]
+    t = ca * F[:, :, 0] + sa * F[:, :, 1]        # the frame rotated by the vertex's azimuth
+    bt = ca * F[:, :, 1] - sa * F[:, :, 0]
+    out = np.empty((3, V, L), f32)
+    tmp = np.empty((V, L), f32)
+    for j in range(3):
+        o = out[j]
+        np.multiply(x, t[:, j, None], out=o)
+        np.multiply(y, bt[:, j, None], out=tmp)
+        o += tmp
+        np.multiply(z, F[:, j, 2, None], out=tmp)
+        o += tmp
     return out
 
 
@@ -242,30 +269,35 @@ def batch_bounds(samples, first=None):
     return out
 
 
-def cast(ray_cast, origins, dirs, need_distance=False):
-    """Cast ``len(origins) * S`` rays: origin i with each of its S directions ``dirs[i]`` (V, S, 3).
+def cast(ray_cast, origins, dirs, need_distance=False, keep=None):
+    """Cast ``len(origins) * S`` rays: origin i with each of its S directions ``dirs[:, i]`` (3, V, S).
 
     The loop is ``map(ray_cast, origins, directions)``: no per-ray Python bytecode. Directions are fed by
     ``zip`` over three coordinate lists (zip reuses its result tuple: no per-ray allocation); origins repeat per
-    vertex; only the needed fields of each result are kept; the garbage collector is paused meanwhile (the
-    millions of short-lived objects would otherwise trigger needless collections).
+    vertex; only the needed fields of each result are kept, by numpy.fromiter in C; the garbage collector is paused
+    meanwhile (the millions of short-lived objects would otherwise trigger needless collections).
+    ``keep``: a list the caller holds across calls; it is given every 256th direction float, one per allocator
+    pool, so that Python's allocator keeps those memory arenas for the next call's floats instead of unmapping them
+    and faulting fresh pages in again (1.6 us per page on a VM: ~half the cost of creating the floats).
     Returns (tri, dist): int64 (V*S,) hit triangle index (-1 = miss) and, when asked, float64 hit distances.
-    Without ``need_distance`` only visibility is kept: tri is 0 for a hit (any triangle) and -1 for a miss.
+    Without ``need_distance`` only visibility is kept: tri is 0 for a hit (any triangle) and -1 for a miss (int8).
     """
-    S = dirs.shape[1]
-    n = dirs.shape[0] * S
-    d = dirs.reshape(-1, 3)
+    S = dirs.shape[2]
+    n = dirs.shape[1] * S
     gc_was = gc.isenabled()
     gc.disable()
     try:
         olist = origins.tolist()
-        dzip = zip(d[:, 0].tolist(), d[:, 1].tolist(), d[:, 2].tolist())
-        rays = map(ray_cast, chain.from_iterable(map(repeat, olist, repeat(S))), dzip)
+        comps = [np.ravel(dirs[j]).tolist() for j in range(3)]
+        if keep is not None:
+            keep[:] = [c[::256] for c in comps]
+        rays = map(ray_cast, chain.from_iterable(map(repeat, olist, repeat(S))), zip(*comps))
+        del comps
         if not need_distance:
-            # Visibility only: a hit has a distance (possibly -0.0: a surface through the origin), a miss None;
-            # operator.is_not maps them to bool in C.
-            hit = np.fromiter(map(is_not, map(_DIST, rays), repeat(None)), dtype=bool, count=n)
-            return hit.view(np.int8) - np.int8(1), None          # 0 = hit, -1 = miss (int8: cheap to join)
+            # Visibility only: a hit has a distance (possibly -0.0: a surface through the origin), a miss None,
+            # which fromiter stores as NaN.
+            dist = np.fromiter(map(_DIST, rays), dtype=np.float32, count=n)
+            return (dist == dist).view(np.int8) - np.int8(1), None     # 0 = hit, -1 = miss
         res = list(map(_INDEX_DIST, rays))
         idx = list(map(_FIRST, res))
         dist = list(map(_SECOND, res))
@@ -593,14 +625,14 @@ def ray_origins(bvh, geo, vertex_ids, positions, normals, bias):
     return positions + offsets[:, None] * normals
 
 
-def _cast_pieces(ray_cast, origins, dirs, need_distance, chunk_rays, progress):
+def _cast_pieces(ray_cast, origins, dirs, need_distance, chunk_rays, progress, keep=None):
     """:func:`cast` in pieces of at most ``chunk_rays`` rays, yielding ``progress(rays so far in this call)`` between
     pieces (a sub-generator); returns (tri, dist) like cast."""
-    V, S = dirs.shape[:2]
+    V, S = dirs.shape[1:]
     per = max(1, int(chunk_rays) // max(1, S))
     tris, dists = [], []
     for s in range(0, V, per):
-        t, d = cast(ray_cast, origins[s:s + per], dirs[s:s + per], need_distance)
+        t, d = cast(ray_cast, origins[s:s + per], dirs[:, s:s + per], need_distance, keep)
         tris.append(t)
         dists.append(d)
         if s + per < V:
@@ -679,6 +711,7 @@ def bake_steps(context_or_scene, objects, settings, write=True):
         bvh = geo.bvh()
         ray_cast = bvh.ray_cast
     chunk_v = max(1, settings.chunk_rays // max(1, S))
+    arenas = []                  # see cast(): memory arenas kept for the next chunk's direction floats
     need_hits = settings.mode == 'INTERREFLECTED'
     inv_pi = 1.0 / math.pi
     bounds = batch_bounds(S, settings.first_batch if settings.adaptive else None)
@@ -722,17 +755,17 @@ def bake_steps(context_or_scene, objects, settings, write=True):
                         return 0.95 * min(1.0, frac), _msg, _base + r
 
                     tri, dist = yield from _cast_pieces(ray_cast, origins[active], dirs, need_hits,
-                                                        settings.chunk_rays, progress)
+                                                        settings.chunk_rays, progress, arenas)
                     rays += active.size * L
                     cnt[active] += L
-                    hit = np.flatnonzero(tri >= 0)
-                    nhits = np.bincount(hit // L, minlength=active.size) if len(bounds) > 1 else None
-                    if hit.size:
-                        rows = active[hit // L]
-                        hd = dirs.reshape(-1, 3)[hit]
-                        u_rows, sums = _segment_sums(rows, sh.basis(hd, order, assume_unit=True))
-                        occ[u_rows] += sums
+                    hitmask = (tri >= 0).reshape(active.size, L)
+                    nhits = np.count_nonzero(hitmask, axis=1) if len(bounds) > 1 else None
+                    if hitmask.any():
+                        occ[active] += sh.row_sums(dirs[0], dirs[1], dirs[2], hitmask, order)
                         if need_hits:
+                            hit = np.flatnonzero(hitmask.ravel())
+                            rows = active[hit // L]
+                            hd = dirs.reshape(3, -1)[:, hit].T
                             hit_recs.append((rows, origins[rows], hd, tri[hit], dist[hit]))
                     if len(bounds) > 1:                       # adaptive: which vertices go on
                         est = occ[active] / cnt[active, None]
@@ -764,13 +797,14 @@ def bake_steps(context_or_scene, objects, settings, write=True):
                     continue
                 origins = ray_origins(bvh, geo, int(geo.vertex_offset[oi]) + lit, arr.positions[lit],
                                       arr.normals[lit], bias)
-                dirs = np.broadcast_to(sun_dirs[k].astype(np.float32), (lit.size, 1, 3))
-                tri, _ = cast(ray_cast, origins, dirs)
+                dirs = np.broadcast_to(sun_dirs[k].astype(np.float32)[:, None, None], (3, lit.size, 1))
+                tri, _ = cast(ray_cast, origins, dirs, keep=arenas)
                 T[lit[tri >= 0], nn + k] = 0.0
                 sun_rays += lit.size
             yield 0.95 * min(1.0, done_vertices / max(1, ray_vertices)), f"{arr.name}: sun visibility", rays
         T0[oi] = T
 
+    del arenas
     kk = nn + ns
     if settings.mode == 'INTERREFLECTED':
         Tall0 = np.zeros((geo.vertex_count, kk))

@@ -7,7 +7,7 @@ with row 0 at the top.  Float64 internally.  No bpy, no scipy.
 """
 
 from ._util import MAX_ORDER
-from .basis import basis, evaluate, project_samples
+from .basis import basis, evaluate, project_samples, row_sums
 from .projection import (direction_to_equirect_uv, equirect_directions, fejer1_weights,
                          legendre_rows, project_equirect)
 from .rotation import ORTHONORMAL_TOL, check_rotation, rotate, rotation, rotation_z
@@ -22,7 +22,7 @@ from .sun import Sun, detect_sun, sun_coefficients, sun_lighting
 from .exr import read_exr, write_exr
 
 __all__ = [
-    "MAX_ORDER", "basis", "evaluate", "project_samples",
+    "MAX_ORDER", "basis", "evaluate", "project_samples", "row_sums",
     "project_equirect", "equirect_directions", "direction_to_equirect_uv", "fejer1_weights",
     "legendre_rows",
     "rotation", "rotate", "rotation_z", "check_rotation", "ORTHONORMAL_TOL",

@@ -146,6 +146,50 @@ def basis(dirs, order, assume_unit=False):
     return _basis_unit(d, order)
 
 
+def row_sums(x, y, z, mask, order):
+    """Per row v, the sum of the basis over the masked entries: out[v] = sum_{k: mask[v, k]} y(x, y, z)[v, k].
+
+    x, y, z: the components (V, K) of finite unit directions (not checked: the transfer bake's ray directions, one
+    row per vertex), mask: (V, K) bool. Returns float64 (V, order**2), index i = l(l+1)+m, CS phase.
+
+    Orders <= 3 use the closed-form polynomials as masked moments (sums of 1, x, y, z, xy, yz, xz, x^2 - y^2, z^2
+    over each row, in the inputs' precision: float32 inputs give ~1e-7 relative error); nothing is gathered, so it
+    costs a few passes over the arrays. Higher orders evaluate the basis at the masked entries and sum per row.
+    """
+    order = check_order(order)
+    mask = np.asarray(mask, dtype=bool)
+    V = mask.shape[0]
+    out = np.zeros((V, order * order))
+    if mask.size == 0:
+        return out
+    if order > 3:
+        hit = np.flatnonzero(mask.ravel())
+        if hit.size:
+            rows = hit // mask.shape[1]
+            d = np.stack([np.ravel(x)[hit], np.ravel(y)[hit], np.ravel(z)[hit]], axis=1)
+            starts = np.flatnonzero(np.concatenate(([True], rows[1:] != rows[:-1])))
+            out[rows[starts]] = np.add.reduceat(_basis_unit(d.astype(np.float64), order), starts, axis=0)
+        return out
+    x, y, z = np.asarray(x), np.asarray(y), np.asarray(z)
+    w = mask.astype(x.dtype)
+    count = np.count_nonzero(mask, axis=1)
+    out[:, 0] = _K0 * count
+    if order == 1:
+        return out
+    wx, wy, wz = w * x, w * y, w * z
+    out[:, 1] = -_K1 * wy.sum(axis=1)
+    out[:, 2] = _K1 * wz.sum(axis=1)
+    out[:, 3] = -_K1 * wx.sum(axis=1)
+    if order == 3:
+        dot = functools.partial(np.einsum, "vk,vk->v")
+        out[:, 4] = _K2 * dot(wx, y)
+        out[:, 5] = -_K2 * dot(wy, z)
+        out[:, 6] = _K3 * (3.0 * dot(wz, z) - count)
+        out[:, 7] = -_K2 * dot(wx, z)
+        out[:, 8] = _K4 * (dot(wx, x) - dot(wy, y))
+    return out
+
+
 def evaluate(coeffs, dirs):
     """Evaluate f(w) = sum_i c_i y_i(w) at directions.
 

@@ -216,3 +216,43 @@ class TestEvaluateAndSamples(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class TestRowSums(unittest.TestCase):
+    """sh.row_sums (the shadowed bake's sum of the basis over occluded rays) against an explicit per-row loop."""
+
+    def _case(self, V=37, K=64, seed=11):
+        rng = np.random.default_rng(seed)
+        d = random_dirs(V * K, seed=seed).reshape(V, K, 3)
+        mask = rng.random((V, K)) < 0.6
+        mask[0] = False                     # a row with no masked entry
+        mask[1] = True                      # a row with all of them
+        return d, mask
+
+    def _loop(self, d, mask, order):
+        return np.array([sh.basis(d[v][mask[v]], order).sum(axis=0) if mask[v].any() else np.zeros(order * order)
+                         for v in range(len(d))])
+
+    def test_every_order_float64(self):
+        d, mask = self._case()
+        for order in (1, 2, 3, 4, 6):
+            got = sh.row_sums(d[..., 0], d[..., 1], d[..., 2], mask, order)
+            self.assertEqual(got.shape, (len(d), order * order))
+            np.testing.assert_allclose(got, self._loop(d, mask, order), atol=1e-12, err_msg=f"order {order}")
+            np.testing.assert_array_equal(got[0], 0.0)
+
+    def test_float32_components(self):
+        d, mask = self._case(V=300, K=256, seed=12)
+        d32 = d.astype(np.float32)
+        for order in (3, 5):
+            got = sh.row_sums(d32[..., 0], d32[..., 1], d32[..., 2], mask, order)
+            ref = self._loop(d32.astype(np.float64), mask, order)
+            # float32 moments: ~1e-7 relative to a sum of up to 256 values of size <= 1
+            np.testing.assert_allclose(got, ref, rtol=0, atol=256 * 2e-7)
+            self.assertGreater(np.abs(ref).max(), 10.0)
+
+    def test_empty(self):
+        z = np.zeros((0, 4))
+        self.assertEqual(sh.row_sums(z, z, z, z.astype(bool), 3).shape, (0, 9))
+        z = np.zeros((5, 0))
+        np.testing.assert_array_equal(sh.row_sums(z, z, z, z.astype(bool), 2), np.zeros((5, 4)))
