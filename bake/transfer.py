@@ -77,14 +77,12 @@ META_KEY = "prt"
 LIGHTING_ATTR = "prt_lighting"
 BIAS_FACTOR = 1e-4
 EEVEE_MAX_MESH_ATTRIBUTES = 14
-CHUNK_RAYS = 1 << 18          # rays per step (a step takes ~0.3 s; larger steps cast faster, bench_bake)
+CHUNK_RAYS = 1 << 16          # rays per step (a step takes ~0.07 s; 2^17 and 2^18 cast no faster, bench_bake)
 ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
 _INDEX = itemgetter(2)
 _DIST = itemgetter(3)
 _INDEX_DIST = itemgetter(2, 3)
 _FIRST, _SECOND = itemgetter(0), itemgetter(1)
-_MISS_INDEX = {None: -1}          # dict.get(key, key): None -> -1, an index -> itself
-_MISS_DIST = {None: math.nan}
 
 
 class BakeError(Exception):
@@ -269,16 +267,15 @@ def batch_bounds(samples, first=None):
     return out
 
 
-def cast(ray_cast, origins, dirs, need_distance=False, keep=None):
+def cast(ray_cast, origins, dirs, need_distance=False):
     """Cast ``len(origins) * S`` rays: origin i with each of its S directions ``dirs[:, i]`` (3, V, S).
 
     The loop is ``map(ray_cast, origins, directions)``: no per-ray Python bytecode. Directions are fed by
-    ``zip`` over three coordinate lists (zip reuses its result tuple: no per-ray allocation); origins repeat per
-    vertex; only the needed fields of each result are kept, by numpy.fromiter in C; the garbage collector is paused
-    meanwhile (the millions of short-lived objects would otherwise trigger needless collections).
-    ``keep``: a list the caller holds across calls; it is given every 256th direction float, one per allocator
-    pool, so that Python's allocator keeps those memory arenas for the next call's floats instead of unmapping them
-    and faulting fresh pages in again (1.6 us per page on a VM: ~half the cost of creating the floats).
+    ``zip`` over memoryview iterators of the three float32 components: each float is made as it is used and freed
+    right after (the float free list recycles it; building lists of millions of floats first cost 7 % more); zip
+    reuses its result tuple; origins repeat per vertex; only the needed fields of each result are kept, by
+    numpy.fromiter in C; the garbage collector is paused meanwhile (the millions of short-lived objects would
+    otherwise trigger needless collections).
     Returns (tri, dist): int64 (V*S,) hit triangle index (-1 = miss) and, when asked, float64 hit distances.
     Without ``need_distance`` only visibility is kept: tri is 0 for a hit (any triangle) and -1 for a miss (int8).
     """
@@ -288,21 +285,19 @@ def cast(ray_cast, origins, dirs, need_distance=False, keep=None):
     gc.disable()
     try:
         olist = origins.tolist()
-        comps = [np.ravel(dirs[j]).tolist() for j in range(3)]
-        if keep is not None:
-            keep[:] = [c[::256] for c in comps]
+        comps = [memoryview(np.ravel(dirs[j])) for j in range(3)]
         rays = map(ray_cast, chain.from_iterable(map(repeat, olist, repeat(S))), zip(*comps))
-        del comps
         if not need_distance:
             # Visibility only: a hit has a distance (possibly -0.0: a surface through the origin), a miss None,
             # which fromiter stores as NaN.
             dist = np.fromiter(map(_DIST, rays), dtype=np.float32, count=n)
             return (dist == dist).view(np.int8) - np.int8(1), None     # 0 = hit, -1 = miss
         res = list(map(_INDEX_DIST, rays))
-        idx = list(map(_FIRST, res))
-        dist = list(map(_SECOND, res))
-        return (np.fromiter(map(_MISS_INDEX.get, idx, idx), dtype=np.int64, count=n),
-                np.fromiter(map(_MISS_DIST.get, dist, dist), dtype=np.float64, count=n))
+        idx = np.fromiter(map(_FIRST, res), dtype=np.float64, count=n)      # NaN for a miss
+        dist = np.fromiter(map(_SECOND, res), dtype=np.float64, count=n)
+        miss = np.isnan(idx)                                                # a miss: index -1, distance NaN
+        idx[miss] = -1.0
+        return idx.astype(np.int64), dist
     finally:
         if gc_was:
             gc.enable()
@@ -625,14 +620,14 @@ def ray_origins(bvh, geo, vertex_ids, positions, normals, bias):
     return positions + offsets[:, None] * normals
 
 
-def _cast_pieces(ray_cast, origins, dirs, need_distance, chunk_rays, progress, keep=None):
+def _cast_pieces(ray_cast, origins, dirs, need_distance, chunk_rays, progress):
     """:func:`cast` in pieces of at most ``chunk_rays`` rays, yielding ``progress(rays so far in this call)`` between
     pieces (a sub-generator); returns (tri, dist) like cast."""
     V, S = dirs.shape[1:]
     per = max(1, int(chunk_rays) // max(1, S))
     tris, dists = [], []
     for s in range(0, V, per):
-        t, d = cast(ray_cast, origins[s:s + per], dirs[:, s:s + per], need_distance, keep)
+        t, d = cast(ray_cast, origins[s:s + per], dirs[:, s:s + per], need_distance)
         tris.append(t)
         dists.append(d)
         if s + per < V:
@@ -711,7 +706,6 @@ def bake_steps(context_or_scene, objects, settings, write=True):
         bvh = geo.bvh()
         ray_cast = bvh.ray_cast
     chunk_v = max(1, settings.chunk_rays // max(1, S))
-    arenas = []                  # see cast(): memory arenas kept for the next chunk's direction floats
     need_hits = settings.mode == 'INTERREFLECTED'
     inv_pi = 1.0 / math.pi
     bounds = batch_bounds(S, settings.first_batch if settings.adaptive else None)
@@ -755,7 +749,7 @@ def bake_steps(context_or_scene, objects, settings, write=True):
                         return 0.95 * min(1.0, frac), _msg, _base + r
 
                     tri, dist = yield from _cast_pieces(ray_cast, origins[active], dirs, need_hits,
-                                                        settings.chunk_rays, progress, arenas)
+                                                        settings.chunk_rays, progress)
                     rays += active.size * L
                     cnt[active] += L
                     hitmask = (tri >= 0).reshape(active.size, L)
@@ -798,13 +792,12 @@ def bake_steps(context_or_scene, objects, settings, write=True):
                 origins = ray_origins(bvh, geo, int(geo.vertex_offset[oi]) + lit, arr.positions[lit],
                                       arr.normals[lit], bias)
                 dirs = np.broadcast_to(sun_dirs[k].astype(np.float32)[:, None, None], (3, lit.size, 1))
-                tri, _ = cast(ray_cast, origins, dirs, keep=arenas)
+                tri, _ = cast(ray_cast, origins, dirs)
                 T[lit[tri >= 0], nn + k] = 0.0
                 sun_rays += lit.size
             yield 0.95 * min(1.0, done_vertices / max(1, ray_vertices)), f"{arr.name}: sun visibility", rays
         T0[oi] = T
 
-    del arenas
     kk = nn + ns
     if settings.mode == 'INTERREFLECTED':
         Tall0 = np.zeros((geo.vertex_count, kk))

@@ -140,11 +140,11 @@ def main():
     del chunks
     ratios = []
     for rep in range(args.repeat):
+        gc.collect()
         steps = T.bake_steps(bpy.context, [suz], settings)
         t0 = time.perf_counter()
         next(steps)
         t_setup = time.perf_counter() - t0
-        gc.collect()
         t1 = time.perf_counter()
         result = T.run(steps)
         t_rays = time.perf_counter() - t1

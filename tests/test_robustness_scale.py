@@ -43,8 +43,7 @@ class ScaleCase(R.SkyCase):
         ob = big_grid("Big", n)
         V = len(ob.data.vertices)
         R.select_only([ob])
-        # Steps of 2^15 rays (the default 2^18 would bake 40k vertices x 4 rays in one step): several steps.
-        settings = self.transfer.BakeSettings(order=3, samples=samples, mode='SHADOWED', chunk_rays=1 << 15)
+        settings = self.transfer.BakeSettings(order=3, samples=samples, mode='SHADOWED')
         # Progress and cancel: a few steps, fractions rising, then cancel: nothing written.
         before = R.mesh_signature(ob.data)
         gen = self.transfer.bake_steps(self.bpy.context, [ob], settings)
