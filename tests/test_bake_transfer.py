@@ -96,6 +96,36 @@ class TestLayout(BakeCase):
         self.assertTrue(np.all(np.einsum("vk,vsk->vs", nrm_u, a) >= -1e-6), "all in the hemisphere")
 
 
+class TestCast(BakeCase):
+    def test_cast_matches_single_ray_casts(self):
+        """cast() over (3, V, S) component-major directions = one ray_cast per ray, in vertex-major order: hits,
+        misses, a hit at distance 0 (origin on the surface), unnormalized directions, both result kinds."""
+        from mathutils.bvhtree import BVHTree
+        bvh = BVHTree.FromPolygons([(-1, -1, 2), (1, -1, 2), (1, 1, 2), (-1, 1, 2),
+                                    (-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)], [(0, 1, 2, 3), (4, 5, 6, 7)])
+        origins = np.array([[0.0, 0.0, 1.0], [0.5, 0.5, 0.0], [5.0, 5.0, 1.0]])
+        rng = np.random.default_rng(4)
+        dirs = rng.normal(size=(3, 3, 16)).astype(np.float32)
+        dirs[:, :, 0] = np.array([0, 0, 1], np.float32)[:, None]          # straight up: the top face / none
+        dirs[:, :, 1] = np.array([0, 0, -3], np.float32)[:, None]         # down, not unit length
+        tri, dist = self.T.cast(bvh.ray_cast, origins, dirs, need_distance=True)
+        vis, none = self.T.cast(bvh.ray_cast, origins, dirs)
+        self.assertIsNone(none)
+        ref_i, ref_d = [], []
+        for v in range(3):
+            for k in range(16):
+                _loc, _nrm, i, d = bvh.ray_cast(origins[v].tolist(), dirs[:, v, k].tolist())
+                ref_i.append(-1 if i is None else i)
+                ref_d.append(np.nan if d is None else d)
+        np.testing.assert_array_equal(tri, ref_i)
+        np.testing.assert_allclose(dist, ref_d, rtol=1e-6)
+        np.testing.assert_array_equal(vis, np.where(np.array(ref_i) >= 0, 0, -1))
+        self.assertEqual(ref_i[0], 0)                 # (0, 0, 1) up hits the top face at 1
+        self.assertEqual(ref_d[17], 0.0)              # origin on the bottom face, straight down: distance 0, a hit
+        self.assertEqual(vis[17], 0)
+        self.assertTrue(np.all(vis[32:] == -1))       # outside the quads: all miss
+
+
 class TestShadowing(BakeCase):
     def test_closed_box_interior_is_dark(self):
         harness.reset()
