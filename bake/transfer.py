@@ -303,8 +303,23 @@ def cast(ray_cast, origins, dirs, need_distance=False):
             gc.enable()
 
 
-def _chunk_seed(seed, name, start):
-    return [int(seed) & 0xFFFFFFFF, zlib.crc32(name.encode()), int(start)]
+SCRAMBLE_BLOCK = 256           # vertices per independent random stream of ray scrambles
+
+
+def object_scrambles(seed, name, start, count):
+    """The scrambles (shifts, angles) of valid vertices start..start+count-1 of object ``name``: drawn per block of
+    SCRAMBLE_BLOCK vertices from (seed, name, block), so they do not depend on how the bake is chunked (fixed and
+    adaptive bakes, any chunk size: the same rays per vertex)."""
+    shifts = np.empty((count, 2), np.uint32)
+    ang = np.empty(count, np.float32)
+    B = SCRAMBLE_BLOCK
+    base = [int(seed) & 0xFFFFFFFF, zlib.crc32(name.encode())]
+    for b in range(start // B, (start + count + B - 1) // B):
+        lo, hi = max(start, b * B), min(start + count, (b + 1) * B)
+        sb, ab = vertex_scrambles(B, base + [b * B])
+        shifts[lo - start:hi - start] = sb[lo - b * B:hi - b * B]
+        ang[lo - start:hi - start] = ab[lo - b * B:hi - b * B]
+    return shifts, ang
 
 
 def _segment_sums(rows, values):
@@ -705,10 +720,12 @@ def bake_steps(context_or_scene, objects, settings, write=True):
     if (ray_vertices or ns) and settings.mode != 'UNSHADOWED':
         bvh = geo.bvh()
         ray_cast = bvh.ray_cast
-    chunk_v = max(1, settings.chunk_rays // max(1, S))
+    bounds = batch_bounds(S, settings.first_batch if settings.adaptive else None)
+    # Vertices per chunk: the first batch casts chunk_rays rays, so adaptive bakes cast in calls as big as fixed ones
+    # (later, longer batches yield every chunk_rays rays). Results do not depend on it (object_scrambles).
+    chunk_v = max(1, settings.chunk_rays // max(1, bounds[0][1] - bounds[0][0]))
     need_hits = settings.mode == 'INTERREFLECTED'
     inv_pi = 1.0 / math.pi
-    bounds = batch_bounds(S, settings.first_batch if settings.adaptive else None)
     t_unshadowed = float(np.linalg.norm(sh.cosine_lobe(np.array([[0.0, 0.0, 1.0]]), order))) * inv_pi
     tol = settings.tolerance * t_unshadowed
     counts_all = []
@@ -729,7 +746,7 @@ def bake_steps(context_or_scene, objects, settings, write=True):
                 m = vi.size
                 nrm = arr.normals[vi]
                 F = sh.tangent_frames(nrm).astype(np.float32)
-                shifts, ang = vertex_scrambles(m, _chunk_seed(settings.seed, arr.name, start))
+                shifts, ang = object_scrambles(settings.seed, arr.name, start, m)
                 origins = ray_origins(bvh, geo, voff + vi, arr.positions[vi], nrm, bias)
                 occ = np.zeros((m, nn))              # sum of y(w) over occluded rays
                 cnt = np.zeros(m, dtype=np.int64)    # rays cast per vertex

@@ -60,7 +60,9 @@ def bare_rays(geo, obj_index, settings):
     chunks = []
     for start in range(0, vi_all.size, chunk_v):
         vi = vi_all[start:start + chunk_v]
-        d = T.hemisphere_directions(arr.normals[vi], S, T._chunk_seed(settings.seed, arr.name, start))
+        shifts, ang = T.object_scrambles(settings.seed, arr.name, start, vi.size)
+        F = T.sh.tangent_frames(arr.normals[vi]).astype(np.float32)
+        d = np.moveaxis(T.sequence_directions(F, shifts, ang, 0, S), 0, -1)
         o = arr.positions[vi] + bias * arr.normals[vi]
         chunks.append((np.repeat(o, S, axis=0).tolist(), d.reshape(-1, 3).tolist()))
     return chunks

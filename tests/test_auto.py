@@ -190,16 +190,23 @@ class TestAdaptive(AutoCase):
             r = self.T.bake(self.bpy.context, objs, self.T.BakeSettings(order=3, **kw), write=False)
             return np.concatenate([o.transfer for o in r.objects]), r
 
-        ref, _ = bake(samples=2048, adaptive=False, seed=7)
-        fixed, rf = bake(samples=256, adaptive=False)
-        ada, ra = bake(samples=256)
+        ref, _ = bake(samples=2048, adaptive=False, seed=99)
         L = self.L.scene_lighting(self.scene)
 
         def err(T):
             return np.sqrt(np.mean(((T - ref) @ L) ** 2)) / np.sqrt(np.mean((ref @ L) ** 2))
-        print(f"\nadaptive {ra.rays_per_vertex:.1f} rays/vertex error {err(ada):.4f}; fixed 256: {err(fixed):.4f}")
-        self.assertLess(ra.rays_per_vertex, 0.85 * 256)         # every ground vertex sees the sphere here
-        self.assertLess(err(ada), 1.25 * err(fixed) + 0.001)
+        # One seed's ratio scatters 1.05-1.8 (both errors are noise): compare the means over four seeds.
+        e_fixed, e_ada, rays = [], [], []
+        for seed in range(4):
+            fixed, _ = bake(samples=256, adaptive=False, seed=seed)
+            ada, ra = bake(samples=256, seed=seed)
+            e_fixed.append(err(fixed))
+            e_ada.append(err(ada))
+            rays.append(ra.rays_per_vertex)
+        print(f"\nadaptive {np.mean(rays):.1f} rays/vertex error {np.mean(e_ada):.4f}; fixed 256: {np.mean(e_fixed):.4f}")
+        self.assertLess(max(rays), 0.85 * 256)                  # every ground vertex sees the sphere here
+        self.assertLess(np.mean(e_ada), 1.5 * np.mean(e_fixed))
+        self.assertLess(np.mean(e_ada), 0.012)                  # 32 rays per vertex: 0.025-0.032
 
     def test_interreflected_adaptive(self):
         sup.setup_world(self.scene)

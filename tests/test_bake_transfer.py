@@ -126,6 +126,24 @@ class TestCast(BakeCase):
         self.assertTrue(np.all(vis[32:] == -1))       # outside the quads: all miss
 
 
+    def test_chunking_changes_nothing(self):
+        """Per-vertex ray scrambles come in fixed blocks of vertices, not per chunk: a bake in steps of 10 vertices
+        (not a divisor of the block) equals the one-step bake, fixed and adaptive."""
+        sphere = sup.uv_sphere(location=(0, 0, 1.0), segments=32, rings=16)
+        ground = sup.grid("Ground", size=4.0, cuts=8)
+        self.assertGreater(len(sphere.data.vertices), self.T.SCRAMBLE_BLOCK)
+        for adaptive in (False, True):
+            with self.subTest(adaptive=adaptive):
+                big, small = (self.T.bake(self.bpy.context, [sphere, ground],
+                                          self.settings(order=3, samples=64, adaptive=adaptive, tolerance=0.0,
+                                                        chunk_rays=c), write=False)
+                              for c in (1 << 16, 640))
+                self.assertGreater(big.rays, 0)
+                self.assertEqual(big.rays, small.rays)
+                for a, b in zip(big.objects, small.objects):
+                    np.testing.assert_array_equal(a.transfer, b.transfer)
+
+
 class TestShadowing(BakeCase):
     def test_closed_box_interior_is_dark(self):
         harness.reset()
