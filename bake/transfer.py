@@ -13,7 +13,8 @@ Modes
 - ``SHADOWED``: ray-cast visibility over cosine-weighted, per-vertex randomized Sobol directions w_k (pdf cos/pi,
   :func:`hemisphere_directions`). The plain estimator is T = (1/N) sum_k V_k y(w_k). The bake uses the unbiased
   control-variate form T = cosine_lobe(n)/pi - (1/N) sum_{k occluded} y(w_k): the unshadowed part is exact (an
-  unoccluded vertex gets the analytic transfer, no noise) and the basis is only evaluated for occluded rays.
+  unoccluded vertex gets the analytic transfer, no noise); the sum over occluded rays is ``sh.row_sums`` (masked
+  moments for order <= 3, the basis at the occluded rays above).
 - ``INTERREFLECTED``: Sloan's multi-bounce transfer, RGB. Bounce 0 is the shadowed transfer T0 of every occluder
   vertex (unselected objects too; computed, not stored). Then ``bounces`` times
   T_b(p) = T0(p) + (1/N) sum_{k hits a front face} albedo(q_k) T_{b-1}(q_k),
