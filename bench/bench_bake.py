@@ -1,6 +1,6 @@
 """Benchmark of the transfer bake (prints everything in one run).
 
-    .venv/bpy-5.0.1/bin/python bench/bench_bake.py [--samples 256] [--big-vertices 250000]
+    .venv/bpy-5.0.1/bin/python bench/bench_bake.py [--samples 256] [--big-vertices 250000] [--repeat 9]
 
 1. Scene: Suzanne with Subdivision level 2 (~7.9k vertices, deform-free modifier -> baked on an applied copy) on a
    plane. Shadowed bake at --samples: wall time, rays/s.
@@ -108,7 +108,7 @@ def main():
     ap.add_argument("--samples", type=int, default=256)
     ap.add_argument("--big-vertices", type=int, default=250_000)
     ap.add_argument("--big-samples", type=int, default=4)
-    ap.add_argument("--repeat", type=int, default=5, help="bake/bare pairs for the overhead ratio")
+    ap.add_argument("--repeat", type=int, default=9, help="bake/bare pairs for the overhead ratio")
     args = ap.parse_args(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:])
 
     suz, plane = suzanne_scene()
