@@ -304,22 +304,28 @@ def cast(ray_cast, origins, dirs, need_distance=False):
             gc.enable()
 
 
-SCRAMBLE_BLOCK = 256           # vertices per independent random stream of ray scrambles
+_GAMMA = np.uint64(0x9E3779B97F4A7C15)
+
+
+def _splitmix64(key, index):
+    """SplitMix64 output ``index`` of the stream seeded by ``key`` (uint64 arrays, wrapping arithmetic)."""
+    x = np.uint64(key) + (index + np.uint64(1)) * _GAMMA
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
 
 
 def object_scrambles(seed, name, start, count):
-    """The scrambles (shifts, angles) of valid vertices start..start+count-1 of object ``name``: drawn per block of
-    SCRAMBLE_BLOCK vertices from (seed, name, block), so they do not depend on how the bake is chunked (fixed and
-    adaptive bakes, any chunk size: the same rays per vertex)."""
-    shifts = np.empty((count, 2), np.uint32)
-    ang = np.empty(count, np.float32)
-    B = SCRAMBLE_BLOCK
-    base = [int(seed) & 0xFFFFFFFF, zlib.crc32(name.encode())]
-    for b in range(start // B, (start + count + B - 1) // B):
-        lo, hi = max(start, b * B), min(start + count, (b + 1) * B)
-        sb, ab = vertex_scrambles(B, base + [b * B])
-        shifts[lo - start:hi - start] = sb[lo - b * B:hi - b * B]
-        ang[lo - start:hi - start] = ab[lo - b * B:hi - b * B]
+    """The scrambles (shifts (count, 2) uint32, azimuths (count,) float32 in [0, 2 pi)) of valid vertices
+    start..start+count-1 of object ``name``: SplitMix64 values indexed by the vertex, seeded by (seed, name), so they
+    do not depend on how the bake is chunked (fixed and adaptive bakes, any step size: the same rays per vertex)."""
+    key = (int(seed) & 0xFFFFFFFF) << 32 | zlib.crc32(name.encode())
+    i = np.arange(start, start + count, dtype=np.uint64) * np.uint64(2)
+    h1 = _splitmix64(key, i)
+    h2 = _splitmix64(key, i + np.uint64(1))
+    shifts = np.stack([(h1 >> np.uint64(32)).astype(np.uint32), (h1 & np.uint64(0xFFFFFFFF)).astype(np.uint32)],
+                      axis=1)
+    ang = ((h2 >> np.uint64(40)).astype(np.float64) * (2.0 * np.pi / 2.0 ** 24)).astype(np.float32)
     return shifts, ang
 
 

@@ -127,11 +127,11 @@ class TestCast(BakeCase):
 
 
     def test_chunking_changes_nothing(self):
-        """Per-vertex ray scrambles come in fixed blocks of vertices, not per chunk: a bake in steps of 10 vertices
-        (not a divisor of the block) equals the one-step bake, fixed and adaptive."""
+        """Per-vertex ray scrambles are a hash of the vertex, not drawn per chunk: a bake in steps of 10 vertices
+        equals the one-step bake, fixed and adaptive."""
         sphere = sup.uv_sphere(location=(0, 0, 1.0), segments=32, rings=16)
         ground = sup.grid("Ground", size=4.0, cuts=8)
-        self.assertGreater(len(sphere.data.vertices), self.T.SCRAMBLE_BLOCK)
+        self.assertGreater(len(sphere.data.vertices), 256)
         for adaptive in (False, True):
             with self.subTest(adaptive=adaptive):
                 big, small = (self.T.bake(self.bpy.context, [sphere, ground],
