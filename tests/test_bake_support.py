@@ -79,12 +79,13 @@ def link(obj, mat=None):
     return obj
 
 
-def uv_sphere(name="Sphere", radius=1.0, location=(0, 0, 0), segments=16, rings=8, mat=None):
+def bmesh_object(name, build, location=(0, 0, 0), mat=None):
+    """A smooth-shaded object in the scene whose mesh ``build(bm, bmesh)`` fills."""
     import bmesh
     b = bpy()
     me = b.data.meshes.new(name)
     bm = bmesh.new()
-    bmesh.ops.create_uvsphere(bm, u_segments=segments, v_segments=rings, radius=radius)
+    build(bm, bmesh)
     bm.to_mesh(me)
     bm.free()
     for p in me.polygons:
@@ -92,6 +93,11 @@ def uv_sphere(name="Sphere", radius=1.0, location=(0, 0, 0), segments=16, rings=
     ob = b.data.objects.new(name, me)
     ob.location = location
     return link(ob, mat)
+
+
+def uv_sphere(name="Sphere", radius=1.0, location=(0, 0, 0), segments=16, rings=8, mat=None):
+    return bmesh_object(name, lambda bm, bmesh: bmesh.ops.create_uvsphere(bm, u_segments=segments, v_segments=rings,
+                                                                          radius=radius), location, mat)
 
 
 def grid(name, size=2.0, cuts=8, location=(0, 0, 0), rotation=(0, 0, 0), mat=None):

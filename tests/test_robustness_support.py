@@ -321,18 +321,9 @@ def grid_object(name="Grid", cuts=4, size=2.0, location=(0, 0, 0), z=None):
 
 
 def ico(name="Ico", radius=1.0, subdivisions=1, location=(0, 0, 0)):
-    import bmesh
-    b = bpy()
-    me = b.data.meshes.new(name)
-    bm = bmesh.new()
-    bmesh.ops.create_icosphere(bm, subdivisions=subdivisions, radius=radius)
-    bm.to_mesh(me)
-    bm.free()
-    for p in me.polygons:
-        p.use_smooth = True
-    ob = b.data.objects.new(name, me)
-    ob.location = location
-    return link(ob)
+    import test_bake_support
+    return test_bake_support.bmesh_object(
+        name, lambda bm, bmesh: bmesh.ops.create_icosphere(bm, subdivisions=subdivisions, radius=radius), location)
 
 
 def principled(name, color=(0.8, 0.3, 0.2)):
