@@ -1,0 +1,214 @@
+"""The Geometry Nodes ray backend (bake/rays_gn.py) against the BVHTree loop (bake.transfer.cast, the oracle):
+same hits, triangles and distances on the bake's own rays; no trace in the user's file, undo history or saved .blend;
+the user's scene untouched."""
+
+import unittest
+
+import numpy as np
+
+import harness
+import test_bake_support as sup
+
+
+def _id_names(bpy):
+    """Every datablock of the user's file: {collection name: sorted names}."""
+    out = {}
+    for attr in dir(bpy.data):
+        coll = getattr(bpy.data, attr, None)
+        if isinstance(coll, bpy.types.bpy_prop_collection) and attr not in ("window_managers", "workspaces"):
+            try:
+                out[attr] = sorted(getattr(i, "name", "") for i in coll)
+            except TypeError:
+                continue
+    return out
+
+
+class RaysCase(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        import bpy
+        cls.bpy = bpy
+        cls.T = harness.addon_module('bake.transfer')
+        cls.M = harness.addon_module('bake.mesh')
+        cls.G = harness.addon_module('bake.rays_gn')
+
+    def geometry(self, objects):
+        return self.M.scene_geometry(self.bpy.context.evaluated_depsgraph_get(), objects)
+
+    def bake_rays(self, geo, oi, S, count=None, start=0):
+        """The bake's rays for object ``oi``: contact-aware origins (V, 3) and Sobol directions (3, V, S)."""
+        T = self.T
+        arr = geo.objects[oi]
+        vi = np.flatnonzero(arr.valid)[:count]
+        F = T.sh.tangent_frames(arr.normals[vi]).astype(np.float32)
+        shifts, ang = T.object_scrambles(0, arr.name, 0, vi.size)
+        dirs = T.sequence_directions(F, shifts, ang, start, start + S)
+        origins = T.ray_origins(geo.bvh(), geo, int(geo.vertex_offset[oi]) + vi, arr.positions[vi], arr.normals[vi],
+                                T.scene_bias(geo.diagonal))
+        return origins, dirs
+
+    def assert_same_hits(self, geo, rays, origins, dirs, bvh):
+        """Both kinds of cast equal the BVHTree loop; returns the number of hits.
+
+        Where two triangles are hit at the same distance either is the nearest: there the triangles may differ
+        (at most 1% of the hits), but only for a ray through their shared edge or vertex, or from an origin lying
+        on both (a contact vertex of an object resting on the ground starts on its own faces and the ground's)."""
+        ref_tri, ref_dist = self.T.cast(bvh.ray_cast, origins, dirs, True)
+        vis, none = rays.cast(origins, dirs)
+        self.assertIsNone(none)
+        self.assertEqual((vis.dtype, vis.shape), (np.int8, (dirs.shape[1] * dirs.shape[2],)))
+        self.assertTrue(set(np.unique(vis).tolist()) <= {0, -1})
+        tri, dist = rays.cast(origins, dirs, need_distance=True)
+        self.assertEqual((tri.dtype, dist.dtype), (np.int64, np.float64))
+        ref_hit = ref_tri >= 0
+        np.testing.assert_array_equal(vis >= 0, ref_hit)
+        np.testing.assert_array_equal(tri >= 0, ref_hit)
+        np.testing.assert_allclose(dist[ref_hit], ref_dist[ref_hit], rtol=1e-5, atol=1e-6 * geo.diagonal)
+        tie = np.flatnonzero(tri != ref_tri)
+        self.assertLessEqual(tie.size, 0.01 * ref_hit.sum())
+        shared = (geo.triangles[tri[tie]][:, :, None] == geo.triangles[ref_tri[tie]][:, None, :]).any(axis=(1, 2))
+        at_origin = np.abs(ref_dist[tie]) < 1e-6 * geo.diagonal          # the origin lies on both triangles
+        self.assertTrue((shared | at_origin).all(), "a different triangle: no neighbour, not at the origin")
+        self.assertTrue(np.isnan(dist[tri < 0]).all())
+        return int(ref_hit.sum())
+
+
+class TestSameHits(RaysCase):
+    def test_suzanne_subsurf_on_plane(self):
+        bpy = self.bpy
+        harness.reset()
+        bpy.ops.mesh.primitive_monkey_add(location=(0, 0, 1))
+        suz = bpy.context.object
+        suz.modifiers.new("sub", 'SUBSURF').levels = 2
+        plane = sup.grid("Plane", size=8, cuts=10)
+        geo = self.geometry([suz, plane])
+        self.assertGreater(len(geo.triangles), 15000)
+        bvh = geo.bvh()
+        with self.G.GeometryNodesRays(geo) as rays:
+            # Several casts of different sizes through one backend: every one is re-evaluated, none reuses old rays.
+            for oi, S, count, start in ((0, 32, 3000, 0), (1, 16, None, 0), (0, 8, 500, 32), (0, 1, 7, 5)):
+                with self.subTest(object=oi, S=S):
+                    origins, dirs = self.bake_rays(geo, oi, S, count, start)
+                    hits = self.assert_same_hits(geo, rays, origins, dirs, bvh)
+                    n = dirs.shape[1] * S
+                    self.assertTrue(0 < hits < n, (hits, n))        # both hits and misses are compared
+            empty = rays.cast(np.zeros((0, 3)), np.zeros((3, 0, 4), np.float32), True)
+            self.assertEqual((empty[0].size, empty[1].size), (0, 0))
+
+    def test_object_resting_on_plane(self):
+        """A sphere touching the ground: the contact origins (zero offset at the contact vertex) hit the same
+        surfaces in both backends, and a face hit right at the origin (distance ~0) counts in both."""
+        harness.reset()
+        sphere = sup.uv_sphere(radius=1.0, location=(0, 0, 1.0), segments=24, rings=12)
+        plane = sup.grid("Ground", size=6, cuts=12)
+        geo = self.geometry([sphere, plane])
+        bvh = geo.bvh()
+        with self.G.GeometryNodesRays(geo) as rays:
+            for oi in (0, 1):
+                origins, dirs = self.bake_rays(geo, oi, 64)
+                self.assert_same_hits(geo, rays, origins, dirs, bvh)
+            # Straight down from the sphere's lowest vertex (on the ground): the ground at distance ~0.
+            low = int(np.argmin(geo.objects[0].positions[:, 2]))
+            o = geo.objects[0].positions[low:low + 1]
+            d = np.array([0.0, 0.0, -1.0], np.float32).reshape(3, 1, 1)
+            tri, dist = rays.cast(o, d, True)
+            ref_tri, ref_dist = self.T.cast(bvh.ray_cast, o, d, True)
+            ground = int(geo.triangle_offset[1])
+            self.assertGreaterEqual(min(tri[0], ref_tri[0]), ground)      # a ground triangle (a tie: any of them)
+            self.assertLess(max(abs(dist[0]), abs(ref_dist[0])), 1e-6)
+
+
+class TestNoTrace(RaysCase):
+    def scene(self):
+        bpy = self.bpy
+        harness.reset()
+        a = sup.uv_sphere(location=(0, 0, 1.5))
+        b = sup.grid("Ground", size=4, cuts=4)
+        sup.select_only([b], active=a)
+        bpy.context.scene.frame_set(7)
+        return a, b
+
+    def user_state(self):
+        bpy = self.bpy
+        vl = bpy.context.view_layer
+        return (_id_names(bpy), bpy.context.scene.frame_current, vl.objects.active.name,
+                sorted(o.name for o in vl.objects if o.select_get()), len(bpy.context.scene.view_layers),
+                sorted(o.name for o in bpy.context.evaluated_depsgraph_get().objects))
+
+    def test_user_file_untouched_and_save(self):
+        bpy = self.bpy
+        a, b = self.scene()
+        before = self.user_state()
+        geo = self.geometry([a, b])
+        rays = self.G.GeometryNodesRays(geo)
+        try:
+            o, d = self.bake_rays(geo, 0, 8)
+            self.assertGreater(int((rays.cast(o, d)[0] >= 0).sum()), 0)
+            self.assertEqual(self.user_state(), before)
+            path = harness.tmp_path("rays_open.blend")
+            bpy.ops.wm.save_as_mainfile(filepath=path, copy=True)
+            with bpy.data.libraries.load(path) as (src, _dst):
+                saved = {k: sorted(getattr(src, k)) for k in ("objects", "meshes", "node_groups", "scenes")}
+            self.assertEqual(saved, {k: before[0][k] for k in saved})
+            self.assertEqual(saved["objects"], sorted([a.name, b.name]))
+        finally:
+            rays.close()
+        rays.close()                                   # idempotent
+        self.assertEqual(self.user_state(), before)
+        with self.assertRaises(self.G.RaysError):
+            rays.cast(o, d)
+
+    def test_undo_history(self):
+        bpy = self.bpy
+        a, b = self.scene()
+        before = _id_names(bpy)
+        geo = self.geometry([a, b])
+        with self.G.GeometryNodesRays(geo) as rays:
+            bpy.ops.ed.undo_push(message="while casting")
+            a.location.x += 1.0
+            bpy.ops.ed.undo_push(message="moved")
+            rays.cast(*self.bake_rays(geo, 0, 4))
+            name = a.name
+            bpy.ops.ed.undo()
+            self.assertEqual(bpy.data.objects[name].location.x, 0.0)       # the undo step was really applied
+            self.assertEqual(_id_names(bpy), before)
+            bpy.ops.ed.redo()
+            self.assertEqual(bpy.data.objects[name].location.x, 1.0)
+            self.assertEqual(_id_names(bpy), before)
+        bpy.ops.ed.undo()
+        self.assertEqual(_id_names(bpy), before)
+
+    def test_cancel_and_exception_free_everything(self):
+        a, b = self.scene()
+        geo = self.geometry([a, b])
+        made = []
+
+        def steps(fail):
+            with self.G.GeometryNodesRays(geo) as rays:
+                made.append(rays)
+                o, d = self.bake_rays(geo, 0, 4)
+                yield rays.cast(o, d)
+                if fail:
+                    raise ValueError("boom")
+                yield rays.cast(o, d)
+
+        gen = steps(False)
+        next(gen)
+        gen.close()                                        # cancel between steps
+        with self.assertRaises(ValueError):
+            list(steps(True))
+        self.assertEqual(len(made), 2)
+        for rays in made:
+            self.assertFalse(rays._finalizer.alive)
+        # Dropped without close(): the garbage collector frees the temporary database.
+        rays = self.G.GeometryNodesRays(geo)
+        fin = rays._finalizer
+        del rays
+        import gc
+        gc.collect()
+        self.assertFalse(fin.alive)
+
+
+if __name__ == "__main__":
+    unittest.main()
