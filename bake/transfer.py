@@ -37,7 +37,7 @@ lighting += sun transfer x RGB flux.
 
 Rays start at the vertex offset by ``BIAS_FACTOR`` x the scene's bounding-box diagonal along the normal, so tiny and
 huge scenes bake the same; where another surface lies within that offset (an object resting on the ground), the
-offset shrinks so rays never start beyond it (:func:`ray_origins`). Vertices with a zero normal get zero transfer (counted in the result's warnings).
+offset shrinks so rays never start beyond it (``rays.ray_origins``). Vertices with a zero normal get zero transfer (counted in the result's warnings).
 
 Storage (layout ``flat4-v1``)
 -----------------------------
@@ -53,17 +53,15 @@ and for an automatic order auto_order, error_budget, predicted_error (percent; -
 The work is the generator :func:`bake_steps`; results are written only after its last step (all or nothing).
 """
 
-import gc
 import math
 import time
 import zlib
-from itertools import chain, repeat
-from operator import itemgetter
 
 import numpy as np
 
 from .. import sh
 from . import mesh as meshdata
+from . import rays as raycast
 
 MODES = ('UNSHADOWED', 'SHADOWED', 'INTERREFLECTED')
 MAX_ORDER = 16
@@ -80,10 +78,6 @@ BIAS_FACTOR = 1e-4
 EEVEE_MAX_MESH_ATTRIBUTES = 14
 CHUNK_RAYS = 1 << 16          # rays per step (a step takes ~0.07 s; 2^17 and 2^18 cast no faster, bench_bake)
 ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
-_INDEX = itemgetter(2)
-_DIST = itemgetter(3)
-_INDEX_DIST = itemgetter(2, 3)
-_FIRST, _SECOND = itemgetter(0), itemgetter(1)
 
 
 class BakeError(Exception):
@@ -209,7 +203,7 @@ _TOP_BIT = np.uint32(0x80000000)
 
 def sequence_directions(F, shifts, ang, start, end):
     """Directions start..end-1 of each vertex's scrambled Sobol sequence (frames F), component-major:
-    (3, V, end - start) float32, contiguous per component (what :func:`cast` turns into Python floats).
+    (3, V, end - start) float32, contiguous per component (what ``rays.cast`` turns into Python floats).
 
     The shifted point u in [0, 1)^2 maps to 2u - 1 = (bits ^ 2^31 as int32) / 2^31 exactly; the per-vertex azimuth
     rotation is applied to the frame's tangents (V work) instead of to every direction."""
@@ -266,42 +260,6 @@ def batch_bounds(samples, first=None):
         a, b = b, 2 * b
     out.append((a, samples))
     return out
-
-
-def cast(ray_cast, origins, dirs, need_distance=False):
-    """Cast ``len(origins) * S`` rays: origin i with each of its S directions ``dirs[:, i]`` (3, V, S).
-
-    The loop is ``map(ray_cast, origins, directions)``: no per-ray Python bytecode. Directions are fed by
-    ``zip`` over memoryview iterators of the three float32 components: each float is made as it is used and freed
-    right after (the float free list recycles it; building lists of millions of floats first cost 7 % more); zip
-    reuses its result tuple; origins repeat per vertex; only the needed fields of each result are kept, by
-    numpy.fromiter in C; the garbage collector is paused meanwhile (the millions of short-lived objects would
-    otherwise trigger needless collections).
-    Returns (tri, dist): int64 (V*S,) hit triangle index (-1 = miss) and, when asked, float64 hit distances.
-    Without ``need_distance`` only visibility is kept: tri is 0 for a hit (any triangle) and -1 for a miss (int8).
-    """
-    S = dirs.shape[2]
-    n = dirs.shape[1] * S
-    gc_was = gc.isenabled()
-    gc.disable()
-    try:
-        olist = origins.tolist()
-        comps = [memoryview(np.ravel(dirs[j])) for j in range(3)]
-        rays = map(ray_cast, chain.from_iterable(map(repeat, olist, repeat(S))), zip(*comps))
-        if not need_distance:
-            # Visibility only: a hit has a distance (possibly -0.0: a surface through the origin), a miss None,
-            # which fromiter stores as NaN.
-            dist = np.fromiter(map(_DIST, rays), dtype=np.float32, count=n)
-            return (dist == dist).view(np.int8) - np.int8(1), None     # 0 = hit, -1 = miss
-        res = list(map(_INDEX_DIST, rays))
-        idx = np.fromiter(map(_FIRST, res), dtype=np.float64, count=n)      # NaN for a miss
-        dist = np.fromiter(map(_SECOND, res), dtype=np.float64, count=n)
-        miss = np.isnan(idx)                                                # a miss: index -1, distance NaN
-        idx[miss] = -1.0
-        return idx.astype(np.int64), dist
-    finally:
-        if gc_was:
-            gc.enable()
 
 
 _GAMMA = np.uint64(0x9E3779B97F4A7C15)
@@ -601,64 +559,6 @@ def _resolve(context_or_scene):
     return scene, vl, dg
 
 
-def ray_origins(bvh, geo, vertex_ids, positions, normals, bias):
-    """Ray origins p + b n per vertex: b = ``bias``, except where another surface lies within the bias of the offset
-    point (an object resting on another: a sphere's lowest vertex on the ground). There the offset would put the
-    origin beyond that surface, whose far side the rays would then see through; b shrinks to half the distance from
-    the vertex to that surface instead (zero for exact contact: rays then start on both surfaces and hit them).
-
-    Faces adjacent to the vertex (its own triangles) are ignored; ``vertex_ids`` are global vertex indices into
-    ``geo.triangles``. One BVH range query per vertex near another object's bounding box.
-    """
-    starts = positions + bias * normals
-    reach = 1.01 * bias         # a surface through the vertex itself (exact contact) is at distance bias
-    # Only vertices within reach of another object's bounding box can have a foreign surface that near (a surface
-    # of the vertex's own mesh folded back within 1e-4 of the scene size is not looked for).
-    vids = np.asarray(vertex_ids)
-    owner_obj = np.searchsorted(geo.vertex_offset, vids, side='right') - 1
-    lo, hi = geo.object_bounds()
-    close = np.zeros(len(starts), dtype=bool)
-    for oi in range(len(lo)):
-        inside = np.all((starts >= lo[oi] - reach) & (starts <= hi[oi] + reach), axis=1) & (owner_obj != oi)
-        close |= inside
-    idx = np.flatnonzero(close)
-    if not idx.size:
-        return starts
-    near = list(map(bvh.find_nearest_range, starts[idx].tolist(), repeat(reach)))
-    counts = np.fromiter(map(len, near), dtype=np.int64, count=len(near))
-    if not counts.any():
-        return starts
-    flat = list(chain.from_iterable(near))
-    faces = np.fromiter(map(_INDEX, flat), dtype=np.int64, count=len(flat))
-    owner = idx[np.repeat(np.arange(len(near)), counts)]
-    foreign = np.flatnonzero(~(geo.triangles[faces] == vids[owner, None]).any(axis=1))
-    if not foreign.size:
-        return starts
-    offsets = np.full(len(positions), float(bias))
-    locs = np.array([flat[i][0] for i in foreign.tolist()], dtype=np.float64)
-    rows = owner[foreign]
-    dist = np.linalg.norm(locs - positions[rows], axis=1)
-    np.minimum.at(offsets, rows, 0.5 * dist)
-    return positions + offsets[:, None] * normals
-
-
-def _cast_pieces(ray_cast, origins, dirs, need_distance, chunk_rays, progress):
-    """:func:`cast` in pieces of at most ``chunk_rays`` rays, yielding ``progress(rays so far in this call)`` between
-    pieces (a sub-generator); returns (tri, dist) like cast."""
-    V, S = dirs.shape[1:]
-    per = max(1, int(chunk_rays) // max(1, S))
-    tris, dists = [], []
-    for s in range(0, V, per):
-        t, d = cast(ray_cast, origins[s:s + per], dirs[:, s:s + per], need_distance)
-        tris.append(t)
-        dists.append(d)
-        if s + per < V:
-            yield progress(min(s + per, V) * S)
-    tri = np.concatenate(tris) if tris else np.zeros(0, np.int64)
-    dist = np.concatenate(dists) if need_distance and dists else None
-    return tri, dist
-
-
 def bake_steps(context_or_scene, objects, settings, write=True):
     """Bake transfer for ``objects`` (mesh objects); a generator of steps.
 
@@ -723,104 +623,107 @@ def bake_steps(context_or_scene, objects, settings, write=True):
         if settings.mode != 'UNSHADOWED' else 0
     rays = sun_rays = 0
     done_vertices = 0
-    ray_cast = bvh = None
+    backend = None
     if (ray_vertices or ns) and settings.mode != 'UNSHADOWED':
-        bvh = geo.bvh()
-        ray_cast = bvh.ray_cast
-    bounds = batch_bounds(S, settings.first_batch if settings.adaptive else None)
-    # Vertices per chunk: the first batch casts chunk_rays rays, so adaptive bakes cast in calls as big as fixed ones
-    # (later, longer batches yield every chunk_rays rays). Results do not depend on it (object_scrambles).
-    chunk_v = max(1, settings.chunk_rays // max(1, bounds[0][1] - bounds[0][0]))
-    need_hits = settings.mode == 'INTERREFLECTED'
-    inv_pi = 1.0 / math.pi
-    t_unshadowed = float(np.linalg.norm(sh.cosine_lobe(np.array([[0.0, 0.0, 1.0]]), order))) * inv_pi
-    tol = settings.tolerance * t_unshadowed
-    counts_all = []
+        backend = raycast.make_backend(geo)
+    try:
+        bounds = batch_bounds(S, settings.first_batch if settings.adaptive else None)
+        # Vertices per chunk: the first batch casts chunk_rays rays, so adaptive bakes cast in calls as big as fixed ones
+        # (later, longer batches yield every chunk_rays rays). Results do not depend on it (object_scrambles).
+        chunk_v = max(1, settings.chunk_rays // max(1, bounds[0][1] - bounds[0][0]))
+        need_hits = settings.mode == 'INTERREFLECTED'
+        inv_pi = 1.0 / math.pi
+        t_unshadowed = float(np.linalg.norm(sh.cosine_lobe(np.array([[0.0, 0.0, 1.0]]), order))) * inv_pi
+        tol = settings.tolerance * t_unshadowed
+        counts_all = []
 
-    for oi in cast_objects:
-        arr = geo.objects[oi]
-        V = arr.vertex_count
-        T = np.zeros((V, nn + ns))
-        valid_idx = np.flatnonzero(arr.valid)
-        if valid_idx.size:
-            T[valid_idx, :nn] = sh.cosine_lobe(arr.normals[valid_idx], order) * inv_pi
-            if ns:
-                T[valid_idx, nn:] = np.maximum(arr.normals[valid_idx] @ sun_dirs.T, 0.0) * inv_pi
-        if settings.mode != 'UNSHADOWED' and oi not in skip:
-            voff = int(geo.vertex_offset[oi])
-            for start in range(0, valid_idx.size, chunk_v):
-                vi = valid_idx[start:start + chunk_v]
-                m = vi.size
-                nrm = arr.normals[vi]
-                F = sh.tangent_frames(nrm).astype(np.float32)
-                shifts, ang = object_scrambles(settings.seed, arr.name, start, m)
-                origins = ray_origins(bvh, geo, voff + vi, arr.positions[vi], nrm, bias)
-                occ = np.zeros((m, nn))              # sum of y(w) over occluded rays
-                cnt = np.zeros(m, dtype=np.int64)    # rays cast per vertex
-                prev = None
-                calm = np.zeros(m, dtype=bool)        # the last change was already below the tolerance
-                active = np.arange(m)
-                hit_recs = []
-                for bi, (a, b) in enumerate(bounds):
-                    if not active.size:
-                        break
-                    dirs = sequence_directions(F[active], shifts[active], ang[active], a, b)
-                    L = b - a
-                    msg = f"{arr.name}: {min(start + chunk_v, valid_idx.size)}/{valid_idx.size} vertices"
+        for oi in cast_objects:
+            arr = geo.objects[oi]
+            V = arr.vertex_count
+            T = np.zeros((V, nn + ns))
+            valid_idx = np.flatnonzero(arr.valid)
+            if valid_idx.size:
+                T[valid_idx, :nn] = sh.cosine_lobe(arr.normals[valid_idx], order) * inv_pi
+                if ns:
+                    T[valid_idx, nn:] = np.maximum(arr.normals[valid_idx] @ sun_dirs.T, 0.0) * inv_pi
+            if settings.mode != 'UNSHADOWED' and oi not in skip:
+                voff = int(geo.vertex_offset[oi])
+                for start in range(0, valid_idx.size, chunk_v):
+                    vi = valid_idx[start:start + chunk_v]
+                    m = vi.size
+                    nrm = arr.normals[vi]
+                    F = sh.tangent_frames(nrm).astype(np.float32)
+                    shifts, ang = object_scrambles(settings.seed, arr.name, start, m)
+                    origins = raycast.ray_origins(backend, geo, voff + vi, arr.positions[vi], nrm, bias)
+                    occ = np.zeros((m, nn))              # sum of y(w) over occluded rays
+                    cnt = np.zeros(m, dtype=np.int64)    # rays cast per vertex
+                    prev = None
+                    calm = np.zeros(m, dtype=bool)        # the last change was already below the tolerance
+                    active = np.arange(m)
+                    hit_recs = []
+                    for bi, (a, b) in enumerate(bounds):
+                        if not active.size:
+                            break
+                        dirs = sequence_directions(F[active], shifts[active], ang[active], a, b)
+                        L = b - a
+                        msg = f"{arr.name}: {min(start + chunk_v, valid_idx.size)}/{valid_idx.size} vertices"
 
-                    def progress(r, _base=rays, _msg=msg):
-                        frac = (done_vertices + m * (bi + 1) / len(bounds)) / max(1, ray_vertices)
-                        return 0.95 * min(1.0, frac), _msg, _base + r
+                        def progress(r, _base=rays, _msg=msg):
+                            frac = (done_vertices + m * (bi + 1) / len(bounds)) / max(1, ray_vertices)
+                            return 0.95 * min(1.0, frac), _msg, _base + r
 
-                    tri, dist = yield from _cast_pieces(ray_cast, origins[active], dirs, need_hits,
-                                                        settings.chunk_rays, progress)
-                    rays += active.size * L
-                    cnt[active] += L
-                    hitmask = (tri >= 0).reshape(active.size, L)
-                    nhits = np.count_nonzero(hitmask, axis=1) if len(bounds) > 1 else None
-                    if hitmask.any():
-                        occ[active] += sh.row_sums(dirs[0], dirs[1], dirs[2], hitmask, order)
-                        if need_hits:
-                            hit = np.flatnonzero(hitmask.ravel())
-                            rows = active[hit // L]
-                            hd = dirs.reshape(3, -1)[:, hit].T
-                            hit_recs.append((rows, origins[rows], hd, tri[hit], dist[hit]))
-                    if len(bounds) > 1:                       # adaptive: which vertices go on
-                        est = occ[active] / cnt[active, None]
-                        keep = np.ones(active.size, dtype=bool)
-                        if bi == 0:
-                            keep &= nhits > 0                       # every ray escaped: exact analytic transfer
-                        elif prev is not None:
-                            small = np.linalg.norm(est - prev, axis=1) < tol
-                            keep &= ~(small & calm[active])      # two small changes in a row: converged
-                            calm[active] = small
-                        prev = est[keep]
-                        active = active[keep]
-                    yield 0.95 * min(1.0, (done_vertices + m * (bi + 1) / len(bounds)) / max(1, ray_vertices)), \
-                        msg, rays
-                T[vi, :nn] -= occ / np.maximum(cnt, 1)[:, None]
-                counts_all.append(cnt)
-                done_vertices += m
-                if need_hits and hit_recs:
-                    rows = np.concatenate([h[0] for h in hit_recs])
-                    entries.append(_gather_entries(geo, voff + vi[rows], np.concatenate([h[1] for h in hit_recs]),
-                                                   np.concatenate([h[2] for h in hit_recs]),
-                                                   np.concatenate([h[3] for h in hit_recs]),
-                                                   np.concatenate([h[4] for h in hit_recs]), cnt[rows]))
-        if ns and settings.mode != 'UNSHADOWED' and oi not in skip and valid_idx.size:
-            # Sun visibility: one ray per vertex and sun, toward the sun (vertices facing away get 0 anyway).
-            for k in range(ns):
-                lit = valid_idx[arr.normals[valid_idx] @ sun_dirs[k] > 0]
-                if not lit.size:
-                    continue
-                origins = ray_origins(bvh, geo, int(geo.vertex_offset[oi]) + lit, arr.positions[lit],
-                                      arr.normals[lit], bias)
-                dirs = np.broadcast_to(sun_dirs[k].astype(np.float32)[:, None, None], (3, lit.size, 1))
-                tri, _ = cast(ray_cast, origins, dirs)
-                T[lit[tri >= 0], nn + k] = 0.0
-                sun_rays += lit.size
-            yield 0.95 * min(1.0, done_vertices / max(1, ray_vertices)), f"{arr.name}: sun visibility", rays
-        T0[oi] = T
+                        tri, dist = yield from raycast.cast_pieces(backend, origins[active], dirs, need_hits,
+                                                                   settings.chunk_rays, progress)
+                        rays += active.size * L
+                        cnt[active] += L
+                        hitmask = (tri >= 0).reshape(active.size, L)
+                        nhits = np.count_nonzero(hitmask, axis=1) if len(bounds) > 1 else None
+                        if hitmask.any():
+                            occ[active] += sh.row_sums(dirs[0], dirs[1], dirs[2], hitmask, order)
+                            if need_hits:
+                                hit = np.flatnonzero(hitmask.ravel())
+                                rows = active[hit // L]
+                                hd = dirs.reshape(3, -1)[:, hit].T
+                                hit_recs.append((rows, origins[rows], hd, tri[hit], dist[hit]))
+                        if len(bounds) > 1:                       # adaptive: which vertices go on
+                            est = occ[active] / cnt[active, None]
+                            keep = np.ones(active.size, dtype=bool)
+                            if bi == 0:
+                                keep &= nhits > 0                       # every ray escaped: exact analytic transfer
+                            elif prev is not None:
+                                small = np.linalg.norm(est - prev, axis=1) < tol
+                                keep &= ~(small & calm[active])      # two small changes in a row: converged
+                                calm[active] = small
+                            prev = est[keep]
+                            active = active[keep]
+                        yield 0.95 * min(1.0, (done_vertices + m * (bi + 1) / len(bounds)) / max(1, ray_vertices)), \
+                            msg, rays
+                    T[vi, :nn] -= occ / np.maximum(cnt, 1)[:, None]
+                    counts_all.append(cnt)
+                    done_vertices += m
+                    if need_hits and hit_recs:
+                        rows = np.concatenate([h[0] for h in hit_recs])
+                        entries.append(_gather_entries(geo, voff + vi[rows], np.concatenate([h[1] for h in hit_recs]),
+                                                       np.concatenate([h[2] for h in hit_recs]),
+                                                       np.concatenate([h[3] for h in hit_recs]),
+                                                       np.concatenate([h[4] for h in hit_recs]), cnt[rows]))
+            if ns and settings.mode != 'UNSHADOWED' and oi not in skip and valid_idx.size:
+                # Sun visibility: one ray per vertex and sun, toward the sun (vertices facing away get 0 anyway).
+                for k in range(ns):
+                    lit = valid_idx[arr.normals[valid_idx] @ sun_dirs[k] > 0]
+                    if not lit.size:
+                        continue
+                    origins = raycast.ray_origins(backend, geo, int(geo.vertex_offset[oi]) + lit, arr.positions[lit],
+                                                  arr.normals[lit], bias)
+                    dirs = np.broadcast_to(sun_dirs[k].astype(np.float32)[:, None, None], (3, lit.size, 1))
+                    tri, _ = backend.cast(origins, dirs)
+                    T[lit[tri >= 0], nn + k] = 0.0
+                    sun_rays += lit.size
+                yield 0.95 * min(1.0, done_vertices / max(1, ray_vertices)), f"{arr.name}: sun visibility", rays
+            T0[oi] = T
+    finally:
+        if backend is not None:
+            backend.close()
 
     kk = nn + ns
     if settings.mode == 'INTERREFLECTED':

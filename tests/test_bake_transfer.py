@@ -108,8 +108,9 @@ class TestCast(BakeCase):
         dirs = rng.normal(size=(3, 3, 16)).astype(np.float32)
         dirs[:, :, 0] = np.array([0, 0, 1], np.float32)[:, None]          # straight up: the top face / none
         dirs[:, :, 1] = np.array([0, 0, -3], np.float32)[:, None]         # down, not unit length
-        tri, dist = self.T.cast(bvh.ray_cast, origins, dirs, need_distance=True)
-        vis, none = self.T.cast(bvh.ray_cast, origins, dirs)
+        rays = harness.addon_module('bake.rays')
+        tri, dist = rays.cast(bvh.ray_cast, origins, dirs, need_distance=True)
+        vis, none = rays.cast(bvh.ray_cast, origins, dirs)
         self.assertIsNone(none)
         ref_i, ref_d = [], []
         for v in range(3):
@@ -269,8 +270,10 @@ class TestSafety(BakeCase):
         self.bake_op([sphere], mode='SHADOWED', order=2, samples=8)
         before = [sup.state(o.data) for o in (sphere, ground)]
         T = self.T
-        # 1) failure while casting
-        orig_cast = T.cast
+        rays = harness.addon_module('bake.rays')
+        # 1) failure while casting (the BVH backend's cast)
+        self.assertEqual(rays.DEFAULT_BACKEND, 'BVH')
+        orig_cast = rays.cast
         calls = [0]
 
         def failing_cast(*a, **k):
@@ -278,12 +281,13 @@ class TestSafety(BakeCase):
             if calls[0] == 2:
                 raise RuntimeError("boom")
             return orig_cast(*a, **k)
-        T.cast = failing_cast
+        rays.cast = failing_cast
         try:
             with self.assertRaises(RuntimeError):
                 T.bake(self.bpy.context, [sphere, ground], self.settings(order=3, samples=32, chunk_rays=256))
         finally:
-            T.cast = orig_cast
+            rays.cast = orig_cast
+        self.assertEqual(calls[0], 2)
         self.assertEqual([sup.state(o.data) for o in (sphere, ground)], before)
         # 2) failure while writing the second mesh: the first one is restored too
         orig_write = T.write_transfer

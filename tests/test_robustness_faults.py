@@ -104,12 +104,12 @@ class TestExceptions(FaultCase):
 
     def test_exception_mid_bake_rolls_back(self):
         sh = harness.addon_module("sh")
-        targets = [(self.transfer, "cast", 'SHADOWED'), (self.transfer, "cast", 'INTERREFLECTED'),
+        rays = harness.addon_module("bake.rays")
+        targets = [(rays, "cast_pieces", 'SHADOWED'), (rays, "cast_pieces", 'INTERREFLECTED'),
                    (self.transfer, "_barycentric", 'INTERREFLECTED'), (sh, "cosine_lobe", 'UNSHADOWED'),
                    (self.transfer, "write_transfer", 'SHADOWED')]
         for module, name, mode in targets:
-            if not hasattr(module, name):
-                continue
+            self.assertTrue(hasattr(module, name), f"{module.__name__}.{name} is gone: update this test")
             for after in (0, 1):
                 with self.subTest(function=name, mode=mode, after=after):
                     self.setUp()

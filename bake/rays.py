@@ -1,0 +1,146 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Ray backends: cast many rays against a :class:`~.mesh.SceneGeometry`, and place ray origins.
+
+A backend is built from a SceneGeometry by :func:`make_backend` (the one place that chooses it) and offers
+
+- ``cast(origins (V, 3) float64, dirs (3, V, S) float32, need_distance=False) -> (tri, dist)``: origin i with each of
+  its S directions ``dirs[:, i]``, in vertex-major order. ``tri`` is int64 (V*S,) hit triangle index (a row of
+  ``geo.triangles``; -1 = miss) and ``dist`` float64 hit distances (NaN for a miss) when ``need_distance``; without
+  it only visibility is kept: ``tri`` is int8, 0 for a hit (any triangle) and -1 for a miss, and ``dist`` is None.
+- ``find_nearest_range(points (P, 3), radius) -> list`` of, per point, the (location, normal, triangle, distance)
+  of every triangle within ``radius`` (what ``BVHTree.find_nearest_range`` returns).
+- ``close()``: free what it holds (called when the bake ends, also on cancel and on exceptions).
+
+:class:`BVHBackend` casts with ``mathutils.bvhtree.BVHTree`` (one core; the reference the others are tested against).
+"""
+
+import gc
+from itertools import chain, repeat
+from operator import itemgetter
+
+import numpy as np
+
+_INDEX = itemgetter(2)
+_DIST = itemgetter(3)
+_INDEX_DIST = itemgetter(2, 3)
+_FIRST, _SECOND = itemgetter(0), itemgetter(1)
+
+
+def cast(ray_cast, origins, dirs, need_distance=False):
+    """Cast ``len(origins) * S`` rays with ``ray_cast`` (a ``BVHTree.ray_cast``): origin i with each of its S
+    directions ``dirs[:, i]`` (3, V, S); returns (tri, dist) as the module docstring says.
+
+    The loop is ``map(ray_cast, origins, directions)``: no per-ray Python bytecode. Directions are fed by
+    ``zip`` over memoryview iterators of the three float32 components: each float is made as it is used and freed
+    right after (the float free list recycles it; building lists of millions of floats first cost 7 % more); zip
+    reuses its result tuple; origins repeat per vertex; only the needed fields of each result are kept, by
+    numpy.fromiter in C; the garbage collector is paused meanwhile (the millions of short-lived objects would
+    otherwise trigger needless collections).
+    """
+    S = dirs.shape[2]
+    n = dirs.shape[1] * S
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        olist = origins.tolist()
+        comps = [memoryview(np.ravel(dirs[j])) for j in range(3)]
+        rays = map(ray_cast, chain.from_iterable(map(repeat, olist, repeat(S))), zip(*comps))
+        if not need_distance:
+            # Visibility only: a hit has a distance (possibly -0.0: a surface through the origin), a miss None,
+            # which fromiter stores as NaN.
+            dist = np.fromiter(map(_DIST, rays), dtype=np.float32, count=n)
+            return (dist == dist).view(np.int8) - np.int8(1), None     # 0 = hit, -1 = miss
+        res = list(map(_INDEX_DIST, rays))
+        idx = np.fromiter(map(_FIRST, res), dtype=np.float64, count=n)      # NaN for a miss
+        dist = np.fromiter(map(_SECOND, res), dtype=np.float64, count=n)
+        miss = np.isnan(idx)                                                # a miss: index -1, distance NaN
+        idx[miss] = -1.0
+        return idx.astype(np.int64), dist
+    finally:
+        if gc_was:
+            gc.enable()
+
+
+class BVHBackend:
+    """Rays through a ``mathutils.bvhtree.BVHTree`` of every world-space triangle of the scene (one core)."""
+
+    name = 'BVH'
+
+    def __init__(self, geo):
+        self.tree = geo.bvh()
+
+    def cast(self, origins, dirs, need_distance=False):
+        return cast(self.tree.ray_cast, origins, dirs, need_distance)
+
+    def find_nearest_range(self, points, radius):
+        return list(map(self.tree.find_nearest_range, np.asarray(points).tolist(), repeat(float(radius))))
+
+    def close(self):
+        self.tree = None
+
+
+BACKENDS = {BVHBackend.name: BVHBackend}
+DEFAULT_BACKEND = BVHBackend.name
+
+
+def make_backend(geo, kind=None):
+    """The ray backend the bake uses for ``geo``: ``kind`` (a key of ``BACKENDS``) or ``DEFAULT_BACKEND``."""
+    return BACKENDS[kind or DEFAULT_BACKEND](geo)
+
+
+def cast_pieces(backend, origins, dirs, need_distance, chunk_rays, progress):
+    """``backend.cast`` in pieces of at most ``chunk_rays`` rays, yielding ``progress(rays so far in this call)``
+    between pieces (a sub-generator); returns (tri, dist) like cast."""
+    V, S = dirs.shape[1:]
+    per = max(1, int(chunk_rays) // max(1, S))
+    tris, dists = [], []
+    for s in range(0, V, per):
+        t, d = backend.cast(origins[s:s + per], dirs[:, s:s + per], need_distance)
+        tris.append(t)
+        dists.append(d)
+        if s + per < V:
+            yield progress(min(s + per, V) * S)
+    tri = np.concatenate(tris) if tris else np.zeros(0, np.int64)
+    dist = np.concatenate(dists) if need_distance and dists else None
+    return tri, dist
+
+
+def ray_origins(backend, geo, vertex_ids, positions, normals, bias):
+    """Ray origins p + b n per vertex: b = ``bias``, except where another surface lies within the bias of the offset
+    point (an object resting on another: a sphere's lowest vertex on the ground). There the offset would put the
+    origin beyond that surface, whose far side the rays would then see through; b shrinks to half the distance from
+    the vertex to that surface instead (zero for exact contact: rays then start on both surfaces and hit them).
+
+    Faces adjacent to the vertex (its own triangles) are ignored; ``vertex_ids`` are global vertex indices into
+    ``geo.triangles``. One range query per vertex near another object's bounding box.
+    """
+    starts = positions + bias * normals
+    reach = 1.01 * bias         # a surface through the vertex itself (exact contact) is at distance bias
+    # Only vertices within reach of another object's bounding box can have a foreign surface that near (a surface
+    # of the vertex's own mesh folded back within 1e-4 of the scene size is not looked for).
+    vids = np.asarray(vertex_ids)
+    owner_obj = np.searchsorted(geo.vertex_offset, vids, side='right') - 1
+    lo, hi = geo.object_bounds()
+    close = np.zeros(len(starts), dtype=bool)
+    for oi in range(len(lo)):
+        inside = np.all((starts >= lo[oi] - reach) & (starts <= hi[oi] + reach), axis=1) & (owner_obj != oi)
+        close |= inside
+    idx = np.flatnonzero(close)
+    if not idx.size:
+        return starts
+    near = backend.find_nearest_range(starts[idx], reach)
+    counts = np.fromiter(map(len, near), dtype=np.int64, count=len(near))
+    if not counts.any():
+        return starts
+    flat = list(chain.from_iterable(near))
+    faces = np.fromiter(map(_INDEX, flat), dtype=np.int64, count=len(flat))
+    owner = idx[np.repeat(np.arange(len(near)), counts)]
+    foreign = np.flatnonzero(~(geo.triangles[faces] == vids[owner, None]).any(axis=1))
+    if not foreign.size:
+        return starts
+    offsets = np.full(len(positions), float(bias))
+    locs = np.array([flat[i][0] for i in foreign.tolist()], dtype=np.float64)
+    rows = owner[foreign]
+    dist = np.linalg.norm(locs - positions[rows], axis=1)
+    np.minimum.at(offsets, rows, 0.5 * dist)
+    return positions + offsets[:, None] * normals
