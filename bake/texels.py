@@ -1,0 +1,357 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Texel samples: the surface points a light map bakes, from an object's UV map (rasterized in numpy).
+
+Conventions
+-----------
+- A light map is a square image of ``resolution`` R texels. Texel (i, j) (column i, row j, flat index j R + i, row 0
+  at v = 0 like Blender's ``Image.pixels``) has its centre at uv = ((i + 0.5) / R, (j + 0.5) / R).
+- A texel is **covered** when its square overlaps a UV triangle. Its sample is the texel centre when the centre lies
+  in a triangle (the triangle whose interior it is deepest in), otherwise (a texel on an island border) the point of
+  the nearest overlapping triangle closest to the centre: the centre clamped into the triangle. So border texels
+  hold values of the surface itself, and bilinear filtering across an island border reads no empty texel.
+- Position and shading normal of a sample are the barycentric interpolation of the evaluated mesh's world-space
+  corner positions and **corner normals** (what the render uses: smooth, flat, sharp edges and custom normals alike).
+- Overlapping UVs (a texel centre strictly inside two triangles) are counted: such texels take one surface point.
+- Texels outside every island are filled by :func:`dilate` (a margin around each island, so mip maps and bilinear
+  lookups never read empty texels); texels whose rays see back faces (they start inside other geometry) are marked
+  invalid by the bake and filled from valid neighbours the same way.
+
+The pure-numpy part (:func:`rasterize`, :func:`dilate`) needs no Blender; :func:`texel_samples` reads a Blender object.
+"""
+
+import numpy as np
+
+MIN_RESOLUTION = 1
+MAX_RESOLUTION = 16384
+DEFAULT_MARGIN = 8            # texels of dilation around every island
+CHUNK_CANDIDATES = 1 << 21    # candidate (triangle, texel) pairs processed at once (memory bound)
+_STRICT = 1e-6                # barycentric margin of "strictly inside" (overlap counting; shared edges are not overlaps)
+
+
+class TexelError(Exception):
+    """Texels that cannot be made, with a message saying what to do. Nothing was changed."""
+
+
+def check_resolution(resolution):
+    """The resolution as an int, or TexelError when it is outside MIN_RESOLUTION..MAX_RESOLUTION."""
+    try:
+        r = int(resolution)
+    except (TypeError, ValueError):
+        raise TexelError(f"Light map resolution {resolution!r} is not a number: use {MIN_RESOLUTION} to "
+                         f"{MAX_RESOLUTION} texels (e.g. 512)") from None
+    if not MIN_RESOLUTION <= r <= MAX_RESOLUTION:
+        raise TexelError(f"Light map resolution {r} is out of range: use {MIN_RESOLUTION} to {MAX_RESOLUTION} "
+                         "texels (512 suits most objects; about 2x the detail of the shadows you want)")
+    return r
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Rasterization (pure numpy)
+
+class Raster:
+    """The covered texels of a UV layout: ``texels`` (N,) flat indices (sorted), ``tri`` (N,) triangle index,
+    ``bary`` (N, 3) barycentric coordinates of the sample point, ``border`` (N,) True where the texel centre lies
+    outside every triangle (clamped), ``overlaps`` (texels whose centre is strictly inside two or more triangles)."""
+
+    def __init__(self, resolution, texels, tri, bary, border, overlaps):
+        self.resolution = resolution
+        self.texels = texels
+        self.tri = tri
+        self.bary = bary
+        self.border = border
+        self.overlaps = overlaps
+
+    def __len__(self):
+        return len(self.texels)
+
+    def covered(self):
+        """(R * R,) bool: which texels have a sample."""
+        m = np.zeros(self.resolution * self.resolution, dtype=bool)
+        m[self.texels] = True
+        return m
+
+
+def _candidates(P, R, tris):
+    """Candidate (triangle, column, row) triples: texels whose square overlaps the triangle's bounding box."""
+    lo = np.clip(np.ceil(P.min(axis=1) - 0.5), 0, R - 1).astype(np.int64)
+    hi = np.clip(np.floor(P.max(axis=1) + 0.5), 0, R - 1).astype(np.int64)
+    w = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0)
+    h = np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)
+    n = w * h
+    t = np.repeat(tris, n)
+    k = np.arange(int(n.sum()), dtype=np.int64) - np.repeat(np.cumsum(n) - n, n)
+    wt = np.repeat(w, n)
+    col = np.repeat(lo[:, 0], n) + k % np.maximum(wt, 1)
+    row = np.repeat(lo[:, 1], n) + k // np.maximum(wt, 1)
+    return t, col, row, n
+
+
+def _bary2(p, a, b, c):
+    """Barycentric coordinates (M, 3) of 2D points p in triangles (a, b, c) (non-degenerate)."""
+    v0, v1, v2 = b - a, c - a, p - a
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    v = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+    w = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+    return np.stack([1.0 - v - w, v, w], axis=1)
+
+
+def _closest_on_edges(p, a, b, c):
+    """The closest point to p on the triangle's boundary (M, 2)."""
+    best, best_d = None, None
+    for s, e in ((a, b), (b, c), (c, a)):
+        d = e - s
+        t = np.clip(np.einsum("ij,ij->i", p - s, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0.0, 1.0)
+        q = s + t[:, None] * d
+        dq = np.einsum("ij,ij->i", p - q, p - q)
+        if best is None:
+            best, best_d = q, dq
+        else:
+            closer = dq < best_d
+            best = np.where(closer[:, None], q, best)
+            best_d = np.where(closer, dq, best_d)
+    return best
+
+
+def _square_overlaps(p, a, b, c):
+    """True where the unit texel square centred at p overlaps triangle (a, b, c) with a non-zero area (separating
+    axes: x, y and the three edge normals; touching is no overlap)."""
+    ok = np.ones(len(p), dtype=bool)
+    tri = np.stack([a, b, c], axis=1)                          # (M, 3, 2)
+    axes = [np.broadcast_to([1.0, 0.0], p.shape), np.broadcast_to([0.0, 1.0], p.shape)]
+    for s, e in ((a, b), (b, c), (c, a)):
+        d = e - s
+        axes.append(np.stack([-d[:, 1], d[:, 0]], axis=1))
+    for n in axes:
+        proj = np.einsum("mkj,mj->mk", tri, n)
+        centre = np.einsum("mj,mj->m", p, n)
+        half = 0.5 * (np.abs(n[:, 0]) + np.abs(n[:, 1]))
+        ok &= (proj.min(axis=1) < centre + half) & (proj.max(axis=1) > centre - half)
+    return ok
+
+
+def _score_chunk(P, t, col, row):
+    """Per candidate: (score, barycentrics, inside strictly, covered). Score: 1 + min barycentric for centres inside
+    the triangle, minus the distance (texels) to the triangle for texels on its border."""
+    a, b, c = P[t, 0], P[t, 1], P[t, 2]
+    p = np.stack([col, row], axis=1).astype(np.float64)
+    bc = _bary2(p, a, b, c)
+    mn = bc.min(axis=1)
+    inside = mn >= -1e-9
+    out = ~inside
+    score = 1.0 + mn
+    covered = inside.copy()
+    if out.any():
+        q = _closest_on_edges(p[out], a[out], b[out], c[out])
+        gap = np.abs(q - p[out])
+        covered[out] = _square_overlaps(p[out], a[out], b[out], c[out])
+        score[out] = -np.sqrt(np.einsum("ij,ij->i", gap, gap))
+        bco = _bary2(q, a[out], b[out], c[out])
+        bc[out] = np.clip(bco, 0.0, 1.0) / np.clip(bco, 0.0, 1.0).sum(axis=1, keepdims=True)
+    return score, bc, mn > _STRICT, covered
+
+
+def rasterize(uv, resolution):
+    """Rasterize UV triangles ``uv`` (T, 3, 2) (non-degenerate, finite) into a :class:`Raster` of R x R texels."""
+    R = int(resolution)
+    P = np.asarray(uv, dtype=np.float64) * R - 0.5          # texel centres at integer coordinates
+    T = len(P)
+    _, _, _, n = _candidates(P, R, np.arange(T))
+    keys, scores, tris, bcs, strict_keys = [], [], [], [], []
+    start = 0
+    while start < T:                                         # triangles in chunks of ~CHUNK_CANDIDATES candidates
+        stop = start + max(1, int(np.searchsorted(np.cumsum(n[start:]), CHUNK_CANDIDATES)))
+        t, col, row, _ = _candidates(P[start:stop], R, np.arange(start, stop))
+        score, bc, strict, covered = _score_chunk(P, t, col, row)
+        key = row * R + col
+        keys.append(key[covered])
+        scores.append(score[covered])
+        tris.append(t[covered])
+        bcs.append(bc[covered])
+        strict_keys.append(key[strict])
+        start = stop
+    key = np.concatenate(keys) if keys else np.zeros(0, np.int64)
+    score = np.concatenate(scores) if scores else np.zeros(0)
+    tri = np.concatenate(tris) if tris else np.zeros(0, np.int64)
+    bc = np.concatenate(bcs) if bcs else np.zeros((0, 3))
+    order = np.lexsort((-score, key))                         # per texel, best score first
+    key, score, tri, bc = key[order], score[order], tri[order], bc[order]
+    first = np.concatenate(([True], key[1:] != key[:-1])) if len(key) else np.zeros(0, bool)
+    sk = np.concatenate(strict_keys) if strict_keys else np.zeros(0, np.int64)
+    uniq, counts = np.unique(sk, return_counts=True)
+    overlaps = int(np.count_nonzero(counts > 1))
+    return Raster(R, key[first], tri[first], bc[first], score[first] < 1.0 - 1e-9, overlaps)
+
+
+def uv_problems(uv, area3d=None):
+    """(non-finite triangles, zero-UV-area triangles) as boolean masks over UV triangles (T, 3, 2); with ``area3d``
+    (T,), a zero UV area counts only where the surface itself has an area (degenerate faces get no texels anyway)."""
+    uv = np.asarray(uv, dtype=np.float64)
+    bad = ~np.isfinite(uv).all(axis=(1, 2))
+    u = np.where(bad[:, None, None], 0.0, uv)
+    e1, e2 = u[:, 1] - u[:, 0], u[:, 2] - u[:, 0]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    zero = (area <= 1e-12) & ~bad
+    if area3d is not None:
+        zero &= np.asarray(area3d) > 0
+    return bad, zero
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Dilation (pure numpy)
+
+_NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
+
+
+def _dilate_pass(img, known):
+    """One pass: every unknown texel with known 8-neighbours gets their mean. Returns the newly known mask."""
+    R = known.shape[0]
+    acc = np.zeros_like(img)
+    cnt = np.zeros(known.shape, dtype=np.float64)
+    kf = known.astype(np.float64)
+    for dy, dx in _NEIGHBOURS:
+        ys, yd = slice(max(dy, 0), R + min(dy, 0)), slice(max(-dy, 0), R + min(-dy, 0))
+        xs, xd = slice(max(dx, 0), R + min(dx, 0)), slice(max(-dx, 0), R + min(-dx, 0))
+        acc[yd, xd] += img[ys, xs] * kf[ys, xs, None]
+        cnt[yd, xd] += kf[ys, xs]
+    new = (~known) & (cnt > 0)
+    img[new] = acc[new] / cnt[new, None]
+    return new
+
+
+def dilate(values, known, margin=DEFAULT_MARGIN, need=None):
+    """Fill unknown texels from known neighbours: ``values`` (R * R, C), ``known`` (R * R,) bool.
+
+    Passes of 8-neighbour averaging grow the known region by one texel each, ``margin`` passes at least and more until
+    every texel of ``need`` (R * R,) bool (invalid texels inside islands) is filled. Returns (values, known) copies.
+    """
+    R = int(round(np.sqrt(len(known))))
+    img = np.array(values, dtype=np.float64).reshape(R, R, -1)
+    kn = np.array(known, dtype=bool).reshape(R, R)
+    img[~kn] = 0.0
+    need = None if need is None else np.asarray(need, dtype=bool).reshape(R, R)
+    passes = 0
+    while kn.any() and not kn.all():
+        if passes >= margin and (need is None or kn[need].all()):
+            break
+        new = _dilate_pass(img, kn)
+        if not new.any():
+            break
+        kn |= new
+        passes += 1
+    return img.reshape(R * R, -1), kn.ravel()
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Blender: an object's texel samples
+
+class TexelSamples:
+    """The light-map samples of one object: ``name``, ``mesh_name``, ``resolution``, ``uv_map`` (name used),
+    ``texels`` (N,) flat texel indices, ``positions`` / ``normals`` (N, 3) world space (unit shading normals),
+    ``valid`` (N,) False where the shading normal is zero or not finite, ``corner_vertex`` (N,) a vertex of the
+    sample's triangle (evaluated mesh), ``border`` (N,) bool,
+    ``overlaps`` (texels with overlapping UVs) and ``warnings``."""
+
+    def __init__(self, name, mesh_name, resolution, uv_map, raster, positions, normals, valid, corner_vertex,
+                 warnings):
+        self.name = name
+        self.mesh_name = mesh_name
+        self.resolution = resolution
+        self.uv_map = uv_map
+        self.texels = raster.texels
+        self.border = raster.border
+        self.overlaps = raster.overlaps
+        self.raster = raster
+        self.positions = positions
+        self.normals = normals
+        self.valid = valid
+        self.corner_vertex = corner_vertex
+        self.warnings = warnings
+
+    def __len__(self):
+        return len(self.texels)
+
+
+def resolve_uv_map(obj, uv_map=""):
+    """The name of the UV map to bake over: ``uv_map``, or the render-active one when empty. Raises TexelError."""
+    layers = obj.data.uv_layers
+    if not len(layers):
+        raise TexelError(f"'{obj.name}' has no UV map, which a light map needs: add one (Edit Mode > UV > Smart UV "
+                         "Project, or UV > Unwrap), or bake to vertices")
+    if uv_map:
+        if layers.get(uv_map) is None:
+            raise TexelError(f"'{obj.name}' has no UV map named {uv_map!r} (it has "
+                             f"{', '.join(repr(l.name) for l in layers)}): pick one of them, or leave the UV map "
+                             "empty for the render-active one")
+        return uv_map
+    active = [l for l in layers if l.active_render]
+    return (active[0] if active else layers[0]).name
+
+
+def _mesh_corners(me, uv_name):
+    """(positions (V, 3), corner normals (L, 3), uv (L, 2), loop triangles' loops (T, 3), vertices (T, 3))."""
+    nv, nl = len(me.vertices), len(me.loops)
+    co = np.empty(nv * 3, dtype=np.float32)
+    me.vertices.foreach_get("co", co)
+    cn = np.empty(nl * 3, dtype=np.float32)
+    me.corner_normals.foreach_get("vector", cn)
+    uv = np.empty(nl * 2, dtype=np.float32)
+    me.uv_layers[uv_name].data.foreach_get("uv", uv)
+    me.calc_loop_triangles()
+    nt = len(me.loop_triangles)
+    loops = np.empty(nt * 3, dtype=np.int32)
+    me.loop_triangles.foreach_get("loops", loops)
+    verts = np.empty(nt * 3, dtype=np.int32)
+    me.loop_triangles.foreach_get("vertices", verts)
+    return (co.reshape(nv, 3).astype(np.float64), cn.reshape(nl, 3).astype(np.float64),
+            uv.reshape(nl, 2).astype(np.float64), loops.reshape(nt, 3), verts.reshape(nt, 3))
+
+
+def texel_samples(obj, depsgraph, resolution, uv_map=""):
+    """The :class:`TexelSamples` of a mesh object's evaluated surface over a UV map. Raises TexelError for an
+    object without that UV map, non-finite UVs or zero-area UV triangles (naming the object and the fix)."""
+    R = check_resolution(resolution)
+    uv_name = resolve_uv_map(obj, uv_map)
+    ob_eval = obj.evaluated_get(depsgraph)
+    me = ob_eval.to_mesh()
+    try:
+        if me.uv_layers.get(uv_name) is None:
+            raise TexelError(f"The modifiers of '{obj.name}' drop its UV map {uv_name!r}: keep UVs in the modifier "
+                             "stack or apply the modifiers, then bake")
+        co, cn, uv, loops, verts = _mesh_corners(me, uv_name)
+    finally:
+        ob_eval.to_mesh_clear()
+    M = np.array(ob_eval.matrix_world, dtype=np.float64)
+    A = M[:3, :3]
+    pos = co @ A.T + M[:3, 3]
+    tri_p = pos[verts]
+    area3d = 0.5 * np.linalg.norm(np.cross(tri_p[:, 1] - tri_p[:, 0], tri_p[:, 2] - tri_p[:, 0]), axis=1)
+    bad, zero = uv_problems(uv[loops], area3d)
+    where = f"'{obj.name}' (UV map {uv_name!r})"
+    if bad.any():
+        raise TexelError(f"{where}: {int(bad.sum())} triangles have NaN or infinite UV coordinates: unwrap the mesh "
+                         "again (Edit Mode > UV > Unwrap)")
+    if zero.any():
+        raise TexelError(f"{where}: {int(zero.sum())} triangles have zero area in the UV map, so their surface gets "
+                         "no texels: unwrap the mesh again (Edit Mode > UV > Unwrap or Smart UV Project)")
+    keep = np.flatnonzero(area3d > 0)
+    raster = rasterize(uv[loops[keep]], R)
+    tri = keep[raster.tri]
+    bc = raster.bary
+    positions = np.einsum("nk,nkj->nj", bc, tri_p[tri])
+    try:
+        Nm = np.linalg.inv(A).T
+    except np.linalg.LinAlgError:
+        Nm = np.zeros((3, 3))
+    nrm = np.einsum("nk,nkj->nj", bc, cn[loops[tri]]) @ Nm.T
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = np.isfinite(ln) & (ln > 1e-12)
+    nrm = np.where(ok[:, None], nrm / np.where(ok, ln, 1.0)[:, None], 0.0)
+    warnings = []
+    if raster.overlaps:
+        warnings.append(f"{where}: {raster.overlaps} texels are covered by overlapping UV triangles (mirrored or "
+                        "stacked islands share texels, so they share lighting): give the light map its own "
+                        "non-overlapping UV map (UV > Lightmap Pack)")
+    if not len(raster):
+        warnings.append(f"{where}: the UV map covers no texel at resolution {R}: raise the resolution")
+    return TexelSamples(obj.name, obj.data.name, R, uv_name, raster, positions, nrm, ok, verts[tri, 0],
+                        warnings)

@@ -1,0 +1,268 @@
+"""Light maps: texel samples from UV maps (rasterizer, dilation, Blender meshes), float image storage, texel bakes."""
+
+import math
+import unittest
+
+import numpy as np
+
+import harness
+import test_bake_support as sup
+
+
+def texels():
+    return harness.addon_module('bake.texels')
+
+
+QUAD = np.array([[[0.25, 0.25], [0.75, 0.25], [0.75, 0.75]],
+                 [[0.25, 0.25], [0.75, 0.75], [0.25, 0.75]]])
+
+
+def brute_coverage(uv, R, sub=16):
+    """Which texels' squares overlap the triangles, by point sampling each texel on a sub x sub grid (an
+    independent, slow rasterizer): (R * R,) bool."""
+    s = (np.arange(sub) + 0.5) / sub
+    out = np.zeros(R * R, dtype=bool)
+    for t in np.asarray(uv, float) * R:
+        a, b, c = t
+        den = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1])
+        i0, i1 = int(max(0, math.floor(t[:, 0].min()))), int(min(R - 1, math.floor(t[:, 0].max())))
+        j0, j1 = int(max(0, math.floor(t[:, 1].min()))), int(min(R - 1, math.floor(t[:, 1].max())))
+        for j in range(j0, j1 + 1):
+            for i in range(i0, i1 + 1):
+                px = (i + s)[None, :].repeat(sub, 0).ravel()
+                py = (j + s)[:, None].repeat(sub, 1).ravel()
+                v = ((px - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (py - a[1])) / den
+                w = ((b[0] - a[0]) * (py - a[1]) - (px - a[0]) * (b[1] - a[1])) / den
+                if np.any((v > 0) & (w > 0) & (v + w < 1)):
+                    out[j * R + i] = True
+    return out
+
+
+class RasterizerTest(unittest.TestCase):
+    """The numpy rasterizer against analytic cases and an independent point-sampling rasterizer."""
+
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+
+    def test_quad_texel_centres(self):
+        # R = 8: the quad spans texel coordinates [2, 6): texels 2..5 in each direction, centres all inside.
+        r = texels().rasterize(QUAD, 8)
+        cols, rows = r.texels % 8, r.texels // 8
+        self.assertEqual(sorted(set(cols.tolist())), [2, 3, 4, 5])
+        self.assertEqual(sorted(set(rows.tolist())), [2, 3, 4, 5])
+        self.assertEqual(len(r), 16)
+        self.assertFalse(r.border.any())
+        self.assertEqual(r.overlaps, 0)              # the shared diagonal is no overlap
+        # Each sample point (barycentric in its triangle) is the texel centre.
+        p = np.einsum("nk,nkj->nj", r.bary, QUAD[r.tri])
+        np.testing.assert_allclose(p, np.stack([(cols + 0.5) / 8, (rows + 0.5) / 8], 1), atol=1e-12)
+
+    def test_border_texels_clamped_into_the_triangle(self):
+        # R = 7: the quad spans [1.75, 5.25) texels: 5 x 5 texels overlap it, the outer ring's centres lie outside.
+        r = texels().rasterize(QUAD, 7)
+        self.assertEqual(len(r), 25)
+        cols, rows = r.texels % 7, r.texels // 7
+        ring = (cols == 1) | (cols == 5) | (rows == 1) | (rows == 5)
+        np.testing.assert_array_equal(r.border, ring)
+        p = np.einsum("nk,nkj->nj", r.bary, QUAD[r.tri])
+        centre = np.stack([(cols + 0.5) / 7, (rows + 0.5) / 7], 1)
+        # Clamped: the nearest point of the quad, i.e. the centre clipped to [0.25, 0.75]^2.
+        np.testing.assert_allclose(p, np.clip(centre, 0.25, 0.75), atol=1e-12)
+        self.assertTrue((r.bary >= 0).all())
+
+    def test_coverage_matches_point_sampling(self):
+        rng = np.random.default_rng(3)
+        uv = rng.uniform(0.05, 0.95, size=(12, 3, 2))
+        for R in (16, 23):
+            r = texels().rasterize(uv, R)
+            ref = brute_coverage(uv, R)
+            cov = r.covered()
+            # Nothing point sampling finds is missed; what it misses (slivers of a triangle's corner or edge,
+            # thinner than 1/16 texel) is rare and always next to texels it found.
+            self.assertEqual(int(np.count_nonzero(ref & ~cov)), 0)
+            extra = np.flatnonzero(cov & ~ref)
+            self.assertLessEqual(len(extra), cov.sum() // 20)
+            grown = texels().dilate(ref[:, None].astype(float), ref, margin=1)[1]
+            self.assertTrue(grown[extra].all())
+
+    def test_seam_every_texel_once(self):
+        # Two islands sharing a seam line at u = 0.5 in UV (and one texel row of the other island across).
+        left = np.array([[[0.1, 0.1], [0.5, 0.1], [0.5, 0.9]], [[0.1, 0.1], [0.5, 0.9], [0.1, 0.9]]])
+        right = left + [0.4, 0.0]
+        uv = np.concatenate([left, right])
+        r = texels().rasterize(uv, 20)
+        self.assertEqual(len(np.unique(r.texels)), len(r.texels))
+        self.assertEqual(r.overlaps, 0)
+        # Texel column 9 (centre u = 0.475) belongs to the left island, column 10 (u = 0.525) to the right one.
+        col = r.texels % 20
+        self.assertTrue(np.all(r.tri[col == 9] < 2))
+        self.assertTrue(np.all(r.tri[col == 10] >= 2))
+
+    def test_overlaps_counted(self):
+        r = texels().rasterize(np.concatenate([QUAD, QUAD]), 8)
+        self.assertEqual(r.overlaps, 12)            # the 16 texels minus the 4 centres on the diagonal
+
+    def test_uv_problems(self):
+        uv = np.concatenate([QUAD, [[[0.1, 0.1], [0.2, 0.2], [0.3, 0.3]]], [[[np.nan, 0], [1, 0], [1, 1]]]])
+        bad, zero = texels().uv_problems(uv)
+        np.testing.assert_array_equal(bad, [False, False, False, True])
+        np.testing.assert_array_equal(zero, [False, False, True, False])
+        _, zero = texels().uv_problems(uv, area3d=[1, 1, 0, 1])      # a degenerate face: no problem
+        self.assertFalse(zero.any())
+
+    def test_resolution_limits(self):
+        T = texels()
+        for bad in (0, -1, 65536, "x"):
+            with self.assertRaises(T.TexelError) as cm:
+                T.check_resolution(bad)
+            self.assertIn("resolution", str(cm.exception).lower())
+        self.assertEqual(T.check_resolution(512), 512)
+
+
+class DilationTest(unittest.TestCase):
+
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+
+    def test_margin_and_values(self):
+        R = 12
+        known = np.zeros((R, R), bool)
+        known[4:8, 4:8] = True
+        vals = np.zeros((R * R, 2))
+        vals[known.ravel()] = [3.0, -2.0]
+        out, kn = texels().dilate(vals, known.ravel(), margin=2)
+        kn = kn.reshape(R, R)
+        expect = np.zeros((R, R), bool)
+        expect[2:10, 2:10] = True                     # 8-neighbour growth: 2 texels each way
+        np.testing.assert_array_equal(kn, expect)
+        np.testing.assert_allclose(out[kn.ravel()], np.tile([3.0, -2.0], (64, 1)))   # a constant stays constant
+        np.testing.assert_array_equal(out[~kn.ravel()], 0.0)
+
+    def test_invalid_texels_filled_from_neighbours(self):
+        R = 16
+        known = np.ones((R, R), bool)
+        known[5:11, 5:11] = False                     # a 6 x 6 hole (a wall on the ground)
+        y, x = np.mgrid[0:R, 0:R]
+        vals = (x + 0.0).reshape(-1, 1)               # a ramp: filled values lie between the hole's neighbours
+        need = ~known.ravel()
+        out, kn = texels().dilate(vals, known.ravel(), margin=0, need=need)
+        self.assertTrue(kn.all())
+        hole = out.reshape(R, R)[5:11, 5:11]
+        self.assertTrue(np.all((hole >= 4) & (hole <= 11)))
+        np.testing.assert_array_equal(out.reshape(R, R)[known], vals.reshape(R, R)[known])
+
+
+def plane_with_uv(name="Plane", size=2.0, location=(0, 0, 0)):
+    """A 4-vertex plane (bpy.ops.mesh.primitive_plane_add): UV [0, 1]^2 over [-s/2, s/2]^2."""
+    b = sup.bpy()
+    b.ops.mesh.primitive_plane_add(size=size, location=location)
+    ob = b.context.active_object
+    ob.name = name
+    return ob
+
+
+class TexelSamplesTest(unittest.TestCase):
+    """Samples of Blender meshes: positions and normals from the evaluated mesh, errors for bad UVs."""
+
+    def setUp(self):
+        harness.ensure_addon()
+        self.scene = harness.reset()
+
+    def dg(self):
+        b = sup.bpy()
+        return b.context.evaluated_depsgraph_get()
+
+    def test_plane_positions(self):
+        ob = plane_with_uv(size=2.0, location=(1.0, 2.0, 0.5))
+        s = texels().texel_samples(ob, self.dg(), 8)
+        self.assertEqual(len(s), 64)
+        cols, rows = s.texels % 8, s.texels // 8
+        u, v = (cols + 0.5) / 8, (rows + 0.5) / 8
+        np.testing.assert_allclose(s.positions, np.stack([2 * u - 1 + 1.0, 2 * v - 1 + 2.0, np.full_like(u, 0.5)], 1),
+                                   atol=1e-6)
+        np.testing.assert_allclose(s.normals, np.tile([0, 0, 1.0], (64, 1)), atol=1e-6)
+        self.assertEqual(s.uv_map, "UVMap")
+
+    def test_flat_and_smooth_normals(self):
+        b = sup.bpy()
+        b.ops.mesh.primitive_uv_sphere_add(segments=12, ring_count=6, radius=1.0)
+        ob = b.context.active_object
+        for smooth in (False, True):
+            for p in ob.data.polygons:
+                p.use_smooth = smooth
+            ob.data.update()
+            s = texels().texel_samples(ob, self.dg(), 48)
+            self.assertTrue(s.valid.all())
+            radial = s.positions / np.linalg.norm(s.positions, axis=1, keepdims=True)
+            cosang = np.einsum("ij,ij->i", s.normals, radial)
+            if smooth:
+                # Interpolated vertex normals: close to radial everywhere (a 12-segment sphere).
+                self.assertGreater(cosang.min(), 0.97)
+            else:
+                # Face normals: constant per triangle, and not radial away from the face centres.
+                me = ob.data
+                me.calc_loop_triangles()
+                fn = np.array([me.polygons[t.polygon_index].normal[:] for t in me.loop_triangles])
+                dots = np.abs(s.normals @ fn.T).max(axis=1)
+                self.assertGreater(dots.min(), 1 - 1e-5)
+                self.assertLess(cosang.min(), 0.97)
+
+    def test_custom_normals(self):
+        ob = plane_with_uv()
+        me = ob.data
+        tilted = np.array([0.6, 0.0, 0.8])
+        if hasattr(me, "use_auto_smooth"):
+            me.use_auto_smooth = True
+        me.normals_split_custom_set([tuple(tilted)] * len(me.loops))
+        s = texels().texel_samples(ob, self.dg(), 4)
+        np.testing.assert_allclose(s.normals, np.tile(tilted, (len(s), 1)), atol=1e-3)
+
+    def test_no_uv_map(self):
+        ob = sup.grid("Bare", cuts=1)
+        with self.assertRaises(texels().TexelError) as cm:
+            texels().texel_samples(ob, self.dg(), 8)
+        msg = str(cm.exception)
+        self.assertIn("'Bare'", msg)
+        self.assertIn("UV", msg)
+        self.assertIn("Unwrap", msg)
+
+    def test_missing_uv_name(self):
+        ob = plane_with_uv()
+        with self.assertRaises(texels().TexelError) as cm:
+            texels().texel_samples(ob, self.dg(), 8, uv_map="Lightmap")
+        self.assertIn("'Lightmap'", str(cm.exception))
+        self.assertIn("'UVMap'", str(cm.exception))
+
+    def test_render_active_uv_map(self):
+        ob = plane_with_uv()
+        me = ob.data
+        second = me.uv_layers.new(name="Second")
+        uv = np.empty(len(me.loops) * 2, np.float32)
+        me.uv_layers["UVMap"].data.foreach_get("uv", uv)
+        second.data.foreach_set("uv", (uv * 0.5).astype(np.float32))      # the lower-left quarter
+        second.active_render = True
+        me.update()
+        s = texels().texel_samples(ob, self.dg(), 8)
+        self.assertEqual(s.uv_map, "Second")
+        self.assertEqual(len(s), 16)
+
+    def test_nan_and_zero_area_uvs(self):
+        for kind in ("nan", "zero"):
+            harness.reset()
+            ob = plane_with_uv()
+            me = ob.data
+            uv = np.empty(len(me.loops) * 2, np.float32)
+            me.uv_layers["UVMap"].data.foreach_get("uv", uv)
+            uv[:] = np.nan if kind == "nan" else 0.5
+            me.uv_layers["UVMap"].data.foreach_set("uv", uv)
+            me.update()
+            with self.assertRaises(texels().TexelError) as cm:
+                texels().texel_samples(ob, self.dg(), 8)
+            self.assertIn("'Plane'", str(cm.exception))
+            self.assertIn("NaN" if kind == "nan" else "zero area", str(cm.exception))
+
+
+if __name__ == "__main__":
+    unittest.main()
