@@ -11,7 +11,8 @@ A backend is built from a SceneGeometry by :func:`make_backend` (the one place t
   of every triangle within ``radius`` (what ``BVHTree.find_nearest_range`` returns).
 - ``close()``: free what it holds (called when the bake ends, also on cancel and on exceptions).
 
-:class:`BVHBackend` casts with ``mathutils.bvhtree.BVHTree`` (one core; the reference the others are tested against).
+:class:`BVHBackend` casts with ``mathutils.bvhtree.BVHTree`` (one core; the reference the others are tested against);
+``rays_gn`` through Geometry Nodes Raycast (every core; the default, see :data:`DEFAULT_BACKEND`).
 """
 
 import gc
@@ -19,6 +20,8 @@ from itertools import chain, repeat
 from operator import itemgetter
 
 import numpy as np
+
+from . import rays_gn
 
 _INDEX = itemgetter(2)
 _DIST = itemgetter(3)
@@ -79,13 +82,19 @@ class BVHBackend:
         self.tree = None
 
 
-BACKENDS = {BVHBackend.name: BVHBackend}
-DEFAULT_BACKEND = BVHBackend.name
+BACKENDS = {
+    'AUTO': lambda geo, warnings: rays_gn.AutoRays(geo, BVHBackend, warnings),
+    rays_gn.GeometryNodesRays.name: lambda geo, warnings: rays_gn.AutoRays(geo, BVHBackend, None),
+    BVHBackend.name: lambda geo, warnings: BVHBackend(geo),
+}
+DEFAULT_BACKEND = 'AUTO'     # Geometry Nodes (every core), falling back to the BVHTree loop with a warning
 
 
-def make_backend(geo, kind=None):
-    """The ray backend the bake uses for ``geo``: ``kind`` (a key of ``BACKENDS``) or ``DEFAULT_BACKEND``."""
-    return BACKENDS[kind or DEFAULT_BACKEND](geo)
+def make_backend(geo, kind=None, warnings=None):
+    """The ray backend the bake uses for ``geo``: ``kind`` (a key of ``BACKENDS``; default ``DEFAULT_BACKEND``).
+    'AUTO' casts through Geometry Nodes (``rays_gn``) and falls back to the BVHTree loop, appending a warning to
+    ``warnings`` (a list); 'GEOMETRY_NODES' raises ``rays_gn.RaysError`` instead; 'BVH' is the loop alone."""
+    return BACKENDS[kind or DEFAULT_BACKEND](geo, [] if warnings is None else warnings)
 
 
 def cast_pieces(backend, origins, dirs, need_distance, chunk_rays, progress):

@@ -17,6 +17,8 @@ target's BVH, built by the first evaluation, is reused) and reads the stored att
 the temporary database; it also runs when the backend is garbage collected.
 """
 
+import ctypes
+import sys
 import weakref
 
 import numpy as np
@@ -119,6 +121,36 @@ def _node_group(data, target, ray_length, need_distance):
     return ng
 
 
+def _entered(context):
+    """``context.__enter__()``: the temporary database. Blender 4.2-5.0 return it without a reference of its own
+    (the context keeps it too), so releasing it would free it under the context and crash later: add the missing
+    reference when it is missing (Python's refcount of a fresh local is 2 then, 3 when Blender counts its own)."""
+    data = context.__enter__()
+    if sys.getrefcount(data) <= 2:
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(data))
+    return data
+
+
+_OPEN = weakref.WeakSet()      # backends whose database is alive
+
+
+def _close_all(*_args):
+    """load_pre handler: a file about to be loaded frees the database the depsgraphs were made with: close every
+    open backend first (a bake in progress is cancelled by the load anyway; later casts raise RaysError)."""
+    for backend in list(_OPEN):
+        backend.close()
+
+
+
+def _watch_file_loads(backend):
+    import bpy
+    _OPEN.add(backend)
+    handlers = bpy.app.handlers.load_pre
+    if not any(getattr(h, "__name__", "") == _close_all.__name__ and getattr(h, "__module__", "") == __name__
+               for h in handlers):
+        handlers.append(bpy.app.handlers.persistent(_close_all))       # stays registered across loads
+
+
 def _free(context):
     """Free a temporary database (idempotent)."""
     try:
@@ -139,11 +171,14 @@ class GeometryNodesRays:
     freed would crash Blender when Python releases it.
     """
 
+    name = 'GEOMETRY_NODES'
+
     def __init__(self, geo):
         import bpy
         self._context = bpy.data.temp_data()
-        self._data = self._context.__enter__()
+        self._data = _entered(self._context)
         self._finalizer = weakref.finalize(self, _free, self._context)
+        _watch_file_loads(self)
         self._depsgraph = None
         error = _guarded(self._build, geo)
         if error is not None:
@@ -161,7 +196,8 @@ class GeometryNodesRays:
             ob = data.objects.new(_RAYS_OBJECT[need_distance], data.meshes.new(_RAYS_OBJECT[need_distance]))
             ob.modifiers.new("prt_rays", 'NODES').node_group = _node_group(data, target, ray_length, need_distance)
             scene.collection.objects.link(ob)
-        # Linking tags the user's database, not this one: a view layer made now holds the objects linked so far.
+        # Blender's API syncs the user's view layers after a link, not this scene's: a view layer made now holds
+        # the objects linked so far. (Overriding the context's blend_data instead would drop the user's window.)
         view_layer = scene.view_layers.new("prt_rays")
         view_layer.update()
         depsgraph = view_layer.depsgraph
@@ -240,3 +276,56 @@ def _upload(me, origins, dirs):
     me.attributes[DIR_ATTR].data.foreach_set("vector", inter.ravel())
     me.update()
     return n
+
+
+class AutoRays:
+    """A full backend (``cast``, ``find_nearest_range``, ``close``) that casts with :class:`GeometryNodesRays`.
+
+    ``fallback(geo)`` builds the BVHTree backend, which answers the range queries of the ray origins (Geometry
+    Nodes has none; built on first use) and, when ``warnings`` is a list, takes over the casts when Geometry Nodes
+    cannot be built or a cast fails (the same hits, one core), appending a warning. With ``warnings=None`` such a
+    failure raises :class:`RaysError`. ``name``: the backend casting now.
+    """
+
+    def __init__(self, geo, fallback, warnings=None):
+        self._geo, self._fallback, self._warnings = geo, fallback, warnings
+        self._other = None
+        self._gn = None
+        try:
+            self._gn = GeometryNodesRays(geo)
+        except RaysError as ex:
+            self._failed(ex)
+
+    @property
+    def name(self):
+        return GeometryNodesRays.name if self._gn is not None else self._bvh().name
+
+    def _failed(self, ex):
+        if self._warnings is None:
+            raise ex
+        self._warnings.append(f"Geometry Nodes ray casting failed ({ex}): baked with the single-core BVHTree loop "
+                              "instead (same result, slower)")
+
+    def _bvh(self):
+        if self._other is None:
+            self._other = self._fallback(self._geo)
+        return self._other
+
+    def cast(self, origins, dirs, need_distance=False):
+        if self._gn is not None:
+            try:
+                return self._gn.cast(origins, dirs, need_distance)
+            except RaysError as ex:
+                self._gn.close()
+                self._gn = None
+                self._failed(ex)
+        return self._bvh().cast(origins, dirs, need_distance)
+
+    def find_nearest_range(self, points, radius):
+        return self._bvh().find_nearest_range(points, radius)
+
+    def close(self):
+        if self._gn is not None:
+            self._gn.close()
+        if self._other is not None:
+            self._other.close()

@@ -100,12 +100,14 @@ class BakeSettings:
       without rays (it is exactly their shadowed and interreflected transfer).
     - ``sun``: also bake the visibility of the scene's split suns (``lighting.scene_suns``), one ray per vertex
       and sun, stored after the SH transfer (module docstring).
+    - ``backend``: how rays are cast (``rays.BACKENDS``): 'AUTO' (Geometry Nodes on every core, the BVHTree loop
+      with a warning if that fails), 'GEOMETRY_NODES' or 'BVH' (the single-core loop).
     - ``mode``, ``bounces`` (INTERREFLECTED), ``seed``, ``chunk_rays`` (rays per step).
     """
 
     def __init__(self, order=3, samples=256, mode='SHADOWED', bounces=2, seed=0, chunk_rays=CHUNK_RAYS,
                  adaptive=True, tolerance=DEFAULT_TOLERANCE, first_batch=FIRST_BATCH, error_budget=2.0,
-                 auto_mode=False, sun=True):
+                 auto_mode=False, sun=True, backend=raycast.DEFAULT_BACKEND):
         self.order = int(order)
         self.samples = int(samples)
         self.mode = str(mode)
@@ -118,6 +120,7 @@ class BakeSettings:
         self.error_budget = float(error_budget)
         self.auto_mode = bool(auto_mode)
         self.sun = bool(sun)
+        self.backend = str(backend)
 
     def validate(self):
         if not (1 <= self.order <= MAX_ORDER or self.order == AUTO_ORDER):
@@ -130,6 +133,8 @@ class BakeSettings:
             raise BakeError("Bounces must be 0 or more")
         if self.order == AUTO_ORDER and not self.error_budget > 0:
             raise BakeError("The error budget must be above 0%")
+        if self.backend not in raycast.BACKENDS:
+            raise BakeError(f"Unknown ray backend {self.backend!r}: use one of {', '.join(raycast.BACKENDS)}")
         if self.first_batch < 1 or self.first_batch & (self.first_batch - 1):
             raise BakeError("The first batch of an adaptive bake must be a power of two")
         return self
@@ -625,7 +630,7 @@ def bake_steps(context_or_scene, objects, settings, write=True):
     done_vertices = 0
     backend = None
     if (ray_vertices or ns) and settings.mode != 'UNSHADOWED':
-        backend = raycast.make_backend(geo)
+        backend = raycast.make_backend(geo, settings.backend, result.warnings)
     try:
         bounds = batch_bounds(S, settings.first_batch if settings.adaptive else None)
         # Vertices per chunk: the first batch casts chunk_rays rays, so adaptive bakes cast in calls as big as fixed ones

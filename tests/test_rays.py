@@ -30,23 +30,34 @@ class RaysCase(unittest.TestCase):
         import bpy
         cls.bpy = bpy
         cls.T = harness.addon_module('bake.transfer')
+        cls.R = harness.addon_module('bake.rays')
         cls.M = harness.addon_module('bake.mesh')
         cls.G = harness.addon_module('bake.rays_gn')
 
     def geometry(self, objects):
         return self.M.scene_geometry(self.bpy.context.evaluated_depsgraph_get(), objects)
 
-    def bake_rays(self, geo, oi, S, count=None, start=0):
-        """The bake's rays for object ``oi``: contact-aware origins (V, 3) and Sobol directions (3, V, S)."""
-        T = self.T
+    def oracle(self, geo):
+        return self.R.BVHBackend(geo)
+
+    def bake_rays(self, geo, oi, S, count=None, offset=1e-4, seed=0):
+        """Rays like the bake's for object ``oi``: origins offset ``offset`` x the scene size along the normals and
+        S cosine-distributed directions about each normal (3, V, S) float32."""
         arr = geo.objects[oi]
         vi = np.flatnonzero(arr.valid)[:count]
-        F = T.sh.tangent_frames(arr.normals[vi]).astype(np.float32)
-        shifts, ang = T.object_scrambles(0, arr.name, 0, vi.size)
-        dirs = T.sequence_directions(F, shifts, ang, start, start + S)
-        origins = T.ray_origins(geo.bvh(), geo, int(geo.vertex_offset[oi]) + vi, arr.positions[vi], arr.normals[vi],
-                                T.scene_bias(geo.diagonal))
-        return origins, dirs
+        n = arr.normals[vi]
+        rng = np.random.default_rng(seed)
+        u1, u2 = rng.random((2, vi.size, S))
+        r, phi = np.sqrt(u1), 2 * np.pi * u2
+        local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - u1)])          # (3, V, S)
+        t = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        b = np.cross(n, t)
+        dirs = np.empty_like(local)
+        for k in range(3):
+            dirs[k] = t[:, k, None] * local[0] + b[:, k, None] * local[1] + n[:, k, None] * local[2]
+        origins = arr.positions[vi] + offset * geo.diagonal * n
+        return origins, np.ascontiguousarray(dirs, dtype=np.float32)
 
     def assert_same_hits(self, geo, rays, origins, dirs, bvh):
         """Both kinds of cast equal the BVHTree loop; returns the number of hits.
@@ -54,7 +65,7 @@ class RaysCase(unittest.TestCase):
         Where two triangles are hit at the same distance either is the nearest: there the triangles may differ
         (at most 1% of the hits), but only for a ray through their shared edge or vertex, or from an origin lying
         on both (a contact vertex of an object resting on the ground starts on its own faces and the ground's)."""
-        ref_tri, ref_dist = self.T.cast(bvh.ray_cast, origins, dirs, True)
+        ref_tri, ref_dist = bvh.cast(origins, dirs, True)
         vis, none = rays.cast(origins, dirs)
         self.assertIsNone(none)
         self.assertEqual((vis.dtype, vis.shape), (np.int8, (dirs.shape[1] * dirs.shape[2],)))
@@ -66,10 +77,10 @@ class RaysCase(unittest.TestCase):
         np.testing.assert_array_equal(tri >= 0, ref_hit)
         np.testing.assert_allclose(dist[ref_hit], ref_dist[ref_hit], rtol=1e-5, atol=1e-6 * geo.diagonal)
         tie = np.flatnonzero(tri != ref_tri)
+        tie = tie[np.abs(ref_dist[tie]) >= 1e-6 * geo.diagonal]        # else the origin lies on both triangles
         self.assertLessEqual(tie.size, 0.01 * ref_hit.sum())
         shared = (geo.triangles[tri[tie]][:, :, None] == geo.triangles[ref_tri[tie]][:, None, :]).any(axis=(1, 2))
-        at_origin = np.abs(ref_dist[tie]) < 1e-6 * geo.diagonal          # the origin lies on both triangles
-        self.assertTrue((shared | at_origin).all(), "a different triangle: no neighbour, not at the origin")
+        self.assertTrue(shared.all(), "a different triangle that is no neighbour")
         self.assertTrue(np.isnan(dist[tri < 0]).all())
         return int(ref_hit.sum())
 
@@ -84,12 +95,12 @@ class TestSameHits(RaysCase):
         plane = sup.grid("Plane", size=8, cuts=10)
         geo = self.geometry([suz, plane])
         self.assertGreater(len(geo.triangles), 15000)
-        bvh = geo.bvh()
+        bvh = self.oracle(geo)
         with self.G.GeometryNodesRays(geo) as rays:
             # Several casts of different sizes through one backend: every one is re-evaluated, none reuses old rays.
-            for oi, S, count, start in ((0, 32, 3000, 0), (1, 16, None, 0), (0, 8, 500, 32), (0, 1, 7, 5)):
+            for oi, S, count, seed in ((0, 32, 3000, 0), (1, 16, None, 1), (0, 8, 500, 2), (0, 1, 400, 3)):
                 with self.subTest(object=oi, S=S):
-                    origins, dirs = self.bake_rays(geo, oi, S, count, start)
+                    origins, dirs = self.bake_rays(geo, oi, S, count, seed=seed)
                     hits = self.assert_same_hits(geo, rays, origins, dirs, bvh)
                     n = dirs.shape[1] * S
                     self.assertTrue(0 < hits < n, (hits, n))        # both hits and misses are compared
@@ -97,23 +108,25 @@ class TestSameHits(RaysCase):
             self.assertEqual((empty[0].size, empty[1].size), (0, 0))
 
     def test_object_resting_on_plane(self):
-        """A sphere touching the ground: the contact origins (zero offset at the contact vertex) hit the same
-        surfaces in both backends, and a face hit right at the origin (distance ~0) counts in both."""
+        """A sphere touching the ground: the same hits in both backends, also from the contact vertex itself (on
+        both surfaces: faces at distance ~0 count as hits in both)."""
         harness.reset()
         sphere = sup.uv_sphere(radius=1.0, location=(0, 0, 1.0), segments=24, rings=12)
         plane = sup.grid("Ground", size=6, cuts=12)
         geo = self.geometry([sphere, plane])
-        bvh = geo.bvh()
+        bvh = self.oracle(geo)
         with self.G.GeometryNodesRays(geo) as rays:
             for oi in (0, 1):
-                origins, dirs = self.bake_rays(geo, oi, 64)
-                self.assert_same_hits(geo, rays, origins, dirs, bvh)
-            # Straight down from the sphere's lowest vertex (on the ground): the ground at distance ~0.
+                self.assert_same_hits(geo, rays, *self.bake_rays(geo, oi, 64), bvh)
+            # From the sphere's lowest vertex, exactly on the ground (the bake's origin at a contact), all around.
             low = int(np.argmin(geo.objects[0].positions[:, 2]))
             o = geo.objects[0].positions[low:low + 1]
+            ball = np.random.default_rng(5).normal(size=(3, 1, 256))
+            self.assert_same_hits(geo, rays, o, (ball / np.linalg.norm(ball, axis=0)).astype(np.float32), bvh)
+            # Straight down: the ground at distance ~0.
             d = np.array([0.0, 0.0, -1.0], np.float32).reshape(3, 1, 1)
             tri, dist = rays.cast(o, d, True)
-            ref_tri, ref_dist = self.T.cast(bvh.ray_cast, o, d, True)
+            ref_tri, ref_dist = bvh.cast(o, d, True)
             ground = int(geo.triangle_offset[1])
             self.assertGreaterEqual(min(tri[0], ref_tri[0]), ground)      # a ground triangle (a tie: any of them)
             self.assertLess(max(abs(dist[0]), abs(ref_dist[0])), 1e-6)
@@ -132,7 +145,7 @@ class TestNoTrace(RaysCase):
     def user_state(self):
         bpy = self.bpy
         vl = bpy.context.view_layer
-        return (_id_names(bpy), bpy.context.scene.frame_current, vl.objects.active.name,
+        return (_id_names(bpy), bpy.context.window is not None, bpy.context.scene.frame_current, vl.objects.active.name,
                 sorted(o.name for o in vl.objects if o.select_get()), len(bpy.context.scene.view_layers),
                 sorted(o.name for o in bpy.context.evaluated_depsgraph_get().objects))
 
@@ -158,6 +171,18 @@ class TestNoTrace(RaysCase):
         self.assertEqual(self.user_state(), before)
         with self.assertRaises(self.G.RaysError):
             rays.cast(o, d)
+
+    def test_file_load_closes_open_backends(self):
+        a, b = self.scene()
+        geo = self.geometry([a, b])
+        o, d = self.bake_rays(geo, 0, 4)
+        rays = self.G.GeometryNodesRays(geo)
+        self.assertEqual(len(rays.cast(o, d)[0]), d.shape[1] * 4)
+        harness.reset()                                  # loads the empty startup file
+        self.assertFalse(rays._finalizer.alive)
+        with self.assertRaises(self.G.RaysError):
+            rays.cast(o, d)
+        rays.close()
 
     def test_undo_history(self):
         bpy = self.bpy
@@ -208,6 +233,95 @@ class TestNoTrace(RaysCase):
         import gc
         gc.collect()
         self.assertFalse(fin.alive)
+
+
+class TestBakeBackends(RaysCase):
+    """The bake casts through Geometry Nodes by default, with the same result as the BVHTree loop."""
+
+    def scene(self):
+        harness.reset()
+        sphere = sup.uv_sphere(radius=0.6, location=(0, 0, 0.62), segments=16, rings=8)
+        ground = sup.grid("Ground", size=3, cuts=6)
+        return sphere, ground
+
+    def bake(self, objects, **kw):
+        kw = dict(dict(order=3, samples=32, mode='SHADOWED', sun=False), **kw)
+        return self.T.bake(self.bpy.context, objects, self.T.BakeSettings(**kw), write=False)
+
+    def made_backends(self):
+        """Record every GeometryNodesRays the bake builds."""
+        made = []
+        cls = self.G.GeometryNodesRays
+        init = cls.__init__
+
+        def recording(obj, geo):
+            made.append(obj)
+            init(obj, geo)
+
+        cls.__init__ = recording
+        self.addCleanup(setattr, cls, "__init__", init)
+        return made
+
+    def test_default_is_geometry_nodes_and_equals_bvh(self):
+        sphere, ground = self.scene()
+        self.assertEqual(self.T.BakeSettings().backend, 'AUTO')
+        for mode in ('SHADOWED', 'INTERREFLECTED'):
+            with self.subTest(mode=mode):
+                made = self.made_backends()
+                gn = self.bake([sphere, ground], mode=mode, bounces=1)
+                self.assertEqual(len(made), 1)                 # the default cast through Geometry Nodes
+                self.assertFalse(made[0]._finalizer.alive)      # and freed it
+                self.assertEqual(gn.warnings, [])
+                ref = self.bake([sphere, ground], mode=mode, bounces=1, backend='BVH')
+                self.assertEqual(len(made), 1)
+                self.assertEqual(gn.rays, ref.rays)
+                for a, b in zip(gn.objects, ref.objects):
+                    self.assertGreater(float(np.abs(b.transfer).max()), 0.0)
+                    if mode == 'SHADOWED':             # visibility only: identical bits
+                        np.testing.assert_array_equal(a.transfer, b.transfer)
+                    else:                               # hit points from float32 distances (1e-7 relative)
+                        np.testing.assert_allclose(a.transfer, b.transfer, rtol=0, atol=1e-5)
+
+    def test_fallback_when_geometry_nodes_fails(self):
+        sphere, ground = self.scene()
+        ref = self.bake([sphere, ground], backend='BVH')
+        cls = self.G.GeometryNodesRays
+        for where in ("__init__", "cast"):
+            with self.subTest(failing=where):
+                original = getattr(cls, where)
+
+                def broken(*args, **kw):
+                    raise self.G.RaysError("no Geometry Nodes here")
+
+                setattr(cls, where, broken)
+                try:
+                    res = self.bake([sphere, ground])
+                    with self.assertRaises(self.G.RaysError):
+                        self.bake([sphere, ground], backend='GEOMETRY_NODES')
+                finally:
+                    setattr(cls, where, original)
+                self.assertEqual(len(res.warnings), 1)
+                self.assertIn("Geometry Nodes ray casting failed (no Geometry Nodes here)", res.warnings[0])
+                self.assertIn("BVHTree", res.warnings[0])
+                for a, b in zip(res.objects, ref.objects):
+                    np.testing.assert_array_equal(a.transfer, b.transfer)
+        with self.assertRaises(self.T.BakeError) as cm:
+            self.bake([sphere, ground], backend='EMBREE')
+        self.assertIn("use one of AUTO, GEOMETRY_NODES, BVH", str(cm.exception))
+
+    def test_cancelled_bake_frees_the_backend(self):
+        sphere, ground = self.scene()
+        before = _id_names(self.bpy)
+        made = self.made_backends()
+        steps = self.T.bake_steps(self.bpy.context, [sphere, ground],
+                                  self.T.BakeSettings(order=3, samples=64, mode='SHADOWED', sun=False, chunk_rays=256))
+        for _ in range(3):
+            next(steps)
+        self.assertEqual(len(made), 1)
+        self.assertTrue(made[0]._finalizer.alive)
+        steps.close()                                         # cancel
+        self.assertFalse(made[0]._finalizer.alive)
+        self.assertEqual(_id_names(self.bpy), before)
 
 
 if __name__ == "__main__":
