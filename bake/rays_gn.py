@@ -115,8 +115,17 @@ def _node_group(data, target, ray_length, need_distance):
         links.new(ray.outputs["Is Hit"], switch.inputs["Switch"])
         _enabled(switch.inputs, "False").default_value = -1
         links.new(_enabled(ray.outputs, "Attribute"), _enabled(switch.inputs, "True"))
-        geom = _store(nodes, links, gin.outputs[0], INDEX_ATTR, 'INT', _enabled(switch.outputs, "Output"))
-        geom = _store(nodes, links, geom, DIST_ATTR, 'FLOAT', ray.outputs["Hit Distance"])
+        # One Capture Attribute evaluates both fields together: two Store nodes fed by the Raycast directly would
+        # each evaluate their own field, casting every ray twice.
+        capture = nodes.new('GeometryNodeCaptureAttribute')
+        capture.domain = 'POINT'
+        capture.capture_items.new('INT', "index")
+        capture.capture_items.new('FLOAT', "dist")
+        links.new(gin.outputs[0], capture.inputs["Geometry"])
+        links.new(_enabled(switch.outputs, "Output"), capture.inputs["index"])
+        links.new(ray.outputs["Hit Distance"], capture.inputs["dist"])
+        geom = _store(nodes, links, capture.outputs["Geometry"], INDEX_ATTR, 'INT', capture.outputs["index"])
+        geom = _store(nodes, links, geom, DIST_ATTR, 'FLOAT', capture.outputs["dist"])
     links.new(geom, gout.inputs[0])
     return ng
 

@@ -271,24 +271,26 @@ class TestSafety(BakeCase):
         before = [sup.state(o.data) for o in (sphere, ground)]
         T = self.T
         rays = harness.addon_module('bake.rays')
-        # 1) failure while casting (the BVH backend's cast)
-        self.assertEqual(rays.DEFAULT_BACKEND, 'BVH')
-        orig_cast = rays.cast
-        calls = [0]
+        # 1) failure while casting (the BVH loop's cast, and the Geometry Nodes backend's)
+        gn = harness.addon_module('bake.rays_gn').GeometryNodesRays
+        for owner, name, backend in ((rays, "cast", 'BVH'), (gn, "cast", 'AUTO')):
+            orig_cast = getattr(owner, name)
+            calls = [0]
 
-        def failing_cast(*a, **k):
-            calls[0] += 1
-            if calls[0] == 2:
-                raise RuntimeError("boom")
-            return orig_cast(*a, **k)
-        rays.cast = failing_cast
-        try:
-            with self.assertRaises(RuntimeError):
-                T.bake(self.bpy.context, [sphere, ground], self.settings(order=3, samples=32, chunk_rays=256))
-        finally:
-            rays.cast = orig_cast
-        self.assertEqual(calls[0], 2)
-        self.assertEqual([sup.state(o.data) for o in (sphere, ground)], before)
+            def failing_cast(*a, **k):
+                calls[0] += 1
+                if calls[0] == 2:
+                    raise RuntimeError("boom")
+                return orig_cast(*a, **k)
+            setattr(owner, name, failing_cast)
+            try:
+                with self.assertRaises(RuntimeError):
+                    T.bake(self.bpy.context, [sphere, ground], self.settings(order=3, samples=32, chunk_rays=256,
+                                                                             backend=backend))
+            finally:
+                setattr(owner, name, orig_cast)
+            self.assertEqual(calls[0], 2)
+            self.assertEqual([sup.state(o.data) for o in (sphere, ground)], before)
         # 2) failure while writing the second mesh: the first one is restored too
         orig_write = T.write_transfer
         written = [0]
