@@ -105,26 +105,23 @@ def cast_pieces(backend, origins, dirs, need_distance, chunk_rays, progress):
     return tri, dist
 
 
-def ray_origins(backend, geo, vertex_ids, positions, normals, bias):
-    """Ray origins p + b n per vertex: b = ``bias``, except where another surface lies within the bias of the offset
-    point (an object resting on another: a sphere's lowest vertex on the ground). There the offset would put the
-    origin beyond that surface, whose far side the rays would then see through; b shrinks to half the distance from
-    the vertex to that surface instead (zero for exact contact: rays then start on both surfaces and hit them).
+def ray_origins(backend, geo, object_index, positions, normals, bias):
+    """Ray origins p + b n of sample points of object ``object_index``: b = ``bias``, except where another object's
+    surface lies within the bias of the offset point (an object resting on another: a sphere's lowest samples on
+    the ground). There the offset would put the origin beyond that surface, whose far side the rays would then see
+    through; b shrinks to half the distance from the point to that surface instead (zero for exact contact: rays
+    then start on both surfaces and hit them).
 
-    Faces adjacent to the vertex (its own triangles) are ignored; ``vertex_ids`` are global vertex indices into
-    ``geo.triangles``. One range query per vertex near another object's bounding box.
+    The object's own triangles are not looked for (a surface of its own mesh folded back within 1e-4 of the scene
+    size). One range query per point near another object's bounding box.
     """
     starts = positions + bias * normals
-    reach = 1.01 * bias         # a surface through the vertex itself (exact contact) is at distance bias
-    # Only vertices within reach of another object's bounding box can have a foreign surface that near (a surface
-    # of the vertex's own mesh folded back within 1e-4 of the scene size is not looked for).
-    vids = np.asarray(vertex_ids)
-    owner_obj = np.searchsorted(geo.vertex_offset, vids, side='right') - 1
+    reach = 1.01 * bias         # a surface through the point itself (exact contact) is at distance bias
     lo, hi = geo.object_bounds()
     close = np.zeros(len(starts), dtype=bool)
     for oi in range(len(lo)):
-        inside = np.all((starts >= lo[oi] - reach) & (starts <= hi[oi] + reach), axis=1) & (owner_obj != oi)
-        close |= inside
+        if oi != object_index:
+            close |= np.all((starts >= lo[oi] - reach) & (starts <= hi[oi] + reach), axis=1)
     idx = np.flatnonzero(close)
     if not idx.size:
         return starts
@@ -135,7 +132,8 @@ def ray_origins(backend, geo, vertex_ids, positions, normals, bias):
     flat = list(chain.from_iterable(near))
     faces = np.fromiter(map(_INDEX, flat), dtype=np.int64, count=len(flat))
     owner = idx[np.repeat(np.arange(len(near)), counts)]
-    foreign = np.flatnonzero(~(geo.triangles[faces] == vids[owner, None]).any(axis=1))
+    own = geo.triangle_offset[object_index], geo.triangle_offset[object_index + 1]
+    foreign = np.flatnonzero((faces < own[0]) | (faces >= own[1]))
     if not foreign.size:
         return starts
     offsets = np.full(len(positions), float(bias))

@@ -55,20 +55,19 @@ The work is the generator :func:`bake_steps`; results are written only after its
 
 import math
 import time
-import zlib
 
 import numpy as np
 
 from .. import sh
+from . import auto, bounce, estimate
 from . import mesh as meshdata
+from . import plan as bakeplan
 from . import rays as raycast
+from . import samples as smp
+from .settings import (AUTO_ORDER, CHUNK_RAYS, DEFAULT_TOLERANCE, FIRST_BATCH, MAX_ORDER, MODES,  # noqa: F401
+                       SHADOW_AWARE_ORDER, BakeError, BakeSettings)
+from .directions import batch_bounds, hemisphere_directions, object_scrambles, sequence_directions  # noqa: F401
 
-MODES = ('UNSHADOWED', 'SHADOWED', 'INTERREFLECTED')
-MAX_ORDER = 16
-AUTO_ORDER = 0                # BakeSettings.order: choose from the scene's lighting under the error budget
-SHADOW_AWARE_ORDER = 8        # SHADOWED AUTO bakes at this order, then keeps the order its shadows need
-FIRST_BATCH = 32              # adaptive sampling: rays of the first batch (then doubling)
-DEFAULT_TOLERANCE = 0.02      # adaptive sampling: stop when |T_2N - T_N| < tolerance x |T_unshadowed| twice
 LAYOUT = "flat4-v1"
 VERSION = "0.1.0"
 PREFIX = "prt_t"
@@ -76,67 +75,6 @@ META_KEY = "prt"
 LIGHTING_ATTR = "prt_lighting"
 BIAS_FACTOR = 1e-4
 EEVEE_MAX_MESH_ATTRIBUTES = 14
-CHUNK_RAYS = 1 << 16          # rays per step (a step takes ~0.07 s; 2^17 and 2^18 cast no faster, bench_bake)
-ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
-
-
-class BakeError(Exception):
-    """A bake that cannot run, with a message telling the user what to do. Nothing was changed."""
-
-
-class BakeSettings:
-    """What to bake.
-
-    - ``order``: SH order, or ``AUTO_ORDER`` (0): the lowest order whose predicted irradiance truncation error for the
-      scene's lighting (or the worst daytime key) is under ``error_budget`` percent (``bake.auto.bake_order``); for
-      SHADOWED, the rays are cast once at ``SHADOW_AWARE_ORDER`` and the order is raised until the baked transfer's
-      own truncation error (with the lighting, against the order-8 bake) is under the budget too.
-    - ``samples``: rays per vertex (the maximum with ``adaptive``).
-    - ``adaptive`` (default True): rays are cast in batches along each vertex's Sobol sequence (``first_batch``
-      rays, then doubling up to ``samples``); a vertex stops when none of its first batch's rays hit anything (with
-      the control variate its transfer is then exactly the analytic one) or when its transfer changed by less than
-      ``tolerance`` x the norm of the unshadowed transfer between two batches. False: every vertex casts ``samples``.
-    - ``auto_mode``: objects that are convex and isolated (``bake.auto.needs_no_rays``) get the unshadowed transfer
-      without rays (it is exactly their shadowed and interreflected transfer).
-    - ``sun``: also bake the visibility of the scene's split suns (``lighting.scene_suns``), one ray per vertex
-      and sun, stored after the SH transfer (module docstring).
-    - ``mode``, ``bounces`` (INTERREFLECTED), ``seed``, ``chunk_rays`` (rays per step).
-    """
-
-    def __init__(self, order=3, samples=256, mode='SHADOWED', bounces=2, seed=0, chunk_rays=CHUNK_RAYS,
-                 adaptive=True, tolerance=DEFAULT_TOLERANCE, first_batch=FIRST_BATCH, error_budget=2.0,
-                 auto_mode=False, sun=True):
-        self.order = int(order)
-        self.samples = int(samples)
-        self.mode = str(mode)
-        self.bounces = int(bounces)
-        self.seed = int(seed)
-        self.chunk_rays = int(chunk_rays)
-        self.adaptive = bool(adaptive)
-        self.tolerance = float(tolerance)
-        self.first_batch = int(first_batch)
-        self.error_budget = float(error_budget)
-        self.auto_mode = bool(auto_mode)
-        self.sun = bool(sun)
-
-    def validate(self):
-        if not (1 <= self.order <= MAX_ORDER or self.order == AUTO_ORDER):
-            raise BakeError(f"Order {self.order} is out of range: use 1 to {MAX_ORDER} (or 0 for automatic)")
-        if self.mode not in MODES:
-            raise BakeError(f"Unknown mode {self.mode!r}: use one of {', '.join(MODES)}")
-        if self.samples < 1 and self.mode != 'UNSHADOWED':
-            raise BakeError("Samples must be at least 1")
-        if self.bounces < 0:
-            raise BakeError("Bounces must be 0 or more")
-        if self.order == AUTO_ORDER and not self.error_budget > 0:
-            raise BakeError("The error budget must be above 0%")
-        if self.first_batch < 1 or self.first_batch & (self.first_batch - 1):
-            raise BakeError("The first batch of an adaptive bake must be a power of two")
-        return self
-
-    @property
-    def channels(self):
-        return 3 if self.mode == 'INTERREFLECTED' else 1
 
 
 def eevee_attribute_count(order, channels, suns=0):
@@ -172,143 +110,6 @@ def attribute_names(count):
 
 def _is_transfer_attr(name):
     return name.startswith(PREFIX) and name[len(PREFIX):].isdigit()
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Sampling and ray casting
-
-def hemisphere_directions(normals, n, seed, start=0):
-    """The directions of ``sh.hemisphere_directions(normals, n, seed)`` computed in float32 (to ~1e-5), ~5x faster.
-
-    Cosine-weighted Sobol points with a per-vertex digital shift and a per-vertex rotation about the normal
-    (folded into the azimuth), mapped with the Shirley-Chiu concentric map and Duff et al. frames. (V, n, 3) float32:
-    single precision is ample for visibility rays (unit length to 2e-7) and halves the work of the bake's hot path.
-    With ``start``, only the points start..n-1 of the same per-vertex sequences: (V, n - start, 3).
-    """
-    F = sh.tangent_frames(normals).astype(np.float32)
-    shifts, ang = vertex_scrambles(F.shape[0], seed)
-    return np.moveaxis(sequence_directions(F, shifts, ang, start, n), 0, -1)
-
-
-def vertex_scrambles(V, seed):
-    """Per-vertex digital shifts (V, 2) uint32 and azimuth rotations (V,) float32 drawn from ``seed``."""
-    rng = np.random.default_rng(seed)
-    shifts = rng.integers(0, 2 ** 32, size=(V, 2), dtype=np.uint64).astype(np.uint32)
-    ang = rng.uniform(0.0, 2.0 * np.pi, size=V).astype(np.float32)
-    return shifts, ang
-
-
-_TOP_BIT = np.uint32(0x80000000)
-
-
-def sequence_directions(F, shifts, ang, start, end):
-    """Directions start..end-1 of each vertex's scrambled Sobol sequence (frames F), component-major:
-    (3, V, end - start) float32, contiguous per component (what ``rays.cast`` turns into Python floats).
-
-    The shifted point u in [0, 1)^2 maps to 2u - 1 = (bits ^ 2^31 as int32) / 2^31 exactly; the per-vertex azimuth
-    rotation is applied to the frame's tangents (V work) instead of to every direction."""
-    f32 = np.float32
-    sob = sh.sobol_2d_uint(end)[start:]
-    V, L = F.shape[0], sob.shape[0]
-    sv = shifts ^ _TOP_BIT
-    a = (sob[None, :, 0] ^ sv[:, 0, None]).view(np.int32).astype(f32)
-    a *= f32(2.0 ** -31)
-    b = (sob[None, :, 1] ^ sv[:, 1, None]).view(np.int32).astype(f32)
-    b *= f32(2.0 ** -31)
-    # Concentric map: r = the larger coordinate (signed), phi = pi/4 b/a or pi/2 - pi/4 a/b.
-    first = np.abs(a) > np.abs(b)
-    r = np.where(first, a, b)
-    q = np.where(first, b, a)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        q /= r
-    q *= f32(np.pi / 4.0)
-    phi = np.where(first, q, f32(np.pi / 2.0) - q)
-    phi[r == 0] = 0.0                          # the centre (a = b = 0): 0/0
-    x = np.cos(phi)
-    x *= r
-    y = np.sin(phi)
-    y *= r
-    z = r * r
-    np.subtract(f32(1.0), z, out=z)
-    np.maximum(z, f32(0.0), out=z)
-    np.sqrt(z, out=z)
-    ca, sa = np.cos(ang)[:, None], np.sin(ang)[:, None]
-    t = ca * F[:, :, 0] + sa * F[:, :, 1]        # the frame rotated by the vertex's azimuth
-    bt = ca * F[:, :, 1] - sa * F[:, :, 0]
-    out = np.empty((3, V, L), f32)
-    tmp = np.empty((V, L), f32)
-    for j in range(3):
-        o = out[j]
-        np.multiply(x, t[:, j, None], out=o)
-        np.multiply(y, bt[:, j, None], out=tmp)
-        o += tmp
-        np.multiply(z, F[:, j, 2, None], out=tmp)
-        o += tmp
-    return out
-
-
-def batch_bounds(samples, first=None):
-    """The Sobol index ranges an adaptive bake casts: [(0, first), (first, 2 first), (2 first, 4 first), ...,
-    (.., samples)]. Every prefix ending at a power of two (times ``first``, a power of two) is a (0, m, 2)-net, so
-    each vertex's rays stay stratified whenever it stops. ``first=None``: one batch (0, samples), the fixed bake."""
-    samples = int(samples)
-    if first is None or samples <= first:
-        return [(0, samples)]
-    out, a, b = [], 0, int(first)
-    while b < samples:
-        out.append((a, b))
-        a, b = b, 2 * b
-    out.append((a, samples))
-    return out
-
-
-_GAMMA = np.uint64(0x9E3779B97F4A7C15)
-
-
-def _splitmix64(key, index):
-    """SplitMix64 output ``index`` of the stream seeded by ``key`` (uint64 arrays, wrapping arithmetic)."""
-    x = np.uint64(key) + (index + np.uint64(1)) * _GAMMA
-    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return x ^ (x >> np.uint64(31))
-
-
-def object_scrambles(seed, name, start, count):
-    """The scrambles (shifts (count, 2) uint32, azimuths (count,) float32 in [0, 2 pi)) of valid vertices
-    start..start+count-1 of object ``name``: SplitMix64 values indexed by the vertex, seeded by (seed, name), so they
-    do not depend on how the bake is chunked (fixed and adaptive bakes, any step size: the same rays per vertex)."""
-    key = (int(seed) & 0xFFFFFFFF) << 32 | zlib.crc32(name.encode())
-    i = np.arange(start, start + count, dtype=np.uint64) * np.uint64(2)
-    h1 = _splitmix64(key, i)
-    h2 = _splitmix64(key, i + np.uint64(1))
-    shifts = np.stack([(h1 >> np.uint64(32)).astype(np.uint32), (h1 & np.uint64(0xFFFFFFFF)).astype(np.uint32)],
-                      axis=1)
-    ang = ((h2 >> np.uint64(40)).astype(np.float64) * (2.0 * np.pi / 2.0 ** 24)).astype(np.float32)
-    return shifts, ang
-
-
-def _segment_sums(rows, values):
-    """Sum the rows of ``values`` per run of equal (sorted) ``rows``: (unique rows, sums)."""
-    starts = np.flatnonzero(np.concatenate(([True], rows[1:] != rows[:-1])))
-    return rows[starts], np.add.reduceat(values, starts, axis=0)
-
-
-def _barycentric(p, a, b, c):
-    """Barycentric coordinates (H, 3) of points p in triangles (a, b, c), clamped to the triangle."""
-    v0, v1, v2 = b - a, c - a, p - a
-    d00 = np.einsum("ij,ij->i", v0, v0)
-    d01 = np.einsum("ij,ij->i", v0, v1)
-    d11 = np.einsum("ij,ij->i", v1, v1)
-    d20 = np.einsum("ij,ij->i", v2, v0)
-    d21 = np.einsum("ij,ij->i", v2, v1)
-    den = d00 * d11 - d01 * d01
-    den = np.where(np.abs(den) > 0, den, 1.0)
-    v = (d11 * d20 - d01 * d21) / den
-    w = (d00 * d21 - d01 * d20) / den
-    bc = np.stack([1.0 - v - w, v, w], axis=1)
-    bc = np.clip(bc, 0.0, 1.0)
-    s = bc.sum(axis=1, keepdims=True)
-    return np.where(s > 0, bc / np.where(s > 0, s, 1.0), 1.0 / 3.0)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -559,314 +360,207 @@ def _resolve(context_or_scene):
     return scene, vl, dg
 
 
-def bake_steps(context_or_scene, objects, settings, write=True):
+def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
     """Bake transfer for ``objects`` (mesh objects); a generator of steps.
 
     Yields ``(fraction, message, rays)`` after each chunk of work (fraction in [0, 1], rays cast so far) and returns
     a :class:`BakeResult` (``StopIteration.value``; :func:`run` drives it to the end). Results are written to the
     original meshes only after the last step and only if ``write``: closing the generator early (cancel) or an
     exception leaves every mesh as it was. Raises BakeError for problems a user can fix.
+
+    ``plan``: the :class:`~.plan.BakePlan` (order, suns, lightings) built by the caller; None builds it from the
+    scene (``plan.build_plan``). The stages: scene geometry -> samples (``samples.corner_samples``) -> ray backend
+    (``rays.make_backend``) -> estimators (``estimate``) -> bounces (``bounce``) -> results and storage.
     """
-    import bpy
-    from . import auto, lighting
     t_start = time.perf_counter()
     settings = BakeSettings(**vars(settings)) if isinstance(settings, BakeSettings) else BakeSettings(**settings)
     settings.validate()
     scene, view_layer, depsgraph = _resolve(context_or_scene)
     objects = list(objects)
     check_receivers(objects, depsgraph)
+    plan = plan if plan is not None else bakeplan.build_plan(scene, settings)
+    settings.order = plan.order
     result = BakeResult(settings)
-    if settings.order == AUTO_ORDER:
-        try:
-            order, predicted, basis_of, warnings = auto.bake_order(scene, settings.error_budget, MAX_ORDER)
-        except Exception as ex:                       # a missing daytime HDRI: tell the user
-            raise BakeError(f"Automatic order: {ex}") from None
-        result.warnings.extend(warnings)
-        result.auto_order = dict(order=order, predicted=predicted, basis=basis_of)
-        if settings.mode == 'SHADOWED' and order < SHADOW_AWARE_ORDER:
-            # Shadows need more bands than the lighting alone predicts: bake at SHADOW_AWARE_ORDER from the same
-            # rays, then keep the lowest order whose error against it (with the lighting) is under the budget.
-            result.auto_order["lighting_order"] = order
-            order = SHADOW_AWARE_ORDER
-        settings.order = order
-    order, S, nn = settings.order, settings.samples, settings.order ** 2
-    receiver_names = [ob.name for ob in objects]
-    suns = [(np.asarray(d, float) / np.linalg.norm(d), np.asarray(f, float)) for d, f in
-            (lighting.scene_suns(scene) if settings.sun else []) if np.linalg.norm(d) > 0]
-    ns = len(suns)
-    sun_dirs = np.array([d for d, _ in suns]).reshape(ns, 3)
-    result.sun_directions = sun_dirs
-
-    if settings.mode == 'UNSHADOWED':
-        geo = meshdata.scene_geometry(depsgraph, objects)
-    else:
-        occluders = meshdata.occluder_objects(view_layer)
-        geo = meshdata.scene_geometry(depsgraph, objects + [o for o in occluders if o.name not in receiver_names],
-                                      instances=True)
-    bias = scene_bias(geo.diagonal)
+    result.warnings.extend(plan.warnings)
+    result.auto_order = dict(plan.auto) if plan.auto is not None else None
+    result.sun_directions = plan.sun_directions
+    geo, by_name = _geometry(depsgraph, view_layer, objects, settings)
     yield 0.0, f"evaluated {len(geo.objects)} objects, {geo.vertex_count} vertices, {len(geo.triangles)} triangles", 0
-
-    # Which vertices get rays (global index ranges): receivers, or every object for interreflection.
+    cast_objects, skip = _ray_objects(geo, objects, settings, result)
+    samples = {oi: smp.object_samples(geo.objects[oi], by_name.get(geo.objects[oi].name), depsgraph)
+               for oi in cast_objects}
+    job, T0 = yield from _bounce0(geo, samples, skip, settings, plan)
+    receivers = [geo.index_of(ob.name) for ob in objects]
     if settings.mode == 'INTERREFLECTED':
-        cast_objects = list(range(len(geo.objects)))
+        final = yield from _interreflect(geo, T0, job.entries, settings.bounces, receivers, plan.order ** 2)
     else:
-        cast_objects = [geo.index_of(n) for n in receiver_names]
-    skip = set()
-    if settings.auto_mode and settings.mode != 'UNSHADOWED':
-        skip = {oi for oi in cast_objects if auto.needs_no_rays(geo, oi)}
-        result.no_ray_objects = sorted(geo.objects[oi].name for oi in skip if geo.objects[oi].name in receiver_names)
-        for name in result.no_ray_objects:
-            result.warnings.append(f"'{name}' is convex and sees no other geometry: unshadowed transfer, no rays")
-    T0 = {}                      # object index -> (V, nn + ns) float64 bounce-0 transfer (SH, then suns)
-    entries = []                 # interreflection gather entries per chunk: (rows, cols, w (E, 3))
-    ray_vertices = sum(int(geo.objects[i].valid.sum()) for i in cast_objects if i not in skip) \
-        if settings.mode != 'UNSHADOWED' else 0
-    rays = sun_rays = 0
-    done_vertices = 0
-    backend = None
-    if (ray_vertices or ns) and settings.mode != 'UNSHADOWED':
-        backend = raycast.make_backend(geo)
-    try:
-        bounds = batch_bounds(S, settings.first_batch if settings.adaptive else None)
-        # Vertices per chunk: the first batch casts chunk_rays rays, so adaptive bakes cast in calls as big as fixed ones
-        # (later, longer batches yield every chunk_rays rays). Results do not depend on it (object_scrambles).
-        chunk_v = max(1, settings.chunk_rays // max(1, bounds[0][1] - bounds[0][0]))
-        need_hits = settings.mode == 'INTERREFLECTED'
-        inv_pi = 1.0 / math.pi
-        t_unshadowed = float(np.linalg.norm(sh.cosine_lobe(np.array([[0.0, 0.0, 1.0]]), order))) * inv_pi
-        tol = settings.tolerance * t_unshadowed
-        counts_all = []
-
-        for oi in cast_objects:
-            arr = geo.objects[oi]
-            V = arr.vertex_count
-            T = np.zeros((V, nn + ns))
-            valid_idx = np.flatnonzero(arr.valid)
-            if valid_idx.size:
-                T[valid_idx, :nn] = sh.cosine_lobe(arr.normals[valid_idx], order) * inv_pi
-                if ns:
-                    T[valid_idx, nn:] = np.maximum(arr.normals[valid_idx] @ sun_dirs.T, 0.0) * inv_pi
-            if settings.mode != 'UNSHADOWED' and oi not in skip:
-                voff = int(geo.vertex_offset[oi])
-                for start in range(0, valid_idx.size, chunk_v):
-                    vi = valid_idx[start:start + chunk_v]
-                    m = vi.size
-                    nrm = arr.normals[vi]
-                    F = sh.tangent_frames(nrm).astype(np.float32)
-                    shifts, ang = object_scrambles(settings.seed, arr.name, start, m)
-                    origins = raycast.ray_origins(backend, geo, voff + vi, arr.positions[vi], nrm, bias)
-                    occ = np.zeros((m, nn))              # sum of y(w) over occluded rays
-                    cnt = np.zeros(m, dtype=np.int64)    # rays cast per vertex
-                    prev = None
-                    calm = np.zeros(m, dtype=bool)        # the last change was already below the tolerance
-                    active = np.arange(m)
-                    hit_recs = []
-                    for bi, (a, b) in enumerate(bounds):
-                        if not active.size:
-                            break
-                        dirs = sequence_directions(F[active], shifts[active], ang[active], a, b)
-                        L = b - a
-                        msg = f"{arr.name}: {min(start + chunk_v, valid_idx.size)}/{valid_idx.size} vertices"
-
-                        def progress(r, _base=rays, _msg=msg):
-                            frac = (done_vertices + m * (bi + 1) / len(bounds)) / max(1, ray_vertices)
-                            return 0.95 * min(1.0, frac), _msg, _base + r
-
-                        tri, dist = yield from raycast.cast_pieces(backend, origins[active], dirs, need_hits,
-                                                                   settings.chunk_rays, progress)
-                        rays += active.size * L
-                        cnt[active] += L
-                        hitmask = (tri >= 0).reshape(active.size, L)
-                        nhits = np.count_nonzero(hitmask, axis=1) if len(bounds) > 1 else None
-                        if hitmask.any():
-                            occ[active] += sh.row_sums(dirs[0], dirs[1], dirs[2], hitmask, order)
-                            if need_hits:
-                                hit = np.flatnonzero(hitmask.ravel())
-                                rows = active[hit // L]
-                                hd = dirs.reshape(3, -1)[:, hit].T
-                                hit_recs.append((rows, origins[rows], hd, tri[hit], dist[hit]))
-                        if len(bounds) > 1:                       # adaptive: which vertices go on
-                            est = occ[active] / cnt[active, None]
-                            keep = np.ones(active.size, dtype=bool)
-                            if bi == 0:
-                                keep &= nhits > 0                       # every ray escaped: exact analytic transfer
-                            elif prev is not None:
-                                small = np.linalg.norm(est - prev, axis=1) < tol
-                                keep &= ~(small & calm[active])      # two small changes in a row: converged
-                                calm[active] = small
-                            prev = est[keep]
-                            active = active[keep]
-                        yield 0.95 * min(1.0, (done_vertices + m * (bi + 1) / len(bounds)) / max(1, ray_vertices)), \
-                            msg, rays
-                    T[vi, :nn] -= occ / np.maximum(cnt, 1)[:, None]
-                    counts_all.append(cnt)
-                    done_vertices += m
-                    if need_hits and hit_recs:
-                        rows = np.concatenate([h[0] for h in hit_recs])
-                        entries.append(_gather_entries(geo, voff + vi[rows], np.concatenate([h[1] for h in hit_recs]),
-                                                       np.concatenate([h[2] for h in hit_recs]),
-                                                       np.concatenate([h[3] for h in hit_recs]),
-                                                       np.concatenate([h[4] for h in hit_recs]), cnt[rows]))
-            if ns and settings.mode != 'UNSHADOWED' and oi not in skip and valid_idx.size:
-                # Sun visibility: one ray per vertex and sun, toward the sun (vertices facing away get 0 anyway).
-                for k in range(ns):
-                    lit = valid_idx[arr.normals[valid_idx] @ sun_dirs[k] > 0]
-                    if not lit.size:
-                        continue
-                    origins = raycast.ray_origins(backend, geo, int(geo.vertex_offset[oi]) + lit, arr.positions[lit],
-                                                  arr.normals[lit], bias)
-                    dirs = np.broadcast_to(sun_dirs[k].astype(np.float32)[:, None, None], (3, lit.size, 1))
-                    tri, _ = backend.cast(origins, dirs)
-                    T[lit[tri >= 0], nn + k] = 0.0
-                    sun_rays += lit.size
-                yield 0.95 * min(1.0, done_vertices / max(1, ray_vertices)), f"{arr.name}: sun visibility", rays
-            T0[oi] = T
-    finally:
-        if backend is not None:
-            backend.close()
-
-    kk = nn + ns
-    if settings.mode == 'INTERREFLECTED':
-        Tall0 = np.zeros((geo.vertex_count, kk))
-        for oi, T in T0.items():
-            Tall0[geo.vertex_offset[oi]:geo.vertex_offset[oi + 1]] = T
-        rows = np.concatenate([e[0] for e in entries]) if entries else np.zeros(0, np.int64)
-        cols = np.concatenate([e[1] for e in entries]) if entries else np.zeros(0, np.int64)
-        w = np.concatenate([e[2] for e in entries]) if entries else np.zeros((0, 3))
-        del entries
-        X = Tall0[:, None, :]
-        for b in range(settings.bounces):
-            G = np.zeros((geo.vertex_count, 3, kk))
-            for s in range(0, len(rows), ENTRY_CHUNK):
-                r, c, ww = rows[s:s + ENTRY_CHUNK], cols[s:s + ENTRY_CHUNK], w[s:s + ENTRY_CHUNK]
-                u_rows, sums = _segment_sums(r, ww[:, :, None] * X[c])
-                G[u_rows] += sums
-            X = Tall0[:, None, :] + G
-            yield 0.95 + 0.05 * (b + 1) / max(1, settings.bounces), f"bounce {b + 1}/{settings.bounces}", rays
-        X = np.broadcast_to(X, (geo.vertex_count, 3, kk))
-        final = {}
-        for n in receiver_names:
-            oi = geo.index_of(n)
-            Xo = X[geo.vertex_offset[oi]:geo.vertex_offset[oi + 1]]
-            final[oi] = np.concatenate([Xo[:, :, :nn].reshape(len(Xo), 3 * nn),
-                                        Xo[:, :, nn:].transpose(0, 2, 1).reshape(len(Xo), 3 * ns)], axis=1)
-    else:
-        final = {geo.index_of(n): T0[geo.index_of(n)] for n in receiver_names}
-        if result.auto_order is not None and "lighting_order" in result.auto_order:
-            order = _shadow_aware_order(scene, settings, result, final, receiver_names, geo, ns)
-            nn = order * order
-
-    result.rays = rays
-    result.sun_rays = sun_rays
-    cast_counts = np.concatenate(counts_all) if counts_all else np.zeros(0)
-    result.rays_per_vertex = float(cast_counts.mean()) if cast_counts.size else 0.0
-    for name in receiver_names:
-        oi = geo.index_of(name)
-        arr = geo.objects[oi]
-        zero = int(np.count_nonzero(~arr.valid))
-        result.objects.append(ObjectResult(name, arr.mesh_name, np.asarray(final[oi], dtype=np.float32), zero))
-        if arr.vertex_count == 0:
-            result.warnings.append(f"'{name}': the mesh has no vertices: nothing to bake")
-        elif zero:
-            result.warnings.append(f"'{name}': {zero} vertices have no normal or a non-finite position (loose or "
-                                   "degenerate): zero transfer")
-    ch = settings.channels
-    count = eevee_attribute_count(order, ch, ns)
-    if count > EEVEE_MAX_MESH_ATTRIBUTES:
-        result.warnings.append(
-            f"Order {order} {'RGB' if ch == 3 else 'scalar'} transfer needs {count} attributes: more than Eevee's "
-            f"{EEVEE_MAX_MESH_ATTRIBUTES} per material, so it will not shade in Eevee (Cycles and Apply Lighting "
-            f"work). Eevee fits scalar up to order 7 and RGB up to order 4")
+        final = {oi: T0[oi] for oi in receivers}
+        if plan.shadow_aware:
+            _shadow_aware_order(plan, settings, result, final, receivers)
+    _fill_result(result, geo, receivers, final, job)
     result.seconds = time.perf_counter() - t_start
     if write:
-        _commit(bpy, result)
+        _commit(result)
     return result
 
 
-def _shadow_aware_order(scene, settings, result, final, receiver_names, geo, ns):
-    """Automatic order for SHADOWED bakes, from the baked (order SHADOW_AWARE_ORDER) transfer itself: the lowest
-    n >= the lighting-based order with err(n) = RMS_v |sum_{i >= n^2} T_i L_i| / RMS_v |T . L| under the budget for
-    every lighting (the scene's, or each daytime key), the order-SHADOW_AWARE_ORDER bake as the reference.
-    Truncates ``final`` in place (the sun columns are kept) and sets ``settings.order``; returns the order."""
-    from . import auto, daytime, lighting, world
-    hi = settings.order
-    n_hi = hi * hi
+def _geometry(depsgraph, view_layer, objects, settings):
+    """The SceneGeometry the bake casts against (receivers first; every visible mesh and instance occludes unless
+    UNSHADOWED) and the objects by name."""
+    names = {ob.name for ob in objects}
+    extra = [] if settings.mode == 'UNSHADOWED' else \
+        [o for o in meshdata.occluder_objects(view_layer) if o.name not in names]
+    geo = meshdata.scene_geometry(depsgraph, objects + extra, instances=settings.mode != 'UNSHADOWED')
+    return geo, {ob.name: ob for ob in objects + extra}
+
+
+def _ray_objects(geo, objects, settings, result):
+    """(objects that get a transfer: the receivers, or every object for interreflection; those of them that need
+    no rays: UNSHADOWED, or convex and isolated with ``auto_mode``)."""
+    if settings.mode == 'INTERREFLECTED':
+        cast_objects = list(range(len(geo.objects)))
+    else:
+        cast_objects = [geo.index_of(ob.name) for ob in objects]
+    if settings.mode == 'UNSHADOWED':
+        return cast_objects, set(cast_objects)
+    skip = set()
+    if settings.auto_mode:
+        skip = {oi for oi in cast_objects if auto.needs_no_rays(geo, oi)}
+        names = {ob.name for ob in objects}
+        result.no_ray_objects = sorted(geo.objects[oi].name for oi in skip if geo.objects[oi].name in names)
+        for name in result.no_ray_objects:
+            result.warnings.append(f"'{name}' is convex and sees no other geometry: unshadowed transfer, no rays")
+    return cast_objects, skip
+
+
+def _bounce0(geo, samples, skip, settings, plan):
+    """The bounce-0 transfer (E, n*n + suns) of every sampled object (a sub-generator): (estimate.Job, {oi: T})."""
+    sun_dirs = plan.sun_directions
+    ray_elements = sum(int(np.count_nonzero(s.counts)) for oi, s in samples.items() if oi not in skip)
+    backend = raycast.make_backend(geo) if len(skip) < len(samples) else None
+    job = estimate.Job(backend, geo, settings, plan.order, sun_dirs, scene_bias(geo.diagonal),
+                       batch_bounds(settings.samples, settings.first_batch if settings.adaptive else None),
+                       estimate.Progress(ray_elements))
+    T0 = {}
     try:
-        sets = auto.lighting_sets(scene, hi)
-    except (world.WorldError, RuntimeError, ValueError) as ex:    # e.g. a world that cannot be read any more
-        result.warnings.append(f"Automatic order: could not check shadows ({ex}); kept order "
+        for oi, s in samples.items():
+            if oi in skip:
+                T0[oi] = estimate.unshadowed(s, plan.order, sun_dirs)
+            else:
+                T0[oi] = yield from estimate.shadowed(job, oi, s)
+    finally:
+        if backend is not None:
+            backend.close()
+    return job, T0
+
+
+def _interreflect(geo, T0, entries, bounces, receivers, nn):
+    """The bounced RGB transfer of the receivers (a sub-generator): {oi: (V, 3 (n*n + suns))}, SH channel-major,
+    then the suns' channels."""
+    kk = next(iter(T0.values())).shape[1] if T0 else nn
+    Tall0 = np.zeros((geo.vertex_count, kk))
+    for oi, T in T0.items():
+        Tall0[geo.vertex_offset[oi]:geo.vertex_offset[oi + 1]] = T
+    steps = bounce.bounce_steps(Tall0, entries, bounces)
+    while True:
+        try:
+            b, nb = next(steps)
+        except StopIteration as stop:
+            X = stop.value
+            break
+        yield 0.95 + 0.05 * b / max(1, nb), f"bounce {b}/{nb}", 0
+    final = {}
+    for oi in receivers:
+        Xo = X[geo.vertex_offset[oi]:geo.vertex_offset[oi + 1]]
+        final[oi] = np.concatenate([Xo[:, :, :nn].reshape(len(Xo), 3 * nn),
+                                    Xo[:, :, nn:].transpose(0, 2, 1).reshape(len(Xo), 3 * (kk - nn))], axis=1)
+    return final
+
+
+def _fill_result(result, geo, receivers, final, job):
+    """Per-object results, ray counts and warnings into ``result``."""
+    result.rays = job.progress.rays
+    result.sun_rays = job.progress.sun_rays
+    cast_counts = np.concatenate(job.counts) if job.counts else np.zeros(0)
+    result.rays_per_vertex = float(cast_counts.mean()) if cast_counts.size else 0.0
+    for oi in receivers:
+        arr = geo.objects[oi]
+        zero = int(np.count_nonzero(~arr.valid))
+        result.objects.append(ObjectResult(arr.name, arr.mesh_name, np.asarray(final[oi], dtype=np.float32), zero))
+        if arr.vertex_count == 0:
+            result.warnings.append(f"'{arr.name}': the mesh has no vertices: nothing to bake")
+        elif zero:
+            result.warnings.append(f"'{arr.name}': {zero} vertices have no normal or a non-finite position (loose or "
+                                   "degenerate): zero transfer")
+    s = result.settings
+    count = eevee_attribute_count(s.order, s.channels, len(result.sun_directions))
+    if count > EEVEE_MAX_MESH_ATTRIBUTES:
+        result.warnings.append(
+            f"Order {s.order} {'RGB' if s.channels == 3 else 'scalar'} transfer needs {count} attributes: more than "
+            f"Eevee's {EEVEE_MAX_MESH_ATTRIBUTES} per material, so it will not shade in Eevee (Cycles and Apply "
+            f"Lighting work). Eevee fits scalar up to order 7 and RGB up to order 4")
+
+
+def _order_errors(T, sets, sun_light, n0, hi):
+    """err(n) = max over the lightings of RMS_v |sum_{i >= n^2} T_i L_i| / RMS_v |T . L|, n = n0..hi."""
+    errors = {}
+    for n in range(n0, hi + 1):
+        worst = 0.0
+        for L in sets:
+            full = T @ L + sun_light
+            tail = T[:, n * n:] @ L[n * n:]
+            denom = float(np.sqrt(np.mean(np.sum(full * full, axis=1))))
+            worst = max(worst, float(np.sqrt(np.mean(np.sum(tail * tail, axis=1)))) / denom if denom > 0 else 0.0)
+        errors[n] = worst
+    return errors
+
+
+def _shadow_aware_order(plan, settings, result, final, receivers):
+    """Automatic order for SHADOWED bakes, from the baked (order SHADOW_AWARE_ORDER) transfer itself: the lowest
+    n >= the lighting-based order with err(n) (:func:`_order_errors`) under the budget for every lighting of the
+    plan, the order-SHADOW_AWARE_ORDER bake as the reference, and no more than the stored lighting's order.
+    Truncates ``final`` in place (the sun columns are kept) and sets ``settings.order``."""
+    hi, ns = plan.order, len(plan.suns)
+    n_hi = hi * hi
+    if plan.lightings_error is not None:
+        result.warnings.append(f"Automatic order: could not check shadows ({plan.lightings_error}); kept order "
                                f"{result.auto_order['lighting_order']}")
-        sets = None
-    T = np.concatenate([final[geo.index_of(n)][:, :n_hi] for n in receiver_names]) if receiver_names else None
+    sets = plan.lightings
+    T = np.concatenate([final[oi][:, :n_hi] for oi in receivers]) if receivers else None
     n0 = int(result.auto_order["lighting_order"])
     chosen, predicted = n0, result.auto_order.get("predicted")
-    stored = lighting.lighting_order(scene) if not (scene.prt.time_keys and daytime.is_animated()) else hi
     if sets and T is not None and len(T):
         budget = float(settings.error_budget) / 100.0
         # The split suns' exact terms belong to the lighting the error is relative to (single lighting only).
         sun_light = 0.0
         if ns and len(sets) == 1:
-            Ts = np.concatenate([final[geo.index_of(n)][:, n_hi:n_hi + ns] for n in receiver_names])
-            sun_light = Ts @ np.array([f for _d, f in lighting.scene_suns(scene)][:ns]).reshape(ns, 3)
-        errors = {}
-        for n in range(n0, hi + 1):
-            worst = 0.0
-            for L in sets:
-                full = T @ L + sun_light
-                tail = T[:, n * n:] @ L[n * n:]
-                denom = float(np.sqrt(np.mean(np.sum(full * full, axis=1))))
-                worst = max(worst, float(np.sqrt(np.mean(np.sum(tail * tail, axis=1)))) / denom if denom > 0 else 0.0)
-            errors[n] = worst
+            Ts = np.concatenate([final[oi][:, n_hi:n_hi + ns] for oi in receivers])
+            sun_light = Ts @ np.array([f for _d, f in plan.suns]).reshape(ns, 3)
+        errors = _order_errors(T, sets, sun_light, n0, hi)
         ok = [n for n in range(n0, hi + 1) if errors[n] <= budget]
         needed = ok[0] if ok else hi
         # The shading uses the bands the transfer and the lighting share: no more than the stored lighting's.
-        chosen = max(n0, min(needed, stored))
+        chosen = max(n0, min(needed, plan.stored_order))
         predicted = errors[chosen]
         if needed > chosen:
             result.warnings.append(f"Automatic order: the shadows need order {needed} for the "
-                                   f"{settings.error_budget:.1f}% budget but the scene's lighting has order {stored}: "
-                                   f"baked order {chosen} ({100 * predicted:.1f}%); convert the world at order "
-                                   f"{needed} or more and bake again")
+                                   f"{settings.error_budget:.1f}% budget but the scene's lighting has order "
+                                   f"{plan.stored_order}: baked order {chosen} ({100 * predicted:.1f}%); convert the "
+                                   f"world at order {needed} or more and bake again")
         elif not ok:
             result.warnings.append(f"Automatic order: even order {hi} leaves {100 * errors[hi]:.1f}% (against the "
                                    f"order-{hi} bake) above the {settings.error_budget:.1f}% budget: hard shadows; "
                                    "Split Sun helps with a strong sun")
-    for n in receiver_names:
-        oi = geo.index_of(n)
+    for oi in receivers:
         final[oi] = np.concatenate([final[oi][:, :chosen * chosen], final[oi][:, n_hi:n_hi + ns]], axis=1)
     result.auto_order.update(order=chosen, predicted=predicted,
                              basis=result.auto_order["basis"] + f" and the shadowed transfer (order-{hi} bake)")
     settings.order = chosen
-    return chosen
 
 
-def _gather_entries(geo, rows, origins, dirs, tri, dist, S):
-    """Interreflection gather entries for hit rays: (rows, cols, weights (E, 3)), deduplicated and sorted by row.
-
-    Entry (p, q, w) means T_b(p) += w * T_{b-1}(q) (per channel): w = albedo(hit face) * barycentric(q) / S, where
-    S is the number of rays vertex p cast (a scalar, or one value per hit for adaptive bakes).
-    Back-face hits (ray along the face normal) gather nothing.
-    """
-    front = np.einsum("ij,ij->i", dirs, geo.tri_normals[tri]) < 0
-    S = np.broadcast_to(np.asarray(S, dtype=np.float64), rows.shape)[front]
-    rows, origins, dirs, tri, dist = rows[front], origins[front], dirs[front], tri[front], dist[front]
-    if rows.size == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
-    corners = geo.triangles[tri]                       # (H, 3) global vertex indices
-    p = origins + dirs * dist[:, None]
-    P = geo.positions
-    bc = _barycentric(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
-    valid = geo.valid[corners]
-    bc = np.where(valid, bc, 0.0)                      # vertices without a normal carry no transfer
-    key = (np.repeat(rows, 3) * np.int64(geo.vertex_count) + corners.ravel())
-    uniq, inv = np.unique(key, return_inverse=True)
-    alb = np.repeat(geo.tri_albedo[tri], 3, axis=0) * (bc / S[:, None]).ravel()[:, None]
-    w = np.stack([np.bincount(inv, alb[:, c], minlength=len(uniq)) for c in range(3)], axis=1)
-    return uniq // geo.vertex_count, uniq % geo.vertex_count, w
-
-
-def _commit(bpy, result):
+def _commit(result):
     """Write every object's transfer, all or nothing (restores every mesh if any write fails)."""
+    import bpy
     s = result.settings
     meshes = []
     for r in result.objects:
@@ -913,6 +607,6 @@ def run(steps, progress=None):
             progress(*step)
 
 
-def bake(context_or_scene, objects, settings=None, progress=None, write=True):
+def bake(context_or_scene, objects, settings=None, progress=None, write=True, plan=None):
     """Run :func:`bake_steps` to the end; returns the BakeResult."""
-    return run(bake_steps(context_or_scene, objects, settings or BakeSettings(), write=write), progress)
+    return run(bake_steps(context_or_scene, objects, settings or BakeSettings(), write=write, plan=plan), progress)

@@ -8,6 +8,7 @@ import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
 from ..bake import daytime, lighting, transfer
+from ..bake import plan as bakeplan
 
 
 def _selected_meshes(context):
@@ -123,7 +124,9 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                 print(f"PRT bake: {fraction * 100:5.1f}% {message} ({rays:,} rays)")
 
         try:
-            result = transfer.bake(context, objects, self._settings(), progress=progress)
+            settings = self._settings()
+            result = transfer.bake(context, objects, settings, progress=progress,
+                                   plan=bakeplan.build_plan(context.scene, settings))
         except transfer.BakeError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
@@ -190,7 +193,8 @@ class BakeJob:
     def __init__(self, context, objects, settings):
         if BakeJob.current is not None:
             raise transfer.BakeError("A bake is already running: press Esc to cancel it")
-        self._steps = transfer.bake_steps(context, objects, settings)
+        self._steps = transfer.bake_steps(context, objects, settings,
+                                          plan=bakeplan.build_plan(context.scene, settings))
         self._t0 = time.perf_counter()
         self.fraction = 0.0
         self.status = "starting"

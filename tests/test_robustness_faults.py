@@ -106,7 +106,7 @@ class TestExceptions(FaultCase):
         sh = harness.addon_module("sh")
         rays = harness.addon_module("bake.rays")
         targets = [(rays, "cast_pieces", 'SHADOWED'), (rays, "cast_pieces", 'INTERREFLECTED'),
-                   (self.transfer, "_barycentric", 'INTERREFLECTED'), (sh, "cosine_lobe", 'UNSHADOWED'),
+                   (harness.addon_module("bake.bounce"), "_barycentric", 'INTERREFLECTED'), (sh, "cosine_lobe", 'UNSHADOWED'),
                    (self.transfer, "write_transfer", 'SHADOWED')]
         for module, name, mode in targets:
             self.assertTrue(hasattr(module, name), f"{module.__name__}.{name} is gone: update this test")

@@ -1,0 +1,80 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Interreflection: gather entries from the hit rays, then the bounces of Sloan's multi-bounce transfer.
+
+T_b(p) = T0(p) + (1/N_p) sum_{k hits a front face} albedo(q_k) T_{b-1}(q_k): q_k is the hit point, T_{b-1}(q_k) the
+barycentric interpolation of the hit triangle's vertex transfer and albedo the hit face's material color. No cosine
+factor appears: the rays are cosine-distributed. A ray that hits the **back** of a face is occluded and gathers
+nothing (per-vertex transfer describes the front side only).
+"""
+
+import numpy as np
+
+ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
+
+
+def segment_sums(rows, values):
+    """Sum the rows of ``values`` per run of equal (sorted) ``rows``: (unique rows, sums)."""
+    starts = np.flatnonzero(np.concatenate(([True], rows[1:] != rows[:-1])))
+    return rows[starts], np.add.reduceat(values, starts, axis=0)
+
+
+def _barycentric(p, a, b, c):
+    """Barycentric coordinates (H, 3) of points p in triangles (a, b, c), clamped to the triangle."""
+    v0, v1, v2 = b - a, c - a, p - a
+    d00 = np.einsum("ij,ij->i", v0, v0)
+    d01 = np.einsum("ij,ij->i", v0, v1)
+    d11 = np.einsum("ij,ij->i", v1, v1)
+    d20 = np.einsum("ij,ij->i", v2, v0)
+    d21 = np.einsum("ij,ij->i", v2, v1)
+    den = d00 * d11 - d01 * d01
+    den = np.where(np.abs(den) > 0, den, 1.0)
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    bc = np.stack([1.0 - v - w, v, w], axis=1)
+    bc = np.clip(bc, 0.0, 1.0)
+    s = bc.sum(axis=1, keepdims=True)
+    return np.where(s > 0, bc / np.where(s > 0, s, 1.0), 1.0 / 3.0)
+
+
+def gather_entries(geo, rows, origins, dirs, tri, dist, S):
+    """Interreflection gather entries for hit rays: (rows, cols, weights (E, 3)), deduplicated and sorted by row.
+
+    Entry (p, q, w) means T_b(p) += w * T_{b-1}(q) (per channel): w = albedo(hit face) * barycentric(q) / S, where
+    S is the number of rays vertex p cast (a scalar, or one value per hit for adaptive bakes).
+    Back-face hits (ray along the face normal) gather nothing.
+    """
+    front = np.einsum("ij,ij->i", dirs, geo.tri_normals[tri]) < 0
+    S = np.broadcast_to(np.asarray(S, dtype=np.float64), rows.shape)[front]
+    rows, origins, dirs, tri, dist = rows[front], origins[front], dirs[front], tri[front], dist[front]
+    if rows.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+    corners = geo.triangles[tri]                       # (H, 3) global vertex indices
+    p = origins + dirs * dist[:, None]
+    P = geo.positions
+    bc = _barycentric(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
+    valid = geo.valid[corners]
+    bc = np.where(valid, bc, 0.0)                      # vertices without a normal carry no transfer
+    key = (np.repeat(rows, 3) * np.int64(geo.vertex_count) + corners.ravel())
+    uniq, inv = np.unique(key, return_inverse=True)
+    alb = np.repeat(geo.tri_albedo[tri], 3, axis=0) * (bc / S[:, None]).ravel()[:, None]
+    w = np.stack([np.bincount(inv, alb[:, c], minlength=len(uniq)) for c in range(3)], axis=1)
+    return uniq // geo.vertex_count, uniq % geo.vertex_count, w
+
+
+def bounce_steps(Tall0, entries, bounces):
+    """The bounces over every scene vertex (a generator yielding ``(b, bounces)`` after bounce b): Tall0 (V, K)
+    bounce-0 transfer, ``entries`` the list of :func:`gather_entries` results. Returns X (V, 3, K)."""
+    rows = np.concatenate([e[0] for e in entries]) if entries else np.zeros(0, np.int64)
+    cols = np.concatenate([e[1] for e in entries]) if entries else np.zeros(0, np.int64)
+    w = np.concatenate([e[2] for e in entries]) if entries else np.zeros((0, 3))
+    V, K = Tall0.shape
+    X = Tall0[:, None, :]
+    for b in range(bounces):
+        G = np.zeros((V, 3, K))
+        for s in range(0, len(rows), ENTRY_CHUNK):
+            r, c, ww = rows[s:s + ENTRY_CHUNK], cols[s:s + ENTRY_CHUNK], w[s:s + ENTRY_CHUNK]
+            u_rows, sums = segment_sums(r, ww[:, :, None] * X[c])
+            G[u_rows] += sums
+        X = Tall0[:, None, :] + G
+        yield b + 1, bounces
+    return np.broadcast_to(X, (V, 3, K))

@@ -1,0 +1,72 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""What a bake is asked to do (:class:`BakeSettings`, with its limits) and the error it raises (:class:`BakeError`).
+
+The leaf of the engine: every other bake module may import it; it imports nothing of the add-on.
+"""
+
+MODES = ('UNSHADOWED', 'SHADOWED', 'INTERREFLECTED')
+MAX_ORDER = 16
+AUTO_ORDER = 0                # BakeSettings.order: choose from the scene's lighting under the error budget
+SHADOW_AWARE_ORDER = 8        # SHADOWED AUTO bakes at this order, then keeps the order its shadows need
+FIRST_BATCH = 32              # adaptive sampling: rays of the first batch (then doubling)
+DEFAULT_TOLERANCE = 0.02      # adaptive sampling: stop when |T_2N - T_N| < tolerance x |T_unshadowed| twice
+CHUNK_RAYS = 1 << 16          # rays per step (a step takes ~0.07 s; 2^17 and 2^18 cast no faster, bench_bake)
+
+
+class BakeError(Exception):
+    """A bake that cannot run, with a message telling the user what to do. Nothing was changed."""
+
+
+class BakeSettings:
+    """What to bake.
+
+    - ``order``: SH order, or ``AUTO_ORDER`` (0): the lowest order whose predicted irradiance truncation error for the
+      scene's lighting (or the worst daytime key) is under ``error_budget`` percent (``bake.auto.bake_order``); for
+      SHADOWED, the rays are cast once at ``SHADOW_AWARE_ORDER`` and the order is raised until the baked transfer's
+      own truncation error (with the lighting, against the order-8 bake) is under the budget too.
+    - ``samples``: rays per vertex (the maximum with ``adaptive``).
+    - ``adaptive`` (default True): rays are cast in batches along each vertex's Sobol sequence (``first_batch``
+      rays, then doubling up to ``samples``); a vertex stops when none of its first batch's rays hit anything (with
+      the control variate its transfer is then exactly the analytic one) or when its transfer changed by less than
+      ``tolerance`` x the norm of the unshadowed transfer between two batches. False: every vertex casts ``samples``.
+    - ``auto_mode``: objects that are convex and isolated (``bake.auto.needs_no_rays``) get the unshadowed transfer
+      without rays (it is exactly their shadowed and interreflected transfer).
+    - ``sun``: also bake the visibility of the scene's split suns (``lighting.scene_suns``), one ray per vertex
+      and sun, stored after the SH transfer (module docstring).
+    - ``mode``, ``bounces`` (INTERREFLECTED), ``seed``, ``chunk_rays`` (rays per step).
+    """
+
+    def __init__(self, order=3, samples=256, mode='SHADOWED', bounces=2, seed=0, chunk_rays=CHUNK_RAYS,
+                 adaptive=True, tolerance=DEFAULT_TOLERANCE, first_batch=FIRST_BATCH, error_budget=2.0,
+                 auto_mode=False, sun=True):
+        self.order = int(order)
+        self.samples = int(samples)
+        self.mode = str(mode)
+        self.bounces = int(bounces)
+        self.seed = int(seed)
+        self.chunk_rays = int(chunk_rays)
+        self.adaptive = bool(adaptive)
+        self.tolerance = float(tolerance)
+        self.first_batch = int(first_batch)
+        self.error_budget = float(error_budget)
+        self.auto_mode = bool(auto_mode)
+        self.sun = bool(sun)
+
+    def validate(self):
+        if not (1 <= self.order <= MAX_ORDER or self.order == AUTO_ORDER):
+            raise BakeError(f"Order {self.order} is out of range: use 1 to {MAX_ORDER} (or 0 for automatic)")
+        if self.mode not in MODES:
+            raise BakeError(f"Unknown mode {self.mode!r}: use one of {', '.join(MODES)}")
+        if self.samples < 1 and self.mode != 'UNSHADOWED':
+            raise BakeError("Samples must be at least 1")
+        if self.bounces < 0:
+            raise BakeError("Bounces must be 0 or more")
+        if self.order == AUTO_ORDER and not self.error_budget > 0:
+            raise BakeError("The error budget must be above 0%")
+        if self.first_batch < 1 or self.first_batch & (self.first_batch - 1):
+            raise BakeError("The first batch of an adaptive bake must be a power of two")
+        return self
+
+    @property
+    def channels(self):
+        return 3 if self.mode == 'INTERREFLECTED' else 1
