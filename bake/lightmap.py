@@ -1,0 +1,210 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The light-map bake: per-texel SH transfer over a UV map, stored in float images (``bake.images``).
+
+Each covered texel of each object is a sample point (``bake.texels``): its world position and shading normal. The
+transfer is the vertex bake's, per texel: UNSHADOWED T = cosine_lobe(n)/pi; SHADOWED the control-variate estimate
+T = cosine_lobe(n)/pi - (1/N) sum_{k occluded} y(w_k) over N cosine-weighted scrambled Sobol directions
+(``transfer.sequence_directions``, scrambles indexed by texel sample, so results do not depend on the step size);
+split suns: one ray per texel and sun. Every texel casts ``samples`` rays (no adaptive stopping).
+
+Texels whose rays start inside other geometry (the ground under a wall) see the back of faces: a texel where more
+than ``BACKFACE_LIMIT`` of its rays hit back faces is invalid, like a game lightmapper's back-face test, and is filled
+from valid neighbours (``texels.dilate``), as are the ``margin`` texels around every island.
+
+The work is the generator :func:`bake_steps` (same steps and result type as ``transfer.bake_steps``); the images
+and metadata are written only after its last step, all or nothing.
+"""
+
+import math
+import time
+
+import numpy as np
+
+from .. import sh
+from . import images, texels, transfer
+from . import mesh as meshdata
+
+BACKFACE_LIMIT = 0.1          # a texel is invalid when more than this fraction of its rays hit back faces
+TARGETS = ('VERTICES', 'TEXELS')
+
+
+class TexelResult:
+    """The light map of one object: ``values`` (R * R, K) float32 (the image layout of ``bake.images``), and what
+    the bake counted: texels (covered), invalid (filled from neighbours), border texels, overlaps."""
+
+    def __init__(self, samples, values, invalid):
+        self.name = samples.name
+        self.mesh_name = samples.mesh_name
+        self.resolution = samples.resolution
+        self.uv_map = samples.uv_map
+        self.texels = len(samples)
+        self.border = int(np.count_nonzero(samples.border))
+        self.overlaps = samples.overlaps
+        self.values = values
+        self.invalid = invalid
+        self.transfer = values            # what the vertex results call it (reports, tests)
+        self.zero_normals = 0
+
+
+def _prepare(context_or_scene, objects, settings, resolution, uv_map):
+    settings = transfer.BakeSettings(**vars(settings)) if isinstance(settings, transfer.BakeSettings) \
+        else transfer.BakeSettings(**settings)
+    settings.validate()
+    if settings.mode == 'INTERREFLECTED':
+        raise transfer.BakeError("Light maps bake Unshadowed and Shadowed transfer: bake Interreflected to "
+                                 "vertices (target Vertices)")
+    if settings.order == transfer.AUTO_ORDER:
+        raise transfer.BakeError("Light maps need a fixed order: set Order to 1-16 (Eevee fits scalar order 7)")
+    try:
+        texels.check_resolution(resolution)
+    except texels.TexelError as ex:
+        raise transfer.BakeError(str(ex)) from None
+    scene, view_layer, depsgraph = transfer._resolve(context_or_scene)
+    objects = list(objects)
+    transfer.check_receivers(objects)            # modifiers are fine: the evaluated surface and its UVs are baked
+    try:
+        samples = [texels.texel_samples(ob, depsgraph, resolution, uv_map) for ob in objects]
+    except texels.TexelError as ex:
+        raise transfer.BakeError(str(ex)) from None
+    return settings, scene, view_layer, depsgraph, objects, samples
+
+
+def _shadow_rays(ray_cast, geo, s, origins, nrm, start, settings, progress):
+    """Occluded-ray SH sums (m, n*n) and back-face fractions (m,) of texel samples start.. (a sub-generator)."""
+    S = settings.samples
+    F = sh.tangent_frames(nrm).astype(np.float32)
+    shifts, ang = transfer.object_scrambles(settings.seed, s.name, start, len(nrm))
+    dirs = transfer.sequence_directions(F, shifts, ang, 0, S)
+    tri, _ = yield from transfer._cast_pieces(ray_cast, origins, dirs, True, settings.chunk_rays, progress)
+    hit = (tri >= 0).reshape(len(nrm), S)
+    occ = sh.row_sums(dirs[0], dirs[1], dirs[2], hit, settings.order) if hit.any() else \
+        np.zeros((len(nrm), settings.order ** 2))
+    back = np.zeros(hit.shape, dtype=bool)
+    h = np.flatnonzero(hit.ravel())
+    if h.size:
+        d = dirs.reshape(3, -1)[:, h].T.astype(np.float64)
+        back.ravel()[h] = np.einsum("ij,ij->i", d, geo.tri_normals[tri[h]]) > 0
+    return occ / S, back.mean(axis=1)
+
+
+def _sun_blocked(ray_cast, origins, nrm, sun_dirs):
+    """(blocked (m, suns) bool, rays cast): one ray per sample toward each sun it faces."""
+    blocked = np.zeros((len(nrm), len(sun_dirs)), dtype=bool)
+    rays = 0
+    for k in range(len(sun_dirs)):
+        lit = np.flatnonzero(nrm @ sun_dirs[k] > 0)
+        if not lit.size:
+            continue
+        dirs = np.broadcast_to(sun_dirs[k].astype(np.float32)[:, None, None], (3, lit.size, 1))
+        tri, _ = transfer.cast(ray_cast, origins[lit], dirs)
+        blocked[lit[tri >= 0], k] = True
+        rays += lit.size
+    return blocked, rays
+
+
+def _fill(s, T, valid, margin):
+    """The object's image values (R * R, K): samples at their texels, invalid texels and the margin dilated."""
+    R = s.resolution
+    vals = np.zeros((R * R, T.shape[1]))
+    vals[s.texels] = T
+    known = np.zeros(R * R, dtype=bool)
+    known[s.texels[valid]] = True
+    need = np.zeros(R * R, dtype=bool)
+    need[s.texels[~valid]] = True
+    out, _ = texels.dilate(vals, known, margin, need)
+    return out.astype(np.float32)
+
+
+def bake_steps(context_or_scene, objects, settings, resolution=512, uv_map="", margin=texels.DEFAULT_MARGIN,
+               write=True):
+    """Bake light maps of ``objects``; a generator of ``(fraction, message, rays)`` steps returning a
+    ``transfer.BakeResult`` whose objects are :class:`TexelResult`. Closing it early or an error changes nothing.
+    Raises ``transfer.BakeError`` for problems a user can fix (no UV map, bad UVs, resolution out of range)."""
+    from . import lighting
+    t_start = time.perf_counter()
+    settings, scene, view_layer, depsgraph, objects, samples = _prepare(context_or_scene, objects, settings,
+                                                                         resolution, uv_map)
+    result = transfer.BakeResult(settings)
+    for s in samples:
+        result.warnings.extend(s.warnings)
+    order, nn = settings.order, settings.order ** 2
+    suns = [(np.asarray(d, float) / np.linalg.norm(d)) for d, _f in
+            (lighting.scene_suns(scene) if settings.sun else []) if np.linalg.norm(d) > 0]
+    sun_dirs = np.array(suns).reshape(len(suns), 3)
+    result.sun_directions = sun_dirs
+    shadowed = settings.mode == 'SHADOWED'
+    names = [ob.name for ob in objects]
+    geo = bvh = ray_cast = None
+    if shadowed:
+        occluders = meshdata.occluder_objects(view_layer)
+        geo = meshdata.scene_geometry(depsgraph, objects + [o for o in occluders if o.name not in names],
+                                      instances=True)
+        bvh = geo.bvh()
+        ray_cast = bvh.ray_cast
+    total = sum(int(np.count_nonzero(s.valid)) for s in samples)
+    yield 0.0, f"{total:,} texels of {len(samples)} objects", 0
+    rays = sun_rays = done = 0
+    chunk = max(1, settings.chunk_rays // max(1, settings.samples))
+    for s in samples:
+        T = np.zeros((len(s), nn + len(sun_dirs)))
+        valid = s.valid.copy()
+        idx = np.flatnonzero(valid)
+        T[idx, :nn] = sh.cosine_lobe(s.normals[idx], order) / math.pi if idx.size else 0.0
+        if len(sun_dirs) and idx.size:
+            T[idx, nn:] = np.maximum(s.normals[idx] @ sun_dirs.T, 0.0) / math.pi
+        if shadowed and idx.size:
+            oi = geo.index_of(s.name)
+            bias = transfer.scene_bias(geo.diagonal)
+            for a in range(0, idx.size, chunk):
+                ti = idx[a:a + chunk]
+                vid = int(geo.vertex_offset[oi]) + s.corner_vertex[ti]
+                origins = transfer.ray_origins(bvh, geo, vid, s.positions[ti], s.normals[ti], bias)
+                msg = f"{s.name}: {min(a + chunk, idx.size):,}/{idx.size:,} texels"
+
+                def progress(r, _base=rays, _msg=msg):
+                    return 0.98 * min(1.0, (done + r / settings.samples) / max(1, total)), _msg, _base + r
+
+                occ, back = yield from _shadow_rays(ray_cast, geo, s, origins, s.normals[ti], a, settings, progress)
+                T[ti, :nn] -= occ
+                valid[ti[back > BACKFACE_LIMIT]] = False
+                if len(sun_dirs):
+                    blocked, n_sun = _sun_blocked(ray_cast, origins, s.normals[ti], sun_dirs)
+                    T[ti, nn:] = np.where(blocked, 0.0, T[ti, nn:])
+                    sun_rays += n_sun
+                rays += ti.size * settings.samples
+                done += ti.size
+                yield 0.98 * min(1.0, done / max(1, total)), msg, rays
+        invalid = int(np.count_nonzero(~valid))
+        result.objects.append(TexelResult(s, _fill(s, T, valid, margin), invalid))
+        if invalid:
+            result.warnings.append(f"'{s.name}': {invalid} texels start inside other geometry or have no normal: "
+                                   "filled from their neighbours")
+    result.rays, result.sun_rays = rays, sun_rays
+    result.rays_per_vertex = float(settings.samples) if rays else 0.0
+    result.seconds = time.perf_counter() - t_start
+    if write:
+        commit(result, margin)
+    return result
+
+
+def commit(result, margin=texels.DEFAULT_MARGIN):
+    """Write every object's light map and metadata, all or nothing (raises BakeError, nothing changed)."""
+    import bpy
+    s = result.settings
+    entries = []
+    for r in result.objects:
+        me, ob = bpy.data.meshes.get(r.mesh_name), bpy.data.objects.get(r.name)
+        if me is None or ob is None or ob.data != me:
+            raise transfer.BakeError(f"'{r.name}' or its mesh changed during the bake: bake again")
+        meta = dict(order=s.order, mode=s.mode, samples=s.samples if s.mode != 'UNSHADOWED' else 0, bounces=0,
+                    channels=s.channels, rays=int(result.rays), seconds=float(result.seconds), adaptive=False,
+                    rays_per_vertex=float(result.rays_per_vertex), no_rays=False,
+                    suns=len(result.sun_directions), sun_directions=result.sun_directions.ravel().tolist(),
+                    uv_map=r.uv_map, texels=int(r.texels), invalid_filled=int(r.invalid), margin=int(margin),
+                    version=transfer.VERSION)
+        entries.append(dict(object=r.name, mesh=r.mesh_name, values=r.values, resolution=r.resolution, meta=meta))
+    try:
+        images.commit(bpy, entries, transfer.clear_transfer)
+    except images.ImageError as ex:
+        raise transfer.BakeError(str(ex)) from None
+    result.written = True
