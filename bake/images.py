@@ -124,6 +124,14 @@ def clear(bpy, mesh):
     return len(names)
 
 
+def remove_owned(bpy, object_name):
+    """Remove the light-map transfer images the add-on made for an object (after a vertex bake replaced them)."""
+    names = [i.name for i in bpy.data.images if i.get(OWNER_KEY) == object_name and
+             not i.name.endswith(LIGHTING_SUFFIX)]
+    _remove_images(bpy, names)
+    return len(names)
+
+
 def _stage(bpy, entry, tmp_names):
     """Make one object's images under temporary names (appended to ``tmp_names`` as made)."""
     values = np.asarray(entry["values"], dtype=np.float32)

@@ -208,3 +208,69 @@ def commit(result, margin=texels.DEFAULT_MARGIN):
     except images.ImageError as ex:
         raise transfer.BakeError(str(ex)) from None
     result.written = True
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Reading a light-map bake (the same API as the vertex store in ``bake.transfer``)
+
+def is_baked(mesh):
+    return images.is_texel_baked(mesh)
+
+
+def read_transfer(mesh):
+    """(transfer (R * R, K) float32 per texel, meta) of a texel-baked mesh, K = channels * order**2. Raises
+    BakeError."""
+    import bpy
+    try:
+        values, meta = images.read_transfer(bpy, mesh)
+    except images.ImageError as ex:
+        raise transfer.BakeError(str(ex)) from None
+    return values[:, :meta["channels"] * meta["order"] ** 2], meta
+
+
+def read_sun_transfer(mesh):
+    """(sun transfer (R * R, suns * channels) float32, sun directions (suns, 3)) of a texel-baked mesh."""
+    import bpy
+    try:
+        values, meta = images.read_transfer(bpy, mesh)
+    except images.ImageError as ex:
+        raise transfer.BakeError(str(ex)) from None
+    ns = int(meta.get("suns", 0))
+    dirs = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(ns, 3)
+    return values[:, meta["channels"] * meta["order"] ** 2:], dirs
+
+
+def write_lighting(obj, meta, rgb):
+    """Write per-texel RGB lighting (R * R, 3) into the float image "<object name> PRT lighting"."""
+    import bpy
+    return images.write_lighting(bpy, obj.name, meta["resolution"], rgb)
+
+
+def clear(mesh):
+    """Remove a mesh's light-map images and metadata; returns the images removed."""
+    import bpy
+    return images.clear(bpy, mesh)
+
+
+def drop_replaced(result):
+    """After a written vertex bake: remove the light-map images of its objects (their transfer now lives in
+    attributes)."""
+    import bpy
+    if result.written:
+        for r in result.objects:
+            if not isinstance(r, TexelResult):
+                images.remove_owned(bpy, r.name)
+
+
+def report_lines(result):
+    """One line per light-mapped object of a bake result: texels, invalid texels filled, images, memory."""
+    out = []
+    for r in result.objects:
+        if not isinstance(r, TexelResult):
+            continue
+        count = images.image_count(r.values.shape[1])
+        mb = count * r.resolution ** 2 * 16 / 2 ** 20
+        out.append(f"'{r.name}': {r.texels:,} texels ({r.resolution}x{r.resolution}, UV map '{r.uv_map}', "
+                   f"{r.border:,} on island borders), {r.invalid:,} invalid filled, {count} images "
+                   f"'{images.image_names(r.name, count)[0]}'.. ({mb:.1f} MB)")
+    return out

@@ -5,9 +5,9 @@ import time
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from ..bake import daytime, lighting, transfer
+from ..bake import daytime, lighting, lightmap, transfer
 
 
 def _selected_meshes(context):
@@ -15,7 +15,7 @@ def _selected_meshes(context):
 
 
 def _baked(context):
-    return [ob for ob in _selected_meshes(context) if transfer.is_baked(ob.data)]
+    return [ob for ob in _selected_meshes(context) if transfer.is_baked(ob.data) or lightmap.is_baked(ob.data)]
 
 
 def _poll_selection(cls, context, need_baked=False):
@@ -89,6 +89,16 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     ))
     bounces: IntProperty(name="Bounces", description="Indirect bounces (Interreflected mode)", default=2, min=0,
                          soft_max=8)
+    target: EnumProperty(name="Target", default='VERTICES', description="Where the transfer is stored", items=(
+        ('VERTICES', "Vertices", "Color attributes per vertex: shadows as fine as the mesh"),
+        ('TEXELS', "Texels", "Float images over a UV map (a light map): shadows as fine as the texels, on low-poly "
+         "meshes too (Unshadowed and Shadowed)"),
+    ))
+    resolution: IntProperty(name="Resolution", description="Light-map size in texels (square). About two texels "
+                            "per smallest shadow detail; 512 suits most objects", default=512,
+                            soft_min=16, soft_max=4096)
+    uv_map: StringProperty(name="UV Map", description="The UV map the light map covers (empty: the render-active "
+                           "one)", default="")
 
     _timer = None
     _job = None
@@ -105,11 +115,18 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                                      adaptive=self.adaptive, error_budget=self.error_budget,
                                      auto_mode=self.auto_mode)
 
+    def _steps(self, context, objects):
+        if self.target == 'TEXELS':
+            return lightmap.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map)
+        return transfer.bake_steps(context, objects, self._settings())
+
     def _finish(self, result):
         for w in result.warnings:
             self.report({'WARNING'}, w)
-        n = len(result.objects)
         self.report({'INFO'}, finish_message(result))
+        lightmap.drop_replaced(result)
+        for line in lightmap.report_lines(result):
+            self.report({'INFO'}, line)
         return {'FINISHED'}
 
     def execute(self, context):
@@ -123,7 +140,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                 print(f"PRT bake: {fraction * 100:5.1f}% {message} ({rays:,} rays)")
 
         try:
-            result = transfer.bake(context, objects, self._settings(), progress=progress)
+            result = transfer.run(self._steps(context, objects), progress)
         except transfer.BakeError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
@@ -133,7 +150,8 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         if bpy.app.background or context.window is None:
             return self.execute(context)
         try:
-            self._job = BakeJob(context, _selected_meshes(context), self._settings())
+            objects = _selected_meshes(context)
+            self._job = BakeJob(context, objects, self._settings(), self._steps(context, objects))
         except transfer.BakeError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
@@ -187,10 +205,10 @@ class BakeJob:
 
     current = None
 
-    def __init__(self, context, objects, settings):
+    def __init__(self, context, objects, settings, steps=None):
         if BakeJob.current is not None:
             raise transfer.BakeError("A bake is already running: press Esc to cancel it")
-        self._steps = transfer.bake_steps(context, objects, settings)
+        self._steps = transfer.bake_steps(context, objects, settings) if steps is None else steps
         self._t0 = time.perf_counter()
         self.fraction = 0.0
         self.status = "starting"
@@ -302,32 +320,37 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
         todo, errors = [], []
         for ob in _baked(context):
             me = ob.data
+            store = lightmap if lightmap.is_baked(me) else transfer
             try:
-                T, meta = transfer.read_transfer(me)
-                if int(meta.get("vertex_count", -1)) != len(me.vertices):
+                T, meta = store.read_transfer(me)
+                if store is transfer and int(meta.get("vertex_count", -1)) != len(me.vertices):
                     raise transfer.BakeError(f"'{ob.name}' was edited since its bake ({meta.get('vertex_count')} -> "
                                              f"{len(me.vertices)} vertices): bake it again")
             except transfer.BakeError as ex:
                 errors.append(str(ex))
                 continue
-            todo.append((ob, me, T, meta))
+            todo.append((ob, me, T, meta, store))
         if errors:                  # check everything first: a refusal writes nothing
             for e in errors:
                 self.report({'ERROR'}, e)
             return {'CANCELLED'}
         done = 0
-        for ob, me, T, meta in todo:
+        for ob, me, T, meta, store in todo:
             if int(meta["order"]) != int(round(coeffs.shape[0] ** 0.5)):
                 self.report({'WARNING'}, f"'{ob.name}': bake order {meta['order']}, lighting order "
                             f"{int(round(coeffs.shape[0] ** 0.5))}: using the common bands")
-            sun_t, sun_dirs = transfer.read_sun_transfer(me)
+            sun_t, sun_dirs = store.read_sun_transfer(me)
             fluxes = None
             if len(sun_dirs):
                 fluxes = self.sun_fluxes(context, sun_dirs)
                 if fluxes is None:
                     self.report({'WARNING'}, f"'{ob.name}': baked with {len(sun_dirs)} sun(s) the scene's lighting "
                                 "does not have (in those directions): sun left out, bake again")
-            transfer.write_lighting(me, transfer.vertex_lighting(T, meta, coeffs, sun_t, fluxes))
+            rgb = transfer.vertex_lighting(T, meta, coeffs, sun_t, fluxes)
+            if store is lightmap:
+                lightmap.write_lighting(ob, meta, rgb)
+            else:
+                transfer.write_lighting(me, rgb)
             done += 1
         if not done:
             return {'CANCELLED'}
@@ -348,6 +371,7 @@ class PRT_OT_clear_transfer(bpy.types.Operator):
     def execute(self, context):
         n = 0
         for ob in _baked(context):
+            lightmap.clear(ob.data)
             transfer.clear_transfer(ob.data)
             ob.data.update()
             n += 1

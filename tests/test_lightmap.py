@@ -264,5 +264,257 @@ class TexelSamplesTest(unittest.TestCase):
             self.assertIn("NaN" if kind == "nan" else "zero area", str(cm.exception))
 
 
+# ----------------------------------------------------------------------------------------------------------------
+# Texel bakes
+
+def cycles_image_bake(obj, R, samples=128):
+    """Cycles Diffuse (Direct, no Color) image bake of obj over its active UV map: (R * R, 3), row 0 = v 0."""
+    b = sup.bpy()
+    scene = b.context.scene
+    scene.render.engine = 'CYCLES'
+    c = scene.cycles
+    c.device, c.samples, c.use_denoising, c.seed = 'CPU', samples, False, 1
+    if hasattr(c, "use_adaptive_sampling"):
+        c.use_adaptive_sampling = False
+    img = b.data.images.new("cycles_ref", R, R, alpha=True, float_buffer=True, is_data=True)
+    added = []
+    for m in obj.data.materials:
+        n = m.node_tree.nodes.new('ShaderNodeTexImage')
+        n.image = img
+        m.node_tree.nodes.active = n
+        added.append((m, n))
+    try:
+        sup.select_only([obj])
+        r = b.ops.object.bake(type='DIFFUSE', pass_filter={'DIRECT'}, target='IMAGE_TEXTURES', margin=0)
+        assert r == {'FINISHED'}, r
+        px = np.empty(R * R * 4, np.float32)
+        img.pixels.foreach_get(px)
+    finally:
+        for m, n in added:
+            m.node_tree.nodes.remove(n)
+        b.data.images.remove(img)
+    return px.reshape(-1, 4)[:, :3].astype(np.float64)
+
+
+def floor_lighting(obj, occluder, R, order, L, rays=2048, seed=5):
+    """The SH floor of an order, computed independently of the add-on's bake: at each texel centre of a planar,
+    [0, 1]^2-UV-mapped ``obj`` (position from the UV by its corners), visibility of ``rays`` jittered-stratified
+    cosine-weighted directions against ``occluder``'s own BVH, plain estimator T = (1/N) sum V y(w), lighting T . L
+    truncated to ``order``: what an exact order-``order`` transfer gives. (R * R, 3)."""
+    from mathutils import Vector
+    from mathutils.bvhtree import BVHTree
+    sh = harness.addon_module('sh')
+    dg = sup.bpy().context.evaluated_depsgraph_get()
+    bvh = BVHTree.FromObject(occluder, dg)
+    Mo = occluder.matrix_world.inverted()
+    me = obj.data
+    uv = np.array([me.uv_layers.active.data[lp.index].uv[:] for lp in me.loops])
+    co = np.array([(obj.matrix_world @ me.vertices[lp.vertex_index].co)[:] for lp in me.loops])
+    # The plane's affine map uv -> position from three of its corners.
+    A = np.linalg.lstsq(np.c_[uv, np.ones(len(uv))], co, rcond=None)[0]
+    i = (np.arange(R) + 0.5) / R
+    U, V = np.meshgrid(i, i)                                  # rows: v
+    P = np.c_[U.ravel(), V.ravel(), np.ones(R * R)] @ A
+    rng = np.random.default_rng(seed)
+    # Jittered-stratified cosine-weighted directions (Malley: uniform disc points lifted to the hemisphere).
+    nr = int(round(np.sqrt(rays / 2)))
+    a, b = np.meshgrid((np.arange(nr) + 0.5) / nr, (np.arange(2 * nr) + 0.5) / (2 * nr))
+    u1 = (a.ravel() + rng.uniform(-0.5, 0.5, a.size) / nr) ** 1.0
+    u2 = b.ravel() + rng.uniform(-0.5, 0.5, b.size) / (2 * nr)
+    r, phi = np.sqrt(u1), 2 * np.pi * u2
+    D = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0, 1 - u1))], 1)   # the plane's normal: +Z
+    rays = len(D)
+    Y = sh.basis(D, order)
+    n2 = order * order
+    T = np.zeros((R * R, n2))
+    Ml = np.array(Mo)
+    for k, p in enumerate(P):
+        lp = Ml[:3, :3] @ p + Ml[:3, 3]
+        vis = np.array([bvh.ray_cast(Vector(lp), Vector(Ml[:3, :3] @ d))[0] is None for d in D])
+        T[k] = (Y * vis[:, None]).sum(axis=0) / rays             # pdf cos/pi: T = (1/N) sum V y
+    return T @ L[:n2]
+
+
+def vertex_lighting_at_texels(obj, lighting, R):
+    """What the render shows of per-vertex lighting at the texel centres: barycentric over each UV triangle."""
+    me = obj.data
+    me.calc_loop_triangles()
+    i = (np.arange(R) + 0.5) / R
+    U, V = np.meshgrid(i, i)
+    p = np.c_[U.ravel(), V.ravel()]
+    out = np.full((R * R, 3), np.nan)
+    for t in me.loop_triangles:
+        a, b, c = (np.array(me.uv_layers.active.data[li].uv[:]) for li in t.loops)
+        m = np.c_[b - a, c - a]
+        vw = np.linalg.solve(m, (p - a).T).T
+        bc = np.c_[1 - vw.sum(1), vw]
+        inside = (bc >= -1e-9).all(1)
+        out[inside] = bc[inside] @ lighting[list(t.vertices)]
+    return out
+
+
+class TexelBakeCase(unittest.TestCase):
+    """A 4-vertex ground (UV [0, 1]^2) under a hovering sphere, in the band-limited world."""
+
+    R = 24
+
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        cls.T = harness.addon_module('bake.transfer')
+        cls.lm = harness.addon_module('bake.lightmap')
+        cls.images = harness.addon_module('bake.images')
+
+    def setUp(self):
+        self.scene = harness.reset()
+        sup.setup_world(self.scene)
+        self.mat = sup.diffuse_material("Grey")
+        self.ground = plane_with_uv("Ground", size=4.0)
+        self.ground.data.materials.append(self.mat)
+        self.sphere = sup.uv_sphere(location=(0, 0, 0.9), radius=0.6, mat=self.mat)
+
+    def bake(self, objects, expect='FINISHED', **kw):
+        b = sup.bpy()
+        sup.select_only(objects)
+        args = dict(target='TEXELS', resolution=self.R, order=3, samples=256, mode='SHADOWED')
+        args.update(kw)
+        self.assertEqual(b.ops.prt.bake_transfer(**args), {expect})
+
+    def texel_lighting(self, obj):
+        b = sup.bpy()
+        sup.select_only([obj])
+        self.assertEqual(b.ops.prt.apply_lighting(), {'FINISHED'})
+        img = b.data.images[f"{obj.name} PRT lighting"]
+        return self.images.image_pixels(img)[:, :3].astype(np.float64)
+
+
+class GroundAgainstCyclesTest(TexelBakeCase):
+
+    def test_ground_under_sphere(self):
+        R = self.R
+        ref = cycles_image_bake(self.ground, R, samples=128)
+        L = harness.addon_module('bake.lighting').scene_lighting(self.scene)
+        errs = {}
+        for order in (2, 3):
+            self.bake([self.ground], order=order, samples=1024)
+            ours = self.texel_lighting(self.ground)
+            floor = floor_lighting(self.ground, self.sphere, R, order, L)
+            errs[order] = (sup.rel_error(ours, ref), sup.rel_error(floor, ref))
+        self.bake([self.ground], target='VERTICES', order=3, adaptive=False)
+        vert = vertex_lighting_at_texels(self.ground, sup.prt_lighting(self.ground), R)
+        err_vertex = sup.rel_error(vert, ref)
+        print(f"\nground under a sphere, {R}x{R} texels (1024 rays) vs a Cycles image bake (128 spp): vertex bake "
+              f"{100 * err_vertex:.2f} %; " + "; ".join(f"order {n}: texels {100 * e:.2f} %, SH floor {100 * f:.2f} %"
+                                                       for n, (e, f) in errs.items()))
+        for n, (e, f) in errs.items():
+            self.assertLessEqual(e, 1.15 * f, f"order {n}")
+        self.assertLess(errs[3][0], 0.5 * err_vertex)
+        self.assertGreater(err_vertex, 0.03)          # the vertex bake cannot show the shadow (the case is real)
+
+
+class TexelStorageTest(TexelBakeCase):
+    R = 16
+
+    def test_images_metadata_and_reopen(self):
+        b = sup.bpy()
+        self.bake([self.ground], order=3)
+        me = self.ground.data
+        meta = self.images.read_meta(me)
+        self.assertEqual((meta["target"], meta["resolution"], meta["uv_map"], meta["order"]), ('TEXELS', 16, "UVMap", 3))
+        self.assertEqual(meta["images"], ["Ground PRT t0", "Ground PRT t1", "Ground PRT t2"])
+        self.assertEqual(meta["texels"], 256)
+        self.assertNotIn("prt_t0", me.attributes)
+        values, _ = self.images.read_transfer(b, me)
+        self.assertEqual(values.shape, (256, 9))
+        for name in meta["images"]:
+            img = b.data.images[name]
+            self.assertEqual(img.colorspace_settings.name, 'Non-Color')
+            self.assertTrue(img.is_float)
+            self.assertIsNotNone(img.packed_file)
+        # Signed values are kept: the sphere's shadow makes the y_1^-1 and y_1^1 transfer change sign across it.
+        self.assertLess(values[:, 1].min(), -1e-3)
+        self.assertGreater(values[:, 1].max(), 1e-3)
+        path = harness.tmp_path("lightmap_reopen.blend")
+        b.ops.wm.save_as_mainfile(filepath=path)
+        moved = harness.tmp_path("moved_lightmap.blend")
+        import shutil
+        shutil.copy(path, moved)
+        b.ops.wm.open_mainfile(filepath=moved)
+        me2 = b.data.objects["Ground"].data
+        again, meta2 = self.images.read_transfer(b, me2)
+        np.testing.assert_array_equal(again, values)
+        self.assertEqual(meta2["images"], meta["images"])
+
+    def test_rebake_replaces_images(self):
+        b = sup.bpy()
+        self.bake([self.ground], order=3)
+        self.bake([self.ground], order=2, resolution=8)
+        names = sorted(i.name for i in b.data.images if "PRT" in i.name)
+        self.assertEqual(names, ["Ground PRT t0"])
+        self.assertEqual(tuple(b.data.images["Ground PRT t0"].size), (8, 8))
+        self.bake([self.ground], target='VERTICES', order=2)
+        self.assertIn("prt_t0", self.ground.data.attributes)
+        sup.select_only([self.ground])
+        self.assertEqual(b.ops.prt.clear_transfer(), {'FINISHED'})
+        self.assertFalse(any("PRT t" in i.name for i in b.data.images))
+
+    def snapshot(self):
+        b = sup.bpy()
+        imgs = {i.name: self.images.image_pixels(i).tobytes() for i in b.data.images if "PRT" in i.name}
+        return imgs, sup.state(self.ground.data)
+
+    def test_cancel_and_failure_change_nothing(self):
+        b = sup.bpy()
+        self.bake([self.ground], order=3)
+        before = self.snapshot()
+        steps = self.lm.bake_steps(b.context, [self.ground], dict(order=2, samples=64), resolution=8)
+        next(steps)
+        next(steps)
+        steps.close()                                             # cancel
+        self.assertEqual(self.snapshot(), before)
+        real = self.images.new_float_image
+        calls = []
+
+        def failing(*a, **k):
+            calls.append(1)
+            if len(calls) == 2:
+                raise RuntimeError("disk full")
+            return real(*a, **k)
+        self.images.new_float_image = failing
+        try:
+            with self.assertRaises(self.T.BakeError) as cm:
+                self.T.run(self.lm.bake_steps(b.context, [self.ground], dict(order=3, samples=16), resolution=8))
+        finally:
+            self.images.new_float_image = real
+        self.assertIn("nothing was changed", str(cm.exception))
+        self.assertEqual(self.snapshot(), before)
+        self.assertFalse(any(i.name.startswith("PRT tmp") for i in b.data.images))
+
+    def test_bad_input(self):
+        b = sup.bpy()
+        self.bake([self.ground], order=3)
+        before = self.snapshot()
+        for kw, words in ((dict(resolution=0), "resolution 0"), (dict(resolution=65536), "resolution 65536"),
+                          (dict(uv_map="Lightmap"), "'Lightmap'"), (dict(mode='INTERREFLECTED'), "Vertices")):
+            with self.subTest(**kw):
+                sup.select_only([self.ground])
+                with self.assertRaises(RuntimeError) as cm:         # an operator's error report, in background
+                    b.ops.prt.bake_transfer(target='TEXELS', **kw)
+                self.assertIn(words, str(cm.exception))
+                self.assertEqual(self.snapshot(), before)
+        me = self.ground.data
+        uv = np.empty(len(me.loops) * 2, np.float32)
+        me.uv_layers["UVMap"].data.foreach_get("uv", uv)
+        for bad in (np.nan, 0.5):
+            me.uv_layers["UVMap"].data.foreach_set("uv", np.full_like(uv, bad))
+            me.update()
+            with self.assertRaises(self.T.BakeError) as cm:
+                self.T.run(self.lm.bake_steps(b.context, [self.ground], dict(order=3), resolution=8))
+            self.assertIn("'Ground'", str(cm.exception))
+            me.uv_layers["UVMap"].data.foreach_set("uv", uv)
+            me.update()
+            self.assertEqual(self.snapshot()[0], before[0])
+
+
 if __name__ == "__main__":
     unittest.main()
