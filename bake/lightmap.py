@@ -23,6 +23,7 @@ import numpy as np
 from .. import sh
 from . import images, texels, transfer
 from . import mesh as meshdata
+from . import rays as raycast
 
 BACKFACE_LIMIT = 0.1          # a texel is invalid when more than this fraction of its rays hit back faces
 TARGETS = ('VERTICES', 'TEXELS')
@@ -69,13 +70,13 @@ def _prepare(context_or_scene, objects, settings, resolution, uv_map):
     return settings, scene, view_layer, depsgraph, objects, samples
 
 
-def _shadow_rays(ray_cast, geo, s, origins, nrm, start, settings, progress):
+def _shadow_rays(backend, geo, s, origins, nrm, start, settings, progress):
     """Occluded-ray SH sums (m, n*n) and back-face fractions (m,) of texel samples start.. (a sub-generator)."""
     S = settings.samples
     F = sh.tangent_frames(nrm).astype(np.float32)
     shifts, ang = transfer.object_scrambles(settings.seed, s.name, start, len(nrm))
     dirs = transfer.sequence_directions(F, shifts, ang, 0, S)
-    tri, _ = yield from transfer._cast_pieces(ray_cast, origins, dirs, True, settings.chunk_rays, progress)
+    tri, _ = yield from raycast.cast_pieces(backend, origins, dirs, True, settings.chunk_rays, progress)
     hit = (tri >= 0).reshape(len(nrm), S)
     occ = sh.row_sums(dirs[0], dirs[1], dirs[2], hit, settings.order) if hit.any() else \
         np.zeros((len(nrm), settings.order ** 2))
@@ -87,7 +88,7 @@ def _shadow_rays(ray_cast, geo, s, origins, nrm, start, settings, progress):
     return occ / S, back.mean(axis=1)
 
 
-def _sun_blocked(ray_cast, origins, nrm, sun_dirs):
+def _sun_blocked(backend, origins, nrm, sun_dirs):
     """(blocked (m, suns) bool, rays cast): one ray per sample toward each sun it faces."""
     blocked = np.zeros((len(nrm), len(sun_dirs)), dtype=bool)
     rays = 0
@@ -96,7 +97,7 @@ def _sun_blocked(ray_cast, origins, nrm, sun_dirs):
         if not lit.size:
             continue
         dirs = np.broadcast_to(sun_dirs[k].astype(np.float32)[:, None, None], (3, lit.size, 1))
-        tri, _ = transfer.cast(ray_cast, origins[lit], dirs)
+        tri, _ = backend.cast(origins[lit], dirs)
         blocked[lit[tri >= 0], k] = True
         rays += lit.size
     return blocked, rays
@@ -127,64 +128,80 @@ def bake_steps(context_or_scene, objects, settings, resolution=512, uv_map="", m
     result = transfer.BakeResult(settings)
     for s in samples:
         result.warnings.extend(s.warnings)
-    order, nn = settings.order, settings.order ** 2
     suns = [(np.asarray(d, float) / np.linalg.norm(d)) for d, _f in
             (lighting.scene_suns(scene) if settings.sun else []) if np.linalg.norm(d) > 0]
     sun_dirs = np.array(suns).reshape(len(suns), 3)
     result.sun_directions = sun_dirs
-    shadowed = settings.mode == 'SHADOWED'
     names = [ob.name for ob in objects]
-    geo = bvh = ray_cast = None
-    if shadowed:
+    geo = backend = None
+    if settings.mode == 'SHADOWED':
         occluders = meshdata.occluder_objects(view_layer)
         geo = meshdata.scene_geometry(depsgraph, objects + [o for o in occluders if o.name not in names],
                                       instances=True)
-        bvh = geo.bvh()
-        ray_cast = bvh.ray_cast
+        backend = raycast.make_backend(geo)
+    try:
+        result = yield from _bake_objects(result, settings, samples, geo, backend, sun_dirs, margin)
+    finally:
+        if backend is not None:
+            backend.close()
+    result.seconds = time.perf_counter() - t_start
+    if write:
+        commit(result, margin)
+    return result
+
+
+def _bake_objects(result, settings, samples, geo, backend, sun_dirs, margin):
+    """The texel loop of :func:`bake_steps` (a sub-generator filling ``result``)."""
+    order, nn = settings.order, settings.order ** 2
     total = sum(int(np.count_nonzero(s.valid)) for s in samples)
     yield 0.0, f"{total:,} texels of {len(samples)} objects", 0
-    rays = sun_rays = done = 0
-    chunk = max(1, settings.chunk_rays // max(1, settings.samples))
+    count = [0, 0, 0, total]                      # rays, sun rays, texels done, texels in all
     for s in samples:
         T = np.zeros((len(s), nn + len(sun_dirs)))
         valid = s.valid.copy()
         idx = np.flatnonzero(valid)
-        T[idx, :nn] = sh.cosine_lobe(s.normals[idx], order) / math.pi if idx.size else 0.0
-        if len(sun_dirs) and idx.size:
-            T[idx, nn:] = np.maximum(s.normals[idx] @ sun_dirs.T, 0.0) / math.pi
-        if shadowed and idx.size:
-            oi = geo.index_of(s.name)
-            bias = transfer.scene_bias(geo.diagonal)
-            for a in range(0, idx.size, chunk):
-                ti = idx[a:a + chunk]
-                vid = int(geo.vertex_offset[oi]) + s.corner_vertex[ti]
-                origins = transfer.ray_origins(bvh, geo, vid, s.positions[ti], s.normals[ti], bias)
-                msg = f"{s.name}: {min(a + chunk, idx.size):,}/{idx.size:,} texels"
-
-                def progress(r, _base=rays, _msg=msg):
-                    return 0.98 * min(1.0, (done + r / settings.samples) / max(1, total)), _msg, _base + r
-
-                occ, back = yield from _shadow_rays(ray_cast, geo, s, origins, s.normals[ti], a, settings, progress)
-                T[ti, :nn] -= occ
-                valid[ti[back > BACKFACE_LIMIT]] = False
-                if len(sun_dirs):
-                    blocked, n_sun = _sun_blocked(ray_cast, origins, s.normals[ti], sun_dirs)
-                    T[ti, nn:] = np.where(blocked, 0.0, T[ti, nn:])
-                    sun_rays += n_sun
-                rays += ti.size * settings.samples
-                done += ti.size
-                yield 0.98 * min(1.0, done / max(1, total)), msg, rays
+        if idx.size:
+            T[idx, :nn] = sh.cosine_lobe(s.normals[idx], order) / math.pi
+            if len(sun_dirs):
+                T[idx, nn:] = np.maximum(s.normals[idx] @ sun_dirs.T, 0.0) / math.pi
+        if settings.mode == 'SHADOWED' and idx.size:
+            yield from _shadowed(s, T, valid, idx, settings, geo, backend, sun_dirs, count)
         invalid = int(np.count_nonzero(~valid))
         result.objects.append(TexelResult(s, _fill(s, T, valid, margin), invalid))
         if invalid:
             result.warnings.append(f"'{s.name}': {invalid} texels start inside other geometry or have no normal: "
                                    "filled from their neighbours")
-    result.rays, result.sun_rays = rays, sun_rays
-    result.rays_per_vertex = float(settings.samples) if rays else 0.0
-    result.seconds = time.perf_counter() - t_start
-    if write:
-        commit(result, margin)
+    result.rays, result.sun_rays = count[0], count[1]
+    result.rays_per_vertex = float(settings.samples) if count[0] else 0.0
     return result
+
+
+def _shadowed(s, T, valid, idx, settings, geo, backend, sun_dirs, count):
+    """Subtract the occluded rays' transfer of one object's texels ``idx`` from T, zero blocked suns, mark texels
+    that see back faces invalid (a sub-generator; ``count`` = [rays, sun rays, texels done, texels in all])."""
+    nn = settings.order ** 2
+    oi = geo.index_of(s.name)
+    bias = transfer.scene_bias(geo.diagonal)
+    chunk = max(1, settings.chunk_rays // max(1, settings.samples))
+    for a in range(0, idx.size, chunk):
+        ti = idx[a:a + chunk]
+        vid = int(geo.vertex_offset[oi]) + s.corner_vertex[ti]
+        origins = raycast.ray_origins(backend, geo, vid, s.positions[ti], s.normals[ti], bias)
+        msg = f"{s.name}: {min(a + chunk, idx.size):,}/{idx.size:,} texels"
+
+        def progress(r, _base=count[0], _done=count[2], _msg=msg):
+            return 0.98 * min(1.0, (_done + r / settings.samples) / max(1, count[3])), _msg, _base + r
+
+        occ, back = yield from _shadow_rays(backend, geo, s, origins, s.normals[ti], a, settings, progress)
+        T[ti, :nn] -= occ
+        valid[ti[back > BACKFACE_LIMIT]] = False
+        if len(sun_dirs):
+            blocked, n_sun = _sun_blocked(backend, origins, s.normals[ti], sun_dirs)
+            T[ti, nn:] = np.where(blocked, 0.0, T[ti, nn:])
+            count[1] += n_sun
+        count[0] += ti.size * settings.samples
+        count[2] += ti.size
+        yield 0.98 * min(1.0, count[2] / max(1, count[3])), msg, count[0]
 
 
 def commit(result, margin=texels.DEFAULT_MARGIN):
