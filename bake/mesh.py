@@ -12,9 +12,15 @@ Conventions:
   (flipped for objects with a negative-determinant ``matrix_world``, whose transform reverses the winding).
 - Albedo per triangle (linear RGB) comes from the material at the triangle's ``material_index``: see
   :func:`material_albedo`.
+- Modifiers: the geometry is the evaluated mesh. A receiver's bake is stored on its *original* vertices: each
+  original vertex takes the transfer of its evaluated copy (``MeshArrays.original_rows``), as a Cycles vertex bake
+  does (the first evaluated vertex, in loop-triangle order, that carries the original's data unmixed: for a
+  Subdivision Surface the vertex at its limit position, for Mirror and Array the first copy).
 """
 
 import numpy as np
+
+from . import modifiers
 
 DEFAULT_ALBEDO = (0.8, 0.8, 0.8)   # what Cycles renders for a mesh without material
 
@@ -63,10 +69,13 @@ class MeshArrays:
 
     Attributes: ``name`` (object name), ``mesh_name`` (original mesh datablock name), ``positions`` (V, 3),
     ``normals`` (V, 3) unit or zero, ``valid`` (V,) bool, ``triangles`` (T, 3) int32 local vertex indices,
-    ``tri_albedo`` (T, 3), ``original_vertex_count`` (vertices of the original, unevaluated mesh).
+    ``tri_albedo`` (T, 3), ``original_vertex_count`` (vertices of the original, unevaluated mesh),
+    ``original_rows`` (original_vertex_count,) int64: the evaluated row whose transfer each original vertex stores
+    (-1: a vertex no face uses), or None for objects that are never receivers.
     """
 
-    def __init__(self, name, mesh_name, positions, normals, valid, triangles, tri_albedo, original_vertex_count):
+    def __init__(self, name, mesh_name, positions, normals, valid, triangles, tri_albedo, original_vertex_count,
+                 original_rows=None):
         self.name = name
         self.mesh_name = mesh_name
         self.positions = positions
@@ -75,10 +84,32 @@ class MeshArrays:
         self.triangles = triangles
         self.tri_albedo = tri_albedo
         self.original_vertex_count = original_vertex_count
+        self.original_rows = original_rows
 
     @property
     def vertex_count(self):
         return len(self.positions)
+
+    def bake_rows(self, every_vertex):
+        """Rows that need a transfer, sorted: every valid evaluated vertex (interreflection gathers from all of
+        them), or only the valid rows the original vertices store."""
+        rows = np.flatnonzero(self.valid)
+        if every_vertex or self.original_rows is None:
+            return rows
+        mapped = self.original_rows[self.original_rows >= 0]
+        return rows[np.isin(rows, mapped)]
+
+    def original_values(self, values):
+        """Per-original-vertex rows of a per-evaluated-vertex array (zeros where no evaluated vertex maps)."""
+        rows = self.original_rows if self.original_rows is not None else np.arange(len(values))
+        out = np.zeros((len(rows),) + np.shape(values)[1:], dtype=np.asarray(values).dtype)
+        out[rows >= 0] = np.asarray(values)[rows[rows >= 0]]
+        return out
+
+    def original_invalid(self):
+        """Number of original vertices that get zero transfer (no normal, no evaluated copy or not finite)."""
+        rows = self.original_rows if self.original_rows is not None else np.arange(self.vertex_count)
+        return int(np.count_nonzero(rows < 0) + np.count_nonzero(~self.valid[rows[rows >= 0]]))
 
 
 def _local_mesh(ob_eval):
@@ -103,11 +134,16 @@ def _local_mesh(ob_eval):
     return co.reshape(nv, 3), nrm.reshape(nv, 3), tris, mat_idx, slots
 
 
-def object_arrays(obj, depsgraph):
-    """Evaluate a mesh object (modifiers applied) into world-space :class:`MeshArrays`."""
+def object_arrays(obj, depsgraph, receiver=True):
+    """Evaluate a mesh object (modifiers applied) into world-space :class:`MeshArrays`; for a ``receiver``, with
+    the original vertices' rows (:func:`bake.modifiers.original_rows`; raises ``ModifierError``)."""
     ob_eval = obj.evaluated_get(depsgraph)
-    return _world_arrays(_local_mesh(ob_eval), np.array(ob_eval.matrix_world, dtype=np.float64), obj.name,
-                         obj.data.name, len(obj.data.vertices))
+    local = _local_mesh(ob_eval)
+    M = np.array(ob_eval.matrix_world, dtype=np.float64)
+    rows = modifiers.original_rows(obj, depsgraph, local[2], len(local[0])) if receiver else None
+    arr = _world_arrays(local, M, obj.name, obj.data.name, len(obj.data.vertices))
+    arr.original_rows = rows
+    return arr
 
 
 def _world_arrays(local, M, name, mesh_name, original_vertex_count):
@@ -226,15 +262,16 @@ def occluder_objects(view_layer):
     return [ob for ob in view_layer.objects if ob.type == 'MESH' and ob.visible_get(view_layer=view_layer)]
 
 
-def scene_geometry(depsgraph, objects, instances=False):
+def scene_geometry(depsgraph, objects, instances=False, receivers=None):
     """:class:`SceneGeometry` of the given mesh objects (order kept, duplicates removed), followed by every mesh
-    instance of the depsgraph when ``instances`` (they cast shadows and reflect light, and are never receivers)."""
+    instance of the depsgraph when ``instances`` (they cast shadows and reflect light, and are never receivers).
+    ``receivers``: names of the objects whose original vertices are mapped (None: all of ``objects``)."""
     seen, arrays, signs = set(), [], []
     for ob in objects:
         if ob.name in seen:
             continue
         seen.add(ob.name)
-        arr = object_arrays(ob, depsgraph)
+        arr = object_arrays(ob, depsgraph, receivers is None or ob.name in receivers)
         arrays.append(arr)
         signs.append(1.0 if ob.evaluated_get(depsgraph).matrix_world.determinant() >= 0 else -1.0)
     if instances:

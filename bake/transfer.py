@@ -555,8 +555,8 @@ def write_lighting(mesh, rgb):
 # Checks
 
 def check_receivers(objects, depsgraph=None):
-    """Raise BakeError unless every object can be baked: a mesh object whose mesh is local, used by no other
-    object, and (given a depsgraph) whose modifiers keep the vertex count."""
+    """Raise BakeError unless every object can be baked: a mesh object whose mesh is local and used by no other
+    object. (Modifiers are checked when the scene is evaluated: ``mesh.modifiers.ModifierError``.)"""
     import bpy
     objects = list(objects)
     if not objects:
@@ -571,12 +571,6 @@ def check_receivers(objects, depsgraph=None):
         if users:
             raise BakeError(f"'{ob.name}' shares its mesh '{me.name}' with {', '.join(sorted(users)[:3])}: each "
                             "needs its own transfer. Make it single user (Object > Relations > Make Single User)")
-        if depsgraph is not None:
-            nv_eval = len(ob.evaluated_get(depsgraph).data.vertices)
-            if nv_eval != len(me.vertices):
-                raise BakeError(f"The modifiers of '{ob.name}' change its vertex count ({len(me.vertices)} -> "
-                                f"{nv_eval}): apply them (Object > Apply > Visual Geometry to Mesh) or disable them, "
-                                "then bake")
 
 
 def scene_bias(diagonal):
@@ -697,12 +691,15 @@ def bake_steps(context_or_scene, objects, settings, write=True):
     sun_dirs = np.array([d for d, _ in suns]).reshape(ns, 3)
     result.sun_directions = sun_dirs
 
-    if settings.mode == 'UNSHADOWED':
-        geo = meshdata.scene_geometry(depsgraph, objects)
-    else:
-        occluders = meshdata.occluder_objects(view_layer)
-        geo = meshdata.scene_geometry(depsgraph, objects + [o for o in occluders if o.name not in receiver_names],
-                                      instances=True)
+    try:
+        if settings.mode == 'UNSHADOWED':
+            geo = meshdata.scene_geometry(depsgraph, objects)
+        else:
+            occluders = meshdata.occluder_objects(view_layer)
+            geo = meshdata.scene_geometry(depsgraph, objects + [o for o in occluders if o.name not in receiver_names],
+                                          instances=True, receivers=receiver_names)
+    except meshdata.modifiers.ModifierError as ex:
+        raise BakeError(str(ex)) from None
     bias = scene_bias(geo.diagonal)
     yield 0.0, f"evaluated {len(geo.objects)} objects, {geo.vertex_count} vertices, {len(geo.triangles)} triangles", 0
 
@@ -717,9 +714,10 @@ def bake_steps(context_or_scene, objects, settings, write=True):
         result.no_ray_objects = sorted(geo.objects[oi].name for oi in skip if geo.objects[oi].name in receiver_names)
         for name in result.no_ray_objects:
             result.warnings.append(f"'{name}' is convex and sees no other geometry: unshadowed transfer, no rays")
+    need_hits = settings.mode == 'INTERREFLECTED'
     T0 = {}                      # object index -> (V, nn + ns) float64 bounce-0 transfer (SH, then suns)
     entries = []                 # interreflection gather entries per chunk: (rows, cols, w (E, 3))
-    ray_vertices = sum(int(geo.objects[i].valid.sum()) for i in cast_objects if i not in skip) \
+    ray_vertices = sum(geo.objects[i].bake_rows(need_hits).size for i in cast_objects if i not in skip) \
         if settings.mode != 'UNSHADOWED' else 0
     rays = sun_rays = 0
     done_vertices = 0
@@ -731,7 +729,6 @@ def bake_steps(context_or_scene, objects, settings, write=True):
     # Vertices per chunk: the first batch casts chunk_rays rays, so adaptive bakes cast in calls as big as fixed ones
     # (later, longer batches yield every chunk_rays rays). Results do not depend on it (object_scrambles).
     chunk_v = max(1, settings.chunk_rays // max(1, bounds[0][1] - bounds[0][0]))
-    need_hits = settings.mode == 'INTERREFLECTED'
     inv_pi = 1.0 / math.pi
     t_unshadowed = float(np.linalg.norm(sh.cosine_lobe(np.array([[0.0, 0.0, 1.0]]), order))) * inv_pi
     tol = settings.tolerance * t_unshadowed
@@ -741,7 +738,7 @@ def bake_steps(context_or_scene, objects, settings, write=True):
         arr = geo.objects[oi]
         V = arr.vertex_count
         T = np.zeros((V, nn + ns))
-        valid_idx = np.flatnonzero(arr.valid)
+        valid_idx = arr.bake_rows(need_hits)
         if valid_idx.size:
             T[valid_idx, :nn] = sh.cosine_lobe(arr.normals[valid_idx], order) * inv_pi
             if ns:
@@ -849,6 +846,8 @@ def bake_steps(context_or_scene, objects, settings, write=True):
                                         Xo[:, :, nn:].transpose(0, 2, 1).reshape(len(Xo), 3 * ns)], axis=1)
     else:
         final = {geo.index_of(n): T0[geo.index_of(n)] for n in receiver_names}
+    final = {oi: geo.objects[oi].original_values(T) for oi, T in final.items()}   # rows of the original vertices
+    if settings.mode != 'INTERREFLECTED':
         if result.auto_order is not None and "lighting_order" in result.auto_order:
             order = _shadow_aware_order(scene, settings, result, final, receiver_names, geo, ns)
             nn = order * order
@@ -860,7 +859,7 @@ def bake_steps(context_or_scene, objects, settings, write=True):
     for name in receiver_names:
         oi = geo.index_of(name)
         arr = geo.objects[oi]
-        zero = int(np.count_nonzero(~arr.valid))
+        zero = arr.original_invalid()
         result.objects.append(ObjectResult(name, arr.mesh_name, np.asarray(final[oi], dtype=np.float32), zero))
         if arr.vertex_count == 0:
             result.warnings.append(f"'{name}': the mesh has no vertices: nothing to bake")

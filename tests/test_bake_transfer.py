@@ -320,13 +320,16 @@ class TestSafety(BakeCase):
         self.assertIn("single user", str(cm.exception))
         self.assertEqual(sup.state(sphere.data), before)
 
-    def test_topology_modifier_refused_deform_accepted(self):
+    def test_topology_modifier_baked_deform_accepted(self):
         sphere, ground = self._two()
         mod = sphere.modifiers.new("sub", 'SUBSURF')
         mod.levels = 1
-        with self.assertRaises(RuntimeError) as cm:
-            self.bake_op([sphere], mode='UNSHADOWED')
-        self.assertIn("apply", str(cm.exception).lower())
+        # A subdivided object bakes its original vertices at their evaluated (limit) normals.
+        self.assertEqual(self.bake_op([sphere], mode='UNSHADOWED', order=2), {'FINISHED'})
+        flat, _ = self.T.read_transfer(sphere.data)
+        ev = sphere.evaluated_get(self.bpy.context.evaluated_depsgraph_get()).data
+        n = np.array([v.normal for v in ev.vertices])[:len(sphere.data.vertices)]
+        np.testing.assert_allclose(flat, self.sh.cosine_lobe(n, 2) / np.pi, atol=2e-6)
         sphere.modifiers.remove(mod)
         # A deform-only modifier: baked at the evaluated (displaced) normals, written to the original mesh.
         sphere.modifiers.new("tw", 'SIMPLE_DEFORM').deform_method = 'TWIST'

@@ -602,7 +602,7 @@ CASES = {
     "linked library object": (_library(False), refused_bake("linked from a library")),
     "linked library object and a local mesh": (_library(True), refused_bake("linked from a library")),
     "library collection instance": (_library_instance, NO_MESH),
-    "subdivision modifier": (_subdivision, refused_bake("change its vertex count")),
+    "subdivision modifier": (_subdivision, {}),
     "deform-only modifiers": (_deform_only, {}),
     "vertices added after baking": (_sphere_only, {"apply_lighting": error("edited"),
                                                 "setup_shading": error("edited")},

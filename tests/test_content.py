@@ -1,0 +1,144 @@
+"""Scene content as Cycles sees it: modifier stacks (bake of the original vertices at their evaluated positions).
+
+Cycles' vertex bake of an object with modifiers writes each original vertex's value computed at its evaluated copy
+(Subdivision Surface: the limit position); these tests compare against it directly.
+"""
+
+import unittest
+
+import numpy as np
+
+import harness
+import test_bake_support as sup
+
+
+class ContentCase(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        import bpy
+        cls.bpy = bpy
+        cls.transfer = harness.addon_module('bake.transfer')
+        cls.mesh = harness.addon_module('bake.mesh')
+
+    def bake(self, objects, **kw):
+        sup.select_only(objects)
+        r = self.bpy.ops.prt.bake_transfer(**kw)
+        self.assertEqual(r, {'FINISHED'})
+
+    def monkey(self, name="Suzanne", location=(0, 0, 1.0)):
+        b = self.bpy
+        b.ops.mesh.primitive_monkey_add(location=location)
+        ob = b.context.object
+        ob.name = name
+        for p in ob.data.polygons:
+            p.use_smooth = True
+        ob.data.materials.append(sup.diffuse_material("white"))
+        return ob
+
+    def ground(self):
+        return sup.grid("Ground", size=6.0, cuts=6, mat=sup.diffuse_material("grey", (0.5, 0.5, 0.5)))
+
+    def data_counts(self):
+        b = self.bpy
+        return len(b.data.objects), len(b.data.meshes), len(b.data.shape_keys)
+
+
+class TestModifierMapping(ContentCase):
+    def test_subsurf_rows_are_the_applied_mesh_first_vertices(self):
+        """The rows stored for the original vertices are the evaluated vertices at their limit positions: the first
+        507 vertices of the applied mesh (what Cycles writes)."""
+        harness.reset()
+        ob = self.monkey()
+        mod = ob.modifiers.new("Subdivision", 'SUBSURF')
+        mod.levels = 2
+        before = self.data_counts()
+        dg = self.bpy.context.evaluated_depsgraph_get()
+        arr = self.mesh.object_arrays(ob, dg)
+        self.assertEqual(self.data_counts(), before)           # the temporary copy is gone
+        self.assertEqual(len(arr.original_rows), 507)
+        applied = np.array([v.co for v in ob.evaluated_get(dg).data.vertices])[:507]
+        world = applied + np.array([0.0, 0.0, 1.0])
+        np.testing.assert_allclose(arr.positions[arr.original_rows], world, atol=1e-6)
+        self.assertNotIn(self.mesh.modifiers.INDEX_ATTR, ob.data.attributes)
+
+    def test_mirror_array_first_copy(self):
+        harness.reset()
+        ob = self.monkey()
+        ob.modifiers.new("Mirror", 'MIRROR').use_axis = (False, True, False)
+        ob.modifiers.new("Array", 'ARRAY').count = 2
+        self.bpy.context.view_layer.update()
+        dg = self.bpy.context.evaluated_depsgraph_get()
+        arr = self.mesh.object_arrays(ob, dg)
+        orig = np.array([v.co for v in ob.data.vertices]) + np.array([0.0, 0.0, 1.0])
+        np.testing.assert_allclose(arr.positions[arr.original_rows], orig, atol=1e-6)
+        self.assertGreater(arr.vertex_count, 3 * 507)
+
+    def test_lost_vertices_refused_naming_the_modifier(self):
+        harness.reset()
+        sup.setup_world(self.bpy.context.scene)
+        ob = self.monkey()
+        ob.modifiers.new("Smooth it", 'SUBSURF').levels = 1
+        ob.modifiers.new("Melt", 'DECIMATE').ratio = 0.3
+        before = sup.state(ob.data), self.data_counts()
+        with self.assertRaises(RuntimeError) as cm:
+            self.bake([ob], mode='SHADOWED', order=2, samples=8)
+        msg = str(cm.exception)
+        self.assertIn("'Melt'", msg)
+        self.assertIn("Decimate", msg)
+        self.assertIn("light-map", msg)
+        self.assertEqual((sup.state(ob.data), self.data_counts()), before)
+
+    def test_remesh_refused(self):
+        harness.reset()
+        sup.setup_world(self.bpy.context.scene)
+        ob = self.monkey()
+        ob.modifiers.new("Voxels", 'REMESH')
+        with self.assertRaises(RuntimeError) as cm:
+            self.bake([ob], mode='UNSHADOWED', order=2)
+        self.assertIn("'Voxels'", str(cm.exception))
+
+
+class TestModifiersAgainstCycles(ContentCase):
+    def check_against_cycles(self, ob, label):
+        ground = self.ground()
+        ref = sup.cycles_bake(ob, samples=256)
+        self.bake([ob], mode='SHADOWED', order=5, samples=256)
+        ours = sup.prt_lighting(ob)
+        self.bake([ob], mode='UNSHADOWED', order=5)
+        unshadowed = sup.prt_lighting(ob)
+        err, err_u = sup.rel_error(ours, ref), sup.rel_error(unshadowed, ref)
+        print(f"\n{label} over a ground, shadowed order 5 vs Cycles 256 spp: {err * 100:.2f} % "
+              f"(unshadowed {err_u * 100:.2f} %)")
+        self.assertEqual(ours.shape, (len(ob.data.vertices), 3))
+        self.assertLess(err, 0.06)
+        self.assertLess(err, err_u / 2)           # the shadows matter here: a wrong mapping could not pass
+        return ground
+
+    def test_subsurf_suzanne(self):
+        harness.reset()
+        sup.setup_world(self.bpy.context.scene)
+        ob = self.monkey(location=(0, 0, 0.75))
+        mod = ob.modifiers.new("Subdivision", 'SUBSURF')
+        mod.levels = mod.render_levels = 2
+        self.check_against_cycles(ob, "subsurf Suzanne")
+
+    def test_mirror_array(self):
+        harness.reset()
+        sup.setup_world(self.bpy.context.scene)
+        ob = self.monkey(location=(-0.9, -0.6, 0.5))
+        ob.scale = (0.5, 0.5, 0.5)
+        smooth = ob.modifiers.new("Subdivision", 'SUBSURF')
+        smooth.levels = smooth.render_levels = 1
+        plane = self.bpy.data.objects.new("MirrorPlane", None)       # an empty at x = 0: the copy at x = +0.9
+        sup.link(plane)
+        mirror = ob.modifiers.new("Mirror", 'MIRROR')
+        mirror.mirror_object = plane
+        array = ob.modifiers.new("Array", 'ARRAY')
+        array.count = 2
+        array.relative_offset_displace = (0.0, 1.6, 0.0)
+        self.check_against_cycles(ob, "Subsurf + Mirror + Array Suzanne")
+
+
+if __name__ == "__main__":
+    unittest.main()
