@@ -46,17 +46,19 @@ class Samples:
         return len(self.element)
 
 
-def object_samples(arr, obj=None, depsgraph=None):
+def object_samples(arr, every_vertex, obj=None, depsgraph=None):
     """The samples the bake uses for :class:`~.mesh.MeshArrays` ``arr`` (of ``obj`` when it is an object):
     :func:`vertex_samples`."""
-    return vertex_samples(arr)
+    return vertex_samples(arr, every_vertex)
 
 
-def vertex_samples(arr):
-    """One sample per valid vertex of :class:`~.mesh.MeshArrays` ``arr``, at the vertex with its vertex normal."""
-    idx = np.flatnonzero(arr.valid)
-    return Samples('VERTEX', arr.vertex_count, arr.valid, arr.positions[idx], arr.normals[idx], idx,
-                   np.ones(idx.size))
+def vertex_samples(arr, every_vertex=True):
+    """One sample per baked vertex of :class:`~.mesh.MeshArrays` ``arr`` (``arr.bake_rows(every_vertex)``), at the
+    vertex with its vertex normal."""
+    idx = arr.bake_rows(every_vertex)
+    valid = np.zeros(arr.vertex_count, dtype=bool)
+    valid[idx] = True
+    return Samples('VERTEX', arr.vertex_count, valid, arr.positions[idx], arr.normals[idx], idx, np.ones(idx.size))
 
 
 def _world_normals(n, A):

@@ -314,8 +314,8 @@ def write_lighting(mesh, rgb):
 # Checks
 
 def check_receivers(objects, depsgraph=None):
-    """Raise BakeError unless every object can be baked: a mesh object whose mesh is local, used by no other
-    object, and (given a depsgraph) whose modifiers keep the vertex count."""
+    """Raise BakeError unless every object can be baked: a mesh object whose mesh is local and used by no other
+    object. (Modifiers are checked when the scene is evaluated: ``mesh.modifiers.ModifierError``.)"""
     import bpy
     objects = list(objects)
     if not objects:
@@ -330,12 +330,6 @@ def check_receivers(objects, depsgraph=None):
         if users:
             raise BakeError(f"'{ob.name}' shares its mesh '{me.name}' with {', '.join(sorted(users)[:3])}: each "
                             "needs its own transfer. Make it single user (Object > Relations > Make Single User)")
-        if depsgraph is not None:
-            nv_eval = len(ob.evaluated_get(depsgraph).data.vertices)
-            if nv_eval != len(me.vertices):
-                raise BakeError(f"The modifiers of '{ob.name}' change its vertex count ({len(me.vertices)} -> "
-                                f"{nv_eval}): apply them (Object > Apply > Visual Geometry to Mesh) or disable them, "
-                                "then bake")
 
 
 def scene_bias(diagonal):
@@ -387,7 +381,8 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
     geo, by_name = _geometry(depsgraph, view_layer, objects, settings)
     yield 0.0, f"evaluated {len(geo.objects)} objects, {geo.vertex_count} vertices, {len(geo.triangles)} triangles", 0
     cast_objects, skip = _ray_objects(geo, objects, settings, result)
-    samples = {oi: smp.object_samples(geo.objects[oi], by_name.get(geo.objects[oi].name), depsgraph)
+    every = settings.mode == 'INTERREFLECTED'           # interreflection gathers from every evaluated vertex
+    samples = {oi: smp.object_samples(geo.objects[oi], every, by_name.get(geo.objects[oi].name), depsgraph)
                for oi in cast_objects}
     job, T0 = yield from _bounce0(geo, samples, skip, settings, plan)
     receivers = [geo.index_of(ob.name) for ob in objects]
@@ -395,6 +390,8 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
         final = yield from _interreflect(geo, T0, job.entries, settings.bounces, receivers, plan.order ** 2)
     else:
         final = {oi: T0[oi] for oi in receivers}
+    final = {oi: geo.objects[oi].original_values(T) for oi, T in final.items()}   # rows of the original vertices
+    if settings.mode != 'INTERREFLECTED':
         if plan.shadow_aware:
             _shadow_aware_order(plan, settings, result, final, receivers)
     _fill_result(result, geo, receivers, final, job)
@@ -407,10 +404,15 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
 def _geometry(depsgraph, view_layer, objects, settings):
     """The SceneGeometry the bake casts against (receivers first; every visible mesh and instance occludes unless
     UNSHADOWED) and the objects by name."""
-    names = {ob.name for ob in objects}
-    extra = [] if settings.mode == 'UNSHADOWED' else \
-        [o for o in meshdata.occluder_objects(view_layer) if o.name not in names]
-    geo = meshdata.scene_geometry(depsgraph, objects + extra, instances=settings.mode != 'UNSHADOWED')
+    names = [ob.name for ob in objects]
+    try:
+        if settings.mode == 'UNSHADOWED':
+            extra, geo = [], meshdata.scene_geometry(depsgraph, objects)
+        else:
+            extra = [o for o in meshdata.occluder_objects(view_layer) if o.name not in names]
+            geo = meshdata.scene_geometry(depsgraph, objects + extra, instances=True, receivers=names)
+    except meshdata.modifiers.ModifierError as ex:
+        raise BakeError(str(ex)) from None
     return geo, {ob.name: ob for ob in objects + extra}
 
 
@@ -485,7 +487,7 @@ def _fill_result(result, geo, receivers, final, job):
     result.rays_per_vertex = float(cast_counts.mean()) if cast_counts.size else 0.0
     for oi in receivers:
         arr = geo.objects[oi]
-        zero = int(np.count_nonzero(~arr.valid))
+        zero = arr.original_invalid()
         result.objects.append(ObjectResult(arr.name, arr.mesh_name, np.asarray(final[oi], dtype=np.float32), zero))
         if arr.vertex_count == 0:
             result.warnings.append(f"'{arr.name}': the mesh has no vertices: nothing to bake")
