@@ -17,7 +17,7 @@ settings gets one shared PRT copy, and re-running setup is idempotent.
 
 import bpy
 
-from . import nodes, transfer
+from . import images, nodes, transfer
 
 ORIGINAL_KEY = "prt_original"
 LAYOUT_KEY = "prt_layout"
@@ -72,24 +72,15 @@ def ensure_transfer_group(order, channels, suns=0):
         return group
     if group is not None:
         bpy.data.node_groups.remove(group)
-    group = _new_group(name)
+    group = build_transfer_group(name, order, channels, suns, _attribute_values)
     group[LAYOUT_KEY] = transfer.LAYOUT
-    light = nodes.ensure_lighting_group(order * order)
-    N = group.nodes
-    L = group.links
-    gin = N.new('NodeGroupInput')
-    gout = N.new('NodeGroupOutput')
-    lnode = N.new('ShaderNodeGroup')
-    lnode.node_tree = light
-    lnode.label = "SH Lighting (shared)"
-    lnode.location = (-900, 0)
-    n2 = order * order
-    count = transfer.eevee_attribute_count(order, channels, suns)
-    if suns:
-        nodes.ensure_sun_outputs(light, suns)
+    return group
+
+
+def _attribute_values(group, count):
+    """One scalar socket per flat transfer value k = 4j + c, read from the ``prt_t<j>`` attributes."""
+    N, L = group.nodes, group.links
     f_attr = _framed(group, "Transfer", f"Transfer attributes ({transfer.PREFIX}0..{count - 1})", (-600, 200))
-    f_dot = _framed(group, "Dot", "transfer . lighting", (-200, 200))
-    # One scalar socket per flat transfer value k = 4j + c.
     flat = []
     for j in range(count):
         a = N.new('ShaderNodeAttribute')
@@ -103,6 +94,28 @@ def ensure_transfer_group(order, channels, suns=0):
         sep.location = (-400, -220 * j)
         L.new(a.outputs["Vector"], sep.inputs[0])
         flat.extend([sep.outputs[0], sep.outputs[1], sep.outputs[2], a.outputs["Alpha"]])
+    return flat
+
+
+def build_transfer_group(name, order, channels, suns, values):
+    """A new node group ``name`` computing albedo * max(transfer . L, 0) from the flat transfer sockets that
+    ``values(group, count)`` makes inside it (``count`` RGBA chunks, four values each)."""
+    group = _new_group(name)
+    light = nodes.ensure_lighting_group(order * order)
+    N = group.nodes
+    L = group.links
+    gin = N.new('NodeGroupInput')
+    gout = N.new('NodeGroupOutput')
+    lnode = N.new('ShaderNodeGroup')
+    lnode.node_tree = light
+    lnode.label = "SH Lighting (shared)"
+    lnode.location = (-900, 0)
+    n2 = order * order
+    count = transfer.eevee_attribute_count(order, channels, suns)
+    if suns:
+        nodes.ensure_sun_outputs(light, suns)
+    f_dot = _framed(group, "Dot", "transfer . lighting", (-200, 200))
+    flat = values(group, count)
     y = 0.0
     if channels == 1:
         acc = None
@@ -322,7 +335,8 @@ def check_object(obj):
 
 def setup(objects):
     """Give every baked object PRT materials. Returns warnings (list of str). Checks all objects before changing any."""
-    metas = [(obj, check_object(obj)) for obj in objects]
+    texel_metas = [(obj, check_texel_object(obj)) for obj in objects if images.is_texel_baked(obj.data)]
+    metas = [(obj, check_object(obj)) for obj in objects if not images.is_texel_baked(obj.data)]
     conflict = nodes.lighting_group_conflict()
     if conflict:
         raise ShadingError(conflict)
@@ -347,6 +361,7 @@ def setup(objects):
             else:
                 original = cur
             slot.material = ensure_prt_material(original, order, channels, suns)
+    warnings.extend(setup_texels(texel_metas))
     return warnings
 
 
@@ -375,3 +390,106 @@ def remove(objects):
     for mat in [m for m in bpy.data.materials if is_prt_material(m) and m.users == 0]:
         bpy.data.materials.remove(mat)
     return restored
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Light maps: the transfer read from Image Texture nodes over the bake's UV map
+
+def texel_group_name(object_name):
+    return f"PRT Light Map {object_name}"
+
+
+def _texel_layout(obj_name, meta):
+    return f"texels:{obj_name}:" + _layout(int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0)))
+
+
+def _image_values(image_names, uv_map):
+    """A ``values`` builder for :func:`build_transfer_group`: flat sockets from the light-map images, looked up on
+    ``uv_map`` with Linear interpolation and extended edges (the images are Non-Color, alpha channel-packed)."""
+    def values(group, count):
+        N, L = group.nodes, group.links
+        frame = _framed(group, "Transfer", f"Light-map images on UV map '{uv_map}'", (-800, 200))
+        uv = N.new('ShaderNodeUVMap')
+        uv.uv_map = uv_map
+        uv.parent = frame
+        uv.location = (-900, 0)
+        flat = []
+        for j, name in enumerate(image_names[:count]):
+            tex = N.new('ShaderNodeTexImage')
+            tex.image = bpy.data.images[name]
+            tex.interpolation = 'Linear'
+            tex.extension = 'EXTEND'
+            tex.label = name
+            tex.parent = frame
+            tex.location = (-700, -300 * j)
+            L.new(uv.outputs["UV"], tex.inputs["Vector"])
+            sep = N.new('ShaderNodeSeparateXYZ')
+            sep.parent = frame
+            sep.location = (-400, -300 * j)
+            L.new(tex.outputs["Color"], sep.inputs[0])
+            flat.extend([sep.outputs[0], sep.outputs[1], sep.outputs[2], tex.outputs["Alpha"]])
+        return flat
+    return values
+
+
+def ensure_texel_group(obj, meta):
+    """The object's own transfer group: lighting = (light-map texels) . L, same shared lighting group."""
+    name = texel_group_name(obj.name)
+    key = _texel_layout(obj.name, meta) + ":" + ",".join(meta["images"]) + ":" + meta["uv_map"]
+    group = bpy.data.node_groups.get(name)
+    if group is not None and group.get(LAYOUT_KEY) == key:
+        return group
+    if group is not None:
+        bpy.data.node_groups.remove(group)
+    group = build_transfer_group(name, int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0)),
+                                 _image_values(meta["images"], meta["uv_map"]))
+    group[LAYOUT_KEY] = key
+    return group
+
+
+def check_texel_object(obj):
+    """The light-map metadata of ``obj``, or ShadingError when its images or UV map are gone."""
+    meta = images.read_meta(obj.data)
+    for name in meta["images"]:
+        img = bpy.data.images.get(name)
+        if img is None or tuple(img.size) != (meta["resolution"],) * 2:
+            raise ShadingError(f"'{obj.name}': light-map image {name!r} is missing or was changed: bake it again")
+    if obj.data.uv_layers.get(meta["uv_map"]) is None:
+        raise ShadingError(f"'{obj.name}': the UV map {meta['uv_map']!r} of its light map is gone: bake it again")
+    return meta
+
+
+def ensure_texel_material(original, obj, meta):
+    """The light-mapped PRT copy of ``original`` for ``obj`` (one per object: the images are the object's own)."""
+    layout = _texel_layout(obj.name, meta)
+    group = ensure_texel_group(obj, meta)
+    for m in bpy.data.materials:
+        if m.get(ORIGINAL_KEY, None) is original and m.get(LAYOUT_KEY) == layout:
+            return m
+    order, channels, suns = int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
+    base = ensure_prt_material(original, order, channels, suns)
+    mat = base.copy()
+    if base.users == 0:
+        bpy.data.materials.remove(base)
+    mat.name = f"{original.name if original is not None else 'PRT Default'} PRT light map {obj.name}"
+    mat[LAYOUT_KEY] = layout
+    mat.node_tree.nodes["PRT Transfer"].node_tree = group
+    mat.node_tree.nodes["PRT Transfer"].label = "PRT: albedo * SH lighting (light map)"
+    return mat
+
+
+def setup_texels(metas):
+    """PRT materials reading light maps for checked ``(object, meta)`` pairs; returns warnings."""
+    warnings = []
+    for obj, meta in metas:
+        if meta["count"] > transfer.EEVEE_MAX_MESH_ATTRIBUTES:
+            warnings.append(f"'{obj.name}': its light map has {meta['count']} images; Eevee shades up to "
+                            f"{transfer.EEVEE_MAX_MESH_ATTRIBUTES} (scalar order 7, RGB order 4): Cycles only")
+        if not obj.material_slots:
+            obj.data.materials.append(ensure_texel_material(None, obj, meta))
+            continue
+        for slot in obj.material_slots:
+            cur = slot.material
+            original = cur.get(ORIGINAL_KEY) if is_prt_material(cur) else cur
+            slot.material = ensure_texel_material(original, obj, meta)
+    return warnings

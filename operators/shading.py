@@ -4,8 +4,8 @@
 import bpy
 from bpy.props import EnumProperty, IntProperty
 
-from ..bake import daytime, lighting, shading, transfer, world
-from .bake import _selected_meshes
+from ..bake import daytime, lighting, shading, world
+from .bake import _baked, _selected_meshes
 
 
 
@@ -23,13 +23,13 @@ The original materials are kept and come back with Remove Shading"""
         if not objs:
             cls.poll_message_set("Select the baked mesh objects")
             return False
-        if not any(transfer.is_baked(o.data) for o in objs):
+        if not _baked(context):
             cls.poll_message_set("No selected object is baked: run Bake Transfer first")
             return False
         return True
 
     def execute(self, context):
-        objs = [o for o in _selected_meshes(context) if transfer.is_baked(o.data)]
+        objs = _baked(context)
         skipped = len(_selected_meshes(context)) - len(objs)
         try:
             warnings = shading.setup(objs)

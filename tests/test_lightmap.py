@@ -371,7 +371,7 @@ class TexelBakeCase(unittest.TestCase):
         self.mat = sup.diffuse_material("Grey")
         self.ground = plane_with_uv("Ground", size=4.0)
         self.ground.data.materials.append(self.mat)
-        self.sphere = sup.uv_sphere(location=(0, 0, 0.9), radius=0.6, mat=self.mat)
+        self.sphere = sup.uv_sphere(location=(0.3, 0.5, 0.9), radius=0.6, mat=self.mat)   # off-centre: no symmetry
 
     def bake(self, objects, expect='FINISHED', **kw):
         b = sup.bpy()
@@ -514,6 +514,59 @@ class TexelStorageTest(TexelBakeCase):
             me.uv_layers["UVMap"].data.foreach_set("uv", uv)
             me.update()
             self.assertEqual(self.snapshot()[0], before[0])
+
+
+
+def cycles_emit_bake(obj, R, samples=4):
+    """Cycles Emit image bake of obj's (PRT) materials over its active UV map: (R * R, 3)."""
+    b = sup.bpy()
+    scene = b.context.scene
+    scene.render.engine = 'CYCLES'
+    scene.cycles.samples = samples
+    img = b.data.images.new("emit_ref", R, R, alpha=True, float_buffer=True, is_data=True)
+    added = []
+    for slot in obj.material_slots:
+        tree = slot.material.node_tree
+        n = tree.nodes.new('ShaderNodeTexImage')
+        n.image = img
+        tree.nodes.active = n
+        added.append((tree, n))
+    try:
+        sup.select_only([obj])
+        assert b.ops.object.bake(type='EMIT', target='IMAGE_TEXTURES', margin=0) == {'FINISHED'}
+        px = harness.addon_module('bake.images').image_pixels(img)[:, :3].astype(np.float64)
+    finally:
+        for tree, n in added:
+            tree.nodes.remove(n)
+        b.data.images.remove(img)
+    return px
+
+
+class TexelShadingTest(TexelBakeCase):
+    R = 16
+
+    def test_materials_read_the_light_map(self):
+        b = sup.bpy()
+        self.bake([self.ground], order=3, samples=64)
+        lit = self.texel_lighting(self.ground)
+        sup.select_only([self.ground])
+        self.assertEqual(b.ops.prt.setup_shading(), {'FINISHED'})
+        mat = self.ground.material_slots[0].material
+        group = mat.node_tree.nodes["PRT Transfer"].node_tree
+        texs = [n for n in group.nodes if n.bl_idname == 'ShaderNodeTexImage']
+        self.assertEqual(sorted(t.image.name for t in texs), ["Ground PRT t0", "Ground PRT t1", "Ground PRT t2"])
+        self.assertTrue(all(t.interpolation == 'Linear' for t in texs))
+        # The shaded color at every texel centre is albedo * lighting (the grey 0.8 Diffuse color); Cycles' bake
+        # samples spread over each texel, so where the shadow's edge crosses a texel the two differ a little.
+        emit = cycles_emit_bake(self.ground, self.R)
+        rel = np.abs(emit - 0.8 * np.maximum(lit, 0)) / np.maximum(0.8 * lit, 1e-3)
+        self.assertLess(float(np.median(rel)), 2e-3)
+        self.assertLess(float(rel.max()), 0.06)
+        flipped = np.abs(emit - 0.8 * lit.reshape(self.R, self.R, 3)[::-1].reshape(-1, 3)) / (0.8 * lit)
+        self.assertGreater(float(flipped.max()), 0.1)     # the scene has no symmetry that would hide a flip
+        # The sphere (vertex-baked or not) keeps its own material; Remove Shading puts the original back.
+        self.assertEqual(b.ops.prt.remove_shading(), {'FINISHED'})
+        self.assertEqual(self.ground.material_slots[0].material, self.mat)
 
 
 if __name__ == "__main__":
