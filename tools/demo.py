@@ -1,11 +1,18 @@
-"""The demo: the add-on's main job end to end, headless.
+"""The demo: the add-on's main job end to end, headless, on the scene it is for.
 
-Builds a small scene (a few objects on a ground plane), bakes interreflected SH transfer, sets up PRT shading, keys
-a day from the bundled HDRIs (sunrise, courtyard, sunset, night), saves a .blend you can open, renders a strip of
-frames to a PNG, and prints the timings. Runs with the bpy module (``python3.11 tools/dev.py demo``) or inside
-Blender (``blender -b --factory-startup --python tools/demo.py -- --output DIR``).
+Builds the room of ``bench/room.py`` (separate floor, walls and ceiling, a window, furniture resting on the floor,
+Principled materials, a textured floor), keys a day of Sky Texture sun positions through the window with the
+automatic settings (Auto Order, Split Sun, adaptive samples), bakes interreflected transfer, sets up PRT shading,
+saves a .blend you can open, and writes two pictures:
 
-    python tools/demo.py [--output DIR] [--samples N] [--order N] [--frames N] [--quick]
+- ``prt_demo_strip.png``: the day, frame by frame (PRT shading rendered by Cycles as emission only);
+- ``prt_demo_vs_cycles.png``: PRT against a Cycles path-traced render of the real materials at one time of day,
+  with the error and both times on it.
+
+Prints progress and a table of the steps and their times. Runs with the bpy module (``python3.11 tools/dev.py
+demo``) or inside Blender (``blender -b --factory-startup --python tools/demo.py -- --output DIR``).
+
+    python tools/demo.py [--output DIR] [--samples N] [--frames N] [--quick]
 """
 
 import argparse
@@ -22,7 +29,8 @@ import harness  # noqa: E402  (registers the add-on from this checkout)
 
 import numpy as np  # noqa: E402
 
-DAY = (("sunrise", 1), ("courtyard", 25), ("sunset", 49), ("night", 73))
+sys.path.insert(0, os.path.join(ROOT, "bench"))
+import room  # noqa: E402  (the demo's scene: bench/room.py)
 
 
 class Timer:
@@ -44,62 +52,9 @@ class Timer:
         return _T()
 
 
-def material(bpy, name, color):
-    mat = bpy.data.materials.new(name)
-    if bpy.app.version < (5, 0, 0):
-        mat.use_nodes = True
-    mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (*color, 1.0)
-    mat.diffuse_color = (*color, 1.0)
-    return mat
-
-
-def add_mesh(bpy, scene, name, build, location, color, smooth=True):
-    import bmesh
-    mesh = bpy.data.meshes.new(name)
-    bm = bmesh.new()
-    build(bm)
-    bm.to_mesh(mesh)
-    bm.free()
-    if smooth:
-        mesh.polygons.foreach_set("use_smooth", [True] * len(mesh.polygons))
-    obj = bpy.data.objects.new(name, mesh)
-    obj.location = location
-    mesh.materials.append(material(bpy, f"{name} paint", color))
-    scene.collection.objects.link(obj)
-    return obj
-
-
-def build_scene(bpy, scene, quick):
-    import bmesh
-    seg = 24 if quick else 48
-    objs = [
-        add_mesh(bpy, scene, "Ground", lambda bm: bmesh.ops.create_grid(bm, x_segments=seg, y_segments=seg, size=4.0),
-                 (0, 0, 0), (0.8, 0.8, 0.8), smooth=False),
-        add_mesh(bpy, scene, "Sphere", lambda bm: bmesh.ops.create_uvsphere(
-            bm, u_segments=seg, v_segments=seg // 2, radius=0.8), (-1.2, 0.3, 0.8), (0.8, 0.15, 0.1)),
-        add_mesh(bpy, scene, "Cube", lambda bm: _subdivided_cube(bm, 4 if quick else 8), (1.0, -0.6, 0.6),
-                 (0.1, 0.35, 0.8), smooth=False),
-        add_mesh(bpy, scene, "Pillar", lambda bm: bmesh.ops.create_cone(
-            bm, cap_ends=True, segments=seg, radius1=0.35, radius2=0.35, depth=2.4), (0.6, 1.4, 1.2),
-            (0.9, 0.75, 0.2)),
-    ]
-    cam_data = bpy.data.cameras.new("Camera")
-    cam = bpy.data.objects.new("Camera", cam_data)
-    cam.location = (9.0, -9.0, 6.4)
-    cam.rotation_euler = (math.radians(63), 0, math.radians(45))
-    scene.collection.objects.link(cam)
-    scene.camera = cam
-    return objs
-
-
-def _subdivided_cube(bm, cuts):
-    import bmesh
-    bmesh.ops.create_cube(bm, size=1.2)
-    bmesh.ops.subdivide_edges(bm, edges=bm.edges[:], cuts=cuts, use_grid_fill=True)
-
-
-def render_strip(bpy, scene, frames, out_png, width, height):
-    """Render each frame with Cycles (emission only: PRT does the lighting) and tile them into one PNG."""
+def render(bpy, scene, width, height, samples, prt):
+    """Render the scene with Cycles: ``prt`` = the PRT materials as they are (emission, no bounces needed), else
+    path tracing of the real materials. Returns (linear RGBA (H, W, 4) float32, top row first, seconds)."""
     import tempfile
     r = scene.render
     r.engine = 'CYCLES'
@@ -108,43 +63,73 @@ def render_strip(bpy, scene, frames, out_png, width, height):
     r.image_settings.file_format = 'OPEN_EXR'
     r.image_settings.color_depth = '32'
     c = scene.cycles
-    c.device, c.samples, c.use_denoising, c.max_bounces = 'CPU', 8, False, 0
+    c.device, c.samples, c.use_denoising = 'CPU', samples, not prt
+    c.max_bounces = 0 if prt else 8
+    c.use_adaptive_sampling = False
     scene.view_settings.view_transform = 'Standard'
-    tiles = []
-    tmp = tempfile.mkdtemp(prefix="prt_demo_")
-    for f in frames:
-        scene.frame_set(f)
-        r.filepath = os.path.join(tmp, f"frame_{f:03d}.exr")
-        bpy.ops.render.render(write_still=True)
-        img = bpy.data.images.load(r.filepath)
-        px = np.empty(width * height * 4, np.float32)
-        img.pixels.foreach_get(px)
-        bpy.data.images.remove(img)
-        os.remove(r.filepath)
-        px = px.reshape(height, width, 4)
-        bg = np.array([0.05, 0.05, 0.06], np.float32)
-        tiles.append(px[..., :3] * px[..., 3:] + bg * (1 - px[..., 3:]))
-    os.rmdir(tmp)
-    gap = np.ones((height, 4, 3), np.float32)
-    strip = np.concatenate(sum(([t, gap] for t in tiles), [])[:-1], axis=1)
-    # Linear -> sRGB for the PNG.
-    srgb = np.where(strip <= 0.0031308, 12.92 * strip, 1.055 * np.power(np.maximum(strip, 0), 1 / 2.4) - 0.055)
-    h, w = strip.shape[:2]
-    out = bpy.data.images.new("PRT strip", w, h, alpha=True)
-    out.pixels.foreach_set(np.concatenate([np.clip(srgb, 0, 1), np.ones((h, w, 1), np.float32)], 2).ravel())
-    out.filepath_raw = out_png
-    out.file_format = 'PNG'
-    out.save()
-    bpy.data.images.remove(out)
+    fd, path = tempfile.mkstemp(suffix=".exr", prefix="prt_demo_")
+    os.close(fd)
+    r.filepath = path
+    t0 = time.perf_counter()
+    bpy.ops.render.render(write_still=True)
+    seconds = time.perf_counter() - t0
+    img = bpy.data.images.load(path)
+    px = np.empty(width * height * 4, np.float32)
+    img.pixels.foreach_get(px)
+    bpy.data.images.remove(img)
+    os.remove(path)
+    return px.reshape(height, width, 4)[::-1], seconds
+
+
+def to_srgb(rgba, exposure=1.0, background=(0.05, 0.05, 0.06)):
+    """Linear RGBA over a dark background -> sRGB (H, W, 3) in [0, 1]."""
+    a = rgba[..., 3:]
+    x = np.clip(rgba[..., :3] * exposure * a + np.asarray(background, np.float32) * (1 - a), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def rel_rms(a, ref):
+    """Relative RMS error of linear RGB over the pixels both renders cover: ||a - ref|| / ||ref||."""
+    m = (a[..., 3] > 0.5) & (ref[..., 3] > 0.5)
+    d = a[m, :3] - ref[m, :3]
+    return float(np.sqrt(np.mean(d * d)) / np.sqrt(np.mean(ref[m, :3] ** 2)))
+
+
+def save_figure(path, images, titles, columns, suptitle=None):
+    """Tile sRGB images into one PNG with a title over each (matplotlib)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    h, w = images[0].shape[:2]
+    rows = -(-len(images) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(columns * w / 100, rows * (h + 40) / 100 + 0.4), dpi=100,
+                             squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, img, title in zip(axes.ravel(), images, titles):
+        ax.imshow(img, interpolation="nearest")
+        ax.set_title(title, fontsize=11)
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=12)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def add_time_keys(scene):
+    for name, frame, elevation, rotation, strength in room.DAY:
+        k = scene.prt.time_keys.add()
+        k.name, k.frame, k.source = name, frame, 'SKY'
+        k.sun_elevation, k.sun_rotation, k.strength = math.radians(elevation), math.radians(rotation), strength
 
 
 def main(argv):
     ap = argparse.ArgumentParser(description="PRT Bake demo")
-    ap.add_argument("--output", default=os.path.join(os.getcwd(), "prt_demo"), help="folder for the .blend and PNG")
-    ap.add_argument("--samples", type=int, default=256, help="rays per vertex")
-    ap.add_argument("--order", type=int, default=3)
+    ap.add_argument("--output", default=os.path.join(os.getcwd(), "prt_demo"), help="folder for the .blend and PNGs")
+    ap.add_argument("--samples", type=int, default=256, help="rays per vertex (the most, adaptive)")
     ap.add_argument("--bounces", type=int, default=2)
-    ap.add_argument("--frames", type=int, default=7, help="frames in the rendered strip")
+    ap.add_argument("--frames", type=int, default=6, help="frames in the strip of the day")
+    ap.add_argument("--reference-samples", type=int, default=64, help="Cycles samples of the path-traced reference")
     ap.add_argument("--quick", action="store_true", help="a lighter scene and smaller renders (CI smoke run)")
     args = ap.parse_args(argv)
     os.makedirs(args.output, exist_ok=True)
@@ -153,51 +138,71 @@ def main(argv):
     import bpy
     scene = harness.reset()
     print(f"PRT Bake demo on Blender {bpy.app.version_string}\n")
-    with t("build scene"):
-        objs = build_scene(bpy, scene, args.quick)
-    nverts = sum(len(o.data.vertices) for o in objs)
-    hdri = os.path.join(harness.DATA, "hdri")
-    with t("convert the world (sunset HDRI) to SH"):
-        bpy.ops.prt.load_hdri(filepath=os.path.join(hdri, "sunset.exr"), order=args.order)
+    with t("build the room"):
+        rm = room.build(args.quick)
+        room.add_camera(scene)
+        room.sky_world(scene, *room.DAY[0][2:4])
+    s = scene.prt
+    s.auto_order, s.split_sun, s.bake_adaptive = True, True, True
+    with t("key a day of sun positions (" + ", ".join(d[0] for d in room.DAY) + ")"):
+        add_time_keys(scene)
+        bpy.ops.prt.key_daytime()
     for o in scene.objects:
-        o.select_set(o in objs)
-    bpy.context.view_layer.objects.active = objs[0]
-    with t(f"bake interreflected transfer ({nverts} vertices, {args.samples} rays, {args.bounces} bounces)"):
-        bpy.ops.prt.bake_transfer(order=args.order, samples=args.samples, mode='INTERREFLECTED',
-                                  bounces=args.bounces)
+        o.select_set(o in rm.objects)
+    bpy.context.view_layer.objects.active = rm.floor
+    with t(f"bake interreflected transfer ({rm.vertex_count} vertices, automatic order, up to {args.samples} rays, "
+           f"{args.bounces} bounces)"):
+        bpy.ops.prt.bake_transfer(order=0, samples=args.samples, mode='INTERREFLECTED', bounces=args.bounces,
+                                  adaptive=True)
+    meta = rm.floor.data.get("prt")
     with t("set up PRT shading"):
         bpy.ops.prt.setup_shading()
-    with t("key a day: " + ", ".join(n for n, _ in DAY)):
-        for name, frame in DAY:
-            k = scene.prt.time_keys.add()
-            k.name, k.frame, k.filepath = name, frame, os.path.join(hdri, f"{name}.exr")
-        bpy.ops.prt.key_daytime(order=args.order)
-    scene.frame_start, scene.frame_end = DAY[0][1], DAY[-1][1]
-    lighting = harness.addon_module("bake.lighting")
+    first, last = room.DAY[0][1], room.DAY[-1][1]
+    scene.frame_start, scene.frame_end = first, last
     with t("relight 24 frames (apply_lighting per frame)"):
-        for f in np.linspace(DAY[0][1], DAY[-1][1], 24):
+        for f in np.linspace(first, last, 24):
             scene.frame_set(int(f))
             bpy.ops.prt.apply_lighting()
     blend = os.path.join(args.output, "prt_demo.blend")
     with t("save .blend"):
-        scene.frame_set(1)
+        scene.frame_set(first)
         bpy.ops.wm.save_as_mainfile(filepath=blend, copy=True)
-    frames = [int(round(f)) for f in np.linspace(DAY[0][1], DAY[-1][1], args.frames)]
+    w, h = (320, 180) if args.quick else (640, 360)
+    frames = [int(round(f)) for f in np.linspace(first, last, args.frames)]
+    strip, titles = [], []
+    with t(f"render {len(frames)} frames of the day ({w}x{h}, PRT shading)"):
+        for f in frames:
+            scene.frame_set(f)
+            px, sec = render(bpy, scene, w, h, 16, prt=True)
+            strip.append(to_srgb(px, EXPOSURE))
+            titles.append(f"frame {f} ({sec:.1f} s)")
     png = os.path.join(args.output, "prt_demo_strip.png")
-    w, h = (160, 90) if args.quick else (320, 180)
-    with t(f"render {len(frames)} frames with Cycles to a strip"):
-        render_strip(bpy, scene, frames, png, w, h)
-    mean = {}
-    for f in frames:
-        c = lighting.current_lighting(scene, f)
-        mean[f] = c[0] / math.sqrt(4 * math.pi)
+    save_figure(png, strip, titles, columns=3, suptitle="PRT Bake: a day in the room, relit from one bake")
+    name, frame, elevation, rotation, strength = room.DAY[2]
+    with t(f"render PRT and path-traced Cycles at '{name}' (frame {frame})"):
+        scene.frame_set(frame)
+        prt_px, prt_s = render(bpy, scene, w, h, 16, prt=True)
+        bpy.ops.prt.remove_shading()
+        room.sky_world(scene, elevation, rotation, strength)
+        ref_px, ref_s = render(bpy, scene, w, h, args.reference_samples, prt=False)
+    err = rel_rms(prt_px, ref_px)
+    cmp_png = os.path.join(args.output, "prt_demo_vs_cycles.png")
+    bake_s = dict(t.rows)[[k for k, _ in t.rows if k.startswith("bake")][0]]
+    save_figure(cmp_png, [to_srgb(prt_px, EXPOSURE), to_srgb(ref_px, EXPOSURE)],
+                [f"PRT (render {prt_s:.1f} s; bake once {bake_s:.0f} s)",
+                 f"Cycles path traced, {args.reference_samples} spp + denoise ({ref_s:.0f} s)"], columns=2,
+                suptitle=f"'{name}': relative RMS error of PRT against Cycles {100 * err:.1f}%")
     print("\n| step | seconds |\n|---|---|")
     for label, dt in t.rows:
         print(f"| {label} | {dt:.2f} |")
-    print("\n| frame | mean sky radiance RGB |\n|---|---|")
-    for f, m in mean.items():
-        print(f"| {f} | {m[0]:.3f} {m[1]:.3f} {m[2]:.3f} |")
-    print(f"\nwrote {blend}\nwrote {png}")
+    if meta is not None:
+        print(f"\nbake: order {meta.get('order')}, {meta.get('suns', 0)} split suns, "
+              f"{meta.get('rays_per_vertex', 0):.0f} rays per vertex")
+    print(f"PRT vs Cycles at '{name}': relative RMS {100 * err:.1f}% (PRT render {prt_s:.1f} s, Cycles {ref_s:.1f} s)")
+    print(f"\nwrote {blend}\nwrote {png}\nwrote {cmp_png}")
+
+
+EXPOSURE = 0.5
 
 
 if __name__ == "__main__":
