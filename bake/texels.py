@@ -5,10 +5,11 @@ Conventions
 -----------
 - A light map is a square image of ``resolution`` R texels. Texel (i, j) (column i, row j, flat index j R + i, row 0
   at v = 0 like Blender's ``Image.pixels``) has its centre at uv = ((i + 0.5) / R, (j + 0.5) / R).
-- A texel is **covered** when its square overlaps a UV triangle. Its sample is the texel centre when the centre lies
-  in a triangle (the triangle whose interior it is deepest in), otherwise (a texel on an island border) the point of
-  the nearest overlapping triangle closest to the centre: the centre clamped into the triangle. So border texels
-  hold values of the surface itself, and bilinear filtering across an island border reads no empty texel.
+- A texel is **covered** when its centre lies within one texel (L-infinity) of a UV triangle: its own square, or the
+  squares a bilinear lookup inside the island reaches. Its sample is the texel centre when the centre lies in a
+  triangle (the triangle whose interior it is deepest in), otherwise (a texel on an island border) the point of the
+  nearest triangle closest to the centre: the centre clamped into the triangle. So border texels hold values of the
+  surface itself, and bilinear filtering across an island border reads no empty texel.
 - Position and shading normal of a sample are the barycentric interpolation of the evaluated mesh's world-space
   corner positions and **corner normals** (what the render uses: smooth, flat, sharp edges and custom normals alike).
 - Overlapping UVs (a texel centre strictly inside two triangles) are counted: such texels take one surface point.
@@ -24,6 +25,7 @@ import numpy as np
 MIN_RESOLUTION = 1
 MAX_RESOLUTION = 16384
 DEFAULT_MARGIN = 8            # texels of dilation around every island
+BILINEAR_REACH = 1.0          # texels within this distance (L-infinity, texels) of a triangle get clamped samples
 CHUNK_CANDIDATES = 1 << 21    # candidate (triangle, texel) pairs processed at once (memory bound)
 _STRICT = 1e-6                # barycentric margin of "strictly inside" (overlap counting; shared edges are not overlaps)
 
@@ -71,10 +73,11 @@ class Raster:
         return m
 
 
-def _candidates(P, R, tris):
-    """Candidate (triangle, column, row) triples: texels whose square overlaps the triangle's bounding box."""
-    lo = np.clip(np.ceil(P.min(axis=1) - 0.5), 0, R - 1).astype(np.int64)
-    hi = np.clip(np.floor(P.max(axis=1) + 0.5), 0, R - 1).astype(np.int64)
+def _candidates(P, R, tris, reach):
+    """Candidate (triangle, column, row) triples: texels whose centre is within ``reach`` (L-infinity, texels) of
+    the triangle's bounding box."""
+    lo = np.clip(np.ceil(P.min(axis=1) - reach), 0, R - 1).astype(np.int64)
+    hi = np.clip(np.floor(P.max(axis=1) + reach), 0, R - 1).astype(np.int64)
     w = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0)
     h = np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)
     n = w * h
@@ -112,9 +115,9 @@ def _closest_on_edges(p, a, b, c):
     return best
 
 
-def _square_overlaps(p, a, b, c):
-    """True where the unit texel square centred at p overlaps triangle (a, b, c) with a non-zero area (separating
-    axes: x, y and the three edge normals; touching is no overlap)."""
+def _square_overlaps(p, a, b, c, reach):
+    """True where the square of half-size ``reach`` centred at p overlaps triangle (a, b, c) with a non-zero area
+    (separating axes: x, y and the three edge normals; touching is no overlap)."""
     ok = np.ones(len(p), dtype=bool)
     tri = np.stack([a, b, c], axis=1)                          # (M, 3, 2)
     axes = [np.broadcast_to([1.0, 0.0], p.shape), np.broadcast_to([0.0, 1.0], p.shape)]
@@ -124,12 +127,12 @@ def _square_overlaps(p, a, b, c):
     for n in axes:
         proj = np.einsum("mkj,mj->mk", tri, n)
         centre = np.einsum("mj,mj->m", p, n)
-        half = 0.5 * (np.abs(n[:, 0]) + np.abs(n[:, 1]))
+        half = reach * (np.abs(n[:, 0]) + np.abs(n[:, 1]))
         ok &= (proj.min(axis=1) < centre + half) & (proj.max(axis=1) > centre - half)
     return ok
 
 
-def _score_chunk(P, t, col, row):
+def _score_chunk(P, t, col, row, reach):
     """Per candidate: (score, barycentrics, inside strictly, covered). Score: 1 + min barycentric for centres inside
     the triangle, minus the distance (texels) to the triangle for texels on its border."""
     a, b, c = P[t, 0], P[t, 1], P[t, 2]
@@ -143,25 +146,29 @@ def _score_chunk(P, t, col, row):
     if out.any():
         q = _closest_on_edges(p[out], a[out], b[out], c[out])
         gap = np.abs(q - p[out])
-        covered[out] = _square_overlaps(p[out], a[out], b[out], c[out])
+        covered[out] = _square_overlaps(p[out], a[out], b[out], c[out], reach)
         score[out] = -np.sqrt(np.einsum("ij,ij->i", gap, gap))
         bco = _bary2(q, a[out], b[out], c[out])
         bc[out] = np.clip(bco, 0.0, 1.0) / np.clip(bco, 0.0, 1.0).sum(axis=1, keepdims=True)
     return score, bc, mn > _STRICT, covered
 
 
-def rasterize(uv, resolution):
-    """Rasterize UV triangles ``uv`` (T, 3, 2) (non-degenerate, finite) into a :class:`Raster` of R x R texels."""
+def rasterize(uv, resolution, reach=BILINEAR_REACH):
+    """Rasterize UV triangles ``uv`` (T, 3, 2) (non-degenerate, finite) into a :class:`Raster` of R x R texels.
+
+    A texel gets a sample when the square of half-size ``reach`` (texels) about its centre overlaps a triangle:
+    0.5 is the texel's own square; the default 1.0 also covers the texels just outside an island that bilinear
+    lookups inside it read, so those hold clamped surface values too, not the dilation's averages."""
     R = int(resolution)
     P = np.asarray(uv, dtype=np.float64) * R - 0.5          # texel centres at integer coordinates
     T = len(P)
-    _, _, _, n = _candidates(P, R, np.arange(T))
+    _, _, _, n = _candidates(P, R, np.arange(T), reach)
     keys, scores, tris, bcs, strict_keys = [], [], [], [], []
     start = 0
     while start < T:                                         # triangles in chunks of ~CHUNK_CANDIDATES candidates
         stop = start + max(1, int(np.searchsorted(np.cumsum(n[start:]), CHUNK_CANDIDATES)))
-        t, col, row, _ = _candidates(P[start:stop], R, np.arange(start, stop))
-        score, bc, strict, covered = _score_chunk(P, t, col, row)
+        t, col, row, _ = _candidates(P[start:stop], R, np.arange(start, stop), reach)
+        score, bc, strict, covered = _score_chunk(P, t, col, row, reach)
         key = row * R + col
         keys.append(key[covered])
         scores.append(score[covered])

@@ -47,7 +47,7 @@ class RasterizerTest(unittest.TestCase):
 
     def test_quad_texel_centres(self):
         # R = 8: the quad spans texel coordinates [2, 6): texels 2..5 in each direction, centres all inside.
-        r = texels().rasterize(QUAD, 8)
+        r = texels().rasterize(QUAD, 8, reach=0.5)
         cols, rows = r.texels % 8, r.texels // 8
         self.assertEqual(sorted(set(cols.tolist())), [2, 3, 4, 5])
         self.assertEqual(sorted(set(rows.tolist())), [2, 3, 4, 5])
@@ -60,7 +60,7 @@ class RasterizerTest(unittest.TestCase):
 
     def test_border_texels_clamped_into_the_triangle(self):
         # R = 7: the quad spans [1.75, 5.25) texels: 5 x 5 texels overlap it, the outer ring's centres lie outside.
-        r = texels().rasterize(QUAD, 7)
+        r = texels().rasterize(QUAD, 7, reach=0.5)
         self.assertEqual(len(r), 25)
         cols, rows = r.texels % 7, r.texels // 7
         ring = (cols == 1) | (cols == 5) | (rows == 1) | (rows == 5)
@@ -71,11 +71,18 @@ class RasterizerTest(unittest.TestCase):
         np.testing.assert_allclose(p, np.clip(centre, 0.25, 0.75), atol=1e-12)
         self.assertTrue((r.bary >= 0).all())
 
+    def test_reach_covers_what_bilinear_lookups_read(self):
+        # Reach 1 texel (the default): also the ring of texels whose centres lie within one texel of the quad.
+        r = texels().rasterize(QUAD, 8)
+        cols, rows = r.texels % 8, r.texels // 8
+        self.assertEqual((cols.min(), cols.max(), rows.min(), rows.max(), len(r)), (1, 6, 1, 6, 36))
+        np.testing.assert_array_equal(r.border, (cols == 1) | (cols == 6) | (rows == 1) | (rows == 6))
+
     def test_coverage_matches_point_sampling(self):
         rng = np.random.default_rng(3)
         uv = rng.uniform(0.05, 0.95, size=(12, 3, 2))
         for R in (16, 23):
-            r = texels().rasterize(uv, R)
+            r = texels().rasterize(uv, R, reach=0.5)
             ref = brute_coverage(uv, R)
             cov = r.covered()
             # Nothing point sampling finds is missed; what it misses (slivers of a triangle's corner or edge,
@@ -246,7 +253,7 @@ class TexelSamplesTest(unittest.TestCase):
         me.update()
         s = texels().texel_samples(ob, self.dg(), 8)
         self.assertEqual(s.uv_map, "Second")
-        self.assertEqual(len(s), 16)
+        self.assertEqual(len(s), 25)           # 4 x 4 texels inside, and the ring within one texel of it
 
     def test_nan_and_zero_area_uvs(self):
         for kind in ("nan", "zero"):
@@ -567,6 +574,134 @@ class TexelShadingTest(TexelBakeCase):
         # The sphere (vertex-baked or not) keeps its own material; Remove Shading puts the original back.
         self.assertEqual(b.ops.prt.remove_shading(), {'FINISHED'})
         self.assertEqual(self.ground.material_slots[0].material, self.mat)
+
+
+
+def load_spot(name="Spot"):
+    """Spot's Catmull-Clark control mesh (tests/data, public domain: spot-README.txt), smooth, with UV seams."""
+    import gzip
+    import os
+    import shutil
+    b = sup.bpy()
+    path = harness.tmp_path("spot_control_mesh.obj")
+    with gzip.open(os.path.join(harness.DATA, "spot_control_mesh.obj.gz"), "rb") as src, open(path, "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    before = set(b.data.objects)
+    b.ops.wm.obj_import(filepath=path, forward_axis='Y', up_axis='Z')
+    ob = next(o for o in b.data.objects if o not in before)
+    ob.name = name
+    for p in ob.data.polygons:
+        p.use_smooth = True
+    return ob
+
+
+def bilinear(img, R, uv):
+    """Blender's Linear image lookup (texel centres at (i + 0.5) / R, edges extended) of img (R * R, C) at uv."""
+    im = np.asarray(img).reshape(R, R, -1)
+    x = np.clip(uv[:, 0] * R - 0.5, 0, R - 1)
+    y = np.clip(uv[:, 1] * R - 0.5, 0, R - 1)
+    x0, y0 = np.minimum(np.floor(x).astype(int), R - 2), np.minimum(np.floor(y).astype(int), R - 2)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    return ((1 - fx) * (1 - fy) * im[y0, x0] + fx * (1 - fy) * im[y0, x0 + 1] +
+            (1 - fx) * fy * im[y0 + 1, x0] + fx * fy * im[y0 + 1, x0 + 1])
+
+
+def seam_points(obj, depsgraph, ts=(0.2, 0.5, 0.8)):
+    """Points along every UV seam of obj's evaluated mesh: uv on one side, uv on the other side, and the uv centroid
+    of each side's face ((P, 2) each)."""
+    me = obj.evaluated_get(depsgraph).to_mesh()
+    try:
+        uv = np.array([d.uv[:] for d in me.uv_layers.active.data])
+        sides = {}
+        for p in me.polygons:
+            lo = list(p.loop_indices)
+            centre = uv[lo].mean(axis=0)
+            for a, b in zip(lo, lo[1:] + lo[:1]):
+                va, vb = me.loops[a].vertex_index, me.loops[b].vertex_index
+                key = (min(va, vb), max(va, vb))
+                sides.setdefault(key, []).append((uv[a], uv[b], centre) if va < vb else (uv[b], uv[a], centre))
+    finally:
+        obj.evaluated_get(depsgraph).to_mesh_clear()
+    out = [[], [], [], []]
+    for pair in sides.values():
+        if len(pair) == 2 and not np.allclose(np.r_[pair[0][:2]], np.r_[pair[1][:2]], atol=1e-6):
+            for t in ts:
+                out[0].append((1 - t) * pair[0][0] + t * pair[0][1])
+                out[1].append((1 - t) * pair[1][0] + t * pair[1][1])
+                out[2].append(pair[0][2])
+                out[3].append(pair[1][2])
+    return [np.array(o) for o in out]
+
+
+def inward(p, centre, step):
+    d = centre - p
+    return p + step * d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+class SeamTest(TexelBakeCase):
+    """Spot (several UV islands, seams) under a Subdivision Surface modifier: no seams in the light map."""
+    R = 64
+
+    def test_no_seams(self):
+        b = sup.bpy()
+        for ob in (self.ground, self.sphere):
+            b.data.objects.remove(ob)
+        spot = load_spot()
+        spot.modifiers.new("Subdivision", 'SUBSURF').levels = 1
+        self.bake([spot], order=3, samples=128)
+        lit = self.texel_lighting(spot)
+        dg = b.context.evaluated_depsgraph_get()
+        a, c, ca, cc = seam_points(spot, dg)
+        self.assertGreater(len(a), 100)
+        la, lc = bilinear(lit, self.R, a)[:, 0], bilinear(lit, self.R, c)[:, 0]
+        seam = np.abs(la - lc) / (0.5 * (la + lc))
+        # The neighbours' own variation: each side's value one texel further inside its island.
+        ia, ic = bilinear(lit, self.R, inward(a, ca, 1.0 / self.R))[:, 0], \
+            bilinear(lit, self.R, inward(c, cc, 1.0 / self.R))[:, 0]
+        step = np.concatenate([np.abs(la - ia) / la, np.abs(lc - ic) / lc])
+        print(f"\nneighbour variation over one texel: median {100 * np.median(step):.2f} %, 90th "
+              f"{100 * np.percentile(step, 90):.2f} %")
+        # The same light map without its border clamping and dilation (texels outside the islands empty): what a
+        # naive rasterizer shows along seams.
+        s = harness.addon_module('bake.texels').texel_samples(spot, dg, self.R)
+        bare = np.zeros_like(lit)
+        bare[s.texels[~s.border]] = lit[s.texels[~s.border]]
+        na, nc = bilinear(bare, self.R, a)[:, 0], bilinear(bare, self.R, c)[:, 0]
+        naive = np.abs(na - nc) / np.maximum(0.5 * (na + nc), 1e-6)
+        print(f"\nSpot seams ({len(a)} points): relative difference across seams median {100 * np.median(seam):.2f} %, "
+              f"90th percentile {100 * np.percentile(seam, 90):.2f} %; without clamping and dilation "
+              f"{100 * np.median(naive):.2f} % / {100 * np.percentile(naive, 90):.2f} %")
+        # Across a seam the light map changes less than between neighbouring points one texel apart inside an
+        # island (no visible seam); a map without clamped borders and dilation has seams far above that.
+        self.assertLess(np.median(seam), np.median(step))
+        self.assertLess(np.percentile(seam, 90), np.percentile(step, 90))
+        self.assertGreater(np.median(naive), 5 * np.median(step))
+        # Island border texels differ from their interior neighbours no more than interior neighbours do.
+        border, interior = self.neighbour_differences(lit[:, 0], s)
+        print(f"texel vs interior neighbour: border texels median {100 * np.median(border):.2f} %, interior texels "
+              f"{100 * np.median(interior):.2f} % ({len(border)} / {len(interior)} texels)")
+        self.assertGreater(len(border), 50)
+        self.assertLess(np.median(border), 1.25 * np.median(interior))
+
+    def neighbour_differences(self, values, s):
+        """Relative differences |v(t) - v(n)| / v(n) over pairs of a covered texel t and a 4-neighbour n that is an
+        interior texel: (pairs whose t is a border texel, pairs whose t is interior)."""
+        R = self.R
+        interior = np.zeros((R, R), bool)
+        interior.ravel()[s.texels[~s.border]] = True
+        border = np.zeros((R, R), bool)
+        border.ravel()[s.texels[s.border]] = True
+        img = values.reshape(R, R)
+        out = ([], [])
+        for dj, di in ((0, 1), (1, 0), (0, -1), (-1, 0)):
+            nb_ok = np.roll(np.roll(interior, -dj, 0), -di, 1)           # the neighbour (j + dj, i + di) is interior
+            nb = np.roll(np.roll(img, -dj, 0), -di, 1)
+            edge = np.zeros((R, R), bool)                                 # no wrap-around at the image edges
+            edge[max(0, -dj):R - max(0, dj), max(0, -di):R - max(0, di)] = True
+            rel = np.abs(img - nb) / np.maximum(nb, 1e-6)
+            out[0].append(rel[border & nb_ok & edge])
+            out[1].append(rel[interior & nb_ok & edge])
+        return np.concatenate(out[0]), np.concatenate(out[1])
 
 
 if __name__ == "__main__":
