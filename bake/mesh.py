@@ -20,7 +20,7 @@ Conventions:
 
 import numpy as np
 
-from . import modifiers
+from . import modifiers, visibility
 
 DEFAULT_ALBEDO = (0.8, 0.8, 0.8)   # what Cycles renders for a mesh without material
 
@@ -143,6 +143,8 @@ def object_arrays(obj, depsgraph, receiver=True):
     rows = modifiers.original_rows(obj, depsgraph, local[2], len(local[0])) if receiver else None
     arr = _world_arrays(local, M, obj.name, obj.data.name, len(obj.data.vertices))
     arr.original_rows = rows
+    if not visibility.reflects_light(obj):
+        arr.tri_albedo[:] = 0.0
     return arr
 
 
@@ -183,16 +185,18 @@ def instance_arrays(depsgraph):
         if not inst.is_instance:
             continue
         ob = inst.object
-        if ob.type != 'MESH':
+        if ob.type != 'MESH' or not visibility.instance_takes_part(inst):
             continue
         key = ob.name
         if key not in local:
             local[key] = _local_mesh(ob)
         parent = inst.parent.name if inst.parent is not None else "instance"
-        placed.append((key, np.array(inst.matrix_world, dtype=np.float64), parent))
+        placed.append((key, np.array(inst.matrix_world, dtype=np.float64), parent, visibility.reflects_light(ob)))
     out = []
-    for k, (key, M, parent) in enumerate(placed):
+    for k, (key, M, parent, reflects) in enumerate(placed):
         arr = _world_arrays(local[key], M, f"{parent}/{key}/{k}", "", 0)
+        if not reflects:
+            arr.tri_albedo[:] = 0.0
         out.append((arr, 1.0 if np.linalg.det(M[:3, :3]) >= 0 else -1.0))
     return out
 
@@ -257,9 +261,9 @@ class SceneGeometry:
                                     epsilon=0.0)
 
 
-def occluder_objects(view_layer):
-    """The mesh objects that cast shadows and reflect light: every visible mesh object of the view layer."""
-    return [ob for ob in view_layer.objects if ob.type == 'MESH' and ob.visible_get(view_layer=view_layer)]
+def occluder_objects(view_layer, warnings=None):
+    """The mesh objects that cast shadows and reflect light, as in a Cycles render (:mod:`bake.visibility`)."""
+    return visibility.occluder_objects(view_layer, warnings)
 
 
 def scene_geometry(depsgraph, objects, instances=False, receivers=None):

@@ -595,7 +595,7 @@ def bake_steps(context_or_scene, objects, settings, write=True):
         if settings.mode == 'UNSHADOWED':
             geo = meshdata.scene_geometry(depsgraph, objects)
         else:
-            occluders = meshdata.occluder_objects(view_layer)
+            occluders = meshdata.occluder_objects(view_layer, result.warnings)
             geo = meshdata.scene_geometry(depsgraph, objects + [o for o in occluders if o.name not in receiver_names],
                                           instances=True, receivers=receiver_names)
     except meshdata.modifiers.ModifierError as ex:

@@ -142,3 +142,107 @@ class TestModifiersAgainstCycles(ContentCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class TestShadingThroughModifiers(ContentCase):
+    def test_subdivided_render_interpolates_the_bake(self):
+        """The render of a subsurf object interpolates the attributes baked on its original vertices: the evaluated
+        mesh carries every prt_t* attribute, and its interpolated lighting is close to a Cycles bake of the applied
+        (subdivided) mesh at all of its vertices."""
+        harness.reset()
+        sup.setup_world(self.bpy.context.scene)
+        ob = self.monkey(location=(0, 0, 0.75))
+        mod = ob.modifiers.new("Subdivision", 'SUBSURF')
+        mod.levels = mod.render_levels = 1
+        self.ground()
+        self.bake([ob], mode='SHADOWED', order=3, samples=128)
+        sup.prt_lighting(ob)
+        dg = self.bpy.context.evaluated_depsgraph_get()
+        ev = ob.evaluated_get(dg).data
+        names = {a.name for a in ev.attributes}
+        count = ob.data["prt"]["count"]
+        self.assertTrue({f"prt_t{j}" for j in range(count)} <= names, names)
+        buf = np.empty(len(ev.vertices) * 4, np.float32)
+        ev.attributes["prt_lighting"].data.foreach_get("color", buf)
+        interpolated = buf.reshape(-1, 4)[:, :3]
+        applied = self.bpy.data.objects.new("Applied", self.bpy.data.meshes.new_from_object(ob.evaluated_get(dg)))
+        applied.matrix_world = ob.matrix_world
+        sup.link(applied)
+        ob.hide_render = True                                  # the applied copy stands in for it
+        ref = sup.cycles_bake(applied, samples=128)
+        err = sup.rel_error(interpolated, ref)
+        flat = sup.rel_error(np.broadcast_to(interpolated.mean(axis=0), ref.shape), ref)
+        print(f"\nsubsurf Suzanne: interpolated bake vs Cycles at the {len(ref)} subdivided vertices: {err * 100:.2f} % "
+              f"(one mean colour: {flat * 100:.2f} %)")
+        # The interpolation over the coarse faces costs a few percent (the bake of the vertices themselves: ~1 %).
+        self.assertLess(err, 0.08)
+        self.assertLess(err, flat / 3)
+
+
+class TestRenderVisibility(ContentCase):
+    """A blocker over a ground: hidden from render (object, collection, instance) or with shadow rays off, it casts
+    no shadow; with diffuse rays off it shadows but reflects nothing."""
+
+    def scene(self, blocked=True):
+        harness.reset()
+        sup.setup_world(self.bpy.context.scene)
+        ground = sup.grid("Ground", size=2.0, cuts=4, mat=sup.diffuse_material("grey", (0.5, 0.5, 0.5)))
+        if not blocked:
+            return ground, None
+        blocker = sup.grid("Blocker", size=3.0, cuts=1, location=(0, 0, 0.5),
+                           mat=sup.diffuse_material("red", (0.9, 0.1, 0.1)))
+        blocker.rotation_euler = (np.pi, 0, 0)           # facing the ground: its front side bounces light down
+        return ground, blocker
+
+    def ground_lighting(self, ground, mode='SHADOWED'):
+        self.bake([ground], mode=mode, order=3, samples=64, adaptive=False)
+        return sup.prt_lighting(ground)
+
+    def test_hidden_blockers_cast_no_shadow(self):
+        ground, blocker = self.scene()
+        shadowed = self.ground_lighting(ground)
+        ground, _ = self.scene(blocked=False)
+        free = self.ground_lighting(ground)
+        self.assertGreater(sup.rel_error(shadowed, free), 0.3)
+        hidings = {
+            "hide_render": lambda ob: setattr(ob, "hide_render", True),
+            "visible_shadow": lambda ob: setattr(ob, "visible_shadow", False),
+            "collection hide_render": self._in_hidden_collection,
+            "instance of a hidden instancer": self._hidden_instance,
+        }
+        for label, hide in hidings.items():
+            with self.subTest(label):
+                ground, blocker = self.scene()
+                hide(blocker)
+                self.assertLess(sup.rel_error(self.ground_lighting(ground), free), 1e-3)
+        with self.subTest("eye-hidden blocker still shadows (as in a render)"):
+            ground, blocker = self.scene()
+            blocker.hide_set(True)
+            self.assertLess(sup.rel_error(self.ground_lighting(ground), shadowed), 1e-6)
+
+    def _in_hidden_collection(self, ob):
+        coll = self.bpy.data.collections.new("Hidden")
+        self.bpy.context.scene.collection.children.link(coll)
+        coll.objects.link(ob)
+        self.bpy.context.scene.collection.objects.unlink(ob)
+        coll.hide_render = True
+
+    def _hidden_instance(self, ob):
+        coll = self.bpy.data.collections.new("Source")
+        coll.objects.link(ob)
+        self.bpy.context.scene.collection.objects.unlink(ob)
+        inst = sup.link(self.bpy.data.objects.new("Instancer", None))
+        inst.instance_type = 'COLLECTION'
+        inst.instance_collection = coll
+        inst.hide_render = True
+
+    def test_diffuse_rays_off_reflects_nothing(self):
+        ground, blocker = self.scene()
+        lit = self.ground_lighting(ground, 'INTERREFLECTED')
+        blocker.visible_diffuse = False
+        dark = self.ground_lighting(ground, 'INTERREFLECTED')
+        blocker.visible_diffuse = True
+        blocker.data.materials[0] = sup.diffuse_material("black", (0.0, 0.0, 0.0))
+        black = self.ground_lighting(ground, 'INTERREFLECTED')
+        np.testing.assert_allclose(dark, black, atol=1e-6)
+        self.assertGreater(float(np.mean(lit[:, 0] - dark[:, 0])), 0.02)     # the red bounce is gone
