@@ -135,9 +135,9 @@ def bake_steps(context_or_scene, objects, settings, resolution=512, uv_map="", m
     names = [ob.name for ob in objects]
     geo = backend = None
     if settings.mode == 'SHADOWED':
-        occluders = meshdata.occluder_objects(view_layer)
+        occluders = meshdata.occluder_objects(view_layer, result.warnings)
         geo = meshdata.scene_geometry(depsgraph, objects + [o for o in occluders if o.name not in names],
-                                      instances=True)
+                                      instances=True, receivers=set())     # texels need no vertex mapping
         backend = raycast.make_backend(geo)
     try:
         result = yield from _bake_objects(result, settings, samples, geo, backend, sun_dirs, margin)
