@@ -378,7 +378,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
     result.warnings.extend(plan.warnings)
     result.auto_order = dict(plan.auto) if plan.auto is not None else None
     result.sun_directions = plan.sun_directions
-    geo, by_name = _geometry(depsgraph, view_layer, objects, settings)
+    geo, by_name = _geometry(depsgraph, view_layer, objects, settings, result.warnings)
     yield 0.0, f"evaluated {len(geo.objects)} objects, {geo.vertex_count} vertices, {len(geo.triangles)} triangles", 0
     cast_objects, skip = _ray_objects(geo, objects, settings, result)
     every = settings.mode == 'INTERREFLECTED'           # interreflection gathers from every evaluated vertex
@@ -401,15 +401,15 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
     return result
 
 
-def _geometry(depsgraph, view_layer, objects, settings):
-    """The SceneGeometry the bake casts against (receivers first; every visible mesh and instance occludes unless
-    UNSHADOWED) and the objects by name."""
+def _geometry(depsgraph, view_layer, objects, settings, warnings):
+    """The SceneGeometry the bake casts against (receivers first; the occluders ``mesh.occluder_objects`` picks
+    and the instances unless UNSHADOWED; its warnings into ``warnings``) and the objects by name."""
     names = [ob.name for ob in objects]
     try:
         if settings.mode == 'UNSHADOWED':
             extra, geo = [], meshdata.scene_geometry(depsgraph, objects)
         else:
-            extra = [o for o in meshdata.occluder_objects(view_layer) if o.name not in names]
+            extra = [o for o in meshdata.occluder_objects(view_layer, warnings) if o.name not in names]
             geo = meshdata.scene_geometry(depsgraph, objects + extra, instances=True, receivers=names)
     except meshdata.modifiers.ModifierError as ex:
         raise BakeError(str(ex)) from None
