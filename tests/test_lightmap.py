@@ -524,6 +524,60 @@ class TexelStorageTest(TexelBakeCase):
 
 
 
+class TexelVisibilityTest(TexelBakeCase):
+    R = 32
+
+    def test_split_sun_per_texel(self):
+        from mathutils import Vector
+        from mathutils.bvhtree import BVHTree
+        b = sup.bpy()
+        lighting = harness.addon_module('bake.lighting')
+        self.bake([self.ground], order=3, samples=64)
+        no_sun = self.texel_lighting(self.ground)
+        s = np.array([-0.3, -0.5, 1.0]) / np.linalg.norm([-0.3, -0.5, 1.0])
+        flux = np.array([3.0, 2.5, 2.0])
+        lighting.store_suns(self.scene, [(s, flux)])
+        self.bake([self.ground], order=3, samples=64)
+        meta = self.images.read_meta(self.ground.data)
+        self.assertEqual(meta["suns"], 1)
+        with_sun = self.texel_lighting(self.ground)
+        # Independent: each texel centre of the plane (UV [0, 1]^2 over [-2, 2]^2) sees the sun unless the sphere's
+        # own BVH blocks the ray; the sun adds flux * max(n.s, 0) / pi * V.
+        bvh = BVHTree.FromObject(self.sphere, b.context.evaluated_depsgraph_get())
+        Mi = np.array(self.sphere.matrix_world.inverted())
+        i = (np.arange(self.R) + 0.5) / self.R
+        U, V = np.meshgrid(i, i)
+        P = np.stack([4 * U.ravel() - 2, 4 * V.ravel() - 2, np.zeros(U.size)], 1)
+        vis = np.array([bvh.ray_cast(Vector(Mi[:3, :3] @ p + Mi[:3, 3]), Vector(Mi[:3, :3] @ s))[0] is None
+                        for p in P])
+        self.assertTrue(0.02 < 1 - vis.mean() < 0.5)                  # part of the ground is in the sun's shadow
+        expect = vis[:, None] * flux[None, :] * s[2] / np.pi
+        agree = np.all(np.abs(with_sun - no_sun - expect) < 1e-4, axis=1)
+        self.assertGreater(agree.mean(), 0.99)                        # (texels exactly on the shadow's edge)
+
+    def test_wall_on_the_ground_backfaces_filled(self):
+        import bmesh
+        b = sup.bpy()
+        b.data.objects.remove(self.sphere)
+        # A closed box 1 x 0.5 x 1 standing on the ground: the texels under it start inside it.
+        wall = sup.bmesh_object("Wall", lambda bm, bmesh: bmesh.ops.create_cube(bm, size=1.0), mat=self.mat)
+        wall.scale = (1.0, 0.5, 1.0)
+        wall.location = (0.25, 0.25, 0.5)
+        self.bake([self.ground], order=3, samples=64)
+        meta = self.images.read_meta(self.ground.data)
+        lit = self.texel_lighting(self.ground)[:, 0].reshape(self.R, self.R)
+        i = (np.arange(self.R) + 0.5) / self.R * 4 - 2
+        X, Y = np.meshgrid(i, i)
+        under = (np.abs(X - 0.25) < 0.5) & (np.abs(Y - 0.25) < 0.25)
+        clear = (np.abs(X - 0.25) > 0.5 + 0.15) | (np.abs(Y - 0.25) > 0.25 + 0.15)
+        self.assertAlmostEqual(meta["invalid_filled"] / under.sum(), 1.0, delta=0.3)
+        # Filled from valid neighbours: like the lighting next to the wall, not the black inside of the box.
+        ring = ~under & ~clear
+        self.assertGreater(lit[under].min(), 0.5 * lit[ring].min())
+        self.assertGreater(lit[under].min(), 0.1)
+        self.assertLess(lit[under].max(), lit[clear].max())
+
+
 def cycles_emit_bake(obj, R, samples=4):
     """Cycles Emit image bake of obj's (PRT) materials over its active UV map: (R * R, 3)."""
     b = sup.bpy()
