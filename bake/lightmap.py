@@ -71,20 +71,25 @@ def _prepare(context_or_scene, objects, settings, resolution, uv_map):
 
 
 def _shadow_rays(backend, geo, s, origins, nrm, start, settings, progress):
-    """Occluded-ray SH sums (m, n*n) and back-face fractions (m,) of texel samples start.. (a sub-generator)."""
+    """Occluded-ray SH sums (m, n*n) and back-face fractions (m,) of texel samples start.. (a sub-generator).
+
+    Visibility first (the backend's fast path), then the hit triangles of the occluded rays only, for the back-face
+    test (most rays of a light map usually escape)."""
     S = settings.samples
     F = sh.tangent_frames(nrm).astype(np.float32)
     shifts, ang = transfer.object_scrambles(settings.seed, s.name, start, len(nrm))
     dirs = transfer.sequence_directions(F, shifts, ang, 0, S)
-    tri, _ = yield from raycast.cast_pieces(backend, origins, dirs, True, settings.chunk_rays, progress)
-    hit = (tri >= 0).reshape(len(nrm), S)
+    vis, _ = yield from raycast.cast_pieces(backend, origins, dirs, False, settings.chunk_rays, progress)
+    hit = (vis >= 0).reshape(len(nrm), S)
     occ = sh.row_sums(dirs[0], dirs[1], dirs[2], hit, settings.order) if hit.any() else \
         np.zeros((len(nrm), settings.order ** 2))
     back = np.zeros(hit.shape, dtype=bool)
     h = np.flatnonzero(hit.ravel())
     if h.size:
-        d = dirs.reshape(3, -1)[:, h].T.astype(np.float64)
-        back.ravel()[h] = np.einsum("ij,ij->i", d, geo.tri_normals[tri[h]]) > 0
+        d = np.ascontiguousarray(dirs.reshape(3, -1)[:, h])
+        tri, _ = backend.cast(origins[h // S], d[:, :, None], True)
+        got = tri >= 0                      # (a hit at distance ~0 may not repeat: counted as front-facing)
+        back.ravel()[h[got]] = np.einsum("ij,ij->i", d[:, got].T.astype(np.float64), geo.tri_normals[tri[got]]) > 0
     return occ / S, back.mean(axis=1)
 
 
