@@ -26,7 +26,6 @@ from . import mesh as meshdata
 from . import rays as raycast
 
 BACKFACE_LIMIT = 0.1          # a texel is invalid when more than this fraction of its rays hit back faces
-TARGETS = ('VERTICES', 'TEXELS')
 
 
 class TexelResult:

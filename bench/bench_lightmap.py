@@ -72,17 +72,17 @@ def matched(errors, target):
     """The sample count whose error is ``target``, interpolated log-log in (spp, error) pairs."""
     spp = np.array([s for s, _e, _t in errors], float)
     err = np.array([e for _s, e, _t in errors], float)
-    o = np.argsort(-err)
+    o = np.argsort(err)                                    # np.interp needs increasing errors
     return float(np.exp(np.interp(np.log(target), np.log(err[o]), np.log(spp[o]))))
 
 
-def picture(path, prt, cyc, R, spp):
+def picture(path, prt, cyc, R, spp, rays):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(1, 2, figsize=(8, 4.2))
     hi = max(prt.max(), cyc.max())
-    for a, img, title in ((ax[0], prt, "PRT light map (order 3, 256 rays)"), (ax[1], cyc, f"Cycles bake ({spp} spp)")):
+    for a, img, title in ((ax[0], prt, f"PRT light map (order 3, {rays} rays)"), (ax[1], cyc, f"Cycles bake ({spp} spp)")):
         a.imshow(img[:, 0].reshape(R, R), origin="lower", cmap="gray", vmin=0, vmax=hi)
         a.set_title(title, fontsize=10)
         a.axis("off")
@@ -127,7 +127,7 @@ def main():
           f"{secs:.1f} s ({t_cyc / secs:.1f}x)")
     if args.picture:
         near = min(maps, key=lambda s: abs(np.log(s / spp)))
-        picture(args.picture, prt, maps[near], r, near)
+        picture(args.picture, prt, maps[near], r, near, S)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from ..bake import daytime, lighting, lightmap, transfer
+from ..bake import daytime, lighting, lightmap, targets, transfer
 
 
 def _selected_meshes(context):
@@ -93,6 +93,8 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         ('VERTICES', "Vertices", "Color attributes per vertex: shadows as fine as the mesh"),
         ('TEXELS', "Texels", "Float images over a UV map (a light map): shadows as fine as the texels, on low-poly "
          "meshes too (Unshadowed and Shadowed)"),
+        ('AUTO', "Auto", "Per object: texels for low-poly objects with a UV map (fewer than one vertex per 64 "
+         "texels), vertices otherwise; the report says why"),
     ))
     resolution: IntProperty(name="Resolution", description="Light-map size in texels (square). About two texels "
                             "per smallest shadow detail; 512 suits most objects", default=512,
@@ -118,6 +120,8 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     def _steps(self, context, objects):
         if self.target == 'TEXELS':
             return lightmap.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map)
+        if self.target == 'AUTO':
+            return targets.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map)
         return transfer.bake_steps(context, objects, self._settings())
 
     def _finish(self, result):

@@ -578,6 +578,48 @@ class TexelVisibilityTest(TexelBakeCase):
         self.assertLess(lit[under].max(), lit[clear].max())
 
 
+class AutoTargetTest(TexelBakeCase):
+    R = 32
+
+    def test_auto_picks_per_object(self):
+        b = sup.bpy()
+        targets = harness.addon_module('bake.targets')
+        settings = dict(order=3, samples=32, adaptive=False)
+        # Plain bakes first: the sphere (a bmesh UV sphere: no UV map) to vertices, the ground to texels.
+        self.bake([self.sphere], target='VERTICES', **settings)
+        sphere_T, _ = self.T.read_transfer(self.sphere.data)
+        self.bake([self.ground], **settings)
+        ground_T, _ = self.lm.read_transfer(self.ground.data)
+        sup.select_only([self.sphere])
+        b.ops.prt.clear_transfer()
+        tex, vert, why = targets.choose([self.ground, self.sphere], b.context.evaluated_depsgraph_get(),
+                                        self.T.BakeSettings(**settings), self.R)
+        self.assertEqual(([o.name for o in tex], [o.name for o in vert]), (["Ground"], ["Sphere"]))
+        self.assertIn("no UV map", why[1])
+        self.assertIn("texels (4 vertices", why[0])
+        self.bake([self.ground, self.sphere], target='AUTO', **settings)
+        np.testing.assert_array_equal(self.T.read_transfer(self.sphere.data)[0], sphere_T)
+        np.testing.assert_array_equal(self.lm.read_transfer(self.ground.data)[0], ground_T)
+        # The light maps cannot be written: the vertex part is put back too.
+        before = sup.state(self.sphere.data), sup.state(self.ground.data)
+        real = self.images.new_float_image
+
+        def failing(*a, **k):
+            raise RuntimeError("out of memory")
+        self.images.new_float_image = failing
+        try:
+            with self.assertRaises(self.T.BakeError):
+                self.T.run(targets.bake_steps(b.context, [self.ground, self.sphere],
+                                              self.T.BakeSettings(order=2, samples=16), self.R))
+        finally:
+            self.images.new_float_image = real
+        self.assertEqual((sup.state(self.sphere.data), sup.state(self.ground.data)), before)
+        # Interreflected: every object to vertices.
+        _, vert, why = targets.choose([self.ground], b.context.evaluated_depsgraph_get(),
+                                      self.T.BakeSettings(mode='INTERREFLECTED'), self.R)
+        self.assertEqual(vert, [self.ground])
+
+
 def cycles_emit_bake(obj, R, samples=4):
     """Cycles Emit image bake of obj's (PRT) materials over its active UV map: (R * R, 3)."""
     b = sup.bpy()
