@@ -83,7 +83,7 @@ def _commit(res_v, res_t):
     if res_v is not None:
         meshes = [bpy.data.meshes[r.mesh_name] for r in res_v.objects if r.mesh_name in bpy.data.meshes]
         snaps = [(me, transfer._snapshot(me)) for me in meshes]
-        transfer._commit(bpy, res_v)
+        transfer._commit(res_v)
     if res_t is not None:
         try:
             lightmap.commit(res_t)
