@@ -74,11 +74,15 @@ def cmd_demo(opts, extra):
     return run(py, ["tools/demo.py", *extra])
 
 
+LONG_BENCHES = ("bench_cycles", "bench_room", "bench_relight")
+
+
 def cmd_bench(opts, extra):
     py = ensure_venv(BLENDERS[0] if opts.blender == "all" else opts.blender)
-    # bench_cycles (about 20 minutes without its cache) runs only when named: tools/dev.py bench cycles
+    # The long runs against Cycles (bench_cycles ~20 minutes, bench_room and bench_relight a few) run only when
+    # named: tools/dev.py bench cycles
     names = extra or sorted(f[:-3] for f in os.listdir(os.path.join(ROOT, "bench"))
-                            if f.startswith("bench_") and f.endswith(".py") and f != "bench_cycles.py")
+                            if f.startswith("bench_") and f.endswith(".py") and f[:-3] not in LONG_BENCHES)
     code = 0
     for name in names:
         name = name if name.startswith("bench_") else f"bench_{name}"
