@@ -27,11 +27,12 @@ vertices, so nothing can enter any of its hemispheres) has exactly the unshadowe
 """
 
 import math
+import time
 
 import numpy as np
 
 from .. import sh
-from . import lighting, world
+from . import daytime, lighting, world
 
 REFERENCE_ORDER = 16
 DEFAULT_BUDGET = 2.0            # percent
@@ -62,7 +63,6 @@ def convert_auto(scene, budget=DEFAULT_BUDGET, split_sun=False, max_order=REFERE
     With ``order`` given, that order is used (no choice; the split is kept when it lowers the error at that order)
     and the predicted error is reported for it.
     """
-    import time
     t0 = time.perf_counter()
     order_was_chosen = order is None
     max_order = world.check_order(max_order)
@@ -140,7 +140,6 @@ def auto_info(scene):
 
 def bake_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER):
     """(order, predicted error (fraction) or None, what it was based on, warnings) for an AUTO bake."""
-    from . import daytime
     b = float(budget) / 100.0
     keys = list(scene.prt.time_keys)
     if keys and daytime.is_animated():
@@ -174,7 +173,6 @@ def bake_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER):
 def lighting_sets(scene, order):
     """The lightings a bake is judged under, at ``order``, as the shading sees them: each daytime key's, or the
     scene's world re-projected (its split suns left out: they have their own exact term). [(order**2, 3)]."""
-    from . import daytime, world
     keys = list(scene.prt.time_keys)
     if keys and daytime.is_animated():
         return [daytime.key_coefficients(scene, key, order)[0] for key in keys]

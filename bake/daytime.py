@@ -13,11 +13,14 @@ F-curves live in a channelbag per slot (5.0 removed ``Action.fcurves``). :func:`
 needs the lighting at a frame evaluates the F-curves itself (:func:`lighting_at`).
 """
 
+import os
 import re
 
 import numpy as np
 
-from . import lighting, nodes
+from .. import sh
+from . import lighting, nodes, world
+from .errors import WorldError
 
 _PATH = re.compile(r'^nodes\["L(\d+)"\]\.inputs\[(\d)\]\.default_value$')
 _SUN_PATH = re.compile(r'^nodes\["Sun(\d+)"\]\.inputs\[(\d)\]\.default_value$')
@@ -94,6 +97,18 @@ def keyed_frames(group=None):
     return sorted(frames)
 
 
+def current_lighting(scene, frame=None):
+    """The lighting the materials show at ``frame`` (default: the scene's current frame), (k, 3) float64 or None.
+
+    When the shared group is keyframed (daytime relighting), its F-curves are evaluated at the frame; otherwise this
+    is ``lighting.scene_lighting``.
+    """
+    if is_animated():
+        f = scene.frame_current + scene.frame_subframe if frame is None else frame
+        return lighting_at(f)
+    return lighting.scene_lighting(scene)
+
+
 def lighting_at(frame, group=None):
     """The group's coefficients (count, 3) at ``frame``: F-curves evaluated where keyed, node values elsewhere."""
     group = group or _group()
@@ -133,24 +148,21 @@ def key_coefficients(scene, key, order, suns=None):
     (direction rotated by the key's Z rotation but not the scene's, flux scaled by the key's strength but not the
     scene's), the form ``lighting.store`` keeps.
     """
-    import os
     import bpy
     from mathutils import Matrix
-    from .. import sh
-    from . import world
     key_suns = [] if suns is not None else None
     if getattr(key, "source", 'HDRI') == 'SKY':
         coeffs, warnings = _sky_coefficients(scene, key, order, key_suns)
     else:
         path = bpy.path.abspath(key.filepath)
         if not key.filepath or not os.path.isfile(path):
-            raise world.WorldError(f"Time key '{key.name}' (frame {key.frame}): HDRI file not found: "
+            raise WorldError(f"Time key '{key.name}' (frame {key.frame}): HDRI file not found: "
                                    f"{key.filepath!r}")
         had = set(bpy.data.images)
         try:
             img = bpy.data.images.load(path, check_existing=True)
         except RuntimeError as ex:
-            raise world.WorldError(f"Time key '{key.name}': cannot read {key.filepath!r}: {ex}") from None
+            raise WorldError(f"Time key '{key.name}': cannot read {key.filepath!r}: {ex}") from None
         try:
             source = world.WorldSource('IMAGE', image=img, scale=np.full(3, float(key.strength)))
             coeffs, warnings = world.project_source(scene, source, order, suns=key_suns)
@@ -170,7 +182,6 @@ def _sky_coefficients(scene, key, order, suns=None):
     """SH of Blender's Sky Texture (its default physical model) at the key's sun position, with the sun disc as an
     exact directional term (bake.world's render path). A temporary world is used; the scene's world is restored."""
     import bpy
-    from . import world
     tmp = bpy.data.worlds.new(f"PRT Sky key {key.name}")
     old = scene.world
     try:
@@ -196,14 +207,13 @@ def key_all(scene, order, interpolation='LINEAR'):
 
     All keys are converted before anything is changed: a missing file changes nothing. Returns (keys, warnings).
     """
-    from . import world
     keys = list(scene.prt.time_keys)
     if not keys:
-        raise world.WorldError("There are no time keys: add some in the Daytime panel")
+        raise WorldError("There are no time keys: add some in the Daytime panel")
     frames = [k.frame for k in keys]
     if len(set(frames)) != len(frames):
         dup = sorted({f for f in frames if frames.count(f) > 1})
-        raise world.WorldError(f"Several time keys share frame(s) {dup}: give each key its own frame")
+        raise WorldError(f"Several time keys share frame(s) {dup}: give each key its own frame")
     split = bool(getattr(scene.prt, "split_sun", False))
     converted, warnings, all_suns = [], [], []
     for key in keys:

@@ -11,7 +11,8 @@ Storage (on the Scene, survives save/load):
 Semantics: the coefficients are of the radiance L(w) (not irradiance) in the add-on's SH convention; transfer vectors
 (which already contain the clamped cosine and 1/pi) dot these to give lighting = (1/pi) int L V cos.
 
-Read it from Python with :func:`scene_lighting` -> (order**2, 3) float64 array.
+Read it from Python with :func:`scene_lighting` -> (order**2, 3) float64 array. This module knows nothing of
+keyframes: the lighting of an animated (daytime) group at a frame is ``daytime.current_lighting``.
 
 Split suns (``world_to_sh(split_sun=True)``, see ``sh.sun``): ``scene["prt_suns"]``, flat [dx, dy, dz, r, g, b] per
 sun (unrotated direction, RGB flux), read rotated and scaled like the coefficients by :func:`scene_suns`. They are
@@ -21,6 +22,7 @@ replaced (or removed) by every :func:`store`. The full lighting is then SH + sum
 import numpy as np
 
 from .. import sh
+from . import nodes
 
 MAX_ORDER = 16          # supported by the whole pipeline (the sh core itself goes far beyond)
 GROUP_NAME = "PRT Lighting"
@@ -93,11 +95,7 @@ def store(scene, coeffs, source, input_hash, suns=None):
         raise ValueError(f"{coeffs.shape[0]} coefficients is not a square number")
     if not np.all(np.isfinite(coeffs)):
         raise ValueError("lighting coefficients are not finite")
-    from . import nodes
-    conflict = nodes.lighting_group_conflict()
-    if conflict:                 # refuse before writing anything on the scene
-        from .world import WorldError
-        raise WorldError(conflict)
+    nodes.check_lighting_group()     # refuse before writing anything on the scene
     scene[RAW_KEY] = coeffs.ravel().tolist()
     scene[ORDER_KEY] = n
     store_suns(scene, suns)
@@ -109,11 +107,7 @@ def store(scene, coeffs, source, input_hash, suns=None):
 def store_suns(scene, suns):
     """Replace the scene's split suns by ``suns`` ([(unrotated direction, flux)], may be empty); refuses (WorldError)
     before writing anything when the lighting group's name is taken."""
-    from . import nodes
-    conflict = nodes.lighting_group_conflict()
-    if conflict:
-        from .world import WorldError
-        raise WorldError(conflict)
+    nodes.check_lighting_group()
     if suns:
         scene[SUNS_KEY] = np.concatenate([np.r_[np.asarray(d, float), np.asarray(f, float)[:3]]
                                           for d, f in suns]).tolist()
@@ -129,15 +123,12 @@ def refresh(scene):
     group = push_to_group(coeffs)
     suns = scene_suns(scene)
     if suns or group.nodes.get("Sun0") is not None:
-        from . import nodes
         nodes.set_sun_values(group, [f for _d, f in suns])
     return group
 
 
 def push_to_group(coeffs):
     """Write (n*n, 3) coefficients into the shared "PRT Lighting" node group, growing it to the order."""
-    import bpy
-    from . import nodes
     group = nodes.lighting_group(coeffs.shape[0])
     nodes.set_lighting_values(group, coeffs)
     return group
@@ -151,15 +142,3 @@ def fit(coeffs, order):
         return coeffs[:n2]
     return np.vstack([coeffs, np.zeros((n2 - coeffs.shape[0], 3))])
 
-
-def current_lighting(scene, frame=None):
-    """The lighting the materials show at ``frame`` (default: the scene's current frame), (k, 3) float64 or None.
-
-    When the shared group is keyframed (daytime relighting), its F-curves are evaluated at the frame; otherwise this
-    is :func:`scene_lighting`.
-    """
-    from . import daytime
-    if daytime.is_animated():
-        f = scene.frame_current + scene.frame_subframe if frame is None else frame
-        return daytime.lighting_at(f)
-    return scene_lighting(scene)

@@ -8,6 +8,9 @@ that uses it.
 """
 
 import bpy
+import numpy as np
+
+from .errors import WorldError
 
 GROUP_NAME = "PRT Lighting"
 _OUT = "Group Output"
@@ -43,15 +46,20 @@ def lighting_group_conflict():
     return None
 
 
+def check_lighting_group():
+    """Raise WorldError (before anything is written) when the lighting group's name is taken by another kind of
+    node group."""
+    conflict = lighting_group_conflict()
+    if conflict:
+        raise WorldError(conflict)
+
+
 def ensure_lighting_group(count):
     """The shared lighting node group with at least ``count`` coefficient outputs (created or grown as needed).
 
-    Raises ``world.WorldError`` (a message for the user) when another kind of node group has its name.
+    Raises ``errors.WorldError`` (a message for the user) when another kind of node group has its name.
     """
-    conflict = lighting_group_conflict()
-    if conflict:
-        from .world import WorldError
-        raise WorldError(conflict)
+    check_lighting_group()
     group = bpy.data.node_groups.get(GROUP_NAME)
     if group is None:
         group = bpy.data.node_groups.new(GROUP_NAME, 'ShaderNodeTree')
@@ -122,7 +130,6 @@ def set_lighting_values(group, coeffs):
 
 def group_values(group=None):
     """The coefficients currently held by the group (count, 3), as node values (no animation evaluated)."""
-    import numpy as np
     group = group or bpy.data.node_groups.get(GROUP_NAME)
     if group is None:
         return None

@@ -18,15 +18,12 @@ settings gets one shared PRT copy, and re-running setup is idempotent.
 import bpy
 
 from . import nodes, transfer
+from .errors import ShadingError
 
 ORIGINAL_KEY = "prt_original"
 LAYOUT_KEY = "prt_layout"
 FRAME_NAME = "PRT Shading"
 DEFAULT_ALBEDO = (0.8, 0.8, 0.8, 1.0)   # Blender's default surface color, for objects without a material
-
-
-class ShadingError(Exception):
-    """Setup that cannot run, with a message for the user."""
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -63,7 +63,9 @@ from operator import itemgetter
 import numpy as np
 
 from .. import sh
+from . import auto, daytime, lighting, world
 from . import mesh as meshdata
+from .errors import BakeError
 
 MODES = ('UNSHADOWED', 'SHADOWED', 'INTERREFLECTED')
 MAX_ORDER = 16
@@ -84,10 +86,6 @@ _INDEX = itemgetter(2)
 _DIST = itemgetter(3)
 _INDEX_DIST = itemgetter(2, 3)
 _FIRST, _SECOND = itemgetter(0), itemgetter(1)
-
-
-class BakeError(Exception):
-    """A bake that cannot run, with a message telling the user what to do. Nothing was changed."""
 
 
 class BakeSettings:
@@ -668,7 +666,6 @@ def bake_steps(context_or_scene, objects, settings, write=True):
     exception leaves every mesh as it was. Raises BakeError for problems a user can fix.
     """
     import bpy
-    from . import auto, lighting
     t_start = time.perf_counter()
     settings = BakeSettings(**vars(settings)) if isinstance(settings, BakeSettings) else BakeSettings(**settings)
     settings.validate()
@@ -885,7 +882,6 @@ def _shadow_aware_order(scene, settings, result, final, receiver_names, geo, ns)
     n >= the lighting-based order with err(n) = RMS_v |sum_{i >= n^2} T_i L_i| / RMS_v |T . L| under the budget for
     every lighting (the scene's, or each daytime key), the order-SHADOW_AWARE_ORDER bake as the reference.
     Truncates ``final`` in place (the sun columns are kept) and sets ``settings.order``; returns the order."""
-    from . import auto, daytime, lighting, world
     hi = settings.order
     n_hi = hi * hi
     try:

@@ -15,25 +15,23 @@ Three paths, chosen by :func:`analyze`:
 Errors a user can fix raise :class:`WorldError` with a message that says what to do; nothing is changed then.
 """
 
+import hashlib
 import math
 import os
 import tempfile
+import time
 import zlib
-import hashlib
 
 import numpy as np
 
 from .. import sh
 from . import lighting
+from .errors import WorldError
 
 import bpy as _bpy
 
 _HAS_USE_NODES = _bpy.app.version < (5, 0, 0)   # 5.0 deprecates World.use_nodes: worlds always use nodes
 MAX_PROJECT_WIDTH = 4096   # wider maps are box-averaged 2x2 (flux preserving) before projection
-
-
-class WorldError(Exception):
-    """A world the add-on cannot convert, with a message for the user."""
 
 
 class WorldSource:
@@ -582,7 +580,6 @@ def convert(scene, order=3, force=False, render_width=None, render_samples=None,
 
     Returns a :class:`Conversion`; stores nothing (see :func:`convert_and_store`). Raises WorldError.
     """
-    import time
     t0 = time.perf_counter()
     order = check_order(order)
     source = analyze(scene)

@@ -8,6 +8,7 @@ import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
 from ..bake import daytime, lighting, transfer
+from ..bake.errors import BakeError, PRTError
 
 
 def _selected_meshes(context):
@@ -124,7 +125,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
 
         try:
             result = transfer.bake(context, objects, self._settings(), progress=progress)
-        except transfer.BakeError as ex:
+        except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         return self._finish(result)
@@ -134,7 +135,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
             return self.execute(context)
         try:
             self._job = BakeJob(context, _selected_meshes(context), self._settings())
-        except transfer.BakeError as ex:
+        except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         wm = context.window_manager
@@ -163,7 +164,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
             return {'PASS_THROUGH'}
         try:
             result = job.step(context)
-        except transfer.BakeError as ex:
+        except PRTError as ex:
             self._cleanup(context)
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
@@ -189,7 +190,7 @@ class BakeJob:
 
     def __init__(self, context, objects, settings):
         if BakeJob.current is not None:
-            raise transfer.BakeError("A bake is already running: press Esc to cancel it")
+            raise BakeError("A bake is already running: press Esc to cancel it")
         self._steps = transfer.bake_steps(context, objects, settings)
         self._t0 = time.perf_counter()
         self.fraction = 0.0
@@ -275,7 +276,7 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
     @staticmethod
     def lighting_coefficients(context):
         """The SH radiance (m*m, 3) to apply (the one place to change for animated lighting), or None."""
-        return lighting.current_lighting(context.scene)   # keyframed (daytime) lighting at the current frame
+        return daytime.current_lighting(context.scene)   # keyframed (daytime) lighting at the current frame
 
     @staticmethod
     def sun_fluxes(context, baked_dirs, tol_degrees=0.5):
@@ -305,9 +306,9 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
             try:
                 T, meta = transfer.read_transfer(me)
                 if int(meta.get("vertex_count", -1)) != len(me.vertices):
-                    raise transfer.BakeError(f"'{ob.name}' was edited since its bake ({meta.get('vertex_count')} -> "
+                    raise BakeError(f"'{ob.name}' was edited since its bake ({meta.get('vertex_count')} -> "
                                              f"{len(me.vertices)} vertices): bake it again")
-            except transfer.BakeError as ex:
+            except PRTError as ex:
                 errors.append(str(ex))
                 continue
             todo.append((ob, me, T, meta))

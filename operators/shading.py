@@ -5,6 +5,7 @@ import bpy
 from bpy.props import EnumProperty, IntProperty
 
 from ..bake import daytime, lighting, shading, transfer, world
+from ..bake.errors import PRTError
 from .bake import _selected_meshes
 
 
@@ -33,7 +34,7 @@ The original materials are kept and come back with Remove Shading"""
         skipped = len(_selected_meshes(context)) - len(objs)
         try:
             warnings = shading.setup(objs)
-        except shading.ShadingError as ex:
+        except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         if lighting.lighting_order(context.scene) == 0:
@@ -96,7 +97,7 @@ class PRT_OT_keyframe_lighting(bpy.types.Operator):
         frame = scene.frame_current if self.frame == -(2 ** 30) else self.frame
         try:
             n = daytime.keyframe(frame, lighting.scene_lighting(scene), self.interpolation)
-        except world.WorldError as ex:
+        except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         self.report({'INFO'}, f"Keyed {n} lighting values at frame {frame}")
@@ -218,7 +219,7 @@ keys), so the animation plays through the day"""
         try:
             world.check_order(order)
             n, warnings = daytime.key_all(scene, order, scene.prt.interpolation)
-        except world.WorldError as ex:
+        except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         for w in warnings:

@@ -5,6 +5,7 @@ import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
 from ..bake import auto, lighting, world
+from ..bake.errors import PRTError
 
 
 def _report_conversion(op, conv, order):
@@ -20,7 +21,7 @@ def _convert(op, context, order, force):
     scene = context.scene
     try:
         conv = world.convert_and_store(scene, order, force=force, progress=lambda s: print(f"PRT: {s}"))
-    except world.WorldError as ex:
+    except PRTError as ex:
         op.report({'ERROR'}, str(ex))
         return {'CANCELLED'}
     _report_conversion(op, conv, order)
@@ -31,7 +32,7 @@ def _convert_auto(op, context, order, budget, split_sun):
     """Automatic order and/or sun split (bake.auto.convert_auto); reports the choice and the predicted error."""
     try:
         conv = auto.convert_auto(context.scene, budget, split_sun, order=order, progress=lambda s: print(f"PRT: {s}"))
-    except world.WorldError as ex:
+    except PRTError as ex:
         op.report({'ERROR'}, str(ex))
         return {'CANCELLED'}
     for w in conv.warnings:
@@ -114,7 +115,7 @@ class PRT_OT_load_hdri(bpy.types.Operator):
         try:
             world.check_order(order)
             new_world = world.setup_hdri_world(self.filepath)
-        except world.WorldError as ex:
+        except PRTError as ex:
             drop_new_images()
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}

@@ -189,7 +189,7 @@ def main(argv):
         render_strip(bpy, scene, frames, png, w, h)
     mean = {}
     for f in frames:
-        c = lighting.current_lighting(scene, f)
+        c = daytime.current_lighting(scene, f)
         mean[f] = c[0] / math.sqrt(4 * math.pi)
     print("\n| step | seconds |\n|---|---|")
     for label, dt in t.rows:

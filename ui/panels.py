@@ -198,7 +198,7 @@ class PRT_PT_lighting_preview(_PRTPanel, bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        coeffs = lighting.current_lighting(context.scene)
+        coeffs = daytime.current_lighting(context.scene)
         if coeffs is None or not len(coeffs):
             layout.label(text="No lighting converted yet", icon='INFO')
             return

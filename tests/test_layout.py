@@ -1,0 +1,167 @@
+"""The import rules of the layout, checked on the source with ast (no Blender needed).
+
+- ``sh/`` imports nothing outside ``sh/`` (the standard library, numpy and OpenEXR aside).
+- ``bake/`` never imports ``ui/`` or ``operators/``.
+- The imports between the modules of ``bake/`` form a DAG: no cycles, counting imports inside functions too.
+- Inside ``bake/`` a function imports only Blender's own modules (bpy, mathutils: lazily); everything else is
+  imported at the top of the module.
+"""
+
+import ast
+import os
+import sys
+import unittest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PACKAGES = ("sh", "bake", "operators", "ui")
+LAZY_OK = {"bpy", "mathutils", "bpy_extras", "gpu", "addon_utils"}
+
+
+def module_name(path, root=ROOT):
+    """'bake/world.py' -> 'bake.world'; 'bake/__init__.py' -> 'bake'."""
+    rel = os.path.relpath(path, root)[:-3].split(os.sep)
+    if rel[-1] == "__init__":
+        rel = rel[:-1]
+    return ".".join(rel)
+
+
+def imports_of(name, source, modules):
+    """[(imported module, line, inside a function)] of a module's source; relative imports are resolved against
+    ``name`` and, for ``from . import x``, to the submodule x when ``modules`` has it."""
+    tree = ast.parse(source)
+    package = name if name in modules and any(m.startswith(name + ".") for m in modules) else name.rpartition(".")[0]
+    out = []
+
+    def visit(node, in_function):
+        for child in ast.iter_child_nodes(node):
+            nested = in_function or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+            if isinstance(child, ast.Import):
+                out.extend((a.name, child.lineno, in_function) for a in child.names)
+            elif isinstance(child, ast.ImportFrom):
+                if child.level:
+                    base = package.split(".") if package else []
+                    base = base[:len(base) - (child.level - 1)] if child.level > 1 else base
+                    target = ".".join(base + ([child.module] if child.module else []))
+                else:
+                    target = child.module or ""
+                names = [f"{target}.{a.name}" if target else a.name for a in child.names]
+                subs = [n for n in names if n in modules]
+                out.extend((t, child.lineno, in_function) for t in (subs or [target]))
+            visit(child, nested)
+
+    visit(tree, False)
+    return out
+
+
+def source_modules(root=ROOT, packages=PACKAGES):
+    """{module name: source} of every .py file in the add-on's packages."""
+    found = {}
+    for package in packages:
+        for dirpath, _dirs, files in os.walk(os.path.join(root, package)):
+            for f in sorted(files):
+                if f.endswith(".py"):
+                    path = os.path.join(dirpath, f)
+                    with open(path, encoding="utf-8") as fh:
+                        found[module_name(path, root)] = fh.read()
+    return found
+
+
+def import_graph(sources):
+    """{module: [(imported module, line, in function)]} for the given {module: source}."""
+    modules = set(sources)
+    return {name: imports_of(name, src, modules) for name, src in sources.items()}
+
+
+def find_cycle(graph, within):
+    """A list of modules forming an import cycle among the modules starting with ``within``, or None."""
+    inside = {m for m in graph if m == within or m.startswith(within + ".")}
+    edges = {m: sorted({t for t, _l, _f in graph[m] if t in inside and t != m and t != within}) for m in inside}
+    state, stack = {}, []
+
+    def dfs(m):
+        state[m] = 1
+        stack.append(m)
+        for t in edges[m]:
+            if state.get(t) == 1:
+                return stack[stack.index(t):] + [t]
+            if t not in state:
+                cycle = dfs(t)
+                if cycle:
+                    return cycle
+        stack.pop()
+        state[m] = 2
+        return None
+
+    for m in sorted(inside):
+        if m not in state:
+            cycle = dfs(m)
+            if cycle:
+                return cycle
+    return None
+
+
+class TestChecker(unittest.TestCase):
+    """The checker itself finds what it is meant to find (on made-up sources)."""
+
+    def test_relative_imports_resolve(self):
+        sources = {"bake": "", "bake.a": "from . import b\nfrom .c import X\nfrom .. import sh\nfrom ..ui import p\n",
+                   "bake.b": "", "bake.c": "", "sh": "", "ui": "", "ui.p": ""}
+        got = [t for t, _l, _f in import_graph(sources)["bake.a"]]
+        self.assertEqual(got, ["bake.b", "bake.c", "sh", "ui.p"])
+
+    def test_cycle_through_a_function_import_is_found(self):
+        sources = {"bake": "", "bake.a": "from . import b\n", "bake.b": "def f():\n    from . import c\n",
+                   "bake.c": "import numpy\nfrom .a import thing\n"}
+        graph = import_graph(sources)
+        self.assertEqual(find_cycle(graph, "bake"), ["bake.a", "bake.b", "bake.c", "bake.a"])
+        self.assertEqual([f for _t, _l, f in graph["bake.b"]], [True])
+        sources["bake.c"] = "import numpy\n"
+        self.assertIsNone(find_cycle(import_graph(sources), "bake"))
+
+
+class TestLayout(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.graph = import_graph(source_modules())
+
+    def test_sees_the_tree(self):
+        self.assertIn("bake.world", self.graph)
+        self.assertIn("bake.lighting", [t for t, _l, _f in self.graph["bake.world"]])
+
+    def test_sh_imports_nothing_outside_sh(self):
+        allowed = set(sys.stdlib_module_names) | {"numpy", "OpenEXR", "Imath"}
+        for name, edges in self.graph.items():
+            if not (name == "sh" or name.startswith("sh.")):
+                continue
+            for target, line, _f in edges:
+                with self.subTest(module=name, line=line, imports=target):
+                    top = target.split(".")[0]
+                    self.assertTrue(top == "sh" or (top not in PACKAGES and top in allowed), target)
+
+    def test_bake_never_imports_ui_or_operators(self):
+        for name, edges in self.graph.items():
+            if name.startswith("bake"):
+                for target, line, _f in edges:
+                    with self.subTest(module=name, line=line):
+                        self.assertNotIn(target.split(".")[0], {"ui", "operators"}, f"{name} imports {target}")
+
+    def test_no_cycles_in_bake(self):
+        self.assertIsNone(find_cycle(self.graph, "bake"))
+
+    def test_no_cycles_at_all(self):
+        for package in PACKAGES:
+            with self.subTest(package=package):
+                self.assertIsNone(find_cycle(self.graph, package))
+
+    def test_function_level_imports_in_bake_are_blenders_only(self):
+        for name, edges in self.graph.items():
+            if name.startswith("bake"):
+                for target, line, in_function in edges:
+                    if in_function:
+                        with self.subTest(module=name, line=line):
+                            self.assertIn(target.split(".")[0], LAZY_OK, f"{name}:{line} imports {target} in a "
+                                          "function: import it at the top of the module")
+
+
+if __name__ == "__main__":
+    unittest.main()
