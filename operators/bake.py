@@ -8,6 +8,7 @@ import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ..bake import daytime, lighting, lightmap, transfer
+from ..bake import plan as bakeplan
 from ..bake.errors import BakeError, PRTError
 
 
@@ -119,7 +120,8 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     def _steps(self, context, objects):
         if self.target == 'TEXELS':
             return lightmap.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map)
-        return transfer.bake_steps(context, objects, self._settings())
+        settings = self._settings()
+        return transfer.bake_steps(context, objects, settings, plan=bakeplan.build_plan(context.scene, settings))
 
     def _finish(self, result):
         for w in result.warnings:
