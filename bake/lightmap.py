@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from .. import sh
-from . import images, texels, transfer
+from . import images, lighting, texels, transfer
 from . import mesh as meshdata
 from . import rays as raycast
 
@@ -121,7 +121,6 @@ def bake_steps(context_or_scene, objects, settings, resolution=512, uv_map="", m
     """Bake light maps of ``objects``; a generator of ``(fraction, message, rays)`` steps returning a
     ``transfer.BakeResult`` whose objects are :class:`TexelResult`. Closing it early or an error changes nothing.
     Raises ``transfer.BakeError`` for problems a user can fix (no UV map, bad UVs, resolution out of range)."""
-    from . import lighting
     t_start = time.perf_counter()
     settings, scene, view_layer, depsgraph, objects, samples = _prepare(context_or_scene, objects, settings,
                                                                          resolution, uv_map)
@@ -135,9 +134,9 @@ def bake_steps(context_or_scene, objects, settings, resolution=512, uv_map="", m
     names = [ob.name for ob in objects]
     geo = backend = None
     if settings.mode == 'SHADOWED':
-        occluders = meshdata.occluder_objects(view_layer)
+        occluders = meshdata.occluder_objects(view_layer, result.warnings)
         geo = meshdata.scene_geometry(depsgraph, objects + [o for o in occluders if o.name not in names],
-                                      instances=True)
+                                      instances=True, receivers=set())     # texels need no vertex mapping
         backend = raycast.make_backend(geo)
     try:
         result = yield from _bake_objects(result, settings, samples, geo, backend, sun_dirs, margin)

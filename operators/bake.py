@@ -8,6 +8,8 @@ import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ..bake import daytime, lighting, lightmap, transfer
+from ..bake import plan as bakeplan
+from ..bake.errors import BakeError, PRTError
 
 
 def _selected_meshes(context):
@@ -118,7 +120,8 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     def _steps(self, context, objects):
         if self.target == 'TEXELS':
             return lightmap.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map)
-        return transfer.bake_steps(context, objects, self._settings())
+        settings = self._settings()
+        return transfer.bake_steps(context, objects, settings, plan=bakeplan.build_plan(context.scene, settings))
 
     def _finish(self, result):
         for w in result.warnings:
@@ -141,7 +144,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
 
         try:
             result = transfer.run(self._steps(context, objects), progress)
-        except transfer.BakeError as ex:
+        except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         return self._finish(result)
@@ -152,7 +155,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         try:
             objects = _selected_meshes(context)
             self._job = BakeJob(context, objects, self._settings(), self._steps(context, objects))
-        except transfer.BakeError as ex:
+        except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         wm = context.window_manager
@@ -181,7 +184,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
             return {'PASS_THROUGH'}
         try:
             result = job.step(context)
-        except transfer.BakeError as ex:
+        except PRTError as ex:
             self._cleanup(context)
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
@@ -207,7 +210,7 @@ class BakeJob:
 
     def __init__(self, context, objects, settings, steps=None):
         if BakeJob.current is not None:
-            raise transfer.BakeError("A bake is already running: press Esc to cancel it")
+            raise BakeError("A bake is already running: press Esc to cancel it")
         self._steps = transfer.bake_steps(context, objects, settings) if steps is None else steps
         self._t0 = time.perf_counter()
         self.fraction = 0.0
@@ -293,7 +296,7 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
     @staticmethod
     def lighting_coefficients(context):
         """The SH radiance (m*m, 3) to apply (the one place to change for animated lighting), or None."""
-        return lighting.current_lighting(context.scene)   # keyframed (daytime) lighting at the current frame
+        return daytime.current_lighting(context.scene)   # keyframed (daytime) lighting at the current frame
 
     @staticmethod
     def sun_fluxes(context, baked_dirs, tol_degrees=0.5):
@@ -324,9 +327,9 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
             try:
                 T, meta = store.read_transfer(me)
                 if store is transfer and int(meta.get("vertex_count", -1)) != len(me.vertices):
-                    raise transfer.BakeError(f"'{ob.name}' was edited since its bake ({meta.get('vertex_count')} -> "
-                                             f"{len(me.vertices)} vertices): bake it again")
-            except transfer.BakeError as ex:
+                    raise BakeError(f"'{ob.name}' was edited since its bake ({meta.get('vertex_count')} -> "
+                                    f"{len(me.vertices)} vertices): bake it again")
+            except PRTError as ex:
                 errors.append(str(ex))
                 continue
             todo.append((ob, me, T, meta, store))
