@@ -7,8 +7,9 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from ..bake import daytime, lighting, lightmap, transfer
+from ..bake import daytime, lighting, lightmap, targets, transfer
 from ..bake import plan as bakeplan
+from ..bake.errors import BakeError, PRTError
 
 
 def _selected_meshes(context):
@@ -94,6 +95,8 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         ('VERTICES', "Vertices", "Color attributes per vertex: shadows as fine as the mesh"),
         ('TEXELS', "Texels", "Float images over a UV map (a light map): shadows as fine as the texels, on low-poly "
          "meshes too (Unshadowed and Shadowed)"),
+        ('AUTO', "Auto", "Per object: texels for low-poly objects with a UV map (fewer than one vertex per 64 "
+         "texels), vertices otherwise; the report says why"),
     ))
     resolution: IntProperty(name="Resolution", description="Light-map size in texels (square). About two texels "
                             "per smallest shadow detail; 512 suits most objects", default=512,
@@ -119,6 +122,8 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     def _steps(self, context, objects):
         if self.target == 'TEXELS':
             return lightmap.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map)
+        if self.target == 'AUTO':
+            return targets.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map)
         settings = self._settings()
         return transfer.bake_steps(context, objects, settings, plan=bakeplan.build_plan(context.scene, settings))
 
@@ -143,7 +148,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
 
         try:
             result = transfer.run(self._steps(context, objects), progress)
-        except transfer.BakeError as ex:
+        except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         return self._finish(result)
@@ -154,7 +159,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         try:
             objects = _selected_meshes(context)
             self._job = BakeJob(context, objects, self._settings(), self._steps(context, objects))
-        except transfer.BakeError as ex:
+        except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         wm = context.window_manager
@@ -183,7 +188,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
             return {'PASS_THROUGH'}
         try:
             result = job.step(context)
-        except transfer.BakeError as ex:
+        except PRTError as ex:
             self._cleanup(context)
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
@@ -209,7 +214,7 @@ class BakeJob:
 
     def __init__(self, context, objects, settings, steps=None):
         if BakeJob.current is not None:
-            raise transfer.BakeError("A bake is already running: press Esc to cancel it")
+            raise BakeError("A bake is already running: press Esc to cancel it")
         self._steps = transfer.bake_steps(context, objects, settings) if steps is None else steps
         self._t0 = time.perf_counter()
         self.fraction = 0.0
@@ -295,7 +300,7 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
     @staticmethod
     def lighting_coefficients(context):
         """The SH radiance (m*m, 3) to apply (the one place to change for animated lighting), or None."""
-        return lighting.current_lighting(context.scene)   # keyframed (daytime) lighting at the current frame
+        return daytime.current_lighting(context.scene)   # keyframed (daytime) lighting at the current frame
 
     @staticmethod
     def sun_fluxes(context, baked_dirs, tol_degrees=0.5):
@@ -326,9 +331,9 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
             try:
                 T, meta = store.read_transfer(me)
                 if store is transfer and int(meta.get("vertex_count", -1)) != len(me.vertices):
-                    raise transfer.BakeError(f"'{ob.name}' was edited since its bake ({meta.get('vertex_count')} -> "
-                                             f"{len(me.vertices)} vertices): bake it again")
-            except transfer.BakeError as ex:
+                    raise BakeError(f"'{ob.name}' was edited since its bake ({meta.get('vertex_count')} -> "
+                                    f"{len(me.vertices)} vertices): bake it again")
+            except PRTError as ex:
                 errors.append(str(ex))
                 continue
             todo.append((ob, me, T, meta, store))
