@@ -23,6 +23,8 @@ import weakref
 
 import numpy as np
 
+from .errors import BakeError
+
 TRI_ATTR = "prt_tri"         # FACE int on the target: the row of SceneGeometry.triangles
 DIR_ATTR = "dir"             # POINT float vector on the rays: the ray direction
 HIT_ATTR = "prt_hit"         # POINT bool stored by the visibility group
@@ -30,8 +32,8 @@ INDEX_ATTR = "prt_index"     # POINT int stored by the hits group: the triangle 
 DIST_ATTR = "prt_dist"       # POINT float stored by the hits group: the hit distance
 
 
-class RaysError(RuntimeError):
-    """The Geometry Nodes backend could not be built or evaluated (the bake falls back to the BVHTree loop)."""
+class RaysError(BakeError):
+    """The Geometry Nodes backend could not be built or evaluated (an AUTO bake falls back to the BVHTree loop)."""
 
 
 def _target_mesh(data, geo):
@@ -311,7 +313,7 @@ class AutoRays:
 
     def _failed(self, ex):
         if self._warnings is None:
-            raise ex
+            raise RaysError(f"{ex}; bake with the ray backend AUTO or BVH instead") from None
         self._warnings.append(f"Geometry Nodes ray casting failed ({ex}): baked with the single-core BVHTree loop "
                               "instead (same result, slower)")
 
