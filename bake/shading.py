@@ -17,7 +17,7 @@ settings gets one shared PRT copy, and re-running setup is idempotent.
 
 import bpy
 
-from . import nodes, transfer
+from . import glossy as glossy_part, lighting, nodes, transfer
 
 ORIGINAL_KEY = "prt_original"
 LAYOUT_KEY = "prt_layout"
@@ -220,8 +220,8 @@ def _output_node(tree):
     return outs[0] if outs else None
 
 
-def _albedo_source(tree, mat):
-    """(socket or None, default RGBA) of what feeds the surface BSDF's base color."""
+def surface_bsdf(tree):
+    """The Principled or Diffuse BSDF that makes the material's surface (the output's, else the first), or None."""
     out = _output_node(tree)
     bsdf = None
     if out is not None and out.inputs["Surface"].is_linked:
@@ -229,7 +229,15 @@ def _albedo_source(tree, mat):
     if bsdf is None or bsdf.bl_idname not in {'ShaderNodeBsdfPrincipled', 'ShaderNodeBsdfDiffuse'}:
         bsdf = next((n for n in tree.nodes if n.bl_idname == 'ShaderNodeBsdfPrincipled'), None) or \
             next((n for n in tree.nodes if n.bl_idname == 'ShaderNodeBsdfDiffuse'), None)
-    if bsdf is None:
+    if bsdf is None and out is not None and out.inputs["Surface"].is_linked:
+        return out.inputs["Surface"].links[0].from_node     # another shader: glossy reports it
+    return bsdf
+
+
+def _albedo_source(tree, mat):
+    """(socket or None, default RGBA) of what feeds the surface BSDF's base color."""
+    bsdf = surface_bsdf(tree)
+    if bsdf is None or bsdf.bl_idname not in {'ShaderNodeBsdfPrincipled', 'ShaderNodeBsdfDiffuse'}:
         return None, tuple(mat.diffuse_color)
     sock = bsdf.inputs["Base Color"] if "Base Color" in bsdf.inputs else bsdf.inputs["Color"]
     if sock.is_linked:
@@ -237,14 +245,16 @@ def _albedo_source(tree, mat):
     return None, tuple(sock.default_value)
 
 
-def prt_material_name(original, order, channels, suns=0):
+def prt_material_name(original, order, channels, suns=0, glossy=None):
     base = original.name if original is not None else "PRT Default"
-    return f"{base} PRT o{order}{' rgb' if channels == 3 else ''}{f' sun{suns}' if suns else ''}"
+    return f"{base} PRT o{order}{' rgb' if channels == 3 else ''}{f' sun{suns}' if suns else ''}" + \
+        (f" glossy{glossy.order}" if glossy is not None else "")
 
 
-def _find_prt_copy(original, order, channels, suns=0):
+def _find_prt_copy(original, order, channels, suns=0, glossy=None):
+    layout = _layout(order, channels, suns) + (glossy.key if glossy is not None else "")
     for m in bpy.data.materials:
-        if m.get(ORIGINAL_KEY, None) is original and m.get(LAYOUT_KEY) == _layout(order, channels, suns) and \
+        if m.get(ORIGINAL_KEY, None) is original and m.get(LAYOUT_KEY) == layout and \
                 (original is not None or m.name.startswith("PRT Default")):
             return m
     return None
@@ -254,21 +264,22 @@ def is_prt_material(mat):
     return mat is not None and LAYOUT_KEY in mat
 
 
-def ensure_prt_material(original, order, channels, suns=0):
-    """The PRT copy of ``original`` (None: a default white material) for this layout; created once, then reused."""
-    mat = _find_prt_copy(original, order, channels, suns)
+def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=None):
+    """The PRT copy of ``original`` (None: a default white material) for this layout; created once, then reused.
+    ``glossy``: a ``glossy.Plan`` adds the specular lobe (``meta``: the bake metadata)."""
+    mat = _find_prt_copy(original, order, channels, suns, glossy)
     if mat is not None:
         return mat
     if original is not None:
         mat = original.copy()
-        mat.name = prt_material_name(original, order, channels, suns)
+        mat.name = prt_material_name(original, order, channels, suns, glossy)
     else:
         mat = bpy.data.materials.new(prt_material_name(None, order, channels, suns))
     if mat.node_tree is None or (bpy.app.version < (5, 0, 0) and not mat.use_nodes):
         mat.use_nodes = True
     if original is not None:
         mat[ORIGINAL_KEY] = original
-    mat[LAYOUT_KEY] = _layout(order, channels, suns)
+    mat[LAYOUT_KEY] = _layout(order, channels, suns) + (glossy.key if glossy is not None else "")
     tree = mat.node_tree
     src, default = _albedo_source(tree, original or mat) if original is not None else (None, DEFAULT_ALBEDO)
     out = _output_node(tree)
@@ -294,6 +305,8 @@ def ensure_prt_material(original, order, channels, suns=0):
     em.inputs["Strength"].default_value = 1.0
     tree.links.new(g.outputs["Color"], em.inputs["Color"])
     tree.links.new(em.outputs["Emission"], out.inputs["Surface"])
+    if glossy is not None:
+        glossy_part.build(tree, glossy, g, em, src if src is not None else default, meta)
     return mat
 
 
@@ -320,13 +333,17 @@ def check_object(obj):
     return meta
 
 
-def setup(objects):
-    """Give every baked object PRT materials. Returns warnings (list of str). Checks all objects before changing any."""
+def setup(objects, glossy=False):
+    """Give every baked object PRT materials. Returns warnings (list of str). Checks all objects before changing any.
+
+    ``glossy``: materials whose Principled BSDF has a specular lobe also get it (``bake.glossy``), lit by the
+    scene's current SH lighting order."""
     metas = [(obj, check_object(obj)) for obj in objects]
     conflict = nodes.lighting_group_conflict()
     if conflict:
         raise ShadingError(conflict)
     warnings = []
+    coeffs = lighting.scene_lighting(bpy.context.scene) if glossy else None
     for obj, meta in metas:
         order, channels, suns = int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
         count = transfer.eevee_attribute_count(order, channels, suns)
@@ -340,13 +357,15 @@ def setup(objects):
             continue
         for slot in obj.material_slots:
             cur = slot.material
-            if is_prt_material(cur):
-                original = cur.get(ORIGINAL_KEY)
-                if cur.get(LAYOUT_KEY) == _layout(order, channels, suns):
-                    continue            # already set up for this bake: idempotent
-            else:
-                original = cur
-            slot.material = ensure_prt_material(original, order, channels, suns)
+            original = cur.get(ORIGINAL_KEY) if is_prt_material(cur) else cur
+            plan = None
+            if glossy and original is not None and original.node_tree is not None:
+                plan, notes = glossy_part.plan(original.name, surface_bsdf(original.node_tree), coeffs)
+                warnings += [n for n in notes if n not in warnings]
+            if is_prt_material(cur) and cur.get(LAYOUT_KEY) == _layout(order, channels, suns) + \
+                    (plan.key if plan is not None else ""):
+                continue            # already set up for this bake: idempotent
+            slot.material = ensure_prt_material(original, order, channels, suns, plan, meta)
     return warnings
 
 

@@ -2,9 +2,9 @@
 """Shading and daytime operators: PRT materials, lighting keyframes, daytime keys."""
 
 import bpy
-from bpy.props import EnumProperty, IntProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty
 
-from ..bake import daytime, lighting, shading, transfer, world
+from ..bake import daytime, glossy, lighting, shading, transfer, world
 from .bake import _selected_meshes
 
 
@@ -16,6 +16,9 @@ The original materials are kept and come back with Remove Shading"""
     bl_idname = "prt.setup_shading"
     bl_label = "Set Up Shading"
     bl_options = {'REGISTER', 'UNDO'}
+
+    glossy: BoolProperty(name="Glossy", default=True, description="Materials with a specular lobe (Principled "
+                         "BSDF) also get it, relit from the SH lighting; off: diffuse only")
 
     @classmethod
     def poll(cls, context):
@@ -32,7 +35,7 @@ The original materials are kept and come back with Remove Shading"""
         objs = [o for o in _selected_meshes(context) if transfer.is_baked(o.data)]
         skipped = len(_selected_meshes(context)) - len(objs)
         try:
-            warnings = shading.setup(objs)
+            warnings = shading.setup(objs, glossy=self.glossy)
         except shading.ShadingError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
@@ -42,7 +45,7 @@ The original materials are kept and come back with Remove Shading"""
             lighting.refresh(context.scene) if not daytime.is_animated() else None
         for w in warnings:
             self.report({'WARNING'}, w)
-        msg = f"PRT shading on {len(objs)} object{'s' if len(objs) != 1 else ''}"
+        msg = f"PRT shading on {len(objs)} object{'s' if len(objs) != 1 else ''}" + glossy.summary(objs)
         if skipped:
             msg += f" ({skipped} selected mesh{'es' if skipped != 1 else ''} not baked, skipped)"
         self.report({'INFO'}, msg)

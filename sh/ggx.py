@@ -343,3 +343,73 @@ def run_program(ops, outputs, dirs):
         else:
             raise ValueError(f"unknown op {kind!r}")
     return np.stack([vals[k] for k in outputs], axis=1)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The lobe seen from an oblique view: a zonal fit about its mean direction
+
+def _view_lobe_one(alpha, mu, order):
+    """(t, g) for one view cosine: the lobe's mean direction d = normalize(n + t (R - n)) and its band factors."""
+    _, wxi, ch = _xi_nodes(alpha, 1.0, _NXI)
+    phi = (np.arange(_NPHI) + 0.5) * (2.0 * np.pi / _NPHI)
+    s_h = np.sqrt(np.maximum(1.0 - ch * ch, 0.0))
+    h = np.stack([s_h[:, None] * np.cos(phi), s_h[:, None] * np.sin(phi), np.broadcast_to(ch[:, None], (len(ch), _NPHI))], -1)
+    v = np.array([np.sqrt(1.0 - mu * mu), 0.0, mu])
+    vh = h @ v
+    l = 2.0 * vh[..., None] * h - v
+    ok = (vh > 0) & (l[..., 2] > 0)
+    g2 = 1.0 / (1.0 + smith_lambda(mu, alpha) + smith_lambda(np.where(ok, l[..., 2], 1.0), alpha))
+    w = np.where(ok, g2 * vh / (mu * h[..., 2]), 0.0) * wxi[:, None]
+    c = np.tensordot(w, l, axes=([0, 1], [0, 1]))
+    d = c / np.linalg.norm(c)                            # the lobe's mean direction, in the plane of n and R
+    cos_d = np.clip(np.sum(l * d, axis=-1), -1.0, 1.0)
+    g = np.tensordot(w, np.polynomial.legendre.legvander(cos_d, order - 1), axes=([0, 1], [0, 1]))
+    g = g / g[0]
+    theta_d = np.arctan2(-d[0], d[2])                    # v = (sin, 0, cos) reflects to R = (-sin, 0, cos)
+    tan_d = np.tan(theta_d)
+    theta_r = np.arccos(np.clip(mu, -1.0, 1.0))
+    t = tan_d / (np.sin(theta_r) + tan_d * (1.0 - np.cos(theta_r)))
+    return float(t), g
+
+
+class ViewLobe:
+    """Band factors g_l(mu) and the mean-direction blend t(mu) of one roughness, tabulated on mu."""
+
+    def __init__(self, roughness, order):
+        self.roughness = check_roughness(roughness)
+        self.order = order
+        self.mu = np.linspace(0.0, 1.0, 41) ** 1.5 * (0.999 - 0.02) + 0.02   # t -> its limit, not 1, as mu -> 1
+        alpha = self.roughness ** 2
+        res = [_view_lobe_one(alpha, m, order) for m in self.mu]
+        self.t = np.array([r[0] for r in res])
+        self.g = np.array([r[1] for r in res])
+
+    def at(self, mu):
+        """(t, g (order,)) interpolated at a view cosine."""
+        m = float(np.clip(mu, self.mu[0], 1.0))
+        return float(np.interp(m, self.mu, self.t)), np.array([np.interp(m, self.mu, self.g[:, l])
+                                                                for l in range(self.order)])
+
+    def polynomials(self, degree=6, mu_min=0.05):
+        """Power-series coefficients (lowest first) over mu in [mu_min, 1]: {"t": ..., "g<l>": ...} for l >= 1."""
+        ok = self.mu >= mu_min
+        x = self.mu[ok]
+        out = {"t": np.polynomial.polynomial.polyfit(x, self.t[ok], degree)}
+        for l in range(1, self.order):
+            out[f"g{l}"] = np.polynomial.polynomial.polyfit(x, self.g[ok, l], degree)
+        return out
+
+
+@functools.lru_cache(maxsize=32)
+def _view_lobe_cached(roughness, order):
+    return ViewLobe(roughness, order)
+
+
+def view_lobe(roughness, order):
+    """The (cached) :class:`ViewLobe` of a roughness up to ``order`` bands."""
+    return _view_lobe_cached(round(check_roughness(roughness), 6), int(order))
+
+
+def lobe_direction(n, R, t):
+    d = n + t * (R - n)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)

@@ -1,0 +1,610 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Glossy PRT shading: the Principled BSDF's specular lobe from the shared SH lighting, in the node tree.
+
+Per pixel (v = Geometry Incoming, n = Geometry Normal, R = 2 (n.v) n - v, mu = n.v):
+
+    color = metallic * S_metal P(R) occ
+          + (1 - metallic) * (S_diel P(R) occ + (1 - max_rgb S_diel) * albedo * diffuse lighting)
+          + per split sun: flux * pi * sun transfer * GGX f(v, s) (energy preserving)
+
+- P(R) = sum_l g_l sum_m L_lm y_lm(R): the SH lighting ("PRT Lighting", shared, so rotation, a new HDRI and daytime
+  keys relight the glossy part too) convolved with the GGX lobe's zonal band factors g_l (``sh.ggx``); the SH basis is
+  evaluated in nodes ("PRT SH Basis o<n>", shared).
+- S(mu) = (f0 A(mu) + B(mu)) (1 + Fms M(mu)): the split-sum environment BRDF with Cycles' multiscatter energy
+  preservation, A, B, M as degree-6 polynomials in mu (metals: Schlick with f0 = Base Color; dielectrics: the exact
+  Fresnel of the IOR after Specular IOR Level, times Specular Tint). The diffuse part under the dielectric is
+  attenuated by the layer's albedo as in Cycles.
+- occ: specular occlusion from the baked shadowed transfer T: the lobe-weighted visible fraction about R,
+  sum_l g_l sum_m T_lm y_lm(R) / sum_l g_l (A_l / pi) (2l+1)/(4 pi) P_l(n.R), clamped to [0, 1]: exactly 1 where
+  nothing is occluded (the bake's control variate makes T the analytic cosine there).
+- The SH order of P is the lowest (up to ``MAX_ORDER`` and the stored lighting order) whose predicted truncation error
+  of P is under ``ORDER_BUDGET``; roughness below what that order holds (``sharpest_roughness``) is shaded as the nearest
+  roughness it holds, with a message. Anisotropy, coat, sheen, transmission and subsurface are not modelled: each
+  is reported and left out (nearest supported case).
+"""
+
+import functools
+import math
+
+import bpy
+import numpy as np
+
+from .. import sh
+from ..sh import ggx
+from . import nodes, transfer
+
+MAX_ORDER = 8             # highest SH order evaluated in nodes (64 coefficients: ~470 nodes in the shared groups)
+ORDER_BUDGET = 0.01       # relative RMS truncation error of P(R) that picks the order
+SHARP_TAIL = 0.5          # lobes losing more than this (flat lighting spectrum) to truncation are widened
+TAIL_NOTE = 0.05          # lighting with fewer than MAX_ORDER bands: say so when the lobe loses more than this
+MU_MIN = 0.05             # view cosines below this use the value at MU_MIN (the fits cover [MU_MIN, 1])
+POLY_DEGREE = 6
+KEY = "prt_glossy"
+VERSION = 1
+
+
+class Plan:
+    """What the glossy part of one material is: inputs read from its Principled BSDF and the chosen representation."""
+
+    def __init__(self, bsdf, order, roughness, notes):
+        self.bsdf = bsdf
+        self.order = order
+        self.roughness = roughness
+        self.notes = notes
+        inp = bsdf.inputs
+        self.metallic = float(np.clip(_value(inp, "Metallic", 0.0), 0.0, 1.0))
+        self.ior = max(float(_value(inp, "IOR", 1.5)), 1.0 + 1e-4)
+        self.level = max(float(_value(inp, "Specular IOR Level", 0.5)), 0.0)
+        self.tint = np.array(_value(inp, "Specular Tint", (1.0, 1.0, 1.0, 1.0))[:3], dtype=np.float64)
+
+    @property
+    def key(self):
+        return f":g{self.order}r{self.roughness:.3f}"
+
+
+def _value(inputs, name, default):
+    sock = inputs.get(name)
+    if sock is None:
+        return default
+    v = sock.default_value
+    return tuple(v) if hasattr(v, "__len__") else v
+
+
+def has_specular(bsdf):
+    """True when a Principled BSDF reflects specularly (metallic, or a dielectric layer with nonzero F0)."""
+    if bsdf is None or bsdf.bl_idname != 'ShaderNodeBsdfPrincipled':
+        return False
+    return _value(bsdf.inputs, "Metallic", 0.0) > 0.0 or _value(bsdf.inputs, "Specular IOR Level", 0.5) > 0.0
+
+
+def _unsupported_notes(name, bsdf):
+    inp = bsdf.inputs
+    notes = []
+    for label, sock in (("Anisotropic", "Anisotropic"), ("Coat", "Coat Weight"), ("Sheen", "Sheen Weight"),
+                        ("Transmission", "Transmission Weight"), ("Subsurface", "Subsurface Weight")):
+        s = inp.get(sock)
+        if s is not None and (s.is_linked or float(s.default_value) > 0.0):
+            notes.append(f"'{name}': {label} is not modelled by PRT glossy shading: shaded without it "
+                         f"(isotropic, uncoated, opaque)")
+    for sock in ("Metallic", "Roughness", "IOR", "Specular IOR Level", "Specular Tint"):
+        s = inp.get(sock)
+        if s is not None and s.is_linked:
+            notes.append(f"'{name}': a node feeds {sock}; PRT glossy shading uses its value "
+                         f"{_fmt(s.default_value)} everywhere")
+    return notes
+
+
+def _fmt(v):
+    return ", ".join(f"{x:.3g}" for x in v) if hasattr(v, "__len__") else f"{v:.3g}"
+
+
+def plan(name, bsdf, coeffs):
+    """The glossy plan for a material whose surface BSDF is ``bsdf`` under the lighting ``coeffs`` ((n*n, 3) or None).
+
+    Returns (Plan or None, notes): None when there is no specular lobe to add."""
+    if bsdf is not None and bsdf.bl_idname == 'ShaderNodeBsdfDiffuse':
+        return None, []                    # diffuse is exactly what the PRT transfer shades
+    if bsdf is None or bsdf.bl_idname != 'ShaderNodeBsdfPrincipled':
+        kind = "no surface shader" if bsdf is None else f"a {bsdf.bl_label} node"
+        return None, [f"'{name}' has {kind}, not a Principled BSDF: shaded diffuse only (no glossy part)"]
+    if not has_specular(bsdf):
+        return None, []
+    notes = _unsupported_notes(name, bsdf)
+    n_light = 0 if coeffs is None else int(round(math.sqrt(coeffs.shape[0])))
+    order = MAX_ORDER if coeffs is None else max(1, min(MAX_ORDER, n_light))
+    r_in = float(np.clip(_value(bsdf.inputs, "Roughness", 0.5), 0.0, 1.0))
+    r = sharpest_roughness(order)
+    if r_in >= r:
+        r = r_in
+    else:
+        notes.append(f"'{name}': Roughness {r_in:.2f} is sharper than order-{order} SH lighting holds: shaded as "
+                     f"roughness {r:.2f}" + (f" (convert the world at order {MAX_ORDER} for down to "
+                                            f"{sharpest_roughness(MAX_ORDER):.2f})" if order < MAX_ORDER else ""))
+    if coeffs is not None:
+        err = ggx.truncation_error(coeffs, r, range(1, order + 1))
+        order = 1 + int(np.nonzero(err <= ORDER_BUDGET)[0][0])     # fewer bands may hold this lobe already
+        missing = _lobe_tail(r, n_light)
+        if n_light < MAX_ORDER and missing > TAIL_NOTE:
+            notes.append(f"'{name}': the lighting has only {n_light} SH bands, too few for roughness {r:.2f} "
+                         f"(up to {100 * missing:.0f}% of its reflection detail is lost): convert the world at "
+                         f"order {MAX_ORDER}")
+    return Plan(bsdf, order, round(r, 3), notes), notes
+
+
+@functools.lru_cache(maxsize=None)
+def sharpest_roughness(order):
+    """The lowest roughness (0.01 steps) whose lobe keeps at least half its detail in ``order`` bands (flat
+    lighting spectrum): sharper lobes are shaded as this one."""
+    for r in np.round(np.arange(ggx.MIN_ROUGHNESS, 1.0001, 0.01), 2):
+        if _lobe_tail(float(r), order) <= SHARP_TAIL:
+            return float(r)
+    return 1.0
+
+
+def _lobe_tail(roughness, order):
+    """Relative RMS of the lobe's bands >= order under flat (white-noise) lighting: what fewer bands lose."""
+    g = ggx.lobe_band_factors(roughness, 16)
+    w = g * g * (2 * np.arange(16) + 1)
+    return float(np.sqrt(w[order:].sum() / w.sum()))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Node helpers
+
+def _link_or_set(links, sock, v):
+    if isinstance(v, bpy.types.NodeSocket):
+        links.new(v, sock)
+    else:
+        sock.default_value = v
+
+
+def _math(tree, op, *args, clamp=False, loc=(0, 0), parent=None):
+    n = tree.nodes.new('ShaderNodeMath')
+    n.operation = op
+    n.use_clamp = clamp
+    n.hide = True
+    n.location = loc
+    n.parent = parent
+    for i, a in enumerate(args):
+        _link_or_set(tree.links, n.inputs[i], a)
+    return n.outputs[0]
+
+
+def _vmath(tree, op, *args, loc=(0, 0), parent=None):
+    n = tree.nodes.new('ShaderNodeVectorMath')
+    n.operation = op
+    n.hide = True
+    n.location = loc
+    n.parent = parent
+    slots = [3] if op == 'SCALE' else []
+    for i, a in enumerate(args):
+        idx = slots[0] if (op == 'SCALE' and i == 1) else i
+        if isinstance(a, (int, float)) and not isinstance(a, bool) and idx != 3:
+            a = (float(a),) * 3
+        elif isinstance(a, np.ndarray):
+            a = tuple(float(x) for x in a)
+        _link_or_set(tree.links, n.inputs[idx], a)
+    return n.outputs["Value"] if op in {'DOT_PRODUCT', 'LENGTH', 'DISTANCE'} else n.outputs["Vector"]
+
+
+def _poly(tree, x, coeffs, loc=(0, 0), parent=None):
+    """Horner: sum_k coeffs[k] x^k as Math nodes (MULTIPLY_ADD: acc * x + c_k)."""
+    c = [float(v) for v in coeffs]
+    acc = c[-1]
+    for k, ck in enumerate(reversed(c[:-1])):
+        acc = _math(tree, 'MULTIPLY_ADD', x, acc, ck, loc=(loc[0] + 40 * k, loc[1]), parent=parent)
+    return acc
+
+
+def _group(name, inputs, outputs):
+    g = bpy.data.node_groups.new(name, 'ShaderNodeTree')
+    for n, t in inputs:
+        g.interface.new_socket(n, in_out='INPUT', socket_type=t)
+    for n, t in outputs:
+        g.interface.new_socket(n, in_out='OUTPUT', socket_type=t)
+    g[KEY] = VERSION
+    return g, g.nodes.new('NodeGroupInput'), g.nodes.new('NodeGroupOutput')
+
+
+def _existing(name):
+    g = bpy.data.node_groups.get(name)
+    if g is not None and g.get(KEY) == VERSION:
+        return g
+    if g is not None:
+        bpy.data.node_groups.remove(g)
+    return None
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Shared groups
+
+def basis_group_name(order):
+    return f"PRT SH Basis o{order}"
+
+
+def ensure_basis_group(order):
+    """Shared group: Direction -> Y<i>, the real SH basis (CS phase) of order ``order`` (``ggx.basis_program``)."""
+    name = basis_group_name(order)
+    g = _existing(name)
+    if g is not None:
+        return g
+    g, gin, gout = _group(name, [("Direction", 'NodeSocketVector')],
+                          [(f"Y{i}", 'NodeSocketFloat') for i in range(order * order)])
+    sep = g.nodes.new('ShaderNodeSeparateXYZ')
+    sep.location = (-400, 0)
+    g.links.new(gin.outputs["Direction"], sep.inputs[0])
+    ops, out = ggx.basis_program(order)
+    vals = []
+    for k, t in enumerate(ops):
+        loc = (150 * (k // 40), -35 * (k % 40))
+        kind = t[0]
+        if kind == "in":
+            vals.append(sep.outputs["XYZ".index(t[1].upper())])
+        elif kind == "const":
+            v = g.nodes.new('ShaderNodeValue')
+            v.outputs[0].default_value = t[1]
+            v.location, v.hide = loc, True
+            vals.append(v.outputs[0])
+        elif kind == "mul":
+            vals.append(_math(g, 'MULTIPLY', vals[t[1]], vals[t[2]], loc=loc))
+        elif kind == "scale":
+            vals.append(_math(g, 'MULTIPLY', vals[t[1]], t[2], loc=loc))
+        elif kind == "sub":
+            vals.append(_math(g, 'SUBTRACT', vals[t[1]], vals[t[2]], loc=loc))
+        elif kind == "add":
+            vals.append(_math(g, 'ADD', vals[t[1]], vals[t[2]], loc=loc))
+        elif kind == "madd":
+            vals.append(_math(g, 'MULTIPLY_ADD', vals[t[1]], t[2], vals[t[3]], loc=loc))
+    gout.location = (150 * (len(ops) // 40 + 1), 0)
+    for i, k in enumerate(out):
+        g.links.new(vals[k], gout.inputs[f"Y{i}"])
+    return g
+
+
+def radiance_group_name(order):
+    return f"PRT Glossy o{order}"
+
+
+def ensure_radiance_group(order):
+    """Shared group: Reflection, g1..g<n-1> -> Radiance = sum_l g_l sum_m L_lm y_lm(R) from "PRT Lighting"."""
+    name = radiance_group_name(order)
+    g = _existing(name)
+    if g is not None:
+        return g
+    g, gin, gout = _group(name, [("Reflection", 'NodeSocketVector')] +
+                          [(f"g{l}", 'NodeSocketFloat') for l in range(1, order)],
+                          [("Radiance", 'NodeSocketVector')])
+    basis = g.nodes.new('ShaderNodeGroup')
+    basis.node_tree = ensure_basis_group(order)
+    basis.location = (-300, 0)
+    g.links.new(gin.outputs["Reflection"], basis.inputs["Direction"])
+    light = g.nodes.new('ShaderNodeGroup')
+    light.node_tree = nodes.ensure_lighting_group(order * order)
+    light.label = "SH Lighting (shared)"
+    light.location = (-300, -400)
+    total = None
+    for l in range(order):
+        acc = None
+        for m in range(-l, l + 1):
+            i = l * (l + 1) + m
+            term = _vmath(g, 'SCALE', light.outputs[f"L{i}"], basis.outputs[f"Y{i}"], loc=(0, -30 * i))
+            acc = term if acc is None else _vmath(g, 'ADD', acc, term, loc=(150, -30 * i))
+        if l:
+            acc = _vmath(g, 'SCALE', acc, gin.outputs[f"g{l}"], loc=(300, -30 * l * l))
+        total = acc if total is None else _vmath(g, 'ADD', total, acc, loc=(450, -30 * l * l))
+    gout.location = (650, 0)
+    g.links.new(total, gout.inputs["Radiance"])
+    return g
+
+
+def occlusion_group_name(order, channels):
+    return f"PRT Specular Occlusion o{order} {'rgb' if channels == 3 else 'scalar'}"
+
+
+def _legendre(tree, t, order, loc):
+    """[P_0(t) .. P_{order-1}(t)] as sockets (P_0 = 1.0 as a number)."""
+    p = [1.0, t]
+    for l in range(2, order):
+        a = _math(tree, 'MULTIPLY', t, p[-1], loc=(loc[0], loc[1] - 30 * l))
+        b = _math(tree, 'MULTIPLY', p[-2], -(l - 1) / l, loc=(loc[0] + 150, loc[1] - 30 * l)) \
+            if isinstance(p[-2], bpy.types.NodeSocket) else -(l - 1) / l * p[-2]
+        p.append(_math(tree, 'MULTIPLY_ADD', a, (2 * l - 1) / l, b, loc=(loc[0] + 300, loc[1] - 30 * l)))
+    return p[:order]
+
+
+def ensure_occlusion_group(order, channels):
+    """Shared group per transfer order/channels: Reflection, Normal, g1.. -> Occlusion (see the module docstring)."""
+    name = occlusion_group_name(order, channels)
+    g = _existing(name)
+    if g is not None:
+        return g
+    g, gin, gout = _group(name, [("Reflection", 'NodeSocketVector'), ("Normal", 'NodeSocketVector')] +
+                          [(f"g{l}", 'NodeSocketFloat') for l in range(1, order)], [("Occlusion", 'NodeSocketFloat')])
+    n2 = order * order
+    basis = g.nodes.new('ShaderNodeGroup')
+    basis.node_tree = ensure_basis_group(order)
+    basis.location = (-300, 0)
+    g.links.new(gin.outputs["Reflection"], basis.inputs["Direction"])
+    flat = _transfer_values(g, channels * n2, loc=(-700, 0))
+    A = sh.cosine_convolution_weights(order)
+    t = _vmath(g, 'DOT_PRODUCT', gin.outputs["Normal"], gin.outputs["Reflection"], loc=(-300, -600))
+    P = _legendre(g, t, order, loc=(0, -600))
+    num = den = None
+    for l in range(order):
+        acc = None
+        for m in range(-l, l + 1):
+            i = l * (l + 1) + m
+            T = flat[i] if channels == 1 else _math(g, 'MULTIPLY', _math(
+                g, 'ADD', _math(g, 'ADD', flat[i], flat[n2 + i]), flat[2 * n2 + i]), 1.0 / 3.0)
+            acc = _math(g, 'MULTIPLY', T, basis.outputs[f"Y{i}"], loc=(0, -30 * i)) if acc is None else \
+                _math(g, 'MULTIPLY_ADD', T, basis.outputs[f"Y{i}"], acc, loc=(0, -30 * i))
+        c = float(_band_weight(A, l))
+        d = _math(g, 'MULTIPLY', P[l], c, loc=(450, -600 - 30 * l)) if l else c * P[0]
+        if l:
+            acc = _math(g, 'MULTIPLY', acc, gin.outputs[f"g{l}"], loc=(150, -30 * l * l))
+            d = _math(g, 'MULTIPLY', d, gin.outputs[f"g{l}"], loc=(600, -600 - 30 * l))
+        num = acc if num is None else _math(g, 'ADD', num, acc, loc=(300, -30 * l * l))
+        den = d if den is None else _math(g, 'ADD', den, d, loc=(750, -600 - 30 * l))
+    den = _math(g, 'MAXIMUM', den, 1e-4, loc=(900, -600)) if isinstance(den, bpy.types.NodeSocket) else max(den, 1e-4)
+    occ = _math(g, 'DIVIDE', num, den, clamp=True, loc=(1050, 0))
+    gout.location = (1200, 0)
+    g.links.new(occ, gout.inputs["Occlusion"])
+    return g
+
+
+def _band_weight(A, l):
+    """(A_l / pi) (2l+1) / (4 pi): sum_m of the cosine transfer's band l times y_lm(R) is this times P_l(n.R)."""
+    return A[l] / math.pi * (2 * l + 1) / (4 * math.pi)
+
+
+def _transfer_values(tree, count, loc):
+    """Sockets of the flat transfer values 0..count-1 read from the prt_t<j> attributes."""
+    flat = []
+    for j in range((count + 3) // 4):
+        a = tree.nodes.new('ShaderNodeAttribute')
+        a.attribute_type = 'GEOMETRY'
+        a.attribute_name = f"{transfer.PREFIX}{j}"
+        a.location = (loc[0], loc[1] - 200 * j)
+        sep = tree.nodes.new('ShaderNodeSeparateXYZ')
+        sep.location = (loc[0] + 200, loc[1] - 200 * j)
+        tree.links.new(a.outputs["Vector"], sep.inputs[0])
+        flat.extend([sep.outputs[0], sep.outputs[1], sep.outputs[2], a.outputs["Alpha"]])
+    return flat[:count]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The material part
+
+FRAME_NAME = "PRT Glossy"
+
+
+def build(tree, plan_, transfer_node, emission, base_color, meta):
+    """Add the glossy part to a PRT material: Emission color = the full Principled shading (see the module docstring).
+
+    ``transfer_node`` is the material's "PRT Transfer" group node (its Color output is albedo * diffuse lighting),
+    ``base_color`` a socket or an RGBA default, ``meta`` the bake metadata (order, channels, mode)."""
+    frame = tree.nodes.new('NodeFrame')
+    frame.name = FRAME_NAME
+    frame.label = f"PRT glossy: order-{plan_.order} SH lobe, roughness {plan_.roughness:.2f}"
+    x0, y0 = transfer_node.location.x, transfer_node.location.y - 300
+
+    def at(dx, dy):
+        return (x0 + dx, y0 + dy)
+
+    geo = tree.nodes.new('ShaderNodeNewGeometry')
+    geo.parent, geo.location = frame, at(-600, 0)
+    N, V = geo.outputs["Normal"], geo.outputs["Incoming"]
+    R = _vmath(tree, 'SCALE', _vmath(tree, 'REFLECT', V, N, loc=at(-400, 0), parent=frame), -1.0,
+               loc=at(-250, 0), parent=frame)
+    mu = _math(tree, 'MAXIMUM', _vmath(tree, 'DOT_PRODUCT', N, V, loc=at(-400, -40), parent=frame), MU_MIN,
+               clamp=True, loc=at(-250, -40), parent=frame)
+    order_t, channels = int(meta["order"]), int(meta["channels"])
+    polys = ggx.view_lobe(plan_.roughness, max(plan_.order, order_t)).polynomials(POLY_DEGREE, MU_MIN)
+    # The lobe's mean direction d = normalize(n + t(mu) (R - n)) and its band factors g_l(mu).
+    t = _poly(tree, mu, polys["t"], loc=at(-400, 200), parent=frame)
+    d = _vmath(tree, 'NORMALIZE', _vmath(tree, 'MULTIPLY_ADD', _vmath(tree, 'SUBTRACT', R, N, loc=at(-250, 200),
+                                                                       parent=frame), t, N, loc=at(-150, 200),
+                                         parent=frame), loc=at(-50, 200), parent=frame)
+    g = {l: _poly(tree, mu, polys[f"g{l}"], loc=at(-400, 240 + 40 * l), parent=frame)
+         for l in range(1, max(plan_.order, order_t))}
+    rad = tree.nodes.new('ShaderNodeGroup')
+    rad.node_tree = ensure_radiance_group(plan_.order)
+    rad.name, rad.parent, rad.location = "PRT Glossy Radiance", frame, at(-100, 0)
+    tree.links.new(d, rad.inputs["Reflection"])
+    for l in range(1, plan_.order):
+        tree.links.new(g[l], rad.inputs[f"g{l}"])
+    P = _vmath(tree, 'MAXIMUM', rad.outputs["Radiance"], 0.0, loc=at(100, 0), parent=frame)
+    if meta.get("mode") != 'UNSHADOWED':
+        occ = tree.nodes.new('ShaderNodeGroup')
+        occ.node_tree = ensure_occlusion_group(order_t, channels)
+        occ.name, occ.parent, occ.location = "PRT Specular Occlusion", frame, at(-100, -200)
+        tree.links.new(d, occ.inputs["Reflection"])
+        tree.links.new(N, occ.inputs["Normal"])
+        for l in range(1, order_t):
+            tree.links.new(g[l], occ.inputs[f"g{l}"])
+        P = _vmath(tree, 'SCALE', P, occ.outputs["Occlusion"], loc=at(250, 0), parent=frame)
+    color = _layers(tree, plan_, mu, P, transfer_node.outputs["Color"], base_color, at, frame)
+    suns = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)
+    for s, direction in enumerate(suns[:int(meta.get("suns", 0))]):
+        k = channels * order_t * order_t + channels * s
+        hl = _sun_highlight(tree, plan_, (N, V, mu), direction, s, _flat_value(tree, k, channels, at(-600, -900 - 200 * s),
+                                                                              frame), base_color, at, frame)
+        color = _vmath(tree, 'ADD', color, hl, loc=at(2300, -900 - 200 * s), parent=frame)
+    tree.links.new(color, emission.inputs["Color"])
+    return frame
+
+
+def _flat_value(tree, k, channels, loc, frame):
+    """Flat transfer value k (channels = 3: the mean of k, k+1, k+2) read from its prt_t<j> attributes."""
+    vals = []
+    for kk in range(k, k + channels):
+        a = tree.nodes.new('ShaderNodeAttribute')
+        a.attribute_type, a.attribute_name = 'GEOMETRY', f"{transfer.PREFIX}{kk // 4}"
+        a.parent, a.location, a.hide = frame, loc, True
+        if kk % 4 == 3:
+            vals.append(a.outputs["Alpha"])
+            continue
+        sep = tree.nodes.new('ShaderNodeSeparateXYZ')
+        sep.parent, sep.location, sep.hide = frame, (loc[0] + 150, loc[1]), True
+        tree.links.new(a.outputs["Vector"], sep.inputs[0])
+        vals.append(sep.outputs[kk % 4])
+    if channels == 1:
+        return vals[0]
+    return _math(tree, 'MULTIPLY', _math(tree, 'ADD', _math(tree, 'ADD', vals[0], vals[1], loc=loc, parent=frame),
+                                         vals[2], loc=loc, parent=frame), 1.0 / 3.0, loc=loc, parent=frame)
+
+
+def _smith_lambda(tree, mu, a2, loc, frame):
+    """Lambda(mu) = (sqrt(1 + alpha^2 (1/mu^2 - 1)) - 1) / 2."""
+    inv2 = _math(tree, 'POWER', _math(tree, 'MAXIMUM', mu, 1e-4, loc=loc, parent=frame), -2.0, loc=loc, parent=frame)
+    root = _math(tree, 'SQRT', _math(tree, 'MULTIPLY_ADD', inv2, a2, 1.0 - a2, loc=loc, parent=frame), loc=loc,
+                 parent=frame)
+    return _math(tree, 'MULTIPLY_ADD', root, 0.5, -0.5, loc=loc, parent=frame)
+
+
+def _sun_highlight(tree, plan_, geom, direction, s, sun_transfer, base_color, at, frame):
+    """Split sun s: flux * V * F D G2 / (4 mu_v) * (1 + Fms M(mu)), V = pi * sun transfer / (n.s) clamped to [0, 1]."""
+    N, V, mu = geom
+    y = -900 - 200 * s
+    sdir = tuple(float(c) for c in direction / np.linalg.norm(direction))
+    a2 = plan_.roughness ** 4
+    H = _vmath(tree, 'NORMALIZE', _vmath(tree, 'ADD', V, sdir, loc=at(-400, y), parent=frame), loc=at(-300, y),
+               parent=frame)
+    ch = _vmath(tree, 'DOT_PRODUCT', N, H, loc=at(-200, y), parent=frame)
+    vh = _math(tree, 'MAXIMUM', _vmath(tree, 'DOT_PRODUCT', V, H, loc=at(-200, y - 40), parent=frame), 0.0,
+               clamp=True, loc=at(-100, y - 40), parent=frame)
+    mu_l = _vmath(tree, 'DOT_PRODUCT', N, sdir, loc=at(-200, y - 80), parent=frame)
+    den = _math(tree, 'MULTIPLY_ADD', _math(tree, 'MULTIPLY', ch, ch, loc=at(0, y), parent=frame), a2 - 1.0, 1.0,
+                loc=at(100, y), parent=frame)
+    D = _math(tree, 'DIVIDE', a2 / math.pi, _math(tree, 'MULTIPLY', den, den, loc=at(200, y), parent=frame),
+              loc=at(300, y), parent=frame)
+    lam = _math(tree, 'ADD', _smith_lambda(tree, mu, a2, at(0, y - 80), frame),
+                _smith_lambda(tree, _math(tree, 'MAXIMUM', mu_l, 0.0, loc=at(0, y - 120), parent=frame), a2,
+                              at(0, y - 120), frame), loc=at(200, y - 80), parent=frame)
+    spec = _math(tree, 'DIVIDE', D, _math(tree, 'MULTIPLY', _math(tree, 'ADD', lam, 1.0, loc=at(300, y - 80),
+                                                                   parent=frame), _math(tree, 'MULTIPLY', mu, 4.0,
+                                                                                        loc=at(300, y - 120),
+                                                                                        parent=frame),
+                                                  loc=at(400, y - 80), parent=frame), loc=at(500, y), parent=frame)
+    vis = _math(tree, 'DIVIDE', _math(tree, 'MULTIPLY', sun_transfer, math.pi, loc=at(300, y - 160), parent=frame),
+                _math(tree, 'MAXIMUM', mu_l, 1e-3, loc=at(300, y - 200), parent=frame), clamp=True,
+                loc=at(400, y - 160), parent=frame)
+    lit = _math(tree, 'MULTIPLY', _math(tree, 'MULTIPLY', spec, vis, loc=at(600, y), parent=frame),
+                _math(tree, 'GREATER_THAN', mu_l, 0.0, loc=at(500, y - 200), parent=frame), loc=at(700, y), parent=frame)
+    F = _fresnel_mix(tree, plan_, vh, mu, base_color, at, y, frame)
+    light = tree.nodes.new('ShaderNodeGroup')
+    light.node_tree = bpy.data.node_groups[nodes.GROUP_NAME]
+    light.parent, light.location, light.hide = frame, at(700, y - 100), True
+    return _vmath(tree, 'MULTIPLY', _vmath(tree, 'SCALE', F, lit, loc=at(1000, y), parent=frame),
+                  light.outputs[f"Sun{s}"], loc=at(1100, y), parent=frame)
+
+
+def _fresnel_mix(tree, plan_, vh, mu, base_color, at, y, frame):
+    """metallic * F_metal(v.h) ms_metal(mu) + (1 - metallic) * F_diel(v.h) ms_diel(mu), vector."""
+    out = None
+    for weight, shape, f0 in _lobes(plan_, base_color):
+        fit = ggx.env_brdf(plan_.roughness, shape)
+        c = np.linspace(0.0, 1.0, 201)
+        s_poly = np.polynomial.polynomial.polyfit(c, ggx.fresnel_shape(c, shape), 8)
+        s_val = _poly(tree, vh, s_poly, loc=at(800, y - 40), parent=frame)
+        one_minus = (1.0 - f0) if not isinstance(f0, bpy.types.NodeSocket) else \
+            _vmath(tree, 'SUBTRACT', 1.0, f0, loc=at(800, y - 80), parent=frame)
+        F = _vmath(tree, 'MULTIPLY_ADD', one_minus, s_val, f0, loc=at(900, y - 40), parent=frame)
+        ms = _vmath(tree, 'MULTIPLY_ADD', _fms(tree, fit, f0, at, y, frame),
+                    _poly(tree, mu, fit.polynomials(POLY_DEGREE, MU_MIN)["M"], loc=at(800, y - 120), parent=frame),
+                    1.0, loc=at(900, y - 120), parent=frame)
+        term = _vmath(tree, 'SCALE', _vmath(tree, 'MULTIPLY', F, ms, loc=at(950, y - 40), parent=frame), weight,
+                      loc=at(1000, y - 40), parent=frame)
+        out = term if out is None else _vmath(tree, 'ADD', out, term, loc=at(1050, y - 40), parent=frame)
+    return out
+
+
+def _lobes(plan_, base_color):
+    """[(weight, Fresnel shape, f0)] of the metal and dielectric specular layers (f0: RGB array or a socket)."""
+    out = []
+    if plan_.metallic > 0.0:
+        f0 = base_color if isinstance(base_color, bpy.types.NodeSocket) else np.array(base_color[:3], float)
+        out.append((plan_.metallic, "schlick", f0))
+    if plan_.metallic < 1.0:
+        f0, eta = ggx.principled_f0(plan_.ior, plan_.level)
+        out.append((1.0 - plan_.metallic, round(float(eta), 6), np.clip(f0 * plan_.tint, 0.0, 1.0)))
+    return out
+
+
+def _fms(tree, fit, f0, at, y, frame):
+    """Fms = Fss E_avg / (1 - Fss (1 - E_avg)) with Fss = f0 + (1 - f0) s_avg: an RGB array or a vector socket."""
+    if not isinstance(f0, bpy.types.NodeSocket):
+        return fit.fms(f0)
+    fss = _vmath(tree, 'MULTIPLY_ADD', f0, 1.0 - fit.s_avg, fit.s_avg, loc=at(300, y - 120), parent=frame)
+    return _vmath(tree, 'DIVIDE', _vmath(tree, 'SCALE', fss, fit.E_avg, loc=at(450, y - 120), parent=frame),
+                  _vmath(tree, 'MULTIPLY_ADD', fss, -(1.0 - fit.E_avg), 1.0, loc=at(450, y - 160), parent=frame),
+                  loc=at(600, y - 120), parent=frame)
+
+
+def _albedo_nodes(tree, fit, f0, mu, at, dy, frame):
+    """S(mu) = (f0 A + B)(1 + Fms M) as a vector socket; f0 an RGB array (constant) or a color socket."""
+    p = fit.polynomials(POLY_DEGREE, MU_MIN)
+    A = _poly(tree, mu, p["A"], loc=at(0, dy), parent=frame)
+    B = _poly(tree, mu, p["B"], loc=at(0, dy - 40), parent=frame)
+    M = _poly(tree, mu, p["M"], loc=at(0, dy - 80), parent=frame)
+    fms = _fms(tree, fit, f0, at, dy, frame)
+    single = _vmath(tree, 'MULTIPLY_ADD', f0, A, B, loc=at(300, dy), parent=frame)
+    multi = _vmath(tree, 'MULTIPLY_ADD', fms, M, 1.0, loc=at(750, dy - 80), parent=frame)
+    return _vmath(tree, 'MULTIPLY', single, multi, loc=at(900, dy), parent=frame)
+
+
+def _layers(tree, plan_, mu, P, diffuse, base_color, at, frame):
+    """metallic * S_metal P + (1 - metallic) (S_diel P + (1 - max S_diel) diffuse)."""
+    m = plan_.metallic
+    out = None
+    if m > 0.0:
+        f0 = base_color if isinstance(base_color, bpy.types.NodeSocket) else np.array(base_color[:3], float)
+        s_metal = _albedo_nodes(tree, ggx.env_brdf(plan_.roughness, "schlick"), f0, mu, at, -400, frame)
+        out = _vmath(tree, 'SCALE', _vmath(tree, 'MULTIPLY', s_metal, P, loc=at(1050, -400), parent=frame), m,
+                     loc=at(1200, -400), parent=frame)
+    if m < 1.0:
+        f0, eta = ggx.principled_f0(plan_.ior, plan_.level)
+        f0 = np.clip(f0 * plan_.tint, 0.0, 1.0)
+        s_diel = _albedo_nodes(tree, ggx.env_brdf(plan_.roughness, round(float(eta), 6)), f0, mu, at, -700, frame)
+        sep = tree.nodes.new('ShaderNodeSeparateXYZ')
+        sep.parent, sep.location, sep.hide = frame, at(1050, -760), True
+        tree.links.new(s_diel, sep.inputs[0])
+        smax = _math(tree, 'MAXIMUM', _math(tree, 'MAXIMUM', sep.outputs[0], sep.outputs[1], loc=at(1200, -760),
+                                            parent=frame), sep.outputs[2], loc=at(1350, -760), parent=frame)
+        w = _math(tree, 'SUBTRACT', 1.0, smax, clamp=True, loc=at(1500, -760), parent=frame)
+        d = _vmath(tree, 'MULTIPLY_ADD', s_diel, P, _vmath(tree, 'SCALE', diffuse, w, loc=at(1650, -760),
+                                                           parent=frame), loc=at(1800, -700), parent=frame)
+        d = _vmath(tree, 'SCALE', d, 1.0 - m, loc=at(1950, -700), parent=frame) if m > 0.0 else d
+        out = d if out is None else _vmath(tree, 'ADD', out, d, loc=at(2100, -500), parent=frame)
+    return out
+
+
+def cost(order, order_t, channels, mode):
+    """Nodes in the shared groups a glossy material of this SH order and transfer layout evaluates."""
+    names = [basis_group_name(order), radiance_group_name(order)]
+    if mode != 'UNSHADOWED':
+        names += [basis_group_name(order_t), occlusion_group_name(order_t, channels)]
+    return sum(len(g.nodes) for g in map(bpy.data.node_groups.get, names) if g is not None)
+
+
+def summary(objects):
+    """What the glossy PRT materials of ``objects`` cost, for the operator's report ("" when there are none)."""
+    mats = {s.material for o in objects for s in o.material_slots
+            if s.material is not None and s.material.node_tree is not None
+            and s.material.node_tree.nodes.get(FRAME_NAME) is not None}
+    if not mats:
+        return ""
+    parts = []
+    for mat in sorted(mats, key=lambda m: m.name):
+        frame = mat.node_tree.nodes[FRAME_NAME]
+        own = sum(1 for n in mat.node_tree.nodes if n.parent == frame)
+        groups = {n.node_tree.name for n in mat.node_tree.nodes if n.bl_idname == 'ShaderNodeGroup' and n.parent == frame
+                  and n.node_tree is not None}
+        shared = sum(_group_size(bpy.data.node_groups[g]) for g in groups)
+        parts.append(f"'{mat.name}' {own} nodes + {shared} in shared groups, no textures")
+    return "; glossy: " + ", ".join(parts)
+
+
+def _group_size(group):
+    return len(group.nodes) + sum(_group_size(n.node_tree) for n in group.nodes
+                                  if n.bl_idname == 'ShaderNodeGroup' and n.node_tree is not None)

@@ -1,0 +1,94 @@
+"""Glossy PRT shading against Cycles, per roughness (the README's table; ~10 minutes on 2 cores).
+
+    .venv/bpy-5.0.1/bin/python bench/bench_glossy.py [--hdri sunset] [--roughness 0.2,0.3,...] [--samples 256]
+        [--materials metal,dielectric]
+
+An isolated smooth UV sphere (48x24) under an HDRI converted at order 8, a metal (Base Color 0.9, 0.6, 0.3) and the
+default grey dielectric (0.8) per roughness. Reference: Cycles rendering the real Principled BSDF (48x48 px, pixel
+centres, no denoising). PRT: unshadowed order-3 transfer, ``setup_shading(glossy=True)``, rendered by Cycles (emission,
+1 sample). Error: relative RMS over the sphere's pixels; the reference's own noise (two seeds) is printed with it.
+Cost per material: nodes of its tree and of the shared groups it evaluates, mesh attributes, image textures; and
+the time to set it up and to render.
+"""
+
+import argparse
+import os
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(os.path.dirname(HERE), "tests"))
+
+import harness  # noqa: E402
+
+harness.ensure_addon()
+import bpy  # noqa: E402
+import numpy as np  # noqa: E402
+
+import test_glossy as tg  # noqa: E402
+
+G = harness.addon_module("bake.glossy")
+T = harness.addon_module("bake.transfer")
+
+
+class Bench(tg.GlossyCase):
+    def runTest(self):
+        pass
+
+
+def material_cost(mat, meta):
+    plan_order = int(mat[harness.addon_module("bake.shading").LAYOUT_KEY].split(":g")[1].split("r")[0])
+    shared = G.cost(plan_order, int(meta["order"]), int(meta["channels"]), meta["mode"])
+    own = len(mat.node_tree.nodes)
+    attrs = int(meta["count"])
+    return plan_order, own, shared, attrs
+
+
+def one(b, hdri, inputs, samples):
+    b.setUp()
+    obj = b.sphere(hdri, b.material(**inputs))
+    t0 = time.perf_counter()
+    ref = b.render(f"b_{hdri}_ref", samples)
+    t_ref = time.perf_counter() - t0
+    b.scene.cycles.seed = 7
+    ref2 = b.render(f"b_{hdri}_ref2", samples)
+    b.sup.select_only([obj])
+    bpy.ops.prt.bake_transfer(order=3, mode='UNSHADOWED')
+    t0 = time.perf_counter()
+    bpy.ops.prt.setup_shading(glossy=True)
+    t_setup = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    prt = b.render(f"b_{hdri}_prt", 1)
+    t_prt = time.perf_counter() - t0
+    mask = (ref[..., 3] > 0.999) & (prt[..., 3] > 0.999) & (ref2[..., 3] > 0.999)
+    e = tg.rel_rms(prt[mask][:, :3], ref[mask][:, :3])
+    noise = tg.rel_rms(ref2[mask][:, :3], ref[mask][:, :3]) / np.sqrt(2.0)
+    cost = material_cost(obj.material_slots[0].material, T.read_meta(obj.data))
+    return e, noise, t_ref, t_setup, t_prt, cost
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--hdri", default="sunset")
+    ap.add_argument("--roughness", default="0.2,0.3,0.4,0.5,0.6,0.7,0.8,1.0")
+    ap.add_argument("--samples", type=int, default=256)
+    ap.add_argument("--materials", default="metal,dielectric")
+    args = ap.parse_args([a for a in sys.argv[1:] if a != "--"])
+    b = Bench()
+    Bench.setUpClass()
+    print(f"HDRI {args.hdri}, lighting order 8, Cycles reference {args.samples} spp, {tg.RES}x{tg.RES} px")
+    print("| roughness | material | PRT vs Cycles | Cycles noise | SH order | nodes (material + shared) | "
+          "attributes | textures | setup s | PRT render s | Cycles render s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in [float(x) for x in args.roughness.split(",")]:
+        for name, base in (("metal", tg.METAL), ("dielectric", tg.DIELECTRIC)):
+            if name not in args.materials.split(","):
+                continue
+            inputs = dict(base, Roughness=r)
+            e, noise, t_ref, t_setup, t_prt, (order, own, shared, attrs) = one(b, args.hdri, inputs, args.samples)
+            print(f"| {r:.1f} | {name} | {100 * e:.1f}% | {100 * noise:.1f}% | {order} | {own} + {shared} | "
+                  f"{attrs} | 0 | {t_setup:.2f} | {t_prt:.1f} | {t_ref:.1f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
