@@ -4,8 +4,9 @@
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty
 
-from ..bake import daytime, glossy, lighting, shading, transfer, world
-from .bake import _selected_meshes
+from ..bake import daytime, glossy, lighting, shading, world
+from ..bake.errors import PRTError
+from .bake import _baked, _selected_meshes
 
 
 
@@ -26,17 +27,17 @@ The original materials are kept and come back with Remove Shading"""
         if not objs:
             cls.poll_message_set("Select the baked mesh objects")
             return False
-        if not any(transfer.is_baked(o.data) for o in objs):
+        if not _baked(context):
             cls.poll_message_set("No selected object is baked: run Bake Transfer first")
             return False
         return True
 
     def execute(self, context):
-        objs = [o for o in _selected_meshes(context) if transfer.is_baked(o.data)]
+        objs = _baked(context)
         skipped = len(_selected_meshes(context)) - len(objs)
         try:
             warnings = shading.setup(objs, glossy=self.glossy)
-        except shading.ShadingError as ex:
+        except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         if lighting.lighting_order(context.scene) == 0:
@@ -99,7 +100,7 @@ class PRT_OT_keyframe_lighting(bpy.types.Operator):
         frame = scene.frame_current if self.frame == -(2 ** 30) else self.frame
         try:
             n = daytime.keyframe(frame, lighting.scene_lighting(scene), self.interpolation)
-        except world.WorldError as ex:
+        except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         self.report({'INFO'}, f"Keyed {n} lighting values at frame {frame}")
@@ -221,7 +222,7 @@ keys), so the animation plays through the day"""
         try:
             world.check_order(order)
             n, warnings = daytime.key_all(scene, order, scene.prt.interpolation)
-        except world.WorldError as ex:
+        except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         for w in warnings:

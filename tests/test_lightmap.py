@@ -47,7 +47,7 @@ class RasterizerTest(unittest.TestCase):
 
     def test_quad_texel_centres(self):
         # R = 8: the quad spans texel coordinates [2, 6): texels 2..5 in each direction, centres all inside.
-        r = texels().rasterize(QUAD, 8)
+        r = texels().rasterize(QUAD, 8, reach=0.5)
         cols, rows = r.texels % 8, r.texels // 8
         self.assertEqual(sorted(set(cols.tolist())), [2, 3, 4, 5])
         self.assertEqual(sorted(set(rows.tolist())), [2, 3, 4, 5])
@@ -60,7 +60,7 @@ class RasterizerTest(unittest.TestCase):
 
     def test_border_texels_clamped_into_the_triangle(self):
         # R = 7: the quad spans [1.75, 5.25) texels: 5 x 5 texels overlap it, the outer ring's centres lie outside.
-        r = texels().rasterize(QUAD, 7)
+        r = texels().rasterize(QUAD, 7, reach=0.5)
         self.assertEqual(len(r), 25)
         cols, rows = r.texels % 7, r.texels // 7
         ring = (cols == 1) | (cols == 5) | (rows == 1) | (rows == 5)
@@ -71,11 +71,18 @@ class RasterizerTest(unittest.TestCase):
         np.testing.assert_allclose(p, np.clip(centre, 0.25, 0.75), atol=1e-12)
         self.assertTrue((r.bary >= 0).all())
 
+    def test_reach_covers_what_bilinear_lookups_read(self):
+        # Reach 1 texel (the default): also the ring of texels whose centres lie within one texel of the quad.
+        r = texels().rasterize(QUAD, 8)
+        cols, rows = r.texels % 8, r.texels // 8
+        self.assertEqual((cols.min(), cols.max(), rows.min(), rows.max(), len(r)), (1, 6, 1, 6, 36))
+        np.testing.assert_array_equal(r.border, (cols == 1) | (cols == 6) | (rows == 1) | (rows == 6))
+
     def test_coverage_matches_point_sampling(self):
         rng = np.random.default_rng(3)
         uv = rng.uniform(0.05, 0.95, size=(12, 3, 2))
         for R in (16, 23):
-            r = texels().rasterize(uv, R)
+            r = texels().rasterize(uv, R, reach=0.5)
             ref = brute_coverage(uv, R)
             cov = r.covered()
             # Nothing point sampling finds is missed; what it misses (slivers of a triangle's corner or edge,
@@ -246,7 +253,7 @@ class TexelSamplesTest(unittest.TestCase):
         me.update()
         s = texels().texel_samples(ob, self.dg(), 8)
         self.assertEqual(s.uv_map, "Second")
-        self.assertEqual(len(s), 16)
+        self.assertEqual(len(s), 25)           # 4 x 4 texels inside, and the ring within one texel of it
 
     def test_nan_and_zero_area_uvs(self):
         for kind in ("nan", "zero"):
@@ -262,6 +269,439 @@ class TexelSamplesTest(unittest.TestCase):
                 texels().texel_samples(ob, self.dg(), 8)
             self.assertIn("'Plane'", str(cm.exception))
             self.assertIn("NaN" if kind == "nan" else "zero area", str(cm.exception))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Texel bakes
+
+def cycles_image_bake(obj, R, samples=128):
+    """Cycles Diffuse (Direct, no Color) image bake of obj over its active UV map: (R * R, 3), row 0 = v 0."""
+    b = sup.bpy()
+    scene = b.context.scene
+    scene.render.engine = 'CYCLES'
+    c = scene.cycles
+    c.device, c.samples, c.use_denoising, c.seed = 'CPU', samples, False, 1
+    if hasattr(c, "use_adaptive_sampling"):
+        c.use_adaptive_sampling = False
+    img = b.data.images.new("cycles_ref", R, R, alpha=True, float_buffer=True, is_data=True)
+    added = []
+    for m in obj.data.materials:
+        n = m.node_tree.nodes.new('ShaderNodeTexImage')
+        n.image = img
+        m.node_tree.nodes.active = n
+        added.append((m, n))
+    try:
+        sup.select_only([obj])
+        r = b.ops.object.bake(type='DIFFUSE', pass_filter={'DIRECT'}, target='IMAGE_TEXTURES', margin=0)
+        assert r == {'FINISHED'}, r
+        px = np.empty(R * R * 4, np.float32)
+        img.pixels.foreach_get(px)
+    finally:
+        for m, n in added:
+            m.node_tree.nodes.remove(n)
+        b.data.images.remove(img)
+    return px.reshape(-1, 4)[:, :3].astype(np.float64)
+
+
+def floor_lighting(obj, occluder, R, order, L, rays=2048, seed=5):
+    """The SH floor of an order, computed independently of the add-on's bake: at each texel centre of a planar,
+    [0, 1]^2-UV-mapped ``obj`` (position from the UV by its corners), visibility of ``rays`` jittered-stratified
+    cosine-weighted directions against ``occluder``'s own BVH, plain estimator T = (1/N) sum V y(w), lighting T . L
+    truncated to ``order``: what an exact order-``order`` transfer gives. (R * R, 3)."""
+    from mathutils import Vector
+    from mathutils.bvhtree import BVHTree
+    sh = harness.addon_module('sh')
+    dg = sup.bpy().context.evaluated_depsgraph_get()
+    bvh = BVHTree.FromObject(occluder, dg)
+    Mo = occluder.matrix_world.inverted()
+    me = obj.data
+    uv = np.array([me.uv_layers.active.data[lp.index].uv[:] for lp in me.loops])
+    co = np.array([(obj.matrix_world @ me.vertices[lp.vertex_index].co)[:] for lp in me.loops])
+    # The plane's affine map uv -> position from three of its corners.
+    A = np.linalg.lstsq(np.c_[uv, np.ones(len(uv))], co, rcond=None)[0]
+    i = (np.arange(R) + 0.5) / R
+    U, V = np.meshgrid(i, i)                                  # rows: v
+    P = np.c_[U.ravel(), V.ravel(), np.ones(R * R)] @ A
+    rng = np.random.default_rng(seed)
+    # Jittered-stratified cosine-weighted directions (Malley: uniform disc points lifted to the hemisphere).
+    nr = int(round(np.sqrt(rays / 2)))
+    a, b = np.meshgrid((np.arange(nr) + 0.5) / nr, (np.arange(2 * nr) + 0.5) / (2 * nr))
+    u1 = (a.ravel() + rng.uniform(-0.5, 0.5, a.size) / nr) ** 1.0
+    u2 = b.ravel() + rng.uniform(-0.5, 0.5, b.size) / (2 * nr)
+    r, phi = np.sqrt(u1), 2 * np.pi * u2
+    D = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0, 1 - u1))], 1)   # the plane's normal: +Z
+    rays = len(D)
+    Y = sh.basis(D, order)
+    n2 = order * order
+    T = np.zeros((R * R, n2))
+    Ml = np.array(Mo)
+    for k, p in enumerate(P):
+        lp = Ml[:3, :3] @ p + Ml[:3, 3]
+        vis = np.array([bvh.ray_cast(Vector(lp), Vector(Ml[:3, :3] @ d))[0] is None for d in D])
+        T[k] = (Y * vis[:, None]).sum(axis=0) / rays             # pdf cos/pi: T = (1/N) sum V y
+    return T @ L[:n2]
+
+
+def vertex_lighting_at_texels(obj, lighting, R):
+    """What the render shows of per-vertex lighting at the texel centres: barycentric over each UV triangle."""
+    me = obj.data
+    me.calc_loop_triangles()
+    i = (np.arange(R) + 0.5) / R
+    U, V = np.meshgrid(i, i)
+    p = np.c_[U.ravel(), V.ravel()]
+    out = np.full((R * R, 3), np.nan)
+    for t in me.loop_triangles:
+        a, b, c = (np.array(me.uv_layers.active.data[li].uv[:]) for li in t.loops)
+        m = np.c_[b - a, c - a]
+        vw = np.linalg.solve(m, (p - a).T).T
+        bc = np.c_[1 - vw.sum(1), vw]
+        inside = (bc >= -1e-9).all(1)
+        out[inside] = bc[inside] @ lighting[list(t.vertices)]
+    return out
+
+
+class TexelBakeCase(unittest.TestCase):
+    """A 4-vertex ground (UV [0, 1]^2) under a hovering sphere, in the band-limited world."""
+
+    R = 24
+
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        cls.T = harness.addon_module('bake.transfer')
+        cls.lm = harness.addon_module('bake.lightmap')
+        cls.images = harness.addon_module('bake.images')
+
+    def setUp(self):
+        self.scene = harness.reset()
+        sup.setup_world(self.scene)
+        self.mat = sup.diffuse_material("Grey")
+        self.ground = plane_with_uv("Ground", size=4.0)
+        self.ground.data.materials.append(self.mat)
+        self.sphere = sup.uv_sphere(location=(0.3, 0.5, 0.9), radius=0.6, mat=self.mat)   # off-centre: no symmetry
+
+    def bake(self, objects, expect='FINISHED', **kw):
+        b = sup.bpy()
+        sup.select_only(objects)
+        args = dict(target='TEXELS', resolution=self.R, order=3, samples=256, mode='SHADOWED')
+        args.update(kw)
+        self.assertEqual(b.ops.prt.bake_transfer(**args), {expect})
+
+    def texel_lighting(self, obj):
+        b = sup.bpy()
+        sup.select_only([obj])
+        self.assertEqual(b.ops.prt.apply_lighting(), {'FINISHED'})
+        img = b.data.images[f"{obj.name} PRT lighting"]
+        return self.images.image_pixels(img)[:, :3].astype(np.float64)
+
+
+class GroundAgainstCyclesTest(TexelBakeCase):
+
+    def test_ground_under_sphere(self):
+        R = self.R
+        ref = cycles_image_bake(self.ground, R, samples=128)
+        L = harness.addon_module('bake.lighting').scene_lighting(self.scene)
+        errs = {}
+        for order in (2, 3):
+            self.bake([self.ground], order=order, samples=1024)
+            ours = self.texel_lighting(self.ground)
+            floor = floor_lighting(self.ground, self.sphere, R, order, L)
+            errs[order] = (sup.rel_error(ours, ref), sup.rel_error(floor, ref))
+        self.bake([self.ground], target='VERTICES', order=3, adaptive=False)
+        vert = vertex_lighting_at_texels(self.ground, sup.prt_lighting(self.ground), R)
+        err_vertex = sup.rel_error(vert, ref)
+        print(f"\nground under a sphere, {R}x{R} texels (1024 rays) vs a Cycles image bake (128 spp): vertex bake "
+              f"{100 * err_vertex:.2f} %; " + "; ".join(f"order {n}: texels {100 * e:.2f} %, SH floor {100 * f:.2f} %"
+                                                       for n, (e, f) in errs.items()))
+        for n, (e, f) in errs.items():
+            self.assertLessEqual(e, 1.15 * f, f"order {n}")
+        self.assertLess(errs[3][0], 0.5 * err_vertex)
+        self.assertGreater(err_vertex, 0.03)          # the vertex bake cannot show the shadow (the case is real)
+
+
+class TexelStorageTest(TexelBakeCase):
+    R = 16
+
+    def test_images_metadata_and_reopen(self):
+        b = sup.bpy()
+        self.bake([self.ground], order=3)
+        me = self.ground.data
+        meta = self.images.read_meta(me)
+        self.assertEqual((meta["target"], meta["resolution"], meta["uv_map"], meta["order"]), ('TEXELS', 16, "UVMap", 3))
+        self.assertEqual(meta["images"], ["Ground PRT t0", "Ground PRT t1", "Ground PRT t2"])
+        self.assertEqual(meta["texels"], 256)
+        self.assertNotIn("prt_t0", me.attributes)
+        values, _ = self.images.read_transfer(b, me)
+        self.assertEqual(values.shape, (256, 9))
+        for name in meta["images"]:
+            img = b.data.images[name]
+            self.assertEqual(img.colorspace_settings.name, 'Non-Color')
+            self.assertTrue(img.is_float)
+            self.assertIsNotNone(img.packed_file)
+        # Signed values are kept: the sphere's shadow makes the y_1^-1 and y_1^1 transfer change sign across it.
+        self.assertLess(values[:, 1].min(), -1e-3)
+        self.assertGreater(values[:, 1].max(), 1e-3)
+        path = harness.tmp_path("lightmap_reopen.blend")
+        b.ops.wm.save_as_mainfile(filepath=path)
+        moved = harness.tmp_path("moved_lightmap.blend")
+        import shutil
+        shutil.copy(path, moved)
+        b.ops.wm.open_mainfile(filepath=moved)
+        me2 = b.data.objects["Ground"].data
+        again, meta2 = self.images.read_transfer(b, me2)
+        np.testing.assert_array_equal(again, values)
+        self.assertEqual(meta2["images"], meta["images"])
+
+    def test_rebake_replaces_images(self):
+        b = sup.bpy()
+        self.bake([self.ground], order=3)
+        self.bake([self.ground], order=2, resolution=8)
+        names = sorted(i.name for i in b.data.images if "PRT" in i.name)
+        self.assertEqual(names, ["Ground PRT t0"])
+        self.assertEqual(tuple(b.data.images["Ground PRT t0"].size), (8, 8))
+        self.bake([self.ground], target='VERTICES', order=2)
+        self.assertIn("prt_t0", self.ground.data.attributes)
+        sup.select_only([self.ground])
+        self.assertEqual(b.ops.prt.clear_transfer(), {'FINISHED'})
+        self.assertFalse(any("PRT t" in i.name for i in b.data.images))
+
+    def snapshot(self):
+        b = sup.bpy()
+        imgs = {i.name: self.images.image_pixels(i).tobytes() for i in b.data.images if "PRT" in i.name}
+        return imgs, sup.state(self.ground.data)
+
+    def test_cancel_and_failure_change_nothing(self):
+        b = sup.bpy()
+        self.bake([self.ground], order=3)
+        before = self.snapshot()
+        steps = self.lm.bake_steps(b.context, [self.ground], dict(order=2, samples=64), resolution=8)
+        next(steps)
+        next(steps)
+        steps.close()                                             # cancel
+        self.assertEqual(self.snapshot(), before)
+        real = self.images.new_float_image
+        calls = []
+
+        def failing(*a, **k):
+            calls.append(1)
+            if len(calls) == 2:
+                raise RuntimeError("disk full")
+            return real(*a, **k)
+        self.images.new_float_image = failing
+        try:
+            with self.assertRaises(self.T.BakeError) as cm:
+                self.T.run(self.lm.bake_steps(b.context, [self.ground], dict(order=3, samples=16), resolution=8))
+        finally:
+            self.images.new_float_image = real
+        self.assertIn("nothing was changed", str(cm.exception))
+        self.assertEqual(self.snapshot(), before)
+        self.assertFalse(any(i.name.startswith("PRT tmp") for i in b.data.images))
+
+    def test_bad_input(self):
+        b = sup.bpy()
+        self.bake([self.ground], order=3)
+        before = self.snapshot()
+        for kw, words in ((dict(resolution=0), "resolution 0"), (dict(resolution=65536), "resolution 65536"),
+                          (dict(uv_map="Lightmap"), "'Lightmap'"), (dict(mode='INTERREFLECTED'), "Vertices")):
+            with self.subTest(**kw):
+                sup.select_only([self.ground])
+                with self.assertRaises(RuntimeError) as cm:         # an operator's error report, in background
+                    b.ops.prt.bake_transfer(target='TEXELS', **kw)
+                self.assertIn(words, str(cm.exception))
+                self.assertEqual(self.snapshot(), before)
+        me = self.ground.data
+        uv = np.empty(len(me.loops) * 2, np.float32)
+        me.uv_layers["UVMap"].data.foreach_get("uv", uv)
+        for bad in (np.nan, 0.5):
+            me.uv_layers["UVMap"].data.foreach_set("uv", np.full_like(uv, bad))
+            me.update()
+            with self.assertRaises(self.T.BakeError) as cm:
+                self.T.run(self.lm.bake_steps(b.context, [self.ground], dict(order=3), resolution=8))
+            self.assertIn("'Ground'", str(cm.exception))
+            me.uv_layers["UVMap"].data.foreach_set("uv", uv)
+            me.update()
+            self.assertEqual(self.snapshot()[0], before[0])
+
+
+
+def cycles_emit_bake(obj, R, samples=4):
+    """Cycles Emit image bake of obj's (PRT) materials over its active UV map: (R * R, 3)."""
+    b = sup.bpy()
+    scene = b.context.scene
+    scene.render.engine = 'CYCLES'
+    scene.cycles.samples = samples
+    img = b.data.images.new("emit_ref", R, R, alpha=True, float_buffer=True, is_data=True)
+    added = []
+    for slot in obj.material_slots:
+        tree = slot.material.node_tree
+        n = tree.nodes.new('ShaderNodeTexImage')
+        n.image = img
+        tree.nodes.active = n
+        added.append((tree, n))
+    try:
+        sup.select_only([obj])
+        assert b.ops.object.bake(type='EMIT', target='IMAGE_TEXTURES', margin=0) == {'FINISHED'}
+        px = harness.addon_module('bake.images').image_pixels(img)[:, :3].astype(np.float64)
+    finally:
+        for tree, n in added:
+            tree.nodes.remove(n)
+        b.data.images.remove(img)
+    return px
+
+
+class TexelShadingTest(TexelBakeCase):
+    R = 16
+
+    def test_materials_read_the_light_map(self):
+        b = sup.bpy()
+        self.bake([self.ground], order=3, samples=64)
+        lit = self.texel_lighting(self.ground)
+        sup.select_only([self.ground])
+        self.assertEqual(b.ops.prt.setup_shading(), {'FINISHED'})
+        mat = self.ground.material_slots[0].material
+        group = mat.node_tree.nodes["PRT Transfer"].node_tree
+        texs = [n for n in group.nodes if n.bl_idname == 'ShaderNodeTexImage']
+        self.assertEqual(sorted(t.image.name for t in texs), ["Ground PRT t0", "Ground PRT t1", "Ground PRT t2"])
+        self.assertTrue(all(t.interpolation == 'Linear' for t in texs))
+        # The shaded color at every texel centre is albedo * lighting (the grey 0.8 Diffuse color); Cycles' bake
+        # samples spread over each texel, so where the shadow's edge crosses a texel the two differ a little.
+        emit = cycles_emit_bake(self.ground, self.R)
+        rel = np.abs(emit - 0.8 * np.maximum(lit, 0)) / np.maximum(0.8 * lit, 1e-3)
+        self.assertLess(float(np.median(rel)), 2e-3)
+        self.assertLess(float(rel.max()), 0.06)
+        flipped = np.abs(emit - 0.8 * lit.reshape(self.R, self.R, 3)[::-1].reshape(-1, 3)) / (0.8 * lit)
+        self.assertGreater(float(flipped.max()), 0.1)     # the scene has no symmetry that would hide a flip
+        # The sphere (vertex-baked or not) keeps its own material; Remove Shading puts the original back.
+        self.assertEqual(b.ops.prt.remove_shading(), {'FINISHED'})
+        self.assertEqual(self.ground.material_slots[0].material, self.mat)
+
+
+
+def load_spot(name="Spot"):
+    """Spot's Catmull-Clark control mesh (tests/data, public domain: spot-README.txt), smooth, with UV seams."""
+    import gzip
+    import os
+    import shutil
+    b = sup.bpy()
+    path = harness.tmp_path("spot_control_mesh.obj")
+    with gzip.open(os.path.join(harness.DATA, "spot_control_mesh.obj.gz"), "rb") as src, open(path, "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    before = set(b.data.objects)
+    b.ops.wm.obj_import(filepath=path, forward_axis='Y', up_axis='Z')
+    ob = next(o for o in b.data.objects if o not in before)
+    ob.name = name
+    for p in ob.data.polygons:
+        p.use_smooth = True
+    return ob
+
+
+def bilinear(img, R, uv):
+    """Blender's Linear image lookup (texel centres at (i + 0.5) / R, edges extended) of img (R * R, C) at uv."""
+    im = np.asarray(img).reshape(R, R, -1)
+    x = np.clip(uv[:, 0] * R - 0.5, 0, R - 1)
+    y = np.clip(uv[:, 1] * R - 0.5, 0, R - 1)
+    x0, y0 = np.minimum(np.floor(x).astype(int), R - 2), np.minimum(np.floor(y).astype(int), R - 2)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    return ((1 - fx) * (1 - fy) * im[y0, x0] + fx * (1 - fy) * im[y0, x0 + 1] +
+            (1 - fx) * fy * im[y0 + 1, x0] + fx * fy * im[y0 + 1, x0 + 1])
+
+
+def seam_points(obj, depsgraph, ts=(0.2, 0.5, 0.8)):
+    """Points along every UV seam of obj's evaluated mesh: uv on one side, uv on the other side, and the uv centroid
+    of each side's face ((P, 2) each)."""
+    me = obj.evaluated_get(depsgraph).to_mesh()
+    try:
+        uv = np.array([d.uv[:] for d in me.uv_layers.active.data])
+        sides = {}
+        for p in me.polygons:
+            lo = list(p.loop_indices)
+            centre = uv[lo].mean(axis=0)
+            for a, b in zip(lo, lo[1:] + lo[:1]):
+                va, vb = me.loops[a].vertex_index, me.loops[b].vertex_index
+                key = (min(va, vb), max(va, vb))
+                sides.setdefault(key, []).append((uv[a], uv[b], centre) if va < vb else (uv[b], uv[a], centre))
+    finally:
+        obj.evaluated_get(depsgraph).to_mesh_clear()
+    out = [[], [], [], []]
+    for pair in sides.values():
+        if len(pair) == 2 and not np.allclose(np.r_[pair[0][:2]], np.r_[pair[1][:2]], atol=1e-6):
+            for t in ts:
+                out[0].append((1 - t) * pair[0][0] + t * pair[0][1])
+                out[1].append((1 - t) * pair[1][0] + t * pair[1][1])
+                out[2].append(pair[0][2])
+                out[3].append(pair[1][2])
+    return [np.array(o) for o in out]
+
+
+def inward(p, centre, step):
+    d = centre - p
+    return p + step * d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+class SeamTest(TexelBakeCase):
+    """Spot (several UV islands, seams) under a Subdivision Surface modifier: no seams in the light map."""
+    R = 64
+
+    def test_no_seams(self):
+        b = sup.bpy()
+        for ob in (self.ground, self.sphere):
+            b.data.objects.remove(ob)
+        spot = load_spot()
+        spot.modifiers.new("Subdivision", 'SUBSURF').levels = 1
+        self.bake([spot], order=3, samples=128)
+        lit = self.texel_lighting(spot)
+        dg = b.context.evaluated_depsgraph_get()
+        a, c, ca, cc = seam_points(spot, dg)
+        self.assertGreater(len(a), 100)
+        la, lc = bilinear(lit, self.R, a)[:, 0], bilinear(lit, self.R, c)[:, 0]
+        seam = np.abs(la - lc) / (0.5 * (la + lc))
+        # The neighbours' own variation: each side's value one texel further inside its island.
+        ia, ic = bilinear(lit, self.R, inward(a, ca, 1.0 / self.R))[:, 0], \
+            bilinear(lit, self.R, inward(c, cc, 1.0 / self.R))[:, 0]
+        step = np.concatenate([np.abs(la - ia) / la, np.abs(lc - ic) / lc])
+        print(f"\nneighbour variation over one texel: median {100 * np.median(step):.2f} %, 90th "
+              f"{100 * np.percentile(step, 90):.2f} %")
+        # The same light map without its border clamping and dilation (texels outside the islands empty): what a
+        # naive rasterizer shows along seams.
+        s = harness.addon_module('bake.texels').texel_samples(spot, dg, self.R)
+        bare = np.zeros_like(lit)
+        bare[s.texels[~s.border]] = lit[s.texels[~s.border]]
+        na, nc = bilinear(bare, self.R, a)[:, 0], bilinear(bare, self.R, c)[:, 0]
+        naive = np.abs(na - nc) / np.maximum(0.5 * (na + nc), 1e-6)
+        print(f"\nSpot seams ({len(a)} points): relative difference across seams median {100 * np.median(seam):.2f} %, "
+              f"90th percentile {100 * np.percentile(seam, 90):.2f} %; without clamping and dilation "
+              f"{100 * np.median(naive):.2f} % / {100 * np.percentile(naive, 90):.2f} %")
+        # Across a seam the light map changes less than between neighbouring points one texel apart inside an
+        # island (no visible seam); a map without clamped borders and dilation has seams far above that.
+        self.assertLess(np.median(seam), np.median(step))
+        self.assertLess(np.percentile(seam, 90), np.percentile(step, 90))
+        self.assertGreater(np.median(naive), 5 * np.median(step))
+        # Island border texels differ from their interior neighbours no more than interior neighbours do.
+        border, interior = self.neighbour_differences(lit[:, 0], s)
+        print(f"texel vs interior neighbour: border texels median {100 * np.median(border):.2f} %, interior texels "
+              f"{100 * np.median(interior):.2f} % ({len(border)} / {len(interior)} texels)")
+        self.assertGreater(len(border), 50)
+        self.assertLess(np.median(border), 1.25 * np.median(interior))
+
+    def neighbour_differences(self, values, s):
+        """Relative differences |v(t) - v(n)| / v(n) over pairs of a covered texel t and a 4-neighbour n that is an
+        interior texel: (pairs whose t is a border texel, pairs whose t is interior)."""
+        R = self.R
+        interior = np.zeros((R, R), bool)
+        interior.ravel()[s.texels[~s.border]] = True
+        border = np.zeros((R, R), bool)
+        border.ravel()[s.texels[s.border]] = True
+        img = values.reshape(R, R)
+        out = ([], [])
+        for dj, di in ((0, 1), (1, 0), (0, -1), (-1, 0)):
+            nb_ok = np.roll(np.roll(interior, -dj, 0), -di, 1)           # the neighbour (j + dj, i + di) is interior
+            nb = np.roll(np.roll(img, -dj, 0), -di, 1)
+            edge = np.zeros((R, R), bool)                                 # no wrap-around at the image edges
+            edge[max(0, -dj):R - max(0, dj), max(0, -di):R - max(0, di)] = True
+            rel = np.abs(img - nb) / np.maximum(nb, 1e-6)
+            out[0].append(rel[border & nb_ok & edge])
+            out[1].append(rel[interior & nb_ok & edge])
+        return np.concatenate(out[0]), np.concatenate(out[1])
 
 
 if __name__ == "__main__":
