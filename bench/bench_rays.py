@@ -59,23 +59,26 @@ def make_rays(geo, count, seed=0):
 
 
 def interleaved(gn, bvh, origins, dirs, chunk, need_distance):
-    """Cast the rays in chunks, GN then the loop per chunk; returns (gn seconds, loop seconds, rays, hits equal)."""
+    """Cast the rays in chunks, GN then the loop per chunk; returns (gn seconds, loop seconds, rays, hits equal,
+    CPU seconds of all threads in GN, in the loop)."""
     import numpy as np
     S = dirs.shape[2]
     per = max(1, chunk // S)
-    t_gn = t_bvh = 0.0
+    t_gn = t_bvh = cpu_gn = cpu_bvh = 0.0
     same = True
     for s in range(0, len(origins), per):
         o, d = origins[s:s + per], np.ascontiguousarray(dirs[:, s:s + per])
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         a = gn.cast(o, d, need_distance)
-        t1 = time.perf_counter()
+        c1, t1 = time.process_time(), time.perf_counter()
+        cpu_gn += c1 - c0
         b = bvh.cast(o, d, need_distance)
-        t2 = time.perf_counter()
+        c2, t2 = time.process_time(), time.perf_counter()
+        cpu_bvh += c2 - c1
         t_gn += t1 - t0
         t_bvh += t2 - t1
         same &= bool(np.array_equal(a[0] >= 0, b[0] >= 0))
-    return t_gn, t_bvh, len(origins) * S, same
+    return t_gn, t_bvh, len(origins) * S, same, cpu_gn, cpu_bvh
 
 
 def child(args):
@@ -93,10 +96,12 @@ def child(args):
         print(f"  GN setup + first cast (BVH build) {time.perf_counter() - t0:.3f} s; "
               f"{len(geo.triangles):,} triangles; affinity {sorted(os.sched_getaffinity(0))}")
         for need in (False, True):
-            t_gn, t_bvh, n, same = interleaved(gn, bvh, origins, dirs, args.chunk, need)
+            t_gn, t_bvh, n, same, cpu, cpu_bvh = interleaved(gn, bvh, origins, dirs, args.chunk, need)
             print(f"  {'hits' if need else 'visibility'}: {n:,} rays in chunks of {args.chunk:,}: GN "
-                  f"{n / t_gn / 1e6:.2f} M rays/s, BVHTree loop {n / t_bvh / 1e6:.2f} M rays/s: "
-                  f"{t_bvh / t_gn:.2f}x (same visibility: {same})")
+                  f"{n / t_gn / 1e6:.2f} M rays/s ({cpu / t_gn:.2f} cores busy, {n / cpu / 1e6:.2f} M rays per "
+                  f"CPU second), BVHTree loop {n / t_bvh / 1e6:.2f} M rays/s ({cpu_bvh / t_bvh:.2f} cores, "
+                  f"{n / cpu_bvh / 1e6:.2f} M per CPU second): {t_bvh / t_gn:.2f}x (same visibility: {same}); "
+                  f"load average {os.getloadavg()[0]:.1f}")
         if args.sizes:
             line = []
             for chunk in (1 << 14, 1 << 16, 1 << 18, 1 << 20):
