@@ -1,6 +1,10 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Transfer estimators of one object: unshadowed, shadowed (adaptive), split-sun visibility.
 
+Direction groups: an element's samples with the same shading normal (a smooth vertex's corners) share one ray
+sequence, cast from their positions in turn; below, "sample s" of the estimate stands for such a group (weight
+w_s = the sum of its samples' weights, normal n_s).
+
 The bounce-0 transfer of a stored element e with samples s (``samples.Samples``) is sum_s w_s T_s, T_s the transfer
 at sample s. Shadowed: the element's Sobol sequence (``directions``) is split over its samples round-robin (ray j
 goes to sample j mod k_e), so the rays per element stay ``samples``; with n_s of the element's N_e rays at sample
@@ -98,46 +102,86 @@ def _chunk(job, oi, smp, ei, rows, start, T):
     arr = geo.objects[oi]
     m = ei.size
     pos, nrm = smp.positions[rows], smp.normals[rows]
-    origins = raycast.ray_origins(job.backend, geo, oi, pos, nrm, job.bias)
-    F = sh.tangent_frames(nrm).astype(np.float32)
+    origins, contact = raycast.contact_origins(job.backend, geo, oi, pos, nrm, job.bias)
+    groups = slice(int(smp.group[rows.start]), int(smp.group[rows.stop - 1]) + 1)
+    gfirst = smp.group_first[groups] - rows.start                     # each group's first sample (chunk rows)
+    F = sh.tangent_frames(nrm[gfirst]).astype(np.float32)
     shifts, ang = object_scrambles(job.settings.seed, arr.name, start, m)
-    k = smp.counts[ei]
-    local = np.searchsorted(smp.element[rows], ei)                    # first sample row of each element
-    acc = _Sums(smp.weights[rows], local, k, order)
+    efg = np.searchsorted(smp.group_element[groups], ei)               # each element's first group (chunk)
+    acc = _Sums(smp.group_weight[groups], efg, smp.element_groups[ei], order, gfirst, smp.group_size[groups])
+    acc.faces = _face_planes(smp.face[rows], nrm) if smp.face is not None else None
+    acc.contact = contact if smp.face is not None else None
     yield from _cast_batches(job, oi, ei, origins, F, shifts, ang, acc,
                              f"{arr.name}: {min(start + m, job.progress.total)} vertices")
-    w = acc.weights()
-    T[ei, :nn] = _weighted(sh.cosine_lobe(nrm, order) * INV_PI - acc.occ / np.maximum(acc.n, 1)[:, None], w, local)
+    lobe = sh.cosine_lobe(nrm[gfirst], order) * INV_PI
+    T[ei, :nn] = _weighted(lobe - acc.occ / np.maximum(acc.n, 1)[:, None], acc.weights(), efg)
     job.counts.append(acc.cnt)
     if len(job.sun_dirs):
-        T[ei, nn:] = _sun_visibility(job, origins, nrm, smp.weights[rows], local)
+        local = np.searchsorted(smp.element[rows], ei)
+        T[ei, nn:] = _sun_visibility(job, origins, nrm, smp.weights[rows], local, acc)
         yield job.progress.fraction(m), f"{arr.name}: sun visibility", job.progress.rays
 
 
 class _Sums:
-    """Per-sample accumulators of a chunk: ``occ`` (samples, n*n) sums of y over occluded rays, ``n`` rays per
-    sample, ``cnt`` rays per element; ``w`` the samples' weights, ``local`` each element's first sample, ``k``."""
+    """Per-direction-group accumulators of a chunk: ``occ`` (groups, n*n) sums of y over occluded rays, ``n`` rays
+    per group, ``cnt`` rays per element; ``w`` the groups' weights, ``local`` each element's first group, ``k`` its
+    groups, ``first`` / ``size`` each group's first sample (chunk rows) and sample count."""
 
-    def __init__(self, w, local, k, order):
-        self.w, self.local, self.k = w, local, k
+    def __init__(self, w, local, k, order, first, size):
+        self.w, self.local, self.k, self.first, self.size = w, local, k, first, size
         self.occ = np.zeros((len(w), order * order))
         self.n = np.zeros(len(w), dtype=np.int64)
         self.cnt = np.zeros(len(local), dtype=np.int64)
 
     def weights(self):
-        """The samples' weights renormalized over those that cast rays (all of them once N_e >= k_e)."""
+        """The groups' weights renormalized over those that cast rays (all of them once N_e >= groups)."""
         w = np.where(self.n > 0, self.w, 0.0)
         tot = np.add.reduceat(w, self.local)
         return w / np.repeat(np.where(tot > 0, tot, 1.0), self.k)
 
     def estimate(self, elements):
-        """The occluded part sum_s w_s occ_s / n_s of ``elements`` (indices into the chunk)."""
+        """The occluded part sum_g w_g occ_g / n_g of ``elements`` (indices into the chunk)."""
         per = self.occ / np.maximum(self.n, 1)[:, None]
         return _weighted(per, self.weights(), self.local)[elements]
 
+    def ray_samples(self, pick, active, a, b):
+        """The sample (chunk row) of each ray: its group's samples in turn (ray j is the group's ray j // k)."""
+        i = np.arange(a, b)[None, :] // self.k[active, None]
+        return self.first[pick] + i % self.size[pick]
+
+
+def _face_planes(face, nrm):
+    """(corners (N, 3, 3), winding normals (N, 3), unit normals oriented like the shading normals (N, 3)) of the
+    samples' own triangles (zero normals where degenerate or missing)."""
+    face = np.nan_to_num(face)
+    m = np.cross(face[:, 1] - face[:, 0], face[:, 2] - face[:, 0])
+    ln = np.linalg.norm(m, axis=1)
+    sign = np.where(np.einsum("ij,ij->i", m, nrm) < 0, -1.0, 1.0)
+    return face, m, m * (sign / np.where(ln > 0, ln, 1.0))[:, None]
+
+
+def _own_face(planes, rs, o, d):
+    """The rays that would hit their own sample's triangle first (a smooth normal tilted from the face sends some
+    rays below the face plane: from the vertex itself, where Cycles samples, they leave past the face; from a
+    point inside the face they would hit it), to be counted as misses. ``rs`` sample of each ray, o (R, 3), d (3, R)."""
+    face, m, fn = planes
+    dn = np.einsum("jr,rj->r", d, fn[rs])
+    below = np.flatnonzero(dn < 0)
+    if not below.size:
+        return below
+    s, ob, db = rs[below], o[below], d[:, below].T.astype(np.float64)
+    F, mb = face[s], m[s]
+    t = np.einsum("rj,rj->r", F[:, 0] - ob, fn[s]) / dn[below]
+    q = ob + t[:, None] * db
+    inside = t > 0
+    for i in range(3):
+        a, b = F[:, i], F[:, (i + 1) % 3]
+        inside &= np.einsum("rj,rj->r", np.cross(b - a, q - a), mb) >= 0
+    return below[inside]
+
 
 def _add_hits(acc, dirs, hitmask, pick, order):
-    """Add each occluded ray's y(w) to its sample's sum (rows of ``sh.row_sums`` = the samples of the batch)."""
+    """Add each occluded ray's y(w) to its group's sum (rows of ``sh.row_sums`` = the groups of the batch)."""
     used, row = np.unique(pick, return_inverse=True)
     row = row.reshape(pick.shape)
     L = pick.shape[1]
@@ -168,17 +212,22 @@ def _cast_batches(job, oi, ei, origins, F, shifts, ang, acc, msg):
         def progress(r, _base=prog.rays, _bi=bi):
             return prog.fraction(m * (_bi + 1) / nb), msg, _base + r
 
-        o = origins[pick.ravel()]
+        rs = acc.ray_samples(pick, active, a, b).ravel()
+        o = origins[rs]
         tri, dist = yield from raycast.cast_pieces(job.backend, o, dirs.reshape(3, -1, 1), job.need_hits,
                                                    job.settings.chunk_rays, progress)
+        if acc.faces is not None:
+            tri[_own_face(acc.faces, rs, o, dirs.reshape(3, -1))] = -1
         prog.rays += active.size * L
         acc.cnt[active] += L
         acc.n += np.bincount(pick.ravel(), minlength=len(acc.n))
         hitmask = (tri >= 0).reshape(active.size, L)
+        if acc.contact is not None and acc.contact.any():
+            hitmask |= acc.contact[rs].reshape(active.size, L)      # touching another surface: occluded
         if hitmask.any():
             _add_hits(acc, dirs, hitmask, pick, order)
             if job.need_hits:
-                hit = np.flatnonzero(hitmask.ravel())
+                hit = np.flatnonzero(hitmask.ravel() & (tri >= 0))
                 recs.append((active[hit // L], pick.ravel()[hit], o[hit], dirs.reshape(3, -1)[:, hit].T, tri[hit],
                              dist[hit]))
         if nb > 1:
@@ -187,7 +236,7 @@ def _cast_batches(job, oi, ei, origins, F, shifts, ang, acc, msg):
     if recs:
         r = np.concatenate([h[0] for h in recs])
         s = np.concatenate([h[1] for h in recs])
-        rays_per_weight = acc.n[s] / acc.weights()[s]          # a hit ray of sample s weighs w_s / n_s
+        rays_per_weight = acc.n[s] / acc.weights()[s]          # a hit ray of group g weighs w_g / n_g
         voff = int(job.geo.vertex_offset[oi])
         job.entries.append(bounce.gather_entries(job.geo, voff + ei[r], *(np.concatenate([h[j] for h in recs])
                                                                           for j in range(2, 6)), rays_per_weight))
@@ -206,8 +255,9 @@ def _still_active(job, bi, active, acc, hitmask, prev, calm):
     return active[keep], est[keep]
 
 
-def _sun_visibility(job, origins, nrm, weights, local):
-    """Sun transfer (m, suns) of the chunk's elements: one ray per facing sample and sun."""
+def _sun_visibility(job, origins, nrm, weights, local, acc):
+    """Sun transfer (m, suns) of the chunk's elements: one ray per facing sample and sun (own-face hits do not
+    count; samples touching another surface are in its shadow)."""
     terms = _sun_terms(nrm, job.sun_dirs)
     for s in range(len(job.sun_dirs)):
         lit = np.flatnonzero(terms[:, s] > 0)
@@ -215,6 +265,9 @@ def _sun_visibility(job, origins, nrm, weights, local):
             continue
         d = np.broadcast_to(job.sun_dirs[s].astype(np.float32)[:, None, None], (3, lit.size, 1))
         tri, _ = job.backend.cast(origins[lit], d)
+        if acc.faces is not None:
+            tri[_own_face(acc.faces, lit, origins[lit], d.reshape(3, -1))] = -1
+            tri[acc.contact[lit]] = 0
         terms[lit[tri >= 0], s] = 0.0
         job.progress.sun_rays += lit.size
     return _weighted(terms, weights, local)

@@ -105,7 +105,15 @@ def cast_pieces(backend, origins, dirs, need_distance, chunk_rays, progress):
     return tri, dist
 
 
+CONTACT = 0.01        # a sample within CONTACT x bias of another object's surface touches it
+
+
 def ray_origins(backend, geo, owner, positions, normals, bias):
+    """The origins of :func:`contact_origins` (without the contact mask)."""
+    return contact_origins(backend, geo, owner, positions, normals, bias)[0]
+
+
+def contact_origins(backend, geo, owner, positions, normals, bias):
     """Ray origins p + b n of sample points of object ``owner`` (an object index of ``geo``, or per point a global
     vertex index of the object it belongs to): b = ``bias``, except where another object's
     surface lies within the bias of the offset point (an object resting on another: a sphere's lowest samples on
@@ -115,6 +123,10 @@ def ray_origins(backend, geo, owner, positions, normals, bias):
 
     The object's own triangles are not looked for (a surface of its own mesh folded back within 1e-4 of the scene
     size). One range query per point near another object's bounding box.
+
+    Returns (origins (P, 3), contact (P,) bool): ``contact`` marks points lying on another object's surface (within
+    ``CONTACT`` x bias): two surfaces pressed together, such as a box's bottom on the floor, where the rays' hits are
+    a matter of rounding; their caller counts those rays as occluded.
     """
     starts = positions + bias * normals
     reach = 1.01 * bias         # a surface through the point itself (exact contact) is at distance bias
@@ -126,22 +138,24 @@ def ray_origins(backend, geo, owner, positions, normals, bias):
     for oi in range(len(lo)):
         close |= np.all((starts >= lo[oi] - reach) & (starts <= hi[oi] + reach), axis=1) & (owner != oi)
     idx = np.flatnonzero(close)
+    contact = np.zeros(len(starts), dtype=bool)
     if not idx.size:
-        return starts
+        return starts, contact
     near = backend.find_nearest_range(starts[idx], reach)
     counts = np.fromiter(map(len, near), dtype=np.int64, count=len(near))
     if not counts.any():
-        return starts
+        return starts, contact
     flat = list(chain.from_iterable(near))
     faces = np.fromiter(map(_INDEX, flat), dtype=np.int64, count=len(flat))
     point = idx[np.repeat(np.arange(len(near)), counts)]
     tri_owner = np.searchsorted(geo.triangle_offset, faces, side='right') - 1
     foreign = np.flatnonzero(tri_owner != owner[point])
     if not foreign.size:
-        return starts
+        return starts, contact
     offsets = np.full(len(positions), float(bias))
     locs = np.array([flat[i][0] for i in foreign.tolist()], dtype=np.float64)
     rows = point[foreign]
     dist = np.linalg.norm(locs - positions[rows], axis=1)
     np.minimum.at(offsets, rows, 0.5 * dist)
-    return positions + offsets[:, None] * normals
+    contact[rows[dist <= CONTACT * bias]] = True
+    return positions + offsets[:, None] * normals, contact

@@ -4,33 +4,40 @@
 A :class:`Samples` holds, for one object, N sample points in world space:
 
 - ``positions`` (N, 3) float64 and ``normals`` (N, 3) float64 (unit shading normals);
-- ``element`` (N,) int64: the stored element the sample belongs to (a vertex of the original mesh for ``kind``
-  'VERTEX'; a texel for light maps), sorted ascending, every valid element has at least one sample;
+- ``element`` (N,) int64: the stored element the sample belongs to (a vertex of the evaluated mesh for ``kind``
+  'VERTEX'), sorted ascending, every valid element has at least one sample; ``counts`` (E,) samples per element;
 - ``weights`` (N,) float64: the sample's share of its element (they sum to 1 per element);
-- ``rank`` (N,) int64: the sample's index among its element's samples (0, 1, ...), and ``counts`` (E,) int64 the
-  number of samples of each element; an element's ray budget is split over its samples round-robin (ray j of the
-  element's sequence goes to its sample ``j mod counts``), so the rays per element stay ``samples``.
+- ``group`` (N,) int64: direction groups, the samples of an element with the same normal (contiguous ids). An
+  element's ray budget is split over its groups round-robin, and a group's rays over its samples in turn, so the
+  rays per element stay ``samples`` (``estimate``); ``group_first``, ``group_size``, ``group_element``,
+  ``group_weight`` (G,) and ``element_groups`` (E,) describe them;
+- ``face`` (N, 3, 3) or None: each sample's own triangle (corner samples), for the own-face test of ``estimate``.
 
 ``element_count`` is the number of stored elements (E); ``valid`` (E,) bool marks those that get a transfer.
 
 Vertex samples at junctions (:func:`corner_samples`, what the bake uses): Cycles bakes a vertex color as the mean
 over the vertex's face corners, each shaded at a point inside the corner's (first) triangle with the corner's
 normal. Sampling exactly at the vertex is ambiguous where the vertex lies on another object's surface (a floor
-vertex under a wall: rays start on the wall and may or may not see it). So each corner's sample sits ``NUDGE`` (2%)
-of the way from the vertex toward the centroid of the first loop triangle holding that corner, with the corner's
-shading normal (the vertex normal for smooth faces; the face normal for flat faces, sharp edges' split normals and
-custom normals, as the render uses them), and every corner has the same weight 1/corners.
+vertex under a wall: rays start on the wall and may or may not see it). So each corner's sample sits inside its
+face, ``NUDGE`` (2%) of the way from the vertex toward the centroid of the corner's ear (previous, this and next
+corner of the face) but no farther than a few ray offsets (``transfer.NUDGE_BIASES``), with the corner's shading
+normal (the vertex normal for smooth faces; the face normal for flat faces, sharp edges' split normals and custom
+normals, as the render uses them), and every corner has the same weight 1/corners. The estimators (``estimate``)
+ignore a sample's rays that would hit its own face (a smooth normal tilted from the face) and count the rays of a
+sample lying on another object's surface (a box's bottom on the floor) as occluded.
 """
 
 import numpy as np
 
 NUDGE = 0.02        # corner samples: the fraction of the way from the vertex toward its triangle's centroid
+SAMPLING = 'corners'        # the bake's vertex samples, recorded in the metadata
+SMOOTH_TOLERANCE = 1e-5     # a corner normal this close to the vertex normal (per component) is the vertex normal
 
 
 class Samples:
     """Sample points of one object (see the module docstring)."""
 
-    def __init__(self, kind, element_count, valid, positions, normals, element, weights):
+    def __init__(self, kind, element_count, valid, positions, normals, element, weights, group=None):
         self.kind = kind
         self.element_count = int(element_count)
         self.valid = np.asarray(valid, dtype=bool)
@@ -39,17 +46,24 @@ class Samples:
         self.element = np.asarray(element, dtype=np.int64)
         self.weights = np.asarray(weights, dtype=np.float64)
         self.counts = np.bincount(self.element, minlength=self.element_count).astype(np.int64)
-        first = np.concatenate([[0], np.cumsum(self.counts)[:-1]])
-        self.rank = np.arange(len(self.element), dtype=np.int64) - first[self.element]
+        # Direction groups: an element's samples with the same normal share one ray sequence (contiguous ids).
+        self.group = np.arange(len(self.element), dtype=np.int64) if group is None else np.asarray(group, np.int64)
+        G = int(self.group[-1]) + 1 if len(self.group) else 0
+        self.group_first = np.searchsorted(self.group, np.arange(G))
+        self.group_size = np.bincount(self.group, minlength=G).astype(np.int64)
+        self.group_element = self.element[self.group_first]
+        self.group_weight = np.bincount(self.group, self.weights, minlength=G)
+        self.element_groups = np.bincount(self.group_element, minlength=self.element_count).astype(np.int64)
+        self.face = None          # (N, 3, 3) each sample's own triangle (corner samples), NaN for none
 
     def __len__(self):
         return len(self.element)
 
 
-def object_samples(arr, every_vertex, obj=None, depsgraph=None):
+def object_samples(arr, every_vertex, obj=None, depsgraph=None, max_nudge=np.inf):
     """The samples the bake uses for :class:`~.mesh.MeshArrays` ``arr`` (of ``obj`` when it is an object):
-    :func:`vertex_samples`."""
-    return vertex_samples(arr, every_vertex)
+    :func:`corner_samples`, nudged at most ``max_nudge`` into the faces."""
+    return corner_samples(arr, obj, depsgraph, max_nudge=max_nudge, every_vertex=every_vertex)
 
 
 def vertex_samples(arr, every_vertex=True):
@@ -75,55 +89,75 @@ def _world_normals(n, A):
 
 
 def _mesh_loops(ob_eval):
-    """(loop triangles' loops (T, 3), loop vertices (L,), corner normals (L, 3)) of an evaluated object's mesh."""
+    """(ears (L, 3): per loop the vertices of its corner's ear (previous, this, next corner of its face), loop
+    vertices (L,), corner normals (L, 3)) of an evaluated object's mesh."""
     me = ob_eval.to_mesh()
     try:
-        me.calc_loop_triangles()
-        nt, nl = len(me.loop_triangles), len(me.loops)
-        loops = np.empty(nt * 3, dtype=np.int32)
-        me.loop_triangles.foreach_get("loops", loops)
+        nl, npoly = len(me.loops), len(me.polygons)
         lv = np.empty(nl, dtype=np.int32)
         me.loops.foreach_get("vertex_index", lv)
+        start = np.empty(npoly, dtype=np.int32)
+        me.polygons.foreach_get("loop_start", start)
+        total = np.empty(npoly, dtype=np.int32)
+        me.polygons.foreach_get("loop_total", total)
         cn = np.empty(nl * 3, dtype=np.float32)
         me.corner_normals.foreach_get("vector", cn)
     finally:
         ob_eval.to_mesh_clear()
-    return loops.reshape(nt, 3).astype(np.int64), lv.astype(np.int64), cn.reshape(nl, 3).astype(np.float64)
+    lv = lv.astype(np.int64)
+    face = np.repeat(np.arange(npoly), total)
+    i = np.arange(nl) - np.repeat(start, total)                        # the loop's position in its face
+    n = total[face]
+    s0 = start[face]
+    ears = np.stack([lv[s0 + (i - 1) % n], lv, lv[s0 + (i + 1) % n]], axis=1)
+    return ears, lv, cn.reshape(nl, 3).astype(np.float64)
 
 
-def corner_samples(arr, obj=None, depsgraph=None, nudge=NUDGE):
+def corner_samples(arr, obj=None, depsgraph=None, nudge=NUDGE, max_nudge=np.inf, every_vertex=True):
     """Junction-safe vertex samples of :class:`~.mesh.MeshArrays` ``arr`` (module docstring): one per face corner
-    whose vertex is valid. With ``obj`` and ``depsgraph`` the corners are the evaluated mesh's loops with their
-    corner normals; without (mesh instances), every triangle corner is a corner, with the vertex normal."""
+    of a baked vertex (``arr.bake_rows(every_vertex)``), at most ``max_nudge`` from the vertex. With ``obj`` and
+    ``depsgraph`` the corners are the evaluated mesh's loops with their corner normals; without (mesh instances),
+    every triangle corner is a corner, with the vertex normal. A corner's sample moves toward the centroid of its
+    ear (the triangle of the previous, this and the next corner of its face: from the topology alone, so the same
+    on every evaluation); ``face`` holds each sample's ear (N, 3, 3)."""
+    ears, v, cn, cn_ok = _corners(arr, obj, depsgraph)
     P = arr.positions
-    if obj is not None:
-        ob_eval = obj.evaluated_get(depsgraph)
-        tri_loops, loop_vert, cn = _mesh_loops(ob_eval)
-        cn, cn_ok = _world_normals(cn, np.array(ob_eval.matrix_world, dtype=np.float64)[:3, :3])
-        tri_verts = loop_vert[tri_loops]
-    else:
-        tri_verts = arr.triangles.astype(np.int64)
-        tri_loops = np.arange(tri_verts.size, dtype=np.int64).reshape(-1, 3)
-        loop_vert = tri_verts.ravel()
-        cn, cn_ok = arr.normals[loop_vert], arr.valid[loop_vert]
-    # The first triangle holding each loop (as Cycles' vertex bake), and the loop's corner in it.
-    loops, first = np.unique(tri_loops.ravel(), return_index=True)
-    tri = first // 3
-    v = loop_vert[loops]
-    centroid = P[tri_verts[tri]].mean(axis=1)
-    pos = P[v] + nudge * (centroid - P[v])
-    keep = arr.valid[v] & np.isfinite(pos).all(axis=1)
-    nrm = np.where(cn_ok[loops][:, None], cn[loops], arr.normals[v])      # a degenerate corner: the vertex normal
-    order = np.argsort(v[keep], kind="stable")
-    v, pos, nrm = v[keep][order], pos[keep][order], nrm[keep][order]
-    valid = arr.valid.copy()
+    face = P[ears]
+    step = face.mean(axis=1) - P[v]
+    ln = np.linalg.norm(step, axis=1)
+    pos = P[v] + np.minimum(nudge, max_nudge / np.where(ln > 0, ln, 1.0))[:, None] * step
+    # A smooth corner (its normal the vertex normal, to rounding) or a degenerate one takes the vertex normal.
+    smooth = ~cn_ok | (np.abs(cn - arr.normals[v]).max(axis=1) < SMOOTH_TOLERANCE)
+    nrm = np.where(smooth[:, None], arr.normals[v], cn)
+    baked = np.zeros(arr.vertex_count, dtype=bool)
+    baked[arr.bake_rows(every_vertex)] = True
+    keep = baked[v] & np.isfinite(pos).all(axis=1)
+    v, pos, nrm, face = v[keep], pos[keep], nrm[keep], face[keep]
+    lone = np.flatnonzero(baked & (np.bincount(v, minlength=arr.vertex_count) == 0))   # sampled at the vertex
+    v = np.concatenate([v, lone])
+    pos = np.concatenate([pos, P[lone]])
+    nrm = np.concatenate([nrm, arr.normals[lone]])
+    face = np.concatenate([face, np.full((lone.size, 3, 3), np.nan)])
+    # Groups: the samples of a vertex with the same normal, contiguous (sorted by vertex, then normal).
+    key = np.ascontiguousarray(nrm).view(np.int64)                 # exact equality of the normals' bits
+    order = np.lexsort((key[:, 2], key[:, 1], key[:, 0], v))
+    v, pos, nrm, face, key = v[order], pos[order], nrm[order], face[order], key[order]
+    new = np.ones(len(v), dtype=bool)
+    new[1:] = (v[1:] != v[:-1]) | np.any(key[1:] != key[:-1], axis=1)
     counts = np.bincount(v, minlength=arr.vertex_count)
-    lone = np.flatnonzero(valid & (counts == 0))           # valid vertices of no kept corner: sampled at the vertex
-    if lone.size:
-        v = np.concatenate([v, lone])
-        pos = np.concatenate([pos, P[lone]])
-        nrm = np.concatenate([nrm, arr.normals[lone]])
-        order = np.argsort(v, kind="stable")
-        v, pos, nrm = v[order], pos[order], nrm[order]
-        counts = np.bincount(v, minlength=arr.vertex_count)
-    return Samples('VERTEX', arr.vertex_count, valid, pos, nrm, v, 1.0 / counts[v])
+    out = Samples('VERTEX', arr.vertex_count, baked, pos, nrm, v, 1.0 / counts[v], np.cumsum(new) - 1)
+    out.face = face
+    return out
+
+
+def _corners(arr, obj, depsgraph):
+    """(ears (C, 3) vertex indices, corner vertices (C,), corner normals (C, 3) world, normal ok (C,))."""
+    if obj is None:
+        tv = arr.triangles.astype(np.int64)
+        ears = np.concatenate([np.roll(tv, 1 - j, axis=1) for j in range(3)])   # each triangle corner in turn
+        v = ears[:, 1]
+        return ears, v, arr.normals[v], arr.valid[v]
+    ob_eval = obj.evaluated_get(depsgraph)
+    ears, lv, cn = _mesh_loops(ob_eval)
+    cn, ok = _world_normals(cn, np.array(ob_eval.matrix_world, dtype=np.float64)[:3, :3])
+    return ears, lv, cn, ok

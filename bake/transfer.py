@@ -9,10 +9,14 @@ without the Color pass returns. Shading = albedo * lighting.
 
 Modes
 -----
-- ``UNSHADOWED``: analytic, no rays: T = sh.cosine_lobe(n) / pi.
+Every vertex is the mean over its face corners (as Cycles' vertex bake), each sampled just inside its face with its
+shading normal n_c (``samples.corner_samples``): right where objects meet and at flat-shaded or sharp edges.
+
+- ``UNSHADOWED``: analytic, no rays: T = mean_c sh.cosine_lobe(n_c) / pi.
 - ``SHADOWED``: ray-cast visibility over cosine-weighted, per-vertex randomized Sobol directions w_k (pdf cos/pi,
-  :func:`hemisphere_directions`). The plain estimator is T = (1/N) sum_k V_k y(w_k). The bake uses the unbiased
-  control-variate form T = cosine_lobe(n)/pi - (1/N) sum_{k occluded} y(w_k): the unshadowed part is exact (an
+  ``directions``), the vertex's rays split over its corners (``estimate``). The plain estimator is
+  T = (1/N) sum_k V_k y(w_k). The bake uses the unbiased control-variate form
+  T = cosine_lobe(n)/pi - (1/N) sum_{k occluded} y(w_k) per corner normal: the unshadowed part is exact (an
   unoccluded vertex gets the analytic transfer, no noise); the sum over occluded rays is ``sh.row_sums`` (masked
   moments for order <= 3, the basis at the occluded rays above).
 - ``INTERREFLECTED``: Sloan's multi-bounce transfer, RGB. Bounce 0 is the shadowed transfer T0 of every occluder
@@ -21,8 +25,7 @@ Modes
   where q_k is the hit point, T_{b-1}(q_k) the barycentric interpolation of the hit triangle's vertex transfer and
   albedo the hit face's material color (``mesh.material_albedo``). No cosine factor appears: the samples are
   cosine-distributed. A ray that hits the **back** of a face (the side its normals point away from) is occluded and
-  gathers nothing: per-vertex transfer describes the front side only. Hard edges need split vertices (the transfer of
-  a vertex shared by a floor and a wall is computed about their averaged normal).
+  gathers nothing: per-vertex transfer describes the front side only.
 
 Adaptive sampling (``BakeSettings.adaptive``, default): each vertex casts its Sobol sequence in batches
 [0, 32), [32, 64), [64, 128), ... up to ``samples`` (prefixes of length 2^k are (0, k, 2)-nets, so stopping after
@@ -35,19 +38,27 @@ Split suns (``lighting.scene_suns``, ``BakeSettings.sun``): per vertex and sun o
 V_s; the stored sun transfer is V_s max(n.s, 0)/pi (plus its bounces, RGB, for INTERREFLECTED), so that
 lighting += sun transfer x RGB flux.
 
-Rays start at the vertex offset by ``BIAS_FACTOR`` x the scene's bounding-box diagonal along the normal, so tiny and
+Rays start at the sample offset by ``BIAS_FACTOR`` x the scene's bounding-box diagonal along its normal, so tiny and
 huge scenes bake the same; where another surface lies within that offset (an object resting on the ground), the
-offset shrinks so rays never start beyond it (``rays.ray_origins``). Vertices with a zero normal get zero transfer (counted in the result's warnings).
+offset shrinks so rays never start beyond it, and a sample lying on another object's surface is occluded
+(``rays.contact_origins``). Vertices with a zero normal get zero transfer (counted in the result's warnings).
 
-Storage (layout ``flat4-v1``)
------------------------------
-Per vertex a flat vector of K values: K = n*n (scalar transfer, UNSHADOWED/SHADOWED) or K = 3*n*n (RGB transfer,
-INTERREFLECTED, channel-major: all n*n red coefficients, then green, then blue; coefficient index i = l(l+1)+m).
-With S split suns, ``channels`` values per sun follow (index K + channels*s + c), in the last attribute's padding
-when it has room (order 3 scalar: 9 + 1 of 12 slots). It is split into chunks of four: FLOAT_COLOR POINT
-attributes ``prt_t0``, ``prt_t1``, ... where attribute j holds values 4j..4j+3 as RGBA (the last one zero-padded). ``mesh["prt"]`` holds the metadata: order, mode, samples, bounces,
-channels (1 or 3), count (attributes), layout, rays, seconds, version, vertex_count, adaptive, rays_per_vertex (mean
-over the vertices that cast), no_rays (auto mode skipped it), suns, sun_directions (flat, world space at bake time),
+The stages (each its own module): the plan (``plan``: order, suns, lightings) -> scene geometry (``mesh``) ->
+samples (``samples``) -> ray backend (``rays.make_backend``) -> estimators (``estimate``) -> bounces (``bounce``)
+-> results and storage (here). :func:`bake_steps` is the one entry point.
+
+Storage (layout ``flat4-v1``, ``domain`` POINT)
+-----------------------------------------------
+Per vertex (POINT domain: the mean over its corners, what Cycles' vertex bake stores) a flat vector of K values:
+K = n*n (scalar transfer, UNSHADOWED/SHADOWED) or K = 3*n*n (RGB transfer, INTERREFLECTED, channel-major: all n*n
+red coefficients, then green, then blue; coefficient index i = l(l+1)+m). With S split suns, ``channels`` values per
+sun follow (index K + channels*s + c), in the last attribute's padding when it has room (order 3 scalar: 9 + 1 of
+12 slots). It is split into chunks of four: FLOAT_COLOR POINT attributes ``prt_t0``, ``prt_t1``, ... where
+attribute j holds values 4j..4j+3 as RGBA (the last one zero-padded). ``mesh["prt"]`` holds the metadata: order,
+mode, samples, bounces, channels (1 or 3), count (attributes), layout, domain ('POINT'; readers take a missing one
+as POINT), sampling ('corners': each vertex the mean of its corner samples; missing: bakes sampled at the vertex),
+rays, seconds, version, vertex_count, adaptive, rays_per_vertex (mean over the vertices that cast), no_rays (auto
+mode skipped it), suns, sun_directions (flat, world space at bake time),
 and for an automatic order auto_order, error_budget, predicted_error (percent; -1 when unknown).
 
 The work is the generator :func:`bake_steps`; results are written only after its last step (all or nothing).
@@ -58,7 +69,7 @@ import time
 
 import numpy as np
 
-from .. import sh
+from .. import sh  # noqa: F401  (bench_bake reads T.sh)
 from . import auto, bounce, estimate
 from . import mesh as meshdata
 from . import plan as bakeplan
@@ -74,6 +85,7 @@ PREFIX = "prt_t"
 META_KEY = "prt"
 LIGHTING_ATTR = "prt_lighting"
 BIAS_FACTOR = 1e-4
+NUDGE_BIASES = 3.0            # vertex samples sit at most this many ray offsets into their faces (samples.NUDGE)
 EEVEE_MAX_MESH_ATTRIBUTES = 14
 
 
@@ -382,7 +394,8 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
     yield 0.0, f"evaluated {len(geo.objects)} objects, {geo.vertex_count} vertices, {len(geo.triangles)} triangles", 0
     cast_objects, skip = _ray_objects(geo, objects, settings, result)
     every = settings.mode == 'INTERREFLECTED'           # interreflection gathers from every evaluated vertex
-    samples = {oi: smp.object_samples(geo.objects[oi], every, by_name.get(geo.objects[oi].name), depsgraph)
+    nudge = NUDGE_BIASES * scene_bias(geo.diagonal)
+    samples = {oi: smp.object_samples(geo.objects[oi], every, by_name.get(geo.objects[oi].name), depsgraph, nudge)
                for oi in cast_objects}
     job, T0 = yield from _bounce0(geo, samples, skip, settings, plan)
     receivers = [geo.index_of(ob.name) for ob in objects]
@@ -579,7 +592,8 @@ def _commit(result):
     try:
         for me, r in zip(meshes, result.objects):
             done.append(me)
-            meta = dict(order=s.order, mode=s.mode, samples=s.samples if s.mode != 'UNSHADOWED' else 0,
+            meta = dict(order=s.order, mode=s.mode, domain='POINT', sampling=smp.SAMPLING,
+                        samples=s.samples if s.mode != 'UNSHADOWED' else 0,
                         bounces=s.bounces if s.mode == 'INTERREFLECTED' else 0, channels=s.channels,
                         rays=int(result.rays), seconds=float(result.seconds),
                         adaptive=bool(s.adaptive and s.mode != 'UNSHADOWED'),

@@ -1,0 +1,139 @@
+"""Vertex samples where surfaces meet, against Cycles vertex bakes (DIRECT, shadowed transfer, order 3).
+
+Cycles bakes a vertex as the mean over its face corners, each shaded just inside the corner's triangle with the
+corner's normal; the bake's corner samples do the same, so vertices on another object's surface (a floor vertex at
+the foot of a wall) and the edges of flat-shaded meshes agree with Cycles. Small meshes and 64 Cycles samples.
+"""
+
+import unittest
+
+import numpy as np
+
+import harness
+import test_bake_support as sup
+
+CYCLES_SPP = 64
+
+
+class JunctionCase(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        import bpy
+        cls.bpy = bpy
+
+    def bake(self, objects, **kw):
+        sup.select_only(objects)
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(**kw), {'FINISHED'})
+
+    @staticmethod
+    def luminance(rgb):
+        return np.asarray(rgb) @ np.array([0.2126, 0.7152, 0.0722])
+
+    def junction_ratios(self, ours, ref, co, lines):
+        """Median ours/Cycles luminance over the vertices of each junction line {label: mask}."""
+        out = {}
+        for label, mask in lines.items():
+            self.assertGreater(int(mask.sum()), 2, label)
+            out[label] = float(np.median(self.luminance(ours[mask]) / self.luminance(ref[mask])))
+        return out
+
+
+class TestRoomFloor(JunctionCase):
+    def test_floor_of_an_open_room(self):
+        """Floor and three walls as separate objects meeting at the floor's edges: every junction line within
+        15% of Cycles (median), the whole floor within 8%."""
+        scene = harness.reset()
+        sup.setup_world(scene)
+        mat = sup.diffuse_material("white")
+        h = np.pi / 2
+        floor = sup.grid("Floor", size=2.0, cuts=8, mat=mat)
+        walls = [sup.grid("Back", size=2.0, cuts=4, location=(0, 1, 1), rotation=(h, 0, 0), mat=mat),
+                 sup.grid("Left", size=2.0, cuts=4, location=(-1, 0, 1), rotation=(0, h, 0), mat=mat),
+                 sup.grid("Right", size=2.0, cuts=4, location=(1, 0, 1), rotation=(0, -h, 0), mat=mat)]
+        ref = sup.cycles_bake(floor, samples=CYCLES_SPP)
+        self.bake([floor], mode='SHADOWED', order=3, samples=256)
+        ours = sup.prt_lighting(floor)
+        co = np.array([v.co for v in floor.data.vertices])
+        inner = np.abs(co[:, 0]) < 0.99
+        lines = {"back": (co[:, 1] > 0.99) & inner, "left": (co[:, 0] < -0.99) & (co[:, 1] < 0.99),
+                 "right": (co[:, 0] > 0.99) & (co[:, 1] < 0.99)}
+        ratios = self.junction_ratios(ours, ref, co, lines)
+        err = sup.rel_error(ours, ref)
+        print(f"\nroom floor vs Cycles {CYCLES_SPP} spp: junction medians "
+              + ", ".join(f"{k} {v:.3f}" for k, v in ratios.items()) + f"; floor {100 * err:.2f} %")
+        for label, r in ratios.items():
+            with self.subTest(wall=label):
+                self.assertLess(abs(r - 1.0), 0.15)
+        self.assertLess(err, 0.08)
+        self.assertTrue(all(w.data.get("prt") is None for w in walls), "only the floor was baked")
+
+
+class TestBoxOnFloor(JunctionCase):
+    def test_box_resting_on_a_floor(self):
+        """A box resting on a floor (its sides between two rows of floor vertices): the floor vertices next to each
+        side within 15% of Cycles (median per side), the floor within 8%, the floor under the box dark (the contact
+        shadow is kept), and the box's lowest vertices, which lie on the floor, within 15% (median per side).
+
+        (Floor vertices exactly on a box edge are left out: half their corners lie under the box, and Cycles'
+        shading points there sit on the box's bottom edge, where its hits are a matter of rounding.)"""
+        scene = harness.reset()
+        sup.setup_world(scene)
+        mat = sup.diffuse_material("white")
+        floor = sup.grid("Floor", size=4.0, cuts=16, mat=mat)          # vertex rows every 0.25
+        box = sup.closed_box("Box", size=1.1, cuts=1, inward=False)     # sides at +-0.55
+        box.location = (0, 0, 0.55)
+        box.data.materials.append(mat)
+        refs = [sup.cycles_bake(o, samples=CYCLES_SPP) for o in (floor, box)]
+        self.bake([floor, box], mode='SHADOWED', order=3, samples=256)
+        ours = [sup.prt_lighting(o) for o in (floor, box)]
+        co = np.array([v.co for v in floor.data.vertices])
+        ax, ay = np.abs(co[:, 0]), np.abs(co[:, 1])
+        next_to = lambda a, b, s: (np.abs(a - 0.75) < 1e-6) & (b < 0.6) & (np.sign(s) > 0)
+        lines = {"+x": next_to(ax, ay, co[:, 0]), "-x": next_to(ax, ay, -co[:, 0]),
+                 "+y": next_to(ay, ax, co[:, 1]), "-y": next_to(ay, ax, -co[:, 1])}
+        ratios = self.junction_ratios(ours[0], refs[0], co, lines)
+        bco = np.array([v.co for v in box.data.vertices])
+        low = np.abs(bco[:, 2] + 0.55) < 1e-6
+        sides = {f"box {k}": low & (bco[:, i] * s > 0.54) for k, i, s in
+                 (("+x", 0, 1), ("-x", 0, -1), ("+y", 1, 1), ("-y", 1, -1))}
+        ratios.update(self.junction_ratios(ours[1], refs[1], bco, sides))
+        err = sup.rel_error(ours[0], refs[0])
+        under = np.all(np.abs(co[:, :2]) < 0.55, axis=1)
+        open_floor = np.all(np.abs(co[:, :2]) > 1.5, axis=1)
+        print(f"\nbox on floor vs Cycles {CYCLES_SPP} spp: junction medians "
+              + ", ".join(f"{k} {v:.3f}" for k, v in ratios.items()) + f"; floor {100 * err:.2f} %; under the box "
+              f"{self.luminance(ours[0][under]).max():.4f} "
+              f"(open floor {self.luminance(ours[0][open_floor]).mean():.3f})")
+        for label, r in ratios.items():
+            with self.subTest(side=label):
+                self.assertLess(abs(r - 1.0), 0.15)
+        self.assertLess(err, 0.08)
+        self.assertLess(self.luminance(ours[0][under]).max(), 0.02 * self.luminance(ours[0][open_floor]).mean())
+
+
+class TestFlatCube(JunctionCase):
+    def test_flat_shaded_cube_edges_and_corners(self):
+        """A flat-shaded cube: Cycles bakes its edge and corner vertices as the mean over their faces' normals;
+        the bake agrees within 5% there (the vertex normal alone was ~30% off)."""
+        scene = harness.reset()
+        sup.setup_world(scene)
+        cube = sup.closed_box("Cube", size=1.0, cuts=2, inward=False)
+        cube.data.materials.append(sup.diffuse_material("white"))
+        self.assertFalse(any(p.use_smooth for p in cube.data.polygons))
+        ref = sup.cycles_bake(cube, samples=CYCLES_SPP)
+        self.bake([cube], mode='SHADOWED', order=3, samples=128)
+        ours = sup.prt_lighting(cube)
+        co = np.array([v.co for v in cube.data.vertices])
+        edge = np.count_nonzero(np.abs(np.abs(co) - 0.5) < 1e-6, axis=1) >= 2       # on an edge or a corner
+        err_edge = sup.rel_error(ours, ref, edge)
+        err_face = sup.rel_error(ours, ref, ~edge)
+        print(f"\nflat cube vs Cycles {CYCLES_SPP} spp: edge and corner vertices {100 * err_edge:.2f} %, face "
+              f"interiors {100 * err_face:.2f} %")
+        self.assertGreater(int(edge.sum()), 8)
+        self.assertLess(err_edge, 0.05)
+        self.assertLess(err_face, 0.05)
+
+
+if __name__ == "__main__":
+    unittest.main()
