@@ -20,6 +20,8 @@ leaves every old image and mesh as it was.
 
 import numpy as np
 
+from .errors import BakeError
+
 LAYOUT = "texel4-v1"
 TARGET = "TEXELS"
 META_KEY = "prt"
@@ -28,7 +30,7 @@ LIGHTING_SUFFIX = " PRT lighting"
 _TMP_PREFIX = "PRT tmp "
 
 
-class ImageError(Exception):
+class ImageError(BakeError):
     """Light-map images that cannot be read or written, with a message saying what to do."""
 
 
