@@ -139,7 +139,8 @@ def run(args):
         row = dict(key=name, frame=frame, room=rel_rms(cat(prt), cat(ref)), floor=rel_rms(prt[fi], ref[fi]),
                    away=rel_rms(prt[fi][away], ref[fi][away]),
                    patch=rel_rms(prt[fi][patch], ref[fi][patch]) if patch.any() else float("nan"),
-                   noise=noise, apply=t_apply, cycles=(ta + tb) / 2)
+                   noise=noise, apply=t_apply, cycles=(ta + tb) / 2,
+                   objects={o.name: rel_rms(x, r) for o, x, r in zip(rm.objects, prt, ref)})
         rows.append(row)
         log(f"{name}: room {100 * row['room']:.1f}%, floor {100 * row['floor']:.1f}%, away from walls "
             f"{100 * row['away']:.1f}%, sun patch {100 * row['patch']:.1f}% (Cycles noise {100 * noise:.1f}%, "
@@ -160,6 +161,10 @@ def markdown(res):
         out.append(f"| {r['key']} (frame {r['frame']}) | {100 * r['room']:.1f}% | {100 * r['floor']:.1f}% | "
                    f"{100 * r['away']:.1f}% | {100 * r['patch']:.1f}% | {100 * r['noise']:.1f}% | {r['apply']:.2f} | "
                    f"{r['cycles']:.1f} |")
+    names = list(res["rows"][0]["objects"])
+    out += ["", "Per object (rel RMS):", "", "| key | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    for r in res["rows"]:
+        out.append(f"| {r['key']} | " + " | ".join(f"{100 * r['objects'][n]:.1f}%" for n in names) + " |")
     return "\n".join(out) + "\n"
 
 
