@@ -82,8 +82,11 @@ def cycles_bake(objects, passes, spp, seed):
 
 
 def prt_at(scene, objects, frame):
-    """Apply Lighting at ``frame``: [(V, 3) per object] and seconds."""
+    """Apply Lighting to ``objects`` at ``frame``: [(V, 3) per object] and seconds."""
     scene.frame_set(frame)
+    vl = bpy.context.view_layer
+    for o in vl.objects:
+        o.select_set(o in objects)
     t0 = time.perf_counter()
     bpy.ops.prt.apply_lighting()
     dt = time.perf_counter() - t0
