@@ -310,9 +310,6 @@ class TestSunAgainstCycles(AutoCase):
                             and n.outputs["Sun0"].is_linked for n in tg.nodes))
 
 
-if __name__ == "__main__":
-    unittest.main()
-
 
 class TestDaytimeSuns(AutoCase):
     def test_each_key_sun_gets_its_own_shadow_and_fades_linearly(self):
@@ -349,3 +346,7 @@ class TestDaytimeSuns(AutoCase):
         print(f"\ndaytime key 1 (sunrise, order 3 + its sun) vs Cycles: {err:.4f}")
         self.assertLess(err, 0.06)
         self.assertGreater(np.abs(lit[11] - lit[1]).max(), 0.05, "the keys differ")
+
+
+if __name__ == "__main__":
+    unittest.main()

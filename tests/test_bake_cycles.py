@@ -43,7 +43,7 @@ class TestUnshadowedSphere(CyclesCase):
         analytic = sh.evaluate(sh.irradiance(L), nrm) / np.pi
         np.testing.assert_allclose(ours, analytic, rtol=1e-5, atol=1e-5)
         ref = sup.cycles_bake(sphere, samples=256)
-        err = sup.rel_error(ours, ref)
+        err = sup.rel_rms(ours, ref)
         print(f"\nunshadowed sphere vs Cycles Direct 256 spp: {err * 100:.2f} %")
         self.assertLess(err, 0.03)
 
@@ -59,12 +59,12 @@ class TestShadowedConvergence(CyclesCase):
         unshadowed = []
         self.bake([sphere, ground], mode='UNSHADOWED', order=3)
         unshadowed = [sup.prt_lighting(o) for o in (sphere, ground)]
-        err_u = sup.rel_error(np.concatenate(unshadowed), np.concatenate(refs))
+        err_u = sup.rel_rms(np.concatenate(unshadowed), np.concatenate(refs))
         table = []
         for samples in (4, 16, 256):
             self.bake([sphere, ground], mode='SHADOWED', order=3, samples=samples)
             ours = np.concatenate([sup.prt_lighting(o) for o in (sphere, ground)])
-            table.append((samples, sup.rel_error(ours, np.concatenate(refs))))
+            table.append((samples, sup.rel_rms(ours, np.concatenate(refs))))
         print("\nshadowed sphere on plane vs Cycles Direct 256 spp (order 3, band-limited world)")
         print(f"  unshadowed transfer: {err_u * 100:6.2f} %")
         for s, e in table:
@@ -102,8 +102,8 @@ class TestInterreflectedCornell(CyclesCase):
         shadowed = np.concatenate([sup.prt_lighting(o) for o in walls])
         self.bake(walls, mode='INTERREFLECTED', order=3, samples=128, bounces=3)
         inter = np.concatenate([sup.prt_lighting(o) for o in walls])
-        e_s = sup.rel_error(shadowed, ref, mask)
-        e_i = sup.rel_error(inter, ref, mask)
+        e_s = sup.rel_rms(shadowed, ref, mask)
+        e_i = sup.rel_rms(inter, ref, mask)
         print(f"\nCornell box vs Cycles Direct+Indirect 128 spp: shadowed {e_s * 100:.2f} %, "
               f"interreflected (3 bounces) {e_i * 100:.2f} %")
         self.assertLess(e_i, e_s / 2)
@@ -121,6 +121,47 @@ class TestInterreflectedCornell(CyclesCase):
               f"{g_grn / r_grn:.3f} Cycles {ref_fl[near_green, 1].mean() / ref_fl[near_green, 0].mean():.3f}")
         self.assertGreater(r_red, 1.03 * g_red)
         self.assertGreater(g_grn, 1.03 * r_grn)
+
+
+
+class TestSplitSunInterreflected(CyclesCase):
+    def test_sun_bounces_and_albedo_from_the_bsdf(self):
+        """Under sunrise.exr with its sun split out: a floor next to a red wall, interreflected (2 bounces) against
+        Cycles Direct+Indirect. The wall's viewport color (diffuse_color) is green while its BSDF is red: Cycles
+        bleeds red, and so must the bake (the BSDF color comes first in the albedo lookup)."""
+        import test_auto
+        scene = harness.reset()
+        test_auto.hdri_world(self.bpy, "sunrise")
+        white = sup.diffuse_material("white", (0.8, 0.8, 0.8))
+        red = sup.diffuse_material("red", (0.8, 0.05, 0.05))
+        red.diffuse_color = (0.05, 0.8, 0.05, 1.0)        # differs from the BSDF: a wrong lookup bleeds green
+        h = np.pi / 2
+        floor = sup.grid("Floor", size=2.0, cuts=8, mat=white)
+        wall = sup.grid("Wall", size=2.0, cuts=8, location=(-1, 0, 1), rotation=(0, h, 0), mat=red)
+        objs = [floor, wall]
+        refs = [sup.cycles_bake(o, samples=64, passes={'DIRECT', 'INDIRECT'}, diffuse_bounces=2) for o in objs]
+        co = [np.array([v.co for v in o.data.vertices]) for o in objs]
+        mask = np.concatenate([np.all(np.abs(c[:, :2]) < 0.99, axis=1) for c in co])
+        ref = np.concatenate(refs)
+        sup.select_only(objs)
+        self.assertEqual(self.bpy.ops.prt.world_to_sh(order=3, split_sun=True, force=True), {'FINISHED'})
+        self.assertEqual(len(self.lighting.scene_suns(scene)), 1)
+        got = {}
+        for mode in ('SHADOWED', 'INTERREFLECTED'):
+            self.bake(objs, mode=mode, order=3, samples=64, bounces=2)
+            self.assertEqual(self.transfer.read_meta(floor.data)["suns"], 1)
+            got[mode] = np.concatenate([sup.prt_lighting(o) for o in objs])
+        e_s, e_i = (sup.rel_rms(got[m], ref, mask) for m in ('SHADOWED', 'INTERREFLECTED'))
+        near = (co[0][:, 0] < -0.5) & (co[0][:, 0] > -0.99) & (np.abs(co[0][:, 1]) < 0.9)
+        fl, rf = got['INTERREFLECTED'][:len(co[0])], refs[0]
+        ours_rg, cyc_rg = fl[near, 0].mean() / fl[near, 1].mean(), rf[near, 0].mean() / rf[near, 1].mean()
+        print(f"\nsunrise + split sun, floor and red wall vs Cycles Direct+Indirect 64 spp (relative RMS): "
+              f"shadowed {e_s * 100:.2f} %, interreflected {e_i * 100:.2f} %; floor near the wall R/G ours "
+              f"{ours_rg:.3f}, Cycles {cyc_rg:.3f}")
+        self.assertLess(e_i, 0.06)
+        self.assertLess(e_i, e_s / 2)
+        self.assertGreater(cyc_rg, 1.05, "the test needs visible bleeding")
+        self.assertAlmostEqual(ours_rg, cyc_rg, delta=0.25 * (cyc_rg - 1.0))
 
 
 if __name__ == "__main__":

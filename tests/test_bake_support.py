@@ -1,8 +1,13 @@
 """Shared helpers for the transfer-bake tests (no tests here): scenes, a band-limited world, Cycles reference bakes.
 
-The world is an equirectangular float image of L(w) = 1 + 0.8 z + 0.5 x + 0.15 (3 z^2 - 1) (times a strength): it is
-band-limited to order 3, so order-3 lighting reproduces it exactly and any difference to Cycles comes from the
-transfer and from noise, not from SH truncation of the lighting.
+The world is an equirectangular float image of L(w) = 1 + 0.8 z + 0.5 x + 0.35 y + 0.15 (3 z^2 - 1) + 0.25 x y
+(times a strength; positive everywhere, min 0.11): it is band-limited to order 3, so order-3 lighting reproduces it
+exactly and any difference to Cycles comes from the transfer and from noise, not from SH truncation of the lighting.
+It has y and x y terms (the m = -1 and m = -2 coefficients) and no mirror symmetry, so a sign or mirror bug in y or in
+the m < 0 coefficients changes the lighting.
+
+Errors are relative RMS (``rel_rms``): sqrt(mean_v |a_v - r_v|^2) / sqrt(mean_v |r_v|^2) over vertices v, |.| the
+Euclidean norm over RGB, the same measure as bench/bench_cycles.py and the README's tables.
 """
 
 import math
@@ -19,8 +24,8 @@ def bpy():
 
 def world_radiance(d, strength=1.0):
     d = np.asarray(d, dtype=np.float64)
-    x, z = d[..., 0], d[..., 2]
-    return strength * (1.0 + 0.8 * z + 0.5 * x + 0.15 * (3.0 * z * z - 1.0))
+    x, y, z = d[..., 0], d[..., 1], d[..., 2]
+    return strength * (1.0 + 0.8 * z + 0.5 * x + 0.35 * y + 0.15 * (3.0 * z * z - 1.0) + 0.25 * x * y)
 
 
 def setup_world(scene, strength=1.0, width=256, tint=(1.0, 1.0, 1.0)):
@@ -185,12 +190,12 @@ def prt_lighting(obj):
     return buf.reshape(-1, 4)[:, :3].astype(np.float64)
 
 
-def rel_error(a, ref, mask=None):
-    """mean |a - ref| / mean |ref| over the (masked) vertices and channels."""
-    a, ref = np.asarray(a), np.asarray(ref)
+def rel_rms(a, ref, mask=None):
+    """Relative RMS over the (masked) vertices: sqrt(mean_v |a_v - ref_v|^2) / sqrt(mean_v |ref_v|^2), RGB norms."""
+    a, ref = np.asarray(a, dtype=np.float64), np.asarray(ref, dtype=np.float64)
     if mask is not None:
         a, ref = a[mask], ref[mask]
-    return float(np.mean(np.abs(a - ref)) / np.mean(np.abs(ref)))
+    return float(np.sqrt(np.mean(np.sum((a - ref) ** 2, axis=-1)) / np.mean(np.sum(ref ** 2, axis=-1))))
 
 
 def state(mesh):

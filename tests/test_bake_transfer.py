@@ -211,6 +211,71 @@ class TestShadowing(BakeCase):
         flat, _ = self.T.read_transfer(floor.data)
         self.assertGreater(flat[:, 0].min(), 0.2, "the hidden instance casts nothing")
 
+    def _roof_source(self):
+        """A wide roof mesh, hidden (it shows only where something instances it)."""
+        roof = sup.grid("RoofSrc", size=8.0, cuts=2, location=(0, 0, 0))
+        roof.hide_render = roof.hide_viewport = True
+        roof.location = (0, 0, -50)                     # the source itself is far away (and hidden)
+        return roof
+
+    def _floor_dark_under(self, floor, instancer):
+        """The floor's DC transfer under the instances, then with the instancer hidden (the open sky)."""
+        b = self.bpy
+        b.context.view_layer.update()
+        self.bake_op([floor], mode='SHADOWED', order=3, samples=64)
+        covered = self.T.read_transfer(floor.data)[0][:, 0].copy()
+        instancer.hide_viewport = instancer.hide_render = True
+        b.context.view_layer.update()
+        self.bake_op([floor], mode='SHADOWED', order=3, samples=64)
+        return covered, self.T.read_transfer(floor.data)[0][:, 0]
+
+    def test_particle_instances_cast_shadows(self):
+        """An emitter whose one particle instances the roof 0.5 above the floor (Render As Object) shadows it."""
+        b = self.bpy
+        harness.reset()
+        floor = sup.grid("Floor", size=2.0, cuts=4)
+        roof = self._roof_source()
+        emitter = sup.grid("Emitter", size=0.01, cuts=1, location=(0, 0, 0.5))
+        mod = emitter.modifiers.new("particles", 'PARTICLE_SYSTEM')
+        ps = mod.particle_system.settings
+        ps.count, ps.frame_start, ps.frame_end, ps.lifetime = 1, 0, 0, 1000
+        ps.physics_type = 'NO'
+        ps.emit_from = 'FACE'
+        ps.render_type = 'OBJECT'
+        ps.instance_object = roof
+        ps.particle_size = 1.0
+        ps.use_rotations, ps.rotation_mode = True, 'NONE'    # the roof stays horizontal
+        emitter.show_instancer_for_render = emitter.show_instancer_for_viewport = False
+        b.context.scene.frame_set(1)
+        covered, open_sky = self._floor_dark_under(floor, emitter)
+        self.assertLess(np.abs(covered).max(), 0.01, "under a particle-instanced roof: dark")
+        self.assertGreater(open_sky.min(), 0.2, "the hidden emitter's instances cast nothing")
+
+    def test_geometry_nodes_instances_cast_shadows(self):
+        """A Geometry Nodes modifier instancing the roof on one point 0.5 above the floor shadows it."""
+        b = self.bpy
+        harness.reset()
+        floor = sup.grid("Floor", size=2.0, cuts=4)
+        roof = self._roof_source()
+        holder = b.data.objects.new("GN instancer", b.data.meshes.new("GN instancer"))
+        holder.location = (0, 0, 0.5)
+        b.context.scene.collection.objects.link(holder)
+        tree = b.data.node_groups.new("instance roof", 'GeometryNodeTree')
+        tree.interface.new_socket("Geometry", in_out='OUTPUT', socket_type='NodeSocketGeometry')
+        point = tree.nodes.new('GeometryNodeMeshLine')
+        point.inputs["Count"].default_value = 1
+        info = tree.nodes.new('GeometryNodeObjectInfo')
+        info.inputs["Object"].default_value = roof
+        on_points = tree.nodes.new('GeometryNodeInstanceOnPoints')
+        out = tree.nodes.new('NodeGroupOutput')
+        tree.links.new(point.outputs["Mesh"], on_points.inputs["Points"])
+        tree.links.new(info.outputs["Geometry"], on_points.inputs["Instance"])
+        tree.links.new(on_points.outputs["Instances"], out.inputs[0])
+        holder.modifiers.new("instances", 'NODES').node_group = tree
+        covered, open_sky = self._floor_dark_under(floor, holder)
+        self.assertLess(np.abs(covered).max(), 0.01, "under a geometry-nodes-instanced roof: dark")
+        self.assertGreater(open_sky.min(), 0.2, "the hidden instancer casts nothing")
+
     def _scene(self, scale=1.0, offset=(0, 0, 0)):
         harness.reset()
         o = np.asarray(offset, dtype=np.float64)

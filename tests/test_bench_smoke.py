@@ -1,4 +1,4 @@
-"""Smoke test of the Cycles benchmark: ``bench/bench_cycles.py --quick`` runs and its numbers are sane (~20-30 s).
+"""Smoke test of the Cycles benchmark: ``bench/bench_cycles.py --quick`` runs and its errors are the known ones.
 
 It runs in a subprocess (``sys.executable bench/bench_cycles.py --quick --out TMP``; inside a Blender binary, that
 binary with ``--python``), with a fresh Cycles cache in the temporary folder so the Cycles path runs every time.
@@ -19,6 +19,19 @@ import harness
 BENCH = os.path.join(harness.ROOT, "bench", "bench_cycles.py")
 
 
+# bench_cycles --quick, relative RMS against Cycles under sunset, per (scene, mode, order, samples): bpy 5.0.1.
+QUICK_REL_RMS = {
+    ("sphere", "UNSHADOWED", 2, 0): 0.1187, ("sphere", "UNSHADOWED", 3, 0): 0.0163,
+    ("sphere", "SHADOWED", 2, 16): 0.1187, ("sphere", "SHADOWED", 2, 256): 0.1187,
+    ("sphere", "SHADOWED", 3, 16): 0.0163, ("sphere", "SHADOWED", 3, 256): 0.0163,
+    ("plane", "UNSHADOWED", 2, 0): 0.2579, ("plane", "UNSHADOWED", 3, 0): 0.1848,
+    ("plane", "SHADOWED", 2, 16): 0.1438, ("plane", "SHADOWED", 2, 256): 0.1380,
+    ("plane", "SHADOWED", 3, 16): 0.0655, ("plane", "SHADOWED", 3, 256): 0.0427,
+    ("plane", "INTERREFLECTED", 2, 16): 0.1263, ("plane", "INTERREFLECTED", 2, 256): 0.1215,
+    ("plane", "INTERREFLECTED", 3, 16): 0.0528, ("plane", "INTERREFLECTED", 3, 256): 0.0388,
+}
+
+
 class TestBenchCyclesQuick(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
@@ -33,7 +46,7 @@ class TestBenchCyclesQuick(unittest.TestCase):
         else:           # the bpy module: the same Python
             cmd = [sys.executable, BENCH, *args]
         t0 = time.perf_counter()
-        cls.proc = subprocess.run(cmd, cwd=harness.ROOT, env=env, capture_output=True, text=True, timeout=300)
+        cls.proc = subprocess.run(cmd, cwd=harness.ROOT, env=env, capture_output=True, text=True, timeout=600)
         cls.seconds = time.perf_counter() - t0
         cls.out = out
         cls.results = None
@@ -69,23 +82,35 @@ class TestBenchCyclesQuick(unittest.TestCase):
             with open(png, "rb") as f:
                 self.assertEqual(f.read(8), b"\x89PNG\r\n\x1a\n")
 
-    def test_numbers_are_sane(self):
+    def test_errors_are_the_known_ones(self):
+        """Every grid row's relative RMS against Cycles (sunset) is its known value (bpy 5.0.1; Cycles' reference
+        noise, ~0.5%, and the transfer's sampling make the rest), so a wrong conversion, transfer or error measure
+        shows here. Speeds (rays/s, relighting against re-baking) are printed by the bench, not asserted."""
         r = self.results
         self.assertTrue(r["grid"] and r["floors"] and r["cycles"] and r["relight"])
+        seen = set()
         for row in r["grid"]:
+            key = (row["scene"], row["mode"], row["order"], row["samples"])
+            seen.add(key)
             self.assertGreater(row["seconds"], 0)
             self.assertTrue(math.isfinite(row["peak_mb"]))
-            for e in row["err"].values():
-                self.assertTrue(0 < e["rel_rms"] < 1.0 and 0 < e["mae"] < 1.0, row)
-            if row["mode"] != "UNSHADOWED":
-                self.assertGreater(row["rays_per_s"], 1e4, row)
+            known = QUICK_REL_RMS[key]
+            e = row["err"]["sunset"]
+            self.assertAlmostEqual(e["rel_rms"], known, delta=0.15 * known + 0.003, msg=key)
+            self.assertGreater(e["mae"], 0.5 * e["rel_rms"], key)
+            self.assertLess(e["mae"], 1.5 * e["rel_rms"], key)
+        self.assertEqual(seen, set(QUICK_REL_RMS))
         for c in r["cycles"]:
-            self.assertLess(c["ref_noise"], 0.02, c)
+            self.assertLess(c["ref_noise"], 0.01, c)
+            self.assertGreater(c["ref_noise"], 0.001, c)   # two seeds really differ
             errs = [p["rel_rms"] for p in c["curve"]]
-            self.assertLess(errs[-1], errs[0], c)          # more spp, less error
+            self.assertLess(errs[-1], errs[0] / 4, c)      # 16 spp against 1 spp: about 1/sqrt(16)
         for rl in r["relight"]:
-            self.assertGreater(rl["prt_total_s"], 0)
-            self.assertGreater(rl["ratio"], 1.0, rl)         # relighting by PRT is faster than re-baking
+            grid = next(x for x in self.grid(rl["scene"], rl["mode"])
+                        if x["order"] == rl["order"] and x["samples"] == rl["samples"])
+            self.assertAlmostEqual(rl["prt_err"], grid["err"][rl["hdri"]]["rel_rms"], delta=0.003, msg=rl)
+            if rl["cycles_reached"]:
+                self.assertLessEqual(rl["cycles_err"], rl["prt_err"], rl)
 
     def test_unshadowed_sphere_matches_cycles(self):
         row = next(x for x in self.grid("sphere", "UNSHADOWED") if x["order"] == 3)

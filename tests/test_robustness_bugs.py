@@ -1,4 +1,5 @@
-"""Regression tests for the bugs the hostile-input suite found (each test names the bug and the file it was in)."""
+"""Regression tests for the bugs the hostile-input suite found, all fixed (each test names the bug and the file it
+was in)."""
 
 import os
 import unittest
@@ -30,10 +31,12 @@ def _take_group_name(self):
 BugCase.take_group_name = _take_group_name
 
 
-class TestOpenBugs(BugCase):
+class TestFoundBugs(BugCase):
+    """Bugs in files owned elsewhere, found by the robustness matrix and since fixed there."""
+
     def test_load_hdri_refusal_leaves_no_image(self):
-        """BUG (operators/world.py, bake/world.py setup_hdri_world): a refused Load HDRI (unreadable file, image too
-        small to convert, ...) leaves the image datablock it loaded in bpy.data.images."""
+        """Was a bug (operators/world.py, bake/world.py setup_hdri_world): a refused Load HDRI (unreadable file,
+        image too small to convert, ...) left the image datablock it loaded in bpy.data.images."""
         for name, data in (("robust_bug_notimage.exr", "text"), ("robust_bug_tiny.exr", "tiny")):
             with self.subTest(file=name):
                 path = harness.tmp_path(name)
@@ -48,7 +51,7 @@ class TestOpenBugs(BugCase):
                 self.assertEqual(sorted(i.name for i in self.bpy.data.images), images)
 
     def test_damaged_bake_metadata_gives_a_message(self):
-        """BUG (bake/transfer.py read_meta): metadata with a wrong or missing field (a damaged or future .blend)
+        """Was a bug (bake/transfer.py read_meta): metadata with a wrong or missing field (a damaged or future .blend)
         makes apply_lighting fail with a Python traceback instead of a message."""
         ob = R.ico("Sphere")
         self.bake([ob])
@@ -60,7 +63,7 @@ class TestOpenBugs(BugCase):
         self.assertIn("bake", out.message.lower())
 
     def test_lighting_group_name_conflict_changes_nothing(self):
-        """BUG (bake/lighting.py store): with a non-shader node group named 'PRT Lighting', world_to_sh is refused
+        """Was a bug (bake/lighting.py store): with a non-shader node group named 'PRT Lighting', world_to_sh is refused
         (now with a clear message, bake/nodes.py) but the scene's stored lighting and hash were already
         overwritten: store() writes the scene properties before pushing to the node group."""
         self.take_group_name()
@@ -72,7 +75,7 @@ class TestOpenBugs(BugCase):
         self.assertEqual(R.diff(before, R.snapshot()), [])
 
     def test_non_finite_vertex_position_does_not_disable_shadows(self):
-        """BUG (bake/mesh.py SceneGeometry.diagonal / bake/transfer.py bias): one NaN vertex anywhere in the scene
+        """Was a bug (bake/mesh.py SceneGeometry.diagonal / bake/transfer.py bias): one NaN vertex anywhere in the scene
         makes the scene diagonal NaN, so every ray origin is NaN, every ray misses, and the whole bake is silently
         unshadowed (no warning). Vertices with non-finite positions should be invalid (zero transfer) and left out
         of the diagonal and the BVH."""
@@ -88,14 +91,14 @@ class TestOpenBugs(BugCase):
         self.assertLess(np.abs(T_nan - T_ok).max(), 0.05, "shadows vanished")
 
     def test_empty_mesh_bake_warns(self):
-        """BUG (bake/transfer.py bake_steps): baking a mesh without vertices succeeds silently (writes zero-length
+        """Was a bug (bake/transfer.py bake_steps): baking a mesh without vertices succeeds silently (writes zero-length
         attributes). It should warn that there was nothing to bake."""
         ob = R.mesh_object("Void", [])
         out = self.bake([ob])
         self.assertTrue(any("no vertices" in w for w in out.warnings), out)
 
     def test_apply_lighting_is_all_or_nothing(self):
-        """BUG (operators/bake.py PRT_OT_apply_lighting): with one selected object refused (edited since its bake)
+        """Was a bug (operators/bake.py PRT_OT_apply_lighting): with one selected object refused (edited since its bake)
         the others are still written, while the call fails (its error report makes bpy.ops raise): a refusal that
         changed the scene. Check every object first, write none on refusal."""
         a, b = R.ico("A"), R.ico("B", location=(3, 0, 0))

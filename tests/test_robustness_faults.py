@@ -108,8 +108,8 @@ class TestExceptions(FaultCase):
                    (self.transfer, "_barycentric", 'INTERREFLECTED'), (sh, "cosine_lobe", 'UNSHADOWED'),
                    (self.transfer, "write_transfer", 'SHADOWED')]
         for module, name, mode in targets:
-            if not hasattr(module, name):
-                continue
+            self.assertTrue(hasattr(module, name), f"injection target {module.__name__}.{name} is gone (renamed or "
+                                                   f"moved?): point this test at the function that does that job now")
             for after in (0, 1):
                 with self.subTest(function=name, mode=mode, after=after):
                     self.setUp()

@@ -10,8 +10,7 @@ scene's PRT storage is taken, the operator runs and:
 - on success the written data is finite (transfer, lighting attributes, the SH lighting and its node group), and
   Remove Shading restores the materials exactly as they were before Set Up Shading.
 
-Known bugs in files owned elsewhere are not in this table: they are ``expectedFailure`` tests in
-``test_robustness_bugs.py``.
+The bugs this table found have regression tests of their own in ``test_robustness_bugs.py``.
 """
 
 import math
@@ -802,10 +801,6 @@ class TestRobustnessMatrix(unittest.TestCase):
                     self.assertTrue(any(f.lower() in outcome.message.lower() for f in frag.split("|")),
                                     f"unclear message, expected {frag!r}: {outcome}")
                     after = R.snapshot()
-                    if key == "load_hdri":
-                        # A refused Load HDRI leaves the image datablock it loaded: a known bug, tested in
-                        # test_robustness_bugs.py; everything else must be unchanged.
-                        before.pop("images"), after.pop("images")
                     self.assertEqual(R.diff(before, after), [], "a refusal changed the scene")
                 if opts.get("check"):
                     opts["check"](self, key, outcome)

@@ -133,13 +133,21 @@ class TestNoFilesLeft(unittest.TestCase):
         self.assertEqual(os.listdir(self.work), [])
 
     def test_render_world_leaves_no_files(self):
+        """Every temporary folder render_world makes is gone afterwards (recorded here: other processes on the
+        machine make prt_world_ folders in the system temp folder at the same time)."""
         self.procedural_world()
-        before = set(os.listdir(self._old_tempdir or tempfile.gettempdir()))
+        made = []
+        mkdtemp = tempfile.mkdtemp
+
+        def recording(*a, **kw):
+            made.append(mkdtemp(*a, **kw))
+            return made[-1]
+        tempfile.mkdtemp = recording
+        self.addCleanup(setattr, tempfile, "mkdtemp", mkdtemp)
         px = self.world.render_world(self.scene, width=16, samples=1)
         self.assertEqual(px.shape, (8, 16, 3))
         self.assertNothingWritten()
-        after = set(os.listdir(self._old_tempdir or tempfile.gettempdir()))
-        self.assertFalse([x for x in after - before if x.startswith("prt_world_")])
+        self.assertEqual([d for d in made if os.path.exists(d)], [])
         self.assertNotIn("PRT World Render", [s.name for s in self.bpy.data.scenes])
         self.assertFalse([i.name for i in self.bpy.data.images if "world" in i.name.lower()])
 

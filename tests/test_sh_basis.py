@@ -97,12 +97,51 @@ class TestOrthonormality(unittest.TestCase):
                 G = B.T @ (B * w[:, None])
                 np.testing.assert_allclose(G, np.eye(order * order), rtol=0, atol=1e-12)
 
-    def test_orthonormality_detects_wrong_normalization(self):
-        d, w = sphere_quadrature(4)
-        B = sh.basis(d, 4)
-        B[:, 5] *= 1.001
-        G = B.T @ (B * w[:, None])
-        self.assertGreater(np.abs(G - np.eye(16)).max(), 1e-3)
+
+
+# Golden values of the real SH basis above l = 2, computed once with scipy 1.17.1 (`scipy_real_sh` above:
+# y_l^m = sqrt2 Re Y_l^m, y_l^-m = sqrt2 Im Y_l^m with scipy.special.sph_harm_y, which carries the Condon-Shortley
+# phase), so that basis signs and normalization above l = 2 are checked where scipy is missing (a Blender binary).
+# Direction 0 is (2, -3, 6) / 7, direction 1 is (-6, 3, -2) / 7; each row is m = -l..l.
+GOLDEN_DIRS = np.array([[2.0, -3.0, 6.0], [-6.0, 3.0, -2.0]]) / 7.0
+GOLDEN = {
+    (0, 3): [1.548219332169038e-02, -3.033877898981341e-01, 5.236705515729887e-01, 2.154195739149934e-01,
+             -3.491137010486592e-01, -1.264115791242225e-01, 7.913121031086184e-02],
+    (0, 4): [3.127875395830951e-02, 3.981135425577525e-02, -4.799836649032523e-01, 5.266547135873708e-01,
+             -1.572904633433098e-02, -3.511031423915807e-01, -1.999931937096883e-01, 2.034802550850733e-01,
+             -3.101809767532364e-02],
+    (0, 5): [-2.331529052975438e-02, 8.891990639104838e-02, 7.204526632368932e-02, -6.057875963160197e-01,
+             3.978610942822682e-01, -2.428631019378470e-01, -2.652407295215122e-01, -2.524114984650080e-01,
+             3.682313612099673e-01, -8.817890717112306e-02, -4.764598734723655e-03],
+    (1, 6): [-1.862643401825404e-01, 4.008300404306873e-01, 4.168646427154664e-02, -4.790621270698610e-01,
+             8.442430541772494e-02, 1.976819144151054e-01, 1.015813687928660e-01, -3.953638288302106e-01,
+             -6.331822906329368e-02, 8.710220492179223e-02, 1.215855207920113e-02, 3.715010130821004e-01,
+             -4.952938136672138e-01],
+    (1, 7): [5.446027952991934e-02, 2.061139107197977e-01, -1.883310007172661e-02, -4.654684895776308e-01,
+             1.943836631058904e-01, 3.238880001479321e-01, -1.144045192776385e-01, 2.667070297109527e-01,
+             2.288090385552770e-01, -2.429160001109489e-01, -3.534248420107070e-02, -1.357616427934759e-01,
+             -1.745506835916125e-02, 5.480756262321939e-01, -5.220675072178375e-01],
+    (1, 8): [2.787461191893312e-01, -6.415585282929165e-02, -3.258155205103937e-02, -3.458132644339122e-01,
+             2.670029812718064e-01, 3.476036815228499e-01, -2.743835118700766e-01, -1.315575367176975e-01,
+             -2.537484585815473e-01, 2.631150734353948e-01, 2.057876339025574e-01, -6.320066936779040e-02,
+             7.787586953761036e-02, -3.205098548411868e-01, -8.663730886299174e-02, 6.150112788463014e-01,
+             -4.372000143237414e-01],
+}
+
+
+class TestGoldenValues(unittest.TestCase):
+    def test_bands_3_to_8_against_scipy_values(self):
+        """Runs without scipy: a wrong sign (m < 0, odd m, the phase) or normalization above l = 2 fails here."""
+        B = sh.basis(GOLDEN_DIRS, 9)
+        for (k, l), ref in GOLDEN.items():
+            with self.subTest(direction=k, l=l):
+                np.testing.assert_allclose(B[k, l * l:(l + 1) ** 2], ref, rtol=0, atol=1e-14)
+
+    @unittest.skipUnless(HAVE_SCIPY, "scipy not available (test-only oracle)")
+    def test_golden_values_are_scipy(self):
+        ref = scipy_real_sh(9, GOLDEN_DIRS)
+        for (k, l), vals in GOLDEN.items():
+            np.testing.assert_allclose(vals, ref[k, l * l:(l + 1) ** 2], rtol=0, atol=1e-14)
 
 
 class TestPolesAndHighOrder(unittest.TestCase):

@@ -71,9 +71,12 @@ class TestDirectionsAndNormals(unittest.TestCase):
         for fn in (lambda v: sh.evaluate(sh.irradiance(L), v), lambda v: sh.cosine_lobe(v, 3),
                    lambda v: sh.rh_irradiance(sh.convert_phase(L), v), sh.tangent_frames):
             np.testing.assert_allclose(fn(0.707 * n), fn(n), atol=1e-14)
-        # the unnormalized (wrong) use really differs: 0.707 * E(n) would be a 29% error
-        E = sh.evaluate(sh.irradiance(L), n)
-        self.assertGreater(np.abs(0.707 * E - E).max(), 0.1 * np.abs(E).max())
+        # ... and the values at unit normals are the irradiance: int L(w) max(n.w, 0) dw by quadrature over
+        # 2^18 Fibonacci points (so a function ignoring its normals would fail here, not above).
+        w = sh.fibonacci_sphere(1 << 18)
+        radiance = sh.basis(w, 3) @ L
+        E = np.maximum(n @ w.T, 0.0) @ radiance * (4 * np.pi / len(w))
+        np.testing.assert_allclose(sh.evaluate(sh.irradiance(L), n), E, rtol=0, atol=1e-5 * np.abs(E).max())
 
     def test_zero_normals_raise(self):
         n = random_dirs(5)
@@ -118,6 +121,17 @@ class TestOrdersAndTinyMaps(unittest.TestCase):
         c = sh.project_equirect(img, 2)
         self.assertGreater(c[2], 0)
         self.assertLess(np.abs(c[[1, 3]]).max(), 1e-15)
+
+
+# The windows of order 5 (strength 0.1), written out from their definitions (sh.window's docstring), l = 0..4:
+# sloan 1 / (1 + 0.1 l^2 (l+1)^2) = 1, 1/1.4, 1/4.6, 1/15.4, 1/41; hann (1 + cos(pi l / 5)) / 2;
+# lanczos sin(pi l / 5) / (pi l / 5); gaussian exp(-0.1 l (l+1)) = exp(0, -0.2, -0.6, -1.2, -2).
+WINDOWS_ORDER5 = {
+    "sloan": [1.0, 1 / 1.4, 1 / 4.6, 1 / 15.4, 1 / 41],
+    "hann": [1.0, 0.9045084971874737, 0.6545084971874737, 0.3454915028125263, 0.0954915028125263],
+    "lanczos": [1.0, 0.9354892837886393, 0.7568267286406570, 0.5045511524271047, 0.2338723209471598],
+    "gaussian": [1.0, 0.8187307530779818, 0.5488116360940264, 0.3011942119122021, 0.1353352832366127],
+}
 
 
 class TestDering(unittest.TestCase):
@@ -174,6 +188,7 @@ class TestDering(unittest.TestCase):
                 w = sh.window(5, kind, 0.1)
                 self.assertEqual(w[0], 1.0)
                 self.assertTrue(np.all(np.diff(w) <= 0))
+                np.testing.assert_allclose(w, WINDOWS_ORDER5[kind], rtol=1e-12)
         with self.assertRaises(ValueError):
             sh.window(5, "box")
 

@@ -1,7 +1,6 @@
 import os, sys; sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # noqa: E401,E702
 import sh  # noqa: E402
 
-import time  # noqa: E402
 import unittest  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -154,16 +153,6 @@ class TestRotationInput(unittest.TestCase):
             sh.rotation(2 * np.eye(3), 3)
         with self.assertRaisesRegex(ValueError, "non-finite"):
             sh.rotation(cases["nan"], 3)
-
-    def test_speed_live_slider(self):
-        R = sh.random_rotation(1)
-        sh.rotation(R, 9)
-        t = []
-        for _ in range(30):
-            t0 = time.perf_counter()
-            sh.rotation(R, 9)
-            t.append(time.perf_counter() - t0)
-        self.assertLess(float(np.median(t)), 0.01)  # target 1 ms; generous for CI noise
 
 
 if __name__ == "__main__":

@@ -32,7 +32,11 @@ class TestFibonacci(unittest.TestCase):
         self.assertLess(np.abs(G - np.eye(16)).max(), 2e-3)
         R = sh.random_rotation(3)
         np.testing.assert_allclose(sh.fibonacci_sphere(100, R), sh.fibonacci_sphere(100) @ R.T, atol=0)
-        np.testing.assert_allclose(sh.fibonacci_sphere(50, 7), sh.fibonacci_sphere(50, 7))
+        # A seed means the random rotation of that seed (a seed that were ignored would give the unrotated set).
+        np.testing.assert_allclose(sh.fibonacci_sphere(50, 7), sh.fibonacci_sphere(50) @ sh.random_rotation(7).T,
+                                   atol=1e-15)
+        self.assertGreater(np.abs(sh.fibonacci_sphere(50, 7) - sh.fibonacci_sphere(50, 8)).max(), 0.1)
+        self.assertGreater(np.abs(sh.fibonacci_sphere(50, 7) - sh.fibonacci_sphere(50)).max(), 0.1)
         with self.assertRaises(ValueError):
             sh.fibonacci_sphere(0)
 

@@ -2,7 +2,6 @@
 
 import math
 import os
-import time
 import unittest
 
 import numpy as np
@@ -251,16 +250,23 @@ class TestRenderedWorld(WorldTestCase):
         self.assertLess(err, 0.02)
 
     def test_render_path_agrees_with_image_path(self):
-        for name in ("sunset", "forest"):
-            with self.subTest(hdri=name):
-                image_world(self.bpy, hdri_path(name), mapping=('POINT', (0.1, 0.2, 0.7)))
+        """Cycles rendering the world tree (the render path) against the image path's analytic rotation, for each
+        Mapping type (Texture is the inverse of Point and Vector: mixing them up is off by > 5% of c0 here)."""
+        rot = (0.1, 0.2, 0.7)
+        R = euler(rot)
+        base = sh.project_equirect(exr.read_exr(hdri_path("sunset"))[..., :3], 3)
+        scale = np.abs(base[0]).max()
+        self.assertGreater(np.abs(sh.rotation(R, 3) @ base - sh.rotation(R.T, 3) @ base).max() / scale, 0.05)
+        for name, vtype in (("sunset", 'POINT'), ("forest", 'POINT'), ("sunset", 'VECTOR'), ("sunset", 'TEXTURE')):
+            with self.subTest(hdri=name, vector_type=vtype):
+                image_world(self.bpy, hdri_path(name), mapping=(vtype, rot))
                 img = self.world.convert(self.scene, 3, force=True).coeffs
                 # A sun needs resolution and samples (at 256 px / 8 spp sunset is off by 7% in c1).
                 px = self.world.render_world(self.scene, 512, 32)
                 rend = sh.project_equirect(px, 3)
                 scale = np.abs(img[0]).max()
                 err = np.abs(rend - img).max() / scale
-                print(f"\nrender vs image path, {name}, order 3: max |dc| / c0 = {err:.4f}")
+                print(f"\nrender vs image path, {name}, {vtype} mapping, order 3: max |dc| / c0 = {err:.4f}")
                 self.assertLess(err, 0.01)
 
 
@@ -301,6 +307,21 @@ class CyclesSphere:
         return out.reshape(-1, 4)[:, :3].astype(np.float64)
 
 
+# The SH truncation of each (HDRI, order) on the 24x12 sphere: relative RMS of the stored lighting's irradiance / pi
+# against the exact per-pixel integral (deterministic: the pinned HDRIs and the mesh fix it; bpy 5.0.1 and 4.2.23).
+KNOWN_TRUNCATION = {
+    ("sunset", 3): 0.0162, ("sunset", 5): 0.0052, ("sunset", 9): 0.0013,
+    ("forest", 3): 0.0241, ("forest", 5): 0.0107, ("forest", 9): 0.0033,
+    ("courtyard", 3): 0.0415, ("courtyard", 5): 0.0111, ("courtyard", 9): 0.0022,
+    ("sunrise", 3): 0.0739, ("sunrise", 5): 0.0353, ("sunrise", 9): 0.0142,
+}
+
+
+def within_truncation_and_noise(test, vs_cycles, trunc, noise, margin=0.003):
+    """PRT vs Cycles is at most the two independent errors added in quadrature, plus a small margin."""
+    test.assertLessEqual(vs_cycles, math.hypot(trunc, noise) + margin, (vs_cycles, trunc, noise))
+
+
 class TestAgainstCycles(CyclesSphere, WorldTestCase):
     def test_sphere_irradiance_matches_cycles(self):
         report = []
@@ -329,8 +350,11 @@ class TestAgainstCycles(CyclesSphere, WorldTestCase):
                     vs_cycles = np.sqrt(np.mean((prt - cyc) ** 2)) / scale
                     report.append(f"{name:10s} order {order}: PRT vs Cycles {vs_cycles:.4f}, "
                                   f"truncation {trunc:.4f}, Cycles noise {noise:.4f} (relative RMS)")
-                    # Within truncation + noise (the two add in quadrature at most linearly).
-                    self.assertLessEqual(vs_cycles, trunc + noise + 0.005)
+                    # Each term on its own: the truncation is its known value (zeros from world_to_sh give 1.0), and
+                    # Cycles is off by no more than the truncation and its own noise in quadrature.
+                    self.assertAlmostEqual(trunc, KNOWN_TRUNCATION[name, order],
+                                           delta=0.05 * KNOWN_TRUNCATION[name, order] + 2e-4)
+                    within_truncation_and_noise(self, vs_cycles, trunc, noise)
                 self.assertLess(noise, 0.03)
         print("\n" + "\n".join(report))
 
@@ -399,7 +423,10 @@ class TestSkySun(CyclesSphere, WorldTestCase):
         self.assertLess(rel(with_sun), 0.01)
         self.assertLess(rel(with_sun), rel(naive))
         self.assertGreater(rel(sky_only), 0.1, "the sun matters in this test")
-        self.assertLessEqual(rel(prt), trunc + rel(with_sun) + 0.005)
+        # The converted SH with its sun added back: its truncation is the known one (a lost or doubled sun, or a
+        # zero conversion, is far off), and against Cycles within that truncation and the reference's own error.
+        self.assertAlmostEqual(trunc, 0.040, delta=0.006)
+        within_truncation_and_noise(self, rel(prt), trunc, rel(with_sun))
 
 
 class TestBadInput(WorldTestCase):
