@@ -107,7 +107,7 @@ class TestModifiersAgainstCycles(ContentCase):
         ours = sup.prt_lighting(ob)
         self.bake([ob], mode='UNSHADOWED', order=5)
         unshadowed = sup.prt_lighting(ob)
-        err, err_u = sup.rel_error(ours, ref), sup.rel_error(unshadowed, ref)
+        err, err_u = sup.rel_rms(ours, ref), sup.rel_rms(unshadowed, ref)
         print(f"\n{label} over a ground, shadowed order 5 vs Cycles 256 spp: {err * 100:.2f} % "
               f"(unshadowed {err_u * 100:.2f} %)")
         self.assertEqual(ours.shape, (len(ob.data.vertices), 3))
@@ -170,12 +170,12 @@ class TestShadingThroughModifiers(ContentCase):
         sup.link(applied)
         ob.hide_render = True                                  # the applied copy stands in for it
         ref = sup.cycles_bake(applied, samples=128)
-        err = sup.rel_error(interpolated, ref)
-        flat = sup.rel_error(np.broadcast_to(interpolated.mean(axis=0), ref.shape), ref)
+        err = sup.rel_rms(interpolated, ref)
+        flat = sup.rel_rms(np.broadcast_to(interpolated.mean(axis=0), ref.shape), ref)
         print(f"\nsubsurf Suzanne: interpolated bake vs Cycles at the {len(ref)} subdivided vertices: {err * 100:.2f} % "
               f"(one mean colour: {flat * 100:.2f} %)")
         # The interpolation over the coarse faces costs a few percent (the bake of the vertices themselves: ~1 %).
-        self.assertLess(err, 0.08)
+        self.assertLess(err, 0.11)                # relative RMS (9.5% here; 0.08 was for a mean absolute error)
         self.assertLess(err, flat / 3)
 
 
@@ -203,7 +203,7 @@ class TestRenderVisibility(ContentCase):
         shadowed = self.ground_lighting(ground)
         ground, _ = self.scene(blocked=False)
         free = self.ground_lighting(ground)
-        self.assertGreater(sup.rel_error(shadowed, free), 0.3)
+        self.assertGreater(sup.rel_rms(shadowed, free), 0.3)
         hidings = {
             "hide_render": lambda ob: setattr(ob, "hide_render", True),
             "visible_shadow": lambda ob: setattr(ob, "visible_shadow", False),
@@ -214,11 +214,11 @@ class TestRenderVisibility(ContentCase):
             with self.subTest(label):
                 ground, blocker = self.scene()
                 hide(blocker)
-                self.assertLess(sup.rel_error(self.ground_lighting(ground), free), 1e-3)
+                self.assertLess(sup.rel_rms(self.ground_lighting(ground), free), 1e-3)
         with self.subTest("eye-hidden blocker still shadows (as in a render)"):
             ground, blocker = self.scene()
             blocker.hide_set(True)
-            self.assertLess(sup.rel_error(self.ground_lighting(ground), shadowed), 1e-6)
+            self.assertLess(sup.rel_rms(self.ground_lighting(ground), shadowed), 1e-6)
 
     def _in_hidden_collection(self, ob):
         coll = self.bpy.data.collections.new("Hidden")
