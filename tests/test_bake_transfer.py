@@ -213,11 +213,9 @@ class TestShadowing(BakeCase):
         self.assertGreater(flat[:, 0].min(), 0.2, "the hidden instance casts nothing")
 
     def _roof_source(self):
-        """A wide roof mesh, hidden (it shows only where something instances it)."""
-        roof = sup.grid("RoofSrc", size=8.0, cuts=2, location=(0, 0, 0))
-        roof.hide_render = roof.hide_viewport = True
-        roof.location = (0, 0, -50)                     # the source itself is far away (and hidden)
-        return roof
+        """A wide roof mesh far below the floor (where it shadows nothing): only its instances can cover the floor.
+        It stays visible: the bake leaves out instances of an object hidden from render (bake/visibility.py)."""
+        return sup.grid("RoofSrc", size=8.0, cuts=2, location=(0, 0, -50))
 
     def _floor_dark_under(self, floor, instancer):
         """The floor's DC transfer under the instances, then with the instancer hidden (the open sky)."""
