@@ -1,8 +1,11 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """What a bake is asked to do (:class:`BakeSettings`, with its limits) and the error it raises (:class:`BakeError`).
 
-The leaf of the engine: every other bake module may import it; it imports nothing of the add-on.
+The leaf of the engine: every other bake module may import it; it imports only ``bake.errors`` (where BakeError
+lives, under the add-on's base error).
 """
+
+from .errors import BakeError  # noqa: F401
 
 MODES = ('UNSHADOWED', 'SHADOWED', 'INTERREFLECTED')
 MAX_ORDER = 16
@@ -11,10 +14,6 @@ SHADOW_AWARE_ORDER = 8        # SHADOWED AUTO bakes at this order, then keeps th
 FIRST_BATCH = 32              # adaptive sampling: rays of the first batch (then doubling)
 DEFAULT_TOLERANCE = 0.02      # adaptive sampling: stop when |T_2N - T_N| < tolerance x |T_unshadowed| twice
 CHUNK_RAYS = 1 << 16          # rays per step (a step takes ~0.07 s; 2^17 and 2^18 cast no faster, bench_bake)
-
-
-class BakeError(Exception):
-    """A bake that cannot run, with a message telling the user what to do. Nothing was changed."""
 
 
 class BakeSettings:

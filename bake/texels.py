@@ -22,6 +22,8 @@ The pure-numpy part (:func:`rasterize`, :func:`dilate`) needs no Blender; :func:
 
 import numpy as np
 
+from .errors import BakeError
+
 MIN_RESOLUTION = 1
 MAX_RESOLUTION = 16384
 DEFAULT_MARGIN = 8            # texels of dilation around every island
@@ -30,7 +32,7 @@ CHUNK_CANDIDATES = 1 << 21    # candidate (triangle, texel) pairs processed at o
 _STRICT = 1e-6                # barycentric margin of "strictly inside" (overlap counting; shared edges are not overlaps)
 
 
-class TexelError(Exception):
+class TexelError(BakeError):
     """Texels that cannot be made, with a message saying what to do. Nothing was changed."""
 
 
