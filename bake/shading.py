@@ -76,7 +76,7 @@ def ensure_transfer_group(order, channels, suns=0):
 
 def _attribute_values(group, count):
     """One scalar socket per flat transfer value k = 4j + c, read from the ``prt_t<j>`` attributes."""
-    N, L = group.nodes, group.links
+    N = group.nodes
     f_attr = _framed(group, "Transfer", f"Transfer attributes ({transfer.PREFIX}0..{count - 1})", (-600, 200))
     flat = []
     for j in range(count):
@@ -86,12 +86,18 @@ def _attribute_values(group, count):
         a.label = a.attribute_name
         a.parent = f_attr
         a.location = (-600, -220 * j)
-        sep = N.new('ShaderNodeSeparateXYZ')
-        sep.parent = f_attr
-        sep.location = (-400, -220 * j)
-        L.new(a.outputs["Vector"], sep.inputs[0])
-        flat.extend([sep.outputs[0], sep.outputs[1], sep.outputs[2], a.outputs["Alpha"]])
+        flat.extend(_four_values(group, f_attr, a.outputs["Vector"], a.outputs["Alpha"], (-400, -220 * j)))
     return flat
+
+
+def _four_values(group, frame, rgb, alpha, location):
+    """The four scalar sockets (R, G, B, A) of an RGBA chunk: a Separate XYZ of ``rgb`` (signed values kept), then
+    ``alpha``."""
+    sep = group.nodes.new('ShaderNodeSeparateXYZ')
+    sep.parent = frame
+    sep.location = location
+    group.links.new(rgb, sep.inputs[0])
+    return [sep.outputs[0], sep.outputs[1], sep.outputs[2], alpha]
 
 
 def build_transfer_group(name, order, channels, suns, values):
@@ -420,11 +426,7 @@ def _image_values(image_names, uv_map):
             tex.parent = frame
             tex.location = (-700, -300 * j)
             L.new(uv.outputs["UV"], tex.inputs["Vector"])
-            sep = N.new('ShaderNodeSeparateXYZ')
-            sep.parent = frame
-            sep.location = (-400, -300 * j)
-            L.new(tex.outputs["Color"], sep.inputs[0])
-            flat.extend([sep.outputs[0], sep.outputs[1], sep.outputs[2], tex.outputs["Alpha"]])
+            flat.extend(_four_values(group, frame, tex.outputs["Color"], tex.outputs["Alpha"], (-400, -300 * j)))
         return flat
     return values
 
