@@ -13,6 +13,8 @@ AUTO_ORDER = 0                # BakeSettings.order: choose from the scene's ligh
 SHADOW_AWARE_ORDER = 8        # SHADOWED AUTO bakes at this order, then keeps the order its shadows need
 FIRST_BATCH = 32              # adaptive sampling: rays of the first batch (then doubling)
 DEFAULT_TOLERANCE = 0.02      # adaptive sampling: stop when |T_2N - T_N| < tolerance x |T_unshadowed| twice
+BACKENDS = ('AUTO', 'GEOMETRY_NODES', 'BVH')   # BakeSettings.backend: how rays are cast (bake.rays.make_backend)
+DEFAULT_BACKEND = 'AUTO'
 CHUNK_RAYS = 1 << 16          # rays per step (a step takes ~0.07 s; 2^17 and 2^18 cast no faster, bench_bake)
 
 
@@ -32,12 +34,15 @@ class BakeSettings:
       without rays (it is exactly their shadowed and interreflected transfer).
     - ``sun``: also bake the visibility of the scene's split suns (``lighting.scene_suns``), one ray per vertex
       and sun, stored after the SH transfer (module docstring).
+    - ``backend``: how rays are cast (:data:`BACKENDS`): 'AUTO' (Geometry Nodes Raycast on every core; the
+      single-core BVHTree loop, with a warning, if that fails), 'GEOMETRY_NODES' (an error if it fails) or 'BVH'
+      (the loop alone). They give the same hits.
     - ``mode``, ``bounces`` (INTERREFLECTED), ``seed``, ``chunk_rays`` (rays per step).
     """
 
     def __init__(self, order=3, samples=256, mode='SHADOWED', bounces=2, seed=0, chunk_rays=CHUNK_RAYS,
                  adaptive=True, tolerance=DEFAULT_TOLERANCE, first_batch=FIRST_BATCH, error_budget=2.0,
-                 auto_mode=False, sun=True):
+                 auto_mode=False, sun=True, backend=DEFAULT_BACKEND):
         self.order = int(order)
         self.samples = int(samples)
         self.mode = str(mode)
@@ -50,6 +55,7 @@ class BakeSettings:
         self.error_budget = float(error_budget)
         self.auto_mode = bool(auto_mode)
         self.sun = bool(sun)
+        self.backend = str(backend)
 
     def validate(self):
         if not (1 <= self.order <= MAX_ORDER or self.order == AUTO_ORDER):
@@ -62,6 +68,8 @@ class BakeSettings:
             raise BakeError("Bounces must be 0 or more")
         if self.order == AUTO_ORDER and not self.error_budget > 0:
             raise BakeError("The error budget must be above 0%")
+        if self.backend not in BACKENDS:
+            raise BakeError(f"Unknown ray backend {self.backend!r}: use one of {', '.join(BACKENDS)}")
         if self.first_batch < 1 or self.first_batch & (self.first_batch - 1):
             raise BakeError("The first batch of an adaptive bake must be a power of two")
         return self

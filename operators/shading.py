@@ -2,9 +2,9 @@
 """Shading and daytime operators: PRT materials, lighting keyframes, daytime keys."""
 
 import bpy
-from bpy.props import EnumProperty, IntProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty
 
-from ..bake import daytime, lighting, shading, world
+from ..bake import daytime, glossy, lighting, shading, world
 from ..bake.errors import PRTError
 from .bake import _baked, _selected_meshes
 
@@ -17,6 +17,9 @@ The original materials are kept and come back with Remove Shading"""
     bl_idname = "prt.setup_shading"
     bl_label = "Set Up Shading"
     bl_options = {'REGISTER', 'UNDO'}
+
+    glossy: BoolProperty(name="Glossy", default=True, description="Materials with a specular lobe (Principled "
+                         "BSDF) also get it, relit from the SH lighting; off: diffuse only")
 
     @classmethod
     def poll(cls, context):
@@ -33,7 +36,7 @@ The original materials are kept and come back with Remove Shading"""
         objs = _baked(context)
         skipped = len(_selected_meshes(context)) - len(objs)
         try:
-            warnings = shading.setup(objs)
+            warnings = shading.setup(objs, glossy=self.glossy)
         except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
@@ -43,7 +46,7 @@ The original materials are kept and come back with Remove Shading"""
             lighting.refresh(context.scene) if not daytime.is_animated() else None
         for w in warnings:
             self.report({'WARNING'}, w)
-        msg = f"PRT shading on {len(objs)} object{'s' if len(objs) != 1 else ''}"
+        msg = f"PRT shading on {len(objs)} object{'s' if len(objs) != 1 else ''}" + glossy.summary(objs)
         if skipped:
             msg += f" ({skipped} selected mesh{'es' if skipped != 1 else ''} not baked, skipped)"
         self.report({'INFO'}, msg)
