@@ -131,6 +131,24 @@ class TestSameHits(RaysCase):
             self.assertGreaterEqual(min(tri[0], ref_tri[0]), ground)      # a ground triangle (a tie: any of them)
             self.assertLess(max(abs(dist[0]), abs(ref_dist[0])), 1e-6)
 
+    def test_rows_with_degenerate_and_no_triangles(self):
+        """Hit indices are rows of ``triangles`` even when degenerate rows (left out of the target) come first;
+        a scene without triangles misses everything."""
+        from types import SimpleNamespace
+        P = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1]], float)
+        tris = np.array([[0, 0, 1], [4, 5, 6], [1, 1, 1], [0, 1, 2], [1, 3, 2]], np.int64)
+        geo = SimpleNamespace(positions=P, triangles=tris, diagonal=float(np.sqrt(3)))
+        o = np.array([[0.2, 0.2, 2.0], [0.8, 0.8, 0.5], [0.2, 0.2, 0.5], [5.0, 5.0, 2.0]])
+        d = np.tile(np.array([0, 0, -1], np.float32)[:, None, None], (1, 4, 1))
+        with self.G.GeometryNodesRays(geo) as rays:
+            tri, dist = rays.cast(o, d, True)
+        np.testing.assert_array_equal(tri, [1, 4, 3, -1])
+        np.testing.assert_allclose(dist[:3], [1.0, 0.5, 0.5], rtol=1e-6)
+        empty = SimpleNamespace(positions=np.zeros((0, 3)), triangles=np.zeros((0, 3), np.int64), diagonal=0.0)
+        with self.G.GeometryNodesRays(empty) as rays:
+            vis, _ = rays.cast(o, d)
+        np.testing.assert_array_equal(vis, [-1, -1, -1, -1])
+
 
 class TestNoTrace(RaysCase):
     def scene(self):
