@@ -14,6 +14,7 @@ import numpy as np
 import harness
 import sh
 import test_bake_support as sup
+from test_auto import hdri_world
 
 HDRI = os.path.join(harness.DATA, "hdri")
 
@@ -41,19 +42,6 @@ def euler(rot):
 def rot_z(angle):
     c, s = math.cos(angle), math.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def hdri_world(bpy, name, strength=1.0):
-    world = bpy.data.worlds.new(name)
-    if bpy.app.version < (5, 0, 0):
-        world.use_nodes = True
-    tree = world.node_tree
-    env = tree.nodes.new('ShaderNodeTexEnvironment')
-    env.image = bpy.data.images.load(hdri_path(name), check_existing=True)
-    tree.links.new(env.outputs["Color"], tree.nodes["Background"].inputs["Color"])
-    tree.nodes["Background"].inputs["Strength"].default_value = strength
-    bpy.context.scene.world = world
-    return world
 
 
 class CompositionCase(unittest.TestCase):
@@ -183,7 +171,7 @@ class TestSunInShading(CompositionCase):
         (_, flux), = self.L.scene_suns(self.scene)
         sun_part = st[:, :1] * flux[None, :]
         self.assertGreater(float(sun_part[:, 1].mean()), 0.33 * float(lit[:, 1].mean()), "the sun matters here")
-        self.assertEqual(self.bpy.ops.prt.setup_shading(), {'FINISHED'})
+        self.assertEqual(self.bpy.ops.prt.setup_shading(glossy=False), {'FINISHED'})    # the diffuse part only
         ts.top_camera(self.bpy, self.scene)
         img = ts.render(self.bpy, self.scene, 'CYCLES', harness.tmp_path("sun_shading.exr"))
         centre = int(np.argmin(np.linalg.norm(np.array([v.co for v in obj.data.vertices]), axis=1)))
