@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Automatic settings: model only what the scene needs (issue 8).
+"""Automatic settings: model only what the scene needs.
 
 Order
 -----
@@ -32,12 +32,12 @@ import time
 import numpy as np
 
 from .. import sh
-from . import daytime, lighting, world
+from . import daytime, lighting, schema, world
 
 REFERENCE_ORDER = 16
-DEFAULT_BUDGET = 2.0            # percent
+DEFAULT_BUDGET = schema.DEFAULT_BUDGET     # percent
 FALLBACK_ORDER = 3
-AUTO_KEY = "prt_auto"
+AUTO_KEY = schema.AUTO_KEY
 CHANNELS = "luminance"
 
 
@@ -167,6 +167,20 @@ def bake_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER):
     return n, e, f"the scene's order-{stored} lighting", []
 
 
+def key_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER):
+    """The order Key All uses under Auto Order: the lowest meeting ``budget`` (percent) for the worst time key
+    (each projected at ``REFERENCE_ORDER``), stored with at least ``STORE_MIN_ORDER`` bands like an automatic
+    conversion (shadowed bakes may need more bands than unshadowed light)."""
+    keys = list(scene.prt.time_keys)
+    if not keys:
+        raise world.WorldError("There are no time keys: add some in the Daytime panel")
+    if not float(budget) > 0:
+        raise world.WorldError("The error budget must be above 0%")
+    sets = [daytime.key_coefficients(scene, key, REFERENCE_ORDER)[0] for key in keys]
+    n, _e = sh.choose_order(sets, float(budget) / 100.0, max_order=max_order, channels=CHANNELS)
+    return max(int(n), STORE_MIN_ORDER)
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # Mode: convex and isolated objects need no rays
 
@@ -181,10 +195,7 @@ def lighting_sets(scene, order):
     suns = [] if lighting.raw_suns(scene) else None
     coeffs, _w = world.project_source(scene, world.analyze(scene), order, scene.prt.render_resolution,
                                       scene.prt.render_samples, suns=suns)
-    R = lighting.rotation_matrix(scene)
-    if not np.allclose(R, np.eye(3), atol=1e-12):
-        coeffs = sh.rotation(R, order) @ coeffs
-    return [coeffs * float(scene.prt.strength)]
+    return [lighting.to_scene(scene, coeffs)]
 
 
 def is_convex(positions, triangles, tri_normals, tol):

@@ -18,7 +18,6 @@ import re
 
 import numpy as np
 
-from .. import sh
 from . import lighting, nodes, world
 from .errors import WorldError
 
@@ -97,6 +96,26 @@ def keyed_frames(group=None):
     return sorted(frames)
 
 
+def frame_order(keys):
+    """The indices of the time keys in frame order (ties keep their list order): the order the list shows."""
+    return sorted(range(len(keys)), key=lambda i: (keys[i].frame, i))
+
+
+def swap_with_neighbour(keys, index, step):
+    """Move key ``index`` one place earlier (step -1) or later (+1) in time by swapping its frame with the key next
+    to it in frame order. Returns the neighbour's index, or None when the key is already the first/last."""
+    order = frame_order(keys)
+    pos = order.index(index) + step
+    if not 0 <= pos < len(order):
+        return None
+    other = order[pos]
+    a, b = keys[index], keys[other]
+    if a.frame == b.frame:
+        return other
+    a.frame, b.frame = b.frame, a.frame
+    return other
+
+
 def current_lighting(scene, frame=None):
     """The lighting the materials show at ``frame`` (default: the scene's current frame), (k, 3) float64 or None.
 
@@ -170,12 +189,9 @@ def key_coefficients(scene, key, order, suns=None):
             if img not in had:
                 bpy.data.images.remove(img)     # loaded only to read its pixels: leave no image behind
     Rz = np.array(Matrix.Rotation(key.rotation_z, 3, 'Z'), dtype=np.float64)
-    R = np.array(scene.prt.env_rotation.to_matrix(), dtype=np.float64) @ Rz
-    if not np.allclose(R, np.eye(3), atol=1e-12):
-        coeffs = sh.rotation(R, order) @ coeffs
     if key_suns:
         suns.extend((Rz @ d, np.asarray(f, dtype=np.float64)) for d, f in key_suns)
-    return coeffs * float(scene.prt.strength), [f"time key '{key.name}': {w}" for w in warnings]
+    return lighting.to_scene(scene, coeffs, Rz), [f"time key '{key.name}': {w}" for w in warnings]
 
 
 def _sky_coefficients(scene, key, order, suns=None):
@@ -202,8 +218,9 @@ def _sky_coefficients(scene, key, order, suns=None):
         bpy.data.worlds.remove(tmp)
 
 
-def key_all(scene, order, interpolation='LINEAR'):
-    """Convert every time key of the scene and keyframe the shared group (replacing earlier lighting keys).
+def key_all(scene, order, interpolation='LINEAR', split_sun=None):
+    """Convert every time key of the scene and keyframe the shared group (replacing earlier lighting keys); with
+    ``split_sun`` (default: the scene's Split Sun) each key's dominant sun becomes an exact directional light.
 
     All keys are converted before anything is changed: a missing file changes nothing. Returns (keys, warnings).
     """
@@ -214,7 +231,7 @@ def key_all(scene, order, interpolation='LINEAR'):
     if len(set(frames)) != len(frames):
         dup = sorted({f for f in frames if frames.count(f) > 1})
         raise WorldError(f"Several time keys share frame(s) {dup}: give each key its own frame")
-    split = bool(getattr(scene.prt, "split_sun", False))
+    split = bool(scene.prt.split_sun if split_sun is None else split_sun)
     converted, warnings, all_suns = [], [], []
     for key in keys:
         key_suns = [] if split else None

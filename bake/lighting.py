@@ -22,13 +22,13 @@ replaced (or removed) by every :func:`store`. The full lighting is then SH + sum
 import numpy as np
 
 from .. import sh
-from . import nodes
+from . import nodes, schema
 
-MAX_ORDER = 16          # supported by the whole pipeline (the sh core itself goes far beyond)
-GROUP_NAME = "PRT Lighting"
-RAW_KEY = "prt_lighting_raw"
-ORDER_KEY = "prt_lighting_order"
-SUNS_KEY = "prt_suns"
+MAX_ORDER = schema.MAX_ORDER
+GROUP_NAME = schema.LIGHTING_GROUP_NAME
+RAW_KEY = schema.RAW_KEY
+ORDER_KEY = schema.ORDER_KEY
+SUNS_KEY = schema.SUNS_KEY
 
 
 def lighting_order(scene):
@@ -53,19 +53,26 @@ def rotation_matrix(scene):
     return np.array(scene.prt.env_rotation.to_matrix(), dtype=np.float64)
 
 
+def to_scene(scene, coeffs, pre_rotation=None):
+    """Unrotated coefficients (k, 3) as the scene's materials see them: strength * D(env_rotation @ pre_rotation)
+    @ coeffs (``pre_rotation``: a 3x3 rotation applied first, e.g. a time key's own). The one place the environment
+    rotation and strength are applied."""
+    coeffs = np.asarray(coeffs, dtype=np.float64)
+    R = rotation_matrix(scene)
+    if pre_rotation is not None:
+        R = R @ np.asarray(pre_rotation, dtype=np.float64)
+    if not np.allclose(R, np.eye(3), atol=1e-12):
+        coeffs = sh.rotation(R, int(round(coeffs.shape[0] ** 0.5))) @ coeffs
+    return coeffs * float(scene.prt.strength)
+
+
 def scene_lighting(scene):
     """The scene's current SH lighting: (order**2, 3) float64 = strength * D(env_rotation) @ raw, or None.
 
     This is what the shading and ``apply_lighting`` use (before any keyframed animation of the node group).
     """
     raw = raw_lighting(scene)
-    if raw is None:
-        return None
-    n = lighting_order(scene)
-    R = rotation_matrix(scene)
-    if not np.allclose(R, np.eye(3), atol=1e-12):
-        raw = sh.rotation(R, n) @ raw
-    return raw * float(scene.prt.strength)
+    return None if raw is None else to_scene(scene, raw)
 
 
 def raw_suns(scene):

@@ -10,9 +10,10 @@ that uses it.
 import bpy
 import numpy as np
 
+from . import schema
 from .errors import WorldError
 
-GROUP_NAME = "PRT Lighting"
+GROUP_NAME = schema.LIGHTING_GROUP_NAME
 _OUT = "Group Output"
 
 

@@ -17,7 +17,7 @@ settings gets one shared PRT copy, and re-running setup is idempotent.
 
 import bpy
 
-from . import nodes, transfer
+from . import nodes, schema, transfer
 from .errors import ShadingError
 
 ORIGINAL_KEY = "prt_original"
@@ -307,9 +307,9 @@ def check_object(obj):
     except (KeyError, TypeError, ValueError):
         raise ShadingError(f"'{obj.name}': its PRT bake data is damaged (metadata {sorted(meta)}): bake it again") \
             from None
-    if baked_vertices != len(obj.data.vertices):
-        raise ShadingError(f"'{obj.name}' was edited after baking ({baked_vertices} vertices baked, "
-                           f"{len(obj.data.vertices)} now): bake it again")
+    edited = schema.edited_since_bake(obj.name, meta, len(obj.data.vertices))
+    if edited:
+        raise ShadingError(edited)
     for name in transfer.attribute_names(count):
         attr = obj.data.attributes.get(name)
         if attr is None or attr.domain != 'POINT' or attr.data_type != 'FLOAT_COLOR':
@@ -326,11 +326,9 @@ def setup(objects):
     warnings = []
     for obj, meta in metas:
         order, channels, suns = int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
-        count = transfer.eevee_attribute_count(order, channels, suns)
-        if count > transfer.EEVEE_MAX_MESH_ATTRIBUTES:
-            warnings.append(f"'{obj.name}': order {order} {'RGB' if channels == 3 else 'scalar'} transfer needs "
-                            f"{count} attributes; Eevee allows {transfer.EEVEE_MAX_MESH_ATTRIBUTES} per material, so "
-                            "it renders only in Cycles (bake a lower order for Eevee)")
+        note = schema.eevee_note(order, channels, suns)
+        if note:
+            warnings.append(f"'{obj.name}': {note}")
         mesh = obj.data
         if not obj.material_slots:
             mesh.materials.append(ensure_prt_material(None, order, channels, suns))
@@ -372,3 +370,9 @@ def remove(objects):
     for mat in [m for m in bpy.data.materials if is_prt_material(m) and m.users == 0]:
         bpy.data.materials.remove(mat)
     return restored
+
+
+def layout_mismatch(obj, meta):
+    """True when ``obj`` has PRT materials built for another bake (order, channels, split suns) than ``meta``."""
+    want = _layout(int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0)))
+    return any(is_prt_material(s.material) and s.material.get(LAYOUT_KEY) != want for s in obj.material_slots)

@@ -60,13 +60,13 @@ import zlib
 import numpy as np
 
 from .. import sh
-from . import auto, daytime, lighting, world
+from . import auto, daytime, lighting, schema, world
 from . import mesh as meshdata
 from . import rays as raycast
 from .errors import BakeError
 
-MODES = ('UNSHADOWED', 'SHADOWED', 'INTERREFLECTED')
-MAX_ORDER = 16
+MODES = schema.MODES
+MAX_ORDER = schema.MAX_ORDER
 AUTO_ORDER = 0                # BakeSettings.order: choose from the scene's lighting under the error budget
 SHADOW_AWARE_ORDER = 8        # SHADOWED AUTO bakes at this order, then keeps the order its shadows need
 FIRST_BATCH = 32              # adaptive sampling: rays of the first batch (then doubling)
@@ -77,7 +77,7 @@ PREFIX = "prt_t"
 META_KEY = "prt"
 LIGHTING_ATTR = "prt_lighting"
 BIAS_FACTOR = 1e-4
-EEVEE_MAX_MESH_ATTRIBUTES = 14
+EEVEE_MAX_MESH_ATTRIBUTES = schema.EEVEE_MAX_MESH_ATTRIBUTES
 CHUNK_RAYS = 1 << 16          # rays per step (a step takes ~0.07 s; 2^17 and 2^18 cast no faster, bench_bake)
 ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
 
@@ -156,7 +156,7 @@ def eevee_attribute_count(order, channels, suns=0):
     Beyond the limit the bake still works (Cycles, apply_lighting, export) but Eevee cannot shade it.
     With ``suns`` split suns, each adds ``channels`` values after the SH transfer (in the padding when it has room).
     """
-    return -(-int(channels) * (int(order) ** 2 + int(suns)) // 4)
+    return schema.eevee_attribute_count(order, channels, suns)
 
 
 def eevee_fits(order, channels, suns=0):
@@ -767,12 +767,9 @@ def bake_steps(context_or_scene, objects, settings, write=True):
             result.warnings.append(f"'{name}': {zero} vertices have no normal or a non-finite position (loose or "
                                    "degenerate): zero transfer")
     ch = settings.channels
-    count = eevee_attribute_count(order, ch, ns)
-    if count > EEVEE_MAX_MESH_ATTRIBUTES:
-        result.warnings.append(
-            f"Order {order} {'RGB' if ch == 3 else 'scalar'} transfer needs {count} attributes: more than Eevee's "
-            f"{EEVEE_MAX_MESH_ATTRIBUTES} per material, so it will not shade in Eevee (Cycles and Apply Lighting "
-            f"work). Eevee fits scalar up to order 7 and RGB up to order 4")
+    note = schema.eevee_note(order, ch, ns)
+    if note:
+        result.warnings.append(note)
     result.seconds = time.perf_counter() - t_start
     if write:
         _commit(bpy, result)

@@ -25,7 +25,7 @@ import zlib
 import numpy as np
 
 from .. import sh
-from . import lighting
+from . import lighting, schema
 from .errors import WorldError
 
 import bpy as _bpy
@@ -492,8 +492,8 @@ class Conversion:
 
 def check_order(order):
     order = int(order)
-    if order < 1 or order > lighting.MAX_ORDER:
-        raise WorldError(f"Order {order} is out of range: PRT Bake supports orders 1 to {lighting.MAX_ORDER}")
+    if order < 1 or order > schema.MAX_ORDER:
+        raise WorldError(f"Order {order} is out of range: PRT Bake supports orders 1 to {schema.MAX_ORDER}")
     return order
 
 

@@ -1,13 +1,12 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Transfer operators: bake (modal with progress, or run to the end), apply lighting, clear."""
+"""Transfer operators: bake (modal with progress, or run to the end), apply lighting, clear, select stale."""
 
 import time
 
 import bpy
-import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from ..bake import daytime, lighting, lightmap, transfer
+from ..bake import daytime, lighting, lightmap, props, relight, schema, shading, stale, status, transfer
 from ..bake.errors import BakeError, PRTError
 
 
@@ -21,6 +20,9 @@ def _baked(context):
 
 def _poll_selection(cls, context, need_baked=False):
     if context.scene is None or context.view_layer is None:
+        return False
+    if context.mode != 'OBJECT':
+        cls.poll_message_set("Switch to Object Mode first (Tab): PRT works on the meshes as Object Mode sees them")
         return False
     if not context.selected_objects:
         cls.poll_message_set("Nothing is selected: select the mesh objects")
@@ -65,31 +67,25 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     """Bake SH transfer (shadowing and interreflections) of the selected mesh objects into color attributes"""
     bl_idname = "prt.bake_transfer"
     bl_label = "Bake Transfer"
-    bl_options = {'REGISTER', 'UNDO'}
+    bl_options = {'UNDO'}          # no REGISTER: Adjust Last Operation would re-run a blocking bake
 
-    order: IntProperty(name="Order", description="SH order n: bands 0..n-1, n*n coefficients per channel (0 = "
-                       "automatic: the lowest order whose predicted irradiance error for the scene's lighting, or "
-                       "its worst daytime key, is under the error budget). Eevee shades scalar transfer up to order "
-                       "7 and RGB (interreflected) up to order 4",
-                       default=3, min=0, max=transfer.MAX_ORDER, soft_max=8)
-    error_budget: FloatProperty(name="Error Budget", description="Automatic order: largest predicted truncation "
-                                "error (relative RMS of the unshadowed irradiance's luminance, percent)",
-                                default=2.0, min=0.01, soft_max=10.0, subtype='PERCENTAGE')
-    samples: IntProperty(name="Samples", description="Rays per vertex (the maximum with Adaptive; a power of two is "
-                         "best)", default=256, min=1, soft_max=4096)
-    adaptive: BoolProperty(name="Adaptive", description="Cast rays in doubling batches (32, 64, ...) and stop per "
-                           "vertex once nothing was hit or the transfer has converged", default=True)
-    auto_mode: BoolProperty(name="Skip Unshadowed Objects", description="Convex objects that see no other "
-                            "geometry get their exact unshadowed transfer without casting rays", default=False)
-    mode: EnumProperty(name="Mode", default='SHADOWED',
-                       description="What the transfer captures: shadows, and light bounced between surfaces", items=(
-        ('UNSHADOWED', "Unshadowed", "Clamped cosine only, no rays (fast, no shadows)"),
-        ('SHADOWED', "Shadowed", "Visibility from ray casting: shadows from every visible mesh"),
-        ('INTERREFLECTED', "Interreflected", "Shadows plus light bounced by the surfaces (RGB, colored by the "
-         "materials' base color)"),
-    ))
-    bounces: IntProperty(name="Bounces", description="Indirect bounces (Interreflected mode)", default=2, min=0,
-                         soft_max=8)
+    order: IntProperty(name="Order", description="Detail of the baked shadows and bounces (order n stores n*n values "
+                       "per channel; 0 = automatic: the lowest order meeting the error budget for the scene's "
+                       "lighting). Eevee shades up to order 7 (Shadowed) and 4 (Interreflected). Default: the "
+                       "scene's Bake settings", default=schema.DEFAULT_ORDER, min=0, max=schema.MAX_ORDER, soft_max=8)
+    error_budget: FloatProperty(name="Error Budget", description="Automatic order: largest predicted error of the "
+                                "light on the surfaces, percent", default=schema.DEFAULT_BUDGET, min=0.01,
+                                soft_max=10.0, subtype='PERCENTAGE')
+    samples: IntProperty(name="Samples", description="Rays per vertex: more rays, less noise (the maximum with "
+                         "Adaptive; a power of two is best)", default=256, min=1, soft_max=4096)
+    adaptive: BoolProperty(name="Adaptive", description="Cast rays in doubling batches and stop per vertex once "
+                           "nothing was hit or the result has settled", default=True)
+    auto_mode: BoolProperty(name="No Rays for Unoccluded Objects", description="Convex objects that nothing else "
+                            "can shade get their exact unshadowed transfer without casting rays", default=False)
+    mode: EnumProperty(name="Mode", default='SHADOWED', items=schema.BAKE_MODES,
+                       description="What the transfer captures: shadows, and light bounced between surfaces")
+    bounces: IntProperty(name="Bounces", description="Times light bounces between the surfaces (Interreflected)",
+                         default=2, min=0, soft_max=8)
     target: EnumProperty(name="Target", default='VERTICES', description="Where the transfer is stored", items=(
         ('VERTICES', "Vertices", "Color attributes per vertex: shadows as fine as the mesh"),
         ('TEXELS', "Texels", "Float images over a UV map (a light map): shadows as fine as the texels, on low-poly "
@@ -103,6 +99,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
 
     _timer = None
     _job = None
+    _workspace = None
 
     @classmethod
     def poll(cls, context):
@@ -121,7 +118,9 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
             return lightmap.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map)
         return transfer.bake_steps(context, objects, self._settings())
 
-    def _finish(self, result):
+    def _finish(self, context, result):
+        baked = [context.scene.objects.get(r.name) for r in result.objects]
+        stale.record(context.scene, context.view_layer, [ob for ob in baked if ob is not None])
         for w in result.warnings:
             self.report({'WARNING'}, w)
         self.report({'INFO'}, finish_message(result))
@@ -131,6 +130,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         return {'FINISHED'}
 
     def execute(self, context):
+        props.seed_operator(self, props.bake_operator_values(context.scene.prt))
         objects = _selected_meshes(context)
         last = [0.0]
 
@@ -145,20 +145,21 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
-        return self._finish(result)
+        return self._finish(context, result)
 
     def invoke(self, context, event):
         if bpy.app.background or context.window is None:
             return self.execute(context)
+        props.seed_operator(self, props.bake_operator_values(context.scene.prt))
         try:
             objects = _selected_meshes(context)
             self._job = BakeJob(context, objects, self._settings(), self._steps(context, objects))
         except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
-        wm = context.window_manager
-        wm.progress_begin(0, 1000)
+        wm = context.window_manager      # no progress_begin: the bake is not blocking, the cursor stays normal
         self._timer = wm.event_timer_add(0.02, window=context.window)
+        self._workspace = context.workspace
         wm.modal_handler_add(self)
         return {'RUNNING_MODAL'}
 
@@ -167,13 +168,13 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         if self._timer is not None:
             wm.event_timer_remove(self._timer)
             self._timer = None
-        wm.progress_end()
-        if context.workspace is not None:
-            context.workspace.status_text_set(None)
+        workspace = self._workspace or context.workspace
+        if workspace is not None:
+            workspace.status_text_set(None)     # on the workspace it was set on, whichever is active now
 
     def modal(self, context, event):
         job = self._job
-        if event.type == 'ESC' or job.cancel_requested:
+        if (event.type == 'ESC' and event.value == 'PRESS') or job.cancel_requested:
             job.cancel(context)
             self._cleanup(context)
             self.report({'WARNING'}, "Bake cancelled: nothing was changed")
@@ -191,10 +192,10 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
             raise
         if result is not None:
             self._cleanup(context)
-            return self._finish(result)
-        context.window_manager.progress_update(int(1000 * job.fraction))
-        if context.workspace is not None:
-            context.workspace.status_text_set(f"PRT bake {job.status}  (Esc to cancel)")
+            return self._finish(context, result)
+        workspace = self._workspace or context.workspace
+        if workspace is not None:
+            workspace.status_text_set(f"PRT bake {job.status}  (Esc to cancel)")
         return {'RUNNING_MODAL'}
 
 
@@ -291,76 +292,22 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
             return False
         return True
 
-    @staticmethod
-    def lighting_coefficients(context):
-        """The SH radiance (m*m, 3) to apply (the one place to change for animated lighting), or None."""
-        return daytime.current_lighting(context.scene)   # keyframed (daytime) lighting at the current frame
-
-    @staticmethod
-    def sun_fluxes(context, baked_dirs, tol_degrees=0.5):
-        """The fluxes (suns, 3) of the scene's split suns matching the baked sun directions, or None."""
-        scene = context.scene
-        suns = lighting.scene_suns(scene)
-        if len(suns) != len(baked_dirs):
-            return None
-        out = []
-        for d0, (d, f) in zip(baked_dirs, suns):
-            if float(np.dot(d0, d / np.linalg.norm(d))) < np.cos(np.radians(tol_degrees)):
-                return None
-            out.append(f)
-        if daytime.is_animated():
-            # Daytime keys: each key's sun shines at its own key and fades to the next (keyframed fluxes).
-            return daytime.suns_at(scene.frame_current + scene.frame_subframe, len(suns))
-        return np.array(out)
-
     def execute(self, context):
-        coeffs = self.lighting_coefficients(context)
-        if coeffs is None:
-            self.report({'ERROR'}, "The scene has no SH lighting: run Convert World first")
+        out = relight.apply_lighting(context.scene, _baked(context), context.view_layer)
+        for e in out.errors:               # a refusal writes nothing
+            self.report({'ERROR'}, e)
+        for w in out.warnings:
+            self.report({'WARNING'}, w)
+        if out.errors or not out.done:
             return {'CANCELLED'}
-        todo, errors = [], []
-        for ob in _baked(context):
-            me = ob.data
-            store = lightmap if lightmap.is_baked(me) else transfer
-            try:
-                T, meta = store.read_transfer(me)
-                if store is transfer and int(meta.get("vertex_count", -1)) != len(me.vertices):
-                    raise BakeError(f"'{ob.name}' was edited since its bake ({meta.get('vertex_count')} -> "
-                                    f"{len(me.vertices)} vertices): bake it again")
-            except PRTError as ex:
-                errors.append(str(ex))
-                continue
-            todo.append((ob, me, T, meta, store))
-        if errors:                  # check everything first: a refusal writes nothing
-            for e in errors:
-                self.report({'ERROR'}, e)
-            return {'CANCELLED'}
-        done = 0
-        for ob, me, T, meta, store in todo:
-            if int(meta["order"]) != int(round(coeffs.shape[0] ** 0.5)):
-                self.report({'WARNING'}, f"'{ob.name}': bake order {meta['order']}, lighting order "
-                            f"{int(round(coeffs.shape[0] ** 0.5))}: using the common bands")
-            sun_t, sun_dirs = store.read_sun_transfer(me)
-            fluxes = None
-            if len(sun_dirs):
-                fluxes = self.sun_fluxes(context, sun_dirs)
-                if fluxes is None:
-                    self.report({'WARNING'}, f"'{ob.name}': baked with {len(sun_dirs)} sun(s) the scene's lighting "
-                                "does not have (in those directions): sun left out, bake again")
-            rgb = transfer.vertex_lighting(T, meta, coeffs, sun_t, fluxes)
-            if store is lightmap:
-                lightmap.write_lighting(ob, meta, rgb)
-            else:
-                transfer.write_lighting(me, rgb)
-            done += 1
-        if not done:
-            return {'CANCELLED'}
-        self.report({'INFO'}, f"Applied lighting to {done} object{'s' if done != 1 else ''}")
+        n = len(out.done)
+        self.report({'INFO'}, f"Applied lighting to {n} object{'s' if n != 1 else ''}")
         return {'FINISHED'}
 
 
 class PRT_OT_clear_transfer(bpy.types.Operator):
-    """Remove the PRT transfer attributes and bake metadata from the selected objects"""
+    """Remove the bake from the selected objects: the transfer attributes, the bake record and the PRT materials
+(the original materials come back)"""
     bl_idname = "prt.clear_transfer"
     bl_label = "Clear Transfer"
     bl_options = {'REGISTER', 'UNDO'}
@@ -370,14 +317,43 @@ class PRT_OT_clear_transfer(bpy.types.Operator):
         return _poll_selection(cls, context, need_baked=True)
 
     def execute(self, context):
-        n = 0
-        for ob in _baked(context):
+        baked = _baked(context)
+        shading.remove(baked)
+        for ob in baked:
             lightmap.clear(ob.data)
             transfer.clear_transfer(ob.data)
+            stale.clear(ob)
             ob.data.update()
-            n += 1
+        n = len(baked)
         self.report({'INFO'}, f"Cleared the transfer of {n} object{'s' if n != 1 else ''}")
         return {'FINISHED'}
 
 
-classes = (PRT_OT_bake_transfer, PRT_OT_bake_cancel, PRT_OT_apply_lighting, PRT_OT_clear_transfer)
+class PRT_OT_select_stale(bpy.types.Operator):
+    """Select the baked objects whose bake is out of date (moved, edited, or the meshes around them changed), ready
+to bake again"""
+    bl_idname = "prt.select_stale"
+    bl_label = "Select Out-of-Date"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None or context.view_layer is None or context.mode != 'OBJECT':
+            return False
+        return True
+
+    def execute(self, context):
+        found = status.stale_objects(context.scene, context.view_layer.objects, context.view_layer)
+        if not found:
+            self.report({'INFO'}, "Every baked object is up to date")
+            return {'CANCELLED'}
+        for ob in context.view_layer.objects:
+            ob.select_set(ob in found)
+        context.view_layer.objects.active = found[0]
+        self.report({'INFO'}, f"Selected {len(found)} out-of-date object{'s' if len(found) != 1 else ''}: press "
+                    "Bake")
+        return {'FINISHED'}
+
+
+classes = (PRT_OT_bake_transfer, PRT_OT_bake_cancel, PRT_OT_apply_lighting, PRT_OT_clear_transfer,
+           PRT_OT_select_stale)

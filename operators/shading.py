@@ -4,11 +4,10 @@
 import bpy
 from bpy.props import EnumProperty, IntProperty
 
-from ..bake import daytime, lighting, shading, transfer, world
+from ..bake import auto, daytime, lighting, props, schema, shading, transfer, world
 from ..bake.errors import PRTError
 from .bake import _selected_meshes
-
-
+from .world import ConversionSettings
 
 
 class PRT_OT_setup_shading(bpy.types.Operator):
@@ -70,11 +69,6 @@ class PRT_OT_remove_shading(bpy.types.Operator):
         return {'FINISHED'}
 
 
-_INTERP = (('LINEAR', "Linear", "Interpolate the lighting linearly between keys (default)"),
-           ('BEZIER', "Bezier", "Ease in and out"),
-           ('CONSTANT', "Constant", "Hold until the next key"))
-
-
 class PRT_OT_keyframe_lighting(bpy.types.Operator):
     """Keyframe the current SH lighting (every coefficient of the shared "PRT Lighting" group) at a frame"""
     bl_idname = "prt.keyframe_lighting"
@@ -82,7 +76,7 @@ class PRT_OT_keyframe_lighting(bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     frame: IntProperty(name="Frame", description="Frame to key (default: the current frame)", default=-(2 ** 30))
-    interpolation: EnumProperty(name="Interpolation", items=_INTERP, default='LINEAR',
+    interpolation: EnumProperty(name="Interpolation", items=schema.INTERPOLATIONS, default='LINEAR',
                                 description="Interpolation of the new keys")
 
     @classmethod
@@ -162,13 +156,15 @@ class PRT_OT_time_key_remove(bpy.types.Operator):
 
 
 class PRT_OT_time_key_move(bpy.types.Operator):
-    """Move the selected daytime key up or down the list"""
+    """Move the selected daytime key earlier or later in the day: it swaps frames with its neighbour (the list
+shows the keys in frame order)"""
     bl_idname = "prt.time_key_move"
     bl_label = "Move Time Key"
     bl_options = {'REGISTER', 'UNDO'}
 
-    direction: EnumProperty(items=(('UP', "Up", "Move up"), ('DOWN', "Down", "Move down")), name="Direction",
-                            description="Where to move the key")
+    direction: EnumProperty(items=(('UP', "Up", "Earlier: swap frames with the key before"),
+                                   ('DOWN', "Down", "Later: swap frames with the key after")), name="Direction",
+                            description="Where to move the key in time")
 
     @classmethod
     def poll(cls, context):
@@ -186,25 +182,19 @@ class PRT_OT_time_key_move(bpy.types.Operator):
     def execute(self, context):
         s = context.scene.prt
         i = s.time_key_index
-        j = i - 1 if self.direction == 'UP' else i + 1
-        if not 0 <= j < len(s.time_keys):
-            self.report({'WARNING'}, f"'{s.time_keys[i].name}' is already the {'first' if j < 0 else 'last'} "
-                        "time key")
+        if daytime.swap_with_neighbour(s.time_keys, i, -1 if self.direction == 'UP' else 1) is None:
+            self.report({'WARNING'}, f"'{s.time_keys[i].name}' is already the "
+                        f"{'first' if self.direction == 'UP' else 'last'} time key")
             return {'CANCELLED'}
-        s.time_keys.move(i, j)
-        s.time_key_index = j
         return {'FINISHED'}
 
 
-class PRT_OT_key_daytime(bpy.types.Operator):
+class PRT_OT_key_daytime(ConversionSettings, bpy.types.Operator):
     """Convert every daytime key's HDRI to SH and keyframe the lighting at its frame (replacing earlier lighting
 keys), so the animation plays through the day"""
     bl_idname = "prt.key_daytime"
     bl_label = "Key All"
     bl_options = {'REGISTER', 'UNDO'}
-
-    order: IntProperty(name="Order", description="SH order (0 = the scene's Lighting order setting)", default=0,
-                       min=0, max=64, soft_max=9)
 
     @classmethod
     def poll(cls, context):
@@ -215,10 +205,11 @@ keys), so the animation plays through the day"""
 
     def execute(self, context):
         scene = context.scene
-        order = self.order or scene.prt.order
+        props.seed_operator(self, props.conversion_operator_values(scene.prt))
         try:
-            world.check_order(order)
-            n, warnings = daytime.key_all(scene, order, scene.prt.interpolation)
+            order = auto.key_order(scene, self.error_budget) if self.auto_order else \
+                world.check_order(self.order or scene.prt.order)
+            n, warnings = daytime.key_all(scene, order, scene.prt.interpolation, self.split_sun)
         except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}

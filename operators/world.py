@@ -4,7 +4,7 @@
 import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
-from ..bake import auto, lighting, world
+from ..bake import auto, props, schema, world
 from ..bake.errors import PRTError
 
 
@@ -28,6 +28,14 @@ def _convert(op, context, order, force):
     return {'FINISHED'}
 
 
+def _convert_with(op, context, force):
+    """Convert the scene's world with the operator's order, Auto Order, error budget and Split Sun."""
+    order = op.order or context.scene.prt.order
+    if op.auto_order or op.split_sun:
+        return _convert_auto(op, context, None if op.auto_order else order, op.error_budget, op.split_sun)
+    return _convert(op, context, order, force)
+
+
 def _convert_auto(op, context, order, budget, split_sun):
     """Automatic order and/or sun split (bake.auto.convert_auto); reports the choice and the predicted error."""
     try:
@@ -47,25 +55,30 @@ def _convert_auto(op, context, order, budget, split_sun):
     return {'FINISHED'}
 
 
-class PRT_OT_world_to_sh(bpy.types.Operator):
+class ConversionSettings:
+    """The lighting settings of every operator that converts lighting (Convert World, Load HDRI, Key All): declared
+    once; unset ones default from the scene (``props.conversion_operator_values``)."""
+
+    order: IntProperty(name="Order", description="Detail of the lighting (order n stores n*n coefficients; 0 = the "
+                       "scene's Lighting order). Default: the scene's Lighting settings", default=0, min=0,
+                       max=schema.MAX_ORDER, soft_max=9)
+    auto_order: BoolProperty(name="Auto Order", description="Choose the lowest order whose predicted error of the "
+                             "light on the surfaces is under the error budget; ignores Order", default=False)
+    error_budget: FloatProperty(name="Error Budget", description="Automatic order: largest predicted error of the "
+                                "light on the surfaces, percent", default=schema.DEFAULT_BUDGET, min=0.01,
+                                soft_max=10.0, subtype='PERCENTAGE')
+    split_sun: BoolProperty(name="Split Sun", description="Take the dominant sun out of the environment as an exact "
+                            "directional light with its own shadow, when that lowers the error", default=False)
+
+
+class PRT_OT_world_to_sh(ConversionSettings, bpy.types.Operator):
     """Convert the scene's world to SH lighting and store it on the scene (and in the shared "PRT Lighting" group)"""
     bl_idname = "prt.world_to_sh"
     bl_label = "Convert World"
     bl_options = {'REGISTER', 'UNDO'}
 
-    order: IntProperty(name="Order", description="SH order n: bands 0..n-1, n*n coefficients (0 = the scene's "
-                       "Lighting order setting)", default=0, min=0, max=64, soft_max=9)
     force: BoolProperty(name="Force", description="Convert even when the world is unchanged since the last "
                         "conversion", default=False)
-    auto_order: BoolProperty(name="Auto Order", description="Choose the lowest order whose predicted irradiance "
-                             "error (relative RMS of the luminance over all normals, from an order-16 analysis) is "
-                             "under the error budget; ignores Order", default=False)
-    error_budget: FloatProperty(name="Error Budget", description="Automatic order: largest predicted truncation "
-                                "error of the unshadowed irradiance, percent", default=auto.DEFAULT_BUDGET,
-                                min=0.01, soft_max=10.0, subtype='PERCENTAGE')
-    split_sun: BoolProperty(name="Split Sun", description="Take the dominant sun out of the environment as an exact "
-                            "directional light (its own shadow ray in the bake) when that lowers the error",
-                            default=False)
 
     @classmethod
     def poll(cls, context):
@@ -77,14 +90,11 @@ class PRT_OT_world_to_sh(bpy.types.Operator):
         return True
 
     def execute(self, context):
-        if self.auto_order or self.split_sun:
-            return _convert_auto(self, context, None if self.auto_order else (self.order or context.scene.prt.order),
-                                 self.error_budget, self.split_sun)
-        order = self.order or context.scene.prt.order
-        return _convert(self, context, order, self.force)
+        props.seed_operator(self, props.conversion_operator_values(context.scene.prt))
+        return _convert_with(self, context, self.force)
 
 
-class PRT_OT_load_hdri(bpy.types.Operator):
+class PRT_OT_load_hdri(ConversionSettings, bpy.types.Operator):
     """Set up a new world from an HDRI file and convert it to SH lighting in one step"""
     bl_idname = "prt.load_hdri"
     bl_label = "Load HDRI"
@@ -92,19 +102,20 @@ class PRT_OT_load_hdri(bpy.types.Operator):
 
     filepath: StringProperty(name="File Path", description="HDRI image (EXR, HDR, ...)", subtype='FILE_PATH')
     filter_glob: StringProperty(default="*.exr;*.hdr;*.png;*.jpg;*.jpeg;*.tif;*.tiff", options={'HIDDEN'})
-    order: IntProperty(name="Order", description="SH order (0 = the scene's Lighting order setting)", default=0,
-                       min=0, max=64, soft_max=9)
 
     @classmethod
     def poll(cls, context):
         return context.scene is not None
 
     def invoke(self, context, event):
+        if self.filepath:                 # a button that names the file (the bundled HDRIs): no file browser
+            return self.execute(context)
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 
     def execute(self, context):
         scene = context.scene
+        props.seed_operator(self, props.conversion_operator_values(scene.prt))
         order = self.order or scene.prt.order
         images = set(bpy.data.images)
 
@@ -121,7 +132,7 @@ class PRT_OT_load_hdri(bpy.types.Operator):
             return {'CANCELLED'}
         old = scene.world
         scene.world = new_world
-        result = _convert(self, context, order, force=True)
+        result = _convert_with(self, context, force=True)
         if result == {'CANCELLED'}:
             scene.world = old
             bpy.data.worlds.remove(new_world)

@@ -253,7 +253,7 @@ class TestSetup(ShadingCase):
     def test_edited_mesh_refused(self):
         obj, _ = self.unshadowed_plane()
         obj.data.vertices.add(1)
-        with self.assertRaisesRegex(self.shading.ShadingError, "edited after baking"):
+        with self.assertRaisesRegex(self.shading.ShadingError, "edited since the bake"):
             self.shading.setup([obj])
         self.assertEqual(obj.material_slots[0].material.name, "paint", "nothing changed")
 

@@ -490,14 +490,14 @@ class TestBakePanel(UICase):
                 s.bake_mode, s.bake_order, s.bake_samples, s.bake_bounces = mode, order, samples, bounces
                 rec = self.draw(self.panels.PRT_PT_bake)
                 ops = rec.operators()
-                self.assertEqual(ops[-1], ("prt.bake_transfer", dict(
+                self.assertEqual(ops[0], ("prt.bake_transfer", dict(
                     mode=mode, order=order, error_budget=2.0, samples=samples, adaptive=True, auto_mode=False,
                     bounces=bounces)))
                 names = [n for d, n in rec.props() if d == s]
                 self.assertEqual(names, ["bake_mode", "bake_order", "bake_samples", "bake_adaptive",
                                          "bake_auto_mode"] + (["bake_bounces"] if mode == 'INTERREFLECTED' else []))
                 self.assertEqual(rec.prop_call("bake_samples").layout.effective("active"), mode != 'UNSHADOWED')
-                self.assertTrue(rec.of("operator")[-1].layout.effective("enabled"))
+                self.assertTrue(rec.of("operator")[0].layout.effective("enabled"))
 
     def test_the_settings_bake(self):
         """The operator properties the panel sets run a real bake with those settings."""
@@ -505,7 +505,7 @@ class TestBakePanel(UICase):
         s.bake_mode, s.bake_order, s.bake_samples = 'UNSHADOWED', 2, 16
         ob = grid(self.bpy, self.scene, "g", size=3)
         self.select(ob)
-        _, props = self.draw(self.panels.PRT_PT_bake).operators()[-1]
+        _, props = self.draw(self.panels.PRT_PT_bake).operators()[0]
         self.assertEqual(self.bpy.ops.prt.bake_transfer(**props), {'FINISHED'})
         meta = self.transfer.read_meta(ob.data)
         self.assertEqual((meta["mode"], meta["order"]), ('UNSHADOWED', 2))
@@ -588,7 +588,7 @@ class TestPropertiesAndOperators(UICase):
     def test_scene_settings_described(self):
         s = self.scene.prt
         self.assertEqual(self._undescribed(s.bl_rna, skip_hidden=False), [])
-        time_key = harness.addon_module("ui.properties").PRT_TimeKey
+        time_key = harness.addon_module("bake.props").PRT_TimeKey
         self.assertEqual(self._undescribed(time_key.bl_rna, skip_hidden=False), [])
         wm = self.bpy.types.WindowManager.bl_rna.properties
         for name in ("prt_progress", "prt_progress_text"):

@@ -1,9 +1,10 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The "PRT" tab of the 3D viewport sidebar: Lighting, Bake, Shading and Daytime panels.
 
-Drawing only reads state (scene.prt, the bake metadata of the meshes, window_manager.prt_progress); every change goes
-through a ``prt.*`` operator, whose poll says why a button is disabled. The tab's name comes from the add-on
-preferences (:func:`set_category` re-registers the panels when it changes).
+Drawing only reads state, through the read-only ``bake.status`` layer (and ``scene.prt``,
+``window_manager.prt_progress``); every change goes through a ``prt.*`` operator, whose poll says why a button is
+disabled. Operator buttons get their properties from ``bake.props`` (the scene settings). The tab's name comes from
+the add-on preferences (:func:`set_category` re-registers the panels when it changes).
 """
 
 import math
@@ -12,14 +13,11 @@ import textwrap
 
 import bpy
 
-from ..bake import auto, daytime, lighting, nodes, transfer, world
+from ..bake import props, schema, status
 
 DEFAULT_CATEGORY = "PRT"
-MAX_LISTED_OBJECTS = 8
-PREVIEW_COEFFICIENTS = 9          # bands l = 0..2
-Y00 = 0.28209479177387814         # the constant SH basis function: mean radiance = c0 * Y00
-
-_MODE_LABELS = {'UNSHADOWED': "Unshadowed", 'SHADOWED': "Shadowed", 'INTERREFLECTED': "Interreflected"}
+MAX_LISTED_OBJECTS = status.MAX_LISTED_OBJECTS
+PREVIEW_COEFFICIENTS = status.PREVIEW_COEFFICIENTS
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -66,53 +64,49 @@ def _has_operator(idname):
     return hasattr(bpy.types, f"{module.upper()}_OT_{name}")
 
 
-def bake_channels(mode):
-    return 3 if mode == 'INTERREFLECTED' else 1
+def _set(op, values):
+    for name, value in values.items():
+        setattr(op, name, value)
+    return op
 
 
-def eevee_max_order(channels):
-    """The highest order whose transfer fits Eevee's attribute limit (7 scalar, 4 RGB)."""
-    n = 1
-    while transfer.eevee_fits(n + 1, channels):
-        n += 1
-    return n
+def _file_found(path):
+    return bool(path) and os.path.isfile(bpy.path.abspath(path))
 
 
-def eevee_note(order, channels):
-    """None when a bake of this order/channels fits Eevee's 14 attributes, else the sentence that says it does not."""
-    count = transfer.eevee_attribute_count(order, channels)
-    if count <= transfer.EEVEE_MAX_MESH_ATTRIBUTES:
-        return None
-    kind = "RGB" if channels == 3 else "scalar"
-    return (f"Order {order} {kind} transfer needs {count} attributes: Eevee allows "
-            f"{transfer.EEVEE_MAX_MESH_ATTRIBUTES} per material, so it will not shade in Eevee (Cycles and Apply "
-            f"Lighting work). Eevee fits {kind} transfer up to order {eevee_max_order(channels)}")
+def _draw_state(context, box, state):
+    n = state.order
+    if n:
+        _label(box, context, f"Order {n} ({n * n} coefficients) from {state.source or '?'}", 'LIGHT_SUN')
+        info = state.auto
+        if info is not None and info.get("automatic"):
+            _label(box, context, f"Auto: order {info['order']} for unshadowed light "
+                   f"({info['predicted_error']:.2f}% predicted); shadowed bakes choose up to order {n}", 'AUTO')
+    else:
+        box.label(text="No lighting converted yet", icon='INFO')
+    frames = state.keyed_frames
+    if frames:
+        _label(box, context, f"Keyframed at {len(frames)} frame{'s' if len(frames) != 1 else ''}: the "
+               "materials follow the Daytime keys", 'KEYFRAME_HLT')
+    if state.dim:
+        box.alert = True
+        _label(box, context, f"The lighting is dim (mean radiance {max(state.mean):.3f}): the objects will look "
+               "almost black. Raise Strength, or load one of Blender's HDRIs (below)", 'ERROR')
+    if state.suns:
+        _label(box, context, f"{state.suns} split sun{'s' if state.suns != 1 else ''}: each has its own baked "
+               "shadow, so bake again after rotating the environment", 'LIGHT_SUN')
 
 
-def bake_state(ob):
-    """(text, icon) describing whether a mesh object is baked, for the object list."""
-    me = ob.data
-    if me.users - int(me.use_fake_user) > 1:
-        return "Mesh shared: make single user", 'ERROR'
-    meta = transfer.read_meta(me)
-    if meta is None:
-        return "Not baked", 'DOT'
-    if int(meta.get("vertex_count", -1)) != len(me.vertices):
-        return "Edited since the bake", 'ERROR'
-    return f"{_MODE_LABELS.get(meta.get('mode'), meta.get('mode', '?'))}, order {meta.get('order', '?')}", 'CHECKMARK'
-
-
-def _world_summary(scene):
-    """(text, icon) telling how Convert World will read the scene's world."""
-    try:
-        source = world.analyze(scene)
-    except world.WorldError as ex:
-        return str(ex), 'ERROR'
-    if source.kind == 'IMAGE':
-        return f"Image '{source.image.name}'", 'IMAGE_DATA'
-    if source.kind == 'COLOR':
-        return "Constant color", 'COLOR'
-    return f"Procedural, rendered with Cycles: {source.reason}", 'RENDER_STILL'
+def _draw_eevee(context, layout, settings):
+    count, note = status.eevee_summary(settings, status.stored_suns(context.scene))
+    if count is None:
+        _label(layout, context, note, 'INFO')
+    elif note:
+        box = layout.box()
+        box.alert = True
+        _label(box, context, note, 'ERROR')
+    else:
+        layout.label(text=f"{count} of Eevee's {schema.EEVEE_MAX_MESH_ATTRIBUTES} mesh attributes", icon='INFO')
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -124,6 +118,16 @@ class _PRTPanel:
     bl_category = DEFAULT_CATEGORY
 
 
+class _LightingChild(_PRTPanel):
+    bl_parent_id = "PRT_PT_lighting"
+    bl_options = {'DEFAULT_CLOSED'}
+
+
+class _BakeChild(_PRTPanel):
+    bl_parent_id = "PRT_PT_bake"
+    bl_options = {'DEFAULT_CLOSED'}
+
+
 class PRT_PT_lighting(_PRTPanel, bpy.types.Panel):
     """SH lighting of the scene: convert the world, scale and rotate it"""
     bl_label = "Lighting"
@@ -133,11 +137,12 @@ class PRT_PT_lighting(_PRTPanel, bpy.types.Panel):
         layout = _split(self.layout)
         scene = context.scene
         settings = scene.prt
+        state = status.LightingStatus(scene)
         col = layout.column()
         col.prop(scene, "world")
-        text, icon = _world_summary(scene)
+        text, icon = status.world_summary(scene)
         _label(col, context, text, icon)
-        col.operator("prt.load_hdri", icon='FILE_IMAGE')
+        _set(col.operator("prt.load_hdri", icon='FILE_IMAGE'), props.conversion_operator_values(settings))
         col = layout.column()
         col.prop(settings, "auto_order")
         sub = col.column()
@@ -150,37 +155,22 @@ class PRT_PT_lighting(_PRTPanel, bpy.types.Panel):
         col.prop(settings, "env_rotation", text="Rotation")
         row = layout.row()
         row.scale_y = 1.3
-        op = row.operator("prt.world_to_sh", icon='WORLD')
-        op.auto_order = settings.auto_order
-        op.error_budget = settings.error_budget
-        op.split_sun = settings.split_sun
-        box = layout.box()
-        n = lighting.lighting_order(scene)
-        if n:
-            _label(box, context, f"Order {n} ({n * n} coefficients) from {settings.lighting_source or '?'}",
-                   'LIGHT_SUN')
-            info = auto.auto_info(scene)
-            if info is not None and info.get("automatic"):
-                _label(box, context, f"Auto: order {info['order']} for unshadowed light "
-                       f"({info['predicted_error']:.2f}% predicted); shadowed bakes choose up to order {n}", 'AUTO')
-        else:
-            box.label(text="No lighting converted yet", icon='INFO')
-        if daytime.is_animated():
-            frames = daytime.keyed_frames()
-            _label(box, context, f"Keyframed at {len(frames)} frame{'s' if len(frames) != 1 else ''}: the "
-                   "materials follow the Daytime keys", 'KEYFRAME_HLT')
-        suns = lighting.raw_suns(scene)
-        if suns:
-            _label(box, context, f"{len(suns)} split sun{'s' if len(suns) != 1 else ''}: each has its own baked "
-                   "shadow, so bake again after rotating the environment", 'LIGHT_SUN')
+        values = props.conversion_operator_values(settings)
+        del values["order"]
+        _set(row.operator("prt.world_to_sh", icon='WORLD'), values)
+        _draw_state(context, layout.box(), state)
 
 
-class PRT_PT_lighting_world_render(_PRTPanel, bpy.types.Panel):
+
+
+class PRT_PT_lighting_world_render(_LightingChild, bpy.types.Panel):
     """How procedural worlds (sky textures, gradients) are rendered before conversion"""
     bl_label = "Procedural World"
     bl_idname = "PRT_PT_lighting_world_render"
-    bl_parent_id = "PRT_PT_lighting"
-    bl_options = {'DEFAULT_CLOSED'}
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and status.is_procedural_world(context.scene)
 
     def draw(self, context):
         layout = _split(self.layout)
@@ -189,27 +179,43 @@ class PRT_PT_lighting_world_render(_PRTPanel, bpy.types.Panel):
         col.prop(context.scene.prt, "render_samples", text="Samples")
 
 
-class PRT_PT_lighting_preview(_PRTPanel, bpy.types.Panel):
-    """The current SH lighting (rotated and scaled, as the materials see it)"""
-    bl_label = "Coefficients"
-    bl_idname = "PRT_PT_lighting_preview"
-    bl_parent_id = "PRT_PT_lighting"
-    bl_options = {'DEFAULT_CLOSED'}
+class PRT_PT_lighting_hdris(_LightingChild, bpy.types.Panel):
+    """Blender's bundled HDRIs, one click each: a new world from the file, converted with the settings above"""
+    bl_label = "Blender's HDRIs"
+    bl_idname = "PRT_PT_lighting_hdris"
 
     def draw(self, context):
         layout = self.layout
-        coeffs = daytime.current_lighting(context.scene)
+        hdris = status.studio_hdris()
+        if not hdris:
+            layout.label(text="This Blender has no bundled HDRIs: use Load HDRI", icon='INFO')
+            return
+        grid = layout.grid_flow(row_major=True, columns=3, even_columns=True, align=True)
+        values = props.conversion_operator_values(context.scene.prt)
+        for name, path in hdris:
+            op = _set(grid.operator("prt.load_hdri", text=name.title()), values)
+            op.filepath = path
+
+
+class PRT_PT_lighting_preview(_LightingChild, bpy.types.Panel):
+    """The current SH lighting (rotated and scaled, as the materials see it)"""
+    bl_label = "Coefficients"
+    bl_idname = "PRT_PT_lighting_preview"
+
+    def draw(self, context):
+        layout = self.layout
+        coeffs = status.current_coefficients(context.scene)
         if coeffs is None or not len(coeffs):
             layout.label(text="No lighting converted yet", icon='INFO')
             return
-        mean = coeffs[0] * Y00
+        mean = coeffs[0] * status.Y00
         col = layout.column(align=True)
         col.label(text=f"Mean radiance  {mean[0]:.3f}  {mean[1]:.3f}  {mean[2]:.3f}")
         grid = layout.grid_flow(row_major=True, columns=4, even_columns=True, align=True)
         for text in ("", "R", "G", "B"):
             grid.label(text=text)
         for i in range(min(PREVIEW_COEFFICIENTS, len(coeffs))):
-            grid.label(text=nodes.coefficient_label(i))
+            grid.label(text=status.coefficient_label(i))
             for c in range(3):
                 grid.label(text=f"{coeffs[i, c]:+.3f}")
         if len(coeffs) > PREVIEW_COEFFICIENTS:
@@ -233,6 +239,14 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
             col.label(text="Press Esc to cancel (nothing is changed)", icon='CANCEL')
             if _has_operator("prt.bake_cancel"):
                 col.operator("prt.bake_cancel", icon='CANCEL')
+        n = len(_selected_meshes(context))
+        row = layout.row(align=True)
+        row.enabled = not running
+        row.scale_y = 1.4
+        op = row.operator("prt.bake_transfer", text=f"Bake {n} Object{'s' if n != 1 else ''}" if n else "Bake",
+                          icon='RENDER_STILL')
+        _set(op, props.bake_operator_values(settings))
+        row.operator("prt.clear_transfer", text="", icon='TRASH')
         col = layout.column()
         col.enabled = not running
         col.prop(settings, "bake_mode")
@@ -242,41 +256,19 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
             col.prop(settings, "bake_order")
         sub = col.column()
         sub.active = settings.bake_mode != 'UNSHADOWED'      # no rays without shadows
-        sub.prop(settings, "bake_samples")
+        sub.prop(settings, "bake_samples", text="Max Samples" if settings.bake_adaptive else "Samples")
         sub.prop(settings, "bake_adaptive")
         sub.prop(settings, "bake_auto_mode")
         if settings.bake_mode == 'INTERREFLECTED':
             col.prop(settings, "bake_bounces")
-        channels = bake_channels(settings.bake_mode)
-        note = eevee_note(settings.bake_order, channels)
-        if note:
-            box = layout.box()
-            box.alert = True
-            _label(box, context, note, 'ERROR')
-        else:
-            count = transfer.eevee_attribute_count(settings.bake_order, channels)
-            layout.label(text=f"{count} of Eevee's {transfer.EEVEE_MAX_MESH_ATTRIBUTES} mesh attributes",
-                         icon='INFO')
-        n = len(_selected_meshes(context))
-        row = layout.row()
-        row.enabled = not running
-        row.scale_y = 1.4
-        op = row.operator("prt.bake_transfer", text=f"Bake {n} Object{'s' if n != 1 else ''}" if n else "Bake",
-                          icon='RENDER_STILL')
-        op.mode = settings.bake_mode
-        op.order = 0 if settings.auto_order else settings.bake_order      # 0 = automatic
-        op.error_budget = settings.error_budget
-        op.samples = settings.bake_samples
-        op.adaptive = settings.bake_adaptive
-        op.auto_mode = settings.bake_auto_mode
-        op.bounces = settings.bake_bounces
+        _draw_eevee(context, layout, settings)
 
 
-class PRT_PT_bake_objects(_PRTPanel, bpy.types.Panel):
+
+class PRT_PT_bake_objects(_BakeChild, bpy.types.Panel):
     """The selected meshes and their bake state"""
     bl_label = "Selected Objects"
     bl_idname = "PRT_PT_bake_objects"
-    bl_parent_id = "PRT_PT_bake"
 
     def draw(self, context):
         layout = self.layout
@@ -284,10 +276,12 @@ class PRT_PT_bake_objects(_PRTPanel, bpy.types.Panel):
         meshes = _selected_meshes(context)
         if not selected:
             layout.label(text="Select the mesh objects to bake", icon='INFO')
-            return
         col = layout.column(align=True)
+        occluders = status.occluders(context.view_layer)
+        stale = 0
         for ob in meshes[:MAX_LISTED_OBJECTS]:
-            text, icon = bake_state(ob)
+            text, icon = status.object_state(context.scene, ob, occluders)
+            stale += text.startswith(("Out of date", "Edited"))
             split = col.split(factor=0.5)
             split.label(text=ob.name, icon='OUTLINER_OB_MESH')
             split.label(text=text, icon=icon)
@@ -297,14 +291,14 @@ class PRT_PT_bake_objects(_PRTPanel, bpy.types.Panel):
         if others:
             col.label(text=f"{others} selected object{'s are' if others != 1 else ' is'} not a mesh (ignored)",
                       icon='INFO')
-        layout.operator("prt.clear_transfer", icon='TRASH')
+        if stale:
+            layout.operator("prt.select_stale", icon='RESTRICT_SELECT_OFF')
 
 
-class PRT_PT_bake_info(_PRTPanel, bpy.types.Panel):
+class PRT_PT_bake_info(_BakeChild, bpy.types.Panel):
     """The stored bake of the active object"""
-    bl_label = "Last Bake"
+    bl_label = "Active Object's Bake"
     bl_idname = "PRT_PT_bake_info"
-    bl_parent_id = "PRT_PT_bake"
 
     def draw(self, context):
         layout = self.layout
@@ -312,43 +306,36 @@ class PRT_PT_bake_info(_PRTPanel, bpy.types.Panel):
         if ob is None or ob.type != 'MESH':
             layout.label(text="The active object is not a mesh", icon='INFO')
             return
-        meta = transfer.read_meta(ob.data)
-        if meta is None:
+        info = status.BakeInfo(context.scene, ob)
+        if info.meta is None:
             layout.label(text=f"'{ob.name}' is not baked", icon='INFO')
             return
-        mode = meta.get("mode", "?")
-        order = int(meta.get("order", 0))
-        channels = int(meta.get("channels", 1))
-        count = int(meta.get("count", transfer.eevee_attribute_count(order, channels)))
-        rays = int(meta.get("rays", 0))
-        seconds = float(meta.get("seconds", 0.0))
         col = layout.column(align=True)
         _info(col, "Object", ob.name)
-        _info(col, "Mode", _MODE_LABELS.get(mode, mode))
-        _info(col, "Order", f"{order} ({order * order} coefficients{' x RGB' if channels == 3 else ''})")
-        if mode != 'UNSHADOWED':
-            _info(col, "Samples", f"{int(meta.get('samples', 0))} rays per vertex")
-        if mode == 'INTERREFLECTED':
-            _info(col, "Bounces", str(int(meta.get("bounces", 0))))
-        _info(col, "Attributes", f"{count}" + ("" if count <= transfer.EEVEE_MAX_MESH_ATTRIBUTES else
-                                                 f" (Eevee allows {transfer.EEVEE_MAX_MESH_ATTRIBUTES})"))
-        _info(col, "Vertices", f"{int(meta.get('vertex_count', 0)):,}")
+        _info(col, "Mode", info.mode_label)
+        _info(col, "Order", f"{info.order} ({info.order ** 2} coefficients{' x RGB' if info.channels == 3 else ''})")
+        if info.mode != 'UNSHADOWED':
+            _info(col, "Samples", f"{info.samples} rays per vertex")
+        if info.mode == 'INTERREFLECTED':
+            _info(col, "Bounces", str(info.bounces))
+        _info(col, "Attributes", f"{info.count}" + ("" if info.count <= schema.EEVEE_MAX_MESH_ATTRIBUTES else
+                                                      f" (Eevee allows {schema.EEVEE_MAX_MESH_ATTRIBUTES})"))
+        _info(col, "Vertices", f"{info.vertex_count:,}")
         col = layout.column(align=True)
-        _info(col, "Bake Time", f"{seconds:.2f} s")
-        if rays:
-            _info(col, "Rays", f"{rays:,}")
-            _info(col, "Rays/s", f"{rays / seconds / 1e6:.2f} M" if seconds > 0 else "-")
+        _info(col, "Bake Time", f"{info.seconds:.2f} s")
+        if info.rays:
+            _info(col, "Rays", f"{info.rays:,}")
+            _info(col, "Rays/s", f"{info.rays_per_second / 1e6:.2f} M" if info.seconds > 0 else "-")
         else:
             _info(col, "Rays", "none (analytic)")
         layout.label(text="Time and rays of the whole bake this object was part of")
-        if int(meta.get("vertex_count", -1)) != len(ob.data.vertices):
-            box = layout.box()
-            box.alert = True
-            _label(box, context, f"The mesh was edited since the bake ({meta.get('vertex_count')} -> "
-                   f"{len(ob.data.vertices)} vertices): bake it again", 'ERROR')
-        note = eevee_note(order, channels)
-        if note:
-            _label(layout, context, note, 'ERROR')
+        for problem in (info.edited, info.stale):
+            if problem:
+                box = layout.box()
+                box.alert = True
+                _label(box, context, problem, 'ERROR')
+        if info.eevee_note:
+            _label(layout, context, info.eevee_note, 'ERROR')
 
 
 class PRT_PT_shading(_PRTPanel, bpy.types.Panel):
@@ -368,13 +355,16 @@ class PRT_PT_shading(_PRTPanel, bpy.types.Panel):
             _label(layout, context, "Use Material Preview or Rendered shading to see PRT", 'INFO')
         elif kind == 'RENDERED' and context.scene.render.engine == 'BLENDER_WORKBENCH':
             _label(layout, context, "Workbench does not show PRT materials: use Eevee or Cycles", 'INFO')
-        if daytime.is_animated():
+        if status.is_animated():
             _label(layout, context, f"Apply Lighting uses the keyframed lighting at frame "
                    f"{context.scene.frame_current}", 'KEYFRAME_HLT')
 
 
 class PRT_UL_time_keys(bpy.types.UIList):
-    """Daytime keys: name, frame and HDRI file"""
+    """Daytime keys in frame order: name, frame and HDRI file"""
+
+    def filter_items(self, context, data, propname):
+        return [], status.time_key_display_order(getattr(data, propname))
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0, flt_flag=0):
         if self.layout_type in {'DEFAULT', 'COMPACT'}:
@@ -385,9 +375,8 @@ class PRT_UL_time_keys(bpy.types.UIList):
             if item.source == 'SKY':
                 row.label(text=f"Sky, sun {math.degrees(item.sun_elevation):.0f} deg", icon='LIGHT_SUN')
             else:
-                found = bool(item.filepath) and os.path.isfile(bpy.path.abspath(item.filepath))
                 row.label(text=os.path.basename(item.filepath) or "no HDRI",
-                          icon='IMAGE_DATA' if found else 'ERROR')
+                          icon='IMAGE_DATA' if _file_found(item.filepath) else 'ERROR')
         else:
             layout.alignment = 'CENTER'
             layout.label(text=str(item.frame))
@@ -412,11 +401,12 @@ class PRT_PT_daytime(_PRTPanel, bpy.types.Panel):
         col.operator("prt.time_key_add", icon='ADD', text="")
         col.operator("prt.time_key_remove", icon='REMOVE', text="")
         col.separator()
+        position = status.time_key_display_order(keys)[index] if 0 <= index < len(keys) else -1
         up = col.row(align=True)
-        up.enabled = index > 0
+        up.enabled = position > 0
         up.operator("prt.time_key_move", icon='TRIA_UP', text="").direction = 'UP'
         down = col.row(align=True)
-        down.enabled = index < len(keys) - 1
+        down.enabled = 0 <= position < len(keys) - 1
         down.operator("prt.time_key_move", icon='TRIA_DOWN', text="").direction = 'DOWN'
 
         body = _split(layout.column())
@@ -432,7 +422,9 @@ class PRT_PT_daytime(_PRTPanel, bpy.types.Panel):
                 col.prop(key, "filepath")
             col.prop(key, "strength")
             col.prop(key, "rotation_z")
-            if key.source == 'HDRI' and (not key.filepath or not os.path.isfile(bpy.path.abspath(key.filepath))):
+            if key.source == 'HDRI' and not key.filepath:
+                col.label(text="Choose this key's HDRI file", icon='INFO')
+            elif key.source == 'HDRI' and not _file_found(key.filepath):
                 col.label(text="HDRI file not found", icon='ERROR')
             if sum(1 for k in keys if k.frame == key.frame) > 1:
                 col.label(text=f"Another key is at frame {key.frame}", icon='ERROR')
@@ -440,17 +432,17 @@ class PRT_PT_daytime(_PRTPanel, bpy.types.Panel):
         col.prop(settings, "interpolation")
         row = body.row()
         row.scale_y = 1.3
-        row.operator("prt.key_daytime", icon='KEYINGSET')
+        _set(row.operator("prt.key_daytime", icon='KEYINGSET'), props.conversion_operator_values(settings))
         row = body.row(align=True)
         row.operator("prt.keyframe_lighting", icon='KEY_HLT').interpolation = settings.interpolation
         row.operator("prt.clear_lighting_keys", icon='KEY_DEHLT')
-        frames = daytime.keyed_frames()
+        frames = status.keyed_frames()
         if frames:
             body.label(text=f"Lighting keyed at {len(frames)} frame{'s' if len(frames) != 1 else ''} "
                        f"({frames[0]:g} to {frames[-1]:g})", icon='KEYFRAME_HLT')
 
 
-panel_classes = (PRT_PT_lighting, PRT_PT_lighting_world_render, PRT_PT_lighting_preview,
+panel_classes = (PRT_PT_lighting, PRT_PT_lighting_world_render, PRT_PT_lighting_hdris, PRT_PT_lighting_preview,
                  PRT_PT_bake, PRT_PT_bake_objects, PRT_PT_bake_info,
                  PRT_PT_shading, PRT_PT_daytime)
 classes = (PRT_UL_time_keys,) + panel_classes

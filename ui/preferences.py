@@ -15,7 +15,8 @@ import bpy
 from bpy.app.handlers import persistent
 from bpy.props import IntProperty, StringProperty
 
-from ..bake import lighting, transfer
+from ..bake import schema
+from . import panels
 
 ADDON_PACKAGE = __package__.rpartition(".")[0]   # "bl_ext.<repo>.prt_bake": the part before ".ui"
 DEFAULT_CATEGORY = "PRT"
@@ -36,7 +37,6 @@ def category(context=None):
 
 
 def _category_changed(self, context):
-    from . import panels
     panels.set_category(category(context))
 
 
@@ -46,7 +46,7 @@ class PRT_AddonPreferences(bpy.types.AddonPreferences):
     default_order: IntProperty(
         name="Default Order", description="SH order new scenes start with, for the lighting conversion and the bake "
         "(applied to scenes that have not set their own)", default=3, min=1,
-        max=min(lighting.MAX_ORDER, transfer.MAX_ORDER), soft_max=8)
+        max=schema.MAX_ORDER, soft_max=8)
     default_samples: IntProperty(
         name="Default Samples", description="Rays per vertex new scenes start with for the bake (applied to scenes "
         "that have not set their own)", default=256, min=1, soft_min=16, soft_max=4096)

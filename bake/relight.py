@@ -1,0 +1,101 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Relighting baked objects on the CPU: per-vertex (or per-texel) lighting under the scene's current SH lighting,
+written into the ``prt_lighting`` color attribute (or the light map's lighting image) (``prt.apply_lighting``).
+
+The lighting is the one the materials show at the frame (``daytime.current_lighting``: keyframed daytime lighting
+when the group is animated). A bake and the lighting are combined over their common bands. A bake's split suns are
+used when the scene's split suns match them (same count, directions within ``SUN_TOLERANCE_DEGREES``); their
+fluxes are the keyed ones under daytime keys. Every object is checked before anything is written: one refused
+object writes nothing.
+"""
+
+import numpy as np
+
+from . import daytime, lighting, lightmap, stale, transfer
+from .errors import BakeError
+from . import schema
+
+SUN_TOLERANCE_DEGREES = 0.5
+
+
+class Relight:
+    """What :func:`apply_lighting` did: ``done`` (object names written), ``warnings``, ``errors`` (refusals: then
+    nothing was written)."""
+
+    def __init__(self):
+        self.done, self.warnings, self.errors = [], [], []
+
+
+def sun_fluxes(scene, baked_dirs, tol_degrees=SUN_TOLERANCE_DEGREES):
+    """The fluxes (suns, 3) of the scene's split suns matching the baked sun directions, or None."""
+    suns = lighting.scene_suns(scene)
+    if len(suns) != len(baked_dirs):
+        return None
+    out = []
+    for d0, (d, f) in zip(baked_dirs, suns):
+        if float(np.dot(d0, d / np.linalg.norm(d))) < np.cos(np.radians(tol_degrees)):
+            return None
+        out.append(f)
+    if daytime.is_animated():
+        # Daytime keys: each key's sun shines at its own key and fades to the next (keyframed fluxes).
+        return daytime.suns_at(scene.frame_current + scene.frame_subframe, len(suns))
+    return np.array(out)
+
+
+def _store(mesh):
+    """The module that stores a mesh's bake: ``lightmap`` (texels) or ``transfer`` (vertices)."""
+    return lightmap if lightmap.is_baked(mesh) else transfer
+
+
+def _read(objects):
+    """[(object, transfer, meta, store)] of the objects, and the refusals."""
+    todo, errors = [], []
+    for ob in objects:
+        me = ob.data
+        store = _store(me)
+        try:
+            T, meta = store.read_transfer(me)
+            edited = store is transfer and schema.edited_since_bake(ob.name, meta, len(me.vertices))
+            if edited:
+                raise BakeError(edited)
+        except BakeError as ex:
+            errors.append(str(ex))
+            continue
+        todo.append((ob, T, meta, store))
+    return todo, errors
+
+
+def apply_lighting(scene, objects, view_layer=None):
+    """Write every baked object's lighting under the scene's current lighting; returns a :class:`Relight`."""
+    out = Relight()
+    coeffs = daytime.current_lighting(scene)
+    if coeffs is None:
+        out.errors.append("The scene has no SH lighting: run Convert World first")
+        return out
+    todo, out.errors = _read(objects)
+    if out.errors:
+        return out
+    order = int(round(coeffs.shape[0] ** 0.5))
+    occluders = stale.occluder_signature(view_layer) if view_layer is not None else None
+    for ob, T, meta, store in todo:
+        me = ob.data
+        if int(meta["order"]) != order:
+            out.warnings.append(f"'{ob.name}': bake order {meta['order']}, lighting order {order}: using the "
+                                "common bands")
+        message = stale.stale_message(ob.name, stale.stale_reasons(scene, ob, meta, occluders, view_layer))
+        if message:
+            out.warnings.append(message)
+        sun_t, sun_dirs = store.read_sun_transfer(me)
+        fluxes = None
+        if len(sun_dirs):
+            fluxes = sun_fluxes(scene, sun_dirs)
+            if fluxes is None:
+                out.warnings.append(f"'{ob.name}': baked with {len(sun_dirs)} sun(s) the scene's lighting does not "
+                                    "have (in those directions): sun left out, bake again")
+        rgb = transfer.vertex_lighting(T, meta, coeffs, sun_t, fluxes)
+        if store is lightmap:
+            lightmap.write_lighting(ob, meta, rgb)
+        else:
+            transfer.write_lighting(me, rgb)
+        out.done.append(ob.name)
+    return out

@@ -1,0 +1,76 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The add-on's rules written once: limits, enum items, names and storage keys, and the small checks built on them.
+
+``ui/``, ``operators/`` and the rest of ``bake/`` read these; nothing here imports bpy or another module of the
+add-on, so every layer can use it.
+"""
+
+MAX_ORDER = 16                 # SH orders the whole pipeline supports (the sh core itself goes far beyond)
+DEFAULT_ORDER = 3
+AUTO_ORDER = 0                 # an order field set to 0: choose automatically under the error budget
+DEFAULT_BUDGET = 2.0           # percent, Auto Order
+EEVEE_MAX_MESH_ATTRIBUTES = 14
+
+LIGHTING_GROUP_NAME = "PRT Lighting"
+
+# Scene storage of the lighting (custom properties of the Scene).
+RAW_KEY = "prt_lighting_raw"
+ORDER_KEY = "prt_lighting_order"
+SUNS_KEY = "prt_suns"
+AUTO_KEY = "prt_auto"
+
+BAKE_MODES = (
+    ('UNSHADOWED', "Unshadowed", "Light from every direction above the surface, no shadows (fast: no rays)"),
+    ('SHADOWED', "Shadowed", "Shadows from every visible mesh (rays are cast)"),
+    ('INTERREFLECTED', "Interreflected", "Shadows plus light bounced between the surfaces, colored by the "
+     "materials' base color"),
+)
+MODES = tuple(item[0] for item in BAKE_MODES)
+MODE_LABELS = {item[0]: item[1] for item in BAKE_MODES}
+
+INTERPOLATIONS = (
+    ('LINEAR', "Linear", "Blend the lighting evenly from one key to the next (default)"),
+    ('BEZIER', "Bezier", "Ease in and out between keys"),
+    ('CONSTANT', "Constant", "Hold each key's lighting until the next key"),
+)
+
+
+def mode_channels(mode):
+    """Transfer channels of a bake mode: 3 (RGB) for Interreflected, else 1."""
+    return 3 if mode == 'INTERREFLECTED' else 1
+
+
+def eevee_attribute_count(order, channels, suns=0):
+    """Color attributes a bake stores, four values each: ceil(channels * (order**2 + suns) / 4) (each split sun adds
+    ``channels`` values after the SH transfer). Eevee reads at most ``EEVEE_MAX_MESH_ATTRIBUTES`` per material."""
+    return -(-int(channels) * (int(order) ** 2 + int(suns)) // 4)
+
+
+def eevee_max_order(channels, suns=0):
+    """The highest order whose transfer fits Eevee's attribute limit (7 scalar, 4 RGB without suns)."""
+    n = 1
+    while n < MAX_ORDER and eevee_attribute_count(n + 1, channels, suns) <= EEVEE_MAX_MESH_ATTRIBUTES:
+        n += 1
+    return n
+
+
+def eevee_note(order, channels, suns=0):
+    """None when a bake of this order, channels and split suns fits Eevee's attribute limit, else the sentence
+    that says it does not and what fits."""
+    count = eevee_attribute_count(order, channels, suns)
+    if count <= EEVEE_MAX_MESH_ATTRIBUTES:
+        return None
+    kind = "RGB" if channels == 3 else "scalar"
+    with_suns = f" with {suns} split sun{'s' if suns != 1 else ''}" if suns else ""
+    return (f"Order {order} {kind} transfer{with_suns} needs {count} attributes: Eevee allows "
+            f"{EEVEE_MAX_MESH_ATTRIBUTES} per material, so it will not shade in Eevee (Cycles and Apply Lighting "
+            f"work). Eevee fits {kind} transfer{with_suns} up to order {eevee_max_order(channels, suns)}")
+
+
+def edited_since_bake(name, meta, vertex_count):
+    """None when a mesh of ``vertex_count`` vertices still matches its bake metadata, else the message saying it
+    was edited since the bake and to bake it again."""
+    baked = int(meta.get("vertex_count", -1))
+    if baked == int(vertex_count):
+        return None
+    return f"'{name}' was edited since the bake ({baked} -> {int(vertex_count)} vertices): bake it again"

@@ -1,0 +1,166 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Read-only status for the sidebar: what the panels show, derived from the stored state in one place.
+
+Nothing here changes the scene. The panels import this module (and ``schema``) only.
+"""
+
+import math
+import os
+
+from . import auto, daytime, lighting, nodes, schema, shading, stale, transfer, world
+from .errors import WorldError
+
+MAX_LISTED_OBJECTS = 8
+PREVIEW_COEFFICIENTS = 9          # bands l = 0..2
+Y00 = 0.28209479177387814         # the constant SH basis function: mean radiance = c0 * Y00
+DIM_MEAN_RADIANCE = 0.1           # a lighting this dim (mean radiance) is worth a warning
+
+
+def coefficient_label(i):
+    return nodes.coefficient_label(i)
+
+
+def world_summary(scene):
+    """(text, icon) telling how Convert World will read the scene's world."""
+    try:
+        source = world.analyze(scene)
+    except WorldError as ex:
+        return str(ex), 'ERROR'
+    if source.kind == 'IMAGE':
+        return f"Image '{source.image.name}'", 'IMAGE_DATA'
+    if source.kind == 'COLOR':
+        return "Constant color", 'COLOR'
+    return f"Procedural, rendered with Cycles: {source.reason}", 'RENDER_STILL'
+
+
+def is_procedural_world(scene):
+    """True when Convert World renders the scene's world with Cycles (its render settings matter)."""
+    try:
+        return world.analyze(scene).kind == 'RENDER'
+    except WorldError:
+        return False
+
+
+class LightingStatus:
+    """The scene's stored lighting as the Lighting panel shows it."""
+
+    def __init__(self, scene):
+        self.order = lighting.lighting_order(scene)
+        self.source = scene.prt.lighting_source
+        self.auto = auto.auto_info(scene)
+        self.keyed_frames = daytime.keyed_frames()
+        self.suns = len(lighting.raw_suns(scene))
+        coeffs = lighting.scene_lighting(scene) if self.order else None
+        self.mean = None if coeffs is None else coeffs[0] * Y00
+        self.dim = self.mean is not None and float(max(self.mean)) < DIM_MEAN_RADIANCE and not self.suns
+
+
+def current_coefficients(scene):
+    """The lighting the materials show at the current frame, (k, 3), or None."""
+    return daytime.current_lighting(scene)
+
+
+def is_animated():
+    return daytime.is_animated()
+
+
+def keyed_frames():
+    return daytime.keyed_frames()
+
+
+def time_key_display_order(keys):
+    """For the time key list: the (frame-ordered) position of each key."""
+    order = daytime.frame_order(keys)
+    neworder = [0] * len(order)
+    for pos, i in enumerate(order):
+        neworder[i] = pos
+    return neworder
+
+
+def stored_suns(scene):
+    """The split suns a bake now would give each its own shadow."""
+    return len(lighting.raw_suns(scene))
+
+
+def eevee_summary(settings, suns):
+    """(attribute count or None when the order is automatic, the note when it does not fit Eevee, or None) of a bake
+    with the scene's bake settings and ``suns`` split suns."""
+    channels = schema.mode_channels(settings.bake_mode)
+    if settings.auto_order:
+        top = schema.eevee_max_order(channels, suns)
+        return None, (f"Automatic order: Eevee shades this mode up to order {top}"
+                      f"{' with the split suns' if suns else ''}; the bake says when it chose more")
+    return schema.eevee_attribute_count(settings.bake_order, channels, suns), \
+        schema.eevee_note(settings.bake_order, channels, suns)
+
+
+def object_state(scene, ob, occluders=None):
+    """(text, icon) describing whether a mesh object is baked and still up to date, for the object list."""
+    me = ob.data
+    if me.users - int(me.use_fake_user) > 1:
+        return "Mesh shared: make single user", 'ERROR'
+    meta = transfer.read_meta(me)
+    if meta is None:
+        return "Not baked", 'DOT'
+    reasons = stale.stale_reasons(scene, ob, meta, occluders)
+    if "edited" in reasons:
+        return "Edited since the bake", 'ERROR'
+    if reasons:
+        return f"Out of date: {reasons[0]}", 'ERROR'
+    label = f"{schema.MODE_LABELS.get(meta.get('mode'), meta.get('mode', '?'))}, order {meta.get('order', '?')}"
+    if shading.layout_mismatch(ob, meta):
+        return f"{label}: materials of another bake (Set Up again)", 'ERROR'
+    return label, 'CHECKMARK'
+
+
+def occluders(view_layer):
+    """The occluder signature of the view layer (``stale.occluder_signature``), computed once per draw."""
+    return stale.occluder_signature(view_layer) if view_layer is not None else None
+
+
+def studio_hdris():
+    """[(name, path)] of the HDRIs that ship with Blender (studiolights/world), sorted by name."""
+    import bpy
+    folder = bpy.utils.system_resource('DATAFILES', path=os.path.join("studiolights", "world"))
+    if not folder or not os.path.isdir(folder):
+        return []
+    return [(os.path.splitext(f)[0], os.path.join(folder, f)) for f in sorted(os.listdir(folder))
+            if f.lower().endswith((".exr", ".hdr"))]
+
+
+def stale_objects(scene, objects, view_layer):
+    """The baked mesh objects among ``objects`` whose bake is out of date."""
+    occluders = stale.occluder_signature(view_layer)
+    out = []
+    for ob in objects:
+        meta = transfer.read_meta(ob.data) if ob.type == 'MESH' else None
+        if meta is not None and stale.stale_reasons(scene, ob, meta, occluders):
+            out.append(ob)
+    return out
+
+
+class BakeInfo:
+    """The stored bake of one object as the Last Bake panel shows it."""
+
+    def __init__(self, scene, ob):
+        self.meta = meta = transfer.read_meta(ob.data)
+        if meta is None:
+            return
+        self.mode = meta.get("mode", "?")
+        self.mode_label = schema.MODE_LABELS.get(self.mode, self.mode)
+        self.order = int(meta.get("order", 0))
+        self.channels = int(meta.get("channels", 1))
+        self.suns = int(meta.get("suns", 0))
+        self.count = int(meta.get("count", schema.eevee_attribute_count(self.order, self.channels, self.suns)))
+        self.rays = int(meta.get("rays", 0))
+        self.seconds = float(meta.get("seconds", 0.0))
+        self.samples = int(meta.get("samples", 0))
+        self.bounces = int(meta.get("bounces", 0))
+        self.vertex_count = int(meta.get("vertex_count", 0))
+        self.edited = schema.edited_since_bake(ob.name, meta, len(ob.data.vertices))
+        self.stale = stale.stale_message(ob.name, [r for r in stale.stale_reasons(scene, ob, meta) if r != "edited"])
+        self.eevee_note = schema.eevee_note(self.order, self.channels, self.suns)
+
+    @property
+    def rays_per_second(self):
+        return self.rays / self.seconds if self.seconds > 0 else math.nan

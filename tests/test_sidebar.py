@@ -1,0 +1,260 @@
+"""The sidebar as an artist meets it: no dead ends, no silent staleness (each test reproduces one dead end).
+
+Stale bakes (moved objects and occluders), Edit Mode, settings every conversion path honours (Load HDRI, Key All,
+a script's operator call), the Eevee attribute count with split suns and Auto Order, Clear Transfer and the PRT
+materials, the bake operator's redo, the dim default world, animatable settings, new time keys.
+"""
+
+import math
+import os
+import unittest
+
+import numpy as np
+
+import harness
+import sh
+import test_bake_support as tb
+from test_robustness_support import run_op
+from test_ui import Recorder, constant_world, make_context, panel_self
+
+HDRI = os.path.join(harness.DATA, "hdri")
+
+
+class SidebarCase(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        import bpy
+        cls.bpy = bpy
+        cls.panels = harness.addon_module("ui.panels")
+        cls.transfer = harness.addon_module("bake.transfer")
+        cls.lighting = harness.addon_module("bake.lighting")
+        cls.shading = harness.addon_module("bake.shading")
+        cls.status = harness.addon_module("bake.status")
+
+    def setUp(self):
+        self.scene = harness.reset()
+
+    def draw(self, cls):
+        fake, rec = panel_self(self.bpy, cls)
+        cls.draw(fake, make_context(self.bpy))
+        return rec
+
+    def bake(self, objects, **kw):
+        tb.select_only(objects)
+        kw.setdefault("mode", 'UNSHADOWED')
+        kw.setdefault("order", 2)
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(**kw), {'FINISHED'})
+
+
+class TestStale(SidebarCase):
+    """Transfer is in world space: moving a baked object or its occluder must not go unnoticed."""
+
+    def setUp(self):
+        super().setUp()
+        constant_world(self.bpy, self.scene, 0.5)
+        self.assertEqual(self.bpy.ops.prt.world_to_sh(order=2), {'FINISHED'})
+        self.ground = tb.grid("ground", size=4.0, cuts=3)
+        self.blocker = tb.grid("blocker", size=1.0, cuts=1, location=(0, 0, 0.5))
+        self.bake([self.ground], mode='SHADOWED', samples=16, adaptive=False)
+        tb.select_only([self.ground])
+
+    def state(self, ob):
+        return self.status.object_state(self.scene, ob)[0]
+
+    def test_fresh_bake_is_up_to_date(self):
+        self.assertEqual(self.state(self.ground), "Shadowed, order 2")
+        out = run_op("apply_lighting")
+        self.assertEqual(out.status, 'FINISHED', out)
+        self.assertFalse([w for w in out.warnings if "out of date" in w], out)
+
+    def test_moved_occluder_is_flagged(self):
+        self.blocker.location.x = 10.0
+        self.bpy.context.view_layer.update()
+        self.assertEqual(self.state(self.ground), "Out of date: the meshes around it changed")
+        out = run_op("apply_lighting")
+        self.assertEqual(out.status, 'FINISHED', out)
+        self.assertTrue(any("'ground' is out of date" in w and "bake it again" in w for w in out.warnings), out)
+        labels = self.draw(self.panels.PRT_PT_bake_objects)
+        self.assertIn("prt.select_stale", [o for o, _ in labels.operators()])
+
+    def test_turned_object_is_flagged_and_selected(self):
+        self.ground.rotation_euler.x = math.pi
+        self.bpy.context.view_layer.update()
+        self.assertEqual(self.state(self.ground), "Out of date: moved")
+        self.assertIn("moved", self.draw(self.panels.PRT_PT_bake_info).text())
+        tb.select_only([self.blocker])
+        self.assertEqual(self.bpy.ops.prt.select_stale(), {'FINISHED'})
+        self.assertEqual([o.name for o in self.bpy.context.selected_objects], ["ground"])
+        self.bake([self.ground], mode='SHADOWED', samples=16, adaptive=False)
+        self.assertEqual(self.state(self.ground), "Shadowed, order 2", "a new bake is up to date again")
+
+    def test_unchanged_scene_selects_nothing(self):
+        self.assertEqual(self.bpy.ops.prt.select_stale(), {'CANCELLED'})
+
+
+class TestDeadEnds(SidebarCase):
+    def test_edit_mode_is_refused_by_poll(self):
+        ob = tb.grid("cube", cuts=2)
+        tb.select_only([ob])
+        self.bpy.ops.object.mode_set(mode='EDIT')
+        try:
+            self.assertEqual(self.bpy.context.mode, 'EDIT_MESH')
+            out = run_op("bake_transfer", mode='UNSHADOWED', order=2)
+            self.assertEqual(out.status, 'POLL', out)
+            self.assertIn("Object Mode", out.message)
+        finally:
+            self.bpy.ops.object.mode_set(mode='OBJECT')
+        self.assertTrue(self.bpy.ops.prt.bake_transfer.poll())
+
+    def test_bake_operator_has_no_redo(self):
+        rna = self.bpy.ops.prt.bake_transfer.get_rna_type()
+        options = self.bpy.types.Operator.bl_rna_get_subclass_py(rna.identifier).bl_options
+        self.assertNotIn('REGISTER', options)
+        self.assertIn('UNDO', options)
+
+    def test_script_bake_follows_the_scene_settings(self):
+        s = self.scene.prt
+        s.bake_mode, s.bake_order = 'UNSHADOWED', 2
+        ob = tb.grid("g", cuts=2)
+        tb.select_only([ob])
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(), {'FINISHED'})
+        meta = self.transfer.read_meta(ob.data)
+        self.assertEqual((meta["mode"], meta["order"]), ('UNSHADOWED', 2))
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(order=3), {'FINISHED'})
+        self.assertEqual(self.transfer.read_meta(ob.data)["order"], 3, "a property the caller sets wins")
+
+    def test_load_hdri_honours_auto_order(self):
+        s = self.scene.prt
+        s.order, s.auto_order, s.error_budget = 2, True, 2.0
+        self.assertEqual(self.bpy.ops.prt.load_hdri(filepath=os.path.join(HDRI, "sunset.exr")), {'FINISHED'})
+        info = self.scene.get("prt_auto")
+        self.assertIsNotNone(info, "the automatic conversion ran")
+        self.assertTrue(info["automatic"])
+        self.assertGreaterEqual(self.lighting.lighting_order(self.scene), 8, "stored with at least 8 bands")
+
+    def test_key_all_honours_auto_order(self):
+        s = self.scene.prt
+        s.order, s.auto_order = 2, True
+        for name, frame in (("sunrise", 1), ("sunset", 11)):
+            key = s.time_keys.add()
+            key.name, key.frame, key.filepath = name, frame, os.path.join(HDRI, f"{name}.exr")
+        self.assertEqual(self.bpy.ops.prt.key_daytime(), {'FINISHED'})
+        group = self.bpy.data.node_groups["PRT Lighting"]
+        self.assertIsNotNone(group.nodes.get("L63"), "keyed at order 8 or more, not the hidden Order 2")
+
+    def test_eevee_count_with_split_suns(self):
+        s = self.scene.prt
+        suns = [(np.array([0.0, 0.0, 1.0]), np.ones(3))] * 3
+        self.lighting.store(self.scene, np.ones((16, 3)), "test", "h", suns=suns)
+        s.bake_mode, s.bake_order = 'INTERREFLECTED', 4
+        text = self.draw(self.panels.PRT_PT_bake).text()
+        self.assertIn("needs 15 attributes", text, "3 x (16 + 3) values in color attributes of 4")
+        self.assertNotIn("12 of Eevee's 14", text)
+        s.auto_order = True
+        text = self.draw(self.panels.PRT_PT_bake).text()
+        self.assertIn("Automatic order", text)
+        self.assertNotIn("of Eevee's 14", text, "no count of the hidden order")
+
+    def test_clear_transfer_removes_prt_materials(self):
+        constant_world(self.bpy, self.scene, 0.5)
+        self.bpy.ops.prt.world_to_sh(order=2)
+        mat = tb.diffuse_material("paint")
+        ob = tb.grid("g", cuts=2, mat=mat)
+        self.bake([ob])
+        self.assertEqual(self.bpy.ops.prt.setup_shading(), {'FINISHED'})
+        self.assertTrue(self.shading.is_prt_material(ob.material_slots[0].material))
+        self.assertEqual(self.bpy.ops.prt.clear_transfer(), {'FINISHED'})
+        self.assertIs(ob.material_slots[0].material, mat, "the original material is back")
+        self.assertIsNone(self.transfer.read_meta(ob.data))
+
+    def test_material_layout_mismatch_is_shown(self):
+        ob = tb.grid("g", cuts=2)
+        self.bake([ob], order=3)
+        self.assertEqual(self.bpy.ops.prt.setup_shading(), {'FINISHED'})
+        self.assertEqual(self.status.object_state(self.scene, ob)[0], "Unshadowed, order 3")
+        self.bake([ob], order=2)
+        text, icon = self.status.object_state(self.scene, ob)
+        self.assertEqual((text, icon), ("Unshadowed, order 2: materials of another bake (Set Up again)", 'ERROR'))
+
+    def test_dim_world_offers_bundled_hdris(self):
+        constant_world(self.bpy, self.scene, 0.05)
+        self.assertEqual(self.bpy.ops.prt.world_to_sh(order=2), {'FINISHED'})
+        self.assertIn("The lighting is dim", self.draw(self.panels.PRT_PT_lighting).text())
+        hdris = self.draw(self.panels.PRT_PT_lighting_hdris).operators()
+        paths = [v["filepath"] for o, v in hdris if o == "prt.load_hdri"]
+        self.assertGreaterEqual(len(paths), 4)
+        self.assertTrue(all(os.path.isfile(p) for p in paths), paths)
+        sunset = [p for p in paths if os.path.basename(p) == "sunset.exr"][0]
+        self.assertEqual(self.bpy.ops.prt.load_hdri('INVOKE_DEFAULT', filepath=sunset, order=2), {'FINISHED'},
+                         "a named file converts at once (no file browser)")
+        self.assertNotIn("The lighting is dim", self.draw(self.panels.PRT_PT_lighting).text())
+
+    def test_settings_are_not_animatable(self):
+        props = self.scene.prt.bl_rna.properties
+        for name in ("env_rotation", "strength", "order", "bake_order", "split_sun"):
+            self.assertFalse(props[name].is_animatable, name)
+        with self.assertRaises(TypeError):
+            self.scene.prt.keyframe_insert("env_rotation")
+
+    def test_new_time_key_asks_for_a_file(self):
+        self.assertEqual(self.bpy.ops.prt.time_key_add(), {'FINISHED'})
+        labels = self.draw(self.panels.PRT_PT_daytime).labels()
+        self.assertIn("Choose this key's HDRI file", labels)
+        self.assertNotIn("HDRI file not found", labels)
+
+
+class TestTimeKeyOrder(SidebarCase):
+    """The list shows the keys in frame order, and Move Up/Down moves a key in time."""
+
+    def keys(self, *frames):
+        s = self.scene.prt
+        for i, f in enumerate(frames):
+            key = s.time_keys.add()
+            key.name, key.frame = f"k{i}", f
+        return s
+
+    def test_list_shows_frame_order(self):
+        s = self.keys(30, 1, 12)
+        ul = self.panels.PRT_UL_time_keys
+        flags, order = ul.filter_items(None, None, s, "time_keys")
+        self.assertEqual(list(order), [2, 0, 1], "frame 30 last, frame 1 first")
+        self.assertEqual(list(flags), [])
+
+    def test_move_swaps_frames_with_the_neighbour_in_time(self):
+        s = self.keys(30, 1, 12)
+        s.time_key_index = 0                                   # k0, frame 30: the last in time
+        self.assertEqual(self.bpy.ops.prt.time_key_move(direction='UP'), {'FINISHED'})
+        self.assertEqual([k.frame for k in s.time_keys], [12, 1, 30])
+        out = run_op("time_key_move", direction='UP')
+        self.assertEqual(out.status, 'FINISHED')
+        self.assertEqual([k.frame for k in s.time_keys], [1, 12, 30])
+        self.assertIn("already the first", run_op("time_key_move", direction='UP').message)
+        day = self.draw(self.panels.PRT_PT_daytime)
+        moves = [c for c in day.of("operator") if c.args["operator"] == "prt.time_key_move"]
+        self.assertFalse(moves[0].layout.effective("enabled"), "the first in time cannot move up")
+        self.assertTrue(moves[1].layout.effective("enabled"))
+
+
+class TestLayoutRules(SidebarCase):
+    def test_panels_import_only_the_status_layer(self):
+        import ast
+        path = os.path.join(harness.ROOT, "ui", "panels.py")
+        tree = ast.parse(open(path).read())
+        names = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module == "bake"
+                 for a in n.names}
+        self.assertEqual(names, {"props", "schema", "status"})
+
+    def test_one_max_order(self):
+        schema = harness.addon_module("bake.schema")
+        for idname, prop in (("prt.world_to_sh", "order"), ("prt.load_hdri", "order"), ("prt.key_daytime", "order"),
+                             ("prt.bake_transfer", "order")):
+            module, name = idname.split(".")
+            rna = getattr(getattr(self.bpy.ops, module), name).get_rna_type()
+            self.assertEqual(rna.properties[prop].hard_max, schema.MAX_ORDER, idname)
+        self.assertEqual(self.scene.prt.bl_rna.properties["bake_order"].hard_max, schema.MAX_ORDER)
+        self.assertEqual(self.transfer.MAX_ORDER, schema.MAX_ORDER)
+
+
+if __name__ == "__main__":
+    unittest.main()
