@@ -1,10 +1,13 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The scene's SH lighting: where it is stored, how it is read, and the shared node group it drives.
 
-Storage (on the Scene, survives save/load):
-- ``scene["prt_lighting_raw"]``: the converted, *unrotated* RGB coefficients, flat (order**2 * 3) doubles, row-major
-  (coefficient i, channel c) at ``3*i + c``; ``scene["prt_lighting_order"]``: the order n.
-- ``scene.prt.lighting_source`` and ``scene.prt.lighting_hash``: provenance, and the hash of the inputs.
+Storage (on the Scene, survives save/load): one versioned record ``scene["prt_lighting"]`` (:func:`record`):
+- ``version`` (``RECORD_VERSION``), ``order`` n, ``raw``: the converted, *unrotated* RGB coefficients, flat
+  (order**2 * 3) doubles, row-major (coefficient i, channel c) at ``3*i + c``;
+- ``suns`` (split suns, below), ``source`` (where it came from) and ``hash`` (of the conversion's inputs: an
+  unchanged world is not converted again). ``scene.prt.lighting_source`` / ``lighting_hash`` read them (read-only).
+A damaged record counts as no lighting; files written before the record (the loose keys ``prt_lighting_raw``,
+``prt_lighting_order``, ``prt_suns`` and the settings' ``lighting_source`` / ``lighting_hash``) are read as well.
 - ``scene.prt.env_rotation`` (Euler XYZ) and ``scene.prt.strength`` are applied on read:
   lighting = strength * D(R) @ raw, with D = sh.rotation(R, order).
 
@@ -14,7 +17,7 @@ Semantics: the coefficients are of the radiance L(w) (not irradiance) in the add
 Read it from Python with :func:`scene_lighting` -> (order**2, 3) float64 array. This module knows nothing of
 keyframes: the lighting of an animated (daytime) group at a frame is ``daytime.current_lighting``.
 
-Split suns (``world_to_sh(split_sun=True)``, see ``sh.sun``): ``scene["prt_suns"]``, flat [dx, dy, dz, r, g, b] per
+Split suns (``world_to_sh(split_sun=True)``, see ``sh.sun``): the record's ``suns``, flat [dx, dy, dz, r, g, b] per
 sun (unrotated direction, RGB flux), read rotated and scaled like the coefficients by :func:`scene_suns`. They are
 replaced (or removed) by every :func:`store`. The full lighting is then SH + sum of flux * max(n.s, 0) V_s / pi.
 """
@@ -26,26 +29,76 @@ from . import nodes, schema
 
 MAX_ORDER = schema.MAX_ORDER
 GROUP_NAME = schema.LIGHTING_GROUP_NAME
-RAW_KEY = schema.RAW_KEY
+RECORD_KEY = schema.LIGHTING_KEY
+RECORD_VERSION = 1
+RAW_KEY = schema.RAW_KEY          # before the record: read, never written
 ORDER_KEY = schema.ORDER_KEY
 SUNS_KEY = schema.SUNS_KEY
 
 
+def _legacy_record(scene):
+    settings = scene.get("prt")
+    settings = settings.to_dict() if hasattr(settings, "to_dict") else {}
+    rec = dict(order=scene.get(ORDER_KEY, 0), raw=scene.get(RAW_KEY, []), source=settings.get("lighting_source", ""),
+               hash=settings.get("lighting_hash", ""))
+    if scene.get(SUNS_KEY) is not None:
+        rec["suns"] = scene[SUNS_KEY]
+    return rec
+
+
+def record(scene):
+    """The scene's lighting record as a plain dict (order, raw, suns, source, hash), checked: a damaged one reads as
+    no lighting (order 0). Never None."""
+    rec = scene.get(RECORD_KEY)
+    if rec is None:
+        rec = _legacy_record(scene)
+    elif hasattr(rec, "to_dict"):
+        rec = rec.to_dict()
+    else:
+        rec = {}
+    try:
+        n = int(rec.get("order", 0))
+        raw = np.asarray(rec.get("raw", []), dtype=np.float64).ravel()
+        suns = np.asarray(rec.get("suns", []), dtype=np.float64).ravel()
+        if n < 0 or raw.size != n * n * 3 or suns.size % 6 or not np.all(np.isfinite(raw)):
+            raise ValueError
+    except (TypeError, ValueError):
+        n, raw, suns = 0, np.zeros(0), np.zeros(0)
+    return dict(order=n, raw=raw, suns=suns, source=str(rec.get("source", "")), hash=str(rec.get("hash", "")))
+
+
+def _write(scene, rec):
+    out = dict(version=RECORD_VERSION, order=int(rec["order"]), source=str(rec["source"]), hash=str(rec["hash"]))
+    if len(rec["raw"]):
+        out["raw"] = [float(v) for v in rec["raw"]]
+    if len(rec["suns"]):
+        out["suns"] = [float(v) for v in rec["suns"]]
+    scene[RECORD_KEY] = out
+    for key in (RAW_KEY, ORDER_KEY, SUNS_KEY):
+        if key in scene:
+            del scene[key]
+
+
 def lighting_order(scene):
     """The order of the stored lighting, or 0 when the scene has none."""
-    return int(scene.get(ORDER_KEY, 0))
+    return record(scene)["order"]
+
+
+def lighting_source(scene):
+    """Where the stored lighting came from (an image name, 'color', 'rendered'), or ''."""
+    return record(scene)["source"]
+
+
+def lighting_hash(scene):
+    """The hash of the stored lighting's conversion inputs, or ''."""
+    return record(scene)["hash"]
 
 
 def raw_lighting(scene):
     """The stored, unrotated coefficients (order**2, 3), or None."""
-    n = lighting_order(scene)
-    raw = scene.get(RAW_KEY)
-    if not n or raw is None:
-        return None
-    arr = np.asarray(raw, dtype=np.float64)
-    if arr.size != n * n * 3:
-        return None
-    return arr.reshape(n * n, 3)
+    rec = record(scene)
+    n = rec["order"]
+    return rec["raw"].reshape(n * n, 3) if n else None
 
 
 def rotation_matrix(scene):
@@ -77,10 +130,7 @@ def scene_lighting(scene):
 
 def raw_suns(scene):
     """The stored, unrotated split suns: list of (direction (3,), flux (3,))."""
-    flat = scene.get(SUNS_KEY)
-    if flat is None:
-        return []
-    a = np.asarray(flat, dtype=np.float64).reshape(-1, 6)
+    a = record(scene)["suns"].reshape(-1, 6)
     return [(r[:3].copy(), r[3:].copy()) for r in a]
 
 
@@ -103,11 +153,7 @@ def store(scene, coeffs, source, input_hash, suns=None):
     if not np.all(np.isfinite(coeffs)):
         raise ValueError("lighting coefficients are not finite")
     nodes.check_lighting_group()     # refuse before writing anything on the scene
-    scene[RAW_KEY] = coeffs.ravel().tolist()
-    scene[ORDER_KEY] = n
-    store_suns(scene, suns)
-    scene.prt.lighting_source = source
-    scene.prt.lighting_hash = input_hash
+    _write(scene, dict(order=n, raw=coeffs.ravel(), suns=_flat_suns(suns), source=source, hash=input_hash))
     refresh(scene)
 
 
@@ -115,11 +161,15 @@ def store_suns(scene, suns):
     """Replace the scene's split suns by ``suns`` ([(unrotated direction, flux)], may be empty); refuses (WorldError)
     before writing anything when the lighting group's name is taken."""
     nodes.check_lighting_group()
-    if suns:
-        scene[SUNS_KEY] = np.concatenate([np.r_[np.asarray(d, float), np.asarray(f, float)[:3]]
-                                          for d, f in suns]).tolist()
-    elif SUNS_KEY in scene:
-        del scene[SUNS_KEY]
+    rec = record(scene)
+    rec["suns"] = _flat_suns(suns)
+    _write(scene, rec)
+
+
+def _flat_suns(suns):
+    if not suns:
+        return np.zeros(0)
+    return np.concatenate([np.r_[np.asarray(d, float), np.asarray(f, float)[:3]] for d, f in suns])
 
 
 def refresh(scene):

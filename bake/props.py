@@ -62,13 +62,13 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
     render_samples: IntProperty(
         name="Render Samples", description="Cycles samples per pixel when rendering a procedural world",
         default=32, min=1, soft_max=1024, options=_STATIC)
-    # Read-only state written by world_to_sh (shown in the panel).
+    # Read-only: the stored lighting's record (bake.lighting.record), written by the conversions.
     lighting_source: StringProperty(
         name="Source", description="Where the current lighting came from (image name, 'color' or 'rendered')",
-        options=_STATIC)
+        get=lambda self: lighting.lighting_source(self.id_data), options=_STATIC)
     lighting_hash: StringProperty(
         name="Input Hash", description="Hash of the inputs of the current lighting; an unchanged world is not "
-        "converted again", options=_STATIC)
+        "converted again", get=lambda self: lighting.lighting_hash(self.id_data), options=_STATIC)
     time_keys: CollectionProperty(type=PRT_TimeKey, name="Time Keys",
                                   description="Daytime relighting: HDRIs keyed at frames", options=_STATIC)
     time_key_index: IntProperty(name="Active Time Key", description="The selected time key", default=0, min=0,

@@ -13,7 +13,9 @@ EEVEE_MAX_MESH_ATTRIBUTES = 14
 
 LIGHTING_GROUP_NAME = "PRT Lighting"
 
-# Scene storage of the lighting (custom properties of the Scene).
+# Scene storage of the lighting (custom properties of the Scene): one versioned record (bake.lighting.record);
+# the loose keys of files written before it are still read.
+LIGHTING_KEY = "prt_lighting"
 RAW_KEY = "prt_lighting_raw"
 ORDER_KEY = "prt_lighting_order"
 SUNS_KEY = "prt_suns"

@@ -8,6 +8,7 @@ import math
 import os
 
 from . import auto, daytime, lighting, nodes, schema, shading, stale, transfer, world
+from . import mesh as meshdata
 from .errors import WorldError
 
 MAX_LISTED_OBJECTS = 8
@@ -137,6 +138,44 @@ def stale_objects(scene, objects, view_layer):
         if meta is not None and stale.stale_reasons(scene, ob, meta, occluders):
             out.append(ob)
     return out
+
+
+def measured_rays_per_second(meshes):
+    """The median rays/s of the stored bakes (their own time and rays), or None when nothing was baked with rays."""
+    rates = []
+    for me in meshes:
+        meta = transfer.read_meta(me)
+        if meta is not None and float(meta.get("seconds", 0)) > 0 and int(meta.get("rays", 0)) > 0:
+            rates.append(int(meta["rays"]) / float(meta["seconds"]))
+    return sorted(rates)[len(rates) // 2] if rates else None
+
+
+class BakeSummary:
+    """What a bake of ``objects`` with the scene's settings will do: receivers, occluders, vertices, the rays it
+    casts at most (samples per vertex, plus one per vertex and split sun) and the time they take at the rays/s
+    measured by earlier bakes (``seconds`` None until something was baked)."""
+
+    def __init__(self, scene, view_layer, objects, meshes):
+        settings = scene.prt
+        self.receivers = len(objects)
+        self.occluders = len(meshdata.occluder_objects(view_layer)) if view_layer is not None else 0
+        self.vertices = sum(len(ob.data.vertices) for ob in objects)
+        self.suns = stored_suns(scene)
+        rays_per_vertex = 0 if settings.bake_mode == 'UNSHADOWED' else settings.bake_samples + self.suns
+        self.rays = self.vertices * rays_per_vertex
+        self.adaptive = settings.bake_adaptive and self.rays > 0
+        rate = measured_rays_per_second(meshes) if self.rays else None
+        self.seconds = self.rays / rate if rate else None
+
+    def lines(self):
+        out = [f"{self.receivers} object{'s' if self.receivers != 1 else ''}, {self.vertices:,} vertices; "
+               f"{self.occluders} mesh{'es' if self.occluders != 1 else ''} cast shadows"]
+        if not self.rays:
+            out.append("No rays: analytic transfer")
+        else:
+            when = f", about {self.seconds:.0f} s" if self.seconds is not None else ""
+            out.append(f"{'Up to ' if self.adaptive else ''}{self.rays:,} rays{when}")
+        return out
 
 
 class BakeInfo:

@@ -10,6 +10,11 @@ from ..bake import daytime, lighting, lightmap, props, relight, schema, shading,
 from ..bake.errors import BakeError, PRTError
 
 
+class Undoable:
+    """Operators that change data: undoable, and registered (Adjust Last Operation) unless they say otherwise."""
+    bl_options = {'REGISTER', 'UNDO'}
+
+
 def _selected_meshes(context):
     return [ob for ob in context.selected_objects if ob.type == 'MESH']
 
@@ -277,11 +282,10 @@ class PRT_OT_bake_cancel(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class PRT_OT_apply_lighting(bpy.types.Operator):
+class PRT_OT_apply_lighting(Undoable, bpy.types.Operator):
     """Write the selected baked objects' lighting under the scene's SH lighting into the "prt_lighting" attribute"""
     bl_idname = "prt.apply_lighting"
     bl_label = "Apply Lighting"
-    bl_options = {'REGISTER', 'UNDO'}
 
     @classmethod
     def poll(cls, context):
@@ -305,12 +309,11 @@ class PRT_OT_apply_lighting(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class PRT_OT_clear_transfer(bpy.types.Operator):
+class PRT_OT_clear_transfer(Undoable, bpy.types.Operator):
     """Remove the bake from the selected objects: the transfer attributes, the bake record and the PRT materials
 (the original materials come back)"""
     bl_idname = "prt.clear_transfer"
     bl_label = "Clear Transfer"
-    bl_options = {'REGISTER', 'UNDO'}
 
     @classmethod
     def poll(cls, context):
@@ -329,12 +332,11 @@ class PRT_OT_clear_transfer(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class PRT_OT_select_stale(bpy.types.Operator):
+class PRT_OT_select_stale(Undoable, bpy.types.Operator):
     """Select the baked objects whose bake is out of date (moved, edited, or the meshes around them changed), ready
 to bake again"""
     bl_idname = "prt.select_stale"
     bl_label = "Select Out-of-Date"
-    bl_options = {'REGISTER', 'UNDO'}
 
     @classmethod
     def poll(cls, context):

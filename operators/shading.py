@@ -6,16 +6,15 @@ from bpy.props import EnumProperty, IntProperty
 
 from ..bake import auto, daytime, lighting, props, schema, shading, world
 from ..bake.errors import PRTError
-from .bake import _baked, _selected_meshes
+from .bake import Undoable, _baked, _selected_meshes
 from .world import ConversionSettings
 
 
-class PRT_OT_setup_shading(bpy.types.Operator):
+class PRT_OT_setup_shading(Undoable, bpy.types.Operator):
     """Give the selected baked objects PRT materials: albedo times the per-vertex SH lighting, shown as emission.
 The original materials are kept and come back with Remove Shading"""
     bl_idname = "prt.setup_shading"
     bl_label = "Set Up Shading"
-    bl_options = {'REGISTER', 'UNDO'}
 
     @classmethod
     def poll(cls, context):
@@ -49,11 +48,10 @@ The original materials are kept and come back with Remove Shading"""
         return {'FINISHED'}
 
 
-class PRT_OT_remove_shading(bpy.types.Operator):
+class PRT_OT_remove_shading(Undoable, bpy.types.Operator):
     """Put the original materials back on the selected objects"""
     bl_idname = "prt.remove_shading"
     bl_label = "Remove Shading"
-    bl_options = {'REGISTER', 'UNDO'}
 
     @classmethod
     def poll(cls, context):
@@ -69,11 +67,10 @@ class PRT_OT_remove_shading(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class PRT_OT_keyframe_lighting(bpy.types.Operator):
+class PRT_OT_keyframe_lighting(Undoable, bpy.types.Operator):
     """Keyframe the current SH lighting (every coefficient of the shared "PRT Lighting" group) at a frame"""
     bl_idname = "prt.keyframe_lighting"
     bl_label = "Keyframe Lighting"
-    bl_options = {'REGISTER', 'UNDO'}
 
     frame: IntProperty(name="Frame", description="Frame to key (default: the current frame)", default=-(2 ** 30))
     interpolation: EnumProperty(name="Interpolation", items=schema.INTERPOLATIONS, default='LINEAR',
@@ -98,11 +95,10 @@ class PRT_OT_keyframe_lighting(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class PRT_OT_clear_lighting_keys(bpy.types.Operator):
+class PRT_OT_clear_lighting_keys(Undoable, bpy.types.Operator):
     """Remove every keyframe of the SH lighting (the current values stay)"""
     bl_idname = "prt.clear_lighting_keys"
     bl_label = "Clear Lighting Keys"
-    bl_options = {'REGISTER', 'UNDO'}
 
     @classmethod
     def poll(cls, context):
@@ -116,11 +112,10 @@ class PRT_OT_clear_lighting_keys(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class PRT_OT_time_key_add(bpy.types.Operator):
+class PRT_OT_time_key_add(Undoable, bpy.types.Operator):
     """Add a daytime key (an HDRI at a frame) after the selected one"""
     bl_idname = "prt.time_key_add"
     bl_label = "Add Time Key"
-    bl_options = {'REGISTER', 'UNDO'}
 
     def execute(self, context):
         s = context.scene.prt
@@ -132,11 +127,10 @@ class PRT_OT_time_key_add(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class PRT_OT_time_key_remove(bpy.types.Operator):
+class PRT_OT_time_key_remove(Undoable, bpy.types.Operator):
     """Remove the selected daytime key"""
     bl_idname = "prt.time_key_remove"
     bl_label = "Remove Time Key"
-    bl_options = {'REGISTER', 'UNDO'}
 
     @classmethod
     def poll(cls, context):
@@ -155,12 +149,11 @@ class PRT_OT_time_key_remove(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class PRT_OT_time_key_move(bpy.types.Operator):
+class PRT_OT_time_key_move(Undoable, bpy.types.Operator):
     """Move the selected daytime key earlier or later in the day: it swaps frames with its neighbour (the list
 shows the keys in frame order)"""
     bl_idname = "prt.time_key_move"
     bl_label = "Move Time Key"
-    bl_options = {'REGISTER', 'UNDO'}
 
     direction: EnumProperty(items=(('UP', "Up", "Earlier: swap frames with the key before"),
                                    ('DOWN', "Down", "Later: swap frames with the key after")), name="Direction",
@@ -189,12 +182,11 @@ shows the keys in frame order)"""
         return {'FINISHED'}
 
 
-class PRT_OT_key_daytime(ConversionSettings, bpy.types.Operator):
+class PRT_OT_key_daytime(ConversionSettings, Undoable, bpy.types.Operator):
     """Convert every daytime key's HDRI to SH and keyframe the lighting at its frame (replacing earlier lighting
 keys), so the animation plays through the day"""
     bl_idname = "prt.key_daytime"
     bl_label = "Key All"
-    bl_options = {'REGISTER', 'UNDO'}
 
     @classmethod
     def poll(cls, context):

@@ -6,6 +6,7 @@ from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
 from ..bake import auto, props, schema, world
 from ..bake.errors import PRTError
+from .bake import Undoable
 
 
 def _report_conversion(op, conv, order):
@@ -71,11 +72,10 @@ class ConversionSettings:
                             "directional light with its own shadow, when that lowers the error", default=False)
 
 
-class PRT_OT_world_to_sh(ConversionSettings, bpy.types.Operator):
+class PRT_OT_world_to_sh(ConversionSettings, Undoable, bpy.types.Operator):
     """Convert the scene's world to SH lighting and store it on the scene (and in the shared "PRT Lighting" group)"""
     bl_idname = "prt.world_to_sh"
     bl_label = "Convert World"
-    bl_options = {'REGISTER', 'UNDO'}
 
     force: BoolProperty(name="Force", description="Convert even when the world is unchanged since the last "
                         "conversion", default=False)
@@ -94,11 +94,10 @@ class PRT_OT_world_to_sh(ConversionSettings, bpy.types.Operator):
         return _convert_with(self, context, self.force)
 
 
-class PRT_OT_load_hdri(ConversionSettings, bpy.types.Operator):
+class PRT_OT_load_hdri(ConversionSettings, Undoable, bpy.types.Operator):
     """Set up a new world from an HDRI file and convert it to SH lighting in one step"""
     bl_idname = "prt.load_hdri"
     bl_label = "Load HDRI"
-    bl_options = {'REGISTER', 'UNDO'}
 
     filepath: StringProperty(name="File Path", description="HDRI image (EXR, HDR, ...)", subtype='FILE_PATH')
     filter_glob: StringProperty(default="*.exr;*.hdr;*.png;*.jpg;*.jpeg;*.tif;*.tiff", options={'HIDDEN'})

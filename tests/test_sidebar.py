@@ -177,6 +177,28 @@ class TestDeadEnds(SidebarCase):
         text, icon = self.status.object_state(self.scene, ob)
         self.assertEqual((text, icon), ("Unshadowed, order 2: materials of another bake (Set Up again)", 'ERROR'))
 
+    def test_summary_above_bake(self):
+        ob = tb.grid("g", cuts=2)                      # 9 vertices
+        tb.grid("wall", cuts=1, location=(0, 0, 2))
+        tb.select_only([ob])
+        s = self.scene.prt
+        s.bake_mode, s.bake_samples, s.bake_adaptive, s.bake_order = 'SHADOWED', 64, False, 2
+        rec = self.draw(self.panels.PRT_PT_bake)
+        labels = rec.labels()
+        self.assertIn("1 object, 9 vertices; 2 meshes cast shadows", labels)
+        self.assertIn(f"{9 * 64:,} rays", labels, "no time before anything was measured")
+        where = [i for i, c in enumerate(rec.calls) if c.method == "label" and c.args.get("text") == f"{9 * 64:,} rays"]
+        bake = [i for i, c in enumerate(rec.calls) if c.method == "operator"
+                and c.args["operator"] == "prt.bake_transfer"]
+        self.assertLess(where[0], bake[0], "the summary stands above the Bake button")
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(), {'FINISHED'})
+        meta = self.transfer.read_meta(ob.data)
+        rate = meta["rays"] / meta["seconds"]
+        labels = self.draw(self.panels.PRT_PT_bake).labels()
+        self.assertIn(f"{9 * 64:,} rays, about {9 * 64 / rate:.0f} s", labels)
+        s.bake_mode = 'UNSHADOWED'
+        self.assertIn("No rays: analytic transfer", self.draw(self.panels.PRT_PT_bake).labels())
+
     def test_dim_world_offers_bundled_hdris(self):
         constant_world(self.bpy, self.scene, 0.05)
         self.assertEqual(self.bpy.ops.prt.world_to_sh(order=2), {'FINISHED'})
@@ -202,6 +224,37 @@ class TestDeadEnds(SidebarCase):
         labels = self.draw(self.panels.PRT_PT_daytime).labels()
         self.assertIn("Choose this key's HDRI file", labels)
         self.assertNotIn("HDRI file not found", labels)
+
+
+class TestLightingRecord(SidebarCase):
+    """The scene's lighting is one versioned record; files from before it still read; damage reads as none."""
+
+    def test_one_record(self):
+        suns = [(np.array([0.0, 0.0, 1.0]), np.array([1.0, 2.0, 3.0]))]
+        self.lighting.store(self.scene, np.arange(27.0).reshape(9, 3), "test", "h1", suns=suns)
+        rec = self.scene["prt_lighting"].to_dict()
+        self.assertEqual((rec["version"], rec["order"], rec["source"], rec["hash"]), (1, 3, "test", "h1"))
+        self.assertEqual(list(rec["raw"]), list(np.arange(27.0)))
+        self.assertEqual(list(rec["suns"]), [0.0, 0.0, 1.0, 1.0, 2.0, 3.0])
+        self.assertEqual((self.scene.prt.lighting_source, self.scene.prt.lighting_hash), ("test", "h1"))
+        for key in ("prt_lighting_raw", "prt_lighting_order", "prt_suns"):
+            self.assertNotIn(key, self.scene)
+        with self.assertRaises((AttributeError, TypeError)):
+            self.scene.prt.lighting_hash = "x"             # read-only state
+
+    def test_files_before_the_record_still_read(self):
+        self.scene["prt_lighting_raw"] = list(np.arange(12.0))
+        self.scene["prt_lighting_order"] = 2
+        self.scene["prt_suns"] = [0.0, 1.0, 0.0, 4.0, 5.0, 6.0]
+        self.assertEqual(self.lighting.lighting_order(self.scene), 2)
+        np.testing.assert_array_equal(self.lighting.raw_lighting(self.scene), np.arange(12.0).reshape(4, 3))
+        self.assertEqual(len(self.lighting.raw_suns(self.scene)), 1)
+
+    def test_damaged_record_reads_as_no_lighting(self):
+        self.scene["prt_lighting"] = dict(version=1, order=3, raw=[1.0, 2.0])
+        self.assertEqual(self.lighting.lighting_order(self.scene), 0)
+        self.assertIsNone(self.lighting.scene_lighting(self.scene))
+        self.assertIn("No lighting converted yet", self.draw(self.panels.PRT_PT_lighting).labels())
 
 
 class TestTimeKeyOrder(SidebarCase):

@@ -404,11 +404,11 @@ class TestSkySun(CyclesSphere, WorldTestCase):
 
 class TestBadInput(WorldTestCase):
     def assertCancelled(self, pattern, **kw):
-        before = (self.scene.get(self.lighting.RAW_KEY), self.scene.prt.lighting_hash)
+        before = (self.lighting.record(self.scene)["raw"].tolist(), self.scene.prt.lighting_hash)
         with self.assertRaisesRegex(RuntimeError, pattern):
             self.bpy.ops.prt.world_to_sh(**kw)
-        after = (self.scene.get(self.lighting.RAW_KEY), self.scene.prt.lighting_hash)
-        self.assertEqual(before[1], after[1], "nothing changed on failure")
+        after = (self.lighting.record(self.scene)["raw"].tolist(), self.scene.prt.lighting_hash)
+        self.assertEqual(before, after, "nothing changed on failure")
 
     def test_no_world(self):
         self.scene.world = None

@@ -239,7 +239,13 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
             col.label(text="Press Esc to cancel (nothing is changed)", icon='CANCEL')
             if _has_operator("prt.bake_cancel"):
                 col.operator("prt.bake_cancel", icon='CANCEL')
-        n = len(_selected_meshes(context))
+        meshes = _selected_meshes(context)
+        n = len(meshes)
+        if n and not running:
+            summary = status.BakeSummary(context.scene, context.view_layer, meshes, bpy.data.meshes)
+            col = layout.column(align=True)
+            for line in summary.lines():
+                col.label(text=line)
         row = layout.row(align=True)
         row.enabled = not running
         row.scale_y = 1.4
