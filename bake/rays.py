@@ -105,26 +105,26 @@ def cast_pieces(backend, origins, dirs, need_distance, chunk_rays, progress):
     return tri, dist
 
 
-def ray_origins(backend, geo, vertex_ids, positions, normals, bias):
-    """Ray origins p + b n per vertex: b = ``bias``, except where another surface lies within the bias of the offset
-    point (an object resting on another: a sphere's lowest vertex on the ground). There the offset would put the
-    origin beyond that surface, whose far side the rays would then see through; b shrinks to half the distance from
-    the vertex to that surface instead (zero for exact contact: rays then start on both surfaces and hit them).
+def ray_origins(backend, geo, owner, positions, normals, bias):
+    """Ray origins p + b n of sample points of object ``owner`` (an object index of ``geo``, or per point a global
+    vertex index of the object it belongs to): b = ``bias``, except where another object's
+    surface lies within the bias of the offset point (an object resting on another: a sphere's lowest samples on
+    the ground). There the offset would put the origin beyond that surface, whose far side the rays would then see
+    through; b shrinks to half the distance from the point to that surface instead (zero for exact contact: rays
+    then start on both surfaces and hit them).
 
-    Faces adjacent to the vertex (its own triangles) are ignored; ``vertex_ids`` are global vertex indices into
-    ``geo.triangles``. One range query per vertex near another object's bounding box.
+    The object's own triangles are not looked for (a surface of its own mesh folded back within 1e-4 of the scene
+    size). One range query per point near another object's bounding box.
     """
     starts = positions + bias * normals
-    reach = 1.01 * bias         # a surface through the vertex itself (exact contact) is at distance bias
-    # Only vertices within reach of another object's bounding box can have a foreign surface that near (a surface
-    # of the vertex's own mesh folded back within 1e-4 of the scene size is not looked for).
-    vids = np.asarray(vertex_ids)
-    owner_obj = np.searchsorted(geo.vertex_offset, vids, side='right') - 1
+    reach = 1.01 * bias         # a surface through the point itself (exact contact) is at distance bias
+    if np.ndim(owner):
+        owner = np.searchsorted(geo.vertex_offset, np.asarray(owner), side='right') - 1
+    owner = np.broadcast_to(np.asarray(owner, dtype=np.int64), (len(starts),))
     lo, hi = geo.object_bounds()
     close = np.zeros(len(starts), dtype=bool)
     for oi in range(len(lo)):
-        inside = np.all((starts >= lo[oi] - reach) & (starts <= hi[oi] + reach), axis=1) & (owner_obj != oi)
-        close |= inside
+        close |= np.all((starts >= lo[oi] - reach) & (starts <= hi[oi] + reach), axis=1) & (owner != oi)
     idx = np.flatnonzero(close)
     if not idx.size:
         return starts
@@ -134,13 +134,14 @@ def ray_origins(backend, geo, vertex_ids, positions, normals, bias):
         return starts
     flat = list(chain.from_iterable(near))
     faces = np.fromiter(map(_INDEX, flat), dtype=np.int64, count=len(flat))
-    owner = idx[np.repeat(np.arange(len(near)), counts)]
-    foreign = np.flatnonzero(~(geo.triangles[faces] == vids[owner, None]).any(axis=1))
+    point = idx[np.repeat(np.arange(len(near)), counts)]
+    tri_owner = np.searchsorted(geo.triangle_offset, faces, side='right') - 1
+    foreign = np.flatnonzero(tri_owner != owner[point])
     if not foreign.size:
         return starts
     offsets = np.full(len(positions), float(bias))
     locs = np.array([flat[i][0] for i in foreign.tolist()], dtype=np.float64)
-    rows = owner[foreign]
+    rows = point[foreign]
     dist = np.linalg.norm(locs - positions[rows], axis=1)
     np.minimum.at(offsets, rows, 0.5 * dist)
     return positions + offsets[:, None] * normals

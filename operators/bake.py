@@ -7,6 +7,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ..bake import daytime, lighting, lightmap, props, relight, schema, shading, stale, status, transfer
+from ..bake import plan as bakeplan
 from ..bake.errors import BakeError, PRTError
 
 
@@ -121,7 +122,8 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     def _steps(self, context, objects):
         if self.target == 'TEXELS':
             return lightmap.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map)
-        return transfer.bake_steps(context, objects, self._settings())
+        settings = self._settings()
+        return transfer.bake_steps(context, objects, settings, plan=bakeplan.build_plan(context.scene, settings))
 
     def _finish(self, context, result):
         baked = [context.scene.objects.get(r.name) for r in result.objects]
