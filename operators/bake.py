@@ -359,5 +359,60 @@ to bake again"""
         return {'FINISHED'}
 
 
+class PRT_OT_bake_stale(bpy.types.Operator):
+    """Bake again, with the Bake settings, every baked object whose bake is out of date (moved, edited, or the
+meshes around them changed)"""
+    bl_idname = "prt.bake_stale"
+    bl_label = "Bake Out-of-Date"
+    bl_options = {'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        if BakeJob.current is not None:
+            cls.poll_message_set("A bake is running: press Esc to cancel it")
+            return False
+        return context.scene is not None and context.view_layer is not None and context.mode == 'OBJECT'
+
+    def invoke(self, context, event):
+        return self._bake(context, 'INVOKE_DEFAULT')
+
+    def execute(self, context):
+        return self._bake(context, 'EXEC_DEFAULT')
+
+    def _bake(self, context, how):
+        if bpy.ops.prt.select_stale() != {'FINISHED'}:
+            self.report({'INFO'}, "Every baked object is up to date")
+            return {'CANCELLED'}
+        return bpy.ops.prt.bake_transfer(how)
+
+
+PRESETS = {      # Bake panel presets: samples per vertex, adaptive sampling, bounces (the order is left alone)
+    'DRAFT': (32, True, 1),
+    'PREVIEW': (256, True, 2),
+    'FINAL': (1024, False, 3),
+}
+
+
+class PRT_OT_bake_preset(Undoable, bpy.types.Operator):
+    """Set the bake's samples, adaptive sampling and bounces for a draft, a preview or a final bake"""
+    bl_idname = "prt.bake_preset"
+    bl_label = "Bake Preset"
+
+    preset: EnumProperty(name="Preset", description="How much time the bake may take", items=(
+        ('DRAFT', "Draft", "32 rays per vertex at most, 1 bounce: seconds, noisy"),
+        ('PREVIEW', "Preview", "256 rays per vertex at most, 2 bounces"),
+        ('FINAL', "Final", "1024 rays for every vertex, 3 bounces: slow, clean"),
+    ))
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None
+
+    def execute(self, context):
+        s = context.scene.prt
+        s.bake_samples, s.bake_adaptive, s.bake_bounces = PRESETS[self.preset]
+        return {'FINISHED'}
+
+
 classes = (PRT_OT_bake_transfer, PRT_OT_bake_cancel, PRT_OT_apply_lighting, PRT_OT_clear_transfer,
-           PRT_OT_select_stale)
+           PRT_OT_select_stale, PRT_OT_bake_stale, PRT_OT_bake_preset)

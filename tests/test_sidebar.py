@@ -8,14 +8,14 @@ materials, the bake operator's redo, the dim default world, animatable settings,
 import math
 import os
 import unittest
+from types import SimpleNamespace
 
 import numpy as np
 
 import harness
-import sh
 import test_bake_support as tb
 from test_robustness_support import run_op
-from test_ui import Recorder, constant_world, make_context, panel_self
+from test_ui import FakeLayout, Recorder, constant_world, make_context, panel_self
 
 HDRI = os.path.join(harness.DATA, "hdri")
 
@@ -88,6 +88,32 @@ class TestStale(SidebarCase):
         self.assertEqual([o.name for o in self.bpy.context.selected_objects], ["ground"])
         self.bake([self.ground], mode='SHADOWED', samples=16, adaptive=False)
         self.assertEqual(self.state(self.ground), "Shadowed, order 2", "a new bake is up to date again")
+
+    def test_one_click_rebakes_the_stale_ones(self):
+        other = tb.grid("other", size=1.0, cuts=1, location=(5, 0, 0))
+        self.bake([other])
+        self.ground.location.z = 0.01                      # the ground moved: both bakes are out of date now
+        self.bpy.context.view_layer.update()
+        self.assertTrue(self.state(self.ground).startswith("Out of date"))
+        s = self.scene.prt
+        s.bake_mode, s.bake_order = 'UNSHADOWED', 2
+        tb.select_only([self.blocker])
+        self.assertEqual(self.bpy.ops.prt.bake_stale(), {'FINISHED'})
+        self.assertEqual(sorted(o.name for o in self.bpy.context.selected_objects), ["ground", "other"])
+        for ob in (self.ground, other):
+            self.assertEqual(self.state(ob), "Unshadowed, order 2", ob.name)
+        self.assertIsNone(self.transfer.read_meta(self.blocker.data), "the unbaked occluder is left alone")
+        self.assertEqual(self.bpy.ops.prt.bake_stale(), {'CANCELLED'}, "nothing left to bake again")
+
+    def test_presets_set_the_bake_settings(self):
+        s = self.scene.prt
+        for preset, values in (('DRAFT', (32, True, 1)), ('FINAL', (1024, False, 3))):
+            self.assertEqual(self.bpy.ops.prt.bake_preset(preset=preset), {'FINISHED'})
+            self.assertEqual((s.bake_samples, s.bake_adaptive, s.bake_bounces), values)
+        rec = Recorder(self.bpy)
+        fake = SimpleNamespace(layout=FakeLayout(rec))
+        self.panels.PRT_PT_bake.draw_header_preset(fake, make_context(self.bpy))
+        self.assertEqual(rec.of("operator_menu_enum")[0].args["operator"], "prt.bake_preset")
 
     def test_unchanged_scene_selects_nothing(self):
         self.assertEqual(self.bpy.ops.prt.select_stale(), {'CANCELLED'})

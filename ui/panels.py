@@ -227,6 +227,9 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
     bl_label = "Bake"
     bl_idname = "PRT_PT_bake"
 
+    def draw_header_preset(self, context):
+        self.layout.operator_menu_enum("prt.bake_preset", "preset", text="", icon='PRESET')
+
     def draw(self, context):
         layout = _split(self.layout)
         settings = context.scene.prt
@@ -298,7 +301,9 @@ class PRT_PT_bake_objects(_BakeChild, bpy.types.Panel):
             col.label(text=f"{others} selected object{'s are' if others != 1 else ' is'} not a mesh (ignored)",
                       icon='INFO')
         if stale:
-            layout.operator("prt.select_stale", icon='RESTRICT_SELECT_OFF')
+            row = layout.row(align=True)
+            row.operator("prt.bake_stale", icon='FILE_REFRESH')
+            row.operator("prt.select_stale", text="Select", icon='RESTRICT_SELECT_OFF')
 
 
 class PRT_PT_bake_info(_BakeChild, bpy.types.Panel):
