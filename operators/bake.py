@@ -386,6 +386,35 @@ meshes around them changed)"""
         return bpy.ops.prt.bake_transfer(how)
 
 
+class PRT_OT_preview_lighting(Undoable, bpy.types.Operator):
+    """Show the selected baked objects' lighting in Solid mode: Apply Lighting, then the viewport's Attribute color
+on the "prt_lighting" attribute. Again: back to the Material color"""
+    bl_idname = "prt.preview_lighting"
+    bl_label = "Preview in Solid Mode"
+
+    @classmethod
+    def poll(cls, context):
+        return PRT_OT_apply_lighting.poll(context)
+
+    def execute(self, context):
+        shading = getattr(getattr(context, "space_data", None), "shading", None)
+        if shading is not None and shading.type == 'SOLID' and shading.color_type == 'VERTEX':
+            shading.color_type = 'MATERIAL'          # the toggle's second press
+            return {'FINISHED'}
+        out = relight.apply_lighting(context.scene, _baked(context), context.view_layer)
+        for e in out.errors:
+            self.report({'ERROR'}, e)
+        if out.errors or not out.done:
+            return {'CANCELLED'}
+        for ob in _baked(context):
+            attr = ob.data.color_attributes.get(transfer.LIGHTING_ATTR)
+            if attr is not None:
+                ob.data.color_attributes.active_color = attr
+        if shading is not None:
+            shading.type, shading.color_type = 'SOLID', 'VERTEX'
+        return {'FINISHED'}
+
+
 PRESETS = {      # Bake panel presets: samples per vertex, adaptive sampling, bounces (the order is left alone)
     'DRAFT': (32, True, 1),
     'PREVIEW': (256, True, 2),
@@ -415,4 +444,4 @@ class PRT_OT_bake_preset(Undoable, bpy.types.Operator):
 
 
 classes = (PRT_OT_bake_transfer, PRT_OT_bake_cancel, PRT_OT_apply_lighting, PRT_OT_clear_transfer,
-           PRT_OT_select_stale, PRT_OT_bake_stale, PRT_OT_bake_preset)
+           PRT_OT_select_stale, PRT_OT_bake_stale, PRT_OT_bake_preset, PRT_OT_preview_lighting)

@@ -105,6 +105,18 @@ class TestStale(SidebarCase):
         self.assertIsNone(self.transfer.read_meta(self.blocker.data), "the unbaked occluder is left alone")
         self.assertEqual(self.bpy.ops.prt.bake_stale(), {'CANCELLED'}, "nothing left to bake again")
 
+    def test_preview_shows_the_lighting_attribute(self):
+        constant_world(self.bpy, self.scene, 0.5)
+        self.bpy.ops.prt.world_to_sh(order=2)
+        ob = tb.grid("g", cuts=2)
+        self.bake([ob])
+        ob.data.color_attributes.new("paint", 'BYTE_COLOR', 'CORNER')
+        ob.data.color_attributes.active_color = ob.data.color_attributes["paint"]
+        self.assertEqual(self.bpy.ops.prt.preview_lighting(), {'FINISHED'})
+        self.assertEqual(ob.data.color_attributes.active_color.name, "prt_lighting")
+        rgb = tb.prt_lighting(ob)
+        np.testing.assert_allclose(rgb, 0.5, atol=1e-4, err_msg="a grey sky of 0.5 lights an open grid at 0.5")
+
     def test_presets_set_the_bake_settings(self):
         s = self.scene.prt
         for preset, values in (('DRAFT', (32, True, 1)), ('FINAL', (1024, False, 3))):

@@ -446,7 +446,8 @@ class TestPanelsDraw(UICase):
                 rec = self.draw(self.panels.PRT_PT_shading, shading=shading)
                 self.assertEqual("Use Material Preview or Rendered shading to see PRT" in rec.text(), hint)
                 self.assertEqual([o for o, _ in rec.operators()],
-                                 ["prt.setup_shading", "prt.remove_shading", "prt.apply_lighting"])
+                                 ["prt.setup_shading", "prt.remove_shading", "prt.apply_lighting",
+                                  "prt.preview_lighting"])
         self.scene.render.engine = 'BLENDER_WORKBENCH'
         self.assertIn("Workbench", self.draw(self.panels.PRT_PT_shading, shading='RENDERED').text())
         self.draw(self.panels.PRT_PT_shading, space=False)          # no 3D view: no hint, no error
@@ -622,7 +623,8 @@ class TestPropertiesAndOperators(UICase):
         for rec in self.draw_all().values():
             drawn.update(o for o, _ in rec.operators())
         expected = {"prt.world_to_sh", "prt.load_hdri", "prt.bake_transfer", "prt.clear_transfer",
-                    "prt.setup_shading", "prt.remove_shading", "prt.apply_lighting", "prt.time_key_add",
+                    "prt.setup_shading", "prt.remove_shading", "prt.apply_lighting", "prt.preview_lighting",
+                    "prt.time_key_add",
                     "prt.time_key_remove", "prt.time_key_move", "prt.key_daytime", "prt.keyframe_lighting",
                     "prt.clear_lighting_keys"}
         self.assertEqual(drawn - {"prt.bake_cancel"}, expected)

@@ -359,7 +359,9 @@ class PRT_PT_shading(_PRTPanel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("prt.setup_shading", text="Set Up", icon='MATERIAL')
         row.operator("prt.remove_shading", text="Remove", icon='X')
-        layout.operator("prt.apply_lighting", icon='LIGHT_SUN')
+        row = layout.row(align=True)
+        row.operator("prt.apply_lighting", icon='LIGHT_SUN')
+        row.operator("prt.preview_lighting", text="", icon='SHADING_SOLID')
         shading = getattr(getattr(context, "space_data", None), "shading", None)
         kind = getattr(shading, "type", None)
         if kind in {'SOLID', 'WIREFRAME'}:
