@@ -62,7 +62,7 @@ class ConversionSettings:
 
     order: IntProperty(name="Order", description="Detail of the lighting (order n stores n*n coefficients; 0 = the "
                        "scene's Lighting order). Default: the scene's Lighting settings", default=0, min=0,
-                       max=schema.MAX_ORDER, soft_max=9)
+                       soft_max=schema.MAX_ORDER)          # no hard max: a script's 17 is refused with a message
     auto_order: BoolProperty(name="Auto Order", description="Choose the lowest order whose predicted error of the "
                              "light on the surfaces is under the error budget; ignores Order", default=False)
     error_budget: FloatProperty(name="Error Budget", description="Automatic order: largest predicted error of the "
