@@ -78,7 +78,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     order: IntProperty(name="Order", description="Detail of the baked shadows and bounces (order n stores n*n values "
                        "per channel; 0 = automatic: the lowest order meeting the error budget for the scene's "
                        "lighting). Eevee shades up to order 7 (Shadowed) and 4 (Interreflected). Default: the "
-                       "scene's Bake settings", default=schema.DEFAULT_ORDER, min=0, soft_max=schema.MAX_ORDER)
+                       "scene's Bake settings", default=schema.DEFAULT_ORDER, min=0, max=schema.MAX_ORDER, soft_max=8)
     error_budget: FloatProperty(name="Error Budget", description="Automatic order: largest predicted error of the "
                                 "light on the surfaces, percent", default=schema.DEFAULT_BUDGET, min=0.01,
                                 soft_max=10.0, subtype='PERCENTAGE')

@@ -337,20 +337,22 @@ class TestLayoutRules(SidebarCase):
         self.assertEqual(names, {"props", "schema", "status"})
 
     def test_one_max_order(self):
-        """MAX_ORDER is one value: the fields stop there, and a script asking for more gets a message that says it."""
+        """MAX_ORDER is one value: the fields stop there; a script asking a conversion for more gets a message that
+        says so, a bake is clamped to it (and warns that Eevee cannot shade it)."""
         schema = harness.addon_module("bake.schema")
-        for idname in ("prt.world_to_sh", "prt.load_hdri", "prt.key_daytime", "prt.bake_transfer"):
+        for idname in ("prt.world_to_sh", "prt.load_hdri", "prt.key_daytime"):
             module, name = idname.split(".")
             rna = getattr(getattr(self.bpy.ops, module), name).get_rna_type()
             self.assertEqual(rna.properties["order"].soft_max, schema.MAX_ORDER, idname)
+        rna = self.bpy.ops.prt.bake_transfer.get_rna_type()
+        self.assertEqual(rna.properties["order"].hard_max, schema.MAX_ORDER)
         for name in ("order", "bake_order"):
             self.assertEqual(self.scene.prt.bl_rna.properties[name].hard_max, schema.MAX_ORDER, name)
         self.assertEqual(self.transfer.MAX_ORDER, schema.MAX_ORDER)
-        ob = tb.grid("g", cuts=1)
-        tb.select_only([ob])
-        out = run_op("bake_transfer", order=schema.MAX_ORDER + 1, mode='UNSHADOWED')
+        constant_world(self.bpy, self.scene, 0.5)
+        out = run_op("world_to_sh", order=schema.MAX_ORDER + 1)
         self.assertEqual(out.status, 'CANCELLED', out)
-        self.assertIn(f"use 1 to {schema.MAX_ORDER}", out.message)
+        self.assertIn(f"orders 1 to {schema.MAX_ORDER}", out.message)
 
 if __name__ == "__main__":
     unittest.main()
