@@ -47,7 +47,7 @@ class TexelResult:
         self.zero_normals = 0
 
 
-def _prepare(context_or_scene, objects, settings, resolution, uv_map):
+def _prepare(context_or_scene, objects, settings, resolution, uv_map, density):
     settings = transfer.BakeSettings(**vars(settings)) if isinstance(settings, transfer.BakeSettings) \
         else transfer.BakeSettings(**settings)
     settings.validate()
@@ -57,14 +57,15 @@ def _prepare(context_or_scene, objects, settings, resolution, uv_map):
     if settings.order == transfer.AUTO_ORDER:
         raise transfer.BakeError("Light maps need a fixed order: set Order to 1-16 (Eevee fits scalar order 7)")
     try:
-        texels.check_resolution(resolution)
+        if not density > 0:
+            texels.check_resolution(resolution)
     except texels.TexelError as ex:
         raise transfer.BakeError(str(ex)) from None
     scene, view_layer, depsgraph = transfer._resolve(context_or_scene)
     objects = list(objects)
     transfer.check_receivers(objects)            # modifiers are fine: the evaluated surface and its UVs are baked
     try:
-        samples = [texels.texel_samples(ob, depsgraph, resolution, uv_map) for ob in objects]
+        samples = [texels.texel_samples(ob, depsgraph, resolution, uv_map, density) for ob in objects]
     except texels.TexelError as ex:
         raise transfer.BakeError(str(ex)) from None
     return settings, scene, view_layer, depsgraph, objects, samples
@@ -122,13 +123,15 @@ def _fill(s, T, valid, margin):
 
 
 def bake_steps(context_or_scene, objects, settings, resolution=512, uv_map="", margin=texels.DEFAULT_MARGIN,
-               write=True):
+               write=True, density=0.0):
     """Bake light maps of ``objects``; a generator of ``(fraction, message, rays)`` steps returning a
     ``transfer.BakeResult`` whose objects are :class:`TexelResult`. Closing it early or an error changes nothing.
-    Raises ``transfer.BakeError`` for problems a user can fix (no UV map, bad UVs, resolution out of range)."""
+    ``density`` > 0: each object's resolution gives that many texels per metre (``texels.density_resolution``)
+    instead of ``resolution``. Raises ``transfer.BakeError`` for problems a user can fix (no UV map, bad UVs,
+    resolution out of range)."""
     t_start = time.perf_counter()
     settings, scene, view_layer, depsgraph, objects, samples = _prepare(context_or_scene, objects, settings,
-                                                                         resolution, uv_map)
+                                                                         resolution, uv_map, density)
     result = transfer.BakeResult(settings)
     for s in samples:
         result.warnings.extend(s.warnings)

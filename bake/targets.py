@@ -54,7 +54,7 @@ def _scaled(steps, a, b, base=0):
         steps.close()
 
 
-def bake_steps(context, objects, settings, resolution=512, uv_map=""):
+def bake_steps(context, objects, settings, resolution=512, uv_map="", density=0.0):
     """An AUTO bake: the objects' targets chosen by :func:`choose`, both bakes run, then written all or nothing.
     Returns the vertex bake's result with the light-map objects appended (or the light-map result alone)."""
     depsgraph = context.evaluated_depsgraph_get()
@@ -64,7 +64,8 @@ def bake_steps(context, objects, settings, resolution=512, uv_map=""):
     if vert:
         res_v = yield from _scaled(transfer.bake_steps(context, vert, settings, write=False), 0.0, share)
     if tex:
-        res_t = yield from _scaled(lightmap.bake_steps(context, tex, settings, resolution, uv_map, write=False),
+        res_t = yield from _scaled(lightmap.bake_steps(context, tex, settings, resolution, uv_map, write=False,
+                                                       density=density),
                                    share, 1.0, res_v.rays if res_v is not None else 0)
     _commit(res_v, res_t)
     result = res_v or res_t

@@ -315,10 +315,31 @@ def _mesh_corners(me, uv_name):
             uv.reshape(nl, 2).astype(np.float64), loops.reshape(nt, 3), verts.reshape(nt, 3))
 
 
-def texel_samples(obj, depsgraph, resolution, uv_map=""):
-    """The :class:`TexelSamples` of a mesh object's evaluated surface over a UV map. Raises TexelError for an
-    object without that UV map, non-finite UVs or zero-area UV triangles (naming the object and the fix)."""
-    R = check_resolution(resolution)
+def density_resolution(uv, area3d, density):
+    """The resolution that gives ``density`` texels per metre on average over the surface: the UV triangles
+    ``uv`` (T, 3, 2) cover a fraction a of the unit square for a world-space area A (m^2, ``area3d`` (T,)), so a
+    texel spans sqrt(A / a) / R metres: R = ceil(density * sqrt(A / a))."""
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    a = float(np.sum(0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])))
+    return int(np.ceil(float(density) * np.sqrt(float(np.sum(area3d)) / a))) if a > 0 else MIN_RESOLUTION
+
+
+def _shading_normals(bc, corner_normals, A):
+    """Unit world-space normals (N, 3) interpolated from the corners (N, 3, 3) by ``bc``, and which are valid."""
+    try:
+        Nm = np.linalg.inv(A).T
+    except np.linalg.LinAlgError:
+        Nm = np.zeros((3, 3))
+    nrm = np.einsum("nk,nkj->nj", bc, corner_normals) @ Nm.T
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = np.isfinite(ln) & (ln > 1e-12)
+    return np.where(ok[:, None], nrm / np.where(ok, ln, 1.0)[:, None], 0.0), ok
+
+
+def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):
+    """The :class:`TexelSamples` of a mesh object's evaluated surface over a UV map, at ``resolution`` or, with a
+    ``density`` > 0 (texels per metre), at :func:`density_resolution`. Raises TexelError for an object without that
+    UV map, non-finite UVs or zero-area UV triangles (naming the object and the fix)."""
     uv_name = resolve_uv_map(obj, uv_map)
     ob_eval = obj.evaluated_get(depsgraph)
     me = ob_eval.to_mesh()
@@ -343,18 +364,17 @@ def texel_samples(obj, depsgraph, resolution, uv_map=""):
         raise TexelError(f"{where}: {int(zero.sum())} triangles have zero area in the UV map, so their surface gets "
                          "no texels: unwrap the mesh again (Edit Mode > UV > Unwrap or Smart UV Project)")
     keep = np.flatnonzero(area3d > 0)
+    if density > 0:
+        resolution = density_resolution(uv[loops[keep]], area3d[keep], density)
+        if resolution > MAX_RESOLUTION:
+            raise TexelError(f"{where}: {density:g} texels per metre need a {resolution}-texel light map, more than "
+                             f"{MAX_RESOLUTION}: lower the texel density")
+    R = check_resolution(resolution)
     raster = rasterize(uv[loops[keep]], R)
     tri = keep[raster.tri]
     bc = raster.bary
     positions = np.einsum("nk,nkj->nj", bc, tri_p[tri])
-    try:
-        Nm = np.linalg.inv(A).T
-    except np.linalg.LinAlgError:
-        Nm = np.zeros((3, 3))
-    nrm = np.einsum("nk,nkj->nj", bc, cn[loops[tri]]) @ Nm.T
-    ln = np.linalg.norm(nrm, axis=1)
-    ok = np.isfinite(ln) & (ln > 1e-12)
-    nrm = np.where(ok[:, None], nrm / np.where(ok, ln, 1.0)[:, None], 0.0)
+    nrm, ok = _shading_normals(bc, cn[loops[tri]], A)
     warnings = []
     if raster.overlaps:
         warnings.append(f"{where}: {raster.overlaps} texels are covered by overlapping UV triangles (mirrored or "

@@ -101,6 +101,9 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     resolution: IntProperty(name="Resolution", description="Light-map size in texels (square). About two texels "
                             "per smallest shadow detail; 512 suits most objects", default=512,
                             soft_min=16, soft_max=4096)
+    texel_density: FloatProperty(name="Texels per Metre", description="Light maps: when above 0, each object's "
+                                 "resolution gives this many texels per metre of its surface (even density across "
+                                 "objects) instead of Resolution", default=0.0, min=0.0, soft_max=256.0)
     uv_map: StringProperty(name="UV Map", description="The UV map the light map covers (empty: the render-active "
                            "one)", default="")
 
@@ -121,9 +124,11 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
 
     def _steps(self, context, objects):
         if self.target == 'TEXELS':
-            return lightmap.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map)
+            return lightmap.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map,
+                                       density=self.texel_density)
         if self.target == 'AUTO':
-            return targets.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map)
+            return targets.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map,
+                                      density=self.texel_density)
         settings = self._settings()
         return transfer.bake_steps(context, objects, settings, plan=bakeplan.build_plan(context.scene, settings))
 

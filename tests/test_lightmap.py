@@ -226,6 +226,23 @@ class TexelSamplesTest(unittest.TestCase):
         s = texels().texel_samples(ob, self.dg(), 4)
         np.testing.assert_allclose(s.normals, np.tile(tilted, (len(s), 1)), atol=1e-3)
 
+    def test_texel_density(self):
+        # 8 texels per metre: a 2 m plane (UV [0, 1]^2) gets 16 x 16 texels, a 4 m one with half its UV square 23.
+        small = plane_with_uv("Small", size=2.0)
+        big = plane_with_uv("Big", size=4.0, location=(5, 0, 0))
+        me = big.data
+        uv = np.empty(len(me.loops) * 2, np.float32)
+        me.uv_layers["UVMap"].data.foreach_get("uv", uv)
+        uv[0::2] *= 0.5                                      # u in [0, 0.5]: half the texels per metre in u
+        me.uv_layers["UVMap"].data.foreach_set("uv", uv)
+        me.update()
+        T = texels()
+        self.assertEqual(T.texel_samples(small, self.dg(), 0, density=8.0).resolution, 16)
+        self.assertEqual(T.texel_samples(big, self.dg(), 0, density=8.0).resolution, math.ceil(8 * 4 / 0.5 ** 0.5))
+        with self.assertRaises(T.TexelError) as cm:
+            T.texel_samples(big, self.dg(), 0, density=1e4)
+        self.assertIn("texels per metre", str(cm.exception))
+
     def test_no_uv_map(self):
         ob = sup.grid("Bare", cuts=1)
         with self.assertRaises(texels().TexelError) as cm:
@@ -451,6 +468,10 @@ class TexelStorageTest(TexelBakeCase):
         again, meta2 = self.images.read_transfer(b, me2)
         np.testing.assert_array_equal(again, values)
         self.assertEqual(meta2["images"], meta["images"])
+
+    def test_operator_texel_density(self):
+        self.bake([self.ground], order=2, samples=8, texel_density=4.0)          # the 4 m ground: 16 texels
+        self.assertEqual(self.images.read_meta(self.ground.data)["resolution"], 16)
 
     def test_rebake_replaces_images(self):
         b = sup.bpy()
