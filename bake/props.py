@@ -58,7 +58,8 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
         subtype='EULER', size=3, default=(0.0, 0.0, 0.0), update=_rotation_changed, options=_STATIC)
     render_resolution: IntProperty(
         name="Render Resolution", description="Width of the equirectangular render of procedural worlds "
-        "(height is half). A small bright sun needs 512 or more", default=512, min=8, soft_max=2048, options=_STATIC)
+        "(height is half). A small bright sun needs 512 or more", default=512, min=8, soft_max=2048, subtype='PIXEL',
+        options=_STATIC)
     render_samples: IntProperty(
         name="Render Samples", description="Cycles samples per pixel when rendering a procedural world",
         default=32, min=1, soft_max=1024, options=_STATIC)

@@ -257,6 +257,9 @@ class TestDeadEnds(SidebarCase):
         with self.assertRaises(TypeError):
             self.scene.prt.keyframe_insert("env_rotation")
 
+    def test_render_resolution_is_in_pixels(self):
+        self.assertEqual(self.scene.prt.bl_rna.properties["render_resolution"].subtype, 'PIXEL')
+
     def test_new_time_key_asks_for_a_file(self):
         self.assertEqual(self.bpy.ops.prt.time_key_add(), {'FINISHED'})
         labels = self.draw(self.panels.PRT_PT_daytime).labels()
