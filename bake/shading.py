@@ -17,7 +17,7 @@ settings gets one shared PRT copy, and re-running setup is idempotent.
 
 import bpy
 
-from . import glossy as glossy_part, images, lighting, nodes, transfer
+from . import glossy as glossy_part, images, lighting, nodes, schema, transfer
 from .errors import ShadingError
 
 ORIGINAL_KEY = "prt_original"
@@ -76,7 +76,7 @@ def ensure_transfer_group(order, channels, suns=0):
 
 def _attribute_values(group, count):
     """One scalar socket per flat transfer value k = 4j + c, read from the ``prt_t<j>`` attributes."""
-    N, L = group.nodes, group.links
+    N = group.nodes
     f_attr = _framed(group, "Transfer", f"Transfer attributes ({transfer.PREFIX}0..{count - 1})", (-600, 200))
     flat = []
     for j in range(count):
@@ -86,12 +86,18 @@ def _attribute_values(group, count):
         a.label = a.attribute_name
         a.parent = f_attr
         a.location = (-600, -220 * j)
-        sep = N.new('ShaderNodeSeparateXYZ')
-        sep.parent = f_attr
-        sep.location = (-400, -220 * j)
-        L.new(a.outputs["Vector"], sep.inputs[0])
-        flat.extend([sep.outputs[0], sep.outputs[1], sep.outputs[2], a.outputs["Alpha"]])
+        flat.extend(_four_values(group, f_attr, a.outputs["Vector"], a.outputs["Alpha"], (-400, -220 * j)))
     return flat
+
+
+def _four_values(group, frame, rgb, alpha, location):
+    """The four scalar sockets (R, G, B, A) of an RGBA chunk: a Separate XYZ of ``rgb`` (signed values kept), then
+    ``alpha``."""
+    sep = group.nodes.new('ShaderNodeSeparateXYZ')
+    sep.parent = frame
+    sep.location = location
+    group.links.new(rgb, sep.inputs[0])
+    return [sep.outputs[0], sep.outputs[1], sep.outputs[2], alpha]
 
 
 def build_transfer_group(name, order, channels, suns, values):
@@ -333,9 +339,9 @@ def check_object(obj):
     except (KeyError, TypeError, ValueError):
         raise ShadingError(f"'{obj.name}': its PRT bake data is damaged (metadata {sorted(meta)}): bake it again") \
             from None
-    if baked_vertices != len(obj.data.vertices):
-        raise ShadingError(f"'{obj.name}' was edited after baking ({baked_vertices} vertices baked, "
-                           f"{len(obj.data.vertices)} now): bake it again")
+    edited = schema.edited_since_bake(obj.name, meta, len(obj.data.vertices))
+    if edited:
+        raise ShadingError(edited)
     for name in transfer.attribute_names(count):
         attr = obj.data.attributes.get(name)
         if attr is None or attr.domain != 'POINT' or attr.data_type != 'FLOAT_COLOR':
@@ -357,11 +363,9 @@ def setup(objects, glossy=False):
     coeffs = lighting.scene_lighting(bpy.context.scene) if glossy else None
     for obj, meta in metas:
         order, channels, suns = int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
-        count = transfer.eevee_attribute_count(order, channels, suns)
-        if count > transfer.EEVEE_MAX_MESH_ATTRIBUTES:
-            warnings.append(f"'{obj.name}': order {order} {'RGB' if channels == 3 else 'scalar'} transfer needs "
-                            f"{count} attributes; Eevee allows {transfer.EEVEE_MAX_MESH_ATTRIBUTES} per material, so "
-                            "it renders only in Cycles (bake a lower order for Eevee)")
+        note = schema.eevee_note(order, channels, suns)
+        if note:
+            warnings.append(f"'{obj.name}': {note}")
         mesh = obj.data
         if not obj.material_slots:
             mesh.materials.append(ensure_prt_material(None, order, channels, suns))
@@ -439,11 +443,7 @@ def _image_values(image_names, uv_map):
             tex.parent = frame
             tex.location = (-700, -300 * j)
             L.new(uv.outputs["UV"], tex.inputs["Vector"])
-            sep = N.new('ShaderNodeSeparateXYZ')
-            sep.parent = frame
-            sep.location = (-400, -300 * j)
-            L.new(tex.outputs["Color"], sep.inputs[0])
-            flat.extend([sep.outputs[0], sep.outputs[1], sep.outputs[2], tex.outputs["Alpha"]])
+            flat.extend(_four_values(group, frame, tex.outputs["Color"], tex.outputs["Alpha"], (-400, -300 * j)))
         return flat
     return values
 
@@ -509,3 +509,9 @@ def setup_texels(metas):
             original = cur.get(ORIGINAL_KEY) if is_prt_material(cur) else cur
             slot.material = ensure_texel_material(original, obj, meta)
     return warnings
+
+
+def layout_mismatch(obj, meta):
+    """True when ``obj`` has PRT materials built for another bake (order, channels, split suns) than ``meta``."""
+    want = _layout(int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0)))
+    return any(is_prt_material(s.material) and s.material.get(LAYOUT_KEY) != want for s in obj.material_slots)
