@@ -1,20 +1,21 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Ray casting through the Geometry Nodes Raycast node: Blender's BVH in C++, on every core.
 
-:class:`GeometryNodesRays` has the ray backend contract of the BVHTree loop (``bake.transfer.cast``):
+:class:`GeometryNodesRays` has the ray backend contract of the BVHTree loop (``bake.rays.cast``):
 ``cast(origins (V, 3) float64, dirs (3, V, S) float32, need_distance=False) -> (tri, dist)`` casts origin i with
 each of its S directions; without ``need_distance`` tri is int8 (0 = hit, -1 = miss) and dist None, with it tri is
 the int64 row of ``SceneGeometry.triangles`` that was hit (-1 = miss) and dist the float64 hit distance.
 
 How: every datablock lives in a temporary ``bpy.data.temp_data()`` database, never in the user's file, so nothing
 shows up in ``bpy.data``, the undo history or a saved .blend, and the user's view layer, selection, active object and
-frame are untouched. It holds a scene with two objects: the *target* (one mesh of all the scene's triangles in world
-space, with a FACE integer attribute holding each triangle's row) and a *rays* object per result kind (a mesh of
+frame are untouched. It holds a scene with three objects: the *target* (one mesh of all the scene's triangles in
+world space, with a FACE integer attribute holding each triangle's row) and a *rays* object per result kind (a mesh of
 loose vertices, one per ray, at the ray origins, with a POINT vector attribute "dir") whose Geometry Nodes modifier
 casts Raycast against the target (Object Info) and stores the result on the points. Each :meth:`cast` writes new
 positions and directions, updates the temporary scene's depsgraph (only the rays object is re-evaluated; the
 target's BVH, built by the first evaluation, is reused) and reads the stored attributes back. :meth:`close` frees
-the temporary database; it also runs when the backend is garbage collected.
+the temporary database; it also runs when the backend is garbage collected and before a file is loaded.
+:class:`AutoRays` adds the BVHTree range queries of the ray origins and the fallback to the loop.
 """
 
 import ctypes
@@ -150,7 +151,6 @@ def _close_all(*_args):
     open backend first (a bake in progress is cancelled by the load anyway; later casts raise RaysError)."""
     for backend in list(_OPEN):
         backend.close()
-
 
 
 def _watch_file_loads(backend):
