@@ -2,13 +2,14 @@
 """What a bake is asked to do (:class:`BakeSettings`, with its limits) and the error it raises (:class:`BakeError`).
 
 The leaf of the engine: every other bake module may import it; it imports only ``bake.errors`` (where BakeError
-lives, under the add-on's base error).
+lives, under the add-on's base error) and ``bake.schema`` (the limits).
 """
 
+from . import schema
 from .errors import BakeError  # noqa: F401
 
-MODES = ('UNSHADOWED', 'SHADOWED', 'INTERREFLECTED')
-MAX_ORDER = 16
+MODES = schema.MODES
+MAX_ORDER = schema.MAX_ORDER
 AUTO_ORDER = 0                # BakeSettings.order: choose from the scene's lighting under the error budget
 SHADOW_AWARE_ORDER = 8        # SHADOWED AUTO bakes at this order, then keeps the order its shadows need
 FIRST_BATCH = 32              # adaptive sampling: rays of the first batch (then doubling)

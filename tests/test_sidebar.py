@@ -1,0 +1,361 @@
+"""The sidebar as an artist meets it: no dead ends, no silent staleness (each test reproduces one dead end).
+
+Stale bakes (moved objects and occluders), Edit Mode, settings every conversion path honours (Load HDRI, Key All,
+a script's operator call), the Eevee attribute count with split suns and Auto Order, Clear Transfer and the PRT
+materials, the bake operator's redo, the dim default world, animatable settings, new time keys.
+"""
+
+import math
+import os
+import unittest
+from types import SimpleNamespace
+
+import numpy as np
+
+import harness
+import test_bake_support as tb
+from test_robustness_support import run_op
+from test_ui import FakeLayout, Recorder, constant_world, make_context, panel_self
+
+HDRI = os.path.join(harness.DATA, "hdri")
+
+
+class SidebarCase(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        import bpy
+        cls.bpy = bpy
+        cls.panels = harness.addon_module("ui.panels")
+        cls.transfer = harness.addon_module("bake.transfer")
+        cls.lighting = harness.addon_module("bake.lighting")
+        cls.shading = harness.addon_module("bake.shading")
+        cls.status = harness.addon_module("bake.status")
+
+    def setUp(self):
+        self.scene = harness.reset()
+
+    def draw(self, cls):
+        fake, rec = panel_self(self.bpy, cls)
+        cls.draw(fake, make_context(self.bpy))
+        return rec
+
+    def bake(self, objects, **kw):
+        tb.select_only(objects)
+        kw.setdefault("mode", 'UNSHADOWED')
+        kw.setdefault("order", 2)
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(**kw), {'FINISHED'})
+
+
+class TestStale(SidebarCase):
+    """Transfer is in world space: moving a baked object or its occluder must not go unnoticed."""
+
+    def setUp(self):
+        super().setUp()
+        constant_world(self.bpy, self.scene, 0.5)
+        self.assertEqual(self.bpy.ops.prt.world_to_sh(order=2), {'FINISHED'})
+        self.ground = tb.grid("ground", size=4.0, cuts=3)
+        self.blocker = tb.grid("blocker", size=1.0, cuts=1, location=(0, 0, 0.5))
+        self.bake([self.ground], mode='SHADOWED', samples=16, adaptive=False)
+        tb.select_only([self.ground])
+
+    def state(self, ob):
+        return self.status.object_state(self.scene, ob)[0]
+
+    def test_fresh_bake_is_up_to_date(self):
+        self.assertEqual(self.state(self.ground), "Shadowed, order 2")
+        out = run_op("apply_lighting")
+        self.assertEqual(out.status, 'FINISHED', out)
+        self.assertFalse([w for w in out.warnings if "out of date" in w], out)
+
+    def test_moved_occluder_is_flagged(self):
+        self.blocker.location.x = 10.0
+        self.bpy.context.view_layer.update()
+        self.assertEqual(self.state(self.ground), "Out of date: the meshes around it changed")
+        out = run_op("apply_lighting")
+        self.assertEqual(out.status, 'FINISHED', out)
+        self.assertTrue(any("'ground' is out of date" in w and "bake it again" in w for w in out.warnings), out)
+        labels = self.draw(self.panels.PRT_PT_bake_objects)
+        self.assertIn("prt.select_stale", [o for o, _ in labels.operators()])
+
+    def test_turned_object_is_flagged_and_selected(self):
+        self.ground.rotation_euler.x = math.pi
+        self.bpy.context.view_layer.update()
+        self.assertEqual(self.state(self.ground), "Out of date: moved")
+        self.assertIn("moved", self.draw(self.panels.PRT_PT_bake_info).text())
+        tb.select_only([self.blocker])
+        self.assertEqual(self.bpy.ops.prt.select_stale(), {'FINISHED'})
+        self.assertEqual([o.name for o in self.bpy.context.selected_objects], ["ground"])
+        self.bake([self.ground], mode='SHADOWED', samples=16, adaptive=False)
+        self.assertEqual(self.state(self.ground), "Shadowed, order 2", "a new bake is up to date again")
+
+    def test_one_click_rebakes_the_stale_ones(self):
+        other = tb.grid("other", size=1.0, cuts=1, location=(5, 0, 0))
+        self.bake([other])
+        self.ground.location.z = 0.01                      # the ground moved: both bakes are out of date now
+        self.bpy.context.view_layer.update()
+        self.assertTrue(self.state(self.ground).startswith("Out of date"))
+        s = self.scene.prt
+        s.bake_mode, s.bake_order = 'UNSHADOWED', 2
+        tb.select_only([self.blocker])
+        self.assertEqual(self.bpy.ops.prt.bake_stale(), {'FINISHED'})
+        self.assertEqual(sorted(o.name for o in self.bpy.context.selected_objects), ["ground", "other"])
+        for ob in (self.ground, other):
+            self.assertEqual(self.state(ob), "Unshadowed, order 2", ob.name)
+        self.assertIsNone(self.transfer.read_meta(self.blocker.data), "the unbaked occluder is left alone")
+        self.assertEqual(self.bpy.ops.prt.bake_stale(), {'CANCELLED'}, "nothing left to bake again")
+
+    def test_preview_shows_the_lighting_attribute(self):
+        constant_world(self.bpy, self.scene, 0.5)
+        self.bpy.ops.prt.world_to_sh(order=2)
+        ob = tb.grid("g", cuts=2)
+        self.bake([ob])
+        ob.data.color_attributes.new("paint", 'BYTE_COLOR', 'CORNER')
+        ob.data.color_attributes.active_color = ob.data.color_attributes["paint"]
+        self.assertEqual(self.bpy.ops.prt.preview_lighting(), {'FINISHED'})
+        self.assertEqual(ob.data.color_attributes.active_color.name, "prt_lighting")
+        rgb = tb.prt_lighting(ob)
+        np.testing.assert_allclose(rgb, 0.5, atol=1e-4, err_msg="a grey sky of 0.5 lights an open grid at 0.5")
+
+    def test_presets_set_the_bake_settings(self):
+        s = self.scene.prt
+        for preset, values in (('DRAFT', (32, True, 1)), ('FINAL', (1024, False, 3))):
+            self.assertEqual(self.bpy.ops.prt.bake_preset(preset=preset), {'FINISHED'})
+            self.assertEqual((s.bake_samples, s.bake_adaptive, s.bake_bounces), values)
+        rec = Recorder(self.bpy)
+        fake = SimpleNamespace(layout=FakeLayout(rec))
+        self.panels.PRT_PT_bake.draw_header_preset(fake, make_context(self.bpy))
+        self.assertEqual(rec.of("operator_menu_enum")[0].args["operator"], "prt.bake_preset")
+
+    def test_unchanged_scene_selects_nothing(self):
+        self.assertEqual(self.bpy.ops.prt.select_stale(), {'CANCELLED'})
+
+
+class TestDeadEnds(SidebarCase):
+    def test_edit_mode_is_refused_by_poll(self):
+        ob = tb.grid("cube", cuts=2)
+        tb.select_only([ob])
+        self.bpy.ops.object.mode_set(mode='EDIT')
+        try:
+            self.assertEqual(self.bpy.context.mode, 'EDIT_MESH')
+            out = run_op("bake_transfer", mode='UNSHADOWED', order=2)
+            self.assertEqual(out.status, 'POLL', out)
+            self.assertIn("Object Mode", out.message)
+        finally:
+            self.bpy.ops.object.mode_set(mode='OBJECT')
+        self.assertTrue(self.bpy.ops.prt.bake_transfer.poll())
+
+    def test_bake_operator_has_no_redo(self):
+        rna = self.bpy.ops.prt.bake_transfer.get_rna_type()
+        options = self.bpy.types.Operator.bl_rna_get_subclass_py(rna.identifier).bl_options
+        self.assertNotIn('REGISTER', options)
+        self.assertIn('UNDO', options)
+
+    def test_script_bake_follows_the_scene_settings(self):
+        s = self.scene.prt
+        s.bake_mode, s.bake_order = 'UNSHADOWED', 2
+        ob = tb.grid("g", cuts=2)
+        tb.select_only([ob])
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(), {'FINISHED'})
+        meta = self.transfer.read_meta(ob.data)
+        self.assertEqual((meta["mode"], meta["order"]), ('UNSHADOWED', 2))
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(order=3), {'FINISHED'})
+        self.assertEqual(self.transfer.read_meta(ob.data)["order"], 3, "a property the caller sets wins")
+
+    def test_load_hdri_honours_auto_order(self):
+        s = self.scene.prt
+        s.order, s.auto_order, s.error_budget = 2, True, 2.0
+        self.assertEqual(self.bpy.ops.prt.load_hdri(filepath=os.path.join(HDRI, "sunset.exr")), {'FINISHED'})
+        info = self.scene.get("prt_auto")
+        self.assertIsNotNone(info, "the automatic conversion ran")
+        self.assertTrue(info["automatic"])
+        self.assertGreaterEqual(self.lighting.lighting_order(self.scene), 8, "stored with at least 8 bands")
+
+    def test_key_all_honours_auto_order(self):
+        s = self.scene.prt
+        s.order, s.auto_order = 2, True
+        for name, frame in (("sunrise", 1), ("sunset", 11)):
+            key = s.time_keys.add()
+            key.name, key.frame, key.filepath = name, frame, os.path.join(HDRI, f"{name}.exr")
+        self.assertEqual(self.bpy.ops.prt.key_daytime(), {'FINISHED'})
+        group = self.bpy.data.node_groups["PRT Lighting"]
+        self.assertIsNotNone(group.nodes.get("L63"), "keyed at order 8 or more, not the hidden Order 2")
+
+    def test_eevee_count_with_split_suns(self):
+        s = self.scene.prt
+        suns = [(np.array([0.0, 0.0, 1.0]), np.ones(3))] * 3
+        self.lighting.store(self.scene, np.ones((16, 3)), "test", "h", suns=suns)
+        s.bake_mode, s.bake_order = 'INTERREFLECTED', 4
+        text = self.draw(self.panels.PRT_PT_bake).text()
+        self.assertIn("needs 15 attributes", text, "3 x (16 + 3) values in color attributes of 4")
+        self.assertNotIn("12 of Eevee's 14", text)
+        s.auto_order = True
+        text = self.draw(self.panels.PRT_PT_bake).text()
+        self.assertIn("Automatic order", text)
+        self.assertNotIn("of Eevee's 14", text, "no count of the hidden order")
+
+    def test_clear_transfer_removes_prt_materials(self):
+        constant_world(self.bpy, self.scene, 0.5)
+        self.bpy.ops.prt.world_to_sh(order=2)
+        mat = tb.diffuse_material("paint")
+        ob = tb.grid("g", cuts=2, mat=mat)
+        self.bake([ob])
+        self.assertEqual(self.bpy.ops.prt.setup_shading(), {'FINISHED'})
+        self.assertTrue(self.shading.is_prt_material(ob.material_slots[0].material))
+        self.assertEqual(self.bpy.ops.prt.clear_transfer(), {'FINISHED'})
+        self.assertIs(ob.material_slots[0].material, mat, "the original material is back")
+        self.assertIsNone(self.transfer.read_meta(ob.data))
+
+    def test_material_layout_mismatch_is_shown(self):
+        ob = tb.grid("g", cuts=2)
+        self.bake([ob], order=3)
+        self.assertEqual(self.bpy.ops.prt.setup_shading(), {'FINISHED'})
+        self.assertEqual(self.status.object_state(self.scene, ob)[0], "Unshadowed, order 3")
+        self.bake([ob], order=2)
+        text, icon = self.status.object_state(self.scene, ob)
+        self.assertEqual((text, icon), ("Unshadowed, order 2: materials of another bake (Set Up again)", 'ERROR'))
+
+    def test_summary_above_bake(self):
+        ob = tb.grid("g", cuts=2)                      # 9 vertices
+        tb.grid("wall", cuts=1, location=(0, 0, 2))
+        tb.select_only([ob])
+        s = self.scene.prt
+        s.bake_mode, s.bake_samples, s.bake_adaptive, s.bake_order = 'SHADOWED', 64, False, 2
+        rec = self.draw(self.panels.PRT_PT_bake)
+        labels = rec.labels()
+        self.assertIn("1 object, 9 vertices; 2 meshes cast shadows", labels)
+        self.assertIn(f"{9 * 64:,} rays", labels, "no time before anything was measured")
+        where = [i for i, c in enumerate(rec.calls) if c.method == "label" and c.args.get("text") == f"{9 * 64:,} rays"]
+        bake = [i for i, c in enumerate(rec.calls) if c.method == "operator"
+                and c.args["operator"] == "prt.bake_transfer"]
+        self.assertLess(where[0], bake[0], "the summary stands above the Bake button")
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(), {'FINISHED'})
+        meta = self.transfer.read_meta(ob.data)
+        rate = meta["rays"] / meta["seconds"]
+        labels = self.draw(self.panels.PRT_PT_bake).labels()
+        self.assertIn(f"{9 * 64:,} rays, about {9 * 64 / rate:.0f} s", labels)
+        s.bake_mode = 'UNSHADOWED'
+        self.assertIn("No rays: analytic transfer", self.draw(self.panels.PRT_PT_bake).labels())
+
+    def test_dim_world_offers_bundled_hdris(self):
+        constant_world(self.bpy, self.scene, 0.05)
+        self.assertEqual(self.bpy.ops.prt.world_to_sh(order=2), {'FINISHED'})
+        self.assertIn("The lighting is dim", self.draw(self.panels.PRT_PT_lighting).text())
+        hdris = self.draw(self.panels.PRT_PT_lighting_hdris).operators()
+        paths = [v["filepath"] for o, v in hdris if o == "prt.load_hdri"]
+        self.assertGreaterEqual(len(paths), 4)
+        self.assertTrue(all(os.path.isfile(p) for p in paths), paths)
+        sunset = [p for p in paths if os.path.basename(p) == "sunset.exr"][0]
+        self.assertEqual(self.bpy.ops.prt.load_hdri('INVOKE_DEFAULT', filepath=sunset, order=2), {'FINISHED'},
+                         "a named file converts at once (no file browser)")
+        self.assertNotIn("The lighting is dim", self.draw(self.panels.PRT_PT_lighting).text())
+
+    def test_settings_are_not_animatable(self):
+        props = self.scene.prt.bl_rna.properties
+        for name in ("env_rotation", "strength", "order", "bake_order", "split_sun"):
+            self.assertFalse(props[name].is_animatable, name)
+        with self.assertRaises(TypeError):
+            self.scene.prt.keyframe_insert("env_rotation")
+
+    def test_render_resolution_is_in_pixels(self):
+        self.assertEqual(self.scene.prt.bl_rna.properties["render_resolution"].subtype, 'PIXEL')
+
+    def test_new_time_key_asks_for_a_file(self):
+        self.assertEqual(self.bpy.ops.prt.time_key_add(), {'FINISHED'})
+        labels = self.draw(self.panels.PRT_PT_daytime).labels()
+        self.assertIn("Choose this key's HDRI file", labels)
+        self.assertNotIn("HDRI file not found", labels)
+
+
+class TestLightingRecord(SidebarCase):
+    """The scene's lighting is one versioned record; files from before it still read; damage reads as none."""
+
+    def test_one_record(self):
+        suns = [(np.array([0.0, 0.0, 1.0]), np.array([1.0, 2.0, 3.0]))]
+        self.lighting.store(self.scene, np.arange(27.0).reshape(9, 3), "test", "h1", suns=suns)
+        rec = self.scene["prt_lighting"].to_dict()
+        self.assertEqual((rec["version"], rec["order"], rec["source"], rec["hash"]), (1, 3, "test", "h1"))
+        self.assertEqual(list(rec["raw"]), list(np.arange(27.0)))
+        self.assertEqual(list(rec["suns"]), [0.0, 0.0, 1.0, 1.0, 2.0, 3.0])
+        self.assertEqual((self.scene.prt.lighting_source, self.scene.prt.lighting_hash), ("test", "h1"))
+        for key in ("prt_lighting_raw", "prt_lighting_order", "prt_suns"):
+            self.assertNotIn(key, self.scene)
+        with self.assertRaises((AttributeError, TypeError)):
+            self.scene.prt.lighting_hash = "x"             # read-only state
+
+    def test_files_before_the_record_still_read(self):
+        self.scene["prt_lighting_raw"] = list(np.arange(12.0))
+        self.scene["prt_lighting_order"] = 2
+        self.scene["prt_suns"] = [0.0, 1.0, 0.0, 4.0, 5.0, 6.0]
+        self.assertEqual(self.lighting.lighting_order(self.scene), 2)
+        np.testing.assert_array_equal(self.lighting.raw_lighting(self.scene), np.arange(12.0).reshape(4, 3))
+        self.assertEqual(len(self.lighting.raw_suns(self.scene)), 1)
+
+    def test_damaged_record_reads_as_no_lighting(self):
+        self.scene["prt_lighting"] = dict(version=1, order=3, raw=[1.0, 2.0])
+        self.assertEqual(self.lighting.lighting_order(self.scene), 0)
+        self.assertIsNone(self.lighting.scene_lighting(self.scene))
+        self.assertIn("No lighting converted yet", self.draw(self.panels.PRT_PT_lighting).labels())
+
+
+class TestTimeKeyOrder(SidebarCase):
+    """The list shows the keys in frame order, and Move Up/Down moves a key in time."""
+
+    def keys(self, *frames):
+        s = self.scene.prt
+        for i, f in enumerate(frames):
+            key = s.time_keys.add()
+            key.name, key.frame = f"k{i}", f
+        return s
+
+    def test_list_shows_frame_order(self):
+        s = self.keys(30, 1, 12)
+        ul = self.panels.PRT_UL_time_keys
+        flags, order = ul.filter_items(None, None, s, "time_keys")
+        self.assertEqual(list(order), [2, 0, 1], "frame 30 last, frame 1 first")
+        self.assertEqual(list(flags), [])
+
+    def test_move_swaps_frames_with_the_neighbour_in_time(self):
+        s = self.keys(30, 1, 12)
+        s.time_key_index = 0                                   # k0, frame 30: the last in time
+        self.assertEqual(self.bpy.ops.prt.time_key_move(direction='UP'), {'FINISHED'})
+        self.assertEqual([k.frame for k in s.time_keys], [12, 1, 30])
+        out = run_op("time_key_move", direction='UP')
+        self.assertEqual(out.status, 'FINISHED')
+        self.assertEqual([k.frame for k in s.time_keys], [1, 12, 30])
+        self.assertIn("already the first", run_op("time_key_move", direction='UP').message)
+        day = self.draw(self.panels.PRT_PT_daytime)
+        moves = [c for c in day.of("operator") if c.args["operator"] == "prt.time_key_move"]
+        self.assertFalse(moves[0].layout.effective("enabled"), "the first in time cannot move up")
+        self.assertTrue(moves[1].layout.effective("enabled"))
+
+
+class TestLayoutRules(SidebarCase):
+    def test_panels_import_only_the_status_layer(self):
+        import ast
+        path = os.path.join(harness.ROOT, "ui", "panels.py")
+        tree = ast.parse(open(path).read())
+        names = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module == "bake"
+                 for a in n.names}
+        self.assertEqual(names, {"props", "schema", "status"})
+
+    def test_one_max_order(self):
+        """MAX_ORDER is one value: the fields stop there; a script asking a conversion for more gets a message that
+        says so, a bake is clamped to it (and warns that Eevee cannot shade it)."""
+        schema = harness.addon_module("bake.schema")
+        for idname in ("prt.world_to_sh", "prt.load_hdri", "prt.key_daytime"):
+            module, name = idname.split(".")
+            rna = getattr(getattr(self.bpy.ops, module), name).get_rna_type()
+            self.assertEqual(rna.properties["order"].soft_max, schema.MAX_ORDER, idname)
+        rna = self.bpy.ops.prt.bake_transfer.get_rna_type()
+        self.assertEqual(rna.properties["order"].hard_max, schema.MAX_ORDER)
+        for name in ("order", "bake_order"):
+            self.assertEqual(self.scene.prt.bl_rna.properties[name].hard_max, schema.MAX_ORDER, name)
+        self.assertEqual(self.transfer.MAX_ORDER, schema.MAX_ORDER)
+        constant_world(self.bpy, self.scene, 0.5)
+        out = run_op("world_to_sh", order=schema.MAX_ORDER + 1)
+        self.assertEqual(out.status, 'CANCELLED', out)
+        self.assertIn(f"orders 1 to {schema.MAX_ORDER}", out.message)
+
+if __name__ == "__main__":
+    unittest.main()
