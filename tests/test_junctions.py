@@ -59,7 +59,7 @@ class TestRoomFloor(JunctionCase):
         lines = {"back": (co[:, 1] > 0.99) & inner, "left": (co[:, 0] < -0.99) & (co[:, 1] < 0.99),
                  "right": (co[:, 0] > 0.99) & (co[:, 1] < 0.99)}
         ratios = self.junction_ratios(ours, ref, co, lines)
-        err = sup.rel_error(ours, ref)
+        err = sup.rel_rms(ours, ref)
         print(f"\nroom floor vs Cycles {CYCLES_SPP} spp: junction medians "
               + ", ".join(f"{k} {v:.3f}" for k, v in ratios.items()) + f"; floor {100 * err:.2f} %")
         for label, r in ratios.items():
@@ -98,7 +98,7 @@ class TestBoxOnFloor(JunctionCase):
         sides = {f"box {k}": low & (bco[:, i] * s > 0.54) for k, i, s in
                  (("+x", 0, 1), ("-x", 0, -1), ("+y", 1, 1), ("-y", 1, -1))}
         ratios.update(self.junction_ratios(ours[1], refs[1], bco, sides))
-        err = sup.rel_error(ours[0], refs[0])
+        err = sup.rel_rms(ours[0], refs[0])
         under = np.all(np.abs(co[:, :2]) < 0.55, axis=1)
         open_floor = np.all(np.abs(co[:, :2]) > 1.5, axis=1)
         print(f"\nbox on floor vs Cycles {CYCLES_SPP} spp: junction medians "
@@ -126,8 +126,8 @@ class TestFlatCube(JunctionCase):
         ours = sup.prt_lighting(cube)
         co = np.array([v.co for v in cube.data.vertices])
         edge = np.count_nonzero(np.abs(np.abs(co) - 0.5) < 1e-6, axis=1) >= 2       # on an edge or a corner
-        err_edge = sup.rel_error(ours, ref, edge)
-        err_face = sup.rel_error(ours, ref, ~edge)
+        err_edge = sup.rel_rms(ours, ref, edge)
+        err_face = sup.rel_rms(ours, ref, ~edge)
         print(f"\nflat cube vs Cycles {CYCLES_SPP} spp: edge and corner vertices {100 * err_edge:.2f} %, face "
               f"interiors {100 * err_face:.2f} %")
         self.assertGreater(int(edge.sum()), 8)
