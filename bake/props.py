@@ -97,13 +97,14 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
     auto_order: BoolProperty(
         name="Auto Order", description="Pick the lowest SH order whose predicted irradiance truncation error stays "
         "under the error budget (Convert World, Load HDRI, Key All, and Bake from the scene's lighting or daytime "
-        "keys)", default=False, options=_STATIC)
+        "keys). On by default: the automatic flow", default=True, options=_STATIC)
     error_budget: FloatProperty(
         name="Error Budget", description="Largest predicted truncation error (relative RMS, percent) for Auto Order",
         default=2.0, min=0.01, soft_max=20.0, subtype='PERCENTAGE', options=_STATIC)
     split_sun: BoolProperty(
         name="Split Sun", description="Take the dominant sun out of the environment as an exact directional light "
-        "with its own per-vertex shadow (kept only when it lowers the predicted error)", default=False,
+        "with its own per-vertex shadow (kept only when it lowers the predicted error). On by default",
+        default=True,
         options=_STATIC)
     bake_adaptive: BoolProperty(
         name="Adaptive Samples", description="Cast rays in doubling batches and stop per vertex once its rays all "

@@ -82,8 +82,16 @@ def addon_module(name):
     return importlib.import_module(f"{MODULE}.{name}")
 
 
-def reset():
-    """An empty scene, keeping the registered add-on (read_factory_settings would drop the repo)."""
+def reset(automatic=False):
+    """An empty scene, keeping the registered add-on (read_factory_settings would drop the repo).
+
+    A new scene's settings are the automatic flow (Auto Order, Split Sun); the suite's tests are written against the
+    fixed settings they pass, so unless ``automatic`` they start with Auto Order and Split Sun off
+    (tests/test_defaults.py checks the automatic defaults themselves)."""
     bpy = import_bpy()
     bpy.ops.wm.read_homefile(use_empty=True)
-    return bpy.context.scene
+    scene = bpy.context.scene
+    if not automatic:
+        scene.prt.auto_order = False
+        scene.prt.split_sun = False
+    return scene
