@@ -120,7 +120,7 @@ def run(args):
         o.select_set(o in rm.objects)
     vl.objects.active = rm.floor
     t0 = time.perf_counter()
-    bpy.ops.prt.bake_transfer(order=0, samples=args.samples, mode='INTERREFLECTED', bounces=2, adaptive=True)
+    bpy.ops.prt.bake_transfer(order=0, samples=args.samples, mode='INTERREFLECTED', bounces=BOUNCES, adaptive=True)
     t_bake = time.perf_counter() - t0
     meta = rm.floor.data["prt"].to_dict()
     log(f"keyed {len(room.DAY)} keys in {t_keys:.1f} s; baked in {t_bake:.1f} s: order {meta['order']}, "
