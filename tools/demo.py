@@ -127,7 +127,7 @@ def main(argv):
     ap = argparse.ArgumentParser(description="PRT Bake demo")
     ap.add_argument("--output", default=os.path.join(os.getcwd(), "prt_demo"), help="folder for the .blend and PNGs")
     ap.add_argument("--samples", type=int, default=256, help="rays per vertex (the most, adaptive)")
-    ap.add_argument("--bounces", type=int, default=2)
+    ap.add_argument("--bounces", type=int, default=4, help="as Cycles' default diffuse bounces")
     ap.add_argument("--frames", type=int, default=6, help="frames in the strip of the day")
     ap.add_argument("--reference-samples", type=int, default=64, help="Cycles samples of the path-traced reference")
     ap.add_argument("--quick", action="store_true", help="a lighter scene and smaller renders (CI smoke run)")
