@@ -266,16 +266,16 @@ def occluder_objects(view_layer, warnings=None):
     return visibility.occluder_objects(view_layer, warnings)
 
 
-def scene_geometry(depsgraph, objects, instances=False, receivers=None):
+def scene_geometry(depsgraph, objects, instances=False, receivers=()):
     """:class:`SceneGeometry` of the given mesh objects (order kept, duplicates removed), followed by every mesh
     instance of the depsgraph when ``instances`` (they cast shadows and reflect light, and are never receivers).
-    ``receivers``: names of the objects whose original vertices are mapped (None: all of ``objects``)."""
+    ``receivers``: names of the objects whose original vertices are mapped (vertex bakes store on them)."""
     seen, arrays, signs = set(), [], []
     for ob in objects:
         if ob.name in seen:
             continue
         seen.add(ob.name)
-        arr = object_arrays(ob, depsgraph, receivers is None or ob.name in receivers)
+        arr = object_arrays(ob, depsgraph, ob.name in receivers)
         arrays.append(arr)
         signs.append(1.0 if ob.evaluated_get(depsgraph).matrix_world.determinant() >= 0 else -1.0)
     if instances:

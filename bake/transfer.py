@@ -593,7 +593,7 @@ def bake_steps(context_or_scene, objects, settings, write=True):
 
     try:
         if settings.mode == 'UNSHADOWED':
-            geo = meshdata.scene_geometry(depsgraph, objects)
+            geo = meshdata.scene_geometry(depsgraph, objects, receivers=receiver_names)
         else:
             occluders = meshdata.occluder_objects(view_layer, result.warnings)
             geo = meshdata.scene_geometry(depsgraph, objects + [o for o in occluders if o.name not in receiver_names],

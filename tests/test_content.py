@@ -99,6 +99,19 @@ class TestModifierMapping(ContentCase):
         self.assertIn("'Voxels'", str(cm.exception))
 
 
+    def test_occluder_modifiers_need_no_mapping(self):
+        """Only receivers are mapped: a remeshed occluder shadows a selected ground without a refusal."""
+        harness.reset()
+        sup.setup_world(self.bpy.context.scene)
+        ob = self.monkey()
+        ob.modifiers.new("Voxels", 'REMESH')
+        ground = self.ground()
+        self.bake([ground], mode='SHADOWED', order=2, samples=16)
+        self.assertEqual(len(self.transfer.read_transfer(ground.data)[0]), len(ground.data.vertices))
+        self.bpy.ops.mesh.primitive_plane_add(size=6.0)          # has a UV map
+        self.bake([self.bpy.context.object], mode='SHADOWED', order=2, samples=16, target='TEXELS', resolution=16)
+
+
 class TestModifiersAgainstCycles(ContentCase):
     def check_against_cycles(self, ob, label):
         ground = self.ground()
