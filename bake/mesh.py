@@ -10,8 +10,8 @@ Conventions:
   (:class:`MeshArrays`) or into the concatenated scene vertices (:class:`SceneGeometry`).
 - Triangle normals are geometric (unit cross products of the world-space corners), oriented like the vertex normals
   (flipped for objects with a negative-determinant ``matrix_world``, whose transform reverses the winding).
-- Albedo per triangle (linear RGB) comes from the material at the triangle's ``material_index``: see
-  :func:`material_albedo`.
+- Albedo per triangle (linear RGB) comes from the material at the triangle's ``material_index``:
+  :func:`bake.materials.constant_albedo`.
 - Modifiers: the geometry is the evaluated mesh. A receiver's bake is stored on its *original* vertices: each
   original vertex takes the transfer of its evaluated copy (``MeshArrays.original_rows``), as a Cycles vertex bake
   does (the first evaluated vertex, in loop-triangle order, that carries the original's data unmixed: for a
@@ -20,49 +20,7 @@ Conventions:
 
 import numpy as np
 
-from . import modifiers, visibility
-
-DEFAULT_ALBEDO = (0.8, 0.8, 0.8)   # what Cycles renders for a mesh without material
-
-
-def material_albedo(mat):
-    """Diffuse albedo (linear RGB tuple) of a material, as the bake uses it for bounced light.
-
-    Order of preference: the Base Color of the Principled BSDF (or Color of a Diffuse BSDF) feeding the active
-    Material Output, then any Principled/Diffuse BSDF in the tree, then the viewport ``diffuse_color``; no material
-    gives 0.8 grey (Cycles' default). Linked colors (textures) are not evaluated: their socket default is used.
-    """
-    if mat is None:
-        return DEFAULT_ALBEDO
-    import bpy
-    # Blender 5.0 always uses nodes (``use_nodes`` is deprecated there).
-    tree = mat.node_tree if bpy.app.version >= (5, 0) or mat.use_nodes else None
-    if tree is not None:
-        bsdf = _surface_bsdf(tree)
-        if bsdf is not None:
-            sock = bsdf.inputs.get("Base Color") or bsdf.inputs.get("Color")
-            if sock is not None:
-                return tuple(float(c) for c in sock.default_value[:3])
-    return tuple(float(c) for c in mat.diffuse_color[:3])
-
-
-def _surface_bsdf(tree):
-    kinds = {'ShaderNodeBsdfPrincipled', 'ShaderNodeBsdfDiffuse'}
-    outs = [n for n in tree.nodes if n.bl_idname == 'ShaderNodeOutputMaterial']
-    outs.sort(key=lambda n: not n.is_active_output)
-    for out in outs:
-        sock = out.inputs.get("Surface")
-        if sock is not None and sock.is_linked:
-            node = sock.links[0].from_node
-            while node.bl_idname == 'NodeReroute' and node.inputs[0].is_linked:
-                node = node.inputs[0].links[0].from_node
-            if node.bl_idname in kinds:
-                return node
-    for n in tree.nodes:
-        if n.bl_idname in kinds:
-            return n
-    return None
-
+from . import materials, modifiers, visibility
 
 class MeshArrays:
     """One evaluated object in world space.
@@ -128,7 +86,8 @@ def _local_mesh(ob_eval):
         me.loop_triangles.foreach_get("vertices", tris)
         mat_idx = np.empty(nt, dtype=np.int32)
         me.loop_triangles.foreach_get("material_index", mat_idx)
-        slots = [material_albedo(s.material) for s in ob_eval.material_slots] or [DEFAULT_ALBEDO]
+        slots = [materials.constant_albedo(s.material) for s in ob_eval.material_slots] or \
+            [materials.DEFAULT_ALBEDO]
     finally:
         ob_eval.to_mesh_clear()
     return co.reshape(nv, 3), nrm.reshape(nv, 3), tris, mat_idx, slots
@@ -206,7 +165,8 @@ class SceneGeometry:
 
     ``objects``: list of :class:`MeshArrays`; ``vertex_offset[i]`` / ``triangle_offset[i]``: where object i starts in
     the concatenated ``positions``/``normals``/``valid`` (V, ...) and ``triangles`` (T, 3, global vertex indices),
-    ``tri_albedo`` (T, 3), ``tri_normals`` (T, 3, unit, zero for degenerate triangles). ``diagonal``: length of the
+    ``tri_albedo`` (T, 3), ``corner_albedo`` (T, 3, 3) per triangle corner (the triangle's albedo until
+    :func:`bake.albedo.measure` puts Cycles' in), ``tri_normals`` (T, 3, unit, zero for degenerate triangles). ``diagonal``: length of the
     world-space bounding-box diagonal of all vertices (the scale of the scene, for ray offsets).
     """
 
@@ -223,6 +183,7 @@ class SceneGeometry:
         self.triangles = cat([o.triangles.astype(np.int64) + off for o, off in zip(objects, self.vertex_offset)],
                              (0, 3), np.int64)
         self.tri_albedo = cat([o.tri_albedo for o in objects], (0, 3), np.float64)
+        self.corner_albedo = np.repeat(self.tri_albedo[:, None, :], 3, axis=1)   # (T, 3, 3): bake.albedo
         p = self.positions[self.triangles] if len(self.triangles) else np.zeros((0, 3, 3))
         n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
         sign = np.repeat(np.asarray(det_signs, dtype=np.float64), tcounts) if tcounts else np.zeros(0)
@@ -247,6 +208,10 @@ class SceneGeometry:
                     lo[i], hi[i] = o.positions.min(axis=0), o.positions.max(axis=0)
             self._bounds = (lo, hi)
         return self._bounds
+
+    def hit_albedo(self, tri, bc):
+        """Bounce albedo (H, 3) at hit points: barycentric ``bc`` (H, 3) over triangle ``tri``'s corner albedo."""
+        return np.einsum("hk,hkc->hc", bc, self.corner_albedo[tri])
 
     def index_of(self, name):
         for i, o in enumerate(self.objects):

@@ -17,12 +17,12 @@ settings gets one shared PRT copy, and re-running setup is idempotent.
 
 import bpy
 
-from . import images, nodes, transfer
+from . import images, materials, nodes, transfer
 
 ORIGINAL_KEY = "prt_original"
 LAYOUT_KEY = "prt_layout"
 FRAME_NAME = "PRT Shading"
-DEFAULT_ALBEDO = (0.8, 0.8, 0.8, 1.0)   # Blender's default surface color, for objects without a material
+DEFAULT_ALBEDO = (*materials.DEFAULT_ALBEDO, 1.0)   # objects without a material
 
 
 class ShadingError(Exception):
@@ -225,31 +225,6 @@ def build_transfer_group(name, order, channels, suns, values):
 # ----------------------------------------------------------------------------------------------------------------
 # Materials
 
-def _output_node(tree):
-    outs = [n for n in tree.nodes if n.bl_idname == 'ShaderNodeOutputMaterial']
-    for n in outs:
-        if n.is_active_output:
-            return n
-    return outs[0] if outs else None
-
-
-def _albedo_source(tree, mat):
-    """(socket or None, default RGBA) of what feeds the surface BSDF's base color."""
-    out = _output_node(tree)
-    bsdf = None
-    if out is not None and out.inputs["Surface"].is_linked:
-        bsdf = out.inputs["Surface"].links[0].from_node
-    if bsdf is None or bsdf.bl_idname not in {'ShaderNodeBsdfPrincipled', 'ShaderNodeBsdfDiffuse'}:
-        bsdf = next((n for n in tree.nodes if n.bl_idname == 'ShaderNodeBsdfPrincipled'), None) or \
-            next((n for n in tree.nodes if n.bl_idname == 'ShaderNodeBsdfDiffuse'), None)
-    if bsdf is None:
-        return None, tuple(mat.diffuse_color)
-    sock = bsdf.inputs["Base Color"] if "Base Color" in bsdf.inputs else bsdf.inputs["Color"]
-    if sock.is_linked:
-        return sock.links[0].from_socket, tuple(sock.default_value)
-    return None, tuple(sock.default_value)
-
-
 def prt_material_name(original, order, channels, suns=0):
     base = original.name if original is not None else "PRT Default"
     return f"{base} PRT o{order}{' rgb' if channels == 3 else ''}{f' sun{suns}' if suns else ''}"
@@ -283,8 +258,8 @@ def ensure_prt_material(original, order, channels, suns=0):
         mat[ORIGINAL_KEY] = original
     mat[LAYOUT_KEY] = _layout(order, channels, suns)
     tree = mat.node_tree
-    src, default = _albedo_source(tree, original or mat) if original is not None else (None, DEFAULT_ALBEDO)
-    out = _output_node(tree)
+    src, default = materials.base_color(mat) if original is not None else (None, DEFAULT_ALBEDO)
+    out = materials.output_node(tree)
     if out is None:
         out = tree.nodes.new('ShaderNodeOutputMaterial')
         out.location = (600, 0)

@@ -19,7 +19,7 @@ Modes
   vertex (unselected objects too; computed, not stored). Then ``bounces`` times
   T_b(p) = T0(p) + (1/N) sum_{k hits a front face} albedo(q_k) T_{b-1}(q_k),
   where q_k is the hit point, T_{b-1}(q_k) the barycentric interpolation of the hit triangle's vertex transfer and
-  albedo the hit face's material color (``mesh.material_albedo``). No cosine factor appears: the samples are
+  albedo the hit face's material color (``bake.albedo``). No cosine factor appears: the samples are
   cosine-distributed. A ray that hits the **back** of a face (the side its normals point away from) is occluded and
   gathers nothing: per-vertex transfer describes the front side only. Hard edges need split vertices (the transfer of
   a vertex shared by a floor and a wall is computed about their averaged normal).
@@ -60,6 +60,7 @@ import zlib
 import numpy as np
 
 from .. import sh
+from . import albedo
 from . import mesh as meshdata
 from . import rays as raycast
 
@@ -339,6 +340,7 @@ class BakeResult:
         self.rays_per_vertex = 0.0      # mean transfer rays per ray-casting vertex
         self.sun_rays = 0
         self.sun_directions = np.zeros((0, 3))
+        self.albedo = None              # bake.albedo.AlbedoReport of an interreflected bake
 
     @property
     def rays_per_second(self):
@@ -600,6 +602,11 @@ def bake_steps(context_or_scene, objects, settings, write=True):
                                           instances=True, receivers=receiver_names)
     except meshdata.modifiers.ModifierError as ex:
         raise BakeError(str(ex)) from None
+    if settings.mode == 'INTERREFLECTED':
+        measured = albedo.measure(geo, depsgraph)
+        result.warnings.extend(measured.warnings)
+        result.albedo = measured
+        yield 0.0, measured.summary(), 0
     bias = scene_bias(geo.diagonal)
     yield 0.0, f"evaluated {len(geo.objects)} objects, {geo.vertex_count} vertices, {len(geo.triangles)} triangles", 0
 
@@ -842,7 +849,7 @@ def _shadow_aware_order(scene, settings, result, final, receiver_names, geo, ns)
 def _gather_entries(geo, rows, origins, dirs, tri, dist, S):
     """Interreflection gather entries for hit rays: (rows, cols, weights (E, 3)), deduplicated and sorted by row.
 
-    Entry (p, q, w) means T_b(p) += w * T_{b-1}(q) (per channel): w = albedo(hit face) * barycentric(q) / S, where
+    Entry (p, q, w) means T_b(p) += w * T_{b-1}(q) (per channel): w = albedo(hit point) * barycentric(q) / S, where
     S is the number of rays vertex p cast (a scalar, or one value per hit for adaptive bakes).
     Back-face hits (ray along the face normal) gather nothing.
     """
@@ -855,11 +862,12 @@ def _gather_entries(geo, rows, origins, dirs, tri, dist, S):
     p = origins + dirs * dist[:, None]
     P = geo.positions
     bc = _barycentric(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
+    hit_albedo = geo.hit_albedo(tri, bc)               # albedo at the hit point (per corner, interpolated)
     valid = geo.valid[corners]
     bc = np.where(valid, bc, 0.0)                      # vertices without a normal carry no transfer
     key = (np.repeat(rows, 3) * np.int64(geo.vertex_count) + corners.ravel())
     uniq, inv = np.unique(key, return_inverse=True)
-    alb = np.repeat(geo.tri_albedo[tri], 3, axis=0) * (bc / S[:, None]).ravel()[:, None]
+    alb = np.repeat(hit_albedo, 3, axis=0) * (bc / S[:, None]).ravel()[:, None]
     w = np.stack([np.bincount(inv, alb[:, c], minlength=len(uniq)) for c in range(3)], axis=1)
     return uniq // geo.vertex_count, uniq % geo.vertex_count, w
 

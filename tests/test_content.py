@@ -259,3 +259,75 @@ class TestRenderVisibility(ContentCase):
         black = self.ground_lighting(ground, 'INTERREFLECTED')
         np.testing.assert_allclose(dark, black, atol=1e-6)
         self.assertGreater(float(np.mean(lit[:, 0] - dark[:, 0])), 0.02)     # the red bounce is gone
+
+
+def principled(name, color=None, image=None):
+    """A Principled BSDF material (the default roughness 0.5, IOR 1.5); Base Color from ``image`` over the
+    Generated coordinates when given."""
+    b = sup.bpy()
+    mat = b.data.materials.new(name)
+    if b.app.version < (5, 0) or mat.node_tree is None:
+        mat.use_nodes = True
+    tree = mat.node_tree
+    bsdf = next(n for n in tree.nodes if n.bl_idname == 'ShaderNodeBsdfPrincipled')
+    if color is not None:
+        bsdf.inputs["Base Color"].default_value = (*color, 1.0)
+    if image is not None:
+        tex = tree.nodes.new('ShaderNodeTexImage')
+        tex.image = image
+        coords = tree.nodes.new('ShaderNodeTexCoord')
+        reroute = tree.nodes.new('NodeReroute')              # the lookup follows reroutes
+        tree.links.new(coords.outputs["Generated"], tex.inputs["Vector"])
+        tree.links.new(tex.outputs["Color"], reroute.inputs[0])
+        tree.links.new(reroute.outputs[0], bsdf.inputs["Base Color"])
+        bsdf.inputs["Base Color"].default_value = (1.0, 1.0, 1.0, 1.0)   # what an unmeasured bounce would use
+    return mat
+
+
+def gradient_image(name, left, right, width=16):
+    b = sup.bpy()
+    img = b.data.images.new(name, width, 4, float_buffer=True)
+    t = np.linspace(0.0, 1.0, width)[None, :, None]
+    rgb = (1 - t) * np.asarray(left) + t * np.asarray(right)
+    px = np.ones((4, width, 4), np.float32)
+    px[..., :3] = rgb
+    img.pixels.foreach_set(px.ravel())
+    img.pack()
+    return img
+
+
+class TestBounceAlbedoAgainstCycles(ContentCase):
+    def test_open_box_textured_and_principled_walls(self):
+        """Open box under the band-limited sky: left wall a red image texture, right wall plain Principled green,
+        back and floor Principled white. The floor's colour bleeding and level follow Cycles."""
+        scene = harness.reset()
+        sup.setup_world(scene, strength=2.0)
+        h = np.pi / 2
+        white = principled("white", (0.8, 0.8, 0.8))
+        red_tex = principled("red texture", image=gradient_image("red", (0.8, 0.05, 0.05), (0.9, 0.25, 0.05)))
+        green = principled("green", (0.05, 0.8, 0.05))
+        floor = sup.grid("Floor", size=2.0, cuts=8, mat=white)
+        back = sup.grid("Back", size=2.0, cuts=8, location=(0, 1, 1), rotation=(h, 0, 0), mat=white)
+        left = sup.grid("Left", size=2.0, cuts=8, location=(-1, 0, 1), rotation=(0, h, 0), mat=red_tex)
+        right = sup.grid("Right", size=2.0, cuts=8, location=(1, 0, 1), rotation=(0, -h, 0), mat=green)
+        walls = [floor, back, left, right]
+        ref = sup.cycles_bake(floor, samples=256, passes={'DIRECT', 'INDIRECT'}, diffuse_bounces=3)
+        self.bake(walls, mode='INTERREFLECTED', order=3, samples=256, bounces=3)
+        ours = sup.prt_lighting(floor)
+        co = np.array([v.co for v in floor.data.vertices])
+        inner = np.all(np.abs(co[:, :2]) < 0.99, axis=1)          # junction vertices left out
+        rms = float(np.sqrt(np.mean((ours[inner] - ref[inner]) ** 2)) / np.sqrt(np.mean(ref[inner] ** 2)))
+        near_red = inner & (co[:, 0] < -0.5)
+        near_green = inner & (co[:, 0] > 0.5)
+
+        def ratio(x, mask, a, b):
+            return x[mask, a].mean() / x[mask, b].mean()
+
+        rg_ours, rg_ref = ratio(ours, near_red, 0, 1), ratio(ref, near_red, 0, 1)
+        gr_ours, gr_ref = ratio(ours, near_green, 1, 0), ratio(ref, near_green, 1, 0)
+        print(f"\nopen box, floor vs Cycles D+I 256 spp: rel RMS {rms * 100:.2f} %; near the textured red wall R/G "
+              f"ours {rg_ours:.3f} Cycles {rg_ref:.3f}; near the Principled green wall G/R ours {gr_ours:.3f} "
+              f"Cycles {gr_ref:.3f}")
+        self.assertLess(rms, 0.08)
+        self.assertLess(abs(rg_ours - rg_ref), 0.2 * (rg_ref - 1.0))
+        self.assertLess(abs(gr_ours - gr_ref), 0.2 * (gr_ref - 1.0))

@@ -1,0 +1,261 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Bounce albedo as Cycles renders it: measured by Cycles per triangle corner of the evaluated mesh, cached.
+
+For an interreflected bake, light arriving at a hit point q is reflected with the albedo of q's material. Any node
+tree can drive it (image textures, procedurals, node groups), and the Principled BSDF splits its energy: its
+diffuse part is reduced by the specular layer, the white specular layer reflects light too, metallic and
+transmission take their share. Cycles knows all of that, so the bake asks it: on a temporary copy of each object's
+evaluated mesh (with the object's materials, placed like the object; the user's data is never changed) it bakes
+``type='DIFFUSE'`` and ``type='GLOSSY'`` with ``pass_filter={'COLOR'}`` to a corner color attribute. Their sum is
+the corner's albedo (Cycles evaluates it for a view along the normal; the grazing-angle Fresnel rise is left out).
+The specular part is bounced like diffuse light (a transfer vector has no view direction).
+
+Results are cached per (material trees, evaluated mesh, placement) hash for the session, so a re-bake does not
+pay twice. Objects whose materials use an image that is missing are not measured: their constant albedo
+(:func:`bake.materials.constant_albedo`) is used, with a warning naming the material and the image. Instances
+(collection, particle, geometry-nodes) use the constant albedo too.
+"""
+
+import hashlib
+import os
+import time
+
+import numpy as np
+
+from . import materials, visibility
+
+ATTR = "prt_albedo"
+COPY_NAME = "prt_albedo_copy"
+CACHE_SIZE = 64
+_CACHE = {}
+
+
+class AlbedoReport:
+    """What :func:`measure` did: ``measured`` and ``cached`` object names, ``seconds`` spent in Cycles and
+    ``warnings`` (list of str)."""
+
+    def __init__(self):
+        self.measured = []
+        self.cached = []
+        self.seconds = 0.0
+        self.warnings = []
+
+    def summary(self):
+        return (f"bounce albedo measured by Cycles for {len(self.measured)} objects in {self.seconds:.2f} s"
+                f"{f', {len(self.cached)} from the cache' if self.cached else ''}")
+
+
+def measure(geo, depsgraph):
+    """Replace ``geo.corner_albedo`` rows of every view-layer object of ``geo`` with Cycles' albedo; returns an
+    :class:`AlbedoReport`."""
+    import bpy
+    report = AlbedoReport()
+    for oi, arr in enumerate(geo.objects):
+        ob = bpy.data.objects.get(arr.name)
+        if ob is None or ob.type != 'MESH' or not visibility.reflects_light(ob) or not len(arr.triangles):
+            continue
+        values = corner_albedo(ob, depsgraph, report)
+        if values is not None and len(values) == len(arr.triangles):
+            geo.corner_albedo[geo.triangle_offset[oi]:geo.triangle_offset[oi + 1]] = values
+    return report
+
+
+def corner_albedo(ob, depsgraph, report):
+    """(T, 3, 3) float64 albedo of the evaluated mesh's loop-triangle corners, or None (not measurable)."""
+    ob_eval = ob.evaluated_get(depsgraph)
+    problem = missing_image(ob)
+    if problem:
+        report.warnings.append(problem)
+        return None
+    key = _key(ob_eval)
+    if key in _CACHE:
+        report.cached.append(ob.name)
+        return _CACHE[key]
+    t0 = time.perf_counter()
+    values = _bake(ob_eval, depsgraph.scene)
+    report.seconds += time.perf_counter() - t0
+    report.measured.append(ob.name)
+    if len(_CACHE) >= CACHE_SIZE:
+        _CACHE.pop(next(iter(_CACHE)))
+    _CACHE[key] = values
+    return values
+
+
+def clear_cache():
+    _CACHE.clear()
+
+
+def missing_image(ob):
+    """A message naming the first material of ``ob`` whose tree uses an Image Texture without usable pixels."""
+    for mat in {s.material for s in ob.material_slots if s.material is not None}:
+        for tree in _trees(materials.node_tree(mat)):
+            for node in tree.nodes:
+                if node.bl_idname != 'ShaderNodeTexImage' or node.mute:
+                    continue
+                img = node.image
+                if img is None:
+                    return (f"Material '{mat.name}' of '{ob.name}': the Image Texture node '{node.name}' has no "
+                            "image: its bounce uses the Base Color value; open an image or remove the node")
+                if img.source == 'FILE' and img.packed_file is None and \
+                        not os.path.exists(_abspath(img.filepath, img)):
+                    return (f"Material '{mat.name}' of '{ob.name}': image '{img.name}' is missing "
+                            f"({img.filepath}): its bounce uses the Base Color value; find the file "
+                            "(File > External Data > Find Missing Files) and bake again")
+    return None
+
+
+def _abspath(path, img):
+    import bpy
+    return bpy.path.abspath(path, library=img.library)
+
+
+def _trees(tree):
+    """A node tree and every node group it uses, each once (a group that contains itself cannot loop here)."""
+    out, stack, seen = [], [tree] if tree is not None else [], set()
+    while stack:
+        t = stack.pop()
+        if t.as_pointer() in seen:
+            continue
+        seen.add(t.as_pointer())
+        out.append(t)
+        stack.extend(n.node_tree for n in t.nodes if getattr(n, "node_tree", None) is not None)
+    return out
+
+
+def _key(ob_eval):
+    """Hash of everything the measured albedo depends on: the material trees, the evaluated mesh, the placement."""
+    h = hashlib.sha1()
+    for slot in ob_eval.material_slots:
+        h.update(_material_signature(slot.material).encode())
+    me = ob_eval.data
+    for attr in ("position",):
+        a = me.attributes.get(attr)
+        if a is not None:
+            buf = np.empty(len(a.data) * 3, np.float32)
+            a.data.foreach_get("vector", buf)
+            h.update(buf.tobytes())
+    loops = np.empty(len(me.loops), np.int32)
+    me.loops.foreach_get("vertex_index", loops)
+    h.update(loops.tobytes())
+    for uv in me.uv_layers:
+        buf = np.empty(len(uv.data) * 2, np.float32)
+        uv.data.foreach_get("uv", buf)
+        h.update(uv.name.encode() + buf.tobytes())
+    mi = np.empty(len(me.polygons), np.int32)
+    me.polygons.foreach_get("material_index", mi)
+    h.update(mi.tobytes())
+    h.update(np.array(ob_eval.matrix_world, dtype=np.float64).tobytes())
+    return h.hexdigest()
+
+
+def _material_signature(mat):
+    if mat is None:
+        return "None;"
+    parts = [mat.name]
+    for tree in _trees(materials.node_tree(mat)):
+        parts.append(f"[{tree.name}]")
+        for node in tree.nodes:
+            parts.append(f"{node.bl_idname}:{node.name}:{node.mute}:{_props(node)}")
+            for s in node.inputs:
+                parts.append(f"{s.identifier}={_value(getattr(s, 'default_value', None))}")
+        for link in tree.links:
+            parts.append(f"{link.from_node.name}.{link.from_socket.identifier}>{link.to_node.name}."
+                         f"{link.to_socket.identifier}:{link.is_muted}")
+    return ";".join(parts)
+
+
+def _props(node):
+    """The node's own settings (an image's file, a group's tree, interpolation, ...), not the generic Node ones."""
+    import bpy
+    base = {p.identifier for p in bpy.types.Node.bl_rna.properties}
+    vals = []
+    for p in node.bl_rna.properties:
+        if p.identifier in base:
+            continue
+        v = getattr(node, p.identifier, None)
+        if hasattr(v, "filepath"):                      # an image: its file and whether it was painted
+            v = (v.name, v.filepath, v.source, v.is_dirty, v.packed_file is not None)
+        elif hasattr(v, "name"):
+            v = v.name
+        vals.append(f"{p.identifier}={_value(v)}")
+    return ",".join(vals)
+
+
+def _value(v):
+    if v is None or isinstance(v, (str, int, float, bool, tuple)):
+        return repr(v)
+    try:
+        return repr(tuple(v))
+    except TypeError:
+        return type(v).__name__
+
+
+def _bake(ob_eval, scene):
+    """Cycles DIFFUSE + GLOSSY color of a temporary copy of the evaluated mesh: (T, 3, 3) per loop-triangle corner."""
+    import bpy
+    me = bpy.data.meshes.new_from_object(ob_eval)
+    me.name = COPY_NAME
+    me.materials.clear()
+    for slot in ob_eval.material_slots:
+        me.materials.append(slot.material.original if slot.material is not None else None)
+    tmp = bpy.data.objects.new(COPY_NAME, me)
+    tmp.matrix_world = ob_eval.matrix_world
+    scene.collection.objects.link(tmp)
+    state = _render_state(scene)
+    try:
+        attr = me.color_attributes.new(ATTR, 'FLOAT_COLOR', 'CORNER')
+        me.color_attributes.active_color = attr
+        total = np.zeros((len(me.loops), 3))
+        for kind in ('DIFFUSE', 'GLOSSY'):
+            _select_only(tmp)
+            r = bpy.ops.object.bake(type=kind, pass_filter={'COLOR'}, target='VERTEX_COLORS')
+            if r != {'FINISHED'}:
+                raise RuntimeError(f"Cycles could not bake the albedo of '{ob_eval.name}'")
+            buf = np.empty(len(me.loops) * 4, np.float32)
+            me.color_attributes[ATTR].data.foreach_get("color", buf)
+            total += buf.reshape(-1, 4)[:, :3]
+        me.calc_loop_triangles()
+        corners = np.empty(len(me.loop_triangles) * 3, np.int32)
+        me.loop_triangles.foreach_get("loops", corners)
+        return np.clip(total[corners].reshape(-1, 3, 3), 0.0, 1.0)
+    finally:
+        _restore_state(scene, state)
+        bpy.data.objects.remove(tmp, do_unlink=True)
+        bpy.data.meshes.remove(me)
+
+
+def _select_only(ob):
+    import bpy
+    vl = bpy.context.view_layer
+    for o in vl.objects:
+        if o.select_get():
+            o.select_set(False)
+    ob.select_set(True)
+    vl.objects.active = ob
+
+
+def _render_state(scene):
+    """Switch the scene to a 1-sample CPU Cycles without a world; returns what to restore."""
+    import bpy
+    vl = bpy.context.view_layer
+    c = scene.cycles
+    state = dict(engine=scene.render.engine, samples=c.samples, device=c.device, world=scene.world,
+                 selected=[o.name for o in vl.objects if o.select_get()],
+                 active=vl.objects.active.name if vl.objects.active is not None else None)
+    scene.render.engine = 'CYCLES'
+    scene.world = None              # colors need no lighting: no world importance map to build
+    c.samples = 1
+    c.device = 'CPU'
+    return state
+
+
+def _restore_state(scene, state):
+    import bpy
+    vl = bpy.context.view_layer
+    scene.render.engine = state["engine"]
+    scene.world = state["world"]
+    scene.cycles.samples = state["samples"]
+    scene.cycles.device = state["device"]
+    for o in vl.objects:
+        o.select_set(o.name in state["selected"])
+    vl.objects.active = bpy.data.objects.get(state["active"]) if state["active"] else None

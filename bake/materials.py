@@ -1,0 +1,94 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The one lookup of a material's surface BSDF and its color, shared by the bake and the shading setup.
+
+:func:`surface_bsdf` is the Principled BSDF or Diffuse BSDF that feeds the active Material Output's Surface (links
+followed through reroutes and muted nodes), else the first Principled, then the first Diffuse BSDF of the tree.
+:func:`base_color` is its Base Color (Principled) or Color (Diffuse) input: the socket that drives it, if linked
+(a texture), and its value. :func:`constant_albedo` is the color the bounce uses when Cycles did not measure the
+material (``bake.albedo``): the unlinked value, else the viewport ``diffuse_color``; no material gives 0.8 grey
+(what Cycles renders).
+"""
+
+DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
+BSDF_KINDS = ('ShaderNodeBsdfPrincipled', 'ShaderNodeBsdfDiffuse')
+_PASS_THROUGH = 'NodeReroute'
+
+
+def node_tree(mat):
+    """The material's node tree, or None when it has none (or does not use it: Blender 4.x ``use_nodes``)."""
+    import bpy
+    if mat is None:
+        return None
+    if bpy.app.version >= (5, 0) or mat.use_nodes:       # Blender 5.0 always uses nodes
+        return mat.node_tree
+    return None
+
+
+def output_node(tree):
+    """The active Material Output of a tree (else the first one), or None."""
+    outs = [n for n in tree.nodes if n.bl_idname == 'ShaderNodeOutputMaterial']
+    for n in outs:
+        if n.is_active_output:
+            return n
+    return outs[0] if outs else None
+
+
+def upstream(socket):
+    """The output socket that really drives an input ``socket`` (through reroutes and muted nodes; loops and
+    invalid links end the walk), or None when it is unlinked."""
+    seen = set()
+    while socket is not None and socket.is_linked:
+        link = socket.links[0]
+        if not link.is_valid or link.is_muted:
+            return None
+        node = link.from_node
+        if node.as_pointer() in seen:
+            return None
+        seen.add(node.as_pointer())
+        if node.bl_idname == _PASS_THROUGH or node.mute:
+            socket = node.inputs[0] if len(node.inputs) else None
+            continue
+        return link.from_socket
+    return None
+
+
+def surface_bsdf(mat):
+    """The Principled/Diffuse BSDF node that shades the material's surface, or None."""
+    tree = node_tree(mat)
+    if tree is None:
+        return None
+    out = output_node(tree)
+    if out is not None and out.inputs.get("Surface") is not None:
+        src = upstream(out.inputs["Surface"])
+        if src is not None and src.node.bl_idname in BSDF_KINDS:
+            return src.node
+    for kind in BSDF_KINDS:
+        node = next((n for n in tree.nodes if n.bl_idname == kind), None)
+        if node is not None:
+            return node
+    return None
+
+
+def color_input(bsdf):
+    return bsdf.inputs.get("Base Color") or bsdf.inputs.get("Color")
+
+
+def base_color(mat):
+    """(driving output socket or None, RGBA tuple) of the surface BSDF's color; (None, viewport color) without one."""
+    bsdf = surface_bsdf(mat)
+    if bsdf is None:
+        if mat is None:
+            return None, (*DEFAULT_ALBEDO, 1.0)
+        return None, tuple(float(c) for c in mat.diffuse_color)
+    sock = color_input(bsdf)
+    return upstream(sock), tuple(float(c) for c in sock.default_value)
+
+
+def constant_albedo(mat):
+    """Linear RGB bounce albedo from the material's settings alone (textures not evaluated: their socket value)."""
+    return base_color(mat)[1][:3]
+
+
+def is_textured(mat):
+    """True when something other than a constant drives the surface color (Cycles must measure it)."""
+    return base_color(mat)[0] is not None
