@@ -18,15 +18,12 @@ settings gets one shared PRT copy, and re-running setup is idempotent.
 import bpy
 
 from . import images, materials, nodes, transfer
+from .errors import ShadingError
 
 ORIGINAL_KEY = "prt_original"
 LAYOUT_KEY = "prt_layout"
 FRAME_NAME = "PRT Shading"
 DEFAULT_ALBEDO = (*materials.DEFAULT_ALBEDO, 1.0)   # objects without a material
-
-
-class ShadingError(Exception):
-    """Setup that cannot run, with a message for the user."""
 
 
 # ----------------------------------------------------------------------------------------------------------------
