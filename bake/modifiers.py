@@ -90,10 +90,11 @@ def _mapped_copy(obj, scene):
 def _remove_copy(copy, depsgraph):
     import bpy
     me = copy.data
-    key = me.shape_keys
+    key_name = me.shape_keys.name if me.shape_keys is not None else None
     bpy.data.objects.remove(copy, do_unlink=True)
     bpy.data.meshes.remove(me)
-    if key is not None and key.users == 0 and key.name in bpy.data.shape_keys:
+    key = bpy.data.shape_keys.get(key_name) if key_name else None    # the copied shape keys go with the mesh
+    if key is not None and key.users == 0:
         bpy.data.shape_keys.remove(key)
     depsgraph.update()
 

@@ -274,13 +274,22 @@ def vertex_lighting(transfer, meta, coeffs, sun_transfer=None, sun_fluxes=None):
     Uses the common bands min(order, m) (the SH basis is orthonormal, so truncating both sides is exact for the
     common part). Scalar transfer is applied per color channel; RGB transfer channel by channel. Split suns:
     ``sun_transfer`` (V, suns * channels) from :func:`read_sun_transfer` and ``sun_fluxes`` (suns, 3) RGB.
+    Non-finite lighting (a NaN or infinite Strength or rotation) raises BakeError: no NaN is ever written.
     """
+    if not np.all(np.isfinite(coeffs)) or (sun_fluxes is not None and not np.all(np.isfinite(sun_fluxes))):
+        raise BakeError("The scene's lighting is not finite: its Strength or Environment Rotation is NaN or "
+                        "infinite (set by a script or a driver?). Set finite values, then apply again")
     out = _sh_lighting(transfer, meta, coeffs)
     if sun_transfer is not None and sun_fluxes is not None and len(sun_fluxes):
         F = np.asarray(sun_fluxes, dtype=np.float64).reshape(-1, 3)
         ch = int(meta["channels"])
         St = np.asarray(sun_transfer, dtype=np.float64).reshape(len(out), len(F), ch)
         out = out + np.einsum("vsc,sc->vc", np.broadcast_to(St, (len(out), len(F), 3)) if ch == 1 else St, F)
+    with np.errstate(over="ignore"):
+        overflow = not np.all(np.isfinite(out.astype(np.float32)))
+    if overflow:
+        raise BakeError("The lighting overflows: its Strength is too large for the stored colors. Set a smaller "
+                        "Strength, then apply again")
     return out
 
 

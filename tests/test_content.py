@@ -50,6 +50,8 @@ class TestModifierMapping(ContentCase):
         507 vertices of the applied mesh (what Cycles writes)."""
         harness.reset()
         ob = self.monkey()
+        ob.shape_key_add(name="Basis")
+        ob.shape_key_add(name="Key").value = 0.5          # the temporary copy's shape keys must go too
         mod = ob.modifiers.new("Subdivision", 'SUBSURF')
         mod.levels = 2
         before = self.data_counts()
@@ -331,3 +333,70 @@ class TestBounceAlbedoAgainstCycles(ContentCase):
         self.assertLess(rms, 0.08)
         self.assertLess(abs(rg_ours - rg_ref), 0.2 * (rg_ref - 1.0))
         self.assertLess(abs(gr_ours - gr_ref), 0.2 * (gr_ref - 1.0))
+
+
+class TestBadSceneSettings(ContentCase):
+    def test_nan_strength_writes_no_nan(self):
+        """A script or driver sets the lighting Strength to NaN or infinity (stored as the largest float): Apply
+        Lighting refuses with a clear message and leaves the mesh as it was."""
+        scene = harness.reset()
+        sup.setup_world(scene)
+        sphere = sup.uv_sphere(mat=sup.diffuse_material("white"))
+        self.bake([sphere], mode='UNSHADOWED', order=3)
+        sup.prt_lighting(sphere)
+        for label, value, words in (("NaN", float("nan"), "not finite"), ("inf", float("inf"), "overflows")):
+            with self.subTest(label):
+                scene.prt.strength = value
+                before = sup.state(sphere.data)
+                sup.select_only([sphere])
+                with self.assertRaises(RuntimeError) as cm:
+                    self.bpy.ops.prt.apply_lighting()
+                self.assertIn(words, str(cm.exception))
+                self.assertEqual(sup.state(sphere.data), before)
+                buf = np.empty(len(sphere.data.vertices) * 4, np.float32)
+                sphere.data.attributes["prt_lighting"].data.foreach_get("color", buf)
+                self.assertTrue(np.all(np.isfinite(buf)))
+                scene.prt.strength = 1.0
+
+
+class TestBadMaterials(ContentCase):
+    def box_with(self, make_material):
+        scene = harness.reset()
+        sup.setup_world(scene)
+        floor = sup.grid("Floor", size=2.0, cuts=4, mat=sup.diffuse_material("white"))
+        wall = sup.grid("Wall", size=2.0, cuts=4, location=(-1, 0, 1), rotation=(0, np.pi / 2, 0),
+                        mat=make_material())
+        run = self.transfer.bake(self.bpy.context, [floor, wall],
+                                 dict(mode='INTERREFLECTED', order=2, samples=32, bounces=1), write=False)
+        self.assertTrue(all(np.all(np.isfinite(o.transfer)) for o in run.objects))
+        return wall.data.materials[0], run
+
+    def test_missing_image_warns_and_bounces_the_base_color(self):
+        def lost():
+            mat = principled("lost", (0.2, 0.7, 0.2))
+            tex = mat.node_tree.nodes.new('ShaderNodeTexImage')
+            tex.image = self.bpy.data.images.new("gone", 4, 4)
+            tex.image.source = 'FILE'
+            tex.image.filepath = harness.tmp_path("nowhere.png")
+            bsdf = next(n for n in mat.node_tree.nodes if n.bl_idname == 'ShaderNodeBsdfPrincipled')
+            mat.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+            return mat
+        _, run = self.box_with(lost)
+        self.assertTrue(any("'gone' is missing" in w and "'lost'" in w for w in run.warnings), run.warnings)
+        self.assertIn("Floor", run.albedo.measured + run.albedo.cached)
+        self.assertNotIn("Wall", run.albedo.measured + run.albedo.cached)
+
+    def test_link_and_reroute_loops(self):
+        """Loops in the tree feeding Base Color: the lookup stops (no hang), the bake measures and stays finite."""
+        def loopy():
+            mat = principled("loopy", (0.7, 0.2, 0.2))
+            tree = mat.node_tree
+            bsdf = next(n for n in tree.nodes if n.bl_idname == 'ShaderNodeBsdfPrincipled')
+            r1, r2 = tree.nodes.new('NodeReroute'), tree.nodes.new('NodeReroute')
+            tree.links.new(r1.outputs[0], r2.inputs[0])
+            tree.links.new(r2.outputs[0], r1.inputs[0])
+            tree.links.new(r2.outputs[0], bsdf.inputs["Base Color"])
+            return mat
+        mat, run = self.box_with(loopy)
+        self.assertIsNone(harness.addon_module('bake.materials').base_color(mat)[0])
+        self.assertEqual(sorted(run.albedo.measured + run.albedo.cached), ["Floor", "Wall"])
