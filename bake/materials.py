@@ -69,6 +69,17 @@ def surface_bsdf(mat):
     return None
 
 
+def surface_shader(mat):
+    """:func:`surface_bsdf`, else whatever shader node feeds the output's Surface (for messages), or None."""
+    bsdf = surface_bsdf(mat)
+    tree = node_tree(mat)
+    if bsdf is not None or tree is None:
+        return bsdf
+    out = output_node(tree)
+    src = upstream(out.inputs["Surface"]) if out is not None and out.inputs.get("Surface") is not None else None
+    return src.node if src is not None else None
+
+
 def color_input(bsdf):
     return bsdf.inputs.get("Base Color") or bsdf.inputs.get("Color")
 

@@ -399,7 +399,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
     every = settings.mode == 'INTERREFLECTED'           # interreflection gathers from every evaluated vertex
     samples = {oi: smp.object_samples(geo.objects[oi], every, by_name.get(geo.objects[oi].name), depsgraph)
                for oi in cast_objects}
-    job, T0 = yield from _bounce0(geo, samples, skip, settings, plan)
+    job, T0 = yield from _bounce0(geo, samples, skip, settings, plan, result.warnings)
     receivers = [geo.index_of(ob.name) for ob in objects]
     if settings.mode == 'INTERREFLECTED':
         final = yield from _interreflect(geo, T0, job.entries, settings.bounces, receivers, plan.order ** 2)
@@ -450,11 +450,12 @@ def _ray_objects(geo, objects, settings, result):
     return cast_objects, skip
 
 
-def _bounce0(geo, samples, skip, settings, plan):
-    """The bounce-0 transfer (E, n*n + suns) of every sampled object (a sub-generator): (estimate.Job, {oi: T})."""
+def _bounce0(geo, samples, skip, settings, plan, warnings):
+    """The bounce-0 transfer (E, n*n + suns) of every sampled object (a sub-generator): (estimate.Job, {oi: T});
+    a fallback of the ray backend warns into ``warnings``."""
     sun_dirs = plan.sun_directions
     ray_elements = sum(int(np.count_nonzero(s.counts)) for oi, s in samples.items() if oi not in skip)
-    backend = raycast.make_backend(geo) if len(skip) < len(samples) else None
+    backend = raycast.make_backend(geo, settings.backend, warnings) if len(skip) < len(samples) else None
     job = estimate.Job(backend, geo, settings, plan.order, sun_dirs, scene_bias(geo.diagonal),
                        batch_bounds(settings.samples, settings.first_batch if settings.adaptive else None),
                        estimate.Progress(ray_elements))
