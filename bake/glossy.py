@@ -218,6 +218,18 @@ def _existing(name):
 # ---------------------------------------------------------------------------------------------------------------
 # Shared groups
 
+_MATH_OPS = {"mul": 'MULTIPLY', "scale": 'MULTIPLY', "sub": 'SUBTRACT', "add": 'ADD', "madd": 'MULTIPLY_ADD'}
+
+
+def _basis_node(g, order, direction):
+    """An instance of the shared basis group in ``g``, evaluated at the ``direction`` socket."""
+    basis = g.nodes.new('ShaderNodeGroup')
+    basis.node_tree = ensure_basis_group(order)
+    basis.location = (-300, 0)
+    g.links.new(direction, basis.inputs["Direction"])
+    return basis
+
+
 def basis_group_name(order):
     return f"PRT SH Basis o{order}"
 
@@ -245,16 +257,8 @@ def ensure_basis_group(order):
             v.outputs[0].default_value = t[1]
             v.location, v.hide = loc, True
             vals.append(v.outputs[0])
-        elif kind == "mul":
-            vals.append(_math(g, 'MULTIPLY', vals[t[1]], vals[t[2]], loc=loc))
-        elif kind == "scale":
-            vals.append(_math(g, 'MULTIPLY', vals[t[1]], t[2], loc=loc))
-        elif kind == "sub":
-            vals.append(_math(g, 'SUBTRACT', vals[t[1]], vals[t[2]], loc=loc))
-        elif kind == "add":
-            vals.append(_math(g, 'ADD', vals[t[1]], vals[t[2]], loc=loc))
-        elif kind == "madd":
-            vals.append(_math(g, 'MULTIPLY_ADD', vals[t[1]], t[2], vals[t[3]], loc=loc))
+        else:       # value numbers are ints, constants floats
+            vals.append(_math(g, _MATH_OPS[kind], *[vals[a] if isinstance(a, int) else a for a in t[1:]], loc=loc))
     gout.location = (150 * (len(ops) // 40 + 1), 0)
     for i, k in enumerate(out):
         g.links.new(vals[k], gout.inputs[f"Y{i}"])
@@ -274,10 +278,7 @@ def ensure_radiance_group(order):
     g, gin, gout = _group(name, [("Reflection", 'NodeSocketVector')] +
                           [(f"g{l}", 'NodeSocketFloat') for l in range(1, order)],
                           [("Radiance", 'NodeSocketVector')])
-    basis = g.nodes.new('ShaderNodeGroup')
-    basis.node_tree = ensure_basis_group(order)
-    basis.location = (-300, 0)
-    g.links.new(gin.outputs["Reflection"], basis.inputs["Direction"])
+    basis = _basis_node(g, order, gin.outputs["Reflection"])
     light = g.nodes.new('ShaderNodeGroup')
     light.node_tree = nodes.ensure_lighting_group(order * order)
     light.label = "SH Lighting (shared)"
@@ -321,10 +322,7 @@ def ensure_occlusion_group(order, channels):
     g, gin, gout = _group(name, [("Reflection", 'NodeSocketVector'), ("Normal", 'NodeSocketVector')] +
                           [(f"g{l}", 'NodeSocketFloat') for l in range(1, order)], [("Occlusion", 'NodeSocketFloat')])
     n2 = order * order
-    basis = g.nodes.new('ShaderNodeGroup')
-    basis.node_tree = ensure_basis_group(order)
-    basis.location = (-300, 0)
-    g.links.new(gin.outputs["Reflection"], basis.inputs["Direction"])
+    basis = _basis_node(g, order, gin.outputs["Reflection"])
     flat = _transfer_values(g, channels * n2, loc=(-700, 0))
     A = sh.cosine_convolution_weights(order)
     t = _vmath(g, 'DOT_PRODUCT', gin.outputs["Normal"], gin.outputs["Reflection"], loc=(-300, -600))

@@ -50,8 +50,7 @@ def one(b, hdri, inputs, samples):
     t0 = time.perf_counter()
     ref = b.render(f"b_{hdri}_ref", samples)
     t_ref = time.perf_counter() - t0
-    b.scene.cycles.seed = 7
-    ref2 = b.render(f"b_{hdri}_ref2", samples)
+    ref2 = b.render(f"b_{hdri}_ref2", samples, seed=7)
     b.sup.select_only([obj])
     bpy.ops.prt.bake_transfer(order=3, mode='UNSHADOWED')
     t0 = time.perf_counter()

@@ -359,11 +359,11 @@ def _view_lobe_one(alpha, mu, order):
     l = 2.0 * vh[..., None] * h - v
     ok = (vh > 0) & (l[..., 2] > 0)
     g2 = 1.0 / (1.0 + smith_lambda(mu, alpha) + smith_lambda(np.where(ok, l[..., 2], 1.0), alpha))
-    w = np.where(ok, g2 * vh / (mu * h[..., 2]), 0.0) * wxi[:, None]
-    c = np.tensordot(w, l, axes=([0, 1], [0, 1]))
+    w = (g2 * vh / (mu * h[..., 2]) * wxi[:, None])[ok]
+    l = l[ok]
+    c = w @ l
     d = c / np.linalg.norm(c)                            # the lobe's mean direction, in the plane of n and R
-    cos_d = np.clip(np.sum(l * d, axis=-1), -1.0, 1.0)
-    g = np.tensordot(w, np.polynomial.legendre.legvander(cos_d, order - 1), axes=([0, 1], [0, 1]))
+    g = w @ np.polynomial.legendre.legvander(np.clip(l @ d, -1.0, 1.0), order - 1)
     g = g / g[0]
     theta_d = np.arctan2(-d[0], d[2])                    # v = (sin, 0, cos) reflects to R = (-sin, 0, cos)
     tan_d = np.tan(theta_d)

@@ -167,13 +167,13 @@ class GlossyCase(unittest.TestCase):
         self.scene.view_settings.view_transform = 'Standard'
         return cam
 
-    def render(self, name, samples, engine='CYCLES'):
+    def render(self, name, samples, engine='CYCLES', seed=0):
         """(H, W, 4) float32, row 0 at the top; Cycles samples pixel centres (box filter 0.01), no denoising."""
         scene = self.scene
         scene.render.engine = engine
         if engine == 'CYCLES':
             c = scene.cycles
-            c.device, c.samples, c.use_denoising, c.seed = 'CPU', samples, False, 0
+            c.device, c.samples, c.use_denoising, c.seed = 'CPU', samples, False, seed
             c.pixel_filter_type, c.filter_width, c.max_bounces = 'BOX', 0.01, 3
         else:
             if hasattr(scene.eevee, "taa_render_samples"):
