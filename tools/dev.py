@@ -74,7 +74,7 @@ def cmd_demo(opts, extra):
     return run(py, ["tools/demo.py", *extra])
 
 
-LONG_BENCHES = ("bench_cycles", "bench_room", "bench_relight")
+LONG_BENCHES = ("bench_cycles", "bench_room", "bench_relight", "bench_glossy")
 
 
 def cmd_bench(opts, extra):
