@@ -493,8 +493,10 @@ def _sun_highlight(tree, plan_, geom, direction, s, sun_transfer, base_color, at
     light = tree.nodes.new('ShaderNodeGroup')
     light.node_tree = bpy.data.node_groups[nodes.GROUP_NAME]
     light.parent, light.location, light.hide = frame, at(700, y - 100), True
-    return _vmath(tree, 'MULTIPLY', _vmath(tree, 'SCALE', F, lit, loc=at(1000, y), parent=frame),
-                  light.outputs[f"Sun{s}"], loc=at(1100, y), parent=frame)
+    out = _vmath(tree, 'MULTIPLY', _vmath(tree, 'SCALE', F, lit, loc=at(1000, y), parent=frame),
+                 light.outputs[f"Sun{s}"], loc=at(1100, y), parent=frame)
+    out.node.label = f"sun {s} highlight"
+    return out
 
 
 def _fresnel_mix(tree, plan_, vh, mu, base_color, at, y, frame):

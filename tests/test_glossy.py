@@ -241,6 +241,23 @@ class TestSphere(GlossyCase):
                 self.compare(hdri, DIELECTRIC, 0.04, 256)
 
 
+class TestSplitSun(GlossyCase):
+    """A strong sun split out of the SH: its highlight is an exact GGX lobe times the baked sun visibility."""
+
+    def test_sunrise_metal(self):
+        obj = self.sphere("sunrise", self.material(**METAL))
+        self.assertEqual(self.bpy.ops.prt.world_to_sh(order=8, split_sun=True, force=True), {'FINISHED'})
+        self.assertEqual(len(self.lighting.scene_suns(self.scene)), 1)
+        ref = self.render("sun_ref", 512)
+        self.prt_shade(obj, mode='SHADOWED', samples=16)
+        self.assertTrue(any(n.label == "sun 0 highlight" for n in obj.material_slots[0].material.node_tree.nodes))
+        prt = self.render("sun_prt", 1)
+        mask = (ref[..., 3] > 0.999) & (prt[..., 3] > 0.999)
+        e = rel_rms(prt[mask][:, :3], ref[mask][:, :3])
+        print(f"sunrise, split sun, metal 0.5: PRT glossy vs Cycles {100 * e:.1f}%")
+        self.assertLess(e, 0.04)
+
+
 class TestGround(GlossyCase):
     """A glossy metal ground under a dark sphere: where the ground's reflection looks at the sphere (its shadow
     region) it is darker than open ground, in Cycles and in PRT (specular occlusion from the shadowed transfer)."""
