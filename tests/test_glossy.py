@@ -248,7 +248,7 @@ class TestSplitSun(GlossyCase):
         obj = self.sphere("sunrise", self.material(**METAL))
         self.assertEqual(self.bpy.ops.prt.world_to_sh(order=8, split_sun=True, force=True), {'FINISHED'})
         self.assertEqual(len(self.lighting.scene_suns(self.scene)), 1)
-        ref = self.render("sun_ref", 512)
+        ref = self.render("sun_ref", 256)
         self.prt_shade(obj, mode='SHADOWED', samples=16)
         self.assertTrue(any(n.label == "sun 0 highlight" for n in obj.material_slots[0].material.node_tree.nodes))
         prt = self.render("sun_prt", 1)
