@@ -70,7 +70,7 @@ import time
 import numpy as np
 
 from .. import sh  # noqa: F401  (bench_bake reads T.sh)
-from . import auto, bounce, estimate
+from . import auto, bounce, estimate, schema
 from . import mesh as meshdata
 from . import plan as bakeplan
 from . import rays as raycast
@@ -86,7 +86,7 @@ META_KEY = "prt"
 LIGHTING_ATTR = "prt_lighting"
 BIAS_FACTOR = 1e-4
 NUDGE_BIASES = 3.0            # vertex samples sit at most this many ray offsets into their faces (samples.NUDGE)
-EEVEE_MAX_MESH_ATTRIBUTES = 14
+EEVEE_MAX_MESH_ATTRIBUTES = schema.EEVEE_MAX_MESH_ATTRIBUTES
 
 
 def eevee_attribute_count(order, channels, suns=0):
@@ -108,7 +108,7 @@ def eevee_attribute_count(order, channels, suns=0):
     Beyond the limit the bake still works (Cycles, apply_lighting, export) but Eevee cannot shade it.
     With ``suns`` split suns, each adds ``channels`` values after the SH transfer (in the padding when it has room).
     """
-    return -(-int(channels) * (int(order) ** 2 + int(suns)) // 4)
+    return schema.eevee_attribute_count(order, channels, suns)
 
 
 def eevee_fits(order, channels, suns=0):
@@ -509,12 +509,9 @@ def _fill_result(result, geo, receivers, final, job):
             result.warnings.append(f"'{arr.name}': {zero} vertices have no normal or a non-finite position (loose or "
                                    "degenerate): zero transfer")
     s = result.settings
-    count = eevee_attribute_count(s.order, s.channels, len(result.sun_directions))
-    if count > EEVEE_MAX_MESH_ATTRIBUTES:
-        result.warnings.append(
-            f"Order {s.order} {'RGB' if s.channels == 3 else 'scalar'} transfer needs {count} attributes: more than "
-            f"Eevee's {EEVEE_MAX_MESH_ATTRIBUTES} per material, so it will not shade in Eevee (Cycles and Apply "
-            f"Lighting work). Eevee fits scalar up to order 7 and RGB up to order 4")
+    note = schema.eevee_note(s.order, s.channels, len(result.sun_directions))
+    if note:
+        result.warnings.append(note)
 
 
 def _order_errors(T, sets, sun_light, n0, hi):
