@@ -167,13 +167,13 @@ class GlossyCase(unittest.TestCase):
         self.scene.view_settings.view_transform = 'Standard'
         return cam
 
-    def render(self, name, samples, engine='CYCLES'):
+    def render(self, name, samples, engine='CYCLES', seed=0):
         """(H, W, 4) float32, row 0 at the top; Cycles samples pixel centres (box filter 0.01), no denoising."""
         scene = self.scene
         scene.render.engine = engine
         if engine == 'CYCLES':
             c = scene.cycles
-            c.device, c.samples, c.use_denoising, c.seed = 'CPU', samples, False, 0
+            c.device, c.samples, c.use_denoising, c.seed = 'CPU', samples, False, seed
             c.pixel_filter_type, c.filter_width, c.max_bounces = 'BOX', 0.01, 3
         else:
             if hasattr(scene.eevee, "taa_render_samples"):
@@ -239,6 +239,23 @@ class TestSphere(GlossyCase):
             with self.subTest(hdri=hdri):
                 self.setUp()
                 self.compare(hdri, DIELECTRIC, 0.04, 256)
+
+
+class TestSplitSun(GlossyCase):
+    """A strong sun split out of the SH: its highlight is an exact GGX lobe times the baked sun visibility."""
+
+    def test_sunrise_metal(self):
+        obj = self.sphere("sunrise", self.material(**METAL))
+        self.assertEqual(self.bpy.ops.prt.world_to_sh(order=8, split_sun=True, force=True), {'FINISHED'})
+        self.assertEqual(len(self.lighting.scene_suns(self.scene)), 1)
+        ref = self.render("sun_ref", 256)
+        self.prt_shade(obj, mode='SHADOWED', samples=16)
+        self.assertTrue(any(n.label == "sun 0 highlight" for n in obj.material_slots[0].material.node_tree.nodes))
+        prt = self.render("sun_prt", 1)
+        mask = (ref[..., 3] > 0.999) & (prt[..., 3] > 0.999)
+        e = rel_rms(prt[mask][:, :3], ref[mask][:, :3])
+        print(f"sunrise, split sun, metal 0.5: PRT glossy vs Cycles {100 * e:.1f}%")
+        self.assertLess(e, 0.04)
 
 
 class TestGround(GlossyCase):
