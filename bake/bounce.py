@@ -39,7 +39,7 @@ def _barycentric(p, a, b, c):
 def gather_entries(geo, rows, origins, dirs, tri, dist, S):
     """Interreflection gather entries for hit rays: (rows, cols, weights (E, 3)), deduplicated and sorted by row.
 
-    Entry (p, q, w) means T_b(p) += w * T_{b-1}(q) (per channel): w = albedo(hit face) * barycentric(q) / S, where
+    Entry (p, q, w) means T_b(p) += w * T_{b-1}(q) (per channel): w = albedo(hit point) * barycentric(q) / S, where
     S is the number of rays vertex p cast (a scalar, or one value per hit for adaptive bakes).
     Back-face hits (ray along the face normal) gather nothing.
     """
@@ -52,11 +52,12 @@ def gather_entries(geo, rows, origins, dirs, tri, dist, S):
     p = origins + dirs * dist[:, None]
     P = geo.positions
     bc = _barycentric(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
+    hit_albedo = geo.hit_albedo(tri, bc)               # albedo at the hit point (per corner, interpolated)
     valid = geo.valid[corners]
     bc = np.where(valid, bc, 0.0)                      # vertices without a normal carry no transfer
     key = (np.repeat(rows, 3) * np.int64(geo.vertex_count) + corners.ravel())
     uniq, inv = np.unique(key, return_inverse=True)
-    alb = np.repeat(geo.tri_albedo[tri], 3, axis=0) * (bc / S[:, None]).ravel()[:, None]
+    alb = np.repeat(hit_albedo, 3, axis=0) * (bc / S[:, None]).ravel()[:, None]
     w = np.stack([np.bincount(inv, alb[:, c], minlength=len(uniq)) for c in range(3)], axis=1)
     return uniq // geo.vertex_count, uniq % geo.vertex_count, w
 

@@ -23,7 +23,7 @@ shading normal n_c (``samples.corner_samples``): right where objects meet and at
   vertex (unselected objects too; computed, not stored). Then ``bounces`` times
   T_b(p) = T0(p) + (1/N) sum_{k hits a front face} albedo(q_k) T_{b-1}(q_k),
   where q_k is the hit point, T_{b-1}(q_k) the barycentric interpolation of the hit triangle's vertex transfer and
-  albedo the hit face's material color (``mesh.material_albedo``). No cosine factor appears: the samples are
+  albedo the hit face's material color (``bake.albedo``). No cosine factor appears: the samples are
   cosine-distributed. A ray that hits the **back** of a face (the side its normals point away from) is occluded and
   gathers nothing: per-vertex transfer describes the front side only.
 
@@ -70,7 +70,7 @@ import time
 import numpy as np
 
 from .. import sh  # noqa: F401  (bench_bake reads T.sh)
-from . import auto, bounce, estimate, schema
+from . import albedo, auto, bounce, estimate, schema
 from . import mesh as meshdata
 from . import plan as bakeplan
 from . import rays as raycast
@@ -152,6 +152,7 @@ class BakeResult:
         self.rays_per_vertex = 0.0      # mean transfer rays per ray-casting vertex
         self.sun_rays = 0
         self.sun_directions = np.zeros((0, 3))
+        self.albedo = None              # bake.albedo.AlbedoReport of an interreflected bake
 
     @property
     def rays_per_second(self):
@@ -285,13 +286,22 @@ def vertex_lighting(transfer, meta, coeffs, sun_transfer=None, sun_fluxes=None):
     Uses the common bands min(order, m) (the SH basis is orthonormal, so truncating both sides is exact for the
     common part). Scalar transfer is applied per color channel; RGB transfer channel by channel. Split suns:
     ``sun_transfer`` (V, suns * channels) from :func:`read_sun_transfer` and ``sun_fluxes`` (suns, 3) RGB.
+    Non-finite lighting (a NaN or infinite Strength or rotation) raises BakeError: no NaN is ever written.
     """
+    if not np.all(np.isfinite(coeffs)) or (sun_fluxes is not None and not np.all(np.isfinite(sun_fluxes))):
+        raise BakeError("The scene's lighting is not finite: its Strength or Environment Rotation is NaN or "
+                        "infinite (set by a script or a driver?). Set finite values, then apply again")
     out = _sh_lighting(transfer, meta, coeffs)
     if sun_transfer is not None and sun_fluxes is not None and len(sun_fluxes):
         F = np.asarray(sun_fluxes, dtype=np.float64).reshape(-1, 3)
         ch = int(meta["channels"])
         St = np.asarray(sun_transfer, dtype=np.float64).reshape(len(out), len(F), ch)
         out = out + np.einsum("vsc,sc->vc", np.broadcast_to(St, (len(out), len(F), 3)) if ch == 1 else St, F)
+    with np.errstate(over="ignore"):
+        overflow = not np.all(np.isfinite(out.astype(np.float32)))
+    if overflow:
+        raise BakeError("The lighting overflows: its Strength is too large for the stored colors. Set a smaller "
+                        "Strength, then apply again")
     return out
 
 
@@ -391,6 +401,11 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
     result.auto_order = dict(plan.auto) if plan.auto is not None else None
     result.sun_directions = plan.sun_directions
     geo, by_name = _geometry(depsgraph, view_layer, objects, settings, result.warnings)
+    if settings.mode == 'INTERREFLECTED':
+        measured = albedo.measure(geo, depsgraph)
+        result.warnings.extend(measured.warnings)
+        result.albedo = measured
+        yield 0.0, measured.summary(), 0
     yield 0.0, f"evaluated {len(geo.objects)} objects, {geo.vertex_count} vertices, {len(geo.triangles)} triangles", 0
     cast_objects, skip = _ray_objects(geo, objects, settings, result)
     every = settings.mode == 'INTERREFLECTED'           # interreflection gathers from every evaluated vertex
@@ -420,7 +435,7 @@ def _geometry(depsgraph, view_layer, objects, settings, warnings):
     names = [ob.name for ob in objects]
     try:
         if settings.mode == 'UNSHADOWED':
-            extra, geo = [], meshdata.scene_geometry(depsgraph, objects)
+            extra, geo = [], meshdata.scene_geometry(depsgraph, objects, receivers=names)
         else:
             extra = [o for o in meshdata.occluder_objects(view_layer, warnings) if o.name not in names]
             geo = meshdata.scene_geometry(depsgraph, objects + extra, instances=True, receivers=names)
