@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 import room  # noqa: E402
 
 REF_ATTR = "bench_ref"
+BOUNCES = 4             # as Cycles' default diffuse bounces (its bakes here use 4)
 
 
 def log(msg):
@@ -63,7 +64,7 @@ def cycles_bake(objects, passes, spp, seed):
     c.device, c.samples, c.use_denoising, c.seed = 'CPU', int(spp), False, int(seed)
     c.use_adaptive_sampling = False
     c.sample_clamp_direct = c.sample_clamp_indirect = 0.0
-    c.diffuse_bounces = 4
+    c.diffuse_bounces = BOUNCES
     vl = bpy.context.view_layer
     for ob in objects:
         me = ob.data

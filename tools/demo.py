@@ -2,7 +2,7 @@
 
 Builds the room of ``bench/room.py`` (separate floor, walls and ceiling, a window, furniture resting on the floor,
 Principled materials, a textured floor), keys a day of Sky Texture sun positions through the window with the
-automatic settings (Auto Order, Split Sun, adaptive samples), bakes interreflected transfer, sets up PRT shading,
+automatic lighting settings (Auto Order, Split Sun), bakes interreflected transfer (order 3, adaptive samples), sets up PRT shading,
 saves a .blend you can open, and writes two pictures:
 
 - ``prt_demo_strip.png``: the day, frame by frame (PRT shading rendered by Cycles as emission only);
@@ -128,6 +128,9 @@ def main(argv):
     ap.add_argument("--output", default=os.path.join(os.getcwd(), "prt_demo"), help="folder for the .blend and PNGs")
     ap.add_argument("--samples", type=int, default=256, help="rays per vertex (the most, adaptive)")
     ap.add_argument("--bounces", type=int, default=4, help="as Cycles' default diffuse bounces")
+    # The automatic order picks 9 for this room's keys: 64 attributes with the four key suns, more than Eevee reads
+    # (14) and a shader too big for Cycles' SVM stack. Order 3 is the highest both render (10 attributes).
+    ap.add_argument("--order", type=int, default=3, help="transfer order (0 = automatic)")
     ap.add_argument("--frames", type=int, default=6, help="frames in the strip of the day")
     ap.add_argument("--reference-samples", type=int, default=64, help="Cycles samples of the path-traced reference")
     ap.add_argument("--quick", action="store_true", help="a lighter scene and smaller renders (CI smoke run)")
@@ -150,13 +153,13 @@ def main(argv):
     for o in scene.objects:
         o.select_set(o in rm.objects)
     bpy.context.view_layer.objects.active = rm.floor
-    with t(f"bake interreflected transfer ({rm.vertex_count} vertices, automatic order, up to {args.samples} rays, "
-           f"{args.bounces} bounces)"):
-        bpy.ops.prt.bake_transfer(order=0, samples=args.samples, mode='INTERREFLECTED', bounces=args.bounces,
-                                  adaptive=True)
+    with t(f"bake interreflected transfer ({rm.vertex_count} vertices, order {args.order}, up to {args.samples} "
+           f"rays, {args.bounces} bounces)"):
+        bpy.ops.prt.bake_transfer(order=args.order, samples=args.samples, mode='INTERREFLECTED',
+                                  bounces=args.bounces, adaptive=True)
     meta = rm.floor.data.get("prt")
-    with t("set up PRT shading"):
-        bpy.ops.prt.setup_shading()
+    with t("set up PRT shading (diffuse)"):
+        bpy.ops.prt.setup_shading(glossy=False)
     first, last = room.DAY[0][1], room.DAY[-1][1]
     scene.frame_start, scene.frame_end = first, last
     with t("relight 24 frames (apply_lighting per frame)"):
