@@ -20,6 +20,7 @@ leaves every old image and mesh as it was.
 
 import numpy as np
 
+from . import schema
 from .errors import BakeError
 
 LAYOUT = "texel4-v1"
@@ -48,17 +49,12 @@ def image_count(values_per_texel):
 
 def read_meta(mesh):
     """The light-map metadata of a mesh as a dict, or None when it has no (valid) light-map bake."""
-    meta = mesh.get(META_KEY)
-    if meta is None or not hasattr(meta, "to_dict"):
-        return None
-    meta = meta.to_dict()
-    if meta.get("layout") != LAYOUT:
+    meta = schema.read_record(mesh, META_KEY, LAYOUT, ("order", "channels", "count", "resolution"))
+    if meta is None:
         return None
     try:
-        for key in ("order", "channels", "count", "resolution"):
-            meta[key] = int(meta[key])
         meta["images"] = [str(n) for n in meta["images"]]
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError):
         return None
     return meta
 

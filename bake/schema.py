@@ -76,3 +76,20 @@ def edited_since_bake(name, meta, vertex_count):
     if baked == int(vertex_count):
         return None
     return f"'{name}' was edited since the bake ({baked} -> {int(vertex_count)} vertices): bake it again"
+
+
+def read_record(id_data, key, layout, int_keys):
+    """The versioned record ``id_data[key]`` as a plain dict with ``int_keys`` as ints, or None when it is missing,
+    of another layout, or damaged (a hand-edited or broken record counts as none: the user is told to bake again)."""
+    meta = id_data.get(key)
+    if meta is None or not hasattr(meta, "to_dict"):
+        return None
+    meta = meta.to_dict()
+    if meta.get("layout") != layout:
+        return None
+    try:
+        for k in int_keys:
+            meta[k] = int(meta[k])
+    except (KeyError, TypeError, ValueError):
+        return None
+    return meta

@@ -161,18 +161,7 @@ class BakeResult:
 
 def read_meta(mesh):
     """The bake metadata of a mesh as a plain dict, or None when it has no (valid) bake."""
-    meta = mesh.get(META_KEY)
-    if meta is None or not hasattr(meta, "to_dict"):
-        return None
-    meta = meta.to_dict()
-    if meta.get("layout") != LAYOUT:
-        return None
-    try:                     # a damaged (or hand-edited) bake counts as no bake: the user is told to bake again
-        for key in ("order", "channels", "count", "vertex_count"):
-            meta[key] = int(meta[key])
-    except (KeyError, TypeError, ValueError):
-        return None
-    return meta
+    return schema.read_record(mesh, META_KEY, LAYOUT, ("order", "channels", "count", "vertex_count"))
 
 
 def is_baked(mesh):
