@@ -184,6 +184,9 @@ def key_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER):
 # ----------------------------------------------------------------------------------------------------------------
 # Mode: convex and isolated objects need no rays
 
+CONVEX_BLOCK = 1 << 22        # plane tests per block of the convexity check (32 MB of float64)
+
+
 def lighting_sets(scene, order):
     """The lightings a bake is judged under, at ``order``, as the shading sees them: each daytime key's, or the
     scene's world re-projected (its split suns left out: they have their own exact term). [(order**2, 3)]."""
@@ -208,10 +211,20 @@ def is_convex(positions, triangles, tri_normals, tol):
     n = tri_normals[ok]
     p0 = positions[triangles[ok, 0]]
     off = np.einsum("ij,ij->i", n, p0)                 # plane: n.x = off
-    for s in range(0, len(positions), 2048):
-        if np.any(positions[s:s + 2048] @ n.T - off[None, :] > tol):
-            return False
+    # A concave mesh has many violations: a few spread-out vertices against every plane, then every vertex against a
+    # few spread-out planes, find one at once; only a convex mesh pays the full test (in blocks of bounded memory).
+    vs, fs = _spread(len(positions)), _spread(len(n))
+    for P, nn, oo in ((positions[vs], n, off), (positions, n[fs], off[fs]), (positions, n, off)):
+        block = max(1, CONVEX_BLOCK // len(nn))
+        for s in range(0, len(P), block):
+            if np.any(P[s:s + block] @ nn.T - oo[None, :] > tol):
+                return False
     return True
+
+
+def _spread(count, k=64):
+    """``k`` indices spread evenly over ``range(count)`` (all of them when fewer)."""
+    return np.unique(np.linspace(0, count - 1, min(count, k)).astype(np.int64))
 
 
 def is_isolated(positions, normals, valid, other_corners, tol):

@@ -263,6 +263,55 @@ class TestAutoMode(AutoCase):
         self.assertEqual(res.no_ray_objects, ["OutBox"], "a convex box alone needs no rays")
 
 
+    def test_convexity_check_finds_a_single_dent(self):
+        """is_convex against an independent answer: a 4,000-vertex sphere is convex; pushing ONE vertex inward (a
+        vertex neither sampled stage looks at) or outward makes it concave; a torus is concave."""
+        A = harness.addon_module("bake.auto")
+
+        def sphere(rings=40, segs=100):
+            th = np.linspace(0, np.pi, rings + 1)[1:-1]
+            ph = np.linspace(0, 2 * np.pi, segs, endpoint=False)
+            P = np.concatenate([[[0, 0, 1.0]], np.stack([np.outer(np.sin(th), np.cos(ph)).ravel(),
+                                np.outer(np.sin(th), np.sin(ph)).ravel(),
+                                np.repeat(np.cos(th), segs)], axis=1), [[0, 0, -1.0]]])
+            tris = []
+            for r in range(rings - 2):
+                for k in range(segs):
+                    a, b = 1 + r * segs + k, 1 + r * segs + (k + 1) % segs
+                    tris += [(a, a + segs, b), (b, a + segs, b + segs)]
+            for k in range(segs):
+                tris += [(0, 1 + k, 1 + (k + 1) % segs)]
+                last = 1 + (rings - 2) * segs
+                tris += [(last + k, len(P) - 1, last + (k + 1) % segs)]
+            return P, np.array(tris)
+
+        def normals(P, tris):
+            n = np.cross(P[tris[:, 1]] - P[tris[:, 0]], P[tris[:, 2]] - P[tris[:, 0]])
+            n /= np.linalg.norm(n, axis=1, keepdims=True)
+            return np.where((np.einsum("ij,ij->i", n, P[tris].mean(axis=1)) < 0)[:, None], -n, n)
+
+        P, tris = sphere()
+        self.assertGreater(len(P), 3900)
+        self.assertTrue(A.is_convex(P, tris, normals(P, tris), 1e-9))
+        probe = 1777                                   # not one of the spread-out sample vertices
+        self.assertNotIn(probe, A._spread(len(P)))
+        for scale in (0.97, 1.03):
+            Q = P.copy()
+            Q[probe] *= scale
+            self.assertFalse(A.is_convex(Q, tris, normals(Q, tris), 1e-9), scale)
+        R, r = 1.0, 0.3                                 # a torus: concave on its inner side
+        u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 40, endpoint=False), np.linspace(0, 2 * np.pi, 20,
+                                                                                  endpoint=False), indexing="ij")
+        T = np.stack([(R + r * np.cos(v)) * np.cos(u), (R + r * np.cos(v)) * np.sin(u), r * np.sin(v)], -1)
+        idx = np.arange(800).reshape(40, 20)
+        a, b = idx, np.roll(idx, -1, 0)
+        c, d = np.roll(idx, -1, 1), np.roll(b, -1, 1)
+        tt = np.concatenate([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
+        T = T.reshape(-1, 3)
+        n = np.cross(T[tt[:, 1]] - T[tt[:, 0]], T[tt[:, 2]] - T[tt[:, 0]])
+        self.assertFalse(A.is_convex(T, tt, n / np.linalg.norm(n, axis=1, keepdims=True), 1e-9))
+
+
 class TestSunAgainstCycles(AutoCase):
     def test_sunrise_split_sun_vs_cycles(self):
         """Cycles Direct bake of a sphere on a plane under sunrise.exr: order 3 with the sun split out (its own
