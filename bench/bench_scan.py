@@ -9,7 +9,8 @@ HDRI. Everything is measured in this one process, one after the other (the machi
 times, are what carry over):
 
 1. Reference: the mean of two Cycles Diffuse vertex bakes (Direct only, no Color) of both objects at --ref-spp samples
-   with different seeds; its own noise is RMS(a - b) / 2 / RMS(mean).
+   with different seeds; its own noise is RMS(a - b) / 2 / RMS(mean). Cached in bench/cache (it is the accuracy
+   reference, not a timing).
 2. PRT, the automatic flow a new user gets (Auto Order at a 2% budget with Split Sun, adaptive samples up to 256, the
    automatic mode; `bake.auto.convert_auto` + `bake.transfer.bake`): wall time of world conversion + bake, order,
    attributes, rays, error (relative RMS over both objects' vertices, RGB norm) against the reference.
@@ -101,6 +102,24 @@ def cycles_bake(objs, spp, seed):
     return np.concatenate(out), seconds
 
 
+def reference(objs, args):
+    """The mean of two Cycles bakes at --ref-spp (cached in bench/cache by scene, HDRI, samples and Blender version:
+    only the accuracy reference is cached; every timing is measured in this run), its noise, and where it came from."""
+    key = f"scan_{args.level}_{args.ratio}_{args.hdri}_{args.ref_spp}_{'.'.join(map(str, bpy.app.version))}"
+    path = os.path.join(HERE, "cache", key + ".npz")
+    if os.path.exists(path):
+        z = np.load(path)
+        if len(z["ref"]) == sum(len(o.data.vertices) for o in objs):
+            return z["ref"], float(z["noise"]), "cached"
+    a, ta = cycles_bake(objs, args.ref_spp, 1)
+    b, tb = cycles_bake(objs, args.ref_spp, 2)
+    ref = 0.5 * (a + b)
+    noise = np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))) / 2 / np.sqrt(np.mean(np.sum(ref ** 2, axis=1)))
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    np.savez(path, ref=ref, noise=noise)
+    return ref, noise, f"{ta:.1f} s + {tb:.1f} s"
+
+
 def prt_lighting(obj):
     Tr, meta = T.read_transfer(obj.data)
     st, dirs = T.read_sun_transfer(obj.data)
@@ -146,12 +165,8 @@ def main(argv):
     nv = [len(o.data.vertices) for o in objs]
     print(f"scene: Scan {nv[0]:,} vertices, {len(objs[0].data.polygons):,} faces; Ground {nv[1]:,} vertices; "
           f"HDRI {args.hdri}; load average {os.getloadavg()[0]:.1f}", flush=True)
-    a, ta = cycles_bake(objs, args.ref_spp, 1)
-    b, tb = cycles_bake(objs, args.ref_spp, 2)
-    ref = 0.5 * (a + b)
-    noise = np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))) / 2 / \
-        np.sqrt(np.mean(np.sum(ref ** 2, axis=1)))
-    print(f"reference: 2 x {args.ref_spp} spp Cycles ({ta:.1f} s + {tb:.1f} s), noise {100 * noise:.2f}%", flush=True)
+    ref, noise, how = reference(objs, args)
+    print(f"reference: 2 x {args.ref_spp} spp Cycles ({how}), noise {100 * noise:.2f}%", flush=True)
     got, sec, t_world, res, meta = prt_auto(objs, args.backend)
     err = rel_rms(got, ref)
     scan_err = rel_rms(got[:nv[0]], ref[:nv[0]])
