@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from .. import sh
-from . import directions, images, texels, transfer
+from . import directions, images, storage, texels, transfer
 from . import mesh as meshdata
 from . import plan as bakeplan
 from . import rays as raycast
@@ -224,10 +224,10 @@ def commit(result, margin=texels.DEFAULT_MARGIN):
                     rays_per_vertex=float(result.rays_per_vertex), no_rays=False,
                     suns=len(result.sun_directions), sun_directions=result.sun_directions.ravel().tolist(),
                     uv_map=r.uv_map, texels=int(r.texels), invalid_filled=int(r.invalid), margin=int(margin),
-                    version=transfer.VERSION)
+                    version=storage.VERSION)
         entries.append(dict(object=r.name, mesh=r.mesh_name, values=r.values, resolution=r.resolution, meta=meta))
     try:
-        images.commit(bpy, entries, transfer.clear_transfer)
+        images.commit(bpy, entries, storage.clear_transfer)
     except images.ImageError as ex:
         raise transfer.BakeError(str(ex)) from None
     result.written = True

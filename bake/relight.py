@@ -11,7 +11,7 @@ object writes nothing.
 
 import numpy as np
 
-from . import daytime, lighting, lightmap, stale, transfer
+from . import daytime, lighting, lightmap, stale, storage
 from .errors import BakeError
 from . import schema
 
@@ -43,8 +43,8 @@ def sun_fluxes(scene, baked_dirs, tol_degrees=SUN_TOLERANCE_DEGREES):
 
 
 def _store(mesh):
-    """The module that stores a mesh's bake: ``lightmap`` (texels) or ``transfer`` (vertices)."""
-    return lightmap if lightmap.is_baked(mesh) else transfer
+    """The module that stores a mesh's bake: ``lightmap`` (texels) or ``storage`` (vertices)."""
+    return lightmap if lightmap.is_baked(mesh) else storage
 
 
 def _read(objects):
@@ -55,7 +55,7 @@ def _read(objects):
         store = _store(me)
         try:
             T, meta = store.read_transfer(me)
-            edited = store is transfer and schema.edited_since_bake(ob.name, meta, len(me.vertices))
+            edited = store is storage and schema.edited_since_bake(ob.name, meta, len(me.vertices))
             if edited:
                 raise BakeError(edited)
         except BakeError as ex:
@@ -92,10 +92,10 @@ def apply_lighting(scene, objects, view_layer=None):
             if fluxes is None:
                 out.warnings.append(f"'{ob.name}': baked with {len(sun_dirs)} sun(s) the scene's lighting does not "
                                     "have (in those directions): sun left out, bake again")
-        rgb = transfer.vertex_lighting(T, meta, coeffs, sun_t, fluxes)
+        rgb = storage.vertex_lighting(T, meta, coeffs, sun_t, fluxes)
         if store is lightmap:
             lightmap.write_lighting(ob, meta, rgb)
         else:
-            transfer.write_lighting(me, rgb)
+            storage.write_lighting(me, rgb)
         out.done.append(ob.name)
     return out

@@ -12,7 +12,7 @@ says what it chose for each object and why.
 
 import bpy
 
-from . import lightmap, transfer
+from . import lightmap, storage, transfer
 
 TARGETS = ('VERTICES', 'TEXELS', 'AUTO')
 TEXELS_PER_VERTEX = 64
@@ -83,14 +83,14 @@ def _commit(res_v, res_t):
     snaps = []
     if res_v is not None:
         meshes = [bpy.data.meshes[r.mesh_name] for r in res_v.objects if r.mesh_name in bpy.data.meshes]
-        snaps = [(me, transfer._snapshot(me)) for me in meshes]
+        snaps = [(me, storage.snapshot(me)) for me in meshes]
         transfer._commit(res_v)
     if res_t is not None:
         try:
             lightmap.commit(res_t)
         except BaseException:
             for me, snap in snaps:
-                transfer._restore(me, snap)
+                storage.restore(me, snap)
             if res_v is not None:
                 res_v.written = False
             raise

@@ -47,30 +47,18 @@ The stages (each its own module): the plan (``plan``: order, suns, lightings) ->
 samples (``samples``) -> ray backend (``rays.make_backend``) -> estimators (``estimate``) -> bounces (``bounce``)
 -> results and storage (here). :func:`bake_steps` is the one entry point.
 
-Storage (layout ``flat4-v1``, ``domain`` POINT)
------------------------------------------------
-Per vertex (POINT domain: the mean over its corners, what Cycles' vertex bake stores) a flat vector of K values:
-K = n*n (scalar transfer, UNSHADOWED/SHADOWED) or K = 3*n*n (RGB transfer, INTERREFLECTED, channel-major: all n*n
-red coefficients, then green, then blue; coefficient index i = l(l+1)+m). With S split suns, ``channels`` values per
-sun follow (index K + channels*s + c), in the last attribute's padding when it has room (order 3 scalar: 9 + 1 of
-12 slots). It is split into chunks of four: FLOAT_COLOR POINT attributes ``prt_t0``, ``prt_t1``, ... where
-attribute j holds values 4j..4j+3 as RGBA (the last one zero-padded). ``mesh["prt"]`` holds the metadata: order,
-mode, samples, bounces, channels (1 or 3), count (attributes), layout, domain ('POINT'; readers take a missing one
-as POINT), sampling ('corners': each vertex the mean of its corner samples; missing: bakes sampled at the vertex),
-rays, seconds, version, vertex_count, adaptive, rays_per_vertex (mean over the vertices that cast), no_rays (auto
-mode skipped it), suns, sun_directions (flat, world space at bake time),
-and for an automatic order auto_order, error_budget, predicted_error (percent; -1 when unknown).
+Storage: the vertex store (``storage``: layout, metadata, read/write/snapshot/restore) and the light-map store
+(``images``).
 
 The work is the generator :func:`bake_steps`; results are written only after its last step (all or nothing).
 """
 
-import math
 import time
 
 import numpy as np
 
 from .. import sh  # noqa: F401  (bench_bake reads T.sh)
-from . import albedo, auto, bounce, estimate, schema
+from . import albedo, auto, bounce, estimate, schema, storage
 from . import mesh as meshdata
 from . import plan as bakeplan
 from . import rays as raycast
@@ -79,53 +67,17 @@ from .settings import (AUTO_ORDER, CHUNK_RAYS, DEFAULT_TOLERANCE, FIRST_BATCH, M
                        SHADOW_AWARE_ORDER, BakeError, BakeSettings)
 from .directions import batch_bounds, hemisphere_directions, object_scrambles, sequence_directions  # noqa: F401
 
-LAYOUT = "flat4-v1"
-VERSION = "0.1.0"
-PREFIX = "prt_t"
-META_KEY = "prt"
-LIGHTING_ATTR = "prt_lighting"
+# The vertex store's API, for callers that reach it through the bake (shading, status, relighting, tests).
+from .storage import (EEVEE_MAX_MESH_ATTRIBUTES, LAYOUT, LIGHTING_ATTR, META_KEY, PREFIX, VERSION,  # noqa: F401
+                      attribute_names, clear_transfer, eevee_attribute_count, eevee_fits, is_baked, read_meta,
+                      read_sun_transfer, read_transfer, vertex_lighting, write_lighting, write_transfer)
+
 BIAS_FACTOR = 1e-4
 NUDGE_BIASES = 3.0            # vertex samples sit at most this many ray offsets into their faces (samples.NUDGE)
-EEVEE_MAX_MESH_ATTRIBUTES = schema.EEVEE_MAX_MESH_ATTRIBUTES
-
-
-def eevee_attribute_count(order, channels, suns=0):
-    """Number of ``prt_t*`` attributes a bake needs, ceil(channels * order**2 / 4); Eevee allows 14 per material.
-
-    ====== ============== ==========  ======================================
-    order  scalar (1 ch)  RGB (3 ch)
-    ====== ============== ==========  ======================================
-    1      1              1
-    2      1              3
-    3      3              7
-    4      4              12          RGB fits up to order 4
-    5      7              19
-    6      9              27
-    7      13             37          scalar fits up to order 7
-    8      16             48
-    ====== ============== ==========  ======================================
-
-    Beyond the limit the bake still works (Cycles, apply_lighting, export) but Eevee cannot shade it.
-    With ``suns`` split suns, each adds ``channels`` values after the SH transfer (in the padding when it has room).
-    """
-    return schema.eevee_attribute_count(order, channels, suns)
-
-
-def eevee_fits(order, channels, suns=0):
-    """True when the bake's attributes fit Eevee's limit of 14 mesh attributes per material."""
-    return eevee_attribute_count(order, channels, suns) <= EEVEE_MAX_MESH_ATTRIBUTES
-
-
-def attribute_names(count):
-    return [f"{PREFIX}{j}" for j in range(count)]
-
-
-def _is_transfer_attr(name):
-    return name.startswith(PREFIX) and name[len(PREFIX):].isdigit()
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# Results, storage
+# Results
 
 class ObjectResult:
     """The bake of one object: ``transfer`` (V, K) float32 (layout above) for its original mesh."""
@@ -157,168 +109,6 @@ class BakeResult:
     @property
     def rays_per_second(self):
         return self.rays / self.seconds if self.seconds > 0 else 0.0
-
-
-def read_meta(mesh):
-    """The bake metadata of a mesh as a plain dict, or None when it has no (valid) bake."""
-    return schema.read_record(mesh, META_KEY, LAYOUT, ("order", "channels", "count", "vertex_count"))
-
-
-def is_baked(mesh):
-    return read_meta(mesh) is not None
-
-
-def read_transfer(mesh):
-    """(transfer (V, K) float32, meta) of a baked mesh; K = channels * order**2. Raises BakeError."""
-    meta = read_meta(mesh)
-    if meta is None:
-        raise BakeError(f"Mesh '{mesh.name}' has no PRT transfer: bake it first")
-    buf, meta = _read_flat(mesh, meta)
-    k = int(meta["channels"]) * int(meta["order"]) ** 2
-    return buf[:, :k], meta
-
-
-def read_sun_transfer(mesh):
-    """(sun transfer (V, suns * channels) float32, sun directions (suns, 3)) of a baked mesh; (V, 0) without suns.
-
-    Column ``channels * s + c``: V_s max(n.s, 0) / pi (+ its bounces, channel c, for INTERREFLECTED) of sun s.
-    """
-    meta = read_meta(mesh)
-    if meta is None:
-        raise BakeError(f"Mesh '{mesh.name}' has no PRT transfer: bake it first")
-    ns = int(meta.get("suns", 0))
-    dirs = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(ns, 3)
-    if not ns:
-        return np.zeros((len(mesh.vertices), 0), np.float32), dirs
-    buf, meta = _read_flat(mesh, meta)
-    ch = int(meta["channels"])
-    k = ch * int(meta["order"]) ** 2
-    return buf[:, k:k + ch * ns], dirs
-
-
-def _read_flat(mesh, meta):
-    nv = len(mesh.vertices)
-    count = int(meta["count"])
-    buf = np.empty((nv, 4 * count), dtype=np.float32)
-    tmp = np.empty(nv * 4, dtype=np.float32)
-    for j, name in enumerate(attribute_names(count)):
-        attr = mesh.attributes.get(name)
-        if attr is None or attr.domain != 'POINT' or attr.data_type != 'FLOAT_COLOR':
-            raise BakeError(f"Mesh '{mesh.name}': transfer attribute {name!r} is missing: re-bake")
-        attr.data.foreach_get("color", tmp)
-        buf[:, 4 * j:4 * j + 4] = tmp.reshape(nv, 4)
-    return buf, meta
-
-
-def _snapshot(mesh):
-    """Everything a bake may change on a mesh: the prt_t* attribute values and the metadata."""
-    attrs = {}
-    for name in [a.name for a in mesh.attributes if _is_transfer_attr(a.name)]:
-        a = mesh.attributes[name]
-        n = len(a.data)
-        size = 4 if a.data_type in {'FLOAT_COLOR', 'BYTE_COLOR'} else None
-        if size is None or a.domain != 'POINT':
-            attrs[name] = (a.domain, a.data_type, None)
-            continue
-        buf = np.empty(n * 4, dtype=np.float32)
-        a.data.foreach_get("color", buf)
-        attrs[name] = (a.domain, a.data_type, buf)
-    meta = mesh.get(META_KEY)
-    return attrs, (meta.to_dict() if hasattr(meta, "to_dict") else meta)
-
-
-def _restore(mesh, snap):
-    attrs, meta = snap
-    clear_transfer(mesh)
-    for name, (domain, dtype, buf) in attrs.items():
-        mesh.attributes.new(name, dtype, domain)
-        if buf is not None:
-            mesh.attributes[name].data.foreach_set("color", buf)
-    if meta is not None:
-        mesh[META_KEY] = meta
-
-
-def clear_transfer(mesh):
-    """Remove every prt_t* attribute and the metadata from a mesh; returns the number of attributes removed."""
-    names = [a.name for a in mesh.attributes if _is_transfer_attr(a.name)]
-    for name in names:
-        mesh.attributes.remove(mesh.attributes[name])   # re-fetched by name each time
-    if META_KEY in mesh:
-        del mesh[META_KEY]
-    return len(names)
-
-
-def write_transfer(mesh, transfer, meta):
-    """Replace the mesh's transfer by ``transfer`` (V, K) and ``meta`` (see the module docstring)."""
-    transfer = np.asarray(transfer, dtype=np.float32)
-    nv, k = transfer.shape
-    if nv != len(mesh.vertices):
-        raise BakeError(f"Mesh '{mesh.name}' has {len(mesh.vertices)} vertices, the bake {nv}: re-bake")
-    count = -(-k // 4)
-    padded = np.zeros((nv, 4 * count), dtype=np.float32)
-    padded[:, :k] = transfer
-    clear_transfer(mesh)
-    for j, name in enumerate(attribute_names(count)):
-        mesh.attributes.new(name, 'FLOAT_COLOR', 'POINT')
-        mesh.attributes[name].data.foreach_set("color", np.ascontiguousarray(padded[:, 4 * j:4 * j + 4]).ravel())
-    meta = dict(meta, count=count, layout=LAYOUT, version=VERSION, vertex_count=nv)
-    mesh[META_KEY] = meta
-    mesh.update()
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Lighting
-
-def vertex_lighting(transfer, meta, coeffs, sun_transfer=None, sun_fluxes=None):
-    """Per-vertex RGB lighting (V, 3) = transfer . coeffs (+ sum_s sun_transfer_s * flux_s); coeffs (m*m, 3).
-
-    Uses the common bands min(order, m) (the SH basis is orthonormal, so truncating both sides is exact for the
-    common part). Scalar transfer is applied per color channel; RGB transfer channel by channel. Split suns:
-    ``sun_transfer`` (V, suns * channels) from :func:`read_sun_transfer` and ``sun_fluxes`` (suns, 3) RGB.
-    Non-finite lighting (a NaN or infinite Strength or rotation) raises BakeError: no NaN is ever written.
-    """
-    if not np.all(np.isfinite(coeffs)) or (sun_fluxes is not None and not np.all(np.isfinite(sun_fluxes))):
-        raise BakeError("The scene's lighting is not finite: its Strength or Environment Rotation is NaN or "
-                        "infinite (set by a script or a driver?). Set finite values, then apply again")
-    out = _sh_lighting(transfer, meta, coeffs)
-    if sun_transfer is not None and sun_fluxes is not None and len(sun_fluxes):
-        F = np.asarray(sun_fluxes, dtype=np.float64).reshape(-1, 3)
-        ch = int(meta["channels"])
-        St = np.asarray(sun_transfer, dtype=np.float64).reshape(len(out), len(F), ch)
-        out = out + np.einsum("vsc,sc->vc", np.broadcast_to(St, (len(out), len(F), 3)) if ch == 1 else St, F)
-    with np.errstate(over="ignore"):
-        overflow = not np.all(np.isfinite(out.astype(np.float32)))
-    if overflow:
-        raise BakeError("The lighting overflows: its Strength is too large for the stored colors. Set a smaller "
-                        "Strength, then apply again")
-    return out
-
-
-def _sh_lighting(transfer, meta, coeffs):
-    n = int(meta["order"])
-    ch = int(meta["channels"])
-    coeffs = np.asarray(coeffs, dtype=np.float64)
-    m = int(round(math.sqrt(coeffs.shape[0])))
-    k = min(n, m) ** 2
-    T = np.asarray(transfer, dtype=np.float64)
-    if ch == 1:
-        return T[:, :k] @ coeffs[:k]
-    T = T.reshape(len(T), 3, n * n)[:, :, :k]
-    return np.einsum("vck,kc->vc", T, coeffs[:k])
-
-
-def write_lighting(mesh, rgb):
-    """Write (V, 3) lighting to the FLOAT_COLOR POINT attribute ``prt_lighting`` (alpha 1), replacing it."""
-    nv = len(mesh.vertices)
-    rgba = np.ones((nv, 4), dtype=np.float32)
-    rgba[:, :3] = rgb
-    old = mesh.attributes.get(LIGHTING_ATTR)
-    if old is not None and (old.domain != 'POINT' or old.data_type != 'FLOAT_COLOR'):
-        mesh.attributes.remove(old)
-    if mesh.attributes.get(LIGHTING_ATTR) is None:
-        mesh.attributes.new(LIGHTING_ATTR, 'FLOAT_COLOR', 'POINT')
-    mesh.attributes[LIGHTING_ATTR].data.foreach_set("color", rgba.ravel())
-    mesh.update()
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -589,7 +379,7 @@ def _commit(result):
             raise BakeError(f"The mesh of '{r.name}' was edited during the bake ({len(r.transfer)} -> "
                             f"{len(me.vertices)} vertices): bake again")
         meshes.append(me)
-    snaps = [_snapshot(me) for me in meshes]
+    snaps = [storage.snapshot(me) for me in meshes]
     done = []
     try:
         for me, r in zip(meshes, result.objects):
@@ -606,10 +396,10 @@ def _commit(result):
                 meta.update(auto_order=True, error_budget=float(s.error_budget),
                             predicted_error=-1.0 if result.auto_order["predicted"] is None else
                             100.0 * float(result.auto_order["predicted"]))
-            write_transfer(me, r.transfer, meta)
+            storage.write_transfer(me, r.transfer, meta)
     except BaseException:
         for me, snap in zip(done, snaps):
-            _restore(me, snap)
+            storage.restore(me, snap)
         raise
     result.written = True
 

@@ -6,7 +6,8 @@ import time
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from ..bake import daytime, lighting, lightmap, props, relight, schema, shading, stale, status, targets, transfer
+from ..bake import (daytime, lighting, lightmap, props, relight, schema, shading, stale, status, storage, targets,
+                    transfer)
 from ..bake import plan as bakeplan
 from ..bake.errors import BakeError, PRTError
 
@@ -21,7 +22,7 @@ def _selected_meshes(context):
 
 
 def _baked(context):
-    return [ob for ob in _selected_meshes(context) if transfer.is_baked(ob.data) or lightmap.is_baked(ob.data)]
+    return [ob for ob in _selected_meshes(context) if storage.is_baked(ob.data) or lightmap.is_baked(ob.data)]
 
 
 def _poll_selection(cls, context, need_baked=False):
@@ -335,7 +336,7 @@ class PRT_OT_clear_transfer(Undoable, bpy.types.Operator):
         shading.remove(baked)
         for ob in baked:
             lightmap.clear(ob.data)
-            transfer.clear_transfer(ob.data)
+            storage.clear_transfer(ob.data)
             stale.clear(ob)
             ob.data.update()
         n = len(baked)
@@ -416,7 +417,7 @@ on the "prt_lighting" attribute. Again: back to the Material color"""
         if out.errors or not out.done:
             return {'CANCELLED'}
         for ob in _baked(context):
-            attr = ob.data.color_attributes.get(transfer.LIGHTING_ATTR)
+            attr = ob.data.color_attributes.get(storage.LIGHTING_ATTR)
             if attr is not None:
                 ob.data.color_attributes.active_color = attr
         if shading is not None:

@@ -107,7 +107,7 @@ class TestExceptions(FaultCase):
         rays = harness.addon_module("bake.rays")
         targets = [(rays, "cast_pieces", 'SHADOWED'), (rays, "cast_pieces", 'INTERREFLECTED'),
                    (harness.addon_module("bake.bounce"), "_barycentric", 'INTERREFLECTED'), (sh, "cosine_lobe", 'UNSHADOWED'),
-                   (self.transfer, "write_transfer", 'SHADOWED')]
+                   (self.storage, "write_transfer", 'SHADOWED')]
         for module, name, mode in targets:
             self.assertTrue(hasattr(module, name), f"{module.__name__}.{name} is gone: update this test")
             for after in (0, 1):
@@ -129,7 +129,7 @@ class TestExceptions(FaultCase):
         """Through bpy.ops: the failure surfaces as an error, the scene is unchanged, the next bake works."""
         self.prebake()
         before = R.snapshot()
-        self._patched(self.transfer, "write_transfer", 1)      # the second object's write fails
+        self._patched(self.storage, "write_transfer", 1)      # the second object's write fails
         out = R.run_op("bake_transfer", mode='SHADOWED', order=3, samples=4)
         self.assertEqual(out.status, 'CANCELLED')
         self.assertIn("injected failure", out.output)
@@ -158,10 +158,10 @@ class TestUndo(FaultCase):
         self.prebake(order=2)
         me = self.sphere.data
         old = R.mesh_signature(me)
-        snap = self.transfer._snapshot(me)
+        snap = self.storage.snapshot(me)
         self.transfer.bake(self.bpy.context, [self.sphere, self.ground], self.settings(order=4))
         self.assertNotEqual(R.mesh_signature(me), old)
-        self.transfer._restore(me, snap)
+        self.storage.restore(me, snap)
         self.assertEqual(R.diff(old, R.mesh_signature(me)), [])
 
 

@@ -454,6 +454,7 @@ class SkyCase(unittest.TestCase):
         import bpy
         cls.bpy = bpy
         cls.transfer = harness.addon_module("bake.transfer")
+        cls.storage = harness.addon_module("bake.storage")
         cls.world = harness.addon_module("bake.world")
         cls.lighting = harness.addon_module("bake.lighting")
         cls.ops_bake = harness.addon_module("operators.bake")
