@@ -357,7 +357,8 @@ class TestSafety(BakeCase):
             self.assertEqual(calls[0], 2)
             self.assertEqual([sup.state(o.data) for o in (sphere, ground)], before)
         # 2) failure while writing the second mesh: the first one is restored too
-        orig_write = T.write_transfer
+        store = harness.addon_module('bake.storage')
+        orig_write = store.write_transfer
         written = [0]
 
         def failing_write(mesh, *a, **k):
@@ -365,12 +366,12 @@ class TestSafety(BakeCase):
             orig_write(mesh, *a, **k)
             if written[0] == 2:
                 raise RuntimeError("disk full")
-        T.write_transfer = failing_write
+        store.write_transfer = failing_write
         try:
             with self.assertRaises(RuntimeError):
                 T.bake(self.bpy.context, [sphere, ground], self.settings(order=3, samples=8))
         finally:
-            T.write_transfer = orig_write
+            store.write_transfer = orig_write
         self.assertEqual([sup.state(o.data) for o in (sphere, ground)], before)
 
     def test_rebake_leaks_nothing(self):
