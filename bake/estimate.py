@@ -59,6 +59,7 @@ class Job:
         self.tolerance = settings.tolerance * t_unshadowed
         self.entries = []
         self.counts = []          # rays cast per element, per chunk
+        self.hits = {}            # object index -> (E, 2): occluded rays and rays cast per element (denoising)
 
 
 def _weighted(values, weights, starts):
@@ -86,6 +87,7 @@ def shadowed(job, oi, smp):
     """Shadowed transfer (E, n*n + suns) of object ``oi`` of ``job.geo`` from its samples (a sub-generator yielding
     progress steps); hit rays' gather entries go to ``job.entries``."""
     T = np.zeros((smp.element_count, job.order * job.order + len(job.sun_dirs)))
+    job.hits[oi] = np.zeros((smp.element_count, 2))
     elems = np.flatnonzero(smp.counts)
     first = np.concatenate([[0], np.cumsum(smp.counts)])
     for start in range(0, elems.size, job.chunk_elements):
@@ -116,6 +118,7 @@ def _chunk(job, oi, smp, ei, rows, start, T):
     lobe = sh.cosine_lobe(nrm[gfirst], order) * INV_PI
     T[ei, :nn] = _weighted(lobe - acc.occ / np.maximum(acc.n, 1)[:, None], acc.weights(), efg)
     job.counts.append(acc.cnt)
+    job.hits[oi][ei] = np.stack([acc.hit, acc.cnt], axis=1)
     if len(job.sun_dirs):
         local = np.searchsorted(smp.element[rows], ei)
         T[ei, nn:] = _sun_visibility(job, origins, nrm, smp.weights[rows], local, acc)
@@ -132,6 +135,7 @@ class _Sums:
         self.occ = np.zeros((len(w), order * order))
         self.n = np.zeros(len(w), dtype=np.int64)
         self.cnt = np.zeros(len(local), dtype=np.int64)
+        self.hit = np.zeros(len(local), dtype=np.int64)          # occluded rays per element
 
     def weights(self):
         """The groups' weights renormalized over those that cast rays (all of them once N_e >= groups)."""
@@ -224,6 +228,7 @@ def _cast_batches(job, oi, ei, origins, F, shifts, ang, acc, msg):
         hitmask = (tri >= 0).reshape(active.size, L)
         if acc.contact is not None and acc.contact.any():
             hitmask |= acc.contact[rs].reshape(active.size, L)      # touching another surface: occluded
+        acc.hit[active] += hitmask.sum(axis=1)
         if hitmask.any():
             _add_hits(acc, dirs, hitmask, pick, order)
             if job.need_hits:

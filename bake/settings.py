@@ -38,12 +38,14 @@ class BakeSettings:
     - ``backend``: how rays are cast (:data:`BACKENDS`): 'AUTO' (Geometry Nodes Raycast on every core; the
       single-core BVHTree loop, with a warning, if that fails), 'GEOMETRY_NODES' (an error if it fails) or 'BVH'
       (the loop alone). They give the same hits.
+    - ``denoise``: filter the Monte Carlo part of each vertex's shadowed transfer over its mesh neighbours, by
+      what its estimated noise explains (``bake.denoise``; vertex targets; the panel's default, off in this API).
     - ``mode``, ``bounces`` (INTERREFLECTED), ``seed``, ``chunk_rays`` (rays per step).
     """
 
     def __init__(self, order=3, samples=256, mode='SHADOWED', bounces=2, seed=0, chunk_rays=CHUNK_RAYS,
                  adaptive=True, tolerance=DEFAULT_TOLERANCE, first_batch=FIRST_BATCH, error_budget=2.0,
-                 auto_mode=False, sun=True, backend=DEFAULT_BACKEND):
+                 auto_mode=False, sun=True, backend=DEFAULT_BACKEND, denoise=False):
         self.order = int(order)
         self.samples = int(samples)
         self.mode = str(mode)
@@ -57,6 +59,7 @@ class BakeSettings:
         self.auto_mode = bool(auto_mode)
         self.sun = bool(sun)
         self.backend = str(backend)
+        self.denoise = bool(denoise)
 
     def validate(self):
         if not (1 <= self.order <= MAX_ORDER or self.order == AUTO_ORDER):

@@ -58,7 +58,7 @@ import time
 import numpy as np
 
 from .. import sh  # noqa: F401  (bench_bake reads T.sh)
-from . import albedo, auto, bounce, estimate, schema, storage
+from . import albedo, auto, bounce, denoise, estimate, schema, storage
 from . import mesh as meshdata
 from . import plan as bakeplan
 from . import rays as raycast
@@ -258,10 +258,19 @@ def _bounce0(geo, samples, skip, settings, plan, warnings):
                 T0[oi] = estimate.unshadowed(s, plan.order, sun_dirs)
             else:
                 T0[oi] = yield from estimate.shadowed(job, oi, s)
+                if settings.denoise and s.kind == 'VERTEX':
+                    T0[oi] = _denoised(geo.objects[oi], s, T0[oi], job, oi, plan.order, sun_dirs)
     finally:
         if backend is not None:
             backend.close()
     return job, T0
+
+
+def _denoised(arr, s, T, job, oi, order, sun_dirs):
+    """``T`` with its Monte Carlo part filtered over the mesh's edges (``bake.denoise``)."""
+    hits, rays = job.hits[oi].T
+    return denoise.denoise_transfer(T, estimate.unshadowed(s, order, sun_dirs), order * order, arr.triangles,
+                                    arr.normals, hits, rays)
 
 
 def _interreflect(geo, T0, entries, bounces, receivers, nn):

@@ -11,9 +11,14 @@ objects for the Cycles bakes).
 
 The reference per key: a Cycles Diffuse bake, Direct + Indirect without Color (the stored lighting's semantics), of
 every room object at once into a FLOAT_COLOR POINT attribute, the world the Sky Texture at that key's sun (the mean
-of two seeds; its noise is RMS(a - b) / 2 / RMS(ref)). Errors are relative RMS over vertices (|.| over RGB):
-the whole room, the floor, the floor away from the walls (more than 0.3 m), and the floor's sun patch (vertices
-whose Cycles direct lighting exceeds twice the floor's median).
+of two seeds at --cycles-samples; its noise is RMS(a - b) / 2 / RMS(ref), per region). Errors are relative RMS over
+vertices (|.| over RGB): the whole room, the floor, the floor away from the walls (more than 0.3 m), the floor's sun
+patch (vertices whose Cycles direct lighting exceeds twice the floor's median), and per object. The walls, ceiling
+and furniture are lit mostly by bounced light, which Cycles resolves slowly (one 128-sample bake is 14-21% off on the
+walls): each error is printed as measured and, beside it, with the reference's own noise taken out
+(sqrt(max(0, e^2 - noise^2)), the noise of the same region). The references are cached in bench/cache (keyed by
+the room's geometry, the key, the samples and Blender's version): they are accuracy references; the Cycles time
+printed is measured again in every run, at 128 samples (``TIMED_SPP``).
 
 Prints a table and writes bench_room.md to --out (default bench/results; --quick: bench/out/quick).
 """
@@ -39,6 +44,7 @@ import room  # noqa: E402
 
 REF_ATTR = "bench_ref"
 BOUNCES = 4             # as Cycles' default diffuse bounces (its bakes here use 4)
+TIMED_SPP = 128         # the Cycles bake timed in every run (a user's one-lighting bake)
 
 
 def log(msg):
@@ -48,6 +54,42 @@ def log(msg):
 def rel_rms(x, ref):
     d = x - ref
     return math.sqrt(float(np.mean(np.sum(d * d, axis=1))) / float(np.mean(np.sum(ref * ref, axis=1))))
+
+
+class Region:
+    """An error measured against a noisy reference: ``err`` as measured, ``noise`` of the reference there, and
+    ``net`` = sqrt(max(0, err^2 - noise^2)) (independent noise adds in quadrature)."""
+
+    def __init__(self, x, ref, a, b):
+        self.err = rel_rms(x, ref) if len(ref) else float("nan")
+        self.noise = rel_rms(a, b) / 2.0 if len(ref) else float("nan")
+        self.net = math.sqrt(max(0.0, self.err ** 2 - self.noise ** 2)) if len(ref) else float("nan")
+
+    def __str__(self):
+        return f"{100 * self.err:.1f}% ({100 * self.net:.1f}%)"
+
+
+def reference(rm, key, spp):
+    """The mean of two Cycles Direct+Indirect bakes of every room object at ``spp`` and the two bakes: cached."""
+    import hashlib
+    h = hashlib.sha1()
+    for o in rm.objects:
+        co = np.empty(len(o.data.vertices) * 3, np.float32)
+        o.data.vertices.foreach_get("co", co)
+        h.update(o.name.encode())
+        h.update(co.tobytes())
+        h.update(np.array(o.matrix_world, np.float32).tobytes())
+    name = f"room_{key}_{spp}_{'.'.join(map(str, bpy.app.version))}_{h.hexdigest()[:12]}.npz"
+    path = os.path.join(HERE, "cache", name)
+    if os.path.exists(path):
+        z = np.load(path)
+        a, b = [z[f"a{i}"] for i in range(len(rm.objects))], [z[f"b{i}"] for i in range(len(rm.objects))]
+    else:
+        a, _ta = cycles_bake(rm.objects, ('DIRECT', 'INDIRECT'), spp, 1)
+        b, _tb = cycles_bake(rm.objects, ('DIRECT', 'INDIRECT'), spp, 2)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        np.savez(path, **{f"a{i}": x for i, x in enumerate(a)}, **{f"b{i}": x for i, x in enumerate(b)})
+    return [(x + y) / 2 for x, y in zip(a, b)], a, b
 
 
 def read_color(mesh, name):
@@ -132,43 +174,44 @@ def run(args):
     for name, frame, elevation, rotation, strength in room.DAY:
         prt, t_apply = prt_at(scene, rm.objects, frame)
         room.sky_world(scene, elevation, rotation, strength)
-        passes = ('DIRECT', 'INDIRECT')
-        a, ta = cycles_bake(rm.objects, passes, args.cycles_samples, 1)
-        b, tb = cycles_bake(rm.objects, passes, args.cycles_samples, 2)
-        ref = [(x + y) / 2 for x, y in zip(a, b)]
+        ref, a, b = reference(rm, name, args.cycles_samples)
+        _x, t_cycles = cycles_bake(rm.objects, ('DIRECT', 'INDIRECT'), min(TIMED_SPP, args.cycles_samples), 3)
         direct, _t = cycles_bake([rm.floor], ('DIRECT',), max(16, args.cycles_samples // 4), 3)
         patch = direct[0].sum(axis=1) > 2.0 * np.median(direct[0].sum(axis=1))
         cat = np.concatenate
-        noise = rel_rms(cat(a), cat(b)) / 2.0
-        row = dict(key=name, frame=frame, room=rel_rms(cat(prt), cat(ref)), floor=rel_rms(prt[fi], ref[fi]),
-                   away=rel_rms(prt[fi][away], ref[fi][away]),
-                   patch=rel_rms(prt[fi][patch], ref[fi][patch]) if patch.any() else float("nan"),
-                   noise=noise, apply=t_apply, cycles=(ta + tb) / 2,
-                   objects={o.name: rel_rms(x, r) for o, x, r in zip(rm.objects, prt, ref)})
+        fl = (prt[fi], ref[fi], a[fi], b[fi])
+        row = dict(key=name, frame=frame, room=Region(cat(prt), cat(ref), cat(a), cat(b)), floor=Region(*fl),
+                   away=Region(*(x[away] for x in fl)), patch=Region(*(x[patch] for x in fl)),
+                   apply=t_apply, cycles=t_cycles,
+                   objects={o.name: Region(*x) for o, *x in zip(rm.objects, prt, ref, a, b)})
         rows.append(row)
-        log(f"{name}: room {100 * row['room']:.1f}%, floor {100 * row['floor']:.1f}%, away from walls "
-            f"{100 * row['away']:.1f}%, sun patch {100 * row['patch']:.1f}% (Cycles noise {100 * noise:.1f}%, "
-            f"{row['cycles']:.1f} s per bake)")
+        log(f"{name}: room {row['room']}, floor {row['floor']}, away from walls {row['away']}, sun patch "
+            f"{row['patch']} (measured, and without the reference's noise; Cycles {t_cycles:.1f} s at "
+            f"{min(TIMED_SPP, args.cycles_samples)} samples)")
     return dict(rows=rows, keys=t_keys, bake=t_bake, meta=meta, vertices=rm.vertex_count, samples=args.samples,
-                cycles_samples=args.cycles_samples)
+                cycles_samples=args.cycles_samples, timed_spp=min(TIMED_SPP, args.cycles_samples))
 
 
 def markdown(res):
     m = res["meta"]
     out = [f"Room ({res['vertices']} vertices), automatic flow: Key All {res['keys']:.1f} s, one interreflected bake "
            f"{res['bake']:.1f} s (order {m['order']}, {m.get('suns', 0)} split suns, up to {res['samples']} rays, "
-           f"{m.get('rays_per_vertex', 0):.0f} per vertex); Cycles Direct+Indirect at {res['cycles_samples']} spp "
-           "(mean of two seeds).", "",
-           "| key | room | floor | floor away from walls | sun patch | Cycles noise | Apply Lighting s | Cycles bake s |",
+           f"{m.get('rays_per_vertex', 0):.0f} per vertex); reference: Cycles Direct+Indirect at "
+           f"{res['cycles_samples']} spp (mean of two seeds). Each cell: relative RMS as measured (and with the "
+           "reference's own noise there taken out).", "",
+           "| key | room | floor | floor away from walls | sun patch | reference noise (room / walls) | "
+           f"Apply Lighting s | Cycles bake s ({res['timed_spp']} spp) |",
            "|---|---|---|---|---|---|---|---|"]
     for r in res["rows"]:
-        out.append(f"| {r['key']} (frame {r['frame']}) | {100 * r['room']:.1f}% | {100 * r['floor']:.1f}% | "
-                   f"{100 * r['away']:.1f}% | {100 * r['patch']:.1f}% | {100 * r['noise']:.1f}% | {r['apply']:.2f} | "
-                   f"{r['cycles']:.1f} |")
+        walls = [v.noise for k, v in r["objects"].items() if "wall" in k.lower()]
+        out.append(f"| {r['key']} (frame {r['frame']}) | {r['room']} | {r['floor']} | {r['away']} | {r['patch']} | "
+                   f"{100 * r['room'].noise:.1f}% / {100 * min(walls):.0f}-{100 * max(walls):.0f}% | "
+                   f"{r['apply']:.2f} | {r['cycles']:.1f} |")
     names = list(res["rows"][0]["objects"])
-    out += ["", "Per object (rel RMS):", "", "| key | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    out += ["", "Per object (rel RMS as measured, and without the reference's noise):", "",
+            "| key | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for r in res["rows"]:
-        out.append(f"| {r['key']} | " + " | ".join(f"{100 * r['objects'][n]:.1f}%" for n in names) + " |")
+        out.append(f"| {r['key']} | " + " | ".join(str(r['objects'][n]) for n in names) + " |")
     return "\n".join(out) + "\n"
 
 
@@ -176,7 +219,7 @@ def main(argv):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--samples", type=int, default=256)
-    ap.add_argument("--cycles-samples", type=int, default=128)
+    ap.add_argument("--cycles-samples", type=int, default=1024)
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     if args.quick:

@@ -1,0 +1,85 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Denoising the Monte Carlo part of vertex transfer over each vertex's neighbours (edge- and noise-aware).
+
+The shadowed estimator is a control variate: T_v = U_v - R_v, with U_v the exact unshadowed transfer and R_v the
+Monte Carlo estimate of what the occluders take away, (1/N_v) sum over occluded rays of y(w). Only R carries noise.
+Its variance, summed over the n*n coefficients, is at most p_v n^2 / (4 pi N_v) (p_v the fraction of occluded rays:
+sum_i y_i(w)^2 = n^2 / (4 pi) for every direction w), so the bake knows how noisy each vertex is.
+
+The filter averages R over mesh edges with weights
+    w_uv = max(0, n_u . n_v)^NORMAL_POWER * exp(-|R_u - R_v|^2 / (2 KAPPA (s_u^2 + s_v^2)))
+(a bilateral filter whose range scale is the estimated noise): neighbours that differ by what noise explains are
+averaged; neighbours that differ by more (a real shadow edge, which on a low-poly mesh is every edge of the shadow)
+keep their own values. ``ITERATIONS`` passes, the variance halving after each. Vertices with no occluded ray have
+R = 0 and no noise; their neighbours may still pull them toward a nearby shadow only by what noise explains.
+Split-sun visibility (one exact ray per sample and sun) is not filtered. The result depends only on the whole
+object's estimates, so it is independent of step sizes.
+
+Measured (bench/bench_scan.py's scan, 35k vertices, sunset, the automatic order 6; relative RMS against Cycles):
+64 rays per vertex 2.93% -> 1.82%, 128 rays 2.14% -> 1.73%, 256 rays 1.82% -> 1.70%; a 9 x 9 ground under a sphere
+(tests/test_denoise.py), where the shadow's edge falls between vertices 50 cm apart: 0.46% -> 0.57%. KAPPA trades
+the two (2.0: dense 3.2x less error, low-poly 2.4x more; 0.5: 2.9x less, 1.2x more; 0.25: 2.1x less, 1.06x more).
+"""
+
+import math
+
+import numpy as np
+
+KAPPA = 0.5              # range scale: squared differences up to ~2 KAPPA x the expected noise are averaged
+NORMAL_POWER = 4         # neighbours across a crease (normals apart) weigh less
+ITERATIONS = 2
+
+
+def edges(triangles):
+    """The unique undirected edges (E, 2) of triangles (T, 3)."""
+    t = np.asarray(triangles, dtype=np.int64)
+    if t.size == 0:
+        return np.zeros((0, 2), np.int64)
+    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    e.sort(axis=1)
+    return np.unique(e[e[:, 0] != e[:, 1]], axis=0)
+
+
+def noise_variance(hits, rays, nn):
+    """Upper bound on the summed variance of each element's occluded estimate R: p n^2 / (4 pi N)."""
+    rays = np.asarray(rays, dtype=np.float64)
+    p = np.where(rays > 0, hits / np.maximum(rays, 1.0), 0.0)
+    return p * nn / (4.0 * math.pi) / np.maximum(rays, 1.0)
+
+
+def filter_residual(R, var, E, normals, iterations=ITERATIONS, kappa=KAPPA):
+    """R (V, K) averaged over the edges E with the bilateral weights of the module docstring (float32)."""
+    if len(E) == 0 or not np.any(var > 0):
+        return R
+    a, b = E[:, 0], E[:, 1]
+    crease = np.maximum(np.einsum("ij,ij->i", normals[a], normals[b]), 0.0) ** NORMAL_POWER
+    # Both directions of every edge, sorted by the vertex they add to: one gather and one reduceat per pass.
+    dst, src = np.concatenate([a, b]), np.concatenate([b, a])
+    order = np.argsort(dst, kind="stable")
+    src = src[order]
+    starts = np.flatnonzero(np.concatenate(([True], dst[order][1:] != dst[order][:-1])))
+    rows = dst[order][starts]
+    R = np.asarray(R, dtype=np.float32)
+    for _ in range(iterations):
+        D = R[a] - R[b]
+        s2 = var[a] + var[b]
+        d2 = np.einsum("ij,ij->i", D, D)
+        w = crease * np.where(s2 > 0, np.exp(-d2 / np.maximum(2.0 * kappa * s2, 1e-300)), 0.0)
+        wd = np.concatenate([w, w])[order].astype(np.float32)
+        acc = R.copy()
+        acc[rows] += np.add.reduceat(wd[:, None] * R[src], starts, axis=0)
+        tot = np.ones(len(R), np.float32)
+        tot[rows] += np.add.reduceat(wd, starts)
+        R = acc / tot[:, None]
+        var = var / 2.0
+    return R
+
+
+def denoise_transfer(T, U, nn, triangles, normals, hits, rays):
+    """The shadowed transfer T (V, nn + suns) with its Monte Carlo part U - T filtered (first ``nn`` columns);
+    U the exact unshadowed transfer of the same elements."""
+    R = U[:, :nn] - T[:, :nn]
+    Rf = filter_residual(R, noise_variance(hits, rays, nn), edges(triangles), normals)
+    out = np.array(T, copy=True)
+    out[:, :nn] = T[:, :nn] - (Rf - R.astype(np.float32))
+    return out
