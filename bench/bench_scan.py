@@ -12,8 +12,9 @@ times, are what carry over):
    with different seeds; its own noise is RMS(a - b) / 2 / RMS(mean). Cached in bench/cache (it is the accuracy
    reference, not a timing).
 2. PRT, the automatic flow a new user gets (Auto Order at a 2% budget with Split Sun, adaptive samples up to 256, the
-   automatic mode; `bake.auto.convert_auto` + `bake.transfer.bake`): wall time of world conversion + bake, order,
-   attributes, rays, error (relative RMS over both objects' vertices, RGB norm) against the reference.
+   automatic mode; `bake.auto.convert_auto` + `bake.transfer.bake`), without and with Denoise, and with Denoise at
+   up to 64 rays: wall time of world conversion + bake, order, attributes, rays, error (relative RMS over both
+   objects' vertices, RGB norm) against the reference.
 3. Cycles vertex bakes of both objects (one `bpy.ops.object.bake` call, another seed) at 1..256 samples: wall time
    and error against the reference; the time Cycles needs for PRT's error, interpolated log-log between the two
    sample counts that bracket it.
@@ -127,13 +128,14 @@ def prt_lighting(obj):
     return T.vertex_lighting(Tr, meta, L.scene_lighting(bpy.context.scene), st, fl)
 
 
-def prt_auto(objs, backend):
+def prt_auto(objs, backend, samples=256, denoise=True):
     sc = bpy.context.scene
     sup.select_only(objs)
     t0 = time.perf_counter()
     A.convert_auto(sc, 2.0, split_sun=True)
     t_world = time.perf_counter() - t0
-    settings = T.BakeSettings(order=0, samples=256, error_budget=2.0, adaptive=True, auto_mode=True, backend=backend)
+    settings = T.BakeSettings(order=0, samples=samples, error_budget=2.0, adaptive=True, auto_mode=True,
+                              backend=backend, denoise=denoise)
     res = T.bake(bpy.context, objs, settings)
     seconds = time.perf_counter() - t0
     got = np.concatenate([prt_lighting(o) for o in objs])
@@ -167,25 +169,29 @@ def main(argv):
           f"HDRI {args.hdri}; load average {os.getloadavg()[0]:.1f}", flush=True)
     ref, noise, how = reference(objs, args)
     print(f"reference: 2 x {args.ref_spp} spp Cycles ({how}), noise {100 * noise:.2f}%", flush=True)
-    got, sec, t_world, res, meta = prt_auto(objs, args.backend)
-    err = rel_rms(got, ref)
-    scan_err = rel_rms(got[:nv[0]], ref[:nv[0]])
-    print(f"PRT automatic shadowed: {sec:.2f} s (world {t_world:.2f} s, bake {res.seconds:.2f} s), order "
-          f"{int(meta['order'])}, {int(meta.get('suns', 0))} suns, {int(meta['count'])} attributes, "
-          f"{res.rays + res.sun_rays:,} rays ({res.rays_per_vertex:.1f} per vertex), {res.rays_per_second / 1e6:.2f} M "
-          f"rays/s; error {100 * err:.2f}% (Scan {100 * scan_err:.2f}%); load average {os.getloadavg()[0]:.1f}",
-          flush=True)
+    runs = []
+    for samples, denoise in ((256, False), (256, True), (64, True)):
+        got, sec, t_world, res, meta = prt_auto(objs, args.backend, samples, denoise)
+        err = rel_rms(got, ref)
+        runs.append((samples, denoise, sec, err))
+        print(f"PRT automatic shadowed, up to {samples} rays, denoise {'on' if denoise else 'off'}: {sec:.2f} s (world "
+              f"{t_world:.2f} s, bake {res.seconds:.2f} s), order {int(meta['order'])}, {int(meta.get('suns', 0))} "
+              f"suns, {int(meta['count'])} attributes, {res.rays + res.sun_rays:,} rays ({res.rays_per_vertex:.1f} per "
+              f"vertex), {res.rays_per_second / 1e6:.2f} M rays/s; error {100 * err:.2f}% (Scan "
+              f"{100 * rel_rms(got[:nv[0]], ref[:nv[0]]):.2f}%); load average {os.getloadavg()[0]:.1f}", flush=True)
     curve = []
     for spp in CURVE_SPP:
         x, s = cycles_bake(objs, spp, 7)
         curve.append((spp, s, rel_rms(x, ref)))
         print(f"  Cycles {spp:4d} spp: {s:6.2f} s, error {100 * curve[-1][2]:.2f}%", flush=True)
-    tm, n0, n1 = matched_time(curve, err)
-    if tm is None:
-        print(f"Cycles does not reach {100 * err:.2f}% within {CURVE_SPP[-1]} spp (or is below it at 1 spp)")
-    else:
-        print(f"Cycles at PRT's error ({100 * err:.2f}%): {tm:.2f} s (between {n0} and {n1} spp); "
-              f"PRT / Cycles time {sec / tm:.2f} (goal <= 0.5); load average {os.getloadavg()[0]:.1f}")
+    for samples, denoise, sec, err in runs:
+        tm, n0, n1 = matched_time(curve, err)
+        label = f"up to {samples} rays, denoise {'on' if denoise else 'off'}"
+        if tm is None:
+            print(f"{label}: Cycles does not reach {100 * err:.2f}% within {CURVE_SPP[-1]} spp")
+        else:
+            print(f"{label}: Cycles at PRT's error ({100 * err:.2f}%) {tm:.2f} s (between {n0} and {n1} spp); "
+                  f"PRT / Cycles time {sec / tm:.2f} (goal <= 0.5)")
 
 
 if __name__ == "__main__":
