@@ -102,127 +102,132 @@ def _four_values(group, frame, rgb, alpha, location):
 
 def build_transfer_group(name, order, channels, suns, values):
     """A new node group ``name`` computing albedo * max(transfer . L, 0) from the flat transfer sockets that
-    ``values(group, count)`` makes inside it (``count`` RGBA chunks, four values each)."""
+    ``values(group, count)`` makes inside it (``count`` RGBA chunks, four values each). The stages: the shared
+    lighting node, the dot products (:func:`_scalar_dot` / :func:`_rgb_dot`), the split suns (:func:`_add_suns`),
+    the output (:func:`_output`)."""
     group = _new_group(name)
     light = nodes.ensure_lighting_group(order * order)
-    N = group.nodes
-    L = group.links
-    gin = N.new('NodeGroupInput')
-    gout = N.new('NodeGroupOutput')
-    lnode = N.new('ShaderNodeGroup')
+    gin = group.nodes.new('NodeGroupInput')
+    gout = group.nodes.new('NodeGroupOutput')
+    lnode = group.nodes.new('ShaderNodeGroup')
     lnode.node_tree = light
     lnode.label = "SH Lighting (shared)"
     lnode.location = (-900, 0)
-    n2 = order * order
-    count = transfer.eevee_attribute_count(order, channels, suns)
     if suns:
         nodes.ensure_sun_outputs(light, suns)
-    f_dot = _framed(group, "Dot", "transfer . lighting", (-200, 200))
-    flat = values(group, count)
+    frame = _framed(group, "Dot", "transfer . lighting", (-200, 200))
+    flat = values(group, transfer.eevee_attribute_count(order, channels, suns))
+    dot = _scalar_dot if channels == 1 else _rgb_dot
+    lighting_out = dot(group, frame, lnode, flat, order * order)
+    lighting_out = _add_suns(group, lnode, flat, lighting_out, channels, order * order, suns)
+    _output(group, gin, gout, lighting_out)
+    return group
+
+
+def _node(group, idname, location, operation=None, parent=None, hide=True):
+    """A new (hidden) node of ``group`` at ``location``, with its ``operation`` and frame when given."""
+    node = group.nodes.new(idname)
+    if operation is not None:
+        node.operation = operation
+    if parent is not None:
+        node.parent = parent
+    node.location = location
+    node.hide = hide
+    return node
+
+
+def _scalar_dot(group, frame, lnode, flat, n2):
+    """Scalar transfer: sum_i flat[i] * L_i (Vector Math SCALE and ADD); returns the RGB lighting socket."""
+    L = group.links
+    acc, y = None, 0.0
+    for i in range(n2):
+        sc = _node(group, 'ShaderNodeVectorMath', (-200, y), 'SCALE', frame)
+        L.new(lnode.outputs[f"L{i}"], sc.inputs[0])
+        L.new(flat[i], sc.inputs["Scale"])
+        if acc is None:
+            acc = sc.outputs[0]
+        else:
+            add = _node(group, 'ShaderNodeVectorMath', (0, y), 'ADD', frame)
+            L.new(acc, add.inputs[0])
+            L.new(sc.outputs[0], add.inputs[1])
+            acc = add.outputs[0]
+        y -= 40
+    return acc
+
+
+def _rgb_dot(group, frame, lnode, flat, n2):
+    """RGB transfer (channel-major): channel c = sum_i flat[c * n2 + i] * L_i[c] (Math MULTIPLY and ADD), combined
+    into one RGB lighting socket."""
+    L = group.links
+    seps = []
+    for i in range(n2):
+        s = _node(group, 'ShaderNodeSeparateXYZ', (-300, -40 * i), parent=frame)
+        L.new(lnode.outputs[f"L{i}"], s.inputs[0])
+        seps.append(s)
+    comb = group.nodes.new('ShaderNodeCombineXYZ')
+    comb.location = (300, 0)
+    comb.label = "RGB lighting"
     y = 0.0
-    if channels == 1:
+    for c in range(3):
         acc = None
         for i in range(n2):
-            sc = N.new('ShaderNodeVectorMath')
-            sc.operation = 'SCALE'
-            sc.parent = f_dot
-            sc.location = (-200, y)
-            sc.hide = True
-            L.new(lnode.outputs[f"L{i}"], sc.inputs[0])
-            L.new(flat[i], sc.inputs["Scale"])
+            mul = _node(group, 'ShaderNodeMath', (-100 + 150 * c, y), 'MULTIPLY', frame)
+            L.new(flat[c * n2 + i], mul.inputs[0])
+            L.new(seps[i].outputs[c], mul.inputs[1])
             if acc is None:
-                acc = sc.outputs[0]
+                acc = mul.outputs[0]
             else:
-                add = N.new('ShaderNodeVectorMath')
-                add.operation = 'ADD'
-                add.parent = f_dot
-                add.location = (0, y)
-                add.hide = True
+                add = _node(group, 'ShaderNodeMath', (0 + 150 * c, y), 'ADD', frame)
                 L.new(acc, add.inputs[0])
-                L.new(sc.outputs[0], add.inputs[1])
+                L.new(mul.outputs[0], add.inputs[1])
                 acc = add.outputs[0]
             y -= 40
-        lighting_out = acc
-    else:
-        seps = []
-        for i in range(n2):
-            s = N.new('ShaderNodeSeparateXYZ')
-            s.parent = f_dot
-            s.location = (-300, -40 * i)
-            s.hide = True
-            L.new(lnode.outputs[f"L{i}"], s.inputs[0])
-            seps.append(s)
-        comb = N.new('ShaderNodeCombineXYZ')
-        comb.location = (300, 0)
-        comb.label = "RGB lighting"
-        for c in range(3):
-            acc = None
-            for i in range(n2):
-                mul = N.new('ShaderNodeMath')
-                mul.operation = 'MULTIPLY'
-                mul.parent = f_dot
-                mul.location = (-100 + 150 * c, y)
-                mul.hide = True
-                L.new(flat[c * n2 + i], mul.inputs[0])
-                L.new(seps[i].outputs[c], mul.inputs[1])
-                if acc is None:
-                    acc = mul.outputs[0]
-                else:
-                    add = N.new('ShaderNodeMath')
-                    add.operation = 'ADD'
-                    add.parent = f_dot
-                    add.location = (0 + 150 * c, y)
-                    add.hide = True
-                    L.new(acc, add.inputs[0])
-                    L.new(mul.outputs[0], add.inputs[1])
-                    acc = add.outputs[0]
-                y -= 40
-            L.new(acc, comb.inputs[c])
-        lighting_out = comb.outputs[0]
-    # Split suns: + sun transfer (flat values after the SH transfer, `channels` per sun) x the sun's RGB flux.
+        L.new(acc, comb.inputs[c])
+    return comb.outputs[0]
+
+
+def _add_suns(group, lnode, flat, lighting_out, channels, n2, suns):
+    """Split suns: lighting + sum_s (sun transfer: the flat values after the SH transfer, ``channels`` per sun) x
+    the sun's RGB flux."""
+    L = group.links
     for s in range(suns):
         k = channels * n2 + channels * s
-        mul = N.new('ShaderNodeVectorMath')
-        mul.location = (300, -300 - 60 * s)
-        mul.hide = True
+        y = -300 - 60 * s
+        mul = _node(group, 'ShaderNodeVectorMath', (300, y))
         if channels == 1:
             mul.operation = 'SCALE'
             L.new(lnode.outputs[f"Sun{s}"], mul.inputs[0])
             L.new(flat[k], mul.inputs["Scale"])
         else:
-            vis = N.new('ShaderNodeCombineXYZ')
-            vis.location = (150, -300 - 60 * s)
-            vis.hide = True
+            vis = _node(group, 'ShaderNodeCombineXYZ', (150, y))
             for c in range(3):
                 L.new(flat[k + c], vis.inputs[c])
             mul.operation = 'MULTIPLY'
             L.new(lnode.outputs[f"Sun{s}"], mul.inputs[0])
             L.new(vis.outputs[0], mul.inputs[1])
         mul.label = f"sun {s} transfer x flux"
-        add = N.new('ShaderNodeVectorMath')
-        add.operation = 'ADD'
-        add.location = (400, -300 - 60 * s)
-        add.hide = True
+        add = _node(group, 'ShaderNodeVectorMath', (400, y), 'ADD')
         L.new(lighting_out, add.inputs[0])
         L.new(mul.outputs[0], add.inputs[1])
         lighting_out = add.outputs[0]
-    clamp = N.new('ShaderNodeVectorMath')
-    clamp.operation = 'MAXIMUM'
+    return lighting_out
+
+
+def _output(group, gin, gout, lighting_out):
+    """Lighting = max(lighting, 0) (SH ringing clamped) to the Lighting output; albedo * lighting to Color."""
+    L = group.links
+    clamp = _node(group, 'ShaderNodeVectorMath', (500, 0), 'MAXIMUM', hide=False)
     clamp.label = "Clamp SH ringing below 0"
     clamp.inputs[1].default_value = (0.0, 0.0, 0.0)
-    clamp.location = (500, 0)
     L.new(lighting_out, clamp.inputs[0])
-    mult = N.new('ShaderNodeVectorMath')
-    mult.operation = 'MULTIPLY'
+    mult = _node(group, 'ShaderNodeVectorMath', (700, 0), 'MULTIPLY', hide=False)
     mult.label = "albedo * lighting"
-    mult.location = (700, 0)
     L.new(gin.outputs["Albedo"], mult.inputs[0])
     L.new(clamp.outputs[0], mult.inputs[1])
     gin.location = (500, 200)
     gout.location = (900, 0)
     L.new(mult.outputs[0], gout.inputs["Color"])
     L.new(clamp.outputs[0], gout.inputs["Lighting"])
-    return group
 
 
 # ----------------------------------------------------------------------------------------------------------------
