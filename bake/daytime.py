@@ -169,6 +169,7 @@ def key_coefficients(scene, key, order, suns=None):
     """
     import bpy
     from mathutils import Matrix
+    nodes.require_finite((key.strength, key.rotation_z), f"Time key '{key.name}': its Strength or Rotation")
     key_suns = [] if suns is not None else None
     if getattr(key, "source", 'HDRI') == 'SKY':
         coeffs, warnings = _sky_coefficients(scene, key, order, key_suns)
@@ -244,7 +245,7 @@ def key_all(scene, order, interpolation='LINEAR', split_sun=None):
     # only, and linear keys fade one into the next, which is the linear interpolation of the whole lighting. The
     # bake gives every one of them its own visibility.
     lighting.store_suns(scene, all_suns)
-    k = float(scene.prt.strength)
+    k = lighting.strength(scene)
     clear()
     for frame, coeffs, own in sorted(converted, key=lambda fc: fc[0]):
         fluxes = np.zeros((len(all_suns), 3))

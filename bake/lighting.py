@@ -14,6 +14,9 @@ A damaged record counts as no lighting; files written before the record (the loo
 Semantics: the coefficients are of the radiance L(w) (not irradiance) in the add-on's SH convention; transfer vectors
 (which already contain the clamped cosine and 1/pi) dot these to give lighting = (1/pi) int L V cos.
 
+A NaN or infinite Strength or Environment Rotation (set by a script or a driver) raises WorldError naming it
+wherever it is read; the node group's values are checked where they are written (``nodes.require_finite``).
+
 Read it from Python with :func:`scene_lighting` -> (order**2, 3) float64 array. This module knows nothing of
 keyframes: the lighting of an animated (daytime) group at a frame is ``daytime.current_lighting``.
 
@@ -28,6 +31,7 @@ from .. import sh
 from . import nodes, schema
 
 MAX_ORDER = schema.MAX_ORDER
+require_finite = nodes.require_finite
 GROUP_NAME = schema.LIGHTING_GROUP_NAME
 RECORD_KEY = schema.LIGHTING_KEY
 RECORD_VERSION = 1
@@ -102,21 +106,27 @@ def raw_lighting(scene):
 
 
 def rotation_matrix(scene):
-    """The environment rotation of the scene as a 3x3 matrix."""
+    """The environment rotation of the scene as a 3x3 matrix; WorldError naming it when it is not finite."""
+    nodes.require_finite(scene.prt.env_rotation[:], "The Environment Rotation")
     return np.array(scene.prt.env_rotation.to_matrix(), dtype=np.float64)
+
+
+def strength(scene):
+    """The lighting Strength of the scene; WorldError naming it when it is not finite."""
+    return float(nodes.require_finite(scene.prt.strength, "The lighting Strength"))
 
 
 def to_scene(scene, coeffs, pre_rotation=None):
     """Unrotated coefficients (k, 3) as the scene's materials see them: strength * D(env_rotation @ pre_rotation)
     @ coeffs (``pre_rotation``: a 3x3 rotation applied first, e.g. a time key's own). The one place the environment
-    rotation and strength are applied."""
+    rotation and strength are applied. Raises WorldError naming a non-finite Strength or Environment Rotation."""
     coeffs = np.asarray(coeffs, dtype=np.float64)
     R = rotation_matrix(scene)
     if pre_rotation is not None:
         R = R @ np.asarray(pre_rotation, dtype=np.float64)
     if not np.allclose(R, np.eye(3), atol=1e-12):
         coeffs = sh.rotation(R, int(round(coeffs.shape[0] ** 0.5))) @ coeffs
-    return coeffs * float(scene.prt.strength)
+    return coeffs * strength(scene)
 
 
 def scene_lighting(scene):
@@ -137,7 +147,7 @@ def raw_suns(scene):
 def scene_suns(scene):
     """The scene's split suns as the shading sees them: [(direction R @ d (3,), strength * flux (3,))]."""
     R = rotation_matrix(scene)
-    k = float(scene.prt.strength)
+    k = strength(scene)
     return [(R @ d, f * k) for d, f in raw_suns(scene)]
 
 
@@ -153,6 +163,7 @@ def store(scene, coeffs, source, input_hash, suns=None):
     if not np.all(np.isfinite(coeffs)):
         raise ValueError("lighting coefficients are not finite")
     nodes.check_lighting_group()     # refuse before writing anything on the scene
+    rotation_matrix(scene), strength(scene)        # likewise: a NaN Strength or rotation names itself
     _write(scene, dict(order=n, raw=coeffs.ravel(), suns=_flat_suns(suns), source=source, hash=input_hash))
     refresh(scene)
 
@@ -173,7 +184,8 @@ def _flat_suns(suns):
 
 
 def refresh(scene):
-    """Push the scene's current lighting into the shared node group (creating it when missing)."""
+    """Push the scene's current lighting into the shared node group (creating it when missing). A non-finite
+    Strength or Environment Rotation raises WorldError and leaves the group as it was."""
     coeffs = scene_lighting(scene)
     if coeffs is None:
         return None

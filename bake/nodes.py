@@ -15,6 +15,20 @@ from .errors import WorldError
 
 GROUP_NAME = schema.LIGHTING_GROUP_NAME
 _OUT = "Group Output"
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def require_finite(values, what):
+    """``values`` (a number or an array) as float64 when every value is finite and within float32 (what a node
+    socket holds; Blender stores an infinite float property as the largest float32), else WorldError naming
+    ``what``."""
+    a = np.asarray(values, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        ok = bool(np.all(np.abs(a) < FLOAT32_MAX))       # False for NaN too
+    if not ok:
+        raise WorldError(f"{what} is not finite (NaN or infinite: set by a script or a driver?): set a finite "
+                         "value, then try again")
+    return a
 
 
 def coefficient_label(i):
@@ -114,7 +128,9 @@ def set_lighting_values(group, coeffs):
 
     Sockets are written with ``foreach_set`` (~100x faster than one RNA assignment per value, which tags a node tree
     update each time); one ordinary assignment at the end tags the update once so the viewport redraws.
+    Non-finite values raise WorldError before anything is written (:func:`require_finite`).
     """
+    coeffs = require_finite(coeffs, "The SH lighting")
     nodes = group.nodes
     k = coeffs.shape[0]
     last = None
@@ -163,7 +179,9 @@ def ensure_sun_outputs(group, count):
 
 
 def set_sun_values(group, fluxes):
-    """Write the split suns' RGB fluxes (suns, 3) into ``Sun<s>``; further existing suns are set to zero."""
+    """Write the split suns' RGB fluxes (suns, 3) into ``Sun<s>``; further existing suns are set to zero.
+    Non-finite fluxes raise WorldError before anything is written."""
+    fluxes = require_finite(fluxes, "The split suns' flux")
     ensure_sun_outputs(group, len(fluxes))
     s = 0
     while (node := group.nodes.get(f"Sun{s}")) is not None:

@@ -14,13 +14,18 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        PointerProperty, StringProperty)
 
 from . import lighting, schema
+from .errors import WorldError
 
 _STATIC = set()           # options: not animatable (an F-curve would not run the update nor reach the bake)
 
 
 def _rotation_changed(self, context):
-    # Live: re-rotates the stored coefficients with sh.rotation and pushes them to the shared node group.
-    lighting.refresh(self.id_data)
+    # Live: re-rotates the stored coefficients with sh.rotation and pushes them to the shared node group. A NaN
+    # set by a script leaves the group as it was (the operators that read the lighting name the setting).
+    try:
+        lighting.refresh(self.id_data)
+    except WorldError:
+        pass
 
 
 class PRT_TimeKey(bpy.types.PropertyGroup):

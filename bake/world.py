@@ -135,13 +135,15 @@ def analyze(scene):
     strength_in = node.inputs["Strength"]
     if strength_in.is_linked:
         return WorldSource('RENDER', reason="the Background Strength is linked")
-    strength = float(strength_in.default_value)
+    strength = float(lighting.require_finite(strength_in.default_value,
+                                             f"World '{world.name}': the Background node's Strength"))
     color_in = node.inputs["Color"]
     src, _ = _link_from(color_in)
     if src is None:
         if color_in.is_linked:
             return WorldSource('RENDER', reason="a muted node feeds the Background color")
-        return WorldSource('COLOR', color=np.array(color_in.default_value[:3], dtype=np.float64) * strength)
+        color = lighting.require_finite(color_in.default_value[:3], f"World '{world.name}': the Background color")
+        return WorldSource('COLOR', color=color * strength)
     if src.bl_idname != 'ShaderNodeTexEnvironment':
         return WorldSource('RENDER', reason=f"the Background color comes from a {src.bl_label} node")
     image = src.image
@@ -591,7 +593,9 @@ def convert(scene, order=3, force=False, render_width=None, render_samples=None,
         return Conversion(lighting.raw_lighting(scene), source, key, [], reused=True)
     coeffs, warnings = project_source(scene, source, order, rw, rs, progress)
     if not np.all(np.isfinite(coeffs)):
-        raise WorldError("The world's SH coefficients are not finite (values too large?)")
+        raise WorldError("The world's SH coefficients are not finite: a NaN or infinite value in its nodes (a "
+                         "Mapping, a color, a strength set by a script or a driver?) or values too large: set "
+                         "finite values")
     return Conversion(np.asarray(coeffs, dtype=np.float64), source, key, warnings,
                       seconds=time.perf_counter() - t0)
 
