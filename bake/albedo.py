@@ -10,6 +10,10 @@ evaluated mesh (with the object's materials, placed like the object; the user's 
 the corner's albedo (Cycles evaluates it for a view along the normal; the grazing-angle Fresnel rise is left out).
 The specular part is bounced like diffuse light (a transfer vector has no view direction).
 
+Emission likewise: an object whose materials may emit (``materials.may_emit``: an Emission shader, a Principled
+BSDF's Emission Color x Strength, textured or not) is also baked ``type='EMIT'``; its emitted radiance per corner
+goes to ``geo.corner_emission`` (None while nothing emits), which the bounce gathers as emitted lighting.
+
 Results are cached per (material trees, evaluated mesh, placement) hash for the session, so a re-bake does not
 pay twice. Objects whose materials use an image that is missing are not measured: their constant albedo
 (:func:`bake.materials.constant_albedo`) is used, with a warning naming the material and the image. Instances
@@ -31,22 +35,25 @@ _CACHE = {}
 
 
 class AlbedoReport:
-    """What :func:`measure` did: ``measured`` and ``cached`` object names, ``seconds`` spent in Cycles and
-    ``warnings`` (list of str)."""
+    """What :func:`measure` did: ``measured`` and ``cached`` object names, ``emitters`` (the objects that emit
+    light), ``seconds`` spent in Cycles and ``warnings`` (list of str)."""
 
     def __init__(self):
         self.measured = []
         self.cached = []
+        self.emitters = []
         self.seconds = 0.0
         self.warnings = []
 
     def summary(self):
+        emit = f"; {len(self.emitters)} emit light" if self.emitters else ""
         return (f"bounce albedo measured by Cycles for {len(self.measured)} objects in {self.seconds:.2f} s"
-                f"{f', {len(self.cached)} from the cache' if self.cached else ''}")
+                f"{f', {len(self.cached)} from the cache' if self.cached else ''}{emit}")
 
 
 def measure(geo, depsgraph):
-    """Replace ``geo.corner_albedo`` rows of every view-layer object of ``geo`` with Cycles' albedo; returns an
+    """Replace ``geo.corner_albedo`` rows of every view-layer object of ``geo`` with Cycles' albedo, and put the
+    emitters' radiance into ``geo.corner_emission`` (allocated at the first emitter); returns an
     :class:`AlbedoReport`."""
     import bpy
     report = AlbedoReport()
@@ -55,13 +62,21 @@ def measure(geo, depsgraph):
         if ob is None or ob.type != 'MESH' or not visibility.reflects_light(ob) or not len(arr.triangles):
             continue
         values = corner_albedo(ob, depsgraph, report)
-        if values is not None and len(values) == len(arr.triangles):
-            geo.corner_albedo[geo.triangle_offset[oi]:geo.triangle_offset[oi + 1]] = values
+        if values is None or len(values[0]) != len(arr.triangles):
+            continue
+        rows = slice(geo.triangle_offset[oi], geo.triangle_offset[oi + 1])
+        geo.corner_albedo[rows] = values[0]
+        if values[1] is not None and np.any(values[1] > 0):
+            if geo.corner_emission is None:
+                geo.corner_emission = np.zeros_like(geo.corner_albedo)
+            geo.corner_emission[rows] = values[1]
+            report.emitters.append(ob.name)
     return report
 
 
 def corner_albedo(ob, depsgraph, report):
-    """(T, 3, 3) float64 albedo of the evaluated mesh's loop-triangle corners, or None (not measurable)."""
+    """(albedo, emission) of the evaluated mesh's loop-triangle corners, each (T, 3, 3) float64 (emission None
+    when the materials cannot emit), or None (not measurable)."""
     ob_eval = ob.evaluated_get(depsgraph)
     problem = missing_image(ob)
     if problem:
@@ -72,7 +87,8 @@ def corner_albedo(ob, depsgraph, report):
         report.cached.append(ob.name)
         return _CACHE[key]
     t0 = time.perf_counter()
-    values = _bake(ob_eval, depsgraph.scene)
+    values = _bake(ob_eval, depsgraph.scene,
+                   any(materials.may_emit(s.material) for s in ob_eval.material_slots if s.material is not None))
     report.seconds += time.perf_counter() - t0
     report.measured.append(ob.name)
     if len(_CACHE) >= CACHE_SIZE:
@@ -88,7 +104,7 @@ def clear_cache():
 def missing_image(ob):
     """A message naming the first material of ``ob`` whose tree uses an Image Texture without usable pixels."""
     for mat in {s.material for s in ob.material_slots if s.material is not None}:
-        for tree in _trees(materials.node_tree(mat)):
+        for tree in materials.trees(materials.node_tree(mat)):
             for node in tree.nodes:
                 if node.bl_idname != 'ShaderNodeTexImage' or node.mute:
                     continue
@@ -107,19 +123,6 @@ def missing_image(ob):
 def _abspath(path, img):
     import bpy
     return bpy.path.abspath(path, library=img.library)
-
-
-def _trees(tree):
-    """A node tree and every node group it uses, each once (a group that contains itself cannot loop here)."""
-    out, stack, seen = [], [tree] if tree is not None else [], set()
-    while stack:
-        t = stack.pop()
-        if t.as_pointer() in seen:
-            continue
-        seen.add(t.as_pointer())
-        out.append(t)
-        stack.extend(n.node_tree for n in t.nodes if getattr(n, "node_tree", None) is not None)
-    return out
 
 
 def _key(ob_eval):
@@ -152,7 +155,7 @@ def _material_signature(mat):
     if mat is None:
         return "None;"
     parts = [mat.name]
-    for tree in _trees(materials.node_tree(mat)):
+    for tree in materials.trees(materials.node_tree(mat)):
         parts.append(f"[{tree.name}]")
         for node in tree.nodes:
             parts.append(f"{node.bl_idname}:{node.name}:{node.mute}:{_props(node)}")
@@ -190,8 +193,9 @@ def _value(v):
         return type(v).__name__
 
 
-def _bake(ob_eval, scene):
-    """Cycles DIFFUSE + GLOSSY color of a temporary copy of the evaluated mesh: (T, 3, 3) per loop-triangle corner."""
+def _bake(ob_eval, scene, emits):
+    """Cycles DIFFUSE + GLOSSY color of a temporary copy of the evaluated mesh, and its EMIT bake when ``emits``
+    (else None): ((T, 3, 3), (T, 3, 3) or None) per loop-triangle corner."""
     import bpy
     me = bpy.data.meshes.new_from_object(ob_eval)
     me.name = COPY_NAME
@@ -205,23 +209,33 @@ def _bake(ob_eval, scene):
     try:
         attr = me.color_attributes.new(ATTR, 'FLOAT_COLOR', 'CORNER')
         me.color_attributes.active_color = attr
-        total = np.zeros((len(me.loops), 3))
-        for kind in ('DIFFUSE', 'GLOSSY'):
-            _select_only(tmp)
-            r = bpy.ops.object.bake(type=kind, pass_filter={'COLOR'}, target='VERTEX_COLORS')
-            if r != {'FINISHED'}:
-                raise RuntimeError(f"Cycles could not bake the albedo of '{ob_eval.name}'")
-            buf = np.empty(len(me.loops) * 4, np.float32)
-            me.color_attributes[ATTR].data.foreach_get("color", buf)
-            total += buf.reshape(-1, 4)[:, :3]
         me.calc_loop_triangles()
         corners = np.empty(len(me.loop_triangles) * 3, np.int32)
         me.loop_triangles.foreach_get("loops", corners)
-        return np.clip(total[corners].reshape(-1, 3, 3), 0.0, 1.0)
+        total = _corner_bake(tmp, 'DIFFUSE', ob_eval.name) + _corner_bake(tmp, 'GLOSSY', ob_eval.name)
+        albedo = np.clip(total[corners].reshape(-1, 3, 3), 0.0, 1.0)
+        if not emits:
+            return albedo, None
+        emission = _corner_bake(tmp, 'EMIT', ob_eval.name)
+        return albedo, np.maximum(np.nan_to_num(emission[corners].reshape(-1, 3, 3), posinf=0.0, neginf=0.0), 0.0)
     finally:
         _restore_state(scene, state)
         bpy.data.objects.remove(tmp, do_unlink=True)
         bpy.data.meshes.remove(me)
+
+
+def _corner_bake(tmp, kind, name):
+    """One Cycles bake (``kind``: DIFFUSE or GLOSSY color, or EMIT) of ``tmp`` to its corner attribute: (loops, 3)."""
+    import bpy
+    _select_only(tmp)
+    passes = {} if kind == 'EMIT' else dict(pass_filter={'COLOR'})
+    r = bpy.ops.object.bake(type=kind, target='VERTEX_COLORS', **passes)
+    if r != {'FINISHED'}:
+        raise RuntimeError(f"Cycles could not bake the {'emission' if kind == 'EMIT' else 'albedo'} of '{name}'")
+    me = tmp.data
+    buf = np.empty(len(me.loops) * 4, np.float32)
+    me.color_attributes[ATTR].data.foreach_get("color", buf)
+    return buf.reshape(-1, 4)[:, :3].astype(np.float64)
 
 
 def _select_only(ob):

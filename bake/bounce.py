@@ -5,6 +5,11 @@ T_b(p) = T0(p) + (1/N_p) sum_{k hits a front face} albedo(q_k) T_{b-1}(q_k): q_k
 barycentric interpolation of the hit triangle's vertex transfer and albedo the hit face's material color. No cosine
 factor appears: the rays are cosine-distributed. A ray that hits the **back** of a face is occluded and gathers
 nothing (per-vertex transfer describes the front side only).
+
+Emission (``geo.corner_emission``, measured by ``bake.albedo``): the direct emitted lighting of p is
+E_0(p) = (1/N_p) sum_{k hits} Le(q_k), the emitted radiance at every hit point, on either side of the face (Cycles'
+emission is two-sided). It is one more RGB column of the bounce-0 transfer and bounces like it; it does not depend on
+the environment.
 """
 
 import numpy as np
@@ -36,22 +41,40 @@ def _barycentric(p, a, b, c):
     return np.where(s > 0, bc / np.where(s > 0, s, 1.0), 1.0 / 3.0)
 
 
+def _hit_points(geo, origins, dirs, tri, dist):
+    """(corners (H, 3) global vertex indices, barycentric coordinates (H, 3)) of the hit points."""
+    corners = geo.triangles[tri]
+    p = origins + dirs * dist[:, None]
+    P = geo.positions
+    return corners, _barycentric(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
+
+
+def _emitted(geo, rows, origins, dirs, tri, dist, S):
+    """(rows, direct emitted lighting (R, 3)): sum over each row's hits of Le(hit point) / S (both face sides)."""
+    if geo.corner_emission is None or rows.size == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    _corners, bc = _hit_points(geo, origins, dirs, tri, dist)
+    le = geo.hit_emission(tri, bc) / S[:, None]
+    uniq, inv = np.unique(rows, return_inverse=True)
+    return uniq, np.stack([np.bincount(inv, le[:, c], minlength=len(uniq)) for c in range(3)], axis=1)
+
+
 def gather_entries(geo, rows, origins, dirs, tri, dist, S):
-    """Interreflection gather entries for hit rays: (rows, cols, weights (E, 3)), deduplicated and sorted by row.
+    """Interreflection gather entries for hit rays: (rows, cols, weights (E, 3)), deduplicated and sorted by row,
+    then the direct emission (emit rows, emitted (R, 3)) of :func:`_emitted` (empty when nothing emits).
 
     Entry (p, q, w) means T_b(p) += w * T_{b-1}(q) (per channel): w = albedo(hit point) * barycentric(q) / S, where
     S is the number of rays vertex p cast (a scalar, or one value per hit for adaptive bakes).
     Back-face hits (ray along the face normal) gather nothing.
     """
+    S = np.broadcast_to(np.asarray(S, dtype=np.float64), rows.shape)
+    emitted = _emitted(geo, rows, origins, dirs, tri, dist, S)
     front = np.einsum("ij,ij->i", dirs, geo.tri_normals[tri]) < 0
-    S = np.broadcast_to(np.asarray(S, dtype=np.float64), rows.shape)[front]
+    S = S[front]
     rows, origins, dirs, tri, dist = rows[front], origins[front], dirs[front], tri[front], dist[front]
     if rows.size == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
-    corners = geo.triangles[tri]                       # (H, 3) global vertex indices
-    p = origins + dirs * dist[:, None]
-    P = geo.positions
-    bc = _barycentric(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), *emitted
+    corners, bc = _hit_points(geo, origins, dirs, tri, dist)
     hit_albedo = geo.hit_albedo(tri, bc)               # albedo at the hit point (per corner, interpolated)
     valid = geo.valid[corners]
     bc = np.where(valid, bc, 0.0)                      # vertices without a normal carry no transfer
@@ -59,23 +82,33 @@ def gather_entries(geo, rows, origins, dirs, tri, dist, S):
     uniq, inv = np.unique(key, return_inverse=True)
     alb = np.repeat(hit_albedo, 3, axis=0) * (bc / S[:, None]).ravel()[:, None]
     w = np.stack([np.bincount(inv, alb[:, c], minlength=len(uniq)) for c in range(3)], axis=1)
-    return uniq // geo.vertex_count, uniq % geo.vertex_count, w
+    return uniq // geo.vertex_count, uniq % geo.vertex_count, w, *emitted
+
+
+def direct_emission(entries, vertex_count):
+    """The direct emitted lighting (V, 3) of every scene vertex from the :func:`gather_entries` results."""
+    E = np.zeros((vertex_count, 3))
+    for e in entries:
+        np.add.at(E, e[3], e[4])
+    return E
 
 
 def bounce_steps(Tall0, entries, bounces):
     """The bounces over every scene vertex (a generator yielding ``(b, bounces)`` after bounce b): Tall0 (V, K)
-    bounce-0 transfer, ``entries`` the list of :func:`gather_entries` results. Returns X (V, 3, K)."""
+    bounce-0 transfer, or (V, 3, K) per channel (an emission column), ``entries`` the list of :func:`gather_entries`
+    results. Returns X (V, 3, K)."""
     rows = np.concatenate([e[0] for e in entries]) if entries else np.zeros(0, np.int64)
     cols = np.concatenate([e[1] for e in entries]) if entries else np.zeros(0, np.int64)
     w = np.concatenate([e[2] for e in entries]) if entries else np.zeros((0, 3))
-    V, K = Tall0.shape
-    X = Tall0[:, None, :]
+    X0 = Tall0 if Tall0.ndim == 3 else Tall0[:, None, :]
+    V, K = X0.shape[0], X0.shape[2]
+    X = X0
     for b in range(bounces):
         G = np.zeros((V, 3, K))
         for s in range(0, len(rows), ENTRY_CHUNK):
             r, c, ww = rows[s:s + ENTRY_CHUNK], cols[s:s + ENTRY_CHUNK], w[s:s + ENTRY_CHUNK]
             u_rows, sums = segment_sums(r, ww[:, :, None] * X[c])
             G[u_rows] += sums
-        X = Tall0[:, None, :] + G
+        X = X0 + G
         yield b + 1, bounces
     return np.broadcast_to(X, (V, 3, K))

@@ -100,6 +100,46 @@ def constant_albedo(mat):
     return base_color(mat)[1][:3]
 
 
+def trees(tree):
+    """A node tree and every node group it uses, each once (a group that contains itself cannot loop here)."""
+    out, stack, seen = [], [tree] if tree is not None else [], set()
+    while stack:
+        t = stack.pop()
+        if t.as_pointer() in seen:
+            continue
+        seen.add(t.as_pointer())
+        out.append(t)
+        stack.extend(n.node_tree for n in t.nodes if getattr(n, "node_tree", None) is not None)
+    return out
+
+
+def _live(socket):
+    """True when an input socket is linked or holds a nonzero value (a color: any nonzero channel)."""
+    if socket is None:
+        return False
+    if socket.is_linked:
+        return True
+    v = socket.default_value
+    return any(float(c) != 0.0 for c in v[:3]) if hasattr(v, "__len__") else float(v) != 0.0
+
+
+def may_emit(mat):
+    """True when the material's trees (node groups included) hold an unmuted Emission shader, or a Principled BSDF
+    whose Emission Color and Strength are nonzero or linked: then Cycles must measure its emission (a cheap
+    over-estimate: whether that node reaches the output is Cycles' to say)."""
+    for tree in trees(node_tree(mat)):
+        for n in tree.nodes:
+            if n.mute:
+                continue
+            if n.bl_idname == 'ShaderNodeEmission' and _live(n.inputs.get("Strength")) and \
+                    _live(n.inputs.get("Color")):
+                return True
+            if n.bl_idname == 'ShaderNodeBsdfPrincipled' and _live(n.inputs.get("Emission Strength")) and \
+                    _live(n.inputs.get("Emission Color") or n.inputs.get("Emission")):
+                return True
+    return False
+
+
 def is_textured(mat):
     """True when something other than a constant drives the surface color (Cycles must measure it)."""
     return base_color(mat)[0] is not None

@@ -166,7 +166,8 @@ class SceneGeometry:
     ``objects``: list of :class:`MeshArrays`; ``vertex_offset[i]`` / ``triangle_offset[i]``: where object i starts in
     the concatenated ``positions``/``normals``/``valid`` (V, ...) and ``triangles`` (T, 3, global vertex indices),
     ``tri_albedo`` (T, 3), ``corner_albedo`` (T, 3, 3) per triangle corner (the triangle's albedo until
-    :func:`bake.albedo.measure` puts Cycles' in), ``tri_normals`` (T, 3, unit, zero for degenerate triangles). ``diagonal``: length of the
+    :func:`bake.albedo.measure` puts Cycles' in), ``corner_emission`` (T, 3, 3) or None (likewise, when something
+    emits), ``tri_normals`` (T, 3, unit, zero for degenerate triangles). ``diagonal``: length of the
     world-space bounding-box diagonal of all vertices (the scale of the scene, for ray offsets).
     """
 
@@ -184,6 +185,7 @@ class SceneGeometry:
                              (0, 3), np.int64)
         self.tri_albedo = cat([o.tri_albedo for o in objects], (0, 3), np.float64)
         self.corner_albedo = np.repeat(self.tri_albedo[:, None, :], 3, axis=1)   # (T, 3, 3): bake.albedo
+        self.corner_emission = None          # (T, 3, 3) emitted radiance per corner (bake.albedo); None: none
         p = self.positions[self.triangles] if len(self.triangles) else np.zeros((0, 3, 3))
         n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
         sign = np.repeat(np.asarray(det_signs, dtype=np.float64), tcounts) if tcounts else np.zeros(0)
@@ -212,6 +214,10 @@ class SceneGeometry:
     def hit_albedo(self, tri, bc):
         """Bounce albedo (H, 3) at hit points: barycentric ``bc`` (H, 3) over triangle ``tri``'s corner albedo."""
         return np.einsum("hk,hkc->hc", bc, self.corner_albedo[tri])
+
+    def hit_emission(self, tri, bc):
+        """Emitted radiance (H, 3) at hit points (as :meth:`hit_albedo`); requires ``corner_emission``."""
+        return np.einsum("hk,hkc->hc", bc, self.corner_emission[tri])
 
     def index_of(self, name):
         for i, o in enumerate(self.objects):

@@ -12,7 +12,7 @@ object writes nothing.
 import numpy as np
 
 from . import daytime, lighting, lightmap, stale, transfer
-from .errors import BakeError
+from .errors import BakeError, WorldError
 from . import schema
 
 SUN_TOLERANCE_DEGREES = 0.5
@@ -68,7 +68,11 @@ def _read(objects):
 def apply_lighting(scene, objects, view_layer=None):
     """Write every baked object's lighting under the scene's current lighting; returns a :class:`Relight`."""
     out = Relight()
-    coeffs = daytime.current_lighting(scene)
+    try:
+        coeffs = daytime.current_lighting(scene)
+    except WorldError as ex:                 # a NaN Strength or Environment Rotation, named
+        out.errors.append(str(ex))
+        return out
     if coeffs is None:
         out.errors.append("The scene has no SH lighting: run Convert World first")
         return out
@@ -92,7 +96,8 @@ def apply_lighting(scene, objects, view_layer=None):
             if fluxes is None:
                 out.warnings.append(f"'{ob.name}': baked with {len(sun_dirs)} sun(s) the scene's lighting does not "
                                     "have (in those directions): sun left out, bake again")
-        rgb = transfer.vertex_lighting(T, meta, coeffs, sun_t, fluxes)
+        emitted = transfer.read_emission(me) if store is transfer else None
+        rgb = transfer.vertex_lighting(T, meta, coeffs, sun_t, fluxes, emitted)
         if store is lightmap:
             lightmap.write_lighting(ob, meta, rgb)
         else:

@@ -42,31 +42,34 @@ def mode_channels(mode):
     return 3 if mode == 'INTERREFLECTED' else 1
 
 
-def eevee_attribute_count(order, channels, suns=0):
-    """Color attributes a bake stores, four values each: ceil(channels * (order**2 + suns) / 4) (each split sun adds
-    ``channels`` values after the SH transfer). Eevee reads at most ``EEVEE_MAX_MESH_ATTRIBUTES`` per material."""
-    return -(-int(channels) * (int(order) ** 2 + int(suns)) // 4)
+def eevee_attribute_count(order, channels, suns=0, emission=False):
+    """Color attributes a bake stores, four values each: ceil((channels * (order**2 + suns) + 3 emission) / 4)
+    (each split sun adds ``channels`` values after the SH transfer; an interreflected bake of a scene where
+    something emits light adds the emitted lighting's RGB after those). Eevee reads at most
+    ``EEVEE_MAX_MESH_ATTRIBUTES`` per material."""
+    return -(-(int(channels) * (int(order) ** 2 + int(suns)) + (3 if emission else 0)) // 4)
 
 
-def eevee_max_order(channels, suns=0):
+def eevee_max_order(channels, suns=0, emission=False):
     """The highest order whose transfer fits Eevee's attribute limit (7 scalar, 4 RGB without suns)."""
     n = 1
-    while n < MAX_ORDER and eevee_attribute_count(n + 1, channels, suns) <= EEVEE_MAX_MESH_ATTRIBUTES:
+    while n < MAX_ORDER and eevee_attribute_count(n + 1, channels, suns, emission) <= EEVEE_MAX_MESH_ATTRIBUTES:
         n += 1
     return n
 
 
-def eevee_note(order, channels, suns=0):
-    """None when a bake of this order, channels and split suns fits Eevee's attribute limit, else the sentence
-    that says it does not and what fits."""
-    count = eevee_attribute_count(order, channels, suns)
+def eevee_note(order, channels, suns=0, emission=False):
+    """None when a bake of this order, channels, split suns and emission fits Eevee's attribute limit, else the
+    sentence that says it does not and what fits."""
+    count = eevee_attribute_count(order, channels, suns, emission)
     if count <= EEVEE_MAX_MESH_ATTRIBUTES:
         return None
     kind = "RGB" if channels == 3 else "scalar"
-    with_suns = f" with {suns} split sun{'s' if suns != 1 else ''}" if suns else ""
+    with_suns = (f" with {suns} split sun{'s' if suns != 1 else ''}" if suns else "") + \
+        (" with emission" if emission else "")
     return (f"Order {order} {kind} transfer{with_suns} needs {count} attributes: Eevee allows "
             f"{EEVEE_MAX_MESH_ATTRIBUTES} per material, so it will not shade in Eevee (Cycles and Apply Lighting "
-            f"work). Eevee fits {kind} transfer{with_suns} up to order {eevee_max_order(channels, suns)}")
+            f"work). Eevee fits {kind} transfer{with_suns} up to order {eevee_max_order(channels, suns, emission)}")
 
 
 def edited_since_bake(name, meta, vertex_count):

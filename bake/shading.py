@@ -29,12 +29,19 @@ DEFAULT_ALBEDO = (*materials.DEFAULT_ALBEDO, 1.0)   # objects without a material
 # ----------------------------------------------------------------------------------------------------------------
 # The transfer group: attributes . lighting
 
-def transfer_group_name(order, channels, suns=0):
-    return f"PRT Transfer o{order} {'rgb' if channels == 3 else 'scalar'}" + (f" sun{suns}" if suns else "")
+def transfer_group_name(order, channels, suns=0, emission=False):
+    return f"PRT Transfer o{order} {'rgb' if channels == 3 else 'scalar'}" + (f" sun{suns}" if suns else "") + \
+        (" emit" if emission else "")
 
 
-def _layout(order, channels, suns=0):
-    return f"{order}:{channels}" + (f":s{suns}" if suns else "")
+def _layout(order, channels, suns=0, emission=False):
+    return f"{order}:{channels}" + (f":s{suns}" if suns else "") + (":e" if emission else "")
+
+
+def _meta_layout(meta):
+    """(order, channels, suns, emission) of a bake's metadata."""
+    return (int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0)),
+            bool(int(meta.get("emission", 0))))
 
 
 def _new_group(name):
@@ -61,15 +68,16 @@ def _framed(group, name, label, location):
     return frame
 
 
-def ensure_transfer_group(order, channels, suns=0):
-    """The node group computing lighting = transfer . L from the attributes, for this order and channel count."""
-    name = transfer_group_name(order, channels, suns)
+def ensure_transfer_group(order, channels, suns=0, emission=False):
+    """The node group computing lighting = transfer . L (+ the baked emitted lighting) from the attributes, for
+    this order, channel count, split suns and emission."""
+    name = transfer_group_name(order, channels, suns, emission)
     group = bpy.data.node_groups.get(name)
     if group is not None and group.get(LAYOUT_KEY) == transfer.LAYOUT:
         return group
     if group is not None:
         bpy.data.node_groups.remove(group)
-    group = build_transfer_group(name, order, channels, suns, _attribute_values)
+    group = build_transfer_group(name, order, channels, suns, _attribute_values, emission)
     group[LAYOUT_KEY] = transfer.LAYOUT
     return group
 
@@ -100,11 +108,12 @@ def _four_values(group, frame, rgb, alpha, location):
     return [sep.outputs[0], sep.outputs[1], sep.outputs[2], alpha]
 
 
-def build_transfer_group(name, order, channels, suns, values):
-    """A new node group ``name`` computing albedo * max(transfer . L, 0) from the flat transfer sockets that
-    ``values(group, count)`` makes inside it (``count`` RGBA chunks, four values each). The stages: the shared
-    lighting node, the dot products (:func:`_scalar_dot` / :func:`_rgb_dot`), the split suns (:func:`_add_suns`),
-    the output (:func:`_output`)."""
+def build_transfer_group(name, order, channels, suns, values, emission=False):
+    """A new node group ``name`` computing albedo * (max(transfer . L, 0) + emitted) from the flat transfer sockets
+    that ``values(group, count)`` makes inside it (``count`` RGBA chunks, four values each; ``emitted``: the baked
+    emitted lighting after the suns' values, with ``emission``). The stages: the shared lighting node, the dot
+    products (:func:`_scalar_dot` / :func:`_rgb_dot`), the split suns (:func:`_add_suns`), the emitted lighting
+    (:func:`_emitted`), the output (:func:`_output`)."""
     group = _new_group(name)
     light = nodes.ensure_lighting_group(order * order)
     gin = group.nodes.new('NodeGroupInput')
@@ -116,11 +125,12 @@ def build_transfer_group(name, order, channels, suns, values):
     if suns:
         nodes.ensure_sun_outputs(light, suns)
     frame = _framed(group, "Dot", "transfer . lighting", (-200, 200))
-    flat = values(group, transfer.eevee_attribute_count(order, channels, suns))
+    flat = values(group, transfer.eevee_attribute_count(order, channels, suns, emission))
     dot = _scalar_dot if channels == 1 else _rgb_dot
     lighting_out = dot(group, frame, lnode, flat, order * order)
     lighting_out = _add_suns(group, lnode, flat, lighting_out, channels, order * order, suns)
-    _output(group, gin, gout, lighting_out)
+    emitted = _emitted(group, flat, channels * (order * order + suns)) if emission else None
+    _output(group, gin, gout, lighting_out, emitted)
     return group
 
 
@@ -213,34 +223,52 @@ def _add_suns(group, lnode, flat, lighting_out, channels, n2, suns):
     return lighting_out
 
 
-def _output(group, gin, gout, lighting_out):
-    """Lighting = max(lighting, 0) (SH ringing clamped) to the Lighting output; albedo * lighting to Color."""
+def _emitted(group, flat, k):
+    """The baked emitted lighting (flat values k, k+1, k+2: RGB) as one vector socket. It is constant: the
+    environment's strength and rotation do not scale it."""
+    comb = _node(group, 'ShaderNodeCombineXYZ', (300, 150))
+    comb.label = "emitted lighting (baked)"
+    for c in range(3):
+        group.links.new(flat[k + c], comb.inputs[c])
+    return comb.outputs[0]
+
+
+def _output(group, gin, gout, lighting_out, emitted=None):
+    """Lighting = max(lighting, 0) (SH ringing clamped) (+ ``emitted``) to the Lighting output; albedo * lighting
+    to Color."""
     L = group.links
     clamp = _node(group, 'ShaderNodeVectorMath', (500, 0), 'MAXIMUM', hide=False)
     clamp.label = "Clamp SH ringing below 0"
     clamp.inputs[1].default_value = (0.0, 0.0, 0.0)
     L.new(lighting_out, clamp.inputs[0])
+    lit = clamp.outputs[0]
+    if emitted is not None:
+        add = _node(group, 'ShaderNodeVectorMath', (600, 100), 'ADD')
+        add.label = "+ emitted lighting"
+        L.new(lit, add.inputs[0])
+        L.new(emitted, add.inputs[1])
+        lit = add.outputs[0]
     mult = _node(group, 'ShaderNodeVectorMath', (700, 0), 'MULTIPLY', hide=False)
     mult.label = "albedo * lighting"
     L.new(gin.outputs["Albedo"], mult.inputs[0])
-    L.new(clamp.outputs[0], mult.inputs[1])
+    L.new(lit, mult.inputs[1])
     gin.location = (500, 200)
     gout.location = (900, 0)
     L.new(mult.outputs[0], gout.inputs["Color"])
-    L.new(clamp.outputs[0], gout.inputs["Lighting"])
+    L.new(lit, gout.inputs["Lighting"])
 
 
 # ----------------------------------------------------------------------------------------------------------------
 # Materials
 
-def prt_material_name(original, order, channels, suns=0, glossy=None):
+def prt_material_name(original, order, channels, suns=0, glossy=None, emission=False):
     base = original.name if original is not None else "PRT Default"
     return f"{base} PRT o{order}{' rgb' if channels == 3 else ''}{f' sun{suns}' if suns else ''}" + \
-        (f" glossy{glossy.order}" if glossy is not None else "")
+        (" emit" if emission else "") + (f" glossy{glossy.order}" if glossy is not None else "")
 
 
-def _find_prt_copy(original, order, channels, suns=0, glossy=None):
-    layout = _layout(order, channels, suns) + (glossy.key if glossy is not None else "")
+def _find_prt_copy(original, order, channels, suns=0, glossy=None, emission=False):
+    layout = _layout(order, channels, suns, emission) + (glossy.key if glossy is not None else "")
     for m in bpy.data.materials:
         if m.get(ORIGINAL_KEY, None) is original and m.get(LAYOUT_KEY) == layout and \
                 (original is not None or m.name.startswith("PRT Default")):
@@ -252,22 +280,23 @@ def is_prt_material(mat):
     return mat is not None and LAYOUT_KEY in mat
 
 
-def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=None):
+def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=None, emission=False):
     """The PRT copy of ``original`` (None: a default white material) for this layout; created once, then reused.
-    ``glossy``: a ``glossy.Plan`` adds the specular lobe (``meta``: the bake metadata)."""
-    mat = _find_prt_copy(original, order, channels, suns, glossy)
+    ``glossy``: a ``glossy.Plan`` adds the specular lobe (``meta``: the bake metadata); ``emission``: the bake
+    stores the emitted lighting."""
+    mat = _find_prt_copy(original, order, channels, suns, glossy, emission)
     if mat is not None:
         return mat
     if original is not None:
         mat = original.copy()
-        mat.name = prt_material_name(original, order, channels, suns, glossy)
+        mat.name = prt_material_name(original, order, channels, suns, glossy, emission)
     else:
-        mat = bpy.data.materials.new(prt_material_name(None, order, channels, suns))
+        mat = bpy.data.materials.new(prt_material_name(None, order, channels, suns, emission=emission))
     if mat.node_tree is None or (bpy.app.version < (5, 0, 0) and not mat.use_nodes):
         mat.use_nodes = True
     if original is not None:
         mat[ORIGINAL_KEY] = original
-    mat[LAYOUT_KEY] = _layout(order, channels, suns) + (glossy.key if glossy is not None else "")
+    mat[LAYOUT_KEY] = _layout(order, channels, suns, emission) + (glossy.key if glossy is not None else "")
     tree = mat.node_tree
     src, default = materials.base_color(mat) if original is not None else (None, DEFAULT_ALBEDO)
     out = materials.output_node(tree)
@@ -278,7 +307,7 @@ def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=Non
     frame.name = FRAME_NAME
     frame.label = "PRT shading (the original nodes are kept, disconnected)"
     g = tree.nodes.new('ShaderNodeGroup')
-    g.node_tree = ensure_transfer_group(order, channels, suns)
+    g.node_tree = ensure_transfer_group(order, channels, suns, emission)
     g.name = "PRT Transfer"
     g.label = "PRT: albedo * SH lighting"
     g.parent = frame
@@ -334,13 +363,13 @@ def setup(objects, glossy=False):
     warnings = []
     coeffs = lighting.scene_lighting(bpy.context.scene) if glossy else None
     for obj, meta in metas:
-        order, channels, suns = int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
-        note = schema.eevee_note(order, channels, suns)
+        order, channels, suns, emission = _meta_layout(meta)
+        note = schema.eevee_note(order, channels, suns, emission)
         if note:
             warnings.append(f"'{obj.name}': {note}")
         mesh = obj.data
         if not obj.material_slots:
-            mesh.materials.append(ensure_prt_material(None, order, channels, suns))
+            mesh.materials.append(ensure_prt_material(None, order, channels, suns, emission=emission))
             continue
         for slot in obj.material_slots:
             cur = slot.material
@@ -349,10 +378,10 @@ def setup(objects, glossy=False):
             if glossy and original is not None and original.node_tree is not None:
                 plan, notes = glossy_part.plan(original.name, materials.surface_shader(original), coeffs)
                 warnings += [n for n in notes if n not in warnings]
-            if is_prt_material(cur) and cur.get(LAYOUT_KEY) == _layout(order, channels, suns) + \
+            if is_prt_material(cur) and cur.get(LAYOUT_KEY) == _layout(order, channels, suns, emission) + \
                     (plan.key if plan is not None else ""):
                 continue            # already set up for this bake: idempotent
-            slot.material = ensure_prt_material(original, order, channels, suns, plan, meta)
+            slot.material = ensure_prt_material(original, order, channels, suns, plan, meta, emission)
     warnings.extend(setup_texels(texel_metas))
     return warnings
 
@@ -484,6 +513,7 @@ def setup_texels(metas):
 
 
 def layout_mismatch(obj, meta):
-    """True when ``obj`` has PRT materials built for another bake (order, channels, split suns) than ``meta``."""
-    want = _layout(int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0)))
+    """True when ``obj`` has PRT materials built for another bake (order, channels, split suns, emission) than
+    ``meta``."""
+    want = _layout(*_meta_layout(meta))
     return any(is_prt_material(s.material) and s.material.get(LAYOUT_KEY) != want for s in obj.material_slots)

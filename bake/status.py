@@ -190,7 +190,9 @@ class BakeInfo:
         self.order = int(meta.get("order", 0))
         self.channels = int(meta.get("channels", 1))
         self.suns = int(meta.get("suns", 0))
-        self.count = int(meta.get("count", schema.eevee_attribute_count(self.order, self.channels, self.suns)))
+        self.emission = bool(int(meta.get("emission", 0)))
+        self.count = int(meta.get("count", schema.eevee_attribute_count(self.order, self.channels, self.suns,
+                                                                         self.emission)))
         self.rays = int(meta.get("rays", 0))
         self.seconds = float(meta.get("seconds", 0.0))
         self.samples = int(meta.get("samples", 0))
@@ -198,7 +200,7 @@ class BakeInfo:
         self.vertex_count = int(meta.get("vertex_count", 0))
         self.edited = schema.edited_since_bake(ob.name, meta, len(ob.data.vertices))
         self.stale = stale.stale_message(ob.name, [r for r in stale.stale_reasons(scene, ob, meta) if r != "edited"])
-        self.eevee_note = schema.eevee_note(self.order, self.channels, self.suns)
+        self.eevee_note = schema.eevee_note(self.order, self.channels, self.suns, self.emission)
 
     @property
     def rays_per_second(self):

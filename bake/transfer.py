@@ -89,7 +89,7 @@ NUDGE_BIASES = 3.0            # vertex samples sit at most this many ray offsets
 EEVEE_MAX_MESH_ATTRIBUTES = schema.EEVEE_MAX_MESH_ATTRIBUTES
 
 
-def eevee_attribute_count(order, channels, suns=0):
+def eevee_attribute_count(order, channels, suns=0, emission=False):
     """Number of ``prt_t*`` attributes a bake needs, ceil(channels * order**2 / 4); Eevee allows 14 per material.
 
     ====== ============== ==========  ======================================
@@ -106,9 +106,10 @@ def eevee_attribute_count(order, channels, suns=0):
     ====== ============== ==========  ======================================
 
     Beyond the limit the bake still works (Cycles, apply_lighting, export) but Eevee cannot shade it.
-    With ``suns`` split suns, each adds ``channels`` values after the SH transfer (in the padding when it has room).
+    With ``suns`` split suns, each adds ``channels`` values after the SH transfer (in the padding when it has room);
+    ``emission`` adds the emitted lighting's three values after those.
     """
-    return schema.eevee_attribute_count(order, channels, suns)
+    return schema.eevee_attribute_count(order, channels, suns, emission)
 
 
 def eevee_fits(order, channels, suns=0):
@@ -153,6 +154,7 @@ class BakeResult:
         self.sun_rays = 0
         self.sun_directions = np.zeros((0, 3))
         self.albedo = None              # bake.albedo.AlbedoReport of an interreflected bake
+        self.emission = False           # the transfer ends with the emitted lighting's RGB (something emits)
 
     @property
     def rays_per_second(self):
@@ -194,6 +196,22 @@ def read_sun_transfer(mesh):
     ch = int(meta["channels"])
     k = ch * int(meta["order"]) ** 2
     return buf[:, k:k + ch * ns], dirs
+
+
+def read_emission(mesh):
+    """The emitted lighting (V, 3) float32 of a baked mesh (constant: emission does not depend on the environment),
+    or None when nothing emitted light in its bake."""
+    meta = read_meta(mesh)
+    if meta is None or not int(meta.get("emission", 0)):
+        return None
+    buf, meta = _read_flat(mesh, meta)
+    k = emission_offset(meta)
+    return buf[:, k:k + 3]
+
+
+def emission_offset(meta):
+    """Index of the emitted lighting's R in a bake's flat vector: after the SH transfer and the split suns."""
+    return int(meta["channels"]) * (int(meta["order"]) ** 2 + int(meta.get("suns", 0)))
 
 
 def _read_flat(mesh, meta):
@@ -269,8 +287,9 @@ def write_transfer(mesh, transfer, meta):
 # ----------------------------------------------------------------------------------------------------------------
 # Lighting
 
-def vertex_lighting(transfer, meta, coeffs, sun_transfer=None, sun_fluxes=None):
-    """Per-vertex RGB lighting (V, 3) = transfer . coeffs (+ sum_s sun_transfer_s * flux_s); coeffs (m*m, 3).
+def vertex_lighting(transfer, meta, coeffs, sun_transfer=None, sun_fluxes=None, emission=None):
+    """Per-vertex RGB lighting (V, 3) = transfer . coeffs (+ sum_s sun_transfer_s * flux_s) (+ ``emission`` (V, 3),
+    the emitted lighting of :func:`read_emission`: added as it is); coeffs (m*m, 3).
 
     Uses the common bands min(order, m) (the SH basis is orthonormal, so truncating both sides is exact for the
     common part). Scalar transfer is applied per color channel; RGB transfer channel by channel. Split suns:
@@ -278,14 +297,16 @@ def vertex_lighting(transfer, meta, coeffs, sun_transfer=None, sun_fluxes=None):
     Non-finite lighting (a NaN or infinite Strength or rotation) raises BakeError: no NaN is ever written.
     """
     if not np.all(np.isfinite(coeffs)) or (sun_fluxes is not None and not np.all(np.isfinite(sun_fluxes))):
-        raise BakeError("The scene's lighting is not finite: its Strength or Environment Rotation is NaN or "
-                        "infinite (set by a script or a driver?). Set finite values, then apply again")
+        raise BakeError("The lighting is not finite: a NaN or infinite keyed value or sun flux (set by a script "
+                        "or a driver?). Set finite values, then apply again")
     out = _sh_lighting(transfer, meta, coeffs)
     if sun_transfer is not None and sun_fluxes is not None and len(sun_fluxes):
         F = np.asarray(sun_fluxes, dtype=np.float64).reshape(-1, 3)
         ch = int(meta["channels"])
         St = np.asarray(sun_transfer, dtype=np.float64).reshape(len(out), len(F), ch)
         out = out + np.einsum("vsc,sc->vc", np.broadcast_to(St, (len(out), len(F), 3)) if ch == 1 else St, F)
+    if emission is not None:
+        out = out + np.asarray(emission, dtype=np.float64)
     with np.errstate(over="ignore"):
         overflow = not np.all(np.isfinite(out.astype(np.float32)))
     if overflow:
@@ -407,6 +428,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
         final = yield from _interreflect(geo, T0, job.entries, settings.bounces, receivers, plan.order ** 2)
     else:
         final = {oi: T0[oi] for oi in receivers}
+    result.emission = geo.corner_emission is not None
     final = {oi: geo.objects[oi].original_values(T) for oi, T in final.items()}   # rows of the original vertices
     if settings.mode != 'INTERREFLECTED':
         if plan.shadow_aware:
@@ -475,12 +497,16 @@ def _bounce0(geo, samples, skip, settings, plan, warnings):
 
 
 def _interreflect(geo, T0, entries, bounces, receivers, nn):
-    """The bounced RGB transfer of the receivers (a sub-generator): {oi: (V, 3 (n*n + suns))}, SH channel-major,
-    then the suns' channels."""
+    """The bounced RGB transfer of the receivers (a sub-generator): {oi: (V, 3 (n*n + suns) [+ 3])}, SH
+    channel-major, then the suns' channels, then (when something emits: ``geo.corner_emission``) the emitted
+    lighting's RGB."""
     kk = next(iter(T0.values())).shape[1] if T0 else nn
     Tall0 = np.zeros((geo.vertex_count, kk))
     for oi, T in T0.items():
         Tall0[geo.vertex_offset[oi]:geo.vertex_offset[oi + 1]] = T
+    if geo.corner_emission is not None:       # one more, per-channel column: the direct emitted lighting
+        Tall0 = np.concatenate([np.repeat(Tall0[:, None, :], 3, axis=1),
+                                bounce.direct_emission(entries, geo.vertex_count)[:, :, None]], axis=2)
     steps = bounce.bounce_steps(Tall0, entries, bounces)
     while True:
         try:
@@ -493,7 +519,8 @@ def _interreflect(geo, T0, entries, bounces, receivers, nn):
     for oi in receivers:
         Xo = X[geo.vertex_offset[oi]:geo.vertex_offset[oi + 1]]
         final[oi] = np.concatenate([Xo[:, :, :nn].reshape(len(Xo), 3 * nn),
-                                    Xo[:, :, nn:].transpose(0, 2, 1).reshape(len(Xo), 3 * (kk - nn))], axis=1)
+                                    Xo[:, :, nn:kk].transpose(0, 2, 1).reshape(len(Xo), 3 * (kk - nn)),
+                                    Xo[:, :, kk:].reshape(len(Xo), 3 * (Xo.shape[2] - kk))], axis=1)
     return final
 
 
@@ -513,7 +540,7 @@ def _fill_result(result, geo, receivers, final, job):
             result.warnings.append(f"'{arr.name}': {zero} vertices have no normal or a non-finite position (loose or "
                                    "degenerate): zero transfer")
     s = result.settings
-    note = schema.eevee_note(s.order, s.channels, len(result.sun_directions))
+    note = schema.eevee_note(s.order, s.channels, len(result.sun_directions), result.emission)
     if note:
         result.warnings.append(note)
 
@@ -602,6 +629,8 @@ def _commit(result):
                         rays_per_vertex=float(result.rays_per_vertex),
                         no_rays=r.name in result.no_ray_objects,
                         suns=len(result.sun_directions), sun_directions=result.sun_directions.ravel().tolist())
+            if result.emission:
+                meta["emission"] = 1
             if result.auto_order is not None:
                 meta.update(auto_order=True, error_budget=float(s.error_budget),
                             predicted_error=-1.0 if result.auto_order["predicted"] is None else

@@ -4,6 +4,7 @@ Cycles' vertex bake of an object with modifiers writes each original vertex's va
 (Subdivision Surface: the limit position); these tests compare against it directly.
 """
 
+import os
 import unittest
 
 import numpy as np
@@ -338,13 +339,14 @@ class TestBounceAlbedoAgainstCycles(ContentCase):
 class TestBadSceneSettings(ContentCase):
     def test_nan_strength_writes_no_nan(self):
         """A script or driver sets the lighting Strength to NaN or infinity (stored as the largest float): Apply
-        Lighting refuses with a clear message and leaves the mesh as it was."""
+        Lighting refuses with a message naming the Strength and leaves the mesh as it was."""
         scene = harness.reset()
         sup.setup_world(scene)
         sphere = sup.uv_sphere(mat=sup.diffuse_material("white"))
         self.bake([sphere], mode='UNSHADOWED', order=3)
         sup.prt_lighting(sphere)
-        for label, value, words in (("NaN", float("nan"), "not finite"), ("inf", float("inf"), "overflows")):
+        for label, value, words in (("NaN", float("nan"), "Strength is not finite"),
+                                    ("inf", float("inf"), "Strength is not finite")):
             with self.subTest(label):
                 scene.prt.strength = value
                 before = sup.state(sphere.data)
@@ -357,6 +359,191 @@ class TestBadSceneSettings(ContentCase):
                 sphere.data.attributes["prt_lighting"].data.foreach_get("color", buf)
                 self.assertTrue(np.all(np.isfinite(buf)))
                 scene.prt.strength = 1.0
+
+
+def emission_material(name, color, strength):
+    """An Emission shader material (no BSDF: it reflects nothing)."""
+    b = sup.bpy()
+    mat = b.data.materials.new(name)
+    if b.app.version < (5, 0) or mat.node_tree is None:
+        mat.use_nodes = True
+    tree = mat.node_tree
+    tree.nodes.clear()
+    out = tree.nodes.new('ShaderNodeOutputMaterial')
+    em = tree.nodes.new('ShaderNodeEmission')
+    em.inputs["Color"].default_value = (*color, 1.0)
+    em.inputs["Strength"].default_value = strength
+    tree.links.new(em.outputs[0], out.inputs["Surface"])
+    return mat
+
+
+def textured_emission(name, image, strength):
+    """A Principled BSDF whose Emission Color comes from ``image`` x ``strength``, over the Object coordinates
+    moved by +0.5 (a panel of size 1 or less spans the image once). Not Generated coordinates: Cycles' vertex bakes
+    read them as a constant (measured: a gradient over Generated bakes to its middle value)."""
+    mat = principled(name, (0.3, 0.3, 0.3))
+    tree = mat.node_tree
+    bsdf = next(n for n in tree.nodes if n.bl_idname == 'ShaderNodeBsdfPrincipled')
+    tex = tree.nodes.new('ShaderNodeTexImage')
+    tex.image = image
+    coords = tree.nodes.new('ShaderNodeTexCoord')
+    shift = tree.nodes.new('ShaderNodeMapping')
+    shift.inputs["Location"].default_value = (0.5, 0.5, 0.0)
+    tree.links.new(coords.outputs["Object"], shift.inputs["Vector"])
+    tree.links.new(shift.outputs["Vector"], tex.inputs["Vector"])
+    tree.links.new(tex.outputs["Color"], bsdf.inputs["Emission Color"])
+    bsdf.inputs["Emission Strength"].default_value = strength
+    return mat
+
+
+class TestEmission(ContentCase):
+    def test_emissive_panels_light_a_closed_box(self):
+        """A closed box (inward normals, grey) lit only by two panels inside it: an Emission shader under the
+        ceiling (its back lights the ceiling: Cycles' emission is two-sided) and a Principled BSDF with a textured
+        Emission Color by a wall. The interior's lighting follows Cycles Diffuse Direct+Indirect; it is baked
+        emitted lighting: the environment's Strength does not scale it."""
+        scene = harness.reset()
+        sup.setup_world(scene)
+        box = sup.closed_box("Box", size=2.0, cuts=5)
+        box.data.materials.append(sup.diffuse_material("grey", (0.5, 0.5, 0.5)))
+        lamp = sup.grid("Lamp", size=0.8, cuts=2, location=(0.2, 0, 0.9), rotation=(np.pi, 0, 0),
+                        mat=emission_material("lamp", (1.0, 0.8, 0.6), 3.0))
+        glow = sup.grid("Glow", size=0.8, cuts=2, location=(-0.9, 0, 0), rotation=(0, np.pi / 2, 0),
+                        mat=textured_emission("glow", gradient_image("glow", (0.1, 0.9, 0.2), (0.1, 0.3, 0.9)), 2.0))
+        ref = sup.cycles_bake(box, samples=256, passes={'DIRECT', 'INDIRECT'}, diffuse_bounces=3)
+        self.bake([box, lamp, glow], mode='INTERREFLECTED', order=2, samples=256, bounces=3)
+        meta = self.transfer.read_meta(box.data)
+        self.assertEqual(meta["emission"], 1)
+        self.assertEqual(meta["count"], self.transfer.eevee_attribute_count(2, 3, 0, emission=True))
+        ours = sup.prt_lighting(box)
+        err = sup.rel_rms(ours, ref)
+        print(f"\nclosed box lit by two emissive panels: rel RMS vs Cycles D+I {100 * err:.2f} %, mean ours "
+              f"{ours.mean(axis=0).round(3)} Cycles {ref.mean(axis=0).round(3)}")
+        self.assertLess(err, 0.10)
+        np.testing.assert_allclose(ours.mean(axis=0), ref.mean(axis=0), rtol=0.05)
+        emitted = self.transfer.read_emission(box.data)
+        scene.prt.strength = 0.0                 # the closed box sees no environment: all of it is emitted
+        np.testing.assert_allclose(sup.prt_lighting(box), emitted, rtol=1e-6, atol=1e-7)
+        self.assertGreater(float(emitted.mean()), 0.1)
+
+    def test_no_emission_stores_nothing_new(self):
+        scene = harness.reset()
+        sup.setup_world(scene)
+        floor = sup.grid("Floor", size=2.0, cuts=4, mat=sup.diffuse_material("white"))
+        wall = sup.grid("Wall", size=2.0, cuts=4, location=(-1, 0, 1), rotation=(0, np.pi / 2, 0),
+                        mat=principled("green", (0.1, 0.8, 0.1)))
+        self.bake([floor, wall], mode='INTERREFLECTED', order=2, samples=32, bounces=1)
+        meta = self.transfer.read_meta(floor.data)
+        self.assertNotIn("emission", meta)
+        self.assertEqual(meta["count"], 3)                          # 3 x 4 RGB values: no room taken
+        self.assertEqual(sorted(a.name for a in floor.data.attributes if a.name.startswith("prt_t")),
+                         ["prt_t0", "prt_t1", "prt_t2"])
+        self.assertIsNone(self.transfer.read_emission(floor.data))
+
+    def test_shading_adds_the_emitted_lighting(self):
+        """The PRT material renders albedo * (max(transfer . L, 0) + emitted) in Cycles; doubling the Strength
+        doubles only the environment's part."""
+        import test_shading as shd
+        scene = harness.reset()
+        self.bpy.ops.prt.load_hdri(filepath=os.path.join(harness.DATA, "hdri", "sunset.exr"), order=2)
+        albedo = (0.7, 0.5, 0.3)
+        obj = shd.grid(self.bpy, scene, size=9, material=shd.principled_material(self.bpy, "m", albedo))
+        nv = len(obj.data.vertices)
+        rng = np.random.default_rng(5)
+        T = np.tile([0.3, 0.0, 0.15, 0.0], (nv, 3)) * rng.uniform(0.3, 1.0, (nv, 1))
+        E = rng.uniform(0.0, 0.4, (nv, 3))
+        self.transfer.write_transfer(obj.data, np.concatenate([T, E], axis=1),
+                                     dict(order=2, mode='INTERREFLECTED', samples=0, bounces=1, channels=3, rays=0,
+                                          seconds=0.0, emission=1))
+        sup.select_only([obj])
+        self.assertEqual(self.bpy.ops.prt.setup_shading(glossy=False), {'FINISHED'})
+        co = np.empty(nv * 3, np.float32)
+        obj.data.vertices.foreach_get("co", co)
+        co = co.reshape(nv, 3)
+        inner = np.all(np.abs(co[:, :2]) < 0.9, axis=1)
+        col = np.rint((co[inner, 0] + 0.75) * 4).astype(int)
+        row = np.rint((0.75 - co[inner, 1]) * 4).astype(int)
+        shd.top_camera(self.bpy, scene, ortho_scale=1.75, res=7)
+        coeffs = harness.addon_module('bake.lighting').scene_lighting(scene)
+        for k in (1.0, 2.0):
+            with self.subTest(strength=k):
+                scene.prt.strength = k
+                env = np.maximum(np.stack([T[:, c * 4:(c + 1) * 4] @ coeffs[:, c] for c in range(3)], axis=1), 0)
+                expect = (k * env + E)[inner] * np.array(albedo)
+                img = shd.render(self.bpy, scene, 'CYCLES', harness.tmp_path(f"emit{k}.exr"))
+                np.testing.assert_allclose(img[row, col, :3], expect, rtol=3e-3, atol=2e-4)
+                self.assertGreater(float(E.mean()), 0.1 * float(env.mean()))
+
+
+class TestNonFiniteSettings(ContentCase):
+    """NaN or infinite settings (a script or a driver can set them; Blender stores an infinite float as the largest
+    one): a clear error naming the setting and nothing changed, or the lighting group kept as it was. The group
+    never holds a non-finite value."""
+
+    def setUp(self):
+        self.scene = harness.reset()
+        sup.setup_world(self.scene)
+        self.nodes = harness.addon_module('bake.nodes')
+        self.before = self.nodes.group_values().copy()
+
+    def assert_group_kept(self):
+        vals = self.nodes.group_values()
+        self.assertTrue(np.all(np.isfinite(vals.astype(np.float32))))
+        np.testing.assert_array_equal(vals, self.before)
+
+    def test_live_strength_and_rotation_keep_the_group(self):
+        s = self.scene.prt
+        for prop, value, good in (("strength", float("nan"), 1.0), ("strength", float("inf"), 1.0),
+                                  ("env_rotation", (float("nan"), 0.0, 0.0), (0.0, 0.0, 0.0))):
+            with self.subTest(prop=prop, value=value):
+                setattr(s, prop, value)
+                self.assert_group_kept()
+                setattr(s, prop, good)
+
+    def test_apply_lighting_names_the_rotation(self):
+        sphere = sup.uv_sphere(mat=sup.diffuse_material("white"))
+        self.bake([sphere], mode='UNSHADOWED', order=3)
+        sup.prt_lighting(sphere)
+        self.scene.prt.env_rotation = (0.0, float("nan"), 0.0)
+        before = sup.state(sphere.data)
+        sup.select_only([sphere])
+        with self.assertRaisesRegex(RuntimeError, "Environment Rotation"):
+            self.bpy.ops.prt.apply_lighting()
+        self.assertEqual(sup.state(sphere.data), before)
+        self.assert_group_kept()
+
+    def test_world_strength_named(self):
+        """A NaN Background Strength (a driver on the world) is refused naming it; the stored lighting stays."""
+        rec = dict(self.scene["prt_lighting"].to_dict())
+        self.scene.world.node_tree.nodes["Background"].inputs["Strength"].default_value = float("nan")
+        with self.assertRaisesRegex(RuntimeError, "Background.*Strength"):
+            self.bpy.ops.prt.world_to_sh(order=3)
+        self.assertEqual(self.scene["prt_lighting"].to_dict(), rec)
+        self.assert_group_kept()
+
+    def test_time_key_strength_named(self):
+        daytime = harness.addon_module('bake.daytime')
+        k = self.scene.prt.time_keys.add()
+        k.name, k.frame, k.filepath = "dawn", 1, os.path.join(harness.DATA, "hdri", "sunrise.exr")
+        k.strength = float("nan")
+        with self.assertRaisesRegex(RuntimeError, "'dawn'.*Strength"):
+            self.bpy.ops.prt.key_daytime(order=3)
+        self.assertEqual(daytime.keyed_frames(), [])
+        self.assert_group_kept()
+
+    def test_non_finite_values_never_enter_the_group(self):
+        """The one guard where values enter the group: non-finite (or beyond float32) coefficients or sun fluxes
+        raise WorldError and leave the group as it was."""
+        lighting = harness.addon_module('bake.lighting')
+        errors = harness.addon_module('bake.errors')
+        group = self.bpy.data.node_groups[self.nodes.GROUP_NAME]
+        for bad in (np.full((9, 3), np.nan), np.full((9, 3), 1e39)):
+            with self.assertRaisesRegex(errors.WorldError, "not finite"):
+                lighting.push_to_group(bad)
+            self.assert_group_kept()
+        with self.assertRaisesRegex(errors.WorldError, "not finite"):
+            self.nodes.set_sun_values(group, [(float("inf"), 0.0, 0.0)])
+        self.assert_group_kept()
 
 
 class TestBadMaterials(ContentCase):
