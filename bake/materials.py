@@ -85,11 +85,15 @@ def color_input(bsdf):
 
 
 def base_color(mat):
-    """(driving output socket or None, RGBA tuple) of the surface BSDF's color; (None, viewport color) without one."""
+    """(driving output socket or None, RGBA tuple) of the surface BSDF's color; (None, black) for a surface that is
+    only an Emission shader (it reflects nothing, in Cycles too); (None, viewport color) otherwise without one."""
     bsdf = surface_bsdf(mat)
     if bsdf is None:
         if mat is None:
             return None, (*DEFAULT_ALBEDO, 1.0)
+        shader = surface_shader(mat)
+        if shader is not None and shader.bl_idname == 'ShaderNodeEmission':
+            return None, (0.0, 0.0, 0.0, 1.0)
         return None, tuple(float(c) for c in mat.diffuse_color)
     sock = color_input(bsdf)
     return upstream(sock), tuple(float(c) for c in sock.default_value)
@@ -121,6 +125,25 @@ def _live(socket):
         return True
     v = socket.default_value
     return any(float(c) != 0.0 for c in v[:3]) if hasattr(v, "__len__") else float(v) != 0.0
+
+
+def surface_emission(mat):
+    """The surface's own emission as ((color socket or None, RGB), (strength socket or None, value)): the
+    Principled BSDF's Emission Color and Strength, or the Emission shader that feeds the output; None when it does
+    not emit (either is zero and unlinked)."""
+    node = surface_shader(mat)
+    if node is None or node.mute:
+        return None
+    if node.bl_idname == 'ShaderNodeBsdfPrincipled':
+        color, strength = node.inputs.get("Emission Color"), node.inputs.get("Emission Strength")
+    elif node.bl_idname == 'ShaderNodeEmission':
+        color, strength = node.inputs.get("Color"), node.inputs.get("Strength")
+    else:
+        return None
+    if not (_live(color) and _live(strength)):
+        return None
+    return ((upstream(color), tuple(float(c) for c in color.default_value[:3])),
+            (upstream(strength), float(strength.default_value)))
 
 
 def may_emit(mat):

@@ -4,11 +4,13 @@
 For a baked mesh (``bake.transfer`` layout ``flat4-v1``) and each of its materials M, :func:`setup` makes (or reuses)
 a PRT copy of M whose surface is
 
-    Emission(albedo * max(transfer . L, 0))
+    Emission(albedo * (max(transfer . L, 0) + emitted) + own emission)
 
 where L is the shared "PRT Lighting" group (one Vector per SH coefficient, XYZ = RGB), transfer is read from the
 ``prt_t<j>`` color attributes by a shared group "PRT Transfer o<n> <scalar|rgb>", and albedo is whatever fed the
-Principled BSDF's Base Color in M (a texture stays a texture). The original material is never modified: the PRT copy
+Principled BSDF's Base Color in M (a texture stays a texture). ``emitted`` is the baked emitted lighting of an
+interreflected bake of a scene where something emits (constant: not scaled by the environment's Strength), and
+``own emission`` M's own Emission Color x Strength (``materials.surface_emission``), so an emitter still glows. The original material is never modified: the PRT copy
 keeps a reference to it (``copy["prt_original"]``) and :func:`remove` puts the originals back.
 
 PRT copies are keyed by (original, order, channels), so a material shared by several objects baked with the same
@@ -299,6 +301,7 @@ def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=Non
     mat[LAYOUT_KEY] = _layout(order, channels, suns, emission) + (glossy.key if glossy is not None else "")
     tree = mat.node_tree
     src, default = materials.base_color(mat) if original is not None else (None, DEFAULT_ALBEDO)
+    own = materials.surface_emission(mat) if original is not None else None     # before the output is relinked
     out = materials.output_node(tree)
     if out is None:
         out = tree.nodes.new('ShaderNodeOutputMaterial')
@@ -324,7 +327,35 @@ def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=Non
     tree.links.new(em.outputs["Emission"], out.inputs["Surface"])
     if glossy is not None:
         glossy_part.build(tree, glossy, g, em, src if src is not None else default, meta)
+    if own is not None:
+        _add_own_emission(tree, em, own, frame)
     return mat
+
+
+def _add_own_emission(tree, em, own, frame):
+    """The surface's own emission (``materials.surface_emission``: color x strength, textures kept) added to the
+    shaded color: an emissive surface still glows in its PRT material."""
+    (csrc, cval), (ssrc, sval) = own
+    shaded = em.inputs["Color"].links[0].from_socket
+    scale = tree.nodes.new('ShaderNodeVectorMath')
+    scale.operation = 'SCALE'
+    scale.label = "own emission: color x strength"
+    scale.parent = frame
+    scale.location = (em.location.x - 200, em.location.y - 200)
+    scale.inputs[0].default_value = cval
+    scale.inputs["Scale"].default_value = sval
+    if csrc is not None:
+        tree.links.new(csrc, scale.inputs[0])
+    if ssrc is not None:
+        tree.links.new(ssrc, scale.inputs["Scale"])
+    add = tree.nodes.new('ShaderNodeVectorMath')
+    add.operation = 'ADD'
+    add.label = "+ own emission"
+    add.parent = frame
+    add.location = (em.location.x - 100, em.location.y - 150)
+    tree.links.new(shaded, add.inputs[0])
+    tree.links.new(scale.outputs[0], add.inputs[1])
+    tree.links.new(add.outputs[0], em.inputs["Color"])
 
 
 def check_object(obj):

@@ -363,13 +363,10 @@ class TestBadSceneSettings(ContentCase):
 
 def emission_material(name, color, strength):
     """An Emission shader material (no BSDF: it reflects nothing)."""
-    b = sup.bpy()
-    mat = b.data.materials.new(name)
-    if b.app.version < (5, 0) or mat.node_tree is None:
-        mat.use_nodes = True
+    mat = sup.diffuse_material(name, color)
     tree = mat.node_tree
-    tree.nodes.clear()
-    out = tree.nodes.new('ShaderNodeOutputMaterial')
+    tree.nodes.remove(next(n for n in tree.nodes if n.bl_idname == 'ShaderNodeBsdfDiffuse'))
+    out = next(n for n in tree.nodes if n.bl_idname == 'ShaderNodeOutputMaterial')
     em = tree.nodes.new('ShaderNodeEmission')
     em.inputs["Color"].default_value = (*color, 1.0)
     em.inputs["Strength"].default_value = strength
@@ -441,13 +438,18 @@ class TestEmission(ContentCase):
         self.assertIsNone(self.transfer.read_emission(floor.data))
 
     def test_shading_adds_the_emitted_lighting(self):
-        """The PRT material renders albedo * (max(transfer . L, 0) + emitted) in Cycles; doubling the Strength
-        doubles only the environment's part."""
+        """The PRT material renders albedo * (max(transfer . L, 0) + emitted) + its own emission (a Principled
+        BSDF's Emission Color x Strength) in Cycles; doubling the Strength doubles only the environment's part."""
         import test_shading as shd
         scene = harness.reset()
         self.bpy.ops.prt.load_hdri(filepath=os.path.join(harness.DATA, "hdri", "sunset.exr"), order=2)
         albedo = (0.7, 0.5, 0.3)
-        obj = shd.grid(self.bpy, scene, size=9, material=shd.principled_material(self.bpy, "m", albedo))
+        mat = shd.principled_material(self.bpy, "m", albedo)
+        glow, k_glow = (0.2, 0.1, 0.05), 0.5
+        bsdf = mat.node_tree.nodes["Principled BSDF"]
+        bsdf.inputs["Emission Color"].default_value = (*glow, 1.0)
+        bsdf.inputs["Emission Strength"].default_value = k_glow
+        obj = shd.grid(self.bpy, scene, size=9, material=mat)
         nv = len(obj.data.vertices)
         rng = np.random.default_rng(5)
         T = np.tile([0.3, 0.0, 0.15, 0.0], (nv, 3)) * rng.uniform(0.3, 1.0, (nv, 1))
@@ -469,7 +471,7 @@ class TestEmission(ContentCase):
             with self.subTest(strength=k):
                 scene.prt.strength = k
                 env = np.maximum(np.stack([T[:, c * 4:(c + 1) * 4] @ coeffs[:, c] for c in range(3)], axis=1), 0)
-                expect = (k * env + E)[inner] * np.array(albedo)
+                expect = (k * env + E)[inner] * np.array(albedo) + k_glow * np.array(glow)
                 img = shd.render(self.bpy, scene, 'CYCLES', harness.tmp_path(f"emit{k}.exr"))
                 np.testing.assert_allclose(img[row, col, :3], expect, rtol=3e-3, atol=2e-4)
                 self.assertGreater(float(E.mean()), 0.1 * float(env.mean()))
@@ -509,6 +511,9 @@ class TestNonFiniteSettings(ContentCase):
         sup.select_only([sphere])
         with self.assertRaisesRegex(RuntimeError, "Environment Rotation"):
             self.bpy.ops.prt.apply_lighting()
+        self.assertEqual(sup.state(sphere.data), before)
+        with self.assertRaisesRegex(RuntimeError, "Environment Rotation"):     # the bake reads the suns' directions
+            self.bpy.ops.prt.bake_transfer(mode='SHADOWED', order=2, samples=16)
         self.assertEqual(sup.state(sphere.data), before)
         self.assert_group_kept()
 
