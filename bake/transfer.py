@@ -53,7 +53,9 @@ Per vertex (POINT domain: the mean over its corners, what Cycles' vertex bake st
 K = n*n (scalar transfer, UNSHADOWED/SHADOWED) or K = 3*n*n (RGB transfer, INTERREFLECTED, channel-major: all n*n
 red coefficients, then green, then blue; coefficient index i = l(l+1)+m). With S split suns, ``channels`` values per
 sun follow (index K + channels*s + c), in the last attribute's padding when it has room (order 3 scalar: 9 + 1 of
-12 slots). It is split into chunks of four: FLOAT_COLOR POINT attributes ``prt_t0``, ``prt_t1``, ... where
+12 slots). An interreflected bake of a scene where something emits light (``bake.albedo``) then adds the
+emitted lighting's RGB, three values (``emission`` 1 in the metadata; ``read_emission``). It is split into chunks
+of four: FLOAT_COLOR POINT attributes ``prt_t0``, ``prt_t1``, ... where
 attribute j holds values 4j..4j+3 as RGBA (the last one zero-padded). ``mesh["prt"]`` holds the metadata: order,
 mode, samples, bounces, channels (1 or 3), count (attributes), layout, domain ('POINT'; readers take a missing one
 as POINT), sampling ('corners': each vertex the mean of its corner samples; missing: bakes sampled at the vertex),

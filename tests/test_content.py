@@ -517,6 +517,23 @@ class TestNonFiniteSettings(ContentCase):
         self.assertEqual(sup.state(sphere.data), before)
         self.assert_group_kept()
 
+    def test_nan_keyed_value_refused(self):
+        """A keyframe value set to NaN by a script: Apply Lighting refuses, nothing is written."""
+        daytime = harness.addon_module('bake.daytime')
+        sphere = sup.uv_sphere(mat=sup.diffuse_material("white"))
+        self.bake([sphere], mode='UNSHADOWED', order=3)
+        sup.prt_lighting(sphere)
+        daytime.keyframe(1, self.before)
+        daytime.keyframe(10, self.before)
+        fc = daytime.fcurves(daytime._group())[0]
+        fc.keyframe_points[0].co[1] = float("nan")
+        fc.update()
+        before = sup.state(sphere.data)
+        sup.select_only([sphere])
+        with self.assertRaisesRegex(RuntimeError, "not finite"):
+            self.bpy.ops.prt.apply_lighting()
+        self.assertEqual(sup.state(sphere.data), before)
+
     def test_world_strength_named(self):
         """A NaN Background Strength (a driver on the world) is refused naming it; the stored lighting stays."""
         rec = dict(self.scene["prt_lighting"].to_dict())
