@@ -20,6 +20,7 @@ class ContentCase(unittest.TestCase):
         import bpy
         cls.bpy = bpy
         cls.transfer = harness.addon_module('bake.transfer')
+        cls.storage = harness.addon_module('bake.storage')
         cls.mesh = harness.addon_module('bake.mesh')
 
     def bake(self, objects, **kw):
@@ -418,7 +419,7 @@ class TestEmission(ContentCase):
               f"{ours.mean(axis=0).round(3)} Cycles {ref.mean(axis=0).round(3)}")
         self.assertLess(err, 0.10)
         np.testing.assert_allclose(ours.mean(axis=0), ref.mean(axis=0), rtol=0.05)
-        emitted = self.transfer.read_emission(box.data)
+        emitted = self.storage.read_emission(box.data)
         scene.prt.strength = 0.0                 # the closed box sees no environment: all of it is emitted
         np.testing.assert_allclose(sup.prt_lighting(box), emitted, rtol=1e-6, atol=1e-7)
         self.assertGreater(float(emitted.mean()), 0.1)
@@ -435,7 +436,7 @@ class TestEmission(ContentCase):
         self.assertEqual(meta["count"], 3)                          # 3 x 4 RGB values: no room taken
         self.assertEqual(sorted(a.name for a in floor.data.attributes if a.name.startswith("prt_t")),
                          ["prt_t0", "prt_t1", "prt_t2"])
-        self.assertIsNone(self.transfer.read_emission(floor.data))
+        self.assertIsNone(self.storage.read_emission(floor.data))
 
     def test_shading_adds_the_emitted_lighting(self):
         """The PRT material renders albedo * (max(transfer . L, 0) + emitted) + its own emission (a Principled
