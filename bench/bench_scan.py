@@ -21,9 +21,7 @@ times, are what carry over):
 """
 
 import argparse
-import gzip
 import os
-import shutil
 import sys
 import time
 
@@ -38,6 +36,7 @@ import numpy as np  # noqa: E402
 
 import test_auto  # noqa: E402
 import test_bake_support as sup  # noqa: E402
+import test_lightmap  # noqa: E402
 
 T = harness.addon_module("bake.transfer")
 L = harness.addon_module("bake.lighting")
@@ -48,13 +47,7 @@ CURVE_SPP = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 
 def load_scan(level, ratio):
     """Spot subdivided ``level`` times and decimated to ``ratio``, applied, smooth, standing on z = 0."""
-    path = harness.tmp_path("spot_control_mesh.obj")
-    with gzip.open(os.path.join(harness.DATA, "spot_control_mesh.obj.gz"), "rb") as src, open(path, "wb") as dst:
-        shutil.copyfileobj(src, dst)
-    before = set(bpy.data.objects)
-    bpy.ops.wm.obj_import(filepath=path, forward_axis='Y', up_axis='Z')
-    ob = next(o for o in bpy.data.objects if o not in before)
-    ob.name = "Scan"
+    ob = test_lightmap.load_spot("Scan")
     ob.modifiers.new("sub", 'SUBSURF').levels = level
     ob.modifiers["sub"].render_levels = level
     ob.modifiers.new("dec", 'DECIMATE').ratio = ratio
