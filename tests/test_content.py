@@ -377,8 +377,8 @@ def emission_material(name, color, strength):
 
 def textured_emission(name, image, strength):
     """A Principled BSDF whose Emission Color comes from ``image`` x ``strength``, over the Object coordinates
-    moved by +0.5 (a panel of size 1 or less spans the image once). Not Generated coordinates: Cycles' vertex bakes
-    read them as a constant (measured: a gradient over Generated bakes to its middle value)."""
+    moved by +0.5 (a panel of size 1 or less spans the image once). Not Generated coordinates: in Cycles' vertex
+    bakes an Image Texture over them reads one value (measured: a gradient image bakes to its middle value)."""
     mat = principled(name, (0.3, 0.3, 0.3))
     tree = mat.node_tree
     bsdf = next(n for n in tree.nodes if n.bl_idname == 'ShaderNodeBsdfPrincipled')
