@@ -16,6 +16,10 @@ s, the unbiased control-variate estimate is
 whose rays hit anything gets exactly its analytic transfer. Split suns: one ray per sample toward each sun,
 T_e,sun = sum_s w_s V_s max(n_s . d, 0) / pi.
 
+Texel samples (kind ``'TEXEL'``, ``bake.lightmap``): one sample per element; the object's name plus
+``TEXEL_SEED_SUFFIX`` seeds their scrambles (distinct from its vertices'), and each texel counts the rays that hit
+the back of a face (``Job.back_fraction``: the light map's test for texels starting inside other geometry).
+
 Adaptive sampling casts the batches of ``directions.batch_bounds`` and stops an element when its first batch hit
 nothing or its estimate changed by less than the tolerance twice in a row (module ``transfer``).
 """
@@ -30,6 +34,7 @@ from . import rays as raycast
 from .directions import object_scrambles, split_directions
 
 INV_PI = 1.0 / math.pi
+TEXEL_SEED_SUFFIX = " texels"
 
 
 class Progress:
@@ -59,6 +64,8 @@ class Job:
         self.tolerance = settings.tolerance * t_unshadowed
         self.entries = []
         self.counts = []          # rays cast per element, per chunk
+        self.back_fraction = {}   # texel samples: {object index: (E,) fraction of each element's rays on back faces}
+        self.gather = bounce.gather_entries    # hit rays -> gather entries (lightmap.TexelGather with light maps)
 
 
 def _weighted(values, weights, starts):
@@ -82,21 +89,25 @@ def unshadowed(smp, order, sun_dirs):
     return T
 
 
-def shadowed(job, oi, smp):
+def shadowed(job, oi, smp, base=None):
     """Shadowed transfer (E, n*n + suns) of object ``oi`` of ``job.geo`` from its samples (a sub-generator yielding
-    progress steps); hit rays' gather entries go to ``job.entries``."""
+    progress steps); hit rays' gather entries go to ``job.entries``, their rows ``base`` + element (default: the
+    object's first vertex in ``job.geo``)."""
     T = np.zeros((smp.element_count, job.order * job.order + len(job.sun_dirs)))
+    base = int(job.geo.vertex_offset[oi]) if base is None else int(base)
+    if smp.kind != 'VERTEX':
+        job.back_fraction[oi] = np.zeros(smp.element_count)
     elems = np.flatnonzero(smp.counts)
     first = np.concatenate([[0], np.cumsum(smp.counts)])
     for start in range(0, elems.size, job.chunk_elements):
         ei = elems[start:start + job.chunk_elements]
         rows = slice(int(first[ei[0]]), int(first[ei[-1] + 1]))
-        yield from _chunk(job, oi, smp, ei, rows, start, T)
+        yield from _chunk(job, oi, smp, ei, rows, start, T, base)
         job.progress.done += ei.size
     return T
 
 
-def _chunk(job, oi, smp, ei, rows, start, T):
+def _chunk(job, oi, smp, ei, rows, start, T, base):
     """Estimate elements ``ei`` (valid-element ordinals ``start``..) from their samples ``rows``, into T."""
     geo, order, nn = job.geo, job.order, job.order * job.order
     arr = geo.objects[oi]
@@ -106,13 +117,17 @@ def _chunk(job, oi, smp, ei, rows, start, T):
     groups = slice(int(smp.group[rows.start]), int(smp.group[rows.stop - 1]) + 1)
     gfirst = smp.group_first[groups] - rows.start                     # each group's first sample (chunk rows)
     F = sh.tangent_frames(nrm[gfirst]).astype(np.float32)
-    shifts, ang = object_scrambles(job.settings.seed, arr.name, start, m)
+    texel = smp.kind != 'VERTEX'
+    shifts, ang = object_scrambles(job.settings.seed, arr.name + (TEXEL_SEED_SUFFIX if texel else ""), start, m)
     efg = np.searchsorted(smp.group_element[groups], ei)               # each element's first group (chunk)
     acc = _Sums(smp.group_weight[groups], efg, smp.element_groups[ei], order, gfirst, smp.group_size[groups])
     acc.faces = _face_planes(smp.face[rows], nrm) if smp.face is not None else None
     acc.contact = contact if smp.face is not None else None
-    yield from _cast_batches(job, oi, ei, origins, F, shifts, ang, acc,
-                             f"{arr.name}: {min(start + m, job.progress.total)} vertices")
+    acc.back = np.zeros(m, dtype=np.int64) if texel else None
+    yield from _cast_batches(job, base, ei, origins, F, shifts, ang, acc,
+                             f"{arr.name}: {start + m:,} {'texels' if texel else 'vertices'}")
+    if texel:
+        job.back_fraction[oi][ei] = acc.back / np.maximum(acc.cnt, 1)
     lobe = sh.cosine_lobe(nrm[gfirst], order) * INV_PI
     T[ei, :nn] = _weighted(lobe - acc.occ / np.maximum(acc.n, 1)[:, None], acc.weights(), efg)
     job.counts.append(acc.cnt)
@@ -132,6 +147,7 @@ class _Sums:
         self.occ = np.zeros((len(w), order * order))
         self.n = np.zeros(len(w), dtype=np.int64)
         self.cnt = np.zeros(len(local), dtype=np.int64)
+        self.back = None          # texels: rays per element that hit the back of a face
 
     def weights(self):
         """The groups' weights renormalized over those that cast rays (all of them once N_e >= groups)."""
@@ -197,8 +213,21 @@ def _add_hits(acc, dirs, hitmask, pick, order):
     acc.occ[used] += sh.row_sums(comps[0], comps[1], comps[2], mask, order)
 
 
-def _cast_batches(job, oi, ei, origins, F, shifts, ang, acc, msg):
-    """Cast the adaptive batches of elements ``ei`` into the per-sample sums ``acc``."""
+def _back_faces(job, tri, o, d):
+    """Which rays (o (R, 3), d (3, R)) hit the back of a face, from the hits ``tri`` of a cast (re-cast for the
+    hit triangles when the cast only tested visibility)."""
+    h = np.flatnonzero(tri >= 0)
+    back = np.zeros(len(tri), dtype=bool)
+    if not h.size:
+        return back
+    th = tri[h] if job.need_hits else job.backend.cast(o[h], np.ascontiguousarray(d[:, h])[:, :, None], True)[0]
+    got = th >= 0                      # (a hit at distance ~0 may not repeat: counted as front-facing)
+    back[h[got]] = np.einsum("ji,ij->i", d[:, h[got]].astype(np.float64), job.geo.tri_normals[th[got]]) > 0
+    return back
+
+
+def _cast_batches(job, base, ei, origins, F, shifts, ang, acc, msg):
+    """Cast the adaptive batches of elements ``ei`` (gather rows ``base`` + element) into the sums ``acc``."""
     m, order, prog = ei.size, job.order, job.progress
     prev, calm, active = None, np.zeros(m, dtype=bool), np.arange(m)
     recs = []
@@ -222,6 +251,8 @@ def _cast_batches(job, oi, ei, origins, F, shifts, ang, acc, msg):
         acc.cnt[active] += L
         acc.n += np.bincount(pick.ravel(), minlength=len(acc.n))
         hitmask = (tri >= 0).reshape(active.size, L)
+        if acc.back is not None:
+            acc.back[active] += _back_faces(job, tri, o, dirs.reshape(3, -1)).reshape(active.size, L).sum(axis=1)
         if acc.contact is not None and acc.contact.any():
             hitmask |= acc.contact[rs].reshape(active.size, L)      # touching another surface: occluded
         if hitmask.any():
@@ -237,8 +268,7 @@ def _cast_batches(job, oi, ei, origins, F, shifts, ang, acc, msg):
         r = np.concatenate([h[0] for h in recs])
         s = np.concatenate([h[1] for h in recs])
         rays_per_weight = acc.n[s] / acc.weights()[s]          # a hit ray of group g weighs w_g / n_g
-        voff = int(job.geo.vertex_offset[oi])
-        job.entries.append(bounce.gather_entries(job.geo, voff + ei[r], *(np.concatenate([h[j] for h in recs])
+        job.entries.append(job.gather(job.geo, base + ei[r], *(np.concatenate([h[j] for h in recs])
                                                                           for j in range(2, 6)), rays_per_weight))
 
 

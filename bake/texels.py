@@ -258,7 +258,8 @@ class TexelSamples:
     ``texels`` (N,) flat texel indices, ``positions`` / ``normals`` (N, 3) world space (unit shading normals),
     ``valid`` (N,) False where the shading normal is zero or not finite, ``corner_vertex`` (N,) a vertex of the
     sample's triangle (evaluated mesh), ``border`` (N,) bool,
-    ``overlaps`` (texels with overlapping UVs) and ``warnings``."""
+    ``overlaps`` (texels with overlapping UVs) and ``warnings``; ``tri_vertices`` (T, 3) and ``tri_uv`` (T, 3, 2)
+    the evaluated mesh's loop triangles and their corners' UVs (to look up texels at ray hits)."""
 
     def __init__(self, name, mesh_name, resolution, uv_map, raster, positions, normals, valid, corner_vertex,
                  warnings):
@@ -275,6 +276,8 @@ class TexelSamples:
         self.valid = valid
         self.corner_vertex = corner_vertex
         self.warnings = warnings
+        self.tri_vertices = np.zeros((0, 3), dtype=np.int64)
+        self.tri_uv = np.zeros((0, 3, 2))
 
     def __len__(self):
         return len(self.texels)
@@ -382,5 +385,6 @@ def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):
                         "non-overlapping UV map (UV > Lightmap Pack)")
     if not len(raster):
         warnings.append(f"{where}: the UV map covers no texel at resolution {R}: raise the resolution")
-    return TexelSamples(obj.name, obj.data.name, R, uv_name, raster, positions, nrm, ok, verts[tri, 0],
-                        warnings)
+    out = TexelSamples(obj.name, obj.data.name, R, uv_name, raster, positions, nrm, ok, verts[tri, 0], warnings)
+    out.tri_vertices, out.tri_uv = verts.astype(np.int64), uv[loops]
+    return out

@@ -58,7 +58,7 @@ import time
 import numpy as np
 
 from .. import sh  # noqa: F401  (bench_bake reads T.sh)
-from . import albedo, auto, bounce, estimate, schema, storage
+from . import albedo, auto, bounce, estimate, lightmap, schema, storage, texels
 from . import mesh as meshdata
 from . import plan as bakeplan
 from . import rays as raycast
@@ -155,7 +155,10 @@ def _resolve(context_or_scene):
     return scene, vl, dg
 
 
-def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
+VERTEX, TEXEL = 'VERTEX', lightmap.KIND       # the kinds of sample points: keys (kind, object index) of a bake
+
+
+def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light_maps=None):
     """Bake transfer for ``objects`` (mesh objects); a generator of steps.
 
     Yields ``(fraction, message, rays)`` after each chunk of work (fraction in [0, 1], rays cast so far) and returns
@@ -164,8 +167,15 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
     exception leaves every mesh as it was. Raises BakeError for problems a user can fix.
 
     ``plan``: the :class:`~.plan.BakePlan` (order, suns, lightings) built by the caller; None builds it from the
-    scene (``plan.build_plan``). The stages: scene geometry -> samples (``samples.corner_samples``) -> ray backend
+    scene (``plan.build_plan``). ``light_maps``: a :class:`~.lightmap.LightMaps` naming the objects baked per texel
+    into light maps (their results are :class:`~.lightmap.TexelResult`); the others bake per vertex. The stages:
+    scene geometry -> samples (``samples.corner_samples``, ``lightmap.as_samples``) -> ray backend
     (``rays.make_backend``) -> estimators (``estimate``) -> bounces (``bounce``) -> results and storage.
+
+    Interreflected texels gather bounced light from the hit surface's **vertex** transfer (every object, light-mapped
+    or not, also gets a vertex transfer for the bounces): bounce light is smooth, so the vertices carry it well,
+    while a texel's own direct light and shadows (bounce 0) are sharp and per texel; texel-to-texel bounces would
+    make the bounce system as large as the light maps for little gain.
     """
     t_start = time.perf_counter()
     settings = BakeSettings(**vars(settings)) if isinstance(settings, BakeSettings) else BakeSettings(**settings)
@@ -173,13 +183,18 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
     scene, view_layer, depsgraph = _resolve(context_or_scene)
     objects = list(objects)
     check_receivers(objects, depsgraph)
+    light_maps = light_maps if light_maps is not None else lightmap.LightMaps()
+    light_maps.check()
+    texel_samples = light_maps.samples(objects, depsgraph)          # raises for bad UVs before any work
     plan = plan if plan is not None else bakeplan.build_plan(scene, settings)
     settings.order = plan.order
     result = BakeResult(settings)
     result.warnings.extend(plan.warnings)
     result.auto_order = dict(plan.auto) if plan.auto is not None else None
     result.sun_directions = plan.sun_directions
-    geo, by_name = _geometry(depsgraph, view_layer, objects, settings, result.warnings)
+    for ts in texel_samples.values():
+        result.warnings.extend(ts.warnings)
+    geo, by_name = _geometry(depsgraph, view_layer, objects, settings, result.warnings, set(texel_samples))
     if settings.mode == 'INTERREFLECTED':
         measured = albedo.measure(geo, depsgraph)
         result.warnings.extend(measured.warnings)
@@ -187,37 +202,69 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
         yield 0.0, measured.summary(), 0
     yield 0.0, f"evaluated {len(geo.objects)} objects, {geo.vertex_count} vertices, {len(geo.triangles)} triangles", 0
     cast_objects, skip = _ray_objects(geo, objects, settings, result)
-    every = settings.mode == 'INTERREFLECTED'           # interreflection gathers from every evaluated vertex
-    nudge = NUDGE_BIASES * scene_bias(geo.diagonal)
-    samples = {oi: smp.object_samples(geo.objects[oi], every, by_name.get(geo.objects[oi].name), depsgraph, nudge)
-               for oi in cast_objects}
-    job, T0 = yield from _bounce0(geo, samples, skip, settings, plan, result.warnings)
-    receivers = [geo.index_of(ob.name) for ob in objects]
+    samples, receivers, bases, gather = _all_samples(geo, objects, cast_objects, settings, by_name, depsgraph,
+                                                     texel_samples)
+    job, T0 = yield from _bounce0(geo, samples, skip, settings, plan, result.warnings, bases, gather)
     if settings.mode == 'INTERREFLECTED':
-        final = yield from _interreflect(geo, T0, job.entries, settings.bounces, receivers, plan.order ** 2)
+        final = yield from _interreflect(geo, T0, job.entries, settings.bounces, receivers, plan.order ** 2, bases)
     else:
-        final = {oi: T0[oi] for oi in receivers}
-    final = {oi: geo.objects[oi].original_values(T) for oi, T in final.items()}   # rows of the original vertices
+        final = {key: T0[key] for key in receivers}
+    final = {(kind, oi): geo.objects[oi].original_values(T) if kind == VERTEX else T   # original vertices' rows
+             for (kind, oi), T in final.items()}
     if settings.mode != 'INTERREFLECTED':
         if plan.shadow_aware:
             _shadow_aware_order(plan, settings, result, final, receivers)
-    _fill_result(result, geo, receivers, final, job)
+    _fill_result(result, geo, receivers, final, job, texel_samples, light_maps.margin)
     result.seconds = time.perf_counter() - t_start
     if write:
-        _commit(result)
+        _commit(result, light_maps.margin)
     return result
 
 
-def _geometry(depsgraph, view_layer, objects, settings, warnings):
+def _all_samples(geo, objects, cast_objects, settings, by_name, depsgraph, texel_samples):
+    """({(kind, object index): samples.Samples}, the receivers' keys, {texel key: first row in the bounce system},
+    the gather function of the hit rays).
+
+    Texel samples for the light-mapped objects, their rows after the scene's vertices in the bounce system; vertex
+    samples for the objects that get a vertex transfer: the vertex-baked receivers, and for interreflection every
+    other object too (it gathers from every evaluated vertex; hits on light-mapped objects gather from their
+    texels, ``lightmap.TexelGather``)."""
+    samples, receivers, bases, row = {}, [], {}, geo.vertex_count
+    for ob in objects:
+        oi = geo.index_of(ob.name)
+        key = (TEXEL if ob.name in texel_samples else VERTEX, oi)
+        if key[0] == TEXEL:
+            samples[key] = lightmap.as_samples(texel_samples[ob.name])
+            bases[key] = row
+            row += samples[key].element_count
+        receivers.append(key)
+    every = settings.mode == 'INTERREFLECTED'
+    gather = bounce.gather_entries
+    texel_mapped = {oi for _kind, oi in bases}
+    if every and bases:
+        gather = lightmap.TexelGather(geo, {oi: (texel_samples[geo.objects[oi].name], bases[(TEXEL, oi)])
+                                            for _kind, oi in bases}, row)
+        texel_mapped = gather.mapped
+    nudge = NUDGE_BIASES * scene_bias(geo.diagonal)
+    for oi in cast_objects:
+        if oi not in texel_mapped:
+            arr = geo.objects[oi]
+            samples[(VERTEX, oi)] = smp.object_samples(arr, every, by_name.get(arr.name), depsgraph, nudge)
+    return samples, receivers, bases, gather
+
+
+def _geometry(depsgraph, view_layer, objects, settings, warnings, texel_names=()):
     """The SceneGeometry the bake casts against (receivers first; the occluders ``mesh.occluder_objects`` picks
-    and the instances unless UNSHADOWED; its warnings into ``warnings``) and the objects by name."""
+    and the instances unless UNSHADOWED; its warnings into ``warnings``) and the objects by name. The original
+    vertices are mapped for the vertex-baked receivers only (light maps bake the evaluated surface)."""
     names = [ob.name for ob in objects]
+    mapped = [n for n in names if n not in texel_names]
     try:
         if settings.mode == 'UNSHADOWED':
-            extra, geo = [], meshdata.scene_geometry(depsgraph, objects, receivers=names)
+            extra, geo = [], meshdata.scene_geometry(depsgraph, objects, receivers=mapped)
         else:
             extra = [o for o in meshdata.occluder_objects(view_layer, warnings) if o.name not in names]
-            geo = meshdata.scene_geometry(depsgraph, objects + extra, instances=True, receivers=names)
+            geo = meshdata.scene_geometry(depsgraph, objects + extra, instances=True, receivers=mapped)
     except meshdata.modifiers.ModifierError as ex:
         raise BakeError(str(ex)) from None
     return geo, {ob.name: ob for ob in objects + extra}
@@ -242,35 +289,48 @@ def _ray_objects(geo, objects, settings, result):
     return cast_objects, skip
 
 
-def _bounce0(geo, samples, skip, settings, plan, warnings):
-    """The bounce-0 transfer (E, n*n + suns) of every sampled object (a sub-generator): (estimate.Job, {oi: T});
-    a fallback of the ray backend warns into ``warnings``."""
+def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
+    """The bounce-0 transfer (E, n*n + suns) of every sample set (a sub-generator): (estimate.Job,
+    {(kind, oi): T}); texel sets gather into the rows ``bases``; a fallback of the ray backend warns into
+    ``warnings``."""
     sun_dirs = plan.sun_directions
-    ray_elements = sum(int(np.count_nonzero(s.counts)) for oi, s in samples.items() if oi not in skip)
-    backend = raycast.make_backend(geo, settings.backend, warnings) if len(skip) < len(samples) else None
+    ray_elements = sum(int(np.count_nonzero(s.counts)) for (_k, oi), s in samples.items() if oi not in skip)
+    cast = any(oi not in skip for _kind, oi in samples)
+    backend = raycast.make_backend(geo, settings.backend, warnings) if cast else None
     job = estimate.Job(backend, geo, settings, plan.order, sun_dirs, scene_bias(geo.diagonal),
                        batch_bounds(settings.samples, settings.first_batch if settings.adaptive else None),
                        estimate.Progress(ray_elements))
+    job.gather = gather
     T0 = {}
     try:
-        for oi, s in samples.items():
+        for key, s in samples.items():
+            oi = key[1]
             if oi in skip:
-                T0[oi] = estimate.unshadowed(s, plan.order, sun_dirs)
+                T0[key] = estimate.unshadowed(s, plan.order, sun_dirs)
             else:
-                T0[oi] = yield from estimate.shadowed(job, oi, s)
+                T0[key] = yield from estimate.shadowed(job, oi, s, bases.get(key))
     finally:
         if backend is not None:
             backend.close()
     return job, T0
 
 
-def _interreflect(geo, T0, entries, bounces, receivers, nn):
-    """The bounced RGB transfer of the receivers (a sub-generator): {oi: (V, 3 (n*n + suns))}, SH channel-major,
-    then the suns' channels."""
+def _rows(geo, key, bases, T0):
+    """The rows of a sample set in the bounce system: the object's vertices, or its texels after all vertices."""
+    kind, oi = key
+    if kind == VERTEX:
+        return slice(int(geo.vertex_offset[oi]), int(geo.vertex_offset[oi + 1]))
+    return slice(bases[key], bases[key] + len(T0[key]))
+
+
+def _interreflect(geo, T0, entries, bounces, receivers, nn, bases):
+    """The bounced RGB transfer of the receivers (a sub-generator): {key: (E, 3 (n*n + suns))}, SH channel-major,
+    then the suns' channels. Texels gather from the vertices and nothing gathers from them (their rows follow the
+    vertices)."""
     kk = next(iter(T0.values())).shape[1] if T0 else nn
-    Tall0 = np.zeros((geo.vertex_count, kk))
-    for oi, T in T0.items():
-        Tall0[geo.vertex_offset[oi]:geo.vertex_offset[oi + 1]] = T
+    Tall0 = np.zeros((geo.vertex_count + sum(len(T0[key]) for key in bases), kk))
+    for key, T in T0.items():
+        Tall0[_rows(geo, key, bases, T0)] = T
     steps = bounce.bounce_steps(Tall0, entries, bounces)
     while True:
         try:
@@ -280,23 +340,29 @@ def _interreflect(geo, T0, entries, bounces, receivers, nn):
             break
         yield 0.95 + 0.05 * b / max(1, nb), f"bounce {b}/{nb}", 0
     final = {}
-    for oi in receivers:
-        Xo = X[geo.vertex_offset[oi]:geo.vertex_offset[oi + 1]]
-        final[oi] = np.concatenate([Xo[:, :, :nn].reshape(len(Xo), 3 * nn),
+    for key in receivers:
+        Xo = X[_rows(geo, key, bases, T0)]
+        final[key] = np.concatenate([Xo[:, :, :nn].reshape(len(Xo), 3 * nn),
                                     Xo[:, :, nn:].transpose(0, 2, 1).reshape(len(Xo), 3 * (kk - nn))], axis=1)
     return final
 
 
-def _fill_result(result, geo, receivers, final, job):
-    """Per-object results, ray counts and warnings into ``result``."""
+def _fill_result(result, geo, receivers, final, job, texel_samples, margin):
+    """Per-object results (vertices: ObjectResult; texels: lightmap.TexelResult), ray counts and warnings into
+    ``result``."""
     result.rays = job.progress.rays
     result.sun_rays = job.progress.sun_rays
     cast_counts = np.concatenate(job.counts) if job.counts else np.zeros(0)
     result.rays_per_vertex = float(cast_counts.mean()) if cast_counts.size else 0.0
-    for oi in receivers:
+    for kind, oi in receivers:
         arr = geo.objects[oi]
+        if kind == TEXEL:
+            ts = texel_samples[arr.name]
+            back = job.back_fraction.get(oi, np.zeros(len(ts)))
+            result.objects.append(lightmap.texel_result(ts, final[(kind, oi)], back, margin, result.warnings))
+            continue
         zero = arr.original_invalid()
-        result.objects.append(ObjectResult(arr.name, arr.mesh_name, np.asarray(final[oi], dtype=np.float32), zero))
+        result.objects.append(ObjectResult(arr.name, arr.mesh_name, np.asarray(final[(kind, oi)], np.float32), zero))
         if arr.vertex_count == 0:
             result.warnings.append(f"'{arr.name}': the mesh has no vertices: nothing to bake")
         elif zero:
@@ -365,12 +431,30 @@ def _shadow_aware_order(plan, settings, result, final, receivers):
     settings.order = chosen
 
 
-def _commit(result):
-    """Write every object's transfer, all or nothing (restores every mesh if any write fails)."""
-    import bpy
+def _meta(result, r):
+    """The metadata both stores record for object result ``r``."""
     s = result.settings
+    meta = dict(order=s.order, mode=s.mode, samples=s.samples if s.mode != 'UNSHADOWED' else 0,
+                bounces=s.bounces if s.mode == 'INTERREFLECTED' else 0, channels=s.channels,
+                rays=int(result.rays), seconds=float(result.seconds), adaptive=bool(s.adaptive and s.mode != 'UNSHADOWED'),
+                rays_per_vertex=float(result.rays_per_vertex), no_rays=r.name in result.no_ray_objects,
+                suns=len(result.sun_directions), sun_directions=result.sun_directions.ravel().tolist())
+    if result.auto_order is not None:
+        meta.update(auto_order=True, error_budget=float(s.error_budget),
+                    predicted_error=-1.0 if result.auto_order["predicted"] is None else
+                    100.0 * float(result.auto_order["predicted"]))
+    return meta
+
+
+def _commit(result, margin=texels.DEFAULT_MARGIN):
+    """Write every object's transfer, all or nothing: the vertex stores (restored if any write fails), then the light
+    maps (the vertex stores are restored if they cannot be made); last, the light-map images of vertex-baked objects
+    are dropped (their transfer now lives in attributes)."""
+    import bpy
+    vertex = [r for r in result.objects if not isinstance(r, lightmap.TexelResult)]
+    texel = [r for r in result.objects if isinstance(r, lightmap.TexelResult)]
     meshes = []
-    for r in result.objects:
+    for r in vertex:
         me = bpy.data.meshes.get(r.mesh_name)
         ob = bpy.data.objects.get(r.name)
         if me is None or ob is None or ob.data != me:
@@ -382,25 +466,16 @@ def _commit(result):
     snaps = [storage.snapshot(me) for me in meshes]
     done = []
     try:
-        for me, r in zip(meshes, result.objects):
+        for me, r in zip(meshes, vertex):
             done.append(me)
-            meta = dict(order=s.order, mode=s.mode, domain='POINT', sampling=smp.SAMPLING,
-                        samples=s.samples if s.mode != 'UNSHADOWED' else 0,
-                        bounces=s.bounces if s.mode == 'INTERREFLECTED' else 0, channels=s.channels,
-                        rays=int(result.rays), seconds=float(result.seconds),
-                        adaptive=bool(s.adaptive and s.mode != 'UNSHADOWED'),
-                        rays_per_vertex=float(result.rays_per_vertex),
-                        no_rays=r.name in result.no_ray_objects,
-                        suns=len(result.sun_directions), sun_directions=result.sun_directions.ravel().tolist())
-            if result.auto_order is not None:
-                meta.update(auto_order=True, error_budget=float(s.error_budget),
-                            predicted_error=-1.0 if result.auto_order["predicted"] is None else
-                            100.0 * float(result.auto_order["predicted"]))
-            storage.write_transfer(me, r.transfer, meta)
+            storage.write_transfer(me, r.transfer, dict(_meta(result, r), domain='POINT', sampling=smp.SAMPLING))
+        if texel:
+            lightmap.commit(texel, [_meta(result, r) for r in texel], margin)
     except BaseException:
         for me, snap in zip(done, snaps):
             storage.restore(me, snap)
         raise
+    lightmap.drop_replaced([r.name for r in vertex])
     result.written = True
 
 
@@ -415,6 +490,8 @@ def run(steps, progress=None):
             progress(*step)
 
 
-def bake(context_or_scene, objects, settings=None, progress=None, write=True, plan=None):
-    """Run :func:`bake_steps` to the end; returns the BakeResult."""
-    return run(bake_steps(context_or_scene, objects, settings or BakeSettings(), write=write, plan=plan), progress)
+def bake(context_or_scene, objects, settings=None, progress=None, write=True, plan=None, light_maps=None):
+    """Run :func:`bake_steps` to the end; returns the BakeResult (what the bake operator does, without the undo
+    step and the report)."""
+    return run(bake_steps(context_or_scene, objects, settings or BakeSettings(), write=write, plan=plan,
+                          light_maps=light_maps), progress)

@@ -54,7 +54,8 @@ def prt_map(sc, ground, R, samples):
     """(lighting (R * R, 3), seconds, rays, peak RSS growth MB, image MB)."""
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0 = time.perf_counter()
-    res = T.run(LM.bake_steps(bpy.context, [ground], dict(order=3, samples=samples, mode='SHADOWED'), resolution=R))
+    res = T.bake(bpy.context, [ground], dict(order=3, samples=samples, mode='SHADOWED', adaptive=False),
+                 light_maps=LM.LightMaps([ground.name], R))
     secs = time.perf_counter() - t0
     rss = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024.0
     values, meta = LM.read_transfer(ground.data)

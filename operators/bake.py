@@ -126,14 +126,9 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                                      auto_mode=self.auto_mode)
 
     def _steps(self, context, objects):
-        if self.target == 'TEXELS':
-            return lightmap.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map,
-                                       density=self.texel_density)
-        if self.target == 'AUTO':
-            return targets.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map,
-                                      density=self.texel_density)
         settings = self._settings()
-        return transfer.bake_steps(context, objects, settings, plan=bakeplan.build_plan(context.scene, settings))
+        return targets.bake_steps(context, objects, settings, self.target, self.resolution, self.uv_map,
+                                  self.texel_density, plan=bakeplan.build_plan(context.scene, settings))
 
     def _finish(self, context, result):
         baked = [context.scene.objects.get(r.name) for r in result.objects]
@@ -141,7 +136,6 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         for w in result.warnings:
             self.report({'WARNING'}, w)
         self.report({'INFO'}, finish_message(result))
-        lightmap.drop_replaced(result)
         for line in lightmap.report_lines(result):
             self.report({'INFO'}, line)
         return {'FINISHED'}

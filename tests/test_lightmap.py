@@ -291,13 +291,15 @@ class TexelSamplesTest(unittest.TestCase):
 # ----------------------------------------------------------------------------------------------------------------
 # Texel bakes
 
-def cycles_image_bake(obj, R, samples=128):
-    """Cycles Diffuse (Direct, no Color) image bake of obj over its active UV map: (R * R, 3), row 0 = v 0."""
+def cycles_image_bake(obj, R, samples=128, passes=frozenset({'DIRECT'}), diffuse_bounces=4):
+    """Cycles Diffuse (``passes``, no Color) image bake of obj over its active UV map: (R * R, 3), row 0 = v 0."""
     b = sup.bpy()
     scene = b.context.scene
     scene.render.engine = 'CYCLES'
     c = scene.cycles
     c.device, c.samples, c.use_denoising, c.seed = 'CPU', samples, False, 1
+    c.diffuse_bounces = diffuse_bounces
+    c.max_bounces = max(c.max_bounces, diffuse_bounces)
     if hasattr(c, "use_adaptive_sampling"):
         c.use_adaptive_sampling = False
     img = b.data.images.new("cycles_ref", R, R, alpha=True, float_buffer=True, is_data=True)
@@ -309,7 +311,7 @@ def cycles_image_bake(obj, R, samples=128):
         added.append((m, n))
     try:
         sup.select_only([obj])
-        r = b.ops.object.bake(type='DIFFUSE', pass_filter={'DIRECT'}, target='IMAGE_TEXTURES', margin=0)
+        r = b.ops.object.bake(type='DIFFUSE', pass_filter=set(passes), target='IMAGE_TEXTURES', margin=0)
         assert r == {'FINISHED'}, r
         px = np.empty(R * R * 4, np.float32)
         img.pixels.foreach_get(px)
@@ -387,6 +389,7 @@ class TexelBakeCase(unittest.TestCase):
         harness.ensure_addon()
         cls.T = harness.addon_module('bake.transfer')
         cls.lm = harness.addon_module('bake.lightmap')
+        cls.targets = harness.addon_module('bake.targets')
         cls.images = harness.addon_module('bake.images')
 
     def setUp(self):
@@ -400,7 +403,7 @@ class TexelBakeCase(unittest.TestCase):
     def bake(self, objects, expect='FINISHED', **kw):
         b = sup.bpy()
         sup.select_only(objects)
-        args = dict(target='TEXELS', resolution=self.R, order=3, samples=256, mode='SHADOWED')
+        args = dict(target='TEXELS', resolution=self.R, order=3, samples=256, mode='SHADOWED', adaptive=False)
         args.update(kw)
         self.assertEqual(b.ops.prt.bake_transfer(**args), {expect})
 
@@ -434,6 +437,33 @@ class GroundAgainstCyclesTest(TexelBakeCase):
             self.assertLessEqual(e, 1.15 * f, f"order {n}")
         self.assertLess(errs[3][0], 0.5 * err_vertex)
         self.assertGreater(err_vertex, 0.03)          # the vertex bake cannot show the shadow (the case is real)
+
+    def test_interreflected_ground_under_sphere(self):
+        """Interreflected per texel against Cycles Direct+Indirect (2 diffuse bounces). The floor: the order's
+        exact shadowed transfer (``floor_lighting``) plus Cycles' own indirect light (Direct+Indirect minus Direct),
+        what a perfect order-3 direct part with exact, unlimited-order bounces would give: a lower bound of the SH
+        floor (its indirect part has no truncation and shares the reference's noise), hence 1.3x instead of the
+        shadowed test's 1.15x. Gathering the ground's bounces from its 4 vertices instead of its texels measured
+        1.95 % here (the sphere's underside then sees a lit ground where its shadow lies)."""
+        R = self.R
+        both = cycles_image_bake(self.ground, R, samples=128, passes={'DIRECT', 'INDIRECT'}, diffuse_bounces=2)
+        direct = cycles_image_bake(self.ground, R, samples=128)
+        L = harness.addon_module('bake.lighting').scene_lighting(self.scene)
+        floor = floor_lighting(self.ground, self.sphere, R, 3, L) + (both - direct)
+        self.bake([self.ground], mode='INTERREFLECTED', bounces=2, samples=1024)
+        ours = self.texel_lighting(self.ground)
+        mode = self.lm.read_transfer(self.ground.data)[1]["mode"]
+        self.bake([self.ground], target='VERTICES', mode='INTERREFLECTED', bounces=2, samples=1024)
+        vert = vertex_lighting_at_texels(self.ground, sup.prt_lighting(self.ground), R)
+        e, f, ev = sup.rel_rms(ours, both), sup.rel_rms(floor, both), sup.rel_rms(vert, both)
+        indirect = float(np.mean(both - direct) / np.mean(both))
+        print(f"\ninterreflected ground under a sphere, {R}x{R} texels vs Cycles Direct+Indirect (128 spp, indirect "
+              f"{100 * indirect:.1f} % of the light): texels {100 * e:.2f} %, floor {100 * f:.2f} %, vertex bake "
+              f"{100 * ev:.2f} %")
+        self.assertEqual(mode, 'INTERREFLECTED')
+        self.assertGreater(indirect, 0.02)               # the bounce is there to be got right
+        self.assertLessEqual(e, 1.3 * f)
+        self.assertLess(e, 0.5 * ev)
 
 
 class TexelStorageTest(TexelBakeCase):
@@ -495,7 +525,7 @@ class TexelStorageTest(TexelBakeCase):
         b = sup.bpy()
         self.bake([self.ground], order=3)
         before = self.snapshot()
-        steps = self.lm.bake_steps(b.context, [self.ground], dict(order=2, samples=64), resolution=8)
+        steps = self.targets.bake_steps(b.context, [self.ground], dict(order=2, samples=64), 'TEXELS', 8)
         next(steps)
         next(steps)
         steps.close()                                             # cancel
@@ -511,7 +541,7 @@ class TexelStorageTest(TexelBakeCase):
         self.images.new_float_image = failing
         try:
             with self.assertRaises(self.T.BakeError) as cm:
-                self.T.run(self.lm.bake_steps(b.context, [self.ground], dict(order=3, samples=16), resolution=8))
+                self.T.run(self.targets.bake_steps(b.context, [self.ground], dict(order=3, samples=16), 'TEXELS', 8))
         finally:
             self.images.new_float_image = real
         self.assertIn("nothing was changed", str(cm.exception))
@@ -523,7 +553,7 @@ class TexelStorageTest(TexelBakeCase):
         self.bake([self.ground], order=3)
         before = self.snapshot()
         for kw, words in ((dict(resolution=0), "resolution 0"), (dict(resolution=65536), "resolution 65536"),
-                          (dict(uv_map="Lightmap"), "'Lightmap'"), (dict(mode='INTERREFLECTED'), "Vertices")):
+                          (dict(uv_map="Lightmap"), "'Lightmap'")):
             with self.subTest(**kw):
                 sup.select_only([self.ground])
                 with self.assertRaises(RuntimeError) as cm:         # an operator's error report, in background
@@ -537,7 +567,7 @@ class TexelStorageTest(TexelBakeCase):
             me.uv_layers["UVMap"].data.foreach_set("uv", np.full_like(uv, bad))
             me.update()
             with self.assertRaises(self.T.BakeError) as cm:
-                self.T.run(self.lm.bake_steps(b.context, [self.ground], dict(order=3), resolution=8))
+                self.T.run(self.targets.bake_steps(b.context, [self.ground], dict(order=3), 'TEXELS', 8))
             self.assertIn("'Ground'", str(cm.exception))
             me.uv_layers["UVMap"].data.foreach_set("uv", uv)
             me.update()
@@ -599,6 +629,53 @@ class TexelVisibilityTest(TexelBakeCase):
         self.assertLess(lit[under].max(), lit[clear].max())
 
 
+class TexelEngineTest(TexelBakeCase):
+    """Texels are one more kind of sample of the one bake: every mode, adaptive sampling and Auto Order per texel,
+    results independent of the step size."""
+    R = 16
+
+    def texel_bake(self, **kw):
+        b = sup.bpy()
+        args = dict(order=3, samples=64, mode='SHADOWED', adaptive=False)
+        args.update(kw)
+        res = self.T.bake(b.context, [self.ground], args, light_maps=self.lm.LightMaps([self.ground.name], self.R))
+        return res, self.lm.read_transfer(self.ground.data)
+
+    def test_step_size_independent(self):
+        for mode in ('UNSHADOWED', 'SHADOWED', 'INTERREFLECTED'):
+            for adaptive in (False, True):
+                with self.subTest(mode=mode, adaptive=adaptive):
+                    _, (big, meta) = self.texel_bake(mode=mode, adaptive=adaptive, chunk_rays=1 << 16)
+                    _, (small, _) = self.texel_bake(mode=mode, adaptive=adaptive, chunk_rays=333)
+                    self.assertEqual(big.shape, (self.R ** 2, 9 * (3 if mode == 'INTERREFLECTED' else 1)))
+                    self.assertEqual(meta["mode"], mode)
+                    np.testing.assert_array_equal(small, big)
+
+    def test_adaptive_per_texel(self):
+        sh = harness.addon_module('sh')
+        fixed, (T_fixed, _) = self.texel_bake(samples=256)
+        adaptive, (T_ad, meta) = self.texel_bake(samples=256, adaptive=True)
+        self.assertTrue(meta["adaptive"])
+        self.assertLess(adaptive.rays, 0.9 * fixed.rays)          # texels that see only sky stop after 32 rays
+        # A texel whose first batch hits nothing keeps the exact analytic transfer of the plane's normal +Z.
+        lobe = sh.cosine_lobe(np.array([[0.0, 0.0, 1.0]]), 3)[0] / np.pi
+        exact = np.all(np.abs(T_ad - lobe) < 1e-6, axis=1)
+        exact_fixed = np.all(np.abs(T_fixed - lobe) < 1e-6, axis=1)
+        self.assertGreaterEqual(int(exact.sum()), 16)
+        self.assertGreater(int(exact.sum()), int(exact_fixed.sum()))    # 256 rays of the fixed bake see the sphere
+        err = np.linalg.norm(T_ad - T_fixed, axis=1).max() / np.linalg.norm(lobe)
+        self.assertLess(err, 0.1)
+
+    def test_auto_order_per_texel(self):
+        res, (T, meta) = self.texel_bake(order=0, samples=128)
+        self.assertTrue(meta["auto_order"])
+        n = int(meta["order"])
+        self.assertEqual(res.settings.order, n)
+        self.assertGreaterEqual(n, int(res.auto_order["lighting_order"]))
+        self.assertEqual(T.shape, (self.R ** 2, n * n))
+        self.assertIn("shadowed transfer", res.auto_order["basis"])
+
+
 class AutoTargetTest(TexelBakeCase):
     R = 32
 
@@ -613,8 +690,7 @@ class AutoTargetTest(TexelBakeCase):
         ground_T, _ = self.lm.read_transfer(self.ground.data)
         sup.select_only([self.sphere])
         b.ops.prt.clear_transfer()
-        tex, vert, why = targets.choose([self.ground, self.sphere], b.context.evaluated_depsgraph_get(),
-                                        self.T.BakeSettings(**settings), self.R)
+        tex, vert, why = targets.choose([self.ground, self.sphere], b.context.evaluated_depsgraph_get(), self.R)
         self.assertEqual(([o.name for o in tex], [o.name for o in vert]), (["Ground"], ["Sphere"]))
         self.assertIn("no UV map", why[1])
         self.assertIn("texels (4 vertices", why[0])
@@ -631,14 +707,10 @@ class AutoTargetTest(TexelBakeCase):
         try:
             with self.assertRaises(self.T.BakeError):
                 self.T.run(targets.bake_steps(b.context, [self.ground, self.sphere],
-                                              self.T.BakeSettings(order=2, samples=16), self.R))
+                                              self.T.BakeSettings(order=2, samples=16), 'AUTO', self.R))
         finally:
             self.images.new_float_image = real
         self.assertEqual((sup.state(self.sphere.data), sup.state(self.ground.data)), before)
-        # Interreflected: every object to vertices.
-        _, vert, why = targets.choose([self.ground], b.context.evaluated_depsgraph_get(),
-                                      self.T.BakeSettings(mode='INTERREFLECTED'), self.R)
-        self.assertEqual(vert, [self.ground])
 
 
 def cycles_emit_bake(obj, R, samples=4):
