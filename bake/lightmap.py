@@ -168,7 +168,7 @@ def commit(texel_results, metas, margin=texels.DEFAULT_MARGIN):
         if me is None or ob is None or ob.data != me:
             raise BakeError(f"'{r.name}' or its mesh changed during the bake: bake again")
         m = dict(meta, uv_map=r.uv_map, texels=int(r.texels), invalid_filled=int(r.invalid), margin=int(margin),
-                 version=storage.VERSION)
+                 version=storage.VERSION, vertex_count=len(me.vertices))     # an edit of the mesh: out of date
         entries.append(dict(object=r.name, mesh=r.mesh_name, values=r.values, resolution=r.resolution, meta=m))
     if entries:
         images.commit(bpy, entries, storage.clear_transfer)

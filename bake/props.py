@@ -112,6 +112,14 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
     bake_auto_mode: BoolProperty(
         name="No Rays for Unoccluded Objects", description="Convex objects that nothing else can shade get their "
         "exact unshadowed transfer without casting rays (still baked, only faster)", default=False, options=_STATIC)
+    bake_target: EnumProperty(name="Target", description="Where the transfer is stored", items=schema.BAKE_TARGETS,
+                              default='VERTICES', options=_STATIC)
+    bake_resolution: IntProperty(name="Resolution", description=schema.RESOLUTION_DESCRIPTION,
+                                 default=schema.DEFAULT_RESOLUTION, min=1, soft_min=16, soft_max=4096,
+                                 options=_STATIC)
+    bake_texel_density: FloatProperty(name="Texels per Metre", description=schema.DENSITY_DESCRIPTION, default=0.0,
+                                      min=0.0, soft_max=256.0, options=_STATIC)
+    bake_uv_map: StringProperty(name="UV Map", description=schema.UV_MAP_DESCRIPTION, default="", options=_STATIC)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -121,7 +129,9 @@ def bake_operator_values(settings):
     """``prt.bake_transfer``'s properties from the scene's bake settings (order 0 = automatic)."""
     return dict(mode=settings.bake_mode, order=schema.AUTO_ORDER if settings.auto_order else settings.bake_order,
                 error_budget=settings.error_budget, samples=settings.bake_samples, adaptive=settings.bake_adaptive,
-                auto_mode=settings.bake_auto_mode, bounces=settings.bake_bounces)
+                auto_mode=settings.bake_auto_mode, bounces=settings.bake_bounces, target=settings.bake_target,
+                resolution=settings.bake_resolution, texel_density=settings.bake_texel_density,
+                uv_map=settings.bake_uv_map)
 
 
 def conversion_operator_values(settings):

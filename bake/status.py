@@ -7,7 +7,7 @@ Nothing here changes the scene. The panels import this module (and ``schema``) o
 import math
 import os
 
-from . import auto, daytime, lighting, nodes, schema, shading, stale, transfer, world
+from . import auto, daytime, images, lighting, nodes, schema, shading, stale, transfer, world
 from . import mesh as meshdata
 from .errors import WorldError
 
@@ -95,12 +95,17 @@ def eevee_summary(settings, suns):
         schema.eevee_note(settings.bake_order, channels, suns)
 
 
+def bake_meta(mesh):
+    """The bake metadata of a mesh from either store (vertex attributes or light-map images), or None."""
+    return transfer.read_meta(mesh) or images.read_meta(mesh)
+
+
 def object_state(scene, ob, occluders=None):
     """(text, icon) describing whether a mesh object is baked and still up to date, for the object list."""
     me = ob.data
     if me.users - int(me.use_fake_user) > 1:
         return "Mesh shared: make single user", 'ERROR'
-    meta = transfer.read_meta(me)
+    meta = bake_meta(me)
     if meta is None:
         return "Not baked", 'DOT'
     reasons = stale.stale_reasons(scene, ob, meta, occluders)
@@ -134,7 +139,7 @@ def stale_objects(scene, objects, view_layer):
     occluders = stale.occluder_signature(view_layer)
     out = []
     for ob in objects:
-        meta = transfer.read_meta(ob.data) if ob.type == 'MESH' else None
+        meta = bake_meta(ob.data) if ob.type == 'MESH' else None
         if meta is not None and stale.stale_reasons(scene, ob, meta, occluders):
             out.append(ob)
     return out
@@ -144,7 +149,7 @@ def measured_rays_per_second(meshes):
     """The median rays/s of the stored bakes (their own time and rays), or None when nothing was baked with rays."""
     rates = []
     for me in meshes:
-        meta = transfer.read_meta(me)
+        meta = bake_meta(me)
         if meta is not None and float(meta.get("seconds", 0)) > 0 and int(meta.get("rays", 0)) > 0:
             rates.append(int(meta["rays"]) / float(meta["seconds"]))
     return sorted(rates)[len(rates) // 2] if rates else None
@@ -182,7 +187,7 @@ class BakeInfo:
     """The stored bake of one object as the Last Bake panel shows it."""
 
     def __init__(self, scene, ob):
-        self.meta = meta = transfer.read_meta(ob.data)
+        self.meta = meta = bake_meta(ob.data)
         if meta is None:
             return
         self.mode = meta.get("mode", "?")
@@ -196,6 +201,8 @@ class BakeInfo:
         self.samples = int(meta.get("samples", 0))
         self.bounces = int(meta.get("bounces", 0))
         self.vertex_count = int(meta.get("vertex_count", 0))
+        self.texels = meta.get("target") == images.TARGET     # a light map: resolution, uv_map, images, texels
+        self.memory_mb = self.count * int(meta.get("resolution", 0)) ** 2 * 16 / 2 ** 20 if self.texels else 0.0
         self.edited = schema.edited_since_bake(ob.name, meta, len(ob.data.vertices))
         self.stale = stale.stale_message(ob.name, [r for r in stale.stale_reasons(scene, ob, meta) if r != "edited"])
         self.eevee_note = schema.eevee_note(self.order, self.channels, self.suns)

@@ -10,9 +10,7 @@ The bake's report says what it chose for each object and why.
 """
 
 from . import lightmap, transfer
-
-TARGETS = ('VERTICES', 'TEXELS', 'AUTO')
-TEXELS_PER_VERTEX = 64
+from .schema import TARGETS, TEXELS_PER_VERTEX  # noqa: F401
 
 
 def choose(objects, depsgraph, resolution):

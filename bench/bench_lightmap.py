@@ -108,13 +108,13 @@ def main():
     r = args.error_resolution
     ref, t_ref = cycles_map(ground, r, args.reference_spp)
     prt, t_prt, _rays, _rss, _mb = prt_map(sc, ground, r, S)
-    e_prt = sup.rel_error(prt, ref)
+    e_prt = sup.rel_rms(prt, ref)
     print(f"\nerror at {r}x{r} against Cycles {args.reference_spp} spp ({t_ref:.1f} s):")
     print(f"  PRT {S} rays: {100 * e_prt:.2f} % in {t_prt:.1f} s")
     rows, maps = [], {}
     for spp in [s for s in (16, 32, 64, 128, 256, 512) if s < args.reference_spp]:
         img, t = cycles_map(ground, r, spp)
-        e = sup.rel_error(img, ref)
+        e = sup.rel_rms(img, ref)
         rows.append((spp, e, t))
         maps[spp] = img
         print(f"  Cycles {spp:4d} spp: {100 * e:.2f} % in {t:.1f} s")

@@ -93,21 +93,13 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                        description="What the transfer captures: shadows, and light bounced between surfaces")
     bounces: IntProperty(name="Bounces", description="Times light bounces between the surfaces (Interreflected)",
                          default=2, min=0, soft_max=8)
-    target: EnumProperty(name="Target", default='VERTICES', description="Where the transfer is stored", items=(
-        ('VERTICES', "Vertices", "Color attributes per vertex: shadows as fine as the mesh"),
-        ('TEXELS', "Texels", "Float images over a UV map (a light map): shadows as fine as the texels, on low-poly "
-         "meshes too (Unshadowed and Shadowed)"),
-        ('AUTO', "Auto", "Per object: texels for low-poly objects with a UV map (fewer than one vertex per 64 "
-         "texels), vertices otherwise; the report says why"),
-    ))
-    resolution: IntProperty(name="Resolution", description="Light-map size in texels (square). About two texels "
-                            "per smallest shadow detail; 512 suits most objects", default=512,
-                            soft_min=16, soft_max=4096)
-    texel_density: FloatProperty(name="Texels per Metre", description="Light maps: when above 0, each object's "
-                                 "resolution gives this many texels per metre of its surface (even density across "
-                                 "objects) instead of Resolution", default=0.0, min=0.0, soft_max=256.0)
-    uv_map: StringProperty(name="UV Map", description="The UV map the light map covers (empty: the render-active "
-                           "one)", default="")
+    target: EnumProperty(name="Target", default='VERTICES', description="Where the transfer is stored",
+                         items=schema.BAKE_TARGETS)
+    resolution: IntProperty(name="Resolution", description=schema.RESOLUTION_DESCRIPTION,
+                            default=schema.DEFAULT_RESOLUTION, soft_min=16, soft_max=4096)
+    texel_density: FloatProperty(name="Texels per Metre", description=schema.DENSITY_DESCRIPTION, default=0.0,
+                                 min=0.0, soft_max=256.0)
+    uv_map: StringProperty(name="UV Map", description=schema.UV_MAP_DESCRIPTION, default="")
 
     _timer = None
     _job = None

@@ -676,6 +676,55 @@ class TexelEngineTest(TexelBakeCase):
         self.assertIn("shadowed transfer", res.auto_order["basis"])
 
 
+class TexelPanelTest(TexelBakeCase):
+    """The Bake panel's Target / Resolution / UV map, the scene settings the bake button takes, the Active Object's
+    Bake rows of a light map, and the Python API dropping the light maps a vertex bake replaces."""
+    R = 16
+
+    def draw(self, cls):
+        import test_ui
+        b = sup.bpy()
+        fake, rec = test_ui.panel_self(b, cls)
+        cls.draw(fake, test_ui.make_context(b))
+        return rec
+
+    def test_panel_fields_and_last_bake(self):
+        b = sup.bpy()
+        panels = harness.addon_module('ui.panels')
+        settings = self.scene.prt
+        sup.select_only([self.ground])
+        b.context.view_layer.objects.active = self.ground
+        rec = self.draw(panels.PRT_PT_bake)
+        drawn = [p for _d, p in rec.props()]
+        self.assertIn("bake_target", drawn)
+        self.assertNotIn("bake_resolution", drawn)                # vertices: no light-map fields
+        settings.bake_target, settings.bake_resolution = 'TEXELS', self.R
+        rec = self.draw(panels.PRT_PT_bake)
+        drawn = [p for _d, p in rec.props()]
+        self.assertIn("bake_resolution", drawn)
+        self.assertIn("bake_texel_density", drawn)
+        self.assertEqual([c.args["property"] for c in rec.of("prop_search")], ["bake_uv_map"])
+        values = dict(rec.operators())["prt.bake_transfer"]
+        self.assertEqual((values["target"], values["resolution"], values["uv_map"]), ('TEXELS', self.R, ""))
+        settings.bake_mode, settings.auto_order, settings.bake_order = 'SHADOWED', False, 2
+        settings.bake_samples = 32
+        self.assertEqual(b.ops.prt.bake_transfer(), {'FINISHED'})      # the scene settings: a 16x16 light map
+        meta = self.images.read_meta(self.ground.data)
+        self.assertEqual((meta["resolution"], meta["uv_map"], meta["order"]), (self.R, "UVMap", 2))
+        text = self.draw(panels.PRT_PT_bake_info).text()
+        for words in (f"Texels ({self.R}x{self.R})", "UVMap", f"{self.R ** 2:,} baked, 0 filled", "rays per texel",
+                      "'Ground PRT t0'"):
+            self.assertIn(words, text)
+        self.assertNotIn("edited", text.lower())
+        objects_text = self.draw(panels.PRT_PT_bake_objects).text()
+        self.assertIn("Shadowed, order 2", objects_text)
+        # The Python API: a vertex bake of the light-mapped ground drops its light-map images, as the operator does.
+        self.T.bake(b.context, [self.ground], dict(order=2, samples=8))
+        self.assertFalse(any(i.name.startswith("Ground PRT t") for i in b.data.images))
+        self.assertIsNone(self.images.read_meta(self.ground.data))
+        self.assertIn("Vertices", self.draw(panels.PRT_PT_bake_info).text())
+
+
 class AutoTargetTest(TexelBakeCase):
     R = 32
 

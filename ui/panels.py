@@ -112,6 +112,34 @@ def _draw_eevee(context, layout, settings):
 # ----------------------------------------------------------------------------------------------------------------
 # Panels
 
+def _draw_light_map(layout, context, settings):
+    """The bake's Target and, for light maps, their Resolution (or Texels per Metre) and UV map."""
+    layout.prop(settings, "bake_target")
+    if settings.bake_target == 'VERTICES':
+        return
+    col = layout.column(align=True)
+    row = col.row()
+    row.active = settings.bake_texel_density <= 0.0          # a texel density sets each object's resolution
+    row.prop(settings, "bake_resolution")
+    col.prop(settings, "bake_texel_density")
+    ob = context.active_object
+    if ob is not None and ob.type == 'MESH' and len(ob.data.uv_layers):
+        layout.prop_search(settings, "bake_uv_map", ob.data, "uv_layers", text="UV Map")
+    else:
+        layout.prop(settings, "bake_uv_map", text="UV Map")
+
+
+def _draw_light_map_info(col, info):
+    """The Active Object's Bake rows of a light map: texels, resolution, UV map, images and memory."""
+    meta = info.meta
+    res = int(meta.get("resolution", 0))
+    _info(col, "Target", f"Texels ({res}x{res})")
+    _info(col, "UV Map", str(meta.get("uv_map", "")))
+    _info(col, "Texels", f"{int(meta.get('texels', 0)):,} baked, {int(meta.get('invalid_filled', 0)):,} filled")
+    images = list(meta.get("images", []))
+    _info(col, "Images", f"{len(images)} ({info.memory_mb:.1f} MB)" + (f": '{images[0]}'.." if images else ""))
+
+
 class _PRTPanel:
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
@@ -259,6 +287,7 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
         col = layout.column()
         col.enabled = not running
         col.prop(settings, "bake_mode")
+        _draw_light_map(col, context, settings)
         if settings.auto_order:
             col.label(text=f"Order: automatic (budget {settings.error_budget:.1f}%)", icon='AUTO')
         else:
@@ -326,12 +355,15 @@ class PRT_PT_bake_info(_BakeChild, bpy.types.Panel):
         _info(col, "Mode", info.mode_label)
         _info(col, "Order", f"{info.order} ({info.order ** 2} coefficients{' x RGB' if info.channels == 3 else ''})")
         if info.mode != 'UNSHADOWED':
-            _info(col, "Samples", f"{info.samples} rays per vertex")
+            _info(col, "Samples", f"{info.samples} rays per {'texel' if info.texels else 'vertex'}")
         if info.mode == 'INTERREFLECTED':
             _info(col, "Bounces", str(info.bounces))
-        _info(col, "Attributes", f"{info.count}" + ("" if info.count <= schema.EEVEE_MAX_MESH_ATTRIBUTES else
-                                                      f" (Eevee allows {schema.EEVEE_MAX_MESH_ATTRIBUTES})"))
-        _info(col, "Vertices", f"{info.vertex_count:,}")
+        if info.texels:
+            _draw_light_map_info(col, info)
+        else:
+            _info(col, "Attributes", f"{info.count}" + ("" if info.count <= schema.EEVEE_MAX_MESH_ATTRIBUTES else
+                                                          f" (Eevee allows {schema.EEVEE_MAX_MESH_ATTRIBUTES})"))
+            _info(col, "Vertices", f"{info.vertex_count:,}")
         col = layout.column(align=True)
         _info(col, "Bake Time", f"{info.seconds:.2f} s")
         if info.rays:
