@@ -66,6 +66,7 @@ class Job:
         self.counts = []          # rays cast per element, per chunk
         self.back_fraction = {}   # texel samples: {object index: (E,) fraction of each element's rays on back faces}
         self.gather = bounce.gather_entries    # hit rays -> gather entries (lightmap.TexelGather with light maps)
+        self.hits = {}            # object index -> (E, 2): occluded rays and rays cast per vertex (denoising)
 
 
 def _weighted(values, weights, starts):
@@ -95,7 +96,9 @@ def shadowed(job, oi, smp, base=None):
     object's first vertex in ``job.geo``)."""
     T = np.zeros((smp.element_count, job.order * job.order + len(job.sun_dirs)))
     base = int(job.geo.vertex_offset[oi]) if base is None else int(base)
-    if smp.kind != 'VERTEX':
+    if smp.kind == 'VERTEX':
+        job.hits[oi] = np.zeros((smp.element_count, 2))
+    else:
         job.back_fraction[oi] = np.zeros(smp.element_count)
     elems = np.flatnonzero(smp.counts)
     first = np.concatenate([[0], np.cumsum(smp.counts)])
@@ -128,6 +131,8 @@ def _chunk(job, oi, smp, ei, rows, start, T, base):
                              f"{arr.name}: {start + m:,} {'texels' if texel else 'vertices'}")
     if texel:
         job.back_fraction[oi][ei] = acc.back / np.maximum(acc.cnt, 1)
+    else:
+        job.hits[oi][ei] = np.stack([acc.hit, acc.cnt], axis=1)
     lobe = sh.cosine_lobe(nrm[gfirst], order) * INV_PI
     T[ei, :nn] = _weighted(lobe - acc.occ / np.maximum(acc.n, 1)[:, None], acc.weights(), efg)
     job.counts.append(acc.cnt)
@@ -148,6 +153,7 @@ class _Sums:
         self.n = np.zeros(len(w), dtype=np.int64)
         self.cnt = np.zeros(len(local), dtype=np.int64)
         self.back = None          # texels: rays per element that hit the back of a face
+        self.hit = np.zeros(len(local), dtype=np.int64)          # occluded rays per element
 
     def weights(self):
         """The groups' weights renormalized over those that cast rays (all of them once N_e >= groups)."""
@@ -255,6 +261,7 @@ def _cast_batches(job, base, ei, origins, F, shifts, ang, acc, msg):
             acc.back[active] += _back_faces(job, tri, o, dirs.reshape(3, -1)).reshape(active.size, L).sum(axis=1)
         if acc.contact is not None and acc.contact.any():
             hitmask |= acc.contact[rs].reshape(active.size, L)      # touching another surface: occluded
+        acc.hit[active] += hitmask.sum(axis=1)
         if hitmask.any():
             _add_hits(acc, dirs, hitmask, pick, order)
             if job.need_hits:

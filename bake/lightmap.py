@@ -80,16 +80,17 @@ class TexelGather:
 
     def __call__(self, geo, rows, origins, dirs, tri, dist, S):
         S = np.broadcast_to(np.asarray(S, dtype=np.float64), rows.shape)
+        emitted = bounce._emitted(geo, rows, origins, dirs, tri, dist, S)     # of every hit, as gather_entries'
         on = self.owner[tri] >= 0
         off = ~on
-        parts = [bounce.gather_entries(geo, rows[off], origins[off], dirs[off], tri[off], dist[off], S[off])]
+        parts = [bounce.gather_entries(geo, rows[off], origins[off], dirs[off], tri[off], dist[off], S[off])[:3]]
         front = on & (np.einsum("ij,ij->i", dirs, geo.tri_normals[tri]) < 0)     # back faces gather nothing
         for oi in np.unique(self.owner[tri[front]]):
             h = np.flatnonzero(front & (self.owner[tri] == oi))
             parts.append(self._texel_entries(geo, oi, rows[h], origins[h] + dirs[h] * dist[h, None], tri[h], S[h]))
         r, c, w = (np.concatenate([p[j] for p in parts]) for j in range(3))
         order = np.argsort(r, kind="stable")
-        return r[order], c[order], w[order]
+        return r[order], c[order], w[order], *emitted
 
     def _texel_entries(self, geo, oi, rows, points, tri, S):
         """Entries (rows, cols, weights) of hits at ``points`` on triangles ``tri`` of light-mapped object ``oi``."""
@@ -203,7 +204,8 @@ def read_sun_transfer(mesh):
     values, meta = images.read_transfer(bpy, mesh)
     ns = int(meta.get("suns", 0))
     dirs = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(ns, 3)
-    return values[:, meta["channels"] * meta["order"] ** 2:], dirs
+    k = meta["channels"] * meta["order"] ** 2
+    return values[:, k:k + meta["channels"] * ns], dirs
 
 
 def write_lighting(obj, meta, rgb):

@@ -58,7 +58,7 @@ import time
 import numpy as np
 
 from .. import sh  # noqa: F401  (bench_bake reads T.sh)
-from . import albedo, auto, bounce, estimate, lightmap, schema, storage, texels
+from . import albedo, auto, bounce, denoise, estimate, lightmap, schema, storage, texels
 from . import mesh as meshdata
 from . import plan as bakeplan
 from . import rays as raycast
@@ -105,6 +105,7 @@ class BakeResult:
         self.sun_rays = 0
         self.sun_directions = np.zeros((0, 3))
         self.albedo = None              # bake.albedo.AlbedoReport of an interreflected bake
+        self.emission = False           # the transfer ends with the emitted lighting's RGB (something emits)
 
     @property
     def rays_per_second(self):
@@ -209,6 +210,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
         final = yield from _interreflect(geo, T0, job.entries, settings.bounces, receivers, plan.order ** 2, bases)
     else:
         final = {key: T0[key] for key in receivers}
+    result.emission = geo.corner_emission is not None
     final = {(kind, oi): geo.objects[oi].original_values(T) if kind == VERTEX else T   # original vertices' rows
              for (kind, oi), T in final.items()}
     if settings.mode != 'INTERREFLECTED':
@@ -309,10 +311,19 @@ def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
                 T0[key] = estimate.unshadowed(s, plan.order, sun_dirs)
             else:
                 T0[key] = yield from estimate.shadowed(job, oi, s, bases.get(key))
+                if settings.denoise and s.kind == 'VERTEX':
+                    T0[key] = _denoised(geo.objects[oi], s, T0[key], job, oi, plan.order, sun_dirs)
     finally:
         if backend is not None:
             backend.close()
     return job, T0
+
+
+def _denoised(arr, s, T, job, oi, order, sun_dirs):
+    """``T`` with its Monte Carlo part filtered over the mesh's edges (``bake.denoise``)."""
+    hits, rays = job.hits[oi].T
+    return denoise.denoise_transfer(T, estimate.unshadowed(s, order, sun_dirs), order * order, arr.triangles,
+                                    arr.normals, hits, rays)
 
 
 def _rows(geo, key, bases, T0):
@@ -324,13 +335,16 @@ def _rows(geo, key, bases, T0):
 
 
 def _interreflect(geo, T0, entries, bounces, receivers, nn, bases):
-    """The bounced RGB transfer of the receivers (a sub-generator): {key: (E, 3 (n*n + suns))}, SH channel-major,
-    then the suns' channels. Texels gather from the vertices and nothing gathers from them (their rows follow the
-    vertices)."""
+    """The bounced RGB transfer of the receivers (a sub-generator): {key: (E, 3 (n*n + suns) [+ 3])}, SH
+    channel-major, then the suns' channels, then (when something emits: ``geo.corner_emission``) the emitted
+    lighting's RGB. Texels' rows follow the vertices'; they gather from vertices and from texels."""
     kk = next(iter(T0.values())).shape[1] if T0 else nn
     Tall0 = np.zeros((geo.vertex_count + sum(len(T0[key]) for key in bases), kk))
     for key, T in T0.items():
         Tall0[_rows(geo, key, bases, T0)] = T
+    if geo.corner_emission is not None:       # one more, per-channel column: the direct emitted lighting
+        Tall0 = np.concatenate([np.repeat(Tall0[:, None, :], 3, axis=1),
+                                bounce.direct_emission(entries, len(Tall0))[:, :, None]], axis=2)
     steps = bounce.bounce_steps(Tall0, entries, bounces)
     while True:
         try:
@@ -343,7 +357,8 @@ def _interreflect(geo, T0, entries, bounces, receivers, nn, bases):
     for key in receivers:
         Xo = X[_rows(geo, key, bases, T0)]
         final[key] = np.concatenate([Xo[:, :, :nn].reshape(len(Xo), 3 * nn),
-                                    Xo[:, :, nn:].transpose(0, 2, 1).reshape(len(Xo), 3 * (kk - nn))], axis=1)
+                                    Xo[:, :, nn:kk].transpose(0, 2, 1).reshape(len(Xo), 3 * (kk - nn)),
+                                    Xo[:, :, kk:].reshape(len(Xo), 3 * (Xo.shape[2] - kk))], axis=1)
     return final
 
 
@@ -359,7 +374,12 @@ def _fill_result(result, geo, receivers, final, job, texel_samples, margin):
         if kind == TEXEL:
             ts = texel_samples[arr.name]
             back = job.back_fraction.get(oi, np.zeros(len(ts)))
-            result.objects.append(lightmap.texel_result(ts, final[(kind, oi)], back, margin, result.warnings))
+            T = final[(kind, oi)]
+            if result.emission:                   # the emitted lighting's columns: vertex stores only, so far
+                T = T[:, :-3]
+                result.warnings.append(f"'{arr.name}': light maps do not store emitted light yet: the emitters' "
+                                       "light is left out of its light map (bake it to vertices to keep it)")
+            result.objects.append(lightmap.texel_result(ts, T, back, margin, result.warnings))
             continue
         zero = arr.original_invalid()
         result.objects.append(ObjectResult(arr.name, arr.mesh_name, np.asarray(final[(kind, oi)], np.float32), zero))
@@ -369,7 +389,7 @@ def _fill_result(result, geo, receivers, final, job, texel_samples, margin):
             result.warnings.append(f"'{arr.name}': {zero} vertices have no normal or a non-finite position (loose or "
                                    "degenerate): zero transfer")
     s = result.settings
-    note = schema.eevee_note(s.order, s.channels, len(result.sun_directions))
+    note = schema.eevee_note(s.order, s.channels, len(result.sun_directions), result.emission)
     if note:
         result.warnings.append(note)
 
@@ -439,6 +459,8 @@ def _meta(result, r):
                 rays=int(result.rays), seconds=float(result.seconds), adaptive=bool(s.adaptive and s.mode != 'UNSHADOWED'),
                 rays_per_vertex=float(result.rays_per_vertex), no_rays=r.name in result.no_ray_objects,
                 suns=len(result.sun_directions), sun_directions=result.sun_directions.ravel().tolist())
+    if result.emission:
+        meta["emission"] = 1
     if result.auto_order is not None:
         meta.update(auto_order=True, error_budget=float(s.error_budget),
                     predicted_error=-1.0 if result.auto_order["predicted"] is None else
@@ -470,7 +492,7 @@ def _commit(result, margin=texels.DEFAULT_MARGIN):
             done.append(me)
             storage.write_transfer(me, r.transfer, dict(_meta(result, r), domain='POINT', sampling=smp.SAMPLING))
         if texel:
-            lightmap.commit(texel, [_meta(result, r) for r in texel], margin)
+            lightmap.commit(texel, [dict(_meta(result, r), emission=0) for r in texel], margin)
     except BaseException:
         for me, snap in zip(done, snaps):
             storage.restore(me, snap)
