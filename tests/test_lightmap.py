@@ -666,6 +666,20 @@ class TexelEngineTest(TexelBakeCase):
         err = np.linalg.norm(T_ad - T_fixed, axis=1).max() / np.linalg.norm(lobe)
         self.assertLess(err, 0.1)
 
+    def test_emitter_with_a_light_map(self):
+        """An emitting sphere over the light-mapped ground: the sphere's vertex bake keeps the emitted light, the
+        light map leaves it out and says so (nothing half-stored)."""
+        import test_content
+        b = sup.bpy()
+        self.sphere.data.materials.clear()
+        self.sphere.data.materials.append(test_content.emission_material("lamp", (1.0, 0.8, 0.6), 3.0))
+        res = self.T.bake(b.context, [self.ground, self.sphere], dict(order=2, samples=32, mode='INTERREFLECTED'),
+                          light_maps=self.lm.LightMaps([self.ground.name], self.R))
+        self.assertTrue(any("do not store emitted light" in w for w in res.warnings))
+        T, meta = self.lm.read_transfer(self.ground.data)
+        self.assertEqual((T.shape, int(meta.get("emission", 0))), ((self.R ** 2, 12), 0))
+        self.assertEqual(self.T.read_meta(self.sphere.data)["emission"], 1)
+
     def test_auto_order_per_texel(self):
         res, (T, meta) = self.texel_bake(order=0, samples=128)
         self.assertTrue(meta["auto_order"])
