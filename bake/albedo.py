@@ -80,7 +80,8 @@ def corner_albedo(ob, depsgraph, report):
     ob_eval = ob.evaluated_get(depsgraph)
     problem = missing_image(ob)
     if problem:
-        report.warnings.append(problem)
+        emits = any(materials.may_emit(s.material) for s in ob.material_slots if s.material is not None)
+        report.warnings.append(problem + ("; it emits no light in the bake" if emits else ""))
         return None
     key = _key(ob_eval)
     if key in _CACHE:

@@ -478,6 +478,34 @@ class TestEmission(ContentCase):
                 self.assertGreater(float(E.mean()), 0.1 * float(env.mean()))
 
 
+class TestWhatEmits(ContentCase):
+    def test_may_emit_and_own_emission(self):
+        """Which materials Cycles is asked to measure for emission, and what the PRT material adds as its own."""
+        harness.reset()
+        M = harness.addon_module('bake.materials')
+        lamp = emission_material("lamp", (1.0, 0.5, 0.25), 2.0)
+        self.assertTrue(M.may_emit(lamp))
+        self.assertEqual(M.constant_albedo(lamp), (0.0, 0.0, 0.0))          # an Emission shader reflects nothing
+        (csrc, color), (ssrc, strength) = M.surface_emission(lamp)
+        self.assertEqual((csrc, ssrc), (None, None))
+        np.testing.assert_allclose(color, (1.0, 0.5, 0.25))
+        self.assertEqual(strength, 2.0)
+        plain = principled("plain", (0.5, 0.5, 0.5))                     # Emission Strength 0 by default
+        self.assertFalse(M.may_emit(plain))
+        self.assertIsNone(M.surface_emission(plain))
+        glow = textured_emission("glow", gradient_image("g", (0, 0, 0), (1, 1, 1)), 1.5)
+        self.assertTrue(M.may_emit(glow))
+        self.assertIsNotNone(M.surface_emission(glow)[0][0])              # the texture drives it
+        grouped = principled("grouped", (0.5, 0.5, 0.5))                   # an Emission shader inside a node group
+        group = self.bpy.data.node_groups.new("emitter", 'ShaderNodeTree')
+        em = group.nodes.new('ShaderNodeEmission')
+        node = grouped.node_tree.nodes.new('ShaderNodeGroup')
+        node.node_tree = group
+        self.assertTrue(M.may_emit(grouped))
+        em.mute = True
+        self.assertFalse(M.may_emit(grouped))
+
+
 class TestNonFiniteSettings(ContentCase):
     """NaN or infinite settings (a script or a driver can set them; Blender stores an infinite float as the largest
     one): a clear error naming the setting and nothing changed, or the lighting group kept as it was. The group
