@@ -31,7 +31,7 @@ import numpy as np
 
 from .. import sh
 from ..sh import ggx
-from . import nodes, transfer
+from . import envmap, lighting, nodes, transfer
 
 MAX_ORDER = 8             # highest SH order evaluated in nodes (64 coefficients: ~470 nodes in the shared groups)
 ORDER_BUDGET = 0.01       # relative RMS truncation error of P(R) that picks the order
@@ -39,6 +39,8 @@ SHARP_TAIL = 0.5          # lobes losing more than this (flat lighting spectrum)
 TAIL_NOTE = 0.05          # lighting with fewer than MAX_ORDER bands: say so when the lobe loses more than this
 MU_MIN = 0.05             # view cosines below this use the value at MU_MIN (the fits cover [MU_MIN, 1])
 POLY_DEGREE = 6
+ENV_BAR = 0.05            # order-8 truncation error of P(R) above which a sharp lobe reads a prefiltered image
+ENV_MIN_ROUGHNESS = 0.1   # the prefiltered images resolve lobes down to this roughness; sharper is shaded as it
 KEY = "prt_glossy"
 VERSION = 1
 
@@ -46,11 +48,12 @@ VERSION = 1
 class Plan:
     """What the glossy part of one material is: inputs read from its Principled BSDF and the chosen representation."""
 
-    def __init__(self, bsdf, order, roughness, notes):
+    def __init__(self, bsdf, order, roughness, notes, env=None):
         self.bsdf = bsdf
         self.order = order
         self.roughness = roughness
         self.notes = notes
+        self.env = env            # an envmap.Environment: P(R) from its prefiltered image instead of SH
         inp = bsdf.inputs
         self.metallic = float(np.clip(_value(inp, "Metallic", 0.0), 0.0, 1.0))
         self.ior = max(float(_value(inp, "IOR", 1.5)), 1.0 + 1e-4)
@@ -59,7 +62,7 @@ class Plan:
 
     @property
     def key(self):
-        return f":g{self.order}r{self.roughness:.3f}"
+        return f":g{self.order}r{self.roughness:.3f}" + ("e" if self.env is not None else "")
 
 
 def _value(inputs, name, default):
@@ -98,10 +101,12 @@ def _fmt(v):
     return ", ".join(f"{x:.3g}" for x in v) if hasattr(v, "__len__") else f"{v:.3g}"
 
 
-def plan(name, bsdf, coeffs):
+def plan(name, bsdf, coeffs, env=None):
     """The glossy plan for a material whose surface BSDF is ``bsdf`` under the lighting ``coeffs`` ((n*n, 3) or None).
 
-    Returns (Plan or None, notes): None when there is no specular lobe to add."""
+    ``env`` (an ``envmap.Environment`` of the world's HDRI, or None): a lobe whose order-``MAX_ORDER`` SH loses more
+    than ``ENV_BAR`` of its prefiltered radiance (predicted from the HDRI's order-24 projection) reads the HDRI
+    prefiltered at its roughness instead. Returns (Plan or None, notes): None when there is no specular lobe to add."""
     if bsdf is not None and bsdf.bl_idname == 'ShaderNodeBsdfDiffuse':
         return None, []                    # diffuse is exactly what the PRT transfer shades
     if bsdf is None or bsdf.bl_idname != 'ShaderNodeBsdfPrincipled':
@@ -113,6 +118,8 @@ def plan(name, bsdf, coeffs):
     n_light = 0 if coeffs is None else int(round(math.sqrt(coeffs.shape[0])))
     order = MAX_ORDER if coeffs is None else max(1, min(MAX_ORDER, n_light))
     r_in = float(np.clip(_value(bsdf.inputs, "Roughness", 0.5), 0.0, 1.0))
+    if env is not None and needs_image(env, r_in):
+        return _image_plan(name, bsdf, order, r_in, notes, env)
     r = sharpest_roughness(order)
     if r_in >= r:
         r = r_in
@@ -129,6 +136,26 @@ def plan(name, bsdf, coeffs):
                          f"(up to {100 * missing:.0f}% of its reflection detail is lost): convert the world at "
                          f"order {MAX_ORDER}")
     return Plan(bsdf, order, round(r, 3), notes), notes
+
+
+def environment(scene):
+    """The world's HDRI as an ``envmap.Environment`` when the scene's SH lighting was converted from it, else None."""
+    env = envmap.environment(scene)
+    return env if env is not None and env.name == lighting.lighting_source(scene) else None
+
+
+def needs_image(env, roughness):
+    """True when order-``MAX_ORDER`` SH of ``env`` loses more than ``ENV_BAR`` of the lobe's prefiltered radiance."""
+    r = max(roughness, ENV_MIN_ROUGHNESS)
+    return float(ggx.truncation_error(env.coeffs(), r, [MAX_ORDER])[0]) > ENV_BAR
+
+
+def _image_plan(name, bsdf, order, r_in, notes, env):
+    r = max(r_in, ENV_MIN_ROUGHNESS)
+    if r_in < r:
+        notes.append(f"'{name}': Roughness {r_in:.2f} is sharper than the prefiltered environment resolves: "
+                     f"shaded as roughness {r:.2f}")
+    return Plan(bsdf, order, round(r, 3), notes, env), notes
 
 
 @functools.lru_cache(maxsize=None)
@@ -383,7 +410,8 @@ def build(tree, plan_, transfer_node, emission, base_color, meta):
     ``base_color`` a socket or an RGBA default, ``meta`` the bake metadata (order, channels, mode)."""
     frame = tree.nodes.new('NodeFrame')
     frame.name = FRAME_NAME
-    frame.label = f"PRT glossy: order-{plan_.order} SH lobe, roughness {plan_.roughness:.2f}"
+    frame.label = (f"PRT glossy: prefiltered environment image" if plan_.env is not None else
+                   f"PRT glossy: order-{plan_.order} SH lobe") + f", roughness {plan_.roughness:.2f}"
     x0, y0 = transfer_node.location.x, transfer_node.location.y - 300
 
     def at(dx, dy):
@@ -406,11 +434,15 @@ def build(tree, plan_, transfer_node, emission, base_color, meta):
     g = {l: _poly(tree, mu, polys[f"g{l}"], loc=at(-400, 240 + 40 * l), parent=frame)
          for l in range(1, max(plan_.order, order_t))}
     rad = tree.nodes.new('ShaderNodeGroup')
-    rad.node_tree = ensure_radiance_group(plan_.order)
     rad.name, rad.parent, rad.location = "PRT Glossy Radiance", frame, at(-100, 0)
-    tree.links.new(d, rad.inputs["Reflection"])
-    for l in range(1, plan_.order):
-        tree.links.new(g[l], rad.inputs[f"g{l}"])
+    if plan_.env is not None:      # the prefiltered image, looked up at R (the split sum's lobe about R)
+        rad.node_tree = envmap.ensure_group(plan_.env, plan_.roughness, bpy.context.scene)
+        tree.links.new(R, rad.inputs["Direction"])
+    else:
+        rad.node_tree = ensure_radiance_group(plan_.order)
+        tree.links.new(d, rad.inputs["Reflection"])
+        for l in range(1, plan_.order):
+            tree.links.new(g[l], rad.inputs[f"g{l}"])
     P = _vmath(tree, 'MAXIMUM', rad.outputs["Radiance"], 0.0, loc=at(100, 0), parent=frame)
     if meta.get("mode") != 'UNSHADOWED':
         occ = tree.nodes.new('ShaderNodeGroup')
@@ -423,6 +455,8 @@ def build(tree, plan_, transfer_node, emission, base_color, meta):
         P = _vmath(tree, 'SCALE', P, occ.outputs["Occlusion"], loc=at(250, 0), parent=frame)
     color = _layers(tree, plan_, mu, P, transfer_node.outputs["Color"], base_color, at, frame)
     suns = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)
+    if plan_.env is not None:
+        suns = suns[:0]            # the HDRI's suns are in the prefiltered image
     for s, direction in enumerate(suns[:int(meta.get("suns", 0))]):
         k = channels * order_t * order_t + channels * s
         hl = _sun_highlight(tree, plan_, (N, V, mu), direction, s, _flat_value(tree, k, channels, at(-600, -900 - 200 * s),
@@ -601,7 +635,9 @@ def summary(objects):
         groups = {n.node_tree.name for n in mat.node_tree.nodes if n.bl_idname == 'ShaderNodeGroup' and n.parent == frame
                   and n.node_tree is not None}
         shared = sum(_group_size(bpy.data.node_groups[g]) for g in groups)
-        parts.append(f"'{mat.name}' {own} nodes + {shared} in shared groups, no textures")
+        textures = sum(1 for g in groups if g.startswith("PRT Environment"))
+        parts.append(f"'{mat.name}' {own} nodes + {shared} in shared groups, "
+                     + (f"{textures} texture{'s' if textures > 1 else ''}" if textures else "no textures"))
     return "; glossy: " + ", ".join(parts)
 
 

@@ -178,6 +178,7 @@ def refresh(scene):
     if coeffs is None:
         return None
     group = push_to_group(coeffs)
+    nodes.set_environment_rotation(scene)
     suns = scene_suns(scene)
     if suns or group.nodes.get("Sun0") is not None:
         nodes.set_sun_values(group, [f for _d, f in suns])

@@ -171,3 +171,21 @@ def set_sun_values(group, fluxes):
         for c in range(3):
             node.inputs[c].default_value = rgb[c]
         s += 1
+
+
+# The prefiltered environment groups of glossy materials (``bake.envmap``) follow the lighting's rotation and strength.
+ENV_ROTATION_NODE = "PRT Environment Rotation"
+ENV_STRENGTH_NODE = "PRT Environment Strength"
+ENV_SCALE_KEY = "prt_env_scale"
+
+
+def set_environment_rotation(scene):
+    """Set every prefiltered environment group's rotation to ``scene.prt.env_rotation`` and its multiplier to the
+    world's Background strength times ``scene.prt.strength``."""
+    for group in bpy.data.node_groups:
+        rot = group.nodes.get(ENV_ROTATION_NODE) if ENV_SCALE_KEY in group else None
+        if rot is None:
+            continue
+        rot.inputs["Rotation"].default_value = tuple(scene.prt.env_rotation)
+        scale = np.asarray(group[ENV_SCALE_KEY], dtype=np.float64) * float(scene.prt.strength)
+        group.nodes[ENV_STRENGTH_NODE].inputs[1].default_value = tuple(float(s) for s in scale)

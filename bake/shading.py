@@ -328,6 +328,7 @@ def setup(objects, glossy=False):
         raise ShadingError(conflict)
     warnings = []
     coeffs = lighting.scene_lighting(bpy.context.scene) if glossy else None
+    env = glossy_part.environment(bpy.context.scene) if glossy else None
     for obj, meta in metas:
         order, channels, suns = int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
         note = schema.eevee_note(order, channels, suns)
@@ -342,7 +343,7 @@ def setup(objects, glossy=False):
             original = cur.get(ORIGINAL_KEY) if is_prt_material(cur) else cur
             plan = None
             if glossy and original is not None and original.node_tree is not None:
-                plan, notes = glossy_part.plan(original.name, materials.surface_shader(original), coeffs)
+                plan, notes = glossy_part.plan(original.name, materials.surface_shader(original), coeffs, env)
                 warnings += [n for n in notes if n not in warnings]
             if is_prt_material(cur) and cur.get(LAYOUT_KEY) == _layout(order, channels, suns) + \
                     (plan.key if plan is not None else ""):

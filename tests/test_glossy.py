@@ -3,7 +3,7 @@ against Cycles renders of the real material."""
 
 import os, sys; sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # noqa: E401,E702
 import sh  # noqa: E402
-from sh import ggx  # noqa: E402
+from sh import ggx, prefilter  # noqa: E402
 
 import unittest  # noqa: E402
 
@@ -107,6 +107,31 @@ class TestLobe(unittest.TestCase):
         for order in (1, 2, 3, 8):
             ops, out = ggx.basis_program(order)
             np.testing.assert_allclose(ggx.run_program(ops, out, d), sh.basis(d, order), atol=1e-12)
+
+    def test_prefilter_equals_direct_sums(self):
+        """The FFT row convolution equals the direct lobe-weighted sum over the map's pixels; constants stay exact."""
+        img = prefilter.box_down(sh.read_exr(os.path.join(HDRI, "courtyard.exr"))[..., :3], 256)
+        for r in (0.2, 0.35):
+            out = prefilter.prefilter(img, r, width=128)          # the input's own columns are averaged in pairs
+            H, W = out.shape[:2]
+            d = sh.equirect_directions(H, W)
+            rows, cols = [2, H // 3, H // 2, H - 1], [0, W // 5, W // 2 + 3, W - 1]
+            ref = 0.5 * sum(prefilter.prefilter_direct(img, r, sh.equirect_directions(H, 2 * W)[rows, 2 * np.array(cols) + k])
+                            for k in (0, 1))
+            np.testing.assert_allclose(out[rows, cols], ref, rtol=1e-9)
+        flat = prefilter.prefilter(np.full((64, 128, 3), 2.5), 0.3, width=64)
+        np.testing.assert_allclose(flat, 2.5, rtol=1e-12)
+
+    def test_prefilter_is_the_lobe_of_the_band_factors(self):
+        """On a band-limited map the prefiltered image equals sum_l g_l sum_m L_lm y_lm (the SH path's lobe)."""
+        rng = np.random.default_rng(5)
+        L = rng.normal(size=(36, 3))
+        img = sh.evaluate(L, sh.equirect_directions(256, 512).reshape(-1, 3)).reshape(256, 512, 3)
+        out = prefilter.prefilter(img, 0.5, width=128)
+        d = sh.equirect_directions(*out.shape[:2]).reshape(-1, 3)
+        bands = np.repeat(np.arange(6), 2 * np.arange(6) + 1)
+        ref = sh.basis(d, 6) @ (ggx.lobe_band_factors(0.5, 6)[bands, None] * L)
+        self.assertLess(np.abs(out.reshape(-1, 3) - ref).max(), 5e-3 * np.abs(L).max())
 
     def test_bad_roughness(self):
         for bad in (0.0, -1.0, 1.5, float("nan")):
@@ -239,6 +264,56 @@ class TestSphere(GlossyCase):
             with self.subTest(hdri=hdri):
                 self.setUp()
                 self.compare(hdri, DIELECTRIC, 0.04, 256)
+
+
+class TestPrefiltered(GlossyCase):
+    """Lobes sharper than order-8 SH holds read the HDRI prefiltered at their roughness (a packed float image)."""
+
+    def env_group(self, obj):
+        node = obj.material_slots[0].material.node_tree.nodes["PRT Glossy Radiance"]
+        return node.node_tree if node.node_tree.name.startswith("PRT Environment") else None
+
+    def compare(self, hdri, inputs, bound, samples=256, eevee=False):
+        obj = self.sphere(hdri, self.material(**inputs))
+        ref = self.render(f"pf_{hdri}_ref", samples)
+        self.prt_shade(obj)
+        self.assertIsNotNone(self.env_group(obj), "a sharp lobe must read the prefiltered image")
+        errors = []
+        for engine in ('CYCLES',) + ((eevee_engine(self.bpy),) if eevee else ()):
+            prt = self.render(f"pf_{hdri}_{engine}", 1, engine)
+            mask = (ref[..., 3] > 0.999) & (prt[..., 3] > 0.999)
+            self.assertGreater(mask.sum(), 0.6 * np.pi / 4 * RES * RES)
+            errors.append(rel_rms(prt[mask][:, :3], ref[mask][:, :3]))
+            print(f"{hdri} {inputs} {engine}: PRT prefiltered vs Cycles {100 * errors[-1]:.1f}%")
+        for e in errors:
+            self.assertLess(e, bound)
+        return obj
+
+    def test_sharp_metal_smooth_sky(self):
+        """Metal at roughness 0.2 under sunset: 47% with order-8 SH, 5-9% with the image (Cycles and Eevee); Cycles'
+        own noise is about 6% at 512 spp here (the sun's sharp reflection), so the bound leaves room for it."""
+        self.compare("sunset", dict(METAL, Roughness=0.2), 0.13, samples=512, eevee=True)
+
+    def test_sharp_metal_sharp_hdri(self):
+        """Metal at roughness 0.3 under courtyard (a small sun): 28.8% with order-8 SH, 17.8% with the image."""
+        self.compare("courtyard", dict(METAL, Roughness=0.3), 0.21)
+
+    def test_rough_lobes_keep_sh_and_rotation_follows(self):
+        """Roughness 0.6 under sunset stays SH (no texture); the image group follows env_rotation and strength."""
+        obj = self.sphere("sunset", self.material(**dict(METAL, Roughness=0.6)))
+        self.prt_shade(obj)
+        self.assertIsNone(self.env_group(obj))
+        self.setUp()
+        obj = self.sphere("sunset", self.material(**dict(METAL, Roughness=0.25)))
+        self.prt_shade(obj)
+        group = self.env_group(obj)
+        self.assertEqual(sum(n.bl_idname == 'ShaderNodeTexEnvironment' for n in group.nodes), 1)
+        self.scene.prt.env_rotation = (0.1, 0.2, 0.3)
+        self.scene.prt.strength = 2.0
+        rot = next(n for n in group.nodes if n.bl_idname == 'ShaderNodeVectorRotate')
+        np.testing.assert_allclose(tuple(rot.inputs["Rotation"].default_value), (0.1, 0.2, 0.3), rtol=1e-6)
+        mul = next(n for n in group.nodes if n.bl_idname == 'ShaderNodeVectorMath')
+        np.testing.assert_allclose(tuple(mul.inputs[1].default_value), (2.0, 2.0, 2.0), rtol=1e-6)
 
 
 class TestSplitSun(GlossyCase):
