@@ -101,12 +101,13 @@ def _fmt(v):
     return ", ".join(f"{x:.3g}" for x in v) if hasattr(v, "__len__") else f"{v:.3g}"
 
 
-def plan(name, bsdf, coeffs, env=None):
+def plan(name, bsdf, coeffs, env=None, suns=0):
     """The glossy plan for a material whose surface BSDF is ``bsdf`` under the lighting ``coeffs`` ((n*n, 3) or None).
 
     ``env`` (an ``envmap.Environment`` of the world's HDRI, or None): a lobe whose order-``MAX_ORDER`` SH loses more
     than ``ENV_BAR`` of its prefiltered radiance (predicted from the HDRI's order-24 projection) reads the HDRI
-    prefiltered at its roughness instead. Returns (Plan or None, notes): None when there is no specular lobe to add."""
+    prefiltered at its roughness instead; with split ``suns`` (a count; their exact highlights carry the sharp part)
+    only lobes sharper than order 8 holds do. Returns (Plan or None, notes): None when there is no specular lobe."""
     if bsdf is not None and bsdf.bl_idname == 'ShaderNodeBsdfDiffuse':
         return None, []                    # diffuse is exactly what the PRT transfer shades
     if bsdf is None or bsdf.bl_idname != 'ShaderNodeBsdfPrincipled':
@@ -118,7 +119,7 @@ def plan(name, bsdf, coeffs, env=None):
     n_light = 0 if coeffs is None else int(round(math.sqrt(coeffs.shape[0])))
     order = MAX_ORDER if coeffs is None else max(1, min(MAX_ORDER, n_light))
     r_in = float(np.clip(_value(bsdf.inputs, "Roughness", 0.5), 0.0, 1.0))
-    if env is not None and needs_image(env, r_in):
+    if env is not None and needs_image(env, r_in, bool(suns)):
         return _image_plan(name, bsdf, order, r_in, notes, env)
     r = sharpest_roughness(order)
     if r_in >= r:
@@ -144,8 +145,11 @@ def environment(scene):
     return env if env is not None and env.name == lighting.lighting_source(scene) else None
 
 
-def needs_image(env, roughness):
-    """True when order-``MAX_ORDER`` SH of ``env`` loses more than ``ENV_BAR`` of the lobe's prefiltered radiance."""
+def needs_image(env, roughness, split_suns=False):
+    """True when order-``MAX_ORDER`` SH of ``env`` loses more than ``ENV_BAR`` of the lobe's prefiltered radiance
+    (with split suns: when the lobe is sharper than order ``MAX_ORDER`` holds at all)."""
+    if split_suns:
+        return roughness < sharpest_roughness(MAX_ORDER)
     r = max(roughness, ENV_MIN_ROUGHNESS)
     return float(ggx.truncation_error(env.coeffs(), r, [MAX_ORDER])[0]) > ENV_BAR
 

@@ -343,7 +343,7 @@ def setup(objects, glossy=False):
             original = cur.get(ORIGINAL_KEY) if is_prt_material(cur) else cur
             plan = None
             if glossy and original is not None and original.node_tree is not None:
-                plan, notes = glossy_part.plan(original.name, materials.surface_shader(original), coeffs, env)
+                plan, notes = glossy_part.plan(original.name, materials.surface_shader(original), coeffs, env, suns)
                 warnings += [n for n in notes if n not in warnings]
             if is_prt_material(cur) and cur.get(LAYOUT_KEY) == _layout(order, channels, suns) + \
                     (plan.key if plan is not None else ""):

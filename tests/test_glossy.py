@@ -290,9 +290,9 @@ class TestPrefiltered(GlossyCase):
         return obj
 
     def test_sharp_metal_smooth_sky(self):
-        """Metal at roughness 0.2 under sunset: 47% with order-8 SH, 5-9% with the image (Cycles and Eevee); Cycles'
-        own noise is about 6% at 512 spp here (the sun's sharp reflection), so the bound leaves room for it."""
-        self.compare("sunset", dict(METAL, Roughness=0.2), 0.13, samples=512, eevee=True)
+        """Metal at roughness 0.2 under sunset: 47% with order-8 SH, 4.7% (5.0.1) / 7.0% (4.2.23) with the image
+        (Cycles and Eevee); the reference needs 2048 spp: the sun's sharp reflection leaves Cycles 8% noisy at 256."""
+        self.compare("sunset", dict(METAL, Roughness=0.2), 0.09, samples=2048, eevee=True)
 
     def test_sharp_metal_sharp_hdri(self):
         """Metal at roughness 0.3 under courtyard (a small sun): 28.8% with order-8 SH, 17.8% with the image."""
@@ -433,12 +433,22 @@ class TestSetup(GlossyCase):
         self.assertNotIn("glossy", prt.name)
 
     def test_roughness_zero_is_shaded_as_the_sharpest_lobe_the_order_holds(self):
+        """With the HDRI's image: the sharpest prefiltered roughness; with order-3 lighting from a color world (no
+        image): the sharpest roughness order 3 holds."""
         _, prt, warnings = self.setup_one(self.material(Metallic=1.0, Roughness=0.0))
         self.assertTrue(self.has_glossy(prt))
+        self.assertTrue(any("Roughness 0.00" in w and "shaded as roughness 0.10" in w for w in warnings), warnings)
+        self.assertTrue(prt[self.shading.LAYOUT_KEY].endswith("r0.100e"), prt[self.shading.LAYOUT_KEY])
+        self.setUp()
+        self.scene.world = self.bpy.data.worlds.new("grey")
+        self.assertEqual(self.bpy.ops.prt.world_to_sh(order=3, force=True), {'FINISHED'})
+        obj = self.sup.uv_sphere("ball", segments=12, rings=6, mat=self.material(Metallic=1.0, Roughness=0.0))
+        self.sup.select_only([obj])
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(order=3, mode='UNSHADOWED'), {'FINISHED'})
+        warnings = self.shading.setup([obj], glossy=True)
         self.assertTrue(any("Roughness 0.00" in w and "shaded as roughness" in w for w in warnings), warnings)
-        r = float(prt[self.shading.LAYOUT_KEY].split("r")[-1])
-        self.assertGreater(r, 0.2)
-        self.assertLess(r, 0.6)
+        r = float(obj.material_slots[0].material[self.shading.LAYOUT_KEY].split("r")[-1])
+        self.assertAlmostEqual(r, self.glossy.sharpest_roughness(3), places=3)
 
     def test_anisotropic_and_coat_are_reported(self):
         _, prt, warnings = self.setup_one(self.material(Roughness=0.5, Anisotropic=0.5, Coat_Weight=0.3))
