@@ -39,6 +39,7 @@ SHARP_TAIL = 0.5          # lobes losing more than this (flat lighting spectrum)
 TAIL_NOTE = 0.05          # lighting with fewer than MAX_ORDER bands: say so when the lobe loses more than this
 MU_MIN = 0.05             # view cosines below this use the value at MU_MIN (the fits cover [MU_MIN, 1])
 POLY_DEGREE = 6
+OCCLUSION_MAX_ORDER = 5   # specular occlusion reads at most this order of the shadowed transfer
 ENV_BAR = 0.05            # order-8 truncation error of P(R) above which a sharp lobe reads a prefiltered image
 ENV_MIN_ROUGHNESS = 0.1   # the prefiltered images resolve lobes down to this roughness; sharper is shaded as it
 KEY = "prt_glossy"
@@ -130,7 +131,8 @@ def plan(name, bsdf, coeffs, env=None, suns=0):
                                             f"{sharpest_roughness(MAX_ORDER):.2f})" if order < MAX_ORDER else ""))
     if coeffs is not None:
         err = ggx.truncation_error(coeffs, r, range(1, order + 1))
-        order = 1 + int(np.nonzero(err <= ORDER_BUDGET)[0][0])     # fewer bands may hold this lobe already
+        held = np.nonzero(err <= ORDER_BUDGET)[0]
+        order = 1 + int(held[0]) if len(held) else order          # fewer bands may hold this lobe already
         missing = _lobe_tail(r, n_light)
         if n_light < MAX_ORDER and missing > TAIL_NOTE:
             notes.append(f"'{name}': the lighting has only {n_light} SH bands, too few for roughness {r:.2f} "
@@ -329,8 +331,15 @@ def ensure_radiance_group(order):
     return g
 
 
-def occlusion_group_name(order, channels):
-    return f"PRT Specular Occlusion o{order} {'rgb' if channels == 3 else 'scalar'}"
+def occlusion_order(order_t):
+    """SH order of the specular occlusion for a transfer of order ``order_t`` (capped: visibility is smooth, and the
+    uncapped order-9 RGB occlusion overflowed Cycles' SVM stack)."""
+    return min(int(order_t), OCCLUSION_MAX_ORDER)
+
+
+def occlusion_group_name(order, channels, order_t=None):
+    stride = "" if order_t in (None, order) else f" of o{order_t}"
+    return f"PRT Specular Occlusion o{order}{stride} {'rgb' if channels == 3 else 'scalar'}"
 
 
 def _legendre(tree, t, order, loc):
@@ -344,15 +353,17 @@ def _legendre(tree, t, order, loc):
     return p[:order]
 
 
-def ensure_occlusion_group(order, channels):
-    """Shared group per transfer order/channels: Reflection, Normal, g1.. -> Occlusion (see the module docstring)."""
-    name = occlusion_group_name(order, channels)
+def ensure_occlusion_group(order, channels, order_t=None):
+    """Shared group per occlusion order, transfer order ``order_t`` (default ``order``; the RGB channels are
+    stored order_t**2 apart) and channels: Reflection, Normal, g1.. -> Occlusion (see the module docstring)."""
+    order_t = order if order_t is None else int(order_t)
+    name = occlusion_group_name(order, channels, order_t)
     g = _existing(name)
     if g is not None:
         return g
     g, gin, gout = _group(name, [("Reflection", 'NodeSocketVector'), ("Normal", 'NodeSocketVector')] +
                           [(f"g{l}", 'NodeSocketFloat') for l in range(1, order)], [("Occlusion", 'NodeSocketFloat')])
-    n2 = order * order
+    n2 = order_t * order_t
     basis = _basis_node(g, order, gin.outputs["Reflection"])
     flat = _transfer_values(g, channels * n2, loc=(-700, 0))
     A = sh.cosine_convolution_weights(order)
@@ -450,11 +461,12 @@ def build(tree, plan_, transfer_node, emission, base_color, meta):
     P = _vmath(tree, 'MAXIMUM', rad.outputs["Radiance"], 0.0, loc=at(100, 0), parent=frame)
     if meta.get("mode") != 'UNSHADOWED':
         occ = tree.nodes.new('ShaderNodeGroup')
-        occ.node_tree = ensure_occlusion_group(order_t, channels)
+        order_o = occlusion_order(order_t)
+        occ.node_tree = ensure_occlusion_group(order_o, channels, order_t)
         occ.name, occ.parent, occ.location = "PRT Specular Occlusion", frame, at(-100, -200)
         tree.links.new(d, occ.inputs["Reflection"])
         tree.links.new(N, occ.inputs["Normal"])
-        for l in range(1, order_t):
+        for l in range(1, order_o):
             tree.links.new(g[l], occ.inputs[f"g{l}"])
         P = _vmath(tree, 'SCALE', P, occ.outputs["Occlusion"], loc=at(250, 0), parent=frame)
     color = _layers(tree, plan_, mu, P, transfer_node.outputs["Color"], base_color, at, frame)
@@ -621,7 +633,8 @@ def cost(order, order_t, channels, mode):
     """Nodes in the shared groups a glossy material of this SH order and transfer layout evaluates."""
     names = [basis_group_name(order), radiance_group_name(order)]
     if mode != 'UNSHADOWED':
-        names += [basis_group_name(order_t), occlusion_group_name(order_t, channels)]
+        order_o = occlusion_order(order_t)
+        names += [basis_group_name(order_o), occlusion_group_name(order_o, channels, order_t)]
     return sum(len(g.nodes) for g in map(bpy.data.node_groups.get, names) if g is not None)
 
 
