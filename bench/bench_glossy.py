@@ -7,6 +7,7 @@ An isolated smooth UV sphere (48x24) under an HDRI converted at order 8, a metal
 default grey dielectric (0.8) per roughness. Reference: Cycles rendering the real Principled BSDF (48x48 px, pixel
 centres, no denoising). PRT: unshadowed order-3 transfer, ``setup_shading(glossy=True)``, rendered by Cycles (emission,
 1 sample). Error: relative RMS over the sphere's pixels; the reference's own noise (two seeds) is printed with it.
+"SH order" is "image" where the material reads the prefiltered environment image (``bake.envmap``).
 Cost per material: nodes of its tree and of the shared groups it evaluates, mesh attributes, image textures; and
 the time to set it up and to render.
 """
@@ -37,11 +38,18 @@ class Bench(tg.GlossyCase):
 
 
 def material_cost(mat, meta):
-    plan_order = int(mat[harness.addon_module("bake.shading").LAYOUT_KEY].split(":g")[1].split("r")[0])
-    shared = G.cost(plan_order, int(meta["order"]), int(meta["channels"]), meta["mode"])
-    own = len(mat.node_tree.nodes)
-    attrs = int(meta["count"])
-    return plan_order, own, shared, attrs
+    """(SH order or "image", own nodes, shared nodes, attributes, textures) of a glossy PRT material."""
+    layout = mat[harness.addon_module("bake.shading").LAYOUT_KEY]
+    plan_order = int(layout.split(":g")[1].split("r")[0])
+    rad = mat.node_tree.nodes["PRT Glossy Radiance"].node_tree
+    if layout.endswith("e"):
+        shared = len(rad.nodes) + G.cost(plan_order, int(meta["order"]), int(meta["channels"]), meta["mode"]) - \
+            G.cost(plan_order, int(meta["order"]), int(meta["channels"]), 'UNSHADOWED')
+        kind, textures = "image", 1
+    else:
+        shared = G.cost(plan_order, int(meta["order"]), int(meta["channels"]), meta["mode"])
+        kind, textures = plan_order, 0
+    return kind, len(mat.node_tree.nodes), shared, int(meta["count"]), textures
 
 
 def one(b, hdri, inputs, samples):
@@ -84,9 +92,9 @@ def main():
             if name not in args.materials.split(","):
                 continue
             inputs = dict(base, Roughness=r)
-            e, noise, t_ref, t_setup, t_prt, (order, own, shared, attrs) = one(b, args.hdri, inputs, args.samples)
+            e, noise, t_ref, t_setup, t_prt, (order, own, shared, attrs, tex) = one(b, args.hdri, inputs, args.samples)
             print(f"| {r:.1f} | {name} | {100 * e:.1f}% | {100 * noise:.1f}% | {order} | {own} + {shared} | "
-                  f"{attrs} | 0 | {t_setup:.2f} | {t_prt:.1f} | {t_ref:.1f} |", flush=True)
+                  f"{attrs} | {tex} | {t_setup:.2f} | {t_prt:.1f} | {t_ref:.1f} |", flush=True)
 
 
 if __name__ == "__main__":
