@@ -17,6 +17,10 @@ Per pixel (v = Geometry Incoming, n = Geometry Normal, R = 2 (n.v) n - v, mu = n
 - occ: specular occlusion from the baked shadowed transfer T: the lobe-weighted visible fraction about R,
   sum_l g_l sum_m T_lm y_lm(R) / sum_l g_l (A_l / pi) (2l+1)/(4 pi) P_l(n.R), clamped to [0, 1]: exactly 1 where
   nothing is occluded (the bake's control variate makes T the analytic cosine there).
+- Sharp lobes (``needs_image``: the HDRI's order-8 truncation error of P above ``ENV_BAR``) read P(R) from the HDRI
+  prefiltered at their roughness instead (``bake.envmap``: one shared image group per roughness, 1 texture), with
+  the same split-sum BRDF and specular occlusion; split suns are then not added (the image holds them).
+- The specular occlusion reads at most order ``OCCLUSION_MAX_ORDER`` of the transfer (Cycles' SVM stack).
 - The SH order of P is the lowest (up to ``MAX_ORDER`` and the stored lighting order) whose predicted truncation error
   of P is under ``ORDER_BUDGET``; roughness below what that order holds (``sharpest_roughness``) is shaded as the nearest
   roughness it holds, with a message. Anisotropy, coat, sheen, transmission and subsurface are not modelled: each
