@@ -4,11 +4,13 @@
 For a baked mesh (``bake.transfer`` layout ``flat4-v1``) and each of its materials M, :func:`setup` makes (or reuses)
 a PRT copy of M whose surface is
 
-    Emission(albedo * max(transfer . L, 0))
+    Emission(albedo * (max(transfer . L, 0) + emitted) + own emission)
 
 where L is the shared "PRT Lighting" group (one Vector per SH coefficient, XYZ = RGB), transfer is read from the
 ``prt_t<j>`` color attributes by a shared group "PRT Transfer o<n> <scalar|rgb>", and albedo is whatever fed the
-Principled BSDF's Base Color in M (a texture stays a texture). The original material is never modified: the PRT copy
+Principled BSDF's Base Color in M (a texture stays a texture). ``emitted`` is the baked emitted lighting of an
+interreflected bake of a scene where something emits (constant: not scaled by the environment's Strength), and
+``own emission`` M's own Emission Color x Strength (``materials.surface_emission``), so an emitter still glows. The original material is never modified: the PRT copy
 keeps a reference to it (``copy["prt_original"]``) and :func:`remove` puts the originals back.
 
 PRT copies are keyed by (original, order, channels), so a material shared by several objects baked with the same
@@ -29,12 +31,19 @@ DEFAULT_ALBEDO = (*materials.DEFAULT_ALBEDO, 1.0)   # objects without a material
 # ----------------------------------------------------------------------------------------------------------------
 # The transfer group: attributes . lighting
 
-def transfer_group_name(order, channels, suns=0):
-    return f"PRT Transfer o{order} {'rgb' if channels == 3 else 'scalar'}" + (f" sun{suns}" if suns else "")
+def transfer_group_name(order, channels, suns=0, emission=False):
+    return f"PRT Transfer o{order} {'rgb' if channels == 3 else 'scalar'}" + (f" sun{suns}" if suns else "") + \
+        (" emit" if emission else "")
 
 
-def _layout(order, channels, suns=0):
-    return f"{order}:{channels}" + (f":s{suns}" if suns else "")
+def _layout(order, channels, suns=0, emission=False):
+    return f"{order}:{channels}" + (f":s{suns}" if suns else "") + (":e" if emission else "")
+
+
+def _meta_layout(meta):
+    """(order, channels, suns, emission) of a bake's metadata."""
+    return (int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0)),
+            bool(int(meta.get("emission", 0))))
 
 
 def _new_group(name):
@@ -61,15 +70,16 @@ def _framed(group, name, label, location):
     return frame
 
 
-def ensure_transfer_group(order, channels, suns=0):
-    """The node group computing lighting = transfer . L from the attributes, for this order and channel count."""
-    name = transfer_group_name(order, channels, suns)
+def ensure_transfer_group(order, channels, suns=0, emission=False):
+    """The node group computing lighting = transfer . L (+ the baked emitted lighting) from the attributes, for
+    this order, channel count, split suns and emission."""
+    name = transfer_group_name(order, channels, suns, emission)
     group = bpy.data.node_groups.get(name)
     if group is not None and group.get(LAYOUT_KEY) == transfer.LAYOUT:
         return group
     if group is not None:
         bpy.data.node_groups.remove(group)
-    group = build_transfer_group(name, order, channels, suns, _attribute_values)
+    group = build_transfer_group(name, order, channels, suns, _attribute_values, emission)
     group[LAYOUT_KEY] = transfer.LAYOUT
     return group
 
@@ -100,142 +110,167 @@ def _four_values(group, frame, rgb, alpha, location):
     return [sep.outputs[0], sep.outputs[1], sep.outputs[2], alpha]
 
 
-def build_transfer_group(name, order, channels, suns, values):
-    """A new node group ``name`` computing albedo * max(transfer . L, 0) from the flat transfer sockets that
-    ``values(group, count)`` makes inside it (``count`` RGBA chunks, four values each)."""
+def build_transfer_group(name, order, channels, suns, values, emission=False):
+    """A new node group ``name`` computing albedo * (max(transfer . L, 0) + emitted) from the flat transfer sockets
+    that ``values(group, count)`` makes inside it (``count`` RGBA chunks, four values each; ``emitted``: the baked
+    emitted lighting after the suns' values, with ``emission``). The stages: the shared lighting node, the dot
+    products (:func:`_scalar_dot` / :func:`_rgb_dot`), the split suns (:func:`_add_suns`), the emitted lighting
+    (:func:`_emitted`), the output (:func:`_output`)."""
     group = _new_group(name)
     light = nodes.ensure_lighting_group(order * order)
-    N = group.nodes
-    L = group.links
-    gin = N.new('NodeGroupInput')
-    gout = N.new('NodeGroupOutput')
-    lnode = N.new('ShaderNodeGroup')
+    gin = group.nodes.new('NodeGroupInput')
+    gout = group.nodes.new('NodeGroupOutput')
+    lnode = group.nodes.new('ShaderNodeGroup')
     lnode.node_tree = light
     lnode.label = "SH Lighting (shared)"
     lnode.location = (-900, 0)
-    n2 = order * order
-    count = transfer.eevee_attribute_count(order, channels, suns)
     if suns:
         nodes.ensure_sun_outputs(light, suns)
-    f_dot = _framed(group, "Dot", "transfer . lighting", (-200, 200))
-    flat = values(group, count)
+    frame = _framed(group, "Dot", "transfer . lighting", (-200, 200))
+    flat = values(group, transfer.eevee_attribute_count(order, channels, suns, emission))
+    dot = _scalar_dot if channels == 1 else _rgb_dot
+    lighting_out = dot(group, frame, lnode, flat, order * order)
+    lighting_out = _add_suns(group, lnode, flat, lighting_out, channels, order * order, suns)
+    emitted = _emitted(group, flat, channels * (order * order + suns)) if emission else None
+    _output(group, gin, gout, lighting_out, emitted)
+    return group
+
+
+def _node(group, idname, location, operation=None, parent=None, hide=True):
+    """A new (hidden) node of ``group`` at ``location``, with its ``operation`` and frame when given."""
+    node = group.nodes.new(idname)
+    if operation is not None:
+        node.operation = operation
+    if parent is not None:
+        node.parent = parent
+    node.location = location
+    node.hide = hide
+    return node
+
+
+def _scalar_dot(group, frame, lnode, flat, n2):
+    """Scalar transfer: sum_i flat[i] * L_i (Vector Math SCALE and ADD); returns the RGB lighting socket."""
+    L = group.links
+    acc, y = None, 0.0
+    for i in range(n2):
+        sc = _node(group, 'ShaderNodeVectorMath', (-200, y), 'SCALE', frame)
+        L.new(lnode.outputs[f"L{i}"], sc.inputs[0])
+        L.new(flat[i], sc.inputs["Scale"])
+        if acc is None:
+            acc = sc.outputs[0]
+        else:
+            add = _node(group, 'ShaderNodeVectorMath', (0, y), 'ADD', frame)
+            L.new(acc, add.inputs[0])
+            L.new(sc.outputs[0], add.inputs[1])
+            acc = add.outputs[0]
+        y -= 40
+    return acc
+
+
+def _rgb_dot(group, frame, lnode, flat, n2):
+    """RGB transfer (channel-major): channel c = sum_i flat[c * n2 + i] * L_i[c] (Math MULTIPLY and ADD), combined
+    into one RGB lighting socket."""
+    L = group.links
+    seps = []
+    for i in range(n2):
+        s = _node(group, 'ShaderNodeSeparateXYZ', (-300, -40 * i), parent=frame)
+        L.new(lnode.outputs[f"L{i}"], s.inputs[0])
+        seps.append(s)
+    comb = group.nodes.new('ShaderNodeCombineXYZ')
+    comb.location = (300, 0)
+    comb.label = "RGB lighting"
     y = 0.0
-    if channels == 1:
+    for c in range(3):
         acc = None
         for i in range(n2):
-            sc = N.new('ShaderNodeVectorMath')
-            sc.operation = 'SCALE'
-            sc.parent = f_dot
-            sc.location = (-200, y)
-            sc.hide = True
-            L.new(lnode.outputs[f"L{i}"], sc.inputs[0])
-            L.new(flat[i], sc.inputs["Scale"])
+            mul = _node(group, 'ShaderNodeMath', (-100 + 150 * c, y), 'MULTIPLY', frame)
+            L.new(flat[c * n2 + i], mul.inputs[0])
+            L.new(seps[i].outputs[c], mul.inputs[1])
             if acc is None:
-                acc = sc.outputs[0]
+                acc = mul.outputs[0]
             else:
-                add = N.new('ShaderNodeVectorMath')
-                add.operation = 'ADD'
-                add.parent = f_dot
-                add.location = (0, y)
-                add.hide = True
+                add = _node(group, 'ShaderNodeMath', (0 + 150 * c, y), 'ADD', frame)
                 L.new(acc, add.inputs[0])
-                L.new(sc.outputs[0], add.inputs[1])
+                L.new(mul.outputs[0], add.inputs[1])
                 acc = add.outputs[0]
             y -= 40
-        lighting_out = acc
-    else:
-        seps = []
-        for i in range(n2):
-            s = N.new('ShaderNodeSeparateXYZ')
-            s.parent = f_dot
-            s.location = (-300, -40 * i)
-            s.hide = True
-            L.new(lnode.outputs[f"L{i}"], s.inputs[0])
-            seps.append(s)
-        comb = N.new('ShaderNodeCombineXYZ')
-        comb.location = (300, 0)
-        comb.label = "RGB lighting"
-        for c in range(3):
-            acc = None
-            for i in range(n2):
-                mul = N.new('ShaderNodeMath')
-                mul.operation = 'MULTIPLY'
-                mul.parent = f_dot
-                mul.location = (-100 + 150 * c, y)
-                mul.hide = True
-                L.new(flat[c * n2 + i], mul.inputs[0])
-                L.new(seps[i].outputs[c], mul.inputs[1])
-                if acc is None:
-                    acc = mul.outputs[0]
-                else:
-                    add = N.new('ShaderNodeMath')
-                    add.operation = 'ADD'
-                    add.parent = f_dot
-                    add.location = (0 + 150 * c, y)
-                    add.hide = True
-                    L.new(acc, add.inputs[0])
-                    L.new(mul.outputs[0], add.inputs[1])
-                    acc = add.outputs[0]
-                y -= 40
-            L.new(acc, comb.inputs[c])
-        lighting_out = comb.outputs[0]
-    # Split suns: + sun transfer (flat values after the SH transfer, `channels` per sun) x the sun's RGB flux.
+        L.new(acc, comb.inputs[c])
+    return comb.outputs[0]
+
+
+def _add_suns(group, lnode, flat, lighting_out, channels, n2, suns):
+    """Split suns: lighting + sum_s (sun transfer: the flat values after the SH transfer, ``channels`` per sun) x
+    the sun's RGB flux."""
+    L = group.links
     for s in range(suns):
         k = channels * n2 + channels * s
-        mul = N.new('ShaderNodeVectorMath')
-        mul.location = (300, -300 - 60 * s)
-        mul.hide = True
+        y = -300 - 60 * s
+        mul = _node(group, 'ShaderNodeVectorMath', (300, y))
         if channels == 1:
             mul.operation = 'SCALE'
             L.new(lnode.outputs[f"Sun{s}"], mul.inputs[0])
             L.new(flat[k], mul.inputs["Scale"])
         else:
-            vis = N.new('ShaderNodeCombineXYZ')
-            vis.location = (150, -300 - 60 * s)
-            vis.hide = True
+            vis = _node(group, 'ShaderNodeCombineXYZ', (150, y))
             for c in range(3):
                 L.new(flat[k + c], vis.inputs[c])
             mul.operation = 'MULTIPLY'
             L.new(lnode.outputs[f"Sun{s}"], mul.inputs[0])
             L.new(vis.outputs[0], mul.inputs[1])
         mul.label = f"sun {s} transfer x flux"
-        add = N.new('ShaderNodeVectorMath')
-        add.operation = 'ADD'
-        add.location = (400, -300 - 60 * s)
-        add.hide = True
+        add = _node(group, 'ShaderNodeVectorMath', (400, y), 'ADD')
         L.new(lighting_out, add.inputs[0])
         L.new(mul.outputs[0], add.inputs[1])
         lighting_out = add.outputs[0]
-    clamp = N.new('ShaderNodeVectorMath')
-    clamp.operation = 'MAXIMUM'
+    return lighting_out
+
+
+def _emitted(group, flat, k):
+    """The baked emitted lighting (flat values k, k+1, k+2: RGB) as one vector socket. It is constant: the
+    environment's strength and rotation do not scale it."""
+    comb = _node(group, 'ShaderNodeCombineXYZ', (300, 150))
+    comb.label = "emitted lighting (baked)"
+    for c in range(3):
+        group.links.new(flat[k + c], comb.inputs[c])
+    return comb.outputs[0]
+
+
+def _output(group, gin, gout, lighting_out, emitted=None):
+    """Lighting = max(lighting, 0) (SH ringing clamped) (+ ``emitted``) to the Lighting output; albedo * lighting
+    to Color."""
+    L = group.links
+    clamp = _node(group, 'ShaderNodeVectorMath', (500, 0), 'MAXIMUM', hide=False)
     clamp.label = "Clamp SH ringing below 0"
     clamp.inputs[1].default_value = (0.0, 0.0, 0.0)
-    clamp.location = (500, 0)
     L.new(lighting_out, clamp.inputs[0])
-    mult = N.new('ShaderNodeVectorMath')
-    mult.operation = 'MULTIPLY'
+    lit = clamp.outputs[0]
+    if emitted is not None:
+        add = _node(group, 'ShaderNodeVectorMath', (600, 100), 'ADD')
+        add.label = "+ emitted lighting"
+        L.new(lit, add.inputs[0])
+        L.new(emitted, add.inputs[1])
+        lit = add.outputs[0]
+    mult = _node(group, 'ShaderNodeVectorMath', (700, 0), 'MULTIPLY', hide=False)
     mult.label = "albedo * lighting"
-    mult.location = (700, 0)
     L.new(gin.outputs["Albedo"], mult.inputs[0])
-    L.new(clamp.outputs[0], mult.inputs[1])
+    L.new(lit, mult.inputs[1])
     gin.location = (500, 200)
     gout.location = (900, 0)
     L.new(mult.outputs[0], gout.inputs["Color"])
-    L.new(clamp.outputs[0], gout.inputs["Lighting"])
-    return group
+    L.new(lit, gout.inputs["Lighting"])
 
 
 # ----------------------------------------------------------------------------------------------------------------
 # Materials
 
-def prt_material_name(original, order, channels, suns=0, glossy=None):
+def prt_material_name(original, order, channels, suns=0, glossy=None, emission=False):
     base = original.name if original is not None else "PRT Default"
     return f"{base} PRT o{order}{' rgb' if channels == 3 else ''}{f' sun{suns}' if suns else ''}" + \
-        (f" glossy{glossy.order}" if glossy is not None else "")
+        (" emit" if emission else "") + (f" glossy{glossy.order}" if glossy is not None else "")
 
 
-def _find_prt_copy(original, order, channels, suns=0, glossy=None):
-    layout = _layout(order, channels, suns) + (glossy.key if glossy is not None else "")
+def _find_prt_copy(original, order, channels, suns=0, glossy=None, emission=False):
+    layout = _layout(order, channels, suns, emission) + (glossy.key if glossy is not None else "")
     for m in bpy.data.materials:
         if m.get(ORIGINAL_KEY, None) is original and m.get(LAYOUT_KEY) == layout and \
                 (original is not None or m.name.startswith("PRT Default")):
@@ -247,24 +282,26 @@ def is_prt_material(mat):
     return mat is not None and LAYOUT_KEY in mat
 
 
-def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=None):
+def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=None, emission=False):
     """The PRT copy of ``original`` (None: a default white material) for this layout; created once, then reused.
-    ``glossy``: a ``glossy.Plan`` adds the specular lobe (``meta``: the bake metadata)."""
-    mat = _find_prt_copy(original, order, channels, suns, glossy)
+    ``glossy``: a ``glossy.Plan`` adds the specular lobe (``meta``: the bake metadata); ``emission``: the bake
+    stores the emitted lighting."""
+    mat = _find_prt_copy(original, order, channels, suns, glossy, emission)
     if mat is not None:
         return mat
     if original is not None:
         mat = original.copy()
-        mat.name = prt_material_name(original, order, channels, suns, glossy)
+        mat.name = prt_material_name(original, order, channels, suns, glossy, emission)
     else:
-        mat = bpy.data.materials.new(prt_material_name(None, order, channels, suns))
+        mat = bpy.data.materials.new(prt_material_name(None, order, channels, suns, emission=emission))
     if mat.node_tree is None or (bpy.app.version < (5, 0, 0) and not mat.use_nodes):
         mat.use_nodes = True
     if original is not None:
         mat[ORIGINAL_KEY] = original
-    mat[LAYOUT_KEY] = _layout(order, channels, suns) + (glossy.key if glossy is not None else "")
+    mat[LAYOUT_KEY] = _layout(order, channels, suns, emission) + (glossy.key if glossy is not None else "")
     tree = mat.node_tree
     src, default = materials.base_color(mat) if original is not None else (None, DEFAULT_ALBEDO)
+    own = materials.surface_emission(mat) if original is not None else None     # before the output is relinked
     out = materials.output_node(tree)
     if out is None:
         out = tree.nodes.new('ShaderNodeOutputMaterial')
@@ -273,7 +310,7 @@ def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=Non
     frame.name = FRAME_NAME
     frame.label = "PRT shading (the original nodes are kept, disconnected)"
     g = tree.nodes.new('ShaderNodeGroup')
-    g.node_tree = ensure_transfer_group(order, channels, suns)
+    g.node_tree = ensure_transfer_group(order, channels, suns, emission)
     g.name = "PRT Transfer"
     g.label = "PRT: albedo * SH lighting"
     g.parent = frame
@@ -290,7 +327,35 @@ def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=Non
     tree.links.new(em.outputs["Emission"], out.inputs["Surface"])
     if glossy is not None:
         glossy_part.build(tree, glossy, g, em, src if src is not None else default, meta)
+    if own is not None:
+        _add_own_emission(tree, em, own, frame)
     return mat
+
+
+def _add_own_emission(tree, em, own, frame):
+    """The surface's own emission (``materials.surface_emission``: color x strength, textures kept) added to the
+    shaded color: an emissive surface still glows in its PRT material."""
+    (csrc, cval), (ssrc, sval) = own
+    shaded = em.inputs["Color"].links[0].from_socket
+    scale = tree.nodes.new('ShaderNodeVectorMath')
+    scale.operation = 'SCALE'
+    scale.label = "own emission: color x strength"
+    scale.parent = frame
+    scale.location = (em.location.x - 200, em.location.y - 200)
+    scale.inputs[0].default_value = cval
+    scale.inputs["Scale"].default_value = sval
+    if csrc is not None:
+        tree.links.new(csrc, scale.inputs[0])
+    if ssrc is not None:
+        tree.links.new(ssrc, scale.inputs["Scale"])
+    add = tree.nodes.new('ShaderNodeVectorMath')
+    add.operation = 'ADD'
+    add.label = "+ own emission"
+    add.parent = frame
+    add.location = (em.location.x - 100, em.location.y - 150)
+    tree.links.new(shaded, add.inputs[0])
+    tree.links.new(scale.outputs[0], add.inputs[1])
+    tree.links.new(add.outputs[0], em.inputs["Color"])
 
 
 def check_object(obj):
@@ -330,13 +395,13 @@ def setup(objects, glossy=False):
     coeffs = lighting.scene_lighting(bpy.context.scene) if glossy else None
     env = glossy_part.environment(bpy.context.scene) if glossy else None
     for obj, meta in metas:
-        order, channels, suns = int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
-        note = schema.eevee_note(order, channels, suns)
+        order, channels, suns, emission = _meta_layout(meta)
+        note = schema.eevee_note(order, channels, suns, emission)
         if note:
             warnings.append(f"'{obj.name}': {note}")
         mesh = obj.data
         if not obj.material_slots:
-            mesh.materials.append(ensure_prt_material(None, order, channels, suns))
+            mesh.materials.append(ensure_prt_material(None, order, channels, suns, emission=emission))
             continue
         for slot in obj.material_slots:
             cur = slot.material
@@ -345,10 +410,10 @@ def setup(objects, glossy=False):
             if glossy and original is not None and original.node_tree is not None:
                 plan, notes = glossy_part.plan(original.name, materials.surface_shader(original), coeffs, env, suns)
                 warnings += [n for n in notes if n not in warnings]
-            if is_prt_material(cur) and cur.get(LAYOUT_KEY) == _layout(order, channels, suns) + \
+            if is_prt_material(cur) and cur.get(LAYOUT_KEY) == _layout(order, channels, suns, emission) + \
                     (plan.key if plan is not None else ""):
                 continue            # already set up for this bake: idempotent
-            slot.material = ensure_prt_material(original, order, channels, suns, plan, meta)
+            slot.material = ensure_prt_material(original, order, channels, suns, plan, meta, emission)
     warnings.extend(setup_texels(texel_metas))
     return warnings
 
@@ -480,6 +545,7 @@ def setup_texels(metas):
 
 
 def layout_mismatch(obj, meta):
-    """True when ``obj`` has PRT materials built for another bake (order, channels, split suns) than ``meta``."""
-    want = _layout(int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0)))
+    """True when ``obj`` has PRT materials built for another bake (order, channels, split suns, emission) than
+    ``meta``."""
+    want = _layout(*_meta_layout(meta))
     return any(is_prt_material(s.material) and s.material.get(LAYOUT_KEY) != want for s in obj.material_slots)

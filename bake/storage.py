@@ -11,7 +11,9 @@ Per vertex (POINT domain: the mean over its corners, what Cycles' vertex bake st
 K = n*n (scalar transfer, UNSHADOWED/SHADOWED) or K = 3*n*n (RGB transfer, INTERREFLECTED, channel-major: all n*n
 red coefficients, then green, then blue; coefficient index i = l(l+1)+m). With S split suns, ``channels`` values per
 sun follow (index K + channels*s + c), in the last attribute's padding when it has room (order 3 scalar: 9 + 1 of
-12 slots). It is split into chunks of four: FLOAT_COLOR POINT attributes ``prt_t0``, ``prt_t1``, ... where
+12 slots). An interreflected bake of a scene where something emits light (``bake.albedo``) then adds the
+emitted lighting's RGB, three values (``emission`` 1 in the metadata; :func:`read_emission`). It is split into
+chunks of four: FLOAT_COLOR POINT attributes ``prt_t0``, ``prt_t1``, ... where
 attribute j holds values 4j..4j+3 as RGBA (the last one zero-padded). ``mesh["prt"]`` holds the metadata: order,
 mode, samples, bounces, channels (1 or 3), count (attributes), layout, domain ('POINT'; readers take a missing one
 as POINT), sampling ('corners': each vertex the mean of its corner samples; missing: bakes sampled at the vertex),
@@ -35,7 +37,7 @@ LIGHTING_ATTR = "prt_lighting"
 EEVEE_MAX_MESH_ATTRIBUTES = schema.EEVEE_MAX_MESH_ATTRIBUTES
 
 
-def eevee_attribute_count(order, channels, suns=0):
+def eevee_attribute_count(order, channels, suns=0, emission=False):
     """Number of ``prt_t*`` attributes a bake needs, ceil(channels * order**2 / 4); Eevee allows 14 per material.
 
     ====== ============== ==========  ======================================
@@ -52,9 +54,10 @@ def eevee_attribute_count(order, channels, suns=0):
     ====== ============== ==========  ======================================
 
     Beyond the limit the bake still works (Cycles, apply_lighting, export) but Eevee cannot shade it.
-    With ``suns`` split suns, each adds ``channels`` values after the SH transfer (in the padding when it has room).
+    With ``suns`` split suns, each adds ``channels`` values after the SH transfer (in the padding when it has room);
+    ``emission`` adds the emitted lighting's three values after those.
     """
-    return schema.eevee_attribute_count(order, channels, suns)
+    return schema.eevee_attribute_count(order, channels, suns, emission)
 
 
 def eevee_fits(order, channels, suns=0):
@@ -105,6 +108,22 @@ def read_sun_transfer(mesh):
     ch = int(meta["channels"])
     k = ch * int(meta["order"]) ** 2
     return buf[:, k:k + ch * ns], dirs
+
+
+def read_emission(mesh):
+    """The emitted lighting (V, 3) float32 of a baked mesh (constant: emission does not depend on the environment),
+    or None when nothing emitted light in its bake."""
+    meta = read_meta(mesh)
+    if meta is None or not int(meta.get("emission", 0)):
+        return None
+    buf, meta = _read_flat(mesh, meta)
+    k = emission_offset(meta)
+    return buf[:, k:k + 3]
+
+
+def emission_offset(meta):
+    """Index of the emitted lighting's R in a bake's flat vector: after the SH transfer and the split suns."""
+    return int(meta["channels"]) * (int(meta["order"]) ** 2 + int(meta.get("suns", 0)))
 
 
 def _read_flat(mesh, meta):
@@ -180,8 +199,9 @@ def write_transfer(mesh, transfer, meta):
 # ----------------------------------------------------------------------------------------------------------------
 # Lighting
 
-def vertex_lighting(transfer, meta, coeffs, sun_transfer=None, sun_fluxes=None):
-    """Per-vertex RGB lighting (V, 3) = transfer . coeffs (+ sum_s sun_transfer_s * flux_s); coeffs (m*m, 3).
+def vertex_lighting(transfer, meta, coeffs, sun_transfer=None, sun_fluxes=None, emission=None):
+    """Per-vertex RGB lighting (V, 3) = transfer . coeffs (+ sum_s sun_transfer_s * flux_s) (+ ``emission`` (V, 3),
+    the emitted lighting of :func:`read_emission`: added as it is); coeffs (m*m, 3).
 
     Uses the common bands min(order, m) (the SH basis is orthonormal, so truncating both sides is exact for the
     common part). Scalar transfer is applied per color channel; RGB transfer channel by channel. Split suns:
@@ -189,14 +209,16 @@ def vertex_lighting(transfer, meta, coeffs, sun_transfer=None, sun_fluxes=None):
     Non-finite lighting (a NaN or infinite Strength or rotation) raises BakeError: no NaN is ever written.
     """
     if not np.all(np.isfinite(coeffs)) or (sun_fluxes is not None and not np.all(np.isfinite(sun_fluxes))):
-        raise BakeError("The scene's lighting is not finite: its Strength or Environment Rotation is NaN or "
-                        "infinite (set by a script or a driver?). Set finite values, then apply again")
+        raise BakeError("The lighting is not finite: a NaN or infinite keyed value or sun flux (set by a script "
+                        "or a driver?). Set finite values, then apply again")
     out = _sh_lighting(transfer, meta, coeffs)
     if sun_transfer is not None and sun_fluxes is not None and len(sun_fluxes):
         F = np.asarray(sun_fluxes, dtype=np.float64).reshape(-1, 3)
         ch = int(meta["channels"])
         St = np.asarray(sun_transfer, dtype=np.float64).reshape(len(out), len(F), ch)
         out = out + np.einsum("vsc,sc->vc", np.broadcast_to(St, (len(out), len(F), 3)) if ch == 1 else St, F)
+    if emission is not None:
+        out = out + np.asarray(emission, dtype=np.float64)
     with np.errstate(over="ignore"):
         overflow = not np.all(np.isfinite(out.astype(np.float32)))
     if overflow:

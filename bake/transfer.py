@@ -58,7 +58,7 @@ import time
 import numpy as np
 
 from .. import sh  # noqa: F401  (bench_bake reads T.sh)
-from . import albedo, auto, bounce, estimate, schema, storage
+from . import albedo, auto, bounce, denoise, estimate, schema, storage
 from . import mesh as meshdata
 from . import plan as bakeplan
 from . import rays as raycast
@@ -105,6 +105,7 @@ class BakeResult:
         self.sun_rays = 0
         self.sun_directions = np.zeros((0, 3))
         self.albedo = None              # bake.albedo.AlbedoReport of an interreflected bake
+        self.emission = False           # the transfer ends with the emitted lighting's RGB (something emits)
 
     @property
     def rays_per_second(self):
@@ -197,6 +198,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None):
         final = yield from _interreflect(geo, T0, job.entries, settings.bounces, receivers, plan.order ** 2)
     else:
         final = {oi: T0[oi] for oi in receivers}
+    result.emission = geo.corner_emission is not None
     final = {oi: geo.objects[oi].original_values(T) for oi, T in final.items()}   # rows of the original vertices
     if settings.mode != 'INTERREFLECTED':
         if plan.shadow_aware:
@@ -258,19 +260,32 @@ def _bounce0(geo, samples, skip, settings, plan, warnings):
                 T0[oi] = estimate.unshadowed(s, plan.order, sun_dirs)
             else:
                 T0[oi] = yield from estimate.shadowed(job, oi, s)
+                if settings.denoise and s.kind == 'VERTEX':
+                    T0[oi] = _denoised(geo.objects[oi], s, T0[oi], job, oi, plan.order, sun_dirs)
     finally:
         if backend is not None:
             backend.close()
     return job, T0
 
 
+def _denoised(arr, s, T, job, oi, order, sun_dirs):
+    """``T`` with its Monte Carlo part filtered over the mesh's edges (``bake.denoise``)."""
+    hits, rays = job.hits[oi].T
+    return denoise.denoise_transfer(T, estimate.unshadowed(s, order, sun_dirs), order * order, arr.triangles,
+                                    arr.normals, hits, rays)
+
+
 def _interreflect(geo, T0, entries, bounces, receivers, nn):
-    """The bounced RGB transfer of the receivers (a sub-generator): {oi: (V, 3 (n*n + suns))}, SH channel-major,
-    then the suns' channels."""
+    """The bounced RGB transfer of the receivers (a sub-generator): {oi: (V, 3 (n*n + suns) [+ 3])}, SH
+    channel-major, then the suns' channels, then (when something emits: ``geo.corner_emission``) the emitted
+    lighting's RGB."""
     kk = next(iter(T0.values())).shape[1] if T0 else nn
     Tall0 = np.zeros((geo.vertex_count, kk))
     for oi, T in T0.items():
         Tall0[geo.vertex_offset[oi]:geo.vertex_offset[oi + 1]] = T
+    if geo.corner_emission is not None:       # one more, per-channel column: the direct emitted lighting
+        Tall0 = np.concatenate([np.repeat(Tall0[:, None, :], 3, axis=1),
+                                bounce.direct_emission(entries, geo.vertex_count)[:, :, None]], axis=2)
     steps = bounce.bounce_steps(Tall0, entries, bounces)
     while True:
         try:
@@ -283,7 +298,8 @@ def _interreflect(geo, T0, entries, bounces, receivers, nn):
     for oi in receivers:
         Xo = X[geo.vertex_offset[oi]:geo.vertex_offset[oi + 1]]
         final[oi] = np.concatenate([Xo[:, :, :nn].reshape(len(Xo), 3 * nn),
-                                    Xo[:, :, nn:].transpose(0, 2, 1).reshape(len(Xo), 3 * (kk - nn))], axis=1)
+                                    Xo[:, :, nn:kk].transpose(0, 2, 1).reshape(len(Xo), 3 * (kk - nn)),
+                                    Xo[:, :, kk:].reshape(len(Xo), 3 * (Xo.shape[2] - kk))], axis=1)
     return final
 
 
@@ -303,7 +319,7 @@ def _fill_result(result, geo, receivers, final, job):
             result.warnings.append(f"'{arr.name}': {zero} vertices have no normal or a non-finite position (loose or "
                                    "degenerate): zero transfer")
     s = result.settings
-    note = schema.eevee_note(s.order, s.channels, len(result.sun_directions))
+    note = schema.eevee_note(s.order, s.channels, len(result.sun_directions), result.emission)
     if note:
         result.warnings.append(note)
 
@@ -392,6 +408,8 @@ def _commit(result):
                         rays_per_vertex=float(result.rays_per_vertex),
                         no_rays=r.name in result.no_ray_objects,
                         suns=len(result.sun_directions), sun_directions=result.sun_directions.ravel().tolist())
+            if result.emission:
+                meta["emission"] = 1
             if result.auto_order is not None:
                 meta.update(auto_order=True, error_budget=float(s.error_budget),
                             predicted_error=-1.0 if result.auto_order["predicted"] is None else
