@@ -1,5 +1,11 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Transfer baking (Sloan, Kautz and Snyder 2002): per-vertex SH transfer vectors, stored in color attributes.
+"""Transfer baking (Sloan, Kautz and Snyder 2002): SH transfer vectors per vertex (stored in color attributes) or
+per texel of a light map (float images over a UV map: ``light_maps``, ``bake.lightmap``).
+
+Texels are one more kind of sample point (``samples.Samples.kind`` 'TEXEL', one sample per covered texel): what
+follows for vertices holds for them through the same estimators and bounces, except that a texel is one sample (no
+corners), texels whose rays mostly hit back faces are filled from their neighbours, and interreflection rays that hit
+a light-mapped object gather from its texels (``lightmap.TexelGather``).
 
 Semantics
 ---------
