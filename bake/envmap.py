@@ -10,7 +10,7 @@ strength times ``scene.prt.strength``.
 
 Only Environment Texture worlds (``world.analyze`` kind ``IMAGE``) have an image to prefilter; other worlds keep SH.
 The image is built from the world as it is at setup time: after loading another HDRI run Setup Shading again
-(rotation and strength stay live).
+(rotation and strength stay live); the image and the group are refilled in place, so the materials need no rebuild.
 """
 
 import bpy
@@ -68,16 +68,18 @@ def image_name(roughness):
 
 
 def ensure_image(env, roughness):
-    """The packed float image of ``env`` prefiltered at ``roughness`` (rebuilt when the world's image changed)."""
+    """The packed float image of ``env`` prefiltered at ``roughness``: refilled in place (the same datablock, so the
+    groups reading it stay valid) when the world's image changed."""
     name, tag = image_name(roughness), _tag(env, roughness)
     img = bpy.data.images.get(name)
     if img is not None and img.get(KEY) == tag:
         return img
     out = prefilter.prefilter(env.pixels, roughness)
     h, w = out.shape[:2]
-    if img is not None:
-        bpy.data.images.remove(img)
-    img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True)
+    if img is None or not img.is_float:
+        img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True)
+    elif tuple(img.size) != (w, h):
+        img.scale(w, h)
     rgba = np.ones((h, w, 4), dtype=np.float32)
     rgba[..., :3] = out[::-1]                  # Blender's row 0 is the bottom
     img.pixels.foreach_set(rgba.ravel())
@@ -98,11 +100,11 @@ def ensure_group(env, roughness, scene):
     if g is not None and g.get(KEY) == img[KEY] and g.get("lookup") == _lookup_tag(env):
         nodes.set_environment_rotation(scene)
         return g
-    if g is not None:
-        bpy.data.node_groups.remove(g)
-    g = bpy.data.node_groups.new(name, 'ShaderNodeTree')
-    g.interface.new_socket("Direction", in_out='INPUT', socket_type='NodeSocketVector')
-    g.interface.new_socket("Radiance", in_out='OUTPUT', socket_type='NodeSocketVector')
+    if g is None:
+        g = bpy.data.node_groups.new(name, 'ShaderNodeTree')
+        g.interface.new_socket("Direction", in_out='INPUT', socket_type='NodeSocketVector')
+        g.interface.new_socket("Radiance", in_out='OUTPUT', socket_type='NodeSocketVector')
+    g.nodes.clear()               # rebuilt inside the same datablock: the materials' group nodes keep pointing at it
     gin, gout = g.nodes.new('NodeGroupInput'), g.nodes.new('NodeGroupOutput')
     rot = g.nodes.new('ShaderNodeVectorRotate')
     rot.name = nodes.ENV_ROTATION_NODE

@@ -165,6 +165,7 @@ def _image_plan(name, bsdf, order, r_in, notes, env):
     if r_in < r:
         notes.append(f"'{name}': Roughness {r_in:.2f} is sharper than the prefiltered environment resolves: "
                      f"shaded as roughness {r:.2f}")
+    envmap.ensure_group(env, round(r, 3), bpy.context.scene)     # refreshed even where the material is reused
     return Plan(bsdf, order, round(r, 3), notes, env), notes
 
 

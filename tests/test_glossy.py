@@ -316,6 +316,26 @@ class TestPrefiltered(GlossyCase):
         np.testing.assert_allclose(tuple(mul.inputs[1].default_value), (2.0, 2.0, 2.0), rtol=1e-6)
 
 
+    def test_another_hdri_refills_the_image(self):
+        """Setup Shading after loading another HDRI refills the image and group in place: the reused material
+        reads the new world's prefiltered pixels (their mean equals numpy's prefilter of the new HDRI)."""
+        obj = self.sphere("sunset", self.material(**dict(METAL, Roughness=0.25)))
+        self.prt_shade(obj)
+        group = self.env_group(obj)
+        img = next(n for n in group.nodes if n.bl_idname == 'ShaderNodeTexEnvironment').image
+        self.assertEqual(self.bpy.ops.prt.load_hdri(filepath=os.path.join(HDRI, "courtyard.exr"), order=8),
+                         {'FINISHED'})
+        self.assertEqual(self.bpy.ops.prt.setup_shading(glossy=True), {'FINISHED'})
+        self.assertIs(self.env_group(obj), group)
+        tex = next(n for n in group.nodes if n.bl_idname == 'ShaderNodeTexEnvironment')
+        self.assertIs(tex.image, img)
+        px = np.empty(len(img.pixels), dtype=np.float32)
+        img.pixels.foreach_get(px)
+        src = prefilter.box_down(sh.read_exr(os.path.join(HDRI, "courtyard.exr"))[..., :3], 1024)
+        ref = prefilter.prefilter(src, 0.25)
+        np.testing.assert_allclose(px.reshape(-1, 4)[:, :3].mean(0), ref.reshape(-1, 3).mean(0), rtol=1e-4)
+
+
 class TestSplitSun(GlossyCase):
     """A strong sun split out of the SH: its highlight is an exact GGX lobe times the baked sun visibility."""
 
