@@ -44,6 +44,24 @@ def box_down(img, width):
     return img
 
 
+def _box_axis(a, n_out):
+    """Box-resample axis 0 of ``a`` to ``n_out`` cells: the cumulative sum, linear between cell edges (exact for
+    piecewise-constant pixels), differenced at the output edges. O(size)."""
+    n_in = a.shape[0]
+    c = np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)])
+    x = np.arange(n_out + 1) * (n_in / n_out)
+    i0 = np.minimum(np.floor(x).astype(int), n_in - 1)
+    f = (x - i0).reshape((-1,) + (1,) * (a.ndim - 1))
+    at = c[i0] + f * (c[i0 + 1] - c[i0])
+    return np.diff(at, axis=0) * (n_out / n_in)
+
+
+def resample(img, H, W):
+    """Box-resample a map (h, w, C) to (H, W, C) (any sizes; each output pixel the mean of what it covers)."""
+    img = np.asarray(img, dtype=np.float64)
+    return _box_axis(_box_axis(img, H).swapaxes(0, 1), W).swapaxes(0, 1)
+
+
 def _solid_angles(H, W):
     theta = np.arange(H + 1) * np.pi / H
     return (np.cos(theta[:-1]) - np.cos(theta[1:])) * (2.0 * np.pi / W)
@@ -58,11 +76,14 @@ def prefilter(img, roughness, width=None):
     """
     r = check_roughness(roughness)
     width = output_width(r) if width is None else int(width)
+    if np.ndim(img) != 3:
+        raise ValueError(f"the map must be (H, W, C), got shape {np.shape(img)}")
     src = box_down(img, 2 * width)
     H, W = src.shape[:2]
     width = min(width, W)
-    if W % width or src.ndim != 3:
-        raise ValueError(f"the map's width {W} is not a multiple of the output width {width}")
+    if W % width or W > 2 * width:            # odd sizes: box-resample to twice the output width
+        src = resample(src, width, 2 * width)
+        H, W = src.shape[:2]
     f = W // width
     th_in = (np.arange(H) + 0.5) * np.pi / H
     th_out = (np.arange(width // 2) + 0.5) * np.pi / (width // 2)

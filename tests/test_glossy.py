@@ -121,6 +121,10 @@ class TestLobe(unittest.TestCase):
             np.testing.assert_allclose(out[rows, cols], ref, rtol=1e-9)
         flat = prefilter.prefilter(np.full((64, 128, 3), 2.5), 0.3, width=64)
         np.testing.assert_allclose(flat, 2.5, rtol=1e-12)
+        odd = prefilter.prefilter(np.full((101, 203, 3), 2.5), 0.3, width=64)     # odd sizes are box-resampled
+        self.assertEqual(odd.shape, (32, 64, 3))
+        np.testing.assert_allclose(odd, 2.5, rtol=1e-12)
+        np.testing.assert_allclose(prefilter.resample(img, 64, 128).mean((0, 1)), img.mean((0, 1)), rtol=1e-9)
 
     def test_prefilter_is_the_lobe_of_the_band_factors(self):
         """On a band-limited map the prefiltered image equals sum_l g_l sum_m L_lm y_lm (the SH path's lobe)."""
