@@ -17,6 +17,10 @@ Per pixel (v = Geometry Incoming, n = Geometry Normal, R = 2 (n.v) n - v, mu = n
 - occ: specular occlusion from the baked shadowed transfer T: the lobe-weighted visible fraction about R,
   sum_l g_l sum_m T_lm y_lm(R) / sum_l g_l (A_l / pi) (2l+1)/(4 pi) P_l(n.R), clamped to [0, 1]: exactly 1 where
   nothing is occluded (the bake's control variate makes T the analytic cosine there).
+- Sharp lobes (``needs_image``: the HDRI's order-8 truncation error of P above ``ENV_BAR``) read P(R) from the HDRI
+  prefiltered at their roughness instead (``bake.envmap``: one shared image group per roughness, 1 texture), with
+  the same split-sum BRDF and specular occlusion; split suns are then not added (the image holds them).
+- The specular occlusion reads at most order ``OCCLUSION_MAX_ORDER`` of the transfer (Cycles' SVM stack).
 - The SH order of P is the lowest (up to ``MAX_ORDER`` and the stored lighting order) whose predicted truncation error
   of P is under ``ORDER_BUDGET``; roughness below what that order holds (``sharpest_roughness``) is shaded as the nearest
   roughness it holds, with a message. Anisotropy, coat, sheen, transmission and subsurface are not modelled: each
@@ -31,7 +35,7 @@ import numpy as np
 
 from .. import sh
 from ..sh import ggx
-from . import nodes, transfer
+from . import envmap, lighting, nodes, transfer
 
 MAX_ORDER = 8             # highest SH order evaluated in nodes (64 coefficients: ~470 nodes in the shared groups)
 ORDER_BUDGET = 0.01       # relative RMS truncation error of P(R) that picks the order
@@ -39,6 +43,9 @@ SHARP_TAIL = 0.5          # lobes losing more than this (flat lighting spectrum)
 TAIL_NOTE = 0.05          # lighting with fewer than MAX_ORDER bands: say so when the lobe loses more than this
 MU_MIN = 0.05             # view cosines below this use the value at MU_MIN (the fits cover [MU_MIN, 1])
 POLY_DEGREE = 6
+OCCLUSION_MAX_ORDER = 5   # specular occlusion reads at most this order of the shadowed transfer
+ENV_BAR = 0.05            # order-8 truncation error of P(R) above which a sharp lobe reads a prefiltered image
+ENV_MIN_ROUGHNESS = 0.1   # the prefiltered images resolve lobes down to this roughness; sharper is shaded as it
 KEY = "prt_glossy"
 VERSION = 1
 
@@ -46,11 +53,12 @@ VERSION = 1
 class Plan:
     """What the glossy part of one material is: inputs read from its Principled BSDF and the chosen representation."""
 
-    def __init__(self, bsdf, order, roughness, notes):
+    def __init__(self, bsdf, order, roughness, notes, env=None):
         self.bsdf = bsdf
         self.order = order
         self.roughness = roughness
         self.notes = notes
+        self.env = env            # an envmap.Environment: P(R) from its prefiltered image instead of SH
         inp = bsdf.inputs
         self.metallic = float(np.clip(_value(inp, "Metallic", 0.0), 0.0, 1.0))
         self.ior = max(float(_value(inp, "IOR", 1.5)), 1.0 + 1e-4)
@@ -59,7 +67,7 @@ class Plan:
 
     @property
     def key(self):
-        return f":g{self.order}r{self.roughness:.3f}"
+        return f":g{self.order}r{self.roughness:.3f}" + ("e" if self.env is not None else "")
 
 
 def _value(inputs, name, default):
@@ -98,10 +106,13 @@ def _fmt(v):
     return ", ".join(f"{x:.3g}" for x in v) if hasattr(v, "__len__") else f"{v:.3g}"
 
 
-def plan(name, bsdf, coeffs):
+def plan(name, bsdf, coeffs, env=None, suns=0):
     """The glossy plan for a material whose surface BSDF is ``bsdf`` under the lighting ``coeffs`` ((n*n, 3) or None).
 
-    Returns (Plan or None, notes): None when there is no specular lobe to add."""
+    ``env`` (an ``envmap.Environment`` of the world's HDRI, or None): a lobe whose order-``MAX_ORDER`` SH loses more
+    than ``ENV_BAR`` of its prefiltered radiance (predicted from the HDRI's order-24 projection) reads the HDRI
+    prefiltered at its roughness instead; with split ``suns`` (a count; their exact highlights carry the sharp part)
+    only lobes sharper than order 8 holds do. Returns (Plan or None, notes): None when there is no specular lobe."""
     if bsdf is not None and bsdf.bl_idname == 'ShaderNodeBsdfDiffuse':
         return None, []                    # diffuse is exactly what the PRT transfer shades
     if bsdf is None or bsdf.bl_idname != 'ShaderNodeBsdfPrincipled':
@@ -113,6 +124,8 @@ def plan(name, bsdf, coeffs):
     n_light = 0 if coeffs is None else int(round(math.sqrt(coeffs.shape[0])))
     order = MAX_ORDER if coeffs is None else max(1, min(MAX_ORDER, n_light))
     r_in = float(np.clip(_value(bsdf.inputs, "Roughness", 0.5), 0.0, 1.0))
+    if env is not None and needs_image(env, r_in, bool(suns)):
+        return _image_plan(name, bsdf, order, r_in, notes, env)
     r = sharpest_roughness(order)
     if r_in >= r:
         r = r_in
@@ -122,13 +135,38 @@ def plan(name, bsdf, coeffs):
                                             f"{sharpest_roughness(MAX_ORDER):.2f})" if order < MAX_ORDER else ""))
     if coeffs is not None:
         err = ggx.truncation_error(coeffs, r, range(1, order + 1))
-        order = 1 + int(np.nonzero(err <= ORDER_BUDGET)[0][0])     # fewer bands may hold this lobe already
+        held = np.nonzero(err <= ORDER_BUDGET)[0]
+        order = 1 + int(held[0]) if len(held) else order          # fewer bands may hold this lobe already
         missing = _lobe_tail(r, n_light)
         if n_light < MAX_ORDER and missing > TAIL_NOTE:
             notes.append(f"'{name}': the lighting has only {n_light} SH bands, too few for roughness {r:.2f} "
                          f"(up to {100 * missing:.0f}% of its reflection detail is lost): convert the world at "
                          f"order {MAX_ORDER}")
     return Plan(bsdf, order, round(r, 3), notes), notes
+
+
+def environment(scene):
+    """The world's HDRI as an ``envmap.Environment`` when the scene's SH lighting was converted from it, else None."""
+    env = envmap.environment(scene)
+    return env if env is not None and env.name == lighting.lighting_source(scene) else None
+
+
+def needs_image(env, roughness, split_suns=False):
+    """True when order-``MAX_ORDER`` SH of ``env`` loses more than ``ENV_BAR`` of the lobe's prefiltered radiance
+    (with split suns: when the lobe is sharper than order ``MAX_ORDER`` holds at all)."""
+    if split_suns:
+        return roughness < sharpest_roughness(MAX_ORDER)
+    r = max(roughness, ENV_MIN_ROUGHNESS)
+    return float(ggx.truncation_error(env.coeffs(), r, [MAX_ORDER])[0]) > ENV_BAR
+
+
+def _image_plan(name, bsdf, order, r_in, notes, env):
+    r = max(r_in, ENV_MIN_ROUGHNESS)
+    if r_in < r:
+        notes.append(f"'{name}': Roughness {r_in:.2f} is sharper than the prefiltered environment resolves: "
+                     f"shaded as roughness {r:.2f}")
+    envmap.ensure_group(env, round(r, 3), bpy.context.scene)     # refreshed even where the material is reused
+    return Plan(bsdf, order, round(r, 3), notes, env), notes
 
 
 @functools.lru_cache(maxsize=None)
@@ -298,8 +336,15 @@ def ensure_radiance_group(order):
     return g
 
 
-def occlusion_group_name(order, channels):
-    return f"PRT Specular Occlusion o{order} {'rgb' if channels == 3 else 'scalar'}"
+def occlusion_order(order_t):
+    """SH order of the specular occlusion for a transfer of order ``order_t`` (capped: visibility is smooth, and the
+    uncapped order-9 RGB occlusion overflowed Cycles' SVM stack)."""
+    return min(int(order_t), OCCLUSION_MAX_ORDER)
+
+
+def occlusion_group_name(order, channels, order_t=None):
+    stride = "" if order_t in (None, order) else f" of o{order_t}"
+    return f"PRT Specular Occlusion o{order}{stride} {'rgb' if channels == 3 else 'scalar'}"
 
 
 def _legendre(tree, t, order, loc):
@@ -313,15 +358,17 @@ def _legendre(tree, t, order, loc):
     return p[:order]
 
 
-def ensure_occlusion_group(order, channels):
-    """Shared group per transfer order/channels: Reflection, Normal, g1.. -> Occlusion (see the module docstring)."""
-    name = occlusion_group_name(order, channels)
+def ensure_occlusion_group(order, channels, order_t=None):
+    """Shared group per occlusion order, transfer order ``order_t`` (default ``order``; the RGB channels are
+    stored order_t**2 apart) and channels: Reflection, Normal, g1.. -> Occlusion (see the module docstring)."""
+    order_t = order if order_t is None else int(order_t)
+    name = occlusion_group_name(order, channels, order_t)
     g = _existing(name)
     if g is not None:
         return g
     g, gin, gout = _group(name, [("Reflection", 'NodeSocketVector'), ("Normal", 'NodeSocketVector')] +
                           [(f"g{l}", 'NodeSocketFloat') for l in range(1, order)], [("Occlusion", 'NodeSocketFloat')])
-    n2 = order * order
+    n2 = order_t * order_t
     basis = _basis_node(g, order, gin.outputs["Reflection"])
     flat = _transfer_values(g, channels * n2, loc=(-700, 0))
     A = sh.cosine_convolution_weights(order)
@@ -383,7 +430,8 @@ def build(tree, plan_, transfer_node, emission, base_color, meta):
     ``base_color`` a socket or an RGBA default, ``meta`` the bake metadata (order, channels, mode)."""
     frame = tree.nodes.new('NodeFrame')
     frame.name = FRAME_NAME
-    frame.label = f"PRT glossy: order-{plan_.order} SH lobe, roughness {plan_.roughness:.2f}"
+    frame.label = (f"PRT glossy: prefiltered environment image" if plan_.env is not None else
+                   f"PRT glossy: order-{plan_.order} SH lobe") + f", roughness {plan_.roughness:.2f}"
     x0, y0 = transfer_node.location.x, transfer_node.location.y - 300
 
     def at(dx, dy):
@@ -406,23 +454,30 @@ def build(tree, plan_, transfer_node, emission, base_color, meta):
     g = {l: _poly(tree, mu, polys[f"g{l}"], loc=at(-400, 240 + 40 * l), parent=frame)
          for l in range(1, max(plan_.order, order_t))}
     rad = tree.nodes.new('ShaderNodeGroup')
-    rad.node_tree = ensure_radiance_group(plan_.order)
     rad.name, rad.parent, rad.location = "PRT Glossy Radiance", frame, at(-100, 0)
-    tree.links.new(d, rad.inputs["Reflection"])
-    for l in range(1, plan_.order):
-        tree.links.new(g[l], rad.inputs[f"g{l}"])
+    if plan_.env is not None:      # the prefiltered image, looked up at R (the split sum's lobe about R)
+        rad.node_tree = envmap.ensure_group(plan_.env, plan_.roughness, bpy.context.scene)
+        tree.links.new(R, rad.inputs["Direction"])
+    else:
+        rad.node_tree = ensure_radiance_group(plan_.order)
+        tree.links.new(d, rad.inputs["Reflection"])
+        for l in range(1, plan_.order):
+            tree.links.new(g[l], rad.inputs[f"g{l}"])
     P = _vmath(tree, 'MAXIMUM', rad.outputs["Radiance"], 0.0, loc=at(100, 0), parent=frame)
     if meta.get("mode") != 'UNSHADOWED':
         occ = tree.nodes.new('ShaderNodeGroup')
-        occ.node_tree = ensure_occlusion_group(order_t, channels)
+        order_o = occlusion_order(order_t)
+        occ.node_tree = ensure_occlusion_group(order_o, channels, order_t)
         occ.name, occ.parent, occ.location = "PRT Specular Occlusion", frame, at(-100, -200)
         tree.links.new(d, occ.inputs["Reflection"])
         tree.links.new(N, occ.inputs["Normal"])
-        for l in range(1, order_t):
+        for l in range(1, order_o):
             tree.links.new(g[l], occ.inputs[f"g{l}"])
         P = _vmath(tree, 'SCALE', P, occ.outputs["Occlusion"], loc=at(250, 0), parent=frame)
     color = _layers(tree, plan_, mu, P, transfer_node.outputs["Color"], base_color, at, frame)
     suns = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)
+    if plan_.env is not None:
+        suns = suns[:0]            # the HDRI's suns are in the prefiltered image
     for s, direction in enumerate(suns[:int(meta.get("suns", 0))]):
         k = channels * order_t * order_t + channels * s
         hl = _sun_highlight(tree, plan_, (N, V, mu), direction, s, _flat_value(tree, k, channels, at(-600, -900 - 200 * s),
@@ -583,7 +638,8 @@ def cost(order, order_t, channels, mode):
     """Nodes in the shared groups a glossy material of this SH order and transfer layout evaluates."""
     names = [basis_group_name(order), radiance_group_name(order)]
     if mode != 'UNSHADOWED':
-        names += [basis_group_name(order_t), occlusion_group_name(order_t, channels)]
+        order_o = occlusion_order(order_t)
+        names += [basis_group_name(order_o), occlusion_group_name(order_o, channels, order_t)]
     return sum(len(g.nodes) for g in map(bpy.data.node_groups.get, names) if g is not None)
 
 
@@ -601,7 +657,9 @@ def summary(objects):
         groups = {n.node_tree.name for n in mat.node_tree.nodes if n.bl_idname == 'ShaderNodeGroup' and n.parent == frame
                   and n.node_tree is not None}
         shared = sum(_group_size(bpy.data.node_groups[g]) for g in groups)
-        parts.append(f"'{mat.name}' {own} nodes + {shared} in shared groups, no textures")
+        textures = sum(1 for g in groups if g.startswith("PRT Environment"))
+        parts.append(f"'{mat.name}' {own} nodes + {shared} in shared groups, "
+                     + (f"{textures} texture{'s' if textures > 1 else ''}" if textures else "no textures"))
     return "; glossy: " + ", ".join(parts)
 
 

@@ -54,7 +54,8 @@ def prt_map(sc, ground, R, samples):
     """(lighting (R * R, 3), seconds, rays, peak RSS growth MB, image MB)."""
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0 = time.perf_counter()
-    res = T.run(LM.bake_steps(bpy.context, [ground], dict(order=3, samples=samples, mode='SHADOWED'), resolution=R))
+    res = T.bake(bpy.context, [ground], dict(order=3, samples=samples, mode='SHADOWED', adaptive=False),
+                 light_maps=LM.LightMaps([ground.name], R))
     secs = time.perf_counter() - t0
     rss = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024.0
     values, meta = LM.read_transfer(ground.data)
@@ -107,13 +108,13 @@ def main():
     r = args.error_resolution
     ref, t_ref = cycles_map(ground, r, args.reference_spp)
     prt, t_prt, _rays, _rss, _mb = prt_map(sc, ground, r, S)
-    e_prt = sup.rel_error(prt, ref)
+    e_prt = sup.rel_rms(prt, ref)
     print(f"\nerror at {r}x{r} against Cycles {args.reference_spp} spp ({t_ref:.1f} s):")
     print(f"  PRT {S} rays: {100 * e_prt:.2f} % in {t_prt:.1f} s")
     rows, maps = [], {}
     for spp in [s for s in (16, 32, 64, 128, 256, 512) if s < args.reference_spp]:
         img, t = cycles_map(ground, r, spp)
-        e = sup.rel_error(img, ref)
+        e = sup.rel_rms(img, ref)
         rows.append((spp, e, t))
         maps[spp] = img
         print(f"  Cycles {spp:4d} spp: {100 * e:.2f} % in {t:.1f} s")

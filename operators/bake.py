@@ -93,21 +93,13 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                        description="What the transfer captures: shadows, and light bounced between surfaces")
     bounces: IntProperty(name="Bounces", description="Times light bounces between the surfaces (Interreflected)",
                          default=2, min=0, soft_max=8)
-    target: EnumProperty(name="Target", default='VERTICES', description="Where the transfer is stored", items=(
-        ('VERTICES', "Vertices", "Color attributes per vertex: shadows as fine as the mesh"),
-        ('TEXELS', "Texels", "Float images over a UV map (a light map): shadows as fine as the texels, on low-poly "
-         "meshes too (Unshadowed and Shadowed)"),
-        ('AUTO', "Auto", "Per object: texels for low-poly objects with a UV map (fewer than one vertex per 64 "
-         "texels), vertices otherwise; the report says why"),
-    ))
-    resolution: IntProperty(name="Resolution", description="Light-map size in texels (square). About two texels "
-                            "per smallest shadow detail; 512 suits most objects", default=512,
-                            soft_min=16, soft_max=4096)
-    texel_density: FloatProperty(name="Texels per Metre", description="Light maps: when above 0, each object's "
-                                 "resolution gives this many texels per metre of its surface (even density across "
-                                 "objects) instead of Resolution", default=0.0, min=0.0, soft_max=256.0)
-    uv_map: StringProperty(name="UV Map", description="The UV map the light map covers (empty: the render-active "
-                           "one)", default="")
+    target: EnumProperty(name="Target", default='VERTICES', description="Where the transfer is stored",
+                         items=schema.BAKE_TARGETS)
+    resolution: IntProperty(name="Resolution", description=schema.RESOLUTION_DESCRIPTION,
+                            default=schema.DEFAULT_RESOLUTION, soft_min=16, soft_max=4096)
+    texel_density: FloatProperty(name="Texels per Metre", description=schema.DENSITY_DESCRIPTION, default=0.0,
+                                 min=0.0, soft_max=256.0)
+    uv_map: StringProperty(name="UV Map", description=schema.UV_MAP_DESCRIPTION, default="")
 
     _timer = None
     _job = None
@@ -126,14 +118,9 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                                      auto_mode=self.auto_mode)
 
     def _steps(self, context, objects):
-        if self.target == 'TEXELS':
-            return lightmap.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map,
-                                       density=self.texel_density)
-        if self.target == 'AUTO':
-            return targets.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map,
-                                      density=self.texel_density)
         settings = self._settings()
-        return transfer.bake_steps(context, objects, settings, plan=bakeplan.build_plan(context.scene, settings))
+        return targets.bake_steps(context, objects, settings, self.target, self.resolution, self.uv_map,
+                                  self.texel_density, plan=bakeplan.build_plan(context.scene, settings))
 
     def _finish(self, context, result):
         baked = [context.scene.objects.get(r.name) for r in result.objects]
@@ -141,7 +128,6 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         for w in result.warnings:
             self.report({'WARNING'}, w)
         self.report({'INFO'}, finish_message(result))
-        lightmap.drop_replaced(result)
         for line in lightmap.report_lines(result):
             self.report({'INFO'}, line)
         return {'FINISHED'}
