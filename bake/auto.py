@@ -16,7 +16,9 @@ truncated: the error is then that of the remaining environment relative to the f
 - ``bake_transfer(order=0)`` (AUTO): :func:`bake_order` picks the order from the scene's lighting: the daytime time
   keys (each projected at 16, the worst key counts) when there are any, else the energies stored by an automatic
   conversion of the current lighting, else the stored coefficients themselves (they cannot tell about bands beyond
-  their order, which the lighting does not have anyway); with no lighting at all order 3 and a warning.
+  their order, which the lighting does not have anyway); with no lighting at all order 3 and a warning. The choice
+  never exceeds what the scene's render engine shows (``schema.renderer_max_order``: Eevee's attributes, Cycles'
+  shader stack); when that limit binds, the choice says so and what error it costs.
 
 Mode
 ----
@@ -138,33 +140,58 @@ def auto_info(scene):
     return meta
 
 
-def bake_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER):
-    """(order, predicted error (fraction) or None, what it was based on, warnings) for an AUTO bake."""
-    b = float(budget) / 100.0
+def _error_curve(scene, max_order):
+    """(errors (fraction) at orders 1..len, what they were based on, warnings) of the scene's lighting for an AUTO
+    bake (see the module doc), or None when the scene has no lighting."""
     keys = list(scene.prt.time_keys)
     if keys and daytime.is_animated():
-        sets, warnings = [], []
+        worst, warnings = np.zeros(max_order), []
         for key in keys:
             c, w = daytime.key_coefficients(scene, key, REFERENCE_ORDER)
-            sets.append(c)
+            worst = np.maximum(worst, _errors(c, None, np.arange(1, max_order + 1)))
             warnings.extend(w)
-        n, e = sh.choose_order(sets, b, max_order=max_order, channels=CHANNELS)
-        return n, e, f"the worst of {len(keys)} daytime keys", warnings
+        return worst, f"the worst of {len(keys)} daytime keys", warnings
     info = auto_info(scene)
     if info is not None:
         errs = sh.truncation_error_from_energy(np.asarray(info["energy"]), np.arange(1, max_order + 1),
                                                np.asarray(info["total_energy"]))
-        ok = np.flatnonzero(errs <= b)
-        i = int(ok[0]) if ok.size else len(errs) - 1
-        return i + 1, float(errs[i]), "the scene's lighting (order-16 analysis)", []
+        return errs, "the scene's lighting (order-16 analysis)", []
     coeffs = lighting.scene_lighting(scene)
     if coeffs is None:
-        return FALLBACK_ORDER, None, "no lighting", [
-            f"The scene has no SH lighting to choose the order from: baked order {FALLBACK_ORDER}. Convert the "
-            "world first (Auto order) to let the bake choose"]
+        return None
     stored = lighting.lighting_order(scene)
-    n, e = sh.choose_order([coeffs], b, max_order=min(max_order, stored), channels=CHANNELS)
-    return n, e, f"the scene's order-{stored} lighting", []
+    return _errors(coeffs, None, np.arange(1, min(max_order, stored) + 1)), f"the scene's order-{stored} lighting", []
+
+
+class OrderChoice:
+    """What :func:`bake_order` chose: ``order``, ``predicted`` error there (fraction, None without lighting),
+    ``basis``, ``warnings``; and when a renderer's limit bound the choice, ``wanted`` (the order the budget asked
+    for, else equal to ``order``) and ``wanted_error`` (its predicted error)."""
+
+    def __init__(self, order, predicted, basis, warnings=(), wanted=None, wanted_error=None):
+        self.order, self.predicted, self.basis, self.warnings = int(order), predicted, basis, list(warnings)
+        self.wanted = self.order if wanted is None else int(wanted)
+        self.wanted_error = predicted if wanted is None else wanted_error
+
+    @property
+    def capped(self):
+        return self.wanted > self.order
+
+
+def bake_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER, cap=None):
+    """The :class:`OrderChoice` of an AUTO bake: the lowest order whose predicted error meets ``budget`` (percent),
+    at most ``cap`` (a renderer's limit, or None)."""
+    curve = _error_curve(scene, max_order)
+    if curve is None:
+        return OrderChoice(FALLBACK_ORDER if cap is None else min(FALLBACK_ORDER, cap), None, "no lighting", [
+            f"The scene has no SH lighting to choose the order from: baked order {FALLBACK_ORDER}. Convert the "
+            "world first (Auto order) to let the bake choose"])
+    errs, basis, warnings = curve
+    ok = np.flatnonzero(errs <= float(budget) / 100.0)
+    i = int(ok[0]) if ok.size else len(errs) - 1
+    if cap is None or i + 1 <= cap:
+        return OrderChoice(i + 1, float(errs[i]), basis, warnings)
+    return OrderChoice(cap, float(errs[cap - 1]), basis, warnings, wanted=i + 1, wanted_error=float(errs[i]))
 
 
 def key_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER):

@@ -3,13 +3,14 @@
 
 :func:`build_plan` turns the scene and the :class:`~.settings.BakeSettings` into a :class:`BakePlan`: the order to
 cast at (chosen under the error budget for an automatic order), the split suns, and for a shadow-aware automatic
-order (SHADOWED, order 0) the lightings that judge it. The engine (``transfer.bake_steps``) takes the plan and never
-reads the scene's lighting, world or daytime itself.
+order (SHADOWED, order 0) the lightings that judge it. An automatic order never exceeds what the scene's render
+engine shows (``schema.renderer_max_order``); a fixed order above it gets a note. The engine
+(``transfer.bake_steps``) takes the plan and never reads the scene's lighting, world or daytime itself.
 """
 
 import numpy as np
 
-from . import auto, daytime, lighting, world
+from . import auto, daytime, lighting, schema, world
 from .settings import AUTO_ORDER, MAX_ORDER, SHADOW_AWARE_ORDER, BakeError
 
 
@@ -18,15 +19,20 @@ class BakePlan:
 
     - ``order``: the SH order to cast at;
     - ``auto``: None for a fixed order, else dict(order, predicted (fraction or None), basis) and, when the order
-      follows the shadows, ``lighting_order`` (the order the lighting alone needs);
-    - ``suns``: [(unit direction (3,), RGB flux (3,))] to bake split (empty without ``settings.sun``);
+      follows the shadows, ``lighting_order`` (the order the lighting alone needs); when the scene's render engine
+      bound the choice, ``capped`` = dict(limit (the order it renders), by (what bounds it), wanted (the order the
+      budget asked for), wanted_error (fraction));
+    - ``suns``: [(unit direction (3,), RGB flux (3,))] to bake split (none when ``BakeSettings.sun`` is off);
     - ``lightings``: [(order**2, 3)] the lightings a shadow-aware order is judged under (None when not needed or
       unreadable, then ``lightings_error`` says why); ``stored_order``: the highest order the shading can use;
+    - ``limit``: the highest order the scene's render engine shows for this mode and these suns (None: no known
+      limit), ``limit_by``: what bounds it (for messages); ``notes``: for a fixed order above a renderer's limit, the sentences that say so (the operator reports
+      them before the bake starts, the result repeats them);
     - ``warnings``: for the bake's result.
     """
 
     def __init__(self, order, auto=None, suns=(), lightings=None, lightings_error=None, stored_order=None,
-                 warnings=()):
+                 warnings=(), limit=None, limit_by="", notes=()):
         self.order = int(order)
         self.auto = auto
         self.suns = list(suns)
@@ -34,6 +40,9 @@ class BakePlan:
         self.lightings_error = lightings_error
         self.stored_order = stored_order
         self.warnings = list(warnings)
+        self.limit = limit
+        self.limit_by = limit_by
+        self.notes = list(notes)
 
     @property
     def sun_directions(self):
@@ -49,24 +58,62 @@ def build_plan(scene, settings):
     automatic order cannot be chosen (a missing daytime HDRI)."""
     suns = [(np.asarray(d, float) / np.linalg.norm(d), np.asarray(f, float))
             for d, f in (lighting.scene_suns(scene) if settings.sun else []) if np.linalg.norm(d) > 0]
+    engine = scene.render.engine
+    channels = schema.mode_channels(settings.mode)
+    limit = schema.renderer_max_order(engine, channels, len(suns))
+    bound = dict(limit=limit, limit_by=schema.renderer_limit_name(engine))
     if settings.order != AUTO_ORDER:
-        return BakePlan(settings.order, suns=suns)
+        notes = schema.render_notes(engine, settings.order, channels, len(suns))
+        cycles = schema.cycles_note(settings.order, channels, len(suns))      # the bake itself adds Eevee's note
+        return BakePlan(settings.order, suns=suns, notes=notes, warnings=[cycles] if cycles else [], **bound)
     try:
-        order, predicted, basis, warnings = auto.bake_order(scene, settings.error_budget, MAX_ORDER)
+        choice = auto.bake_order(scene, settings.error_budget, MAX_ORDER, cap=limit)
     except Exception as ex:                       # a missing daytime HDRI: tell the user
         raise BakeError(f"Automatic order: {ex}") from None
-    info = dict(order=order, predicted=predicted, basis=basis)
-    if settings.mode != 'SHADOWED' or order >= SHADOW_AWARE_ORDER:
-        return BakePlan(order, auto=info, suns=suns, warnings=warnings)
-    # Shadows need more bands than the lighting alone predicts: bake at SHADOW_AWARE_ORDER from the same rays,
-    # then keep the lowest order whose error against it (with the lighting) is under the budget.
+    order, warnings = choice.order, choice.warnings
+    info = dict(order=order, predicted=choice.predicted, basis=choice.basis)
+    if choice.capped:
+        info["capped"] = dict(limit=limit, by=bound["limit_by"], wanted=choice.wanted,
+                              wanted_error=choice.wanted_error)
+    top = SHADOW_AWARE_ORDER if limit is None else min(SHADOW_AWARE_ORDER, limit)
+    if settings.mode != 'SHADOWED' or order >= top:
+        return BakePlan(order, auto=info, suns=suns, warnings=warnings, **bound)
+    # Shadows need more bands than the lighting alone predicts: bake at SHADOW_AWARE_ORDER (or the renderer's limit)
+    # from the same rays, then keep the lowest order whose error against it (with the lighting) is under the budget.
     info["lighting_order"] = order
     lightings, error = None, None
     try:
-        lightings = auto.lighting_sets(scene, SHADOW_AWARE_ORDER)
+        lightings = auto.lighting_sets(scene, top)
     except (world.WorldError, RuntimeError, ValueError) as ex:    # e.g. a world that cannot be read any more
         error = str(ex)
     animated = bool(scene.prt.time_keys) and daytime.is_animated()
     stored = SHADOW_AWARE_ORDER if animated else lighting.lighting_order(scene)
-    return BakePlan(SHADOW_AWARE_ORDER, auto=info, suns=suns, lightings=lightings, lightings_error=error,
-                    stored_order=stored, warnings=warnings)
+    return BakePlan(top, auto=info, suns=suns, lightings=lightings, lightings_error=error,
+                    stored_order=stored, warnings=warnings, **bound)
+
+
+def capped_message(info):
+    """The sentence saying a renderer's limit bound an automatic order (``BakePlan.auto``), or None."""
+    cap = (info or {}).get("capped")
+    if not cap:
+        return None
+    pred = "" if info.get("predicted") is None else f", predicted error {100 * info['predicted']:.2f}%"
+    if cap.get("wanted") is None:
+        return f"automatic order capped at order {info['order']} by {cap['by']}{pred}"
+    err = "" if cap.get("wanted_error") is None else f" for {100 * cap['wanted_error']:.2f}%"
+    return (f"automatic order capped at order {info['order']} by {cap['by']}{pred} (the budget asked for order "
+            f"{cap['wanted']}{err})")
+
+
+def capped_meta(info):
+    """The bake metadata recording that a renderer's limit bound the automatic order (empty when it did not):
+    ``capped_by`` and, when known, ``wanted_order`` and ``wanted_error`` (percent)."""
+    cap = (info or {}).get("capped")
+    if not cap:
+        return {}
+    meta = dict(capped_by=cap["by"])
+    if cap.get("wanted") is not None:
+        meta["wanted_order"] = int(cap["wanted"])
+    if cap.get("wanted_error") is not None:
+        meta["wanted_error"] = 100.0 * float(cap["wanted_error"])
+    return meta

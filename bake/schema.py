@@ -10,6 +10,11 @@ DEFAULT_ORDER = 3
 AUTO_ORDER = 0                 # an order field set to 0: choose automatically under the error budget
 DEFAULT_BUDGET = 2.0           # percent, Auto Order
 EEVEE_MAX_MESH_ATTRIBUTES = 14
+EEVEE_ENGINES = frozenset({'BLENDER_EEVEE', 'BLENDER_EEVEE_NEXT'})     # 'BLENDER_EEVEE_NEXT' in 4.2-4.5
+# The highest transfer order whose PRT material Cycles renders (its SVM shader stack holds 255 values), per
+# channels, for 0, 1, 2, ... split suns: the smaller of bpy 4.2.23 and 5.0.1 as tools/renderer_limits.py measures
+# them (5.0.1 is the lower: scalar 8, RGB 9 with up to one sun, 8 with more).
+CYCLES_MAX_ORDER = {1: (8, 8, 8, 8, 8), 3: (9, 9, 8, 8, 8)}
 
 LIGHTING_GROUP_NAME = "PRT Lighting"
 
@@ -56,17 +61,69 @@ def eevee_max_order(channels, suns=0):
     return n
 
 
+def cycles_max_order(channels, suns=0):
+    """The highest order whose PRT material fits Cycles' SVM shader stack (beyond it Cycles logs "out of SVM stack
+    space" and renders the material black): ``CYCLES_MAX_ORDER`` (the last measured sun count stands for more)."""
+    table = CYCLES_MAX_ORDER[3 if int(channels) == 3 else 1]
+    return table[min(max(int(suns), 0), len(table) - 1)]
+
+
+def is_eevee(engine):
+    return engine in EEVEE_ENGINES
+
+
+def renderer_max_order(engine, channels, suns=0):
+    """The highest transfer order the PRT material renders in ``engine`` (a ``scene.render.engine``): Eevee's
+    attribute limit, Cycles' shader stack; None for engines without a known limit (Workbench does not show PRT
+    materials at all)."""
+    if is_eevee(engine):
+        return eevee_max_order(channels, suns)
+    if engine == 'CYCLES':
+        return cycles_max_order(channels, suns)
+    return None
+
+
+def renderer_limit_name(engine):
+    """What bounds the order in ``engine``, for messages."""
+    return f"Eevee's {EEVEE_MAX_MESH_ATTRIBUTES} attributes" if is_eevee(engine) else "Cycles' shader stack"
+
+
+def _kind(order, channels, suns):
+    kind = "RGB" if channels == 3 else "scalar"
+    with_suns = f" with {suns} split sun{'s' if suns != 1 else ''}" if suns else ""
+    return f"{kind} transfer{with_suns}", f"Order {order} {kind} transfer{with_suns}"
+
+
 def eevee_note(order, channels, suns=0):
     """None when a bake of this order, channels and split suns fits Eevee's attribute limit, else the sentence
     that says it does not and what fits."""
     count = eevee_attribute_count(order, channels, suns)
     if count <= EEVEE_MAX_MESH_ATTRIBUTES:
         return None
-    kind = "RGB" if channels == 3 else "scalar"
-    with_suns = f" with {suns} split sun{'s' if suns != 1 else ''}" if suns else ""
-    return (f"Order {order} {kind} transfer{with_suns} needs {count} attributes: Eevee allows "
-            f"{EEVEE_MAX_MESH_ATTRIBUTES} per material, so it will not shade in Eevee (Cycles and Apply Lighting "
-            f"work). Eevee fits {kind} transfer{with_suns} up to order {eevee_max_order(channels, suns)}")
+    kind, what = _kind(order, channels, suns)
+    return (f"{what} needs {count} attributes: Eevee allows {EEVEE_MAX_MESH_ATTRIBUTES} per material, so it will "
+            f"not shade in Eevee (Apply Lighting works at any order). Eevee fits {kind} up to order "
+            f"{eevee_max_order(channels, suns)}")
+
+
+def cycles_note(order, channels, suns=0):
+    """None when the PRT material of this bake fits Cycles' shader stack, else the sentence saying it renders black
+    in Cycles and what fits."""
+    top = cycles_max_order(channels, suns)
+    if int(order) <= top:
+        return None
+    kind, what = _kind(order, channels, suns)
+    return (f"{what} makes a material too big for Cycles' shader stack: Cycles renders it black (\"out of SVM stack "
+            f"space\"; Apply Lighting works at any order). Cycles renders {kind} up to order {top}")
+
+
+def render_notes(engine, order, channels, suns=0):
+    """The sentences saying which renderers cannot show a bake of this order (the scene's ``engine`` first);
+    empty when both Eevee and Cycles render it."""
+    notes = [cycles_note(order, channels, suns), eevee_note(order, channels, suns)]
+    if is_eevee(engine):
+        notes.reverse()
+    return [n for n in notes if n]
 
 
 def edited_since_bake(name, meta, vertex_count):

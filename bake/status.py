@@ -83,16 +83,25 @@ def stored_suns(scene):
     return len(lighting.raw_suns(scene))
 
 
-def eevee_summary(settings, suns):
-    """(attribute count or None when the order is automatic, the note when it does not fit Eevee, or None) of a bake
-    with the scene's bake settings and ``suns`` split suns."""
-    channels = schema.mode_channels(settings.bake_mode)
-    if settings.auto_order:
-        top = schema.eevee_max_order(channels, suns)
-        return None, (f"Automatic order: Eevee shades this mode up to order {top}"
-                      f"{' with the split suns' if suns else ''}; the bake says when it chose more")
-    return schema.eevee_attribute_count(settings.bake_order, channels, suns), \
-        schema.eevee_note(settings.bake_order, channels, suns)
+class RenderFit:
+    """Whether a bake with the scene's bake settings and ``suns`` split suns renders in Eevee and Cycles, as the Bake
+    panel shows it: ``count`` (attributes, None under Auto Order: the order is not chosen yet), ``notes`` (the
+    sentences for a fixed order above a renderer's limit, the scene's engine first), ``auto`` (under Auto Order:
+    the cap the scene's engine puts on the choice, or None)."""
+
+    def __init__(self, scene, suns):
+        settings = scene.prt
+        engine = scene.render.engine
+        channels = schema.mode_channels(settings.bake_mode)
+        self.count, self.notes, self.auto = None, [], None
+        if settings.auto_order:
+            top = schema.renderer_max_order(engine, channels, suns)
+            if top is not None:
+                self.auto = (f"Automatic order: at most order {top}{' with the split suns' if suns else ''} "
+                             f"({schema.renderer_limit_name(engine)}); the bake says when the cap binds")
+            return
+        self.count = schema.eevee_attribute_count(settings.bake_order, channels, suns)
+        self.notes = schema.render_notes(engine, settings.bake_order, channels, suns)
 
 
 def object_state(scene, ob, occluders=None):
@@ -198,7 +207,11 @@ class BakeInfo:
         self.vertex_count = int(meta.get("vertex_count", 0))
         self.edited = schema.edited_since_bake(ob.name, meta, len(ob.data.vertices))
         self.stale = stale.stale_message(ob.name, [r for r in stale.stale_reasons(scene, ob, meta) if r != "edited"])
-        self.eevee_note = schema.eevee_note(self.order, self.channels, self.suns)
+        self.render_notes = schema.render_notes(scene.render.engine, self.order, self.channels, self.suns)
+        self.capped = None
+        if meta.get("capped_by"):
+            wanted = f" (the budget asked for order {meta['wanted_order']})" if "wanted_order" in meta else ""
+            self.capped = f"Order capped by {meta['capped_by']}{wanted}"
 
     @property
     def rays_per_second(self):

@@ -564,6 +564,11 @@ def _shadow_aware_order(plan, settings, result, final, receivers):
                                    f"{settings.error_budget:.1f}% budget but the scene's lighting has order "
                                    f"{plan.stored_order}: baked order {chosen} ({100 * predicted:.1f}%); convert the "
                                    f"world at order {needed} or more and bake again")
+        elif not ok and plan.limit is not None and hi == plan.limit < SHADOW_AWARE_ORDER:
+            result.auto_order["capped"] = dict(limit=hi, by=plan.limit_by, wanted=None, wanted_error=None)
+            result.warnings.append(f"Automatic order: the scene's render engine shows at most order {hi} "
+                                   f"({plan.limit_by}), which leaves {100 * errors[hi]:.1f}% (against the "
+                                   f"order-{hi} bake) above the {settings.error_budget:.1f}% budget")
         elif not ok:
             result.warnings.append(f"Automatic order: even order {hi} leaves {100 * errors[hi]:.1f}% (against the "
                                    f"order-{hi} bake) above the {settings.error_budget:.1f}% budget: hard shadows; "
@@ -606,6 +611,7 @@ def _commit(result):
                 meta.update(auto_order=True, error_budget=float(s.error_budget),
                             predicted_error=-1.0 if result.auto_order["predicted"] is None else
                             100.0 * float(result.auto_order["predicted"]))
+                meta.update(bakeplan.capped_meta(result.auto_order))
             write_transfer(me, r.transfer, meta)
     except BaseException:
         for me, snap in zip(done, snaps):

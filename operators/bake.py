@@ -56,6 +56,9 @@ def finish_message(result):
         a = result.auto_order
         pred = "" if a["predicted"] is None else f", predicted irradiance error {100 * a['predicted']:.2f}%"
         parts.append(f"automatic order {a['order']} from {a['basis']} (budget {s.error_budget:g}%{pred})")
+        capped = bakeplan.capped_message(a)
+        if capped:
+            parts.append(capped)
     if result.rays:
         how = f" (adaptive, max {s.samples})" if s.adaptive else ""
         parts.append(f"{result.rays_per_vertex:.1f} rays/vertex{how}")
@@ -111,6 +114,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     _timer = None
     _job = None
     _workspace = None
+    _notes = ()
 
     @classmethod
     def poll(cls, context):
@@ -132,7 +136,9 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
             return targets.bake_steps(context, objects, self._settings(), self.resolution, self.uv_map,
                                       density=self.texel_density)
         settings = self._settings()
-        return transfer.bake_steps(context, objects, settings, plan=bakeplan.build_plan(context.scene, settings))
+        plan = bakeplan.build_plan(context.scene, settings)
+        self._notes = plan.notes        # a fixed order above a renderer's limit: said before the bake starts
+        return transfer.bake_steps(context, objects, settings, plan=plan)
 
     def _finish(self, context, result):
         baked = [context.scene.objects.get(r.name) for r in result.objects]
@@ -173,6 +179,8 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
+        for note in self._notes:
+            self.report({'WARNING'}, note)
         wm = context.window_manager      # no progress_begin: the bake is not blocking, the cursor stays normal
         self._timer = wm.event_timer_add(0.02, window=context.window)
         self._workspace = context.workspace

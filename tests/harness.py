@@ -95,3 +95,27 @@ def reset(automatic=False):
         scene.prt.auto_order = False
         scene.prt.split_sun = False
     return scene
+
+
+class CapturedOutput:
+    """The process's stdout and stderr (file descriptors 1 and 2, where Blender and Cycles log) into ``text`` while
+    inside ``with`` (Python's own ``print`` goes there too)."""
+
+    def __enter__(self):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        self._file = tempfile.TemporaryFile(mode="w+b")
+        self._saved = [os.dup(1), os.dup(2)]
+        os.dup2(self._file.fileno(), 1)
+        os.dup2(self._file.fileno(), 2)
+        return self
+
+    def __exit__(self, *exc):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        for fd, saved in zip((1, 2), self._saved):
+            os.dup2(saved, fd)
+            os.close(saved)
+        self._file.seek(0)
+        self.text = self._file.read().decode(errors="replace")
+        self._file.close()

@@ -350,3 +350,112 @@ class TestDaytimeSuns(AutoCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The automatic order respects the renderers' limits
+
+def sun_hdri(bpy, path, elevation_deg, rotation_deg, width=256):
+    """Write an equirect EXR: a soft blue sky and a small bright sun (about 2.5 degrees across) at the given
+    elevation, rotated from +Y towards +X (as the room's window faces +Y). Blender's mapping, row 0 at the bottom."""
+    H, W = width // 2, width
+    z = np.sin(((np.arange(H) + 0.5) / H - 0.5) * math.pi)[:, None]
+    phi = ((0.5 - (np.arange(W) + 0.5) / W) * 2.0 * math.pi)[None, :]
+    r = np.sqrt(1.0 - z * z)
+    d = np.stack(np.broadcast_arrays(r * np.cos(phi), r * np.sin(phi), z), axis=-1)
+    e, a = math.radians(elevation_deg), math.radians(rotation_deg)
+    sun = np.array([math.sin(a) * math.cos(e), math.cos(a) * math.cos(e), math.sin(e)])
+    sky = (0.02 + 0.03 * np.clip(d[..., 2], 0.0, 1.0))[..., None] * np.array([0.6, 0.75, 1.0])
+    disc = (d @ sun > math.cos(math.radians(1.3)))[..., None] * np.array([4000.0, 3800.0, 3400.0])
+    px = np.ones((H, W, 4), dtype=np.float32)
+    px[..., :3] = sky + disc
+    img = bpy.data.images.new("prt_sun_hdri", W, H, alpha=True, float_buffer=True)
+    img.pixels.foreach_set(px.ravel())
+    img.filepath_raw = path
+    img.file_format = 'OPEN_EXR'
+    img.save()
+    bpy.data.images.remove(img)
+    return path
+
+
+class TestRendererLimits(AutoCase):
+    """The room with a sunny day keyed through its window (four HDRI keys, each with its sun split out): the budget
+    asks for order 9, more than either renderer shows with four suns; the automatic bake stays within the scene's
+    engine and says what it cost."""
+
+    def sunny_room(self, engine):
+        import sys
+        sys.path.insert(0, os.path.join(harness.ROOT, "bench"))
+        import room
+        self.scene.prt.auto_order, self.scene.prt.split_sun = True, True
+        rm = room.build(quick=True)
+        for name, frame, elevation, rotation, _strength in room.DAY:
+            k = self.scene.prt.time_keys.add()
+            k.name, k.frame = name, frame
+            k.filepath = sun_hdri(self.bpy, harness.tmp_path(f"sun_{name}.exr"), elevation, rotation)
+        self.assertEqual(self.bpy.ops.prt.key_daytime(), {'FINISHED'})
+        self.assertEqual(len(self.L.scene_suns(self.scene)), 4)
+        self.scene.render.engine = engine
+        room.add_camera(self.scene)
+        return rm
+
+    def plan(self, mode):
+        plan = harness.addon_module("bake.plan")
+        return plan.build_plan(self.scene, self.T.BakeSettings(order=0, mode=mode))
+
+    def test_limits_as_measured(self):
+        schema = harness.addon_module("bake.schema")
+        self.assertEqual([schema.renderer_max_order('CYCLES', 3, s) for s in range(6)], [9, 9, 8, 8, 8, 8])
+        self.assertEqual(schema.renderer_max_order('CYCLES', 1, 4), 8)
+        for engine in ('BLENDER_EEVEE', 'BLENDER_EEVEE_NEXT'):
+            self.assertEqual([schema.renderer_max_order(engine, 3, s) for s in (0, 2, 3, 4)], [4, 4, 3, 3])
+            self.assertEqual(schema.renderer_max_order(engine, 1, 4), 7)
+        self.assertIsNone(schema.renderer_max_order('BLENDER_WORKBENCH', 1, 0))
+        self.assertIsNone(schema.cycles_note(8, 3, 4))
+        self.assertEqual(schema.render_notes('CYCLES', 4, 3, 2), [], "order 4 RGB with 2 suns: 14 attributes")
+        notes = schema.render_notes('CYCLES', 9, 3, 4)
+        self.assertEqual(len(notes), 2)
+        self.assertIn("Cycles renders RGB transfer with 4 split suns up to order 8", notes[0])
+        self.assertIn("Eevee fits", notes[1])
+
+    def test_sunny_room_renders_in_cycles(self):
+        rm = self.sunny_room('CYCLES')
+        p = self.plan('INTERREFLECTED')
+        self.assertEqual((p.order, p.limit, len(p.suns)), (8, 8, 4))
+        self.assertEqual(p.auto["capped"]["wanted"], 9, "the budget asks for more than Cycles renders")
+        self.assertGreater(p.auto["predicted"], p.auto["capped"]["wanted_error"])
+        sup.select_only([rm.floor])
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(mode='INTERREFLECTED', samples=16, bounces=1), {'FINISHED'})
+        meta = self.T.read_meta(rm.floor.data)
+        self.assertEqual((meta["order"], meta["suns"], meta["capped_by"], meta["wanted_order"]),
+                         (8, 4, "Cycles' shader stack", 9))
+        self.assertEqual(self.bpy.ops.prt.setup_shading(), {'FINISHED'})
+        c = self.scene.cycles
+        c.device, c.samples, c.use_denoising = 'CPU', 2, False
+        r = self.scene.render
+        r.resolution_x, r.resolution_y, r.resolution_percentage = 48, 27, 100
+        r.filepath = harness.tmp_path("sunny_room.png")
+        self.scene.frame_set(25)
+        with harness.CapturedOutput() as log:
+            self.bpy.ops.render.render(write_still=True)
+        self.assertNotIn("SVM stack", log.text)
+        img = self.bpy.data.images.load(r.filepath)
+        px = np.array(img.pixels[:]).reshape(r.resolution_y, r.resolution_x, 4)
+        floor_rows = px[: r.resolution_y // 3, :, :3]          # the bottom of the picture: the lit floor
+        self.assertGreater(float(floor_rows.mean()), 0.02, "the PRT floor renders, not black")
+
+    def test_eevee_plan_fits_its_attributes(self):
+        schema = harness.addon_module("bake.schema")
+        rm = self.sunny_room('BLENDER_EEVEE' if self.bpy.app.version >= (5, 0, 0) else 'BLENDER_EEVEE_NEXT')
+        p = self.plan('INTERREFLECTED')
+        self.assertLessEqual(schema.eevee_attribute_count(p.order, 3, len(p.suns)), 14)
+        self.assertEqual((p.order, p.auto["capped"]["wanted"]), (3, 9))
+        sup.select_only([rm.floor])
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(mode='SHADOWED', samples=16), {'FINISHED'})
+        meta = self.T.read_meta(rm.floor.data)
+        self.assertLessEqual(meta["count"], 14)
+        self.assertEqual((meta["order"], meta["capped_by"]), (7, "Eevee's 14 attributes"))
+        # A fixed order above the limit is said before the bake (the plan's notes) and after it.
+        plan = harness.addon_module("bake.plan")
+        fixed = plan.build_plan(self.scene, self.T.BakeSettings(order=5, mode='INTERREFLECTED'))
+        self.assertTrue(fixed.notes and "Eevee allows 14" in fixed.notes[0], fixed.notes)

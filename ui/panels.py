@@ -97,16 +97,17 @@ def _draw_state(context, box, state):
                "shadow, so bake again after rotating the environment", 'LIGHT_SUN')
 
 
-def _draw_eevee(context, layout, settings):
-    count, note = status.eevee_summary(settings, status.stored_suns(context.scene))
-    if count is None:
-        _label(layout, context, note, 'INFO')
-    elif note:
+def _draw_render_fit(context, layout):
+    fit = status.RenderFit(context.scene, status.stored_suns(context.scene))
+    if fit.auto:
+        _label(layout, context, fit.auto, 'INFO')
+    if fit.notes:
         box = layout.box()
         box.alert = True
-        _label(box, context, note, 'ERROR')
-    else:
-        layout.label(text=f"{count} of Eevee's {schema.EEVEE_MAX_MESH_ATTRIBUTES} mesh attributes", icon='INFO')
+        for note in fit.notes:
+            _label(box, context, note, 'ERROR')
+    elif fit.count is not None:
+        layout.label(text=f"{fit.count} of Eevee's {schema.EEVEE_MAX_MESH_ATTRIBUTES} mesh attributes", icon='INFO')
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -270,7 +271,7 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
         sub.prop(settings, "bake_auto_mode")
         if settings.bake_mode == 'INTERREFLECTED':
             col.prop(settings, "bake_bounces")
-        _draw_eevee(context, layout, settings)
+        _draw_render_fit(context, layout)
 
 
 
@@ -345,8 +346,10 @@ class PRT_PT_bake_info(_BakeChild, bpy.types.Panel):
                 box = layout.box()
                 box.alert = True
                 _label(box, context, problem, 'ERROR')
-        if info.eevee_note:
-            _label(layout, context, info.eevee_note, 'ERROR')
+        if info.capped:
+            _label(layout, context, info.capped, 'INFO')
+        for note in info.render_notes:
+            _label(layout, context, note, 'ERROR')
 
 
 class PRT_PT_shading(_PRTPanel, bpy.types.Panel):
