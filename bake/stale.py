@@ -1,13 +1,14 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """What a bake depended on, and whether it still holds.
 
-Transfer is baked in world space: moving or turning a baked object, or moving, adding, removing or editing the
-vertex count of any mesh that shades it, makes its transfer wrong without changing its vertex count. After each bake
-:func:`record` stores on every baked object ``object["prt_baked_with"]``: its world matrix, a signature of the
-occluders (every visible mesh's name, world matrix and vertex count) and the scene's lighting hash (it matters for
-bakes with split suns, whose directions are baked in). :func:`stale_reasons` compares them with the scene now.
-
-Not covered: deforming modifiers and shape keys of occluders that keep their vertex count, and instances.
+Transfer is baked in world space from the evaluated scene: moving, turning or deforming a baked object, or moving,
+adding, removing or deforming any mesh that shades it, makes its transfer wrong without changing its vertex count.
+After each bake :func:`record` stores on every baked object ``object["prt_baked_with"]``: its world matrix, a hash
+of its own evaluated vertex positions (deforming modifiers, shape keys, armatures), a signature of the occluders
+(every visible mesh's name, world matrix and evaluated positions, and every mesh instance of the depsgraph:
+collection, particle and geometry-nodes instances) and the scene's lighting hash (it matters for bakes with split
+suns, whose directions are baked in). :func:`stale_reasons` compares them with the scene now. Records of version 1
+(before positions and instances were recorded) are checked for the object's matrix only.
 """
 
 import hashlib
@@ -18,30 +19,68 @@ from . import mesh as meshdata
 from . import schema
 
 KEY = "prt_baked_with"
-VERSION = 1
+VERSION = 2
 MATRIX_TOLERANCE = 1e-5
+POSITION_DECIMALS = 5        # evaluated positions are compared to 1e-5 (object space)
 
 
 def _matrix(ob):
     return np.array(ob.matrix_world, dtype=np.float64).ravel()
 
 
-def occluder_signature(view_layer):
-    """A hash of every visible mesh's name, world matrix (to 1e-6) and vertex count."""
-    h = hashlib.sha1(b"v1")
+def _depsgraph(view_layer):
+    return view_layer.depsgraph
+
+
+def _update_positions(h, ob_eval):
+    """Hash the evaluated mesh's vertex positions (object space, rounded) into ``h``."""
+    me = ob_eval.data
+    co = np.empty(len(me.vertices) * 3, dtype=np.float32)
+    me.vertices.foreach_get("co", co)
+    h.update(str(len(co)).encode())
+    h.update(np.round(co, POSITION_DECIMALS).tobytes())
+
+
+def shape_hash(ob, depsgraph):
+    """A hash of the evaluated vertex positions of mesh object ``ob`` (what its modifiers, shape keys and armature
+    make of it), in object space."""
+    h = hashlib.sha1(b"s1")
+    _update_positions(h, ob.evaluated_get(depsgraph))
+    return h.hexdigest()
+
+
+def occluder_signature(view_layer, depsgraph=None):
+    """A hash of every visible mesh (name, world matrix to 1e-6, evaluated positions) and every mesh instance of the
+    depsgraph (instanced object's name, instance matrix, its evaluated positions)."""
+    depsgraph = depsgraph or _depsgraph(view_layer)
+    h = hashlib.sha1(b"v2")
     for ob in sorted(meshdata.occluder_objects(view_layer), key=lambda o: o.name):
         h.update(ob.name.encode())
         h.update(np.round(_matrix(ob), 6).tobytes())
-        h.update(str(len(ob.data.vertices)).encode())
+        _update_positions(h, ob.evaluated_get(depsgraph))
+    placed, shapes = [], {}
+    for inst in depsgraph.object_instances:
+        if not inst.is_instance or inst.object.type != 'MESH':
+            continue
+        name = inst.object.name
+        if name not in shapes:
+            sh_ = hashlib.sha1()
+            _update_positions(sh_, inst.object)
+            shapes[name] = sh_.hexdigest()
+        M = np.round(np.array(inst.matrix_world, dtype=np.float64).ravel(), 6)
+        placed.append(name.encode() + shapes[name].encode() + M.tobytes())
+    for item in sorted(placed):
+        h.update(item)
     return h.hexdigest()
 
 
 def record(scene, view_layer, objects):
     """Store what the bake of ``objects`` depended on (see the module doc) on each of them."""
-    occluders = occluder_signature(view_layer)
+    depsgraph = _depsgraph(view_layer)
+    occluders = occluder_signature(view_layer, depsgraph)
     for ob in objects:
-        ob[KEY] = dict(version=VERSION, matrix=_matrix(ob).tolist(), occluders=occluders,
-                       lighting_hash=scene.prt.lighting_hash)
+        ob[KEY] = dict(version=VERSION, matrix=_matrix(ob).tolist(), shape=shape_hash(ob, depsgraph),
+                       occluders=occluders, lighting_hash=scene.prt.lighting_hash)
 
 
 def clear(ob):
@@ -55,7 +94,7 @@ def _record(ob):
         return None
     rec = rec.to_dict()
     try:
-        if int(rec.get("version", 0)) != VERSION or len(rec["matrix"]) != 16:
+        if int(rec.get("version", 0)) not in (1, VERSION) or len(rec["matrix"]) != 16:
             return None
     except (KeyError, TypeError, ValueError):
         return None
@@ -74,12 +113,15 @@ def stale_reasons(scene, ob, meta, occluders=None, view_layer=None):
     rec = _record(ob)
     if rec is None:
         return reasons
+    view_layer = view_layer or scene.view_layers[0]
     if np.max(np.abs(np.asarray(rec["matrix"], dtype=np.float64) - _matrix(ob))) > MATRIX_TOLERANCE:
         reasons.append("moved")
-    else:
+    elif int(rec["version"]) == VERSION:
+        if rec.get("shape") != shape_hash(ob, _depsgraph(view_layer)):
+            reasons.append("deformed")
         if occluders is None:
-            occluders = occluder_signature(view_layer or scene.view_layers[0])
-        if rec.get("occluders") != occluders:
+            occluders = occluder_signature(view_layer)
+        if rec.get("occluders") != occluders and "deformed" not in reasons:
             reasons.append("the meshes around it changed")
     if int(meta.get("suns", 0)) and rec.get("lighting_hash") != scene.prt.lighting_hash:
         reasons.append("its split suns changed")

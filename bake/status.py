@@ -21,25 +21,84 @@ def coefficient_label(i):
     return nodes.coefficient_label(i)
 
 
-def world_summary(scene):
-    """(text, icon) telling how Convert World will read the scene's world."""
+# ----------------------------------------------------------------------------------------------------------------
+# The world as Convert World will read it: analysed once, then cached until a world, node tree or image changes
+
+_world_cache = {}       # (scene, world) pointers and name -> (summary text, icon, procedural)
+
+
+def _world_key(scene):
+    w = scene.world
+    return scene.as_pointer(), (w.as_pointer() if w is not None else 0), (w.name if w is not None else "")
+
+
+def _analysed(scene):
+    """(text, icon, procedural) of the scene's world: ``world.analyze`` once per world until
+    :func:`on_depsgraph_update` (or a file load / undo) says something it depends on changed. Only strings are kept:
+    never a reference to an ID that may be freed."""
+    key = _world_key(scene)
+    hit = _world_cache.get(key)
+    if hit is not None:
+        return hit
     try:
         source = world.analyze(scene)
     except WorldError as ex:
-        return str(ex), 'ERROR'
-    if source.kind == 'IMAGE':
-        return f"Image '{source.image.name}'", 'IMAGE_DATA'
-    if source.kind == 'COLOR':
-        return "Constant color", 'COLOR'
-    return f"Procedural, rendered with Cycles: {source.reason}", 'RENDER_STILL'
+        hit = (str(ex), 'ERROR', False)
+    else:
+        if source.kind == 'IMAGE':
+            hit = (f"Image '{source.image.name}'", 'IMAGE_DATA', False)
+        elif source.kind == 'COLOR':
+            hit = ("Constant color", 'COLOR', False)
+        else:
+            hit = (f"Procedural, rendered with Cycles: {source.reason}", 'RENDER_STILL', True)
+    _world_cache[key] = hit
+    return hit
+
+
+def world_summary(scene):
+    """(text, icon) telling how Convert World will read the scene's world (cached: :func:`_analysed`)."""
+    text, icon, _procedural = _analysed(scene)
+    return text, icon
 
 
 def is_procedural_world(scene):
     """True when Convert World renders the scene's world with Cycles (its render settings matter)."""
-    try:
-        return world.analyze(scene).kind == 'RENDER'
-    except WorldError:
-        return False
+    return _analysed(scene)[2]
+
+
+def forget_world_analysis(*_args):
+    """Drop the cached world analyses (a file was loaded, undo or redo ran)."""
+    _world_cache.clear()
+
+
+def on_depsgraph_update(_scene, depsgraph):
+    """depsgraph_update_post handler: a changed world, node tree or image invalidates the cached analyses."""
+    import bpy
+    kinds = (bpy.types.World, bpy.types.NodeTree, bpy.types.Image)
+    if _world_cache and any(isinstance(u.id, kinds) for u in depsgraph.updates):
+        _world_cache.clear()
+
+
+_HANDLERS = (("depsgraph_update_post", on_depsgraph_update), ("load_post", forget_world_analysis),
+             ("undo_post", forget_world_analysis), ("redo_post", forget_world_analysis))
+
+
+def register_handlers():
+    """Install the handlers that keep the world analysis cache true (once, however often it is called)."""
+    import bpy
+    for name, fn in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        if fn not in handlers:
+            handlers.append(bpy.app.handlers.persistent(fn))      # kept across file loads
+
+
+def unregister_handlers():
+    import bpy
+    for name, fn in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        while fn in handlers:
+            handlers.remove(fn)
+    _world_cache.clear()
 
 
 class LightingStatus:

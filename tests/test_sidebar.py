@@ -105,6 +105,59 @@ class TestStale(SidebarCase):
         self.assertIsNone(self.transfer.read_meta(self.blocker.data), "the unbaked occluder is left alone")
         self.assertEqual(self.bpy.ops.prt.bake_stale(), {'CANCELLED'}, "nothing left to bake again")
 
+    def test_deformed_occluder_is_flagged(self):
+        """A deforming modifier keeps the occluder's vertex count and matrix but moves its surface."""
+        self.blocker.modifiers.new("Displace", 'DISPLACE').strength = 0.6
+        self.bpy.context.view_layer.update()
+        self.assertEqual(self.state(self.ground), "Out of date: the meshes around it changed")
+
+    def test_shape_key_of_the_object_is_flagged(self):
+        ob = self.ground
+        ob.shape_key_add(name="Basis")
+        self.bpy.context.view_layer.update()
+        self.assertEqual(self.state(ob), "Shadowed, order 2", "a basis alone changes nothing")
+        key = ob.shape_key_add(name="Bump")
+        key.data[0].co.z += 0.5
+        key.value = 1.0
+        self.bpy.context.view_layer.update()
+        self.assertEqual(self.state(ob), "Out of date: deformed")
+        self.assertIn("deformed", self.draw(self.panels.PRT_PT_bake_info).text())
+
+    def test_posed_armature_is_flagged(self):
+        bpy = self.bpy
+        rig = bpy.data.objects.new("rig", bpy.data.armatures.new("rig"))
+        self.scene.collection.objects.link(rig)
+        bpy.context.view_layer.objects.active = rig
+        bpy.ops.object.mode_set(mode='EDIT')
+        bone = rig.data.edit_bones.new("Bone")
+        bone.head, bone.tail = (0, 0, 0), (0, 0, 1)
+        bpy.ops.object.mode_set(mode='OBJECT')
+        group = self.blocker.vertex_groups.new(name="Bone")
+        group.add(range(len(self.blocker.data.vertices)), 1.0, 'REPLACE')
+        self.blocker.modifiers.new("Armature", 'ARMATURE').object = rig
+        bpy.context.view_layer.update()
+        self.assertEqual(self.state(self.ground), "Shadowed, order 2", "the rest pose deforms nothing")
+        rig.pose.bones["Bone"].location = (0.0, 3.0, 0.0)
+        bpy.context.view_layer.update()
+        self.assertEqual(self.state(self.ground), "Out of date: the meshes around it changed")
+
+    def test_moved_instance_is_flagged(self):
+        bpy = self.bpy
+        props = bpy.data.collections.new("props")
+        props.objects.link(tb.grid("prop", size=1.0, cuts=1))
+        self.scene.collection.objects.unlink(bpy.data.objects["prop"])
+        empty = bpy.data.objects.new("props instance", None)
+        empty.instance_type, empty.instance_collection = 'COLLECTION', props
+        empty.location = (1.0, 0.0, 0.4)
+        self.scene.collection.objects.link(empty)
+        bpy.context.view_layer.update()
+        self.assertEqual(self.state(self.ground), "Out of date: the meshes around it changed", "a new instance")
+        self.bake([self.ground], mode='SHADOWED', samples=16, adaptive=False)
+        self.assertEqual(self.state(self.ground), "Shadowed, order 2")
+        empty.location.x = 8.0
+        bpy.context.view_layer.update()
+        self.assertEqual(self.state(self.ground), "Out of date: the meshes around it changed", "a moved instance")
+
     def test_preview_shows_the_lighting_attribute(self):
         constant_world(self.bpy, self.scene, 0.5)
         self.bpy.ops.prt.world_to_sh(order=2)
@@ -359,3 +412,58 @@ class TestLayoutRules(SidebarCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class TestWorldAnalysisCache(SidebarCase):
+    """The Lighting panel analyses the world once: a redraw costs nothing, a changed world is analysed again."""
+
+    def counting(self):
+        world = harness.addon_module("bake.world")
+        calls = []
+        real = world.analyze
+
+        def analyze(scene):
+            calls.append(scene.world.name if scene.world else None)
+            return real(scene)
+
+        world.analyze = analyze
+        self.addCleanup(setattr, world, "analyze", real)
+        return calls
+
+    def test_redraw_does_not_analyse_again(self):
+        from test_auto import hdri_world
+        world = hdri_world(self.bpy, "sunset")
+        self.bpy.context.view_layer.update()
+        calls = self.counting()
+        for _ in range(3):
+            text = self.draw(self.panels.PRT_PT_lighting).text()
+            self.assertTrue(self.panels.PRT_PT_lighting_world_render.poll(self.bpy.context) is False)
+        self.assertIn("Image 'sunset.exr'", text)
+        self.assertEqual(calls, ["sunset"], "one analysis for three redraws and three polls")
+        # A changed world (its Background strength now linked: rendered by Cycles) is analysed again.
+        tree = world.node_tree
+        value = tree.nodes.new('ShaderNodeValue')
+        tree.links.new(value.outputs[0], tree.nodes["Background"].inputs["Strength"])
+        self.bpy.context.view_layer.update()
+        text = self.draw(self.panels.PRT_PT_lighting).text()
+        self.assertIn("the Background Strength is linked", text)
+        self.assertTrue(self.panels.PRT_PT_lighting_world_render.poll(self.bpy.context))
+        self.assertEqual(calls, ["sunset", "sunset"])
+        # Another world is another entry; a file load forgets them all.
+        other = self.bpy.data.worlds.new("Other")
+        self.scene.world = other
+        self.assertIn("Constant color", self.draw(self.panels.PRT_PT_lighting).text())
+        self.assertEqual(calls[-1], "Other")
+        status = self.status
+        self.assertTrue(status._world_cache)
+        harness.reset()
+        self.assertFalse(status._world_cache, "load_post cleared the cache")
+
+    def test_handlers_installed_once_and_removed(self):
+        handlers = self.bpy.app.handlers.depsgraph_update_post
+        self.assertEqual(sum(h is self.status.on_depsgraph_update for h in handlers), 1)
+        self.status.register_handlers()
+        self.assertEqual(sum(h is self.status.on_depsgraph_update for h in handlers), 1)
+        self.status.unregister_handlers()
+        self.addCleanup(self.status.register_handlers)
+        self.assertFalse(any(h is self.status.on_depsgraph_update for h in handlers))

@@ -1,8 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Sidebar panels (tab "PRT", or the tab named in the add-on preferences) and add-on preferences. The data model
-they show (``scene.prt``) lives in ``bake.props`` and is registered from here, first."""
+they show (``scene.prt``) lives in ``bake.props`` and is registered from here, first; the handlers that keep
+``bake.status``'s cached world analysis true are installed last."""
 
-from ..bake import props
+from ..bake import props, status
 from . import preferences, panels
 
 
@@ -11,9 +12,11 @@ def register():
     preferences.register()
     panels.register(preferences.category())
     preferences.apply_to_all_scenes()
+    status.register_handlers()           # keeps the panels' cached world analysis true
 
 
 def unregister():
+    status.unregister_handlers()
     panels.unregister()
     preferences.unregister()
     props.unregister()
