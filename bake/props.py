@@ -26,7 +26,8 @@ def _rotation_changed(self, context):
 class PRT_TimeKey(bpy.types.PropertyGroup):
     """One key of a daytime relighting animation: an HDRI, or a Sky Texture sun position, shown at a frame."""
     # name (the list label) comes from PropertyGroup
-    frame: IntProperty(name="Frame", description="Frame at which this lighting is keyed", default=1, options=_STATIC)
+    frame: IntProperty(name="Frame", description="Frame at which this lighting is keyed", default=1, subtype='TIME',
+                       options=_STATIC)
     source: EnumProperty(
         name="Source", description="What lights this time of day",
         items=(('HDRI', "HDRI", "An HDRI image file"),

@@ -75,7 +75,8 @@ class PRT_OT_keyframe_lighting(Undoable, bpy.types.Operator):
     bl_idname = "prt.keyframe_lighting"
     bl_label = "Keyframe Lighting"
 
-    frame: IntProperty(name="Frame", description="Frame to key (default: the current frame)", default=-(2 ** 30))
+    frame: IntProperty(name="Frame", description="Frame to key (default: the current frame)", default=-(2 ** 30),
+                       subtype='TIME')
     interpolation: EnumProperty(name="Interpolation", items=schema.INTERPOLATIONS, default='LINEAR',
                                 description="Interpolation of the new keys")
 

@@ -313,6 +313,30 @@ class TestDeadEnds(SidebarCase):
     def test_render_resolution_is_in_pixels(self):
         self.assertEqual(self.scene.prt.bl_rna.properties["render_resolution"].subtype, 'PIXEL')
 
+    def test_frames_are_times(self):
+        key = self.scene.prt.time_keys.add()
+        self.assertEqual(key.bl_rna.properties["frame"].subtype, 'TIME')
+        op = self.bpy.ops.prt.keyframe_lighting.get_rna_type().properties["frame"]
+        self.assertEqual(op.subtype, 'TIME')
+
+    def test_toggles_sit_on_headed_rows(self):
+        """Blender's property-split convention: a toggle's label is the row's heading, its value beside it."""
+        s = self.scene.prt
+        for panel, toggles in ((self.panels.PRT_PT_lighting, ("auto_order", "split_sun")),
+                               (self.panels.PRT_PT_bake, ("bake_adaptive", "bake_auto_mode"))):
+            rec = self.draw(panel)
+            for name in toggles:
+                call = rec.prop_call(name)
+                self.assertIsNotNone(call, name)
+                parent = [c for c in rec.calls if c.result is call.layout]
+                self.assertTrue(parent and parent[0].args.get("heading"), f"{name}: no heading")
+                self.assertNotEqual(call.args.get("text"), None, f"{name}: its own label repeats the heading")
+        rec = self.draw(self.panels.PRT_PT_lighting)
+        budget = rec.prop_call("error_budget")
+        self.assertIs(budget.layout._parent, rec.prop_call("auto_order").layout, "the budget sits beside Auto Order")
+        s.auto_order = False
+        self.assertIsNotNone(self.draw(self.panels.PRT_PT_lighting).prop_call("order"))
+
     def test_new_time_key_asks_for_a_file(self):
         self.assertEqual(self.bpy.ops.prt.time_key_add(), {'FINISHED'})
         labels = self.draw(self.panels.PRT_PT_daytime).labels()

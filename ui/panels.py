@@ -145,13 +145,14 @@ class PRT_PT_lighting(_PRTPanel, bpy.types.Panel):
         _label(col, context, text, icon)
         _set(col.operator("prt.load_hdri", icon='FILE_IMAGE'), props.conversion_operator_values(settings))
         col = layout.column()
-        col.prop(settings, "auto_order")
-        sub = col.column()
-        if settings.auto_order:
-            sub.prop(settings, "error_budget")
-        else:
-            sub.prop(settings, "order")
-        col.prop(settings, "split_sun")
+        row = col.row(align=True, heading="Auto Order")      # the toggle and its value on one headed row
+        row.prop(settings, "auto_order", text="")
+        sub = row.row(align=True)
+        sub.active = settings.auto_order
+        sub.prop(settings, "error_budget", text="Budget")
+        if not settings.auto_order:
+            col.prop(settings, "order")
+        col.column(heading="Split Sun").prop(settings, "split_sun", text="")
         col.prop(settings, "strength")
         col.prop(settings, "env_rotation", text="Rotation")
         row = layout.row()
@@ -267,8 +268,8 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
         sub = col.column()
         sub.active = settings.bake_mode != 'UNSHADOWED'      # no rays without shadows
         sub.prop(settings, "bake_samples", text="Max Samples" if settings.bake_adaptive else "Samples")
-        sub.prop(settings, "bake_adaptive")
-        sub.prop(settings, "bake_auto_mode")
+        sub.column(heading="Adaptive").prop(settings, "bake_adaptive", text="")
+        sub.column(heading="No Rays").prop(settings, "bake_auto_mode", text="Unoccluded Objects")
         if settings.bake_mode == 'INTERREFLECTED':
             col.prop(settings, "bake_bounces")
         _draw_render_fit(context, layout)
