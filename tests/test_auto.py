@@ -420,9 +420,12 @@ def sun_hdri(bpy, path, elevation_deg, rotation_deg, width=256):
     px[..., :3] = sky + disc
     img = bpy.data.images.new("prt_sun_hdri", W, H, alpha=True, float_buffer=True)
     img.pixels.foreach_set(px.ravel())
-    img.filepath_raw = path
-    img.file_format = 'OPEN_EXR'
-    img.save()
+    scene = bpy.context.scene            # Image.save() of 4.2 changes float values; save_render keeps them
+    view, settings = scene.view_settings, scene.render.image_settings
+    was = view.view_transform, settings.file_format, settings.color_depth
+    view.view_transform, settings.file_format, settings.color_depth = 'Standard', 'OPEN_EXR', '32'
+    img.save_render(path, scene=scene)
+    view.view_transform, settings.file_format, settings.color_depth = was
     bpy.data.images.remove(img)
     return path
 
