@@ -85,11 +85,15 @@ def color_input(bsdf):
 
 
 def base_color(mat):
-    """(driving output socket or None, RGBA tuple) of the surface BSDF's color; (None, viewport color) without one."""
+    """(driving output socket or None, RGBA tuple) of the surface BSDF's color; (None, black) for a surface that is
+    only an Emission shader (it reflects nothing, in Cycles too); (None, viewport color) otherwise without one."""
     bsdf = surface_bsdf(mat)
     if bsdf is None:
         if mat is None:
             return None, (*DEFAULT_ALBEDO, 1.0)
+        shader = surface_shader(mat)
+        if shader is not None and shader.bl_idname == 'ShaderNodeEmission':
+            return None, (0.0, 0.0, 0.0, 1.0)
         return None, tuple(float(c) for c in mat.diffuse_color)
     sock = color_input(bsdf)
     return upstream(sock), tuple(float(c) for c in sock.default_value)
@@ -98,6 +102,65 @@ def base_color(mat):
 def constant_albedo(mat):
     """Linear RGB bounce albedo from the material's settings alone (textures not evaluated: their socket value)."""
     return base_color(mat)[1][:3]
+
+
+def trees(tree):
+    """A node tree and every node group it uses, each once (a group that contains itself cannot loop here)."""
+    out, stack, seen = [], [tree] if tree is not None else [], set()
+    while stack:
+        t = stack.pop()
+        if t.as_pointer() in seen:
+            continue
+        seen.add(t.as_pointer())
+        out.append(t)
+        stack.extend(n.node_tree for n in t.nodes if getattr(n, "node_tree", None) is not None)
+    return out
+
+
+def _live(socket):
+    """True when an input socket is linked or holds a nonzero value (a color: any nonzero channel)."""
+    if socket is None:
+        return False
+    if socket.is_linked:
+        return True
+    v = socket.default_value
+    return any(float(c) != 0.0 for c in v[:3]) if hasattr(v, "__len__") else float(v) != 0.0
+
+
+def surface_emission(mat):
+    """The surface's own emission as ((color socket or None, RGB), (strength socket or None, value)): the
+    Principled BSDF's Emission Color and Strength, or the Emission shader that feeds the output; None when it does
+    not emit (either is zero and unlinked)."""
+    node = surface_shader(mat)
+    if node is None or node.mute:
+        return None
+    if node.bl_idname == 'ShaderNodeBsdfPrincipled':
+        color, strength = node.inputs.get("Emission Color"), node.inputs.get("Emission Strength")
+    elif node.bl_idname == 'ShaderNodeEmission':
+        color, strength = node.inputs.get("Color"), node.inputs.get("Strength")
+    else:
+        return None
+    if not (_live(color) and _live(strength)):
+        return None
+    return ((upstream(color), tuple(float(c) for c in color.default_value[:3])),
+            (upstream(strength), float(strength.default_value)))
+
+
+def may_emit(mat):
+    """True when the material's trees (node groups included) hold an unmuted Emission shader, or a Principled BSDF
+    whose Emission Color and Strength are nonzero or linked: then Cycles must measure its emission (a cheap
+    over-estimate: whether that node reaches the output is Cycles' to say)."""
+    for tree in trees(node_tree(mat)):
+        for n in tree.nodes:
+            if n.mute:
+                continue
+            if n.bl_idname == 'ShaderNodeEmission' and _live(n.inputs.get("Strength")) and \
+                    _live(n.inputs.get("Color")):
+                return True
+            if n.bl_idname == 'ShaderNodeBsdfPrincipled' and _live(n.inputs.get("Emission Strength")) and \
+                    _live(n.inputs.get("Emission Color") or n.inputs.get("Emission")):
+                return True
+    return False
 
 
 def is_textured(mat):

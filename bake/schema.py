@@ -48,16 +48,18 @@ def mode_channels(mode):
     return 3 if mode == 'INTERREFLECTED' else 1
 
 
-def eevee_attribute_count(order, channels, suns=0):
-    """Color attributes a bake stores, four values each: ceil(channels * (order**2 + suns) / 4) (each split sun adds
-    ``channels`` values after the SH transfer). Eevee reads at most ``EEVEE_MAX_MESH_ATTRIBUTES`` per material."""
-    return -(-int(channels) * (int(order) ** 2 + int(suns)) // 4)
+def eevee_attribute_count(order, channels, suns=0, emission=False):
+    """Color attributes a bake stores, four values each: ceil((channels * (order**2 + suns) + 3 emission) / 4)
+    (each split sun adds ``channels`` values after the SH transfer; an interreflected bake of a scene where
+    something emits light adds the emitted lighting's RGB after those). Eevee reads at most
+    ``EEVEE_MAX_MESH_ATTRIBUTES`` per material."""
+    return -(-(int(channels) * (int(order) ** 2 + int(suns)) + (3 if emission else 0)) // 4)
 
 
-def eevee_max_order(channels, suns=0):
+def eevee_max_order(channels, suns=0, emission=False):
     """The highest order whose transfer fits Eevee's attribute limit (7 scalar, 4 RGB without suns)."""
     n = 1
-    while n < MAX_ORDER and eevee_attribute_count(n + 1, channels, suns) <= EEVEE_MAX_MESH_ATTRIBUTES:
+    while n < MAX_ORDER and eevee_attribute_count(n + 1, channels, suns, emission) <= EEVEE_MAX_MESH_ATTRIBUTES:
         n += 1
     return n
 
@@ -73,12 +75,12 @@ def is_eevee(engine):
     return engine in EEVEE_ENGINES
 
 
-def renderer_max_order(engine, channels, suns=0):
+def renderer_max_order(engine, channels, suns=0, emission=False):
     """The highest transfer order the PRT material renders in ``engine`` (a ``scene.render.engine``): Eevee's
     attribute limit, Cycles' shader stack; None for engines without a known limit (Workbench does not show PRT
     materials at all)."""
     if is_eevee(engine):
-        return eevee_max_order(channels, suns)
+        return eevee_max_order(channels, suns, emission)
     if engine == 'CYCLES':
         return cycles_max_order(channels, suns)
     return None
@@ -89,22 +91,23 @@ def renderer_limit_name(engine):
     return f"Eevee's {EEVEE_MAX_MESH_ATTRIBUTES} attributes" if is_eevee(engine) else "Cycles' shader stack"
 
 
-def _kind(order, channels, suns):
+def _kind(order, channels, suns, emission=False):
     kind = "RGB" if channels == 3 else "scalar"
-    with_suns = f" with {suns} split sun{'s' if suns != 1 else ''}" if suns else ""
+    with_suns = (f" with {suns} split sun{'s' if suns != 1 else ''}" if suns else "") + \
+        (" with emission" if emission else "")
     return f"{kind} transfer{with_suns}", f"Order {order} {kind} transfer{with_suns}"
 
 
-def eevee_note(order, channels, suns=0):
-    """None when a bake of this order, channels and split suns fits Eevee's attribute limit, else the sentence
-    that says it does not and what fits."""
-    count = eevee_attribute_count(order, channels, suns)
+def eevee_note(order, channels, suns=0, emission=False):
+    """None when a bake of this order, channels, split suns and emission fits Eevee's attribute limit, else the
+    sentence that says it does not and what fits."""
+    count = eevee_attribute_count(order, channels, suns, emission)
     if count <= EEVEE_MAX_MESH_ATTRIBUTES:
         return None
-    kind, what = _kind(order, channels, suns)
+    kind, what = _kind(order, channels, suns, emission)
     return (f"{what} needs {count} attributes: Eevee allows {EEVEE_MAX_MESH_ATTRIBUTES} per material, so it will "
             f"not shade in Eevee (Apply Lighting works at any order). Eevee fits {kind} up to order "
-            f"{eevee_max_order(channels, suns)}")
+            f"{eevee_max_order(channels, suns, emission)}")
 
 
 def cycles_note(order, channels, suns=0):
@@ -118,10 +121,10 @@ def cycles_note(order, channels, suns=0):
             f"space\"; Apply Lighting works at any order). Cycles renders {kind} up to order {top}")
 
 
-def render_notes(engine, order, channels, suns=0):
+def render_notes(engine, order, channels, suns=0, emission=False):
     """The sentences saying which renderers cannot show a bake of this order (the scene's ``engine`` first);
     empty when both Eevee and Cycles render it."""
-    notes = [cycles_note(order, channels, suns), eevee_note(order, channels, suns)]
+    notes = [cycles_note(order, channels, suns), eevee_note(order, channels, suns, emission)]
     if is_eevee(engine):
         notes.reverse()
     return [n for n in notes if n]

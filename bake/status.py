@@ -258,7 +258,9 @@ class BakeInfo:
         self.order = int(meta.get("order", 0))
         self.channels = int(meta.get("channels", 1))
         self.suns = int(meta.get("suns", 0))
-        self.count = int(meta.get("count", schema.eevee_attribute_count(self.order, self.channels, self.suns)))
+        self.emission = bool(int(meta.get("emission", 0)))
+        self.count = int(meta.get("count", schema.eevee_attribute_count(self.order, self.channels, self.suns,
+                                                                         self.emission)))
         self.rays = int(meta.get("rays", 0))
         self.seconds = float(meta.get("seconds", 0.0))
         self.samples = int(meta.get("samples", 0))
@@ -266,7 +268,8 @@ class BakeInfo:
         self.vertex_count = int(meta.get("vertex_count", 0))
         self.edited = schema.edited_since_bake(ob.name, meta, len(ob.data.vertices))
         self.stale = stale.stale_message(ob.name, [r for r in stale.stale_reasons(scene, ob, meta) if r != "edited"])
-        self.render_notes = schema.render_notes(scene.render.engine, self.order, self.channels, self.suns)
+        self.render_notes = schema.render_notes(scene.render.engine, self.order, self.channels, self.suns,
+                                                self.emission)
         self.capped = None
         if meta.get("capped_by"):
             wanted = f" (the budget asked for order {meta['wanted_order']})" if "wanted_order" in meta else ""
