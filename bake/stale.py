@@ -29,7 +29,13 @@ def _matrix(ob):
 
 
 def _depsgraph(view_layer):
-    return view_layer.depsgraph
+    """The evaluated depsgraph of ``view_layer`` (an unevaluated one has no evaluated meshes to read)."""
+    import bpy
+    if bpy.context.view_layer == view_layer:
+        return bpy.context.evaluated_depsgraph_get()
+    depsgraph = view_layer.depsgraph
+    depsgraph.update()
+    return depsgraph
 
 
 def _update_positions(h, ob_eval):
