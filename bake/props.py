@@ -3,7 +3,7 @@
 
 - ``scene.prt``: lighting conversion settings and state, the bake settings (the operators default from them:
   :func:`bake_operator_values`, :func:`seed_operator`), and the daytime time keys. Nothing per object: a bake's
-  settings are stored with the mesh (``bake.transfer.read_meta``). Settings that animation cannot drive (no update
+  settings are stored with the mesh (``bake.storage.read_meta``). Settings that animation cannot drive (no update
   runs on playback) are not animatable.
 - ``window_manager.prt_progress`` (-1 when idle, 0..1 while the modal bake runs) and ``prt_progress_text``: written by
   the modal bake, drawn by the Bake panel. WindowManager properties are not saved in .blend files.

@@ -7,7 +7,7 @@ Nothing here changes the scene. The panels import this module (and ``schema``) o
 import math
 import os
 
-from . import auto, daytime, lighting, nodes, schema, shading, stale, transfer, world
+from . import auto, daytime, lighting, nodes, schema, shading, stale, storage, world
 from . import mesh as meshdata
 from .errors import WorldError
 
@@ -168,7 +168,7 @@ def object_state(scene, ob, occluders=None):
     me = ob.data
     if me.users - int(me.use_fake_user) > 1:
         return "Mesh shared: make single user", 'ERROR'
-    meta = transfer.read_meta(me)
+    meta = storage.read_meta(me)
     if meta is None:
         return "Not baked", 'DOT'
     reasons = stale.stale_reasons(scene, ob, meta, occluders)
@@ -202,7 +202,7 @@ def stale_objects(scene, objects, view_layer):
     occluders = stale.occluder_signature(view_layer)
     out = []
     for ob in objects:
-        meta = transfer.read_meta(ob.data) if ob.type == 'MESH' else None
+        meta = storage.read_meta(ob.data) if ob.type == 'MESH' else None
         if meta is not None and stale.stale_reasons(scene, ob, meta, occluders):
             out.append(ob)
     return out
@@ -212,7 +212,7 @@ def measured_rays_per_second(meshes):
     """The median rays/s of the stored bakes (their own time and rays), or None when nothing was baked with rays."""
     rates = []
     for me in meshes:
-        meta = transfer.read_meta(me)
+        meta = storage.read_meta(me)
         if meta is not None and float(meta.get("seconds", 0)) > 0 and int(meta.get("rays", 0)) > 0:
             rates.append(int(meta["rays"]) / float(meta["seconds"]))
     return sorted(rates)[len(rates) // 2] if rates else None
@@ -250,7 +250,7 @@ class BakeInfo:
     """The stored bake of one object as the Last Bake panel shows it."""
 
     def __init__(self, scene, ob):
-        self.meta = meta = transfer.read_meta(ob.data)
+        self.meta = meta = storage.read_meta(ob.data)
         if meta is None:
             return
         self.mode = meta.get("mode", "?")

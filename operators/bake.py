@@ -25,21 +25,27 @@ def _baked(context):
     return [ob for ob in _selected_meshes(context) if storage.is_baked(ob.data) or lightmap.is_baked(ob.data)]
 
 
+NO_LIGHTING = "The scene has no SH lighting: run Convert World first"
+
+
+def refuse(cls, message):
+    """A poll's "no", with the reason Blender shows on the disabled button. (Each operator keeps its own
+    ``bl_idname``/``bl_label``/``poll``: that is Blender's idiom, not repetition to fold.)"""
+    cls.poll_message_set(message)
+    return False
+
+
 def _poll_selection(cls, context, need_baked=False):
     if context.scene is None or context.view_layer is None:
         return False
     if context.mode != 'OBJECT':
-        cls.poll_message_set("Switch to Object Mode first (Tab): PRT works on the meshes as Object Mode sees them")
-        return False
+        return refuse(cls, "Switch to Object Mode first (Tab): PRT works on the meshes as Object Mode sees them")
     if not context.selected_objects:
-        cls.poll_message_set("Nothing is selected: select the mesh objects")
-        return False
+        return refuse(cls, "Nothing is selected: select the mesh objects")
     if not _selected_meshes(context):
-        cls.poll_message_set("No mesh object is selected")
-        return False
+        return refuse(cls, "No mesh object is selected")
     if need_baked and not _baked(context):
-        cls.poll_message_set("No selected object has a PRT bake: run Bake Transfer first")
-        return False
+        return refuse(cls, "No selected object has a PRT bake: run Bake Transfer first")
     return True
 
 
@@ -120,8 +126,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         if BakeJob.current is not None:
-            cls.poll_message_set("A bake is running: press Esc to cancel it")
-            return False
+            return refuse(cls, "A bake is running: press Esc to cancel it")
         return _poll_selection(cls, context)
 
     def _settings(self):
@@ -293,8 +298,7 @@ class PRT_OT_bake_cancel(bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         if BakeJob.current is None:
-            cls.poll_message_set("No bake is running")
-            return False
+            return refuse(cls, "No bake is running")
         return True
 
     def execute(self, context):
@@ -312,8 +316,7 @@ class PRT_OT_apply_lighting(Undoable, bpy.types.Operator):
         if not _poll_selection(cls, context, need_baked=True):
             return False
         if lighting.lighting_order(context.scene) == 0 and not daytime.is_animated():
-            cls.poll_message_set("The scene has no SH lighting: run Convert World first")
-            return False
+            return refuse(cls, NO_LIGHTING)
         return True
 
     def execute(self, context):
@@ -387,8 +390,7 @@ meshes around them changed)"""
     @classmethod
     def poll(cls, context):
         if BakeJob.current is not None:
-            cls.poll_message_set("A bake is running: press Esc to cancel it")
-            return False
+            return refuse(cls, "A bake is running: press Esc to cancel it")
         return context.scene is not None and context.view_layer is not None and context.mode == 'OBJECT'
 
     def invoke(self, context, event):

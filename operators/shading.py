@@ -6,7 +6,7 @@ from bpy.props import BoolProperty, EnumProperty, IntProperty
 
 from ..bake import auto, daytime, glossy, lighting, props, schema, shading, world
 from ..bake.errors import PRTError
-from .bake import Undoable, _baked, _selected_meshes
+from .bake import NO_LIGHTING, Undoable, _baked, _selected_meshes, refuse
 from .world import ConversionSettings
 
 
@@ -23,11 +23,9 @@ The original materials are kept and come back with Remove Shading"""
     def poll(cls, context):
         objs = _selected_meshes(context)
         if not objs:
-            cls.poll_message_set("Select the baked mesh objects")
-            return False
+            return refuse(cls, "Select the baked mesh objects")
         if not _baked(context):
-            cls.poll_message_set("No selected object is baked: run Bake Transfer first")
-            return False
+            return refuse(cls, "No selected object is baked: run Bake Transfer first")
         return True
 
     def execute(self, context):
@@ -60,8 +58,7 @@ class PRT_OT_remove_shading(Undoable, bpy.types.Operator):
     def poll(cls, context):
         objs = _selected_meshes(context)
         if not any(shading.is_prt_material(s.material) for o in objs for s in o.material_slots):
-            cls.poll_message_set("No selected object has PRT shading")
-            return False
+            return refuse(cls, "No selected object has PRT shading")
         return True
 
     def execute(self, context):
@@ -83,8 +80,7 @@ class PRT_OT_keyframe_lighting(Undoable, bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         if context.scene is None or lighting.lighting_order(context.scene) == 0:
-            cls.poll_message_set("The scene has no SH lighting: run Convert World first")
-            return False
+            return refuse(cls, NO_LIGHTING)
         return True
 
     def execute(self, context):
@@ -107,8 +103,7 @@ class PRT_OT_clear_lighting_keys(Undoable, bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         if not daytime.is_animated():
-            cls.poll_message_set("The lighting has no keyframes")
-            return False
+            return refuse(cls, "The lighting has no keyframes")
         return True
 
     def execute(self, context):
@@ -142,8 +137,7 @@ class PRT_OT_time_key_remove(Undoable, bpy.types.Operator):
             return False
         s = context.scene.prt
         if not 0 <= s.time_key_index < len(s.time_keys):
-            cls.poll_message_set("No time key selected")
-            return False
+            return refuse(cls, "No time key selected")
         return True
 
     def execute(self, context):
@@ -169,11 +163,9 @@ shows the keys in frame order)"""
             return False
         s = context.scene.prt
         if len(s.time_keys) < 2:
-            cls.poll_message_set("Needs at least two time keys")
-            return False
+            return refuse(cls, "Needs at least two time keys")
         if not 0 <= s.time_key_index < len(s.time_keys):
-            cls.poll_message_set("No time key selected")
-            return False
+            return refuse(cls, "No time key selected")
         return True
 
     def execute(self, context):
@@ -195,8 +187,7 @@ keys), so the animation plays through the day"""
     @classmethod
     def poll(cls, context):
         if context.scene is None or not len(context.scene.prt.time_keys):
-            cls.poll_message_set("Add time keys first")
-            return False
+            return refuse(cls, "Add time keys first")
         return True
 
     def execute(self, context):

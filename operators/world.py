@@ -6,7 +6,7 @@ from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
 from ..bake import auto, props, schema, world
 from ..bake.errors import PRTError
-from .bake import Undoable
+from .bake import Undoable, refuse
 
 
 def _report_conversion(op, conv, order):
@@ -85,8 +85,7 @@ class PRT_OT_world_to_sh(ConversionSettings, Undoable, bpy.types.Operator):
         if context.scene is None:
             return False
         if context.scene.world is None:
-            cls.poll_message_set("The scene has no world")
-            return False
+            return refuse(cls, "The scene has no world")
         return True
 
     def execute(self, context):

@@ -17,8 +17,9 @@ Detection (:func:`detect_sun`), on pixels (H, W, C>=3) in the add-on's equirect 
 The remaining image plus the directional term equals the original up to the sun's finite width (a cap of radius r
 seen as a delta: an irradiance error of order r^2/4, 0.07% at 3 degrees).
 
-Whether splitting helps is decided from the numbers (``sh.truncation``): compare the predicted irradiance error with
-and without the split at the order that will be used (:func:`split_gain`).
+Whether splitting helps is decided from the numbers (``sh.truncation``): the caller compares the predicted irradiance
+error with and without the split at the order that will be used (``irradiance_truncation_error`` of the remainder
+against the full lighting) and keeps the split only when it is lower.
 """
 
 import math
