@@ -26,8 +26,8 @@ class BakePlan:
     - ``lightings``: [(order**2, 3)] the lightings a shadow-aware order is judged under (None when not needed or
       unreadable, then ``lightings_error`` says why); ``stored_order``: the highest order the shading can use;
     - ``limit``: the highest order the scene's render engine shows for this mode and these suns (None: no known
-      limit), ``limit_by``: what bounds it (for messages); ``notes``: for a fixed order above a renderer's limit, the sentences that say so (the operator reports
-      them before the bake starts, the result repeats them);
+      limit), ``limit_by``: what bounds it (for messages); ``notes``: for a fixed order above a renderer's limit,
+      the sentences that say so (the operator reports them before the bake starts, the result repeats them);
     - ``warnings``: for the bake's result.
     """
 
