@@ -7,7 +7,7 @@ Nothing here changes the scene. The panels import this module (and ``schema``) o
 import math
 import os
 
-from . import auto, daytime, images, lighting, nodes, schema, shading, stale, transfer, world
+from . import auto, daytime, images, lighting, nodes, schema, shading, stale, storage, world
 from . import mesh as meshdata
 from .errors import WorldError
 
@@ -21,25 +21,84 @@ def coefficient_label(i):
     return nodes.coefficient_label(i)
 
 
-def world_summary(scene):
-    """(text, icon) telling how Convert World will read the scene's world."""
+# ----------------------------------------------------------------------------------------------------------------
+# The world as Convert World will read it: analysed once, then cached until a world, node tree or image changes
+
+_world_cache = {}       # (scene, world) pointers and name -> (summary text, icon, procedural)
+
+
+def _world_key(scene):
+    w = scene.world
+    return scene.as_pointer(), (w.as_pointer() if w is not None else 0), (w.name if w is not None else "")
+
+
+def _analysed(scene):
+    """(text, icon, procedural) of the scene's world: ``world.analyze`` once per world until
+    :func:`on_depsgraph_update` (or a file load / undo) says something it depends on changed. Only strings are kept:
+    never a reference to an ID that may be freed."""
+    key = _world_key(scene)
+    hit = _world_cache.get(key)
+    if hit is not None:
+        return hit
     try:
         source = world.analyze(scene)
     except WorldError as ex:
-        return str(ex), 'ERROR'
-    if source.kind == 'IMAGE':
-        return f"Image '{source.image.name}'", 'IMAGE_DATA'
-    if source.kind == 'COLOR':
-        return "Constant color", 'COLOR'
-    return f"Procedural, rendered with Cycles: {source.reason}", 'RENDER_STILL'
+        hit = (str(ex), 'ERROR', False)
+    else:
+        if source.kind == 'IMAGE':
+            hit = (f"Image '{source.image.name}'", 'IMAGE_DATA', False)
+        elif source.kind == 'COLOR':
+            hit = ("Constant color", 'COLOR', False)
+        else:
+            hit = (f"Procedural, rendered with Cycles: {source.reason}", 'RENDER_STILL', True)
+    _world_cache[key] = hit
+    return hit
+
+
+def world_summary(scene):
+    """(text, icon) telling how Convert World will read the scene's world (cached: :func:`_analysed`)."""
+    text, icon, _procedural = _analysed(scene)
+    return text, icon
 
 
 def is_procedural_world(scene):
     """True when Convert World renders the scene's world with Cycles (its render settings matter)."""
-    try:
-        return world.analyze(scene).kind == 'RENDER'
-    except WorldError:
-        return False
+    return _analysed(scene)[2]
+
+
+def forget_world_analysis(*_args):
+    """Drop the cached world analyses (a file was loaded, undo or redo ran)."""
+    _world_cache.clear()
+
+
+def on_depsgraph_update(_scene, depsgraph):
+    """depsgraph_update_post handler: a changed world, node tree or image invalidates the cached analyses."""
+    import bpy
+    kinds = (bpy.types.World, bpy.types.NodeTree, bpy.types.Image)
+    if _world_cache and any(isinstance(u.id, kinds) for u in depsgraph.updates):
+        _world_cache.clear()
+
+
+_HANDLERS = (("depsgraph_update_post", on_depsgraph_update), ("load_post", forget_world_analysis),
+             ("undo_post", forget_world_analysis), ("redo_post", forget_world_analysis))
+
+
+def register_handlers():
+    """Install the handlers that keep the world analysis cache true (once, however often it is called)."""
+    import bpy
+    for name, fn in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        if fn not in handlers:
+            handlers.append(bpy.app.handlers.persistent(fn))      # kept across file loads
+
+
+def unregister_handlers():
+    import bpy
+    for name, fn in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        while fn in handlers:
+            handlers.remove(fn)
+    _world_cache.clear()
 
 
 class LightingStatus:
@@ -83,21 +142,30 @@ def stored_suns(scene):
     return len(lighting.raw_suns(scene))
 
 
-def eevee_summary(settings, suns):
-    """(attribute count or None when the order is automatic, the note when it does not fit Eevee, or None) of a bake
-    with the scene's bake settings and ``suns`` split suns."""
-    channels = schema.mode_channels(settings.bake_mode)
-    if settings.auto_order:
-        top = schema.eevee_max_order(channels, suns)
-        return None, (f"Automatic order: Eevee shades this mode up to order {top}"
-                      f"{' with the split suns' if suns else ''}; the bake says when it chose more")
-    return schema.eevee_attribute_count(settings.bake_order, channels, suns), \
-        schema.eevee_note(settings.bake_order, channels, suns)
+class RenderFit:
+    """Whether a bake with the scene's bake settings and ``suns`` split suns renders in Eevee and Cycles, as the Bake
+    panel shows it: ``count`` (attributes, None under Auto Order: the order is not chosen yet), ``notes`` (the
+    sentences for a fixed order above a renderer's limit, the scene's engine first), ``auto`` (under Auto Order:
+    the cap the scene's engine puts on the choice, or None)."""
+
+    def __init__(self, scene, suns):
+        settings = scene.prt
+        engine = scene.render.engine
+        channels = schema.mode_channels(settings.bake_mode)
+        self.count, self.notes, self.auto = None, [], None
+        if settings.auto_order:
+            top = schema.renderer_max_order(engine, channels, suns)
+            if top is not None:
+                self.auto = (f"Automatic order: at most order {top}{' with the split suns' if suns else ''} "
+                             f"({schema.renderer_limit_name(engine)}); the bake says when the cap binds")
+            return
+        self.count = schema.eevee_attribute_count(settings.bake_order, channels, suns)
+        self.notes = schema.render_notes(engine, settings.bake_order, channels, suns)
 
 
 def bake_meta(mesh):
     """The bake metadata of a mesh from either store (vertex attributes or light-map images), or None."""
-    return transfer.read_meta(mesh) or images.read_meta(mesh)
+    return storage.read_meta(mesh) or images.read_meta(mesh)
 
 
 def object_state(scene, ob, occluders=None):
@@ -207,7 +275,12 @@ class BakeInfo:
         self.memory_mb = self.count * int(meta.get("resolution", 0)) ** 2 * 16 / 2 ** 20 if self.texels else 0.0
         self.edited = schema.edited_since_bake(ob.name, meta, len(ob.data.vertices))
         self.stale = stale.stale_message(ob.name, [r for r in stale.stale_reasons(scene, ob, meta) if r != "edited"])
-        self.eevee_note = schema.eevee_note(self.order, self.channels, self.suns, self.emission)
+        self.render_notes = schema.render_notes(scene.render.engine, self.order, self.channels, self.suns,
+                                                self.emission)
+        self.capped = None
+        if meta.get("capped_by"):
+            wanted = f" (the budget asked for order {meta['wanted_order']})" if "wanted_order" in meta else ""
+            self.capped = f"Order capped by {meta['capped_by']}{wanted}"
 
     @property
     def rays_per_second(self):

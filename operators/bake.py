@@ -25,21 +25,27 @@ def _baked(context):
     return [ob for ob in _selected_meshes(context) if storage.is_baked(ob.data) or lightmap.is_baked(ob.data)]
 
 
+NO_LIGHTING = "The scene has no SH lighting: run Convert World first"
+
+
+def refuse(cls, message):
+    """A poll's "no", with the reason Blender shows on the disabled button. (Each operator keeps its own
+    ``bl_idname``/``bl_label``/``poll``: that is Blender's idiom, not repetition to fold.)"""
+    cls.poll_message_set(message)
+    return False
+
+
 def _poll_selection(cls, context, need_baked=False):
     if context.scene is None or context.view_layer is None:
         return False
     if context.mode != 'OBJECT':
-        cls.poll_message_set("Switch to Object Mode first (Tab): PRT works on the meshes as Object Mode sees them")
-        return False
+        return refuse(cls, "Switch to Object Mode first (Tab): PRT works on the meshes as Object Mode sees them")
     if not context.selected_objects:
-        cls.poll_message_set("Nothing is selected: select the mesh objects")
-        return False
+        return refuse(cls, "Nothing is selected: select the mesh objects")
     if not _selected_meshes(context):
-        cls.poll_message_set("No mesh object is selected")
-        return False
+        return refuse(cls, "No mesh object is selected")
     if need_baked and not _baked(context):
-        cls.poll_message_set("No selected object has a PRT bake: run Bake Transfer first")
-        return False
+        return refuse(cls, "No selected object has a PRT bake: run Bake Transfer first")
     return True
 
 
@@ -57,6 +63,9 @@ def finish_message(result):
         a = result.auto_order
         pred = "" if a["predicted"] is None else f", predicted irradiance error {100 * a['predicted']:.2f}%"
         parts.append(f"automatic order {a['order']} from {a['basis']} (budget {s.error_budget:g}%{pred})")
+        capped = bakeplan.capped_message(a)
+        if capped:
+            parts.append(capped)
     if result.rays:
         how = f" (adaptive, max {s.samples})" if s.adaptive else ""
         parts.append(f"{result.rays_per_vertex:.1f} rays/vertex{how}")
@@ -104,12 +113,12 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     _timer = None
     _job = None
     _workspace = None
+    _notes = ()
 
     @classmethod
     def poll(cls, context):
         if BakeJob.current is not None:
-            cls.poll_message_set("A bake is running: press Esc to cancel it")
-            return False
+            return refuse(cls, "A bake is running: press Esc to cancel it")
         return _poll_selection(cls, context)
 
     def _settings(self):
@@ -119,8 +128,10 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
 
     def _steps(self, context, objects):
         settings = self._settings()
+        plan = bakeplan.build_plan(context.scene, settings)
+        self._notes = plan.notes        # a fixed order above a renderer's limit: said before the bake starts
         return targets.bake_steps(context, objects, settings, self.target, self.resolution, self.uv_map,
-                                  self.texel_density, plan=bakeplan.build_plan(context.scene, settings))
+                                  self.texel_density, plan=plan)
 
     def _finish(self, context, result):
         baked = [context.scene.objects.get(r.name) for r in result.objects]
@@ -160,6 +171,8 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
+        for note in self._notes:
+            self.report({'WARNING'}, note)
         wm = context.window_manager      # no progress_begin: the bake is not blocking, the cursor stays normal
         self._timer = wm.event_timer_add(0.02, window=context.window)
         self._workspace = context.workspace
@@ -271,8 +284,7 @@ class PRT_OT_bake_cancel(bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         if BakeJob.current is None:
-            cls.poll_message_set("No bake is running")
-            return False
+            return refuse(cls, "No bake is running")
         return True
 
     def execute(self, context):
@@ -290,8 +302,7 @@ class PRT_OT_apply_lighting(Undoable, bpy.types.Operator):
         if not _poll_selection(cls, context, need_baked=True):
             return False
         if lighting.lighting_order(context.scene) == 0 and not daytime.is_animated():
-            cls.poll_message_set("The scene has no SH lighting: run Convert World first")
-            return False
+            return refuse(cls, NO_LIGHTING)
         return True
 
     def execute(self, context):
@@ -365,8 +376,7 @@ meshes around them changed)"""
     @classmethod
     def poll(cls, context):
         if BakeJob.current is not None:
-            cls.poll_message_set("A bake is running: press Esc to cancel it")
-            return False
+            return refuse(cls, "A bake is running: press Esc to cancel it")
         return context.scene is not None and context.view_layer is not None and context.mode == 'OBJECT'
 
     def invoke(self, context, event):

@@ -97,16 +97,17 @@ def _draw_state(context, box, state):
                "shadow, so bake again after rotating the environment", 'LIGHT_SUN')
 
 
-def _draw_eevee(context, layout, settings):
-    count, note = status.eevee_summary(settings, status.stored_suns(context.scene))
-    if count is None:
-        _label(layout, context, note, 'INFO')
-    elif note:
+def _draw_render_fit(context, layout):
+    fit = status.RenderFit(context.scene, status.stored_suns(context.scene))
+    if fit.auto:
+        _label(layout, context, fit.auto, 'INFO')
+    if fit.notes:
         box = layout.box()
         box.alert = True
-        _label(box, context, note, 'ERROR')
-    else:
-        layout.label(text=f"{count} of Eevee's {schema.EEVEE_MAX_MESH_ATTRIBUTES} mesh attributes", icon='INFO')
+        for note in fit.notes:
+            _label(box, context, note, 'ERROR')
+    elif fit.count is not None:
+        layout.label(text=f"{fit.count} of Eevee's {schema.EEVEE_MAX_MESH_ATTRIBUTES} mesh attributes", icon='INFO')
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -172,13 +173,14 @@ class PRT_PT_lighting(_PRTPanel, bpy.types.Panel):
         _label(col, context, text, icon)
         _set(col.operator("prt.load_hdri", icon='FILE_IMAGE'), props.conversion_operator_values(settings))
         col = layout.column()
-        col.prop(settings, "auto_order")
-        sub = col.column()
-        if settings.auto_order:
-            sub.prop(settings, "error_budget")
-        else:
-            sub.prop(settings, "order")
-        col.prop(settings, "split_sun")
+        row = col.row(align=True, heading="Auto Order")      # the toggle and its value on one headed row
+        row.prop(settings, "auto_order", text="")
+        sub = row.row(align=True)
+        sub.active = settings.auto_order
+        sub.prop(settings, "error_budget", text="Budget")
+        if not settings.auto_order:
+            col.prop(settings, "order")
+        col.column(heading="Split Sun").prop(settings, "split_sun", text="")
         col.prop(settings, "strength")
         col.prop(settings, "env_rotation", text="Rotation")
         row = layout.row()
@@ -295,11 +297,11 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
         sub = col.column()
         sub.active = settings.bake_mode != 'UNSHADOWED'      # no rays without shadows
         sub.prop(settings, "bake_samples", text="Max Samples" if settings.bake_adaptive else "Samples")
-        sub.prop(settings, "bake_adaptive")
-        sub.prop(settings, "bake_auto_mode")
+        sub.column(heading="Adaptive").prop(settings, "bake_adaptive", text="")
+        sub.column(heading="No Rays").prop(settings, "bake_auto_mode", text="Unoccluded Objects")
         if settings.bake_mode == 'INTERREFLECTED':
             col.prop(settings, "bake_bounces")
-        _draw_eevee(context, layout, settings)
+        _draw_render_fit(context, layout)
 
 
 
@@ -377,8 +379,10 @@ class PRT_PT_bake_info(_BakeChild, bpy.types.Panel):
                 box = layout.box()
                 box.alert = True
                 _label(box, context, problem, 'ERROR')
-        if info.eevee_note:
-            _label(layout, context, info.eevee_note, 'ERROR')
+        if info.capped:
+            _label(layout, context, info.capped, 'INFO')
+        for note in info.render_notes:
+            _label(layout, context, note, 'ERROR')
 
 
 class PRT_PT_shading(_PRTPanel, bpy.types.Panel):
