@@ -118,6 +118,10 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
     bake_auto_mode: BoolProperty(
         name="No Rays for Unoccluded Objects", description="Convex objects that nothing else can shade get their "
         "exact unshadowed transfer without casting rays (still baked, only faster)", default=False, options=_STATIC)
+    bake_denoise: BoolProperty(
+        name="Denoise", description="Average each vertex's sampling noise with its neighbours', as far as the noise "
+        "explains their difference (shadow edges stay sharp): on dense meshes a quarter of the rays gives the same "
+        "error. Vertex bakes", default=True, options=_STATIC)
     bake_target: EnumProperty(name="Target", description="Where the transfer is stored", items=schema.BAKE_TARGETS,
                               default='VERTICES', options=_STATIC)
     bake_resolution: IntProperty(name="Resolution", description=schema.RESOLUTION_DESCRIPTION,
@@ -136,6 +140,7 @@ def bake_operator_values(settings):
     return dict(mode=settings.bake_mode, order=schema.AUTO_ORDER if settings.auto_order else settings.bake_order,
                 error_budget=settings.error_budget, samples=settings.bake_samples, adaptive=settings.bake_adaptive,
                 auto_mode=settings.bake_auto_mode, bounces=settings.bake_bounces, target=settings.bake_target,
+                denoise=settings.bake_denoise,
                 resolution=settings.bake_resolution, texel_density=settings.bake_texel_density,
                 uv_map=settings.bake_uv_map)
 

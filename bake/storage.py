@@ -18,7 +18,7 @@ attribute j holds values 4j..4j+3 as RGBA (the last one zero-padded). ``mesh["pr
 mode, samples, bounces, channels (1 or 3), count (attributes), layout, domain ('POINT'; readers take a missing one
 as POINT), sampling ('corners': each vertex the mean of its corner samples; missing: bakes sampled at the vertex),
 rays, seconds, version, vertex_count, adaptive, rays_per_vertex (mean over the vertices that cast), no_rays (auto
-mode skipped it), suns, sun_directions (flat, world space at bake time),
+mode skipped it), denoised (``bake.denoise`` filtered its vertex samples), suns, sun_directions (flat, world space at bake time),
 and for an automatic order auto_order, error_budget, predicted_error (percent; -1 when unknown).
 """
 

@@ -469,6 +469,7 @@ def _meta(result, r):
                 bounces=s.bounces if s.mode == 'INTERREFLECTED' else 0, channels=s.channels,
                 rays=int(result.rays), seconds=float(result.seconds), adaptive=bool(s.adaptive and s.mode != 'UNSHADOWED'),
                 rays_per_vertex=float(result.rays_per_vertex), no_rays=r.name in result.no_ray_objects,
+                denoised=bool(s.denoise and s.mode != 'UNSHADOWED'),
                 suns=len(result.sun_directions), sun_directions=result.sun_directions.ravel().tolist())
     if result.emission:
         meta["emission"] = 1

@@ -98,6 +98,8 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                            "nothing was hit or the result has settled", default=True)
     auto_mode: BoolProperty(name="No Rays for Unoccluded Objects", description="Convex objects that nothing else "
                             "can shade get their exact unshadowed transfer without casting rays", default=False)
+    denoise: BoolProperty(name="Denoise", description="Average each vertex's sampling noise with its neighbours', "
+                          "as far as the noise explains their difference (vertex bakes)", default=True)
     mode: EnumProperty(name="Mode", default='SHADOWED', items=schema.BAKE_MODES,
                        description="What the transfer captures: shadows, and light bounced between surfaces")
     bounces: IntProperty(name="Bounces", description="Times light bounces between the surfaces (Interreflected)",
@@ -124,7 +126,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     def _settings(self):
         return transfer.BakeSettings(order=self.order, samples=self.samples, mode=self.mode, bounces=self.bounces,
                                      adaptive=self.adaptive, error_budget=self.error_budget,
-                                     auto_mode=self.auto_mode)
+                                     auto_mode=self.auto_mode, denoise=self.denoise)
 
     def _steps(self, context, objects):
         settings = self._settings()

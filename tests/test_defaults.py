@@ -27,6 +27,7 @@ class TestAutomaticDefaults(unittest.TestCase):
         self.assertTrue(s.auto_order)
         self.assertTrue(s.split_sun)
         self.assertTrue(s.bake_adaptive)
+        self.assertTrue(s.bake_denoise)
         self.assertAlmostEqual(s.error_budget, 2.0)
 
     def test_operators_without_settings_run_the_automatic_flow(self):
@@ -47,6 +48,7 @@ class TestAutomaticDefaults(unittest.TestCase):
         self.assertTrue(meta.get("auto_order"))
         self.assertEqual(int(meta["suns"]), 1)
         self.assertTrue(meta.get("adaptive"))
+        self.assertTrue(meta.get("denoised"))
         self.assertLess(int(meta["order"]), 9)          # chosen, not the fixed order-8 cast
         self.assertGreaterEqual(int(meta["order"]), 2)
 

@@ -323,7 +323,7 @@ class TestDeadEnds(SidebarCase):
         """Blender's property-split convention: a toggle's label is the row's heading, its value beside it."""
         s = self.scene.prt
         for panel, toggles in ((self.panels.PRT_PT_lighting, ("auto_order", "split_sun")),
-                               (self.panels.PRT_PT_bake, ("bake_adaptive", "bake_auto_mode"))):
+                               (self.panels.PRT_PT_bake, ("bake_adaptive", "bake_denoise", "bake_auto_mode"))):
             rec = self.draw(panel)
             for name in toggles:
                 call = rec.prop_call(name)

@@ -493,10 +493,10 @@ class TestBakePanel(UICase):
                 ops = rec.operators()
                 self.assertEqual(ops[0], ("prt.bake_transfer", dict(
                     mode=mode, order=order, error_budget=2.0, samples=samples, adaptive=True, auto_mode=False,
-                    bounces=bounces, target='VERTICES', resolution=512, texel_density=0.0, uv_map="")))
+                    bounces=bounces, target='VERTICES', denoise=False, resolution=512, texel_density=0.0, uv_map="")))
                 names = [n for d, n in rec.props() if d == s]
                 self.assertEqual(names, ["bake_mode", "bake_target", "bake_order", "bake_samples", "bake_adaptive",
-                                         "bake_auto_mode"] + (["bake_bounces"] if mode == 'INTERREFLECTED' else []))
+                                         "bake_denoise", "bake_auto_mode"] + (["bake_bounces"] if mode == 'INTERREFLECTED' else []))
                 self.assertEqual(rec.prop_call("bake_samples").layout.effective("active"), mode != 'UNSHADOWED')
                 self.assertTrue(rec.of("operator")[0].layout.effective("enabled"))
 

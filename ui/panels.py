@@ -298,6 +298,7 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
         sub.active = settings.bake_mode != 'UNSHADOWED'      # no rays without shadows
         sub.prop(settings, "bake_samples", text="Max Samples" if settings.bake_adaptive else "Samples")
         sub.column(heading="Adaptive").prop(settings, "bake_adaptive", text="")
+        sub.column(heading="Denoise").prop(settings, "bake_denoise", text="")
         sub.column(heading="No Rays").prop(settings, "bake_auto_mode", text="Unoccluded Objects")
         if settings.bake_mode == 'INTERREFLECTED':
             col.prop(settings, "bake_bounces")
