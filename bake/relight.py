@@ -83,9 +83,9 @@ def apply_lighting(scene, objects, view_layer=None):
     occluders = stale.occluder_signature(view_layer) if view_layer is not None else None
     for ob, T, meta, store in todo:
         me = ob.data
-        if int(meta["order"]) != order:
+        if int(meta["order"]) > order:       # a higher lighting order uses every band of the bake: no loss
             out.warnings.append(f"'{ob.name}': bake order {meta['order']}, lighting order {order}: using the "
-                                "common bands")
+                                f"common bands (convert the lighting at order {meta['order']} to use them all)")
         message = stale.stale_message(ob.name, stale.stale_reasons(scene, ob, meta, occluders, view_layer))
         if message:
             out.warnings.append(message)

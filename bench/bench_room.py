@@ -149,7 +149,8 @@ def run(args):
     rm = room.build(args.quick)
     room.sky_world(scene, *room.DAY[0][2:4])
     s = scene.prt
-    s.auto_order, s.split_sun, s.bake_adaptive = True, True, True
+    s.auto_order, s.split_sun, s.bake_adaptive, s.bake_denoise = True, True, True, True
+    scene.render.engine = 'CYCLES'              # the automatic order fits what Cycles shades
     for name, frame, elevation, rotation, strength in room.DAY:
         k = s.time_keys.add()
         k.name, k.frame, k.source = name, frame, 'SKY'

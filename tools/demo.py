@@ -2,8 +2,9 @@
 
 Builds the room of ``bench/room.py`` (separate floor, walls and ceiling, a window, furniture resting on the floor,
 Principled materials, a textured floor), keys a day of Sky Texture sun positions through the window with the
-automatic lighting settings (Auto Order, Split Sun), bakes interreflected transfer (order 3, adaptive samples), sets up PRT shading,
-saves a .blend you can open, and writes two pictures:
+automatic lighting settings (Auto Order, Split Sun), bakes interreflected transfer (the automatic order, capped at
+what Cycles shades; adaptive samples, Denoise), sets up PRT shading, saves a .blend you can open, and writes two
+pictures:
 
 - ``prt_demo_strip.png``: the day, frame by frame (PRT shading rendered by Cycles as emission only);
 - ``prt_demo_vs_cycles.png``: PRT against a Cycles path-traced render of the real materials at one time of day,
@@ -128,9 +129,8 @@ def main(argv):
     ap.add_argument("--output", default=os.path.join(os.getcwd(), "prt_demo"), help="folder for the .blend and PNGs")
     ap.add_argument("--samples", type=int, default=256, help="rays per vertex (the most, adaptive)")
     ap.add_argument("--bounces", type=int, default=4, help="as Cycles' default diffuse bounces")
-    # The automatic order picks 9 for this room's keys: 64 attributes with the four key suns, more than Eevee reads
-    # (14) and a shader too big for Cycles' SVM stack. Order 3 is the highest both render (10 attributes).
-    ap.add_argument("--order", type=int, default=3, help="transfer order (0 = automatic)")
+    # The automatic order is capped at what the scene's render engine shades (Cycles here: its shader stack).
+    ap.add_argument("--order", type=int, default=0, help="transfer order (0 = automatic)")
     ap.add_argument("--frames", type=int, default=6, help="frames in the strip of the day")
     ap.add_argument("--reference-samples", type=int, default=64, help="Cycles samples of the path-traced reference")
     ap.add_argument("--quick", action="store_true", help="a lighter scene and smaller renders (CI smoke run)")
@@ -146,7 +146,8 @@ def main(argv):
         room.add_camera(scene)
         room.sky_world(scene, *room.DAY[0][2:4])
     s = scene.prt
-    s.auto_order, s.split_sun, s.bake_adaptive = True, True, True
+    s.auto_order, s.split_sun, s.bake_adaptive, s.bake_denoise = True, True, True, True
+    scene.render.engine = 'CYCLES'              # the renders below: the automatic order fits Cycles
     with t("key a day of sun positions (" + ", ".join(d[0] for d in room.DAY) + ")"):
         add_time_keys(scene)
         bpy.ops.prt.key_daytime()
