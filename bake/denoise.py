@@ -16,18 +16,20 @@ Split-sun visibility (one exact ray per sample and sun) is not filtered. The res
 object's estimates, so it is independent of step sizes.
 
 Measured (bench/bench_scan.py's scan, 35k vertices, sunset, the automatic order 6; relative RMS against Cycles):
-64 rays per vertex 2.93% -> 1.82%, 128 rays 2.14% -> 1.73%, 256 rays 1.82% -> 1.70%; a 9 x 9 ground under a sphere
-(tests/test_denoise.py), where the shadow's edge falls between vertices 50 cm apart: 0.46% -> 0.57%. KAPPA trades
-the two (2.0: dense 3.2x less error, low-poly 2.4x more; 0.5: 2.9x less, 1.2x more; 0.25: 2.1x less, 1.06x more).
+64 rays per vertex 2.93% -> 1.90%, 128 rays 2.14% -> 1.73%, 256 rays 1.82% -> 1.67%. KAPPA and ITERATIONS trade
+dense meshes against coarse ones where real differences between neighbours are close to the noise: at KAPPA 0.5
+with two passes the scan reached 1.82% at 64 rays, but the demo room's ball (a 24 x 12 UV sphere resting on the
+floor, interreflected) went from 12.8% to 26.0% against Cycles; at 0.25 with one pass it is at 14.0%, and the room's
+other objects are within 0.6 points of the plain bake or better (its evening ceiling 14.8% -> 10.3%).
 """
 
 import math
 
 import numpy as np
 
-KAPPA = 0.5              # range scale: squared differences up to ~2 KAPPA x the expected noise are averaged
+KAPPA = 0.25             # range scale: squared differences up to ~2 KAPPA x the expected noise are averaged
 NORMAL_POWER = 4         # neighbours across a crease (normals apart) weigh less
-ITERATIONS = 2
+ITERATIONS = 1
 
 
 def edges(triangles):

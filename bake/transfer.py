@@ -440,18 +440,22 @@ def _shadow_aware_order(plan, settings, result, final, receivers):
         needed = ok[0] if ok else hi
         # The shading uses the bands the transfer and the lighting share: no more than the stored lighting's.
         chosen = max(n0, min(needed, plan.stored_order))
+        limit = plan.limit if plan.limit is not None else hi
+        if chosen > limit:
+            result.auto_order["capped"] = dict(limit=limit, by=plan.limit_by, wanted=chosen,
+                                               wanted_error=float(errors[chosen]))
+            result.warnings.append(f"Automatic order: the shadows need order {chosen} for the "
+                                   f"{settings.error_budget:.1f}% budget, but the scene's render engine shows at most "
+                                   f"order {limit} ({plan.limit_by}): baked order {limit} "
+                                   f"({100 * errors[limit]:.1f}% against the order-{hi} bake)")
+            chosen = needed = limit
         predicted = errors[chosen]
         if needed > chosen:
             result.warnings.append(f"Automatic order: the shadows need order {needed} for the "
                                    f"{settings.error_budget:.1f}% budget but the scene's lighting has order "
                                    f"{plan.stored_order}: baked order {chosen} ({100 * predicted:.1f}%); convert the "
                                    f"world at order {needed} or more and bake again")
-        elif not ok and plan.limit is not None and hi == plan.limit < SHADOW_AWARE_ORDER:
-            result.auto_order["capped"] = dict(limit=hi, by=plan.limit_by, wanted=None, wanted_error=None)
-            result.warnings.append(f"Automatic order: the scene's render engine shows at most order {hi} "
-                                   f"({plan.limit_by}), which leaves {100 * errors[hi]:.1f}% (against the "
-                                   f"order-{hi} bake) above the {settings.error_budget:.1f}% budget")
-        elif not ok:
+        elif not ok and "capped" not in result.auto_order:
             result.warnings.append(f"Automatic order: even order {hi} leaves {100 * errors[hi]:.1f}% (against the "
                                    f"order-{hi} bake) above the {settings.error_budget:.1f}% budget: hard shadows; "
                                    "Split Sun helps with a strong sun")

@@ -149,7 +149,7 @@ def run(args):
     rm = room.build(args.quick)
     room.sky_world(scene, *room.DAY[0][2:4])
     s = scene.prt
-    s.auto_order, s.split_sun, s.bake_adaptive, s.bake_denoise = True, True, True, True
+    s.auto_order, s.split_sun, s.bake_adaptive, s.bake_denoise = True, True, True, args.denoise
     scene.render.engine = 'CYCLES'              # the automatic order fits what Cycles shades
     for name, frame, elevation, rotation, strength in room.DAY:
         k = s.time_keys.add()
@@ -222,6 +222,7 @@ def main(argv):
     ap.add_argument("--samples", type=int, default=256)
     ap.add_argument("--cycles-samples", type=int, default=1024)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--no-denoise", dest="denoise", action="store_false", help="bake without Denoise")
     args = ap.parse_args(argv)
     if args.quick:
         args.samples, args.cycles_samples = min(args.samples, 64), min(args.cycles_samples, 16)
