@@ -12,10 +12,10 @@ DEFAULT_BUDGET = 2.0           # percent, Auto Order
 EEVEE_MAX_MESH_ATTRIBUTES = 14
 EEVEE_ENGINES = frozenset({'BLENDER_EEVEE', 'BLENDER_EEVEE_NEXT'})     # 'BLENDER_EEVEE_NEXT' in 4.2-4.5
 # The highest transfer order whose PRT material Cycles renders (its SVM shader stack holds 255 values), per
-# channels, for 0, 1, 2, ... split suns, with the glossy lobe that Set Up adds to a Principled BSDF at its largest
-# (order 8): tools/renderer_limits.py --checker --glossy on bpy 5.0.1 (4.2.23 holds more). Diffuse-only materials
-# hold one order more (scalar 8; RGB 9 with up to one sun, else 8), but the bake cannot know how it will be shaded.
-CYCLES_MAX_ORDER = {1: (7, 7, 7, 7, 7), 3: (7, 7, 7, 7, 7)}
+# channels, for 0, 1, 2, ... split suns, with the glossy lobe that Set Up adds to a Principled BSDF at its largest:
+# tools/renderer_limits.py --checker --glossy, the smaller of bpy 5.0.1 and 4.2.23 (order 9 fails for scalar transfer
+# on 5.0.1 even diffuse-only, and for RGB with the glossy lobe; 4.2.23 holds scalar 11).
+CYCLES_MAX_ORDER = {1: (8, 8, 8, 8, 8), 3: (8, 8, 8, 8, 8)}
 
 LIGHTING_GROUP_NAME = "PRT Lighting"
 

@@ -457,30 +457,30 @@ class TestRendererLimits(AutoCase):
 
     def test_limits_as_measured(self):
         schema = harness.addon_module("bake.schema")
-        self.assertEqual([schema.renderer_max_order('CYCLES', 3, s) for s in range(6)], [7] * 6)
-        self.assertEqual(schema.renderer_max_order('CYCLES', 1, 4), 7)
+        self.assertEqual([schema.renderer_max_order('CYCLES', 3, s) for s in range(6)], [8] * 6)
+        self.assertEqual(schema.renderer_max_order('CYCLES', 1, 4), 8)
         for engine in ('BLENDER_EEVEE', 'BLENDER_EEVEE_NEXT'):
             self.assertEqual([schema.renderer_max_order(engine, 3, s) for s in (0, 2, 3, 4)], [4, 4, 3, 3])
             self.assertEqual(schema.renderer_max_order(engine, 1, 4), 7)
         self.assertIsNone(schema.renderer_max_order('BLENDER_WORKBENCH', 1, 0))
-        self.assertIsNone(schema.cycles_note(7, 3, 4))
+        self.assertIsNone(schema.cycles_note(8, 3, 4))
         self.assertEqual(schema.render_notes('CYCLES', 4, 3, 2), [], "order 4 RGB with 2 suns: 14 attributes")
-        notes = schema.render_notes('CYCLES', 8, 3, 4)
+        notes = schema.render_notes('CYCLES', 9, 3, 4)
         self.assertEqual(len(notes), 2)
-        self.assertIn("Cycles renders RGB transfer with 4 split suns up to order 7", notes[0])
+        self.assertIn("Cycles renders RGB transfer with 4 split suns up to order 8", notes[0])
         self.assertIn("Eevee fits", notes[1])
 
     def test_sunny_room_renders_in_cycles(self):
         rm = self.sunny_room('CYCLES')
         p = self.plan('INTERREFLECTED')
-        self.assertEqual((p.order, p.limit, len(p.suns)), (7, 7, 4))
+        self.assertEqual((p.order, p.limit, len(p.suns)), (8, 8, 4))
         self.assertEqual(p.auto["capped"]["wanted"], 9, "the budget asks for more than Cycles renders")
         self.assertGreater(p.auto["predicted"], p.auto["capped"]["wanted_error"])
         sup.select_only([rm.floor])
         self.assertEqual(self.bpy.ops.prt.bake_transfer(mode='INTERREFLECTED', samples=16, bounces=1), {'FINISHED'})
         meta = self.T.read_meta(rm.floor.data)
         self.assertEqual((meta["order"], meta["suns"], meta["capped_by"], meta["wanted_order"]),
-                         (7, 4, "Cycles' shader stack", 9))
+                         (8, 4, "Cycles' shader stack", 9))
         self.assertEqual(self.bpy.ops.prt.setup_shading(), {'FINISHED'})
         c = self.scene.cycles
         c.device, c.samples, c.use_denoising = 'CPU', 2, False
