@@ -1,4 +1,4 @@
-"""Automatic settings (issue 8) against fixed ones, in one run (~2 minutes on 2 cores).
+"""Automatic settings against fixed ones, in one run (~2 minutes on 2 cores).
 
     .venv/bpy-5.0.1/bin/python bench/bench_auto.py
 

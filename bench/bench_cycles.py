@@ -1,4 +1,4 @@
-"""Speed against error: PRT transfer bakes against Cycles reference bakes (issue 7).
+"""Speed against error: PRT transfer bakes against Cycles reference bakes.
 
     .venv/bpy-5.0.1/bin/python bench/bench_cycles.py            # full run, writes bench/results/
     .venv/bpy-5.0.1/bin/python bench/bench_cycles.py --quick    # CI smoke run (tiny scenes, few settings)

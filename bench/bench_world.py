@@ -2,8 +2,8 @@
 
     python bench/bench_world.py          (run with a Python that has bpy; tools/dev.py bench world)
 
-Targets (issues 3 and 5): environment rotation -> updated node values <= 5 ms at order 9 (issue 3) and <= 50 ms
-(issue 5); a new 1K HDRI -> updated node values <= 150 ms; an 8K HDRI stays fast and within memory.
+Targets: environment rotation -> updated node values <= 5 ms at order 9 (interactive dragging) and <= 50 ms
+(the slowest acceptable); a new 1K HDRI -> updated node values <= 150 ms; an 8K HDRI stays fast and within memory.
 """
 
 import math
@@ -59,7 +59,7 @@ def main():
     coeffs = lighting.scene_lighting(scene)
     group = bpy.data.node_groups[nodes.GROUP_NAME]
     t_push = median_ms(lambda: nodes.set_lighting_values(group, coeffs), 51)
-    rows += [("env rotation -> node values, order 9 (property update)", t_rot, "<= 5 (issue 3), <= 50 (issue 5)"),
+    rows += [("env rotation -> node values, order 9 (property update)", t_rot, "<= 5 (dragging), <= 50"),
              ("  of which sh.rotation(R, 9)", t_d, ""),
              ("  of which pushing 81x3 values into the group", t_push, "")]
 

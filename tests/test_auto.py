@@ -1,4 +1,4 @@
-"""Issue 8: automatic order (world_to_sh and bake), adaptive samples, auto mode, split suns (against Cycles)."""
+"""Automatic order (world_to_sh and bake), adaptive samples, auto mode, split suns (against Cycles)."""
 
 import math
 import os
