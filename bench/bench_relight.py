@@ -19,7 +19,6 @@ import argparse
 import math
 import os
 import sys
-import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -33,6 +32,7 @@ harness.ensure_addon()
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
+import renders  # noqa: E402
 import scenes  # noqa: E402
 
 HDRI = os.path.join(harness.DATA, "hdri")
@@ -58,29 +58,12 @@ def eevee_id():
 
 def render(scene, engine, size, spp=16, bounces=0, seed=0):
     """Render to a float array (H, W, 4) with ``engine``; returns (pixels, seconds)."""
-    r = scene.render
-    r.engine = engine
-    r.resolution_x, r.resolution_y, r.resolution_percentage = size[0], size[1], 100
-    r.film_transparent = True
-    r.image_settings.file_format = 'OPEN_EXR'
-    r.image_settings.color_depth = '32'
-    scene.view_settings.view_transform = 'Standard'
+    scene.render.engine = engine
     if engine == 'CYCLES':
         c = scene.cycles
         c.device, c.samples, c.use_denoising, c.max_bounces, c.seed = 'CPU', spp, False, bounces, seed
         c.use_adaptive_sampling = False
-    fd, path = tempfile.mkstemp(suffix=".exr", prefix="prt_relight_")
-    os.close(fd)
-    r.filepath = path
-    t0 = time.perf_counter()
-    bpy.ops.render.render(write_still=True)
-    dt = time.perf_counter() - t0
-    img = bpy.data.images.load(path)
-    px = np.empty(size[0] * size[1] * 4, np.float32)
-    img.pixels.foreach_get(px)
-    bpy.data.images.remove(img)
-    os.remove(path)
-    return px.reshape(size[1], size[0], 4), dt
+    return renders.render_to_array(bpy, scene, size[0], size[1])
 
 
 def rel_rms(a, ref):

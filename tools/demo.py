@@ -32,6 +32,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(ROOT, "bench"))
 import room  # noqa: E402  (the demo's scene: bench/room.py)
+import renders  # noqa: E402  (bench/renders.py)
 
 
 class Timer:
@@ -56,30 +57,13 @@ class Timer:
 def render(bpy, scene, width, height, samples, prt):
     """Render the scene with Cycles: ``prt`` = the PRT materials as they are (emission, no bounces needed), else
     path tracing of the real materials. Returns (linear RGBA (H, W, 4) float32, top row first, seconds)."""
-    import tempfile
-    r = scene.render
-    r.engine = 'CYCLES'
-    r.resolution_x, r.resolution_y, r.resolution_percentage = width, height, 100
-    r.film_transparent = True
-    r.image_settings.file_format = 'OPEN_EXR'
-    r.image_settings.color_depth = '32'
+    scene.render.engine = 'CYCLES'
     c = scene.cycles
     c.device, c.samples, c.use_denoising = 'CPU', samples, not prt
     c.max_bounces = 0 if prt else 8
     c.use_adaptive_sampling = False
-    scene.view_settings.view_transform = 'Standard'
-    fd, path = tempfile.mkstemp(suffix=".exr", prefix="prt_demo_")
-    os.close(fd)
-    r.filepath = path
-    t0 = time.perf_counter()
-    bpy.ops.render.render(write_still=True)
-    seconds = time.perf_counter() - t0
-    img = bpy.data.images.load(path)
-    px = np.empty(width * height * 4, np.float32)
-    img.pixels.foreach_get(px)
-    bpy.data.images.remove(img)
-    os.remove(path)
-    return px.reshape(height, width, 4)[::-1], seconds
+    px, seconds = renders.render_to_array(bpy, scene, width, height)
+    return px[::-1], seconds
 
 
 def to_srgb(rgba, exposure=1.0, background=(0.05, 0.05, 0.06)):
