@@ -244,6 +244,12 @@ def _group(name, inputs, outputs):
     return g, g.nodes.new('NodeGroupInput'), g.nodes.new('NodeGroupOutput')
 
 
+def _shared_group(name, inputs, outputs):
+    """(the current shared group ``name``, None, None), or (a new one, its input node, its output node)."""
+    g = _existing(name)
+    return (g, None, None) if g is not None else _group(name, inputs, outputs)
+
+
 def _existing(name):
     g = bpy.data.node_groups.get(name)
     if g is not None and g.get(KEY) == VERSION:
@@ -275,11 +281,10 @@ def basis_group_name(order):
 def ensure_basis_group(order):
     """Shared group: Direction -> Y<i>, the real SH basis (CS phase) of order ``order`` (``ggx.basis_program``)."""
     name = basis_group_name(order)
-    g = _existing(name)
-    if g is not None:
-        return g
-    g, gin, gout = _group(name, [("Direction", 'NodeSocketVector')],
+    g, gin, gout = _shared_group(name, [("Direction", 'NodeSocketVector')],
                           [(f"Y{i}", 'NodeSocketFloat') for i in range(order * order)])
+    if gin is None:
+        return g
     sep = g.nodes.new('ShaderNodeSeparateXYZ')
     sep.location = (-400, 0)
     g.links.new(gin.outputs["Direction"], sep.inputs[0])
@@ -310,12 +315,11 @@ def radiance_group_name(order):
 def ensure_radiance_group(order):
     """Shared group: Reflection, g1..g<n-1> -> Radiance = sum_l g_l sum_m L_lm y_lm(R) from "PRT Lighting"."""
     name = radiance_group_name(order)
-    g = _existing(name)
-    if g is not None:
-        return g
-    g, gin, gout = _group(name, [("Reflection", 'NodeSocketVector')] +
+    g, gin, gout = _shared_group(name, [("Reflection", 'NodeSocketVector')] +
                           [(f"g{l}", 'NodeSocketFloat') for l in range(1, order)],
                           [("Radiance", 'NodeSocketVector')])
+    if gin is None:
+        return g
     basis = _basis_node(g, order, gin.outputs["Reflection"])
     light = g.nodes.new('ShaderNodeGroup')
     light.node_tree = nodes.ensure_lighting_group(order * order)
@@ -363,11 +367,10 @@ def ensure_occlusion_group(order, channels, order_t=None):
     stored order_t**2 apart) and channels: Reflection, Normal, g1.. -> Occlusion (see the module docstring)."""
     order_t = order if order_t is None else int(order_t)
     name = occlusion_group_name(order, channels, order_t)
-    g = _existing(name)
-    if g is not None:
-        return g
-    g, gin, gout = _group(name, [("Reflection", 'NodeSocketVector'), ("Normal", 'NodeSocketVector')] +
+    g, gin, gout = _shared_group(name, [("Reflection", 'NodeSocketVector'), ("Normal", 'NodeSocketVector')] +
                           [(f"g{l}", 'NodeSocketFloat') for l in range(1, order)], [("Occlusion", 'NodeSocketFloat')])
+    if gin is None:
+        return g
     n2 = order_t * order_t
     basis = _basis_node(g, order, gin.outputs["Reflection"])
     flat = _transfer_values(g, channels * n2, loc=(-700, 0))
