@@ -50,6 +50,7 @@ sys.path.insert(0, os.path.join(ROOT, "tests"))
 sys.path.insert(0, HERE)
 
 import harness  # noqa: E402
+import test_bake_support as sup  # noqa: E402
 
 harness.ensure_addon()
 import bpy  # noqa: E402
@@ -252,18 +253,7 @@ class CyclesBaker:
 
     def _setup(self, spp, seed):
         scene = bpy.context.scene
-        scene.render.engine = 'CYCLES'
-        c = scene.cycles
-        c.device = 'CPU'
-        c.samples = int(spp)
-        c.use_denoising = False
-        if hasattr(c, "use_adaptive_sampling"):
-            c.use_adaptive_sampling = False
-        c.diffuse_bounces = BOUNCES
-        c.max_bounces = max(c.max_bounces, BOUNCES)
-        c.sample_clamp_direct = 0.0
-        c.sample_clamp_indirect = 0.0
-        c.seed = int(seed)
+        sup.cycles_settings(scene, spp, seed, BOUNCES, no_clamp=True)
         scene.render.bake.use_selected_to_active = False
 
     def _run(self, jobs):

@@ -41,6 +41,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import room  # noqa: E402
+import test_bake_support as sup  # noqa: E402
 
 REF_ATTR = "bench_ref"
 BOUNCES = 4             # as Cycles' default diffuse bounces (its bakes here use 4)
@@ -100,13 +101,7 @@ def read_color(mesh, name):
 
 def cycles_bake(objects, passes, spp, seed):
     """One Cycles Diffuse bake of every object into its REF_ATTR: ([(V, 3) per object], seconds)."""
-    scene = bpy.context.scene
-    scene.render.engine = 'CYCLES'
-    c = scene.cycles
-    c.device, c.samples, c.use_denoising, c.seed = 'CPU', int(spp), False, int(seed)
-    c.use_adaptive_sampling = False
-    c.sample_clamp_direct = c.sample_clamp_indirect = 0.0
-    c.diffuse_bounces = BOUNCES
+    sup.cycles_settings(bpy.context.scene, spp, seed, BOUNCES, no_clamp=True)
     vl = bpy.context.view_layer
     for ob in objects:
         me = ob.data

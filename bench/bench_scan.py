@@ -71,12 +71,7 @@ def scene(args):
 
 def cycles_bake(objs, spp, seed):
     """One Cycles Diffuse (Direct, no Color) vertex bake of all ``objs`` in one call: (sum V, 3), seconds."""
-    sc = bpy.context.scene
-    sc.render.engine = 'CYCLES'
-    c = sc.cycles
-    c.device, c.samples, c.use_denoising, c.seed = 'CPU', spp, False, seed
-    if hasattr(c, "use_adaptive_sampling"):
-        c.use_adaptive_sampling = False
+    sup.cycles_settings(bpy.context.scene, spp, seed)
     for o in objs:
         me = o.data
         me.color_attributes.new("cycles_ref", 'FLOAT_COLOR', 'POINT')

@@ -147,20 +147,28 @@ def select_only(objects, active=None):
     vl.objects.active = active or (objects[0] if objects else None)
 
 
-def cycles_bake(obj, samples=128, passes=frozenset({'DIRECT'}), diffuse_bounces=4):
-    """Cycles Diffuse bake (no Color) of one object's vertices: (V, 3) = (1/pi) int L V cos (+ indirect)."""
-    b = bpy()
-    scene = b.context.scene
+def cycles_settings(scene, samples, seed=1, diffuse_bounces=4, no_clamp=False):
+    """Cycles on the CPU at ``samples``, no denoising, no adaptive sampling, ``diffuse_bounces`` (and no sample
+    clamping with ``no_clamp``): the settings of every Cycles reference bake."""
     scene.render.engine = 'CYCLES'
     c = scene.cycles
     c.device = 'CPU'
-    c.samples = samples
+    c.samples = int(samples)
     c.use_denoising = False
     if hasattr(c, "use_adaptive_sampling"):
         c.use_adaptive_sampling = False
     c.diffuse_bounces = diffuse_bounces
     c.max_bounces = max(c.max_bounces, diffuse_bounces)
-    c.seed = 1
+    c.seed = int(seed)
+    if no_clamp:
+        c.sample_clamp_direct = c.sample_clamp_indirect = 0.0
+    return c
+
+
+def cycles_bake(obj, samples=128, passes=frozenset({'DIRECT'}), diffuse_bounces=4):
+    """Cycles Diffuse bake (no Color) of one object's vertices: (V, 3) = (1/pi) int L V cos (+ indirect)."""
+    b = bpy()
+    cycles_settings(b.context.scene, samples, 1, diffuse_bounces)
     me = obj.data
     prev_sel = [o for o in b.context.view_layer.objects if o.select_get()]
     prev_active = b.context.view_layer.objects.active
