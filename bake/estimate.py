@@ -67,6 +67,7 @@ class Job:
         self.back_fraction = {}   # texel samples: {object index: (E,) fraction of each element's rays on back faces}
         self.gather = bounce.gather_entries    # hit rays -> gather entries (lightmap.TexelGather with light maps)
         self.hits = {}            # object index -> (E, 2): occluded rays and rays cast per vertex (denoising)
+        self.backend_name = None  # the ray backend that cast (its ``name``), None without rays
 
 
 def _weighted(values, weights, starts):

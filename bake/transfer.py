@@ -111,6 +111,7 @@ class BakeResult:
         self.sun_rays = 0
         self.sun_directions = np.zeros((0, 3))
         self.albedo = None              # bake.albedo.AlbedoReport of an interreflected bake
+        self.backend = None             # the ray backend that cast ('GEOMETRY_NODES', 'BVH'), None without rays
         self.emission = False           # the transfer ends with the emitted lighting's RGB (something emits)
 
     @property
@@ -321,6 +322,7 @@ def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
                     T0[key] = _denoised(geo.objects[oi], s, T0[key], job, oi, plan.order, sun_dirs)
     finally:
         if backend is not None:
+            job.backend_name = backend.name          # after every cast: a fallback may have taken over
             backend.close()
     return job, T0
 
@@ -373,6 +375,7 @@ def _fill_result(result, geo, receivers, final, job, texel_samples, margin):
     ``result``."""
     result.rays = job.progress.rays
     result.sun_rays = job.progress.sun_rays
+    result.backend = job.backend_name
     cast_counts = np.concatenate(job.counts) if job.counts else np.zeros(0)
     result.rays_per_vertex = float(cast_counts.mean()) if cast_counts.size else 0.0
     for kind, oi in receivers:

@@ -73,7 +73,8 @@ def finish_message(result):
         parts.append(f"{len(result.sun_directions)} sun visibilit{'ies' if len(result.sun_directions) > 1 else 'y'}")
     if result.no_ray_objects:
         parts.append(f"no rays for {', '.join(result.no_ray_objects)} (convex, isolated)")
-    rate = f", {result.rays_per_second / 1e6:.2f} M rays/s" if result.rays else ""
+    how = {'GEOMETRY_NODES': "Geometry Nodes, every core", 'BVH': "BVHTree, one core"}.get(result.backend)
+    rate = f", {result.rays_per_second / 1e6:.2f} M rays/s" + (f" ({how})" if how else "") if result.rays else ""
     extra = ("; " + "; ".join(parts)) if parts else ""
     return (f"Baked {s.mode.lower()} order-{s.order} transfer of {n} object{'s' if n != 1 else ''} in "
             f"{result.seconds:.1f} s ({result.rays:,} rays{rate}){extra}")

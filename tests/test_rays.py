@@ -290,7 +290,9 @@ class TestBakeBackends(RaysCase):
                 self.assertEqual(len(made), 1)                 # the default cast through Geometry Nodes
                 self.assertFalse(made[0]._finalizer.alive)      # and freed it
                 self.assertEqual(gn.warnings, [])
+                self.assertEqual(gn.backend, 'GEOMETRY_NODES')  # what the result says cast
                 ref = self.bake([sphere, ground], mode=mode, bounces=1, backend='BVH')
+                self.assertEqual(ref.backend, 'BVH')
                 self.assertEqual(len(made), 1)
                 self.assertEqual(gn.rays, ref.rays)
                 for a, b in zip(gn.objects, ref.objects):
@@ -321,6 +323,7 @@ class TestBakeBackends(RaysCase):
                 self.assertEqual(len(res.warnings), 1)
                 self.assertIn("Geometry Nodes ray casting failed (no Geometry Nodes here)", res.warnings[0])
                 self.assertIn("BVHTree", res.warnings[0])
+                self.assertEqual(res.backend, 'BVH', "the fallback cast, and the result says so")
                 for a, b in zip(res.objects, ref.objects):
                     np.testing.assert_array_equal(a.transfer, b.transfer)
         with self.assertRaises(self.T.BakeError) as cm:
