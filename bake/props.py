@@ -95,7 +95,7 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
         default=3, min=1, max=schema.MAX_ORDER, soft_max=8, options=_STATIC)
     bake_samples: IntProperty(
         name="Samples", description="Rays per vertex (a power of two is best; more rays, less noise)",
-        default=256, min=1, soft_min=16, soft_max=4096, options=_STATIC)
+        default=schema.DEFAULT_SAMPLES, min=1, soft_min=16, soft_max=4096, options=_STATIC)
     bake_bounces: IntProperty(
         name="Bounces", description="Indirect bounces of light between the surfaces (Interreflected mode)",
         default=2, min=0, soft_max=8, options=_STATIC)

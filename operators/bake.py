@@ -94,7 +94,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                                 "light on the surfaces, percent", default=schema.DEFAULT_BUDGET, min=0.01,
                                 soft_max=10.0, subtype='PERCENTAGE')
     samples: IntProperty(name="Samples", description="Rays per vertex: more rays, less noise (the maximum with "
-                         "Adaptive; a power of two is best)", default=256, min=1, soft_max=4096)
+                         "Adaptive; a power of two is best)", default=schema.DEFAULT_SAMPLES, min=1, soft_max=4096)
     adaptive: BoolProperty(name="Adaptive", description="Cast rays in doubling batches and stop per vertex once "
                            "nothing was hit or the result has settled", default=True)
     auto_mode: BoolProperty(name="No Rays for Unoccluded Objects", description="Convex objects that nothing else "
@@ -426,7 +426,7 @@ on the "prt_lighting" attribute. Again: back to the Material color"""
 
 PRESETS = {      # Bake panel presets: samples per vertex, adaptive sampling, bounces (the order is left alone)
     'DRAFT': (32, True, 1),
-    'PREVIEW': (256, True, 2),
+    'PREVIEW': (schema.DEFAULT_SAMPLES, True, 2),
     'FINAL': (1024, False, 3),
 }
 
@@ -438,7 +438,7 @@ class PRT_OT_bake_preset(Undoable, bpy.types.Operator):
 
     preset: EnumProperty(name="Preset", description="How much time the bake may take", items=(
         ('DRAFT', "Draft", "32 rays per vertex at most, 1 bounce: seconds, noisy"),
-        ('PREVIEW', "Preview", "256 rays per vertex at most, 2 bounces"),
+        ('PREVIEW', "Preview", f"{schema.DEFAULT_SAMPLES} rays per vertex at most, 2 bounces (the defaults)"),
         ('FINAL', "Final", "1024 rays for every vertex, 3 bounces: slow, clean"),
     ))
 

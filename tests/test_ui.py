@@ -676,7 +676,7 @@ class TestPreferences(UICase):
         prefs = self.preferences.get_preferences()
         try:
             prefs.default_order, prefs.default_samples = 5, 64
-            scene = harness.reset()                      # load_post seeds the new file's scene
+            scene = harness.reset(automatic=True)        # load_post seeds the new file's scene (unpinned)
             s = scene.prt
             self.assertEqual((s.order, s.bake_order, s.bake_samples), (5, 5, 64))
             s.bake_order, s.bake_samples = 2, 1024       # the user's values are kept

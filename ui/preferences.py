@@ -8,7 +8,7 @@ the default samples into a scene's ``scene.prt`` wherever that scene has not set
 ``load_post`` handler; Blender runs it for the startup file too), which is what seeds scenes in a Blender binary, and
 from ``register`` for the open file's scenes, which only works where register may touch ``bpy.data`` (the bpy module;
 a Blender binary restricts data access during registration, and the call then does nothing). A scene added later with
-Scene > New starts from the built-in defaults (order 3, 256 samples) until the next file load.
+Scene > New starts from the built-in defaults (order 3, 128 samples) until the next file load.
 """
 
 import bpy
@@ -49,7 +49,7 @@ class PRT_AddonPreferences(bpy.types.AddonPreferences):
         max=schema.MAX_ORDER, soft_max=8)
     default_samples: IntProperty(
         name="Default Samples", description="Rays per vertex new scenes start with for the bake (applied to scenes "
-        "that have not set their own)", default=256, min=1, soft_min=16, soft_max=4096)
+        "that have not set their own)", default=schema.DEFAULT_SAMPLES, min=1, soft_min=16, soft_max=4096)
     category: StringProperty(
         name="Sidebar Tab", description="Name of the 3D viewport sidebar tab that shows the PRT panels",
         default=DEFAULT_CATEGORY, update=_category_changed)
