@@ -11,10 +11,11 @@ times, are what carry over):
 1. Reference: the mean of two Cycles Diffuse vertex bakes (Direct only, no Color) of both objects at --ref-spp samples
    with different seeds; its own noise is RMS(a - b) / 2 / RMS(mean). Cached in bench/cache (it is the accuracy
    reference, not a timing).
-2. PRT, the automatic flow a new user gets (Auto Order at a 2% budget with Split Sun, adaptive samples up to 256, the
+2. PRT, the automatic flow a new user gets (Auto Order at a 2% budget with Split Sun, adaptive samples, the
    automatic mode; `bake.auto.convert_auto` + `bake.transfer.bake`): up to 256 rays without Denoise (the earlier
-   default), up to 128 with Denoise (the panel's default now), and up to 64 with Denoise: wall time of world conversion + bake, order, attributes, rays, error (relative RMS over both
-   objects' vertices, RGB norm) against the reference.
+   default), up to 128 with Denoise (the panel's default now), and up to 64 with Denoise: wall time of world
+   conversion + bake, order, attributes, rays, error (relative RMS over both objects' vertices, RGB norm) against
+   the reference.
 3. Cycles vertex bakes of both objects (one `bpy.ops.object.bake` call, another seed) at 1..256 samples: wall time
    and error against the reference; the time Cycles needs for PRT's error, interpolated log-log between the two
    sample counts that bracket it.
