@@ -214,7 +214,7 @@ def markdown(res):
 def main(argv):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--samples", type=int, default=128, help="rays per vertex at most (the panel's default)")
+    ap.add_argument("--samples", type=int, default=256, help="rays per vertex at most (the panel's default)")
     ap.add_argument("--cycles-samples", type=int, default=1024)
     ap.add_argument("--out", default=None)
     ap.add_argument("--no-denoise", dest="denoise", action="store_false", help="bake without Denoise")

@@ -12,8 +12,8 @@ times, are what carry over):
    with different seeds; its own noise is RMS(a - b) / 2 / RMS(mean). Cached in bench/cache (it is the accuracy
    reference, not a timing).
 2. PRT, the automatic flow a new user gets (Auto Order at a 2% budget with Split Sun, adaptive samples, the
-   automatic mode; `bake.auto.convert_auto` + `bake.transfer.bake`): up to 256 rays without Denoise (the earlier
-   default), up to 128 with Denoise (the panel's default now), and up to 64 with Denoise: wall time of world
+   automatic mode; `bake.auto.convert_auto` + `bake.transfer.bake`): up to 256 rays without Denoise and (the
+   panel's default) with it, up to 128 with Denoise, and up to 64 with Denoise: wall time of world
    conversion + bake, order, attributes, rays, error (relative RMS over both objects' vertices, RGB norm) against
    the reference.
 3. Cycles vertex bakes of both objects (one `bpy.ops.object.bake` call, another seed) at 1..256 samples: wall time
@@ -159,7 +159,7 @@ def main(argv):
     ref, noise, how = reference(objs, args)
     print(f"reference: 2 x {args.ref_spp} spp Cycles ({how}), noise {100 * noise:.2f}%", flush=True)
     runs = []
-    for samples, denoise in ((256, False), (128, True), (64, True)):
+    for samples, denoise in ((256, False), (256, True), (128, True), (64, True)):
         got, sec, t_world, res, meta = prt_auto(objs, args.backend, samples, denoise)
         err = rel_rms(got, ref)
         runs.append((samples, denoise, sec, err))

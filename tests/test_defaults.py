@@ -28,7 +28,7 @@ class TestAutomaticDefaults(unittest.TestCase):
         self.assertTrue(s.split_sun)
         self.assertTrue(s.bake_adaptive)
         self.assertTrue(s.bake_denoise)
-        self.assertEqual(s.bake_samples, 128)           # with Denoise as good as 256 without (README)
+        self.assertEqual(s.bake_samples, 256)
         self.assertAlmostEqual(s.error_budget, 2.0)
 
     def test_operators_without_settings_run_the_automatic_flow(self):

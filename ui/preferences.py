@@ -8,7 +8,7 @@ the default samples into a scene's ``scene.prt`` wherever that scene has not set
 ``load_post`` handler; Blender runs it for the startup file too), which is what seeds scenes in a Blender binary, and
 from ``register`` for the open file's scenes, which only works where register may touch ``bpy.data`` (the bpy module;
 a Blender binary restricts data access during registration, and the call then does nothing). A scene added later with
-Scene > New starts from the built-in defaults (order 3, 128 samples) until the next file load.
+Scene > New starts from the built-in defaults (order 3, 256 samples) until the next file load.
 """
 
 import bpy
