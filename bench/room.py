@@ -8,6 +8,11 @@ enters only through the window: the sky, the sun patch on the floor and the ligh
 ``build(quick)`` builds it into the current (empty) scene and returns a :class:`Room`. ``DAY``: the time keys of the
 demo's day (Sky Texture sun positions, each at a frame); the sun comes from +Y (``sun_rotation`` 0) and sweeps
 across the window.
+
+Every mesh has a light-map UV map (``UV_MAP``) as an artist would lay it out by hand: one island per flat side, no
+overlaps, islands at one scale per object (a uniform texel density) with ``UV_GAP`` metres between them and around
+them (a few texels at the light maps' density): a panel's island is its planar (s, t) layout, a box's six sides lie
+in a 3 x 2 grid, the ball has its UV sphere's map.
 """
 
 import math
@@ -17,6 +22,8 @@ import numpy as np
 WIDTH, DEPTH, HEIGHT = 4.0, 5.0, 2.6
 WINDOW = (-0.9, 0.9, 0.8, 2.0)            # x from, x to, z from, z to (the back wall's opening)
 # (name, frame, sun elevation deg, sun rotation deg, strength): morning to evening, the sun through the window.
+UV_MAP = "LightMap"
+UV_GAP = 0.15              # metres between light-map islands and around them: 4.8 texels at 32 texels per metre
 DAY = (("morning", 1, 12.0, -35.0, 1.0), ("noon", 25, 38.0, -8.0, 1.0), ("afternoon", 49, 28.0, 20.0, 1.0),
        ("evening", 73, 9.0, 40.0, 1.0))
 
@@ -55,11 +62,17 @@ def principled(name, color, roughness=0.6, checker=None):
     return mat
 
 
-def _object(name, verts, faces, mat, smooth=False):
+def _object(name, verts, faces, mat, smooth=False, vertex_uv=None):
+    """A mesh object; ``vertex_uv`` (V, 2): its light-map UVs per vertex (every corner of a vertex the same)."""
     import bpy
     me = bpy.data.meshes.new(name)
     me.from_pydata(np.asarray(verts, dtype=np.float64).tolist(), [], faces)
     me.polygons.foreach_set("use_smooth", [smooth] * len(me.polygons))
+    if vertex_uv is not None:
+        corner_vertex = np.empty(len(me.loops), np.int32)
+        me.loops.foreach_get("vertex_index", corner_vertex)
+        uv = me.uv_layers.new(name=UV_MAP)
+        uv.data.foreach_set("uv", np.asarray(vertex_uv, np.float32)[corner_vertex].ravel())
     me.update()
     ob = bpy.data.objects.new(name, me)
     me.materials.append(mat)
@@ -88,7 +101,39 @@ def panel(name, origin, u, v, nu, nv, mat, hole=None):
             faces.append((i * n_t + j, (i + 1) * n_t + j, (i + 1) * n_t + j + 1, i * n_t + j + 1))
     used = sorted({k for f in faces for k in f})
     remap = {k: i for i, k in enumerate(used)}
-    return _object(name, verts[used], [tuple(remap[k] for k in f) for f in faces], mat)
+    lu, lv = np.linalg.norm(u), np.linalg.norm(v)
+    ext = max(lu, lv) + 2 * UV_GAP                 # one island, true to scale, UV_GAP from the map's edges
+    st = np.stack([UV_GAP + S.ravel() * lu, UV_GAP + T.ravel() * lv], axis=1) / ext
+    return _object(name, verts[used], [tuple(remap[k] for k in f) for f in faces], mat, vertex_uv=st[used])
+
+
+def box_uv(size):
+    """Where each side of a box of ``size`` (dx, dy, dz) goes in its light map: {(axis, sign): (origin (2,), the two
+    world axes it spans)} in metres, and the layout's extent. Columns: the sides facing x, y and z; rows: + and -."""
+    dx, dy, dz = size
+    spans = {0: (1, 2), 1: (0, 2), 2: (0, 1)}           # the axes a side facing x, y or z spans
+    widths = [size[spans[a][0]] for a in range(3)]
+    height = max(size[spans[a][1]] for a in range(3))
+    place, x = {}, UV_GAP
+    for a in range(3):
+        for row, sign in enumerate((1, -1)):
+            place[(a, sign)] = (np.array([x, UV_GAP + row * (height + UV_GAP)]), spans[a])
+        x += widths[a] + UV_GAP
+    return place, max(x, 2 * height + 3 * UV_GAP)
+
+
+def _box_uvs(bm, lo, hi):
+    """Set the light-map UVs of a box's bmesh (every face on one of its six sides) from :func:`box_uv`."""
+    place, ext = box_uv(hi - lo)
+    layer = bm.loops.layers.uv.new(UV_MAP)
+    bm.normal_update()
+    for face in bm.faces:
+        n = np.asarray(face.normal)
+        a = int(np.argmax(np.abs(n)))
+        origin, (i, j) = place[(a, 1 if n[a] > 0 else -1)]
+        for loop in face.loops:
+            p = np.asarray(loop.vert.co) - lo
+            loop[layer].uv = tuple((origin + (p[i], p[j])) / ext)
 
 
 def box(name, lo, hi, mat, cuts=2):
@@ -102,6 +147,7 @@ def box(name, lo, hi, mat, cuts=2):
         bmesh.ops.subdivide_edges(bm, edges=bm.edges[:], cuts=cuts - 1, use_grid_fill=True)
     for vert in bm.verts:
         vert.co = tuple(lo + (np.asarray(vert.co) + 0.5) * (hi - lo))
+    _box_uvs(bm, lo, hi)
     me = bpy.data.meshes.new(name)
     bm.to_mesh(me)
     bm.free()
@@ -115,7 +161,8 @@ def ball(name, radius, centre, mat, segments=24):
     import bmesh
     import bpy
     bm = bmesh.new()
-    bmesh.ops.create_uvsphere(bm, u_segments=segments, v_segments=segments // 2, radius=radius)
+    bm.loops.layers.uv.new(UV_MAP)
+    bmesh.ops.create_uvsphere(bm, u_segments=segments, v_segments=segments // 2, radius=radius, calc_uvs=True)
     me = bpy.data.meshes.new(name)
     bm.to_mesh(me)
     bm.free()
