@@ -123,12 +123,12 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
         "explains their difference (shadow edges stay sharp): on dense meshes a quarter of the rays gives the same "
         "error. Vertex bakes", default=True, options=_STATIC)
     bake_target: EnumProperty(name="Target", description="Where the transfer is stored", items=schema.BAKE_TARGETS,
-                              default='VERTICES', options=_STATIC)
+                              default='AUTO', options=_STATIC)
     bake_resolution: IntProperty(name="Resolution", description=schema.RESOLUTION_DESCRIPTION,
                                  default=schema.DEFAULT_RESOLUTION, min=1, soft_min=16, soft_max=4096,
                                  options=_STATIC)
-    bake_texel_density: FloatProperty(name="Texels per Metre", description=schema.DENSITY_DESCRIPTION, default=0.0,
-                                      min=0.0, soft_max=256.0, options=_STATIC)
+    bake_texel_density: FloatProperty(name="Texels per Metre", description=schema.DENSITY_DESCRIPTION,
+                                      default=schema.DEFAULT_TEXEL_DENSITY, min=0.0, soft_max=256.0, options=_STATIC)
     bake_uv_map: StringProperty(name="UV Map", description=schema.UV_MAP_DESCRIPTION, default="", options=_STATIC)
 
 

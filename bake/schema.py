@@ -39,20 +39,21 @@ BAKE_MODES = (
 MODES = tuple(item[0] for item in BAKE_MODES)
 MODE_LABELS = {item[0]: item[1] for item in BAKE_MODES}
 
-TEXELS_PER_VERTEX = 64          # Auto target: texels for objects with fewer than one vertex per this many texels
+TEXELS_PER_VERTEX = 4           # Auto target: texels for objects with fewer than one vertex per this many texels
 BAKE_TARGETS = (
     ('VERTICES', "Vertices", "Color attributes per vertex: shadows as fine as the mesh"),
     ('TEXELS', "Texels", "Float images over a UV map (a light map): shadows as fine as the texels, on low-poly "
      "meshes too"),
     ('AUTO', "Auto", f"Per object: texels for objects with a UV map and fewer than one vertex per {TEXELS_PER_VERTEX} "
-     "texels, vertices otherwise; the report says why"),
+     "texels (vertices more than two texels apart), vertices otherwise; the report says why"),
 )
 TARGETS = tuple(item[0] for item in BAKE_TARGETS)
 DEFAULT_RESOLUTION = 512          # light-map size (square)
 RESOLUTION_DESCRIPTION = ("Light-map size in texels (square). About two texels per smallest shadow detail; 512 "
                           "suits most objects")
+DEFAULT_TEXEL_DENSITY = 20.0      # light maps: texels per metre (5 cm texels; a 5 m floor 106 x 106, a 1 m box 76 x 76)
 DENSITY_DESCRIPTION = ("Light maps: when above 0, each object's resolution gives this many texels per metre of its "
-                       "surface (even density across objects) instead of Resolution")
+                       "surface (even density across objects) instead of Resolution; 0: Resolution for every object")
 UV_MAP_DESCRIPTION = "The UV map the light map covers (empty: the render-active one)"
 
 INTERPOLATIONS = (

@@ -2,33 +2,58 @@
 """Where a bake is stored, per object: vertices (color attributes) or texels (a light map), and the 'AUTO' choice.
 
 ``AUTO`` picks per object: **texels** when the object has a UV map and its evaluated mesh is low-poly for the light
-map, fewer than one vertex per ``TEXELS_PER_VERTEX`` texels of the requested resolution (at 512: fewer than 4,096
-vertices), so its vertices are too sparse for the shadows a light map of that size shows; **vertices** otherwise.
-The bake's report says what it chose for each object and why.
+map, fewer than one vertex per ``TEXELS_PER_VERTEX`` texels (its vertices more than two texels apart), so its
+vertices are too sparse for the shadows its light map shows; **vertices** otherwise. The texels an object gets: with
+a texel density D (texels per metre) D^2 per square metre of its surface (a 5 m floor at 20 per metre: 8,000), else
+the requested resolution squared. The bake's report says what it chose for each object and why.
 
 :func:`bake_steps` runs one bake (``transfer.bake_steps``) with the chosen objects light-mapped: all or nothing.
 """
+
+import numpy as np
 
 from . import lightmap, transfer
 from .schema import TARGETS, TEXELS_PER_VERTEX  # noqa: F401
 
 
-def choose(objects, depsgraph, resolution):
-    """(texel objects, vertex objects, one reason line per object) for an AUTO bake."""
-    limit = max(1, int(resolution) ** 2 // TEXELS_PER_VERTEX)
+def world_area(ob_eval):
+    """The surface area (m^2, world space) of an evaluated mesh object."""
+    me = ob_eval.data
+    co = np.empty(len(me.vertices) * 3, dtype=np.float32)
+    me.vertices.foreach_get("co", co)
+    M = np.array(ob_eval.matrix_world, dtype=np.float64)
+    p = co.reshape(-1, 3).astype(np.float64) @ M[:3, :3].T
+    me.calc_loop_triangles()
+    tri = np.empty(len(me.loop_triangles) * 3, dtype=np.int32)
+    me.loop_triangles.foreach_get("vertices", tri)
+    t = p[tri.reshape(-1, 3)]
+    return 0.5 * float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
+
+
+def choose(objects, depsgraph, resolution, density=0.0):
+    """(texel objects, vertex objects, one reason line per object) for an AUTO bake: light maps of ``resolution``
+    or, with ``density`` > 0, of that many texels per metre."""
     tex, vert, why = [], [], []
     for ob in objects:
-        nv = len(ob.evaluated_get(depsgraph).data.vertices) if ob.type == 'MESH' else 0
+        ob_eval = ob.evaluated_get(depsgraph)
+        nv = len(ob_eval.data.vertices) if ob.type == 'MESH' else 0
         if ob.type == 'MESH' and not len(ob.data.uv_layers):
             vert.append(ob)
             why.append(f"'{ob.name}': vertices (no UV map for a light map)")
-        elif nv < limit:
+            continue
+        if density > 0:
+            count = world_area(ob_eval) * float(density) ** 2 if ob.type == 'MESH' else 0.0
+            of = f"{count:,.0f} texels at {density:g} per metre"
+        else:
+            count = float(int(resolution) ** 2)
+            of = f"{resolution}x{resolution} texels"
+        if nv * TEXELS_PER_VERTEX < count:
             tex.append(ob)
-            why.append(f"'{ob.name}': texels ({nv:,} vertices, fewer than one per {TEXELS_PER_VERTEX} texels of "
-                       f"{resolution}x{resolution}: too sparse for its shadows)")
+            why.append(f"'{ob.name}': texels ({nv:,} vertices for {of}, fewer than one per {TEXELS_PER_VERTEX}: "
+                       "too sparse for its shadows)")
         else:
             vert.append(ob)
-            why.append(f"'{ob.name}': vertices ({nv:,} vertices, dense enough for a {resolution}x{resolution} map)")
+            why.append(f"'{ob.name}': vertices ({nv:,} vertices for {of}: dense enough)")
     return tex, vert, why
 
 
@@ -41,7 +66,7 @@ def bake_steps(context, objects, settings, target='AUTO', resolution=512, uv_map
     if target == 'TEXELS':
         names = [ob.name for ob in objects]
     elif target == 'AUTO':
-        tex, _vert, why = choose(objects, context.evaluated_depsgraph_get(), resolution)
+        tex, _vert, why = choose(objects, context.evaluated_depsgraph_get(), resolution, density)
         names = [ob.name for ob in tex]
     else:
         names = []

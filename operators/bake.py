@@ -105,12 +105,12 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                        description="What the transfer captures: shadows, and light bounced between surfaces")
     bounces: IntProperty(name="Bounces", description="Times light bounces between the surfaces (Interreflected)",
                          default=2, min=0, soft_max=8)
-    target: EnumProperty(name="Target", default='VERTICES', description="Where the transfer is stored",
+    target: EnumProperty(name="Target", default='AUTO', description="Where the transfer is stored",
                          items=schema.BAKE_TARGETS)
     resolution: IntProperty(name="Resolution", description=schema.RESOLUTION_DESCRIPTION,
                             default=schema.DEFAULT_RESOLUTION, soft_min=16, soft_max=4096)
-    texel_density: FloatProperty(name="Texels per Metre", description=schema.DENSITY_DESCRIPTION, default=0.0,
-                                 min=0.0, soft_max=256.0)
+    texel_density: FloatProperty(name="Texels per Metre", description=schema.DENSITY_DESCRIPTION,
+                                 default=schema.DEFAULT_TEXEL_DENSITY, min=0.0, soft_max=256.0)
     uv_map: StringProperty(name="UV Map", description=schema.UV_MAP_DESCRIPTION, default="")
 
     _timer = None

@@ -86,8 +86,9 @@ def reset(automatic=False):
     """An empty scene, keeping the registered add-on (read_factory_settings would drop the repo).
 
     A new scene's settings are the automatic flow (Auto Order, Split Sun); the suite's tests are written against the
-    fixed settings they pass, so unless ``automatic`` they start with Auto Order, Split Sun and Denoise off and 256 samples
-    (tests/test_defaults.py checks the automatic defaults themselves)."""
+    fixed settings they pass, so unless ``automatic`` they start with Auto Order, Split Sun and Denoise off, 256 samples
+    and Target Vertices with light maps at Resolution, not a texel density (tests/test_defaults.py checks the automatic
+    defaults themselves)."""
     bpy = import_bpy()
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
@@ -96,6 +97,8 @@ def reset(automatic=False):
         scene.prt.split_sun = False
         scene.prt.bake_denoise = False
         scene.prt.bake_samples = 256      # the fixed samples the suite's thresholds were set with
+        scene.prt.bake_target = 'VERTICES'
+        scene.prt.bake_texel_density = 0.0
     return scene
 
 

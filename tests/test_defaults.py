@@ -1,12 +1,18 @@
 """The defaults are the automatic flow: a new scene, the panel and the operators called without settings use Auto
-Order (2% budget), Split Sun and adaptive samples, and the reports say what was chosen.
+Order (2% budget), Split Sun, adaptive samples and Target Auto at 20 texels per metre, and the reports say what was
+chosen.
 
-Measured for the choice (README, bench/bench_auto.py): the automatic flow is the better setting almost everywhere
-(a sphere on a plane under sunrise: 1.8% with 7 attributes against 7.6% with 13 at a fixed order 7).
+Measured for the choice (README, bench/bench_auto.py, bench/bench_room.py): the automatic flow is the better setting
+almost everywhere (a sphere on a plane under sunrise: 1.8% with 7 attributes against 7.6% with 13 at a fixed order
+7); light maps for the room's low-poly walls, floor and boxes (their vertices 12-40 cm apart, shared across the
+boxes' edges), vertices for its dense ball.
 """
 
 import os
+import sys
 import unittest
+
+import numpy as np
 
 import harness
 import test_bake_support as sup
@@ -30,6 +36,13 @@ class TestAutomaticDefaults(unittest.TestCase):
         self.assertTrue(s.bake_denoise)
         self.assertEqual(s.bake_samples, 256)
         self.assertAlmostEqual(s.error_budget, 2.0)
+        self.assertEqual(s.bake_target, 'AUTO')
+        self.assertAlmostEqual(s.bake_texel_density, 20.0)
+
+    def test_operator_defaults(self):
+        props = self.bpy.ops.prt.bake_transfer.get_rna_type().properties
+        self.assertEqual(props["target"].default, 'AUTO')
+        self.assertAlmostEqual(props["texel_density"].default, 20.0)
 
     def test_operators_without_settings_run_the_automatic_flow(self):
         bpy = self.bpy
@@ -52,6 +65,83 @@ class TestAutomaticDefaults(unittest.TestCase):
         self.assertTrue(meta.get("denoised"))
         self.assertLess(int(meta["order"]), 9)          # chosen, not the fixed order-8 cast
         self.assertGreaterEqual(int(meta["order"]), 2)
+
+
+class TestRoomTargets(unittest.TestCase):
+    """The automatic target on the room of bench/room.py (its hand-made light-map UVs): texels for the low-poly
+    panels and boxes, vertices for the dense ball, and the default texel density gives every light map the same
+    texel size (a 5 m floor and a 1 m table alike)."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.bpy = harness.import_bpy()
+        harness.ensure_addon()
+        sys.path.insert(0, os.path.join(harness.ROOT, "bench"))
+        import room
+        cls.room = room
+        cls.targets = harness.addon_module("bake.targets")
+        cls.texels = harness.addon_module("bake.texels")
+        cls.schema = harness.addon_module("bake.schema")
+
+    def setUp(self):
+        self.scene = harness.reset(automatic=True)
+        self.rm = self.room.build(quick=False)
+        self.dg = self.bpy.context.evaluated_depsgraph_get()
+        self.density = self.scene.prt.bake_texel_density
+
+    def test_auto_choice(self):
+        tex, vert, why = self.targets.choose(self.rm.objects, self.dg, self.scene.prt.bake_resolution, self.density)
+        self.assertEqual([o.name for o in vert], ["Ball"])
+        self.assertEqual(sorted(o.name for o in tex), sorted(o.name for o in self.rm.objects if o.name != "Ball"))
+        self.assertIn("'Floor': texels (1,089 vertices for 8,000 texels at 20 per metre", why[0])
+        self.assertIn("'Ball': vertices (266 vertices for", why[-1])
+
+    def test_even_texels(self):
+        """Texel centres inside the islands per square metre of surface: the density squared (within the ceiling
+        of the resolution), on every light-mapped object."""
+        for ob in self.rm.objects[:-1]:
+            with self.subTest(ob=ob.name):
+                ts = self.texels.texel_samples(ob, self.dg, 0, "", self.density)
+                inside = int(np.count_nonzero(~ts.border))
+                area = self.targets.world_area(ob.evaluated_get(self.dg))
+                self.assertEqual(ts.overlaps, 0)
+                self.assertGreater(inside / area / self.density ** 2, 0.97)
+                self.assertLess(inside / area / self.density ** 2, 1.12)
+
+    def test_box_islands_apart(self):
+        """The six sides of a box are islands far enough apart that no texel (with the texels a bilinear lookup
+        reaches) belongs to two of them at the default density."""
+        for ob in (self.bpy.data.objects["Table"], self.bpy.data.objects["Cabinet"]):
+            with self.subTest(ob=ob.name):
+                R = self.texels.texel_samples(ob, self.dg, 0, "", self.density).resolution
+                me = ob.data
+                me.calc_loop_triangles()
+                uv = np.array([[me.uv_layers[self.room.UV_MAP].data[i].uv[:] for i in t.loops]
+                               for t in me.loop_triangles])
+                side = np.array([tuple(np.round(me.polygons[t.polygon_index].normal)) for t in me.loop_triangles])
+                seen = []
+                for n in np.unique(side, axis=0):
+                    r = self.texels.rasterize(uv[np.all(side == n, axis=1)], R)
+                    seen.append(set(r.texels.tolist()))
+                self.assertEqual(len(seen), 6)
+                self.assertEqual(sum(map(len, seen)), len(set().union(*seen)))
+
+    def test_operator_bakes_light_maps(self):
+        """A bake without target settings on a low-poly UV-mapped plane and a UV-less sphere: the plane gets a light
+        map of 20 texels per metre, the sphere vertices."""
+        bpy = self.bpy
+        harness.reset(automatic=True)
+        bpy.ops.mesh.primitive_plane_add(size=4.0)
+        plane = bpy.context.active_object
+        ball = sup.uv_sphere("Ball", 0.5, (0, 0, 0.6), segments=16, rings=8)
+        sup.select_only([plane, ball], active=plane)
+        r = bpy.ops.prt.bake_transfer(mode='SHADOWED', order=2, samples=16, adaptive=False)
+        self.assertEqual(r, {'FINISHED'})
+        lm = harness.addon_module("bake.lightmap")
+        self.assertTrue(lm.is_baked(plane.data))
+        self.assertEqual(lm.read_transfer(plane.data)[1]["resolution"], 80)        # 4 m at 20 per metre
+        self.assertFalse(lm.is_baked(ball.data))
+        self.assertIsNotNone(harness.addon_module("bake.transfer").read_meta(ball.data))
 
 
 if __name__ == "__main__":
