@@ -1,24 +1,28 @@
 """The room through a day: the automatic flow's error against Cycles at every daytime key, and what it costs.
 
-    .venv/bpy-5.0.1/bin/python bench/bench_room.py [--quick] [--samples N] [--cycles-samples N] [--out DIR]
+    .venv/bpy-5.0.1/bin/python bench/bench_room.py [--quick] [--samples N] [--cycles-samples N] [--texel-density D]
+                                                   [--out DIR]
 
 The scene is ``bench/room.py`` (separate floor, walls and ceiling, a window, furniture on the floor, Principled
-materials, a checker-textured floor; light only through the window). The flow is what a user gets with the
-automatic settings: time keys of Sky Texture sun positions (``room.DAY``), Auto Order and Split Sun on, Key All,
-then one Interreflected bake (adaptive samples, the automatic order, every key's sun with its own visibility), and
-per key Apply Lighting at the key's frame (the lighting the PRT materials show there; the real materials stay on the
-objects for the Cycles bakes).
+materials, a checker-textured floor, a hand-made light-map UV map on every mesh; light only through the window). The
+flow is what a user gets with the automatic settings: time keys of Sky Texture sun positions (``room.DAY``), Auto
+Order and Split Sun on, Key All, then one Interreflected bake (adaptive samples, the automatic order, every key's sun
+with its own visibility, Target Auto at the default Texels per Metre: light maps for the low-poly meshes, vertices
+for the dense ball; the target per object is printed), and per key Apply Lighting at the key's frame (the lighting
+the PRT materials show there; the real materials stay on the objects for the Cycles bakes).
 
-The reference per key: a Cycles Diffuse bake, Direct + Indirect without Color (the stored lighting's semantics), of
-every room object at once into a FLOAT_COLOR POINT attribute, the world the Sky Texture at that key's sun (the mean
-of two seeds at --cycles-samples; its noise is RMS(a - b) / 2 / RMS(ref), per region). Errors are relative RMS over
-vertices (|.| over RGB): the whole room, the floor, the floor away from the walls (more than 0.3 m), the floor's sun
-patch (vertices whose Cycles direct lighting exceeds twice the floor's median), and per object. The walls, ceiling
-and furniture are lit mostly by bounced light, which Cycles resolves slowly (one 128-sample bake is 14-21% off on the
-walls): each error is printed as measured and, beside it, with the reference's own noise taken out
-(sqrt(max(0, e^2 - noise^2)), the noise of the same region). The references are cached in bench/cache (keyed by
-the room's geometry, the key, the samples and Blender's version): they are accuracy references; the Cycles time
-printed is measured again in every run, at 128 samples (``TIMED_SPP``).
+The reference per key: a Cycles Diffuse bake, Direct + Indirect without Color (the stored lighting's semantics): of
+the vertex objects at once into a FLOAT_COLOR POINT attribute, of each light-mapped object into a float image over
+the same UV map at the same resolution (margin 0), the world the Sky Texture at that key's sun (the mean of two
+seeds at --cycles-samples; its noise is RMS(a - b) / 2 / RMS(ref), per region). Errors are relative RMS (|.| over
+RGB) over vertices and over the covered texels (texel centres inside an island, which is where Cycles bakes; texels
+on surfaces in contact, under the furniture and behind the cabinet, left out: ``room.in_contact``): the whole room,
+the floor, the floor away from the walls (more than 0.3 m), the floor's sun patch (where its Cycles direct lighting
+exceeds twice its median), and per object. The walls, ceiling and furniture are lit mostly by bounced light, which
+Cycles resolves slowly: each error is printed as measured and, beside it, with the reference's own noise taken out
+(sqrt(max(0, e^2 - noise^2)), the noise of the same region). The references are cached in bench/cache (keyed by the
+room's geometry, UVs, each object's target and resolution, the key, the samples and Blender's version): they are
+accuracy references; the Cycles time printed is measured again in every run, at 128 samples (``TIMED_SPP``).
 
 Prints a table and writes bench_room.md to --out (default bench/results; --quick: bench/out/quick).
 """
@@ -44,8 +48,14 @@ import room  # noqa: E402
 import test_bake_support as sup  # noqa: E402
 
 REF_ATTR = "bench_ref"
+REF_IMAGE = "bench_ref"
 BOUNCES = 4             # as Cycles' default diffuse bounces (its bakes here use 4)
 TIMED_SPP = 128         # the Cycles bake timed in every run (a user's one-lighting bake)
+QUICK_DENSITY = 6.0     # --quick: texels per metre (a smoke run, not a measurement)
+
+LM = harness.addon_module("bake.lightmap")
+TX = harness.addon_module("bake.texels")
+IMAGES = harness.addon_module("bake.images")
 
 
 def log(msg):
@@ -59,35 +69,79 @@ def rel_rms(x, ref):
 
 class Region:
     """An error measured against a noisy reference: ``err`` as measured, ``noise`` of the reference there, and
-    ``net`` = sqrt(max(0, err^2 - noise^2)) (independent noise adds in quadrature)."""
+    ``net`` = sqrt(max(0, err^2 - noise^2)) (independent noise adds in quadrature); ``ratio`` the mean PRT / Cycles
+    (the bias: 1 = none)."""
 
     def __init__(self, x, ref, a, b):
         self.err = rel_rms(x, ref) if len(ref) else float("nan")
         self.noise = rel_rms(a, b) / 2.0 if len(ref) else float("nan")
         self.net = math.sqrt(max(0.0, self.err ** 2 - self.noise ** 2)) if len(ref) else float("nan")
+        self.ratio = float(np.sum(x) / np.sum(ref)) if len(ref) else float("nan")
 
     def __str__(self):
         return f"{100 * self.err:.1f}% ({100 * self.net:.1f}%)"
 
 
-def reference(rm, key, spp):
-    """The mean of two Cycles Direct+Indirect bakes of every room object at ``spp`` and the two bakes: cached."""
+class Store:
+    """Where one object's lighting is compared: its vertices (``resolution`` 0) or the covered texels of its light
+    map (``resolution`` R, ``uv_map``), ``positions`` (N, 3) of the compared points; ``pick(values)`` selects them from
+    a per-vertex or per-texel array. Texels: centres inside an island, not in contact (``room.in_contact``)."""
+
+    def __init__(self, ob, depsgraph):
+        self.name = ob.name
+        self.resolution, self.uv_map = 0, ""
+        if LM.is_baked(ob.data):
+            meta = LM.read_transfer(ob.data)[1]
+            self.resolution, self.uv_map = int(meta["resolution"]), meta["uv_map"]
+            ts = TX.texel_samples(ob, depsgraph, self.resolution, self.uv_map)
+            keep = ~ts.border & ts.valid
+            keep[keep] = ~room.in_contact(ob.name, ts.positions[keep])
+            self.index, self.positions = ts.texels[keep], ts.positions[keep]
+        else:
+            co = np.empty(len(ob.data.vertices) * 3, np.float32)
+            ob.data.vertices.foreach_get("co", co)
+            M = np.array(ob.matrix_world, np.float64)
+            self.index = np.arange(len(ob.data.vertices))
+            self.positions = co.reshape(-1, 3).astype(np.float64) @ M[:3, :3].T + M[:3, 3]
+
+    @property
+    def label(self):
+        return f"texels {self.resolution}x{self.resolution}" if self.resolution else "vertices"
+
+    def pick(self, values):
+        return values[self.index]
+
+
+def geometry_key(rm, stores):
+    """A hash of what the references depend on: every object's name, vertices, matrix, UVs, target, resolution."""
     import hashlib
     h = hashlib.sha1()
-    for o in rm.objects:
+    for o, st in zip(rm.objects, stores):
         co = np.empty(len(o.data.vertices) * 3, np.float32)
         o.data.vertices.foreach_get("co", co)
         h.update(o.name.encode())
         h.update(co.tobytes())
         h.update(np.array(o.matrix_world, np.float32).tobytes())
-    name = f"room_{key}_{spp}_{'.'.join(map(str, bpy.app.version))}_{h.hexdigest()[:12]}.npz"
+        h.update(f"{st.resolution}:{st.uv_map}".encode())
+        if st.resolution:
+            uv = np.empty(len(o.data.loops) * 2, np.float32)
+            o.data.uv_layers[st.uv_map].data.foreach_get("uv", uv)
+            h.update(uv.tobytes())
+    return h.hexdigest()[:12]
+
+
+def reference(rm, stores, key, spp):
+    """The mean of two Cycles Direct+Indirect bakes of every room object at ``spp`` and the two bakes, each a list of
+    (vertices or R * R texels, 4) arrays (alpha 0: a texel Cycles did not bake): cached."""
+    name = f"room_{key}_{spp}_{'.'.join(map(str, bpy.app.version))}_{geometry_key(rm, stores)}.npz"
     path = os.path.join(HERE, "cache", name)
+    n = len(rm.objects)
     if os.path.exists(path):
         z = np.load(path)
-        a, b = [z[f"a{i}"] for i in range(len(rm.objects))], [z[f"b{i}"] for i in range(len(rm.objects))]
+        a, b = [z[f"a{i}"] for i in range(n)], [z[f"b{i}"] for i in range(n)]
     else:
-        a, _ta = cycles_bake(rm.objects, ('DIRECT', 'INDIRECT'), spp, 1)
-        b, _tb = cycles_bake(rm.objects, ('DIRECT', 'INDIRECT'), spp, 2)
+        a, _ta = bake_all(rm.objects, stores, ('DIRECT', 'INDIRECT'), spp, 1)
+        b, _tb = bake_all(rm.objects, stores, ('DIRECT', 'INDIRECT'), spp, 2)
         os.makedirs(os.path.dirname(path), exist_ok=True)
         np.savez(path, **{f"a{i}": x for i, x in enumerate(a)}, **{f"b{i}": x for i, x in enumerate(b)})
     return [(x + y) / 2 for x, y in zip(a, b)], a, b
@@ -96,11 +150,11 @@ def reference(rm, key, spp):
 def read_color(mesh, name):
     buf = np.empty(len(mesh.vertices) * 4, np.float32)
     mesh.attributes[name].data.foreach_get("color", buf)
-    return buf.reshape(-1, 4)[:, :3].astype(np.float64)
+    return buf.reshape(-1, 4).astype(np.float64)
 
 
 def cycles_bake(objects, passes, spp, seed):
-    """One Cycles Diffuse bake of every object into its REF_ATTR: ([(V, 3) per object], seconds)."""
+    """One Cycles Diffuse bake of every object into its REF_ATTR: ([(V, 4) per object], seconds)."""
     sup.cycles_settings(bpy.context.scene, spp, seed, BOUNCES, no_clamp=True)
     vl = bpy.context.view_layer
     for ob in objects:
@@ -119,8 +173,59 @@ def cycles_bake(objects, passes, spp, seed):
     return [read_color(o.data, REF_ATTR) for o in objects], dt
 
 
-def prt_at(scene, objects, frame):
-    """Apply Lighting to ``objects`` at ``frame``: [(V, 3) per object] and seconds."""
+def cycles_image_bake(ob, R, uv_map, passes, spp, seed):
+    """One Cycles Diffuse bake of ``ob`` into an R x R float image over ``uv_map`` (margin 0; an Image Texture node
+    active in each of its materials, removed after): ((R * R, 4) with alpha 0 where nothing was baked, seconds)."""
+    sup.cycles_settings(bpy.context.scene, spp, seed, BOUNCES, no_clamp=True)
+    img = bpy.data.images.new(REF_IMAGE, R, R, alpha=True, float_buffer=True, is_data=True)
+    img.generated_color = (0.0, 0.0, 0.0, 0.0)
+    layers = ob.data.uv_layers
+    was_active = layers.active.name
+    layers.active = layers[uv_map]
+    added = []
+    for mat in {slot.material for slot in ob.material_slots if slot.material is not None}:
+        node = mat.node_tree.nodes.new('ShaderNodeTexImage')
+        node.image = img
+        mat.node_tree.nodes.active = node
+        added.append((mat, node))
+    vl = bpy.context.view_layer
+    for o in vl.objects:
+        o.select_set(o == ob)
+    vl.objects.active = ob
+    try:
+        t0 = time.perf_counter()
+        r = bpy.ops.object.bake(type='DIFFUSE', pass_filter=set(passes), target='IMAGE_TEXTURES', margin=0)
+        dt = time.perf_counter() - t0
+        if r != {'FINISHED'}:
+            raise RuntimeError(f"Cycles bake failed: {r}")
+        px = np.empty(R * R * 4, np.float32)
+        img.pixels.foreach_get(px)
+    finally:
+        for mat, node in added:
+            mat.node_tree.nodes.remove(node)
+        bpy.data.images.remove(img)
+        layers.active = layers[was_active]
+    return px.reshape(-1, 4).astype(np.float64), dt
+
+
+def bake_all(objects, stores, passes, spp, seed):
+    """Cycles bakes of every object to its store (the vertex objects in one bake, each light-mapped object in its
+    own): ([(V or R * R, 4) per object], seconds)."""
+    out, total = [None] * len(objects), 0.0
+    vert = [i for i, st in enumerate(stores) if not st.resolution]
+    if vert:
+        vals, total = cycles_bake([objects[i] for i in vert], passes, spp, seed)
+        for i, v in zip(vert, vals):
+            out[i] = v
+    for i, st in enumerate(stores):
+        if st.resolution:
+            out[i], dt = cycles_image_bake(objects[i], st.resolution, st.uv_map, passes, spp, seed)
+            total += dt
+    return out, total
+
+
+def prt_at(scene, objects, stores, frame):
+    """Apply Lighting to ``objects`` at ``frame``: [(V or R * R, 3) per object] and seconds."""
     scene.frame_set(frame)
     vl = bpy.context.view_layer
     for o in vl.objects:
@@ -128,29 +233,39 @@ def prt_at(scene, objects, frame):
     t0 = time.perf_counter()
     bpy.ops.prt.apply_lighting()
     dt = time.perf_counter() - t0
-    return [read_color(o.data, "prt_lighting") for o in objects], dt
+    out = []
+    for o, st in zip(objects, stores):
+        if st.resolution:
+            px = np.empty(st.resolution ** 2 * 4, np.float32)
+            bpy.data.images[IMAGES.lighting_image_name(o.name)].pixels.foreach_get(px)
+            out.append(px.reshape(-1, 4)[:, :3].astype(np.float64))
+        else:
+            out.append(read_color(o.data, "prt_lighting")[:, :3])
+    return out, dt
 
 
-def floor_masks(floor):
-    co = np.empty(len(floor.data.vertices) * 3, np.float32)
-    floor.data.vertices.foreach_get("co", co)
-    co = co.reshape(-1, 3)
-    away = (np.abs(co[:, 0]) < room.WIDTH / 2 - 0.3) & (np.abs(co[:, 1]) < room.DEPTH / 2 - 0.3)
-    return away
+def compared(prt, ref, a, b, st):
+    """(prt, ref, a, b) at the store's compared points that both Cycles bakes covered (RGB)."""
+    x = [st.pick(v) for v in (prt, ref, a, b)]
+    ok = (x[2][:, 3] > 0) & (x[3][:, 3] > 0) if st.resolution else np.ones(len(x[0]), dtype=bool)
+    return [v[ok, :3] for v in x], ok
 
 
 def run(args):
-    scene = harness.reset()
+    scene = harness.reset(automatic=True)        # the panel's defaults: Target Auto, Texels per Metre
     rm = room.build(args.quick)
     room.sky_world(scene, *room.DAY[0][2:4])
     s = scene.prt
-    s.auto_order, s.split_sun, s.bake_adaptive, s.bake_denoise = True, True, True, args.denoise
+    s.bake_denoise = args.denoise
+    if args.texel_density is not None:
+        s.bake_texel_density = args.texel_density
     scene.render.engine = 'CYCLES'              # the automatic order fits what Cycles shades
     for name, frame, elevation, rotation, strength in room.DAY:
         k = s.time_keys.add()
         k.name, k.frame, k.source = name, frame, 'SKY'
         k.sun_elevation, k.sun_rotation, k.strength = math.radians(elevation), math.radians(rotation), strength
-    log(f"room: {len(rm.objects)} objects, {rm.vertex_count} vertices")
+    log(f"room: {len(rm.objects)} objects, {rm.vertex_count} vertices; target {s.bake_target}, "
+        f"{s.bake_texel_density:g} texels per metre")
     t0 = time.perf_counter()
     bpy.ops.prt.key_daytime()
     t_keys = time.perf_counter() - t0
@@ -161,53 +276,69 @@ def run(args):
     t0 = time.perf_counter()
     bpy.ops.prt.bake_transfer(order=0, samples=args.samples, mode='INTERREFLECTED', bounces=BOUNCES, adaptive=True)
     t_bake = time.perf_counter() - t0
-    meta = rm.floor.data["prt"].to_dict()
-    log(f"keyed {len(room.DAY)} keys in {t_keys:.1f} s; baked in {t_bake:.1f} s: order {meta['order']}, "
-        f"{meta.get('suns', 0)} suns, {meta.get('rays_per_vertex', 0):.0f} rays per vertex")
-    away = floor_masks(rm.floor)
+    dg = bpy.context.evaluated_depsgraph_get()
+    stores = [Store(o, dg) for o in rm.objects]
     fi = rm.objects.index(rm.floor)
-    rows = []
+    meta = (LM.read_transfer(rm.floor.data)[1] if stores[fi].resolution else rm.floor.data["prt"].to_dict())
+    log(f"keyed {len(room.DAY)} keys in {t_keys:.1f} s; baked in {t_bake:.1f} s: order {meta['order']}, "
+        f"{meta.get('suns', 0)} suns; " + ", ".join(f"{st.name} {st.label}" for st in stores))
+    rows, t_cycles = [], 0.0
     for name, frame, elevation, rotation, strength in room.DAY:
-        prt, t_apply = prt_at(scene, rm.objects, frame)
+        prt, t_apply = prt_at(scene, rm.objects, stores, frame)
         room.sky_world(scene, elevation, rotation, strength)
-        ref, a, b = reference(rm, name, args.cycles_samples)
-        _x, t_cycles = cycles_bake(rm.objects, ('DIRECT', 'INDIRECT'), min(TIMED_SPP, args.cycles_samples), 3)
-        direct, _t = cycles_bake([rm.floor], ('DIRECT',), max(16, args.cycles_samples // 4), 3)
-        patch = direct[0].sum(axis=1) > 2.0 * np.median(direct[0].sum(axis=1))
+        ref, a, b = reference(rm, stores, name, args.cycles_samples)
+        t_cycles = t_cycles if rows else bake_all(rm.objects, stores, ('DIRECT', 'INDIRECT'),
+                                                  min(TIMED_SPP, args.cycles_samples), 3)[1]      # timed once
+        parts = [compared(*x, st) for *x, st in zip(prt, ref, a, b, stores)]
+        fl, ok = parts[fi]
+        direct = bake_all([rm.floor], [stores[fi]], ('DIRECT',), max(16, args.cycles_samples // 4), 3)[0][0]
+        direct = stores[fi].pick(direct)[ok, :3].sum(axis=1)
+        patch = direct > 2.0 * np.median(direct)
+        pos = stores[fi].positions[ok]
+        away = (np.abs(pos[:, 0]) < room.WIDTH / 2 - 0.3) & (np.abs(pos[:, 1]) < room.DEPTH / 2 - 0.3)
         cat = np.concatenate
-        fl = (prt[fi], ref[fi], a[fi], b[fi])
-        row = dict(key=name, frame=frame, room=Region(cat(prt), cat(ref), cat(a), cat(b)), floor=Region(*fl),
-                   away=Region(*(x[away] for x in fl)), patch=Region(*(x[patch] for x in fl)),
-                   apply=t_apply, cycles=t_cycles,
-                   objects={o.name: Region(*x) for o, *x in zip(rm.objects, prt, ref, a, b)})
+        row = dict(key=name, frame=frame, room=Region(*(cat([p[0][j] for p in parts]) for j in range(4))),
+                   floor=Region(*fl), away=Region(*(x[away] for x in fl)), patch=Region(*(x[patch] for x in fl)),
+                   apply=t_apply,
+                   objects={o.name: Region(*p[0]) for o, p in zip(rm.objects, parts)})
         rows.append(row)
         log(f"{name}: room {row['room']}, floor {row['floor']}, away from walls {row['away']}, sun patch "
-            f"{row['patch']} (measured, and without the reference's noise; Cycles {t_cycles:.1f} s at "
-            f"{min(TIMED_SPP, args.cycles_samples)} samples)")
+            f"{row['patch']} (measured, and without the reference's noise)")
     return dict(rows=rows, keys=t_keys, bake=t_bake, meta=meta, vertices=rm.vertex_count, samples=args.samples,
-                cycles_samples=args.cycles_samples, timed_spp=min(TIMED_SPP, args.cycles_samples))
+                cycles_samples=args.cycles_samples, timed_spp=min(TIMED_SPP, args.cycles_samples), cycles=t_cycles,
+                stores={st.name: st for st in stores}, density=s.bake_texel_density)
 
 
 def markdown(res):
     m = res["meta"]
-    out = [f"Room ({res['vertices']} vertices), automatic flow: Key All {res['keys']:.1f} s, one interreflected bake "
-           f"{res['bake']:.1f} s (order {m['order']}, {m.get('suns', 0)} split suns, up to {res['samples']} rays, "
-           f"{m.get('rays_per_vertex', 0):.0f} per vertex); reference: Cycles Direct+Indirect at "
-           f"{res['cycles_samples']} spp (mean of two seeds). Each cell: relative RMS as measured (and with the "
-           "reference's own noise there taken out).", "",
+    stores = res["stores"]
+    tex = [st for st in stores.values() if st.resolution]
+    out = [f"Room ({res['vertices']} vertices; Target Auto at {res['density']:g} texels per metre: {len(tex)} light "
+           f"maps, {sum(len(st.index) for st in tex):,} texels compared), automatic flow: Key All {res['keys']:.1f} s, "
+           f"one interreflected bake {res['bake']:.1f} s (order {m['order']}, {m.get('suns', 0)} split suns, up to "
+           f"{res['samples']} rays); reference: Cycles Direct+Indirect at {res['cycles_samples']} spp (mean of two "
+           "seeds) to the same vertices and texels. Each cell: relative RMS as measured (and with the reference's own "
+           f"noise there taken out). One Cycles bake of the room at {res['timed_spp']} spp (one lighting): "
+           f"{res['cycles']:.1f} s.", "",
            "| key | room | floor | floor away from walls | sun patch | reference noise (room / walls) | "
-           f"Apply Lighting s | Cycles bake s ({res['timed_spp']} spp) |",
-           "|---|---|---|---|---|---|---|---|"]
+           "Apply Lighting s |",
+           "|---|---|---|---|---|---|---|"]
     for r in res["rows"]:
         walls = [v.noise for k, v in r["objects"].items() if "wall" in k.lower()]
         out.append(f"| {r['key']} (frame {r['frame']}) | {r['room']} | {r['floor']} | {r['away']} | {r['patch']} | "
                    f"{100 * r['room'].noise:.1f}% / {100 * min(walls):.0f}-{100 * max(walls):.0f}% | "
-                   f"{r['apply']:.2f} | {r['cycles']:.1f} |")
+                   f"{r['apply']:.2f} |")
     names = list(res["rows"][0]["objects"])
     out += ["", "Per object (rel RMS as measured, and without the reference's noise):", "",
-            "| key | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+            "| key | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|",
+            "| target | " + " | ".join(stores[n].label for n in names) + " |"]
     for r in res["rows"]:
         out.append(f"| {r['key']} | " + " | ".join(str(r['objects'][n]) for n in names) + " |")
+    out += ["", "Bias per object: mean PRT / mean Cycles (1.00: none), and the reference's noise:", "",
+            "| key | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    for r in res["rows"]:
+        out.append(f"| {r['key']} | " + " | ".join(f"{r['objects'][n].ratio:.3f} ({100 * r['objects'][n].noise:.1f}%)"
+                                                  for n in names) + " |")
     return "\n".join(out) + "\n"
 
 
@@ -215,12 +346,16 @@ def main(argv):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--samples", type=int, default=256, help="rays per vertex at most (the panel's default)")
-    ap.add_argument("--cycles-samples", type=int, default=1024)
+    ap.add_argument("--cycles-samples", type=int, default=256,
+                    help="samples of each of the two reference bakes (the texels are 16x the vertices' points)")
+    ap.add_argument("--texel-density", type=float, default=None,
+                    help="Texels per Metre (default: the panel's default)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--no-denoise", dest="denoise", action="store_false", help="bake without Denoise")
     args = ap.parse_args(argv)
     if args.quick:
         args.samples, args.cycles_samples = min(args.samples, 64), min(args.cycles_samples, 16)
+        args.texel_density = QUICK_DENSITY if args.texel_density is None else args.texel_density
     out = args.out or (os.path.join(HERE, "out", "quick") if args.quick else os.path.join(HERE, "results"))
     res = run(args)
     text = markdown(res)

@@ -22,6 +22,8 @@ import numpy as np
 WIDTH, DEPTH, HEIGHT = 4.0, 5.0, 2.6
 WINDOW = (-0.9, 0.9, 0.8, 2.0)            # x from, x to, z from, z to (the back wall's opening)
 # (name, frame, sun elevation deg, sun rotation deg, strength): morning to evening, the sun through the window.
+TABLE = ((-0.7, -0.3, 0.0), (0.5, 0.5, 0.75))                                 # box corners lo, hi
+CABINET = ((WIDTH / 2 - 0.5, -1.5, 0.0), (WIDTH / 2, 0.2, 1.2))              # against the right wall
 UV_MAP = "LightMap"
 UV_GAP = 0.15              # metres between light-map islands and around them: 4.8 texels at 32 texels per metre
 DAY = (("morning", 1, 12.0, -35.0, 1.0), ("noon", 25, 38.0, -8.0, 1.0), ("afternoon", 49, 28.0, 20.0, 1.0),
@@ -194,12 +196,26 @@ def build(quick=False):
         panel("Front wall", (-w, -d, 0), (0, 0, h), (WIDTH, 0, 0), n // 2, n, plaster),
         panel("Left wall", (-w, -d, 0), (0, DEPTH, 0), (0, 0, h), n, n // 2, blue),
         panel("Right wall", (w, -d, 0), (0, 0, h), (0, DEPTH, 0), n // 2, n, plaster),
-        box("Table", (-0.7, -0.3, 0.0), (0.5, 0.5, 0.75), wood, cuts=3),
-        box("Cabinet", (w - 0.5, -1.5, 0.0), (w, 0.2, 1.2), wood, cuts=3),
+        box("Table", *TABLE, wood, cuts=3),
+        box("Cabinet", *CABINET, wood, cuts=3),
         ball("Ball", 0.3, (-1.1, -1.2, 0.3), red, 12 if quick else 24),
     ]
     bpy.context.view_layer.update()
     return Room(objs, objs[0])
+
+
+def in_contact(name, points, eps=1e-4):
+    """Which world-space ``points`` (N, 3) on object ``name`` lie where surfaces touch and no camera sees: on or
+    inside the other piece of furniture's box (the floor under it, the right wall behind the cabinet) or, on the
+    furniture, on the room's bounding planes (a box's bottom on the floor, the cabinet's back on the wall)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    hidden = np.zeros(len(p), dtype=bool)
+    for other, (lo, hi) in (("Table", TABLE), ("Cabinet", CABINET)):
+        if other != name:
+            hidden |= np.all((p >= np.asarray(lo) - eps) & (p <= np.asarray(hi) + eps), axis=1)
+    if name in ("Table", "Cabinet"):
+        hidden |= (p[:, 2] <= eps) | (np.abs(p[:, 0]) >= WIDTH / 2 - eps) | (np.abs(p[:, 1]) >= DEPTH / 2 - eps)
+    return hidden
 
 
 def add_camera(scene):
