@@ -2,9 +2,10 @@
 
 Builds the room of ``bench/room.py`` (separate floor, walls and ceiling, a window, furniture resting on the floor,
 Principled materials, a textured floor), keys a day of Sky Texture sun positions through the window with the
-automatic lighting settings (Auto Order, Split Sun), bakes interreflected transfer (the automatic order, capped at
-what Cycles shades; adaptive samples, Denoise), sets up PRT shading, saves a .blend you can open, and writes two
-pictures:
+automatic lighting settings (Auto Order, Split Sun), bakes interreflected transfer with the panel's defaults (the
+automatic order, capped at what Cycles shades; adaptive samples, Denoise; Target Auto: light maps at 20 texels per
+metre over the room's light-map UVs where it is low-poly, vertices on the dense ball), sets up PRT shading (light-map
+materials for the light-mapped objects), saves a .blend you can open, and writes two pictures:
 
 - ``prt_demo_strip.png``: the day, frame by frame (PRT shading rendered by Cycles as emission only);
 - ``prt_demo_vs_cycles.png``: PRT against a Cycles path-traced render of the real materials at one time of day,
@@ -123,14 +124,15 @@ def main(argv):
     t = Timer()
     harness.ensure_addon()
     import bpy
-    scene = harness.reset()
+    scene = harness.reset(automatic=True)       # the panel's defaults (Target Auto, Texels per Metre)
     print(f"PRT Bake demo on Blender {bpy.app.version_string}\n")
     with t("build the room"):
         rm = room.build(args.quick)
         room.add_camera(scene)
         room.sky_world(scene, *room.DAY[0][2:4])
     s = scene.prt
-    s.auto_order, s.split_sun, s.bake_adaptive, s.bake_denoise = True, True, True, True
+    if args.quick:
+        s.bake_texel_density = QUICK_DENSITY
     scene.render.engine = 'CYCLES'              # the renders below: the automatic order fits Cycles
     with t("key a day of sun positions (" + ", ".join(d[0] for d in room.DAY) + ")"):
         add_time_keys(scene)
@@ -142,7 +144,11 @@ def main(argv):
            f"rays, {args.bounces} bounces)"):
         bpy.ops.prt.bake_transfer(order=args.order, samples=args.samples, mode='INTERREFLECTED',
                                   bounces=args.bounces, adaptive=True)
-    meta = rm.floor.data.get("prt")
+    lm = harness.addon_module("bake.lightmap")
+    mapped = [o.name for o in rm.objects if lm.is_baked(o.data)]
+    meta = lm.read_transfer(rm.floor.data)[1] if lm.is_baked(rm.floor.data) else rm.floor.data.get("prt")
+    print(f"[demo] light maps ({s.bake_texel_density:g} texels per metre): {', '.join(mapped) or 'none'}; vertices: "
+          f"{', '.join(o.name for o in rm.objects if o.name not in mapped) or 'none'}")
     with t("set up PRT shading (diffuse)"):
         bpy.ops.prt.setup_shading(glossy=False)
     first, last = room.DAY[0][1], room.DAY[-1][1]
@@ -184,13 +190,14 @@ def main(argv):
     for label, dt in t.rows:
         print(f"| {label} | {dt:.2f} |")
     if meta is not None:
-        print(f"\nbake: order {meta.get('order')}, {meta.get('suns', 0)} split suns, "
-              f"{meta.get('rays_per_vertex', 0):.0f} rays per vertex")
+        print(f"\nbake: order {meta.get('order')}, {meta.get('suns', 0)} split suns; light maps: "
+              f"{', '.join(mapped) or 'none'}")
     print(f"PRT vs Cycles at '{name}': relative RMS {100 * err:.1f}% (PRT render {prt_s:.1f} s, Cycles {ref_s:.1f} s)")
     print(f"\nwrote {blend}\nwrote {png}\nwrote {cmp_png}")
 
 
 EXPOSURE = 0.5
+QUICK_DENSITY = 6.0       # --quick: texels per metre (a smoke run)
 
 
 if __name__ == "__main__":
