@@ -46,6 +46,8 @@ POLY_DEGREE = 6
 OCCLUSION_MAX_ORDER = 5   # specular occlusion reads at most this order of the shadowed transfer
 ENV_BAR = 0.05            # order-8 truncation error of P(R) above which a sharp lobe reads a prefiltered image
 ENV_MIN_ROUGHNESS = 0.1   # the prefiltered images resolve lobes down to this roughness; sharper is shaded as it
+LOBE_BUDGET = 0.01        # spectrum-weighted error of the zonal-lobe sum (ggx.MultiLobe.mean_error) that picks the count
+MAX_LOBES = 2             # zonal lobes per SH material (each evaluates the shared basis once more)
 KEY = "prt_glossy"
 VERSION = 1
 
@@ -53,12 +55,13 @@ VERSION = 1
 class Plan:
     """What the glossy part of one material is: inputs read from its Principled BSDF and the chosen representation."""
 
-    def __init__(self, bsdf, order, roughness, notes, env=None):
+    def __init__(self, bsdf, order, roughness, notes, env=None, lobes=1):
         self.bsdf = bsdf
         self.order = order
         self.roughness = roughness
         self.notes = notes
         self.env = env            # an envmap.Environment: P(R) from its prefiltered image instead of SH
+        self.lobes = lobes        # zonal lobes summed for the SH path (ggx.MultiLobe)
         inp = bsdf.inputs
         self.metallic = float(np.clip(_value(inp, "Metallic", 0.0), 0.0, 1.0))
         self.ior = max(float(_value(inp, "IOR", 1.5)), 1.0 + 1e-4)
@@ -67,7 +70,7 @@ class Plan:
 
     @property
     def key(self):
-        return f":g{self.order}r{self.roughness:.3f}" + ("e" if self.env is not None else "")
+        return f":g{self.order}r{self.roughness:.3f}" + ("e" if self.env is not None else f"x{self.lobes}")
 
 
 def _value(inputs, name, default):
@@ -142,7 +145,8 @@ def plan(name, bsdf, coeffs, env=None, suns=0):
             notes.append(f"'{name}': the lighting has only {n_light} SH bands, too few for roughness {r:.2f} "
                          f"(up to {100 * missing:.0f}% of its reflection detail is lost): convert the world at "
                          f"order {MAX_ORDER}")
-    return Plan(bsdf, order, round(r, 3), notes), notes
+    r = round(r, 3)
+    return Plan(bsdf, order, r, notes, lobes=ggx.lobe_count(r, order, LOBE_BUDGET, MAX_LOBES)), notes
 
 
 def environment(scene):
@@ -434,7 +438,8 @@ def build(tree, plan_, transfer_node, emission, base_color, meta):
     frame = tree.nodes.new('NodeFrame')
     frame.name = FRAME_NAME
     frame.label = (f"PRT glossy: prefiltered environment image" if plan_.env is not None else
-                   f"PRT glossy: order-{plan_.order} SH lobe") + f", roughness {plan_.roughness:.2f}"
+                   f"PRT glossy: order-{plan_.order} SH, {_lobes_text(plan_.lobes)}") + \
+        f", roughness {plan_.roughness:.2f}"
     x0, y0 = transfer_node.location.x, transfer_node.location.y - 300
 
     def at(dx, dy):
@@ -448,35 +453,18 @@ def build(tree, plan_, transfer_node, emission, base_color, meta):
     mu = _math(tree, 'MAXIMUM', _vmath(tree, 'DOT_PRODUCT', N, V, loc=at(-400, -40), parent=frame), MU_MIN,
                clamp=True, loc=at(-250, -40), parent=frame)
     order_t, channels = int(meta["order"]), int(meta["channels"])
-    polys = ggx.view_lobe(plan_.roughness, max(plan_.order, order_t)).polynomials(POLY_DEGREE, MU_MIN)
-    # The lobe's mean direction d = normalize(n + t(mu) (R - n)) and its band factors g_l(mu).
-    t = _poly(tree, mu, polys["t"], loc=at(-400, 200), parent=frame)
-    d = _vmath(tree, 'NORMALIZE', _vmath(tree, 'MULTIPLY_ADD', _vmath(tree, 'SUBTRACT', R, N, loc=at(-250, 200),
-                                                                       parent=frame), t, N, loc=at(-150, 200),
-                                         parent=frame), loc=at(-50, 200), parent=frame)
-    g = {l: _poly(tree, mu, polys[f"g{l}"], loc=at(-400, 240 + 40 * l), parent=frame)
-         for l in range(1, max(plan_.order, order_t))}
-    rad = tree.nodes.new('ShaderNodeGroup')
-    rad.name, rad.parent, rad.location = "PRT Glossy Radiance", frame, at(-100, 0)
     if plan_.env is not None:      # the prefiltered image, looked up at R (the split sum's lobe about R)
+        rad = tree.nodes.new('ShaderNodeGroup')
+        rad.name, rad.parent, rad.location = "PRT Glossy Radiance", frame, at(-100, 0)
         rad.node_tree = envmap.ensure_group(plan_.env, plan_.roughness, bpy.context.scene)
         tree.links.new(R, rad.inputs["Direction"])
+        P = rad.outputs["Radiance"]
     else:
-        rad.node_tree = ensure_radiance_group(plan_.order)
-        tree.links.new(d, rad.inputs["Reflection"])
-        for l in range(1, plan_.order):
-            tree.links.new(g[l], rad.inputs[f"g{l}"])
-    P = _vmath(tree, 'MAXIMUM', rad.outputs["Radiance"], 0.0, loc=at(100, 0), parent=frame)
+        P = _sh_radiance(tree, plan_, N, R, mu, at, frame)
+    P = _vmath(tree, 'MAXIMUM', P, 0.0, loc=at(100, 0), parent=frame)
     if meta.get("mode") != 'UNSHADOWED':
-        occ = tree.nodes.new('ShaderNodeGroup')
-        order_o = occlusion_order(order_t)
-        occ.node_tree = ensure_occlusion_group(order_o, channels, order_t)
-        occ.name, occ.parent, occ.location = "PRT Specular Occlusion", frame, at(-100, -200)
-        tree.links.new(d, occ.inputs["Reflection"])
-        tree.links.new(N, occ.inputs["Normal"])
-        for l in range(1, order_o):
-            tree.links.new(g[l], occ.inputs[f"g{l}"])
-        P = _vmath(tree, 'SCALE', P, occ.outputs["Occlusion"], loc=at(250, 0), parent=frame)
+        P = _vmath(tree, 'SCALE', P, _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame),
+                   loc=at(250, 0), parent=frame)
     color = _layers(tree, plan_, mu, P, transfer_node.outputs["Color"], base_color, at, frame)
     suns = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)
     if plan_.env is not None:
@@ -488,6 +476,53 @@ def build(tree, plan_, transfer_node, emission, base_color, meta):
         color = _vmath(tree, 'ADD', color, hl, loc=at(2300, -900 - 200 * s), parent=frame)
     tree.links.new(color, emission.inputs["Color"])
     return frame
+
+
+def _direction(tree, N, R, t, loc, frame):
+    """normalize(n + t (R - n)) with t a socket."""
+    x, y = loc
+    return _vmath(tree, 'NORMALIZE', _vmath(tree, 'MULTIPLY_ADD', _vmath(tree, 'SUBTRACT', R, N, loc=(x, y),
+                                                                         parent=frame), t, N, loc=(x + 100, y),
+                                           parent=frame), loc=(x + 200, y), parent=frame)
+
+
+def _sh_radiance(tree, plan_, N, R, mu, at, frame):
+    """P = sum_j sum_l g_l^j(mu) sum_m L_lm y_lm(d_j): ``plan_.lobes`` instances of the shared radiance group, each at
+    its direction d_j = normalize(n + t_j(mu) (R - n)) (``ggx.MultiLobe``; g_0^j = 1/J, so each instance gets
+    J g_l^j and its output is scaled by 1/J)."""
+    ml = ggx.multi_lobe(plan_.roughness, plan_.order, plan_.lobes)
+    J = ml.count
+    P = None
+    for j in range(J):
+        y = 200 + 400 * j
+        d = _direction(tree, N, R, _poly(tree, mu, ml.t_poly[j], loc=at(-400, y), parent=frame), at(-250, y), frame)
+        rad = tree.nodes.new('ShaderNodeGroup')
+        rad.name = "PRT Glossy Radiance" + (f" {j + 1}" if j else "")
+        rad.parent, rad.location = frame, at(-100, y)
+        rad.node_tree = ensure_radiance_group(plan_.order)
+        tree.links.new(d, rad.inputs["Reflection"])
+        for l in range(1, plan_.order):
+            g = _poly(tree, mu, J * ml.g_poly[j, l], loc=at(-400, y + 40 + 40 * l), parent=frame)
+            tree.links.new(g, rad.inputs[f"g{l}"])
+        term = rad.outputs["Radiance"] if J == 1 else \
+            _vmath(tree, 'SCALE', rad.outputs["Radiance"], 1.0 / J, loc=at(0, y), parent=frame)
+        P = term if P is None else _vmath(tree, 'ADD', P, term, loc=at(50, y), parent=frame)
+    return P
+
+
+def _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame):
+    """The specular occlusion socket: one zonal lobe about the mean direction (``ggx.view_lobe``)."""
+    order_o = occlusion_order(order_t)
+    polys = ggx.view_lobe(plan_.roughness, max(order_o, 2)).polynomials(POLY_DEGREE, MU_MIN)
+    d = _direction(tree, N, R, _poly(tree, mu, polys["t"], loc=at(-400, -200), parent=frame), at(-250, -200), frame)
+    occ = tree.nodes.new('ShaderNodeGroup')
+    occ.node_tree = ensure_occlusion_group(order_o, channels, order_t)
+    occ.name, occ.parent, occ.location = "PRT Specular Occlusion", frame, at(-100, -200)
+    tree.links.new(d, occ.inputs["Reflection"])
+    tree.links.new(N, occ.inputs["Normal"])
+    for l in range(1, order_o):
+        tree.links.new(_poly(tree, mu, polys[f"g{l}"], loc=at(-400, -240 - 40 * l), parent=frame), occ.inputs[f"g{l}"])
+    return occ.outputs["Occlusion"]
 
 
 def _flat_value(tree, k, channels, loc, frame):
@@ -661,9 +696,15 @@ def summary(objects):
                   and n.node_tree is not None}
         shared = sum(_group_size(bpy.data.node_groups[g]) for g in groups)
         textures = sum(1 for g in groups if g.startswith("PRT Environment"))
+        lobes = sum(1 for n in mat.node_tree.nodes if n.parent == frame and n.name.startswith("PRT Glossy Radiance"))
         parts.append(f"'{mat.name}' {own} nodes + {shared} in shared groups, "
-                     + (f"{textures} texture{'s' if textures > 1 else ''}" if textures else "no textures"))
+                     + (f"{textures} texture{'s' if textures > 1 else ''}" if textures else
+                        f"{_lobes_text(lobes)} (the SH basis evaluated {lobes}x), no textures"))
     return "; glossy: " + ", ".join(parts)
+
+
+def _lobes_text(count):
+    return f"{count} zonal lobe{'s' if count != 1 else ''}"
 
 
 def _group_size(group):

@@ -413,3 +413,176 @@ def view_lobe(roughness, order):
 def lobe_direction(n, R, t):
     d = n + t * (R - n)
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The oblique lobe as a sum of zonal lobes spread in the plane of n and v
+
+NATURAL_SPECTRUM = 2.0        # natural lighting: band power falls as (l + 1)^-2 (per coefficient / (2l + 1))
+_T_RANGE = (-0.3, 1.8)        # lobe directions n + t (R - n) searched over this range of t
+_RIDGE = 1e-6
+
+
+def natural_spectrum(order, exponent=NATURAL_SPECTRUM):
+    """Expected power per SH coefficient of band l (l < order) of natural lighting, (l + 1)^-exponent / (2l + 1)."""
+    l = np.arange(order)
+    return (1.0 + l) ** -exponent / (2 * l + 1)
+
+
+def _view_samples(alpha, mu):
+    """Directions (K, 3) and normalized weights (K,) of the lobe f cos for v = (sin, 0, cos), n = +Z (F = 1)."""
+    _, wxi, ch = _xi_nodes(alpha, 1.0, _NXI)
+    phi = (np.arange(_NPHI) + 0.5) * (2.0 * np.pi / _NPHI)
+    s_h = np.sqrt(np.maximum(1.0 - ch * ch, 0.0))
+    h = np.stack([s_h[:, None] * np.cos(phi), s_h[:, None] * np.sin(phi),
+                  np.broadcast_to(ch[:, None], (len(ch), _NPHI))], -1)
+    v = np.array([np.sqrt(1.0 - mu * mu), 0.0, mu])
+    vh = h @ v
+    l = 2.0 * vh[..., None] * h - v
+    ok = (vh > 0) & (l[..., 2] > 0)
+    g2 = 1.0 / (1.0 + smith_lambda(mu, alpha) + smith_lambda(np.where(ok, l[..., 2], 1.0), alpha))
+    w = (g2 * vh / (mu * h[..., 2]) * wxi[:, None])[ok]
+    return l[ok], w / w.sum()
+
+
+def view_projection(roughness, mu, order):
+    """F_lm (order**2,): the SH projection of the normalized lobe for view cosine mu, n = +Z, v in the XZ plane."""
+    return _view_projection_cached(round(check_roughness(roughness), 6), float(mu), int(order)).copy()
+
+
+@functools.lru_cache(maxsize=512)
+def _view_projection_cached(roughness, mu, order):
+    from .basis import basis
+    l, w = _view_samples(roughness ** 2, mu)
+    return w @ basis(l, order)
+
+
+def lobe_directions(mu, t):
+    """normalize(n + t (R - n)) for n = +Z and R = (-sin, 0, mu), t of any shape: (..., 3)."""
+    t = np.asarray(t, dtype=np.float64)
+    s = np.sqrt(1.0 - mu * mu)
+    d = np.stack([-t * s, np.zeros_like(t), 1.0 - t * (1.0 - mu)], -1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def fit_band_factors(F, Y, order):
+    """Least-squares g (..., J, order) of J zonal lobes whose basis rows at their directions are Y (..., J, order**2)
+    against the lobe projection F (order**2,), band by band (g_0 = 1/J each), and the squared residual per band."""
+    J = Y.shape[-2]
+    g = np.zeros(Y.shape[:-2] + (J, order))
+    res = np.zeros(Y.shape[:-2] + (order,))
+    for l in range(order):
+        sl = slice(l * l, (l + 1) ** 2)
+        A, f = Y[..., sl], F[sl]
+        if l == 0:
+            g[..., 0] = 1.0 / J
+        else:
+            M = A @ np.swapaxes(A, -1, -2) + _RIDGE * np.eye(J)
+            g[..., l] = np.linalg.solve(M, (A @ f)[..., None])[..., 0]
+        r = f - np.einsum('...j,...jm->...m', g[..., l], A)
+        res[..., l] = (r * r).sum(-1)
+    return g, res
+
+
+def _t_combos(grid, count):
+    import itertools
+    return np.array([c for c in itertools.product(grid, repeat=count)
+                     if all(c[i] < c[i + 1] for i in range(count - 1))])
+
+
+def _fit_directions(F, mu, order, count, spectrum):
+    """The t_j (count,) minimizing the spectrum-weighted residual against the lobe projection F at one view cosine:
+    a coarse grid, then finer."""
+    from .basis import basis
+    best = None
+    import itertools
+    for step, combos in ((0.1, None), (0.02, 0), (0.004, 0)):
+        if combos is None:
+            combos = _t_combos(np.arange(_T_RANGE[0], _T_RANGE[1] + 1e-9, step), count)
+        else:
+            combos = best[None] + np.array(list(itertools.product(np.arange(-5, 6) * step, repeat=count)))
+            combos = combos[np.all(np.diff(combos, axis=1) > 0, axis=1)]
+        Y = basis(lobe_directions(mu, combos.ravel()), order).reshape(len(combos), count, -1)
+        _, res = fit_band_factors(F, Y, order)
+        best = combos[np.argmin(res @ spectrum)]
+    return best
+
+
+class MultiLobe:
+    """``count`` zonal lobes about d_j = normalize(n + t_j(mu) (R - n)) with band factors g_l^j(mu), fitted per view
+    cosine to the lobe's SH projection weighted by the natural lighting spectrum; their sum replaces the lobe:
+    P = sum_j sum_l g_l^j sum_m L_lm y_lm(d_j). t_j and g_l^j are degree-``degree`` polynomials in mu on
+    [mu_min, 1] (what the nodes evaluate); ``error(mu)`` is the weighted relative residual of those polynomials."""
+
+    def __init__(self, roughness, order, count, degree=6, mu_min=0.05):
+        self.roughness = check_roughness(roughness)
+        self.order, self.count, self.degree, self.mu_min = int(order), int(count), int(degree), float(mu_min)
+        self.spectrum = natural_spectrum(self.order)
+        self.mu = np.linspace(0.0, 1.0, 33) ** 1.5 * (0.999 - mu_min) + mu_min
+        P = np.polynomial.polynomial
+        t = np.array([_fit_directions(self.projection(m), m, self.order, self.count, self.spectrum) for m in self.mu])
+        self.t_poly = [P.polyfit(self.mu, t[:, j], self.degree) for j in range(self.count)]
+        g = np.array([self._solve(m)[0] for m in self.mu])            # band factors at the polynomial directions
+        self.g_poly = np.array([[P.polyfit(self.mu, g[:, j, l], self.degree) for l in range(self.order)]
+                                for j in range(self.count)])
+
+    def projection(self, mu):
+        """The lobe's projection F_lm at a view cosine (:func:`view_projection`)."""
+        return view_projection(self.roughness, mu, self.order)
+
+    def _solve(self, mu):
+        from .basis import basis
+        F = self.projection(mu)
+        Y = basis(lobe_directions(mu, self.t(mu)), self.order)
+        g, res = fit_band_factors(F, Y, self.order)
+        bands = np.repeat(np.arange(self.order), 2 * np.arange(self.order) + 1)
+        return g, float(res @ self.spectrum), float((F * F) @ self.spectrum[bands])
+
+    def t(self, mu):
+        """t_j (count,) at one view cosine."""
+        m = max(float(mu), self.mu_min)
+        return np.array([np.polynomial.polynomial.polyval(m, c) for c in self.t_poly])
+
+    def g(self, mu):
+        """g_l^j (count, order) at one view cosine (from the polynomials)."""
+        m = max(float(mu), self.mu_min)
+        return np.polynomial.polynomial.polyval(m, self.g_poly.transpose(2, 0, 1))
+
+    def coefficients(self, mu):
+        """The model's SH coefficients (order**2,) in the frame of :func:`view_projection`."""
+        from .basis import basis
+        bands = np.repeat(np.arange(self.order), 2 * np.arange(self.order) + 1)
+        Y = basis(lobe_directions(mu, self.t(mu)), self.order)
+        return np.einsum('jm,jm->m', self.g(mu)[:, bands], Y)
+
+    def error(self, mu):
+        """Spectrum-weighted relative RMS of the model against the lobe's projection at a view cosine."""
+        F = self.projection(mu)
+        d = F - self.coefficients(mu)
+        bands = np.repeat(np.arange(self.order), 2 * np.arange(self.order) + 1)
+        return float(np.sqrt((d * d) @ self.spectrum[bands] / ((F * F) @ self.spectrum[bands])))
+
+    def mean_error(self):
+        """RMS of :meth:`error` over a sphere's pixels seen head on (view cosines weighted by mu)."""
+        x, w = _gauss(12)
+        m = 0.5 * (x + 1.0) * (1.0 - self.mu_min) + self.mu_min
+        e = np.array([self.error(v) for v in m])
+        return float(np.sqrt(np.sum(w * m * e * e) / np.sum(w * m)))
+
+
+@functools.lru_cache(maxsize=32)
+def _multi_lobe_cached(roughness, order, count):
+    return MultiLobe(roughness, order, count)
+
+
+def multi_lobe(roughness, order, count):
+    """The (cached) :class:`MultiLobe` of a roughness, SH order and number of lobes."""
+    return _multi_lobe_cached(round(check_roughness(roughness), 6), int(order), int(count))
+
+
+def lobe_count(roughness, order, budget, max_count=2):
+    """The fewest zonal lobes (up to ``max_count``) whose :meth:`MultiLobe.mean_error` is within ``budget``."""
+    for count in range(1, max_count):
+        if multi_lobe(roughness, order, count).mean_error() <= budget:
+            return count
+    return max_count
