@@ -37,10 +37,11 @@ from .. import sh
 from ..sh import ggx
 from . import envmap, lighting, nodes, transfer
 
-MAX_ORDER = 8             # highest SH order evaluated in nodes (64 coefficients: ~470 nodes in the shared groups)
+MAX_ORDER = 10            # highest SH order evaluated in nodes, where the lighting holds it (100 coefficients)
+ADVISED_ORDER = 8         # the lighting order messages advise (64 coefficients: ~470 nodes in the shared groups)
 ORDER_BUDGET = 0.01       # relative RMS truncation error of P(R) that picks the order
 SHARP_TAIL = 0.5          # lobes losing more than this (flat lighting spectrum) to truncation are widened
-TAIL_NOTE = 0.05          # lighting with fewer than MAX_ORDER bands: say so when the lobe loses more than this
+TAIL_NOTE = 0.05          # lighting with fewer than ADVISED_ORDER bands: say so when the lobe loses more than this
 MU_MIN = 0.05             # view cosines below this use the value at MU_MIN (the fits cover [MU_MIN, 1])
 POLY_DEGREE = 6
 OCCLUSION_MAX_ORDER = 5   # specular occlusion reads at most this order of the shadowed transfer
@@ -70,7 +71,8 @@ class Plan:
 
     @property
     def key(self):
-        return f":g{self.order}r{self.roughness:.3f}" + ("e" if self.env is not None else f"x{self.lobes}")
+        lobes = "" if self.env is not None else f"x{self.lobes}"
+        return f":g{self.order}{lobes}r{self.roughness:.3f}" + ("e" if self.env is not None else "")
 
 
 def _value(inputs, name, default):
@@ -112,10 +114,10 @@ def _fmt(v):
 def plan(name, bsdf, coeffs, env=None, suns=0):
     """The glossy plan for a material whose surface BSDF is ``bsdf`` under the lighting ``coeffs`` ((n*n, 3) or None).
 
-    ``env`` (an ``envmap.Environment`` of the world's HDRI, or None): a lobe whose order-``MAX_ORDER`` SH loses more
-    than ``ENV_BAR`` of its prefiltered radiance (predicted from the HDRI's order-24 projection) reads the HDRI
-    prefiltered at its roughness instead; with split ``suns`` (a count; their exact highlights carry the sharp part)
-    only lobes sharper than order 8 holds do. Returns (Plan or None, notes): None when there is no specular lobe."""
+    ``env`` (an ``envmap.Environment`` of the world's HDRI, or None): a lobe whose SH (order ``ADVISED_ORDER``, or
+    the lighting's up to ``MAX_ORDER`` where it holds more) loses more than ``ENV_BAR`` of its prefiltered radiance
+    (predicted from the HDRI's order-24 projection) reads the HDRI prefiltered at its roughness instead; with split
+    ``suns`` (a count; their exact highlights carry the sharp part) only lobes sharper than that order holds do. Returns (Plan or None, notes): None when there is no specular lobe."""
     if bsdf is not None and bsdf.bl_idname == 'ShaderNodeBsdfDiffuse':
         return None, []                    # diffuse is exactly what the PRT transfer shades
     if bsdf is None or bsdf.bl_idname != 'ShaderNodeBsdfPrincipled':
@@ -125,26 +127,27 @@ def plan(name, bsdf, coeffs, env=None, suns=0):
         return None, []
     notes = _unsupported_notes(name, bsdf)
     n_light = 0 if coeffs is None else int(round(math.sqrt(coeffs.shape[0])))
-    order = MAX_ORDER if coeffs is None else max(1, min(MAX_ORDER, n_light))
+    order = ADVISED_ORDER if coeffs is None else max(1, min(MAX_ORDER, n_light))
     r_in = float(np.clip(_value(bsdf.inputs, "Roughness", 0.5), 0.0, 1.0))
-    if env is not None and needs_image(env, r_in, bool(suns)):
+    if env is not None and needs_image(env, r_in, bool(suns), max(order, ADVISED_ORDER)):
         return _image_plan(name, bsdf, order, r_in, notes, env)
     r = sharpest_roughness(order)
     if r_in >= r:
         r = r_in
     else:
         notes.append(f"'{name}': Roughness {r_in:.2f} is sharper than order-{order} SH lighting holds: shaded as "
-                     f"roughness {r:.2f}" + (f" (convert the world at order {MAX_ORDER} for down to "
-                                            f"{sharpest_roughness(MAX_ORDER):.2f})" if order < MAX_ORDER else ""))
+                     f"roughness {r:.2f}" + (f" (convert the world at order {ADVISED_ORDER} for down to "
+                                            f"{sharpest_roughness(ADVISED_ORDER):.2f})"
+                                            if order < ADVISED_ORDER else ""))
     if coeffs is not None:
         err = ggx.truncation_error(coeffs, r, range(1, order + 1))
         held = np.nonzero(err <= ORDER_BUDGET)[0]
         order = 1 + int(held[0]) if len(held) else order          # fewer bands may hold this lobe already
         missing = _lobe_tail(r, n_light)
-        if n_light < MAX_ORDER and missing > TAIL_NOTE:
+        if n_light < ADVISED_ORDER and missing > TAIL_NOTE:
             notes.append(f"'{name}': the lighting has only {n_light} SH bands, too few for roughness {r:.2f} "
                          f"(up to {100 * missing:.0f}% of its reflection detail is lost): convert the world at "
-                         f"order {MAX_ORDER}")
+                         f"order {ADVISED_ORDER}")
     r = round(r, 3)
     return Plan(bsdf, order, r, notes, lobes=ggx.lobe_count(r, order, LOBE_BUDGET, MAX_LOBES)), notes
 
@@ -155,13 +158,13 @@ def environment(scene):
     return env if env is not None and env.name == lighting.lighting_source(scene) else None
 
 
-def needs_image(env, roughness, split_suns=False):
-    """True when order-``MAX_ORDER`` SH of ``env`` loses more than ``ENV_BAR`` of the lobe's prefiltered radiance
-    (with split suns: when the lobe is sharper than order ``MAX_ORDER`` holds at all)."""
+def needs_image(env, roughness, split_suns=False, order=ADVISED_ORDER):
+    """True when order-``order`` SH of ``env`` loses more than ``ENV_BAR`` of the lobe's prefiltered radiance
+    (with split suns: when the lobe is sharper than order ``order`` holds at all)."""
     if split_suns:
-        return roughness < sharpest_roughness(MAX_ORDER)
+        return roughness < sharpest_roughness(order)
     r = max(roughness, ENV_MIN_ROUGHNESS)
-    return float(ggx.truncation_error(env.coeffs(), r, [MAX_ORDER])[0]) > ENV_BAR
+    return float(ggx.truncation_error(env.coeffs(), r, [order])[0]) > ENV_BAR
 
 
 def _image_plan(name, bsdf, order, r_in, notes, env):

@@ -1,9 +1,9 @@
 """Glossy PRT shading against Cycles, per roughness (the README's table; ~10 minutes on 2 cores).
 
     .venv/bpy-5.0.1/bin/python bench/bench_glossy.py [--hdri sunset] [--roughness 0.2,0.3,...] [--samples 256]
-        [--materials metal,dielectric]
+        [--materials metal,dielectric] [--order 8]
 
-An isolated smooth UV sphere (48x24) under an HDRI converted at order 8, a metal (Base Color 0.9, 0.6, 0.3) and the
+An isolated smooth UV sphere (48x24) under an HDRI converted at order 8 (``--order``), a metal (Base Color 0.9, 0.6, 0.3) and the
 default grey dielectric (0.8) per roughness. Reference: Cycles rendering the real Principled BSDF (48x48 px, pixel
 centres, no denoising). PRT: unshadowed order-3 transfer, ``setup_shading(glossy=True)``, rendered by Cycles (emission,
 1 sample). Error: relative RMS over the sphere's pixels; the reference's own noise (two seeds) is printed with it.
@@ -40,7 +40,7 @@ class Bench(tg.GlossyCase):
 def material_cost(mat, meta):
     """(SH order or "image", own nodes, shared nodes, attributes, textures) of a glossy PRT material."""
     layout = mat[harness.addon_module("bake.shading").LAYOUT_KEY]
-    plan_order = int(layout.split(":g")[1].split("r")[0])
+    plan_order = int(layout.split(":g")[1].split("r")[0].split("x")[0])
     rad = mat.node_tree.nodes["PRT Glossy Radiance"].node_tree
     if layout.endswith("e"):
         shared = len(rad.nodes) + G.cost(plan_order, int(meta["order"]), int(meta["channels"]), meta["mode"]) - \
@@ -48,13 +48,13 @@ def material_cost(mat, meta):
         kind, textures = "image", 1
     else:
         shared = G.cost(plan_order, int(meta["order"]), int(meta["channels"]), meta["mode"])
-        kind, textures = plan_order, 0
+        kind, textures = f"{plan_order} ({layout.split('x')[1].split('r')[0]} lobes)", 0
     return kind, len(mat.node_tree.nodes), shared, int(meta["count"]), textures
 
 
-def one(b, hdri, inputs, samples):
+def one(b, hdri, inputs, samples, order=8):
     b.setUp()
-    obj = b.sphere(hdri, b.material(**inputs))
+    obj = b.sphere(hdri, b.material(**inputs), order)
     t0 = time.perf_counter()
     ref = b.render(f"b_{hdri}_ref", samples)
     t_ref = time.perf_counter() - t0
@@ -80,10 +80,11 @@ def main():
     ap.add_argument("--roughness", default="0.2,0.3,0.4,0.5,0.6,0.7,0.8,1.0")
     ap.add_argument("--samples", type=int, default=256)
     ap.add_argument("--materials", default="metal,dielectric")
+    ap.add_argument("--order", type=int, default=8)
     args = ap.parse_args([a for a in sys.argv[1:] if a != "--"])
     b = Bench()
     Bench.setUpClass()
-    print(f"HDRI {args.hdri}, lighting order 8, Cycles reference {args.samples} spp, {tg.RES}x{tg.RES} px")
+    print(f"HDRI {args.hdri}, lighting order {args.order}, Cycles reference {args.samples} spp, {tg.RES}x{tg.RES} px")
     print("| roughness | material | PRT vs Cycles | Cycles noise | SH order | nodes (material + shared) | "
           "attributes | textures | setup s | PRT render s | Cycles render s |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
@@ -92,7 +93,7 @@ def main():
             if name not in args.materials.split(","):
                 continue
             inputs = dict(base, Roughness=r)
-            e, noise, t_ref, t_setup, t_prt, (order, own, shared, attrs, tex) = one(b, args.hdri, inputs, args.samples)
+            e, noise, t_ref, t_setup, t_prt, (order, own, shared, attrs, tex) = one(b, args.hdri, inputs, args.samples, args.order)
             print(f"| {r:.1f} | {name} | {100 * e:.1f}% | {100 * noise:.1f}% | {order} | {own} + {shared} | "
                   f"{attrs} | {tex} | {t_setup:.2f} | {t_prt:.1f} | {t_ref:.1f} |", flush=True)
 

@@ -137,6 +137,46 @@ class TestLobe(unittest.TestCase):
         ref = sh.basis(d, 6) @ (ggx.lobe_band_factors(0.5, 6)[bands, None] * L)
         self.assertLess(np.abs(out.reshape(-1, 3) - ref).max(), 5e-3 * np.abs(L).max())
 
+    def test_view_projection_against_brute_force(self):
+        """F_lm of the oblique lobe (xi quadrature) equal the SH projection of f cos on 400k sphere points."""
+        l, w = sphere_points(400000)
+        for r, mu in ((0.5, 0.3), (0.3, 0.8)):
+            v = view(mu)
+            f = ggx.brdf_cos(np.broadcast_to(v, l.shape), l, self.N, r)
+            ref = sh.project_samples(l, f, w, 6)
+            np.testing.assert_allclose(ggx.view_projection(r, mu, 6), ref / (ref[0] / sh.basis(self.N[None], 1)[0, 0]),
+                                       atol=2e-3)
+
+    def test_two_zonal_lobes_match_the_oblique_lobe(self):
+        """Prefiltered radiance at oblique views: the lobe integrated against random band-limited lighting with a
+        natural spectrum (200k points) against one zonal lobe about the mean direction (``view_lobe``), the fitted
+        single lobe and the fitted pair (``multi_lobe``): the pair is several times closer."""
+        rng = np.random.default_rng(11)
+        order = 8
+        bands = np.repeat(np.arange(order), 2 * np.arange(order) + 1)
+        L = rng.normal(size=(order * order, 16)) * np.sqrt(ggx.natural_spectrum(order))[bands, None]
+        l, w = sphere_points(200000)
+        env = sh.basis(l, order) @ L
+        r = 0.5
+        for mu in (0.2, 0.5):
+            v = view(mu)
+            lobe = ggx.brdf_cos(np.broadcast_to(v, l.shape), l, self.N, r) * w
+            ref = lobe @ env / lobe.sum()
+            R = np.array([-v[0], 0.0, mu])
+            t, g = ggx.view_lobe(r, order).at(mu)
+            mean_dir = sh.basis(ggx.lobe_direction(self.N, R, t)[None], order)[0] * g[bands] @ L
+            errs = [np.sqrt(np.mean((mean_dir - ref) ** 2) / np.mean(ref ** 2))]
+            for count in (1, 2):
+                c = ggx.multi_lobe(r, order, count).coefficients(mu)
+                errs.append(np.sqrt(np.mean((c @ L - ref) ** 2) / np.mean(ref ** 2)))
+            print(f"mu {mu}: mean-direction lobe {100 * errs[0]:.2f}%, 1 fitted {100 * errs[1]:.2f}%, "
+                  f"2 fitted {100 * errs[2]:.2f}%")
+            self.assertGreater(errs[0], 0.03)
+            self.assertLess(errs[2], 0.25 * errs[0])
+            self.assertLess(errs[2], 0.015)
+        self.assertEqual(ggx.lobe_count(0.5, order, 0.01), 2)
+        self.assertEqual(ggx.lobe_count(1.0, order, 0.01), 1)
+
     def test_bad_roughness(self):
         for bad in (0.0, -1.0, 1.5, float("nan")):
             with self.assertRaises(ValueError):
@@ -213,9 +253,9 @@ class GlossyCase(unittest.TestCase):
         self.bpy.ops.render.render(write_still=True)
         return sh.read_exr(path)
 
-    def sphere(self, hdri, mat):
+    def sphere(self, hdri, mat, order=8):
         bpy = self.bpy
-        self.assertEqual(bpy.ops.prt.load_hdri(filepath=os.path.join(HDRI, hdri + ".exr"), order=8), {'FINISHED'})
+        self.assertEqual(bpy.ops.prt.load_hdri(filepath=os.path.join(HDRI, hdri + ".exr"), order=order), {'FINISHED'})
         obj = self.sup.uv_sphere("ball", segments=48, rings=24, mat=mat)
         for poly in obj.data.polygons:
             poly.use_smooth = True
@@ -241,30 +281,42 @@ DIELECTRIC = dict(Roughness=0.4, Base_Color=(0.8, 0.8, 0.8, 1.0))
 class TestSphere(GlossyCase):
     """Isolated sphere: the PRT material (order-8 lighting) against Cycles' render of the real Principled BSDF."""
 
-    def compare(self, hdri, inputs, bound, samples, eevee=False):
-        obj = self.sphere(hdri, self.material(**inputs))
+    def compare(self, hdri, inputs, bound, samples, eevee=False, order=8, lobes=None):
+        obj = self.sphere(hdri, self.material(**inputs), order)
         ref = self.render(f"{hdri}_ref", samples)
         self.prt_shade(obj)
+        if lobes is not None:
+            nodes = obj.material_slots[0].material.node_tree.nodes
+            self.assertEqual(sum(n.name.startswith("PRT Glossy Radiance") for n in nodes), lobes)
         prt = self.render(f"{hdri}_prt", 1)
         mask = (ref[..., 3] > 0.999) & (prt[..., 3] > 0.999)
         self.assertGreater(mask.sum(), 0.6 * np.pi / 4 * RES * RES)
         e = rel_rms(prt[mask][:, :3], ref[mask][:, :3])
-        print(f"{hdri} {inputs}: PRT glossy vs Cycles {100 * e:.1f}%")
+        print(f"{hdri} order {order} {inputs}: PRT glossy vs Cycles {100 * e:.1f}%")
         self.assertLess(e, bound)
         if eevee:
             ee = self.render(f"{hdri}_eevee", 1, eevee_engine(self.bpy))
             m2 = mask & (ee[..., 3] > 0.999)
             e2 = rel_rms(ee[m2][:, :3], ref[m2][:, :3])
-            print(f"{hdri} {inputs}: Eevee PRT glossy vs Cycles {100 * e2:.1f}%")
+            print(f"{hdri} order {order} {inputs}: Eevee PRT glossy vs Cycles {100 * e2:.1f}%")
             self.assertLess(e2, bound)
 
     def test_rough_metal(self):
-        """Roughness 0.5 metal under a smooth sky: 6.1% measured (the bar is 6%; Cycles and Eevee renders of the PRT material)."""
-        self.compare("sunset", METAL, 0.065, 512, eevee=True)
+        """Roughness 0.5 metal under a smooth sky, order-8 lighting: two zonal lobes, 4.1% (Cycles) / 4.2% (Eevee
+        render of the PRT material); one zonal lobe about the mean direction was 6.1% / 6.2%."""
+        self.compare("sunset", METAL, 0.06, 512, eevee=True, lobes=2)
+
+    def test_rough_metal_sharper_hdris(self):
+        """forest and city hold more than order 8 keeps (their order-8 truncation alone is 4.9% / 6.0% of this lobe
+        in numpy): with order-10 lighting the metal is within 6% (Cycles; Eevee for city)."""
+        for hdri in ("forest", "city"):
+            with self.subTest(hdri=hdri):
+                self.setUp()
+                self.compare(hdri, METAL, 0.06, 512, eevee=hdri == "city", order=10, lobes=2)
 
     def test_default_dielectric(self):
-        """The default grey dielectric at roughness 0.4 within 4%."""
-        for hdri in ("sunset", "forest"):
+        """The default grey dielectric at roughness 0.4 within 4% on three HDRIs (order-8 lighting)."""
+        for hdri in ("sunset", "forest", "city"):
             with self.subTest(hdri=hdri):
                 self.setUp()
                 self.compare(hdri, DIELECTRIC, 0.04, 256)
