@@ -9,8 +9,9 @@ in step with the lighting), then the world's own Mapping lookup, an Environment 
 strength times ``scene.prt.strength``.
 
 Only Environment Texture worlds (``world.analyze`` kind ``IMAGE``) have an image to prefilter; other worlds keep SH.
-The image is built from the world as it is at setup time: after loading another HDRI run Setup Shading again
-(rotation and strength stay live); the image and the group are refilled in place, so the materials need no rebuild.
+The image is built from the world's HDRI; converting new lighting from another HDRI (``glossy.refresh_images``,
+called by Convert World and Load HDRI) or Setup Shading refills the image and the group in place, so the materials
+need no rebuild (rotation and strength stay live).
 """
 
 import bpy
@@ -25,6 +26,7 @@ KEY = "prt_env"
 VERSION = 1
 SOURCE_WIDTH = 1024       # the HDRI is box-averaged to this before prefiltering (lobes >= roughness 0.1 need no more)
 DECISION_ORDER = 24       # SH order of the world projection that predicts what order 8 loses
+ROUGHNESS_KEY = "prt_roughness"     # on each environment group: the roughness its image is prefiltered at
 
 
 class Environment:
@@ -119,6 +121,7 @@ def ensure_group(env, roughness, scene):
     g.links.new(tex.outputs["Color"], mul.inputs[0])
     g.links.new(mul.outputs["Vector"], gout.inputs[0])
     g[KEY], g["lookup"], g[nodes.ENV_SCALE_KEY] = img[KEY], _lookup_tag(env), [float(s) for s in env.scale]
+    g[ROUGHNESS_KEY] = float(roughness)
     for i, n in enumerate((gin, rot, tex, mul, gout)):
         n.location = (200 * i, 0)
     nodes.set_environment_rotation(scene)
@@ -141,6 +144,11 @@ def _apply_lookup(g, vec, lookup):
         g.links.new(vec, dot.inputs[0])
         g.links.new(dot.outputs["Value"], comb.inputs[i])
     return comb.outputs[0]
+
+
+def groups():
+    """The shared environment groups in the file (each reads one prefiltered image)."""
+    return [g for g in bpy.data.node_groups if g.get(KEY) is not None and g.get(ROUGHNESS_KEY) is not None]
 
 
 def cost(roughness):

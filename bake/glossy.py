@@ -7,19 +7,22 @@ Per pixel (v = Geometry Incoming, n = Geometry Normal, R = 2 (n.v) n - v, mu = n
           + (1 - metallic) * (S_diel P(R) occ + (1 - max_rgb S_diel) * albedo * diffuse lighting)
           + per split sun: flux * pi * sun transfer * GGX f(v, s) (energy preserving)
 
-- P(R) = sum_l g_l sum_m L_lm y_lm(R): the SH lighting ("PRT Lighting", shared, so rotation, a new HDRI and daytime
-  keys relight the glossy part too) convolved with the GGX lobe's zonal band factors g_l (``sh.ggx``); the SH basis is
-  evaluated in nodes ("PRT SH Basis o<n>", shared).
+- P = sum_j sum_l g_l^j(mu) sum_m L_lm y_lm(d_j): the SH lighting ("PRT Lighting", shared, so rotation, a new HDRI
+  and daytime keys relight the glossy part too) seen through one or two zonal lobes about d_j = normalize(n + t_j(mu)
+  (R - n)) whose directions and band factors are fitted per view cosine to the oblique GGX lobe (``ggx.MultiLobe``;
+  ``LOBE_BUDGET`` picks the count); the SH basis is evaluated in nodes once per lobe ("PRT SH Basis o<n>", shared).
 - S(mu) = (f0 A(mu) + B(mu)) (1 + Fms M(mu)): the split-sum environment BRDF with Cycles' multiscatter energy
   preservation, A, B, M as degree-6 polynomials in mu (metals: Schlick with f0 = Base Color; dielectrics: the exact
   Fresnel of the IOR after Specular IOR Level, times Specular Tint). The diffuse part under the dielectric is
   attenuated by the layer's albedo as in Cycles.
-- occ: specular occlusion from the baked shadowed transfer T: the lobe-weighted visible fraction about R,
-  sum_l g_l sum_m T_lm y_lm(R) / sum_l g_l (A_l / pi) (2l+1)/(4 pi) P_l(n.R), clamped to [0, 1]: exactly 1 where
+- occ: specular occlusion from the baked shadowed transfer T: the lobe-weighted visible fraction about the lobe's
+  mean direction (one zonal lobe, ``ggx.view_lobe``),
+  sum_l g_l sum_m T_lm y_lm(d) / sum_l g_l (A_l / pi) (2l+1)/(4 pi) P_l(n.d), clamped to [0, 1]: exactly 1 where
   nothing is occluded (the bake's control variate makes T the analytic cosine there).
 - Sharp lobes (``needs_image``: the HDRI's order-8 truncation error of P above ``ENV_BAR``) read P(R) from the HDRI
   prefiltered at their roughness instead (``bake.envmap``: one shared image group per roughness, 1 texture), with
   the same split-sum BRDF and specular occlusion; split suns are then not added (the image holds them).
+  Converting new lighting from another HDRI refills those images in place (``refresh_images``); daytime keys do not.
 - The specular occlusion reads at most order ``OCCLUSION_MAX_ORDER`` of the transfer (Cycles' SVM stack).
 - The SH order of P is the lowest (up to ``MAX_ORDER`` and the stored lighting order) whose predicted truncation error
   of P is under ``ORDER_BUDGET``; roughness below what that order holds (``sharpest_roughness``) is shaded as the nearest
@@ -156,6 +159,29 @@ def environment(scene):
     """The world's HDRI as an ``envmap.Environment`` when the scene's SH lighting was converted from it, else None."""
     env = envmap.environment(scene)
     return env if env is not None and env.name == lighting.lighting_source(scene) else None
+
+
+def refresh_images(scene):
+    """After new lighting: refill the prefiltered images the glossy materials read from the world's HDRI, in place.
+    Returns a sentence for the operator's report ("" when no material reads one)."""
+    found = envmap.groups()
+    if not found:
+        return ""
+    n = f"{len(found)} prefiltered environment image{'s' if len(found) > 1 else ''}"
+    env = environment(scene)
+    if env is None:
+        return (f"{n} of glossy materials still hold the previous HDRI (the new lighting is not an HDRI image): "
+                f"run Set Up Shading again for those materials")
+    for g in found:
+        envmap.ensure_group(env, float(g[envmap.ROUGHNESS_KEY]), scene)
+    return f"Refilled {n} of glossy materials from '{env.name}'"
+
+
+def daytime_note():
+    """What daytime keys leave out of glossy materials ("" when none reads a prefiltered image)."""
+    n = len(envmap.groups())
+    return "" if not n else (f"{n} prefiltered environment image{'s' if n > 1 else ''} of glossy materials hold one "
+                             f"HDRI and do not follow the daytime keys (glossy materials shaded from SH do)")
 
 
 def needs_image(env, roughness, split_suns=False, order=ADVISED_ORDER):

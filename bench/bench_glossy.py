@@ -48,7 +48,8 @@ def material_cost(mat, meta):
         kind, textures = "image", 1
     else:
         shared = G.cost(plan_order, int(meta["order"]), int(meta["channels"]), meta["mode"])
-        kind, textures = f"{plan_order} ({layout.split('x')[1].split('r')[0]} lobes)", 0
+        lobes = int(layout.split('x')[1].split('r')[0])
+        kind, textures = f"{plan_order} ({lobes} lobe{'s' if lobes != 1 else ''})", 0
     return kind, len(mat.node_tree.nodes), shared, int(meta["count"]), textures
 
 

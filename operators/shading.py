@@ -200,8 +200,9 @@ keys), so the animation plays through the day"""
         except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
-        for w in warnings:
-            self.report({'WARNING'}, w)
+        for w in warnings + [glossy.daytime_note()]:
+            if w:
+                self.report({'WARNING'}, w)
         self.report({'INFO'}, f"Keyed {n} time key{'s' if n != 1 else ''} at order {order}")
         return {'FINISHED'}
 

@@ -4,7 +4,7 @@
 import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
-from ..bake import auto, props, schema, world
+from ..bake import auto, glossy, props, schema, world
 from ..bake.errors import PRTError
 from .bake import Undoable, refuse
 
@@ -26,7 +26,15 @@ def _convert(op, context, order, force):
         op.report({'ERROR'}, str(ex))
         return {'CANCELLED'}
     _report_conversion(op, conv, order)
+    _refresh_images(op, scene)
     return {'FINISHED'}
+
+
+def _refresh_images(op, scene):
+    """Glossy materials reading a prefiltered image follow the new lighting's HDRI (or the report says to set up)."""
+    msg = glossy.refresh_images(scene)
+    if msg:
+        op.report({'WARNING'} if "Set Up Shading" in msg else {'INFO'}, msg)
 
 
 def _convert_with(op, context, force):
@@ -53,6 +61,7 @@ def _convert_auto(op, context, order, budget, split_sun):
                f"{100 * conv.predicted_plain:.2f}%)")
     op.report({'INFO'}, f"Converted {conv.source.describe()} to {how} SH in {conv.seconds * 1e3:.0f} ms: predicted "
               f"irradiance error {100 * conv.predicted:.2f}%{sun}")
+    _refresh_images(op, context.scene)
     return {'FINISHED'}
 
 

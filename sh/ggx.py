@@ -14,7 +14,8 @@ Conventions (the Principled BSDF as Cycles renders it, ``intern/cycles/kernel/cl
 * SH lobe: the normalized lobe f cos for a view along the normal is zonal about n = the reflection vector; its
   band factors g_l (g_0 = 1) make the prefiltered radiance P(R) = sum_l g_l sum_m L_lm y_lm(R);
 * split sum: specular radiance ~= P(R) * albedo(mu), albedo(mu) = (f0 A(mu) + B(mu)) (1 + Fms M(mu)),
-  M = (1 - E) / E. Grazing views stretch the real lobe; this model keeps it zonal.
+  M = (1 - E) / E. Grazing views stretch the real lobe in the plane of n and v: :class:`MultiLobe` sums zonal
+  lobes spread in that plane, fitted to the lobe's SH projection under a natural lighting spectrum.
 
 Integrals use Gauss-Legendre quadrature in the GGX sampling variable xi (tan^2 theta_h = alpha^2 xi / (1 - xi)), so
 the peaked distribution becomes a smooth integrand.

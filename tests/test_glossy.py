@@ -373,23 +373,37 @@ class TestPrefiltered(GlossyCase):
 
 
     def test_another_hdri_refills_the_image(self):
-        """Setup Shading after loading another HDRI refills the image and group in place: the reused material
-        reads the new world's prefiltered pixels (their mean equals numpy's prefilter of the new HDRI)."""
+        """Loading another HDRI refills the image and group in place, without Set Up Shading: the material reads the
+        new world's prefiltered pixels (their mean equals numpy's prefilter of the new HDRI); Setup Shading keeps
+        them. Lighting that is not from an image says to set the materials up again."""
         obj = self.sphere("sunset", self.material(**dict(METAL, Roughness=0.25)))
         self.prt_shade(obj)
         group = self.env_group(obj)
         img = next(n for n in group.nodes if n.bl_idname == 'ShaderNodeTexEnvironment').image
+        before = self.pixel_mean(img)
         self.assertEqual(self.bpy.ops.prt.load_hdri(filepath=os.path.join(HDRI, "courtyard.exr"), order=8),
                          {'FINISHED'})
-        self.assertEqual(self.bpy.ops.prt.setup_shading(glossy=True), {'FINISHED'})
-        self.assertIs(self.env_group(obj), group)
-        tex = next(n for n in group.nodes if n.bl_idname == 'ShaderNodeTexEnvironment')
-        self.assertIs(tex.image, img)
+        src = prefilter.box_down(sh.read_exr(os.path.join(HDRI, "courtyard.exr"))[..., :3], 1024)
+        ref = prefilter.prefilter(src, 0.25).reshape(-1, 3).mean(0)
+        self.assertGreater(np.abs(before - ref).max(), 0.05 * ref.max(), "the two HDRIs must differ for this test")
+        for step in ("load_hdri", "setup_shading"):
+            if step == "setup_shading":
+                self.assertEqual(self.bpy.ops.prt.setup_shading(glossy=True), {'FINISHED'})
+            self.assertIs(self.env_group(obj), group)
+            tex = next(n for n in group.nodes if n.bl_idname == 'ShaderNodeTexEnvironment')
+            self.assertIs(tex.image, img)
+            np.testing.assert_allclose(self.pixel_mean(img), ref, rtol=1e-4, err_msg=step)
+        self.assertIn("Refilled 1 prefiltered environment image", self.glossy.refresh_images(self.scene))
+        self.scene.world = self.bpy.data.worlds.new("grey")
+        self.assertEqual(self.bpy.ops.prt.world_to_sh(order=8, force=True), {'FINISHED'})
+        self.assertIn("run Set Up Shading again", self.glossy.refresh_images(self.scene))
+        self.assertIn("do not follow the daytime keys", self.glossy.daytime_note())
+
+    @staticmethod
+    def pixel_mean(img):
         px = np.empty(len(img.pixels), dtype=np.float32)
         img.pixels.foreach_get(px)
-        src = prefilter.box_down(sh.read_exr(os.path.join(HDRI, "courtyard.exr"))[..., :3], 1024)
-        ref = prefilter.prefilter(src, 0.25)
-        np.testing.assert_allclose(px.reshape(-1, 4)[:, :3].mean(0), ref.reshape(-1, 3).mean(0), rtol=1e-4)
+        return px.reshape(-1, 4)[:, :3].mean(0)
 
 
 class TestSplitSun(GlossyCase):

@@ -74,7 +74,7 @@ def cmd_demo(opts, extra):
     return run(py, ["tools/demo.py", *extra])
 
 
-LONG_BENCHES = ("bench_cycles", "bench_room", "bench_relight", "bench_glossy", "bench_scan")
+LONG_BENCHES = ("bench_cycles", "bench_room", "bench_relight", "bench_glossy", "bench_scan", "bench_lobes")
 
 
 def cmd_bench(opts, extra):
