@@ -48,9 +48,9 @@ TAIL_NOTE = 0.05          # lighting with fewer than ADVISED_ORDER bands: say so
 MU_MIN = 0.05             # view cosines below this use the value at MU_MIN (the fits cover [MU_MIN, 1])
 POLY_DEGREE = 6
 OCCLUSION_MAX_ORDER = 5   # specular occlusion reads at most this order of the shadowed transfer
-ENV_BAR = 0.05            # order-8 truncation error of P(R) above which a sharp lobe reads a prefiltered image
+ENV_BAR = 0.05            # SH truncation error of P(R) above which a sharp lobe reads a prefiltered image
 ENV_MIN_ROUGHNESS = 0.1   # the prefiltered images resolve lobes down to this roughness; sharper is shaded as it
-LOBE_BUDGET = 0.01        # spectrum-weighted error of the zonal-lobe sum (ggx.MultiLobe.mean_error) that picks the count
+LOBE_BUDGET = 0.01        # weighted error of the zonal-lobe sum (ggx.MultiLobe.mean_error) that picks the count
 MAX_LOBES = 2             # zonal lobes per SH material (each evaluates the shared basis once more)
 KEY = "prt_glossy"
 VERSION = 1
@@ -120,7 +120,8 @@ def plan(name, bsdf, coeffs, env=None, suns=0):
     ``env`` (an ``envmap.Environment`` of the world's HDRI, or None): a lobe whose SH (order ``ADVISED_ORDER``, or
     the lighting's up to ``MAX_ORDER`` where it holds more) loses more than ``ENV_BAR`` of its prefiltered radiance
     (predicted from the HDRI's order-24 projection) reads the HDRI prefiltered at its roughness instead; with split
-    ``suns`` (a count; their exact highlights carry the sharp part) only lobes sharper than that order holds do. Returns (Plan or None, notes): None when there is no specular lobe."""
+    ``suns`` (a count; their exact highlights carry the sharp part) only lobes sharper than that order holds do.
+    Returns (Plan or None, notes): None when there is no specular lobe."""
     if bsdf is not None and bsdf.bl_idname == 'ShaderNodeBsdfDiffuse':
         return None, []                    # diffuse is exactly what the PRT transfer shades
     if bsdf is None or bsdf.bl_idname != 'ShaderNodeBsdfPrincipled':

@@ -3,8 +3,8 @@
     .venv/bpy-5.0.1/bin/python bench/bench_glossy.py [--hdri sunset] [--roughness 0.2,0.3,...] [--samples 256]
         [--materials metal,dielectric] [--order 8]
 
-An isolated smooth UV sphere (48x24) under an HDRI converted at order 8 (``--order``), a metal (Base Color 0.9, 0.6, 0.3) and the
-default grey dielectric (0.8) per roughness. Reference: Cycles rendering the real Principled BSDF (48x48 px, pixel
+An isolated smooth UV sphere (48x24) under an HDRI converted at order 8 (``--order``), a metal (Base Color 0.9, 0.6,
+0.3) and the default grey dielectric (0.8) per roughness. Reference: Cycles rendering the real Principled BSDF (48x48 px, pixel
 centres, no denoising). PRT: unshadowed order-3 transfer, ``setup_shading(glossy=True)``, rendered by Cycles (emission,
 1 sample). Error: relative RMS over the sphere's pixels; the reference's own noise (two seeds) is printed with it.
 "SH order" is "image" where the material reads the prefiltered environment image (``bake.envmap``).
@@ -94,7 +94,8 @@ def main():
             if name not in args.materials.split(","):
                 continue
             inputs = dict(base, Roughness=r)
-            e, noise, t_ref, t_setup, t_prt, (order, own, shared, attrs, tex) = one(b, args.hdri, inputs, args.samples, args.order)
+            e, noise, t_ref, t_setup, t_prt, (order, own, shared, attrs, tex) = one(b, args.hdri, inputs, args.samples,
+                                                                                    args.order)
             print(f"| {r:.1f} | {name} | {100 * e:.1f}% | {100 * noise:.1f}% | {order} | {own} + {shared} | "
                   f"{attrs} | {tex} | {t_setup:.2f} | {t_prt:.1f} | {t_ref:.1f} |", flush=True)
 
