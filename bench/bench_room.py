@@ -52,6 +52,7 @@ REF_IMAGE = "bench_ref"
 BOUNCES = 4             # as Cycles' default diffuse bounces (its bakes here use 4)
 TIMED_SPP = 128         # the Cycles bake timed in every run (a user's one-lighting bake)
 QUICK_DENSITY = 6.0     # --quick: texels per metre (a smoke run, not a measurement)
+BLOCK = 4               # texels: light maps are compared per texel and per BLOCK x BLOCK block (noise averaged down)
 
 LM = harness.addon_module("bake.lightmap")
 TX = harness.addon_module("bake.texels")
@@ -110,6 +111,21 @@ class Store:
 
     def pick(self, values):
         return values[self.index]
+
+    def blocks(self, ok):
+        """Block ids (of BLOCK x BLOCK texels) of the compared points kept by ``ok``; None for vertices."""
+        if not self.resolution:
+            return None
+        i = self.index[ok]
+        R, nb = self.resolution, -(-self.resolution // BLOCK)
+        return (i // R // BLOCK) * nb + (i % R) // BLOCK
+
+
+def block_means(values, ids):
+    """The mean of ``values`` (N, 3) per block id (blocks with any point), (B, 3)."""
+    uniq, inv = np.unique(ids, return_inverse=True)
+    cnt = np.bincount(inv).astype(np.float64)
+    return np.stack([np.bincount(inv, values[:, c]) / cnt for c in range(values.shape[1])], axis=1)
 
 
 def geometry_key(rm, stores):
@@ -300,7 +316,9 @@ def run(args):
         row = dict(key=name, frame=frame, room=Region(*(cat([p[0][j] for p in parts]) for j in range(4))),
                    floor=Region(*fl), away=Region(*(x[away] for x in fl)), patch=Region(*(x[patch] for x in fl)),
                    apply=t_apply,
-                   objects={o.name: Region(*p[0]) for o, p in zip(rm.objects, parts)})
+                   objects={o.name: Region(*p[0]) for o, p in zip(rm.objects, parts)},
+                   blocks={o.name: Region(*(block_means(x, st.blocks(p[1])) for x in p[0]))
+                           for o, p, st in zip(rm.objects, parts, stores) if st.resolution})
         rows.append(row)
         log(f"{name}: room {row['room']}, floor {row['floor']}, away from walls {row['away']}, sun patch "
             f"{row['patch']} (measured, and without the reference's noise)")
@@ -334,6 +352,12 @@ def markdown(res):
             "| target | " + " | ".join(stores[n].label for n in names) + " |"]
     for r in res["rows"]:
         out.append(f"| {r['key']} | " + " | ".join(str(r['objects'][n]) for n in names) + " |")
+    bn = list(res["rows"][0]["blocks"])
+    out += ["", f"Light maps per {BLOCK} x {BLOCK}-texel block (the mean of the covered texels in each: both bakes' "
+            f"noise averaged down about {BLOCK}x, what is left is bias and resolution):", "",
+            "| key | " + " | ".join(bn) + " |", "|---" * (len(bn) + 1) + "|"]
+    for r in res["rows"]:
+        out.append(f"| {r['key']} | " + " | ".join(str(r['blocks'][n]) for n in bn) + " |")
     out += ["", "Bias per object: mean PRT / mean Cycles (1.00: none), and the reference's noise:", "",
             "| key | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for r in res["rows"]:
