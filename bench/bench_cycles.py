@@ -15,6 +15,9 @@ What it measures, for each scene (bench/scenes.py) and bundled HDRI (tests/data/
   Cycles reference. The bake does not depend on the HDRI: one bake is evaluated under every HDRI.
 - Floor: the error of the ideal transfer at each order (a bake with many rays, truncated to each order), which
   separates SH truncation (plus what per-vertex transfer cannot represent) from sampling noise.
+- The automatic flow (what the panel's defaults do), per HDRI and mode: Convert World with Auto Order and Split
+  Sun, Bake Transfer with the automatic order, adaptive samples, Denoise (Target Vertices), Apply Lighting: its
+  error, order, suns and bake time, a line of the summary and a star on the plot.
 - Cycles reference: Diffuse bake without Color into a FLOAT_COLOR POINT attribute, pass_filter {'DIRECT'}
   (UNSHADOWED, SHADOWED) or {'DIRECT', 'INDIRECT'} (INTERREFLECTED; diffuse bounces = PRT bounces), no denoising,
   no adaptive sampling, no clamping. The mean of two bakes with different seeds; its noise (relative RMS of the
@@ -449,6 +452,16 @@ def run_scene(name, cfg, quick, cache_dir, use_cache, results):
         if pick is None:
             continue
         relight(sc, cyc, worlds[h], h, mode, pick, cfg, results, mask, refs[(h, passes_for(mode))])
+
+    # The automatic flow, one line per HDRI and mode (it converts the world again: last).
+    for h in cfg["hdris"]:
+        for mode in modes:
+            if mode == 'UNSHADOWED':
+                continue
+            row = auto_flow(sc, worlds[h], h, mode, mask, refs[(h, passes_for(mode))])
+            results["auto"].append(row)
+            log(f"  automatic {h} {mode}: order {row['order']}, {row['suns']} suns, "
+                f"{row['rays_per_vertex']:.0f} rays/vertex, {row['seconds']:.2f} s, {pct(row['rel_rms'])} %")
     return cyc
 
 
@@ -518,6 +531,36 @@ def relight(sc, cyc, world, hdri, mode, pick, cfg, results, mask, ref):
         f"{f' ({cached} cached)' if cached else ''}: {t_cycles / prt_total:.0f}x")
 
 
+def auto_flow(sc, world, hdri, mode, mask, ref):
+    """The automatic flow a user gets from the panel's defaults: Convert World with Auto Order and Split Sun, then
+    Bake Transfer with the automatic order (Cycles' shader limit, as the scene renders in Cycles), adaptive samples
+    up to the default, Denoise; Apply Lighting; one row of ``results["auto"]``. Target Vertices: the references are
+    per vertex (the room bench measures light maps)."""
+    scene = bpy.context.scene
+    s = scene.prt
+    s.auto_order, s.split_sun, s.bake_adaptive, s.bake_denoise = True, True, True, True
+    scene.render.engine = 'CYCLES'
+    scene.world = world
+    set_rotation(world, 0.0)
+    select(sc.objects)
+    t0 = time.perf_counter()
+    assert bpy.ops.prt.world_to_sh() == {'FINISHED'}
+    t1 = time.perf_counter()
+    assert bpy.ops.prt.bake_transfer(order=0, mode=mode, bounces=BOUNCES, target='VERTICES') == {'FINISHED'}
+    t2 = time.perf_counter()
+    assert bpy.ops.prt.apply_lighting() == {'FINISHED'}
+    got = []
+    for ob in sc.objects:
+        buf = np.empty(len(ob.data.vertices) * 4, np.float32)
+        ob.data.attributes[TR.LIGHTING_ATTR].data.foreach_get("color", buf)
+        got.append(buf.reshape(-1, 4)[:, :3].astype(np.float64))
+    e, m = errors(np.concatenate(got)[mask], ref[mask])
+    meta = sc.objects[0].data["prt"].to_dict()
+    return dict(scene=sc.name, hdri=hdri, mode=mode, order=int(meta["order"]), suns=int(meta.get("suns", 0)),
+                rays_per_vertex=float(meta.get("rays_per_vertex", 0.0)), convert_s=t1 - t0, seconds=t2 - t1,
+                rel_rms=e, mae=m)
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # Output
 
@@ -559,12 +602,15 @@ def _md_header(w, results, cfg, quick, runtime):
       f"{BOUNCES} diffuse bounces for interreflected; no denoising, adaptive sampling or clamping), mean of two "
       f"{cfg['ref_spp']} spp bakes with seeds {REF_SEEDS}; **ref noise** = RMS(a - b) / 2 / RMS(ref), the "
       "reference's own relative RMS error. Every error below includes it (in quadrature).")
-    w(f"- **PRT**: `transfer.bake` (one Python thread, BVHTree ray casting; INTERREFLECTED with {BOUNCES} "
-      "bounces), bake time = wall time including the attribute write; **floor** = the error of a bake with "
+    w(f"- **PRT**: `transfer.bake` with fixed samples (the default ray backend, Geometry Nodes on every core; "
+      f"INTERREFLECTED with {BOUNCES} bounces), bake time = wall time including the attribute write; **floor** = the error of a bake with "
       f"{cfg['floor_samples']} rays/vertex truncated to the order (SH truncation, what per-vertex transfer cannot "
       "hold, and the reference noise). **Cycles** uses every core; its times include ~1-2 s of fixed setup per "
       "bake (Cycles bakes one joined copy of the objects of interest). Memory = growth of the peak RSS during "
       "the bake.")
+    w("- **Automatic flow**: what the panel's defaults do: Convert World with Auto Order (2 % budget) and Split Sun, "
+      "Bake Transfer with the automatic order (capped at what Cycles shades), adaptive samples up to the default, "
+      "Denoise, Target Vertices; the bake time excludes the conversion (printed in the log).")
     w("- Scenes: " + "; ".join(f"**{k}**: {v['description']}, {v['vertices']} vertices ({v['evaluated']} "
                                 f"evaluated: {', '.join(v['objects'])})" for k, v in results["scenes"].items()))
     w("")
@@ -576,14 +622,15 @@ def _md_summary(w, results, cfg):
     w("")
     w(f"Floor = best possible at that order. \"Cheapest <= {TARGET * 100:.0f} %\": the fastest bake in the grid "
       "whose rel RMS is at most 2 %. Cycles: the fewest spp of its curve reaching the same error as that PRT "
-      "setting (or the lowest-error one), and its bake time.")
+      "setting (or the lowest-error one), and its bake time. The automatic flow: the order it chose (and the suns "
+      "it split from the HDRI), its error and bake time, and Cycles at that error.")
     w("")
     orders = cfg["orders"]
     show = sorted({o for o in (3, 5, max(orders)) if o in orders}) or list(orders)
     w("| scene | HDRI | mode | ref noise | floor " + " / ".join(f"o{o}" for o in show) +
       " | lowest error: order/samples, rel RMS, bake s | cheapest <= 2 %: order/samples, rel RMS, bake s | "
-      "Cycles same error: spp, s |")
-    w("|---|---|---|---|---|---|---|---|")
+      "Cycles same error: spp, s | automatic flow: order (+ suns), rel RMS, bake s | Cycles same error: spp, s |")
+    w("|---|---|---|---|---|---|---|---|---|---|")
     for name, sinfo in results["scenes"].items():
         for h in cfg["hdris"]:
             for mode in sinfo["modes"]:
@@ -604,8 +651,19 @@ def _md_summary(w, results, cfg):
                 w(f"| {name} | {h} | {mode.lower()} | {pct(cy['ref_noise'])} | " +
                   " / ".join(pct(fl.get(o)) for o in show) + f" | {setting(best)} | "
                   f"{setting(cheap) if cheap else 'not reached'} | "
-                  f"{'' if reached else '> '}{spp}, {ct:.1f} |")
+                  f"{'' if reached else '> '}{spp}, {ct:.1f} | {_auto_cells(results, name, h, mode)} |")
     w("")
+
+
+def _auto_cells(results, scene, hdri, mode):
+    """The summary's two automatic-flow cells (``-`` where the mode has no automatic line)."""
+    a = next((r for r in results["auto"] if r["scene"] == scene and r["hdri"] == hdri and r["mode"] == mode), None)
+    if a is None:
+        return "- | -"
+    spp, ct, _ce, reached = cycles_match(results, scene, hdri, passes_for(mode), a["rel_rms"])
+    suns = f" + {a['suns']} sun{'s' if a['suns'] > 1 else ''}" if a["suns"] else ""
+    return (f"{a['order']}{suns}, {pct(a['rel_rms'])}, {a['seconds']:.2f} | "
+            f"{'' if reached else '> '}{spp}, {ct:.1f}")
 
 
 def _md_relight(w, results, cfg):
@@ -721,6 +779,10 @@ def write_plot(path, results, cfg):
         for p, x, y in zip(c["curve"], ct, ce):
             ax.annotate(str(p["spp"]), (x, y), fontsize=6, color="crimson", xytext=(3, 2),
                         textcoords="offset points")
+        a = next((r for r in results["auto"] if r["scene"] == name and r["hdri"] == h and r["mode"] == mode), None)
+        if a is not None:
+            ax.plot([a["seconds"]], [a["rel_rms"] * 100], "*", color="darkorange", ms=13, mec="k", mew=0.6,
+                    zorder=5, label="automatic flow (defaults)")
         ax.axhline(c["ref_noise"] * 100, color="crimson", lw=0.6, ls=":")
         ax.axhline(TARGET * 100, color="k", lw=0.5, ls="--")
         ax.set_xscale("log")
@@ -766,7 +828,7 @@ def main(argv):
     t0 = time.perf_counter()
     results = dict(machine=machine(), quick=args.quick, config={k: list(v) if isinstance(v, tuple) else v
                                                                 for k, v in cfg.items()},
-                   scenes={}, cycles=[], floors=[], grid=[], relight=[], cache=dict(hits=0, misses=0))
+                   scenes={}, cycles=[], floors=[], grid=[], relight=[], auto=[], cache=dict(hits=0, misses=0))
     log(f"{'quick' if args.quick else 'full'} run on {results['machine']['cpu']}, {results['machine']['cores']} "
         f"cores, Blender {results['machine']['blender']}")
     bakers = [run_scene(name, cfg, args.quick, args.cache, not args.no_cache, results) for name in cfg["scenes"]]
