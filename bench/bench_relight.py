@@ -2,13 +2,16 @@
 
     .venv/bpy-5.0.1/bin/python bench/bench_relight.py [--quick] [--out DIR]
 
-Scene: a torus on a ground plane (``bench/scenes.py`` "plane"), shadowed, Auto Order and Split Sun, baked once
+Scene: a torus on a ground plane (``bench/scenes.py`` "plane"), interreflected (the reference path-traces the
+bounces), Auto Order and Split Sun, baked once
 (adaptive, up to 256 rays) and shaded with PRT materials. Measured in one run, on this machine:
 
 - one new lighting: Load HDRI (read, project, store, node update) and an environment rotation (node update);
 - a frame of a keyed day (four HDRIs keyed with Key All): ``frame_set`` (the lighting group's animation);
-- renders at 320x180: Eevee of the PRT materials, first (shader compilation), after an environment rotation (node
-  values only) and after a Load HDRI (a new world, whose shader Eevee compiles); Cycles of the PRT materials (emission, no bounces, 16 spp);
+- renders at 320x180: Eevee of the PRT materials (16 anti-aliasing samples), first (shader compilation), after an
+  environment rotation (node values only) and after a Load HDRI (a new world, whose shader Eevee compiles); Cycles
+  of the PRT materials (emission, no bounces, 16 spp). Eevee runs on the GPU; a machine without one (this one)
+  renders it through Mesa's software OpenGL, where an Eevee frame is slower than a Cycles CPU frame;
   Cycles path tracing of the real materials at 4-256 spp, and its error against a 1024 spp render, next to the
   error of the PRT render against the same reference (relative RMS over the object pixels, linear RGB).
 
@@ -37,6 +40,7 @@ import scenes  # noqa: E402
 
 HDRI = os.path.join(harness.DATA, "hdri")
 EEVEE_ROT = "Eevee render after an environment rotation (node values only), mean of 3"
+PRT_CYCLES = "Cycles render of the PRT materials (emission, 16 spp)"
 LOAD = "a new lighting: Load HDRI (1K, read + project + store + node update), mean of 3"
 DAY = (("sunrise", 1), ("courtyard", 25), ("sunset", 49), ("night", 73))
 
@@ -59,7 +63,9 @@ def eevee_id():
 def render(scene, engine, size, spp=16, bounces=0, seed=0):
     """Render to a float array (H, W, 4) with ``engine``; returns (pixels, seconds)."""
     scene.render.engine = engine
-    if engine == 'CYCLES':
+    if engine != 'CYCLES':
+        scene.eevee.taa_render_samples = spp      # as many anti-aliasing samples as the Cycles render of PRT
+    else:
         c = scene.cycles
         c.device, c.samples, c.use_denoising, c.max_bounces, c.seed = 'CPU', spp, False, bounces, seed
         c.use_adaptive_sampling = False
@@ -92,8 +98,9 @@ def run(args):
     for o in vl.objects:
         o.select_set(o in sc.objects)
     vl.objects.active = sc.objects[0]
-    _r, t_bake = timed(bpy.ops.prt.bake_transfer, order=0, samples=256, mode='SHADOWED', adaptive=True)
-    rows.append(("bake once (shadowed, automatic order, adaptive up to 256 rays)", t_bake))
+    _r, t_bake = timed(bpy.ops.prt.bake_transfer, order=0, samples=256, mode='INTERREFLECTED', bounces=4,
+                       adaptive=True)
+    rows.append(("bake once (interreflected, 4 bounces, automatic order, adaptive up to 256 rays)", t_bake))
     bpy.ops.prt.setup_shading()
     size = (160, 90) if args.quick else (320, 180)
     eevee = eevee_id()
@@ -116,7 +123,7 @@ def run(args):
     s.env_rotation.z = 0.0
     bpy.ops.prt.world_to_sh()
     prt_px, t_prt_cycles = render(scene, 'CYCLES', size, spp=16)
-    rows.append(("Cycles render of the PRT materials (emission, 16 spp)", t_prt_cycles))
+    rows.append((PRT_CYCLES, t_prt_cycles))
     for name, frame in DAY:
         k = s.time_keys.add()
         k.name, k.frame, k.filepath = name, frame, os.path.join(HDRI, f"{name}.exr")
@@ -149,10 +156,12 @@ def markdown(res):
             f"{100 * res['err_prt']:.1f}%.", "", "| Cycles spp | rel RMS | seconds |", "|---|---|---|"]
     out += [f"| {spp} | {100 * e:.1f}% | {t:.2f} |" for spp, e, t in res["curve"]]
     m = res["match"]
-    eevee, load = dict(res["rows"])[EEVEE_ROT], dict(res["rows"])[LOAD]
+    rows = dict(res["rows"])
+    eevee, load, cyc = rows[EEVEE_ROT], rows[LOAD], rows[PRT_CYCLES]
     if m is not None:
         out += ["", f"Matched error: Cycles needs {m[0]} spp ({m[2]:.2f} s) per lighting; PRT needs a new lighting "
-                f"({load:.3f} s) and an Eevee frame ({eevee:.2f} s): {m[2] / (load + eevee):.1f}x faster per lighting."]
+                f"({load:.3f} s) and a frame: Eevee {eevee:.2f} s ({m[2] / (load + eevee):.1f}x Cycles' speed per "
+                f"lighting), or Cycles rendering the PRT materials {cyc:.2f} s ({m[2] / (load + cyc):.1f}x)."]
     else:
         out += ["", "Cycles reaches the PRT render's error at no sample count measured here."]
     return "\n".join(out) + "\n"
