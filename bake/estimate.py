@@ -53,7 +53,8 @@ class Progress:
 class Job:
     """What the estimators of one bake share: ``backend``, ``geo``, ``settings``, ``order``, ``sun_dirs``
     (suns, 3), ``bias``, ``bounds`` (the Sobol batches), ``chunk_elements``, ``need_hits``, ``tolerance`` (absolute),
-    ``progress`` and ``entries`` (gather entries of the hit rays, INTERREFLECTED)."""
+    ``progress``, ``entries`` (gather entries of the hit rays, INTERREFLECTED) and, for denoising (vertex samples),
+    ``hits`` and ``residual``."""
 
     def __init__(self, backend, geo, settings, order, sun_dirs, bias, bounds, progress):
         self.backend, self.geo, self.settings, self.order = backend, geo, settings, order
@@ -67,6 +68,7 @@ class Job:
         self.back_fraction = {}   # texel samples: {object index: (E,) fraction of each element's rays on back faces}
         self.gather = bounce.gather_entries    # hit rays -> gather entries (lightmap.TexelGather with light maps)
         self.hits = {}            # object index -> (E, 2): occluded rays and rays cast per vertex (denoising)
+        self.residual = {}        # object index -> (E, n*n): the occluded part of each vertex's estimate (denoising)
         self.backend_name = None  # the ray backend that cast (its ``name``), None without rays
 
 
@@ -99,6 +101,8 @@ def shadowed(job, oi, smp, base=None):
     base = int(job.geo.vertex_offset[oi]) if base is None else int(base)
     if smp.kind == 'VERTEX':
         job.hits[oi] = np.zeros((smp.element_count, 2))
+        if job.settings.denoise:
+            job.residual[oi] = np.zeros((smp.element_count, job.order * job.order))
     else:
         job.back_fraction[oi] = np.zeros(smp.element_count)
     elems = np.flatnonzero(smp.counts)
@@ -136,6 +140,8 @@ def _chunk(job, oi, smp, ei, rows, start, T, base):
         job.hits[oi][ei] = np.stack([acc.hit, acc.cnt], axis=1)
     lobe = sh.cosine_lobe(nrm[gfirst], order) * INV_PI
     T[ei, :nn] = _weighted(lobe - acc.occ / np.maximum(acc.n, 1)[:, None], acc.weights(), efg)
+    if oi in job.residual:
+        job.residual[oi][ei] = acc.estimate(np.arange(m))
     job.counts.append(acc.cnt)
     if len(job.sun_dirs):
         local = np.searchsorted(smp.element[rows], ei)

@@ -83,17 +83,18 @@ class TexelGather:
         emitted = bounce._emitted(geo, rows, origins, dirs, tri, dist, S)     # of every hit, as gather_entries'
         on = self.owner[tri] >= 0
         off = ~on
-        parts = [bounce.gather_entries(geo, rows[off], origins[off], dirs[off], tri[off], dist[off], S[off])[:3]]
+        parts = [bounce.gather_entries(geo, rows[off], origins[off], dirs[off], tri[off], dist[off], S[off])[:4]]
         front = on & (np.einsum("ij,ij->i", dirs, geo.tri_normals[tri]) < 0)     # back faces gather nothing
         for oi in np.unique(self.owner[tri[front]]):
             h = np.flatnonzero(front & (self.owner[tri] == oi))
             parts.append(self._texel_entries(geo, oi, rows[h], origins[h] + dirs[h] * dist[h, None], tri[h], S[h]))
-        r, c, w = (np.concatenate([p[j] for p in parts]) for j in range(3))
+        r, c, w, w2 = (np.concatenate([p[j] for p in parts]) for j in range(4))
         order = np.argsort(r, kind="stable")
-        return r[order], c[order], w[order], *emitted
+        return r[order], c[order], w[order], w2[order], *emitted
 
     def _texel_entries(self, geo, oi, rows, points, tri, S):
-        """Entries (rows, cols, weights) of hits at ``points`` on triangles ``tri`` of light-mapped object ``oi``."""
+        """Entries (rows, cols, weights, squared weights) of hits at ``points`` on triangles ``tri`` of light-mapped
+        object ``oi`` (as ``bounce.gather_entries``')."""
         tri_uv, R, lut, first = self.tables[oi]
         P = geo.positions[geo.triangles[tri]]
         bc = bounce._barycentric(points, P[:, 0], P[:, 1], P[:, 2])
@@ -112,13 +113,12 @@ class TexelGather:
         wts = np.where(cols >= 0, wts, 0.0)
         tot = wts.sum(axis=1, keepdims=True)
         wts = wts / np.where(tot > 0, tot, 1.0)
-        alb = geo.hit_albedo(tri, bc) / S[:, None]          # (H, 3)
+        alb = geo.hit_albedo(tri, bc)                       # (H, 3)
         keep = wts.ravel() > 0
         key = np.repeat(rows, 4)[keep] * np.int64(self.n_rows) + cols.ravel()[keep]
-        uniq, inv = np.unique(key, return_inverse=True)
-        vals = (np.repeat(alb, 4, axis=0) * wts.ravel()[:, None])[keep]
-        w = np.stack([np.bincount(inv, vals[:, c], minlength=len(uniq)) for c in range(3)], axis=1)
-        return uniq // self.n_rows, uniq % self.n_rows, w
+        share = (wts / S[:, None]).ravel()[keep]
+        w, w2, uniq = bounce.entry_weights(key, np.repeat(alb, 4, axis=0)[keep], share)
+        return uniq // self.n_rows, uniq % self.n_rows, w, w2
 
 
 class TexelResult:

@@ -214,7 +214,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
                                                      texel_samples)
     job, T0 = yield from _bounce0(geo, samples, skip, settings, plan, result.warnings, bases, gather)
     if settings.mode == 'INTERREFLECTED':
-        final = yield from _interreflect(geo, T0, job.entries, settings.bounces, receivers, plan.order ** 2, bases)
+        final = yield from _interreflect(geo, T0, job, settings, receivers, plan.order ** 2, bases)
     else:
         final = {key: T0[key] for key in receivers}
     result.emission = geo.corner_emission is not None
@@ -319,7 +319,7 @@ def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
             else:
                 T0[key] = yield from estimate.shadowed(job, oi, s, bases.get(key))
                 if settings.denoise and s.kind == 'VERTEX':
-                    T0[key] = _denoised(geo.objects[oi], s, T0[key], job, oi, plan.order, sun_dirs)
+                    T0[key] = _denoised(geo.objects[oi], T0[key], job, oi, plan.order)
     finally:
         if backend is not None:
             job.backend_name = backend.name          # after every cast: a fallback may have taken over
@@ -327,11 +327,29 @@ def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
     return job, T0
 
 
-def _denoised(arr, s, T, job, oi, order, sun_dirs):
-    """``T`` with its Monte Carlo part filtered over the mesh's edges (``bake.denoise``)."""
+def _denoised(arr, T, job, oi, order):
+    """``T`` with its Monte Carlo part (the estimators' ``job.residual``) filtered over the mesh's edges
+    (``bake.denoise``)."""
     hits, rays = job.hits[oi].T
-    return denoise.denoise_transfer(T, estimate.unshadowed(s, order, sun_dirs), order * order, arr.triangles,
-                                    arr.normals, hits, rays)
+    return denoise.denoise_transfer(T, job.residual[oi], order * order, arr.triangles, arr.normals, hits, rays)
+
+
+def _bounce_filter(geo, job, bounces):
+    """The bounces' ``smooth`` hook (``bounce.bounce_steps``): in the last bounce, every vertex-sampled object that
+    cast rays gets its gathered part (all that the bounces add to its bounce 0) filtered over its mesh's edges
+    (``denoise.filter_gathered``; why the last bounce only: ``bake.denoise``)."""
+    parts = []
+    for oi in sorted(job.hits):
+        arr = geo.objects[oi]
+        rows = slice(int(geo.vertex_offset[oi]), int(geo.vertex_offset[oi + 1]))
+        parts.append((rows, denoise.edges(arr.triangles), arr.normals, job.hits[oi][:, 1]))
+
+    def smooth(b, G, M):
+        if b == bounces:
+            for rows, E, normals, rays in parts:
+                G[rows] = denoise.filter_gathered(G[rows], M[rows], rays, E, normals)
+        return G
+    return smooth
 
 
 def _rows(geo, key, bases, T0):
@@ -342,10 +360,12 @@ def _rows(geo, key, bases, T0):
     return slice(bases[key], bases[key] + len(T0[key]))
 
 
-def _interreflect(geo, T0, entries, bounces, receivers, nn, bases):
+def _interreflect(geo, T0, job, settings, receivers, nn, bases):
     """The bounced RGB transfer of the receivers (a sub-generator): {key: (E, 3 (n*n + suns) [+ 3])}, SH
     channel-major, then the suns' channels, then (when something emits: ``geo.corner_emission``) the emitted
-    lighting's RGB. Texels' rows follow the vertices'; they gather from vertices and from texels."""
+    lighting's RGB. Texels' rows follow the vertices'; they gather from vertices and from texels. With
+    ``settings.denoise`` the gathered part of the vertices is filtered (:func:`_bounce_filter`)."""
+    entries, bounces = job.entries, settings.bounces
     kk = next(iter(T0.values())).shape[1] if T0 else nn
     Tall0 = np.zeros((geo.vertex_count + sum(len(T0[key]) for key in bases), kk))
     for key, T in T0.items():
@@ -353,7 +373,8 @@ def _interreflect(geo, T0, entries, bounces, receivers, nn, bases):
     if geo.corner_emission is not None:       # one more, per-channel column: the direct emitted lighting
         Tall0 = np.concatenate([np.repeat(Tall0[:, None, :], 3, axis=1),
                                 bounce.direct_emission(entries, len(Tall0))[:, :, None]], axis=2)
-    steps = bounce.bounce_steps(Tall0, entries, bounces)
+    smooth = _bounce_filter(geo, job, bounces) if settings.denoise else None
+    steps = bounce.bounce_steps(Tall0, entries, bounces, smooth)
     while True:
         try:
             b, nb = next(steps)

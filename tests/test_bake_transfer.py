@@ -129,16 +129,18 @@ class TestCast(BakeCase):
 
     def test_chunking_changes_nothing(self):
         """Per-vertex ray scrambles are a hash of the vertex, not drawn per chunk: a bake in steps of 10 vertices
-        equals the one-step bake, fixed and adaptive."""
+        equals the one-step bake, fixed and adaptive, and interreflected with Denoise (bounce 0 and the bounces)."""
         sphere = sup.uv_sphere(location=(0, 0, 1.0), segments=32, rings=16)
         ground = sup.grid("Ground", size=4.0, cuts=8)
         self.assertGreater(len(sphere.data.vertices), 256)
-        for adaptive in (False, True):
-            with self.subTest(adaptive=adaptive):
+        for adaptive, mode, denoise in ((False, 'SHADOWED', False), (True, 'SHADOWED', False),
+                                        (True, 'INTERREFLECTED', True)):
+            with self.subTest(adaptive=adaptive, mode=mode, denoise=denoise):
                 big, small = (self.T.bake(self.bpy.context, [sphere, ground],
                                           self.settings(order=3, samples=64, adaptive=adaptive, tolerance=0.0,
-                                                        chunk_rays=c), write=False)
+                                                        chunk_rays=c, mode=mode, denoise=denoise), write=False)
                               for c in (1 << 16, 640))
+                self.bpy.context.view_layer.update()
                 self.assertGreater(big.rays, 0)
                 self.assertEqual(big.rays, small.rays)
                 for a, b in zip(big.objects, small.objects):

@@ -89,6 +89,71 @@ class TestFilter(DenoiseCase):
         self.assertIs(out, R)
 
 
+class TestGathered(DenoiseCase):
+    """The gathered (bounced) part's noise estimate: bounce.bounce_steps' second moment, denoise.gathered_variance."""
+
+    def test_variance_against_monte_carlo(self):
+        """G = (1/N) sum_k f_k over N = 48 rays, 30% of which hit (f_k = albedo x a random transfer per channel):
+        the mean of gathered_variance over 4,000 draws is within 5% of G's empirical variance (summed)."""
+        rng = np.random.default_rng(4)
+        N, K, runs = 48, 9, 4000
+        albedo = np.array([0.8, 0.5, 0.2])
+        G, var = np.zeros((runs, 3, K)), np.zeros(runs)
+        for r in range(runs):
+            hit = rng.random(N) < 0.3
+            f = albedo[None, :, None] * (0.5 + rng.normal(size=(N, 1, K))) * hit[:, None, None]
+            G[r] = f.mean(axis=0)
+            M = np.einsum("nck,nck->c", f, f)[None] / N
+            var[r] = self.D.gathered_variance(G[r][None], M, np.array([N]))[0]
+        empirical = G.var(axis=0).sum()
+        self.assertLess(abs(var.mean() / empirical - 1.0), 0.05, (var.mean(), empirical))
+
+    def test_second_moment_bounds_the_rays(self):
+        """Two rows gather from a triangle's corners (bounce.entry_weights, as the gather builds them): the second
+        moment M the bounce hands its ``smooth`` hook equals sum_k albedo^2 sum_c bc_c |X_c|^2 / S, which bounds (1/S) sum_k |albedo sum_c bc_c X_c|^2
+        and equals it where the ray hits a corner."""
+        B = harness.addon_module("bake.bounce")
+        rng = np.random.default_rng(6)
+        V, K, S = 5, 4, 4.0
+        T0 = rng.normal(size=(V, K))
+        # rays: (row, corners (3,), barycentric (3,), albedo (3,))
+        rays = [(0, (2, 3, 4), (0.2, 0.3, 0.5), (0.9, 0.5, 0.1)), (0, (2, 3, 4), (0.6, 0.2, 0.2), (0.7, 0.7, 0.7)),
+                (1, (2, 3, 4), (1.0, 0.0, 0.0), (0.5, 0.6, 0.7))]
+        key = np.concatenate([np.int64(r) * V + np.array(c) for r, c, _b, _a in rays])
+        alb = np.repeat(np.array([a for *_x, a in rays]), 3, axis=0)
+        share = np.concatenate([np.array(b) / S for _r, _c, b, _a in rays])
+        w, w2, uniq = B.entry_weights(key, alb, share)
+        seen = []
+
+        def smooth(b, G, M):
+            seen.append((b, M.copy()))
+            return G
+        steps = B.bounce_steps(T0, [(uniq // V, uniq % V, w, w2, np.zeros(0, np.int64), np.zeros((0, 3)))], 1,
+                               smooth)
+        X = self._drain(steps)
+        self.assertEqual([b for b, _m in seen], [1])
+        M = seen[0][1]
+        for row in (0, 1):
+            mine = [(np.array(b), np.array(a), list(c)) for r, c, b, a in rays if r == row]
+            bound = sum(a ** 2 * sum(bi * T0[ci] @ T0[ci] for bi, ci in zip(b, c)) for b, a, c in mine) / S
+            exact = sum(a ** 2 * ((b @ T0[c]) @ (b @ T0[c])) for b, a, c in mine) / S
+            np.testing.assert_allclose(M[row], bound, rtol=1e-12)
+            np.testing.assert_allclose(X[row, :, :], T0[row] + sum(np.outer(a, b @ T0[c]) for b, a, c in mine) / S,
+                                       rtol=1e-12)
+            self.assertTrue(np.all(M[row] >= exact - 1e-12))
+            if row == 1:
+                np.testing.assert_allclose(M[row], exact, rtol=1e-12)
+        self.assertTrue(np.all(M[2:] == 0.0))
+
+    @staticmethod
+    def _drain(steps):
+        while True:
+            try:
+                next(steps)
+            except StopIteration as stop:
+                return stop.value
+
+
 class TestBakes(DenoiseCase):
     def scene(self, cuts):
         import bpy
@@ -122,6 +187,108 @@ class TestBakes(DenoiseCase):
         plain = sup.rel_rms(self.lighting(bpy, ground, 256, False), ref)
         dn = sup.rel_rms(self.lighting(bpy, ground, 256, True), ref)
         self.assertLess(dn, plain + 0.003, (plain, dn))
+
+
+class TestBouncedBakes(DenoiseCase):
+    """Interreflected bakes whose light is mostly bounced: the gathered part denoised (bounces minus bounce 0 of the
+    same seed, so bounce 0's own denoising is left out) against a 2,048-ray bake, a real edge of bounced light, and
+    Cycles."""
+
+    def box(self):
+        """A closed 2 m box, 12 x 12 faces a side, normals in, an opening of 1 m x 1 m in its top: the floor under
+        it is lit by the sky, everything else mostly by light bounced off the floor."""
+        import bpy
+        scene = harness.reset()
+        sup.setup_world(scene)
+
+        def build(bm, bmesh):
+            bmesh.ops.create_cube(bm, size=2.0)
+            bmesh.ops.subdivide_edges(bm, edges=bm.edges[:], cuts=11, use_grid_fill=True)
+            bmesh.ops.reverse_faces(bm, faces=bm.faces[:])
+            hole = [f for f in bm.faces if f.calc_center_median().z > 0.99 and f.calc_center_median().x > 0.0
+                    and abs(f.calc_center_median().y) < 0.5]
+            bmesh.ops.delete(bm, geom=hole, context='FACES')
+        box = sup.bmesh_object("Box", build, mat=sup.diffuse_material("Plaster", (0.8, 0.75, 0.7)))
+        for p in box.data.polygons:
+            p.use_smooth = False
+        bpy.context.view_layer.update()
+        return bpy, box
+
+    def lighting(self, bpy, ob, samples, denoise, bounces, seed=0):
+        s = self.T.BakeSettings(order=3, samples=samples, mode='INTERREFLECTED', bounces=bounces, adaptive=False,
+                                denoise=denoise, seed=seed)
+        self.T.bake(bpy.context, [ob], s)
+        bpy.context.view_layer.update()          # (the albedo measurement's temporary objects are gone)
+        return sup.prt_lighting(ob)
+
+    def bounced(self, bpy, ob, samples, denoise, seed=0, bounces=2):
+        """(lighting, its bounced part: the lighting minus the same bake's bounce 0)."""
+        full = self.lighting(bpy, ob, samples, denoise, bounces, seed)
+        return full, full - self.lighting(bpy, ob, samples, denoise, 0, seed)
+
+    def test_box_closer_to_many_rays(self):
+        """The box at 32 rays, 2 bounces, against a 2,048-ray bake: denoised, the bounced part's error is under 0.8x
+        the plain bake's (measured 0.68x) and under 0.95x that of a bake whose bounce 0 alone is denoised (0.90x:
+        here most of the bounced noise comes from the noisy direct light of the floor under the opening, shared by
+        neighbours); the whole lighting's error under 0.7x the plain bake's (0.54x)."""
+        bpy, box = self.box()
+        ref, ref_b = self.bounced(bpy, box, 2048, False, seed=5)
+        plain, plain_b = self.bounced(bpy, box, 32, False)
+        dn, dn_b = self.bounced(bpy, box, 32, True)
+        saved = self.D.GATHER_ITERATIONS
+        self.D.GATHER_ITERATIONS = 0                  # bounce 0 denoised, the gathered part not
+        try:
+            _t, only0_b = self.bounced(bpy, box, 32, True)
+        finally:
+            self.D.GATHER_ITERATIONS = saved
+        e_plain, e_dn, e_only0 = (sup.rel_rms(x, ref_b) for x in (plain_b, dn_b, only0_b))
+        self.assertLess(e_dn, 0.8 * e_plain, (e_plain, e_dn))
+        self.assertLess(e_dn, 0.95 * e_only0, (e_only0, e_dn))
+        self.assertLess(sup.rel_rms(dn, ref), 0.7 * sup.rel_rms(plain, ref))
+
+    def test_box_against_cycles(self):
+        """The box at 64 rays and 4 bounces against Cycles Direct + Indirect (4 diffuse bounces, 256 spp): denoised
+        under 0.8x the plain bake's error (measured 8.7% against 13.2%)."""
+        bpy, box = self.box()
+        ref = sup.cycles_bake(box, samples=256, passes=frozenset({'DIRECT', 'INDIRECT'}))
+        plain = sup.rel_rms(self.lighting(bpy, box, 64, False, 4), ref)
+        dn = sup.rel_rms(self.lighting(bpy, box, 64, True, 4), ref)
+        self.assertLess(dn, 0.8 * plain, (plain, dn))
+
+    def test_edge_of_bounced_light_survives(self):
+        """A 41 x 41 ground (10 cm between vertices) with a 1 m high, 3 m long wall standing between two vertex
+        columns: its face toward -x is black, toward +x white, so the ground's bounced light jumps from ~0 to ~0.33
+        between the two columns. At 32 rays the denoised bounced light is closer to a 2,048-ray bake's than the plain
+        bake's (0.59x: here bounce 0's denoising alone changes nothing), the black side stays under 0.02 (a plain
+        neighbour average gives 0.09) and the jump keeps 90% of the 2,048-ray bake's (a plain average keeps 41%)."""
+        import bpy
+        scene = harness.reset()
+        sup.setup_world(scene)
+        ground = sup.grid("Ground", size=4.0, cuts=40, mat=sup.diffuse_material("Grey", (0.5, 0.5, 0.5)))
+
+        def slab(x0, x1):
+            def build(bm, bmesh):
+                bmesh.ops.create_cube(bm, size=1.0)
+                bmesh.ops.scale(bm, vec=(x1 - x0, 3.0, 1.0), verts=bm.verts)
+                bmesh.ops.translate(bm, vec=((x0 + x1) / 2, 0.0, 0.5), verts=bm.verts)
+            return build
+        for name, x0, x1, color in (("Dark", 0.03, 0.05, (0.02,) * 3), ("Bright", 0.05, 0.07, (0.9,) * 3)):
+            ob = sup.bmesh_object(name, slab(x0, x1), mat=sup.diffuse_material(name, color))
+            for p in ob.data.polygons:
+                p.use_smooth = False
+        bpy.context.view_layer.update()
+        co = np.array([v.co[:] for v in ground.data.vertices])
+        mid = np.abs(co[:, 1]) < 1.0
+        left, right = mid & np.isclose(co[:, 0], 0.0), mid & np.isclose(co[:, 0], 0.1)
+        _r, ref = self.bounced(bpy, ground, 2048, False, seed=5)
+        _d, dn = self.bounced(bpy, ground, 32, True)
+        _p, plain = self.bounced(bpy, ground, 32, False)
+        self.assertLess(sup.rel_rms(dn, ref), 0.7 * sup.rel_rms(plain, ref))
+        ref, dn = ref.mean(axis=1), dn.mean(axis=1)
+        self.assertLess(ref[left].mean(), 0.01)
+        self.assertGreater(ref[right].mean(), 0.25)
+        self.assertLess(dn[left].mean(), 0.02, dn[left].mean())
+        self.assertGreater(dn[right].mean() - dn[left].mean(), 0.9 * (ref[right].mean() - ref[left].mean()))
 
 
 if __name__ == "__main__":
