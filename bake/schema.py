@@ -10,8 +10,9 @@ DEFAULT_ORDER = 3
 AUTO_ORDER = 0                 # an order field set to 0: choose automatically under the error budget
 DEFAULT_BUDGET = 2.0           # percent, Auto Order
 DEFAULT_SAMPLES = 256          # the panel's and operators' rays per vertex (at most, adaptive). With Denoise 128 do
-                               # for shadowed bakes (bench_scan, bench_auto), but bounced light is not denoised: at
-                               # 128 the room's walls are 1-7 points noisier (bench_room), so the default stays 256
+                               # for shadowed bakes (bench_scan, bench_auto); with the bounced light denoised too, 128
+                               # leave the room's walls 1-3 points and its coarse furniture up to 8 points worse than
+                               # 256 (bench_room), so the default stays 256
 EEVEE_MAX_MESH_ATTRIBUTES = 14
 EEVEE_ENGINES = frozenset({'BLENDER_EEVEE', 'BLENDER_EEVEE_NEXT'})     # 'BLENDER_EEVEE_NEXT' in 4.2-4.5
 # The highest transfer order whose PRT material Cycles renders (its SVM shader stack holds 255 values), per

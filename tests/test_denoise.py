@@ -110,8 +110,8 @@ class TestGathered(DenoiseCase):
 
     def test_second_moment_bounds_the_rays(self):
         """Two rows gather from a triangle's corners (bounce.entry_weights, as the gather builds them): the second
-        moment M the bounce hands its ``smooth`` hook equals sum_k albedo^2 sum_c bc_c |X_c|^2 / S, which bounds (1/S) sum_k |albedo sum_c bc_c X_c|^2
-        and equals it where the ray hits a corner."""
+        moment M the bounce hands its ``smooth`` hook equals sum_k albedo^2 sum_c bc_c |X_c|^2 / S, which bounds
+        (1/S) sum_k |albedo sum_c bc_c X_c|^2 and equals it where the ray hits a corner; X is T0 + the gather."""
         B = harness.addon_module("bake.bounce")
         rng = np.random.default_rng(6)
         V, K, S = 5, 4, 4.0
