@@ -7,19 +7,22 @@ Per pixel (v = Geometry Incoming, n = Geometry Normal, R = 2 (n.v) n - v, mu = n
           + (1 - metallic) * (S_diel P(R) occ + (1 - max_rgb S_diel) * albedo * diffuse lighting)
           + per split sun: flux * pi * sun transfer * GGX f(v, s) (energy preserving)
 
-- P(R) = sum_l g_l sum_m L_lm y_lm(R): the SH lighting ("PRT Lighting", shared, so rotation, a new HDRI and daytime
-  keys relight the glossy part too) convolved with the GGX lobe's zonal band factors g_l (``sh.ggx``); the SH basis is
-  evaluated in nodes ("PRT SH Basis o<n>", shared).
+- P = sum_j sum_l g_l^j(mu) sum_m L_lm y_lm(d_j): the SH lighting ("PRT Lighting", shared, so rotation, a new HDRI
+  and daytime keys relight the glossy part too) seen through one or two zonal lobes about d_j = normalize(n + t_j(mu)
+  (R - n)) whose directions and band factors are fitted per view cosine to the oblique GGX lobe (``ggx.MultiLobe``;
+  ``LOBE_BUDGET`` picks the count); the SH basis is evaluated in nodes once per lobe ("PRT SH Basis o<n>", shared).
 - S(mu) = (f0 A(mu) + B(mu)) (1 + Fms M(mu)): the split-sum environment BRDF with Cycles' multiscatter energy
   preservation, A, B, M as degree-6 polynomials in mu (metals: Schlick with f0 = Base Color; dielectrics: the exact
   Fresnel of the IOR after Specular IOR Level, times Specular Tint). The diffuse part under the dielectric is
   attenuated by the layer's albedo as in Cycles.
-- occ: specular occlusion from the baked shadowed transfer T: the lobe-weighted visible fraction about R,
-  sum_l g_l sum_m T_lm y_lm(R) / sum_l g_l (A_l / pi) (2l+1)/(4 pi) P_l(n.R), clamped to [0, 1]: exactly 1 where
+- occ: specular occlusion from the baked shadowed transfer T: the lobe-weighted visible fraction about the lobe's
+  mean direction (one zonal lobe, ``ggx.view_lobe``),
+  sum_l g_l sum_m T_lm y_lm(d) / sum_l g_l (A_l / pi) (2l+1)/(4 pi) P_l(n.d), clamped to [0, 1]: exactly 1 where
   nothing is occluded (the bake's control variate makes T the analytic cosine there).
 - Sharp lobes (``needs_image``: the HDRI's order-8 truncation error of P above ``ENV_BAR``) read P(R) from the HDRI
   prefiltered at their roughness instead (``bake.envmap``: one shared image group per roughness, 1 texture), with
   the same split-sum BRDF and specular occlusion; split suns are then not added (the image holds them).
+  Converting new lighting from another HDRI refills those images in place (``refresh_images``); daytime keys do not.
 - The specular occlusion reads at most order ``OCCLUSION_MAX_ORDER`` of the transfer (Cycles' SVM stack).
 - The SH order of P is the lowest (up to ``MAX_ORDER`` and the stored lighting order) whose predicted truncation error
   of P is under ``ORDER_BUDGET``; roughness below what that order holds (``sharpest_roughness``) is shaded as the nearest
@@ -37,15 +40,18 @@ from .. import sh
 from ..sh import ggx
 from . import envmap, lighting, nodes, transfer
 
-MAX_ORDER = 8             # highest SH order evaluated in nodes (64 coefficients: ~470 nodes in the shared groups)
+MAX_ORDER = 10            # highest SH order evaluated in nodes, where the lighting holds it (100 coefficients)
+ADVISED_ORDER = 8         # the lighting order messages advise (64 coefficients: ~470 nodes in the shared groups)
 ORDER_BUDGET = 0.01       # relative RMS truncation error of P(R) that picks the order
 SHARP_TAIL = 0.5          # lobes losing more than this (flat lighting spectrum) to truncation are widened
-TAIL_NOTE = 0.05          # lighting with fewer than MAX_ORDER bands: say so when the lobe loses more than this
+TAIL_NOTE = 0.05          # lighting with fewer than ADVISED_ORDER bands: say so when the lobe loses more than this
 MU_MIN = 0.05             # view cosines below this use the value at MU_MIN (the fits cover [MU_MIN, 1])
 POLY_DEGREE = 6
 OCCLUSION_MAX_ORDER = 5   # specular occlusion reads at most this order of the shadowed transfer
-ENV_BAR = 0.05            # order-8 truncation error of P(R) above which a sharp lobe reads a prefiltered image
+ENV_BAR = 0.05            # SH truncation error of P(R) above which a sharp lobe reads a prefiltered image
 ENV_MIN_ROUGHNESS = 0.1   # the prefiltered images resolve lobes down to this roughness; sharper is shaded as it
+LOBE_BUDGET = 0.01        # weighted error of the zonal-lobe sum (ggx.MultiLobe.mean_error) that picks the count
+MAX_LOBES = 2             # zonal lobes per SH material (each evaluates the shared basis once more)
 KEY = "prt_glossy"
 VERSION = 1
 
@@ -53,12 +59,13 @@ VERSION = 1
 class Plan:
     """What the glossy part of one material is: inputs read from its Principled BSDF and the chosen representation."""
 
-    def __init__(self, bsdf, order, roughness, notes, env=None):
+    def __init__(self, bsdf, order, roughness, notes, env=None, lobes=1):
         self.bsdf = bsdf
         self.order = order
         self.roughness = roughness
         self.notes = notes
         self.env = env            # an envmap.Environment: P(R) from its prefiltered image instead of SH
+        self.lobes = lobes        # zonal lobes summed for the SH path (ggx.MultiLobe)
         inp = bsdf.inputs
         self.metallic = float(np.clip(_value(inp, "Metallic", 0.0), 0.0, 1.0))
         self.ior = max(float(_value(inp, "IOR", 1.5)), 1.0 + 1e-4)
@@ -67,7 +74,8 @@ class Plan:
 
     @property
     def key(self):
-        return f":g{self.order}r{self.roughness:.3f}" + ("e" if self.env is not None else "")
+        lobes = "" if self.env is not None else f"x{self.lobes}"
+        return f":g{self.order}{lobes}r{self.roughness:.3f}" + ("e" if self.env is not None else "")
 
 
 def _value(inputs, name, default):
@@ -109,10 +117,11 @@ def _fmt(v):
 def plan(name, bsdf, coeffs, env=None, suns=0):
     """The glossy plan for a material whose surface BSDF is ``bsdf`` under the lighting ``coeffs`` ((n*n, 3) or None).
 
-    ``env`` (an ``envmap.Environment`` of the world's HDRI, or None): a lobe whose order-``MAX_ORDER`` SH loses more
-    than ``ENV_BAR`` of its prefiltered radiance (predicted from the HDRI's order-24 projection) reads the HDRI
-    prefiltered at its roughness instead; with split ``suns`` (a count; their exact highlights carry the sharp part)
-    only lobes sharper than order 8 holds do. Returns (Plan or None, notes): None when there is no specular lobe."""
+    ``env`` (an ``envmap.Environment`` of the world's HDRI, or None): a lobe whose SH (order ``ADVISED_ORDER``, or
+    the lighting's up to ``MAX_ORDER`` where it holds more) loses more than ``ENV_BAR`` of its prefiltered radiance
+    (predicted from the HDRI's order-24 projection) reads the HDRI prefiltered at its roughness instead; with split
+    ``suns`` (a count; their exact highlights carry the sharp part) only lobes sharper than that order holds do.
+    Returns (Plan or None, notes): None when there is no specular lobe."""
     if bsdf is not None and bsdf.bl_idname == 'ShaderNodeBsdfDiffuse':
         return None, []                    # diffuse is exactly what the PRT transfer shades
     if bsdf is None or bsdf.bl_idname != 'ShaderNodeBsdfPrincipled':
@@ -122,27 +131,29 @@ def plan(name, bsdf, coeffs, env=None, suns=0):
         return None, []
     notes = _unsupported_notes(name, bsdf)
     n_light = 0 if coeffs is None else int(round(math.sqrt(coeffs.shape[0])))
-    order = MAX_ORDER if coeffs is None else max(1, min(MAX_ORDER, n_light))
+    order = ADVISED_ORDER if coeffs is None else max(1, min(MAX_ORDER, n_light))
     r_in = float(np.clip(_value(bsdf.inputs, "Roughness", 0.5), 0.0, 1.0))
-    if env is not None and needs_image(env, r_in, bool(suns)):
+    if env is not None and needs_image(env, r_in, bool(suns), max(order, ADVISED_ORDER)):
         return _image_plan(name, bsdf, order, r_in, notes, env)
     r = sharpest_roughness(order)
     if r_in >= r:
         r = r_in
     else:
         notes.append(f"'{name}': Roughness {r_in:.2f} is sharper than order-{order} SH lighting holds: shaded as "
-                     f"roughness {r:.2f}" + (f" (convert the world at order {MAX_ORDER} for down to "
-                                            f"{sharpest_roughness(MAX_ORDER):.2f})" if order < MAX_ORDER else ""))
+                     f"roughness {r:.2f}" + (f" (convert the world at order {ADVISED_ORDER} for down to "
+                                            f"{sharpest_roughness(ADVISED_ORDER):.2f})"
+                                            if order < ADVISED_ORDER else ""))
     if coeffs is not None:
         err = ggx.truncation_error(coeffs, r, range(1, order + 1))
         held = np.nonzero(err <= ORDER_BUDGET)[0]
         order = 1 + int(held[0]) if len(held) else order          # fewer bands may hold this lobe already
         missing = _lobe_tail(r, n_light)
-        if n_light < MAX_ORDER and missing > TAIL_NOTE:
+        if n_light < ADVISED_ORDER and missing > TAIL_NOTE:
             notes.append(f"'{name}': the lighting has only {n_light} SH bands, too few for roughness {r:.2f} "
                          f"(up to {100 * missing:.0f}% of its reflection detail is lost): convert the world at "
-                         f"order {MAX_ORDER}")
-    return Plan(bsdf, order, round(r, 3), notes), notes
+                         f"order {ADVISED_ORDER}")
+    r = round(r, 3)
+    return Plan(bsdf, order, r, notes, lobes=ggx.lobe_count(r, order, LOBE_BUDGET, MAX_LOBES)), notes
 
 
 def environment(scene):
@@ -151,13 +162,36 @@ def environment(scene):
     return env if env is not None and env.name == lighting.lighting_source(scene) else None
 
 
-def needs_image(env, roughness, split_suns=False):
-    """True when order-``MAX_ORDER`` SH of ``env`` loses more than ``ENV_BAR`` of the lobe's prefiltered radiance
-    (with split suns: when the lobe is sharper than order ``MAX_ORDER`` holds at all)."""
+def refresh_images(scene):
+    """After new lighting: refill the prefiltered images the glossy materials read from the world's HDRI, in place.
+    Returns a sentence for the operator's report ("" when no material reads one)."""
+    found = envmap.groups()
+    if not found:
+        return ""
+    n = f"{len(found)} prefiltered environment image{'s' if len(found) > 1 else ''}"
+    env = environment(scene)
+    if env is None:
+        return (f"{n} of glossy materials still hold the previous HDRI (the new lighting is not an HDRI image): "
+                f"run Set Up Shading again for those materials")
+    for g in found:
+        envmap.ensure_group(env, float(g[envmap.ROUGHNESS_KEY]), scene)
+    return f"Refilled {n} of glossy materials from '{env.name}'"
+
+
+def daytime_note():
+    """What daytime keys leave out of glossy materials ("" when none reads a prefiltered image)."""
+    n = len(envmap.groups())
+    return "" if not n else (f"{n} prefiltered environment image{'s' if n > 1 else ''} of glossy materials hold one "
+                             f"HDRI and do not follow the daytime keys (glossy materials shaded from SH do)")
+
+
+def needs_image(env, roughness, split_suns=False, order=ADVISED_ORDER):
+    """True when order-``order`` SH of ``env`` loses more than ``ENV_BAR`` of the lobe's prefiltered radiance
+    (with split suns: when the lobe is sharper than order ``order`` holds at all)."""
     if split_suns:
-        return roughness < sharpest_roughness(MAX_ORDER)
+        return roughness < sharpest_roughness(order)
     r = max(roughness, ENV_MIN_ROUGHNESS)
-    return float(ggx.truncation_error(env.coeffs(), r, [MAX_ORDER])[0]) > ENV_BAR
+    return float(ggx.truncation_error(env.coeffs(), r, [order])[0]) > ENV_BAR
 
 
 def _image_plan(name, bsdf, order, r_in, notes, env):
@@ -434,7 +468,8 @@ def build(tree, plan_, transfer_node, emission, base_color, meta):
     frame = tree.nodes.new('NodeFrame')
     frame.name = FRAME_NAME
     frame.label = (f"PRT glossy: prefiltered environment image" if plan_.env is not None else
-                   f"PRT glossy: order-{plan_.order} SH lobe") + f", roughness {plan_.roughness:.2f}"
+                   f"PRT glossy: order-{plan_.order} SH, {_lobes_text(plan_.lobes)}") + \
+        f", roughness {plan_.roughness:.2f}"
     x0, y0 = transfer_node.location.x, transfer_node.location.y - 300
 
     def at(dx, dy):
@@ -448,35 +483,18 @@ def build(tree, plan_, transfer_node, emission, base_color, meta):
     mu = _math(tree, 'MAXIMUM', _vmath(tree, 'DOT_PRODUCT', N, V, loc=at(-400, -40), parent=frame), MU_MIN,
                clamp=True, loc=at(-250, -40), parent=frame)
     order_t, channels = int(meta["order"]), int(meta["channels"])
-    polys = ggx.view_lobe(plan_.roughness, max(plan_.order, order_t)).polynomials(POLY_DEGREE, MU_MIN)
-    # The lobe's mean direction d = normalize(n + t(mu) (R - n)) and its band factors g_l(mu).
-    t = _poly(tree, mu, polys["t"], loc=at(-400, 200), parent=frame)
-    d = _vmath(tree, 'NORMALIZE', _vmath(tree, 'MULTIPLY_ADD', _vmath(tree, 'SUBTRACT', R, N, loc=at(-250, 200),
-                                                                       parent=frame), t, N, loc=at(-150, 200),
-                                         parent=frame), loc=at(-50, 200), parent=frame)
-    g = {l: _poly(tree, mu, polys[f"g{l}"], loc=at(-400, 240 + 40 * l), parent=frame)
-         for l in range(1, max(plan_.order, order_t))}
-    rad = tree.nodes.new('ShaderNodeGroup')
-    rad.name, rad.parent, rad.location = "PRT Glossy Radiance", frame, at(-100, 0)
     if plan_.env is not None:      # the prefiltered image, looked up at R (the split sum's lobe about R)
+        rad = tree.nodes.new('ShaderNodeGroup')
+        rad.name, rad.parent, rad.location = "PRT Glossy Radiance", frame, at(-100, 0)
         rad.node_tree = envmap.ensure_group(plan_.env, plan_.roughness, bpy.context.scene)
         tree.links.new(R, rad.inputs["Direction"])
+        P = rad.outputs["Radiance"]
     else:
-        rad.node_tree = ensure_radiance_group(plan_.order)
-        tree.links.new(d, rad.inputs["Reflection"])
-        for l in range(1, plan_.order):
-            tree.links.new(g[l], rad.inputs[f"g{l}"])
-    P = _vmath(tree, 'MAXIMUM', rad.outputs["Radiance"], 0.0, loc=at(100, 0), parent=frame)
+        P = _sh_radiance(tree, plan_, N, R, mu, at, frame)
+    P = _vmath(tree, 'MAXIMUM', P, 0.0, loc=at(100, 0), parent=frame)
     if meta.get("mode") != 'UNSHADOWED':
-        occ = tree.nodes.new('ShaderNodeGroup')
-        order_o = occlusion_order(order_t)
-        occ.node_tree = ensure_occlusion_group(order_o, channels, order_t)
-        occ.name, occ.parent, occ.location = "PRT Specular Occlusion", frame, at(-100, -200)
-        tree.links.new(d, occ.inputs["Reflection"])
-        tree.links.new(N, occ.inputs["Normal"])
-        for l in range(1, order_o):
-            tree.links.new(g[l], occ.inputs[f"g{l}"])
-        P = _vmath(tree, 'SCALE', P, occ.outputs["Occlusion"], loc=at(250, 0), parent=frame)
+        P = _vmath(tree, 'SCALE', P, _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame),
+                   loc=at(250, 0), parent=frame)
     color = _layers(tree, plan_, mu, P, transfer_node.outputs["Color"], base_color, at, frame)
     suns = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)
     if plan_.env is not None:
@@ -488,6 +506,53 @@ def build(tree, plan_, transfer_node, emission, base_color, meta):
         color = _vmath(tree, 'ADD', color, hl, loc=at(2300, -900 - 200 * s), parent=frame)
     tree.links.new(color, emission.inputs["Color"])
     return frame
+
+
+def _direction(tree, N, R, t, loc, frame):
+    """normalize(n + t (R - n)) with t a socket."""
+    x, y = loc
+    return _vmath(tree, 'NORMALIZE', _vmath(tree, 'MULTIPLY_ADD', _vmath(tree, 'SUBTRACT', R, N, loc=(x, y),
+                                                                         parent=frame), t, N, loc=(x + 100, y),
+                                           parent=frame), loc=(x + 200, y), parent=frame)
+
+
+def _sh_radiance(tree, plan_, N, R, mu, at, frame):
+    """P = sum_j sum_l g_l^j(mu) sum_m L_lm y_lm(d_j): ``plan_.lobes`` instances of the shared radiance group, each at
+    its direction d_j = normalize(n + t_j(mu) (R - n)) (``ggx.MultiLobe``; g_0^j = 1/J, so each instance gets
+    J g_l^j and its output is scaled by 1/J)."""
+    ml = ggx.multi_lobe(plan_.roughness, plan_.order, plan_.lobes)
+    J = ml.count
+    P = None
+    for j in range(J):
+        y = 200 + 400 * j
+        d = _direction(tree, N, R, _poly(tree, mu, ml.t_poly[j], loc=at(-400, y), parent=frame), at(-250, y), frame)
+        rad = tree.nodes.new('ShaderNodeGroup')
+        rad.name = "PRT Glossy Radiance" + (f" {j + 1}" if j else "")
+        rad.parent, rad.location = frame, at(-100, y)
+        rad.node_tree = ensure_radiance_group(plan_.order)
+        tree.links.new(d, rad.inputs["Reflection"])
+        for l in range(1, plan_.order):
+            g = _poly(tree, mu, J * ml.g_poly[j, l], loc=at(-400, y + 40 + 40 * l), parent=frame)
+            tree.links.new(g, rad.inputs[f"g{l}"])
+        term = rad.outputs["Radiance"] if J == 1 else \
+            _vmath(tree, 'SCALE', rad.outputs["Radiance"], 1.0 / J, loc=at(0, y), parent=frame)
+        P = term if P is None else _vmath(tree, 'ADD', P, term, loc=at(50, y), parent=frame)
+    return P
+
+
+def _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame):
+    """The specular occlusion socket: one zonal lobe about the mean direction (``ggx.view_lobe``)."""
+    order_o = occlusion_order(order_t)
+    polys = ggx.view_lobe(plan_.roughness, max(order_o, 2)).polynomials(POLY_DEGREE, MU_MIN)
+    d = _direction(tree, N, R, _poly(tree, mu, polys["t"], loc=at(-400, -200), parent=frame), at(-250, -200), frame)
+    occ = tree.nodes.new('ShaderNodeGroup')
+    occ.node_tree = ensure_occlusion_group(order_o, channels, order_t)
+    occ.name, occ.parent, occ.location = "PRT Specular Occlusion", frame, at(-100, -200)
+    tree.links.new(d, occ.inputs["Reflection"])
+    tree.links.new(N, occ.inputs["Normal"])
+    for l in range(1, order_o):
+        tree.links.new(_poly(tree, mu, polys[f"g{l}"], loc=at(-400, -240 - 40 * l), parent=frame), occ.inputs[f"g{l}"])
+    return occ.outputs["Occlusion"]
 
 
 def _flat_value(tree, k, channels, loc, frame):
@@ -661,9 +726,15 @@ def summary(objects):
                   and n.node_tree is not None}
         shared = sum(_group_size(bpy.data.node_groups[g]) for g in groups)
         textures = sum(1 for g in groups if g.startswith("PRT Environment"))
+        lobes = sum(1 for n in mat.node_tree.nodes if n.parent == frame and n.name.startswith("PRT Glossy Radiance"))
         parts.append(f"'{mat.name}' {own} nodes + {shared} in shared groups, "
-                     + (f"{textures} texture{'s' if textures > 1 else ''}" if textures else "no textures"))
+                     + (f"{textures} texture{'s' if textures > 1 else ''}" if textures else
+                        f"{_lobes_text(lobes)} (the SH basis evaluated {lobes}x), no textures"))
     return "; glossy: " + ", ".join(parts)
+
+
+def _lobes_text(count):
+    return f"{count} zonal lobe{'s' if count != 1 else ''}"
 
 
 def _group_size(group):
