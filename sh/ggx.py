@@ -351,17 +351,7 @@ def run_program(ops, outputs, dirs):
 
 def _view_lobe_one(alpha, mu, order):
     """(t, g) for one view cosine: the lobe's mean direction d = normalize(n + t (R - n)) and its band factors."""
-    _, wxi, ch = _xi_nodes(alpha, 1.0, _NXI)
-    phi = (np.arange(_NPHI) + 0.5) * (2.0 * np.pi / _NPHI)
-    s_h = np.sqrt(np.maximum(1.0 - ch * ch, 0.0))
-    h = np.stack([s_h[:, None] * np.cos(phi), s_h[:, None] * np.sin(phi), np.broadcast_to(ch[:, None], (len(ch), _NPHI))], -1)
-    v = np.array([np.sqrt(1.0 - mu * mu), 0.0, mu])
-    vh = h @ v
-    l = 2.0 * vh[..., None] * h - v
-    ok = (vh > 0) & (l[..., 2] > 0)
-    g2 = 1.0 / (1.0 + smith_lambda(mu, alpha) + smith_lambda(np.where(ok, l[..., 2], 1.0), alpha))
-    w = (g2 * vh / (mu * h[..., 2]) * wxi[:, None])[ok]
-    l = l[ok]
+    l, w = _view_samples(alpha, mu)
     c = w @ l
     d = c / np.linalg.norm(c)                            # the lobe's mean direction, in the plane of n and R
     g = w @ np.polynomial.legendre.legvander(np.clip(l @ d, -1.0, 1.0), order - 1)
