@@ -78,9 +78,11 @@ def build_plan(scene, settings):
     # The shadow-aware cast stays at SHADOW_AWARE_ORDER under a renderer's limit: the truncation error is measured
     # against that bake, and only the choice is capped (a capped reference would under-state the error).
     top = SHADOW_AWARE_ORDER
-    if settings.mode != 'SHADOWED' or order >= top or (limit is not None and order >= limit):
+    if settings.mode == 'UNSHADOWED' or order >= top or (limit is not None and order >= limit):
         return BakePlan(order, auto=info, suns=suns, warnings=warnings, **bound)
-    # Shadows need more bands than the lighting alone predicts: bake at SHADOW_AWARE_ORDER from the same rays, then keep the lowest order whose error against it (with the lighting) is under the budget.
+    # Shadows (and the bounced light they shape) need more bands than the lighting alone predicts: bake at
+    # SHADOW_AWARE_ORDER from the same rays, then keep the lowest order whose error against it (with the lighting)
+    # is under the budget.
     info["lighting_order"] = order
     lightings, error = None, None
     try:

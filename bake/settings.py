@@ -11,7 +11,7 @@ from .errors import BakeError  # noqa: F401
 MODES = schema.MODES
 MAX_ORDER = schema.MAX_ORDER
 AUTO_ORDER = 0                # BakeSettings.order: choose from the scene's lighting under the error budget
-SHADOW_AWARE_ORDER = 8        # SHADOWED AUTO bakes at this order, then keeps the order its shadows need
+SHADOW_AWARE_ORDER = 8        # SHADOWED / INTERREFLECTED AUTO bakes at this order, then keep what they need
 FIRST_BATCH = 32              # adaptive sampling: rays of the first batch (then doubling)
 DEFAULT_TOLERANCE = 0.02      # adaptive sampling: stop when |T_2N - T_N| < tolerance x |T_unshadowed| twice
 BACKENDS = ('AUTO', 'GEOMETRY_NODES', 'BVH')   # BakeSettings.backend: how rays are cast (bake.rays.make_backend)
@@ -24,7 +24,7 @@ class BakeSettings:
 
     - ``order``: SH order, or ``AUTO_ORDER`` (0): the lowest order whose predicted irradiance truncation error for the
       scene's lighting (or the worst daytime key) is under ``error_budget`` percent (``bake.auto.bake_order``); for
-      SHADOWED, the rays are cast once at ``SHADOW_AWARE_ORDER`` and the order is raised until the baked transfer's
+      SHADOWED and INTERREFLECTED, the rays are cast once at ``SHADOW_AWARE_ORDER`` and the order is raised until the baked transfer's
       own truncation error (with the lighting, against the order-8 bake) is under the budget too.
     - ``samples``: rays per vertex (the maximum with ``adaptive``).
     - ``adaptive`` (default True): rays are cast in batches along each vertex's Sobol sequence (``first_batch``

@@ -220,9 +220,8 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
     result.emission = geo.corner_emission is not None
     final = {(kind, oi): geo.objects[oi].original_values(T) if kind == VERTEX else T   # original vertices' rows
              for (kind, oi), T in final.items()}
-    if settings.mode != 'INTERREFLECTED':
-        if plan.shadow_aware:
-            _shadow_aware_order(plan, settings, result, final, receivers)
+    if plan.shadow_aware:
+        _shadow_aware_order(plan, settings, result, final, receivers)
     _fill_result(result, geo, receivers, final, job, texel_samples, light_maps.margin)
     result.seconds = time.perf_counter() - t_start
     if write:
@@ -425,13 +424,17 @@ def _fill_result(result, geo, receivers, final, job, texel_samples, margin):
 
 
 def _order_errors(T, sets, sun_light, n0, hi):
-    """err(n) = max over the lightings of RMS_v |sum_{i >= n^2} T_i L_i| / RMS_v |T . L|, n = n0..hi."""
+    """err(n) = max over the lightings of RMS_v |sum_{i >= n^2} T_i L_i| / RMS_v |T . L|, n = n0..hi; T (V, n*n)
+    scalar, or (V, 3, n*n) per channel (interreflected) dotted with each channel of L (n*n, 3)."""
+    def dot(Tp, Lp):
+        return Tp @ Lp if Tp.ndim == 2 else np.einsum("vci,ic->vc", Tp, Lp)
+
     errors = {}
     for n in range(n0, hi + 1):
         worst = 0.0
         for L in sets:
-            full = T @ L + sun_light
-            tail = T[:, n * n:] @ L[n * n:]
+            full = dot(T, L) + sun_light
+            tail = dot(T[..., n * n:], L[n * n:])
             denom = float(np.sqrt(np.mean(np.sum(full * full, axis=1))))
             worst = max(worst, float(np.sqrt(np.mean(np.sum(tail * tail, axis=1)))) / denom if denom > 0 else 0.0)
         errors[n] = worst
@@ -439,17 +442,19 @@ def _order_errors(T, sets, sun_light, n0, hi):
 
 
 def _shadow_aware_order(plan, settings, result, final, receivers):
-    """Automatic order for SHADOWED bakes, from the baked (order SHADOW_AWARE_ORDER) transfer itself: the lowest
+    """Automatic order for SHADOWED and INTERREFLECTED bakes, from the baked (order SHADOW_AWARE_ORDER) transfer
+    itself (per channel for interreflected transfer): the lowest
     n >= the lighting-based order with err(n) (:func:`_order_errors`) under the budget for every lighting of the
     plan, the order-SHADOW_AWARE_ORDER bake as the reference, and no more than the stored lighting's order.
     Truncates ``final`` in place (the sun columns are kept) and sets ``settings.order``."""
     hi, ns = plan.order, len(plan.suns)
     n_hi = hi * hi
+    rgb = settings.mode == 'INTERREFLECTED'      # channel-major SH (3 n_hi), then the suns' RGB (3 ns), emission
     if plan.lightings_error is not None:
         result.warnings.append(f"Automatic order: could not check shadows ({plan.lightings_error}); kept order "
                                f"{result.auto_order['lighting_order']}")
     sets = plan.lightings
-    T = np.concatenate([final[oi][:, :n_hi] for oi in receivers]) if receivers else None
+    T = _sh_part(final, receivers, n_hi, rgb)
     n0 = int(result.auto_order["lighting_order"])
     chosen, predicted = n0, result.auto_order.get("predicted")
     if sets and T is not None and len(T):
@@ -457,8 +462,10 @@ def _shadow_aware_order(plan, settings, result, final, receivers):
         # The split suns' exact terms belong to the lighting the error is relative to (single lighting only).
         sun_light = 0.0
         if ns and len(sets) == 1:
-            Ts = np.concatenate([final[oi][:, n_hi:n_hi + ns] for oi in receivers])
-            sun_light = Ts @ np.array([f for _d, f in plan.suns]).reshape(ns, 3)
+            flux = np.array([f for _d, f in plan.suns]).reshape(ns, 3)
+            k = 3 * n_hi if rgb else n_hi
+            Ts = np.concatenate([final[oi][:, k:k + (3 * ns if rgb else ns)] for oi in receivers])
+            sun_light = np.einsum("vsc,sc->vc", Ts.reshape(len(Ts), ns, 3), flux) if rgb else Ts @ flux
         errors = _order_errors(T, sets, sun_light, n0, hi)
         ok = [n for n in range(n0, hi + 1) if errors[n] <= budget]
         needed = ok[0] if ok else hi
@@ -484,10 +491,27 @@ def _shadow_aware_order(plan, settings, result, final, receivers):
                                    f"order-{hi} bake) above the {settings.error_budget:.1f}% budget: hard shadows; "
                                    "Split Sun helps with a strong sun")
     for oi in receivers:
-        final[oi] = np.concatenate([final[oi][:, :chosen * chosen], final[oi][:, n_hi:n_hi + ns]], axis=1)
+        final[oi] = _truncated(final[oi], n_hi, chosen * chosen, ns, rgb)
     result.auto_order.update(order=chosen, predicted=predicted,
                              basis=result.auto_order["basis"] + f" and the shadowed transfer (order-{hi} bake)")
     settings.order = chosen
+
+
+def _sh_part(final, receivers, n_hi, rgb):
+    """The receivers' SH transfer: (E, n_hi), or (E, 3, n_hi) per channel for RGB layouts; None without receivers."""
+    if not receivers:
+        return None
+    if rgb:
+        return np.concatenate([final[oi][:, :3 * n_hi].reshape(-1, 3, n_hi) for oi in receivers])
+    return np.concatenate([final[oi][:, :n_hi] for oi in receivers])
+
+
+def _truncated(F, n_hi, nn, ns, rgb):
+    """Transfer rows ``F`` cut from n_hi to nn SH coefficients (per channel for RGB layouts), the suns' (and the
+    emitted light's) columns kept."""
+    if not rgb:
+        return np.concatenate([F[:, :nn], F[:, n_hi:n_hi + ns]], axis=1)
+    return np.concatenate([F[:, c * n_hi:c * n_hi + nn] for c in range(3)] + [F[:, 3 * n_hi:]], axis=1)
 
 
 def _meta(result, r):

@@ -149,6 +149,41 @@ class TestShadowAwareOrder(AutoCase):
         self.assertLess(err, 0.03)
 
 
+    def test_interreflected_auto_order_from_its_transfer(self):
+        """The same scene interreflected: the lighting alone says order 3, the bounced transfer's own truncation
+        raises it (as for shadowed), the stored RGB layout follows the chosen order, and the bake is closer to
+        Cycles Direct+Indirect than an order-3 bake of the same rays."""
+        hdri_world(self.bpy, "sunset")
+        sphere = sup.uv_sphere(radius=0.5, location=(0, 0, 0.5), segments=24, rings=12)
+        ground = sup.grid("Ground", size=4.0, cuts=12)
+        objs = [sphere, ground]
+        passes = frozenset({'DIRECT', 'INDIRECT'})
+        ref = np.concatenate([sup.cycles_bake(o, samples=128, passes=passes, diffuse_bounces=2) for o in objs])
+        self.bpy.ops.prt.world_to_sh(order=8)
+        sup.select_only(objs)
+
+        def bake(order):
+            res = self.T.bake(self.bpy.context, objs, self.T.BakeSettings(order=order, samples=256, bounces=2,
+                                                                          mode='INTERREFLECTED', error_budget=2.0))
+            self.bpy.ops.prt.apply_lighting()
+            got = np.concatenate([sup.prt_lighting(o) for o in objs])
+            return res, np.sqrt(np.mean((got - ref) ** 2)) / np.sqrt(np.mean(ref ** 2))
+
+        res, err = bake(0)
+        chosen = res.settings.order
+        self.assertGreater(chosen, 3)
+        self.assertLessEqual(chosen, 8)
+        self.assertIn("shadowed transfer", res.auto_order["basis"])
+        meta = self.T.read_meta(sphere.data)
+        self.assertEqual(meta["order"], chosen)
+        T, _m = self.T.read_transfer(sphere.data)
+        self.assertEqual(T.shape[1], 3 * chosen * chosen)
+        _res3, err3 = bake(3)
+        print(f"\ninterreflected auto order: {chosen}, vs Cycles {100 * err:.2f}% (order 3: {100 * err3:.2f}%)")
+        self.assertLess(err, 0.8 * err3)
+        self.assertLess(err, 0.04)
+
+
 class TestAdaptive(AutoCase):
     def test_isolated_object_stops_after_first_batch_exactly(self):
         sup.setup_world(self.scene)
