@@ -52,6 +52,7 @@ TARGETS = tuple(item[0] for item in BAKE_TARGETS)
 DEFAULT_RESOLUTION = 512          # light-map size (square)
 RESOLUTION_DESCRIPTION = ("Light-map size in texels (square). About two texels per smallest shadow detail; 512 "
                           "suits most objects")
+AUTO_MAX_TEXELS = 2048 * 2048   # Auto target: an object whose light map would hold more texels bakes to vertices
 DEFAULT_TEXEL_DENSITY = 20.0      # light maps: texels per metre (5 cm texels; a 5 m floor 106 x 106, a 1 m box 76 x 76)
 DENSITY_DESCRIPTION = ("Light maps: when above 0, each object's resolution gives this many texels per metre of its "
                        "surface (even density across objects) instead of Resolution; 0: Resolution for every object")

@@ -5,7 +5,9 @@
 map, fewer than one vertex per ``TEXELS_PER_VERTEX`` texels (its vertices more than two texels apart), so its
 vertices are too sparse for the shadows its light map shows; **vertices** otherwise. The texels an object gets: with
 a texel density D (texels per metre) D^2 per square metre of its surface (a 5 m floor at 20 per metre: 8,000), else
-the requested resolution squared. The bake's report says what it chose for each object and why.
+the requested resolution squared. An object whose light map would hold more than ``AUTO_MAX_TEXELS`` (a large
+terrain at the default density) bakes to vertices: Auto never starts a bake of many millions of texels. The bake's
+report says what it chose for each object and why.
 
 :func:`bake_steps` runs one bake (``transfer.bake_steps``) with the chosen objects light-mapped: all or nothing.
 """
@@ -13,7 +15,7 @@ the requested resolution squared. The bake's report says what it chose for each 
 import numpy as np
 
 from . import lightmap, transfer
-from .schema import TARGETS, TEXELS_PER_VERTEX  # noqa: F401
+from .schema import AUTO_MAX_TEXELS, TARGETS, TEXELS_PER_VERTEX  # noqa: F401
 
 
 def world_area(ob_eval):
@@ -47,7 +49,11 @@ def choose(objects, depsgraph, resolution, density=0.0):
         else:
             count = float(int(resolution) ** 2)
             of = f"{resolution}x{resolution} texels"
-        if nv * TEXELS_PER_VERTEX < count:
+        if count > AUTO_MAX_TEXELS:
+            vert.append(ob)
+            why.append(f"'{ob.name}': vertices ({of}: more than an automatic light map holds, "
+                       f"{AUTO_MAX_TEXELS:,}; choose Target Texels or a lower Texels per Metre for a light map)")
+        elif nv * TEXELS_PER_VERTEX < count:
             tex.append(ob)
             why.append(f"'{ob.name}': texels ({nv:,} vertices for {of}, fewer than one per {TEXELS_PER_VERTEX}: "
                        "too sparse for its shadows)")

@@ -96,6 +96,17 @@ class TestRoomTargets(unittest.TestCase):
         self.assertIn("'Floor': texels (1,089 vertices for 8,000 texels at 20 per metre", why[0])
         self.assertIn("'Ball': vertices (266 vertices for", why[-1])
 
+    def test_huge_surface_stays_on_vertices(self):
+        """A 200 m ground with a UV map at the default density would be a 4000 x 4000 light map: Auto keeps it on
+        vertices and says why; the same ground at 5 texels per metre (1000 x 1000) gets its light map."""
+        self.bpy.ops.mesh.primitive_grid_add(x_subdivisions=10, y_subdivisions=10, size=200.0)
+        ground = self.bpy.context.object
+        tex, vert, why = self.targets.choose([ground], self.dg, self.scene.prt.bake_resolution, self.density)
+        self.assertEqual((tex, [o.name for o in vert]), ([], [ground.name]))
+        self.assertIn("more than an automatic light map holds", why[0])
+        tex, _vert, _why = self.targets.choose([ground], self.dg, self.scene.prt.bake_resolution, 5.0)
+        self.assertEqual([o.name for o in tex], [ground.name])
+
     def test_even_texels(self):
         """Texel centres inside the islands per square metre of surface: the density squared (within the ceiling
         of the resolution), on every light-mapped object."""
