@@ -72,7 +72,7 @@ def one(b, hdri, inputs, samples, order=8):
     e = tg.rel_rms(prt[mask][:, :3], ref[mask][:, :3])
     noise = tg.rel_rms(ref2[mask][:, :3], ref[mask][:, :3]) / np.sqrt(2.0)
     cost = material_cost(obj.material_slots[0].material, T.read_meta(obj.data))
-    return e, noise, t_ref, t_setup, t_prt, cost
+    return e, noise, t_ref, t_setup, t_prt, cost, (ref, prt)
 
 
 def main():
@@ -82,6 +82,7 @@ def main():
     ap.add_argument("--samples", type=int, default=256)
     ap.add_argument("--materials", default="metal,dielectric")
     ap.add_argument("--order", type=int, default=8)
+    ap.add_argument("--picture", help="write a PNG: Cycles and PRT side by side per roughness and material")
     args = ap.parse_args([a for a in sys.argv[1:] if a != "--"])
     b = Bench()
     Bench.setUpClass()
@@ -89,15 +90,45 @@ def main():
     print("| roughness | material | PRT vs Cycles | Cycles noise | SH order | nodes (material + shared) | "
           "attributes | textures | setup s | PRT render s | Cycles render s |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
+    shots = []
     for r in [float(x) for x in args.roughness.split(",")]:
         for name, base in (("metal", tg.METAL), ("dielectric", tg.DIELECTRIC)):
             if name not in args.materials.split(","):
                 continue
             inputs = dict(base, Roughness=r)
-            e, noise, t_ref, t_setup, t_prt, (order, own, shared, attrs, tex) = one(b, args.hdri, inputs, args.samples,
-                                                                                    args.order)
+            e, noise, t_ref, t_setup, t_prt, (order, own, shared, attrs, tex), pics = one(b, args.hdri, inputs,
+                                                                                          args.samples, args.order)
+            shots.append((r, name, e, pics))
             print(f"| {r:.1f} | {name} | {100 * e:.1f}% | {100 * noise:.1f}% | {order} | {own} + {shared} | "
                   f"{attrs} | {tex} | {t_setup:.2f} | {t_prt:.1f} | {t_ref:.1f} |", flush=True)
+
+    if args.picture:
+        picture(args.picture, shots, args.hdri, args.order)
+
+
+def picture(path, shots, hdri, order):
+    """Per roughness a row; per material the Cycles render of the real material next to the PRT render."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rough = sorted({r for r, *_ in shots})
+    mats = list(dict.fromkeys(n for _r, n, *_ in shots))
+    fig, axes = plt.subplots(len(rough), 2 * len(mats), figsize=(1.9 * 2 * len(mats), 1.9 * len(rough) + 0.6),
+                             squeeze=False)
+    for (r, name, e, (ref, prt)) in shots:
+        i, j = rough.index(r), 2 * mats.index(name)
+        for k, (img, label) in enumerate(((ref, "Cycles"), (prt, f"PRT {100 * e:.1f}%"))):
+            ax = axes[i, j + k]
+            rgb = np.clip(img[:, :, :3] * 0.8, 0.0, 1.0) ** (1 / 2.2)
+            ax.imshow(rgb * img[:, :, 3:] + 0.12 * (1 - img[:, :, 3:]), interpolation="nearest")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(f"{name} {r:.1f}: {label}", fontsize=7)
+    fig.suptitle(f"Glossy PRT (right of each pair) against Cycles rendering the real Principled BSDF, {hdri}, "
+                 f"lighting order {order}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
