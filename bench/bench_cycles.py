@@ -453,7 +453,12 @@ def run_scene(name, cfg, quick, cache_dir, use_cache, results):
             continue
         relight(sc, cyc, worlds[h], h, mode, pick, cfg, results, mask, refs[(h, passes_for(mode))])
 
-    # The automatic flow, one line per HDRI and mode (it converts the world again: last).
+    auto_lines(sc, cfg, modes, worlds, refs, mask, results)      # it converts the world again: last
+    return cyc
+
+
+def auto_lines(sc, cfg, modes, worlds, refs, mask, results):
+    """The automatic flow (:func:`auto_flow`), one line per HDRI and mode but Unshadowed, into results["auto"]."""
     for h in cfg["hdris"]:
         for mode in modes:
             if mode == 'UNSHADOWED':
@@ -462,7 +467,6 @@ def run_scene(name, cfg, quick, cache_dir, use_cache, results):
             results["auto"].append(row)
             log(f"  automatic {h} {mode}: order {row['order']}, {row['suns']} suns, "
                 f"{row['rays_per_vertex']:.0f} rays/vertex, {row['seconds']:.2f} s, {pct(row['rel_rms'])} %")
-    return cyc
 
 
 def pick_setting(results, scene, hdri, mode):
