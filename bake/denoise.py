@@ -52,6 +52,14 @@ NORMAL_POWER = 4         # neighbours across a crease (normals apart) weigh less
 ITERATIONS = 1
 GATHER_KAPPA = 0.25      # the same for the gathered (bounced) part
 GATHER_ITERATIONS = 1
+TEXEL_KAPPA = 0.25       # light maps (texel grids: denser than meshes, fewer rays per area)
+TEXEL_ITERATIONS = 1
+TEXEL_GATHER_KAPPA = 0.25
+TEXEL_GATHER_ITERATIONS = 1
+TEXEL_DIAGONALS = True   # texel neighbours: the 8-neighbourhood (False: the 4-neighbourhood)
+TEXEL_JOINT = True       # interreflected light maps: filter the whole Monte Carlo part (gathered - occluded) at once
+TEXEL_REACH = 2.0        # grid neighbours whose sample points lie farther apart (over their grid distance, in texel
+                         # widths) are on different surfaces
 
 
 def edges(triangles):
@@ -62,6 +70,42 @@ def edges(triangles):
     e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
     e.sort(axis=1)
     return np.unique(e[e[:, 0] != e[:, 1]], axis=0)
+
+
+def grid_edges(texels, resolution, diagonals=None):
+    """The pairs (E, 2) of elements whose texels (flat indices j R + i, element k at ``texels[k]``) are neighbours
+    on the R x R grid: right and up, and with ``diagonals`` (None: ``TEXEL_DIAGONALS``) both diagonals; each pair
+    once."""
+    R = int(resolution)
+    diagonals = TEXEL_DIAGONALS if diagonals is None else diagonals
+    texels = np.asarray(texels, dtype=np.int64)
+    lut = np.full(R * R, -1, dtype=np.int64)
+    lut[texels] = np.arange(len(texels))
+    i, j = texels % R, texels // R
+    steps = ((1, 0), (0, 1), (1, 1), (-1, 1)) if diagonals else ((1, 0), (0, 1))
+    out = []
+    for di, dj in steps:
+        ii, jj = i + di, j + dj
+        inside = (ii >= 0) & (ii < R) & (jj < R)
+        nb = np.where(inside, lut[np.where(inside, jj * R + ii, 0)], -1)
+        k = np.flatnonzero(nb >= 0)
+        out.append(np.stack([k, nb[k]], axis=1))
+    return np.concatenate(out) if out else np.zeros((0, 2), np.int64)
+
+
+def texel_edges(texels, resolution, positions, sizes, usable, diagonals=None, reach=TEXEL_REACH):
+    """The texel pairs (E, 2) the light-map filter averages over: grid neighbours (:func:`grid_edges`) on the same
+    surface, whose sample points (``positions`` (N, 3)) lie within ``reach`` x their grid distance x the larger
+    texel width (``sizes`` (N,), m) of each other (texels adjacent in UV but on islands apart in 3D are no
+    neighbours), both ``usable`` (N,) bool (valid texels: a normal, and rays that do not start inside geometry)."""
+    E = grid_edges(texels, resolution, diagonals)
+    a, b = E[:, 0], E[:, 1]
+    T = np.asarray(texels, dtype=np.int64)
+    R = int(resolution)
+    grid = np.hypot(T[a] % R - T[b] % R, T[a] // R - T[b] // R)
+    d = np.linalg.norm(positions[a] - positions[b], axis=1)
+    near = d <= reach * grid * np.maximum(sizes[a], sizes[b])
+    return E[near & usable[a] & usable[b]]
 
 
 def noise_variance(hits, rays, nn):
@@ -99,10 +143,10 @@ def filter_residual(R, var, E, normals, iterations=ITERATIONS, kappa=KAPPA):
     return R
 
 
-def denoise_transfer(T, R, nn, triangles, normals, hits, rays):
-    """The shadowed transfer T (V, nn + suns) with its Monte Carlo part R (V, nn) filtered (first ``nn`` columns):
-    R the occluded estimate, T = exact unshadowed transfer - R."""
-    Rf = filter_residual(R, noise_variance(hits, rays, nn), edges(triangles), normals)
+def denoise_transfer(T, R, nn, E, normals, hits, rays, iterations=ITERATIONS, kappa=KAPPA):
+    """The shadowed transfer T (V, nn + suns) with its Monte Carlo part R (V, nn) filtered over the neighbour pairs E
+    (first ``nn`` columns): R the occluded estimate, T = exact unshadowed transfer - R."""
+    Rf = filter_residual(R, noise_variance(hits, rays, nn), E, normals, iterations, kappa)
     out = np.array(T, copy=True)
     out[:, :nn] = T[:, :nn] - (Rf - R.astype(np.float32))
     return out
@@ -116,10 +160,30 @@ def gathered_variance(G, M, rays):
     return np.where(rays > 0, spread / np.maximum(rays, 1.0), 0.0)
 
 
-def filter_gathered(G, M, rays, E, normals):
+def filter_gathered(G, M, rays, E, normals, iterations=None, kappa=GATHER_KAPPA):
     """The gathered part G (V, 3, K) of one mesh filtered over its edges E (float64); M (V, 3) the gather's second
-    moments, ``rays`` each vertex's ray count."""
+    moments, ``rays`` each vertex's ray count (``iterations`` None: ``GATHER_ITERATIONS``)."""
     V, C, K = G.shape
     flat = G.reshape(V, C * K)
-    out = filter_residual(flat, gathered_variance(G, M, rays), E, normals, GATHER_ITERATIONS, GATHER_KAPPA)
+    its = GATHER_ITERATIONS if iterations is None else iterations
+    out = filter_residual(flat, gathered_variance(G, M, rays), E, normals, its, kappa)
     return G if out is flat else out.reshape(V, C, K).astype(np.float64)
+
+
+def filter_joint(G, M, rays, R, hits, E, normals, iterations, kappa):
+    """The gathered part G (V, 3, K) of one light map filtered together with its occluded estimate R (V, n*n): the
+    whole Monte Carlo part G - R (per channel, R in the first n*n columns) is filtered over E with the summed noise
+    bounds (3 x ``noise_variance`` + ``gathered_variance``), and R is added back, so that X0 + G = U - R + G becomes
+    U + filtered(G - R). Returns G's replacement (float64)."""
+    V, C, K = G.shape
+    nn = R.shape[1]
+    S = np.array(G, dtype=np.float64, copy=True)
+    S[:, :, :nn] -= R[:, None, :]
+    var = C * noise_variance(hits, rays, nn) + gathered_variance(G, M, rays)
+    flat = S.reshape(V, C * K)
+    out = filter_residual(flat, var, E, normals, iterations, kappa)
+    if out is flat:
+        return G
+    out = out.reshape(V, C, K).astype(np.float64)
+    out[:, :, :nn] += R[:, None, :]
+    return out

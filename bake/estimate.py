@@ -53,8 +53,9 @@ class Progress:
 class Job:
     """What the estimators of one bake share: ``backend``, ``geo``, ``settings``, ``order``, ``sun_dirs``
     (suns, 3), ``bias``, ``bounds`` (the Sobol batches), ``chunk_elements``, ``need_hits``, ``tolerance`` (absolute),
-    ``progress``, ``entries`` (gather entries of the hit rays, INTERREFLECTED) and, for denoising (vertex samples),
-    ``hits`` and ``residual``."""
+    ``progress``, ``entries`` (gather entries of the hit rays, INTERREFLECTED) and, for denoising, ``hits`` and
+    ``residual`` of the vertex samples, ``texel_hits`` and ``texel_residual`` of the texel samples
+    (:meth:`noise_of`)."""
 
     def __init__(self, backend, geo, settings, order, sun_dirs, bias, bounds, progress):
         self.backend, self.geo, self.settings, self.order = backend, geo, settings, order
@@ -69,7 +70,13 @@ class Job:
         self.gather = bounce.gather_entries    # hit rays -> gather entries (lightmap.TexelGather with light maps)
         self.hits = {}            # object index -> (E, 2): occluded rays and rays cast per vertex (denoising)
         self.residual = {}        # object index -> (E, n*n): the occluded part of each vertex's estimate (denoising)
+        self.texel_hits = {}      # the same two for texel samples
+        self.texel_residual = {}
         self.backend_name = None  # the ray backend that cast (its ``name``), None without rays
+
+    def noise_of(self, kind):
+        """(hits, residual): the denoising records of the sample sets of ``kind`` ('VERTEX' or 'TEXEL')."""
+        return (self.hits, self.residual) if kind == 'VERTEX' else (self.texel_hits, self.texel_residual)
 
 
 def _weighted(values, weights, starts):
@@ -99,11 +106,11 @@ def shadowed(job, oi, smp, base=None):
     object's first vertex in ``job.geo``)."""
     T = np.zeros((smp.element_count, job.order * job.order + len(job.sun_dirs)))
     base = int(job.geo.vertex_offset[oi]) if base is None else int(base)
-    if smp.kind == 'VERTEX':
-        job.hits[oi] = np.zeros((smp.element_count, 2))
-        if job.settings.denoise:
-            job.residual[oi] = np.zeros((smp.element_count, job.order * job.order))
-    else:
+    hits, residual = job.noise_of(smp.kind)
+    hits[oi] = np.zeros((smp.element_count, 2))
+    if job.settings.denoise:
+        residual[oi] = np.zeros((smp.element_count, job.order * job.order))
+    if smp.kind != 'VERTEX':
         job.back_fraction[oi] = np.zeros(smp.element_count)
     elems = np.flatnonzero(smp.counts)
     first = np.concatenate([[0], np.cumsum(smp.counts)])
@@ -136,12 +143,12 @@ def _chunk(job, oi, smp, ei, rows, start, T, base):
                              f"{arr.name}: {start + m:,} {'texels' if texel else 'vertices'}")
     if texel:
         job.back_fraction[oi][ei] = acc.back / np.maximum(acc.cnt, 1)
-    else:
-        job.hits[oi][ei] = np.stack([acc.hit, acc.cnt], axis=1)
+    hits, residual = job.noise_of(smp.kind)
+    hits[oi][ei] = np.stack([acc.hit, acc.cnt], axis=1)
     lobe = sh.cosine_lobe(nrm[gfirst], order) * INV_PI
     T[ei, :nn] = _weighted(lobe - acc.occ / np.maximum(acc.n, 1)[:, None], acc.weights(), efg)
-    if oi in job.residual:
-        job.residual[oi][ei] = acc.estimate(np.arange(m))
+    if oi in residual:
+        residual[oi][ei] = acc.estimate(np.arange(m))
     job.counts.append(acc.cnt)
     if len(job.sun_dirs):
         local = np.searchsorted(smp.element[rows], ei)

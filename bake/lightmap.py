@@ -15,11 +15,14 @@ would be too bright where it lies in shadow. Hits on other objects gather from t
 Texels whose rays start inside other geometry (the ground under a wall) see the back of faces: a texel where more
 than ``BACKFACE_LIMIT`` of its rays hit back faces is invalid, like a game lightmapper's back-face test, and is filled
 from valid neighbours (``texels.dilate``), as are the ``margin`` texels around every island.
+
+Denoising (``bake.denoise``): texels are filtered over their grid neighbours on the same surface
+(``denoise.texel_edges``, :func:`usable_neighbours`).
 """
 
 import numpy as np
 
-from . import bounce, images, storage, texels
+from . import bounce, denoise, images, storage, texels
 from .samples import Samples
 from .settings import BakeError
 
@@ -51,7 +54,20 @@ def as_samples(ts):
     """The ``samples.Samples`` of :class:`texels.TexelSamples` ``ts``: one element per covered texel (in the
     order of ``ts.texels``), sampled once at its surface point; texels without a normal get no sample."""
     idx = np.flatnonzero(ts.valid)
-    return Samples(KIND, len(ts), ts.valid, ts.positions[idx], ts.normals[idx], idx, np.ones(idx.size))
+    out = Samples(KIND, len(ts), ts.valid, ts.positions[idx], ts.normals[idx], idx, np.ones(idx.size))
+    out.neighbours = denoise.texel_edges(ts.texels, ts.resolution, ts.positions, ts.texel_size, ts.valid)
+    return out
+
+
+def usable_neighbours(smp, back_fraction):
+    """The neighbour pairs of texel samples ``smp`` whose texels are both valid after the bake (no more than
+    ``BACKFACE_LIMIT`` of their rays on back faces: invalid texels are filled, they pull no neighbour), and the
+    elements' normals (E, 3)."""
+    E = smp.neighbours
+    E = E[(np.asarray(back_fraction)[E] <= BACKFACE_LIMIT).all(axis=1)]
+    normals = np.zeros((smp.element_count, 3))
+    normals[smp.element] = smp.normals
+    return E, normals
 
 
 class TexelGather:

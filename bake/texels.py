@@ -259,7 +259,8 @@ class TexelSamples:
     ``valid`` (N,) False where the shading normal is zero or not finite, ``corner_vertex`` (N,) a vertex of the
     sample's triangle (evaluated mesh), ``border`` (N,) bool,
     ``overlaps`` (texels with overlapping UVs) and ``warnings``; ``tri_vertices`` (T, 3) and ``tri_uv`` (T, 3, 2)
-    the evaluated mesh's loop triangles and their corners' UVs (to look up texels at ray hits)."""
+    the evaluated mesh's loop triangles and their corners' UVs (to look up texels at ray hits); ``texel_size`` (N,)
+    the world-space width of a texel at each sample (m, :func:`texel_sizes`)."""
 
     def __init__(self, name, mesh_name, resolution, uv_map, raster, positions, normals, valid, corner_vertex,
                  warnings):
@@ -278,6 +279,7 @@ class TexelSamples:
         self.warnings = warnings
         self.tri_vertices = np.zeros((0, 3), dtype=np.int64)
         self.tri_uv = np.zeros((0, 3, 2))
+        self.texel_size = np.zeros(len(raster.texels))
 
     def __len__(self):
         return len(self.texels)
@@ -325,6 +327,14 @@ def density_resolution(uv, area3d, density):
     e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
     a = float(np.sum(0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])))
     return int(np.ceil(float(density) * np.sqrt(float(np.sum(area3d)) / a))) if a > 0 else MIN_RESOLUTION
+
+
+def texel_sizes(uv, area3d, resolution):
+    """The world-space width (m) of one texel on each triangle: sqrt(3D area / area in texels) for UV triangles
+    ``uv`` (T, 3, 2) with world areas ``area3d`` (T,) at ``resolution``; 0 where the UV area is 0."""
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    a = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) * float(resolution) ** 2
+    return np.sqrt(np.asarray(area3d, dtype=np.float64) / np.where(a > 0, a, np.inf))
 
 
 def _shading_normals(bc, corner_normals, A):
@@ -387,4 +397,5 @@ def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):
         warnings.append(f"{where}: the UV map covers no texel at resolution {R}: raise the resolution")
     out = TexelSamples(obj.name, obj.data.name, R, uv_name, raster, positions, nrm, ok, verts[tri, 0], warnings)
     out.tri_vertices, out.tri_uv = verts.astype(np.int64), uv[loops]
+    out.texel_size = texel_sizes(uv[loops[tri]], area3d[tri], R)
     return out

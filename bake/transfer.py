@@ -214,7 +214,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
                                                      texel_samples)
     job, T0 = yield from _bounce0(geo, samples, skip, settings, plan, result.warnings, bases, gather)
     if settings.mode == 'INTERREFLECTED':
-        final = yield from _interreflect(geo, T0, job, settings, receivers, plan.order ** 2, bases)
+        final = yield from _interreflect(geo, T0, job, settings, receivers, plan.order ** 2, bases, samples)
     else:
         final = {key: T0[key] for key in receivers}
     result.emission = geo.corner_emission is not None
@@ -317,8 +317,8 @@ def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
                 T0[key] = estimate.unshadowed(s, plan.order, sun_dirs)
             else:
                 T0[key] = yield from estimate.shadowed(job, oi, s, bases.get(key))
-                if settings.denoise and s.kind == 'VERTEX':
-                    T0[key] = _denoised(geo.objects[oi], T0[key], job, oi, plan.order)
+                if settings.denoise and not (key[0] == TEXEL and _joint(settings)):
+                    T0[key] = _denoised(geo, key, s, T0[key], job, plan.order)
     finally:
         if backend is not None:
             job.backend_name = backend.name          # after every cast: a fallback may have taken over
@@ -326,27 +326,59 @@ def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
     return job, T0
 
 
-def _denoised(arr, T, job, oi, order):
-    """``T`` with its Monte Carlo part (the estimators' ``job.residual``) filtered over the mesh's edges
-    (``bake.denoise``)."""
-    hits, rays = job.hits[oi].T
-    return denoise.denoise_transfer(T, job.residual[oi], order * order, arr.triangles, arr.normals, hits, rays)
-
-
-def _bounce_filter(geo, job, bounces):
-    """The bounces' ``smooth`` hook (``bounce.bounce_steps``): in the last bounce, every vertex-sampled object that
-    cast rays gets its gathered part (all that the bounces add to its bounce 0) filtered over its mesh's edges
-    (``denoise.filter_gathered``; why the last bounce only: ``bake.denoise``)."""
-    parts = []
-    for oi in sorted(job.hits):
+def _neighbours(geo, key, smp, job):
+    """(the element pairs the denoiser averages over, the elements' normals) of sample set ``key``: a mesh's edges,
+    or a light map's usable texel neighbours (``lightmap.usable_neighbours``)."""
+    kind, oi = key
+    if kind == VERTEX:
         arr = geo.objects[oi]
-        rows = slice(int(geo.vertex_offset[oi]), int(geo.vertex_offset[oi + 1]))
-        parts.append((rows, denoise.edges(arr.triangles), arr.normals, job.hits[oi][:, 1]))
+        return denoise.edges(arr.triangles), arr.normals
+    return lightmap.usable_neighbours(smp, job.back_fraction[oi])
+
+
+def _joint(settings):
+    """Whether light maps filter their whole Monte Carlo part in the last bounce (``denoise.filter_joint``)
+    instead of their occluded part in bounce 0 and their gathered part in the last."""
+    return settings.mode == 'INTERREFLECTED' and denoise.TEXEL_JOINT
+
+
+def _denoised(geo, key, smp, T, job, order):
+    """``T`` with its Monte Carlo part (the estimators' residual, ``job.noise_of``) filtered over the sample set's
+    neighbours (``bake.denoise``; texels with the light-map parameters)."""
+    hits, residual = job.noise_of(key[0])
+    h, rays = hits[key[1]].T
+    E, normals = _neighbours(geo, key, smp, job)
+    its, kappa = ((denoise.ITERATIONS, denoise.KAPPA) if key[0] == VERTEX else
+                  (denoise.TEXEL_ITERATIONS, denoise.TEXEL_KAPPA))
+    return denoise.denoise_transfer(T, residual[key[1]], order * order, E, normals, h, rays, its, kappa)
+
+
+def _bounce_filter(geo, job, bounces, samples, bases):
+    """The bounces' ``smooth`` hook (``bounce.bounce_steps``): in the last bounce, every object that cast rays gets
+    its gathered part (all that the bounces add to its bounce 0) filtered over its neighbours: a vertex-sampled
+    object's mesh edges, a light map's texel neighbours (rows ``bases``; ``denoise.filter_gathered``; why the last
+    bounce only: ``bake.denoise``)."""
+    parts = []
+    for kind, records in ((VERTEX, job.hits), (TEXEL, job.texel_hits)):
+        for oi in sorted(records):
+            key = (kind, oi)
+            E, normals = _neighbours(geo, key, samples.get(key), job)
+            if kind == VERTEX:
+                rows, its, kappa = (slice(int(geo.vertex_offset[oi]), int(geo.vertex_offset[oi + 1])), None,
+                                    denoise.GATHER_KAPPA)
+            else:
+                rows, its, kappa = (slice(bases[key], bases[key] + len(normals)), denoise.TEXEL_GATHER_ITERATIONS,
+                                    denoise.TEXEL_GATHER_KAPPA)
+            joint = (job.texel_residual[oi], records[oi][:, 0]) if kind == TEXEL and denoise.TEXEL_JOINT else None
+            parts.append((rows, E, normals, records[oi][:, 1], its, kappa, joint))
 
     def smooth(b, G, M):
         if b == bounces:
-            for rows, E, normals, rays in parts:
-                G[rows] = denoise.filter_gathered(G[rows], M[rows], rays, E, normals)
+            for rows, E, normals, rays, its, kappa, joint in parts:
+                if joint is None:
+                    G[rows] = denoise.filter_gathered(G[rows], M[rows], rays, E, normals, its, kappa)
+                else:
+                    G[rows] = denoise.filter_joint(G[rows], M[rows], rays, *joint, E, normals, its, kappa)
         return G
     return smooth
 
@@ -359,11 +391,11 @@ def _rows(geo, key, bases, T0):
     return slice(bases[key], bases[key] + len(T0[key]))
 
 
-def _interreflect(geo, T0, job, settings, receivers, nn, bases):
+def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples):
     """The bounced RGB transfer of the receivers (a sub-generator): {key: (E, 3 (n*n + suns) [+ 3])}, SH
     channel-major, then the suns' channels, then (when something emits: ``geo.corner_emission``) the emitted
     lighting's RGB. Texels' rows follow the vertices'; they gather from vertices and from texels. With
-    ``settings.denoise`` the gathered part of the vertices is filtered (:func:`_bounce_filter`)."""
+    ``settings.denoise`` the gathered part of the vertices and texels is filtered (:func:`_bounce_filter`)."""
     entries, bounces = job.entries, settings.bounces
     kk = next(iter(T0.values())).shape[1] if T0 else nn
     Tall0 = np.zeros((geo.vertex_count + sum(len(T0[key]) for key in bases), kk))
@@ -372,7 +404,7 @@ def _interreflect(geo, T0, job, settings, receivers, nn, bases):
     if geo.corner_emission is not None:       # one more, per-channel column: the direct emitted lighting
         Tall0 = np.concatenate([np.repeat(Tall0[:, None, :], 3, axis=1),
                                 bounce.direct_emission(entries, len(Tall0))[:, :, None]], axis=2)
-    smooth = _bounce_filter(geo, job, bounces) if settings.denoise else None
+    smooth = _bounce_filter(geo, job, bounces, samples, bases) if settings.denoise else None
     steps = bounce.bounce_steps(Tall0, entries, bounces, smooth)
     while True:
         try:
