@@ -93,12 +93,13 @@ def grid_edges(texels, resolution, diagonals=None):
     return np.concatenate(out) if out else np.zeros((0, 2), np.int64)
 
 
-def texel_edges(texels, resolution, positions, sizes, usable, diagonals=None, reach=TEXEL_REACH):
+def texel_edges(texels, resolution, positions, sizes, usable, diagonals=None, reach=None):
     """The texel pairs (E, 2) the light-map filter averages over: grid neighbours (:func:`grid_edges`) on the same
-    surface, whose sample points (``positions`` (N, 3)) lie within ``reach`` x their grid distance x the larger
-    texel width (``sizes`` (N,), m) of each other (texels adjacent in UV but on islands apart in 3D are no
+    surface, whose sample points (``positions`` (N, 3)) lie within ``reach`` (None: ``TEXEL_REACH``) x their grid
+    distance x the larger texel width (``sizes`` (N,), m) of each other (texels adjacent in UV but on islands apart in 3D are no
     neighbours), both ``usable`` (N,) bool (valid texels: a normal, and rays that do not start inside geometry)."""
     E = grid_edges(texels, resolution, diagonals)
+    reach = TEXEL_REACH if reach is None else reach
     a, b = E[:, 0], E[:, 1]
     T = np.asarray(texels, dtype=np.int64)
     R = int(resolution)

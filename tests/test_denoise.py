@@ -89,6 +89,61 @@ class TestFilter(DenoiseCase):
         self.assertIs(out, R)
 
 
+class TestTexelNeighbours(DenoiseCase):
+    """Light-map neighbours (denoise.grid_edges, texel_edges, lightmap.usable_neighbours): pure numpy."""
+
+    def test_grid_edges(self):
+        """On a full 3 x 3 grid: 12 edges in the 4-neighbourhood, 20 with the diagonals, each pair once, every pair
+        one texel apart (L-infinity); texels missing from the grid have no edges."""
+        texels = np.arange(9)
+        for diag, count in ((False, 12), (True, 20)):
+            E = self.D.grid_edges(texels, 3, diag)
+            self.assertEqual(len(E), count)
+            self.assertEqual(len({tuple(sorted(e)) for e in E.tolist()}), count)
+            i, j = texels % 3, texels // 3
+            self.assertTrue(np.all(np.maximum(abs(i[E[:, 0]] - i[E[:, 1]]), abs(j[E[:, 0]] - j[E[:, 1]])) == 1))
+        E = self.D.grid_edges(np.array([0, 2, 8]), 3, True)      # corners of a 3 x 3 grid: no neighbours
+        self.assertEqual(len(E), 0)
+        E = self.D.grid_edges(np.array([2, 3]), 3, True)         # end of one row, start of the next: not neighbours
+        self.assertEqual(len(E), 0)
+
+    def test_islands_apart_in_3d_are_no_neighbours(self):
+        """Two 4 x 8 islands side by side in UV (columns 0-3 and 4-7 of an 8 x 8 map), 10 cm texels: the same
+        surface (continuous positions) gives edges across the seam; the second island moved 3 m away gives none,
+        and the edges inside the islands stay. Unusable texels lose their edges."""
+        R, size = 8, 0.1
+        texels = np.arange(R * R)
+        i, j = texels % R, texels // R
+        flat = np.stack([i * size, j * size, np.zeros(R * R)], axis=1)
+        apart = flat + np.where(i >= 4, 3.0, 0.0)[:, None] * np.array([0.0, 0.0, 1.0])
+        sizes, usable = np.full(R * R, size), np.ones(R * R, bool)
+        E_all = self.D.texel_edges(texels, R, flat, sizes, usable)
+        E_apart = self.D.texel_edges(texels, R, apart, sizes, usable)
+
+        def across(E):
+            return int(np.count_nonzero((i[E[:, 0]] >= 4) != (i[E[:, 1]] >= 4)))
+        self.assertEqual(len(E_all), len(self.D.grid_edges(texels, R)))
+        self.assertEqual(across(E_all), 8 + 2 * 7)            # 8 rows: 8 straight and 2 x 7 diagonal pairs
+        self.assertEqual(across(E_apart), 0)
+        self.assertEqual(len(E_apart), len(E_all) - across(E_all))
+        usable[10] = False
+        E = self.D.texel_edges(texels, R, flat, sizes, usable)
+        self.assertFalse(np.any(E == 10))
+        self.assertEqual(len(E), len(E_all) - 8)                 # an inner texel has 8 neighbours
+
+    def test_usable_neighbours_drop_back_faced_texels(self):
+        """Texels whose rays hit back faces (more than lightmap.BACKFACE_LIMIT) lose their edges; the normals are
+        the texels' own, zero for texels without a sample."""
+        LM = harness.addon_module("bake.lightmap")
+        smp = harness.addon_module("bake.samples")
+        s = smp.Samples(LM.KIND, 4, [True, True, True, False], np.zeros((3, 3)), np.tile([0, 0, 1.0], (3, 1)),
+                        [0, 1, 2], np.ones(3))
+        s.neighbours = np.array([[0, 1], [1, 2], [2, 0]])
+        E, normals = LM.usable_neighbours(s, np.array([0.0, LM.BACKFACE_LIMIT + 0.01, 0.05, 0.0]))
+        self.assertEqual(E.tolist(), [[2, 0]])
+        self.assertEqual(normals.tolist(), [[0, 0, 1.0]] * 3 + [[0, 0, 0]])
+
+
 class TestGathered(DenoiseCase):
     """The gathered (bounced) part's noise estimate: bounce.bounce_steps' second moment, denoise.gathered_variance."""
 
@@ -289,6 +344,99 @@ class TestBouncedBakes(DenoiseCase):
         self.assertGreater(ref[right].mean(), 0.25)
         self.assertLess(dn[left].mean(), 0.02, dn[left].mean())
         self.assertGreater(dn[right].mean() - dn[left].mean(), 0.9 * (ref[right].mean() - ref[left].mean()))
+
+
+class TestLightMapBakes(DenoiseCase):
+    """Light maps denoised (texels over their grid neighbours on the same surface) against many-ray light maps."""
+
+    R = 32
+
+    def setUp(self):
+        import bpy
+        self.bpy = bpy
+        self.scene = harness.reset()
+        sup.setup_world(self.scene)
+        self.LM = harness.addon_module("bake.lightmap")
+        self.L = harness.addon_module("bake.lighting").scene_lighting(self.scene)
+
+    def plane(self, name, size=4.0):
+        self.bpy.ops.mesh.primitive_plane_add(size=size)
+        ob = self.bpy.context.active_object
+        ob.name = name
+        return ob
+
+    def texel_lighting(self, ob, samples, denoise, seed=0, R=None):
+        s = self.T.BakeSettings(order=3, samples=samples, adaptive=False, denoise=denoise, seed=seed)
+        self.T.bake(self.bpy.context, [ob], s, light_maps=self.LM.LightMaps([ob.name], R or self.R))
+        values, meta = self.LM.read_transfer(ob.data)
+        return self.T.vertex_lighting(values, meta, self.L)
+
+    def test_plane_under_sphere_closer_to_many_rays(self):
+        """The tests' 4 x 4 m ground under a hovering sphere, a 32 x 32 light map at 32 rays: denoised, the error
+        against a 1,024-ray light map is under 0.7x the plain one's (measured 0.55x; bench_texel_denoise at 64 x 64:
+        2.93% -> 1.50%)."""
+        ground = self.plane("Ground")
+        sup.uv_sphere(location=(0.3, 0.5, 0.9), radius=0.6, segments=32, rings=16)
+        self.bpy.context.view_layer.update()
+        ref = self.texel_lighting(ground, 1024, False, seed=5)
+        plain, dn = self.texel_lighting(ground, 32, False), self.texel_lighting(ground, 32, True)
+        e_plain, e_dn = sup.rel_rms(plain, ref), sup.rel_rms(dn, ref)
+        self.assertLess(e_dn, 0.7 * e_plain, (e_plain, e_dn))
+        self.assertGreater(e_plain, 0.01)                          # there is noise to take out
+
+    def test_sharp_shadow_edge_keeps_its_jump(self):
+        """A 4 x 2 m cover 5 cm above the half x < 0 of the ground: the lighting jumps from ~0 to ~0.5 of the open
+        sky's within a texel or two of x = 0 (12.5 cm texels). At 32 rays the denoised light map keeps 95% of the
+        1,024-ray jump between the columns two texels either side of the edge (measured 99.7%) and is closer to the
+        reference than the plain one over the map (2.08% -> 1.97%); within four columns of the edge it is up to 1.25x
+        farther (measured 2.77% -> 3.26%: the edge column, half occluded, is pulled toward its dark neighbour by what
+        the noise bound, made for independent rays, allows; stratified rays are less noisy than that)."""
+        ground = self.plane("Ground")
+
+        def cover(bm, bmesh):
+            bmesh.ops.create_cube(bm, size=1.0)
+            bmesh.ops.scale(bm, vec=(2.0, 4.0, 0.02), verts=bm.verts)
+            bmesh.ops.translate(bm, vec=(-1.0, 0.0, 0.06), verts=bm.verts)
+        sup.bmesh_object("Cover", cover)
+        self.bpy.context.view_layer.update()
+        R = self.R
+        ref, plain, dn = (self.texel_lighting(ground, n, d, seed) for n, d, seed in
+                          ((1024, False, 5), (32, False, 0), (32, True, 0)))
+        col = [x.mean(axis=1).reshape(R, R)[4:-4].mean(axis=0) for x in (ref, plain, dn)]   # per column (x)
+        lo, hi = R // 2 - 3, R // 2 + 2                              # two texels either side of the edge's column
+        jump_ref, jump_dn = col[0][hi] - col[0][lo], col[2][hi] - col[2][lo]
+        self.assertGreater(jump_ref, 0.3 * col[0][-1])
+        band = slice(R // 2 - 4, R // 2 + 4)
+        near = np.zeros((R, R), bool)
+        near[:, band] = True
+        e_dn, e_plain = sup.rel_rms(dn, ref), sup.rel_rms(plain, ref)
+        self.assertGreater(jump_dn, 0.95 * jump_ref, (jump_ref, jump_dn))
+        self.assertLess(e_dn, e_plain, (e_plain, e_dn))
+        self.assertLess(sup.rel_rms(dn, ref, near.ravel()), 1.25 * sup.rel_rms(plain, ref, near.ravel()))
+
+    def test_islands_adjacent_in_uv_apart_in_3d_do_not_mix(self):
+        """One object, two 2 x 2 m quads side by side in UV (u < 0.5 and u > 0.5): A on the ground under a sphere
+        (noisy occlusion up to the seam), B 2 m up and 3 m aside, facing up, that sees only sky: B's texels keep their
+        exact analytic transfer (the plain bake's, to float precision) while A's are filtered; its texels next to
+        the seam in UV are 3D neighbours of none of B's."""
+        def build(bm, bmesh):
+            uv = bm.loops.layers.uv.new("UVMap")
+            for (x0, y0, z), (u0, u1) in (((-1.0, -1.0, 0.0), (0.0, 0.5)), ((-1.0, 4.0, 2.0), (0.5, 1.0))):
+                vs = [bm.verts.new((x0 + dx, y0 + dy, z)) for dx, dy in ((0, 0), (2, 0), (2, 2), (0, 2))]
+                f = bm.faces.new(vs)
+                for loop, (a, c) in zip(f.loops, ((u0, 0.0), (u1, 0.0), (u1, 1.0), (u0, 1.0))):
+                    loop[uv].uv = (a, c)
+        ob = sup.bmesh_object("Islands", build)
+        sup.uv_sphere(location=(0.6, 0.0, 0.7), radius=0.5, segments=32, rings=16)
+        self.bpy.context.view_layer.update()
+        R = self.R
+        plain, dn = self.texel_lighting(ob, 64, False), self.texel_lighting(ob, 64, True)
+        u = (np.arange(R * R) % R + 0.5) / R
+        a_side, b_side = u < 0.5, u > 0.5
+        np.testing.assert_allclose(dn[b_side], plain[b_side], rtol=1e-5, atol=1e-6)
+        seam_a = np.isclose(u, 0.5 - 0.5 / R)
+        self.assertGreater(np.abs(dn[a_side] - plain[a_side]).max(), 1e-3)    # A is filtered (noisy up to the seam)
+        self.assertGreater(np.abs(dn[seam_a] - plain[seam_a]).max(), 1e-4)
 
 
 if __name__ == "__main__":

@@ -642,14 +642,16 @@ class TexelEngineTest(TexelBakeCase):
         return res, self.lm.read_transfer(self.ground.data)
 
     def test_step_size_independent(self):
-        for mode in ('UNSHADOWED', 'SHADOWED', 'INTERREFLECTED'):
-            for adaptive in (False, True):
-                with self.subTest(mode=mode, adaptive=adaptive):
-                    _, (big, meta) = self.texel_bake(mode=mode, adaptive=adaptive, chunk_rays=1 << 16)
-                    _, (small, _) = self.texel_bake(mode=mode, adaptive=adaptive, chunk_rays=333)
-                    self.assertEqual(big.shape, (self.R ** 2, 9 * (3 if mode == 'INTERREFLECTED' else 1)))
-                    self.assertEqual(meta["mode"], mode)
-                    np.testing.assert_array_equal(small, big)
+        runs = [(mode, adaptive, False) for mode in ('UNSHADOWED', 'SHADOWED', 'INTERREFLECTED')
+                for adaptive in (False, True)] + [('SHADOWED', True, True), ('INTERREFLECTED', True, True)]
+        for mode, adaptive, denoise in runs:
+            with self.subTest(mode=mode, adaptive=adaptive, denoise=denoise):
+                _, (big, meta) = self.texel_bake(mode=mode, adaptive=adaptive, chunk_rays=1 << 16,
+                                                 denoise=denoise)
+                _, (small, _) = self.texel_bake(mode=mode, adaptive=adaptive, chunk_rays=333, denoise=denoise)
+                self.assertEqual(big.shape, (self.R ** 2, 9 * (3 if mode == 'INTERREFLECTED' else 1)))
+                self.assertEqual(meta["mode"], mode)
+                np.testing.assert_array_equal(small, big)
 
     def test_adaptive_per_texel(self):
         sh = harness.addon_module('sh')
