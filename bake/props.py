@@ -96,6 +96,10 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
     bake_samples: IntProperty(
         name="Samples", description="Rays per vertex (a power of two is best; more rays, less noise)",
         default=schema.DEFAULT_SAMPLES, min=1, soft_min=16, soft_max=4096, options=_STATIC)
+    bake_auto_samples: BoolProperty(
+        name="Auto Samples", description=f"Rays per vertex for the mode: {schema.DENOISED_SHADOWED_SAMPLES} for "
+        f"Shadowed with Denoise (the filter takes out the noise more rays would), else {schema.DEFAULT_SAMPLES}. "
+        "Off: the Samples you set", default=True, options=_STATIC)
     bake_bounces: IntProperty(
         name="Bounces", description="Indirect bounces of light between the surfaces (Interreflected mode)",
         default=2, min=0, soft_max=8, options=_STATIC)
@@ -138,11 +142,23 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
 def bake_operator_values(settings):
     """``prt.bake_transfer``'s properties from the scene's bake settings (order 0 = automatic)."""
     return dict(mode=settings.bake_mode, order=schema.AUTO_ORDER if settings.auto_order else settings.bake_order,
-                error_budget=settings.error_budget, samples=settings.bake_samples, adaptive=settings.bake_adaptive,
+                error_budget=settings.error_budget, samples=bake_samples(settings), adaptive=settings.bake_adaptive,
                 auto_mode=settings.bake_auto_mode, bounces=settings.bake_bounces, target=settings.bake_target,
                 denoise=settings.bake_denoise,
                 resolution=settings.bake_resolution, texel_density=settings.bake_texel_density,
                 uv_map=settings.bake_uv_map)
+
+
+def bake_samples(settings):
+    """The samples a bake with the scene's settings asks for: ``schema.AUTO_SAMPLES`` with Auto Samples."""
+    return schema.AUTO_SAMPLES if settings.bake_auto_samples else settings.bake_samples
+
+
+def resolved_samples(settings):
+    """The rays per vertex (at most) a bake with the scene's settings casts."""
+    if settings.bake_auto_samples:
+        return schema.auto_samples(settings.bake_mode, settings.bake_denoise)
+    return settings.bake_samples
 
 
 def conversion_operator_values(settings):

@@ -9,10 +9,20 @@ MAX_ORDER = 16                 # SH orders the whole pipeline supports (the sh c
 DEFAULT_ORDER = 3
 AUTO_ORDER = 0                 # an order field set to 0: choose automatically under the error budget
 DEFAULT_BUDGET = 2.0           # percent, Auto Order
-DEFAULT_SAMPLES = 256          # the panel's and operators' rays per vertex (at most, adaptive). With Denoise 128 do
-                               # for shadowed bakes (bench_scan, bench_auto); with the bounced light denoised too, 128
-                               # leave the room's walls 1-3 points and its coarse furniture up to 8 points worse than
-                               # 256 (bench_room baked to vertices), so the default stays 256
+DEFAULT_SAMPLES = 256          # rays per vertex (at most, adaptive): the API's default, and auto_samples' but one
+DENOISED_SHADOWED_SAMPLES = 128    # automatic samples of a Shadowed bake with Denoise (auto_samples)
+AUTO_SAMPLES = 0               # a samples field set to 0: the automatic count for the bake's mode (auto_samples)
+
+
+def auto_samples(mode, denoise):
+    """The automatic rays per vertex (at most, adaptive) of a bake of ``mode``: DENOISED_SHADOWED_SAMPLES for a
+    Shadowed bake with Denoise, else DEFAULT_SAMPLES. Measured against Cycles: the shadowed scan of 35k vertices
+    (bench_scan) is within 0.1 point at 128 + Denoise of 256 + Denoise (1.73% / 1.67%) in half the time; with bounced
+    light (Interreflected) 128 leave the vertex-baked room's walls 1-3 points and its coarse furniture up to 8
+    points worse than 256 (bench_room); without Denoise 128 rays are 0.3 points worse on the scan (2.14% / 1.82%)."""
+    return DENOISED_SHADOWED_SAMPLES if mode == 'SHADOWED' and denoise else DEFAULT_SAMPLES
+
+
 EEVEE_MAX_MESH_ATTRIBUTES = 14
 EEVEE_ENGINES = frozenset({'BLENDER_EEVEE', 'BLENDER_EEVEE_NEXT'})     # 'BLENDER_EEVEE_NEXT' in 4.2-4.5
 # The highest transfer order whose PRT material Cycles renders (its SVM shader stack holds 255 values), per

@@ -11,6 +11,7 @@ from .errors import BakeError  # noqa: F401
 MODES = schema.MODES
 MAX_ORDER = schema.MAX_ORDER
 AUTO_ORDER = 0                # BakeSettings.order: choose from the scene's lighting under the error budget
+AUTO_SAMPLES = schema.AUTO_SAMPLES    # BakeSettings.samples: the mode's automatic count (schema.auto_samples)
 SHADOW_AWARE_ORDER = 8        # SHADOWED / INTERREFLECTED AUTO bakes at this order, then keep what they need
 FIRST_BATCH = 32              # adaptive sampling: rays of the first batch (then doubling)
 DEFAULT_TOLERANCE = 0.02      # adaptive sampling: stop when |T_2N - T_N| < tolerance x |T_unshadowed| twice
@@ -26,7 +27,8 @@ class BakeSettings:
       scene's lighting (or the worst daytime key) is under ``error_budget`` percent (``bake.auto.bake_order``); for
       SHADOWED and INTERREFLECTED, the rays are cast once at ``SHADOW_AWARE_ORDER`` and the order is raised until the baked transfer's
       own truncation error (with the lighting, against the order-8 bake) is under the budget too.
-    - ``samples``: rays per vertex (the maximum with ``adaptive``).
+    - ``samples``: rays per vertex (the maximum with ``adaptive``), or ``AUTO_SAMPLES`` (0): the count for the mode
+      (``schema.auto_samples``: 128 for SHADOWED with ``denoise``, else 256), set by :meth:`resolve_samples`.
     - ``adaptive`` (default True): rays are cast in batches along each vertex's Sobol sequence (``first_batch``
       rays, then doubling up to ``samples``); a vertex stops when none of its first batch's rays hit anything (with
       the control variate its transfer is then exactly the analytic one) or when its transfer changed by less than
@@ -67,8 +69,8 @@ class BakeSettings:
             raise BakeError(f"Order {self.order} is out of range: use 1 to {MAX_ORDER} (or 0 for automatic)")
         if self.mode not in MODES:
             raise BakeError(f"Unknown mode {self.mode!r}: use one of {', '.join(MODES)}")
-        if self.samples < 1 and self.mode != 'UNSHADOWED':
-            raise BakeError("Samples must be at least 1")
+        if self.samples < 0 or (self.samples < 1 and self.samples != AUTO_SAMPLES and self.mode != 'UNSHADOWED'):
+            raise BakeError("Samples must be at least 1 (or 0 for automatic)")
         if self.bounces < 0:
             raise BakeError("Bounces must be 0 or more")
         if self.order == AUTO_ORDER and not self.error_budget > 0:
@@ -78,6 +80,13 @@ class BakeSettings:
         if self.first_batch < 1 or self.first_batch & (self.first_batch - 1):
             raise BakeError("The first batch of an adaptive bake must be a power of two")
         return self
+
+    def resolve_samples(self):
+        """Replace ``AUTO_SAMPLES`` by the mode's automatic count; True when it did."""
+        if self.samples != AUTO_SAMPLES:
+            return False
+        self.samples = schema.auto_samples(self.mode, self.denoise)
+        return True
 
     @property
     def channels(self):

@@ -7,7 +7,7 @@ Nothing here changes the scene. The panels import this module (and ``schema``) o
 import math
 import os
 
-from . import auto, daytime, images, lighting, nodes, schema, shading, stale, storage, world
+from . import auto, daytime, images, lighting, nodes, props, schema, shading, stale, storage, world
 from . import mesh as meshdata
 from .errors import WorldError
 
@@ -234,7 +234,7 @@ class BakeSummary:
         self.occluders = len(meshdata.occluder_objects(view_layer)) if view_layer is not None else 0
         self.vertices = sum(len(ob.data.vertices) for ob in objects)
         self.suns = stored_suns(scene)
-        rays_per_vertex = 0 if settings.bake_mode == 'UNSHADOWED' else settings.bake_samples + self.suns
+        rays_per_vertex = 0 if settings.bake_mode == 'UNSHADOWED' else props.resolved_samples(settings) + self.suns
         self.rays = self.vertices * rays_per_vertex
         self.adaptive = settings.bake_adaptive and self.rays > 0
         rate = measured_rays_per_second(meshes) if self.rays else None

@@ -69,8 +69,8 @@ from . import mesh as meshdata
 from . import plan as bakeplan
 from . import rays as raycast
 from . import samples as smp
-from .settings import (AUTO_ORDER, CHUNK_RAYS, DEFAULT_TOLERANCE, FIRST_BATCH, MAX_ORDER, MODES,  # noqa: F401
-                       SHADOW_AWARE_ORDER, BakeError, BakeSettings)
+from .settings import (AUTO_ORDER, AUTO_SAMPLES, CHUNK_RAYS, DEFAULT_TOLERANCE, FIRST_BATCH,  # noqa: F401
+                       MAX_ORDER, MODES, SHADOW_AWARE_ORDER, BakeError, BakeSettings)
 from .directions import batch_bounds, hemisphere_directions, object_scrambles, sequence_directions  # noqa: F401
 
 # The vertex store's API, for callers that reach it through the bake (shading, status, relighting, tests).
@@ -106,6 +106,7 @@ class BakeResult:
         self.warnings = []
         self.written = False
         self.auto_order = None          # dict(order, predicted, basis) when the order was chosen automatically
+        self.auto_samples = False       # the samples are the mode's automatic count (schema.auto_samples)
         self.no_ray_objects = []        # objects baked without rays (auto_mode: convex and isolated)
         self.rays_per_vertex = 0.0      # mean transfer rays per ray-casting vertex
         self.sun_rays = 0
@@ -188,6 +189,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
     t_start = time.perf_counter()
     settings = BakeSettings(**vars(settings)) if isinstance(settings, BakeSettings) else BakeSettings(**settings)
     settings.validate()
+    auto_samples = settings.resolve_samples()
     scene, view_layer, depsgraph = _resolve(context_or_scene)
     objects = list(objects)
     check_receivers(objects, depsgraph)
@@ -197,6 +199,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
     plan = plan if plan is not None else bakeplan.build_plan(scene, settings)
     settings.order = plan.order
     result = BakeResult(settings)
+    result.auto_samples = auto_samples
     result.warnings.extend(plan.warnings)
     result.auto_order = dict(plan.auto) if plan.auto is not None else None
     result.sun_directions = plan.sun_directions
@@ -525,6 +528,8 @@ def _meta(result, r):
                 suns=len(result.sun_directions), sun_directions=result.sun_directions.ravel().tolist())
     if result.emission:
         meta["emission"] = 1
+    if result.auto_samples:
+        meta["auto_samples"] = 1
     if result.auto_order is not None:
         meta.update(auto_order=True, error_budget=float(s.error_budget),
                     predicted_error=-1.0 if result.auto_order["predicted"] is None else

@@ -12,8 +12,9 @@ times, are what carry over):
    with different seeds; its own noise is RMS(a - b) / 2 / RMS(mean). Cached in bench/cache (it is the accuracy
    reference, not a timing).
 2. PRT, the automatic flow a new user gets (Auto Order at a 2% budget with Split Sun, adaptive samples, the
-   automatic mode; `bake.auto.convert_auto` + `bake.transfer.bake`): up to 256 rays without Denoise and (the
-   panel's default) with it, up to 128 with Denoise, and up to 64 with Denoise: wall time of world
+   automatic mode; `bake.auto.convert_auto` + `bake.transfer.bake`): the panel's defaults (Denoise and Auto
+   Samples: up to 128 rays for a shadowed bake), up to 256 rays without and with Denoise, and up to 64 with
+   Denoise: wall time of world
    conversion + bake, order, attributes, rays, error (relative RMS over both objects' vertices, RGB norm) against
    the reference.
 3. Cycles vertex bakes of both objects (one `bpy.ops.object.bake` call, another seed) at 1..256 samples: wall time
@@ -131,6 +132,12 @@ def prt_auto(objs, backend, samples=256, denoise=True):
     return got, seconds, t_world, res, T.read_meta(objs[0].data)
 
 
+def label(samples, res):
+    """'up to N rays' of a run, 'automatic samples (up to N rays)' for ``AUTO_SAMPLES``."""
+    n = res.settings.samples
+    return f"automatic samples (up to {n} rays)" if samples == T.AUTO_SAMPLES else f"up to {n} rays"
+
+
 def rel_rms(x, ref):
     return float(np.sqrt(np.mean(np.sum((x - ref) ** 2, axis=1))) / np.sqrt(np.mean(np.sum(ref ** 2, axis=1))))
 
@@ -159,11 +166,11 @@ def main(argv):
     ref, noise, how = reference(objs, args)
     print(f"reference: 2 x {args.ref_spp} spp Cycles ({how}), noise {100 * noise:.2f}%", flush=True)
     runs = []
-    for samples, denoise in ((256, False), (256, True), (128, True), (64, True)):
+    for samples, denoise in ((T.AUTO_SAMPLES, True), (256, False), (256, True), (64, True)):
         got, sec, t_world, res, meta = prt_auto(objs, args.backend, samples, denoise)
         err = rel_rms(got, ref)
-        runs.append((samples, denoise, sec, err))
-        print(f"PRT automatic shadowed, up to {samples} rays, denoise {'on' if denoise else 'off'}: {sec:.2f} s (world "
+        runs.append((label(samples, res), denoise, sec, err))
+        print(f"PRT automatic shadowed, {runs[-1][0]}, denoise {'on' if denoise else 'off'}: {sec:.2f} s (world "
               f"{t_world:.2f} s, bake {res.seconds:.2f} s), order {int(meta['order'])}, {int(meta.get('suns', 0))} "
               f"suns, {int(meta['count'])} attributes, {res.rays + res.sun_rays:,} rays ({res.rays_per_vertex:.1f} per "
               f"vertex), {res.rays_per_second / 1e6:.2f} M rays/s; error {100 * err:.2f}% (Scan "
@@ -173,13 +180,13 @@ def main(argv):
         x, s = cycles_bake(objs, spp, 7)
         curve.append((spp, s, rel_rms(x, ref)))
         print(f"  Cycles {spp:4d} spp: {s:6.2f} s, error {100 * curve[-1][2]:.2f}%", flush=True)
-    for samples, denoise, sec, err in runs:
+    for what, denoise, sec, err in runs:
         tm, n0, n1 = matched_time(curve, err)
-        label = f"up to {samples} rays, denoise {'on' if denoise else 'off'}"
+        what = f"{what}, denoise {'on' if denoise else 'off'}"
         if tm is None:
-            print(f"{label}: Cycles does not reach {100 * err:.2f}% within {CURVE_SPP[-1]} spp")
+            print(f"{what}: Cycles does not reach {100 * err:.2f}% within {CURVE_SPP[-1]} spp")
         else:
-            print(f"{label}: Cycles at PRT's error ({100 * err:.2f}%) {tm:.2f} s (between {n0} and {n1} spp); "
+            print(f"{what}: Cycles at PRT's error ({100 * err:.2f}%) {tm:.2f} s (between {n0} and {n1} spp); "
                   f"PRT / Cycles time {sec / tm:.2f} (goal <= 0.5)")
 
 

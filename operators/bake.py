@@ -67,7 +67,8 @@ def finish_message(result):
         if capped:
             parts.append(capped)
     if result.rays:
-        how = f" (adaptive, max {s.samples})" if s.adaptive else ""
+        how = f" (adaptive, max {s.samples}" + (", automatic" if result.auto_samples else "") + ")" if s.adaptive \
+            else (" (automatic)" if result.auto_samples else "")
         parts.append(f"{result.rays_per_vertex:.1f} rays/vertex{how}")
     if len(result.sun_directions):
         parts.append(f"{len(result.sun_directions)} sun visibilit{'ies' if len(result.sun_directions) > 1 else 'y'}")
@@ -94,7 +95,9 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                                 "light on the surfaces, percent", default=schema.DEFAULT_BUDGET, min=0.01,
                                 soft_max=10.0, subtype='PERCENTAGE')
     samples: IntProperty(name="Samples", description="Rays per vertex: more rays, less noise (the maximum with "
-                         "Adaptive; a power of two is best)", default=schema.DEFAULT_SAMPLES, min=1, soft_max=4096)
+                         "Adaptive; a power of two is best). 0 = automatic: "
+                         f"{schema.DENOISED_SHADOWED_SAMPLES} for Shadowed with Denoise, else "
+                         f"{schema.DEFAULT_SAMPLES}", default=schema.AUTO_SAMPLES, min=0, soft_max=4096)
     adaptive: BoolProperty(name="Adaptive", description="Cast rays in doubling batches and stop per vertex once "
                            "nothing was hit or the result has settled", default=True)
     auto_mode: BoolProperty(name="No Rays for Unoccluded Objects", description="Convex objects that nothing else "
@@ -424,9 +427,9 @@ on the "prt_lighting" attribute. Again: back to the Material color"""
         return {'FINISHED'}
 
 
-PRESETS = {      # Bake panel presets: samples per vertex, adaptive sampling, bounces (the order is left alone)
-    'DRAFT': (32, True, 1),
-    'PREVIEW': (schema.DEFAULT_SAMPLES, True, 2),
+PRESETS = {      # Bake panel presets: samples per vertex (AUTO_SAMPLES: Auto Samples), adaptive sampling, bounces
+    'DRAFT': (32, True, 1),                      # (the order is left alone)
+    'PREVIEW': (schema.AUTO_SAMPLES, True, 2),
     'FINAL': (1024, False, 3),
 }
 
@@ -438,7 +441,8 @@ class PRT_OT_bake_preset(Undoable, bpy.types.Operator):
 
     preset: EnumProperty(name="Preset", description="How much time the bake may take", items=(
         ('DRAFT', "Draft", "32 rays per vertex at most, 1 bounce: seconds, noisy"),
-        ('PREVIEW', "Preview", f"{schema.DEFAULT_SAMPLES} rays per vertex at most, 2 bounces (the defaults)"),
+        ('PREVIEW', "Preview", f"Automatic samples ({schema.DENOISED_SHADOWED_SAMPLES} or {schema.DEFAULT_SAMPLES} "
+         "rays per vertex at most), 2 bounces (the defaults)"),
         ('FINAL', "Final", "1024 rays for every vertex, 3 bounces: slow, clean"),
     ))
 
@@ -448,7 +452,10 @@ class PRT_OT_bake_preset(Undoable, bpy.types.Operator):
 
     def execute(self, context):
         s = context.scene.prt
-        s.bake_samples, s.bake_adaptive, s.bake_bounces = PRESETS[self.preset]
+        samples, s.bake_adaptive, s.bake_bounces = PRESETS[self.preset]
+        s.bake_auto_samples = samples == schema.AUTO_SAMPLES
+        if not s.bake_auto_samples:
+            s.bake_samples = samples
         return {'FINISHED'}
 
 

@@ -86,7 +86,7 @@ def reset(automatic=False):
     """An empty scene, keeping the registered add-on (read_factory_settings would drop the repo).
 
     A new scene's settings are the automatic flow (Auto Order, Split Sun); the suite's tests are written against the
-    fixed settings they pass, so unless ``automatic`` they start with Auto Order, Split Sun and Denoise off, 256 samples
+    fixed settings they pass, so unless ``automatic`` they start with Auto Order, Split Sun, Denoise and Auto Samples off, 256 samples
     and Target Vertices with light maps at Resolution, not a texel density (tests/test_defaults.py checks the automatic
     defaults themselves)."""
     bpy = import_bpy()
@@ -96,6 +96,7 @@ def reset(automatic=False):
         scene.prt.auto_order = False
         scene.prt.split_sun = False
         scene.prt.bake_denoise = False
+        scene.prt.bake_auto_samples = False
         scene.prt.bake_samples = 256      # the fixed samples the suite's thresholds were set with
         scene.prt.bake_target = 'VERTICES'
         scene.prt.bake_texel_density = 0.0

@@ -1,6 +1,6 @@
 """The defaults are the automatic flow: a new scene, the panel and the operators called without settings use Auto
-Order (2% budget), Split Sun, adaptive samples and Target Auto at 20 texels per metre, and the reports say what was
-chosen.
+Order (2% budget), Split Sun, adaptive and automatic samples (128 rays for Shadowed with Denoise, else 256) and Target
+Auto at 20 texels per metre, and the reports say what was chosen.
 
 Measured for the choice (README, bench/bench_auto.py, bench/bench_room.py): the automatic flow is the better setting
 almost everywhere (a sphere on a plane under sunrise: 1.8% with 7 attributes against 7.6% with 13 at a fixed order
@@ -35,6 +35,7 @@ class TestAutomaticDefaults(unittest.TestCase):
         self.assertTrue(s.bake_adaptive)
         self.assertTrue(s.bake_denoise)
         self.assertEqual(s.bake_samples, 256)
+        self.assertTrue(s.bake_auto_samples)
         self.assertAlmostEqual(s.error_budget, 2.0)
         self.assertEqual(s.bake_target, 'AUTO')
         self.assertAlmostEqual(s.bake_texel_density, 20.0)
@@ -65,6 +66,62 @@ class TestAutomaticDefaults(unittest.TestCase):
         self.assertTrue(meta.get("denoised"))
         self.assertLess(int(meta["order"]), 9)          # chosen, not the fixed order-8 cast
         self.assertGreaterEqual(int(meta["order"]), 2)
+        self.assertEqual((int(meta["samples"]), int(meta["auto_samples"])), (128, 1))   # Shadowed with Denoise
+        self.assertLessEqual(float(meta["rays_per_vertex"]), 128.0)
+
+
+class TestAutoSamples(unittest.TestCase):
+    """Auto Samples: 128 rays per vertex at most for Shadowed with Denoise, 256 otherwise; off, the Samples set;
+    the panel's button, the presets and the report follow."""
+
+    def setUp(self):
+        self.bpy = harness.import_bpy()
+        harness.ensure_addon()
+        self.scene = harness.reset(automatic=True)
+        self.transfer = harness.addon_module("bake.transfer")
+        self.props = harness.addon_module("bake.props")
+        self.ball = sup.uv_sphere("Ball", 1.0, (0, 0, 1.01), segments=8, rings=4)
+        self.ground = sup.grid("Ground", size=6.0, cuts=3)
+        sup.select_only([self.ball, self.ground], active=self.ball)
+        sup.setup_world(self.scene, 1.0, width=32)
+
+    def bake(self, **kw):
+        r = self.bpy.ops.prt.bake_transfer(order=2, target='VERTICES', **kw)
+        self.assertEqual(r, {'FINISHED'})
+        meta = self.transfer.read_meta(self.ball.data)
+        return int(meta["samples"]), int(meta.get("auto_samples", 0))
+
+    def test_per_mode(self):
+        s = self.scene.prt
+        for mode, denoise, want in (('SHADOWED', True, 128), ('SHADOWED', False, 256), ('INTERREFLECTED', True, 256)):
+            with self.subTest(mode=mode, denoise=denoise):
+                s.bake_mode, s.bake_denoise = mode, denoise
+                self.assertEqual(self.props.bake_operator_values(s)["samples"], 0)
+                self.assertEqual(self.props.resolved_samples(s), want)
+                self.assertEqual(self.bake(bounces=1), (want, 1))
+        s.bake_mode, s.bake_auto_samples, s.bake_samples = 'SHADOWED', False, 64
+        self.assertEqual(self.props.resolved_samples(s), 64)
+        self.assertEqual(self.bake(), (64, 0))
+        self.assertEqual(self.bake(samples=0), (128, 1))       # 0 asks the operator for the automatic count
+
+    def test_api(self):
+        settings = self.transfer.BakeSettings(order=2, samples=0, denoise=True)
+        result = self.transfer.bake(self.bpy.context, [self.ball], settings, write=False)
+        self.assertTrue(result.auto_samples)
+        self.assertEqual(result.settings.samples, 128)
+        with self.assertRaisesRegex(self.transfer.BakeError, "at least 1"):
+            self.transfer.BakeSettings(samples=-1).validate()
+
+    def test_presets_and_report(self):
+        s = self.scene.prt
+        ops = harness.addon_module("operators.bake")
+        self.assertEqual(self.bpy.ops.prt.bake_preset(preset='FINAL'), {'FINISHED'})
+        self.assertEqual((s.bake_auto_samples, s.bake_samples), (False, 1024))
+        self.assertEqual(self.bpy.ops.prt.bake_preset(preset='PREVIEW'), {'FINISHED'})
+        self.assertEqual((s.bake_auto_samples, s.bake_samples), (True, 1024))     # the fixed value kept for later
+        result = self.transfer.bake(self.bpy.context, [self.ball], self.transfer.BakeSettings(order=2, samples=0),
+                                    write=False)
+        self.assertIn("(adaptive, max 256, automatic)", ops.finish_message(result))
 
 
 class TestRoomTargets(unittest.TestCase):

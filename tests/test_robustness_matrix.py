@@ -640,7 +640,8 @@ CASES = {
     "order 65 (beyond the property)": (scene_std, dict(world_refused("out of range"), BAKES=warn("Eevee")),
                                        dict(kw=dict(order=65), check=lambda t, k, o: t.check_order(k, o, None, 16))),
     "samples 1": (scene_std, {}, dict(kw=dict(samples=1), check=lambda t, k, o: t.check_meta(k, "samples", 1))),
-    "samples 0": (scene_std, {}, dict(kw=dict(samples=0), check=lambda t, k, o: t.check_meta(k, "samples", 1))),
+    # samples 0: the automatic count (256 for the suite's bakes without Denoise)
+    "samples 0": (scene_std, {}, dict(kw=dict(samples=0), check=lambda t, k, o: t.check_meta(k, "samples", 256))),
     "negative bounces": (scene_std, {}, dict(kw=dict(bounces=-3),
                                              check=lambda t, k, o: t.check_meta(k, "bounces", 0))),
     # daytime keys

@@ -495,10 +495,16 @@ class TestBakePanel(UICase):
                     mode=mode, order=order, error_budget=2.0, samples=samples, adaptive=True, auto_mode=False,
                     bounces=bounces, target='VERTICES', denoise=False, resolution=512, texel_density=0.0, uv_map="")))
                 names = [n for d, n in rec.props() if d == s]
-                self.assertEqual(names, ["bake_mode", "bake_target", "bake_order", "bake_samples", "bake_adaptive",
-                                         "bake_denoise", "bake_auto_mode"] + (["bake_bounces"] if mode == 'INTERREFLECTED' else []))
+                self.assertEqual(names, ["bake_mode", "bake_target", "bake_order", "bake_auto_samples", "bake_samples",
+                                         "bake_adaptive", "bake_denoise", "bake_auto_mode"]
+                                 + (["bake_bounces"] if mode == 'INTERREFLECTED' else []))
                 self.assertEqual(rec.prop_call("bake_samples").layout.effective("active"), mode != 'UNSHADOWED')
                 self.assertTrue(rec.of("operator")[0].layout.effective("enabled"))
+        s.bake_mode, s.bake_auto_samples, s.bake_denoise = 'SHADOWED', True, True      # Auto Samples: what it picks
+        rec = self.draw(self.panels.PRT_PT_bake)
+        self.assertEqual(rec.operators()[0][1]["samples"], 0)
+        self.assertIn("Max Samples: 128 (automatic)", rec.text())
+        self.assertNotIn("bake_samples", [n for d, n in rec.props() if d == s])
 
     def test_the_settings_bake(self):
         """The operator properties the panel sets run a real bake with those settings."""

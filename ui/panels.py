@@ -296,7 +296,7 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
             col.prop(settings, "bake_order")
         sub = col.column()
         sub.active = settings.bake_mode != 'UNSHADOWED'      # no rays without shadows
-        sub.prop(settings, "bake_samples", text="Max Samples" if settings.bake_adaptive else "Samples")
+        _draw_samples(sub, settings)
         sub.column(heading="Adaptive").prop(settings, "bake_adaptive", text="")
         sub.column(heading="Denoise").prop(settings, "bake_denoise", text="")
         sub.column(heading="No Rays").prop(settings, "bake_auto_mode", text="Unoccluded Objects")
@@ -304,6 +304,17 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
             col.prop(settings, "bake_bounces")
         _draw_render_fit(context, layout)
 
+
+
+def _draw_samples(layout, settings):
+    """Auto Samples and the samples field (or what Auto picks)."""
+    row = layout.row(align=True)
+    row.prop(settings, "bake_auto_samples", text="", icon='AUTO')
+    label = "Max Samples" if settings.bake_adaptive else "Samples"
+    if settings.bake_auto_samples:
+        row.label(text=f"{label}: {props.resolved_samples(settings)} (automatic)")
+    else:
+        row.prop(settings, "bake_samples", text=label)
 
 
 class PRT_PT_bake_objects(_BakeChild, bpy.types.Panel):

@@ -48,8 +48,8 @@ class PRT_AddonPreferences(bpy.types.AddonPreferences):
         "(applied to scenes that have not set their own)", default=3, min=1,
         max=schema.MAX_ORDER, soft_max=8)
     default_samples: IntProperty(
-        name="Default Samples", description="Rays per vertex new scenes start with for the bake (applied to scenes "
-        "that have not set their own)", default=schema.DEFAULT_SAMPLES, min=1, soft_min=16, soft_max=4096)
+        name="Default Samples", description="Rays per vertex new scenes start with for the bake when Auto Samples "
+        "is off (applied to scenes that have not set their own)", default=schema.DEFAULT_SAMPLES, min=1, soft_min=16, soft_max=4096)
     category: StringProperty(
         name="Sidebar Tab", description="Name of the 3D viewport sidebar tab that shows the PRT panels",
         default=DEFAULT_CATEGORY, update=_category_changed)
