@@ -71,6 +71,8 @@ def measure(geo, depsgraph):
                 geo.corner_emission = np.zeros_like(geo.corner_albedo)
             geo.corner_emission[rows] = values[1]
             report.emitters.append(ob.name)
+    if report.measured:
+        bpy.context.view_layer.update()       # drop the removed copies' bases (view_layer.objects held a None)
     return report
 
 

@@ -317,6 +317,10 @@ class TestBounceAlbedoAgainstCycles(ContentCase):
         walls = [floor, back, left, right]
         ref = sup.cycles_bake(floor, samples=256, passes={'DIRECT', 'INDIRECT'}, diffuse_bounces=3)
         self.bake(walls, mode='INTERREFLECTED', order=3, samples=256, bounces=3)
+        vl = self.bpy.context.view_layer        # the albedo measurement's temporary copies leave no trace
+        self.assertEqual(sorted(o.name for o in vl.objects if o is not None), ["Back", "Floor", "Left", "Right"])
+        self.assertEqual(len(vl.objects), 4)
+        self.assertEqual(sorted(o.name for o in vl.objects if o.select_get()), sorted(o.name for o in walls))
         ours = sup.prt_lighting(floor)
         co = np.array([v.co for v in floor.data.vertices])
         inner = np.all(np.abs(co[:, :2]) < 0.99, axis=1)          # junction vertices left out
