@@ -18,6 +18,7 @@ import re
 
 import numpy as np
 
+from .. import sh
 from . import lighting, nodes, world
 from .errors import WorldError
 
@@ -195,9 +196,46 @@ def key_coefficients(scene, key, order, suns=None):
     return lighting.to_scene(scene, coeffs, Rz), [f"time key '{key.name}': {w}" for w in warnings]
 
 
+SKY_CACHE_ORDER = 16      # Sky keys are projected once at this order (auto.REFERENCE_ORDER) and truncated
+SKY_CACHE_SIZE = 64
+_SKY_CACHE = {}           # (sun elevation, rotation, strength, render width, samples) -> (coeffs, suns, warnings)
+
+
 def _sky_coefficients(scene, key, order, suns=None):
     """SH of Blender's Sky Texture (its default physical model) at the key's sun position, with the sun disc as an
-    exact directional term (bake.world's render path). A temporary world is used; the scene's world is restored."""
+    exact directional term (bake.world's render path): split out into ``suns`` when given, else projected.
+
+    One render per sky: the sky without its sun is projected at ``SKY_CACHE_ORDER`` (or ``order`` when higher; lower
+    when the render has too few rows for it) and kept (``_SKY_CACHE``) with the measured sun, so Key All's order
+    choice, its keys and a bake's automatic order (each asks for every key) render it once; lower orders are its
+    truncation (the projection of each coefficient does not depend on the order)."""
+    s = scene.prt
+    cache_key = (float(key.sun_elevation), float(key.sun_rotation), float(key.strength), int(s.render_resolution),
+                 int(s.render_samples))
+    hit = _SKY_CACHE.get(cache_key)
+    if hit is None or hit[0].shape[0] < order * order:
+        rows = max(8, cache_key[3] // 2 * 2) // 2               # world.render_world's image height
+        hit = _render_sky(scene, key, max(order, min(SKY_CACHE_ORDER, (rows + 1) // 2)))
+        if len(_SKY_CACHE) >= SKY_CACHE_SIZE:
+            _SKY_CACHE.pop(next(iter(_SKY_CACHE)))
+        _SKY_CACHE[cache_key] = hit
+    rest, sky_suns, warnings = hit
+    coeffs = rest[:order * order].copy()
+    if suns is not None:
+        suns.extend((d.copy(), f.copy()) for d, f in sky_suns)
+    else:
+        for d, f in sky_suns:            # a directional term: the projection of f delta(w - d) is f y(d)
+            coeffs += sh.basis(d, order)[0][:, None] * f[None, :]
+    return coeffs, list(warnings)
+
+
+def clear_sky_cache():
+    _SKY_CACHE.clear()
+
+
+def _render_sky(scene, key, order):
+    """(coefficients without the sun (order**2, 3), [(sun direction, flux)], warnings) of the key's Sky Texture,
+    rendered in a temporary world; the scene's world is restored."""
     import bpy
     tmp = bpy.data.worlds.new(f"PRT Sky key {key.name}")
     old = scene.world
@@ -212,8 +250,10 @@ def _sky_coefficients(scene, key, order, suns=None):
         tree.links.new(sky.outputs["Color"], bg.inputs["Color"])
         scene.world = tmp
         s = scene.prt
-        return world.project_source(scene, world.analyze(scene), order, s.render_resolution, s.render_samples,
-                                    suns=suns)
+        found = []
+        coeffs, warnings = world.project_source(scene, world.analyze(scene), order, s.render_resolution,
+                                                s.render_samples, suns=found)
+        return coeffs, found, warnings
     finally:
         scene.world = old
         bpy.data.worlds.remove(tmp)

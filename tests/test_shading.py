@@ -327,6 +327,36 @@ class TestDaytime(ShadingCase):
         self.assertIs(self.scene.world, world)
         self.assertEqual(len(self.bpy.data.worlds), n_worlds, "the temporary sky world is removed")
 
+    def test_sky_keys_render_once(self):
+        """Key All with Auto Order (the order choice and the keys) and a bake's automatic order render each Sky key
+        once; the keys are what a fresh render at the chosen order gives."""
+        s = self.scene.prt
+        s.render_resolution, s.render_samples = 64, 2
+        constant_world(self.bpy, self.scene, 0.2)
+        for name, frame, elev in (("morning", 1, 15), ("noon", 9, 50)):
+            k = s.time_keys.add()
+            k.name, k.frame, k.source = name, frame, 'SKY'
+            k.sun_elevation, k.sun_rotation = math.radians(elev), math.radians(30)
+        world = harness.addon_module("bake.world")
+        auto = harness.addon_module("bake.auto")
+        self.daytime.clear_sky_cache()
+        renders = []
+        real = world.render_world
+        world.render_world = lambda *a, **kw: renders.append(1) or real(*a, **kw)
+        try:
+            self.assertEqual(self.bpy.ops.prt.key_daytime(auto_order=True, split_sun=True), {'FINISHED'})
+            self.assertGreaterEqual(auto.bake_order(self.scene).order, 1)
+            self.assertEqual(len(renders), 2)
+            n = self.lighting.lighting_order(self.scene)
+            self.daytime.clear_sky_cache()
+            suns = []
+            fresh, _w = self.daytime.key_coefficients(self.scene, s.time_keys[1], n, suns)
+        finally:
+            world.render_world = real
+        self.assertEqual(len(renders), 3)
+        np.testing.assert_allclose(self.daytime.lighting_at(9)[:n * n], fresh, rtol=1e-5, atol=1e-6)
+        self.assertEqual(len(suns), 1)
+
     def test_missing_hdri_changes_nothing(self):
         k1, k2 = self._two_keys()
         frames = self.daytime.keyed_frames()
