@@ -33,7 +33,25 @@ average keeps 41% of it). The shadowed and the gathered Monte Carlo parts are fi
 they are anticorrelated (a ray that an occluder blocks also gathers its light), so some of their noise cancelled in
 the sum before filtering; filtering their sum would keep that (not done: a joint variance needs the per-ray cross
 terms).
-Texels are not filtered.
+
+Light maps (texels). A texel's neighbours are the texels next to it on the light map's grid (8-neighbourhood:
+:func:`grid_edges`) whose sample points lie within ``TEXEL_REACH`` x their grid distance x the texel's world width
+of each other (:func:`texel_edges`: texels adjacent in UV but on islands apart in 3D are no neighbours; the crease
+weight on normals stays), both valid (a normal, and no more than ``lightmap.BACKFACE_LIMIT`` of their rays on back
+faces: invalid texels are filled from their neighbours afterwards and pull none). Shadowed light maps filter R in
+bounce 0 as above. Interreflected light maps filter their whole Monte Carlo part G - R at once in the last bounce
+(:func:`filter_joint`, variance 3 x the R bound + the G estimate): per ray the two are anticorrelated (a ray that
+the wall beside a ground blocks gathers the wall's light), so filtering them apart removed R's noise and left G's
+uncancelled; on ``bench/bench_texel_denoise.py``'s ground beside a white wall (64 x 64 texels, 2 bounces, 32 rays,
+against 2,048 rays) plain 1.97%, apart 1.18%, jointly 1.12%. One pass (``TEXEL_ITERATIONS``,
+``TEXEL_GATHER_ITERATIONS``), as for vertices: more passes measured better on smooth light (the ground under a
+sphere, 32 rays: plain 2.93%, one pass 1.50%, two 1.05%, three 0.92%; 4-neighbourhood one pass 1.80%) but worse
+at contact shadows and sharp edges, where the noise bound (made for independent rays; stratified rays over a planar
+occluder are far less noisy) lets the filter pull the edge texels toward their neighbours (the ground beside the
+wall at 128 rays: plain 0.55%, one pass 0.62%, three 1.13%, all of it at the wall's foot; the cover of
+tests/test_denoise.py: one pass 2.08% -> 1.97%, two 2.24%); on the room two passes were within 0.5 points of one on
+every light map. Scaling the bounds by the noise measured between neighbours (a median ratio) was tried and lost
+most of the gain (the ground under the sphere, 32 rays: 2.56%).
 
 Measured (bench/bench_scan.py's scan, 35k vertices, sunset, the automatic order 6; relative RMS against Cycles):
 64 rays per vertex 2.93% -> 1.90%, 128 rays 2.14% -> 1.73%, 256 rays 1.82% -> 1.67%. KAPPA and ITERATIONS trade
@@ -58,6 +76,7 @@ TEXEL_GATHER_KAPPA = 0.25
 TEXEL_GATHER_ITERATIONS = 1
 TEXEL_DIAGONALS = True   # texel neighbours: the 8-neighbourhood (False: the 4-neighbourhood)
 TEXEL_JOINT = True       # interreflected light maps: filter the whole Monte Carlo part (gathered - occluded) at once
+FILTER_CHUNK = 1 << 22   # neighbour values held at once by the filter (memory bound)
 TEXEL_REACH = 2.0        # grid neighbours whose sample points lie farther apart (over their grid distance, in texel
                          # widths) are on different surfaces
 
@@ -116,10 +135,49 @@ def noise_variance(hits, rays, nn):
     return p * nn / (4.0 * math.pi) / np.maximum(rays, 1.0)
 
 
+def _pieces(starts, n, size):
+    """(s, e, i0, i1): ranges [s, e) of the ``n`` sorted pairs of about ``size`` pairs each, cut where an element's
+    pairs begin (``starts``), and the range [i0, i1) of ``starts`` in each."""
+    i = np.unique(np.minimum(np.searchsorted(starts, np.arange(size, n, size)), len(starts)))
+    i = np.concatenate([[0], i[(i > 0) & (i < len(starts))], [len(starts)]])
+    bounds = np.append(starts, n)[i]
+    return [(int(bounds[k]), int(bounds[k + 1]), int(i[k]), int(i[k + 1])) for k in range(len(i) - 1)]
+
+
 def filter_residual(R, var, E, normals, iterations=ITERATIONS, kappa=KAPPA):
-    """R (V, K) averaged over the edges E with the bilateral weights of the module docstring (float32)."""
+    """R (V, K) averaged over the edges E with the bilateral weights of the module docstring (float32). Works in
+    pieces of about ``FILTER_CHUNK`` values (a 2048 x 2048 light map has 16 million neighbour pairs)."""
     if len(E) == 0 or not np.any(var > 0):
         return R
+    a, b = E[:, 0], E[:, 1]
+    crease = np.maximum(np.einsum("ij,ij->i", normals[a], normals[b]), 0.0) ** NORMAL_POWER
+    # Both directions of every edge, sorted by the vertex they add to: one gather and one reduceat per piece.
+    dst, src = np.concatenate([a, b]), np.concatenate([b, a])
+    order = np.argsort(dst, kind="stable")
+    src = src[order]
+    starts = np.flatnonzero(np.concatenate(([True], dst[order][1:] != dst[order][:-1])))
+    rows = dst[order][starts]
+    R = np.asarray(R, dtype=np.float32)
+    size = max(1, FILTER_CHUNK // max(1, R.shape[1]))
+    pieces = _pieces(starts, len(src), size)
+    w = np.empty(len(a))
+    for _ in range(iterations):
+        for s in range(0, len(a), size):
+            e = s + size
+            D = R[a[s:e]] - R[b[s:e]]
+            s2 = var[a[s:e]] + var[b[s:e]]
+            d2 = np.einsum("ij,ij->i", D, D)
+            w[s:e] = crease[s:e] * np.where(s2 > 0, np.exp(-d2 / np.maximum(2.0 * kappa * s2, 1e-300)), 0.0)
+        wd = np.concatenate([w, w])[order].astype(np.float32)
+        acc = R.copy()
+        tot = np.ones(len(R), np.float32)
+        for s, e, i0, i1 in pieces:
+            local = starts[i0:i1] - s
+            acc[rows[i0:i1]] += np.add.reduceat(wd[s:e, None] * R[src[s:e]], local, axis=0)
+            tot[rows[i0:i1]] += np.add.reduceat(wd[s:e], local)
+        R = acc / tot[:, None]
+        var = var / 2.0
+    return R
     a, b = E[:, 0], E[:, 1]
     crease = np.maximum(np.einsum("ij,ij->i", normals[a], normals[b]), 0.0) ** NORMAL_POWER
     # Both directions of every edge, sorted by the vertex they add to: one gather and one reduceat per pass.

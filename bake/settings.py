@@ -40,9 +40,9 @@ class BakeSettings:
     - ``backend``: how rays are cast (:data:`BACKENDS`): 'AUTO' (Geometry Nodes Raycast on every core; the
       single-core BVHTree loop, with a warning, if that fails), 'GEOMETRY_NODES' (an error if it fails) or 'BVH'
       (the loop alone). They give the same hits.
-    - ``denoise``: filter the Monte Carlo part of each vertex's shadowed transfer, and what the bounces gather
-      (INTERREFLECTED), over its mesh neighbours, by what its estimated noise explains (``bake.denoise``; vertex
-      targets; the panel's default, off in this API).
+    - ``denoise``: filter the Monte Carlo part of each vertex's or texel's shadowed transfer, and what the bounces
+      gather (INTERREFLECTED), over its neighbours (mesh edges; a light map's grid neighbours on the same surface),
+      by what its estimated noise explains (``bake.denoise``; the panel's default, off in this API).
     - ``mode``, ``bounces`` (INTERREFLECTED), ``seed``, ``chunk_rays`` (rays per step).
     """
 

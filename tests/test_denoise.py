@@ -83,6 +83,23 @@ class TestFilter(DenoiseCase):
         self.assertTrue(np.all(out[:, :8 - reach] == 0.0))
         self.assertTrue(np.any(out[:, 8 - reach] != 0.0))
 
+    def test_pieces_change_nothing(self):
+        """The filter works in pieces of FILTER_CHUNK values (memory): any piece size gives the same bits."""
+        rng = np.random.default_rng(5)
+        texels = np.sort(rng.choice(57 * 57, 2500, replace=False))
+        E = self.D.grid_edges(texels, 57, True)
+        R = rng.normal(size=(len(texels), 13)).astype(np.float32)
+        var, normals = 50.0 * (0.5 + rng.random(len(texels))), np.tile([0, 0, 1.0], (len(texels), 1))
+        whole = self.D.filter_residual(R, var, E, normals, 3, 0.25)
+        self.assertGreater(np.abs(whole - R).max(), 0.1)
+        saved = self.D.FILTER_CHUNK
+        try:
+            for chunk in (1, 7, 650, 10_000):
+                self.D.FILTER_CHUNK = chunk
+                np.testing.assert_array_equal(self.D.filter_residual(R, var, E, normals, 3, 0.25), whole)
+        finally:
+            self.D.FILTER_CHUNK = saved
+
     def test_no_noise_no_change(self):
         R = np.random.default_rng(0).normal(size=(16, 4))
         out = self.D.filter_residual(R, np.zeros(16), self.D.edges(grid_triangles(4)), np.tile([0, 0, 1.0], (16, 1)))
