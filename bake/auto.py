@@ -14,7 +14,8 @@ truncated: the error is then that of the remaining environment relative to the f
   order, stores the truncated coefficients (and the suns) as the scene's lighting and the choice in
   ``scene["prt_auto"]`` (order, predicted error in %, budget, the band energies, ...).
 - ``bake_transfer(order=0)`` (AUTO): :func:`bake_order` picks the order from the scene's lighting: the daytime time
-  keys (each projected at 16, the worst key counts) when there are any, else the energies stored by an automatic
+  keys (each projected at 16, the worst key counts; keys whose suns were split out are judged like a split
+  conversion, the rest of the sky relative to the whole lighting) when there are any, else the energies stored by an automatic
   conversion of the current lighting, else the stored coefficients themselves (they cannot tell about bands beyond
   their order, which the lighting does not have anyway); with no lighting at all order 3 and a warning. The choice
   never exceeds what the scene's render engine shows (``schema.renderer_max_order``: Eevee's attributes, Cycles'
@@ -147,8 +148,8 @@ def _error_curve(scene, max_order):
     if keys and daytime.is_animated():
         worst, warnings = np.zeros(max_order), []
         for key in keys:
-            c, w = daytime.key_coefficients(scene, key, REFERENCE_ORDER)
-            worst = np.maximum(worst, _errors(c, None, np.arange(1, max_order + 1)))
+            rest, total, w = _key_lighting(scene, key, bool(lighting.raw_suns(scene)))
+            worst = np.maximum(worst, _errors(rest, total, np.arange(1, max_order + 1)))
             warnings.extend(w)
         return worst, f"the worst of {len(keys)} daytime keys", warnings
     info = auto_info(scene)
@@ -194,17 +195,29 @@ def bake_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER, cap=None
     return OrderChoice(cap, float(errs[cap - 1]), basis, warnings, wanted=i + 1, wanted_error=float(errs[i]))
 
 
-def key_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER):
+def _key_lighting(scene, key, split):
+    """(SH at ``REFERENCE_ORDER`` as the shading sees it, the whole lighting when ``split`` (the SH plus the key's
+    split suns as SH, for the error relative to it) else None, warnings) of one time key."""
+    suns = [] if split else None
+    rest, warnings = daytime.key_coefficients(scene, key, REFERENCE_ORDER, suns)
+    if not suns:
+        return rest, None, warnings
+    R, k = lighting.rotation_matrix(scene), lighting.strength(scene)
+    return rest, rest + sum(sh.sun_coefficients(R @ d, k * f, REFERENCE_ORDER) for d, f in suns), warnings
+
+
+def key_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER, split=False):
     """The order Key All uses under Auto Order: the lowest meeting ``budget`` (percent) for the worst time key
-    (each projected at ``REFERENCE_ORDER``), stored with at least ``STORE_MIN_ORDER`` bands like an automatic
-    conversion (shadowed bakes may need more bands than unshadowed light)."""
+    (each projected at ``REFERENCE_ORDER``; with ``split`` its sun split out, the error that of the rest relative to
+    the whole lighting), stored with at least ``STORE_MIN_ORDER`` bands like an automatic conversion (shadowed
+    bakes may need more bands than unshadowed light)."""
     keys = list(scene.prt.time_keys)
     if not keys:
         raise world.WorldError("There are no time keys: add some in the Daytime panel")
     if not float(budget) > 0:
         raise world.WorldError("The error budget must be above 0%")
-    sets = [daytime.key_coefficients(scene, key, REFERENCE_ORDER)[0] for key in keys]
-    n, _e = sh.choose_order(sets, float(budget) / 100.0, max_order=max_order, channels=CHANNELS)
+    sets, totals = zip(*[_key_lighting(scene, key, split)[:2] for key in keys])
+    n, _e = sh.choose_order(sets, float(budget) / 100.0, max_order=max_order, totals=totals, channels=CHANNELS)
     return max(int(n), STORE_MIN_ORDER)
 
 
@@ -215,17 +228,21 @@ CONVEX_BLOCK = 1 << 22        # plane tests per block of the convexity check (32
 
 
 def lighting_sets(scene, order):
-    """The lightings a bake is judged under, at ``order``, as the shading sees them: each daytime key's, or the
-    scene's world re-projected (its split suns left out: they have their own exact term). [(order**2, 3)]."""
+    """The lightings a bake is judged under, at ``order``, as the shading sees them: [(SH (order**2, 3), the split
+    suns' RGB fluxes (suns, 3) over ``lighting.scene_suns``)]. Each daytime key's keyed lighting (its own sun on, the
+    other keys' off; bands beyond the keyed order are zero), or the scene's world re-projected with its split suns
+    left out (they have their own exact term)."""
     keys = list(scene.prt.time_keys)
+    ns = len(lighting.raw_suns(scene))
     if keys and daytime.is_animated():
-        return [daytime.key_coefficients(scene, key, order)[0] for key in keys]
+        return [(lighting.fit(daytime.lighting_at(key.frame), order), daytime.suns_at(key.frame, ns)) for key in keys]
     if scene.world is None:
         return []
-    suns = [] if lighting.raw_suns(scene) else None
+    suns = [] if ns else None
     coeffs, _w = world.project_source(scene, world.analyze(scene), order, scene.prt.render_resolution,
                                       scene.prt.render_samples, suns=suns)
-    return [lighting.to_scene(scene, coeffs)]
+    flux = np.array([f for _d, f in lighting.scene_suns(scene)]).reshape(ns, 3)
+    return [(lighting.to_scene(scene, coeffs), flux)]
 
 
 def is_convex(positions, triangles, tri_normals, tol):

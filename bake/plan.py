@@ -23,8 +23,9 @@ class BakePlan:
       bound the choice, ``capped`` = dict(limit (the order it renders), by (what bounds it), wanted (the order the
       budget asked for), wanted_error (fraction));
     - ``suns``: [(unit direction (3,), RGB flux (3,))] to bake split (none when ``BakeSettings.sun`` is off);
-    - ``lightings``: [(order**2, 3)] the lightings a shadow-aware order is judged under (None when not needed or
-      unreadable, then ``lightings_error`` says why); ``stored_order``: the highest order the shading can use;
+    - ``lightings``: [(SH (order**2, 3), fluxes (len(suns), 3) of ``suns``)] the lightings a shadow-aware order is
+      judged under, as the shading sees them (None when not needed or unreadable, then ``lightings_error`` says
+      why); ``stored_order``: the highest order the shading can use;
     - ``limit``: the highest order the scene's render engine shows for this mode and these suns (None: no known
       limit), ``limit_by``: what bounds it (for messages); ``notes``: for a fixed order above a renderer's limit,
       the sentences that say so (the operator reports them before the bake starts, the result repeats them);
@@ -56,8 +57,10 @@ class BakePlan:
 def build_plan(scene, settings):
     """The :class:`BakePlan` of a bake of ``scene`` with ``settings`` (validated). Raises BakeError when an
     automatic order cannot be chosen (a missing daytime HDRI)."""
-    suns = [(np.asarray(d, float) / np.linalg.norm(d), np.asarray(f, float))
-            for d, f in (lighting.scene_suns(scene) if settings.sun else []) if np.linalg.norm(d) > 0]
+    every = lighting.scene_suns(scene) if settings.sun else []
+    baked = [i for i, (d, _f) in enumerate(every) if np.linalg.norm(d) > 0]        # zero directions are not baked
+    suns = [(np.asarray(every[i][0], float) / np.linalg.norm(every[i][0]), np.asarray(every[i][1], float))
+            for i in baked]
     engine = scene.render.engine
     channels = schema.mode_channels(settings.mode)
     limit = schema.renderer_max_order(engine, channels, len(suns))
@@ -86,7 +89,7 @@ def build_plan(scene, settings):
     info["lighting_order"] = order
     lightings, error = None, None
     try:
-        lightings = auto.lighting_sets(scene, top)
+        lightings = [(L, F[baked]) for L, F in auto.lighting_sets(scene, top)]
     except (world.WorldError, RuntimeError, ValueError) as ex:    # e.g. a world that cannot be read any more
         error = str(ex)
     animated = bool(scene.prt.time_keys) and daytime.is_animated()

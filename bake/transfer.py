@@ -426,16 +426,17 @@ def _fill_result(result, geo, receivers, final, job, texel_samples, margin):
         result.warnings.append(note)
 
 
-def _order_errors(T, sets, sun_light, n0, hi):
-    """err(n) = max over the lightings of RMS_v |sum_{i >= n^2} T_i L_i| / RMS_v |T . L|, n = n0..hi; T (V, n*n)
-    scalar, or (V, 3, n*n) per channel (interreflected) dotted with each channel of L (n*n, 3)."""
+def _order_errors(T, sets, sun_lights, n0, hi):
+    """err(n) = max over the lightings of RMS_v |sum_{i >= n^2} T_i L_i| / RMS_v |T . L + S|, n = n0..hi; T (V, n*n)
+    scalar, or (V, 3, n*n) per channel (interreflected) dotted with each channel of L (n*n, 3); S (V, 3) the split
+    suns' light of each lighting (``sun_lights``, exact: no truncation)."""
     def dot(Tp, Lp):
         return Tp @ Lp if Tp.ndim == 2 else np.einsum("vci,ic->vc", Tp, Lp)
 
     errors = {}
     for n in range(n0, hi + 1):
         worst = 0.0
-        for L in sets:
+        for L, sun_light in zip(sets, sun_lights):
             full = dot(T, L) + sun_light
             tail = dot(T[..., n * n:], L[n * n:])
             denom = float(np.sqrt(np.mean(np.sum(full * full, axis=1))))
@@ -456,20 +457,20 @@ def _shadow_aware_order(plan, settings, result, final, receivers):
     if plan.lightings_error is not None:
         result.warnings.append(f"Automatic order: could not check shadows ({plan.lightings_error}); kept order "
                                f"{result.auto_order['lighting_order']}")
-    sets = plan.lightings
+    sets = [L for L, _F in plan.lightings or ()]
     T = _sh_part(final, receivers, n_hi, rgb)
     n0 = int(result.auto_order["lighting_order"])
     chosen, predicted = n0, result.auto_order.get("predicted")
     if sets and T is not None and len(T):
         budget = float(settings.error_budget) / 100.0
-        # The split suns' exact terms belong to the lighting the error is relative to (single lighting only).
-        sun_light = 0.0
-        if ns and len(sets) == 1:
-            flux = np.array([f for _d, f in plan.suns]).reshape(ns, 3)
+        # The split suns' exact terms belong to the lighting the error is relative to (each key its own sun).
+        sun_lights = [0.0] * len(sets)
+        if ns:
             k = 3 * n_hi if rgb else n_hi
             Ts = np.concatenate([final[oi][:, k:k + (3 * ns if rgb else ns)] for oi in receivers])
-            sun_light = np.einsum("vsc,sc->vc", Ts.reshape(len(Ts), ns, 3), flux) if rgb else Ts @ flux
-        errors = _order_errors(T, sets, sun_light, n0, hi)
+            sun_lights = [np.einsum("vsc,sc->vc", Ts.reshape(len(Ts), ns, 3), F) if rgb else Ts @ F
+                          for _L, F in plan.lightings]
+        errors = _order_errors(T, sets, sun_lights, n0, hi)
         ok = [n for n in range(n0, hi + 1) if errors[n] <= budget]
         needed = ok[0] if ok else hi
         # The shading uses the bands the transfer and the lighting share: no more than the stored lighting's.

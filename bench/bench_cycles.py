@@ -537,12 +537,13 @@ def relight(sc, cyc, world, hdri, mode, pick, cfg, results, mask, ref):
 
 def auto_flow(sc, world, hdri, mode, mask, ref):
     """The automatic flow a user gets from the panel's defaults: Convert World with Auto Order and Split Sun, then
-    Bake Transfer with the automatic order (Cycles' shader limit, as the scene renders in Cycles), adaptive samples
-    up to the default, Denoise; Apply Lighting; one row of ``results["auto"]``. Target Vertices: the references are
+    Bake Transfer with the automatic order (Cycles' shader limit, as the scene renders in Cycles), adaptive and
+    automatic samples (128 rays per vertex at most for Shadowed with Denoise, 256 Interreflected), Denoise; Apply
+    Lighting; one row of ``results["auto"]``. Target Vertices: the references are
     per vertex (the room bench measures light maps)."""
     scene = bpy.context.scene
     s = scene.prt
-    s.auto_order, s.split_sun, s.bake_adaptive, s.bake_denoise = True, True, True, True
+    s.auto_order, s.split_sun, s.bake_adaptive, s.bake_denoise, s.bake_auto_samples = True, True, True, True, True
     scene.render.engine = 'CYCLES'
     scene.world = world
     set_rotation(world, 0.0)

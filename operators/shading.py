@@ -194,7 +194,7 @@ keys), so the animation plays through the day"""
         scene = context.scene
         props.seed_operator(self, props.conversion_operator_values(scene.prt))
         try:
-            order = auto.key_order(scene, self.error_budget) if self.auto_order else \
+            order = auto.key_order(scene, self.error_budget, split=self.split_sun) if self.auto_order else \
                 world.check_order(self.order or scene.prt.order)
             n, warnings = daytime.key_all(scene, order, scene.prt.interpolation, self.split_sun)
         except PRTError as ex:

@@ -466,9 +466,9 @@ def sun_hdri(bpy, path, elevation_deg, rotation_deg, width=256):
 
 
 class TestRendererLimits(AutoCase):
-    """The room with a sunny day keyed through its window (four HDRI keys, each with its sun split out): the budget
-    asks for order 9, more than either renderer shows with four suns; the automatic bake stays within the scene's
-    engine and says what it cost."""
+    """The room with a sunny day keyed through its window (four HDRI keys, each with its sun split out) and a budget
+    that no order the scene's renderer shows with four suns meets (half the keys' predicted error at that order);
+    the automatic bake stays within the scene's engine and says what it cost."""
 
     def sunny_room(self, engine):
         import sys
@@ -486,9 +486,21 @@ class TestRendererLimits(AutoCase):
         room.add_camera(self.scene)
         return rm
 
-    def plan(self, mode):
+    def tight(self, limit):
+        """A budget (percent) half the keys' predicted error at order ``limit``."""
+        errs = harness.addon_module("bake.auto")._error_curve(self.scene, 16)[0]
+        self.assertGreater(errs[limit - 1], 0.0)
+        return 50.0 * float(errs[limit - 1])
+
+    def plan(self, mode, budget):
         plan = harness.addon_module("bake.plan")
-        return plan.build_plan(self.scene, self.T.BakeSettings(order=0, mode=mode))
+        return plan.build_plan(self.scene, self.T.BakeSettings(order=0, mode=mode, error_budget=budget))
+
+    def bake(self, ob, budget, **kw):
+        settings = self.T.BakeSettings(order=0, samples=16, error_budget=budget, **kw)
+        plan = harness.addon_module("bake.plan").build_plan(self.scene, settings)
+        self.T.bake(self.bpy.context, [ob], settings, plan=plan)
+        return self.T.read_meta(ob.data)
 
     def test_limits_as_measured(self):
         schema = harness.addon_module("bake.schema")
@@ -507,15 +519,15 @@ class TestRendererLimits(AutoCase):
 
     def test_sunny_room_renders_in_cycles(self):
         rm = self.sunny_room('CYCLES')
-        p = self.plan('INTERREFLECTED')
+        budget = self.tight(8)
+        p = self.plan('INTERREFLECTED', budget)
         self.assertEqual((p.order, p.limit, len(p.suns)), (8, 8, 4))
-        self.assertEqual(p.auto["capped"]["wanted"], 9, "the budget asks for more than Cycles renders")
+        self.assertGreater(p.auto["capped"]["wanted"], 8, "the budget asks for more than Cycles renders")
         self.assertGreater(p.auto["predicted"], p.auto["capped"]["wanted_error"])
         sup.select_only([rm.floor])
-        self.assertEqual(self.bpy.ops.prt.bake_transfer(mode='INTERREFLECTED', samples=16, bounces=1), {'FINISHED'})
-        meta = self.T.read_meta(rm.floor.data)
-        self.assertEqual((meta["order"], meta["suns"], meta["capped_by"], meta["wanted_order"]),
-                         (8, 4, "Cycles' shader stack", 9))
+        meta = self.bake(rm.floor, budget, mode='INTERREFLECTED', bounces=1)
+        self.assertEqual((meta["order"], meta["suns"], meta["capped_by"]), (8, 4, "Cycles' shader stack"))
+        self.assertEqual(meta["wanted_order"], p.auto["capped"]["wanted"])
         self.assertEqual(self.bpy.ops.prt.setup_shading(), {'FINISHED'})
         c = self.scene.cycles
         c.device, c.samples, c.use_denoising = 'CPU', 2, False
@@ -533,15 +545,28 @@ class TestRendererLimits(AutoCase):
         self.assertGreater(float(floor_rows.mean()), 0.004, "the PRT floor renders, not black")
         self.assertGreater(float(floor_rows.max()), 0.1, "the sun patch on the floor")
 
+    def test_split_keys_are_judged_with_exact_suns(self):
+        """With each key's sun split out, the order is judged on the rest of the sky (the suns are exact): the plan
+        is shadow-aware from a low lighting order, and each key's lighting holds its own sun's flux only."""
+        self.sunny_room('CYCLES')
+        p = self.plan('INTERREFLECTED', 2.0)
+        self.assertTrue(p.shadow_aware)
+        self.assertLess(p.auto["lighting_order"], 8)
+        self.assertEqual(len(p.lightings), 4)
+        suns = self.L.scene_suns(self.scene)
+        for j, (L, F) in enumerate(p.lightings):
+            self.assertEqual(L.shape, (64, 3))
+            np.testing.assert_allclose(F[j], suns[j][1], rtol=1e-5)
+            self.assertEqual(float(np.abs(np.delete(F, j, axis=0)).max()), 0.0)
+
     def test_eevee_plan_fits_its_attributes(self):
         schema = harness.addon_module("bake.schema")
         rm = self.sunny_room('BLENDER_EEVEE' if self.bpy.app.version >= (5, 0, 0) else 'BLENDER_EEVEE_NEXT')
-        p = self.plan('INTERREFLECTED')
+        p = self.plan('INTERREFLECTED', self.tight(3))
         self.assertLessEqual(schema.eevee_attribute_count(p.order, 3, len(p.suns)), 14)
-        self.assertEqual((p.order, p.auto["capped"]["wanted"]), (3, 9))
-        sup.select_only([rm.floor])
-        self.assertEqual(self.bpy.ops.prt.bake_transfer(mode='SHADOWED', samples=16), {'FINISHED'})
-        meta = self.T.read_meta(rm.floor.data)
+        self.assertEqual(p.order, 3)
+        self.assertGreater(p.auto["capped"]["wanted"], 3)
+        meta = self.bake(rm.floor, self.tight(7), mode='SHADOWED')
         self.assertLessEqual(meta["count"], 14)
         self.assertEqual((meta["order"], meta["capped_by"]), (7, "Eevee's 14 attributes"))
         # A fixed order above the limit is said before the bake (the plan's notes) and after it.
