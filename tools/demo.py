@@ -74,11 +74,13 @@ def to_srgb(rgba, exposure=1.0, background=(0.05, 0.05, 0.06)):
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
-def rel_rms(a, ref):
-    """Relative RMS error of linear RGB over the pixels both renders cover: ||a - ref|| / ||ref||."""
+def rel_rms(a, ref, display=False):
+    """Relative RMS error of RGB over the pixels both renders cover: ||a - ref|| / ||ref||, of linear light, or
+    with ``display`` of the pictures as shown (``to_srgb`` at EXPOSURE)."""
     m = (a[..., 3] > 0.5) & (ref[..., 3] > 0.5)
-    d = a[m, :3] - ref[m, :3]
-    return float(np.sqrt(np.mean(d * d)) / np.sqrt(np.mean(ref[m, :3] ** 2)))
+    x, y = (to_srgb(a, EXPOSURE), to_srgb(ref, EXPOSURE)) if display else (a[..., :3], ref[..., :3])
+    d = x[m] - y[m]
+    return float(np.sqrt(np.mean(d * d)) / np.sqrt(np.mean(y[m] ** 2)))
 
 
 def save_figure(path, images, titles, columns, suptitle=None):
@@ -179,20 +181,22 @@ def main(argv):
         bpy.ops.prt.remove_shading()
         room.sky_world(scene, elevation, rotation, strength)
         ref_px, ref_s = render(bpy, scene, w, h, args.reference_samples, prt=False)
-    err = rel_rms(prt_px, ref_px)
+    err, shown = rel_rms(prt_px, ref_px), rel_rms(prt_px, ref_px, display=True)
     cmp_png = os.path.join(args.output, "prt_demo_vs_cycles.png")
     bake_s = dict(t.rows)[[k for k, _ in t.rows if k.startswith("bake")][0]]
     save_figure(cmp_png, [to_srgb(prt_px, EXPOSURE), to_srgb(ref_px, EXPOSURE)],
                 [f"PRT (render {prt_s:.1f} s; bake once {bake_s:.0f} s)",
                  f"Cycles path traced, {args.reference_samples} spp + denoise ({ref_s:.0f} s)"], columns=2,
-                suptitle=f"'{name}': relative RMS error of PRT against Cycles {100 * err:.1f}%")
+                suptitle=f"'{name}': relative RMS error of PRT against Cycles {100 * err:.1f}% in linear light, "
+                f"{100 * shown:.1f}% as shown")
     print("\n| step | seconds |\n|---|---|")
     for label, dt in t.rows:
         print(f"| {label} | {dt:.2f} |")
     if meta is not None:
         print(f"\nbake: order {meta.get('order')}, {meta.get('suns', 0)} split suns; light maps: "
               f"{', '.join(mapped) or 'none'}")
-    print(f"PRT vs Cycles at '{name}': relative RMS {100 * err:.1f}% (PRT render {prt_s:.1f} s, Cycles {ref_s:.1f} s)")
+    print(f"PRT vs Cycles at '{name}': relative RMS {100 * err:.1f}% in linear light, {100 * shown:.1f}% of the "
+          f"pictures as shown (PRT render {prt_s:.1f} s, Cycles {ref_s:.1f} s)")
     print(f"\nwrote {blend}\nwrote {png}\nwrote {cmp_png}")
 
 
