@@ -42,16 +42,18 @@ faces: invalid texels are filled from their neighbours afterwards and pull none)
 bounce 0 as above. Interreflected light maps filter their whole Monte Carlo part G - R at once in the last bounce
 (:func:`filter_joint`, variance 3 x the R bound + the G estimate): per ray the two are anticorrelated (a ray that
 the wall beside a ground blocks gathers the wall's light), so filtering them apart removed R's noise and left G's
-uncancelled; on ``bench/bench_texel_denoise.py``'s ground beside a white wall (64 x 64 texels, 2 bounces, 32 rays,
-against 2,048 rays) plain 1.97%, apart 1.18%, jointly 1.12%. One pass (``TEXEL_ITERATIONS``,
-``TEXEL_GATHER_ITERATIONS``), as for vertices: more passes measured better on smooth light (the ground under a
-sphere, 32 rays: plain 2.93%, one pass 1.50%, two 1.05%, three 0.92%; 4-neighbourhood one pass 1.80%) but worse
-at contact shadows and sharp edges, where the noise bound (made for independent rays; stratified rays over a planar
-occluder are far less noisy) lets the filter pull the edge texels toward their neighbours (the ground beside the
-wall at 128 rays: plain 0.55%, one pass 0.62%, three 1.13%, all of it at the wall's foot; the cover of
-tests/test_denoise.py: one pass 2.08% -> 1.97%, two 2.24%); on the room two passes were within 0.5 points of one on
+uncancelled (``bench/bench_texel_denoise.py``'s ground beside a white wall, 32 rays: plain 1.97%, apart 1.18%,
+jointly 1.12%). Measured with that bench (64 x 64 texels against 2,048 rays; plain -> 8-neighbourhood one pass /
+4-neighbourhood one pass / 8-neighbourhood two passes / three):
+    ground under a sphere, 32 rays: 2.93% -> 1.50 / 1.80 / 1.05 / 0.92%; 128 rays: 0.90% -> 0.44 / 0.50 / 0.35 / 0.37%
+    ground beside a wall, 32 rays:  1.97% -> 1.12 / 1.10 / 1.21 / 1.37%; 128 rays: 0.55% -> 0.62 / 0.40 / 0.92 / 1.13%
+    ground under a cover, 32 rays:  2.05% -> 2.11 / 1.40 / 3.04 / 3.63%; 128 rays: 0.59% -> 0.56 / 0.39 / 0.66 / 0.72%
+More passes pay on smooth light and lose at contact shadows and sharp edges (the wall's foot, the cover's edge),
+where the noise bound (made for independent rays; stratified rays over a planar occluder are far less noisy) lets
+the filter pull the edge texels toward their neighbours; on the room two passes were within 0.5 points of one on
 every light map. Scaling the bounds by the noise measured between neighbours (a median ratio) was tried and lost
-most of the gain (the ground under the sphere, 32 rays: 2.56%).
+most of the gain (the ground under the sphere, 32 rays: 2.56%). A range scale of 0.1 instead of 0.25: 2.13 / 1.28 /
+1.49% at 32 rays.
 
 Measured (bench/bench_scan.py's scan, 35k vertices, sunset, the automatic order 6; relative RMS against Cycles):
 64 rays per vertex 2.93% -> 1.90%, 128 rays 2.14% -> 1.73%, 256 rays 1.82% -> 1.67%. KAPPA and ITERATIONS trade
