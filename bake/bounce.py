@@ -15,6 +15,7 @@ the environment.
 import numpy as np
 
 ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
+FAST_CHUNK = 1 << 13          # the same for the single full gather of a patched bounce (float32, in cache)
 
 
 def segment_sums(rows, values):
@@ -102,31 +103,101 @@ def direct_emission(entries, vertex_count):
     return E
 
 
-def bounce_steps(Tall0, entries, bounces, smooth=None):
+def _gather(rows, cols, w, X, w2=None, X2=None, dtype=np.float64, chunk=ENTRY_CHUNK):
+    """(G (V, 3, K), M (V, 3) or None): G[p] = sum over p's entries of w * X[q] (per channel), and with ``w2`` the
+    second moment M[p] = sum of w2 * X2[q]. X (V, C, K) with C 1 or 3; each row's entries contiguous. The products
+    and their sums per piece of ``chunk`` entries in ``dtype``, the totals in float64."""
+    V, C, K = X.shape
+    Xt = [np.ascontiguousarray(X[:, c, :], dtype=dtype) for c in range(C)]
+    wt = np.ascontiguousarray(w.T, dtype=dtype)
+    G = np.zeros((3, V, K))
+    M = np.zeros((V, 3)) if w2 is not None else None
+    for s in range(0, len(rows), chunk):
+        r, c = rows[s:s + chunk], cols[s:s + chunk]
+        starts = np.flatnonzero(np.concatenate(([True], r[1:] != r[:-1])))
+        u = r[starts]
+        for ch in range(3):
+            v = Xt[ch if C == 3 else 0][c]
+            v *= wt[ch, s:s + chunk, None]
+            G[ch, u] += np.add.reduceat(v, starts, axis=0)
+        if M is not None:
+            M[u] += np.add.reduceat(w2[s:s + chunk] * X2[c], starts, axis=0)
+    return G.transpose(1, 0, 2), M
+
+
+def coarse_system(rows, cols, w, nodes):
+    """The gather restricted to ``nodes`` (V,) (a node id per row: a patch of surface): (node rows, node cols,
+    weights (C, 3)) of C = R W Q, sorted by node row, and R as weights (V, 3). Q is the prolongation (a row takes
+    its node's value) and R the mean over the node's rows weighted, per channel, by how much the gather reads each
+    (W's column sums), so that W Q R X and W X gather the same total over all rows."""
+    M = int(nodes.max()) + 1 if nodes.size else 0
+    V = len(nodes)
+    read = np.stack([np.bincount(cols, w[:, c], minlength=V) for c in range(3)], axis=1)
+    total = np.stack([np.bincount(nodes, read[:, c], minlength=M) for c in range(3)], axis=1)[nodes]
+    share = read / np.where(total > 0, total, 1.0)
+    key = nodes[rows] * np.int64(M) + nodes[cols]
+    uniq, inv = np.unique(key, return_inverse=True)
+    a = w * share[rows]
+    cw = np.stack([np.bincount(inv, a[:, c], minlength=len(uniq)) for c in range(3)], axis=1)
+    return uniq // M, uniq % M, cw, share
+
+
+def _restrict(X, nodes, share, M):
+    """R X: per channel the weighted mean (``share`` (V, 3)) of X (V, C, K) over each node's rows, (M, 3, K)."""
+    out = np.zeros((3, M, X.shape[2]))
+    for c in range(3):
+        _add_rows(out[c], nodes, X[:, c if X.shape[1] == 3 else 0, :] * share[:, c, None])
+    return out.transpose(1, 0, 2)
+
+
+def _add_rows(out, idx, values):
+    """out[idx] += values, summing repeated indices (sorted segment sums: faster than np.add.at)."""
+    order = np.argsort(idx, kind="stable")
+    i = idx[order]
+    starts = np.flatnonzero(np.concatenate(([True], i[1:] != i[:-1])))
+    out[i[starts]] += np.add.reduceat(values[order], starts, axis=0)
+
+
+def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None):
     """The bounces over every scene vertex (a generator yielding ``(b, bounces)`` after bounce b): Tall0 (V, K)
     bounce-0 transfer, or (V, 3, K) per channel (an emission column), ``entries`` the list of :func:`gather_entries`
     results. Returns X (V, 3, K).
 
     ``smooth(b, G, M)``, if given, replaces bounce b's gathered part G (V, 3, K) before it is added (X_b = X0 + G):
     M (V, 3) is its second moment per channel, sum over entries of w2 |X_{b-1}(q)|^2 (over the K columns), an upper
-    bound (Jensen, over the barycentric weights) on (1/S) sum_k |albedo(q_k) T_{b-1}(q_k)|^2 over each row's rays."""
+    bound (Jensen, over the barycentric weights) on (1/S) sum_k |albedo(q_k) T_{b-1}(q_k)|^2 over each row's rays.
+
+    ``nodes`` (V,) int64 or None: with more than one bounce, the light bounced more than once is gathered at the
+    resolution of these patches of rows (``lightmap.TexelGather.nodes``: blocks of texels, vertices alone): the
+    bounces before the last run on the patches' system C = R W Q (:func:`coarse_system`), and the last bounce
+    gathers X0 + Q (G~_{B-1}) over the full entries, so X_B = X0 + W X0 exactly up to the second bounce's light,
+    which is read per patch instead of per texel. One full gather instead of ``bounces``; None: every bounce full."""
     rows = np.concatenate([e[0] for e in entries]) if entries else np.zeros(0, np.int64)
     cols = np.concatenate([e[1] for e in entries]) if entries else np.zeros(0, np.int64)
     w = np.concatenate([e[2] for e in entries]) if entries else np.zeros((0, 3))
     w2 = np.concatenate([e[3] for e in entries]) if entries else np.zeros((0, 3))
     X0 = Tall0 if Tall0.ndim == 3 else Tall0[:, None, :]
     V, K = X0.shape[0], X0.shape[2]
-    X = X0
-    for b in range(bounces):
-        G, M = np.zeros((V, 3, K)), np.zeros((V, 3))
+    X, first, fast = X0, 0, {}
+    if nodes is not None and bounces > 1:
+        X = yield from _coarse_bounces(X0, rows, cols, w, nodes, bounces)
+        first, fast = bounces - 1, dict(dtype=np.float32, chunk=FAST_CHUNK)
+    for b in range(first, bounces):
         X2 = np.einsum("vck,vck->vc", X, X) if smooth is not None else None
-        for s in range(0, len(rows), ENTRY_CHUNK):
-            r, c, ww = rows[s:s + ENTRY_CHUNK], cols[s:s + ENTRY_CHUNK], w[s:s + ENTRY_CHUNK]
-            u_rows, sums = segment_sums(r, ww[:, :, None] * X[c])
-            G[u_rows] += sums
-            if X2 is not None:
-                u_rows, m = segment_sums(r, w2[s:s + ENTRY_CHUNK] * X2[c])
-                M[u_rows] += m
+        G, M = _gather(rows, cols, w, X, w2 if smooth is not None else None, X2, **fast)
         X = X0 + (smooth(b + 1, G, M) if smooth is not None else G)
         yield b + 1, bounces
     return np.broadcast_to(X, (V, 3, K))
+
+
+def _coarse_bounces(X0, rows, cols, w, nodes, bounces):
+    """Bounces 1..B-1 on the patches (a sub-generator): X0 + Q (G~_{B-1}), what the last bounce gathers."""
+    cr, cc, cw, share = coarse_system(rows, cols, w, nodes)
+    M = int(nodes.max()) + 1
+    Xc0 = _restrict(X0, nodes, share, M)
+    Xc = Xc0
+    for b in range(1, bounces):
+        G, _ = _gather(cr, cc, cw, Xc)
+        Xc = Xc0 + G
+        yield b, bounces
+    return X0 + (Xc - Xc0)[nodes]

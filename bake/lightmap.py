@@ -23,6 +23,7 @@ from . import bounce, images, storage, texels
 from .samples import Samples
 from .settings import BakeError
 
+PATCH_SIDE = 32              # the bounces past the first read a light map per patch: about this many per side
 BACKFACE_LIMIT = 0.1          # a texel is invalid when more than this fraction of its rays hit back faces
 KIND = 'TEXEL'                # samples.Samples.kind of texel samples
 
@@ -67,6 +68,7 @@ class TexelGather:
         self.n_rows = int(n_rows)
         self.owner = np.full(len(geo.triangles), -1, dtype=np.int64)
         self.tables = {}
+        self.patches = []         # per mapped object: (its texels' rows, their patch keys (N, 5))
         for oi, (ts, base) in maps.items():
             a, b = int(geo.triangle_offset[oi]), int(geo.triangle_offset[oi + 1])
             local = geo.triangles[a:b] - geo.vertex_offset[oi]
@@ -76,7 +78,20 @@ class TexelGather:
             lut = np.full(ts.resolution ** 2, -1, dtype=np.int64)
             lut[ts.texels[ts.valid]] = base + np.flatnonzero(ts.valid)
             self.tables[oi] = (ts.tri_uv, ts.resolution, lut, a)
+            self.patches.append(_patches(ts, base))
         self.mapped = set(self.tables)
+
+    def nodes(self):
+        """(n_rows,) int64: the patch of every bounce-system row (``bounce.bounce_steps``' ``nodes``): the texels
+        of a light-mapped object in blocks of about resolution / PATCH_SIDE texels, split by the direction of
+        their normals (a box's sides, a wall's two faces), every other row alone."""
+        ids = np.arange(self.n_rows, dtype=np.int64)
+        offset = self.n_rows
+        for rows, key in self.patches:
+            _u, inv = np.unique(key, axis=0, return_inverse=True)
+            ids[rows] = offset + inv.ravel()
+            offset += len(_u)
+        return np.unique(ids, return_inverse=True)[1].ravel().astype(np.int64)
 
     def __call__(self, geo, rows, origins, dirs, tri, dist, S):
         S = np.broadcast_to(np.asarray(S, dtype=np.float64), rows.shape)
@@ -119,6 +134,17 @@ class TexelGather:
         share = (wts / S[:, None]).ravel()[keep]
         w, w2, uniq = bounce.entry_weights(key, np.repeat(alb, 4, axis=0)[keep], share)
         return uniq // self.n_rows, uniq % self.n_rows, w, w2
+
+
+def _patches(ts, base):
+    """(rows, patch keys (N, 5)) of the texels of ``ts`` that have a sample: block column and row (blocks of
+    ceil(R / PATCH_SIDE) texels) and the signs of their normal's components (a patch never spans two faces of a
+    box)."""
+    idx = np.flatnonzero(ts.valid)
+    t = ts.texels[idx]
+    f = -(-ts.resolution // PATCH_SIDE)
+    sides = np.sign(np.round(ts.normals[idx], 3)).astype(np.int64)
+    return base + idx, np.column_stack([(t % ts.resolution) // f, (t // ts.resolution) // f, sides])
 
 
 class TexelResult:

@@ -376,7 +376,8 @@ def _interreflect(geo, T0, job, settings, receivers, nn, bases):
         Tall0 = np.concatenate([np.repeat(Tall0[:, None, :], 3, axis=1),
                                 bounce.direct_emission(entries, len(Tall0))[:, :, None]], axis=2)
     smooth = _bounce_filter(geo, job, bounces) if settings.denoise else None
-    steps = bounce.bounce_steps(Tall0, entries, bounces, smooth)
+    nodes = job.gather.nodes() if isinstance(job.gather, lightmap.TexelGather) else None
+    steps = bounce.bounce_steps(Tall0, entries, bounces, smooth, nodes)
     while True:
         try:
             b, nb = next(steps)
