@@ -23,7 +23,7 @@ from . import bounce, images, storage, texels
 from .samples import Samples
 from .settings import BakeError
 
-PATCH_SIDE = 32              # the bounces past the first read a light map per patch: about this many per side
+PATCH_SIDE = 32              # the bounces past the first read a light map per patch: about this many per side (0: off)
 BACKFACE_LIMIT = 0.1          # a texel is invalid when more than this fraction of its rays hit back faces
 KIND = 'TEXEL'                # samples.Samples.kind of texel samples
 
@@ -68,7 +68,7 @@ class TexelGather:
         self.n_rows = int(n_rows)
         self.owner = np.full(len(geo.triangles), -1, dtype=np.int64)
         self.tables = {}
-        self.patches = []         # per mapped object: (its texels' rows, their patch keys (N, 5))
+        self.patches = []         # per mapped object: (texels.TexelSamples, its first row)
         for oi, (ts, base) in maps.items():
             a, b = int(geo.triangle_offset[oi]), int(geo.triangle_offset[oi + 1])
             local = geo.triangles[a:b] - geo.vertex_offset[oi]
@@ -78,16 +78,20 @@ class TexelGather:
             lut = np.full(ts.resolution ** 2, -1, dtype=np.int64)
             lut[ts.texels[ts.valid]] = base + np.flatnonzero(ts.valid)
             self.tables[oi] = (ts.tri_uv, ts.resolution, lut, a)
-            self.patches.append(_patches(ts, base))
+            self.patches.append((ts, base))
         self.mapped = set(self.tables)
 
     def nodes(self):
         """(n_rows,) int64: the patch of every bounce-system row (``bounce.bounce_steps``' ``nodes``): the texels
         of a light-mapped object in blocks of about resolution / PATCH_SIDE texels, split by the direction of
-        their normals (a box's sides, a wall's two faces), every other row alone."""
+        their normals (a box's sides, a wall's two faces), every other row alone; None when PATCH_SIDE is 0 (every
+        bounce per texel)."""
+        if not PATCH_SIDE:
+            return None
         ids = np.arange(self.n_rows, dtype=np.int64)
         offset = self.n_rows
-        for rows, key in self.patches:
+        for ts, base in self.patches:
+            rows, key = _patches(ts, base)
             _u, inv = np.unique(key, axis=0, return_inverse=True)
             ids[rows] = offset + inv.ravel()
             offset += len(_u)

@@ -1,7 +1,7 @@
 """The room through a day: the automatic flow's error against Cycles at every daytime key, and what it costs.
 
     .venv/bpy-5.0.1/bin/python bench/bench_room.py [--quick] [--samples N] [--cycles-samples N] [--texel-density D]
-                                                   [--out DIR]
+                                                   [--out DIR] [--timing]
 
 The scene is ``bench/room.py`` (separate floor, walls and ceiling, a window, furniture on the floor, Principled
 materials, a checker-textured floor, a hand-made light-map UV map on every mesh; light only through the window). The
@@ -25,6 +25,11 @@ room's geometry, UVs, each object's target and resolution, the key, the samples 
 accuracy references; the Cycles time printed is measured again in every run, at 128 samples (``TIMED_SPP``).
 
 Prints a table and writes bench_room.md to --out (default bench/results; --quick: bench/out/quick).
+
+``--timing``: no references, only what the bake costs, in one run: the automatic flow's bake (light maps and the
+ball's vertices; seconds, rays, rays/s), one Cycles bake of the same vertices and texels at 128 samples (one
+lighting), and the same PRT bake with Target Vertices (every object per vertex); with ``--exact`` then the light-map
+bake again with every bounce gathered per texel (``lightmap.PATCH_SIDE`` 0: the bake before patches).
 """
 
 import argparse
@@ -267,7 +272,50 @@ def compared(prt, ref, a, b, st):
     return [v[ok, :3] for v in x], ok
 
 
-def run(args):
+def prt_bake(rm, samples, **target):
+    """The automatic flow's interreflected bake of the room (Target Auto unless ``target``): (seconds, the floor's
+    metadata)."""
+    vl = bpy.context.view_layer
+    for o in vl.objects:
+        o.select_set(o in rm.objects)
+    vl.objects.active = rm.floor
+    t0 = time.perf_counter()
+    bpy.ops.prt.bake_transfer(order=0, samples=samples, mode='INTERREFLECTED', bounces=BOUNCES, adaptive=True,
+                              **target)
+    dt = time.perf_counter() - t0
+    me = rm.floor.data
+    return dt, (LM.read_transfer(me)[1] if LM.is_baked(me) else me["prt"].to_dict())
+
+
+def timing(args):
+    """``--timing``: the light-map bake, one Cycles bake of the same points at TIMED_SPP, the vertex bake."""
+    scene, rm = setup(args)
+    t0 = time.perf_counter()
+    bpy.ops.prt.key_daytime()
+    log(f"keyed {len(room.DAY)} keys in {time.perf_counter() - t0:.1f} s")
+    t_tex, meta = prt_bake(rm, args.samples)
+    dg = bpy.context.evaluated_depsgraph_get()
+    stores = [Store(o, dg) for o in rm.objects]
+    texels = sum(st.resolution ** 2 for st in stores)
+    log(f"light-map bake (Target Auto, {', '.join(f'{st.name} {st.label}' for st in stores)}): {t_tex:.1f} s, "
+        f"{meta['rays']:,} rays in the bake's {meta['seconds']:.1f} s ({meta['rays'] / meta['seconds'] / 1e6:.2f} M "
+        f"rays/s), order {meta['order']}; load average {os.getloadavg()[0]:.1f}")
+    _vals, t_cyc = bake_all(rm.objects, stores, ('DIRECT', 'INDIRECT'), TIMED_SPP, 3)
+    log(f"Cycles bake of the same vertices and light maps ({texels:,} texels) at {TIMED_SPP} spp: {t_cyc:.1f} s; "
+        f"load average {os.getloadavg()[0]:.1f}")
+    t_vert, vmeta = prt_bake(rm, args.samples, target='VERTICES')
+    log(f"vertex bake (Target Vertices, {rm.vertex_count} vertices): {t_vert:.1f} s, {vmeta['rays']:,} rays "
+        f"({vmeta['rays'] / vmeta['seconds'] / 1e6:.2f} M rays/s); load average {os.getloadavg()[0]:.1f}")
+    log(f"light maps / Cycles: {t_tex / t_cyc:.2f}x the time")
+    if args.exact:
+        LM.PATCH_SIDE = 0
+        t_ex, emeta = prt_bake(rm, args.samples)
+        log(f"light-map bake with every bounce per texel (lightmap.PATCH_SIDE 0, the bake before patches): {t_ex:.1f} "
+            f"s, {emeta['rays']:,} rays; load average {os.getloadavg()[0]:.1f}")
+
+
+def setup(args):
+    """The room with the automatic flow's settings and the day's time keys (not keyed yet): (scene, room)."""
     scene = harness.reset(automatic=True)        # the panel's defaults: Target Auto, Texels per Metre
     rm = room.build(args.quick)
     room.sky_world(scene, *room.DAY[0][2:4])
@@ -282,20 +330,18 @@ def run(args):
         k.sun_elevation, k.sun_rotation, k.strength = math.radians(elevation), math.radians(rotation), strength
     log(f"room: {len(rm.objects)} objects, {rm.vertex_count} vertices; target {s.bake_target}, "
         f"{s.bake_texel_density:g} texels per metre")
+    return scene, rm
+
+
+def run(args):
+    scene, rm = setup(args)
     t0 = time.perf_counter()
     bpy.ops.prt.key_daytime()
     t_keys = time.perf_counter() - t0
-    vl = bpy.context.view_layer
-    for o in vl.objects:
-        o.select_set(o in rm.objects)
-    vl.objects.active = rm.floor
-    t0 = time.perf_counter()
-    bpy.ops.prt.bake_transfer(order=0, samples=args.samples, mode='INTERREFLECTED', bounces=BOUNCES, adaptive=True)
-    t_bake = time.perf_counter() - t0
+    t_bake, meta = prt_bake(rm, args.samples)
     dg = bpy.context.evaluated_depsgraph_get()
     stores = [Store(o, dg) for o in rm.objects]
     fi = rm.objects.index(rm.floor)
-    meta = (LM.read_transfer(rm.floor.data)[1] if stores[fi].resolution else rm.floor.data["prt"].to_dict())
     log(f"keyed {len(room.DAY)} keys in {t_keys:.1f} s; baked in {t_bake:.1f} s: order {meta['order']}, "
         f"{meta.get('suns', 0)} suns; " + ", ".join(f"{st.name} {st.label}" for st in stores))
     rows, t_cycles = [], 0.0
@@ -376,10 +422,14 @@ def main(argv):
                     help="Texels per Metre (default: the panel's default)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--no-denoise", dest="denoise", action="store_false", help="bake without Denoise")
+    ap.add_argument("--timing", action="store_true", help="only time the bakes: light maps, Cycles, vertices")
+    ap.add_argument("--exact", action="store_true", help="--timing: then the light maps with every bounce per texel")
     args = ap.parse_args(argv)
     if args.quick:
         args.samples, args.cycles_samples = min(args.samples, 64), min(args.cycles_samples, 16)
         args.texel_density = QUICK_DENSITY if args.texel_density is None else args.texel_density
+    if args.timing:
+        return timing(args)
     out = args.out or (os.path.join(HERE, "out", "quick") if args.quick else os.path.join(HERE, "results"))
     res = run(args)
     text = markdown(res)

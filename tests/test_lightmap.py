@@ -956,5 +956,106 @@ class SeamTest(TexelBakeCase):
         return np.concatenate(out[0]), np.concatenate(out[1])
 
 
+def _run_bounces(bounce, T0, entries, bounces, nodes, smooth=None):
+    steps = bounce.bounce_steps(T0, entries, bounces, smooth, nodes)
+    while True:
+        try:
+            next(steps)
+        except StopIteration as stop:
+            return np.array(stop.value)
+
+
+class PatchBounceTest(unittest.TestCase):
+    """``bounce.bounce_steps`` with patches (``nodes``): the bounces before the last on the patches' system, the last
+    one over the full entries; checked against every bounce over the full entries (``nodes`` None)."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.bounce = harness.addon_module('bake.bounce')
+
+    def system(self, rng, V, per_row, K=5):
+        """A random gather system: (T0 (V, K), entries: one gather_entries-like tuple, rows sorted)."""
+        rows = np.repeat(np.arange(V), per_row)
+        cols = rng.integers(0, V, rows.size)
+        w = rng.uniform(0.0, 0.9 / per_row, (rows.size, 3))          # row sums below 1: the bounces converge
+        return rng.standard_normal((V, K)), [(rows, cols, w, w * rng.uniform(0.2, 0.9, w.shape))]
+
+    def test_one_row_per_patch_is_exact(self):
+        rng = np.random.default_rng(1)
+        T0, entries = self.system(rng, 300, 12)
+        moments = {}
+
+        def smooth(tag, bounces):
+            def f(b, G, M):              # as transfer's hook: the last bounce only
+                moments[tag] = M
+                return 0.5 * G if b == bounces else G
+            return f
+        for bounces in (1, 2, 4):
+            exact = _run_bounces(self.bounce, T0, entries, bounces, None, smooth("exact", bounces))
+            alone = _run_bounces(self.bounce, T0, entries, bounces, np.arange(300), smooth("alone", bounces))
+            np.testing.assert_allclose(alone, exact, rtol=0, atol=1e-6 * np.abs(exact).max())
+            np.testing.assert_allclose(moments["alone"], moments["exact"], rtol=1e-12)
+
+    def test_patches_exact_where_the_light_is_constant_per_patch(self):
+        """Rows in patches, T0 the same over each patch and every row of a patch reading each patch with the same
+        total weight (split at random over its rows): the bounced light is constant per patch, so the patches'
+        system loses nothing, while the weights it reads rows by differ from row to row."""
+        rng = np.random.default_rng(2)
+        P, size, K = 20, 7, 4
+        V = P * size
+        nodes = rng.permutation(np.repeat(np.arange(P), size))
+        members = [np.flatnonzero(nodes == p) for p in range(P)]
+        patch_w = rng.uniform(0.0, 0.9 / P, (P, P, 3))                   # patch -> patch total weights
+        rows, cols, w = [], [], []
+        for r in range(V):
+            for q in range(P):
+                split = rng.dirichlet(np.ones(size))
+                rows.append(np.full(size, r))
+                cols.append(members[q])
+                w.append(split[:, None] * patch_w[nodes[r], q][None, :])
+        rows, cols, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
+        entries = [(rows, cols, w, w)]
+        T0 = rng.standard_normal((P, K))[nodes]
+        for bounces in (2, 3, 5):
+            exact = _run_bounces(self.bounce, T0, entries, bounces, None)
+            patched = _run_bounces(self.bounce, T0, entries, bounces, nodes)
+            np.testing.assert_allclose(patched, exact, rtol=0, atol=1e-6 * np.abs(exact).max())
+        # A partition the light does not follow changes the result (the test can fail).
+        other = _run_bounces(self.bounce, T0, entries, 3, np.arange(V) % P)
+        self.assertGreater(np.abs(other - _run_bounces(self.bounce, T0, entries, 3, None)).max(), 1e-3)
+
+
+class PatchedLightMapTest(TexelBakeCase):
+    """Light maps gather the light bounced more than once per patch of texels (``lightmap.PATCH_SIDE``): on the
+    ground under the sphere at 64 x 64 texels (patches of 2 x 2), 3 bounces, the same lighting as every bounce per
+    texel within a small fraction of the indirect light."""
+    R = 64
+
+    def test_patches_against_every_bounce_per_texel(self):
+        b = sup.bpy()
+        self.sphere.data.materials[0].diffuse_color = (0.8, 0.8, 0.8, 1.0)
+        lit = {}
+        for side in (0, self.lm.PATCH_SIDE):
+            old, self.lm.PATCH_SIDE = self.lm.PATCH_SIDE, side
+            try:
+                self.bake([self.ground, self.sphere], target='AUTO', texel_density=0.0, mode='INTERREFLECTED',
+                          bounces=3, samples=256)
+            finally:
+                self.lm.PATCH_SIDE = old
+            self.assertTrue(self.lm.is_baked(self.ground.data))
+            lit[side] = self.texel_lighting(self.ground)
+        exact, patched = lit[0], lit[self.lm.PATCH_SIDE]
+        self.bake([self.ground, self.sphere], target='AUTO', texel_density=0.0, mode='SHADOWED', samples=256)
+        direct = self.texel_lighting(self.ground)
+        indirect = sup.rel_rms(exact, direct)
+        diff = sup.rel_rms(patched, exact)
+        print(f"\npatched bounces ({self.R // self.lm.PATCH_SIDE}x{self.R // self.lm.PATCH_SIDE} texels a patch) vs "
+              f"every bounce per texel, {self.R}x{self.R}: {100 * diff:.3f} % (indirect light {100 * indirect:.1f} %)")
+        self.assertGreater(indirect, 0.02)
+        self.assertGreater(diff, 0.0)                    # patches were used
+        self.assertLess(diff, 0.05 * indirect)
+        self.assertAlmostEqual(float(np.mean(patched) / np.mean(exact)), 1.0, delta=0.002)
+
+
 if __name__ == "__main__":
     unittest.main()
