@@ -15,7 +15,7 @@ the environment.
 import numpy as np
 
 ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
-FAST_CHUNK = 1 << 13          # the same for the single full gather of a patched bounce (float32, in cache)
+FAST_CHUNK = 1 << 13          # the same for the gathers of patched bounces (float32, in cache)
 
 
 def segment_sums(rows, values):
@@ -103,22 +103,33 @@ def direct_emission(entries, vertex_count):
     return E
 
 
-def _gather(rows, cols, w, X, w2=None, X2=None, dtype=np.float64, chunk=ENTRY_CHUNK):
+def _gather(rows, cols, w, X, w2=None, X2=None, dtype=np.float64, chunk=ENTRY_CHUNK, patches=None):
     """(G (V, 3, K), M (V, 3) or None): G[p] = sum over p's entries of w * X[q] (per channel), and with ``w2`` the
     second moment M[p] = sum of w2 * X2[q]. X (V, C, K) with C 1 or 3; each row's entries contiguous. The products
-    and their sums per piece of ``chunk`` entries in ``dtype``, the totals in float64."""
+    and their sums per piece of ``chunk`` entries in ``dtype``, the totals in float64. ``patches`` (nodes (V,),
+    Gc (P, 3, K)): gather X + Gc[nodes] instead (Gc read per entry from the small patch array)."""
     V, C, K = X.shape
     Xt = [np.ascontiguousarray(X[:, c, :], dtype=dtype) for c in range(C)]
     wt = np.ascontiguousarray(w.T, dtype=dtype)
+    if patches is not None:
+        nodes, Gc = patches
+        Gt = [np.ascontiguousarray(Gc[:, c, :], dtype=dtype) for c in range(3)]
     G = np.zeros((3, V, K))
     M = np.zeros((V, 3)) if w2 is not None else None
     for s in range(0, len(rows), chunk):
         r, c = rows[s:s + chunk], cols[s:s + chunk]
         starts = np.flatnonzero(np.concatenate(([True], r[1:] != r[:-1])))
         u = r[starts]
+        x = Xt[0][c] if C == 1 else None                  # one gather for the three channels
+        n = nodes[c] if patches is not None else None
         for ch in range(3):
-            v = Xt[ch if C == 3 else 0][c]
-            v *= wt[ch, s:s + chunk, None]
+            xc = x if x is not None else Xt[ch][c]
+            if n is not None:
+                v = Gt[ch][n]
+                v += xc
+                v *= wt[ch, s:s + chunk, None]
+            else:
+                v = xc * wt[ch, s:s + chunk, None]
             G[ch, u] += np.add.reduceat(v, starts, axis=0)
         if M is not None:
             M[u] += np.add.reduceat(w2[s:s + chunk] * X2[c], starts, axis=0)
@@ -167,11 +178,13 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None):
     M (V, 3) is its second moment per channel, sum over entries of w2 |X_{b-1}(q)|^2 (over the K columns), an upper
     bound (Jensen, over the barycentric weights) on (1/S) sum_k |albedo(q_k) T_{b-1}(q_k)|^2 over each row's rays.
 
-    ``nodes`` (V,) int64 or None: with more than one bounce, the light bounced more than once is gathered at the
-    resolution of these patches of rows (``lightmap.TexelGather.nodes``: blocks of texels, vertices alone): the
-    bounces before the last run on the patches' system C = R W Q (:func:`coarse_system`), and the last bounce
-    gathers X0 + Q (G~_{B-1}) over the full entries, so X_B = X0 + W X0 exactly up to the second bounce's light,
-    which is read per patch instead of per texel. One full gather instead of ``bounces``; None: every bounce full."""
+    ``nodes`` (V,) int64 or None (every bounce over the full entries): patches of rows (``lightmap.TexelGather.nodes``:
+    blocks of texels; vertices alone). With more than one bounce, bounces 1..B-1 run on the patches' system
+    C = R W Q (:func:`coarse_system`) and the last bounce gathers X0 + Q G~_{B-1} over the full entries, once (in
+    float32): the light bounced once (W X0) stays per texel, the light bounced two or more times is read per patch.
+    Where the bounced light is constant over each patch this is exact; one patch per row is exact. ``smooth`` is
+    then called for the last bounce only.
+    """
     rows = np.concatenate([e[0] for e in entries]) if entries else np.zeros(0, np.int64)
     cols = np.concatenate([e[1] for e in entries]) if entries else np.zeros(0, np.int64)
     w = np.concatenate([e[2] for e in entries]) if entries else np.zeros((0, 3))
@@ -180,24 +193,28 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None):
     V, K = X0.shape[0], X0.shape[2]
     X, first, fast = X0, 0, {}
     if nodes is not None and bounces > 1:
-        X = yield from _coarse_bounces(X0, rows, cols, w, nodes, bounces)
-        first, fast = bounces - 1, dict(dtype=np.float32, chunk=FAST_CHUNK)
+        Gc = yield from _coarse_bounces(X0, rows, cols, w, nodes, bounces)
+        first, fast = bounces - 1, dict(dtype=np.float32, chunk=FAST_CHUNK, patches=(nodes, Gc))
     for b in range(first, bounces):
-        X2 = np.einsum("vck,vck->vc", X, X) if smooth is not None else None
-        G, M = _gather(rows, cols, w, X, w2 if smooth is not None else None, X2, **fast)
+        X2 = None
+        if smooth is not None:
+            Y = X + fast["patches"][1][nodes] if fast else X           # what this bounce gathers
+            X2 = np.einsum("vck,vck->vc", Y, Y)
+        G, M = _gather(rows, cols, w, X, w2 if X2 is not None else None, X2, **fast)
         X = X0 + (smooth(b + 1, G, M) if smooth is not None else G)
         yield b + 1, bounces
     return np.broadcast_to(X, (V, 3, K))
 
 
 def _coarse_bounces(X0, rows, cols, w, nodes, bounces):
-    """Bounces 1..B-1 on the patches (a sub-generator): X0 + Q (G~_{B-1}), what the last bounce gathers."""
+    """Bounces 1..B-1 on the patches (a sub-generator): G~_{B-1} (patches, 3, K), the light bounced at least once
+    per patch (the last bounce gathers X0 + Q G~_{B-1})."""
     cr, cc, cw, share = coarse_system(rows, cols, w, nodes)
     M = int(nodes.max()) + 1
     Xc0 = _restrict(X0, nodes, share, M)
     Xc = Xc0
     for b in range(1, bounces):
-        G, _ = _gather(cr, cc, cw, Xc)
+        G, _ = _gather(cr, cc, cw, Xc, dtype=np.float32, chunk=FAST_CHUNK)
         Xc = Xc0 + G
         yield b, bounces
-    return X0 + (Xc - Xc0)[nodes]
+    return Xc - Xc0

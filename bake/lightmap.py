@@ -10,7 +10,10 @@ Order use the same estimators (``estimate``) and bounces (``bounce``) as vertice
 Interreflection: a ray that hits a light-mapped object gathers that object's transfer from its texels at the hit's
 UV (bilinear over the four nearest covered texels, :class:`TexelGather`), not from its vertices: a low-poly object's
 vertices would carry none of the shadows on it, and the light it reflects (onto a sphere above the ground, and back)
-would be too bright where it lies in shadow. Hits on other objects gather from their vertex transfer.
+would be too bright where it lies in shadow. Hits on other objects gather from their vertex transfer. The light
+bounced more than once is smooth: the bounces before the last gather it per patch of texels (:meth:`TexelGather.nodes`,
+``bounce.bounce_steps``), so that a bake gathers over every texel's full entries once, not once per bounce (the
+room's 44,000 texels and 33 M entries: ~4x less work); the light bounced once stays per texel.
 
 Texels whose rays start inside other geometry (the ground under a wall) see the back of faces: a texel where more
 than ``BACKFACE_LIMIT`` of its rays hit back faces is invalid, like a game lightmapper's back-face test, and is filled
@@ -66,8 +69,12 @@ class TexelGather:
 
     def __init__(self, geo, maps, n_rows):
         self.n_rows = int(n_rows)
-        self.owner = np.full(len(geo.triangles), -1, dtype=np.int64)
-        self.tables = {}
+        T = len(geo.triangles)
+        self.owner = np.full(T, -1, dtype=np.int64)
+        self.tri_uv = np.zeros((T, 3, 2))                   # per scene triangle: its light map's UVs, resolution
+        self.tri_res = np.ones(T, dtype=np.int64)           # and where its table starts in ``lut``
+        self.lut_start = np.zeros(T, dtype=np.int64)
+        luts, start, self.mapped = [np.full(1, -1, dtype=np.int64)], 1, set()
         self.patches = []         # per mapped object: (texels.TexelSamples, its first row)
         for oi, (ts, base) in maps.items():
             a, b = int(geo.triangle_offset[oi]), int(geo.triangle_offset[oi + 1])
@@ -75,11 +82,14 @@ class TexelGather:
             if local.shape != ts.tri_vertices.shape or not np.array_equal(local, ts.tri_vertices):
                 continue
             self.owner[a:b] = oi
+            self.mapped.add(oi)
             lut = np.full(ts.resolution ** 2, -1, dtype=np.int64)
             lut[ts.texels[ts.valid]] = base + np.flatnonzero(ts.valid)
-            self.tables[oi] = (ts.tri_uv, ts.resolution, lut, a)
+            self.tri_uv[a:b], self.tri_res[a:b], self.lut_start[a:b] = ts.tri_uv, ts.resolution, start
+            luts.append(lut)
+            start += lut.size
             self.patches.append((ts, base))
-        self.mapped = set(self.tables)
+        self.lut = np.concatenate(luts)     # every map's flat texel -> bounce-system row (-1: no sample)
 
     def nodes(self):
         """(n_rows,) int64: the patch of every bounce-system row (``bounce.bounce_steps``' ``nodes``): the texels
@@ -100,44 +110,45 @@ class TexelGather:
     def __call__(self, geo, rows, origins, dirs, tri, dist, S):
         S = np.broadcast_to(np.asarray(S, dtype=np.float64), rows.shape)
         emitted = bounce._emitted(geo, rows, origins, dirs, tri, dist, S)     # of every hit, as gather_entries'
+        front = np.flatnonzero(np.einsum("ij,ij->i", dirs, geo.tri_normals[tri]) < 0)  # back faces gather nothing
+        rows, tri, S = rows[front], tri[front], S[front]
+        corners, bc = bounce._hit_points(geo, origins[front], dirs[front], tri, dist[front])
+        alb = geo.hit_albedo(tri, bc)                        # (H, 3)
         on = self.owner[tri] >= 0
-        off = ~on
-        parts = [bounce.gather_entries(geo, rows[off], origins[off], dirs[off], tri[off], dist[off], S[off])[:4]]
-        front = on & (np.einsum("ij,ij->i", dirs, geo.tri_normals[tri]) < 0)     # back faces gather nothing
-        for oi in np.unique(self.owner[tri[front]]):
-            h = np.flatnonzero(front & (self.owner[tri] == oi))
-            parts.append(self._texel_entries(geo, oi, rows[h], origins[h] + dirs[h] * dist[h, None], tri[h], S[h]))
-        r, c, w, w2 = (np.concatenate([p[j] for p in parts]) for j in range(4))
-        order = np.argsort(r, kind="stable")
-        return r[order], c[order], w[order], w2[order], *emitted
+        v, t = np.flatnonzero(~on), np.flatnonzero(on)
+        # Hits on other objects: the hit triangle's corners, barycentric (as bounce.gather_entries).
+        vkey = np.repeat(rows[v], 3) * np.int64(self.n_rows) + corners[v].ravel()
+        vshare = (np.where(geo.valid[corners[v]], bc[v], 0.0) / S[v, None]).ravel()
+        cols, wts = self._texels(tri[t], bc[t])
+        keep = wts.ravel() > 0
+        tkey = np.repeat(rows[t], 4)[keep] * np.int64(self.n_rows) + cols.ravel()[keep]
+        tshare = (wts / S[t, None]).ravel()[keep]
+        w, w2, uniq = bounce.entry_weights(np.concatenate([vkey, tkey]),
+                                           np.concatenate([np.repeat(alb[v], 3, axis=0),
+                                                           np.repeat(alb[t], 4, axis=0)[keep]]),
+                                           np.concatenate([vshare, tshare]))
+        return uniq // self.n_rows, uniq % self.n_rows, w, w2, *emitted
 
-    def _texel_entries(self, geo, oi, rows, points, tri, S):
-        """Entries (rows, cols, weights, squared weights) of hits at ``points`` on triangles ``tri`` of light-mapped
-        object ``oi`` (as ``bounce.gather_entries``')."""
-        tri_uv, R, lut, first = self.tables[oi]
-        P = geo.positions[geo.triangles[tri]]
-        bc = bounce._barycentric(points, P[:, 0], P[:, 1], P[:, 2])
-        uv = np.einsum("hk,hkj->hj", bc, tri_uv[tri - first])
-        xy = uv * R - 0.5                                  # texel centres at integer coordinates
+    def _texels(self, tri, bc):
+        """(cols (H, 4), weights (H, 4)) of hits at barycentric ``bc`` on light-mapped triangles ``tri``: the
+        bilinear weights of the four texels around the hit's UV, over those with a sample, normalized."""
+        R = self.tri_res[tri]
+        uv = np.einsum("hk,hkj->hj", bc, self.tri_uv[tri])
+        xy = uv * R[:, None] - 0.5                         # texel centres at integer coordinates
         i0 = np.floor(xy).astype(np.int64)
         f = xy - i0
+        table = self.lut_start[tri]
         cols, wts = [], []
         for di in (0, 1):
             for dj in (0, 1):
                 i = np.clip(i0[:, 0] + di, 0, R - 1)
                 j = np.clip(i0[:, 1] + dj, 0, R - 1)
-                cols.append(lut[j * R + i])
+                cols.append(self.lut[table + j * R + i])
                 wts.append(np.where(di, f[:, 0], 1 - f[:, 0]) * np.where(dj, f[:, 1], 1 - f[:, 1]))
         cols, wts = np.stack(cols, axis=1), np.stack(wts, axis=1)
         wts = np.where(cols >= 0, wts, 0.0)
         tot = wts.sum(axis=1, keepdims=True)
-        wts = wts / np.where(tot > 0, tot, 1.0)
-        alb = geo.hit_albedo(tri, bc)                       # (H, 3)
-        keep = wts.ravel() > 0
-        key = np.repeat(rows, 4)[keep] * np.int64(self.n_rows) + cols.ravel()[keep]
-        share = (wts / S[:, None]).ravel()[keep]
-        w, w2, uniq = bounce.entry_weights(key, np.repeat(alb, 4, axis=0)[keep], share)
-        return uniq // self.n_rows, uniq % self.n_rows, w, w2
+        return cols, wts / np.where(tot > 0, tot, 1.0)
 
 
 def _patches(ts, base):

@@ -301,7 +301,7 @@ def timing(args):
         f"{meta['rays']:,} rays in the bake's {meta['seconds']:.1f} s ({meta['rays'] / meta['seconds'] / 1e6:.2f} M "
         f"rays/s), order {meta['order']}; load average {os.getloadavg()[0]:.1f}")
     _vals, t_cyc = bake_all(rm.objects, stores, ('DIRECT', 'INDIRECT'), TIMED_SPP, 3)
-    log(f"Cycles bake of the same vertices and light maps ({texels:,} texels) at {TIMED_SPP} spp: {t_cyc:.1f} s; "
+    log(f"Cycles bake of the same vertices and light maps ({texels:,} texels in the maps) at {TIMED_SPP} spp: {t_cyc:.1f} s; "
         f"load average {os.getloadavg()[0]:.1f}")
     t_vert, vmeta = prt_bake(rm, args.samples, target='VERTICES')
     log(f"vertex bake (Target Vertices, {rm.vertex_count} vertices): {t_vert:.1f} s, {vmeta['rays']:,} rays "

@@ -994,7 +994,7 @@ class PatchBounceTest(unittest.TestCase):
             exact = _run_bounces(self.bounce, T0, entries, bounces, None, smooth("exact", bounces))
             alone = _run_bounces(self.bounce, T0, entries, bounces, np.arange(300), smooth("alone", bounces))
             np.testing.assert_allclose(alone, exact, rtol=0, atol=1e-6 * np.abs(exact).max())
-            np.testing.assert_allclose(moments["alone"], moments["exact"], rtol=1e-12)
+            np.testing.assert_allclose(moments["alone"], moments["exact"], rtol=1e-6)
 
     def test_patches_exact_where_the_light_is_constant_per_patch(self):
         """Rows in patches, T0 the same over each patch and every row of a patch reading each patch with the same
@@ -1055,6 +1055,84 @@ class PatchedLightMapTest(TexelBakeCase):
         self.assertGreater(diff, 0.0)                    # patches were used
         self.assertLess(diff, 0.05 * indirect)
         self.assertAlmostEqual(float(np.mean(patched) / np.mean(exact)), 1.0, delta=0.002)
+
+
+class TexelGatherTest(TexelBakeCase):
+    """``lightmap.TexelGather``'s entries against a per-hit computation: two light maps (the ground and a wall, so
+    two tables) and the sphere's vertices, rays cast with the scene's BVH."""
+    R = 12
+
+    def test_entries_per_hit(self):
+        b = sup.bpy()
+        wall = plane_with_uv("Wall", size=3.0, location=(0.0, -1.5, 1.2))
+        wall.rotation_euler = (math.radians(80), 0.0, 0.0)
+        wall.data.materials.append(sup.diffuse_material("Green", (0.2, 0.7, 0.3)))
+        b.context.view_layer.update()
+        settings = self.T.BakeSettings(mode='INTERREFLECTED')
+        dg = b.context.evaluated_depsgraph_get()
+        objects = [self.ground, wall, self.sphere]
+        maps = self.lm.LightMaps([self.ground.name, wall.name], self.R).samples(objects, dg)
+        geo, _ = self.T._geometry(dg, b.context.view_layer, objects, settings, [], set(maps))
+        harness.addon_module('bake.albedo').measure(geo, dg)
+        base, tables = geo.vertex_count, {}
+        for name, ts in maps.items():
+            tables[geo.index_of(name)] = (ts, base)
+            base += len(ts)
+        gather = self.lm.TexelGather(geo, tables, base)
+        self.assertEqual(gather.mapped, set(tables))
+        rng = np.random.default_rng(3)
+        n = 400
+        origins = np.column_stack([rng.uniform(-1.2, 1.2, n), rng.uniform(-1.0, 1.0, n), rng.uniform(0.05, 2.0, n)])
+        dirs = rng.standard_normal((n, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        bvh = geo.bvh()
+        hits = [(k, bvh.ray_cast(origins[k].tolist(), dirs[k].tolist())) for k in range(n)]
+        hits = [(k, h[2], h[3]) for k, h in hits if h[2] is not None]
+        k = np.array([h[0] for h in hits])
+        tri = np.array([h[1] for h in hits], dtype=np.int64)
+        dist = np.array([h[2] for h in hits])
+        rows = rng.integers(0, 5, len(k))                  # a few gathering rows
+        S = rng.uniform(50.0, 100.0, len(k))
+        r, c, w, _w2, *_ = gather(geo, rows, origins[k], dirs[k], tri, dist, S)
+        got = {(int(a), int(q)): w[i] for i, (a, q) in enumerate(zip(r, c)) if np.any(w[i] != 0)}
+        self.assertTrue(np.all(np.diff(r) >= 0))
+        want, on_maps = {}, 0
+        for i in range(len(k)):
+            if np.dot(dirs[k[i]], geo.tri_normals[tri[i]]) >= 0:
+                continue                                     # a back face gathers nothing
+            P = geo.positions[geo.triangles[tri[i]]]
+            p = origins[k[i]] + dirs[k[i]] * dist[i]
+            A = np.column_stack([P[1] - P[0], P[2] - P[0]])
+            vw = np.linalg.lstsq(A, p - P[0], rcond=None)[0]
+            bc = np.clip([1 - vw.sum(), vw[0], vw[1]], 0, 1)
+            bc /= bc.sum()
+            alb = geo.hit_albedo(tri[i:i + 1], bc[None])[0]
+            oi = int(np.searchsorted(geo.triangle_offset, tri[i], side="right") - 1)
+            if oi in tables:
+                on_maps += 1
+                ts, first = tables[oi]
+                a = int(geo.triangle_offset[oi])
+                uv = bc @ ts.tri_uv[tri[i] - a]
+                x, y = uv * ts.resolution - 0.5
+                i0, j0 = int(np.floor(x)), int(np.floor(y))
+                cells = []
+                for ii, wx in ((i0, 1 - (x - i0)), (i0 + 1, x - i0)):
+                    for jj, wy in ((j0, 1 - (y - j0)), (j0 + 1, y - j0)):
+                        t = min(max(jj, 0), ts.resolution - 1) * ts.resolution + min(max(ii, 0), ts.resolution - 1)
+                        e = np.flatnonzero((ts.texels == t) & ts.valid)
+                        if e.size and wx * wy > 0:
+                            cells.append((first + int(e[0]), wx * wy))
+                tot = sum(wt for _q, wt in cells)
+                cells = [(q, wt / tot) for q, wt in cells]
+            else:
+                cells = [(int(q), bc[j]) for j, q in enumerate(geo.triangles[tri[i]]) if geo.valid[q] and bc[j] > 0]
+            for q, wt in cells:
+                want[(int(rows[i]), q)] = want.get((int(rows[i]), q), 0.0) + alb * wt / S[i]
+        self.assertGreater(on_maps, 50)
+        self.assertGreater(len(hits) - on_maps, 20)        # the sphere's vertices too
+        self.assertEqual(set(got), set(want))
+        for key, value in want.items():
+            np.testing.assert_allclose(got[key], value, rtol=1e-6, err_msg=str(key))
 
 
 if __name__ == "__main__":
