@@ -15,6 +15,7 @@ the environment.
 import numpy as np
 
 ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
+KEY_PIECE = 1 << 18           # gather entries summed per key at once before summing the pieces (coarse_system)
 FAST_CHUNK = 1 << 13          # the same for the gathers of patched bounces (float32, in cache)
 
 
@@ -146,11 +147,20 @@ def coarse_system(rows, cols, w, nodes):
     read = np.stack([np.bincount(cols, w[:, c], minlength=V) for c in range(3)], axis=1)
     total = np.stack([np.bincount(nodes, read[:, c], minlength=M) for c in range(3)], axis=1)[nodes]
     share = read / np.where(total > 0, total, 1.0)
-    key = nodes[rows] * np.int64(M) + nodes[cols]
-    uniq, inv = np.unique(key, return_inverse=True)
-    a = w * share[rows]
-    cw = np.stack([np.bincount(inv, a[:, c], minlength=len(uniq)) for c in range(3)], axis=1)
+    uniq, cw = _sum_by_key(nodes[rows] * np.int64(M) + nodes[cols], w * share[rows])
     return uniq // M, uniq % M, cw, share
+
+
+def _sum_by_key(key, values):
+    """(unique keys (U,), sums of ``values`` (E, C) per key (U, C)): per piece of KEY_PIECE entries first, then over
+    the pieces' sums (neighbouring entries share most keys: small sorts, ~2x faster than one sort of all)."""
+    def sums(k, v):
+        u, inv = np.unique(k, return_inverse=True)
+        return u, np.stack([np.bincount(inv.ravel(), v[:, c], minlength=len(u)) for c in range(v.shape[1])], axis=1)
+    if len(key) > KEY_PIECE:
+        parts = [sums(key[s:s + KEY_PIECE], values[s:s + KEY_PIECE]) for s in range(0, len(key), KEY_PIECE)]
+        key, values = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+    return sums(key, values)
 
 
 def _restrict(X, nodes, share, M):

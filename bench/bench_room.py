@@ -349,8 +349,11 @@ def run(args):
         prt, t_apply = prt_at(scene, rm.objects, stores, frame)
         room.sky_world(scene, elevation, rotation, strength)
         ref, a, b = reference(rm, stores, name, args.cycles_samples)
-        t_cycles = t_cycles if rows else bake_all(rm.objects, stores, ('DIRECT', 'INDIRECT'),
-                                                  min(TIMED_SPP, args.cycles_samples), 3)[1]      # timed once
+        if not rows:                                                                    # timed once
+            t_cycles = bake_all(rm.objects, stores, ('DIRECT', 'INDIRECT'), min(TIMED_SPP, args.cycles_samples), 3)[1]
+            log(f"one Cycles bake of the room at {min(TIMED_SPP, args.cycles_samples)} spp: {t_cycles:.1f} s; the PRT "
+                f"bake: {t_bake:.1f} s ({meta['rays']:,} rays, {meta['rays'] / meta['seconds'] / 1e6:.2f} M rays/s "
+                f"over the bake); load average {os.getloadavg()[0]:.1f}")
         parts = [compared(*x, st) for *x, st in zip(prt, ref, a, b, stores)]
         fl, ok = parts[fi]
         direct = bake_all([rm.floor], [stores[fi]], ('DIRECT',), max(16, args.cycles_samples // 4), 3)[0][0]
@@ -370,7 +373,7 @@ def run(args):
             f"{row['patch']} (measured, and without the reference's noise)")
     return dict(rows=rows, keys=t_keys, bake=t_bake, meta=meta, vertices=rm.vertex_count, samples=args.samples,
                 cycles_samples=args.cycles_samples, timed_spp=min(TIMED_SPP, args.cycles_samples), cycles=t_cycles,
-                stores={st.name: st for st in stores}, density=s.bake_texel_density)
+                stores={st.name: st for st in stores}, density=scene.prt.bake_texel_density)
 
 
 def markdown(res):

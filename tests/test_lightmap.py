@@ -1020,6 +1020,12 @@ class PatchBounceTest(unittest.TestCase):
             exact = _run_bounces(self.bounce, T0, entries, bounces, None)
             patched = _run_bounces(self.bounce, T0, entries, bounces, nodes)
             np.testing.assert_allclose(patched, exact, rtol=0, atol=1e-6 * np.abs(exact).max())
+            old, self.bounce.KEY_PIECE = self.bounce.KEY_PIECE, 997          # the patches' sums in pieces
+            try:
+                pieces = _run_bounces(self.bounce, T0, entries, bounces, nodes)
+            finally:
+                self.bounce.KEY_PIECE = old
+            np.testing.assert_allclose(pieces, patched, rtol=0, atol=1e-6 * np.abs(exact).max())
         # A partition the light does not follow changes the result (the test can fail).
         other = _run_bounces(self.bounce, T0, entries, 3, np.arange(V) % P)
         self.assertGreater(np.abs(other - _run_bounces(self.bounce, T0, entries, 3, None)).max(), 1e-3)
