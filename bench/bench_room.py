@@ -1,7 +1,7 @@
 """The room through a day: the automatic flow's error against Cycles at every daytime key, and what it costs.
 
     .venv/bpy-5.0.1/bin/python bench/bench_room.py [--quick] [--samples N] [--cycles-samples N] [--texel-density D]
-                                                   [--out DIR] [--timing]
+                                                   [--out DIR] [--timing [--exact]] [--patch-side N]
 
 The scene is ``bench/room.py`` (separate floor, walls and ceiling, a window, furniture on the floor, Principled
 materials, a checker-textured floor, a hand-made light-map UV map on every mesh; light only through the window). The
@@ -427,10 +427,14 @@ def main(argv):
     ap.add_argument("--no-denoise", dest="denoise", action="store_false", help="bake without Denoise")
     ap.add_argument("--timing", action="store_true", help="only time the bakes: light maps, Cycles, vertices")
     ap.add_argument("--exact", action="store_true", help="--timing: then the light maps with every bounce per texel")
+    ap.add_argument("--patch-side", type=int, default=None,
+                    help="lightmap.PATCH_SIDE for the bake (0: every bounce per texel, the bake before patches)")
     args = ap.parse_args(argv)
     if args.quick:
         args.samples, args.cycles_samples = min(args.samples, 64), min(args.cycles_samples, 16)
         args.texel_density = QUICK_DENSITY if args.texel_density is None else args.texel_density
+    if args.patch_side is not None:
+        LM.PATCH_SIDE = args.patch_side
     if args.timing:
         return timing(args)
     out = args.out or (os.path.join(HERE, "out", "quick") if args.quick else os.path.join(HERE, "results"))
