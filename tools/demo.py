@@ -169,7 +169,7 @@ def main(argv):
     with t(f"render {len(frames)} frames of the day ({w}x{h}, PRT shading)"):
         for f in frames:
             scene.frame_set(f)
-            px, sec = render(bpy, scene, w, h, 16, prt=True)
+            px, sec = render(bpy, scene, w, h, STRIP_SAMPLES, prt=True)
             strip.append(to_srgb(px, EXPOSURE))
             titles.append(f"frame {f} ({sec:.1f} s)")
     png = os.path.join(args.output, "prt_demo_strip.png")
@@ -177,7 +177,7 @@ def main(argv):
     name, frame, elevation, rotation, strength = room.DAY[2]
     with t(f"render PRT and path-traced Cycles at '{name}' (frame {frame})"):
         scene.frame_set(frame)
-        prt_px, prt_s = render(bpy, scene, w, h, 16, prt=True)
+        prt_px, prt_s = render(bpy, scene, w, h, COMPARE_SAMPLES, prt=True)
         bpy.ops.prt.remove_shading()
         room.sky_world(scene, elevation, rotation, strength)
         ref_px, ref_s = render(bpy, scene, w, h, args.reference_samples, prt=False)
@@ -201,6 +201,11 @@ def main(argv):
 
 
 EXPOSURE = 0.5
+# Cycles samples of the PRT renders: emission only, so they only anti-alias (the render's time is linear in them).
+# At 4 a frame is within 4.7% (linear light, the sun patch's edges) of 64 samples: enough for the strip; the
+# comparison with path tracing is rendered at 16.
+STRIP_SAMPLES = 4
+COMPARE_SAMPLES = 16
 QUICK_DENSITY = 6.0       # --quick: texels per metre (a smoke run)
 
 
