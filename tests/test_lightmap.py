@@ -958,5 +958,190 @@ class SeamTest(TexelBakeCase):
         return np.concatenate(out[0]), np.concatenate(out[1])
 
 
+def _run_bounces(bounce, T0, entries, bounces, nodes, smooth=None):
+    steps = bounce.bounce_steps(T0, entries, bounces, smooth, nodes)
+    while True:
+        try:
+            next(steps)
+        except StopIteration as stop:
+            return np.array(stop.value)
+
+
+class PatchBounceTest(unittest.TestCase):
+    """``bounce.bounce_steps`` with patches (``nodes``): the bounces before the last on the patches' system, the last
+    one over the full entries; checked against every bounce over the full entries (``nodes`` None)."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.bounce = harness.addon_module('bake.bounce')
+
+    def system(self, rng, V, per_row, K=5):
+        """A random gather system: (T0 (V, K), entries: one gather_entries-like tuple, rows sorted)."""
+        rows = np.repeat(np.arange(V), per_row)
+        cols = rng.integers(0, V, rows.size)
+        w = rng.uniform(0.0, 0.9 / per_row, (rows.size, 3))          # row sums below 1: the bounces converge
+        return rng.standard_normal((V, K)), [(rows, cols, w, w * rng.uniform(0.2, 0.9, w.shape))]
+
+    def test_one_row_per_patch_is_exact(self):
+        rng = np.random.default_rng(1)
+        T0, entries = self.system(rng, 300, 12)
+        moments = {}
+
+        def smooth(tag, bounces):
+            def f(b, G, M):              # as transfer's hook: the last bounce only
+                moments[tag] = M
+                return 0.5 * G if b == bounces else G
+            return f
+        for bounces in (1, 2, 4):
+            exact = _run_bounces(self.bounce, T0, entries, bounces, None, smooth("exact", bounces))
+            alone = _run_bounces(self.bounce, T0, entries, bounces, np.arange(300), smooth("alone", bounces))
+            np.testing.assert_allclose(alone, exact, rtol=0, atol=1e-6 * np.abs(exact).max())
+            np.testing.assert_allclose(moments["alone"], moments["exact"], rtol=1e-6)
+
+    def test_patches_exact_where_the_light_is_constant_per_patch(self):
+        """Rows in patches, T0 the same over each patch and every row of a patch reading each patch with the same
+        total weight (split at random over its rows): the bounced light is constant per patch, so the patches'
+        system loses nothing, while the weights it reads rows by differ from row to row."""
+        rng = np.random.default_rng(2)
+        P, size, K = 20, 7, 4
+        V = P * size
+        nodes = rng.permutation(np.repeat(np.arange(P), size))
+        members = [np.flatnonzero(nodes == p) for p in range(P)]
+        patch_w = rng.uniform(0.0, 0.9 / P, (P, P, 3))                   # patch -> patch total weights
+        rows, cols, w = [], [], []
+        for r in range(V):
+            for q in range(P):
+                split = rng.dirichlet(np.ones(size))
+                rows.append(np.full(size, r))
+                cols.append(members[q])
+                w.append(split[:, None] * patch_w[nodes[r], q][None, :])
+        rows, cols, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
+        entries = [(rows, cols, w, w)]
+        T0 = rng.standard_normal((P, K))[nodes]
+        for bounces in (2, 3, 5):
+            exact = _run_bounces(self.bounce, T0, entries, bounces, None)
+            patched = _run_bounces(self.bounce, T0, entries, bounces, nodes)
+            np.testing.assert_allclose(patched, exact, rtol=0, atol=1e-6 * np.abs(exact).max())
+            old, self.bounce.KEY_PIECE = self.bounce.KEY_PIECE, 997          # the patches' sums in pieces
+            try:
+                pieces = _run_bounces(self.bounce, T0, entries, bounces, nodes)
+            finally:
+                self.bounce.KEY_PIECE = old
+            np.testing.assert_allclose(pieces, patched, rtol=0, atol=1e-6 * np.abs(exact).max())
+        # A partition the light does not follow changes the result (the test can fail).
+        other = _run_bounces(self.bounce, T0, entries, 3, np.arange(V) % P)
+        self.assertGreater(np.abs(other - _run_bounces(self.bounce, T0, entries, 3, None)).max(), 1e-3)
+
+
+class PatchedLightMapTest(TexelBakeCase):
+    """Light maps gather the light bounced more than once per patch of texels (``lightmap.PATCH_SIDE``): on the
+    ground under the sphere at 64 x 64 texels (patches of 2 x 2), 3 bounces, the same lighting as every bounce per
+    texel within a small fraction of the indirect light."""
+    R = 64
+
+    def test_patches_against_every_bounce_per_texel(self):
+        b = sup.bpy()
+        self.sphere.data.materials[0].diffuse_color = (0.8, 0.8, 0.8, 1.0)
+        lit = {}
+        for side in (0, self.lm.PATCH_SIDE):
+            old, self.lm.PATCH_SIDE = self.lm.PATCH_SIDE, side
+            try:
+                self.bake([self.ground, self.sphere], target='AUTO', texel_density=0.0, mode='INTERREFLECTED',
+                          bounces=3, samples=256)
+            finally:
+                self.lm.PATCH_SIDE = old
+            self.assertTrue(self.lm.is_baked(self.ground.data))
+            lit[side] = self.texel_lighting(self.ground)
+        exact, patched = lit[0], lit[self.lm.PATCH_SIDE]
+        self.bake([self.ground, self.sphere], target='AUTO', texel_density=0.0, mode='SHADOWED', samples=256)
+        direct = self.texel_lighting(self.ground)
+        indirect = sup.rel_rms(exact, direct)
+        diff = sup.rel_rms(patched, exact)
+        print(f"\npatched bounces ({self.R // self.lm.PATCH_SIDE}x{self.R // self.lm.PATCH_SIDE} texels a patch) vs "
+              f"every bounce per texel, {self.R}x{self.R}: {100 * diff:.3f} % (indirect light {100 * indirect:.1f} %)")
+        self.assertGreater(indirect, 0.02)
+        self.assertGreater(diff, 0.0)                    # patches were used
+        self.assertLess(diff, 0.05 * indirect)
+        self.assertAlmostEqual(float(np.mean(patched) / np.mean(exact)), 1.0, delta=0.002)
+
+
+class TexelGatherTest(TexelBakeCase):
+    """``lightmap.TexelGather``'s entries against a per-hit computation: two light maps (the ground and a wall, so
+    two tables) and the sphere's vertices, rays cast with the scene's BVH."""
+    R = 12
+
+    def test_entries_per_hit(self):
+        b = sup.bpy()
+        wall = plane_with_uv("Wall", size=3.0, location=(0.0, -1.5, 1.2))
+        wall.rotation_euler = (math.radians(80), 0.0, 0.0)
+        wall.data.materials.append(sup.diffuse_material("Green", (0.2, 0.7, 0.3)))
+        b.context.view_layer.update()
+        settings = self.T.BakeSettings(mode='INTERREFLECTED')
+        dg = b.context.evaluated_depsgraph_get()
+        objects = [self.ground, wall, self.sphere]
+        maps = self.lm.LightMaps([self.ground.name, wall.name], self.R).samples(objects, dg)
+        geo, _ = self.T._geometry(dg, b.context.view_layer, objects, settings, [], set(maps))
+        harness.addon_module('bake.albedo').measure(geo, dg)
+        base, tables = geo.vertex_count, {}
+        for name, ts in maps.items():
+            tables[geo.index_of(name)] = (ts, base)
+            base += len(ts)
+        gather = self.lm.TexelGather(geo, tables, base)
+        self.assertEqual(gather.mapped, set(tables))
+        rng = np.random.default_rng(3)
+        n = 400
+        origins = np.column_stack([rng.uniform(-1.2, 1.2, n), rng.uniform(-1.0, 1.0, n), rng.uniform(0.05, 2.0, n)])
+        dirs = rng.standard_normal((n, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        bvh = geo.bvh()
+        hits = [(k, bvh.ray_cast(origins[k].tolist(), dirs[k].tolist())) for k in range(n)]
+        hits = [(k, h[2], h[3]) for k, h in hits if h[2] is not None]
+        k = np.array([h[0] for h in hits])
+        tri = np.array([h[1] for h in hits], dtype=np.int64)
+        dist = np.array([h[2] for h in hits])
+        rows = rng.integers(0, 5, len(k))                  # a few gathering rows
+        S = rng.uniform(50.0, 100.0, len(k))
+        r, c, w, _w2, *_ = gather(geo, rows, origins[k], dirs[k], tri, dist, S)
+        got = {(int(a), int(q)): w[i] for i, (a, q) in enumerate(zip(r, c)) if np.any(w[i] != 0)}
+        self.assertTrue(np.all(np.diff(r) >= 0))
+        want, on_maps = {}, 0
+        for i in range(len(k)):
+            if np.dot(dirs[k[i]], geo.tri_normals[tri[i]]) >= 0:
+                continue                                     # a back face gathers nothing
+            P = geo.positions[geo.triangles[tri[i]]]
+            p = origins[k[i]] + dirs[k[i]] * dist[i]
+            A = np.column_stack([P[1] - P[0], P[2] - P[0]])
+            vw = np.linalg.lstsq(A, p - P[0], rcond=None)[0]
+            bc = np.clip([1 - vw.sum(), vw[0], vw[1]], 0, 1)
+            bc /= bc.sum()
+            alb = geo.hit_albedo(tri[i:i + 1], bc[None])[0]
+            oi = int(np.searchsorted(geo.triangle_offset, tri[i], side="right") - 1)
+            if oi in tables:
+                on_maps += 1
+                ts, first = tables[oi]
+                a = int(geo.triangle_offset[oi])
+                uv = bc @ ts.tri_uv[tri[i] - a]
+                x, y = uv * ts.resolution - 0.5
+                i0, j0 = int(np.floor(x)), int(np.floor(y))
+                cells = []
+                for ii, wx in ((i0, 1 - (x - i0)), (i0 + 1, x - i0)):
+                    for jj, wy in ((j0, 1 - (y - j0)), (j0 + 1, y - j0)):
+                        t = min(max(jj, 0), ts.resolution - 1) * ts.resolution + min(max(ii, 0), ts.resolution - 1)
+                        e = np.flatnonzero((ts.texels == t) & ts.valid)
+                        if e.size and wx * wy > 0:
+                            cells.append((first + int(e[0]), wx * wy))
+                tot = sum(wt for _q, wt in cells)
+                cells = [(q, wt / tot) for q, wt in cells]
+            else:
+                cells = [(int(q), bc[j]) for j, q in enumerate(geo.triangles[tri[i]]) if geo.valid[q] and bc[j] > 0]
+            for q, wt in cells:
+                want[(int(rows[i]), q)] = want.get((int(rows[i]), q), 0.0) + alb * wt / S[i]
+        self.assertGreater(on_maps, 50)
+        self.assertGreater(len(hits) - on_maps, 20)        # the sphere's vertices too
+        self.assertEqual(set(got), set(want))
+        for key, value in want.items():
+            np.testing.assert_allclose(got[key], value, rtol=1e-6, err_msg=str(key))
+
+
 if __name__ == "__main__":
     unittest.main()
