@@ -459,22 +459,26 @@ def _fill_result(result, geo, receivers, final, job, texel_samples, margin):
         result.warnings.append(note)
 
 
-def _order_errors(T, sets, sun_lights, n0, hi):
-    """err(n) = max over the lightings of RMS_v |sum_{i >= n^2} T_i L_i| / RMS_v |T . L + S|, n = n0..hi; T (V, n*n)
-    scalar, or (V, 3, n*n) per channel (interreflected) dotted with each channel of L (n*n, 3); S (V, 3) the split
-    suns' light of each lighting (``sun_lights``, exact: no truncation)."""
+def _order_errors(T, sets, sun_lights, n0, hi, starts=(0,)):
+    """err(n) = max over the lightings and the receivers of RMS_v |sum_{i >= n^2} T_i L_i| / RMS_v |T . L + S| (v
+    over one receiver's rows: ``starts``, the first row of each), n = n0..hi; T (V, n*n) scalar, or (V, 3, n*n) per
+    channel (interreflected) dotted with each channel of L (n*n, 3); S (V, 3) the split suns' light of each lighting
+    (``sun_lights``, exact: no truncation). Per receiver, so a dim wall is not judged by the sunlit floor's light."""
     def dot(Tp, Lp):
         return Tp @ Lp if Tp.ndim == 2 else np.einsum("vci,ic->vc", Tp, Lp)
 
-    errors = {}
-    for n in range(n0, hi + 1):
-        worst = 0.0
-        for L, sun_light in zip(sets, sun_lights):
-            full = dot(T, L) + sun_light
+    starts = np.asarray(starts, dtype=np.int64)
+    counts = np.diff(np.append(starts, len(T)))
+    errors = {n: 0.0 for n in range(n0, hi + 1)}
+    for L, sun_light in zip(sets, sun_lights):
+        full = dot(T, L) + sun_light
+        denom = np.add.reduceat(np.sum(full * full, axis=1), starts) / counts
+        for n in errors:
             tail = dot(T[..., n * n:], L[n * n:])
-            denom = float(np.sqrt(np.mean(np.sum(full * full, axis=1))))
-            worst = max(worst, float(np.sqrt(np.mean(np.sum(tail * tail, axis=1)))) / denom if denom > 0 else 0.0)
-        errors[n] = worst
+            num = np.add.reduceat(np.sum(tail * tail, axis=1), starts) / counts
+            lit = denom > 0
+            if lit.any():
+                errors[n] = max(errors[n], float(np.sqrt(np.max(num[lit] / denom[lit]))))
     return errors
 
 
@@ -503,7 +507,9 @@ def _shadow_aware_order(plan, settings, result, final, receivers):
             Ts = np.concatenate([final[oi][:, k:k + (3 * ns if rgb else ns)] for oi in receivers])
             sun_lights = [np.einsum("vsc,sc->vc", Ts.reshape(len(Ts), ns, 3), F) if rgb else Ts @ F
                           for _L, F in plan.lightings]
-        errors = _order_errors(T, sets, sun_lights, n0, hi)
+        rows = [len(final[oi]) for oi in receivers]
+        starts = np.cumsum([0] + rows[:-1])[np.asarray(rows) > 0]
+        errors = _order_errors(T, sets, sun_lights, n0, hi, starts)
         ok = [n for n in range(n0, hi + 1) if errors[n] <= budget]
         needed = ok[0] if ok else hi
         # The shading uses the bands the transfer and the lighting share: no more than the stored lighting's.

@@ -184,6 +184,23 @@ class TestShadowAwareOrder(AutoCase):
         self.assertLess(err, 0.04)
 
 
+class TestOrderErrorsPerReceiver(unittest.TestCase):
+    def test_a_dim_receiver_is_judged_by_its_own_light(self):
+        """A bright receiver whose transfer is all band 0 and a dim one (1% of the light) half of whose light is
+        band 1: the error at order 1 is the dim receiver's 50%, not the 0.5% of the two together."""
+        T = harness.addon_module("bake.transfer")
+        L = np.zeros((4, 3))
+        L[0], L[2] = 1.0, 1.0
+        bright = np.tile([100.0, 0.0, 0.0, 0.0], (10, 1))
+        dim = np.tile([1.0, 0.0, 1.0, 0.0], (10, 1))
+        Tr = np.concatenate([bright, dim])
+        got = T._order_errors(Tr, [L], [0.0], 1, 2, starts=[0, 10])
+        self.assertAlmostEqual(got[1], 0.5, places=12)          # the dim one: band 1 gives 1 of its 2
+        self.assertEqual(got[2], 0.0)
+        together = T._order_errors(Tr, [L], [0.0], 1, 2)
+        self.assertLess(together[1], 0.01)
+
+
 class TestAdaptive(AutoCase):
     def test_isolated_object_stops_after_first_batch_exactly(self):
         sup.setup_world(self.scene)
