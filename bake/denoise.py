@@ -180,28 +180,6 @@ def filter_residual(R, var, E, normals, iterations=ITERATIONS, kappa=KAPPA):
         R = acc / tot[:, None]
         var = var / 2.0
     return R
-    a, b = E[:, 0], E[:, 1]
-    crease = np.maximum(np.einsum("ij,ij->i", normals[a], normals[b]), 0.0) ** NORMAL_POWER
-    # Both directions of every edge, sorted by the vertex they add to: one gather and one reduceat per pass.
-    dst, src = np.concatenate([a, b]), np.concatenate([b, a])
-    order = np.argsort(dst, kind="stable")
-    src = src[order]
-    starts = np.flatnonzero(np.concatenate(([True], dst[order][1:] != dst[order][:-1])))
-    rows = dst[order][starts]
-    R = np.asarray(R, dtype=np.float32)
-    for _ in range(iterations):
-        D = R[a] - R[b]
-        s2 = var[a] + var[b]
-        d2 = np.einsum("ij,ij->i", D, D)
-        w = crease * np.where(s2 > 0, np.exp(-d2 / np.maximum(2.0 * kappa * s2, 1e-300)), 0.0)
-        wd = np.concatenate([w, w])[order].astype(np.float32)
-        acc = R.copy()
-        acc[rows] += np.add.reduceat(wd[:, None] * R[src], starts, axis=0)
-        tot = np.ones(len(R), np.float32)
-        tot[rows] += np.add.reduceat(wd, starts)
-        R = acc / tot[:, None]
-        var = var / 2.0
-    return R
 
 
 def denoise_transfer(T, R, nn, E, normals, hits, rays, iterations=ITERATIONS, kappa=KAPPA):
