@@ -181,10 +181,9 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
     scene geometry -> samples (``samples.corner_samples``, ``lightmap.as_samples``) -> ray backend
     (``rays.make_backend``) -> estimators (``estimate``) -> bounces (``bounce``) -> results and storage.
 
-    Interreflected texels gather bounced light from the hit surface's **vertex** transfer (every object, light-mapped
-    or not, also gets a vertex transfer for the bounces): bounce light is smooth, so the vertices carry it well,
-    while a texel's own direct light and shadows (bounce 0) are sharp and per texel; texel-to-texel bounces would
-    make the bounce system as large as the light maps for little gain.
+    Interreflected rays that hit a light-mapped object gather its texels (bilinearly at the hit's UV), hits on the
+    other objects their vertices (``lightmap.TexelGather``); the bounces before the last run per patch of texels
+    (``bounce.bounce_steps``' ``nodes``), the last one per texel.
     """
     t_start = time.perf_counter()
     settings = BakeSettings(**vars(settings)) if isinstance(settings, BakeSettings) else BakeSettings(**settings)
