@@ -146,9 +146,9 @@ def _error_curve(scene, max_order):
     bake (see the module doc), or None when the scene has no lighting."""
     keys = list(scene.prt.time_keys)
     if keys and daytime.is_animated():
-        worst, warnings = np.zeros(max_order), []
+        worst, warnings, split = np.zeros(max_order), [], bool(lighting.raw_suns(scene))
         for key in keys:
-            rest, total, w = _key_lighting(scene, key, bool(lighting.raw_suns(scene)))
+            rest, total, w = _key_lighting(scene, key, split)
             worst = np.maximum(worst, _errors(rest, total, np.arange(1, max_order + 1)))
             warnings.extend(w)
         return worst, f"the worst of {len(keys)} daytime keys", warnings

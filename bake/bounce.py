@@ -19,12 +19,6 @@ KEY_PIECE = 1 << 18           # gather entries summed per key at once before sum
 FAST_CHUNK = 1 << 13          # the same for the gathers of patched bounces (float32, in cache)
 
 
-def segment_sums(rows, values):
-    """Sum the rows of ``values`` per run of equal (sorted) ``rows``: (unique rows, sums)."""
-    starts = np.flatnonzero(np.concatenate(([True], rows[1:] != rows[:-1])))
-    return rows[starts], np.add.reduceat(values, starts, axis=0)
-
-
 def _barycentric(p, a, b, c):
     """Barycentric coordinates (H, 3) of points p in triangles (a, b, c), clamped to the triangle."""
     v0, v1, v2 = b - a, c - a, p - a

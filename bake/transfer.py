@@ -472,12 +472,13 @@ def _order_errors(T, sets, sun_lights, n0, hi, starts=(0,)):
     for L, sun_light in zip(sets, sun_lights):
         full = dot(T, L) + sun_light
         denom = np.add.reduceat(np.sum(full * full, axis=1), starts) / counts
+        lit = denom > 0
+        if not lit.any():
+            continue
         for n in errors:
             tail = dot(T[..., n * n:], L[n * n:])
             num = np.add.reduceat(np.sum(tail * tail, axis=1), starts) / counts
-            lit = denom > 0
-            if lit.any():
-                errors[n] = max(errors[n], float(np.sqrt(np.max(num[lit] / denom[lit]))))
+            errors[n] = max(errors[n], float(np.sqrt(np.max(num[lit] / denom[lit]))))
     return errors
 
 
