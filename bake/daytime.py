@@ -166,7 +166,7 @@ def key_coefficients(scene, key, order, suns=None):
 
     ``suns``: a list to split the key's dominant sun out into (see ``world.project_source``): appended as
     (direction rotated by the key's Z rotation but not the scene's, flux scaled by the key's strength but not the
-    scene's), the form ``lighting.store`` keeps.
+    scene's, its disc), the form ``lighting.store`` keeps.
     """
     import bpy
     from mathutils import Matrix
@@ -192,7 +192,7 @@ def key_coefficients(scene, key, order, suns=None):
                 bpy.data.images.remove(img)     # loaded only to read its pixels: leave no image behind
     Rz = np.array(Matrix.Rotation(key.rotation_z, 3, 'Z'), dtype=np.float64)
     if key_suns:
-        suns.extend((Rz @ d, np.asarray(f, dtype=np.float64)) for d, f in key_suns)
+        suns.extend((Rz @ d, np.asarray(f, dtype=np.float64), disc) for d, f, disc in key_suns)
     return lighting.to_scene(scene, coeffs, Rz), [f"time key '{key.name}': {w}" for w in warnings]
 
 
@@ -222,9 +222,9 @@ def _sky_coefficients(scene, key, order, suns=None):
     rest, sky_suns, warnings = hit
     coeffs = rest[:order * order].copy()
     if suns is not None:
-        suns.extend((d.copy(), f.copy()) for d, f in sky_suns)
+        suns.extend((d.copy(), f.copy(), disc) for d, f, disc in sky_suns)
     else:
-        for d, f in sky_suns:            # a directional term: the projection of f delta(w - d) is f y(d)
+        for d, f, _disc in sky_suns:            # a directional term: the projection of f delta(w - d) is f y(d)
             coeffs += sh.basis(d, order)[0][:, None] * f[None, :]
     return coeffs, list(warnings)
 
@@ -234,7 +234,7 @@ def clear_sky_cache():
 
 
 def _render_sky(scene, key, order):
-    """(coefficients without the sun (order**2, 3), [(sun direction, flux)], warnings) of the key's Sky Texture,
+    """(coefficients without the sun (order**2, 3), [(sun direction, flux, disc)], warnings) of the key's Sky Texture,
     rendered in a temporary world; the scene's world is restored."""
     import bpy
     tmp = bpy.data.worlds.new(f"PRT Sky key {key.name}")

@@ -13,8 +13,13 @@ s, the unbiased control-variate estimate is
     T_e = sum_s (n_s / N_e) cosine_lobe(n_s) / pi - (1 / N_e) sum_{occluded rays k} y(w_k)
 
 (n_s / N_e = w_s = 1/k_e whenever k_e divides N_e; otherwise they differ by at most 1/N_e). An element none of
-whose rays hit anything gets exactly its analytic transfer. Split suns: one ray per sample toward each sun,
-T_e,sun = sum_s w_s V_s max(n_s . d, 0) / pi.
+whose rays hit anything gets exactly its analytic transfer. Split suns: T_e,sun = sum_s w_s V_s max(n_s . d, 0) / pi,
+V_s the fraction of the sample's sun rays that escape. A point sun (radius 0) at a vertex sample: one ray toward d.
+A sun with a disc (``Job.sun_discs``: a Sky Texture's Sun Size / 2, limb-darkened as Cycles renders it), or a texel
+sample: ``SUN_RAYS`` rays over the disc (distributed like its radiance) and, for a texel, from points over its footprint (the texel's square mapped onto its
+triangle, folded back at the triangle's edges as Cycles' image bake jitters its samples), so shadow edges get
+Cycles' penumbra and a texel the mean over its area; the first ``SUN_FIRST`` rays decide whether the rest are
+needed (all blocked or all free: fully shadowed or lit).
 
 Texel samples (kind ``'TEXEL'``, ``bake.lightmap``): one sample per element; the object's name plus
 ``TEXEL_SEED_SUFFIX`` seeds their scrambles (distinct from its vertices'), and each texel counts the rays that hit
@@ -35,6 +40,9 @@ from .directions import object_scrambles, split_directions
 
 INV_PI = 1.0 / math.pi
 TEXEL_SEED_SUFFIX = " texels"
+SUN_RAYS = 64         # rays at most per sample and sun over a sun's disc and a texel's footprint
+SUN_FIRST = 16        # the first of them: samples whose first rays agree (all blocked or all free) stop there
+R2 = np.array([0.7548776662466927, 0.5698402909980532])   # the 2D Kronecker (R2) sequence's steps
 
 
 class Progress:
@@ -53,13 +61,15 @@ class Progress:
 class Job:
     """What the estimators of one bake share: ``backend``, ``geo``, ``settings``, ``order``, ``sun_dirs``
     (suns, 3), ``bias``, ``bounds`` (the Sobol batches), ``chunk_elements``, ``need_hits``, ``tolerance`` (absolute),
-    ``progress``, ``entries`` (gather entries of the hit rays, INTERREFLECTED) and, for denoising, ``hits`` and
+    ``progress``, ``sun_discs`` (suns, 2) each sun's angular radius (radians; 0: a point) and limb darkening,
+    ``entries`` (gather entries of the hit rays, INTERREFLECTED) and, for denoising, ``hits`` and
     ``residual`` of the vertex samples, ``texel_hits`` and ``texel_residual`` of the texel samples
     (:meth:`noise_of`)."""
 
     def __init__(self, backend, geo, settings, order, sun_dirs, bias, bounds, progress):
         self.backend, self.geo, self.settings, self.order = backend, geo, settings, order
         self.sun_dirs, self.bias, self.bounds, self.progress = sun_dirs, bias, bounds, progress
+        self.sun_discs = np.zeros((len(sun_dirs), 2))
         self.chunk_elements = max(1, settings.chunk_rays // max(1, bounds[0][1] - bounds[0][0]))
         self.need_hits = settings.mode == 'INTERREFLECTED'
         t_unshadowed = float(np.linalg.norm(sh.cosine_lobe(np.array([[0.0, 0.0, 1.0]]), order))) * INV_PI
@@ -152,7 +162,8 @@ def _chunk(job, oi, smp, ei, rows, start, T, base):
     job.counts.append(acc.cnt)
     if len(job.sun_dirs):
         local = np.searchsorted(smp.element[rows], ei)
-        T[ei, nn:] = _sun_visibility(job, origins, nrm, smp.weights[rows], local, acc)
+        seed = (arr.name + (TEXEL_SEED_SUFFIX if texel else ""), rows)
+        T[ei, nn:] = _weighted(_sun_visibility(job, origins, nrm, smp, seed, acc), smp.weights[rows], local)
         yield job.progress.fraction(m), f"{arr.name}: sun visibility", job.progress.rays
 
 
@@ -306,19 +317,75 @@ def _still_active(job, bi, active, acc, hitmask, prev, calm):
     return active[keep], est[keep]
 
 
-def _sun_visibility(job, origins, nrm, weights, local, acc):
-    """Sun transfer (m, suns) of the chunk's elements: one ray per facing sample and sun (own-face hits do not
-    count; samples touching another surface are in its shadow)."""
+def _sun_visibility(job, origins, nrm, smp, seed, acc):
+    """Sun transfer (rows, suns) of the chunk's samples: V max(n . d, 0) / pi, V the fraction of a facing sample's
+    sun rays that escape (own-face hits do not count; samples touching another surface are in its shadow).
+    ``seed``: (the scrambles' name, the chunk's rows of ``smp``)."""
     terms = _sun_terms(nrm, job.sun_dirs)
+    name, rows = seed
+    fp = None if smp.footprint is None else [a[rows] for a in smp.footprint]
     for s in range(len(job.sun_dirs)):
         lit = np.flatnonzero(terms[:, s] > 0)
         if not lit.size:
             continue
-        d = np.broadcast_to(job.sun_dirs[s].astype(np.float32)[:, None, None], (3, lit.size, 1))
-        tri, _ = job.backend.cast(origins[lit], d)
-        if acc.faces is not None:
-            tri[_own_face(acc.faces, lit, origins[lit], d.reshape(3, -1))] = -1
-            tri[acc.contact[lit]] = 0
-        terms[lit[tri >= 0], s] = 0.0
-        job.progress.sun_rays += lit.size
-    return _weighted(terms, weights, local)
+        if job.sun_discs[s, 0] > 0 or fp is not None:
+            jitter = [object_scrambles(job.settings.seed, f"{name} sun {s} {what}", rows.start, len(nrm))[0][lit]
+                      for what in ("origin", "direction")]
+            terms[lit, s] *= _escaped(job, s, lit, origins, fp, jitter, acc)
+        else:
+            d = np.broadcast_to(job.sun_dirs[s], (lit.size, 3))
+            terms[lit[_blocked(job, lit, origins[lit], d, acc)], s] = 0.0
+    return terms
+
+
+def _blocked(job, rs, o, d, acc):
+    """Which rays from o (R, 3) along d (R, 3) of samples ``rs`` (chunk rows) are blocked."""
+    tri, _ = job.backend.cast(o, np.ascontiguousarray(d.T, dtype=np.float32)[:, :, None])
+    if acc.faces is not None:
+        tri[_own_face(acc.faces, rs, o, d.T)] = -1
+        tri[acc.contact[rs]] = 0
+    job.progress.sun_rays += len(rs)
+    return tri >= 0
+
+
+def _escaped(job, s, lit, origins, fp, jitter, acc):
+    """(lit,) the fraction of ``SUN_RAYS`` rays toward sun ``s``'s disc (from over each texel's footprint) that
+    escape; a sample whose first ``SUN_FIRST`` rays all agree keeps their answer (fully lit or shadowed: the
+    penumbra's samples cast the rest). Measured on an 8-degree sun's penumbra per texel against Cycles: 4 rays
+    first, then 16: 1.4x the error of 16 for every texel; 16 for every texel: 1.5x the error of 64."""
+    blocked, cast = np.zeros(lit.size), np.zeros(lit.size)
+    todo = np.arange(lit.size)
+    for a, b in ((0, SUN_FIRST), (SUN_FIRST, SUN_RAYS)):
+        rs = np.repeat(lit[todo], b - a)
+        o = origins[rs]
+        if fp is not None:
+            o = o + _footprint_offsets(fp, lit[todo], jitter[0][todo], a, b).reshape(-1, 3)
+        xi = (jitter[1][todo, None, :] / 2.0 ** 32 + np.arange(a, b)[None, :, None] * R2) % 1.0
+        d = sh.disc_directions(job.sun_dirs[s], *job.sun_discs[s], xi.reshape(-1, 2))
+        hits = _blocked(job, rs, o, d, acc).reshape(todo.size, b - a).sum(axis=1)
+        blocked[todo] += hits
+        cast[todo] += b - a
+        todo = todo[(hits > 0) & (hits < b - a)]
+        if not todo.size:
+            break
+    return 1.0 - blocked / cast
+
+
+def _footprint_offsets(fp, samples, shifts, a, b):
+    """(n, b - a, 3) offsets from each texel sample's point to points a..b-1 of a Sobol set over its footprint: the
+    barycentrics move by up to half a texel step each way and fold back into the triangle (Cycles'
+    ``bake_clamp_mirror_repeat`` on the first weight, then on the second within what the first leaves)."""
+    bary, steps, corners = (x[samples] for x in fp)
+    j = sh.sobol_2d(b, shifts)[:, a:b] - 0.5                           # (n, K, 2)
+    bc = bary[:, None, :] + j[..., :1] * steps[:, None, 0, :] + j[..., 1:] * steps[:, None, 1, :]
+    b0 = _mirror(bc[..., 0], 1.0)
+    b1 = _mirror(bc[..., 1], np.maximum(1.0 - b0, 1e-12))
+    moved = np.stack([b0, b1, 1.0 - b0 - b1], axis=-1) - bary[:, None, :]
+    return np.einsum("nkc,ncj->nkj", moved, corners)
+
+
+def _mirror(u, top):
+    """u folded into [0, top] by mirror repeat."""
+    q = u / top
+    f = np.floor(q)
+    return np.where(np.mod(f, 2.0) == 1.0, 1.0 - (q - f), q - f) * top

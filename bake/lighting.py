@@ -21,8 +21,9 @@ Read it from Python with :func:`scene_lighting` -> (order**2, 3) float64 array. 
 keyframes: the lighting of an animated (daytime) group at a frame is ``daytime.current_lighting``.
 
 Split suns (``world_to_sh(split_sun=True)``, see ``sh.sun``): the record's ``suns``, flat [dx, dy, dz, r, g, b] per
-sun (unrotated direction, RGB flux), read rotated and scaled like the coefficients by :func:`scene_suns`. They are
-replaced (or removed) by every :func:`store`. The full lighting is then SH + sum of flux * max(n.s, 0) V_s / pi.
+sun (unrotated direction, RGB flux), read rotated and scaled like the coefficients by :func:`scene_suns`, and
+``sun_discs``, flat [radius, limb] per sun: the angular radius in radians of its disc and its limb darkening
+coefficient (:func:`sun_discs`: the disc a bake casts its sun rays over; missing in older files: 0, a point sun). They are replaced (or removed) by every :func:`store`. The full lighting is then SH + sum of flux * max(n.s, 0) V_s / pi.
 """
 
 import numpy as np
@@ -68,7 +69,19 @@ def record(scene):
             raise ValueError
     except (TypeError, ValueError):
         n, raw, suns = 0, np.zeros(0), np.zeros(0)
-    return dict(order=n, raw=raw, suns=suns, source=str(rec.get("source", "")), hash=str(rec.get("hash", "")))
+    return dict(order=n, raw=raw, suns=suns, discs=_discs(rec.get("sun_discs", []), suns.size // 6),
+                source=str(rec.get("source", "")), hash=str(rec.get("hash", "")))
+
+
+def _discs(values, count):
+    """(count, 2) sun discs (radius in radians, limb darkening) from a record's ``sun_discs``: zeros (point suns)
+    when missing, damaged or of another count."""
+    try:
+        r = np.asarray(values, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        r = np.zeros(0)
+    ok = r.size == 2 * count and np.all(np.isfinite(r)) and np.all(r >= 0) and np.all(r[1::2] <= 1)
+    return r.reshape(count, 2) if ok else np.zeros((count, 2))
 
 
 def _write(scene, rec):
@@ -77,6 +90,7 @@ def _write(scene, rec):
         out["raw"] = [float(v) for v in rec["raw"]]
     if len(rec["suns"]):
         out["suns"] = [float(v) for v in rec["suns"]]
+        out["sun_discs"] = [float(v) for v in np.ravel(rec["discs"])]
     scene[RECORD_KEY] = out
     for key in (RAW_KEY, ORDER_KEY, SUNS_KEY):
         if key in scene:
@@ -151,9 +165,15 @@ def scene_suns(scene):
     return [(R @ d, f * k) for d, f in raw_suns(scene)]
 
 
+def sun_discs(scene):
+    """(suns, 2): each split sun's disc, aligned with :func:`scene_suns`: its angular radius (radians; 0 a point)
+    and limb darkening coefficient u (radiance 1 - u (1 - cos) over the disc, ``sh.disc_directions``)."""
+    return record(scene)["discs"].copy()
+
+
 def store(scene, coeffs, source, input_hash, suns=None):
-    """Store converted (unrotated) lighting (and split suns: [(direction, flux)], or none) on the scene and push it
-    to the shared node group."""
+    """Store converted (unrotated) lighting (and split suns: [(direction, flux[, disc])], or none; disc: (angular
+    radius, limb darkening), see :func:`sun_discs`) on the scene and push it to the shared node group."""
     coeffs = np.asarray(coeffs, dtype=np.float64)
     if coeffs.ndim != 2 or coeffs.shape[1] != 3:
         raise ValueError(f"lighting must be (order**2, 3), got {coeffs.shape}")
@@ -164,23 +184,31 @@ def store(scene, coeffs, source, input_hash, suns=None):
         raise ValueError("lighting coefficients are not finite")
     nodes.check_lighting_group()     # refuse before writing anything on the scene
     rotation_matrix(scene), strength(scene)        # likewise: a NaN Strength or rotation names itself
-    _write(scene, dict(order=n, raw=coeffs.ravel(), suns=_flat_suns(suns), source=source, hash=input_hash))
+    _write(scene, dict(order=n, raw=coeffs.ravel(), suns=_flat_suns(suns), discs=_flat_discs(suns), source=source,
+                       hash=input_hash))
     refresh(scene)
 
 
 def store_suns(scene, suns):
-    """Replace the scene's split suns by ``suns`` ([(unrotated direction, flux)], may be empty); refuses (WorldError)
-    before writing anything when the lighting group's name is taken."""
+    """Replace the scene's split suns by ``suns`` ([(unrotated direction, flux[, disc])], may be empty);
+    refuses (WorldError) before writing anything when the lighting group's name is taken."""
     nodes.check_lighting_group()
     rec = record(scene)
-    rec["suns"] = _flat_suns(suns)
+    rec["suns"], rec["discs"] = _flat_suns(suns), _flat_discs(suns)
     _write(scene, rec)
 
 
 def _flat_suns(suns):
     if not suns:
         return np.zeros(0)
-    return np.concatenate([np.r_[np.asarray(d, float), np.asarray(f, float)[:3]] for d, f in suns])
+    return np.concatenate([np.r_[np.asarray(s[0], float), np.asarray(s[1], float)[:3]] for s in suns])
+
+
+def _flat_discs(suns):
+    """(suns, 2): each sun's disc (the third item of a sun: (radius, limb); a point sun without one)."""
+    discs = [np.clip(np.asarray(s[2], dtype=np.float64), 0.0, [np.pi, 1.0]) if len(s) > 2 else np.zeros(2)
+             for s in suns or ()]
+    return np.array(discs).reshape(-1, 2)
 
 
 def refresh(scene):

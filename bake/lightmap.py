@@ -59,6 +59,8 @@ def as_samples(ts):
     order of ``ts.texels``), sampled once at its surface point; texels without a normal get no sample."""
     idx = np.flatnonzero(ts.valid)
     out = Samples(KIND, len(ts), ts.valid, ts.positions[idx], ts.normals[idx], idx, np.ones(idx.size))
+    if ts.footprint is not None:
+        out.footprint = tuple(np.asarray(a)[idx] for a in ts.footprint)
     out.neighbours = denoise.texel_edges(ts.texels, ts.resolution, ts.positions, ts.texel_size, ts.valid)
     return out
 

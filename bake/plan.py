@@ -23,6 +23,7 @@ class BakePlan:
       bound the choice, ``capped`` = dict(limit (the order it renders), by (what bounds it), wanted (the order the
       budget asked for), wanted_error (fraction));
     - ``suns``: [(unit direction (3,), RGB flux (3,))] to bake split (none when ``BakeSettings.sun`` is off);
+      ``sun_discs`` (suns, 2): each sun's disc (angular radius, limb darkening; ``lighting.sun_discs``);
     - ``lightings``: [(SH (order**2, 3), fluxes (len(suns), 3) of ``suns``)] the lightings a shadow-aware order is
       judged under, as the shading sees them (None when not needed or unreadable, then ``lightings_error`` says
       why); ``stored_order``: the highest order the shading can use;
@@ -33,10 +34,12 @@ class BakePlan:
     """
 
     def __init__(self, order, auto=None, suns=(), lightings=None, lightings_error=None, stored_order=None,
-                 warnings=(), limit=None, limit_by="", notes=()):
+                 warnings=(), limit=None, limit_by="", notes=(), sun_discs=None):
         self.order = int(order)
         self.auto = auto
         self.suns = list(suns)
+        self.sun_discs = (np.zeros((len(self.suns), 2)) if sun_discs is None
+                          else np.asarray(sun_discs, dtype=np.float64).reshape(-1, 2))
         self.lightings = lightings
         self.lightings_error = lightings_error
         self.stored_order = stored_order
@@ -61,10 +64,11 @@ def build_plan(scene, settings):
     baked = [i for i, (d, _f) in enumerate(every) if np.linalg.norm(d) > 0]        # zero directions are not baked
     suns = [(np.asarray(every[i][0], float) / np.linalg.norm(every[i][0]), np.asarray(every[i][1], float))
             for i in baked]
+    discs = lighting.sun_discs(scene)[baked] if baked else np.zeros((0, 2))
     engine = scene.render.engine
     channels = schema.mode_channels(settings.mode)
     limit = schema.renderer_max_order(engine, channels, len(suns))
-    bound = dict(limit=limit, limit_by=schema.renderer_limit_name(engine))
+    bound = dict(limit=limit, limit_by=schema.renderer_limit_name(engine), sun_discs=discs)
     if settings.order != AUTO_ORDER:
         notes = schema.render_notes(engine, settings.order, channels, len(suns))
         cycles = schema.cycles_note(settings.order, channels, len(suns))      # the bake itself adds Eevee's note

@@ -55,6 +55,7 @@ class Samples:
         self.group_weight = np.bincount(self.group, self.weights, minlength=G)
         self.element_groups = np.bincount(self.group_element, minlength=self.element_count).astype(np.int64)
         self.face = None          # (N, 3, 3) each sample's own triangle (corner samples), NaN for none
+        self.footprint = None     # texels: (bary (N, 3), steps (N, 2, 3), corners (N, 3, 3)), see estimate
         self.neighbours = None    # (P, 2) element pairs the denoiser averages over (texels); None: the mesh's edges
 
     def __len__(self):

@@ -260,7 +260,9 @@ class TexelSamples:
     sample's triangle (evaluated mesh), ``border`` (N,) bool,
     ``overlaps`` (texels with overlapping UVs) and ``warnings``; ``tri_vertices`` (T, 3) and ``tri_uv`` (T, 3, 2)
     the evaluated mesh's loop triangles and their corners' UVs (to look up texels at ray hits); ``texel_size`` (N,)
-    the world-space width of a texel at each sample (m, :func:`texel_sizes`)."""
+    the world-space width of a texel at each sample (m, :func:`texel_sizes`); ``footprint``: (barycentrics (N, 3) of
+    each sample in its triangle, their change per texel step in u and in v (N, 2, 3) (:func:`bary_steps`), the
+    triangle's world-space corners (N, 3, 3)): the texel's square on the surface."""
 
     def __init__(self, name, mesh_name, resolution, uv_map, raster, positions, normals, valid, corner_vertex,
                  warnings):
@@ -280,6 +282,7 @@ class TexelSamples:
         self.tri_vertices = np.zeros((0, 3), dtype=np.int64)
         self.tri_uv = np.zeros((0, 3, 2))
         self.texel_size = np.zeros(len(raster.texels))
+        self.footprint = None
 
     def __len__(self):
         return len(self.texels)
@@ -335,6 +338,18 @@ def texel_sizes(uv, area3d, resolution):
     e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
     a = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) * float(resolution) ** 2
     return np.sqrt(np.asarray(area3d, dtype=np.float64) / np.where(a > 0, a, np.inf))
+
+
+def bary_steps(uv, resolution):
+    """(T, 2, 3): how the barycentric coordinates of UV triangles ``uv`` (T, 3, 2) change for one texel step
+    (1 / ``resolution``) in u (row 0) and in v (row 1); zero for triangles without UV area."""
+    E = np.stack([uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]], axis=2)          # (T, 2, 2): columns e1, e2
+    det = E[:, 0, 0] * E[:, 1, 1] - E[:, 0, 1] * E[:, 1, 0]
+    ok = np.abs(det) > 0
+    inv = np.zeros_like(E)
+    inv[ok] = np.linalg.inv(E[ok])                                           # rows: d(b1, b2) / d(u, v)
+    d12 = inv.transpose(0, 2, 1) / float(resolution)                       # (T, 2 steps, 2 weights)
+    return np.concatenate([-d12.sum(axis=2, keepdims=True), d12], axis=2)
 
 
 def _shading_normals(bc, corner_normals, A):
@@ -398,4 +413,5 @@ def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):
     out = TexelSamples(obj.name, obj.data.name, R, uv_name, raster, positions, nrm, ok, verts[tri, 0], warnings)
     out.tri_vertices, out.tri_uv = verts.astype(np.int64), uv[loops]
     out.texel_size = texel_sizes(uv[loops[tri]], area3d[tri], R)
+    out.footprint = (bc, bary_steps(uv[loops[tri]], R), tri_p[tri])
     return out

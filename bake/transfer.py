@@ -311,6 +311,7 @@ def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
                        batch_bounds(settings.samples, settings.first_batch if settings.adaptive else None),
                        estimate.Progress(ray_elements))
     job.gather = gather
+    job.sun_discs = np.asarray(plan.sun_discs, dtype=np.float64)
     T0 = {}
     try:
         for key, s in samples.items():

@@ -446,6 +446,8 @@ def _render(scene, setup_camera, width, height, samples):
 # Sky Texture suns
 
 SUN_SKY_TYPES = {'NISHITA', 'SINGLE_SCATTERING', 'MULTIPLE_SCATTERING'}
+SKY_LIMB = 0.6            # Cycles' limb darkening of a Sky Texture's sun disc: radiance 1 - 0.6 (1 - cos), cos of
+                          # the angle from the limb (svm_sky.h, every sky type with a disc)
 
 
 def sky_sun_direction(node):
@@ -503,8 +505,10 @@ def project_source(scene, source, order, render_width=512, render_samples=32, pr
     """SH radiance coefficients (order**2, 3) of an analyzed world source, and a list of warnings.
 
     ``suns``: a list to split suns out into instead of projecting them: an image's dominant sun (``sh.detect_sun``,
-    removed from the pixels) and a Sky Texture's measured sun are appended as (world direction (3,), RGB flux (3,))
-    and left out of the coefficients. None (default): everything is projected.
+    removed from the pixels) and a Sky Texture's measured sun are appended as (world direction (3,), RGB flux (3,),
+    disc (angular radius, limb darkening): a Sky Texture's (Sun Size / 2, ``SKY_LIMB``), an image sun's
+    (``sh.Sun.radius``, 0)) and
+    left out of the coefficients. None (default): everything is projected.
     """
     warnings = []
     if source.kind == 'COLOR':
@@ -541,18 +545,18 @@ def project_source(scene, source, order, render_width=512, render_samples=32, pr
             if image_sun is not None:
                 # The image direction u is seen from world direction M^T u.
                 suns.append((source.lookup.T @ image_sun.direction,
-                             image_sun.flux[:3] * np.asarray(source.scale, dtype=np.float64)))
+                             image_sun.flux[:3] * np.asarray(source.scale, dtype=np.float64), (image_sun.radius, 0.0)))
         elif suns is not None:
             suns.extend(sky_suns)
         else:
-            for direction, flux in sky_suns:
+            for direction, flux, _disc in sky_suns:
                 # A directional term: the projection of flux * delta(w - s) is flux * y(s).
                 coeffs = coeffs + sh.basis(direction, order)[0][:, None] * flux[None, :]
     return coeffs, warnings
 
 
 def _render_without_suns(scene, width, samples, progress, warnings):
-    """Render the world with every Sky Texture sun disc off; return (pixels, [(direction, flux RGB)])."""
+    """Render the world with every Sky Texture sun disc off; return (pixels, [(direction, flux RGB, disc)])."""
     tree = scene.world.node_tree
     nodes = analytic_suns(tree)
     others = [n for n in tree.nodes if n.bl_idname == 'ShaderNodeTexSky' and getattr(n, "sun_disc", False)
@@ -566,7 +570,7 @@ def _render_without_suns(scene, width, samples, progress, warnings):
             progress(f"measuring the sun of '{node.name}'")
         d, flux = sun_flux(scene, node)
         if np.any(flux > 0):
-            suns.append((d, np.maximum(flux, 0.0)))
+            suns.append((d, np.maximum(flux, 0.0), (0.5 * float(node.sun_size), SKY_LIMB)))
     for node in nodes:
         node.sun_disc = False
     try:

@@ -18,7 +18,7 @@ from .sampling import (cosine_hemisphere, fibonacci_sphere, hemisphere_direction
 from .windowing import apply_window, dering, window
 from .truncation import (band_power, choose_order, irradiance_band_energy, irradiance_truncation_error,
                          truncation_error_from_energy)
-from .sun import Sun, detect_sun, sun_coefficients, sun_lighting
+from .sun import Sun, detect_sun, disc_directions, disc_radius, sun_coefficients, sun_lighting
 from .exr import read_exr, write_exr
 
 __all__ = [
@@ -32,6 +32,6 @@ __all__ = [
     "hemisphere_directions", "random_rotation",
     "window", "apply_window", "dering",
     "band_power", "irradiance_band_energy", "truncation_error_from_energy", "irradiance_truncation_error",
-    "choose_order", "Sun", "detect_sun", "sun_coefficients", "sun_lighting",
+    "choose_order", "Sun", "detect_sun", "disc_directions", "disc_radius", "sun_coefficients", "sun_lighting",
     "read_exr", "write_exr",
 ]

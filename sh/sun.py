@@ -35,14 +35,16 @@ DEFAULT_RADIUS = math.radians(3.0)
 
 class Sun:
     """A directional light: ``direction`` (3,) unit, ``flux`` (C,) = integral of the removed radiance, ``pixels``
-    (number of pixels in the region), ``solid_angle`` of the region, ``fraction`` of the map's luminous flux."""
+    (number of pixels in the region), ``solid_angle`` of the region, ``fraction`` of the map's luminous flux,
+    ``radius``: the angular radius (radians) of the uniform disc with the excess's spread (:func:`disc_radius`)."""
 
-    def __init__(self, direction, flux, pixels, solid_angle, fraction):
+    def __init__(self, direction, flux, pixels, solid_angle, fraction, radius=0.0):
         self.direction = np.asarray(direction, dtype=np.float64)
         self.flux = np.asarray(flux, dtype=np.float64)
         self.pixels = int(pixels)
         self.solid_angle = float(solid_angle)
         self.fraction = float(fraction)
+        self.radius = float(radius)
 
     def coefficients(self, order):
         """SH radiance coefficients (order**2, C) of the directional light: flux * y(direction)."""
@@ -90,8 +92,54 @@ def detect_sun(pixels, radius=DEFAULT_RADIUS):
     d /= np.linalg.norm(d)
     px[inside] = clamped
     total = float((Y * dO).sum())
-    sun = Sun(d, flux, int(inside.sum()), float(dO[inside].sum()), float(wY.sum()) / total if total > 0 else 0.0)
+    sun = Sun(d, flux, int(inside.sum()), float(dO[inside].sum()), float(wY.sum()) / total if total > 0 else 0.0,
+              disc_radius(D[inside], wY, d, dO[inside]))
     return px, sun
+
+
+def disc_radius(directions, weights, centre, solid_angles=None):
+    """The angular radius (radians) of the uniform disc whose weighted mean squared angle from ``centre`` equals
+    that of ``directions`` (P, 3) with ``weights`` (P,): for a small uniform disc of radius a, mean theta^2 =
+    a^2 / 2, so a = sqrt(2 mean theta^2). With ``solid_angles`` (P,) each direction stands for a pixel of that size
+    (its own mean theta^2 about its centre, a disc of the same area's: dOmega / (2 pi)), so a sun within one pixel
+    gets the pixel's size: the extent from which the map's own light arrives."""
+    w = np.asarray(weights, dtype=np.float64)
+    if not w.sum() > 0:
+        return 0.0
+    theta = np.arccos(np.clip(np.asarray(directions, dtype=np.float64) @ centre, -1.0, 1.0))
+    spread = theta * theta
+    if solid_angles is not None:
+        spread = spread + np.asarray(solid_angles, dtype=np.float64) / (2.0 * math.pi)
+    return float(math.sqrt(2.0 * float((w * spread).sum()) / float(w.sum())))
+
+
+def disc_directions(centre, radius, limb, xi):
+    """Directions over the disc of angular ``radius`` around the unit ``centre`` (3,), distributed like its radiance
+    1 - limb (1 - sqrt(1 - (theta / radius)^2)) (``limb`` 0: uniform in solid angle; Cycles' Sky Texture sun: 0.6),
+    one per row of ``xi`` (K, 2) in [0, 1)^2 (stratified points give stratified directions): xi_0 picks the angle
+    from the centre by the radiance's cumulative distribution over t = (1 - cos theta) / (1 - cos radius) (uniform in
+    solid angle), xi_1 the azimuth 2 pi xi_1. Radius 0 gives ``centre`` K times."""
+    c = np.asarray(centre, dtype=np.float64)
+    xi = np.asarray(xi, dtype=np.float64).reshape(-1, 2)
+    t = _limb_inverse(float(radius), float(limb), xi[:, 0]) if limb > 0 else xi[:, 0]
+    cos_t = 1.0 - t * (1.0 - math.cos(float(radius)))
+    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t * cos_t))
+    phi = 2.0 * math.pi * xi[:, 1]
+    t1 = np.cross(c, [1.0, 0.0, 0.0] if abs(c[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(c, t1)
+    return (cos_t[:, None] * c + (sin_t * np.cos(phi))[:, None] * t1 + (sin_t * np.sin(phi))[:, None] * t2)
+
+
+def _limb_inverse(radius, limb, u, steps=2048):
+    """t in [0, 1] (solid-angle fraction of the disc) at which the limb-darkened radiance's cumulative distribution
+    reaches ``u`` (tabulated, inverted by linear interpolation)."""
+    t = np.linspace(0.0, 1.0, steps + 1)
+    theta = np.arccos(np.clip(1.0 - t * (1.0 - math.cos(radius)), -1.0, 1.0))
+    q = np.clip(theta / radius, 0.0, 1.0) if radius > 0 else np.zeros_like(t)
+    radiance = 1.0 - limb * (1.0 - np.sqrt(1.0 - q * q))
+    cdf = np.concatenate([[0.0], np.cumsum(0.5 * (radiance[1:] + radiance[:-1]))])
+    return np.interp(u, cdf / cdf[-1], t)
 
 
 def sun_coefficients(direction, flux, order):
@@ -109,4 +157,4 @@ def sun_lighting(normals, direction, flux, visibility=None):
     return t[:, None] * np.asarray(flux, dtype=np.float64)[None, :]
 
 
-__all__ = ["Sun", "detect_sun", "sun_coefficients", "sun_lighting", "pixel_solid_angles", "DEFAULT_RADIUS"]
+__all__ = ["Sun", "detect_sun", "disc_radius", "disc_directions", "sun_coefficients", "sun_lighting", "pixel_solid_angles", "DEFAULT_RADIUS"]

@@ -592,19 +592,75 @@ class TexelVisibilityTest(TexelBakeCase):
         meta = self.images.read_meta(self.ground.data)
         self.assertEqual(meta["suns"], 1)
         with_sun = self.texel_lighting(self.ground)
-        # Independent: each texel centre of the plane (UV [0, 1]^2 over [-2, 2]^2) sees the sun unless the sphere's
-        # own BVH blocks the ray; the sun adds flux * max(n.s, 0) / pi * V.
+        # Independent: each texel's value is the mean over its square (as Cycles' image bake jitters its samples) of
+        # the sun's visibility at the points of the plane (UV [0, 1]^2 over [-2, 2]^2), where the sphere's own BVH
+        # blocks the ray or not (here on a 12 x 12 grid per texel); the sun adds flux * max(n.s, 0) / pi * V.
         bvh = BVHTree.FromObject(self.sphere, b.context.evaluated_depsgraph_get())
         Mi = np.array(self.sphere.matrix_world.inverted())
-        i = (np.arange(self.R) + 0.5) / self.R
+        G = 12
+        i = (np.arange(self.R * G) + 0.5) / (self.R * G)
         U, V = np.meshgrid(i, i)
         P = np.stack([4 * U.ravel() - 2, 4 * V.ravel() - 2, np.zeros(U.size)], 1)
-        vis = np.array([bvh.ray_cast(Vector(Mi[:3, :3] @ p + Mi[:3, 3]), Vector(Mi[:3, :3] @ s))[0] is None
-                        for p in P])
+        d = Vector(Mi[:3, :3] @ s)
+        vis = np.array([bvh.ray_cast(Vector(Mi[:3, :3] @ p + Mi[:3, 3]), d)[0] is None for p in P])
+        vis = vis.reshape(self.R, G, self.R, G).mean(axis=(1, 3)).ravel()        # per texel, row-major like pixels
         self.assertTrue(0.02 < 1 - vis.mean() < 0.5)                  # part of the ground is in the sun's shadow
-        expect = vis[:, None] * flux[None, :] * s[2] / np.pi
-        agree = np.all(np.abs(with_sun - no_sun - expect) < 1e-4, axis=1)
-        self.assertGreater(agree.mean(), 0.99)                        # (texels exactly on the shadow's edge)
+        got = (with_sun - no_sun) @ np.ones(3) / (flux.sum() * s[2] / np.pi)    # the baked visibility per texel
+        edge = (vis > 0) & (vis < 1)
+        self.assertGreater(edge.sum(), 10)
+        off = np.abs(got - vis)[~edge]
+        self.assertGreater(np.mean(off < 1e-3), 0.995)               # fully lit or shadowed: exact (but for slivers
+        self.assertLess(off.max(), 1.0 / 16 + 1e-6)                   # the 12 x 12 grid misses: one ray of 16)
+        err = np.abs(got - vis)[edge]
+        self.assertLess(err.mean(), 0.05)                             # edge texels: 64 stratified rays over the texel
+        self.assertLess(err.max(), 0.4)
+        # A point-sampled texel (its centre only) would be 0 or 1 on the edge: far from the area mean there.
+        self.assertGreater(np.abs(np.round(vis[edge]) - vis[edge]).mean(), 2 * err.mean())
+
+    def test_sun_disc_penumbra_vs_cycles(self):
+        """A Sky Texture sun 8 degrees wide (a penumbra wider than a texel) split out: its disc is the node's (radius
+        Sun Size / 2, Cycles' limb darkening 0.6), and the ground's sun light per texel (the bake's sun transfer x
+        flux) matches Cycles' (a Direct image bake with the disc on minus one with it off, 256 spp) far better than
+        a point sun with the same direction and flux does. (Measured against 512 spp: in the penumbra 7.9% with the
+        limb-darkened disc, 9.0% with a uniform one, 7.9% with 64 rays for every texel, 11.9% with 16.)"""
+        b = sup.bpy()
+        lighting = harness.addon_module('bake.lighting')
+        world = b.data.worlds.new("sky")
+        if b.app.version < (5, 0, 0):
+            world.use_nodes = True
+        sky = world.node_tree.nodes.new('ShaderNodeTexSky')
+        sky.sun_elevation, sky.sun_rotation, sky.sun_size = math.radians(50), math.radians(30), math.radians(8)
+        world.node_tree.links.new(sky.outputs[0], world.node_tree.nodes["Background"].inputs["Color"])
+        self.scene.world = world
+        self.assertEqual(b.ops.prt.world_to_sh(order=3, split_sun=True, force=True), {'FINISHED'})
+        (d, flux), = lighting.scene_suns(self.scene)
+        np.testing.assert_allclose(lighting.sun_discs(self.scene), [[math.radians(4.0), 0.6]], rtol=1e-6)
+        R = 40
+        ref = cycles_image_bake(self.ground, R, samples=256)
+        sky.sun_disc = False
+        ref = ref - cycles_image_bake(self.ground, R, samples=256)
+        sky.sun_disc = True
+
+        def sun_light():
+            self.bake([self.ground], order=3, samples=16, resolution=R)
+            return self.lm.read_sun_transfer(self.ground.data)[0][:, :1].astype(np.float64) * flux[None, :]
+
+        disc = sun_light()
+        lighting.store_suns(self.scene, [(d, flux)])                 # the same sun as a point
+        self.assertEqual(lighting.sun_discs(self.scene).tolist(), [[0.0, 0.0]])
+        point = sun_light()
+        full = max(d[2], 0.0) / math.pi * flux
+        part = (ref @ np.ones(3) > 0.1 * full.sum()) & (ref @ np.ones(3) < 0.9 * full.sum())
+        e_disc, e_point = sup.rel_rms(disc, ref), sup.rel_rms(point, ref)
+        p_disc, p_point = sup.rel_rms(disc[part], ref[part]), sup.rel_rms(point[part], ref[part])
+        print(f"\nsun light per texel vs Cycles ({R}x{R}, 8-degree sun, {part.sum()} penumbra texels): disc "
+              f"{100 * e_disc:.2f}% (penumbra {100 * p_disc:.2f}%), point {100 * e_point:.2f}% (penumbra "
+              f"{100 * p_point:.2f}%)")
+        self.assertGreater(part.sum(), 40)                            # the penumbra spans texels: the case is real
+        self.assertLess(p_disc, 0.5 * p_point)
+        self.assertLess(e_disc, 0.7 * e_point)
+        np.testing.assert_allclose(np.median(disc[~part & (ref @ np.ones(3) > 0.5 * full.sum())], axis=0), full,
+                                   rtol=1e-4)                         # lit texels: the whole sun
 
     def test_wall_on_the_ground_backfaces_filled(self):
         import bmesh

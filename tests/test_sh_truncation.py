@@ -129,6 +129,46 @@ class TestSunSplit(unittest.TestCase):
             * math.pi
         self.assertLess(np.sqrt(np.mean((approx - ex) ** 2) / np.mean(ex ** 2)), 0.003)
 
+    def test_sun_disc_radius(self):
+        # A (nearly) uniform disc of 2.5 degrees on a 1024 x 512 map (0.35-degree pixels) reads as a 2.5-degree disc
+        # (within a pixel); a disc narrower than a pixel as about the pixel's size.
+        H, W = 512, 1024
+        D = sh.equirect_directions(H, W)
+        s = np.array([0.2, 0.7, 0.5]) / np.linalg.norm([0.2, 0.7, 0.5])
+        for radius, lo, hi in ((2.5, 2.15, 2.85), (1.0, 0.7, 1.3), (0.01, 0.05, 0.5)):
+            px = np.full((H, W, 3), 0.5)
+            disc = D @ s >= math.cos(math.radians(radius))
+            if not disc.any():
+                disc.flat[np.argmax(D.reshape(-1, 3) @ s)] = True
+            px[disc] += 1e4 * (1.0 + 1e-3 * (D[disc] @ s))[:, None]      # its peak at the centre
+            _rem, sun = sh.detect_sun(px)
+            self.assertTrue(lo < math.degrees(sun.radius) < hi, (radius, math.degrees(sun.radius)))
+
+    def test_disc_directions(self):
+        # Uniform in solid angle over the cap: every direction within the radius, mean theta^2 = a^2 / 2 (small
+        # cap), the mean direction the centre; radius 0 gives the centre. Limb-darkened (Cycles' 0.6): the
+        # directions' density follows the radiance 1 - 0.6 (1 - sqrt(1 - q^2)), q = theta / a, so mean q^2 is
+        # (0.4 / 2 + 0.6 * 4 / 15) / (0.4 + 0.6 * 2 / 3) = 0.45.
+        c = np.array([0.3, -0.4, 0.866])
+        c /= np.linalg.norm(c)
+        a = math.radians(2.0)
+        xi = np.random.default_rng(1).random((20000, 2))
+        for limb, q2 in ((0.0, 0.5), (0.6, 0.45)):
+            d = sh.disc_directions(c, a, limb, xi)
+            np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
+            theta = np.arccos(np.clip(d @ c, -1, 1))
+            self.assertLessEqual(theta.max(), a + 1e-12)
+            self.assertAlmostEqual(float(np.mean((theta / a) ** 2)) / q2, 1.0, delta=0.02)
+            m = d.mean(axis=0)
+            self.assertGreater(float(m @ c) / np.linalg.norm(m), math.cos(0.02 * a))
+            if not limb:
+                self.assertAlmostEqual(sh.disc_radius(d, np.ones(len(d)), c) / a, 1.0, delta=0.01)
+            # The radiance profile: the fraction of directions beyond q = 0.9 (the limb) is the radiance's.
+            q = np.linspace(0, 1, 4001)
+            w = (1 - limb * (1 - np.sqrt(1 - q ** 2))) * q
+            self.assertAlmostEqual(np.mean(theta / a > 0.9), w[q > 0.9].sum() / w.sum(), delta=0.01)
+        np.testing.assert_allclose(sh.disc_directions(c, 0.0, 0.6, xi[:3]), np.tile(c, (3, 1)), atol=1e-15)
+
     def test_sunrise_split_below_two_percent_at_order_3(self):
         px = load("sunrise")
         L = sh.project_equirect(px, 16)

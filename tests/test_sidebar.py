@@ -360,6 +360,25 @@ class TestLightingRecord(SidebarCase):
         with self.assertRaises((AttributeError, TypeError)):
             self.scene.prt.lighting_hash = "x"             # read-only state
 
+    def test_sun_discs(self):
+        """Each split sun's disc (angular radius, limb darkening) is kept beside it: a point sun without one, the
+        given disc with one; a record without discs (older files) or with damaged ones reads as point suns."""
+        d, f = np.array([0.0, 0.0, 1.0]), np.array([1.0, 2.0, 3.0])
+        self.lighting.store(self.scene, np.zeros((9, 3)), "test", "h1", suns=[(d, f), (d, f, (0.01, 0.6))])
+        np.testing.assert_array_equal(self.lighting.sun_discs(self.scene), [[0.0, 0.0], [0.01, 0.6]])
+        self.assertEqual(list(self.scene["prt_lighting"].to_dict()["sun_discs"]), [0.0, 0.0, 0.01, 0.6])
+        self.lighting.store_suns(self.scene, [(d, f, (0.02, 0.0))])
+        np.testing.assert_array_equal(self.lighting.sun_discs(self.scene), [[0.02, 0.0]])
+        for damaged in (None, [0.01], [float("nan"), 0.0], [0.01, 2.0]):
+            rec = self.scene["prt_lighting"].to_dict()
+            if damaged is None:
+                del rec["sun_discs"]
+            else:
+                rec["sun_discs"] = damaged
+            self.scene["prt_lighting"] = rec
+            np.testing.assert_array_equal(self.lighting.sun_discs(self.scene), [[0.0, 0.0]])
+            self.assertEqual(len(self.lighting.scene_suns(self.scene)), 1)       # the sun itself still reads
+
     def test_files_before_the_record_still_read(self):
         self.scene["prt_lighting_raw"] = list(np.arange(12.0))
         self.scene["prt_lighting_order"] = 2
