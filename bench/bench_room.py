@@ -76,9 +76,11 @@ def rel_rms(x, ref):
 class Region:
     """An error measured against a noisy reference: ``err`` as measured, ``noise`` of the reference there, and
     ``net`` = sqrt(max(0, err^2 - noise^2)) (independent noise adds in quadrature); ``ratio`` the mean PRT / Cycles
-    (the bias: 1 = none)."""
+    (the bias: 1 = none); ``sq``: the summed squared error without the reference's noise (shares of a whole)."""
 
     def __init__(self, x, ref, a, b):
+        self.sq = (max(0.0, float(np.sum((x - ref) ** 2)) - float(np.sum((a - b) ** 2)) / 4.0)
+                   if len(ref) else 0.0)
         self.err = rel_rms(x, ref) if len(ref) else float("nan")
         self.noise = rel_rms(a, b) / 2.0 if len(ref) else float("nan")
         self.net = math.sqrt(max(0.0, self.err ** 2 - self.noise ** 2)) if len(ref) else float("nan")
@@ -401,6 +403,11 @@ def markdown(res):
             "| target | " + " | ".join(stores[n].label for n in names) + " |"]
     for r in res["rows"]:
         out.append(f"| {r['key']} | " + " | ".join(str(r['objects'][n]) for n in names) + " |")
+    out += ["", "Where the room's error is: each object's share of the room's squared error (without the reference's "
+            "noise):", "", "| key | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    for r in res["rows"]:
+        total = sum(r['objects'][n].sq for n in names) or 1.0
+        out.append(f"| {r['key']} | " + " | ".join(f"{100 * r['objects'][n].sq / total:.0f}%" for n in names) + " |")
     bn = list(res["rows"][0]["blocks"])
     out += ["", f"Light maps per {BLOCK} x {BLOCK}-texel block (the mean of the covered texels in each: both bakes' "
             f"noise averaged down about {BLOCK}x, what is left is bias and resolution):", "",
