@@ -16,10 +16,10 @@ s, the unbiased control-variate estimate is
 whose rays hit anything gets exactly its analytic transfer. Split suns: T_e,sun = sum_s w_s V_s max(n_s . d, 0) / pi,
 V_s the fraction of the sample's sun rays that escape. A point sun (radius 0) at a vertex sample: one ray toward d.
 A sun with a disc (``Job.sun_discs``: a Sky Texture's Sun Size / 2, limb-darkened as Cycles renders it), or a texel
-sample: ``SUN_RAYS`` rays over the disc (distributed like its radiance) and, for a texel, from points over its footprint (the texel's square mapped onto its
-triangle, folded back at the triangle's edges as Cycles' image bake jitters its samples), so shadow edges get
-Cycles' penumbra and a texel the mean over its area; the first ``SUN_FIRST`` rays decide whether the rest are
-needed (all blocked or all free: fully shadowed or lit).
+sample: ``SUN_RAYS`` rays over the disc (distributed like its radiance) and, for a texel, from points over its
+footprint as Cycles' image bake jitters its samples (a box half a texel wide, points outside the texel's triangle
+tried again), so shadow edges get Cycles' penumbra and a texel the mean over its footprint; the first
+``SUN_FIRST`` rays decide whether the rest are needed (all blocked or all free: fully shadowed or lit).
 
 Texel samples (kind ``'TEXEL'``, ``bake.lightmap``): one sample per element; the object's name plus
 ``TEXEL_SEED_SUFFIX`` seeds their scrambles (distinct from its vertices'), and each texel counts the rays that hit
@@ -43,6 +43,9 @@ TEXEL_SEED_SUFFIX = " texels"
 SUN_RAYS = 64         # rays at most per sample and sun over a sun's disc and a texel's footprint
 SUN_FIRST = 16        # the first of them: samples whose first rays agree (all blocked or all free) stop there
 R2 = np.array([0.7548776662466927, 0.5698402909980532])   # the 2D Kronecker (R2) sequence's steps
+R2_RETRY = np.array([0.6180339887498949, 0.4142135623730950])    # another irrational step: a footprint point's retry
+TEXEL_JITTER = 0.5    # texels: the width of the box Cycles' image bake jitters its samples over (see below)
+JITTER_TRIES = 10     # as Cycles: tries for a jittered point inside the texel's triangle, then the centre
 
 
 class Progress:
@@ -372,20 +375,21 @@ def _escaped(job, s, lit, origins, fp, jitter, acc):
 
 
 def _footprint_offsets(fp, samples, shifts, a, b):
-    """(n, b - a, 3) offsets from each texel sample's point to points a..b-1 of a Sobol set over its footprint: the
-    barycentrics move by up to half a texel step each way and fold back into the triangle (Cycles'
-    ``bake_clamp_mirror_repeat`` on the first weight, then on the second within what the first leaves)."""
+    """(n, b - a, 3) offsets from each texel sample's point to points a..b-1 of a Sobol set over its footprint as
+    Cycles' image bake jitters (``integrator_init_from_bake``): a box ``TEXEL_JITTER`` texels wide around the texel
+    centre (Blender passes it half of the barycentrics' change per texel), a point outside the sample's triangle
+    replaced by another up to ``JITTER_TRIES`` times, then by the centre."""
     bary, steps, corners = (x[samples] for x in fp)
-    j = sh.sobol_2d(b, shifts)[:, a:b] - 0.5                           # (n, K, 2)
-    bc = bary[:, None, :] + j[..., :1] * steps[:, None, 0, :] + j[..., 1:] * steps[:, None, 1, :]
-    b0 = _mirror(bc[..., 0], 1.0)
-    b1 = _mirror(bc[..., 1], np.maximum(1.0 - b0, 1e-12))
-    moved = np.stack([b0, b1, 1.0 - b0 - b1], axis=-1) - bary[:, None, :]
+    u = sh.sobol_2d(b, shifts)[:, a:b]                                 # (n, K, 2)
+    moved = np.zeros(u.shape[:2] + (3,))
+    todo = np.ones(u.shape[:2], dtype=bool)
+    for _ in range(JITTER_TRIES):
+        j = (u - 0.5) * TEXEL_JITTER
+        d = j[..., :1] * steps[:, None, 0, :] + j[..., 1:] * steps[:, None, 1, :]
+        inside = todo & ((bary[:, None, :] + d) > 0.0).all(axis=-1)
+        moved[inside] = d[inside]
+        todo &= ~inside
+        if not todo.any():
+            break
+        u = (u + R2_RETRY) % 1.0
     return np.einsum("nkc,ncj->nkj", moved, corners)
-
-
-def _mirror(u, top):
-    """u folded into [0, top] by mirror repeat."""
-    q = u / top
-    f = np.floor(q)
-    return np.where(np.mod(f, 2.0) == 1.0, 1.0 - (q - f), q - f) * top

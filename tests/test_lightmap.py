@@ -592,13 +592,14 @@ class TexelVisibilityTest(TexelBakeCase):
         meta = self.images.read_meta(self.ground.data)
         self.assertEqual(meta["suns"], 1)
         with_sun = self.texel_lighting(self.ground)
-        # Independent: each texel's value is the mean over its square (as Cycles' image bake jitters its samples) of
-        # the sun's visibility at the points of the plane (UV [0, 1]^2 over [-2, 2]^2), where the sphere's own BVH
-        # blocks the ray or not (here on a 12 x 12 grid per texel); the sun adds flux * max(n.s, 0) / pi * V.
+        # Independent: each texel's value is the mean over its footprint (the central half-texel box, as Cycles'
+        # image bake jitters its samples) of the sun's visibility at the points of the plane (UV [0, 1]^2 over
+        # [-2, 2]^2), where the sphere's own BVH blocks the ray or not (a 12 x 12 grid per texel); the sun adds
+        # flux * max(n.s, 0) / pi * V.
         bvh = BVHTree.FromObject(self.sphere, b.context.evaluated_depsgraph_get())
         Mi = np.array(self.sphere.matrix_world.inverted())
         G = 12
-        i = (np.arange(self.R * G) + 0.5) / (self.R * G)
+        i = (np.repeat(np.arange(self.R), G) + 0.5 + 0.5 * ((np.tile(np.arange(G), self.R) + 0.5) / G - 0.5)) / self.R
         U, V = np.meshgrid(i, i)
         P = np.stack([4 * U.ravel() - 2, 4 * V.ravel() - 2, np.zeros(U.size)], 1)
         d = Vector(Mi[:3, :3] @ s)
