@@ -12,11 +12,18 @@ emission is two-sided). It is one more RGB column of the bounce-0 transfer and b
 the environment.
 """
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
 KEY_PIECE = 1 << 18           # gather entries summed per key at once before summing the pieces (coarse_system)
 FAST_CHUNK = 1 << 13          # the same for the gathers of patched bounces (float32, in cache)
+DENSE_NODES = 6000            # patches' systems of at most this many nodes in use run dense (float32, 3 x n^2)
+ROW_BATCH = 64                # rows gathered at once by the dense last bounce (:func:`_gather_rows`)
+THREADS = min(8, os.cpu_count() or 1)   # threads of the dense last bounce (numpy releases the GIL)
+PATCH_CELLS = 1 << 21         # (rows x nodes) weights at once in its patches' part (:func:`_add_patches`)
 
 
 def _barycentric(p, a, b, c):
@@ -137,12 +144,40 @@ def coarse_system(rows, cols, w, nodes):
     its node's value) and R the mean over the node's rows weighted, per channel, by how much the gather reads each
     (W's column sums), so that W Q R X and W X gather the same total over all rows."""
     M = int(nodes.max()) + 1 if nodes.size else 0
+    share = _share(cols, w, nodes, M)
+    uniq, cw = _sum_by_key(nodes[rows] * np.int64(M) + nodes[cols], w * share[rows])
+    return uniq // M, uniq % M, cw, share
+
+
+def _share(cols, w, nodes, M):
+    """R's weights (V, 3) of :func:`coarse_system`: per channel, how much the gather reads each row over what it
+    reads of the row's node."""
     V = len(nodes)
     read = np.stack([np.bincount(cols, w[:, c], minlength=V) for c in range(3)], axis=1)
     total = np.stack([np.bincount(nodes, read[:, c], minlength=M) for c in range(3)], axis=1)[nodes]
-    share = read / np.where(total > 0, total, 1.0)
-    uniq, cw = _sum_by_key(nodes[rows] * np.int64(M) + nodes[cols], w * share[rows])
-    return uniq // M, uniq % M, cw, share
+    return read / np.where(total > 0, total, 1.0)
+
+
+def used_nodes(rows, cols, nodes):
+    """(node in use of every row (V,) int64, 0..U-1 in node order, -1 for a node not in use; U): a node is in use
+    when one of its rows has entries or is read by one."""
+    V = len(nodes)
+    on = np.zeros(int(nodes.max()) + 1 if V else 0, dtype=bool)
+    on[nodes[(np.bincount(rows, minlength=V) > 0) | (np.bincount(cols, minlength=V) > 0)]] = True
+    index = np.cumsum(on) - 1
+    return np.where(on[nodes], index[nodes], -1), int(np.count_nonzero(on))
+
+
+def dense_system(rows, cols, w, nodes, used, U):
+    """:func:`coarse_system`'s C = R W Q as dense matrices over the U nodes in use (``used``, of
+    :func:`used_nodes`): (C (3, U, U) float32, per channel C[c][node row, node col], and R's weights (V, 3)).
+    The sums per matrix element in float64 (one bincount over the entries, no sort)."""
+    share = _share(cols, w, nodes, int(nodes.max()) + 1)
+    key = used[rows] * np.int64(U) + used[cols]
+    C = np.empty((3, U, U), dtype=np.float32)
+    for c in range(3):
+        C[c] = np.bincount(key, w[:, c] * share[rows, c], minlength=U * U).reshape(U, U)
+    return C, share
 
 
 def _sum_by_key(key, values):
@@ -187,7 +222,9 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None):
     C = R W Q (:func:`coarse_system`) and the last bounce gathers X0 + Q G~_{B-1} over the full entries, once (in
     float32): the light bounced once (W X0) stays per texel, the light bounced two or more times is read per patch.
     Where the bounced light is constant over each patch this is exact; one patch per row is exact. ``smooth`` is
-    then called for the last bounce only.
+    then called for the last bounce only. Up to DENSE_NODES patches in use (and each row's entries in one run), the
+    patches' system is dense (:func:`dense_system`) and the last bounce gathers per batch of rows
+    (:func:`_gather_rows`); otherwise sparse (:func:`coarse_system`, :func:`_gather`).
     """
     rows = np.concatenate([e[0] for e in entries]) if entries else np.zeros(0, np.int64)
     cols = np.concatenate([e[1] for e in entries]) if entries else np.zeros(0, np.int64)
@@ -195,19 +232,36 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None):
     w2 = np.concatenate([e[3] for e in entries]) if entries else np.zeros((0, 3))
     X0 = Tall0 if Tall0.ndim == 3 else Tall0[:, None, :]
     V, K = X0.shape[0], X0.shape[2]
-    X, first, fast = X0, 0, {}
+    X, first, fast, dense = X0, 0, {}, None
     if nodes is not None and bounces > 1:
-        Gc = yield from _coarse_bounces(X0, rows, cols, w, nodes, bounces)
-        first, fast = bounces - 1, dict(dtype=np.float32, chunk=FAST_CHUNK, patches=(nodes, Gc))
+        used, U = used_nodes(rows, cols, nodes)
+        if 0 < U <= DENSE_NODES and _one_run_per_row(rows):
+            Gu = yield from _dense_bounces(X0, rows, cols, w, nodes, used, U, bounces)
+            dense = (used, Gu)
+            bounced = np.where((used >= 0)[:, None, None], Gu[np.maximum(used, 0)], 0.0)   # Q G~ per row
+        else:
+            Gc = yield from _coarse_bounces(X0, rows, cols, w, nodes, bounces)
+            fast = dict(dtype=np.float32, chunk=FAST_CHUNK, patches=(nodes, Gc))
+            bounced = Gc[nodes]
+        first = bounces - 1
     for b in range(first, bounces):
         X2 = None
         if smooth is not None:
-            Y = X + fast["patches"][1][nodes] if fast else X           # what this bounce gathers
+            Y = X + bounced if first else X                 # what this bounce gathers
             X2 = np.einsum("vck,vck->vc", Y, Y)
-        G, M = _gather(rows, cols, w, X, w2 if X2 is not None else None, X2, **fast)
+        if dense is not None:
+            G, M = _gather_rows(rows, cols, w, X, w2 if X2 is not None else None, X2, *dense)
+        else:
+            G, M = _gather(rows, cols, w, X, w2 if X2 is not None else None, X2, **fast)
         X = X0 + (smooth(b + 1, G, M) if smooth is not None else G)
         yield b + 1, bounces
     return np.broadcast_to(X, (V, 3, K))
+
+
+def _one_run_per_row(rows):
+    """Whether each row's entries are one contiguous run (what :func:`_gather_rows` needs)."""
+    starts = np.flatnonzero(np.concatenate(([True], rows[1:] != rows[:-1])))
+    return len(np.unique(rows[starts])) == len(starts)
 
 
 def _coarse_bounces(X0, rows, cols, w, nodes, bounces):
@@ -222,3 +276,73 @@ def _coarse_bounces(X0, rows, cols, w, nodes, bounces):
         Xc = Xc0 + G
         yield b, bounces
     return Xc - Xc0
+
+
+def _dense_bounces(X0, rows, cols, w, nodes, used, U, bounces):
+    """:func:`_coarse_bounces` on the dense system of the U nodes in use (``used`` of :func:`used_nodes`):
+    G~_{B-1} (U, 3, K), float32 matrix products."""
+    C, share = dense_system(rows, cols, w, nodes, used, U)
+    keep = used >= 0
+    Xc0 = _restrict(X0[keep], used[keep], share[keep], U)
+    Xc = Xc0
+    for b in range(1, bounces):
+        Xf = Xc.astype(np.float32)
+        Xc = Xc0 + np.stack([C[c] @ Xf[:, c, :] for c in range(3)], axis=1)
+        yield b, bounces
+    return Xc - Xc0
+
+
+def _gather_rows(rows, cols, w, X, w2, X2, used, Gu):
+    """The last bounce of :func:`bounce_steps` with a dense patches' system: (G (V, 3, K), M (V, 3) or None) as
+    :func:`_gather` with ``patches``, G[p] = sum over p's entries of w * (X[q] + Gu[used[q]]). Each row's entries
+    must be one run. The X part per batch of ROW_BATCH rows of about the same entry count (padded with zero
+    weights), a sum of products per row (THREADS threads); the Gu part per piece of whole rows of about PATCH_CELLS
+    (rows x nodes) weights, the piece's dense weights times Gu (one matrix product). float32."""
+    V, C, K = X.shape
+    starts = np.flatnonzero(np.concatenate(([True], rows[1:] != rows[:-1]))) if len(rows) else np.zeros(0, np.int64)
+    lengths = np.diff(np.append(starts, len(rows)))
+    order = np.argsort(lengths, kind="stable")
+    Xz = np.zeros((C, V + 1, K), dtype=np.float32)            # row V: the padding's zero
+    Xz[:, :V] = X.transpose(1, 0, 2)
+    X2z = np.zeros((V + 1, 3)) if X2 is None else np.concatenate([X2, np.zeros((1, 3))])
+    G, M = np.zeros((V, 3, K)), (np.zeros((V, 3)) if w2 is not None else None)
+
+    def batch(s):
+        pick = order[s:s + ROW_BATCH]
+        u, q, we, ok, e = rows[starts[pick]], *_padded(starts[pick], lengths[pick], cols, w, V)
+        Y = Xz[0][q] if C == 1 else None                        # one gather for the three channels
+        for ch in range(3):
+            G[u, ch] = np.einsum("blk,bl->bk", Xz[ch][q] if Y is None else Y, we[:, :, ch])
+        if M is not None:
+            M[u] = np.einsum("blc,blc->bc", np.where(ok[:, :, None], w2[e], 0.0), X2z[q])
+    with ThreadPoolExecutor(THREADS) as pool:
+        list(pool.map(batch, range(0, len(order), ROW_BATCH)))
+    _add_patches(G, rows, cols, w, starts, used, Gu)
+    return G, M
+
+
+def _add_patches(G, rows, cols, w, starts, used, Gu):
+    """G[p] += sum over p's entries of w * Gu[used[q]], per piece of whole rows (runs at ``starts``): the piece's
+    dense (rows x U) weights per channel (a bincount) times Gu (U, 3, K), float32."""
+    U = Gu.shape[0]
+    Gt = [np.ascontiguousarray(Gu[:, c, :], dtype=np.float32) for c in range(3)]
+    per = max(1, PATCH_CELLS // max(U, 1))
+    lengths = np.diff(np.append(starts, len(rows)))
+    for first in range(0, len(starts), per):
+        a, b = starts[first], (starts[first + per] if first + per < len(starts) else len(rows))
+        n = min(per, len(starts) - first)
+        key = np.repeat(np.arange(n) * U, lengths[first:first + n]) + used[cols[a:b]]
+        u = rows[starts[first:first + n]]
+        for c in range(3):
+            A = np.bincount(key, w[a:b, c], minlength=n * U).astype(np.float32).reshape(n, U)
+            G[u, c] += A @ Gt[c]
+
+
+def _padded(starts, lengths, cols, w, V):
+    """The entries of a batch of rows (runs at ``starts``), padded to the longest: (cols (B, L), with V in the
+    padding; weights (B, L, 3) float32, 0 in the padding; the mask of real entries (B, L); entry indices (B, L))."""
+    L = int(lengths.max())
+    j = np.arange(L)
+    ok = j[None, :] < lengths[:, None]
+    e = np.where(ok, starts[:, None] + j[None, :], 0)
+    return np.where(ok, cols[e], V), np.where(ok[:, :, None], w[e], 0.0).astype(np.float32), ok, e
