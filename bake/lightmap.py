@@ -23,6 +23,8 @@ Denoising (``bake.denoise``): texels are filtered over their grid neighbours on 
 (``denoise.texel_edges``, :func:`usable_neighbours`).
 """
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from . import bounce, denoise, images, storage, texels
@@ -32,6 +34,7 @@ from .settings import BakeError
 PATCH_SIDE = 32              # the bounces past the first read a light map per patch: about this many per side (0: off)
 BACKFACE_LIMIT = 0.1          # a texel is invalid when more than this fraction of its rays hit back faces
 KIND = 'TEXEL'                # samples.Samples.kind of texel samples
+SPLIT_HITS = 1 << 16          # TexelGather: more hits than this are split in two threads (by row)
 
 
 class LightMaps:
@@ -126,26 +129,38 @@ class TexelGather:
         return np.unique(ids, return_inverse=True)[1].ravel().astype(np.int64)
 
     def __call__(self, geo, rows, origins, dirs, tri, dist, S):
+        """``bounce.gather_entries``' results for these hits. More than SPLIT_HITS hits: the rows below and above
+        the middle of their range in two threads (numpy releases the GIL), the results one after the other."""
         S = np.broadcast_to(np.asarray(S, dtype=np.float64), rows.shape)
         emitted = bounce._emitted(geo, rows, origins, dirs, tri, dist, S)     # of every hit, as gather_entries'
+        if len(rows) <= SPLIT_HITS or bounce.THREADS < 2:
+            return (*self._entries(geo, rows, origins, dirs, tri, dist, S), *emitted)
+        low = rows <= (int(rows.min()) + int(rows.max())) // 2
+        with ThreadPoolExecutor(2) as pool:
+            done = list(pool.map(lambda m: self._entries(geo, rows[m], origins[m], dirs[m], tri[m], dist[m], S[m]),
+                                 (low, ~low)))
+        return (*(np.concatenate([d[i] for d in done]) for i in range(4)), *emitted)
+
+    def _entries(self, geo, rows, origins, dirs, tri, dist, S):
+        """(rows, cols, w (E, 3) float32, w2 (E, 3) float32) of :meth:`__call__` (``S`` one value per hit): up to
+        four entries per front-face hit (its texels, or its triangle's corners), the hits in row order (each row's
+        entries one run); a (row, col) pair may repeat (the bounces sum them)."""
         front = np.flatnonzero(np.einsum("ij,ij->i", dirs, geo.tri_normals[tri]) < 0)  # back faces gather nothing
+        front = front[np.argsort(rows[front], kind="stable")]
         rows, tri, S = rows[front], tri[front], S[front]
         corners, bc = bounce._hit_points(geo, origins[front], dirs[front], tri, dist[front])
         alb = geo.hit_albedo(tri, bc)                        # (H, 3)
         on = self.owner[tri] >= 0
-        v, t = np.flatnonzero(~on), np.flatnonzero(on)
-        # Hits on other objects: the hit triangle's corners, barycentric (as bounce.gather_entries).
-        vkey = np.repeat(rows[v], 3) * np.int64(self.n_rows) + corners[v].ravel()
-        vshare = (np.where(geo.valid[corners[v]], bc[v], 0.0) / S[v, None]).ravel()
-        cols, wts = self._texels(tri[t], bc[t])
-        keep = wts.ravel() > 0
-        tkey = np.repeat(rows[t], 4)[keep] * np.int64(self.n_rows) + cols.ravel()[keep]
-        tshare = (wts / S[t, None]).ravel()[keep]
-        w, w2, uniq = bounce.entry_weights(np.concatenate([vkey, tkey]),
-                                           np.concatenate([np.repeat(alb[v], 3, axis=0),
-                                                           np.repeat(alb[t], 4, axis=0)[keep]]),
-                                           np.concatenate([vshare, tshare]))
-        return uniq // self.n_rows, uniq % self.n_rows, w, w2, *emitted
+        cols, wts = np.zeros((len(tri), 4), dtype=np.int64), np.zeros((len(tri), 4))
+        v = np.flatnonzero(~on)        # hits on other objects: the hit triangle's corners (as bounce.gather_entries)
+        cols[v, :3], wts[v, :3] = corners[v], np.where(geo.valid[corners[v]], bc[v], 0.0)
+        t = np.flatnonzero(on)
+        cols[t], wts[t] = self._texels(tri[t], bc[t])
+        wts /= S[:, None]
+        keep = np.flatnonzero(wts.ravel() > 0)
+        a = alb.astype(np.float32)[keep // 4]
+        w = a * wts.ravel()[keep, None].astype(np.float32)
+        return rows[keep // 4], cols.ravel()[keep], w, w * a
 
     def _texels(self, tri, bc):
         """(cols (H, 4), weights (H, 4)) of hits at barycentric ``bc`` on light-mapped triangles ``tri``: the

@@ -1015,6 +1015,22 @@ class SeamTest(TexelBakeCase):
         return np.concatenate(out[0]), np.concatenate(out[1])
 
 
+class _patched:
+    """Set module attributes for a ``with`` block (restored after)."""
+
+    def __init__(self, module, **values):
+        self.module, self.values = module, values
+
+    def __enter__(self):
+        self.old = {k: getattr(self.module, k) for k in self.values}
+        for k, v in self.values.items():
+            setattr(self.module, k, v)
+
+    def __exit__(self, *exc):
+        for k, v in self.old.items():
+            setattr(self.module, k, v)
+
+
 def _run_bounces(bounce, T0, entries, bounces, nodes, smooth=None):
     steps = bounce.bounce_steps(T0, entries, bounces, smooth, nodes)
     while True:
@@ -1051,9 +1067,54 @@ class PatchBounceTest(unittest.TestCase):
             return f
         for bounces in (1, 2, 4):
             exact = _run_bounces(self.bounce, T0, entries, bounces, None, smooth("exact", bounces))
-            alone = _run_bounces(self.bounce, T0, entries, bounces, np.arange(300), smooth("alone", bounces))
-            np.testing.assert_allclose(alone, exact, rtol=0, atol=1e-6 * np.abs(exact).max())
-            np.testing.assert_allclose(moments["alone"], moments["exact"], rtol=1e-6)
+            for dense in (6000, 0):                        # the dense patches' system and the sparse one
+                with _patched(self.bounce, DENSE_NODES=dense):
+                    alone = _run_bounces(self.bounce, T0, entries, bounces, np.arange(300), smooth("alone", bounces))
+                np.testing.assert_allclose(alone, exact, rtol=0, atol=1e-6 * np.abs(exact).max())
+                np.testing.assert_allclose(moments["alone"], moments["exact"], rtol=1e-6)
+
+    def test_dense_last_bounce_per_entry(self):
+        """``bounce._gather_rows`` (the dense patched last bounce: rows in padded batches, threads, the patches'
+        part per piece of rows) against a sum over every entry, rows of different lengths, X per channel."""
+        rng = np.random.default_rng(4)
+        V, U, K = 200, 17, 6
+        lengths = rng.integers(1, 40, V)
+        lengths[rng.choice(V, 20, replace=False)] = 0               # rows without entries
+        rows = np.repeat(rng.permutation(V), lengths[rng.permutation(V)])   # one run per row, not sorted
+        cols = rng.integers(0, V, rows.size)
+        w, w2 = rng.uniform(0.0, 0.1, (rows.size, 3)), rng.uniform(0.0, 0.1, (rows.size, 3))
+        X, X2, Gu = rng.standard_normal((V, 3, K)), rng.uniform(0, 1, (V, 3)), rng.standard_normal((U, 3, K))
+        used = rng.integers(0, U, V)
+        want = np.zeros((V, 3, K))
+        np.add.at(want, rows, w[:, :, None] * (X[cols] + Gu[used[cols]]))
+        want_m = np.zeros((V, 3))
+        np.add.at(want_m, rows, w2 * X2[cols])
+        for batch, cells, threads in ((64, 1 << 21, 2), (7, 50, 3)):
+            with _patched(self.bounce, ROW_BATCH=batch, PATCH_CELLS=cells, THREADS=threads):
+                G, M = self.bounce._gather_rows(rows, cols, w, X, w2, X2, used, Gu)
+            np.testing.assert_allclose(G, want, rtol=0, atol=1e-5 * np.abs(want).max())
+            np.testing.assert_allclose(M, want_m, rtol=1e-5)
+        G1, _ = self.bounce._gather_rows(rows, cols, w, X[:, :1], None, None, used, Gu)      # one X for all channels
+        want1 = np.zeros((V, 3, K))
+        np.add.at(want1, rows, w[:, :, None] * (X[cols, :1] + Gu[used[cols]]))
+        np.testing.assert_allclose(G1, want1, rtol=0, atol=1e-5 * np.abs(want1).max())
+
+    def test_rows_in_several_runs_take_the_sparse_path(self):
+        """A row whose entries come in two runs (two entry lists) is gathered right (the sparse path)."""
+        rng = np.random.default_rng(5)
+        T0, entries = self.system(rng, 120, 10)
+        r, c, w, w2 = entries[0]
+        half = r.size // 2
+        split = [(r[:half], c[:half], w[:half], w2[:half]), (r[:half][::-1].copy(), c[half:2 * half], w[half:2 * half],
+                                                              w2[half:2 * half])]
+        self.assertFalse(self.bounce._one_run_per_row(np.concatenate([e[0] for e in split])))
+        nodes = np.arange(120) // 4
+        exact = _run_bounces(self.bounce, T0, split, 3, None)
+        with _patched(self.bounce, DENSE_NODES=0):
+            sparse = _run_bounces(self.bounce, T0, split, 3, nodes)
+        patched = _run_bounces(self.bounce, T0, split, 3, nodes)
+        np.testing.assert_allclose(patched, sparse, rtol=0, atol=1e-6 * np.abs(exact).max())
+        self.assertGreater(np.abs(patched - exact).max(), 1e-4)       # the patches were used
 
     def test_patches_exact_where_the_light_is_constant_per_patch(self):
         """Rows in patches, T0 the same over each patch and every row of a patch reading each patch with the same
@@ -1079,11 +1140,8 @@ class PatchBounceTest(unittest.TestCase):
             exact = _run_bounces(self.bounce, T0, entries, bounces, None)
             patched = _run_bounces(self.bounce, T0, entries, bounces, nodes)
             np.testing.assert_allclose(patched, exact, rtol=0, atol=1e-6 * np.abs(exact).max())
-            old, self.bounce.KEY_PIECE = self.bounce.KEY_PIECE, 997          # the patches' sums in pieces
-            try:
+            with _patched(self.bounce, KEY_PIECE=997, DENSE_NODES=0):    # sparse, the patches' sums in pieces
                 pieces = _run_bounces(self.bounce, T0, entries, bounces, nodes)
-            finally:
-                self.bounce.KEY_PIECE = old
             np.testing.assert_allclose(pieces, patched, rtol=0, atol=1e-6 * np.abs(exact).max())
         # A partition the light does not follow changes the result (the test can fail).
         other = _run_bounces(self.bounce, T0, entries, 3, np.arange(V) % P)
@@ -1159,8 +1217,17 @@ class TexelGatherTest(TexelBakeCase):
         rows = rng.integers(0, 5, len(k))                  # a few gathering rows
         S = rng.uniform(50.0, 100.0, len(k))
         r, c, w, _w2, *_ = gather(geo, rows, origins[k], dirs[k], tri, dist, S)
-        got = {(int(a), int(q)): w[i] for i, (a, q) in enumerate(zip(r, c)) if np.any(w[i] != 0)}
+        with _patched(self.lm, SPLIT_HITS=16):          # the hits in two threads
+            split = gather(geo, rows, origins[k], dirs[k], tri, dist, S)
+        np.testing.assert_array_equal(split[0], r)
+        np.testing.assert_array_equal(split[1], c)
+        np.testing.assert_array_equal(split[2], w)
+        np.testing.assert_array_equal(split[3], _w2)
+        got = {}
+        for i, (a, q) in enumerate(zip(r, c)):               # a (row, texel) pair may repeat: its weights add up
+            got[(int(a), int(q))] = got.get((int(a), int(q)), 0.0) + w[i].astype(np.float64)
         self.assertTrue(np.all(np.diff(r) >= 0))
+        self.assertTrue(np.all(w > 0))
         want, on_maps = {}, 0
         for i in range(len(k)):
             if np.dot(dirs[k[i]], geo.tri_normals[tri[i]]) >= 0:
