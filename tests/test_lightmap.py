@@ -618,24 +618,32 @@ class TexelVisibilityTest(TexelBakeCase):
         # A point-sampled texel (its centre only) would be 0 or 1 on the edge: far from the area mean there.
         self.assertGreater(np.abs(np.round(vis[edge]) - vis[edge]).mean(), 2 * err.mean())
 
-    def test_sun_disc_penumbra_vs_cycles(self):
-        """A Sky Texture sun 8 degrees wide (a penumbra wider than a texel) split out: its disc is the node's (radius
-        Sun Size / 2, Cycles' limb darkening 0.6), and the ground's sun light per texel (the bake's sun transfer x
-        flux) matches Cycles' (a Direct image bake with the disc on minus one with it off, 256 spp) far better than
-        a point sun with the same direction and flux does. (Measured against 512 spp: in the penumbra 7.9% with the
-        limb-darkened disc, 9.0% with a uniform one, 7.9% with 64 rays for every texel, 11.9% with 16.)"""
+    def sky_sun(self, size_deg):
+        """The world a Sky Texture with a sun ``size_deg`` wide, converted with its sun split out: (node, direction,
+        flux); the stored disc is the node's (radius Sun Size / 2, Cycles' limb darkening 0.6)."""
         b = sup.bpy()
         lighting = harness.addon_module('bake.lighting')
         world = b.data.worlds.new("sky")
         if b.app.version < (5, 0, 0):
             world.use_nodes = True
         sky = world.node_tree.nodes.new('ShaderNodeTexSky')
-        sky.sun_elevation, sky.sun_rotation, sky.sun_size = math.radians(50), math.radians(30), math.radians(8)
+        sky.sun_elevation, sky.sun_rotation, sky.sun_size = math.radians(50), math.radians(30), math.radians(size_deg)
         world.node_tree.links.new(sky.outputs[0], world.node_tree.nodes["Background"].inputs["Color"])
         self.scene.world = world
         self.assertEqual(b.ops.prt.world_to_sh(order=3, split_sun=True, force=True), {'FINISHED'})
         (d, flux), = lighting.scene_suns(self.scene)
-        np.testing.assert_allclose(lighting.sun_discs(self.scene), [[math.radians(4.0), 0.6]], rtol=1e-6)
+        np.testing.assert_allclose(lighting.sun_discs(self.scene), [[math.radians(size_deg / 2), 0.6]], rtol=1e-6)
+        return sky, d, flux
+
+    def test_sun_disc_penumbra_vs_cycles(self):
+        """A Sky Texture sun 8 degrees wide (a penumbra wider than a texel) split out: the ground's sun light per
+        texel (the bake's sun transfer x flux) matches Cycles' (a Direct image bake with the disc on minus one with it
+        off, 256 spp) far better than a point sun with the same direction and flux does. (With a uniform disc instead
+        of the limb-darkened one, and with 16 rays for every texel instead of up to 64, the penumbra's error against
+        512 spp was 1.1x and 1.5x.)"""
+        b = sup.bpy()
+        lighting = harness.addon_module('bake.lighting')
+        sky, d, flux = self.sky_sun(8.0)
         R = 40
         ref = cycles_image_bake(self.ground, R, samples=256)
         sky.sun_disc = False
@@ -662,6 +670,38 @@ class TexelVisibilityTest(TexelBakeCase):
         self.assertLess(e_disc, 0.7 * e_point)
         np.testing.assert_allclose(np.median(disc[~part & (ref @ np.ones(3) > 0.5 * full.sum())], axis=0), full,
                                    rtol=1e-4)                         # lit texels: the whole sun
+
+    def test_sun_disc_penumbra_per_vertex_vs_cycles(self):
+        """The same 8-degree sun over a 41 x 41-vertex grid baked to vertices: each vertex's sun light against a
+        Cycles vertex bake (disc on minus off) is far closer than a point sun's in the penumbra."""
+        b = sup.bpy()
+        lighting = harness.addon_module('bake.lighting')
+        b.data.objects.remove(self.ground)
+        b.ops.mesh.primitive_grid_add(x_subdivisions=40, y_subdivisions=40, size=4.0)
+        grid = b.context.active_object
+        grid.data.materials.append(self.mat)
+        sky, d, flux = self.sky_sun(8.0)
+        ref = sup.cycles_bake(grid, 256)
+        sky.sun_disc = False
+        ref = ref - sup.cycles_bake(grid, 256)
+        sky.sun_disc = True
+        store = harness.addon_module('bake.storage')
+
+        def sun_light():
+            self.bake([grid], target='VERTICES', order=3, samples=16)
+            return store.read_sun_transfer(grid.data)[0][:, :1].astype(np.float64) * flux[None, :]
+
+        disc = sun_light()
+        lighting.store_suns(self.scene, [(d, flux)])
+        point = sun_light()
+        full = (max(d[2], 0.0) / math.pi * flux).sum()
+        part = (ref.sum(axis=1) > 0.1 * full) & (ref.sum(axis=1) < 0.9 * full)
+        p_disc, p_point = sup.rel_rms(disc[part], ref[part]), sup.rel_rms(point[part], ref[part])
+        print(f"\nsun light per vertex vs Cycles (41 x 41 grid, 8-degree sun, {part.sum()} penumbra vertices): disc "
+              f"{100 * p_disc:.2f}%, point {100 * p_point:.2f}%")
+        self.assertGreater(part.sum(), 20)
+        self.assertLess(p_disc, 0.5 * p_point)
+        self.assertLess(sup.rel_rms(disc, ref), 0.7 * sup.rel_rms(point, ref))
 
     def test_wall_on_the_ground_backfaces_filled(self):
         import bmesh
