@@ -86,7 +86,7 @@ def convert_auto(scene, budget=DEFAULT_BUDGET, split_sun=False, max_order=REFERE
         found = []
         rest, _w = world.project_source(scene, source, ref, rw, rs, progress, suns=found)
         if found:
-            total = rest + sum(sh.sun_coefficients(d, f, ref) for d, f, _r in found)
+            total = rest + sum(sh.sun_coefficients(d, f, ref) for d, f, _disc in found)
             e_split = _errors(rest, total, orders)
             if order is not None:
                 n_p = n_s = int(order) - 1
@@ -108,7 +108,7 @@ def convert_auto(scene, budget=DEFAULT_BUDGET, split_sun=False, max_order=REFERE
     if not ok.size:
         warnings.append(f"no order up to {max_order} meets the {budget:g}% budget: order {order} "
                         f"({100 * errs[i]:.2f}%)")
-    total_coeffs = coeffs + sum(sh.sun_coefficients(d, f, ref) for d, f, _r in suns) if suns else coeffs
+    total_coeffs = coeffs + sum(sh.sun_coefficients(d, f, ref) for d, f, _disc in suns) if suns else coeffs
     conv = AutoConversion(order=order, predicted=float(errs[i]), predicted_plain=float(e_plain[i]), suns=suns,
                           warnings=warnings, source=source, budget=budget,
                           coeffs=np.asarray(coeffs[:order * order], dtype=np.float64),
@@ -203,7 +203,7 @@ def _key_lighting(scene, key, split):
     if not suns:
         return rest, None, warnings
     R, k = lighting.rotation_matrix(scene), lighting.strength(scene)
-    return rest, rest + sum(sh.sun_coefficients(R @ d, k * f, REFERENCE_ORDER) for d, f, _r in suns), warnings
+    return rest, rest + sum(sh.sun_coefficients(R @ d, k * f, REFERENCE_ORDER) for d, f, _disc in suns), warnings
 
 
 def key_order(scene, budget=DEFAULT_BUDGET, max_order=REFERENCE_ORDER, split=False):

@@ -23,7 +23,9 @@ keyframes: the lighting of an animated (daytime) group at a frame is ``daytime.c
 Split suns (``world_to_sh(split_sun=True)``, see ``sh.sun``): the record's ``suns``, flat [dx, dy, dz, r, g, b] per
 sun (unrotated direction, RGB flux), read rotated and scaled like the coefficients by :func:`scene_suns`, and
 ``sun_discs``, flat [radius, limb] per sun: the angular radius in radians of its disc and its limb darkening
-coefficient (:func:`sun_discs`: the disc a bake casts its sun rays over; missing in older files: 0, a point sun). They are replaced (or removed) by every :func:`store`. The full lighting is then SH + sum of flux * max(n.s, 0) V_s / pi.
+coefficient (:func:`sun_discs`: the disc a bake casts its sun rays over; missing in older files: 0, a point sun).
+They are replaced (or removed) by every :func:`store`. The full lighting is then SH + sum of flux * max(n.s, 0) V_s /
+pi.
 """
 
 import numpy as np

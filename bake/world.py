@@ -446,8 +446,8 @@ def _render(scene, setup_camera, width, height, samples):
 # Sky Texture suns
 
 SUN_SKY_TYPES = {'NISHITA', 'SINGLE_SCATTERING', 'MULTIPLE_SCATTERING'}
-SKY_LIMB = 0.6            # Cycles' limb darkening of a Sky Texture's sun disc: radiance 1 - 0.6 (1 - cos), cos of
-                          # the angle from the limb (svm_sky.h, every sky type with a disc)
+SKY_LIMB = 0.6            # Cycles' limb darkening of a Sky Texture's sun disc (svm_sky.h, every sky type with one):
+                          # radiance 1 - 0.6 (1 - sqrt(1 - (theta / radius)^2)), theta from the disc's centre
 
 
 def sky_sun_direction(node):
@@ -507,8 +507,7 @@ def project_source(scene, source, order, render_width=512, render_samples=32, pr
     ``suns``: a list to split suns out into instead of projecting them: an image's dominant sun (``sh.detect_sun``,
     removed from the pixels) and a Sky Texture's measured sun are appended as (world direction (3,), RGB flux (3,),
     disc (angular radius, limb darkening): a Sky Texture's (Sun Size / 2, ``SKY_LIMB``), an image sun's
-    (``sh.Sun.radius``, 0)) and
-    left out of the coefficients. None (default): everything is projected.
+    (``sh.Sun.radius``, 0)) and left out of the coefficients. None (default): everything is projected.
     """
     warnings = []
     if source.kind == 'COLOR':
