@@ -211,7 +211,8 @@ def _add_rows(out, idx, values):
 def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None):
     """The bounces over every scene vertex (a generator yielding ``(b, bounces)`` after bounce b): Tall0 (V, K)
     bounce-0 transfer, or (V, 3, K) per channel (an emission column), ``entries`` the list of :func:`gather_entries`
-    results. Returns X (V, 3, K).
+    results (or ``lightmap.TexelGather``'s: each row's entries contiguous, a (row, col) pair may repeat: summed).
+    Returns X (V, 3, K).
 
     ``smooth(b, G, M)``, if given, replaces bounce b's gathered part G (V, 3, K) before it is added (X_b = X0 + G):
     M (V, 3) is its second moment per channel, sum over entries of w2 |X_{b-1}(q)|^2 (over the K columns), an upper
@@ -345,4 +346,4 @@ def _padded(starts, lengths, cols, w, V):
     j = np.arange(L)
     ok = j[None, :] < lengths[:, None]
     e = np.where(ok, starts[:, None] + j[None, :], 0)
-    return np.where(ok, cols[e], V), np.where(ok[:, :, None], w[e], 0.0).astype(np.float32), ok, e
+    return np.where(ok, cols[e], V), np.where(ok[:, :, None], w[e], 0.0).astype(np.float32, copy=False), ok, e

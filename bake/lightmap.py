@@ -13,7 +13,8 @@ vertices would carry none of the shadows on it, and the light it reflects (onto 
 would be too bright where it lies in shadow. Hits on other objects gather from their vertex transfer. The light
 bounced more than once is smooth: the bounces before the last gather it per patch of texels (:meth:`TexelGather.nodes`,
 ``bounce.bounce_steps``), so that a bake gathers over every texel's full entries once, not once per bounce (the
-room's 44,000 texels and 33 M entries: ~4x less work); the light bounced once stays per texel.
+room's 44,000 texels and 42 M entries: ~4x less work); the light bounced once stays per texel. The entries are
+not merged per (row, texel) pair (up to four per hit: a sort of them all cost more than the repeats do).
 
 Texels whose rays start inside other geometry (the ground under a wall) see the back of faces: a texel where more
 than ``BACKFACE_LIMIT`` of its rays hit back faces is invalid, like a game lightmapper's back-face test, and is filled
