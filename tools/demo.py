@@ -111,7 +111,7 @@ def add_time_keys(scene):
         k.sun_elevation, k.sun_rotation, k.strength = math.radians(elevation), math.radians(rotation), strength
 
 
-def main(argv):
+def parse_args(argv):
     ap = argparse.ArgumentParser(description="PRT Bake demo")
     ap.add_argument("--output", default=os.path.join(os.getcwd(), "prt_demo"), help="folder for the .blend and PNGs")
     ap.add_argument("--samples", type=int, default=256, help="rays per vertex (the most, adaptive)")
@@ -121,20 +121,18 @@ def main(argv):
     ap.add_argument("--frames", type=int, default=6, help="frames in the strip of the day")
     ap.add_argument("--reference-samples", type=int, default=64, help="Cycles samples of the path-traced reference")
     ap.add_argument("--quick", action="store_true", help="a lighter scene and smaller renders (CI smoke run)")
-    args = ap.parse_args(argv)
-    os.makedirs(args.output, exist_ok=True)
-    t = Timer()
-    harness.ensure_addon()
-    import bpy
-    scene = harness.reset(automatic=True)       # the panel's defaults (Target Auto, Texels per Metre)
-    print(f"PRT Bake demo on Blender {bpy.app.version_string}\n")
+    return ap.parse_args(argv)
+
+
+def build_and_bake(bpy, scene, args, t):
+    """The room, keyed through the day and baked once with the automatic settings: (the light-mapped objects' names,
+    the floor's bake metadata)."""
     with t("build the room"):
         rm = room.build(args.quick)
         room.add_camera(scene)
         room.sky_world(scene, *room.DAY[0][2:4])
-    s = scene.prt
     if args.quick:
-        s.bake_texel_density = QUICK_DENSITY
+        scene.prt.bake_texel_density = QUICK_DENSITY
     scene.render.engine = 'CYCLES'              # the renders below: the automatic order fits Cycles
     with t("key a day of sun positions (" + ", ".join(d[0] for d in room.DAY) + ")"):
         add_time_keys(scene)
@@ -149,8 +147,13 @@ def main(argv):
     lm = harness.addon_module("bake.lightmap")
     mapped = [o.name for o in rm.objects if lm.is_baked(o.data)]
     meta = lm.read_transfer(rm.floor.data)[1] if lm.is_baked(rm.floor.data) else rm.floor.data.get("prt")
-    print(f"[demo] light maps ({s.bake_texel_density:g} texels per metre): {', '.join(mapped) or 'none'}; vertices: "
-          f"{', '.join(o.name for o in rm.objects if o.name not in mapped) or 'none'}")
+    print(f"[demo] light maps ({scene.prt.bake_texel_density:g} texels per metre): {', '.join(mapped) or 'none'}; "
+          f"vertices: {', '.join(o.name for o in rm.objects if o.name not in mapped) or 'none'}")
+    return mapped, meta
+
+
+def shade_relight_save(bpy, scene, output, t):
+    """PRT shading, the day relit frame by frame, the .blend saved: its path."""
     with t("set up PRT shading (diffuse)"):
         bpy.ops.prt.setup_shading(glossy=False)
     first, last = room.DAY[0][1], room.DAY[-1][1]
@@ -159,12 +162,17 @@ def main(argv):
         for f in np.linspace(first, last, 24):
             scene.frame_set(int(f))
             bpy.ops.prt.apply_lighting()
-    blend = os.path.join(args.output, "prt_demo.blend")
+    blend = os.path.join(output, "prt_demo.blend")
     with t("save .blend"):
         scene.frame_set(first)
         bpy.ops.wm.save_as_mainfile(filepath=blend, copy=True)
-    w, h = (320, 180) if args.quick else (640, 360)
-    frames = [int(round(f)) for f in np.linspace(first, last, args.frames)]
+    return blend
+
+
+def render_strip(bpy, scene, args, size, t):
+    """The day in ``args.frames`` PRT renders, saved side by side: the PNG's path."""
+    w, h = size
+    frames = [int(round(f)) for f in np.linspace(room.DAY[0][1], room.DAY[-1][1], args.frames)]
     strip, titles = [], []
     with t(f"render {len(frames)} frames of the day ({w}x{h}, PRT shading)"):
         for f in frames:
@@ -174,7 +182,14 @@ def main(argv):
             titles.append(f"frame {f} ({sec:.1f} s)")
     png = os.path.join(args.output, "prt_demo_strip.png")
     save_figure(png, strip, titles, columns=3, suptitle="PRT Bake: a day in the room, relit from one bake")
+    return png
+
+
+def render_comparison(bpy, scene, args, size, t):
+    """PRT against Cycles path tracing the real materials at the afternoon key, saved side by side: (the PNG's
+    path, a line saying the error and both times)."""
     name, frame, elevation, rotation, strength = room.DAY[2]
+    w, h = size
     with t(f"render PRT and path-traced Cycles at '{name}' (frame {frame})"):
         scene.frame_set(frame)
         prt_px, prt_s = render(bpy, scene, w, h, COMPARE_SAMPLES, prt=True)
@@ -182,21 +197,37 @@ def main(argv):
         room.sky_world(scene, elevation, rotation, strength)
         ref_px, ref_s = render(bpy, scene, w, h, args.reference_samples, prt=False)
     err, shown = rel_rms(prt_px, ref_px), rel_rms(prt_px, ref_px, display=True)
-    cmp_png = os.path.join(args.output, "prt_demo_vs_cycles.png")
+    png = os.path.join(args.output, "prt_demo_vs_cycles.png")
     bake_s = dict(t.rows)[[k for k, _ in t.rows if k.startswith("bake")][0]]
-    save_figure(cmp_png, [to_srgb(prt_px, EXPOSURE), to_srgb(ref_px, EXPOSURE)],
+    save_figure(png, [to_srgb(prt_px, EXPOSURE), to_srgb(ref_px, EXPOSURE)],
                 [f"PRT (render {prt_s:.1f} s; bake once {bake_s:.0f} s)",
                  f"Cycles path traced, {args.reference_samples} spp + denoise ({ref_s:.0f} s)"], columns=2,
                 suptitle=f"'{name}': relative RMS error of PRT against Cycles {100 * err:.1f}% in linear light, "
                 f"{100 * shown:.1f}% as shown")
+    return png, (f"PRT vs Cycles at '{name}': relative RMS {100 * err:.1f}% in linear light, {100 * shown:.1f}% of "
+                 f"the pictures as shown (PRT render {prt_s:.1f} s, Cycles {ref_s:.1f} s)")
+
+
+def main(argv):
+    args = parse_args(argv)
+    os.makedirs(args.output, exist_ok=True)
+    t = Timer()
+    harness.ensure_addon()
+    import bpy
+    scene = harness.reset(automatic=True)       # the panel's defaults (Target Auto, Texels per Metre)
+    print(f"PRT Bake demo on Blender {bpy.app.version_string}\n")
+    mapped, meta = build_and_bake(bpy, scene, args, t)
+    blend = shade_relight_save(bpy, scene, args.output, t)
+    size = (320, 180) if args.quick else (640, 360)
+    png = render_strip(bpy, scene, args, size, t)
+    cmp_png, verdict = render_comparison(bpy, scene, args, size, t)
     print("\n| step | seconds |\n|---|---|")
     for label, dt in t.rows:
         print(f"| {label} | {dt:.2f} |")
     if meta is not None:
         print(f"\nbake: order {meta.get('order')}, {meta.get('suns', 0)} split suns; light maps: "
               f"{', '.join(mapped) or 'none'}")
-    print(f"PRT vs Cycles at '{name}': relative RMS {100 * err:.1f}% in linear light, {100 * shown:.1f}% of the "
-          f"pictures as shown (PRT render {prt_s:.1f} s, Cycles {ref_s:.1f} s)")
+    print(verdict)
     print(f"\nwrote {blend}\nwrote {png}\nwrote {cmp_png}")
 
 
