@@ -42,6 +42,7 @@ INV_PI = 1.0 / math.pi
 TEXEL_SEED_SUFFIX = " texels"
 SUN_RAYS = 64         # rays at most per sample and sun over a sun's disc and a texel's footprint
 SUN_FIRST = 16        # the first of them: samples whose first rays agree (all blocked or all free) stop there
+CORNER_SHARE = 2      # a vertex's corner samples (about 4-6) share its sun rays: each casts half as many as a texel
 R2 = np.array([0.7548776662466927, 0.5698402909980532])   # the 2D Kronecker (R2) sequence's steps
 R2_RETRY = np.array([0.6180339887498949, 0.4142135623730950])    # another irrational step: a footprint point's retry
 TEXEL_JITTER = 0.5    # texels: the width of the box Cycles' image bake jitters its samples over (see below)
@@ -332,13 +333,25 @@ def _sun_visibility(job, origins, nrm, smp, seed, acc):
         if not lit.size:
             continue
         if job.sun_discs[s, 0] > 0 or fp is not None:
-            jitter = [object_scrambles(job.settings.seed, f"{name} sun {s} {what}", rows.start, len(nrm))[0][lit]
-                      for what in ("origin", "direction")]
-            terms[lit, s] *= _escaped(job, s, lit, origins, fp, jitter, acc)
+            terms[lit, s] *= _escaped(job, s, lit, origins, fp, _sun_jitter(job, smp, rows, f"{name} sun {s}", lit),
+                                      acc)
         else:
             d = np.broadcast_to(job.sun_dirs[s], (lit.size, 3))
             terms[lit[_blocked(job, lit, origins[lit], d, acc)], s] = 0.0
     return terms
+
+
+def _sun_jitter(job, smp, rows, name, lit):
+    """The sun rays' scrambles of the chunk's samples ``lit``: (footprint shifts (n, 2) uint32 per sample, disc
+    shifts (n, 2) uint32 per element, each sample's corner ordinal in its element (n,), its element's samples
+    (n,)): an element's samples take consecutive stretches of one sequence over the disc, so its rays together
+    stay stratified."""
+    elem = smp.element[rows][lit]
+    e0 = int(elem.min())
+    first = np.searchsorted(smp.element, elem)
+    return (object_scrambles(job.settings.seed, f"{name} origin", rows.start, rows.stop - rows.start)[0][lit],
+            object_scrambles(job.settings.seed, f"{name} direction", e0, int(elem.max()) - e0 + 1)[0][elem - e0],
+            np.arange(rows.start, rows.stop)[lit] - first, smp.counts[elem])
 
 
 def _blocked(job, rs, o, d, acc):
@@ -354,16 +367,22 @@ def _blocked(job, rs, o, d, acc):
 def _escaped(job, s, lit, origins, fp, jitter, acc):
     """(lit,) the fraction of ``SUN_RAYS`` rays toward sun ``s``'s disc (from over each texel's footprint) that
     escape; a sample whose first ``SUN_FIRST`` rays all agree keeps their answer (fully lit or shadowed: the
-    penumbra's samples cast the rest). Measured on an 8-degree sun's penumbra per texel against Cycles: 4 rays
-    first, then 16: 1.4x the error of 16 for every texel; 16 for every texel: 1.5x the error of 64."""
+    penumbra's samples cast the rest). A vertex's corner samples cast ``CORNER_SHARE`` times fewer each (the vertex
+    averages them, one stratified sequence: ``_sun_jitter``). Measured on an 8-degree sun's penumbra against Cycles:
+    per texel, 4 rays first, then 16: 1.4x the error of 16 for every texel; 16 for every texel: 1.5x the error of 64.
+    Per vertex (4 corners), a share of 1 / 2 / 4: 1.9% / 3.4% / 7.9% (a point sun 49%), and a 73k-vertex shadowed
+    bake under sunrise.exr's 0.52-degree sun 1.30x / 1.17x / 1.08x the point sun's time."""
     blocked, cast = np.zeros(lit.size), np.zeros(lit.size)
     todo = np.arange(lit.size)
-    for a, b in ((0, SUN_FIRST), (SUN_FIRST, SUN_RAYS)):
+    first, most = (SUN_FIRST, SUN_RAYS) if fp is not None else (SUN_FIRST // CORNER_SHARE, SUN_RAYS // CORNER_SHARE)
+    for a, b in ((0, first), (first, most)):
         rs = np.repeat(lit[todo], b - a)
         o = origins[rs]
         if fp is not None:
             o = o + _footprint_offsets(fp, lit[todo], jitter[0][todo], a, b).reshape(-1, 3)
-        xi = (jitter[1][todo, None, :] / 2.0 ** 32 + np.arange(a, b)[None, :, None] * R2) % 1.0
+        c, nc = jitter[2][todo, None], jitter[3][todo, None]
+        k = np.where(a == 0, c * first, nc * first + c * (most - first) - first) + np.arange(a, b)[None, :]
+        xi = (jitter[1][todo, None, :] / 2.0 ** 32 + k[:, :, None] * R2) % 1.0
         d = sh.disc_directions(job.sun_dirs[s], *job.sun_discs[s], xi.reshape(-1, 2))
         hits = _blocked(job, rs, o, d, acc).reshape(todo.size, b - a).sum(axis=1)
         blocked[todo] += hits
