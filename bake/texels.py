@@ -211,43 +211,63 @@ def uv_problems(uv, area3d=None):
 _NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
 
 
-def _dilate_pass(img, known):
-    """One pass: every unknown texel with known 8-neighbours gets their mean. Returns the newly known mask."""
-    R = known.shape[0]
-    acc = np.zeros_like(img)
-    cnt = np.zeros(known.shape, dtype=np.float64)
-    kf = known.astype(np.float64)
+def _frontier(kn, free):
+    """Flat indices (into the padded grid) of the unknown texels with a known 8-neighbour: ``kn`` / ``free`` (P, P)
+    bool, the known texels and the unknown ones inside the image (the one-texel padding is neither)."""
+    near = np.zeros_like(kn)
+    near[1:-1, 1:-1] = (kn[:-2, :-2] | kn[:-2, 1:-1] | kn[:-2, 2:] | kn[1:-1, :-2] | kn[1:-1, 2:]
+                        | kn[2:, :-2] | kn[2:, 1:-1] | kn[2:, 2:])
+    return np.flatnonzero(near & free)
+
+
+def _dilate_pass(img, kn, free):
+    """One pass over the padded grid (img (P * P, C), kn / free (P, P) bool, updated in place): every unknown texel
+    with known 8-neighbours gets their mean, summed in ``_NEIGHBOURS`` order (unknown ones add 0). Returns how
+    many texels it filled."""
+    idx = _frontier(kn, free)
+    if not idx.size:
+        return 0
+    P = kn.shape[0]
+    kf = kn.ravel().astype(np.float64)
+    acc = np.zeros((idx.size, img.shape[1]))
+    cnt = np.zeros(idx.size)
     for dy, dx in _NEIGHBOURS:
-        ys, yd = slice(max(dy, 0), R + min(dy, 0)), slice(max(-dy, 0), R + min(-dy, 0))
-        xs, xd = slice(max(dx, 0), R + min(dx, 0)), slice(max(-dx, 0), R + min(-dx, 0))
-        acc[yd, xd] += img[ys, xs] * kf[ys, xs, None]
-        cnt[yd, xd] += kf[ys, xs]
-    new = (~known) & (cnt > 0)
-    img[new] = acc[new] / cnt[new, None]
-    return new
+        nb = idx + (dy * P + dx)
+        acc += img[nb] * kf[nb, None]
+        cnt += kf[nb]
+    img[idx] = acc / cnt[:, None]
+    kn.ravel()[idx] = True
+    free.ravel()[idx] = False
+    return idx.size
 
 
 def dilate(values, known, margin=DEFAULT_MARGIN, need=None):
     """Fill unknown texels from known neighbours: ``values`` (R * R, C), ``known`` (R * R,) bool.
 
     Passes of 8-neighbour averaging grow the known region by one texel each, ``margin`` passes at least and more until
-    every texel of ``need`` (R * R,) bool (invalid texels inside islands) is filled. Returns (values, known) copies.
+    every texel of ``need`` (R * R,) bool (invalid texels inside islands) is filled. A pass computes only the texels
+    it fills (the unknown ones next to known ones). Returns (values, known) copies.
     """
     R = int(round(np.sqrt(len(known))))
-    img = np.array(values, dtype=np.float64).reshape(R, R, -1)
-    kn = np.array(known, dtype=bool).reshape(R, R)
+    C = np.asarray(values).reshape(R * R, -1).shape[1]
+    img = np.zeros((R + 2, R + 2, C))
+    img[1:-1, 1:-1] = np.asarray(values, dtype=np.float64).reshape(R, R, C)
+    kn = np.zeros((R + 2, R + 2), dtype=bool)
+    kn[1:-1, 1:-1] = np.asarray(known, dtype=bool).reshape(R, R)
     img[~kn] = 0.0
+    free = np.zeros_like(kn)
+    free[1:-1, 1:-1] = ~kn[1:-1, 1:-1]
+    img = img.reshape(-1, C)
     need = None if need is None else np.asarray(need, dtype=bool).reshape(R, R)
     passes = 0
-    while kn.any() and not kn.all():
-        if passes >= margin and (need is None or kn[need].all()):
+    while kn.any() and free.any():
+        if passes >= margin and (need is None or kn[1:-1, 1:-1][need].all()):
             break
-        new = _dilate_pass(img, kn)
-        if not new.any():
+        if not _dilate_pass(img, kn, free):
             break
-        kn |= new
         passes += 1
-    return img.reshape(R * R, -1), kn.ravel()
+    out = img.reshape(R + 2, R + 2, C)[1:-1, 1:-1].reshape(R * R, C)
+    return np.ascontiguousarray(out), kn[1:-1, 1:-1].ravel()
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -147,6 +147,34 @@ class DilationTest(unittest.TestCase):
         np.testing.assert_allclose(out[kn.ravel()], np.tile([3.0, -2.0], (64, 1)))   # a constant stays constant
         np.testing.assert_array_equal(out[~kn.ravel()], 0.0)
 
+    def test_passes_against_a_per_texel_loop(self):
+        """Islands touching the image's edges, random values: every pass's fill is the mean of the texel's known
+        8-neighbours (computed here texel by texel), and only the texels next to known ones are filled."""
+        R, C, margin = 11, 3, 3
+        rng = np.random.default_rng(5)
+        known = rng.random((R, R)) < 0.08
+        known[0, :3] = known[-1, -2:] = True
+        vals = rng.normal(size=(R * R, C))
+        out, kn = texels().dilate(vals, known.ravel(), margin=margin)
+        img = np.where(known[..., None], vals.reshape(R, R, C), 0.0)
+        kref = known.copy()
+        for _ in range(margin):
+            grown = kref.copy()
+            nxt = img.copy()
+            for y in range(R):
+                for x in range(R):
+                    if kref[y, x]:
+                        continue
+                    nb = [(j, i) for j in range(y - 1, y + 2) for i in range(x - 1, x + 2)
+                          if 0 <= j < R and 0 <= i < R and kref[j, i]]
+                    if nb:
+                        nxt[y, x] = np.mean([img[j, i] for j, i in nb], axis=0)
+                        grown[y, x] = True
+            img, kref = nxt, grown
+        np.testing.assert_array_equal(kn, kref.ravel())
+        self.assertFalse(kref.all())                 # the margin stopped it before the map filled
+        np.testing.assert_allclose(out, img.reshape(R * R, C), rtol=1e-12, atol=1e-12)
+
     def test_invalid_texels_filled_from_neighbours(self):
         R = 16
         known = np.ones((R, R), bool)
