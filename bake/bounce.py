@@ -46,10 +46,10 @@ def _barycentric(p, a, b, c):
 
 def _hit_points(geo, origins, dirs, tri, dist):
     """(corners (H, 3) global vertex indices, barycentric coordinates (H, 3)) of the hit points."""
-    corners = geo.triangles[tri]
+    corners = geo.triangles.take(tri, axis=0)
     p = origins + dirs * dist[:, None]
     P = geo.positions
-    return corners, _barycentric(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
+    return corners, _barycentric(p, *(P.take(corners[:, i], axis=0) for i in range(3)))
 
 
 def _emitted(geo, rows, origins, dirs, tri, dist, S):
@@ -74,14 +74,14 @@ def gather_entries(geo, rows, origins, dirs, tri, dist, S):
     """
     S = np.broadcast_to(np.asarray(S, dtype=np.float64), rows.shape)
     emitted = _emitted(geo, rows, origins, dirs, tri, dist, S)
-    front = np.einsum("ij,ij->i", dirs, geo.tri_normals[tri]) < 0
+    front = np.einsum("ij,ij->i", dirs, geo.tri_normals.take(tri, axis=0)) < 0
     S = S[front]
     rows, origins, dirs, tri, dist = rows[front], origins[front], dirs[front], tri[front], dist[front]
     if rows.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), *emitted
     corners, bc = _hit_points(geo, origins, dirs, tri, dist)
     hit_albedo = geo.hit_albedo(tri, bc)               # albedo at the hit point (per corner, interpolated)
-    valid = geo.valid[corners]
+    valid = geo.valid.take(corners)
     bc = np.where(valid, bc, 0.0)                      # vertices without a normal carry no transfer
     key = (np.repeat(rows, 3) * np.int64(geo.vertex_count) + corners.ravel())
     w, w2, uniq = entry_weights(key, np.repeat(hit_albedo, 3, axis=0), (bc / S[:, None]).ravel())
@@ -122,19 +122,19 @@ def _gather(rows, cols, w, X, w2=None, X2=None, dtype=np.float64, chunk=ENTRY_CH
         r, c = rows[s:s + chunk], cols[s:s + chunk]
         starts = np.flatnonzero(np.concatenate(([True], r[1:] != r[:-1])))
         u = r[starts]
-        x = Xt[0][c] if C == 1 else None                  # one gather for the three channels
+        x = Xt[0].take(c, axis=0) if C == 1 else None                  # one gather for the three channels
         n = nodes[c] if patches is not None else None
         for ch in range(3):
-            xc = x if x is not None else Xt[ch][c]
+            xc = x if x is not None else Xt[ch].take(c, axis=0)
             if n is not None:
-                v = Gt[ch][n]
+                v = Gt[ch].take(n, axis=0)
                 v += xc
                 v *= wt[ch, s:s + chunk, None]
             else:
                 v = xc * wt[ch, s:s + chunk, None]
             G[ch, u] += np.add.reduceat(v, starts, axis=0)
         if M is not None:
-            M[u] += np.add.reduceat(w2[s:s + chunk] * X2[c], starts, axis=0)
+            M[u] += np.add.reduceat(w2[s:s + chunk] * X2.take(c, axis=0), starts, axis=0)
     return G.transpose(1, 0, 2), M
 
 
@@ -311,11 +311,11 @@ def _gather_rows(rows, cols, w, X, w2, X2, used, Gu):
     def batch(s):
         pick = order[s:s + ROW_BATCH]
         u, q, we, ok, e = rows[starts[pick]], *_padded(starts[pick], lengths[pick], cols, w, V)
-        Y = Xz[0][q] if C == 1 else None                        # one gather for the three channels
+        Y = Xz[0].take(q, axis=0) if C == 1 else None                        # one gather for the three channels
         for ch in range(3):
-            G[u, ch] = np.einsum("blk,bl->bk", Xz[ch][q] if Y is None else Y, we[:, :, ch])
+            G[u, ch] = np.einsum("blk,bl->bk", Xz[ch].take(q, axis=0) if Y is None else Y, we[:, :, ch])
         if M is not None:
-            M[u] = np.einsum("blc,blc->bc", np.where(ok[:, :, None], w2[e], 0.0), X2z[q])
+            M[u] = np.einsum("blc,blc->bc", np.where(ok[:, :, None], w2.take(e, axis=0), 0.0), X2z.take(q, axis=0))
     with ThreadPoolExecutor(THREADS) as pool:
         list(pool.map(batch, range(0, len(order), ROW_BATCH)))
     _add_patches(G, rows, cols, w, starts, used, Gu)
@@ -346,4 +346,4 @@ def _padded(starts, lengths, cols, w, V):
     j = np.arange(L)
     ok = j[None, :] < lengths[:, None]
     e = np.where(ok, starts[:, None] + j[None, :], 0)
-    return np.where(ok, cols[e], V), np.where(ok[:, :, None], w[e], 0.0).astype(np.float32, copy=False), ok, e
+    return np.where(ok, cols[e], V), np.where(ok[:, :, None], w.take(e, axis=0), 0.0).astype(np.float32, copy=False), ok, e

@@ -146,10 +146,11 @@ class TexelGather:
         """(rows, cols, w (E, 3) float32, w2 (E, 3) float32) of :meth:`__call__` (``S`` one value per hit): up to
         four entries per front-face hit (its texels, or its triangle's corners), the hits in row order (each row's
         entries one run); a (row, col) pair may repeat (the bounces sum them)."""
-        front = np.flatnonzero(np.einsum("ij,ij->i", dirs, geo.tri_normals[tri]) < 0)  # back faces gather nothing
+        front = np.flatnonzero(np.einsum("ij,ij->i", dirs, geo.tri_normals.take(tri, axis=0)) < 0)  # back faces gather nothing
         front = front[np.argsort(rows[front], kind="stable")]
         rows, tri, S = rows[front], tri[front], S[front]
-        corners, bc = bounce._hit_points(geo, origins[front], dirs[front], tri, dist[front])
+        corners, bc = bounce._hit_points(geo, origins.take(front, axis=0), dirs.take(front, axis=0), tri,
+                                         dist[front])
         alb = geo.hit_albedo(tri, bc)                        # (H, 3)
         on = self.owner[tri] >= 0
         cols, wts = np.zeros((len(tri), 4), dtype=np.int64), np.zeros((len(tri), 4))
@@ -167,7 +168,7 @@ class TexelGather:
         """(cols (H, 4), weights (H, 4)) of hits at barycentric ``bc`` on light-mapped triangles ``tri``: the
         bilinear weights of the four texels around the hit's UV, over those with a sample, normalized."""
         R = self.tri_res[tri]
-        uv = np.einsum("hk,hkj->hj", bc, self.tri_uv[tri])
+        uv = np.einsum("hk,hkj->hj", bc, self.tri_uv.take(tri, axis=0))
         xy = uv * R[:, None] - 0.5                         # texel centres at integer coordinates
         i0 = np.floor(xy).astype(np.int64)
         f = xy - i0

@@ -213,11 +213,11 @@ class SceneGeometry:
 
     def hit_albedo(self, tri, bc):
         """Bounce albedo (H, 3) at hit points: barycentric ``bc`` (H, 3) over triangle ``tri``'s corner albedo."""
-        return np.einsum("hk,hkc->hc", bc, self.corner_albedo[tri])
+        return np.einsum("hk,hkc->hc", bc, self.corner_albedo.take(tri, axis=0))
 
     def hit_emission(self, tri, bc):
         """Emitted radiance (H, 3) at hit points (as :meth:`hit_albedo`); requires ``corner_emission``."""
-        return np.einsum("hk,hkc->hc", bc, self.corner_emission[tri])
+        return np.einsum("hk,hkc->hc", bc, self.corner_emission.take(tri, axis=0))
 
     def index_of(self, name):
         for i, o in enumerate(self.objects):
