@@ -346,4 +346,5 @@ def _padded(starts, lengths, cols, w, V):
     j = np.arange(L)
     ok = j[None, :] < lengths[:, None]
     e = np.where(ok, starts[:, None] + j[None, :], 0)
-    return np.where(ok, cols[e], V), np.where(ok[:, :, None], w.take(e, axis=0), 0.0).astype(np.float32, copy=False), ok, e
+    we = np.where(ok[:, :, None], w.take(e, axis=0), 0.0).astype(np.float32, copy=False)
+    return np.where(ok, cols[e], V), we, ok, e

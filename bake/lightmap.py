@@ -146,7 +146,8 @@ class TexelGather:
         """(rows, cols, w (E, 3) float32, w2 (E, 3) float32) of :meth:`__call__` (``S`` one value per hit): up to
         four entries per front-face hit (its texels, or its triangle's corners), the hits in row order (each row's
         entries one run); a (row, col) pair may repeat (the bounces sum them)."""
-        front = np.flatnonzero(np.einsum("ij,ij->i", dirs, geo.tri_normals.take(tri, axis=0)) < 0)  # back faces gather nothing
+        facing = np.einsum("ij,ij->i", dirs, geo.tri_normals.take(tri, axis=0))
+        front = np.flatnonzero(facing < 0)                   # back faces gather nothing
         front = front[np.argsort(rows[front], kind="stable")]
         rows, tri, S = rows[front], tri[front], S[front]
         corners, bc = bounce._hit_points(geo, origins.take(front, axis=0), dirs.take(front, axis=0), tri,
