@@ -64,7 +64,7 @@ class Progress:
 
 class Job:
     """What the estimators of one bake share: ``backend``, ``geo``, ``settings``, ``order``, ``sun_dirs``
-    (suns, 3), ``bias``, ``bounds`` (the Sobol batches), ``chunk_elements``, ``need_hits``, ``tolerance`` (absolute),
+    (suns, 3), ``bias``, ``bounds`` (the Sobol batches; ``texel_bounds`` of texels), ``chunk_elements``, ``need_hits``, ``tolerance`` (absolute),
     ``progress``, ``sun_discs`` (suns, 2) each sun's angular radius (radians; 0: a point) and limb darkening,
     ``entries`` (gather entries of the hit rays, INTERREFLECTED) and, for denoising, ``hits`` and
     ``residual`` of the vertex samples, ``texel_hits`` and ``texel_residual`` of the texel samples
@@ -73,6 +73,7 @@ class Job:
     def __init__(self, backend, geo, settings, order, sun_dirs, bias, bounds, progress):
         self.backend, self.geo, self.settings, self.order = backend, geo, settings, order
         self.sun_dirs, self.bias, self.bounds, self.progress = sun_dirs, bias, bounds, progress
+        self.texel_bounds = bounds        # the Sobol batches of texel samples (``settings.texel_samples``)
         self.sun_discs = np.zeros((len(sun_dirs), 2))
         self.chunk_elements = max(1, settings.chunk_rays // max(1, bounds[0][1] - bounds[0][0]))
         self.need_hits = settings.mode == 'INTERREFLECTED'
@@ -87,6 +88,10 @@ class Job:
         self.texel_hits = {}      # the same two for texel samples
         self.texel_residual = {}
         self.backend_name = None  # the ray backend that cast (its ``name``), None without rays
+
+    def bounds_of(self, kind):
+        """The Sobol batches elements of sample kind ``kind`` cast."""
+        return self.texel_bounds if kind != 'VERTEX' else self.bounds
 
     def noise_of(self, kind):
         """(hits, residual): the denoising records of the sample sets of ``kind`` ('VERTEX' or 'TEXEL')."""
@@ -153,7 +158,7 @@ def _chunk(job, oi, smp, ei, rows, start, T, base):
     acc.faces = _face_planes(smp.face[rows], nrm) if smp.face is not None else None
     acc.contact = contact if smp.face is not None else None
     acc.back = np.zeros(m, dtype=np.int64) if texel else None
-    yield from _cast_batches(job, base, ei, origins, F, shifts, ang, acc,
+    yield from _cast_batches(job, job.bounds_of(smp.kind), base, ei, origins, F, shifts, ang, acc,
                              f"{arr.name}: {start + m:,} {'texels' if texel else 'vertices'}")
     if texel:
         job.back_fraction[oi][ei] = acc.back / np.maximum(acc.cnt, 1)
@@ -261,13 +266,14 @@ def _back_faces(job, tri, o, d):
     return back
 
 
-def _cast_batches(job, base, ei, origins, F, shifts, ang, acc, msg):
-    """Cast the adaptive batches of elements ``ei`` (gather rows ``base`` + element) into the sums ``acc``."""
+def _cast_batches(job, bounds, base, ei, origins, F, shifts, ang, acc, msg):
+    """Cast the adaptive batches ``bounds`` of elements ``ei`` (gather rows ``base`` + element) into the sums
+    ``acc``."""
     m, order, prog = ei.size, job.order, job.progress
     prev, calm, active = None, np.zeros(m, dtype=bool), np.arange(m)
     recs = []
-    nb = len(job.bounds)
-    for bi, (a, b) in enumerate(job.bounds):
+    nb = len(bounds)
+    for bi, (a, b) in enumerate(bounds):
         if not active.size:
             break
         L = b - a

@@ -98,8 +98,9 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
         default=schema.DEFAULT_SAMPLES, min=1, soft_min=16, soft_max=4096, options=_STATIC)
     bake_auto_samples: BoolProperty(
         name="Auto Samples", description=f"Rays per vertex for the mode: {schema.DENOISED_SHADOWED_SAMPLES} for "
-        f"Shadowed with Denoise (the filter takes out the noise more rays would), else {schema.DEFAULT_SAMPLES}. "
-        "Off: the Samples you set", default=True, options=_STATIC)
+        f"Shadowed with Denoise (the filter takes out the noise more rays would), else {schema.DEFAULT_SAMPLES}; "
+        f"per light-map texel {schema.DENOISED_TEXEL_SAMPLES} with Denoise. Off: the Samples you set, for both",
+        default=True, options=_STATIC)
     bake_bounces: IntProperty(
         name="Bounces", description="Indirect bounces of light between the surfaces (Interreflected mode)",
         default=2, min=0, soft_max=8, options=_STATIC)

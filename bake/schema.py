@@ -11,16 +11,22 @@ AUTO_ORDER = 0                 # an order field set to 0: choose automatically u
 DEFAULT_BUDGET = 2.0           # percent, Auto Order
 DEFAULT_SAMPLES = 256          # rays per vertex (at most, adaptive): the API's default, and auto_samples' but one
 DENOISED_SHADOWED_SAMPLES = 128    # automatic samples of a Shadowed bake with Denoise (auto_samples)
+DENOISED_TEXEL_SAMPLES = 128   # automatic samples per light-map texel with Denoise, any mode with rays (auto_samples)
 AUTO_SAMPLES = 0               # a samples field set to 0: the automatic count for the bake's mode (auto_samples)
 
 
-def auto_samples(mode, denoise):
-    """The automatic rays per vertex (at most, adaptive) of a bake of ``mode``: DENOISED_SHADOWED_SAMPLES for a
-    Shadowed bake with Denoise, else DEFAULT_SAMPLES. Measured against Cycles: the shadowed scan of 35k vertices
+def auto_samples(mode, denoise, texels=False):
+    """The automatic rays per vertex (at most, adaptive) of a bake of ``mode``, or per light-map texel with
+    ``texels``: with Denoise 128 for a Shadowed bake (DENOISED_SHADOWED_SAMPLES) and for texels in any mode
+    (DENOISED_TEXEL_SAMPLES), else DEFAULT_SAMPLES. Measured against Cycles: the shadowed scan of 35k vertices
     (bench_scan) is within 0.1 point at 128 + Denoise of 256 + Denoise (1.73% / 1.67%) in half the time; with bounced
     light (Interreflected) 128 leave the vertex-baked room's walls 1-3 points and its coarse furniture up to 8
-    points worse than 256 (bench_room); without Denoise 128 rays are 0.3 points worse on the scan (2.14% / 1.82%)."""
-    return DENOISED_SHADOWED_SAMPLES if mode == 'SHADOWED' and denoise else DEFAULT_SAMPLES
+    points worse than 256, while the light-mapped room (bench_room, Target Auto) keeps its error at every key
+    (3.9 / 3.4 / 3.1 / 2.3% against 3.8 / 3.4 / 3.1 / 2.3%, its dim surfaces 0.5-1.5 points worse) in 0.53x the
+    time; without Denoise 128 rays are 0.3 points worse on the scan (2.14% / 1.82%)."""
+    if denoise and (mode == 'SHADOWED' or texels):
+        return DENOISED_TEXEL_SAMPLES if texels else DENOISED_SHADOWED_SAMPLES
+    return DEFAULT_SAMPLES
 
 
 EEVEE_MAX_MESH_ATTRIBUTES = 14

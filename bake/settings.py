@@ -29,6 +29,8 @@ class BakeSettings:
       own truncation error (with the lighting, against the order-8 bake) is under the budget too.
     - ``samples``: rays per vertex (the maximum with ``adaptive``), or ``AUTO_SAMPLES`` (0): the count for the mode
       (``schema.auto_samples``: 128 for SHADOWED with ``denoise``, else 256), set by :meth:`resolve_samples`.
+    - ``texel_samples``: rays per light-map texel (the maximum with ``adaptive``); None: ``samples``. Automatic
+      samples set it to ``schema.auto_samples(..., texels=True)`` (128 with ``denoise``) unless given.
     - ``adaptive`` (default True): rays are cast in batches along each vertex's Sobol sequence (``first_batch``
       rays, then doubling up to ``samples``); a vertex stops when none of its first batch's rays hit anything (with
       the control variate its transfer is then exactly the analytic one) or when its transfer changed by less than
@@ -48,9 +50,10 @@ class BakeSettings:
 
     def __init__(self, order=3, samples=256, mode='SHADOWED', bounces=2, seed=0, chunk_rays=CHUNK_RAYS,
                  adaptive=True, tolerance=DEFAULT_TOLERANCE, first_batch=FIRST_BATCH, error_budget=2.0,
-                 auto_mode=False, sun=True, backend=DEFAULT_BACKEND, denoise=False):
+                 auto_mode=False, sun=True, backend=DEFAULT_BACKEND, denoise=False, texel_samples=None):
         self.order = int(order)
         self.samples = int(samples)
+        self.texel_samples = None if texel_samples is None else int(texel_samples)
         self.mode = str(mode)
         self.bounces = int(bounces)
         self.seed = int(seed)
@@ -71,6 +74,8 @@ class BakeSettings:
             raise BakeError(f"Unknown mode {self.mode!r}: use one of {', '.join(MODES)}")
         if self.samples < 0 or (self.samples < 1 and self.samples != AUTO_SAMPLES and self.mode != 'UNSHADOWED'):
             raise BakeError("Samples must be at least 1 (or 0 for automatic)")
+        if self.texel_samples is not None and self.texel_samples < 1:
+            raise BakeError("Texel samples must be at least 1 (or None: the samples)")
         if self.bounces < 0:
             raise BakeError("Bounces must be 0 or more")
         if self.order == AUTO_ORDER and not self.error_budget > 0:
@@ -82,11 +87,18 @@ class BakeSettings:
         return self
 
     def resolve_samples(self):
-        """Replace ``AUTO_SAMPLES`` by the mode's automatic count; True when it did."""
+        """Replace ``AUTO_SAMPLES`` by the mode's automatic counts (per vertex, and per texel unless
+        ``texel_samples`` is set); True when it did."""
         if self.samples != AUTO_SAMPLES:
             return False
         self.samples = schema.auto_samples(self.mode, self.denoise)
+        if self.texel_samples is None:
+            self.texel_samples = schema.auto_samples(self.mode, self.denoise, texels=True)
         return True
+
+    def samples_of(self, kind):
+        """Rays per element (at most, adaptive) of sample kind ``kind`` ('VERTEX' or 'TEXEL')."""
+        return self.texel_samples if kind == 'TEXEL' and self.texel_samples is not None else self.samples
 
     @property
     def channels(self):

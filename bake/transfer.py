@@ -119,6 +119,11 @@ class BakeResult:
     def rays_per_second(self):
         return self.rays / self.seconds if self.seconds > 0 else 0.0
 
+    @property
+    def texel_objects(self):
+        """The names of the objects baked into light maps."""
+        return [r.name for r in self.objects if isinstance(r, lightmap.TexelResult)]
+
 
 # ----------------------------------------------------------------------------------------------------------------
 # Checks
@@ -299,6 +304,11 @@ def _ray_objects(geo, objects, settings, result):
     return cast_objects, skip
 
 
+def _bounds(settings, kind):
+    """The Sobol batches elements of sample kind ``kind`` cast (``settings.samples_of``)."""
+    return batch_bounds(settings.samples_of(kind), settings.first_batch if settings.adaptive else None)
+
+
 def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
     """The bounce-0 transfer (E, n*n + suns) of every sample set (a sub-generator): (estimate.Job,
     {(kind, oi): T}); texel sets gather into the rows ``bases``; a fallback of the ray backend warns into
@@ -308,8 +318,8 @@ def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
     cast = any(oi not in skip for _kind, oi in samples)
     backend = raycast.make_backend(geo, settings.backend, warnings) if cast else None
     job = estimate.Job(backend, geo, settings, plan.order, sun_dirs, scene_bias(geo.diagonal),
-                       batch_bounds(settings.samples, settings.first_batch if settings.adaptive else None),
-                       estimate.Progress(ray_elements))
+                       _bounds(settings, 'VERTEX'), estimate.Progress(ray_elements))
+    job.texel_bounds = _bounds(settings, 'TEXEL')
     job.gather = gather
     job.sun_discs = np.asarray(plan.sun_discs, dtype=np.float64)
     T0 = {}
@@ -561,7 +571,8 @@ def _truncated(F, n_hi, nn, ns, rgb):
 def _meta(result, r):
     """The metadata both stores record for object result ``r``."""
     s = result.settings
-    meta = dict(order=s.order, mode=s.mode, samples=s.samples if s.mode != 'UNSHADOWED' else 0,
+    kind = 'TEXEL' if isinstance(r, lightmap.TexelResult) else 'VERTEX'
+    meta = dict(order=s.order, mode=s.mode, samples=s.samples_of(kind) if s.mode != 'UNSHADOWED' else 0,
                 bounces=s.bounces if s.mode == 'INTERREFLECTED' else 0, channels=s.channels,
                 rays=int(result.rays), seconds=float(result.seconds), adaptive=bool(s.adaptive and s.mode != 'UNSHADOWED'),
                 rays_per_vertex=float(result.rays_per_vertex), no_rays=r.name in result.no_ray_objects,

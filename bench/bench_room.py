@@ -274,6 +274,14 @@ def compared(prt, ref, a, b, st):
     return [v[ok, :3] for v in x], ok
 
 
+def judged(values, ref, a, b, stores, key):
+    """One bake's ``values`` (a list per object, as ``bake_all``'s) against the reference at ``key``: dict(key, room,
+    objects) of Regions (the reference's noise taken out as for PRT's)."""
+    parts = [compared(*x, st)[0] for *x, st in zip(values, ref, a, b, stores)]
+    room_region = Region(*(np.concatenate([p[j] for p in parts]) for j in range(4)))
+    return dict(key=key, room=room_region, objects={st.name: Region(*p) for st, p in zip(stores, parts)})
+
+
 def prt_bake(rm, samples, **target):
     """The automatic flow's interreflected bake of the room (Target Auto unless ``target``): (seconds, the floor's
     metadata)."""
@@ -351,12 +359,14 @@ def run(args):
         prt, t_apply = prt_at(scene, rm.objects, stores, frame)
         room.sky_world(scene, elevation, rotation, strength)
         ref, a, b = reference(rm, stores, name, args.cycles_samples)
-        if not rows:                                                                    # timed once
-            t_cycles = bake_all(rm.objects, stores, ('DIRECT', 'INDIRECT'), min(TIMED_SPP, args.cycles_samples), 3)[1]
-            log(f"one Cycles bake of the room at {min(TIMED_SPP, args.cycles_samples)} spp: {t_cycles:.1f} s; the PRT "
-                f"bake: {t_bake:.1f} s ({meta['rays']:,} rays, {meta['rays'] / meta['seconds'] / 1e6:.2f} M rays/s "
-                f"over the bake); load average {os.getloadavg()[0]:.1f}")
         parts = [compared(*x, st) for *x, st in zip(prt, ref, a, b, stores)]
+        if not rows:                                                                    # timed once
+            one, t_cycles = bake_all(rm.objects, stores, ('DIRECT', 'INDIRECT'), min(TIMED_SPP, args.cycles_samples), 3)
+            timed = judged(one, ref, a, b, stores, name)
+            log(f"one Cycles bake of the room at {min(TIMED_SPP, args.cycles_samples)} spp: {t_cycles:.1f} s, room "
+                f"{timed['room']} at {name}; the PRT bake: {t_bake:.1f} s ({meta['rays']:,} rays, "
+                f"{meta['rays'] / meta['seconds'] / 1e6:.2f} M rays/s over the bake); load average "
+                f"{os.getloadavg()[0]:.1f}")
         fl, ok = parts[fi]
         direct = bake_all([rm.floor], [stores[fi]], ('DIRECT',), max(16, args.cycles_samples // 4), 3)[0][0]
         direct = stores[fi].pick(direct)[ok, :3].sum(axis=1)
@@ -375,7 +385,31 @@ def run(args):
             f"{row['patch']} (measured, and without the reference's noise)")
     return dict(rows=rows, keys=t_keys, bake=t_bake, meta=meta, vertices=rm.vertex_count, samples=args.samples,
                 cycles_samples=args.cycles_samples, timed_spp=min(TIMED_SPP, args.cycles_samples), cycles=t_cycles,
+                timed=timed,
                 stores={st.name: st for st in stores}, density=scene.prt.bake_texel_density)
+
+
+def samples_text(samples):
+    """The PRT bake's samples in words (0: Auto Samples' counts)."""
+    if samples:
+        return f"up to {samples} rays"
+    sc = harness.addon_module("bake.schema")
+    return (f"Auto Samples: up to {sc.auto_samples('INTERREFLECTED', True)} rays per vertex, "
+            f"{sc.auto_samples('INTERREFLECTED', True, texels=True)} per texel")
+
+
+def timed_text(res):
+    """The timed Cycles bake: its time, its error at its key against PRT's there, and the samples its noise
+    (falling as 1 / sqrt(spp): it is unbiased) would need for PRT's error."""
+    t, spp = res["timed"], res["timed_spp"]
+    prt = next(r for r in res["rows"] if r["key"] == t["key"])["room"]
+    text = (f"One Cycles bake of the room at {spp} spp (one lighting): {res['cycles']:.1f} s, against the reference "
+            f"at {t['key']}: room {t['room']} (PRT's {prt}; per object in the last row of the per-object table)")
+    if prt.net > 0 and t["room"].net > prt.net:
+        need = spp * (t["room"].net / prt.net) ** 2
+        text += (f"; for PRT's error there Cycles would need about {need:,.0f} spp, about "
+                 f"{res['cycles'] * need / spp:,.0f} s")
+    return text + "."
 
 
 def markdown(res):
@@ -384,11 +418,10 @@ def markdown(res):
     tex = [st for st in stores.values() if st.resolution]
     out = [f"Room ({res['vertices']} vertices; Target Auto at {res['density']:g} texels per metre: {len(tex)} light "
            f"maps, {sum(len(st.index) for st in tex):,} texels compared), automatic flow: Key All {res['keys']:.1f} s, "
-           f"one interreflected bake {res['bake']:.1f} s (order {m['order']}, {m.get('suns', 0)} split suns, up to "
-           f"{res['samples']} rays); reference: Cycles Direct+Indirect at {res['cycles_samples']} spp (mean of two "
-           "seeds) to the same vertices and texels. Each cell: relative RMS as measured (and with the reference's own "
-           f"noise there taken out). One Cycles bake of the room at {res['timed_spp']} spp (one lighting): "
-           f"{res['cycles']:.1f} s.", "",
+           f"one interreflected bake {res['bake']:.1f} s (order {m['order']}, {m.get('suns', 0)} split suns, "
+           f"{samples_text(res['samples'])}); reference: Cycles Direct+Indirect at {res['cycles_samples']} spp (mean "
+           "of two seeds) to the same vertices and texels. Each cell: relative RMS as measured (and with the "
+           f"reference's own noise there taken out). {timed_text(res)}", "",
            "| key | room | floor | floor away from walls | sun patch | reference noise (room / walls) | "
            "Apply Lighting s |",
            "|---|---|---|---|---|---|---|"]
@@ -403,6 +436,9 @@ def markdown(res):
             "| target | " + " | ".join(stores[n].label for n in names) + " |"]
     for r in res["rows"]:
         out.append(f"| {r['key']} | " + " | ".join(str(r['objects'][n]) for n in names) + " |")
+    t = res["timed"]
+    out.append(f"| one Cycles bake at {res['timed_spp']} spp, {t['key']} | " +
+               " | ".join(str(t['objects'][n]) for n in names) + " |")
     out += ["", "Where the room's error is: each object's share of the room's squared error (without the reference's "
             "noise):", "", "| key | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for r in res["rows"]:
@@ -425,7 +461,8 @@ def markdown(res):
 def main(argv):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--samples", type=int, default=256, help="rays per vertex at most (the panel's default)")
+    ap.add_argument("--samples", type=int, default=0,
+                    help="rays per vertex and texel at most (default 0: Auto Samples, the panel's default)")
     ap.add_argument("--cycles-samples", type=int, default=256,
                     help="samples of each of the two reference bakes (the texels are 16x the vertices' points)")
     ap.add_argument("--texel-density", type=float, default=None,
@@ -438,7 +475,7 @@ def main(argv):
                     help="lightmap.PATCH_SIDE for the bake (0: every bounce per texel, the bake before patches)")
     args = ap.parse_args(argv)
     if args.quick:
-        args.samples, args.cycles_samples = min(args.samples, 64), min(args.cycles_samples, 16)
+        args.samples, args.cycles_samples = min(args.samples or 64, 64), min(args.cycles_samples, 16)
         args.texel_density = QUICK_DENSITY if args.texel_density is None else args.texel_density
     if args.patch_side is not None:
         LM.PATCH_SIDE = args.patch_side

@@ -67,8 +67,10 @@ def finish_message(result):
         if capped:
             parts.append(capped)
     if result.rays:
-        how = f" (adaptive, max {s.samples}" + (", automatic" if result.auto_samples else "") + ")" if s.adaptive \
-            else (" (automatic)" if result.auto_samples else "")
+        texels = s.samples_of('TEXEL')
+        per = f" per vertex, {texels} per texel" if texels != s.samples and result.texel_objects else ""
+        how = f" (adaptive, max {s.samples}{per}" + (", automatic" if result.auto_samples else "") + ")" \
+            if s.adaptive else (f" ({s.samples}{per}, automatic)" if result.auto_samples else "")
         parts.append(f"{result.rays_per_vertex:.1f} rays/vertex{how}")
     if len(result.sun_directions):
         parts.append(f"{len(result.sun_directions)} sun visibilit{'ies' if len(result.sun_directions) > 1 else 'y'}")
@@ -97,7 +99,8 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     samples: IntProperty(name="Samples", description="Rays per vertex: more rays, less noise (the maximum with "
                          "Adaptive; a power of two is best). 0 = automatic: "
                          f"{schema.DENOISED_SHADOWED_SAMPLES} for Shadowed with Denoise, else "
-                         f"{schema.DEFAULT_SAMPLES}", default=schema.AUTO_SAMPLES, min=0, soft_max=4096)
+                         f"{schema.DEFAULT_SAMPLES}; per light-map texel {schema.DENOISED_TEXEL_SAMPLES} with Denoise",
+                         default=schema.AUTO_SAMPLES, min=0, soft_max=4096)
     adaptive: BoolProperty(name="Adaptive", description="Cast rays in doubling batches and stop per vertex once "
                            "nothing was hit or the result has settled", default=True)
     auto_mode: BoolProperty(name="No Rays for Unoccluded Objects", description="Convex objects that nothing else "

@@ -71,8 +71,8 @@ class TestAutomaticDefaults(unittest.TestCase):
 
 
 class TestAutoSamples(unittest.TestCase):
-    """Auto Samples: 128 rays per vertex at most for Shadowed with Denoise, 256 otherwise; off, the Samples set;
-    the panel's button, the presets and the report follow."""
+    """Auto Samples: 128 rays per vertex at most for Shadowed with Denoise, 256 otherwise, 128 per light-map texel
+    with Denoise; off, the Samples set; the panel's button, the presets and the report follow."""
 
     def setUp(self):
         self.bpy = harness.import_bpy()
@@ -111,6 +111,36 @@ class TestAutoSamples(unittest.TestCase):
         self.assertEqual(result.settings.samples, 128)
         with self.assertRaisesRegex(self.transfer.BakeError, "at least 1"):
             self.transfer.BakeSettings(samples=-1).validate()
+
+    def test_per_target(self):
+        """Light-map texels cast their own count: 128 at most with Denoise in every mode (schema.auto_samples), the
+        vertices their mode's; a fixed count is both; the stored metadata and the report say which."""
+        lm = harness.addon_module("bake.lightmap")
+        s = self.scene.prt
+        s.bake_mode, s.bake_denoise, s.bake_texel_density = 'INTERREFLECTED', True, 8.0
+        self.bpy.data.objects.remove(self.ground)
+        self.bpy.ops.mesh.primitive_plane_add(size=6.0)              # 4 vertices, a UV map: a light map
+        self.ground = self.bpy.context.active_object
+        sup.select_only([self.ball, self.ground], active=self.ball)
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(order=2, bounces=1, target='AUTO'), {'FINISHED'})
+        self.assertTrue(lm.is_baked(self.ground.data))
+        self.assertEqual(int(lm.read_transfer(self.ground.data)[1]["samples"]), 128)
+        self.assertEqual(int(self.transfer.read_meta(self.ball.data)["samples"]), 256)
+        rays = {}
+        for texel_samples in (None, 16):
+            settings = self.transfer.BakeSettings(order=2, samples=64, adaptive=False, texel_samples=texel_samples)
+            result = self.transfer.bake(self.bpy.context, [self.ground], settings, write=False,
+                                        light_maps=lm.LightMaps([self.ground.name], 16))
+            rays[texel_samples] = result.rays
+        self.assertEqual(rays[16] * 4, rays[None])                # every texel casts them all (not adaptive)
+        auto = self.transfer.BakeSettings(order=2, samples=0, denoise=True, mode='INTERREFLECTED', bounces=1)
+        result = self.transfer.bake(self.bpy.context, [self.ground, self.ball], auto, write=False,
+                                    light_maps=lm.LightMaps([self.ground.name], 16))
+        self.assertEqual((result.settings.samples, result.settings.samples_of('TEXEL')), (256, 128))
+        ops = harness.addon_module("operators.bake")
+        self.assertIn("(adaptive, max 256 per vertex, 128 per texel, automatic)", ops.finish_message(result))
+        with self.assertRaisesRegex(self.transfer.BakeError, "at least 1"):
+            self.transfer.BakeSettings(texel_samples=0).validate()
 
     def test_presets_and_report(self):
         s = self.scene.prt
