@@ -406,15 +406,18 @@ def _footprint_offsets(fp, samples, shifts, a, b):
     replaced by another up to ``JITTER_TRIES`` times, then by the centre."""
     bary, steps, corners = (x[samples] for x in fp)
     u = sh.sobol_2d(b, shifts)[:, a:b]                                 # (n, K, 2)
-    moved = np.zeros(u.shape[:2] + (3,))
-    todo = np.ones(u.shape[:2], dtype=bool)
-    for _ in range(JITTER_TRIES):
-        j = (u - 0.5) * TEXEL_JITTER
-        d = j[..., :1] * steps[:, None, 0, :] + j[..., 1:] * steps[:, None, 1, :]
-        inside = todo & ((bary[:, None, :] + d) > 0.0).all(axis=-1)
-        moved[inside] = d[inside]
-        todo &= ~inside
-        if not todo.any():
+    j = (u - 0.5) * TEXEL_JITTER
+    moved = j[..., :1] * steps[:, None, 0, :] + j[..., 1:] * steps[:, None, 1, :]     # barycentric offsets
+    e, k = np.nonzero(~((bary[:, None, :] + moved) > 0.0).all(axis=-1))            # outside: retried
+    moved[e, k] = 0.0
+    u = u[e, k]
+    for _ in range(JITTER_TRIES - 1):
+        if not e.size:
             break
         u = (u + R2_RETRY) % 1.0
+        j = (u - 0.5) * TEXEL_JITTER
+        d = j[:, :1] * steps[e, 0, :] + j[:, 1:] * steps[e, 1, :]
+        inside = ((bary[e] + d) > 0.0).all(axis=-1)
+        moved[e[inside], k[inside]] = d[inside]
+        e, k, u = e[~inside], k[~inside], u[~inside]
     return np.einsum("nkc,ncj->nkj", moved, corners)
