@@ -19,6 +19,8 @@ import math
 
 import numpy as np
 
+import scenes
+
 WIDTH, DEPTH, HEIGHT = 4.0, 5.0, 2.6
 WINDOW = (-0.9, 0.9, 0.8, 2.0)            # x from, x to, z from, z to (the back wall's opening)
 # (name, frame, sun elevation deg, sun rotation deg, strength): morning to evening, the sun through the window.
@@ -165,6 +167,7 @@ def ball(name, radius, centre, mat, segments=24):
     bm = bmesh.new()
     bm.loops.layers.uv.new(UV_MAP)
     bmesh.ops.create_uvsphere(bm, u_segments=segments, v_segments=segments // 2, radius=radius, calc_uvs=True)
+    scenes.sort_faces(bm)           # its faces come in an order that varies from process to process
     me = bpy.data.meshes.new(name)
     bm.to_mesh(me)
     bm.free()

@@ -51,12 +51,22 @@ def material(name, color):
     return _bpy().data.materials.get(name) or sup.diffuse_material(name, color)
 
 
+def sort_faces(bm):
+    """Sort a bmesh's faces by their three lowest vertex indices: ``bmesh.ops.create_uvsphere`` makes its faces in
+    an order that varies from process to process (the same faces), and with it the bake's triangle order, so the
+    rays' hits at contact and the noise of the corner samples; sorted, every run bakes the same mesh."""
+    bm.verts.index_update()
+    n = len(bm.verts)
+    bm.faces.sort(key=lambda f: sum(i * n ** k for k, i in enumerate(sorted(v.index for v in f.verts)[:3])))
+
+
 def _object(name, build, location=(0, 0, 0), rotation=(0, 0, 0), color=(0.8, 0.8, 0.8), smooth=True):
     import bmesh
     bpy = _bpy()
     me = bpy.data.meshes.new(name)
     bm = bmesh.new()
     build(bm)
+    sort_faces(bm)
     bm.to_mesh(me)
     bm.free()
     me.polygons.foreach_set("use_smooth", [smooth] * len(me.polygons))
