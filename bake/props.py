@@ -155,10 +155,11 @@ def bake_samples(settings):
     return schema.AUTO_SAMPLES if settings.bake_auto_samples else settings.bake_samples
 
 
-def resolved_samples(settings):
-    """The rays per vertex (at most) a bake with the scene's settings casts."""
+def resolved_samples(settings, texels=False):
+    """The rays per vertex (at most), or per light-map texel with ``texels``, a bake with the scene's settings
+    casts."""
     if settings.bake_auto_samples:
-        return schema.auto_samples(settings.bake_mode, settings.bake_denoise)
+        return schema.auto_samples(settings.bake_mode, settings.bake_denoise, texels)
     return settings.bake_samples
 
 

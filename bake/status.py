@@ -7,7 +7,7 @@ Nothing here changes the scene. The panels import this module (and ``schema``) o
 import math
 import os
 
-from . import auto, daytime, images, lighting, nodes, props, schema, shading, stale, storage, world
+from . import auto, daytime, images, lighting, nodes, props, schema, shading, stale, storage, targets, world
 from . import mesh as meshdata
 from .errors import WorldError
 
@@ -224,24 +224,31 @@ def measured_rays_per_second(meshes):
 
 
 class BakeSummary:
-    """What a bake of ``objects`` with the scene's settings will do: receivers, occluders, vertices, the rays it
-    casts at most (samples per vertex, plus one per vertex and split sun) and the time they take at the rays/s
-    measured by earlier bakes (``seconds`` None until something was baked)."""
+    """What a bake of ``objects`` with the scene's settings will do: receivers, occluders, vertices, the texels of
+    those its Target stores in light maps (``texels``, about), the rays it casts at most (samples per vertex or
+    texel, plus one per vertex or texel and split sun) and the time they take at the rays/s measured by earlier
+    bakes (``seconds`` None until something was baked)."""
 
-    def __init__(self, scene, view_layer, objects, meshes):
+    def __init__(self, scene, view_layer, objects, meshes, depsgraph=None):
         settings = scene.prt
         self.receivers = len(objects)
         self.occluders = len(meshdata.occluder_objects(view_layer)) if view_layer is not None else 0
-        self.vertices = sum(len(ob.data.vertices) for ob in objects)
+        maps = {} if depsgraph is None else targets.light_mapped(
+            objects, depsgraph, settings.bake_target, settings.bake_resolution, settings.bake_texel_density)
+        self.vertices = sum(len(ob.data.vertices) for ob in objects if ob.name not in maps)
+        self.texels = int(round(sum(maps.values())))
         self.suns = stored_suns(scene)
-        rays_per_vertex = 0 if settings.bake_mode == 'UNSHADOWED' else props.resolved_samples(settings) + self.suns
-        self.rays = self.vertices * rays_per_vertex
+        self.rays = 0
+        if settings.bake_mode != 'UNSHADOWED':
+            self.rays = (self.vertices * (props.resolved_samples(settings) + self.suns) +
+                         self.texels * (props.resolved_samples(settings, texels=True) + self.suns))
         self.adaptive = settings.bake_adaptive and self.rays > 0
         rate = measured_rays_per_second(meshes) if self.rays else None
         self.seconds = self.rays / rate if rate else None
 
     def lines(self):
-        out = [f"{self.receivers} object{'s' if self.receivers != 1 else ''}, {self.vertices:,} vertices; "
+        texels = f", {self.texels:,} texels" if self.texels else ""
+        out = [f"{self.receivers} object{'s' if self.receivers != 1 else ''}, {self.vertices:,} vertices{texels}; "
                f"{self.occluders} mesh{'es' if self.occluders != 1 else ''} cast shadows"]
         if not self.rays:
             out.append("No rays: analytic transfer")

@@ -32,6 +32,26 @@ def world_area(ob_eval):
     return 0.5 * float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
 
 
+def texel_count(ob_eval, resolution, density=0.0):
+    """The texels an evaluated mesh object's light map holds: ``density`` per metre over its area, else
+    ``resolution`` squared."""
+    if density > 0:
+        return world_area(ob_eval) * float(density) ** 2 if ob_eval.type == 'MESH' else 0.0
+    return float(int(resolution) ** 2)
+
+
+def light_mapped(objects, depsgraph, target, resolution, density=0.0):
+    """{name: texels (about)} of the objects a bake to ``target`` stores in light maps (:func:`choose` for AUTO),
+    for estimates before a bake."""
+    if target == 'TEXELS':
+        chosen = list(objects)
+    elif target == 'AUTO':
+        chosen = choose(objects, depsgraph, resolution, density)[0]
+    else:
+        return {}
+    return {ob.name: texel_count(ob.evaluated_get(depsgraph), resolution, density) for ob in chosen}
+
+
 def choose(objects, depsgraph, resolution, density=0.0):
     """(texel objects, vertex objects, one reason line per object) for an AUTO bake: light maps of ``resolution``
     or, with ``density`` > 0, of that many texels per metre."""
@@ -43,12 +63,8 @@ def choose(objects, depsgraph, resolution, density=0.0):
             vert.append(ob)
             why.append(f"'{ob.name}': vertices (no UV map for a light map)")
             continue
-        if density > 0:
-            count = world_area(ob_eval) * float(density) ** 2 if ob.type == 'MESH' else 0.0
-            of = f"{count:,.0f} texels at {density:g} per metre"
-        else:
-            count = float(int(resolution) ** 2)
-            of = f"{resolution}x{resolution} texels"
+        count = texel_count(ob_eval, resolution, density)
+        of = f"{count:,.0f} texels at {density:g} per metre" if density > 0 else f"{resolution}x{resolution} texels"
         if count > AUTO_MAX_TEXELS:
             vert.append(ob)
             why.append(f"'{ob.name}': vertices ({of}: more than an automatic light map holds, "

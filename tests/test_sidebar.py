@@ -290,6 +290,24 @@ class TestDeadEnds(SidebarCase):
         s.bake_mode = 'UNSHADOWED'
         self.assertIn("No rays: analytic transfer", self.draw(self.panels.PRT_PT_bake).labels())
 
+    def test_summary_counts_light_map_texels(self):
+        """A low-poly mesh with a UV map bakes to a light map under Target Auto: the summary counts its texels
+        (density^2 x area) and their rays (Auto Samples: 128 per texel with Denoise), not its 4 vertices."""
+        self.bpy.ops.mesh.primitive_plane_add(size=4.0)                 # 4 vertices, 16 m^2, a UV map
+        ob = self.bpy.context.active_object
+        tb.select_only([ob])
+        s = self.scene.prt
+        s.bake_mode, s.bake_target, s.bake_texel_density = 'SHADOWED', 'AUTO', 10.0
+        s.bake_auto_samples, s.bake_denoise = True, True
+        labels = self.draw(self.panels.PRT_PT_bake).labels()
+        self.assertIn("1 object, 0 vertices, 1,600 texels; 1 mesh cast shadows", labels)
+        self.assertIn(f"Up to {1600 * 128:,} rays", labels)
+        s.bake_target, s.bake_texel_density, s.bake_resolution = 'TEXELS', 0.0, 64
+        s.bake_auto_samples, s.bake_samples = False, 32
+        self.assertIn(f"Up to {64 * 64 * 32:,} rays", self.draw(self.panels.PRT_PT_bake).labels())
+        s.bake_target = 'VERTICES'
+        self.assertIn(f"Up to {4 * 32:,} rays", self.draw(self.panels.PRT_PT_bake).labels())
+
     def test_dim_world_offers_bundled_hdris(self):
         constant_world(self.bpy, self.scene, 0.05)
         self.assertEqual(self.bpy.ops.prt.world_to_sh(order=2), {'FINISHED'})

@@ -207,7 +207,7 @@ def make_context(bpy, shading='MATERIAL', space=True):
     return SimpleNamespace(scene=c.scene, view_layer=c.view_layer, object=active, active_object=active,
                            selected_objects=list(c.selected_objects),
                            window_manager=c.window_manager, preferences=c.preferences, space_data=space_data,
-                           region=None, area=None)
+                           region=None, area=None, evaluated_depsgraph_get=c.evaluated_depsgraph_get)
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -275,7 +275,8 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
         meshes = _selected_meshes(context)
         n = len(meshes)
         if n and not running:
-            summary = status.BakeSummary(context.scene, context.view_layer, meshes, bpy.data.meshes)
+            summary = status.BakeSummary(context.scene, context.view_layer, meshes, bpy.data.meshes,
+                                         context.evaluated_depsgraph_get())
             col = layout.column(align=True)
             for line in summary.lines():
                 col.label(text=line)
