@@ -114,7 +114,8 @@ def add_time_keys(scene):
 def parse_args(argv):
     ap = argparse.ArgumentParser(description="PRT Bake demo")
     ap.add_argument("--output", default=os.path.join(os.getcwd(), "prt_demo"), help="folder for the .blend and PNGs")
-    ap.add_argument("--samples", type=int, default=256, help="rays per vertex (the most, adaptive)")
+    ap.add_argument("--samples", type=int, default=0,
+                    help="rays per vertex and texel (the most, adaptive; 0: Auto Samples, the panel's default)")
     ap.add_argument("--bounces", type=int, default=4, help="as Cycles' default diffuse bounces")
     # The automatic order is capped at what the scene's render engine shades (Cycles here: its shader stack).
     ap.add_argument("--order", type=int, default=0, help="transfer order (0 = automatic)")
@@ -140,8 +141,9 @@ def build_and_bake(bpy, scene, args, t):
     for o in scene.objects:
         o.select_set(o in rm.objects)
     bpy.context.view_layer.objects.active = rm.floor
-    with t(f"bake interreflected transfer ({rm.vertex_count} vertices, order {args.order}, up to {args.samples} "
-           f"rays, {args.bounces} bounces)"):
+    order = f"order {args.order}" if args.order else "Auto Order"
+    samples = f"up to {args.samples} rays" if args.samples else "Auto Samples"
+    with t(f"bake interreflected transfer ({rm.vertex_count} vertices, {order}, {samples}, {args.bounces} bounces)"):
         bpy.ops.prt.bake_transfer(order=args.order, samples=args.samples, mode='INTERREFLECTED',
                                   bounces=args.bounces, adaptive=True)
     lm = harness.addon_module("bake.lightmap")
