@@ -64,11 +64,11 @@ class Progress:
 
 class Job:
     """What the estimators of one bake share: ``backend``, ``geo``, ``settings``, ``order``, ``sun_dirs``
-    (suns, 3), ``bias``, ``bounds`` (the Sobol batches; ``texel_bounds`` of texels), ``chunk_elements``, ``need_hits``, ``tolerance`` (absolute),
-    ``progress``, ``sun_discs`` (suns, 2) each sun's angular radius (radians; 0: a point) and limb darkening,
-    ``entries`` (gather entries of the hit rays, INTERREFLECTED) and, for denoising, ``hits`` and
-    ``residual`` of the vertex samples, ``texel_hits`` and ``texel_residual`` of the texel samples
-    (:meth:`noise_of`)."""
+    (suns, 3), ``bias``, ``bounds`` (the Sobol batches; ``texel_bounds`` of texels), ``chunk_elements``,
+    ``need_hits``, ``tolerance`` (absolute), ``progress``, ``sun_discs`` (suns, 2) each sun's angular radius
+    (radians; 0: a point) and limb darkening, ``entries`` (gather entries of the hit rays, INTERREFLECTED) and, for
+    denoising, ``hits`` and ``residual`` of the vertex samples, ``texel_hits`` and ``texel_residual`` of the texel
+    samples (:meth:`noise_of`)."""
 
     def __init__(self, backend, geo, settings, order, sun_dirs, bias, bounds, progress):
         self.backend, self.geo, self.settings, self.order = backend, geo, settings, order

@@ -42,11 +42,13 @@ def texel_count(ob_eval, resolution, density=0.0):
 
 def light_mapped(objects, depsgraph, target, resolution, density=0.0):
     """{name: texels (about)} of the objects a bake to ``target`` stores in light maps (:func:`choose` for AUTO),
-    for estimates before a bake."""
+    for estimates before a bake (the panel's summary: dense meshes are not measured)."""
     if target == 'TEXELS':
         chosen = list(objects)
-    elif target == 'AUTO':
-        chosen = choose(objects, depsgraph, resolution, density)[0]
+    elif target == 'AUTO':       # a mesh of AUTO_MAX_TEXELS / TEXELS_PER_VERTEX vertices or more never gets one
+        sparse = [ob for ob in objects if ob.type == 'MESH' and
+                  len(ob.evaluated_get(depsgraph).data.vertices) * TEXELS_PER_VERTEX < AUTO_MAX_TEXELS]
+        chosen = choose(sparse, depsgraph, resolution, density)[0]
     else:
         return {}
     return {ob.name: texel_count(ob.evaluated_get(depsgraph), resolution, density) for ob in chosen}

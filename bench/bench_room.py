@@ -22,7 +22,9 @@ exceeds twice its median), and per object. The walls, ceiling and furniture are 
 Cycles resolves slowly: each error is printed as measured and, beside it, with the reference's own noise taken out
 (sqrt(max(0, e^2 - noise^2)), the noise of the same region). The references are cached in bench/cache (keyed by the
 room's geometry, UVs, each object's target and resolution, the key, the samples and Blender's version): they are
-accuracy references; the Cycles time printed is measured again in every run, at 128 samples (``TIMED_SPP``).
+accuracy references; the Cycles time printed is measured again in every run, at 128 samples (``TIMED_SPP``), with
+that bake's own error against the reference at the first key and the samples its noise would need for PRT's error
+there. The PRT bake uses Auto Samples (the panel's default) unless --samples is given.
 
 Prints a table and writes bench_room.md to --out (default bench/results; --quick: bench/out/quick).
 
