@@ -374,6 +374,7 @@ def log(msg):
 
 
 def run_scene(name, cfg, quick, cache_dir, use_cache, results):
+    """One scene: Cycles' references and curves per HDRI, PRT's floors and grid, relighting, the automatic flow."""
     harness.reset()
     sc = scenes.build(name, quick)
     mask = np.concatenate(sc.masks)
@@ -384,38 +385,56 @@ def run_scene(name, cfg, quick, cache_dir, use_cache, results):
                                    evaluated=sc.evaluated_count, objects=[o.name for o in sc.objects],
                                    modes=list(modes))
     cyc = CyclesBaker(sc, cache_dir, use_cache)
+    worlds, coeffs, refs = cycles_references(sc, cyc, cfg, modes, mask, results)
+    floor_rows(sc, cfg, modes, coeffs, refs, mask, results)
+    grid_rows(sc, cfg, modes, coeffs, refs, mask, results)
+    relights(sc, cyc, cfg, modes, worlds, refs, mask, results)
+    auto_lines(sc, cfg, modes, worlds, refs, mask, results)      # it converts the world again: last
+    return cyc
+
+
+def cycles_references(sc, cyc, cfg, modes, mask, results):
+    """Per HDRI: its world, its SH lighting at the highest order, and per pass set Cycles' reference (the mean of two
+    seeds) and its time-against-error curve into results["cycles"]: (worlds, coeffs, {(hdri, passes): reference})."""
     worlds, coeffs, refs = {}, {}, {}
     max_order = max(cfg["orders"])
-    pass_sets = sorted({passes_for(m) for m in modes})
     for h in cfg["hdris"]:
         worlds[h] = make_world(h)
         bpy.context.scene.world = worlds[h]
         WO.convert_and_store(bpy.context.scene, max_order, force=True)
         coeffs[h] = LI.scene_lighting(bpy.context.scene).copy()
-        for passes in pass_sets:
-            t0 = time.perf_counter()
-            jobs = [(passes, cfg["ref_spp"], s, 0.0) for s in REF_SEEDS]
-            jobs += [(passes, spp, CURVE_SEED, 0.0) for spp in cfg["curve_spp"]]
-            got = cyc.bake_many(worlds[h], h, jobs)
-            (a, ta, _), (b, tb, _) = got[0], got[1]
-            ref = 0.5 * (a + b)
-            rm = ref[mask]
-            noise = math.sqrt(float(np.mean(np.sum((a - b)[mask] ** 2, axis=1)))) / 2.0 / \
-                math.sqrt(float(np.mean(np.sum(rm * rm, axis=1))))
-            curve = []
-            for (rgb, dt, cached), spp in zip(got[2:], cfg["curve_spp"]):
-                e, m = errors(rgb[mask], rm)
-                curve.append(dict(spp=spp, seconds=dt, rel_rms=e, mae=m, cached=cached))
-            refs[(h, passes)] = ref
-            results["cycles"].append(dict(scene=name, hdri=h, passes=list(passes), ref_spp=cfg["ref_spp"],
-                                          ref_seeds=list(REF_SEEDS), ref_seconds=[ta, tb], ref_noise=noise,
-                                          curve=curve))
-            log(f"  Cycles {h} {'+'.join(passes)}: reference {cfg['ref_spp']} spp x 2 ({ta:.1f} + {tb:.1f} s"
-                f"{', cached' if got[0][2] else ''}), noise {noise * 100:.2f} %; curve " +
-                ", ".join(f"{c['spp']} spp {c['rel_rms'] * 100:.1f} % {c['seconds']:.1f} s" for c in curve) +
-                f" [{time.perf_counter() - t0:.1f} s]")
+        for passes in sorted({passes_for(m) for m in modes}):
+            refs[(h, passes)] = cycles_reference(sc, cyc, cfg, worlds[h], h, passes, mask, results)
+    return worlds, coeffs, refs
 
-    # Floors: one bake with many rays at the highest order, truncated to each order.
+
+def cycles_reference(sc, cyc, cfg, world, h, passes, mask, results):
+    """Cycles' reference of one HDRI and pass set and its curve (into results["cycles"]): the reference."""
+    t0 = time.perf_counter()
+    jobs = [(passes, cfg["ref_spp"], s, 0.0) for s in REF_SEEDS]
+    jobs += [(passes, spp, CURVE_SEED, 0.0) for spp in cfg["curve_spp"]]
+    got = cyc.bake_many(world, h, jobs)
+    (a, ta, _), (b, tb, _) = got[0], got[1]
+    ref = 0.5 * (a + b)
+    rm = ref[mask]
+    noise = math.sqrt(float(np.mean(np.sum((a - b)[mask] ** 2, axis=1)))) / 2.0 / \
+        math.sqrt(float(np.mean(np.sum(rm * rm, axis=1))))
+    curve = []
+    for (rgb, dt, cached), spp in zip(got[2:], cfg["curve_spp"]):
+        e, m = errors(rgb[mask], rm)
+        curve.append(dict(spp=spp, seconds=dt, rel_rms=e, mae=m, cached=cached))
+    results["cycles"].append(dict(scene=sc.name, hdri=h, passes=list(passes), ref_spp=cfg["ref_spp"],
+                                  ref_seeds=list(REF_SEEDS), ref_seconds=[ta, tb], ref_noise=noise, curve=curve))
+    log(f"  Cycles {h} {'+'.join(passes)}: reference {cfg['ref_spp']} spp x 2 ({ta:.1f} + {tb:.1f} s"
+        f"{', cached' if got[0][2] else ''}), noise {noise * 100:.2f} %; curve " +
+        ", ".join(f"{c['spp']} spp {c['rel_rms'] * 100:.1f} % {c['seconds']:.1f} s" for c in curve) +
+        f" [{time.perf_counter() - t0:.1f} s]")
+    return ref
+
+
+def floor_rows(sc, cfg, modes, coeffs, refs, mask, results):
+    """Per mode one bake with many rays at the highest order, truncated to each order: into results["floors"]."""
+    max_order = max(cfg["orders"])
     for mode in modes:
         samples = 0 if mode == 'UNSHADOWED' else cfg["floor_samples"]
         dt, rays, mb, _ = prt_bake(sc, mode, max_order, max(1, samples))
@@ -424,17 +443,19 @@ def run_scene(name, cfg, quick, cache_dir, use_cache, results):
             for order in cfg["orders"]:
                 x = prt_lighting(sc, coeffs[h][:order * order])[mask]
                 e, m = errors(x, ref)
-                results["floors"].append(dict(scene=name, hdri=h, mode=mode, order=order, samples=samples,
+                results["floors"].append(dict(scene=sc.name, hdri=h, mode=mode, order=order, samples=samples,
                                               rel_rms=e, mae=m))
         log(f"  floor {mode}: order {max_order}, {samples} rays/vertex, {dt:.1f} s")
 
-    # The grid.
+
+def grid_rows(sc, cfg, modes, coeffs, refs, mask, results):
+    """Every mode, order and sample count: a bake, its time, rays, memory and error per HDRI into results["grid"]."""
     for mode in modes:
         t_mode = time.perf_counter()
         for order in cfg["orders"]:
             for samples in ((0,) if mode == 'UNSHADOWED' else cfg["samples"]):
                 dt, rays, mb, how = prt_bake(sc, mode, order, max(1, samples))
-                row = dict(scene=name, mode=mode, order=order, samples=samples, seconds=dt, rays=rays,
+                row = dict(scene=sc.name, mode=mode, order=order, samples=samples, seconds=dt, rays=rays,
                            rays_per_s=rays / dt if rays else 0.0, peak_mb=mb, memory=how, err={})
                 for h in cfg["hdris"]:
                     x = prt_lighting(sc, coeffs[h])[mask]
@@ -443,18 +464,17 @@ def run_scene(name, cfg, quick, cache_dir, use_cache, results):
                 results["grid"].append(row)
         log(f"  grid {mode}: {time.perf_counter() - t_mode:.1f} s")
 
-    # Relighting.
+
+def relights(sc, cyc, cfg, modes, worlds, refs, mask, results):
+    """Relighting (:func:`relight`) of the configured scenes and HDRIs, at the grid's picked setting."""
     for h in cfg["relight_hdris"]:
-        if h not in cfg["hdris"] or name not in cfg["relight_scenes"]:
+        if h not in cfg["hdris"] or sc.name not in cfg["relight_scenes"]:
             continue
-        mode = RELIGHT_MODE[name] if RELIGHT_MODE[name] in modes else modes[-1]
-        pick = pick_setting(results, name, h, mode)
+        mode = RELIGHT_MODE[sc.name] if RELIGHT_MODE[sc.name] in modes else modes[-1]
+        pick = pick_setting(results, sc.name, h, mode)
         if pick is None:
             continue
         relight(sc, cyc, worlds[h], h, mode, pick, cfg, results, mask, refs[(h, passes_for(mode))])
-
-    auto_lines(sc, cfg, modes, worlds, refs, mask, results)      # it converts the world again: last
-    return cyc
 
 
 def auto_lines(sc, cfg, modes, worlds, refs, mask, results):
