@@ -239,16 +239,14 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None):
         if 0 < U <= DENSE_NODES and _one_run_per_row(rows):
             Gu = yield from _dense_bounces(X0, rows, cols, w, nodes, used, U, bounces)
             dense = (used, Gu)
-            bounced = np.where((used >= 0)[:, None, None], Gu[np.maximum(used, 0)], 0.0)   # Q G~ per row
         else:
             Gc = yield from _coarse_bounces(X0, rows, cols, w, nodes, bounces)
             fast = dict(dtype=np.float32, chunk=FAST_CHUNK, patches=(nodes, Gc))
-            bounced = Gc[nodes]
         first = bounces - 1
     for b in range(first, bounces):
         X2 = None
         if smooth is not None:
-            Y = X + bounced if first else X                 # what this bounce gathers
+            Y = X + _patches_per_row(dense, fast, nodes) if first else X        # what this bounce gathers
             X2 = np.einsum("vck,vck->vc", Y, Y)
         if dense is not None:
             G, M = _gather_rows(rows, cols, w, X, w2 if X2 is not None else None, X2, *dense)
@@ -257,6 +255,14 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None):
         X = X0 + (smooth(b + 1, G, M) if smooth is not None else G)
         yield b + 1, bounces
     return np.broadcast_to(X, (V, 3, K))
+
+
+def _patches_per_row(dense, fast, nodes):
+    """Q G~ (V, 3, K): each row's patch's light bounced at least once (dense: zero for rows of no patch in use)."""
+    if dense is not None:
+        used, Gu = dense
+        return np.where((used >= 0)[:, None, None], Gu[np.maximum(used, 0)], 0.0)
+    return fast["patches"][1][nodes]
 
 
 def _one_run_per_row(rows):

@@ -387,7 +387,7 @@ def _escaped(job, s, lit, origins, fp, jitter, acc):
         if fp is not None:
             o = o + _footprint_offsets(fp, lit[todo], jitter[0][todo], a, b).reshape(-1, 3)
         c, nc = jitter[2][todo, None], jitter[3][todo, None]
-        k = np.where(a == 0, c * first, nc * first + c * (most - first) - first) + np.arange(a, b)[None, :]
+        k = (c * first if a == 0 else nc * first + c * (most - first) - first) + np.arange(a, b)[None, :]
         xi = (jitter[1][todo, None, :] / 2.0 ** 32 + k[:, :, None] * R2) % 1.0
         d = sh.disc_directions(job.sun_dirs[s], *job.sun_discs[s], xi.reshape(-1, 2))
         hits = _blocked(job, rs, o, d, acc).reshape(todo.size, b - a).sum(axis=1)

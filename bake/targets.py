@@ -44,14 +44,15 @@ def light_mapped(objects, depsgraph, target, resolution, density=0.0):
     """{name: texels (about)} of the objects a bake to ``target`` stores in light maps (:func:`choose` for AUTO),
     for estimates before a bake (the panel's summary: dense meshes are not measured)."""
     if target == 'TEXELS':
-        chosen = list(objects)
-    elif target == 'AUTO':       # a mesh of AUTO_MAX_TEXELS / TEXELS_PER_VERTEX vertices or more never gets one
-        sparse = [ob for ob in objects if ob.type == 'MESH' and
-                  len(ob.evaluated_get(depsgraph).data.vertices) * TEXELS_PER_VERTEX < AUTO_MAX_TEXELS]
-        chosen = choose(sparse, depsgraph, resolution, density)[0]
-    else:
-        return {}
-    return {ob.name: texel_count(ob.evaluated_get(depsgraph), resolution, density) for ob in chosen}
+        return {ob.name: texel_count(ob.evaluated_get(depsgraph), resolution, density) for ob in objects}
+    out = {}
+    for ob in objects if target == 'AUTO' else ():
+        # a mesh of AUTO_MAX_TEXELS / TEXELS_PER_VERTEX vertices or more never gets one
+        if ob.type == 'MESH' and len(ob.evaluated_get(depsgraph).data.vertices) * TEXELS_PER_VERTEX < AUTO_MAX_TEXELS:
+            count, _why = _auto_target(ob, depsgraph, resolution, density)
+            if count:
+                out[ob.name] = count
+    return out
 
 
 def choose(objects, depsgraph, resolution, density=0.0):
@@ -59,26 +60,27 @@ def choose(objects, depsgraph, resolution, density=0.0):
     or, with ``density`` > 0, of that many texels per metre."""
     tex, vert, why = [], [], []
     for ob in objects:
-        ob_eval = ob.evaluated_get(depsgraph)
-        nv = len(ob_eval.data.vertices) if ob.type == 'MESH' else 0
-        if ob.type == 'MESH' and not len(ob.data.uv_layers):
-            vert.append(ob)
-            why.append(f"'{ob.name}': vertices (no UV map for a light map)")
-            continue
-        count = texel_count(ob_eval, resolution, density)
-        of = f"{count:,.0f} texels at {density:g} per metre" if density > 0 else f"{resolution}x{resolution} texels"
-        if count > AUTO_MAX_TEXELS:
-            vert.append(ob)
-            why.append(f"'{ob.name}': vertices ({of}: more than an automatic light map holds, "
-                       f"{AUTO_MAX_TEXELS:,}; choose Target Texels or a lower Texels per Metre for a light map)")
-        elif nv * TEXELS_PER_VERTEX < count:
-            tex.append(ob)
-            why.append(f"'{ob.name}': texels ({nv:,} vertices for {of}, fewer than one per {TEXELS_PER_VERTEX}: "
-                       "too sparse for its shadows)")
-        else:
-            vert.append(ob)
-            why.append(f"'{ob.name}': vertices ({nv:,} vertices for {of}: dense enough)")
+        count, reason = _auto_target(ob, depsgraph, resolution, density)
+        (tex if count else vert).append(ob)
+        why.append(reason)
     return tex, vert, why
+
+
+def _auto_target(ob, depsgraph, resolution, density):
+    """(the texels of its light map, 0 for vertices; the reason line) of one object of an AUTO bake."""
+    ob_eval = ob.evaluated_get(depsgraph)
+    nv = len(ob_eval.data.vertices) if ob.type == 'MESH' else 0
+    if ob.type == 'MESH' and not len(ob.data.uv_layers):
+        return 0, f"'{ob.name}': vertices (no UV map for a light map)"
+    count = texel_count(ob_eval, resolution, density)
+    of = f"{count:,.0f} texels at {density:g} per metre" if density > 0 else f"{resolution}x{resolution} texels"
+    if count > AUTO_MAX_TEXELS:
+        return 0, (f"'{ob.name}': vertices ({of}: more than an automatic light map holds, {AUTO_MAX_TEXELS:,}; "
+                   "choose Target Texels or a lower Texels per Metre for a light map)")
+    if nv * TEXELS_PER_VERTEX < count:
+        return count, (f"'{ob.name}': texels ({nv:,} vertices for {of}, fewer than one per {TEXELS_PER_VERTEX}: "
+                       "too sparse for its shadows)")
+    return 0, f"'{ob.name}': vertices ({nv:,} vertices for {of}: dense enough)"
 
 
 def bake_steps(context, objects, settings, target='AUTO', resolution=512, uv_map="", density=0.0, plan=None,
