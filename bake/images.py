@@ -1,29 +1,42 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Light-map storage: per-texel transfer in float images packed into the .blend file.
+"""Light-map storage: per-texel transfer in one float atlas image per object, packed into the .blend file.
 
-Layout ``texel4-v1``
---------------------
-Per texel the same flat vector of K values as the vertex store (``bake.transfer``, layout ``flat4-v1``: K = n*n
-scalar or 3*n*n RGB channel-major, then ``channels`` values per split sun), four values per RGBA image:
-image j ("<object name> PRT t<j>") holds values 4j..4j+3 as R, G, B, A (the last one zero-padded).
-Images are square (``resolution``), 32-bit float, Non-Color (no color management, signed values kept), alpha
-``CHANNEL_PACKED`` (alpha is data, never premultiplied), packed into the .blend (as OpenEXR, bit-exact: a saved,
-reopened or moved file keeps them; nothing is written outside the .blend) with a fake user. Pixel row 0 is v = 0.
+Layout ``texel-atlas-v2``
+-------------------------
+Per texel the same flat vector of K values as the vertex store (``bake.storage``, layout ``flat4-v1``: K = n*n
+scalar or 3*n*n RGB channel-major, then ``channels`` values per split sun), four values per RGBA *tile*: tile j holds
+values 4j..4j+3 as R, G, B, A (the last one zero-padded). Every tile is a resolution x resolution map over the UV
+map; the tiles of an object sit side by side in one image ("<object name> PRT atlas"; a second one only when a side
+would pass ``MAX_SIDE``), ``cols`` x ``rows`` cells of ``resolution + 2 * gutter`` texels, tile j in cell
+(j % cols, j // cols) counted from the bottom left. The gutter repeats the tile's edge texels (:class:`Atlas`), so
+Linear filtering, mipmaps and anisotropic lookups a few texels wide never mix two tiles: Eevee samples every Image
+Texture node that reads one image through one texture sampler, so an object's light map costs one of the GPU's
+samplers however many coefficients it holds (it cost one per four values before: 51 at order 8 RGB with 4 suns).
+Images are 32-bit float, Non-Color (no color management, signed values kept), alpha ``CHANNEL_PACKED`` (alpha is
+data, never premultiplied), packed into the .blend (nothing is written outside it) with a fake user. Pixel row 0 is
+v = 0.
 
-``mesh["prt"]`` holds the metadata like a vertex bake, with layout ``texel4-v1``, target ``TEXELS``, resolution,
-uv_map, images (names, in order), texels (covered texels), invalid_filled (texels filled from neighbours), count.
+``mesh["prt"]`` holds the metadata like a vertex bake, with layout ``texel-atlas-v2``, target ``TEXELS``, resolution,
+uv_map, images (names, in order), tiles, gutter, cols, rows, texels (covered texels), invalid_filled (texels filled
+from neighbours), count (= tiles). Bakes of the earlier layout ``texel4-v1`` (one image per tile, no gutter) are
+still read and shaded: they are an atlas of one cell per image.
 
 Writing is all or nothing (:func:`commit`): every new image is made under a temporary name first; only when all exist
 are the old images removed and the new ones renamed, then the metadata written. A failure removes the new images and
 leaves every old image and mesh as it was.
 """
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from . import schema
 from .errors import BakeError
 
-LAYOUT = "texel4-v1"
+LAYOUT = "texel-atlas-v2"
+LAYOUTS = (LAYOUT, "texel4-v1")      # read: the atlas, and one image per tile (files from before the atlas)
+GUTTER = 4                           # texels of repeated edge around each tile (mip levels 0-2 stay in the tile)
+MAX_SIDE = 16384                     # the largest texture side GPUs commonly take
 TARGET = "TEXELS"
 META_KEY = "prt"
 OWNER_KEY = "prt_light_map"          # on every image the add-on made: the object it belongs to
@@ -35,8 +48,99 @@ class ImageError(BakeError):
     """Light-map images that cannot be read or written, with a message saying what to do."""
 
 
+@dataclass(frozen=True)
+class Atlas:
+    """Where the tiles of one light map sit: ``tiles`` tiles of ``resolution``^2 texels in cells of ``resolution
+    + 2 * gutter``, ``cols`` x ``rows`` cells per image, tile j in image j // (cols * rows)."""
+    resolution: int
+    tiles: int
+    gutter: int = GUTTER
+    cols: int = 1
+    rows: int = 1
+
+    @classmethod
+    def plan(cls, resolution, tiles, gutter=GUTTER, max_side=MAX_SIDE):
+        """The near-square arrangement of ``tiles`` cells (a second image only past ``max_side``)."""
+        cell = int(resolution) + 2 * int(gutter)
+        fit = max(1, int(max_side) // cell)
+        cols = min(int(np.ceil(np.sqrt(tiles))), fit)
+        rows = min(-(-int(tiles) // cols), fit)
+        return cls(int(resolution), int(tiles), int(gutter), cols, rows)
+
+    @property
+    def cell(self):
+        return self.resolution + 2 * self.gutter
+
+    @property
+    def per_image(self):
+        return self.cols * self.rows
+
+    @property
+    def image_count(self):
+        return -(-self.tiles // self.per_image)
+
+    def image_size(self, i):
+        """(width, height) of image ``i``: the last image only as many rows as its tiles fill."""
+        n = min(self.per_image, self.tiles - i * self.per_image)
+        cols = self.cols if n >= self.cols else n
+        return cols * self.cell, -(-n // self.cols) * self.cell
+
+    @property
+    def megabytes(self):
+        """Memory of the float RGBA images."""
+        return sum(w * h for w, h in map(self.image_size, range(self.image_count))) * 16 / 2 ** 20
+
+    def place(self, j):
+        """(image index, column, row) of tile j."""
+        i, k = divmod(int(j), self.per_image)
+        return i, k % self.cols, k // self.cols
+
+    def tile_lookup(self, j):
+        """(image index, scale (sx, sy), offset (ox, oy)): tile j's atlas UV is uv' * scale + offset, where uv' is
+        the UV clamped to the tile's outer texel centres [0.5 / R, 1 - 0.5 / R]."""
+        i, c, r = self.place(j)
+        w, h = self.image_size(i)
+        R, g = self.resolution, self.gutter
+        return i, (R / w, R / h), ((g + c * self.cell) / w, (g + r * self.cell) / h)
+
+    def pack(self, values):
+        """The images' RGBA pixels [(h * w, 4)] of per-texel ``values`` (R * R, K), K <= 4 * tiles, gutters filled
+        with the tile's edge texels, unused cells zero."""
+        R, g = self.resolution, self.gutter
+        padded = np.zeros((R * R, 4 * self.tiles), dtype=np.float32)
+        padded[:, :values.shape[1]] = values
+        out = [np.zeros((h, w, 4), dtype=np.float32) for w, h in map(self.image_size, range(self.image_count))]
+        for j in range(self.tiles):
+            i, c, r = self.place(j)
+            tile = padded[:, 4 * j:4 * j + 4].reshape(R, R, 4)
+            y, x = r * self.cell, c * self.cell
+            out[i][y:y + self.cell, x:x + self.cell] = np.pad(tile, ((g, g), (g, g), (0, 0)), mode='edge')
+        return [o.reshape(-1, 4) for o in out]
+
+    def unpack(self, pixels):
+        """(R * R, 4 * tiles) float32 values from the images' pixels [(h * w, 4)] (the inverse of :meth:`pack`)."""
+        R, g = self.resolution, self.gutter
+        cols = []
+        for j in range(self.tiles):
+            i, c, r = self.place(j)
+            w, h = self.image_size(i)
+            px = pixels[i].reshape(h, w, 4)
+            y, x = r * self.cell + g, c * self.cell + g
+            cols.append(px[y:y + R, x:x + R].reshape(R * R, 4))
+        return np.concatenate(cols, axis=1)
+
+
+def atlas_of(meta):
+    """The :class:`Atlas` of a light map's metadata (a ``texel4-v1`` bake: one cell per image, no gutter)."""
+    if meta.get("layout") == LAYOUT:
+        return Atlas(int(meta["resolution"]), int(meta["tiles"]), int(meta["gutter"]), int(meta["cols"]),
+                     int(meta["rows"]))
+    return Atlas(int(meta["resolution"]), len(meta["images"]), 0, 1, 1)
+
+
 def image_names(object_name, count):
-    return [f"{object_name} PRT t{j}" for j in range(count)]
+    """The atlas images of an object: "<object> PRT atlas" (then " 2", " 3" past ``MAX_SIDE``)."""
+    return [f"{object_name} PRT atlas" + (f" {j + 1}" if j else "") for j in range(count)]
 
 
 def lighting_image_name(object_name):
@@ -44,17 +148,21 @@ def lighting_image_name(object_name):
 
 
 def image_count(values_per_texel):
+    """RGBA tiles of ``values_per_texel`` values."""
     return -(-int(values_per_texel) // 4)
 
 
 def read_meta(mesh):
     """The light-map metadata of a mesh as a dict, or None when it has no (valid) light-map bake."""
-    meta = schema.read_record(mesh, META_KEY, LAYOUT, ("order", "channels", "count", "resolution"))
+    meta = schema.read_record(mesh, META_KEY, LAYOUTS, ("order", "channels", "count", "resolution"))
     if meta is None:
         return None
     try:
         meta["images"] = [str(n) for n in meta["images"]]
-    except (KeyError, TypeError):
+        atlas = atlas_of(meta)
+    except (KeyError, TypeError, ValueError):
+        return None
+    if atlas.image_count != len(meta["images"]) or atlas.tiles < 1:
         return None
     return meta
 
@@ -63,10 +171,11 @@ def is_texel_baked(mesh):
     return read_meta(mesh) is not None
 
 
-def new_float_image(bpy, name, resolution, rgba):
-    """A packed 32-bit float Non-Color RGBA image of ``rgba`` (R * R, 4) (row 0 = v 0), with a fake user."""
-    R = int(resolution)
-    img = bpy.data.images.new(name, R, R, alpha=True, float_buffer=True, is_data=True)
+def new_float_image(bpy, name, size, rgba):
+    """A packed 32-bit float Non-Color RGBA image of ``rgba`` (w * h, 4) (row 0 = v 0), with a fake user; ``size``:
+    (w, h), or one int for a square."""
+    w, h = (int(size), int(size)) if np.ndim(size) == 0 else map(int, size)
+    img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True, is_data=True)
     try:
         img.colorspace_settings.name = 'Non-Color'
         img.alpha_mode = 'CHANNEL_PACKED'
@@ -92,15 +201,15 @@ def read_transfer(bpy, mesh):
     meta = read_meta(mesh)
     if meta is None:
         raise ImageError(f"Mesh '{mesh.name}' has no PRT light map: bake it with target Texels first")
-    R = meta["resolution"]
-    cols = []
-    for name in meta["images"]:
+    atlas = atlas_of(meta)
+    pixels = []
+    for i, name in enumerate(meta["images"]):
         img = bpy.data.images.get(name)
-        if img is None or tuple(img.size) != (R, R) or not img.is_float:
+        if img is None or tuple(img.size) != atlas.image_size(i) or not img.is_float:
             raise ImageError(f"Mesh '{mesh.name}': light-map image {name!r} is missing or was changed: bake again")
-        cols.append(image_pixels(img))
+        pixels.append(image_pixels(img))
     k = meta["channels"] * (meta["order"] ** 2 + int(meta.get("suns", 0)))
-    return np.concatenate(cols, axis=1)[:, :k], meta
+    return atlas.unpack(pixels)[:, :k], meta
 
 
 def _remove_images(bpy, names):
@@ -131,17 +240,16 @@ def remove_owned(bpy, object_name):
 
 
 def _stage(bpy, entry, tmp_names):
-    """Make one object's images under temporary names (appended to ``tmp_names`` as made)."""
+    """Make one object's atlas images under temporary names (appended to ``tmp_names`` as made); returns its
+    :class:`Atlas`."""
     values = np.asarray(entry["values"], dtype=np.float32)
-    R = int(entry["resolution"])
-    count = image_count(values.shape[1])
-    padded = np.zeros((R * R, 4 * count), dtype=np.float32)
-    padded[:, :values.shape[1]] = values
-    for j in range(count):
-        img = new_float_image(bpy, f"{_TMP_PREFIX}{entry['object']} {j}", R, padded[:, 4 * j:4 * j + 4])
+    atlas = Atlas.plan(entry["resolution"], image_count(values.shape[1]))
+    for j, px in enumerate(atlas.pack(values)):
+        w, h = atlas.image_size(j)
+        img = new_float_image(bpy, f"{_TMP_PREFIX}{entry['object']} {j}", (w, h), px)
         img[OWNER_KEY] = entry["object"]
         tmp_names.append(img.name)
-    return count
+    return atlas
 
 
 def commit(bpy, entries, clear_vertex_store):
@@ -153,12 +261,12 @@ def commit(bpy, entries, clear_vertex_store):
     try:
         for e in entries:
             start = len(tmp)
-            count = _stage(bpy, e, tmp)
-            staged.append((e, tmp[start:start + count]))
+            atlas = _stage(bpy, e, tmp)
+            staged.append((e, atlas, tmp[start:]))
     except Exception as ex:
         _remove_images(bpy, tmp)
         raise ImageError(f"Could not make the light-map images ({ex}): nothing was changed") from None
-    for e, names in staged:
+    for e, atlas, names in staged:
         mesh = bpy.data.meshes[e["mesh"]]
         clear(bpy, mesh)
         clear_vertex_store(mesh)
@@ -166,8 +274,9 @@ def commit(bpy, entries, clear_vertex_store):
         _remove_images(bpy, final)                # a stale image of the same name (e.g. from an older file)
         for name, want in zip(names, final):
             bpy.data.images[name].name = want
-        mesh[META_KEY] = dict(e["meta"], layout=LAYOUT, target=TARGET, resolution=int(e["resolution"]),
-                              images=final, count=len(final))
+        mesh[META_KEY] = dict(e["meta"], layout=LAYOUT, target=TARGET, resolution=atlas.resolution,
+                              images=final, count=atlas.tiles, tiles=atlas.tiles, gutter=atlas.gutter,
+                              cols=atlas.cols, rows=atlas.rows)
         mesh.update()
 
 

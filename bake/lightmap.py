@@ -303,9 +303,10 @@ def report_lines(result):
     for r in result.objects:
         if not isinstance(r, TexelResult):
             continue
-        count = images.image_count(r.values.shape[1])
-        mb = count * r.resolution ** 2 * 16 / 2 ** 20
+        atlas = images.Atlas.plan(r.resolution, images.image_count(r.values.shape[1]))
+        mb = atlas.megabytes
+        names = images.image_names(r.name, atlas.image_count)
         out.append(f"'{r.name}': {r.texels:,} texels ({r.resolution}x{r.resolution}, UV map '{r.uv_map}', "
-                   f"{r.border:,} on island borders), {r.invalid:,} invalid filled, {count} images "
-                   f"'{images.image_names(r.name, count)[0]}'.. ({mb:.1f} MB)")
+                   f"{r.border:,} on island borders), {r.invalid:,} invalid filled, {atlas.tiles} tiles in "
+                   f"'{names[0]}'{f' (+{len(names) - 1})' if len(names) > 1 else ''} ({mb:.1f} MB)")
     return out

@@ -179,12 +179,12 @@ def edited_since_bake(name, meta, vertex_count):
 
 def read_record(id_data, key, layout, int_keys):
     """The versioned record ``id_data[key]`` as a plain dict with ``int_keys`` as ints, or None when it is missing,
-    of another layout, or damaged (a hand-edited or broken record counts as none: the user is told to bake again)."""
+    of another layout (``layout``: one name, or a tuple of the names read), or damaged (a hand-edited or broken record counts as none: the user is told to bake again)."""
     meta = id_data.get(key)
     if meta is None or not hasattr(meta, "to_dict"):
         return None
     meta = meta.to_dict()
-    if meta.get("layout") != layout:
+    if meta.get("layout") not in ((layout,) if isinstance(layout, str) else tuple(layout)):
         return None
     try:
         for k in int_keys:

@@ -456,26 +456,44 @@ def _texel_layout(obj_name, meta):
     return f"texels:{obj_name}:" + _layout(int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0)))
 
 
-def _image_values(image_names, uv_map):
-    """A ``values`` builder for :func:`build_transfer_group`: flat sockets from the light-map images, looked up on
-    ``uv_map`` with Linear interpolation and extended edges (the images are Non-Color, alpha channel-packed)."""
+def _image_values(meta):
+    """A ``values`` builder for :func:`build_transfer_group`: flat sockets from a light map's atlas tiles
+    (``images.Atlas``), looked up on its UV map clamped to the tile's outer texel centres, with Linear
+    interpolation (the images are Non-Color, alpha channel-packed). Every lookup of one image shares one sampler."""
+    atlas = images.atlas_of(meta)
+    R = atlas.resolution
+
     def values(group, count):
         N, L = group.nodes, group.links
-        frame = _framed(group, "Transfer", f"Light-map images on UV map '{uv_map}'", (-800, 200))
+        frame = _framed(group, "Transfer", f"Light-map atlas on UV map '{meta['uv_map']}'", (-800, 200))
         uv = N.new('ShaderNodeUVMap')
-        uv.uv_map = uv_map
+        uv.uv_map = meta["uv_map"]
         uv.parent = frame
-        uv.location = (-900, 0)
+        uv.location = (-1300, 0)
+        lo = _node(group, 'ShaderNodeVectorMath', (-1150, 0), 'MAXIMUM', frame)
+        lo.inputs[1].default_value = (0.5 / R, 0.5 / R, 0.0)
+        hi = _node(group, 'ShaderNodeVectorMath', (-1000, 0), 'MINIMUM', frame)
+        hi.inputs[1].default_value = (1 - 0.5 / R, 1 - 0.5 / R, 0.0)
+        hi.label = "UV clamped to the tile"
+        L.new(uv.outputs["UV"], lo.inputs[0])
+        L.new(lo.outputs[0], hi.inputs[0])
         flat = []
-        for j, name in enumerate(image_names[:count]):
+        for j in range(count):
+            i, (sx, sy), (ox, oy) = atlas.tile_lookup(j)
+            at = _node(group, 'ShaderNodeVectorMath', (-850, -300 * j), 'MULTIPLY_ADD', frame)
+            at.inputs[1].default_value = (sx, sy, 1.0)
+            at.inputs[2].default_value = (ox, oy, 0.0)
+            at.label = f"tile {j}"
+            L.new(hi.outputs[0], at.inputs[0])
             tex = N.new('ShaderNodeTexImage')
-            tex.image = bpy.data.images[name]
+            tex.image = bpy.data.images[meta["images"][i]]
             tex.interpolation = 'Linear'
             tex.extension = 'EXTEND'
-            tex.label = name
+            tex.label = f"{tex.image.name} tile {j}"
             tex.parent = frame
             tex.location = (-700, -300 * j)
-            L.new(uv.outputs["UV"], tex.inputs["Vector"])
+            tex.hide = True
+            L.new(at.outputs[0], tex.inputs["Vector"])
             flat.extend(_four_values(group, frame, tex.outputs["Color"], tex.outputs["Alpha"], (-400, -300 * j)))
         return flat
     return values
@@ -484,14 +502,15 @@ def _image_values(image_names, uv_map):
 def ensure_texel_group(obj, meta):
     """The object's own transfer group: lighting = (light-map texels) . L, same shared lighting group."""
     name = texel_group_name(obj.name)
-    key = _texel_layout(obj.name, meta) + ":" + ",".join(meta["images"]) + ":" + meta["uv_map"]
+    key = _texel_layout(obj.name, meta) + ":" + ",".join(meta["images"]) + ":" + meta["uv_map"] + ":" + \
+        repr(images.atlas_of(meta))
     group = bpy.data.node_groups.get(name)
     if group is not None and group.get(LAYOUT_KEY) == key:
         return group
     if group is not None:
         bpy.data.node_groups.remove(group)
     group = build_transfer_group(name, int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0)),
-                                 _image_values(meta["images"], meta["uv_map"]))
+                                 _image_values(meta))
     group[LAYOUT_KEY] = key
     return group
 
@@ -499,9 +518,10 @@ def ensure_texel_group(obj, meta):
 def check_texel_object(obj):
     """The light-map metadata of ``obj``, or ShadingError when its images or UV map are gone."""
     meta = images.read_meta(obj.data)
-    for name in meta["images"]:
+    atlas = images.atlas_of(meta)
+    for i, name in enumerate(meta["images"]):
         img = bpy.data.images.get(name)
-        if img is None or tuple(img.size) != (meta["resolution"],) * 2:
+        if img is None or tuple(img.size) != atlas.image_size(i):
             raise ShadingError(f"'{obj.name}': light-map image {name!r} is missing or was changed: bake it again")
     if obj.data.uv_layers.get(meta["uv_map"]) is None:
         raise ShadingError(f"'{obj.name}': the UV map {meta['uv_map']!r} of its light map is gone: bake it again")

@@ -279,7 +279,7 @@ class BakeInfo:
         self.bounces = int(meta.get("bounces", 0))
         self.vertex_count = int(meta.get("vertex_count", 0))
         self.texels = meta.get("target") == images.TARGET     # a light map: resolution, uv_map, images, texels
-        self.memory_mb = self.count * int(meta.get("resolution", 0)) ** 2 * 16 / 2 ** 20 if self.texels else 0.0
+        self.memory_mb = images.atlas_of(meta).megabytes if self.texels else 0.0
         self.edited = schema.edited_since_bake(ob.name, meta, len(ob.data.vertices))
         self.stale = stale.stale_message(ob.name, [r for r in stale.stale_reasons(scene, ob, meta) if r != "edited"])
         self.render_notes = schema.render_notes(scene.render.engine, self.order, self.channels, self.suns,

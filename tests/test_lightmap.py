@@ -503,7 +503,9 @@ class TexelStorageTest(TexelBakeCase):
         me = self.ground.data
         meta = self.images.read_meta(me)
         self.assertEqual((meta["target"], meta["resolution"], meta["uv_map"], meta["order"]), ('TEXELS', 16, "UVMap", 3))
-        self.assertEqual(meta["images"], ["Ground PRT t0", "Ground PRT t1", "Ground PRT t2"])
+        self.assertEqual(meta["images"], ["Ground PRT atlas"])       # 3 tiles of 16 + 2 x 4 gutter texels, 2 x 2
+        self.assertEqual((meta["tiles"], meta["cols"], meta["rows"], meta["gutter"]), (3, 2, 2, 4))
+        self.assertEqual(tuple(b.data.images["Ground PRT atlas"].size), (48, 48))
         self.assertEqual(meta["texels"], 256)
         self.assertNotIn("prt_t0", me.attributes)
         values, _ = self.images.read_transfer(b, me)
@@ -536,13 +538,13 @@ class TexelStorageTest(TexelBakeCase):
         self.bake([self.ground], order=3)
         self.bake([self.ground], order=2, resolution=8)
         names = sorted(i.name for i in b.data.images if "PRT" in i.name)
-        self.assertEqual(names, ["Ground PRT t0"])
-        self.assertEqual(tuple(b.data.images["Ground PRT t0"].size), (8, 8))
+        self.assertEqual(names, ["Ground PRT atlas"])
+        self.assertEqual(tuple(b.data.images["Ground PRT atlas"].size), (16, 16))   # one tile, 4-texel gutter
         self.bake([self.ground], target='VERTICES', order=2)
         self.assertIn("prt_t0", self.ground.data.attributes)
         sup.select_only([self.ground])
         self.assertEqual(b.ops.prt.clear_transfer(), {'FINISHED'})
-        self.assertFalse(any("PRT t" in i.name for i in b.data.images))
+        self.assertFalse(any("PRT atlas" in i.name for i in b.data.images))
 
     def snapshot(self):
         b = sup.bpy()
@@ -563,7 +565,7 @@ class TexelStorageTest(TexelBakeCase):
 
         def failing(*a, **k):
             calls.append(1)
-            if len(calls) == 2:
+            if len(calls) == 1:                  # the one atlas image
                 raise RuntimeError("disk full")
             return real(*a, **k)
         self.images.new_float_image = failing
@@ -854,14 +856,14 @@ class TexelPanelTest(TexelBakeCase):
         self.assertEqual((meta["resolution"], meta["uv_map"], meta["order"]), (self.R, "UVMap", 2))
         text = self.draw(panels.PRT_PT_bake_info).text()
         for words in (f"Texels ({self.R}x{self.R})", "UVMap", f"{self.R ** 2:,} baked, 0 filled", "rays per texel",
-                      "'Ground PRT t0'"):
+                      "'Ground PRT atlas'"):
             self.assertIn(words, text)
         self.assertNotIn("edited", text.lower())
         objects_text = self.draw(panels.PRT_PT_bake_objects).text()
         self.assertIn("Shadowed, order 2", objects_text)
         # The Python API: a vertex bake of the light-mapped ground drops its light-map images, as the operator does.
         self.T.bake(b.context, [self.ground], dict(order=2, samples=8))
-        self.assertFalse(any(i.name.startswith("Ground PRT t") for i in b.data.images))
+        self.assertFalse(any(i.name.startswith("Ground PRT atlas") for i in b.data.images))
         self.assertIsNone(self.images.read_meta(self.ground.data))
         self.assertIn("Vertices", self.draw(panels.PRT_PT_bake_info).text())
 
@@ -940,7 +942,7 @@ class TexelShadingTest(TexelBakeCase):
         mat = self.ground.material_slots[0].material
         group = mat.node_tree.nodes["PRT Transfer"].node_tree
         texs = [n for n in group.nodes if n.bl_idname == 'ShaderNodeTexImage']
-        self.assertEqual(sorted(t.image.name for t in texs), ["Ground PRT t0", "Ground PRT t1", "Ground PRT t2"])
+        self.assertEqual([t.image.name for t in texs], ["Ground PRT atlas"] * 3)     # 3 tiles of one image
         self.assertTrue(all(t.interpolation == 'Linear' for t in texs))
         # The shaded color at every texel centre is albedo * lighting (the grey 0.8 Diffuse color); Cycles' bake
         # samples spread over each texel, so where the shadow's edge crosses a texel the two differ a little.
