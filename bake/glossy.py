@@ -48,6 +48,7 @@ TAIL_NOTE = 0.05          # lighting with fewer than ADVISED_ORDER bands: say so
 MU_MIN = 0.05             # view cosines below this use the value at MU_MIN (the fits cover [MU_MIN, 1])
 POLY_DEGREE = 6
 OCCLUSION_MAX_ORDER = 5   # specular occlusion reads at most this order of the shadowed transfer
+RELIT_OCCLUSION_ORDER = 2  # ... and in the relit layout (shading.RELIT): 1 attribute scalar, 3 RGB
 ENV_BAR = 0.05            # SH truncation error of P(R) above which a sharp lobe reads a prefiltered image
 ENV_MIN_ROUGHNESS = 0.1   # the prefiltered images resolve lobes down to this roughness; sharper is shaded as it
 LOBE_BUDGET = 0.01        # weighted error of the zonal-lobe sum (ggx.MultiLobe.mean_error) that picks the count
@@ -374,10 +375,11 @@ def ensure_radiance_group(order):
     return g
 
 
-def occlusion_order(order_t):
+def occlusion_order(order_t, cap=OCCLUSION_MAX_ORDER):
     """SH order of the specular occlusion for a transfer of order ``order_t`` (capped: visibility is smooth, and the
-    uncapped order-9 RGB occlusion overflowed Cycles' SVM stack)."""
-    return min(int(order_t), OCCLUSION_MAX_ORDER)
+    uncapped order-9 RGB occlusion overflowed Cycles' SVM stack; the relit layout caps it lower, at
+    ``RELIT_OCCLUSION_ORDER``, to stay in Eevee's attributes)."""
+    return min(int(order_t), int(cap))
 
 
 def occlusion_group_name(order, channels, order_t=None):
@@ -460,7 +462,7 @@ def _transfer_values(tree, count, loc):
 FRAME_NAME = "PRT Glossy"
 
 
-def build(tree, plan_, transfer_node, emission, base_color, meta):
+def build(tree, plan_, transfer_node, emission, base_color, meta, occlusion_max=OCCLUSION_MAX_ORDER):
     """Add the glossy part to a PRT material: Emission color = the full Principled shading (see the module docstring).
 
     ``transfer_node`` is the material's "PRT Transfer" group node (its Color output is albedo * diffuse lighting),
@@ -493,7 +495,7 @@ def build(tree, plan_, transfer_node, emission, base_color, meta):
         P = _sh_radiance(tree, plan_, N, R, mu, at, frame)
     P = _vmath(tree, 'MAXIMUM', P, 0.0, loc=at(100, 0), parent=frame)
     if meta.get("mode") != 'UNSHADOWED':
-        P = _vmath(tree, 'SCALE', P, _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame),
+        P = _vmath(tree, 'SCALE', P, _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, occlusion_max),
                    loc=at(250, 0), parent=frame)
     color = _layers(tree, plan_, mu, P, transfer_node.outputs["Color"], base_color, at, frame)
     suns = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)
@@ -540,9 +542,9 @@ def _sh_radiance(tree, plan_, N, R, mu, at, frame):
     return P
 
 
-def _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame):
+def _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, cap=OCCLUSION_MAX_ORDER):
     """The specular occlusion socket: one zonal lobe about the mean direction (``ggx.view_lobe``)."""
-    order_o = occlusion_order(order_t)
+    order_o = occlusion_order(order_t, cap)
     polys = ggx.view_lobe(plan_.roughness, max(order_o, 2)).polynomials(POLY_DEGREE, MU_MIN)
     d = _direction(tree, N, R, _poly(tree, mu, polys["t"], loc=at(-400, -200), parent=frame), at(-250, -200), frame)
     occ = tree.nodes.new('ShaderNodeGroup')

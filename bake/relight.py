@@ -65,8 +65,9 @@ def _read(objects):
     return todo, errors
 
 
-def apply_lighting(scene, objects, view_layer=None):
-    """Write every baked object's lighting under the scene's current lighting; returns a :class:`Relight`."""
+def apply_lighting(scene, objects, view_layer=None, check_stale=True):
+    """Write every baked object's lighting under the scene's current lighting; returns a :class:`Relight`.
+    ``check_stale``: warn about bakes out of date (False: the live relighting of relit materials, ``bake.live``)."""
     out = Relight()
     try:
         coeffs = daytime.current_lighting(scene)
@@ -86,7 +87,8 @@ def apply_lighting(scene, objects, view_layer=None):
         if int(meta["order"]) > order:       # a higher lighting order uses every band of the bake: no loss
             out.warnings.append(f"'{ob.name}': bake order {meta['order']}, lighting order {order}: using the "
                                 f"common bands (convert the lighting at order {meta['order']} to use them all)")
-        message = stale.stale_message(ob.name, stale.stale_reasons(scene, ob, meta, occluders, view_layer))
+        message = check_stale and stale.stale_message(ob.name, stale.stale_reasons(scene, ob, meta, occluders,
+                                                                                   view_layer))
         if message:
             out.warnings.append(message)
         sun_t, sun_dirs = store.read_sun_transfer(me)
@@ -104,3 +106,10 @@ def apply_lighting(scene, objects, view_layer=None):
             storage.write_lighting(me, rgb)
         out.done.append(ob.name)
     return out
+
+
+def refresh(scene, objects):
+    """Relight ``objects`` now (Set Up's relit materials, ``bake.live``), without the out-of-date checks; returns
+    what went wrong as sentences."""
+    out = apply_lighting(scene, objects, check_stale=False)
+    return out.errors + out.warnings

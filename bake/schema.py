@@ -29,7 +29,13 @@ def auto_samples(mode, denoise, texels=False):
     return DEFAULT_SAMPLES
 
 
-EEVEE_MAX_MESH_ATTRIBUTES = 14
+# Eevee's limits per material, measured on this machine's GL (Mesa llvmpipe; common desktop drivers report the same
+# samplers, some platforms 16), and the share of them a PRT material may take whatever the scene's render engine is
+# (Material Preview is always Eevee). Over a limit Eevee fails to link the shader and draws the object magenta.
+EEVEE_MAX_MESH_ATTRIBUTES = 14  # "Material ... uses too many attributes" beyond; UV maps count
+EEVEE_MAX_SAMPLERS = 32         # gpu.capabilities.max_textures_frag_get(); Eevee's own passes take some
+PRT_MAX_ATTRIBUTES = 12         # PRT's share of the 14: two left for the user's material (a UV map, a color attribute)
+PRT_MAX_SAMPLERS = 2            # PRT's share of the samplers: a light-map atlas, a glossy prefiltered image
 EEVEE_ENGINES = frozenset({'BLENDER_EEVEE', 'BLENDER_EEVEE_NEXT'})     # 'BLENDER_EEVEE_NEXT' in 4.2-4.5
 # The highest transfer order whose PRT material Cycles renders (its SVM shader stack holds 255 values), per
 # channels, for 0, 1, 2, ... split suns, with the glossy lobe that Set Up adds to a Principled BSDF at its largest:
@@ -94,10 +100,17 @@ def eevee_attribute_count(order, channels, suns=0, emission=False):
     return -(-(int(channels) * (int(order) ** 2 + int(suns)) + (3 if emission else 0)) // 4)
 
 
+def fits_attributes(order, channels, suns=0, emission=False):
+    """True when a vertex bake's transfer fits PRT's share of Eevee's attributes (``PRT_MAX_ATTRIBUTES``): Set Up
+    reads it in the material; otherwise the material reads the CPU's relit ``prt_lighting`` (the relit layout)."""
+    return eevee_attribute_count(order, channels, suns, emission) <= PRT_MAX_ATTRIBUTES
+
+
 def eevee_max_order(channels, suns=0, emission=False):
-    """The highest order whose transfer fits Eevee's attribute limit (7 scalar, 4 RGB without suns)."""
+    """The highest order whose transfer Set Up reads in the material (``fits_attributes``: scalar 6, RGB 4 without
+    suns); above it the material reads the relit attribute."""
     n = 1
-    while n < MAX_ORDER and eevee_attribute_count(n + 1, channels, suns, emission) <= EEVEE_MAX_MESH_ATTRIBUTES:
+    while n < MAX_ORDER and fits_attributes(n + 1, channels, suns, emission):
         n += 1
     return n
 
@@ -114,19 +127,18 @@ def is_eevee(engine):
 
 
 def renderer_max_order(engine, channels, suns=0, emission=False):
-    """The highest transfer order the PRT material renders in ``engine`` (a ``scene.render.engine``): Eevee's
-    attribute limit, Cycles' shader stack; None for engines without a known limit (Workbench does not show PRT
-    materials at all)."""
-    if is_eevee(engine):
-        return eevee_max_order(channels, suns, emission)
-    if engine == 'CYCLES':
+    """The highest transfer order Set Up's PRT materials render at, in Eevee (Material Preview) and Cycles alike
+    (one rule whatever the scene's ``engine``): Cycles' shader stack, which light maps' atlas materials meet (vertex
+    bakes past Eevee's attributes are relit and render at any order); None for engines that do not show PRT
+    materials (Workbench)."""
+    if is_eevee(engine) or engine == 'CYCLES':
         return cycles_max_order(channels, suns)
     return None
 
 
 def renderer_limit_name(engine):
     """What bounds the order in ``engine``, for messages."""
-    return f"Eevee's {EEVEE_MAX_MESH_ATTRIBUTES} attributes" if is_eevee(engine) else "Cycles' shader stack"
+    return "Cycles' shader stack"
 
 
 def _kind(order, channels, suns, emission=False):
@@ -137,15 +149,15 @@ def _kind(order, channels, suns, emission=False):
 
 
 def eevee_note(order, channels, suns=0, emission=False):
-    """None when a bake of this order, channels, split suns and emission fits Eevee's attribute limit, else the
-    sentence that says it does not and what fits."""
+    """None when a vertex bake of this order, channels, split suns and emission is read in the material (it fits
+    ``PRT_MAX_ATTRIBUTES``), else the sentence saying it is shaded from the relit attribute instead."""
     count = eevee_attribute_count(order, channels, suns, emission)
-    if count <= EEVEE_MAX_MESH_ATTRIBUTES:
+    if count <= PRT_MAX_ATTRIBUTES:
         return None
-    kind, what = _kind(order, channels, suns, emission)
-    return (f"{what} needs {count} attributes: Eevee allows {EEVEE_MAX_MESH_ATTRIBUTES} per material, so it will "
-            f"not shade in Eevee (Apply Lighting works at any order). Eevee fits {kind} up to order "
-            f"{eevee_max_order(channels, suns, emission)}")
+    _kind_text, what = _kind(order, channels, suns, emission)
+    return (f"{what} needs {count} attributes, more than the {PRT_MAX_ATTRIBUTES} of Eevee's "
+            f"{EEVEE_MAX_MESH_ATTRIBUTES} a PRT material takes: Set Up shades it from 'prt_lighting', relit on the "
+            "CPU whenever the lighting, its rotation or the frame changes")
 
 
 def cycles_note(order, channels, suns=0):
@@ -160,12 +172,10 @@ def cycles_note(order, channels, suns=0):
 
 
 def render_notes(engine, order, channels, suns=0, emission=False):
-    """The sentences saying which renderers cannot show a bake of this order (the scene's ``engine`` first);
-    empty when both Eevee and Cycles render it."""
-    notes = [cycles_note(order, channels, suns), eevee_note(order, channels, suns, emission)]
-    if is_eevee(engine):
-        notes.reverse()
-    return [n for n in notes if n]
+    """The sentences saying which renderers cannot show a bake of this order; empty when Set Up's materials render
+    it in Eevee and Cycles (vertex bakes past Eevee's attributes are relit: ``eevee_note``)."""
+    note = cycles_note(order, channels, suns)
+    return [note] if note else []
 
 
 def edited_since_bake(name, meta, vertex_count):

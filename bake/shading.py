@@ -19,7 +19,7 @@ settings gets one shared PRT copy, and re-running setup is idempotent.
 
 import bpy
 
-from . import glossy as glossy_part, images, lighting, materials, nodes, schema, transfer
+from . import glossy as glossy_part, images, lighting, materials, nodes, relight, schema, transfer
 from .errors import ShadingError
 
 ORIGINAL_KEY = "prt_original"
@@ -261,16 +261,52 @@ def _output(group, gin, gout, lighting_out, emitted=None):
 
 
 # ----------------------------------------------------------------------------------------------------------------
+# The relit group: a vertex bake past Eevee's attributes, shaded from the CPU's per-vertex lighting
+
+RELIT = "relit"                        # the layout key of relit materials (``schema.fits_attributes``)
+RELIT_GROUP_NAME = "PRT Relit"
+
+
+def ensure_relit_group():
+    """The shared group reading the lighting the CPU writes into ``prt_lighting`` (``bake.live`` keeps it current):
+    one attribute, whatever the bake's order, channels, suns and emission."""
+    group = bpy.data.node_groups.get(RELIT_GROUP_NAME)
+    if group is not None and group.get(LAYOUT_KEY) == RELIT:
+        return group
+    if group is not None:
+        bpy.data.node_groups.remove(group)
+    group = _new_group(RELIT_GROUP_NAME)
+    gin = group.nodes.new('NodeGroupInput')
+    gout = group.nodes.new('NodeGroupOutput')
+    a = group.nodes.new('ShaderNodeAttribute')
+    a.attribute_type = 'GEOMETRY'
+    a.attribute_name = transfer.LIGHTING_ATTR
+    a.label = "lighting relit on the CPU"
+    a.location = (200, 0)
+    _output(group, gin, gout, a.outputs["Vector"])
+    group[LAYOUT_KEY] = RELIT
+    return group
+
+
+# ----------------------------------------------------------------------------------------------------------------
 # Materials
 
-def prt_material_name(original, order, channels, suns=0, glossy=None, emission=False):
+def prt_material_name(original, order, channels, suns=0, glossy=None, emission=False, relit=False):
     base = original.name if original is not None else "PRT Default"
+    glossy_text = f" glossy{glossy.order}" if glossy is not None else ""
+    if relit:
+        return f"{base} PRT relit{glossy_text}"
     return f"{base} PRT o{order}{' rgb' if channels == 3 else ''}{f' sun{suns}' if suns else ''}" + \
-        (" emit" if emission else "") + (f" glossy{glossy.order}" if glossy is not None else "")
+        (" emit" if emission else "") + glossy_text
 
 
-def _find_prt_copy(original, order, channels, suns=0, glossy=None, emission=False):
-    layout = _layout(order, channels, suns, emission) + (glossy.key if glossy is not None else "")
+def _material_layout(order, channels, suns=0, emission=False, glossy=None, relit=False):
+    """The layout key of a PRT material: the transfer it reads (or ``RELIT``) and its glossy plan."""
+    return (RELIT if relit else _layout(order, channels, suns, emission)) + (glossy.key if glossy is not None else "")
+
+
+def _find_prt_copy(original, order, channels, suns=0, glossy=None, emission=False, relit=False):
+    layout = _material_layout(order, channels, suns, emission, glossy, relit)
     for m in bpy.data.materials:
         if m.get(ORIGINAL_KEY, None) is original and m.get(LAYOUT_KEY) == layout and \
                 (original is not None or m.name.startswith("PRT Default")):
@@ -282,23 +318,24 @@ def is_prt_material(mat):
     return mat is not None and LAYOUT_KEY in mat
 
 
-def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=None, emission=False):
+def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=None, emission=False, relit=False):
     """The PRT copy of ``original`` (None: a default white material) for this layout; created once, then reused.
     ``glossy``: a ``glossy.Plan`` adds the specular lobe (``meta``: the bake metadata); ``emission``: the bake
-    stores the emitted lighting."""
-    mat = _find_prt_copy(original, order, channels, suns, glossy, emission)
+    stores the emitted lighting; ``relit``: the material reads the relit ``prt_lighting`` (:func:`ensure_relit_group`)
+    instead of the transfer."""
+    mat = _find_prt_copy(original, order, channels, suns, glossy, emission, relit)
     if mat is not None:
         return mat
     if original is not None:
         mat = original.copy()
-        mat.name = prt_material_name(original, order, channels, suns, glossy, emission)
+        mat.name = prt_material_name(original, order, channels, suns, glossy, emission, relit)
     else:
-        mat = bpy.data.materials.new(prt_material_name(None, order, channels, suns, emission=emission))
+        mat = bpy.data.materials.new(prt_material_name(None, order, channels, suns, emission=emission, relit=relit))
     if mat.node_tree is None or (bpy.app.version < (5, 0, 0) and not mat.use_nodes):
         mat.use_nodes = True
     if original is not None:
         mat[ORIGINAL_KEY] = original
-    mat[LAYOUT_KEY] = _layout(order, channels, suns, emission) + (glossy.key if glossy is not None else "")
+    mat[LAYOUT_KEY] = _material_layout(order, channels, suns, emission, glossy, relit)
     tree = mat.node_tree
     src, default = materials.base_color(mat) if original is not None else (None, DEFAULT_ALBEDO)
     own = materials.surface_emission(mat) if original is not None else None     # before the output is relinked
@@ -310,7 +347,7 @@ def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=Non
     frame.name = FRAME_NAME
     frame.label = "PRT shading (the original nodes are kept, disconnected)"
     g = tree.nodes.new('ShaderNodeGroup')
-    g.node_tree = ensure_transfer_group(order, channels, suns, emission)
+    g.node_tree = ensure_relit_group() if relit else ensure_transfer_group(order, channels, suns, emission)
     g.name = "PRT Transfer"
     g.label = "PRT: albedo * SH lighting"
     g.parent = frame
@@ -326,7 +363,8 @@ def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=Non
     tree.links.new(g.outputs["Color"], em.inputs["Color"])
     tree.links.new(em.outputs["Emission"], out.inputs["Surface"])
     if glossy is not None:
-        glossy_part.build(tree, glossy, g, em, src if src is not None else default, meta)
+        cap = glossy_part.RELIT_OCCLUSION_ORDER if relit else glossy_part.OCCLUSION_MAX_ORDER
+        glossy_part.build(tree, glossy, g, em, src if src is not None else default, meta, cap)
     if own is not None:
         _add_own_emission(tree, em, own, frame)
     return mat
@@ -394,14 +432,17 @@ def setup(objects, glossy=False):
     warnings = []
     coeffs = lighting.scene_lighting(bpy.context.scene) if glossy else None
     env = glossy_part.environment(bpy.context.scene) if glossy else None
+    relit = []
     for obj, meta in metas:
         order, channels, suns, emission = _meta_layout(meta)
-        note = schema.eevee_note(order, channels, suns, emission)
-        if note:
-            warnings.append(f"'{obj.name}': {note}")
+        is_relit = not schema.fits_attributes(order, channels, suns, emission)
+        if is_relit:
+            relit.append(obj)
+            warnings.append(f"'{obj.name}': {schema.eevee_note(order, channels, suns, emission)}")
         mesh = obj.data
         if not obj.material_slots:
-            mesh.materials.append(ensure_prt_material(None, order, channels, suns, emission=emission))
+            mesh.materials.append(ensure_prt_material(None, order, channels, suns, emission=emission,
+                                                      relit=is_relit))
             continue
         for slot in obj.material_slots:
             cur = slot.material
@@ -410,10 +451,12 @@ def setup(objects, glossy=False):
             if glossy and original is not None and original.node_tree is not None:
                 plan, notes = glossy_part.plan(original.name, materials.surface_shader(original), coeffs, env, suns)
                 warnings += [n for n in notes if n not in warnings]
-            if is_prt_material(cur) and cur.get(LAYOUT_KEY) == _layout(order, channels, suns, emission) + \
-                    (plan.key if plan is not None else ""):
+            if is_prt_material(cur) and cur.get(LAYOUT_KEY) == _material_layout(order, channels, suns, emission,
+                                                                                 plan, is_relit):
                 continue            # already set up for this bake: idempotent
-            slot.material = ensure_prt_material(original, order, channels, suns, plan, meta, emission)
+            slot.material = ensure_prt_material(original, order, channels, suns, plan, meta, emission, is_relit)
+    if relit:
+        warnings += relight.refresh(bpy.context.scene, relit)
     warnings.extend(setup_texels(texel_metas))
     return warnings
 
@@ -567,5 +610,15 @@ def setup_texels(metas):
 def layout_mismatch(obj, meta):
     """True when ``obj`` has PRT materials built for another bake (order, channels, split suns, emission) than
     ``meta``."""
-    want = _layout(*_meta_layout(meta))
-    return any(is_prt_material(s.material) and s.material.get(LAYOUT_KEY) != want for s in obj.material_slots)
+    layout = _meta_layout(meta)
+    if meta.get("target") == images.TARGET:
+        want = _texel_layout(obj.name, meta)
+    else:
+        want = RELIT if not schema.fits_attributes(*layout) else _layout(*layout)
+    return any(is_prt_material(s.material) and str(s.material.get(LAYOUT_KEY)).split(":g")[0] != want
+               for s in obj.material_slots)
+
+
+def is_relit(mat):
+    """True for a PRT material that reads the relit ``prt_lighting``."""
+    return is_prt_material(mat) and str(mat.get(LAYOUT_KEY, "")).startswith(RELIT)

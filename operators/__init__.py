@@ -1,8 +1,10 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Thin bpy operators (``bpy.ops.prt.*``) over ``bake/`` and ``sh/``."""
+"""Thin bpy operators (``bpy.ops.prt.*``) over ``bake/`` and ``sh/``, and the handlers that keep Set Up's relit
+materials current (``bake.live``)."""
 
 import bpy
 
+from ..bake import live
 from . import bake, shading, world
 
 _modules = (world, bake, shading)
@@ -12,9 +14,11 @@ def register():
     for module in _modules:
         for cls in module.classes:
             bpy.utils.register_class(cls)
+    live.register_handlers()
 
 
 def unregister():
+    live.unregister_handlers()
     for module in reversed(_modules):
         for cls in reversed(module.classes):
             bpy.utils.unregister_class(cls)
