@@ -7,7 +7,7 @@ Nothing here changes the scene. The panels import this module (and ``schema``) o
 import math
 import os
 
-from . import auto, daytime, images, lighting, nodes, props, schema, shading, stale, storage, targets, world
+from . import auto, budget, daytime, images, lighting, nodes, props, schema, shading, stale, storage, targets, world
 from . import mesh as meshdata
 from .errors import WorldError
 
@@ -292,3 +292,19 @@ class BakeInfo:
     @property
     def rays_per_second(self):
         return self.rays / self.seconds if self.seconds > 0 else math.nan
+
+
+def material_costs(ob):
+    """[(material name, how it reads the bake, cost sentence, fits Eevee)] of an object's PRT materials, for the
+    Shading panel (``bake.budget``)."""
+    out = []
+    for slot in getattr(ob, "material_slots", ()):
+        mat = slot.material
+        if not shading.is_prt_material(mat):
+            continue
+        layout = str(mat.get(shading.LAYOUT_KEY, ""))
+        how = "relit on the CPU" if shading.is_relit(mat) else "light map" if layout.startswith("texels:") else \
+            "transfer attributes"
+        cost = budget.material_cost(mat)
+        out.append((mat.name, how, cost.text(), cost.fits_eevee))
+    return out

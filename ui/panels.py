@@ -420,6 +420,10 @@ class PRT_PT_shading(_PRTPanel, bpy.types.Panel):
         if status.is_animated():
             _label(layout, context, f"Apply Lighting uses the keyframed lighting at frame "
                    f"{context.scene.frame_current}", 'KEYFRAME_HLT')
+        for name, how, cost, fits in status.material_costs(context.active_object):
+            box = layout.box()
+            box.alert = not fits
+            _label(box, context, f"'{name}' ({how}): {cost}", 'MATERIAL' if fits else 'ERROR')
 
 
 class PRT_UL_time_keys(bpy.types.UIList):

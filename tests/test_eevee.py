@@ -1,0 +1,236 @@
+"""Every material layout Set Up makes renders in Eevee (the engine of Material Preview and of live relighting) with no
+shader error and as Cycles renders the same PRT materials.
+
+One scene holds one small object per layout (vertex orders 1-8 scalar and RGB, 0-4 split suns, emission, light maps
+of each mode, glossy, a base-color texture), each with synthetic but smooth transfer (tilted cosine lobes, a
+visibility pattern, sun terms), lit by the sunset HDRI's order-8 projection and four split suns. Eevee renders it
+once and Cycles once (the PRT materials are emission, so one Cycles sample at the pixel centres is exact); per
+object the relative RMS of Eevee against Cycles must stay under 2%, no pixel may be magenta (Eevee's failed
+shader), and the log must have no shader error ("too many samplers", "too many attributes").
+"""
+
+import math
+import os
+import re
+import time
+import unittest
+
+import numpy as np
+
+import harness
+import sh
+import test_bake_support as sup
+from test_shading import eevee_engine, principled_material, render
+
+HDRI = os.path.join(harness.DATA, "hdri", "sunset.exr")
+SUNS = [((0.6, -0.3, 0.74), (2.0, 1.6, 1.1)), ((-0.5, 0.5, 0.7), (0.6, 0.7, 0.9)),
+        ((0.1, 0.8, 0.59), (0.5, 0.4, 0.3)), ((-0.7, -0.6, 0.39), (0.3, 0.3, 0.4))]
+SHADER_ERRORS = re.compile(r"too many|uses too many attributes|shader.*(error|fail)|compil\w* error", re.I)
+CELL = 1.25           # metres between objects (each spans 1 m)
+PX = 32               # pixels per metre (2 per light-map texel: no mip level in Eevee, which Cycles does not have)
+
+
+def _normals(p):
+    """Smoothly varying unit normals over positions p (N, 2): the transfer changes across each object."""
+    n = np.stack([0.45 * np.sin(2.5 * p[:, 0] + 0.3), 0.4 * np.cos(2.0 * p[:, 1]), np.ones(len(p))], axis=1)
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def synthetic_transfer(p, order, channels, suns=0, emission=False):
+    """(N, K) flat transfer in the stores' layout for positions p (N, 2) in [-0.5, 0.5]^2: a cosine lobe about a
+    tilted normal times a visibility pattern (times an RGB albedo tint for 3 channels), then each sun's term, then
+    the emitted lighting."""
+    n = _normals(p)
+    vis = 0.65 + 0.35 * np.sin(4.0 * p[:, 0] + 2.0 * p[:, 1])
+    lobe = sh.cosine_lobe(n, order) / math.pi * vis[:, None]
+    tint = (0.9, 0.7, 0.5)
+    cols = [lobe] if channels == 1 else [lobe * t for t in tint]
+    for d, _flux in SUNS[:suns]:
+        d = np.asarray(d) / np.linalg.norm(d)
+        s = np.maximum(n @ d, 0.0) / math.pi * (p[:, 0] > -0.1)
+        cols.append(s[:, None] if channels == 1 else np.stack([s * t for t in tint], axis=1))
+    if emission:
+        cols.append(np.tile([0.05, 0.1, 0.15], (len(p), 1)))
+    return np.concatenate(cols, axis=1).astype(np.float32)
+
+
+def uv_grid(name, location, mat, cuts=6):
+    """A 1 m square grid facing +Z with a UV map "UVMap" spanning it (u along x, v along y)."""
+    b = sup.bpy()
+    n = cuts + 1
+    s = np.linspace(-0.5, 0.5, n)
+    X, Y = np.meshgrid(s, s, indexing="ij")
+    verts = np.stack([X.ravel(), Y.ravel(), np.zeros(n * n)], axis=1)
+    faces = [(i * n + j, (i + 1) * n + j, (i + 1) * n + j + 1, i * n + j + 1) for i in range(cuts) for j in range(cuts)]
+    me = b.data.meshes.new(name)
+    me.from_pydata(verts.tolist(), [], faces)
+    uv = me.uv_layers.new(name="UVMap")
+    corners = np.array([lp.vertex_index for lp in me.loops])
+    uv.data.foreach_set("uv", (verts[corners, :2] + 0.5).astype(np.float32).ravel())
+    me.update()
+    ob = b.data.objects.new(name, me)
+    ob.location = location
+    return sup.link(ob, mat)
+
+
+# name, target, order, channels, suns, emission, material ('plain', 'glossy', 'texture')
+LAYOUTS = (
+    [(f"v{o}", 'VERTICES', o, 1, 0, False, 'plain') for o in range(1, 9)] +
+    [(f"v{o}rgb", 'VERTICES', o, 3, 0, False, 'plain') for o in range(1, 9)] +
+    [("v3sun2", 'VERTICES', 3, 1, 2, False, 'plain'), ("v6sun4", 'VERTICES', 6, 1, 4, False, 'plain'),
+     ("v3rgbsun1", 'VERTICES', 3, 3, 1, False, 'plain'), ("v8rgbsun4", 'VERTICES', 8, 3, 4, False, 'plain'),
+     ("v3rgbemit", 'VERTICES', 3, 3, 0, True, 'plain'), ("v8rgbemit", 'VERTICES', 8, 3, 4, True, 'plain'),
+     ("v4glossy", 'VERTICES', 4, 1, 0, False, 'glossy'), ("v8glossy", 'VERTICES', 8, 3, 2, False, 'glossy'),
+     ("v3tex", 'VERTICES', 3, 1, 0, False, 'texture'), ("v8tex", 'VERTICES', 8, 3, 4, False, 'texture'),
+     ("t3unshadowed", 'TEXELS', 3, 1, 0, False, 'plain'), ("t8shadowed", 'TEXELS', 8, 1, 2, False, 'plain'),
+     ("t8rgbsun4", 'TEXELS', 8, 3, 4, False, 'plain'), ("t4tex", 'TEXELS', 4, 3, 1, False, 'texture')])
+MODES = {1: 'SHADOWED', 3: 'INTERREFLECTED'}
+LIGHT_MAP = 16        # texels per side
+
+
+class EeveeLayouts(unittest.TestCase):
+    """The scene above, rendered once per engine in setUpClass (Eevee's shader compiles dominate)."""
+
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        b = sup.bpy()
+        cls.scene = scene = harness.reset()
+        cls.shading = harness.addon_module("bake.shading")
+        cls.storage = harness.addon_module("bake.storage")
+        cls.images = harness.addon_module("bake.images")
+        lighting = harness.addon_module("bake.lighting")
+        coeffs = sh.project_equirect(sh.read_exr(HDRI)[..., :3], 8)
+        lighting.store(scene, coeffs, "sunset.exr (test)", "test", suns=[(np.asarray(d) / np.linalg.norm(d), f)
+                                                                         for d, f in SUNS])
+        cls.objects = [cls._make(i, *spec) for i, spec in enumerate(LAYOUTS)]
+        sup.select_only(cls.objects)
+        with harness.CapturedOutput() as out:
+            assert b.ops.prt.setup_shading(glossy=True) == {'FINISHED'}
+        cls.setup_log = out.text
+        cls._camera()
+        t0 = time.perf_counter()
+        with harness.CapturedOutput() as out:
+            cls.eevee = render(b, scene, eevee_engine(b), harness.tmp_path("eevee_layouts.exr"))
+        cls.eevee_seconds = time.perf_counter() - t0
+        cls.eevee_log = out.text
+        t0 = time.perf_counter()
+        cls.eevee_again = render(b, scene, eevee_engine(b), harness.tmp_path("eevee_layouts2.exr"))
+        cls.eevee_again_seconds = time.perf_counter() - t0
+        cls.cycles = render(b, scene, 'CYCLES', harness.tmp_path("cycles_layouts.exr"))
+        print(f"\nEevee: {len(LAYOUTS)} layouts in {cls.eevee_seconds:.1f} s (shaders compiled), again "
+              f"{cls.eevee_again_seconds:.1f} s")
+
+    @classmethod
+    def _make(cls, i, name, target, order, channels, suns, emission, kind):
+        b = sup.bpy()
+        cols = 6
+        loc = ((i % cols) * CELL, -(i // cols) * CELL, 0.0)
+        mat = cls._material(name, kind)
+        obj = uv_grid(name, loc, mat)
+        me = obj.data
+        meta = dict(order=order, mode=MODES[channels], samples=0, bounces=0, channels=channels, rays=0,
+                    seconds=0.0, suns=suns, emission=int(emission),
+                    sun_directions=[float(v) for d, _f in SUNS[:suns] for v in np.asarray(d) / np.linalg.norm(d)])
+        if target == 'VERTICES':
+            p = np.array([v.co[:2] for v in me.vertices])
+            cls.storage.write_transfer(me, synthetic_transfer(p, order, channels, suns, emission), meta)
+        else:
+            R = LIGHT_MAP
+            c = (np.arange(R) + 0.5) / R - 0.5
+            u, v = np.meshgrid(c, c)          # row 0 = v 0
+            p = np.stack([u.ravel(), v.ravel()], axis=1)
+            meta.pop("emission")
+            meta.update(uv_map=me.uv_layers.active.name, vertex_count=len(me.vertices), texels=R * R,
+                        invalid_filled=0, margin=0)
+            cls.images.commit(b, [dict(object=obj.name, mesh=me.name, values=synthetic_transfer(
+                p, order, channels, suns), resolution=R, meta=meta)], cls.storage.clear_transfer)
+        return obj
+
+    @staticmethod
+    def _material(name, kind):
+        b = sup.bpy()
+        if kind == 'glossy':
+            mat = principled_material(b, f"{name} metal", (0.9, 0.7, 0.5))
+            bsdf = mat.node_tree.nodes["Principled BSDF"]
+            bsdf.inputs["Metallic"].default_value = 1.0
+            bsdf.inputs["Roughness"].default_value = 0.45
+            return mat
+        mat = sup.diffuse_material(f"{name} paint", (0.75, 0.6, 0.45))
+        if kind == 'texture':
+            bsdf = mat.node_tree.nodes["Diffuse BSDF"]
+            tex = mat.node_tree.nodes.new('ShaderNodeTexImage')
+            tex.image = b.data.images.get("prt test grid") or b.data.images.new("prt test grid", 8, 8,
+                                                                                 float_buffer=True)
+            j, i = np.mgrid[0:8, 0:8] / 7.0            # a smooth pattern: its texels vary as a painted map does
+            px = np.ones((8, 8, 4), np.float32)
+            for c, phase in enumerate((0.0, 1.5, 3.0)):
+                px[..., c] = 0.6 + 0.25 * np.sin(2.5 * i + phase) * np.cos(2.0 * j)
+            tex.image.pixels.foreach_set(px.ravel())
+            tex.interpolation = 'Linear'
+            mat.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Color"])
+        return mat
+
+    @classmethod
+    def _camera(cls):
+        b = sup.bpy()
+        scene = cls.scene
+        cols, rows = 6, -(-len(LAYOUTS) // 6)
+        cam = b.data.objects.new("cam", b.data.cameras.new("cam"))
+        cam.data.type = 'ORTHO'
+        w, h = cols * CELL, rows * CELL
+        cam.data.ortho_scale = max(w, h)
+        cam.location = ((cols - 1) * CELL / 2, -(rows - 1) * CELL / 2, 5.0)
+        scene.collection.objects.link(cam)
+        scene.camera = cam
+        r = scene.render
+        r.resolution_x, r.resolution_y = int(round(w * PX)), int(round(h * PX))
+        r.resolution_percentage = 100
+        r.image_settings.file_format = 'OPEN_EXR'
+        r.image_settings.color_depth = '32'
+        scene.view_settings.view_transform = 'Standard'
+        cls.cam_size = (w, h)
+
+    def pixels_of(self, i, img):
+        """The pixels (N, 3) inside object i's inner 80% (row 0 of ``img`` at the top)."""
+        cols = 6
+        cx, cy = (i % cols) * CELL + CELL / 2, (i // cols) * CELL + CELL / 2      # from the top-left corner
+        H, W = img.shape[:2]
+        x0, x1 = int(math.ceil((cx - 0.4) * PX)), int((cx + 0.4) * PX)
+        y0, y1 = int(math.ceil((cy - 0.4) * PX)), int((cy + 0.4) * PX)
+        return img[y0:y1, x0:x1, :3].reshape(-1, 3).astype(np.float64)
+
+    def test_no_shader_error(self):
+        bad = [ln for ln in self.eevee_log.splitlines() if SHADER_ERRORS.search(ln)]
+        self.assertEqual(bad, [])
+        magenta = (self.eevee[..., 0] > 0.9) & (self.eevee[..., 1] < 0.05) & (self.eevee[..., 2] > 0.9)
+        self.assertFalse(magenta.any(), f"{int(magenta.sum())} magenta pixels")
+
+    def test_every_layout_within_2_percent_of_cycles(self):
+        errors = {}
+        for i, (name, *_rest) in enumerate(LAYOUTS):
+            e, c = self.pixels_of(i, self.eevee), self.pixels_of(i, self.cycles)
+            self.assertGreater(float(c.mean()), 0.05, f"{name}: Cycles shows it lit")
+            errors[name] = sup.rel_rms(e, c)
+        print("\nEevee vs Cycles per layout (%):", ", ".join(f"{k} {100 * v:.2f}" for k, v in errors.items()))
+        for name, e in errors.items():
+            with self.subTest(layout=name):
+                self.assertLess(e, 0.02)
+
+    def test_layouts_chosen_and_reported(self):
+        relit = {o.name for o in self.objects if self.shading.is_relit(o.material_slots[0].material)}
+        fits = harness.addon_module("bake.schema").fits_attributes
+        want = {name for name, target, o, ch, s, em, _k in LAYOUTS if target == 'VERTICES' and not fits(o, ch, s, em)}
+        self.assertEqual(relit, want)
+        self.assertIn("v8rgbsun4", relit)
+        self.assertIn("'v8rgbsun4': Order 8 RGB transfer with 4 split suns needs 51 attributes", self.setup_log)
+        for o in self.objects:
+            mat = o.material_slots[0].material
+            with self.subTest(obj=o.name):
+                cost = harness.addon_module("bake.budget").material_cost(mat)
+                self.assertLessEqual(cost.attributes, 14)
+                self.assertLessEqual(cost.samplers, 3)         # the light-map atlas, the user's texture
+
+
+if __name__ == "__main__":
+    unittest.main()
