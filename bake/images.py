@@ -12,9 +12,10 @@ would pass ``MAX_SIDE``), ``cols`` x ``rows`` cells of ``resolution + 2 * gutter
 Linear filtering, mipmaps and anisotropic lookups a few texels wide never mix two tiles: Eevee samples every Image
 Texture node that reads one image through one texture sampler, so an object's light map costs one of the GPU's
 samplers however many coefficients it holds (it cost one per four values before: 51 at order 8 RGB with 4 suns).
-Images are 32-bit float, Non-Color (no color management, signed values kept), alpha ``CHANNEL_PACKED`` (alpha is
-data, never premultiplied), packed into the .blend (nothing is written outside it) with a fake user. Pixel row 0 is
-v = 0.
+Images are float, Non-Color (no color management, signed values kept), alpha ``CHANNEL_PACKED`` (alpha is data,
+never premultiplied), packed into the .blend as half-float ZIP OpenEXR (``bake.exr``; the values are half floats,
+relative precision 2^-11, under a bake's error by two orders: the README measures it; nothing is written outside the
+.blend) with a fake user. Pixel row 0 is v = 0.
 
 ``mesh["prt"]`` holds the metadata like a vertex bake, with layout ``texel-atlas-v2``, target ``TEXELS``, resolution,
 uv_map, images (names, in order), tiles, gutter, cols, rows, texels (covered texels), invalid_filled (texels filled
@@ -30,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import schema
+from . import exr, schema
 from .errors import BakeError
 
 LAYOUT = "texel-atlas-v2"
@@ -171,17 +172,28 @@ def is_texel_baked(mesh):
     return read_meta(mesh) is not None
 
 
-def new_float_image(bpy, name, size, rgba):
-    """A packed 32-bit float Non-Color RGBA image of ``rgba`` (w * h, 4) (row 0 = v 0), with a fake user; ``size``:
-    (w, h), or one int for a square."""
+def new_float_image(bpy, name, size, rgba, half=False, file_name=None):
+    """A packed float Non-Color RGBA image of ``rgba`` (w * h, 4) (row 0 = v 0), with a fake user; ``size``:
+    (w, h), or one int for a square. ``half``: packed as a half-float ZIP OpenEXR (``bake.exr``; values rounded to
+    half floats, about a fifth of the bytes), named ``file_name`` should it be unpacked; else as Blender packs a
+    float image (32-bit, uncompressed)."""
     w, h = (int(size), int(size)) if np.ndim(size) == 0 else map(int, size)
     img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True, is_data=True)
     try:
+        rgba = np.ascontiguousarray(rgba, dtype=np.float32)
+        if half:
+            data = exr.encode(rgba.reshape(h, w, 4))
+            img.pack(data=data, data_len=len(data))      # then a file image read from the packed bytes (this
+            img.source = 'FILE'                          # order logs no "source path not found")
+            img.file_format = 'OPEN_EXR'
+            img.filepath_raw = "//" + bpy.path.clean_name(file_name or name) + ".exr"
+            img.update()
+        else:
+            img.pixels.foreach_set(rgba.ravel())
+            img.pack()
         img.colorspace_settings.name = 'Non-Color'
         img.alpha_mode = 'CHANNEL_PACKED'
-        img.pixels.foreach_set(np.ascontiguousarray(rgba, dtype=np.float32).ravel())
         img.use_fake_user = True
-        img.pack()
     except BaseException:
         bpy.data.images.remove(img)
         raise
@@ -244,9 +256,10 @@ def _stage(bpy, entry, tmp_names):
     :class:`Atlas`."""
     values = np.asarray(entry["values"], dtype=np.float32)
     atlas = Atlas.plan(entry["resolution"], image_count(values.shape[1]))
+    names = image_names(entry["object"], atlas.image_count)
     for j, px in enumerate(atlas.pack(values)):
         w, h = atlas.image_size(j)
-        img = new_float_image(bpy, f"{_TMP_PREFIX}{entry['object']} {j}", (w, h), px)
+        img = new_float_image(bpy, f"{_TMP_PREFIX}{entry['object']} {j}", (w, h), px, half=True, file_name=names[j])
         img[OWNER_KEY] = entry["object"]
         tmp_names.append(img.name)
     return atlas

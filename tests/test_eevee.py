@@ -88,27 +88,101 @@ MODES = {1: 'SHADOWED', 3: 'INTERREFLECTED'}
 LIGHT_MAP = 16        # texels per side
 
 
+def _make(i, name, target, order, channels, suns, emission, kind):
+    b = sup.bpy()
+    storage, images = harness.addon_module("bake.storage"), harness.addon_module("bake.images")
+    cols = 6
+    loc = ((i % cols) * CELL, -(i // cols) * CELL, 0.0)
+    mat = _material(name, kind)
+    obj = uv_grid(name, loc, mat)
+    me = obj.data
+    meta = dict(order=order, mode=MODES[channels], samples=0, bounces=0, channels=channels, rays=0,
+                seconds=0.0, suns=suns, emission=int(emission),
+                sun_directions=[float(v) for d, _f in SUNS[:suns] for v in np.asarray(d) / np.linalg.norm(d)])
+    if target == 'VERTICES':
+        p = np.array([v.co[:2] for v in me.vertices])
+        storage.write_transfer(me, synthetic_transfer(p, order, channels, suns, emission), meta)
+    else:
+        R = LIGHT_MAP
+        c = (np.arange(R) + 0.5) / R - 0.5
+        u, v = np.meshgrid(c, c)          # row 0 = v 0
+        p = np.stack([u.ravel(), v.ravel()], axis=1)
+        meta.pop("emission")
+        meta.update(uv_map=me.uv_layers.active.name, vertex_count=len(me.vertices), texels=R * R,
+                    invalid_filled=0, margin=0)
+        images.commit(b, [dict(object=obj.name, mesh=me.name, values=synthetic_transfer(
+            p, order, channels, suns), resolution=R, meta=meta)], storage.clear_transfer)
+    return obj
+
+
+def _material(name, kind):
+    b = sup.bpy()
+    if kind == 'glossy':
+        mat = principled_material(b, f"{name} metal", (0.9, 0.7, 0.5))
+        bsdf = mat.node_tree.nodes["Principled BSDF"]
+        bsdf.inputs["Metallic"].default_value = 1.0
+        bsdf.inputs["Roughness"].default_value = 0.45
+        return mat
+    mat = sup.diffuse_material(f"{name} paint", (0.75, 0.6, 0.45))
+    if kind == 'texture':
+        bsdf = mat.node_tree.nodes["Diffuse BSDF"]
+        tex = mat.node_tree.nodes.new('ShaderNodeTexImage')
+        tex.image = b.data.images.get("prt test grid") or b.data.images.new("prt test grid", 8, 8,
+                                                                             float_buffer=True)
+        j, i = np.mgrid[0:8, 0:8] / 7.0            # a smooth pattern: its texels vary as a painted map does
+        px = np.ones((8, 8, 4), np.float32)
+        for c, phase in enumerate((0.0, 1.5, 3.0)):
+            px[..., c] = 0.6 + 0.25 * np.sin(2.5 * i + phase) * np.cos(2.0 * j)
+        tex.image.pixels.foreach_set(px.ravel())
+        tex.interpolation = 'Linear'
+        mat.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Color"])
+    return mat
+
+
+def _camera(scene):
+    b = sup.bpy()
+    cols, rows = 6, -(-len(LAYOUTS) // 6)
+    cam = b.data.objects.new("cam", b.data.cameras.new("cam"))
+    cam.data.type = 'ORTHO'
+    w, h = cols * CELL, rows * CELL
+    cam.data.ortho_scale = max(w, h)
+    cam.location = ((cols - 1) * CELL / 2, -(rows - 1) * CELL / 2, 5.0)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    r = scene.render
+    r.resolution_x, r.resolution_y = int(round(w * PX)), int(round(h * PX))
+    r.resolution_percentage = 100
+    r.image_settings.file_format = 'OPEN_EXR'
+    r.image_settings.color_depth = '32'
+    scene.view_settings.view_transform = 'Standard'
+
+
+def build_scene():
+    """The scene of every layout, set up: (scene, objects in LAYOUTS order, Set Up's log)."""
+    harness.ensure_addon()
+    b = sup.bpy()
+    scene = harness.reset()
+    lighting = harness.addon_module("bake.lighting")
+    coeffs = sh.project_equirect(sh.read_exr(HDRI)[..., :3], 8)
+    lighting.store(scene, coeffs, "sunset.exr (test)", "test",
+                   suns=[(np.asarray(d) / np.linalg.norm(d), f) for d, f in SUNS])
+    objects = [_make(i, *spec) for i, spec in enumerate(LAYOUTS)]
+    sup.select_only(objects)
+    with harness.CapturedOutput() as out:
+        assert b.ops.prt.setup_shading(glossy=True) == {'FINISHED'}
+    _camera(scene)
+    return scene, objects, out.text
+
+
 class EeveeLayouts(unittest.TestCase):
     """The scene above, rendered once per engine in setUpClass (Eevee's shader compiles dominate)."""
 
     @classmethod
     def setUpClass(cls):
-        harness.ensure_addon()
         b = sup.bpy()
-        cls.scene = scene = harness.reset()
+        cls.scene, cls.objects, cls.setup_log = build_scene()
         cls.shading = harness.addon_module("bake.shading")
-        cls.storage = harness.addon_module("bake.storage")
-        cls.images = harness.addon_module("bake.images")
-        lighting = harness.addon_module("bake.lighting")
-        coeffs = sh.project_equirect(sh.read_exr(HDRI)[..., :3], 8)
-        lighting.store(scene, coeffs, "sunset.exr (test)", "test", suns=[(np.asarray(d) / np.linalg.norm(d), f)
-                                                                         for d, f in SUNS])
-        cls.objects = [cls._make(i, *spec) for i, spec in enumerate(LAYOUTS)]
-        sup.select_only(cls.objects)
-        with harness.CapturedOutput() as out:
-            assert b.ops.prt.setup_shading(glossy=True) == {'FINISHED'}
-        cls.setup_log = out.text
-        cls._camera()
+        scene = cls.scene
         t0 = time.perf_counter()
         with harness.CapturedOutput() as out:
             cls.eevee = render(b, scene, eevee_engine(b), harness.tmp_path("eevee_layouts.exr"))
@@ -120,76 +194,6 @@ class EeveeLayouts(unittest.TestCase):
         cls.cycles = render(b, scene, 'CYCLES', harness.tmp_path("cycles_layouts.exr"))
         print(f"\nEevee: {len(LAYOUTS)} layouts in {cls.eevee_seconds:.1f} s (shaders compiled), again "
               f"{cls.eevee_again_seconds:.1f} s")
-
-    @classmethod
-    def _make(cls, i, name, target, order, channels, suns, emission, kind):
-        b = sup.bpy()
-        cols = 6
-        loc = ((i % cols) * CELL, -(i // cols) * CELL, 0.0)
-        mat = cls._material(name, kind)
-        obj = uv_grid(name, loc, mat)
-        me = obj.data
-        meta = dict(order=order, mode=MODES[channels], samples=0, bounces=0, channels=channels, rays=0,
-                    seconds=0.0, suns=suns, emission=int(emission),
-                    sun_directions=[float(v) for d, _f in SUNS[:suns] for v in np.asarray(d) / np.linalg.norm(d)])
-        if target == 'VERTICES':
-            p = np.array([v.co[:2] for v in me.vertices])
-            cls.storage.write_transfer(me, synthetic_transfer(p, order, channels, suns, emission), meta)
-        else:
-            R = LIGHT_MAP
-            c = (np.arange(R) + 0.5) / R - 0.5
-            u, v = np.meshgrid(c, c)          # row 0 = v 0
-            p = np.stack([u.ravel(), v.ravel()], axis=1)
-            meta.pop("emission")
-            meta.update(uv_map=me.uv_layers.active.name, vertex_count=len(me.vertices), texels=R * R,
-                        invalid_filled=0, margin=0)
-            cls.images.commit(b, [dict(object=obj.name, mesh=me.name, values=synthetic_transfer(
-                p, order, channels, suns), resolution=R, meta=meta)], cls.storage.clear_transfer)
-        return obj
-
-    @staticmethod
-    def _material(name, kind):
-        b = sup.bpy()
-        if kind == 'glossy':
-            mat = principled_material(b, f"{name} metal", (0.9, 0.7, 0.5))
-            bsdf = mat.node_tree.nodes["Principled BSDF"]
-            bsdf.inputs["Metallic"].default_value = 1.0
-            bsdf.inputs["Roughness"].default_value = 0.45
-            return mat
-        mat = sup.diffuse_material(f"{name} paint", (0.75, 0.6, 0.45))
-        if kind == 'texture':
-            bsdf = mat.node_tree.nodes["Diffuse BSDF"]
-            tex = mat.node_tree.nodes.new('ShaderNodeTexImage')
-            tex.image = b.data.images.get("prt test grid") or b.data.images.new("prt test grid", 8, 8,
-                                                                                 float_buffer=True)
-            j, i = np.mgrid[0:8, 0:8] / 7.0            # a smooth pattern: its texels vary as a painted map does
-            px = np.ones((8, 8, 4), np.float32)
-            for c, phase in enumerate((0.0, 1.5, 3.0)):
-                px[..., c] = 0.6 + 0.25 * np.sin(2.5 * i + phase) * np.cos(2.0 * j)
-            tex.image.pixels.foreach_set(px.ravel())
-            tex.interpolation = 'Linear'
-            mat.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Color"])
-        return mat
-
-    @classmethod
-    def _camera(cls):
-        b = sup.bpy()
-        scene = cls.scene
-        cols, rows = 6, -(-len(LAYOUTS) // 6)
-        cam = b.data.objects.new("cam", b.data.cameras.new("cam"))
-        cam.data.type = 'ORTHO'
-        w, h = cols * CELL, rows * CELL
-        cam.data.ortho_scale = max(w, h)
-        cam.location = ((cols - 1) * CELL / 2, -(rows - 1) * CELL / 2, 5.0)
-        scene.collection.objects.link(cam)
-        scene.camera = cam
-        r = scene.render
-        r.resolution_x, r.resolution_y = int(round(w * PX)), int(round(h * PX))
-        r.resolution_percentage = 100
-        r.image_settings.file_format = 'OPEN_EXR'
-        r.image_settings.color_depth = '32'
-        scene.view_settings.view_transform = 'Standard'
-        cls.cam_size = (w, h)
 
     def pixels_of(self, i, img):
         """The pixels (N, 3) inside object i's inner 80% (row 0 of ``img`` at the top)."""

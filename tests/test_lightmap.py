@@ -699,7 +699,7 @@ class TexelVisibilityTest(TexelBakeCase):
         self.assertLess(p_disc, 0.5 * p_point)
         self.assertLess(e_disc, 0.7 * e_point)
         np.testing.assert_allclose(np.median(disc[~part & (ref @ np.ones(3) > 0.5 * full.sum())], axis=0), full,
-                                   rtol=1e-4)                         # lit texels: the whole sun
+                                   rtol=1e-3)                         # lit texels: the whole sun (half floats)
 
     def test_sun_disc_penumbra_per_vertex_vs_cycles(self):
         """The same 8-degree sun over a 41 x 41-vertex grid baked to vertices: each vertex's sun light against a
@@ -788,8 +788,9 @@ class TexelEngineTest(TexelBakeCase):
         self.assertLess(adaptive.rays, 0.9 * fixed.rays)          # texels that see only sky stop after 32 rays
         # A texel whose first batch hits nothing keeps the exact analytic transfer of the plane's normal +Z.
         lobe = sh.cosine_lobe(np.array([[0.0, 0.0, 1.0]]), 3)[0] / np.pi
-        exact = np.all(np.abs(T_ad - lobe) < 1e-6, axis=1)
-        exact_fixed = np.all(np.abs(T_fixed - lobe) < 1e-6, axis=1)
+        tol = 1e-3 * np.abs(lobe).max()                            # the atlas stores half floats
+        exact = np.all(np.abs(T_ad - lobe) < tol, axis=1)
+        exact_fixed = np.all(np.abs(T_fixed - lobe) < tol, axis=1)
         self.assertGreaterEqual(int(exact.sum()), 16)
         self.assertGreater(int(exact.sum()), int(exact_fixed.sum()))    # 256 rays of the fixed bake see the sphere
         err = np.linalg.norm(T_ad - T_fixed, axis=1).max() / np.linalg.norm(lobe)
