@@ -594,9 +594,6 @@ def setup_texels(metas):
     """PRT materials reading light maps for checked ``(object, meta)`` pairs; returns warnings."""
     warnings = []
     for obj, meta in metas:
-        if meta["count"] > transfer.EEVEE_MAX_MESH_ATTRIBUTES:
-            warnings.append(f"'{obj.name}': its light map has {meta['count']} images; Eevee shades up to "
-                            f"{transfer.EEVEE_MAX_MESH_ATTRIBUTES} (scalar order 7, RGB order 4): Cycles only")
         if not obj.material_slots:
             obj.data.materials.append(ensure_texel_material(None, obj, meta))
             continue

@@ -152,7 +152,7 @@ class RenderFit:
         settings = scene.prt
         engine = scene.render.engine
         channels = schema.mode_channels(settings.bake_mode)
-        self.count, self.notes, self.auto = None, [], None
+        self.count, self.notes, self.auto, self.relit = None, [], None, None
         if settings.auto_order:
             top = schema.renderer_max_order(engine, channels, suns)
             if top is not None:
@@ -161,6 +161,7 @@ class RenderFit:
             return
         self.count = schema.eevee_attribute_count(settings.bake_order, channels, suns)
         self.notes = schema.render_notes(engine, settings.bake_order, channels, suns)
+        self.relit = schema.eevee_note(settings.bake_order, channels, suns)     # past PRT's attributes: relit
 
 
 def bake_meta(mesh):

@@ -523,16 +523,20 @@ class TestRendererLimits(AutoCase):
         schema = harness.addon_module("bake.schema")
         self.assertEqual([schema.renderer_max_order('CYCLES', 3, s) for s in range(6)], [8] * 6)
         self.assertEqual(schema.renderer_max_order('CYCLES', 1, 4), 8)
-        for engine in ('BLENDER_EEVEE', 'BLENDER_EEVEE_NEXT'):
-            self.assertEqual([schema.renderer_max_order(engine, 3, s) for s in (0, 2, 3, 4)], [4, 4, 3, 3])
-            self.assertEqual(schema.renderer_max_order(engine, 1, 4), 7)
+        for engine in ('BLENDER_EEVEE', 'BLENDER_EEVEE_NEXT'):        # one rule: Set Up's materials render in both
+            self.assertEqual([schema.renderer_max_order(engine, 3, s) for s in (0, 2, 3, 4)], [8] * 4)
+            self.assertEqual(schema.renderer_max_order(engine, 1, 4), 8)
         self.assertIsNone(schema.renderer_max_order('BLENDER_WORKBENCH', 1, 0))
         self.assertIsNone(schema.cycles_note(8, 3, 4))
         self.assertEqual(schema.render_notes('CYCLES', 4, 3, 2), [], "order 4 RGB with 2 suns: 14 attributes")
-        notes = schema.render_notes('CYCLES', 9, 3, 4)
-        self.assertEqual(len(notes), 2)
+        notes = schema.render_notes('BLENDER_EEVEE', 9, 3, 4)
+        self.assertEqual(len(notes), 1)
         self.assertIn("Cycles renders RGB transfer with 4 split suns up to order 8", notes[0])
-        self.assertIn("Eevee fits", notes[1])
+        # Past PRT's 12 of Eevee's 14 attributes a vertex bake is relit: said, not refused.
+        self.assertEqual([schema.fits_attributes(4, 3, s) for s in (0, 1)], [True, False])
+        self.assertEqual([schema.fits_attributes(o, 1) for o in (6, 7)], [True, False])
+        self.assertIsNone(schema.eevee_note(4, 3))
+        self.assertIn("needs 13 attributes, more than the 12", schema.eevee_note(4, 3, 1))
 
     def test_sunny_room_renders_in_cycles(self):
         rm = self.sunny_room('CYCLES')
@@ -576,17 +580,16 @@ class TestRendererLimits(AutoCase):
             np.testing.assert_allclose(F[j], suns[j][1], rtol=1e-5)
             self.assertEqual(float(np.abs(np.delete(F, j, axis=0)).max()), 0.0)
 
-    def test_eevee_plan_fits_its_attributes(self):
-        schema = harness.addon_module("bake.schema")
+    def test_eevee_plan_keeps_the_one_rule(self):
+        """An Eevee scene's automatic order is capped like a Cycles scene's (vertex bakes past Eevee's attributes are
+        relit), never at Eevee's attribute count."""
         rm = self.sunny_room('BLENDER_EEVEE' if self.bpy.app.version >= (5, 0, 0) else 'BLENDER_EEVEE_NEXT')
         p = self.plan('INTERREFLECTED', self.tight(3))
-        self.assertLessEqual(schema.eevee_attribute_count(p.order, 3, len(p.suns)), 14)
-        self.assertEqual(p.order, 3)
-        self.assertGreater(p.auto["capped"]["wanted"], 3)
+        self.assertGreater(p.order, 3)
+        self.assertLessEqual(p.order, 8)
         meta = self.bake(rm.floor, self.tight(7), mode='SHADOWED')
-        self.assertLessEqual(meta["count"], 14)
-        self.assertEqual((meta["order"], meta["capped_by"]), (7, "Eevee's 14 attributes"))
-        # A fixed order above the limit is said before the bake (the plan's notes) and after it.
+        self.assertGreaterEqual(meta["order"], 7)                  # was capped at 7 by Eevee's 14 attributes
+        self.assertIn(meta.get("capped_by", "Cycles' shader stack"), ("Cycles' shader stack",))
         plan = harness.addon_module("bake.plan")
         fixed = plan.build_plan(self.scene, self.T.BakeSettings(order=5, mode='INTERREFLECTED'))
-        self.assertTrue(fixed.notes and "Eevee allows 14" in fixed.notes[0], fixed.notes)
+        self.assertEqual(fixed.notes, [])

@@ -241,11 +241,11 @@ class TestDeadEnds(SidebarCase):
         s.bake_mode, s.bake_order = 'INTERREFLECTED', 4
         text = self.draw(self.panels.PRT_PT_bake).text()
         self.assertIn("needs 15 attributes", text, "3 x (16 + 3) values in color attributes of 4")
-        self.assertNotIn("12 of Eevee's 14", text)
+        self.assertIn("relit on the CPU", text)
         s.auto_order = True
         text = self.draw(self.panels.PRT_PT_bake).text()
         self.assertIn("Automatic order", text)
-        self.assertNotIn("of Eevee's 14", text, "no count of the hidden order")
+        self.assertNotIn("attributes a PRT material reads", text, "no count of the hidden order")
 
     def test_clear_transfer_removes_prt_materials(self):
         constant_world(self.bpy, self.scene, 0.5)

@@ -547,18 +547,18 @@ class TestBakePanel(UICase):
     def test_eevee_attribute_note(self):
         s = self.scene.prt
         T = self.transfer
-        for mode, order, over in (('SHADOWED', 7, False), ('SHADOWED', 8, True), ('UNSHADOWED', 8, True),
+        for mode, order, over in (('SHADOWED', 6, False), ('SHADOWED', 7, True), ('UNSHADOWED', 8, True),
                                   ('INTERREFLECTED', 4, False), ('INTERREFLECTED', 5, True)):
             with self.subTest(mode=mode, order=order):
                 s.bake_mode, s.bake_order = mode, order
                 channels = 3 if mode == 'INTERREFLECTED' else 1
-                self.assertEqual(T.eevee_attribute_count(order, channels) > T.EEVEE_MAX_MESH_ATTRIBUTES, over)
+                count = T.eevee_attribute_count(order, channels)
                 text = self.draw(self.panels.PRT_PT_bake).text()
-                self.assertEqual(f"Eevee allows {T.EEVEE_MAX_MESH_ATTRIBUTES}" in text, over, text)
+                self.assertEqual("relit on the CPU" in text, over, text)     # past 12 of Eevee's 14: relit
                 if over:
-                    self.assertIn(f"up to order {7 if channels == 1 else 4}", text)
+                    self.assertIn(f"needs {count} attributes, more than the 12 of Eevee's 14", text)
                 else:
-                    self.assertIn(f"{T.eevee_attribute_count(order, channels)} of Eevee's 14", text)
+                    self.assertIn(f"{count} of the 12 attributes a PRT material reads (Eevee: 14)", text)
 
     def test_operator_polls(self):
         ops = self.bpy.ops.prt

@@ -106,8 +106,11 @@ def _draw_render_fit(context, layout):
         box.alert = True
         for note in fit.notes:
             _label(box, context, note, 'ERROR')
+    elif fit.relit:
+        _label(layout, context, fit.relit, 'INFO')
     elif fit.count is not None:
-        layout.label(text=f"{fit.count} of Eevee's {schema.EEVEE_MAX_MESH_ATTRIBUTES} mesh attributes", icon='INFO')
+        layout.label(text=f"{fit.count} of the {schema.PRT_MAX_ATTRIBUTES} attributes a PRT material reads "
+                          f"(Eevee: {schema.EEVEE_MAX_MESH_ATTRIBUTES})", icon='INFO')
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -376,8 +379,8 @@ class PRT_PT_bake_info(_BakeChild, bpy.types.Panel):
         if info.texels:
             _draw_light_map_info(col, info)
         else:
-            _info(col, "Attributes", f"{info.count}" + ("" if info.count <= schema.EEVEE_MAX_MESH_ATTRIBUTES else
-                                                          f" (Eevee allows {schema.EEVEE_MAX_MESH_ATTRIBUTES})"))
+            _info(col, "Attributes", f"{info.count}" + ("" if info.count <= schema.PRT_MAX_ATTRIBUTES else
+                                                          " (relit: the material reads 1)"))
             _info(col, "Vertices", f"{info.vertex_count:,}")
         col = layout.column(align=True)
         _info(col, "Bake Time", f"{info.seconds:.2f} s")
