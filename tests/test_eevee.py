@@ -12,6 +12,7 @@ shader), and the log must have no shader error ("too many samplers", "too many a
 import math
 import os
 import re
+import sys
 import time
 import unittest
 
@@ -160,18 +161,15 @@ def _camera(scene):
 def build_scene():
     """The scene of every layout, set up: (scene, objects in LAYOUTS order, Set Up's log)."""
     harness.ensure_addon()
-    b = sup.bpy()
     scene = harness.reset()
     lighting = harness.addon_module("bake.lighting")
     coeffs = sh.project_equirect(sh.read_exr(HDRI)[..., :3], 8)
     lighting.store(scene, coeffs, "sunset.exr (test)", "test",
                    suns=[(np.asarray(d) / np.linalg.norm(d), f) for d, f in SUNS])
     objects = [_make(i, *spec) for i, spec in enumerate(LAYOUTS)]
-    sup.select_only(objects)
-    with harness.CapturedOutput() as out:
-        assert b.ops.prt.setup_shading(glossy=True) == {'FINISHED'}
+    warnings = harness.addon_module("bake.shading").setup(objects, glossy=True)
     _camera(scene)
-    return scene, objects, out.text
+    return scene, objects, "\n".join(warnings)
 
 
 class EeveeLayouts(unittest.TestCase):
@@ -238,3 +236,126 @@ class EeveeLayouts(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class EeveeDetector(unittest.TestCase):
+    """The checks above can fail: a material sampling 40 distinct images (past the GPU's samplers) is caught by the
+    log or by its magenta pixels, as the demo's light maps were before the atlas."""
+
+    def test_a_material_past_the_samplers_is_caught(self):
+        harness.ensure_addon()
+        b = sup.bpy()
+        scene = harness.reset()
+        mat = sup.diffuse_material("too many images")
+        tree = mat.node_tree
+        em = tree.nodes.new('ShaderNodeEmission')
+        tree.links.new(em.outputs[0], tree.nodes["Material Output"].inputs["Surface"])
+        acc = None
+        for j in range(40):
+            tex = tree.nodes.new('ShaderNodeTexImage')
+            tex.image = b.data.images.new(f"img{j}", 4, 4, float_buffer=True)
+            if acc is None:
+                acc = tex.outputs["Color"]
+                continue
+            add = tree.nodes.new('ShaderNodeVectorMath')
+            tree.links.new(acc, add.inputs[0])
+            tree.links.new(tex.outputs["Color"], add.inputs[1])
+            acc = add.outputs[0]
+        tree.links.new(acc, em.inputs["Color"])
+        uv_grid("plane", (0, 0, 0), mat)
+        scene.camera = None
+        cam = b.data.objects.new("cam", b.data.cameras.new("cam"))
+        cam.data.type, cam.data.ortho_scale, cam.location = 'ORTHO', 1.2, (0, 0, 3)
+        scene.collection.objects.link(cam)
+        scene.camera = cam
+        r = scene.render
+        r.resolution_x = r.resolution_y = 8
+        r.resolution_percentage = 100
+        r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'
+        self.assertEqual(harness.addon_module("bake.budget").material_cost(mat).samplers, 40)
+        with harness.CapturedOutput() as out:
+            img = render(b, scene, eevee_engine(b), harness.tmp_path("too_many.exr"))
+        magenta = (img[..., 0] > 0.9) & (img[..., 1] < 0.05) & (img[..., 2] > 0.9)
+        logged = [ln for ln in out.text.splitlines() if SHADER_ERRORS.search(ln)]
+        self.assertTrue(magenta.any(), "the failed shader draws magenta")
+        self.assertTrue(logged, out.text[-2000:])
+
+
+class EeveeRoom(unittest.TestCase):
+    """The automatic flow on the demo's room (``bench/room.py``: separate walls, a window, furniture, Principled
+    materials, a textured floor, a dense ball): a Sky sun through the window converted with Auto Order and Split
+    Sun, an Interreflected bake at the panel's defaults but few rays (Target Auto: light maps on the walls and
+    furniture, vertices on the ball), Set Up with glossy lobes. Eevee renders it as Cycles renders the same
+    materials (both 16 anti-aliasing samples: the sun patch's edges), within 3%."""
+
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        b = sup.bpy()
+        sys.path.insert(0, os.path.join(harness.ROOT, "bench"))
+        import room
+        cls.scene = scene = harness.reset(automatic=True)
+        rm = room.build(quick=True)
+        room.add_camera(scene)
+        name, _frame, elevation, rotation, strength = room.DAY[2]
+        room.sky_world(scene, elevation, rotation, strength)
+        scene.prt.bake_texel_density = 6.0
+        scene.render.engine = 'CYCLES'
+        assert b.ops.prt.world_to_sh() == {'FINISHED'}          # Auto Order, Split Sun: the panel's defaults
+        sup.select_only(rm.objects)
+        assert b.ops.prt.bake_transfer(mode='INTERREFLECTED', samples=32, bounces=2) == {'FINISHED'}
+        with harness.CapturedOutput() as out:
+            assert b.ops.prt.setup_shading() == {'FINISHED'}
+        cls.objects, cls.setup_log = rm.objects, out.text
+        r = scene.render
+        r.resolution_x, r.resolution_y, r.resolution_percentage = 320, 180, 100
+        r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'
+        scene.view_settings.view_transform = 'Standard'
+        r.film_transparent = True
+        ee = scene.eevee
+        if hasattr(ee, "taa_render_samples"):
+            ee.taa_render_samples = 16
+        with harness.CapturedOutput() as out:
+            cls.eevee = cls.render(eevee_engine(b))
+        cls.log = out.text
+        c = scene.cycles
+        c.device, c.samples, c.use_denoising, c.max_bounces, c.use_adaptive_sampling = 'CPU', 16, False, 0, False
+        cls.cycles = cls.render('CYCLES')
+
+    @classmethod
+    def render(cls, engine):
+        b = sup.bpy()
+        cls.scene.render.engine = engine
+        path = harness.tmp_path(f"room_{engine}.exr")
+        cls.scene.render.filepath = path
+        b.ops.render.render(write_still=True)
+        return sh.read_exr(path)
+
+    def test_room_in_eevee_as_in_cycles(self):
+        lm = harness.addon_module("bake.lightmap")
+        shading = harness.addon_module("bake.shading")
+        mapped = [o.name for o in self.objects if lm.is_baked(o.data)]
+        relit = [o.name for o in self.objects if shading.is_relit(o.material_slots[0].material)]
+        self.assertIn("Floor", mapped)
+        self.assertEqual([ln for ln in self.log.splitlines() if SHADER_ERRORS.search(ln)], [])
+        e, c = self.eevee, self.cycles
+        magenta = (e[..., 0] > 0.9) & (e[..., 1] < 0.05) & (e[..., 2] > 0.9)
+        self.assertFalse(magenta.any())
+        errors = [block_error(e, c, k) for k in (1, 2, 4)]
+        print(f"\nthe room in Eevee vs Cycles (same PRT materials, 320x180, 16 samples): per pixel / 2x2 / 4x4 "
+              f"blocks {' / '.join(f'{100 * x:.2f}%' for x in errors)} (light maps: {', '.join(mapped)}; relit: "
+              f"{', '.join(relit) or 'none'})")
+        self.assertGreater(float(c[..., :3].mean()), 0.02)
+        # Per pixel the two differ along every edge (the sun patch's, silhouettes): the renderers place their
+        # anti-aliasing samples differently (one sample at the pixel centres: 2.2%, median 0.7%). In 2x2 blocks:
+        self.assertLess(errors[1], 0.03)
+
+
+def block_error(e, c, k):
+    """Relative RMS of Eevee's ``e`` against Cycles' ``c`` (H, W, 4) over k x k pixel blocks fully covered."""
+    def blocks(x):
+        H, W = x.shape[:2]
+        return x[:H // k * k, :W // k * k].reshape(H // k, k, W // k, k, -1).mean(axis=(1, 3))
+    e, c = blocks(e), blocks(c)
+    m = c[..., 3] > 0.999
+    return sup.rel_rms(e[m][:, :3].astype(np.float64), c[m][:, :3].astype(np.float64))

@@ -493,13 +493,15 @@ class TestRotation(GlossyCase):
 class TestStack(GlossyCase):
     def test_order_9_rgb_with_a_sun_fits_cycles_stack(self):
         """Glossy over an order-9 interreflected bake with a split sun (order-9 lighting): Cycles rendered it black
-        ("out of SVM stack space") before the specular occlusion was capped at order 5; now it shades, and order-9
-        lighting (more bands than the glossy lobe reads) picks the highest glossy order."""
+        ("out of SVM stack space") before the specular occlusion was capped at order 5; past Eevee's attributes it
+        is now relit (the occlusion read at order 2 from 3 attributes), and it shades; order-9 lighting (more bands
+        than the glossy lobe reads) picks the highest glossy order."""
         obj = self.sphere("sunrise", self.material(**METAL))
         self.assertEqual(self.bpy.ops.prt.world_to_sh(order=9, split_sun=True, force=True), {'FINISHED'})
         self.prt_shade(obj, mode='INTERREFLECTED', order=9, samples=8)
         mat = obj.material_slots[0].material
-        self.assertIn("o5 of o9 rgb", mat.node_tree.nodes["PRT Specular Occlusion"].node_tree.name)
+        self.assertIn("o2 of o9 rgb", mat.node_tree.nodes["PRT Specular Occlusion"].node_tree.name)
+        self.assertTrue(self.shading.is_relit(mat))
         img = self.render("stack", 1)
         lit = img[img[..., 3] > 0.999][:, :3]
         self.assertGreater(len(lit), 0.6 * np.pi / 4 * RES * RES)

@@ -243,12 +243,28 @@ class TestSetup(ShadingCase):
         self.bpy.ops.prt.remove_shading()
         self.assertEqual(len(obj.data.materials), 0)
 
-    def test_eevee_limit_warns(self):
-        obj = grid(self.bpy, self.scene)
-        n = len(obj.data.vertices)
-        fake_bake(self.transfer, obj, sh.cosine_lobe(np.tile([0, 0, 1.0], (n, 1)), 8) / math.pi, 8)
+    def test_past_eevee_attributes_is_relit(self):
+        """An order-8 scalar bake (16 attributes) is shaded from the relit prt_lighting, said in the report, and
+        follows the lighting with no Apply Lighting (the live handlers: a depsgraph update)."""
+        constant_world(self.bpy, self.scene, 1.0)
+        self.bpy.ops.prt.world_to_sh(order=8)
+        obj, _mat = self.unshadowed_plane(order=8)
         warnings = self.shading.setup([obj])
-        self.assertTrue(any("Eevee allows 14" in w for w in warnings), warnings)
+        self.assertTrue(any("'grid': Order 8 scalar transfer needs 16 attributes, more than the 12 of Eevee's 14" in w
+                            for w in warnings), warnings)
+        mat = obj.material_slots[0].material
+        self.assertTrue(self.shading.is_relit(mat))
+        self.assertEqual(mat.name, "paint PRT relit")
+        lit = np.empty(len(obj.data.vertices) * 4, np.float32)
+        obj.data.attributes["prt_lighting"].data.foreach_get("color", lit)
+        np.testing.assert_allclose(lit.reshape(-1, 4)[:, :3], 1.0, rtol=2e-3)      # a constant white world
+        self.scene.prt.strength = 0.25
+        self.bpy.context.view_layer.update()
+        obj.data.attributes["prt_lighting"].data.foreach_get("color", lit)
+        np.testing.assert_allclose(lit.reshape(-1, 4)[:, :3], 0.25, rtol=2e-3)
+        top_camera(self.bpy, self.scene)
+        img = render(self.bpy, self.scene, 'CYCLES', harness.tmp_path("relit.exr"))
+        np.testing.assert_allclose(img[2, 2, :3], [0.2, 0.05, 0.025], rtol=2e-3, atol=1e-3)
 
     def test_edited_mesh_refused(self):
         obj, _ = self.unshadowed_plane()

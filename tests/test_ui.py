@@ -369,9 +369,8 @@ class TestPanelsDraw(UICase):
         text = info.text()
         self.assertIn("Bounces", info.labels())
         self.assertIn("5 (25 coefficients x RGB)", info.labels())
-        self.assertIn("19 (Eevee allows 14)", info.labels())
+        self.assertIn("19 (relit: the material reads 1)", info.labels())
         self.assertIn("edited since the bake", text)
-        self.assertIn("needs 19 attributes", text)
         self.assertEqual(self.draw(self.panels.PRT_PT_bake_objects).labels()[1], "Edited since the bake")
 
     def test_shared_mesh_flagged(self):
