@@ -82,7 +82,7 @@ def corner_albedo(ob, depsgraph, report):
     ob_eval = ob.evaluated_get(depsgraph)
     problem = missing_image(ob)
     if problem:
-        emits = any(materials.may_emit(s.material) for s in ob.material_slots if s.material is not None)
+        emits = any(materials.may_emit(m) for m in materials.slot_materials(ob) if m is not None)
         report.warnings.append(problem + ("; it emits no light in the bake" if emits else ""))
         return None
     key = _key(ob_eval)
@@ -91,7 +91,7 @@ def corner_albedo(ob, depsgraph, report):
         return _CACHE[key]
     t0 = time.perf_counter()
     values = _bake(ob_eval, depsgraph.scene,
-                   any(materials.may_emit(s.material) for s in ob_eval.material_slots if s.material is not None))
+                   any(materials.may_emit(m) for m in materials.slot_materials(ob_eval) if m is not None))
     report.seconds += time.perf_counter() - t0
     report.measured.append(ob.name)
     if len(_CACHE) >= CACHE_SIZE:
@@ -106,7 +106,7 @@ def clear_cache():
 
 def missing_image(ob):
     """A message naming the first material of ``ob`` whose tree uses an Image Texture without usable pixels."""
-    for mat in {s.material for s in ob.material_slots if s.material is not None}:
+    for mat in {m for m in materials.slot_materials(ob) if m is not None}:
         for tree in materials.trees(materials.node_tree(mat)):
             for node in tree.nodes:
                 if node.bl_idname != 'ShaderNodeTexImage' or node.mute:
@@ -131,8 +131,8 @@ def _abspath(path, img):
 def _key(ob_eval):
     """Hash of everything the measured albedo depends on: the material trees, the evaluated mesh, the placement."""
     h = hashlib.sha1()
-    for slot in ob_eval.material_slots:
-        h.update(_material_signature(slot.material).encode())
+    for mat in materials.slot_materials(ob_eval):
+        h.update(_material_signature(mat).encode())
     me = ob_eval.data
     for attr in ("position",):
         a = me.attributes.get(attr)
@@ -203,8 +203,8 @@ def _bake(ob_eval, scene, emits):
     me = bpy.data.meshes.new_from_object(ob_eval)
     me.name = COPY_NAME
     me.materials.clear()
-    for slot in ob_eval.material_slots:
-        me.materials.append(slot.material.original if slot.material is not None else None)
+    for mat in materials.slot_materials(ob_eval):
+        me.materials.append(mat.original if mat is not None else None)
     tmp = bpy.data.objects.new(COPY_NAME, me)
     tmp.matrix_world = ob_eval.matrix_world
     scene.collection.objects.link(tmp)

@@ -9,9 +9,26 @@ material (``bake.albedo``): the unlinked value, else the viewport ``diffuse_colo
 (what Cycles renders).
 """
 
+from . import schema
+
 DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
 BSDF_KINDS = ('ShaderNodeBsdfPrincipled', 'ShaderNodeBsdfDiffuse')
 _PASS_THROUGH = 'NodeReroute'
+
+
+def user_material(mat):
+    """The user's material behind ``mat``: the original of a PRT copy Set Up made (None for its default white
+    material, as for an empty slot), else ``mat`` itself. A bake measures these, never the add-on's emission copies
+    (they would bake the PRT lighting into itself)."""
+    if mat is not None and schema.MATERIAL_LAYOUT_KEY in mat:
+        original = mat.get(schema.MATERIAL_ORIGINAL_KEY)
+        return original if original is not None and hasattr(original, "node_tree") else None
+    return mat
+
+
+def slot_materials(ob):
+    """The user's material of every material slot of ``ob`` (:func:`user_material`; None for empty slots)."""
+    return [user_material(s.material) for s in ob.material_slots]
 
 
 def node_tree(mat):

@@ -86,7 +86,7 @@ def _local_mesh(ob_eval):
         me.loop_triangles.foreach_get("vertices", tris)
         mat_idx = np.empty(nt, dtype=np.int32)
         me.loop_triangles.foreach_get("material_index", mat_idx)
-        slots = [materials.constant_albedo(s.material) for s in ob_eval.material_slots] or \
+        slots = [materials.constant_albedo(m) for m in materials.slot_materials(ob_eval)] or \
             [materials.DEFAULT_ALBEDO]
     finally:
         ob_eval.to_mesh_clear()

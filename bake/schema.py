@@ -44,6 +44,9 @@ EEVEE_ENGINES = frozenset({'BLENDER_EEVEE', 'BLENDER_EEVEE_NEXT'})     # 'BLENDE
 CYCLES_MAX_ORDER = {1: (8, 8, 8, 8, 8), 3: (8, 8, 8, 8, 8)}
 
 LIGHTING_GROUP_NAME = "PRT Lighting"
+# On the PRT copies Set Up makes of the user's materials: the original material, and the layout the copy reads.
+MATERIAL_ORIGINAL_KEY = "prt_original"
+MATERIAL_LAYOUT_KEY = "prt_layout"
 
 # Scene storage of the lighting (custom properties of the Scene): one versioned record (bake.lighting.record);
 # the loose keys of files written before it are still read.

@@ -22,8 +22,8 @@ import bpy
 from . import glossy as glossy_part, images, lighting, materials, nodes, relight, schema, transfer
 from .errors import ShadingError
 
-ORIGINAL_KEY = "prt_original"
-LAYOUT_KEY = "prt_layout"
+ORIGINAL_KEY = schema.MATERIAL_ORIGINAL_KEY
+LAYOUT_KEY = schema.MATERIAL_LAYOUT_KEY
 FRAME_NAME = "PRT Shading"
 DEFAULT_ALBEDO = (*materials.DEFAULT_ALBEDO, 1.0)   # objects without a material
 

@@ -7,7 +7,8 @@ automatic order, capped at what Cycles shades; adaptive samples, Denoise; Target
 metre over the room's light-map UVs where it is low-poly, vertices on the dense ball), sets up PRT shading (light-map
 materials for the light-mapped objects), saves a .blend you can open, and writes two pictures:
 
-- ``prt_demo_strip.png``: the day, frame by frame (PRT shading rendered by Cycles as emission only);
+- ``prt_demo_strip.png``: the day, frame by frame (PRT shading rendered by Eevee, as Material Preview shows it);
+- ``prt_demo_eevee_vs_cycles.png``: the same PRT materials in Eevee and in Cycles at one time of day;
 - ``prt_demo_vs_cycles.png``: PRT against a Cycles path-traced render of the real materials at one time of day,
   with the error and both times on it.
 
@@ -55,9 +56,20 @@ class Timer:
         return _T()
 
 
-def render(bpy, scene, width, height, samples, prt):
+def eevee_engine(bpy):
+    items = {e.identifier for e in bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items}
+    return 'BLENDER_EEVEE_NEXT' if 'BLENDER_EEVEE_NEXT' in items else 'BLENDER_EEVEE'
+
+
+def render(bpy, scene, width, height, samples, prt, eevee=False):
     """Render the scene with Cycles: ``prt`` = the PRT materials as they are (emission, no bounces needed), else
-    path tracing of the real materials. Returns (linear RGBA (H, W, 4) float32, top row first, seconds)."""
+    path tracing of the real materials; with ``eevee``, the PRT materials in Eevee (``samples`` anti-aliasing
+    samples: what Material Preview shows). Returns (linear RGBA (H, W, 4) float32, top row first, seconds)."""
+    if eevee:
+        scene.render.engine = eevee_engine(bpy)
+        scene.eevee.taa_render_samples = samples
+        px, seconds = renders.render_to_array(bpy, scene, width, height)
+        return px[::-1], seconds
     scene.render.engine = 'CYCLES'
     c = scene.cycles
     c.device, c.samples, c.use_denoising = 'CPU', samples, not prt
@@ -176,15 +188,45 @@ def render_strip(bpy, scene, args, size, t):
     w, h = size
     frames = [int(round(f)) for f in np.linspace(room.DAY[0][1], room.DAY[-1][1], args.frames)]
     strip, titles = [], []
-    with t(f"render {len(frames)} frames of the day ({w}x{h}, PRT shading)"):
+    with t(f"render {len(frames)} frames of the day in Eevee ({w}x{h}, PRT shading, {EEVEE_SAMPLES} samples)"):
         for f in frames:
             scene.frame_set(f)
-            px, sec = render(bpy, scene, w, h, STRIP_SAMPLES, prt=True)
+            px, sec = render(bpy, scene, w, h, EEVEE_SAMPLES, prt=True, eevee=True)
             strip.append(to_srgb(px, EXPOSURE))
             titles.append(f"frame {f} ({sec:.1f} s)")
     png = os.path.join(args.output, "prt_demo_strip.png")
-    save_figure(png, strip, titles, columns=3, suptitle="PRT Bake: a day in the room, relit from one bake")
+    save_figure(png, strip, titles, columns=3, suptitle="PRT Bake: a day in the room, relit from one bake (Eevee)")
     return png
+
+
+def block_rms(a, ref, k=2):
+    """Relative RMS of linear RGB over k x k pixel blocks both renders cover fully."""
+    def blocks(x):
+        H, W = x.shape[:2]
+        return x[:H // k * k, :W // k * k].reshape(H // k, k, W // k, k, -1).mean(axis=(1, 3))
+    a, ref = blocks(a), blocks(ref)
+    m = (a[..., 3] > 0.999) & (ref[..., 3] > 0.999)
+    d = a[m][:, :3] - ref[m][:, :3]
+    return float(np.sqrt(np.mean(d * d)) / np.sqrt(np.mean(ref[m][:, :3] ** 2)))
+
+
+def render_eevee_vs_cycles(bpy, scene, args, size, t):
+    """The same PRT materials in Eevee and in Cycles at the afternoon key, side by side: (the PNG's path, a line
+    saying the difference and both times)."""
+    name, frame = room.DAY[2][:2]
+    w, h = size
+    with t(f"render the PRT materials in Eevee and in Cycles at '{name}' ({COMPARE_SAMPLES} samples each)"):
+        scene.frame_set(frame)
+        ee_px, ee_s = render(bpy, scene, w, h, COMPARE_SAMPLES, prt=True, eevee=True)
+        cy_px, cy_s = render(bpy, scene, w, h, COMPARE_SAMPLES, prt=True)
+    err, blocks = rel_rms(ee_px, cy_px), block_rms(ee_px, cy_px)
+    png = os.path.join(args.output, "prt_demo_eevee_vs_cycles.png")
+    save_figure(png, [to_srgb(ee_px, EXPOSURE), to_srgb(cy_px, EXPOSURE)],
+                [f"Eevee ({ee_s:.1f} s)", f"Cycles ({cy_s:.1f} s)"], columns=2,
+                suptitle=f"'{name}', the same PRT materials: Eevee against Cycles {100 * err:.1f}% per pixel, "
+                f"{100 * blocks:.1f}% in 2x2 blocks (linear light)")
+    return png, (f"Eevee vs Cycles (the same PRT materials) at '{name}': relative RMS {100 * err:.1f}% per pixel, "
+                 f"{100 * blocks:.1f}% in 2x2 blocks (Eevee {ee_s:.1f} s, Cycles {cy_s:.1f} s)")
 
 
 def render_comparison(bpy, scene, args, size, t):
@@ -222,6 +264,7 @@ def main(argv):
     blend = shade_relight_save(bpy, scene, args.output, t)
     size = (320, 180) if args.quick else (640, 360)
     png = render_strip(bpy, scene, args, size, t)
+    ee_png, ee_verdict = render_eevee_vs_cycles(bpy, scene, args, size, t)
     cmp_png, verdict = render_comparison(bpy, scene, args, size, t)
     print("\n| step | seconds |\n|---|---|")
     for label, dt in t.rows:
@@ -229,16 +272,18 @@ def main(argv):
     if meta is not None:
         print(f"\nbake: order {meta.get('order')}, {meta.get('suns', 0)} split suns; light maps: "
               f"{', '.join(mapped) or 'none'}")
+    print(ee_verdict)
     print(verdict)
-    print(f"\nwrote {blend}\nwrote {png}\nwrote {cmp_png}")
+    packed = sum(i.packed_file.size for i in bpy.data.images if i.packed_file is not None and "PRT" in i.name)
+    print(f".blend {os.path.getsize(blend) / 2 ** 20:.1f} MB, of which the PRT images packed in it "
+          f"{packed / 2 ** 20:.1f} MB")
+    print(f"\nwrote {blend}\nwrote {png}\nwrote {ee_png}\nwrote {cmp_png}")
 
 
 EXPOSURE = 0.5
-# Cycles samples of the PRT renders: emission only, so they only anti-alias (the render's time is linear in them).
-# At 4 a frame is within 4.7% (linear light, the sun patch's edges) of 64 samples: enough for the strip; the
-# comparison with path tracing is rendered at 16.
-STRIP_SAMPLES = 4
+# Samples of the PRT renders: emission only, so they only anti-alias. The comparisons are rendered at 16.
 COMPARE_SAMPLES = 16
+EEVEE_SAMPLES = 16        # Eevee's anti-aliasing samples of the strip (Material Preview's default is 16)
 QUICK_DENSITY = 6.0       # --quick: texels per metre (a smoke run)
 
 
