@@ -27,6 +27,7 @@ are the old images removed and the new ones renamed, then the metadata written. 
 leaves every old image and mesh as it was.
 """
 
+import uuid
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +41,9 @@ GUTTER = 4                           # texels of repeated edge around each tile 
 MAX_SIDE = 16384                     # the largest texture side GPUs commonly take
 TARGET = "TEXELS"
 META_KEY = "prt"
-OWNER_KEY = "prt_light_map"          # on every image the add-on made: the object it belongs to
+OWNER_KEY = "prt_light_map"          # on every image the add-on made: the object it was made for (informative)
+UID_KEY = "prt_bake_uid"             # ... and the id of the bake it belongs to (the mesh metadata's ``uid``)
+LIGHTING_KEY = "prt_lighting_image"  # on Apply Lighting's images
 LIGHTING_SUFFIX = " PRT lighting"
 _TMP_PREFIX = "PRT tmp "
 
@@ -231,27 +234,47 @@ def _remove_images(bpy, names):
             bpy.data.images.remove(img)
 
 
+def _referenced_uids(bpy):
+    """The bake ids every mesh's light-map metadata names (a copied mesh names its original's)."""
+    out = set()
+    for me in bpy.data.meshes:
+        meta = read_meta(me) if META_KEY in me else None
+        if meta is not None and meta.get("uid"):
+            out.add(str(meta["uid"]))
+    return out
+
+
+def collect(bpy):
+    """Remove every image the add-on made for a light-map bake (atlas or lighting image) that no mesh's metadata
+    names any more: an image belongs to its bake's id (``UID_KEY``), never to an object or mesh name, so renames
+    leave it alone and a copied mesh, which names the same id, keeps it alive. Returns the images removed."""
+    used = _referenced_uids(bpy)
+    gone = [i.name for i in bpy.data.images if i.get(UID_KEY) and str(i[UID_KEY]) not in used]
+    _remove_images(bpy, gone)
+    return len(gone)
+
+
 def clear(bpy, mesh):
-    """Remove a mesh's light-map images (those the add-on made) and its light-map metadata; returns images removed."""
+    """Remove a mesh's light-map metadata, and its images unless a copy of the mesh still names them (images of a
+    ``texel4-v1`` bake: those listed and made by the add-on); returns the images removed."""
     meta = read_meta(mesh)
     if meta is None:
+        return 0
+    del mesh[META_KEY]
+    return _remove_legacy(bpy, meta) + collect(bpy)
+
+
+def _remove_legacy(bpy, meta):
+    """Remove the images of a ``texel4-v1`` bake (no id: those it lists that the add-on made); returns how many."""
+    if meta is None or meta.get("uid"):
         return 0
     names = [n for n in meta["images"] if bpy.data.images.get(n) is not None and
              bpy.data.images[n].get(OWNER_KEY) is not None]
     _remove_images(bpy, names)
-    del mesh[META_KEY]
     return len(names)
 
 
-def remove_owned(bpy, object_name):
-    """Remove the light-map transfer images the add-on made for an object (after a vertex bake replaced them)."""
-    names = [i.name for i in bpy.data.images if i.get(OWNER_KEY) == object_name and
-             not i.name.endswith(LIGHTING_SUFFIX)]
-    _remove_images(bpy, names)
-    return len(names)
-
-
-def _stage(bpy, entry, tmp_names):
+def _stage(bpy, entry, uid, tmp_names):
     """Make one object's atlas images under temporary names (appended to ``tmp_names`` as made); returns its
     :class:`Atlas`."""
     values = np.asarray(entry["values"], dtype=np.float32)
@@ -259,8 +282,9 @@ def _stage(bpy, entry, tmp_names):
     names = image_names(entry["object"], atlas.image_count)
     for j, px in enumerate(atlas.pack(values)):
         w, h = atlas.image_size(j)
-        img = new_float_image(bpy, f"{_TMP_PREFIX}{entry['object']} {j}", (w, h), px, half=True, file_name=names[j])
+        img = new_float_image(bpy, f"{_TMP_PREFIX}{j} {uid}", (w, h), px, half=True, file_name=names[j])
         img[OWNER_KEY] = entry["object"]
+        img[UID_KEY] = uid
         tmp_names.append(img.name)
     return atlas
 
@@ -268,41 +292,55 @@ def _stage(bpy, entry, tmp_names):
 def commit(bpy, entries, clear_vertex_store):
     """Write light maps, all or nothing. ``entries``: dicts with object (name), mesh (name), values (R * R, K),
     resolution and meta (the bake's metadata). ``clear_vertex_store(mesh)`` removes a vertex bake's data.
-    Raises ImageError (nothing changed) when an image cannot be made."""
+    Each bake gets a new id (``uid`` in the metadata, ``UID_KEY`` on its images); the images are named
+    "<object> PRT atlas" (Blender adds ".001" where another bake's image holds the name) and the metadata records
+    the names they got. Raises ImageError (nothing changed) when an image cannot be made."""
     staged = []
     tmp = []
     try:
         for e in entries:
             start = len(tmp)
-            atlas = _stage(bpy, e, tmp)
-            staged.append((e, atlas, tmp[start:]))
+            uid = uuid.uuid4().hex
+            atlas = _stage(bpy, e, uid, tmp)
+            staged.append((e, uid, atlas, tmp[start:]))
     except Exception as ex:
         _remove_images(bpy, tmp)
         raise ImageError(f"Could not make the light-map images ({ex}): nothing was changed") from None
-    for e, atlas, names in staged:
+    for e, uid, atlas, names in staged:
         mesh = bpy.data.meshes[e["mesh"]]
-        clear(bpy, mesh)
+        _remove_legacy(bpy, read_meta(mesh))
         clear_vertex_store(mesh)
-        final = image_names(e["object"], len(names))
-        _remove_images(bpy, final)                # a stale image of the same name (e.g. from an older file)
-        for name, want in zip(names, final):
-            bpy.data.images[name].name = want
         mesh[META_KEY] = dict(e["meta"], layout=LAYOUT, target=TARGET, resolution=atlas.resolution,
-                              images=final, count=atlas.tiles, tiles=atlas.tiles, gutter=atlas.gutter,
-                              cols=atlas.cols, rows=atlas.rows)
+                              images=names, count=atlas.tiles, tiles=atlas.tiles, gutter=atlas.gutter,
+                              cols=atlas.cols, rows=atlas.rows, uid=uid)
+    collect(bpy)                                      # the replaced bakes' images no mesh names any more
+    for e, _uid, _atlas, names in staged:
+        final = []
+        for name, want in zip(names, image_names(e["object"], len(names))):
+            img = bpy.data.images[name]
+            img.name = want
+            final.append(img.name)
+        mesh = bpy.data.meshes[e["mesh"]]
+        mesh[META_KEY]["images"] = final
         mesh.update()
 
 
-def write_lighting(bpy, object_name, resolution, rgb):
-    """Write (R * R, 3) lighting into the float image "<object name> PRT lighting" (alpha 1), replacing it."""
-    R = int(resolution)
+def write_lighting(bpy, object_name, meta, rgb):
+    """Write (R * R, 3) lighting into the float image "<object name> PRT lighting" (alpha 1) of the light map whose
+    metadata is ``meta``, replacing the one written for the same bake (found by its id, whatever its name)."""
+    R = int(meta["resolution"])
     rgba = np.ones((R * R, 4), dtype=np.float32)
     rgba[:, :3] = rgb
+    uid = str(meta.get("uid", ""))
     name = lighting_image_name(object_name)
-    old = bpy.data.images.get(name)
+    old = [i for i in bpy.data.images if i.get(LIGHTING_KEY) and (
+        (uid and str(i.get(UID_KEY, "")) == uid) or (not uid and i.name == name))]
     img = new_float_image(bpy, _TMP_PREFIX + name, R, rgba)
     img[OWNER_KEY] = object_name
-    if old is not None:
-        bpy.data.images.remove(old)
+    img[LIGHTING_KEY] = 1
+    if uid:
+        img[UID_KEY] = uid
+    for o in old:
+        bpy.data.images.remove(o)
     img.name = name
     return img

@@ -253,11 +253,10 @@ def commit(texel_results, metas, margin=texels.DEFAULT_MARGIN):
 
 
 def drop_replaced(object_names):
-    """After a written vertex bake: remove the light-map images of those objects (their transfer now lives in
-    attributes)."""
+    """After a written vertex bake: remove the light-map images no mesh names any more (those objects' transfer
+    now lives in attributes; a copy of one of their meshes keeps its own)."""
     import bpy
-    for name in object_names:
-        images.remove_owned(bpy, name)
+    images.collect(bpy)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -288,7 +287,7 @@ def read_sun_transfer(mesh):
 def write_lighting(obj, meta, rgb):
     """Write per-texel RGB lighting (R * R, 3) into the float image "<object name> PRT lighting"."""
     import bpy
-    return images.write_lighting(bpy, obj.name, meta["resolution"], rgb)
+    return images.write_lighting(bpy, obj.name, meta, rgb)
 
 
 def clear(mesh):

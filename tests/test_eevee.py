@@ -26,7 +26,9 @@ from test_shading import eevee_engine, principled_material, render
 HDRI = os.path.join(harness.DATA, "hdri", "sunset.exr")
 SUNS = [((0.6, -0.3, 0.74), (2.0, 1.6, 1.1)), ((-0.5, 0.5, 0.7), (0.6, 0.7, 0.9)),
         ((0.1, 0.8, 0.59), (0.5, 0.4, 0.3)), ((-0.7, -0.6, 0.39), (0.3, 0.3, 0.4))]
-SHADER_ERRORS = re.compile(r"too many|uses too many attributes|shader.*(error|fail)|compil\w* error", re.I)
+# Eevee's shader failures: "too many samplers", "uses too many attributes", and on 4.2 past 14 attributes only
+# "Attribute ... overlap one or more index from another attribute" (with wrong colors, not magenta).
+SHADER_ERRORS = re.compile(r"too many|overlap one or more index|shader.*(error|fail)|compil\w* error", re.I)
 CELL = 1.25           # metres between objects (each spans 1 m)
 PX = 32               # pixels per metre (2 per light-map texel: no mip level in Eevee, which Cycles does not have)
 

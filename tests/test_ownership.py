@@ -75,5 +75,88 @@ class TestRebakeAfterSetUp(OwnershipCase):
         np.testing.assert_array_equal(self.lm.read_transfer(self.ground.data)[0], before)
 
 
+class TestLightMapOwnership(OwnershipCase):
+    """Light-map images belong to their bake's id, never to an object's name."""
+
+    def light_map(self, obj):
+        return self.lm.read_transfer(obj.data)[0].copy()
+
+    def bake_map(self, objs, **kw):
+        return self.bake(objs, **dict(dict(mode='SHADOWED', target='TEXELS', resolution=16, texel_density=0.0), **kw))
+
+    def prt_images(self):
+        return sorted(i.name for i in sup.bpy().data.images if "PRT" in i.name)
+
+    def copy(self, obj, name):
+        b = sup.bpy()
+        dup = obj.copy()
+        dup.data = obj.data.copy()          # Shift+D (or Make Single User): the mesh's metadata comes along
+        dup.name = name
+        b.context.scene.collection.objects.link(dup)
+        b.context.view_layer.update()
+        return dup
+
+    def test_a_copy_never_deletes_the_original_light_map(self):
+        """Was a bug (bake/images.py clear, commit): a copied mesh carried the original's image list, and clearing
+        or baking the copy removed the original's images ("light-map image ... is missing")."""
+        b = sup.bpy()
+        self.bake_map([self.ground])
+        original = self.light_map(self.ground)
+        dup = self.copy(self.ground, "Ground copy")
+        np.testing.assert_array_equal(self.light_map(dup), original)        # the copy reads the shared images
+        sup.select_only([dup])
+        self.assertEqual(b.ops.prt.clear_transfer(), {'FINISHED'})
+        np.testing.assert_array_equal(self.light_map(self.ground), original)
+        dup2 = self.copy(self.ground, "Ground copy 2")
+        dup2.location.x += 10.0                                            # away from the sphere: another bake
+        self.bake_map([dup2])
+        np.testing.assert_array_equal(self.light_map(self.ground), original)
+        self.assertFalse(np.array_equal(self.light_map(dup2), original))
+        sup.select_only([self.ground])
+        self.assertEqual(b.ops.prt.clear_transfer(), {'FINISHED'})
+        self.assertTrue(self.lm.is_baked(dup2.data))
+        self.light_map(dup2)                                                # its images are still there
+
+    def test_a_rename_keeps_the_light_map(self):
+        """Was a bug (bake/images.py commit): images were found by object name, so after renaming a baked object,
+        baking a new object with the old name overwrote the renamed object's light map."""
+        b = sup.bpy()
+        self.bake_map([self.ground])
+        original = self.light_map(self.ground)
+        self.ground.name = "Renamed ground"
+        new = uv_grid("Ground", (10, 0, 0), sup.diffuse_material("other", (0.5, 0.5, 0.5)))
+        b.context.view_layer.update()
+        self.bake_map([new], resolution=8)
+        np.testing.assert_array_equal(self.light_map(self.ground), original)
+        self.assertEqual(self.light_map(new).shape[0], 64)
+        self.bake_map([self.ground])                                       # re-baking the renamed one leaks nothing
+        self.assertEqual(len(self.prt_images()), 2, self.prt_images())
+
+    def test_long_names_do_not_leak(self):
+        """Names past Blender's 63 bytes are cut: the stored names are the ones the images got, so re-bakes leak no
+        ".001" images (reported with 250-byte names; with this 84-byte name the code before the bake ids passed
+        too, so this guards the rule rather than reproducing the report)."""
+        self.ground.name = "Größe " * 12                   # 84 bytes of UTF-8: Blender keeps 63
+        for _ in range(3):
+            self.bake_map([self.ground])
+            self.light_map(self.ground)
+        self.assertEqual(len(self.prt_images()), 1, self.prt_images())
+
+    def test_clear_and_vertex_bake_remove_the_lighting_image(self):
+        """Clear (and a vertex bake replacing the light map) leave no Apply Lighting image with its fake user."""
+        b = sup.bpy()
+        self.bake_map([self.ground])
+        sup.select_only([self.ground])
+        self.assertEqual(b.ops.prt.apply_lighting(), {'FINISHED'})
+        self.assertIn("Ground PRT lighting", self.prt_images())
+        self.bake_map([self.ground], target='VERTICES')
+        self.assertEqual(self.prt_images(), [])
+        self.bake_map([self.ground])
+        sup.select_only([self.ground])
+        self.assertEqual(b.ops.prt.apply_lighting(), {'FINISHED'})
+        self.assertEqual(b.ops.prt.clear_transfer(), {'FINISHED'})
+        self.assertEqual(self.prt_images(), [])
+
+
 if __name__ == "__main__":
     unittest.main()
