@@ -172,7 +172,15 @@ def conversion_operator_values(settings):
 
 def seed_operator(op, values):
     """Set every property of ``op`` its caller did not set from ``values`` (the scene settings): a button, a script
-    or the redo panel that sets a property wins, everything else follows the scene. Returns ``op``."""
+    or the redo panel that sets a property wins, everything else follows the scene, except what a property the
+    caller set implies (``schema.IMPLIED_SETTINGS``: ``world_to_sh(order=5)`` is a fixed order 5 under the scene's
+    Auto Order, ``bake_transfer(resolution=64)`` a 64 x 64 light map under its Texels per Metre). Returns ``op``."""
+    have = op.properties.bl_rna.properties
+    for name, implied in schema.IMPLIED_SETTINGS.items():
+        if name in have and op.properties.is_property_set(name):
+            for other, value in implied:
+                if other in have and not op.properties.is_property_set(other):
+                    setattr(op, other, value)
     for name, value in values.items():
         if name in op.properties.bl_rna.properties and not op.properties.is_property_set(name):
             setattr(op, name, value)

@@ -83,6 +83,10 @@ DENSITY_DESCRIPTION = ("Light maps: when above 0, each object's resolution gives
                        "surface (even density across objects) instead of Resolution; 0: Resolution for every object")
 UV_MAP_DESCRIPTION = "The UV map the light map covers (empty: the render-active one)"
 
+# An operator argument a caller sets implies these of its other arguments unless the caller sets them too
+# (``props.seed_operator``): an explicit order is a fixed order, an explicit resolution is no texel density.
+IMPLIED_SETTINGS = {"order": (("auto_order", False),), "resolution": (("texel_density", 0.0),)}
+
 INTERPOLATIONS = (
     ('LINEAR', "Linear", "Blend the lighting evenly from one key to the next (default)"),
     ('BEZIER', "Bezier", "Ease in and out between keys"),

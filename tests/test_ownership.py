@@ -158,5 +158,28 @@ class TestLightMapOwnership(OwnershipCase):
         self.assertEqual(self.prt_images(), [])
 
 
+class TestExplicitArguments(OwnershipCase):
+    """A script's explicit argument wins over the scene's settings, and so does what it implies."""
+
+    def test_explicit_order_is_a_fixed_order(self):
+        """Was a bug (bake/props.py seed_operator): world_to_sh(order=5) converted at an automatic order when the
+        scene's Auto Order was on (the default)."""
+        b = sup.bpy()
+        lighting = harness.addon_module("bake.lighting")
+        self.scene.prt.auto_order = True
+        self.assertEqual(b.ops.prt.world_to_sh(order=5), {'FINISHED'})
+        self.assertEqual(lighting.lighting_order(self.scene), 5)
+        self.assertTrue(self.scene.prt.auto_order, "the scene's setting is left as it was")
+
+    def test_explicit_resolution_is_no_texel_density(self):
+        """Was a bug: bake_transfer(target='TEXELS', resolution=64) baked 120 x 120 because the scene's Texels per
+        Metre (20) won."""
+        self.scene.prt.bake_texel_density = 20.0
+        self.bake([self.ground], mode='SHADOWED', target='TEXELS', resolution=24)
+        self.assertEqual(self.images.read_meta(self.ground.data)["resolution"], 24)
+        self.bake([self.ground], mode='SHADOWED', target='TEXELS', resolution=24, texel_density=4.0)
+        self.assertEqual(self.images.read_meta(self.ground.data)["resolution"], 16, "both given: the density")
+
+
 if __name__ == "__main__":
     unittest.main()
