@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 from .. import sh
-from . import daytime, lighting, schema, world
+from . import daytime, lamps, lighting, schema, world
 
 REFERENCE_ORDER = 16
 DEFAULT_BUDGET = schema.DEFAULT_BUDGET     # percent
@@ -229,20 +229,22 @@ CONVEX_BLOCK = 1 << 22        # plane tests per block of the convexity check (32
 
 def lighting_sets(scene, order):
     """The lightings a bake is judged under, at ``order``, as the shading sees them: [(SH (order**2, 3), the split
-    suns' RGB fluxes (suns, 3) over ``lighting.scene_suns``)]. Each daytime key's keyed lighting (its own sun on, the
-    other keys' off; bands beyond the keyed order are zero), or the scene's world re-projected with its split suns
-    left out (they have their own exact term)."""
+    suns' RGB fluxes (suns, 3) over ``lighting.all_suns``: the world's, then the Sun lamps' as they are)]. Each
+    daytime key's keyed lighting (its own sun on, the other keys' off; bands beyond the keyed order are zero), or the
+    scene's world re-projected with its split suns left out (they have their own exact term)."""
     keys = list(scene.prt.time_keys)
     ns = len(lighting.raw_suns(scene))
+    lamp = np.array([f for _n, _d, f, _disc in lamps.sun_lamps(scene)]).reshape(-1, 3)
     if keys and daytime.is_animated():
-        return [(lighting.fit(daytime.lighting_at(key.frame), order), daytime.suns_at(key.frame, ns)) for key in keys]
+        return [(lighting.fit(daytime.lighting_at(key.frame), order),
+                 np.concatenate([daytime.suns_at(key.frame, ns), lamp])) for key in keys]
     if scene.world is None:
         return []
     suns = [] if ns else None
     coeffs, _w = world.project_source(scene, world.analyze(scene), order, scene.prt.render_resolution,
                                       scene.prt.render_samples, suns=suns)
     flux = np.array([f for _d, f in lighting.scene_suns(scene)]).reshape(ns, 3)
-    return [(lighting.to_scene(scene, coeffs), flux)]
+    return [(lighting.to_scene(scene, coeffs), np.concatenate([flux, lamp]))]
 
 
 def is_convex(positions, triangles, tri_normals, tol):

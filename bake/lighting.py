@@ -31,7 +31,7 @@ pi.
 import numpy as np
 
 from .. import sh
-from . import nodes, schema
+from . import lamps, nodes, schema
 
 MAX_ORDER = schema.MAX_ORDER
 require_finite = nodes.require_finite
@@ -167,6 +167,19 @@ def scene_suns(scene):
     return [(R @ d, f * k) for d, f in raw_suns(scene)]
 
 
+def all_suns(scene):
+    """The world's split suns (:func:`scene_suns`) followed by the scene's Sun lamps (``bake.lamps``: not rotated or
+    scaled with the environment): [(direction (3,), flux (3,))]. What bakes, Apply Lighting and the lighting group
+    use."""
+    return scene_suns(scene) + [(d, f) for _n, d, f, _disc in lamps.sun_lamps(scene)]
+
+
+def all_sun_discs(scene):
+    """(suns, 2) discs aligned with :func:`all_suns`."""
+    extra = [disc for _n, _d, _f, disc in lamps.sun_lamps(scene)]
+    return np.concatenate([sun_discs(scene).reshape(-1, 2), np.array(extra).reshape(-1, 2)])
+
+
 def sun_discs(scene):
     """(suns, 2): each split sun's disc, aligned with :func:`scene_suns`: its angular radius (radians; 0 a point)
     and limb darkening coefficient u (radiance 1 - u (1 - cos) over the disc, ``sh.disc_directions``)."""
@@ -221,7 +234,7 @@ def refresh(scene):
         return None
     group = push_to_group(coeffs)
     nodes.set_environment_rotation(scene)
-    suns = scene_suns(scene)
+    suns = all_suns(scene)
     if suns or group.nodes.get("Sun0") is not None:
         nodes.set_sun_values(group, [f for _d, f in suns])
     return group

@@ -4,8 +4,9 @@
 A vertex bake past PRT's share of Eevee's attributes (``schema.fits_attributes``) is shaded by Set Up from one
 attribute, ``prt_lighting`` (``shading.RELIT``), that ``relight`` computes on the CPU (a dot product per vertex,
 about 15 ms per 100k vertices at order 8 RGB). These handlers compute it again whenever what it depends on changes:
-the lighting record, Strength, Environment Rotation, the split suns, the frame of a daytime animation (keyed
-lighting) or the bake itself. Each update compares a key of those inputs with the last one, so the depsgraph update
+the lighting record, Strength, Environment Rotation, the split suns, the Sun lamps (whose Strength and Color it also
+pushes into the lighting group, for every PRT material), the frame of a daytime animation (keyed lighting) or the
+bake itself. Each update compares a key of those inputs with the last one, so the depsgraph update
 that writing the attribute causes does nothing.
 
 Handlers: ``depsgraph_update_post`` (a property or the lighting changed), ``frame_change_pre`` (playback and
@@ -15,9 +16,10 @@ animation renders: the keyed lighting is read from its F-curves at the new frame
 
 import numpy as np
 
-from . import daytime, lighting, relight, shading, storage
+from . import daytime, lamps, lighting, relight, shading, storage
 
 _last = {}            # scene name -> the key of the inputs the relit objects were last lit with
+_lamps = {}           # scene name -> the Sun lamps' fluxes last pushed into the lighting group
 _busy = []            # non-empty while an update runs (writing attributes re-enters the depsgraph handler)
 
 
@@ -30,16 +32,34 @@ def relit_objects(scene):
 def _key(scene, objects):
     """What the relit lighting depends on, as a hashable value."""
     coeffs = daytime.current_lighting(scene)
-    suns = lighting.scene_suns(scene)
+    suns = lighting.all_suns(scene)
     frame = scene.frame_current + scene.frame_subframe if daytime.is_animated() else None
     bakes = tuple((ob.name, ob.data.name, repr(sorted(ob.data["prt"].to_dict().items()))) for ob in objects)
     return (None if coeffs is None else np.asarray(coeffs).tobytes(), repr(suns), frame, bakes)
+
+
+def update_lamps(scene):
+    """Push the Sun lamps' Strength and Color into the lighting group's ``Sun<s>`` outputs when they changed (the
+    materials read them there); returns True when it did."""
+    key = repr([(n, f.tolist()) for n, _d, f, _disc in lamps.sun_lamps(scene)])
+    if _lamps.get(scene.name) == key or lighting.lighting_order(scene) == 0:
+        return False
+    _lamps[scene.name] = key
+    lighting.refresh(scene)
+    return True
 
 
 def update(scene, force=False):
     """Relight the scene's relit objects when their inputs changed (``force``: always); returns the objects lit."""
     if _busy:
         return []
+    try:
+        _busy.append(True)
+        update_lamps(scene)
+    except Exception:                   # a damaged record or NaN rotation: the panels say what is wrong
+        pass
+    finally:
+        _busy.clear()
     objects = relit_objects(scene)
     if not objects:
         _last.pop(scene.name, None)
@@ -91,3 +111,4 @@ def unregister_handlers():
         while fn in handlers:
             handlers.remove(fn)
     _last.clear()
+    _lamps.clear()

@@ -10,7 +10,7 @@ engine shows (``schema.renderer_max_order``); a fixed order above it gets a note
 
 import numpy as np
 
-from . import auto, daytime, lighting, schema, world
+from . import auto, daytime, lamps, lighting, schema, world
 from .settings import AUTO_ORDER, MAX_ORDER, SHADOW_AWARE_ORDER, BakeError
 
 
@@ -59,12 +59,21 @@ class BakePlan:
 
 def build_plan(scene, settings):
     """The :class:`BakePlan` of a bake of ``scene`` with ``settings`` (validated). Raises BakeError when an
-    automatic order cannot be chosen (a missing daytime HDRI)."""
-    every = lighting.scene_suns(scene) if settings.sun else []
+    automatic order cannot be chosen (a missing daytime HDRI). The lamps the bake leaves out are named in its
+    warnings (``lamps.unsupported``)."""
+    plan = _build_plan(scene, settings)
+    note = lamps.unsupported(scene)
+    if note:
+        plan.warnings.append(note)
+    return plan
+
+
+def _build_plan(scene, settings):
+    every = lighting.all_suns(scene) if settings.sun else []     # the world's split suns, then Sun lamps
     baked = [i for i, (d, _f) in enumerate(every) if np.linalg.norm(d) > 0]        # zero directions are not baked
     suns = [(np.asarray(every[i][0], float) / np.linalg.norm(every[i][0]), np.asarray(every[i][1], float))
             for i in baked]
-    discs = lighting.sun_discs(scene)[baked] if baked else np.zeros((0, 2))
+    discs = lighting.all_sun_discs(scene)[baked] if baked else np.zeros((0, 2))
     engine = scene.render.engine
     channels = schema.mode_channels(settings.mode)
     limit = schema.renderer_max_order(engine, channels, len(suns))

@@ -27,8 +27,9 @@ class Relight:
 
 
 def sun_fluxes(scene, baked_dirs, tol_degrees=SUN_TOLERANCE_DEGREES):
-    """The fluxes (suns, 3) of the scene's split suns matching the baked sun directions, or None."""
-    suns = lighting.scene_suns(scene)
+    """The fluxes (suns, 3) of the scene's split suns and Sun lamps (``lighting.all_suns``) matching the baked sun
+    directions, or None."""
+    suns = lighting.all_suns(scene)
     if len(suns) != len(baked_dirs):
         return None
     out = []
@@ -36,10 +37,13 @@ def sun_fluxes(scene, baked_dirs, tol_degrees=SUN_TOLERANCE_DEGREES):
         if float(np.dot(d0, d / np.linalg.norm(d))) < np.cos(np.radians(tol_degrees)):
             return None
         out.append(f)
+    out = np.array(out).reshape(-1, 3)
     if daytime.is_animated():
-        # Daytime keys: each key's sun shines at its own key and fades to the next (keyframed fluxes).
-        return daytime.suns_at(scene.frame_current + scene.frame_subframe, len(suns))
-    return np.array(out)
+        # Daytime keys: each key's sun shines at its own key and fades to the next (keyframed fluxes); Sun lamps
+        # keep their own Strength and Color (keyed or not) as the frame evaluated them.
+        world = len(lighting.scene_suns(scene))
+        out[:world] = daytime.suns_at(scene.frame_current + scene.frame_subframe, world)
+    return out
 
 
 def _store(mesh):

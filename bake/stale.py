@@ -15,11 +15,12 @@ import hashlib
 
 import numpy as np
 
+from . import lighting, schema
 from . import mesh as meshdata
-from . import schema
 
 KEY = "prt_baked_with"
-VERSION = 2
+VERSION = 3            # 3: occluders hashed without their names (a rename is not a change); older records skip it
+SUN_COS = float(np.cos(np.radians(0.5)))
 MATRIX_TOLERANCE = 1e-5
 POSITION_DECIMALS = 5        # evaluated positions are compared to 1e-5 (object space)
 
@@ -56,14 +57,18 @@ def shape_hash(ob, depsgraph):
 
 
 def occluder_signature(view_layer, depsgraph=None):
-    """A hash of every visible mesh (name, world matrix to 1e-6, evaluated positions) and every mesh instance of the
-    depsgraph (instanced object's name, instance matrix, its evaluated positions)."""
+    """A hash of every visible mesh (world matrix to 1e-6, evaluated positions) and every mesh instance of the
+    depsgraph (instance matrix, the instanced object's evaluated positions), in the order of their contents: names
+    do not count, so renaming an object changes nothing."""
     depsgraph = depsgraph or _depsgraph(view_layer)
-    h = hashlib.sha1(b"v2")
-    for ob in sorted(meshdata.occluder_objects(view_layer), key=lambda o: o.name):
-        h.update(ob.name.encode())
-        h.update(np.round(_matrix(ob), 6).tobytes())
-        _update_positions(h, ob.evaluated_get(depsgraph))
+    h = hashlib.sha1(b"v3")
+    items = []
+    for ob in meshdata.occluder_objects(view_layer):
+        oh = hashlib.sha1(np.round(_matrix(ob), 6).tobytes())
+        _update_positions(oh, ob.evaluated_get(depsgraph))
+        items.append(oh.digest())
+    for item in sorted(items):                  # by content, not name: renaming an occluder changes nothing
+        h.update(item)
     placed, shapes = [], {}
     for inst in depsgraph.object_instances:
         if not inst.is_instance or inst.object.type != 'MESH':
@@ -74,7 +79,7 @@ def occluder_signature(view_layer, depsgraph=None):
             _update_positions(sh_, inst.object)
             shapes[name] = sh_.hexdigest()
         M = np.round(np.array(inst.matrix_world, dtype=np.float64).ravel(), 6)
-        placed.append(name.encode() + shapes[name].encode() + M.tobytes())
+        placed.append(shapes[name].encode() + M.tobytes())
     for item in sorted(placed):
         h.update(item)
     return h.hexdigest()
@@ -131,7 +136,21 @@ def stale_reasons(scene, ob, meta, occluders=None, view_layer=None):
             reasons.append("the meshes around it changed")
     if int(meta.get("suns", 0)) and rec.get("lighting_hash") != scene.prt.lighting_hash:
         reasons.append("its split suns changed")
+    elif _suns_moved(scene, meta):
+        reasons.append("its split suns or Sun lamps changed")
     return reasons
+
+
+def _suns_moved(scene, meta):
+    """True when the baked sun directions no longer match the scene's split suns and Sun lamps (a lamp turned,
+    added or removed; ``relight.SUN_TOLERANCE_DEGREES``' half a degree)."""
+    if "sun_directions" not in meta:
+        return False
+    baked = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)
+    now = [np.asarray(d, dtype=np.float64) / max(np.linalg.norm(d), 1e-12) for d, _f in lighting.all_suns(scene)]
+    if len(now) != len(baked):
+        return True
+    return any(float(np.dot(a, b)) < SUN_COS for a, b in zip(baked, now))
 
 
 def stale_message(name, reasons):

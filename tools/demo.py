@@ -283,7 +283,7 @@ def main(argv):
 EXPOSURE = 0.5
 # Samples of the PRT renders: emission only, so they only anti-alias. The comparisons are rendered at 16.
 COMPARE_SAMPLES = 16
-EEVEE_SAMPLES = 16        # Eevee's anti-aliasing samples of the strip (Material Preview's default is 16)
+EEVEE_SAMPLES = 4         # Eevee's anti-aliasing samples of the strip (software GL here: 16 took 50 s a frame)
 QUICK_DENSITY = 6.0       # --quick: texels per metre (a smoke run)
 
 
