@@ -496,13 +496,17 @@ def texel_group_name(object_name):
 
 
 def _texel_layout(obj_name, meta):
-    return f"texels:{obj_name}:" + _layout(int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0)))
+    return f"texels:{obj_name}:" + _layout(int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))) + \
+        ":ee"                  # ":ee": the material has its own Eevee output (``_add_eevee_output``)
 
 
-def _image_values(meta):
+def _image_values(meta, bilinear=False):
     """A ``values`` builder for :func:`build_transfer_group`: flat sockets from a light map's atlas tiles
-    (``images.Atlas``), looked up on its UV map clamped to the tile's outer texel centres, with Linear
-    interpolation (the images are Non-Color, alpha channel-packed). Every lookup of one image shares one sampler."""
+    (``images.Atlas``), looked up on its UV map clamped to the tile's outer texel centres (the images are Non-Color,
+    alpha channel-packed; every lookup of one image shares one sampler). Linear lookups (Cycles), or with
+    ``bilinear`` four Closest lookups per tile at the texel centres around the UV, interpolated in the nodes as
+    Cycles' Linear lookup interpolates (Eevee: its Linear lookups take mip levels and an anisotropic footprint, which
+    blur a sharp sun edge at grazing angles and can reach past a tile's gutter; Closest ones take neither)."""
     atlas = images.atlas_of(meta)
     R = atlas.resolution
 
@@ -512,48 +516,126 @@ def _image_values(meta):
         uv = N.new('ShaderNodeUVMap')
         uv.uv_map = meta["uv_map"]
         uv.parent = frame
-        uv.location = (-1300, 0)
-        lo = _node(group, 'ShaderNodeVectorMath', (-1150, 0), 'MAXIMUM', frame)
-        lo.inputs[1].default_value = (0.5 / R, 0.5 / R, 0.0)
-        hi = _node(group, 'ShaderNodeVectorMath', (-1000, 0), 'MINIMUM', frame)
-        hi.inputs[1].default_value = (1 - 0.5 / R, 1 - 0.5 / R, 0.0)
-        hi.label = "UV clamped to the tile"
-        L.new(uv.outputs["UV"], lo.inputs[0])
-        L.new(lo.outputs[0], hi.inputs[0])
+        uv.location = (-1600, 0)
+        grid = _texel_grid(group, frame, uv.outputs["UV"], R)
         flat = []
         for j in range(count):
             i, (sx, sy), (ox, oy) = atlas.tile_lookup(j)
-            at = _node(group, 'ShaderNodeVectorMath', (-850, -300 * j), 'MULTIPLY_ADD', frame)
-            at.inputs[1].default_value = (sx, sy, 1.0)
-            at.inputs[2].default_value = (ox, oy, 0.0)
-            at.label = f"tile {j}"
-            L.new(hi.outputs[0], at.inputs[0])
-            tex = N.new('ShaderNodeTexImage')
-            tex.image = bpy.data.images[meta["images"][i]]
-            tex.interpolation = 'Linear'
-            tex.extension = 'EXTEND'
-            tex.label = f"{tex.image.name} tile {j}"
-            tex.parent = frame
-            tex.location = (-700, -300 * j)
-            tex.hide = True
-            L.new(at.outputs[0], tex.inputs["Vector"])
-            flat.extend(_four_values(group, frame, tex.outputs["Color"], tex.outputs["Alpha"], (-400, -300 * j)))
+            lookup = _tile_bilinear if bilinear else _tile_linear
+            rgb, alpha = lookup(group, frame, grid, bpy.data.images[meta["images"][i]], atlas.image_size(i),
+                                (sx, sy), (ox, oy), j)
+            flat.extend(_four_values(group, frame, rgb, alpha, (-250, -300 * j)))
         return flat
     return values
 
 
-def ensure_texel_group(obj, meta):
-    """The object's own transfer group: lighting = (light-map texels) . L, same shared lighting group."""
-    name = texel_group_name(obj.name)
+def _texel_grid(group, frame, uv, R):
+    """(the UV clamped to [0.5 / R, 1 - 0.5 / R]; the texel centre below-left of it in tile texels, + 0.5; fx; fy):
+    t = uv R - 0.5, centre floor(t) + 0.5, weights t - floor(t)."""
+    L = group.links
+    lo = _node(group, 'ShaderNodeVectorMath', (-1450, 0), 'MAXIMUM', frame)
+    lo.inputs[1].default_value = (0.5 / R, 0.5 / R, 0.0)
+    hi = _node(group, 'ShaderNodeVectorMath', (-1350, 0), 'MINIMUM', frame)
+    hi.inputs[1].default_value = (1 - 0.5 / R, 1 - 0.5 / R, 0.0)
+    hi.label = "UV clamped to the tile"
+    t = _node(group, 'ShaderNodeVectorMath', (-1250, 0), 'MULTIPLY_ADD', frame)
+    t.inputs[1].default_value = (R, R, 1.0)
+    t.inputs[2].default_value = (-0.5, -0.5, 0.0)
+    i0 = _node(group, 'ShaderNodeVectorMath', (-1150, 0), 'FLOOR', frame)
+    f = _node(group, 'ShaderNodeVectorMath', (-1050, 0), 'SUBTRACT', frame)
+    centre = _node(group, 'ShaderNodeVectorMath', (-1050, -60), 'ADD', frame)
+    centre.inputs[1].default_value = (0.5, 0.5, 0.0)
+    sep = _node(group, 'ShaderNodeSeparateXYZ', (-950, 0), parent=frame)
+    L.new(uv, lo.inputs[0])
+    L.new(lo.outputs[0], hi.inputs[0])
+    L.new(hi.outputs[0], t.inputs[0])
+    L.new(t.outputs[0], i0.inputs[0])
+    L.new(t.outputs[0], f.inputs[0])
+    L.new(i0.outputs[0], f.inputs[1])
+    L.new(i0.outputs[0], centre.inputs[0])
+    L.new(f.outputs[0], sep.inputs[0])
+    return hi.outputs[0], centre.outputs[0], sep.outputs[0], sep.outputs[1]
+
+
+def _texture(group, frame, image, interpolation, vector, label, location):
+    tex = group.nodes.new('ShaderNodeTexImage')
+    tex.image = image
+    tex.interpolation = interpolation
+    tex.extension = 'EXTEND'
+    tex.label = label
+    tex.parent, tex.hide, tex.location = frame, True, location
+    group.links.new(vector, tex.inputs["Vector"])
+    return tex
+
+
+def _tile_linear(group, frame, grid, image, size, scale, offset, j):
+    """Tile j's (RGB, alpha) sockets by one Linear lookup at the clamped UV mapped into the atlas."""
+    at = _node(group, 'ShaderNodeVectorMath', (-850, -300 * j), 'MULTIPLY_ADD', frame)
+    at.inputs[1].default_value = (scale[0], scale[1], 1.0)
+    at.inputs[2].default_value = (offset[0], offset[1], 0.0)
+    at.label = f"tile {j}"
+    group.links.new(grid[0], at.inputs[0])
+    tex = _texture(group, frame, image, 'Linear', at.outputs[0], f"{image.name} tile {j}", (-700, -300 * j))
+    return tex.outputs["Color"], tex.outputs["Alpha"]
+
+
+def _tile_bilinear(group, frame, grid, image, size, scale, offset, j):
+    """Tile j's (RGB, alpha) sockets interpolated from four Closest lookups at the texel centres around the UV."""
+    L = group.links
+    w, h = size
+    _uv, centre, fx, fy = grid
+    p00 = _node(group, 'ShaderNodeVectorMath', (-900, -300 * j), 'MULTIPLY_ADD', frame)
+    p00.inputs[1].default_value = (1.0 / w, 1.0 / h, 1.0)
+    p00.inputs[2].default_value = (offset[0], offset[1], 0.0)
+    p00.label = f"tile {j}"
+    L.new(centre, p00.inputs[0])
+    corners = []
+    for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        at = p00.outputs[0]
+        if dx or dy:
+            add = _node(group, 'ShaderNodeVectorMath', (-800, -300 * j - 40 * (dx + 2 * dy)), 'ADD', frame)
+            add.inputs[1].default_value = (dx / w, dy / h, 0.0)
+            L.new(at, add.inputs[0])
+            at = add.outputs[0]
+        corners.append(_texture(group, frame, image, 'Closest', at, f"{image.name} tile {j} +{dx}{dy}",
+                                (-650, -300 * j - 40 * (dx + 2 * dy))))
+    rgb = _bilinear(group, frame, [t.outputs["Color"] for t in corners], fx, fy, 'VECTOR', (-450, -300 * j))
+    alpha = _bilinear(group, frame, [t.outputs["Alpha"] for t in corners], fx, fy, 'FLOAT', (-450, -300 * j - 120))
+    return rgb, alpha
+
+
+def _socket(sockets, identifier):
+    return next(s for s in sockets if s.identifier == identifier)
+
+
+def _bilinear(group, frame, corners, fx, fy, kind, location):
+    """mix(mix(c00, c10, fx), mix(c01, c11, fx), fy) of four sockets with Mix nodes of ``kind`` (VECTOR or FLOAT)."""
+    L = group.links
+    suffix = "Vector" if kind == 'VECTOR' else "Float"
+
+    def mix(a, b, fac, dy):
+        m = _node(group, 'ShaderNodeMix', (location[0] + 60 * (dy > 0), location[1] - dy), parent=frame)
+        m.data_type = kind
+        L.new(fac, _socket(m.inputs, "Factor_Float"))
+        L.new(a, _socket(m.inputs, f"A_{suffix}"))
+        L.new(b, _socket(m.inputs, f"B_{suffix}"))
+        return _socket(m.outputs, f"Result_{suffix}")
+    return mix(mix(corners[0], corners[1], fx, 0), mix(corners[2], corners[3], fx, 40), fy, 80)
+
+
+def ensure_texel_group(obj, meta, eevee=False):
+    """The object's own transfer group: lighting = (light-map texels) . L, same shared lighting group; with
+    ``eevee`` the one the material's Eevee output reads (``_image_values``' four Closest lookups per tile)."""
+    name = texel_group_name(obj.name) + (" Eevee" if eevee else "")
     key = _texel_layout(obj.name, meta) + ":" + ",".join(meta["images"]) + ":" + meta["uv_map"] + ":" + \
-        repr(images.atlas_of(meta))
+        repr(images.atlas_of(meta)) + (":bilinear" if eevee else "")
     group = bpy.data.node_groups.get(name)
     if group is not None and group.get(LAYOUT_KEY) == key:
         return group
     if group is not None:
         bpy.data.node_groups.remove(group)
     group = build_transfer_group(name, int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0)),
-                                 _image_values(meta))
+                                 _image_values(meta, bilinear=eevee))
     group[LAYOUT_KEY] = key
     return group
 
@@ -586,8 +668,60 @@ def ensure_texel_material(original, obj, meta):
     mat.name = f"{original.name if original is not None else 'PRT Default'} PRT light map {obj.name}"
     mat[LAYOUT_KEY] = layout
     mat.node_tree.nodes["PRT Transfer"].node_tree = group
-    mat.node_tree.nodes["PRT Transfer"].label = "PRT: albedo * SH lighting (light map)"
+    mat.node_tree.nodes["PRT Transfer"].label = "PRT: albedo * SH lighting (light map, Cycles)"
+    _add_eevee_output(mat.node_tree, mat.node_tree.nodes["PRT Transfer"], ensure_texel_group(obj, meta, eevee=True))
     return mat
+
+
+def _add_eevee_output(tree, transfer_node, eevee_group):
+    """Give a light-mapped material a second Material Output for Eevee: a copy of everything between the transfer
+    node and the output, with ``eevee_group`` in the copy of the transfer node. The first output becomes Cycles'
+    (Cycles keeps its Linear lookups: the four-lookup tiles overflow its shader stack at order 8)."""
+    out = materials.output_node(tree)
+    down, todo = set(), [transfer_node]
+    while todo:                                       # everything the transfer node feeds
+        node = todo.pop()
+        if node.name not in down:
+            down.add(node.name)
+            todo.extend(link.to_node for sock in node.outputs for link in sock.links)
+    up, todo = set(), [out]
+    while todo:                                       # everything that feeds the output
+        node = todo.pop()
+        if node.name not in up:
+            up.add(node.name)
+            todo.extend(link.from_node for sock in node.inputs for link in sock.links)
+    chain = [tree.nodes[n] for n in sorted(down & up) if n != out.name]
+    copies = {n.name: _copy_node(tree, n) for n in chain}
+    out.target = 'CYCLES'
+    out2 = tree.nodes.new('ShaderNodeOutputMaterial')
+    out2.name, out2.label, out2.target = "PRT Eevee Output", "PRT (Eevee)", 'EEVEE'
+    out2.location = (out.location.x, out.location.y - 400)
+    copies[out.name] = out2
+    copies[transfer_node.name].node_tree = eevee_group
+    copies[transfer_node.name].label = "PRT: albedo * SH lighting (light map, Eevee)"
+    for link in list(tree.links):
+        if link.to_node.name in copies and (link.to_node.name != out.name or link.to_socket.name == "Surface"):
+            src = copies.get(link.from_node.name, link.from_node)
+            src_socket = _socket(src.outputs, link.from_socket.identifier)
+            tree.links.new(src_socket, _socket(copies[link.to_node.name].inputs, link.to_socket.identifier))
+
+
+def _copy_node(tree, node):
+    """A new node like ``node`` (its kind, settings, unlinked input values, frame), 400 below it."""
+    new = tree.nodes.new(node.bl_idname)
+    for prop in ("operation", "data_type", "blend_type", "node_tree", "use_clamp", "clamp_factor", "label", "hide"):
+        if hasattr(node, prop):
+            setattr(new, prop, getattr(node, prop))
+    for a, b in zip(node.inputs, new.inputs):
+        if hasattr(a, "default_value") and not a.is_linked:
+            try:
+                b.default_value = a.default_value
+            except (TypeError, AttributeError, ValueError):
+                pass
+    new.name = node.name + " Eevee"
+    new.parent = node.parent
+    new.location = (node.location.x, node.location.y - 400)
+    return new
 
 
 def setup_texels(metas):
