@@ -458,6 +458,8 @@ def setup(objects, glossy=False):
     if relit:
         warnings += relight.refresh(bpy.context.scene, relit)
     warnings.extend(setup_texels(texel_metas))
+    if glossy:
+        warnings.extend(_diffuse_light_map_notes(texel_metas))
     return warnings
 
 
@@ -722,6 +724,19 @@ def _copy_node(tree, node):
     new.parent = node.parent
     new.location = (node.location.x, node.location.y - 400)
     return new
+
+
+def _diffuse_light_map_notes(metas):
+    """A sentence per light-mapped object whose original materials have a specular lobe: Set Up shades light maps
+    diffuse (the glossy lobe reads per-vertex transfer), so say it instead of dropping it silently."""
+    out = []
+    for obj, _meta in metas:
+        shiny = [m.name for m in {materials.user_material(s.material) for s in obj.material_slots} - {None}
+                 if glossy_part.has_specular(materials.surface_shader(m))]
+        if shiny:
+            out.append(f"'{obj.name}': its light map is shaded diffuse: the glossy lobe of "
+                       f"{', '.join(repr(n) for n in sorted(shiny))} is left out (it needs a vertex bake)")
+    return out
 
 
 def setup_texels(metas):

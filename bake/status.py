@@ -309,3 +309,27 @@ def material_costs(ob):
         cost = budget.material_cost(mat)
         out.append((mat.name, how, cost.text(), cost.fits_eevee))
     return out
+
+
+def stale_bake_groups(objects):
+    """[(objects, bake_transfer arguments)] that re-bake ``objects`` to the targets their bakes used: light maps
+    again as light maps (their resolution and UV map when all alike), vertex bakes to vertices."""
+    groups = {}
+    for ob in objects:
+        meta = bake_meta(ob.data) if ob.type == 'MESH' else None
+        if meta is None:
+            continue
+        texels = meta.get("target") == images.TARGET
+        groups.setdefault(texels, []).append((ob, meta))
+    out = []
+    for texels, items in sorted(groups.items()):
+        args = dict(target='TEXELS' if texels else 'VERTICES')
+        if texels:
+            sizes = {int(m["resolution"]) for _o, m in items}
+            maps = {str(m.get("uv_map", "")) for _o, m in items}
+            if len(sizes) == 1:
+                args.update(resolution=sizes.pop(), texel_density=0.0)
+            if len(maps) == 1:
+                args.update(uv_map=maps.pop())
+        out.append(([o for o, _m in items], args))
+    return out

@@ -398,7 +398,17 @@ meshes around them changed)"""
         if bpy.ops.prt.select_stale() != {'FINISHED'}:
             self.report({'INFO'}, "Every baked object is up to date")
             return {'CANCELLED'}
-        return bpy.ops.prt.bake_transfer(how)
+        groups = status.stale_bake_groups(context.selected_objects)
+        if len(groups) == 1:          # each object keeps the target (and light-map size and UV map) it was baked to
+            return bpy.ops.prt.bake_transfer(how, **groups[0][1])
+        result = {'CANCELLED'}
+        for objects, args in groups:  # light maps and vertex bakes: one bake each, one after the other
+            for ob in context.view_layer.objects:
+                ob.select_set(ob in objects)
+            result = bpy.ops.prt.bake_transfer('EXEC_DEFAULT', **args)
+            if result != {'FINISHED'}:
+                return result
+        return result
 
 
 class PRT_OT_preview_lighting(Undoable, bpy.types.Operator):

@@ -181,5 +181,39 @@ class TestExplicitArguments(OwnershipCase):
         self.assertEqual(self.images.read_meta(self.ground.data)["resolution"], 16, "both given: the density")
 
 
+class TestLightMapBookkeeping(OwnershipCase):
+    def test_bake_out_of_date_keeps_the_light_map(self):
+        """Was a bug (operators/bake.py Bake Out-of-Date): it re-baked with the scene's Target, silently turning a
+        light map into a vertex bake when the scene's Target differed from the one the bake used."""
+        b = sup.bpy()
+        self.bake([self.ground], mode='SHADOWED', target='TEXELS', resolution=24, texel_density=0.0)
+        self.scene.prt.bake_target = 'VERTICES'
+        self.scene.prt.bake_texel_density = 20.0
+        self.ground.location.x += 0.5                      # out of date: moved
+        b.context.view_layer.update()
+        with harness.CapturedOutput():
+            self.assertEqual(b.ops.prt.bake_stale(), {'FINISHED'})
+        meta = self.images.read_meta(self.ground.data)
+        self.assertIsNotNone(meta, "still a light map")
+        self.assertEqual(meta["resolution"], 24)
+        self.assertNotIn("prt_t0", self.ground.data.attributes)
+
+    def test_glossy_set_up_of_a_light_map_says_it_is_diffuse(self):
+        """Was silent: Set Up with Glossy on a light-mapped object with a shiny material shaded it diffuse."""
+        b = sup.bpy()
+        shading = harness.addon_module("bake.shading")
+        mat = self.ground.material_slots[0].material
+        tree = mat.node_tree
+        tree.nodes.clear()
+        out = tree.nodes.new('ShaderNodeOutputMaterial')
+        bsdf = tree.nodes.new('ShaderNodeBsdfPrincipled')
+        bsdf.inputs["Metallic"].default_value = 1.0
+        tree.links.new(bsdf.outputs[0], out.inputs["Surface"])
+        self.bake([self.ground], mode='SHADOWED', target='TEXELS', resolution=16, texel_density=0.0)
+        warnings = shading.setup([self.ground], glossy=True)
+        self.assertTrue(any("'Ground': its light map is shaded diffuse" in w and "'ground'" in w for w in warnings),
+                        warnings)
+
+
 if __name__ == "__main__":
     unittest.main()
