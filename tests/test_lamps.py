@@ -13,6 +13,7 @@ import numpy as np
 
 import harness
 import test_bake_support as sup
+import test_robustness_support as R
 from test_shading import constant_world
 
 
@@ -130,9 +131,10 @@ class TestSunLamp(LampCase):
         point = b.data.objects.new("Bulb", b.data.lights.new("Bulb", 'POINT'))
         self.scene.collection.objects.link(point)
         sup.select_only([self.ground])
-        with harness.CapturedOutput() as out:
+        out = []
+        with R.captured_output(out):
             self.assertEqual(b.ops.prt.bake_transfer(mode='SHADOWED', order=3, samples=16), {'FINISHED'})
-        self.assertIn("'Bulb' (Point): Point, Spot and Area lamps are not baked yet", out.text)
+        self.assertIn("'Bulb' (Point): Point, Spot and Area lamps are not baked yet", out[0])
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ import numpy as np
 
 import harness
 import test_bake_support as sup
+import test_robustness_support as R
 from test_eevee import uv_grid
 
 
@@ -31,9 +32,11 @@ class OwnershipCase(unittest.TestCase):
         sup.select_only(objs)
         args = dict(mode='INTERREFLECTED', order=3, samples=32, bounces=1, adaptive=False, denoise=False)
         args.update(kw)
-        with harness.CapturedOutput() as out:
+        out = []
+        with R.captured_output(out):          # the operator's reports go through sys.stdout, which pytest replaces
             self.assertEqual(b.ops.prt.bake_transfer(**args), {'FINISHED'})
-        return out.text
+        self.assertIn("Baked", out[0])        # the report is there to be read
+        return out[0]
 
 
 class TestRebakeAfterSetUp(OwnershipCase):
@@ -191,7 +194,7 @@ class TestLightMapBookkeeping(OwnershipCase):
         self.scene.prt.bake_texel_density = 20.0
         self.ground.location.x += 0.5                      # out of date: moved
         b.context.view_layer.update()
-        with harness.CapturedOutput():
+        with R.captured_output([]):
             self.assertEqual(b.ops.prt.bake_stale(), {'FINISHED'})
         meta = self.images.read_meta(self.ground.data)
         self.assertIsNotNone(meta, "still a light map")
