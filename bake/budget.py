@@ -33,12 +33,13 @@ class MaterialCost:
 
 
 def _outputs(tree, group):
-    """The nodes a tree's result comes from: its Group Output (``group``), else the material output Eevee uses."""
-    kind = 'NodeGroupOutput' if group else 'ShaderNodeOutputMaterial'
-    outs = [n for n in tree.nodes if n.bl_idname == kind and getattr(n, "is_active_output", True)]
-    if not group:
-        outs = [n for n in outs if getattr(n, "target", 'ALL') in ('ALL', 'EEVEE')][:1]
-    return outs
+    """The nodes a tree's result comes from: its Group Output (``group``), else the material output Eevee uses (one
+    for Eevee alone first, as Blender picks it, else the active one for all engines)."""
+    if group:
+        return [n for n in tree.nodes if n.bl_idname == 'NodeGroupOutput' and n.is_active_output]
+    outs = [n for n in tree.nodes if n.bl_idname == 'ShaderNodeOutputMaterial']
+    own = [n for n in outs if n.target == 'EEVEE']
+    return (own or [n for n in outs if n.target == 'ALL' and n.is_active_output])[:1]
 
 
 def _walk(tree, group, images, attributes, count, depth=0):

@@ -508,40 +508,61 @@ def _image_values(meta, bilinear=False):
     alpha channel-packed; every lookup of one image shares one sampler). Linear lookups (Cycles), or with
     ``bilinear`` four Closest lookups per tile at the texel centres around the UV, interpolated in the nodes as
     Cycles' Linear lookup interpolates (Eevee: its Linear lookups take mip levels and an anisotropic footprint, which
-    blur a sharp sun edge at grazing angles and can reach past a tile's gutter; Closest ones take neither)."""
-    atlas = images.atlas_of(meta)
-    R = atlas.resolution
-
+    blur a sharp sun edge at grazing angles and can reach past a tile's gutter; Closest ones take neither).
+    The nodes are named (``PRT tile <j>``, ``PRT tex <j>``...) and :func:`_fill_atlas` sets what depends on the
+    atlas's geometry and images, so a group of the same structure can be copied and filled for another object."""
     def values(group, count):
-        N, L = group.nodes, group.links
-        frame = _framed(group, "Transfer", f"Light-map atlas on UV map '{meta['uv_map']}'", (-800, 200))
-        uv = N.new('ShaderNodeUVMap')
-        uv.uv_map = meta["uv_map"]
-        uv.parent = frame
-        uv.location = (-1600, 0)
-        grid = _texel_grid(group, frame, uv.outputs["UV"], R)
+        frame = _framed(group, "Transfer", "Light-map atlas", (-800, 200))
+        uv = group.nodes.new('ShaderNodeUVMap')
+        uv.name, uv.parent, uv.location = "PRT UV", frame, (-1600, 0)
+        grid = _texel_grid(group, frame, uv.outputs["UV"])
         flat = []
         for j in range(count):
-            i, (sx, sy), (ox, oy) = atlas.tile_lookup(j)
-            lookup = _tile_bilinear if bilinear else _tile_linear
-            rgb, alpha = lookup(group, frame, grid, bpy.data.images[meta["images"][i]], atlas.image_size(i),
-                                (sx, sy), (ox, oy), j)
+            rgb, alpha = (_tile_bilinear if bilinear else _tile_linear)(group, frame, grid, j)
             flat.extend(_four_values(group, frame, rgb, alpha, (-250, -300 * j)))
         return flat
     return values
 
 
-def _texel_grid(group, frame, uv, R):
+_CORNERS = ((0, 0), (1, 0), (0, 1), (1, 1))
+
+
+def _fill_atlas(group, meta, bilinear):
+    """Set a light-map group's UV map, clamp, tile offsets and scales, and images from ``meta``."""
+    atlas = images.atlas_of(meta)
+    R, N = atlas.resolution, group.nodes
+    N["PRT UV"].uv_map = meta["uv_map"]
+    N["Transfer"].label = f"Light-map atlas on UV map '{meta['uv_map']}'"
+    N["PRT UV lo"].inputs[1].default_value = (0.5 / R, 0.5 / R, 0.0)
+    N["PRT UV hi"].inputs[1].default_value = (1 - 0.5 / R, 1 - 0.5 / R, 0.0)
+    N["PRT texel t"].inputs[1].default_value = (R, R, 1.0)
+    for j in range(atlas.tiles):
+        i, (sx, sy), (ox, oy) = atlas.tile_lookup(j)
+        w, h = atlas.image_size(i)
+        image = bpy.data.images[meta["images"][i]]
+        at = N[f"PRT tile {j}"]
+        at.inputs[1].default_value = (1.0 / w, 1.0 / h, 1.0) if bilinear else (sx, sy, 1.0)
+        at.inputs[2].default_value = (ox, oy, 0.0)
+        if not bilinear:
+            N[f"PRT tex {j}"].image = image
+            N[f"PRT tex {j}"].label = f"{image.name} tile {j}"
+            continue
+        for dx, dy in _CORNERS:
+            if dx or dy:
+                N[f"PRT tile {j} {dx}{dy}"].inputs[1].default_value = (dx / w, dy / h, 0.0)
+            tex = N[f"PRT tex {j} {dx}{dy}"]
+            tex.image, tex.label = image, f"{image.name} tile {j} +{dx}{dy}"
+
+
+def _texel_grid(group, frame, uv):
     """(the UV clamped to [0.5 / R, 1 - 0.5 / R]; the texel centre below-left of it in tile texels, + 0.5; fx; fy):
-    t = uv R - 0.5, centre floor(t) + 0.5, weights t - floor(t)."""
+    t = uv R - 0.5, centre floor(t) + 0.5, weights t - floor(t) (R and the clamp set by :func:`_fill_atlas`)."""
     L = group.links
     lo = _node(group, 'ShaderNodeVectorMath', (-1450, 0), 'MAXIMUM', frame)
-    lo.inputs[1].default_value = (0.5 / R, 0.5 / R, 0.0)
     hi = _node(group, 'ShaderNodeVectorMath', (-1350, 0), 'MINIMUM', frame)
-    hi.inputs[1].default_value = (1 - 0.5 / R, 1 - 0.5 / R, 0.0)
-    hi.label = "UV clamped to the tile"
+    lo.name, hi.name, hi.label = "PRT UV lo", "PRT UV hi", "UV clamped to the tile"
     t = _node(group, 'ShaderNodeVectorMath', (-1250, 0), 'MULTIPLY_ADD', frame)
-    t.inputs[1].default_value = (R, R, 1.0)
+    t.name = "PRT texel t"
     t.inputs[2].default_value = (-0.5, -0.5, 0.0)
     i0 = _node(group, 'ShaderNodeVectorMath', (-1150, 0), 'FLOOR', frame)
     f = _node(group, 'ShaderNodeVectorMath', (-1050, 0), 'SUBTRACT', frame)
@@ -559,47 +580,41 @@ def _texel_grid(group, frame, uv, R):
     return hi.outputs[0], centre.outputs[0], sep.outputs[0], sep.outputs[1]
 
 
-def _texture(group, frame, image, interpolation, vector, label, location):
+def _texture(group, frame, interpolation, vector, name, location):
     tex = group.nodes.new('ShaderNodeTexImage')
-    tex.image = image
+    tex.name = name
     tex.interpolation = interpolation
     tex.extension = 'EXTEND'
-    tex.label = label
     tex.parent, tex.hide, tex.location = frame, True, location
     group.links.new(vector, tex.inputs["Vector"])
     return tex
 
 
-def _tile_linear(group, frame, grid, image, size, scale, offset, j):
+def _tile_linear(group, frame, grid, j):
     """Tile j's (RGB, alpha) sockets by one Linear lookup at the clamped UV mapped into the atlas."""
     at = _node(group, 'ShaderNodeVectorMath', (-850, -300 * j), 'MULTIPLY_ADD', frame)
-    at.inputs[1].default_value = (scale[0], scale[1], 1.0)
-    at.inputs[2].default_value = (offset[0], offset[1], 0.0)
-    at.label = f"tile {j}"
+    at.name = at.label = f"PRT tile {j}"
     group.links.new(grid[0], at.inputs[0])
-    tex = _texture(group, frame, image, 'Linear', at.outputs[0], f"{image.name} tile {j}", (-700, -300 * j))
+    tex = _texture(group, frame, 'Linear', at.outputs[0], f"PRT tex {j}", (-700, -300 * j))
     return tex.outputs["Color"], tex.outputs["Alpha"]
 
 
-def _tile_bilinear(group, frame, grid, image, size, scale, offset, j):
+def _tile_bilinear(group, frame, grid, j):
     """Tile j's (RGB, alpha) sockets interpolated from four Closest lookups at the texel centres around the UV."""
     L = group.links
-    w, h = size
     _uv, centre, fx, fy = grid
     p00 = _node(group, 'ShaderNodeVectorMath', (-900, -300 * j), 'MULTIPLY_ADD', frame)
-    p00.inputs[1].default_value = (1.0 / w, 1.0 / h, 1.0)
-    p00.inputs[2].default_value = (offset[0], offset[1], 0.0)
-    p00.label = f"tile {j}"
+    p00.name = p00.label = f"PRT tile {j}"
     L.new(centre, p00.inputs[0])
     corners = []
-    for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+    for dx, dy in _CORNERS:
         at = p00.outputs[0]
         if dx or dy:
             add = _node(group, 'ShaderNodeVectorMath', (-800, -300 * j - 40 * (dx + 2 * dy)), 'ADD', frame)
-            add.inputs[1].default_value = (dx / w, dy / h, 0.0)
+            add.name = f"PRT tile {j} {dx}{dy}"
             L.new(at, add.inputs[0])
             at = add.outputs[0]
-        corners.append(_texture(group, frame, image, 'Closest', at, f"{image.name} tile {j} +{dx}{dy}",
+        corners.append(_texture(group, frame, 'Closest', at, f"PRT tex {j} {dx}{dy}",
                                 (-650, -300 * j - 40 * (dx + 2 * dy))))
     rgb = _bilinear(group, frame, [t.outputs["Color"] for t in corners], fx, fy, 'VECTOR', (-450, -300 * j))
     alpha = _bilinear(group, frame, [t.outputs["Alpha"] for t in corners], fx, fy, 'FLOAT', (-450, -300 * j - 120))
@@ -625,19 +640,33 @@ def _bilinear(group, frame, corners, fx, fy, kind, location):
     return mix(mix(corners[0], corners[1], fx, 0), mix(corners[2], corners[3], fx, 40), fy, 80)
 
 
+STRUCTURE_KEY = "prt_structure"
+
+
 def ensure_texel_group(obj, meta, eevee=False):
     """The object's own transfer group: lighting = (light-map texels) . L, same shared lighting group; with
-    ``eevee`` the one the material's Eevee output reads (``_image_values``' four Closest lookups per tile)."""
+    ``eevee`` the one the material's Eevee output reads (``_image_values``' four Closest lookups per tile). A group
+    of the same structure (order, channels, suns, tiles, lookups) made for another object is copied and filled
+    (``_fill_atlas``) instead of built again: Blender's ``nodes.new`` slows down with every node of a tree, so an
+    order-8 light map's groups took seconds each."""
+    order, channels, suns = int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
     name = texel_group_name(obj.name) + (" Eevee" if eevee else "")
     key = _texel_layout(obj.name, meta) + ":" + ",".join(meta["images"]) + ":" + meta["uv_map"] + ":" + \
         repr(images.atlas_of(meta)) + (":bilinear" if eevee else "")
+    structure = f"{order}:{channels}:{suns}:{images.atlas_of(meta).tiles}:{'bilinear' if eevee else 'linear'}:1"
     group = bpy.data.node_groups.get(name)
     if group is not None and group.get(LAYOUT_KEY) == key:
         return group
     if group is not None:
         bpy.data.node_groups.remove(group)
-    group = build_transfer_group(name, int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0)),
-                                 _image_values(meta, bilinear=eevee))
+    donor = next((g for g in bpy.data.node_groups if g.get(STRUCTURE_KEY) == structure), None)
+    if donor is not None:
+        group = donor.copy()
+        group.name = name
+    else:
+        group = build_transfer_group(name, order, channels, suns, _image_values(meta, bilinear=eevee))
+    _fill_atlas(group, meta, eevee)
+    group[STRUCTURE_KEY] = structure
     group[LAYOUT_KEY] = key
     return group
 

@@ -88,7 +88,8 @@ class TestLightMapOwnership(OwnershipCase):
         return self.bake(objs, **dict(dict(mode='SHADOWED', target='TEXELS', resolution=16, texel_density=0.0), **kw))
 
     def prt_images(self):
-        return sorted(i.name for i in sup.bpy().data.images if "PRT" in i.name)
+        """The images the add-on made (by their bake id: on Blender 4.2 a long object name cuts "PRT" off)."""
+        return sorted(i.name for i in sup.bpy().data.images if "PRT" in i.name or i.get(self.images.UID_KEY))
 
     def copy(self, obj, name):
         b = sup.bpy()
@@ -139,7 +140,7 @@ class TestLightMapOwnership(OwnershipCase):
         """Names past Blender's 63 bytes are cut: the stored names are the ones the images got, so re-bakes leak no
         ".001" images (reported with 250-byte names; with this 84-byte name the code before the bake ids passed
         too, so this guards the rule rather than reproducing the report)."""
-        self.ground.name = "Größe " * 12                   # 84 bytes of UTF-8: Blender keeps 63
+        self.ground.name = "Größe " * 12                   # 84 bytes of UTF-8: Blender 4.2 keeps 63 (5.0: 255)
         for _ in range(3):
             self.bake_map([self.ground])
             self.light_map(self.ground)
