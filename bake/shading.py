@@ -168,34 +168,27 @@ def _scalar_dot(group, frame, lnode, flat, n2):
 
 
 def _rgb_dot(group, frame, lnode, flat, n2):
-    """RGB transfer (channel-major): channel c = sum_i flat[c * n2 + i] * L_i[c] (Math MULTIPLY and ADD), combined
-    into one RGB lighting socket."""
+    """RGB transfer (channel-major): channel c = sum_i flat[c * n2 + i] * L_i[c], as one vector per coefficient
+    (Combine XYZ of its three channels) times L_i (Vector Math MULTIPLY), summed (ADD): 3 nodes per coefficient
+    (7 with a Separate XYZ and a Math node per channel: the same products and sums)."""
     L = group.links
-    seps = []
+    acc, y = None, 0.0
     for i in range(n2):
-        s = _node(group, 'ShaderNodeSeparateXYZ', (-300, -40 * i), parent=frame)
-        L.new(lnode.outputs[f"L{i}"], s.inputs[0])
-        seps.append(s)
-    comb = group.nodes.new('ShaderNodeCombineXYZ')
-    comb.location = (300, 0)
-    comb.label = "RGB lighting"
-    y = 0.0
-    for c in range(3):
-        acc = None
-        for i in range(n2):
-            mul = _node(group, 'ShaderNodeMath', (-100 + 150 * c, y), 'MULTIPLY', frame)
-            L.new(flat[c * n2 + i], mul.inputs[0])
-            L.new(seps[i].outputs[c], mul.inputs[1])
-            if acc is None:
-                acc = mul.outputs[0]
-            else:
-                add = _node(group, 'ShaderNodeMath', (0 + 150 * c, y), 'ADD', frame)
-                L.new(acc, add.inputs[0])
-                L.new(mul.outputs[0], add.inputs[1])
-                acc = add.outputs[0]
-            y -= 40
-        L.new(acc, comb.inputs[c])
-    return comb.outputs[0]
+        t = _node(group, 'ShaderNodeCombineXYZ', (-300, y), parent=frame)
+        for c in range(3):
+            L.new(flat[c * n2 + i], t.inputs[c])
+        mul = _node(group, 'ShaderNodeVectorMath', (-150, y), 'MULTIPLY', frame)
+        L.new(t.outputs[0], mul.inputs[0])
+        L.new(lnode.outputs[f"L{i}"], mul.inputs[1])
+        if acc is None:
+            acc = mul.outputs[0]
+        else:
+            add = _node(group, 'ShaderNodeVectorMath', (0, y), 'ADD', frame)
+            L.new(acc, add.inputs[0])
+            L.new(mul.outputs[0], add.inputs[1])
+            acc = add.outputs[0]
+        y -= 40
+    return acc
 
 
 def _add_suns(group, lnode, flat, lighting_out, channels, n2, suns):
@@ -653,7 +646,7 @@ def ensure_texel_group(obj, meta, eevee=False):
     name = texel_group_name(obj.name) + (" Eevee" if eevee else "")
     key = _texel_layout(obj.name, meta) + ":" + ",".join(meta["images"]) + ":" + meta["uv_map"] + ":" + \
         repr(images.atlas_of(meta)) + (":bilinear" if eevee else "")
-    structure = f"{order}:{channels}:{suns}:{images.atlas_of(meta).tiles}:{'bilinear' if eevee else 'linear'}:1"
+    structure = f"{order}:{channels}:{suns}:{images.atlas_of(meta).tiles}:{'bilinear' if eevee else 'linear'}:2"
     group = bpy.data.node_groups.get(name)
     if group is not None and group.get(LAYOUT_KEY) == key:
         return group
