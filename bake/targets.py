@@ -14,7 +14,7 @@ report says what it chose for each object and why.
 
 import numpy as np
 
-from . import lightmap, transfer
+from . import lightmap, texels, transfer
 from .schema import AUTO_MAX_TEXELS, TARGETS, TEXELS_PER_VERTEX  # noqa: F401
 
 
@@ -60,14 +60,16 @@ def choose(objects, depsgraph, resolution, density=0.0):
     or, with ``density`` > 0, of that many texels per metre."""
     tex, vert, why = [], [], []
     for ob in objects:
-        count, reason = _auto_target(ob, depsgraph, resolution, density)
+        count, reason = _auto_target(ob, depsgraph, resolution, density, check_uv=True)
         (tex if count else vert).append(ob)
         why.append(reason)
     return tex, vert, why
 
 
-def _auto_target(ob, depsgraph, resolution, density):
-    """(the texels of its light map, 0 for vertices; the reason line) of one object of an AUTO bake."""
+def _auto_target(ob, depsgraph, resolution, density, check_uv=False):
+    """(the texels of its light map, 0 for vertices; the reason line) of one object of an AUTO bake; ``check_uv``:
+    also bake to vertices an object whose evaluated UV map cannot hold a light map (zero-area UV faces that
+    Solidify's rim or realized instances add, non-finite UVs), with the reason (the panel's summary skips it)."""
     ob_eval = ob.evaluated_get(depsgraph)
     nv = len(ob_eval.data.vertices) if ob.type == 'MESH' else 0
     if ob.type == 'MESH' and not len(ob.data.uv_layers):
@@ -78,6 +80,9 @@ def _auto_target(ob, depsgraph, resolution, density):
         return 0, (f"'{ob.name}': vertices ({of}: more than an automatic light map holds, {AUTO_MAX_TEXELS:,}; "
                    "choose Target Texels or a lower Texels per Metre for a light map)")
     if nv * TEXELS_PER_VERTEX < count:
+        problem = texels.light_map_problem(ob, depsgraph) if check_uv else None
+        if problem:
+            return 0, f"'{ob.name}': vertices (its UV map cannot hold a light map: {problem})"
         return count, (f"'{ob.name}': texels ({nv:,} vertices for {of}, fewer than one per {TEXELS_PER_VERTEX}: "
                        "too sparse for its shadows)")
     return 0, f"'{ob.name}': vertices ({nv:,} vertices for {of}: dense enough)"

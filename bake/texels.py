@@ -384,10 +384,10 @@ def _shading_normals(bc, corner_normals, A):
     return np.where(ok[:, None], nrm / np.where(ok, ln, 1.0)[:, None], 0.0), ok
 
 
-def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):
-    """The :class:`TexelSamples` of a mesh object's evaluated surface over a UV map, at ``resolution`` or, with a
-    ``density`` > 0 (texels per metre), at :func:`density_resolution`. Raises TexelError for an object without that
-    UV map, non-finite UVs or zero-area UV triangles (naming the object and the fix)."""
+def _checked_uv(obj, depsgraph, uv_map=""):
+    """The evaluated surface over a UV map: (uv_name, corner normals, uv, loops, verts, A, triangle corners' world
+    positions, triangle areas, where). Raises TexelError for an object without that UV map, non-finite UVs or
+    zero-area UV triangles (naming the object and the fix)."""
     uv_name = resolve_uv_map(obj, uv_map)
     ob_eval = obj.evaluated_get(depsgraph)
     me = ob_eval.to_mesh()
@@ -411,6 +411,24 @@ def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):
     if zero.any():
         raise TexelError(f"{where}: {int(zero.sum())} triangles have zero area in the UV map, so their surface gets "
                          "no texels: unwrap the mesh again (Edit Mode > UV > Unwrap or Smart UV Project)")
+    return uv_name, cn, uv, loops, verts, A, tri_p, area3d, where
+
+
+def light_map_problem(obj, depsgraph, uv_map=""):
+    """None when ``obj``'s evaluated surface can hold a light map over its UV map, else the reason (Target Auto
+    then bakes the object to vertices instead of refusing the whole bake)."""
+    try:
+        _checked_uv(obj, depsgraph, uv_map)
+    except TexelError as ex:
+        return str(ex)
+    return None
+
+
+def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):
+    """The :class:`TexelSamples` of a mesh object's evaluated surface over a UV map, at ``resolution`` or, with a
+    ``density`` > 0 (texels per metre), at :func:`density_resolution`. Raises TexelError for an object without that
+    UV map, non-finite UVs or zero-area UV triangles (naming the object and the fix)."""
+    uv_name, cn, uv, loops, verts, A, tri_p, area3d, where = _checked_uv(obj, depsgraph, uv_map)
     keep = np.flatnonzero(area3d > 0)
     if density > 0:
         resolution = density_resolution(uv[loops[keep]], area3d[keep], density)

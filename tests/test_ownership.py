@@ -219,5 +219,22 @@ class TestLightMapBookkeeping(OwnershipCase):
                         warnings)
 
 
+class TestTargetAuto(OwnershipCase):
+    def test_an_object_that_cannot_hold_a_light_map_bakes_to_vertices(self):
+        """Was a bug (bake/targets.py): under Target Auto an object whose evaluated UV map cannot hold a light map
+        (a Solidify rim's zero-area UV faces) was refused with "unwrap the mesh again", which cannot help, and the
+        whole bake with it. Now that object bakes to vertices, with the reason, and the others as before."""
+        b = sup.bpy()
+        panel = uv_grid("Panel", (0, 3, 0.5), sup.diffuse_material("panel"), cuts=2)      # sparse: a light map
+        panel.modifiers.new("Solidify", 'SOLIDIFY').thickness = 0.05
+        b.context.view_layer.update()
+        log = self.bake([self.ground, panel], mode='SHADOWED', target='AUTO', resolution=16, texel_density=0.0)
+        self.assertTrue(self.lm.is_baked(self.ground.data))
+        self.assertFalse(self.lm.is_baked(panel.data))
+        self.assertTrue(self.T.is_baked(panel.data))
+        self.assertIn("'Panel': vertices (its UV map cannot hold a light map", log)
+        self.assertIn("zero area in the UV map", log)
+
+
 if __name__ == "__main__":
     unittest.main()
