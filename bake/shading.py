@@ -149,45 +149,43 @@ def _node(group, idname, location, operation=None, parent=None, hide=True):
 
 
 def _scalar_dot(group, frame, lnode, flat, n2):
-    """Scalar transfer: sum_i flat[i] * L_i (Vector Math SCALE and ADD); returns the RGB lighting socket."""
+    """Scalar transfer: sum_i flat[i] * L_i (Vector Math SCALE, summed by :func:`_sum`); returns the RGB lighting
+    socket."""
     L = group.links
-    acc, y = None, 0.0
+    terms = []
     for i in range(n2):
-        sc = _node(group, 'ShaderNodeVectorMath', (-200, y), 'SCALE', frame)
+        sc = _node(group, 'ShaderNodeVectorMath', (-200, -40 * i), 'SCALE', frame)
         L.new(lnode.outputs[f"L{i}"], sc.inputs[0])
         L.new(flat[i], sc.inputs["Scale"])
-        if acc is None:
-            acc = sc.outputs[0]
-        else:
-            add = _node(group, 'ShaderNodeVectorMath', (0, y), 'ADD', frame)
-            L.new(acc, add.inputs[0])
-            L.new(sc.outputs[0], add.inputs[1])
-            acc = add.outputs[0]
-        y -= 40
-    return acc
+        terms.append(sc.outputs[0])
+    return _sum(group, frame, terms)
 
 
 def _rgb_dot(group, frame, lnode, flat, n2):
     """RGB transfer (channel-major): channel c = sum_i flat[c * n2 + i] * L_i[c], as one vector per coefficient
-    (Combine XYZ of its three channels) times L_i (Vector Math MULTIPLY), summed (ADD): 3 nodes per coefficient
-    (7 with a Separate XYZ and a Math node per channel: the same products and sums)."""
+    (Combine XYZ of its three channels) times L_i (Vector Math MULTIPLY), summed by :func:`_sum`: 3 nodes per
+    coefficient (7 with a Separate XYZ and a Math node per channel: the same products and sums)."""
     L = group.links
-    acc, y = None, 0.0
+    terms = []
     for i in range(n2):
-        t = _node(group, 'ShaderNodeCombineXYZ', (-300, y), parent=frame)
+        t = _node(group, 'ShaderNodeCombineXYZ', (-300, -40 * i), parent=frame)
         for c in range(3):
             L.new(flat[c * n2 + i], t.inputs[c])
-        mul = _node(group, 'ShaderNodeVectorMath', (-150, y), 'MULTIPLY', frame)
+        mul = _node(group, 'ShaderNodeVectorMath', (-150, -40 * i), 'MULTIPLY', frame)
         L.new(t.outputs[0], mul.inputs[0])
         L.new(lnode.outputs[f"L{i}"], mul.inputs[1])
-        if acc is None:
-            acc = mul.outputs[0]
-        else:
-            add = _node(group, 'ShaderNodeVectorMath', (0, y), 'ADD', frame)
-            L.new(acc, add.inputs[0])
-            L.new(mul.outputs[0], add.inputs[1])
-            acc = add.outputs[0]
-        y -= 40
+        terms.append(mul.outputs[0])
+    return _sum(group, frame, terms)
+
+
+def _sum(group, frame, terms):
+    """terms[0] + terms[1] + ... in that order (Vector Math ADD), one node per term after the first."""
+    acc = terms[0]
+    for i, term in enumerate(terms[1:], start=1):
+        add = _node(group, 'ShaderNodeVectorMath', (0, -40 * i), 'ADD', frame)
+        group.links.new(acc, add.inputs[0])
+        group.links.new(term, add.inputs[1])
+        acc = add.outputs[0]
     return acc
 
 
