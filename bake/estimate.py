@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from .. import sh
-from . import bounce
+from . import bounce, lamplight
 from . import rays as raycast
 from .directions import object_scrambles, split_directions
 
@@ -47,6 +47,7 @@ R2 = np.array([0.7548776662466927, 0.5698402909980532])   # the 2D Kronecker (R2
 R2_RETRY = np.array([0.6180339887498949, 0.4142135623730950])    # another irrational step: a footprint point's retry
 TEXEL_JITTER = 0.5    # texels: the width of the box Cycles' image bake jitters its samples over (see below)
 JITTER_TRIES = 10     # as Cycles: tries for a jittered point inside the texel's triangle, then the centre
+LAMP_REACH = 1 - 1e-4  # a lamp's shadow ray counts hits short of this fraction of its length (not the lamp's wall)
 
 
 class Progress:
@@ -66,7 +67,8 @@ class Job:
     """What the estimators of one bake share: ``backend``, ``geo``, ``settings``, ``order``, ``sun_dirs``
     (suns, 3), ``bias``, ``bounds`` (the Sobol batches; ``texel_bounds`` of texels), ``chunk_elements``,
     ``need_hits``, ``tolerance`` (absolute), ``progress``, ``sun_discs`` (suns, 2) each sun's angular radius
-    (radians; 0: a point) and limb darkening, ``entries`` (gather entries of the hit rays, INTERREFLECTED) and, for
+    (radians; 0: a point) and limb darkening, ``lamps`` the local lamps (``lamps.LocalLamp``, a column each after
+    the suns'), ``entries`` (gather entries of the hit rays, INTERREFLECTED) and, for
     denoising, ``hits`` and ``residual`` of the vertex samples, ``texel_hits`` and ``texel_residual`` of the texel
     samples (:meth:`noise_of`)."""
 
@@ -75,6 +77,7 @@ class Job:
         self.sun_dirs, self.bias, self.bounds, self.progress = sun_dirs, bias, bounds, progress
         self.texel_bounds = bounds        # the Sobol batches of texel samples (``settings.texel_samples``)
         self.sun_discs = np.zeros((len(sun_dirs), 2))
+        self.lamps = []           # local lamps (``lamps.LocalLamp``): one column each after the suns'
         self.chunk_elements = max(1, settings.chunk_rays // max(1, bounds[0][1] - bounds[0][0]))
         self.need_hits = settings.mode == 'INTERREFLECTED'
         t_unshadowed = float(np.linalg.norm(sh.cosine_lobe(np.array([[0.0, 0.0, 1.0]]), order))) * INV_PI
@@ -107,15 +110,21 @@ def _sun_terms(nrm, sun_dirs):
     return np.maximum(nrm @ sun_dirs.T, 0.0) * INV_PI
 
 
-def unshadowed(smp, order, sun_dirs):
-    """The analytic transfer of every element (E, n*n + suns): no visibility."""
-    T = np.zeros((smp.element_count, order * order + len(sun_dirs)))
+def unshadowed(smp, order, sun_dirs, lamps=()):
+    """The analytic transfer of every element (E, n*n + suns + lamps): no visibility (a Spot's attenuation taken
+    toward its centre)."""
+    nn, ns = order * order, len(sun_dirs)
+    T = np.zeros((smp.element_count, nn + ns + len(lamps)))
     elems = np.flatnonzero(smp.counts)
     if elems.size:
         starts = np.searchsorted(smp.element, elems)
-        T[elems, :order * order] = _weighted(sh.cosine_lobe(smp.normals, order) * INV_PI, smp.weights, starts)
-        if len(sun_dirs):
-            T[elems, order * order:] = _weighted(_sun_terms(smp.normals, sun_dirs), smp.weights, starts)
+        T[elems, :nn] = _weighted(sh.cosine_lobe(smp.normals, order) * INV_PI, smp.weights, starts)
+        if ns:
+            T[elems, nn:nn + ns] = _weighted(_sun_terms(smp.normals, sun_dirs), smp.weights, starts)
+        for j, lamp in enumerate(lamps):
+            U = lamplight.unshadowed(lamp, smp.positions, smp.normals)
+            U *= lamplight.attenuation(lamp, lamp.position, smp.positions)
+            T[elems, nn + ns + j] = _weighted(U[:, None], smp.weights, starts)[:, 0]
     return T
 
 
@@ -123,7 +132,7 @@ def shadowed(job, oi, smp, base=None):
     """Shadowed transfer (E, n*n + suns) of object ``oi`` of ``job.geo`` from its samples (a sub-generator yielding
     progress steps); hit rays' gather entries go to ``job.entries``, their rows ``base`` + element (default: the
     object's first vertex in ``job.geo``)."""
-    T = np.zeros((smp.element_count, job.order * job.order + len(job.sun_dirs)))
+    T = np.zeros((smp.element_count, job.order * job.order + len(job.sun_dirs) + len(job.lamps)))
     base = int(job.geo.vertex_offset[oi]) if base is None else int(base)
     hits, residual = job.noise_of(smp.kind)
     hits[oi] = np.zeros((smp.element_count, 2))
@@ -169,11 +178,12 @@ def _chunk(job, oi, smp, ei, rows, start, T, base):
     if oi in residual:
         residual[oi][ei] = acc.estimate(np.arange(m))
     job.counts.append(acc.cnt)
-    if len(job.sun_dirs):
+    if len(job.sun_dirs) or job.lamps:
         local = np.searchsorted(smp.element[rows], ei)
         seed = (arr.name + (TEXEL_SEED_SUFFIX if texel else ""), rows)
-        T[ei, nn:] = _weighted(_sun_visibility(job, origins, nrm, smp, seed, acc), smp.weights[rows], local)
-        yield job.progress.fraction(m), f"{arr.name}: sun visibility", job.progress.rays
+        cols = [_sun_visibility(job, origins, nrm, smp, seed, acc), _lamp_light(job, origins, nrm, smp, seed, acc)]
+        T[ei, nn:] = _weighted(np.concatenate(cols, axis=1), smp.weights[rows], local)
+        yield job.progress.fraction(m), f"{arr.name}: sun and lamp visibility", job.progress.rays
 
 
 class _Sums:
@@ -360,9 +370,12 @@ def _sun_jitter(job, smp, rows, name, lit):
             np.arange(rows.start, rows.stop)[lit] - first, smp.counts[elem])
 
 
-def _blocked(job, rs, o, d, acc):
-    """Which rays from o (R, 3) along d (R, 3) of samples ``rs`` (chunk rows) are blocked."""
-    tri, _ = job.backend.cast(o, np.ascontiguousarray(d.T, dtype=np.float32)[:, :, None])
+def _blocked(job, rs, o, d, acc, length=None):
+    """Which rays from o (R, 3) along d (R, 3) of samples ``rs`` (chunk rows) are blocked (before ``length`` (R,),
+    when given)."""
+    tri, dist = job.backend.cast(o, np.ascontiguousarray(d.T, dtype=np.float32)[:, :, None], length is not None)
+    if length is not None:
+        tri[dist >= length * LAMP_REACH] = -1
     if acc.faces is not None:
         tri[_own_face(acc.faces, rs, o, d.T)] = -1
         tri[acc.contact[rs]] = 0
@@ -386,9 +399,7 @@ def _escaped(job, s, lit, origins, fp, jitter, acc):
         o = origins[rs]
         if fp is not None:
             o = o + _footprint_offsets(fp, lit[todo], jitter[0][todo], a, b).reshape(-1, 3)
-        c, nc = jitter[2][todo, None], jitter[3][todo, None]
-        k = (c * first if a == 0 else nc * first + c * (most - first) - first) + np.arange(a, b)[None, :]
-        xi = (jitter[1][todo, None, :] / 2.0 ** 32 + k[:, :, None] * R2) % 1.0
+        xi = _stretch(jitter, todo, a, b, first, most)
         d = sh.disc_directions(job.sun_dirs[s], *job.sun_discs[s], xi.reshape(-1, 2))
         hits = _blocked(job, rs, o, d, acc).reshape(todo.size, b - a).sum(axis=1)
         blocked[todo] += hits
@@ -397,6 +408,57 @@ def _escaped(job, s, lit, origins, fp, jitter, acc):
         if not todo.size:
             break
     return 1.0 - blocked / cast
+
+
+def _stretch(jitter, todo, a, b, first, most):
+    """(n, b - a, 2) points a..b-1 of the samples ``todo``'s stretches of their element's R2 sequence (the first
+    ``first`` of each sample, then the rest up to ``most``: ``_sun_jitter``)."""
+    c, nc = jitter[2][todo, None], jitter[3][todo, None]
+    k = (c * first if a == 0 else nc * first + c * (most - first) - first) + np.arange(a, b)[None, :]
+    return (jitter[1][todo, None, :] / 2.0 ** 32 + k[:, :, None] * R2) % 1.0
+
+
+def _lamp_light(job, origins, nrm, smp, seed, acc):
+    """Lamp transfer (rows, lamps) of the chunk's samples: U S (``bake.lamplight``), the shadow term S from rays
+    toward points over the lamp as the sun's disc is sampled (``_escaped``: the first rays decide whether the rest
+    are needed; texels from over their footprint); a radius-0 Point or Spot at a vertex: one ray."""
+    out = np.zeros((len(origins), len(job.lamps)))
+    name, rows = seed
+    fp = None if smp.footprint is None else [a[rows] for a in smp.footprint]
+    for j, lamp in enumerate(job.lamps):
+        U = lamplight.unshadowed(lamp, origins, nrm)
+        lit = np.flatnonzero(U > 0)
+        if lit.size:
+            jitter = _sun_jitter(job, smp, rows, f"{name} lamp {j}", lit)
+            out[lit, j] = U[lit] * _lamp_share(job, lamp, lit, origins, nrm, fp, jitter, acc)
+    return out
+
+
+def _lamp_share(job, lamp, lit, origins, nrm, fp, jitter, acc):
+    """(lit,) S = sum w a V / sum w over the lamp's points (``lamplight.points``) for the samples ``lit``."""
+    one = fp is None and lamp.radius <= 0 and lamp.kind != 'AREA'
+    first, most = ((1, 1) if one else (SUN_FIRST, SUN_RAYS) if fp is not None else
+                   (SUN_FIRST // CORNER_SHARE, SUN_RAYS // CORNER_SHARE))
+    num, den = np.zeros(lit.size), np.zeros(lit.size)
+    todo = np.arange(lit.size)
+    for a, b in ((0, first), (first, most)):
+        if a == b:
+            break
+        rs = np.repeat(lit[todo], b - a)
+        o = origins[rs]
+        if fp is not None:
+            o = o + _footprint_offsets(fp, lit[todo], jitter[0][todo], a, b).reshape(-1, 3)
+        xi = _stretch(jitter, todo, a, b, first, most).reshape(-1, 1, 2)
+        d, t, w, att = (x[:, 0] for x in lamplight.points(lamp, o, nrm[rs], xi))   # each ray from its own origin
+        free = ~_blocked(job, rs, o, d, acc, t) if lamp.shadow else np.ones(rs.size, dtype=bool)
+        free, w = free.reshape(todo.size, b - a), w.reshape(todo.size, b - a)
+        num[todo] += (w * att.reshape(todo.size, b - a) * free).sum(axis=1)
+        den[todo] += w.sum(axis=1)
+        mixed = free.any(axis=1) & ~free.all(axis=1)
+        todo = todo[mixed]
+        if not todo.size:
+            break
+    return num / np.where(den > 0, den, 1.0)
 
 
 def _footprint_offsets(fp, samples, shifts, a, b):

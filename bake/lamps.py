@@ -10,16 +10,100 @@ the flux is read live (the shared lighting group's ``Sun<s>`` outputs, pushed by
 Apply Lighting reads the lamps), so Strength and Color (keyed or not) relight with no re-bake, while a turned
 lamp no longer matches its baked direction: Apply Lighting and the bake's status say so (bake again).
 
-Point, Spot and Area lamps, and lamp node trees, are not baked: :func:`unsupported` names them for a warning.
+Point, Spot and Area lamps (:func:`local_lamps`) are local lights: each gets one baked column of its own, the
+lighting of a unit of its Color x Power (watts) with shadows (``bake.lamplight``: the geometry, as Cycles lights
+it), after the suns' columns. The shading multiplies it by the lamp's Color x Power read live (the lighting group's
+``Sun<s>`` outputs after the suns'), so Power and Color relight with no re-bake; moving, turning, resizing, adding
+or removing one changes its :attr:`LocalLamp.key` and marks the bake out of date. Lamp node trees, blackbody
+temperature colors, square spots and Area Spread are not modelled: :func:`unsupported` names them for a warning.
 """
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from . import visibility
 
 SUN_TYPE = 'SUN'
+LOCAL_TYPES = ('POINT', 'SPOT', 'AREA')
+ELLIPSES = ('DISK', 'ELLIPSE')
+
+
+@dataclass(frozen=True, eq=False)
+class LocalLamp:
+    """A Point, Spot or Area lamp as Cycles lights it (``bake.lamplight`` evaluates it): ``name``, ``kind``,
+    ``matrix`` (4, 4) world matrix (the lamp shines along its -Z), ``flux`` RGB Color x Power (W, x 2^Exposure),
+    ``radius`` (Point and Spot: the Radius), ``sphere`` (Soft Falloff off: a sphere; on: a disc facing the
+    receiver), ``spot`` (cos of half the Spot Size, Blend) or None, ``size`` (Area: width, height along the lamp's
+    scaled X and Y), ``ellipse`` (Area: a Disk or Ellipse shape), ``normalize``
+    (Cycles' Normalize: Power spread over the lamp's area; off: the radiance of a unit lamp), ``shadow`` (Cast
+    Shadow)."""
+    name: str
+    kind: str
+    matrix: np.ndarray
+    flux: np.ndarray
+    radius: float = 0.0
+    sphere: bool = False
+    spot: tuple = None
+    size: tuple = (0.0, 0.0)
+    ellipse: bool = False
+    normalize: bool = True
+    shadow: bool = True
+
+    @property
+    def position(self):
+        return self.matrix[:3, 3]
+
+    @property
+    def key(self):
+        """What the baked column depends on (everything but Color and Power; not the name: a rename changes
+        nothing), as a string the metadata stores."""
+        geo = np.round(self.matrix[:3, :4], 5).ravel().tolist()
+        return repr((self.kind, geo, round(self.radius, 6), self.sphere, self.spot and
+                     tuple(round(v, 6) for v in self.spot), tuple(round(v, 6) for v in self.size), self.ellipse,
+                     self.normalize, self.shadow))
+
+
+def _flux(light):
+    """Color x Power x 2^Exposure (Blender 4.2 has no Exposure), (3,) float64."""
+    return (np.asarray(light.color, dtype=np.float64)[:3] * float(light.energy) *
+            2.0 ** float(getattr(light, "exposure", 0.0)))
+
+
+def _local(ob):
+    light = ob.data
+    common = dict(name=ob.name, kind=light.type, matrix=np.array(ob.matrix_world, dtype=np.float64),
+                  flux=_flux(light), normalize=bool(getattr(light, "normalize", True)),
+                  shadow=bool(getattr(light, "use_shadow", True)))
+    if light.type == 'AREA':
+        square = light.shape in ('SQUARE', 'DISK')
+        h = light.size if square else light.size_y
+        return LocalLamp(size=(float(light.size), float(h)), ellipse=light.shape in ELLIPSES, **common)
+    spot = None
+    if light.type == 'SPOT':
+        spot = (math.cos(float(light.spot_size) / 2), float(light.spot_blend))
+    return LocalLamp(radius=float(light.shadow_soft_size), sphere=not getattr(light, "use_soft_falloff", True),
+                     spot=spot, **common)
+
+
+def local_lamps(scene, view_layer=None):
+    """[:class:`LocalLamp`] of the render-visible Point, Spot and Area lamps with Diffuse visibility, in name order
+    (a lamp at Power 0 is kept: a keyed lamp that comes on later needs its column)."""
+    view_layer = view_layer or scene.view_layers[0]
+    enabled = visibility.render_enabled_objects(view_layer)
+    out = []
+    for ob in sorted(view_layer.objects, key=lambda o: o.name):
+        if _takes_part(ob, enabled) and ob.data.type in LOCAL_TYPES:
+            lamp = _local(ob)
+            if np.all(np.isfinite(lamp.flux)) and np.all(np.isfinite(lamp.matrix)):
+                out.append(lamp)
+    return out
+
+
+def local_fluxes(scene, view_layer=None):
+    """(lamps, 3) RGB Color x Power of :func:`local_lamps`."""
+    return np.array([lamp.flux for lamp in local_lamps(scene, view_layer)]).reshape(-1, 3)
 
 
 def _takes_part(ob, enabled):
@@ -45,21 +129,30 @@ def sun_lamps(scene, view_layer=None):
 
 
 def unsupported(scene, view_layer=None):
-    """The sentence naming the rendered lamps the bake leaves out (Point, Spot, Area; lamp node trees of Sun
-    lamps, whose Strength is read as the lamp's), or None."""
+    """The sentence naming what the bake leaves out of the rendered lamps (node trees, whose Color x Strength is
+    used instead; blackbody temperature, the Color is used; square spots, baked round; an Area lamp's Spread), or None."""
     view_layer = view_layer or scene.view_layers[0]
     enabled = visibility.render_enabled_objects(view_layer)
-    left, trees = [], []
+    trees, warm, square, narrow = [], [], [], []
     for ob in sorted(view_layer.objects, key=lambda o: o.name):
         if not _takes_part(ob, enabled):
             continue
-        if ob.data.type != SUN_TYPE:
-            left.append(f"'{ob.name}' ({ob.data.type.title()})")
-        elif getattr(ob.data, "use_nodes", False):
+        light = ob.data
+        if getattr(light, "use_nodes", False):
             trees.append(f"'{ob.name}'")
+        if getattr(light, "use_temperature", False):
+            warm.append(f"'{ob.name}'")
+        if light.type == 'SPOT' and light.use_square:
+            square.append(f"'{ob.name}'")
+        if light.type == 'AREA' and light.spread < math.pi - 1e-6:
+            narrow.append(f"'{ob.name}'")
     notes = []
-    if left:
-        notes.append(f"{', '.join(left)}: Point, Spot and Area lamps are not baked yet and add no light to PRT")
     if trees:
-        notes.append(f"{', '.join(trees)}: the Sun lamp's node tree is left out (its Color x Strength is used)")
+        notes.append(f"{', '.join(trees)}: the lamp's node tree is left out (its Color x Strength is used)")
+    if warm:
+        notes.append(f"{', '.join(warm)}: the lamp's temperature is left out (its Color is used)")
+    if square:
+        notes.append(f"{', '.join(square)}: a square spot is baked as a round one")
+    if narrow:
+        notes.append(f"{', '.join(narrow)}: the Area lamp's Spread is baked as 180 degrees")
     return "; ".join(notes) or None

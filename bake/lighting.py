@@ -174,6 +174,13 @@ def all_suns(scene):
     return scene_suns(scene) + [(d, f) for _n, d, f, _disc in lamps.sun_lamps(scene)]
 
 
+def all_fluxes(scene):
+    """(columns, 3): the fluxes of :func:`all_suns`, then the local lamps' Color x Power (``lamps.local_lamps``):
+    the lighting group's ``Sun<s>`` values, in the order bakes store their columns."""
+    suns = np.array([f for _d, f in all_suns(scene)], dtype=np.float64).reshape(-1, 3)
+    return np.concatenate([suns, lamps.local_fluxes(scene)])
+
+
 def all_sun_discs(scene):
     """(suns, 2) discs aligned with :func:`all_suns`."""
     extra = [disc for _n, _d, _f, disc in lamps.sun_lamps(scene)]
@@ -234,9 +241,9 @@ def refresh(scene):
         return None
     group = push_to_group(coeffs)
     nodes.set_environment_rotation(scene)
-    suns = all_suns(scene)
-    if suns or group.nodes.get("Sun0") is not None:
-        nodes.set_sun_values(group, [f for _d, f in suns])
+    fluxes = all_fluxes(scene)
+    if len(fluxes) or group.nodes.get("Sun0") is not None:
+        nodes.set_sun_values(group, fluxes)
     return group
 
 

@@ -275,11 +275,12 @@ def read_transfer(mesh):
 
 
 def read_sun_transfer(mesh):
-    """(sun transfer (R * R, suns * channels) float32, sun directions (suns, 3)) of a texel-baked mesh."""
+    """(sun transfer (R * R, suns * channels) float32, sun directions (split suns, 3)) of a texel-baked mesh (the
+    local lamps' columns after the split suns', as ``storage.read_sun_transfer``)."""
     import bpy
     values, meta = images.read_transfer(bpy, mesh)
     ns = int(meta.get("suns", 0))
-    dirs = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(ns, 3)
+    dirs = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)     # lamps: no direction
     k = meta["channels"] * meta["order"] ** 2
     return values[:, k:k + meta["channels"] * ns], dirs
 
@@ -297,14 +298,19 @@ def clear(mesh):
 
 
 def report_lines(result):
-    """One line per light-mapped object of a bake result: texels, invalid texels filled, images, memory."""
+    """One line per light-mapped object of a written bake result: texels, invalid texels filled, images (as the
+    metadata records them), memory."""
+    import bpy
     out = []
     for r in result.objects:
         if not isinstance(r, TexelResult):
             continue
-        atlas = images.Atlas.plan(r.resolution, images.image_count(r.values.shape[1]))
+        meta = images.read_meta(bpy.data.meshes[r.mesh_name]) if r.mesh_name in bpy.data.meshes else None
+        if meta is None:                              # not written: nothing to say about its images
+            continue
+        atlas = images.atlas_of(meta)
         mb = atlas.megabytes
-        names = images.image_names(r.name, atlas.image_count)
+        names = meta["images"]
         out.append(f"'{r.name}': {r.texels:,} texels ({r.resolution}x{r.resolution}, UV map '{r.uv_map}', "
                    f"{r.border:,} on island borders), {r.invalid:,} invalid filled, {atlas.tiles} tiles in "
                    f"'{names[0]}'{f' (+{len(names) - 1})' if len(names) > 1 else ''} ({mb:.1f} MB)")

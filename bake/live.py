@@ -4,7 +4,7 @@
 A vertex bake past PRT's share of Eevee's attributes (``schema.fits_attributes``) is shaded by Set Up from one
 attribute, ``prt_lighting`` (``shading.RELIT``), that ``relight`` computes on the CPU (a dot product per vertex,
 about 15 ms per 100k vertices at order 8 RGB). These handlers compute it again whenever what it depends on changes:
-the lighting record, Strength, Environment Rotation, the split suns, the Sun lamps (whose Strength and Color it also
+the lighting record, Strength, Environment Rotation, the split suns, the lamps (whose Strength and Color it also
 pushes into the lighting group, for every PRT material), the frame of a daytime animation (keyed lighting) or the
 bake itself. Each update compares a key of those inputs with the last one, so the depsgraph update
 that writing the attribute causes does nothing.
@@ -32,16 +32,16 @@ def relit_objects(scene):
 def _key(scene, objects):
     """What the relit lighting depends on, as a hashable value."""
     coeffs = daytime.current_lighting(scene)
-    suns = lighting.all_suns(scene)
+    suns = (lighting.all_suns(scene), lamps.local_fluxes(scene).tolist())
     frame = scene.frame_current + scene.frame_subframe if daytime.is_animated() else None
     bakes = tuple((ob.name, ob.data.name, repr(sorted(ob.data["prt"].to_dict().items()))) for ob in objects)
     return (None if coeffs is None else np.asarray(coeffs).tobytes(), repr(suns), frame, bakes)
 
 
 def update_lamps(scene):
-    """Push the Sun lamps' Strength and Color into the lighting group's ``Sun<s>`` outputs when they changed (the
-    materials read them there); returns True when it did."""
-    key = repr([(n, f.tolist()) for n, _d, f, _disc in lamps.sun_lamps(scene)])
+    """Push the lamps' Strength (Power) and Color into the lighting group's ``Sun<s>`` outputs when they changed (the
+    materials read them there: Sun lamps, then Point, Spot and Area lamps); returns True when it did."""
+    key = repr(([(n, f.tolist()) for n, _d, f, _disc in lamps.sun_lamps(scene)], lamps.local_fluxes(scene).tolist()))
     if _lamps.get(scene.name) == key or lighting.lighting_order(scene) == 0:
         return False
     _lamps[scene.name] = key

@@ -24,7 +24,9 @@ class BakePlan:
       budget asked for), wanted_error (fraction));
     - ``suns``: [(unit direction (3,), RGB flux (3,))] to bake split (none when ``BakeSettings.sun`` is off);
       ``sun_discs`` (suns, 2): each sun's disc (angular radius, limb darkening; ``lighting.sun_discs``);
-    - ``lightings``: [(SH (order**2, 3), fluxes (len(suns), 3) of ``suns``)] the lightings a shadow-aware order is
+    - ``lamps``: the local lamps (``lamps.LocalLamp``) baked as a column each after the suns' (none when
+      ``BakeSettings.sun`` is off); ``columns``: suns + lamps;
+    - ``lightings``: [(SH (order**2, 3), fluxes (columns, 3) of ``suns`` then ``lamps``)] the lightings a shadow-aware order is
       judged under, as the shading sees them (None when not needed or unreadable, then ``lightings_error`` says
       why); ``stored_order``: the highest order the shading can use;
     - ``limit``: the highest order the scene's render engine shows for this mode and these suns (None: no known
@@ -34,10 +36,11 @@ class BakePlan:
     """
 
     def __init__(self, order, auto=None, suns=(), lightings=None, lightings_error=None, stored_order=None,
-                 warnings=(), limit=None, limit_by="", notes=(), sun_discs=None):
+                 warnings=(), limit=None, limit_by="", notes=(), sun_discs=None, lamps=()):
         self.order = int(order)
         self.auto = auto
         self.suns = list(suns)
+        self.lamps = list(lamps)
         self.sun_discs = (np.zeros((len(self.suns), 2)) if sun_discs is None
                           else np.asarray(sun_discs, dtype=np.float64).reshape(-1, 2))
         self.lightings = lightings
@@ -51,6 +54,10 @@ class BakePlan:
     @property
     def sun_directions(self):
         return np.array([d for d, _ in self.suns], dtype=np.float64).reshape(len(self.suns), 3)
+
+    @property
+    def columns(self):
+        return len(self.suns) + len(self.lamps)
 
     @property
     def shadow_aware(self):
@@ -74,13 +81,15 @@ def _build_plan(scene, settings):
     suns = [(np.asarray(every[i][0], float) / np.linalg.norm(every[i][0]), np.asarray(every[i][1], float))
             for i in baked]
     discs = lighting.all_sun_discs(scene)[baked] if baked else np.zeros((0, 2))
+    local = lamps.local_lamps(scene) if settings.sun else []
+    columns = len(suns) + len(local)
     engine = scene.render.engine
     channels = schema.mode_channels(settings.mode)
-    limit = schema.renderer_max_order(engine, channels, len(suns))
-    bound = dict(limit=limit, limit_by=schema.renderer_limit_name(engine), sun_discs=discs)
+    limit = schema.renderer_max_order(engine, channels, columns)
+    bound = dict(limit=limit, limit_by=schema.renderer_limit_name(engine), sun_discs=discs, lamps=local)
     if settings.order != AUTO_ORDER:
-        notes = schema.render_notes(engine, settings.order, channels, len(suns))
-        cycles = schema.cycles_note(settings.order, channels, len(suns))      # the bake itself adds Eevee's note
+        notes = schema.render_notes(engine, settings.order, channels, columns)
+        cycles = schema.cycles_note(settings.order, channels, columns)      # the bake itself adds Eevee's note
         return BakePlan(settings.order, suns=suns, notes=notes, warnings=[cycles] if cycles else [], **bound)
     try:
         choice = auto.bake_order(scene, settings.error_budget, MAX_ORDER, cap=limit)
@@ -102,7 +111,8 @@ def _build_plan(scene, settings):
     info["lighting_order"] = order
     lightings, error = None, None
     try:
-        lightings = [(L, F[baked]) for L, F in auto.lighting_sets(scene, top)]
+        fluxes = np.array([lamp.flux for lamp in local]).reshape(-1, 3)
+        lightings = [(L, np.concatenate([F[baked].reshape(-1, 3), fluxes])) for L, F in auto.lighting_sets(scene, top)]
     except (world.WorldError, RuntimeError, ValueError) as ex:    # e.g. a world that cannot be read any more
         error = str(ex)
     animated = bool(scene.prt.time_keys) and daytime.is_animated()

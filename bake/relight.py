@@ -5,13 +5,14 @@ written into the ``prt_lighting`` color attribute (or the light map's lighting i
 The lighting is the one the materials show at the frame (``daytime.current_lighting``: keyframed daytime lighting
 when the group is animated). A bake and the lighting are combined over their common bands. A bake's split suns are
 used when the scene's split suns match them (same count, directions within ``SUN_TOLERANCE_DEGREES``); their
-fluxes are the keyed ones under daytime keys. Every object is checked before anything is written: one refused
+fluxes are the keyed ones under daytime keys. Its local lamps' columns use the lamps' Color x Power now, when each
+baked lamp is still where it was (``lamps.LocalLamp.key``). Every object is checked before anything is written: one refused
 object writes nothing.
 """
 
 import numpy as np
 
-from . import daytime, lighting, lightmap, stale, storage
+from . import daytime, lamps, lighting, lightmap, stale, storage
 from .errors import BakeError, WorldError
 from . import schema
 
@@ -44,6 +45,36 @@ def sun_fluxes(scene, baked_dirs, tol_degrees=SUN_TOLERANCE_DEGREES):
         world = len(lighting.scene_suns(scene))
         out[:world] = daytime.suns_at(scene.frame_current + scene.frame_subframe, world)
     return out
+
+
+def lamp_fluxes(scene, keys):
+    """The Color x Power (lamps, 3) of the scene's local lamps matching the baked ``keys`` (``LocalLamp.key``:
+    none moved, turned or resized), or None."""
+    now = {}
+    for lamp in lamps.local_lamps(scene):
+        now.setdefault(lamp.key, []).append(lamp.flux)
+    out = []
+    for k in keys:
+        if not now.get(k):
+            return None
+        out.append(now[k].pop(0))
+    return np.array(out).reshape(-1, 3)
+
+
+def _column_fluxes(scene, name, sun_dirs, keys, warnings):
+    """The fluxes of a bake's light columns (split suns, then lamps); a part the scene no longer matches is zero,
+    with a warning."""
+    suns = sun_fluxes(scene, sun_dirs) if len(sun_dirs) else np.zeros((0, 3))
+    if suns is None:
+        warnings.append(f"'{name}': baked with {len(sun_dirs)} sun(s) the scene's lighting does not have (in those "
+                        "directions): sun left out, bake again")
+        suns = np.zeros((len(sun_dirs), 3))
+    local = lamp_fluxes(scene, keys)
+    if local is None:
+        warnings.append(f"'{name}': baked with lamps that were moved, changed or removed since: their light is "
+                        "left out, bake again")
+        local = np.zeros((len(keys), 3))
+    return np.concatenate([suns, local])
 
 
 def _store(mesh):
@@ -96,12 +127,8 @@ def apply_lighting(scene, objects, view_layer=None, check_stale=True):
         if message:
             out.warnings.append(message)
         sun_t, sun_dirs = store.read_sun_transfer(me)
-        fluxes = None
-        if len(sun_dirs):
-            fluxes = sun_fluxes(scene, sun_dirs)
-            if fluxes is None:
-                out.warnings.append(f"'{ob.name}': baked with {len(sun_dirs)} sun(s) the scene's lighting does not "
-                                    "have (in those directions): sun left out, bake again")
+        fluxes = _column_fluxes(scene, ob.name, sun_dirs, meta.get("lamps", []), out.warnings) if sun_t.shape[1] \
+            else None
         emitted = storage.read_emission(me) if store is storage else None
         rgb = storage.vertex_lighting(T, meta, coeffs, sun_t, fluxes, emitted)
         if store is lightmap:

@@ -7,7 +7,7 @@ After each bake :func:`record` stores on every baked object ``object["prt_baked_
 of its own evaluated vertex positions (deforming modifiers, shape keys, armatures), a signature of the occluders
 (every visible mesh's name, world matrix and evaluated positions, and every mesh instance of the depsgraph:
 collection, particle and geometry-nodes instances) and the scene's lighting hash (it matters for bakes with split
-suns, whose directions are baked in). :func:`stale_reasons` compares them with the scene now. Records of version 1
+suns, whose directions are baked in); the metadata holds the baked Point, Spot and Area lamps' keys. :func:`stale_reasons` compares them with the scene now. Records of version 1
 (before positions and instances were recorded) are checked for the object's matrix only.
 """
 
@@ -15,7 +15,7 @@ import hashlib
 
 import numpy as np
 
-from . import lighting, schema
+from . import lamps, lighting, schema
 from . import mesh as meshdata
 
 KEY = "prt_baked_with"
@@ -138,6 +138,8 @@ def stale_reasons(scene, ob, meta, occluders=None, view_layer=None):
         reasons.append("its split suns changed")
     elif _suns_moved(scene, meta):
         reasons.append("its split suns or Sun lamps changed")
+    if _lamps_changed(scene, meta):
+        reasons.append("its Point, Spot or Area lamps moved, changed, came or went")
     return reasons
 
 
@@ -151,6 +153,13 @@ def _suns_moved(scene, meta):
     if len(now) != len(baked):
         return True
     return any(float(np.dot(a, b)) < SUN_COS for a, b in zip(baked, now))
+
+
+def _lamps_changed(scene, meta):
+    """True when the scene's local lamps (``lamps.LocalLamp.key``: all but Color and Power) are not the baked
+    ones (``meta["lamps"]``)."""
+    baked = sorted(str(k) for k in meta.get("lamps", []))
+    return baked != sorted(lamp.key for lamp in lamps.local_lamps(scene))
 
 
 def stale_message(name, reasons):

@@ -94,15 +94,17 @@ def read_transfer(mesh):
 
 
 def read_sun_transfer(mesh):
-    """(sun transfer (V, suns * channels) float32, sun directions (suns, 3)) of a baked mesh; (V, 0) without suns.
+    """(sun transfer (V, suns * channels) float32, sun directions (split suns, 3)) of a baked mesh; (V, 0) without
+    suns.
 
-    Column ``channels * s + c``: V_s max(n.s, 0) / pi (+ its bounces, channel c, for INTERREFLECTED) of sun s.
+    Column ``channels * s + c``: V_s max(n.s, 0) / pi (+ its bounces, channel c, for INTERREFLECTED) of sun s; the
+    local lamps' columns (``meta["lamps"]``) follow the split suns' (they have no direction).
     """
     meta = read_meta(mesh)
     if meta is None:
         raise BakeError(f"Mesh '{mesh.name}' has no PRT transfer: bake it first")
     ns = int(meta.get("suns", 0))
-    dirs = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(ns, 3)
+    dirs = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)     # lamps: no direction
     if not ns:
         return np.zeros((len(mesh.vertices), 0), np.float32), dirs
     buf, meta = _read_flat(mesh, meta)

@@ -42,7 +42,10 @@ With the same seed, a vertex that casts all ``samples`` rays gets exactly the fi
 
 Split suns (``lighting.scene_suns``, ``BakeSettings.sun``): per vertex and sun one ray toward the sun gives
 V_s; the stored sun transfer is V_s max(n.s, 0)/pi (plus its bounces, RGB, for INTERREFLECTED), so that
-lighting += sun transfer x RGB flux.
+lighting += sun transfer x RGB flux. Point, Spot and Area lamps (``lamps.local_lamps``, same switch) get one column
+each after the suns': the lighting of a unit of the lamp's Color x Power with its shadows (``bake.lamplight``,
+``estimate._lamp_light``), bounced like the suns', so lighting += lamp transfer x Color x Power; the metadata's
+``suns`` counts both kinds of columns and ``lamps`` holds each lamp's ``LocalLamp.key``.
 
 Rays start at the sample offset by ``BIAS_FACTOR`` x the scene's bounding-box diagonal along its normal, so tiny and
 huge scenes bake the same; where another surface lies within that offset (an object resting on the ground), the
@@ -111,9 +114,15 @@ class BakeResult:
         self.rays_per_vertex = 0.0      # mean transfer rays per ray-casting vertex
         self.sun_rays = 0
         self.sun_directions = np.zeros((0, 3))
+        self.lamps = []               # the local lamps baked (``lamps.LocalLamp``), a column each after the suns'
         self.albedo = None              # bake.albedo.AlbedoReport of an interreflected bake
         self.backend = None             # the ray backend that cast ('GEOMETRY_NODES', 'BVH'), None without rays
         self.emission = False           # the transfer ends with the emitted lighting's RGB (something emits)
+
+    @property
+    def columns(self):
+        """The light columns after the SH transfer: one per split sun, then one per local lamp."""
+        return len(self.sun_directions) + len(self.lamps)
 
     @property
     def rays_per_second(self):
@@ -207,6 +216,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
     result.warnings.extend(plan.warnings)
     result.auto_order = dict(plan.auto) if plan.auto is not None else None
     result.sun_directions = plan.sun_directions
+    result.lamps = list(plan.lamps)
     for ts in texel_samples.values():
         result.warnings.extend(ts.warnings)
     geo, by_name = _geometry(depsgraph, view_layer, objects, settings, result.warnings, set(texel_samples))
@@ -322,12 +332,13 @@ def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
     job.texel_bounds = _bounds(settings, 'TEXEL')
     job.gather = gather
     job.sun_discs = np.asarray(plan.sun_discs, dtype=np.float64)
+    job.lamps = list(plan.lamps)
     T0 = {}
     try:
         for key, s in samples.items():
             oi = key[1]
             if oi in skip:
-                T0[key] = estimate.unshadowed(s, plan.order, sun_dirs)
+                T0[key] = estimate.unshadowed(s, plan.order, sun_dirs, plan.lamps)
             else:
                 T0[key] = yield from estimate.shadowed(job, oi, s, bases.get(key))
                 if settings.denoise and not (key[0] == TEXEL and _joint(settings)):
@@ -464,7 +475,7 @@ def _fill_result(result, geo, receivers, final, job, texel_samples, margin):
             result.warnings.append(f"'{arr.name}': {zero} vertices have no normal or a non-finite position (loose or "
                                    "degenerate): zero transfer")
     s = result.settings
-    note = schema.eevee_note(s.order, s.channels, len(result.sun_directions), result.emission)
+    note = schema.eevee_note(s.order, s.channels, result.columns, result.emission)
     if note:
         result.warnings.append(note)
 
@@ -499,7 +510,7 @@ def _shadow_aware_order(plan, settings, result, final, receivers):
     n >= the lighting-based order with err(n) (:func:`_order_errors`) under the budget for every lighting of the
     plan, the order-SHADOW_AWARE_ORDER bake as the reference, and no more than the stored lighting's order.
     Truncates ``final`` in place (the sun columns are kept) and sets ``settings.order``."""
-    hi, ns = plan.order, len(plan.suns)
+    hi, ns = plan.order, plan.columns
     n_hi = hi * hi
     rgb = settings.mode == 'INTERREFLECTED'      # channel-major SH (3 n_hi), then the suns' RGB (3 ns), emission
     if plan.lightings_error is not None:
@@ -577,7 +588,9 @@ def _meta(result, r):
                 rays=int(result.rays), seconds=float(result.seconds), adaptive=bool(s.adaptive and s.mode != 'UNSHADOWED'),
                 rays_per_vertex=float(result.rays_per_vertex), no_rays=r.name in result.no_ray_objects,
                 denoised=bool(s.denoise and s.mode != 'UNSHADOWED'),
-                suns=len(result.sun_directions), sun_directions=result.sun_directions.ravel().tolist())
+                suns=result.columns, sun_directions=result.sun_directions.ravel().tolist())
+    if result.lamps:
+        meta["lamps"] = [lamp.key for lamp in result.lamps]
     if result.emission:
         meta["emission"] = 1
     if result.auto_samples:

@@ -74,6 +74,8 @@ def finish_message(result):
         parts.append(f"{result.rays_per_vertex:.1f} rays/vertex{how}")
     if len(result.sun_directions):
         parts.append(f"{len(result.sun_directions)} sun visibilit{'ies' if len(result.sun_directions) > 1 else 'y'}")
+    if result.lamps:
+        parts.append(f"{len(result.lamps)} lamp{'s' if len(result.lamps) > 1 else ''}")
     if result.no_ray_objects:
         parts.append(f"no rays for {', '.join(result.no_ray_objects)} (convex, isolated)")
     how = {'GEOMETRY_NODES': "Geometry Nodes, every core", 'BVH': "BVHTree, one core"}.get(result.backend)

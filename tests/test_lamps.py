@@ -1,5 +1,6 @@
-"""The scene's Sun lamps light PRT objects as Cycles lights them: exact directional lights with their Angle as the
-disc, shadows baked per vertex, Strength and Color live (no re-bake), a turned lamp out of date; other lamps named.
+"""The scene's lamps light PRT objects as Cycles lights them: Sun lamps as exact directional lights with their Angle
+as the disc; Point, Spot and Area lamps as a baked column each (shadows, bounces, vertices and light maps); Strength
+(Power) and Color live (no re-bake), a turned or moved lamp out of date; what is not modelled named.
 
 Scene: a 4 m ground (17 x 17 vertices) with a 1 m box standing on it, a dim grey world (0.05) and one Sun lamp
 (Strength 3, warm color) at 40 degrees elevation. References are Cycles Diffuse bakes (Direct, 256 spp) of the same
@@ -126,15 +127,184 @@ class TestSunLamp(LampCase):
         self.assertEqual(icon, 'ERROR')
         self.assertIn("Sun lamps changed", text)
 
-    def test_other_lamps_are_named(self):
+    def test_what_is_left_out_is_named(self):
         b = sup.bpy()
-        point = b.data.objects.new("Bulb", b.data.lights.new("Bulb", 'POINT'))
-        self.scene.collection.objects.link(point)
+        spot = b.data.lights.new("Square", 'SPOT')
+        spot.use_square = True
+        ob = b.data.objects.new("Square", spot)
+        self.scene.collection.objects.link(ob)
         sup.select_only([self.ground])
         out = []
         with R.captured_output(out):
             self.assertEqual(b.ops.prt.bake_transfer(mode='SHADOWED', order=3, samples=16), {'FINISHED'})
-        self.assertIn("'Bulb' (Point): Point, Spot and Area lamps are not baked yet", out[0])
+        self.assertIn("'Square': a square spot is baked as a round one", out[0])
+        self.assertIn("1 lamp", out[0])
+
+
+def local_lamp(kind, location=(1.2, -0.4, 1.6), rotation=(0.0, 0.0, 0.0), **settings):
+    b = sup.bpy()
+    light = b.data.lights.new(kind.title(), kind)
+    for k, v in settings.items():
+        setattr(light, k, v)
+    ob = b.data.objects.new(kind.title(), light)
+    ob.location, ob.rotation_euler = location, rotation
+    b.context.scene.collection.objects.link(ob)
+    b.context.view_layer.update()
+    return ob
+
+
+# Each lamp as artists use them: a bare bulb, a bulb with a radius, a tilted spot with a soft edge, a tilted
+# rectangular area light (soft box).
+LOCAL_CASES = (
+    ("bulb", 'POINT', (0.0, 0.0, 0.0), dict(energy=200.0, shadow_soft_size=0.0)),
+    ("round bulb", 'POINT', (0.0, 0.0, 0.0), dict(energy=200.0, shadow_soft_size=0.3)),
+    ("spot", 'SPOT', (math.radians(30), 0.0, 0.0), dict(energy=300.0, shadow_soft_size=0.1,
+                                                         spot_size=math.radians(70), spot_blend=0.4)),
+    ("soft box", 'AREA', (math.radians(20), math.radians(-15), 0.0), dict(energy=150.0, size=0.8, size_y=0.4,
+                                                                          shape='RECTANGLE')),
+)
+
+
+def fine_box(name="Box"):
+    """The 1 m box with 8 cuts per edge: bounced lamp light is interpolated over an occluder's vertices."""
+    import bmesh
+    ob = box(name)
+    bm = bmesh.new()
+    bm.from_mesh(ob.data)
+    bmesh.ops.subdivide_edges(bm, edges=bm.edges[:], cuts=8, use_grid_fill=True)
+    bm.to_mesh(ob.data)
+    bm.free()
+    return ob
+
+
+class TestLocalLamps(LampCase):
+    """Point, Spot and Area lamps against Cycles Diffuse bakes of the same scene (the world black)."""
+
+    def setUp(self):
+        super().setUp()
+        constant_world(sup.bpy(), self.scene, 0.0)
+        self.assertEqual(sup.bpy().ops.prt.world_to_sh(order=3, auto_order=False, split_sun=False), {'FINISHED'})
+
+    def test_lamp_geometry_matches_cycles_unshadowed(self):
+        """The unshadowed lighting of each lamp (``lamplight``) against Cycles with nothing in the way: the units,
+        the spot cone sampled over the lamp's disc, the area's shape and tilt (measured 0.003-0.03%)."""
+        b = sup.bpy()
+        b.data.objects.remove(self.box)
+        ll = harness.addon_module("bake.lamplight")
+        mw = np.array(self.ground.matrix_world)
+        P = np.array([v.co[:] for v in self.ground.data.vertices]) @ mw[:3, :3].T + mw[:3, 3]
+        N = np.tile([0.0, 0.0, 1.0], (len(P), 1))
+        for name, kind, rot, settings in LOCAL_CASES:
+            with self.subTest(name):
+                ob = local_lamp(kind, rotation=rot, **settings)
+                try:
+                    lamp, = self.lamps.local_lamps(self.scene)
+                    xi = np.random.default_rng(3).random((len(P), 1024, 2))
+                    _d, _t, w, att = ll.points(lamp, P, N, xi)
+                    ours = ll.unshadowed(lamp, P, N) * (w * att).sum(1) / w.sum(1) * settings["energy"]
+                    ref = sup.cycles_bake(self.ground, samples=64)[:, 0]
+                    e = sup.rel_rms(ours, ref)
+                    print(f"\n{name}: unshadowed {100 * e:.3f}% against Cycles")
+                    self.assertLess(e, 0.005)
+                finally:
+                    b.data.objects.remove(ob)
+
+    def test_shadowed_vertices_against_cycles(self):
+        """Each lamp with the box's shadow: within 3% of Cycles (measured 0.06 / 0.75 / 1.31 / 0.50%), the shadowed
+        vertices within 8%; no lamp: black."""
+        b = sup.bpy()
+        for name, kind, rot, settings in LOCAL_CASES:
+            with self.subTest(name):
+                ob = local_lamp(kind, rotation=rot, **settings)
+                self.addCleanup(lambda n=ob.name: n in b.data.objects and b.data.objects.remove(b.data.objects[n]))
+                self.bake()
+                self.assertEqual(self.T.read_meta(self.ground.data)["lamps"], [self.lamps.local_lamps(self.scene)[0].key])
+                ours, ref = sup.prt_lighting(self.ground), sup.cycles_bake(self.ground, samples=256)
+                lum = ref.sum(axis=1)
+                dark = lum < 0.3 * lum.max()
+                e, e_dark = sup.rel_rms(ours, ref), sup.rel_rms(ours[dark], ref[dark])
+                print(f"\n{name}: shadowed vertices {100 * e:.2f}% against Cycles, the dark ones {100 * e_dark:.1f}%")
+                self.assertGreater(float(ref.mean()), 0.05)
+                self.assertLess(e, 0.03)
+                self.assertLess(e_dark, 0.08)
+                b.data.objects.remove(ob)
+        self.bake()
+        self.assertLess(float(np.abs(sup.prt_lighting(self.ground)).max()), 1e-6)
+
+    def test_power_and_color_are_live_and_a_moved_lamp_is_out_of_date(self):
+        b = sup.bpy()
+        ob = local_lamp('SPOT', rotation=LOCAL_CASES[2][2], **LOCAL_CASES[2][3])
+        self.bake()
+        ob.data.energy, ob.data.color = 120.0, (0.3, 0.6, 1.0)
+        sup.select_only([self.ground])
+        self.assertEqual(b.ops.prt.apply_lighting(), {'FINISHED'})
+        ours, ref = sup.prt_lighting(self.ground), sup.cycles_bake(self.ground, samples=256)
+        e = sup.rel_rms(ours, ref)
+        print(f"\nspot at a new Power and Color, no re-bake: {100 * e:.2f}% against Cycles")
+        self.assertLess(e, 0.03)
+        self.assertEqual(b.ops.prt.setup_shading(glossy=False), {'FINISHED'})
+        ob.data.energy = 60.0
+        b.context.view_layer.update()                # the live handler pushes the lamp into the group
+        group = b.data.node_groups["PRT Lighting"]
+        np.testing.assert_allclose([group.nodes["Sun0"].inputs[c].default_value for c in range(3)],
+                                   [18.0, 36.0, 60.0], rtol=1e-5)
+        status = harness.addon_module("bake.status")
+        self.assertEqual(status.object_state(self.scene, self.ground)[1], 'CHECKMARK')
+        ob.name = "Renamed"                          # a rename changes nothing
+        self.assertEqual(status.object_state(self.scene, self.ground)[1], 'CHECKMARK')
+        ob.location.x += 0.5
+        b.context.view_layer.update()
+        text, icon = status.object_state(self.scene, self.ground)
+        self.assertEqual(icon, 'ERROR')
+        self.assertIn("lamps moved", text)
+        out = []
+        sup.select_only([self.ground])
+        with R.captured_output(out):
+            self.assertEqual(b.ops.prt.apply_lighting(), {'FINISHED'})
+        self.assertIn("their light is left out", out[0])
+        b.data.objects.remove(ob)
+        b.context.view_layer.update()
+        self.assertEqual(status.object_state(self.scene, self.ground)[1], 'ERROR')
+
+    def test_interreflected_vertices_against_cycles(self):
+        """Bounced lamp light (the box subdivided): within 4% of Cycles (measured 2.1-2.4%; with the plain 8-vertex
+        box 6.5%: a bounce interpolates the occluder's lamp light over its vertices)."""
+        b = sup.bpy()
+        b.data.objects.remove(self.box)
+        self.box = fine_box()
+        ob = local_lamp('SPOT', rotation=LOCAL_CASES[2][2], **LOCAL_CASES[2][3])
+        self.bake(mode='INTERREFLECTED')
+        ours = sup.prt_lighting(self.ground)
+        ref = sup.cycles_bake(self.ground, samples=256, passes=frozenset({'DIRECT', 'INDIRECT'}))
+        direct = sup.cycles_bake(self.ground, samples=64)
+        e = sup.rel_rms(ours, ref)
+        print(f"\nspot, interreflected: {100 * e:.2f}% against Cycles")
+        self.assertGreater(float((ref - direct).mean()), 0.02 * float(ref.mean()), "the bounce is real")
+        self.assertLess(e, 0.04)
+        b.data.objects.remove(ob)
+
+    def test_light_map_against_cycles(self):
+        """A light map of the ground under the round bulb and a floating box's soft shadow: within 3% of a Cycles
+        image bake (a box standing on the ground would leave texels inside it, filled from their neighbours: #35)."""
+        from test_lightmap import cycles_image_bake, plane_with_uv
+        b = sup.bpy()
+        self.box.location.z, self.box.scale = 0.8, (0.5, 0.5, 0.5)
+        b.data.objects.remove(self.ground)
+        self.ground = plane_with_uv("Ground", size=4.0)
+        self.ground.data.materials.append(sup.diffuse_material("ground"))
+        ob = local_lamp('POINT', **LOCAL_CASES[1][3])
+        R = 32
+        sup.select_only([self.ground])
+        self.assertEqual(b.ops.prt.bake_transfer(mode='SHADOWED', order=3, samples=128, target='TEXELS',
+                                                 resolution=R), {'FINISHED'})
+        self.assertEqual(b.ops.prt.apply_lighting(), {'FINISHED'})
+        images = harness.addon_module("bake.images")
+        ours = images.image_pixels(b.data.images["Ground PRT lighting"])[:, :3].astype(np.float64)
+        ref = cycles_image_bake(self.ground, R, samples=128)
+        e = sup.rel_rms(ours, ref)
+        print(f"\nround bulb, light map {R}x{R}: {100 * e:.2f}% against Cycles")
+        self.assertLess(e, 0.03)
+        b.data.objects.remove(ob)
 
 
 if __name__ == "__main__":
