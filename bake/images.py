@@ -1,26 +1,42 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Light-map storage: per-texel transfer in one float atlas image per object, packed into the .blend file.
+"""Light-map storage: per-texel transfer in two atlas images per object (half floats and 8 bits), packed into the
+.blend file.
 
-Layout ``texel-atlas-v2``
+Layout ``texel-atlas-v3``
 -------------------------
 Per texel the same flat vector of K values as the vertex store (``bake.storage``, layout ``flat4-v1``: K = n*n
-scalar or 3*n*n RGB channel-major, then ``channels`` values per split sun), four values per RGBA *tile*: tile j holds
-values 4j..4j+3 as R, G, B, A (the last one zero-padded). Every tile is a resolution x resolution map over the UV
-map; the tiles of an object sit side by side in one image ("<object name> PRT atlas"; a second one only when a side
-would pass ``MAX_SIDE``), ``cols`` x ``rows`` cells of ``resolution + 2 * gutter`` texels, tile j in cell
-(j % cols, j // cols) counted from the bottom left. The gutter repeats the tile's edge texels (:class:`Atlas`), so
-Linear filtering, mipmaps and anisotropic lookups a few texels wide never mix two tiles: Eevee samples every Image
-Texture node that reads one image through one texture sampler, so an object's light map costs one of the GPU's
-samplers however many coefficients it holds (it cost one per four values before: 51 at order 8 RGB with 4 suns).
-Images are float, Non-Color (no color management, signed values kept), alpha ``CHANNEL_PACKED`` (alpha is data,
-never premultiplied), packed into the .blend as half-float ZIP OpenEXR (``bake.exr``; the values are half floats,
-relative precision 2^-11, under a bake's error by two orders: the README measures it; nothing is written outside the
-.blend) with a fake user. Pixel row 0 is v = 0.
+scalar or 3*n*n RGB channel-major, then ``channels`` values per split sun and local lamp), four values per RGBA
+*tile*: tile j holds values 4j..4j+3 as R, G, B, A (the last one zero-padded). Every tile is a resolution x resolution
+map over the UV map. The tiles are split in two atlases (:class:`Split`, :func:`byte_tiles`):
 
-``mesh["prt"]`` holds the metadata like a vertex bake, with layout ``texel-atlas-v2``, target ``TEXELS``, resolution,
-uv_map, images (names, in order), tiles, gutter, cols, rows, texels (covered texels), invalid_filled (texels filled
-from neighbours), count (= tiles). Bakes of the earlier layout ``texel4-v1`` (one image per tile, no gutter) are
-still read and shaded: they are an atlas of one cell per image.
+- the **half-float** atlas "<object name> PRT atlas": the tiles holding any value of a channel's bands 0 and 1
+  (coefficients 0-3: most of the energy and the directional part), of a split sun or lamp (sharp shadow edges), or
+  every tile of an order-1 or 2 bake; packed as half-float ZIP OpenEXR (``bake.exr``: relative precision 2^-11);
+- the **8-bit** atlas "<object name> PRT atlas 8-bit": the tiles all of whose values are coefficients of band 2 or
+  higher (45 of the 51 tiles of order 8 RGB with 4 suns), each channel of each tile coded as value = code / 255 *
+  scale + offset with offset its minimum (exact: often 0) and scale its range (:func:`quantise`: within half a
+  step, no dither by default); packed as an 8-bit RGBA PNG (``bake.png``). On the demo room (order 8 RGB, 4 suns)
+  the atlases took 16.4 MB as half floats and 7.2 MB so, and the lighting at 'afternoon' moved by 0.021% (relative
+  RMS over the texels; 0.24% on the worst object); dithered, 8.0 MB and 0.030%.
+
+In each atlas the tiles sit side by side in ``cols`` x ``rows`` cells of ``resolution + 2 * gutter`` texels, the
+k-th tile of the atlas in cell (k % cols, k // cols) counted from the bottom left (a second image " 2" only when a
+side would pass ``MAX_SIDE``). The gutter repeats the tile's edge texels (:class:`Atlas`), so Linear filtering,
+mipmaps and anisotropic lookups a few texels wide never mix two tiles: Eevee samples every Image Texture node that
+reads one image through one texture sampler, so an object's light map costs two of the GPU's samplers
+(``schema.PRT_MAX_SAMPLERS``) however many coefficients it holds (it cost one per four values before the atlas: 51
+at order 8 RGB with 4 suns). Images are Non-Color (no color management, signed values kept), alpha
+``CHANNEL_PACKED`` (alpha is data, never premultiplied), packed into the .blend with a fake user (nothing is written
+outside the .blend). Pixel row 0 is v = 0. The material decodes the 8-bit tiles after their lookups
+(``shading._decoded``), :func:`read_transfer` as the material does.
+
+``mesh["prt"]`` holds the metadata like a vertex bake, with layout ``texel-atlas-v3``, target ``TEXELS``,
+resolution, uv_map, images (names: the half-float atlas's, then the 8-bit one's), tiles (all), gutter, cols, rows
+(the half-float atlas), byte_tiles (the tiles in the 8-bit atlas, in order), byte_cols, byte_rows, byte_scale and
+byte_offset (4 per 8-bit tile: R, G, B, A), dither, texels (covered texels), invalid_filled (texels filled from
+neighbours), count (= tiles). Bakes of the earlier layouts are still read and shaded: ``texel-atlas-v2`` (every tile
+in the half-float atlas: no byte_* fields) and ``texel4-v1`` (one image per tile, no gutter: an atlas of one cell
+per image).
 
 Writing is all or nothing (:func:`commit`): every new image is made under a temporary name first; only when all exist
 are the old images removed and the new ones renamed, then the metadata written. A failure removes the new images and
@@ -32,11 +48,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import exr, schema
+from . import exr, png, schema
 from .errors import BakeError
 
-LAYOUT = "texel-atlas-v2"
-LAYOUTS = (LAYOUT, "texel4-v1")      # read: the atlas, and one image per tile (files from before the atlas)
+LAYOUT = "texel-atlas-v3"
+LAYOUT_V2 = "texel-atlas-v2"         # one half-float atlas of every tile (read and shaded)
+LAYOUTS = (LAYOUT, LAYOUT_V2, "texel4-v1")      # read: v3, v2, and one image per tile (files from before the atlas)
+BYTE_SUFFIX = " 8-bit"               # the 8-bit atlas: "<object> PRT atlas 8-bit"
+DITHER = False                       # uniform noise of one step before rounding to 8 bits (see quantise)
 GUTTER = 4                           # texels of repeated edge around each tile (mip levels 0-2 stay in the tile)
 MAX_SIDE = 16384                     # the largest texture side GPUs commonly take
 TARGET = "TEXELS"
@@ -134,17 +153,143 @@ class Atlas:
         return np.concatenate(cols, axis=1)
 
 
+def byte_tiles(order, channels, values):
+    """The tiles of a light map of ``values`` values per texel stored in 8 bits: those whose every value is an SH
+    coefficient of band 2 or higher (index 4 or more within its channel's n * n; a last tile's zero padding counts
+    for nothing). The tiles holding a channel's bands 0 and 1 (most of the energy, and the directional part), the
+    split suns' values (sharp shadow edges) or the emitted lighting stay half floats."""
+    n2, values = int(order) ** 2, int(values)
+    sh = int(channels) * n2
+
+    def eight_bit(j):
+        return all(v < sh and v % n2 >= 4 for v in range(4 * j, min(4 * j + 4, values)))
+    return tuple(j for j in range(image_count(values)) if eight_bit(j))
+
+
+def quantise(values, dither=DITHER, seed=0):
+    """(codes (N, B, 4) uint8, scale (B, 4) float32, offset (B, 4) float32) of ``values`` (N, B, 4): per tile and
+    channel offset = the minimum (exact: code 0) and scale = max - min, code = round((v - offset) / scale * 255),
+    with ``dither`` uniform noise in [-0.5, 0.5) steps added before rounding (seeded: the same values give the same
+    codes). :func:`dequantise` is the inverse within half a step (a step with dither)."""
+    values = np.asarray(values, dtype=np.float32)
+    offset = values.min(axis=0)
+    scale = (values.max(axis=0) - offset).astype(np.float32)
+    x = (values - offset) * np.float32(255) / np.where(scale > 0, scale, np.float32(1))
+    if dither:
+        x = x + np.random.default_rng(seed).uniform(-0.5, 0.5, x.shape).astype(np.float32)
+    return np.clip(np.rint(x), 0, 255).astype(np.uint8), scale, offset
+
+
+def dequantise(codes, scale, offset):
+    """(N, B, 4) float32 values code / 255 * scale + offset, as the material's nodes decode the 8-bit tiles."""
+    unit = np.asarray(codes, dtype=np.float32) * np.float32(1 / 255)
+    return unit * np.asarray(scale, dtype=np.float32) + np.asarray(offset, dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class Split:
+    """A light map's tiles in two atlases: ``half`` (half-float OpenEXR) holds every tile not in ``byte_tiles`` in
+    order, ``byte`` (8-bit PNG) the tiles ``byte_tiles`` in order; the images are ``half``'s then ``byte``'s. A
+    ``texel-atlas-v2`` or ``texel4-v1`` bake has no 8-bit atlas."""
+    half: Atlas
+    byte: Atlas = None
+    byte_tiles: tuple = ()
+
+    @classmethod
+    def plan(cls, resolution, tiles, byte=()):
+        byte = tuple(int(j) for j in byte)
+        half = Atlas.plan(resolution, int(tiles) - len(byte))
+        return cls(half, Atlas.plan(resolution, len(byte)) if byte else None, byte)
+
+    @property
+    def resolution(self):
+        return self.half.resolution
+
+    @property
+    def tiles(self):
+        return self.half.tiles + (self.byte.tiles if self.byte else 0)
+
+    @property
+    def half_tiles(self):
+        return tuple(j for j in range(self.tiles) if j not in self.byte_tiles)
+
+    @property
+    def image_count(self):
+        return self.half.image_count + (self.byte.image_count if self.byte else 0)
+
+    def is_byte(self, i):
+        """True for an image of the 8-bit atlas."""
+        return i >= self.half.image_count
+
+    def image_size(self, i):
+        return self.byte.image_size(i - self.half.image_count) if self.is_byte(i) else self.half.image_size(i)
+
+    @property
+    def megabytes(self):
+        """Memory of the images: float RGBA (16 bytes a texel), 8-bit RGBA (4)."""
+        return self.half.megabytes + (self.byte.megabytes / 4 if self.byte else 0.0)
+
+    def tile_lookup(self, j):
+        """(image index, scale, offset) of tile j (:meth:`Atlas.tile_lookup` in its own atlas)."""
+        if j in self.byte_tiles:
+            i, s, o = self.byte.tile_lookup(self.byte_tiles.index(j))
+            return i + self.half.image_count, s, o
+        return self.half.tile_lookup(self.half_tiles.index(j))
+
+    def pack(self, values, dither=DITHER, seed=0):
+        """(the images' pixels [(h * w, 4)]: float32 for the half-float atlas, uint8 codes for the 8-bit one; the
+        8-bit tiles' scale and offset (B, 4)) of per-texel ``values`` (R * R, K)."""
+        padded = np.zeros((values.shape[0], 4 * self.tiles), dtype=np.float32)
+        padded[:, :values.shape[1]] = values
+        tiles = padded.reshape(len(padded), self.tiles, 4)
+        half = self.half.pack(tiles[:, list(self.half_tiles)].reshape(len(padded), -1))
+        if not self.byte:
+            return half, np.zeros((0, 4), np.float32), np.zeros((0, 4), np.float32)
+        codes, scale, offset = quantise(tiles[:, list(self.byte_tiles)], dither, seed)
+        byte = [p.astype(np.uint8) for p in self.byte.pack(codes.reshape(len(padded), -1).astype(np.float32))]
+        return half + byte, scale, offset
+
+    def unpack(self, pixels, scale=(), offset=()):
+        """(R * R, 4 * tiles) float32 values from the images' float pixels (the 8-bit ones code / 255, as Blender
+        reads them) and the 8-bit tiles' ``scale`` and ``offset`` (the inverse of :meth:`pack`)."""
+        nh = self.half.image_count
+        half = self.half.unpack(pixels[:nh])
+        out = np.zeros((len(half), self.tiles, 4), dtype=np.float32)
+        out[:, list(self.half_tiles)] = half.reshape(len(half), -1, 4)
+        if self.byte:
+            codes = np.rint(self.byte.unpack(pixels[nh:]) * 255).reshape(len(half), -1, 4)
+            out[:, list(self.byte_tiles)] = dequantise(codes, np.reshape(scale, (-1, 4)), np.reshape(offset, (-1, 4)))
+        return out.reshape(len(half), -1)
+
+
 def atlas_of(meta):
-    """The :class:`Atlas` of a light map's metadata (a ``texel4-v1`` bake: one cell per image, no gutter)."""
+    """The :class:`Split` of a light map's metadata (``texel-atlas-v2``: no 8-bit atlas; ``texel4-v1``: one cell per
+    image, no gutter)."""
+    R = int(meta["resolution"])
     if meta.get("layout") == LAYOUT:
-        return Atlas(int(meta["resolution"]), int(meta["tiles"]), int(meta["gutter"]), int(meta["cols"]),
-                     int(meta["rows"]))
-    return Atlas(int(meta["resolution"]), len(meta["images"]), 0, 1, 1)
+        byte = tuple(int(j) for j in meta["byte_tiles"])
+        half = Atlas(R, int(meta["tiles"]) - len(byte), int(meta["gutter"]), int(meta["cols"]), int(meta["rows"]))
+        return Split(half, Atlas(R, len(byte), int(meta["gutter"]), int(meta["byte_cols"]),
+                                 int(meta["byte_rows"])) if byte else None, byte)
+    if meta.get("layout") == LAYOUT_V2:
+        return Split(Atlas(R, int(meta["tiles"]), int(meta["gutter"]), int(meta["cols"]), int(meta["rows"])))
+    return Split(Atlas(R, len(meta["images"]), 0, 1, 1))
 
 
-def image_names(object_name, count):
-    """The atlas images of an object: "<object> PRT atlas" (then " 2", " 3" past ``MAX_SIDE``)."""
-    return [f"{object_name} PRT atlas" + (f" {j + 1}" if j else "") for j in range(count)]
+def decode_of(meta):
+    """(scale, offset) (B, 4) float32 of a light map's 8-bit tiles (none before ``texel-atlas-v3``)."""
+    if meta.get("layout") != LAYOUT:
+        return np.zeros((0, 4), np.float32), np.zeros((0, 4), np.float32)
+    return (np.asarray(meta["byte_scale"], dtype=np.float32).reshape(-1, 4),
+            np.asarray(meta["byte_offset"], dtype=np.float32).reshape(-1, 4))
+
+
+def image_names(object_name, count, byte_count=0):
+    """The atlas images of an object: "<object> PRT atlas" (then " 2", " 3" past ``MAX_SIDE``), then ``byte_count``
+    8-bit ones "<object> PRT atlas 8-bit" (" 2", ...)."""
+    def names(base, n):
+        return [base + (f" {j + 1}" if j else "") for j in range(n)]
+    return names(f"{object_name} PRT atlas", count) + names(f"{object_name} PRT atlas{BYTE_SUFFIX}", byte_count)
 
 
 def lighting_image_name(object_name):
@@ -164,9 +309,11 @@ def read_meta(mesh):
     try:
         meta["images"] = [str(n) for n in meta["images"]]
         atlas = atlas_of(meta)
+        scale, offset = decode_of(meta)
     except (KeyError, TypeError, ValueError):
         return None
-    if atlas.image_count != len(meta["images"]) or atlas.tiles < 1:
+    if atlas.image_count != len(meta["images"]) or atlas.tiles < 1 or \
+            not len(scale) == len(offset) == len(atlas.byte_tiles):
         return None
     return meta
 
@@ -175,32 +322,59 @@ def is_texel_baked(mesh):
     return read_meta(mesh) is not None
 
 
+def _pack_file(bpy, img, data, file_format, file_name):
+    """Make ``img`` a file image read from the packed file bytes ``data`` (named ``file_name`` should it be
+    unpacked), Non-Color, alpha channel-packed, with a fake user."""
+    img.pack(data=data, data_len=len(data))          # then a file image read from the packed bytes (this
+    img.source = 'FILE'                              # order logs no "source path not found")
+    img.file_format = file_format
+    img.filepath_raw = "//" + bpy.path.clean_name(file_name) + (".exr" if file_format == 'OPEN_EXR' else ".png")
+    img.update()
+
+
+def _finish_image(img):
+    img.colorspace_settings.name = 'Non-Color'
+    img.alpha_mode = 'CHANNEL_PACKED'
+    img.use_fake_user = True
+    return img
+
+
+def _size(size):
+    return (int(size), int(size)) if np.ndim(size) == 0 else tuple(map(int, size))
+
+
 def new_float_image(bpy, name, size, rgba, half=False, file_name=None):
     """A packed float Non-Color RGBA image of ``rgba`` (w * h, 4) (row 0 = v 0), with a fake user; ``size``:
     (w, h), or one int for a square. ``half``: packed as a half-float ZIP OpenEXR (``bake.exr``; values rounded to
     half floats, about a fifth of the bytes), named ``file_name`` should it be unpacked; else as Blender packs a
     float image (32-bit, uncompressed)."""
-    w, h = (int(size), int(size)) if np.ndim(size) == 0 else map(int, size)
+    w, h = _size(size)
     img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True, is_data=True)
     try:
         rgba = np.ascontiguousarray(rgba, dtype=np.float32)
         if half:
-            data = exr.encode(rgba.reshape(h, w, 4))
-            img.pack(data=data, data_len=len(data))      # then a file image read from the packed bytes (this
-            img.source = 'FILE'                          # order logs no "source path not found")
-            img.file_format = 'OPEN_EXR'
-            img.filepath_raw = "//" + bpy.path.clean_name(file_name or name) + ".exr"
-            img.update()
+            _pack_file(bpy, img, exr.encode(rgba.reshape(h, w, 4)), 'OPEN_EXR', file_name or name)
         else:
             img.pixels.foreach_set(rgba.ravel())
             img.pack()
-        img.colorspace_settings.name = 'Non-Color'
-        img.alpha_mode = 'CHANNEL_PACKED'
-        img.use_fake_user = True
+        return _finish_image(img)
     except BaseException:
         bpy.data.images.remove(img)
         raise
-    return img
+
+
+def new_byte_image(bpy, name, size, codes, file_name=None):
+    """A packed 8-bit Non-Color RGBA image of ``codes`` (w * h, 4) uint8 (row 0 = v 0; Blender reads code / 255),
+    packed as a PNG (``bake.png``), with a fake user."""
+    w, h = _size(size)
+    img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=False, is_data=True)
+    try:
+        _pack_file(bpy, img, png.encode(np.asarray(codes, dtype=np.uint8).reshape(h, w, 4)), 'PNG',
+                   file_name or name)
+        return _finish_image(img)
+    except BaseException:
+        bpy.data.images.remove(img)
+        raise
 
 
 def image_pixels(img):
@@ -212,7 +386,8 @@ def image_pixels(img):
 
 
 def read_transfer(bpy, mesh):
-    """(values (R * R, K) float32, meta) of a texel-baked mesh, K = channels * order**2 (+ suns). Raises ImageError."""
+    """(values (R * R, K) float32, meta) of a texel-baked mesh, K = channels * order**2 (+ suns), the 8-bit tiles
+    decoded as the material decodes them. Raises ImageError."""
     meta = read_meta(mesh)
     if meta is None:
         raise ImageError(f"Mesh '{mesh.name}' has no PRT light map: bake it with target Texels first")
@@ -220,11 +395,11 @@ def read_transfer(bpy, mesh):
     pixels = []
     for i, name in enumerate(meta["images"]):
         img = bpy.data.images.get(name)
-        if img is None or tuple(img.size) != atlas.image_size(i) or not img.is_float:
+        if img is None or tuple(img.size) != atlas.image_size(i) or img.is_float == atlas.is_byte(i):
             raise ImageError(f"Mesh '{mesh.name}': light-map image {name!r} is missing or was changed: bake again")
         pixels.append(image_pixels(img))
     k = meta["channels"] * (meta["order"] ** 2 + int(meta.get("suns", 0)))
-    return atlas.unpack(pixels)[:, :k], meta
+    return atlas.unpack(pixels, *decode_of(meta))[:, :k], meta
 
 
 def _remove_images(bpy, names):
@@ -275,48 +450,62 @@ def _remove_legacy(bpy, meta):
 
 
 def _stage(bpy, entry, uid, tmp_names):
-    """Make one object's atlas images under temporary names (appended to ``tmp_names`` as made); returns its
-    :class:`Atlas`."""
+    """Make one object's atlas images under temporary names (appended to ``tmp_names`` as made); returns (its
+    :class:`Split`, the 8-bit tiles' scale and offset)."""
     values = np.asarray(entry["values"], dtype=np.float32)
-    atlas = Atlas.plan(entry["resolution"], image_count(values.shape[1]))
-    names = image_names(entry["object"], atlas.image_count)
-    for j, px in enumerate(atlas.pack(values)):
-        w, h = atlas.image_size(j)
-        img = new_float_image(bpy, f"{_TMP_PREFIX}{j} {uid}", (w, h), px, half=True, file_name=names[j])
+    meta = entry["meta"]
+    atlas = Split.plan(entry["resolution"], image_count(values.shape[1]),
+                       byte_tiles(meta["order"], meta["channels"], values.shape[1]))
+    names = image_names(entry["object"], atlas.half.image_count, atlas.image_count - atlas.half.image_count)
+    pixels, scale, offset = atlas.pack(values)
+    for j, px in enumerate(pixels):
+        size, tmp = atlas.image_size(j), f"{_TMP_PREFIX}{j} {uid}"
+        img = new_byte_image(bpy, tmp, size, px, names[j]) if atlas.is_byte(j) else \
+            new_float_image(bpy, tmp, size, px, half=True, file_name=names[j])
         img[OWNER_KEY] = entry["object"]
         img[UID_KEY] = uid
         tmp_names.append(img.name)
-    return atlas
+    return atlas, scale, offset
+
+
+def _record(meta, atlas, names, uid, scale, offset):
+    """A light map's ``mesh["prt"]``: the bake's ``meta`` and where its tiles are (layout ``texel-atlas-v3``)."""
+    byte = atlas.byte or Atlas(atlas.resolution, 0)
+    return dict(meta, layout=LAYOUT, target=TARGET, resolution=atlas.resolution, images=names, count=atlas.tiles,
+                tiles=atlas.tiles, gutter=atlas.half.gutter, cols=atlas.half.cols, rows=atlas.half.rows,
+                byte_tiles=list(atlas.byte_tiles), byte_cols=byte.cols, byte_rows=byte.rows,
+                byte_scale=[float(x) for x in np.ravel(scale)], byte_offset=[float(x) for x in np.ravel(offset)],
+                dither=int(DITHER), uid=uid)
 
 
 def commit(bpy, entries, clear_vertex_store):
     """Write light maps, all or nothing. ``entries``: dicts with object (name), mesh (name), values (R * R, K),
-    resolution and meta (the bake's metadata). ``clear_vertex_store(mesh)`` removes a vertex bake's data.
-    Each bake gets a new id (``uid`` in the metadata, ``UID_KEY`` on its images); the images are named
-    "<object> PRT atlas" (Blender adds ".001" where another bake's image holds the name) and the metadata records
-    the names they got. Raises ImageError (nothing changed) when an image cannot be made."""
+    resolution and meta (the bake's metadata: order, channels...). ``clear_vertex_store(mesh)`` removes a vertex
+    bake's data. Each bake gets a new id (``uid`` in the metadata, ``UID_KEY`` on its images); the images are named
+    "<object> PRT atlas" and "<object> PRT atlas 8-bit" (Blender adds ".001" where another bake's image holds the
+    name) and the metadata records the names they got. Raises ImageError (nothing changed) when an image cannot be
+    made."""
     staged = []
     tmp = []
     try:
         for e in entries:
             start = len(tmp)
             uid = uuid.uuid4().hex
-            atlas = _stage(bpy, e, uid, tmp)
-            staged.append((e, uid, atlas, tmp[start:]))
+            atlas, scale, offset = _stage(bpy, e, uid, tmp)
+            staged.append((e, uid, atlas, tmp[start:], scale, offset))
     except Exception as ex:
         _remove_images(bpy, tmp)
         raise ImageError(f"Could not make the light-map images ({ex}): nothing was changed") from None
-    for e, uid, atlas, names in staged:
+    for e, uid, atlas, names, scale, offset in staged:
         mesh = bpy.data.meshes[e["mesh"]]
         _remove_legacy(bpy, read_meta(mesh))
         clear_vertex_store(mesh)
-        mesh[META_KEY] = dict(e["meta"], layout=LAYOUT, target=TARGET, resolution=atlas.resolution,
-                              images=names, count=atlas.tiles, tiles=atlas.tiles, gutter=atlas.gutter,
-                              cols=atlas.cols, rows=atlas.rows, uid=uid)
+        mesh[META_KEY] = _record(e["meta"], atlas, names, uid, scale, offset)
     collect(bpy)                                      # the replaced bakes' images no mesh names any more
-    for e, _uid, _atlas, names in staged:
+    for e, _uid, atlas, names, _s, _o in staged:
         final = []
-        for name, want in zip(names, image_names(e["object"], len(names))):
+        wanted = image_names(e["object"], atlas.half.image_count, atlas.image_count - atlas.half.image_count)
+        for name, want in zip(names, wanted):
             img = bpy.data.images[name]
             img.name = want
             final.append(img.name)

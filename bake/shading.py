@@ -500,8 +500,12 @@ def _image_values(meta, bilinear=False):
     ``bilinear`` four Closest lookups per tile at the texel centres around the UV, interpolated in the nodes as
     Cycles' Linear lookup interpolates (Eevee: its Linear lookups take mip levels and an anisotropic footprint, which
     blur a sharp sun edge at grazing angles and can reach past a tile's gutter; Closest ones take neither).
-    The nodes are named (``PRT tile <j>``, ``PRT tex <j>``...) and :func:`_fill_atlas` sets what depends on the
-    atlas's geometry and images, so a group of the same structure can be copied and filled for another object."""
+    The 8-bit tiles (``images.Split.byte_tiles``) are decoded after the lookup (:func:`_decoded`: the lookups
+    interpolate codes, and the decode is linear). The nodes are named (``PRT tile <j>``, ``PRT tex <j>``, ``PRT dec
+    <j>``...) and :func:`_fill_atlas` sets what depends on the atlas's geometry, images and 8-bit scales, so a group
+    of the same structure can be copied and filled for another object."""
+    byte = set(images.atlas_of(meta).byte_tiles)
+
     def values(group, count):
         frame = _framed(group, "Transfer", "Light-map atlas", (-800, 200))
         uv = group.nodes.new('ShaderNodeUVMap')
@@ -510,17 +514,31 @@ def _image_values(meta, bilinear=False):
         flat = []
         for j in range(count):
             rgb, alpha = (_tile_bilinear if bilinear else _tile_linear)(group, frame, grid, j)
+            if j in byte:
+                rgb, alpha = _decoded(group, frame, rgb, alpha, j)
             flat.extend(_four_values(group, frame, rgb, alpha, (-250, -300 * j)))
         return flat
     return values
+
+
+def _decoded(group, frame, rgb, alpha, j):
+    """An 8-bit tile's (RGB, alpha) sockets decoded: code / 255 (what the lookup returns) * scale + offset, per
+    channel (Vector Math and Math Multiply Add; the scale and offset set by :func:`_fill_atlas`)."""
+    vec = _node(group, 'ShaderNodeVectorMath', (-400, -300 * j), 'MULTIPLY_ADD', frame)
+    one = _node(group, 'ShaderNodeMath', (-400, -300 * j - 60), 'MULTIPLY_ADD', frame)
+    vec.name, one.name = f"PRT dec {j}", f"PRT dec {j} a"
+    group.links.new(rgb, vec.inputs[0])
+    group.links.new(alpha, one.inputs[0])
+    return vec.outputs[0], one.outputs[0]
 
 
 _CORNERS = ((0, 0), (1, 0), (0, 1), (1, 1))
 
 
 def _fill_atlas(group, meta, bilinear):
-    """Set a light-map group's UV map, clamp, tile offsets and scales, and images from ``meta``."""
+    """Set a light-map group's UV map, clamp, tile offsets and scales, images and 8-bit decodes from ``meta``."""
     atlas = images.atlas_of(meta)
+    _fill_decode(group, atlas, *images.decode_of(meta))
     R, N = atlas.resolution, group.nodes
     N["PRT UV"].uv_map = meta["uv_map"]
     N["Transfer"].label = f"Light-map atlas on UV map '{meta['uv_map']}'"
@@ -543,6 +561,15 @@ def _fill_atlas(group, meta, bilinear):
                 N[f"PRT tile {j} {dx}{dy}"].inputs[1].default_value = (dx / w, dy / h, 0.0)
             tex = N[f"PRT tex {j} {dx}{dy}"]
             tex.image, tex.label = image, f"{image.name} tile {j} +{dx}{dy}"
+
+
+def _fill_decode(group, atlas, scale, offset):
+    """Set each 8-bit tile's decode (:func:`_decoded`) to its ``scale`` and ``offset`` (B, 4) from the metadata."""
+    for b, j in enumerate(atlas.byte_tiles):
+        vec, one = group.nodes[f"PRT dec {j}"], group.nodes[f"PRT dec {j} a"]
+        vec.inputs[1].default_value = [float(x) for x in scale[b, :3]]
+        vec.inputs[2].default_value = [float(x) for x in offset[b, :3]]
+        one.inputs[1].default_value, one.inputs[2].default_value = float(scale[b, 3]), float(offset[b, 3])
 
 
 def _texel_grid(group, frame, uv):
@@ -642,9 +669,11 @@ def ensure_texel_group(obj, meta, eevee=False):
     order-8 light map's groups took seconds each."""
     order, channels, suns = int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
     name = texel_group_name(obj.name) + (" Eevee" if eevee else "")
+    atlas = images.atlas_of(meta)
     key = _texel_layout(obj.name, meta) + ":" + ",".join(meta["images"]) + ":" + meta["uv_map"] + ":" + \
-        repr(images.atlas_of(meta)) + (":bilinear" if eevee else "")
-    structure = f"{order}:{channels}:{suns}:{images.atlas_of(meta).tiles}:{'bilinear' if eevee else 'linear'}:2"
+        repr(atlas) + ":" + str(meta.get("uid", "")) + (":bilinear" if eevee else "")
+    structure = f"{order}:{channels}:{suns}:{atlas.tiles}:{'bilinear' if eevee else 'linear'}:3:" + \
+        ",".join(map(str, atlas.byte_tiles))
     group = bpy.data.node_groups.get(name)
     if group is not None and group.get(LAYOUT_KEY) == key:
         return group

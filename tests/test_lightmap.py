@@ -1,6 +1,7 @@
 """Light maps: texel samples from UV maps (rasterizer, dilation, Blender meshes), float image storage, texel bakes."""
 
 import math
+import os
 import unittest
 
 import numpy as np
@@ -503,17 +504,22 @@ class TexelStorageTest(TexelBakeCase):
         me = self.ground.data
         meta = self.images.read_meta(me)
         self.assertEqual((meta["target"], meta["resolution"], meta["uv_map"], meta["order"]), ('TEXELS', 16, "UVMap", 3))
-        self.assertEqual(meta["images"], ["Ground PRT atlas"])       # 3 tiles of 16 + 2 x 4 gutter texels, 2 x 2
-        self.assertEqual((meta["tiles"], meta["cols"], meta["rows"], meta["gutter"]), (3, 2, 2, 4))
-        self.assertEqual(tuple(b.data.images["Ground PRT atlas"].size), (48, 48))
+        # 3 tiles of 16 + 2 x 4 gutter texels: tile 0 (bands 0-1) half floats, tiles 1-2 (band 2) in 8 bits
+        self.assertEqual(meta["layout"], "texel-atlas-v3")
+        self.assertEqual(meta["images"], ["Ground PRT atlas", "Ground PRT atlas 8-bit"])
+        self.assertEqual((meta["tiles"], meta["cols"], meta["rows"], meta["gutter"]), (3, 1, 1, 4))
+        self.assertEqual((meta["byte_tiles"], meta["byte_cols"], meta["byte_rows"]), ([1, 2], 2, 1))
+        self.assertEqual(tuple(b.data.images["Ground PRT atlas"].size), (24, 24))
+        self.assertEqual(tuple(b.data.images["Ground PRT atlas 8-bit"].size), (48, 24))
         self.assertEqual(meta["texels"], 256)
         self.assertNotIn("prt_t0", me.attributes)
         values, _ = self.images.read_transfer(b, me)
         self.assertEqual(values.shape, (256, 9))
-        for name in meta["images"]:
+        for name, is_float, fmt in zip(meta["images"], (True, False), ('OPEN_EXR', 'PNG')):
             img = b.data.images[name]
             self.assertEqual(img.colorspace_settings.name, 'Non-Color')
-            self.assertTrue(img.is_float)
+            self.assertEqual(img.alpha_mode, 'CHANNEL_PACKED')
+            self.assertEqual((img.is_float, img.file_format), (is_float, fmt))
             self.assertIsNotNone(img.packed_file)
         # Signed values are kept: the sphere's shadow makes the y_1^-1 and y_1^1 transfer change sign across it.
         self.assertLess(values[:, 1].min(), -1e-3)
@@ -943,7 +949,7 @@ class TexelShadingTest(TexelBakeCase):
         mat = self.ground.material_slots[0].material
         group = mat.node_tree.nodes["PRT Transfer"].node_tree
         texs = [n for n in group.nodes if n.bl_idname == 'ShaderNodeTexImage']
-        self.assertEqual([t.image.name for t in texs], ["Ground PRT atlas"] * 3)     # 3 tiles of one image
+        self.assertEqual([t.image.name for t in texs], ["Ground PRT atlas"] + ["Ground PRT atlas 8-bit"] * 2)
         self.assertTrue(all(t.interpolation == 'Linear' for t in texs))
         # The shaded color at every texel centre is albedo * lighting (the grey 0.8 Diffuse color); Cycles' bake
         # samples spread over each texel, so where the shadow's edge crosses a texel the two differ a little.
@@ -957,6 +963,96 @@ class TexelShadingTest(TexelBakeCase):
         self.assertEqual(b.ops.prt.remove_shading(), {'FINISHED'})
         self.assertEqual(self.ground.material_slots[0].material, self.mat)
 
+
+
+class EightBitTilesTest(TexelBakeCase):
+    """Layout ``texel-atlas-v3``: bands 2 and up in an 8-bit PNG atlas with a scale and offset per tile and channel,
+    against the half-float layout ``texel-atlas-v2`` (every tile half floats) of the same values, written as the
+    previous code wrote it: packed bytes, lighting against Cycles, and v2 bakes still read and shaded."""
+    R = 48
+
+    def bake_values(self, obj, **kw):
+        """Bake ``obj`` and return the float32 values the image store was given (before any rounding)."""
+        got, real = [], self.images._stage
+
+        def stage(bpy, entry, uid, tmp):
+            got.append(np.array(entry["values"], dtype=np.float32))
+            return real(bpy, entry, uid, tmp)
+        with _patched(self.images, _stage=stage):
+            self.bake([obj], **kw)
+        return got[0]
+
+    def write_v2(self, obj, values):
+        """Replace ``obj``'s light map by a ``texel-atlas-v2`` bake of ``values``: one half-float ZIP EXR atlas of
+        every tile and the v2 metadata (no 8-bit fields), as the code before v3 wrote it."""
+        b, im = sup.bpy(), self.images
+        meta = im.read_meta(obj.data)
+        atlas = im.Atlas.plan(meta["resolution"], im.image_count(values.shape[1]))
+        uid, names = "v2" + obj.name, []
+        for j, px in enumerate(atlas.pack(values)):
+            img = im.new_float_image(b, f"{obj.name} PRT atlas v2 {j}", atlas.image_size(j), px, half=True)
+            img[im.OWNER_KEY], img[im.UID_KEY] = obj.name, uid
+            names.append(img.name)
+        old = {k: v for k, v in meta.items() if not k.startswith("byte_") and k != "dither"}
+        obj.data[im.META_KEY] = dict(old, layout="texel-atlas-v2", images=names, count=atlas.tiles,
+                                     tiles=atlas.tiles, gutter=atlas.gutter, cols=atlas.cols, rows=atlas.rows, uid=uid)
+        im.collect(b)                                  # the v3 images: no mesh names them now
+        return names
+
+    def packed_bytes(self, obj):
+        b = sup.bpy()
+        return sum(b.data.images[n].packed_file.size for n in self.images.read_meta(obj.data)["images"])
+
+    def test_footprint_and_lighting_against_cycles(self):
+        """An order-8 RGB interreflected light map (48 tiles: 3 half, 45 in 8 bits): its packed bytes against the
+        half-float atlas of the same values (measured 0.46 of them: 354 kB / 770 kB), and its lighting (sunset.exr
+        at order 8) against a Cycles bake within 0.05 percentage points of the half-float layout's (measured: both
+        1.647%, the two layouts' lighting 0.035% apart)."""
+        R = self.R
+        hdri = os.path.join(harness.DATA, "hdri", "sunset.exr")          # every band of the transfer is lit
+        self.assertEqual(sup.bpy().ops.prt.load_hdri(filepath=hdri, order=8), {'FINISHED'})
+        values = self.bake_values(self.ground, order=8, mode='INTERREFLECTED', bounces=2, samples=256)
+        meta = self.images.read_meta(self.ground.data)
+        self.assertEqual((meta["layout"], meta["channels"], meta["tiles"], len(meta["byte_tiles"])),
+                         ("texel-atlas-v3", 3, 48, 45))
+        size_v3, lit_v3 = self.packed_bytes(self.ground), self.texel_lighting(self.ground)
+        names = self.write_v2(self.ground, values)
+        size_v2, lit_v2 = self.packed_bytes(self.ground), self.texel_lighting(self.ground)
+        self.assertEqual(self.images.read_meta(self.ground.data)["images"], names)
+        back, _ = self.images.read_transfer(sup.bpy(), self.ground.data)       # v2 read: the values as half floats
+        np.testing.assert_array_equal(back, values.astype(np.float16).astype(np.float32))
+        ref = cycles_image_bake(self.ground, R, samples=128, passes={'DIRECT', 'INDIRECT'}, diffuse_bounces=2)
+        e3, e2, apart = sup.rel_rms(lit_v3, ref), sup.rel_rms(lit_v2, ref), sup.rel_rms(lit_v3, lit_v2)
+        print(f"\norder-8 RGB light map {R}x{R}: packed {size_v3 / 1e3:.0f} kB (8-bit tiles) vs {size_v2 / 1e3:.0f} kB "
+              f"(half floats), {size_v3 / size_v2:.2f}x; against Cycles {100 * e3:.3f}% vs {100 * e2:.3f}%, the two "
+              f"layouts' lighting {100 * apart:.4f}% apart")
+        self.assertLess(size_v3, 0.5 * size_v2)
+        self.assertGreater(apart, 0.0)                    # the 8-bit tiles are what was read
+        self.assertLess(apart, 0.002)
+        self.assertLess(e3, e2 + 0.0005)
+
+    def test_v2_and_v3_bakes_shaded_side_by_side(self):
+        """A v3 light map and a v2 one of the same structure (order, channels, tiles) set up together: each its
+        own group (decode nodes only in v3's, no copy of one filled for the other), both shaded in Cycles as the
+        CPU lights them."""
+        b = sup.bpy()
+        other = plane_with_uv("Other", size=4.0, location=(5, 0, 0))
+        other.data.materials.append(self.mat)
+        self.bake([self.ground], order=3, samples=64)
+        values = self.bake_values(other, order=3, samples=64)
+        self.write_v2(other, values)
+        lit = {o.name: self.texel_lighting(o) for o in (self.ground, other)}
+        sup.select_only([self.ground, other])
+        self.assertEqual(b.ops.prt.setup_shading(), {'FINISHED'})
+        for obj, decodes in ((self.ground, 4), (other, 0)):        # tiles 1, 2 in 8 bits: RGB and alpha each
+            with self.subTest(obj=obj.name):
+                for group in (obj.material_slots[0].material.node_tree.nodes[n].node_tree
+                              for n in ("PRT Transfer", "PRT Transfer Eevee")):
+                    self.assertEqual(sum(n.name.startswith("PRT dec") for n in group.nodes), decodes)
+                emit = cycles_emit_bake(obj, self.R)
+                rel = np.abs(emit - 0.8 * np.maximum(lit[obj.name], 0)) / np.maximum(0.8 * lit[obj.name], 1e-3)
+                self.assertLess(float(np.median(rel)), 2e-3)
+                self.assertLess(float(rel.max()), 0.06)
 
 
 def load_spot(name="Spot"):

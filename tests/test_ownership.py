@@ -134,7 +134,9 @@ class TestLightMapOwnership(OwnershipCase):
         np.testing.assert_array_equal(self.light_map(self.ground), original)
         self.assertEqual(self.light_map(new).shape[0], 64)
         self.bake_map([self.ground])                                       # re-baking the renamed one leaks nothing
-        self.assertEqual(len(self.prt_images()), 2, self.prt_images())
+        named = [n for ob in (self.ground, new) for n in self.images.read_meta(ob.data)["images"]]
+        self.assertEqual(len(named), 4)                     # each bake: its half-float atlas and its 8-bit one
+        self.assertEqual(self.prt_images(), sorted(named))
 
     def test_long_names_do_not_leak(self):
         """Names past Blender's 63 bytes are cut: the stored names are the ones the images got, so re-bakes leak no
@@ -144,7 +146,9 @@ class TestLightMapOwnership(OwnershipCase):
         for _ in range(3):
             self.bake_map([self.ground])
             self.light_map(self.ground)
-        self.assertEqual(len(self.prt_images()), 1, self.prt_images())
+        named = self.images.read_meta(self.ground.data)["images"]
+        self.assertEqual(len(named), 2)                     # the half-float atlas and the 8-bit one
+        self.assertEqual(self.prt_images(), sorted(named))
 
     def test_clear_and_vertex_bake_remove_the_lighting_image(self):
         """Clear (and a vertex bake replacing the light map) leave no Apply Lighting image with its fake user."""
