@@ -13,6 +13,9 @@ Conventions
 - Position and shading normal of a sample are the barycentric interpolation of the evaluated mesh's world-space
   corner positions and **corner normals** (what the render uses: smooth, flat, sharp edges and custom normals alike).
 - Overlapping UVs (a texel centre strictly inside two triangles) are counted: such texels take one surface point.
+- A light map covers the 0-1 UV square only: a UV map with more than ``OUTSIDE_REFUSED`` of its surface past it
+  (UDIM tiles, a map spanning 0-2) is refused (:func:`outside_unit_square`; Target Auto then bakes the object to
+  vertices); a few triangles reaching past an edge (a scanned model's island) bake with a warning.
 - Texels outside every island are filled by :func:`dilate` (a margin around each island, so mip maps and bilinear
   lookups never read empty texels); texels whose rays see back faces (they start inside other geometry) are marked
   invalid by the bake and filled from valid neighbours the same way.
@@ -30,6 +33,8 @@ DEFAULT_MARGIN = 8            # texels of dilation around every island
 BILINEAR_REACH = 1.0          # texels within this distance (L-infinity, texels) of a triangle get clamped samples
 CHUNK_CANDIDATES = 1 << 21    # candidate (triangle, texel) pairs processed at once (memory bound)
 _STRICT = 1e-6                # barycentric margin of "strictly inside" (overlap counting; shared edges are not overlaps)
+UV_TOLERANCE = 1e-4           # UVs this far past 0-1 still count as inside (unwrap rounding)
+OUTSIDE_REFUSED = 0.01        # past this share of the surface outside 0-1, a light map is refused (else a warning)
 
 
 class TexelError(BakeError):
@@ -203,6 +208,14 @@ def uv_problems(uv, area3d=None):
     if area3d is not None:
         zero &= np.asarray(area3d) > 0
     return bad, zero
+
+
+def outside_unit_square(uv, area3d=None, tolerance=UV_TOLERANCE):
+    """Which UV triangles (T, 3, 2) reach past the 0-1 square by more than ``tolerance`` (a light map covers only
+    that square: outside it texels would be clamped to its edge); with ``area3d``, only faces with a surface."""
+    uv = np.asarray(uv, dtype=np.float64)
+    out = ((uv < -tolerance) | (uv > 1 + tolerance)).any(axis=(1, 2))
+    return out & (np.asarray(area3d) > 0) if area3d is not None else out
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -411,6 +424,11 @@ def _checked_uv(obj, depsgraph, uv_map=""):
     if zero.any():
         raise TexelError(f"{where}: {int(zero.sum())} triangles have zero area in the UV map, so their surface gets "
                          "no texels: unwrap the mesh again (Edit Mode > UV > Unwrap or Smart UV Project)")
+    outside = outside_unit_square(uv[loops], area3d)
+    if area3d[outside].sum() > OUTSIDE_REFUSED * max(area3d.sum(), 1e-30):
+        raise TexelError(f"{where}: {int(outside.sum())} triangles lie outside the 0-1 UV square (UDIM tiles, or a "
+                         "map spanning more than one tile), where a light map has no texels: give it a UV map "
+                         "within 0-1 (UV > Lightmap Pack) or bake it to vertices")
     return uv_name, cn, uv, loops, verts, A, tri_p, area3d, where
 
 
@@ -448,6 +466,10 @@ def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):
                         "non-overlapping UV map (UV > Lightmap Pack)")
     if not len(raster):
         warnings.append(f"{where}: the UV map covers no texel at resolution {R}: raise the resolution")
+    outside = int(np.count_nonzero(outside_unit_square(uv[loops], area3d)))
+    if outside:
+        warnings.append(f"{where}: {outside} triangles reach past the 0-1 UV square: their light there is the "
+                        "light map's edge texels (keep islands within 0-1: UV > Pack Islands)")
     out = TexelSamples(obj.name, obj.data.name, R, uv_name, raster, positions, nrm, ok, verts[tri, 0], warnings)
     out.tri_vertices, out.tri_uv = verts.astype(np.int64), uv[loops]
     out.texel_size = texel_sizes(uv[loops[tri]], area3d[tri], R)

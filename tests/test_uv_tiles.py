@@ -1,0 +1,106 @@
+"""Light maps and UV maps that leave the 0-1 square (#30 item 6): a UDIM-style tile or a map spanning 0-2 is refused
+for Target Texels (naming the object and the fix, the earlier light map kept as it was) and baked to vertices with
+the reason under Target Auto; a few triangles past an edge (Spot's UV map reaches u = -0.05) bake with a warning;
+the pure check's tolerance."""
+
+import unittest
+
+import numpy as np
+
+import harness
+import test_bake_support as sup
+import test_robustness_support as R
+from test_lightmap import plane_with_uv
+from test_shading import constant_world
+
+
+def shift_uvs(ob, scale=1.0, offset=(0.0, 0.0)):
+    uv = ob.data.uv_layers.active.data
+    co = np.empty(2 * len(uv), np.float32)
+    uv.foreach_get("uv", co)
+    co = co.reshape(-1, 2) * scale + np.asarray(offset, np.float32)
+    uv.foreach_set("uv", co.ravel())
+    ob.data.update()
+
+
+class UnitSquareCheck(unittest.TestCase):
+    def test_tolerance(self):
+        harness.ensure_addon()
+        texels = harness.addon_module("bake.texels")
+        tri = np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]],
+                        [[0.0, 0.0], [1.0 + 5e-5, 0.0], [1.0, 1.0]],      # unwrap rounding: inside
+                        [[0.5, 0.5], [1.2, 0.5], [0.5, 0.9]],             # past the right edge
+                        [[1.1, 0.1], [1.9, 0.1], [1.5, 0.9]],             # the next UDIM tile
+                        [[-0.01, 0.2], [0.3, 0.2], [0.2, 0.4]]])
+        np.testing.assert_array_equal(texels.outside_unit_square(tri), [False, False, True, True, True])
+        np.testing.assert_array_equal(texels.outside_unit_square(tri, area3d=[1, 1, 0, 1, 1]),
+                                      [False, False, False, True, True])
+
+
+class UvTilesBake(unittest.TestCase):
+    def setUp(self):
+        harness.ensure_addon()
+        self.b = sup.bpy()
+        self.scene = harness.reset()
+        constant_world(self.b, self.scene, 0.5)
+        self.assertEqual(self.b.ops.prt.world_to_sh(order=3, auto_order=False, split_sun=False), {'FINISHED'})
+        self.plane = plane_with_uv("Floor", size=2.0)
+        self.plane.data.materials.append(sup.diffuse_material("floor"))
+        self.images = harness.addon_module("bake.images")
+
+    def bake(self, target, **kw):
+        sup.select_only([self.plane])
+        out = []
+        try:
+            with R.captured_output(out):
+                result = self.b.ops.prt.bake_transfer(mode='SHADOWED', order=2, samples=16, target=target,
+                                                      resolution=16, **kw)
+        except RuntimeError as ex:                   # the operator's error report
+            return {'CANCELLED'}, str(ex)
+        return result, out[0]
+
+    def test_texels_refused_and_the_earlier_light_map_kept(self):
+        self.assertEqual(self.bake('TEXELS')[0], {'FINISHED'})
+        before = dict(self.images.read_meta(self.plane.data))
+        pixels = [self.images.image_pixels(self.b.data.images[n]).copy() for n in before["images"]]
+        for name, scale, offset in (("spanning 0-2", 2.0, (0.0, 0.0)), ("UDIM tile 1002", 1.0, (1.0, 0.0))):
+            with self.subTest(name):
+                shift_uvs(self.plane, scale, offset)
+                try:
+                    result, text = self.bake('TEXELS')
+                finally:
+                    shift_uvs(self.plane, 1.0 / scale, (-offset[0] / scale, -offset[1] / scale))
+                self.assertEqual(result, {'CANCELLED'})
+                self.assertIn("'Floor' (UV map 'UVMap'): 2 triangles lie outside the 0-1 UV square", text)
+                self.assertIn("bake it to vertices", text)
+                self.assertEqual(dict(self.images.read_meta(self.plane.data)), before)
+                for n, px in zip(before["images"], pixels):
+                    np.testing.assert_array_equal(self.images.image_pixels(self.b.data.images[n]), px)
+
+    def test_a_few_triangles_past_an_edge_bake_with_a_warning(self):
+        self.b.data.objects.remove(self.plane)
+        self.b.ops.mesh.primitive_grid_add(x_subdivisions=21, y_subdivisions=21, size=2.0)   # 400 quads
+        self.plane = self.b.context.active_object
+        self.plane.name = "Floor"
+        self.plane.data.materials.append(sup.diffuse_material("floor"))
+        uv = self.plane.data.uv_layers.active.data
+        corner = min(range(len(uv)), key=lambda i: uv[i].uv[0] + uv[i].uv[1])
+        uv[corner].uv = (-0.05, 0.0)                 # one quad's corner past the edge: 0.25% of the surface
+        result, text = self.bake('TEXELS')
+        self.assertEqual(result, {'FINISHED'})
+        self.assertIn("'Floor' (UV map 'UVMap'): ", text)
+        self.assertIn("triangles reach past the 0-1 UV square", text)
+        self.assertIsNotNone(self.images.read_meta(self.plane.data))
+
+    def test_auto_bakes_vertices_with_the_reason(self):
+        shift_uvs(self.plane, 2.0)
+        sup.select_only([self.plane])
+        result, text = self.bake('AUTO', texel_density=0.0)
+        self.assertEqual(result, {'FINISHED'})
+        self.assertIsNone(self.images.read_meta(self.plane.data))
+        self.assertIsNotNone(harness.addon_module("bake.storage").read_meta(self.plane.data))
+        self.assertIn("outside the 0-1 UV square", text)
+
+
+if __name__ == "__main__":
+    unittest.main()
