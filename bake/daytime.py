@@ -62,12 +62,14 @@ def keyframe(frame, coeffs, interpolation='LINEAR', sun_fluxes=None):
     if sun_fluxes is not None:
         nodes.set_sun_values(group, sun_fluxes)
     count = 0
+    driven = nodes.driven_paths(group)
     for prefix in ("L", "Sun"):
         i = 0
         while (node := group.nodes.get(f"{prefix}{i}")) is not None:
             for c in range(3):
-                node.inputs[c].keyframe_insert("default_value", frame=frame)
-                count += 1
+                if f'nodes["{node.name}"].inputs[{c}].default_value' not in driven:     # lamps drive their own
+                    node.inputs[c].keyframe_insert("default_value", frame=frame)
+                    count += 1
             i += 1
     for fc in fcurves(group):
         if _PATH.match(fc.data_path) or _SUN_PATH.match(fc.data_path):

@@ -3,8 +3,8 @@
 
 A Sun lamp that Cycles would count for diffuse light (rendered: not hidden from render, its collection enabled;
 Diffuse ray visibility on) joins the split suns after the world's (``lighting.all_suns``): its direction is the
-lamp's +Z axis in world space (it shines along -Z), its RGB flux Color x Strength (Cycles' Strength of a Sun lamp is
-its irradiance, W/m^2), its disc the lamp's Angle (angular radius Angle / 2, uniform: Cycles' sun lamp has no limb
+lamp's +Z axis in world space (it shines along -Z), its RGB flux Color x Strength (x 2^Exposure; Cycles' Strength of a Sun
+lamp is its irradiance, W/m^2), its disc the lamp's Angle (angular radius Angle / 2, uniform: Cycles' sun lamp has no limb
 darkening). So the bake casts its shadow rays over the disc (penumbra as Cycles renders it) on vertices and texels;
 the flux is read live (the shared lighting group's ``Sun<s>`` outputs, pushed by ``bake.live`` when a lamp changes;
 Apply Lighting reads the lamps), so Strength and Color (keyed or not) relight with no re-bake, while a turned
@@ -101,6 +101,15 @@ def local_lamps(scene, view_layer=None):
     return out
 
 
+def lights(scene, view_layer=None):
+    """The light datablocks of the baked lamps in column order: the Sun lamps (:func:`sun_lamps`), then the local
+    lamps (:func:`local_lamps`); the lighting group's ``Sun<s>`` values after the world's suns follow them."""
+    view_layer = view_layer or scene.view_layers[0]
+    names = [n for n, _d, _f, _disc in sun_lamps(scene, view_layer)] + [lamp.name for lamp in
+                                                                         local_lamps(scene, view_layer)]
+    return [view_layer.objects[n].data for n in names]
+
+
 def local_fluxes(scene, view_layer=None):
     """(lamps, 3) RGB Color x Power of :func:`local_lamps`."""
     return np.array([lamp.flux for lamp in local_lamps(scene, view_layer)]).reshape(-1, 3)
@@ -119,7 +128,7 @@ def sun_lamps(scene, view_layer=None):
     for ob in sorted(view_layer.objects, key=lambda o: o.name):
         if not _takes_part(ob, enabled) or ob.data.type != SUN_TYPE:
             continue
-        flux = np.asarray(ob.data.color, dtype=np.float64)[:3] * float(ob.data.energy)
+        flux = _flux(ob.data)
         if not np.all(np.isfinite(flux)) or not np.any(flux > 0):
             continue
         m = np.array(ob.matrix_world, dtype=np.float64)[:3, :3]

@@ -234,7 +234,8 @@ def _flat_discs(suns):
 
 
 def refresh(scene):
-    """Push the scene's current lighting into the shared node group (creating it when missing). A non-finite
+    """Push the scene's current lighting into the shared node group (creating it when missing), the lamps'
+    ``Sun<s>`` values as drivers on their Power and Color (``nodes.drive_sun_values``). A non-finite
     Strength or Environment Rotation raises WorldError and leaves the group as it was."""
     coeffs = scene_lighting(scene)
     if coeffs is None:
@@ -244,6 +245,7 @@ def refresh(scene):
     fluxes = all_fluxes(scene)
     if len(fluxes) or group.nodes.get("Sun0") is not None:
         nodes.set_sun_values(group, fluxes)
+        nodes.drive_sun_values(group, len(scene_suns(scene)), lamps.lights(scene))
     return group
 
 

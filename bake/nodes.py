@@ -191,6 +191,51 @@ def set_sun_values(group, fluxes):
         s += 1
 
 
+def _sun_path(s, c):
+    return f'nodes["Sun{s}"].inputs[{c}].default_value'
+
+
+def _lamp_drivers(group):
+    """{(slot, channel): the light datablock name} of the lamp drivers on the group's ``Sun<s>`` values."""
+    out = {}
+    for fc in (group.animation_data.drivers if group.animation_data else ()):
+        v = fc.driver.variables.get("e")
+        if fc.data_path.startswith('nodes["Sun') and v is not None and v.targets[0].id is not None:
+            out[(fc.data_path, fc.array_index)] = v.targets[0].id.name
+    return out
+
+
+def driven_paths(group):
+    """The data paths of the group's driven values (the lamps' ``Sun<s>``: never keyed)."""
+    return {fc.data_path for fc in group.animation_data.drivers} if group.animation_data else set()
+
+
+def drive_sun_values(group, first, lights):
+    """Drive ``Sun<first + j>`` by the light datablock ``lights[j]``: each channel = Power (Strength) x Color
+    (x 2^Exposure where Blender has it), a driver per channel, so the materials follow a lamp in every frame of a
+    render and in the viewport with no handler (a keyed lamp included). Slots no lamp drives lose their drivers;
+    nothing changes when the drivers are already those (a depsgraph handler calls this on every update)."""
+    want = {(_sun_path(first + j, c), 0): light.name for j, light in enumerate(lights) for c in range(3)}
+    if _lamp_drivers(group) == want:
+        return False
+    for (path, _i) in _lamp_drivers(group):
+        group.driver_remove(path)
+    ensure_sun_outputs(group, first + len(lights))
+    for j, light in enumerate(lights):
+        exposure = hasattr(light, "exposure")
+        for c in range(3):
+            d = group.driver_add(_sun_path(first + j, c)).driver
+            d.type = 'SCRIPTED'
+            d.expression = "e * c * pow(2, x)" if exposure else "e * c"
+            for name, path in (("e", "energy"), ("c", f"color[{c}]")) + ((("x", "exposure"),) if exposure else ()):
+                v = d.variables.new()
+                v.name, v.type = name, 'SINGLE_PROP'
+                v.targets[0].id_type = 'LIGHT'
+                v.targets[0].id = light
+                v.targets[0].data_path = path
+    return True
+
+
 # The prefiltered environment groups of glossy materials (``bake.envmap``) follow the lighting's rotation and strength.
 ENV_ROTATION_NODE = "PRT Environment Rotation"
 ENV_STRENGTH_NODE = "PRT Environment Strength"

@@ -266,6 +266,37 @@ class TestLocalLamps(LampCase):
         b.context.view_layer.update()
         self.assertEqual(status.object_state(self.scene, self.ground)[1], 'ERROR')
 
+    def test_keyed_lamp_drives_the_material_in_every_frame(self):
+        """A practical lamp keyed to come on (Power 0 -> 400 W, its Color keyed too): the lighting group's value
+        follows the lamp in every frame through drivers (no handler, no frame's lag); daytime keys leave it alone."""
+        b = sup.bpy()
+        ob = local_lamp('POINT', **LOCAL_CASES[1][3])
+        light = ob.data
+        light.energy, light.color = 0.0, (1.0, 0.8, 0.6)
+        light.keyframe_insert("energy", frame=1)
+        light.keyframe_insert("color", frame=1)
+        light.energy, light.color = 400.0, (1.0, 0.5, 0.2)
+        light.keyframe_insert("energy", frame=21)
+        light.keyframe_insert("color", frame=21)
+        self.scene.frame_set(1)
+        self.bake()
+        self.assertEqual(len(self.T.read_meta(self.ground.data)["lamps"]), 1)      # baked though dark at bake time
+        sup.select_only([self.ground])
+        self.assertEqual(b.ops.prt.setup_shading(glossy=False), {'FINISHED'})
+        group = b.data.node_groups["PRT Lighting"]
+        daytime = harness.addon_module("bake.daytime")
+        daytime.keyframe(1, harness.addon_module("bake.lighting").scene_lighting(self.scene))
+        for frame in (1, 8, 15, 21):
+            self.scene.frame_set(frame)
+            want = [light.energy * light.color[c] for c in range(3)]
+            got = [group.nodes["Sun0"].inputs[c].default_value for c in range(3)]
+            np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6, err_msg=f"frame {frame}")
+        self.assertGreater(want[0], 399.0)
+        drivers = group.animation_data.drivers
+        self.assertEqual(len(drivers), 3)
+        self.assertTrue(all(fc.driver.is_simple_expression and fc.driver.is_valid for fc in drivers),
+                        "no Python runs: the file relights with Auto Run Python Scripts off")
+
     def test_interreflected_vertices_against_cycles(self):
         """Bounced lamp light (the box subdivided): within 4% of Cycles (measured 2.1-2.4%; with the plain 8-vertex
         box 6.5%: a bounce interpolates the occluder's lamp light over its vertices)."""

@@ -59,16 +59,22 @@ class TestStaticCode(unittest.TestCase):
         self.assertEqual(bad, [])
 
     def test_no_drivers_or_script_expressions(self):
-        """The add-on animates with keyframes only: it creates no driver, so no Python expression runs."""
+        """The add-on animates with keyframes, and drives the lamps' values in the lighting group with Blender's
+        *simple* expressions only (``nodes.drive_sun_values``: "e * c" products, evaluated without Python, so they
+        run with Auto Run Python Scripts off; ``test_lamps`` checks every driver is simple): no other driver, and
+        no Python expression runs."""
         pattern = re.compile(r"driver_add|\.drivers\b|\.expression\b|use_autoexec|register_module\(|"
                              r"\bsubprocess\b|os\.system|urllib|import socket|import requests|http\.client")
+        drivers = re.compile(r"driver_add|\.drivers\b|\.expression\b")
         hits = []
         for path in shipped_sources():
+            rel = os.path.relpath(path, harness.ROOT)
             with open(path, encoding="utf-8") as f:
                 for i, line in enumerate(f, 1):
                     code = line.split("#", 1)[0]
-                    if pattern.search(code):
-                        hits.append(f"{os.path.relpath(path, harness.ROOT)}:{i}: {line.strip()}")
+                    m = pattern.search(code)
+                    if m and not (rel == os.path.join("bake", "nodes.py") and drivers.match(m.group(0))):
+                        hits.append(f"{rel}:{i}: {line.strip()}")
         self.assertEqual(hits, [])
 
     def test_file_writes_are_only_temporary_renders(self):
