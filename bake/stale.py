@@ -7,7 +7,8 @@ After each bake :func:`record` stores on every baked object ``object["prt_baked_
 of its own evaluated vertex positions (deforming modifiers, shape keys, armatures), a signature of the occluders
 (every visible mesh's name, world matrix and evaluated positions, and every mesh instance of the depsgraph:
 collection, particle and geometry-nodes instances) and the scene's lighting hash (it matters for bakes with split
-suns, whose directions are baked in); the metadata holds the baked Point, Spot and Area lamps' keys. :func:`stale_reasons` compares them with the scene now. Records of version 1
+suns, whose directions are baked in) and, for a light map, a hash of its UV map's evaluated coordinates; the
+metadata holds the baked Point, Spot and Area lamps' keys. :func:`stale_reasons` compares them with the scene now. Records of version 1
 (before positions and instances were recorded) are checked for the object's matrix only.
 """
 
@@ -15,7 +16,7 @@ import hashlib
 
 import numpy as np
 
-from . import lamps, lighting, schema
+from . import images, lamps, lighting, schema
 from . import mesh as meshdata
 
 KEY = "prt_baked_with"
@@ -85,13 +86,34 @@ def occluder_signature(view_layer, depsgraph=None):
     return h.hexdigest()
 
 
+def uv_hash(ob, depsgraph, uv_name):
+    """A hash of the evaluated UV coordinates of mesh object ``ob``'s UV map ``uv_name`` (rounded to 1e-6; its
+    name does not count), or "" when the evaluated mesh has no such UV map."""
+    layer = ob.evaluated_get(depsgraph).data.uv_layers.get(uv_name)
+    if layer is None:
+        return ""
+    uv = np.empty(2 * len(layer.data), dtype=np.float32)
+    layer.data.foreach_get("uv", uv)
+    return hashlib.sha1(b"u1" + np.round(uv, 6).tobytes()).hexdigest()
+
+
+def _light_map_uv(ob):
+    """The UV map name of a light-mapped object's bake, or None."""
+    meta = images.read_meta(ob.data) if ob.type == 'MESH' else None
+    return None if meta is None else str(meta.get("uv_map", ""))
+
+
 def record(scene, view_layer, objects):
     """Store what the bake of ``objects`` depended on (see the module doc) on each of them."""
     depsgraph = _depsgraph(view_layer)
     occluders = occluder_signature(view_layer, depsgraph)
     for ob in objects:
-        ob[KEY] = dict(version=VERSION, matrix=_matrix(ob).tolist(), shape=shape_hash(ob, depsgraph),
-                       occluders=occluders, lighting_hash=scene.prt.lighting_hash)
+        rec = dict(version=VERSION, matrix=_matrix(ob).tolist(), shape=shape_hash(ob, depsgraph),
+                   occluders=occluders, lighting_hash=scene.prt.lighting_hash)
+        uv_name = _light_map_uv(ob)
+        if uv_name:
+            rec["uv"] = uv_hash(ob, depsgraph, uv_name)
+        ob[KEY] = rec
 
 
 def clear(ob):
@@ -138,6 +160,11 @@ def stale_reasons(scene, ob, meta, occluders=None, view_layer=None):
         reasons.append("its split suns changed")
     elif _suns_moved(scene, meta):
         reasons.append("its split suns or Sun lamps changed")
+    uv_name = _light_map_uv(ob) if "uv" in rec else None
+    if uv_name:
+        now = uv_hash(ob, _depsgraph(view_layer), uv_name)
+        if now != rec["uv"]:
+            reasons.append(f"its UV map {uv_name!r} was {'removed or renamed' if not now else 'edited'}")
     if _lamps_changed(scene, meta):
         reasons.append("its Point, Spot or Area lamps moved, changed, came or went")
     return reasons

@@ -1,7 +1,7 @@
 """Light maps and UV maps that leave the 0-1 square (#30 item 6): a UDIM-style tile or a map spanning 0-2 is refused
 for Target Texels (naming the object and the fix, the earlier light map kept as it was) and baked to vertices with
 the reason under Target Auto; a few triangles past an edge (Spot's UV map reaches u = -0.05) bake with a warning;
-the pure check's tolerance."""
+the pure check's tolerance; a light map whose UV map was edited or removed is out of date."""
 
 import unittest
 
@@ -91,6 +91,25 @@ class UvTilesBake(unittest.TestCase):
         self.assertIn("'Floor' (UV map 'UVMap'): ", text)
         self.assertIn("triangles reach past the 0-1 UV square", text)
         self.assertIsNotNone(self.images.read_meta(self.plane.data))
+
+    def test_edited_or_removed_uv_map_is_out_of_date(self):
+        """#30 item 8: a light map baked over a UV map no longer matches it once the UVs are edited or the map is
+        removed or renamed; a rename of the object changes nothing."""
+        status = harness.addon_module("bake.status")
+        self.assertEqual(self.bake('TEXELS')[0], {'FINISHED'})
+        self.assertEqual(status.object_state(self.scene, self.plane)[1], 'CHECKMARK')
+        self.plane.name = "Renamed floor"
+        self.assertEqual(status.object_state(self.scene, self.plane)[1], 'CHECKMARK')
+        shift_uvs(self.plane, 0.9, (0.05, 0.05))
+        text, icon = status.object_state(self.scene, self.plane)
+        self.assertEqual(icon, 'ERROR')
+        self.assertIn("its UV map 'UVMap' was edited", text)
+        shift_uvs(self.plane, 1 / 0.9, (-0.05 / 0.9, -0.05 / 0.9))
+        self.assertEqual(status.object_state(self.scene, self.plane)[1], 'CHECKMARK')
+        self.plane.data.uv_layers.active.name = "Other"
+        text, icon = status.object_state(self.scene, self.plane)
+        self.assertEqual(icon, 'ERROR')
+        self.assertIn("its UV map 'UVMap' was removed or renamed", text)
 
     def test_auto_bakes_vertices_with_the_reason(self):
         shift_uvs(self.plane, 2.0)
