@@ -31,6 +31,7 @@ from . import materials, visibility
 ATTR = "prt_albedo"
 COPY_NAME = "prt_albedo_copy"
 CACHE_SIZE = 64
+HUGE_RADIANCE = 1e30          # past this an emitted radiance is an infinite Strength that Blender stored as FLT_MAX
 _CACHE = {}
 
 
@@ -66,7 +67,7 @@ def measure(geo, depsgraph):
             continue
         rows = slice(geo.triangle_offset[oi], geo.triangle_offset[oi + 1])
         geo.corner_albedo[rows] = values[0]
-        if values[1] is not None and np.any(values[1] > 0):
+        if values[1] is not None and np.any(values[1] != 0):        # negative light too, as Cycles
             if geo.corner_emission is None:
                 geo.corner_emission = np.zeros_like(geo.corner_albedo)
             geo.corner_emission[rows] = values[1]
@@ -85,10 +86,15 @@ def corner_albedo(ob, depsgraph, report):
         emits = any(materials.may_emit(m) for m in materials.slot_materials(ob) if m is not None)
         report.warnings.append(problem + ("; it emits no light in the bake" if emits else ""))
         return None
+    infinite = sorted(m.name for m in materials.slot_materials(ob_eval) if m is not None and
+                      materials.infinite_emission(m))
+    if infinite:
+        report.warnings.append(f"'{ob.name}': material {', '.join(map(repr, infinite))} has a NaN or infinite "
+                               "emission Strength: it adds no light, as in Cycles (give it a finite Strength)")
     key = _key(ob_eval)
     if key in _CACHE:
         report.cached.append(ob.name)
-        return _CACHE[key]
+        return _emitted(ob.name, _CACHE[key], report)
     t0 = time.perf_counter()
     values = _bake(ob_eval, depsgraph.scene,
                    any(materials.may_emit(m) for m in materials.slot_materials(ob_eval) if m is not None))
@@ -97,7 +103,22 @@ def corner_albedo(ob, depsgraph, report):
     if len(_CACHE) >= CACHE_SIZE:
         _CACHE.pop(next(iter(_CACHE)))
     _CACHE[key] = values
-    return values
+    return _emitted(ob.name, values, report)
+
+
+def _emitted(name, values, report):
+    """(albedo, emission) with the emitted radiance that is NaN or infinite (Blender stores an infinite Strength as
+    the largest float32) set to 0, as Cycles renders it, said in the report's warnings. A negative Strength is
+    kept: Cycles renders it as negative light."""
+    albedo, emission = values
+    if emission is None:
+        return values
+    bad = ~np.isfinite(emission) | (np.abs(emission) > HUGE_RADIANCE)
+    if bad.any():
+        n = int(np.count_nonzero(bad.any(axis=2)))
+        report.warnings.append(f"'{name}': {n:,} triangle corners emit a NaN or infinite radiance (check the "
+                               "emission Strength and Color): left out of the bounced light, as Cycles shows none")
+    return albedo, np.where(bad, 0.0, emission)
 
 
 def clear_cache():
@@ -220,7 +241,7 @@ def _bake(ob_eval, scene, emits):
         if not emits:
             return albedo, None
         emission = _corner_bake(tmp, 'EMIT', ob_eval.name)
-        return albedo, np.maximum(np.nan_to_num(emission[corners].reshape(-1, 3, 3), posinf=0.0, neginf=0.0), 0.0)
+        return albedo, emission[corners].reshape(-1, 3, 3).astype(np.float64)      # checked by _emitted
     finally:
         _restore_state(scene, state)
         bpy.data.objects.remove(tmp, do_unlink=True)

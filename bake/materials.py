@@ -134,6 +134,9 @@ def trees(tree):
     return out
 
 
+HUGE_STRENGTH = 1e30        # an emission Strength past this is an infinite one (stored as the largest float32)
+
+
 def _live(socket):
     """True when an input socket is linked or holds a nonzero value (a color: any nonzero channel)."""
     if socket is None:
@@ -176,6 +179,18 @@ def may_emit(mat):
                 return True
             if n.bl_idname == 'ShaderNodeBsdfPrincipled' and _live(n.inputs.get("Emission Strength")) and \
                     _live(n.inputs.get("Emission Color") or n.inputs.get("Emission")):
+                return True
+    return False
+
+
+def infinite_emission(mat):
+    """True when an unmuted emission of the material has a NaN or infinite Strength (Blender stores an infinite one
+    as the largest float32): Cycles shows no light from it."""
+    for tree in trees(node_tree(mat)):
+        for n in tree.nodes:
+            name = {'ShaderNodeEmission': "Strength", 'ShaderNodeBsdfPrincipled': "Emission Strength"}.get(n.bl_idname)
+            sock = n.inputs.get(name) if name and not n.mute else None
+            if sock is not None and not sock.is_linked and not abs(float(sock.default_value)) < HUGE_STRENGTH:
                 return True
     return False
 

@@ -133,7 +133,7 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
                                  default=schema.DEFAULT_RESOLUTION, min=1, soft_min=16, soft_max=4096,
                                  options=_STATIC)
     bake_texel_density: FloatProperty(name="Texels per Metre", description=schema.DENSITY_DESCRIPTION,
-                                      default=schema.DEFAULT_TEXEL_DENSITY, min=0.0, soft_max=256.0, options=_STATIC)
+                                      default=schema.DEFAULT_TEXEL_DENSITY, soft_min=0.0, soft_max=256.0, options=_STATIC)
     bake_uv_map: StringProperty(name="UV Map", description=schema.UV_MAP_DESCRIPTION, default="", options=_STATIC)
 
 

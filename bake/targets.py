@@ -93,6 +93,7 @@ def bake_steps(context, objects, settings, target='AUTO', resolution=512, uv_map
     """A bake of ``objects`` to ``target`` ('VERTICES', 'TEXELS' or 'AUTO': per object by :func:`choose`, the
     reasons first among the result's warnings); a step generator like ``transfer.bake_steps``."""
     objects = list(objects)
+    density = texels.check_density(density)
     why = []
     if target == 'TEXELS':
         names = [ob.name for ob in objects]

@@ -41,6 +41,15 @@ class TexelError(BakeError):
     """Texels that cannot be made, with a message saying what to do. Nothing was changed."""
 
 
+def check_density(density):
+    """``density`` (texels per metre; 0: use the resolution) as a float, or TexelError for a negative or
+    non-finite one."""
+    d = float(density)
+    if not (np.isfinite(d) and d >= 0):
+        raise TexelError(f"Texels per Metre must be a number of 0 or more (0: use the Resolution), not {d:g}")
+    return d
+
+
 def check_resolution(resolution):
     """The resolution as an int, or TexelError when it is outside MIN_RESOLUTION..MAX_RESOLUTION."""
     try:

@@ -118,7 +118,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
     resolution: IntProperty(name="Resolution", description=schema.RESOLUTION_DESCRIPTION,
                             default=schema.DEFAULT_RESOLUTION, soft_min=16, soft_max=4096)
     texel_density: FloatProperty(name="Texels per Metre", description=schema.DENSITY_DESCRIPTION,
-                                 default=schema.DEFAULT_TEXEL_DENSITY, min=0.0, soft_max=256.0)
+                                 default=schema.DEFAULT_TEXEL_DENSITY, soft_min=0.0, soft_max=256.0)
     uv_map: StringProperty(name="UV Map", description=schema.UV_MAP_DESCRIPTION, default="")
 
     _timer = None
