@@ -14,8 +14,9 @@ Point, Spot and Area lamps (:func:`local_lamps`) are local lights: each gets one
 lighting of a unit of its Color x Power (watts) with shadows (``bake.lamplight``: the geometry, as Cycles lights
 it), after the suns' columns. The shading multiplies it by the lamp's Color x Power read live (the lighting group's
 ``Sun<s>`` outputs after the suns'), so Power and Color relight with no re-bake; moving, turning, resizing, adding
-or removing one changes its :attr:`LocalLamp.key` and marks the bake out of date. Lamp node trees, blackbody
-temperature colors, square spots and Area Spread are not modelled: :func:`unsupported` names them for a warning.
+or removing one changes its :attr:`LocalLamp.key` and marks the bake out of date. A lamp node tree of one Emission
+node multiplies Color x Power by its Color and Strength, as in Cycles; other node trees, blackbody temperature
+colors, square spots and Area Spread are not modelled: :func:`unsupported` names them for a warning.
 """
 
 import math
@@ -65,10 +66,35 @@ class LocalLamp:
                      self.normalize, self.shadow))
 
 
+def emission_node(light):
+    """The Emission node of a lamp's node tree when the tree is just that (Emission -> Light Output, its Color and
+    Strength unlinked): Cycles multiplies the lamp's Color x Power by them; None without nodes or for any other
+    tree (:func:`unsupported` names it)."""
+    tree = light.node_tree if getattr(light, "use_nodes", False) else None
+    out = next((n for n in tree.nodes if n.bl_idname == 'ShaderNodeOutputLight' and n.is_active_output), None) \
+        if tree is not None else None
+    links = out.inputs["Surface"].links if out is not None else ()
+    em = links[0].from_node if links else None
+    if em is None or em.bl_idname != 'ShaderNodeEmission' or em.mute or any(i.is_linked for i in em.inputs):
+        return None
+    return em
+
+
+def _simple_tree(light):
+    """True without nodes or with a tree :func:`emission_node` reads."""
+    return not getattr(light, "use_nodes", False) or light.node_tree is None or emission_node(light) is not None
+
+
 def _flux(light):
-    """Color x Power x 2^Exposure (Blender 4.2 has no Exposure), (3,) float64."""
-    return (np.asarray(light.color, dtype=np.float64)[:3] * float(light.energy) *
+    """Color x Power x 2^Exposure (Blender 4.2 has no Exposure) x the tree's Emission Color x Strength, (3,)
+    float64."""
+    flux = (np.asarray(light.color, dtype=np.float64)[:3] * float(light.energy) *
             2.0 ** float(getattr(light, "exposure", 0.0)))
+    em = emission_node(light)
+    if em is not None:
+        flux = flux * np.asarray(em.inputs["Color"].default_value, dtype=np.float64)[:3] * \
+            float(em.inputs["Strength"].default_value)
+    return flux
 
 
 def _local(ob):
@@ -138,8 +164,8 @@ def sun_lamps(scene, view_layer=None):
 
 
 def unsupported(scene, view_layer=None):
-    """The sentence naming what the bake leaves out of the rendered lamps (node trees, whose Color x Strength is
-    used instead; blackbody temperature, the Color is used; square spots, baked round; an Area lamp's Spread), or None."""
+    """The sentence naming what the bake leaves out of the rendered lamps (node trees other than one Emission node,
+    whose Color x Strength is used instead; blackbody temperature, the Color is used; square spots, baked round; an Area lamp's Spread), or None."""
     view_layer = view_layer or scene.view_layers[0]
     enabled = visibility.render_enabled_objects(view_layer)
     trees, warm, square, narrow = [], [], [], []
@@ -147,7 +173,7 @@ def unsupported(scene, view_layer=None):
         if not _takes_part(ob, enabled):
             continue
         light = ob.data
-        if getattr(light, "use_nodes", False):
+        if not _simple_tree(light):
             trees.append(f"'{ob.name}'")
         if getattr(light, "use_temperature", False):
             warm.append(f"'{ob.name}'")
@@ -157,7 +183,8 @@ def unsupported(scene, view_layer=None):
             narrow.append(f"'{ob.name}'")
     notes = []
     if trees:
-        notes.append(f"{', '.join(trees)}: the lamp's node tree is left out (its Color x Strength is used)")
+        notes.append(f"{', '.join(trees)}: the lamp's node tree is left out (its Color x Strength is used; a tree "
+                     "of one Emission node is read)")
     if warm:
         notes.append(f"{', '.join(warm)}: the lamp's temperature is left out (its Color is used)")
     if square:

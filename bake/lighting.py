@@ -245,7 +245,9 @@ def refresh(scene):
     fluxes = all_fluxes(scene)
     if len(fluxes) or group.nodes.get("Sun0") is not None:
         nodes.set_sun_values(group, fluxes)
-        nodes.drive_sun_values(group, len(scene_suns(scene)), lamps.lights(scene))
+        lights = lamps.lights(scene)
+        emissions = [getattr(lamps.emission_node(light), "name", None) for light in lights]
+        nodes.drive_sun_values(group, len(scene_suns(scene)), lights, emissions)
     return group
 
 

@@ -196,12 +196,14 @@ def _sun_path(s, c):
 
 
 def _lamp_drivers(group):
-    """{(slot, channel): the light datablock name} of the lamp drivers on the group's ``Sun<s>`` values."""
+    """{(data path, index): (the light datablock name, its Emission node's name or None)} of the lamp drivers on
+    the group's ``Sun<s>`` values."""
     out = {}
     for fc in (group.animation_data.drivers if group.animation_data else ()):
-        v = fc.driver.variables.get("e")
+        v, s = fc.driver.variables.get("e"), fc.driver.variables.get("s")
         if fc.data_path.startswith('nodes["Sun') and v is not None and v.targets[0].id is not None:
-            out[(fc.data_path, fc.array_index)] = v.targets[0].id.name
+            node = s.targets[0].data_path.split('"')[1] if s is not None else None
+            out[(fc.data_path, fc.array_index)] = (v.targets[0].id.name, node)
     return out
 
 
@@ -210,24 +212,33 @@ def driven_paths(group):
     return {fc.data_path for fc in group.animation_data.drivers} if group.animation_data else set()
 
 
-def drive_sun_values(group, first, lights):
+def drive_sun_values(group, first, lights, emissions=None):
     """Drive ``Sun<first + j>`` by the light datablock ``lights[j]``: each channel = Power (Strength) x Color
-    (x 2^Exposure where Blender has it), a driver per channel, so the materials follow a lamp in every frame of a
+    (x 2^Exposure where Blender has it; x the Color and Strength of the Emission node named ``emissions[j]``, when
+    not None), a driver per channel, so the materials follow a lamp in every frame of a
     render and in the viewport with no handler (a keyed lamp included). Slots no lamp drives lose their drivers;
     nothing changes when the drivers are already those (a depsgraph handler calls this on every update)."""
-    want = {(_sun_path(first + j, c), 0): light.name for j, light in enumerate(lights) for c in range(3)}
+    emissions = list(emissions) if emissions is not None else [None] * len(lights)
+    want = {(_sun_path(first + j, c), 0): (light.name, emissions[j]) for j, light in enumerate(lights)
+            for c in range(3)}
     if _lamp_drivers(group) == want:
         return False
     for (path, _i) in _lamp_drivers(group):
         group.driver_remove(path)
     ensure_sun_outputs(group, first + len(lights))
-    for j, light in enumerate(lights):
-        exposure = hasattr(light, "exposure")
+    for j, (light, emission) in enumerate(zip(lights, emissions)):
         for c in range(3):
             d = group.driver_add(_sun_path(first + j, c)).driver
             d.type = 'SCRIPTED'
-            d.expression = "e * c * pow(2, x)" if exposure else "e * c"
-            for name, path in (("e", "energy"), ("c", f"color[{c}]")) + ((("x", "exposure"),) if exposure else ()):
+            terms = [("e", "energy"), ("c", f"color[{c}]")]
+            if hasattr(light, "exposure"):
+                terms.append(("x", "exposure"))
+            if emission is not None:
+                node = f'node_tree.nodes["{emission}"]'
+                terms += [("s", f'{node}.inputs["Strength"].default_value'),
+                          ("k", f'{node}.inputs["Color"].default_value[{c}]')]
+            d.expression = " * ".join("pow(2, x)" if n == "x" else n for n, _p in terms)
+            for name, path in terms:
                 v = d.variables.new()
                 v.name, v.type = name, 'SINGLE_PROP'
                 v.targets[0].id_type = 'LIGHT'

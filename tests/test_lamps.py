@@ -297,6 +297,35 @@ class TestLocalLamps(LampCase):
         self.assertTrue(all(fc.driver.is_simple_expression and fc.driver.is_valid for fc in drivers),
                         "no Python runs: the file relights with Auto Run Python Scripts off")
 
+    def test_lamp_node_tree_of_one_emission_node(self):
+        """A lamp's node tree of one Emission node multiplies Color x Power by its Color and Strength, as Cycles
+        does (measured: x2 Strength and a tint give exactly that in Cycles); a bigger tree is named as left out."""
+        b = sup.bpy()
+        ob = local_lamp('POINT', **LOCAL_CASES[1][3])
+        ob.data.use_nodes = True
+        em = next(n for n in ob.data.node_tree.nodes if n.bl_idname == 'ShaderNodeEmission')
+        em.inputs["Strength"].default_value, em.inputs["Color"].default_value = 2.0, (1.0, 0.5, 0.25, 1.0)
+        self.bake()
+        ours, ref = sup.prt_lighting(self.ground), sup.cycles_bake(self.ground, samples=256)
+        e = sup.rel_rms(ours, ref)
+        print(f"\nround bulb with an Emission node tree: {100 * e:.2f}% against Cycles")
+        self.assertLess(e, 0.03)
+        sup.select_only([self.ground])
+        self.assertEqual(b.ops.prt.setup_shading(glossy=False), {'FINISHED'})
+        em.inputs["Strength"].default_value = 0.5
+        b.context.view_layer.update()
+        group = b.data.node_groups["PRT Lighting"]
+        np.testing.assert_allclose([group.nodes["Sun0"].inputs[c].default_value for c in range(3)],
+                                   [100.0, 50.0, 25.0], rtol=1e-5)
+        value = ob.data.node_tree.nodes.new('ShaderNodeValue')
+        ob.data.node_tree.links.new(value.outputs[0], em.inputs["Strength"])
+        out = []
+        sup.select_only([self.ground])
+        with R.captured_output(out):
+            self.assertEqual(b.ops.prt.bake_transfer(mode='SHADOWED', order=3, samples=16), {'FINISHED'})
+        self.assertIn("'Point': the lamp's node tree is left out", out[0])
+        b.data.objects.remove(ob)
+
     def test_interreflected_vertices_against_cycles(self):
         """Bounced lamp light (the box subdivided): within 4% of Cycles (measured 2.1-2.4%; with the plain 8-vertex
         box 6.5%: a bounce interpolates the occluder's lamp light over its vertices)."""
