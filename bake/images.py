@@ -516,7 +516,9 @@ def commit(bpy, entries, clear_vertex_store):
 
 def write_lighting(bpy, object_name, meta, rgb):
     """Write (R * R, 3) lighting into the float image "<object name> PRT lighting" (alpha 1) of the light map whose
-    metadata is ``meta``, replacing the one written for the same bake (found by its id, whatever its name)."""
+    metadata is ``meta``, replacing the one written for the same bake (found by its id, whatever its name). Packed as
+    a half-float EXR (11 bits: 0.05%, under the bake's error; the demo's eight took 1.1 MB as 32-bit) unless a value
+    is past the half floats' 65504 (then 32-bit)."""
     R = int(meta["resolution"])
     rgba = np.ones((R * R, 4), dtype=np.float32)
     rgba[:, :3] = rgb
@@ -524,7 +526,8 @@ def write_lighting(bpy, object_name, meta, rgb):
     name = lighting_image_name(object_name)
     old = [i for i in bpy.data.images if i.get(LIGHTING_KEY) and (
         (uid and str(i.get(UID_KEY, "")) == uid) or (not uid and i.name == name))]
-    img = new_float_image(bpy, _TMP_PREFIX + name, R, rgba)
+    half = bool(np.all(np.abs(rgba) < 65504))
+    img = new_float_image(bpy, _TMP_PREFIX + name, R, rgba, half=half, file_name=name)
     img[OWNER_KEY] = object_name
     img[LIGHTING_KEY] = 1
     if uid:

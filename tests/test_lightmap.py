@@ -535,6 +535,22 @@ class TexelStorageTest(TexelBakeCase):
         np.testing.assert_array_equal(again, values)
         self.assertEqual(meta2["images"], meta["images"])
 
+    def test_lighting_image_half_floats(self):
+        """Apply Lighting's image is packed as a half-float EXR (its values half floats, a quarter of the 32-bit
+        bytes or less); lighting past the half floats' range is kept as 32-bit floats."""
+        b = sup.bpy()
+        self.bake([self.ground], order=3)
+        lit = self.texel_lighting(self.ground)
+        img = b.data.images["Ground PRT lighting"]
+        self.assertEqual((img.file_format, img.is_float), ('OPEN_EXR', True))
+        np.testing.assert_array_equal(lit, lit.astype(np.float16).astype(np.float64))
+        self.assertLess(img.packed_file.size, 16 * 16 * 16 / 2)
+        meta = self.images.read_meta(self.ground.data)
+        big = np.full((256, 3), 1e5, np.float32)
+        img = self.images.write_lighting(b, "Ground", meta, big)
+        np.testing.assert_array_equal(self.images.image_pixels(img)[:, :3], big)
+        self.assertEqual(len([i for i in b.data.images if i.get(self.images.LIGHTING_KEY)]), 1)
+
     def test_operator_texel_density(self):
         self.bake([self.ground], order=2, samples=8, texel_density=4.0)          # the 4 m ground: 16 texels
         self.assertEqual(self.images.read_meta(self.ground.data)["resolution"], 16)
@@ -943,7 +959,13 @@ class TexelShadingTest(TexelBakeCase):
     def test_materials_read_the_light_map(self):
         b = sup.bpy()
         self.bake([self.ground], order=3, samples=64)
-        lit = self.texel_lighting(self.ground)
+        stored = self.texel_lighting(self.ground)
+        # Apply Lighting's image holds the lighting the CPU computes from the transfer, in half floats; the material
+        # is compared with the lighting before that rounding.
+        T, meta = self.lm.read_transfer(self.ground.data)
+        lit = harness.addon_module('bake.storage').vertex_lighting(
+            T, meta, harness.addon_module('bake.lighting').scene_lighting(self.scene))
+        np.testing.assert_allclose(stored, lit, rtol=2 ** -11, atol=1e-7)
         sup.select_only([self.ground])
         self.assertEqual(b.ops.prt.setup_shading(), {'FINISHED'})
         mat = self.ground.material_slots[0].material
