@@ -503,7 +503,8 @@ def _image_values(meta, bilinear=False):
     The 8-bit tiles (``images.Split.byte_tiles``) are decoded after the lookup (:func:`_decoded`: the lookups
     interpolate codes, and the decode is linear). The nodes are named (``PRT tile <j>``, ``PRT tex <j>``, ``PRT dec
     <j>``...) and :func:`_fill_atlas` sets what depends on the atlas's geometry, images and 8-bit scales, so a group
-    of the same structure can be copied and filled for another object."""
+    of the same structure can be copied and filled for another object. Each tile's nodes are made when the dot
+    product first reads one of its values (:class:`_LazyTiles`)."""
     byte = set(images.atlas_of(meta).byte_tiles)
 
     def values(group, count):
@@ -511,14 +512,37 @@ def _image_values(meta, bilinear=False):
         uv = group.nodes.new('ShaderNodeUVMap')
         uv.name, uv.parent, uv.location = "PRT UV", frame, (-1600, 0)
         grid = _texel_grid(group, frame, uv.outputs["UV"])
-        flat = []
-        for j in range(count):
+
+        def tile(j):
             rgb, alpha = (_tile_bilinear if bilinear else _tile_linear)(group, frame, grid, j)
             if j in byte:
                 rgb, alpha = _decoded(group, frame, rgb, alpha, j)
-            flat.extend(_four_values(group, frame, rgb, alpha, (-250, -300 * j)))
-        return flat
+            return _four_values(group, frame, rgb, alpha, (-250, -300 * j))
+        return _LazyTiles(tile, count)
     return values
+
+
+class _LazyTiles:
+    """The flat value sockets of ``count`` tiles, tile j's nodes made by ``tile(j)`` when one of its values is first
+    read. Cycles compiles ready nodes in the order they were made, and an output keeps its place on the SVM stack
+    (255 floats) until its last reader is compiled: with every lookup made first, every tile's values waited on the
+    stack for the dot product (order 8 RGB with 4 suns: 51 tiles x 4 floats), and with the 8-bit tiles' decode
+    nodes that material rendered black on Blender 4.2.23 ("out of SVM stack space"; measured); made where the dot
+    product first reads them, it renders."""
+
+    def __init__(self, tile, count):
+        self.tile, self.count, self.made = tile, int(count), {}
+
+    def __len__(self):
+        return 4 * self.count
+
+    def __getitem__(self, k):
+        j, c = divmod(int(k), 4)
+        if not 0 <= j < self.count:
+            raise IndexError(k)
+        if j not in self.made:
+            self.made[j] = self.tile(j)
+        return self.made[j][c]
 
 
 def _decoded(group, frame, rgb, alpha, j):
