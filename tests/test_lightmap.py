@@ -1053,6 +1053,33 @@ class EightBitTilesTest(TexelBakeCase):
         self.assertLess(apart, 0.002)
         self.assertLess(e3, e2 + 0.0005)
 
+    def test_texel4_v1_bake_still_read_and_shaded(self):
+        """A bake of the first layout ``texel4-v1`` (one 32-bit float image per tile, no gutter, no bake id) is read
+        value for value and shaded in Cycles as the CPU lights it."""
+        b, im = sup.bpy(), self.images
+        values = self.bake_values(self.ground, order=3, samples=64)
+        meta, R = im.read_meta(self.ground.data), self.R
+        padded = np.zeros((R * R, 12), np.float32)
+        padded[:, :9] = values
+        names = []
+        for j in range(3):
+            img = im.new_float_image(b, f"Ground PRT t{j}", R, padded[:, 4 * j:4 * j + 4])
+            img[im.OWNER_KEY] = "Ground"
+            names.append(img.name)
+        dropped = ("dither", "uid", "tiles", "gutter", "cols", "rows")
+        old = {k: v for k, v in meta.items() if not k.startswith("byte_") and k not in dropped}
+        self.ground.data[im.META_KEY] = dict(old, layout="texel4-v1", images=names, count=3)
+        im.collect(b)
+        back, _ = im.read_transfer(b, self.ground.data)
+        np.testing.assert_array_equal(back, values)
+        lit = self.texel_lighting(self.ground)
+        sup.select_only([self.ground])
+        self.assertEqual(b.ops.prt.setup_shading(), {'FINISHED'})
+        emit = cycles_emit_bake(self.ground, R)
+        rel = np.abs(emit - 0.8 * np.maximum(lit, 0)) / np.maximum(0.8 * lit, 1e-3)
+        self.assertLess(float(np.median(rel)), 2e-3)
+        self.assertLess(float(rel.max()), 0.06)
+
     def test_v2_and_v3_bakes_shaded_side_by_side(self):
         """A v3 light map and a v2 one of the same structure (order, channels, tiles) set up together: each its
         own group (decode nodes only in v3's, no copy of one filled for the other), both shaded in Cycles as the
