@@ -383,9 +383,12 @@ class TestLightMapBakes(DenoiseCase):
         return ob
 
     def texel_lighting(self, ob, samples, denoise, seed=0, R=None):
+        """The lighting of the bake's own values (float32, before the light-map images round bands 2+ to 8 bits
+        per tile: a tile's scale depends on every texel in it)."""
         s = self.T.BakeSettings(order=3, samples=samples, adaptive=False, denoise=denoise, seed=seed)
-        self.T.bake(self.bpy.context, [ob], s, light_maps=self.LM.LightMaps([ob.name], R or self.R))
-        values, meta = self.LM.read_transfer(ob.data)
+        result = self.T.bake(self.bpy.context, [ob], s, light_maps=self.LM.LightMaps([ob.name], R or self.R))
+        _stored, meta = self.LM.read_transfer(ob.data)
+        values = result.objects[0].values[:, :meta["channels"] * meta["order"] ** 2]
         return self.T.vertex_lighting(values, meta, self.L)
 
     def test_plane_under_sphere_closer_to_many_rays(self):
