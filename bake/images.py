@@ -484,7 +484,8 @@ def commit(bpy, entries, clear_vertex_store):
     bake's data. Each bake gets a new id (``uid`` in the metadata, ``UID_KEY`` on its images); the images are named
     "<object> PRT atlas" and "<object> PRT atlas 8-bit" (Blender adds ".001" where another bake's image holds the
     name) and the metadata records the names they got. Raises ImageError (nothing changed) when an image cannot be
-    made."""
+    made. Returns warnings (a failure after every light map is written: the replaced images could not be removed;
+    they own nothing any more and the next bake's or Clear's :func:`collect` removes them)."""
     staged = []
     tmp = []
     try:
@@ -496,21 +497,38 @@ def commit(bpy, entries, clear_vertex_store):
     except Exception as ex:
         _remove_images(bpy, tmp)
         raise ImageError(f"Could not make the light-map images ({ex}): nothing was changed") from None
+    # From here on only property writes and renames until every bake is complete; removals come last.
+    replaced = []
     for e, uid, atlas, names, scale, offset in staged:
         mesh = bpy.data.meshes[e["mesh"]]
-        _remove_legacy(bpy, read_meta(mesh))
-        clear_vertex_store(mesh)
+        replaced.append(read_meta(mesh))
+        clear_vertex_store(mesh)                      # a vertex bake's attributes and metadata (the same key)
         mesh[META_KEY] = _record(e["meta"], atlas, names, uid, scale, offset)
-    collect(bpy)                                      # the replaced bakes' images no mesh names any more
+    _name_images(bpy, staged)
+    try:
+        for old in replaced:
+            _remove_legacy(bpy, old)
+        collect(bpy)                                  # the replaced bakes' images no mesh names any more
+    except Exception as ex:
+        return [f"The light maps are written, but removing what they replace failed ({ex}): the old images own "
+                "nothing any more; the next bake or Clear removes them"]
+    return []
+
+
+def _name_images(bpy, staged):
+    """Give the staged images their final names and record them in the metadata; a replaced bake's image that no
+    mesh names any more steps aside first (so the new one takes its name, not a ".001" one)."""
+    used = _referenced_uids(bpy)
     for e, _uid, atlas, names, _s, _o in staged:
-        final = []
+        imgs = [bpy.data.images[n] for n in names]
         wanted = image_names(e["object"], atlas.half.image_count, atlas.image_count - atlas.half.image_count)
-        for name, want in zip(names, wanted):
-            img = bpy.data.images[name]
+        for img, want in zip(imgs, wanted):
+            held = bpy.data.images.get(want)
+            if held is not None and held != img and held.get(UID_KEY) and str(held[UID_KEY]) not in used:
+                held.name = f"PRT old {str(held[UID_KEY])[:8]} {want}"
             img.name = want
-            final.append(img.name)
         mesh = bpy.data.meshes[e["mesh"]]
-        mesh[META_KEY]["images"] = final
+        mesh[META_KEY]["images"] = [img.name for img in imgs]
         mesh.update()
 
 

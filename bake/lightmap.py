@@ -238,7 +238,7 @@ def texel_result(ts, T, back_fraction, margin, warnings):
 
 def commit(texel_results, metas, margin=texels.DEFAULT_MARGIN):
     """Write the light maps with the bake's metadata (``metas``, one per result), all or nothing (raises BakeError,
-    nothing changed). The objects' vertex stores are cleared."""
+    nothing changed). The objects' vertex stores are cleared. Returns warnings (``images.commit``)."""
     import bpy
     entries = []
     for r, meta in zip(texel_results, metas):
@@ -248,15 +248,20 @@ def commit(texel_results, metas, margin=texels.DEFAULT_MARGIN):
         m = dict(meta, uv_map=r.uv_map, texels=int(r.texels), invalid_filled=int(r.invalid), margin=int(margin),
                  version=storage.VERSION, vertex_count=len(me.vertices))     # an edit of the mesh: out of date
         entries.append(dict(object=r.name, mesh=r.mesh_name, values=r.values, resolution=r.resolution, meta=m))
-    if entries:
-        images.commit(bpy, entries, storage.clear_transfer)
+    return images.commit(bpy, entries, storage.clear_transfer) if entries else []
 
 
 def drop_replaced(object_names):
-    """After a written vertex bake: remove the light-map images no mesh names any more (those objects' transfer
-    now lives in attributes; a copy of one of their meshes keeps its own)."""
+    """After a written bake: remove the light-map images no mesh names any more (those objects' transfer now lives
+    in attributes or new light maps; a copy of one of their meshes keeps its own). Returns warnings: the bake is
+    written, so a failure here only leaves images that own nothing for the next clean-up."""
     import bpy
-    images.collect(bpy)
+    try:
+        images.collect(bpy)
+    except Exception as ex:
+        return [f"The bake is written, but removing the light-map images it replaces failed ({ex}): the next bake "
+                "or Clear removes them"]
+    return []
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -627,12 +627,13 @@ def _commit(result, margin=texels.DEFAULT_MARGIN):
             done.append(me)
             storage.write_transfer(me, r.transfer, dict(_meta(result, r), domain='POINT', sampling=smp.SAMPLING))
         if texel:
-            lightmap.commit(texel, [dict(_meta(result, r), emission=0) for r in texel], margin)
+            result.warnings.extend(lightmap.commit(texel, [dict(_meta(result, r), emission=0) for r in texel],
+                                                   margin))
     except BaseException:
         for me, snap in zip(done, snaps):
             storage.restore(me, snap)
         raise
-    lightmap.drop_replaced([r.name for r in vertex])
+    result.warnings.extend(lightmap.drop_replaced([r.name for r in vertex]))
     result.written = True
 
 
