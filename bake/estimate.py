@@ -47,6 +47,7 @@ R2 = np.array([0.7548776662466927, 0.5698402909980532])   # the 2D Kronecker (R2
 R2_RETRY = np.array([0.6180339887498949, 0.4142135623730950])    # another irrational step: a footprint point's retry
 TEXEL_JITTER = 0.5    # texels: the width of the box Cycles' image bake jitters its samples over (see below)
 JITTER_TRIES = 10     # as Cycles: tries for a jittered point inside the texel's triangle, then the centre
+NEAR_BACK_TEXELS = 2.0  # a back face this many texels (its sample's width) from a texel is near: it starts inside
 LAMP_REACH = 1 - 1e-4  # a lamp's shadow ray counts hits short of this fraction of its length (not the lamp's wall)
 
 
@@ -166,11 +167,12 @@ def _chunk(job, oi, smp, ei, rows, start, T, base):
     acc = _Sums(smp.group_weight[groups], efg, smp.element_groups[ei], order, gfirst, smp.group_size[groups])
     acc.faces = _face_planes(smp.face[rows], nrm) if smp.face is not None else None
     acc.contact = contact if smp.face is not None else None
-    acc.back = np.zeros(m, dtype=np.int64) if texel else None
+    acc.back = np.zeros((m, 2), dtype=np.int64) if texel else None      # back-face hits: all, near
+    acc.reach = NEAR_BACK_TEXELS * smp.texel_size[rows] if texel and smp.texel_size is not None else None
     yield from _cast_batches(job, job.bounds_of(smp.kind), base, ei, origins, F, shifts, ang, acc,
                              f"{arr.name}: {start + m:,} {'texels' if texel else 'vertices'}")
     if texel:
-        job.back_fraction[oi][ei] = acc.back / np.maximum(acc.cnt, 1)
+        job.back_fraction[oi][ei] = _inside_fraction(acc)
     hits, residual = job.noise_of(smp.kind)
     hits[oi][ei] = np.stack([acc.hit, acc.cnt], axis=1)
     lobe = sh.cosine_lobe(nrm[gfirst], order) * INV_PI
@@ -196,7 +198,8 @@ class _Sums:
         self.occ = np.zeros((len(w), order * order))
         self.n = np.zeros(len(w), dtype=np.int64)
         self.cnt = np.zeros(len(local), dtype=np.int64)
-        self.back = None          # texels: rays per element that hit the back of a face
+        self.back = None          # texels: (elements, 2) rays that hit the back of a face: any, and near one
+        self.reach = None         # texels: (rows,) the distance within which a back face counts as near
         self.hit = np.zeros(len(local), dtype=np.int64)          # occluded rays per element
 
     def weights(self):
@@ -263,17 +266,34 @@ def _add_hits(acc, dirs, hitmask, pick, order):
     acc.occ[used] += sh.row_sums(comps[0], comps[1], comps[2], mask, order)
 
 
-def _back_faces(job, tri, o, d):
-    """Which rays (o (R, 3), d (3, R)) hit the back of a face, from the hits ``tri`` of a cast (re-cast for the
-    hit triangles when the cast only tested visibility)."""
+def _back_faces(job, tri, dist, o, d, reach):
+    """(R, 2) whether each ray (o (R, 3), d (3, R)) hits the back of a face, and whether it does within ``reach``
+    (R,), from the hits ``tri``, ``dist`` of a cast (re-cast for the hit triangles when the cast only tested
+    visibility)."""
     h = np.flatnonzero(tri >= 0)
-    back = np.zeros(len(tri), dtype=bool)
+    back = np.zeros((len(tri), 2), dtype=bool)
     if not h.size:
         return back
-    th = tri[h] if job.need_hits else job.backend.cast(o[h], np.ascontiguousarray(d[:, h])[:, :, None], True)[0]
+    if job.need_hits:
+        th, dh = tri[h], dist[h]
+    else:
+        th, dh = job.backend.cast(o[h], np.ascontiguousarray(d[:, h])[:, :, None], True)
     got = th >= 0                      # (a hit at distance ~0 may not repeat: counted as front-facing)
-    back[h[got]] = np.einsum("ji,ij->i", d[:, h[got]].astype(np.float64), job.geo.tri_normals[th[got]]) > 0
+    hg = h[got]
+    back[hg, 0] = np.einsum("ji,ij->i", d[:, hg].astype(np.float64), job.geo.tri_normals[th[got]]) > 0
+    back[hg, 1] = back[hg, 0] & (dh[got] < reach[hg])
     return back
+
+
+def _inside_fraction(acc):
+    """(elements,) how far each texel sample looks like it starts inside other geometry: the fraction of its rays
+    that hit a back face near it (within ``NEAR_BACK_TEXELS`` texels: the ground under a wall), or, for a sample
+    none of whose rays escaped (enclosed: the ground inside a closed box), of all its back-face hits. A one-sided
+    plane seen from behind at a distance (a roof from below, a panel with a window) counts for neither: Cycles
+    takes its back for an occluder like any other."""
+    cnt = np.maximum(acc.cnt, 1)
+    enclosed = acc.hit >= acc.cnt
+    return np.maximum(acc.back[:, 1], np.where(enclosed, acc.back[:, 0], 0)) / cnt
 
 
 def _cast_batches(job, bounds, base, ei, origins, F, shifts, ang, acc, msg):
@@ -303,7 +323,9 @@ def _cast_batches(job, bounds, base, ei, origins, F, shifts, ang, acc, msg):
         acc.n += np.bincount(pick.ravel(), minlength=len(acc.n))
         hitmask = (tri >= 0).reshape(active.size, L)
         if acc.back is not None:
-            acc.back[active] += _back_faces(job, tri, o, dirs.reshape(3, -1)).reshape(active.size, L).sum(axis=1)
+            reach = acc.reach[rs] if acc.reach is not None else np.full(rs.size, np.inf)
+            back = _back_faces(job, tri, dist, o, dirs.reshape(3, -1), reach)
+            acc.back[active] += back.reshape(active.size, L, 2).sum(axis=1)
         if acc.contact is not None and acc.contact.any():
             hitmask |= acc.contact[rs].reshape(active.size, L)      # touching another surface: occluded
         acc.hit[active] += hitmask.sum(axis=1)

@@ -16,9 +16,12 @@ bounced more than once is smooth: the bounces before the last gather it per patc
 room's 44,000 texels and 42 M entries: ~4x less work); the light bounced once stays per texel. The entries are
 not merged per (row, texel) pair (up to four per hit: a sort of them all cost more than the repeats do).
 
-Texels whose rays start inside other geometry (the ground under a wall) see the back of faces: a texel where more
-than ``BACKFACE_LIMIT`` of its rays hit back faces is invalid, like a game lightmapper's back-face test, and is filled
-from valid neighbours (``texels.dilate``), as are the ``margin`` texels around every island.
+Texels whose rays start inside other geometry (the ground under a wall) see the back of faces near them: a texel
+where more than ``BACKFACE_LIMIT`` of its rays hit a back face within two texels, or (enclosed: none of its rays
+escaped, the ground inside a closed box) hit back faces at all, is invalid, like a game lightmapper's back-face test,
+and is filled from valid neighbours (``texels.dilate``), as are the ``margin`` texels around every island. A
+one-sided plane seen from behind at a distance (a roof from below, a panel with a window) is an occluder, as in
+Cycles (``estimate._inside_fraction``).
 
 Denoising (``bake.denoise``): texels are filtered over their grid neighbours on the same surface
 (``denoise.texel_edges``, :func:`usable_neighbours`).
@@ -65,6 +68,7 @@ def as_samples(ts):
     out = Samples(KIND, len(ts), ts.valid, ts.positions[idx], ts.normals[idx], idx, np.ones(idx.size))
     if ts.footprint is not None:
         out.footprint = tuple(np.asarray(a)[idx] for a in ts.footprint)
+    out.texel_size = np.asarray(ts.texel_size, dtype=np.float64)[idx]
     out.neighbours = denoise.texel_edges(ts.texels, ts.resolution, ts.positions, ts.texel_size, ts.valid)
     return out
 

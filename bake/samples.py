@@ -57,6 +57,7 @@ class Samples:
         self.face = None          # (N, 3, 3) each sample's own triangle (corner samples), NaN for none
         self.footprint = None     # texels: (bary (N, 3), steps (N, 2, 3), corners (N, 3, 3)), see estimate
         self.neighbours = None    # (P, 2) element pairs the denoiser averages over (texels); None: the mesh's edges
+        self.texel_size = None    # texels: (N,) the world-space width of each sample's texel (m)
 
     def __len__(self):
         return len(self.element)
