@@ -478,14 +478,15 @@ def _record(meta, atlas, names, uid, scale, offset):
                 dither=int(DITHER), uid=uid)
 
 
-def commit(bpy, entries, clear_vertex_store):
+def commit(bpy, entries, vertex_store):
     """Write light maps, all or nothing. ``entries``: dicts with object (name), mesh (name), values (R * R, K),
-    resolution and meta (the bake's metadata: order, channels...). ``clear_vertex_store(mesh)`` removes a vertex
-    bake's data. Each bake gets a new id (``uid`` in the metadata, ``UID_KEY`` on its images); the images are named
-    "<object> PRT atlas" and "<object> PRT atlas 8-bit" (Blender adds ".001" where another bake's image holds the
+    resolution and meta (the bake's metadata: order, channels...). ``vertex_store``: the vertex store
+    (``bake.storage``: ``snapshot``, ``restore``, ``clear_transfer``; a light map replaces a vertex bake). Each
+    bake gets a new id (``uid`` in the metadata, ``UID_KEY`` on its images); the images are named "<object> PRT
+    atlas" and "<object> PRT atlas 8-bit" (Blender adds ".001" where another mesh still uses a bake's image of that
     name) and the metadata records the names they got. Raises ImageError (nothing changed) when an image cannot be
-    made. Returns warnings (a failure after every light map is written: the replaced images could not be removed;
-    they own nothing any more and the next bake's or Clear's :func:`collect` removes them)."""
+    made or a mesh written. Returns warnings (a failure after every light map is written: the replaced images could
+    not be removed; they own nothing any more and the next bake's or Clear's :func:`collect` removes them)."""
     staged = []
     tmp = []
     try:
@@ -497,15 +498,25 @@ def commit(bpy, entries, clear_vertex_store):
     except Exception as ex:
         _remove_images(bpy, tmp)
         raise ImageError(f"Could not make the light-map images ({ex}): nothing was changed") from None
-    # From here on only property writes and renames until every bake is complete; removals come last.
-    replaced = []
-    for e, uid, atlas, names, scale, offset in staged:
-        mesh = bpy.data.meshes[e["mesh"]]
-        replaced.append(read_meta(mesh))
-        clear_vertex_store(mesh)                      # a vertex bake's attributes and metadata (the same key)
-        mesh[META_KEY] = _record(e["meta"], atlas, names, uid, scale, offset)
-    _name_images(bpy, staged)
+    made = [bpy.data.images[n] for n in tmp]
+    meshes = [bpy.data.meshes[e["mesh"]] for e, *_rest in staged]
+    snaps = [vertex_store.snapshot(mesh) for mesh in meshes]
+    replaced = [read_meta(mesh) for mesh in meshes]
+    renamed = []
     try:
+        for mesh, (e, uid, atlas, names, scale, offset) in zip(meshes, staged):
+            vertex_store.clear_transfer(mesh)         # a vertex bake's attributes and metadata (the same key)
+            mesh[META_KEY] = _record(e["meta"], atlas, names, uid, scale, offset)
+        _name_images(bpy, staged, renamed)
+    except Exception as ex:
+        for mesh, snap in zip(meshes, snaps):
+            vertex_store.restore(mesh, snap)
+        for img, name in reversed(renamed):
+            img.name = name
+        for img in made:
+            bpy.data.images.remove(img)
+        raise ImageError(f"Could not write the light maps ({ex}): nothing was changed") from None
+    try:                                              # every new light map is complete: removals come last
         for old in replaced:
             _remove_legacy(bpy, old)
         collect(bpy)                                  # the replaced bakes' images no mesh names any more
@@ -515,9 +526,10 @@ def commit(bpy, entries, clear_vertex_store):
     return []
 
 
-def _name_images(bpy, staged):
+def _name_images(bpy, staged, renamed):
     """Give the staged images their final names and record them in the metadata; a replaced bake's image that no
-    mesh names any more steps aside first (so the new one takes its name, not a ".001" one)."""
+    mesh names any more steps aside first (so the new one takes its name, not a ".001" one). Every rename is
+    appended to ``renamed`` as (image, its name before) as it is made."""
     used = _referenced_uids(bpy)
     for e, _uid, atlas, names, _s, _o in staged:
         imgs = [bpy.data.images[n] for n in names]
@@ -525,7 +537,9 @@ def _name_images(bpy, staged):
         for img, want in zip(imgs, wanted):
             held = bpy.data.images.get(want)
             if held is not None and held != img and held.get(UID_KEY) and str(held[UID_KEY]) not in used:
+                renamed.append((held, held.name))
                 held.name = f"PRT old {str(held[UID_KEY])[:8]} {want}"
+            renamed.append((img, img.name))
             img.name = want
         mesh = bpy.data.meshes[e["mesh"]]
         mesh[META_KEY]["images"] = [img.name for img in imgs]

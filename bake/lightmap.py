@@ -252,7 +252,7 @@ def commit(texel_results, metas, margin=texels.DEFAULT_MARGIN):
         m = dict(meta, uv_map=r.uv_map, texels=int(r.texels), invalid_filled=int(r.invalid), margin=int(margin),
                  version=storage.VERSION, vertex_count=len(me.vertices))     # an edit of the mesh: out of date
         entries.append(dict(object=r.name, mesh=r.mesh_name, values=r.values, resolution=r.resolution, meta=m))
-    return images.commit(bpy, entries, storage.clear_transfer) if entries else []
+    return images.commit(bpy, entries, storage) if entries else []
 
 
 def drop_replaced(object_names):

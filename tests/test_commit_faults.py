@@ -1,9 +1,11 @@
 """Light-map commits are all or nothing at every step (#30 item 5), with faults injected: a failure while the
-images are made changes nothing; a failure while the replaced images are removed leaves every new light map
+images are made or the meshes written changes nothing (a vertex bake it replaces included); a failure while the replaced images are removed leaves every new light map
 complete under its own name, no staging image behind, a warning instead of a traceback, and the old images to the
 next clean-up."""
 
 import unittest
+
+import numpy as np
 
 import harness
 import test_bake_support as sup
@@ -90,6 +92,37 @@ class CommitFaults(unittest.TestCase):
         self.assertIn("Could not make the light-map images (injected): nothing was changed", text)
         self.assertEqual(self.state(), before)
         self.assertEqual(sorted(i.name for i in self.b.data.images), names)
+
+
+    def test_failure_while_the_meshes_are_written_changes_nothing(self):
+        """A failure after the first object's metadata is written (injected in the second's): every mesh, vertex
+        bake and image as before, no staging image."""
+        self.assertEqual(self.bake(2)[0], {'FINISHED'})
+        storage = harness.addon_module("bake.storage")
+        sup.select_only([self.planes[1]])
+        self.assertEqual(self.b.ops.prt.bake_transfer(mode='SHADOWED', order=2, samples=16, target='VERTICES'),
+                         {'FINISHED'})
+        before = self.state()
+        vertex = storage.read_transfer(self.planes[1].data)[0].copy()
+        names = sorted(i.name for i in self.b.data.images)
+        real, calls = self.images._record, []
+
+        def broken(*args):
+            calls.append(1)
+            if len(calls) == 2:
+                raise RuntimeError("injected")
+            return real(*args)
+        self.images._record = broken
+        try:
+            result, text = self.bake(3)
+        finally:
+            self.images._record = real
+        self.assertEqual(result, {'CANCELLED'})
+        self.assertIn("Could not write the light maps (injected): nothing was changed", text)
+        self.assertEqual(self.state(), before)
+        self.assertEqual(sorted(i.name for i in self.b.data.images), names)
+        np.testing.assert_array_equal(storage.read_transfer(self.planes[1].data)[0], vertex)
+        self.assertEqual(self.staging_images(), [])
 
 
 if __name__ == "__main__":
