@@ -27,11 +27,12 @@ Denoising (``bake.denoise``): texels are filtered over their grid neighbours on 
 (``denoise.texel_edges``, :func:`usable_neighbours`).
 """
 
+import math
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from . import bounce, denoise, images, storage, texels
+from . import bounce, denoise, images, storage, texels, uvmaps
 from .samples import Samples
 from .settings import BakeError
 
@@ -56,9 +57,37 @@ class LightMaps:
             texels.check_resolution(self.resolution)
 
     def samples(self, objects, depsgraph):
-        """{object name: texels.TexelSamples} of the light-mapped objects among ``objects``. Raises BakeError."""
-        return {ob.name: texels.texel_samples(ob, depsgraph, self.resolution, self.uv_map, self.density)
-                for ob in objects if ob.name in self.names}
+        """{object name: texels.TexelSamples} of the light-mapped objects among ``objects``: over ``uv_map`` when
+        named, else over the object's own UV map or, where that cannot hold a light map, one made for it
+        (``bake.uvmaps``, said in the samples' warnings). Raises BakeError."""
+        return {ob.name: self._samples(ob, depsgraph) for ob in objects if ob.name in self.names}
+
+    def _samples(self, ob, depsgraph):
+        if self.uv_map:                                  # named: that one, whatever it is
+            return texels.texel_samples(ob, depsgraph, self.resolution, self.uv_map, self.density)
+        try:
+            ts = texels.texel_samples(ob, depsgraph, self.resolution, "", self.density)
+            reason = uvmaps.overlap_reason(ts)
+        except texels.TexelError as ex:
+            if not uvmaps.curable(ob, ex):
+                raise
+            ts, reason = None, ex.reason
+        if reason is None:
+            return ts
+        name = uvmaps.ensure(ob, ts.resolution if ts is not None else self._resolution_guess(ob, depsgraph))
+        depsgraph.update()
+        made = texels.texel_samples(ob, depsgraph, self.resolution, name, self.density)
+        made.warnings.insert(0, f"'{ob.name}': light map over {name!r}, a UV map made for it ({reason}; its own UV "
+                                "maps are unchanged)")
+        return made
+
+    def _resolution_guess(self, ob, depsgraph):
+        """The resolution to space a made UV map's islands for: the resolution, or at a density the side of a
+        square of the object's surface at that density (its islands fill about two thirds of the square)."""
+        if not self.density > 0:
+            return self.resolution
+        area = texels.world_area(ob.evaluated_get(depsgraph))
+        return max(1, int(math.ceil(self.density * math.sqrt(area / 0.66))))
 
 
 def as_samples(ts):

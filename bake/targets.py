@@ -14,29 +14,18 @@ report says what it chose for each object and why.
 
 import numpy as np
 
-from . import lightmap, texels, transfer
+from . import lightmap, texels, transfer, uvmaps
 from .schema import AUTO_MAX_TEXELS, TARGETS, TEXELS_PER_VERTEX  # noqa: F401
 
 
-def world_area(ob_eval):
-    """The surface area (m^2, world space) of an evaluated mesh object."""
-    me = ob_eval.data
-    co = np.empty(len(me.vertices) * 3, dtype=np.float32)
-    me.vertices.foreach_get("co", co)
-    M = np.array(ob_eval.matrix_world, dtype=np.float64)
-    p = co.reshape(-1, 3).astype(np.float64) @ M[:3, :3].T
-    me.calc_loop_triangles()
-    tri = np.empty(len(me.loop_triangles) * 3, dtype=np.int32)
-    me.loop_triangles.foreach_get("vertices", tri)
-    t = p[tri.reshape(-1, 3)]
-    return 0.5 * float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
+world_area = texels.world_area      # (kept here for callers: the surface area of an evaluated mesh object)
 
 
 def texel_count(ob_eval, resolution, density=0.0):
     """The texels an evaluated mesh object's light map holds: ``density`` per metre over its area, else
     ``resolution`` squared."""
     if density > 0:
-        return world_area(ob_eval) * float(density) ** 2 if ob_eval.type == 'MESH' else 0.0
+        return texels.world_area(ob_eval) * float(density) ** 2 if ob_eval.type == 'MESH' else 0.0
     return float(int(resolution) ** 2)
 
 
@@ -80,11 +69,12 @@ def _auto_target(ob, depsgraph, resolution, density, check_uv=False):
         return 0, (f"'{ob.name}': vertices ({of}: more than an automatic light map holds, {AUTO_MAX_TEXELS:,}; "
                    "choose Target Texels or a lower Texels per Metre for a light map)")
     if nv * TEXELS_PER_VERTEX < count:
-        problem = texels.light_map_problem(ob, depsgraph) if check_uv else None
-        if problem:
-            return 0, f"'{ob.name}': vertices (its UV map cannot hold a light map: {problem})"
+        error = texels.light_map_error(ob, depsgraph) if check_uv else None
+        if error is not None and not uvmaps.curable(ob, error):
+            return 0, f"'{ob.name}': vertices (its UV map cannot hold a light map: {error})"
+        made = f"; over a UV map made for it: {error.reason}" if error is not None else ""
         return count, (f"'{ob.name}': texels ({nv:,} vertices for {of}, fewer than one per {TEXELS_PER_VERTEX}: "
-                       "too sparse for its shadows)")
+                       f"too sparse for its shadows{made})")
     return 0, f"'{ob.name}': vertices ({nv:,} vertices for {of}: dense enough)"
 
 

@@ -38,7 +38,13 @@ OUTSIDE_REFUSED = 0.01        # past this share of the surface outside 0-1, a li
 
 
 class TexelError(BakeError):
-    """Texels that cannot be made, with a message saying what to do. Nothing was changed."""
+    """Texels that cannot be made, with a message saying what to do. Nothing was changed. ``kind``: what is wrong
+    with the UV map ('missing', 'nan', 'outside': a UV map made for the light map cures them, ``bake.uvmaps``;
+    'zero', 'dropped' or None: it does not), ``reason`` the short phrase for a report."""
+
+    def __init__(self, message, kind=None, reason=""):
+        super().__init__(message)
+        self.kind, self.reason = kind, reason
 
 
 def check_density(density):
@@ -330,12 +336,26 @@ class TexelSamples:
         return len(self.texels)
 
 
+def world_area(ob_eval):
+    """The surface area (m^2, world space) of an evaluated mesh object."""
+    me = ob_eval.data
+    co = np.empty(len(me.vertices) * 3, dtype=np.float32)
+    me.vertices.foreach_get("co", co)
+    M = np.array(ob_eval.matrix_world, dtype=np.float64)
+    p = co.reshape(-1, 3).astype(np.float64) @ M[:3, :3].T
+    me.calc_loop_triangles()
+    tri = np.empty(len(me.loop_triangles) * 3, dtype=np.int32)
+    me.loop_triangles.foreach_get("vertices", tri)
+    t = p[tri.reshape(-1, 3)]
+    return 0.5 * float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
+
+
 def resolve_uv_map(obj, uv_map=""):
     """The name of the UV map to bake over: ``uv_map``, or the render-active one when empty. Raises TexelError."""
     layers = obj.data.uv_layers
     if not len(layers):
         raise TexelError(f"'{obj.name}' has no UV map, which a light map needs: add one (Edit Mode > UV > Smart UV "
-                         "Project, or UV > Unwrap), or bake to vertices")
+                         "Project, or UV > Unwrap), or bake to vertices", 'missing', "it has no UV map")
     if uv_map:
         if layers.get(uv_map) is None:
             raise TexelError(f"'{obj.name}' has no UV map named {uv_map!r} (it has "
@@ -429,26 +449,30 @@ def _checked_uv(obj, depsgraph, uv_map=""):
     where = f"'{obj.name}' (UV map {uv_name!r})"
     if bad.any():
         raise TexelError(f"{where}: {int(bad.sum())} triangles have NaN or infinite UV coordinates: unwrap the mesh "
-                         "again (Edit Mode > UV > Unwrap)")
+                         "again (Edit Mode > UV > Unwrap)", 'nan',
+                         f"its UV map {uv_name!r} has NaN or infinite coordinates")
     if zero.any():
         raise TexelError(f"{where}: {int(zero.sum())} triangles have zero area in the UV map, so their surface gets "
-                         "no texels: unwrap the mesh again (Edit Mode > UV > Unwrap or Smart UV Project)")
+                         "no texels: unwrap the mesh again (Edit Mode > UV > Unwrap or Smart UV Project)", 'zero',
+                         f"its UV map {uv_name!r} has zero-area faces")
     outside = outside_unit_square(uv[loops], area3d)
     if area3d[outside].sum() > OUTSIDE_REFUSED * max(area3d.sum(), 1e-30):
         raise TexelError(f"{where}: {int(outside.sum())} triangles lie outside the 0-1 UV square (UDIM tiles, or a "
                          "map spanning more than one tile), where a light map has no texels: give it a UV map "
-                         "within 0-1 (UV > Lightmap Pack) or bake it to vertices")
+                         "within 0-1 (UV > Lightmap Pack) or bake it to vertices", 'outside',
+                         f"its UV map {uv_name!r} lies outside the 0-1 square")
     return uv_name, cn, uv, loops, verts, A, tri_p, area3d, where
 
 
-def light_map_problem(obj, depsgraph, uv_map=""):
-    """None when ``obj``'s evaluated surface can hold a light map over its UV map, else the reason (Target Auto
-    then bakes the object to vertices instead of refusing the whole bake)."""
+def light_map_error(obj, depsgraph, uv_map=""):
+    """None when ``obj``'s evaluated surface can hold a light map over its UV map, else the :class:`TexelError`
+    (Target Auto then makes a UV map for it, ``bake.uvmaps``, or bakes it to vertices: never refuses the bake)."""
     try:
         _checked_uv(obj, depsgraph, uv_map)
     except TexelError as ex:
-        return str(ex)
+        return ex
     return None
+
 
 
 def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):

@@ -615,11 +615,11 @@ class TexelStorageTest(TexelBakeCase):
         me = self.ground.data
         uv = np.empty(len(me.loops) * 2, np.float32)
         me.uv_layers["UVMap"].data.foreach_get("uv", uv)
-        for bad in (np.nan, 0.5):
+        for bad in (np.nan, 0.5):        # named: refused (unnamed, a UV map is made for it: test_light_map_uvs)
             me.uv_layers["UVMap"].data.foreach_set("uv", np.full_like(uv, bad))
             me.update()
             with self.assertRaises(self.T.BakeError) as cm:
-                self.T.run(self.targets.bake_steps(b.context, [self.ground], dict(order=3), 'TEXELS', 8))
+                self.T.run(self.targets.bake_steps(b.context, [self.ground], dict(order=3), 'TEXELS', 8, "UVMap"))
             self.assertIn("'Ground'", str(cm.exception))
             me.uv_layers["UVMap"].data.foreach_set("uv", uv)
             me.update()

@@ -1,6 +1,6 @@
-"""Light maps and UV maps that leave the 0-1 square (#30 item 6): a UDIM-style tile or a map spanning 0-2 is refused
-for Target Texels (naming the object and the fix, the earlier light map kept as it was) and baked to vertices with
-the reason under Target Auto; a few triangles past an edge (Spot's UV map reaches u = -0.05) bake with a warning;
+"""Light maps and UV maps that leave the 0-1 square (#30 item 6, #34): a UDIM-style tile or a map spanning 0-2 named
+for the bake is refused (naming the object and the fix, the earlier light map kept as it was); not named, the light
+map goes over a UV map made for it ("PRT UV", Target Texels and Auto); a few triangles past an edge (Spot's UV map reaches u = -0.05) bake with a warning;
 the pure check's tolerance; a light map whose UV map was edited or removed is out of date."""
 
 import unittest
@@ -59,7 +59,8 @@ class UvTilesBake(unittest.TestCase):
             return {'CANCELLED'}, str(ex)
         return result, out[0]
 
-    def test_texels_refused_and_the_earlier_light_map_kept(self):
+    def test_named_map_refused_and_the_earlier_light_map_kept(self):
+        """A UV map past 0-1 named explicitly is refused (the bake does not pick another behind the user's back)."""
         self.assertEqual(self.bake('TEXELS')[0], {'FINISHED'})
         before = dict(self.images.read_meta(self.plane.data))
         pixels = [self.images.image_pixels(self.b.data.images[n]).copy() for n in before["images"]]
@@ -67,7 +68,7 @@ class UvTilesBake(unittest.TestCase):
             with self.subTest(name):
                 shift_uvs(self.plane, scale, offset)
                 try:
-                    result, text = self.bake('TEXELS')
+                    result, text = self.bake('TEXELS', uv_map="UVMap")
                 finally:
                     shift_uvs(self.plane, 1.0 / scale, (-offset[0] / scale, -offset[1] / scale))
                 self.assertEqual(result, {'CANCELLED'})
@@ -76,6 +77,21 @@ class UvTilesBake(unittest.TestCase):
                 self.assertEqual(dict(self.images.read_meta(self.plane.data)), before)
                 for n, px in zip(before["images"], pixels):
                     np.testing.assert_array_equal(self.images.image_pixels(self.b.data.images[n]), px)
+
+    def test_unnamed_map_past_the_square_gets_a_map_of_its_own(self):
+        """Not named (the panel's default): a UDIM tile bakes over "PRT UV", a UV map made for the light map; the
+        object's own map stays as it was."""
+        shift_uvs(self.plane, 1.0, (1.0, 0.0))
+        own = np.empty(2 * len(self.plane.data.loops), np.float32)
+        self.plane.data.uv_layers["UVMap"].data.foreach_get("uv", own)
+        result, text = self.bake('TEXELS')
+        self.assertEqual(result, {'FINISHED'})
+        self.assertIn("'Floor': light map over 'PRT UV', a UV map made for it (its UV map 'UVMap' lies outside "
+                      "the 0-1 square", text)
+        self.assertEqual(self.images.read_meta(self.plane.data)["uv_map"], "PRT UV")
+        after = np.empty_like(own)
+        self.plane.data.uv_layers["UVMap"].data.foreach_get("uv", after)
+        np.testing.assert_array_equal(after, own)
 
     def test_a_few_triangles_past_an_edge_bake_with_a_warning(self):
         self.b.data.objects.remove(self.plane)
@@ -111,14 +127,13 @@ class UvTilesBake(unittest.TestCase):
         self.assertEqual(icon, 'ERROR')
         self.assertIn("its UV map 'UVMap' was removed or renamed", text)
 
-    def test_auto_bakes_vertices_with_the_reason(self):
+    def test_auto_makes_a_map_for_a_sparse_object(self):
         shift_uvs(self.plane, 2.0)
         sup.select_only([self.plane])
         result, text = self.bake('AUTO', texel_density=0.0)
         self.assertEqual(result, {'FINISHED'})
-        self.assertIsNone(self.images.read_meta(self.plane.data))
-        self.assertIsNotNone(harness.addon_module("bake.storage").read_meta(self.plane.data))
-        self.assertIn("outside the 0-1 UV square", text)
+        self.assertEqual(self.images.read_meta(self.plane.data)["uv_map"], "PRT UV")
+        self.assertIn("over a UV map made for it: its UV map 'UVMap' lies outside the 0-1 square", text)
 
 
 if __name__ == "__main__":

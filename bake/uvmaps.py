@@ -1,0 +1,124 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Light-map UV maps: an object's own UV map when it can hold a light map, else one made for the light map.
+
+Artists' UV maps are made for textures: mirrored halves and stacked islands overlap, UDIM tiles leave the 0-1
+square, a broken unwrap has NaN coordinates. When the bake is left to choose the UV map (no UV map named), an object
+whose render-active UV map has such a problem (``texels.TexelError.kind`` 'missing', 'nan', 'outside'; 'zero' on a
+mesh without modifiers) or overlaps in more than ``OVERLAP_LIMIT`` of its texels gets a UV map of its own, ``NAME``
+("PRT UV"), made by Blender's Smart UV Project (angle-based charts, islands packed ``PADDING_TEXELS`` texels apart at
+the light map's resolution) on the original mesh, and its light map uses it. The object's own UV maps, and which one
+is active and render-active (what its textures read), are never changed; the mesh's selection is restored.
+
+Why Smart UV Project: Blender's own (no library to ship), on both Blender versions, headless through an Edit Mode
+switch, and fast. Measured on the 35k-vertex scan (Spot subdivided and decimated) at 512 x 512: 0.17 s to unwrap
+against 13 s for its shadowed bake (1.3%), 55% of the square covered, no overlapping texel at a 45-degree angle limit
+(66 degrees, the default: 57% and 1,059 overlapping texels, charts folded over themselves). xatlas (MIT, on the
+package index) packs tighter (78% on a 4.7k-vertex version of the scan) but took 25x as long there (0.62 s against
+0.024 s) and is a binary wheel per platform.
+
+The map is made again only when the mesh changed (``KEY`` holds a hash of its positions and faces, and the padding):
+re-bakes reuse it; an edit of the mesh makes the bake out of date and the next bake a new map.
+"""
+
+import hashlib
+import math
+
+import numpy as np
+
+from . import texels
+from .schema import LIGHT_MAP_UV as NAME
+
+KEY = "prt_uv"                  # on the mesh: {hash, padding} of the UV map made for it
+OVERLAP_LIMIT = 0.01            # more of its covered texels on overlapping triangles than this: a map of its own
+PADDING_TEXELS = 3              # texels between islands (bilinear lookups, the Eevee output's four taps)
+ANGLE_LIMIT = math.radians(45.0)   # Smart UV Project's default 66 folds charts: 1,059 overlapping texels on the scan
+MAX_UV_MAPS = 8                 # Blender's limit per mesh
+CURED = ('missing', 'nan', 'outside')
+
+
+def curable(obj, error):
+    """True when a UV map made for the light map cures ``error`` (a ``texels.TexelError``): a missing, NaN or
+    outside-0-1 UV map; zero-area UV faces only on a mesh without modifiers (Solidify's rim keeps them)."""
+    kind = getattr(error, "kind", None)
+    return kind in CURED or (kind == 'zero' and not len(obj.modifiers))
+
+
+def overlap_reason(ts):
+    """The phrase saying why texel samples ``ts`` need a UV map of their own (overlapping triangles share more
+    than ``OVERLAP_LIMIT`` of the texels), or None."""
+    if ts.raster.overlaps > OVERLAP_LIMIT * max(len(ts), 1):
+        return f"its UV map {ts.uv_map!r} overlaps in {ts.raster.overlaps:,} texels"
+    return None
+
+
+def mesh_hash(mesh):
+    """A hash of the mesh's vertex positions (1e-6) and faces: what a made UV map depends on."""
+    co = np.empty(3 * len(mesh.vertices), dtype=np.float32)
+    mesh.vertices.foreach_get("co", co)
+    loops = np.empty(len(mesh.loops), dtype=np.int32)
+    mesh.loops.foreach_get("vertex_index", loops)
+    sizes = np.empty(len(mesh.polygons), dtype=np.int32)
+    mesh.polygons.foreach_get("loop_total", sizes)
+    h = hashlib.sha1(b"m1" + np.round(co, 6).tobytes() + loops.tobytes() + sizes.tobytes())
+    return h.hexdigest()
+
+
+def ensure(obj, resolution):
+    """The name of the UV map made for ``obj``'s light map at ``resolution`` texels, made now unless the one made
+    before still fits (same mesh, padding at least as wide). Raises TexelError when a mesh holds Blender's most UV
+    maps already."""
+    me = obj.data
+    padding = PADDING_TEXELS / max(int(resolution), 1)
+    rec = me.get(KEY)
+    h = mesh_hash(me)
+    if me.uv_layers.get(NAME) is not None and rec is not None and rec.get("hash") == h and \
+            float(rec.get("padding", 0.0)) >= padding - 1e-12:
+        return NAME
+    if me.uv_layers.get(NAME) is None and len(me.uv_layers) >= MAX_UV_MAPS:
+        raise texels.TexelError(f"'{obj.name}' needs a UV map for its light map, but its mesh has {MAX_UV_MAPS} UV "
+                                "maps already (Blender's most): remove one, or name a UV map that can hold a light map")
+    _unwrap(obj, padding)
+    me[KEY] = dict(hash=h, padding=padding)
+    return NAME
+
+
+def _unwrap(obj, padding):
+    """Smart UV Project of the whole mesh into ``NAME`` (made if missing), islands ``padding`` apart, keeping the
+    active and render-active UV maps and the selection as they were."""
+    import bpy
+    me = obj.data
+    active, render = me.uv_layers.active_index, [layer.active_render for layer in me.uv_layers]
+    selection = _selection(me)
+    if me.uv_layers.get(NAME) is None:
+        me.uv_layers.new(name=NAME, do_init=False)
+    me.uv_layers.active = me.uv_layers[NAME]          # (layers fetched by name: an Edit Mode switch renews them)
+    try:
+        with bpy.context.temp_override(active_object=obj, object=obj, selected_objects=[obj],
+                                       selected_editable_objects=[obj]):
+            bpy.ops.object.mode_set(mode='EDIT')
+            try:
+                bpy.ops.mesh.select_all(action='SELECT')
+                bpy.ops.uv.smart_project(angle_limit=ANGLE_LIMIT, island_margin=padding, area_weight=0.0,
+                                         correct_aspect=False, scale_to_bounds=False)
+            finally:
+                bpy.ops.object.mode_set(mode='OBJECT')
+    finally:
+        me.uv_layers.active_index = active
+        if True in render:                            # the new map never becomes the one textures read
+            me.uv_layers[render.index(True)].active_render = True
+        _restore_selection(me, selection)
+
+
+def _selection(me):
+    out = {}
+    for name in ("vertices", "edges", "polygons"):
+        items = getattr(me, name)
+        flags = np.empty(len(items), dtype=bool)
+        items.foreach_get("select", flags)
+        out[name] = flags
+    return out
+
+
+def _restore_selection(me, selection):
+    for name, flags in selection.items():
+        getattr(me, name).foreach_set("select", flags)

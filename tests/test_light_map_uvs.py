@@ -1,0 +1,131 @@
+"""Light-map UV maps (#34): an object whose UV map was made for textures (stacked, overlapping islands; none at all)
+gets a UV map made for its light map ("PRT UV", ``bake.uvmaps``), its own UV maps untouched, the light map within a
+few percent of Cycles over the made map; re-bakes reuse the made map while the mesh is unchanged, and an edit makes
+a new one."""
+
+import unittest
+
+import numpy as np
+
+import harness
+import test_bake_support as sup
+import test_robustness_support as R
+from test_lamps import box
+from test_lightmap import cycles_image_bake
+from test_shading import constant_world
+
+
+def stacked_grid(name="Ground", size=4.0, cuts=8):
+    """A ``cuts`` x ``cuts`` quad grid whose every quad's UVs cover the whole 0-1 square (tiled texture islands,
+    all stacked on each other)."""
+    b = sup.bpy()
+    b.ops.mesh.primitive_grid_add(x_subdivisions=cuts, y_subdivisions=cuts, size=size)
+    ob = b.context.active_object
+    ob.name = name
+    me = ob.data
+    corners = np.array([(0, 0), (1, 0), (1, 1), (0, 1)], np.float32)
+    uv = np.concatenate([corners[:p.loop_total] for p in me.polygons])
+    me.uv_layers.active.data.foreach_set("uv", uv.ravel())
+    me.materials.append(sup.diffuse_material(name))
+    return ob
+
+
+def uv_of(me, name):
+    out = np.empty(2 * len(me.loops), np.float32)
+    me.uv_layers[name].data.foreach_get("uv", out)
+    return out
+
+
+class LightMapUvs(unittest.TestCase):
+    R = 32
+
+    def setUp(self):
+        harness.ensure_addon()
+        self.b = sup.bpy()
+        self.scene = harness.reset()
+        constant_world(self.b, self.scene, 1.0)
+        self.assertEqual(self.b.ops.prt.world_to_sh(order=3, auto_order=False, split_sun=False), {'FINISHED'})
+        self.images = harness.addon_module("bake.images")
+        self.uvmaps = harness.addon_module("bake.uvmaps")
+
+    def bake(self, objects, **kw):
+        sup.select_only(objects)
+        out = []
+        args = dict(mode='SHADOWED', order=3, samples=128, target='TEXELS', resolution=self.R)
+        args.update(kw)
+        with R.captured_output(out):
+            self.assertEqual(self.b.ops.prt.bake_transfer(**args), {'FINISHED'})
+        return out[0]
+
+    def test_stacked_islands_get_a_map_of_their_own(self):
+        ground = stacked_grid()
+        floating = box("Box", size=1.0)
+        floating.location.z = 0.9
+        own = uv_of(ground.data, "UVMap")
+        text = self.bake([ground])
+        self.assertIn("'Ground': light map over 'PRT UV', a UV map made for it (its UV map 'UVMap' overlaps in", text)
+        self.assertNotIn("covered by overlapping UV triangles", text)
+        me = ground.data
+        np.testing.assert_array_equal(uv_of(me, "UVMap"), own)
+        self.assertEqual(me.uv_layers.active.name, "UVMap")
+        self.assertEqual([l.name for l in me.uv_layers if l.active_render], ["UVMap"])
+        self.assertEqual(self.images.read_meta(me)["uv_map"], "PRT UV")
+        sup.select_only([ground])
+        self.assertEqual(self.b.ops.prt.apply_lighting(), {'FINISHED'})
+        ours = self.images.image_pixels(self.b.data.images["Ground PRT lighting"])[:, :3].astype(np.float64)
+        me.uv_layers.active = me.uv_layers["PRT UV"]          # the Cycles reference over the same map
+        try:
+            ref = cycles_image_bake(ground, self.R, samples=128)
+        finally:
+            me.uv_layers.active = me.uv_layers["UVMap"]
+        covered = ref.sum(axis=1) > 0
+        e = sup.rel_rms(ours[covered], ref[covered])
+        print(f"\nstacked islands, light map over 'PRT UV' ({int(covered.sum())} covered texels): {100 * e:.2f}% "
+              "against Cycles")
+        self.assertGreater(int(covered.sum()), 0.4 * self.R ** 2)
+        self.assertLess(e, 0.05)
+
+    def test_made_map_reused_until_the_mesh_changes(self):
+        ground = stacked_grid()
+        calls = []
+        real = self.uvmaps._unwrap
+
+        def counted(*args):
+            calls.append(1)
+            return real(*args)
+        self.uvmaps._unwrap = counted
+        try:
+            self.bake([ground], samples=16)
+            first = uv_of(ground.data, "PRT UV")
+            self.bake([ground], samples=16)
+            self.assertEqual(len(calls), 1, "a re-bake of the unchanged mesh reuses its map")
+            np.testing.assert_array_equal(uv_of(ground.data, "PRT UV"), first)
+            ground.data.vertices[0].co.z += 0.2                  # an edit: the map is made again
+            ground.data.update()
+            self.bake([ground], samples=16)
+            self.assertEqual(len(calls), 2)
+        finally:
+            self.uvmaps._unwrap = real
+
+    def test_broken_unwrap_nan_or_collapsed(self):
+        """NaN coordinates, or every face collapsed to a point (zero area, no modifiers): cured by a made map."""
+        ground = stacked_grid()
+        uv = uv_of(ground.data, "UVMap")
+        for bad, words in ((np.nan, "has NaN or infinite coordinates"), (0.5, "has zero-area faces")):
+            with self.subTest(bad=bad):
+                ground.data.uv_layers["UVMap"].data.foreach_set("uv", np.full_like(uv, bad))
+                ground.data.update()
+                text = self.bake([ground], samples=16)
+                self.assertIn(f"a UV map made for it (its UV map 'UVMap' {words}", text)
+
+    def test_object_without_a_uv_map(self):
+        ob = box("Box", size=1.0)
+        self.assertEqual(len(ob.data.uv_layers), 0)
+        text = self.bake([ob], samples=16)
+        self.assertIn("'Box': light map over 'PRT UV', a UV map made for it (it has no UV map", text)
+        self.assertEqual([l.name for l in ob.data.uv_layers], ["PRT UV"])
+        self.assertEqual(self.images.read_meta(ob.data)["texels"] > 0.3 * self.R ** 2, True)
+
+
+if __name__ == "__main__":
+    unittest.main()
