@@ -351,5 +351,5 @@ def report_lines(result):
         names = meta["images"]
         out.append(f"'{r.name}': {r.texels:,} texels ({r.resolution}x{r.resolution}, UV map '{r.uv_map}', "
                    f"{r.border:,} on island borders), {r.invalid:,} invalid filled, {atlas.tiles} tiles in "
-                   f"'{names[0]}'{f' (+{len(names) - 1})' if len(names) > 1 else ''} ({mb:.1f} MB)")
+                   f"{', '.join(repr(n) for n in names)} ({mb:.1f} MB in memory)")
     return out
