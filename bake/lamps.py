@@ -165,10 +165,10 @@ def sun_lamps(scene, view_layer=None):
 
 def unsupported(scene, view_layer=None):
     """The sentence naming what the bake leaves out of the rendered lamps (node trees other than one Emission node,
-    whose Color x Strength is used instead; blackbody temperature, the Color is used; square spots, baked round; an Area lamp's Spread), or None."""
+    whose Color x Strength is used instead; blackbody temperature, the Color is used; square spots, baked round; an Area lamp's Spread; Light Linking), or None."""
     view_layer = view_layer or scene.view_layers[0]
     enabled = visibility.render_enabled_objects(view_layer)
-    trees, warm, square, narrow = [], [], [], []
+    trees, warm, square, narrow, linked = [], [], [], [], []
     for ob in sorted(view_layer.objects, key=lambda o: o.name):
         if not _takes_part(ob, enabled):
             continue
@@ -181,6 +181,9 @@ def unsupported(scene, view_layer=None):
             square.append(f"'{ob.name}'")
         if light.type == 'AREA' and light.spread < math.pi - 1e-6:
             narrow.append(f"'{ob.name}'")
+        link = getattr(ob, "light_linking", None)
+        if link is not None and (link.receiver_collection is not None or link.blocker_collection is not None):
+            linked.append(f"'{ob.name}'")
     notes = []
     if trees:
         notes.append(f"{', '.join(trees)}: the lamp's node tree is left out (its Color x Strength is used; a tree "
@@ -191,4 +194,7 @@ def unsupported(scene, view_layer=None):
         notes.append(f"{', '.join(square)}: a square spot is baked as a round one")
     if narrow:
         notes.append(f"{', '.join(narrow)}: the Area lamp's Spread is baked as 180 degrees")
+    if linked:
+        notes.append(f"{', '.join(linked)}: the lamp's Light Linking is left out (it is baked lighting and shadowing "
+                     "every object)")
     return "; ".join(notes) or None

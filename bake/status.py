@@ -7,7 +7,8 @@ Nothing here changes the scene. The panels import this module (and ``schema``) o
 import math
 import os
 
-from . import auto, budget, daytime, images, lighting, nodes, props, schema, shading, stale, storage, targets, world
+from . import auto, budget, daytime, images, lamps, lighting, nodes, props, schema, shading, stale, storage, targets, \
+    world
 from . import mesh as meshdata
 from .errors import WorldError
 
@@ -138,8 +139,9 @@ def time_key_display_order(keys):
 
 
 def stored_suns(scene):
-    """The split suns a bake now would give each its own shadow."""
-    return len(lighting.raw_suns(scene))
+    """The light columns a bake now would give each its own shadow: the split suns, the Sun lamps and the Point,
+    Spot and Area lamps (``lighting.all_fluxes``)."""
+    return len(lighting.all_fluxes(scene))
 
 
 class RenderFit:
@@ -238,7 +240,9 @@ class BakeSummary:
             objects, depsgraph, settings.bake_target, settings.bake_resolution, settings.bake_texel_density)
         self.vertices = sum(len(ob.data.vertices) for ob in objects if ob.name not in maps)
         self.texels = int(round(sum(maps.values())))
-        self.suns = stored_suns(scene)
+        self.suns = stored_suns(scene)                # shadow rays per element and light, about one each
+        self.lamps = len(lamps.sun_lamps(scene, view_layer)) + len(lamps.local_lamps(scene, view_layer)) \
+            if view_layer is not None else 0
         self.rays = 0
         if settings.bake_mode != 'UNSHADOWED':
             self.rays = (self.vertices * (props.resolved_samples(settings) + self.suns) +
@@ -249,8 +253,9 @@ class BakeSummary:
 
     def lines(self):
         texels = f", {self.texels:,} texels" if self.texels else ""
+        lit = f"; {self.lamps} lamp{'s' if self.lamps != 1 else ''}, a baked column each" if self.lamps else ""
         out = [f"{self.receivers} object{'s' if self.receivers != 1 else ''}, {self.vertices:,} vertices{texels}; "
-               f"{self.occluders} mesh{'es' if self.occluders != 1 else ''} cast shadows"]
+               f"{self.occluders} mesh{'es' if self.occluders != 1 else ''} cast shadows{lit}"]
         if not self.rays:
             out.append("No rays: analytic transfer")
         else:

@@ -139,6 +139,13 @@ class TestSunLamp(LampCase):
             self.assertEqual(b.ops.prt.bake_transfer(mode='SHADOWED', order=3, samples=16), {'FINISHED'})
         self.assertIn("'Square': a square spot is baked as a round one", out[0])
         self.assertIn("1 lamp", out[0])
+        ob.light_linking.receiver_collection = b.data.collections.new("Lit")
+        with R.captured_output(out):
+            self.assertEqual(b.ops.prt.bake_transfer(mode='SHADOWED', order=3, samples=16), {'FINISHED'})
+        self.assertIn("'Square': the lamp's Light Linking is left out", out[1])
+        status = harness.addon_module("bake.status")
+        summary = status.BakeSummary(self.scene, b.context.view_layer, [self.ground], [self.ground.data])
+        self.assertIn("1 lamp, a baked column each", summary.lines()[0])
 
 
 def local_lamp(kind, location=(1.2, -0.4, 1.6), rotation=(0.0, 0.0, 0.0), **settings):
