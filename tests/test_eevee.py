@@ -114,7 +114,7 @@ def _make(i, name, target, order, channels, suns, emission, kind):
         meta.update(uv_map=me.uv_layers.active.name, vertex_count=len(me.vertices), texels=R * R,
                     invalid_filled=0, margin=0)
         images.commit(b, [dict(object=obj.name, mesh=me.name, values=synthetic_transfer(
-            p, order, channels, suns), resolution=R, meta=meta)], storage.clear_transfer)
+            p, order, channels, suns), resolution=R, meta=meta)], storage)
     return obj
 
 

@@ -169,6 +169,8 @@ LOCAL_CASES = (
                                                          spot_size=math.radians(70), spot_blend=0.4)),
     ("soft box", 'AREA', (math.radians(20), math.radians(-15), 0.0), dict(energy=150.0, size=0.8, size_y=0.4,
                                                                           shape='RECTANGLE')),
+    ("small bulb", 'POINT', (0.0, 0.0, 0.0), dict(energy=200.0, shadow_soft_size=0.1)),
+    ("disc", 'AREA', (math.radians(-25), 0.0, 0.0), dict(energy=150.0, size=0.6, shape='DISK')),
 )
 
 
@@ -217,8 +219,8 @@ class TestLocalLamps(LampCase):
                     b.data.objects.remove(ob)
 
     def test_shadowed_vertices_against_cycles(self):
-        """Each lamp with the box's shadow: within 3% of Cycles (measured 0.06 / 0.75 / 1.31 / 0.50%), the shadowed
-        vertices within 8%; no lamp: black."""
+        """Each lamp with the box's shadow: within 3% of Cycles (measured 0.06 / 0.84 / 0.97 / 0.48% for the first
+        four), the shadowed vertices within 8%; no lamp: black."""
         b = sup.bpy()
         for name, kind, rot, settings in LOCAL_CASES:
             with self.subTest(name):
@@ -372,6 +374,63 @@ class TestLocalLamps(LampCase):
         print(f"\nround bulb, light map {R}x{R}: {100 * e:.2f}% against Cycles")
         self.assertLess(e, 0.03)
         b.data.objects.remove(ob)
+
+
+def _blocks(values, R, k=4):
+    """(blocks, k * k[, C]) the R x R texels' values in k x k blocks (the last rows and columns past a multiple of
+    k dropped): the mean over a block averages both renderers' sampling noise away."""
+    v = np.asarray(values).reshape(R, R, -1)[:R - R % k, :R - R % k]
+    n = (R - R % k) // k
+    return v.reshape(n, k, n, k, -1).transpose(0, 2, 1, 3, 4).reshape(n * n, k * k, -1).squeeze(-1) \
+        if v.shape[-1] == 1 else v.reshape(n, k, n, k, -1).transpose(0, 2, 1, 3, 4).reshape(n * n, k * k, -1)
+
+
+class TestLampLitRoom(unittest.TestCase):
+    """The demo's room (``bench/room.py``, quick) at night: no sky, a ceiling lamp (a 0.1 m bulb, 300 W), light maps
+    on the floor, ceiling and walls at 6 texels per metre. The light bounced off the walls (Interreflected minus Shadowed, ours and
+    Cycles' Direct + Indirect minus Direct image bakes, in 4 x 4 texel blocks: both renderers' sampling noise
+    averaged away) within 8% of Cycles (the furniture bounces from its vertices)."""
+
+    def test_bounced_lamp_light_against_cycles(self):
+        import os
+        import sys
+        from test_lightmap import cycles_image_bake
+        harness.ensure_addon()
+        b = sup.bpy()
+        sys.path.insert(0, os.path.join(harness.ROOT, "bench"))
+        import room
+        scene = harness.reset()
+        constant_world(b, scene, 0.0)
+        self.assertEqual(b.ops.prt.world_to_sh(order=3, auto_order=False, split_sun=False), {'FINISHED'})
+        rm = room.build(quick=True)
+        local_lamp('POINT', location=(0.3, -0.4, 2.3), energy=300.0, shadow_soft_size=0.1)
+        scene.prt.bake_texel_density = 6.0
+        images = harness.addon_module("bake.images")
+        walls = [ob for ob in rm.objects if ob.name.endswith("wall") or ob.name in ("Floor", "Ceiling")]
+
+        def ours(mode):
+            sup.select_only(walls)
+            self.assertEqual(b.ops.prt.bake_transfer(mode=mode, order=3, samples=128, bounces=4, target='TEXELS'),
+                             {'FINISHED'})
+            sup.select_only(walls)
+            self.assertEqual(b.ops.prt.apply_lighting(), {'FINISHED'})
+            return {ob.name: images.image_pixels(b.data.images[f"{ob.name} PRT lighting"])[:, :3].astype(np.float64)
+                    for ob in walls}
+        direct, full = ours('SHADOWED'), ours('INTERREFLECTED')
+        errors, ref_bounce, our_bounce = {}, [], []
+        for ob in walls:
+            R = int(images.read_meta(ob.data)["resolution"])
+            ref_full = cycles_image_bake(ob, R, samples=64, passes=frozenset({'DIRECT', 'INDIRECT'}))
+            ref_direct = cycles_image_bake(ob, R, samples=64)
+            covered = _blocks(ref_full.sum(axis=1) > 0, R).min(axis=1) > 0       # 4 x 4 blocks, all covered
+            ref_bounce.append(_blocks(ref_full - ref_direct, R).mean(axis=1)[covered])
+            our_bounce.append(_blocks(full[ob.name] - direct[ob.name], R).mean(axis=1)[covered])
+            errors[ob.name] = sup.rel_rms(our_bounce[-1], ref_bounce[-1])
+        e = sup.rel_rms(np.concatenate(our_bounce), np.concatenate(ref_bounce))
+        print("\nlamp-lit room, bounced light against Cycles in 4 x 4 texel blocks: " +
+              ", ".join(f"{n} {100 * v:.1f}%" for n, v in errors.items()) + f"; all {100 * e:.1f}%")
+        self.assertGreater(float(np.concatenate(ref_bounce).mean()), 0.01)
+        self.assertLess(e, 0.08)
 
 
 if __name__ == "__main__":
