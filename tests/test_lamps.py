@@ -376,6 +376,41 @@ class TestLocalLamps(LampCase):
         b.data.objects.remove(ob)
 
 
+class TestDaytimeWithAKeyedLamp(LampCase):
+    """A daytime animation: two keys of the forest HDRI (day at frame 1, dusk at a tenth of its strength at frame
+    21) and a bulb keyed from off (frame 1) to 300 W (frame 21): at each key, Apply Lighting within 5% of a Cycles
+    bake of that key's world and the lamp at its keyed Power, with one bake."""
+
+    def test_each_key_against_cycles(self):
+        from test_auto import hdri_world
+        from test_composition import hdri_path
+        b = sup.bpy()
+        world = hdri_world(b, "forest")
+        s = self.scene.prt
+        for name, frame, strength in (("day", 1, 1.0), ("dusk", 21, 0.1)):
+            k = s.time_keys.add()
+            k.name, k.frame, k.filepath, k.strength = name, frame, hdri_path("forest"), strength
+        self.assertEqual(b.ops.prt.key_daytime(order=5, auto_order=False, split_sun=False), {"FINISHED"})
+        ob = local_lamp('POINT', **LOCAL_CASES[1][3])
+        for frame, power in ((1, 0.0), (21, 300.0)):
+            ob.data.energy = power
+            ob.data.keyframe_insert("energy", frame=frame)
+        self.scene.frame_set(1)
+        self.bake(samples=256, order=5)
+        background = world.node_tree.nodes["Background"].inputs["Strength"]
+        for frame, strength in ((1, 1.0), (21, 0.1)):
+            with self.subTest(frame=frame):
+                self.scene.frame_set(frame)
+                sup.select_only([self.ground])
+                self.assertEqual(b.ops.prt.apply_lighting(), {'FINISHED'})
+                ours = sup.prt_lighting(self.ground)
+                background.default_value = strength
+                ref = sup.cycles_bake(self.ground, samples=256)
+                e = sup.rel_rms(ours, ref)
+                print(f"\ndaytime key at frame {frame} (lamp {ob.data.energy:.0f} W): {100 * e:.2f}% against Cycles")
+                self.assertLess(e, 0.05)
+
+
 def _blocks(values, R, k=4):
     """(blocks, k * k[, C]) the R x R texels' values in k x k blocks (the last rows and columns past a multiple of
     k dropped): the mean over a block averages both renderers' sampling noise away."""
