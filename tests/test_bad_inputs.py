@@ -11,26 +11,18 @@ import test_bake_support as sup
 import test_robustness_support as R
 from test_content import emission_material
 from test_lightmap import plane_with_uv
-from test_shading import constant_world
+from test_shading import constant_sky
 
 
 class BadInputs(unittest.TestCase):
     def setUp(self):
         harness.ensure_addon()
         self.b = sup.bpy()
-        self.scene = harness.reset()
-        constant_world(self.b, self.scene, 0.5)
-        self.assertEqual(self.b.ops.prt.world_to_sh(order=2, auto_order=False, split_sun=False), {'FINISHED'})
+        self.scene = constant_sky(self.b, 0.5, order=2)
 
     def run_bake(self, objects, **kw):
         sup.select_only(objects)
-        out = []
-        try:
-            with R.captured_output(out):
-                result = self.b.ops.prt.bake_transfer(**kw)
-        except RuntimeError as ex:                   # the operator's error report
-            return {'CANCELLED'}, str(ex)
-        return result, out[0]
+        return R.reported(self.b.ops.prt.bake_transfer, **kw)
 
     def test_texel_density_must_be_zero_or_more(self):
         floor = plane_with_uv("Floor", size=2.0)

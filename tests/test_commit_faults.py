@@ -11,16 +11,14 @@ import harness
 import test_bake_support as sup
 import test_robustness_support as R
 from test_lightmap import plane_with_uv
-from test_shading import constant_world
+from test_shading import constant_sky
 
 
 class CommitFaults(unittest.TestCase):
     def setUp(self):
         harness.ensure_addon()
         self.b = sup.bpy()
-        self.scene = harness.reset()
-        constant_world(self.b, self.scene, 0.5)
-        self.assertEqual(self.b.ops.prt.world_to_sh(order=3, auto_order=False, split_sun=False), {'FINISHED'})
+        self.scene = constant_sky(self.b, 0.5)
         self.images = harness.addon_module("bake.images")
         self.planes = []
         for i, name in enumerate(("Left", "Right")):
@@ -30,14 +28,8 @@ class CommitFaults(unittest.TestCase):
 
     def bake(self, order):
         sup.select_only(self.planes)
-        out = []
-        try:
-            with R.captured_output(out):
-                result = self.b.ops.prt.bake_transfer(mode='SHADOWED', order=order, samples=16, target='TEXELS',
-                                                      resolution=16)
-        except RuntimeError as ex:
-            return {'CANCELLED'}, str(ex)
-        return result, out[0]
+        return R.reported(self.b.ops.prt.bake_transfer, mode='SHADOWED', order=order, samples=16, target='TEXELS',
+                          resolution=16)
 
     def state(self):
         return {ob.name: dict(self.images.read_meta(ob.data) or {}) for ob in self.planes}

@@ -12,7 +12,7 @@ import test_bake_support as sup
 import test_robustness_support as R
 from test_lamps import box
 from test_lightmap import cycles_image_bake
-from test_shading import constant_world
+from test_shading import constant_sky
 
 
 def stacked_grid(name="Ground", size=4.0, cuts=8):
@@ -42,20 +42,17 @@ class LightMapUvs(unittest.TestCase):
     def setUp(self):
         harness.ensure_addon()
         self.b = sup.bpy()
-        self.scene = harness.reset()
-        constant_world(self.b, self.scene, 1.0)
-        self.assertEqual(self.b.ops.prt.world_to_sh(order=3, auto_order=False, split_sun=False), {'FINISHED'})
+        self.scene = constant_sky(self.b, 1.0)
         self.images = harness.addon_module("bake.images")
         self.uvmaps = harness.addon_module("bake.uvmaps")
 
     def bake(self, objects, **kw):
         sup.select_only(objects)
-        out = []
         args = dict(mode='SHADOWED', order=3, samples=128, target='TEXELS', resolution=self.R)
         args.update(kw)
-        with R.captured_output(out):
-            self.assertEqual(self.b.ops.prt.bake_transfer(**args), {'FINISHED'})
-        return out[0]
+        result, text = R.reported(self.b.ops.prt.bake_transfer, **args)
+        self.assertEqual(result, {'FINISHED'}, text)
+        return text
 
     def test_stacked_islands_get_a_map_of_their_own(self):
         ground = stacked_grid()

@@ -3,7 +3,6 @@ distance (an awning or roof seen from below, a panel with a window) is an occlud
 not a texel inside geometry; the texels under a box standing on the ground stay filled from their neighbours
 (test_lightmap's wall test)."""
 
-import math
 import unittest
 
 import numpy as np
@@ -11,7 +10,7 @@ import numpy as np
 import harness
 import test_bake_support as sup
 from test_lightmap import cycles_image_bake, plane_with_uv
-from test_shading import constant_world
+from test_shading import constant_sky
 
 
 def awning(name, size=2.4, height=1.0, facing_up=True):
@@ -34,9 +33,7 @@ class OneSidedPlanes(unittest.TestCase):
     def setUp(self):
         harness.ensure_addon()
         self.b = sup.bpy()
-        self.scene = harness.reset()
-        constant_world(self.b, self.scene, 1.0)
-        self.assertEqual(self.b.ops.prt.world_to_sh(order=4, auto_order=False, split_sun=False), {'FINISHED'})
+        self.scene = constant_sky(self.b, 1.0, order=4)
         self.ground = plane_with_uv("Ground", size=4.0)
         self.ground.data.materials.append(sup.diffuse_material("ground"))
         self.images = harness.addon_module("bake.images")

@@ -45,6 +45,18 @@ def _flush():
         _LIBC.fflush(None)
 
 
+def reported(call, **kw):
+    """(result, the operator's report) of ``call(**kw)`` (an operator): an error report, which bpy raises as a
+    RuntimeError in background, gives ({'CANCELLED'}, its text)."""
+    out = []
+    try:
+        with captured_output(out):
+            result = call(**kw)
+    except RuntimeError as ex:
+        return {'CANCELLED'}, str(ex)
+    return result, out[0]
+
+
 @contextlib.contextmanager
 def captured_output(out):
     """Capture everything printed: fd 1 and 2 (C output) and ``sys.stdout``/``sys.stderr`` (bpy.ops writes its

@@ -23,6 +23,14 @@ def constant_world(bpy, scene, value):
     return world
 
 
+def constant_sky(bpy, value, order=3):
+    """A fresh scene (``harness.reset``) under a constant world of ``value``, converted at a fixed ``order``."""
+    scene = harness.reset()
+    constant_world(bpy, scene, value)
+    assert bpy.ops.prt.world_to_sh(order=order, auto_order=False, split_sun=False) == {'FINISHED'}
+    return scene
+
+
 def principled_material(bpy, name, color):
     mat = bpy.data.materials.new(name)
     if bpy.app.version < (5, 0, 0):

@@ -11,7 +11,7 @@ import harness
 import test_bake_support as sup
 import test_robustness_support as R
 from test_lightmap import plane_with_uv
-from test_shading import constant_world
+from test_shading import constant_sky
 
 
 def shift_uvs(ob, scale=1.0, offset=(0.0, 0.0)):
@@ -41,23 +41,15 @@ class UvTilesBake(unittest.TestCase):
     def setUp(self):
         harness.ensure_addon()
         self.b = sup.bpy()
-        self.scene = harness.reset()
-        constant_world(self.b, self.scene, 0.5)
-        self.assertEqual(self.b.ops.prt.world_to_sh(order=3, auto_order=False, split_sun=False), {'FINISHED'})
+        self.scene = constant_sky(self.b, 0.5)
         self.plane = plane_with_uv("Floor", size=2.0)
         self.plane.data.materials.append(sup.diffuse_material("floor"))
         self.images = harness.addon_module("bake.images")
 
     def bake(self, target, **kw):
         sup.select_only([self.plane])
-        out = []
-        try:
-            with R.captured_output(out):
-                result = self.b.ops.prt.bake_transfer(mode='SHADOWED', order=2, samples=16, target=target,
-                                                      resolution=16, **kw)
-        except RuntimeError as ex:                   # the operator's error report
-            return {'CANCELLED'}, str(ex)
-        return result, out[0]
+        return R.reported(self.b.ops.prt.bake_transfer, mode='SHADOWED', order=2, samples=16, target=target,
+                          resolution=16, **kw)
 
     def test_named_map_refused_and_the_earlier_light_map_kept(self):
         """A UV map past 0-1 named explicitly is refused (the bake does not pick another behind the user's back)."""
