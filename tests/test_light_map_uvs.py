@@ -30,6 +30,34 @@ def stacked_grid(name="Ground", size=4.0, cuts=8):
     return ob
 
 
+def mirrored_suzanne(name="Suzanne"):
+    """Suzanne, smooth, whose left half's UVs are its right half's (a mirrored model's overlapping halves)."""
+    from mathutils.kdtree import KDTree
+    b = sup.bpy()
+    b.ops.mesh.primitive_monkey_add()
+    ob = b.context.active_object
+    ob.name = name
+    me = ob.data
+    uv = me.uv_layers.active.data
+    kd = KDTree(len(me.vertices))
+    for v in me.vertices:
+        kd.insert(v.co, v.index)
+    kd.balance()
+    right = {}
+    for loop in me.loops:
+        if me.vertices[loop.vertex_index].co.x >= 0:
+            right.setdefault(loop.vertex_index, tuple(uv[loop.index].uv))
+    for loop in me.loops:
+        co = me.vertices[loop.vertex_index].co
+        if co.x < 0:
+            _co, mirror, _d = kd.find((-co.x, co.y, co.z))
+            uv[loop.index].uv = right.get(mirror, tuple(uv[loop.index].uv))
+    for p in me.polygons:
+        p.use_smooth = True
+    me.materials.append(sup.diffuse_material(name))
+    return ob
+
+
 def uv_of(me, name):
     out = np.empty(2 * len(me.loops), np.float32)
     me.uv_layers[name].data.foreach_get("uv", out)
@@ -81,6 +109,38 @@ class LightMapUvs(unittest.TestCase):
               "against Cycles")
         self.assertGreater(int(covered.sum()), 0.4 * self.R ** 2)
         self.assertLess(e, 0.05)
+
+    def test_mirrored_suzanne_without_seams(self):
+        """Suzanne with mirrored (overlapping) halves: over its made map, within 10% of Cycles (measured 7.3%, 64 x 64
+        texels, order 4), and no seams: the median jump across the made map's island borders is no larger than the
+        median change one texel inside an island (measured 5.3% against 7.1%)."""
+        from test_lightmap import bilinear, inward, seam_points
+        ob = mirrored_suzanne()
+        R = 64
+        text = self.bake([ob], order=4, samples=256, resolution=R)
+        self.assertIn("'Suzanne': light map over 'PRT UV', a UV map made for it (its UV map 'UVMap' overlaps in", text)
+        sup.select_only([ob])
+        self.assertEqual(self.b.ops.prt.apply_lighting(), {'FINISHED'})
+        ours = self.images.image_pixels(self.b.data.images["Suzanne PRT lighting"])[:, :3].astype(np.float64)
+        me = ob.data
+        me.uv_layers.active = me.uv_layers["PRT UV"]
+        try:
+            self.b.context.view_layer.update()
+            ref = cycles_image_bake(ob, R, samples=256)
+            a, c, ca, cc = seam_points(ob, self.b.context.evaluated_depsgraph_get())
+        finally:
+            me.uv_layers.active = me.uv_layers["UVMap"]
+        covered = ref.sum(axis=1) > 0
+        e = sup.rel_rms(ours[covered], ref[covered])
+        la, lc = bilinear(ours, R, a)[:, 0], bilinear(ours, R, c)[:, 0]
+        seam = np.median(np.abs(la - lc) / (0.5 * (la + lc)))
+        ia, ic = bilinear(ours, R, inward(a, ca, 1.0 / R))[:, 0], bilinear(ours, R, inward(c, cc, 1.0 / R))[:, 0]
+        step = np.median(np.concatenate([np.abs(la - ia) / la, np.abs(lc - ic) / lc]))
+        print(f"\nmirrored Suzanne over 'PRT UV': {100 * e:.2f}% against Cycles; across its {len(a)} seam points "
+              f"{100 * seam:.1f}% (median), one texel inside {100 * step:.1f}%")
+        self.assertGreater(len(a), 100)
+        self.assertLess(e, 0.10)
+        self.assertLessEqual(seam, step)
 
     def test_made_map_reused_until_the_mesh_changes(self):
         ground = stacked_grid()
