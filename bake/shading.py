@@ -748,24 +748,25 @@ def ensure_texel_material(original, obj, meta):
     return mat
 
 
+def _reach(start, forward):
+    """The names of the nodes ``start`` feeds (``forward``) or that feed it, itself included."""
+    seen, todo = set(), [start]
+    while todo:
+        node = todo.pop()
+        if node.name not in seen:
+            seen.add(node.name)
+            todo.extend(link.to_node if forward else link.from_node
+                        for sock in (node.outputs if forward else node.inputs) for link in sock.links)
+    return seen
+
+
 def _add_eevee_output(tree, transfer_node, eevee_group):
     """Give a light-mapped material a second Material Output for Eevee: a copy of everything between the transfer
     node and the output, with ``eevee_group`` in the copy of the transfer node. The first output becomes Cycles'
     (Cycles keeps its Linear lookups: the four-lookup tiles overflow its shader stack at order 8)."""
     out = materials.output_node(tree)
-    down, todo = set(), [transfer_node]
-    while todo:                                       # everything the transfer node feeds
-        node = todo.pop()
-        if node.name not in down:
-            down.add(node.name)
-            todo.extend(link.to_node for sock in node.outputs for link in sock.links)
-    up, todo = set(), [out]
-    while todo:                                       # everything that feeds the output
-        node = todo.pop()
-        if node.name not in up:
-            up.add(node.name)
-            todo.extend(link.from_node for sock in node.inputs for link in sock.links)
-    chain = [tree.nodes[n] for n in sorted(down & up) if n != out.name]
+    between = _reach(transfer_node, forward=True) & _reach(out, forward=False)
+    chain = [tree.nodes[n] for n in sorted(between) if n != out.name]
     copies = {n.name: _copy_node(tree, n) for n in chain}
     out.target = 'CYCLES'
     out2 = tree.nodes.new('ShaderNodeOutputMaterial')
