@@ -66,7 +66,7 @@ def mesh_hash(mesh):
 def ensure(obj, resolution):
     """The name of the UV map made for ``obj``'s light map at ``resolution`` texels, made now unless the one made
     before still fits (same mesh, padding at least as wide). Raises TexelError when a mesh holds Blender's most UV
-    maps already."""
+    maps already, or Blender cannot unwrap it."""
     me = obj.data
     padding = PADDING_TEXELS / max(int(resolution), 1)
     rec = me.get(KEY)
@@ -77,7 +77,14 @@ def ensure(obj, resolution):
     if me.uv_layers.get(NAME) is None and len(me.uv_layers) >= MAX_UV_MAPS:
         raise texels.TexelError(f"'{obj.name}' needs a UV map for its light map, but its mesh has {MAX_UV_MAPS} UV "
                                 "maps already (Blender's most): remove one, or name a UV map that can hold a light map")
-    _unwrap(obj, padding)
+    new = me.uv_layers.get(NAME) is None
+    try:
+        _unwrap(obj, padding)
+    except RuntimeError as ex:                        # Edit Mode refused (an object outside the view layer)
+        if new and me.uv_layers.get(NAME) is not None:
+            me.uv_layers.remove(me.uv_layers[NAME])
+        raise texels.TexelError(f"Could not make a UV map for the light map of '{obj.name}' ({ex}): give it a UV "
+                                "map that can hold one, or bake it to vertices") from None
     me[KEY] = dict(hash=h, padding=padding)
     return NAME
 

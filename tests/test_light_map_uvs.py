@@ -184,5 +184,29 @@ class LightMapUvs(unittest.TestCase):
         self.assertEqual(self.images.read_meta(ob.data)["texels"] > 0.3 * self.R ** 2, True)
 
 
+class MadeMapRefusals(unittest.TestCase):
+    def test_unwrap_failure_is_a_clear_error(self):
+        """Blender refusing the unwrap (here: injected) is a TexelError naming the object, nothing half made."""
+        harness.ensure_addon()
+        b = sup.bpy()
+        constant_sky(b, 1.0)
+        uvmaps, texels = harness.addon_module("bake.uvmaps"), harness.addon_module("bake.texels")
+        ob = stacked_grid()
+        real = uvmaps._unwrap
+
+        def refused(obj, _padding):
+            obj.data.uv_layers.new(name=uvmaps.NAME)          # as far as the real one gets before Edit Mode
+            raise RuntimeError("Operator bpy.ops.object.mode_set.poll() failed, context is incorrect")
+        uvmaps._unwrap = refused
+        try:
+            with self.assertRaises(texels.TexelError) as cm:
+                uvmaps.ensure(ob, 32)
+        finally:
+            uvmaps._unwrap = real
+        self.assertIn("Could not make a UV map for the light map of 'Ground'", str(cm.exception))
+        self.assertNotIn(uvmaps.KEY, ob.data)
+        self.assertEqual([l.name for l in ob.data.uv_layers], ["UVMap"])
+
+
 if __name__ == "__main__":
     unittest.main()
