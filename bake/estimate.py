@@ -406,30 +406,51 @@ def _blocked(job, rs, o, d, acc, length=None):
 
 
 def _escaped(job, s, lit, origins, fp, jitter, acc):
-    """(lit,) the fraction of ``SUN_RAYS`` rays toward sun ``s``'s disc (from over each texel's footprint) that
-    escape; a sample whose first ``SUN_FIRST`` rays all agree keeps their answer (fully lit or shadowed: the
-    penumbra's samples cast the rest). A vertex's corner samples cast ``CORNER_SHARE`` times fewer each (the vertex
-    averages them, one stratified sequence: ``_sun_jitter``). Measured on an 8-degree sun's penumbra against Cycles:
-    per texel, 4 rays first, then 16: 1.4x the error of 16 for every texel; 16 for every texel: 1.5x the error of 64.
+    """(lit,) the fraction of up to ``SUN_RAYS`` rays toward sun ``s``'s disc that escape (:func:`_shadow_share`
+    with every ray weighing the same)."""
+    def rays(rs, o, xi):
+        d = sh.disc_directions(job.sun_dirs[s], *job.sun_discs[s], xi)
+        one = np.ones(len(rs))
+        return ~_blocked(job, rs, o, d, acc), one, one
+    return _shadow_share(lit, origins, fp, jitter, rays, _batches(fp))
+
+
+def _batches(fp, single=False):
+    """(first, most): the rays per sample of :func:`_shadow_share`'s two batches (a texel's, a vertex corner's, or
+    one ray)."""
+    if single:
+        return 1, 1
+    return (SUN_FIRST, SUN_RAYS) if fp is not None else (SUN_FIRST // CORNER_SHARE, SUN_RAYS // CORNER_SHARE)
+
+
+def _shadow_share(lit, origins, fp, jitter, rays, batches):
+    """(lit,) sum w a V / sum w over the shadow rays of samples ``lit`` toward a light: ``rays(rs, o, xi)`` casts
+    rays from o (R, 3) of samples rs at points xi (R, 2) of the light's sequence and returns (free (R,), w (R,),
+    w a (R,)). Batches (0, first), (first, most) of ``batches``: a sample whose first rays all agree (all free or all
+    blocked) keeps their answer (fully lit or shadowed: the penumbra's samples cast the rest); a texel's rays start
+    from over its footprint; a vertex's corner samples cast ``CORNER_SHARE`` times fewer each (the vertex averages
+    them, one stratified sequence: ``_sun_jitter``). Measured on an 8-degree sun's penumbra against Cycles: per
+    texel, 4 rays first, then 16: 1.4x the error of 16 for every texel; 16 for every texel: 1.5x the error of 64.
     Per vertex (4 corners), a share of 1 / 2 / 4: 1.9% / 3.4% / 7.9% (a point sun 49%), and a 73k-vertex shadowed
     bake under sunrise.exr's 0.52-degree sun 1.30x / 1.17x / 1.08x the point sun's time."""
-    blocked, cast = np.zeros(lit.size), np.zeros(lit.size)
+    first, most = batches
+    num, den = np.zeros(lit.size), np.zeros(lit.size)
     todo = np.arange(lit.size)
-    first, most = (SUN_FIRST, SUN_RAYS) if fp is not None else (SUN_FIRST // CORNER_SHARE, SUN_RAYS // CORNER_SHARE)
     for a, b in ((0, first), (first, most)):
+        if a == b:
+            break
         rs = np.repeat(lit[todo], b - a)
         o = origins[rs]
         if fp is not None:
             o = o + _footprint_offsets(fp, lit[todo], jitter[0][todo], a, b).reshape(-1, 3)
-        xi = _stretch(jitter, todo, a, b, first, most)
-        d = sh.disc_directions(job.sun_dirs[s], *job.sun_discs[s], xi.reshape(-1, 2))
-        hits = _blocked(job, rs, o, d, acc).reshape(todo.size, b - a).sum(axis=1)
-        blocked[todo] += hits
-        cast[todo] += b - a
-        todo = todo[(hits > 0) & (hits < b - a)]
+        free, w, wa = rays(rs, o, _stretch(jitter, todo, a, b, first, most).reshape(-1, 2))
+        free = free.reshape(todo.size, b - a)
+        num[todo] += (wa.reshape(todo.size, b - a) * free).sum(axis=1)
+        den[todo] += w.reshape(todo.size, b - a).sum(axis=1)
+        todo = todo[free.any(axis=1) & ~free.all(axis=1)]
         if not todo.size:
             break
-    return 1.0 - blocked / cast
+    return num / np.where(den > 0, den, 1.0)
 
 
 def _stretch(jitter, todo, a, b, first, most):
@@ -442,8 +463,8 @@ def _stretch(jitter, todo, a, b, first, most):
 
 def _lamp_light(job, origins, nrm, smp, seed, acc):
     """Lamp transfer (rows, lamps) of the chunk's samples: U S (``bake.lamplight``), the shadow term S from rays
-    toward points over the lamp as the sun's disc is sampled (``_escaped``: the first rays decide whether the rest
-    are needed; texels from over their footprint); a radius-0 Point or Spot at a vertex: one ray."""
+    toward points over the lamp as the sun's disc is sampled (``_shadow_share``); a radius-0 Point or Spot at a
+    vertex: one ray."""
     out = np.zeros((len(origins), len(job.lamps)))
     name, rows = seed
     fp = None if smp.footprint is None else [a[rows] for a in smp.footprint]
@@ -457,30 +478,14 @@ def _lamp_light(job, origins, nrm, smp, seed, acc):
 
 
 def _lamp_share(job, lamp, lit, origins, nrm, fp, jitter, acc):
-    """(lit,) S = sum w a V / sum w over the lamp's points (``lamplight.points``) for the samples ``lit``."""
-    one = fp is None and lamp.radius <= 0 and lamp.kind != 'AREA'
-    first, most = ((1, 1) if one else (SUN_FIRST, SUN_RAYS) if fp is not None else
-                   (SUN_FIRST // CORNER_SHARE, SUN_RAYS // CORNER_SHARE))
-    num, den = np.zeros(lit.size), np.zeros(lit.size)
-    todo = np.arange(lit.size)
-    for a, b in ((0, first), (first, most)):
-        if a == b:
-            break
-        rs = np.repeat(lit[todo], b - a)
-        o = origins[rs]
-        if fp is not None:
-            o = o + _footprint_offsets(fp, lit[todo], jitter[0][todo], a, b).reshape(-1, 3)
-        xi = _stretch(jitter, todo, a, b, first, most).reshape(-1, 1, 2)
-        d, t, w, att = (x[:, 0] for x in lamplight.points(lamp, o, nrm[rs], xi))   # each ray from its own origin
+    """(lit,) S = sum w a V / sum w over the lamp's points (``lamplight.points``) for the samples ``lit``
+    (:func:`_shadow_share`; each ray's point seen from its own origin)."""
+    def rays(rs, o, xi):
+        d, t, w, att = (x[:, 0] for x in lamplight.points(lamp, o, nrm[rs], xi[:, None, :]))
         free = ~_blocked(job, rs, o, d, acc, t) if lamp.shadow else np.ones(rs.size, dtype=bool)
-        free, w = free.reshape(todo.size, b - a), w.reshape(todo.size, b - a)
-        num[todo] += (w * att.reshape(todo.size, b - a) * free).sum(axis=1)
-        den[todo] += w.sum(axis=1)
-        mixed = free.any(axis=1) & ~free.all(axis=1)
-        todo = todo[mixed]
-        if not todo.size:
-            break
-    return num / np.where(den > 0, den, 1.0)
+        return free, w, w * att
+    single = fp is None and lamp.radius <= 0 and lamp.kind != 'AREA'
+    return _shadow_share(lit, origins, fp, jitter, rays, _batches(fp, single))
 
 
 def _footprint_offsets(fp, samples, shifts, a, b):

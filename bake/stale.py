@@ -160,7 +160,7 @@ def stale_reasons(scene, ob, meta, occluders=None, view_layer=None):
         reasons.append("its split suns changed")
     elif _suns_moved(scene, meta):
         reasons.append("its split suns or Sun lamps changed")
-    uv_name = _light_map_uv(ob) if "uv" in rec else None
+    uv_name = str(meta.get("uv_map", "")) if "uv" in rec and meta.get("target") == images.TARGET else None
     if uv_name:
         now = uv_hash(ob, _depsgraph(view_layer), uv_name)
         if now != rec["uv"]:
