@@ -208,22 +208,26 @@ def _add_rows(out, idx, values):
     out[i[starts]] += np.add.reduceat(values[order], starts, axis=0)
 
 
-def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None):
+def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None, settle=None):
     """The bounces over every scene vertex (a generator yielding ``(b, bounces)`` after bounce b): Tall0 (V, K)
     bounce-0 transfer, or (V, 3, K) per channel (an emission column), ``entries`` the list of :func:`gather_entries`
     results (or ``lightmap.TexelGather``'s: each row's entries contiguous, a (row, col) pair may repeat: summed).
     Returns X (V, 3, K).
 
-    ``smooth(b, G, M)``, if given, replaces bounce b's gathered part G (V, 3, K) before it is added (X_b = X0 + G):
-    M (V, 3) is its second moment per channel, sum over entries of w2 |X_{b-1}(q)|^2 (over the K columns), an upper
-    bound (Jensen, over the barycentric weights) on (1/S) sum_k |albedo(q_k) T_{b-1}(q_k)|^2 over each row's rays.
+    ``smooth(b, G, M)``, if given, replaces the last bounce's gathered part G (V, 3, K) before it is added
+    (X_b = X0 + G; b the number of bounces): M (V, 3) is its second moment per channel, sum over entries of
+    w2 |X_{b-1}(q)|^2 (over the K columns), an upper bound (Jensen, over the barycentric weights) on
+    (1/S) sum_k |albedo(q_k) T_{b-1}(q_k)|^2 over each row's rays.
+
+    ``settle`` (a :class:`Settle`), if given, makes ``bounces`` the most: the bounces stop once it judges the light
+    still to come under its budget (``settle.bounces`` is then how many ran).
 
     ``nodes`` (V,) int64 or None (every bounce over the full entries): patches of rows (``lightmap.TexelGather.nodes``:
     blocks of texels; vertices alone). With more than one bounce, bounces 1..B-1 run on the patches' system
     C = R W Q (:func:`coarse_system`) and the last bounce gathers X0 + Q G~_{B-1} over the full entries, once (in
     float32): the light bounced once (W X0) stays per texel, the light bounced two or more times is read per patch.
-    Where the bounced light is constant over each patch this is exact; one patch per row is exact. ``smooth`` is
-    then called for the last bounce only. Up to DENSE_NODES patches in use (and each row's entries in one run), the
+    Where the bounced light is constant over each patch this is exact; one patch per row is exact. A ``settle``
+    judges the patches' bounces there. Up to DENSE_NODES patches in use (and each row's entries in one run), the
     patches' system is dense (:func:`dense_system`) and the last bounce gathers per batch of rows
     (:func:`_gather_rows`); otherwise sparse (:func:`coarse_system`, :func:`_gather`).
     """
@@ -237,12 +241,14 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None):
     if nodes is not None and bounces > 1:
         used, U = used_nodes(rows, cols, nodes)
         if 0 < U <= DENSE_NODES and _one_run_per_row(rows):
-            Gu = yield from _dense_bounces(X0, rows, cols, w, nodes, used, U, bounces)
+            Gu, first = yield from _dense_bounces(X0, rows, cols, w, nodes, used, U, bounces, settle)
             dense = (used, Gu)
         else:
-            Gc = yield from _coarse_bounces(X0, rows, cols, w, nodes, bounces)
+            Gc, first = yield from _coarse_bounces(X0, rows, cols, w, nodes, bounces, settle)
             fast = dict(dtype=np.float32, chunk=FAST_CHUNK, patches=(nodes, Gc))
-        first = bounces - 1
+        bounces = first + 1                                   # the last bounce, per row
+        if settle is not None:
+            settle.one_more()
     for b in range(first, bounces):
         X2 = None
         if smooth is not None:
@@ -252,9 +258,60 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None):
             G, M = _gather_rows(rows, cols, w, X, w2 if X2 is not None else None, X2, *dense)
         else:
             G, M = _gather(rows, cols, w, X, w2 if X2 is not None else None, X2, **fast)
-        X = X0 + (smooth(b + 1, G, M) if smooth is not None else G)
+        last = b + 1 == bounces or (settle is not None and not first and settle.done(b + 1, X, X0 + G))
+        X = X0 + (smooth(b + 1, G, M) if smooth is not None and last else G)
         yield b + 1, bounces
+        if last:
+            break
+    if settle is not None:
+        settle.bounces = b + 1 if bounces else 0
     return np.broadcast_to(X, (V, 3, K))
+
+
+class Settle:
+    """The automatic bounce count: bounce b's change of the transfer, Delta_b, over the rows (RMS per channel, in
+    the columns that carry the lighting's bulk: ``columns``, the SH DC term and the suns', lamps' and emission's),
+    shrinks by about r = |Delta_b| / |Delta_{b-1}| per bounce (the albedo-weighted gather's largest eigenvalue), so
+    the light still to come after bounce b is about |Delta_b| r / (1 - r). The bounces stop when that is under
+    ``budget`` (a fraction) of the transfer in every channel and column, or when the first bounce changed it by
+    less than a tenth of the budget; ``remaining`` is the largest such fraction (its estimate of what the stop
+    leaves out)."""
+
+    def __init__(self, budget, columns):
+        self.budget = float(budget)
+        self.columns = np.asarray(columns, dtype=np.int64)
+        self.bounces, self.remaining, self._last = 0, None, None
+        self._tail = self._ratio = np.zeros(0)
+
+    def done(self, b, before, after, ahead=0):
+        """Whether bounce ``b`` (``before`` -> ``after``, (V, C, K)) leaves less than the budget to come, with
+        ``ahead`` more bounces that will run anyway (:meth:`one_more` then accounts for each)."""
+        d = np.sqrt(np.mean(np.square(after[:, :, self.columns] - before[:, :, self.columns]), axis=0))
+        x = np.sqrt(np.mean(np.square(after[:, :, self.columns]), axis=0))
+        on = x > 0
+        change = d[on] / x[on]
+        if self._last is None or b == 1:
+            r = np.full(change.shape, np.inf)
+        else:
+            prev = np.broadcast_to(self._last, d.shape)[on]
+            r = np.where(prev > 0, d[on] / np.where(prev > 0, prev, 1.0), 0.0)
+        self._last = d
+        fin = r < 1.0
+        self._tail = np.where(fin, change * np.where(fin, r, 0.0) / np.where(fin, 1.0 - r, 1.0), np.inf)
+        self._ratio = np.minimum(r, 1.0)
+        self.remaining = float(self._tail.max()) if self._tail.size else 0.0
+        if b == 1 and (not change.size or change.max() < 0.1 * self.budget):
+            self.remaining = float(change.max()) if change.size else 0.0
+            self._tail = self._ratio = np.zeros(0)
+            return True
+        return not self._tail.size or float((self._tail * self._ratio ** ahead).max()) < self.budget
+
+    def one_more(self):
+        """Account for one more bounce after the last judged (the patches' bounces are followed by a last one per
+        row): what is still to come shrinks by each component's ratio."""
+        if self._tail.size:
+            self._tail = self._tail * self._ratio
+            self.remaining = float(self._tail.max())
 
 
 def _patches_per_row(dense, fast, nodes):
@@ -271,32 +328,43 @@ def _one_run_per_row(rows):
     return len(np.unique(rows[starts])) == len(starts)
 
 
-def _coarse_bounces(X0, rows, cols, w, nodes, bounces):
-    """Bounces 1..B-1 on the patches (a sub-generator): G~_{B-1} (patches, 3, K), the light bounced at least once
-    per patch (the last bounce gathers X0 + Q G~_{B-1})."""
+def _coarse_bounces(X0, rows, cols, w, nodes, bounces, settle=None):
+    """Bounces 1..B-1 on the patches (a sub-generator): (G~_{B-1} (patches, 3, K), the light bounced at least once
+    per patch (the last bounce gathers X0 + Q G~_{B-1}); B-1, fewer when ``settle`` stops them)."""
     cr, cc, cw, share = coarse_system(rows, cols, w, nodes)
     M = int(nodes.max()) + 1
     Xc0 = _restrict(X0, nodes, share, M)
-    Xc = Xc0
+
+    def step(Xc):
+        return Xc0 + _gather(cr, cc, cw, Xc, dtype=np.float32, chunk=FAST_CHUNK)[0]
+    Xc, done = yield from _patch_bounces(Xc0, step, bounces, settle)
+    return Xc - Xc0, done
+
+
+def _patch_bounces(Xc0, step, bounces, settle):
+    """Run ``step`` (X_{b-1} -> X_b on the patches) for b = 1..B-1, or until ``settle`` says the rest is under its
+    budget (a sub-generator): (X_b, b)."""
+    Xc, b = Xc0, 0
     for b in range(1, bounces):
-        G, _ = _gather(cr, cc, cw, Xc, dtype=np.float32, chunk=FAST_CHUNK)
-        Xc = Xc0 + G
+        before, Xc = Xc, step(Xc)
         yield b, bounces
-    return Xc - Xc0
+        if settle is not None and settle.done(b, before, Xc, ahead=1):
+            break
+    return Xc, b
 
 
-def _dense_bounces(X0, rows, cols, w, nodes, used, U, bounces):
+def _dense_bounces(X0, rows, cols, w, nodes, used, U, bounces, settle=None):
     """:func:`_coarse_bounces` on the dense system of the U nodes in use (``used`` of :func:`used_nodes`):
-    G~_{B-1} (U, 3, K), float32 matrix products."""
+    (G~_{B-1} (U, 3, K), B-1 or fewer), float32 matrix products."""
     C, share = dense_system(rows, cols, w, nodes, used, U)
     keep = used >= 0
     Xc0 = _restrict(X0[keep], used[keep], share[keep], U)
-    Xc = Xc0
-    for b in range(1, bounces):
+
+    def step(Xc):
         Xf = Xc.astype(np.float32)
-        Xc = Xc0 + np.stack([C[c] @ Xf[:, c, :] for c in range(3)], axis=1)
-        yield b, bounces
-    return Xc - Xc0
+        return Xc0 + np.stack([C[c] @ Xf[:, c, :] for c in range(3)], axis=1)
+    Xc, done = yield from _patch_bounces(Xc0, step, bounces, settle)
+    return Xc - Xc0, done
 
 
 def _gather_rows(rows, cols, w, X, w2, X2, used, Gu):

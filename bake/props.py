@@ -103,7 +103,11 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
         default=True, options=_STATIC)
     bake_bounces: IntProperty(
         name="Bounces", description="Indirect bounces of light between the surfaces (Interreflected mode)",
-        default=2, min=0, soft_max=8, options=_STATIC)
+        default=schema.DEFAULT_BOUNCES, min=0, soft_max=8, options=_STATIC)
+    bake_auto_bounces: BoolProperty(
+        name="Auto Bounces", description="Bounce light until the light still to come is under the error budget "
+        f"(a closed white room needs many, an open scene one or two; at most {schema.MAX_AUTO_BOUNCES}). Off: the "
+        "Bounces you set", default=True, options=_STATIC)
     # Model only what the scene needs (automatic settings).
     auto_order: BoolProperty(
         name="Auto Order", description="Pick the lowest SH order whose predicted irradiance truncation error stays "
@@ -144,7 +148,8 @@ def bake_operator_values(settings):
     """``prt.bake_transfer``'s properties from the scene's bake settings (order 0 = automatic)."""
     return dict(mode=settings.bake_mode, order=schema.AUTO_ORDER if settings.auto_order else settings.bake_order,
                 error_budget=settings.error_budget, samples=bake_samples(settings), adaptive=settings.bake_adaptive,
-                auto_mode=settings.bake_auto_mode, bounces=settings.bake_bounces, target=settings.bake_target,
+                auto_mode=settings.bake_auto_mode, target=settings.bake_target,
+                bounces=schema.AUTO_BOUNCES if settings.bake_auto_bounces else settings.bake_bounces,
                 denoise=settings.bake_denoise,
                 resolution=settings.bake_resolution, texel_density=settings.bake_texel_density,
                 uv_map=settings.bake_uv_map)

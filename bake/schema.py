@@ -13,6 +13,9 @@ DEFAULT_SAMPLES = 256          # rays per vertex (at most, adaptive): the API's 
 DENOISED_SHADOWED_SAMPLES = 128    # automatic samples of a Shadowed bake with Denoise (auto_samples)
 DENOISED_TEXEL_SAMPLES = 128   # automatic samples per light-map texel with Denoise, any mode with rays (auto_samples)
 AUTO_SAMPLES = 0               # a samples field set to 0: the automatic count for the bake's mode (auto_samples)
+DEFAULT_BOUNCES = 2            # Interreflected bounces when they are set by hand
+AUTO_BOUNCES = -1              # a bounces field set to -1: bounce until the light still to come is under the budget
+MAX_AUTO_BOUNCES = 32          # the most automatic bounces (a closed white room of albedo 0.8 needs about 18)
 
 
 def auto_samples(mode, denoise, texels=False):

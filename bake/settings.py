@@ -12,6 +12,7 @@ MODES = schema.MODES
 MAX_ORDER = schema.MAX_ORDER
 AUTO_ORDER = 0                # BakeSettings.order: choose from the scene's lighting under the error budget
 AUTO_SAMPLES = schema.AUTO_SAMPLES    # BakeSettings.samples: the mode's automatic count (schema.auto_samples)
+AUTO_BOUNCES = schema.AUTO_BOUNCES    # BakeSettings.bounces: until the rest is under the budget (bounce.Settle)
 SHADOW_AWARE_ORDER = 8        # SHADOWED / INTERREFLECTED AUTO bakes at this order, then keep what they need
 FIRST_BATCH = 32              # adaptive sampling: rays of the first batch (then doubling)
 DEFAULT_TOLERANCE = 0.02      # adaptive sampling: stop when |T_2N - T_N| < tolerance x |T_unshadowed| twice
@@ -45,7 +46,10 @@ class BakeSettings:
     - ``denoise``: filter the Monte Carlo part of each vertex's or texel's shadowed transfer, and what the bounces
       gather (INTERREFLECTED), over its neighbours (mesh edges; a light map's grid neighbours on the same surface),
       by what its estimated noise explains (``bake.denoise``; the panel's default, off in this API).
-    - ``mode``, ``bounces`` (INTERREFLECTED), ``seed``, ``chunk_rays`` (rays per step).
+    - ``bounces`` (INTERREFLECTED): light bounces between the surfaces, or ``AUTO_BOUNCES`` (-1): bounce until the
+      light still to come is estimated under ``error_budget`` percent of the transfer (``bake.bounce.Settle``), at
+      most ``schema.MAX_AUTO_BOUNCES``; the bake then sets it to the count that ran.
+    - ``mode``, ``seed``, ``chunk_rays`` (rays per step).
     """
 
     def __init__(self, order=3, samples=256, mode='SHADOWED', bounces=2, seed=0, chunk_rays=CHUNK_RAYS,
@@ -76,9 +80,9 @@ class BakeSettings:
             raise BakeError("Samples must be at least 1 (or 0 for automatic)")
         if self.texel_samples is not None and self.texel_samples < 1:
             raise BakeError("Texel samples must be at least 1 (or None: the samples)")
-        if self.bounces < 0:
-            raise BakeError("Bounces must be 0 or more")
-        if self.order == AUTO_ORDER and not self.error_budget > 0:
+        if self.bounces < 0 and self.bounces != AUTO_BOUNCES:
+            raise BakeError(f"Bounces must be 0 or more (or {AUTO_BOUNCES} for automatic)")
+        if (self.order == AUTO_ORDER or self.bounces == AUTO_BOUNCES) and not self.error_budget > 0:
             raise BakeError("The error budget must be above 0%")
         if self.backend not in BACKENDS:
             raise BakeError(f"Unknown ray backend {self.backend!r}: use one of {', '.join(BACKENDS)}")

@@ -283,6 +283,7 @@ class BakeInfo:
         self.seconds = float(meta.get("seconds", 0.0))
         self.samples = int(meta.get("samples", 0))
         self.bounces = int(meta.get("bounces", 0))
+        self.auto_bounces = bool(int(meta.get("auto_bounces", 0)))
         self.vertex_count = int(meta.get("vertex_count", 0))
         self.texels = meta.get("target") == images.TARGET     # a light map: resolution, uv_map, images, texels
         self.memory_mb = images.atlas_of(meta).megabytes if self.texels else 0.0

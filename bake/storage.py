@@ -19,8 +19,9 @@ mode, samples, bounces, channels (1 or 3), count (attributes), layout, domain ('
 as POINT), sampling ('corners': each vertex the mean of its corner samples; missing: bakes sampled at the vertex),
 rays, seconds, version, vertex_count, adaptive, rays_per_vertex (mean over the vertices that cast), no_rays (auto
 mode skipped it), denoised (``bake.denoise`` filtered its vertex samples), suns, sun_directions (flat, world space at bake time),
-auto_samples (1 when the samples were the mode's automatic count), and for an automatic order auto_order,
-error_budget, predicted_error (percent; -1 when unknown).
+auto_samples (1 when the samples were the mode's automatic count), for automatic bounces auto_bounces (1) and
+bounce_remaining (percent: the light still to come where they stopped, ``bounce.Settle``), and for an automatic
+order auto_order, error_budget, predicted_error (percent; -1 when unknown).
 """
 
 import math

@@ -72,7 +72,7 @@ from . import mesh as meshdata
 from . import plan as bakeplan
 from . import rays as raycast
 from . import samples as smp
-from .settings import (AUTO_ORDER, AUTO_SAMPLES, CHUNK_RAYS, DEFAULT_TOLERANCE, FIRST_BATCH,  # noqa: F401
+from .settings import (AUTO_BOUNCES, AUTO_ORDER, AUTO_SAMPLES, CHUNK_RAYS, DEFAULT_TOLERANCE, FIRST_BATCH,  # noqa: F401
                        MAX_ORDER, MODES, SHADOW_AWARE_ORDER, BakeError, BakeSettings)
 from .directions import batch_bounds, hemisphere_directions, object_scrambles, sequence_directions  # noqa: F401
 
@@ -109,6 +109,7 @@ class BakeResult:
         self.warnings = []
         self.written = False
         self.auto_order = None          # dict(order, predicted, basis) when the order was chosen automatically
+        self.auto_bounces = None        # dict(bounces, remaining, most) when the bounces were (bounce.Settle)
         self.auto_samples = False       # the samples are the mode's automatic count (schema.auto_samples)
         self.no_ray_objects = []        # objects baked without rays (auto_mode: convex and isolated)
         self.rays_per_vertex = 0.0      # mean transfer rays per ray-casting vertex
@@ -231,7 +232,10 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
                                                      texel_samples)
     job, T0 = yield from _bounce0(geo, samples, skip, settings, plan, result.warnings, bases, gather)
     if settings.mode == 'INTERREFLECTED':
-        final = yield from _interreflect(geo, T0, job, settings, receivers, plan.order ** 2, bases, samples)
+        if settings.bounces == AUTO_BOUNCES:
+            result.auto_bounces = {}
+        final = yield from _interreflect(geo, T0, job, settings, receivers, plan.order ** 2, bases, samples,
+                                         result.auto_bounces)
     else:
         final = {key: T0[key] for key in receivers}
     result.emission = geo.corner_emission is not None
@@ -377,7 +381,7 @@ def _denoised(geo, key, smp, T, job, order):
     return denoise.denoise_transfer(T, residual[key[1]], order * order, E, normals, h, rays, its, kappa)
 
 
-def _bounce_filter(geo, job, bounces, samples, bases):
+def _bounce_filter(geo, job, samples, bases):
     """The bounces' ``smooth`` hook (``bounce.bounce_steps``): in the last bounce, every object that cast rays gets
     its gathered part (all that the bounces add to its bounce 0) filtered over its neighbours: a vertex-sampled
     object's mesh edges, a light map's texel neighbours (rows ``bases``; ``denoise.filter_gathered``; why the last
@@ -396,13 +400,12 @@ def _bounce_filter(geo, job, bounces, samples, bases):
             joint = (job.texel_residual[oi], records[oi][:, 0]) if kind == TEXEL and denoise.TEXEL_JOINT else None
             parts.append((rows, E, normals, records[oi][:, 1], its, kappa, joint))
 
-    def smooth(b, G, M):
-        if b == bounces:
-            for rows, E, normals, rays, its, kappa, joint in parts:
-                if joint is None:
-                    G[rows] = denoise.filter_gathered(G[rows], M[rows], rays, E, normals, its, kappa)
-                else:
-                    G[rows] = denoise.filter_joint(G[rows], M[rows], rays, *joint, E, normals, its, kappa)
+    def smooth(_b, G, M):                   # called for the last bounce only
+        for rows, E, normals, rays, its, kappa, joint in parts:
+            if joint is None:
+                G[rows] = denoise.filter_gathered(G[rows], M[rows], rays, E, normals, its, kappa)
+            else:
+                G[rows] = denoise.filter_joint(G[rows], M[rows], rays, *joint, E, normals, its, kappa)
         return G
     return smooth
 
@@ -415,11 +418,13 @@ def _rows(geo, key, bases, T0):
     return slice(bases[key], bases[key] + len(T0[key]))
 
 
-def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples):
+def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bounces):
     """The bounced RGB transfer of the receivers (a sub-generator): {key: (E, 3 (n*n + suns) [+ 3])}, SH
     channel-major, then the suns' channels, then (when something emits: ``geo.corner_emission``) the emitted
     lighting's RGB. Texels' rows follow the vertices'; they gather from vertices and from texels. With
-    ``settings.denoise`` the gathered part of the vertices and texels is filtered (:func:`_bounce_filter`)."""
+    ``settings.denoise`` the gathered part of the vertices and texels is filtered (:func:`_bounce_filter`).
+    Automatic bounces (``AUTO_BOUNCES``) stop under the error budget (``bounce.Settle``): ``settings.bounces``
+    becomes the count that ran and ``auto_bounces`` (a dict) gets bounces, remaining (a fraction) and most."""
     entries, bounces = job.entries, settings.bounces
     kk = next(iter(T0.values())).shape[1] if T0 else nn
     Tall0 = np.zeros((geo.vertex_count + sum(len(T0[key]) for key in bases), kk))
@@ -428,16 +433,23 @@ def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples):
     if geo.corner_emission is not None:       # one more, per-channel column: the direct emitted lighting
         Tall0 = np.concatenate([np.repeat(Tall0[:, None, :], 3, axis=1),
                                 bounce.direct_emission(entries, len(Tall0))[:, :, None]], axis=2)
-    smooth = _bounce_filter(geo, job, bounces, samples, bases) if settings.denoise else None
+    smooth = _bounce_filter(geo, job, samples, bases) if settings.denoise else None
     nodes = job.gather.nodes() if isinstance(job.gather, lightmap.TexelGather) else None
-    steps = bounce.bounce_steps(Tall0, entries, bounces, smooth, nodes)
+    settle = None
+    if bounces == AUTO_BOUNCES:             # judged in the SH DC term and every light's and emission's column
+        settle = bounce.Settle(settings.error_budget / 100.0, [0, *range(nn, Tall0.shape[-1])])
+        bounces = schema.MAX_AUTO_BOUNCES
+    steps = bounce.bounce_steps(Tall0, entries, bounces, smooth, nodes, settle)
     while True:
         try:
             b, nb = next(steps)
         except StopIteration as stop:
             X = stop.value
             break
-        yield 0.95 + 0.05 * b / max(1, nb), f"bounce {b}/{nb}", 0
+        yield 0.95 + 0.05 * b / max(1, nb), f"bounce {b}" + (f" (automatic, at most {nb})" if settle else f"/{nb}"), 0
+    if settle is not None:
+        settings.bounces = settle.bounces
+        auto_bounces.update(bounces=settle.bounces, remaining=settle.remaining, most=nb)
     final = {}
     for key in receivers:
         Xo = X[_rows(geo, key, bases, T0)]
@@ -595,6 +607,8 @@ def _meta(result, r):
         meta["emission"] = 1
     if result.auto_samples:
         meta["auto_samples"] = 1
+    if result.auto_bounces:
+        meta.update(auto_bounces=1, bounce_remaining=100.0 * float(result.auto_bounces["remaining"] or 0.0))
     if result.auto_order is not None:
         meta.update(auto_order=True, error_budget=float(s.error_budget),
                     predicted_error=-1.0 if result.auto_order["predicted"] is None else

@@ -56,7 +56,8 @@ import test_bake_support as sup  # noqa: E402
 
 REF_ATTR = "bench_ref"
 REF_IMAGE = "bench_ref"
-BOUNCES = 4             # as Cycles' default diffuse bounces (its bakes here use 4)
+BOUNCES = 4             # PRT's bounces, as Cycles' default diffuse bounces (--bounces; -1: Auto Bounces)
+CYCLES_BOUNCES = 4      # the references' diffuse bounces (--cycles-bounces; 16 or more: converged)
 TIMED_SPP = 128         # the Cycles bake timed in every run (a user's one-lighting bake)
 QUICK_DENSITY = 6.0     # --quick: texels per metre (a smoke run, not a measurement)
 BLOCK = 4               # texels: light maps are compared per texel and per BLOCK x BLOCK block (noise averaged down)
@@ -158,7 +159,8 @@ def geometry_key(rm, stores):
 def reference(rm, stores, key, spp):
     """The mean of two Cycles Direct+Indirect bakes of every room object at ``spp`` and the two bakes, each a list of
     (vertices or R * R texels, 4) arrays (alpha 0: a texel Cycles did not bake): cached."""
-    name = f"room_{key}_{spp}_{'.'.join(map(str, bpy.app.version))}_{geometry_key(rm, stores)}.npz"
+    bounced = "" if CYCLES_BOUNCES == 4 else f"_{CYCLES_BOUNCES}b"
+    name = f"room_{key}_{spp}{bounced}_{'.'.join(map(str, bpy.app.version))}_{geometry_key(rm, stores)}.npz"
     path = os.path.join(HERE, "cache", name)
     n = len(rm.objects)
     if os.path.exists(path):
@@ -180,7 +182,7 @@ def read_color(mesh, name):
 
 def cycles_bake(objects, passes, spp, seed):
     """One Cycles Diffuse bake of every object into its REF_ATTR: ([(V, 4) per object], seconds)."""
-    sup.cycles_settings(bpy.context.scene, spp, seed, BOUNCES, no_clamp=True)
+    sup.cycles_settings(bpy.context.scene, spp, seed, CYCLES_BOUNCES, no_clamp=True)
     vl = bpy.context.view_layer
     for ob in objects:
         me = ob.data
@@ -201,7 +203,7 @@ def cycles_bake(objects, passes, spp, seed):
 def cycles_image_bake(ob, R, uv_map, passes, spp, seed):
     """One Cycles Diffuse bake of ``ob`` into an R x R float image over ``uv_map`` (margin 0; an Image Texture node
     active in each of its materials, removed after): ((R * R, 4) with alpha 0 where nothing was baked, seconds)."""
-    sup.cycles_settings(bpy.context.scene, spp, seed, BOUNCES, no_clamp=True)
+    sup.cycles_settings(bpy.context.scene, spp, seed, CYCLES_BOUNCES, no_clamp=True)
     img = bpy.data.images.new(REF_IMAGE, R, R, alpha=True, float_buffer=True, is_data=True)
     img.generated_color = (0.0, 0.0, 0.0, 0.0)
     layers = ob.data.uv_layers
@@ -285,8 +287,8 @@ def judged(values, ref, a, b, stores, key):
 
 
 def prt_bake(rm, samples, **target):
-    """The automatic flow's interreflected bake of the room (Target Auto unless ``target``): (seconds, the floor's
-    metadata)."""
+    """The automatic flow's interreflected bake of the room (Target Auto unless ``target``), ``BOUNCES`` bounces:
+    (seconds, the floor's metadata)."""
     vl = bpy.context.view_layer
     for o in vl.objects:
         o.select_set(o in rm.objects)
@@ -391,6 +393,13 @@ def run(args):
                 stores={st.name: st for st in stores}, density=scene.prt.bake_texel_density)
 
 
+def bounces_text(meta):
+    """The bake's bounces in words (with Auto Bounces: the count it chose and what it estimated still to come)."""
+    if meta.get("auto_bounces"):
+        return f"{meta['bounces']} automatic bounces (light still to come {meta['bounce_remaining']:.2f}%)"
+    return f"{meta['bounces']} bounces"
+
+
 def samples_text(samples):
     """The PRT bake's samples in words (0: Auto Samples' counts)."""
     if samples:
@@ -420,10 +429,10 @@ def markdown(res):
     tex = [st for st in stores.values() if st.resolution]
     out = [f"Room ({res['vertices']} vertices; Target Auto at {res['density']:g} texels per metre: {len(tex)} light "
            f"maps, {sum(len(st.index) for st in tex):,} texels compared), automatic flow: Key All {res['keys']:.1f} s, "
-           f"one interreflected bake {res['bake']:.1f} s (order {m['order']}, {m.get('suns', 0)} split suns, "
-           f"{samples_text(res['samples'])}); reference: Cycles Direct+Indirect at {res['cycles_samples']} spp (mean "
-           "of two seeds) to the same vertices and texels. Each cell: relative RMS as measured (and with the "
-           f"reference's own noise there taken out). {timed_text(res)}", "",
+           f"one interreflected bake {res['bake']:.1f} s (order {m['order']}, {bounces_text(m)}, {m.get('suns', 0)} "
+           f"split suns, {samples_text(res['samples'])}); reference: Cycles Direct+Indirect at {res['cycles_samples']} "
+           f"spp (mean of two seeds, {CYCLES_BOUNCES} diffuse bounces) to the same vertices and texels. Each cell: "
+           f"relative RMS as measured (and with the reference's own noise there taken out). {timed_text(res)}", "",
            "| key | room | floor | floor away from walls | sun patch | reference noise (room / walls) | "
            "Apply Lighting s |",
            "|---|---|---|---|---|---|---|"]
@@ -461,6 +470,7 @@ def markdown(res):
 
 
 def main(argv):
+    global BOUNCES, CYCLES_BOUNCES
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--samples", type=int, default=0,
@@ -473,9 +483,12 @@ def main(argv):
     ap.add_argument("--no-denoise", dest="denoise", action="store_false", help="bake without Denoise")
     ap.add_argument("--timing", action="store_true", help="only time the bakes: light maps, Cycles, vertices")
     ap.add_argument("--exact", action="store_true", help="--timing: then the light maps with every bounce per texel")
+    ap.add_argument("--bounces", type=int, default=BOUNCES, help="PRT's bounces (-1: Auto Bounces)")
+    ap.add_argument("--cycles-bounces", type=int, default=CYCLES_BOUNCES, help="the references' diffuse bounces")
     ap.add_argument("--patch-side", type=int, default=None,
                     help="lightmap.PATCH_SIDE for the bake (0: every bounce per texel, the bake before patches)")
     args = ap.parse_args(argv)
+    BOUNCES, CYCLES_BOUNCES = args.bounces, args.cycles_bounces
     if args.quick:
         args.samples, args.cycles_samples = min(args.samples or 64, 64), min(args.cycles_samples, 16)
         args.texel_density = QUICK_DENSITY if args.texel_density is None else args.texel_density

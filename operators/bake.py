@@ -1,6 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Transfer operators: bake (modal with progress, or run to the end), apply lighting, clear, select stale."""
 
+import math
 import time
 
 import bpy
@@ -66,6 +67,8 @@ def finish_message(result):
         capped = bakeplan.capped_message(a)
         if capped:
             parts.append(capped)
+    if result.auto_bounces:
+        parts.append(auto_bounces_phrase(result.auto_bounces, s.error_budget))
     if result.rays:
         texels = s.samples_of('TEXEL')
         per = f" per vertex, {texels} per texel" if texels != s.samples and result.texel_objects else ""
@@ -83,6 +86,15 @@ def finish_message(result):
     extra = ("; " + "; ".join(parts)) if parts else ""
     return (f"Baked {s.mode.lower()} order-{s.order} transfer of {n} object{'s' if n != 1 else ''} in "
             f"{result.seconds:.1f} s ({result.rays:,} rays{rate}){extra}")
+
+
+def auto_bounces_phrase(info, budget):
+    """What the automatic bounce count chose (``BakeResult.auto_bounces``), for the report."""
+    n, rest = info["bounces"], info.get("remaining")
+    est = "" if rest is None or not math.isfinite(rest) else f", light still to come {100 * rest:.2f}%"
+    if n >= info.get("most", n + 1) and (rest is None or rest >= budget / 100.0):
+        return f"automatic bounces stopped at the most, {n}{est} (over the {budget:g}% budget)"
+    return f"automatic bounces: {n} (budget {budget:g}%{est})"
 
 
 class PRT_OT_bake_transfer(bpy.types.Operator):
@@ -111,8 +123,9 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                           "as far as the noise explains their difference (vertex bakes)", default=True)
     mode: EnumProperty(name="Mode", default='SHADOWED', items=schema.BAKE_MODES,
                        description="What the transfer captures: shadows, and light bounced between surfaces")
-    bounces: IntProperty(name="Bounces", description="Times light bounces between the surfaces (Interreflected)",
-                         default=2, min=0, soft_max=8)
+    bounces: IntProperty(name="Bounces", description="Times light bounces between the surfaces (Interreflected; "
+                         "-1 = automatic: until the light still to come is under the error budget). Default: the "
+                         "scene's Bake settings", default=schema.DEFAULT_BOUNCES, min=schema.AUTO_BOUNCES, soft_max=8)
     target: EnumProperty(name="Target", default='AUTO', description="Where the transfer is stored",
                          items=schema.BAKE_TARGETS)
     resolution: IntProperty(name="Resolution", description=schema.RESOLUTION_DESCRIPTION,
@@ -443,9 +456,9 @@ on the "prt_lighting" attribute. Again: back to the Material color"""
 
 
 PRESETS = {      # Bake panel presets: samples per vertex (AUTO_SAMPLES: Auto Samples), adaptive sampling, bounces
-    'DRAFT': (32, True, 1),                      # (the order is left alone)
-    'PREVIEW': (schema.AUTO_SAMPLES, True, 2),
-    'FINAL': (1024, False, 3),
+    'DRAFT': (32, True, 1),                      # (the order is left alone; AUTO_BOUNCES: Auto Bounces)
+    'PREVIEW': (schema.AUTO_SAMPLES, True, schema.AUTO_BOUNCES),
+    'FINAL': (1024, False, schema.AUTO_BOUNCES),
 }
 
 
@@ -457,8 +470,8 @@ class PRT_OT_bake_preset(Undoable, bpy.types.Operator):
     preset: EnumProperty(name="Preset", description="How much time the bake may take", items=(
         ('DRAFT', "Draft", "32 rays per vertex at most, 1 bounce: seconds, noisy"),
         ('PREVIEW', "Preview", f"Automatic samples ({schema.DENOISED_SHADOWED_SAMPLES} or {schema.DEFAULT_SAMPLES} "
-         "rays per vertex at most), 2 bounces (the defaults)"),
-        ('FINAL', "Final", "1024 rays for every vertex, 3 bounces: slow, clean"),
+         "rays per vertex at most), automatic bounces (the defaults)"),
+        ('FINAL', "Final", "1024 rays for every vertex, automatic bounces: slow, clean"),
     ))
 
     @classmethod
@@ -467,10 +480,13 @@ class PRT_OT_bake_preset(Undoable, bpy.types.Operator):
 
     def execute(self, context):
         s = context.scene.prt
-        samples, s.bake_adaptive, s.bake_bounces = PRESETS[self.preset]
+        samples, s.bake_adaptive, bounces = PRESETS[self.preset]
         s.bake_auto_samples = samples == schema.AUTO_SAMPLES
         if not s.bake_auto_samples:
             s.bake_samples = samples
+        s.bake_auto_bounces = bounces == schema.AUTO_BOUNCES
+        if not s.bake_auto_bounces:
+            s.bake_bounces = bounces
         return {'FINISHED'}
 
 

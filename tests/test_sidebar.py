@@ -172,9 +172,9 @@ class TestStale(SidebarCase):
 
     def test_presets_set_the_bake_settings(self):
         s = self.scene.prt
-        for preset, values in (('DRAFT', (32, True, 1)), ('FINAL', (1024, False, 3))):
+        for preset, values in (('DRAFT', (32, True, False, 1)), ('FINAL', (1024, False, True, 1))):
             self.assertEqual(self.bpy.ops.prt.bake_preset(preset=preset), {'FINISHED'})
-            self.assertEqual((s.bake_samples, s.bake_adaptive, s.bake_bounces), values)
+            self.assertEqual((s.bake_samples, s.bake_adaptive, s.bake_auto_bounces, s.bake_bounces), values)
         rec = Recorder(self.bpy)
         fake = SimpleNamespace(layout=FakeLayout(rec))
         self.panels.PRT_PT_bake.draw_header_preset(fake, make_context(self.bpy))

@@ -488,6 +488,7 @@ class TestBakePanel(UICase):
                                               ('UNSHADOWED', 6, 32, 0)):
             with self.subTest(mode=mode):
                 s.bake_mode, s.bake_order, s.bake_samples, s.bake_bounces = mode, order, samples, bounces
+                s.bake_auto_bounces = False
                 rec = self.draw(self.panels.PRT_PT_bake)
                 ops = rec.operators()
                 self.assertEqual(ops[0], ("prt.bake_transfer", dict(
@@ -496,9 +497,14 @@ class TestBakePanel(UICase):
                 names = [n for d, n in rec.props() if d == s]
                 self.assertEqual(names, ["bake_mode", "bake_target", "bake_order", "bake_auto_samples", "bake_samples",
                                          "bake_adaptive", "bake_denoise", "bake_auto_mode"]
-                                 + (["bake_bounces"] if mode == 'INTERREFLECTED' else []))
+                                 + (["bake_auto_bounces", "bake_bounces"] if mode == 'INTERREFLECTED' else []))
                 self.assertEqual(rec.prop_call("bake_samples").layout.effective("active"), mode != 'UNSHADOWED')
                 self.assertTrue(rec.of("operator")[0].layout.effective("enabled"))
+        s.bake_mode, s.bake_auto_bounces = 'INTERREFLECTED', True        # Auto Bounces: -1, the budget shown
+        rec = self.draw(self.panels.PRT_PT_bake)
+        self.assertEqual(rec.operators()[0][1]["bounces"], -1)
+        self.assertIn("Bounces: automatic (budget 2.0%)", rec.text())
+        self.assertNotIn("bake_bounces", [n for d, n in rec.props() if d == s])
         s.bake_mode, s.bake_auto_samples, s.bake_denoise = 'SHADOWED', True, True      # Auto Samples: what it picks
         rec = self.draw(self.panels.PRT_PT_bake)
         self.assertEqual(rec.operators()[0][1]["samples"], 0)

@@ -305,7 +305,12 @@ class PRT_PT_bake(_PRTPanel, bpy.types.Panel):
         sub.column(heading="Denoise").prop(settings, "bake_denoise", text="")
         sub.column(heading="No Rays").prop(settings, "bake_auto_mode", text="Unoccluded Objects")
         if settings.bake_mode == 'INTERREFLECTED':
-            col.prop(settings, "bake_bounces")
+            row = col.row(align=True)
+            row.prop(settings, "bake_auto_bounces", text="", icon='AUTO')
+            if settings.bake_auto_bounces:
+                row.label(text=f"Bounces: automatic (budget {settings.error_budget:.1f}%)")
+            else:
+                row.prop(settings, "bake_bounces")
         _draw_render_fit(context, layout)
 
 
@@ -375,7 +380,7 @@ class PRT_PT_bake_info(_BakeChild, bpy.types.Panel):
         if info.mode != 'UNSHADOWED':
             _info(col, "Samples", f"{info.samples} rays per {'texel' if info.texels else 'vertex'}")
         if info.mode == 'INTERREFLECTED':
-            _info(col, "Bounces", str(info.bounces))
+            _info(col, "Bounces", str(info.bounces) + (" (automatic)" if info.auto_bounces else ""))
         if info.texels:
             _draw_light_map_info(col, info)
         else:
