@@ -379,6 +379,25 @@ def _sun_visibility(job, origins, nrm, smp, seed, acc):
     return terms
 
 
+class _NoFaces:
+    """The shadow rays' accumulator of texel samples (no own-face test, no contact: ``_blocked``)."""
+    faces = contact = None
+
+
+def sun_only(job, oi, smp, name):
+    """The split suns' transfer (elements, suns), V max(n.d, 0) / pi as :func:`_sun_visibility` makes it, of texel
+    samples ``smp`` of object ``oi`` alone, no SH rays (a sub-generator; scrambles named ``name``): the fine texels
+    of ``bake.sunedges``."""
+    out = np.zeros((smp.element_count, len(job.sun_dirs)))
+    for start in range(0, len(smp), job.chunk_elements):
+        rows = slice(start, min(start + job.chunk_elements, len(smp)))
+        origins, _contact = raycast.contact_origins(job.backend, job.geo, oi, smp.positions[rows],
+                                                    smp.normals[rows], job.bias)
+        out[smp.element[rows]] = _sun_visibility(job, origins, smp.normals[rows], smp, (name, rows), _NoFaces)
+        yield job.progress.fraction(0), f"{name}: {rows.stop:,} of {len(smp):,} fine texels", job.progress.rays
+    return out
+
+
 def _sun_jitter(job, smp, rows, name, lit):
     """The sun rays' scrambles of the chunk's samples ``lit``: (footprint shifts (n, 2) uint32 per sample, disc
     shifts (n, 2) uint32 per element, each sample's corner ordinal in its element (n,), its element's samples

@@ -180,6 +180,22 @@ def quantise(values, dither=DITHER, seed=0):
     return np.clip(np.rint(x), 0, 255).astype(np.uint8), scale, offset
 
 
+def quantise_signed(D):
+    """(codes (N, 4 * tiles) uint8, scale (tiles, 4), offset (tiles, 4)) of signed values D (N, S) (the sun edges'
+    corrections, ``bake.sunedges``), four per tile: per channel
+    a = max |D|, code = 127 + round(127 D / a), decoded as code / 255 * scale + offset with scale = 255 a / 127 and
+    offset = -a, so that 0 is code 127 exactly; padding channels are 127 (zero)."""
+    D = np.asarray(D, dtype=np.float64)
+    tiles = -(-D.shape[1] // 4)
+    full = np.zeros((len(D), 4 * tiles))
+    full[:, :D.shape[1]] = D
+    a = np.abs(full).max(axis=0) if len(full) else np.zeros(4 * tiles)
+    codes = 127 + np.rint(127 * full / np.where(a > 0, a, 1.0))
+    scale, offset = 255.0 * a / 127.0, -a
+    return (np.clip(codes, 0, 254).astype(np.uint8), scale.reshape(tiles, 4).astype(np.float32),
+            offset.reshape(tiles, 4).astype(np.float32))
+
+
 def dequantise(codes, scale, offset):
     """(N, B, 4) float32 values code / 255 * scale + offset, as the material's nodes decode the 8-bit tiles."""
     unit = np.asarray(codes, dtype=np.float32) * np.float32(1 / 255)
@@ -190,16 +206,46 @@ def dequantise(codes, scale, offset):
 class Split:
     """A light map's tiles in two atlases: ``half`` (half-float OpenEXR) holds every tile not in ``byte_tiles`` in
     order, ``byte`` (8-bit PNG) the tiles ``byte_tiles`` in order; the images are ``half``'s then ``byte``'s. A
-    ``texel-atlas-v2`` or ``texel4-v1`` bake has no 8-bit atlas."""
+    ``texel-atlas-v2`` or ``texel4-v1`` bake has no 8-bit atlas. ``edge``: the sun-edge tiles (``bake.sunedges``:
+    an atlas at ``edge_factor`` times the resolution, four suns per tile) stacked above the 8-bit atlas in its
+    image (or in an 8-bit image of their own when there are no 8-bit tiles), so they cost no sampler."""
     half: Atlas
     byte: Atlas = None
     byte_tiles: tuple = ()
+    edge: Atlas = None
+    edge_factor: int = 0
 
     @classmethod
-    def plan(cls, resolution, tiles, byte=()):
+    def plan(cls, resolution, tiles, byte=(), edge_suns=0, edge_factor=0):
+        """The split of ``tiles`` tiles (those in ``byte`` 8 bits), with sun edges for ``edge_suns`` suns at
+        ``edge_factor`` times the resolution when they fit one 8-bit image (else none)."""
         byte = tuple(int(j) for j in byte)
         half = Atlas.plan(resolution, int(tiles) - len(byte))
-        return cls(half, Atlas.plan(resolution, len(byte)) if byte else None, byte)
+        split = cls(half, Atlas.plan(resolution, len(byte)) if byte else None, byte)
+        if not edge_suns or edge_factor < 2:
+            return split
+        edge = Atlas.plan(int(resolution) * int(edge_factor), -(-int(edge_suns) // 4))
+        with_edge = cls(half, split.byte, byte, edge, int(edge_factor))
+        fits = edge.image_count == 1 and (split.byte is None or split.byte.image_count == 1)
+        w, h = with_edge.image_size(half.image_count) if fits else (0, 0)
+        return with_edge if fits and max(w, h) <= MAX_SIDE else split
+
+    @property
+    def _byte_images(self):
+        return self.byte.image_count if self.byte else (1 if self.edge else 0)
+
+    def _byte_region(self):
+        """(w, h) of the 8-bit atlas in the first 8-bit image (0, 0 without one)."""
+        return self.byte.image_size(0) if self.byte else (0, 0)
+
+    def edge_lookup(self, k):
+        """(image index, scale, offset) of sun-edge tile k, as :meth:`Atlas.tile_lookup` (the UV clamped to the
+        edge tile's outer texel centres), in the image it is stacked in."""
+        _i, (sx, sy), (ox, oy) = self.edge.tile_lookup(k)
+        i = self.half.image_count
+        W, H = self.image_size(i)
+        (we, he), (_wb, hb) = self.edge.image_size(0), self._byte_region()
+        return i, (sx * we / W, sy * he / H), (ox * we / W, (oy * he + hb) / H)
 
     @property
     def resolution(self):
@@ -215,39 +261,76 @@ class Split:
 
     @property
     def image_count(self):
-        return self.half.image_count + (self.byte.image_count if self.byte else 0)
+        return self.half.image_count + self._byte_images
 
     def is_byte(self, i):
         """True for an image of the 8-bit atlas."""
         return i >= self.half.image_count
 
     def image_size(self, i):
-        return self.byte.image_size(i - self.half.image_count) if self.is_byte(i) else self.half.image_size(i)
+        if not self.is_byte(i):
+            return self.half.image_size(i)
+        k = i - self.half.image_count
+        size = self.byte.image_size(k) if self.byte else (0, 0)
+        if self.edge and k == 0:
+            (w, h), (we, he) = size, self.edge.image_size(0)
+            return max(w, we), h + he
+        return size
 
     @property
     def megabytes(self):
         """Memory of the images: float RGBA (16 bytes a texel), 8-bit RGBA (4)."""
-        return self.half.megabytes + (self.byte.megabytes / 4 if self.byte else 0.0)
+        n = self.half.image_count
+        return self.half.megabytes + sum(np.prod(self.image_size(i)) for i in range(n, self.image_count)) * 4 / 2 ** 20
 
     def tile_lookup(self, j):
-        """(image index, scale, offset) of tile j (:meth:`Atlas.tile_lookup` in its own atlas)."""
-        if j in self.byte_tiles:
-            i, s, o = self.byte.tile_lookup(self.byte_tiles.index(j))
-            return i + self.half.image_count, s, o
-        return self.half.tile_lookup(self.half_tiles.index(j))
+        """(image index, scale, offset) of tile j (:meth:`Atlas.tile_lookup` in its own atlas; the first 8-bit
+        image's lookups scaled to its size with the edge tiles stacked on it)."""
+        if j not in self.byte_tiles:
+            return self.half.tile_lookup(self.half_tiles.index(j))
+        i, (sx, sy), (ox, oy) = self.byte.tile_lookup(self.byte_tiles.index(j))
+        if i or not self.edge:
+            return i + self.half.image_count, (sx, sy), (ox, oy)
+        (w, h), (W, H) = self.byte.image_size(0), self.image_size(self.half.image_count)
+        return self.half.image_count, (sx * w / W, sy * h / H), (ox * w / W, oy * h / H)
 
-    def pack(self, values, dither=DITHER, seed=0):
+    def pack(self, values, dither=DITHER, seed=0, edge_codes=None):
         """(the images' pixels [(h * w, 4)]: float32 for the half-float atlas, uint8 codes for the 8-bit one; the
-        8-bit tiles' scale and offset (B, 4)) of per-texel ``values`` (R * R, K)."""
+        8-bit tiles' scale and offset (B, 4)) of per-texel ``values`` (R * R, K), and with an ``edge`` atlas its
+        tiles' ``edge_codes`` ((F R)^2, 4 * tiles) uint8 (:func:`quantise_signed`) stacked above the 8-bit tiles."""
         padded = np.zeros((values.shape[0], 4 * self.tiles), dtype=np.float32)
         padded[:, :values.shape[1]] = values
         tiles = padded.reshape(len(padded), self.tiles, 4)
         half = self.half.pack(tiles[:, list(self.half_tiles)].reshape(len(padded), -1))
-        if not self.byte:
-            return half, np.zeros((0, 4), np.float32), np.zeros((0, 4), np.float32)
-        codes, scale, offset = quantise(tiles[:, list(self.byte_tiles)], dither, seed)
-        byte = [p.astype(np.uint8) for p in self.byte.pack(codes.reshape(len(padded), -1).astype(np.float32))]
+        scale, offset, byte = np.zeros((0, 4), np.float32), np.zeros((0, 4), np.float32), []
+        if self.byte:
+            codes, scale, offset = quantise(tiles[:, list(self.byte_tiles)], dither, seed)
+            byte = [p.astype(np.uint8) for p in self.byte.pack(codes.reshape(len(padded), -1).astype(np.float32))]
+        if self.edge:
+            byte[:1] = [self._stacked(byte[0] if byte else None, edge_codes)]
         return half + byte, scale, offset
+
+    def _stacked(self, first, edge_codes):
+        """The first 8-bit image's codes (h * w, 4): the 8-bit atlas's first image ``first`` (or none) with the
+        edge atlas's tiles above it."""
+        W, H = self.image_size(self.half.image_count)
+        (w, h), (we, he) = self._byte_region(), self.edge.image_size(0)
+        out = np.zeros((H, W, 4), dtype=np.uint8)
+        if first is not None:
+            out[:h, :w] = first.reshape(h, w, 4)
+        edge = self.edge.pack(np.asarray(edge_codes, dtype=np.float32))[0]
+        out[h:h + he, :we] = edge.reshape(he, we, 4).astype(np.uint8)
+        return out.reshape(-1, 4)
+
+    def unpack_edges(self, pixels, scale, offset):
+        """((F R)^2, 4 * tiles) float32 sun-edge corrections from the images' float pixels (the 8-bit ones code /
+        255, as Blender reads them) and the edge tiles' ``scale`` and ``offset`` (:func:`quantise_signed`'s inverse)."""
+        W, H = self.image_size(self.half.image_count)
+        (_w, h), (we, he) = self._byte_region(), self.edge.image_size(0)
+        px = pixels[self.half.image_count].reshape(H, W, 4)[h:h + he, :we]
+        codes = np.rint(self.edge.unpack([px.reshape(-1, 4)]) * 255)
+        unit = codes.astype(np.float32) * np.float32(1 / 255)
+        return unit * np.ravel(scale).astype(np.float32) + np.ravel(offset).astype(np.float32)
 
     def unpack(self, pixels, scale=(), offset=()):
         """(R * R, 4 * tiles) float32 values from the images' float pixels (the 8-bit ones code / 255, as Blender
@@ -257,7 +340,11 @@ class Split:
         out = np.zeros((len(half), self.tiles, 4), dtype=np.float32)
         out[:, list(self.half_tiles)] = half.reshape(len(half), -1, 4)
         if self.byte:
-            codes = np.rint(self.byte.unpack(pixels[nh:]) * 255).reshape(len(half), -1, 4)
+            byte = list(pixels[nh:])
+            if self.edge:                             # the 8-bit atlas's part of the stacked image
+                (w, h), (W, H) = self._byte_region(), self.image_size(nh)
+                byte[0] = byte[0].reshape(H, W, 4)[:h, :w].reshape(-1, 4)
+            codes = np.rint(self.byte.unpack(byte) * 255).reshape(len(half), -1, 4)
             out[:, list(self.byte_tiles)] = dequantise(codes, np.reshape(scale, (-1, 4)), np.reshape(offset, (-1, 4)))
         return out.reshape(len(half), -1)
 
@@ -268,9 +355,12 @@ def atlas_of(meta):
     R = int(meta["resolution"])
     if meta.get("layout") == LAYOUT:
         byte = tuple(int(j) for j in meta["byte_tiles"])
-        half = Atlas(R, int(meta["tiles"]) - len(byte), int(meta["gutter"]), int(meta["cols"]), int(meta["rows"]))
-        return Split(half, Atlas(R, len(byte), int(meta["gutter"]), int(meta["byte_cols"]),
-                                 int(meta["byte_rows"])) if byte else None, byte)
+        g = int(meta["gutter"])
+        half = Atlas(R, int(meta["tiles"]) - len(byte), g, int(meta["cols"]), int(meta["rows"]))
+        F, edge_tiles = int(meta.get("edge_factor", 0)), int(meta.get("edge_tiles", 0))
+        edge = Atlas(R * F, edge_tiles, g, int(meta["edge_cols"]), int(meta["edge_rows"])) if edge_tiles else None
+        return Split(half, Atlas(R, len(byte), g, int(meta["byte_cols"]), int(meta["byte_rows"])) if byte else None,
+                     byte, edge, F if edge else 0)
     if meta.get("layout") == LAYOUT_V2:
         return Split(Atlas(R, int(meta["tiles"]), int(meta["gutter"]), int(meta["cols"]), int(meta["rows"])))
     return Split(Atlas(R, len(meta["images"]), 0, 1, 1))
@@ -282,6 +372,14 @@ def decode_of(meta):
         return np.zeros((0, 4), np.float32), np.zeros((0, 4), np.float32)
     return (np.asarray(meta["byte_scale"], dtype=np.float32).reshape(-1, 4),
             np.asarray(meta["byte_offset"], dtype=np.float32).reshape(-1, 4))
+
+
+def edge_decode_of(meta):
+    """(scale, offset) (tiles, 4) float32 of a light map's sun-edge tiles (none without them)."""
+    if not int(meta.get("edge_tiles", 0)):
+        return np.zeros((0, 4), np.float32), np.zeros((0, 4), np.float32)
+    return (np.asarray(meta["edge_scale"], dtype=np.float32).reshape(-1, 4),
+            np.asarray(meta["edge_offset"], dtype=np.float32).reshape(-1, 4))
 
 
 def image_names(object_name, count, byte_count=0):
@@ -310,10 +408,12 @@ def read_meta(mesh):
         meta["images"] = [str(n) for n in meta["images"]]
         atlas = atlas_of(meta)
         scale, offset = decode_of(meta)
+        edge_scale, edge_offset = edge_decode_of(meta)
     except (KeyError, TypeError, ValueError):
         return None
     if atlas.image_count != len(meta["images"]) or atlas.tiles < 1 or \
-            not len(scale) == len(offset) == len(atlas.byte_tiles):
+            not len(scale) == len(offset) == len(atlas.byte_tiles) or \
+            not len(edge_scale) == len(edge_offset) == (atlas.edge.tiles if atlas.edge else 0):
         return None
     return meta
 
@@ -451,13 +551,16 @@ def _remove_legacy(bpy, meta):
 
 def _stage(bpy, entry, uid, tmp_names):
     """Make one object's atlas images under temporary names (appended to ``tmp_names`` as made); returns (its
-    :class:`Split`, the 8-bit tiles' scale and offset)."""
+    :class:`Split`, (the 8-bit tiles' scale and offset, the edge tiles')))."""
     values = np.asarray(entry["values"], dtype=np.float32)
     meta = entry["meta"]
+    F, D = entry.get("edges") or (0, None)
     atlas = Split.plan(entry["resolution"], image_count(values.shape[1]),
-                       byte_tiles(meta["order"], meta["channels"], values.shape[1]))
+                       byte_tiles(meta["order"], meta["channels"], values.shape[1]),
+                       0 if D is None else D.shape[1], F)
+    codes, edge_scale, edge_offset = quantise_signed(D) if atlas.edge else (None, np.zeros((0, 4)), np.zeros((0, 4)))
     names = image_names(entry["object"], atlas.half.image_count, atlas.image_count - atlas.half.image_count)
-    pixels, scale, offset = atlas.pack(values)
+    pixels, scale, offset = atlas.pack(values, edge_codes=codes)
     for j, px in enumerate(pixels):
         size, tmp = atlas.image_size(j), f"{_TMP_PREFIX}{j} {uid}"
         img = new_byte_image(bpy, tmp, size, px, names[j]) if atlas.is_byte(j) else \
@@ -465,17 +568,20 @@ def _stage(bpy, entry, uid, tmp_names):
         img[OWNER_KEY] = entry["object"]
         img[UID_KEY] = uid
         tmp_names.append(img.name)
-    return atlas, scale, offset
+    return atlas, (scale, offset, edge_scale, edge_offset)
 
 
-def _record(meta, atlas, names, uid, scale, offset):
-    """A light map's ``mesh["prt"]``: the bake's ``meta`` and where its tiles are (layout ``texel-atlas-v3``)."""
-    byte = atlas.byte or Atlas(atlas.resolution, 0)
+def _record(meta, atlas, names, uid, decode):
+    """A light map's ``mesh["prt"]``: the bake's ``meta`` and where its tiles are (layout ``texel-atlas-v3``);
+    ``decode``: the 8-bit tiles' scale and offset, then the edge tiles'."""
+    byte, edge = atlas.byte or Atlas(atlas.resolution, 0), atlas.edge or Atlas(0, 0)
+    scale, offset, edge_scale, edge_offset = ([float(x) for x in np.ravel(a)] for a in decode)
     return dict(meta, layout=LAYOUT, target=TARGET, resolution=atlas.resolution, images=names, count=atlas.tiles,
                 tiles=atlas.tiles, gutter=atlas.half.gutter, cols=atlas.half.cols, rows=atlas.half.rows,
                 byte_tiles=list(atlas.byte_tiles), byte_cols=byte.cols, byte_rows=byte.rows,
-                byte_scale=[float(x) for x in np.ravel(scale)], byte_offset=[float(x) for x in np.ravel(offset)],
-                dither=int(DITHER), uid=uid)
+                byte_scale=scale, byte_offset=offset, dither=int(DITHER), uid=uid, edge_factor=atlas.edge_factor,
+                edge_tiles=edge.tiles, edge_cols=edge.cols, edge_rows=edge.rows, edge_scale=edge_scale,
+                edge_offset=edge_offset)
 
 
 def commit(bpy, entries, vertex_store):
@@ -493,8 +599,8 @@ def commit(bpy, entries, vertex_store):
         for e in entries:
             start = len(tmp)
             uid = uuid.uuid4().hex
-            atlas, scale, offset = _stage(bpy, e, uid, tmp)
-            staged.append((e, uid, atlas, tmp[start:], scale, offset))
+            atlas, decode = _stage(bpy, e, uid, tmp)
+            staged.append((e, uid, atlas, tmp[start:], decode))
     except Exception as ex:
         _remove_images(bpy, tmp)
         raise ImageError(f"Could not make the light-map images ({ex}): nothing was changed") from None
@@ -504,9 +610,9 @@ def commit(bpy, entries, vertex_store):
     replaced = [read_meta(mesh) for mesh in meshes]
     renamed = []
     try:
-        for mesh, (e, uid, atlas, names, scale, offset) in zip(meshes, staged):
+        for mesh, (e, uid, atlas, names, decode) in zip(meshes, staged):
             vertex_store.clear_transfer(mesh)         # a vertex bake's attributes and metadata (the same key)
-            mesh[META_KEY] = _record(e["meta"], atlas, names, uid, scale, offset)
+            mesh[META_KEY] = _record(e["meta"], atlas, names, uid, decode)
         _name_images(bpy, staged, renamed)
     except Exception as ex:
         for mesh, snap in zip(meshes, snaps):
@@ -531,7 +637,7 @@ def _name_images(bpy, staged, renamed):
     mesh names any more steps aside first (so the new one takes its name, not a ".001" one). Every rename is
     appended to ``renamed`` as (image, its name before) as it is made."""
     used = _referenced_uids(bpy)
-    for e, _uid, atlas, names, _s, _o in staged:
+    for e, _uid, atlas, names, _decode in staged:
         imgs = [bpy.data.images[n] for n in names]
         wanted = image_names(e["object"], atlas.half.image_count, atlas.image_count - atlas.half.image_count)
         for img, want in zip(imgs, wanted):

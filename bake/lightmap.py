@@ -247,13 +247,14 @@ class TexelResult:
         self.invalid = invalid
         self.transfer = values            # what the vertex results call it (reports, tests)
         self.zero_normals = 0
+        self.edges = None                 # (factor, corrections (F R * F R, suns)): bake.sunedges
 
 
-def texel_result(ts, T, back_fraction, margin, warnings):
-    """The :class:`TexelResult` of samples ``ts`` with transfer T (N, K) per covered texel and the fraction of each
-    texel's rays that hit back faces; the invalid ones (no normal, or seeing back faces) and the margin are filled
-    from valid neighbours (a warning in ``warnings`` counts them)."""
-    valid = ts.valid & (back_fraction <= BACKFACE_LIMIT)
+def texel_grid(ts, T, back_fraction, margin):
+    """(values over the light map's grid (R * R, K), the texels baked (R * R,) bool) of samples ``ts`` with values
+    T (N, K) per covered texel: the invalid texels (no normal, or seeing back faces: more than ``BACKFACE_LIMIT`` of
+    their rays) and the margin filled from valid neighbours (``texels.dilate``)."""
+    valid = ts.valid & (np.asarray(back_fraction) <= BACKFACE_LIMIT)
     R = ts.resolution
     vals = np.zeros((R * R, T.shape[1]))
     vals[ts.texels] = T
@@ -261,12 +262,21 @@ def texel_result(ts, T, back_fraction, margin, warnings):
     known[ts.texels[valid]] = True
     need = np.zeros(R * R, dtype=bool)
     need[ts.texels[~valid]] = True
-    out, _ = texels.dilate(vals, known, margin, need)
-    invalid = int(np.count_nonzero(~valid))
+    return texels.dilate(vals, known, margin, need)[0], known
+
+
+def texel_result(ts, T, back_fraction, margin, warnings, edges=None):
+    """The :class:`TexelResult` of samples ``ts`` with transfer T (N, K) per covered texel and the fraction of each
+    texel's rays that hit back faces (:func:`texel_grid`; a warning in ``warnings`` counts the texels filled);
+    ``edges``: its sun-edge map (``bake.sunedges``), or None."""
+    out, known = texel_grid(ts, T, back_fraction, margin)
+    invalid = len(ts) - int(np.count_nonzero(known))
     if invalid:
         warnings.append(f"'{ts.name}': {invalid} texels start inside other geometry or have no normal: filled from "
                         "their neighbours")
-    return TexelResult(ts, out.astype(np.float32), invalid)
+    result = TexelResult(ts, out.astype(np.float32), invalid)
+    result.edges = edges
+    return result
 
 
 def commit(texel_results, metas, margin=texels.DEFAULT_MARGIN):
@@ -280,7 +290,8 @@ def commit(texel_results, metas, margin=texels.DEFAULT_MARGIN):
             raise BakeError(f"'{r.name}' or its mesh changed during the bake: bake again")
         m = dict(meta, uv_map=r.uv_map, texels=int(r.texels), invalid_filled=int(r.invalid), margin=int(margin),
                  version=storage.VERSION, vertex_count=len(me.vertices))     # an edit of the mesh: out of date
-        entries.append(dict(object=r.name, mesh=r.mesh_name, values=r.values, resolution=r.resolution, meta=m))
+        entries.append(dict(object=r.name, mesh=r.mesh_name, values=r.values, resolution=r.resolution, meta=m,
+                            edges=r.edges))
     return images.commit(bpy, entries, storage) if entries else []
 
 

@@ -113,7 +113,8 @@ def _four_values(group, frame, rgb, alpha, location):
 def build_transfer_group(name, order, channels, suns, values, emission=False):
     """A new node group ``name`` computing albedo * (max(transfer . L, 0) + emitted) from the flat transfer sockets
     that ``values(group, count)`` makes inside it (``count`` RGBA chunks, four values each; ``emitted``: the baked
-    emitted lighting after the suns' values, with ``emission``). The stages: the shared lighting node, the dot
+    emitted lighting after the suns' values, with ``emission``); ``values.edges(group)``, when the builder has it,
+    makes the suns' edge corrections (a light map's sun edges, ``bake.sunedges``). The stages: the shared lighting node, the dot
     products (:func:`_scalar_dot` / :func:`_rgb_dot`), the split suns (:func:`_add_suns`), the emitted lighting
     (:func:`_emitted`), the output (:func:`_output`)."""
     group = _new_group(name)
@@ -130,7 +131,9 @@ def build_transfer_group(name, order, channels, suns, values, emission=False):
     flat = values(group, transfer.eevee_attribute_count(order, channels, suns, emission))
     dot = _scalar_dot if channels == 1 else _rgb_dot
     lighting_out = dot(group, frame, lnode, flat, order * order)
-    lighting_out = _add_suns(group, lnode, flat, lighting_out, channels, order * order, suns)
+    edges = getattr(values, "edges", None)
+    lighting_out = _add_suns(group, lnode, flat, lighting_out, channels, order * order, suns,
+                             edges(group) if edges is not None and suns else None)
     emitted = _emitted(group, flat, channels * (order * order + suns)) if emission else None
     _output(group, gin, gout, lighting_out, emitted)
     return group
@@ -189,9 +192,9 @@ def _sum(group, frame, terms):
     return acc
 
 
-def _add_suns(group, lnode, flat, lighting_out, channels, n2, suns):
-    """Split suns: lighting + sum_s (sun transfer: the flat values after the SH transfer, ``channels`` per sun) x
-    the sun's RGB flux."""
+def _add_suns(group, lnode, flat, lighting_out, channels, n2, suns, edges=None):
+    """Split suns: lighting + sum_s (sun transfer: the flat values after the SH transfer, ``channels`` per sun,
+    plus the sun's edge correction ``edges[s]`` when given) x the sun's RGB flux."""
     L = group.links
     for s in range(suns):
         k = channels * n2 + channels * s
@@ -200,20 +203,32 @@ def _add_suns(group, lnode, flat, lighting_out, channels, n2, suns):
         if channels == 1:
             mul.operation = 'SCALE'
             L.new(lnode.outputs[f"Sun{s}"], mul.inputs[0])
-            L.new(flat[k], mul.inputs["Scale"])
+            L.new(_plus(group, flat[k], edges, s, 'ShaderNodeMath', (200, y)), mul.inputs["Scale"])
         else:
             vis = _node(group, 'ShaderNodeCombineXYZ', (150, y))
             for c in range(3):
                 L.new(flat[k + c], vis.inputs[c])
             mul.operation = 'MULTIPLY'
             L.new(lnode.outputs[f"Sun{s}"], mul.inputs[0])
-            L.new(vis.outputs[0], mul.inputs[1])
+            L.new(_plus(group, vis.outputs[0], edges, s, 'ShaderNodeVectorMath', (220, y)), mul.inputs[1])
         mul.label = f"sun {s} transfer x flux"
         add = _node(group, 'ShaderNodeVectorMath', (400, y), 'ADD')
         L.new(lighting_out, add.inputs[0])
         L.new(mul.outputs[0], add.inputs[1])
         lighting_out = add.outputs[0]
     return lighting_out
+
+
+def _plus(group, value, edges, s, idname, location):
+    """``value`` + ``edges[s]`` (a Math or Vector Math ADD; a float edge into a vector input is (e, e, e)), or
+    ``value`` without edges."""
+    if edges is None:
+        return value
+    add = _node(group, idname, location, 'ADD')
+    add.label = f"sun {s} + its edges"
+    group.links.new(value, add.inputs[0])
+    group.links.new(edges[s], add.inputs[1])
+    return add.outputs[0]
 
 
 def _emitted(group, flat, k):
@@ -505,7 +520,9 @@ def _image_values(meta, bilinear=False):
     <j>``...) and :func:`_fill_atlas` sets what depends on the atlas's geometry, images and 8-bit scales, so a group
     of the same structure can be copied and filled for another object. Each tile's nodes are made when the dot
     product first reads one of its values (:class:`_LazyTiles`)."""
-    byte = set(images.atlas_of(meta).byte_tiles)
+    atlas = images.atlas_of(meta)
+    byte = set(atlas.byte_tiles)
+    lookup = _tile_bilinear if bilinear else _tile_linear
 
     def values(group, count):
         frame = _framed(group, "Transfer", "Light-map atlas", (-800, 200))
@@ -514,11 +531,23 @@ def _image_values(meta, bilinear=False):
         grid = _texel_grid(group, frame, uv.outputs["UV"])
 
         def tile(j):
-            rgb, alpha = (_tile_bilinear if bilinear else _tile_linear)(group, frame, grid, j)
+            rgb, alpha = lookup(group, frame, grid, j)
             if j in byte:
                 rgb, alpha = _decoded(group, frame, rgb, alpha, j)
             return _four_values(group, frame, rgb, alpha, (-250, -300 * j))
         return _LazyTiles(tile, count)
+
+    def edges(group):
+        """The suns' edge corrections: one float socket per sun, from the edge tiles (four suns per tile)."""
+        frame = group.nodes["Transfer"]
+        grid = _texel_grid(group, frame, group.nodes["PRT UV"].outputs["UV"], EDGE)
+        out = []
+        for k in range(atlas.edge.tiles):
+            rgb, alpha = _decoded(group, frame, *lookup(group, frame, grid, k, EDGE), k, EDGE)
+            out.extend(_four_values(group, frame, rgb, alpha, (-250, 300 + 300 * k)))
+        return out
+    if atlas.edge:
+        values.edges = edges
     return values
 
 
@@ -545,66 +574,94 @@ class _LazyTiles:
         return self.made[j][c]
 
 
-def _decoded(group, frame, rgb, alpha, j):
+def _decoded(group, frame, rgb, alpha, j, kind=""):
     """An 8-bit tile's (RGB, alpha) sockets decoded: code / 255 (what the lookup returns) * scale + offset, per
-    channel (Vector Math and Math Multiply Add; the scale and offset set by :func:`_fill_atlas`)."""
+    channel (Vector Math and Math Multiply Add; the scale and offset set by :func:`_fill_atlas`); ``kind``: the
+    names' infix (``EDGE``: the sun-edge tiles)."""
     vec = _node(group, 'ShaderNodeVectorMath', (-400, -300 * j), 'MULTIPLY_ADD', frame)
     one = _node(group, 'ShaderNodeMath', (-400, -300 * j - 60), 'MULTIPLY_ADD', frame)
-    vec.name, one.name = f"PRT dec {j}", f"PRT dec {j} a"
+    vec.name, one.name = f"PRT {kind}dec {j}", f"PRT {kind}dec {j} a"
     group.links.new(rgb, vec.inputs[0])
     group.links.new(alpha, one.inputs[0])
     return vec.outputs[0], one.outputs[0]
 
 
 _CORNERS = ((0, 0), (1, 0), (0, 1), (1, 1))
+EDGE = "edge "                         # the node names' infix of a light map's sun-edge lookups
 
 
 def _fill_atlas(group, meta, bilinear):
     """Set a light-map group's UV map, clamp, tile offsets and scales, images and 8-bit decodes from ``meta``."""
     atlas = images.atlas_of(meta)
-    _fill_decode(group, atlas, *images.decode_of(meta))
-    R, N = atlas.resolution, group.nodes
+    _fill_decode(group, atlas.byte_tiles, *images.decode_of(meta))
+    N = group.nodes
     N["PRT UV"].uv_map = meta["uv_map"]
     N["Transfer"].label = f"Light-map atlas on UV map '{meta['uv_map']}'"
-    N["PRT UV lo"].inputs[1].default_value = (0.5 / R, 0.5 / R, 0.0)
-    N["PRT UV hi"].inputs[1].default_value = (1 - 0.5 / R, 1 - 0.5 / R, 0.0)
-    N["PRT texel t"].inputs[1].default_value = (R, R, 1.0)
+    _fill_grid(group, atlas.resolution)
     for j in range(atlas.tiles):
-        i, (sx, sy), (ox, oy) = atlas.tile_lookup(j)
-        w, h = atlas.image_size(i)
-        image = bpy.data.images[meta["images"][i]]
-        at = N[f"PRT tile {j}"]
-        at.inputs[1].default_value = (1.0 / w, 1.0 / h, 1.0) if bilinear else (sx, sy, 1.0)
-        at.inputs[2].default_value = (ox, oy, 0.0)
-        if not bilinear:
-            N[f"PRT tex {j}"].image = image
-            N[f"PRT tex {j}"].label = f"{image.name} tile {j}"
-            continue
-        for dx, dy in _CORNERS:
-            if dx or dy:
-                N[f"PRT tile {j} {dx}{dy}"].inputs[1].default_value = (dx / w, dy / h, 0.0)
-            tex = N[f"PRT tex {j} {dx}{dy}"]
-            tex.image, tex.label = image, f"{image.name} tile {j} +{dx}{dy}"
+        if f"PRT tile {j}" in N:                        # (a tile nothing reads has no nodes: _LazyTiles)
+            _fill_lookup(group, f"tile {j}", f"tex {j}", atlas.tile_lookup(j), atlas, meta, bilinear)
+    if atlas.edge and f"PRT {EDGE}UV lo" in N:
+        _fill_edges(group, meta, atlas, bilinear)
 
 
-def _fill_decode(group, atlas, scale, offset):
-    """Set each 8-bit tile's decode (:func:`_decoded`) to its ``scale`` and ``offset`` (B, 4) from the metadata."""
-    for b, j in enumerate(atlas.byte_tiles):
-        vec, one = group.nodes[f"PRT dec {j}"], group.nodes[f"PRT dec {j} a"]
+def _fill_edges(group, meta, atlas, bilinear):
+    """Set a light-map group's sun-edge lookups (:func:`_image_values`' ``edges``) from ``meta``."""
+    _fill_decode(group, range(atlas.edge.tiles), *images.edge_decode_of(meta), EDGE)
+    _fill_grid(group, atlas.edge.resolution, EDGE)
+    for k in range(atlas.edge.tiles):
+        _fill_lookup(group, f"{EDGE}tile {k}", f"{EDGE}tex {k}", atlas.edge_lookup(k), atlas, meta, bilinear)
+
+
+def _fill_grid(group, R, kind=""):
+    """Set a texel grid's (:func:`_texel_grid`) clamp and scale for ``R`` texels."""
+    N = group.nodes
+    N[f"PRT {kind}UV lo"].inputs[1].default_value = (0.5 / R, 0.5 / R, 0.0)
+    N[f"PRT {kind}UV hi"].inputs[1].default_value = (1 - 0.5 / R, 1 - 0.5 / R, 0.0)
+    N[f"PRT {kind}texel t"].inputs[1].default_value = (R, R, 1.0)
+
+
+def _fill_lookup(group, tile, tex, lookup, atlas, meta, bilinear):
+    """Set one tile's lookup nodes (``PRT <tile>``, ``PRT <tex>``: :func:`_tile_linear` / :func:`_tile_bilinear`)
+    to its place ``lookup`` (image index, scale, offset) in the atlas's images."""
+    N = group.nodes
+    i, (sx, sy), (ox, oy) = lookup
+    w, h = atlas.image_size(i)
+    image = bpy.data.images[meta["images"][i]]
+    at = N[f"PRT {tile}"]
+    at.inputs[1].default_value = (1.0 / w, 1.0 / h, 1.0) if bilinear else (sx, sy, 1.0)
+    at.inputs[2].default_value = (ox, oy, 0.0)
+    if not bilinear:
+        N[f"PRT {tex}"].image = image
+        N[f"PRT {tex}"].label = f"{image.name} {tile}"
+        return
+    for dx, dy in _CORNERS:
+        if dx or dy:
+            N[f"PRT {tile} {dx}{dy}"].inputs[1].default_value = (dx / w, dy / h, 0.0)
+        t = N[f"PRT {tex} {dx}{dy}"]
+        t.image, t.label = image, f"{image.name} {tile} +{dx}{dy}"
+
+
+def _fill_decode(group, tiles, scale, offset, kind=""):
+    """Set each 8-bit tile's decode (:func:`_decoded`) of ``tiles`` to its ``scale`` and ``offset`` (B, 4) from the
+    metadata."""
+    for b, j in enumerate(tiles):
+        vec, one = group.nodes[f"PRT {kind}dec {j}"], group.nodes[f"PRT {kind}dec {j} a"]
         vec.inputs[1].default_value = [float(x) for x in scale[b, :3]]
         vec.inputs[2].default_value = [float(x) for x in offset[b, :3]]
         one.inputs[1].default_value, one.inputs[2].default_value = float(scale[b, 3]), float(offset[b, 3])
 
 
-def _texel_grid(group, frame, uv):
+def _texel_grid(group, frame, uv, kind=""):
     """(the UV clamped to [0.5 / R, 1 - 0.5 / R]; the texel centre below-left of it in tile texels, + 0.5; fx; fy):
-    t = uv R - 0.5, centre floor(t) + 0.5, weights t - floor(t) (R and the clamp set by :func:`_fill_atlas`)."""
+    t = uv R - 0.5, centre floor(t) + 0.5, weights t - floor(t) (R and the clamp set by :func:`_fill_grid`);
+    ``kind``: the names' infix (``EDGE``: the sun edges' finer grid)."""
     L = group.links
     lo = _node(group, 'ShaderNodeVectorMath', (-1450, 0), 'MAXIMUM', frame)
     hi = _node(group, 'ShaderNodeVectorMath', (-1350, 0), 'MINIMUM', frame)
-    lo.name, hi.name, hi.label = "PRT UV lo", "PRT UV hi", "UV clamped to the tile"
+    lo.name, hi.name, hi.label = f"PRT {kind}UV lo", f"PRT {kind}UV hi", "UV clamped to the tile"
     t = _node(group, 'ShaderNodeVectorMath', (-1250, 0), 'MULTIPLY_ADD', frame)
-    t.name = "PRT texel t"
+    t.name = f"PRT {kind}texel t"
     t.inputs[2].default_value = (-0.5, -0.5, 0.0)
     i0 = _node(group, 'ShaderNodeVectorMath', (-1150, 0), 'FLOOR', frame)
     f = _node(group, 'ShaderNodeVectorMath', (-1050, 0), 'SUBTRACT', frame)
@@ -632,31 +689,33 @@ def _texture(group, frame, interpolation, vector, name, location):
     return tex
 
 
-def _tile_linear(group, frame, grid, j):
-    """Tile j's (RGB, alpha) sockets by one Linear lookup at the clamped UV mapped into the atlas."""
+def _tile_linear(group, frame, grid, j, kind=""):
+    """Tile j's (RGB, alpha) sockets by one Linear lookup at the clamped UV mapped into the atlas (``kind``: the
+    names' infix)."""
     at = _node(group, 'ShaderNodeVectorMath', (-850, -300 * j), 'MULTIPLY_ADD', frame)
-    at.name = at.label = f"PRT tile {j}"
+    at.name = at.label = f"PRT {kind}tile {j}"
     group.links.new(grid[0], at.inputs[0])
-    tex = _texture(group, frame, 'Linear', at.outputs[0], f"PRT tex {j}", (-700, -300 * j))
+    tex = _texture(group, frame, 'Linear', at.outputs[0], f"PRT {kind}tex {j}", (-700, -300 * j))
     return tex.outputs["Color"], tex.outputs["Alpha"]
 
 
-def _tile_bilinear(group, frame, grid, j):
-    """Tile j's (RGB, alpha) sockets interpolated from four Closest lookups at the texel centres around the UV."""
+def _tile_bilinear(group, frame, grid, j, kind=""):
+    """Tile j's (RGB, alpha) sockets interpolated from four Closest lookups at the texel centres around the UV
+    (``kind``: the names' infix)."""
     L = group.links
     _uv, centre, fx, fy = grid
     p00 = _node(group, 'ShaderNodeVectorMath', (-900, -300 * j), 'MULTIPLY_ADD', frame)
-    p00.name = p00.label = f"PRT tile {j}"
+    p00.name = p00.label = f"PRT {kind}tile {j}"
     L.new(centre, p00.inputs[0])
     corners = []
     for dx, dy in _CORNERS:
         at = p00.outputs[0]
         if dx or dy:
             add = _node(group, 'ShaderNodeVectorMath', (-800, -300 * j - 40 * (dx + 2 * dy)), 'ADD', frame)
-            add.name = f"PRT tile {j} {dx}{dy}"
+            add.name = f"PRT {kind}tile {j} {dx}{dy}"
             L.new(at, add.inputs[0])
             at = add.outputs[0]
-        corners.append(_texture(group, frame, 'Closest', at, f"PRT tex {j} {dx}{dy}",
+        corners.append(_texture(group, frame, 'Closest', at, f"PRT {kind}tex {j} {dx}{dy}",
                                 (-650, -300 * j - 40 * (dx + 2 * dy))))
     rgb = _bilinear(group, frame, [t.outputs["Color"] for t in corners], fx, fy, 'VECTOR', (-450, -300 * j))
     alpha = _bilinear(group, frame, [t.outputs["Alpha"] for t in corners], fx, fy, 'FLOAT', (-450, -300 * j - 120))
@@ -697,7 +756,7 @@ def ensure_texel_group(obj, meta, eevee=False):
     key = _texel_layout(obj.name, meta) + ":" + ",".join(meta["images"]) + ":" + meta["uv_map"] + ":" + \
         repr(atlas) + ":" + str(meta.get("uid", "")) + (":bilinear" if eevee else "")
     structure = f"{order}:{channels}:{suns}:{atlas.tiles}:{'bilinear' if eevee else 'linear'}:3:" + \
-        ",".join(map(str, atlas.byte_tiles))
+        ",".join(map(str, atlas.byte_tiles)) + f":edges{atlas.edge.tiles if atlas.edge else 0}"
     group = bpy.data.node_groups.get(name)
     if group is not None and group.get(LAYOUT_KEY) == key:
         return group

@@ -331,6 +331,7 @@ class TexelSamples:
         self.tri_uv = np.zeros((0, 3, 2))
         self.texel_size = np.zeros(len(raster.texels))
         self.footprint = None
+        self.surface = None
 
     def __len__(self):
         return len(self.texels)
@@ -507,4 +508,5 @@ def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):
     out.tri_vertices, out.tri_uv = verts.astype(np.int64), uv[loops]
     out.texel_size = texel_sizes(uv[loops[tri]], area3d[tri], R)
     out.footprint = (bc, bary_steps(uv[loops[tri]], R), tri_p[tri])
+    out.surface = (uv[loops], tri_p, cn[loops], A, area3d, keep)       # to rasterize again finer (bake.sunedges)
     return out

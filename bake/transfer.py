@@ -67,7 +67,7 @@ import time
 import numpy as np
 
 from .. import sh  # noqa: F401  (bench_bake reads T.sh)
-from . import albedo, auto, bounce, denoise, estimate, lightmap, schema, storage, texels
+from . import albedo, auto, bounce, denoise, estimate, lightmap, schema, storage, sunedges, texels
 from . import mesh as meshdata
 from . import plan as bakeplan
 from . import rays as raycast
@@ -230,7 +230,10 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
     cast_objects, skip = _ray_objects(geo, objects, settings, result)
     samples, receivers, bases, gather = _all_samples(geo, objects, cast_objects, settings, by_name, depsgraph,
                                                      texel_samples)
-    job, T0 = yield from _bounce0(geo, samples, skip, settings, plan, result.warnings, bases, gather)
+    edge_sets = {key: texel_samples[geo.objects[key[1]].name] for key in samples
+                 if key[0] == TEXEL and key[1] not in skip and settings.mode != 'UNSHADOWED' and len(plan.suns)}
+    job, T0 = yield from _bounce0(geo, samples, skip, settings, plan, result.warnings, bases, gather,
+                                  (edge_sets, light_maps.margin))
     if settings.mode == 'INTERREFLECTED':
         if settings.bounces == AUTO_BOUNCES:
             result.auto_bounces = {}
@@ -323,10 +326,11 @@ def _bounds(settings, kind):
     return batch_bounds(settings.samples_of(kind), settings.first_batch if settings.adaptive else None)
 
 
-def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
+def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather, edges=({}, 0)):
     """The bounce-0 transfer (E, n*n + suns) of every sample set (a sub-generator): (estimate.Job,
     {(kind, oi): T}); texel sets gather into the rows ``bases``; a fallback of the ray backend warns into
-    ``warnings``."""
+    ``warnings``. ``edges``: ({texel key: its texels.TexelSamples}, the light maps' margin): those light maps' sun
+    edges (``bake.sunedges``) go to ``job.edges`` (object index: (factor, corrections) or None)."""
     sun_dirs = plan.sun_directions
     ray_elements = sum(int(np.count_nonzero(s.counts)) for (_k, oi), s in samples.items() if oi not in skip)
     cast = any(oi not in skip for _kind, oi in samples)
@@ -337,6 +341,7 @@ def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
     job.gather = gather
     job.sun_discs = np.asarray(plan.sun_discs, dtype=np.float64)
     job.lamps = list(plan.lamps)
+    job.edges = {}
     T0 = {}
     try:
         for key, s in samples.items():
@@ -347,11 +352,21 @@ def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather):
                 T0[key] = yield from estimate.shadowed(job, oi, s, bases.get(key))
                 if settings.denoise and not (key[0] == TEXEL and _joint(settings)):
                     T0[key] = _denoised(geo, key, s, T0[key], job, plan.order)
+                if key in edges[0]:
+                    job.edges[oi] = yield from _sun_edges(job, oi, edges[0][key], T0[key], plan, edges[1])
     finally:
         if backend is not None:
             job.backend_name = backend.name          # after every cast: a fallback may have taken over
             backend.close()
     return job, T0
+
+
+def _sun_edges(job, oi, ts, T, plan, margin):
+    """The sun-edge map of light-map samples ``ts`` (``sunedges.bake``) from their bounce-0 transfer T: its suns'
+    columns over the light map's grid as the light map fills them (``lightmap.texel_grid``)."""
+    nn, ns = plan.order ** 2, len(plan.suns)
+    direct, known = lightmap.texel_grid(ts, T[:, nn:nn + ns], job.back_fraction[oi], margin)
+    return (yield from sunedges.bake(job, oi, ts, direct, known, margin))
 
 
 def _neighbours(geo, key, smp, job):
@@ -477,7 +492,7 @@ def _fill_result(result, geo, receivers, final, job, texel_samples, margin):
                 T = T[:, :-3]
                 result.warnings.append(f"'{arr.name}': light maps do not store emitted light yet: the emitters' "
                                        "light is left out of its light map (bake it to vertices to keep it)")
-            result.objects.append(lightmap.texel_result(ts, T, back, margin, result.warnings))
+            result.objects.append(lightmap.texel_result(ts, T, back, margin, result.warnings, job.edges.get(oi)))
             continue
         zero = arr.original_invalid()
         result.objects.append(ObjectResult(arr.name, arr.mesh_name, np.asarray(final[(kind, oi)], np.float32), zero))

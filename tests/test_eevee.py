@@ -114,8 +114,21 @@ def _make(i, name, target, order, channels, suns, emission, kind):
         meta.update(uv_map=me.uv_layers.active.name, vertex_count=len(me.vertices), texels=R * R,
                     invalid_filled=0, margin=0)
         images.commit(b, [dict(object=obj.name, mesh=me.name, values=synthetic_transfer(
-            p, order, channels, suns), resolution=R, meta=meta)], storage)
+            p, order, channels, suns), resolution=R, meta=meta, edges=synthetic_edges(suns))], storage)
     return obj
+
+
+def synthetic_edges(suns, factor=4):
+    """Sun-edge corrections (``bake.sunedges``) for a light map of LIGHT_MAP texels with ``suns`` suns: a sharp
+    slanted stripe per sun at ``factor`` times the resolution (what the fine lookups must show alike in Eevee and
+    Cycles), or None without suns."""
+    if not suns:
+        return None
+    RF = LIGHT_MAP * factor
+    c = (np.arange(RF) + 0.5) / RF
+    u, v = np.meshgrid(c, c)
+    D = [0.1 * (np.sin(2 * np.pi * (2 + s) * (u + 0.6 * v)) > 0.3).ravel() - 0.03 for s in range(suns)]
+    return factor, np.stack(D, axis=1).astype(np.float32)
 
 
 def _material(name, kind):

@@ -1,0 +1,92 @@
+"""Sun edges (#35): a light map's split-sun shadow edges are baked at 4x its resolution where they are
+(``bake.sunedges``) and the material adds them, so a sun patch's edge is as clean as Cycles' at the finer density
+while the SH transfer keeps its resolution. Checked against a Cycles image bake at 4x the light map's density: along
+the patch's border (a band of 2 light-map texels) the error drops from 8.0% without the edge map (the staircase) to
+0.5% with it (5.0.1), where the patch's inside is exact (0.08%: the ground is flat and lit by the sun alone); the
+room's border against its inside is ``bench_room``'s."""
+
+import math
+import unittest
+
+import numpy as np
+
+import harness
+import test_bake_support as sup
+from test_lamps import sun_lamp
+from test_lightmap import cycles_emit_bake, cycles_image_bake, plane_with_uv
+from test_one_sided import awning
+from test_robustness_support import reported
+from test_shading import constant_sky
+
+
+def _grow(mask, n):
+    """``mask`` (R, R) grown by ``n`` texels (8 neighbours)."""
+    for _ in range(n):
+        P = np.pad(mask, 1)
+        R = mask.shape[0]
+        mask = np.any([P[1 + dy:R + 1 + dy, 1 + dx:R + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)], axis=0)
+    return mask
+
+
+class SunEdgesTest(unittest.TestCase):
+    R = 32                 # light-map texels (12.5 cm on the 4 m ground); the reference at 4 R
+    ALBEDO = 0.8
+
+    def setUp(self):
+        harness.ensure_addon()
+        self.b = sup.bpy()
+        constant_sky(self.b, 0.05, order=2)
+        self.ground = plane_with_uv("Ground", size=4.0)
+        self.ground.data.materials.append(sup.diffuse_material("ground", (self.ALBEDO,) * 3))
+        self.panel = awning("Panel", height=1.0)
+        self.panel.rotation_euler = (0.0, 0.0, math.radians(27.0))       # edges across the texel grid
+        sun_lamp("Sun", elevation=65.0, azimuth=20.0, strength=3.0, color=(1.0, 1.0, 1.0), angle=0.5)
+        self.b.context.view_layer.update()
+        self.images = harness.addon_module("bake.images")
+        self.edges = harness.addon_module("bake.sunedges")
+
+    def shaded(self):
+        """Bake the ground's light map, set up its material: (the material's lighting at 4 R (Cycles Emit bake of
+        it, over the albedo), the bake's metadata, its report)."""
+        sup.select_only([self.ground])
+        result, text = reported(self.b.ops.prt.bake_transfer, mode='SHADOWED', order=2, samples=128,
+                                target='TEXELS', resolution=self.R)
+        self.assertEqual(result, {'FINISHED'}, text)
+        self.assertEqual(self.b.ops.prt.setup_shading(), {'FINISHED'})
+        lit = cycles_emit_bake(self.ground, 4 * self.R, samples=1) / self.ALBEDO
+        meta = self.images.read_meta(self.ground.data)
+        self.assertEqual(self.b.ops.prt.remove_shading(), {'FINISHED'})
+        return lit, meta, text
+
+    def regions(self, ref):
+        """(the patch's border band: within 2 light-map texels of the lit patch's edge; inside the patch beyond
+        it) over the 4 R grid, from the reference's direct light."""
+        RF = 4 * self.R
+        lum = ref.sum(axis=1).reshape(RF, RF)
+        lit = lum > 0.5 * (lum.max() + np.median(lum))
+        edge = lit ^ _grow(lit, 1) | (~lit & _grow(lit, 1))
+        band = _grow(edge, 2 * 4)
+        return band.ravel(), (lit & ~band).ravel()
+
+    def test_border_as_clean_as_inside(self):
+        ref = cycles_image_bake(self.ground, 4 * self.R, samples=256)
+        band, inside = self.regions(ref)
+        self.assertGreater(int(inside.sum()), 500, "a sun patch with an inside")
+        errors = {}
+        for factor in (0, 4):
+            self.edges.FACTOR = factor
+            try:
+                lit, meta, _text = self.shaded()
+            finally:
+                self.edges.FACTOR = 4
+            self.assertEqual(int(meta["edge_tiles"]), 1 if factor else 0)
+            errors[factor] = (sup.rel_rms(lit[band], ref[band]), sup.rel_rms(lit[inside], ref[inside]))
+            print(f"\nsun edges {'4x' if factor else 'off'}: border band {100 * errors[factor][0]:.2f}%, inside the "
+                  f"patch {100 * errors[factor][1]:.2f}% against Cycles at 4x the light map's density")
+        self.assertLess(errors[4][0], 0.015)
+        self.assertGreater(errors[0][0], 5.0 * errors[4][0])
+        self.assertLess(abs(errors[4][1] - errors[0][1]), 0.005)    # the inside is the light map's own
+
+
+if __name__ == "__main__":
+    unittest.main()
