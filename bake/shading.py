@@ -114,9 +114,9 @@ def build_transfer_group(name, order, channels, suns, values, emission=False):
     """A new node group ``name`` computing albedo * (max(transfer . L, 0) + emitted) from the flat transfer sockets
     that ``values(group, count)`` makes inside it (``count`` RGBA chunks, four values each; ``emitted``: the baked
     emitted lighting after the suns' values, with ``emission``); ``values.edges(group)``, when the builder has it,
-    makes the suns' edge corrections (a light map's sun edges, ``bake.sunedges``). The stages: the shared lighting node, the dot
-    products (:func:`_scalar_dot` / :func:`_rgb_dot`), the split suns (:func:`_add_suns`), the emitted lighting
-    (:func:`_emitted`), the output (:func:`_output`)."""
+    makes the suns' edge corrections (a light map's sun edges, ``bake.sunedges``). The stages: the shared lighting
+    node, the dot products (:func:`_scalar_dot` / :func:`_rgb_dot`), the split suns (:func:`_add_suns`), the
+    emitted lighting (:func:`_emitted`), the output (:func:`_output`)."""
     group = _new_group(name)
     light = nodes.ensure_lighting_group(order * order)
     gin = group.nodes.new('NodeGroupInput')

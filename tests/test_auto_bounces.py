@@ -128,7 +128,8 @@ class SkylightRoomTest(unittest.TestCase):
         two, _m, _t = self.bake(2)
         mean_err, rms = abs(auto.mean() / ref.mean() - 1.0), sup.rel_rms(auto, ref)
         print(f"\nskylight room: {n} automatic bounces (estimated still to come {rest:.2f}%, our 64 bounces add "
-              f"{100 * left:.2f}%); against Cycles 64 bounces: mean {100 * mean_err:.2f}%, per vertex {100 * rms:.2f}%; "
+              f"{100 * left:.2f}%); against Cycles 64 bounces: mean {100 * mean_err:.2f}%, per vertex "
+              f"{100 * rms:.2f}%; "
               f"2 bounces: mean {100 * (1 - two.mean() / ref.mean()):.1f}% low")
         self.assertLess(abs(left - rest / 100.0), 0.5 * rest / 100.0)
         self.assertLess(mean_err, 0.05)

@@ -63,8 +63,9 @@ def eevee_engine(bpy):
 
 def render(bpy, scene, width, height, samples, prt, eevee=False):
     """Render the scene with Cycles: ``prt`` = the PRT materials as they are (emission, no bounces needed), else
-    path tracing of the real materials; with ``eevee``, the PRT materials in Eevee (``samples`` anti-aliasing
-    samples: what Material Preview shows). Returns (linear RGBA (H, W, 4) float32, top row first, seconds)."""
+    path tracing of the real materials (``REFERENCE_BOUNCES``); with ``eevee``, the PRT materials in Eevee
+    (``samples`` anti-aliasing samples: what Material Preview shows). Returns (linear RGBA (H, W, 4) float32, top
+    row first, seconds)."""
     if eevee:
         scene.render.engine = eevee_engine(bpy)
         scene.eevee.taa_render_samples = samples
@@ -73,7 +74,8 @@ def render(bpy, scene, width, height, samples, prt, eevee=False):
     scene.render.engine = 'CYCLES'
     c = scene.cycles
     c.device, c.samples, c.use_denoising = 'CPU', samples, not prt
-    c.max_bounces = 0 if prt else 8
+    c.max_bounces = 0 if prt else REFERENCE_BOUNCES
+    c.diffuse_bounces = REFERENCE_BOUNCES       # converged: the room keeps gaining light past Cycles' default 4
     c.use_adaptive_sampling = False
     px, seconds = renders.render_to_array(bpy, scene, width, height)
     return px[::-1], seconds
@@ -128,7 +130,7 @@ def parse_args(argv):
     ap.add_argument("--output", default=os.path.join(os.getcwd(), "prt_demo"), help="folder for the .blend and PNGs")
     ap.add_argument("--samples", type=int, default=0,
                     help="rays per vertex and texel (the most, adaptive; 0: Auto Samples, the panel's default)")
-    ap.add_argument("--bounces", type=int, default=4, help="as Cycles' default diffuse bounces")
+    ap.add_argument("--bounces", type=int, default=-1, help="bounces (-1: Auto Bounces, the panel's default)")
     # The automatic order is capped at what the scene's render engine shades (Cycles here: its shader stack).
     ap.add_argument("--order", type=int, default=0, help="transfer order (0 = automatic)")
     ap.add_argument("--frames", type=int, default=6, help="frames in the strip of the day")
@@ -155,7 +157,8 @@ def build_and_bake(bpy, scene, args, t):
     bpy.context.view_layer.objects.active = rm.floor
     order = f"order {args.order}" if args.order else "Auto Order"
     samples = f"up to {args.samples} rays" if args.samples else "Auto Samples"
-    with t(f"bake interreflected transfer ({rm.vertex_count} vertices, {order}, {samples}, {args.bounces} bounces)"):
+    bounces = f"{args.bounces} bounces" if args.bounces >= 0 else "Auto Bounces"
+    with t(f"bake interreflected transfer ({rm.vertex_count} vertices, {order}, {samples}, {bounces})"):
         bpy.ops.prt.bake_transfer(order=args.order, samples=args.samples, mode='INTERREFLECTED',
                                   bounces=args.bounces, adaptive=True)
     lm = harness.addon_module("bake.lightmap")
@@ -270,7 +273,8 @@ def main(argv):
     for label, dt in t.rows:
         print(f"| {label} | {dt:.2f} |")
     if meta is not None:
-        print(f"\nbake: order {meta.get('order')}, {meta.get('suns', 0)} split suns; light maps: "
+        print(f"\nbake: order {meta.get('order')}, {meta.get('bounces')} bounces"
+              f"{' (automatic)' if meta.get('auto_bounces') else ''}, {meta.get('suns', 0)} split suns; light maps: "
               f"{', '.join(mapped) or 'none'}")
     print(ee_verdict)
     print(verdict)
@@ -281,6 +285,7 @@ def main(argv):
 
 
 EXPOSURE = 0.5
+REFERENCE_BOUNCES = 16    # the path-traced reference's bounces (Auto Bounces stop under the budget of converged)
 # Samples of the PRT renders: emission only, so they only anti-alias. The comparisons are rendered at 16.
 COMPARE_SAMPLES = 16
 EEVEE_SAMPLES = 4         # Eevee's anti-aliasing samples of the strip (software GL here: 16 took 50 s a frame)
