@@ -360,7 +360,9 @@ def report_lines(result):
         atlas = images.atlas_of(meta)
         mb = atlas.megabytes
         names = meta["images"]
+        edges = f", sun edges at {atlas.edge_factor}x ({atlas.edge.resolution}x{atlas.edge.resolution})" \
+            if atlas.edge else ""
         out.append(f"'{r.name}': {r.texels:,} texels ({r.resolution}x{r.resolution}, UV map '{r.uv_map}', "
                    f"{r.border:,} on island borders), {r.invalid:,} invalid filled, {atlas.tiles} tiles in "
-                   f"{', '.join(repr(n) for n in names)} ({mb:.1f} MB in memory)")
+                   f"{', '.join(repr(n) for n in names)}{edges} ({mb:.1f} MB in memory)")
     return out

@@ -61,6 +61,7 @@ CYCLES_BOUNCES = 4      # the references' diffuse bounces (--cycles-bounces; 16 
 TIMED_SPP = 128         # the Cycles bake timed in every run (a user's one-lighting bake)
 QUICK_DENSITY = 6.0     # --quick: texels per metre (a smoke run, not a measurement)
 BLOCK = 4               # texels: light maps are compared per texel and per BLOCK x BLOCK block (noise averaged down)
+EDGE_CHECK = 4          # the sun patch's border is compared at this many times the floor's light-map density
 
 LM = harness.addon_module("bake.lightmap")
 TX = harness.addon_module("bake.texels")
@@ -301,6 +302,83 @@ def prt_bake(rm, samples, **target):
     return dt, (LM.read_transfer(me)[1] if LM.is_baked(me) else me["prt"].to_dict())
 
 
+def emit_bake(ob, R, uv_map):
+    """Cycles Emit bake of ``ob``'s (PRT) materials into an R x R float image over ``uv_map``: (R * R, 3)."""
+    sup.cycles_settings(bpy.context.scene, 1, 1, 0)
+    img = bpy.data.images.new(REF_IMAGE, R, R, alpha=True, float_buffer=True, is_data=True)
+    layers = ob.data.uv_layers
+    was_active = layers.active.name
+    layers.active = layers[uv_map]
+    added = []
+    for mat in {slot.material for slot in ob.material_slots if slot.material is not None}:
+        node = mat.node_tree.nodes.new('ShaderNodeTexImage')
+        node.image = img
+        mat.node_tree.nodes.active = node
+        added.append((mat, node))
+    vl = bpy.context.view_layer
+    for o in vl.objects:
+        o.select_set(o == ob)
+    vl.objects.active = ob
+    try:
+        if bpy.ops.object.bake(type='EMIT', target='IMAGE_TEXTURES', margin=0) != {'FINISHED'}:
+            raise RuntimeError("Cycles Emit bake failed")
+        px = np.empty(R * R * 4, np.float32)
+        img.pixels.foreach_get(px)
+    finally:
+        for mat, node in added:
+            mat.node_tree.nodes.remove(node)
+        bpy.data.images.remove(img)
+        layers.active = layers[was_active]
+    return px.reshape(-1, 4)[:, :3].astype(np.float64)
+
+
+def grown(mask, n):
+    """``mask`` (R, R) grown by ``n`` texels (8 neighbours)."""
+    R = mask.shape[0]
+    for _ in range(n):
+        P = np.pad(mask, 1)
+        mask = np.any([P[1 + dy:R + 1 + dy, 1 + dx:R + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)], axis=0)
+    return mask
+
+
+def sun_borders(scene, rm, st, spp, factor=EDGE_CHECK):
+    """The floor's sun patch at ``factor`` times its light map's density, per key: the PRT material (Set Up, an Emit
+    bake: albedo x lighting) against a Cycles Diffuse bake with Color (Direct + Indirect) at that density, over the
+    fine texels inside the floor's islands and not in contact; the border band (within 2 light-map texels of the
+    patch's edge in Cycles' direct light) against the patch's inside. [dict(key, border, inside: rel RMS)]."""
+    R = st.resolution * factor
+    dg = bpy.context.evaluated_depsgraph_get()
+    ts = TX.texel_samples(rm.floor, dg, R, st.uv_map)
+    keep = ~ts.border & ts.valid
+    keep[keep] = ~room.in_contact(rm.floor.name, ts.positions[keep])
+    compared = np.zeros(R * R, dtype=bool)
+    compared[ts.texels[keep]] = True
+    vl = bpy.context.view_layer
+    for o in vl.objects:
+        o.select_set(o == rm.floor)
+    vl.objects.active = rm.floor
+    bpy.ops.prt.setup_shading(glossy=False)
+    ours = {}
+    for name, frame, *_rest in room.DAY:
+        scene.frame_set(frame)
+        ours[name] = emit_bake(rm.floor, R, st.uv_map)
+    bpy.ops.prt.remove_shading()
+    rows = []
+    for name, frame, elevation, rotation, strength in room.DAY:
+        room.sky_world(scene, elevation, rotation, strength)
+        ref = cycles_image_bake(rm.floor, R, st.uv_map, ('DIRECT', 'INDIRECT', 'COLOR'), spp, 1)[0][:, :3]
+        direct = cycles_image_bake(rm.floor, R, st.uv_map, ('DIRECT',), max(16, spp // 4), 2)[0][:, :3].sum(axis=1)
+        lit = (direct > 2.0 * np.median(direct[compared])).reshape(R, R)
+        edge = lit ^ grown(lit, 1)
+        band = grown(edge, 2 * factor).ravel() & compared
+        inside = lit.ravel() & ~band & compared
+        rows.append(dict(key=name, border=rel_rms(ours[name][band], ref[band]),
+                         inside=rel_rms(ours[name][inside], ref[inside]), n=(int(band.sum()), int(inside.sum()))))
+        log(f"{name}: the floor's sun-patch border at {factor}x its light map's density {100 * rows[-1]['border']:.1f}%, "
+            f"its inside {100 * rows[-1]['inside']:.1f}% ({rows[-1]['n'][0]:,} and {rows[-1]['n'][1]:,} fine texels)")
+    return rows
+
+
 def timing(args):
     """``--timing``: the light-map bake, one Cycles bake of the same points at TIMED_SPP, the vertex bake."""
     scene, rm = setup(args)
@@ -387,7 +465,9 @@ def run(args):
         rows.append(row)
         log(f"{name}: room {row['room']}, floor {row['floor']}, away from walls {row['away']}, sun patch "
             f"{row['patch']} (measured, and without the reference's noise)")
+    borders = sun_borders(scene, rm, stores[fi], max(16, args.cycles_samples // 4)) if stores[fi].resolution else []
     return dict(rows=rows, keys=t_keys, bake=t_bake, meta=meta, vertices=rm.vertex_count, samples=args.samples,
+                borders=borders,
                 cycles_samples=args.cycles_samples, timed_spp=min(TIMED_SPP, args.cycles_samples), cycles=t_cycles,
                 timed=timed,
                 stores={st.name: st for st in stores}, density=scene.prt.bake_texel_density)
@@ -461,6 +541,14 @@ def markdown(res):
             "| key | " + " | ".join(bn) + " |", "|---" * (len(bn) + 1) + "|"]
     for r in res["rows"]:
         out.append(f"| {r['key']} | " + " | ".join(str(r['blocks'][n]) for n in bn) + " |")
+    if res["borders"]:
+        out += ["", f"The floor's sun patch at {EDGE_CHECK}x its light map's density (the PRT material's Emit bake "
+                "against a Cycles Diffuse bake with Color at that density; one seed, its noise not taken out): the "
+                "border band (2 light-map texels either side of the patch's edge) and the inside of the patch:", "",
+                "| key | border | inside | border / inside |", "|---|---|---|---|"]
+        for b in res["borders"]:
+            out.append(f"| {b['key']} | {100 * b['border']:.1f}% | {100 * b['inside']:.1f}% | "
+                       f"{b['border'] / max(b['inside'], 1e-9):.2f} |")
     out += ["", "Bias per object: mean PRT / mean Cycles (1.00: none), and the reference's noise:", "",
             "| key | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for r in res["rows"]:

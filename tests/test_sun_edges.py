@@ -80,6 +80,7 @@ class SunEdgesTest(unittest.TestCase):
             finally:
                 self.edges.FACTOR = 4
             self.assertEqual(int(meta["edge_tiles"]), 1 if factor else 0)
+            self.assertEqual("sun edges at 4x (128x128)" in _text, bool(factor), _text)
             errors[factor] = (sup.rel_rms(lit[band], ref[band]), sup.rel_rms(lit[inside], ref[inside]))
             print(f"\nsun edges {'4x' if factor else 'off'}: border band {100 * errors[factor][0]:.2f}%, inside the "
                   f"patch {100 * errors[factor][1]:.2f}% against Cycles at 4x the light map's density")
