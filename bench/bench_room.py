@@ -62,6 +62,7 @@ TIMED_SPP = 128         # the Cycles bake timed in every run (a user's one-light
 QUICK_DENSITY = 6.0     # --quick: texels per metre (a smoke run, not a measurement)
 BLOCK = 4               # texels: light maps are compared per texel and per BLOCK x BLOCK block (noise averaged down)
 EDGE_CHECK = 4          # the sun patch's border is compared at this many times the floor's light-map density
+MIN_PATCH = 200         # fine texels inside a sun patch for its border to be compared
 
 LM = harness.addon_module("bake.lightmap")
 TX = harness.addon_module("bake.texels")
@@ -341,6 +342,14 @@ def grown(mask, n):
     return mask
 
 
+def patch_mask(direct, compared, R):
+    """(R, R) bool: the sun patch in a noisy direct-light bake (R * R,): above halfway between the compared texels'
+    median and their 99th percentile, specks of noise taken out (an opening: shrunk, then grown by a texel)."""
+    lo, hi = np.median(direct[compared]), np.percentile(direct[compared], 99)
+    lit = ((direct > 0.5 * (lo + hi)) & compared).reshape(R, R)
+    return grown(~grown(~lit, 1), 1) & lit
+
+
 def sun_borders(scene, rm, st, spp, factor=EDGE_CHECK):
     """The floor's sun patch at ``factor`` times its light map's density, per key: the PRT material (Set Up, an Emit
     bake: albedo x lighting) against a Cycles Diffuse bake with Color (Direct + Indirect) at that density, over the
@@ -368,10 +377,13 @@ def sun_borders(scene, rm, st, spp, factor=EDGE_CHECK):
         room.sky_world(scene, elevation, rotation, strength)
         ref = cycles_image_bake(rm.floor, R, st.uv_map, ('DIRECT', 'INDIRECT', 'COLOR'), spp, 1)[0][:, :3]
         direct = cycles_image_bake(rm.floor, R, st.uv_map, ('DIRECT',), max(16, spp // 4), 2)[0][:, :3].sum(axis=1)
-        lit = (direct > 2.0 * np.median(direct[compared])).reshape(R, R)
+        lit = patch_mask(direct, compared, R)
         edge = lit ^ grown(lit, 1)
         band = grown(edge, 2 * factor).ravel() & compared
         inside = lit.ravel() & ~band & compared
+        if inside.sum() < MIN_PATCH:
+            log(f"{name}: no sun patch on the floor ({int(lit.sum())} lit fine texels)")
+            continue
         rows.append(dict(key=name, border=rel_rms(ours[name][band], ref[band]),
                          inside=rel_rms(ours[name][inside], ref[inside]), n=(int(band.sum()), int(inside.sum()))))
         log(f"{name}: the floor's sun-patch border at {factor}x its light map's density {100 * rows[-1]['border']:.1f}%, "
@@ -573,6 +585,8 @@ def main(argv):
     ap.add_argument("--exact", action="store_true", help="--timing: then the light maps with every bounce per texel")
     ap.add_argument("--bounces", type=int, default=BOUNCES, help="PRT's bounces (-1: Auto Bounces)")
     ap.add_argument("--cycles-bounces", type=int, default=CYCLES_BOUNCES, help="the references' diffuse bounces")
+    ap.add_argument("--no-sun-edges", dest="sun_edges", action="store_false",
+                    help="light maps without their sun edges (bake.sunedges.FACTOR 0: the bake before them)")
     ap.add_argument("--patch-side", type=int, default=None,
                     help="lightmap.PATCH_SIDE for the bake (0: every bounce per texel, the bake before patches)")
     args = ap.parse_args(argv)
@@ -582,6 +596,8 @@ def main(argv):
         args.texel_density = QUICK_DENSITY if args.texel_density is None else args.texel_density
     if args.patch_side is not None:
         LM.PATCH_SIDE = args.patch_side
+    if not args.sun_edges:
+        harness.addon_module("bake.sunedges").FACTOR = 0
     if args.timing:
         return timing(args)
     out = args.out or (os.path.join(HERE, "out", "quick") if args.quick else os.path.join(HERE, "results"))
