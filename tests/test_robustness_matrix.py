@@ -642,8 +642,10 @@ CASES = {
     "samples 1": (scene_std, {}, dict(kw=dict(samples=1), check=lambda t, k, o: t.check_meta(k, "samples", 1))),
     # samples 0: the automatic count (256 for the suite's bakes without Denoise)
     "samples 0": (scene_std, {}, dict(kw=dict(samples=0), check=lambda t, k, o: t.check_meta(k, "samples", 256))),
+    # bounces below -1 clamp to -1: Auto Bounces (the count it chose is in the metadata)
     "negative bounces": (scene_std, {}, dict(kw=dict(bounces=-3),
-                                             check=lambda t, k, o: t.check_meta(k, "bounces", 0))),
+                                             check=lambda t, k, o: t.check_meta(k, "auto_bounces", 1)
+                                             if "interreflected" in k else t.check_meta(k, "bounces", 0))),
     # daytime keys
     "time keys sharing a frame": (_keys(("a", 5, "good"), ("b", 5, "good")), {"key_daytime": error("share frame")}),
     "time key without a file": (_keys(("a", 1, "good"), ("b", 9, "")), {"key_daytime": error("not found")}),
