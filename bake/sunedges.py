@@ -94,13 +94,14 @@ def fine_samples(ts, F, parents):
     raster = texels.rasterize(uvt[keep], RF)
     fine = raster.texels
     mine = parents[(fine // RF // F) * R + (fine % RF) // F]
-    fine, tri, bc = fine[mine], keep[raster.tri[mine]], raster.bary[mine]
+    fine, local, bc = fine[mine], raster.tri[mine], raster.bary[mine]
+    tri = keep[local]
     nrm, ok = texels._shading_normals(bc, corner_n[tri], A)
     idx = np.flatnonzero(ok)
     smp = Samples(KIND, len(fine), ok, np.einsum("nk,nkj->nj", bc, tri_p[tri])[idx], nrm[idx], idx,
                   np.ones(idx.size))
-    smp.footprint = (bc[idx], texels.bary_steps(uvt[tri[idx]], RF), tri_p[tri[idx]])
-    smp.texel_size = texels.texel_sizes(uvt[tri[idx]], area3d[tri[idx]], RF)
+    smp.footprint = (bc[idx], texels.bary_steps(uvt[keep], RF)[local[idx]], tri_p[tri[idx]])
+    smp.texel_size = texels.texel_sizes(uvt[keep], area3d[keep], RF)[local[idx]]
     return fine, smp
 
 

@@ -409,8 +409,10 @@ def bary_steps(uv, resolution):
     E = np.stack([uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]], axis=2)          # (T, 2, 2): columns e1, e2
     det = E[:, 0, 0] * E[:, 1, 1] - E[:, 0, 1] * E[:, 1, 0]
     ok = np.abs(det) > 0
-    inv = np.zeros_like(E)
-    inv[ok] = np.linalg.inv(E[ok])                                           # rows: d(b1, b2) / d(u, v)
+    # rows: d(b1, b2) / d(u, v), the 2 x 2 inverse written out (np.linalg.inv, a LAPACK call per triangle, took
+    # tens of seconds on a loaded machine)
+    adj = np.stack([np.stack([E[:, 1, 1], -E[:, 0, 1]], axis=1), np.stack([-E[:, 1, 0], E[:, 0, 0]], axis=1)], axis=1)
+    inv = np.where(ok[:, None, None], adj / np.where(ok, det, 1.0)[:, None, None], 0.0)
     d12 = inv.transpose(0, 2, 1) / float(resolution)                       # (T, 2 steps, 2 weights)
     return np.concatenate([-d12.sum(axis=2, keepdims=True), d12], axis=2)
 
@@ -506,7 +508,7 @@ def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):
                         "light map's edge texels (keep islands within 0-1: UV > Pack Islands)")
     out = TexelSamples(obj.name, obj.data.name, R, uv_name, raster, positions, nrm, ok, verts[tri, 0], warnings)
     out.tri_vertices, out.tri_uv = verts.astype(np.int64), uv[loops]
-    out.texel_size = texel_sizes(uv[loops[tri]], area3d[tri], R)
-    out.footprint = (bc, bary_steps(uv[loops[tri]], R), tri_p[tri])
+    out.texel_size = texel_sizes(uv[loops], area3d, R)[tri]                 # per triangle, then per texel
+    out.footprint = (bc, bary_steps(uv[loops], R)[tri], tri_p[tri])
     out.surface = (uv[loops], tri_p, cn[loops], A, area3d, keep)       # to rasterize again finer (bake.sunedges)
     return out
