@@ -7,6 +7,8 @@
     python3.11 tools/dev.py bench [name]    # benchmarks under bench/ (prints numbers); `bench cycles` for the
                                             # long speed-against-error run against Cycles
     python3.11 tools/dev.py build           # validate, build dist/prt_bake-<version>.zip, validate the zip
+    python3.11 tools/dev.py mutants [NAME]  # one-line bugs the suite must catch (tools/mutants.py, docs/testing.md);
+                                            # --list prints them; not in CI (tens of minutes)
 
 Virtual environments live in .venv/bpy-<version> (pinned bpy from PyPI, numpy, OpenEXR, and test-only packages),
 created on first use and reused while the pins are unchanged.
@@ -95,9 +97,14 @@ def cmd_build(opts, extra):
     return run(py, ["tools/build.py", *extra])
 
 
+def cmd_mutants(opts, extra):
+    py = ensure_venv(BLENDERS[0])          # the mutants' tests run on bpy 5.0.1
+    return run(py, ["tools/mutants.py", "--python", py, *extra])
+
+
 def main():
     ap = argparse.ArgumentParser(description="PRT Bake developer commands (sets up its own virtual environments)")
-    ap.add_argument("command", choices=("test", "demo", "bench", "build", "setup"))
+    ap.add_argument("command", choices=("test", "demo", "bench", "build", "mutants", "setup"))
     ap.add_argument("--blender", default="all", choices=("all", *BLENDERS),
                     help="which bpy version(s) to use (default: all for test, the newest otherwise)")
     args, extra = ap.parse_known_args()
@@ -106,7 +113,8 @@ def main():
         for v in (BLENDERS if args.blender == "all" else (args.blender,)):
             ensure_venv(v)
         return 0
-    return {"test": cmd_test, "demo": cmd_demo, "bench": cmd_bench, "build": cmd_build}[args.command](args, extra)
+    return {"test": cmd_test, "demo": cmd_demo, "bench": cmd_bench, "build": cmd_build,
+            "mutants": cmd_mutants}[args.command](args, extra)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,163 @@
+#!/usr/bin/env python3
+"""Mutation checks: named one-line bugs in bake/ and sh/ that a user would see, and the tests that must catch them.
+
+    python3.11 tools/dev.py mutants                 # every mutant (tens of minutes on 2 cores)
+    python3.11 tools/dev.py mutants margin-zero     # the named ones
+    python3.11 tools/dev.py mutants --list          # the list, without running anything
+
+Each mutant names a file, the exact original text (it must occur exactly once in that file: the tool stops when it
+does not, so the list is kept honest as the code moves), its replacement, and the test files (with an optional
+``-k`` expression) expected to fail with it. For each one the repository is copied into a temporary folder (the
+working tree is never changed), the mutant applied there, and its tests run there (``pytest -x`` with a timeout).
+The tool prints a table: mutant, tests, caught / survived, seconds; it exits 1 when a mutant survives or an
+original text is not found exactly once. docs/testing.md holds the last table and what each mutant breaks.
+
+Not run in CI (see docs/testing.md); ``--python`` picks the interpreter (tools/dev.py passes its bpy 5.0.1 venv).
+"""
+
+import argparse
+import dataclasses
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TIMEOUT = 900                    # seconds per mutant's tests
+SKIP = {".git", ".venv", "dist", "prt_demo", "__pycache__", ".pytest_cache"}
+SKIP_UNDER = {"bench": {"out", "cache"}}
+
+
+@dataclasses.dataclass(frozen=True)
+class Mutant:
+    name: str
+    file: str            # relative to the repository root
+    original: str        # must occur exactly once in the file
+    replacement: str
+    breaks: str          # what a user would see
+    tests: tuple         # test files, relative to the repository root
+    k: str = ""          # optional pytest -k expression
+
+
+def M(name, file, original, replacement, breaks, tests, k=""):
+    return Mutant(name, file, original, replacement, breaks, tuple(tests.split()), k)
+
+
+LM, DN = "tests/test_lightmap.py", "tests/test_denoise.py"
+
+MUTANTS = [
+    # --- the audit's five (issue #32) ---
+    M("margin-zero", "bake/texels.py", "DEFAULT_MARGIN = 8 ", "DEFAULT_MARGIN = 0 ",
+      "light maps have no dilated margin: bilinear lookups and mip maps at island borders read black", LM,
+      "Dilation or margin"),
+    M("atlas-flip-v", "bake/images.py", "tile = padded[:, 4 * j:4 * j + 4].reshape(R, R, 4)",
+      "tile = padded[:, 4 * j:4 * j + 4].reshape(R, R, 4)[::-1]",
+      "light-map rows written upside down in V: shadows on the wrong side of the object", LM,
+      "TexelShadingTest or Storage"),
+    M("glossy-no-fresnel", "bake/glossy.py", "single = _vmath(tree, 'MULTIPLY_ADD', f0, A, B,",
+      "single = _vmath(tree, 'MULTIPLY_ADD', 1.0, A, B,",
+      "the glossy environment lobe without Fresnel (f0 = 1): dielectrics reflect like mirrors",
+      "tests/test_glossy.py", "TestSphere"),
+    M("denoise-plain-average", "bake/denoise.py", "np.where(s2 > 0, np.exp(-d2 / np.maximum(2.0 * kappa * s2, 1e-300)), 0.0)",
+      "np.where(s2 > 0, 1.0, 0.0)",
+      "the denoiser averages across real edges (no range weight): shadow edges blur", DN),
+    M("vertex-normal-not-corner", "bake/samples.py", "nrm = np.where(smooth[:, None], arr.normals[v], cn)",
+      "nrm = arr.normals[v]",
+      "flat-shaded and sharp-edged meshes shaded with smooth vertex normals", "tests/test_junctions.py"),
+]
+
+
+def check(mutant, root=ROOT):
+    """The file's text with the mutant applied; raises SystemExit unless its original text occurs exactly once."""
+    path = os.path.join(root, mutant.file)
+    with open(path, encoding="utf-8") as f:
+        text = f.read()
+    n = text.count(mutant.original)
+    if n != 1:
+        raise SystemExit(f"mutant {mutant.name}: the original text occurs {n} times in {mutant.file} "
+                         f"(must be exactly once): {mutant.original!r}")
+    return text.replace(mutant.original, mutant.replacement)
+
+
+def _ignore(src, names):
+    rel = os.path.relpath(src, ROOT)
+    skip = SKIP | SKIP_UNDER.get(rel, set())
+    return [n for n in names if n in skip or n.endswith(".pyc")]
+
+
+def copy_repo(dst):
+    """The repository's files (no .git, virtual environments or outputs) copied to ``dst``."""
+    shutil.copytree(ROOT, dst, ignore=_ignore, symlinks=True)
+    return dst
+
+
+def run_one(mutant, python, timeout=TIMEOUT, verbose=False):
+    """(caught, seconds, the pytest outcome line) of one mutant, applied in a temporary copy of the repository."""
+    with tempfile.TemporaryDirectory(prefix=f"prt_mutant_{mutant.name}_") as tmp:
+        repo = copy_repo(os.path.join(tmp, "repo"))
+        with open(os.path.join(repo, mutant.file), "w", encoding="utf-8") as f:
+            f.write(check(mutant, repo))
+        cmd = [python, "-m", "pytest", "-c", "tests/pytest.ini", "--rootdir", "tests", "-x", "-q",
+               *mutant.tests, *(["-k", mutant.k] if mutant.k else [])]
+        t0 = time.time()
+        try:
+            res = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return False, time.time() - t0, f"timeout after {timeout} s"
+        secs = time.time() - t0
+    lines = [ln for ln in res.stdout.splitlines() if ln.strip()]
+    if verbose:
+        print(res.stdout[-4000:], res.stderr[-2000:], sep="\n")
+    last = lines[-1] if lines else res.stderr.strip()[-200:]
+    # pytest: 1 a test failed, 2 collection failed (both caught); 0 all passed, 5 nothing selected (survived)
+    return res.returncode in (1, 2), secs, last.strip("= ")
+
+
+def _tests_label(m):
+    files = " ".join(os.path.basename(t) for t in m.tests)
+    return f"{files} -k '{m.k}'" if m.k else files
+
+
+def print_list(mutants):
+    for m in mutants:
+        print(f"{m.name}\n    {m.file}: {m.original!r}\n      -> {m.replacement!r}\n    breaks: {m.breaks}\n"
+              f"    tests: {_tests_label(m)}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("names", nargs="*", help="mutants to run (default: all)")
+    ap.add_argument("--list", action="store_true", help="print the mutants and check their texts; run nothing")
+    ap.add_argument("--python", default=sys.executable, help="the interpreter with bpy that runs the tests")
+    ap.add_argument("--timeout", type=int, default=TIMEOUT, help="seconds per mutant")
+    ap.add_argument("-v", "--verbose", action="store_true", help="print each run's pytest output")
+    args = ap.parse_args(argv)
+    names = {m.name for m in MUTANTS}
+    if len(names) != len(MUTANTS):
+        raise SystemExit("two mutants share a name")
+    unknown = set(args.names) - names
+    if unknown:
+        raise SystemExit(f"unknown mutants: {', '.join(sorted(unknown))}")
+    chosen = [m for m in MUTANTS if not args.names or m.name in args.names]
+    for m in chosen:
+        check(m)
+    if args.list:
+        print_list(chosen)
+        return 0
+    rows = []
+    print(f"{'mutant':28} {'tests':58} {'result':9} {'s':>5}", flush=True)
+    for m in chosen:
+        caught, secs, last = run_one(m, args.python, args.timeout, args.verbose)
+        rows.append((m, caught))
+        print(f"{m.name:28} {_tests_label(m):58} {'caught' if caught else 'SURVIVED':9} {secs:5.0f}  ({last})",
+              flush=True)
+    survived = [m.name for m, caught in rows if not caught]
+    print(f"\n{len(rows) - len(survived)} of {len(rows)} caught" +
+          (f"; survived: {', '.join(survived)}" if survived else ""))
+    return 1 if survived else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
