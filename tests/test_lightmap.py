@@ -444,6 +444,40 @@ class TexelBakeCase(unittest.TestCase):
         return self.images.image_pixels(img)[:, :3].astype(np.float64)
 
 
+class MarginTest(TexelBakeCase):
+    """The bake's dilation margin (texels.DEFAULT_MARGIN, 8 texels): an island in the middle of its light map, every
+    empty texel within the margin of the island is filled (bilinear lookups and mip maps at the border read the
+    surface, not black) and those beyond it stay empty. The island's texels are found here from its UV rectangle,
+    independently of the rasterizer."""
+    R = 64
+    LO, HI = 0.3, 0.6                 # the ground's UV island: [LO, HI]^2
+
+    def test_margin_around_an_island_is_filled(self):
+        uv = self.ground.data.uv_layers.active.data
+        for loop in uv:
+            loop.uv = [self.LO + (self.HI - self.LO) * c for c in loop.uv]
+        self.bake([self.ground], mode='UNSHADOWED', resolution=self.R)
+        T, meta = self.lm.read_transfer(self.ground.data)
+        R = self.R
+        filled = np.any(T != 0, axis=1).reshape(R, R)                 # rows: v (row 0 is v = 0)
+        centres = (np.arange(R) + 0.5) / R
+        inside = (centres >= self.LO) & (centres <= self.HI)          # texel centres inside the island, per axis
+        lo, hi = np.flatnonzero(inside)[[0, -1]]
+        i = np.arange(R)
+        # Chebyshev distance (texels) of each texel from the island's inside texels: 8-neighbour dilation passes.
+        d1 = np.maximum(np.maximum(lo - i, i - hi), 0)
+        dist = np.maximum(d1[:, None], d1[None, :])
+        self.assertTrue(filled[dist <= 8].all(), f"unfilled texels within 8 of the island: "
+                                                 f"{int((~filled[dist <= 8]).sum())}")
+        self.assertFalse(filled[dist > 8 + 2].any())     # the margin (+ the rasterizer's 1-texel reach) and no more
+        self.assertEqual(meta["margin"], 8)
+        # A filled margin texel holds its island's border values: under the open sky the transfer is the same
+        # everywhere on the plane (the cosine lobe of +Z), so the filled texels equal the inside ones.
+        inner = T[(dist == 0).ravel()][0]
+        np.testing.assert_allclose(T[filled.ravel()], np.broadcast_to(inner, (int(filled.sum()), T.shape[1])),
+                                   rtol=1e-3, atol=1e-5)
+
+
 class GroundAgainstCyclesTest(TexelBakeCase):
 
     def test_ground_under_sphere(self):
@@ -966,6 +1000,7 @@ class TexelShadingTest(TexelBakeCase):
         lit = harness.addon_module('bake.storage').vertex_lighting(
             T, meta, harness.addon_module('bake.lighting').scene_lighting(self.scene))
         np.testing.assert_allclose(stored, lit, rtol=2 ** -11, atol=1e-7)
+        ref = 0.8 * cycles_image_bake(self.ground, self.R, samples=64)    # before the PRT material replaces it
         sup.select_only([self.ground])
         self.assertEqual(b.ops.prt.setup_shading(), {'FINISHED'})
         mat = self.ground.material_slots[0].material
@@ -979,8 +1014,13 @@ class TexelShadingTest(TexelBakeCase):
         rel = np.abs(emit - 0.8 * np.maximum(lit, 0)) / np.maximum(0.8 * lit, 1e-3)
         self.assertLess(float(np.median(rel)), 2e-3)
         self.assertLess(float(rel.max()), 0.06)
-        flipped = np.abs(emit - 0.8 * lit.reshape(self.R, self.R, 3)[::-1].reshape(-1, 3)) / (0.8 * lit)
-        self.assertGreater(float(flipped.max()), 0.1)     # the scene has no symmetry that would hide a flip
+        # An independent reference: the material's shading against 0.8 x Cycles' own Diffuse bake of the ground
+        # (``ref``; image row 0 is v = 0 in both). Rows written flipped in V would flip both the stored and the shaded
+        # light map (the checks above compare the add-on with itself), not Cycles'.
+        flip = ref.reshape(self.R, self.R, 3)[::-1].reshape(-1, 3)
+        self.assertGreater(sup.rel_rms(flip, ref), 0.1)   # the scene has no symmetry that would hide a flip
+        self.assertLess(sup.rel_rms(emit, ref), 0.25 * sup.rel_rms(flip, ref))
+        self.assertLess(sup.rel_rms(emit, ref), 0.05)
         # The sphere (vertex-baked or not) keeps its own material; Remove Shading puts the original back.
         self.assertEqual(b.ops.prt.remove_shading(), {'FINISHED'})
         self.assertEqual(self.ground.material_slots[0].material, self.mat)
@@ -1270,6 +1310,30 @@ class PatchBounceTest(unittest.TestCase):
         cols = rng.integers(0, V, rows.size)
         w = rng.uniform(0.0, 0.9 / per_row, (rows.size, 3))          # row sums below 1: the bounces converge
         return rng.standard_normal((V, K)), [(rows, cols, w, w * rng.uniform(0.2, 0.9, w.shape))]
+
+    def test_every_bounce_against_matrix_powers(self):
+        """B bounces of a random gather system are X_B = sum_{b=0..B} W^b T0 per channel, W the dense matrix of its
+        entries (W[row, col] += w), computed here with plain matrix products: over the full entries and with one
+        patch per row, for 1, 2 and 4 bounces (one bounce fewer or more is off by a whole W^B T0)."""
+        rng = np.random.default_rng(3)
+        V = 80
+        T0, entries = self.system(rng, V, 6)
+        rows, cols, w, _w2 = entries[0]
+        W = np.zeros((3, V, V))
+        for c in range(3):
+            np.add.at(W[c], (rows, cols), w[:, c])
+        for bounces in (1, 2, 4):
+            want = np.empty((V, 3, T0.shape[1]))
+            for c in range(3):
+                term, total = T0.copy(), T0.copy()
+                for _ in range(bounces):
+                    term = W[c] @ term
+                    total += term
+                want[:, c] = total
+            self.assertGreater(np.abs(term).max(), 1e-3 * np.abs(want).max())     # the last bounce matters
+            for nodes, tol in ((None, 1e-9), (np.arange(V), 1e-6)):          # patched bounces gather in float32
+                got = _run_bounces(self.bounce, T0, entries, bounces, nodes)
+                np.testing.assert_allclose(got, want, rtol=0, atol=tol * np.abs(want).max())
 
     def test_one_row_per_patch_is_exact(self):
         rng = np.random.default_rng(1)

@@ -89,11 +89,11 @@ MUTANTS = [
       "coeffs = sh.rotation(R.T, int(round(", "the Environment Rotation turns the lighting the other way",
       "tests/test_world.py", "rotation"),
     M("strength-twice", "bake/lighting.py", "return coeffs * strength(scene)", "return coeffs * strength(scene) ** 2",
-      "the lighting Strength applied twice", "tests/test_world.py tests/test_shading.py", "strength or Renders"),
+      "the lighting Strength applied twice", "tests/test_composition.py", "strength"),
     M("split-sun-not-rotated", "bake/lighting.py", "return [(R @ d, f * k) for d, f in raw_suns(scene)]",
       "return [(d, f * k) for d, f in raw_suns(scene)]",
-      "a split sun stays put when the Environment Rotation turns the sky", "tests/test_world.py tests/test_auto.py",
-      "sun or rotation or Split"),
+      "a split sun stays put when the Environment Rotation turns the sky", "tests/test_composition.py",
+      "sun"),
     M("sun-lamp-disc-ignored", "bake/lamps.py", "np.array([min(float(ob.data.angle) / 2, math.pi), 0.0])",
       "np.array([0.0, 0.0])", "a Sun lamp's Angle ignored: hard shadows where Cycles has a penumbra",
       "tests/test_lamps.py", "TestSunLamp"),
@@ -122,8 +122,7 @@ MUTANTS = [
       "adaptive sampling stops every vertex after three batches: noisy shadows", "tests/test_auto.py",
       "first_batch or adaptive or fewer_rays"),
     M("bounce-skipped", "bake/bounce.py", "for b in range(first, bounces):", "for b in range(first + 1, bounces):",
-      "one bounce of interreflection fewer than asked (none at 1 bounce)", "tests/test_bake_cycles.py",
-      "cornell or bounces"),
+      "one bounce of interreflection fewer than asked (none at 1 bounce)", LM, "PatchBounce"),
     M("auto-bounces-stop-at-once", "bake/bounce.py",
       "return not self._tail.size or float((self._tail * self._ratio ** ahead).max()) < self.budget",
       "return True", "Auto Bounces stops after the first bounce: interreflected rooms too dark",
@@ -175,13 +174,15 @@ def copy_repo(dst):
     return dst
 
 
-def run_one(mutant, python, timeout=TIMEOUT, verbose=False):
-    """(caught, seconds, the pytest outcome line) of one mutant, applied in a temporary copy of the repository."""
+def run_one(mutant, python, timeout=TIMEOUT, verbose=False, baseline=False):
+    """(caught, seconds, the pytest outcome line) of one mutant, applied in a temporary copy of the repository
+    (``baseline``: its tests run on the unchanged copy; they must pass)."""
     with tempfile.TemporaryDirectory(prefix=f"prt_mutant_{mutant.name}_") as tmp:
         repo = copy_repo(os.path.join(tmp, "repo"))
         mutated = check(mutant, repo)
-        with open(os.path.join(repo, mutant.file), "w", encoding="utf-8") as f:
-            f.write(mutated)
+        if not baseline:
+            with open(os.path.join(repo, mutant.file), "w", encoding="utf-8") as f:
+                f.write(mutated)
         cmd = [python, "-m", "pytest", "-c", "tests/pytest.ini", "--rootdir", "tests", "-x", "-q",
                *mutant.tests, *(["-k", mutant.k] if mutant.k else [])]
         t0 = time.time()
@@ -215,6 +216,8 @@ def main(argv=None):
     ap.add_argument("--list", action="store_true", help="print the mutants and check their texts; run nothing")
     ap.add_argument("--python", default=sys.executable, help="the interpreter with bpy that runs the tests")
     ap.add_argument("--timeout", type=int, default=TIMEOUT, help="seconds per mutant")
+    ap.add_argument("--baseline", action="store_true",
+                    help="run each mutant's tests without the mutant (they must all pass)")
     ap.add_argument("-v", "--verbose", action="store_true", help="print each run's pytest output")
     args = ap.parse_args(argv)
     names = {m.name for m in MUTANTS}
@@ -229,6 +232,11 @@ def main(argv=None):
     if args.list:
         print_list(chosen)
         return 0
+    return run_all(chosen, args) if not args.baseline else run_baseline(chosen, args)
+
+
+def run_all(chosen, args):
+    """Run each mutant; print the table and return 1 when one survives."""
     rows = []
     print(f"{'mutant':28} {'tests':58} {'result':9} {'s':>5}", flush=True)
     for m in chosen:
@@ -240,6 +248,22 @@ def main(argv=None):
     print(f"\n{len(rows) - len(survived)} of {len(rows)} caught" +
           (f"; survived: {', '.join(survived)}" if survived else ""))
     return 1 if survived else 0
+
+
+def run_baseline(chosen, args):
+    """Run each distinct test selection of the mutants once without a mutant; return 1 when one fails."""
+    seen, failed = {}, []
+    for m in chosen:
+        key = (m.tests, m.k)
+        if key in seen:
+            continue
+        failing, secs, last = run_one(m, args.python, args.timeout, args.verbose, baseline=True)
+        seen[key] = failing
+        print(f"{_tests_label(m):58} {'FAILS' if failing else 'passes':7} {secs:5.0f}  ({last})", flush=True)
+        if failing:
+            failed.append(_tests_label(m))
+    print(f"\n{len(seen) - len(failed)} of {len(seen)} test selections pass without a mutant")
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
