@@ -172,6 +172,10 @@ LOCAL_CASES = (
     ("small bulb", 'POINT', (0.0, 0.0, 0.0), dict(energy=200.0, shadow_soft_size=0.1)),
     ("disc", 'AREA', (math.radians(-25), 0.0, 0.0), dict(energy=150.0, size=0.6, shape='DISK')),
 )
+# An area light turned almost on its side: its plane cuts the ground (y < -0.83 m is behind it), which an Area lamp
+# (one-sided) leaves dark.
+BEHIND_CASE = ("soft box on its side", 'AREA', (math.radians(75), 0.0, 0.0), dict(energy=150.0, size=0.8,
+                                                                                    size_y=0.4, shape='RECTANGLE'))
 
 
 def fine_box(name="Box"):
@@ -203,18 +207,24 @@ class TestLocalLamps(LampCase):
         mw = np.array(self.ground.matrix_world)
         P = np.array([v.co[:] for v in self.ground.data.vertices]) @ mw[:3, :3].T + mw[:3, 3]
         N = np.tile([0.0, 0.0, 1.0], (len(P), 1))
-        for name, kind, rot, settings in LOCAL_CASES:
+        for name, kind, rot, settings in LOCAL_CASES + (BEHIND_CASE,):
             with self.subTest(name):
                 ob = local_lamp(kind, rotation=rot, **settings)
                 try:
                     lamp, = self.lamps.local_lamps(self.scene)
                     xi = np.random.default_rng(3).random((len(P), 1024, 2))
                     _d, _t, w, att = ll.points(lamp, P, N, xi)
-                    ours = ll.unshadowed(lamp, P, N) * (w * att).sum(1) / w.sum(1) * settings["energy"]
+                    ws = w.sum(1)                              # 0 where no point of the lamp faces the vertex
+                    spot = np.divide((w * att).sum(1), ws, out=np.ones(len(P)), where=ws > 0)
+                    ours = ll.unshadowed(lamp, P, N) * spot * settings["energy"]
                     ref = sup.cycles_bake(self.ground, samples=64)[:, 0]
                     e = sup.rel_rms(ours, ref)
                     print(f"\n{name}: unshadowed {100 * e:.3f}% against Cycles")
                     self.assertLess(e, 0.005)
+                    if name == BEHIND_CASE[0]:                 # the case is real: Cycles leaves the back dark
+                        behind = P[:, 1] < -0.9
+                        self.assertGreater(int(behind.sum()), 30)
+                        self.assertLess(float(np.abs(ref[behind]).max()), 1e-3 * float(ref.max()))
                 finally:
                     b.data.objects.remove(ob)
 

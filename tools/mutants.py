@@ -145,6 +145,26 @@ MUTANTS = [
     M("envmap-rows-not-flipped", "bake/envmap.py", "rgba[..., :3] = out[::-1]", "rgba[..., :3] = out",
       "the prefiltered glossy environment image written upside down: reflections of the ground in the sky",
       "tests/test_glossy.py", "TestPrefiltered"),
+    M("world-strength-ignored", "bake/world.py", "scale=np.full(3, strength))", "scale=np.ones(3))",
+      "an HDRI world's Background Strength ignored", "tests/test_world.py", "strength"),
+    M("hit-albedo-white", "bake/bounce.py", "hit_albedo = geo.hit_albedo(tri, bc)",
+      "hit_albedo = np.ones((len(tri), 3))", "bounced light ignores the surfaces' colour: no colour bleeding, rooms "
+      "too bright", "tests/test_bake_cycles.py", "cornell"),
+    M("area-lamp-two-sided", "bake/lamplight.py", "front = np.einsum(\"nj,j->n\", -to, _area_axes(lamp)[3]) > 0",
+      "front = np.ones(len(P), dtype=bool)", "an Area lamp lights what is behind it", "tests/test_lamps.py",
+      "geometry_matches_cycles"),
+    M("glossy-sun-no-fresnel", "bake/glossy.py", "F = _vmath(tree, 'MULTIPLY_ADD', one_minus, s_val, f0,",
+      "F = _vmath(tree, 'MULTIPLY_ADD', one_minus, 1.0, f0,",
+      "a sun's glossy highlight without Fresnel: dielectric highlights 25 times too bright", "tests/test_glossy.py",
+      "SplitSun or Stack"),
+    M("lighting-image-flipped", "bake/images.py", "    rgba[:, :3] = rgb\n",
+      "    rgba[:, :3] = rgb.reshape(R, R, 3)[::-1].reshape(-1, 3)\n",
+      "Apply Lighting's light-map image written upside down in V", LM, "TexelShadingTest"),
+    M("byte-tiles-decoded-without-offset", "bake/images.py",
+      "return unit * np.asarray(scale, dtype=np.float32) + np.asarray(offset, dtype=np.float32)",
+      "return unit * np.asarray(scale, dtype=np.float32)",
+      "the 8-bit light-map tiles (SH bands 2+) read back without their offset: Apply Lighting too bright", LM,
+      "EightBit"),
     M("stale-move-never-fires", "bake/stale.py", 'reasons.append("moved")', "pass",
       "a moved object's bake is not marked out of date", "tests/test_sidebar.py", "stale"),
 ]
@@ -204,6 +224,14 @@ def _tests_label(m):
     return f"{files} -k '{m.k}'" if m.k else files
 
 
+def print_markdown(rows):
+    """The run's table in Markdown: mutant (file), what it breaks, caught by (or SURVIVED), seconds."""
+    print("\n| mutant | file | what it breaks | caught by | s |\n|---|---|---|---|---|")
+    for m, caught, secs in rows:
+        tests = f"`{_tests_label(m)}`" if caught else f"**SURVIVED** `{_tests_label(m)}`"
+        print(f"| `{m.name}` | `{m.file}` | {m.breaks} | {tests} | {secs:.0f} |")
+
+
 def print_list(mutants):
     for m in mutants:
         print(f"{m.name}\n    {m.file}: {m.original!r}\n      -> {m.replacement!r}\n    breaks: {m.breaks}\n"
@@ -218,6 +246,8 @@ def main(argv=None):
     ap.add_argument("--timeout", type=int, default=TIMEOUT, help="seconds per mutant")
     ap.add_argument("--baseline", action="store_true",
                     help="run each mutant's tests without the mutant (they must all pass)")
+    ap.add_argument("--markdown", action="store_true",
+                    help="end with the table in Markdown (mutant, what it breaks, caught by), as in docs/testing.md")
     ap.add_argument("-v", "--verbose", action="store_true", help="print each run's pytest output")
     args = ap.parse_args(argv)
     names = {m.name for m in MUTANTS}
@@ -241,12 +271,14 @@ def run_all(chosen, args):
     print(f"{'mutant':28} {'tests':58} {'result':9} {'s':>5}", flush=True)
     for m in chosen:
         caught, secs, last = run_one(m, args.python, args.timeout, args.verbose)
-        rows.append((m, caught))
+        rows.append((m, caught, secs))
         print(f"{m.name:28} {_tests_label(m):58} {'caught' if caught else 'SURVIVED':9} {secs:5.0f}  ({last})",
               flush=True)
-    survived = [m.name for m, caught in rows if not caught]
+    survived = [m.name for m, caught, _s in rows if not caught]
     print(f"\n{len(rows) - len(survived)} of {len(rows)} caught" +
           (f"; survived: {', '.join(survived)}" if survived else ""))
+    if args.markdown:
+        print_markdown(rows)
     return 1 if survived else 0
 
 
