@@ -107,6 +107,9 @@ MUTANTS = [
     M("spot-blend-ignored", "bake/lamplight.py", "return _smoothstep((z - cos_half) / ((1 - cos_half) * blend))",
       "return (z > cos_half).astype(np.float64)", "a spot's Blend ignored: a hard-edged cone",
       "tests/test_lamps.py", "geometry_matches_cycles"),
+    M("corner-normals-like-positions", "bake/samples.py", "Nm = np.linalg.inv(A).T", "Nm = A",
+      "corner normals of a non-uniformly scaled object transformed like positions: its shading tilts",
+      "tests/test_bake_transfer.py", "cosine_lobe"),
     # --- transfer estimation and bounces ---
     M("sun-missing-inv-pi", "bake/estimate.py", "return np.maximum(nrm @ sun_dirs.T, 0.0) * INV_PI",
       "return np.maximum(nrm @ sun_dirs.T, 0.0)", "a missing 1/pi on suns: sunlit surfaces pi times too bright",
