@@ -18,6 +18,7 @@ Not run in CI (see docs/testing.md); ``--python`` picks the interpreter (tools/d
 import argparse
 import dataclasses
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -197,9 +198,28 @@ def copy_repo(dst):
     return dst
 
 
+@dataclasses.dataclass
+class Outcome:
+    caught: bool         # a test failed (or the tests could not be collected)
+    seconds: float
+    summary: str         # pytest's last line
+    failed: str = ""     # the first failing test (path::Class::test, subtest in brackets)
+
+
+def _first_failure(lines):
+    """The first failing test's id (path::Class::test) in pytest's short summary (``-ra``: "FAILED id - message",
+    "SUBFAILED(params) id - message"), or ""."""
+    for ln in lines:
+        if ln.startswith(("FAILED", "SUBFAILED", "ERROR")):
+            found = re.search(r"(\S+\.py(?:::\S+)?)", ln)
+            if found:
+                return found.group(1)
+    return ""
+
+
 def run_one(mutant, python, timeout=TIMEOUT, verbose=False, baseline=False):
-    """(caught, seconds, the pytest outcome line) of one mutant, applied in a temporary copy of the repository
-    (``baseline``: its tests run on the unchanged copy; they must pass)."""
+    """The :class:`Outcome` of one mutant's tests, the mutant applied in a temporary copy of the repository
+    (``baseline``: the tests run on the unchanged copy; they must pass)."""
     with tempfile.TemporaryDirectory(prefix=f"prt_mutant_{mutant.name}_") as tmp:
         repo = copy_repo(os.path.join(tmp, "repo"))
         mutated = check(mutant, repo)
@@ -212,14 +232,14 @@ def run_one(mutant, python, timeout=TIMEOUT, verbose=False, baseline=False):
         try:
             res = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=timeout)
         except subprocess.TimeoutExpired:
-            return False, time.time() - t0, f"timeout after {timeout} s"
+            return Outcome(False, time.time() - t0, f"timeout after {timeout} s")
         secs = time.time() - t0
     lines = [ln for ln in res.stdout.splitlines() if ln.strip()]
     if verbose:
         print(res.stdout[-4000:], res.stderr[-2000:], sep="\n")
     last = lines[-1] if lines else res.stderr.strip()[-200:]
     # pytest: 1 a test failed, 2 collection failed (both caught); 0 all passed, 5 nothing selected (survived)
-    return res.returncode in (1, 2), secs, last.strip("= ")
+    return Outcome(res.returncode in (1, 2), secs, last.strip("= "), _first_failure(lines))
 
 
 def _tests_label(m):
@@ -230,9 +250,9 @@ def _tests_label(m):
 def print_markdown(rows):
     """The run's table in Markdown: mutant (file), what it breaks, caught by (or SURVIVED), seconds."""
     print("\n| mutant | file | what it breaks | caught by | s |\n|---|---|---|---|---|")
-    for m, caught, secs in rows:
-        tests = f"`{_tests_label(m)}`" if caught else f"**SURVIVED** `{_tests_label(m)}`"
-        print(f"| `{m.name}` | `{m.file}` | {m.breaks} | {tests} | {secs:.0f} |")
+    for m, out in rows:
+        by = f"`{out.failed or _tests_label(m)}`" if out.caught else f"**SURVIVED** `{_tests_label(m)}`"
+        print(f"| `{m.name}` | `{m.file}` | {m.breaks} | {by} | {out.seconds:.0f} |")
 
 
 def print_list(mutants):
@@ -273,11 +293,11 @@ def run_all(chosen, args):
     rows = []
     print(f"{'mutant':28} {'tests':58} {'result':9} {'s':>5}", flush=True)
     for m in chosen:
-        caught, secs, last = run_one(m, args.python, args.timeout, args.verbose)
-        rows.append((m, caught, secs))
-        print(f"{m.name:28} {_tests_label(m):58} {'caught' if caught else 'SURVIVED':9} {secs:5.0f}  ({last})",
-              flush=True)
-    survived = [m.name for m, caught, _s in rows if not caught]
+        out = run_one(m, args.python, args.timeout, args.verbose)
+        rows.append((m, out))
+        print(f"{m.name:28} {_tests_label(m):58} {'caught' if out.caught else 'SURVIVED':9} {out.seconds:5.0f}  "
+              f"{out.failed or out.summary}", flush=True)
+    survived = [m.name for m, out in rows if not out.caught]
     print(f"\n{len(rows) - len(survived)} of {len(rows)} caught" +
           (f"; survived: {', '.join(survived)}" if survived else ""))
     if args.markdown:
@@ -292,10 +312,11 @@ def run_baseline(chosen, args):
         key = (m.tests, m.k)
         if key in seen:
             continue
-        failing, secs, last = run_one(m, args.python, args.timeout, args.verbose, baseline=True)
-        seen[key] = failing
-        print(f"{_tests_label(m):58} {'FAILS' if failing else 'passes':7} {secs:5.0f}  ({last})", flush=True)
-        if failing:
+        out = run_one(m, args.python, args.timeout, args.verbose, baseline=True)
+        seen[key] = out.caught
+        print(f"{_tests_label(m):58} {'FAILS' if out.caught else 'passes':7} {out.seconds:5.0f}  "
+              f"{out.failed or out.summary}", flush=True)
+        if out.caught:
             failed.append(_tests_label(m))
     print(f"\n{len(seen) - len(failed)} of {len(seen)} test selections pass without a mutant")
     return 1 if failed else 0
