@@ -66,7 +66,7 @@ class TestManifestAndBuild(unittest.TestCase):
         self.assertTrue(any("GPL" in lic for lic in m["license"]))
         self.assertLessEqual(len(m["tagline"]), 64)
         self.assertNotIn("permissions", m, "the add-on uses no permission")
-        for pat in ("/tests/", "/bench/", "/tools/", "/.ci/"):
+        for pat in ("/tests/", "/bench/", "/tools/", "/.ci/", "/docs/"):
             self.assertIn(pat, m["build"]["paths_exclude_pattern"])
 
     def test_build_validate_and_install_zip(self):
@@ -80,7 +80,7 @@ class TestManifestAndBuild(unittest.TestCase):
         self.assertIn("blender_manifest.toml", names)
         self.assertIn("__init__.py", names)
         self.assertIn("sh/__init__.py", names)
-        self.assertFalse([n for n in names if n.startswith(("tests/", "bench/", "tools/", ".ci/", ".venv/"))],
+        self.assertFalse([n for n in names if n.startswith(("tests/", "bench/", "tools/", ".ci/", ".venv/", "docs/"))],
                          names)
         script = textwrap.dedent(f"""
             import bpy, sys

@@ -8,7 +8,7 @@
                                             # long speed-against-error run against Cycles
     python3.11 tools/dev.py build           # validate, build dist/prt_bake-<version>.zip, validate the zip
     python3.11 tools/dev.py mutants [NAME]  # one-line bugs the suite must catch (tools/mutants.py, docs/testing.md);
-                                            # --list prints them; not in CI (tens of minutes)
+                                            # --list prints them; not in CI (about 3 minutes)
 
 Virtual environments live in .venv/bpy-<version> (pinned bpy from PyPI, numpy, OpenEXR, and test-only packages),
 created on first use and reused while the pins are unchanged.

@@ -1,15 +1,17 @@
 #!/usr/bin/env python3
 """Mutation checks: named one-line bugs in bake/ and sh/ that a user would see, and the tests that must catch them.
 
-    python3.11 tools/dev.py mutants                 # every mutant (tens of minutes on 2 cores)
+    python3.11 tools/dev.py mutants                 # every mutant (about 3 minutes on 2 idle cores)
     python3.11 tools/dev.py mutants margin-zero     # the named ones
     python3.11 tools/dev.py mutants --list          # the list, without running anything
+    python3.11 tools/dev.py mutants --baseline      # the mutants' tests without a mutant (they must pass)
+    python3.11 tools/dev.py mutants --markdown      # end with the table of docs/testing.md
 
 Each mutant names a file, the exact original text (it must occur exactly once in that file: the tool stops when it
 does not, so the list is kept honest as the code moves), its replacement, and the test files (with an optional
 ``-k`` expression) expected to fail with it. For each one the repository is copied into a temporary folder (the
 working tree is never changed), the mutant applied there, and its tests run there (``pytest -x`` with a timeout).
-The tool prints a table: mutant, tests, caught / survived, seconds; it exits 1 when a mutant survives or an
+The tool prints a table: mutant, tests, caught / survived, seconds, the first failing test; it exits 1 when a mutant survives or an
 original text is not found exactly once. docs/testing.md holds the last table and what each mutant breaks.
 
 Not run in CI (see docs/testing.md); ``--python`` picks the interpreter (tools/dev.py passes its bpy 5.0.1 venv).
@@ -61,8 +63,8 @@ MUTANTS = [
       "single = _vmath(tree, 'MULTIPLY_ADD', 1.0, A, B,",
       "the glossy environment lobe without Fresnel (f0 = 1): dielectrics reflect like mirrors",
       "tests/test_glossy.py", "TestSphere"),
-    M("denoise-plain-average", "bake/denoise.py", "np.where(s2 > 0, np.exp(-d2 / np.maximum(2.0 * kappa * s2, 1e-300)), 0.0)",
-      "np.where(s2 > 0, 1.0, 0.0)",
+    M("denoise-plain-average", "bake/denoise.py",
+      "np.where(s2 > 0, np.exp(-d2 / np.maximum(2.0 * kappa * s2, 1e-300)), 0.0)", "np.where(s2 > 0, 1.0, 0.0)",
       "the denoiser averages across real edges (no range weight): shadow edges blur", DN),
     M("vertex-normal-not-corner", "bake/samples.py", "nrm = np.where(smooth[:, None], arr.normals[v], cn)",
       "nrm = arr.normals[v]",
@@ -98,7 +100,8 @@ MUTANTS = [
     M("sun-lamp-disc-ignored", "bake/lamps.py", "np.array([min(float(ob.data.angle) / 2, math.pi), 0.0])",
       "np.array([0.0, 0.0])", "a Sun lamp's Angle ignored: hard shadows where Cycles has a penumbra",
       "tests/test_lamps.py", "TestSunLamp"),
-    M("lamp-power-twice", "bake/lamps.py", "flux = (np.asarray(light.color, dtype=np.float64)[:3] * float(light.energy) *",
+    M("lamp-power-twice", "bake/lamps.py",
+      "flux = (np.asarray(light.color, dtype=np.float64)[:3] * float(light.energy) *",
       "flux = (np.asarray(light.color, dtype=np.float64)[:3] * float(light.energy) ** 2 *",
       "a lamp's Strength / Power applied twice", "tests/test_lamps.py", "TestSunLamp"),
     M("point-lamp-inverse-distance", "bake/lamplight.py",
@@ -159,7 +162,8 @@ MUTANTS = [
       "geometry_matches_cycles"),
     M("glossy-sun-no-fresnel", "bake/glossy.py", "F = _vmath(tree, 'MULTIPLY_ADD', one_minus, s_val, f0,",
       "F = _vmath(tree, 'MULTIPLY_ADD', one_minus, 1.0, f0,",
-      "a sun's glossy highlight without Fresnel: dielectric highlights 25 times too bright", "tests/test_glossy.py",
+      "a sun's glossy highlight without Fresnel (F = 1): dielectric ones 25 times too bright, metals lose their tint",
+      "tests/test_glossy.py",
       "SplitSun or Stack"),
     M("lighting-image-flipped", "bake/images.py", "    rgba[:, :3] = rgb\n",
       "    rgba[:, :3] = rgb.reshape(R, R, 3)[::-1].reshape(-1, 3)\n",
