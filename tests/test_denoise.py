@@ -8,6 +8,7 @@ import numpy as np
 
 import harness
 import test_bake_support as sup
+import test_lightmap
 
 
 def grid_triangles(n):
@@ -403,6 +404,21 @@ class TestLightMapBakes(DenoiseCase):
         e_plain, e_dn = sup.rel_rms(plain, ref), sup.rel_rms(dn, ref)
         self.assertLess(e_dn, 0.7 * e_plain, (e_plain, e_dn))
         self.assertGreater(e_plain, 0.01)                          # there is noise to take out
+        self.assert_like_cycles(ground, ref, dn)
+
+    def assert_like_cycles(self, ground, ref, dn):
+        """The many-ray reference and the denoised map against an independent one: Cycles' Diffuse image bake of the
+        ground (row 0 = v 0, as the light map's texels), so a bug both bakes share (texels in the wrong place, a
+        flip) does not pass as agreement; the same bake flipped in V is far from it."""
+        R = self.R
+        ground.data.materials.append(sup.diffuse_material("Grey"))
+        cyc = test_lightmap.cycles_image_bake(ground, R, samples=128)
+        flip = cyc.reshape(R, R, 3)[::-1].reshape(-1, 3)
+        e_ref, e_dn, e_flip = sup.rel_rms(ref, cyc), sup.rel_rms(dn, cyc), sup.rel_rms(ref, flip)
+        print(f"\nagainst Cycles: 1024 rays {100 * e_ref:.2f}%, denoised 32 rays {100 * e_dn:.2f}%, "
+              f"flipped {100 * e_flip:.2f}%")
+        self.assertLess(e_ref, min(0.02, 0.25 * e_flip))         # measured 0.82%
+        self.assertLess(e_dn, min(0.035, 0.25 * e_flip))         # measured 1.76%
 
     def test_sharp_shadow_edge_keeps_its_jump(self):
         """A 4 x 2 m cover 5 cm above the half x < 0 of the ground: the lighting jumps from ~0 to ~0.5 of the open
@@ -433,6 +449,15 @@ class TestLightMapBakes(DenoiseCase):
         self.assertGreater(jump_dn, 0.95 * jump_ref, (jump_ref, jump_dn))
         self.assertLess(e_dn, e_plain, (e_plain, e_dn))
         self.assertLess(sup.rel_rms(dn, ref, near.ravel()), 1.25 * sup.rel_rms(plain, ref, near.ravel()))
+        # The reference's columns against Cycles' Diffuse image bake of the ground (independent of the add-on): the
+        # edge where Cycles has it and as high; the denoised map's columns two texels either side of it too.
+        ground.data.materials.append(sup.diffuse_material("Grey"))
+        cyc = test_lightmap.cycles_image_bake(ground, R, samples=128).mean(axis=1).reshape(R, R)[4:-4].mean(axis=0)
+        print(f"\ncolumns {lo}, {hi} against Cycles: {col[0][lo]:.4f} / {cyc[lo]:.4f}, {col[0][hi]:.4f} / "
+              f"{cyc[hi]:.4f}; worst column {np.abs(col[0] - cyc).max() / cyc.max():.4f} of the brightest")
+        self.assertLess(float(np.abs(col[0] - cyc).max()), 0.04 * float(cyc.max()))          # measured 2.1%
+        either_side = [lo, hi]
+        self.assertLess(float(np.abs(col[2][either_side] - cyc[either_side]).max()), 0.03 * float(cyc.max()))
 
     def test_islands_adjacent_in_uv_apart_in_3d_do_not_mix(self):
         """One object, two 2 x 2 m quads side by side in UV (u < 0.5 and u > 0.5): A on the ground under a sphere

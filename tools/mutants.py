@@ -143,6 +143,10 @@ MUTANTS = [
     # --- light maps ---
     M("texel-row-col-swapped", "bake/texels.py", "        key = row * R + col\n", "        key = col * R + row\n",
       "a wrong UV row: light-map texels hold the surface at the transposed UV", LM, "Rasterizer"),
+    M("texel-positions-misplaced", "bake/texels.py", 'positions = np.einsum("nk,nkj->nj", bc, tri_p[tri])',
+      'positions = np.einsum("nk,nkj->nj", bc[:, ::-1], tri_p[tri])',
+      "light-map texels baked at the wrong point of their triangle: shadows mirrored within each face", DN,
+      "LightMapBakes"),
     M("sun-edge-correction-sign", "bake/sunedges.py", "D = Ff - bilinear(direct, R, fine, F)",
       "D = bilinear(direct, R, fine, F) - Ff", "the sun-edge correction subtracted: shadow borders twice as jagged",
       "tests/test_sun_edges.py"),
