@@ -1,0 +1,334 @@
+#!/usr/bin/env python3
+"""Mutation checks: named one-line bugs in bake/ and sh/ that a user would see, and the tests that must catch them.
+
+    python3.11 tools/dev.py mutants                 # every mutant (about 3 minutes on 2 idle cores)
+    python3.11 tools/dev.py mutants margin-zero     # the named ones
+    python3.11 tools/dev.py mutants --list          # the list, without running anything
+    python3.11 tools/dev.py mutants --baseline      # the mutants' tests without a mutant (they must pass)
+    python3.11 tools/dev.py mutants --markdown      # end with the table of docs/testing.md
+
+Each mutant names a file, the exact original text (it must occur exactly once in that file: the tool stops when it
+does not, so the list is kept honest as the code moves), its replacement, and the test files (with an optional
+``-k`` expression) expected to fail with it. For each one the repository is copied into a temporary folder (the
+working tree is never changed), the mutant applied there, and its tests run there (``pytest -x`` with a timeout).
+The tool prints a table: mutant, tests, caught / survived, seconds, the first failing test; it exits 1 when a mutant survives or an
+original text is not found exactly once. docs/testing.md holds the last table and what each mutant breaks.
+
+Not run in CI (see docs/testing.md); ``--python`` picks the interpreter (tools/dev.py passes its bpy 5.0.1 venv).
+"""
+
+import argparse
+import dataclasses
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TIMEOUT = 900                    # seconds per mutant's tests
+SKIP = {".git", ".venv", "dist", "prt_demo", "__pycache__", ".pytest_cache"}
+SKIP_UNDER = {"bench": {"out", "cache"}}
+
+
+@dataclasses.dataclass(frozen=True)
+class Mutant:
+    name: str
+    file: str            # relative to the repository root
+    original: str        # must occur exactly once in the file
+    replacement: str
+    breaks: str          # what a user would see
+    tests: tuple         # test files, relative to the repository root
+    k: str = ""          # optional pytest -k expression
+
+
+def M(name, file, original, replacement, breaks, tests, k=""):
+    return Mutant(name, file, original, replacement, breaks, tuple(tests.split()), k)
+
+
+LM, DN = "tests/test_lightmap.py", "tests/test_denoise.py"
+
+MUTANTS = [
+    # --- the audit's five (issue #32) ---
+    M("margin-zero", "bake/texels.py", "DEFAULT_MARGIN = 8 ", "DEFAULT_MARGIN = 0 ",
+      "light maps have no dilated margin: bilinear lookups and mip maps at island borders read black", LM,
+      "Dilation or margin"),
+    M("atlas-flip-v", "bake/images.py", "tile = padded[:, 4 * j:4 * j + 4].reshape(R, R, 4)",
+      "tile = padded[:, 4 * j:4 * j + 4].reshape(R, R, 4)[::-1]",
+      "light-map rows written upside down in V: shadows on the wrong side of the object", LM,
+      "TexelShadingTest or Storage"),
+    M("glossy-no-fresnel", "bake/glossy.py", "single = _vmath(tree, 'MULTIPLY_ADD', f0, A, B,",
+      "single = _vmath(tree, 'MULTIPLY_ADD', 1.0, A, B,",
+      "the glossy environment lobe without Fresnel (f0 = 1): dielectrics reflect like mirrors",
+      "tests/test_glossy.py", "TestSphere"),
+    M("denoise-plain-average", "bake/denoise.py",
+      "np.where(s2 > 0, np.exp(-d2 / np.maximum(2.0 * kappa * s2, 1e-300)), 0.0)", "np.where(s2 > 0, 1.0, 0.0)",
+      "the denoiser averages across real edges (no range weight): shadow edges blur", DN),
+    M("vertex-normal-not-corner", "bake/samples.py", "nrm = np.where(smooth[:, None], arr.normals[v], cn)",
+      "nrm = arr.normals[v]",
+      "flat-shaded and sharp-edged meshes shaded with smooth vertex normals", "tests/test_junctions.py"),
+    # --- SH core (sh/) ---
+    M("sh-sign-y1-1", "sh/basis.py", "np.multiply(y, -_K1, out=out[:, 1])", "np.multiply(y, _K1, out=out[:, 1])",
+      "a flipped SH sign (y_1^-1): light from +Y arrives from -Y at orders <= 3", "tests/test_sh_basis.py"),
+    M("sh-condon-shortley-dropped", "sh/basis.py", "qmm[m] = -np.sqrt((2.0 * m + 1.0) / (2.0 * m)) * qmm[m - 1]",
+      "qmm[m] = np.sqrt((2.0 * m + 1.0) / (2.0 * m)) * qmm[m - 1]",
+      "the Condon-Shortley phase dropped at orders > 3: odd-m coefficients change sign, lighting from the wrong side",
+      "tests/test_sh_basis.py"),
+    M("irradiance-band1", "sh/irradiance.py", "A[1] = 2.0 * np.pi / 3.0", "A[1] = np.pi / 3.0",
+      "the cosine lobe's band 1 halved: directional light flattened", "tests/test_sh_irradiance.py"),
+    M("equirect-u-flipped", "sh/projection.py", "phi = np.pi * (1.0 - 2.0 * u)\n    m = np.arange(1, order)",
+      "phi = np.pi * (2.0 * u - 1.0)\n    m = np.arange(1, order)",
+      "an HDRI projected mirrored left-right (u = 0.5 + atan2/2pi): the sun from the wrong side",
+      "tests/test_sh_projection.py"),
+    M("equirect-v-flipped", "sh/projection.py", "v = 0.5 + np.arcsin(", "v = 0.5 - np.arcsin(",
+      "directions looked up upside down in an equirect map", "tests/test_sh_projection.py"),
+    # --- world and lighting ---
+    M("world-rows-not-flipped", "bake/world.py", "    px = px[::-1]\n", "    px = px\n",
+      "an HDRI read with Blender's bottom row as the top: sky below, ground above", "tests/test_world.py",
+      "openexr or AgainstCycles"),
+    M("env-rotation-inverted", "bake/lighting.py", "coeffs = sh.rotation(R, int(round(",
+      "coeffs = sh.rotation(R.T, int(round(", "the Environment Rotation turns the lighting the other way",
+      "tests/test_world.py", "rotation"),
+    M("strength-twice", "bake/lighting.py", "return coeffs * strength(scene)", "return coeffs * strength(scene) ** 2",
+      "the lighting Strength applied twice", "tests/test_composition.py", "strength"),
+    M("split-sun-not-rotated", "bake/lighting.py", "return [(R @ d, f * k) for d, f in raw_suns(scene)]",
+      "return [(d, f * k) for d, f in raw_suns(scene)]",
+      "a split sun stays put when the Environment Rotation turns the sky", "tests/test_composition.py",
+      "sun"),
+    M("sun-lamp-disc-ignored", "bake/lamps.py", "np.array([min(float(ob.data.angle) / 2, math.pi), 0.0])",
+      "np.array([0.0, 0.0])", "a Sun lamp's Angle ignored: hard shadows where Cycles has a penumbra",
+      "tests/test_lamps.py", "TestSunLamp"),
+    M("lamp-power-twice", "bake/lamps.py",
+      "flux = (np.asarray(light.color, dtype=np.float64)[:3] * float(light.energy) *",
+      "flux = (np.asarray(light.color, dtype=np.float64)[:3] * float(light.energy) ** 2 *",
+      "a lamp's Strength / Power applied twice", "tests/test_lamps.py", "TestSunLamp"),
+    M("point-lamp-inverse-distance", "bake/lamplight.py",
+      "return L * np.maximum(cos, 0.0) / (math.pi * np.maximum(d, 1e-30) ** 2)",
+      "return L * np.maximum(cos, 0.0) / (math.pi * np.maximum(d, 1e-30))",
+      "a point lamp falls off as 1/d, not 1/d^2", "tests/test_lamps.py", "geometry_matches_cycles"),
+    M("spot-blend-ignored", "bake/lamplight.py", "return _smoothstep((z - cos_half) / ((1 - cos_half) * blend))",
+      "return (z > cos_half).astype(np.float64)", "a spot's Blend ignored: a hard-edged cone",
+      "tests/test_lamps.py", "geometry_matches_cycles"),
+    M("corner-normals-like-positions", "bake/samples.py", "Nm = np.linalg.inv(A).T", "Nm = A",
+      "corner normals of a non-uniformly scaled object transformed like positions: its shading tilts",
+      "tests/test_bake_transfer.py", "cosine_lobe"),
+    # --- transfer estimation and bounces ---
+    M("sun-missing-inv-pi", "bake/estimate.py", "return np.maximum(nrm @ sun_dirs.T, 0.0) * INV_PI",
+      "return np.maximum(nrm @ sun_dirs.T, 0.0)", "a missing 1/pi on suns: sunlit surfaces pi times too bright",
+      "tests/test_lamps.py", "sun_lamps_against_cycles"),
+    M("ray-origins-inside", "bake/rays.py", "starts = positions + bias * normals",
+      "starts = positions - bias * normals", "rays start below the surface: every object shadows itself",
+      "tests/test_bake_transfer.py", "isolated_sphere or resting"),
+    M("adaptive-never-stops", "bake/estimate.py", "    return active[keep], est[keep]\n", "    return active, est\n",
+      "adaptive sampling never stops early: every vertex casts every ray (slow bakes)", "tests/test_auto.py",
+      "first_batch or adaptive or fewer_rays"),
+    M("adaptive-stops-at-once", "bake/estimate.py", "small = np.linalg.norm(est - prev, axis=1) < job.tolerance",
+      "small = np.linalg.norm(est - prev, axis=1) >= 0.0",
+      "adaptive sampling stops every vertex after three batches: noisy shadows", "tests/test_auto.py",
+      "first_batch or adaptive or fewer_rays"),
+    M("bounce-skipped", "bake/bounce.py", "for b in range(first, bounces):", "for b in range(first + 1, bounces):",
+      "one bounce of interreflection fewer than asked (none at 1 bounce)", LM, "PatchBounce"),
+    M("auto-bounces-stop-at-once", "bake/bounce.py",
+      "return not self._tail.size or float((self._tail * self._ratio ** ahead).max()) < self.budget",
+      "return True", "Auto Bounces stops after the first bounce: interreflected rooms too dark",
+      "tests/test_auto_bounces.py"),
+    M("transfer-rgb-swapped", "bake/storage.py", 'return np.einsum("vck,kc->vc", T, coeffs[:k])',
+      'return np.einsum("vck,kc->vc", T[:, ::-1], coeffs[:k])',
+      "RGB transfer applied to the wrong channels: red bleeding turns blue", "tests/test_bake_cycles.py", "cornell"),
+    M("lighting-store-rgb-swapped", "bake/storage.py", "    rgba[:, :3] = rgb\n", "    rgba[:, :3] = rgb[:, ::-1]\n",
+      "the per-vertex lighting attribute stored as BGR: a blue sky renders orange", "tests/test_shading.py",
+      "Renders or relit"),
+    # --- light maps ---
+    M("texel-row-col-swapped", "bake/texels.py", "        key = row * R + col\n", "        key = col * R + row\n",
+      "a wrong UV row: light-map texels hold the surface at the transposed UV", LM, "Rasterizer"),
+    M("texel-positions-misplaced", "bake/texels.py", 'positions = np.einsum("nk,nkj->nj", bc, tri_p[tri])',
+      'positions = np.einsum("nk,nkj->nj", bc[:, ::-1], tri_p[tri])',
+      "light-map texels baked at the wrong point of their triangle: shadows mirrored within each face", DN,
+      "LightMapBakes"),
+    M("sun-edge-correction-sign", "bake/sunedges.py", "D = Ff - bilinear(direct, R, fine, F)",
+      "D = bilinear(direct, R, fine, F) - Ff", "the sun-edge correction subtracted: shadow borders twice as jagged",
+      "tests/test_sun_edges.py"),
+    M("daytime-keys-not-linear", "bake/daytime.py", "                    kp.interpolation = interpolation\n",
+      "                    pass\n", "daytime keys left Bezier: the lighting between keys is not what was asked",
+      "tests/test_shading.py", "Daytime"),
+    M("envmap-rows-not-flipped", "bake/envmap.py", "rgba[..., :3] = out[::-1]", "rgba[..., :3] = out",
+      "the prefiltered glossy environment image written upside down: reflections of the ground in the sky",
+      "tests/test_glossy.py", "TestPrefiltered"),
+    M("world-strength-ignored", "bake/world.py", "scale=np.full(3, strength))", "scale=np.ones(3))",
+      "an HDRI world's Background Strength ignored", "tests/test_world.py", "strength"),
+    M("hit-albedo-white", "bake/bounce.py", "hit_albedo = geo.hit_albedo(tri, bc)",
+      "hit_albedo = np.ones((len(tri), 3))", "bounced light ignores the surfaces' colour: no colour bleeding, rooms "
+      "too bright", "tests/test_bake_cycles.py", "cornell"),
+    M("area-lamp-two-sided", "bake/lamplight.py", "front = np.einsum(\"nj,j->n\", -to, _area_axes(lamp)[3]) > 0",
+      "front = np.ones(len(P), dtype=bool)", "an Area lamp lights what is behind it", "tests/test_lamps.py",
+      "geometry_matches_cycles"),
+    M("glossy-sun-no-fresnel", "bake/glossy.py", "F = _vmath(tree, 'MULTIPLY_ADD', one_minus, s_val, f0,",
+      "F = _vmath(tree, 'MULTIPLY_ADD', one_minus, 1.0, f0,",
+      "a sun's glossy highlight without Fresnel (F = 1): dielectric ones 25 times too bright, metals lose their tint",
+      "tests/test_glossy.py",
+      "SplitSun or Stack"),
+    M("lighting-image-flipped", "bake/images.py", "    rgba[:, :3] = rgb\n",
+      "    rgba[:, :3] = rgb.reshape(R, R, 3)[::-1].reshape(-1, 3)\n",
+      "Apply Lighting's light-map image written upside down in V", LM, "TexelShadingTest"),
+    M("byte-tiles-decoded-without-offset", "bake/images.py",
+      "return unit * np.asarray(scale, dtype=np.float32) + np.asarray(offset, dtype=np.float32)",
+      "return unit * np.asarray(scale, dtype=np.float32)",
+      "the 8-bit light-map tiles (SH bands 2+) read back without their offset: Apply Lighting too bright", LM,
+      "EightBit"),
+    M("stale-move-never-fires", "bake/stale.py", 'reasons.append("moved")', "pass",
+      "a moved object's bake is not marked out of date", "tests/test_sidebar.py", "stale"),
+]
+
+
+def check(mutant, root=ROOT):
+    """The file's text with the mutant applied; raises SystemExit unless its original text occurs exactly once."""
+    path = os.path.join(root, mutant.file)
+    with open(path, encoding="utf-8") as f:
+        text = f.read()
+    n = text.count(mutant.original)
+    if n != 1:
+        raise SystemExit(f"mutant {mutant.name}: the original text occurs {n} times in {mutant.file} "
+                         f"(must be exactly once): {mutant.original!r}")
+    return text.replace(mutant.original, mutant.replacement)
+
+
+def _ignore(src, names):
+    rel = os.path.relpath(src, ROOT)
+    skip = SKIP | SKIP_UNDER.get(rel, set())
+    return [n for n in names if n in skip or n.endswith(".pyc")]
+
+
+def copy_repo(dst):
+    """The repository's files (no .git, virtual environments or outputs) copied to ``dst``."""
+    shutil.copytree(ROOT, dst, ignore=_ignore, symlinks=True)
+    return dst
+
+
+@dataclasses.dataclass
+class Outcome:
+    caught: bool         # a test failed (or the tests could not be collected)
+    seconds: float
+    summary: str         # pytest's last line
+    failed: str = ""     # the first failing test (path::Class::test, subtest in brackets)
+
+
+def _first_failure(lines):
+    """The first failing test's id (path::Class::test) in pytest's short summary (``-ra``: "FAILED id - message",
+    "SUBFAILED(params) id - message"), or ""."""
+    for ln in lines:
+        if ln.startswith(("FAILED", "SUBFAILED", "ERROR")):
+            found = re.search(r"(\S+\.py(?:::\S+)?)", ln)
+            if found:
+                return found.group(1)
+    return ""
+
+
+def run_one(mutant, python, timeout=TIMEOUT, verbose=False, baseline=False):
+    """The :class:`Outcome` of one mutant's tests, the mutant applied in a temporary copy of the repository
+    (``baseline``: the tests run on the unchanged copy; they must pass)."""
+    with tempfile.TemporaryDirectory(prefix=f"prt_mutant_{mutant.name}_") as tmp:
+        repo = copy_repo(os.path.join(tmp, "repo"))
+        mutated = check(mutant, repo)
+        if not baseline:
+            with open(os.path.join(repo, mutant.file), "w", encoding="utf-8") as f:
+                f.write(mutated)
+        cmd = [python, "-m", "pytest", "-c", "tests/pytest.ini", "--rootdir", "tests", "-x", "-q",
+               *mutant.tests, *(["-k", mutant.k] if mutant.k else [])]
+        t0 = time.time()
+        try:
+            res = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return Outcome(False, time.time() - t0, f"timeout after {timeout} s")
+        secs = time.time() - t0
+    lines = [ln for ln in res.stdout.splitlines() if ln.strip()]
+    if verbose:
+        print(res.stdout[-4000:], res.stderr[-2000:], sep="\n")
+    last = lines[-1] if lines else res.stderr.strip()[-200:]
+    # pytest: 1 a test failed, 2 collection failed (both caught); 0 all passed, 5 nothing selected (survived)
+    return Outcome(res.returncode in (1, 2), secs, last.strip("= "), _first_failure(lines))
+
+
+def _tests_label(m):
+    files = " ".join(os.path.basename(t) for t in m.tests)
+    return f"{files} -k '{m.k}'" if m.k else files
+
+
+def print_markdown(rows):
+    """The run's table in Markdown: mutant (file), what it breaks, caught by (or SURVIVED), seconds."""
+    print("\n| mutant | file | what it breaks | caught by | s |\n|---|---|---|---|---|")
+    for m, out in rows:
+        by = f"`{out.failed or _tests_label(m)}`" if out.caught else f"**SURVIVED** `{_tests_label(m)}`"
+        print(f"| `{m.name}` | `{m.file}` | {m.breaks} | {by} | {out.seconds:.0f} |")
+
+
+def print_list(mutants):
+    for m in mutants:
+        print(f"{m.name}\n    {m.file}: {m.original!r}\n      -> {m.replacement!r}\n    breaks: {m.breaks}\n"
+              f"    tests: {_tests_label(m)}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("names", nargs="*", help="mutants to run (default: all)")
+    ap.add_argument("--list", action="store_true", help="print the mutants and check their texts; run nothing")
+    ap.add_argument("--python", default=sys.executable, help="the interpreter with bpy that runs the tests")
+    ap.add_argument("--timeout", type=int, default=TIMEOUT, help="seconds per mutant")
+    ap.add_argument("--baseline", action="store_true",
+                    help="run each mutant's tests without the mutant (they must all pass)")
+    ap.add_argument("--markdown", action="store_true",
+                    help="end with the table in Markdown (mutant, what it breaks, caught by), as in docs/testing.md")
+    ap.add_argument("-v", "--verbose", action="store_true", help="print each run's pytest output")
+    args = ap.parse_args(argv)
+    names = {m.name for m in MUTANTS}
+    if len(names) != len(MUTANTS):
+        raise SystemExit("two mutants share a name")
+    unknown = set(args.names) - names
+    if unknown:
+        raise SystemExit(f"unknown mutants: {', '.join(sorted(unknown))}")
+    chosen = [m for m in MUTANTS if not args.names or m.name in args.names]
+    for m in chosen:
+        check(m)
+    if args.list:
+        print_list(chosen)
+        return 0
+    return run_all(chosen, args) if not args.baseline else run_baseline(chosen, args)
+
+
+def run_all(chosen, args):
+    """Run each mutant; print the table and return 1 when one survives."""
+    rows = []
+    print(f"{'mutant':28} {'tests':58} {'result':9} {'s':>5}", flush=True)
+    for m in chosen:
+        out = run_one(m, args.python, args.timeout, args.verbose)
+        rows.append((m, out))
+        print(f"{m.name:28} {_tests_label(m):58} {'caught' if out.caught else 'SURVIVED':9} {out.seconds:5.0f}  "
+              f"{out.failed or out.summary}", flush=True)
+    survived = [m.name for m, out in rows if not out.caught]
+    print(f"\n{len(rows) - len(survived)} of {len(rows)} caught" +
+          (f"; survived: {', '.join(survived)}" if survived else ""))
+    if args.markdown:
+        print_markdown(rows)
+    return 1 if survived else 0
+
+
+def run_baseline(chosen, args):
+    """Run each distinct test selection of the mutants once without a mutant; return 1 when one fails."""
+    seen, failed = {}, []
+    for m in chosen:
+        key = (m.tests, m.k)
+        if key in seen:
+            continue
+        out = run_one(m, args.python, args.timeout, args.verbose, baseline=True)
+        seen[key] = out.caught
+        print(f"{_tests_label(m):58} {'FAILS' if out.caught else 'passes':7} {out.seconds:5.0f}  "
+              f"{out.failed or out.summary}", flush=True)
+        if out.caught:
+            failed.append(_tests_label(m))
+    print(f"\n{len(seen) - len(failed)} of {len(seen)} test selections pass without a mutant")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
