@@ -19,6 +19,11 @@ map over the UV map. The tiles are split in two atlases (:class:`Split`, :func:`
   the atlases took 16.4 MB as half floats and 7.2 MB so, and the lighting at 'afternoon' moved by 0.021% (relative
   RMS over the texels; 0.24% on the worst object); dithered, 8.0 MB and 0.030%.
 
+A light map with split suns also holds its **sun edges** (``bake.sunedges``): signed corrections at ``edge_factor``
+(4) times the resolution, four suns per RGBA tile, coded in 8 bits so that zero is exact (:func:`quantise_signed`),
+in an atlas of their own stacked above the 8-bit atlas in its image (or in an 8-bit image of their own when the
+bake has no 8-bit tiles): no extra sampler (:class:`Split`).
+
 In each atlas the tiles sit side by side in ``cols`` x ``rows`` cells of ``resolution + 2 * gutter`` texels, the
 k-th tile of the atlas in cell (k % cols, k // cols) counted from the bottom left (a second image " 2" only when a
 side would pass ``MAX_SIDE``). The gutter repeats the tile's edge texels (:class:`Atlas`), so Linear filtering,
@@ -34,7 +39,8 @@ outside the .blend). Pixel row 0 is v = 0. The material decodes the 8-bit tiles 
 resolution, uv_map, images (names: the half-float atlas's, then the 8-bit one's), tiles (all), gutter, cols, rows
 (the half-float atlas), byte_tiles (the tiles in the 8-bit atlas, in order), byte_cols, byte_rows, byte_scale and
 byte_offset (4 per 8-bit tile: R, G, B, A), dither, texels (covered texels), invalid_filled (texels filled from
-neighbours), count (= tiles). Bakes of the earlier layouts are still read and shaded: ``texel-atlas-v2`` (every tile
+neighbours), count (= tiles), and edge_factor, edge_tiles, edge_cols, edge_rows, edge_scale, edge_offset (0 and
+empty without sun edges). Bakes of the earlier layouts are still read and shaded: ``texel-atlas-v2`` (every tile
 in the half-float atlas: no byte_* fields) and ``texel4-v1`` (one image per tile, no gutter: an atlas of one cell
 per image).
 
