@@ -6,8 +6,9 @@ interpolates it bilinearly: at 20 texels per metre a sun patch's edge is a 5 cm 
 a few millimetres wide (a 0.5-degree sun). The visibility is one scalar per sun, cheap next to the SH transfer, so
 it is baked again finer, only where it changes:
 
-- **edge texels**: the transfer texels whose direct visibility V is between ``LIMIT`` and 1 - ``LIMIT`` for some
-  sun, or differs from a neighbour's by more than ``LIMIT``; with their neighbours (a bilinear lookup reads those);
+- **edge texels**: the transfer texels whose direct visibility V differs from a neighbour's by more than ``SHARP``
+  for some sun (a sharp edge: a wider penumbra is drawn by the light map's own texels, and the work stays on the
+  edges); with their neighbours (a bilinear lookup reads those);
 - there, the **fine texels** (``FACTOR`` x ``FACTOR`` per transfer texel, the same UV map rasterized at
   ``FACTOR`` R) cast their own sun rays, as texels do (``estimate.sun_only``: over the sun's disc from over the fine
   texel's footprint, as Cycles' image bake jitters), giving each fine texel's direct sun transfer F;
@@ -29,7 +30,7 @@ from .samples import Samples
 
 FACTOR = 4                 # fine texels per light-map texel along each side
 MAX_SIDE = 2048            # the finest edge map: FACTOR shrinks (then none) past it (memory of the dilation)
-LIMIT = 0.02               # visibility this far from 0 or 1, or from a neighbour's: an edge texel
+SHARP = 0.2                # visibility this far from a neighbour's: an edge texel (penumbrae under 5 texels)
 KIND = 'TEXEL'             # samples.Samples.kind (as the light map's own)
 SEED_SUFFIX = " sun edges"  # the fine texels' scrambles (distinct from the light map's)
 
@@ -43,19 +44,19 @@ def factor(resolution):
 
 def edge_texels(direct, cos_terms, covered, R):
     """(R * R,) bool: the texels whose direct sun transfer ``direct`` (R * R, S) (over the light map's grid; its
-    unshadowed value ``cos_terms``, max(n.s, 0) / pi, 0 where unknown) crosses an edge: V = direct / cos_terms
-    within ``LIMIT`` of neither 0 nor 1, or more than ``LIMIT`` from a covered neighbour's V; with their 8
-    neighbours."""
+    unshadowed value ``cos_terms``, max(n.s, 0) / pi, 0 where unknown) crosses a sharp edge: V = direct /
+    cos_terms more than ``SHARP`` from a covered neighbour's V (a penumbra wider than about 1 / SHARP texels is
+    drawn by the light map itself); with their 8 neighbours."""
     on = covered[:, None] & (cos_terms > 1e-6)
     V = np.where(on, direct / np.where(on, cos_terms, 1.0), np.nan).reshape(R, R, -1)
-    edge = np.any((V > LIMIT) & (V < 1.0 - LIMIT), axis=2)
+    edge = np.zeros((R, R), dtype=bool)
     P = np.pad(V, ((1, 1), (1, 1), (0, 0)), constant_values=np.nan)
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
             if dx or dy:
                 nb = P[1 + dy:R + 1 + dy, 1 + dx:R + 1 + dx]
                 with np.errstate(invalid='ignore'):
-                    edge |= np.any(np.abs(V - nb) > LIMIT, axis=2)
+                    edge |= np.any(np.abs(V - nb) > SHARP, axis=2)
     return _grow(edge).ravel()
 
 

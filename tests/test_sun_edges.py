@@ -2,7 +2,7 @@
 (``bake.sunedges``) and the material adds them, so a sun patch's edge is as clean as Cycles' at the finer density
 while the SH transfer keeps its resolution. Checked against a Cycles image bake at 4x the light map's density: along
 the patch's border (a band of 2 light-map texels) the error drops from 8.0% without the edge map (the staircase) to
-0.5% with it (5.0.1), where the patch's inside is exact (0.08%: the ground is flat and lit by the sun alone); the
+0.4% with it (5.0.1), where the patch's inside is exact (0.08%: the ground is flat and lit by the sun alone); the
 room's border against its inside is ``bench_room``'s."""
 
 import math
@@ -26,6 +26,26 @@ def _grow(mask, n):
         R = mask.shape[0]
         mask = np.any([P[1 + dy:R + 1 + dy, 1 + dx:R + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)], axis=0)
     return mask
+
+
+class EdgeTexelsTest(unittest.TestCase):
+    """``sunedges.edge_texels``: a hard shadow edge is found (with its neighbours), a penumbra ten texels wide is
+    left to the light map's own texels, and texels with the sun behind them or outside the islands count for
+    nothing."""
+
+    def test_hard_and_soft(self):
+        E = harness.addon_module("bake.sunedges")
+        R = 32
+        x = (np.arange(R * R) % R).astype(float)
+        cos = np.full((R * R, 1), 0.3)
+        covered = np.ones(R * R, dtype=bool)
+        hard = E.edge_texels(np.where(x < 12, 0.0, 0.3)[:, None], cos, covered, R).reshape(R, R)
+        self.assertEqual(sorted(set(np.flatnonzero(hard.any(axis=0)))), [10, 11, 12, 13])
+        self.assertTrue(hard[:, 10:14].all())
+        ramp = np.clip((x - 8) / 10, 0, 1) * 0.3
+        self.assertFalse(E.edge_texels(ramp[:, None], cos, covered, R).any())
+        self.assertFalse(E.edge_texels(np.where(x < 12, 0.0, 0.3)[:, None], 0 * cos, covered, R).any())
+        self.assertFalse(E.edge_texels(np.where(x < 12, 0.0, 0.3)[:, None], cos, x < 12, R).any())
 
 
 class SunEdgesTest(unittest.TestCase):
