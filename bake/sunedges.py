@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Sun edges: a light map's split-sun shadow edges at ``FACTOR`` times its resolution.
+"""Sun edges: a light map's split-sun shadow edges at ``FACTOR`` (5, odd) times its resolution.
 
 A light map stores each split sun's transfer (V max(n.s, 0) / pi, plus its bounces) per texel, and the material
 interpolates it bilinearly: at 20 texels per metre a sun patch's edge is a 5 cm staircase where Cycles draws a line
@@ -28,7 +28,7 @@ import numpy as np
 from . import estimate, texels
 from .samples import Samples
 
-FACTOR = 4                 # fine texels per light-map texel along each side
+FACTOR = 5                 # fine texels per light-map texel along each side (odd: :func:`factor`)
 MAX_SIDE = 2048            # the finest edge map: FACTOR shrinks (then none) past it (memory of the dilation)
 SHARP = 0.2                # visibility this far from a neighbour's: an edge texel (penumbrae under 5 texels)
 KIND = 'TEXEL'             # samples.Samples.kind (as the light map's own)
@@ -36,10 +36,14 @@ SEED_SUFFIX = " sun edges"  # the fine texels' scrambles (distinct from the ligh
 
 
 def factor(resolution):
-    """Fine texels per texel side for a light map of ``resolution``: ``FACTOR``, less past ``MAX_SIDE``, and 0
-    (no edge map) below 2."""
+    """Fine texels per texel side for a light map of ``resolution``: ``FACTOR``, less past ``MAX_SIDE``, always odd
+    (0: no edge map). Odd, so that every texel centre is a fine texel's centre: the coarse lookup bends only on the
+    lines through texel centres, and between fine centres both lookups are bilinear, so their sum is what the fine
+    texels hold; with an even factor the bend falls between fine centres and the sum dips there (a saw-tooth of
+    dark spikes along a sun patch's edge, measured in the demo's render at 4x)."""
     f = min(FACTOR, MAX_SIDE // max(int(resolution), 1))
-    return f if f >= 2 else 0
+    f -= 1 - f % 2
+    return f if f >= 3 else 0
 
 
 def edge_texels(direct, cos_terms, covered, R):

@@ -1,9 +1,10 @@
-"""Sun edges (#35): a light map's split-sun shadow edges are baked at 4x its resolution where they are
+"""Sun edges (#35): a light map's split-sun shadow edges are baked at 5x its resolution where they are
 (``bake.sunedges``) and the material adds them, so a sun patch's edge is as clean as Cycles' at the finer density
 while the SH transfer keeps its resolution. Checked against a Cycles image bake at 4x the light map's density: along
 the patch's border (a band of 2 light-map texels) the error drops from 8.0% without the edge map (the staircase) to
-0.4% with it (5.0.1), where the patch's inside is exact (0.08%: the ground is flat and lit by the sun alone); the
-room's border against its inside is ``bench_room``'s."""
+2.1% with it (5.0.1; 0.36% at the fine texels' own density, 5x: the rest is a sharp edge looked up between fine
+texels at another density), where the patch's inside is exact (0.08%: the ground is flat and lit by the sun alone);
+the room's border against its inside is ``bench_room``'s."""
 
 import math
 import unittest
@@ -48,9 +49,45 @@ class EdgeTexelsTest(unittest.TestCase):
         self.assertFalse(E.edge_texels(np.where(x < 12, 0.0, 0.3)[:, None], cos, x < 12, R).any())
 
 
+class OddFactorTest(unittest.TestCase):
+    """Why the factor is odd: the material adds two bilinear lookups, the light map's at R and the edges' at F R.
+    With F odd every texel centre is a fine texel's centre, so between fine centres the coarse lookup is bilinear
+    too and the sum is exactly the fine texels' bilinear lookup; with F even the coarse lookup bends between fine
+    centres and the sum dips below it (the saw-tooth along the demo's sun patch)."""
+
+    def test_coarse_lookup_is_bilinear_between_fine_centres(self):
+        E = harness.addon_module("bake.sunedges")
+        R = 8
+        rng = np.random.default_rng(3)
+        grid = rng.uniform(0, 1, (R * R, 1)) * (rng.uniform(0, 1, (R * R, 1)) > 0.5)    # steps, as at a shadow
+        for F, exact in ((5, True), (3, True), (4, False)):
+            RF = R * F
+            at_fine = E.bilinear(grid, R, np.arange(RF * RF), F).reshape(RF, RF)
+            fine_grid = at_fine.reshape(-1, 1)
+            pts = rng.uniform(0.5, RF - 0.5, (4000, 2))                  # points in fine texel units
+            got = _lookup(grid, R, pts / RF)
+            via_fine = _lookup(fine_grid, RF, pts / RF)
+            with self.subTest(F=F):
+                gap = np.abs(got - via_fine).max()
+                (self.assertLess if exact else self.assertGreater)(gap, 1e-9 if exact else 1e-3)
+
+
+def _lookup(grid, R, uv):
+    """The material's bilinear lookup of ``grid`` (R * R, C) at UVs (n, 2) (clamped to the outer texel centres)."""
+    t = np.clip(uv, 0.5 / R, 1 - 0.5 / R) * R - 0.5
+    i0 = np.clip(np.floor(t).astype(np.int64), 0, R - 1)
+    i1 = np.minimum(i0 + 1, R - 1)
+    f = t - i0
+    G = np.asarray(grid, dtype=np.float64)
+    fx, fy = f[:, :1], f[:, 1:]
+    return ((G[i0[:, 1] * R + i0[:, 0]] * (1 - fx) + G[i0[:, 1] * R + i1[:, 0]] * fx) * (1 - fy)
+            + (G[i1[:, 1] * R + i0[:, 0]] * (1 - fx) + G[i1[:, 1] * R + i1[:, 0]] * fx) * fy)
+
+
 class SunEdgesTest(unittest.TestCase):
     R = 32                 # light-map texels (12.5 cm on the 4 m ground); the reference at 4 R
     ALBEDO = 0.8
+    MODE = 'SHADOWED'
 
     def setUp(self):
         harness.ensure_addon()
@@ -69,7 +106,7 @@ class SunEdgesTest(unittest.TestCase):
         """Bake the ground's light map, set up its material: (the material's lighting at 4 R (Cycles Emit bake of
         it, over the albedo), the bake's metadata, its report)."""
         sup.select_only([self.ground])
-        result, text = reported(self.b.ops.prt.bake_transfer, mode='SHADOWED', order=2, samples=128,
+        result, text = reported(self.b.ops.prt.bake_transfer, mode=self.MODE, order=2, samples=128,
                                 target='TEXELS', resolution=self.R)
         self.assertEqual(result, {'FINISHED'}, text)
         self.assertEqual(self.b.ops.prt.setup_shading(), {'FINISHED'})
@@ -93,20 +130,24 @@ class SunEdgesTest(unittest.TestCase):
         band, inside = self.regions(ref)
         self.assertGreater(int(inside.sum()), 500, "a sun patch with an inside")
         errors = {}
-        for factor in (0, 4):
+        for factor in (0, 5):          # (evaluated at 4x: between the fine texels' centres too)
             self.edges.FACTOR = factor
             try:
                 lit, meta, _text = self.shaded()
             finally:
-                self.edges.FACTOR = 4
+                self.edges.FACTOR = 5
             self.assertEqual(int(meta["edge_tiles"]), 1 if factor else 0)
-            self.assertEqual("sun edges at 4x (128x128)" in _text, bool(factor), _text)
+            self.assertEqual("sun edges at 5x (160x160)" in _text, bool(factor), _text)
             errors[factor] = (sup.rel_rms(lit[band], ref[band]), sup.rel_rms(lit[inside], ref[inside]))
-            print(f"\nsun edges {'4x' if factor else 'off'}: border band {100 * errors[factor][0]:.2f}%, inside the "
+            print(f"\nsun edges {'5x' if factor else 'off'}: border band {100 * errors[factor][0]:.2f}%, inside the "
                   f"patch {100 * errors[factor][1]:.2f}% against Cycles at 4x the light map's density")
-        self.assertLess(errors[4][0], 0.015)
-        self.assertGreater(errors[0][0], 5.0 * errors[4][0])
-        self.assertLess(abs(errors[4][1] - errors[0][1]), 0.005)    # the inside is the light map's own
+        self.assertLess(errors[5][0], 0.03)
+        self.assertGreater(errors[0][0], 3.0 * errors[5][0])
+        self.assertLess(abs(errors[5][1] - errors[0][1]), 0.005)    # the inside is the light map's own
+
+
+class InterreflectedSunEdgesTest(SunEdgesTest):
+    MODE = 'INTERREFLECTED'
 
 
 if __name__ == "__main__":
