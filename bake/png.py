@@ -48,7 +48,10 @@ def filter_rows(rows):
     return out
 
 
-def encode(codes, level=9):
+LEVEL = 6                       # zlib level: the demo's 8-bit atlases 5.70 MB in 0.38 s, at 9 5.66 MB in 1.47 s
+
+
+def encode(codes, level=LEVEL):
     """The bytes of an 8-bit RGBA PNG file of ``codes`` (h, w, 4) uint8, row 0 at the bottom (Blender's order)."""
     codes = np.asarray(codes)
     if codes.dtype != np.uint8 or codes.ndim != 3 or codes.shape[2] != _BPP:
