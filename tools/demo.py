@@ -243,7 +243,10 @@ def render_comparison(bpy, scene, args, size, t):
         bpy.ops.prt.remove_shading()
         room.sky_world(scene, elevation, rotation, strength)
         ref_px, ref_s = render(bpy, scene, w, h, args.reference_samples, prt=False)
+    with t(f"render path-traced Cycles at '{name}' with every Specular IOR Level at 0 (what diffuse PRT models)"):
+        diffuse_px, _s = render_diffuse(bpy, scene, w, h, args.reference_samples)
     err, shown = rel_rms(prt_px, ref_px), rel_rms(prt_px, ref_px, display=True)
+    d_err, d_shown = rel_rms(prt_px, diffuse_px), rel_rms(prt_px, diffuse_px, display=True)
     png = os.path.join(args.output, "prt_demo_vs_cycles.png")
     bake_s = dict(t.rows)[[k for k, _ in t.rows if k.startswith("bake")][0]]
     save_figure(png, [to_srgb(prt_px, EXPOSURE), to_srgb(ref_px, EXPOSURE)],
@@ -252,7 +255,26 @@ def render_comparison(bpy, scene, args, size, t):
                 suptitle=f"'{name}': relative RMS error of PRT against Cycles {100 * err:.1f}% in linear light, "
                 f"{100 * shown:.1f}% as shown")
     return png, (f"PRT vs Cycles at '{name}': relative RMS {100 * err:.1f}% in linear light, {100 * shown:.1f}% of "
-                 f"the pictures as shown (PRT render {prt_s:.1f} s, Cycles {ref_s:.1f} s)")
+                 f"the pictures as shown (PRT render {prt_s:.1f} s, Cycles {ref_s:.1f} s); against Cycles with the "
+                 f"glossy layers off (Specular IOR Level 0: what the diffuse PRT shading models) {100 * d_err:.1f}% "
+                 f"and {100 * d_shown:.1f}%")
+
+
+def render_diffuse(bpy, scene, w, h, samples):
+    """Path-traced Cycles with every Principled BSDF's Specular IOR Level at 0 (set back after): the scene as the
+    diffuse PRT shading models it."""
+    kept = []
+    for m in bpy.data.materials:
+        for n in (m.node_tree.nodes if m.node_tree else ()):
+            if n.bl_idname == 'ShaderNodeBsdfPrincipled':
+                socket = n.inputs["Specular IOR Level"]
+                kept.append((socket, socket.default_value))
+                socket.default_value = 0.0
+    try:
+        return render(bpy, scene, w, h, samples, prt=False)
+    finally:
+        for socket, value in kept:
+            socket.default_value = value
 
 
 def main(argv):
