@@ -77,8 +77,8 @@ class LightMaps:
         name = uvmaps.ensure(ob, ts.resolution if ts is not None else self._resolution_guess(ob, depsgraph))
         depsgraph.update()
         made = texels.texel_samples(ob, depsgraph, self.resolution, name, self.density)
-        made.warnings.insert(0, f"'{ob.name}': light map over {name!r}, a UV map made for it ({reason}; its own UV "
-                                "maps are unchanged)")
+        made.warnings.insert(0, f"'{ob.name}': light map over {name!r}, a UV map made for it ({reason}; "
+                                f"{uvmaps.how_made(ob)}; its own UV maps are unchanged)")
         return made
 
     def _resolution_guess(self, ob, depsgraph):

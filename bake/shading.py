@@ -723,9 +723,15 @@ def check_texel_object(obj):
         img = bpy.data.images.get(name)
         if img is None or tuple(img.size) != atlas.image_size(i):
             raise ShadingError(f"'{obj.name}': light-map image {name!r} is missing or was changed: bake it again")
-    if obj.data.uv_layers.get(meta["uv_map"]) is None:
+    if obj.data.uv_layers.get(meta["uv_map"]) is None and not _evaluated_uv_map(obj, meta["uv_map"]):
         raise ShadingError(f"'{obj.name}': the UV map {meta['uv_map']!r} of its light map is gone: bake it again")
     return meta
+
+
+def _evaluated_uv_map(obj, name):
+    """True when ``obj``'s evaluated mesh has the UV map ``name`` (one a modifier makes: ``bake.uvnodes``)."""
+    ob_eval = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    return ob_eval.type == 'MESH' and ob_eval.data.uv_layers.get(name) is not None
 
 
 def ensure_texel_material(original, obj, meta):

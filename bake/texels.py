@@ -350,9 +350,13 @@ def world_area(ob_eval):
     return 0.5 * float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
 
 
-def resolve_uv_map(obj, uv_map=""):
-    """The name of the UV map to bake over: ``uv_map``, or the render-active one when empty. Raises TexelError."""
+def resolve_uv_map(obj, uv_map="", evaluated=()):
+    """The name of the UV map to bake over: ``uv_map``, or the render-active one when empty. ``evaluated``: the
+    names of the evaluated mesh's UV maps, where a named one may come from a modifier (``bake.uvnodes``). Raises
+    TexelError."""
     layers = obj.data.uv_layers
+    if uv_map and uv_map in evaluated:
+        return uv_map
     if not len(layers):
         raise TexelError(f"'{obj.name}' has no UV map, which a light map needs: add one (Edit Mode > UV > Smart UV "
                          "Project, or UV > Unwrap), or bake to vertices", 'missing', "it has no UV map")
@@ -430,10 +434,10 @@ def _checked_uv(obj, depsgraph, uv_map=""):
     """The evaluated surface over a UV map: (uv_name, corner normals, uv, loops, verts, A, triangle corners' world
     positions, triangle areas, where). Raises TexelError for an object without that UV map, non-finite UVs or
     zero-area UV triangles (naming the object and the fix)."""
-    uv_name = resolve_uv_map(obj, uv_map)
     ob_eval = obj.evaluated_get(depsgraph)
     me = ob_eval.to_mesh()
     try:
+        uv_name = resolve_uv_map(obj, uv_map, [layer.name for layer in me.uv_layers])
         if me.uv_layers.get(uv_name) is None:
             raise TexelError(f"The modifiers of '{obj.name}' drop its UV map {uv_name!r}: keep UVs in the modifier "
                              "stack or apply the modifiers, then bake")

@@ -3,10 +3,13 @@
 
 Artists' UV maps are made for textures: mirrored halves and stacked islands overlap, UDIM tiles leave the 0-1
 square, a broken unwrap has NaN coordinates. When the bake is left to choose the UV map (no UV map named), an object
-whose render-active UV map has such a problem (``texels.TexelError.kind`` 'missing', 'nan', 'outside'; 'zero' on a
-mesh without modifiers) or overlaps in more than ``OVERLAP_LIMIT`` of its texels gets a UV map of its own, ``NAME``
-("PRT UV"), made by Blender's Smart UV Project (angle-based charts, islands packed ``PADDING_TEXELS`` texels apart at
-the light map's resolution) on the original mesh, and its light map uses it. The object's own UV maps, and which one
+whose render-active UV map has such a problem (``texels.TexelError.kind`` 'missing', 'nan', 'outside', 'zero') or
+overlaps in more than ``OVERLAP_LIMIT`` of its texels gets a UV map of its own, ``NAME`` ("PRT UV"), made by
+Blender's Smart UV Project (angle-based charts, islands packed ``PADDING_TEXELS`` texels apart at the light map's
+resolution) on the original mesh, and its light map uses it. An object with modifiers that add faces (Solidify's
+rim and inner shell, Mirror, realized instances: a map made on the original mesh would have zero-area or
+overlapping faces after them) gets it after its modifiers instead, on the evaluated mesh, from a Geometry Nodes
+modifier at the end of its stack (``bake.uvnodes``). The object's own UV maps, and which one
 is active and render-active (what its textures read), are never changed; the mesh's selection is restored.
 
 Why Smart UV Project: Blender's own (no library to ship), on both Blender versions, headless through an Edit Mode
@@ -25,7 +28,7 @@ import math
 
 import numpy as np
 
-from . import texels
+from . import texels, uvnodes
 from .schema import LIGHT_MAP_UV as NAME
 
 KEY = "prt_uv"                  # on the mesh: {hash, padding} of the UV map made for it
@@ -33,14 +36,21 @@ OVERLAP_LIMIT = 0.01            # more of its covered texels on overlapping tria
 PADDING_TEXELS = 3              # texels between islands (bilinear lookups, the Eevee output's four taps)
 ANGLE_LIMIT = math.radians(45.0)   # Smart UV Project's default 66 folds charts: 1,059 overlapping texels on the scan
 MAX_UV_MAPS = 8                 # Blender's limit per mesh
-CURED = ('missing', 'nan', 'outside')
+CURED = ('missing', 'nan', 'outside', 'zero')
 
 
 def curable(obj, error):
-    """True when a UV map made for the light map cures ``error`` (a ``texels.TexelError``): a missing, NaN or
-    outside-0-1 UV map; zero-area UV faces only on a mesh without modifiers (Solidify's rim keeps them)."""
-    kind = getattr(error, "kind", None)
-    return kind in CURED or (kind == 'zero' and not len(obj.modifiers))
+    """True when a UV map made for the light map cures ``error`` (a ``texels.TexelError``): a missing, NaN,
+    outside-0-1 or zero-area UV map (made after the modifiers where they add faces: Solidify's rim)."""
+    return getattr(error, "kind", None) in CURED
+
+
+def how_made(obj):
+    """The phrase saying where ``obj``'s made UV map comes from, for the report: after its modifiers (by
+    ``bake.uvnodes``' Geometry Nodes modifier) or on its mesh."""
+    if uvnodes.has_modifier(obj):
+        return f"made after its modifiers by the Geometry Nodes modifier {uvnodes.NAME!r}"
+    return "made on its mesh"
 
 
 def overlap_reason(ts):
@@ -69,6 +79,9 @@ def ensure(obj, resolution):
     maps already, or Blender cannot unwrap it."""
     me = obj.data
     padding = PADDING_TEXELS / max(int(resolution), 1)
+    if uvnodes.needed(obj):
+        return uvnodes.ensure(obj, padding, ANGLE_LIMIT)
+    uvnodes.remove(obj)                               # (a modifier left from a stack that added faces then)
     rec = me.get(KEY)
     h = mesh_hash(me)
     if me.uv_layers.get(NAME) is not None and rec is not None and rec.get("hash") == h and \

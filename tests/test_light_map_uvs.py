@@ -10,6 +10,7 @@ import numpy as np
 import harness
 import test_bake_support as sup
 import test_robustness_support as R
+import test_robustness_support as R_
 from test_lamps import box
 from test_lightmap import cycles_image_bake
 from test_shading import constant_sky
@@ -56,6 +57,44 @@ def mirrored_suzanne(name="Suzanne"):
         p.use_smooth = True
     me.materials.append(sup.diffuse_material(name))
     return ob
+
+
+def open_box(name="Box", size=1.0, thickness=0.1):
+    """A box without its top (its own UV map "UVMap": the cube's cross) on z = 0, made solid by a Solidify
+    modifier (inward): its rim's UVs have zero area, its inner shell's overlap the outer one."""
+    import bmesh
+    b = sup.bpy()
+    me = b.data.meshes.new(name)
+    bm = bmesh.new()
+    bm.loops.layers.uv.new("UVMap")
+    bmesh.ops.create_cube(bm, size=size, calc_uvs=True)
+    bmesh.ops.delete(bm, geom=[f for f in bm.faces if f.normal.z > 0.9], context='FACES')
+    bm.to_mesh(me)
+    bm.free()
+    ob = b.data.objects.new(name, me)
+    ob.location = (0.0, 0.0, size / 2)
+    ob.modifiers.new("Solidify", 'SOLIDIFY').thickness = thickness
+    return sup.link(ob, sup.diffuse_material(name, (0.6, 0.6, 0.6)))
+
+
+def cycles_bake_evaluated(ob, R, uv_name, samples=256):
+    """A Cycles image bake (``cycles_image_bake``) over the UV map ``uv_name`` of ``ob``'s evaluated mesh: Cycles
+    bakes only over a UV map of the original mesh, so over a copy of the evaluated mesh (modifiers applied) in its
+    place, ``ob`` hidden from the render meanwhile."""
+    b = sup.bpy()
+    dg = b.context.evaluated_depsgraph_get()
+    me = b.data.meshes.new_from_object(ob.evaluated_get(dg), preserve_all_data_layers=True, depsgraph=dg)
+    copy = b.data.objects.new(ob.name + " applied", me)
+    copy.matrix_world = ob.matrix_world
+    b.context.scene.collection.objects.link(copy)
+    me.uv_layers.active = me.uv_layers[uv_name]
+    ob.hide_render = True
+    try:
+        return cycles_image_bake(copy, R, samples=samples)
+    finally:
+        ob.hide_render = False
+        b.data.objects.remove(copy)
+        b.data.meshes.remove(me)
 
 
 def uv_of(me, name):
@@ -182,6 +221,68 @@ class LightMapUvs(unittest.TestCase):
         self.assertIn("'Box': light map over 'PRT UV', a UV map made for it (it has no UV map", text)
         self.assertEqual([l.name for l in ob.data.uv_layers], ["PRT UV"])
         self.assertEqual(self.images.read_meta(ob.data)["texels"] > 0.3 * self.R ** 2, True)
+
+
+class MadeAfterModifiers(unittest.TestCase):
+    """Modifiers that add faces (#34): the light map's UV map is made on the evaluated mesh by the Geometry Nodes
+    modifier 'PRT UV' (``bake.uvnodes``)."""
+    R = 48
+
+    def setUp(self):
+        harness.ensure_addon()
+        self.b = sup.bpy()
+        self.scene = harness.reset()
+        sup.setup_world(self.scene)
+        self.images = harness.addon_module("bake.images")
+        self.texels = harness.addon_module("bake.texels")
+
+    def test_solidified_open_box(self):
+        """An open box with a Solidify modifier on a ground, in the band-limited world (order 3), Target Auto: a
+        light map over the evaluated 'PRT UV', no overlap, within 5% of a Cycles image bake over the same map, and
+        on its inner floor (a planar receiver the walls shadow) within 1.2x of the order-3 SH floor's error."""
+        from test_lightmap import floor_at, plane_with_uv
+        import time
+        ground = plane_with_uv("Ground", size=4.0)
+        ground.data.materials.append(sup.diffuse_material("Ground"))
+        ob = open_box()
+        own = uv_of(ob.data, "UVMap")
+        R = self.R
+        sup.select_only([ob])
+        t0 = time.time()
+        result, text = R_.reported(self.b.ops.prt.bake_transfer, mode='SHADOWED', order=3, samples=1024,
+                                   target='AUTO', resolution=R, adaptive=False)
+        took = time.time() - t0
+        self.assertEqual(result, {'FINISHED'}, text)
+        print(text)
+        self.assertIn("'Box': light map over 'PRT UV', a UV map made for it (its UV map 'UVMap' has zero-area faces; "
+                      "made after its modifiers by the Geometry Nodes modifier 'PRT UV'", text)
+        self.assertNotIn("overlapping UV triangles", text)
+        me = ob.data
+        np.testing.assert_array_equal(uv_of(me, "UVMap"), own)
+        self.assertEqual([l.name for l in me.uv_layers], ["UVMap"])
+        self.assertEqual([l.name for l in me.uv_layers if l.active_render], ["UVMap"])
+        self.assertEqual([m.type for m in ob.modifiers], ['SOLIDIFY', 'NODES'])
+        self.assertEqual(self.images.read_meta(me)["uv_map"], "PRT UV")
+        sup.select_only([ob])
+        self.assertEqual(self.b.ops.prt.apply_lighting(), {'FINISHED'})
+        ours = self.images.image_pixels(self.b.data.images["Box PRT lighting"])[:, :3].astype(np.float64)
+        ref = cycles_bake_evaluated(ob, R, "PRT UV")
+        covered = ref.sum(axis=1) > 0
+        e = sup.rel_rms(ours[covered], ref[covered])
+        dg = self.b.context.evaluated_depsgraph_get()
+        ts = self.texels.texel_samples(ob, dg, R, "PRT UV")
+        inner = ~ts.border & (ts.normals[:, 2] > 0.99) & (ts.positions[:, 2] > 0.05) & (ts.positions[:, 2] < 0.5)
+        L = harness.addon_module('bake.lighting').scene_lighting(self.scene)
+        floor = floor_at(ts.positions[inner], ob, 3, L, lift=1e-4)
+        t = ts.texels[inner]
+        e_in, f_in = sup.rel_rms(ours[t], ref[t]), sup.rel_rms(floor, ref[t])
+        print(f"\nsolidified open box over the evaluated 'PRT UV' ({int(covered.sum())} covered texels of {R}x{R}, "
+              f"bake {took:.1f} s): {100 * e:.2f}% against Cycles; inner floor ({int(inner.sum())} texels) "
+              f"{100 * e_in:.2f}%, its order-3 SH floor {100 * f_in:.2f}%")
+        self.assertGreater(int(covered.sum()), 0.3 * R * R)
+        self.assertGreater(int(inner.sum()), 30)
+        self.assertLess(e, 0.05)
+        self.assertLessEqual(e_in, 1.2 * f_in)
 
 
 class MadeMapRefusals(unittest.TestCase):

@@ -356,12 +356,6 @@ def floor_lighting(obj, occluder, R, order, L, rays=2048, seed=5):
     [0, 1]^2-UV-mapped ``obj`` (position from the UV by its corners), visibility of ``rays`` jittered-stratified
     cosine-weighted directions against ``occluder``'s own BVH, plain estimator T = (1/N) sum V y(w), lighting T . L
     truncated to ``order``: what an exact order-``order`` transfer gives. (R * R, 3)."""
-    from mathutils import Vector
-    from mathutils.bvhtree import BVHTree
-    sh = harness.addon_module('sh')
-    dg = sup.bpy().context.evaluated_depsgraph_get()
-    bvh = BVHTree.FromObject(occluder, dg)
-    Mo = occluder.matrix_world.inverted()
     me = obj.data
     uv = np.array([me.uv_layers.active.data[lp.index].uv[:] for lp in me.loops])
     co = np.array([(obj.matrix_world @ me.vertices[lp.vertex_index].co)[:] for lp in me.loops])
@@ -370,6 +364,19 @@ def floor_lighting(obj, occluder, R, order, L, rays=2048, seed=5):
     i = (np.arange(R) + 0.5) / R
     U, V = np.meshgrid(i, i)                                  # rows: v
     P = np.c_[U.ravel(), V.ravel(), np.ones(R * R)] @ A
+    return floor_at(P, occluder, order, L, rays, seed)
+
+
+def floor_at(P, occluder, order, L, rays=2048, seed=5, lift=0.0):
+    """The SH floor of an order (:func:`floor_lighting`) at world points ``P`` (N, 3) of a surface facing +Z,
+    ray origins lifted ``lift`` along +Z (points on the occluder itself). (N, 3)."""
+    from mathutils import Vector
+    from mathutils.bvhtree import BVHTree
+    sh = harness.addon_module('sh')
+    dg = sup.bpy().context.evaluated_depsgraph_get()
+    bvh = BVHTree.FromObject(occluder, dg)
+    Mo = occluder.matrix_world.inverted()
+    P = np.asarray(P, dtype=np.float64) + [0.0, 0.0, lift]
     rng = np.random.default_rng(seed)
     # Jittered-stratified cosine-weighted directions (Malley: uniform disc points lifted to the hemisphere).
     nr = int(round(np.sqrt(rays / 2)))
@@ -381,7 +388,7 @@ def floor_lighting(obj, occluder, R, order, L, rays=2048, seed=5):
     rays = len(D)
     Y = sh.basis(D, order)
     n2 = order * order
-    T = np.zeros((R * R, n2))
+    T = np.zeros((len(P), n2))
     Ml = np.array(Mo)
     for k, p in enumerate(P):
         lp = Ml[:3, :3] @ p + Ml[:3, 3]

@@ -226,18 +226,39 @@ class TestLightMapBookkeeping(OwnershipCase):
 class TestTargetAuto(OwnershipCase):
     def test_an_object_that_cannot_hold_a_light_map_bakes_to_vertices(self):
         """Was a bug (bake/targets.py): under Target Auto an object whose evaluated UV map cannot hold a light map
-        (a Solidify rim's zero-area UV faces) was refused with "unwrap the mesh again", which cannot help, and the
-        whole bake with it. Now that object bakes to vertices, with the reason, and the others as before."""
+        was refused with "unwrap the mesh again", which cannot help, and the whole bake with it. Now that object
+        bakes to vertices, with the reason, and the others as before. (A Solidify rim's zero-area UV faces, the
+        case of the bug, are now cured by a UV map made after the modifiers: ``bake.uvnodes``.)"""
         b = sup.bpy()
         panel = uv_grid("Panel", (0, 3, 0.5), sup.diffuse_material("panel"), cuts=2)      # sparse: a light map
         panel.modifiers.new("Solidify", 'SOLIDIFY').thickness = 0.05
+        dropped = uv_grid("Dropped", (3, 0, 0.5), sup.diffuse_material("dropped"), cuts=2)
+        dropped.modifiers.new("Drop UVs", 'NODES').node_group = _dropping_group()
         b.context.view_layer.update()
-        log = self.bake([self.ground, panel], mode='SHADOWED', target='AUTO', resolution=16, texel_density=0.0)
+        log = self.bake([self.ground, panel, dropped], mode='SHADOWED', target='AUTO', resolution=16,
+                        texel_density=0.0)
         self.assertTrue(self.lm.is_baked(self.ground.data))
-        self.assertFalse(self.lm.is_baked(panel.data))
-        self.assertTrue(self.T.is_baked(panel.data))
-        self.assertIn("'Panel': vertices (its UV map cannot hold a light map", log)
-        self.assertIn("zero area in the UV map", log)
+        self.assertTrue(self.lm.is_baked(panel.data))
+        self.assertIn("'Panel': texels (", log)
+        self.assertIn("over a UV map made for it: its UV map 'UVMap' has zero-area faces", log)
+        self.assertFalse(self.lm.is_baked(dropped.data))
+        self.assertTrue(self.T.is_baked(dropped.data))
+        self.assertIn("'Dropped': vertices (its UV map cannot hold a light map", log)
+        self.assertIn("drop its UV map 'UVMap'", log)
+
+
+def _dropping_group():
+    """A Geometry Nodes group that removes the attribute "UVMap" (a modifier stack that drops the UV map)."""
+    b = sup.bpy()
+    g = b.data.node_groups.new("Drop UVs", 'GeometryNodeTree')
+    g.interface.new_socket("Geometry", in_out='INPUT', socket_type='NodeSocketGeometry')
+    g.interface.new_socket("Geometry", in_out='OUTPUT', socket_type='NodeSocketGeometry')
+    gi, go = g.nodes.new('NodeGroupInput'), g.nodes.new('NodeGroupOutput')
+    rm = g.nodes.new('GeometryNodeRemoveAttribute')
+    rm.inputs["Name"].default_value = "UVMap"
+    g.links.new(gi.outputs[0], rm.inputs[0])
+    g.links.new(rm.outputs[0], go.inputs[0])
+    return g
 
 
 if __name__ == "__main__":
