@@ -102,6 +102,20 @@ def ensure(obj, resolution):
     return NAME
 
 
+def remove(obj):
+    """Remove what the add-on made for ``obj``'s light map: the modifier (``bake.uvnodes``), and the UV map ``NAME``
+    of its mesh when the add-on made it (``KEY`` says so; a render-active one stays); True when something went."""
+    me = obj.data
+    gone = uvnodes.remove(obj)
+    layer = me.uv_layers.get(NAME)
+    if me.get(KEY) is not None and layer is not None and not layer.active_render:
+        me.uv_layers.remove(layer)
+        gone = True
+    if KEY in me:
+        del me[KEY]
+    return gone
+
+
 def _unwrap(obj, padding):
     """Smart UV Project of the whole mesh into ``NAME`` (made if missing), islands ``padding`` apart, keeping the
     active and render-active UV maps and the selection as they were."""

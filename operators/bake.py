@@ -7,7 +7,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ..bake import (daytime, lighting, lightmap, props, relight, schema, shading, stale, status, storage, targets,
-                    transfer)
+                    transfer, uvmaps)
 from ..bake import plan as bakeplan
 from ..bake.errors import BakeError, PRTError
 
@@ -330,8 +330,8 @@ class PRT_OT_apply_lighting(Undoable, bpy.types.Operator):
 
 
 class PRT_OT_clear_transfer(Undoable, bpy.types.Operator):
-    """Remove the bake from the selected objects: the transfer attributes, the bake record and the PRT materials
-(the original materials come back)"""
+    """Remove the bake from the selected objects: the transfer attributes, the bake record, the PRT materials
+(the original materials come back) and the UV map made for a light map"""
     bl_idname = "prt.clear_transfer"
     bl_label = "Clear Transfer"
 
@@ -344,6 +344,7 @@ class PRT_OT_clear_transfer(Undoable, bpy.types.Operator):
         shading.remove(baked)
         for ob in baked:
             lightmap.clear(ob.data)
+            uvmaps.remove(ob)                     # the UV map made for its light map, and its modifier
             storage.clear_transfer(ob.data)
             stale.clear(ob)
             ob.data.update()

@@ -285,6 +285,58 @@ class MadeAfterModifiers(unittest.TestCase):
         self.assertLessEqual(e_in, 1.2 * f_in)
 
 
+    def test_shaded_rebaked_and_cleared(self):
+        """Set Up Shading reads the evaluated 'PRT UV' (a Cycles Emit bake of the PRT material equals albedo x
+        lighting at the texel centres); a re-bake reuses the modifier and its node group; Clear Transfer removes
+        them, the object's own UV maps as they were."""
+        from test_lightmap import cycles_emit_bake
+        ob = open_box()
+        R = 24
+        sup.select_only([ob])
+        args = dict(mode='SHADOWED', order=3, samples=64, target='TEXELS', resolution=R)
+        self.assertEqual(self.b.ops.prt.bake_transfer(**args), {'FINISHED'})
+        group = ob.modifiers[-1].node_group
+        self.assertEqual(self.b.ops.prt.bake_transfer(**args), {'FINISHED'})
+        self.assertEqual([m.type for m in ob.modifiers], ['SOLIDIFY', 'NODES'])
+        self.assertIs(ob.modifiers[-1].node_group, group)
+        self.assertEqual(len([g for g in self.b.data.node_groups if g.name.startswith("PRT UV")]), 1)
+        self.assertEqual(self.b.ops.prt.apply_lighting(), {'FINISHED'})
+        lit = self.images.image_pixels(self.b.data.images["Box PRT lighting"])[:, :3].astype(np.float64)
+        self.assertEqual(self.b.ops.prt.setup_shading(), {'FINISHED'})
+        dg = self.b.context.evaluated_depsgraph_get()
+        inside = self.texels.texel_samples(ob, dg, R, "PRT UV")
+        inside = inside.texels[~inside.border]
+        # Cycles bakes over a UV map of the original mesh only: a placeholder of the name, which the modifier's
+        # output replaces in the evaluated mesh (so the bake, like the material, reads the evaluated map).
+        me = ob.data
+        me.uv_layers.new(name="PRT UV", do_init=False)
+        me.uv_layers.active = me.uv_layers["PRT UV"]
+        try:
+            emit = cycles_emit_bake(ob, R)
+        finally:
+            me.uv_layers.remove(me.uv_layers["PRT UV"])
+            me.uv_layers.active = me.uv_layers["UVMap"]
+        rel = np.abs(emit - 0.6 * lit) / np.maximum(0.6 * lit, 1e-3)
+        flipped = np.abs(emit - 0.6 * lit.reshape(R, R, 3)[::-1].reshape(-1, 3)) / np.maximum(0.6 * lit, 1e-3)
+        # Cycles' samples spread over each texel, and the lookup near an island border reads across it: compare
+        # the texels whose 8 neighbours have their centres inside triangles too.
+        deep = np.zeros((R, R), bool)
+        deep.ravel()[inside] = True
+        deep = np.logical_and.reduce([np.roll(np.roll(deep, dy, 0), dx, 1) for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
+        deep = np.flatnonzero(deep)
+        print(f"\nshaded over the evaluated 'PRT UV': {len(deep)} texels inside its islands, median "
+              f"{100 * np.median(rel[deep]):.3f}%, 90th percentile {100 * np.percentile(rel[deep], 90):.2f}% "
+              f"(the image flipped: median {100 * np.median(flipped[deep]):.1f}%)")
+        self.assertGreater(len(deep), 50)
+        self.assertLess(float(np.median(rel[deep])), 2e-3)
+        self.assertGreater(float(np.median(flipped[deep])), 0.05)
+        self.assertEqual(self.b.ops.prt.remove_shading(), {'FINISHED'})
+        self.assertEqual(self.b.ops.prt.clear_transfer(), {'FINISHED'})
+        self.assertEqual([m.type for m in ob.modifiers], ['SOLIDIFY'])
+        self.assertIsNone(self.b.data.node_groups.get("PRT UV"))
+        self.assertEqual([(l.name, l.active, l.active_render) for l in me.uv_layers], [("UVMap", True, True)])
+
+
 class MadeMapRefusals(unittest.TestCase):
     def test_unwrap_failure_is_a_clear_error(self):
         """Blender refusing the unwrap (here: injected) is a TexelError naming the object, nothing half made."""
