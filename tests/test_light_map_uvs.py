@@ -97,6 +97,44 @@ def cycles_bake_evaluated(ob, R, uv_name, samples=256):
         b.data.meshes.remove(me)
 
 
+def spot_surface(name="Spot"):
+    """Spot, triangulated (tests/data/spot.obj.gz, public domain: spot-README.txt), smooth, over its texture
+    atlas "UVMap" (islands within 0-1 but for a few triangles just past an edge; none overlapping)."""
+    import gzip
+    import os
+    import shutil
+    b = sup.bpy()
+    path = harness.tmp_path("spot.obj")
+    with gzip.open(os.path.join(harness.DATA, "spot.obj.gz"), "rb") as src, open(path, "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    before = set(b.data.objects)
+    b.ops.wm.obj_import(filepath=path, forward_axis='Y', up_axis='Z')
+    ob = next(o for o in b.data.objects if o not in before)
+    ob.name = name
+    for p in ob.data.polygons:
+        p.use_smooth = True
+    ob.data.materials.clear()
+    ob.data.materials.append(sup.diffuse_material(name))
+    return ob
+
+
+def to_udim(ob):
+    """Move the islands of ``ob``'s UV map whose centre lies right of u = 0.5 one tile right (UDIM 1002: u in
+    1-2), as a map made for UDIM textures lays them out; returns how many islands moved."""
+    from bpy_extras import mesh_utils
+    me = ob.data
+    uv = uv_of(me, "UVMap").reshape(-1, 2)
+    moved = 0
+    for island in mesh_utils.mesh_linked_uv_islands(me):
+        loops = np.concatenate([list(me.polygons[i].loop_indices) for i in island])
+        if uv[loops, 0].mean() > 0.5:
+            uv[loops, 0] += 1.0
+            moved += 1
+    me.uv_layers["UVMap"].data.foreach_set("uv", uv.ravel())
+    me.update()
+    return moved
+
+
 def uv_of(me, name):
     out = np.empty(2 * len(me.loops), np.float32)
     me.uv_layers[name].data.foreach_get("uv", out)
@@ -335,6 +373,80 @@ class MadeAfterModifiers(unittest.TestCase):
         self.assertEqual([m.type for m in ob.modifiers], ['SOLIDIFY'])
         self.assertIsNone(self.b.data.node_groups.get("PRT UV"))
         self.assertEqual([(l.name, l.active, l.active_render) for l in me.uv_layers], [("UVMap", True, True)])
+
+
+class SpotAgainstTheFloor(unittest.TestCase):
+    """Spot over its texture atlas, and over a UDIM-style map (islands in 0-1 and 1-2, so a made map): light maps
+    against Cycles within 1.2x of the SH floor of their order (band-limited world, order-3 lighting; orders 2 and
+    3), no overlap warning."""
+    R = 64
+
+    def setUp(self):
+        harness.ensure_addon()
+        self.b = sup.bpy()
+        self.scene = harness.reset()
+        sup.setup_world(self.scene)
+        self.images = harness.addon_module("bake.images")
+        self.texels = harness.addon_module("bake.texels")
+
+    def against_the_floor(self, ob, uv_name, what):
+        """Bake ``ob`` at orders 2 and 3 and compare with Cycles over ``uv_name`` and the floor at every third
+        texel inside an island; returns the bake reports."""
+        from test_lightmap import cycles_image_bake, floor_at
+        import time
+        R, me = self.R, ob.data
+        L = harness.addon_module('bake.lighting').scene_lighting(self.scene)
+        texts, errs = [], {}
+        for order in (2, 3):
+            sup.select_only([ob])
+            t0 = time.time()
+            result, text = R_.reported(self.b.ops.prt.bake_transfer, mode='SHADOWED', order=order, samples=1024,
+                                       target='TEXELS', resolution=R, adaptive=False)
+            took = time.time() - t0
+            self.assertEqual(result, {'FINISHED'}, text)
+            texts.append(text)
+            sup.select_only([ob])
+            self.assertEqual(self.b.ops.prt.apply_lighting(), {'FINISHED'})
+            ours = self.images.image_pixels(self.b.data.images[f"{ob.name} PRT lighting"])[:, :3]
+            errs[order] = [ours.astype(np.float64), took]
+        active = me.uv_layers.active.name
+        me.uv_layers.active = me.uv_layers[uv_name]
+        try:
+            ref = cycles_image_bake(ob, R, samples=256)
+        finally:
+            me.uv_layers.active = me.uv_layers[active]
+        ts = self.texels.texel_samples(ob, self.b.context.evaluated_depsgraph_get(), R, uv_name)
+        pick = np.flatnonzero(~ts.border & ts.valid & (ref[ts.texels].sum(axis=1) > 0))[::3]
+        t = ts.texels[pick]
+        line = []
+        for order, (ours, took) in errs.items():
+            floor = floor_at(ts.positions[pick], ob, order, L, rays=1024, lift=2e-4, normals=ts.normals[pick])
+            e, f = sup.rel_rms(ours[t], ref[t]), sup.rel_rms(floor, ref[t])
+            errs[order] = (e, f)
+            line.append(f"order {order}: {100 * e:.2f}% against Cycles, SH floor {100 * f:.2f}% ({took:.1f} s)")
+        print(f"\n{what} ({len(t)} texels of {len(ts)} at {R}x{R}): " + "; ".join(line))
+        self.assertGreater(len(t), 100)
+        for order, (e, f) in errs.items():
+            self.assertLessEqual(e, 1.2 * f, f"order {order}")
+        return texts
+
+    def test_texture_atlas(self):
+        ob = spot_surface()
+        for text in self.against_the_floor(ob, "UVMap", "Spot over its texture atlas"):
+            self.assertIn("UV map 'UVMap'", text)
+            self.assertNotIn("a UV map made for it", text)
+            self.assertNotIn("overlapping UV triangles", text)
+
+    def test_udim_tiles(self):
+        ob = spot_surface()
+        self.assertGreater(to_udim(ob), 3)
+        own = uv_of(ob.data, "UVMap")
+        for text in self.against_the_floor(ob, "PRT UV", "Spot over a map made for its UDIM-style map"):
+            self.assertIn("'Spot': light map over 'PRT UV', a UV map made for it (its UV map 'UVMap' lies outside "
+                          "the 0-1 square; made on its mesh", text)
+            self.assertNotIn("overlapping UV triangles", text)
+        np.testing.assert_array_equal(uv_of(ob.data, "UVMap"), own)
+        self.assertEqual([l.name for l in ob.data.uv_layers if l.active_render], ["UVMap"])
 
 
 class MadeMapRefusals(unittest.TestCase):

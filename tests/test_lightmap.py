@@ -367,16 +367,18 @@ def floor_lighting(obj, occluder, R, order, L, rays=2048, seed=5):
     return floor_at(P, occluder, order, L, rays, seed)
 
 
-def floor_at(P, occluder, order, L, rays=2048, seed=5, lift=0.0):
-    """The SH floor of an order (:func:`floor_lighting`) at world points ``P`` (N, 3) of a surface facing +Z,
-    ray origins lifted ``lift`` along +Z (points on the occluder itself). (N, 3)."""
+def floor_at(P, occluder, order, L, rays=2048, seed=5, lift=0.0, normals=None):
+    """The SH floor of an order (:func:`floor_lighting`) at world points ``P`` (N, 3) of a surface facing +Z or
+    ``normals`` (N, 3), ray origins lifted ``lift`` along the normal (points on the occluder itself). (N, 3)."""
     from mathutils import Vector
     from mathutils.bvhtree import BVHTree
     sh = harness.addon_module('sh')
     dg = sup.bpy().context.evaluated_depsgraph_get()
     bvh = BVHTree.FromObject(occluder, dg)
     Mo = occluder.matrix_world.inverted()
-    P = np.asarray(P, dtype=np.float64) + [0.0, 0.0, lift]
+    P = np.asarray(P, dtype=np.float64)
+    Nz = np.tile([0.0, 0.0, 1.0], (len(P), 1)) if normals is None else np.asarray(normals, dtype=np.float64)
+    P = P + lift * Nz
     rng = np.random.default_rng(seed)
     # Jittered-stratified cosine-weighted directions (Malley: uniform disc points lifted to the hemisphere).
     nr = int(round(np.sqrt(rays / 2)))
@@ -384,17 +386,27 @@ def floor_at(P, occluder, order, L, rays=2048, seed=5, lift=0.0):
     u1 = (a.ravel() + rng.uniform(-0.5, 0.5, a.size) / nr) ** 1.0
     u2 = b.ravel() + rng.uniform(-0.5, 0.5, b.size) / (2 * nr)
     r, phi = np.sqrt(u1), 2 * np.pi * u2
-    D = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0, 1 - u1))], 1)   # the plane's normal: +Z
+    D = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0, 1 - u1))], 1)   # about the normal: +Z
     rays = len(D)
-    Y = sh.basis(D, order)
+    Y = sh.basis(D, order) if normals is None else None
     n2 = order * order
     T = np.zeros((len(P), n2))
     Ml = np.array(Mo)
     for k, p in enumerate(P):
+        Dk = D if normals is None else D @ _frame(Nz[k])
+        Yk = Y if normals is None else sh.basis(Dk, order)
         lp = Ml[:3, :3] @ p + Ml[:3, 3]
-        vis = np.array([bvh.ray_cast(Vector(lp), Vector(Ml[:3, :3] @ d))[0] is None for d in D])
-        T[k] = (Y * vis[:, None]).sum(axis=0) / rays             # pdf cos/pi: T = (1/N) sum V y
+        vis = np.array([bvh.ray_cast(Vector(lp), Vector(Ml[:3, :3] @ d))[0] is None for d in Dk])
+        T[k] = (Yk * vis[:, None]).sum(axis=0) / rays            # pdf cos/pi: T = (1/N) sum V y
     return T @ L[:n2]
+
+
+def _frame(n):
+    """Rows: a tangent, a bitangent and the unit normal ``n`` (3, 3): local +Z directions times it are about n."""
+    n = n / np.linalg.norm(n)
+    t = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t /= np.linalg.norm(t)
+    return np.stack([t, np.cross(n, t), n])
 
 
 def vertex_lighting_at_texels(obj, lighting, R):
