@@ -23,6 +23,7 @@ The map is made again only when the mesh changed (``KEY`` holds a hash of its po
 re-bakes reuse it; an edit of the mesh makes the bake out of date and the next bake a new map.
 """
 
+import contextlib
 import hashlib
 import math
 
@@ -127,8 +128,9 @@ def _unwrap(obj, padding):
         me.uv_layers.new(name=NAME, do_init=False)
     me.uv_layers.active = me.uv_layers[NAME]          # (layers fetched by name: an Edit Mode switch renews them)
     try:
-        with bpy.context.temp_override(active_object=obj, object=obj, selected_objects=[obj],
-                                       selected_editable_objects=[obj]):
+        with _alone(bpy.context.view_layer, obj), \
+                bpy.context.temp_override(active_object=obj, object=obj, selected_objects=[obj],
+                                          selected_editable_objects=[obj]):
             bpy.ops.object.mode_set(mode='EDIT')
             try:
                 bpy.ops.mesh.select_all(action='SELECT')
@@ -141,6 +143,25 @@ def _unwrap(obj, padding):
         if True in render:                            # the new map never becomes the one textures read
             me.uv_layers[render.index(True)].active_render = True
         _restore_selection(me, selection)
+
+
+@contextlib.contextmanager
+def _alone(view_layer, obj):
+    """``obj`` the view layer's only selected object and its active one meanwhile (Edit Mode takes in the active
+    and every selected mesh: Smart UV Project would unwrap them too), then the selection and active as before."""
+    objects = view_layer.objects
+    active, selected = objects.active, [o for o in objects if o.select_get()]
+    for o in selected:
+        o.select_set(False)
+    obj.select_set(True)
+    objects.active = obj
+    try:
+        yield
+    finally:
+        obj.select_set(False)
+        for o in selected:
+            o.select_set(True)
+        objects.active = active
 
 
 def _selection(me):

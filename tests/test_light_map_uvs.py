@@ -135,6 +135,47 @@ def to_udim(ob):
     return moved
 
 
+def island_gap(ob, name):
+    """The smallest distance (UV units) between two islands of UV map ``name`` of ``ob``'s evaluated mesh: over
+    the corners of one island and the edges of the others (islands: triangles joined by edges whose two corners
+    have the same UVs on both sides)."""
+    b = sup.bpy()
+    dg = b.context.evaluated_depsgraph_get()
+    me = ob.evaluated_get(dg).data
+    uv = np.empty(2 * len(me.loops), np.float32)
+    me.uv_layers[name].data.foreach_get("uv", uv)
+    uv = uv.reshape(-1, 2).astype(np.float64)
+    me.calc_loop_triangles()
+    lt = np.array([t.loops[:] for t in me.loop_triangles])
+    vt = np.array([t.vertices[:] for t in me.loop_triangles])
+    parent = list(range(len(lt)))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+    seen = {}
+    for t in range(len(lt)):
+        for k in range(3):
+            ends = frozenset((int(vt[t, j]), tuple(np.round(uv[lt[t, j]], 6))) for j in (k, (k + 1) % 3))
+            if ends in seen:
+                parent[find(t)] = find(seen[ends])
+            else:
+                seen[ends] = t
+    island = np.repeat([find(t) for t in range(len(lt))], 3)
+    tri = uv[lt]
+    a, d = tri.reshape(-1, 2), (np.roll(tri, -1, axis=1) - tri).reshape(-1, 2)
+    best = np.inf
+    for i in range(0, len(a), 256):
+        p = a[i:i + 256, None, :]
+        t = np.clip(((p - a) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-30), 0.0, 1.0)
+        dist = np.linalg.norm(p - (a + t[..., None] * d), axis=-1)
+        dist[island[i:i + 256, None] == island[None, :]] = np.inf
+        best = min(best, float(dist.min()))
+    return best
+
+
 def uv_of(me, name):
     out = np.empty(2 * len(me.loops), np.float32)
     me.uv_layers[name].data.foreach_get("uv", out)
@@ -251,6 +292,18 @@ class LightMapUvs(unittest.TestCase):
                 ground.data.update()
                 text = self.bake([ground], samples=16)
                 self.assertIn(f"a UV map made for it (its UV map 'UVMap' {words}", text)
+
+    def test_only_its_own_mesh_unwrapped(self):
+        """Was a bug (uvmaps._unwrap): making the map of an object that is not the active one put the active mesh
+        into Edit Mode too, and Smart UV Project gave it a UV map "UVMap". The selection and active come back."""
+        a, c = box("A", size=1.0), box("C", size=1.0)
+        c.location.x = 3.0
+        sup.select_only([a, c], active=c)
+        self.assertEqual(self.uvmaps.ensure(a, self.R), "PRT UV")
+        self.assertEqual([l.name for l in a.data.uv_layers], ["PRT UV"])
+        self.assertEqual([l.name for l in c.data.uv_layers], [])
+        self.assertIs(self.b.context.view_layer.objects.active, c)
+        self.assertEqual([o.name for o in self.b.context.view_layer.objects if o.select_get()], ["A", "C"])
 
     def test_object_without_a_uv_map(self):
         ob = box("Box", size=1.0)
@@ -373,6 +426,27 @@ class MadeAfterModifiers(unittest.TestCase):
         self.assertEqual([m.type for m in ob.modifiers], ['SOLIDIFY'])
         self.assertIsNone(self.b.data.node_groups.get("PRT UV"))
         self.assertEqual([(l.name, l.active, l.active_render) for l in me.uv_layers], [("UVMap", True, True)])
+
+
+def half_suzanne(name="Suzanne"):
+    """Suzanne's right half (x >= 0, smooth, its own UV map) with a Mirror modifier (X, merged): after it, the
+    two halves' UVs lie on each other."""
+    import bmesh
+    b = sup.bpy()
+    b.ops.mesh.primitive_monkey_add()
+    ob = b.context.active_object
+    ob.name = name
+    bm = bmesh.new()
+    bm.from_mesh(ob.data)
+    bmesh.ops.delete(bm, geom=[v for v in bm.verts if v.co.x < -1e-6], context='VERTS')
+    bm.to_mesh(ob.data)
+    bm.free()
+    for p in ob.data.polygons:
+        p.use_smooth = True
+    ob.modifiers.new("Mirror", 'MIRROR').use_clip = True
+    ob.location.z = 1.0
+    ob.data.materials.append(sup.diffuse_material(name))
+    return ob
 
 
 class SpotAgainstTheFloor(unittest.TestCase):
