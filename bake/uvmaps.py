@@ -35,6 +35,7 @@ from .schema import LIGHT_MAP_UV as NAME
 KEY = "prt_uv"                  # on the mesh: {hash, padding} of the UV map made for it
 OVERLAP_LIMIT = 0.01            # more of its covered texels on overlapping triangles than this: a map of its own
 PADDING_TEXELS = 3              # texels between islands (bilinear lookups, the Eevee output's four taps)
+MARGIN_FACTOR = 2.0             # Blender's packers scale the margin asked: a box's faces came out 0.38-0.52 of it apart
 ANGLE_LIMIT = math.radians(45.0)   # Smart UV Project's default 66 folds charts: 1,059 overlapping texels on the scan
 MAX_UV_MAPS = 8                 # Blender's limit per mesh
 CURED = ('missing', 'nan', 'outside', 'zero')
@@ -79,9 +80,9 @@ def ensure(obj, resolution):
     before still fits (same mesh, padding at least as wide). Raises TexelError when a mesh holds Blender's most UV
     maps already, or Blender cannot unwrap it."""
     me = obj.data
-    padding = PADDING_TEXELS / max(int(resolution), 1)
+    padding = MARGIN_FACTOR * PADDING_TEXELS / max(int(resolution), 1)
     if uvnodes.needed(obj):
-        return uvnodes.ensure(obj, padding, ANGLE_LIMIT)
+        return uvnodes.ensure(obj, padding)
     uvnodes.remove(obj)                               # (a modifier left from a stack that added faces then)
     rec = me.get(KEY)
     h = mesh_hash(me)

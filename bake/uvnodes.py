@@ -6,13 +6,19 @@ its inner shell and Mirror's copies overlap the faces they copy, realized instan
 a modifier (:func:`needed`: an enabled modifier that is not deform-only, ``modifiers.DEFORM_ONLY``), ``bake.uvmaps``
 appends this modifier at the end of its stack instead. Its node group (``GROUP``, built once per file and shared)
 unwraps the evaluated mesh with the UV Unwrap node (Angle Based), seams where the faces' dominant axes differ
-(six box-projection charts: no chart closes on itself) or the edge angle passes ``uvmaps.ANGLE_LIMIT``, packs the
-islands into the 0-1 square with Pack UV Islands (rotation on, margin the modifier's "Margin" input: the padding
-in texels over the resolution) and stores the result as a 2D vector on the face corners under ``NAME``, which
+(the six charts of a box projection: none closes on itself), packs the islands into the 0-1 square with Pack UV
+Islands (rotation on, margin the modifier's "Margin" input, ``uvmaps``' padding over the resolution) and stores the result as a 2D vector on the face corners under ``NAME``, which
 Blender's renderers and the bake read as a UV map of the evaluated mesh. The object's own UV maps, and which one is
 active and render-active, are untouched; the modifier is evaluated with the object like any other (the map follows
 edits; re-bakes reuse it), and :func:`remove` takes it away. Node idnames and inputs are the same on Blender 4.2 and
 5.0 except the unwrap method: a property in 4.2, a menu socket in 5.0 (:func:`_angle_based`).
+
+Why no seams at sharp edges too: they cut slits into charts, which the unwrap then folds over themselves. Measured
+on a mirrored half Suzanne (128 and 512 texels, islands 6 texels apart): edges over 45 degrees as seams cover 17.4%
+and 39.7% of the square with 3 and 71 texels on overlapping triangles, over 30 degrees 11.6% / 35.1% and 15 / 601;
+the dominant axes alone 21.9% / 40.4% and 2 / 45 (Smart UV Project on the same evaluated mesh: 46.5% at 512, none).
+Why not Smart UV Project on the evaluated mesh: Blender makes no UV map that way (an operator edits the original
+mesh only); a modifier is the only place a map of the evaluated mesh can live.
 """
 
 from .modifiers import DEFORM_ONLY
@@ -37,10 +43,10 @@ def has_modifier(obj):
     return any(_ours(m) for m in obj.modifiers)
 
 
-def ensure(obj, margin, angle_limit):
-    """Give ``obj`` the modifier (made, or reused) as the last of its stack, islands ``margin`` apart (UV units);
-    returns the UV map's name."""
-    group = _group(angle_limit)
+def ensure(obj, margin):
+    """Give ``obj`` the modifier (made, or reused) as the last of its stack, islands ``margin`` apart (UV units, as
+    Blender's packer takes it); returns the UV map's name."""
+    group = _group()
     md = next((m for m in obj.modifiers if _ours(m)), None)
     if md is None:
         md = obj.modifiers.new(NAME, 'NODES')
@@ -80,19 +86,19 @@ def _input_key(group, name):
     return item.identifier
 
 
-def _group(angle_limit):
+def _group():
     """The shared node group, built now unless one of this version exists."""
     import bpy
     group = bpy.data.node_groups.get(GROUP)
     if group is not None and group.bl_idname == 'GeometryNodeTree' and group.get(VERSION_KEY) == VERSION:
         return group
     group = bpy.data.node_groups.new(GROUP, 'GeometryNodeTree')
-    _build(group, angle_limit)
+    _build(group)
     group[VERSION_KEY] = VERSION
     return group
 
 
-def _build(group, angle_limit):
+def _build(group):
     """Group Input -> Store Named Attribute (FLOAT2, CORNER, ``NAME``) <- Pack UV Islands <- UV Unwrap (seams)."""
     face = group.interface
     face.new_socket("Geometry", in_out='INPUT', socket_type='NodeSocketGeometry')
@@ -104,7 +110,7 @@ def _build(group, angle_limit):
     gi.location, go.location = (-1400, 0), (400, 0)
     unwrap = N.new('GeometryNodeUVUnwrap')
     unwrap.location = (-400, -200)
-    L.new(_seams(group, angle_limit), unwrap.inputs["Seam"])
+    L.new(_seams(group), unwrap.inputs["Seam"])
     unwrap.inputs["Margin"].default_value = 0.0
     _angle_based(unwrap)
     pack = N.new('GeometryNodeUVPackIslands')
@@ -129,19 +135,17 @@ def _angle_based(unwrap):
         unwrap.method = 'ANGLE_BASED'
 
 
-def _seams(group, angle_limit):
-    """The Seam field (edges): the adjacent faces' dominant axes differ, or their angle is above ``angle_limit``."""
+def _seams(group):
+    """The Seam field (edges): the adjacent faces' dominant axes differ (their one-hot axes, evaluated per face and
+    read per edge as the faces' mean, average shorter than ``SAME_AXIS``)."""
     N, L = group.nodes, group.links
     normal = N.new('GeometryNodeInputNormal')
     axis = _dominant_axis(group, normal.outputs["Normal"])
-    on_faces = N.new('GeometryNodeFieldOnDomain')          # evaluated per face, read per edge: the faces' mean
+    on_faces = N.new('GeometryNodeFieldOnDomain')
     on_faces.domain, on_faces.data_type = 'FACE', 'FLOAT_VECTOR'
     L.new(axis, on_faces.inputs[0])
     length = _math(group, 'ShaderNodeVectorMath', 'LENGTH', on_faces.outputs[0])
-    split = _compare(group, 'LESS_THAN', length.outputs["Value"], SAME_AXIS)
-    angle = N.new('GeometryNodeInputMeshEdgeAngle')
-    sharp = _compare(group, 'GREATER_THAN', angle.outputs["Unsigned Angle"], angle_limit)
-    return _boolean(group, 'OR', split, sharp)
+    return _compare(group, 'LESS_THAN', length.outputs["Value"], SAME_AXIS)
 
 
 def _dominant_axis(group, normal):

@@ -229,12 +229,13 @@ class LightMapUvs(unittest.TestCase):
         self.assertLess(e, 0.05)
 
     def test_mirrored_suzanne_without_seams(self):
-        """Suzanne with mirrored (overlapping) halves: over its made map, within 10% of Cycles (measured 7.3%, 64 x 64
-        texels, order 4), and no seams: the median jump across the made map's island borders is no larger than the
-        median change one texel inside an island (measured 5.3% against 7.1%)."""
+        """Suzanne with mirrored (overlapping) halves: over its made map, within 10% of Cycles (measured 7.2%, 96 x 96
+        texels, order 4; 7.3% at 64 x 64 before islands were spaced for real, ``uvmaps.MARGIN_FACTOR``), and no
+        seams: the median jump across the made map's island borders is no larger than the median change one texel
+        inside an island (measured 4.7% against 7.0%)."""
         from test_lightmap import bilinear, inward, seam_points
         ob = mirrored_suzanne()
-        R = 64
+        R = 96
         text = self.bake([ob], order=4, samples=256, resolution=R)
         self.assertIn("'Suzanne': light map over 'PRT UV', a UV map made for it (its UV map 'UVMap' overlaps in", text)
         sup.select_only([ob])
@@ -382,7 +383,7 @@ class MadeAfterModifiers(unittest.TestCase):
         them, the object's own UV maps as they were."""
         from test_lightmap import cycles_emit_bake
         ob = open_box()
-        R = 24
+        R = 32
         sup.select_only([ob])
         args = dict(mode='SHADOWED', order=3, samples=64, target='TEXELS', resolution=R)
         self.assertEqual(self.b.ops.prt.bake_transfer(**args), {'FINISHED'})
@@ -449,6 +450,46 @@ def half_suzanne(name="Suzanne"):
     return ob
 
 
+class MadeAfterCopies(unittest.TestCase):
+    """Mirror's and Array's copies (overlapping the faces they copy in UV): a light map over the evaluated
+    'PRT UV', within 8% of Cycles over it (128 x 128, order 3, the band-limited world: measured 6.5-7.0%). The
+    unwrap folds a chart of Suzanne a little: 2 of 3,500 texels on overlapping triangles (warned)."""
+
+    def test_mirror_and_array(self):
+        harness.ensure_addon()
+        b = sup.bpy()
+        images = harness.addon_module("bake.images")
+        R = 128
+        for kind in ('MIRROR', 'ARRAY'):
+            with self.subTest(kind=kind):
+                scene = harness.reset()
+                sup.setup_world(scene)
+                ob = half_suzanne()
+                if kind == 'ARRAY':
+                    ob.modifiers.new("Array", 'ARRAY').relative_offset_displace = (0.0, 0.0, 1.2)
+                b.context.view_layer.update()
+                sup.select_only([ob])
+                result, text = R_.reported(b.ops.prt.bake_transfer, mode='SHADOWED', order=3, samples=256,
+                                           target='TEXELS', resolution=R)
+                self.assertEqual(result, {'FINISHED'}, text)
+                self.assertIn("'Suzanne': light map over 'PRT UV', a UV map made for it (its UV map 'UVMap' overlaps "
+                              "in", text)
+                self.assertIn("made after its modifiers by the Geometry Nodes modifier 'PRT UV'", text)
+                ts = harness.addon_module("bake.texels").texel_samples(ob, b.context.evaluated_depsgraph_get(), R,
+                                                                       "PRT UV")
+                self.assertLessEqual(ts.overlaps, 0.001 * len(ts))      # the unwrap folds a chart a little
+                sup.select_only([ob])
+                self.assertEqual(b.ops.prt.apply_lighting(), {'FINISHED'})
+                ours = images.image_pixels(b.data.images["Suzanne PRT lighting"])[:, :3].astype(np.float64)
+                ref = cycles_bake_evaluated(ob, R, "PRT UV")
+                covered = ref.sum(axis=1) > 0
+                e = sup.rel_rms(ours[covered], ref[covered])
+                print(f"\n{kind.title()} Suzanne over the evaluated 'PRT UV' ({int(covered.sum())} texels of {R}x{R}, "
+                      f"{ts.overlaps} on overlapping triangles): {100 * e:.2f}% against Cycles")
+                self.assertGreater(int(covered.sum()), 0.1 * R * R)
+                self.assertLess(e, 0.08)
+
+
 class SpotAgainstTheFloor(unittest.TestCase):
     """Spot over its texture atlas, and over a UDIM-style map (islands in 0-1 and 1-2, so a made map): light maps
     against Cycles within 1.2x of the SH floor of their order (band-limited world, order-3 lighting; orders 2 and
@@ -490,7 +531,8 @@ class SpotAgainstTheFloor(unittest.TestCase):
         finally:
             me.uv_layers.active = me.uv_layers[active]
         ts = self.texels.texel_samples(ob, self.b.context.evaluated_depsgraph_get(), R, uv_name)
-        pick = np.flatnonzero(~ts.border & ts.valid & (ref[ts.texels].sum(axis=1) > 0))[::3]
+        pick = np.flatnonzero(~ts.border & ts.valid & (ref[ts.texels].sum(axis=1) > 0))
+        pick = pick[::3] if len(pick) > 900 else pick
         t = ts.texels[pick]
         line = []
         for order, (ours, took) in errs.items():
@@ -521,6 +563,29 @@ class SpotAgainstTheFloor(unittest.TestCase):
             self.assertNotIn("overlapping UV triangles", text)
         np.testing.assert_array_equal(uv_of(ob.data, "UVMap"), own)
         self.assertEqual([l.name for l in ob.data.uv_layers if l.active_render], ["UVMap"])
+
+
+class IslandGaps(unittest.TestCase):
+    """Islands of a made map lie at least 2 texels apart (``uvmaps.PADDING_TEXELS`` 3 asked): each island's ring of
+    clamped border texels (``texels.BILINEAR_REACH``, 1 texel) is its own, so lookups near an island's edge never
+    read another island's surface. Blender's packers scale the margin they are given (on the box the gap came out
+    0.48-0.52 of it), which ``uvmaps.MARGIN_FACTOR`` makes up for."""
+
+    def test_box_faces_apart(self):
+        harness.ensure_addon()
+        b = sup.bpy()
+        uvmaps = harness.addon_module("bake.uvmaps")
+        for solid in (False, True):
+            for R in (64, 512):
+                with self.subTest(solid=solid, R=R):
+                    constant_sky(b, 1.0)
+                    ob = open_box() if solid else box("Box", size=1.0)
+                    self.assertEqual(uvmaps.ensure(ob, R), "PRT UV")
+                    b.context.view_layer.update()
+                    gap = island_gap(ob, "PRT UV") * R
+                    print(f"\n{'solidified open box (made after its modifiers)' if solid else 'box'} at {R}: "
+                          f"islands {gap:.2f} texels apart")
+                    self.assertGreaterEqual(gap, 2.0)
 
 
 class MadeMapRefusals(unittest.TestCase):
