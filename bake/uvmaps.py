@@ -82,7 +82,10 @@ def ensure(obj, resolution):
     me = obj.data
     padding = MARGIN_FACTOR * PADDING_TEXELS / max(int(resolution), 1)
     if uvnodes.needed(obj):
-        return uvnodes.ensure(obj, padding)
+        try:
+            return uvnodes.ensure(obj, padding, mesh_hash)
+        except RuntimeError as ex:                    # the unwrap made nothing (a stack that drops everything?)
+            raise _refused(obj, ex) from None
     uvnodes.remove(obj)                               # (a modifier left from a stack that added faces then)
     rec = me.get(KEY)
     h = mesh_hash(me)
@@ -98,10 +101,14 @@ def ensure(obj, resolution):
     except RuntimeError as ex:                        # Edit Mode refused (an object outside the view layer)
         if new and me.uv_layers.get(NAME) is not None:
             me.uv_layers.remove(me.uv_layers[NAME])
-        raise texels.TexelError(f"Could not make a UV map for the light map of '{obj.name}' ({ex}): give it a UV "
-                                "map that can hold one, or bake it to vertices") from None
+        raise _refused(obj, ex) from None
     me[KEY] = dict(hash=h, padding=padding)
     return NAME
+
+
+def _refused(obj, ex):
+    return texels.TexelError(f"Could not make a UV map for the light map of '{obj.name}' ({ex}): give it a UV map "
+                             "that can hold one, or bake it to vertices")
 
 
 def remove(obj):

@@ -4,30 +4,47 @@
 A UV map made on the original mesh does not survive modifiers that add faces: Solidify's rim gets zero-area UVs,
 its inner shell and Mirror's copies overlap the faces they copy, realized instances stack. For an object with such
 a modifier (:func:`needed`: an enabled modifier that is not deform-only, ``modifiers.DEFORM_ONLY``), ``bake.uvmaps``
-appends this modifier at the end of its stack instead. Its node group (``GROUP``, built once per file and shared)
-unwraps the evaluated mesh with the UV Unwrap node (Angle Based), seams where the faces' dominant axes differ
-(the six charts of a box projection: none closes on itself), packs the islands into the 0-1 square with Pack UV
-Islands (rotation on, margin the modifier's "Margin" input, ``uvmaps``' padding over the resolution) and stores the result as a 2D vector on the face corners under ``NAME``, which
-Blender's renderers and the bake read as a UV map of the evaluated mesh. The object's own UV maps, and which one is
-active and render-active, are untouched; the modifier is evaluated with the object like any other (the map follows
-edits; re-bakes reuse it), and :func:`remove` takes it away. Node idnames and inputs are the same on Blender 4.2 and
-5.0 except the unwrap method: a property in 4.2, a menu socket in 5.0 (:func:`_angle_based`).
+has this module make the map on the evaluated mesh instead, in two steps:
+
+1. Unwrap: a Geometry Nodes modifier at the end of the object's stack, node group ``UNWRAP_GROUP`` (built for the
+   occasion, removed after), unwraps the evaluated mesh with the UV Unwrap node (Angle Based), seams where the
+   faces' dominant axes differ (the six charts of a box projection: none closes on itself), packs the islands into
+   the 0-1 square with Pack UV Islands (rotation on, margin ``uvmaps``' padding over the resolution) and stores the
+   result as a 2D vector on the face corners under ``NAME``.
+2. Keep: the UVs read back are written into a helper mesh (``HELPER_PREFIX`` + the object's name: one loose vertex
+   per face corner at (u, v, 0); its object is linked to no scene, only the modifier uses it), and the modifier
+   switches to the shared node group ``GROUP``, which stores each corner's UV from the helper (Object Info > Sample
+   Index by corner index). So the unwrap runs once per bake, not at every evaluation of the object: on Spot with
+   Subdivision Surface (2) and Solidify (281k triangles) each evaluation took 11.9 s with the live unwrap against
+   0.2 s without it.
+
+Blender's renderers and the bake read ``NAME`` as a UV map of the evaluated mesh. The object's own UV maps, and
+which one is active and render-active, are untouched. The map is made again only when the evaluated mesh changed
+(the helper mesh's ``KEY`` holds a hash of it, and the margin); an edit of the mesh meanwhile makes the bake out of
+date (``bake.stale``), and the next bake a new map. :func:`remove` takes the modifier and the helper away. Node
+idnames and inputs are the same on Blender 4.2 and 5.0 except the unwrap method: a property in 4.2, a menu socket in
+5.0 (:func:`_angle_based`).
 
 Why no seams at sharp edges too: they cut slits into charts, which the unwrap then folds over themselves. Measured
 on a mirrored half Suzanne (128 and 512 texels, islands 6 texels apart): edges over 45 degrees as seams cover 17.4%
 and 39.7% of the square with 3 and 71 texels on overlapping triangles, over 30 degrees 11.6% / 35.1% and 15 / 601;
-the dominant axes alone 21.9% / 40.4% and 2 / 45 (Smart UV Project on the same evaluated mesh: 46.5% at 512, none).
-Why not Smart UV Project on the evaluated mesh: Blender makes no UV map that way (an operator edits the original
-mesh only); a modifier is the only place a map of the evaluated mesh can live.
+the dominant axes alone 21.9% / 40.4% and 2 / 45. Why not Smart UV Project on the evaluated mesh: an operator edits
+the original mesh only; a modifier is the only place a map of the evaluated mesh can live.
 """
+
+import numpy as np
 
 from .modifiers import DEFORM_ONLY
 from .schema import LIGHT_MAP_UV as NAME
 
-GROUP = NAME                      # the node group's name (shared by every object's modifier)
-VERSION_KEY = "prt_uv_nodes"      # on the node group: the layout version it was built with
-VERSION = 1
-MARGIN = "Margin"                 # the group's input: the islands' margin (UV units)
+GROUP = NAME                      # the node group that keeps the map (shared by every object's modifier)
+UNWRAP_GROUP = NAME + " unwrap"   # the node group that makes it (only while it does)
+HELPER_PREFIX = NAME + " "        # the helper mesh and object holding an object's map
+VERSION_KEY = "prt_uv_nodes"      # on the node groups: the layout version they were built with
+VERSION = 2
+KEY = "prt_uv"                    # on the helper mesh: {hash, margin} of the map it holds
+MARGIN = "Margin"                 # the unwrap group's input: the islands' margin (UV units)
+SOURCE = "UVs"                    # the keeping group's input: the helper object
 SAME_AXIS = 0.999                 # an edge between faces whose one-hot axes average shorter than this is a seam
 
 
@@ -43,41 +60,110 @@ def has_modifier(obj):
     return any(_ours(m) for m in obj.modifiers)
 
 
-def ensure(obj, margin):
-    """Give ``obj`` the modifier (made, or reused) as the last of its stack, islands ``margin`` apart (UV units, as
-    Blender's packer takes it); returns the UV map's name."""
-    group = _group()
-    md = next((m for m in obj.modifiers if _ours(m)), None)
-    if md is None:
-        md = obj.modifiers.new(NAME, 'NODES')
-        md.node_group = group
-    elif md.node_group is not group:
-        md.node_group = group
-    index = list(obj.modifiers).index(md)
-    if index != len(obj.modifiers) - 1:
-        obj.modifiers.move(index, len(obj.modifiers) - 1)
-    key = _input_key(group, MARGIN)
-    if abs(float(md[key]) - margin) > 1e-9:
-        md[key] = float(margin)
-    md.show_viewport = md.show_render = True
+def ensure(obj, margin, mesh_hash):
+    """Give ``obj`` the modifier as the last of its stack, holding a map of its evaluated mesh with islands
+    ``margin`` apart (UV units, as Blender's packer takes it): the one made before while the evaluated mesh is the
+    same (``mesh_hash`` of it) and its margin as wide, else a new one. Returns the UV map's name."""
+    import bpy
+    md = _modifier(obj)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    depsgraph.update()
+    h = mesh_hash(obj.evaluated_get(depsgraph).data)
+    helper = _helper(md)
+    rec = helper.data.get(KEY) if helper is not None else None
+    if rec is not None and rec.get("hash") == h and float(rec.get("margin", 0.0)) >= margin - 1e-12:
+        return NAME
+    uv = _unwrapped(obj, md, margin, depsgraph)
+    helper = _keep(obj, md, helper, uv)
+    helper.data[KEY] = dict(hash=h, margin=float(margin))
     obj.update_tag()
     return NAME
 
 
 def remove(obj):
-    """Remove the modifier from ``obj`` (and the node group once nothing uses it); True when there was one."""
+    """Remove the modifier and its helper from ``obj`` (and the node group once nothing uses it); True when there
+    was one."""
     import bpy
     mods = [m for m in obj.modifiers if _ours(m)]
     for m in mods:
+        helper = _helper(m)
         obj.modifiers.remove(m)
-    group = bpy.data.node_groups.get(GROUP)
-    if group is not None and group.get(VERSION_KEY) and group.users == 0:
-        bpy.data.node_groups.remove(group)
+        if helper is not None and helper.users == 0:
+            me = helper.data
+            bpy.data.objects.remove(helper)
+            if me.users == 0:
+                bpy.data.meshes.remove(me)
+    for name in (GROUP, UNWRAP_GROUP):
+        group = bpy.data.node_groups.get(name)
+        if group is not None and group.get(VERSION_KEY) and group.users == 0:
+            bpy.data.node_groups.remove(group)
     return bool(mods)
 
 
 def _ours(m):
     return m.type == 'NODES' and m.node_group is not None and m.node_group.get(VERSION_KEY) is not None
+
+
+def _modifier(obj):
+    """The object's modifier (made if missing), last of its stack, enabled."""
+    md = next((m for m in obj.modifiers if _ours(m)), None)
+    if md is None:
+        md = obj.modifiers.new(NAME, 'NODES')
+        md.node_group = _group(GROUP, _build_keep)
+    index = list(obj.modifiers).index(md)
+    if index != len(obj.modifiers) - 1:
+        obj.modifiers.move(index, len(obj.modifiers) - 1)
+    md.show_viewport = md.show_render = True
+    return md
+
+
+def _helper(md):
+    """The helper object the modifier reads its map from, or None."""
+    if md.node_group is None or md.node_group.get(VERSION_KEY) is None or md.node_group.name != GROUP:
+        return None
+    helper = md.get(_input_key(md.node_group, SOURCE))
+    return helper if helper is not None and getattr(helper, "type", None) == 'MESH' else None
+
+
+def _unwrapped(obj, md, margin, depsgraph):
+    """(L, 2) float32: the evaluated mesh's corners unwrapped by the unwrap group (the modifier runs it once)."""
+    import bpy
+    keep = md.node_group
+    md.node_group = _group(UNWRAP_GROUP, _build_unwrap)
+    try:
+        md[_input_key(md.node_group, MARGIN)] = float(margin)
+        obj.update_tag()
+        depsgraph.update()
+        me = obj.evaluated_get(depsgraph).data
+        layer = me.uv_layers.get(NAME)
+        if layer is None:
+            raise RuntimeError("the unwrap made no UV map")
+        uv = np.empty(2 * len(me.loops), dtype=np.float32)
+        layer.data.foreach_get("uv", uv)
+    finally:
+        md.node_group = keep
+        unwrap = bpy.data.node_groups.get(UNWRAP_GROUP)
+        if unwrap is not None and unwrap.users == 0:
+            bpy.data.node_groups.remove(unwrap)
+    return uv.reshape(-1, 2)
+
+
+def _keep(obj, md, helper, uv):
+    """Write ``uv`` (L, 2) into the helper mesh (made if missing) and point the modifier at it; the helper."""
+    import bpy
+    me = bpy.data.meshes.new(HELPER_PREFIX + obj.name)
+    me.vertices.add(len(uv))
+    me.vertices.foreach_set("co", np.c_[uv, np.zeros(len(uv), np.float32)].astype(np.float32).ravel())
+    me.update()
+    if helper is None:
+        helper = bpy.data.objects.new(HELPER_PREFIX + obj.name, me)
+    else:
+        old = helper.data
+        helper.data = me
+        if old.users == 0:
+            bpy.data.meshes.remove(old)
+    md[_input_key(md.node_group, SOURCE)] = helper
+    return helper
 
 
 def _input_key(group, name):
@@ -86,28 +172,59 @@ def _input_key(group, name):
     return item.identifier
 
 
-def _group():
-    """The shared node group, built now unless one of this version exists."""
+def _group(name, build):
+    """The node group ``name``, built by ``build`` now unless one of this version exists."""
     import bpy
-    group = bpy.data.node_groups.get(GROUP)
+    group = bpy.data.node_groups.get(name)
     if group is not None and group.bl_idname == 'GeometryNodeTree' and group.get(VERSION_KEY) == VERSION:
         return group
-    group = bpy.data.node_groups.new(GROUP, 'GeometryNodeTree')
-    _build(group)
+    group = bpy.data.node_groups.new(name, 'GeometryNodeTree')
+    build(group)
     group[VERSION_KEY] = VERSION
     return group
 
 
-def _build(group):
-    """Group Input -> Store Named Attribute (FLOAT2, CORNER, ``NAME``) <- Pack UV Islands <- UV Unwrap (seams)."""
-    face = group.interface
-    face.new_socket("Geometry", in_out='INPUT', socket_type='NodeSocketGeometry')
-    margin = face.new_socket(MARGIN, in_out='INPUT', socket_type='NodeSocketFloat')
-    margin.default_value, margin.min_value, margin.max_value = 0.01, 0.0, 1.0
-    face.new_socket("Geometry", in_out='OUTPUT', socket_type='NodeSocketGeometry')
+def _store(group, value):
+    """Group Input -> Store Named Attribute (FLOAT2, CORNER, ``NAME``) <- ``value`` -> Group Output."""
     N, L = group.nodes, group.links
     gi, go = N.new('NodeGroupInput'), N.new('NodeGroupOutput')
     gi.location, go.location = (-1400, 0), (400, 0)
+    store = N.new('GeometryNodeStoreNamedAttribute')
+    store.location = (100, 0)
+    store.data_type, store.domain = 'FLOAT2', 'CORNER'
+    store.inputs["Name"].default_value = NAME
+    L.new(gi.outputs["Geometry"], store.inputs["Geometry"])
+    L.new(value, store.inputs["Value"])
+    L.new(store.outputs["Geometry"], go.inputs[0])
+    return gi
+
+
+def _sockets(group, extra):
+    face = group.interface
+    face.new_socket("Geometry", in_out='INPUT', socket_type='NodeSocketGeometry')
+    face.new_socket(extra[0], in_out='INPUT', socket_type=extra[1])
+    face.new_socket("Geometry", in_out='OUTPUT', socket_type='NodeSocketGeometry')
+
+
+def _build_keep(group):
+    """Store each corner's UV from the helper: Object Info (``SOURCE``) > Sample Index (points, by corner index)."""
+    _sockets(group, (SOURCE, 'NodeSocketObject'))
+    N, L = group.nodes, group.links
+    info = N.new('GeometryNodeObjectInfo')
+    info.transform_space = 'ORIGINAL'
+    sample = N.new('GeometryNodeSampleIndex')
+    sample.data_type, sample.domain = 'FLOAT_VECTOR', 'POINT'
+    L.new(info.outputs["Geometry"], sample.inputs["Geometry"])
+    L.new(N.new('GeometryNodeInputPosition').outputs[0], sample.inputs["Value"])
+    L.new(N.new('GeometryNodeInputIndex').outputs[0], sample.inputs["Index"])
+    gi = _store(group, sample.outputs[0])
+    L.new(gi.outputs[SOURCE], info.inputs["Object"])
+
+
+def _build_unwrap(group):
+    """Store the UV Unwrap (seams: :func:`_seams`) of the evaluated mesh, packed by Pack UV Islands."""
+    _sockets(group, (MARGIN, 'NodeSocketFloat'))
+    N, L = group.nodes, group.links
     unwrap = N.new('GeometryNodeUVUnwrap')
     unwrap.location = (-400, -200)
     L.new(_seams(group), unwrap.inputs["Seam"])
@@ -116,15 +233,9 @@ def _build(group):
     pack = N.new('GeometryNodeUVPackIslands')
     pack.location = (-200, -200)
     L.new(unwrap.outputs["UV"], pack.inputs["UV"])
-    L.new(gi.outputs[MARGIN], pack.inputs["Margin"])
     pack.inputs["Rotate"].default_value = True
-    store = N.new('GeometryNodeStoreNamedAttribute')
-    store.location = (100, 0)
-    store.data_type, store.domain = 'FLOAT2', 'CORNER'
-    store.inputs["Name"].default_value = NAME
-    L.new(gi.outputs["Geometry"], store.inputs["Geometry"])
-    L.new(pack.outputs["UV"], store.inputs["Value"])
-    L.new(store.outputs["Geometry"], go.inputs[0])
+    gi = _store(group, pack.outputs["UV"])
+    L.new(gi.outputs[MARGIN], pack.inputs["Margin"])
 
 
 def _angle_based(unwrap):

@@ -388,7 +388,10 @@ class MadeAfterModifiers(unittest.TestCase):
         args = dict(mode='SHADOWED', order=3, samples=64, target='TEXELS', resolution=R)
         self.assertEqual(self.b.ops.prt.bake_transfer(**args), {'FINISHED'})
         group = ob.modifiers[-1].node_group
+        helper = self.b.data.objects["PRT UV Box"]
+        self.assertEqual(len(self.b.context.scene.objects), 1)           # the helper is in no scene
         self.assertEqual(self.b.ops.prt.bake_transfer(**args), {'FINISHED'})
+        self.assertIs(self.b.data.objects["PRT UV Box"], helper)
         self.assertEqual([m.type for m in ob.modifiers], ['SOLIDIFY', 'NODES'])
         self.assertIs(ob.modifiers[-1].node_group, group)
         self.assertEqual(len([g for g in self.b.data.node_groups if g.name.startswith("PRT UV")]), 1)
@@ -426,6 +429,8 @@ class MadeAfterModifiers(unittest.TestCase):
         self.assertEqual(self.b.ops.prt.clear_transfer(), {'FINISHED'})
         self.assertEqual([m.type for m in ob.modifiers], ['SOLIDIFY'])
         self.assertIsNone(self.b.data.node_groups.get("PRT UV"))
+        self.assertEqual([d.name for d in (*self.b.data.objects, *self.b.data.meshes) if d.name.startswith("PRT UV")],
+                         [])
         self.assertEqual([(l.name, l.active, l.active_render) for l in me.uv_layers], [("UVMap", True, True)])
 
 
