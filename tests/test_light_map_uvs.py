@@ -392,6 +392,15 @@ class MadeAfterModifiers(unittest.TestCase):
         self.assertEqual(len(self.b.context.scene.objects), 1)           # the helper is in no scene
         self.assertEqual(self.b.ops.prt.bake_transfer(**args), {'FINISHED'})
         self.assertIs(self.b.data.objects["PRT UV Box"], helper)
+        stale = harness.addon_module("bake.stale")
+        self.assertEqual(stale.stale_reasons(self.scene, ob, self.images.read_meta(ob.data)), [])
+        made = helper.data["prt_uv"]["hash"]
+        ob.data.vertices[0].co.z += 0.05                     # an edit: out of date, and the next bake a new map
+        ob.data.update()
+        self.b.context.view_layer.update()
+        self.assertIn("deformed", stale.stale_reasons(self.scene, ob, self.images.read_meta(ob.data)))
+        self.assertEqual(self.b.ops.prt.bake_transfer(**args), {'FINISHED'})
+        self.assertNotEqual(helper.data["prt_uv"]["hash"], made)
         self.assertEqual([m.type for m in ob.modifiers], ['SOLIDIFY', 'NODES'])
         self.assertIs(ob.modifiers[-1].node_group, group)
         self.assertEqual(len([g for g in self.b.data.node_groups if g.name.startswith("PRT UV")]), 1)
