@@ -464,9 +464,30 @@ def half_suzanne(name="Suzanne"):
     return ob
 
 
+def realized_copies_group():
+    """A Geometry Nodes group that realizes two instances of its input, 1.6 m apart along z (their UVs stacked)."""
+    b = sup.bpy()
+    g = b.data.node_groups.new("Two copies", 'GeometryNodeTree')
+    g.interface.new_socket("Geometry", in_out='INPUT', socket_type='NodeSocketGeometry')
+    g.interface.new_socket("Geometry", in_out='OUTPUT', socket_type='NodeSocketGeometry')
+    N, L = g.nodes, g.links
+    gi, go = N.new('NodeGroupInput'), N.new('NodeGroupOutput')
+    line = N.new('GeometryNodeMeshLine')
+    line.inputs["Count"].default_value = 2
+    line.inputs["Offset"].default_value = (0.0, 0.0, 1.6)
+    inst = N.new('GeometryNodeInstanceOnPoints')
+    L.new(line.outputs[0], inst.inputs["Points"])
+    L.new(gi.outputs[0], inst.inputs["Instance"])
+    real = N.new('GeometryNodeRealizeInstances')
+    L.new(inst.outputs[0], real.inputs[0])
+    L.new(real.outputs[0], go.inputs[0])
+    return g
+
+
 class MadeAfterCopies(unittest.TestCase):
-    """Mirror's and Array's copies (overlapping the faces they copy in UV): a light map over the evaluated
-    'PRT UV', within 8% of Cycles over it (128 x 128, order 3, the band-limited world: measured 6.5-7.0%). The
+    """Mirror's and Array's copies and realized Geometry Nodes instances (overlapping the faces they copy in UV): a
+    light map over the evaluated 'PRT UV', within 9% of Cycles over it (128 x 128, order 3, the band-limited world:
+    measured 6.5-7.9%, realized instances the highest on 4.2.23). The
     unwrap folds a chart of Suzanne a little: 2 of 3,500 texels on overlapping triangles (warned)."""
 
     def test_mirror_and_array(self):
@@ -474,13 +495,15 @@ class MadeAfterCopies(unittest.TestCase):
         b = sup.bpy()
         images = harness.addon_module("bake.images")
         R = 128
-        for kind in ('MIRROR', 'ARRAY'):
+        for kind in ('MIRROR', 'ARRAY', 'INSTANCES'):
             with self.subTest(kind=kind):
                 scene = harness.reset()
                 sup.setup_world(scene)
                 ob = half_suzanne()
                 if kind == 'ARRAY':
                     ob.modifiers.new("Array", 'ARRAY').relative_offset_displace = (0.0, 0.0, 1.2)
+                elif kind == 'INSTANCES':
+                    ob.modifiers.new("Two copies", 'NODES').node_group = realized_copies_group()
                 b.context.view_layer.update()
                 sup.select_only([ob])
                 result, text = R_.reported(b.ops.prt.bake_transfer, mode='SHADOWED', order=3, samples=256,
@@ -501,7 +524,7 @@ class MadeAfterCopies(unittest.TestCase):
                 print(f"\n{kind.title()} Suzanne over the evaluated 'PRT UV' ({int(covered.sum())} texels of {R}x{R}, "
                       f"{ts.overlaps} on overlapping triangles): {100 * e:.2f}% against Cycles")
                 self.assertGreater(int(covered.sum()), 0.1 * R * R)
-                self.assertLess(e, 0.08)
+                self.assertLess(e, 0.09)
 
 
 class SpotAgainstTheFloor(unittest.TestCase):
