@@ -487,8 +487,8 @@ def realized_copies_group():
 class MadeAfterCopies(unittest.TestCase):
     """Mirror's and Array's copies and realized Geometry Nodes instances (overlapping the faces they copy in UV): a
     light map over the evaluated 'PRT UV', within 9% of Cycles over it (128 x 128, order 3, the band-limited world:
-    measured 6.5-7.9%, realized instances the highest on 4.2.23). The
-    unwrap folds a chart of Suzanne a little: 2 of 3,500 texels on overlapping triangles (warned)."""
+    measured 6.5-7.9%, realized instances the highest on 4.2.23). The unwrap folds a chart of Suzanne a little: 2
+    of 3,500 texels on overlapping triangles (warned)."""
 
     def test_mirror_and_array(self):
         harness.ensure_addon()
