@@ -42,6 +42,7 @@ UNWRAP_GROUP = NAME + " unwrap"   # the node group that makes it (only while it 
 HELPER_PREFIX = NAME + " "        # the helper mesh and object holding an object's map
 VERSION_KEY = "prt_uv_nodes"      # on the node groups: the layout version they were built with
 VERSION = 2
+ROLE_KEY = "prt_uv_role"          # on the node groups: 'KEEP' (GROUP) or 'UNWRAP' (UNWRAP_GROUP)
 KEY = "prt_uv"                    # on the helper mesh: {hash, margin} of the map it holds
 MARGIN = "Margin"                 # the unwrap group's input: the islands' margin (UV units)
 SOURCE = "UVs"                    # the keeping group's input: the helper object
@@ -93,10 +94,8 @@ def remove(obj):
             bpy.data.objects.remove(helper)
             if me.users == 0:
                 bpy.data.meshes.remove(me)
-    for name in (GROUP, UNWRAP_GROUP):
-        group = bpy.data.node_groups.get(name)
-        if group is not None and group.get(VERSION_KEY) and group.users == 0:
-            bpy.data.node_groups.remove(group)
+    for group in [g for g in bpy.data.node_groups if g.get(VERSION_KEY) is not None and g.users == 0]:
+        bpy.data.node_groups.remove(group)
     return bool(mods)
 
 
@@ -109,7 +108,9 @@ def _modifier(obj):
     md = next((m for m in obj.modifiers if _ours(m)), None)
     if md is None:
         md = obj.modifiers.new(NAME, 'NODES')
-        md.node_group = _group(GROUP, _build_keep)
+    keep = _group('KEEP')
+    if md.node_group is not keep:                     # new, or a group of an older version
+        md.node_group = keep
     index = list(obj.modifiers).index(md)
     if index != len(obj.modifiers) - 1:
         obj.modifiers.move(index, len(obj.modifiers) - 1)
@@ -119,7 +120,7 @@ def _modifier(obj):
 
 def _helper(md):
     """The helper object the modifier reads its map from, or None."""
-    if md.node_group is None or md.node_group.get(VERSION_KEY) is None or md.node_group.name != GROUP:
+    if md.node_group is None or md.node_group.get(ROLE_KEY) != 'KEEP' or md.node_group.get(VERSION_KEY) != VERSION:
         return None
     helper = md.get(_input_key(md.node_group, SOURCE))
     return helper if helper is not None and getattr(helper, "type", None) == 'MESH' else None
@@ -129,7 +130,7 @@ def _unwrapped(obj, md, margin, depsgraph):
     """(L, 2) float32: the evaluated mesh's corners unwrapped by the unwrap group (the modifier runs it once)."""
     import bpy
     keep = md.node_group
-    md.node_group = _group(UNWRAP_GROUP, _build_unwrap)
+    md.node_group = _group('UNWRAP')
     try:
         md[_input_key(md.node_group, MARGIN)] = float(margin)
         obj.update_tag()
@@ -141,9 +142,8 @@ def _unwrapped(obj, md, margin, depsgraph):
         uv = np.empty(2 * len(me.loops), dtype=np.float32)
         layer.data.foreach_get("uv", uv)
     finally:
-        md.node_group = keep
-        unwrap = bpy.data.node_groups.get(UNWRAP_GROUP)
-        if unwrap is not None and unwrap.users == 0:
+        unwrap, md.node_group = md.node_group, keep
+        if unwrap.users == 0:
             bpy.data.node_groups.remove(unwrap)
     return uv.reshape(-1, 2)
 
@@ -172,15 +172,16 @@ def _input_key(group, name):
     return item.identifier
 
 
-def _group(name, build):
-    """The node group ``name``, built by ``build`` now unless one of this version exists."""
+def _group(role):
+    """The node group of ``role`` ('KEEP' or 'UNWRAP'), built now unless one of this version exists (found by its
+    custom properties: a user's group of the same name is left alone)."""
     import bpy
-    group = bpy.data.node_groups.get(name)
-    if group is not None and group.bl_idname == 'GeometryNodeTree' and group.get(VERSION_KEY) == VERSION:
-        return group
-    group = bpy.data.node_groups.new(name, 'GeometryNodeTree')
-    build(group)
-    group[VERSION_KEY] = VERSION
+    for group in bpy.data.node_groups:
+        if group.get(ROLE_KEY) == role and group.get(VERSION_KEY) == VERSION and group.bl_idname == 'GeometryNodeTree':
+            return group
+    group = bpy.data.node_groups.new(GROUP if role == 'KEEP' else UNWRAP_GROUP, 'GeometryNodeTree')
+    (_build_keep if role == 'KEEP' else _build_unwrap)(group)
+    group[VERSION_KEY], group[ROLE_KEY] = VERSION, role
     return group
 
 
