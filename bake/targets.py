@@ -57,8 +57,8 @@ def choose(objects, depsgraph, resolution, density=0.0):
 
 def _auto_target(ob, depsgraph, resolution, density, check_uv=False):
     """(the texels of its light map, 0 for vertices; the reason line) of one object of an AUTO bake; ``check_uv``:
-    also bake to vertices an object whose evaluated UV map cannot hold a light map (zero-area UV faces that
-    Solidify's rim or realized instances add, non-finite UVs), with the reason (the panel's summary skips it)."""
+    also bake to vertices an object whose evaluated UV map cannot hold a light map and no made map cures
+    (``uvmaps.curable``: modifiers that drop the UV map), with the reason (the panel's summary skips it)."""
     ob_eval = ob.evaluated_get(depsgraph)
     nv = len(ob_eval.data.vertices) if ob.type == 'MESH' else 0
     if ob.type == 'MESH' and not len(ob.data.uv_layers):
