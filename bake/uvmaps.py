@@ -3,10 +3,13 @@
 
 Artists' UV maps are made for textures: mirrored halves and stacked islands overlap, UDIM tiles leave the 0-1
 square, a broken unwrap has NaN coordinates. When the bake is left to choose the UV map (no UV map named), an object
-whose render-active UV map has such a problem (``texels.TexelError.kind`` 'missing', 'nan', 'outside'; 'zero' on a
-mesh without modifiers) or overlaps in more than ``OVERLAP_LIMIT`` of its texels gets a UV map of its own, ``NAME``
-("PRT UV"), made by Blender's Smart UV Project (angle-based charts, islands packed ``PADDING_TEXELS`` texels apart at
-the light map's resolution) on the original mesh, and its light map uses it. The object's own UV maps, and which one
+whose render-active UV map has such a problem (``texels.TexelError.kind`` 'missing', 'nan', 'outside', 'zero') or
+overlaps in more than ``OVERLAP_LIMIT`` of its texels gets a UV map of its own, ``NAME`` ("PRT UV"), made by
+Blender's Smart UV Project (angle-based charts, islands packed ``PADDING_TEXELS`` texels apart at the light map's
+resolution) on the original mesh, and its light map uses it. An object with modifiers that add faces (Solidify's
+rim and inner shell, Mirror, realized instances: a map made on the original mesh would have zero-area or
+overlapping faces after them) gets it after its modifiers instead, on the evaluated mesh, from a Geometry Nodes
+modifier at the end of its stack (``bake.uvnodes``). The object's own UV maps, and which one
 is active and render-active (what its textures read), are never changed; the mesh's selection is restored.
 
 Why Smart UV Project: Blender's own (no library to ship), on both Blender versions, headless through an Edit Mode
@@ -20,27 +23,36 @@ The map is made again only when the mesh changed (``KEY`` holds a hash of its po
 re-bakes reuse it; an edit of the mesh makes the bake out of date and the next bake a new map.
 """
 
+import contextlib
 import hashlib
 import math
 
 import numpy as np
 
-from . import texels
+from . import texels, uvnodes
 from .schema import LIGHT_MAP_UV as NAME
 
 KEY = "prt_uv"                  # on the mesh: {hash, padding} of the UV map made for it
 OVERLAP_LIMIT = 0.01            # more of its covered texels on overlapping triangles than this: a map of its own
 PADDING_TEXELS = 3              # texels between islands (bilinear lookups, the Eevee output's four taps)
+MARGIN_FACTOR = 2.0             # Blender's packers scale the margin asked: a box's faces came out 0.38-0.52 of it apart
 ANGLE_LIMIT = math.radians(45.0)   # Smart UV Project's default 66 folds charts: 1,059 overlapping texels on the scan
 MAX_UV_MAPS = 8                 # Blender's limit per mesh
-CURED = ('missing', 'nan', 'outside')
+CURED = ('missing', 'nan', 'outside', 'zero')
 
 
 def curable(obj, error):
-    """True when a UV map made for the light map cures ``error`` (a ``texels.TexelError``): a missing, NaN or
-    outside-0-1 UV map; zero-area UV faces only on a mesh without modifiers (Solidify's rim keeps them)."""
-    kind = getattr(error, "kind", None)
-    return kind in CURED or (kind == 'zero' and not len(obj.modifiers))
+    """True when a UV map made for the light map cures ``error`` (a ``texels.TexelError``): a missing, NaN,
+    outside-0-1 or zero-area UV map (made after the modifiers where they add faces: Solidify's rim)."""
+    return getattr(error, "kind", None) in CURED
+
+
+def how_made(obj):
+    """The phrase saying where ``obj``'s made UV map comes from, for the report: after its modifiers (by
+    ``bake.uvnodes``' Geometry Nodes modifier) or on its mesh."""
+    if uvnodes.has_modifier(obj):
+        return f"made after its modifiers by the Geometry Nodes modifier {uvnodes.NAME!r}"
+    return "made on its mesh"
 
 
 def overlap_reason(ts):
@@ -68,7 +80,13 @@ def ensure(obj, resolution):
     before still fits (same mesh, padding at least as wide). Raises TexelError when a mesh holds Blender's most UV
     maps already, or Blender cannot unwrap it."""
     me = obj.data
-    padding = PADDING_TEXELS / max(int(resolution), 1)
+    padding = MARGIN_FACTOR * PADDING_TEXELS / max(int(resolution), 1)
+    if uvnodes.needed(obj):
+        try:
+            return uvnodes.ensure(obj, padding, mesh_hash)
+        except RuntimeError as ex:                    # the unwrap made nothing (a stack that drops everything?)
+            raise _refused(obj, ex) from None
+    uvnodes.remove(obj)                               # (a modifier left from a stack that added faces then)
     rec = me.get(KEY)
     h = mesh_hash(me)
     if me.uv_layers.get(NAME) is not None and rec is not None and rec.get("hash") == h and \
@@ -83,10 +101,28 @@ def ensure(obj, resolution):
     except RuntimeError as ex:                        # Edit Mode refused (an object outside the view layer)
         if new and me.uv_layers.get(NAME) is not None:
             me.uv_layers.remove(me.uv_layers[NAME])
-        raise texels.TexelError(f"Could not make a UV map for the light map of '{obj.name}' ({ex}): give it a UV "
-                                "map that can hold one, or bake it to vertices") from None
+        raise _refused(obj, ex) from None
     me[KEY] = dict(hash=h, padding=padding)
     return NAME
+
+
+def _refused(obj, ex):
+    return texels.TexelError(f"Could not make a UV map for the light map of '{obj.name}' ({ex}): give it a UV map "
+                             "that can hold one, or bake it to vertices")
+
+
+def remove(obj):
+    """Remove what the add-on made for ``obj``'s light map: the modifier (``bake.uvnodes``), and the UV map ``NAME``
+    of its mesh when the add-on made it (``KEY`` says so; a render-active one stays); True when something went."""
+    me = obj.data
+    gone = uvnodes.remove(obj)
+    layer = me.uv_layers.get(NAME)
+    if me.get(KEY) is not None and layer is not None and not layer.active_render:
+        me.uv_layers.remove(layer)
+        gone = True
+    if KEY in me:
+        del me[KEY]
+    return gone
 
 
 def _unwrap(obj, padding):
@@ -100,8 +136,9 @@ def _unwrap(obj, padding):
         me.uv_layers.new(name=NAME, do_init=False)
     me.uv_layers.active = me.uv_layers[NAME]          # (layers fetched by name: an Edit Mode switch renews them)
     try:
-        with bpy.context.temp_override(active_object=obj, object=obj, selected_objects=[obj],
-                                       selected_editable_objects=[obj]):
+        with _alone(bpy.context.view_layer, obj), \
+                bpy.context.temp_override(active_object=obj, object=obj, selected_objects=[obj],
+                                          selected_editable_objects=[obj]):
             bpy.ops.object.mode_set(mode='EDIT')
             try:
                 bpy.ops.mesh.select_all(action='SELECT')
@@ -114,6 +151,25 @@ def _unwrap(obj, padding):
         if True in render:                            # the new map never becomes the one textures read
             me.uv_layers[render.index(True)].active_render = True
         _restore_selection(me, selection)
+
+
+@contextlib.contextmanager
+def _alone(view_layer, obj):
+    """``obj`` the view layer's only selected object and its active one meanwhile (Edit Mode takes in the active
+    and every selected mesh: Smart UV Project would unwrap them too), then the selection and active as before."""
+    objects = view_layer.objects
+    active, selected = objects.active, [o for o in objects if o.select_get()]
+    for o in selected:
+        o.select_set(False)
+    obj.select_set(True)
+    objects.active = obj
+    try:
+        yield
+    finally:
+        obj.select_set(False)
+        for o in selected:
+            o.select_set(True)
+        objects.active = active
 
 
 def _selection(me):

@@ -356,12 +356,6 @@ def floor_lighting(obj, occluder, R, order, L, rays=2048, seed=5):
     [0, 1]^2-UV-mapped ``obj`` (position from the UV by its corners), visibility of ``rays`` jittered-stratified
     cosine-weighted directions against ``occluder``'s own BVH, plain estimator T = (1/N) sum V y(w), lighting T . L
     truncated to ``order``: what an exact order-``order`` transfer gives. (R * R, 3)."""
-    from mathutils import Vector
-    from mathutils.bvhtree import BVHTree
-    sh = harness.addon_module('sh')
-    dg = sup.bpy().context.evaluated_depsgraph_get()
-    bvh = BVHTree.FromObject(occluder, dg)
-    Mo = occluder.matrix_world.inverted()
     me = obj.data
     uv = np.array([me.uv_layers.active.data[lp.index].uv[:] for lp in me.loops])
     co = np.array([(obj.matrix_world @ me.vertices[lp.vertex_index].co)[:] for lp in me.loops])
@@ -370,6 +364,21 @@ def floor_lighting(obj, occluder, R, order, L, rays=2048, seed=5):
     i = (np.arange(R) + 0.5) / R
     U, V = np.meshgrid(i, i)                                  # rows: v
     P = np.c_[U.ravel(), V.ravel(), np.ones(R * R)] @ A
+    return floor_at(P, occluder, order, L, rays, seed)
+
+
+def floor_at(P, occluder, order, L, rays=2048, seed=5, lift=0.0, normals=None):
+    """The SH floor of an order (:func:`floor_lighting`) at world points ``P`` (N, 3) of a surface facing +Z or
+    ``normals`` (N, 3), ray origins lifted ``lift`` along the normal (points on the occluder itself). (N, 3)."""
+    from mathutils import Vector
+    from mathutils.bvhtree import BVHTree
+    sh = harness.addon_module('sh')
+    dg = sup.bpy().context.evaluated_depsgraph_get()
+    bvh = BVHTree.FromObject(occluder, dg)
+    Mo = occluder.matrix_world.inverted()
+    P = np.asarray(P, dtype=np.float64)
+    Nz = np.tile([0.0, 0.0, 1.0], (len(P), 1)) if normals is None else np.asarray(normals, dtype=np.float64)
+    P = P + lift * Nz
     rng = np.random.default_rng(seed)
     # Jittered-stratified cosine-weighted directions (Malley: uniform disc points lifted to the hemisphere).
     nr = int(round(np.sqrt(rays / 2)))
@@ -377,17 +386,27 @@ def floor_lighting(obj, occluder, R, order, L, rays=2048, seed=5):
     u1 = (a.ravel() + rng.uniform(-0.5, 0.5, a.size) / nr) ** 1.0
     u2 = b.ravel() + rng.uniform(-0.5, 0.5, b.size) / (2 * nr)
     r, phi = np.sqrt(u1), 2 * np.pi * u2
-    D = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0, 1 - u1))], 1)   # the plane's normal: +Z
+    D = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0, 1 - u1))], 1)   # about the normal: +Z
     rays = len(D)
-    Y = sh.basis(D, order)
+    Y = sh.basis(D, order) if normals is None else None
     n2 = order * order
-    T = np.zeros((R * R, n2))
+    T = np.zeros((len(P), n2))
     Ml = np.array(Mo)
     for k, p in enumerate(P):
+        Dk = D if normals is None else D @ _frame(Nz[k])
+        Yk = Y if normals is None else sh.basis(Dk, order)
         lp = Ml[:3, :3] @ p + Ml[:3, 3]
-        vis = np.array([bvh.ray_cast(Vector(lp), Vector(Ml[:3, :3] @ d))[0] is None for d in D])
-        T[k] = (Y * vis[:, None]).sum(axis=0) / rays             # pdf cos/pi: T = (1/N) sum V y
+        vis = np.array([bvh.ray_cast(Vector(lp), Vector(Ml[:3, :3] @ d))[0] is None for d in Dk])
+        T[k] = (Yk * vis[:, None]).sum(axis=0) / rays            # pdf cos/pi: T = (1/N) sum V y
     return T @ L[:n2]
+
+
+def _frame(n):
+    """Rows: a tangent, a bitangent and the unit normal ``n`` (3, 3): local +Z directions times it are about n."""
+    n = n / np.linalg.norm(n)
+    t = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t /= np.linalg.norm(t)
+    return np.stack([t, np.cross(n, t), n])
 
 
 def vertex_lighting_at_texels(obj, lighting, R):
