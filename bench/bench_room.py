@@ -206,6 +206,13 @@ def cycles_image_bake(ob, R, uv_map, passes, spp, seed):
     """One Cycles Diffuse bake of ``ob`` into an R x R float image over ``uv_map`` (margin 0; an Image Texture node
     active in each of its materials, removed after): ((R * R, 4) with alpha 0 where nothing was baked, seconds)."""
     sup.cycles_settings(bpy.context.scene, spp, seed, CYCLES_BOUNCES, no_clamp=True)
+    return image_bake(ob, R, uv_map, type='DIFFUSE', pass_filter=set(passes))
+
+
+def image_bake(ob, R, uv_map, **bake):
+    """A Cycles bake (``bpy.ops.object.bake`` with ``bake``) of ``ob`` into an R x R float image over ``uv_map``
+    (margin 0; an Image Texture node active in each of its materials, removed after): ((R * R, 4) with alpha 0
+    where nothing was baked, seconds)."""
     img = bpy.data.images.new(REF_IMAGE, R, R, alpha=True, float_buffer=True, is_data=True)
     img.generated_color = (0.0, 0.0, 0.0, 0.0)
     layers = ob.data.uv_layers
@@ -223,7 +230,7 @@ def cycles_image_bake(ob, R, uv_map, passes, spp, seed):
     vl.objects.active = ob
     try:
         t0 = time.perf_counter()
-        r = bpy.ops.object.bake(type='DIFFUSE', pass_filter=set(passes), target='IMAGE_TEXTURES', margin=0)
+        r = bpy.ops.object.bake(target='IMAGE_TEXTURES', margin=0, **bake)
         dt = time.perf_counter() - t0
         if r != {'FINISHED'}:
             raise RuntimeError(f"Cycles bake failed: {r}")
@@ -306,31 +313,7 @@ def prt_bake(rm, samples, **target):
 def emit_bake(ob, R, uv_map):
     """Cycles Emit bake of ``ob``'s (PRT) materials into an R x R float image over ``uv_map``: (R * R, 3)."""
     sup.cycles_settings(bpy.context.scene, 1, 1, 0)
-    img = bpy.data.images.new(REF_IMAGE, R, R, alpha=True, float_buffer=True, is_data=True)
-    layers = ob.data.uv_layers
-    was_active = layers.active.name
-    layers.active = layers[uv_map]
-    added = []
-    for mat in {slot.material for slot in ob.material_slots if slot.material is not None}:
-        node = mat.node_tree.nodes.new('ShaderNodeTexImage')
-        node.image = img
-        mat.node_tree.nodes.active = node
-        added.append((mat, node))
-    vl = bpy.context.view_layer
-    for o in vl.objects:
-        o.select_set(o == ob)
-    vl.objects.active = ob
-    try:
-        if bpy.ops.object.bake(type='EMIT', target='IMAGE_TEXTURES', margin=0) != {'FINISHED'}:
-            raise RuntimeError("Cycles Emit bake failed")
-        px = np.empty(R * R * 4, np.float32)
-        img.pixels.foreach_get(px)
-    finally:
-        for mat, node in added:
-            mat.node_tree.nodes.remove(node)
-        bpy.data.images.remove(img)
-        layers.active = layers[was_active]
-    return px.reshape(-1, 4)[:, :3].astype(np.float64)
+    return image_bake(ob, R, uv_map, type='EMIT')[0][:, :3]
 
 
 def grown(mask, n):

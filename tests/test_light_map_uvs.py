@@ -12,7 +12,7 @@ import test_bake_support as sup
 import test_robustness_support as R
 import test_robustness_support as R_
 from test_lamps import box
-from test_lightmap import cycles_image_bake
+from test_lightmap import cycles_image_bake, load_spot
 from test_shading import constant_sky
 
 
@@ -100,19 +100,7 @@ def cycles_bake_evaluated(ob, R, uv_name, samples=256):
 def spot_surface(name="Spot"):
     """Spot, triangulated (tests/data/spot.obj.gz, public domain: spot-README.txt), smooth, over its texture
     atlas "UVMap" (islands within 0-1 but for a few triangles just past an edge; none overlapping)."""
-    import gzip
-    import os
-    import shutil
-    b = sup.bpy()
-    path = harness.tmp_path("spot.obj")
-    with gzip.open(os.path.join(harness.DATA, "spot.obj.gz"), "rb") as src, open(path, "wb") as dst:
-        shutil.copyfileobj(src, dst)
-    before = set(b.data.objects)
-    b.ops.wm.obj_import(filepath=path, forward_axis='Y', up_axis='Z')
-    ob = next(o for o in b.data.objects if o not in before)
-    ob.name = name
-    for p in ob.data.polygons:
-        p.use_smooth = True
+    ob = load_spot(name, "spot.obj.gz")
     ob.data.materials.clear()
     ob.data.materials.append(sup.diffuse_material(name))
     return ob
@@ -315,10 +303,8 @@ class LightMapUvs(unittest.TestCase):
         self.assertEqual(self.images.read_meta(ob.data)["texels"] > 0.3 * self.R ** 2, True)
 
 
-class MadeAfterModifiers(unittest.TestCase):
-    """Modifiers that add faces (#34): the light map's UV map is made on the evaluated mesh by the Geometry Nodes
-    modifier 'PRT UV' (``bake.uvnodes``)."""
-    R = 48
+class _WorldCase(unittest.TestCase):
+    """A fresh scene in the suite's band-limited world (``sup.setup_world``)."""
 
     def setUp(self):
         harness.ensure_addon()
@@ -327,6 +313,12 @@ class MadeAfterModifiers(unittest.TestCase):
         sup.setup_world(self.scene)
         self.images = harness.addon_module("bake.images")
         self.texels = harness.addon_module("bake.texels")
+
+
+class MadeAfterModifiers(_WorldCase):
+    """Modifiers that add faces (#34): the light map's UV map is made on the evaluated mesh by the Geometry Nodes
+    modifier 'PRT UV' (``bake.uvnodes``)."""
+    R = 48
 
     def test_solidified_open_box(self):
         """An open box with a Solidify modifier on a ground, in the band-limited world (order 3), Target Auto: a
@@ -527,19 +519,11 @@ class MadeAfterCopies(unittest.TestCase):
                 self.assertLess(e, 0.09)
 
 
-class SpotAgainstTheFloor(unittest.TestCase):
+class SpotAgainstTheFloor(_WorldCase):
     """Spot over its texture atlas, and over a UDIM-style map (islands in 0-1 and 1-2, so a made map): light maps
     against Cycles within 1.2x of the SH floor of their order (band-limited world, order-3 lighting; orders 2 and
     3), no overlap warning."""
     R = 64
-
-    def setUp(self):
-        harness.ensure_addon()
-        self.b = sup.bpy()
-        self.scene = harness.reset()
-        sup.setup_world(self.scene)
-        self.images = harness.addon_module("bake.images")
-        self.texels = harness.addon_module("bake.texels")
 
     def against_the_floor(self, ob, uv_name, what):
         """Bake ``ob`` at orders 2 and 3 and compare with Cycles over ``uv_name`` and the floor at every third

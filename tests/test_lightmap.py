@@ -1163,14 +1163,15 @@ class EightBitTilesTest(TexelBakeCase):
                 self.assertLess(float(rel.max()), 0.06)
 
 
-def load_spot(name="Spot"):
-    """Spot's Catmull-Clark control mesh (tests/data, public domain: spot-README.txt), smooth, with UV seams."""
+def load_spot(name="Spot", data="spot_control_mesh.obj.gz"):
+    """Spot's Catmull-Clark control mesh (tests/data, public domain: spot-README.txt), or another of its files
+    ``data``, smooth, with UV seams."""
     import gzip
     import os
     import shutil
     b = sup.bpy()
-    path = harness.tmp_path("spot_control_mesh.obj")
-    with gzip.open(os.path.join(harness.DATA, "spot_control_mesh.obj.gz"), "rb") as src, open(path, "wb") as dst:
+    path = harness.tmp_path(data[:-3])
+    with gzip.open(os.path.join(harness.DATA, data), "rb") as src, open(path, "wb") as dst:
         shutil.copyfileobj(src, dst)
     before = set(b.data.objects)
     b.ops.wm.obj_import(filepath=path, forward_axis='Y', up_axis='Z')
