@@ -118,7 +118,7 @@ def _make(i, name, target, order, channels, suns, emission, kind):
     return obj
 
 
-def synthetic_edges(suns, factor=4):
+def synthetic_edges(suns, factor=5):
     """Sun-edge corrections (``bake.sunedges``) for a light map of LIGHT_MAP texels with ``suns`` suns: a sharp
     slanted stripe per sun at ``factor`` times the resolution (what the fine lookups must show alike in Eevee and
     Cycles), or None without suns."""
