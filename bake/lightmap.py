@@ -67,7 +67,7 @@ class LightMaps:
             return texels.texel_samples(ob, depsgraph, self.resolution, self.uv_map, self.density)
         try:
             ts = texels.texel_samples(ob, depsgraph, self.resolution, "", self.density)
-            reason = uvmaps.overlap_reason(ts)
+            reason = uvmaps.unfit_reason(ts)
         except texels.TexelError as ex:
             if not uvmaps.curable(ob, ex):
                 raise

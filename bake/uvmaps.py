@@ -3,8 +3,9 @@
 
 Artists' UV maps are made for textures: mirrored halves and stacked islands overlap, UDIM tiles leave the 0-1
 square, a broken unwrap has NaN coordinates. When the bake is left to choose the UV map (no UV map named), an object
-whose render-active UV map has such a problem (``texels.TexelError.kind`` 'missing', 'nan', 'outside', 'zero') or
-overlaps in more than ``OVERLAP_LIMIT`` of its texels gets a UV map of its own, ``NAME`` ("PRT UV"), made by
+whose render-active UV map has such a problem (``texels.TexelError.kind`` 'missing', 'nan', 'outside', 'zero'),
+overlaps in more than ``OVERLAP_LIMIT`` of its texels, or spreads its texels per metre more than ``SPREAD_LIMIT``
+times over the surface (islands scaled for texture detail) gets a UV map of its own, ``NAME`` ("PRT UV"), made by
 Blender's Smart UV Project (angle-based charts, islands packed ``PADDING_TEXELS`` texels apart at the light map's
 resolution) on the original mesh, and its light map uses it. An object with modifiers that add faces (Solidify's
 rim and inner shell, Mirror, realized instances: a map made on the original mesh would have zero-area or
@@ -34,6 +35,7 @@ from .schema import LIGHT_MAP_UV as NAME
 
 KEY = "prt_uv"                  # on the mesh: {hash, padding} of the UV map made for it
 OVERLAP_LIMIT = 0.01            # more of its covered texels on overlapping triangles than this: a map of its own
+SPREAD_LIMIT = 6.0              # texels per metre spread more than this over the surface (density_spread): the same
 PADDING_TEXELS = 3              # texels between islands (bilinear lookups, the Eevee output's four taps)
 MARGIN_FACTOR = 2.0             # Blender's packers scale the margin asked: a box's faces came out 0.38-0.52 of it apart
 ANGLE_LIMIT = math.radians(45.0)   # Smart UV Project's default 66 folds charts: 1,059 overlapping texels on the scan
@@ -55,12 +57,32 @@ def how_made(obj):
     return "made on its mesh"
 
 
-def overlap_reason(ts):
-    """The phrase saying why texel samples ``ts`` need a UV map of their own (overlapping triangles share more
-    than ``OVERLAP_LIMIT`` of the texels), or None."""
+def unfit_reason(ts):
+    """The phrase saying why texel samples ``ts`` need a UV map of their own, or None: overlapping triangles share
+    more than ``OVERLAP_LIMIT`` of the texels, or the texels per metre spread more than ``SPREAD_LIMIT`` times
+    between the densest and the sparsest tenth of the surface (:func:`density_spread`: islands scaled for texture
+    detail, not by area, so the sparse ones get too few texels for their shadows)."""
     if ts.raster.overlaps > OVERLAP_LIMIT * max(len(ts), 1):
         return f"its UV map {ts.uv_map!r} overlaps in {ts.raster.overlaps:,} texels"
+    spread = density_spread(ts)
+    if spread > SPREAD_LIMIT:
+        return (f"its UV map {ts.uv_map!r} gives a tenth of the surface {spread:.1f}x the texels per metre of "
+                "another tenth")
     return None
+
+
+def density_spread(ts, tenth=0.1):
+    """The densest ``tenth`` of the surface's texels per metre over the sparsest tenth's (each texel weighing its
+    world area; 1 for a map of one density). A texture atlas such as Spot's: 3.7; the room's light-map UVs: 1.0;
+    Suzanne's own UVs: 2.5."""
+    size = np.asarray(ts.texel_size)[np.asarray(ts.valid) & (np.asarray(ts.texel_size) > 0)]
+    if size.size < 10:
+        return 1.0
+    density = 1.0 / size
+    order = np.argsort(density)
+    share = np.cumsum(size[order] ** 2) / np.sum(size ** 2)
+    lo, hi = np.searchsorted(share, tenth), min(np.searchsorted(share, 1.0 - tenth), size.size - 1)
+    return float(density[order][hi] / density[order][lo])
 
 
 def mesh_hash(mesh):

@@ -188,6 +188,43 @@ class LightMapUvs(unittest.TestCase):
         self.assertEqual(result, {'FINISHED'}, text)
         return text
 
+    def test_uneven_texel_density_gets_a_map_of_its_own(self):
+        """A ground whose UV map squeezes its left half into a sliver (u 0-0.02, as a texture atlas shrinks what
+        no one looks at: 49x fewer texels per square metre, 7x per metre, no overlap): a made map, whose density is
+        even, and its light map within 5% of Cycles over it, the box's shadow falling on both halves."""
+        ground = sup.grid("Ground", size=4.0, cuts=8, mat=sup.diffuse_material("Ground"))
+        me = ground.data
+        me.uv_layers.new(name="UVMap")
+        co = np.array([me.vertices[l.vertex_index].co[:2] for l in me.loops]) / 4.0 + 0.5
+        u = np.where(co[:, 0] < 0.5, co[:, 0] * 0.04, 0.02 + (co[:, 0] - 0.5) * 1.96)
+        me.uv_layers["UVMap"].data.foreach_set("uv", np.stack([u, co[:, 1]], axis=1).astype(np.float32).ravel())
+        floating = box("Box", size=1.0)
+        floating.location = (0.0, 0.2, 0.9)
+        self.b.context.view_layer.update()
+        uvm = harness.addon_module("bake.uvmaps")
+        dg = self.b.context.evaluated_depsgraph_get()
+        own = uvm.density_spread(harness.addon_module("bake.texels").texel_samples(ground, dg, self.R, "UVMap"))
+        self.assertGreater(own, 6.5)
+        text = self.bake([ground])
+        self.assertIn("'Ground': light map over 'PRT UV', a UV map made for it (its UV map 'UVMap' gives a tenth of "
+                      "the surface", text)
+        dg = self.b.context.evaluated_depsgraph_get()
+        made = uvm.density_spread(harness.addon_module("bake.texels").texel_samples(ground, dg, self.R, "PRT UV"))
+        self.assertLess(made, 1.5)
+        sup.select_only([ground])
+        self.assertEqual(self.b.ops.prt.apply_lighting(), {'FINISHED'})
+        ours = self.images.image_pixels(self.b.data.images["Ground PRT lighting"])[:, :3].astype(np.float64)
+        me.uv_layers.active = me.uv_layers["PRT UV"]
+        try:
+            ref = cycles_image_bake(ground, self.R, samples=128)
+        finally:
+            me.uv_layers.active = me.uv_layers["UVMap"]
+        covered = ref.sum(axis=1) > 0
+        e = sup.rel_rms(ours[covered], ref[covered])
+        print(f"\nuneven density: the own map's spread {own:.1f}x, the made map's {made:.2f}x; light map over 'PRT UV' "
+              f"{100 * e:.2f}% against Cycles")
+        self.assertLess(e, 0.05)
+
     def test_stacked_islands_get_a_map_of_their_own(self):
         ground = stacked_grid()
         floating = box("Box", size=1.0)
