@@ -73,10 +73,12 @@ class LightMaps:
                 raise
             ts, reason = None, ex.reason
         if reason is None:
+            ts.uv_reason = "its own UV map"
             return ts
         name = uvmaps.ensure(ob, ts.resolution if ts is not None else self._resolution_guess(ob, depsgraph))
         depsgraph.update()
         made = texels.texel_samples(ob, depsgraph, self.resolution, name, self.density)
+        made.uv_reason = f"made for it: {reason}"
         made.warnings.insert(0, f"'{ob.name}': light map over {name!r}, a UV map made for it ({reason}; "
                                 f"{uvmaps.how_made(ob)}; its own UV maps are unchanged)")
         return made
@@ -240,6 +242,7 @@ class TexelResult:
         self.mesh_name = samples.mesh_name
         self.resolution = samples.resolution
         self.uv_map = samples.uv_map
+        self.uv_reason = getattr(samples, "uv_reason", "named for the bake")
         self.texels = len(samples)
         self.border = int(np.count_nonzero(samples.border))
         self.overlaps = samples.overlaps
@@ -288,7 +291,7 @@ def commit(texel_results, metas, margin=texels.DEFAULT_MARGIN):
         me, ob = bpy.data.meshes.get(r.mesh_name), bpy.data.objects.get(r.name)
         if me is None or ob is None or ob.data != me:
             raise BakeError(f"'{r.name}' or its mesh changed during the bake: bake again")
-        m = dict(meta, uv_map=r.uv_map, texels=int(r.texels), invalid_filled=int(r.invalid), margin=int(margin),
+        m = dict(meta, uv_map=r.uv_map, uv_reason=r.uv_reason, texels=int(r.texels), invalid_filled=int(r.invalid), margin=int(margin),
                  version=storage.VERSION, vertex_count=len(me.vertices))     # an edit of the mesh: out of date
         entries.append(dict(object=r.name, mesh=r.mesh_name, values=r.values, resolution=r.resolution, meta=m,
                             edges=r.edges))

@@ -211,6 +211,18 @@ class LightMapUvs(unittest.TestCase):
         dg = self.b.context.evaluated_depsgraph_get()
         made = uvm.density_spread(harness.addon_module("bake.texels").texel_samples(ground, dg, self.R, "PRT UV"))
         self.assertLess(made, 1.5)
+        self.assertTrue(self.images.read_meta(me)["uv_reason"].startswith(
+            "made for it: its UV map 'UVMap' gives a tenth of the surface 7.0x"), self.images.read_meta(me))
+        floating.location.x = 3.0                    # the same bake over a UV map of one density: its own
+        me.uv_layers["UVMap"].data.foreach_set("uv", co.astype(np.float32).ravel())
+        me.uv_layers.remove(me.uv_layers["PRT UV"])
+        me.uv_layers.active = me.uv_layers["UVMap"]
+        self.bake([ground])
+        self.assertEqual(self.images.read_meta(me)["uv_map"], "UVMap")
+        self.assertEqual(self.images.read_meta(me)["uv_reason"], "its own UV map")
+        me.uv_layers["UVMap"].data.foreach_set("uv", np.stack([u, co[:, 1]], axis=1).astype(np.float32).ravel())
+        floating.location.x = 0.0
+        self.bake([ground])
         sup.select_only([ground])
         self.assertEqual(self.b.ops.prt.apply_lighting(), {'FINISHED'})
         ours = self.images.image_pixels(self.b.data.images["Ground PRT lighting"])[:, :3].astype(np.float64)

@@ -139,6 +139,8 @@ def _draw_light_map_info(col, info):
     res = int(meta.get("resolution", 0))
     _info(col, "Target", f"Texels ({res}x{res})")
     _info(col, "UV Map", str(meta.get("uv_map", "")))
+    if meta.get("uv_reason"):
+        _info(col, "", str(meta["uv_reason"]))
     _info(col, "Texels", f"{int(meta.get('texels', 0)):,} baked, {int(meta.get('invalid_filled', 0)):,} filled")
     images = list(meta.get("images", []))
     _info(col, "Images", f"{len(images)} ({info.memory_mb:.1f} MB)" + (f": '{images[0]}'.." if images else ""))
