@@ -213,16 +213,6 @@ class LightMapUvs(unittest.TestCase):
         self.assertLess(made, 1.5)
         self.assertTrue(self.images.read_meta(me)["uv_reason"].startswith(
             "made for it: its UV map 'UVMap' gives a tenth of the surface 7.0x"), self.images.read_meta(me))
-        floating.location.x = 3.0                    # the same bake over a UV map of one density: its own
-        me.uv_layers["UVMap"].data.foreach_set("uv", co.astype(np.float32).ravel())
-        me.uv_layers.remove(me.uv_layers["PRT UV"])
-        me.uv_layers.active = me.uv_layers["UVMap"]
-        self.bake([ground])
-        self.assertEqual(self.images.read_meta(me)["uv_map"], "UVMap")
-        self.assertEqual(self.images.read_meta(me)["uv_reason"], "its own UV map")
-        me.uv_layers["UVMap"].data.foreach_set("uv", np.stack([u, co[:, 1]], axis=1).astype(np.float32).ravel())
-        floating.location.x = 0.0
-        self.bake([ground])
         sup.select_only([ground])
         self.assertEqual(self.b.ops.prt.apply_lighting(), {'FINISHED'})
         ours = self.images.image_pixels(self.b.data.images["Ground PRT lighting"])[:, :3].astype(np.float64)
@@ -236,6 +226,10 @@ class LightMapUvs(unittest.TestCase):
         print(f"\nuneven density: the own map's spread {own:.1f}x, the made map's {made:.2f}x; light map over 'PRT UV' "
               f"{100 * e:.2f}% against Cycles")
         self.assertLess(e, 0.05)
+        me.uv_layers["UVMap"].data.foreach_set("uv", co.astype(np.float32).ravel())     # one density: its own
+        self.bake([ground])
+        self.assertEqual(self.images.read_meta(me)["uv_map"], "UVMap")
+        self.assertEqual(self.images.read_meta(me)["uv_reason"], "its own UV map")
 
     def test_stacked_islands_get_a_map_of_their_own(self):
         ground = stacked_grid()
