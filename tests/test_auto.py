@@ -411,7 +411,6 @@ class TestSunAgainstCycles(AutoCase):
                             and n.outputs["Sun0"].is_linked for n in tg.nodes))
 
 
-
 class TestDaytimeSuns(AutoCase):
     def test_each_key_sun_gets_its_own_shadow_and_fades_linearly(self):
         """Daytime keys with Split Sun: each key's sun is an exact directional light with its own baked
@@ -447,10 +446,6 @@ class TestDaytimeSuns(AutoCase):
         print(f"\ndaytime key 1 (sunrise, order 3 + its sun) vs Cycles: {err:.4f}")
         self.assertLess(err, 0.06)
         self.assertGreater(np.abs(lit[11] - lit[1]).max(), 0.05, "the keys differ")
-
-
-if __name__ == "__main__":
-    unittest.main()
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -593,3 +588,7 @@ class TestRendererLimits(AutoCase):
         plan = harness.addon_module("bake.plan")
         fixed = plan.build_plan(self.scene, self.T.BakeSettings(order=5, mode='INTERREFLECTED'))
         self.assertEqual(fixed.notes, [])
+
+
+if __name__ == "__main__":
+    unittest.main()

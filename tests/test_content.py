@@ -157,10 +157,6 @@ class TestModifiersAgainstCycles(ContentCase):
         self.check_against_cycles(ob, "Subsurf + Mirror + Array Suzanne")
 
 
-if __name__ == "__main__":
-    unittest.main()
-
-
 class TestShadingThroughModifiers(ContentCase):
     def test_subdivided_render_interpolates_the_bake(self):
         """The render of a subsurf object interpolates the attributes baked on its original vertices: the evaluated
@@ -642,3 +638,7 @@ class TestBadMaterials(ContentCase):
         mat, run = self.box_with(loopy)
         self.assertIsNone(harness.addon_module('bake.materials').base_color(mat)[0])
         self.assertEqual(sorted(run.albedo.measured + run.albedo.cached), ["Floor", "Wall"])
+
+
+if __name__ == "__main__":
+    unittest.main()

@@ -249,10 +249,6 @@ class EeveeLayouts(unittest.TestCase):
                 self.assertLessEqual(cost.samplers, 3)         # the light-map atlas, the user's texture
 
 
-if __name__ == "__main__":
-    unittest.main()
-
-
 class EeveeDetector(unittest.TestCase):
     """The checks above can fail: a material sampling 40 distinct images (past the GPU's samplers) is caught by the
     log or by its magenta pixels, as the demo's light maps were before the atlas."""
@@ -374,3 +370,7 @@ def block_error(e, c, k):
     e, c = blocks(e), blocks(c)
     m = c[..., 3] > 0.999
     return sup.rel_rms(e[m][:, :3].astype(np.float64), c[m][:, :3].astype(np.float64))
+
+
+if __name__ == "__main__":
+    unittest.main()

@@ -98,7 +98,6 @@ class TestOrthonormality(unittest.TestCase):
                 np.testing.assert_allclose(G, np.eye(order * order), rtol=0, atol=1e-12)
 
 
-
 # Golden values of the real SH basis above l = 2, computed once with scipy 1.17.1 (`scipy_real_sh` above:
 # y_l^m = sqrt2 Re Y_l^m, y_l^-m = sqrt2 Im Y_l^m with scipy.special.sph_harm_y, which carries the Condon-Shortley
 # phase), so that basis signs and normalization above l = 2 are checked where scipy is missing (a Blender binary).
@@ -253,10 +252,6 @@ class TestEvaluateAndSamples(unittest.TestCase):
             sh.project_samples(d, v, 1.0, 3)
 
 
-if __name__ == "__main__":
-    unittest.main()
-
-
 class TestRowSums(unittest.TestCase):
     """sh.row_sums (the shadowed bake's sum of the basis over occluded rays) against an explicit per-row loop."""
 
@@ -295,3 +290,7 @@ class TestRowSums(unittest.TestCase):
         self.assertEqual(sh.row_sums(z, z, z, z.astype(bool), 3).shape, (0, 9))
         z = np.zeros((5, 0))
         np.testing.assert_array_equal(sh.row_sums(z, z, z, z.astype(bool), 2), np.zeros((5, 4)))
+
+
+if __name__ == "__main__":
+    unittest.main()

@@ -471,10 +471,6 @@ class TestLayoutRules(SidebarCase):
         self.assertEqual(out.status, 'CANCELLED', out)
         self.assertIn(f"orders 1 to {schema.MAX_ORDER}", out.message)
 
-if __name__ == "__main__":
-    unittest.main()
-
-
 class TestWorldAnalysisCache(SidebarCase):
     """The Lighting panel analyses the world once: a redraw costs nothing, a changed world is analysed again."""
 
@@ -528,3 +524,7 @@ class TestWorldAnalysisCache(SidebarCase):
         self.status.unregister_handlers()
         self.addCleanup(self.status.register_handlers)
         self.assertFalse(any(h is self.status.on_depsgraph_update for h in handlers))
+
+
+if __name__ == "__main__":
+    unittest.main()
