@@ -98,7 +98,7 @@ def fine_samples(ts, F, parents):
     keep = keep[_touching(uvt[keep], parents.reshape(R, R), R)]
     raster = texels.rasterize(uvt[keep], RF)
     fine = raster.texels
-    mine = parents[(fine // RF // F) * R + (fine % RF) // F]
+    mine = parents[_parent(fine, R, F)]
     fine, local, bc = fine[mine], raster.tri[mine], raster.bary[mine]
     tri = keep[local]
     nrm, ok = texels._shading_normals(bc, corner_n[tri], A)
@@ -108,6 +108,12 @@ def fine_samples(ts, F, parents):
     smp.footprint = (bc[idx], texels.bary_steps(uvt[keep], RF)[local[idx]], tri_p[tri[idx]])
     smp.texel_size = texels.texel_sizes(uvt[keep], area3d[keep], RF)[local[idx]]
     return fine, smp
+
+
+def _parent(fine, R, F):
+    """The light-map texel (flat at R) each fine texel ``fine`` (flat at F R) lies in."""
+    RF = R * F
+    return (fine // RF // F) * R + (fine % RF) // F
 
 
 def _touching(uvt, mask, R):
@@ -138,7 +144,7 @@ def bake(job, oi, ts, direct, known, margin):
     fine, smp = fine_samples(ts, F, parents)
     Ff = yield from estimate.sun_only(job, oi, smp, ts.name + SEED_SUFFIX)
     D = Ff - bilinear(direct, R, fine, F)
-    D[~known[(fine // (R * F) // F) * R + (fine % (R * F)) // F]] = 0.0
+    D[~known[_parent(fine, R, F)]] = 0.0
     D[~smp.valid] = 0.0
     return F, _filled(D, fine, R * F, parents, R, F, margin)
 

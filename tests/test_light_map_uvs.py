@@ -188,6 +188,20 @@ class LightMapUvs(unittest.TestCase):
         self.assertEqual(result, {'FINISHED'}, text)
         return text
 
+    def against_cycles_over_made(self, ground):
+        """(the light map's relative RMS against a Cycles image bake over the made 'PRT UV', the texels Cycles
+        covered) of the selected ``ground`` after Apply Lighting."""
+        me = ground.data
+        self.assertEqual(self.b.ops.prt.apply_lighting(), {'FINISHED'})
+        ours = self.images.image_pixels(self.b.data.images["Ground PRT lighting"])[:, :3].astype(np.float64)
+        me.uv_layers.active = me.uv_layers["PRT UV"]
+        try:
+            ref = cycles_image_bake(ground, self.R, samples=128)
+        finally:
+            me.uv_layers.active = me.uv_layers["UVMap"]
+        covered = ref.sum(axis=1) > 0
+        return sup.rel_rms(ours[covered], ref[covered]), covered
+
     def test_uneven_texel_density_gets_a_map_of_its_own(self):
         """A ground whose UV map squeezes its left half into a sliver (u 0-0.02, as a texture atlas shrinks what
         no one looks at: 49x fewer texels per square metre, 7x per metre, no overlap): a made map, whose density is
@@ -214,15 +228,7 @@ class LightMapUvs(unittest.TestCase):
         self.assertTrue(self.images.read_meta(me)["uv_reason"].startswith(
             "made for it: its UV map 'UVMap' gives a tenth of the surface 7.0x"), self.images.read_meta(me))
         sup.select_only([ground])
-        self.assertEqual(self.b.ops.prt.apply_lighting(), {'FINISHED'})
-        ours = self.images.image_pixels(self.b.data.images["Ground PRT lighting"])[:, :3].astype(np.float64)
-        me.uv_layers.active = me.uv_layers["PRT UV"]
-        try:
-            ref = cycles_image_bake(ground, self.R, samples=128)
-        finally:
-            me.uv_layers.active = me.uv_layers["UVMap"]
-        covered = ref.sum(axis=1) > 0
-        e = sup.rel_rms(ours[covered], ref[covered])
+        e, covered = self.against_cycles_over_made(ground)
         print(f"\nuneven density: the own map's spread {own:.1f}x, the made map's {made:.2f}x; light map over 'PRT UV' "
               f"{100 * e:.2f}% against Cycles")
         self.assertLess(e, 0.05)
@@ -245,15 +251,7 @@ class LightMapUvs(unittest.TestCase):
         self.assertEqual([l.name for l in me.uv_layers if l.active_render], ["UVMap"])
         self.assertEqual(self.images.read_meta(me)["uv_map"], "PRT UV")
         sup.select_only([ground])
-        self.assertEqual(self.b.ops.prt.apply_lighting(), {'FINISHED'})
-        ours = self.images.image_pixels(self.b.data.images["Ground PRT lighting"])[:, :3].astype(np.float64)
-        me.uv_layers.active = me.uv_layers["PRT UV"]          # the Cycles reference over the same map
-        try:
-            ref = cycles_image_bake(ground, self.R, samples=128)
-        finally:
-            me.uv_layers.active = me.uv_layers["UVMap"]
-        covered = ref.sum(axis=1) > 0
-        e = sup.rel_rms(ours[covered], ref[covered])
+        e, covered = self.against_cycles_over_made(ground)
         print(f"\nstacked islands, light map over 'PRT UV' ({int(covered.sum())} covered texels): {100 * e:.2f}% "
               "against Cycles")
         self.assertGreater(int(covered.sum()), 0.4 * self.R ** 2)
