@@ -21,7 +21,7 @@ from operator import itemgetter
 
 import numpy as np
 
-from . import rays_gn
+from . import rays_embree, rays_gn
 from .settings import BACKENDS, DEFAULT_BACKEND
 
 _INDEX = itemgetter(2)
@@ -85,6 +85,7 @@ class BVHBackend:
 
 _MAKERS = {
     'AUTO': lambda geo, warnings: rays_gn.AutoRays(geo, BVHBackend, warnings),
+    'EMBREE': lambda geo, warnings: rays_embree.AutoEmbree(geo, BVHBackend),
     'GEOMETRY_NODES': lambda geo, warnings: rays_gn.AutoRays(geo, BVHBackend, None),
     'BVH': lambda geo, warnings: BVHBackend(geo),
 }

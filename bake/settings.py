@@ -16,7 +16,7 @@ AUTO_BOUNCES = schema.AUTO_BOUNCES    # BakeSettings.bounces: until the rest is 
 SHADOW_AWARE_ORDER = 8        # SHADOWED / INTERREFLECTED AUTO bakes at this order, then keep what they need
 FIRST_BATCH = 32              # adaptive sampling: rays of the first batch (then doubling)
 DEFAULT_TOLERANCE = 0.02      # adaptive sampling: stop when |T_2N - T_N| < tolerance x |T_unshadowed| twice
-BACKENDS = ('AUTO', 'GEOMETRY_NODES', 'BVH')   # BakeSettings.backend: how rays are cast (bake.rays.make_backend)
+BACKENDS = ('AUTO', 'GEOMETRY_NODES', 'BVH', 'EMBREE')   # BakeSettings.backend: how rays are cast (bake.rays.make_backend)
 DEFAULT_BACKEND = 'AUTO'
 CHUNK_RAYS = 1 << 16          # rays per step (a step takes ~0.07 s; 2^17 and 2^18 cast no faster, bench_bake)
 

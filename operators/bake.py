@@ -81,7 +81,8 @@ def finish_message(result):
         parts.append(f"{len(result.lamps)} lamp{'s' if len(result.lamps) > 1 else ''}")
     if result.no_ray_objects:
         parts.append(f"no rays for {', '.join(result.no_ray_objects)} (convex, isolated)")
-    how = {'GEOMETRY_NODES': "Geometry Nodes, every core", 'BVH': "BVHTree, one core"}.get(result.backend)
+    how = {'GEOMETRY_NODES': "Geometry Nodes, every core", 'BVH': "BVHTree, one core",
+           'EMBREE': "Embree, every core"}.get(result.backend)
     rate = f", {result.rays_per_second / 1e6:.2f} M rays/s" + (f" ({how})" if how else "") if result.rays else ""
     extra = ("; " + "; ".join(parts)) if parts else ""
     return (f"Baked {s.mode.lower()} order-{s.order} transfer of {n} object{'s' if n != 1 else ''} in "

@@ -327,8 +327,8 @@ class TestBakeBackends(RaysCase):
                 for a, b in zip(res.objects, ref.objects):
                     np.testing.assert_array_equal(a.transfer, b.transfer)
         with self.assertRaises(self.T.BakeError) as cm:
-            self.bake([sphere, ground], backend='EMBREE')
-        self.assertIn("use one of AUTO, GEOMETRY_NODES, BVH", str(cm.exception))
+            self.bake([sphere, ground], backend='OPTIX')
+        self.assertIn("use one of AUTO, GEOMETRY_NODES, BVH, EMBREE", str(cm.exception))
 
     def test_cancelled_bake_frees_the_backend(self):
         sphere, ground = self.scene()

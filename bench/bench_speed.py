@@ -1,0 +1,231 @@
+"""Where a whole bake's time goes, and how much of the CPU it keeps busy: ray backends and thread counts compared in
+one run (#33).
+
+    .venv/bpy-5.0.1/bin/python bench/bench_speed.py [--scenes scan,room,ground] [--variants gn,embree]
+                                                    [--repeats 1] [--profile]
+    (or python3.11 tools/dev.py bench bench_speed -- ...; one core: prefix the command with ``taskset -c 0``)
+
+Scenes (as the long benchmarks build them, without their Cycles references):
+- ``scan``: bench_scan's Spot scan (35k vertices) on its ground under the sunset HDRI, the automatic shadowed flow a
+  new user gets (Auto Order with Split Sun, Auto Samples with Denoise, the automatic mode; world conversion + bake).
+- ``room``: bench_room's room, keyed through the day, its Interreflected light-map bake (Target Auto, Auto Order,
+  Auto Samples, 4 bounces, Denoise) through the operator.
+- ``ground``: bench_bake's 100k-vertex ground under Suzanne, shadowed, order 3, adaptive up to 256 rays.
+
+Variants, each a setting of this one process, run interleaved per scene (``--repeats`` rounds): ``gn`` (Geometry Nodes
+Raycast, the bake's threads as the code has them), ``embree`` (Embree), ``gn1`` / ``embree1`` (the same with
+``bake.parallel.THREADS = 1``: the bake's own threads off; Blender's and Embree's casts keep theirs). Printed per bake:
+wall seconds, CPU seconds of the process (every thread), cores busy (CPU / wall), the load average, and whether the
+result equals the first variant's (bit for bit, or the largest difference). ``--profile``: the wall and CPU seconds
+per stage (inclusive: the sun rows include their casts).
+"""
+
+import argparse
+import os
+import sys
+import time
+from collections import defaultdict
+from functools import wraps
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, os.path.join(ROOT, "tests"))
+sys.path.insert(0, HERE)
+
+import harness  # noqa: E402
+
+harness.ensure_addon()
+import bpy  # noqa: E402
+import numpy as np  # noqa: E402
+
+T = harness.addon_module("bake.transfer")
+R = harness.addon_module("bake.rays")
+P = harness.addon_module("bake.parallel")
+E = harness.addon_module("bake.estimate")
+B = harness.addon_module("bake.bounce")
+LM = harness.addon_module("bake.lightmap")
+G = harness.addon_module("bake.rays_gn")
+EM = harness.addon_module("bake.rays_embree")
+
+AUTO_MAKER = R._MAKERS['AUTO']
+VARIANTS = {                       # name: (what 'AUTO' casts with, bake.parallel.THREADS)
+    'gn': ('GEOMETRY_NODES', None), 'embree': ('EMBREE', None),
+    'gn1': ('GEOMETRY_NODES', 1), 'embree1': ('EMBREE', 1),
+}
+
+
+class Stages:
+    """Wall and CPU seconds per stage, inclusive, by wrapping the bake's functions (generators per step)."""
+
+    def __init__(self):
+        self.wall = defaultdict(float)
+        self.cpu = defaultdict(float)
+        self.undo = []
+
+    def wrap(self, owner, attr, stage):
+        fn = getattr(owner, attr)
+        acc_w, acc_c = self.wall, self.cpu
+        import inspect
+        if inspect.isgeneratorfunction(fn):
+            @wraps(fn)
+            def gen(*a, **kw):
+                it = fn(*a, **kw)
+                value = None
+                while True:
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    try:
+                        step = it.send(value) if value is not None else next(it)
+                    except StopIteration as stop:
+                        acc_w[stage] += time.perf_counter() - t0
+                        acc_c[stage] += time.process_time() - c0
+                        return stop.value
+                    acc_w[stage] += time.perf_counter() - t0
+                    acc_c[stage] += time.process_time() - c0
+                    value = yield step
+            new = gen
+        else:
+            @wraps(fn)
+            def plain(*a, **kw):
+                t0, c0 = time.perf_counter(), time.process_time()
+                try:
+                    return fn(*a, **kw)
+                finally:
+                    acc_w[stage] += time.perf_counter() - t0
+                    acc_c[stage] += time.process_time() - c0
+            new = plain
+        setattr(owner, attr, new)
+        self.undo.append((owner, attr, fn))
+
+    def install(self):
+        for cls in (G.GeometryNodesRays, EM.EmbreeRays, R.BVHBackend):
+            self.wrap(cls, "cast", "ray casting")
+        self.wrap(R, "contact_origins", "ray origins (contact range queries)")
+        self.wrap(E, "split_directions", "ray directions")
+        self.wrap(E, "_add_hits", "SH of the occluded rays")
+        self.wrap(E, "_own_face", "own-face test")
+        self.wrap(E, "_sun_visibility", "sun visibility (with its casts)")
+        self.wrap(E, "_lamp_light", "lamp visibility (with its casts)")
+        self.wrap(E, "shadowed", "estimators (all of bounce 0, with casts)")
+        self.wrap(B, "gather_entries", "gather entries")
+        self.wrap(LM.TexelGather, "__call__", "gather entries")
+        self.wrap(T, "_sun_edges", "sun edges (with their casts)")
+        self.wrap(B, "bounce_steps", "bounces")
+        self.wrap(T, "_denoised", "denoise (bounce 0)")
+        self.wrap(T, "_commit", "writing")
+
+    def reset(self):
+        self.wall.clear()
+        self.cpu.clear()
+
+    def report(self, total_wall):
+        for stage in sorted(self.wall, key=lambda s: -self.wall[s]):
+            w, c = self.wall[stage], self.cpu[stage]
+            print(f"      {stage:45s} {w:7.2f} s ({100 * w / total_wall:4.1f}%), {c / max(w, 1e-9):4.2f} cores",
+                  flush=True)
+
+
+def use(variant):
+    kind, threads = VARIANTS[variant]
+    R._MAKERS['AUTO'] = R._MAKERS[kind] if kind != 'AUTO' else AUTO_MAKER
+    P.THREADS = threads
+
+
+# --- scenes: build once (returns a bake function: () -> comparable arrays) --------------------------------------
+
+def scan_scene():
+    import bench_scan
+    objs = bench_scan.scene(argparse.Namespace(level=4, ratio=0.75, hdri="sunset"))
+
+    def bake():
+        got, sec, t_world, res, meta = bench_scan.prt_auto(objs, 'AUTO', T.AUTO_SAMPLES, True)
+        return [got], f"order {int(meta['order'])}, {res.rays + res.sun_rays:,} rays"
+    return f"scan ({sum(len(o.data.vertices) for o in objs):,} vertices)", bake
+
+
+def room_scene():
+    import bench_room
+    args = argparse.Namespace(quick=False, denoise=True, texel_density=None)
+    _scene, rm = bench_room.setup(args)
+    bpy.ops.prt.key_daytime()
+
+    def bake():
+        _dt, meta = bench_room.prt_bake(rm, 0)
+        out = []
+        for o in rm.objects:
+            me = o.data
+            out.append(np.asarray(LM.read_transfer(me)[0]) if LM.is_baked(me) else
+                       np.array([a for a in me.attributes if a.name.startswith("prt")], dtype=object).size)
+        return out, f"order {int(meta['order'])}, {int(meta['rays']):,} rays"
+    return f"room light maps ({rm.vertex_count:,} vertices)", bake
+
+
+def ground_scene():
+    import bench_bake
+    ground = bench_bake.scene(bpy, harness, 100_000)
+
+    def bake():
+        res = T.bake(bpy.context, [ground], T.BakeSettings(order=3, samples=256, mode='SHADOWED', bounces=2))
+        return [res.objects[0].transfer], f"{res.rays:,} rays"
+    return f"ground ({len(ground.data.vertices):,} vertices, shadowed)", bake
+
+
+SCENES = {"scan": scan_scene, "room": room_scene, "ground": ground_scene}
+
+
+def same(a, b):
+    """'same bits', or the largest absolute difference over every array."""
+    worst = 0.0
+    for x, y in zip(a, b):
+        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        if x.shape != y.shape:
+            return f"shapes differ {x.shape} {y.shape}"
+        if not np.array_equal(x, y):
+            worst = max(worst, float(np.max(np.abs(x - y))))
+    return "same bits" if worst == 0.0 else f"max |diff| {worst:.2e}"
+
+
+def main(argv):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenes", default="scan,room,ground")
+    ap.add_argument("--variants", default="gn,embree")
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--profile", action="store_true")
+    args = ap.parse_args(argv)
+    variants = args.variants.split(",")
+    stages = Stages()
+    if args.profile:
+        stages.install()
+    print(f"bpy {bpy.app.version_string}, {P.cores()} cores (affinity), Embree available: {EM.available()}; load "
+          f"average {os.getloadavg()[0]:.2f}", flush=True)
+    summary = []
+    for name in args.scenes.split(","):
+        label, bake = SCENES[name]()
+        print(f"{label}:", flush=True)
+        first = None
+        times = defaultdict(list)
+        for r in range(args.repeats):
+            for v in variants:
+                use(v)
+                stages.reset()
+                t0, c0 = time.perf_counter(), time.process_time()
+                out, what = bake()
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                use('gn')
+                P.THREADS = None
+                first = out if first is None else first
+                times[v].append((wall, cpu))
+                print(f"  {v:8s} {wall:7.2f} s wall, {cpu:7.2f} s CPU, {cpu / wall:4.2f} cores busy; {what}; "
+                      f"{same(first, out)}; load average {os.getloadavg()[0]:.2f}", flush=True)
+                if args.profile:
+                    stages.report(wall)
+        med = {v: float(np.median([w for w, _c in times[v]])) for v in variants}
+        summary.append((label, med))
+        print("  median wall: " + ", ".join(f"{v} {med[v]:.2f} s" for v in variants)
+              + "".join(f"; {variants[0]} / {v} {med[variants[0]] / med[v]:.2f}x" for v in variants[1:]), flush=True)
+    print("summary:")
+    for label, med in summary:
+        print(f"  {label}: " + ", ".join(f"{v} {s:.2f} s" for v, s in med.items()))
+
+
+if __name__ == "__main__":
+    main(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:])
