@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from .. import sh
-from . import bounce, lamplight
+from . import bounce, chunked, lamplight
 from . import rays as raycast
 from .directions import object_scrambles, split_directions
 
@@ -143,11 +143,14 @@ def shadowed(job, oi, smp, base=None):
         job.back_fraction[oi] = np.zeros(smp.element_count)
     elems = np.flatnonzero(smp.counts)
     first = np.concatenate([[0], np.cumsum(smp.counts)])
-    for start in range(0, elems.size, job.chunk_elements):
-        ei = elems[start:start + job.chunk_elements]
+    starts = range(0, elems.size, job.chunk_elements)
+
+    def work(view, i):                 # a chunk (bake.chunked: in threads, on a view of the job)
+        ei = elems[starts[i]:starts[i] + job.chunk_elements]
         rows = slice(int(first[ei[0]]), int(first[ei[-1] + 1]))
-        yield from _chunk(job, oi, smp, ei, rows, start, T, base)
-        job.progress.done += ei.size
+        yield from _chunk(view, oi, smp, ei, rows, starts[i], T, base)
+        view.progress.done += ei.size
+    yield from chunked.run(job, work, len(starts))
     return T
 
 
@@ -389,12 +392,15 @@ def sun_only(job, oi, smp, name):
     samples ``smp`` of object ``oi`` alone, no SH rays (a sub-generator; scrambles named ``name``): the fine texels
     of ``bake.sunedges``."""
     out = np.zeros((smp.element_count, len(job.sun_dirs)))
-    for start in range(0, len(smp), job.chunk_elements):
-        rows = slice(start, min(start + job.chunk_elements, len(smp)))
-        origins, _contact = raycast.contact_origins(job.backend, job.geo, oi, smp.positions[rows],
-                                                    smp.normals[rows], job.bias)
-        out[smp.element[rows]] = _sun_visibility(job, origins, smp.normals[rows], smp, (name, rows), _NoFaces)
-        yield job.progress.fraction(0), f"{name}: {rows.stop:,} of {len(smp):,} fine texels", job.progress.rays
+    starts = range(0, len(smp), job.chunk_elements)
+
+    def work(view, i):                 # a chunk (bake.chunked)
+        rows = slice(starts[i], min(starts[i] + job.chunk_elements, len(smp)))
+        origins, _contact = raycast.contact_origins(view.backend, view.geo, oi, smp.positions[rows],
+                                                    smp.normals[rows], view.bias)
+        out[smp.element[rows]] = _sun_visibility(view, origins, smp.normals[rows], smp, (name, rows), _NoFaces)
+        yield view.progress.fraction(0), f"{name}: {rows.stop:,} of {len(smp):,} fine texels", view.progress.rays
+    yield from chunked.run(job, work, len(starts))
     return out
 
 

@@ -50,7 +50,7 @@ EM = harness.addon_module("bake.rays_embree")
 AUTO_MAKER = R._MAKERS['AUTO']
 VARIANTS = {                       # name: (what 'AUTO' casts with, bake.parallel.THREADS)
     'gn': ('GEOMETRY_NODES', None), 'embree': ('EMBREE', None),
-    'gn1': ('GEOMETRY_NODES', 1), 'embree1': ('EMBREE', 1),
+    'gn1': ('GEOMETRY_NODES', 1), 'embree1': ('EMBREE', 1), 'bvh': ('BVH', None),
 }
 
 

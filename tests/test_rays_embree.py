@@ -68,7 +68,7 @@ class TestEmbreeHits(EmbreeCase):
         geo = self.geometry([suz, plane])
         bvh = self.oracle(geo)
         total = differ = 0
-        with self.E.EmbreeRays(geo) as rays:
+        with self.E.EmbreeRays(geo, exact=self.R.BVHBackend) as rays:
             for oi, S, count, seed in ((0, 32, 3000, 0), (1, 16, None, 1), (0, 8, 500, 2), (0, 1, 400, 3)):
                 with self.subTest(object=oi, S=S):
                     origins, dirs = self.bake_rays(geo, oi, S, count, seed=seed)
@@ -87,14 +87,17 @@ class TestEmbreeHits(EmbreeCase):
         plane = sup.grid("Ground", size=6, cuts=12)
         geo = self.geometry([sphere, plane])
         bvh = self.oracle(geo)
-        with self.E.EmbreeRays(geo) as rays:
+        low = int(np.argmin(geo.objects[0].positions[:, 2]))
+        o = geo.objects[0].positions[low:low + 1]
+        ball = np.random.default_rng(5).normal(size=(3, 1, 256))
+        ball = (ball / np.linalg.norm(ball, axis=0)).astype(np.float32)
+        with self.E.EmbreeRays(geo, exact=self.R.BVHBackend) as rays:
             for oi in (0, 1):
                 self.assert_near_hits(geo, rays, *self.bake_rays(geo, oi, 64), bvh)
-            low = int(np.argmin(geo.objects[0].positions[:, 2]))
-            o = geo.objects[0].positions[low:low + 1]
-            ball = np.random.default_rng(5).normal(size=(3, 1, 256))
-            self.assert_near_hits(geo, rays, o, (ball / np.linalg.norm(ball, axis=0)).astype(np.float32), bvh,
-                                  ties=0.05)
+            # From the contact vertex (on both surfaces): the BVHTree's answer, ray for ray.
+            self.assertEqual(self.assert_near_hits(geo, rays, o, ball, bvh)[1], 0)
+        with self.E.EmbreeRays(geo) as rays:          # without ``exact``: rounding decides some of them
+            self.assert_near_hits(geo, rays, o, ball, bvh, ties=0.5)
 
     def test_rows_with_degenerate_and_no_triangles(self):
         from types import SimpleNamespace

@@ -1,0 +1,143 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The estimators' chunks of elements on every core: each chunk's whole work (ray origins, directions, casts, the SH
+of the occluded rays, sun and lamp visibility, gather entries) in its own thread.
+
+:func:`run` drives the chunk generators ``work(job, i)`` (sub-generators of steps, each writing only its own
+elements' rows) for i in ``range(n)``: one after the other on this thread with one thread
+(``bake.parallel.threads``), else up to that many at once, each on a *view* of the job (a shallow copy with its
+own ``entries``, ``counts`` and ``progress`` counters), merged back in chunk order when all are done. So the gather
+entries, ray counts and every row come out exactly as in one thread: the result is the same bit for bit for any
+thread count (``tests/test_parallel.py``).
+
+Ray backends that are not thread-safe (``threadsafe`` false: Geometry Nodes, which evaluates Blender data and casts
+on every core by itself; the BVHTree loop) are called on this thread: a chunk thread's cast waits in a queue that
+this thread serves between steps, so one chunk's numpy runs while another's rays are cast. A cancel (the generator
+closed) or an exception stops the chunks between steps and waits for the running ones before it returns: no
+thread uses the backend after the bake closes it.
+"""
+
+import copy
+import queue
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+
+from . import parallel
+
+STEP_SECONDS = 0.1        # while chunks run in threads: a progress step at most this often
+
+
+class _Cancelled(Exception):
+    """The bake was cancelled (or failed elsewhere) while a chunk waited for its cast."""
+
+
+class _MainThreadBackend:
+    """A backend whose calls from chunk threads run on the thread that serves ``calls``."""
+
+    threadsafe = True
+
+    def __init__(self, backend, calls, main):
+        self._backend, self._calls, self._main = backend, calls, main
+        self.name = backend.name
+
+    def _call(self, method, *args):
+        if threading.current_thread() is self._main:
+            return getattr(self._backend, method)(*args)
+        fut = Future()
+        self._calls.put((fut, method, args))
+        return fut.result()
+
+    def cast(self, origins, dirs, need_distance=False):
+        return self._call("cast", origins, dirs, need_distance)
+
+    def find_nearest_range(self, points, radius):
+        return self._call("find_nearest_range", points, radius)
+
+
+def _view(job, backend):
+    """A shallow copy of ``job`` for one chunk: its own entries, counts and progress counters."""
+    view = copy.copy(job)
+    view.entries, view.counts = [], []
+    view.progress = copy.copy(job.progress)
+    view.progress.done = view.progress.rays = view.progress.sun_rays = 0
+    view.backend = backend
+    return view
+
+
+def _merge(job, view):
+    job.entries.extend(view.entries)
+    job.counts.extend(view.counts)
+    job.progress.done += view.progress.done
+    job.progress.rays += view.progress.rays
+    job.progress.sun_rays += view.progress.sun_rays
+
+
+def run(job, work, n):
+    """Run the chunk sub-generators ``work(job, i)``, i < n (a sub-generator yielding (fraction, message, rays))."""
+    threads = min(parallel.threads(), n)
+    if threads <= 1:
+        for i in range(n):
+            yield from work(job, i)
+        return
+    calls = queue.Queue()
+    main = threading.current_thread()
+    backend = job.backend
+    if backend is not None and not getattr(backend, "threadsafe", False):
+        backend = _MainThreadBackend(backend, calls, main)
+    stop = threading.Event()
+    views = [None] * n
+    last = ["", 0]               # the latest message of any chunk, rays in finished chunks
+
+    def drive(i):
+        views[i] = view = _view(job, backend)
+        steps = work(view, i)
+        try:
+            for step in steps:
+                if stop.is_set():
+                    break
+                last[0] = step[1]
+        finally:
+            steps.close()
+
+    pool = ThreadPoolExecutor(threads, thread_name_prefix="prt_chunk")
+    futures = {}
+    nxt = merged = 0
+    t_step = time.perf_counter()
+    try:
+        while merged < n:
+            while nxt < n and len(futures) < threads:
+                futures[nxt] = pool.submit(parallel._inside, lambda i, _b: drive(i), nxt, None)
+                nxt += 1
+            try:
+                fut, method, args = calls.get(timeout=0.01)
+            except queue.Empty:
+                pass
+            else:
+                try:
+                    fut.set_result(getattr(job.backend, method)(*args))
+                except BaseException as ex:      # noqa: BLE001 - handed to the chunk that asked
+                    fut.set_exception(ex)
+            done = merged
+            while merged < n and merged in futures and futures[merged].done():
+                futures.pop(merged).result()     # re-raises a chunk's exception (in chunk order)
+                _merge(job, views[merged])
+                views[merged] = None
+                merged += 1
+            for i, f in list(futures.items()):
+                if f.done() and f.exception() is not None:
+                    f.result()
+            now = time.perf_counter()
+            if merged > done or now - t_step >= STEP_SECONDS:      # a step per chunk done, and while they run
+                t_step = now
+                running = sum(v.progress.rays for v in views if v is not None)
+                yield job.progress.fraction(), last[0], job.progress.rays + running
+    finally:
+        stop.set()
+        # Let the running chunks finish their step: answer their waiting casts with a cancel, then wait for them.
+        while any(not f.done() for f in futures.values()):
+            try:
+                fut, _method, _args = calls.get(timeout=0.01)
+                fut.set_exception(_Cancelled())
+            except queue.Empty:
+                pass
+        pool.shutdown(wait=True)

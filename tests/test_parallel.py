@@ -1,0 +1,114 @@
+"""Bakes on every core (bake/parallel.py, bake/chunked.py): the same result, bit for bit, with 1, 2 or 3 threads and
+any step size, through every ray backend; a cancelled threaded bake stops its threads and frees its backend."""
+
+import math
+import unittest
+
+import numpy as np
+
+import harness
+import test_bake_support as sup
+import test_lightmap
+
+try:
+    import embreex  # noqa: F401
+    BACKENDS = ('EMBREE', 'GEOMETRY_NODES')
+except ImportError:
+    BACKENDS = ('GEOMETRY_NODES',)
+
+
+class ThreadsCase(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        import bpy
+        cls.bpy = bpy
+        cls.T = harness.addon_module('bake.transfer')
+        cls.P = harness.addon_module('bake.parallel')
+        cls.LM = harness.addon_module('bake.lightmap')
+
+    def threads(self, n):
+        was = self.P.THREADS
+        self.P.THREADS = n
+        self.addCleanup(setattr, self.P, "THREADS", was)
+
+    def scene(self):
+        bpy = self.bpy
+        scene = harness.reset()
+        sup.setup_world(scene)
+        mat = sup.diffuse_material("Grey")
+        sphere = sup.uv_sphere(radius=0.6, location=(0.2, 0.1, 0.62), segments=16, rings=8, mat=mat)
+        ground = sup.grid("Ground", size=3, cuts=14, mat=mat)
+        sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", 'SUN'))
+        sun.data.angle = math.radians(8.0)
+        sun.rotation_euler = (math.radians(40), 0.0, math.radians(30))
+        scene.collection.objects.link(sun)
+        lamp = bpy.data.objects.new("Lamp", bpy.data.lights.new("Lamp", 'POINT'))
+        lamp.data.shadow_soft_size = 0.2
+        lamp.location = (1.0, -1.0, 1.5)
+        scene.collection.objects.link(lamp)
+        return sphere, ground
+
+    def bake(self, objects, **kw):
+        kw = dict(dict(order=3, samples=64, mode='SHADOWED', sun=True, chunk_rays=512, denoise=True), **kw)
+        return self.T.bake(self.bpy.context, objects, self.T.BakeSettings(**kw), write=False)
+
+
+class TestSameBitsAnyThreads(ThreadsCase):
+    def test_vertex_bakes(self):
+        sphere, ground = self.scene()
+        for backend in BACKENDS:
+            for mode in ('SHADOWED', 'INTERREFLECTED'):
+                with self.subTest(backend=backend, mode=mode):
+                    out = {}
+                    for n, chunk in ((1, 512), (2, 512), (3, 512), (2, 4096)):
+                        self.threads(n)
+                        res = self.bake([sphere, ground], mode=mode, bounces=2, backend=backend, chunk_rays=chunk)
+                        self.assertEqual(res.backend, backend)
+                        out[n, chunk] = res
+                    ref = out[1, 512]
+                    self.assertGreater(len(ref.objects[0].transfer), 100)
+                    for key, res in out.items():
+                        self.assertEqual((res.rays, res.sun_rays), (ref.rays, ref.sun_rays), key)
+                        for a, b in zip(res.objects, ref.objects):
+                            np.testing.assert_array_equal(a.transfer, b.transfer, err_msg=str(key))
+
+    def test_light_map_bakes(self):
+        """Texels with sun edges (fine texels) and bounces gathered from texels."""
+        sphere, _ground = self.scene()
+        plane = test_lightmap.plane_with_uv("Floor", size=3.0)
+        plane.data.materials.append(sphere.data.materials[0])
+        for backend in BACKENDS:
+            with self.subTest(backend=backend):
+                out = []
+                for n in (1, 2):
+                    self.threads(n)
+                    sup.select_only([plane, sphere], active=plane)
+                    self.assertEqual(self.bpy.ops.prt.bake_transfer(
+                        target='TEXELS', resolution=40, order=3, samples=64, mode='INTERREFLECTED', bounces=2,
+                        adaptive=True), {'FINISHED'})
+                    out.append(np.array(self.LM.read_transfer(plane.data)[0]))
+                self.assertGreater(float(np.abs(out[0]).max()), 0.0)
+                np.testing.assert_array_equal(out[0], out[1])
+
+
+class TestCancel(ThreadsCase):
+    def test_cancel_stops_the_threads_and_frees_the_backend(self):
+        import threading
+        sphere, ground = self.scene()
+        self.threads(2)
+        E = harness.addon_module('bake.rays_embree') if 'EMBREE' in BACKENDS else None
+        for backend in BACKENDS:
+            with self.subTest(backend=backend):
+                steps = self.T.bake_steps(self.bpy.context, [sphere, ground], self.T.BakeSettings(
+                    order=3, samples=64, mode='SHADOWED', sun=True, chunk_rays=256, backend=backend), write=False)
+                for _ in range(3):
+                    next(steps)
+                steps.close()
+                self.assertEqual([t.name for t in threading.enumerate() if t.name.startswith("prt_chunk")], [])
+        if E is not None:
+            self.assertTrue(E.available())
+
+
+if __name__ == "__main__":
+    unittest.main()
