@@ -114,17 +114,19 @@ def run(job, work, n):
                 pass
             else:
                 try:
-                    fut.set_result(getattr(job.backend, method)(*args))
-                except BaseException as ex:      # noqa: BLE001 - handed to the chunk that asked
-                    fut.set_exception(ex)
+                    result = getattr(job.backend, method)(*args)
+                except BaseException as ex:      # noqa: BLE001 - a failed cast fails the bake, here and now
+                    fut.set_exception(_Cancelled())
+                    raise
+                fut.set_result(result)
             done = merged
             while merged < n and merged in futures and futures[merged].done():
                 futures.pop(merged).result()     # re-raises a chunk's exception (in chunk order)
                 _merge(job, views[merged])
                 views[merged] = None
                 merged += 1
-            for i, f in list(futures.items()):
-                if f.done() and f.exception() is not None:
+            for f in list(futures.values()):
+                if f.done() and f.exception() is not None and not isinstance(f.exception(), _Cancelled):
                     f.result()
             now = time.perf_counter()
             if merged > done or now - t_step >= STEP_SECONDS:      # a step per chunk done, and while they run

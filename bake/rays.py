@@ -12,7 +12,8 @@ A backend is built from a SceneGeometry by :func:`make_backend` (the one place t
 - ``close()``: free what it holds (called when the bake ends, also on cancel and on exceptions).
 
 :class:`BVHBackend` casts with ``mathutils.bvhtree.BVHTree`` (one core; the reference the others are tested against);
-``rays_gn`` through Geometry Nodes Raycast (every core; the default, see :data:`DEFAULT_BACKEND`).
+``rays_embree`` through Embree (every core; the default where its wheel imports, see :func:`make_backend`),
+``rays_gn`` through Geometry Nodes Raycast (every core; the default where Embree is missing).
 """
 
 import gc
@@ -83,8 +84,19 @@ class BVHBackend:
         self.tree = None
 
 
+def _auto(geo, warnings):
+    """Embree where its wheel imports (a failure to build its scene warns), else Geometry Nodes (rays_gn.AutoRays,
+    which falls back to the loop)."""
+    if rays_embree.available():
+        try:
+            return rays_embree.AutoEmbree(geo, BVHBackend)
+        except rays_embree.EmbreeError as ex:
+            warnings.append(f"{ex}: cast through Geometry Nodes instead (same result)")
+    return rays_gn.AutoRays(geo, BVHBackend, warnings)
+
+
 _MAKERS = {
-    'AUTO': lambda geo, warnings: rays_gn.AutoRays(geo, BVHBackend, warnings),
+    'AUTO': _auto,
     'EMBREE': lambda geo, warnings: rays_embree.AutoEmbree(geo, BVHBackend),
     'GEOMETRY_NODES': lambda geo, warnings: rays_gn.AutoRays(geo, BVHBackend, None),
     'BVH': lambda geo, warnings: BVHBackend(geo),
@@ -94,9 +106,10 @@ assert set(_MAKERS) == set(BACKENDS)
 
 def make_backend(geo, kind=None, warnings=None):
     """The ray backend the bake uses for ``geo``: ``kind`` (one of ``settings.BACKENDS``; default
-    ``settings.DEFAULT_BACKEND``). 'AUTO' casts through Geometry Nodes (``rays_gn``) and falls back to the BVHTree
-    loop, appending a warning to ``warnings`` (a list); 'GEOMETRY_NODES' raises ``rays_gn.RaysError`` instead;
-    'BVH' is the loop alone."""
+    ``settings.DEFAULT_BACKEND``). 'AUTO' casts through Embree (``rays_embree``) where its wheel imports, else
+    through Geometry Nodes (``rays_gn``), which falls back to the BVHTree loop, appending a warning to ``warnings``
+    (a list); 'GEOMETRY_NODES' raises ``rays_gn.RaysError`` instead, 'EMBREE' ``rays_embree.EmbreeError``; 'BVH'
+    is the loop alone."""
     return _MAKERS[kind or DEFAULT_BACKEND](geo, [] if warnings is None else warnings)
 
 

@@ -40,9 +40,10 @@ class BakeSettings:
       without rays (it is exactly their shadowed and interreflected transfer).
     - ``sun``: also bake the visibility of the scene's split suns (``lighting.scene_suns``), one ray per vertex
       and sun, stored after the SH transfer (module docstring).
-    - ``backend``: how rays are cast (:data:`BACKENDS`): 'AUTO' (Geometry Nodes Raycast on every core; the
-      single-core BVHTree loop, with a warning, if that fails), 'GEOMETRY_NODES' (an error if it fails) or 'BVH'
-      (the loop alone). They give the same hits.
+    - ``backend``: how rays are cast (:data:`BACKENDS`): 'AUTO' (Embree on every core where the bundled embreex
+      wheel imports; else Geometry Nodes Raycast on every core, and the single-core BVHTree loop, with a warning, if
+      that fails), 'EMBREE' or 'GEOMETRY_NODES' (an error if it fails) or 'BVH' (the loop alone). They give the
+      same hits (ties aside).
     - ``denoise``: filter the Monte Carlo part of each vertex's or texel's shadowed transfer, and what the bounces
       gather (INTERREFLECTED), over its neighbours (mesh edges; a light map's grid neighbours on the same surface),
       by what its estimated noise explains (``bake.denoise``; the panel's default, off in this API).

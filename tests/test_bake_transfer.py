@@ -340,7 +340,14 @@ class TestSafety(BakeCase):
         rays = harness.addon_module('bake.rays')
         # 1) failure while casting (the BVH loop's cast, and the Geometry Nodes backend's)
         gn = harness.addon_module('bake.rays_gn').GeometryNodesRays
-        for owner, name, backend in ((rays, "cast", 'BVH'), (gn, "cast", 'AUTO')):
+        em = harness.addon_module('bake.rays_embree')
+        parallel = harness.addon_module('bake.parallel')
+        cases = [(rays, "cast", 'BVH'), (gn, "cast", 'GEOMETRY_NODES')]
+        if em.available():
+            cases.append((em.EmbreeRays, "cast", 'AUTO'))
+        self.addCleanup(setattr, parallel, "THREADS", parallel.THREADS)
+        parallel.THREADS = 1         # Embree casts in the chunks' threads: count the calls of one
+        for owner, name, backend in cases:
             orig_cast = getattr(owner, name)
             calls = [0]
 

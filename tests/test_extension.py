@@ -1,6 +1,7 @@
 """The extension itself: manifest, registration, the built zip installed the way a user installs it, layout rules."""
 
 import ast
+import glob
 import os
 import subprocess
 import sys
@@ -93,9 +94,14 @@ class TestManifestAndBuild(unittest.TestCase):
             bpy.ops.prt.world_to_sh.get_rna_type()
             print("INSTALLED-OK")
         """)
-        env = dict(os.environ, BLENDER_USER_RESOURCES=tempfile.mkdtemp(prefix="prt_user_"))
+        user = tempfile.mkdtemp(prefix="prt_user_")
+        env = dict(os.environ, BLENDER_USER_RESOURCES=user)
         run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env)
         self.assertIn("INSTALLED-OK", run.stdout, run.stdout[-3000:] + run.stderr[-3000:])
+        # The bundled Embree wheel of this platform (Linux x64 here) is installed beside the extensions.
+        self.assertTrue([n for n in names if n.startswith("wheels/embreex-") and "manylinux" in n], names)
+        site = glob.glob(os.path.join(user, "extensions", ".local", "lib", "python3.*", "site-packages", "embreex"))
+        self.assertTrue(site and os.path.exists(os.path.join(site[0], "__init__.py")), site)
 
 
 class TestLayout(unittest.TestCase):

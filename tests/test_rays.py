@@ -254,7 +254,14 @@ class TestNoTrace(RaysCase):
 
 
 class TestBakeBackends(RaysCase):
-    """The bake casts through Geometry Nodes by default, with the same result as the BVHTree loop."""
+    """Where Embree is missing the bake casts through Geometry Nodes by default, with the same result as the BVHTree
+    loop (the Embree default: test_rays_embree)."""
+
+    def setUp(self):
+        E = harness.addon_module('bake.rays_embree')
+        was = E._rtcore_scene
+        E._rtcore_scene = None                   # a platform without the embreex wheel
+        self.addCleanup(setattr, E, "_rtcore_scene", was)
 
     def scene(self):
         harness.reset()

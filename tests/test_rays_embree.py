@@ -162,5 +162,40 @@ class TestEmbreeBakes(EmbreeCase):
                     np.testing.assert_allclose(a.transfer, b.transfer, rtol=0, atol=1e-5)
 
 
+    def test_default_is_embree(self):
+        sphere, ground = self.scene()
+        self.assertEqual(self.T.BakeSettings().backend, 'AUTO')
+        res = self.bake([sphere, ground])
+        self.assertEqual((res.backend, res.warnings), ('EMBREE', []))
+
+    def test_auto_without_embree_casts_through_geometry_nodes(self):
+        sphere, ground = self.scene()
+        ref = self.bake([sphere, ground], backend='BVH')
+        was = self.E._rtcore_scene
+        self.E._rtcore_scene = None               # no wheel for this platform: no warning
+        try:
+            res = self.bake([sphere, ground])
+            self.assertEqual((res.backend, res.warnings), ('GEOMETRY_NODES', []))
+            with self.assertRaises(self.E.EmbreeError):
+                self.bake([sphere, ground], backend='EMBREE')
+        finally:
+            self.E._rtcore_scene = was
+        original = self.E.EmbreeRays.__init__
+
+        def broken(*args, **kw):
+            raise self.E.EmbreeError("no Embree scene")
+        self.E.EmbreeRays.__init__ = broken           # the scene cannot be built: a warning
+        try:
+            res2 = self.bake([sphere, ground])
+        finally:
+            self.E.EmbreeRays.__init__ = original
+        self.assertEqual(res2.backend, 'GEOMETRY_NODES')
+        self.assertEqual(len(res2.warnings), 1)
+        self.assertIn("no Embree scene", res2.warnings[0])
+        for a, b, c in zip(res.objects, res2.objects, ref.objects):
+            np.testing.assert_array_equal(a.transfer, c.transfer)
+            np.testing.assert_array_equal(b.transfer, c.transfer)
+
+
 if __name__ == "__main__":
     unittest.main()

@@ -7,11 +7,51 @@ Blender's own equivalent: blender --command extension validate / build --source-
 
 import argparse
 import glob
+import hashlib
 import importlib
 import os
+import subprocess
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+WHEEL_DIR = os.path.join(ROOT, "wheels")
+# The wheels the manifest bundles (its ``wheels`` list): Embree's binding, unmodified from the package index, for the
+# platforms it has wheels for at Blender 4.2-5.0's Python 3.11 (Linux x64, Windows x64, macOS arm64 >= 13; none for
+# macOS x64, where the bake casts through Geometry Nodes). (pip platform, file name, sha256).
+EMBREEX = "embreex==4.4.0.post1"
+WHEELS = (
+    ("manylinux_2_28_x86_64", "embreex-4.4.0.post1-cp311-cp311-manylinux_2_27_x86_64.manylinux_2_28_x86_64.whl",
+     "2cd0f7d5c6342e6247e31f700761689cae7829454d8c6de0c41e62124a023e1f"),
+    ("win_amd64", "embreex-4.4.0.post1-cp311-cp311-win_amd64.whl",
+     "3df27becf6a12b59f5a469bc5271622e26387d52a15880edd29aa564246e7176"),
+    ("macosx_13_0_arm64", "embreex-4.4.0.post1-cp311-cp311-macosx_13_0_arm64.whl",
+     "3ed370224566681071f245bbc5104feebee1354097679ab69cb3a70c94633cb3"),
+)
+
+
+def _sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def fetch_wheels():
+    """Download the bundled wheels into ./wheels (pip, from the package index; kept there, not in git) and check
+    their hashes; returns their paths."""
+    os.makedirs(WHEEL_DIR, exist_ok=True)
+    paths = []
+    for platform, name, digest in WHEELS:
+        path = os.path.join(WHEEL_DIR, name)
+        if not os.path.exists(path) or _sha256(path) != digest:
+            subprocess.run([sys.executable, "-m", "pip", "download", "--disable-pip-version-check", "-q", "--no-deps",
+                            "--only-binary=:all:", "--python-version", "3.11", "--platform", platform,
+                            "-d", WHEEL_DIR, EMBREEX], check=True)
+        if not os.path.exists(path) or _sha256(path) != digest:
+            raise SystemExit(f"{name}: missing or not the pinned wheel (sha256 {digest})")
+        paths.append(path)
+    return paths
 
 
 def _cli(args):
@@ -29,7 +69,8 @@ def validate(path):
 
 
 def build(output_dir):
-    """Validate the source, build the zip into output_dir, validate it; return the zip's path."""
+    """Fetch the wheels, validate the source, build the zip into output_dir, validate it; return the zip's path."""
+    fetch_wheels()
     if validate(ROOT) != 0:
         raise SystemExit("extension validate failed on the source")
     os.makedirs(output_dir, exist_ok=True)

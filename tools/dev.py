@@ -22,7 +22,8 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BLENDERS = ("5.0.1", "4.2.23")          # Blender 5.0 and the newest 4.2 LTS on PyPI
-RUNTIME = ["numpy==1.26.4", "OpenEXR==3.5.3"]   # numpy 1.26.4 is what both Blenders bundle
+RUNTIME = ["numpy==1.26.4", "OpenEXR==3.5.3",   # numpy 1.26.4 is what both Blenders bundle
+           "embreex==4.4.0.post1"]               # the bake's ray engine (the extension bundles its wheels: tools/build.py)
 TESTING = ["pytest==9.2.0", "scipy==1.17.1",     # scipy is a test-only oracle
            "matplotlib==3.10.8"]                 # the benchmark's plot (bench/bench_cycles.py)
 
