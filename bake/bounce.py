@@ -17,6 +17,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from . import parallel
+
 ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
 KEY_PIECE = 1 << 18           # gather entries summed per key at once before summing the pieces (coarse_system)
 FAST_CHUNK = 1 << 13          # the same for the gathers of patched bounces (float32, in cache)
@@ -175,8 +177,11 @@ def dense_system(rows, cols, w, nodes, used, U):
     share = _share(cols, w, nodes, int(nodes.max()) + 1)
     key = used[rows] * np.int64(U) + used[cols]
     C = np.empty((3, U, U), dtype=np.float32)
-    for c in range(3):
-        C[c] = np.bincount(key, w[:, c] * share[rows, c], minlength=U * U).reshape(U, U)
+
+    def channels(a, b):                       # one channel per thread (bake.parallel)
+        for c in range(a, b):
+            C[c] = np.bincount(key, w[:, c] * share[rows, c], minlength=U * U).reshape(U, U)
+    parallel.map_pieces(channels, 3)
     return C, share
 
 
@@ -390,7 +395,7 @@ def _gather_rows(rows, cols, w, X, w2, X2, used, Gu):
             G[u, ch] = np.einsum("blk,bl->bk", Xz[ch].take(q, axis=0) if Y is None else Y, we[:, :, ch])
         if M is not None:
             M[u] = np.einsum("blc,blc->bc", np.where(ok[:, :, None], w2.take(e, axis=0), 0.0), X2z.take(q, axis=0))
-    with ThreadPoolExecutor(THREADS) as pool:
+    with ThreadPoolExecutor(min(THREADS, parallel.threads())) as pool:
         list(pool.map(batch, range(0, len(order), ROW_BATCH)))
     _add_patches(G, rows, cols, w, starts, used, Gu)
     return G, M
@@ -403,14 +408,17 @@ def _add_patches(G, rows, cols, w, starts, used, Gu):
     Gt = [np.ascontiguousarray(Gu[:, c, :], dtype=np.float32) for c in range(3)]
     per = max(1, PATCH_CELLS // max(U, 1))
     lengths = np.diff(np.append(starts, len(rows)))
-    for first in range(0, len(starts), per):
-        a, b = starts[first], (starts[first + per] if first + per < len(starts) else len(rows))
-        n = min(per, len(starts) - first)
-        key = np.repeat(np.arange(n) * U, lengths[first:first + n]) + used[cols[a:b]]
-        u = rows[starts[first:first + n]]
-        for c in range(3):
-            A = np.bincount(key, w[a:b, c], minlength=n * U).astype(np.float32).reshape(n, U)
-            G[u, c] += A @ Gt[c]
+
+    def pieces(p0, p1):                       # pieces p0..p1-1 of whole rows: rows of G of their own (bake.parallel)
+        for first in range(p0 * per, min(p1 * per, len(starts)), per):
+            a, b = starts[first], (starts[first + per] if first + per < len(starts) else len(rows))
+            n = min(per, len(starts) - first)
+            key = np.repeat(np.arange(n) * U, lengths[first:first + n]) + used[cols[a:b]]
+            u = rows[starts[first:first + n]]
+            for c in range(3):
+                A = np.bincount(key, w[a:b, c], minlength=n * U).astype(np.float32).reshape(n, U)
+                G[u, c] += A @ Gt[c]
+    parallel.map_pieces(pieces, -(-len(starts) // per))
 
 
 def _padded(starts, lengths, cols, w, V):

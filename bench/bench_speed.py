@@ -108,10 +108,21 @@ class Stages:
         self.wrap(E, "shadowed", "estimators (all of bounce 0, with casts)")
         self.wrap(B, "gather_entries", "gather entries")
         self.wrap(LM.TexelGather, "__call__", "gather entries")
-        self.wrap(T, "_sun_edges", "sun edges (with their casts)")
         self.wrap(B, "bounce_steps", "bounces")
         self.wrap(T, "_denoised", "denoise (bounce 0)")
         self.wrap(T, "_commit", "writing")
+        for fn in ("dense_system", "coarse_system", "used_nodes", "_restrict", "_gather_rows", "_add_patches",
+                   "_gather"):
+            self.wrap(B, fn, f"  bounces: {fn}")
+        D = harness.addon_module("bake.denoise")
+        for fn in ("filter_gathered", "filter_joint"):
+            self.wrap(D, fn, f"  bounces: denoise.{fn}")
+        self.wrap(T, "_interreflect", "interreflection (bounces and what they need)")
+        self.wrap(T, "_fill_result", "results")
+        self.wrap(T, "_shadow_aware_order", "automatic order (shadow-aware)")
+        S = harness.addon_module("bake.sunedges")
+        self.wrap(S, "bake", "sun edges (with their casts)")
+        self.wrap(E, "sun_only", "  sun edges: estimate.sun_only (casts)")
 
     def reset(self):
         self.wall.clear()
