@@ -25,6 +25,15 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from . import parallel
 
 STEP_SECONDS = 0.1        # while chunks run in threads: a progress step at most this often
+PER_THREAD = 2            # chunks per thread at least, where the step size would give fewer (many cores)
+MIN_CHUNK = 256           # elements per chunk at least
+
+
+def size(chunk, n):
+    """Elements per chunk for ``n`` elements: ``chunk`` (the step size's), smaller where that would leave threads
+    idle (fewer than PER_THREAD chunks per thread), never under MIN_CHUNK. Results do not depend on it."""
+    want = -(-int(n) // (PER_THREAD * parallel.threads()))
+    return max(1, min(int(chunk), max(MIN_CHUNK, want)))
 
 
 class _Cancelled(Exception):

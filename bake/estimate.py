@@ -143,10 +143,11 @@ def shadowed(job, oi, smp, base=None):
         job.back_fraction[oi] = np.zeros(smp.element_count)
     elems = np.flatnonzero(smp.counts)
     first = np.concatenate([[0], np.cumsum(smp.counts)])
-    starts = range(0, elems.size, job.chunk_elements)
+    per = chunked.size(job.chunk_elements, elems.size)
+    starts = range(0, elems.size, per)
 
     def work(view, i):                 # a chunk (bake.chunked: in threads, on a view of the job)
-        ei = elems[starts[i]:starts[i] + job.chunk_elements]
+        ei = elems[starts[i]:starts[i] + per]
         rows = slice(int(first[ei[0]]), int(first[ei[-1] + 1]))
         yield from _chunk(view, oi, smp, ei, rows, starts[i], T, base)
         view.progress.done += ei.size
@@ -392,10 +393,11 @@ def sun_only(job, oi, smp, name):
     samples ``smp`` of object ``oi`` alone, no SH rays (a sub-generator; scrambles named ``name``): the fine texels
     of ``bake.sunedges``."""
     out = np.zeros((smp.element_count, len(job.sun_dirs)))
-    starts = range(0, len(smp), job.chunk_elements)
+    per = chunked.size(job.chunk_elements, len(smp))
+    starts = range(0, len(smp), per)
 
     def work(view, i):                 # a chunk (bake.chunked)
-        rows = slice(starts[i], min(starts[i] + job.chunk_elements, len(smp)))
+        rows = slice(starts[i], min(starts[i] + per, len(smp)))
         origins, _contact = raycast.contact_origins(view.backend, view.geo, oi, smp.positions[rows],
                                                     smp.normals[rows], view.bias)
         out[smp.element[rows]] = _sun_visibility(view, origins, smp.normals[rows], smp, (name, rows), _NoFaces)

@@ -12,9 +12,11 @@ Scenes (as the long benchmarks build them, without their Cycles references):
   Auto Samples, 4 bounces, Denoise) through the operator.
 - ``ground``: bench_bake's 100k-vertex ground under Suzanne, shadowed, order 3, adaptive up to 256 rays.
 
-Variants, each a setting of this one process, run interleaved per scene (``--repeats`` rounds): ``gn`` (Geometry Nodes
-Raycast, the bake's threads as the code has them), ``embree`` (Embree), ``gn1`` / ``embree1`` (the same with
-``bake.parallel.THREADS = 1``: the bake's own threads off; Blender's and Embree's casts keep theirs). Printed per bake:
+Variants, each a setting of this one process, run interleaved per scene (``--repeats`` rounds): ``auto`` (the
+default), ``gn`` (Geometry Nodes Raycast, the bake's threads as the code has them), ``embree`` (Embree), ``bvh``
+(the BVHTree loop), ``gn1`` / ``embree1`` (``bake.parallel.THREADS = 1``: the bake's own threads off, Blender's
+casts keep theirs). The code before #33 (no Embree, no bake.parallel) runs ``gn`` when this file is copied into its
+tree: ``bench/bench_compare.sh`` alternates the two trees' processes. Printed per bake:
 wall seconds, CPU seconds of the process (every thread), cores busy (CPU / wall), the load average, and whether the
 result equals the first variant's (bit for bit, or the largest difference). ``--profile``: the wall and CPU seconds
 per stage (inclusive: the sun rows include their casts).
@@ -40,17 +42,27 @@ import numpy as np  # noqa: E402
 
 T = harness.addon_module("bake.transfer")
 R = harness.addon_module("bake.rays")
-P = harness.addon_module("bake.parallel")
 E = harness.addon_module("bake.estimate")
 B = harness.addon_module("bake.bounce")
 LM = harness.addon_module("bake.lightmap")
 G = harness.addon_module("bake.rays_gn")
-EM = harness.addon_module("bake.rays_embree")
+
+
+def _optional(name):
+    """A module the code before #33 does not have (this script also times that code: copy it into its tree)."""
+    try:
+        return harness.addon_module(name)
+    except ImportError:
+        return None
+
+
+P = _optional("bake.parallel")
+EM = _optional("bake.rays_embree")
 
 AUTO_MAKER = R._MAKERS['AUTO']
 VARIANTS = {                       # name: (what 'AUTO' casts with, bake.parallel.THREADS)
     'gn': ('GEOMETRY_NODES', None), 'embree': ('EMBREE', None),
-    'gn1': ('GEOMETRY_NODES', 1), 'embree1': ('EMBREE', 1), 'bvh': ('BVH', None),
+    'gn1': ('GEOMETRY_NODES', 1), 'embree1': ('EMBREE', 1), 'bvh': ('BVH', None), 'auto': ('AUTO', None),
 }
 
 
@@ -97,7 +109,7 @@ class Stages:
         self.undo.append((owner, attr, fn))
 
     def install(self):
-        for cls in (G.GeometryNodesRays, EM.EmbreeRays, R.BVHBackend):
+        for cls in (G.GeometryNodesRays, R.BVHBackend) + ((EM.EmbreeRays,) if EM else ()):
             self.wrap(cls, "cast", "ray casting")
         self.wrap(R, "contact_origins", "ray origins (contact range queries)")
         self.wrap(E, "split_directions", "ray directions")
@@ -138,7 +150,10 @@ class Stages:
 def use(variant):
     kind, threads = VARIANTS[variant]
     R._MAKERS['AUTO'] = R._MAKERS[kind] if kind != 'AUTO' else AUTO_MAKER
-    P.THREADS = threads
+    if P is not None:
+        P.THREADS = threads
+    elif threads is not None:
+        raise SystemExit("this code has no bake.parallel")
 
 
 # --- scenes: build once (returns a bake function: () -> comparable arrays) --------------------------------------
@@ -206,7 +221,10 @@ def main(argv):
     stages = Stages()
     if args.profile:
         stages.install()
-    print(f"bpy {bpy.app.version_string}, {P.cores()} cores (affinity), Embree available: {EM.available()}; load "
+    import subprocess
+    commit = subprocess.run(["git", "-C", ROOT, "log", "-1", "--format=%h"], capture_output=True, text=True).stdout
+    print(f"bpy {bpy.app.version_string}, code {commit.strip() or os.path.basename(ROOT)}, "
+          f"{len(os.sched_getaffinity(0))} cores (affinity), Embree available: {bool(EM and EM.available())}; load "
           f"average {os.getloadavg()[0]:.2f}", flush=True)
     summary = []
     for name in args.scenes.split(","):
@@ -221,8 +239,7 @@ def main(argv):
                 t0, c0 = time.perf_counter(), time.process_time()
                 out, what = bake()
                 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-                use('gn')
-                P.THREADS = None
+                use('auto')
                 first = out if first is None else first
                 times[v].append((wall, cpu))
                 print(f"  {v:8s} {wall:7.2f} s wall, {cpu:7.2f} s CPU, {cpu / wall:4.2f} cores busy; {what}; "
