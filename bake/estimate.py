@@ -171,6 +171,7 @@ def _chunk(job, oi, smp, ei, rows, start, T, base):
     acc = _Sums(smp.group_weight[groups], efg, smp.element_groups[ei], order, gfirst, smp.group_size[groups])
     acc.faces = _face_planes(smp.face[rows], nrm) if smp.face is not None else None
     acc.contact = contact if smp.face is not None else None
+    acc.touch = contact if contact.any() else None                      # their rays: rays.cast_near
     acc.back = np.zeros((m, 2), dtype=np.int64) if texel else None      # back-face hits: all, near
     acc.reach = NEAR_BACK_TEXELS * smp.texel_size[rows] if texel and smp.texel_size is not None else None
     yield from _cast_batches(job, job.bounds_of(smp.kind), base, ei, origins, F, shifts, ang, acc,
@@ -270,7 +271,7 @@ def _add_hits(acc, dirs, hitmask, pick, order):
     acc.occ[used] += sh.row_sums(comps[0], comps[1], comps[2], mask, order)
 
 
-def _back_faces(job, tri, dist, o, d, reach):
+def _back_faces(job, tri, dist, o, d, reach, near=None):
     """(R, 2) whether each ray (o (R, 3), d (3, R)) hits the back of a face, and whether it does within ``reach``
     (R,), from the hits ``tri``, ``dist`` of a cast (re-cast for the hit triangles when the cast only tested
     visibility)."""
@@ -281,7 +282,8 @@ def _back_faces(job, tri, dist, o, d, reach):
     if job.need_hits:
         th, dh = tri[h], dist[h]
     else:
-        th, dh = job.backend.cast(o[h], np.ascontiguousarray(d[:, h])[:, :, None], True)
+        th, dh = raycast.cast_near(job.backend, o[h], np.ascontiguousarray(d[:, h])[:, :, None], True,
+                                   None if near is None else near[h])
     got = th >= 0                      # (a hit at distance ~0 may not repeat: counted as front-facing)
     hg = h[got]
     back[hg, 0] = np.einsum("ji,ij->i", d[:, hg].astype(np.float64), job.geo.tri_normals[th[got]]) > 0
@@ -318,8 +320,9 @@ def _cast_batches(job, bounds, base, ei, origins, F, shifts, ang, acc, msg):
 
         rs = acc.ray_samples(pick, active, a, b).ravel()
         o = origins[rs]
+        near = acc.touch[rs] if acc.touch is not None else None
         tri, dist = yield from raycast.cast_pieces(job.backend, o, dirs.reshape(3, -1, 1), job.need_hits,
-                                                   job.settings.chunk_rays, progress)
+                                                   job.settings.chunk_rays, progress, near)
         if acc.faces is not None:
             tri[_own_face(acc.faces, rs, o, dirs.reshape(3, -1))] = -1
         prog.rays += active.size * L
@@ -328,7 +331,7 @@ def _cast_batches(job, bounds, base, ei, origins, F, shifts, ang, acc, msg):
         hitmask = (tri >= 0).reshape(active.size, L)
         if acc.back is not None:
             reach = acc.reach[rs] if acc.reach is not None else np.full(rs.size, np.inf)
-            back = _back_faces(job, tri, dist, o, dirs.reshape(3, -1), reach)
+            back = _back_faces(job, tri, dist, o, dirs.reshape(3, -1), reach, near)
             acc.back[active] += back.reshape(active.size, L, 2).sum(axis=1)
         if acc.contact is not None and acc.contact.any():
             hitmask |= acc.contact[rs].reshape(active.size, L)      # touching another surface: occluded
@@ -384,8 +387,9 @@ def _sun_visibility(job, origins, nrm, smp, seed, acc):
 
 
 class _NoFaces:
-    """The shadow rays' accumulator of texel samples (no own-face test, no contact: ``_blocked``)."""
-    faces = contact = None
+    """The shadow rays' accumulator of texel samples (no own-face test, no contact: ``_blocked``); ``touch``: the
+    samples on another surface (``rays.cast_near``)."""
+    faces = contact = touch = None
 
 
 def sun_only(job, oi, smp, name):
@@ -398,9 +402,11 @@ def sun_only(job, oi, smp, name):
 
     def work(view, i):                 # a chunk (bake.chunked)
         rows = slice(starts[i], min(starts[i] + per, len(smp)))
-        origins, _contact = raycast.contact_origins(view.backend, view.geo, oi, smp.positions[rows],
-                                                    smp.normals[rows], view.bias)
-        out[smp.element[rows]] = _sun_visibility(view, origins, smp.normals[rows], smp, (name, rows), _NoFaces)
+        origins, contact = raycast.contact_origins(view.backend, view.geo, oi, smp.positions[rows],
+                                                   smp.normals[rows], view.bias)
+        acc = _NoFaces()
+        acc.touch = contact if contact.any() else None
+        out[smp.element[rows]] = _sun_visibility(view, origins, smp.normals[rows], smp, (name, rows), acc)
         yield view.progress.fraction(0), f"{name}: {rows.stop:,} of {len(smp):,} fine texels", view.progress.rays
     yield from chunked.run(job, work, len(starts))
     return out
@@ -422,7 +428,8 @@ def _sun_jitter(job, smp, rows, name, lit):
 def _blocked(job, rs, o, d, acc, length=None):
     """Which rays from o (R, 3) along d (R, 3) of samples ``rs`` (chunk rows) are blocked (before ``length`` (R,),
     when given)."""
-    tri, dist = job.backend.cast(o, np.ascontiguousarray(d.T, dtype=np.float32)[:, :, None], length is not None)
+    tri, dist = raycast.cast_near(job.backend, o, np.ascontiguousarray(d.T, dtype=np.float32)[:, :, None],
+                                  length is not None, acc.touch[rs] if acc.touch is not None else None)
     if length is not None:
         tri[dist >= length * LAMP_REACH] = -1
     if acc.faces is not None:

@@ -113,14 +113,33 @@ def make_backend(geo, kind=None, warnings=None):
     return _MAKERS[kind or DEFAULT_BACKEND](geo, [] if warnings is None else warnings)
 
 
-def cast_pieces(backend, origins, dirs, need_distance, chunk_rays, progress):
-    """``backend.cast`` in pieces of at most ``chunk_rays`` rays, yielding ``progress(rays so far in this call)``
-    between pieces (a sub-generator); returns (tri, dist) like cast."""
+def cast_near(backend, origins, dirs, need_distance=False, near=None):
+    """``backend.cast(origins, dirs, need_distance)``, the rays of the origins ``near`` (V,) bool (origins on another
+    surface: ``contact_origins``' contact mask) cast by ``backend.cast_exact`` where the backend has one (Embree:
+    whether a surface through the origin is hit is a matter of rounding, and Blender's BVH decides it)."""
+    exact = getattr(backend, "cast_exact", None)
+    tri, dist = backend.cast(origins, dirs, need_distance)
+    if exact is None or near is None or not np.any(near):
+        return tri, dist
+    v = np.flatnonzero(near)
+    t2, d2 = exact(np.asarray(origins)[v], np.ascontiguousarray(dirs[:, v]), need_distance)
+    S = dirs.shape[2]
+    rays = (v[:, None] * S + np.arange(S)[None, :]).ravel()
+    tri[rays] = t2
+    if need_distance:
+        dist[rays] = d2
+    return tri, dist
+
+
+def cast_pieces(backend, origins, dirs, need_distance, chunk_rays, progress, near=None):
+    """``backend.cast`` (:func:`cast_near` with ``near``) in pieces of at most ``chunk_rays`` rays, yielding
+    ``progress(rays so far in this call)`` between pieces (a sub-generator); returns (tri, dist) like cast."""
     V, S = dirs.shape[1:]
     per = max(1, int(chunk_rays) // max(1, S))
     tris, dists = [], []
     for s in range(0, V, per):
-        t, d = backend.cast(origins[s:s + per], dirs[:, s:s + per], need_distance)
+        t, d = cast_near(backend, origins[s:s + per], dirs[:, s:s + per], need_distance,
+                         None if near is None else near[s:s + per])
         tris.append(t)
         dists.append(d)
         if s + per < V:

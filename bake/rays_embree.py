@@ -14,10 +14,11 @@ Blender's data: the scene is freed with the backend.
 
 Same hits as the BVHTree loop except on ties: Embree's watertight test and Blender's (an epsilon of FLT_EPSILON on
 the barycentrics) may disagree for a ray grazing an outline edge within float rounding (tests/test_rays_embree.py
-counts them). A ray whose origin lies on a surface (within ``CONTACT_EPS`` x the scene's scale: objects in contact,
-where the bake starts rays on both surfaces) hits it or not by the sign of a rounding, which differs between the
-two engines and decides, for instance, whether a light-map texel under a cabinet counts as inside: a second,
-short occlusion query finds those rays, and ``exact`` (the BVHTree backend) casts them, as Blender does.
+counts them), and a ray whose origin lies on a surface (objects in contact, where the bake starts rays on both
+surfaces) hits it or not by the sign of a rounding, which differs between the two engines and decides, for
+instance, whether a light-map texel under a cabinet counts as inside. The bake knows those origins
+(``rays.contact_origins``' contact mask): :class:`AutoEmbree` casts their rays through the BVHTree loop
+(``cast_exact``, called by ``rays.cast_near``), as Blender does.
 
 :func:`available` says whether the binding imports (a platform without a wheel: the bake casts through Geometry
 Nodes instead, ``bake.rays.make_backend``).
@@ -39,7 +40,6 @@ except Exception as _ex:      # noqa: BLE001 - ImportError, or a wheel for anoth
     _IMPORT_ERROR = f"{type(_ex).__name__}: {_ex}"
 
 MIN_PIECE = 1 << 14        # rays per thread at least (smaller casts stay in one thread)
-CONTACT_EPS = 1e-6         # x the scene's scale: a surface this close to a ray's origin is cast by ``exact``
 
 
 class EmbreeError(BakeError):
@@ -67,11 +67,8 @@ class EmbreeRays:
 
     name = 'EMBREE'
 
-    def __init__(self, geo, exact=None):
+    def __init__(self, geo):
         rtcore_scene, mesh_construction = _binding()
-        self._geo, self._exact_maker, self._exact = geo, exact, None
-        scale = float(np.abs(geo.positions).max()) if len(geo.positions) else 0.0
-        self._eps = CONTACT_EPS * max(scale, float(geo.diagonal))
         tris = np.asarray(geo.triangles, dtype=np.int64).reshape(-1, 3)
         keep = np.flatnonzero((tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 0] != tris[:, 2]))
         self._rows = keep                                   # Embree's primitive i = row keep[i] of geo.triangles
@@ -101,49 +98,26 @@ class EmbreeRays:
         if self._scene is None or n == 0:
             return (np.full(n, -1, np.int64), np.full(n, np.nan)) if need_distance else (np.full(n, -1, np.int8),
                                                                                          None)
-        scene, eps = self._scene, self._eps
-        back = (o - eps * d) if self._exact_maker is not None else None
-
-        def near(a, b):
-            """Rays with a surface within eps of their origin (either way): the contact rays."""
-            return scene.run(back[a:b], d[a:b], 2.0 * eps, query='OCCLUDED') == 0
-
+        scene = self._scene
         if not need_distance:
             def piece(a, b):
-                vis = scene.run(o[a:b], d[a:b], query='OCCLUDED').astype(np.int8)    # 0 hit, -1 miss
-                return vis, (near(a, b) if back is not None else None)
-            parts = parallel.map_pieces(piece, n, MIN_PIECE)
-            tri, dist = np.concatenate([p[0] for p in parts]), None
-        else:
-            def piece(a, b):
-                r = scene.run(o[a:b], d[a:b], query='INTERSECT', output=1)
-                return r['primID'], r['tfar'], (near(a, b) if back is not None else None)
-            parts = parallel.map_pieces(piece, n, MIN_PIECE)
-            prim = np.concatenate([p[0] for p in parts])
-            hit = prim >= 0
-            tri = np.full(n, -1, np.int64)
-            tri[hit] = self._rows[prim[hit]]
-            dist = np.where(hit, np.concatenate([p[1] for p in parts]), np.nan).astype(np.float64)
-        if back is not None:
-            amb = np.flatnonzero(np.concatenate([p[-1] for p in parts]))
-            if amb.size:
-                # A surface through the origin: whether it is hit is a matter of rounding; take Blender's answer.
-                if self._exact is None:
-                    self._exact = self._exact_maker(self._geo)
-                t2, d2 = self._exact.cast(o[amb].astype(np.float64), np.ascontiguousarray(d[amb].T)[:, :, None],
-                                          need_distance)
-                tri[amb] = t2
-                if need_distance:
-                    dist[amb] = d2
-        return tri, dist
+                return scene.run(o[a:b], d[a:b], query='OCCLUDED')       # int32: 0 hit, -1 miss
+            return np.concatenate(parallel.map_pieces(piece, n, MIN_PIECE)).astype(np.int8), None
+
+        def piece(a, b):
+            r = scene.run(o[a:b], d[a:b], query='INTERSECT', output=1)
+            return r['primID'], r['tfar']
+        parts = parallel.map_pieces(piece, n, MIN_PIECE)
+        prim = np.concatenate([p[0] for p in parts])
+        hit = prim >= 0
+        tri = np.full(n, -1, np.int64)
+        tri[hit] = self._rows[prim[hit]]
+        return tri, np.where(hit, np.concatenate([p[1] for p in parts]), np.nan).astype(np.float64)
 
     def close(self):
         """Free the Embree scene (idempotent)."""
         self._scene = None
         self._open = False
-        if self._exact is not None:
-            self._exact.close()
-            self._exact = None
 
     def __enter__(self):
         return self
@@ -153,9 +127,9 @@ class EmbreeRays:
 
 
 class AutoEmbree:
-    """A full backend (``cast``, ``find_nearest_range``, ``close``) that casts with :class:`EmbreeRays`;
-    ``fallback(geo)`` (the BVHTree backend, built on first use) answers the range queries of the ray origins and
-    casts the rays that start on a surface."""
+    """A full backend (``cast``, ``cast_exact``, ``find_nearest_range``, ``close``) that casts with
+    :class:`EmbreeRays`; ``fallback(geo)`` (the BVHTree backend, built on first use) answers the range queries of
+    the ray origins and casts the rays that start on another surface (``cast_exact``, ``bake.rays.cast_near``)."""
 
     name = EmbreeRays.name
     threadsafe = True            # casts and range queries may come from any thread (bake.chunked)
@@ -164,7 +138,7 @@ class AutoEmbree:
         self._geo, self._fallback = geo, fallback
         self._other = None
         self._lock = threading.Lock()
-        self._embree = EmbreeRays(geo, exact=lambda _geo: self._bvh())
+        self._embree = EmbreeRays(geo)
 
     def _bvh(self):
         with self._lock:
@@ -175,11 +149,14 @@ class AutoEmbree:
     def cast(self, origins, dirs, need_distance=False):
         return self._embree.cast(origins, dirs, need_distance)
 
+    def cast_exact(self, origins, dirs, need_distance=False):
+        """Rays from origins on a surface, cast as Blender rounds them (the BVHTree loop)."""
+        return self._bvh().cast(origins, dirs, need_distance)
+
     def find_nearest_range(self, points, radius):
         return self._bvh().find_nearest_range(points, radius)
 
     def close(self):
-        self._embree._exact = None           # the shared BVH: closed once, below
         self._embree.close()
         if self._other is not None:
             self._other.close()

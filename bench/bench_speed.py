@@ -140,6 +140,21 @@ class Stages:
         self.wall.clear()
         self.cpu.clear()
 
+    # Which stages run on every core (bake.chunked's chunk threads, bake.parallel's pieces) and up to how many threads
+    # (None: any); the rest of a bake is one thread's. Top-level stages only (no overlap).
+    PARALLEL = {"estimators (all of bounce 0, with casts)": None, "  sun edges: estimate.sun_only (casts)": None,
+                "  bounces: _gather_rows": 8, "  bounces: _add_patches": None, "  bounces: dense_system": 3}
+
+    def amdahl(self, total_wall, cores=(1, 2, 4, 8, 16)):
+        """Predicted wall seconds on ``cores`` from a one-thread profile: the parallel stages divided over the threads
+        they can use, the rest as measured."""
+        par = {k: self.wall.get(k, 0.0) for k in self.PARALLEL}
+        serial = total_wall - sum(par.values())
+        out = {}
+        for n in cores:
+            out[n] = serial + sum(t / min(n, self.PARALLEL[k] or n) for k, t in par.items())
+        return serial, sum(par.values()), out
+
     def report(self, total_wall):
         for stage in sorted(self.wall, key=lambda s: -self.wall[s]):
             w, c = self.wall[stage], self.cpu[stage]
@@ -246,6 +261,11 @@ def main(argv):
                       f"{same(first, out)}; load average {os.getloadavg()[0]:.2f}", flush=True)
                 if args.profile:
                     stages.report(wall)
+                    serial, par, pred = stages.amdahl(wall)
+                    print(f"      one thread's profile -> serial {serial:.2f} s, parallel {par:.2f} s "
+                          f"({100 * par / wall:.0f}%); predicted: " + ", ".join(
+                              f"{n} cores {t:.2f} s ({wall / t:.2f}x)" for n, t in pred.items())
+                          + " (meaningful for a one-thread variant)", flush=True)
         med = {v: float(np.median([w for w, _c in times[v]])) for v in variants}
         summary.append((label, med))
         print("  median wall: " + ", ".join(f"{v} {med[v]:.2f} s" for v in variants)

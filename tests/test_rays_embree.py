@@ -68,7 +68,7 @@ class TestEmbreeHits(EmbreeCase):
         geo = self.geometry([suz, plane])
         bvh = self.oracle(geo)
         total = differ = 0
-        with self.E.EmbreeRays(geo, exact=self.R.BVHBackend) as rays:
+        with self.E.EmbreeRays(geo) as rays:
             for oi, S, count, seed in ((0, 32, 3000, 0), (1, 16, None, 1), (0, 8, 500, 2), (0, 1, 400, 3)):
                 with self.subTest(object=oi, S=S):
                     origins, dirs = self.bake_rays(geo, oi, S, count, seed=seed)
@@ -91,13 +91,25 @@ class TestEmbreeHits(EmbreeCase):
         o = geo.objects[0].positions[low:low + 1]
         ball = np.random.default_rng(5).normal(size=(3, 1, 256))
         ball = (ball / np.linalg.norm(ball, axis=0)).astype(np.float32)
-        with self.E.EmbreeRays(geo, exact=self.R.BVHBackend) as rays:
+        with self.E.EmbreeRays(geo) as rays:
             for oi in (0, 1):
                 self.assert_near_hits(geo, rays, *self.bake_rays(geo, oi, 64), bvh)
-            # From the contact vertex (on both surfaces): the BVHTree's answer, ray for ray.
-            self.assertEqual(self.assert_near_hits(geo, rays, o, ball, bvh)[1], 0)
-        with self.E.EmbreeRays(geo) as rays:          # without ``exact``: rounding decides some of them
-            self.assert_near_hits(geo, rays, o, ball, bvh, ties=0.5)
+            self.assert_near_hits(geo, rays, o, ball, bvh, ties=0.5)    # on a surface: rounding decides
+        # The bake marks such origins (contact_origins' contact): their rays are cast as Blender rounds them.
+        _starts, contact = self.R.contact_origins(bvh, geo, 0, o, geo.objects[0].normals[low:low + 1], 1e-4)
+        self.assertTrue(contact.all())
+        auto = self.E.AutoEmbree(geo, self.R.BVHBackend)
+        try:
+            for nd in (False, True):
+                got = self.R.cast_near(auto, o, ball, nd, contact)
+                ref = bvh.cast(o, ball, nd)
+                np.testing.assert_array_equal(got[0] >= 0, ref[0] >= 0)
+                if nd:
+                    np.testing.assert_array_equal(got[0], ref[0])
+            free = self.R.cast_near(auto, o, ball, False, ~contact)       # not marked: Embree's rounding
+            np.testing.assert_array_equal(free[0], auto.cast(o, ball)[0])
+        finally:
+            auto.close()
 
     def test_rows_with_degenerate_and_no_triangles(self):
         from types import SimpleNamespace
