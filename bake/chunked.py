@@ -5,9 +5,10 @@ of the occluded rays, sun and lamp visibility, gather entries) in its own thread
 :func:`run` drives the chunk generators ``work(job, i)`` (sub-generators of steps, each writing only its own
 elements' rows) for i in ``range(n)``: one after the other on this thread with one thread
 (``bake.parallel.threads``), else up to that many at once, each on a *view* of the job (a shallow copy with its
-own ``entries``, ``counts`` and ``progress`` counters), merged back in chunk order when all are done. So the gather
+own ``entries``, ``counts`` and ``progress`` counters), merged back in chunk order as they finish. So the gather
 entries, ray counts and every row come out exactly as in one thread: the result is the same bit for bit for any
-thread count (``tests/test_parallel.py``).
+thread count (``tests/test_parallel.py``). Every step a chunk makes is yielded here, one for one (the steps a cancel
+or the modal operator counts are those of one thread).
 
 Ray backends that are not thread-safe (``threadsafe`` false: Geometry Nodes, which evaluates Blender data and casts
 on every core by itself; the BVHTree loop) are called on this thread: a chunk thread's cast waits in a queue that
@@ -19,12 +20,10 @@ thread uses the backend after the bake closes it.
 import copy
 import queue
 import threading
-import time
 from concurrent.futures import Future, ThreadPoolExecutor
 
 from . import parallel
 
-STEP_SECONDS = 0.1        # while chunks run in threads: a progress step at most this often
 PER_THREAD = 2            # chunks per thread at least, where the step size would give fewer (many cores)
 MIN_CHUNK = 256           # elements per chunk at least
 
@@ -95,7 +94,7 @@ def run(job, work, n):
         backend = _MainThreadBackend(backend, calls, main)
     stop = threading.Event()
     views = [None] * n
-    last = ["", 0]               # the latest message of any chunk, rays in finished chunks
+    stepped = queue.Queue()      # every step a chunk made: (message,), yielded here one for one
 
     def drive(i):
         views[i] = view = _view(job, backend)
@@ -104,31 +103,29 @@ def run(job, work, n):
             for step in steps:
                 if stop.is_set():
                     break
-                last[0] = step[1]
+                stepped.put(step[1])
         finally:
             steps.close()
 
     pool = ThreadPoolExecutor(threads, thread_name_prefix="prt_chunk")
     futures = {}
     nxt = merged = 0
-    t_step = time.perf_counter()
     try:
         while merged < n:
-            while nxt < n and len(futures) < threads:
+            while nxt < n and sum(not f.done() for f in futures.values()) < threads:
                 futures[nxt] = pool.submit(parallel._inside, lambda i, _b: drive(i), nxt, None)
                 nxt += 1
             try:
-                fut, method, args = calls.get(timeout=0.01)
+                fut, method, args = calls.get(timeout=0.005)
             except queue.Empty:
                 pass
             else:
                 try:
                     result = getattr(job.backend, method)(*args)
-                except BaseException as ex:      # noqa: BLE001 - a failed cast fails the bake, here and now
+                except BaseException:            # a failed cast fails the bake, here and now
                     fut.set_exception(_Cancelled())
                     raise
                 fut.set_result(result)
-            done = merged
             while merged < n and merged in futures and futures[merged].done():
                 futures.pop(merged).result()     # re-raises a chunk's exception (in chunk order)
                 _merge(job, views[merged])
@@ -137,11 +134,13 @@ def run(job, work, n):
             for f in list(futures.values()):
                 if f.done() and f.exception() is not None and not isinstance(f.exception(), _Cancelled):
                     f.result()
-            now = time.perf_counter()
-            if merged > done or now - t_step >= STEP_SECONDS:      # a step per chunk done, and while they run
-                t_step = now
-                running = sum(v.progress.rays for v in views if v is not None)
-                yield job.progress.fraction(), last[0], job.progress.rays + running
+            while True:                          # the chunks' steps, one step each (as one thread makes them)
+                try:
+                    message = stepped.get_nowait()
+                except queue.Empty:
+                    break
+                running = sum(v.progress.rays for v in list(views) if v is not None)
+                yield job.progress.fraction(), message, job.progress.rays + running
     finally:
         stop.set()
         # Let the running chunks finish their step: answer their waiting casts with a cancel, then wait for them.

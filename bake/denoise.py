@@ -90,7 +90,10 @@ def edges(triangles):
         return np.zeros((0, 2), np.int64)
     e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
     e.sort(axis=1)
-    return np.unique(e[e[:, 0] != e[:, 1]], axis=0)
+    e = e[e[:, 0] != e[:, 1]]
+    n = np.int64(e.max()) + 1 if e.size else np.int64(1)
+    key = np.unique(e[:, 0] * n + e[:, 1])         # as np.unique(e, axis=0), rows in the same order, ~10x faster
+    return np.stack([key // n, key % n], axis=1)
 
 
 def grid_edges(texels, resolution, diagonals=None):

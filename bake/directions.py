@@ -48,7 +48,8 @@ def split_directions(F, shifts, ang, first, k, start, end):
     rank = j % kk
     pick = np.asarray(first, dtype=np.int64)[:, None] + rank
     sob = sh.sobol_2d_uint(end)[j // kk]                                     # (V, L, 2)
-    sv = (shifts[:, None, :] ^ rank_shifts(rank)) ^ _TOP_BIT
+    table = rank_shifts(np.arange(int(kk.max()) if kk.size else 1))     # a sample's shift, by its rank
+    sv = (shifts[:, None, :] ^ table[rank]) ^ _TOP_BIT
     return _directions(F[pick], sob ^ sv, ang, True), pick
 
 
