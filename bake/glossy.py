@@ -49,6 +49,7 @@ MU_MIN = 0.05             # view cosines below this use the value at MU_MIN (the
 POLY_DEGREE = 6
 OCCLUSION_MAX_ORDER = 5   # specular occlusion reads at most this order of the shadowed transfer
 RELIT_OCCLUSION_ORDER = 2  # ... and in the relit layout (shading.RELIT): 1 attribute scalar, 3 RGB
+TEXEL_OCCLUSION_ORDER = 3  # ... and from a light map (its group's outputs): see texel_occlusion_order
 ENV_BAR = 0.05            # SH truncation error of P(R) above which a sharp lobe reads a prefiltered image
 ENV_MIN_ROUGHNESS = 0.1   # the prefiltered images resolve lobes down to this roughness; sharper is shaded as it
 LOBE_BUDGET = 0.01        # weighted error of the zonal-lobe sum (ggx.MultiLobe.mean_error) that picks the count
@@ -382,7 +383,19 @@ def occlusion_order(order_t, cap=OCCLUSION_MAX_ORDER):
     return min(int(order_t), int(cap))
 
 
-def occlusion_group_name(order, channels, order_t=None):
+def texel_occlusion_order(order_t, channels, suns):
+    """The specular occlusion's order read from a light map of this layout: ``TEXEL_OCCLUSION_ORDER``, and 1 for an
+    order-8 RGB map with 4 or more suns. Measured on Blender 4.2.23 (the tighter of the two) beside an order-8 glossy
+    lobe: order 5 ran out of Cycles' SVM stack with 3 suns, order 3 fits up to 3 suns at order 8 and with 4 at order
+    7, and order 8 with 4 suns fits only order 1."""
+    if int(order_t) >= 8 and int(channels) == 3 and int(suns) >= 4:
+        return 1
+    return occlusion_order(order_t, TEXEL_OCCLUSION_ORDER)
+
+
+def occlusion_group_name(order, channels, order_t=None, inputs=False):
+    if inputs:
+        return f"PRT Specular Occlusion o{order} inputs"
     stride = "" if order_t in (None, order) else f" of o{order_t}"
     return f"PRT Specular Occlusion o{order}{stride} {'rgb' if channels == 3 else 'scalar'}"
 
@@ -398,18 +411,25 @@ def _legendre(tree, t, order, loc):
     return p[:order]
 
 
-def ensure_occlusion_group(order, channels, order_t=None):
+def ensure_occlusion_group(order, channels, order_t=None, inputs=False):
     """Shared group per occlusion order, transfer order ``order_t`` (default ``order``; the RGB channels are
-    stored order_t**2 apart) and channels: Reflection, Normal, g1.. -> Occlusion (see the module docstring)."""
+    stored order_t**2 apart) and channels: Reflection, Normal, g1.. -> Occlusion (see the module docstring). The
+    transfer is read from the ``prt_t<j>`` attributes, or with ``inputs`` from inputs T0.. (the channel means of
+    the first ``order``**2 values: a light map's, :func:`value_output`)."""
     order_t = order if order_t is None else int(order_t)
-    name = occlusion_group_name(order, channels, order_t)
+    name = occlusion_group_name(order, channels, order_t, inputs)
+    extra = [(value_output(i), 'NodeSocketFloat') for i in range(order * order)] if inputs else []
     g, gin, gout = _shared_group(name, [("Reflection", 'NodeSocketVector'), ("Normal", 'NodeSocketVector')] +
-                          [(f"g{l}", 'NodeSocketFloat') for l in range(1, order)], [("Occlusion", 'NodeSocketFloat')])
+                                 [(f"g{l}", 'NodeSocketFloat') for l in range(1, order)] + extra,
+                                 [("Occlusion", 'NodeSocketFloat')])
     if gin is None:
         return g
+    if inputs:
+        channels, order_t = 1, order
     n2 = order_t * order_t
     basis = _basis_node(g, order, gin.outputs["Reflection"])
-    flat = _transfer_values(g, channels * n2, loc=(-700, 0))
+    flat = [gin.outputs[value_output(i)] for i in range(n2)] if inputs else \
+        _transfer_values(g, channels * n2, loc=(-700, 0))
     A = sh.cosine_convolution_weights(order)
     t = _vmath(g, 'DOT_PRODUCT', gin.outputs["Normal"], gin.outputs["Reflection"], loc=(-300, -600))
     P = _legendre(g, t, order, loc=(0, -600))
@@ -441,6 +461,17 @@ def _band_weight(A, l):
     return A[l] / math.pi * (2 * l + 1) / (4 * math.pi)
 
 
+def value_output(i):
+    """A light map's transfer group output (``shading.build_transfer_group`` with ``glossy``): the channel mean of
+    flat transfer value i. Vertex bakes' values are read from their attributes instead."""
+    return f"T{i}"
+
+
+def sun_output(s):
+    """A light map's transfer group output: split sun s's transfer, channel mean, its edge correction included."""
+    return f"Sun{s} Transfer"
+
+
 def _transfer_values(tree, count, loc):
     """Sockets of the flat transfer values 0..count-1 read from the prt_t<j> attributes."""
     flat = []
@@ -460,6 +491,7 @@ def _transfer_values(tree, count, loc):
 # The material part
 
 FRAME_NAME = "PRT Glossy"
+GLOSSY_EMISSION = "PRT Glossy Emission"
 
 
 def build(tree, plan_, transfer_node, emission, base_color, meta, occlusion_max=OCCLUSION_MAX_ORDER):
@@ -494,20 +526,42 @@ def build(tree, plan_, transfer_node, emission, base_color, meta, occlusion_max=
     else:
         P = _sh_radiance(tree, plan_, N, R, mu, at, frame)
     P = _vmath(tree, 'MAXIMUM', P, 0.0, loc=at(100, 0), parent=frame)
+    texels = transfer_node.outputs.get(value_output(0)) is not None      # a light map's group (shading)
+    source = transfer_node if texels else None
     if meta.get("mode") != 'UNSHADOWED':
-        P = _vmath(tree, 'SCALE', P, _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, occlusion_max),
-                   loc=at(250, 0), parent=frame)
-    color = _layers(tree, plan_, mu, P, transfer_node.outputs["Color"], base_color, at, frame)
+        P = _vmath(tree, 'SCALE', P, _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, occlusion_max,
+                                                source), loc=at(250, 0), parent=frame)
+    color, weight = _layers(tree, plan_, mu, P, base_color, at, frame)
     suns = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)
     if plan_.env is not None:
         suns = suns[:0]            # the HDRI's suns are in the prefiltered image
     for s, direction in enumerate(suns[:int(meta.get("suns", 0))]):
         k = channels * order_t * order_t + channels * s
-        hl = _sun_highlight(tree, plan_, (N, V, mu), direction, s, _flat_value(tree, k, channels, at(-600, -900 - 200 * s),
-                                                                              frame), base_color, at, frame)
+        value = transfer_node.outputs[sun_output(s)] if texels else \
+            _flat_value(tree, k, channels, at(-600, -900 - 200 * s), frame)
+        hl = _sun_highlight(tree, plan_, (N, V, mu), direction, s, value, base_color, at, frame)
         color = _vmath(tree, 'ADD', color, hl, loc=at(2300, -900 - 200 * s), parent=frame)
-    tree.links.new(color, emission.inputs["Color"])
+    _two_emissions(tree, emission, transfer_node.outputs["Color"], weight, color, at, frame)
     return frame
+
+
+def _two_emissions(tree, emission, diffuse, weight, specular, at, frame):
+    """``emission`` shades the diffuse under the specular layers (``diffuse`` x ``weight``), a second Emission the
+    specular layers, summed by an Add Shader where ``emission`` fed the output. Two closures, not one color: Cycles
+    compiles each closure's nodes apart (the nodes both read first), so the transfer's dot product and the glossy
+    lobes do not hold Cycles' SVM stack (255 floats) at once; in one Emission color an order-8 RGB light map with
+    any glossy part ran out of it (measured)."""
+    tree.links.new(_vmath(tree, 'SCALE', diffuse, weight, loc=at(2300, -300), parent=frame), emission.inputs["Color"])
+    em = tree.nodes.new('ShaderNodeEmission')
+    em.name, em.label, em.parent, em.location = GLOSSY_EMISSION, "PRT glossy layers", frame, at(2500, -500)
+    em.inputs["Strength"].default_value = 1.0
+    tree.links.new(specular, em.inputs["Color"])
+    add = tree.nodes.new('ShaderNodeAddShader')
+    add.name, add.parent, add.location = "PRT Glossy Add", frame, at(2700, -300)
+    for link in list(emission.outputs["Emission"].links):
+        tree.links.new(add.outputs["Shader"], link.to_socket)
+    tree.links.new(emission.outputs["Emission"], add.inputs[0])
+    tree.links.new(em.outputs["Emission"], add.inputs[1])
 
 
 def _direction(tree, N, R, t, loc, frame):
@@ -542,14 +596,17 @@ def _sh_radiance(tree, plan_, N, R, mu, at, frame):
     return P
 
 
-def _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, cap=OCCLUSION_MAX_ORDER):
-    """The specular occlusion socket: one zonal lobe about the mean direction (``ggx.view_lobe``)."""
+def _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, cap=OCCLUSION_MAX_ORDER, source=None):
+    """The specular occlusion socket: one zonal lobe about the mean direction (``ggx.view_lobe``); ``source``: a
+    light map's transfer node, whose outputs hold the transfer (:func:`value_output`)."""
     order_o = occlusion_order(order_t, cap)
     polys = ggx.view_lobe(plan_.roughness, max(order_o, 2)).polynomials(POLY_DEGREE, MU_MIN)
     d = _direction(tree, N, R, _poly(tree, mu, polys["t"], loc=at(-400, -200), parent=frame), at(-250, -200), frame)
     occ = tree.nodes.new('ShaderNodeGroup')
-    occ.node_tree = ensure_occlusion_group(order_o, channels, order_t)
+    occ.node_tree = ensure_occlusion_group(order_o, channels, order_t, inputs=source is not None)
     occ.name, occ.parent, occ.location = "PRT Specular Occlusion", frame, at(-100, -200)
+    for i in range(order_o * order_o if source is not None else 0):
+        tree.links.new(source.outputs[value_output(i)], occ.inputs[value_output(i)])
     tree.links.new(d, occ.inputs["Reflection"])
     tree.links.new(N, occ.inputs["Normal"])
     for l in range(1, order_o):
@@ -678,10 +735,11 @@ def _albedo_nodes(tree, fit, f0, mu, at, dy, frame):
     return _vmath(tree, 'MULTIPLY', single, multi, loc=at(900, dy), parent=frame)
 
 
-def _layers(tree, plan_, mu, P, diffuse, base_color, at, frame):
-    """metallic * S_metal P + (1 - metallic) (S_diel P + (1 - max S_diel) diffuse)."""
+def _layers(tree, plan_, mu, P, base_color, at, frame):
+    """(the specular layers metallic * S_metal P + (1 - metallic) S_diel P, the weight of the diffuse under them
+    (1 - metallic) (1 - max S_diel): a socket or a number)."""
     m = plan_.metallic
-    out = None
+    out, weight = None, 0.0
     if m > 0.0:
         f0 = base_color if isinstance(base_color, bpy.types.NodeSocket) else np.array(base_color[:3], float)
         s_metal = _albedo_nodes(tree, ggx.env_brdf(plan_.roughness, "schlick"), f0, mu, at, -400, frame)
@@ -697,11 +755,11 @@ def _layers(tree, plan_, mu, P, diffuse, base_color, at, frame):
         smax = _math(tree, 'MAXIMUM', _math(tree, 'MAXIMUM', sep.outputs[0], sep.outputs[1], loc=at(1200, -760),
                                             parent=frame), sep.outputs[2], loc=at(1350, -760), parent=frame)
         w = _math(tree, 'SUBTRACT', 1.0, smax, clamp=True, loc=at(1500, -760), parent=frame)
-        d = _vmath(tree, 'MULTIPLY_ADD', s_diel, P, _vmath(tree, 'SCALE', diffuse, w, loc=at(1650, -760),
-                                                           parent=frame), loc=at(1800, -700), parent=frame)
+        weight = _math(tree, 'MULTIPLY', w, 1.0 - m, loc=at(1650, -760), parent=frame) if m > 0.0 else w
+        d = _vmath(tree, 'MULTIPLY', s_diel, P, loc=at(1800, -700), parent=frame)
         d = _vmath(tree, 'SCALE', d, 1.0 - m, loc=at(1950, -700), parent=frame) if m > 0.0 else d
         out = d if out is None else _vmath(tree, 'ADD', out, d, loc=at(2100, -500), parent=frame)
-    return out
+    return out, weight
 
 
 def cost(order, order_t, channels, mode):

@@ -110,13 +110,14 @@ def _four_values(group, frame, rgb, alpha, location):
     return [sep.outputs[0], sep.outputs[1], sep.outputs[2], alpha]
 
 
-def build_transfer_group(name, order, channels, suns, values, emission=False):
+def build_transfer_group(name, order, channels, suns, values, emission=False, glossy=0):
     """A new node group ``name`` computing albedo * (max(transfer . L, 0) + emitted) from the flat transfer sockets
     that ``values(group, count)`` makes inside it (``count`` RGBA chunks, four values each; ``emitted``: the baked
     emitted lighting after the suns' values, with ``emission``); ``values.edges(group)``, when the builder has it,
     makes the suns' edge corrections (a light map's sun edges, ``bake.sunedges``). The stages: the shared lighting
     node, the dot products (:func:`_scalar_dot` / :func:`_rgb_dot`), the split suns (:func:`_add_suns`), the
-    emitted lighting (:func:`_emitted`), the output (:func:`_output`)."""
+    emitted lighting (:func:`_emitted`), the output (:func:`_output`). ``glossy`` > 0 also outputs what the glossy
+    part reads (:func:`_glossy_outputs`: the transfer's first ``glossy`` bands and each sun's transfer)."""
     group = _new_group(name)
     light = nodes.ensure_lighting_group(order * order)
     gin = group.nodes.new('NodeGroupInput')
@@ -129,14 +130,63 @@ def build_transfer_group(name, order, channels, suns, values, emission=False):
         nodes.ensure_sun_outputs(light, suns)
     frame = _framed(group, "Dot", "transfer . lighting", (-200, 200))
     flat = values(group, transfer.eevee_attribute_count(order, channels, suns, emission))
+    means = _channel_means(group, flat, channels, order * order, glossy)
     dot = _scalar_dot if channels == 1 else _rgb_dot
     lighting_out = dot(group, frame, lnode, flat, order * order)
     edges = getattr(values, "edges", None)
+    sun_transfer = []
     lighting_out = _add_suns(group, lnode, flat, lighting_out, channels, order * order, suns,
-                             edges(group) if edges is not None and suns else None)
+                             edges(group) if edges is not None and suns else None, sun_transfer)
     emitted = _emitted(group, flat, channels * (order * order + suns)) if emission else None
     _output(group, gin, gout, lighting_out, emitted)
+    if glossy:
+        _glossy_outputs(group, gout, means, channels, sun_transfer)
     return group
+
+
+def _channel_means(group, flat, channels, n2, order_o):
+    """The channel means of the transfer's coefficients i < ``order_o``**2 (what a glossy part's specular
+    occlusion reads). Made before the dot product, so that Cycles compiles them right after the first tiles' lookups
+    (Cycles compiles ready nodes in the order they were made): made after it, those tiles' values waited on the SVM
+    stack through the whole dot product, and an order-8 RGB light map with any glossy part ran out of it on Blender
+    4.2.23 (measured)."""
+    L = group.links
+    out = []
+    for i in range(order_o * order_o):
+        sockets = [flat[c * n2 + i] for c in range(channels)]
+        if channels == 1:
+            out.append(sockets[0])
+            continue
+        y = -600 - 40 * i
+        a = _node(group, 'ShaderNodeMath', (1100, y), 'ADD')
+        b = _node(group, 'ShaderNodeMath', (1200, y), 'ADD')
+        c = _node(group, 'ShaderNodeMath', (1300, y), 'MULTIPLY')
+        L.new(sockets[0], a.inputs[0])
+        L.new(sockets[1], a.inputs[1])
+        L.new(a.outputs[0], b.inputs[0])
+        L.new(sockets[2], b.inputs[1])
+        L.new(b.outputs[0], c.inputs[0])
+        c.inputs[1].default_value = 1.0 / 3.0
+        out.append(c.outputs[0])
+    return out
+
+
+def _glossy_outputs(group, gout, means, channels, sun_transfer):
+    """Outputs for the glossy part of a light map's material (``bake.glossy`` reads vertex bakes' attributes, a
+    light map's values only inside its group): the channel means ``means`` (:func:`_channel_means`) and each sun's
+    transfer's."""
+    L = group.links
+    for i, mean in enumerate(means):
+        group.interface.new_socket(glossy_part.value_output(i), in_out='OUTPUT', socket_type='NodeSocketFloat')
+        L.new(mean, gout.inputs[glossy_part.value_output(i)])
+    for s, vis in enumerate(sun_transfer):
+        group.interface.new_socket(glossy_part.sun_output(s), in_out='OUTPUT', socket_type='NodeSocketFloat')
+        if channels == 3:
+            dot = _node(group, 'ShaderNodeVectorMath', (1100, -300 - 60 * s), 'DOT_PRODUCT')
+            L.new(vis, dot.inputs[0])
+            dot.inputs[1].default_value = (1.0 / 3.0,) * 3
+            vis = dot.outputs["Value"]
+        L.new(vis, gout.inputs[glossy_part.sun_output(s)])
 
 
 def _node(group, idname, location, operation=None, parent=None, hide=True):
@@ -192,9 +242,10 @@ def _sum(group, frame, terms):
     return acc
 
 
-def _add_suns(group, lnode, flat, lighting_out, channels, n2, suns, edges=None):
+def _add_suns(group, lnode, flat, lighting_out, channels, n2, suns, edges=None, transfer_out=None):
     """Split suns: lighting + sum_s (sun transfer: the flat values after the SH transfer, ``channels`` per sun,
-    plus the sun's edge correction ``edges[s]`` when given) x the sun's RGB flux."""
+    plus the sun's edge correction ``edges[s]`` when given) x the sun's RGB flux; each sun's transfer socket is
+    appended to ``transfer_out`` when given."""
     L = group.links
     for s in range(suns):
         k = channels * n2 + channels * s
@@ -203,14 +254,18 @@ def _add_suns(group, lnode, flat, lighting_out, channels, n2, suns, edges=None):
         if channels == 1:
             mul.operation = 'SCALE'
             L.new(lnode.outputs[f"Sun{s}"], mul.inputs[0])
-            L.new(_plus(group, flat[k], edges, s, 'ShaderNodeMath', (200, y)), mul.inputs["Scale"])
+            sun = _plus(group, flat[k], edges, s, 'ShaderNodeMath', (200, y))
+            L.new(sun, mul.inputs["Scale"])
         else:
             vis = _node(group, 'ShaderNodeCombineXYZ', (150, y))
             for c in range(3):
                 L.new(flat[k + c], vis.inputs[c])
             mul.operation = 'MULTIPLY'
             L.new(lnode.outputs[f"Sun{s}"], mul.inputs[0])
-            L.new(_plus(group, vis.outputs[0], edges, s, 'ShaderNodeVectorMath', (220, y)), mul.inputs[1])
+            sun = _plus(group, vis.outputs[0], edges, s, 'ShaderNodeVectorMath', (220, y))
+            L.new(sun, mul.inputs[1])
+        if transfer_out is not None:
+            transfer_out.append(sun)
         mul.label = f"sun {s} transfer x flux"
         add = _node(group, 'ShaderNodeVectorMath', (400, y), 'ADD')
         L.new(lighting_out, add.inputs[0])
@@ -324,12 +379,13 @@ def is_prt_material(mat):
     return mat is not None and LAYOUT_KEY in mat
 
 
-def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=None, emission=False, relit=False):
+def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=None, emission=False, relit=False,
+                        group=None):
     """The PRT copy of ``original`` (None: a default white material) for this layout; created once, then reused.
     ``glossy``: a ``glossy.Plan`` adds the specular lobe (``meta``: the bake metadata); ``emission``: the bake
     stores the emitted lighting; ``relit``: the material reads the relit ``prt_lighting`` (:func:`ensure_relit_group`)
-    instead of the transfer."""
-    mat = _find_prt_copy(original, order, channels, suns, glossy, emission, relit)
+    instead of the transfer; ``group``: a new copy reading this transfer group (a light map's) instead."""
+    mat = _find_prt_copy(original, order, channels, suns, glossy, emission, relit) if group is None else None
     if mat is not None:
         return mat
     if original is not None:
@@ -353,7 +409,8 @@ def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=Non
     frame.name = FRAME_NAME
     frame.label = "PRT shading (the original nodes are kept, disconnected)"
     g = tree.nodes.new('ShaderNodeGroup')
-    g.node_tree = ensure_relit_group() if relit else ensure_transfer_group(order, channels, suns, emission)
+    g.node_tree = group if group is not None else \
+        ensure_relit_group() if relit else ensure_transfer_group(order, channels, suns, emission)
     g.name = "PRT Transfer"
     g.label = "PRT: albedo * SH lighting"
     g.parent = frame
@@ -369,7 +426,9 @@ def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=Non
     tree.links.new(g.outputs["Color"], em.inputs["Color"])
     tree.links.new(em.outputs["Emission"], out.inputs["Surface"])
     if glossy is not None:
-        cap = glossy_part.RELIT_OCCLUSION_ORDER if relit else glossy_part.OCCLUSION_MAX_ORDER
+        cap = glossy_part.RELIT_OCCLUSION_ORDER if relit else \
+            glossy_part.texel_occlusion_order(order, channels, suns) if group is not None else \
+            glossy_part.OCCLUSION_MAX_ORDER
         glossy_part.build(tree, glossy, g, em, src if src is not None else default, meta, cap)
     if own is not None:
         _add_own_emission(tree, em, own, frame)
@@ -463,9 +522,7 @@ def setup(objects, glossy=False):
             slot.material = ensure_prt_material(original, order, channels, suns, plan, meta, emission, is_relit)
     if relit:
         warnings += relight.refresh(bpy.context.scene, relit)
-    warnings.extend(setup_texels(texel_metas))
-    if glossy:
-        warnings.extend(_diffuse_light_map_notes(texel_metas))
+    warnings.extend(setup_texels(texel_metas, (coeffs, env) if glossy else None))
     return warnings
 
 
@@ -744,9 +801,10 @@ def _bilinear(group, frame, corners, fx, fy, kind, location):
 STRUCTURE_KEY = "prt_structure"
 
 
-def ensure_texel_group(obj, meta, eevee=False):
+def ensure_texel_group(obj, meta, eevee=False, glossy=0):
     """The object's own transfer group: lighting = (light-map texels) . L, same shared lighting group; with
-    ``eevee`` the one the material's Eevee output reads (``_image_values``' four Closest lookups per tile). A group
+    ``eevee`` the one the material's Eevee output reads (``_image_values``' four Closest lookups per tile); with
+    ``glossy`` > 0 it also outputs what a glossy part reads (:func:`_glossy_outputs`). A group
     of the same structure (order, channels, suns, tiles, lookups) made for another object is copied and filled
     (``_fill_atlas``) instead of built again: Blender's ``nodes.new`` slows down with every node of a tree, so an
     order-8 light map's groups took seconds each."""
@@ -754,9 +812,11 @@ def ensure_texel_group(obj, meta, eevee=False):
     name = texel_group_name(obj.name) + (" Eevee" if eevee else "")
     atlas = images.atlas_of(meta)
     key = _texel_layout(obj.name, meta) + ":" + ",".join(meta["images"]) + ":" + meta["uv_map"] + ":" + \
-        repr(atlas) + ":" + str(meta.get("uid", "")) + (":bilinear" if eevee else "")
+        repr(atlas) + ":" + str(meta.get("uid", "")) + (":bilinear" if eevee else "") + \
+        (f":glossy{glossy}" if glossy else "")
     structure = f"{order}:{channels}:{suns}:{atlas.tiles}:{'bilinear' if eevee else 'linear'}:3:" + \
-        ",".join(map(str, atlas.byte_tiles)) + f":edges{atlas.edge.tiles if atlas.edge else 0}"
+        ",".join(map(str, atlas.byte_tiles)) + f":edges{atlas.edge.tiles if atlas.edge else 0}" + \
+        (f":glossy{glossy}" if glossy else "")
     group = bpy.data.node_groups.get(name)
     if group is not None and group.get(LAYOUT_KEY) == key:
         return group
@@ -767,7 +827,8 @@ def ensure_texel_group(obj, meta, eevee=False):
         group = donor.copy()
         group.name = name
     else:
-        group = build_transfer_group(name, order, channels, suns, _image_values(meta, bilinear=eevee))
+        group = build_transfer_group(name, order, channels, suns, _image_values(meta, bilinear=eevee),
+                                     glossy=glossy)
     _fill_atlas(group, meta, eevee)
     group[STRUCTURE_KEY] = structure
     group[LAYOUT_KEY] = key
@@ -793,23 +854,31 @@ def _evaluated_uv_map(obj, name):
     return ob_eval.type == 'MESH' and ob_eval.data.uv_layers.get(name) is not None
 
 
-def ensure_texel_material(original, obj, meta):
-    """The light-mapped PRT copy of ``original`` for ``obj`` (one per object: the images are the object's own)."""
-    layout = _texel_layout(obj.name, meta)
-    group = ensure_texel_group(obj, meta)
+def texel_glossy_order(meta, plans):
+    """The occlusion order a light map's groups output for glossy parts (0: no material of it is glossy)."""
+    if not any(p is not None for p in plans):
+        return 0
+    return glossy_part.texel_occlusion_order(*_meta_layout(meta)[:3])
+
+
+def ensure_texel_material(original, obj, meta, plan=None, glossy=0):
+    """The light-mapped PRT copy of ``original`` for ``obj`` (one per object: the images are the object's own);
+    ``plan``: its glossy part (``glossy.Plan``), read from the object's groups made with ``glossy``
+    (:func:`texel_glossy_order`)."""
+    layout = _texel_layout(obj.name, meta) + (plan.key if plan is not None else "")
+    group = ensure_texel_group(obj, meta, glossy=glossy)
     for m in bpy.data.materials:
-        if m.get(ORIGINAL_KEY, None) is original and m.get(LAYOUT_KEY) == layout:
+        if m.get(ORIGINAL_KEY, None) is original and m.get(LAYOUT_KEY) == layout and \
+                m.node_tree.nodes["PRT Transfer"].node_tree is group:
             return m
     order, channels, suns = int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
-    base = ensure_prt_material(original, order, channels, suns)
-    mat = base.copy()
-    if base.users == 0:
-        bpy.data.materials.remove(base)
-    mat.name = f"{original.name if original is not None else 'PRT Default'} PRT light map {obj.name}"
+    mat = ensure_prt_material(original, order, channels, suns, plan, meta, group=group)
+    mat.name = f"{original.name if original is not None else 'PRT Default'} PRT light map {obj.name}" + \
+        (f" glossy{plan.order}" if plan is not None else "")
     mat[LAYOUT_KEY] = layout
-    mat.node_tree.nodes["PRT Transfer"].node_tree = group
     mat.node_tree.nodes["PRT Transfer"].label = "PRT: albedo * SH lighting (light map, Cycles)"
-    _add_eevee_output(mat.node_tree, mat.node_tree.nodes["PRT Transfer"], ensure_texel_group(obj, meta, eevee=True))
+    _add_eevee_output(mat.node_tree, mat.node_tree.nodes["PRT Transfer"],
+                      ensure_texel_group(obj, meta, eevee=True, glossy=glossy))
     return mat
 
 
@@ -865,30 +934,26 @@ def _copy_node(tree, node):
     return new
 
 
-def _diffuse_light_map_notes(metas):
-    """A sentence per light-mapped object whose original materials have a specular lobe: Set Up shades light maps
-    diffuse (the glossy lobe reads per-vertex transfer), so say it instead of dropping it silently."""
-    out = []
-    for obj, _meta in metas:
-        shiny = [m.name for m in {materials.user_material(s.material) for s in obj.material_slots} - {None}
-                 if glossy_part.has_specular(materials.surface_shader(m))]
-        if shiny:
-            out.append(f"'{obj.name}': its light map is shaded diffuse: the glossy lobe of "
-                       f"{', '.join(repr(n) for n in sorted(shiny))} is left out (it needs a vertex bake)")
-    return out
-
-
-def setup_texels(metas):
-    """PRT materials reading light maps for checked ``(object, meta)`` pairs; returns warnings."""
+def setup_texels(metas, glossy=None):
+    """PRT materials reading light maps for checked ``(object, meta)`` pairs; ``glossy``: (the scene's SH
+    lighting, its environment) gives materials with a specular lobe their glossy part. Returns warnings."""
     warnings = []
     for obj, meta in metas:
         if not obj.material_slots:
             obj.data.materials.append(ensure_texel_material(None, obj, meta))
             continue
-        for slot in obj.material_slots:
-            cur = slot.material
-            original = cur.get(ORIGINAL_KEY) if is_prt_material(cur) else cur
-            slot.material = ensure_texel_material(original, obj, meta)
+        originals = [s.material.get(ORIGINAL_KEY) if is_prt_material(s.material) else s.material
+                     for s in obj.material_slots]
+        plans = [None] * len(originals)
+        if glossy is not None:
+            for i, original in enumerate(originals):
+                if original is not None and original.node_tree is not None:
+                    plans[i], notes = glossy_part.plan(original.name, materials.surface_shader(original), *glossy,
+                                                       int(meta.get("suns", 0)))
+                    warnings += [n for n in notes if n not in warnings]
+        order_o = texel_glossy_order(meta, plans)
+        for slot, original, plan in zip(obj.material_slots, originals, plans):
+            slot.material = ensure_texel_material(original, obj, meta, plan, order_o)
     return warnings
 
 

@@ -206,8 +206,10 @@ class TestLightMapBookkeeping(OwnershipCase):
         self.assertEqual(meta["resolution"], 24)
         self.assertNotIn("prt_t0", self.ground.data.attributes)
 
-    def test_glossy_set_up_of_a_light_map_says_it_is_diffuse(self):
-        """Was silent: Set Up with Glossy on a light-mapped object with a shiny material shaded it diffuse."""
+    def test_glossy_set_up_of_a_light_map_gives_it_its_glossy_part(self):
+        """Was silent, then said so: Set Up with Glossy on a light-mapped object with a shiny material shaded it
+        diffuse. Now it gets its glossy part, read from the light map (tests/test_glossy_lightmap.py checks its
+        values against Cycles)."""
         b = sup.bpy()
         shading = harness.addon_module("bake.shading")
         mat = self.ground.material_slots[0].material
@@ -219,8 +221,12 @@ class TestLightMapBookkeeping(OwnershipCase):
         tree.links.new(bsdf.outputs[0], out.inputs["Surface"])
         self.bake([self.ground], mode='SHADOWED', target='TEXELS', resolution=16, texel_density=0.0)
         warnings = shading.setup([self.ground], glossy=True)
-        self.assertTrue(any("'Ground': its light map is shaded diffuse" in w and "'ground'" in w for w in warnings),
-                        warnings)
+        self.assertFalse(any("shaded diffuse" in w for w in warnings), warnings)
+        nodes = self.ground.material_slots[0].material.node_tree.nodes
+        self.assertIsNotNone(nodes.get("PRT Glossy"))
+        self.assertIsNotNone(nodes.get("PRT Glossy Emission Eevee"), "the Eevee output has its glossy part too")
+        self.assertEqual(shading.setup([self.ground], glossy=True), warnings)       # idempotent
+        self.assertEqual(len([m for m in b.data.materials if shading.is_prt_material(m)]), 1)
 
 
 class TestTargetAuto(OwnershipCase):

@@ -1,0 +1,124 @@
+"""Glossy parts on light maps: a light-mapped Principled BSDF shaded with its specular lobe, as vertex bakes are.
+
+The glossy part reads the light map's transfer through its group's outputs (the specular occlusion's first bands,
+each split sun's transfer with its edges) instead of vertex attributes. Checked against Cycles' render of the real
+material, against the same ground baked per vertex, and in Eevee against Cycles (the same PRT material).
+"""
+
+import os
+import unittest
+
+import numpy as np
+
+from test_glossy import HDRI, GlossyCase, eevee_engine, rel_rms
+
+RES = 64
+
+
+class GlossyGround(GlossyCase):
+    """A glossy dielectric ground under a dark box, the low sunrise sun split out, seen from where the ground
+    mirrors the sun (orthographic, the sun's highlight in the middle of the picture)."""
+
+    def scene_with_sun(self, roughness=0.5, metallic=0.0):
+        bpy = self.bpy
+        self.assertEqual(bpy.ops.prt.load_hdri(filepath=os.path.join(HDRI, "sunrise.exr"), order=8), {'FINISHED'})
+        self.assertEqual(bpy.ops.prt.world_to_sh(order=8, split_sun=True, force=True), {'FINISHED'})
+        s = np.array(self.lighting.scene_suns(self.scene)[0][0], dtype=np.float64)
+        s /= np.linalg.norm(s)
+        bpy.ops.mesh.primitive_grid_add(x_subdivisions=48, y_subdivisions=48, size=4.0)
+        ground = bpy.context.active_object
+        ground.name = "Ground"
+        ground.data.materials.append(self.material("floor", Roughness=roughness, Metallic=metallic,
+                                                   Base_Color=(0.6, 0.6, 0.6, 1.0)))
+        box = self.sup.bmesh_object("Box", lambda bm, bmesh: bmesh.ops.create_cube(bm, size=0.8), (0.4, 0.4, 0.4),
+                                    self.sup.diffuse_material("dark", (0.1, 0.1, 0.1)))
+        box.data.polygons.foreach_set("use_smooth", [False] * len(box.data.polygons))
+        view = np.array([-s[0], -s[1], s[2]])           # the ground mirrors the sun toward the camera at its centre
+        view /= np.linalg.norm(view)
+        pitch, yaw = np.arccos(view[2]), np.arctan2(view[1], view[0]) + np.pi / 2
+        self.camera(tuple(6.0 * view), (pitch, 0.0, yaw), 4.5, res=RES)
+        return ground, box
+
+    def bake(self, objects, target, **kw):
+        self.sup.select_only(objects)
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(order=5, mode='SHADOWED', samples=64, target=target,
+                                                        **kw), {'FINISHED'})
+        self.assertEqual(self.bpy.ops.prt.setup_shading(glossy=True), {'FINISHED'})
+
+
+class TestGlossyLightMap(GlossyGround):
+    def test_light_map_against_cycles_vertices_and_eevee(self):
+        ground, box = self.scene_with_sun()
+        ref = self.render("gl_ref", 256)
+        self.bake([ground, box], 'TEXELS', resolution=64, texel_density=0.0)
+        nodes = ground.material_slots[0].material.node_tree.nodes
+        self.assertIsNotNone(nodes.get("PRT Glossy"))
+        self.assertTrue(any(n.label == "sun 0 highlight" for n in nodes))
+        self.assertIsNotNone(nodes.get("PRT Specular Occlusion"))
+        self.assertIsNotNone(nodes.get("PRT Specular Occlusion Eevee"), "the Eevee output has its own copy")
+        lm = self.render("gl_lm", 1)
+        ee = self.render("gl_ee", 1, eevee_engine(self.bpy))
+        self.assertEqual(self.bpy.ops.prt.setup_shading(glossy=False), {'FINISHED'})
+        self.assertIsNone(ground.material_slots[0].material.node_tree.nodes.get("PRT Glossy"))
+        diffuse = self.render("gl_diffuse", 1)
+        self.assertEqual(self.bpy.ops.prt.remove_shading(), {'FINISHED'})
+        self.bake([ground, box], 'VERTICES')
+        vx = self.render("gl_vx", 1)
+        m = (ref[..., 3] > 0.999) & (lm[..., 3] > 0.999) & (vx[..., 3] > 0.999) & (ee[..., 3] > 0.999)
+        e_lm, e_vx = rel_rms(lm[m][:, :3], ref[m][:, :3]), rel_rms(vx[m][:, :3], ref[m][:, :3])
+        e_ee, e_d = rel_rms(ee[m][:, :3], lm[m][:, :3]), rel_rms(diffuse[m][:, :3], ref[m][:, :3])
+        print(f"glossy ground: light map vs Cycles {100 * e_lm:.2f}%, vertices vs Cycles {100 * e_vx:.2f}%, "
+              f"Eevee vs Cycles (light map) {100 * e_ee:.2f}%, the light map shaded diffuse {100 * e_d:.1f}%")
+        self.assertGreater(e_d, 0.3)                    # the sun's highlight: what the glossy part adds
+        self.assertLess(e_lm, 0.04)                     # measured 2.8% (the vertices' coarser sun shadow: 5.9%)
+        self.assertLess(e_lm, e_vx)
+        self.assertLess(e_ee, 0.005)                    # measured 0.04%
+
+
+class TestGlossyLightMapStack(GlossyGround):
+    """The largest light-map layouts with a glossy part: order-8 RGB interreflected transfer, order-8 glossy
+    lighting with two zonal lobes, the split sun and up to three Sun lamps. Cycles renders them as Eevee does
+    (Cycles' SVM stack: a layout past it renders black there, not in Eevee)."""
+
+    def check(self, sun_lamps, occlusion, eevee):
+        ground, box = self.scene_with_sun()
+        for k, (rx, rz) in enumerate(((0.6, 0.5), (0.9, 2.5), (0.3, 4.0))[:sun_lamps]):
+            lamp = self.bpy.data.lights.new(f"sun{k}", 'SUN')
+            lamp.energy = 2.0
+            ob = self.bpy.data.objects.new(f"sun{k}", lamp)
+            ob.rotation_euler = (rx, 0.0, rz)
+            self.scene.collection.objects.link(ob)
+        self.sup.select_only([ground, box])
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(order=8, mode='INTERREFLECTED', samples=16, bounces=1,
+                                                        target='TEXELS', resolution=32, texel_density=0.0),
+                         {'FINISHED'})
+        self.assertEqual(self.bpy.ops.prt.setup_shading(glossy=True), {'FINISHED'})
+        meta = self.harness.addon_module("bake.images").read_meta(ground.data)
+        self.assertEqual((meta["order"], meta["channels"], meta["suns"]), (8, 3, 1 + sun_lamps))
+        nodes = ground.material_slots[0].material.node_tree.nodes
+        self.assertEqual(sum(n.label.endswith(" highlight") and not n.name.endswith(" Eevee") for n in nodes),
+                         1 + sun_lamps)
+        self.assertIn(f"o{occlusion} inputs", nodes["PRT Specular Occlusion"].node_tree.name)
+        self.assertEqual(nodes["PRT Glossy Radiance 2"].node_tree.name, "PRT Glossy o8")
+        with self.harness.CapturedOutput() as log:
+            cy = self.render("stack_cy", 1)
+        self.assertNotIn("SVM stack", log.text)
+        m = cy[..., 3] > 0.999
+        self.assertGreater(m.sum(), 0.1 * RES * RES)
+        self.assertGreater(float(cy[m][:, :3].mean()), 1.0)       # measured 4.9-5.5; black (out of stack): 0.02
+        if eevee:                   # slow: Eevee compiles this shader for minutes under software GL
+            ee = self.render("stack_ee", 1, eevee_engine(self.bpy))
+            m &= ee[..., 3] > 0.999
+            e = rel_rms(cy[m][:, :3], ee[m][:, :3])
+            print(f"order-8 RGB light map, {1 + sun_lamps} suns, glossy: Cycles vs Eevee {100 * e:.2f}%")
+            self.assertLess(e, 0.005)                               # measured 0.04%
+
+    def test_one_sun(self):
+        self.check(0, 3, eevee=False)
+
+    def test_four_suns(self):
+        self.check(3, 1, eevee=True)
+
+
+if __name__ == "__main__":
+    unittest.main()
