@@ -440,7 +440,8 @@ class TestEmission(ContentCase):
 
     def test_shading_adds_the_emitted_lighting(self):
         """The PRT material renders albedo * (max(transfer . L, 0) + emitted) + its own emission (a Principled
-        BSDF's Emission Color x Strength) in Cycles; doubling the Strength doubles only the environment's part."""
+        BSDF's Emission Color x Strength, the Strength linked from a node) in Cycles; doubling the Strength doubles
+        only the environment's part."""
         import test_shading as shd
         scene = harness.reset()
         self.bpy.ops.prt.load_hdri(filepath=os.path.join(harness.DATA, "hdri", "sunset.exr"), order=2)
@@ -449,7 +450,11 @@ class TestEmission(ContentCase):
         glow, k_glow = (0.2, 0.1, 0.05), 0.5
         bsdf = mat.node_tree.nodes["Principled BSDF"]
         bsdf.inputs["Emission Color"].default_value = (*glow, 1.0)
-        bsdf.inputs["Emission Strength"].default_value = k_glow
+        bsdf.inputs["Emission Strength"].default_value = 10 * k_glow       # unused: the Strength is linked
+        linked = mat.node_tree.nodes.new('ShaderNodeMath')
+        linked.operation = 'MULTIPLY'
+        linked.inputs[0].default_value, linked.inputs[1].default_value = 0.25 * k_glow, 4.0
+        mat.node_tree.links.new(linked.outputs[0], bsdf.inputs["Emission Strength"])
         obj = shd.grid(self.bpy, scene, size=9, material=mat)
         nv = len(obj.data.vertices)
         rng = np.random.default_rng(5)
