@@ -5,6 +5,7 @@ corner's normal; the bake's corner samples do the same, so vertices on another o
 the foot of a wall) and the edges of flat-shaded meshes agree with Cycles. Small meshes and 64 Cycles samples.
 """
 
+import os
 import unittest
 
 import numpy as np
@@ -133,6 +134,79 @@ class TestFlatCube(JunctionCase):
         self.assertGreater(int(edge.sum()), 8)
         self.assertLess(err_edge, 0.05)
         self.assertLess(err_face, 0.05)
+
+
+class TestSplitNormals(JunctionCase):
+    """Smooth meshes whose render normals are not the vertex normals: sharp edges split them, custom normals replace
+    them. Cycles bakes each corner with its own normal; so does the bake (the vertex normal alone is off)."""
+
+    def sharp_box(self):
+        scene = harness.reset()
+        sup.setup_world(scene)
+        box = sup.closed_box("Box", size=1.0, cuts=3, inward=False)
+        box.data.materials.append(sup.diffuse_material("white"))
+        me = box.data
+        me.polygons.foreach_set("use_smooth", [True] * len(me.polygons))
+        co = np.array([v.co for v in me.vertices])
+        on_box_edge = np.count_nonzero(np.abs(np.abs(co) - 0.5) < 1e-6, axis=1)
+        side = np.all(np.abs(np.abs(co[:, :2]) - 0.5) < 1e-6, axis=1)          # the four vertical edges
+        for e in me.edges:
+            e.use_edge_sharp = bool(side[e.vertices[0]] and side[e.vertices[1]])
+        me.update()
+        self.assertGreater(sum(e.use_edge_sharp for e in me.edges), 8)
+        ref = sup.cycles_bake(box, samples=CYCLES_SPP)
+        self.bake([box], mode='SHADOWED', order=3, samples=128)
+        return sup.prt_lighting(box), ref, side & (on_box_edge == 2), on_box_edge == 1, on_box_edge == 3
+
+    def test_smooth_box_with_sharp_vertical_edges(self):
+        """On the sharp edges each side's corners keep their side's normal (the vertex normal, their mean, would
+        point between the sides); inside the faces the normals are the vertex normals."""
+        ours, ref, sharp, inside, _corners = self.sharp_box()
+        err_sharp, err_inside = sup.rel_rms(ours, ref, sharp), sup.rel_rms(ours, ref, inside)
+        print(f"\nsmooth box, sharp vertical edges, vs Cycles {CYCLES_SPP} spp: on the sharp edges "
+              f"{100 * err_sharp:.2f} %, inside the faces {100 * err_inside:.2f} %")
+        self.assertGreater(int(sharp.sum()), 8)
+        self.assertLess(err_sharp, 0.03)            # measured 0.14% at 256 spp
+        self.assertLess(err_inside, 0.03)
+
+    @unittest.expectedFailure
+    def test_normals_tilted_45_degrees_from_their_face(self):
+        """Known gap: a smooth box's corner vertices (normals 45 degrees and more from each face). Cycles drops part
+        of the light from below the face's plane (its diffuse BSDF's own samples there count zero, its light
+        samples do not: measured 0.85 of a uniform white sky, where counting none of it gives 0.78); the bake
+        counts all of it (1.0), 17% high. Passes once the bake models Cycles' split."""
+        ours, ref, _sharp, _inside, corners = self.sharp_box()
+        self.assertLess(sup.rel_rms(ours, ref, corners), 0.05)
+
+    def test_custom_normals_tilted_toward_the_sun(self):
+        """Custom normals tilted 30 degrees toward the sunset's sun: the sun's cosine changes, which Cycles and the
+        bake both see (the vertex normals, straight up, would be far off)."""
+        bpy = self.bpy
+        harness.reset()
+        self.assertEqual(bpy.ops.prt.load_hdri(filepath=os.path.join(harness.DATA, "hdri", "sunset.exr"), order=3,
+                                               split_sun=True), {'FINISHED'})
+        lighting = harness.addon_module("bake.lighting")
+        s = np.array(lighting.scene_suns(bpy.context.scene)[0][0], dtype=np.float64)
+        az = np.array([s[0], s[1], 0.0]) / np.hypot(s[0], s[1])
+        tilt = np.radians(30.0)
+        normal = np.cos(tilt) * np.array([0.0, 0.0, 1.0]) + np.sin(tilt) * az
+        ground = sup.grid("Ground", size=2.0, cuts=6, mat=sup.diffuse_material("white"))
+        me = ground.data
+        me.polygons.foreach_set("use_smooth", [True] * len(me.polygons))
+        if hasattr(me, "use_auto_smooth"):
+            me.use_auto_smooth = True
+        me.normals_split_custom_set([tuple(normal)] * len(me.loops))
+        ref = sup.cycles_bake(ground, samples=CYCLES_SPP)
+        self.bake([ground], mode='SHADOWED', order=3, samples=128)
+        ours = sup.prt_lighting(ground)
+        err = sup.rel_rms(ours, ref)
+        me.normals_split_custom_set([(0.0, 0.0, 1.0)] * len(me.loops))
+        up = sup.cycles_bake(ground, samples=CYCLES_SPP)
+        gap = sup.rel_rms(up, ref)
+        print(f"\ncustom normals tilted 30 degrees toward the sun vs Cycles {CYCLES_SPP} spp: {100 * err:.2f} % "
+              f"(Cycles with the normals straight up differs by {100 * gap:.1f} %)")
+        self.assertGreater(gap, 0.15)
+        self.assertLess(err, 0.04)                  # measured 2.6% (order-3 SH, 64 spp)
 
 
 if __name__ == "__main__":
