@@ -47,12 +47,12 @@ EEVEE_ENGINES = frozenset({'BLENDER_EEVEE', 'BLENDER_EEVEE_NEXT'})     # 'BLENDE
 CYCLES_MAX_ORDER = {1: (8, 8, 8, 8, 8), 3: (8, 8, 8, 8, 8)}
 
 LIGHTING_GROUP_NAME = "PRT Lighting"
-LIGHT_MAP_UV = "PRT UV"              # the UV map the add-on makes for a light map (bake.uvmaps)
+LIGHT_MAP_UV = "PRT UV"              # the UV map the add-on makes for a light map (bake.scene.uvmaps)
 # On the PRT copies Set Up makes of the user's materials: the original material, and the layout the copy reads.
 MATERIAL_ORIGINAL_KEY = "prt_original"
 MATERIAL_LAYOUT_KEY = "prt_layout"
 
-# Scene storage of the lighting (custom properties of the Scene): one versioned record (bake.lighting.record);
+# Scene storage of the lighting (custom properties of the Scene): one versioned record (bake.lighting.lighting.record);
 # the loose keys of files written before it are still read.
 LIGHTING_KEY = "prt_lighting"
 RAW_KEY = "prt_lighting_raw"

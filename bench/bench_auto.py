@@ -28,9 +28,10 @@ import numpy as np  # noqa: E402
 import test_auto  # noqa: E402
 import test_bake_support as sup  # noqa: E402
 
-T = harness.addon_module("bake.transfer")
-L = harness.addon_module("bake.lighting")
-A = harness.addon_module("bake.auto")
+T = harness.addon_module("bake.transfer.engine")
+VS = harness.addon_module("bake.store.vertex_store")
+L = harness.addon_module("bake.lighting.lighting")
+A = harness.addon_module("bake.lighting.auto")
 
 
 def scene(kind, hdri):
@@ -46,10 +47,10 @@ def scene(kind, hdri):
 
 
 def lighting_of(obj):
-    Tr, meta = T.read_transfer(obj.data)
-    st, dirs = T.read_sun_transfer(obj.data)
+    Tr, meta = VS.read_transfer(obj.data)
+    st, dirs = VS.read_sun_transfer(obj.data)
     fl = np.array([f for _d, f in L.scene_suns(bpy.context.scene)]) if len(dirs) else None
-    return T.vertex_lighting(Tr, meta, L.scene_lighting(bpy.context.scene), st, fl)
+    return VS.vertex_lighting(Tr, meta, L.scene_lighting(bpy.context.scene), st, fl)
 
 
 def run(objs, auto, order=3):
@@ -60,12 +61,12 @@ def run(objs, auto, order=3):
         A.convert_auto(sc, 2.0, split_sun=True)
         settings = T.BakeSettings(order=0, samples=256, error_budget=2.0, adaptive=True, auto_mode=True)
     else:
-        harness.addon_module("bake.world").convert_and_store(sc, order, force=True)
+        harness.addon_module("bake.lighting.world").convert_and_store(sc, order, force=True)
         settings = T.BakeSettings(order=order, samples=256, adaptive=False)
     res = T.bake(bpy.context, objs, settings)
     seconds = time.perf_counter() - t0
     got = np.concatenate([lighting_of(o) for o in objs])
-    meta = T.read_meta(objs[0].data)
+    meta = VS.read_meta(objs[0].data)
     return got, seconds, res, int(meta["count"]), int(meta["order"]), int(meta.get("suns", 0))
 
 

@@ -40,7 +40,7 @@ def child(args):
     harness.ensure_addon()
     import bpy
     from bench_cycles import PeakMemory
-    T = harness.addon_module("bake.transfer")
+    T = harness.addon_module("bake.transfer.engine")
     modes = [("SHADOWED", s) for s in args.sizes] + [("INTERREFLECTED", s) for s in args.sizes
                                                       if args.interreflected and s <= 100_000]
     for mode, size in modes:

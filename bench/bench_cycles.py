@@ -61,9 +61,10 @@ import numpy as np  # noqa: E402
 
 import scenes  # noqa: E402
 
-TR = harness.addon_module("bake.transfer")
-WO = harness.addon_module("bake.world")
-LI = harness.addon_module("bake.lighting")
+TR = harness.addon_module("bake.transfer.engine")
+VS = harness.addon_module("bake.store.vertex_store")
+WO = harness.addon_module("bake.lighting.world")
+LI = harness.addon_module("bake.lighting.lighting")
 
 HDRI_DIR = os.path.join(harness.DATA, "hdri")
 CACHE_VERSION = 3
@@ -342,8 +343,8 @@ def prt_lighting(sc, coeffs):
     """vertex_lighting of every object of interest's stored bake under coeffs: (V, 3) concatenated."""
     out = []
     for ob in sc.objects:
-        T, meta = TR.read_transfer(ob.data)
-        out.append(TR.vertex_lighting(T, meta, coeffs))
+        T, meta = VS.read_transfer(ob.data)
+        out.append(VS.vertex_lighting(T, meta, coeffs))
     return np.concatenate(out)
 
 
@@ -533,7 +534,7 @@ def relight(sc, cyc, world, hdri, mode, pick, cfg, results, mask, ref):
     got = []
     for ob in sc.objects:
         buf = np.empty(len(ob.data.vertices) * 4, np.float32)
-        ob.data.attributes[TR.LIGHTING_ATTR].data.foreach_get("color", buf)
+        ob.data.attributes[VS.LIGHTING_ATTR].data.foreach_get("color", buf)
         got.append(buf.reshape(-1, 4)[:, :3])
     assert np.all(np.isfinite(np.concatenate(got)))
     passes = passes_for(mode)
@@ -577,7 +578,7 @@ def auto_flow(sc, world, hdri, mode, mask, ref):
     got = []
     for ob in sc.objects:
         buf = np.empty(len(ob.data.vertices) * 4, np.float32)
-        ob.data.attributes[TR.LIGHTING_ATTR].data.foreach_get("color", buf)
+        ob.data.attributes[VS.LIGHTING_ATTR].data.foreach_get("color", buf)
         got.append(buf.reshape(-1, 4)[:, :3].astype(np.float64))
     e, m = errors(np.concatenate(got)[mask], ref[mask])
     meta = sc.objects[0].data["prt"].to_dict()

@@ -8,7 +8,7 @@ Eevee at 240 x 160 with one sample. Timed one after the other in one process: th
 compiled), the same again, after an environment rotation (node values, and the relit attributes written again),
 after stepping a keyed day (the lighting group's animation), and after new lighting (another HDRI's projection
 stored). A re-render close to the second render's time compiled nothing. Also prints each layout's cost as Eevee
-sees it (``bake.budget``: samplers, attributes, nodes).
+sees it (``bake.shading.budget``: samplers, attributes, nodes).
 """
 
 import os
@@ -36,8 +36,8 @@ def timed(label, b, scene, rows):
 def main():
     scene, objects, _log = te.build_scene()
     import bpy as b
-    budget = harness.addon_module("bake.budget")
-    lighting = harness.addon_module("bake.lighting")
+    budget = harness.addon_module("bake.shading.budget")
+    lighting = harness.addon_module("bake.lighting.lighting")
     rows = []
     first = timed("first render (shaders compiled)", b, scene, rows)
     timed("again, nothing changed", b, scene, rows)

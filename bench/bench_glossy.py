@@ -7,7 +7,7 @@ An isolated smooth UV sphere (48x24) under an HDRI converted at order 8 (``--ord
 0.3) and the default grey dielectric (0.8) per roughness. Reference: Cycles rendering the real Principled BSDF (48x48 px, pixel
 centres, no denoising). PRT: unshadowed order-3 transfer, ``setup_shading(glossy=True)``, rendered by Cycles (emission,
 1 sample). Error: relative RMS over the sphere's pixels; the reference's own noise (two seeds) is printed with it.
-"SH order" is "image" where the material reads the prefiltered environment image (``bake.envmap``).
+"SH order" is "image" where the material reads the prefiltered environment image (``bake.lighting.envmap``).
 Cost per material: nodes of its tree and of the shared groups it evaluates, mesh attributes, image textures; and
 the time to set it up and to render.
 """
@@ -28,8 +28,9 @@ import numpy as np  # noqa: E402
 
 import test_glossy as tg  # noqa: E402
 
-G = harness.addon_module("bake.glossy")
-T = harness.addon_module("bake.transfer")
+G = harness.addon_module("bake.shading.glossy")
+T = harness.addon_module("bake.transfer.engine")
+VS = harness.addon_module("bake.store.vertex_store")
 
 
 class Bench(tg.GlossyCase):
@@ -39,7 +40,7 @@ class Bench(tg.GlossyCase):
 
 def material_cost(mat, meta):
     """(SH order or "image", own nodes, shared nodes, attributes, textures) of a glossy PRT material."""
-    layout = mat[harness.addon_module("bake.shading").LAYOUT_KEY]
+    layout = mat[harness.addon_module("bake.shading.material").LAYOUT_KEY]
     plan_order = int(layout.split(":g")[1].split("r")[0].split("x")[0])
     rad = mat.node_tree.nodes["PRT Glossy Radiance"].node_tree
     if layout.endswith("e"):
@@ -71,7 +72,7 @@ def one(b, hdri, inputs, samples, order=8):
     mask = (ref[..., 3] > 0.999) & (prt[..., 3] > 0.999) & (ref2[..., 3] > 0.999)
     e = tg.rel_rms(prt[mask][:, :3], ref[mask][:, :3])
     noise = tg.rel_rms(ref2[mask][:, :3], ref[mask][:, :3]) / np.sqrt(2.0)
-    cost = material_cost(obj.material_slots[0].material, T.read_meta(obj.data))
+    cost = material_cost(obj.material_slots[0].material, VS.read_meta(obj.data))
     return e, noise, t_ref, t_setup, t_prt, cost, (ref, prt)
 
 

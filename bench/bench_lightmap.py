@@ -34,10 +34,12 @@ import numpy as np  # noqa: E402
 import test_bake_support as sup  # noqa: E402
 import test_lightmap as tl  # noqa: E402
 
-T = harness.addon_module("bake.transfer")
-LM = harness.addon_module("bake.lightmap")
-IM = harness.addon_module("bake.images")
-LIGHT = harness.addon_module("bake.lighting")
+T = harness.addon_module("bake.transfer.engine")
+VS = harness.addon_module("bake.store.vertex_store")
+LM = harness.addon_module("bake.transfer.lightmap")
+TS = harness.addon_module("bake.store.texel_store")
+IM = harness.addon_module("bake.store.images")
+LIGHT = harness.addon_module("bake.lighting.lighting")
 
 
 def scene():
@@ -58,8 +60,8 @@ def prt_map(sc, ground, R, samples):
                  light_maps=LM.LightMaps([ground.name], R))
     secs = time.perf_counter() - t0
     rss = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024.0
-    values, meta = LM.read_transfer(ground.data)
-    lit = T.vertex_lighting(values, meta, LIGHT.scene_lighting(sc))
+    values, meta = TS.read_transfer(ground.data)
+    lit = VS.vertex_lighting(values, meta, LIGHT.scene_lighting(sc))
     return lit, secs, res.rays, rss, meta["count"] * R * R * 16 / 2 ** 20
 
 

@@ -5,8 +5,8 @@
 
 1. Scene: Suzanne with Subdivision Surface level 2 (modifier) on a plane, 16k triangles. Rays like the bake's: from
    every Suzanne vertex (offset 1e-4 x the scene size along its normal), cosine-distributed about the normal.
-2. Casting rate of the Geometry Nodes backend (bake/rays_gn.py) against the best single-threaded BVHTree loop
-   (bake.rays.cast, the bake's loop: map over memoryviews, no per-ray bytecode) on the same rays, interleaved: each
+2. Casting rate of the Geometry Nodes backend (bake/transfer/rays_gn.py) against the best single-threaded BVHTree loop
+   (bake.transfer.raycast.cast, the bake's loop: map over memoryviews, no per-ray bytecode) on the same rays, interleaved: each
    chunk of --chunk rays is cast by GN, then by the loop (the two see the same machine load); visibility only and
    with hits (triangle index + distance). Run in child processes with 1 core (``taskset -c 0``: Blender's thread
    pool sizes itself from the process's CPU affinity) and with every core, so the scaling shows.
@@ -84,9 +84,9 @@ def interleaved(gn, bvh, origins, dirs, chunk, need_distance):
 def child(args):
     """Section 2 and 3 in this process (run under taskset by the parent)."""
     bpy, harness, suz, plane = setup()
-    M = harness.addon_module("bake.mesh")
-    R = harness.addon_module("bake.rays")
-    G = harness.addon_module("bake.rays_gn")
+    M = harness.addon_module("bake.scene.geometry")
+    R = harness.addon_module("bake.transfer.raycast")
+    G = harness.addon_module("bake.transfer.rays_gn")
     geo = M.scene_geometry(bpy.context.evaluated_depsgraph_get(), [suz, plane])
     origins, dirs = make_rays(geo, args.rays)
     bvh = R.BVHBackend(geo)
@@ -122,8 +122,8 @@ def whole_bakes(args):
     bpy, harness, suz, plane = setup()
     bpy.context.view_layer.objects.active = suz
     bpy.ops.object.modifier_apply(modifier=suz.modifiers[0].name)      # the bake refuses topology modifiers
-    T = harness.addon_module("bake.transfer")
-    R = harness.addon_module("bake.rays")
+    T = harness.addon_module("bake.transfer.engine")
+    R = harness.addon_module("bake.transfer.raycast")
     make = R.make_backend
     spent = {}
 

@@ -64,9 +64,10 @@ BLOCK = 4               # texels: light maps are compared per texel and per BLOC
 EDGE_CHECK = 4          # the sun patch's border is compared at this many times the floor's light-map density
 MIN_PATCH = 200         # fine texels inside a sun patch for its border to be compared
 
-LM = harness.addon_module("bake.lightmap")
-TX = harness.addon_module("bake.texels")
-IMAGES = harness.addon_module("bake.images")
+LM = harness.addon_module("bake.transfer.lightmap")
+TS = harness.addon_module("bake.store.texel_store")
+TX = harness.addon_module("bake.scene.texels")
+IMAGES = harness.addon_module("bake.store.images")
 
 
 def log(msg):
@@ -103,8 +104,8 @@ class Store:
     def __init__(self, ob, depsgraph):
         self.name = ob.name
         self.resolution, self.uv_map = 0, ""
-        if LM.is_baked(ob.data):
-            meta = LM.read_transfer(ob.data)[1]
+        if TS.is_baked(ob.data):
+            meta = TS.read_transfer(ob.data)[1]
             self.resolution, self.uv_map = int(meta["resolution"]), meta["uv_map"]
             ts = TX.texel_samples(ob, depsgraph, self.resolution, self.uv_map)
             keep = ~ts.border & ts.valid
@@ -307,7 +308,7 @@ def prt_bake(rm, samples, **target):
                               **target)
     dt = time.perf_counter() - t0
     me = rm.floor.data
-    return dt, (LM.read_transfer(me)[1] if LM.is_baked(me) else me["prt"].to_dict())
+    return dt, (TS.read_transfer(me)[1] if TS.is_baked(me) else me["prt"].to_dict())
 
 
 def emit_bake(ob, R, uv_map):
@@ -569,7 +570,7 @@ def main(argv):
     ap.add_argument("--bounces", type=int, default=BOUNCES, help="PRT's bounces (-1: Auto Bounces)")
     ap.add_argument("--cycles-bounces", type=int, default=CYCLES_BOUNCES, help="the references' diffuse bounces")
     ap.add_argument("--no-sun-edges", dest="sun_edges", action="store_false",
-                    help="light maps without their sun edges (bake.sunedges.FACTOR 0: the bake before them)")
+                    help="light maps without their sun edges (bake.transfer.sunedges.FACTOR 0: the bake before them)")
     ap.add_argument("--patch-side", type=int, default=None,
                     help="lightmap.PATCH_SIDE for the bake (0: every bounce per texel, the bake before patches)")
     args = ap.parse_args(argv)
@@ -580,7 +581,7 @@ def main(argv):
     if args.patch_side is not None:
         LM.PATCH_SIDE = args.patch_side
     if not args.sun_edges:
-        harness.addon_module("bake.sunedges").FACTOR = 0
+        harness.addon_module("bake.transfer.sunedges").FACTOR = 0
     if args.timing:
         return timing(args)
     out = args.out or (os.path.join(HERE, "out", "quick") if args.quick else os.path.join(HERE, "results"))

@@ -20,7 +20,7 @@ sys.path.insert(0, HERE)
 import bench_bake  # noqa: E402  (sets up the add-on; its scene)
 
 T, bpy, harness = bench_bake.T, bench_bake.bpy, bench_bake.harness
-S = harness.addon_module("bake.samples")
+S = harness.addon_module("bake.transfer.points")
 
 
 def vertex_samples(arr, every_vertex, obj=None, depsgraph=None, max_nudge=None):

@@ -12,7 +12,7 @@ times, are what carry over):
    with different seeds; its own noise is RMS(a - b) / 2 / RMS(mean). Cached in bench/cache (it is the accuracy
    reference, not a timing).
 2. PRT, the automatic flow a new user gets (Auto Order at a 2% budget with Split Sun, adaptive samples, the
-   automatic mode; `bake.auto.convert_auto` + `bake.transfer.bake`): the panel's defaults (Denoise and Auto
+   automatic mode; `bake.lighting.auto.convert_auto` + `bake.transfer.engine.bake`): the panel's defaults (Denoise and Auto
    Samples: up to 128 rays for a shadowed bake), up to 256 rays without and with Denoise, and up to 64 with
    Denoise: wall time of world
    conversion + bake, order, attributes, rays, error (relative RMS over both objects' vertices, RGB norm) against
@@ -40,9 +40,10 @@ import test_auto  # noqa: E402
 import test_bake_support as sup  # noqa: E402
 import test_lightmap  # noqa: E402
 
-T = harness.addon_module("bake.transfer")
-L = harness.addon_module("bake.lighting")
-A = harness.addon_module("bake.auto")
+T = harness.addon_module("bake.transfer.engine")
+VS = harness.addon_module("bake.store.vertex_store")
+L = harness.addon_module("bake.lighting.lighting")
+A = harness.addon_module("bake.lighting.auto")
 
 CURVE_SPP = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 
@@ -112,10 +113,10 @@ def reference(objs, args):
 
 
 def prt_lighting(obj):
-    Tr, meta = T.read_transfer(obj.data)
-    st, dirs = T.read_sun_transfer(obj.data)
+    Tr, meta = VS.read_transfer(obj.data)
+    st, dirs = VS.read_sun_transfer(obj.data)
     fl = np.array([f for _d, f in L.scene_suns(bpy.context.scene)]) if len(dirs) else None
-    return T.vertex_lighting(Tr, meta, L.scene_lighting(bpy.context.scene), st, fl)
+    return VS.vertex_lighting(Tr, meta, L.scene_lighting(bpy.context.scene), st, fl)
 
 
 def prt_auto(objs, backend, samples=256, denoise=True):
@@ -129,7 +130,7 @@ def prt_auto(objs, backend, samples=256, denoise=True):
     res = T.bake(bpy.context, objs, settings)
     seconds = time.perf_counter() - t0
     got = np.concatenate([prt_lighting(o) for o in objs])
-    return got, seconds, t_world, res, T.read_meta(objs[0].data)
+    return got, seconds, t_world, res, VS.read_meta(objs[0].data)
 
 
 def label(samples, res):

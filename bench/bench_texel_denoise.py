@@ -32,10 +32,12 @@ import numpy as np  # noqa: E402
 import test_bake_support as sup  # noqa: E402
 import test_lightmap as tl  # noqa: E402
 
-T = harness.addon_module("bake.transfer")
-LM = harness.addon_module("bake.lightmap")
-D = harness.addon_module("bake.denoise")
-LIGHT = harness.addon_module("bake.lighting")
+T = harness.addon_module("bake.transfer.engine")
+VS = harness.addon_module("bake.store.vertex_store")
+LM = harness.addon_module("bake.transfer.lightmap")
+TS = harness.addon_module("bake.store.texel_store")
+D = harness.addon_module("bake.transfer.denoise")
+LIGHT = harness.addon_module("bake.lighting.lighting")
 
 # (label, TEXEL_ITERATIONS, TEXEL_KAPPA, TEXEL_DIAGONALS); the gathered part's follow the first two
 VARIANTS = [("1 pass k0.25 8-nb", 1, 0.25, True), ("1 pass k0.25 4-nb", 1, 0.25, False),
@@ -83,8 +85,8 @@ def ground_map(sc, ground, maps, kind, R, samples, denoise, seed=0):
     s = dict(order=3, samples=samples, mode='INTERREFLECTED' if kind == "bounced" else 'SHADOWED', bounces=2,
              adaptive=False, denoise=denoise, seed=seed)
     T.bake(bpy.context, maps, s, light_maps=LM.LightMaps([m.name for m in maps], R))
-    values, meta = LM.read_transfer(ground.data)
-    return T.vertex_lighting(values, meta, LIGHT.scene_lighting(sc))
+    values, meta = TS.read_transfer(ground.data)
+    return VS.vertex_lighting(values, meta, LIGHT.scene_lighting(sc))
 
 
 def run(kind, R, samples, reference):

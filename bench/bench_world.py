@@ -40,9 +40,9 @@ def rss_mb():
 def main():
     harness.ensure_addon()
     import bpy
-    lighting = harness.addon_module("bake.lighting")
-    nodes = harness.addon_module("bake.nodes")
-    world = harness.addon_module("bake.world")
+    lighting = harness.addon_module("bake.lighting.lighting")
+    nodes = harness.addon_module("bake.lighting.nodes")
+    world = harness.addon_module("bake.lighting.world")
     scene = harness.reset()
     hdri = os.path.join(harness.DATA, "hdri")
     rows = []

@@ -1,10 +1,10 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Thin bpy operators (``bpy.ops.prt.*``) over ``bake/`` and ``sh/``, and the handlers that keep Set Up's relit
-materials current (``bake.live``)."""
+materials current (``bake.shading.live``)."""
 
 import bpy
 
-from ..bake import live
+from ..bake.shading import live
 from . import bake, shading, world
 
 _modules = (world, bake, shading)

@@ -7,10 +7,14 @@ import time
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from ..bake import (daytime, lighting, lightmap, props, relight, schema, shading, stale, status, storage, targets,
-                    transfer, uvmaps)
-from ..bake import plan as bakeplan
+from ..bake import schema
 from ..bake.errors import BakeError, PRTError
+from ..bake.scene import uvmaps
+from ..bake.lighting import daytime, lighting
+from ..bake.store import texel_store, vertex_store
+from ..bake.transfer import engine, lightmap, planning, targets
+from ..bake.shading import material, relight, stale
+from ..bake.state import props, status
 
 
 class Undoable:
@@ -23,7 +27,7 @@ def _selected_meshes(context):
 
 
 def _baked(context):
-    return [ob for ob in _selected_meshes(context) if storage.is_baked(ob.data) or lightmap.is_baked(ob.data)]
+    return [ob for ob in _selected_meshes(context) if vertex_store.is_baked(ob.data) or texel_store.is_baked(ob.data)]
 
 
 NO_LIGHTING = "The scene has no SH lighting: run Convert World first"
@@ -64,7 +68,7 @@ def finish_message(result):
         a = result.auto_order
         pred = "" if a["predicted"] is None else f", predicted irradiance error {100 * a['predicted']:.2f}%"
         parts.append(f"automatic order {a['order']} from {a['basis']} (budget {s.error_budget:g}%{pred})")
-        capped = bakeplan.capped_message(a)
+        capped = planning.capped_message(a)
         if capped:
             parts.append(capped)
     if result.auto_bounces:
@@ -146,15 +150,15 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
         return _poll_selection(cls, context)
 
     def _settings(self):
-        return transfer.BakeSettings(order=self.order, samples=self.samples, mode=self.mode, bounces=self.bounces,
+        return engine.BakeSettings(order=self.order, samples=self.samples, mode=self.mode, bounces=self.bounces,
                                      adaptive=self.adaptive, error_budget=self.error_budget,
                                      auto_mode=self.auto_mode, denoise=self.denoise)
 
     def _steps(self, context, objects):
         settings = self._settings()
-        plan = bakeplan.build_plan(context.scene, settings)
+        plan = planning.build_plan(context.scene, settings)
         self._notes = plan.notes        # a fixed order above a renderer's limit: said before the bake starts
-        return targets.bake_steps(context, objects, settings, self.target, self.resolution, self.uv_map,
+        return targets.target_steps(context, objects, settings, self.target, self.resolution, self.uv_map,
                                   self.texel_density, plan=plan)
 
     def _finish(self, context, result):
@@ -179,7 +183,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
                 print(f"PRT bake: {fraction * 100:5.1f}% {message} ({rays:,} rays)")
 
         try:
-            result = transfer.run(self._steps(context, objects), progress)
+            result = engine.run(self._steps(context, objects), progress)
         except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
@@ -240,7 +244,7 @@ class PRT_OT_bake_transfer(bpy.types.Operator):
 
 
 class BakeJob:
-    """A running bake: advances ``transfer.bake_steps`` one step at a time and mirrors its progress in
+    """A running bake: advances ``engine.bake_steps`` one step at a time and mirrors its progress in
     ``window_manager.prt_progress`` / ``prt_progress_text`` (drawn by the Bake panel). The modal operator drives it;
     tests drive it directly (timers never fire headless). Only one job runs at a time (``BakeJob.current``).
     """
@@ -250,7 +254,7 @@ class BakeJob:
     def __init__(self, context, objects, settings, steps=None):
         if BakeJob.current is not None:
             raise BakeError("A bake is already running: press Esc to cancel it")
-        self._steps = transfer.bake_steps(context, objects, settings) if steps is None else steps
+        self._steps = engine.bake_steps(context, objects, settings) if steps is None else steps
         self._t0 = time.perf_counter()
         self.fraction = 0.0
         self.status = "starting"
@@ -354,11 +358,11 @@ class PRT_OT_clear_transfer(Undoable, bpy.types.Operator):
 
     def execute(self, context):
         baked = _baked(context)
-        shading.remove(baked)
+        material.remove(baked)
         for ob in baked:
-            lightmap.clear(ob.data)
+            texel_store.clear(ob.data)
             uvmaps.remove(ob)                     # the UV map made for its light map, and its modifier
-            storage.clear_transfer(ob.data)
+            vertex_store.clear_transfer(ob.data)
             stale.clear(ob)
             ob.data.update()
         n = len(baked)
@@ -448,7 +452,7 @@ on the "prt_lighting" attribute. Again: back to the Material color"""
         if out.errors or not out.done:
             return {'CANCELLED'}
         for ob in _baked(context):
-            attr = ob.data.color_attributes.get(storage.LIGHTING_ATTR)
+            attr = ob.data.color_attributes.get(vertex_store.LIGHTING_ATTR)
             if attr is not None:
                 ob.data.color_attributes.active_color = attr
         if shading is not None:

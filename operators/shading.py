@@ -4,8 +4,11 @@
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty
 
-from ..bake import auto, daytime, glossy, lighting, props, schema, shading, world
+from ..bake import schema
 from ..bake.errors import PRTError
+from ..bake.lighting import auto, daytime, lighting, world
+from ..bake.shading import glossy, material
+from ..bake.state import props
 from .bake import NO_LIGHTING, Undoable, _baked, _selected_meshes, refuse
 from .world import ConversionSettings
 
@@ -32,7 +35,7 @@ The original materials are kept and come back with Remove Shading"""
         objs = _baked(context)
         skipped = len(_selected_meshes(context)) - len(objs)
         try:
-            warnings = shading.setup(objs, glossy=self.glossy)
+            warnings = material.setup(objs, glossy=self.glossy)
         except PRTError as ex:
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
@@ -57,12 +60,12 @@ class PRT_OT_remove_shading(Undoable, bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         objs = _selected_meshes(context)
-        if not any(shading.is_prt_material(s.material) for o in objs for s in o.material_slots):
+        if not any(material.is_prt_material(s.material) for o in objs for s in o.material_slots):
             return refuse(cls, "No selected object has PRT shading")
         return True
 
     def execute(self, context):
-        n = shading.remove(_selected_meshes(context))
+        n = material.remove(_selected_meshes(context))
         self.report({'INFO'}, f"Restored {n} material slot{'s' if n != 1 else ''}")
         return {'FINISHED'}
 

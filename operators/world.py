@@ -4,8 +4,11 @@
 import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
-from ..bake import auto, glossy, props, schema, world
+from ..bake import schema
 from ..bake.errors import PRTError
+from ..bake.lighting import auto, world
+from ..bake.shading import glossy
+from ..bake.state import props
 from .bake import Undoable, refuse
 
 
@@ -46,7 +49,7 @@ def _convert_with(op, context, force):
 
 
 def _convert_auto(op, context, order, budget, split_sun):
-    """Automatic order and/or sun split (bake.auto.convert_auto); reports the choice and the predicted error."""
+    """Automatic order and/or sun split (bake.lighting.auto.convert_auto); reports the choice and the predicted error."""
     try:
         conv = auto.convert_auto(context.scene, budget, split_sun, order=order, progress=lambda s: print(f"PRT: {s}"))
     except PRTError as ex:

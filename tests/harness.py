@@ -77,7 +77,7 @@ def ensure_addon():
 
 
 def addon_module(name):
-    """A submodule of the registered add-on, e.g. addon_module('bake.world')."""
+    """A submodule of the registered add-on, e.g. addon_module('bake.lighting.world')."""
     ensure_addon()
     return importlib.import_module(f"{MODULE}.{name}")
 

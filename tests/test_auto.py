@@ -31,19 +31,20 @@ class AutoCase(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.T = harness.addon_module("bake.transfer")
-        cls.L = harness.addon_module("bake.lighting")
-        cls.auto = harness.addon_module("bake.auto")
+        cls.T = harness.addon_module("bake.transfer.engine")
+        cls.VS = harness.addon_module("bake.store.vertex_store")
+        cls.L = harness.addon_module("bake.lighting.lighting")
+        cls.auto = harness.addon_module("bake.lighting.auto")
 
     def setUp(self):
         self.scene = harness.reset()
 
     def lighting_of(self, obj):
         """What apply_lighting computes (SH + split suns) for obj."""
-        T, meta = self.T.read_transfer(obj.data)
-        st, dirs = self.T.read_sun_transfer(obj.data)
+        T, meta = self.VS.read_transfer(obj.data)
+        st, dirs = self.VS.read_sun_transfer(obj.data)
         fl = np.array([f for _d, f in self.L.scene_suns(self.scene)]) if len(dirs) else None
-        return self.T.vertex_lighting(T, meta, self.L.scene_lighting(self.scene), st, fl)
+        return self.VS.vertex_lighting(T, meta, self.L.scene_lighting(self.scene), st, fl)
 
 
 class TestWorldAutoOrder(AutoCase):
@@ -103,7 +104,7 @@ class TestBakeAutoOrder(AutoCase):
         self.bpy.ops.prt.world_to_sh(auto_order=True, error_budget=4.0)
         n = self.auto.auto_info(self.scene)["order"]
         self.assertEqual(self.bpy.ops.prt.bake_transfer(order=0, error_budget=4.0, mode='UNSHADOWED'), {'FINISHED'})
-        meta = self.T.read_meta(sphere.data)
+        meta = self.VS.read_meta(sphere.data)
         self.assertEqual(meta["order"], n)
         self.assertTrue(meta["auto_order"])
         self.assertLessEqual(meta["predicted_error"], 4.0)
@@ -137,7 +138,7 @@ class TestShadowAwareOrder(AutoCase):
         chosen = res.settings.order
         self.assertGreater(chosen, 3)
         self.assertLess(chosen, 8)
-        meta = self.T.read_meta(sphere.data)
+        meta = self.VS.read_meta(sphere.data)
         self.assertEqual(meta["order"], chosen)
         self.assertEqual(meta["count"], -(-chosen * chosen // 4))
         self.assertIn("shadowed transfer", res.auto_order["basis"])
@@ -174,9 +175,9 @@ class TestShadowAwareOrder(AutoCase):
         self.assertGreater(chosen, 3)
         self.assertLessEqual(chosen, 8)
         self.assertIn("shadowed transfer", res.auto_order["basis"])
-        meta = self.T.read_meta(sphere.data)
+        meta = self.VS.read_meta(sphere.data)
         self.assertEqual(meta["order"], chosen)
-        T, _m = self.T.read_transfer(sphere.data)
+        T, _m = self.VS.read_transfer(sphere.data)
         self.assertEqual(T.shape[1], 3 * chosen * chosen)
         _res3, err3 = bake(3)
         print(f"\ninterreflected auto order: {chosen}, vs Cycles {100 * err:.2f}% (order 3: {100 * err3:.2f}%)")
@@ -188,7 +189,7 @@ class TestOrderErrorsPerReceiver(unittest.TestCase):
     def test_a_dim_receiver_is_judged_by_its_own_light(self):
         """A bright receiver whose transfer is all band 0 and a dim one (1% of the light) half of whose light is
         band 1: the error at order 1 is the dim receiver's 50%, not the 0.5% of the two together."""
-        T = harness.addon_module("bake.transfer")
+        T = harness.addon_module("bake.transfer.engine")
         L = np.zeros((4, 3))
         L[0], L[2] = 1.0, 1.0
         bright = np.tile([100.0, 0.0, 0.0, 0.0], (10, 1))
@@ -208,7 +209,7 @@ class TestAdaptive(AutoCase):
         res = self.T.bake(self.bpy.context, [sphere], self.T.BakeSettings(order=3, samples=256), write=False)
         self.assertEqual(res.rays_per_vertex, 32.0)
         T = res.objects[0].transfer
-        arr = harness.addon_module("bake.mesh").object_arrays(sphere, self.bpy.context.evaluated_depsgraph_get())
+        arr = harness.addon_module("bake.scene.geometry").object_arrays(sphere, self.bpy.context.evaluated_depsgraph_get())
         np.testing.assert_allclose(T, sh.cosine_lobe(arr.normals, 3) / math.pi, atol=1e-6)
 
     def test_adaptive_matches_fixed_where_it_casts_everything(self):
@@ -227,7 +228,7 @@ class TestAdaptive(AutoCase):
         for f, a in zip(fixed.objects, ada.objects):
             same = np.all(np.abs(f.transfer - a.transfer) < 1e-6, axis=1)
             self.assertGreater(same.mean(), 0.3)
-            arr = harness.addon_module("bake.mesh").object_arrays(self.bpy.data.objects[f.name],
+            arr = harness.addon_module("bake.scene.geometry").object_arrays(self.bpy.data.objects[f.name],
                                                                    self.bpy.context.evaluated_depsgraph_get())
             analytic = np.all(np.abs(a.transfer - sh.cosine_lobe(arr.normals, 3) / math.pi) < 1e-6, axis=1)
             self.assertTrue(np.all(same | analytic))
@@ -294,7 +295,7 @@ class TestAutoMode(AutoCase):
         res = self.T.bake(self.bpy.context, [sphere], self.T.BakeSettings(order=3, auto_mode=True))
         self.assertEqual(res.rays, 0)
         self.assertEqual(res.no_ray_objects, ["Sphere"])
-        self.assertTrue(self.T.read_meta(sphere.data)["no_rays"])
+        self.assertTrue(self.VS.read_meta(sphere.data)["no_rays"])
 
     def test_shadowed_or_concave_objects_cast(self):
         sup.setup_world(self.scene)
@@ -318,7 +319,7 @@ class TestAutoMode(AutoCase):
     def test_convexity_check_finds_a_single_dent(self):
         """is_convex against an independent answer: a 4,000-vertex sphere is convex; pushing ONE vertex inward (a
         vertex neither sampled stage looks at) or outward makes it concave; a torus is concave."""
-        A = harness.addon_module("bake.auto")
+        A = harness.addon_module("bake.transfer.convex")
 
         def sphere(rings=40, segs=100):
             th = np.linspace(0, np.pi, rings + 1)[1:-1]
@@ -381,7 +382,7 @@ class TestSunAgainstCycles(AutoCase):
             self.assertEqual(len(self.L.scene_suns(self.scene)), int(split))
             self.assertEqual(self.bpy.ops.prt.bake_transfer(order=order, samples=256, mode='SHADOWED'), {'FINISHED'})
             if split:
-                meta = self.T.read_meta(sphere.data)
+                meta = self.VS.read_meta(sphere.data)
                 self.assertEqual((meta["suns"], meta["count"]), (1, 3), "the sun visibility fits in the padding")
             got = np.concatenate([sup.prt_lighting(o) for o in objs])
             errors[(split, order)] = np.sqrt(np.mean((got - ref) ** 2)) / scale
@@ -429,13 +430,13 @@ class TestDaytimeSuns(AutoCase):
         self.assertEqual(self.bpy.ops.prt.key_daytime(order=3), {'FINISHED'})
         suns = self.L.scene_suns(self.scene)
         self.assertEqual(len(suns), 2)
-        D = harness.addon_module("bake.daytime")
+        D = harness.addon_module("bake.lighting.daytime")
         np.testing.assert_allclose(D.suns_at(1, 2)[1], 0.0)
         np.testing.assert_allclose(D.suns_at(11, 2)[0], 0.0)
         np.testing.assert_allclose(D.suns_at(1, 2)[0], suns[0][1], rtol=1e-5)
         sup.select_only(objs)
         self.assertEqual(self.bpy.ops.prt.bake_transfer(order=3, samples=256, mode='SHADOWED'), {'FINISHED'})
-        self.assertEqual(self.T.read_meta(sphere.data)["suns"], 2)
+        self.assertEqual(self.VS.read_meta(sphere.data)["suns"], 2)
         lit = {}
         for frame in (1, 6, 11):
             self.scene.frame_set(frame)
@@ -500,19 +501,19 @@ class TestRendererLimits(AutoCase):
 
     def tight(self, limit):
         """A budget (percent) half the keys' predicted error at order ``limit``."""
-        errs = harness.addon_module("bake.auto")._error_curve(self.scene, 16)[0]
+        errs = harness.addon_module("bake.lighting.auto")._error_curve(self.scene, 16)[0]
         self.assertGreater(errs[limit - 1], 0.0)
         return 50.0 * float(errs[limit - 1])
 
     def plan(self, mode, budget):
-        plan = harness.addon_module("bake.plan")
+        plan = harness.addon_module("bake.transfer.planning")
         return plan.build_plan(self.scene, self.T.BakeSettings(order=0, mode=mode, error_budget=budget))
 
     def bake(self, ob, budget, **kw):
         settings = self.T.BakeSettings(order=0, samples=16, error_budget=budget, **kw)
-        plan = harness.addon_module("bake.plan").build_plan(self.scene, settings)
+        plan = harness.addon_module("bake.transfer.planning").build_plan(self.scene, settings)
         self.T.bake(self.bpy.context, [ob], settings, plan=plan)
-        return self.T.read_meta(ob.data)
+        return self.VS.read_meta(ob.data)
 
     def test_limits_as_measured(self):
         schema = harness.addon_module("bake.schema")
@@ -585,7 +586,7 @@ class TestRendererLimits(AutoCase):
         meta = self.bake(rm.floor, self.tight(7), mode='SHADOWED')
         self.assertGreaterEqual(meta["order"], 7)                  # was capped at 7 by Eevee's 14 attributes
         self.assertIn(meta.get("capped_by", "Cycles' shader stack"), ("Cycles' shader stack",))
-        plan = harness.addon_module("bake.plan")
+        plan = harness.addon_module("bake.transfer.planning")
         fixed = plan.build_plan(self.scene, self.T.BakeSettings(order=5, mode='INTERREFLECTED'))
         self.assertEqual(fixed.notes, [])
 

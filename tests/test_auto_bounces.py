@@ -1,5 +1,5 @@
 """Automatic bounces (#35): Interreflected bakes bounce until the light still to come is under the error budget
-(``bake.bounce.Settle``: the geometric tail of the bounces' changes), the count reported like the automatic order;
+(``bake.transfer.bounce.Settle``: the geometric tail of the bounces' changes), the count reported like the automatic order;
 checked on a white room lit through a skylight against a converged Cycles reference (64 diffuse bounces), and the
 stop's estimate of what it leaves out against the same bake run to 64 bounces."""
 
@@ -28,7 +28,7 @@ class SettleTest(unittest.TestCase):
 
     @classmethod
     def setUpClass(cls):
-        cls.bounce = harness.addon_module('bake.bounce')
+        cls.bounce = harness.addon_module('bake.transfer.bounce')
 
     def system(self, gain, V=300, per_row=12, seed=1):
         rng = np.random.default_rng(seed)
@@ -106,7 +106,7 @@ class SkylightRoomTest(unittest.TestCase):
         constant_sky(self.b, 1.0, order=3)
         self.room = skylight_room(self.b)
         self.b.context.view_layer.update()
-        self.storage = harness.addon_module("bake.storage")
+        self.storage = harness.addon_module("bake.store.vertex_store")
 
     def bake(self, bounces):
         sup.select_only([self.room])
@@ -144,7 +144,7 @@ class AutoBouncesSettingsTest(unittest.TestCase):
         harness.ensure_addon()
         self.b = sup.bpy()
         self.scene = harness.reset()
-        self.props = harness.addon_module("bake.props")
+        self.props = harness.addon_module("bake.state.props")
 
     def test_default_and_presets(self):
         s = self.scene.prt
@@ -157,7 +157,7 @@ class AutoBouncesSettingsTest(unittest.TestCase):
         self.assertTrue(s.bake_auto_bounces)
 
     def test_bad_bounces_are_refused(self):
-        settings = harness.addon_module("bake.settings")
+        settings = harness.addon_module("bake.transfer.settings")
         with self.assertRaisesRegex(settings.BakeError, "Bounces must be 0 or more"):
             settings.BakeSettings(mode='INTERREFLECTED', bounces=-2).validate()
 

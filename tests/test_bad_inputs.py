@@ -33,7 +33,7 @@ class BadInputs(unittest.TestCase):
                                              texel_density=density)
                 self.assertEqual(result, {'CANCELLED'})
                 self.assertIn("Texels per Metre must be", text)
-                self.assertIsNone(harness.addon_module("bake.images").read_meta(floor.data))
+                self.assertIsNone(harness.addon_module("bake.store.images").read_meta(floor.data))
         self.scene.prt.bake_texel_density = -3.0       # the scene's setting typed below 0: refused, not clamped
         self.assertEqual(self.scene.prt.bake_texel_density, -3.0)
         result, text = self.run_bake([floor], mode='SHADOWED', order=2, samples=16, target='TEXELS')

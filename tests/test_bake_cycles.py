@@ -19,8 +19,9 @@ class CyclesCase(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.transfer = harness.addon_module('bake.transfer')
-        cls.lighting = harness.addon_module('bake.lighting')
+        cls.transfer = harness.addon_module('bake.transfer.engine')
+        cls.vertex_store = harness.addon_module('bake.store.vertex_store')
+        cls.lighting = harness.addon_module('bake.lighting.lighting')
 
     def bake(self, objects, **kw):
         sup.select_only(objects)
@@ -149,7 +150,7 @@ class TestSplitSunInterreflected(CyclesCase):
         got = {}
         for mode in ('SHADOWED', 'INTERREFLECTED'):
             self.bake(objs, mode=mode, order=3, samples=64, bounces=2)
-            self.assertEqual(self.transfer.read_meta(floor.data)["suns"], 1)
+            self.assertEqual(self.vertex_store.read_meta(floor.data)["suns"], 1)
             got[mode] = np.concatenate([sup.prt_lighting(o) for o in objs])
         e_s, e_i = (sup.rel_rms(got[m], ref, mask) for m in ('SHADOWED', 'INTERREFLECTED'))
         near = (co[0][:, 0] < -0.5) & (co[0][:, 0] > -0.99) & (np.abs(co[0][:, 1]) < 0.9)

@@ -13,7 +13,8 @@ class TestBakeJob(unittest.TestCase):
         import bpy
         cls.bpy = bpy
         cls.ops_bake = harness.addon_module("operators.bake")
-        cls.transfer = harness.addon_module("bake.transfer")
+        cls.transfer = harness.addon_module("bake.transfer.engine")
+        cls.vertex_store = harness.addon_module("bake.store.vertex_store")
 
     def setUp(self):
         self.scene = harness.reset()
@@ -52,7 +53,7 @@ class TestBakeJob(unittest.TestCase):
         self.assertEqual(self.wm.prt_progress, -1.0)
         self.assertEqual(self.wm.prt_progress_text, "")
         self.assertIsNone(self.ops_bake.BakeJob.current)
-        self.assertTrue(self.transfer.is_baked(self.sphere.data))
+        self.assertTrue(self.vertex_store.is_baked(self.sphere.data))
         self.assertTrue(self.bpy.ops.prt.bake_transfer.poll())
         self.assertFalse(self.bpy.ops.prt.bake_cancel.poll())
 

@@ -57,7 +57,7 @@ def setup_world(scene, strength=1.0, width=256, tint=(1.0, 1.0, 1.0)):
     tree.links.new(env.outputs["Color"], bg.inputs["Color"])
     tree.links.new(bg.outputs["Background"], out.inputs["Surface"])
     scene.world = world
-    harness.addon_module('bake.world').convert_and_store(scene, 3, force=True)
+    harness.addon_module('bake.lighting.world').convert_and_store(scene, 3, force=True)
     return world
 
 

@@ -14,7 +14,8 @@ class BakeCase(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.T = harness.addon_module('bake.transfer')
+        cls.T = harness.addon_module('bake.transfer.engine')
+        cls.VS = harness.addon_module('bake.store.vertex_store')
         cls.sh = harness.addon_module('sh')
 
     def bake_op(self, objects, **kw):
@@ -27,15 +28,15 @@ class BakeCase(unittest.TestCase):
 
 class TestLayout(BakeCase):
     def test_eevee_table(self):
-        T = self.T
+        VS = self.VS
         expect = {(1, 1): 1, (3, 1): 3, (4, 1): 4, (7, 1): 13, (8, 1): 16, (3, 3): 7, (4, 3): 12, (5, 3): 19}
         for (n, c), k in expect.items():
             with self.subTest(order=n, channels=c):
-                self.assertEqual(T.eevee_attribute_count(n, c), k)
-        self.assertTrue(T.eevee_fits(7, 1))
-        self.assertFalse(T.eevee_fits(8, 1))
-        self.assertTrue(T.eevee_fits(4, 3))
-        self.assertFalse(T.eevee_fits(5, 3))
+                self.assertEqual(VS.eevee_attribute_count(n, c), k)
+        self.assertTrue(VS.eevee_fits(7, 1))
+        self.assertFalse(VS.eevee_fits(8, 1))
+        self.assertTrue(VS.eevee_fits(4, 3))
+        self.assertFalse(VS.eevee_fits(5, 3))
 
     def test_storage_and_metadata(self):
         harness.reset()
@@ -58,7 +59,7 @@ class TestLayout(BakeCase):
                 for n in names:
                     a = me.attributes[n]
                     self.assertEqual((a.domain, a.data_type), ('POINT', 'FLOAT_COLOR'))
-                flat, _ = self.T.read_transfer(me)
+                flat, _ = self.VS.read_transfer(me)
                 self.assertEqual(flat.shape, (len(me.vertices), k))
                 # zero padding of the last attribute
                 last = np.empty(len(me.vertices) * 4, np.float32)
@@ -67,7 +68,7 @@ class TestLayout(BakeCase):
                 if pad:
                     self.assertTrue(np.all(last.reshape(-1, 4)[:, 4 - pad:] == 0))
         # RGB transfer of an isolated object is channel-major and identical across channels (no bounce hits).
-        flat, _ = self.T.read_transfer(sphere.data)
+        flat, _ = self.VS.read_transfer(sphere.data)
         rgb = flat.reshape(-1, 3, 4)
         np.testing.assert_allclose(rgb[:, 0], rgb[:, 1])
         np.testing.assert_allclose(rgb[:, 0], rgb[:, 2])
@@ -77,7 +78,7 @@ class TestLayout(BakeCase):
         sphere = sup.uv_sphere(segments=8, rings=4, location=(3, 1, 2))
         sphere.scale = (1, 2, 0.5)          # non-uniform: normals need the inverse transpose
         self.bake_op([sphere], mode='UNSHADOWED', order=5)
-        flat, _ = self.T.read_transfer(sphere.data)
+        flat, _ = self.VS.read_transfer(sphere.data)
         M = np.array(sphere.matrix_world)[:3, :3]
         n = np.array([v.normal for v in sphere.data.vertices]) @ np.linalg.inv(M)
         np.testing.assert_allclose(flat, self.sh.cosine_lobe(n, 5) / np.pi, atol=2e-6)
@@ -108,7 +109,7 @@ class TestCast(BakeCase):
         dirs = rng.normal(size=(3, 3, 16)).astype(np.float32)
         dirs[:, :, 0] = np.array([0, 0, 1], np.float32)[:, None]          # straight up: the top face / none
         dirs[:, :, 1] = np.array([0, 0, -3], np.float32)[:, None]         # down, not unit length
-        rays = harness.addon_module('bake.rays')
+        rays = harness.addon_module('bake.transfer.raycast')
         tri, dist = rays.cast(bvh.ray_cast, origins, dirs, need_distance=True)
         vis, none = rays.cast(bvh.ray_cast, origins, dirs)
         self.assertIsNone(none)
@@ -155,7 +156,7 @@ class TestShadowing(BakeCase):
         self.bake_op([box, ball], mode='SHADOWED', order=3, samples=64)
         for ob in (box, ball):
             with self.subTest(ob=ob.name):
-                flat, _ = self.T.read_transfer(ob.data)
+                flat, _ = self.VS.read_transfer(ob.data)
                 # 0.282 is the DC term of an unoccluded vertex; inside, only the QMC error of the control variate
                 # (the flat box's edge and corner vertices split their 64 rays over the normals of 2-3 faces).
                 self.assertLess(np.abs(flat[:, 0]).max(), 0.01)
@@ -165,9 +166,9 @@ class TestShadowing(BakeCase):
         harness.reset()
         sphere = sup.uv_sphere(segments=12, rings=6)
         self.bake_op([sphere], mode='UNSHADOWED', order=3)
-        ref, _ = self.T.read_transfer(sphere.data)
+        ref, _ = self.VS.read_transfer(sphere.data)
         self.bake_op([sphere], mode='SHADOWED', order=3, samples=32)
-        got, meta = self.T.read_transfer(sphere.data)
+        got, meta = self.VS.read_transfer(sphere.data)
         np.testing.assert_allclose(got, ref, atol=1e-6)   # convex: no ray hits, the analytic part is exact
         self.assertEqual(meta["rays"], 32 * len(sphere.data.vertices))
 
@@ -207,17 +208,17 @@ class TestShadowing(BakeCase):
         scene.collection.objects.link(empty)
         b.context.view_layer.update()
         self.bake_op([floor], mode='SHADOWED', order=3, samples=64)
-        flat, _ = self.T.read_transfer(floor.data)
+        flat, _ = self.VS.read_transfer(floor.data)
         self.assertLess(np.abs(flat[:, 0]).max(), 0.01, "under an instanced roof: dark")
         empty.hide_viewport = True
         b.context.view_layer.update()
         self.bake_op([floor], mode='SHADOWED', order=3, samples=64)
-        flat, _ = self.T.read_transfer(floor.data)
+        flat, _ = self.VS.read_transfer(floor.data)
         self.assertGreater(flat[:, 0].min(), 0.2, "the hidden instance casts nothing")
 
     def _roof_source(self):
         """A wide roof mesh far below the floor (where it shadows nothing): only its instances can cover the floor.
-        It stays visible: the bake leaves out instances of an object hidden from render (bake/visibility.py)."""
+        It stays visible: the bake leaves out instances of an object hidden from render (bake/scene/visibility.py)."""
         return sup.grid("RoofSrc", size=8.0, cuts=2, location=(0, 0, -50))
 
     def _floor_dark_under(self, floor, instancer):
@@ -225,11 +226,11 @@ class TestShadowing(BakeCase):
         b = self.bpy
         b.context.view_layer.update()
         self.bake_op([floor], mode='SHADOWED', order=3, samples=64)
-        covered = self.T.read_transfer(floor.data)[0][:, 0].copy()
+        covered = self.VS.read_transfer(floor.data)[0][:, 0].copy()
         instancer.hide_viewport = instancer.hide_render = True
         b.context.view_layer.update()
         self.bake_op([floor], mode='SHADOWED', order=3, samples=64)
-        return covered, self.T.read_transfer(floor.data)[0][:, 0]
+        return covered, self.VS.read_transfer(floor.data)[0][:, 0]
 
     def test_particle_instances_cast_shadows(self):
         """An emitter whose one particle instances the roof 0.5 above the floor (Render As Object) shadows it."""
@@ -296,7 +297,7 @@ class TestShadowing(BakeCase):
             objs = self._scene(scale, offset)
             self.assertEqual(self.bake_op(objs[:2], mode='INTERREFLECTED', order=3, samples=64, bounces=1),
                              {'FINISHED'})
-            results[label] = np.concatenate([self.T.read_transfer(o.data)[0] for o in objs[:2]])
+            results[label] = np.concatenate([self.VS.read_transfer(o.data)[0] for o in objs[:2]])
         ref = results.pop("ref")
         for label, got in results.items():
             with self.subTest(case=label):
@@ -337,9 +338,9 @@ class TestSafety(BakeCase):
         self.bake_op([sphere], mode='SHADOWED', order=2, samples=8)
         before = [sup.state(o.data) for o in (sphere, ground)]
         T = self.T
-        rays = harness.addon_module('bake.rays')
+        rays = harness.addon_module('bake.transfer.raycast')
         # 1) failure while casting (the BVH loop's cast, and the Geometry Nodes backend's)
-        gn = harness.addon_module('bake.rays_gn').GeometryNodesRays
+        gn = harness.addon_module('bake.transfer.rays_gn').GeometryNodesRays
         for owner, name, backend in ((rays, "cast", 'BVH'), (gn, "cast", 'AUTO')):
             orig_cast = getattr(owner, name)
             calls = [0]
@@ -359,7 +360,7 @@ class TestSafety(BakeCase):
             self.assertEqual(calls[0], 2)
             self.assertEqual([sup.state(o.data) for o in (sphere, ground)], before)
         # 2) failure while writing the second mesh: the first one is restored too
-        store = harness.addon_module('bake.storage')
+        store = harness.addon_module('bake.store.vertex_store')
         orig_write = store.write_transfer
         written = [0]
 
@@ -400,7 +401,7 @@ class TestSafety(BakeCase):
         mod.levels = 1
         # A subdivided object bakes its original vertices at their evaluated (limit) normals.
         self.assertEqual(self.bake_op([sphere], mode='UNSHADOWED', order=2), {'FINISHED'})
-        flat, _ = self.T.read_transfer(sphere.data)
+        flat, _ = self.VS.read_transfer(sphere.data)
         ev = sphere.evaluated_get(self.bpy.context.evaluated_depsgraph_get()).data
         n = np.array([v.normal for v in ev.vertices])[:len(sphere.data.vertices)]
         np.testing.assert_allclose(flat, self.sh.cosine_lobe(n, 2) / np.pi, atol=2e-6)
@@ -409,7 +410,7 @@ class TestSafety(BakeCase):
         sphere.modifiers.new("tw", 'SIMPLE_DEFORM').deform_method = 'TWIST'
         sphere.modifiers["tw"].angle = 1.0
         self.assertEqual(self.bake_op([sphere], mode='UNSHADOWED', order=2), {'FINISHED'})
-        flat, _ = self.T.read_transfer(sphere.data)
+        flat, _ = self.VS.read_transfer(sphere.data)
         dg = self.bpy.context.evaluated_depsgraph_get()
         ev = sphere.evaluated_get(dg).data
         n = np.array([v.normal for v in ev.vertices])
@@ -422,7 +423,7 @@ class TestSafety(BakeCase):
         ob = sup.link(self.bpy.data.objects.new("loose", me))
         result = self.T.bake(self.bpy.context, [ob], self.settings(order=2, samples=8))
         self.assertTrue(any("no normal" in w for w in result.warnings), result.warnings)
-        flat, _ = self.T.read_transfer(me)
+        flat, _ = self.VS.read_transfer(me)
         self.assertTrue(np.all(flat[3] == 0))
         self.assertGreater(flat[0, 0], 0.2)
 
@@ -450,7 +451,7 @@ class TestOperators(BakeCase):
         self.assertFalse(ops.clear_transfer.poll())
         ops.bake_transfer(mode='UNSHADOWED')
         self.assertFalse(ops.apply_lighting.poll(), "baked, but no lighting converted yet")
-        harness.addon_module("bake.lighting").store(self.bpy.context.scene, np.ones((9, 3)), "test", "h")
+        harness.addon_module("bake.lighting.lighting").store(self.bpy.context.scene, np.ones((9, 3)), "test", "h")
         self.assertTrue(ops.apply_lighting.poll())
         self.assertEqual(ops.clear_transfer(), {'FINISHED'})
         self.assertNotIn("prt", sphere.data)
@@ -463,13 +464,13 @@ class TestOperators(BakeCase):
         with self.assertRaises(RuntimeError) as cm:
             self.bpy.ops.prt.apply_lighting()
         self.assertIn("Convert World", str(cm.exception))
-        lighting = harness.addon_module('bake.lighting')
+        lighting = harness.addon_module('bake.lighting.lighting')
         L = np.zeros((9, 3))
         L[0] = (1.0, 2.0, 3.0)
         L[2] = (0.5, 0.0, -0.5)
         lighting.store(scene, L, "test", "x")
         got = sup.prt_lighting(sphere)
-        flat, _ = self.T.read_transfer(sphere.data)
+        flat, _ = self.VS.read_transfer(sphere.data)
         np.testing.assert_allclose(got, flat @ L, rtol=1e-5, atol=1e-6)
         # RGB transfer, lighting of a higher order: the common bands are used.
         self.bake_op([sphere], mode='INTERREFLECTED', order=2, samples=4, bounces=1)
@@ -478,7 +479,7 @@ class TestOperators(BakeCase):
         L4[10] = 5.0
         lighting.store(scene, L4, "test", "y")
         got = sup.prt_lighting(sphere)
-        flat, _ = self.T.read_transfer(sphere.data)
+        flat, _ = self.VS.read_transfer(sphere.data)
         expect = np.einsum("vck,kc->vc", flat.reshape(-1, 3, 4), L4[:4])
         np.testing.assert_allclose(got, expect, rtol=1e-5, atol=1e-6)
         # edited mesh -> re-bake message

@@ -19,7 +19,7 @@ class CommitFaults(unittest.TestCase):
         harness.ensure_addon()
         self.b = sup.bpy()
         self.scene = constant_sky(self.b, 0.5)
-        self.images = harness.addon_module("bake.images")
+        self.images = harness.addon_module("bake.store.images")
         self.planes = []
         for i, name in enumerate(("Left", "Right")):
             ob = plane_with_uv(name, size=2.0, location=(3.0 * i, 0.0, 0.0))
@@ -90,7 +90,7 @@ class CommitFaults(unittest.TestCase):
         """A failure after the first object's metadata is written (injected in the second's): every mesh, vertex
         bake and image as before, no staging image."""
         self.assertEqual(self.bake(2)[0], {'FINISHED'})
-        storage = harness.addon_module("bake.storage")
+        storage = harness.addon_module("bake.store.vertex_store")
         sup.select_only([self.planes[1]])
         self.assertEqual(self.b.ops.prt.bake_transfer(mode='SHADOWED', order=2, samples=16, target='VERTICES'),
                          {'FINISHED'})

@@ -50,10 +50,11 @@ class CompositionCase(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.L = harness.addon_module("bake.lighting")
-        cls.T = harness.addon_module("bake.transfer")
-        cls.daytime = harness.addon_module("bake.daytime")
-        cls.nodes = harness.addon_module("bake.nodes")
+        cls.L = harness.addon_module("bake.lighting.lighting")
+        cls.T = harness.addon_module("bake.transfer.engine")
+        cls.VS = harness.addon_module("bake.store.vertex_store")
+        cls.daytime = harness.addon_module("bake.lighting.daytime")
+        cls.nodes = harness.addon_module("bake.lighting.nodes")
 
     def setUp(self):
         self.scene = harness.reset()
@@ -73,7 +74,7 @@ class TestSceneStrength(CompositionCase):
         self.assertEqual(self.bpy.ops.prt.world_to_sh(order=3, force=True), {'FINISHED'})
         ref = projected("sunset", 3)
         plane = self.bake_plane()
-        T, _ = self.T.read_transfer(plane.data)
+        T, _ = self.VS.read_transfer(plane.data)
         self.scene.prt.strength = 2.5
         np.testing.assert_allclose(self.nodes.group_values()[:9], 2.5 * ref, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(sup.prt_lighting(plane), T @ (2.5 * ref), rtol=1e-4, atol=1e-5)
@@ -83,7 +84,7 @@ class TestSceneStrength(CompositionCase):
         self.scene.prt.strength = 0.4
         (_, flux2), = self.L.scene_suns(self.scene)
         np.testing.assert_allclose(flux2, 0.4 * flux1, rtol=1e-6)
-        group = self.bpy.data.node_groups[self.L.GROUP_NAME]
+        group = self.bpy.data.node_groups[self.nodes.GROUP_NAME]
         np.testing.assert_allclose([group.nodes["Sun0"].inputs[c].default_value for c in range(3)], flux2,
                                    rtol=1e-5)
 
@@ -138,8 +139,8 @@ class TestRotatedSplitSun(CompositionCase):
         hdri_world(self.bpy, "sunrise")
         self.assertEqual(self.bpy.ops.prt.world_to_sh(order=3, split_sun=True, force=True), {'FINISHED'})
         plane = self.bake_plane(mode='SHADOWED', samples=16)
-        T, _ = self.T.read_transfer(plane.data)
-        st, dirs = self.T.read_sun_transfer(plane.data)
+        T, _ = self.VS.read_transfer(plane.data)
+        st, dirs = self.VS.read_sun_transfer(plane.data)
         self.assertEqual(len(dirs), 1)
         (d, flux), = self.L.scene_suns(self.scene)
         raw = self.L.raw_lighting(self.scene).copy()
@@ -167,7 +168,7 @@ class TestSunInShading(CompositionCase):
         sup.select_only([obj])
         self.assertEqual(self.bpy.ops.prt.bake_transfer(order=3, mode='SHADOWED', samples=16), {'FINISHED'})
         lit = sup.prt_lighting(obj)
-        st, _ = self.T.read_sun_transfer(obj.data)
+        st, _ = self.VS.read_sun_transfer(obj.data)
         (_, flux), = self.L.scene_suns(self.scene)
         sun_part = st[:, :1] * flux[None, :]
         self.assertGreater(float(sun_part[:, 1].mean()), 0.33 * float(lit[:, 1].mean()), "the sun matters here")

@@ -19,9 +19,10 @@ class ContentCase(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.transfer = harness.addon_module('bake.transfer')
-        cls.storage = harness.addon_module('bake.storage')
-        cls.mesh = harness.addon_module('bake.mesh')
+        cls.transfer = harness.addon_module('bake.transfer.engine')
+        cls.vertex_store = harness.addon_module('bake.store.vertex_store')
+        cls.storage = harness.addon_module('bake.store.vertex_store')
+        cls.mesh = harness.addon_module('bake.scene.geometry')
 
     def bake(self, objects, **kw):
         sup.select_only(objects)
@@ -111,7 +112,7 @@ class TestModifierMapping(ContentCase):
         ob.modifiers.new("Voxels", 'REMESH')
         ground = self.ground()
         self.bake([ground], mode='SHADOWED', order=2, samples=16)
-        self.assertEqual(len(self.transfer.read_transfer(ground.data)[0]), len(ground.data.vertices))
+        self.assertEqual(len(self.vertex_store.read_transfer(ground.data)[0]), len(ground.data.vertices))
         self.bpy.ops.mesh.primitive_plane_add(size=6.0)          # has a UV map
         self.bake([self.bpy.context.object], mode='SHADOWED', order=2, samples=16, target='TEXELS', resolution=16)
 
@@ -410,9 +411,9 @@ class TestEmission(ContentCase):
                         mat=textured_emission("glow", gradient_image("glow", (0.1, 0.9, 0.2), (0.1, 0.3, 0.9)), 2.0))
         ref = sup.cycles_bake(box, samples=256, passes={'DIRECT', 'INDIRECT'}, diffuse_bounces=3)
         self.bake([box, lamp, glow], mode='INTERREFLECTED', order=2, samples=256, bounces=3)
-        meta = self.transfer.read_meta(box.data)
+        meta = self.vertex_store.read_meta(box.data)
         self.assertEqual(meta["emission"], 1)
-        self.assertEqual(meta["count"], self.transfer.eevee_attribute_count(2, 3, 0, emission=True))
+        self.assertEqual(meta["count"], self.vertex_store.eevee_attribute_count(2, 3, 0, emission=True))
         ours = sup.prt_lighting(box)
         err = sup.rel_rms(ours, ref)
         print(f"\nclosed box lit by two emissive panels: rel RMS vs Cycles D+I {100 * err:.2f} %, mean ours "
@@ -431,7 +432,7 @@ class TestEmission(ContentCase):
         wall = sup.grid("Wall", size=2.0, cuts=4, location=(-1, 0, 1), rotation=(0, np.pi / 2, 0),
                         mat=principled("green", (0.1, 0.8, 0.1)))
         self.bake([floor, wall], mode='INTERREFLECTED', order=2, samples=32, bounces=1)
-        meta = self.transfer.read_meta(floor.data)
+        meta = self.vertex_store.read_meta(floor.data)
         self.assertNotIn("emission", meta)
         self.assertEqual(meta["count"], 3)                          # 3 x 4 RGB values: no room taken
         self.assertEqual(sorted(a.name for a in floor.data.attributes if a.name.startswith("prt_t")),
@@ -455,7 +456,7 @@ class TestEmission(ContentCase):
         rng = np.random.default_rng(5)
         T = np.tile([0.3, 0.0, 0.15, 0.0], (nv, 3)) * rng.uniform(0.3, 1.0, (nv, 1))
         E = rng.uniform(0.0, 0.4, (nv, 3))
-        self.transfer.write_transfer(obj.data, np.concatenate([T, E], axis=1),
+        self.vertex_store.write_transfer(obj.data, np.concatenate([T, E], axis=1),
                                      dict(order=2, mode='INTERREFLECTED', samples=0, bounces=1, channels=3, rays=0,
                                           seconds=0.0, emission=1))
         sup.select_only([obj])
@@ -467,7 +468,7 @@ class TestEmission(ContentCase):
         col = np.rint((co[inner, 0] + 0.75) * 4).astype(int)
         row = np.rint((0.75 - co[inner, 1]) * 4).astype(int)
         shd.top_camera(self.bpy, scene, ortho_scale=1.75, res=7)
-        coeffs = harness.addon_module('bake.lighting').scene_lighting(scene)
+        coeffs = harness.addon_module('bake.lighting.lighting').scene_lighting(scene)
         for k in (1.0, 2.0):
             with self.subTest(strength=k):
                 scene.prt.strength = k
@@ -482,7 +483,7 @@ class TestWhatEmits(ContentCase):
     def test_may_emit_and_own_emission(self):
         """Which materials Cycles is asked to measure for emission, and what the PRT material adds as its own."""
         harness.reset()
-        M = harness.addon_module('bake.materials')
+        M = harness.addon_module('bake.scene.materials')
         lamp = emission_material("lamp", (1.0, 0.5, 0.25), 2.0)
         self.assertTrue(M.may_emit(lamp))
         self.assertEqual(M.constant_albedo(lamp), (0.0, 0.0, 0.0))          # an Emission shader reflects nothing
@@ -514,7 +515,7 @@ class TestNonFiniteSettings(ContentCase):
     def setUp(self):
         self.scene = harness.reset()
         sup.setup_world(self.scene)
-        self.nodes = harness.addon_module('bake.nodes')
+        self.nodes = harness.addon_module('bake.lighting.nodes')
         self.before = self.nodes.group_values().copy()
 
     def assert_group_kept(self):
@@ -548,7 +549,7 @@ class TestNonFiniteSettings(ContentCase):
 
     def test_nan_keyed_value_refused(self):
         """A keyframe value set to NaN by a script: Apply Lighting refuses, nothing is written."""
-        daytime = harness.addon_module('bake.daytime')
+        daytime = harness.addon_module('bake.lighting.daytime')
         sphere = sup.uv_sphere(mat=sup.diffuse_material("white"))
         self.bake([sphere], mode='UNSHADOWED', order=3)
         sup.prt_lighting(sphere)
@@ -573,7 +574,7 @@ class TestNonFiniteSettings(ContentCase):
         self.assert_group_kept()
 
     def test_time_key_strength_named(self):
-        daytime = harness.addon_module('bake.daytime')
+        daytime = harness.addon_module('bake.lighting.daytime')
         k = self.scene.prt.time_keys.add()
         k.name, k.frame, k.filepath = "dawn", 1, os.path.join(harness.DATA, "hdri", "sunrise.exr")
         k.strength = float("nan")
@@ -585,7 +586,7 @@ class TestNonFiniteSettings(ContentCase):
     def test_non_finite_values_never_enter_the_group(self):
         """The one guard where values enter the group: non-finite (or beyond float32) coefficients or sun fluxes
         raise WorldError and leave the group as it was."""
-        lighting = harness.addon_module('bake.lighting')
+        lighting = harness.addon_module('bake.lighting.lighting')
         errors = harness.addon_module('bake.errors')
         group = self.bpy.data.node_groups[self.nodes.GROUP_NAME]
         for bad in (np.full((9, 3), np.nan), np.full((9, 3), 1e39)):
@@ -636,7 +637,7 @@ class TestBadMaterials(ContentCase):
             tree.links.new(r2.outputs[0], bsdf.inputs["Base Color"])
             return mat
         mat, run = self.box_with(loopy)
-        self.assertIsNone(harness.addon_module('bake.materials').base_color(mat)[0])
+        self.assertIsNone(harness.addon_module('bake.scene.materials').base_color(mat)[0])
         self.assertEqual(sorted(run.albedo.measured + run.albedo.cached), ["Floor", "Wall"])
 
 

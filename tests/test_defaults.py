@@ -25,8 +25,9 @@ class TestAutomaticDefaults(unittest.TestCase):
         self.bpy = harness.import_bpy()
         harness.ensure_addon()
         self.scene = harness.reset(automatic=True)
-        self.lighting = harness.addon_module("bake.lighting")
-        self.transfer = harness.addon_module("bake.transfer")
+        self.lighting = harness.addon_module("bake.lighting.lighting")
+        self.transfer = harness.addon_module("bake.transfer.engine")
+        self.vertex_store = harness.addon_module("bake.store.vertex_store")
 
     def test_new_scene_settings(self):
         s = self.scene.prt
@@ -59,7 +60,7 @@ class TestAutomaticDefaults(unittest.TestCase):
         sup.select_only([ball, ground], active=ball)
         r = bpy.ops.prt.bake_transfer()
         self.assertEqual(r, {'FINISHED'})
-        meta = self.transfer.read_meta(ball.data)
+        meta = self.vertex_store.read_meta(ball.data)
         self.assertTrue(meta.get("auto_order"))
         self.assertEqual(int(meta["suns"]), 1)
         self.assertTrue(meta.get("adaptive"))
@@ -78,8 +79,9 @@ class TestAutoSamples(unittest.TestCase):
         self.bpy = harness.import_bpy()
         harness.ensure_addon()
         self.scene = harness.reset(automatic=True)
-        self.transfer = harness.addon_module("bake.transfer")
-        self.props = harness.addon_module("bake.props")
+        self.transfer = harness.addon_module("bake.transfer.engine")
+        self.vertex_store = harness.addon_module("bake.store.vertex_store")
+        self.props = harness.addon_module("bake.state.props")
         self.ball = sup.uv_sphere("Ball", 1.0, (0, 0, 1.01), segments=8, rings=4)
         self.ground = sup.grid("Ground", size=6.0, cuts=3)
         sup.select_only([self.ball, self.ground], active=self.ball)
@@ -88,7 +90,7 @@ class TestAutoSamples(unittest.TestCase):
     def bake(self, **kw):
         r = self.bpy.ops.prt.bake_transfer(order=2, target='VERTICES', **kw)
         self.assertEqual(r, {'FINISHED'})
-        meta = self.transfer.read_meta(self.ball.data)
+        meta = self.vertex_store.read_meta(self.ball.data)
         return int(meta["samples"]), int(meta.get("auto_samples", 0))
 
     def test_per_mode(self):
@@ -115,7 +117,8 @@ class TestAutoSamples(unittest.TestCase):
     def test_per_target(self):
         """Light-map texels cast their own count: 128 at most with Denoise in every mode (schema.auto_samples), the
         vertices their mode's; a fixed count is both; the stored metadata and the report say which."""
-        lm = harness.addon_module("bake.lightmap")
+        lm = harness.addon_module("bake.transfer.lightmap")
+        texel_store = harness.addon_module("bake.store.texel_store")
         s = self.scene.prt
         s.bake_mode, s.bake_denoise, s.bake_texel_density = 'INTERREFLECTED', True, 8.0
         self.bpy.data.objects.remove(self.ground)
@@ -123,9 +126,9 @@ class TestAutoSamples(unittest.TestCase):
         self.ground = self.bpy.context.active_object
         sup.select_only([self.ball, self.ground], active=self.ball)
         self.assertEqual(self.bpy.ops.prt.bake_transfer(order=2, bounces=1, target='AUTO'), {'FINISHED'})
-        self.assertTrue(lm.is_baked(self.ground.data))
-        self.assertEqual(int(lm.read_transfer(self.ground.data)[1]["samples"]), 128)
-        self.assertEqual(int(self.transfer.read_meta(self.ball.data)["samples"]), 256)
+        self.assertTrue(texel_store.is_baked(self.ground.data))
+        self.assertEqual(int(texel_store.read_transfer(self.ground.data)[1]["samples"]), 128)
+        self.assertEqual(int(self.vertex_store.read_meta(self.ball.data)["samples"]), 256)
         rays = {}
         for texel_samples in (None, 16):
             settings = self.transfer.BakeSettings(order=2, samples=64, adaptive=False, texel_samples=texel_samples)
@@ -166,8 +169,8 @@ class TestRoomTargets(unittest.TestCase):
         sys.path.insert(0, os.path.join(harness.ROOT, "bench"))
         import room
         cls.room = room
-        cls.targets = harness.addon_module("bake.targets")
-        cls.texels = harness.addon_module("bake.texels")
+        cls.targets = harness.addon_module("bake.transfer.targets")
+        cls.texels = harness.addon_module("bake.scene.texels")
         cls.schema = harness.addon_module("bake.schema")
 
     def setUp(self):
@@ -235,11 +238,12 @@ class TestRoomTargets(unittest.TestCase):
         sup.select_only([plane, ball], active=plane)
         r = bpy.ops.prt.bake_transfer(mode='SHADOWED', order=2, samples=16, adaptive=False)
         self.assertEqual(r, {'FINISHED'})
-        lm = harness.addon_module("bake.lightmap")
-        self.assertTrue(lm.is_baked(plane.data))
-        self.assertEqual(lm.read_transfer(plane.data)[1]["resolution"], 80)        # 4 m at 20 per metre
-        self.assertFalse(lm.is_baked(ball.data))
-        self.assertIsNotNone(harness.addon_module("bake.transfer").read_meta(ball.data))
+        lm = harness.addon_module("bake.transfer.lightmap")
+        texel_store = harness.addon_module("bake.store.texel_store")
+        self.assertTrue(texel_store.is_baked(plane.data))
+        self.assertEqual(texel_store.read_transfer(plane.data)[1]["resolution"], 80)        # 4 m at 20 per metre
+        self.assertFalse(texel_store.is_baked(ball.data))
+        self.assertIsNotNone(harness.addon_module("bake.store.vertex_store").read_meta(ball.data))
 
 
 if __name__ == "__main__":

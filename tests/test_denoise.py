@@ -1,4 +1,4 @@
-"""Denoising the Monte Carlo part of vertex transfer (bake/denoise.py): the filter's numbers, then bakes against a
+"""Denoising the Monte Carlo part of vertex transfer (bake/transfer/denoise.py): the filter's numbers, then bakes against a
 many-ray bake and Cycles (a dense ground, and a low-poly ground where shadow edges fall between vertices)."""
 
 import math
@@ -22,8 +22,9 @@ class DenoiseCase(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         harness.ensure_addon()
-        cls.D = harness.addon_module("bake.denoise")
-        cls.T = harness.addon_module("bake.transfer")
+        cls.D = harness.addon_module("bake.transfer.denoise")
+        cls.T = harness.addon_module("bake.transfer.engine")
+        cls.VS = harness.addon_module("bake.store.vertex_store")
 
 
 class TestFilter(DenoiseCase):
@@ -152,8 +153,9 @@ class TestTexelNeighbours(DenoiseCase):
     def test_usable_neighbours_drop_back_faced_texels(self):
         """Texels whose rays hit back faces (more than lightmap.BACKFACE_LIMIT) lose their edges; the normals are
         the texels' own, zero for texels without a sample."""
-        LM = harness.addon_module("bake.lightmap")
-        smp = harness.addon_module("bake.samples")
+        LM = harness.addon_module("bake.transfer.lightmap")
+        TS = harness.addon_module("bake.store.texel_store")
+        smp = harness.addon_module("bake.transfer.points")
         s = smp.Samples(LM.KIND, 4, [True, True, True, False], np.zeros((3, 3)), np.tile([0, 0, 1.0], (3, 1)),
                         [0, 1, 2], np.ones(3))
         s.neighbours = np.array([[0, 1], [1, 2], [2, 0]])
@@ -185,7 +187,7 @@ class TestGathered(DenoiseCase):
         """Two rows gather from a triangle's corners (bounce.entry_weights, as the gather builds them): the second
         moment M the bounce hands its ``smooth`` hook equals sum_k albedo^2 sum_c bc_c |X_c|^2 / S, which bounds
         (1/S) sum_k |albedo sum_c bc_c X_c|^2 and equals it where the ray hits a corner; X is T0 + the gather."""
-        B = harness.addon_module("bake.bounce")
+        B = harness.addon_module("bake.transfer.bounce")
         rng = np.random.default_rng(6)
         V, K, S = 5, 4, 4.0
         T0 = rng.normal(size=(V, K))
@@ -374,8 +376,9 @@ class TestLightMapBakes(DenoiseCase):
         self.bpy = bpy
         self.scene = harness.reset()
         sup.setup_world(self.scene)
-        self.LM = harness.addon_module("bake.lightmap")
-        self.L = harness.addon_module("bake.lighting").scene_lighting(self.scene)
+        self.LM = harness.addon_module("bake.transfer.lightmap")
+        self.TS = harness.addon_module("bake.store.texel_store")
+        self.L = harness.addon_module("bake.lighting.lighting").scene_lighting(self.scene)
 
     def plane(self, name, size=4.0):
         self.bpy.ops.mesh.primitive_plane_add(size=size)
@@ -388,9 +391,9 @@ class TestLightMapBakes(DenoiseCase):
         per tile: a tile's scale depends on every texel in it)."""
         s = self.T.BakeSettings(order=3, samples=samples, adaptive=False, denoise=denoise, seed=seed)
         result = self.T.bake(self.bpy.context, [ob], s, light_maps=self.LM.LightMaps([ob.name], R or self.R))
-        _stored, meta = self.LM.read_transfer(ob.data)
+        _stored, meta = self.TS.read_transfer(ob.data)
         values = result.objects[0].values[:, :meta["channels"] * meta["order"] ** 2]
-        return self.T.vertex_lighting(values, meta, self.L)
+        return self.VS.vertex_lighting(values, meta, self.L)
 
     def test_plane_under_sphere_closer_to_many_rays(self):
         """The tests' 4 x 4 m ground under a hovering sphere, a 32 x 32 light map at 32 rays: denoised, the error

@@ -93,7 +93,7 @@ LIGHT_MAP = 16        # texels per side
 
 def _make(i, name, target, order, channels, suns, emission, kind):
     b = sup.bpy()
-    storage, images = harness.addon_module("bake.storage"), harness.addon_module("bake.images")
+    storage, images = harness.addon_module("bake.store.vertex_store"), harness.addon_module("bake.store.images")
     cols = 6
     loc = ((i % cols) * CELL, -(i // cols) * CELL, 0.0)
     mat = _material(name, kind)
@@ -119,7 +119,7 @@ def _make(i, name, target, order, channels, suns, emission, kind):
 
 
 def synthetic_edges(suns, factor=5):
-    """Sun-edge corrections (``bake.sunedges``) for a light map of LIGHT_MAP texels with ``suns`` suns: a sharp
+    """Sun-edge corrections (``bake.transfer.sunedges``) for a light map of LIGHT_MAP texels with ``suns`` suns: a sharp
     slanted stripe per sun at ``factor`` times the resolution (what the fine lookups must show alike in Eevee and
     Cycles), or None without suns."""
     if not suns:
@@ -177,12 +177,12 @@ def build_scene():
     """The scene of every layout, set up: (scene, objects in LAYOUTS order, Set Up's log)."""
     harness.ensure_addon()
     scene = harness.reset()
-    lighting = harness.addon_module("bake.lighting")
+    lighting = harness.addon_module("bake.lighting.lighting")
     coeffs = sh.project_equirect(sh.read_exr(HDRI)[..., :3], 8)
     lighting.store(scene, coeffs, "sunset.exr (test)", "test",
                    suns=[(np.asarray(d) / np.linalg.norm(d), f) for d, f in SUNS])
     objects = [_make(i, *spec) for i, spec in enumerate(LAYOUTS)]
-    warnings = harness.addon_module("bake.shading").setup(objects, glossy=True)
+    warnings = harness.addon_module("bake.shading.material").setup(objects, glossy=True)
     _camera(scene)
     return scene, objects, "\n".join(warnings)
 
@@ -194,7 +194,7 @@ class EeveeLayouts(unittest.TestCase):
     def setUpClass(cls):
         b = sup.bpy()
         cls.scene, cls.objects, cls.setup_log = build_scene()
-        cls.shading = harness.addon_module("bake.shading")
+        cls.shading = harness.addon_module("bake.shading.material")
         scene = cls.scene
         t0 = time.perf_counter()
         with harness.CapturedOutput() as out:
@@ -244,7 +244,7 @@ class EeveeLayouts(unittest.TestCase):
         for o in self.objects:
             mat = o.material_slots[0].material
             with self.subTest(obj=o.name):
-                cost = harness.addon_module("bake.budget").material_cost(mat)
+                cost = harness.addon_module("bake.shading.budget").material_cost(mat)
                 self.assertLessEqual(cost.attributes, 14)
                 self.assertLessEqual(cost.samplers, 3)         # the light-map atlas, the user's texture
 
@@ -283,7 +283,7 @@ class EeveeDetector(unittest.TestCase):
         r.resolution_x = r.resolution_y = 8
         r.resolution_percentage = 100
         r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'
-        self.assertEqual(harness.addon_module("bake.budget").material_cost(mat).samplers, 40)
+        self.assertEqual(harness.addon_module("bake.shading.budget").material_cost(mat).samplers, 40)
         with harness.CapturedOutput() as out:
             img = render(b, scene, eevee_engine(b), harness.tmp_path("too_many.exr"))
         magenta = (img[..., 0] > 0.9) & (img[..., 1] < 0.05) & (img[..., 2] > 0.9)
@@ -343,9 +343,10 @@ class EeveeRoom(unittest.TestCase):
         return sh.read_exr(path)
 
     def test_room_in_eevee_as_in_cycles(self):
-        lm = harness.addon_module("bake.lightmap")
-        shading = harness.addon_module("bake.shading")
-        mapped = [o.name for o in self.objects if lm.is_baked(o.data)]
+        lm = harness.addon_module("bake.transfer.lightmap")
+        texel_store = harness.addon_module("bake.store.texel_store")
+        shading = harness.addon_module("bake.shading.material")
+        mapped = [o.name for o in self.objects if texel_store.is_baked(o.data)]
         relit = [o.name for o in self.objects if shading.is_relit(o.material_slots[0].material)]
         self.assertIn("Floor", mapped)
         self.assertEqual([ln for ln in self.log.splitlines() if SHADER_ERRORS.search(ln)], [])

@@ -202,9 +202,9 @@ class GlossyCase(unittest.TestCase):
         import bpy
         import test_bake_support as sup
         cls.bpy, cls.sup = bpy, sup
-        cls.lighting = harness.addon_module("bake.lighting")
-        cls.glossy = harness.addon_module("bake.glossy")
-        cls.shading = harness.addon_module("bake.shading")
+        cls.lighting = harness.addon_module("bake.lighting.lighting")
+        cls.glossy = harness.addon_module("bake.shading.glossy")
+        cls.shading = harness.addon_module("bake.shading.material")
 
     def setUp(self):
         self.scene = self.harness.reset()

@@ -47,8 +47,9 @@ class LampCase(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         harness.ensure_addon()
-        cls.lamps = harness.addon_module("bake.lamps")
-        cls.T = harness.addon_module("bake.transfer")
+        cls.lamps = harness.addon_module("bake.scene.lamps")
+        cls.T = harness.addon_module("bake.transfer.engine")
+        cls.VS = harness.addon_module("bake.store.vertex_store")
 
     def setUp(self):
         b = sup.bpy()
@@ -88,7 +89,7 @@ class TestSunLamp(LampCase):
             with self.subTest(angle=angle):
                 lamp = sun_lamp(angle=angle)
                 self.bake()
-                meta = self.T.read_meta(self.ground.data)
+                meta = self.VS.read_meta(self.ground.data)
                 self.assertEqual(int(meta["suns"]), 1)
                 ours, ref = sup.prt_lighting(self.ground), sup.cycles_bake(self.ground, samples=256)
                 e = sup.rel_rms(ours, ref)
@@ -119,7 +120,7 @@ class TestSunLamp(LampCase):
         b.context.view_layer.update()                # the live handler pushes the lamp into the group
         sun0 = [group.nodes["Sun0"].inputs[c].default_value for c in range(3)]
         np.testing.assert_allclose(sun0, [1.5, 1.275, 1.05], rtol=1e-5)
-        status = harness.addon_module("bake.status")
+        status = harness.addon_module("bake.state.status")
         self.assertEqual(status.object_state(self.scene, self.ground)[1], 'CHECKMARK')
         lamp.rotation_euler.z += math.radians(20.0)
         b.context.view_layer.update()
@@ -143,7 +144,7 @@ class TestSunLamp(LampCase):
         with R.captured_output(out):
             self.assertEqual(b.ops.prt.bake_transfer(mode='SHADOWED', order=3, samples=16), {'FINISHED'})
         self.assertIn("'Square': the lamp's Light Linking is left out", out[1])
-        status = harness.addon_module("bake.status")
+        status = harness.addon_module("bake.state.status")
         summary = status.BakeSummary(self.scene, b.context.view_layer, [self.ground], [self.ground.data])
         self.assertIn("1 lamp, a baked column each", summary.lines()[0])
 
@@ -203,7 +204,7 @@ class TestLocalLamps(LampCase):
         the spot cone sampled over the lamp's disc, the area's shape and tilt (measured 0.003-0.03%)."""
         b = sup.bpy()
         b.data.objects.remove(self.box)
-        ll = harness.addon_module("bake.lamplight")
+        ll = harness.addon_module("bake.transfer.lamplight")
         mw = np.array(self.ground.matrix_world)
         P = np.array([v.co[:] for v in self.ground.data.vertices]) @ mw[:3, :3].T + mw[:3, 3]
         N = np.tile([0.0, 0.0, 1.0], (len(P), 1))
@@ -237,7 +238,7 @@ class TestLocalLamps(LampCase):
                 ob = local_lamp(kind, rotation=rot, **settings)
                 self.addCleanup(lambda n=ob.name: n in b.data.objects and b.data.objects.remove(b.data.objects[n]))
                 self.bake()
-                self.assertEqual(self.T.read_meta(self.ground.data)["lamps"], [self.lamps.local_lamps(self.scene)[0].key])
+                self.assertEqual(self.VS.read_meta(self.ground.data)["lamps"], [self.lamps.local_lamps(self.scene)[0].key])
                 ours, ref = sup.prt_lighting(self.ground), sup.cycles_bake(self.ground, samples=256)
                 lum = ref.sum(axis=1)
                 dark = lum < 0.3 * lum.max()
@@ -267,7 +268,7 @@ class TestLocalLamps(LampCase):
         group = b.data.node_groups["PRT Lighting"]
         np.testing.assert_allclose([group.nodes["Sun0"].inputs[c].default_value for c in range(3)],
                                    [18.0, 36.0, 60.0], rtol=1e-5)
-        status = harness.addon_module("bake.status")
+        status = harness.addon_module("bake.state.status")
         self.assertEqual(status.object_state(self.scene, self.ground)[1], 'CHECKMARK')
         ob.name = "Renamed"                          # a rename changes nothing
         self.assertEqual(status.object_state(self.scene, self.ground)[1], 'CHECKMARK')
@@ -299,12 +300,12 @@ class TestLocalLamps(LampCase):
         light.keyframe_insert("color", frame=21)
         self.scene.frame_set(1)
         self.bake()
-        self.assertEqual(len(self.T.read_meta(self.ground.data)["lamps"]), 1)      # baked though dark at bake time
+        self.assertEqual(len(self.VS.read_meta(self.ground.data)["lamps"]), 1)      # baked though dark at bake time
         sup.select_only([self.ground])
         self.assertEqual(b.ops.prt.setup_shading(glossy=False), {'FINISHED'})
         group = b.data.node_groups["PRT Lighting"]
-        daytime = harness.addon_module("bake.daytime")
-        daytime.keyframe(1, harness.addon_module("bake.lighting").scene_lighting(self.scene))
+        daytime = harness.addon_module("bake.lighting.daytime")
+        daytime.keyframe(1, harness.addon_module("bake.lighting.lighting").scene_lighting(self.scene))
         for frame in (1, 8, 15, 21):
             self.scene.frame_set(frame)
             want = [light.energy * light.color[c] for c in range(3)]
@@ -377,7 +378,7 @@ class TestLocalLamps(LampCase):
         self.assertEqual(b.ops.prt.bake_transfer(mode='SHADOWED', order=3, samples=128, target='TEXELS',
                                                  resolution=R), {'FINISHED'})
         self.assertEqual(b.ops.prt.apply_lighting(), {'FINISHED'})
-        images = harness.addon_module("bake.images")
+        images = harness.addon_module("bake.store.images")
         ours = images.image_pixels(b.data.images["Ground PRT lighting"])[:, :3].astype(np.float64)
         ref = cycles_image_bake(self.ground, R, samples=128)
         e = sup.rel_rms(ours, ref)
@@ -450,7 +451,7 @@ class TestLampLitRoom(unittest.TestCase):
         rm = room.build(quick=True)
         local_lamp('POINT', location=(0.3, -0.4, 2.3), energy=300.0, shadow_soft_size=0.1)
         scene.prt.bake_texel_density = 6.0
-        images = harness.addon_module("bake.images")
+        images = harness.addon_module("bake.store.images")
         walls = [ob for ob in rm.objects if ob.name.endswith("wall") or ob.name in ("Floor", "Ceiling")]
 
         def ours(mode):

@@ -5,6 +5,10 @@
 - The imports between the modules of ``bake/`` form a DAG: no cycles, counting imports inside functions too.
 - Inside ``bake/`` a function imports only Blender's own modules (bpy, mathutils: lazily); everything else is
   imported at the top of the module.
+- ``bake/`` is the pipeline's stages, one subpackage each, plus two leaves (``bake/schema.py``, ``bake/errors.py``).
+  :data:`STAGES` is the one table of the arrows allowed between the stages: each stage imports only the stages it
+  names (and the leaves, ``sh``, the standard library, numpy and Blender); the table has no cycle, so every arrow points
+  down; :data:`ONLY_THROUGH` narrows an arrow to the modules that may carry it.
 """
 
 import ast
@@ -16,9 +20,80 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PACKAGES = ("sh", "bake", "operators", "ui")
 LAZY_OK = {"bpy", "mathutils", "bpy_extras", "gpu", "addon_utils"}
 
+# The stages of bake/ and the stages each may import (besides the leaves below and sh/). Written once; DEVELOPERS.md
+# ("Code layout") describes it.
+STAGES = {
+    "scene": (),                                         # evaluated scene -> arrays: meshes, lamps, UV maps, texels
+    "lighting": ("scene",),                              # the world, the lighting record and group, daytime, Auto Order
+    "store": (),                                         # what a bake leaves behind: attributes, light-map images
+    "transfer": ("scene", "lighting", "store"),          # the engine: plan, samples, rays, estimators, bounces
+    "shading": ("scene", "lighting", "store"),           # the PRT materials, glossy, relighting, staleness
+    "state": ("scene", "lighting", "store", "transfer", "shading"),   # scene.prt and the status the panels draw
+}
+LEAVES = ("schema", "errors")                            # bake/schema.py, bake/errors.py: import nothing of bake/
+ONLY_THROUGH = {("transfer", "lighting"): {"bake.transfer.planning"}}   # the engine reads the lighting via its plan
+
+
+def stage_of(module):
+    """'bake.transfer.engine' -> 'transfer'; a leaf -> its name; 'bake' itself and modules outside bake/ -> None."""
+    parts = module.split(".")
+    return parts[1] if parts[0] == "bake" and len(parts) > 1 else None
+
+
+def stage_arrows(graph):
+    """{(stage, imported stage): [(module, line, imported module)]} of the imports between different stages (and
+    leaves) of bake/, counting imports inside functions."""
+    out = {}
+    for name, edges in graph.items():
+        a = stage_of(name)
+        for target, line, _f in edges:
+            b = stage_of(target)
+            if a is not None and b is not None and a != b:
+                out.setdefault((a, b), []).append((name, line, target))
+    return out
+
+
+def levels(table):
+    """{stage: level}: 0 for a stage that imports no stage, else one above the highest it imports; raises ValueError
+    on a cycle in the table."""
+    out, busy = {}, set()
+
+    def level(s):
+        if s in out:
+            return out[s]
+        if s in busy:
+            raise ValueError(f"cycle in the stage table through {s}")
+        busy.add(s)
+        out[s] = 1 + max((level(t) for t in table[s]), default=-1)
+        busy.discard(s)
+        return out[s]
+
+    for s in table:
+        level(s)
+    return out
+
+
+def disallowed(arrows, table=STAGES, leaves=LEAVES, only_through=ONLY_THROUGH):
+    """[(module, line, imported module)] of the arrows the table does not allow: a stage importing a stage it does
+    not name (or one of higher or equal level), a leaf importing anything of bake/, a narrowed arrow from another
+    module, or a module outside any stage."""
+    lv = levels(table)
+    bad = []
+    for (a, b), where in sorted(arrows.items()):
+        for name, line, target in where:
+            if a in leaves or a not in table:
+                bad.append((name, line, target))
+            elif b in leaves:
+                continue
+            elif b not in table or b not in table[a] or lv[b] >= lv[a]:
+                bad.append((name, line, target))
+            elif (a, b) in only_through and name not in only_through[(a, b)]:
+                bad.append((name, line, target))
+    return bad
+
 
 def module_name(path, root=ROOT):
-    """'bake/world.py' -> 'bake.world'; 'bake/__init__.py' -> 'bake'."""
+    """'bake/lighting/world.py' -> 'bake.lighting.world'; 'bake/__init__.py' -> 'bake'."""
     rel = os.path.relpath(path, root)[:-3].split(os.sep)
     if rel[-1] == "__init__":
         rel = rel[:-1]
@@ -119,14 +194,29 @@ class TestChecker(unittest.TestCase):
         self.assertIsNone(find_cycle(import_graph(sources), "bake"))
 
 
+    def test_an_arrow_the_table_lacks_is_found(self):
+        table = {"low": (), "high": ("low",)}
+        sources = {"bake": "", "bake.low": "", "bake.low.a": "from ..high import b\n", "bake.high": "",
+                   "bake.high.b": "from ..low import a\nfrom .. import schema\n", "bake.schema": ""}
+        arrows = stage_arrows(import_graph(sources))
+        self.assertEqual(disallowed(arrows, table, ("schema",), {}), [("bake.low.a", 1, "bake.high.b")])
+        self.assertEqual(disallowed(arrows, table, ("schema",), {("high", "low"): {"bake.high.c"}}),
+                         [("bake.high.b", 1, "bake.low.a"), ("bake.low.a", 1, "bake.high.b")])
+
+    def test_a_cycle_in_the_table_is_found(self):
+        self.assertEqual(levels({"a": (), "b": ("a",), "c": ("a", "b")}), {"a": 0, "b": 1, "c": 2})
+        with self.assertRaises(ValueError):
+            levels({"a": ("b",), "b": ("a",)})
+
+
 class TestLayout(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         cls.graph = import_graph(source_modules())
 
     def test_sees_the_tree(self):
-        self.assertIn("bake.world", self.graph)
-        self.assertIn("bake.lighting", [t for t, _l, _f in self.graph["bake.world"]])
+        self.assertIn("bake.lighting.world", self.graph)
+        self.assertIn("bake.lighting.lighting", [t for t, _l, _f in self.graph["bake.lighting.world"]])
 
     def test_sh_imports_nothing_outside_sh(self):
         allowed = set(sys.stdlib_module_names) | {"numpy", "OpenEXR", "Imath"}

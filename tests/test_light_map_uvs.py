@@ -1,5 +1,5 @@
 """Light-map UV maps (#34): an object whose UV map was made for textures (stacked, overlapping islands; none at all)
-gets a UV map made for its light map ("PRT UV", ``bake.uvmaps``), its own UV maps untouched, the light map within a
+gets a UV map made for its light map ("PRT UV", ``bake.scene.uvmaps``), its own UV maps untouched, the light map within a
 few percent of Cycles over the made map; re-bakes reuse the made map while the mesh is unchanged, and an edit makes
 a new one."""
 
@@ -177,8 +177,8 @@ class LightMapUvs(unittest.TestCase):
         harness.ensure_addon()
         self.b = sup.bpy()
         self.scene = constant_sky(self.b, 1.0)
-        self.images = harness.addon_module("bake.images")
-        self.uvmaps = harness.addon_module("bake.uvmaps")
+        self.images = harness.addon_module("bake.store.images")
+        self.uvmaps = harness.addon_module("bake.scene.uvmaps")
 
     def bake(self, objects, **kw):
         sup.select_only(objects)
@@ -215,15 +215,15 @@ class LightMapUvs(unittest.TestCase):
         floating = box("Box", size=1.0)
         floating.location = (0.0, 0.2, 0.9)
         self.b.context.view_layer.update()
-        uvm = harness.addon_module("bake.uvmaps")
+        uvm = harness.addon_module("bake.scene.uvmaps")
         dg = self.b.context.evaluated_depsgraph_get()
-        own = uvm.density_spread(harness.addon_module("bake.texels").texel_samples(ground, dg, self.R, "UVMap"))
+        own = uvm.density_spread(harness.addon_module("bake.scene.texels").texel_samples(ground, dg, self.R, "UVMap"))
         self.assertGreater(own, 6.5)
         text = self.bake([ground])
         self.assertIn("'Ground': light map over 'PRT UV', a UV map made for it (its UV map 'UVMap' gives a tenth of "
                       "the surface", text)
         dg = self.b.context.evaluated_depsgraph_get()
-        made = uvm.density_spread(harness.addon_module("bake.texels").texel_samples(ground, dg, self.R, "PRT UV"))
+        made = uvm.density_spread(harness.addon_module("bake.scene.texels").texel_samples(ground, dg, self.R, "PRT UV"))
         self.assertLess(made, 1.5)
         self.assertTrue(self.images.read_meta(me)["uv_reason"].startswith(
             "made for it: its UV map 'UVMap' gives a tenth of the surface 7.0x"), self.images.read_meta(me))
@@ -352,13 +352,13 @@ class _WorldCase(unittest.TestCase):
         self.b = sup.bpy()
         self.scene = harness.reset()
         sup.setup_world(self.scene)
-        self.images = harness.addon_module("bake.images")
-        self.texels = harness.addon_module("bake.texels")
+        self.images = harness.addon_module("bake.store.images")
+        self.texels = harness.addon_module("bake.scene.texels")
 
 
 class MadeAfterModifiers(_WorldCase):
     """Modifiers that add faces (#34): the light map's UV map is made on the evaluated mesh by the Geometry Nodes
-    modifier 'PRT UV' (``bake.uvnodes``)."""
+    modifier 'PRT UV' (``bake.scene.uvnodes``)."""
     R = 48
 
     def test_solidified_open_box(self):
@@ -397,7 +397,7 @@ class MadeAfterModifiers(_WorldCase):
         dg = self.b.context.evaluated_depsgraph_get()
         ts = self.texels.texel_samples(ob, dg, R, "PRT UV")
         inner = ~ts.border & (ts.normals[:, 2] > 0.99) & (ts.positions[:, 2] > 0.05) & (ts.positions[:, 2] < 0.5)
-        L = harness.addon_module('bake.lighting').scene_lighting(self.scene)
+        L = harness.addon_module('bake.lighting.lighting').scene_lighting(self.scene)
         floor = floor_at(ts.positions[inner], ob, 3, L, lift=1e-4)
         t = ts.texels[inner]
         e_in, f_in = sup.rel_rms(ours[t], ref[t]), sup.rel_rms(floor, ref[t])
@@ -425,7 +425,7 @@ class MadeAfterModifiers(_WorldCase):
         self.assertEqual(len(self.b.context.scene.objects), 1)           # the helper is in no scene
         self.assertEqual(self.b.ops.prt.bake_transfer(**args), {'FINISHED'})
         self.assertIs(self.b.data.objects["PRT UV Box"], helper)
-        stale = harness.addon_module("bake.stale")
+        stale = harness.addon_module("bake.shading.stale")
         self.assertEqual(stale.stale_reasons(self.scene, ob, self.images.read_meta(ob.data)), [])
         made = helper.data["prt_uv"]["hash"]
         ob.data.vertices[0].co.z += 0.05                     # an edit: out of date, and the next bake a new map
@@ -526,7 +526,7 @@ class MadeAfterCopies(unittest.TestCase):
     def test_mirror_and_array(self):
         harness.ensure_addon()
         b = sup.bpy()
-        images = harness.addon_module("bake.images")
+        images = harness.addon_module("bake.store.images")
         R = 128
         for kind in ('MIRROR', 'ARRAY', 'INSTANCES'):
             with self.subTest(kind=kind):
@@ -545,7 +545,7 @@ class MadeAfterCopies(unittest.TestCase):
                 self.assertIn("'Suzanne': light map over 'PRT UV', a UV map made for it (its UV map 'UVMap' overlaps "
                               "in", text)
                 self.assertIn("made after its modifiers by the Geometry Nodes modifier 'PRT UV'", text)
-                ts = harness.addon_module("bake.texels").texel_samples(ob, b.context.evaluated_depsgraph_get(), R,
+                ts = harness.addon_module("bake.scene.texels").texel_samples(ob, b.context.evaluated_depsgraph_get(), R,
                                                                        "PRT UV")
                 self.assertLessEqual(ts.overlaps, 0.001 * len(ts))      # the unwrap folds a chart a little
                 sup.select_only([ob])
@@ -572,7 +572,7 @@ class SpotAgainstTheFloor(_WorldCase):
         from test_lightmap import cycles_image_bake, floor_at
         import time
         R, me = self.R, ob.data
-        L = harness.addon_module('bake.lighting').scene_lighting(self.scene)
+        L = harness.addon_module('bake.lighting.lighting').scene_lighting(self.scene)
         texts, errs = [], {}
         for order in (2, 3):
             sup.select_only([ob])
@@ -636,7 +636,7 @@ class IslandGaps(unittest.TestCase):
     def test_box_faces_apart(self):
         harness.ensure_addon()
         b = sup.bpy()
-        uvmaps = harness.addon_module("bake.uvmaps")
+        uvmaps = harness.addon_module("bake.scene.uvmaps")
         for solid in (False, True):
             for R in (64, 512):
                 with self.subTest(solid=solid, R=R):
@@ -656,7 +656,7 @@ class MadeMapRefusals(unittest.TestCase):
         harness.ensure_addon()
         b = sup.bpy()
         constant_sky(b, 1.0)
-        uvmaps, texels = harness.addon_module("bake.uvmaps"), harness.addon_module("bake.texels")
+        uvmaps, texels = harness.addon_module("bake.scene.uvmaps"), harness.addon_module("bake.scene.texels")
         ob = stacked_grid()
         real = uvmaps._unwrap
 

@@ -11,7 +11,7 @@ import test_bake_support as sup
 
 
 def texels():
-    return harness.addon_module('bake.texels')
+    return harness.addon_module('bake.scene.texels')
 
 
 QUAD = np.array([[[0.25, 0.25], [0.75, 0.25], [0.75, 0.75]],
@@ -435,10 +435,12 @@ class TexelBakeCase(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         harness.ensure_addon()
-        cls.T = harness.addon_module('bake.transfer')
-        cls.lm = harness.addon_module('bake.lightmap')
-        cls.targets = harness.addon_module('bake.targets')
-        cls.images = harness.addon_module('bake.images')
+        cls.T = harness.addon_module('bake.transfer.engine')
+        cls.VS = harness.addon_module('bake.store.vertex_store')
+        cls.lm = harness.addon_module('bake.transfer.lightmap')
+        cls.texel_store = harness.addon_module('bake.store.texel_store')
+        cls.targets = harness.addon_module('bake.transfer.targets')
+        cls.images = harness.addon_module('bake.store.images')
 
     def setUp(self):
         self.scene = harness.reset()
@@ -476,7 +478,7 @@ class MarginTest(TexelBakeCase):
         for loop in uv:
             loop.uv = [self.LO + (self.HI - self.LO) * c for c in loop.uv]
         self.bake([self.ground], mode='UNSHADOWED', resolution=self.R)
-        T, meta = self.lm.read_transfer(self.ground.data)
+        T, meta = self.texel_store.read_transfer(self.ground.data)
         R = self.R
         filled = np.any(T != 0, axis=1).reshape(R, R)                 # rows: v (row 0 is v = 0)
         centres = (np.arange(R) + 0.5) / R
@@ -502,7 +504,7 @@ class GroundAgainstCyclesTest(TexelBakeCase):
     def test_ground_under_sphere(self):
         R = self.R
         ref = cycles_image_bake(self.ground, R, samples=128)
-        L = harness.addon_module('bake.lighting').scene_lighting(self.scene)
+        L = harness.addon_module('bake.lighting.lighting').scene_lighting(self.scene)
         errs = {}
         for order in (2, 3):
             self.bake([self.ground], order=order, samples=1024)
@@ -530,11 +532,11 @@ class GroundAgainstCyclesTest(TexelBakeCase):
         R = self.R
         both = cycles_image_bake(self.ground, R, samples=128, passes={'DIRECT', 'INDIRECT'}, diffuse_bounces=2)
         direct = cycles_image_bake(self.ground, R, samples=128)
-        L = harness.addon_module('bake.lighting').scene_lighting(self.scene)
+        L = harness.addon_module('bake.lighting.lighting').scene_lighting(self.scene)
         floor = floor_lighting(self.ground, self.sphere, R, 3, L) + (both - direct)
         self.bake([self.ground], mode='INTERREFLECTED', bounces=2, samples=1024)
         ours = self.texel_lighting(self.ground)
-        mode = self.lm.read_transfer(self.ground.data)[1]["mode"]
+        mode = self.texel_store.read_transfer(self.ground.data)[1]["mode"]
         self.bake([self.ground], target='VERTICES', mode='INTERREFLECTED', bounces=2, samples=1024)
         vert = vertex_lighting_at_texels(self.ground, sup.prt_lighting(self.ground), R)
         e, f, ev = sup.rel_rms(ours, both), sup.rel_rms(floor, both), sup.rel_rms(vert, both)
@@ -630,7 +632,7 @@ class TexelStorageTest(TexelBakeCase):
         b = sup.bpy()
         self.bake([self.ground], order=3)
         before = self.snapshot()
-        steps = self.targets.bake_steps(b.context, [self.ground], dict(order=2, samples=64), 'TEXELS', 8)
+        steps = self.targets.target_steps(b.context, [self.ground], dict(order=2, samples=64), 'TEXELS', 8)
         next(steps)
         next(steps)
         steps.close()                                             # cancel
@@ -646,7 +648,7 @@ class TexelStorageTest(TexelBakeCase):
         self.images.new_float_image = failing
         try:
             with self.assertRaises(self.T.BakeError) as cm:
-                self.T.run(self.targets.bake_steps(b.context, [self.ground], dict(order=3, samples=16), 'TEXELS', 8))
+                self.T.run(self.targets.target_steps(b.context, [self.ground], dict(order=3, samples=16), 'TEXELS', 8))
         finally:
             self.images.new_float_image = real
         self.assertIn("nothing was changed", str(cm.exception))
@@ -672,7 +674,7 @@ class TexelStorageTest(TexelBakeCase):
             me.uv_layers["UVMap"].data.foreach_set("uv", np.full_like(uv, bad))
             me.update()
             with self.assertRaises(self.T.BakeError) as cm:
-                self.T.run(self.targets.bake_steps(b.context, [self.ground], dict(order=3), 'TEXELS', 8, "UVMap"))
+                self.T.run(self.targets.target_steps(b.context, [self.ground], dict(order=3), 'TEXELS', 8, "UVMap"))
             self.assertIn("'Ground'", str(cm.exception))
             me.uv_layers["UVMap"].data.foreach_set("uv", uv)
             me.update()
@@ -687,7 +689,7 @@ class TexelVisibilityTest(TexelBakeCase):
         from mathutils import Vector
         from mathutils.bvhtree import BVHTree
         b = sup.bpy()
-        lighting = harness.addon_module('bake.lighting')
+        lighting = harness.addon_module('bake.lighting.lighting')
         self.bake([self.ground], order=3, samples=64)
         no_sun = self.texel_lighting(self.ground)
         s = np.array([-0.3, -0.5, 1.0]) / np.linalg.norm([-0.3, -0.5, 1.0])
@@ -727,7 +729,7 @@ class TexelVisibilityTest(TexelBakeCase):
         """The world a Sky Texture with a sun ``size_deg`` wide, converted with its sun split out: (node, direction,
         flux); the stored disc is the node's (radius Sun Size / 2, Cycles' limb darkening 0.6)."""
         b = sup.bpy()
-        lighting = harness.addon_module('bake.lighting')
+        lighting = harness.addon_module('bake.lighting.lighting')
         world = b.data.worlds.new("sky")
         if b.app.version < (5, 0, 0):
             world.use_nodes = True
@@ -747,7 +749,7 @@ class TexelVisibilityTest(TexelBakeCase):
         of the limb-darkened one, and with 16 rays for every texel instead of up to 64, the penumbra's error against
         512 spp was 1.1x and 1.5x.)"""
         b = sup.bpy()
-        lighting = harness.addon_module('bake.lighting')
+        lighting = harness.addon_module('bake.lighting.lighting')
         sky, d, flux = self.sky_sun(8.0)
         R = 40
         ref = cycles_image_bake(self.ground, R, samples=256)
@@ -757,7 +759,7 @@ class TexelVisibilityTest(TexelBakeCase):
 
         def sun_light():
             self.bake([self.ground], order=3, samples=16, resolution=R)
-            return self.lm.read_sun_transfer(self.ground.data)[0][:, :1].astype(np.float64) * flux[None, :]
+            return self.texel_store.read_sun_transfer(self.ground.data)[0][:, :1].astype(np.float64) * flux[None, :]
 
         disc = sun_light()
         lighting.store_suns(self.scene, [(d, flux)])                 # the same sun as a point
@@ -780,7 +782,7 @@ class TexelVisibilityTest(TexelBakeCase):
         """The same 8-degree sun over a 41 x 41-vertex grid baked to vertices: each vertex's sun light against a
         Cycles vertex bake (disc on minus off) is far closer than a point sun's in the penumbra."""
         b = sup.bpy()
-        lighting = harness.addon_module('bake.lighting')
+        lighting = harness.addon_module('bake.lighting.lighting')
         b.data.objects.remove(self.ground)
         b.ops.mesh.primitive_grid_add(x_subdivisions=40, y_subdivisions=40, size=4.0)
         grid = b.context.active_object
@@ -790,7 +792,7 @@ class TexelVisibilityTest(TexelBakeCase):
         sky.sun_disc = False
         ref = ref - sup.cycles_bake(grid, 256)
         sky.sun_disc = True
-        store = harness.addon_module('bake.storage')
+        store = harness.addon_module('bake.store.vertex_store')
 
         def sun_light():
             self.bake([grid], target='VERTICES', order=3, samples=16)
@@ -841,7 +843,7 @@ class TexelEngineTest(TexelBakeCase):
         args = dict(order=3, samples=64, mode='SHADOWED', adaptive=False)
         args.update(kw)
         res = self.T.bake(b.context, [self.ground], args, light_maps=self.lm.LightMaps([self.ground.name], self.R))
-        return res, self.lm.read_transfer(self.ground.data)
+        return res, self.texel_store.read_transfer(self.ground.data)
 
     def test_step_size_independent(self):
         runs = [(mode, adaptive, False) for mode in ('UNSHADOWED', 'SHADOWED', 'INTERREFLECTED')
@@ -881,9 +883,9 @@ class TexelEngineTest(TexelBakeCase):
         res = self.T.bake(b.context, [self.ground, self.sphere], dict(order=2, samples=32, mode='INTERREFLECTED'),
                           light_maps=self.lm.LightMaps([self.ground.name], self.R))
         self.assertTrue(any("do not store emitted light" in w for w in res.warnings))
-        T, meta = self.lm.read_transfer(self.ground.data)
+        T, meta = self.texel_store.read_transfer(self.ground.data)
         self.assertEqual((T.shape, int(meta.get("emission", 0))), ((self.R ** 2, 12), 0))
-        self.assertEqual(self.T.read_meta(self.sphere.data)["emission"], 1)
+        self.assertEqual(self.VS.read_meta(self.sphere.data)["emission"], 1)
 
     def test_auto_order_per_texel(self):
         res, (T, meta) = self.texel_bake(order=0, samples=128)
@@ -949,13 +951,13 @@ class AutoTargetTest(TexelBakeCase):
 
     def test_auto_picks_per_object(self):
         b = sup.bpy()
-        targets = harness.addon_module('bake.targets')
+        targets = harness.addon_module('bake.transfer.targets')
         settings = dict(order=3, samples=32, adaptive=False)
         # Plain bakes first: the sphere (a bmesh UV sphere: no UV map) to vertices, the ground to texels.
         self.bake([self.sphere], target='VERTICES', **settings)
-        sphere_T, _ = self.T.read_transfer(self.sphere.data)
+        sphere_T, _ = self.VS.read_transfer(self.sphere.data)
         self.bake([self.ground], **settings)
-        ground_T, _ = self.lm.read_transfer(self.ground.data)
+        ground_T, _ = self.texel_store.read_transfer(self.ground.data)
         sup.select_only([self.sphere])
         b.ops.prt.clear_transfer()
         tex, vert, why = targets.choose([self.ground, self.sphere], b.context.evaluated_depsgraph_get(), self.R)
@@ -963,8 +965,8 @@ class AutoTargetTest(TexelBakeCase):
         self.assertIn("no UV map", why[1])
         self.assertIn("texels (4 vertices", why[0])
         self.bake([self.ground, self.sphere], target='AUTO', **settings)
-        np.testing.assert_array_equal(self.T.read_transfer(self.sphere.data)[0], sphere_T)
-        np.testing.assert_array_equal(self.lm.read_transfer(self.ground.data)[0], ground_T)
+        np.testing.assert_array_equal(self.VS.read_transfer(self.sphere.data)[0], sphere_T)
+        np.testing.assert_array_equal(self.texel_store.read_transfer(self.ground.data)[0], ground_T)
         # The light maps cannot be written: the vertex part is put back too.
         before = sup.state(self.sphere.data), sup.state(self.ground.data)
         real = self.images.new_float_image
@@ -974,7 +976,7 @@ class AutoTargetTest(TexelBakeCase):
         self.images.new_float_image = failing
         try:
             with self.assertRaises(self.T.BakeError):
-                self.T.run(targets.bake_steps(b.context, [self.ground, self.sphere],
+                self.T.run(targets.target_steps(b.context, [self.ground, self.sphere],
                                               self.T.BakeSettings(order=2, samples=16), 'AUTO', self.R))
         finally:
             self.images.new_float_image = real
@@ -998,7 +1000,7 @@ def cycles_emit_bake(obj, R, samples=4):
     try:
         sup.select_only([obj])
         assert b.ops.object.bake(type='EMIT', target='IMAGE_TEXTURES', margin=0) == {'FINISHED'}
-        px = harness.addon_module('bake.images').image_pixels(img)[:, :3].astype(np.float64)
+        px = harness.addon_module('bake.store.images').image_pixels(img)[:, :3].astype(np.float64)
     finally:
         for tree, n in added:
             tree.nodes.remove(n)
@@ -1015,9 +1017,9 @@ class TexelShadingTest(TexelBakeCase):
         stored = self.texel_lighting(self.ground)
         # Apply Lighting's image holds the lighting the CPU computes from the transfer, in half floats; the material
         # is compared with the lighting before that rounding.
-        T, meta = self.lm.read_transfer(self.ground.data)
-        lit = harness.addon_module('bake.storage').vertex_lighting(
-            T, meta, harness.addon_module('bake.lighting').scene_lighting(self.scene))
+        T, meta = self.texel_store.read_transfer(self.ground.data)
+        lit = harness.addon_module('bake.store.vertex_store').vertex_lighting(
+            T, meta, harness.addon_module('bake.lighting.lighting').scene_lighting(self.scene))
         np.testing.assert_allclose(stored, lit, rtol=2 ** -11, atol=1e-7)
         ref = 0.8 * cycles_image_bake(self.ground, self.R, samples=64)    # before the PRT material replaces it
         sup.select_only([self.ground])
@@ -1250,7 +1252,7 @@ class SeamTest(TexelBakeCase):
               f"{100 * np.percentile(step, 90):.2f} %")
         # The same light map without its border clamping and dilation (texels outside the islands empty): what a
         # naive rasterizer shows along seams.
-        s = harness.addon_module('bake.texels').texel_samples(spot, dg, self.R)
+        s = harness.addon_module('bake.scene.texels').texel_samples(spot, dg, self.R)
         bare = np.zeros_like(lit)
         bare[s.texels[~s.border]] = lit[s.texels[~s.border]]
         na, nc = bilinear(bare, self.R, a)[:, 0], bilinear(bare, self.R, c)[:, 0]
@@ -1322,7 +1324,7 @@ class PatchBounceTest(unittest.TestCase):
 
     @classmethod
     def setUpClass(cls):
-        cls.bounce = harness.addon_module('bake.bounce')
+        cls.bounce = harness.addon_module('bake.transfer.bounce')
 
     def system(self, rng, V, per_row, K=5):
         """A random gather system: (T0 (V, K), entries: one gather_entries-like tuple, rows sorted)."""
@@ -1465,7 +1467,7 @@ class PatchedLightMapTest(TexelBakeCase):
                           bounces=3, samples=256)
             finally:
                 self.lm.PATCH_SIDE = old
-            self.assertTrue(self.lm.is_baked(self.ground.data))
+            self.assertTrue(self.texel_store.is_baked(self.ground.data))
             lit[side] = self.texel_lighting(self.ground)
         exact, patched = lit[0], lit[self.lm.PATCH_SIDE]
         self.bake([self.ground, self.sphere], target='AUTO', texel_density=0.0, mode='SHADOWED', samples=256)
@@ -1496,7 +1498,7 @@ class TexelGatherTest(TexelBakeCase):
         objects = [self.ground, wall, self.sphere]
         maps = self.lm.LightMaps([self.ground.name, wall.name], self.R).samples(objects, dg)
         geo, _ = self.T._geometry(dg, b.context.view_layer, objects, settings, [], set(maps))
-        harness.addon_module('bake.albedo').measure(geo, dg)
+        harness.addon_module('bake.scene.albedo').measure(geo, dg)
         base, tables = geo.vertex_count, {}
         for name, ts in maps.items():
             tables[geo.index_of(name)] = (ts, base)

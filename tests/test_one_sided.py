@@ -36,7 +36,7 @@ class OneSidedPlanes(unittest.TestCase):
         self.scene = constant_sky(self.b, 1.0, order=4)
         self.ground = plane_with_uv("Ground", size=4.0)
         self.ground.data.materials.append(sup.diffuse_material("ground"))
-        self.images = harness.addon_module("bake.images")
+        self.images = harness.addon_module("bake.store.images")
 
     def light_map(self):
         sup.select_only([self.ground])

@@ -15,9 +15,11 @@ class OwnershipCase(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         harness.ensure_addon()
-        cls.T = harness.addon_module("bake.transfer")
-        cls.images = harness.addon_module("bake.images")
-        cls.lm = harness.addon_module("bake.lightmap")
+        cls.T = harness.addon_module("bake.transfer.engine")
+        cls.VS = harness.addon_module("bake.store.vertex_store")
+        cls.images = harness.addon_module("bake.store.images")
+        cls.lm = harness.addon_module("bake.transfer.lightmap")
+        cls.texel_store = harness.addon_module("bake.store.texel_store")
 
     def setUp(self):
         self.scene = harness.reset()
@@ -41,20 +43,20 @@ class OwnershipCase(unittest.TestCase):
 
 class TestRebakeAfterSetUp(OwnershipCase):
     def test_rebake_measures_the_original_materials(self):
-        """Was a bug (bake/albedo.py, bake/mesh.py): after Set Up an Interreflected re-bake measured the PRT
+        """Was a bug (bake/scene/albedo.py, bake/scene/geometry.py): after Set Up an Interreflected re-bake measured the PRT
         materials (emission shaders) as the scene's materials: the lighting was baked into itself (with the world
         at strength 0 the ground still got light) and light maps warned of emitters. Now the re-bake is the same
         bake as before Set Up, value for value."""
         b = sup.bpy()
         self.bake([self.ground, self.sphere])
-        before = self.T.read_transfer(self.ground.data)[0].copy(), self.T.read_transfer(self.sphere.data)[0].copy()
+        before = self.VS.read_transfer(self.ground.data)[0].copy(), self.VS.read_transfer(self.sphere.data)[0].copy()
         sup.select_only([self.ground, self.sphere])
         self.assertEqual(b.ops.prt.setup_shading(glossy=False), {'FINISHED'})
         self.assertTrue(all(s.material.get("prt_layout") for s in self.ground.material_slots))
         log = self.bake([self.ground, self.sphere])
         self.assertNotIn("emit", log.lower())
-        np.testing.assert_array_equal(self.T.read_transfer(self.ground.data)[0], before[0])
-        np.testing.assert_array_equal(self.T.read_transfer(self.sphere.data)[0], before[1])
+        np.testing.assert_array_equal(self.VS.read_transfer(self.ground.data)[0], before[0])
+        np.testing.assert_array_equal(self.VS.read_transfer(self.sphere.data)[0], before[1])
         # With no light at all nothing is lit: nothing of the old lighting comes back through the materials.
         self.scene.prt.strength = 0.0
         sup.select_only([self.ground, self.sphere])
@@ -69,20 +71,20 @@ class TestRebakeAfterSetUp(OwnershipCase):
         b = sup.bpy()
         both = [self.ground, self.sphere]
         self.bake(both, target='AUTO', resolution=16, texel_density=0.0)
-        self.assertTrue(self.lm.is_baked(self.ground.data))
-        before = self.lm.read_transfer(self.ground.data)[0].copy()
+        self.assertTrue(self.texel_store.is_baked(self.ground.data))
+        before = self.texel_store.read_transfer(self.ground.data)[0].copy()
         sup.select_only(both)
         self.assertEqual(b.ops.prt.setup_shading(glossy=False), {'FINISHED'})
         log = self.bake(both, target='AUTO', resolution=16, texel_density=0.0)
         self.assertNotIn("emit", log.lower())
-        np.testing.assert_array_equal(self.lm.read_transfer(self.ground.data)[0], before)
+        np.testing.assert_array_equal(self.texel_store.read_transfer(self.ground.data)[0], before)
 
 
 class TestLightMapOwnership(OwnershipCase):
     """Light-map images belong to their bake's id, never to an object's name."""
 
     def light_map(self, obj):
-        return self.lm.read_transfer(obj.data)[0].copy()
+        return self.texel_store.read_transfer(obj.data)[0].copy()
 
     def bake_map(self, objs, **kw):
         return self.bake(objs, **dict(dict(mode='SHADOWED', target='TEXELS', resolution=16, texel_density=0.0), **kw))
@@ -101,7 +103,7 @@ class TestLightMapOwnership(OwnershipCase):
         return dup
 
     def test_a_copy_never_deletes_the_original_light_map(self):
-        """Was a bug (bake/images.py clear, commit): a copied mesh carried the original's image list, and clearing
+        """Was a bug (bake/store/images.py clear, commit): a copied mesh carried the original's image list, and clearing
         or baking the copy removed the original's images ("light-map image ... is missing")."""
         b = sup.bpy()
         self.bake_map([self.ground])
@@ -118,11 +120,11 @@ class TestLightMapOwnership(OwnershipCase):
         self.assertFalse(np.array_equal(self.light_map(dup2), original))
         sup.select_only([self.ground])
         self.assertEqual(b.ops.prt.clear_transfer(), {'FINISHED'})
-        self.assertTrue(self.lm.is_baked(dup2.data))
+        self.assertTrue(self.texel_store.is_baked(dup2.data))
         self.light_map(dup2)                                                # its images are still there
 
     def test_a_rename_keeps_the_light_map(self):
-        """Was a bug (bake/images.py commit): images were found by object name, so after renaming a baked object,
+        """Was a bug (bake/store/images.py commit): images were found by object name, so after renaming a baked object,
         baking a new object with the old name overwrote the renamed object's light map."""
         b = sup.bpy()
         self.bake_map([self.ground])
@@ -170,10 +172,10 @@ class TestExplicitArguments(OwnershipCase):
     """A script's explicit argument wins over the scene's settings, and so does what it implies."""
 
     def test_explicit_order_is_a_fixed_order(self):
-        """Was a bug (bake/props.py seed_operator): world_to_sh(order=5) converted at an automatic order when the
+        """Was a bug (bake/state/props.py seed_operator): world_to_sh(order=5) converted at an automatic order when the
         scene's Auto Order was on (the default)."""
         b = sup.bpy()
-        lighting = harness.addon_module("bake.lighting")
+        lighting = harness.addon_module("bake.lighting.lighting")
         self.scene.prt.auto_order = True
         self.assertEqual(b.ops.prt.world_to_sh(order=5), {'FINISHED'})
         self.assertEqual(lighting.lighting_order(self.scene), 5)
@@ -209,7 +211,7 @@ class TestLightMapBookkeeping(OwnershipCase):
     def test_glossy_set_up_of_a_light_map_says_it_is_diffuse(self):
         """Was silent: Set Up with Glossy on a light-mapped object with a shiny material shaded it diffuse."""
         b = sup.bpy()
-        shading = harness.addon_module("bake.shading")
+        shading = harness.addon_module("bake.shading.material")
         mat = self.ground.material_slots[0].material
         tree = mat.node_tree
         tree.nodes.clear()
@@ -225,10 +227,10 @@ class TestLightMapBookkeeping(OwnershipCase):
 
 class TestTargetAuto(OwnershipCase):
     def test_an_object_that_cannot_hold_a_light_map_bakes_to_vertices(self):
-        """Was a bug (bake/targets.py): under Target Auto an object whose evaluated UV map cannot hold a light map
+        """Was a bug (bake/transfer/targets.py): under Target Auto an object whose evaluated UV map cannot hold a light map
         was refused with "unwrap the mesh again", which cannot help, and the whole bake with it. Now that object
         bakes to vertices, with the reason, and the others as before. (A Solidify rim's zero-area UV faces, the
-        case of the bug, are now cured by a UV map made after the modifiers: ``bake.uvnodes``.)"""
+        case of the bug, are now cured by a UV map made after the modifiers: ``bake.scene.uvnodes``.)"""
         b = sup.bpy()
         panel = uv_grid("Panel", (0, 3, 0.5), sup.diffuse_material("panel"), cuts=2)      # sparse: a light map
         panel.modifiers.new("Solidify", 'SOLIDIFY').thickness = 0.05
@@ -237,12 +239,12 @@ class TestTargetAuto(OwnershipCase):
         b.context.view_layer.update()
         log = self.bake([self.ground, panel, dropped], mode='SHADOWED', target='AUTO', resolution=16,
                         texel_density=0.0)
-        self.assertTrue(self.lm.is_baked(self.ground.data))
-        self.assertTrue(self.lm.is_baked(panel.data))
+        self.assertTrue(self.texel_store.is_baked(self.ground.data))
+        self.assertTrue(self.texel_store.is_baked(panel.data))
         self.assertIn("'Panel': texels (", log)
         self.assertIn("over a UV map made for it: its UV map 'UVMap' has zero-area faces", log)
-        self.assertFalse(self.lm.is_baked(dropped.data))
-        self.assertTrue(self.T.is_baked(dropped.data))
+        self.assertFalse(self.texel_store.is_baked(dropped.data))
+        self.assertTrue(self.VS.is_baked(dropped.data))
         self.assertIn("'Dropped': vertices (its UV map cannot hold a light map", log)
         self.assertIn("drop its UV map 'UVMap'", log)
 

@@ -1,5 +1,5 @@
-"""The 8-bit PNG writer (``bake.png``) against independent readers, and the 8-bit tiles' quantisation
-(``bake.images.quantise`` / ``dequantise``, ``Split``): round trips within half a step."""
+"""The 8-bit PNG writer (``bake.store.png``) against independent readers, and the 8-bit tiles' quantisation
+(``bake.store.images.quantise`` / ``dequantise``, ``Split``): round trips within half a step."""
 
 import struct
 import unittest
@@ -11,11 +11,11 @@ import harness
 
 
 def png():
-    return harness.addon_module("bake.png")
+    return harness.addon_module("bake.store.png")
 
 
 def images():
-    return harness.addon_module("bake.images")
+    return harness.addon_module("bake.store.images")
 
 
 def read_png(data):

@@ -1,4 +1,4 @@
-"""The Geometry Nodes ray backend (bake/rays_gn.py) against the BVHTree loop (bake.transfer.cast, the oracle):
+"""The Geometry Nodes ray backend (bake/transfer/rays_gn.py) against the BVHTree loop (bake.transfer.engine.cast, the oracle):
 same hits, triangles and distances on the bake's own rays; no trace in the user's file, undo history or saved .blend;
 the user's scene untouched."""
 
@@ -29,10 +29,10 @@ class RaysCase(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.T = harness.addon_module('bake.transfer')
-        cls.R = harness.addon_module('bake.rays')
-        cls.M = harness.addon_module('bake.mesh')
-        cls.G = harness.addon_module('bake.rays_gn')
+        cls.T = harness.addon_module('bake.transfer.engine')
+        cls.R = harness.addon_module('bake.transfer.raycast')
+        cls.M = harness.addon_module('bake.scene.geometry')
+        cls.G = harness.addon_module('bake.transfer.rays_gn')
 
     def geometry(self, objects):
         return self.M.scene_geometry(self.bpy.context.evaluated_depsgraph_get(), objects)

@@ -35,7 +35,7 @@ class TestFoundBugs(BugCase):
     """Bugs in files owned elsewhere, found by the robustness matrix and since fixed there."""
 
     def test_load_hdri_refusal_leaves_no_image(self):
-        """Was a bug (operators/world.py, bake/world.py setup_hdri_world): a refused Load HDRI (unreadable file,
+        """Was a bug (operators/world.py, bake/lighting/world.py setup_hdri_world): a refused Load HDRI (unreadable file,
         image too small to convert, ...) left the image datablock it loaded in bpy.data.images."""
         for name, data in (("robust_bug_notimage.exr", "text"), ("robust_bug_tiny.exr", "tiny")):
             with self.subTest(file=name):
@@ -51,7 +51,7 @@ class TestFoundBugs(BugCase):
                 self.assertEqual(sorted(i.name for i in self.bpy.data.images), images)
 
     def test_damaged_bake_metadata_gives_a_message(self):
-        """Was a bug (bake/transfer.py read_meta): metadata with a wrong or missing field (a damaged or future .blend)
+        """Was a bug (bake/transfer/engine.py read_meta): metadata with a wrong or missing field (a damaged or future .blend)
         makes apply_lighting fail with a Python traceback instead of a message."""
         ob = R.ico("Sphere")
         self.bake([ob])
@@ -63,8 +63,8 @@ class TestFoundBugs(BugCase):
         self.assertIn("bake", out.message.lower())
 
     def test_lighting_group_name_conflict_changes_nothing(self):
-        """Was a bug (bake/lighting.py store): with a non-shader node group named 'PRT Lighting', world_to_sh is refused
-        (now with a clear message, bake/nodes.py) but the scene's stored lighting and hash were already
+        """Was a bug (bake/lighting/lighting.py store): with a non-shader node group named 'PRT Lighting', world_to_sh is refused
+        (now with a clear message, bake/lighting/nodes.py) but the scene's stored lighting and hash were already
         overwritten: store() writes the scene properties before pushing to the node group."""
         self.take_group_name()
         R.image_world(R.float_image("other", R.sky_pixels(value=lambda p: p.__setitem__(slice(None), 3.0))))
@@ -75,7 +75,7 @@ class TestFoundBugs(BugCase):
         self.assertEqual(R.diff(before, R.snapshot()), [])
 
     def test_non_finite_vertex_position_does_not_disable_shadows(self):
-        """Was a bug (bake/mesh.py SceneGeometry.diagonal / bake/transfer.py bias): one NaN vertex anywhere in the scene
+        """Was a bug (bake/scene/geometry.py SceneGeometry.diagonal / bake/transfer/engine.py bias): one NaN vertex anywhere in the scene
         makes the scene diagonal NaN, so every ray origin is NaN, every ray misses, and the whole bake is silently
         unshadowed (no warning). Vertices with non-finite positions should be invalid (zero transfer) and left out
         of the diagonal and the BVH."""
@@ -91,7 +91,7 @@ class TestFoundBugs(BugCase):
         self.assertLess(np.abs(T_nan - T_ok).max(), 0.05, "shadows vanished")
 
     def test_empty_mesh_bake_warns(self):
-        """Was a bug (bake/transfer.py bake_steps): baking a mesh without vertices succeeds silently (writes zero-length
+        """Was a bug (bake/transfer/engine.py bake_steps): baking a mesh without vertices succeeds silently (writes zero-length
         attributes). It should warn that there was nothing to bake."""
         ob = R.mesh_object("Void", [])
         out = self.bake([ob])
@@ -136,7 +136,7 @@ class TestFixed(BugCase):
         self.assertIn("'prt_t2' is missing", out.message)
 
     def test_remove_shading_leaves_no_empty_slot(self):
-        """bake/shading.py remove: mesh.materials.pop() left the object with a stale empty material slot."""
+        """bake/shading/material.py remove: mesh.materials.pop() left the object with a stale empty material slot."""
         ob = R.ico("Sphere")
         self.bake([ob])
         self.assertEqual(R.run_op("setup_shading").status, 'FINISHED')

@@ -104,9 +104,9 @@ class TestExceptions(FaultCase):
 
     def test_exception_mid_bake_rolls_back(self):
         sh = harness.addon_module("sh")
-        rays = harness.addon_module("bake.rays")
+        rays = harness.addon_module("bake.transfer.raycast")
         targets = [(rays, "cast_pieces", 'SHADOWED'), (rays, "cast_pieces", 'INTERREFLECTED'),
-                   (harness.addon_module("bake.bounce"), "_barycentric", 'INTERREFLECTED'), (sh, "cosine_lobe", 'UNSHADOWED'),
+                   (harness.addon_module("bake.transfer.bounce"), "_barycentric", 'INTERREFLECTED'), (sh, "cosine_lobe", 'UNSHADOWED'),
                    (self.storage, "write_transfer", 'SHADOWED')]
         for module, name, mode in targets:
             self.assertTrue(hasattr(module, name), f"{module.__name__}.{name} is gone: update this test")

@@ -112,7 +112,7 @@ PIXELS = {"good": R.sky_pixels, "nan": _poke(np.nan), "inf": _poke(np.inf), "neg
 # Scene building blocks
 
 def W():
-    return harness.addon_module("bake.world")
+    return harness.addon_module("bake.lighting.world")
 
 
 def std_world(kind="good", convert=True):
@@ -672,11 +672,12 @@ class TestRobustnessMatrix(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.transfer = harness.addon_module("bake.transfer")
-        cls.lighting = harness.addon_module("bake.lighting")
-        cls.nodes = harness.addon_module("bake.nodes")
-        cls.shading = harness.addon_module("bake.shading")
-        cls.daytime = harness.addon_module("bake.daytime")
+        cls.transfer = harness.addon_module("bake.transfer.engine")
+        cls.vertex_store = harness.addon_module("bake.store.vertex_store")
+        cls.lighting = harness.addon_module("bake.lighting.lighting")
+        cls.nodes = harness.addon_module("bake.lighting.nodes")
+        cls.shading = harness.addon_module("bake.shading.material")
+        cls.daytime = harness.addon_module("bake.lighting.daytime")
         cls.ops_bake = harness.addon_module("operators.bake")
 
     def tearDown(self):
@@ -718,7 +719,7 @@ class TestRobustnessMatrix(unittest.TestCase):
             self.assertEqual(self.lighting.lighting_order(self.bpy.context.scene), world_order)
         if key in BAKES:
             for ob in self.bpy.context.selected_objects:
-                meta = self.transfer.read_meta(ob.data)
+                meta = self.vertex_store.read_meta(ob.data)
                 if bake_order == "auto":
                     self.assertTrue(1 <= meta["order"] <= self.transfer.MAX_ORDER, meta)
                 else:
@@ -728,7 +729,7 @@ class TestRobustnessMatrix(unittest.TestCase):
         if key not in ("bake_shadowed", "bake_interreflected"):
             return
         for ob in self.bpy.context.selected_objects:
-            meta = self.transfer.read_meta(ob.data)
+            meta = self.vertex_store.read_meta(ob.data)
             if field == "bounces" and key != "bake_interreflected":
                 continue
             self.assertEqual(meta[field], value)
@@ -741,7 +742,7 @@ class TestRobustnessMatrix(unittest.TestCase):
                     buf = np.empty(len(a.data) * 4, np.float32)
                     a.data.foreach_get("color", buf)
                     self.assertTrue(np.isfinite(buf).all(), f"{me.name}.{a.name} is not finite")
-            meta = self.transfer.read_meta(me)
+            meta = self.vertex_store.read_meta(me)
             if meta is not None and key in BAKES:
                 self.assertEqual(meta["vertex_count"], len(me.vertices))
         lit = self.lighting.scene_lighting(scene)

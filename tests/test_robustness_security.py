@@ -88,9 +88,9 @@ class TestStaticCode(unittest.TestCase):
                     m = pattern.search(line.split("#", 1)[0])
                     if m:
                         hits.add((os.path.relpath(path, harness.ROOT), m.group(0).split("(")[0]))
-        # bake/world.py: the temporary world render (written, read back, deleted: test_render_world_* below);
+        # bake/lighting/world.py: the temporary world render (written, read back, deleted: test_render_world_* below);
         # sh/__main__.py: the command-line tool writes its JSON output only to the path given on its command line.
-        allowed = {("bake/world.py", "write_still"), ("bake/world.py", "os.remove"), ("bake/world.py", "os.rmdir"),
+        allowed = {("bake/lighting/world.py", "write_still"), ("bake/lighting/world.py", "os.remove"), ("bake/lighting/world.py", "os.rmdir"),
                    ("sh/__main__.py", "open")}
         self.assertLessEqual(hits, allowed, f"unexpected file writes: {sorted(hits - allowed)}")
 
@@ -101,7 +101,7 @@ class TestNoFilesLeft(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.world = harness.addon_module("bake.world")
+        cls.world = harness.addon_module("bake.lighting.world")
 
     def setUp(self):
         self.scene = harness.reset()

@@ -465,10 +465,10 @@ class SkyCase(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.transfer = harness.addon_module("bake.transfer")
-        cls.storage = harness.addon_module("bake.storage")
-        cls.world = harness.addon_module("bake.world")
-        cls.lighting = harness.addon_module("bake.lighting")
+        cls.transfer = harness.addon_module("bake.transfer.engine")
+        cls.storage = harness.addon_module("bake.store.vertex_store")
+        cls.world = harness.addon_module("bake.lighting.world")
+        cls.lighting = harness.addon_module("bake.lighting.lighting")
         cls.ops_bake = harness.addon_module("operators.bake")
 
     def setUp(self):

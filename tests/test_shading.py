@@ -107,11 +107,12 @@ class ShadingCase(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.transfer = harness.addon_module("bake.transfer")
-        cls.shading = harness.addon_module("bake.shading")
-        cls.lighting = harness.addon_module("bake.lighting")
-        cls.daytime = harness.addon_module("bake.daytime")
-        cls.nodes = harness.addon_module("bake.nodes")
+        cls.transfer = harness.addon_module("bake.transfer.engine")
+        cls.vertex_store = harness.addon_module("bake.store.vertex_store")
+        cls.shading = harness.addon_module("bake.shading.material")
+        cls.lighting = harness.addon_module("bake.lighting.lighting")
+        cls.daytime = harness.addon_module("bake.lighting.daytime")
+        cls.nodes = harness.addon_module("bake.lighting.nodes")
 
     def setUp(self):
         self.scene = harness.reset()
@@ -310,7 +311,7 @@ class TestDaytime(ShadingCase):
                 nv = len(obj.data.vertices)
                 lit = np.empty(nv * 4, np.float32)
                 obj.data.attributes["prt_lighting"].data.foreach_get("color", lit)
-                T, meta = self.transfer.read_transfer(obj.data)
+                T, meta = self.vertex_store.read_transfer(obj.data)
                 np.testing.assert_allclose(lit.reshape(nv, 4)[:, :3], T @ expect, rtol=1e-4, atol=1e-5)
 
     def test_apply_lighting_without_material_using_group(self):
@@ -323,7 +324,7 @@ class TestDaytime(ShadingCase):
         nv = len(obj.data.vertices)
         lit = np.empty(nv * 4, np.float32)
         obj.data.attributes["prt_lighting"].data.foreach_get("color", lit)
-        T, _ = self.transfer.read_transfer(obj.data)
+        T, _ = self.vertex_store.read_transfer(obj.data)
         np.testing.assert_allclose(lit.reshape(nv, 4)[:, :3], T @ (0.5 * (k1 + k2)), rtol=1e-4, atol=1e-5)
 
     def test_bezier_differs_off_midpoint(self):
@@ -361,8 +362,8 @@ class TestDaytime(ShadingCase):
             k = s.time_keys.add()
             k.name, k.frame, k.source = name, frame, 'SKY'
             k.sun_elevation, k.sun_rotation = math.radians(elev), math.radians(30)
-        world = harness.addon_module("bake.world")
-        auto = harness.addon_module("bake.auto")
+        world = harness.addon_module("bake.lighting.world")
+        auto = harness.addon_module("bake.lighting.auto")
         self.daytime.clear_sky_cache()
         renders = []
         real = world.render_world

@@ -27,10 +27,11 @@ class SidebarCase(unittest.TestCase):
         import bpy
         cls.bpy = bpy
         cls.panels = harness.addon_module("ui.panels")
-        cls.transfer = harness.addon_module("bake.transfer")
-        cls.lighting = harness.addon_module("bake.lighting")
-        cls.shading = harness.addon_module("bake.shading")
-        cls.status = harness.addon_module("bake.status")
+        cls.transfer = harness.addon_module("bake.transfer.engine")
+        cls.vertex_store = harness.addon_module("bake.store.vertex_store")
+        cls.lighting = harness.addon_module("bake.lighting.lighting")
+        cls.shading = harness.addon_module("bake.shading.material")
+        cls.status = harness.addon_module("bake.state.status")
 
     def setUp(self):
         self.scene = harness.reset()
@@ -102,7 +103,7 @@ class TestStale(SidebarCase):
         self.assertEqual(sorted(o.name for o in self.bpy.context.selected_objects), ["ground", "other"])
         for ob in (self.ground, other):
             self.assertEqual(self.state(ob), "Unshadowed, order 2", ob.name)
-        self.assertIsNone(self.transfer.read_meta(self.blocker.data), "the unbaked occluder is left alone")
+        self.assertIsNone(self.vertex_store.read_meta(self.blocker.data), "the unbaked occluder is left alone")
         self.assertEqual(self.bpy.ops.prt.bake_stale(), {'CANCELLED'}, "nothing left to bake again")
 
     def test_deformed_occluder_is_flagged(self):
@@ -210,10 +211,10 @@ class TestDeadEnds(SidebarCase):
         ob = tb.grid("g", cuts=2)
         tb.select_only([ob])
         self.assertEqual(self.bpy.ops.prt.bake_transfer(), {'FINISHED'})
-        meta = self.transfer.read_meta(ob.data)
+        meta = self.vertex_store.read_meta(ob.data)
         self.assertEqual((meta["mode"], meta["order"]), ('UNSHADOWED', 2))
         self.assertEqual(self.bpy.ops.prt.bake_transfer(order=3), {'FINISHED'})
-        self.assertEqual(self.transfer.read_meta(ob.data)["order"], 3, "a property the caller sets wins")
+        self.assertEqual(self.vertex_store.read_meta(ob.data)["order"], 3, "a property the caller sets wins")
 
     def test_load_hdri_honours_auto_order(self):
         s = self.scene.prt
@@ -257,7 +258,7 @@ class TestDeadEnds(SidebarCase):
         self.assertTrue(self.shading.is_prt_material(ob.material_slots[0].material))
         self.assertEqual(self.bpy.ops.prt.clear_transfer(), {'FINISHED'})
         self.assertIs(ob.material_slots[0].material, mat, "the original material is back")
-        self.assertIsNone(self.transfer.read_meta(ob.data))
+        self.assertIsNone(self.vertex_store.read_meta(ob.data))
 
     def test_material_layout_mismatch_is_shown(self):
         ob = tb.grid("g", cuts=2)
@@ -283,7 +284,7 @@ class TestDeadEnds(SidebarCase):
                 and c.args["operator"] == "prt.bake_transfer"]
         self.assertLess(where[0], bake[0], "the summary stands above the Bake button")
         self.assertEqual(self.bpy.ops.prt.bake_transfer(), {'FINISHED'})
-        meta = self.transfer.read_meta(ob.data)
+        meta = self.vertex_store.read_meta(ob.data)
         rate = meta["rays"] / meta["seconds"]
         labels = self.draw(self.panels.PRT_PT_bake).labels()
         self.assertIn(f"{9 * 64:,} rays, about {9 * 64 / rate:.0f} s", labels)
@@ -475,7 +476,7 @@ class TestWorldAnalysisCache(SidebarCase):
     """The Lighting panel analyses the world once: a redraw costs nothing, a changed world is analysed again."""
 
     def counting(self):
-        world = harness.addon_module("bake.world")
+        world = harness.addon_module("bake.lighting.world")
         calls = []
         real = world.analyze
 

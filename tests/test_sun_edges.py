@@ -1,5 +1,5 @@
 """Sun edges (#35): a light map's split-sun shadow edges are baked at 5x its resolution where they are
-(``bake.sunedges``) and the material adds them, so a sun patch's edge is as clean as Cycles' at the finer density
+(``bake.transfer.sunedges``) and the material adds them, so a sun patch's edge is as clean as Cycles' at the finer density
 while the SH transfer keeps its resolution. Checked against a Cycles image bake at 4x the light map's density: along
 the patch's border (a band of 2 light-map texels) the error drops from 8.0% without the edge map (the staircase) to
 2.1% with it (5.0.1; 0.36% at the fine texels' own density, 5x: the rest is a sharp edge looked up between fine
@@ -35,7 +35,7 @@ class EdgeTexelsTest(unittest.TestCase):
     nothing."""
 
     def test_hard_and_soft(self):
-        E = harness.addon_module("bake.sunedges")
+        E = harness.addon_module("bake.transfer.sunedges")
         R = 32
         x = (np.arange(R * R) % R).astype(float)
         cos = np.full((R * R, 1), 0.3)
@@ -56,7 +56,7 @@ class OddFactorTest(unittest.TestCase):
     centres and the sum dips below it (the saw-tooth along the demo's sun patch)."""
 
     def test_coarse_lookup_is_bilinear_between_fine_centres(self):
-        E = harness.addon_module("bake.sunedges")
+        E = harness.addon_module("bake.transfer.sunedges")
         R = 8
         rng = np.random.default_rng(3)
         grid = rng.uniform(0, 1, (R * R, 1)) * (rng.uniform(0, 1, (R * R, 1)) > 0.5)    # steps, as at a shadow
@@ -99,8 +99,8 @@ class SunEdgesTest(unittest.TestCase):
         self.panel.rotation_euler = (0.0, 0.0, math.radians(27.0))       # edges across the texel grid
         sun_lamp("Sun", elevation=65.0, azimuth=20.0, strength=3.0, color=(1.0, 1.0, 1.0), angle=0.5)
         self.b.context.view_layer.update()
-        self.images = harness.addon_module("bake.images")
-        self.edges = harness.addon_module("bake.sunedges")
+        self.images = harness.addon_module("bake.store.images")
+        self.edges = harness.addon_module("bake.transfer.sunedges")
 
     def shaded(self):
         """Bake the ground's light map, set up its material: (the material's lighting at 4 R (Cycles Emit bake of

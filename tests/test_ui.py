@@ -242,8 +242,9 @@ class UICase(unittest.TestCase):
         cls.bpy = bpy
         cls.panels = harness.addon_module("ui.panels")
         cls.preferences = harness.addon_module("ui.preferences")
-        cls.transfer = harness.addon_module("bake.transfer")
-        cls.daytime = harness.addon_module("bake.daytime")
+        cls.transfer = harness.addon_module("bake.transfer.engine")
+        cls.vertex_store = harness.addon_module("bake.store.vertex_store")
+        cls.daytime = harness.addon_module("bake.lighting.daytime")
 
     def setUp(self):
         self.scene = harness.reset()
@@ -266,7 +267,7 @@ class UICase(unittest.TestCase):
         nv = len(obj.data.vertices)
         T = sh.cosine_lobe(np.tile([0.0, 0.0, 1.0], (nv, 1)), order) / math.pi
         channels = 3 if mode == 'INTERREFLECTED' else 1
-        self.transfer.write_transfer(obj.data, np.tile(T, (1, channels)), dict(
+        self.vertex_store.write_transfer(obj.data, np.tile(T, (1, channels)), dict(
             order=order, mode=mode, samples=128, bounces=2 if channels == 3 else 0, channels=channels,
             rays=2_000_000, seconds=4.0))
         return obj
@@ -464,7 +465,7 @@ class TestBakePanel(UICase):
         self.assertIn("shadowed bakes choose up to order 8", text)
 
     def test_split_sun_note(self):
-        lighting = harness.addon_module("bake.lighting")
+        lighting = harness.addon_module("bake.lighting.lighting")
         self.assertNotIn("split sun", self.draw(self.panels.PRT_PT_lighting).text())
         lighting.store(self.scene, np.ones((9, 3)), "test", "h", suns=[(np.array([0.0, 0.0, 1.0]), np.ones(3))])
         self.assertIn("1 split sun: each has its own baked shadow", self.draw(self.panels.PRT_PT_lighting).text())
@@ -519,7 +520,7 @@ class TestBakePanel(UICase):
         self.select(ob)
         _, props = self.draw(self.panels.PRT_PT_bake).operators()[0]
         self.assertEqual(self.bpy.ops.prt.bake_transfer(**props), {'FINISHED'})
-        meta = self.transfer.read_meta(ob.data)
+        meta = self.vertex_store.read_meta(ob.data)
         self.assertEqual((meta["mode"], meta["order"]), ('UNSHADOWED', 2))
         self.assertIn("Unshadowed, order 2", self.draw(self.panels.PRT_PT_bake_objects).labels())
 
@@ -586,7 +587,7 @@ class TestBakePanel(UICase):
         self.assertFalse(ops.clear_lighting_keys.poll())
         self.scene.world = None
         self.assertFalse(ops.world_to_sh.poll())
-        harness.addon_module("bake.lighting").store(self.scene, np.ones((9, 3)), "test", "h")
+        harness.addon_module("bake.lighting.lighting").store(self.scene, np.ones((9, 3)), "test", "h")
         self.assertTrue(ops.apply_lighting.poll())
         self.assertTrue(ops.keyframe_lighting.poll())
 
@@ -600,7 +601,7 @@ class TestPropertiesAndOperators(UICase):
     def test_scene_settings_described(self):
         s = self.scene.prt
         self.assertEqual(self._undescribed(s.bl_rna, skip_hidden=False), [])
-        time_key = harness.addon_module("bake.props").PRT_TimeKey
+        time_key = harness.addon_module("bake.state.props").PRT_TimeKey
         self.assertEqual(self._undescribed(time_key.bl_rna, skip_hidden=False), [])
         wm = self.bpy.types.WindowManager.bl_rna.properties
         for name in ("prt_progress", "prt_progress_text"):

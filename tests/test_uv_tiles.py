@@ -26,7 +26,7 @@ def shift_uvs(ob, scale=1.0, offset=(0.0, 0.0)):
 class UnitSquareCheck(unittest.TestCase):
     def test_tolerance(self):
         harness.ensure_addon()
-        texels = harness.addon_module("bake.texels")
+        texels = harness.addon_module("bake.scene.texels")
         tri = np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]],
                         [[0.0, 0.0], [1.0 + 5e-5, 0.0], [1.0, 1.0]],      # unwrap rounding: inside
                         [[0.5, 0.5], [1.2, 0.5], [0.5, 0.9]],             # past the right edge
@@ -44,7 +44,7 @@ class UvTilesBake(unittest.TestCase):
         self.scene = constant_sky(self.b, 0.5)
         self.plane = plane_with_uv("Floor", size=2.0)
         self.plane.data.materials.append(sup.diffuse_material("floor"))
-        self.images = harness.addon_module("bake.images")
+        self.images = harness.addon_module("bake.store.images")
 
     def bake(self, target, **kw):
         sup.select_only([self.plane])
@@ -103,7 +103,7 @@ class UvTilesBake(unittest.TestCase):
     def test_edited_or_removed_uv_map_is_out_of_date(self):
         """#30 item 8: a light map baked over a UV map no longer matches it once the UVs are edited or the map is
         removed or renamed; a rename of the object changes nothing."""
-        status = harness.addon_module("bake.status")
+        status = harness.addon_module("bake.state.status")
         self.assertEqual(self.bake('TEXELS')[0], {'FINISHED'})
         self.assertEqual(status.object_state(self.scene, self.plane)[1], 'CHECKMARK')
         self.plane.name = "Renamed floor"

@@ -61,9 +61,9 @@ class WorldTestCase(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.world = harness.addon_module("bake.world")
-        cls.lighting = harness.addon_module("bake.lighting")
-        cls.nodes = harness.addon_module("bake.nodes")
+        cls.world = harness.addon_module("bake.lighting.world")
+        cls.lighting = harness.addon_module("bake.lighting.lighting")
+        cls.nodes = harness.addon_module("bake.lighting.nodes")
 
     def setUp(self):
         self.scene = harness.reset()

@@ -161,9 +161,10 @@ def build_and_bake(bpy, scene, args, t):
     with t(f"bake interreflected transfer ({rm.vertex_count} vertices, {order}, {samples}, {bounces})"):
         bpy.ops.prt.bake_transfer(order=args.order, samples=args.samples, mode='INTERREFLECTED',
                                   bounces=args.bounces, adaptive=True)
-    lm = harness.addon_module("bake.lightmap")
-    mapped = [o.name for o in rm.objects if lm.is_baked(o.data)]
-    meta = lm.read_transfer(rm.floor.data)[1] if lm.is_baked(rm.floor.data) else rm.floor.data.get("prt")
+    lm = harness.addon_module("bake.transfer.lightmap")
+    texel_store = harness.addon_module("bake.store.texel_store")
+    mapped = [o.name for o in rm.objects if texel_store.is_baked(o.data)]
+    meta = texel_store.read_transfer(rm.floor.data)[1] if texel_store.is_baked(rm.floor.data) else rm.floor.data.get("prt")
     print(f"[demo] light maps ({scene.prt.bake_texel_density:g} texels per metre): {', '.join(mapped) or 'none'}; "
           f"vertices: {', '.join(o.name for o in rm.objects if o.name not in mapped) or 'none'}")
     return mapped, meta

@@ -18,15 +18,16 @@ sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 import harness  # noqa: E402
 
-GLOSSY_MAX_ORDER = 8          # bake.glossy.MAX_ORDER: the glossy lobe's highest order
+GLOSSY_MAX_ORDER = 8          # bake.shading.glossy.MAX_ORDER: the glossy lobe's highest order
 
 
 def renders(order, channels, suns, checker=False, glossy=False):
     """(ok, mean pixel, log text) of a Cycles render of a plane with an order/channels/suns PRT material."""
     import bpy
-    shading = harness.addon_module("bake.shading")
-    transfer = harness.addon_module("bake.transfer")
-    lighting = harness.addon_module("bake.lighting")
+    shading = harness.addon_module("bake.shading.material")
+    transfer = harness.addon_module("bake.transfer.engine")
+    vertex_store = harness.addon_module("bake.store.vertex_store")
+    lighting = harness.addon_module("bake.lighting.lighting")
     scene = harness.reset()
     bpy.ops.mesh.primitive_plane_add(size=2.0)
     ob = bpy.context.active_object
@@ -44,7 +45,7 @@ def renders(order, channels, suns, checker=False, glossy=False):
     T[:, channels * n2:] = 0.5
     meta = dict(order=order, mode='INTERREFLECTED' if channels == 3 else 'SHADOWED', domain='POINT', channels=channels,
                 suns=suns, sun_directions=[0.0, 0.0, 1.0] * suns, samples=1, bounces=0, rays=0, seconds=0.0)
-    transfer.write_transfer(ob.data, T, meta)
+    vertex_store.write_transfer(ob.data, T, meta)
     # No zero coefficient (Cycles folds products with zero away). With the glossy lobe, the lighting has at least the
     # lobe's highest order and detail in every band, so the lobe takes all its bands (its largest material).
     n_light = max(order, GLOSSY_MAX_ORDER) if glossy else order

@@ -1,9 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Sidebar panels (tab "PRT", or the tab named in the add-on preferences) and add-on preferences. The data model
-they show (``scene.prt``) lives in ``bake.props`` and is registered from here, first; the handlers that keep
-``bake.status``'s cached world analysis true are installed last."""
+they show (``scene.prt``) lives in ``bake.state.props`` and is registered from here, first; the handlers that keep
+``bake.state.status``'s cached world analysis true are installed last."""
 
-from ..bake import props, status
+from ..bake.state import props, status
 from . import preferences, panels
 
 

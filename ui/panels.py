@@ -1,9 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The "PRT" tab of the 3D viewport sidebar: Lighting, Bake, Shading and Daytime panels.
 
-Drawing only reads state, through the read-only ``bake.status`` layer (and ``scene.prt``,
+Drawing only reads state, through the read-only ``bake.state.status`` layer (and ``scene.prt``,
 ``window_manager.prt_progress``); every change goes through a ``prt.*`` operator, whose poll says why a button is
-disabled. Operator buttons get their properties from ``bake.props`` (the scene settings). The tab's name comes from
+disabled. Operator buttons get their properties from ``bake.state.props`` (the scene settings). The tab's name comes from
 the add-on preferences (:func:`set_category` re-registers the panels when it changes).
 """
 
@@ -13,7 +13,9 @@ import textwrap
 
 import bpy
 
-from ..bake import props, schema, status
+from ..bake import schema
+from ..bake.lighting import daytime, nodes
+from ..bake.state import props, status
 
 DEFAULT_CATEGORY = "PRT"
 MAX_LISTED_OBJECTS = status.MAX_LISTED_OBJECTS
@@ -239,7 +241,7 @@ class PRT_PT_lighting_preview(_LightingChild, bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        coeffs = status.current_coefficients(context.scene)
+        coeffs = daytime.current_lighting(context.scene)
         if coeffs is None or not len(coeffs):
             layout.label(text="No lighting converted yet", icon='INFO')
             return
@@ -250,7 +252,7 @@ class PRT_PT_lighting_preview(_LightingChild, bpy.types.Panel):
         for text in ("", "R", "G", "B"):
             grid.label(text=text)
         for i in range(min(PREVIEW_COEFFICIENTS, len(coeffs))):
-            grid.label(text=status.coefficient_label(i))
+            grid.label(text=nodes.coefficient_label(i))
             for c in range(3):
                 grid.label(text=f"{coeffs[i, c]:+.3f}")
         if len(coeffs) > PREVIEW_COEFFICIENTS:
@@ -427,7 +429,7 @@ class PRT_PT_shading(_PRTPanel, bpy.types.Panel):
             _label(layout, context, "Use Material Preview or Rendered shading to see PRT", 'INFO')
         elif kind == 'RENDERED' and context.scene.render.engine == 'BLENDER_WORKBENCH':
             _label(layout, context, "Workbench does not show PRT materials: use Eevee or Cycles", 'INFO')
-        if status.is_animated():
+        if daytime.is_animated():
             _label(layout, context, f"Apply Lighting uses the keyframed lighting at frame "
                    f"{context.scene.frame_current}", 'KEYFRAME_HLT')
         for name, how, cost, fits in status.material_costs(context.active_object):
@@ -512,7 +514,7 @@ class PRT_PT_daytime(_PRTPanel, bpy.types.Panel):
         row = body.row(align=True)
         row.operator("prt.keyframe_lighting", icon='KEY_HLT').interpolation = settings.interpolation
         row.operator("prt.clear_lighting_keys", icon='KEY_DEHLT')
-        frames = status.keyed_frames()
+        frames = daytime.keyed_frames()
         if frames:
             body.label(text=f"Lighting keyed at {len(frames)} frame{'s' if len(frames) != 1 else ''} "
                        f"({frames[0]:g} to {frames[-1]:g})", icon='KEYFRAME_HLT')

@@ -18,9 +18,9 @@ import re
 
 import numpy as np
 
-from .. import sh
+from ... import sh
+from ..errors import WorldError
 from . import lighting, nodes, world
-from .errors import WorldError
 
 _PATH = re.compile(r'^nodes\["L(\d+)"\]\.inputs\[(\d)\]\.default_value$')
 _SUN_PATH = re.compile(r'^nodes\["Sun(\d+)"\]\.inputs\[(\d)\]\.default_value$')
@@ -205,7 +205,7 @@ _SKY_CACHE = {}           # (sun elevation, rotation, strength, render width, sa
 
 def _sky_coefficients(scene, key, order, suns=None):
     """SH of Blender's Sky Texture (its default physical model) at the key's sun position, with the sun disc as an
-    exact directional term (bake.world's render path): split out into ``suns`` when given, else projected.
+    exact directional term (bake.lighting.world's render path): split out into ``suns`` when given, else projected.
 
     One render per sky: the sky without its sun is projected at ``SKY_CACHE_ORDER`` (or ``order`` when higher; lower
     when the render has too few rows for it) and kept (``_SKY_CACHE``) with the measured sun, so Key All's order

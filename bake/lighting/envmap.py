@@ -17,10 +17,10 @@ need no rebuild (rotation and strength stay live).
 import bpy
 import numpy as np
 
-from .. import sh
-from ..sh import prefilter
+from ... import sh
+from ...sh import prefilter
+from ..errors import WorldError
 from . import nodes, world
-from .errors import WorldError
 
 KEY = "prt_env"
 VERSION = 1

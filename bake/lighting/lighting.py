@@ -30,12 +30,12 @@ pi.
 
 import numpy as np
 
-from .. import sh
-from . import lamps, nodes, schema
+from ... import sh
+from .. import schema
+from ..scene import lamps
+from . import nodes
 
-MAX_ORDER = schema.MAX_ORDER
 require_finite = nodes.require_finite
-GROUP_NAME = schema.LIGHTING_GROUP_NAME
 RECORD_KEY = schema.LIGHTING_KEY
 RECORD_VERSION = 1
 RAW_KEY = schema.RAW_KEY          # before the record: read, never written
@@ -168,7 +168,7 @@ def scene_suns(scene):
 
 
 def all_suns(scene):
-    """The world's split suns (:func:`scene_suns`) followed by the scene's Sun lamps (``bake.lamps``: not rotated or
+    """The world's split suns (:func:`scene_suns`) followed by the scene's Sun lamps (``bake.scene.lamps``: not rotated or
     scaled with the environment): [(direction (3,), flux (3,))]. What bakes, Apply Lighting and the lighting group
     use."""
     return scene_suns(scene) + [(d, f) for _n, d, f, _disc in lamps.sun_lamps(scene)]

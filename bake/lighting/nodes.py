@@ -10,8 +10,8 @@ that uses it.
 import bpy
 import numpy as np
 
-from . import schema
-from .errors import WorldError
+from .. import schema
+from ..errors import WorldError
 
 GROUP_NAME = schema.LIGHTING_GROUP_NAME
 _OUT = "Group Output"
@@ -247,7 +247,7 @@ def drive_sun_values(group, first, lights, emissions=None):
     return True
 
 
-# The prefiltered environment groups of glossy materials (``bake.envmap``) follow the lighting's rotation and strength.
+# The prefiltered environment groups of glossy materials (``bake.lighting.envmap``) follow the lighting's rotation and strength.
 ENV_ROTATION_NODE = "PRT Environment Rotation"
 ENV_STRENGTH_NODE = "PRT Environment Strength"
 ENV_SCALE_KEY = "prt_env_scale"

@@ -24,9 +24,10 @@ import zlib
 
 import numpy as np
 
-from .. import sh
-from . import lighting, schema
-from .errors import WorldError
+from ... import sh
+from .. import schema
+from ..errors import WorldError
+from . import lighting
 
 import bpy as _bpy
 

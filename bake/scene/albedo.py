@@ -16,7 +16,7 @@ goes to ``geo.corner_emission`` (None while nothing emits), which the bounce gat
 
 Results are cached per (material trees, evaluated mesh, placement) hash for the session, so a re-bake does not
 pay twice. Objects whose materials use an image that is missing are not measured: their constant albedo
-(:func:`bake.materials.constant_albedo`) is used, with a warning naming the material and the image. Instances
+(:func:`bake.scene.materials.constant_albedo`) is used, with a warning naming the material and the image. Instances
 (collection, particle, geometry-nodes) use the constant albedo too.
 """
 

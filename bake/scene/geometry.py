@@ -11,7 +11,7 @@ Conventions:
 - Triangle normals are geometric (unit cross products of the world-space corners), oriented like the vertex normals
   (flipped for objects with a negative-determinant ``matrix_world``, whose transform reverses the winding).
 - Albedo per triangle (linear RGB) comes from the material at the triangle's ``material_index``:
-  :func:`bake.materials.constant_albedo`.
+  :func:`bake.scene.materials.constant_albedo`.
 - Modifiers: the geometry is the evaluated mesh. A receiver's bake is stored on its *original* vertices: each
   original vertex takes the transfer of its evaluated copy (``MeshArrays.original_rows``), as a Cycles vertex bake
   does (the first evaluated vertex, in loop-triangle order, that carries the original's data unmixed: for a
@@ -95,7 +95,7 @@ def _local_mesh(ob_eval):
 
 def object_arrays(obj, depsgraph, receiver=True):
     """Evaluate a mesh object (modifiers applied) into world-space :class:`MeshArrays`; for a ``receiver``, with
-    the original vertices' rows (:func:`bake.modifiers.original_rows`; raises ``ModifierError``)."""
+    the original vertices' rows (:func:`bake.scene.modifiers.original_rows`; raises ``ModifierError``)."""
     ob_eval = obj.evaluated_get(depsgraph)
     local = _local_mesh(ob_eval)
     M = np.array(ob_eval.matrix_world, dtype=np.float64)
@@ -166,7 +166,7 @@ class SceneGeometry:
     ``objects``: list of :class:`MeshArrays`; ``vertex_offset[i]`` / ``triangle_offset[i]``: where object i starts in
     the concatenated ``positions``/``normals``/``valid`` (V, ...) and ``triangles`` (T, 3, global vertex indices),
     ``tri_albedo`` (T, 3), ``corner_albedo`` (T, 3, 3) per triangle corner (the triangle's albedo until
-    :func:`bake.albedo.measure` puts Cycles' in), ``corner_emission`` (T, 3, 3) or None (likewise, when something
+    :func:`bake.scene.albedo.measure` puts Cycles' in), ``corner_emission`` (T, 3, 3) or None (likewise, when something
     emits), ``tri_normals`` (T, 3, unit, zero for degenerate triangles). ``diagonal``: length of the
     world-space bounding-box diagonal of all vertices (the scale of the scene, for ray offsets).
     """
@@ -184,8 +184,8 @@ class SceneGeometry:
         self.triangles = cat([o.triangles.astype(np.int64) + off for o, off in zip(objects, self.vertex_offset)],
                              (0, 3), np.int64)
         self.tri_albedo = cat([o.tri_albedo for o in objects], (0, 3), np.float64)
-        self.corner_albedo = np.repeat(self.tri_albedo[:, None, :], 3, axis=1)   # (T, 3, 3): bake.albedo
-        self.corner_emission = None          # (T, 3, 3) emitted radiance per corner (bake.albedo); None: none
+        self.corner_albedo = np.repeat(self.tri_albedo[:, None, :], 3, axis=1)   # (T, 3, 3): bake.scene.albedo
+        self.corner_emission = None          # (T, 3, 3) emitted radiance per corner (bake.scene.albedo); None: none
         p = self.positions[self.triangles] if len(self.triangles) else np.zeros((0, 3, 3))
         n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
         sign = np.repeat(np.asarray(det_signs, dtype=np.float64), tcounts) if tcounts else np.zeros(0)
@@ -233,7 +233,7 @@ class SceneGeometry:
 
 
 def occluder_objects(view_layer, warnings=None):
-    """The mesh objects that cast shadows and reflect light, as in a Cycles render (:mod:`bake.visibility`)."""
+    """The mesh objects that cast shadows and reflect light, as in a Cycles render (:mod:`bake.scene.visibility`)."""
     return visibility.occluder_objects(view_layer, warnings)
 
 

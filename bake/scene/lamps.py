@@ -6,12 +6,12 @@ Diffuse ray visibility on) joins the split suns after the world's (``lighting.al
 lamp's +Z axis in world space (it shines along -Z), its RGB flux Color x Strength (x 2^Exposure; Cycles' Strength of a Sun
 lamp is its irradiance, W/m^2), its disc the lamp's Angle (angular radius Angle / 2, uniform: Cycles' sun lamp has no limb
 darkening). So the bake casts its shadow rays over the disc (penumbra as Cycles renders it) on vertices and texels;
-the flux is read live (the shared lighting group's ``Sun<s>`` outputs, pushed by ``bake.live`` when a lamp changes;
+the flux is read live (the shared lighting group's ``Sun<s>`` outputs, pushed by ``bake.shading.live`` when a lamp changes;
 Apply Lighting reads the lamps), so Strength and Color (keyed or not) relight with no re-bake, while a turned
 lamp no longer matches its baked direction: Apply Lighting and the bake's status say so (bake again).
 
 Point, Spot and Area lamps (:func:`local_lamps`) are local lights: each gets one baked column of its own, the
-lighting of a unit of its Color x Power (watts) with shadows (``bake.lamplight``: the geometry, as Cycles lights
+lighting of a unit of its Color x Power (watts) with shadows (``bake.transfer.lamplight``: the geometry, as Cycles lights
 it), after the suns' columns. The shading multiplies it by the lamp's Color x Power read live (the lighting group's
 ``Sun<s>`` outputs after the suns'), so Power and Color relight with no re-bake; moving, turning, resizing, adding
 or removing one changes its :attr:`LocalLamp.key` and marks the bake out of date. A lamp node tree of one Emission
@@ -33,7 +33,7 @@ ELLIPSES = ('DISK', 'ELLIPSE')
 
 @dataclass(frozen=True, eq=False)
 class LocalLamp:
-    """A Point, Spot or Area lamp as Cycles lights it (``bake.lamplight`` evaluates it): ``name``, ``kind``,
+    """A Point, Spot or Area lamp as Cycles lights it (``bake.transfer.lamplight`` evaluates it): ``name``, ``kind``,
     ``matrix`` (4, 4) world matrix (the lamp shines along its -Z), ``flux`` RGB Color x Power (W, x 2^Exposure),
     ``radius`` (Point and Spot: the Radius), ``sphere`` (Soft Falloff off: a sphere; on: a disc facing the
     receiver), ``spot`` (cos of half the Spot Size, Blend) or None, ``size`` (Area: width, height along the lamp's

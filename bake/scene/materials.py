@@ -5,11 +5,11 @@
 followed through reroutes and muted nodes), else the first Principled, then the first Diffuse BSDF of the tree.
 :func:`base_color` is its Base Color (Principled) or Color (Diffuse) input: the socket that drives it, if linked
 (a texture), and its value. :func:`constant_albedo` is the color the bounce uses when Cycles did not measure the
-material (``bake.albedo``): the unlinked value, else the viewport ``diffuse_color``; no material gives 0.8 grey
+material (``bake.scene.albedo``): the unlinked value, else the viewport ``diffuse_color``; no material gives 0.8 grey
 (what Cycles renders).
 """
 
-from . import schema
+from .. import schema
 
 DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
 BSDF_KINDS = ('ShaderNodeBsdfPrincipled', 'ShaderNodeBsdfDiffuse')

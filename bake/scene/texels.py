@@ -25,7 +25,7 @@ The pure-numpy part (:func:`rasterize`, :func:`dilate`) needs no Blender; :func:
 
 import numpy as np
 
-from .errors import BakeError
+from ..errors import BakeError
 
 MIN_RESOLUTION = 1
 MAX_RESOLUTION = 16384
@@ -39,7 +39,7 @@ OUTSIDE_REFUSED = 0.01        # past this share of the surface outside 0-1, a li
 
 class TexelError(BakeError):
     """Texels that cannot be made, with a message saying what to do. Nothing was changed. ``kind``: what is wrong
-    with the UV map ('missing', 'nan', 'outside': a UV map made for the light map cures them, ``bake.uvmaps``;
+    with the UV map ('missing', 'nan', 'outside': a UV map made for the light map cures them, ``bake.scene.uvmaps``;
     'zero', 'dropped' or None: it does not), ``reason`` the short phrase for a report."""
 
     def __init__(self, message, kind=None, reason=""):
@@ -353,7 +353,7 @@ def world_area(ob_eval):
 
 def resolve_uv_map(obj, uv_map="", evaluated=()):
     """The name of the UV map to bake over: ``uv_map``, or the render-active one when empty. ``evaluated``: the
-    names of the evaluated mesh's UV maps, where a named one may come from a modifier (``bake.uvnodes``). Raises
+    names of the evaluated mesh's UV maps, where a named one may come from a modifier (``bake.scene.uvnodes``). Raises
     TexelError."""
     layers = obj.data.uv_layers
     if uv_map and uv_map in evaluated:
@@ -473,7 +473,7 @@ def _checked_uv(obj, depsgraph, uv_map=""):
 
 def light_map_error(obj, depsgraph, uv_map=""):
     """None when ``obj``'s evaluated surface can hold a light map over its UV map, else the :class:`TexelError`
-    (Target Auto then makes a UV map for it, ``bake.uvmaps``, or bakes it to vertices: never refuses the bake)."""
+    (Target Auto then makes a UV map for it, ``bake.scene.uvmaps``, or bakes it to vertices: never refuses the bake)."""
     try:
         _checked_uv(obj, depsgraph, uv_map)
     except TexelError as ex:
@@ -514,5 +514,5 @@ def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):
     out.tri_vertices, out.tri_uv = verts.astype(np.int64), uv[loops]
     out.texel_size = texel_sizes(uv[loops], area3d, R)[tri]                 # per triangle, then per texel
     out.footprint = (bc, bary_steps(uv[loops], R)[tri], tri_p[tri])
-    out.surface = (uv[loops], tri_p, cn[loops], A, area3d, keep)       # to rasterize again finer (bake.sunedges)
+    out.surface = (uv[loops], tri_p, cn[loops], A, area3d, keep)       # to rasterize again finer (bake.transfer.sunedges)
     return out

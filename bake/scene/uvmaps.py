@@ -10,7 +10,7 @@ Blender's Smart UV Project (angle-based charts, islands packed ``PADDING_TEXELS`
 resolution) on the original mesh, and its light map uses it. An object with modifiers that add faces (Solidify's
 rim and inner shell, Mirror, realized instances: a map made on the original mesh would have zero-area or
 overlapping faces after them) gets it after its modifiers instead, on the evaluated mesh, from a Geometry Nodes
-modifier at the end of its stack (``bake.uvnodes``). The object's own UV maps, and which one
+modifier at the end of its stack (``bake.scene.uvnodes``). The object's own UV maps, and which one
 is active and render-active (what its textures read), are never changed; the mesh's selection is restored.
 
 Why Smart UV Project: Blender's own (no library to ship), on both Blender versions, headless through an Edit Mode
@@ -30,8 +30,8 @@ import math
 
 import numpy as np
 
+from ..schema import LIGHT_MAP_UV as NAME
 from . import texels, uvnodes
-from .schema import LIGHT_MAP_UV as NAME
 
 KEY = "prt_uv"                  # on the mesh: {hash, padding} of the UV map made for it
 OVERLAP_LIMIT = 0.01            # more of its covered texels on overlapping triangles than this: a map of its own
@@ -51,7 +51,7 @@ def curable(obj, error):
 
 def how_made(obj):
     """The phrase saying where ``obj``'s made UV map comes from, for the report: after its modifiers (by
-    ``bake.uvnodes``' Geometry Nodes modifier) or on its mesh."""
+    ``bake.scene.uvnodes``' Geometry Nodes modifier) or on its mesh."""
     if uvnodes.has_modifier(obj):
         return f"made after its modifiers by the Geometry Nodes modifier {uvnodes.NAME!r}"
     return "made on its mesh"
@@ -134,7 +134,7 @@ def _refused(obj, ex):
 
 
 def remove(obj):
-    """Remove what the add-on made for ``obj``'s light map: the modifier (``bake.uvnodes``), and the UV map ``NAME``
+    """Remove what the add-on made for ``obj``'s light map: the modifier (``bake.scene.uvnodes``), and the UV map ``NAME``
     of its mesh when the add-on made it (``KEY`` says so; a render-active one stays); True when something went."""
     me = obj.data
     gone = uvnodes.remove(obj)

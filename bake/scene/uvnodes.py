@@ -3,7 +3,7 @@
 
 A UV map made on the original mesh does not survive modifiers that add faces: Solidify's rim gets zero-area UVs,
 its inner shell and Mirror's copies overlap the faces they copy, realized instances stack. For an object with such
-a modifier (:func:`needed`: an enabled modifier that is not deform-only, ``modifiers.DEFORM_ONLY``), ``bake.uvmaps``
+a modifier (:func:`needed`: an enabled modifier that is not deform-only, ``modifiers.DEFORM_ONLY``), ``bake.scene.uvmaps``
 has this module make the map on the evaluated mesh instead, in two steps:
 
 1. Unwrap: a Geometry Nodes modifier at the end of the object's stack, node group ``UNWRAP_GROUP`` (built for the
@@ -21,7 +21,7 @@ has this module make the map on the evaluated mesh instead, in two steps:
 Blender's renderers and the bake read ``NAME`` as a UV map of the evaluated mesh. The object's own UV maps, and
 which one is active and render-active, are untouched. The map is made again only when the evaluated mesh changed
 (the helper mesh's ``KEY`` holds a hash of it, and the margin); an edit of the mesh meanwhile makes the bake out of
-date (``bake.stale``), and the next bake a new map. :func:`remove` takes the modifier and the helper away. Node
+date (``bake.shading.stale``), and the next bake a new map. :func:`remove` takes the modifier and the helper away. Node
 idnames and inputs are the same on Blender 4.2 and 5.0 except the unwrap method: a property in 4.2, a menu socket in
 5.0 (:func:`_angle_based`).
 
@@ -34,8 +34,8 @@ the original mesh only; a modifier is the only place a map of the evaluated mesh
 
 import numpy as np
 
+from ..schema import LIGHT_MAP_UV as NAME
 from .modifiers import DEFORM_ONLY
-from .schema import LIGHT_MAP_UV as NAME
 
 GROUP = NAME                      # the node group that keeps the map (shared by every object's modifier)
 UNWRAP_GROUP = NAME + " unwrap"   # the node group that makes it (only while it does)

@@ -11,7 +11,7 @@ machine: see ``schema``), which is why a PRT material keeps to ``PRT_MAX_SAMPLER
 
 from dataclasses import dataclass
 
-from . import schema
+from .. import schema
 
 _TEXTURES = ('ShaderNodeTexImage', 'ShaderNodeTexEnvironment')
 

@@ -20,7 +20,7 @@ Per pixel (v = Geometry Incoming, n = Geometry Normal, R = 2 (n.v) n - v, mu = n
   sum_l g_l sum_m T_lm y_lm(d) / sum_l g_l (A_l / pi) (2l+1)/(4 pi) P_l(n.d), clamped to [0, 1]: exactly 1 where
   nothing is occluded (the bake's control variate makes T the analytic cosine there).
 - Sharp lobes (``needs_image``: the HDRI's order-8 truncation error of P above ``ENV_BAR``) read P(R) from the HDRI
-  prefiltered at their roughness instead (``bake.envmap``: one shared image group per roughness, 1 texture), with
+  prefiltered at their roughness instead (``bake.lighting.envmap``: one shared image group per roughness, 1 texture), with
   the same split-sum BRDF and specular occlusion; split suns are then not added (the image holds them).
   Converting new lighting from another HDRI refills those images in place (``refresh_images``); daytime keys do not.
 - The specular occlusion reads at most order ``OCCLUSION_MAX_ORDER`` of the transfer (Cycles' SVM stack).
@@ -36,9 +36,10 @@ import math
 import bpy
 import numpy as np
 
-from .. import sh
-from ..sh import ggx
-from . import envmap, lighting, nodes, transfer
+from ... import sh
+from ...sh import ggx
+from ..lighting import envmap, lighting, nodes
+from ..store import vertex_store
 
 MAX_ORDER = 10            # highest SH order evaluated in nodes, where the lighting holds it (100 coefficients)
 ADVISED_ORDER = 8         # the lighting order messages advise (64 coefficients: ~470 nodes in the shared groups)
@@ -447,7 +448,7 @@ def _transfer_values(tree, count, loc):
     for j in range((count + 3) // 4):
         a = tree.nodes.new('ShaderNodeAttribute')
         a.attribute_type = 'GEOMETRY'
-        a.attribute_name = f"{transfer.PREFIX}{j}"
+        a.attribute_name = f"{vertex_store.PREFIX}{j}"
         a.location = (loc[0], loc[1] - 200 * j)
         sep = tree.nodes.new('ShaderNodeSeparateXYZ')
         sep.location = (loc[0] + 200, loc[1] - 200 * j)
@@ -562,7 +563,7 @@ def _flat_value(tree, k, channels, loc, frame):
     vals = []
     for kk in range(k, k + channels):
         a = tree.nodes.new('ShaderNodeAttribute')
-        a.attribute_type, a.attribute_name = 'GEOMETRY', f"{transfer.PREFIX}{kk // 4}"
+        a.attribute_type, a.attribute_name = 'GEOMETRY', f"{vertex_store.PREFIX}{kk // 4}"
         a.parent, a.location, a.hide = frame, loc, True
         if kk % 4 == 3:
             vals.append(a.outputs["Alpha"])

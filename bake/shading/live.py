@@ -16,7 +16,10 @@ animation renders: the keyed lighting is read from its F-curves at the new frame
 
 import numpy as np
 
-from . import daytime, lamps, lighting, relight, shading, storage
+from ..scene import lamps
+from ..lighting import daytime, lighting
+from ..store import vertex_store
+from . import material, relight
 
 _last = {}            # scene name -> the key of the inputs the relit objects were last lit with
 _lamps = {}           # scene name -> the Sun lamps' fluxes last pushed into the lighting group
@@ -25,8 +28,8 @@ _busy = []            # non-empty while an update runs (writing attributes re-en
 
 def relit_objects(scene):
     """The scene's meshes with a relit PRT material and a vertex bake."""
-    return [ob for ob in scene.objects if ob.type == 'MESH' and storage.is_baked(ob.data) and
-            any(shading.is_relit(s.material) for s in ob.material_slots)]
+    return [ob for ob in scene.objects if ob.type == 'MESH' and vertex_store.is_baked(ob.data) and
+            any(material.is_relit(s.material) for s in ob.material_slots)]
 
 
 def _key(scene, objects):

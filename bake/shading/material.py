@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Materials that reconstruct PRT shading per vertex, in Eevee and Cycles.
 
-For a baked mesh (``bake.transfer`` layout ``flat4-v1``) and each of its materials M, :func:`setup` makes (or reuses)
+For a baked mesh (``bake.transfer.engine`` layout ``flat4-v1``) and each of its materials M, :func:`setup` makes (or reuses)
 a PRT copy of M whose surface is
 
     Emission(albedo * (max(transfer . L, 0) + emitted) + own emission)
@@ -19,8 +19,12 @@ settings gets one shared PRT copy, and re-running setup is idempotent.
 
 import bpy
 
-from . import glossy as glossy_part, images, lighting, materials, nodes, relight, schema, transfer
-from .errors import ShadingError
+from .. import schema
+from ..errors import ShadingError
+from ..scene import materials
+from ..lighting import lighting, nodes
+from ..store import images, vertex_store
+from . import glossy as glossy_part, relight
 
 ORIGINAL_KEY = schema.MATERIAL_ORIGINAL_KEY
 LAYOUT_KEY = schema.MATERIAL_LAYOUT_KEY
@@ -75,24 +79,24 @@ def ensure_transfer_group(order, channels, suns=0, emission=False):
     this order, channel count, split suns and emission."""
     name = transfer_group_name(order, channels, suns, emission)
     group = bpy.data.node_groups.get(name)
-    if group is not None and group.get(LAYOUT_KEY) == transfer.LAYOUT:
+    if group is not None and group.get(LAYOUT_KEY) == vertex_store.LAYOUT:
         return group
     if group is not None:
         bpy.data.node_groups.remove(group)
     group = build_transfer_group(name, order, channels, suns, _attribute_values, emission)
-    group[LAYOUT_KEY] = transfer.LAYOUT
+    group[LAYOUT_KEY] = vertex_store.LAYOUT
     return group
 
 
 def _attribute_values(group, count):
     """One scalar socket per flat transfer value k = 4j + c, read from the ``prt_t<j>`` attributes."""
     N = group.nodes
-    f_attr = _framed(group, "Transfer", f"Transfer attributes ({transfer.PREFIX}0..{count - 1})", (-600, 200))
+    f_attr = _framed(group, "Transfer", f"Transfer attributes ({vertex_store.PREFIX}0..{count - 1})", (-600, 200))
     flat = []
     for j in range(count):
         a = N.new('ShaderNodeAttribute')
         a.attribute_type = 'GEOMETRY'
-        a.attribute_name = f"{transfer.PREFIX}{j}"
+        a.attribute_name = f"{vertex_store.PREFIX}{j}"
         a.label = a.attribute_name
         a.parent = f_attr
         a.location = (-600, -220 * j)
@@ -114,7 +118,7 @@ def build_transfer_group(name, order, channels, suns, values, emission=False):
     """A new node group ``name`` computing albedo * (max(transfer . L, 0) + emitted) from the flat transfer sockets
     that ``values(group, count)`` makes inside it (``count`` RGBA chunks, four values each; ``emitted``: the baked
     emitted lighting after the suns' values, with ``emission``); ``values.edges(group)``, when the builder has it,
-    makes the suns' edge corrections (a light map's sun edges, ``bake.sunedges``). The stages: the shared lighting
+    makes the suns' edge corrections (a light map's sun edges, ``bake.transfer.sunedges``). The stages: the shared lighting
     node, the dot products (:func:`_scalar_dot` / :func:`_rgb_dot`), the split suns (:func:`_add_suns`), the
     emitted lighting (:func:`_emitted`), the output (:func:`_output`)."""
     group = _new_group(name)
@@ -128,7 +132,7 @@ def build_transfer_group(name, order, channels, suns, values, emission=False):
     if suns:
         nodes.ensure_sun_outputs(light, suns)
     frame = _framed(group, "Dot", "transfer . lighting", (-200, 200))
-    flat = values(group, transfer.eevee_attribute_count(order, channels, suns, emission))
+    flat = values(group, vertex_store.eevee_attribute_count(order, channels, suns, emission))
     dot = _scalar_dot if channels == 1 else _rgb_dot
     lighting_out = dot(group, frame, lnode, flat, order * order)
     edges = getattr(values, "edges", None)
@@ -274,7 +278,7 @@ RELIT_GROUP_NAME = "PRT Relit"
 
 
 def ensure_relit_group():
-    """The shared group reading the lighting the CPU writes into ``prt_lighting`` (``bake.live`` keeps it current):
+    """The shared group reading the lighting the CPU writes into ``prt_lighting`` (``bake.shading.live`` keeps it current):
     one attribute, whatever the bake's order, channels, suns and emission."""
     group = bpy.data.node_groups.get(RELIT_GROUP_NAME)
     if group is not None and group.get(LAYOUT_KEY) == RELIT:
@@ -286,7 +290,7 @@ def ensure_relit_group():
     gout = group.nodes.new('NodeGroupOutput')
     a = group.nodes.new('ShaderNodeAttribute')
     a.attribute_type = 'GEOMETRY'
-    a.attribute_name = transfer.LIGHTING_ATTR
+    a.attribute_name = vertex_store.LIGHTING_ATTR
     a.label = "lighting relit on the CPU"
     a.location = (200, 0)
     _output(group, gin, gout, a.outputs["Vector"])
@@ -406,7 +410,7 @@ def check_object(obj):
     """Raise ShadingError unless obj is a baked mesh whose vertex count still matches its bake."""
     if obj.type != 'MESH':
         raise ShadingError(f"'{obj.name}' is not a mesh")
-    meta = transfer.read_meta(obj.data)
+    meta = vertex_store.read_meta(obj.data)
     if meta is None:
         raise ShadingError(f"'{obj.name}' has no baked transfer: run Bake Transfer first")
     try:
@@ -418,7 +422,7 @@ def check_object(obj):
     edited = schema.edited_since_bake(obj.name, meta, len(obj.data.vertices))
     if edited:
         raise ShadingError(edited)
-    for name in transfer.attribute_names(count):
+    for name in vertex_store.attribute_names(count):
         attr = obj.data.attributes.get(name)
         if attr is None or attr.domain != 'POINT' or attr.data_type != 'FLOAT_COLOR':
             raise ShadingError(f"'{obj.name}': transfer attribute {name!r} is missing or was changed: bake it again")
@@ -428,7 +432,7 @@ def check_object(obj):
 def setup(objects, glossy=False):
     """Give every baked object PRT materials. Returns warnings (list of str). Checks all objects before changing any.
 
-    ``glossy``: materials whose Principled BSDF has a specular lobe also get it (``bake.glossy``; per-vertex
+    ``glossy``: materials whose Principled BSDF has a specular lobe also get it (``bake.shading.glossy``; per-vertex
     transfer), lit by the scene's current SH lighting order."""
     texel_metas = [(obj, check_texel_object(obj)) for obj in objects if images.is_texel_baked(obj.data)]
     metas = [(obj, check_object(obj)) for obj in objects if not images.is_texel_baked(obj.data)]
@@ -788,7 +792,7 @@ def check_texel_object(obj):
 
 
 def _evaluated_uv_map(obj, name):
-    """True when ``obj``'s evaluated mesh has the UV map ``name`` (one a modifier makes: ``bake.uvnodes``)."""
+    """True when ``obj``'s evaluated mesh has the UV map ``name`` (one a modifier makes: ``bake.scene.uvnodes``)."""
     ob_eval = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
     return ob_eval.type == 'MESH' and ob_eval.data.uv_layers.get(name) is not None
 

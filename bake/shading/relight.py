@@ -12,9 +12,12 @@ object writes nothing.
 
 import numpy as np
 
-from . import daytime, lamps, lighting, lightmap, stale, storage
-from .errors import BakeError, WorldError
-from . import schema
+from .. import schema
+from ..errors import BakeError, WorldError
+from ..scene import lamps
+from ..lighting import daytime, lighting
+from ..store import texel_store, vertex_store
+from . import stale
 
 SUN_TOLERANCE_DEGREES = 0.5
 
@@ -78,8 +81,8 @@ def _column_fluxes(scene, name, sun_dirs, keys, warnings):
 
 
 def _store(mesh):
-    """The module that stores a mesh's bake: ``lightmap`` (texels) or ``storage`` (vertices)."""
-    return lightmap if lightmap.is_baked(mesh) else storage
+    """The module that stores a mesh's bake: ``texel_store`` (texels) or ``vertex_store`` (vertices)."""
+    return texel_store if texel_store.is_baked(mesh) else vertex_store
 
 
 def _read(objects):
@@ -90,7 +93,7 @@ def _read(objects):
         store = _store(me)
         try:
             T, meta = store.read_transfer(me)
-            edited = store is storage and schema.edited_since_bake(ob.name, meta, len(me.vertices))
+            edited = store is vertex_store and schema.edited_since_bake(ob.name, meta, len(me.vertices))
             if edited:
                 raise BakeError(edited)
         except BakeError as ex:
@@ -102,7 +105,7 @@ def _read(objects):
 
 def apply_lighting(scene, objects, view_layer=None, check_stale=True):
     """Write every baked object's lighting under the scene's current lighting; returns a :class:`Relight`.
-    ``check_stale``: warn about bakes out of date (False: the live relighting of relit materials, ``bake.live``)."""
+    ``check_stale``: warn about bakes out of date (False: the live relighting of relit materials, ``bake.shading.live``)."""
     out = Relight()
     try:
         coeffs = daytime.current_lighting(scene)
@@ -129,18 +132,18 @@ def apply_lighting(scene, objects, view_layer=None, check_stale=True):
         sun_t, sun_dirs = store.read_sun_transfer(me)
         fluxes = _column_fluxes(scene, ob.name, sun_dirs, meta.get("lamps", []), out.warnings) if sun_t.shape[1] \
             else None
-        emitted = storage.read_emission(me) if store is storage else None
-        rgb = storage.vertex_lighting(T, meta, coeffs, sun_t, fluxes, emitted)
-        if store is lightmap:
-            lightmap.write_lighting(ob, meta, rgb)
+        emitted = vertex_store.read_emission(me) if store is vertex_store else None
+        rgb = vertex_store.vertex_lighting(T, meta, coeffs, sun_t, fluxes, emitted)
+        if store is texel_store:
+            texel_store.write_lighting(ob, meta, rgb)
         else:
-            storage.write_lighting(me, rgb)
+            vertex_store.write_lighting(me, rgb)
         out.done.append(ob.name)
     return out
 
 
 def refresh(scene, objects):
-    """Relight ``objects`` now (Set Up's relit materials, ``bake.live``), without the out-of-date checks; returns
+    """Relight ``objects`` now (Set Up's relit materials, ``bake.shading.live``), without the out-of-date checks; returns
     what went wrong as sentences."""
     out = apply_lighting(scene, objects, check_stale=False)
     return out.errors + out.warnings

@@ -16,8 +16,10 @@ import hashlib
 
 import numpy as np
 
-from . import images, lamps, lighting, schema
-from . import mesh as meshdata
+from .. import schema
+from ..scene import geometry, lamps
+from ..lighting import lighting
+from ..store import images
 
 KEY = "prt_baked_with"
 VERSION = 3            # 3: occluders hashed without their names (a rename is not a change); older records skip it
@@ -64,7 +66,7 @@ def occluder_signature(view_layer, depsgraph=None):
     depsgraph = depsgraph or _depsgraph(view_layer)
     h = hashlib.sha1(b"v3")
     items = []
-    for ob in meshdata.occluder_objects(view_layer):
+    for ob in geometry.occluder_objects(view_layer):
         oh = hashlib.sha1(np.round(_matrix(ob), 6).tobytes())
         _update_positions(oh, ob.evaluated_get(depsgraph))
         items.append(oh.digest())

@@ -3,7 +3,7 @@
 
 - ``scene.prt``: lighting conversion settings and state, the bake settings (the operators default from them:
   :func:`bake_operator_values`, :func:`seed_operator`), and the daytime time keys. Nothing per object: a bake's
-  settings are stored with the mesh (``bake.storage.read_meta``). Settings that animation cannot drive (no update
+  settings are stored with the mesh (``bake.store.vertex_store.read_meta``). Settings that animation cannot drive (no update
   runs on playback) are not animatable.
 - ``window_manager.prt_progress`` (-1 when idle, 0..1 while the modal bake runs) and ``prt_progress_text``: written by
   the modal bake, drawn by the Bake panel. WindowManager properties are not saved in .blend files.
@@ -13,8 +13,9 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty,
                        PointerProperty, StringProperty)
 
-from . import lighting, schema
-from .errors import WorldError
+from .. import schema
+from ..errors import WorldError
+from ..lighting import lighting
 
 _STATIC = set()           # options: not animatable (an F-curve would not run the update nor reach the bake)
 
@@ -69,7 +70,7 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
     render_samples: IntProperty(
         name="Render Samples", description="Cycles samples per pixel when rendering a procedural world",
         default=32, min=1, soft_max=1024, options=_STATIC)
-    # Read-only: the stored lighting's record (bake.lighting.record), written by the conversions.
+    # Read-only: the stored lighting's record (bake.lighting.lighting.record), written by the conversions.
     lighting_source: StringProperty(
         name="Source", description="Where the current lighting came from (image name, 'color' or 'rendered')",
         get=lambda self: lighting.lighting_source(self.id_data), options=_STATIC)

@@ -7,19 +7,19 @@ Nothing here changes the scene. The panels import this module (and ``schema``) o
 import math
 import os
 
-from . import auto, budget, daytime, images, lamps, lighting, nodes, props, schema, shading, stale, storage, targets, \
-    world
-from . import mesh as meshdata
-from .errors import WorldError
+from .. import schema
+from ..errors import WorldError
+from ..scene import geometry, lamps
+from ..lighting import auto, daytime, lighting, world
+from ..store import images, vertex_store
+from ..transfer import targets
+from ..shading import budget, material, stale
+from . import props
 
 MAX_LISTED_OBJECTS = 8
 PREVIEW_COEFFICIENTS = 9          # bands l = 0..2
 Y00 = 0.28209479177387814         # the constant SH basis function: mean radiance = c0 * Y00
 DIM_MEAN_RADIANCE = 0.1           # a lighting this dim (mean radiance) is worth a warning
-
-
-def coefficient_label(i):
-    return nodes.coefficient_label(i)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -116,19 +116,6 @@ class LightingStatus:
         self.dim = self.mean is not None and float(max(self.mean)) < DIM_MEAN_RADIANCE and not self.suns
 
 
-def current_coefficients(scene):
-    """The lighting the materials show at the current frame, (k, 3), or None."""
-    return daytime.current_lighting(scene)
-
-
-def is_animated():
-    return daytime.is_animated()
-
-
-def keyed_frames():
-    return daytime.keyed_frames()
-
-
 def time_key_display_order(keys):
     """For the time key list: the (frame-ordered) position of each key."""
     order = daytime.frame_order(keys)
@@ -168,7 +155,7 @@ class RenderFit:
 
 def bake_meta(mesh):
     """The bake metadata of a mesh from either store (vertex attributes or light-map images), or None."""
-    return storage.read_meta(mesh) or images.read_meta(mesh)
+    return vertex_store.read_meta(mesh) or images.read_meta(mesh)
 
 
 def object_state(scene, ob, occluders=None):
@@ -185,7 +172,7 @@ def object_state(scene, ob, occluders=None):
     if reasons:
         return f"Out of date: {reasons[0]}", 'ERROR'
     label = f"{schema.MODE_LABELS.get(meta.get('mode'), meta.get('mode', '?'))}, order {meta.get('order', '?')}"
-    if shading.layout_mismatch(ob, meta):
+    if material.layout_mismatch(ob, meta):
         return f"{label}: materials of another bake (Set Up again)", 'ERROR'
     return label, 'CHECKMARK'
 
@@ -235,7 +222,7 @@ class BakeSummary:
     def __init__(self, scene, view_layer, objects, meshes, depsgraph=None):
         settings = scene.prt
         self.receivers = len(objects)
-        self.occluders = len(meshdata.occluder_objects(view_layer)) if view_layer is not None else 0
+        self.occluders = len(geometry.occluder_objects(view_layer)) if view_layer is not None else 0
         maps = {} if depsgraph is None else targets.light_mapped(
             objects, depsgraph, settings.bake_target, settings.bake_resolution, settings.bake_texel_density)
         self.vertices = sum(len(ob.data.vertices) for ob in objects if ob.name not in maps)
@@ -303,14 +290,14 @@ class BakeInfo:
 
 def material_costs(ob):
     """[(material name, how it reads the bake, cost sentence, fits Eevee)] of an object's PRT materials, for the
-    Shading panel (``bake.budget``)."""
+    Shading panel (``bake.shading.budget``)."""
     out = []
     for slot in getattr(ob, "material_slots", ()):
         mat = slot.material
-        if not shading.is_prt_material(mat):
+        if not material.is_prt_material(mat):
             continue
-        layout = str(mat.get(shading.LAYOUT_KEY, ""))
-        how = "relit on the CPU" if shading.is_relit(mat) else "light map" if layout.startswith("texels:") else \
+        layout = str(mat.get(material.LAYOUT_KEY, ""))
+        how = "relit on the CPU" if material.is_relit(mat) else "light map" if layout.startswith("texels:") else \
             "transfer attributes"
         cost = budget.material_cost(mat)
         out.append((mat.name, how, cost.text(), cost.fits_eevee))

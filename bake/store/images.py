@@ -4,22 +4,22 @@
 
 Layout ``texel-atlas-v3``
 -------------------------
-Per texel the same flat vector of K values as the vertex store (``bake.storage``, layout ``flat4-v1``: K = n*n
+Per texel the same flat vector of K values as the vertex store (``bake.store.vertex_store``, layout ``flat4-v1``: K = n*n
 scalar or 3*n*n RGB channel-major, then ``channels`` values per split sun and local lamp), four values per RGBA
 *tile*: tile j holds values 4j..4j+3 as R, G, B, A (the last one zero-padded). Every tile is a resolution x resolution
 map over the UV map. The tiles are split in two atlases (:class:`Split`, :func:`byte_tiles`):
 
 - the **half-float** atlas "<object name> PRT atlas": the tiles holding any value of a channel's bands 0 and 1
   (coefficients 0-3: most of the energy and the directional part), of a split sun or lamp (sharp shadow edges), or
-  every tile of an order-1 or 2 bake; packed as half-float ZIP OpenEXR (``bake.exr``: relative precision 2^-11);
+  every tile of an order-1 or 2 bake; packed as half-float ZIP OpenEXR (``bake.store.exr``: relative precision 2^-11);
 - the **8-bit** atlas "<object name> PRT atlas 8-bit": the tiles all of whose values are coefficients of band 2 or
   higher (45 of the 51 tiles of order 8 RGB with 4 suns), each channel of each tile coded as value = code / 255 *
   scale + offset with offset its minimum (exact: often 0) and scale its range (:func:`quantise`: within half a
-  step, no dither by default); packed as an 8-bit RGBA PNG (``bake.png``). On the demo room (order 8 RGB, 4 suns)
+  step, no dither by default); packed as an 8-bit RGBA PNG (``bake.store.png``). On the demo room (order 8 RGB, 4 suns)
   the atlases took 16.4 MB as half floats and 7.2 MB so, and the lighting at 'afternoon' moved by 0.021% (relative
   RMS over the texels; 0.24% on the worst object); dithered, 8.0 MB and 0.030%.
 
-A light map with split suns also holds its **sun edges** (``bake.sunedges``): signed corrections at ``edge_factor``
+A light map with split suns also holds its **sun edges** (``bake.transfer.sunedges``): signed corrections at ``edge_factor``
 (4) times the resolution, four suns per RGBA tile, coded in 8 bits so that zero is exact (:func:`quantise_signed`),
 in an atlas of their own stacked above the 8-bit atlas in its image (or in an 8-bit image of their own when the
 bake has no 8-bit tiles): no extra sampler (:class:`Split`).
@@ -54,8 +54,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import exr, png, schema
-from .errors import BakeError
+from .. import schema
+from ..errors import BakeError
+from . import exr, png
 
 LAYOUT = "texel-atlas-v3"
 LAYOUT_V2 = "texel-atlas-v2"         # one half-float atlas of every tile (read and shaded)
@@ -188,7 +189,7 @@ def quantise(values, dither=DITHER, seed=0):
 
 def quantise_signed(D):
     """(codes (N, 4 * tiles) uint8, scale (tiles, 4), offset (tiles, 4)) of signed values D (N, S) (the sun edges'
-    corrections, ``bake.sunedges``), four per tile: per channel
+    corrections, ``bake.transfer.sunedges``), four per tile: per channel
     a = max |D|, code = 127 + round(127 D / a), decoded as code / 255 * scale + offset with scale = 255 a / 127 and
     offset = -a, so that 0 is code 127 exactly; padding channels are 127 (zero)."""
     D = np.asarray(D, dtype=np.float64)
@@ -212,7 +213,7 @@ def dequantise(codes, scale, offset):
 class Split:
     """A light map's tiles in two atlases: ``half`` (half-float OpenEXR) holds every tile not in ``byte_tiles`` in
     order, ``byte`` (8-bit PNG) the tiles ``byte_tiles`` in order; the images are ``half``'s then ``byte``'s. A
-    ``texel-atlas-v2`` or ``texel4-v1`` bake has no 8-bit atlas. ``edge``: the sun-edge tiles (``bake.sunedges``:
+    ``texel-atlas-v2`` or ``texel4-v1`` bake has no 8-bit atlas. ``edge``: the sun-edge tiles (``bake.transfer.sunedges``:
     an atlas at ``edge_factor`` times the resolution, four suns per tile) stacked above the 8-bit atlas in its
     image (or in an 8-bit image of their own when there are no 8-bit tiles), so they cost no sampler."""
     half: Atlas
@@ -451,7 +452,7 @@ def _size(size):
 
 def new_float_image(bpy, name, size, rgba, half=False, file_name=None):
     """A packed float Non-Color RGBA image of ``rgba`` (w * h, 4) (row 0 = v 0), with a fake user; ``size``:
-    (w, h), or one int for a square. ``half``: packed as a half-float ZIP OpenEXR (``bake.exr``; values rounded to
+    (w, h), or one int for a square. ``half``: packed as a half-float ZIP OpenEXR (``bake.store.exr``; values rounded to
     half floats, about a fifth of the bytes), named ``file_name`` should it be unpacked; else as Blender packs a
     float image (32-bit, uncompressed)."""
     w, h = _size(size)
@@ -471,7 +472,7 @@ def new_float_image(bpy, name, size, rgba, half=False, file_name=None):
 
 def new_byte_image(bpy, name, size, codes, file_name=None):
     """A packed 8-bit Non-Color RGBA image of ``codes`` (w * h, 4) uint8 (row 0 = v 0; Blender reads code / 255),
-    packed as a PNG (``bake.png``), with a fake user."""
+    packed as a PNG (``bake.store.png``), with a fake user."""
     w, h = _size(size)
     img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=False, is_data=True)
     try:
@@ -593,7 +594,7 @@ def _record(meta, atlas, names, uid, decode):
 def commit(bpy, entries, vertex_store):
     """Write light maps, all or nothing. ``entries``: dicts with object (name), mesh (name), values (R * R, K),
     resolution and meta (the bake's metadata: order, channels...). ``vertex_store``: the vertex store
-    (``bake.storage``: ``snapshot``, ``restore``, ``clear_transfer``; a light map replaces a vertex bake). Each
+    (``bake.store.vertex_store``: ``snapshot``, ``restore``, ``clear_transfer``; a light map replaces a vertex bake). Each
     bake gets a new id (``uid`` in the metadata, ``UID_KEY`` on its images); the images are named "<object> PRT
     atlas" and "<object> PRT atlas 8-bit" (Blender adds ".001" where another mesh still uses a bake's image of that
     name) and the metadata records the names they got. Raises ImageError (nothing changed) when an image cannot be

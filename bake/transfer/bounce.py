@@ -6,7 +6,7 @@ barycentric interpolation of the hit triangle's vertex transfer and albedo the h
 factor appears: the rays are cosine-distributed. A ray that hits the **back** of a face is occluded and gathers
 nothing (per-vertex transfer describes the front side only).
 
-Emission (``geo.corner_emission``, measured by ``bake.albedo``): the direct emitted lighting of p is
+Emission (``geo.corner_emission``, measured by ``bake.scene.albedo``): the direct emitted lighting of p is
 E_0(p) = (1/N_p) sum_{k hits} Le(q_k), the emitted radiance at every hit point, on either side of the face (Cycles'
 emission is two-sided). It is one more RGB column of the bounce-0 transfer and bounces like it; it does not depend on
 the environment.

@@ -11,7 +11,7 @@ import zlib
 
 import numpy as np
 
-from .. import sh
+from ... import sh
 
 def hemisphere_directions(normals, n, seed, start=0):
     """The directions of ``sh.hemisphere_directions(normals, n, seed)`` computed in float32 (to ~1e-5), ~5x faster.

@@ -1,6 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Transfer baking (Sloan, Kautz and Snyder 2002): SH transfer vectors per vertex (stored in color attributes) or
-per texel of a light map (float images over a UV map: ``light_maps``, ``bake.lightmap``).
+per texel of a light map (float images over a UV map: ``light_maps``, ``bake.transfer.lightmap``).
 
 Texels are one more kind of sample point (``samples.Samples.kind`` 'TEXEL', one sample per covered texel): what
 follows for vertices holds for them through the same estimators and bounces, except that a texel is one sample (no
@@ -29,7 +29,7 @@ shading normal n_c (``samples.corner_samples``): right where objects meet and at
   vertex (unselected objects too; computed, not stored). Then ``bounces`` times
   T_b(p) = T0(p) + (1/N) sum_{k hits a front face} albedo(q_k) T_{b-1}(q_k),
   where q_k is the hit point, T_{b-1}(q_k) the barycentric interpolation of the hit triangle's vertex transfer and
-  albedo the hit face's material color (``bake.albedo``). No cosine factor appears: the samples are
+  albedo the hit face's material color (``bake.scene.albedo``). No cosine factor appears: the samples are
   cosine-distributed. A ray that hits the **back** of a face (the side its normals point away from) is occluded and
   gathers nothing: per-vertex transfer describes the front side only.
 
@@ -43,21 +43,22 @@ With the same seed, a vertex that casts all ``samples`` rays gets exactly the fi
 Split suns (``lighting.scene_suns``, ``BakeSettings.sun``): per vertex and sun one ray toward the sun gives
 V_s; the stored sun transfer is V_s max(n.s, 0)/pi (plus its bounces, RGB, for INTERREFLECTED), so that
 lighting += sun transfer x RGB flux. Point, Spot and Area lamps (``lamps.local_lamps``, same switch) get one column
-each after the suns': the lighting of a unit of the lamp's Color x Power with its shadows (``bake.lamplight``,
+each after the suns': the lighting of a unit of the lamp's Color x Power with its shadows (``bake.transfer.lamplight``,
 ``estimate._lamp_light``), bounced like the suns', so lighting += lamp transfer x Color x Power; the metadata's
 ``suns`` counts both kinds of columns and ``lamps`` holds each lamp's ``LocalLamp.key``.
 
 Rays start at the sample offset by ``BIAS_FACTOR`` x the scene's bounding-box diagonal along its normal, so tiny and
 huge scenes bake the same; where another surface lies within that offset (an object resting on the ground), the
 offset shrinks so rays never start beyond it, and a sample lying on another object's surface is occluded
-(``rays.contact_origins``). Vertices with a zero normal get zero transfer (counted in the result's warnings).
+(``raycast.contact_origins``). Vertices with a zero normal get zero transfer (counted in the result's warnings).
 
-The stages (each its own module): the plan (``plan``: order, suns, lightings) -> scene geometry (``mesh``) ->
-samples (``samples``) -> ray backend (``rays.make_backend``) -> estimators (``estimate``) -> bounces (``bounce``)
--> results and storage (here). :func:`bake_steps` is the one entry point.
+The stages (each its own module): the plan (``planning``: order, suns, lightings) -> scene geometry
+(``scene.geometry``) -> samples (``points``) -> ray backend (``raycast.make_backend``) -> estimators (``estimate``)
+-> bounces (``bounce``) -> results and storage (here). :func:`bake_steps` is the engine's entry point; a bake whose
+objects go to vertices or light maps by the target enters through ``targets.target_steps``.
 
-Storage: the vertex store (``storage``: layout, metadata, read/write/snapshot/restore) and the light-map store
-(``images``).
+Storage: the vertex store (``store.vertex_store``: layout, metadata, read/write/snapshot/restore) and the light-map
+store (``store.images``, read through ``store.texel_store``).
 
 The work is the generator :func:`bake_steps`; results are written only after its last step (all or nothing).
 """
@@ -66,20 +67,15 @@ import time
 
 import numpy as np
 
-from .. import sh  # noqa: F401  (bench_bake reads T.sh)
-from . import albedo, auto, bounce, denoise, estimate, lightmap, schema, storage, sunedges, texels
-from . import mesh as meshdata
-from . import plan as bakeplan
-from . import rays as raycast
-from . import samples as smp
-from .settings import (AUTO_BOUNCES, AUTO_ORDER, AUTO_SAMPLES, CHUNK_RAYS, DEFAULT_TOLERANCE, FIRST_BATCH,  # noqa: F401
-                       MAX_ORDER, MODES, SHADOW_AWARE_ORDER, BakeError, BakeSettings)
+from ... import sh  # noqa: F401  (bench_bake reads T.sh)
+from .. import schema
+from ..errors import BakeError
+from ..scene import albedo, geometry, texels
+from ..store import vertex_store
+from . import bounce, convex, denoise, estimate, lightmap, planning, points, raycast, sunedges
 from .directions import batch_bounds, hemisphere_directions, object_scrambles, sequence_directions  # noqa: F401
-
-# The vertex store's API, for callers that reach it through the bake (shading, status, relighting, tests).
-from .storage import (EEVEE_MAX_MESH_ATTRIBUTES, LAYOUT, LIGHTING_ATTR, META_KEY, PREFIX, VERSION,  # noqa: F401
-                      attribute_names, clear_transfer, eevee_attribute_count, eevee_fits, is_baked, read_meta,
-                      read_sun_transfer, read_transfer, vertex_lighting, write_lighting, write_transfer)
+from .settings import (AUTO_BOUNCES, AUTO_ORDER, AUTO_SAMPLES, CHUNK_RAYS, DEFAULT_TOLERANCE, FIRST_BATCH,  # noqa: F401
+                       MAX_ORDER, MODES, SHADOW_AWARE_ORDER, BakeSettings)
 
 BIAS_FACTOR = 1e-4
 NUDGE_BIASES = 3.0            # vertex samples sit at most this many ray offsets into their faces (samples.NUDGE)
@@ -116,7 +112,7 @@ class BakeResult:
         self.sun_rays = 0
         self.sun_directions = np.zeros((0, 3))
         self.lamps = []               # the local lamps baked (``lamps.LocalLamp``), a column each after the suns'
-        self.albedo = None              # bake.albedo.AlbedoReport of an interreflected bake
+        self.albedo = None              # bake.scene.albedo.AlbedoReport of an interreflected bake
         self.backend = None             # the ray backend that cast ('GEOMETRY_NODES', 'BVH'), None without rays
         self.emission = False           # the transfer ends with the emitted lighting's RGB (something emits)
 
@@ -210,7 +206,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
     light_maps = light_maps if light_maps is not None else lightmap.LightMaps()
     light_maps.check()
     texel_samples = light_maps.samples(objects, depsgraph)          # raises for bad UVs before any work
-    plan = plan if plan is not None else bakeplan.build_plan(scene, settings)
+    plan = plan if plan is not None else planning.build_plan(scene, settings)
     settings.order = plan.order
     result = BakeResult(settings)
     result.auto_samples = auto_samples
@@ -281,7 +277,7 @@ def _all_samples(geo, objects, cast_objects, settings, by_name, depsgraph, texel
     for oi in cast_objects:
         if oi not in texel_mapped:
             arr = geo.objects[oi]
-            samples[(VERTEX, oi)] = smp.object_samples(arr, every, by_name.get(arr.name), depsgraph, nudge)
+            samples[(VERTEX, oi)] = points.object_samples(arr, every, by_name.get(arr.name), depsgraph, nudge)
     return samples, receivers, bases, gather
 
 
@@ -293,11 +289,11 @@ def _geometry(depsgraph, view_layer, objects, settings, warnings, texel_names=()
     mapped = [n for n in names if n not in texel_names]
     try:
         if settings.mode == 'UNSHADOWED':
-            extra, geo = [], meshdata.scene_geometry(depsgraph, objects, receivers=mapped)
+            extra, geo = [], geometry.scene_geometry(depsgraph, objects, receivers=mapped)
         else:
-            extra = [o for o in meshdata.occluder_objects(view_layer, warnings) if o.name not in names]
-            geo = meshdata.scene_geometry(depsgraph, objects + extra, instances=True, receivers=mapped)
-    except meshdata.modifiers.ModifierError as ex:
+            extra = [o for o in geometry.occluder_objects(view_layer, warnings) if o.name not in names]
+            geo = geometry.scene_geometry(depsgraph, objects + extra, instances=True, receivers=mapped)
+    except geometry.modifiers.ModifierError as ex:
         raise BakeError(str(ex)) from None
     return geo, {ob.name: ob for ob in objects + extra}
 
@@ -313,7 +309,7 @@ def _ray_objects(geo, objects, settings, result):
         return cast_objects, set(cast_objects)
     skip = set()
     if settings.auto_mode:
-        skip = {oi for oi in cast_objects if auto.needs_no_rays(geo, oi)}
+        skip = {oi for oi in cast_objects if convex.needs_no_rays(geo, oi)}
         names = {ob.name for ob in objects}
         result.no_ray_objects = sorted(geo.objects[oi].name for oi in skip if geo.objects[oi].name in names)
         for name in result.no_ray_objects:
@@ -330,7 +326,7 @@ def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather, edges=
     """The bounce-0 transfer (E, n*n + suns) of every sample set (a sub-generator): (estimate.Job,
     {(kind, oi): T}); texel sets gather into the rows ``bases``; a fallback of the ray backend warns into
     ``warnings``. ``edges``: ({texel key: its texels.TexelSamples}, the light maps' margin): those light maps' sun
-    edges (``bake.sunedges``) go to ``job.edges`` (object index: (factor, corrections) or None)."""
+    edges (``bake.transfer.sunedges``) go to ``job.edges`` (object index: (factor, corrections) or None)."""
     sun_dirs = plan.sun_directions
     ray_elements = sum(int(np.count_nonzero(s.counts)) for (_k, oi), s in samples.items() if oi not in skip)
     cast = any(oi not in skip for _kind, oi in samples)
@@ -387,7 +383,7 @@ def _joint(settings):
 
 def _denoised(geo, key, smp, T, job, order):
     """``T`` with its Monte Carlo part (the estimators' residual, ``job.noise_of``) filtered over the sample set's
-    neighbours (``bake.denoise``; texels with the light-map parameters)."""
+    neighbours (``bake.transfer.denoise``; texels with the light-map parameters)."""
     hits, residual = job.noise_of(key[0])
     h, rays = hits[key[1]].T
     E, normals = _neighbours(geo, key, smp, job)
@@ -400,7 +396,7 @@ def _bounce_filter(geo, job, samples, bases):
     """The bounces' ``smooth`` hook (``bounce.bounce_steps``): in the last bounce, every object that cast rays gets
     its gathered part (all that the bounces add to its bounce 0) filtered over its neighbours: a vertex-sampled
     object's mesh edges, a light map's texel neighbours (rows ``bases``; ``denoise.filter_gathered``; why the last
-    bounce only: ``bake.denoise``)."""
+    bounce only: ``bake.transfer.denoise``)."""
     parts = []
     for kind, records in ((VERTEX, job.hits), (TEXEL, job.texel_hits)):
         for oi in sorted(records):
@@ -628,7 +624,7 @@ def _meta(result, r):
         meta.update(auto_order=True, error_budget=float(s.error_budget),
                     predicted_error=-1.0 if result.auto_order["predicted"] is None else
                     100.0 * float(result.auto_order["predicted"]))
-        meta.update(bakeplan.capped_meta(result.auto_order))
+        meta.update(planning.capped_meta(result.auto_order))
     return meta
 
 
@@ -649,18 +645,18 @@ def _commit(result, margin=texels.DEFAULT_MARGIN):
             raise BakeError(f"The mesh of '{r.name}' was edited during the bake ({len(r.transfer)} -> "
                             f"{len(me.vertices)} vertices): bake again")
         meshes.append(me)
-    snaps = [storage.snapshot(me) for me in meshes]
+    snaps = [vertex_store.snapshot(me) for me in meshes]
     done = []
     try:
         for me, r in zip(meshes, vertex):
             done.append(me)
-            storage.write_transfer(me, r.transfer, dict(_meta(result, r), domain='POINT', sampling=smp.SAMPLING))
+            vertex_store.write_transfer(me, r.transfer, dict(_meta(result, r), domain='POINT', sampling=points.SAMPLING))
         if texel:
             result.warnings.extend(lightmap.commit(texel, [dict(_meta(result, r), emission=0) for r in texel],
                                                    margin))
     except BaseException:
         for me, snap in zip(done, snaps):
-            storage.restore(me, snap)
+            vertex_store.restore(me, snap)
         raise
     result.warnings.extend(lightmap.drop_replaced([r.name for r in vertex]))
     result.written = True

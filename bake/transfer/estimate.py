@@ -21,7 +21,7 @@ footprint as Cycles' image bake jitters its samples (a box half a texel wide, po
 tried again), so shadow edges get Cycles' penumbra and a texel the mean over its footprint; the first
 ``SUN_FIRST`` rays decide whether the rest are needed (all blocked or all free: fully shadowed or lit).
 
-Texel samples (kind ``'TEXEL'``, ``bake.lightmap``): one sample per element; the object's name plus
+Texel samples (kind ``'TEXEL'``, ``bake.transfer.lightmap``): one sample per element; the object's name plus
 ``TEXEL_SEED_SUFFIX`` seeds their scrambles (distinct from its vertices'), and each texel counts the rays that hit
 the back of a face (``Job.back_fraction``: the light map's test for texels starting inside other geometry).
 
@@ -33,9 +33,8 @@ import math
 
 import numpy as np
 
-from .. import sh
-from . import bounce, lamplight
-from . import rays as raycast
+from ... import sh
+from . import bounce, lamplight, raycast
 from .directions import object_scrambles, split_directions
 
 INV_PI = 1.0 / math.pi
@@ -387,7 +386,7 @@ class _NoFaces:
 def sun_only(job, oi, smp, name):
     """The split suns' transfer (elements, suns), V max(n.d, 0) / pi as :func:`_sun_visibility` makes it, of texel
     samples ``smp`` of object ``oi`` alone, no SH rays (a sub-generator; scrambles named ``name``): the fine texels
-    of ``bake.sunedges``."""
+    of ``bake.transfer.sunedges``."""
     out = np.zeros((smp.element_count, len(job.sun_dirs)))
     for start in range(0, len(smp), job.chunk_elements):
         rows = slice(start, min(start + job.chunk_elements, len(smp)))
@@ -481,7 +480,7 @@ def _stretch(jitter, todo, a, b, first, most):
 
 
 def _lamp_light(job, origins, nrm, smp, seed, acc):
-    """Lamp transfer (rows, lamps) of the chunk's samples: U S (``bake.lamplight``), the shadow term S from rays
+    """Lamp transfer (rows, lamps) of the chunk's samples: U S (``bake.transfer.lamplight``), the shadow term S from rays
     toward points over the lamp as the sun's disc is sampled (``_shadow_share``); a radius-0 Point or Spot at a
     vertex: one ray."""
     out = np.zeros((len(origins), len(job.lamps)))

@@ -2,7 +2,7 @@
 """The light of Point, Spot and Area lamps as Cycles computes it (numpy only): the unshadowed lighting of a unit of
 a lamp's Color x Power at receiver points, and the points over the lamp that shadow rays go to, with their weights.
 
-Units (checked against Cycles Diffuse bakes on both Blender versions, to 1e-4; ``bake.lamps`` reads the lamps):
+Units (checked against Cycles Diffuse bakes on both Blender versions, to 1e-4; ``bake.scene.lamps`` reads the lamps):
 
 - **Point** of power P, radius 0: an isotropic point of intensity P / (4 pi). Radius r: Soft Falloff on (Blender's
   default) a disc of radius r facing the receiver, off a sphere, either with radiance P / (4 pi^2 r^2).

@@ -2,7 +2,7 @@
 """What is texel-specific in a light-map bake: which objects and how (:class:`LightMaps`), their samples, the
 filling of invalid and margin texels, writing the images, reading them back.
 
-The bake itself is the vertex bake's (``transfer.bake_steps`` with ``light_maps``): each covered texel of a
+The bake itself is the vertex bake's (``engine.bake_steps`` with ``light_maps``): each covered texel of a
 light-mapped object is one sample point (``texels.texel_samples``: the texel centre's world position and shading
 normal), an element of kind ``'TEXEL'`` of ``samples.Samples``, so every mode, Split Sun, adaptive sampling and Auto
 Order use the same estimators (``estimate``) and bounces (``bounce``) as vertices.
@@ -23,7 +23,7 @@ and is filled from valid neighbours (``texels.dilate``), as are the ``margin`` t
 one-sided plane seen from behind at a distance (a roof from below, a panel with a window) is an occluder, as in
 Cycles (``estimate._inside_fraction``).
 
-Denoising (``bake.denoise``): texels are filtered over their grid neighbours on the same surface
+Denoising (``bake.transfer.denoise``): texels are filtered over their grid neighbours on the same surface
 (``denoise.texel_edges``, :func:`usable_neighbours`).
 """
 
@@ -32,9 +32,11 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from . import bounce, denoise, images, storage, texels, uvmaps
-from .samples import Samples
-from .settings import BakeError
+from ..errors import BakeError
+from ..scene import texels, uvmaps
+from ..store import images, vertex_store
+from . import bounce, denoise
+from .points import Samples
 
 PATCH_SIDE = 32              # the bounces past the first read a light map per patch: about this many per side (0: off)
 BACKFACE_LIMIT = 0.1          # a texel is invalid when more than this fraction of its rays hit back faces
@@ -59,7 +61,7 @@ class LightMaps:
     def samples(self, objects, depsgraph):
         """{object name: texels.TexelSamples} of the light-mapped objects among ``objects``: over ``uv_map`` when
         named, else over the object's own UV map or, where that cannot hold a light map, one made for it
-        (``bake.uvmaps``, said in the samples' warnings). Raises BakeError."""
+        (``bake.scene.uvmaps``, said in the samples' warnings). Raises BakeError."""
         return {ob.name: self._samples(ob, depsgraph) for ob in objects if ob.name in self.names}
 
     def _samples(self, ob, depsgraph):
@@ -234,7 +236,7 @@ def _patches(ts, base):
 
 
 class TexelResult:
-    """The light map of one object: ``values`` (R * R, K) float32 (the image layout of ``bake.images``), and what
+    """The light map of one object: ``values`` (R * R, K) float32 (the image layout of ``bake.store.images``), and what
     the bake counted: texels (covered), invalid (filled from neighbours), border texels, overlaps."""
 
     def __init__(self, samples, values, invalid):
@@ -250,7 +252,7 @@ class TexelResult:
         self.invalid = invalid
         self.transfer = values            # what the vertex results call it (reports, tests)
         self.zero_normals = 0
-        self.edges = None                 # (factor, corrections (F R * F R, suns)): bake.sunedges
+        self.edges = None                 # (factor, corrections (F R * F R, suns)): bake.transfer.sunedges
 
 
 def texel_grid(ts, T, back_fraction, margin):
@@ -271,7 +273,7 @@ def texel_grid(ts, T, back_fraction, margin):
 def texel_result(ts, T, back_fraction, margin, warnings, edges=None):
     """The :class:`TexelResult` of samples ``ts`` with transfer T (N, K) per covered texel and the fraction of each
     texel's rays that hit back faces (:func:`texel_grid`; a warning in ``warnings`` counts the texels filled);
-    ``edges``: its sun-edge map (``bake.sunedges``), or None."""
+    ``edges``: its sun-edge map (``bake.transfer.sunedges``), or None."""
     out, known = texel_grid(ts, T, back_fraction, margin)
     invalid = len(ts) - int(np.count_nonzero(known))
     if invalid:
@@ -292,10 +294,10 @@ def commit(texel_results, metas, margin=texels.DEFAULT_MARGIN):
         if me is None or ob is None or ob.data != me:
             raise BakeError(f"'{r.name}' or its mesh changed during the bake: bake again")
         m = dict(meta, uv_map=r.uv_map, uv_reason=r.uv_reason, texels=int(r.texels), invalid_filled=int(r.invalid), margin=int(margin),
-                 version=storage.VERSION, vertex_count=len(me.vertices))     # an edit of the mesh: out of date
+                 version=vertex_store.VERSION, vertex_count=len(me.vertices))     # an edit of the mesh: out of date
         entries.append(dict(object=r.name, mesh=r.mesh_name, values=r.values, resolution=r.resolution, meta=m,
                             edges=r.edges))
-    return images.commit(bpy, entries, storage) if entries else []
+    return images.commit(bpy, entries, vertex_store) if entries else []
 
 
 def drop_replaced(object_names):
@@ -309,44 +311,6 @@ def drop_replaced(object_names):
         return [f"The bake is written, but removing the light-map images it replaces failed ({ex}): the next bake "
                 "or Clear removes them"]
     return []
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Reading a light-map bake (the same API as the vertex store in ``bake.storage``)
-
-def is_baked(mesh):
-    return images.is_texel_baked(mesh)
-
-
-def read_transfer(mesh):
-    """(transfer (R * R, K) float32 per texel, meta) of a texel-baked mesh, K = channels * order**2. Raises
-    BakeError."""
-    import bpy
-    values, meta = images.read_transfer(bpy, mesh)
-    return values[:, :meta["channels"] * meta["order"] ** 2], meta
-
-
-def read_sun_transfer(mesh):
-    """(sun transfer (R * R, suns * channels) float32, sun directions (split suns, 3)) of a texel-baked mesh (the
-    local lamps' columns after the split suns', as ``storage.read_sun_transfer``)."""
-    import bpy
-    values, meta = images.read_transfer(bpy, mesh)
-    ns = int(meta.get("suns", 0))
-    dirs = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)     # lamps: no direction
-    k = meta["channels"] * meta["order"] ** 2
-    return values[:, k:k + meta["channels"] * ns], dirs
-
-
-def write_lighting(obj, meta, rgb):
-    """Write per-texel RGB lighting (R * R, 3) into the float image "<object name> PRT lighting"."""
-    import bpy
-    return images.write_lighting(bpy, obj.name, meta, rgb)
-
-
-def clear(mesh):
-    """Remove a mesh's light-map images and metadata; returns the images removed."""
-    import bpy
-    return images.clear(bpy, mesh)
 
 
 def report_lines(result):

@@ -5,13 +5,17 @@
 cast at (chosen under the error budget for an automatic order), the split suns, and for a shadow-aware automatic
 order (SHADOWED, order 0) the lightings that judge it. An automatic order never exceeds what the scene's render
 engine shows (``schema.renderer_max_order``); a fixed order above it gets a note. The engine
-(``transfer.bake_steps``) takes the plan and never reads the scene's lighting, world or daytime itself.
+(``engine.bake_steps``) takes the plan and never reads the scene's lighting, world or daytime itself.
 """
 
 import numpy as np
 
-from . import auto, daytime, lamps, lighting, schema, world
-from .settings import AUTO_ORDER, MAX_ORDER, SHADOW_AWARE_ORDER, BakeError
+from .. import schema
+from ..errors import BakeError
+from ..schema import AUTO_ORDER, MAX_ORDER
+from ..scene import lamps
+from ..lighting import auto, daytime, lighting, world
+from .settings import SHADOW_AWARE_ORDER
 
 
 class BakePlan:

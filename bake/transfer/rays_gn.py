@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Ray casting through the Geometry Nodes Raycast node: Blender's BVH in C++, on every core.
 
-:class:`GeometryNodesRays` has the ray backend contract of the BVHTree loop (``bake.rays.cast``):
+:class:`GeometryNodesRays` has the ray backend contract of the BVHTree loop (``bake.transfer.raycast.cast``):
 ``cast(origins (V, 3) float64, dirs (3, V, S) float32, need_distance=False) -> (tri, dist)`` casts origin i with
 each of its S directions; without ``need_distance`` tri is int8 (0 = hit, -1 = miss) and dist None, with it tri is
 the int64 row of ``SceneGeometry.triangles`` that was hit (-1 = miss) and dist the float64 hit distance.
@@ -24,7 +24,7 @@ import weakref
 
 import numpy as np
 
-from .errors import BakeError
+from ..errors import BakeError
 
 TRI_ATTR = "prt_tri"         # FACE int on the target: the row of SceneGeometry.triangles
 DIR_ATTR = "dir"             # POINT float vector on the rays: the ray direction
@@ -171,7 +171,7 @@ def _free(context):
 
 
 class GeometryNodesRays:
-    """A ray backend over ``geo`` (:class:`bake.mesh.SceneGeometry`) through Geometry Nodes Raycast.
+    """A ray backend over ``geo`` (:class:`bake.scene.geometry.SceneGeometry`) through Geometry Nodes Raycast.
 
     Build it, :meth:`cast` any number of times (the target's BVH is built by the first cast and reused), then
     :meth:`close` (or use it as a context manager). Raises :class:`RaysError` when Blender cannot build or

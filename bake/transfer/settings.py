@@ -5,18 +5,17 @@ The leaf of the engine: every other bake module may import it; it imports only `
 lives, under the add-on's base error) and ``bake.schema`` (the limits).
 """
 
-from . import schema
-from .errors import BakeError  # noqa: F401
+from .. import schema
+from ..errors import BakeError  # noqa: F401
+from ..schema import AUTO_ORDER, MAX_ORDER  # noqa: F401  (AUTO_ORDER, 0: choose the order under the error budget)
 
 MODES = schema.MODES
-MAX_ORDER = schema.MAX_ORDER
-AUTO_ORDER = 0                # BakeSettings.order: choose from the scene's lighting under the error budget
 AUTO_SAMPLES = schema.AUTO_SAMPLES    # BakeSettings.samples: the mode's automatic count (schema.auto_samples)
 AUTO_BOUNCES = schema.AUTO_BOUNCES    # BakeSettings.bounces: until the rest is under the budget (bounce.Settle)
 SHADOW_AWARE_ORDER = 8        # SHADOWED / INTERREFLECTED AUTO bakes at this order, then keep what they need
 FIRST_BATCH = 32              # adaptive sampling: rays of the first batch (then doubling)
 DEFAULT_TOLERANCE = 0.02      # adaptive sampling: stop when |T_2N - T_N| < tolerance x |T_unshadowed| twice
-BACKENDS = ('AUTO', 'GEOMETRY_NODES', 'BVH')   # BakeSettings.backend: how rays are cast (bake.rays.make_backend)
+BACKENDS = ('AUTO', 'GEOMETRY_NODES', 'BVH')   # BakeSettings.backend: how rays are cast (bake.transfer.raycast.make_backend)
 DEFAULT_BACKEND = 'AUTO'
 CHUNK_RAYS = 1 << 16          # rays per step (a step takes ~0.07 s; 2^17 and 2^18 cast no faster, bench_bake)
 
@@ -25,7 +24,7 @@ class BakeSettings:
     """What to bake.
 
     - ``order``: SH order, or ``AUTO_ORDER`` (0): the lowest order whose predicted irradiance truncation error for the
-      scene's lighting (or the worst daytime key) is under ``error_budget`` percent (``bake.auto.bake_order``); for
+      scene's lighting (or the worst daytime key) is under ``error_budget`` percent (``bake.lighting.auto.bake_order``); for
       SHADOWED and INTERREFLECTED, the rays are cast once at ``SHADOW_AWARE_ORDER`` and the order is raised until the baked transfer's
       own truncation error (with the lighting, against the order-8 bake) is under the budget too.
     - ``samples``: rays per vertex (the maximum with ``adaptive``), or ``AUTO_SAMPLES`` (0): the count for the mode
@@ -36,7 +35,7 @@ class BakeSettings:
       rays, then doubling up to ``samples``); a vertex stops when none of its first batch's rays hit anything (with
       the control variate its transfer is then exactly the analytic one) or when its transfer changed by less than
       ``tolerance`` x the norm of the unshadowed transfer between two batches. False: every vertex casts ``samples``.
-    - ``auto_mode``: objects that are convex and isolated (``bake.auto.needs_no_rays``) get the unshadowed transfer
+    - ``auto_mode``: objects that are convex and isolated (``bake.transfer.convex.needs_no_rays``) get the unshadowed transfer
       without rays (it is exactly their shadowed and interreflected transfer).
     - ``sun``: also bake the visibility of the scene's split suns (``lighting.scene_suns``), one ray per vertex
       and sun, stored after the SH transfer (module docstring).
@@ -45,9 +44,9 @@ class BakeSettings:
       (the loop alone). They give the same hits.
     - ``denoise``: filter the Monte Carlo part of each vertex's or texel's shadowed transfer, and what the bounces
       gather (INTERREFLECTED), over its neighbours (mesh edges; a light map's grid neighbours on the same surface),
-      by what its estimated noise explains (``bake.denoise``; the panel's default, off in this API).
+      by what its estimated noise explains (``bake.transfer.denoise``; the panel's default, off in this API).
     - ``bounces`` (INTERREFLECTED): light bounces between the surfaces, or ``AUTO_BOUNCES`` (-1): bounce until the
-      light still to come is estimated under ``error_budget`` percent of the transfer (``bake.bounce.Settle``), at
+      light still to come is estimated under ``error_budget`` percent of the transfer (``bake.transfer.bounce.Settle``), at
       most ``schema.MAX_AUTO_BOUNCES``; the bake then sets it to the count that ran.
     - ``mode``, ``seed``, ``chunk_rays`` (rays per step).
     """

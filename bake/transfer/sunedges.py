@@ -25,8 +25,9 @@ light map's 8-bit image (``images.Split``). Apply Lighting and ``read_transfer``
 
 import numpy as np
 
-from . import estimate, texels
-from .samples import Samples
+from ..scene import texels
+from . import estimate
+from .points import Samples
 
 FACTOR = 5                 # fine texels per light-map texel along each side (odd: :func:`factor`)
 MAX_SIDE = 2048            # the finest edge map: FACTOR shrinks (then none) past it (memory of the dilation)

@@ -9,13 +9,14 @@ the requested resolution squared. An object whose light map would hold more than
 terrain at the default density) bakes to vertices: Auto never starts a bake of many millions of texels. The bake's
 report says what it chose for each object and why.
 
-:func:`bake_steps` runs one bake (``transfer.bake_steps``) with the chosen objects light-mapped: all or nothing.
+:func:`target_steps` runs one bake (``engine.bake_steps``) with the chosen objects light-mapped: all or nothing.
 """
 
 import numpy as np
 
-from . import lightmap, texels, transfer, uvmaps
-from .schema import AUTO_MAX_TEXELS, TARGETS, TEXELS_PER_VERTEX  # noqa: F401
+from ..schema import AUTO_MAX_TEXELS, TARGETS, TEXELS_PER_VERTEX  # noqa: F401
+from ..scene import texels, uvmaps
+from . import engine, lightmap
 
 
 world_area = texels.world_area      # (kept here for callers: the surface area of an evaluated mesh object)
@@ -78,10 +79,10 @@ def _auto_target(ob, depsgraph, resolution, density, check_uv=False):
     return 0, f"'{ob.name}': vertices ({nv:,} vertices for {of}: dense enough)"
 
 
-def bake_steps(context, objects, settings, target='AUTO', resolution=512, uv_map="", density=0.0, plan=None,
+def target_steps(context, objects, settings, target='AUTO', resolution=512, uv_map="", density=0.0, plan=None,
                write=True):
     """A bake of ``objects`` to ``target`` ('VERTICES', 'TEXELS' or 'AUTO': per object by :func:`choose`, the
-    reasons first among the result's warnings); a step generator like ``transfer.bake_steps``."""
+    reasons first among the result's warnings); a step generator like ``engine.bake_steps``."""
     objects = list(objects)
     density = texels.check_density(density)
     why = []
@@ -93,6 +94,6 @@ def bake_steps(context, objects, settings, target='AUTO', resolution=512, uv_map
     else:
         names = []
     maps = lightmap.LightMaps(names, resolution, uv_map, density)
-    result = yield from transfer.bake_steps(context, objects, settings, write=write, plan=plan, light_maps=maps)
+    result = yield from engine.bake_steps(context, objects, settings, write=write, plan=plan, light_maps=maps)
     result.warnings[:0] = [f"Target: {w}" for w in why]
     return result

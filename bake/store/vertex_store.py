@@ -2,8 +2,8 @@
 """The vertex store: per-vertex SH transfer in color attributes and its metadata on the mesh (read, write,
 snapshot, restore, clear), and the per-vertex lighting written from it.
 
-The bake (``bake.transfer``) computes the transfer; this module is the only one that knows how it is stored. The
-light-map store (per texel, float images) is ``bake.images``.
+The bake (``bake.transfer.engine``) computes the transfer; this module is the only one that knows how it is stored. The
+light-map store (per texel, float images) is ``bake.store.images``.
 
 Storage (layout ``flat4-v1``, ``domain`` POINT)
 -----------------------------------------------
@@ -11,14 +11,14 @@ Per vertex (POINT domain: the mean over its corners, what Cycles' vertex bake st
 K = n*n (scalar transfer, UNSHADOWED/SHADOWED) or K = 3*n*n (RGB transfer, INTERREFLECTED, channel-major: all n*n
 red coefficients, then green, then blue; coefficient index i = l(l+1)+m). With S split suns, ``channels`` values per
 sun follow (index K + channels*s + c), in the last attribute's padding when it has room (order 3 scalar: 9 + 1 of
-12 slots). An interreflected bake of a scene where something emits light (``bake.albedo``) then adds the
+12 slots). An interreflected bake of a scene where something emits light (``bake.scene.albedo``) then adds the
 emitted lighting's RGB, three values (``emission`` 1 in the metadata; :func:`read_emission`). It is split into
 chunks of four: FLOAT_COLOR POINT attributes ``prt_t0``, ``prt_t1``, ... where
 attribute j holds values 4j..4j+3 as RGBA (the last one zero-padded). ``mesh["prt"]`` holds the metadata: order,
 mode, samples, bounces, channels (1 or 3), count (attributes), layout, domain ('POINT'; readers take a missing one
 as POINT), sampling ('corners': each vertex the mean of its corner samples; missing: bakes sampled at the vertex),
 rays, seconds, version, vertex_count, adaptive, rays_per_vertex (mean over the vertices that cast), no_rays (auto
-mode skipped it), denoised (``bake.denoise`` filtered its vertex samples), suns, sun_directions (flat, world space at bake time),
+mode skipped it), denoised (``bake.transfer.denoise`` filtered its vertex samples), suns, sun_directions (flat, world space at bake time),
 auto_samples (1 when the samples were the mode's automatic count), for automatic bounces auto_bounces (1) and
 bounce_remaining (percent: the light still to come where they stopped, ``bounce.Settle``), and for an automatic
 order auto_order, error_budget, predicted_error (percent; -1 when unknown).
@@ -28,8 +28,8 @@ import math
 
 import numpy as np
 
-from . import schema
-from .settings import BakeError
+from .. import schema
+from ..errors import BakeError
 
 LAYOUT = "flat4-v1"
 VERSION = "0.1.0"
