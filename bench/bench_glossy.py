@@ -1,4 +1,4 @@
-"""Glossy PRT shading against Cycles, per roughness (the README's table; ~10 minutes on 2 cores).
+"""Glossy PRT shading against Cycles, per roughness (docs/glossy.md's table; ~10 minutes on 2 cores).
 
     .venv/bpy-5.0.1/bin/python bench/bench_glossy.py [--hdri sunset] [--roughness 0.2,0.3,...] [--samples 256]
         [--materials metal,dielectric] [--order 8]

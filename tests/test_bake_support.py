@@ -7,7 +7,7 @@ It has y and x y terms (the m = -1 and m = -2 coefficients) and no mirror symmet
 the m < 0 coefficients changes the lighting.
 
 Errors are relative RMS (``rel_rms``): sqrt(mean_v |a_v - r_v|^2) / sqrt(mean_v |r_v|^2) over vertices v, |.| the
-Euclidean norm over RGB, the same measure as bench/bench_cycles.py and the README's tables.
+Euclidean norm over RGB, the same measure as bench/bench_cycles.py and the tables in docs/.
 """
 
 import math

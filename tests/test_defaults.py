@@ -2,7 +2,7 @@
 Order (2% budget), Split Sun, adaptive and automatic samples (128 rays for Shadowed with Denoise, else 256) and Target
 Auto at 20 texels per metre, and the reports say what was chosen.
 
-Measured for the choice (README, bench/bench_auto.py, bench/bench_room.py): the automatic flow is the better setting
+Measured for the choice (docs/auto.md, bench/bench_auto.py, bench/bench_room.py): the automatic flow is the better setting
 almost everywhere (a sphere on a plane under sunrise: 1.8% with 7 attributes against 7.6% with 13 at a fixed order
 7); light maps for the room's low-poly walls, floor and boxes (their vertices 12-40 cm apart, shared across the
 boxes' edges), vertices for its dense ball.
