@@ -11,7 +11,7 @@ What it measures, for each scene (bench/scenes.py) and bundled HDRI (tests/data/
   a real bake (``transfer.bake`` with its attribute write): wall time, rays/s, peak memory (growth of the process'
   peak resident set during the bake: VmHWM after the bake minus VmRSS before it, with the peak reset through
   /proc/self/clear_refs; tracemalloc peak where that is not available), and the per-vertex error of
-  ``transfer.vertex_lighting(T, meta, lighting.scene_lighting(scene))`` (what prt.apply_lighting writes) against a
+  ``vertex_store.vertex_lighting(T, meta, lighting.scene_lighting(scene))`` (what prt.apply_lighting writes) against a
   Cycles reference. The bake does not depend on the HDRI: one bake is evaluated under every HDRI.
 - Floor: the error of the ideal transfer at each order (a bake with many rays, truncated to each order), which
   separates SH truncation (plus what per-vertex transfer cannot represent) from sampling noise.

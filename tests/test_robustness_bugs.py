@@ -82,11 +82,11 @@ class TestFoundBugs(BugCase):
         ground = R.grid_object("Ground", cuts=6, size=6.0, location=(0, 0, -1.0))
         sphere = R.ico("Sphere", subdivisions=2)
         self.bake([sphere], mode='SHADOWED')
-        T_ok, _ = self.transfer.read_transfer(sphere.data)
+        T_ok, _ = self.storage.read_transfer(sphere.data)
         ground.data.vertices[0].co = (float("nan"), 0.0, 0.0)
         ground.data.update()
         self.bake([sphere], mode='SHADOWED')
-        T_nan, _ = self.transfer.read_transfer(sphere.data)
+        T_nan, _ = self.storage.read_transfer(sphere.data)
         # The ground still shadows the sphere's underside: the bake must not change much.
         self.assertLess(np.abs(T_nan - T_ok).max(), 0.05, "shadows vanished")
 
@@ -120,7 +120,7 @@ class TestFixed(BugCase):
         ob.data["prt"]["count"] = "x"
         before = R.snapshot()
         out = R.run_op("setup_shading")
-        # CANCELLED by shading.check_object; or, once transfer.read_meta rejects damaged metadata, poll() False.
+        # CANCELLED by shading.check_object; or, once vertex_store.read_meta rejects damaged metadata, poll() False.
         self.assertIn(out.status, ('CANCELLED', 'POLL'), out)
         self.assertTrue("damaged" in out.message or "not baked" in out.message or "No selected object is baked"
                         in out.message, out)

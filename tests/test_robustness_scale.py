@@ -73,7 +73,7 @@ class ScaleCase(R.SkyCase):
         self.assertTrue(result.written)
         self.assertGreater(steps, 3, "no progress steps")
         self.assertLess(peak, budget_bytes_per_vertex * V, "bake memory is not bounded per vertex")
-        T, meta = self.transfer.read_transfer(ob.data)
+        T, meta = self.storage.read_transfer(ob.data)
         self.assertEqual(T.shape[0], V)
         self.assertTrue(np.isfinite(T).all())
 
@@ -106,7 +106,7 @@ class ScaleCase(R.SkyCase):
         t2 = time.perf_counter()
         print(f"\n200 objects: bake {t1 - t0:.1f} s, setup + apply {t2 - t1:.1f} s")
         for ob in objs + [ground]:
-            self.assertTrue(self.transfer.is_baked(ob.data), ob.name)
+            self.assertTrue(self.storage.is_baked(ob.data), ob.name)
             self.assertIsNotNone(ob.data.attributes.get("prt_lighting"), ob.name)
         # One shared PRT copy per (material, layout): 2 (Paint + default), not one per object.
         prt = [m for m in self.bpy.data.materials if m.get("prt_layout")]

@@ -73,7 +73,7 @@ class TestStaticCode(unittest.TestCase):
                 for i, line in enumerate(f, 1):
                     code = line.split("#", 1)[0]
                     m = pattern.search(code)
-                    if m and not (rel == os.path.join("bake", "nodes.py") and drivers.match(m.group(0))):
+                    if m and not (rel == os.path.join("bake", "lighting", "nodes.py") and drivers.match(m.group(0))):
                         hits.append(f"{rel}:{i}: {line.strip()}")
         self.assertEqual(hits, [])
 

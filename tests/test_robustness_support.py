@@ -241,7 +241,7 @@ def animation_signature(idb):
     if ad is None or ad.action is None:
         return None
     from importlib import import_module
-    daytime = import_module(f"{harness.MODULE}.bake.daytime")
+    daytime = import_module(f"{harness.MODULE}.bake.lighting.daytime")
     curves = []
     for fc in daytime.fcurves(idb):
         curves.append((fc.data_path, fc.array_index,

@@ -55,9 +55,9 @@ def grid(bpy, scene, name="grid", size=5, material=None, location=(0, 0, 0)):
     return obj
 
 
-def fake_bake(transfer_mod, obj, T, order, channels=1, mode='SHADOWED'):
-    transfer_mod.write_transfer(obj.data, T, dict(order=order, mode=mode, samples=0, bounces=0,
-                                                    channels=channels, rays=0, seconds=0.0))
+def fake_bake(store, obj, T, order, channels=1, mode='SHADOWED'):
+    store.write_transfer(obj.data, T, dict(order=order, mode=mode, samples=0, bounces=0,
+                                           channels=channels, rays=0, seconds=0.0))
 
 
 def top_camera(bpy, scene, ortho_scale=2.5, res=5):
@@ -127,7 +127,7 @@ class ShadingCase(unittest.TestCase):
         mat = principled_material(self.bpy, "paint", color)
         obj = grid(self.bpy, self.scene, material=mat)
         normals = np.tile([0.0, 0.0, 1.0], (len(obj.data.vertices), 1))
-        fake_bake(self.transfer, obj, sh.cosine_lobe(normals, order) / math.pi, order, mode='UNSHADOWED')
+        fake_bake(self.vertex_store, obj, sh.cosine_lobe(normals, order) / math.pi, order, mode='UNSHADOWED')
         return obj, mat
 
 
@@ -166,7 +166,7 @@ class TestRenders(ShadingCase):
                 T = sh.cosine_lobe(np.tile([0.0, 0.0, 1.0], (nv, 1)), order) / math.pi
                 T = np.tile(T, (1, channels)) * rng.uniform(0.2, 1.0, (nv, 1))
                 T += rng.normal(0, 0.02, T.shape)
-                fake_bake(self.transfer, obj, T, order, channels)
+                fake_bake(self.vertex_store, obj, T, order, channels)
                 self.select(obj)
                 self.bpy.ops.prt.setup_shading(glossy=False)
                 self.assertEqual(self.bpy.ops.prt.apply_lighting(), {'FINISHED'})
@@ -218,7 +218,7 @@ class TestSetup(ShadingCase):
         b = grid(self.bpy, self.scene, "b", material=red, location=(3, 0, 0))
         for o in (a, b):
             n = len(o.data.vertices)
-            fake_bake(self.transfer, o, sh.cosine_lobe(np.tile([0, 0, 1.0], (n, 1)), 3) / math.pi, 3)
+            fake_bake(self.vertex_store, o, sh.cosine_lobe(np.tile([0, 0, 1.0], (n, 1)), 3) / math.pi, 3)
         self.select(a, b)
         self.bpy.ops.prt.setup_shading()
         self.assertIs(a.material_slots[0].material, b.material_slots[0].material, "one shared PRT copy")
@@ -235,7 +235,7 @@ class TestSetup(ShadingCase):
         tree.links.new(tex.outputs["Color"], tree.nodes["Principled BSDF"].inputs["Base Color"])
         obj = grid(self.bpy, self.scene, material=mat)
         n = len(obj.data.vertices)
-        fake_bake(self.transfer, obj, sh.cosine_lobe(np.tile([0, 0, 1.0], (n, 1)), 3) / math.pi, 3)
+        fake_bake(self.vertex_store, obj, sh.cosine_lobe(np.tile([0, 0, 1.0], (n, 1)), 3) / math.pi, 3)
         self.select(obj)
         self.bpy.ops.prt.setup_shading()
         prt = obj.material_slots[0].material
@@ -245,7 +245,7 @@ class TestSetup(ShadingCase):
     def test_object_without_material(self):
         obj = grid(self.bpy, self.scene)
         n = len(obj.data.vertices)
-        fake_bake(self.transfer, obj, sh.cosine_lobe(np.tile([0, 0, 1.0], (n, 1)), 3) / math.pi, 3)
+        fake_bake(self.vertex_store, obj, sh.cosine_lobe(np.tile([0, 0, 1.0], (n, 1)), 3) / math.pi, 3)
         self.select(obj)
         self.bpy.ops.prt.setup_shading()
         self.assertTrue(self.shading.is_prt_material(obj.material_slots[0].material))

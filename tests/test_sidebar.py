@@ -450,9 +450,9 @@ class TestLayoutRules(SidebarCase):
         import ast
         path = os.path.join(harness.ROOT, "ui", "panels.py")
         tree = ast.parse(open(path).read())
-        names = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module == "bake"
-                 for a in n.names}
-        self.assertEqual(names, {"props", "schema", "status"})
+        names = {f"{n.module}.{a.name}" for n in ast.walk(tree)
+                 if isinstance(n, ast.ImportFrom) and (n.module or "").split(".")[0] == "bake" for a in n.names}
+        self.assertEqual(names, {"bake.state.props", "bake.schema", "bake.state.status"})
 
     def test_one_max_order(self):
         """MAX_ORDER is one value: the fields stop there; a script asking a conversion for more gets a message that

@@ -552,13 +552,13 @@ class TestBakePanel(UICase):
 
     def test_eevee_attribute_note(self):
         s = self.scene.prt
-        T = self.transfer
+        VS = self.vertex_store
         for mode, order, over in (('SHADOWED', 6, False), ('SHADOWED', 7, True), ('UNSHADOWED', 8, True),
                                   ('INTERREFLECTED', 4, False), ('INTERREFLECTED', 5, True)):
             with self.subTest(mode=mode, order=order):
                 s.bake_mode, s.bake_order = mode, order
                 channels = 3 if mode == 'INTERREFLECTED' else 1
-                count = T.eevee_attribute_count(order, channels)
+                count = VS.eevee_attribute_count(order, channels)
                 text = self.draw(self.panels.PRT_PT_bake).text()
                 self.assertEqual("relit on the CPU" in text, over, text)     # past 12 of Eevee's 14: relit
                 if over:

@@ -14,7 +14,6 @@ import textwrap
 import bpy
 
 from ..bake import schema
-from ..bake.lighting import daytime, nodes
 from ..bake.state import props, status
 
 DEFAULT_CATEGORY = "PRT"
@@ -241,7 +240,7 @@ class PRT_PT_lighting_preview(_LightingChild, bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        coeffs = daytime.current_lighting(context.scene)
+        coeffs = status.current_coefficients(context.scene)
         if coeffs is None or not len(coeffs):
             layout.label(text="No lighting converted yet", icon='INFO')
             return
@@ -252,7 +251,7 @@ class PRT_PT_lighting_preview(_LightingChild, bpy.types.Panel):
         for text in ("", "R", "G", "B"):
             grid.label(text=text)
         for i in range(min(PREVIEW_COEFFICIENTS, len(coeffs))):
-            grid.label(text=nodes.coefficient_label(i))
+            grid.label(text=status.coefficient_label(i))
             for c in range(3):
                 grid.label(text=f"{coeffs[i, c]:+.3f}")
         if len(coeffs) > PREVIEW_COEFFICIENTS:
@@ -429,7 +428,7 @@ class PRT_PT_shading(_PRTPanel, bpy.types.Panel):
             _label(layout, context, "Use Material Preview or Rendered shading to see PRT", 'INFO')
         elif kind == 'RENDERED' and context.scene.render.engine == 'BLENDER_WORKBENCH':
             _label(layout, context, "Workbench does not show PRT materials: use Eevee or Cycles", 'INFO')
-        if daytime.is_animated():
+        if status.is_animated():
             _label(layout, context, f"Apply Lighting uses the keyframed lighting at frame "
                    f"{context.scene.frame_current}", 'KEYFRAME_HLT')
         for name, how, cost, fits in status.material_costs(context.active_object):
@@ -514,7 +513,7 @@ class PRT_PT_daytime(_PRTPanel, bpy.types.Panel):
         row = body.row(align=True)
         row.operator("prt.keyframe_lighting", icon='KEY_HLT').interpolation = settings.interpolation
         row.operator("prt.clear_lighting_keys", icon='KEY_DEHLT')
-        frames = daytime.keyed_frames()
+        frames = status.keyed_frames()
         if frames:
             body.label(text=f"Lighting keyed at {len(frames)} frame{'s' if len(frames) != 1 else ''} "
                        f"({frames[0]:g} to {frames[-1]:g})", icon='KEYFRAME_HLT')

@@ -10,7 +10,7 @@ import os
 from .. import schema
 from ..errors import WorldError
 from ..scene import geometry, lamps
-from ..lighting import auto, daytime, lighting, world
+from ..lighting import auto, daytime, lighting, nodes, world
 from ..store import images, vertex_store
 from ..transfer import targets
 from ..shading import budget, material, stale
@@ -20,6 +20,10 @@ MAX_LISTED_OBJECTS = 8
 PREVIEW_COEFFICIENTS = 9          # bands l = 0..2
 Y00 = 0.28209479177387814         # the constant SH basis function: mean radiance = c0 * Y00
 DIM_MEAN_RADIANCE = 0.1           # a lighting this dim (mean radiance) is worth a warning
+
+
+def coefficient_label(i):
+    return nodes.coefficient_label(i)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -114,6 +118,19 @@ class LightingStatus:
         coeffs = lighting.scene_lighting(scene) if self.order else None
         self.mean = None if coeffs is None else coeffs[0] * Y00
         self.dim = self.mean is not None and float(max(self.mean)) < DIM_MEAN_RADIANCE and not self.suns
+
+
+def current_coefficients(scene):
+    """The lighting the materials show at the current frame, (k, 3), or None."""
+    return daytime.current_lighting(scene)
+
+
+def is_animated():
+    return daytime.is_animated()
+
+
+def keyed_frames():
+    return daytime.keyed_frames()
 
 
 def time_key_display_order(keys):
