@@ -217,6 +217,34 @@ class TestLayout(unittest.TestCase):
     def test_sees_the_tree(self):
         self.assertIn("bake.lighting.world", self.graph)
         self.assertIn("bake.lighting.lighting", [t for t, _l, _f in self.graph["bake.lighting.world"]])
+        self.assertIn(("transfer", "store"), stage_arrows(self.graph))
+
+    def test_every_module_of_bake_is_in_a_stage_or_a_leaf(self):
+        for name in self.graph:
+            if name.startswith("bake."):
+                with self.subTest(module=name):
+                    self.assertIn(stage_of(name), set(STAGES) | set(LEAVES))
+                    if stage_of(name) in LEAVES:
+                        self.assertEqual(name, f"bake.{stage_of(name)}")     # a leaf is a module, not a package
+
+    def test_the_stage_table_has_no_cycle(self):
+        lv = levels(STAGES)
+        for stage, below in STAGES.items():
+            for b in below:
+                self.assertLess(lv[b], lv[stage], f"{stage} -> {b}")
+
+    def test_each_stage_imports_only_what_the_table_allows(self):
+        for name, line, target in disallowed(stage_arrows(self.graph)):
+            with self.subTest(module=name, line=line):
+                self.fail(f"{name}:{line} imports {target}: not an arrow of STAGES (tests/test_layout.py)")
+
+    def test_every_arrow_of_the_table_is_used(self):
+        """The table says what the code does, not more: an arrow nothing uses is dropped from it."""
+        arrows = stage_arrows(self.graph)
+        for stage, below in STAGES.items():
+            for b in below:
+                with self.subTest(arrow=(stage, b)):
+                    self.assertIn((stage, b), arrows)
 
     def test_sh_imports_nothing_outside_sh(self):
         allowed = set(sys.stdlib_module_names) | {"numpy", "OpenEXR", "Imath"}
