@@ -69,6 +69,19 @@ def check_lighting_group():
         raise WorldError(conflict)
 
 
+def current_group(name, key, stamp):
+    """The node group ``name`` when its ``key`` property is ``stamp`` (it is built as the caller needs it now), else
+    None after removing an outdated group of that name: the caller builds it again and stamps it (``group[key] =
+    stamp``). The one lifecycle of the add-on's node groups (look up, compare the stamp, remove, rebuild, stamp);
+    ``envmap.ensure_group`` alone rebuilds inside the same datablock instead, so that materials keep pointing at it."""
+    group = bpy.data.node_groups.get(name)
+    if group is not None and group.get(key) == stamp:
+        return group
+    if group is not None:
+        bpy.data.node_groups.remove(group)
+    return None
+
+
 def ensure_lighting_group(count):
     """The shared lighting node group with at least ``count`` coefficient outputs (created or grown as needed).
 

@@ -282,17 +282,8 @@ def _group(name, inputs, outputs):
 
 def _shared_group(name, inputs, outputs):
     """(the current shared group ``name``, None, None), or (a new one, its input node, its output node)."""
-    g = _existing(name)
+    g = nodes.current_group(name, KEY, VERSION)
     return (g, None, None) if g is not None else _group(name, inputs, outputs)
-
-
-def _existing(name):
-    g = bpy.data.node_groups.get(name)
-    if g is not None and g.get(KEY) == VERSION:
-        return g
-    if g is not None:
-        bpy.data.node_groups.remove(g)
-    return None
 
 
 # ---------------------------------------------------------------------------------------------------------------

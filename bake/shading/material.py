@@ -78,11 +78,9 @@ def ensure_transfer_group(order, channels, suns=0, emission=False):
     """The node group computing lighting = transfer . L (+ the baked emitted lighting) from the attributes, for
     this order, channel count, split suns and emission."""
     name = transfer_group_name(order, channels, suns, emission)
-    group = bpy.data.node_groups.get(name)
-    if group is not None and group.get(LAYOUT_KEY) == vertex_store.LAYOUT:
-        return group
+    group = nodes.current_group(name, LAYOUT_KEY, vertex_store.LAYOUT)
     if group is not None:
-        bpy.data.node_groups.remove(group)
+        return group
     group = build_transfer_group(name, order, channels, suns, _attribute_values, emission)
     group[LAYOUT_KEY] = vertex_store.LAYOUT
     return group
@@ -280,11 +278,9 @@ RELIT_GROUP_NAME = "PRT Relit"
 def ensure_relit_group():
     """The shared group reading the lighting the CPU writes into ``prt_lighting`` (``bake.shading.live`` keeps it current):
     one attribute, whatever the bake's order, channels, suns and emission."""
-    group = bpy.data.node_groups.get(RELIT_GROUP_NAME)
-    if group is not None and group.get(LAYOUT_KEY) == RELIT:
-        return group
+    group = nodes.current_group(RELIT_GROUP_NAME, LAYOUT_KEY, RELIT)
     if group is not None:
-        bpy.data.node_groups.remove(group)
+        return group
     group = _new_group(RELIT_GROUP_NAME)
     gin = group.nodes.new('NodeGroupInput')
     gout = group.nodes.new('NodeGroupOutput')
@@ -761,11 +757,9 @@ def ensure_texel_group(obj, meta, eevee=False):
         repr(atlas) + ":" + str(meta.get("uid", "")) + (":bilinear" if eevee else "")
     structure = f"{order}:{channels}:{suns}:{atlas.tiles}:{'bilinear' if eevee else 'linear'}:3:" + \
         ",".join(map(str, atlas.byte_tiles)) + f":edges{atlas.edge.tiles if atlas.edge else 0}"
-    group = bpy.data.node_groups.get(name)
-    if group is not None and group.get(LAYOUT_KEY) == key:
-        return group
+    group = nodes.current_group(name, LAYOUT_KEY, key)
     if group is not None:
-        bpy.data.node_groups.remove(group)
+        return group
     donor = next((g for g in bpy.data.node_groups if g.get(STRUCTURE_KEY) == structure), None)
     if donor is not None:
         group = donor.copy()
