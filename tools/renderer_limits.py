@@ -18,7 +18,7 @@ sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 import harness  # noqa: E402
 
-GLOSSY_MAX_ORDER = 8          # bake.shading.glossy.MAX_ORDER: the glossy lobe's highest order
+GLOSSY_MAX_ORDER = 8          # bake.shading.glossy.LOBE_MAX_ORDER: the glossy lobe's highest order
 
 
 def renders(order, channels, suns, checker=False, glossy=False):

@@ -24,7 +24,7 @@ Per pixel (v = Geometry Incoming, n = Geometry Normal, R = 2 (n.v) n - v, mu = n
   the same split-sum BRDF and specular occlusion; split suns are then not added (the image holds them).
   Converting new lighting from another HDRI refills those images in place (``refresh_images``); daytime keys do not.
 - The specular occlusion reads at most order ``OCCLUSION_MAX_ORDER`` of the transfer (Cycles' SVM stack).
-- The SH order of P is the lowest (up to ``MAX_ORDER`` and the stored lighting order) whose predicted truncation error
+- The SH order of P is the lowest (up to ``LOBE_MAX_ORDER`` and the stored lighting order) whose predicted truncation error
   of P is under ``ORDER_BUDGET``; roughness below what that order holds (``sharpest_roughness``) is shaded as the nearest
   roughness it holds, with a message. Anisotropy, coat, sheen, transmission and subsurface are not modelled: each
   is reported and left out (nearest supported case).
@@ -41,7 +41,7 @@ from ...sh import ggx
 from ..lighting import envmap, lighting, nodes
 from ..store import vertex_store
 
-MAX_ORDER = 10            # highest SH order evaluated in nodes, where the lighting holds it (100 coefficients)
+LOBE_MAX_ORDER = 10       # highest SH order evaluated in nodes, where the lighting holds it (100 coefficients)
 ADVISED_ORDER = 8         # the lighting order messages advise (64 coefficients: ~470 nodes in the shared groups)
 ORDER_BUDGET = 0.01       # relative RMS truncation error of P(R) that picks the order
 SHARP_TAIL = 0.5          # lobes losing more than this (flat lighting spectrum) to truncation are widened
@@ -120,7 +120,7 @@ def plan(name, bsdf, coeffs, env=None, suns=0):
     """The glossy plan for a material whose surface BSDF is ``bsdf`` under the lighting ``coeffs`` ((n*n, 3) or None).
 
     ``env`` (an ``envmap.Environment`` of the world's HDRI, or None): a lobe whose SH (order ``ADVISED_ORDER``, or
-    the lighting's up to ``MAX_ORDER`` where it holds more) loses more than ``ENV_BAR`` of its prefiltered radiance
+    the lighting's up to ``LOBE_MAX_ORDER`` where it holds more) loses more than ``ENV_BAR`` of its prefiltered radiance
     (predicted from the HDRI's order-24 projection) reads the HDRI prefiltered at its roughness instead; with split
     ``suns`` (a count; their exact highlights carry the sharp part) only lobes sharper than that order holds do.
     Returns (Plan or None, notes): None when there is no specular lobe."""
@@ -133,7 +133,7 @@ def plan(name, bsdf, coeffs, env=None, suns=0):
         return None, []
     notes = _unsupported_notes(name, bsdf)
     n_light = 0 if coeffs is None else int(round(math.sqrt(coeffs.shape[0])))
-    order = ADVISED_ORDER if coeffs is None else max(1, min(MAX_ORDER, n_light))
+    order = ADVISED_ORDER if coeffs is None else max(1, min(LOBE_MAX_ORDER, n_light))
     r_in = float(np.clip(_value(bsdf.inputs, "Roughness", 0.5), 0.0, 1.0))
     if env is not None and needs_image(env, r_in, bool(suns), max(order, ADVISED_ORDER)):
         return _image_plan(name, bsdf, order, r_in, notes, env)
