@@ -93,7 +93,7 @@ class TestGlossyLightMapStack(GlossyGround):
                                                         target='TEXELS', resolution=32, texel_density=0.0),
                          {'FINISHED'})
         self.assertEqual(self.bpy.ops.prt.setup_shading(glossy=True), {'FINISHED'})
-        meta = self.harness.addon_module("bake.images").read_meta(ground.data)
+        meta = self.harness.addon_module("bake.store.images").read_meta(ground.data)
         self.assertEqual((meta["order"], meta["channels"], meta["suns"]), (8, 3, 1 + sun_lamps))
         nodes = ground.material_slots[0].material.node_tree.nodes
         self.assertEqual(sum(n.label.endswith(" highlight") and not n.name.endswith(" Eevee") for n in nodes),

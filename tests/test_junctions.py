@@ -185,7 +185,7 @@ class TestSplitNormals(JunctionCase):
         harness.reset()
         self.assertEqual(bpy.ops.prt.load_hdri(filepath=os.path.join(harness.DATA, "hdri", "sunset.exr"), order=3,
                                                split_sun=True), {'FINISHED'})
-        lighting = harness.addon_module("bake.lighting")
+        lighting = harness.addon_module("bake.lighting.lighting")
         s = np.array(lighting.scene_suns(bpy.context.scene)[0][0], dtype=np.float64)
         az = np.array([s[0], s[1], 0.0]) / np.hypot(s[0], s[1])
         tilt = np.radians(30.0)

@@ -241,7 +241,7 @@ def animation_signature(idb):
     if ad is None or ad.action is None:
         return None
     from importlib import import_module
-    daytime = import_module(f"{harness.MODULE}.bake.daytime")
+    daytime = import_module(f"{harness.MODULE}.bake.lighting.daytime")
     curves = []
     for fc in daytime.fcurves(idb):
         curves.append((fc.data_path, fc.array_index,
@@ -465,10 +465,10 @@ class SkyCase(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.transfer = harness.addon_module("bake.transfer")
-        cls.storage = harness.addon_module("bake.storage")
-        cls.world = harness.addon_module("bake.world")
-        cls.lighting = harness.addon_module("bake.lighting")
+        cls.transfer = harness.addon_module("bake.transfer.engine")
+        cls.storage = harness.addon_module("bake.store.vertex_store")
+        cls.world = harness.addon_module("bake.lighting.world")
+        cls.lighting = harness.addon_module("bake.lighting.lighting")
         cls.ops_bake = harness.addon_module("operators.bake")
 
     def setUp(self):

@@ -55,9 +55,9 @@ def grid(bpy, scene, name="grid", size=5, material=None, location=(0, 0, 0)):
     return obj
 
 
-def fake_bake(transfer_mod, obj, T, order, channels=1, mode='SHADOWED'):
-    transfer_mod.write_transfer(obj.data, T, dict(order=order, mode=mode, samples=0, bounces=0,
-                                                    channels=channels, rays=0, seconds=0.0))
+def fake_bake(store, obj, T, order, channels=1, mode='SHADOWED'):
+    store.write_transfer(obj.data, T, dict(order=order, mode=mode, samples=0, bounces=0,
+                                           channels=channels, rays=0, seconds=0.0))
 
 
 def top_camera(bpy, scene, ortho_scale=2.5, res=5):
@@ -107,11 +107,12 @@ class ShadingCase(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.transfer = harness.addon_module("bake.transfer")
-        cls.shading = harness.addon_module("bake.shading")
-        cls.lighting = harness.addon_module("bake.lighting")
-        cls.daytime = harness.addon_module("bake.daytime")
-        cls.nodes = harness.addon_module("bake.nodes")
+        cls.transfer = harness.addon_module("bake.transfer.engine")
+        cls.vertex_store = harness.addon_module("bake.store.vertex_store")
+        cls.shading = harness.addon_module("bake.shading.material")
+        cls.lighting = harness.addon_module("bake.lighting.lighting")
+        cls.daytime = harness.addon_module("bake.lighting.daytime")
+        cls.nodes = harness.addon_module("bake.lighting.nodes")
 
     def setUp(self):
         self.scene = harness.reset()
@@ -126,7 +127,7 @@ class ShadingCase(unittest.TestCase):
         mat = principled_material(self.bpy, "paint", color)
         obj = grid(self.bpy, self.scene, material=mat)
         normals = np.tile([0.0, 0.0, 1.0], (len(obj.data.vertices), 1))
-        fake_bake(self.transfer, obj, sh.cosine_lobe(normals, order) / math.pi, order, mode='UNSHADOWED')
+        fake_bake(self.vertex_store, obj, sh.cosine_lobe(normals, order) / math.pi, order, mode='UNSHADOWED')
         return obj, mat
 
 
@@ -165,7 +166,7 @@ class TestRenders(ShadingCase):
                 T = sh.cosine_lobe(np.tile([0.0, 0.0, 1.0], (nv, 1)), order) / math.pi
                 T = np.tile(T, (1, channels)) * rng.uniform(0.2, 1.0, (nv, 1))
                 T += rng.normal(0, 0.02, T.shape)
-                fake_bake(self.transfer, obj, T, order, channels)
+                fake_bake(self.vertex_store, obj, T, order, channels)
                 self.select(obj)
                 self.bpy.ops.prt.setup_shading(glossy=False)
                 self.assertEqual(self.bpy.ops.prt.apply_lighting(), {'FINISHED'})
@@ -217,7 +218,7 @@ class TestSetup(ShadingCase):
         b = grid(self.bpy, self.scene, "b", material=red, location=(3, 0, 0))
         for o in (a, b):
             n = len(o.data.vertices)
-            fake_bake(self.transfer, o, sh.cosine_lobe(np.tile([0, 0, 1.0], (n, 1)), 3) / math.pi, 3)
+            fake_bake(self.vertex_store, o, sh.cosine_lobe(np.tile([0, 0, 1.0], (n, 1)), 3) / math.pi, 3)
         self.select(a, b)
         self.bpy.ops.prt.setup_shading()
         self.assertIs(a.material_slots[0].material, b.material_slots[0].material, "one shared PRT copy")
@@ -234,7 +235,7 @@ class TestSetup(ShadingCase):
         tree.links.new(tex.outputs["Color"], tree.nodes["Principled BSDF"].inputs["Base Color"])
         obj = grid(self.bpy, self.scene, material=mat)
         n = len(obj.data.vertices)
-        fake_bake(self.transfer, obj, sh.cosine_lobe(np.tile([0, 0, 1.0], (n, 1)), 3) / math.pi, 3)
+        fake_bake(self.vertex_store, obj, sh.cosine_lobe(np.tile([0, 0, 1.0], (n, 1)), 3) / math.pi, 3)
         self.select(obj)
         self.bpy.ops.prt.setup_shading()
         prt = obj.material_slots[0].material
@@ -244,7 +245,7 @@ class TestSetup(ShadingCase):
     def test_object_without_material(self):
         obj = grid(self.bpy, self.scene)
         n = len(obj.data.vertices)
-        fake_bake(self.transfer, obj, sh.cosine_lobe(np.tile([0, 0, 1.0], (n, 1)), 3) / math.pi, 3)
+        fake_bake(self.vertex_store, obj, sh.cosine_lobe(np.tile([0, 0, 1.0], (n, 1)), 3) / math.pi, 3)
         self.select(obj)
         self.bpy.ops.prt.setup_shading()
         self.assertTrue(self.shading.is_prt_material(obj.material_slots[0].material))
@@ -310,7 +311,7 @@ class TestDaytime(ShadingCase):
                 nv = len(obj.data.vertices)
                 lit = np.empty(nv * 4, np.float32)
                 obj.data.attributes["prt_lighting"].data.foreach_get("color", lit)
-                T, meta = self.transfer.read_transfer(obj.data)
+                T, meta = self.vertex_store.read_transfer(obj.data)
                 np.testing.assert_allclose(lit.reshape(nv, 4)[:, :3], T @ expect, rtol=1e-4, atol=1e-5)
 
     def test_apply_lighting_without_material_using_group(self):
@@ -323,7 +324,7 @@ class TestDaytime(ShadingCase):
         nv = len(obj.data.vertices)
         lit = np.empty(nv * 4, np.float32)
         obj.data.attributes["prt_lighting"].data.foreach_get("color", lit)
-        T, _ = self.transfer.read_transfer(obj.data)
+        T, _ = self.vertex_store.read_transfer(obj.data)
         np.testing.assert_allclose(lit.reshape(nv, 4)[:, :3], T @ (0.5 * (k1 + k2)), rtol=1e-4, atol=1e-5)
 
     def test_bezier_differs_off_midpoint(self):
@@ -361,8 +362,8 @@ class TestDaytime(ShadingCase):
             k = s.time_keys.add()
             k.name, k.frame, k.source = name, frame, 'SKY'
             k.sun_elevation, k.sun_rotation = math.radians(elev), math.radians(30)
-        world = harness.addon_module("bake.world")
-        auto = harness.addon_module("bake.auto")
+        world = harness.addon_module("bake.lighting.world")
+        auto = harness.addon_module("bake.lighting.auto")
         self.daytime.clear_sky_cache()
         renders = []
         real = world.render_world
