@@ -61,7 +61,7 @@ def eevee_engine(bpy):
     return 'BLENDER_EEVEE_NEXT' if 'BLENDER_EEVEE_NEXT' in items else 'BLENDER_EEVEE'
 
 
-def render(bpy, scene, width, height, samples, prt, eevee=False):
+def render(bpy, scene, width, height, samples, prt, eevee=False, seed=0):
     """Render the scene with Cycles: ``prt`` = the PRT materials as they are (emission, no bounces needed), else
     path tracing of the real materials (``REFERENCE_BOUNCES``); with ``eevee``, the PRT materials in Eevee
     (``samples`` anti-aliasing samples: what Material Preview shows). Returns (linear RGBA (H, W, 4) float32, top
@@ -73,7 +73,7 @@ def render(bpy, scene, width, height, samples, prt, eevee=False):
         return px[::-1], seconds
     scene.render.engine = 'CYCLES'
     c = scene.cycles
-    c.device, c.samples, c.use_denoising = 'CPU', samples, not prt
+    c.device, c.samples, c.use_denoising, c.seed = 'CPU', samples, not prt, seed
     c.max_bounces = 0 if prt else REFERENCE_BOUNCES
     c.diffuse_bounces = REFERENCE_BOUNCES       # converged: the room keeps gaining light past Cycles' default 4
     c.use_adaptive_sampling = False
@@ -172,8 +172,8 @@ def build_and_bake(bpy, scene, args, t):
 
 def shade_relight_save(bpy, scene, output, t):
     """PRT shading, the day relit frame by frame, the .blend saved: its path."""
-    with t("set up PRT shading (diffuse)"):
-        bpy.ops.prt.setup_shading(glossy=False)
+    with t("set up PRT shading (glossy layers included: the panel's default)"):
+        bpy.ops.prt.setup_shading()
     first, last = room.DAY[0][1], room.DAY[-1][1]
     scene.frame_start, scene.frame_end = first, last
     with t("relight 24 frames (apply_lighting per frame)"):
@@ -244,10 +244,10 @@ def render_comparison(bpy, scene, args, size, t):
         bpy.ops.prt.remove_shading()
         room.sky_world(scene, elevation, rotation, strength)
         ref_px, ref_s = render(bpy, scene, w, h, args.reference_samples, prt=False)
-    with t(f"render path-traced Cycles at '{name}' with every Specular IOR Level at 0 (what diffuse PRT models)"):
-        diffuse_px, _s = render_diffuse(bpy, scene, w, h, args.reference_samples)
+    with t(f"render path-traced Cycles at '{name}' again, another seed (the reference's own error)"):
+        again_px, _s = render(bpy, scene, w, h, args.reference_samples, prt=False, seed=1)
     err, shown = rel_rms(prt_px, ref_px), rel_rms(prt_px, ref_px, display=True)
-    d_err, d_shown = rel_rms(prt_px, diffuse_px), rel_rms(prt_px, diffuse_px, display=True)
+    r_err, r_shown = rel_rms(again_px, ref_px), rel_rms(again_px, ref_px, display=True)
     png = os.path.join(args.output, "prt_demo_vs_cycles.png")
     bake_s = dict(t.rows)[[k for k, _ in t.rows if k.startswith("bake")][0]]
     save_figure(png, [to_srgb(prt_px, EXPOSURE), to_srgb(ref_px, EXPOSURE)],
@@ -256,26 +256,8 @@ def render_comparison(bpy, scene, args, size, t):
                 suptitle=f"'{name}': relative RMS error of PRT against Cycles {100 * err:.1f}% in linear light, "
                 f"{100 * shown:.1f}% as shown")
     return png, (f"PRT vs Cycles at '{name}': relative RMS {100 * err:.1f}% in linear light, {100 * shown:.1f}% of "
-                 f"the pictures as shown (PRT render {prt_s:.1f} s, Cycles {ref_s:.1f} s); against Cycles with the "
-                 f"glossy layers off (Specular IOR Level 0: what the diffuse PRT shading models) {100 * d_err:.1f}% "
-                 f"and {100 * d_shown:.1f}%")
-
-
-def render_diffuse(bpy, scene, w, h, samples):
-    """Path-traced Cycles with every Principled BSDF's Specular IOR Level at 0 (set back after): the scene as the
-    diffuse PRT shading models it."""
-    kept = []
-    for m in bpy.data.materials:
-        for n in (m.node_tree.nodes if m.node_tree else ()):
-            if n.bl_idname == 'ShaderNodeBsdfPrincipled':
-                socket = n.inputs["Specular IOR Level"]
-                kept.append((socket, socket.default_value))
-                socket.default_value = 0.0
-    try:
-        return render(bpy, scene, w, h, samples, prt=False)
-    finally:
-        for socket, value in kept:
-            socket.default_value = value
+                 f"the pictures as shown (PRT render {prt_s:.1f} s, Cycles {ref_s:.1f} s); Cycles against itself "
+                 f"with another seed {100 * r_err:.1f}% and {100 * r_shown:.1f}%")
 
 
 def main(argv):
