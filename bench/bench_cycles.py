@@ -11,7 +11,7 @@ What it measures, for each scene (bench/scenes.py) and bundled HDRI (tests/data/
   a real bake (``transfer.bake`` with its attribute write): wall time, rays/s, peak memory (growth of the process'
   peak resident set during the bake: VmHWM after the bake minus VmRSS before it, with the peak reset through
   /proc/self/clear_refs; tracemalloc peak where that is not available), and the per-vertex error of
-  ``transfer.vertex_lighting(T, meta, lighting.scene_lighting(scene))`` (what prt.apply_lighting writes) against a
+  ``vertex_store.vertex_lighting(T, meta, lighting.scene_lighting(scene))`` (what prt.apply_lighting writes) against a
   Cycles reference. The bake does not depend on the HDRI: one bake is evaluated under every HDRI.
 - Floor: the error of the ideal transfer at each order (a bake with many rays, truncated to each order), which
   separates SH truncation (plus what per-vertex transfer cannot represent) from sampling noise.
@@ -61,9 +61,10 @@ import numpy as np  # noqa: E402
 
 import scenes  # noqa: E402
 
-TR = harness.addon_module("bake.transfer")
-WO = harness.addon_module("bake.world")
-LI = harness.addon_module("bake.lighting")
+TR = harness.addon_module("bake.transfer.engine")
+VS = harness.addon_module("bake.store.vertex_store")
+WO = harness.addon_module("bake.lighting.world")
+LI = harness.addon_module("bake.lighting.lighting")
 
 HDRI_DIR = os.path.join(harness.DATA, "hdri")
 CACHE_VERSION = 3
@@ -342,8 +343,8 @@ def prt_lighting(sc, coeffs):
     """vertex_lighting of every object of interest's stored bake under coeffs: (V, 3) concatenated."""
     out = []
     for ob in sc.objects:
-        T, meta = TR.read_transfer(ob.data)
-        out.append(TR.vertex_lighting(T, meta, coeffs))
+        T, meta = VS.read_transfer(ob.data)
+        out.append(VS.vertex_lighting(T, meta, coeffs))
     return np.concatenate(out)
 
 
@@ -533,7 +534,7 @@ def relight(sc, cyc, world, hdri, mode, pick, cfg, results, mask, ref):
     got = []
     for ob in sc.objects:
         buf = np.empty(len(ob.data.vertices) * 4, np.float32)
-        ob.data.attributes[TR.LIGHTING_ATTR].data.foreach_get("color", buf)
+        ob.data.attributes[VS.LIGHTING_ATTR].data.foreach_get("color", buf)
         got.append(buf.reshape(-1, 4)[:, :3])
     assert np.all(np.isfinite(np.concatenate(got)))
     passes = passes_for(mode)
@@ -577,7 +578,7 @@ def auto_flow(sc, world, hdri, mode, mask, ref):
     got = []
     for ob in sc.objects:
         buf = np.empty(len(ob.data.vertices) * 4, np.float32)
-        ob.data.attributes[TR.LIGHTING_ATTR].data.foreach_get("color", buf)
+        ob.data.attributes[VS.LIGHTING_ATTR].data.foreach_get("color", buf)
         got.append(buf.reshape(-1, 4)[:, :3].astype(np.float64))
     e, m = errors(np.concatenate(got)[mask], ref[mask])
     meta = sc.objects[0].data["prt"].to_dict()

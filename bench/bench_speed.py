@@ -14,8 +14,8 @@ Scenes (as the long benchmarks build them, without their Cycles references):
 
 Variants, each a setting of this one process, run interleaved per scene (``--repeats`` rounds): ``auto`` (the
 default), ``gn`` (Geometry Nodes Raycast, the bake's threads as the code has them), ``embree`` (Embree), ``bvh``
-(the BVHTree loop), ``gn1`` / ``embree1`` (``bake.parallel.THREADS = 1``: the bake's own threads off, Blender's
-casts keep theirs). The code before #33 (no Embree, no bake.parallel) runs ``gn`` when this file is copied into its
+(the BVHTree loop), ``gn1`` / ``embree1`` (``bake.transfer.parallel.THREADS = 1``: the bake's own threads off, Blender's
+casts keep theirs). The code before #33 (no Embree, no bake.transfer.parallel) runs ``gn`` when this file is copied into its
 tree: ``bench/bench_compare.sh`` alternates the two trees' processes. Printed per bake:
 wall seconds, CPU seconds of the process (every thread), cores busy (CPU / wall), the load average, and whether the
 result equals the first variant's (bit for bit, or the largest difference). ``--profile``: the wall and CPU seconds
@@ -40,12 +40,13 @@ harness.ensure_addon()
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
-T = harness.addon_module("bake.transfer")
-R = harness.addon_module("bake.rays")
-E = harness.addon_module("bake.estimate")
-B = harness.addon_module("bake.bounce")
-LM = harness.addon_module("bake.lightmap")
-G = harness.addon_module("bake.rays_gn")
+T = harness.addon_module("bake.transfer.engine")
+R = harness.addon_module("bake.transfer.raycast")
+E = harness.addon_module("bake.transfer.estimate")
+B = harness.addon_module("bake.transfer.bounce")
+LM = harness.addon_module("bake.transfer.lightmap")
+TS = harness.addon_module("bake.store.texel_store")
+G = harness.addon_module("bake.transfer.rays_gn")
 
 
 def _optional(name):
@@ -56,11 +57,11 @@ def _optional(name):
         return None
 
 
-P = _optional("bake.parallel")
-EM = _optional("bake.rays_embree")
+P = _optional("bake.transfer.parallel")
+EM = _optional("bake.transfer.rays_embree")
 
 AUTO_MAKER = R._MAKERS['AUTO']
-VARIANTS = {                       # name: (what 'AUTO' casts with, bake.parallel.THREADS)
+VARIANTS = {                       # name: (what 'AUTO' casts with, bake.transfer.parallel.THREADS)
     'gn': ('GEOMETRY_NODES', None), 'embree': ('EMBREE', None),
     'gn1': ('GEOMETRY_NODES', 1), 'embree1': ('EMBREE', 1), 'bvh': ('BVH', None), 'auto': ('AUTO', None),
 }
@@ -126,13 +127,13 @@ class Stages:
         for fn in ("dense_system", "coarse_system", "used_nodes", "_restrict", "_gather_rows", "_add_patches",
                    "_gather"):
             self.wrap(B, fn, f"  bounces: {fn}")
-        D = harness.addon_module("bake.denoise")
+        D = harness.addon_module("bake.transfer.denoise")
         for fn in ("filter_gathered", "filter_joint"):
             self.wrap(D, fn, f"  bounces: denoise.{fn}")
         self.wrap(T, "_interreflect", "interreflection (bounces and what they need)")
         self.wrap(T, "_fill_result", "results")
         self.wrap(T, "_shadow_aware_order", "automatic order (shadow-aware)")
-        S = harness.addon_module("bake.sunedges")
+        S = harness.addon_module("bake.transfer.sunedges")
         self.wrap(S, "bake", "sun edges (with their casts)")
         self.wrap(E, "sun_only", "  sun edges: estimate.sun_only (casts)")
 
@@ -140,7 +141,7 @@ class Stages:
         self.wall.clear()
         self.cpu.clear()
 
-    # Which stages run on every core (bake.chunked's chunk threads, bake.parallel's pieces) and up to how many threads
+    # Which stages run on every core (bake.transfer.chunked's chunk threads, bake.transfer.parallel's pieces) and up to how many threads
     # (None: any); the rest of a bake is one thread's. Top-level stages only (no overlap).
     PARALLEL = {"estimators (all of bounce 0, with casts)": None, "  sun edges: estimate.sun_only (casts)": None,
                 "  bounces: _gather_rows": 8, "  bounces: _add_patches": None, "  bounces: dense_system": 3}
@@ -168,7 +169,7 @@ def use(variant):
     if P is not None:
         P.THREADS = threads
     elif threads is not None:
-        raise SystemExit("this code has no bake.parallel")
+        raise SystemExit("this code has no bake.transfer.parallel")
 
 
 # --- scenes: build once (returns a bake function: () -> comparable arrays) --------------------------------------
@@ -194,7 +195,7 @@ def room_scene():
         out = []
         for o in rm.objects:
             me = o.data
-            out.append(np.asarray(LM.read_transfer(me)[0]) if LM.is_baked(me) else
+            out.append(np.asarray(TS.read_transfer(me)[0]) if TS.is_baked(me) else
                        np.array([a for a in me.attributes if a.name.startswith("prt")], dtype=object).size)
         return out, f"order {int(meta['order'])}, {int(meta['rays']):,} rays"
     return f"room light maps ({rm.vertex_count:,} vertices)", bake

@@ -23,9 +23,9 @@ class ThreadsCase(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         cls.bpy = bpy
-        cls.T = harness.addon_module('bake.transfer')
-        cls.P = harness.addon_module('bake.parallel')
-        cls.LM = harness.addon_module('bake.lightmap')
+        cls.T = harness.addon_module('bake.transfer.engine')
+        cls.P = harness.addon_module('bake.transfer.parallel')
+        cls.TS = harness.addon_module('bake.store.texel_store')
 
     def threads(self, n):
         was = self.P.THREADS
@@ -87,7 +87,7 @@ class TestSameBitsAnyThreads(ThreadsCase):
                     self.assertEqual(self.bpy.ops.prt.bake_transfer(
                         target='TEXELS', resolution=40, order=3, samples=64, mode='INTERREFLECTED', bounces=2,
                         adaptive=True), {'FINISHED'})
-                    out.append(np.array(self.LM.read_transfer(plane.data)[0]))
+                    out.append(np.array(self.TS.read_transfer(plane.data)[0]))
                 self.assertGreater(float(np.abs(out[0]).max()), 0.0)
                 np.testing.assert_array_equal(out[0], out[1])
 
@@ -97,7 +97,7 @@ class TestCancel(ThreadsCase):
         import threading
         sphere, ground = self.scene()
         self.threads(2)
-        E = harness.addon_module('bake.rays_embree') if 'EMBREE' in BACKENDS else None
+        E = harness.addon_module('bake.transfer.rays_embree') if 'EMBREE' in BACKENDS else None
         for backend in BACKENDS:
             with self.subTest(backend=backend):
                 steps = self.T.bake_steps(self.bpy.context, [sphere, ground], self.T.BakeSettings(

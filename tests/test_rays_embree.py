@@ -22,8 +22,8 @@ class EmbreeCase(RaysCase):
     @classmethod
     def setUpClass(cls):
         super().setUpClass()
-        cls.E = harness.addon_module('bake.rays_embree')
-        cls.P = harness.addon_module('bake.parallel')
+        cls.E = harness.addon_module('bake.transfer.rays_embree')
+        cls.P = harness.addon_module('bake.transfer.parallel')
 
     def threads(self, n):
         was = self.P.THREADS

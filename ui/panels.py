@@ -1,9 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The "PRT" tab of the 3D viewport sidebar: Lighting, Bake, Shading and Daytime panels.
 
-Drawing only reads state, through the read-only ``bake.status`` layer (and ``scene.prt``,
+Drawing only reads state, through the read-only ``bake.state.status`` layer (and ``scene.prt``,
 ``window_manager.prt_progress``); every change goes through a ``prt.*`` operator, whose poll says why a button is
-disabled. Operator buttons get their properties from ``bake.props`` (the scene settings). The tab's name comes from
+disabled. Operator buttons get their properties from ``bake.state.props`` (the scene settings). The tab's name comes from
 the add-on preferences (:func:`set_category` re-registers the panels when it changes).
 """
 
@@ -13,7 +13,8 @@ import textwrap
 
 import bpy
 
-from ..bake import props, schema, status
+from ..bake import schema
+from ..bake.state import props, status
 
 DEFAULT_CATEGORY = "PRT"
 MAX_LISTED_OBJECTS = status.MAX_LISTED_OBJECTS
