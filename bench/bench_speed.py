@@ -20,6 +20,20 @@ tree: ``bench/bench_compare.sh`` alternates the two trees' processes. Printed pe
 wall seconds, CPU seconds of the process (every thread), cores busy (CPU / wall), the load average, and whether the
 result equals the first variant's (bit for bit, or the largest difference). ``--profile``: the wall and CPU seconds
 per stage (inclusive: the sun rows include their casts).
+
+Measured 2026-12-24 on the 2-core development machine, bpy 5.0.1, ``bench_compare.py`` against main at b6ea410 (the
+code before Embree and the chunk threads), each process alone on a machine at load 0.9-1.4 (2 cores) and <= 0.9
+(``taskset -c 0``); results bit for bit equal where both cast the same rays (shadowed: identical transfer):
+
+| bake | before, 1 core | now, 1 core | before, 2 cores | now, 2 cores (cores busy) | now / before, 2 cores |
+|---|---|---|---|---|---|
+| scan, automatic shadowed flow (35,763 vertices) | 6.07 s | 1.87 s | 3.89 s (1.75) | 1.32 s (1.82) | 2.95x faster |
+| ground 100k, shadowed | 4.25 s | 2.29 s | 3.21 s (1.50) | 1.52 s (1.75) | 2.11x faster |
+| room, interreflected light maps | 19.50 s | 15.38 s | 15.62 s (1.38) | 11.98 s (1.43) | 1.30x faster |
+
+One core's profile (``--profile`` under ``taskset -c 0``) -> the share that runs in the chunk threads and the
+bounces' pieces, and what 16 cores would give by Amdahl's law: scan 80% (16 cores: 0.46 s, 4.0x one core), ground
+85% (0.46 s, 4.8x), room 78% (4.6 s, 3.2x; its chunks are few per object and a third of the bounces is serial).
 """
 
 import argparse
