@@ -40,9 +40,10 @@ class GlossyGround(GlossyCase):
         return ground, box
 
     def bake(self, objects, target, **kw):
+        """Interreflected (RGB transfer: the glossy part reads channel means), one bounce."""
         self.sup.select_only(objects)
-        self.assertEqual(self.bpy.ops.prt.bake_transfer(order=5, mode='SHADOWED', samples=64, target=target,
-                                                        **kw), {'FINISHED'})
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(order=5, mode='INTERREFLECTED', bounces=1, samples=64,
+                                                        target=target, **kw), {'FINISHED'})
         self.assertEqual(self.bpy.ops.prt.setup_shading(glossy=True), {'FINISHED'})
 
 

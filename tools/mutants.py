@@ -179,6 +179,20 @@ MUTANTS = [
       "EightBit"),
     M("stale-move-never-fires", "bake/shading/stale.py", 'reasons.append("moved")', "pass",
       "a moved object's bake is not marked out of date", "tests/test_sidebar.py", "stale"),
+    # --- glossy light maps and own emission (#35, #32) ---
+    M("texel-glossy-sun-unshadowed", "bake/shading/glossy.py",
+      "value = transfer_node.outputs[sun_output(s)] if texels else", "value = 1.0 if texels else",
+      "a light map's glossy sun highlight ignores the sun's shadow: it shines in the shade",
+      "tests/test_glossy_lightmap.py", "against_cycles"),
+    M("glossy-diffuse-not-attenuated", "bake/shading/glossy.py",
+      "tree.links.new(_vmath(tree, 'SCALE', diffuse, weight, loc=at(2300, -300), parent=frame), emission.inputs[\"Color\"])",
+      "tree.links.new(diffuse, emission.inputs[\"Color\"])",
+      "the diffuse under a glossy layer keeps all its light: glossy materials too bright by their specular albedo",
+      "tests/test_glossy_lightmap.py tests/test_glossy.py", "against_cycles or TestSphere"),
+    M("own-emission-strength-unlinked", "bake/shading/material.py",
+      "        tree.links.new(ssrc, scale.inputs[\"Scale\"])", "        pass",
+      "an emitter's linked Emission Strength ignored in its PRT material (the socket's own value used)",
+      "tests/test_content.py", "emitted_lighting"),
 ]
 
 
