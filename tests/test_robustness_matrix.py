@@ -7,7 +7,8 @@ scene's PRT storage is taken, the operator runs and:
 - the outcome is the expected one: FINISHED (optionally with a warning containing a fragment), CANCELLED with an
   error containing a fragment, or poll() False with a poll message containing a fragment;
 - on refusal (CANCELLED or poll False) the snapshot is byte-for-byte unchanged;
-- on success the written data is finite (transfer, lighting attributes, the SH lighting and its node group), and
+- on success the written data is finite (transfer, lighting attributes, the SH lighting and its node group), a
+  bake's values are plausible against the unshadowed transfer every vertex has (`_plausible_transfer`), and
   Remove Shading restores the materials exactly as they were before Set Up Shading.
 
 The bugs this table found have regression tests of their own in ``test_robustness_bugs.py``.
@@ -734,7 +735,7 @@ class TestRobustnessMatrix(unittest.TestCase):
                 continue
             self.assertEqual(meta[field], value)
 
-    def _finite_everything(self, key):
+    def _finite_everything(self, key, outcome=None):
         scene = self.bpy.context.scene
         for me in self.bpy.data.meshes:
             for a in me.attributes:
@@ -745,12 +746,37 @@ class TestRobustnessMatrix(unittest.TestCase):
             meta = self.vertex_store.read_meta(me)
             if meta is not None and key in BAKES:
                 self.assertEqual(meta["vertex_count"], len(me.vertices))
+                no_normal = outcome is not None and any("no normal" in w for w in outcome.warnings)
+                self._plausible_transfer(key, me, zeros_said=no_normal)
         lit = self.lighting.scene_lighting(scene)
         if lit is not None:
             self.assertTrue(np.isfinite(lit).all(), "scene lighting not finite")
         vals = self.nodes.group_values()
         if vals is not None:
             self.assertTrue(np.isfinite(vals).all(), "lighting group values not finite")
+
+    DC = 0.5 / math.sqrt(math.pi)       # y_0: the unshadowed transfer's DC term (1/pi) int y_0 cos
+
+    def _plausible_transfer(self, key, me, zeros_said=False):
+        """The values a bake wrote, against the plain reference every vertex has: the unshadowed transfer's DC
+        term y_0 (the visible cosine-weighted fraction is at most 1; an Unshadowed bake's is exactly 1 wherever the
+        vertex has a normal, else 0). Every channel's DC term lies in [0, y_0] (plus bounced light, at most one
+        more y_0 per bounce at these scenes' albedos), and a mesh with faces has some nonzero vertex (unless the
+        bake said its vertices have no normal), so a bake that writes zeros, NaN-free garbage or doubled values
+        fails here, not only one that writes NaN."""
+        T, meta = self.vertex_store.read_transfer(me)
+        if not len(T):
+            return
+        n2 = int(meta["order"]) ** 2
+        dc = T[:, ::n2][:, :int(meta["channels"])].astype(np.float64)
+        top = self.DC * (1 + int(meta.get("bounces", 0)) if key == "bake_interreflected" else 1)
+        self.assertGreaterEqual(float(dc.min()), -0.02 * self.DC, f"{me.name}: negative visible fraction")
+        self.assertLessEqual(float(dc.max()), top * 1.02, f"{me.name}: more light than the open sky gives")
+        if len(me.polygons) and not zeros_said:
+            self.assertGreater(float(np.abs(dc).max()), 0.01 * self.DC, f"{me.name}: a bake of zeros")
+        if key == "bake_unshadowed":
+            lit = dc[:, 0][np.abs(dc[:, 0]) > 1e-6]
+            np.testing.assert_allclose(lit, self.DC, rtol=1e-3, err_msg=f"{me.name}: unshadowed DC term")
 
     def _restored(self, before):
         after = R.snapshot()
@@ -796,7 +822,7 @@ class TestRobustnessMatrix(unittest.TestCase):
                     if kind == "warn":
                         self.assertTrue(any(frag.lower() in w.lower() for w in outcome.warnings),
                                         f"expected a warning with {frag!r}: {outcome}")
-                    self._finite_everything(key)
+                    self._finite_everything(key, outcome)
                     if key == "remove_shading" and "before_shading" in env:
                         self._restored(env["before_shading"])
                 else:
