@@ -19,8 +19,9 @@ import harness
 BENCH = os.path.join(harness.ROOT, "bench", "bench_cycles.py")
 
 
-# bench_cycles --quick, relative RMS against Cycles under sunset, per (scene, mode, order, samples): bpy 5.0.1.
-QUICK_REL_RMS = {
+# bench_cycles --quick, relative RMS against Cycles under sunset, per (scene, mode, order, samples), per Blender
+# (the bake is deterministic and so is Cycles at its seed: each Blender's own values, measured).
+QUICK_REL_RMS = {"5.0": {
     ("sphere", "UNSHADOWED", 2, 0): 0.1187, ("sphere", "UNSHADOWED", 3, 0): 0.0163,
     ("sphere", "SHADOWED", 2, 16): 0.1187, ("sphere", "SHADOWED", 2, 256): 0.1187,
     ("sphere", "SHADOWED", 3, 16): 0.0163, ("sphere", "SHADOWED", 3, 256): 0.0163,
@@ -29,7 +30,16 @@ QUICK_REL_RMS = {
     ("plane", "SHADOWED", 3, 16): 0.0655, ("plane", "SHADOWED", 3, 256): 0.0427,
     ("plane", "INTERREFLECTED", 2, 16): 0.1263, ("plane", "INTERREFLECTED", 2, 256): 0.1215,
     ("plane", "INTERREFLECTED", 3, 16): 0.0528, ("plane", "INTERREFLECTED", 3, 256): 0.0388,
-}
+}, "4.2": {
+    ("sphere", "UNSHADOWED", 2, 0): 0.1191, ("sphere", "UNSHADOWED", 3, 0): 0.0164,
+    ("sphere", "SHADOWED", 2, 16): 0.1191, ("sphere", "SHADOWED", 2, 256): 0.1191,
+    ("sphere", "SHADOWED", 3, 16): 0.0164, ("sphere", "SHADOWED", 3, 256): 0.0164,
+    ("plane", "UNSHADOWED", 2, 0): 0.2579, ("plane", "UNSHADOWED", 3, 0): 0.1848,
+    ("plane", "SHADOWED", 2, 16): 0.1446, ("plane", "SHADOWED", 2, 256): 0.1378,
+    ("plane", "SHADOWED", 3, 16): 0.0673, ("plane", "SHADOWED", 3, 256): 0.0428,
+    ("plane", "INTERREFLECTED", 2, 16): 0.1258, ("plane", "INTERREFLECTED", 2, 256): 0.1217,
+    ("plane", "INTERREFLECTED", 3, 16): 0.0547, ("plane", "INTERREFLECTED", 3, 256): 0.0393,
+}}
 
 
 class TestBenchCyclesQuick(unittest.TestCase):
@@ -40,7 +50,9 @@ class TestBenchCyclesQuick(unittest.TestCase):
         env = dict(os.environ)
         env.pop("BLENDER_USER_RESOURCES", None)     # the child sets up its own
         args = ["--quick", "--out", out, "--cache", os.path.join(out, "cache")]
-        binary = harness.import_bpy().app.binary_path
+        bpy = harness.import_bpy()
+        cls.blender = "4.2" if tuple(bpy.app.version[:2]) < (5, 0) else "5.0"
+        binary = bpy.app.binary_path
         if binary:      # inside a Blender binary (tests/run_blender.py): run the bench in another Blender
             cmd = [binary, "-b", "--factory-startup", "--python", BENCH, "--", *args]
         else:           # the bpy module: the same Python
@@ -83,9 +95,9 @@ class TestBenchCyclesQuick(unittest.TestCase):
                 self.assertEqual(f.read(8), b"\x89PNG\r\n\x1a\n")
 
     def test_errors_are_the_known_ones(self):
-        """Every grid row's relative RMS against Cycles (sunset) is its known value (bpy 5.0.1; Cycles' reference
-        noise, ~0.5%, and the transfer's sampling make the rest), so a wrong conversion, transfer or error measure
-        shows here. Speeds (rays/s, relighting against re-baking) are printed by the bench, not asserted."""
+        """Every grid row's relative RMS against Cycles (sunset) is its known value on this Blender, to 5% of it
+        (the two Blenders' values differ by up to 4%: their Cycles, at the same seed), so a wrong conversion,
+        transfer or error measure shows here. Speeds (rays/s, relighting against re-baking) are printed by the bench, not asserted."""
         r = self.results
         self.assertTrue(r["grid"] and r["floors"] and r["cycles"] and r["relight"])
         seen = set()
@@ -94,12 +106,12 @@ class TestBenchCyclesQuick(unittest.TestCase):
             seen.add(key)
             self.assertGreater(row["seconds"], 0)
             self.assertTrue(math.isfinite(row["peak_mb"]))
-            known = QUICK_REL_RMS[key]
+            known = QUICK_REL_RMS[self.blender][key]
             e = row["err"]["sunset"]
-            self.assertAlmostEqual(e["rel_rms"], known, delta=0.15 * known + 0.003, msg=key)
+            self.assertAlmostEqual(e["rel_rms"], known, delta=0.05 * known + 0.001, msg=key)
             self.assertGreater(e["mae"], 0.5 * e["rel_rms"], key)
             self.assertLess(e["mae"], 1.5 * e["rel_rms"], key)
-        self.assertEqual(seen, set(QUICK_REL_RMS))
+        self.assertEqual(seen, set(QUICK_REL_RMS[self.blender]))
         for c in r["cycles"]:
             self.assertLess(c["ref_noise"], 0.01, c)
             self.assertGreater(c["ref_noise"], 0.001, c)   # two seeds really differ
