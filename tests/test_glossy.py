@@ -281,7 +281,8 @@ DIELECTRIC = dict(Roughness=0.4, Base_Color=(0.8, 0.8, 0.8, 1.0))
 class TestSphere(GlossyCase):
     """Isolated sphere: the PRT material (order-8 lighting) against Cycles' render of the real Principled BSDF."""
 
-    def compare(self, hdri, inputs, bound, samples, eevee=False, order=8, lobes=None):
+    def compare(self, hdri, inputs, bound, samples, eevee=False, order=8, lobes=None, rim=None):
+        """``rim``: also the bound over the rim (view cosine under 0.3), where a dielectric's Fresnel rises."""
         obj = self.sphere(hdri, self.material(**inputs), order)
         ref = self.render(f"{hdri}_ref", samples)
         self.prt_shade(obj)
@@ -294,6 +295,14 @@ class TestSphere(GlossyCase):
         e = rel_rms(prt[mask][:, :3], ref[mask][:, :3])
         print(f"{hdri} order {order} {inputs}: PRT glossy vs Cycles {100 * e:.1f}%")
         self.assertLess(e, bound)
+        if rim is not None:
+            c = (np.arange(RES) + 0.5) / RES * 2.1 - 1.05          # the camera: ortho 2.1 along +Y, unit sphere
+            r2 = c[None, :] ** 2 + c[::-1, None] ** 2
+            edge = mask & (np.sqrt(np.clip(1.0 - r2, 0.0, 1.0)) < 0.3)
+            self.assertGreater(edge.sum(), 40)          # 60 of them at 48 x 48
+            er = rel_rms(prt[edge][:, :3], ref[edge][:, :3])
+            print(f"{hdri} order {order} {inputs}: the rim (view cosine < 0.3) {100 * er:.1f}%")
+            self.assertLess(er, rim)
         if eevee:
             ee = self.render(f"{hdri}_eevee", 1, eevee_engine(self.bpy))
             m2 = mask & (ee[..., 3] > 0.999)
@@ -315,11 +324,13 @@ class TestSphere(GlossyCase):
                 self.compare(hdri, METAL, 0.06, 512, eevee=hdri == "city", order=10, lobes=2)
 
     def test_default_dielectric(self):
-        """The default grey dielectric at roughness 0.4 within 4% on three HDRIs (order-8 lighting)."""
+        """The default grey dielectric at roughness 0.4 within 4% on three HDRIs (order-8 lighting), and within
+        5.5% on its rim (view cosine under 0.3: 2.4% / 4.4% / 3.8%), where Fresnel rises: without that rise (the
+        split sum's B term) the rim was 6.3% off on sunset while the whole sphere stayed within 4% (2.4%)."""
         for hdri in ("sunset", "forest", "city"):
             with self.subTest(hdri=hdri):
                 self.setUp()
-                self.compare(hdri, DIELECTRIC, 0.04, 256)
+                self.compare(hdri, DIELECTRIC, 0.04, 256, rim=0.055)
 
 
 class TestPrefiltered(GlossyCase):

@@ -180,6 +180,10 @@ MUTANTS = [
     M("stale-move-never-fires", "bake/shading/stale.py", 'reasons.append("moved")', "pass",
       "a moved object's bake is not marked out of date", "tests/test_sidebar.py", "stale"),
     # --- glossy light maps and own emission (#35, #32) ---
+    M("glossy-fresnel-no-grazing-rise", "bake/shading/glossy.py", "single = _vmath(tree, 'MULTIPLY_ADD', f0, A, B,",
+      "single = _vmath(tree, 'MULTIPLY_ADD', f0, A, 0.0,",
+      "the glossy lobe's Fresnel without its rise at grazing angles (the split sum's B term): dull rims",
+      "tests/test_glossy.py", "default_dielectric"),
     M("texel-glossy-sun-unshadowed", "bake/shading/glossy.py",
       "value = transfer_node.outputs[sun_output(s)] if texels else", "value = 1.0 if texels else",
       "a light map's glossy sun highlight ignores the sun's shadow: it shines in the shade",
