@@ -259,9 +259,13 @@ class TestBakes(DenoiseCase):
         a plain neighbour average would blur it; denoised stays within 0.3 points of the plain bake against Cycles."""
         bpy, ground, _s = self.scene(8)
         ref = sup.cycles_bake(ground, samples=128)
-        plain = sup.rel_rms(self.lighting(bpy, ground, 256, False), ref)
-        dn = sup.rel_rms(self.lighting(bpy, ground, 256, True), ref)
+        plain_lit, dn_lit = self.lighting(bpy, ground, 256, False), self.lighting(bpy, ground, 256, True)
+        plain, dn = sup.rel_rms(plain_lit, ref), sup.rel_rms(dn_lit, ref)
         self.assertLess(dn, plain + 0.003, (plain, dn))
+        moved = sup.rel_rms(dn_lit, plain_lit)          # the filter ran (with it off this test passed as well)
+        print(f"\nlow-poly ground: plain {100 * plain:.2f}%, denoised {100 * dn:.2f}% vs Cycles; denoised vs plain "
+              f"{100 * moved:.2f}%")
+        self.assertGreater(moved, 1e-4)
 
 
 class TestBouncedBakes(DenoiseCase):
