@@ -7,6 +7,9 @@ Per pixel (v = Geometry Incoming, n = Geometry Normal, R = 2 (n.v) n - v, mu = n
           + (1 - metallic) * (S_diel P(R) occ + (1 - max_rgb S_diel) * albedo * diffuse lighting)
           + per split sun: flux * pi * sun transfer * GGX f(v, s) (energy preserving)
 
+(the diffuse term in the material's own Emission, the specular ones in a second Emission beside it: Cycles' SVM
+stack, :func:`_two_emissions`), from a vertex bake's attributes or a light map's group outputs.
+
 - P = sum_j sum_l g_l^j(mu) sum_m L_lm y_lm(d_j): the SH lighting ("PRT Lighting", shared, so rotation, a new HDRI
   and daytime keys relight the glossy part too) seen through one or two zonal lobes about d_j = normalize(n + t_j(mu)
   (R - n)) whose directions and band factors are fitted per view cosine to the oblique GGX lobe (``ggx.MultiLobe``;
@@ -487,10 +490,14 @@ GLOSSY_EMISSION = "PRT Glossy Emission"
 
 
 def build(tree, plan_, transfer_node, emission, base_color, meta, occlusion_max=OCCLUSION_MAX_ORDER):
-    """Add the glossy part to a PRT material: Emission color = the full Principled shading (see the module docstring).
+    """Add the glossy part to a PRT material: the full Principled shading (see the module docstring) as two
+    Emission closures, the diffuse under the layers in ``emission`` and the specular layers beside it
+    (:func:`_two_emissions`).
 
-    ``transfer_node`` is the material's "PRT Transfer" group node (its Color output is albedo * diffuse lighting),
-    ``base_color`` a socket or an RGBA default, ``meta`` the bake metadata (order, channels, mode)."""
+    ``transfer_node`` is the material's "PRT Transfer" group node (its Color output is albedo * diffuse lighting; a
+    light map's group also outputs its transfer's first bands and each sun's transfer: :func:`value_output`,
+    :func:`sun_output`), ``base_color`` a socket or an RGBA default, ``meta`` the bake metadata (order, channels,
+    mode)."""
     frame = tree.nodes.new('NodeFrame')
     frame.name = FRAME_NAME
     frame.label = (f"PRT glossy: prefiltered environment image" if plan_.env is not None else
