@@ -269,6 +269,19 @@ class TestDeadEnds(SidebarCase):
         text, icon = self.status.object_state(self.scene, ob)
         self.assertEqual((text, icon), ("Unshadowed, order 2: materials of another bake (Set Up again)", 'ERROR'))
 
+    def test_light_map_of_an_object_named_with_colon_g(self):
+        """Was a bug: a light-mapped object whose name holds ":g" ("Wall:glass") showed "materials of another bake"
+        after every Set Up (its layout was cut at ":g", where a glossy plan's key starts)."""
+        ob = tb.grid("Wall:glass", cuts=2)
+        tb.select_only([ob])
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(mode='UNSHADOWED', order=2, target='TEXELS', resolution=8,
+                                                        texel_density=0.0), {'FINISHED'})
+        self.assertEqual(self.bpy.ops.prt.setup_shading(), {'FINISHED'})
+        self.assertEqual(self.status.object_state(self.scene, ob), ("Unshadowed, order 2", 'CHECKMARK'))
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(mode='UNSHADOWED', order=3, target='TEXELS', resolution=8,
+                                                        texel_density=0.0), {'FINISHED'})
+        self.assertEqual(self.status.object_state(self.scene, ob)[1], 'ERROR')
+
     def test_summary_above_bake(self):
         ob = tb.grid("g", cuts=2)                      # 9 vertices
         tb.grid("wall", cuts=1, location=(0, 0, 2))

@@ -963,8 +963,15 @@ def layout_mismatch(obj, meta):
         want = _texel_layout(obj.name, meta)
     else:
         want = RELIT if not schema.fits_attributes(*layout) else _layout(*layout)
-    return any(is_prt_material(s.material) and str(s.material.get(LAYOUT_KEY)).split(":g")[0] != want
+    return any(is_prt_material(s.material) and _other_layout(str(s.material.get(LAYOUT_KEY)), want)
                for s in obj.material_slots)
+
+
+def _other_layout(layout, want):
+    """True unless ``layout`` is ``want``, or ``want`` with a glossy plan's key after it (``":g..."``). Not a split
+    at ":g": a light map's layout holds its object's name, which may hold ":g" too ("Wall:glass" showed
+    "materials of another bake" after every Set Up)."""
+    return layout != want and not layout.startswith(want + ":g")
 
 
 def is_relit(mat):
