@@ -37,6 +37,18 @@ class RaysCase(unittest.TestCase):
     def geometry(self, objects):
         return self.M.scene_geometry(self.bpy.context.evaluated_depsgraph_get(), objects)
 
+    def sphere_and_ground(self):
+        """A sphere resting on a ground (the backends' bake tests)."""
+        harness.reset()
+        sphere = sup.uv_sphere(radius=0.6, location=(0, 0, 0.62), segments=16, rings=8)
+        ground = sup.grid("Ground", size=3, cuts=6)
+        return sphere, ground
+
+    def bake(self, objects, **kw):
+        """An unwritten shadowed order-3 bake of ``objects`` (32 rays, no split sun), ``kw`` overriding."""
+        kw = dict(dict(order=3, samples=32, mode='SHADOWED', sun=False), **kw)
+        return self.T.bake(self.bpy.context, objects, self.T.BakeSettings(**kw), write=False)
+
     def oracle(self, geo):
         return self.R.BVHBackend(geo)
 
@@ -263,16 +275,6 @@ class TestBakeBackends(RaysCase):
         E._rtcore_scene = None                   # a platform without the embreex wheel
         self.addCleanup(setattr, E, "_rtcore_scene", was)
 
-    def scene(self):
-        harness.reset()
-        sphere = sup.uv_sphere(radius=0.6, location=(0, 0, 0.62), segments=16, rings=8)
-        ground = sup.grid("Ground", size=3, cuts=6)
-        return sphere, ground
-
-    def bake(self, objects, **kw):
-        kw = dict(dict(order=3, samples=32, mode='SHADOWED', sun=False), **kw)
-        return self.T.bake(self.bpy.context, objects, self.T.BakeSettings(**kw), write=False)
-
     def made_backends(self):
         """Record every GeometryNodesRays the bake builds."""
         made = []
@@ -288,7 +290,7 @@ class TestBakeBackends(RaysCase):
         return made
 
     def test_default_is_geometry_nodes_and_equals_bvh(self):
-        sphere, ground = self.scene()
+        sphere, ground = self.sphere_and_ground()
         self.assertEqual(self.T.BakeSettings().backend, 'AUTO')
         for mode in ('SHADOWED', 'INTERREFLECTED'):
             with self.subTest(mode=mode):
@@ -310,7 +312,7 @@ class TestBakeBackends(RaysCase):
                         np.testing.assert_allclose(a.transfer, b.transfer, rtol=0, atol=1e-5)
 
     def test_fallback_when_geometry_nodes_fails(self):
-        sphere, ground = self.scene()
+        sphere, ground = self.sphere_and_ground()
         ref = self.bake([sphere, ground], backend='BVH')
         cls = self.G.GeometryNodesRays
         for where in ("__init__", "cast"):
@@ -338,7 +340,7 @@ class TestBakeBackends(RaysCase):
         self.assertIn("use one of AUTO, GEOMETRY_NODES, BVH, EMBREE", str(cm.exception))
 
     def test_cancelled_bake_frees_the_backend(self):
-        sphere, ground = self.scene()
+        sphere, ground = self.sphere_and_ground()
         before = _id_names(self.bpy)
         made = self.made_backends()
         steps = self.T.bake_steps(self.bpy.context, [sphere, ground],

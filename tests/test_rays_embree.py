@@ -150,18 +150,8 @@ class TestEmbreeHits(EmbreeCase):
 
 
 class TestEmbreeBakes(EmbreeCase):
-    def scene(self):
-        harness.reset()
-        sphere = sup.uv_sphere(radius=0.6, location=(0, 0, 0.62), segments=16, rings=8)
-        ground = sup.grid("Ground", size=3, cuts=6)
-        return sphere, ground
-
-    def bake(self, objects, **kw):
-        kw = dict(dict(order=3, samples=32, mode='SHADOWED', sun=False), **kw)
-        return self.T.bake(self.bpy.context, objects, self.T.BakeSettings(**kw), write=False)
-
     def test_bakes_match_the_loop(self):
-        sphere, ground = self.scene()
+        sphere, ground = self.sphere_and_ground()
         for mode in ('SHADOWED', 'INTERREFLECTED'):
             with self.subTest(mode=mode):
                 em = self.bake([sphere, ground], mode=mode, bounces=1, backend='EMBREE')
@@ -175,13 +165,13 @@ class TestEmbreeBakes(EmbreeCase):
 
 
     def test_default_is_embree(self):
-        sphere, ground = self.scene()
+        sphere, ground = self.sphere_and_ground()
         self.assertEqual(self.T.BakeSettings().backend, 'AUTO')
         res = self.bake([sphere, ground])
         self.assertEqual((res.backend, res.warnings), ('EMBREE', []))
 
     def test_auto_without_embree_casts_through_geometry_nodes(self):
-        sphere, ground = self.scene()
+        sphere, ground = self.sphere_and_ground()
         ref = self.bake([sphere, ground], backend='BVH')
         was = self.E._rtcore_scene
         self.E._rtcore_scene = None               # no wheel for this platform: no warning
