@@ -68,9 +68,22 @@ def validate(path):
     return _cli(["validate", path])
 
 
+def build_viewer():
+    """Build the glTF viewer's bundle (viewer/dist/viewer.js: npm ci + esbuild, tools/webviewer.py) so the zip ships
+    the page; without Node.js and npm the zip is built without it, saying so."""
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import webviewer
+    bundle, why = webviewer.build_bundle(quiet=True)
+    if why:
+        print(f"[build] warning: {why}: the zip will not hold the viewer's bundle", file=sys.stderr, flush=True)
+    return bundle
+
+
 def build(output_dir):
-    """Fetch the wheels, validate the source, build the zip into output_dir, validate it; return the zip's path."""
+    """Fetch the wheels, build the viewer's bundle, validate the source, build the zip into output_dir, validate
+    it; return the zip's path."""
     fetch_wheels()
+    build_viewer()
     if validate(ROOT) != 0:
         raise SystemExit("extension validate failed on the source")
     os.makedirs(output_dir, exist_ok=True)

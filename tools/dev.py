@@ -7,6 +7,7 @@
     python3.11 tools/dev.py bench [name]    # benchmarks under bench/ (prints numbers); `bench cycles` for the
                                             # long speed-against-error run against Cycles
     python3.11 tools/dev.py build           # validate, build dist/prt_bake-<version>.zip, validate the zip
+    python3.11 tools/dev.py viewer FILE.glb # serve the glTF viewer (viewer/, docs/viewer.md) and FILE.glb locally
     python3.11 tools/dev.py mutants [NAME]  # one-line bugs the suite must catch (tools/mutants.py, docs/testing.md);
                                             # --list prints them; not in CI (about 3 minutes)
 
@@ -18,6 +19,7 @@ import argparse
 import os
 import subprocess
 import sys
+import threading
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -61,6 +63,7 @@ def run(py, args, **kw):
 def cmd_test(opts, extra):
     versions = BLENDERS if opts.blender == "all" else (opts.blender,)
     results = {}
+    viewer_setup()
     for v in versions:
         py = ensure_venv(v)
         t0 = time.time()
@@ -74,6 +77,7 @@ def cmd_test(opts, extra):
 
 def cmd_demo(opts, extra):
     py = ensure_venv(BLENDERS[0] if opts.blender == "all" else opts.blender)
+    viewer_setup()
     return run(py, ["tools/demo.py", *extra])
 
 
@@ -93,6 +97,40 @@ def cmd_bench(opts, extra):
     return code
 
 
+def viewer_setup():
+    """The viewer's bundle (npm ci + esbuild when needed) and Chromium (apt-get when missing and root), for the
+    tests and the demo: missing pieces are reported here and the browser tests skip naming them."""
+    sys.path.insert(0, os.path.join(ROOT, "tools"))
+    import webviewer
+    _bundle, why = webviewer.build_bundle()
+    if why:
+        print(f"[dev] viewer: {why}; the viewer's browser tests will skip", flush=True)
+    _browser, why = webviewer.chromium()
+    if why:
+        print(f"[dev] viewer: {why}; the viewer's browser tests will skip", flush=True)
+
+
+def cmd_viewer(opts, extra):
+    sys.path.insert(0, os.path.join(ROOT, "tools"))
+    import webviewer
+    ap = argparse.ArgumentParser(prog="tools/dev.py viewer", description="serve the glTF viewer and a .glb locally")
+    ap.add_argument("file", help="a .glb written by PRT Bake's glTF export")
+    ap.add_argument("--port", type=int, default=8000)
+    args = ap.parse_args(extra)
+    if not os.path.isfile(args.file):
+        raise SystemExit(f"no such file: {args.file}")
+    _bundle, why = webviewer.build_bundle()
+    if why:
+        raise SystemExit(why)
+    server, base = webviewer.serve([args.file], port=args.port)
+    print(f"[dev] the viewer: {webviewer.page_url(base, args.file)}  (Ctrl+C stops)", flush=True)
+    try:
+        threading.Event().wait()
+    except KeyboardInterrupt:
+        server.shutdown()
+    return 0
+
+
 def cmd_build(opts, extra):
     py = ensure_venv(BLENDERS[0] if opts.blender == "all" else opts.blender)
     return run(py, ["tools/build.py", *extra])
@@ -105,7 +143,7 @@ def cmd_mutants(opts, extra):
 
 def main():
     ap = argparse.ArgumentParser(description="PRT Bake developer commands (sets up its own virtual environments)")
-    ap.add_argument("command", choices=("test", "demo", "bench", "build", "mutants", "setup"))
+    ap.add_argument("command", choices=("test", "demo", "bench", "build", "mutants", "setup", "viewer"))
     ap.add_argument("--blender", default="all", choices=("all", *BLENDERS),
                     help="which bpy version(s) to use (default: all for test, the newest otherwise)")
     args, extra = ap.parse_known_args()
@@ -115,7 +153,7 @@ def main():
             ensure_venv(v)
         return 0
     return {"test": cmd_test, "demo": cmd_demo, "bench": cmd_bench, "build": cmd_build,
-            "mutants": cmd_mutants}[args.command](args, extra)
+            "mutants": cmd_mutants, "viewer": cmd_viewer}[args.command](args, extra)
 
 
 if __name__ == "__main__":
