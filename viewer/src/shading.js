@@ -1,0 +1,341 @@
+// The PRT materials in three.js: albedo * (max(transfer . L + suns, 0) + emitted) + own emission, as the add-on's
+// "PRT Transfer" groups compute it (bake/shading/material.py), output linear -> sRGB.
+//
+// Vertex bakes: the lighting per vertex (the dot product, unclamped) is computed on the CPU whenever the lighting
+// changes (the add-on's "relit" layout does the same) into a vec3 attribute; the rasteriser interpolates it as
+// Blender interpolates the attributes (the dot product is linear, so interpolating either is the same), the
+// fragment shader clamps at 0. Light maps: the lighting per texel is computed on the GPU into a float render target
+// of the light map's size whenever the lighting changes; the fragment shader reads it with four Closest lookups
+// interpolated bilinearly, as the add-on's Eevee output reads the atlases (docs/design.md, "Light maps").
+import * as THREE from 'three';
+import { columnFluxes } from './lighting.js';
+import { loadImage } from './format.js';
+
+const VERT = /* glsl */ `
+attribute vec3 prtLit;
+attribute vec3 prtEmit;
+varying vec3 vLit;
+varying vec3 vEmit;
+varying vec2 vUv;
+varying vec2 vLmUv;
+void main() {
+  vLit = vec3(0.0); vEmit = vec3(0.0);
+#ifdef VERTEX_BAKE
+  vLit = prtLit; vEmit = prtEmit;
+#endif
+#ifdef USE_MAP
+  vUv = (mapTransform * vec3(MAP_UV, 1.0)).xy;
+#endif
+#ifdef LIGHT_MAP
+  vLmUv = LM_UV;
+#endif
+  gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
+}`;
+
+const FRAG = /* glsl */ `
+varying vec3 vLit;
+varying vec3 vEmit;
+varying vec2 vUv;
+varying vec2 vLmUv;
+uniform vec3 albedo;
+uniform vec3 ownEmission;
+#ifdef USE_MAP
+uniform sampler2D map;
+#endif
+#ifdef LIGHT_MAP
+uniform sampler2D lightTex;   // RGBA32F: the lighting per texel (unclamped); texel (i, j) = tile texel (i, j)
+uniform vec2 lightSize;
+#ifdef EDGES
+uniform sampler2D edgeTex;    // the sun-edge corrections x their fluxes, at F x the resolution
+uniform vec2 edgeSize;
+#endif
+#ifdef LM_EMISSION
+uniform sampler2D emitTex;
+#endif
+// Four nearest lookups interpolated (docs/gltf.md, "The lookup"), uv in Blender's convention.
+vec3 bilerp(sampler2D t, vec2 R, vec2 uv) {
+  vec2 p = clamp(uv, 0.5 / R, 1.0 - 0.5 / R) * R - 0.5;
+  vec2 i0 = floor(p), f = p - i0;
+  ivec2 a = ivec2(i0), b = ivec2(min(i0 + 1.0, R - 1.0));
+  vec3 c00 = texelFetch(t, ivec2(a.x, a.y), 0).rgb, c10 = texelFetch(t, ivec2(b.x, a.y), 0).rgb;
+  vec3 c01 = texelFetch(t, ivec2(a.x, b.y), 0).rgb, c11 = texelFetch(t, ivec2(b.x, b.y), 0).rgb;
+  return mix(mix(c00, c10, f.x), mix(c01, c11, f.x), f.y);
+}
+#endif
+void main() {
+  vec3 lit = vLit;
+  vec3 emit = vEmit;
+#ifdef LIGHT_MAP
+  vec2 uv = vec2(vLmUv.x, 1.0 - vLmUv.y);    // glTF's v runs down, Blender's up
+  lit = bilerp(lightTex, lightSize, uv);
+#ifdef EDGES
+  lit += bilerp(edgeTex, edgeSize, uv);
+#endif
+#ifdef LM_EMISSION
+  emit = bilerp(emitTex, lightSize, uv);
+#endif
+#endif
+  vec3 base = albedo;
+#ifdef USE_MAP
+  base *= texture(map, vUv).rgb;
+#endif
+  gl_FragColor = vec4(base * (max(lit, vec3(0.0)) + emit) + ownEmission, 1.0);
+  #include <colorspace_fragment>
+}`;
+
+const UV_NAMES = ['uv', 'uv1', 'uv2', 'uv3'];
+
+function prtMaterial(source, defines, extraUniforms = {}) {
+  const color = source?.color ? source.color.clone() : new THREE.Color(0.8, 0.8, 0.8);
+  const map = source?.map || null;
+  const emission = source?.emissive ? source.emissive.clone().multiplyScalar(source.emissiveIntensity ?? 1)
+    : new THREE.Color(0, 0, 0);
+  const d = { ...defines };
+  if (map) {
+    d.USE_MAP = '';
+    d.MAP_UV = UV_NAMES[map.channel || 0];
+    if (map.channel) d[`USE_UV${map.channel}`] = '';
+  }
+  const mat = new THREE.ShaderMaterial({
+    defines: d,
+    uniforms: {
+      albedo: { value: new THREE.Vector3(color.r, color.g, color.b) },
+      ownEmission: { value: new THREE.Vector3(emission.r, emission.g, emission.b) },
+      map: { value: map },
+      mapTransform: { value: map ? map.matrix : new THREE.Matrix3() },
+      ...extraUniforms,
+    },
+    vertexShader: (map ? 'uniform mat3 mapTransform;\n' : '') + VERT,
+    fragmentShader: FRAG,
+    side: source?.side ?? THREE.FrontSide,
+  });
+  if (map) map.updateMatrix();
+  mat.name = `${source?.name || 'material'} PRT`;
+  return mat;
+}
+
+// One vertex-baked primitive: transfer (V x K float), channels 1 or 3, nn = order^2, suns, emission (3 values).
+class VertexPrim {
+  constructor(mesh, t) {
+    this.mesh = mesh; this.t = t;
+    const V = t.count;
+    const g = mesh.geometry;
+    this.lit = new THREE.BufferAttribute(new Float32Array(V * 3), 3);
+    this.lit.setUsage(THREE.DynamicDrawUsage);
+    const emit = new Float32Array(V * 3);
+    if (t.emission) {
+      const off = t.channels * t.nn + t.channels * t.suns;
+      for (let v = 0; v < V; v++) for (let c = 0; c < 3; c++) emit[v * 3 + c] = t.values[v * t.K + off + c];
+    }
+    g.setAttribute('prtLit', this.lit);
+    g.setAttribute('prtEmit', new THREE.BufferAttribute(emit, 3));
+    mesh.material = prtMaterial(mesh.material, { VERTEX_BAKE: '' });
+  }
+
+  relight(lighting) {
+    const { values, K, nn, channels, suns, count } = this.t;
+    const L = lighting.coeffs, F = columnFluxes(this.t.columns, lighting.fluxes);
+    const nc = Math.min(nn, L.length / 3);        // the common bands
+    const out = this.lit.array;
+    for (let v = 0; v < count; v++) {
+      const o = v * K;
+      let r = 0, g = 0, b = 0;
+      if (channels === 1) {
+        for (let i = 0; i < nc; i++) { const x = values[o + i]; r += x * L[3 * i]; g += x * L[3 * i + 1]; b += x * L[3 * i + 2]; }
+        for (let s = 0; s < suns; s++) { const x = values[o + nn + s]; r += x * F[3 * s]; g += x * F[3 * s + 1]; b += x * F[3 * s + 2]; }
+      } else {
+        for (let i = 0; i < nc; i++) { r += values[o + i] * L[3 * i]; g += values[o + nn + i] * L[3 * i + 1]; b += values[o + 2 * nn + i] * L[3 * i + 2]; }
+        const so = o + 3 * nn;
+        for (let s = 0; s < suns; s++) { r += values[so + 3 * s] * F[3 * s]; g += values[so + 3 * s + 1] * F[3 * s + 1]; b += values[so + 3 * s + 2] * F[3 * s + 2]; }
+      }
+      out[3 * v] = r; out[3 * v + 1] = g; out[3 * v + 2] = b;
+    }
+    this.lit.needsUpdate = true;
+  }
+}
+
+export async function makeShading(renderer, gltf, ext) {
+  const prims = [];
+  const plain = [];
+  for (const item of ext.primitives) {
+    if (item.kind === 'vertex') prims.push(new VertexPrim(item.mesh, item));
+    else if (item.kind === 'texel') prims.push(await TexelPrim.create(renderer, gltf.parser, item));
+  }
+  // Objects without PRT data: flat albedo under the lighting's band 0 (the average lighting), no shadows.
+  const withPrt = new Set(ext.primitives.map((p) => p.mesh));
+  gltf.scene.traverse((o) => {
+    if (o.isMesh && !withPrt.has(o)) {
+      o.material = prtMaterial(o.material, { VERTEX_BAKE: '' });
+      const V = o.geometry.attributes.position.count;
+      o.geometry.setAttribute('prtLit', new THREE.BufferAttribute(new Float32Array(V * 3), 3));
+      o.geometry.setAttribute('prtEmit', new THREE.BufferAttribute(new Float32Array(V * 3), 3));
+      plain.push(o);
+    }
+  });
+  let version = -1;
+  return {
+    prims,
+    update(lighting) {
+      if (lighting.version === version) return false;
+      version = lighting.version;
+      const cur = lighting.current();
+      const coeffs = cur.coeffs;
+      for (const p of prims) p.relight(cur);
+      // Unshadowed average: (1/pi) int L cos over the upper hemisphere of a flat patch ~ L_0 * y_0 (the ambient).
+      for (const o of plain) {
+        const a = o.geometry.attributes.prtLit;
+        const k = 0.282095;
+        for (let v = 0; v < a.count; v++) a.setXYZ(v, coeffs[0] * k, coeffs[1] * k, coeffs[2] * k);
+        a.needsUpdate = true;
+      }
+      return true;
+    },
+    report() {
+      return prims.map((p) => ({ name: p.mesh.name, kind: p.t.kind, order: p.t.order, channels: p.t.channels,
+        suns: p.t.suns, count: p.t.count ?? p.t.resolution })).concat(plain.map((o) => ({ name: o.name, kind: 'plain' })));
+    },
+    summary() {
+      const v = prims.filter((p) => p.t.kind === 'vertex').length, t = prims.length - v;
+      return `${v} vertex-baked, ${t} light-mapped, ${plain.length} without PRT data`;
+    },
+  };
+}
+
+// A light-mapped primitive (docs/gltf.md, "Light maps"): the tiles' PNGs as data textures; relighting renders the
+// lighting per texel (decode + dot product, unrolled per value) into a float target of R x R, and the edge
+// corrections x their fluxes into one of F*R x F*R; the material reads both with the four-lookup interpolation.
+class TexelPrim {
+  static async create(renderer, parser, t) {
+    const ids = new Set();
+    for (const tile of [...t.tiles, ...(t.edges ? t.edges.tiles : [])]) {
+      ids.add(tile.texture);
+      if (tile.textureLow !== undefined) ids.add(tile.textureLow);
+    }
+    const textures = new Map();
+    for (const id of ids) {
+      const bmp = await loadImage(parser, id);
+      const tex = new THREE.Texture(bmp);
+      tex.flipY = false; tex.premultiplyAlpha = false; tex.colorSpace = THREE.NoColorSpace;
+      tex.minFilter = tex.magFilter = THREE.NearestFilter; tex.generateMipmaps = false;
+      tex.wrapS = tex.wrapT = THREE.ClampToEdgeWrapping;
+      tex.needsUpdate = true;
+      textures.set(id, { tex, height: bmp.height });
+    }
+    return new TexelPrim(renderer, t, textures);
+  }
+
+  constructor(renderer, t, textures) {
+    this.renderer = renderer; this.t = t; this.mesh = t.mesh;
+    const R = t.resolution;
+    const target = (n) => new THREE.WebGLRenderTarget(n, n, { type: THREE.FloatType, format: THREE.RGBAFormat,
+      minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter, depthBuffer: false, generateMipmaps: false });
+    this.camera = new THREE.OrthographicCamera(-1, 1, 1, -1, 0, 1);
+    const texIds = [...textures.keys()];
+    const samplerOf = (id) => `tex${texIds.indexOf(id)}`;
+    const texUniforms = {};
+    texIds.forEach((id, k) => { texUniforms[`tex${k}`] = { value: textures.get(id).tex }; });
+    const decls = texIds.map((id, k) => `uniform sampler2D tex${k};`).join('\n');
+    // value of tile `tile` at this texel: pixel (x + i, y + j), py from the bottom -> texelFetch row H-1-py.
+    const fetch = (tile, v) => {
+      const H = textures.get(tile.texture).height;
+      const at = `ivec2(${tile.x} + ij.x, ${H - 1 - tile.y} - ij.y)`;
+      const sc = `vec4(${tile.scale.map(f).join(', ')})`, of = `vec4(${tile.offset.map(f).join(', ')})`;
+      if (tile.encoding === 'U16') {
+        return `vec4 ${v} = (floor(texelFetch(${samplerOf(tile.texture)}, ${at}, 0) * 255.0 + 0.5) * 256.0 + ` +
+          `floor(texelFetch(${samplerOf(tile.textureLow)}, ${at}, 0) * 255.0 + 0.5)) / 65535.0 * ${sc} + ${of};`;
+      }
+      return `vec4 ${v} = floor(texelFetch(${samplerOf(tile.texture)}, ${at}, 0) * 255.0 + 0.5) / 255.0 * ${sc} + ${of};`;
+    };
+    const { nn, channels: C, suns: S, K } = t;
+    this.nnL = 0;   // set at the first relight (the lighting's order)
+    const quad = (fragment, uniforms) => {
+      const mat = new THREE.ShaderMaterial({ uniforms,
+        vertexShader: 'void main() { gl_Position = vec4(position.xy, 0.0, 1.0); }',
+        fragmentShader: fragment, depthTest: false, depthWrite: false });
+      const scene = new THREE.Scene();
+      const m = new THREE.Mesh(new THREE.PlaneGeometry(2, 2), mat);
+      m.frustumCulled = false;
+      scene.add(m);
+      return { scene, mat };
+    };
+    const comp = 'xyzw';
+    this.build = (nnL) => {
+      const nc = Math.min(nn, nnL);
+      // The coarse lighting and (with emission) the emitted lighting per texel.
+      const body = [], emitBody = [];
+      t.tiles.forEach((tile, j) => {
+        body.push(fetch(tile, `t${j}`));
+        for (let k = 0; k < 4; k++) {
+          const q = 4 * j + k, v = `t${j}.${comp[k]}`;
+          if (q < C * nn) {
+            const c = Math.floor(q / nn), i = q % nn;
+            if (i >= nc) continue;
+            body.push(C === 1 ? `lit += ${v} * L[${i}];` : `lit.${'xyz'[c]} += ${v} * L[${i}].${'xyz'[c]};`);
+          } else if (q < C * (nn + S)) {
+            const s = Math.floor((q - C * nn) / C), c = (q - C * nn) % C;
+            body.push(C === 1 ? `lit += ${v} * F[${s}];` : `lit.${'xyz'[c]} += ${v} * F[${s}].${'xyz'[c]};`);
+          } else if (t.emission && q < C * (nn + S) + 3) {
+            emitBody.push(`lit.${'xyz'[q - C * (nn + S)]} += ${v};`);
+          }
+        }
+      });
+      const head = `${decls}\nuniform vec3 L[${Math.max(nc, 1)}];\nuniform vec3 F[${Math.max(S, 1)}];\n`;
+      const fetches = (lines) => lines.filter((l) => l.startsWith('vec4'));
+      const sums = (lines) => lines.filter((l) => !l.startsWith('vec4'));
+      const main = (lines) => `${head}void main() {\n ivec2 ij = ivec2(gl_FragCoord.xy);\n vec3 lit = vec3(0.0);\n` +
+        `${fetches(lines).join('\n')}\n${sums(lines).join('\n')}\n gl_FragColor = vec4(lit, 1.0);\n}`;
+      const uniforms = { ...texUniforms, L: { value: Array.from({ length: Math.max(nc, 1) }, () => new THREE.Vector3()) },
+        F: { value: Array.from({ length: Math.max(S, 1) }, () => new THREE.Vector3()) } };
+      this.coarse = quad(main(body), uniforms);
+      this.coarse.target = target(R);
+      const defines = { LIGHT_MAP: '', LM_UV: UV_NAMES[t.texCoord] };
+      if (t.texCoord) defines[`USE_UV${t.texCoord}`] = '';
+      const extra = { lightTex: { value: this.coarse.target.texture }, lightSize: { value: new THREE.Vector2(R, R) } };
+      if (t.emission && emitBody.length) {
+        const e = quad(main([...fetches(body), ...emitBody]), uniforms);
+        e.target = target(R);
+        this.renderTo(e);
+        defines.LM_EMISSION = '';
+        extra.emitTex = { value: e.target.texture };
+      }
+      if (t.edges && t.edges.tiles.length && S) {
+        // Edge corrections: column s is tile s // 4, channel s % 4, at F*R; times the column's flux.
+        const eb = [];
+        t.edges.tiles.forEach((tile, j) => {
+          eb.push(fetch(tile, `d${j}`));
+          for (let k = 0; k < 4 && 4 * j + k < S; k++) eb.push(`lit += d${j}.${comp[k]} * F[${4 * j + k}];`);
+        });
+        this.edge = quad(main(eb), uniforms);
+        this.edge.target = target(t.edges.resolution);
+        defines.EDGES = '';
+        extra.edgeTex = { value: this.edge.target.texture };
+        extra.edgeSize = { value: new THREE.Vector2(t.edges.resolution, t.edges.resolution) };
+      }
+      this.uniforms = uniforms;
+      this.mesh.material = prtMaterial(this.source, defines, extra);
+    };
+    this.source = t.mesh.material;
+  }
+
+  renderTo(pass) {
+    const r = this.renderer, prev = r.getRenderTarget();
+    r.setRenderTarget(pass.target);
+    r.render(pass.scene, this.camera);
+    r.setRenderTarget(prev);
+  }
+
+  relight(lighting) {
+    const nnL = lighting.coeffs.length / 3;
+    if (nnL !== this.nnL) { this.nnL = nnL; this.build(nnL); }
+    const L = lighting.coeffs, F = columnFluxes(this.t.columns, lighting.fluxes);
+    this.uniforms.L.value.forEach((v, i) => v.set(L[3 * i] || 0, L[3 * i + 1] || 0, L[3 * i + 2] || 0));
+    this.uniforms.F.value.forEach((v, s) => v.set(F[3 * s] || 0, F[3 * s + 1] || 0, F[3 * s + 2] || 0));
+    this.renderTo(this.coarse);
+    if (this.edge) this.renderTo(this.edge);
+  }
+}
+
+function f(x) {
+  const s = Number(x).toPrecision(9);
+  return /[.eE]/.test(s) ? s : `${s}.0`;
+}
