@@ -114,3 +114,34 @@ def serve(files=(), port=0):
 
 def page_url(base, glb):
     return f"{base}/index.html?file=files/{urllib.parse.quote(os.path.basename(glb))}"
+
+
+DRIVER = os.path.join(ROOT, "tests", "viewer_driver.mjs")
+
+
+def drive(url, steps, browser, timeout=300, viewport=(1280, 800)):
+    """Open ``url`` in headless ``browser`` (tests/viewer_driver.mjs, playwright-core) and run ``steps``; returns
+    the driver's JSON ({"ready": load seconds, "results": [...], "console": [...]}); raises RuntimeError on a
+    driver or page error."""
+    import json
+    job = dict(chromium=browser, url=url, steps=list(steps), viewport=list(viewport))
+    r = subprocess.run([shutil.which("node") or "node", DRIVER, json.dumps(job)], capture_output=True, text=True,
+                       timeout=timeout, cwd=ROOT)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+    if r.returncode != 0 or not lines:
+        raise RuntimeError(f"viewer driver failed (exit {r.returncode}): {r.stdout[-2000:]} {r.stderr[-2000:]}")
+    out = json.loads(lines[-1])
+    if out.get("error"):
+        raise RuntimeError(f"viewer: {out['error']}\n" + "\n".join(out.get("console", [])[-20:]))
+    return out
+
+
+def ready():
+    """(bundle, browser, None) when the viewer can run here, else (None, None, reason)."""
+    bundle, why = build_bundle(quiet=True)
+    if why:
+        return None, None, why
+    browser, why = chromium(install=False)
+    if why:
+        return None, None, why
+    return bundle, browser, None

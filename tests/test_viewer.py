@@ -1,0 +1,215 @@
+"""The glTF viewer (viewer/, docs/viewer.md) in a real browser against Blender's renders of the same PRT materials.
+
+A small room (floor, a back wall with a window, a side wall, a box and a ball) lit by the sunset HDRI, baked
+Interreflected, Set Up (diffuse), keyed with two daytime keys (sunset at frame 1, sunrise at frame 25), rendered
+by Eevee from its camera (Standard view transform, 16 anti-aliasing samples), exported to .glb by the add-on's
+glTF export and opened in headless Chromium (Debian's chromium driven by tests/viewer_driver.mjs with
+playwright-core): the page's pixels (8-bit sRGB) against Eevee's render converted to sRGB, as the mean absolute
+error over the pixels Blender covers divided by their mean, <= 3%: the file's lighting, the environment rotated
+90 degrees (against Eevee with Environment Rotation Z = 90 degrees) and frame 13 between the keys (against
+Eevee after frame_set(13)). The page's SH projection of a dropped HDRI against ``sh.project_equirect``.
+
+Skips, naming what is missing, without Node.js/npm (the viewer's bundle) or Chromium (``tools/dev.py test``
+installs it with apt-get when it can).
+"""
+
+import math
+import os
+import sys
+import unittest
+
+import numpy as np
+
+import harness
+import sh
+import test_bake_support as sup
+
+sys.path.insert(0, os.path.join(harness.ROOT, "tools"))
+sys.path.insert(0, os.path.join(harness.ROOT, "bench"))
+import webviewer  # noqa: E402
+
+W, H = 320, 180
+ORDER = 4
+SUNSET = os.path.join(harness.DATA, "hdri", "sunset.exr")
+SUNRISE = os.path.join(harness.DATA, "hdri", "sunrise.exr")
+KEYS = (1, 25)
+MID = 13
+TOLERANCE = 0.03
+
+
+def _skip_reason():
+    _bundle, browser, why = webviewer.ready()
+    return browser, why
+
+
+def srgb8(linear):
+    """Linear RGB -> 8-bit sRGB codes (float), as the page writes its canvas."""
+    x = np.clip(linear, 0.0, 1.0)
+    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(s * 255.0)
+
+
+def page_error(page_rgba, blender_rgba, erode=1):
+    """Mean |page - Blender| over the pixels Blender covers (alpha 1, ``erode`` pixels away from an uncovered
+    one), divided by Blender's mean there: both 8-bit sRGB."""
+    cover = blender_rgba[..., 3] > 0.999
+    for _ in range(erode):
+        c = cover.copy()
+        c[1:] &= cover[:-1]
+        c[:-1] &= cover[1:]
+        c[:, 1:] &= cover[:, :-1]
+        c[:, :-1] &= cover[:, 1:]
+        cover = c
+    ref = srgb8(blender_rgba[..., :3])[cover]
+    got = page_rgba[..., :3].astype(np.float64)[cover]
+    return float(np.abs(got - ref).mean() / ref.mean()), int(cover.sum())
+
+
+def build_room(scene):
+    """The test's room: (objects). Small enough for CI: ~600 vertices."""
+    import room
+    plaster = room.principled("Plaster", (0.75, 0.72, 0.68), 0.8)
+    blue = room.principled("Blue paint", (0.15, 0.3, 0.65), 0.7)
+    wood = room.principled("Wood", (0.45, 0.28, 0.15), 0.5)
+    red = room.principled("Red ball", (0.7, 0.08, 0.05), 0.4)
+    floor = room.principled("Floor", (0.6, 0.58, 0.55), 0.5)
+    objs = [
+        room.panel("Floor", (-2, -2, 0), (4, 0, 0), (0, 4, 0), 10, 10, floor),
+        room.panel("Back wall", (-2, 2, 0), (4, 0, 0), (0, 0, 2.4), 10, 6, plaster, hole=(0.35, 0.65, 0.35, 0.8)),
+        room.panel("Left wall", (-2, -2, 0), (0, 4, 0), (0, 0, 2.4), 10, 6, blue),
+        room.box("Box", (0.2, 0.1, 0.0), (1.0, 0.9, 0.7), wood, cuts=3),
+        room.ball("Ball", 0.35, (-0.9, -0.2, 0.35), red, 16),
+    ]
+    b = sup.bpy()
+    cam = b.data.objects.new("Camera", b.data.cameras.new("Camera"))
+    cam.location = (1.6, -4.2, 1.7)
+    cam.rotation_euler = (math.radians(75), 0.0, math.radians(22))
+    cam.data.lens = 24.0
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    b.context.view_layer.update()
+    return objs
+
+
+class ViewerRoom(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.browser, why = _skip_reason()
+        if why:
+            raise unittest.SkipTest(f"the viewer's browser tests need {why}")
+        harness.ensure_addon()
+        b = sup.bpy()
+        from test_shading import eevee_engine
+        cls.scene = scene = harness.reset()
+        cls.objects = build_room(scene)
+        assert b.ops.prt.load_hdri(filepath=SUNSET, order=ORDER) == {'FINISHED'}
+        sup.select_only(cls.objects)
+        assert b.ops.prt.bake_transfer(order=ORDER, mode='INTERREFLECTED', samples=64, bounces=1) == {'FINISHED'}
+        assert b.ops.prt.setup_shading(glossy=False) == {'FINISHED'}
+        r = scene.render
+        r.resolution_x, r.resolution_y, r.resolution_percentage = W, H, 100
+        r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'
+        r.film_transparent = True
+        scene.view_settings.view_transform = 'Standard'
+        scene.view_settings.look = 'None'
+        scene.view_settings.exposure = 0.0
+        scene.view_settings.gamma = 1.0
+        if hasattr(scene.eevee, "taa_render_samples"):
+            scene.eevee.taa_render_samples = 16
+        r.engine = eevee_engine(b)
+        scene.frame_set(KEYS[0])
+        cls.blender = {"file": cls.render("file")}
+        scene.prt.env_rotation.z = math.radians(90)
+        cls.blender["rotated"] = cls.render("rotated")
+        scene.prt.env_rotation.z = 0.0
+        # Two daytime keys: the sunset's lighting at frame 1, the sunrise's at frame 25 (linear).
+        daytime = harness.addon_module("bake.lighting.daytime")
+        lighting = harness.addon_module("bake.lighting.lighting")
+        daytime.keyframe(KEYS[0], lighting.scene_lighting(scene))
+        daytime.keyframe(KEYS[1], sh.project_equirect(sh.read_exr(SUNRISE)[..., :3], ORDER))
+        scene.frame_set(MID)
+        cls.blender["keyed"] = cls.render("keyed")
+        scene.frame_set(KEYS[0])
+        cls.glb = harness.tmp_path("viewer_room.glb")
+        cls.export(cls.glb)
+        server, base = webviewer.serve([cls.glb])
+        try:
+            url = webviewer.page_url(base, cls.glb) + f"&w={W}&h={H}&bare"
+            shots = {k: harness.tmp_path(f"viewer_{k}.rgba") for k in ("file", "rotated", "keyed")}
+            cls.run = webviewer.drive(url, [
+                {"op": "pixels", "out": shots["file"]},
+                {"op": "rotation", "deg": 90}, {"op": "pixels", "out": shots["rotated"]},
+                {"op": "rotation", "deg": 0}, {"op": "frame", "frame": MID}, {"op": "pixels", "out": shots["keyed"]},
+                {"op": "info"}], cls.browser)
+        finally:
+            server.shutdown()
+        cls.page = {k: np.fromfile(p, np.uint8).reshape(H, W, 4) for k, p in shots.items()}
+
+    @classmethod
+    def render(cls, name):
+        b = sup.bpy()
+        path = harness.tmp_path(f"viewer_blender_{name}.exr")
+        cls.scene.render.filepath = path
+        b.ops.render.render(write_still=True)
+        return sh.read_exr(path)
+
+    @classmethod
+    def export(cls, path):
+        b = sup.bpy()
+        if hasattr(b.ops.export_scene, "gltf") and harness.addon_module("").__dict__.get("glTF2ExportUserExtension"):
+            b.ops.export_scene.gltf(filepath=path, export_format='GLB', export_cameras=True, export_yup=True)
+        else:     # before the add-on's exporter: the tests' own writer of the same format
+            import viewer_glb
+            viewer_glb.write(path, cls.scene, cls.objects)
+
+    def check(self, key):
+        err, n = page_error(self.page[key], self.blender[key])
+        print(f"\nviewer vs Eevee ({key}): {100 * err:.2f}% mean absolute error over {n} pixels")
+        self.assertGreater(n, W * H // 3)
+        self.assertLess(err, TOLERANCE)
+        return err
+
+    def test_file_lighting(self):
+        self.check("file")
+
+    def test_rotated_90_degrees(self):
+        self.check("rotated")
+        # the rotation changes the picture (the test would pass trivially otherwise)
+        a, _n = page_error(self.page["file"], self.blender["rotated"])
+        self.assertGreater(a, 2 * TOLERANCE)
+
+    def test_keyed_frame(self):
+        self.check("keyed")
+        a, _n = page_error(self.page["file"], self.blender["keyed"])
+        self.assertGreater(a, 2 * TOLERANCE)
+
+    def test_page_loaded_without_errors(self):
+        errors = [c for c in self.run["console"] if c.startswith(("error", "pageerror"))]
+        self.assertEqual(errors, [])
+        info = self.run["results"][-1]
+        self.assertEqual((info["width"], info["height"]), (W, H))
+        print(f"\nviewer: loaded in {self.run['ready']:.2f} s (page), objects {info['objects']}")
+
+
+class ViewerProjection(unittest.TestCase):
+    """The page's projection of an HDRI (EXRLoader, then sh.js) against sh.project_equirect on the same file."""
+
+    def test_projection_matches_sh(self):
+        browser, why = _skip_reason()
+        if why:
+            self.skipTest(f"the viewer's browser tests need {why}")
+        server, base = webviewer.serve([SUNSET])
+        try:
+            out = webviewer.drive(f"{base}/index.html?bare",
+                                  [{"op": "project", "url": "files/sunset.exr", "order": 8}], browser)
+        finally:
+            server.shutdown()
+        page = np.asarray(out["results"][0]).reshape(-1, 3)
+        ref = sh.project_equirect(sh.read_exr(SUNSET)[..., :3], 8)
+        rel = np.abs(page - ref).max() / np.abs(ref).max()
+        print(f"\npage SH projection vs sh: max |difference| / max |coefficient| = {rel:.2e}")
+        self.assertLess(rel, 1e-3)
+
+
+if __name__ == "__main__":
+    unittest.main()
