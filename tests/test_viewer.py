@@ -136,7 +136,7 @@ class ViewerRoom(unittest.TestCase):
         try:
             url = webviewer.page_url(base, cls.glb) + f"&w={W}&h={H}&bare"
             shots = {k: harness.tmp_path(f"viewer_{k}.rgba") for k in ("file", "rotated", "keyed")}
-            cls.run = webviewer.drive(url, [
+            cls.page_run = webviewer.drive(url, [
                 {"op": "pixels", "out": shots["file"]},
                 {"op": "rotation", "deg": 90}, {"op": "pixels", "out": shots["rotated"]},
                 {"op": "rotation", "deg": 0}, {"op": "frame", "frame": MID}, {"op": "pixels", "out": shots["keyed"]},
@@ -156,7 +156,7 @@ class ViewerRoom(unittest.TestCase):
     @classmethod
     def export(cls, path):
         b = sup.bpy()
-        if hasattr(b.ops.export_scene, "gltf") and harness.addon_module("").__dict__.get("glTF2ExportUserExtension"):
+        if hasattr(harness.ensure_addon(), "glTF2ExportUserExtension"):
             b.ops.export_scene.gltf(filepath=path, export_format='GLB', export_cameras=True, export_yup=True)
         else:     # before the add-on's exporter: the tests' own writer of the same format
             import viewer_glb
@@ -164,6 +164,14 @@ class ViewerRoom(unittest.TestCase):
 
     def check(self, key):
         err, n = page_error(self.page[key], self.blender[key])
+        keep = os.environ.get("PRT_VIEWER_KEEP")        # a folder: write the page's and Blender's pictures there
+        if keep:
+            png = harness.addon_module("bake.store.png")
+            b = self.blender[key]
+            ref = np.concatenate([srgb8(b[..., :3]), np.full(b.shape[:2] + (1,), 255.0)], axis=2).astype(np.uint8)
+            both = np.concatenate([self.page[key], ref], axis=1)[::-1]
+            with open(os.path.join(keep, f"viewer_vs_eevee_{key}.png"), "wb") as f:
+                f.write(png.encode(np.ascontiguousarray(both)))
         print(f"\nviewer vs Eevee ({key}): {100 * err:.2f}% mean absolute error over {n} pixels")
         self.assertGreater(n, W * H // 3)
         self.assertLess(err, TOLERANCE)
@@ -184,11 +192,11 @@ class ViewerRoom(unittest.TestCase):
         self.assertGreater(a, 2 * TOLERANCE)
 
     def test_page_loaded_without_errors(self):
-        errors = [c for c in self.run["console"] if c.startswith(("error", "pageerror"))]
+        errors = [c for c in self.page_run["console"] if c.startswith(("error", "pageerror"))]
         self.assertEqual(errors, [])
-        info = self.run["results"][-1]
+        info = self.page_run["results"][-1]
         self.assertEqual((info["width"], info["height"]), (W, H))
-        print(f"\nviewer: loaded in {self.run['ready']:.2f} s (page), objects {info['objects']}")
+        print(f"\nviewer: loaded in {self.page_run['ready']:.2f} s (page), objects {info['objects']}")
 
 
 class ViewerProjection(unittest.TestCase):
