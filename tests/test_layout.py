@@ -29,6 +29,7 @@ STAGES = {
     "transfer": ("scene", "lighting", "store"),          # the engine: plan, samples, rays, estimators, bounces
     "shading": ("scene", "lighting", "store"),           # the PRT materials, glossy, relighting, staleness
     "state": ("scene", "lighting", "store", "transfer", "shading"),   # scene.prt and the status the panels draw
+    "export": ("scene", "lighting", "store", "shading"),  # the glTF format of a bake and what an export reads
 }
 LEAVES = ("schema", "errors")                            # bake/schema.py, bake/errors.py: import nothing of bake/
 ONLY_THROUGH = {("transfer", "lighting"): {"bake.transfer.planning"}}   # the engine reads the lighting via its plan

@@ -70,6 +70,10 @@ class PRT_SceneSettings(bpy.types.PropertyGroup):
     render_samples: IntProperty(
         name="Render Samples", description="Cycles samples per pixel when rendering a procedural world",
         default=32, min=1, soft_max=1024, options=_STATIC)
+    gltf_export: BoolProperty(
+        name="PRT Bake", description="File > Export > glTF 2.0 carries the bakes (vertex transfer, light maps) and the "
+        "lighting in the PRTBAKE_transfer extension (docs/gltf.md), with an EXT_lights_image_based fallback",
+        default=True, options=_STATIC)
     # Read-only: the stored lighting's record (bake.lighting.lighting.record), written by the conversions.
     lighting_source: StringProperty(
         name="Source", description="Where the current lighting came from (image name, 'color' or 'rendered')",

@@ -1,0 +1,270 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The glTF format of a PRT bake (``PRTBAKE_transfer``, docs/gltf.md), in numpy only: no bpy.
+
+- the quantisation of vertex transfer (:func:`quantise_u16`: per-component 16-bit codes, normalized UNSIGNED_SHORT)
+  and of light-map tiles (the same codes split into a high-byte and a low-byte 8-bit image: :func:`split_u16`);
+- the JSON of the root extension (:func:`root_extension`) and of a baked primitive (:func:`vertex_primitive`,
+  :func:`texel_primitive`);
+- the documented shading formula (:func:`shade`) and light-map lookup (:func:`tile_lookup`), the reference a viewer
+  implements (the tests check them against the add-on's own shading);
+- the EXT_lights_image_based fallback: L2 irradiance in glTF's frame without the Condon-Shortley phase
+  (:func:`ibl_irradiance`), small RGBD cube faces (:func:`ibl_faces`).
+
+Frames: every coefficient and direction of ``PRTBAKE_transfer`` stays in Blender's world frame (Z up); glTF's frame
+(+Y up) maps a Blender direction (x, y, z) to (x, z, -y) (:data:`BLENDER_TO_GLTF`).
+"""
+
+import math
+
+import numpy as np
+
+from ... import sh
+from ..store import png
+
+NAME = "PRTBAKE_transfer"
+IBL_NAME = "EXT_lights_image_based"
+VERSION = 1
+ATTR_PREFIX = "_PRT_T"               # the glTF attributes: _PRT_T0, _PRT_T1, ...
+MAX_ORDER = 8                        # the highest transfer order exported (what the add-on's materials shade)
+U16 = 65535
+IBL_FACE_SIZE = 16
+# A Blender direction d is BLENDER_TO_GLTF @ d in glTF's frame (+Y up): (x, y, z) -> (x, z, -y); a proper rotation.
+BLENDER_TO_GLTF = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
+def attribute_names(count):
+    return [f"{ATTR_PREFIX}{j}" for j in range(count)]
+
+
+def gltf_direction(d):
+    """A Blender-frame direction in glTF's frame (+Y up)."""
+    return BLENDER_TO_GLTF @ np.asarray(d, dtype=np.float64)
+
+
+def blender_direction(g):
+    """A glTF-frame direction (+Y up) in Blender's frame: (x, y, z)_glTF -> (x, -z, y)."""
+    return BLENDER_TO_GLTF.T @ np.asarray(g, dtype=np.float64)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Quantisation
+
+def quantise_u16(values):
+    """(codes (N, C) uint16, scale (C,) float32, offset (C,) float32) of ``values`` (N, C): per column offset = the
+    minimum, scale = max - min (0 for a constant column), code = round((v - offset) / scale * 65535). The decode
+    :func:`dequantise_u16` is within scale / 131070 of every value."""
+    v = np.asarray(values, dtype=np.float64)
+    if not np.all(np.isfinite(v)):
+        raise ValueError("transfer values are not finite")
+    offset = v.min(axis=0) if len(v) else np.zeros(v.shape[1])
+    scale = (v.max(axis=0) - offset) if len(v) else np.zeros(v.shape[1])
+    offset32, scale32 = offset.astype(np.float32), scale.astype(np.float32)
+    safe = np.where(scale32 > 0, scale32.astype(np.float64), 1.0)
+    codes = np.rint((v - offset32) / safe * U16)
+    return np.clip(codes, 0, U16).astype(np.uint16), scale32, offset32
+
+
+def dequantise_u16(codes, scale, offset):
+    """values = code / 65535 * scale + offset (float64), the documented decode."""
+    return np.asarray(codes, dtype=np.float64) / U16 * np.asarray(scale, np.float64) + np.asarray(offset, np.float64)
+
+
+def u16_error_bound(scale):
+    """Half a step of :func:`quantise_u16`: the largest decode error per value."""
+    return np.asarray(scale, dtype=np.float64) / (2 * U16)
+
+
+def split_u16(codes):
+    """(high bytes, low bytes) uint8 of uint16 ``codes``: code = 256 * high + low."""
+    codes = np.asarray(codes, dtype=np.uint16)
+    return (codes >> 8).astype(np.uint8), (codes & 0xFF).astype(np.uint8)
+
+
+def join_u16(high, low):
+    return np.asarray(high, dtype=np.uint16) * 256 + np.asarray(low, dtype=np.uint16)
+
+
+def png_bytes(codes):
+    """An 8-bit RGBA PNG of ``codes`` (h, w, 4) uint8, row 0 at the bottom (Blender's and the doc's "pixels")."""
+    return png.encode(np.ascontiguousarray(codes, dtype=np.uint8))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# JSON
+
+def _floats(a):
+    return [float(x) for x in np.ravel(a)]
+
+
+def root_extension(order, lighting, raw, strength, euler, matrix, suns, frame, yup=True, daytime=None):
+    """The root ``extensions.PRTBAKE_transfer`` (docs/gltf.md). ``lighting``, ``raw``: (n*n, 3); ``suns``: dicts
+    with direction, flux, disc_radius, limb; ``daytime``: None or dict(fps, keys=[dict(frame, lighting, sun_flux,
+    interpolation)])."""
+    out = {
+        "version": VERSION, "yUp": bool(yup), "order": int(order), "frame": float(frame),
+        "lighting": _floats(lighting), "raw": _floats(raw), "strength": float(strength),
+        "envRotation": {"euler": _floats(euler), "matrix": _floats(matrix)},
+        "suns": [{"direction": _floats(s["direction"]), "flux": _floats(s["flux"]),
+                  "discRadius": float(s.get("disc_radius", 0.0)), "limbDarkening": float(s.get("limb", 0.0))}
+                 for s in suns],
+    }
+    if daytime:
+        fps = float(daytime["fps"])
+        out["daytime"] = {"fps": fps, "keys": [
+            {"frame": float(k["frame"]), "time": float(k["frame"]) / fps, "lighting": _floats(k["lighting"]),
+             "sunFlux": [_floats(f) for f in np.reshape(k["sun_flux"], (-1, 3))],
+             "interpolation": str(k.get("interpolation", "LINEAR"))} for k in daytime["keys"]]}
+    return out
+
+
+def _common(target, meta, columns, stale=""):
+    order, channels = int(meta["order"]), int(meta["channels"])
+    emission = bool(int(meta.get("emission", 0)))
+    values = channels * (order * order + len(columns)) + (3 if emission else 0)
+    return {"target": target, "mode": str(meta.get("mode", "")), "order": order, "channels": channels,
+            "values": values, "columns": columns, "emission": emission, "stale": str(stale or "")}
+
+
+def columns_json(world_suns, fluxes):
+    """The ``columns`` of a bake: ``world_suns`` leading columns are the root's split suns 0.., the rest constant
+    fluxes (Sun lamps, local lamps) from ``fluxes`` (columns, 3)."""
+    F = np.asarray(fluxes, dtype=np.float64).reshape(-1, 3)
+    return [{"sun": s} if s < world_suns else {"flux": _floats(F[s])} for s in range(len(F))]
+
+
+def vertex_primitive(meta, columns, scale, offset, stale=""):
+    """A vertex bake's ``primitive.extensions.PRTBAKE_transfer``; ``scale``/``offset``: 4 per attribute."""
+    out = _common("VERTICES", meta, columns, stale)
+    count = len(np.ravel(scale)) // 4
+    out["attributes"] = attribute_names(count)
+    out["decode"] = {"scale": _floats(scale), "offset": _floats(offset)}
+    return out
+
+
+def texel_primitive(meta, columns, tex_coord, tiles, edges=None, stale=""):
+    """A light map's ``primitive.extensions.PRTBAKE_transfer``; ``tiles``: dicts (encoding, texture, textureLow,
+    x, y, scale, offset) with textures as whatever the exporter resolves; ``edges``: dict(factor, resolution,
+    tiles) or None."""
+    out = _common("TEXELS", meta, columns, stale)
+    out.update(texCoord=int(tex_coord), uvMap=str(meta.get("uv_map", "")), resolution=int(meta["resolution"]),
+               tiles=tiles)
+    if edges:
+        out["edges"] = edges
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The documented shading (what a viewer computes)
+
+def shade(t, ext, lighting, sun_flux=None, edges=None):
+    """Per point RGB lighting (N, 3) of flat vectors ``t`` (N, >= K) by the doc's formula: ``ext`` the primitive's
+    extension (order, channels, columns, emission), ``lighting`` flat or (k, 3) coefficients, ``sun_flux`` (root
+    suns, 3) for the {"sun": i} columns, ``edges`` (N, columns) corrections added to each column's transfer."""
+    t = np.asarray(t, dtype=np.float64)
+    n, C = int(ext["order"]), int(ext["channels"])
+    L = np.asarray(lighting, dtype=np.float64).reshape(-1, 3)
+    k = min(n, int(round(math.sqrt(len(L))))) ** 2
+    n2 = n * n
+    if C == 1:
+        out = t[:, :k] @ L[:k]
+    else:
+        out = np.stack([t[:, c * n2:c * n2 + k] @ L[:k, c] for c in range(3)], axis=1)
+    sun_flux = np.zeros((0, 3)) if sun_flux is None else np.asarray(sun_flux, dtype=np.float64).reshape(-1, 3)
+    for s, col in enumerate(ext["columns"]):
+        F = sun_flux[col["sun"]] if "sun" in col else np.asarray(col["flux"], dtype=np.float64)
+        T = t[:, C * n2 + C * s:C * n2 + C * s + C]
+        if edges is not None:
+            T = T + np.asarray(edges, dtype=np.float64)[:, s:s + 1]
+        out = out + T * F[None, :]
+    out = np.maximum(out, 0.0)
+    if ext.get("emission"):
+        e = C * (n2 + len(ext["columns"]))
+        out = out + t[:, e:e + 3]
+    return out
+
+
+def tile_lookup(pixels, x, y, R, uv):
+    """The doc's light-map lookup: ``pixels`` (H, W, 4) decoded values, rows from the bottom; tile texel (0, 0) at
+    pixel (x, y); ``uv`` (N, 2) in Blender's convention. Bilinear between the four texel centres around the UV
+    clamped to [0.5 / R, 1 - 0.5 / R]. Returns (N, 4)."""
+    uv = np.clip(np.asarray(uv, dtype=np.float64), 0.5 / R, 1 - 0.5 / R)
+    t = uv * R - 0.5
+    i0 = np.floor(t).astype(int)
+    f = t - i0
+    px = np.asarray(pixels, dtype=np.float64)
+
+    def P(di, dj):
+        return px[y + i0[:, 1] + dj, x + i0[:, 0] + di]
+    fx, fy = f[:, :1], f[:, 1:]
+    return (P(0, 0) * (1 - fx) + P(1, 0) * fx) * (1 - fy) + (P(0, 1) * (1 - fx) + P(1, 1) * fx) * fy
+
+
+def interpolate_keys(keys, frame):
+    """(lighting (k, 3), sun flux (S, 3)) at ``frame`` from the root's daytime keys (the doc's rule: LINEAR between
+    keys, CONSTANT holds, clamped outside; BEZIER read as LINEAR)."""
+    keys = sorted(keys, key=lambda k: k["frame"])
+    L = [np.reshape(k["lighting"], (-1, 3)) for k in keys]
+    S = [np.reshape(k["sunFlux"], (-1, 3)) for k in keys]
+    if frame <= keys[0]["frame"]:
+        return L[0], S[0]
+    for i in range(len(keys) - 1):
+        f0, f1 = keys[i]["frame"], keys[i + 1]["frame"]
+        if f0 <= frame < f1:
+            if keys[i]["interpolation"] == "CONSTANT":
+                return L[i], S[i]
+            w = (frame - f0) / (f1 - f0)
+            return L[i] + w * (L[i + 1] - L[i]), S[i] + w * (S[i + 1] - S[i])
+    return L[-1], S[-1]
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# EXT_lights_image_based
+
+IRRADIANCE_BANDS = (math.pi, 2 * math.pi / 3, math.pi / 4)
+
+
+def ibl_irradiance(lighting):
+    """9 x [r, g, b]: the L2 irradiance E = integral L max(n.w, 0) of ``lighting`` (k, 3) (Blender frame, the
+    add-on's Condon-Shortley basis) in glTF's frame and the basis without the phase (EXT_lights_image_based)."""
+    L = np.asarray(lighting, dtype=np.float64).reshape(-1, 3)
+    c = np.zeros((9, 3))
+    c[:min(9, len(L))] = L[:9]
+    c = sh.rotation(BLENDER_TO_GLTF, 3) @ c
+    c = sh.convert_phase(c)
+    bands = np.array([IRRADIANCE_BANDS[0]] + [IRRADIANCE_BANDS[1]] * 3 + [IRRADIANCE_BANDS[2]] * 5)
+    return c * bands[:, None]
+
+
+def cube_directions(size):
+    """[(size * size, 3) glTF-frame directions of face f] for +X, -X, +Y, -Y, +Z, -Z (OpenGL cube-map orientation),
+    each face's rows from the top of the image."""
+    s = (np.arange(size) + 0.5) / size * 2 - 1
+    a, b = np.meshgrid(s, s)                # a: across (sc), b: down (tc)
+    one = np.ones_like(a)
+    faces = [(one, -b, -a), (-one, -b, a), (a, one, b), (a, -one, -b), (a, -b, one), (-a, -b, -one)]
+    out = []
+    for x, y, z in faces:
+        d = np.stack([x, y, z], axis=-1).reshape(-1, 3)
+        out.append(d / np.linalg.norm(d, axis=1, keepdims=True))
+    return out
+
+
+def rgbd(rgb):
+    """(h*w, 4) uint8 RGBD codes of linear ``rgb`` (Babylon's: D = clamp(floor(255 / max) / 255, ., 1), rgb =
+    gamma(c D) with gamma 1/2.2, alpha D; decoded linear(rgb) / D)."""
+    c = np.maximum(np.asarray(rgb, dtype=np.float64), 0.0)
+    m = np.maximum(c.max(axis=1), 1e-6)
+    D = np.clip(np.floor(np.maximum(255.0 / m, 1.0)) / 255.0, 1 / 255, 1.0)
+    g = np.clip(c * D[:, None], 0, 1) ** (1 / 2.2)
+    return np.rint(np.concatenate([g, D[:, None]], axis=1) * 255).astype(np.uint8)
+
+
+def ibl_faces(lighting, size=IBL_FACE_SIZE):
+    """Six PNGs (bytes) of the radiance of ``lighting`` (Blender frame) on a cube in glTF's frame, RGBD coded."""
+    L = np.asarray(lighting, dtype=np.float64).reshape(-1, 3)
+    out = []
+    for d in cube_directions(size):
+        rad = np.maximum(sh.evaluate(L, (BLENDER_TO_GLTF.T @ d.T).T), 0.0)
+        codes = rgbd(rad).reshape(size, size, 4)[::-1]           # rows from the top -> row 0 at the bottom
+        out.append(png_bytes(codes))
+    return out
