@@ -29,7 +29,7 @@ sys.path.insert(0, os.path.join(harness.ROOT, "bench"))
 import webviewer  # noqa: E402
 
 W, H = 320, 180
-ORDER = 4
+ORDER = 3          # RGB with one split sun: 8 attributes, so Set Up reads them in the material (not relit)
 SUNSET = os.path.join(harness.DATA, "hdri", "sunset.exr")
 SUNRISE = os.path.join(harness.DATA, "hdri", "sunrise.exr")
 KEYS = (1, 25)
@@ -102,7 +102,10 @@ class ViewerRoom(unittest.TestCase):
         from test_shading import eevee_engine
         cls.scene = scene = harness.reset()
         cls.objects = build_room(scene)
+        scene.prt.split_sun = True         # the sunset's sun as a split sun: a column of the transfer
         assert b.ops.prt.load_hdri(filepath=SUNSET, order=ORDER) == {'FINISHED'}
+        lighting = harness.addon_module("bake.lighting.lighting")
+        cls.suns = lighting.scene_suns(scene)
         sup.select_only(cls.objects)
         assert b.ops.prt.bake_transfer(order=ORDER, mode='INTERREFLECTED', samples=64, bounces=1) == {'FINISHED'}
         assert b.ops.prt.setup_shading(glossy=False) == {'FINISHED'}
@@ -123,10 +126,11 @@ class ViewerRoom(unittest.TestCase):
         cls.blender["rotated"] = cls.render("rotated")
         scene.prt.env_rotation.z = 0.0
         # Two daytime keys: the sunset's lighting at frame 1, the sunrise's at frame 25 (linear).
+        # (the sun's flux at a third at frame 25).
         daytime = harness.addon_module("bake.lighting.daytime")
-        lighting = harness.addon_module("bake.lighting.lighting")
-        daytime.keyframe(KEYS[0], lighting.scene_lighting(scene))
-        daytime.keyframe(KEYS[1], sh.project_equirect(sh.read_exr(SUNRISE)[..., :3], ORDER))
+        fluxes = np.array([f for _d, f in cls.suns]).reshape(-1, 3)
+        daytime.keyframe(KEYS[0], lighting.scene_lighting(scene), sun_fluxes=fluxes)
+        daytime.keyframe(KEYS[1], sh.project_equirect(sh.read_exr(SUNRISE)[..., :3], ORDER), sun_fluxes=fluxes / 3)
         scene.frame_set(MID)
         cls.blender["keyed"] = cls.render("keyed")
         scene.frame_set(KEYS[0])
@@ -155,12 +159,11 @@ class ViewerRoom(unittest.TestCase):
 
     @classmethod
     def export(cls, path):
+        """The add-on's glTF export (File > Export > glTF 2.0, docs/gltf.md), the camera included."""
         b = sup.bpy()
-        if hasattr(harness.ensure_addon(), "glTF2ExportUserExtension"):
-            b.ops.export_scene.gltf(filepath=path, export_format='GLB', export_cameras=True, export_yup=True)
-        else:     # before the add-on's exporter: the tests' own writer of the same format
-            import viewer_glb
-            viewer_glb.write(path, cls.scene, cls.objects)
+        with harness.CapturedOutput():
+            assert b.ops.export_scene.gltf(filepath=path, export_format='GLB', export_cameras=True,
+                                           export_yup=True) == {'FINISHED'}
 
     def check(self, key):
         err, n = page_error(self.page[key], self.blender[key])
@@ -190,6 +193,10 @@ class ViewerRoom(unittest.TestCase):
         self.check("keyed")
         a, _n = page_error(self.page["file"], self.blender["keyed"])
         self.assertGreater(a, 2 * TOLERANCE)
+
+    def test_split_sun_is_a_column(self):
+        self.assertEqual(len(self.suns), 1)
+        self.assertTrue(all(o["suns"] == 1 for o in self.page_run["results"][-1]["objects"]))
 
     def test_page_loaded_without_errors(self):
         errors = [c for c in self.page_run["console"] if c.startswith(("error", "pageerror"))]
