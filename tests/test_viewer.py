@@ -136,6 +136,9 @@ class ViewerRoom(unittest.TestCase):
         scene.frame_set(KEYS[0])
         cls.glb = harness.tmp_path("viewer_room.glb")
         cls.export(cls.glb)
+        if os.environ.get("PRT_VIEWER_KEEP"):
+            import shutil
+            shutil.copy(cls.glb, os.environ["PRT_VIEWER_KEEP"])
         server, base = webviewer.serve([cls.glb])
         try:
             url = webviewer.page_url(base, cls.glb) + f"&w={W}&h={H}&bare"

@@ -14,7 +14,6 @@ const statusEl = document.getElementById('status');
 const status = (s) => { statusEl.textContent = s; };
 if (params.has('bare')) document.body.classList.add('bare');
 
-const t0 = performance.now();
 let resolveReady, rejectReady;
 const ready = new Promise((res, rej) => { resolveReady = res; rejectReady = rej; });
 ready.catch(() => {});
@@ -79,7 +78,7 @@ function drawSync() {
   return performance.now() - a;
 }
 
-async function load(url) {
+async function load(url, t0) {
   status(`loading ${url}`);
   const loader = new GLTFLoader();
   const gltf = await loader.loadAsync(url);
@@ -106,7 +105,8 @@ async function load(url) {
   state.info = { ...ext.info, objects: state.shading.report() };
   size();
   setupControls();
-  draw();
+  drawSync();                      // the first frame, on screen (GPU finished)
+  // Since the navigation started: the page, the bundle, the .glb, decoding, shaders and the first frame.
   const seconds = (performance.now() - t0) / 1000;
   state.loadSeconds = seconds;
   status(`${url.split('/').pop()}: ${state.shading.summary()}\nloaded in ${seconds.toFixed(2)} s`);
@@ -193,15 +193,18 @@ const api = {
     const t = [...state.frameTimes].sort((a, b) => a - b);
     return t.length ? t[t.length >> 1] : null;
   },
-  // Relight and render `frames` frames, the rotation moving each frame; the median and all times (ms, GPU included).
-  benchmark(frames = 120) {
-    const times = [];
-    const r0 = state.lighting.rotation;
+  // Relight and render `frames` frames, the rotation (or with `daytime` the frame, across the keys) moving each
+  // frame; the median and all times (ms, the GPU waited for).
+  benchmark(frames = 120, daytime = false) {
+    const L = state.lighting, times = [];
+    const r0 = L.rotation, f0 = L.frame;
+    const k = L.keys, fa = k.length ? k[0].frame : 0, fb = k.length ? k[k.length - 1].frame : 1;
     for (let i = 0; i < frames; i++) {
-      state.lighting.setRotation(r0 + (i + 1) * 0.05);
+      if (daytime) L.setFrame(fa + (fb - fa) * (i + 1) / frames);
+      else L.setRotation(r0 + (i + 1) * 0.05);
       times.push(drawSync());
     }
-    state.lighting.setRotation(r0);
+    L.setRotation(r0); L.setFrame(f0);
     drawSync();
     const s = [...times].sort((a, b) => a - b);
     return { median: s[s.length >> 1], mean: times.reduce((a, b) => a + b, 0) / times.length, times };
@@ -226,9 +229,9 @@ const api = {
 };
 window.prt = api;
 
-async function start(url) {
+async function start(url, t0 = performance.now()) {
   try {
-    const seconds = await load(url);
+    const seconds = await load(url, t0);
     resolveReady(seconds);
   } catch (err) {
     console.error(err);
@@ -238,4 +241,4 @@ async function start(url) {
 }
 
 const file = params.get('file');
-if (file) start(file); else status('open a .glb (?file=URL, the button above, or tools/dev.py viewer FILE.glb)');
+if (file) start(file, 0); else status('open a .glb (?file=URL, the button above, or tools/dev.py viewer FILE.glb)');
