@@ -3,6 +3,7 @@
 import ast
 import glob
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -83,6 +84,13 @@ class TestManifestAndBuild(unittest.TestCase):
         self.assertIn("sh/__init__.py", names)
         self.assertFalse([n for n in names if n.startswith(("tests/", "bench/", "tools/", ".ci/", ".venv/", "docs/"))],
                          names)
+        # The glTF viewer (docs/viewer.md): the page and its bundle (built by tools/build.py when npm is here), not
+        # its sources, node_modules or source map.
+        self.assertIn("viewer/index.html", names)
+        if shutil.which("npm"):
+            self.assertIn("viewer/dist/viewer.js", names)
+        self.assertFalse([n for n in names if n.startswith(("viewer/node_modules/", "viewer/src/"))
+                          or n.endswith(".map")], names)
         script = textwrap.dedent(f"""
             import bpy, sys
             r = bpy.ops.extensions.package_install_files(filepath={zip_path!r}, repo='user_default',
