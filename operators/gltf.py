@@ -179,7 +179,7 @@ class glTF2ExportUserExtension:
             for w in info["warnings"]:
                 _report(export_settings, 'WARNING', f"PRT Bake: {w}")
             if kind == 'VERTICES':
-                self._vertices(mesh, info)
+                self._vertices(mesh, info, blender_object)
             else:
                 self._texels(mesh, info, blender_object)
             state.baked += 1
@@ -202,7 +202,8 @@ class glTF2ExportUserExtension:
             raise PRTError("the exporter did not write the transfer attributes as floats")
         return np.frombuffer(data, dtype=np.float32).reshape(acc.count, 4)
 
-    def _vertices(self, mesh, info):
+    def _vertices(self, mesh, info, ob):
+        import numpy as np
         meta = info["meta"]
         count = int(meta["count"])
         names = fmt.attribute_names(count)
@@ -211,9 +212,11 @@ class glTF2ExportUserExtension:
             if any(n not in attrs for n in names):
                 raise PRTError(f"the exporter wrote {sorted(n for n in attrs if n.startswith(fmt.ATTR_PREFIX))} of "
                                f"the {count} transfer attributes")
+        lighting = collect.lighting_attribute(ob, count)
         for prim in mesh.primitives:
             floats = [self._float_attribute(prim.attributes[n]) for n in names]
-            self._drop_color_copies(prim, floats)
+            extra = [lighting(np.concatenate(floats, axis=1))] if lighting is not None else []
+            self._drop_color_copies(prim, floats + [e for e in extra if e is not None])
             flat = collect.vertex_values(meta, floats)
             codes, scale, offset = collect.quantise_vertices(flat)
             for j, n in enumerate(names):

@@ -196,6 +196,39 @@ def vertex_values(meta, attributes):
     return np.concatenate([np.asarray(a, dtype=np.float32).reshape(-1, 4) for a in attributes], axis=1)
 
 
+def lighting_attribute(ob, count):
+    """A function (exported flat transfer (N, 4 * count) float32 -> Apply Lighting's ``prt_lighting`` RGBA (N, 4) of
+    the same vertices, or None where one is not found), or None when the mesh has no ``prt_lighting``: the exported
+    vertices are matched to the Blender ones by their transfer (equal transfer, equal lighting). Lets the export
+    leave out the exporter's COLOR_n copy of it."""
+    me = ob.data
+    attr = me.attributes.get(vertex_store.LIGHTING_ATTR)
+    if attr is None or attr.domain != 'POINT' or attr.data_type != 'FLOAT_COLOR':
+        return None
+    nv = len(me.vertices)
+    lit = np.empty(nv * 4, np.float32)
+    attr.data.foreach_get("color", lit)
+    lit = lit.reshape(nv, 4)
+    flat = np.empty((nv, 4 * count), np.float32)
+    tmp = np.empty(nv * 4, np.float32)
+    for j, name in enumerate(vertex_store.attribute_names(count)):
+        a = me.attributes.get(name)
+        if a is None:
+            return None
+        a.data.foreach_get("color", tmp)
+        flat[:, 4 * j:4 * j + 4] = tmp.reshape(nv, 4)
+    flat += np.float32(0.0)                  # -0.0 -> 0.0: the exporter writes zeros without their sign
+    index = {row.tobytes(): i for i, row in enumerate(flat)}
+
+    def of(exported):
+        exported = np.asarray(exported, dtype=np.float32) + np.float32(0.0)
+        rows = [index.get(r.tobytes()) for r in exported]
+        if any(r is None for r in rows):
+            return None
+        return lit[rows]
+    return of
+
+
 def quantise_vertices(flat):
     """(codes (N, 4 * count) uint16, scale, offset (4 * count,)) of exported flat vectors."""
     return fmt.quantise_u16(flat)
