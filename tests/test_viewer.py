@@ -1,12 +1,12 @@
 """The glTF viewer (viewer/, docs/viewer.md) in a real browser against Blender's renders of the same PRT materials.
 
-A small room (floor, a back wall with a window, a side wall, a box and a ball) lit by the sunset HDRI, baked
-Interreflected, Set Up (diffuse), keyed with two daytime keys (sunset at frame 1, sunrise at frame 25), rendered
+A small room (floor, a back wall with a window, a side wall, a box and a ball) lit by the city HDRI (its sun split out: a column of the transfer), baked
+Interreflected, Set Up (diffuse), keyed with two daytime keys (the city at frame 1, the sunrise at frame 25), rendered
 by Eevee from its camera (Standard view transform, 16 anti-aliasing samples), exported to .glb by the add-on's
 glTF export and opened in headless Chromium (Debian's chromium driven by tests/viewer_driver.mjs with
 playwright-core): the page's pixels (8-bit sRGB) against Eevee's render converted to sRGB, as the mean absolute
 error over the pixels Blender covers divided by their mean, <= 3%: the file's lighting, the environment rotated
-90 degrees (against Eevee with Environment Rotation Z = 90 degrees) and frame 13 between the keys (against
+90 degrees further (the file's Environment Rotation is 125 degrees: against Eevee at 215 degrees) and frame 13 between the keys (against
 Eevee after frame_set(13)). The page's SH projection of a dropped HDRI against ``sh.project_equirect``.
 
 Skips, naming what is missing, without Node.js/npm (the viewer's bundle) or Chromium (``tools/dev.py test``
@@ -30,11 +30,15 @@ import webviewer  # noqa: E402
 
 W, H = 320, 180
 ORDER = 3          # RGB with one split sun: 8 attributes, so Set Up reads them in the material (not relit)
-SUNSET = os.path.join(harness.DATA, "hdri", "sunset.exr")
+SUNSET = os.path.join(harness.DATA, "hdri", "sunset.exr")   # the projection test
+CITY = os.path.join(harness.DATA, "hdri", "city.exr")       # the room: a high sun (48 degrees), split out
 SUNRISE = os.path.join(harness.DATA, "hdri", "sunrise.exr")
 KEYS = (1, 25)
 MID = 13
 TOLERANCE = 0.03
+LIGHT_MAP = 32          # the floor's light map, texels per side
+STRENGTH = 0.5         # the file's Strength (nothing clips white)
+ENV_ROTATION = math.radians(125)     # the file's Environment Rotation Z: the sun comes in at the window
 
 
 def _skip_reason():
@@ -102,12 +106,21 @@ class ViewerRoom(unittest.TestCase):
         from test_shading import eevee_engine
         cls.scene = scene = harness.reset()
         cls.objects = build_room(scene)
-        scene.prt.split_sun = True         # the sunset's sun as a split sun: a column of the transfer
-        assert b.ops.prt.load_hdri(filepath=SUNSET, order=ORDER) == {'FINISHED'}
+        scene.prt.split_sun = True         # the city's sun as a split sun: a column of the transfer
+        scene.prt.env_rotation.z = ENV_ROTATION      # the sun through the window onto the floor
+        assert b.ops.prt.load_hdri(filepath=CITY, order=ORDER) == {'FINISHED'}
         lighting = harness.addon_module("bake.lighting.lighting")
+        scene.prt.strength = STRENGTH
         cls.suns = lighting.scene_suns(scene)
+        print("\nsplit suns (direction, flux):", [(np.round(d, 3).tolist(), np.round(f, 3).tolist()) for d, f in cls.suns])
+        # The floor as a light map (its sun patch: sun edges), the rest per vertex.
+        sup.select_only(cls.objects[1:])
+        assert b.ops.prt.bake_transfer(order=ORDER, mode='INTERREFLECTED', samples=64, bounces=1,
+                                       target='VERTICES') == {'FINISHED'}
+        sup.select_only(cls.objects[:1])
+        assert b.ops.prt.bake_transfer(order=ORDER, mode='INTERREFLECTED', samples=64, bounces=1,
+                                       target='TEXELS', resolution=LIGHT_MAP) == {'FINISHED'}
         sup.select_only(cls.objects)
-        assert b.ops.prt.bake_transfer(order=ORDER, mode='INTERREFLECTED', samples=64, bounces=1) == {'FINISHED'}
         assert b.ops.prt.setup_shading(glossy=False) == {'FINISHED'}
         r = scene.render
         r.resolution_x, r.resolution_y, r.resolution_percentage = W, H, 100
@@ -122,15 +135,16 @@ class ViewerRoom(unittest.TestCase):
         r.engine = eevee_engine(b)
         scene.frame_set(KEYS[0])
         cls.blender = {"file": cls.render("file")}
-        scene.prt.env_rotation.z = math.radians(90)
+        scene.prt.env_rotation.z = ENV_ROTATION + math.radians(90)
         cls.blender["rotated"] = cls.render("rotated")
-        scene.prt.env_rotation.z = 0.0
-        # Two daytime keys: the sunset's lighting at frame 1, the sunrise's at frame 25 (linear).
+        scene.prt.env_rotation.z = ENV_ROTATION
+        # Two daytime keys: the city's lighting at frame 1, the sunrise's at frame 25 (linear).
         # (the sun's flux at a third at frame 25).
         daytime = harness.addon_module("bake.lighting.daytime")
         fluxes = np.array([f for _d, f in cls.suns]).reshape(-1, 3)
         daytime.keyframe(KEYS[0], lighting.scene_lighting(scene), sun_fluxes=fluxes)
-        daytime.keyframe(KEYS[1], sh.project_equirect(sh.read_exr(SUNRISE)[..., :3], ORDER), sun_fluxes=fluxes / 3)
+        daytime.keyframe(KEYS[1], STRENGTH * sh.project_equirect(sh.read_exr(SUNRISE)[..., :3], ORDER),
+                         sun_fluxes=fluxes / 3)
         scene.frame_set(MID)
         cls.blender["keyed"] = cls.render("keyed")
         scene.frame_set(KEYS[0])
@@ -200,6 +214,11 @@ class ViewerRoom(unittest.TestCase):
     def test_split_sun_is_a_column(self):
         self.assertEqual(len(self.suns), 1)
         self.assertTrue(all(o["suns"] == 1 for o in self.page_run["results"][-1]["objects"]))
+
+    def test_floor_is_a_light_map(self):
+        kinds = {o["name"]: o["kind"] for o in self.page_run["results"][-1]["objects"]}
+        self.assertEqual(kinds.pop("Floor"), "texel")
+        self.assertEqual(set(kinds.values()), {"vertex"})
 
     def test_page_loaded_without_errors(self):
         errors = [c for c in self.page_run["console"] if c.startswith(("error", "pageerror"))]
