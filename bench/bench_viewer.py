@@ -2,9 +2,9 @@
 
     .venv/bpy-5.0.1/bin/python bench/bench_viewer.py [--quick] [--glb FILE]
 
-Builds and bakes the demo's room as ``tools/dev.py demo`` does (``tools/demo.py``: a day of Sky keys, Auto Order,
-Split Sun, Target Auto: light maps and a vertex-baked ball; ``--quick``: its smoke settings), Set Up, exports it
-with the add-on's glTF export, then opens the viewer (viewer/, docs/viewer.md) in headless Chromium (software
+Builds and bakes the demo's room with the demo's bake settings (``bake_room``: Auto Order, Split Sun, Target Auto:
+light maps and a vertex-baked ball; ``--quick``: the room's quick build), Set Up, exports it with the add-on's glTF
+export, then opens the viewer (viewer/, docs/viewer.md) in headless Chromium (software
 WebGL: SwiftShader) and prints:
 
 - the load time: in the page, from the navigation's start to the first frame on screen (the bundle, the .glb, its
@@ -35,20 +35,42 @@ LOAD_TARGET, FRAME_TARGET = 2.0, 1000.0 / 60.0
 
 
 def bake_room(path, quick):
+    """The demo's room (``bench/room.py``) baked as the demo bakes it (the panel's defaults: Auto Order, Split Sun,
+    Target Auto, Interreflected, adaptive), lit by the city HDRI with its sun split out, two daytime keys (the
+    sunrise's SH at frame 25), Set Up, exported: the .glb's path."""
     import harness
-    import demo
+    import numpy as np
+    import room
+    import sh
     harness.ensure_addon()
     import bpy
     scene = harness.reset(automatic=True)
-    args = demo.parse_args(["--quick"] if quick else [])
-    t = demo.Timer()
-    demo.build_and_bake(bpy, scene, args, t)
-    with t("set up PRT shading"):
-        bpy.ops.prt.setup_shading()
-    scene.frame_set(demo.room.DAY[2][1])
-    scene.render.resolution_x, scene.render.resolution_y = 640, 360
-    with t("export the .glb"):
-        assert bpy.ops.export_scene.gltf(filepath=path, export_format='GLB', export_cameras=True) == {'FINISHED'}
+    t0 = time.perf_counter()
+    rm = room.build(quick)
+    room.add_camera(scene)
+    scene.render.engine = 'CYCLES'              # the automatic order fits what Cycles shades (order 8)
+    scene.prt.env_rotation.z = np.radians(125)  # the city's sun through the window
+    assert bpy.ops.prt.load_hdri(filepath=os.path.join(ROOT, "tests", "data", "hdri", "city.exr")) == {'FINISHED'}
+    for o in scene.objects:
+        o.select_set(o in rm.objects)
+    bpy.context.view_layer.objects.active = rm.floor
+    assert bpy.ops.prt.bake_transfer(mode='INTERREFLECTED', adaptive=True) == {'FINISHED'}
+    assert bpy.ops.prt.setup_shading() == {'FINISHED'}
+    lighting = harness.addon_module("bake.lighting.lighting")
+    daytime = harness.addon_module("bake.lighting.daytime")
+    n = lighting.lighting_order(scene)
+    fluxes = np.array([f for _d, f in lighting.scene_suns(scene)]).reshape(-1, 3)
+    daytime.keyframe(1, lighting.scene_lighting(scene), sun_fluxes=fluxes)
+    daytime.keyframe(25, sh.project_equirect(sh.read_exr(os.path.join(ROOT, "tests", "data", "hdri", "sunrise.exr"))
+                                             [..., :3], n), sun_fluxes=fluxes / 3)
+    scene.frame_set(1)
+    r = scene.render
+    r.resolution_x, r.resolution_y, r.resolution_percentage = 640, 360, 100
+    assert bpy.ops.export_scene.gltf(filepath=path, export_format='GLB', export_cameras=True) == {'FINISHED'}
+    texel_store = harness.addon_module("bake.store.texel_store")
+    mapped = [o.name for o in rm.objects if texel_store.is_baked(o.data)]
+    print(f"\nthe room: {rm.vertex_count} vertices, order {n}, {len(fluxes)} split suns, light maps: "
+          f"{', '.join(mapped)}; baked, set up and exported in {time.perf_counter() - t0:.1f} s")
     return path
 
 

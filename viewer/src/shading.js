@@ -46,21 +46,23 @@ uniform sampler2D map;
 uniform sampler2D lightTex;   // RGBA32F: the lighting per texel (unclamped); texel (i, j) = tile texel (i, j)
 uniform vec2 lightSize;
 #ifdef EDGES
-uniform sampler2D edgeTex;    // the sun-edge corrections x their fluxes, at F x the resolution
-uniform vec2 edgeSize;
+uniform vec2 edgeSize;        // the sun-edge corrections (decoded once, 4 columns per texture) at F x the resolution
+uniform vec3 edgeF[EDGES];    // their columns' fluxes
+//EDGE_SAMPLERS
 #endif
 #ifdef LM_EMISSION
 uniform sampler2D emitTex;
 #endif
 // Four nearest lookups interpolated (docs/gltf.md, "The lookup"), uv in Blender's convention.
-vec3 bilerp(sampler2D t, vec2 R, vec2 uv) {
+vec4 bilerp4(sampler2D t, vec2 R, vec2 uv) {
   vec2 p = clamp(uv, 0.5 / R, 1.0 - 0.5 / R) * R - 0.5;
   vec2 i0 = floor(p), f = p - i0;
   ivec2 a = ivec2(i0), b = ivec2(min(i0 + 1.0, R - 1.0));
-  vec3 c00 = texelFetch(t, ivec2(a.x, a.y), 0).rgb, c10 = texelFetch(t, ivec2(b.x, a.y), 0).rgb;
-  vec3 c01 = texelFetch(t, ivec2(a.x, b.y), 0).rgb, c11 = texelFetch(t, ivec2(b.x, b.y), 0).rgb;
+  vec4 c00 = texelFetch(t, ivec2(a.x, a.y), 0), c10 = texelFetch(t, ivec2(b.x, a.y), 0);
+  vec4 c01 = texelFetch(t, ivec2(a.x, b.y), 0), c11 = texelFetch(t, ivec2(b.x, b.y), 0);
   return mix(mix(c00, c10, f.x), mix(c01, c11, f.x), f.y);
 }
+vec3 bilerp(sampler2D t, vec2 R, vec2 uv) { return bilerp4(t, R, uv).rgb; }
 #endif
 void main() {
   vec3 lit = vLit;
@@ -69,7 +71,7 @@ void main() {
   vec2 uv = vec2(vLmUv.x, 1.0 - vLmUv.y);    // glTF's v runs down, Blender's up
   lit = bilerp(lightTex, lightSize, uv);
 #ifdef EDGES
-  lit += bilerp(edgeTex, edgeSize, uv);
+  //EDGE_SUM
 #endif
 #ifdef LM_EMISSION
   emit = bilerp(emitTex, lightSize, uv);
@@ -85,7 +87,7 @@ void main() {
 
 const UV_NAMES = ['uv', 'uv1', 'uv2', 'uv3'];
 
-function prtMaterial(source, defines, extraUniforms = {}) {
+function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0) {
   const color = source?.color ? source.color.clone() : new THREE.Color(0.8, 0.8, 0.8);
   const map = source?.map || null;
   const emission = source?.emissive ? source.emissive.clone().multiplyScalar(source.emissiveIntensity ?? 1)
@@ -106,7 +108,10 @@ function prtMaterial(source, defines, extraUniforms = {}) {
       ...extraUniforms,
     },
     vertexShader: (map ? 'uniform mat3 mapTransform;\n' : '') + VERT,
-    fragmentShader: FRAG,
+    fragmentShader: FRAG.replace('//EDGE_SAMPLERS', Array.from({ length: edgeTiles }, (_, j) =>
+      `uniform sampler2D edgeTex${j};`).join('\n')).replace('//EDGE_SUM', Array.from({ length: edgeTiles }, (_, j) =>
+      `{ vec4 d = bilerp4(edgeTex${j}, edgeSize, uv); ` + [0, 1, 2, 3].filter((k) => 4 * j + k < +defines.EDGES)
+        .map((k) => `lit += d.${'xyzw'[k]} * edgeF[${4 * j + k}];`).join(' ') + ' }').join('\n')),
     side: source?.side ?? THREE.FrontSide,
   });
   if (map) map.updateMatrix();
@@ -298,21 +303,25 @@ class TexelPrim {
         defines.LM_EMISSION = '';
         extra.emitTex = { value: e.target.texture };
       }
+      let edgeTiles = 0;
       if (t.edges && t.edges.tiles.length && S) {
-        // Edge corrections: column s is tile s // 4, channel s % 4, at F*R; times the column's flux.
-        const eb = [];
-        t.edges.tiles.forEach((tile, j) => {
-          eb.push(fetch(tile, `d${j}`));
-          for (let k = 0; k < 4 && 4 * j + k < S; k++) eb.push(`lit += d${j}.${comp[k]} * F[${4 * j + k}];`);
+        // Edge corrections: column s is tile s // 4, channel s % 4, at F*R. They do not depend on the lighting:
+        // decoded once into float textures; the material multiplies them by the columns' fluxes.
+        edgeTiles = t.edges.tiles.length;
+        this.edgePasses = t.edges.tiles.map((tile, j) => {
+          const pass = quad(`${decls}\nvoid main() {\n ivec2 ij = ivec2(gl_FragCoord.xy);\n ${fetch(tile, 'd')}\n` +
+            ' gl_FragColor = d;\n}', texUniforms);
+          pass.target = target(t.edges.resolution);
+          this.renderTo(pass);
+          extra[`edgeTex${j}`] = { value: pass.target.texture };
+          return pass;
         });
-        this.edge = quad(main(eb), uniforms);
-        this.edge.target = target(t.edges.resolution);
-        defines.EDGES = '';
-        extra.edgeTex = { value: this.edge.target.texture };
+        defines.EDGES = String(S);
         extra.edgeSize = { value: new THREE.Vector2(t.edges.resolution, t.edges.resolution) };
+        extra.edgeF = uniforms.F;
       }
       this.uniforms = uniforms;
-      this.mesh.material = prtMaterial(this.source, defines, extra);
+      this.mesh.material = prtMaterial(this.source, defines, extra, edgeTiles);
     };
     this.source = t.mesh.material;
   }
@@ -331,7 +340,6 @@ class TexelPrim {
     this.uniforms.L.value.forEach((v, i) => v.set(L[3 * i] || 0, L[3 * i + 1] || 0, L[3 * i + 2] || 0));
     this.uniforms.F.value.forEach((v, s) => v.set(F[3 * s] || 0, F[3 * s + 1] || 0, F[3 * s + 2] || 0));
     this.renderTo(this.coarse);
-    if (this.edge) this.renderTo(this.edge);
   }
 }
 
