@@ -195,12 +195,12 @@ const api = {
   },
   // Relight and render `frames` frames, the rotation (or with `daytime` the frame, across the keys) moving each
   // frame; the median and all times (ms, the GPU waited for).
-  benchmark(frames = 120, daytime = false) {
+  benchmark(frames = 120, daytime = false, drawOnly = false) {
     const L = state.lighting, times = [];
     const r0 = L.rotation, f0 = L.frame;
     const k = L.keys, fa = k.length ? k[0].frame : 0, fb = k.length ? k[k.length - 1].frame : 1;
     for (let i = 0; i < frames; i++) {
-      if (daytime) L.setFrame(fa + (fb - fa) * (i + 1) / frames);
+      if (drawOnly) { /* the same lighting: no relighting */ } else if (daytime) L.setFrame(fa + (fb - fa) * (i + 1) / frames);
       else L.setRotation(r0 + (i + 1) * 0.05);
       times.push(drawSync());
     }
