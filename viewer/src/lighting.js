@@ -42,6 +42,24 @@ export class Lighting {
     return { coeffs: mix(a.coeffs, b.coeffs), fluxes: mix(a.fluxes, b.fluxes) };
   }
 
+  // The two keys the current frame lies between and the weight of the second: {a, b, t, id} with a and b
+  // {coeffs, fluxes} as the materials read them (rotated), id naming the pair; null without keys or with a dropped
+  // HDRI. lighting = (1 - t) a + t b exactly (the interpolation is linear in the coefficients and the fluxes).
+  bracket() {
+    const k = this.keys;
+    if (this.override || k.length < 2) return null;
+    const f = Math.min(Math.max(this.frame, k[0].frame), k[k.length - 1].frame);
+    let i = 0;
+    while (i < k.length - 2 && k[i + 1].frame <= f) i++;
+    const a = k[i], b = k[i + 1];
+    let t = (f - a.frame) / (b.frame - a.frame);
+    if (a.interpolation === 'CONSTANT') t = f >= b.frame ? 1 : 0;
+    else if (a.interpolation === 'BEZIER') t = t * t * (3 - 2 * t);
+    const rot = (key) => ({ coeffs: this.rotation ? rotateZ(key.coeffs, this.order, this.rotation) : key.coeffs,
+      fluxes: key.fluxes });
+    return { i, t, id: `${i}@${this.rotation}`, a: () => rot(a), b: () => rot(b) };
+  }
+
   // {coeffs (n*n*3), fluxes (world suns * 3)} as the materials read them.
   current() {
     let coeffs, fluxes;

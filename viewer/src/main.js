@@ -101,7 +101,7 @@ async function load(url, t0) {
   state.camera = camera;
   state.scene = scene;
   state.lighting = new Lighting(ext.lighting);
-  state.shading = await makeShading(renderer, gltf, ext);
+  state.shading = await makeShading(renderer, gltf, ext, { filter: params.get('filter') });
   state.info = { ...ext.info, objects: state.shading.report() };
   size();
   setupControls();

@@ -44,6 +44,8 @@ uniform sampler2D map;
 #endif
 #ifdef LIGHT_MAP
 uniform sampler2D lightTex;   // RGBA32F: the lighting per texel (unclamped); texel (i, j) = tile texel (i, j)
+uniform sampler2D lightTexB;  // between two daytime keys: each key's lighting, blended with lightMix
+uniform vec2 lightMix;
 uniform vec2 lightSize;
 #ifdef EDGES
 uniform vec2 edgeSize;        // the sun-edge corrections (decoded once, 4 columns per texture) at F x the resolution
@@ -55,6 +57,10 @@ uniform sampler2D emitTex;
 #endif
 // Four nearest lookups interpolated (docs/gltf.md, "The lookup"), uv in Blender's convention.
 vec4 bilerp4(sampler2D t, vec2 R, vec2 uv) {
+#ifdef HW_BILINEAR
+  // The float targets' own bilinear filtering between the same four texel centres (OES_texture_float_linear).
+  return texture(t, clamp(uv, 0.5 / R, 1.0 - 0.5 / R));
+#endif
   vec2 p = clamp(uv, 0.5 / R, 1.0 - 0.5 / R) * R - 0.5;
   vec2 i0 = floor(p), f = p - i0;
   ivec2 a = ivec2(i0), b = ivec2(min(i0 + 1.0, R - 1.0));
@@ -69,7 +75,8 @@ void main() {
   vec3 emit = vEmit;
 #ifdef LIGHT_MAP
   vec2 uv = vec2(vLmUv.x, 1.0 - vLmUv.y);    // glTF's v runs down, Blender's up
-  lit = bilerp(lightTex, lightSize, uv);
+  lit = lightMix.x * bilerp(lightTex, lightSize, uv);
+  if (lightMix.y != 0.0) lit += lightMix.y * bilerp(lightTexB, lightSize, uv);
 #ifdef EDGES
   //EDGE_SUM
 #endif
@@ -137,7 +144,7 @@ class VertexPrim {
     mesh.material = prtMaterial(mesh.material, { VERTEX_BAKE: '' });
   }
 
-  relight(lighting) {
+  relight(lighting) {       // (current lighting)
     const { values, K, nn, channels, suns, count } = this.t;
     const L = lighting.coeffs, F = columnFluxes(this.t.columns, lighting.fluxes);
     const nc = Math.min(nn, L.length / 3);        // the common bands
@@ -159,12 +166,12 @@ class VertexPrim {
   }
 }
 
-export async function makeShading(renderer, gltf, ext) {
+export async function makeShading(renderer, gltf, ext, options = {}) {
   const prims = [];
   const plain = [];
   for (const item of ext.primitives) {
     if (item.kind === 'vertex') prims.push(new VertexPrim(item.mesh, item));
-    else if (item.kind === 'texel') prims.push(await TexelPrim.create(renderer, gltf.parser, item));
+    else if (item.kind === 'texel') prims.push(await TexelPrim.create(renderer, gltf.parser, item, options));
   }
   // Objects without PRT data: flat albedo under the lighting's band 0 (the average lighting), no shadows.
   const withPrt = new Set(ext.primitives.map((p) => p.mesh));
@@ -177,7 +184,7 @@ export async function makeShading(renderer, gltf, ext) {
       plain.push(o);
     }
   });
-  let version = -1;
+  let version = -1, lastRotation = null;
   return {
     prims,
     update(lighting) {
@@ -185,7 +192,10 @@ export async function makeShading(renderer, gltf, ext) {
       version = lighting.version;
       const cur = lighting.current();
       const coeffs = cur.coeffs;
-      for (const p of prims) p.relight(cur);
+      const bracket = lighting.bracket();
+      const rotationChanged = lastRotation !== null && lighting.rotation !== lastRotation;
+      lastRotation = lighting.rotation;
+      for (const p of prims) p.relight(cur, cur, bracket, rotationChanged);
       // Unshadowed average: (1/pi) int L cos over the upper hemisphere of a flat patch ~ L_0 * y_0 (the ambient).
       for (const o of plain) {
         const a = o.geometry.attributes.prtLit;
@@ -210,7 +220,7 @@ export async function makeShading(renderer, gltf, ext) {
 // lighting per texel (decode + dot product, unrolled per value) into a float target of R x R, and the edge
 // corrections x their fluxes into one of F*R x F*R; the material reads both with the four-lookup interpolation.
 class TexelPrim {
-  static async create(renderer, parser, t) {
+  static async create(renderer, parser, t, options) {
     const ids = new Set();
     for (const tile of [...t.tiles, ...(t.edges ? t.edges.tiles : [])]) {
       ids.add(tile.texture);
@@ -226,14 +236,16 @@ class TexelPrim {
       tex.needsUpdate = true;
       textures.set(id, { tex, height: bmp.height });
     }
-    return new TexelPrim(renderer, t, textures);
+    return new TexelPrim(renderer, t, textures, options);
   }
 
-  constructor(renderer, t, textures) {
+  constructor(renderer, t, textures, options = {}) {
     this.renderer = renderer; this.t = t; this.mesh = t.mesh;
     const R = t.resolution;
+    const linear = options.filter !== 'fetch' && renderer.extensions.has('OES_texture_float_linear');
+    const filter = linear ? THREE.LinearFilter : THREE.NearestFilter;
     const target = (n) => new THREE.WebGLRenderTarget(n, n, { type: THREE.FloatType, format: THREE.RGBAFormat,
-      minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter, depthBuffer: false, generateMipmaps: false });
+      minFilter: filter, magFilter: filter, depthBuffer: false, generateMipmaps: false });
     this.camera = new THREE.OrthographicCamera(-1, 1, 1, -1, 0, 1);
     const texIds = [...textures.keys()];
     const samplerOf = (id) => `tex${texIds.indexOf(id)}`;
@@ -293,9 +305,14 @@ class TexelPrim {
         F: { value: Array.from({ length: Math.max(S, 1) }, () => new THREE.Vector3()) } };
       this.coarse = quad(main(body), uniforms);
       this.coarse.target = target(R);
+      this.keyTargets = [target(R), target(R)];
+      this.keyIds = [null, null];
       const defines = { LIGHT_MAP: '', LM_UV: UV_NAMES[t.texCoord] };
+      if (linear) defines.HW_BILINEAR = '';
       if (t.texCoord) defines[`USE_UV${t.texCoord}`] = '';
-      const extra = { lightTex: { value: this.coarse.target.texture }, lightSize: { value: new THREE.Vector2(R, R) } };
+      const extra = { lightTex: { value: this.coarse.target.texture }, lightTexB: { value: this.coarse.target.texture },
+        lightMix: { value: new THREE.Vector2(1, 0) }, lightSize: { value: new THREE.Vector2(R, R) } };
+      this.extra = extra;
       if (t.emission && emitBody.length) {
         const e = quad(main([...fetches(body), ...emitBody]), uniforms);
         e.target = target(R);
@@ -326,20 +343,47 @@ class TexelPrim {
     this.source = t.mesh.material;
   }
 
-  renderTo(pass) {
+  renderTo(pass, target = pass.target) {
     const r = this.renderer, prev = r.getRenderTarget();
-    r.setRenderTarget(pass.target);
+    r.setRenderTarget(target);
     r.render(pass.scene, this.camera);
     r.setRenderTarget(prev);
   }
 
-  relight(lighting) {
-    const nnL = lighting.coeffs.length / 3;
-    if (nnL !== this.nnL) { this.nnL = nnL; this.build(nnL); }
-    const L = lighting.coeffs, F = columnFluxes(this.t.columns, lighting.fluxes);
+  setLighting(L, F) {
     this.uniforms.L.value.forEach((v, i) => v.set(L[3 * i] || 0, L[3 * i + 1] || 0, L[3 * i + 2] || 0));
     this.uniforms.F.value.forEach((v, s) => v.set(F[3 * s] || 0, F[3 * s + 1] || 0, F[3 * s + 2] || 0));
-    this.renderTo(this.coarse);
+  }
+
+  // The lighting per texel. Between two daytime keys at an unchanged rotation the texels hold each key's lighting
+  // (computed once per pair of keys and rotation) and the material blends them: moving the time of day costs no
+  // pass. Otherwise one pass computes the current lighting.
+  relight(lighting, current, bracket, rotationChanged) {
+    const nnL = current.coeffs.length / 3;
+    if (nnL !== this.nnL) { this.nnL = nnL; this.build(nnL); this.keyIds = [null, null]; }
+    const cols = this.t.columns;
+    const ex = this.extra;
+    if (bracket && !rotationChanged) {
+      const ids = [`${bracket.id}a`, `${bracket.id}b`];
+      [bracket.a, bracket.b].forEach((get, k) => {
+        if (this.keyIds[k] === ids[k]) return;
+        const key = get();
+        this.setLighting(key.coeffs, columnFluxes(cols, key.fluxes));
+        this.renderTo(this.coarse, this.keyTargets[k]);
+        this.keyIds[k] = ids[k];
+      });
+      ex.lightTex.value = this.keyTargets[0].texture;
+      ex.lightTexB.value = this.keyTargets[1].texture;
+      ex.lightMix.value.set(1 - bracket.t, bracket.t);
+    } else {
+      this.setLighting(current.coeffs, columnFluxes(cols, current.fluxes));
+      this.renderTo(this.coarse);
+      ex.lightTex.value = ex.lightTexB.value = this.coarse.target.texture;
+      ex.lightMix.value.set(1, 0);
+    }
+    // The edge corrections' fluxes: the current ones (uniforms F, read by the material).
+    const F = columnFluxes(cols, current.fluxes);
+    this.uniforms.F.value.forEach((v, s) => v.set(F[3 * s] || 0, F[3 * s + 1] || 0, F[3 * s + 2] || 0));
   }
 }
 
