@@ -336,7 +336,7 @@ class VertexExportTest(GltfCase):
             # The documented shading from the file = Apply Lighting's per-vertex lighting (prt_lighting).
             lit = np.empty(len(ob.data.vertices) * 4, np.float32)
             ob.data.attributes["prt_lighting"].data.foreach_get("color", lit)
-            ref = lit.reshape(-1, 4)[vid, :3].astype(np.float64)
+            ref = np.maximum(lit.reshape(-1, 4)[vid, :3].astype(np.float64), 0)     # the material's clamp
             got = doc_shading(t, ext, root)
             L = np.abs(np.reshape(root["lighting"], (-1, 3))).max() + max(np.abs(root["suns"][0]["flux"]).max(), 40)
             tol = L * bound.max() * ext["values"] + 1e-5
@@ -473,7 +473,7 @@ class LightMapExportTest(GltfCase):
                             for tile in ext["tiles"]], 1)
         lit = doc_shading(t, ext, root)
         img = self.bpy.data.images[ground.name + " PRT lighting"]
-        ref = self.images.image_pixels(img)[:, :3].astype(np.float64)
+        ref = np.maximum(self.images.image_pixels(img)[:, :3].astype(np.float64), 0)
         self.assertGreater(float(ref.max()), 0.2)
         np.testing.assert_allclose(lit, ref, rtol=1e-3, atol=2e-4)
         # Between texel centres and at the UV's edges the lookup is the material's: bilinear over the store's texels.

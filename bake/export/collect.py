@@ -35,8 +35,10 @@ def lighting_data(scene, yup=True):
     (None, None) when the scene has no SH lighting. Raises WorldError naming a non-finite Strength or rotation."""
     current = daytime.current_lighting(scene)
     raw = lighting.raw_lighting(scene)
-    if current is None or raw is None:
+    if current is None:
         return None, None
+    if raw is None:                 # keyed lighting only (Key All without a Convert World): no unkeyed record
+        raw = np.zeros((0, 3))
     frame = scene.frame_current + scene.frame_subframe
     suns = lighting.scene_suns(scene)
     discs = lighting.sun_discs(scene)
