@@ -5,7 +5,8 @@ Principled materials, a textured floor), keys a day of Sky Texture sun positions
 automatic lighting settings (Auto Order, Split Sun), bakes interreflected transfer with the panel's defaults (the
 automatic order, capped at what Cycles shades; adaptive samples, Denoise; Target Auto: light maps at 20 texels per
 metre over the room's light-map UVs where it is low-poly, vertices on the dense ball), sets up PRT shading (light-map
-materials for the light-mapped objects), saves a .blend you can open, and writes two pictures:
+materials for the light-mapped objects), saves a .blend you can open, exports the room with its bake and its day to
+``prt_demo.glb`` (Blender's glTF exporter, the ``PRTBAKE_transfer`` extension: docs/gltf.md), and writes pictures:
 
 - ``prt_demo_strip.png``: the day, frame by frame (PRT shading rendered by Eevee, as Material Preview shows it);
 - ``prt_demo_eevee_vs_cycles.png``: the same PRT materials in Eevee and in Cycles at one time of day;
@@ -187,6 +188,17 @@ def shade_relight_save(bpy, scene, output, t):
     return blend
 
 
+def export_gltf(bpy, output, t):
+    """The room as a .glb through Blender's glTF exporter, the bake and the day's lighting in PRTBAKE_transfer
+    (docs/gltf.md): its path."""
+    import addon_utils
+    addon_utils.enable("io_scene_gltf2", default_set=True)
+    glb = os.path.join(output, "prt_demo.glb")
+    with t("export glTF (prt_demo.glb: the bake and the day in PRTBAKE_transfer)"):
+        bpy.ops.export_scene.gltf(filepath=glb, export_format='GLB')
+    return glb
+
+
 def render_strip(bpy, scene, args, size, t):
     """The day in ``args.frames`` PRT renders, saved side by side: the PNG's path."""
     w, h = size
@@ -270,6 +282,7 @@ def main(argv):
     print(f"PRT Bake demo on Blender {bpy.app.version_string}\n")
     mapped, meta = build_and_bake(bpy, scene, args, t)
     blend = shade_relight_save(bpy, scene, args.output, t)
+    glb = export_gltf(bpy, args.output, t)
     size = (320, 180) if args.quick else (640, 360)
     png = render_strip(bpy, scene, args, size, t)
     ee_png, ee_verdict = render_eevee_vs_cycles(bpy, scene, args, size, t)
@@ -286,7 +299,8 @@ def main(argv):
     packed = sum(i.packed_file.size for i in bpy.data.images if i.packed_file is not None and "PRT" in i.name)
     print(f".blend {os.path.getsize(blend) / 2 ** 20:.1f} MB, of which the PRT images packed in it "
           f"{packed / 2 ** 20:.1f} MB")
-    print(f"\nwrote {blend}\nwrote {png}\nwrote {ee_png}\nwrote {cmp_png}")
+    print(f"prt_demo.glb {os.path.getsize(glb) / 2 ** 20:.1f} MB (docs/gltf.md)")
+    print(f"\nwrote {blend}\nwrote {glb}\nwrote {png}\nwrote {ee_png}\nwrote {cmp_png}")
 
 
 EXPOSURE = 0.5
