@@ -197,6 +197,23 @@ MUTANTS = [
       "        tree.links.new(ssrc, scale.inputs[\"Scale\"])", "        pass",
       "an emitter's linked Emission Strength ignored in its PRT material (the socket's own value used)",
       "tests/test_content.py", "emitted_lighting"),
+    # --- glTF export (#36) ---
+    M("gltf-u16-bytes-swapped", "bake/export/format.py",
+      "return (codes >> 8).astype(np.uint8), (codes & 0xFF).astype(np.uint8)",
+      "return (codes & 0xFF).astype(np.uint8), (codes >> 8).astype(np.uint8)",
+      "an exported light map's 16-bit tiles decode to noise in a viewer (high and low bytes swapped)",
+      "tests/test_gltf.py", "light_map or u16"),
+    M("gltf-tile-gutter-dropped", "bake/export/collect.py", "x=x0 + g, y=y0 + g,", "x=x0 + g, y=y0,",
+      "an exported light map's tiles looked up 4 texels off in V: shadows shifted in a viewer",
+      "tests/test_gltf.py", "light_map"),
+    M("gltf-ibl-phase-kept", "bake/export/format.py", "    c = sh.convert_phase(c)", "    pass",
+      "the EXT_lights_image_based fallback lit from the mirrored side (Condon-Shortley signs left in)",
+      "tests/test_gltf.py", "vertex"),
+    M("gltf-suns-constant", "bake/export/format.py",
+      'return [{"sun": s} if s < world_suns else {"flux": _floats(F[s])} for s in range(len(F))]',
+      'return [{"flux": _floats(F[s])} for s in range(len(F))]',
+      "an exported bake's split suns frozen at the export's flux: daytime keys and Strength no longer move them",
+      "tests/test_gltf.py", "vertex"),
 ]
 
 
