@@ -181,7 +181,7 @@ class glTF2ExportUserExtension:
             if kind == 'VERTICES':
                 self._vertices(mesh, info, blender_object)
             else:
-                self._texels(mesh, info, blender_object)
+                self._texels(mesh, info, blender_object, export_settings)
             state.baked += 1
         except PRTError as ex:
             _report(export_settings, 'WARNING', f"PRT Bake: '{blender_object.name}' exported without its bake: {ex}")
@@ -263,9 +263,10 @@ class glTF2ExportUserExtension:
                                         name=None, wrap_s=CLAMP, wrap_t=CLAMP)
         return self.gltf2_io.Texture(extensions=None, extras=None, name=image.name, sampler=sampler, source=image)
 
-    def _texels(self, mesh, info, ob):
+    def _texels(self, mesh, info, ob, export_settings):
         meta = info["meta"]
-        depsgraph = bpy.context.evaluated_depsgraph_get()
+        # The exporter writes the evaluated mesh's UV maps with Apply Modifiers, the mesh's own without.
+        depsgraph = bpy.context.evaluated_depsgraph_get() if export_settings.get('gltf_apply') else None
         tc = collect.tex_coord_index(ob, meta["uv_map"], depsgraph)
         if tc < 0:
             raise PRTError(f"its light map's UV map '{meta['uv_map']}' is not on the exported mesh")

@@ -549,6 +549,35 @@ class BadInputTest(GltfCase):
         self.assertIn(NAME, js["extensionsUsed"])                # the lighting still is
 
 
+class HookRegistrationTest(GltfCase):
+    """What the exporter looks up on the add-on's top-level module, and the exporter sidebar's checkbox."""
+
+    def test_top_level_names_and_panel(self):
+        addon = harness.ensure_addon()
+        for name in ("glTF2ExportUserExtension", "glTF2_pre_export_callback", "glTF2_post_export_callback",
+                     "draw_export"):
+            self.assertTrue(callable(getattr(addon, name, None)), name)
+        drawn = []
+
+        class Layout:
+            use_property_split = True
+            active = True
+
+            def panel(self, idname, default_closed=False):
+                return Layout(), Layout()
+
+            def prop(self, data, name, text=None):
+                drawn.append((data, name))
+
+            def label(self, text=""):
+                drawn.append(("label", text))
+
+        scene = harness.reset()
+        addon.draw_export(type("C", (), {"scene": scene})(), Layout())
+        self.assertIn((scene.prt, "gltf_export"), drawn)
+        self.assertTrue(scene.prt.gltf_export)                 # on by default
+
+
 class FormatTest(unittest.TestCase):
     """The numpy layer alone."""
 
