@@ -23,7 +23,7 @@ import numpy as np
 
 import harness
 import test_bake_support as sup
-from test_lightmap import plane_with_uv
+from test_lightmap import cycles_emit_bake, plane_with_uv
 
 NAME = "PRTBAKE_transfer"
 SUN = np.array([0.3, 0.2, 0.9]) / np.linalg.norm([0.3, 0.2, 0.9])
@@ -492,6 +492,23 @@ class LightMapExportTest(GltfCase):
         self.assertEqual(js["materials"][prim["material"]]["name"], "ground")
         print(f"\n[gltf] light map: largest 16-bit error {err.max():.2e}; shading vs Apply Lighting "
               f"{np.abs(lit - self.images.image_pixels(img)[:, :3]).max():.2e}; {os.path.getsize(path)} bytes")
+        # With the sun edges, at the edge grid's texel centres: the documented formula = Cycles' render of the PRT
+        # material itself (an Emit bake of its Cycles output, over the albedo).
+        RF = E["resolution"]
+        i, j = np.meshgrid(np.arange(RF), np.arange(RF))
+        uvf = np.stack([(i.ravel() + 0.5) / RF, (j.ravel() + 0.5) / RF], 1)
+        t = np.concatenate([doc_lookup(decode_tile(js, binary, tile, cache), tile["x"], tile["y"], R, uvf)
+                            for tile in ext["tiles"]], 1)
+        d = np.concatenate([doc_lookup(decode_tile(js, binary, tile, cache), tile["x"], tile["y"], RF, uvf)
+                            for tile in E["tiles"]], 1)
+        with_edges = doc_shading(t, ext, root, edges=d)
+        without = doc_shading(t, ext, root)
+        cycles = cycles_emit_bake(ground, RF, samples=1) / np.array([0.7, 0.6, 0.5])
+        gap = np.abs(with_edges - cycles)
+        self.assertLess(float(gap.max()), 2e-3 * float(cycles.max()), "the documented formula against Cycles")
+        self.assertGreater(float(np.abs(without - cycles).max()), 20 * float(gap.max()), "the edges matter here")
+        print(f"[gltf] light map with sun edges vs Cycles' render of the PRT material: {gap.max() / cycles.max():.2e} "
+              f"of the peak (without the edges {np.abs(without - cycles).max() / cycles.max():.2e})")
         self.assertEqual(self.bpy.ops.import_scene.gltf(filepath=path), {'FINISHED'})
         imported = [o for o in self.bpy.data.objects if o.name.startswith("Ground.")]
         self.assertEqual(len(imported), 1)
