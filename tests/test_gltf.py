@@ -566,6 +566,32 @@ class BadInputTest(GltfCase):
         self.assertIn(NAME, js["extensionsUsed"])                # the lighting still is
 
 
+class MaterialSwapTest(GltfCase):
+    """The export swaps Set Up's PRT copies for the user's materials; should the exporter fail before its post-export
+    callback, the next save puts them back: a saved file never holds the swap."""
+
+    def test_swap_put_back_on_save(self):
+        self.lit_scene()
+        a = sup.grid("A", size=2.0, cuts=2, mat=sup.diffuse_material("a"))
+        sup.select_only([a])
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(order=2, samples=16, mode='SHADOWED'), {'FINISHED'})
+        self.assertEqual(self.bpy.ops.prt.setup_shading(), {'FINISHED'})
+        prt = a.material_slots[0].material
+        self.assertIn(" PRT ", prt.name)
+        settings = {'gltf_attributes': False}
+        self.ops_gltf.glTF2_pre_export_callback(settings)          # the exporter then fails: no post callback
+        self.assertEqual(a.material_slots[0].material.name, "a")
+        self.assertTrue(settings['gltf_attributes'])
+        self.bpy.ops.wm.save_as_mainfile(filepath=harness.tmp_path("swap.blend"), copy=True)
+        self.assertEqual(a.material_slots[0].material, prt)
+        settings = {'gltf_attributes': False}
+        self.ops_gltf.glTF2_pre_export_callback(settings)
+        self.assertEqual(a.material_slots[0].material.name, "a")
+        self.ops_gltf.glTF2_post_export_callback(settings)         # the normal path
+        self.assertEqual(a.material_slots[0].material, prt)
+        self.assertFalse(settings['gltf_attributes'])              # the user's setting back
+
+
 class HookRegistrationTest(GltfCase):
     """What the exporter looks up on the add-on's top-level module, and the exporter sidebar's checkbox."""
 
