@@ -23,7 +23,7 @@ import numpy as np
 
 import harness
 import test_bake_support as sup
-from test_lightmap import plane_with_uv
+from test_lightmap import cycles_emit_bake, plane_with_uv
 
 NAME = "PRTBAKE_transfer"
 SUN = np.array([0.3, 0.2, 0.9]) / np.linalg.norm([0.3, 0.2, 0.9])
@@ -336,7 +336,7 @@ class VertexExportTest(GltfCase):
             # The documented shading from the file = Apply Lighting's per-vertex lighting (prt_lighting).
             lit = np.empty(len(ob.data.vertices) * 4, np.float32)
             ob.data.attributes["prt_lighting"].data.foreach_get("color", lit)
-            ref = lit.reshape(-1, 4)[vid, :3].astype(np.float64)
+            ref = np.maximum(lit.reshape(-1, 4)[vid, :3].astype(np.float64), 0)     # the material's clamp
             got = doc_shading(t, ext, root)
             L = np.abs(np.reshape(root["lighting"], (-1, 3))).max() + max(np.abs(root["suns"][0]["flux"]).max(), 40)
             tol = L * bound.max() * ext["values"] + 1e-5
@@ -473,7 +473,7 @@ class LightMapExportTest(GltfCase):
                             for tile in ext["tiles"]], 1)
         lit = doc_shading(t, ext, root)
         img = self.bpy.data.images[ground.name + " PRT lighting"]
-        ref = self.images.image_pixels(img)[:, :3].astype(np.float64)
+        ref = np.maximum(self.images.image_pixels(img)[:, :3].astype(np.float64), 0)
         self.assertGreater(float(ref.max()), 0.2)
         np.testing.assert_allclose(lit, ref, rtol=1e-3, atol=2e-4)
         # Between texel centres and at the UV's edges the lookup is the material's: bilinear over the store's texels.
@@ -492,6 +492,23 @@ class LightMapExportTest(GltfCase):
         self.assertEqual(js["materials"][prim["material"]]["name"], "ground")
         print(f"\n[gltf] light map: largest 16-bit error {err.max():.2e}; shading vs Apply Lighting "
               f"{np.abs(lit - self.images.image_pixels(img)[:, :3]).max():.2e}; {os.path.getsize(path)} bytes")
+        # With the sun edges, at the edge grid's texel centres: the documented formula = Cycles' render of the PRT
+        # material itself (an Emit bake of its Cycles output, over the albedo).
+        RF = E["resolution"]
+        i, j = np.meshgrid(np.arange(RF), np.arange(RF))
+        uvf = np.stack([(i.ravel() + 0.5) / RF, (j.ravel() + 0.5) / RF], 1)
+        t = np.concatenate([doc_lookup(decode_tile(js, binary, tile, cache), tile["x"], tile["y"], R, uvf)
+                            for tile in ext["tiles"]], 1)
+        d = np.concatenate([doc_lookup(decode_tile(js, binary, tile, cache), tile["x"], tile["y"], RF, uvf)
+                            for tile in E["tiles"]], 1)
+        with_edges = doc_shading(t, ext, root, edges=d)
+        without = doc_shading(t, ext, root)
+        cycles = cycles_emit_bake(ground, RF, samples=1) / np.array([0.7, 0.6, 0.5])
+        gap = np.abs(with_edges - cycles)
+        self.assertLess(float(gap.max()), 2e-3 * float(cycles.max()), "the documented formula against Cycles")
+        self.assertGreater(float(np.abs(without - cycles).max()), 20 * float(gap.max()), "the edges matter here")
+        print(f"[gltf] light map with sun edges vs Cycles' render of the PRT material: {gap.max() / cycles.max():.2e} "
+              f"of the peak (without the edges {np.abs(without - cycles).max() / cycles.max():.2e})")
         self.assertEqual(self.bpy.ops.import_scene.gltf(filepath=path), {'FINISHED'})
         imported = [o for o in self.bpy.data.objects if o.name.startswith("Ground.")]
         self.assertEqual(len(imported), 1)
@@ -547,6 +564,61 @@ class BadInputTest(GltfCase):
             self.assertFalse([k for k in p["attributes"] if k.startswith("_PRT")])
         self.assertTrue(any("'B' exported without its bake" in m and "order 2" in m for _l, m in report), report)
         self.assertIn(NAME, js["extensionsUsed"])                # the lighting still is
+
+
+class MaterialSwapTest(GltfCase):
+    """The export swaps Set Up's PRT copies for the user's materials; should the exporter fail before its post-export
+    callback, the next save puts them back: a saved file never holds the swap."""
+
+    def test_swap_put_back_on_save(self):
+        self.lit_scene()
+        a = sup.grid("A", size=2.0, cuts=2, mat=sup.diffuse_material("a"))
+        sup.select_only([a])
+        self.assertEqual(self.bpy.ops.prt.bake_transfer(order=2, samples=16, mode='SHADOWED'), {'FINISHED'})
+        self.assertEqual(self.bpy.ops.prt.setup_shading(), {'FINISHED'})
+        prt = a.material_slots[0].material
+        self.assertIn(" PRT ", prt.name)
+        settings = {'gltf_attributes': False}
+        self.ops_gltf.glTF2_pre_export_callback(settings)          # the exporter then fails: no post callback
+        self.assertEqual(a.material_slots[0].material.name, "a")
+        self.assertTrue(settings['gltf_attributes'])
+        self.bpy.ops.wm.save_as_mainfile(filepath=harness.tmp_path("swap.blend"), copy=True)
+        self.assertEqual(a.material_slots[0].material, prt)
+        settings = {'gltf_attributes': False}
+        self.ops_gltf.glTF2_pre_export_callback(settings)
+        self.assertEqual(a.material_slots[0].material.name, "a")
+        self.ops_gltf.glTF2_post_export_callback(settings)         # the normal path
+        self.assertEqual(a.material_slots[0].material, prt)
+        self.assertFalse(settings['gltf_attributes'])              # the user's setting back
+
+
+class HookRegistrationTest(GltfCase):
+    """What the exporter looks up on the add-on's top-level module, and the exporter sidebar's checkbox."""
+
+    def test_top_level_names_and_panel(self):
+        addon = harness.ensure_addon()
+        for name in ("glTF2ExportUserExtension", "glTF2_pre_export_callback", "glTF2_post_export_callback",
+                     "draw_export"):
+            self.assertTrue(callable(getattr(addon, name, None)), name)
+        drawn = []
+
+        class Layout:
+            use_property_split = True
+            active = True
+
+            def panel(self, idname, default_closed=False):
+                return Layout(), Layout()
+
+            def prop(self, data, name, text=None):
+                drawn.append((data, name))
+
+            def label(self, text=""):
+                drawn.append(("label", text))
+
+        scene = harness.reset()
+        addon.draw_export(type("C", (), {"scene": scene})(), Layout())
+        self.assertIn((scene.prt, "gltf_export"), drawn)
+        self.assertTrue(scene.prt.gltf_export)                 # on by default
 
 
 class FormatTest(unittest.TestCase):
