@@ -101,7 +101,8 @@ async function load(url, t0) {
   state.camera = camera;
   state.scene = scene;
   state.lighting = new Lighting(ext.lighting);
-  state.shading = await makeShading(renderer, gltf, ext, { filter: params.get('filter') });
+  state.shading = await makeShading(renderer, gltf, ext, { filter: params.get('filter'),
+    exposure: params.has('exposure') ? +params.get('exposure') : 1 });   // a linear factor before the sRGB encoding
   state.info = { ...ext.info, objects: state.shading.report() };
   size();
   setupControls();

@@ -18,8 +18,12 @@ varying vec3 vLit;
 varying vec3 vEmit;
 varying vec2 vUv;
 varying vec2 vLmUv;
+varying vec3 vColor;
 void main() {
-  vLit = vec3(0.0); vEmit = vec3(0.0);
+  vLit = vec3(0.0); vEmit = vec3(0.0); vColor = vec3(1.0);
+#ifdef USE_COLOR
+  vColor = color.rgb;          // COLOR_0 (linear): part of the albedo in glTF
+#endif
 #ifdef VERTEX_BAKE
   vLit = prtLit; vEmit = prtEmit;
 #endif
@@ -37,7 +41,9 @@ varying vec3 vLit;
 varying vec3 vEmit;
 varying vec2 vUv;
 varying vec2 vLmUv;
+varying vec3 vColor;
 uniform vec3 albedo;
+uniform float exposure;
 uniform vec3 ownEmission;
 #ifdef USE_MAP
 uniform sampler2D map;
@@ -84,18 +90,22 @@ void main() {
   emit = bilerp(emitTex, lightSize, uv);
 #endif
 #endif
-  vec3 base = albedo;
+  vec3 base = albedo * vColor;
 #ifdef USE_MAP
   base *= texture(map, vUv).rgb;
 #endif
-  gl_FragColor = vec4(base * (max(lit, vec3(0.0)) + emit) + ownEmission, 1.0);
+  gl_FragColor = vec4((base * (max(lit, vec3(0.0)) + emit) + ownEmission) * exposure, 1.0);
   #include <colorspace_fragment>
 }`;
 
 const UV_NAMES = ['uv', 'uv1', 'uv2', 'uv3'];
 
+export const shared = { exposure: { value: 1 }, defaultMaterials: new Set() };
+
 function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0) {
-  const color = source?.color ? source.color.clone() : new THREE.Color(0.8, 0.8, 0.8);
+  // A primitive without a material: the add-on's albedo 0.8 (Blender's default), not glTF's 1.0 (docs/gltf.md).
+  const color = source?.color && !shared.defaultMaterials.has(source) ? source.color.clone()
+    : new THREE.Color(0.8, 0.8, 0.8);
   const map = source?.map || null;
   const emission = source?.emissive ? source.emissive.clone().multiplyScalar(source.emissiveIntensity ?? 1)
     : new THREE.Color(0, 0, 0);
@@ -110,6 +120,7 @@ function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0) {
     uniforms: {
       albedo: { value: new THREE.Vector3(color.r, color.g, color.b) },
       ownEmission: { value: new THREE.Vector3(emission.r, emission.g, emission.b) },
+      exposure: shared.exposure,
       map: { value: map },
       mapTransform: { value: map ? map.matrix : new THREE.Matrix3() },
       ...extraUniforms,
@@ -120,6 +131,7 @@ function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0) {
       `{ vec4 d = bilerp4(edgeTex${j}, edgeSize, uv); ` + [0, 1, 2, 3].filter((k) => 4 * j + k < +defines.EDGES)
         .map((k) => `lit += d.${'xyzw'[k]} * edgeF[${4 * j + k}];`).join(' ') + ' }').join('\n')),
     side: source?.side ?? THREE.FrontSide,
+    vertexColors: !!source?.vertexColors,
   });
   if (map) map.updateMatrix();
   mat.name = `${source?.name || 'material'} PRT`;
@@ -168,6 +180,10 @@ class VertexPrim {
 
 export async function makeShading(renderer, gltf, ext, options = {}) {
   const prims = [];
+  shared.exposure.value = options.exposure ?? 1;
+  gltf.scene.traverse((o) => {
+    if (o.isMesh && o.material && !gltf.parser.associations.has(o.material)) shared.defaultMaterials.add(o.material);
+  });
   const plain = [];
   for (const item of ext.primitives) {
     if (item.kind === 'vertex') prims.push(new VertexPrim(item.mesh, item));
