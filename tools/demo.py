@@ -195,8 +195,26 @@ def export_gltf(bpy, output, t):
     addon_utils.enable("io_scene_gltf2", default_set=True)
     glb = os.path.join(output, "prt_demo.glb")
     with t("export glTF (prt_demo.glb: the bake and the day in PRTBAKE_transfer)"):
-        bpy.ops.export_scene.gltf(filepath=glb, export_format='GLB')
+        bpy.ops.export_scene.gltf(filepath=glb, export_format='GLB', export_cameras=True)   # the viewer's view
     return glb
+
+
+def render_viewer(glb, output, size, t):
+    """The glTF viewer's picture of ``prt_demo.glb`` (viewer/, docs/viewer.md; headless Chromium) at the time of
+    day of the Eevee and Cycles pictures, at their size and exposure: its path, or None (saying why) without
+    Node.js or Chromium."""
+    sys.path.insert(0, os.path.join(ROOT, "tools"))
+    import webviewer
+    png = os.path.join(output, "prt_demo_viewer.png")
+    name, frame = room.DAY[2][:2]
+    with t(f"the glTF viewer's picture at '{name}' (headless Chromium)"):
+        out, why = webviewer.screenshot(glb, png, size, frame=frame, exposure=EXPOSURE)
+    if why:
+        print(f"[demo] no viewer picture: {why}")
+        return None
+    print(f"[demo] the viewer (diffuse; no glossy layer): loaded in {out['ready']:.2f} s, relighting "
+          f"{out['results'][-1]['median']:.1f} ms a frame (software WebGL)")
+    return png
 
 
 def render_strip(bpy, scene, args, size, t):
@@ -287,6 +305,7 @@ def main(argv):
     png = render_strip(bpy, scene, args, size, t)
     ee_png, ee_verdict = render_eevee_vs_cycles(bpy, scene, args, size, t)
     cmp_png, verdict = render_comparison(bpy, scene, args, size, t)
+    viewer_png = render_viewer(glb, args.output, size, t)
     print("\n| step | seconds |\n|---|---|")
     for label, dt in t.rows:
         print(f"| {label} | {dt:.2f} |")
@@ -300,7 +319,8 @@ def main(argv):
     print(f".blend {os.path.getsize(blend) / 2 ** 20:.1f} MB, of which the PRT images packed in it "
           f"{packed / 2 ** 20:.1f} MB")
     print(f"prt_demo.glb {os.path.getsize(glb) / 2 ** 20:.1f} MB (docs/gltf.md)")
-    print(f"\nwrote {blend}\nwrote {glb}\nwrote {png}\nwrote {ee_png}\nwrote {cmp_png}")
+    print(f"\nwrote {blend}\nwrote {glb}\nwrote {png}\nwrote {ee_png}\nwrote {cmp_png}" +
+          (f"\nwrote {viewer_png}" if viewer_png else ""))
 
 
 EXPOSURE = 0.5

@@ -145,3 +145,20 @@ def ready():
     if why:
         return None, None, why
     return bundle, browser, None
+
+
+def screenshot(glb, png, size, frame=None, exposure=1.0, browser=None):
+    """The viewer's picture of ``glb`` from its camera at ``size`` (w, h) (at ``frame`` of its daytime keys) into
+    ``png``: (the driver's result: load seconds and frame time, None) or (None, why it could not run)."""
+    if browser is None:
+        _bundle, browser, why = ready()
+        if why:
+            return None, why
+    server, base = serve([glb])
+    try:
+        steps = ([{"op": "frame", "frame": frame}] if frame is not None else []) + [
+            {"op": "screenshot", "out": os.path.abspath(png)}, {"op": "benchmark", "frames": 30}]
+        url = page_url(base, glb) + f"&w={size[0]}&h={size[1]}&exposure={exposure}&bare"
+        return drive(url, steps, browser), None
+    finally:
+        server.shutdown()
