@@ -100,7 +100,7 @@ class ViewerRoom(unittest.TestCase):
     def setUpClass(cls):
         cls.browser, why = _skip_reason()
         if why:
-            raise unittest.SkipTest(f"the viewer's browser tests need {why}")
+            raise unittest.SkipTest(f"the viewer's browser tests: {why}")
         harness.ensure_addon()
         b = sup.bpy()
         from test_shading import eevee_engine
@@ -234,7 +234,7 @@ class ViewerProjection(unittest.TestCase):
     def test_projection_matches_sh(self):
         browser, why = _skip_reason()
         if why:
-            self.skipTest(f"the viewer's browser tests need {why}")
+            self.skipTest(f"the viewer's browser tests: {why}")
         server, base = webviewer.serve([SUNSET])
         try:
             out = webviewer.drive(f"{base}/index.html?bare",
