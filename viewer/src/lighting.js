@@ -21,7 +21,21 @@ export class Lighting {
 
   setFrame(f) { this.frame = f; this.version++; }
   setRotation(rad) { this.rotation = rad; this.version++; }
-  setOverride(coeffs) { this.override = coeffs ? Float64Array.from(coeffs) : null; this.version++; }
+  setOverride(coeffs) {
+    this.override = coeffs ? Float64Array.from(coeffs) : null;
+    this.version++;
+    this.overrideVersion = (this.overrideVersion || 0) + 1;
+  }
+
+  // The lighting before the viewer's rotation, and a name for it (what changes it: the frame, a dropped HDRI).
+  unrotatedId() { return this.override ? `hdri${this.overrideVersion}` : `frame${this.frame}`; }
+  unrotated() {
+    if (this.override) {
+      return { coeffs: Float64Array.from(this.override, (v) => v * this.strength),
+        fluxes: new Float64Array(this.baseFluxes.length) };
+    }
+    return this.atFrame();
+  }
 
   // The file's lighting at the current frame: {coeffs, fluxes} (daytime keys interpolated as the doc says).
   atFrame() {

@@ -211,7 +211,7 @@ export async function makeShading(renderer, gltf, ext, options = {}) {
       const bracket = lighting.bracket();
       const rotationChanged = lastRotation !== null && lighting.rotation !== lastRotation;
       lastRotation = lighting.rotation;
-      for (const p of prims) p.relight(cur, cur, bracket, rotationChanged);
+      for (const p of prims) p.relight(p instanceof TexelPrim ? lighting : cur, cur, bracket, rotationChanged);
       // Unshadowed average: (1/pi) int L cos over the upper hemisphere of a flat patch ~ L_0 * y_0 (the ambient).
       for (const o of plain) {
         const a = o.geometry.attributes.prtLit;
@@ -268,6 +268,7 @@ class TexelPrim {
     const texUniforms = {};
     texIds.forEach((id, k) => { texUniforms[`tex${k}`] = { value: textures.get(id).tex }; });
     const decls = texIds.map((id, k) => `uniform sampler2D tex${k};`).join('\n');
+    this.decls = decls;
     // value of tile `tile` at this texel: pixel (x + i, y + j), py from the bottom -> texelFetch row H-1-py.
     const fetch = (tile, v) => {
       const H = textures.get(tile.texture).height;
@@ -323,6 +324,7 @@ class TexelPrim {
       this.coarse.target = target(R);
       this.keyTargets = [target(R), target(R)];
       this.keyIds = [null, null];
+      this.buildHarmonics(nc, quad, uniforms, fetch);
       const defines = { LIGHT_MAP: '', LM_UV: UV_NAMES[t.texCoord] };
       if (linear) defines.HW_BILINEAR = '';
       if (t.texCoord) defines[`USE_UV${t.texCoord}`] = '';
@@ -366,6 +368,62 @@ class TexelPrim {
     r.setRenderTarget(prev);
   }
 
+  // Rotation about Z acts on each band's pair (m, -m) alone (docs/gltf.md), so a texel's lighting under the
+  // rotation a is H0 + sum_m cos(m a) P_m + sin(m a) Q_m, with H0 (the m = 0 terms and the columns), P_m and Q_m
+  // dot products of the transfer with the unrotated lighting. They are computed once per lighting (2n-1 passes
+  // over the texels, each reading only its coefficients); moving the rotation then costs one pass of 2n-1 reads.
+  buildHarmonics(nc, quad, uniforms, fetch) {
+    const t = this.t, R = t.resolution, { nn, channels: C, suns: S } = t;
+    const n = Math.round(Math.sqrt(nc)), slots = 2 * n - 1;
+    const maxTex = this.renderer.capabilities.maxTextures || 16;
+    this.harmonics = null;
+    if (slots > maxTex || n < 1) return;
+    const comp = 'xyzw';
+    const ref = (q) => `t${q >> 2}.${comp[q & 3]}`;
+    const idx = (c, i) => (C === 1 ? i : c * nn + i);
+    const passes = [];
+    for (let m = 0; m < n; m++) {
+      for (const part of m === 0 ? ['H'] : ['P', 'Q']) {
+        const used = new Set(), sums = [];
+        const T = (c, i) => { const q = idx(c, i); used.add(q >> 2); return ref(q); };
+        const chans = C === 1 ? [null] : [0, 1, 2];
+        for (const c of chans) {
+          const cc = c === null ? 0 : c, dst = c === null ? 'lit' : `lit.${'xyz'[c]}`, sw = c === null ? '' : `.${'xyz'[c]}`;
+          for (let l = m; l < n; l++) {
+            const ip = l * l + l + m, im = l * l + l - m;
+            if (part === 'H') sums.push(`${dst} += ${T(cc, ip)} * L[${ip}]${sw};`);
+            else if (part === 'P') sums.push(`${dst} += ${T(cc, ip)} * L[${ip}]${sw} + ${T(cc, im)} * L[${im}]${sw};`);
+            else sums.push(`${dst} += ${T(cc, im)} * L[${ip}]${sw} - ${T(cc, ip)} * L[${im}]${sw};`);
+          }
+          if (part === 'H') {
+            for (let s = 0; s < S; s++) {
+              const q = C === 1 ? nn + s : 3 * nn + 3 * s + cc;
+              used.add(q >> 2);
+              sums.push(`${dst} += ${ref(q)} * F[${s}]${sw};`);
+            }
+          }
+        }
+        const fetches = [...used].sort((a, b) => a - b).map((j) => fetch(t.tiles[j], `t${j}`));
+        const head = `${this.decls}\nuniform vec3 L[${Math.max(nc, 1)}];\nuniform vec3 F[${Math.max(S, 1)}];\n`;
+        const pass = quad(`${head}void main() {\n ivec2 ij = ivec2(gl_FragCoord.xy);\n vec3 lit = vec3(0.0);\n` +
+          `${fetches.join('\n')}\n${sums.join('\n')}\n gl_FragColor = vec4(lit, 1.0);\n}`, uniforms);
+        pass.target = new THREE.WebGLRenderTarget(R, R, { type: THREE.FloatType, format: THREE.RGBAFormat,
+          minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter, depthBuffer: false, generateMipmaps: false });
+        passes.push(pass);
+      }
+    }
+    const hu = { cs: { value: new Array(n).fill(0) }, sn: { value: new Array(n).fill(0) } };
+    passes.forEach((p, k) => { hu[`h${k}`] = { value: p.target.texture }; });
+    const terms = [];
+    for (let m = 1; m < n; m++) {
+      terms.push(`lit += cs[${m}] * texelFetch(h${2 * m - 1}, ij, 0).rgb + sn[${m}] * texelFetch(h${2 * m}, ij, 0).rgb;`);
+    }
+    const rotate = quad(`${passes.map((_, k) => `uniform sampler2D h${k};`).join('\n')}\nuniform float cs[${n}];\n` +
+      `uniform float sn[${n}];\nvoid main() {\n ivec2 ij = ivec2(gl_FragCoord.xy);\n vec3 lit = texelFetch(h0, ij, 0).rgb;\n` +
+      `${terms.join('\n')}\n gl_FragColor = vec4(lit, 1.0);\n}`, hu);
+    this.harmonics = { passes, rotate, uniforms: hu, n, id: null };
+  }
+
   setLighting(L, F) {
     this.uniforms.L.value.forEach((v, i) => v.set(L[3 * i] || 0, L[3 * i + 1] || 0, L[3 * i + 2] || 0));
     this.uniforms.F.value.forEach((v, s) => v.set(F[3 * s] || 0, F[3 * s + 1] || 0, F[3 * s + 2] || 0));
@@ -391,6 +449,21 @@ class TexelPrim {
       ex.lightTex.value = this.keyTargets[0].texture;
       ex.lightTexB.value = this.keyTargets[1].texture;
       ex.lightMix.value.set(1 - bracket.t, bracket.t);
+    } else if (rotationChanged && this.harmonics) {
+      const h = this.harmonics, id = lighting.unrotatedId();
+      if (h.id !== id) {
+        const u = lighting.unrotated();
+        this.setLighting(u.coeffs, columnFluxes(cols, u.fluxes));
+        for (const p of h.passes) this.renderTo(p);
+        h.id = id;
+      }
+      for (let m = 0; m < h.n; m++) {
+        h.uniforms.cs.value[m] = Math.cos(m * lighting.rotation);
+        h.uniforms.sn.value[m] = Math.sin(m * lighting.rotation);
+      }
+      this.renderTo(h.rotate, this.coarse.target);
+      ex.lightTex.value = ex.lightTexB.value = this.coarse.target.texture;
+      ex.lightMix.value.set(1, 0);
     } else {
       this.setLighting(current.coeffs, columnFluxes(cols, current.fluxes));
       this.renderTo(this.coarse);
