@@ -8,7 +8,9 @@ transmission take their share. Cycles knows all of that, so the bake asks it: on
 evaluated mesh (with the object's materials, placed like the object; the user's data is never changed) it bakes
 ``type='DIFFUSE'`` and ``type='GLOSSY'`` with ``pass_filter={'COLOR'}`` to a corner color attribute. Their sum is
 the corner's albedo (Cycles evaluates it for a view along the normal; the grazing-angle Fresnel rise is left out).
-The specular part is bounced like diffuse light (a transfer vector has no view direction).
+The specular part is bounced like diffuse light (a transfer vector has no view direction), but for the split suns'
+first bounce: its GLOSSY share goes to ``geo.corner_glossy``, which ``bake.transfer.glossy_bounce`` turns into the
+glossy layer's reflection of each sun toward the gathering point.
 
 Emission likewise: an object whose materials may emit (``materials.may_emit``: an Emission shader, a Principled
 BSDF's Emission Color x Strength, textured or not) is also baked ``type='EMIT'``; its emitted radiance per corner
@@ -67,6 +69,10 @@ def measure(geo, depsgraph):
             continue
         rows = slice(geo.triangle_offset[oi], geo.triangle_offset[oi + 1])
         geo.corner_albedo[rows] = values[0]
+        if np.any(values[2] > 0):
+            if geo.corner_glossy is None:
+                geo.corner_glossy = np.zeros_like(geo.corner_albedo)
+            geo.corner_glossy[rows] = values[2]
         if values[1] is not None and np.any(values[1] != 0):        # negative light too, as Cycles
             if geo.corner_emission is None:
                 geo.corner_emission = np.zeros_like(geo.corner_albedo)
@@ -78,8 +84,9 @@ def measure(geo, depsgraph):
 
 
 def corner_albedo(ob, depsgraph, report):
-    """(albedo, emission) of the evaluated mesh's loop-triangle corners, each (T, 3, 3) float64 (emission None
-    when the materials cannot emit), or None (not measurable)."""
+    """(albedo, emission, glossy) of the evaluated mesh's loop-triangle corners, each (T, 3, 3) float64 (emission
+    None when the materials cannot emit; glossy: the albedo's share that is the glossy layer's), or None (not
+    measurable)."""
     ob_eval = ob.evaluated_get(depsgraph)
     problem = missing_image(ob)
     if problem:
@@ -107,10 +114,10 @@ def corner_albedo(ob, depsgraph, report):
 
 
 def _emitted(name, values, report):
-    """(albedo, emission) with the emitted radiance that is NaN or infinite (Blender stores an infinite Strength as
-    the largest float32) set to 0, as Cycles renders it, said in the report's warnings. A negative Strength is
-    kept: Cycles renders it as negative light."""
-    albedo, emission = values
+    """(albedo, emission, glossy) with the emitted radiance that is NaN or infinite (Blender stores an infinite
+    Strength as the largest float32) set to 0, as Cycles renders it, said in the report's warnings. A negative
+    Strength is kept: Cycles renders it as negative light."""
+    albedo, emission, glossy = values
     if emission is None:
         return values
     bad = ~np.isfinite(emission) | (np.abs(emission) > HUGE_RADIANCE)
@@ -118,7 +125,7 @@ def _emitted(name, values, report):
         n = int(np.count_nonzero(bad.any(axis=2)))
         report.warnings.append(f"'{name}': {n:,} triangle corners emit a NaN or infinite radiance (check the "
                                "emission Strength and Color): left out of the bounced light, as Cycles shows none")
-    return albedo, np.where(bad, 0.0, emission)
+    return albedo, np.where(bad, 0.0, emission), glossy
 
 
 def clear_cache():
@@ -218,8 +225,9 @@ def _value(v):
 
 
 def _bake(ob_eval, scene, emits):
-    """Cycles DIFFUSE + GLOSSY color of a temporary copy of the evaluated mesh, and its EMIT bake when ``emits``
-    (else None): ((T, 3, 3), (T, 3, 3) or None) per loop-triangle corner."""
+    """Cycles DIFFUSE + GLOSSY color of a temporary copy of the evaluated mesh, its EMIT bake when ``emits`` (else
+    None) and the GLOSSY color's share of the first: ((T, 3, 3), (T, 3, 3) or None, (T, 3, 3)) per loop-triangle
+    corner."""
     import bpy
     me = bpy.data.meshes.new_from_object(ob_eval)
     me.name = COPY_NAME
@@ -236,12 +244,14 @@ def _bake(ob_eval, scene, emits):
         me.calc_loop_triangles()
         corners = np.empty(len(me.loop_triangles) * 3, np.int32)
         me.loop_triangles.foreach_get("loops", corners)
-        total = _corner_bake(tmp, 'DIFFUSE', ob_eval.name) + _corner_bake(tmp, 'GLOSSY', ob_eval.name)
-        albedo = np.clip(total[corners].reshape(-1, 3, 3), 0.0, 1.0)
+        diffuse = _corner_bake(tmp, 'DIFFUSE', ob_eval.name)[corners].reshape(-1, 3, 3)
+        glossy = np.clip(_corner_bake(tmp, 'GLOSSY', ob_eval.name)[corners].reshape(-1, 3, 3), 0.0, 1.0)
+        albedo = np.clip(diffuse + glossy, 0.0, 1.0)
+        glossy = np.minimum(glossy, albedo)
         if not emits:
-            return albedo, None
+            return albedo, None, glossy
         emission = _corner_bake(tmp, 'EMIT', ob_eval.name)
-        return albedo, emission[corners].reshape(-1, 3, 3).astype(np.float64)      # checked by _emitted
+        return albedo, emission[corners].reshape(-1, 3, 3).astype(np.float64), glossy      # checked by _emitted
     finally:
         _restore_state(scene, state)
         bpy.data.objects.remove(tmp, do_unlink=True)

@@ -27,13 +27,14 @@ class MeshArrays:
 
     Attributes: ``name`` (object name), ``mesh_name`` (original mesh datablock name), ``positions`` (V, 3),
     ``normals`` (V, 3) unit or zero, ``valid`` (V,) bool, ``triangles`` (T, 3) int32 local vertex indices,
-    ``tri_albedo`` (T, 3), ``original_vertex_count`` (vertices of the original, unevaluated mesh),
+    ``tri_albedo`` (T, 3), ``tri_specular`` (T, 4) the triangle's glossy layer (roughness, metallic, dielectric F0,
+    IOR: :func:`bake.scene.materials.specular_params`), ``original_vertex_count`` (vertices of the original, unevaluated mesh),
     ``original_rows`` (original_vertex_count,) int64: the evaluated row whose transfer each original vertex stores
     (-1: a vertex no face uses), or None for objects that are never receivers.
     """
 
     def __init__(self, name, mesh_name, positions, normals, valid, triangles, tri_albedo, original_vertex_count,
-                 original_rows=None):
+                 original_rows=None, tri_specular=None):
         self.name = name
         self.mesh_name = mesh_name
         self.positions = positions
@@ -41,6 +42,8 @@ class MeshArrays:
         self.valid = valid
         self.triangles = triangles
         self.tri_albedo = tri_albedo
+        self.tri_specular = (np.tile(materials.NO_SPECULAR, (len(triangles), 1)) if tri_specular is None
+                             else tri_specular)
         self.original_vertex_count = original_vertex_count
         self.original_rows = original_rows
 
@@ -72,7 +75,7 @@ class MeshArrays:
 
 def _local_mesh(ob_eval):
     """Local-space arrays of an evaluated object's mesh: (co (V,3) f32, normals (V,3) f32, triangles (T*3,) int32,
-    material index (T,) int32, albedo per slot)."""
+    material index (T,) int32, albedo per slot, glossy layer per slot)."""
     me = ob_eval.to_mesh()
     try:
         nv = len(me.vertices)
@@ -86,11 +89,12 @@ def _local_mesh(ob_eval):
         me.loop_triangles.foreach_get("vertices", tris)
         mat_idx = np.empty(nt, dtype=np.int32)
         me.loop_triangles.foreach_get("material_index", mat_idx)
-        slots = [materials.constant_albedo(m) for m in materials.slot_materials(ob_eval)] or \
-            [materials.DEFAULT_ALBEDO]
+        mats = materials.slot_materials(ob_eval)
+        slots = [materials.constant_albedo(m) for m in mats] or [materials.DEFAULT_ALBEDO]
+        specs = [materials.specular_params(m) for m in mats] or [materials.NO_SPECULAR]
     finally:
         ob_eval.to_mesh_clear()
-    return co.reshape(nv, 3), nrm.reshape(nv, 3), tris, mat_idx, slots
+    return co.reshape(nv, 3), nrm.reshape(nv, 3), tris, mat_idx, slots, specs
 
 
 def object_arrays(obj, depsgraph, receiver=True):
@@ -108,7 +112,7 @@ def object_arrays(obj, depsgraph, receiver=True):
 
 
 def _world_arrays(local, M, name, mesh_name, original_vertex_count):
-    co, nrm, tris, mat_idx, slots = local
+    co, nrm, tris, mat_idx, slots, specs = local
     nv, nt = len(co), len(tris) // 3
     A, t = M[:3, :3], M[:3, 3]
     pos = co.astype(np.float64) @ A.T + t
@@ -132,7 +136,9 @@ def _world_arrays(local, M, name, mesh_name, original_vertex_count):
     nrm = np.where(valid[:, None], nrm / np.where(valid, length, 1.0)[:, None], 0.0)
     albedo_table = np.array(slots, dtype=np.float64)
     tri_albedo = albedo_table[np.clip(mat_idx, 0, len(albedo_table) - 1)]
-    return MeshArrays(name, mesh_name, pos, nrm, valid, tris.reshape(nt, 3), tri_albedo, original_vertex_count)
+    tri_specular = np.array(specs, dtype=np.float64)[np.clip(mat_idx, 0, len(specs) - 1)]
+    return MeshArrays(name, mesh_name, pos, nrm, valid, tris.reshape(nt, 3), tri_albedo, original_vertex_count,
+                      tri_specular=tri_specular)
 
 
 def instance_arrays(depsgraph):
@@ -166,7 +172,9 @@ class SceneGeometry:
     ``objects``: list of :class:`MeshArrays`; ``vertex_offset[i]`` / ``triangle_offset[i]``: where object i starts in
     the concatenated ``positions``/``normals``/``valid`` (V, ...) and ``triangles`` (T, 3, global vertex indices),
     ``tri_albedo`` (T, 3), ``corner_albedo`` (T, 3, 3) per triangle corner (the triangle's albedo until
-    :func:`bake.scene.albedo.measure` puts Cycles' in), ``corner_emission`` (T, 3, 3) or None (likewise, when something
+    :func:`bake.scene.albedo.measure` puts Cycles' in), ``tri_specular`` (T, 4), ``corner_glossy`` (T, 3, 3) or None:
+    the share of ``corner_albedo`` that is the glossy layer's, as Cycles measures it (None until measured),
+    ``corner_emission`` (T, 3, 3) or None (likewise, when something
     emits), ``tri_normals`` (T, 3, unit, zero for degenerate triangles). ``diagonal``: length of the
     world-space bounding-box diagonal of all vertices (the scale of the scene, for ray offsets).
     """
@@ -185,6 +193,8 @@ class SceneGeometry:
                              (0, 3), np.int64)
         self.tri_albedo = cat([o.tri_albedo for o in objects], (0, 3), np.float64)
         self.corner_albedo = np.repeat(self.tri_albedo[:, None, :], 3, axis=1)   # (T, 3, 3): bake.scene.albedo
+        self.tri_specular = cat([o.tri_specular for o in objects], (0, 4), np.float64)
+        self.corner_glossy = None            # (T, 3, 3) the glossy layer's share of corner_albedo (bake.scene.albedo)
         self.corner_emission = None          # (T, 3, 3) emitted radiance per corner (bake.scene.albedo); None: none
         p = self.positions[self.triangles] if len(self.triangles) else np.zeros((0, 3, 3))
         n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
@@ -214,6 +224,10 @@ class SceneGeometry:
     def hit_albedo(self, tri, bc):
         """Bounce albedo (H, 3) at hit points: barycentric ``bc`` (H, 3) over triangle ``tri``'s corner albedo."""
         return np.einsum("hk,hkc->hc", bc, self.corner_albedo.take(tri, axis=0))
+
+    def hit_glossy(self, tri, bc):
+        """The glossy layer's share (H, 3) of :meth:`hit_albedo`; requires ``corner_glossy``."""
+        return np.einsum("hk,hkc->hc", bc, self.corner_glossy.take(tri, axis=0))
 
     def hit_emission(self, tri, bc):
         """Emitted radiance (H, 3) at hit points (as :meth:`hit_albedo`); requires ``corner_emission``."""

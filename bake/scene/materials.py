@@ -10,6 +10,7 @@ material (``bake.scene.albedo``): the unlinked value, else the viewport ``diffus
 """
 
 from .. import schema
+from ...sh import ggx
 
 DEFAULT_ALBEDO = (0.8, 0.8, 0.8)
 BSDF_KINDS = ('ShaderNodeBsdfPrincipled', 'ShaderNodeBsdfDiffuse')
@@ -119,6 +120,28 @@ def base_color(mat):
 def constant_albedo(mat):
     """Linear RGB bounce albedo from the material's settings alone (textures not evaluated: their socket value)."""
     return base_color(mat)[1][:3]
+
+
+NO_SPECULAR = (1.0, 0.0, 0.0, 1.5)     # (roughness, metallic, dielectric F0, IOR) of a surface without a glossy layer
+
+
+def specular_params(mat):
+    """(roughness, metallic, dielectric F0, its IOR) of the material's Principled BSDF glossy layer, as Cycles
+    computes the F0 (Specular IOR Level scales it; ``sh.ggx.principled_f0``), from the sockets' values (a linked
+    socket: its unlinked value); NO_SPECULAR for any other surface (F0 0, not metallic: no glossy layer). The color
+    of the layer is not here: the bounce reads Cycles' measured glossy color (``bake.scene.albedo``)."""
+    bsdf = surface_bsdf(mat)
+    if bsdf is None or bsdf.bl_idname != 'ShaderNodeBsdfPrincipled':
+        return NO_SPECULAR
+    inp = bsdf.inputs
+
+    def value(name, default):
+        sock = inp.get(name)
+        return float(sock.default_value) if sock is not None else default
+    roughness = min(max(value("Roughness", 0.5), 0.0), 1.0)
+    metallic = min(max(value("Metallic", 0.0), 0.0), 1.0)
+    f0, eta = ggx.principled_f0(max(value("IOR", 1.5), 1.0 + 1e-4), max(value("Specular IOR Level", 0.5), 0.0))
+    return roughness, metallic, float(f0), float(eta)
 
 
 def trees(tree):

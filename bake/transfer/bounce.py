@@ -64,10 +64,11 @@ def _emitted(geo, rows, origins, dirs, tri, dist, S):
     return uniq, np.stack([np.bincount(inv, le[:, c], minlength=len(uniq)) for c in range(3)], axis=1)
 
 
-def gather_entries(geo, rows, origins, dirs, tri, dist, S):
+def gather_entries(geo, rows, origins, dirs, tri, dist, S, reflect=None):
     """Interreflection gather entries for hit rays: (rows, cols, weights (E, 3), squared weights (E, 3)),
     deduplicated and sorted by row, then the direct emission (emit rows, emitted (R, 3)) of :func:`_emitted` (empty
-    when nothing emits).
+    when nothing emits), then the glossy layers' sun reflection entries (``reflect``, a
+    ``glossy_bounce.SunReflection``: its ``entries``; None without one).
 
     Entry (p, q, w, w2) means T_b(p) += w * T_{b-1}(q) (per channel): w = albedo(hit point) * barycentric(q) / S,
     where S is the number of rays vertex p cast (a scalar, or one value per hit for adaptive bakes); w2 sums
@@ -80,14 +81,15 @@ def gather_entries(geo, rows, origins, dirs, tri, dist, S):
     S = S[front]
     rows, origins, dirs, tri, dist = rows[front], origins[front], dirs[front], tri[front], dist[front]
     if rows.size == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), *emitted
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), *emitted, None
     corners, bc = _hit_points(geo, origins, dirs, tri, dist)
     hit_albedo = geo.hit_albedo(tri, bc)               # albedo at the hit point (per corner, interpolated)
     valid = geo.valid.take(corners)
-    bc = np.where(valid, bc, 0.0)                      # vertices without a normal carry no transfer
+    shares = np.where(valid, bc, 0.0) / S[:, None]     # vertices without a normal carry no transfer
     key = (np.repeat(rows, 3) * np.int64(geo.vertex_count) + corners.ravel())
-    w, w2, uniq = entry_weights(key, np.repeat(hit_albedo, 3, axis=0), (bc / S[:, None]).ravel())
-    return uniq // geo.vertex_count, uniq % geo.vertex_count, w, w2, *emitted
+    w, w2, uniq = entry_weights(key, np.repeat(hit_albedo, 3, axis=0), shares.ravel())
+    glossy = reflect.entries(rows, corners, shares, tri, bc, corners, dirs) if reflect is not None else None
+    return uniq // geo.vertex_count, uniq % geo.vertex_count, w, w2, *emitted, glossy
 
 
 def entry_weights(key, albedo, share):
@@ -213,7 +215,7 @@ def _add_rows(out, idx, values):
     out[i[starts]] += np.add.reduceat(values[order], starts, axis=0)
 
 
-def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None, settle=None):
+def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None, settle=None, extra=None):
     """The bounces over every scene vertex (a generator yielding ``(b, bounces)`` after bounce b): Tall0 (V, K)
     bounce-0 transfer, or (V, 3, K) per channel (an emission column), ``entries`` the list of :func:`gather_entries`
     results (or ``lightmap.TexelGather``'s: each row's entries contiguous, a (row, col) pair may repeat: summed).
@@ -223,6 +225,10 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None, settle=None):
     (X_b = X0 + G; b the number of bounces): M (V, 3) is its second moment per channel, sum over entries of
     w2 |X_{b-1}(q)|^2 (over the K columns), an upper bound (Jensen, over the barycentric weights) on
     (1/S) sum_k |albedo(q_k) T_{b-1}(q_k)|^2 over each row's rays.
+
+    ``extra`` (V, 3, K) or None: light that reaches the rows after one bounce outside the gather (the glossy
+    layers' sun reflection, ``glossy_bounce.sun_light``): X_b = X0 + extra + W X_{b-1}; it is part of the gathered
+    part ``smooth`` filters, and bounced further like the rest.
 
     ``settle`` (a :class:`Settle`), if given, makes ``bounces`` the most: the bounces stop once it judges the light
     still to come under its budget (``settle.bounces`` is then how many ran).
@@ -242,16 +248,17 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None, settle=None):
     w2 = np.concatenate([e[3] for e in entries]) if entries else np.zeros((0, 3))
     X0 = Tall0 if Tall0.ndim == 3 else Tall0[:, None, :]
     V, K = X0.shape[0], X0.shape[2]
+    Xs = X0 if extra is None else X0 + extra                  # the light each bounce starts from
     X, first, fast, dense = X0, 0, {}, None
     if nodes is not None and bounces > 1:
         used, U = used_nodes(rows, cols, nodes)
         if 0 < U <= DENSE_NODES and _one_run_per_row(rows):
-            Gu, first = yield from _dense_bounces(X0, rows, cols, w, nodes, used, U, bounces, settle)
+            Gu, first = yield from _dense_bounces(Xs, rows, cols, w, nodes, used, U, bounces, settle)
             dense = (used, Gu)
         else:
-            Gc, first = yield from _coarse_bounces(X0, rows, cols, w, nodes, bounces, settle)
+            Gc, first = yield from _coarse_bounces(Xs, rows, cols, w, nodes, bounces, settle)
             fast = dict(dtype=np.float32, chunk=FAST_CHUNK, patches=(nodes, Gc))
-        bounces = first + 1                                   # the last bounce, per row
+        bounces, X = first + 1, Xs                            # the last bounce, per row
         if settle is not None:
             settle.one_more()
     for b in range(first, bounces):
@@ -263,6 +270,8 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None, settle=None):
             G, M = _gather_rows(rows, cols, w, X, w2 if X2 is not None else None, X2, *dense)
         else:
             G, M = _gather(rows, cols, w, X, w2 if X2 is not None else None, X2, **fast)
+        if extra is not None:
+            G = G + extra
         last = b + 1 == bounces or (settle is not None and not first and settle.done(b + 1, X, X0 + G))
         X = X0 + (smooth(b + 1, G, M) if smooth is not None and last else G)
         yield b + 1, bounces

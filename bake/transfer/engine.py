@@ -63,6 +63,7 @@ store (``store.images``, read through ``store.texel_store``).
 The work is the generator :func:`bake_steps`; results are written only after its last step (all or nothing).
 """
 
+import functools
 import time
 
 import numpy as np
@@ -72,7 +73,7 @@ from .. import schema
 from ..errors import BakeError
 from ..scene import albedo, geometry, texels
 from ..store import vertex_store
-from . import bounce, convex, denoise, estimate, lightmap, planning, points, raycast, sunedges
+from . import bounce, convex, denoise, estimate, glossy_bounce, lightmap, planning, points, raycast, sunedges
 from .directions import batch_bounds, hemisphere_directions, object_scrambles, sequence_directions  # noqa: F401
 from .settings import (AUTO_BOUNCES, AUTO_ORDER, AUTO_SAMPLES, CHUNK_RAYS, DEFAULT_TOLERANCE, FIRST_BATCH,  # noqa: F401
                        MAX_ORDER, MODES, SHADOW_AWARE_ORDER, BakeSettings)
@@ -226,6 +227,8 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
     cast_objects, skip = _ray_objects(geo, objects, settings, result)
     samples, receivers, bases, gather = _all_samples(geo, objects, cast_objects, settings, by_name, depsgraph,
                                                      texel_samples)
+    if settings.mode == 'INTERREFLECTED':
+        gather = _reflecting(gather, glossy_bounce.reflection(geo, plan.sun_directions, _filter_glossy(scene)))
     edge_sets = {key: texel_samples[geo.objects[key[1]].name] for key in samples
                  if key[0] == TEXEL and key[1] not in skip and settings.mode != 'UNSHADOWED' and len(plan.suns)}
     job, T0 = yield from _bounce0(geo, samples, skip, settings, plan, result.warnings, bases, gather,
@@ -234,7 +237,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
         if settings.bounces == AUTO_BOUNCES:
             result.auto_bounces = {}
         final = yield from _interreflect(geo, T0, job, settings, receivers, plan.order ** 2, bases, samples,
-                                         result.auto_bounces)
+                                         result.auto_bounces, len(plan.suns))
     else:
         final = {key: T0[key] for key in receivers}
     result.emission = geo.corner_emission is not None
@@ -279,6 +282,24 @@ def _all_samples(geo, objects, cast_objects, settings, by_name, depsgraph, texel
             arr = geo.objects[oi]
             samples[(VERTEX, oi)] = points.object_samples(arr, every, by_name.get(arr.name), depsgraph, nudge)
     return samples, receivers, bases, gather
+
+
+def _filter_glossy(scene):
+    """The scene's Cycles Filter Glossy (what blurs a glossy surface's light after a diffuse bounce): 1, Cycles'
+    default, when Cycles' settings are not there."""
+    cycles = getattr(scene, "cycles", None)
+    return float(getattr(cycles, "blur_glossy", 1.0)) if cycles is not None else 1.0
+
+
+def _reflecting(gather, reflect):
+    """``gather`` that also makes the glossy layers' sun reflection entries of ``reflect`` (a
+    ``glossy_bounce.SunReflection``; None: ``gather`` as it is)."""
+    if reflect is None:
+        return gather
+    if isinstance(gather, lightmap.TexelGather):
+        gather.reflect = reflect
+        return gather
+    return functools.partial(gather, reflect=reflect)
 
 
 def _geometry(depsgraph, view_layer, objects, settings, warnings, texel_names=()):
@@ -429,13 +450,15 @@ def _rows(geo, key, bases, T0):
     return slice(bases[key], bases[key] + len(T0[key]))
 
 
-def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bounces):
+def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bounces, suns=0):
     """The bounced RGB transfer of the receivers (a sub-generator): {key: (E, 3 (n*n + suns) [+ 3])}, SH
     channel-major, then the suns' channels, then (when something emits: ``geo.corner_emission``) the emitted
     lighting's RGB. Texels' rows follow the vertices'; they gather from vertices and from texels. With
     ``settings.denoise`` the gathered part of the vertices and texels is filtered (:func:`_bounce_filter`).
     Automatic bounces (``AUTO_BOUNCES``) stop under the error budget (``bounce.Settle``): ``settings.bounces``
-    becomes the count that ran and ``auto_bounces`` (a dict) gets bounces, remaining (a fraction) and most."""
+    becomes the count that ran and ``auto_bounces`` (a dict) gets bounces, remaining (a fraction) and most. The
+    first bounce of the ``suns`` split suns' columns (after the nn SH columns) adds the glossy layers' reflection
+    of them (``glossy_bounce.sun_light``)."""
     entries, bounces = job.entries, settings.bounces
     kk = next(iter(T0.values())).shape[1] if T0 else nn
     Tall0 = np.zeros((geo.vertex_count + sum(len(T0[key]) for key in bases), kk))
@@ -450,7 +473,10 @@ def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bo
     if bounces == AUTO_BOUNCES:             # judged in the SH DC term and every light's and emission's column
         settle = bounce.Settle(settings.error_budget / 100.0, [0, *range(nn, Tall0.shape[-1])])
         bounces = schema.MAX_AUTO_BOUNCES
-    steps = bounce.bounce_steps(Tall0, entries, bounces, smooth, nodes, settle)
+    extra = None
+    if suns and any(len(e) > 6 and e[6] is not None for e in entries):
+        extra = glossy_bounce.sun_light(entries, Tall0 if Tall0.ndim == 3 else Tall0[:, None, :], nn, suns)
+    steps = bounce.bounce_steps(Tall0, entries, bounces, smooth, nodes, settle, extra)
     while True:
         try:
             b, nb = next(steps)

@@ -149,6 +149,7 @@ class TexelGather:
             start += lut.size
             self.patches.append((ts, base))
         self.lut = np.concatenate(luts)     # every map's flat texel -> bounce-system row (-1: no sample)
+        self.reflect = None                 # a glossy_bounce.SunReflection: the glossy layers' sun entries too
 
     def nodes(self):
         """(n_rows,) int64: the patch of every bounce-system row (``bounce.bounce_steps``' ``nodes``): the texels
@@ -172,17 +173,20 @@ class TexelGather:
         S = np.broadcast_to(np.asarray(S, dtype=np.float64), rows.shape)
         emitted = bounce._emitted(geo, rows, origins, dirs, tri, dist, S)     # of every hit, as gather_entries'
         if len(rows) <= SPLIT_HITS or bounce.THREADS < 2:
-            return (*self._entries(geo, rows, origins, dirs, tri, dist, S), *emitted)
+            *entries, glossy = self._entries(geo, rows, origins, dirs, tri, dist, S)
+            return (*entries, *emitted, glossy)
         low = rows <= (int(rows.min()) + int(rows.max())) // 2
         with ThreadPoolExecutor(2) as pool:
             done = list(pool.map(lambda m: self._entries(geo, rows[m], origins[m], dirs[m], tri[m], dist[m], S[m]),
                                  (low, ~low)))
-        return (*(np.concatenate([d[i] for d in done]) for i in range(4)), *emitted)
+        glossy = None if done[0][4] is None else tuple(np.concatenate([d[4][i] for d in done]) for i in range(4))
+        return (*(np.concatenate([d[i] for d in done]) for i in range(4)), *emitted, glossy)
 
     def _entries(self, geo, rows, origins, dirs, tri, dist, S):
-        """(rows, cols, w (E, 3) float32, w2 (E, 3) float32) of :meth:`__call__` (``S`` one value per hit): up to
-        four entries per front-face hit (its texels, or its triangle's corners), the hits in row order (each row's
-        entries one run); a (row, col) pair may repeat (the bounces sum them)."""
+        """(rows, cols, w (E, 3) float32, w2 (E, 3) float32, the sun reflection entries or None) of
+        :meth:`__call__` (``S`` one value per hit): up to four entries per front-face hit (its texels, or its
+        triangle's corners), the hits in row order (each row's entries one run); a (row, col) pair may repeat (the
+        bounces sum them)."""
         facing = np.einsum("ij,ij->i", dirs, geo.tri_normals.take(tri, axis=0))
         front = np.flatnonzero(facing < 0)                   # back faces gather nothing
         front = front[np.argsort(rows[front], kind="stable")]
@@ -200,7 +204,11 @@ class TexelGather:
         keep = np.flatnonzero(wts.ravel() > 0)
         a = alb.astype(np.float32)[keep // 4]
         w = a * wts.ravel()[keep, None].astype(np.float32)
-        return rows[keep // 4], cols.ravel()[keep], w, w * a
+        glossy = None
+        if self.reflect is not None:
+            dirs = dirs.take(front, axis=0)
+            glossy = self.reflect.entries(rows, cols, wts, tri, bc, corners, dirs)
+        return rows[keep // 4], cols.ravel()[keep], w, w * a, glossy
 
     def _texels(self, tri, bc):
         """(cols (H, 4), weights (H, 4)) of hits at barycentric ``bc`` on light-mapped triangles ``tri``: the

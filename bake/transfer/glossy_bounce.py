@@ -1,0 +1,151 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The glossy layer's reflection of the split suns in the first bounce.
+
+The bounce (``bake.transfer.bounce``) reflects the light that reaches a hit point q diffusely, with q's albedo as
+Cycles measures it for a view along q's normal, its glossy layer's share included (``bake.scene.albedo``). For the
+light of a sun that is short where it matters: a glossy floor in the sun reflects it about the mirror direction,
+toward the wall that faces the window, three to four times its normal-view albedo for a low sun (docs/room.md), and
+nothing back toward the window. So for each split sun s (direction s, flux Phi_s) the first bounce takes the light q
+sends toward the gathering point p (o = -ray) from its glossy layer,
+    f(o, s) max(n.s, 0) V_s(q) Phi_s = pi f(o, s) X0_s(q) Phi_s,
+instead of the diffuse bounce's A_g(q) X0_s(q) Phi_s, with X0_s(q) = V_s(q) max(n.s, 0) / pi the bounce-0 column
+of sun s at q (interpolated like every gathered value) and A_g(q) the glossy share of q's measured albedo. Per hit:
+    A_g(q) (pi f(o, s) / S(1) - 1) X0_s(q)
+where f is the GGX model of ``sh.ggx`` (single scattering x the multiple-scattering factor, as Set Up's sun
+highlight) at the hit's roughness, F0 and metallic (``bake.scene.materials.specular_params``) and S(1) the model's
+directional albedo at normal view: Cycles' measured glossy color sets the size (Specular Tint, textures, the Level),
+the model only the shape of the lobe. Roughness below ROUGHNESS_FLOOR is gathered as that roughness (a sharper lobe
+is found by too few of the gathering rays: its light would arrive as noise; the floor keeps it in a 0.2 lobe).
+
+Cycles' Filter Glossy (``scene.cycles.blur_glossy``, 1 by default) blurs every glossy closure a path meets after a
+diffuse bounce: it raises the microfacet alpha (roughness squared) to at least 0.5 sqrt(1 - pdf / blur_glossy),
+pdf = cos(theta_p) / pi the diffuse ray's density at p (Cycles' ``surface_shader_apply_blur`` with ``min_ray_pdf``;
+``bsdf_microfacet_blur``: alpha = max(alpha, blur)). The bake does the same with the blur averaged over the
+cosine-distributed rays (:func:`blur_alpha`: 0.44 for Filter Glossy 1, between 0.41 and 0.5 per ray). Measured
+(tests/test_glossy_bounce.py's wall beside a sunlit glossy floor, roughness 0.3, Specular IOR Level 1): the wall's
+bounced light is 0.79 of Cycles' with the glossy share bounced diffusely; with the reflection 1.06 of Cycles' at
+Filter Glossy 0 (without the blur, 1.77 of Cycles' at its default 1: the blur spreads the sun's reflection from the
+wall over the whole room).
+
+Only the suns' first bounce: the sky's and the other surfaces' light, and everything bounced twice or more, are
+reflected diffusely as before (their light arrives from all around, where the normal-view albedo is a fair mean).
+The result is one more bounce-0-like term of the sun columns, ``bounce.bounce_steps``' ``extra``: it is bounced
+further like the rest and denoised with the gathered part.
+"""
+
+import numpy as np
+
+from ...sh import ggx
+
+ROUGHNESS_FLOOR = 0.2         # sharper glossy layers reflect the suns as a lobe of this roughness
+METAL_F0 = 0.9                # the F0 whose lobe shape stands for a metal's (its color comes from Cycles' measure)
+MIN_ALBEDO = 1e-4             # a glossy layer that reflects less at normal view reflects no sun here
+
+
+class SunReflection:
+    """The split suns (directions (S, 3), world space, toward the sun) whose first bounce the glossy layers of
+    ``geo`` (``corner_glossy``, ``tri_specular``) reflect (:func:`reflection`)."""
+
+    def __init__(self, geo, directions, filter_glossy=1.0):
+        self.geo = geo
+        d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        self.directions = d / np.linalg.norm(d, axis=1, keepdims=True)
+        self.min_alpha = max(ROUGHNESS_FLOOR ** 2, blur_alpha(filter_glossy))
+
+    @property
+    def count(self):
+        return len(self.directions)
+
+    def factors(self, tri, bc, corners, dirs):
+        """(A_g (H, 3), r (H, S)) of hits on triangles ``tri`` at barycentric ``bc`` (corners (H, 3)) of rays
+        ``dirs``: the hit's glossy albedo share and pi f(o, s) / S(1) - 1 per sun (-1 where the sun is below the
+        hit's shading horizon or the view is: the glossy share sends that sun's light nowhere toward p)."""
+        geo = self.geo
+        A = geo.hit_glossy(tri, bc)
+        n = np.einsum("hk,hkj->hj", bc, geo.normals.take(corners, axis=0))
+        ln = np.linalg.norm(n, axis=1, keepdims=True)
+        n = np.where(ln > 1e-12, n / np.where(ln > 1e-12, ln, 1.0), geo.tri_normals.take(tri, axis=0))
+        o = -dirs
+        r = np.full((len(tri), self.count), -1.0)
+        params = geo.tri_specular.take(tri, axis=0)
+        kinds, inv = np.unique(params, axis=0, return_inverse=True)
+        for k, (rough, metal, f0, eta) in enumerate(kinds):
+            at = np.flatnonzero(inv.ravel() == k)
+            blurred = np.sqrt(max(float(rough) ** 2, self.min_alpha))
+            r[at] = _ratio(o[at], n[at], self.directions, max(float(rough), ggx.MIN_ROUGHNESS), blurred,
+                           float(metal), float(f0), float(eta))
+        return A, r
+
+    def entries(self, rows, cols, shares, tri, bc, corners, dirs):
+        """The reflection entries of these hits: (rows, cols, weights (E, 3) float32, r (E, S) float32), one per
+        hit and gathered column (``cols``, ``shares`` (H, C): the hit's vertices or texels and their weights / the
+        row's ray count) with a glossy share: the first bounce of sun s adds w r[s] X0_s(col) to the row."""
+        A, r = self.factors(tri, bc, corners, dirs)
+        keep = np.flatnonzero((shares > 0).ravel() & np.repeat(A.max(axis=1) > MIN_ALBEDO, shares.shape[1]))
+        h = keep // shares.shape[1]
+        w = (A.take(h, axis=0) * shares.ravel()[keep, None]).astype(np.float32)
+        return rows.take(h), cols.ravel()[keep], w, r.take(h, axis=0).astype(np.float32)
+
+
+def _ratio(o, n, suns, roughness, blurred, metallic, f0, eta):
+    """pi f(o, s) / S(1) - 1 (H, S) for one glossy layer (metallic x a metal's lobe + the rest a dielectric's) of
+    ``roughness``, its lobe blurred to ``blurred`` (Filter Glossy) with the multiple-scattering factor and S(1) of
+    its own roughness (Cycles sets a closure's energy compensation up before it blurs it); -1 where o or s is below
+    the horizon of n; 0 (the diffuse bounce's albedo) for a layer with no albedo."""
+    lobes = []
+    if metallic > 0.0:
+        lobes.append((metallic, METAL_F0, "schlick"))
+    if metallic < 1.0:
+        lobes.append((1.0 - metallic, f0, round(eta, 6)))
+    S1 = sum(w * float(ggx.directional_albedo(roughness, 1.0, f, shape)) for w, f, shape in lobes)
+    if S1 <= MIN_ALBEDO:
+        return np.zeros((len(o), len(suns)))
+    out = np.empty((len(o), len(suns)))
+    mu_o = np.einsum("hj,hj->h", o, n)
+    ms = [1.0 + ggx.env_brdf(roughness, shape).fms(f) * ggx.env_brdf(roughness, shape)._at(
+        ggx.env_brdf(roughness, shape).M, np.clip(mu_o, 0.0, 1.0)) for _w, f, shape in lobes]
+    for s, d in enumerate(suns):
+        mu_s = n @ d
+        dd = np.broadcast_to(d, o.shape)
+        f = sum(w * ggx.brdf_cos(o, dd, n, blurred, f, shape) * m for (w, f, shape), m in zip(lobes, ms))
+        lit = (mu_s > 1e-6) & (mu_o > 1e-6)
+        out[:, s] = np.where(lit, np.pi * f / np.where(lit, mu_s, 1.0) / S1 - 1.0, -1.0)
+    return out
+
+
+def blur_alpha(filter_glossy):
+    """The microfacet alpha below which Cycles' Filter Glossy ``filter_glossy`` blurs a glossy closure after the
+    first diffuse bounce, averaged over cosine-distributed rays: mean of 0.5 sqrt(max(0, 1 - cos / (pi g))), 0 for
+    g = 0 (no blur)."""
+    g = float(filter_glossy)
+    if not g > 0.0:
+        return 0.0
+    c = (np.arange(256) + 0.5) / 256                   # midpoints in cos theta, weighted by the density 2 cos
+    return float(np.sum(2.0 * c * 0.5 * np.sqrt(np.maximum(0.0, 1.0 - c / (np.pi * g)))) / 256)
+
+
+def reflection(geo, directions, filter_glossy=1.0):
+    """A :class:`SunReflection` when ``geo`` has a measured glossy layer somewhere and there are split suns, else
+    None (nothing to reflect). ``filter_glossy``: the scene's Cycles Filter Glossy."""
+    if geo.corner_glossy is None or not len(directions) or not np.any(geo.corner_glossy > MIN_ALBEDO):
+        return None
+    return SunReflection(geo, directions, filter_glossy)
+
+
+def sun_light(entries, X0, first_sun, count):
+    """The glossy reflection of the suns' bounce-0 light, (V, 3, K) (zero but in the sun columns ``first_sun`` ..
+    + ``count``), from the reflection entries of :func:`bounce.gather_entries` (each entry tuple's 7th item, None
+    without any) and the bounce-0 transfer X0 (V, C, K), C 1 or 3."""
+    V, C, K = X0.shape
+    out = np.zeros((V, 3, K))
+    parts = [e[6] for e in entries if len(e) > 6 and e[6] is not None]
+    if not parts:
+        return out
+    rows, cols, w, r = (np.concatenate([p[i] for p in parts]) for i in range(4))   # one sum: bit-exact whatever
+    for s in range(count):                                                      # the batches were
+        k = first_sun + s
+        for c in range(3):
+            x = X0[:, c if C == 3 else 0, k].take(cols)
+            out[:, c, k] = np.bincount(rows, w[:, c] * r[:, s] * x, minlength=V)
+    return out
+
