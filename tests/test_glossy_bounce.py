@@ -62,7 +62,7 @@ class GlossyBounceMath(unittest.TestCase):
             e = math.radians(elevation)
             sun = np.array([[math.cos(e), 0.0, math.sin(e)]])
             f0, eta = ggx.principled_f0(1.5, 1.0)
-            r = self.G._ratio(o, n, sun, 0.5, 0.5, 0.0, f0, eta)[:, 0] + 1.0
+            r = self.G._ratio(o, n, sun, 0.5, 0.5, self.G._lobes(0.0, f0, eta))[:, 0]
             want = float(ggx.directional_albedo(0.5, math.sin(e), f0, round(eta, 6))) / \
                 float(ggx.directional_albedo(0.5, 1.0, f0, round(eta, 6)))
             self.assertAlmostEqual(float(r.mean()), want, delta=0.02 * want)

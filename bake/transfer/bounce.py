@@ -83,12 +83,15 @@ def gather_entries(geo, rows, origins, dirs, tri, dist, S, reflect=None):
     if rows.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), *emitted, None
     corners, bc = _hit_points(geo, origins, dirs, tri, dist)
-    hit_albedo = geo.hit_albedo(tri, bc)               # albedo at the hit point (per corner, interpolated)
     valid = geo.valid.take(corners)
     shares = np.where(valid, bc, 0.0) / S[:, None]     # vertices without a normal carry no transfer
+    if reflect is None:
+        hit_albedo, glossy = geo.hit_albedo(tri, bc), None     # albedo at the hit point (per corner, interpolated)
+    else:
+        hit_albedo, Ag, r = reflect.hits(tri, bc, corners, dirs)
+        glossy = reflect.entries(rows, corners, shares, Ag, r)
     key = (np.repeat(rows, 3) * np.int64(geo.vertex_count) + corners.ravel())
     w, w2, uniq = entry_weights(key, np.repeat(hit_albedo, 3, axis=0), shares.ravel())
-    glossy = reflect.entries(rows, corners, shares, tri, bc, corners, dirs) if reflect is not None else None
     return uniq // geo.vertex_count, uniq % geo.vertex_count, w, w2, *emitted, glossy
 
 

@@ -43,73 +43,89 @@ MIN_ALBEDO = 1e-4             # a glossy layer that reflects less at normal view
 
 
 class SunReflection:
-    """The split suns (directions (S, 3), world space, toward the sun) whose first bounce the glossy layers of
-    ``geo`` (``corner_glossy``, ``tri_specular``) reflect (:func:`reflection`)."""
+    """The glossy layers of ``geo`` (``corner_glossy``, ``tri_specular``) at the bounce's hit points: their albedo
+    toward the gathering point (:meth:`hits`) and their reflection of the split suns (directions (S, 3), world space,
+    toward the sun; none: the albedo alone) in the first bounce (:func:`reflection`)."""
 
     def __init__(self, geo, directions, filter_glossy=1.0):
         self.geo = geo
         d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
-        self.directions = d / np.linalg.norm(d, axis=1, keepdims=True)
+        self.directions = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
         self.min_alpha = max(ROUGHNESS_FLOOR ** 2, blur_alpha(filter_glossy))
 
     @property
     def count(self):
         return len(self.directions)
 
-    def factors(self, tri, bc, corners, dirs):
-        """(A_g (H, 3), r (H, S)) of hits on triangles ``tri`` at barycentric ``bc`` (corners (H, 3)) of rays
-        ``dirs``: the hit's glossy albedo share and pi f(o, s) / S(1) - 1 per sun (-1 where the sun is below the
-        hit's shading horizon or the view is: the glossy share sends that sun's light nowhere toward p)."""
+    def hits(self, tri, bc, corners, dirs):
+        """(albedo (H, 3), A_g (H, 3), r (H, S) or None without suns) of hits on triangles ``tri`` at barycentric
+        ``bc`` (corners (H, 3)) of rays ``dirs``: the albedo the bounce reflects (Cycles' at normal view), its
+        glossy share, and per sun pi f(o, s) / S(1) - 1: what the first bounce of that sun adds per A_g (-1 where
+        the sun or the view is below the hit's shading horizon: the glossy share sends it nowhere toward p).
+
+        Tried and not kept: the albedo toward p instead of at normal view (the diffuse share x (1 - E(mu)) /
+        (1 - E(1)) as Cycles layers it, the glossy share x E(mu) / E(1)): the wall beside the glossy floor
+        (tests/test_glossy_bounce.py) went from 1.055 of Cycles' mean and 8.2% per vertex to 1.059 and 10.3%."""
         geo = self.geo
-        A = geo.hit_glossy(tri, bc)
+        A, Ag = geo.hit_albedo(tri, bc), geo.hit_glossy(tri, bc)
         n = np.einsum("hk,hkj->hj", bc, geo.normals.take(corners, axis=0))
         ln = np.linalg.norm(n, axis=1, keepdims=True)
         n = np.where(ln > 1e-12, n / np.where(ln > 1e-12, ln, 1.0), geo.tri_normals.take(tri, axis=0))
         o = -dirs
-        r = np.full((len(tri), self.count), -1.0)
+        if not self.count:
+            return A, Ag, None
+        r = np.zeros((len(tri), self.count))
         params = geo.tri_specular.take(tri, axis=0)
         kinds, inv = np.unique(params, axis=0, return_inverse=True)
         for k, (rough, metal, f0, eta) in enumerate(kinds):
             at = np.flatnonzero(inv.ravel() == k)
-            blurred = np.sqrt(max(float(rough) ** 2, self.min_alpha))
-            r[at] = _ratio(o[at], n[at], self.directions, max(float(rough), ggx.MIN_ROUGHNESS), blurred,
-                           float(metal), float(f0), float(eta))
-        return A, r
+            rough = max(float(rough), ggx.MIN_ROUGHNESS)
+            blurred = np.sqrt(max(rough ** 2, self.min_alpha))
+            r[at] = _ratio(o[at], n[at], self.directions, rough, blurred, _lobes(float(metal), float(f0),
+                                                                                 float(eta))) - 1.0
+        return A, Ag, r
 
-    def entries(self, rows, cols, shares, tri, bc, corners, dirs):
-        """The reflection entries of these hits: (rows, cols, weights (E, 3) float32, r (E, S) float32), one per
-        hit and gathered column (``cols``, ``shares`` (H, C): the hit's vertices or texels and their weights / the
-        row's ray count) with a glossy share: the first bounce of sun s adds w r[s] X0_s(col) to the row."""
-        A, r = self.factors(tri, bc, corners, dirs)
-        keep = np.flatnonzero((shares > 0).ravel() & np.repeat(A.max(axis=1) > MIN_ALBEDO, shares.shape[1]))
+    def entries(self, rows, cols, shares, Ag, r):
+        """The sun reflection entries of hits (``hits``' A_g and r): (rows, cols, weights (E, 3) float32, r (E, S)
+        float32), one per hit and gathered column (``cols``, ``shares`` (H, C): the hit's vertices or texels and
+        their weights / the row's ray count) with a glossy share: the first bounce of sun s adds w r[s] X0_s(col)
+        to the row. None without suns."""
+        if r is None:
+            return None
+        keep = np.flatnonzero((shares > 0).ravel() & np.repeat(Ag.max(axis=1) > MIN_ALBEDO, shares.shape[1]))
         h = keep // shares.shape[1]
-        w = (A.take(h, axis=0) * shares.ravel()[keep, None]).astype(np.float32)
+        w = (Ag.take(h, axis=0) * shares.ravel()[keep, None]).astype(np.float32)
         return rows.take(h), cols.ravel()[keep], w, r.take(h, axis=0).astype(np.float32)
 
 
-def _ratio(o, n, suns, roughness, blurred, metallic, f0, eta):
-    """pi f(o, s) / S(1) - 1 (H, S) for one glossy layer (metallic x a metal's lobe + the rest a dielectric's) of
-    ``roughness``, its lobe blurred to ``blurred`` (Filter Glossy) with the multiple-scattering factor and S(1) of
-    its own roughness (Cycles sets a closure's energy compensation up before it blurs it); -1 where o or s is below
-    the horizon of n; 0 (the diffuse bounce's albedo) for a layer with no albedo."""
+def _lobes(metallic, f0, eta):
+    """[(weight, F0, Fresnel shape)] of a glossy layer: metallic x a metal's lobe, the rest a dielectric's."""
     lobes = []
     if metallic > 0.0:
         lobes.append((metallic, METAL_F0, "schlick"))
     if metallic < 1.0:
         lobes.append((1.0 - metallic, f0, round(eta, 6)))
+    return lobes
+
+
+def _ratio(o, n, suns, roughness, blurred, lobes):
+    """pi f(o, s) / S(1) (H, S) for one glossy layer (``lobes`` of :func:`_lobes`) of ``roughness``, its lobe
+    blurred to ``blurred`` (Filter Glossy) with the multiple-scattering factor and S(1) of its own roughness (Cycles
+    sets a closure's energy compensation up before it blurs it); 0 where o or s is below the horizon of n, and for a
+    layer with no albedo."""
     S1 = sum(w * float(ggx.directional_albedo(roughness, 1.0, f, shape)) for w, f, shape in lobes)
+    out = np.zeros((len(o), len(suns)))
     if S1 <= MIN_ALBEDO:
-        return np.zeros((len(o), len(suns)))
-    out = np.empty((len(o), len(suns)))
+        return out
     mu_o = np.einsum("hj,hj->h", o, n)
-    ms = [1.0 + ggx.env_brdf(roughness, shape).fms(f) * ggx.env_brdf(roughness, shape)._at(
-        ggx.env_brdf(roughness, shape).M, np.clip(mu_o, 0.0, 1.0)) for _w, f, shape in lobes]
+    fits = [ggx.env_brdf(roughness, shape) for _w, _f, shape in lobes]
+    ms = [1.0 + fit.fms(f) * fit._at(fit.M, np.clip(mu_o, 0.0, 1.0)) for fit, (_w, f, _s) in zip(fits, lobes)]
     for s, d in enumerate(suns):
         mu_s = n @ d
         dd = np.broadcast_to(d, o.shape)
         f = sum(w * ggx.brdf_cos(o, dd, n, blurred, f, shape) * m for (w, f, shape), m in zip(lobes, ms))
         lit = (mu_s > 1e-6) & (mu_o > 1e-6)
-        out[:, s] = np.where(lit, np.pi * f / np.where(lit, mu_s, 1.0) / S1 - 1.0, -1.0)
+        out[:, s] = np.where(lit, np.pi * f / np.where(lit, mu_s, 1.0) / S1, 0.0)
     return out
 
 
@@ -125,9 +141,9 @@ def blur_alpha(filter_glossy):
 
 
 def reflection(geo, directions, filter_glossy=1.0):
-    """A :class:`SunReflection` when ``geo`` has a measured glossy layer somewhere and there are split suns, else
-    None (nothing to reflect). ``filter_glossy``: the scene's Cycles Filter Glossy."""
-    if geo.corner_glossy is None or not len(directions) or not np.any(geo.corner_glossy > MIN_ALBEDO):
+    """A :class:`SunReflection` when ``geo`` has a measured glossy layer somewhere, else None (the bounce's
+    normal-view albedo is all there is). ``filter_glossy``: the scene's Cycles Filter Glossy."""
+    if geo.corner_glossy is None or not np.any(geo.corner_glossy > MIN_ALBEDO):
         return None
     return SunReflection(geo, directions, filter_glossy)
 

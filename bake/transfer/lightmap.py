@@ -193,7 +193,10 @@ class TexelGather:
         rows, tri, S = rows[front], tri[front], S[front]
         corners, bc = bounce._hit_points(geo, origins.take(front, axis=0), dirs.take(front, axis=0), tri,
                                          dist[front])
-        alb = geo.hit_albedo(tri, bc)                        # (H, 3)
+        if self.reflect is None:
+            alb = geo.hit_albedo(tri, bc)                    # (H, 3)
+        else:
+            alb, Ag, r = self.reflect.hits(tri, bc, corners, dirs.take(front, axis=0))
         on = self.owner[tri] >= 0
         cols, wts = np.zeros((len(tri), 4), dtype=np.int64), np.zeros((len(tri), 4))
         v = np.flatnonzero(~on)        # hits on other objects: the hit triangle's corners (as bounce.gather_entries)
@@ -204,10 +207,7 @@ class TexelGather:
         keep = np.flatnonzero(wts.ravel() > 0)
         a = alb.astype(np.float32)[keep // 4]
         w = a * wts.ravel()[keep, None].astype(np.float32)
-        glossy = None
-        if self.reflect is not None:
-            dirs = dirs.take(front, axis=0)
-            glossy = self.reflect.entries(rows, cols, wts, tri, bc, corners, dirs)
+        glossy = None if self.reflect is None else self.reflect.entries(rows, cols, wts, Ag, r)
         return rows[keep // 4], cols.ravel()[keep], w, w * a, glossy
 
     def _texels(self, tri, bc):
