@@ -62,11 +62,36 @@ class GlossyBounceMath(unittest.TestCase):
             e = math.radians(elevation)
             sun = np.array([[math.cos(e), 0.0, math.sin(e)]])
             f0, eta = ggx.principled_f0(1.5, 1.0)
-            r = self.G._ratio(o, n, sun, 0.5, 0.5, self.G._lobes(0.0, f0, eta))[:, 0]
+            lobe = self.G._Lobe(0.5, 0.0, f0, eta, 0.25)
+            r = lobe.ratio(o.astype(np.float32), n.astype(np.float32), sun)[:, 0].astype(np.float64)
             want = float(ggx.directional_albedo(0.5, math.sin(e), f0, round(eta, 6))) / \
                 float(ggx.directional_albedo(0.5, 1.0, f0, round(eta, 6)))
             self.assertAlmostEqual(float(r.mean()), want, delta=0.02 * want)
             self.assertGreater(want, 1.1 if elevation < 30 else 1.0)
+
+
+    def test_fast_lobe_is_sh_ggx(self):
+        """The bake's float32 lobe (tabulated Fresnel and multiple scattering) against ``sh.ggx.sun_highlight``:
+        a dielectric and a half-metal, random views, normals and suns, within 0.5% of the largest value."""
+        ggx, rng = self.ggx, np.random.default_rng(5)
+        n = rng.normal(size=(4000, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        o = rng.normal(size=(4000, 3))
+        o /= np.linalg.norm(o, axis=1, keepdims=True)
+        o = np.where((np.sum(o * n, axis=1) < 0)[:, None], -o, o)
+        suns = np.array([[0.6, 0.0, 0.8], [-0.3, 0.9, 0.3]])
+        suns /= np.linalg.norm(suns, axis=1, keepdims=True)
+        f0, eta = ggx.principled_f0(1.45, 0.7)
+        for metallic in (0.0, 0.5):
+            lobe = self.G._Lobe(0.4, metallic, f0, eta, 0.0)
+            got = lobe.ratio(o.astype(np.float32), n.astype(np.float32), suns)
+            parts = [(1 - metallic, f0, round(eta, 6))] + ([(metallic, self.G.METAL_F0, "schlick")] if metallic else [])
+            S1 = sum(w * float(ggx.directional_albedo(0.4, 1.0, f, shape)) for w, f, shape in parts)
+            for s, d in enumerate(suns):
+                mu_s = n @ d
+                want = sum(w * ggx.sun_highlight(o, n, d, 0.4, f, shape) for w, f, shape in parts)
+                want = np.where(mu_s > 1e-6, np.pi * want / np.maximum(mu_s, 1e-6) / S1, 0.0)
+                np.testing.assert_allclose(got[:, s], want, atol=5e-3 * want.max())
 
 
 class GlossyBounceCase(unittest.TestCase):

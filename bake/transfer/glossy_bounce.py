@@ -36,10 +36,12 @@ further like the rest and denoised with the gathered part.
 import numpy as np
 
 from ...sh import ggx
+from . import parallel
 
 ROUGHNESS_FLOOR = 0.2         # sharper glossy layers reflect the suns as a lobe of this roughness
 METAL_F0 = 0.9                # the F0 whose lobe shape stands for a metal's (its color comes from Cycles' measure)
 MIN_ALBEDO = 1e-4             # a glossy layer that reflects less at normal view reflects no sun here
+F_TABLE = 1025                # points of the Fresnel and multiple-scattering tables in the cosine (nearest)
 
 
 class SunReflection:
@@ -52,37 +54,41 @@ class SunReflection:
         d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
         self.directions = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
         self.min_alpha = max(ROUGHNESS_FLOOR ** 2, blur_alpha(filter_glossy))
+        kinds, inv = np.unique(geo.tri_specular, axis=0, return_inverse=True)      # a few materials' layers
+        self.tri_kind = inv.ravel().astype(np.int32)
+        self.lobes = [_Lobe(*k, self.min_alpha) for k in kinds]
 
     @property
     def count(self):
         return len(self.directions)
 
     def hits(self, tri, bc, corners, dirs):
-        """(albedo (H, 3), A_g (H, 3), r (H, S) or None without suns) of hits on triangles ``tri`` at barycentric
-        ``bc`` (corners (H, 3)) of rays ``dirs``: the albedo the bounce reflects (Cycles' at normal view), its
-        glossy share, and per sun pi f(o, s) / S(1) - 1: what the first bounce of that sun adds per A_g (-1 where
-        the sun or the view is below the hit's shading horizon: the glossy share sends it nowhere toward p).
+        """(albedo (H, 3), A_g (H, 3), r (H, S) float32 or None without suns) of hits on triangles ``tri`` at
+        barycentric ``bc`` (corners (H, 3)) of rays ``dirs``: the albedo the bounce reflects (Cycles' at normal
+        view), its glossy share, and per sun pi f(o, s) / S(1) - 1: what the first bounce of that sun adds per A_g
+        (-1 where the sun or the view is below the hit's shading horizon: the glossy share sends it nowhere toward
+        p).
 
         Tried and not kept: the albedo toward p instead of at normal view (the diffuse share x (1 - E(mu)) /
         (1 - E(1)) as Cycles layers it, the glossy share x E(mu) / E(1)): the wall beside the glossy floor
         (tests/test_glossy_bounce.py) went from 1.055 of Cycles' mean and 8.2% per vertex to 1.059 and 10.3%."""
         geo = self.geo
         A, Ag = geo.hit_albedo(tri, bc), geo.hit_glossy(tri, bc)
-        n = np.einsum("hk,hkj->hj", bc, geo.normals.take(corners, axis=0))
-        ln = np.linalg.norm(n, axis=1, keepdims=True)
-        n = np.where(ln > 1e-12, n / np.where(ln > 1e-12, ln, 1.0), geo.tri_normals.take(tri, axis=0))
-        o = -dirs
         if not self.count:
             return A, Ag, None
-        r = np.zeros((len(tri), self.count))
-        params = geo.tri_specular.take(tri, axis=0)
-        kinds, inv = np.unique(params, axis=0, return_inverse=True)
-        for k, (rough, metal, f0, eta) in enumerate(kinds):
-            at = np.flatnonzero(inv.ravel() == k)
-            rough = max(float(rough), ggx.MIN_ROUGHNESS)
-            blurred = np.sqrt(max(rough ** 2, self.min_alpha))
-            r[at] = _ratio(o[at], n[at], self.directions, rough, blurred, _lobes(float(metal), float(f0),
-                                                                                 float(eta))) - 1.0
+        r = np.full((len(tri), self.count), -1.0, dtype=np.float32)
+        on = np.flatnonzero(Ag.max(axis=1) > MIN_ALBEDO)            # hits with a glossy share
+        if not on.size:
+            return A, Ag, r
+        n = np.einsum("hk,hkj->hj", bc[on], geo.normals.take(corners[on], axis=0)).astype(np.float32)
+        ln = np.sqrt(np.einsum("hj,hj->h", n, n))[:, None]
+        n = np.where(ln > 1e-6, n / np.where(ln > 1e-6, ln, 1.0),
+                     geo.tri_normals.take(tri[on], axis=0)).astype(np.float32)
+        o = (-dirs[on]).astype(np.float32)
+        kind = self.tri_kind.take(tri[on])
+        for k in np.unique(kind):
+            at = np.flatnonzero(kind == k)
+            r[on[at]] = self.lobes[k].ratio(o[at], n[at], self.directions) - 1.0
         return A, Ag, r
 
     def entries(self, rows, cols, shares, Ag, r):
@@ -98,35 +104,60 @@ class SunReflection:
         return rows.take(h), cols.ravel()[keep], w, r.take(h, axis=0).astype(np.float32)
 
 
-def _lobes(metallic, f0, eta):
-    """[(weight, F0, Fresnel shape)] of a glossy layer: metallic x a metal's lobe, the rest a dielectric's."""
-    lobes = []
-    if metallic > 0.0:
-        lobes.append((metallic, METAL_F0, "schlick"))
-    if metallic < 1.0:
-        lobes.append((1.0 - metallic, f0, round(eta, 6)))
-    return lobes
+class _Lobe:
+    """One glossy layer (roughness, metallic, dielectric F0 and IOR: ``materials.specular_params``) as the first
+    bounce reflects a sun: metallic x a metal's lobe + the rest a dielectric's, each single-scattering GGX with the
+    microfacet alpha raised to ``min_alpha`` (Filter Glossy), times the multiple-scattering factor and over S(1)
+    of the layer's own roughness (Cycles sets a closure's energy compensation up before it blurs it). The Fresnel
+    terms and the multiple-scattering factor are tabulated in the cosine (F_TABLE points, read at the nearest)."""
 
+    def __init__(self, roughness, metallic, f0, eta, min_alpha):
+        rough = max(float(roughness), ggx.MIN_ROUGHNESS)
+        self.alpha2 = float(max(rough ** 2, min_alpha)) ** 2
+        c = np.linspace(0.0, 1.0, F_TABLE)
+        lobes = []
+        if metallic > 0.0:
+            lobes.append((float(metallic), METAL_F0, "schlick"))
+        if metallic < 1.0:
+            lobes.append((1.0 - float(metallic), float(f0), round(float(eta), 6)))
+        self.S1 = sum(w * float(ggx.directional_albedo(rough, 1.0, f, shape)) for w, f, shape in lobes)
+        self.c = c.astype(np.float32)
+        self.F = [(w * (f + (1.0 - f) * ggx.fresnel_shape(c, shape))).astype(np.float32) for w, f, shape in lobes]
+        fits = [ggx.env_brdf(rough, shape) for _w, _f, shape in lobes]
+        self.ms = [(1.0 + fit.fms(f) * fit._at(fit.M, c)).astype(np.float32)
+                   for fit, (_w, f, _s) in zip(fits, lobes)]
 
-def _ratio(o, n, suns, roughness, blurred, lobes):
-    """pi f(o, s) / S(1) (H, S) for one glossy layer (``lobes`` of :func:`_lobes`) of ``roughness``, its lobe
-    blurred to ``blurred`` (Filter Glossy) with the multiple-scattering factor and S(1) of its own roughness (Cycles
-    sets a closure's energy compensation up before it blurs it); 0 where o or s is below the horizon of n, and for a
-    layer with no albedo."""
-    S1 = sum(w * float(ggx.directional_albedo(roughness, 1.0, f, shape)) for w, f, shape in lobes)
-    out = np.zeros((len(o), len(suns)))
-    if S1 <= MIN_ALBEDO:
+    @staticmethod
+    def _index(c):
+        """The nearest table point of cosines ``c``."""
+        return (np.clip(c, 0.0, 1.0) * np.float32(F_TABLE - 1) + np.float32(0.5)).astype(np.int32)
+
+    def _lambda(self, mu):
+        mu = np.maximum(mu, 1e-4)
+        return 0.5 * (np.sqrt(1.0 + self.alpha2 * np.maximum(1.0 / (mu * mu) - 1.0, 0.0)) - 1.0)
+
+    def ratio(self, o, n, suns):
+        """pi f(o, s) / S(1) (H, S) float32 for views o and shading normals n (H, 3) float32, suns (S, 3); 0 where o
+        or s is below the horizon of n, and for a layer with no albedo."""
+        out = np.zeros((len(o), len(suns)), dtype=np.float32)
+        if self.S1 <= MIN_ALBEDO or not len(o):
+            return out
+        mu_o = np.einsum("hj,hj->h", o, n)
+        lam_o = self._lambda(mu_o)
+        mso = [m.take(self._index(mu_o)) for m in self.ms]
+        scale = np.float32(np.pi / (4.0 * self.S1))
+        for s, d in enumerate(suns.astype(np.float32)):
+            mu_s, od = n @ d, o @ d
+            hl = np.sqrt(np.maximum(2.0 + 2.0 * od, 1e-12))            # |o + s|
+            ch, vh = (mu_o + mu_s) / hl, np.clip((1.0 + od) / hl, 0.0, 1.0)
+            den = 1.0 + (self.alpha2 - 1.0) * ch * ch
+            D = self.alpha2 / (np.pi * den * den)
+            G = 1.0 / (1.0 + lam_o + self._lambda(mu_s))
+            iv = self._index(vh)
+            F = sum(Ft.take(iv) * m for Ft, m in zip(self.F, mso))
+            lit = (mu_s > 1e-6) & (mu_o > 1e-6)
+            out[:, s] = np.where(lit, scale * F * D * G / np.where(lit, mu_o * mu_s, 1.0), 0.0)
         return out
-    mu_o = np.einsum("hj,hj->h", o, n)
-    fits = [ggx.env_brdf(roughness, shape) for _w, _f, shape in lobes]
-    ms = [1.0 + fit.fms(f) * fit._at(fit.M, np.clip(mu_o, 0.0, 1.0)) for fit, (_w, f, _s) in zip(fits, lobes)]
-    for s, d in enumerate(suns):
-        mu_s = n @ d
-        dd = np.broadcast_to(d, o.shape)
-        f = sum(w * ggx.brdf_cos(o, dd, n, blurred, f, shape) * m for (w, f, shape), m in zip(lobes, ms))
-        lit = (mu_s > 1e-6) & (mu_o > 1e-6)
-        out[:, s] = np.where(lit, np.pi * f / np.where(lit, mu_s, 1.0) / S1, 0.0)
-    return out
 
 
 def blur_alpha(filter_glossy):
@@ -158,10 +189,17 @@ def sun_light(entries, X0, first_sun, count):
     if not parts:
         return out
     rows, cols, w, r = (np.concatenate([p[i] for p in parts]) for i in range(4))   # one sum: bit-exact whatever
-    for s in range(count):                                                      # the batches were
-        k = first_sun + s
-        for c in range(3):
-            x = X0[:, c if C == 3 else 0, k].take(cols)
-            out[:, c, k] = np.bincount(rows, w[:, c] * r[:, s] * x, minlength=V)
+    grey = C == 1 and bool(np.all(w[:, 0] == w[:, 1]) and np.all(w[:, 0] == w[:, 2]))   # the batches were
+
+    def suns(a, b):                           # one sun per thread (bake.transfer.parallel)
+        for s in range(a, b):
+            k = first_sun + s
+            if grey:                          # an untinted glossy layer: one sum for the three channels
+                out[:, :, k] = np.bincount(rows, w[:, 0] * r[:, s] * X0[:, 0, k].take(cols), minlength=V)[:, None]
+                continue
+            for c in range(3):
+                x = X0[:, c if C == 3 else 0, k].take(cols)
+                out[:, c, k] = np.bincount(rows, w[:, c] * r[:, s] * x, minlength=V)
+    parallel.map_pieces(suns, count)
     return out
 
