@@ -11,7 +11,7 @@ WebGL: SwiftShader) and prints:
   decoding, the shaders and the light maps' first relighting), median of 3 loads;
 - the frame time while relighting: the environment rotation moved every frame, relit (the vertex lighting on the
   CPU, the light maps' texels on the GPU) and drawn, the GPU waited for (a pixel read back), median of 120 frames,
-  at 640x360 and 1280x720; the same stepping the time-of-day keys.
+  at 640x360 with and without MSAA and at 1280x720; the same stepping the time-of-day keys; the draw alone.
 
 Targets (issue #36): a load under 2 s, relighting at 60 frames per second (16.7 ms). Exit status 1 when one is
 missed. ``--glb FILE`` measures an existing file instead of baking.
@@ -105,17 +105,18 @@ def main(argv):
               f"{info.get('suns')} split suns, {info.get('keys')} keys")
         load = statistics.median(loads)
         rows.append(("load (navigation to first frame), median of 3", f"{load:.2f} s", load < LOAD_TARGET))
-        for w, h in ((640, 360), (1280, 720)):
-            t0 = time.perf_counter()
-            out = webviewer.drive(webviewer.page_url(base, glb) + f"&w={w}&h={h}&bare",
+        for w, h, aa in ((640, 360, True), (640, 360, False), (1280, 720, True)):
+            out = webviewer.drive(webviewer.page_url(base, glb) + f"&w={w}&h={h}&bare" + ("" if aa else "&aa=0"),
                                   [{"op": "benchmark", "frames": args.frames},
-                                   {"op": "benchmark", "frames": args.frames, "daytime": True}], browser)
-            rot, day = out["results"]
-            rows.append((f"relight + draw, rotation moving, {w}x{h}, median of {args.frames}",
+                                   {"op": "benchmark", "frames": args.frames, "daytime": True},
+                                   {"op": "benchmark", "frames": args.frames, "drawOnly": True}], browser)
+            rot, day, draw = out["results"]
+            what = f"{w}x{h}{', MSAA' if aa else ', no MSAA'}, median of {args.frames}"
+            rows.append((f"relight + draw, rotation moving, {what}",
                          f"{rot['median']:.2f} ms (mean {rot['mean']:.2f})", rot["median"] <= FRAME_TARGET))
-            rows.append((f"relight + draw, time of day moving, {w}x{h}, median of {args.frames}",
+            rows.append((f"relight + draw, time of day moving, {what}",
                          f"{day['median']:.2f} ms (mean {day['mean']:.2f})", day["median"] <= FRAME_TARGET))
-            del t0
+            rows.append((f"draw only, {what}", f"{draw['median']:.2f} ms", True))
     finally:
         server.shutdown()
     print("\n| what | measured | target met |\n|---|---|---|")
