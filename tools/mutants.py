@@ -30,7 +30,7 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TIMEOUT = 900                    # seconds per mutant's tests
 SKIP = {".git", ".venv", "dist", "prt_demo", "__pycache__", ".pytest_cache"}
-SKIP_UNDER = {"bench": {"out", "cache"}}
+SKIP_UNDER = {"bench": {"out", "cache"}, "viewer": {"node_modules"}}   # viewer/dist: "dist" above
 
 
 @dataclasses.dataclass(frozen=True)
