@@ -2,7 +2,7 @@
 
 A small room (floor, a back wall with a window, a side wall, a box and a ball) lit by the city HDRI (its sun split out: a column of the transfer), baked
 Interreflected, Set Up (diffuse), keyed with two daytime keys (the city at frame 1, the sunrise at frame 25), rendered
-by Eevee from its camera (Standard view transform, 16 anti-aliasing samples), exported to .glb by the add-on's
+by Eevee from its camera (Standard view transform, 8 anti-aliasing samples), exported to .glb by the add-on's
 glTF export and opened in headless Chromium (Debian's chromium driven by tests/viewer_driver.mjs with
 playwright-core): the page's pixels (8-bit sRGB) against Eevee's render converted to sRGB, as the mean absolute
 error over the pixels Blender covers divided by their mean, <= 3%: the file's lighting, the environment rotated
@@ -131,7 +131,7 @@ class ViewerRoom(unittest.TestCase):
         scene.view_settings.exposure = 0.0
         scene.view_settings.gamma = 1.0
         if hasattr(scene.eevee, "taa_render_samples"):
-            scene.eevee.taa_render_samples = 16
+            scene.eevee.taa_render_samples = 8
         r.engine = eevee_engine(b)
         scene.frame_set(KEYS[0])
         cls.blender = {"file": cls.render("file")}
