@@ -2,6 +2,7 @@
 // PRT materials do (docs/viewer.md). Hooks for tests and scripts on window.prt.
 import * as THREE from 'three';
 import { GLTFLoader } from 'three/examples/jsm/loaders/GLTFLoader.js';
+import { OrbitControls } from 'three/examples/jsm/controls/OrbitControls.js';
 import { EXRLoader } from 'three/examples/jsm/loaders/EXRLoader.js';
 import { HDRLoader } from 'three/examples/jsm/loaders/HDRLoader.js';
 import { projectEquirect } from './sh.js';
@@ -100,6 +101,21 @@ async function load(url, t0) {
   }
   state.camera = camera;
   state.scene = scene;
+  // Orbit controls (drag, wheel) about a point ahead of the camera at the scene's centre's depth; the file's view
+  // stays the one the page opens with (and the tests see: they never drag).
+  if (!params.has('bare')) {
+    const box = new THREE.Box3().setFromObject(scene);
+    const pos = camera.getWorldPosition(new THREE.Vector3());
+    const ahead = camera.getWorldDirection(new THREE.Vector3());
+    const depth = Math.max(box.getCenter(new THREE.Vector3()).sub(pos).dot(ahead), 0.5);
+    if (camera.parent && camera.parent !== scene) {           // detach from its node, keeping its world pose
+      scene.attach(camera);
+    }
+    const controls = new OrbitControls(camera, renderer.domElement);
+    controls.target.copy(pos).addScaledVector(ahead, depth);
+    controls.update();
+    controls.addEventListener('change', requestRender);
+  }
   state.lighting = new Lighting(ext.lighting);
   state.shading = await makeShading(renderer, gltf, ext, { filter: params.get('filter'),
     exposure: params.has('exposure') ? +params.get('exposure') : 1 });   // a linear factor before the sRGB encoding
