@@ -153,7 +153,7 @@ class ViewerRoom(unittest.TestCase):
         if os.environ.get("PRT_VIEWER_KEEP"):
             import shutil
             shutil.copy(cls.glb, os.environ["PRT_VIEWER_KEEP"])
-        server, base = webviewer.serve([cls.glb])
+        server, base = webviewer.serve([cls.glb, SUNSET])
         try:
             url = webviewer.page_url(base, cls.glb) + f"&w={W}&h={H}&bare"
             shots = {k: harness.tmp_path(f"viewer_{k}.rgba") for k in ("file", "rotated", "keyed")}
@@ -161,6 +161,7 @@ class ViewerRoom(unittest.TestCase):
                 {"op": "pixels", "out": shots["file"]},
                 {"op": "rotation", "deg": 90}, {"op": "pixels", "out": shots["rotated"]},
                 {"op": "rotation", "deg": 0}, {"op": "frame", "frame": MID}, {"op": "pixels", "out": shots["keyed"]},
+                {"op": "hdri", "url": "files/sunset.exr"}, {"op": "lighting"},
                 {"op": "info"}], cls.browser)
         finally:
             server.shutdown()
@@ -210,6 +211,16 @@ class ViewerRoom(unittest.TestCase):
         self.check("keyed")
         a, _n = page_error(self.page["file"], self.blender["keyed"])
         self.assertGreater(a, 2 * TOLERANCE)
+
+    def test_dropped_hdri_replaces_the_world(self):
+        """An HDRI given to the page (as a dropped file is) is projected at the file's order and Strength, and the
+        world's split sun is off (its light is in the projection)."""
+        got = self.page_run["results"][-2]
+        ref = STRENGTH * sh.project_equirect(sh.read_exr(SUNSET)[..., :3], ORDER)
+        c = np.asarray(got["coeffs"]).reshape(-1, 3)
+        self.assertEqual(c.shape, ref.shape)
+        self.assertLess(np.abs(c - ref).max() / np.abs(ref).max(), 1e-5)
+        self.assertEqual(got["fluxes"], [0.0, 0.0, 0.0])
 
     def test_split_sun_is_a_column(self):
         self.assertEqual(len(self.suns), 1)
