@@ -27,6 +27,7 @@ try {
   if (job.url.includes('file=')) {
     out.ready = await page.evaluate(() => window.prt.ready);
     out.wall = (Date.now() - t0) / 1000;
+    if (job.settle) out.settled = await page.evaluate(() => window.prt.settled);
   } else {
     await page.waitForFunction(() => window.prt !== undefined);
   }

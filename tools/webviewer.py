@@ -119,12 +119,12 @@ def page_url(base, glb):
 DRIVER = os.path.join(ROOT, "tests", "viewer_driver.mjs")
 
 
-def drive(url, steps, browser, timeout=300, viewport=(1280, 800)):
+def drive(url, steps, browser, timeout=300, viewport=(1280, 800), settle=False):
     """Open ``url`` in headless ``browser`` (tests/viewer_driver.mjs, playwright-core) and run ``steps``; returns
     the driver's JSON ({"ready": load seconds, "results": [...], "console": [...]}); raises RuntimeError on a
     driver or page error."""
     import json
-    job = dict(chromium=browser, url=url, steps=list(steps), viewport=list(viewport))
+    job = dict(chromium=browser, url=url, steps=list(steps), viewport=list(viewport), settle=settle)
     r = subprocess.run([shutil.which("node") or "node", DRIVER, json.dumps(job)], capture_output=True, text=True,
                        timeout=timeout, cwd=ROOT)
     lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]

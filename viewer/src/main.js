@@ -15,7 +15,8 @@ const statusEl = document.getElementById('status');
 const status = (s) => { statusEl.textContent = s; };
 if (params.has('bare')) document.body.classList.add('bare');
 
-let resolveReady, rejectReady;
+let resolveReady, rejectReady, resolveSettled;
+const settled = new Promise((res) => { resolveSettled = res; });
 const ready = new Promise((res, rej) => { resolveReady = res; rejectReady = rej; });
 ready.catch(() => {});
 
@@ -202,6 +203,7 @@ document.getElementById('open').addEventListener('change', async (e) => {
 
 const api = {
   ready,
+  settled,              // after the load: the rotation's programs and harmonics prepared (seconds since navigation)
   THREE,
   setRotation(deg) { state.lighting.setRotation(deg * Math.PI / 180); requestRender(); },
   setFrame(f) { state.lighting.setFrame(f); requestRender(); },
@@ -230,7 +232,7 @@ const api = {
   useHDRI: (url) => useHDRI(url, url),
   lighting: () => { const c = state.lighting.current(); return { coeffs: Array.from(c.coeffs), fluxes: Array.from(c.fluxes) }; },
   info: () => ({ ...state.info, loadSeconds: state.loadSeconds, width: renderer.domElement.width,
-    height: renderer.domElement.height }),
+    height: renderer.domElement.height, prewarmed: !!state.prewarmed, programs: renderer.info.programs ? renderer.info.programs.length : null }),
   // The canvas as RGBA8 (sRGB, row 0 at the top), base64: what a screenshot shows.
   pixels() {
     drawSync();
@@ -250,6 +252,13 @@ async function start(url, t0 = performance.now()) {
   try {
     const seconds = await load(url, t0);
     resolveReady(seconds);
+    // After the first frame: what moving the rotation needs (programs, harmonics), so the first drag is smooth.
+    setTimeout(() => {
+      state.shading.prewarm(state.lighting);
+      drawSync();                                // and waits for the GPU
+      state.prewarmed = true;
+      resolveSettled(performance.now() / 1000);
+    }, 0);
   } catch (err) {
     console.error(err);
     status(`could not load ${url}: ${err.message}`);

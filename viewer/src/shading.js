@@ -221,6 +221,9 @@ export async function makeShading(renderer, gltf, ext, options = {}) {
       }
       return true;
     },
+    prewarm(lighting) {
+      for (const p of prims) if (p.prepareRotation) p.prepareRotation(lighting);
+    },
     report() {
       return prims.map((p) => ({ name: p.mesh.name, kind: p.t.kind, order: p.t.order, channels: p.t.channels,
         suns: p.t.suns, count: p.t.count ?? p.t.resolution })).concat(plain.map((o) => ({ name: o.name, kind: 'plain' })));
@@ -267,13 +270,27 @@ class TexelPrim {
     const samplerOf = (id) => `tex${texIds.indexOf(id)}`;
     const texUniforms = {};
     texIds.forEach((id, k) => { texUniforms[`tex${k}`] = { value: textures.get(id).tex }; });
-    const decls = texIds.map((id, k) => `uniform sampler2D tex${k};`).join('\n');
+    // value of tile `tile` at this texel: pixel (x + i, y + j), py from the bottom -> texelFetch row H-1-py. The
+    // tiles' pixels, scales and offsets are uniforms, so light maps of one layout share their shader programs
+    // (compiled once, not once per object).
+    const where = new Map();
+    const arrays = (tiles, name) => {
+      tiles.forEach((tile, j) => where.set(tile, { name, j }));
+      texUniforms[`${name}XY`] = { value: tiles.map((tl) => new THREE.Vector2(tl.x,
+        textures.get(tl.texture).height - 1 - tl.y)) };
+      texUniforms[`${name}Scale`] = { value: tiles.map((tl) => new THREE.Vector4(...tl.scale)) };
+      texUniforms[`${name}Offset`] = { value: tiles.map((tl) => new THREE.Vector4(...tl.offset)) };
+      return `uniform vec2 ${name}XY[${tiles.length}];\nuniform vec4 ${name}Scale[${tiles.length}];\n` +
+        `uniform vec4 ${name}Offset[${tiles.length}];\n`;
+    };
+    const samplers = texIds.map((id, k) => `uniform sampler2D tex${k};`).join('\n') + '\n';
+    const decls = samplers + arrays(t.tiles, 'tile');     // the lighting passes: the tiles only
+    const edgeDecls = t.edges && t.edges.tiles.length ? samplers + arrays(t.edges.tiles, 'edge') : '';
     this.decls = decls;
-    // value of tile `tile` at this texel: pixel (x + i, y + j), py from the bottom -> texelFetch row H-1-py.
     const fetch = (tile, v) => {
-      const H = textures.get(tile.texture).height;
-      const at = `ivec2(${tile.x} + ij.x, ${H - 1 - tile.y} - ij.y)`;
-      const sc = `vec4(${tile.scale.map(f).join(', ')})`, of = `vec4(${tile.offset.map(f).join(', ')})`;
+      const { name, j } = where.get(tile);
+      const at = `ivec2(${name}XY[${j}]) + ivec2(ij.x, -ij.y)`;
+      const sc = `${name}Scale[${j}]`, of = `${name}Offset[${j}]`;
       if (tile.encoding === 'U16') {
         return `vec4 ${v} = (floor(texelFetch(${samplerOf(tile.texture)}, ${at}, 0) * 255.0 + 0.5) * 256.0 + ` +
           `floor(texelFetch(${samplerOf(tile.textureLow)}, ${at}, 0) * 255.0 + 0.5)) / 65535.0 * ${sc} + ${of};`;
@@ -344,7 +361,7 @@ class TexelPrim {
         // decoded once into float textures; the material multiplies them by the columns' fluxes.
         edgeTiles = t.edges.tiles.length;
         this.edgePasses = t.edges.tiles.map((tile, j) => {
-          const pass = quad(`${decls}\nvoid main() {\n ivec2 ij = ivec2(gl_FragCoord.xy);\n ${fetch(tile, 'd')}\n` +
+          const pass = quad(`${edgeDecls}\nvoid main() {\n ivec2 ij = ivec2(gl_FragCoord.xy);\n ${fetch(tile, 'd')}\n` +
             ' gl_FragColor = d;\n}', texUniforms);
           pass.target = target(t.edges.resolution);
           this.renderTo(pass);
@@ -424,6 +441,28 @@ class TexelPrim {
     this.harmonics = { passes, rotate, uniforms: hu, n, id: null };
   }
 
+  // The Z harmonics of the current unrotated lighting (compiles their programs the first time): what moving the
+  // rotation reads. Called after the load so that the first drag does not wait for it.
+  prepareRotation(lighting) {
+    const h = this.harmonics, id = lighting.unrotatedId();
+    if (!h || h.id === id) return;
+    const u = lighting.unrotated();
+    this.setLighting(u.coeffs, columnFluxes(this.t.columns, u.fluxes));
+    for (const p of h.passes) this.renderTo(p);
+    h.id = id;
+    // The rotation pass once too (its program), at the current rotation, into the coarse target: the same lighting
+    // as the coarse pass gives (and between keys the material reads the keys' targets, not this one).
+    for (let m = 0; m < h.n; m++) {
+      h.uniforms.cs.value[m] = Math.cos(m * lighting.rotation);
+      h.uniforms.sn.value[m] = Math.sin(m * lighting.rotation);
+    }
+    this.renderTo(h.rotate, this.coarse.target);
+    h.compiled = true;
+    const cur = lighting.current();            // the uniforms back to the current lighting (the edges read F)
+    const F = columnFluxes(this.t.columns, cur.fluxes);
+    this.uniforms.F.value.forEach((v, s) => v.set(F[3 * s] || 0, F[3 * s + 1] || 0, F[3 * s + 2] || 0));
+  }
+
   setLighting(L, F) {
     this.uniforms.L.value.forEach((v, i) => v.set(L[3 * i] || 0, L[3 * i + 1] || 0, L[3 * i + 2] || 0));
     this.uniforms.F.value.forEach((v, s) => v.set(F[3 * s] || 0, F[3 * s + 1] || 0, F[3 * s + 2] || 0));
@@ -450,13 +489,8 @@ class TexelPrim {
       ex.lightTexB.value = this.keyTargets[1].texture;
       ex.lightMix.value.set(1 - bracket.t, bracket.t);
     } else if (rotationChanged && this.harmonics) {
-      const h = this.harmonics, id = lighting.unrotatedId();
-      if (h.id !== id) {
-        const u = lighting.unrotated();
-        this.setLighting(u.coeffs, columnFluxes(cols, u.fluxes));
-        for (const p of h.passes) this.renderTo(p);
-        h.id = id;
-      }
+      const h = this.harmonics;
+      this.prepareRotation(lighting);
       for (let m = 0; m < h.n; m++) {
         h.uniforms.cs.value[m] = Math.cos(m * lighting.rotation);
         h.uniforms.sn.value[m] = Math.sin(m * lighting.rotation);
