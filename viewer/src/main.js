@@ -193,7 +193,7 @@ document.body.addEventListener('drop', async (e) => {
   drop.classList.remove('over');
   const file = e.dataTransfer.files[0];
   if (!file) return;
-  if (/\.(glb|gltf)$/i.test(file.name)) { location.search = ''; return; }
+  if (/\.glb$/i.test(file.name)) { start(URL.createObjectURL(file)); return; }   // another .glb: open it
   try { await useHDRI(await file.arrayBuffer(), file.name); } catch (err) { status(`${file.name}: ${err.message}`); }
 });
 document.getElementById('open').addEventListener('change', async (e) => {
