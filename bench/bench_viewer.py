@@ -56,8 +56,15 @@ def bake_room(path, quick):
     for o in scene.objects:
         o.select_set(o in rm.objects)
     bpy.context.view_layer.objects.active = rm.floor
+    # glTF carries no procedural base color: the floor's checker is replaced by its first color, so that the
+    # viewer and Eevee shade the same albedo; diffuse Set Up (glTF version 1 has no glossy layer).
+    floor = bpy.data.materials["Floor tiles"]
+    for link in list(floor.node_tree.nodes["Principled BSDF"].inputs["Base Color"].links):
+        floor.node_tree.links.remove(link)
     assert bpy.ops.prt.bake_transfer(mode='INTERREFLECTED', adaptive=True) == {'FINISHED'}
-    assert bpy.ops.prt.setup_shading() == {'FINISHED'}
+    assert bpy.ops.prt.setup_shading(glossy=False) == {'FINISHED'}
+    # Eevee before the keys (keyed values override the rotation in Blender), then between them.
+    renders = eevee_renders(bpy, scene, [(1, 0.0), (1, 90.0)])
     lighting = harness.addon_module("bake.lighting.lighting")
     daytime = harness.addon_module("bake.lighting.daytime")
     n = lighting.lighting_order(scene)
@@ -65,6 +72,7 @@ def bake_room(path, quick):
     daytime.keyframe(1, lighting.scene_lighting(scene), sun_fluxes=fluxes)
     daytime.keyframe(25, sh.project_equirect(sh.read_exr(os.path.join(ROOT, "tests", "data", "hdri", "sunrise.exr"))
                                              [..., :3], n), sun_fluxes=fluxes / 3)
+    renders.update(eevee_renders(bpy, scene, [(13, 0.0)]))
     scene.frame_set(1)
     r = scene.render
     r.resolution_x, r.resolution_y, r.resolution_percentage = 640, 360, 100
@@ -72,8 +80,38 @@ def bake_room(path, quick):
     texel_store = harness.addon_module("bake.store.texel_store")
     mapped = [o.name for o in rm.objects if texel_store.is_baked(o.data)]
     print(f"\nthe room: {rm.vertex_count} vertices, order {n}, {len(fluxes)} split suns, light maps: "
-          f"{', '.join(mapped)}; baked, set up and exported in {time.perf_counter() - t0:.1f} s")
-    return path
+          f"{', '.join(mapped)}; baked, set up, rendered and exported in {time.perf_counter() - t0:.1f} s")
+    return path, renders
+
+
+COMPARE = ((1, 0.0), (13, 0.0), (1, 90.0))     # (frame, the viewer's extra rotation in degrees) against Eevee
+COMPARE_SIZE = (320, 180)
+
+
+def eevee_renders(bpy, scene, views):
+    """Eevee's renders of the PRT materials at ``views`` [(frame, degrees added to the Environment Rotation Z)]
+    (Standard view, 8 samples): {(frame, rotation): RGBA}."""
+    import harness
+    import numpy as np
+    import sh
+    from test_shading import eevee_engine
+    r = scene.render
+    r.resolution_x, r.resolution_y, r.resolution_percentage = *COMPARE_SIZE, 100
+    r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'
+    r.film_transparent = True
+    scene.view_settings.view_transform = 'Standard'
+    scene.eevee.taa_render_samples = 8
+    r.engine = eevee_engine(bpy)
+    out = {}
+    z0 = scene.prt.env_rotation.z
+    for frame, rot in views:
+        scene.frame_set(frame)
+        scene.prt.env_rotation.z = z0 + np.radians(rot)
+        r.filepath = harness.tmp_path(f"bench_viewer_{frame}_{rot:g}.exr")
+        bpy.ops.render.render(write_still=True)
+        out[(frame, rot)] = sh.read_exr(r.filepath)
+    scene.prt.env_rotation.z = z0
+    return out
 
 
 def main(argv):
@@ -86,10 +124,10 @@ def main(argv):
     if why:
         print(f"bench_viewer: skipped: {why}")
         return 0
-    glb = args.glb
+    glb, renders = args.glb, None
     if not glb:
         import tempfile
-        glb = bake_room(os.path.join(tempfile.mkdtemp(prefix="prt_bench_viewer_"), "room.glb"), args.quick)
+        glb, renders = bake_room(os.path.join(tempfile.mkdtemp(prefix="prt_bench_viewer_"), "room.glb"), args.quick)
     print(f"\n{os.path.basename(glb)}: {os.path.getsize(glb) / 2 ** 20:.2f} MB")
     server, base = webviewer.serve([glb])
     rows, loose = [], []
@@ -107,6 +145,21 @@ def main(argv):
             kinds[o["kind"]] = kinds.get(o["kind"], 0) + 1
         print(f"objects: {', '.join(f'{v} {k}' for k, v in kinds.items())}; lighting order {info.get('order')}, "
               f"{info.get('suns')} split suns, {info.get('keys')} keys")
+        if renders:
+            import numpy as np
+            import test_viewer
+            w, h = COMPARE_SIZE
+            steps = []
+            for k, (frame, rot) in enumerate(COMPARE):
+                steps += [{"op": "rotation", "deg": rot}, {"op": "frame", "frame": frame},
+                          {"op": "pixels", "out": os.path.join(os.path.dirname(glb), f"page{k}.rgba")}]
+            webviewer.drive(webviewer.page_url(base, glb) + f"&w={w}&h={h}&bare", steps, browser)
+            for k, (frame, rot) in enumerate(COMPARE):
+                page = np.fromfile(os.path.join(os.path.dirname(glb), f"page{k}.rgba"), np.uint8).reshape(h, w, 4)
+                err, n = test_viewer.page_error(page, renders[(frame, rot)])
+                rows.append((f"the page against Eevee (the same PRT materials), frame {frame}"
+                             f"{f', rotated {rot:g} degrees' if rot else ''}, {w}x{h}: mean |error| / mean",
+                             f"{100 * err:.2f}% ({n} pixels)", err < 0.03))
         load = statistics.median(loads)
         rows.append(("load (navigation to first frame), median of 3", f"{load:.2f} s", load < LOAD_TARGET))
         loose.append(load < 2 * LOAD_TARGET)
