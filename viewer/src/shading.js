@@ -236,8 +236,10 @@ export async function makeShading(renderer, gltf, ext, options = {}) {
 }
 
 // A light-mapped primitive (docs/gltf.md, "Light maps"): the tiles' PNGs as data textures; relighting renders the
-// lighting per texel (decode + dot product, unrolled per value) into a float target of R x R, and the edge
-// corrections x their fluxes into one of F*R x F*R; the material reads both with the four-lookup interpolation.
+// lighting per texel (decode + dot product, unrolled per value) into a float target of R x R (or blends two keys'
+// targets, or sums the texel's Z harmonics under a rotation: TexelPrim.relight); the sun-edge corrections are
+// decoded once at F*R x F*R and the material multiplies them by their columns' fluxes; it reads both with the
+// four-lookup interpolation.
 class TexelPrim {
   static async create(renderer, parser, t, options) {
     const ids = new Set();
