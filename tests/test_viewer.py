@@ -1,6 +1,7 @@
 """The glTF viewer (viewer/, docs/viewer.md) in a real browser against Blender's renders of the same PRT materials.
 
-A small room (floor, a back wall with a window, a side wall, a box and a ball) lit by the city HDRI (its sun split out: a column of the transfer), baked
+A small room (floor, a back wall with a window, a side wall, a box and a ball: RGB and scalar light maps, RGB and
+scalar vertex bakes) lit by the city HDRI (its sun split out: a column of the transfer), baked
 Interreflected, Set Up (diffuse), keyed with two daytime keys (the city at frame 1, the sunrise at frame 25), rendered
 by Eevee from its camera (Standard view transform, 8 anti-aliasing samples), exported to .glb by the add-on's
 glTF export and opened in headless Chromium (Debian's chromium driven by tests/viewer_driver.mjs with
@@ -113,13 +114,15 @@ class ViewerRoom(unittest.TestCase):
         scene.prt.strength = STRENGTH
         cls.suns = lighting.scene_suns(scene)
         print("\nsplit suns (direction, flux):", [(np.round(d, 3).tolist(), np.round(f, 3).tolist()) for d, f in cls.suns])
-        # The floor as a light map (its sun patch: sun edges), the rest per vertex.
-        sup.select_only(cls.objects[1:])
-        assert b.ops.prt.bake_transfer(order=ORDER, mode='INTERREFLECTED', samples=64, bounces=1,
-                                       target='VERTICES') == {'FINISHED'}
-        sup.select_only(cls.objects[:1])
-        assert b.ops.prt.bake_transfer(order=ORDER, mode='INTERREFLECTED', samples=64, bounces=1,
-                                       target='TEXELS', resolution=LIGHT_MAP) == {'FINISHED'}
+        # Each layout the viewer decodes: the floor an RGB light map (its sun patch: sun edges), the back wall a
+        # scalar (Shadowed) light map, the left wall and the box RGB per vertex, the ball scalar per vertex.
+        floor, back, left, box, ball = cls.objects
+        for objs, mode, target in (([left, box], 'INTERREFLECTED', 'VERTICES'), ([ball], 'SHADOWED', 'VERTICES'),
+                                   ([floor], 'INTERREFLECTED', 'TEXELS'), ([back], 'SHADOWED', 'TEXELS')):
+            sup.select_only(objs)
+            kw = dict(resolution=LIGHT_MAP) if target == 'TEXELS' else {}
+            assert b.ops.prt.bake_transfer(order=ORDER, mode=mode, samples=64, bounces=1, target=target,
+                                           **kw) == {'FINISHED'}
         sup.select_only(cls.objects)
         assert b.ops.prt.setup_shading(glossy=False) == {'FINISHED'}
         r = scene.render
@@ -226,10 +229,10 @@ class ViewerRoom(unittest.TestCase):
         self.assertEqual(len(self.suns), 1)
         self.assertTrue(all(o["suns"] == 1 for o in self.page_run["results"][-1]["objects"]))
 
-    def test_floor_is_a_light_map(self):
-        kinds = {o["name"]: o["kind"] for o in self.page_run["results"][-1]["objects"]}
-        self.assertEqual(kinds.pop("Floor"), "texel")
-        self.assertEqual(set(kinds.values()), {"vertex"})
+    def test_every_layout_is_in_the_file(self):
+        got = {o["name"].replace("_", " "): (o["kind"], o["channels"]) for o in self.page_run["results"][-1]["objects"]}
+        self.assertEqual(got, {"Floor": ("texel", 3), "Back wall": ("texel", 1), "Left wall": ("vertex", 3),
+                               "Box": ("vertex", 3), "Ball": ("vertex", 1)})
 
     def test_page_loaded_without_errors(self):
         errors = [c for c in self.page_run["console"] if c.startswith(("error", "pageerror"))]
