@@ -70,6 +70,23 @@ class GlossyBounceMath(unittest.TestCase):
             self.assertGreater(want, 1.1 if elevation < 30 else 1.0)
 
 
+    def test_sun_bounced_share(self):
+        """The bounced share of a sun's column where it shines (the highlight's visibility leaves it out): the 95th
+        percentile of bounced / direct over the rows lit at half the largest direct light or more; rows in the shadow
+        (direct 0) and dim rows are not counted; none lit: 0."""
+        E = harness.addon_module("bake.transfer.engine")
+        nn, rng = 4, np.random.default_rng(2)
+        direct = np.concatenate([np.full(100, 0.3), np.full(50, 0.05), np.zeros(50)])     # lit, dim, shadow
+        ratio = np.concatenate([rng.uniform(0.1, 0.2, 100), np.full(50, 5.0), np.zeros(50)])
+        bounced = direct * ratio + np.concatenate([np.zeros(150), np.full(50, 0.04)])      # the shadow's bounce
+        T0 = np.zeros((200, nn + 1))
+        T0[:, nn] = direct
+        final = np.zeros((200, 3 * nn + 3))
+        final[:, 3 * nn:] = (direct + bounced)[:, None] * np.array([0.9, 1.0, 1.1])
+        want = float(np.percentile(ratio[:100], 95))
+        self.assertAlmostEqual(E._sun_bounced(T0, final, nn, 1)[0], want, places=6)
+        self.assertEqual(E._sun_bounced(np.zeros((5, nn + 1)), np.zeros((5, 3 * nn + 3)), nn, 1), [0.0])
+
     def test_fast_lobe_is_sh_ggx(self):
         """The bake's float32 lobe (tabulated Fresnel and multiple scattering) against ``sh.ggx.sun_highlight``:
         a dielectric and a half-metal, random views, normals and suns, within 0.5% of the largest value."""

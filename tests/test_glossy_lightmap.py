@@ -76,6 +76,46 @@ class TestGlossyLightMap(GlossyGround):
         self.assertLess(e_ee, 0.005)                    # measured 0.04%
 
 
+class TestSunLampHighlight(GlossyGround):
+    """A Sun lamp's highlight on a glossy light map whose glossy part reads the world's HDRI prefiltered (the sunrise
+    HDRI at order 8, its sun not split; roughness 0.3): a white box on the ground under a Sun lamp at 35 degrees,
+    seen orthographically from the lamp's mirror direction (the highlight over the whole ground but in the box's
+    shadow). The prefiltered image holds the world's suns, not the lamps: their highlights stay (they were left
+    out with the world's, and the ground was 88% from Cycles' render)."""
+
+    def test_sun_lamp_highlight_against_cycles(self):
+        from test_lamps import sun_lamp
+        bpy = self.bpy
+        self.assertEqual(bpy.ops.prt.load_hdri(filepath=os.path.join(HDRI, "sunrise.exr"), order=8), {'FINISHED'})
+        self.assertEqual(bpy.ops.prt.world_to_sh(order=8, split_sun=False, force=True), {'FINISHED'})
+        sun_lamp(elevation=35.0, azimuth=0.0, strength=4.0, color=(1.0, 1.0, 1.0), angle=1.0)
+        bpy.ops.mesh.primitive_grid_add(x_subdivisions=48, y_subdivisions=48, size=4.0)
+        ground = bpy.context.active_object
+        ground.name = "Ground"
+        ground.data.materials.append(self.material("floor", Roughness=0.3, Base_Color=(0.5, 0.5, 0.5, 1.0)))
+        box = self.sup.bmesh_object("Box", lambda bm, bmesh: bmesh.ops.create_cube(bm, size=0.8), (0.4, 0.0, 0.4),
+                                    self.sup.diffuse_material("white", (0.9, 0.9, 0.9)))
+        box.data.polygons.foreach_set("use_smooth", [False] * len(box.data.polygons))
+        e = np.radians(35.0)
+        view = np.array([-np.cos(e), 0.0, np.sin(e)])      # the ground mirrors the lamp toward the camera
+        self.camera(tuple(6.0 * view), (np.arccos(view[2]), 0.0, np.arctan2(view[1], view[0]) + np.pi / 2), 4.5,
+                    res=RES)
+        ref = self.render("sl_ref", 256)
+        self.bake([ground, box], 'TEXELS', resolution=RES, texel_density=0.0)
+        nodes = ground.material_slots[0].material.node_tree.nodes
+        self.assertTrue(any(n.label == "sun 0 highlight" for n in nodes), "the lamp's highlight is there")
+        meta = self.harness.addon_module("bake.store.texel_store").read_transfer(ground.data)[1]
+        share = meta["sun_bounced"][0]
+        self.assertTrue(any(n.label.startswith("sun 0: bounced share") for n in nodes))
+        lm = self.render("sl_lm", 1)
+        m = (ref[..., 3] > 0.999) & (lm[..., 3] > 0.999)
+        e_lm = rel_rms(lm[m][:, :3], ref[m][:, :3])
+        print(f"a Sun lamp's highlight on a light map with the HDRI prefiltered: {100 * e_lm:.2f}% against Cycles "
+              f"(the sun's bounced share {share:.3f})")
+        self.assertTrue(0.02 < share < 0.5, share)
+        self.assertLess(e_lm, 0.08)                      # measured 5.8% (88% without the lamp's highlight)
+
+
 class TestGlossyLightMapStack(GlossyGround):
     """The largest light-map layouts with a glossy part: order-8 RGB interreflected transfer, order-8 glossy
     lighting with two zonal lobes, the split sun and up to three Sun lamps. Cycles renders them as Eevee does

@@ -277,6 +277,8 @@ def render_comparison(bpy, scene, args, size, t):
     with t(f"render path-traced Cycles at '{name}' again, another seed (the reference's own error)"):
         again_px, _s = render(bpy, scene, w, h, args.reference_samples, prt=False, seed=1)
     err, shown = rel_rms(prt_px, ref_px), rel_rms(prt_px, ref_px, display=True)
+    np.savez_compressed(os.path.join(args.output, "prt_demo_vs_cycles.npz"), prt=prt_px, cycles=ref_px,
+                        cycles_again=again_px)          # the linear pictures, for a closer look at the error
     r_err, r_shown = rel_rms(again_px, ref_px), rel_rms(again_px, ref_px, display=True)
     png = os.path.join(args.output, "prt_demo_vs_cycles.png")
     bake_s = dict(t.rows)[[k for k, _ in t.rows if k.startswith("bake")][0]]

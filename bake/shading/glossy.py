@@ -531,14 +531,17 @@ def build(tree, plan_, transfer_node, emission, base_color, meta, occlusion_max=
         P = _vmath(tree, 'SCALE', P, _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, occlusion_max,
                                                 source), loc=at(250, 0), parent=frame)
     color, weight = _layers(tree, plan_, mu, P, base_color, at, frame)
-    suns = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)
-    if plan_.env is not None:
-        suns = suns[:0]            # the HDRI's suns are in the prefiltered image
-    for s, direction in enumerate(suns[:int(meta.get("suns", 0))]):
+    suns = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)[:int(meta.get("suns", 0))]
+    first = len(lighting.raw_suns(bpy.context.scene)) if plan_.env is not None else 0
+    for s, direction in enumerate(suns):
+        if s < first:
+            continue               # the world's split suns are in the HDRI's prefiltered image; Sun lamps are not
         k = channels * order_t * order_t + channels * s
         value = transfer_node.outputs[sun_output(s)] if texels else \
             _flat_value(tree, k, channels, at(-600, -900 - 200 * s), frame)
-        hl = _sun_highlight(tree, plan_, (N, V, mu), direction, s, value, base_color, at, frame)
+        bounced = meta.get("sun_bounced") if texels else None       # a light map's material is its own
+        hl = _sun_highlight(tree, plan_, (N, V, mu), direction, s, value, base_color, at, frame,
+                            float(bounced[s]) if bounced is not None and s < len(bounced) else 0.0)
         color = _vmath(tree, 'ADD', color, hl, loc=at(2300, -900 - 200 * s), parent=frame)
     _two_emissions(tree, emission, transfer_node.outputs["Color"], weight, color, at, frame)
     return frame
@@ -641,8 +644,11 @@ def _smith_lambda(tree, mu, a2, loc, frame):
     return _math(tree, 'MULTIPLY_ADD', root, 0.5, -0.5, loc=loc, parent=frame)
 
 
-def _sun_highlight(tree, plan_, geom, direction, s, sun_transfer, base_color, at, frame):
-    """Split sun s: flux * V * F D G2 / (4 mu_v) * (1 + Fms M(mu)), V = pi * sun transfer / (n.s) clamped to [0, 1]."""
+def _sun_highlight(tree, plan_, geom, direction, s, sun_transfer, base_color, at, frame, bounced=0.0):
+    """Split sun s: flux * V * F D G2 / (4 mu_v) * (1 + Fms M(mu)), V = pi * sun transfer / (n.s) clamped to [0, 1];
+    with ``bounced`` b (an interreflected light map's ``sun_bounced``: the sun's bounced share of its column where
+    it shines) V = (that - b) / (1 - b) clamped: 1 where the sun shines, 0 in its shadow, where the column holds
+    only the bounced light."""
     N, V, mu = geom
     y = -900 - 200 * s
     sdir = tuple(float(c) for c in direction / np.linalg.norm(direction))
@@ -668,6 +674,10 @@ def _sun_highlight(tree, plan_, geom, direction, s, sun_transfer, base_color, at
     vis = _math(tree, 'DIVIDE', _math(tree, 'MULTIPLY', sun_transfer, math.pi, loc=at(300, y - 160), parent=frame),
                 _math(tree, 'MAXIMUM', mu_l, 1e-3, loc=at(300, y - 200), parent=frame), clamp=True,
                 loc=at(400, y - 160), parent=frame)
+    if bounced > 0.0:
+        vis = _math(tree, 'MULTIPLY_ADD', vis, 1.0 / (1.0 - bounced), -bounced / (1.0 - bounced), clamp=True,
+                    loc=at(450, y - 160), parent=frame)
+        vis.node.label = f"sun {s}: bounced share {bounced:.2f} out"
     lit = _math(tree, 'MULTIPLY', _math(tree, 'MULTIPLY', spec, vis, loc=at(600, y), parent=frame),
                 _math(tree, 'GREATER_THAN', mu_l, 0.0, loc=at(500, y - 200), parent=frame), loc=at(700, y), parent=frame)
     F = _fresnel_mix(tree, plan_, vh, mu, base_color, at, y, frame)

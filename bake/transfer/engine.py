@@ -112,6 +112,7 @@ class BakeResult:
         self.rays_per_vertex = 0.0      # mean transfer rays per ray-casting vertex
         self.sun_rays = 0
         self.sun_directions = np.zeros((0, 3))
+        self.sun_bounced = {}             # object name -> per split sun, its bounced share where it shines
         self.lamps = []               # the local lamps baked (``lamps.LocalLamp``), a column each after the suns'
         self.albedo = None              # bake.scene.albedo.AlbedoReport of an interreflected bake
         self.backend = None             # the ray backend that cast ('GEOMETRY_NODES', 'BVH'), None without rays
@@ -238,6 +239,8 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
             result.auto_bounces = {}
         final = yield from _interreflect(geo, T0, job, settings, receivers, plan.order ** 2, bases, samples,
                                          result.auto_bounces, len(plan.suns))
+        result.sun_bounced = {geo.objects[oi].name: _sun_bounced(T0[(kind, oi)], final[(kind, oi)], plan.order ** 2,
+                                                                 len(plan.suns)) for kind, oi in receivers}
     else:
         final = {key: T0[key] for key in receivers}
     result.emission = geo.corner_emission is not None
@@ -289,6 +292,27 @@ def _filter_glossy(scene):
     default, when Cycles' settings are not there."""
     cycles = getattr(scene, "cycles", None)
     return float(getattr(cycles, "blur_glossy", 1.0)) if cycles is not None else 1.0
+
+
+BOUNCED_PERCENTILE = 95       # a sun's bounced share where it shines: this percentile over the object (_sun_bounced)
+
+
+def _sun_bounced(T0, final, nn, suns):
+    """Per split sun, the bounced share of an object's sun column where the sun shines on it: the
+    BOUNCED_PERCENTILE-th percentile of (bounced / direct), over the rows where its direct light is at least half its
+    largest (channel mean of the RGB bounced light; 0 without such rows, at most 0.9). A sun's column holds its
+    direct light V max(n.s, 0) / pi and its bounces; the glossy highlight wants V alone, and reads
+    pi T / max(n.s, 0) with this share taken out (``bake.shading.glossy``): in a shadow the column holds only the
+    bounced light, which read as visibility lit the highlight there (the demo's floor beside the table: twice
+    Cycles' brightness)."""
+    out = []
+    for s in range(suns):
+        direct = T0[:, nn + s]
+        bounced = final[:, 3 * nn + 3 * s:3 * nn + 3 * s + 3].mean(axis=1) - direct
+        lit = direct >= 0.5 * direct.max() if len(direct) and direct.max() > 0 else np.zeros(len(direct), bool)
+        share = float(np.percentile(bounced[lit] / direct[lit], BOUNCED_PERCENTILE)) if lit.any() else 0.0
+        out.append(min(max(share, 0.0), 0.9))
+    return out
 
 
 def _reflecting(gather, reflect):
@@ -640,6 +664,8 @@ def _meta(result, r):
                 suns=result.columns, sun_directions=result.sun_directions.ravel().tolist())
     if result.lamps:
         meta["lamps"] = [lamp.key for lamp in result.lamps]
+    if result.sun_bounced.get(r.name):
+        meta["sun_bounced"] = result.sun_bounced[r.name]
     if result.emission:
         meta["emission"] = 1
     if result.auto_samples:
