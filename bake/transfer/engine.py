@@ -290,6 +290,11 @@ def _all_samples(geo, objects, cast_objects, settings, by_name, depsgraph, texel
 def _filter_glossy(scene):
     """The scene's Cycles Filter Glossy (what blurs a glossy surface's light after a diffuse bounce): 1, Cycles'
     default, when Cycles' settings are not there."""
+    import bpy
+    if bpy.app.version < (5, 0, 0):         # reading scene.cycles there adds its settings to the scene's data
+        group = scene.get("cycles")
+        value = group.get("blur_glossy") if group is not None else None
+        return 1.0 if value is None else float(value)
     cycles = getattr(scene, "cycles", None)
     return float(getattr(cycles, "blur_glossy", 1.0)) if cycles is not None else 1.0
 
