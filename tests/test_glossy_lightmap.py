@@ -116,6 +116,63 @@ class TestSunLampHighlight(GlossyGround):
         self.assertLess(e_lm, 0.08)                      # measured 5.8% (88% without the lamp's highlight)
 
 
+class TestGlossyWallReflectsTheRoom(GlossyGround):
+    """A glossy wall (dark, roughness 0.4) beside a white floor in a Sun lamp's light, seen at a grazing angle, where
+    its glossy layer mirrors the sunlit floor: the part of its lobe the floor occludes from the sky reflects the
+    floor's light (the surroundings' light: the point's lighting less the suns' direct light), not nothing."""
+
+    def test_occluded_lobe_reflects_the_surroundings(self):
+        from test_lamps import sun_lamp
+        from test_shading import constant_world
+        bpy = self.bpy
+        constant_world(bpy, self.scene, 0.1)
+        self.assertEqual(bpy.ops.prt.world_to_sh(order=3, auto_order=False, split_sun=False), {'FINISHED'})
+        sun_lamp(elevation=40.0, azimuth=20.0, strength=4.0, color=(1.0, 1.0, 1.0), angle=1.0)
+        floor = self.sup.grid("Floor", size=4.0, cuts=16, mat=self.sup.diffuse_material("white", (0.8, 0.8, 0.8)))
+        bpy.ops.mesh.primitive_grid_add(x_subdivisions=24, y_subdivisions=24, size=4.0, location=(-2.0, 0.0, 2.0),
+                                        rotation=(0.0, np.pi / 2, 0.0))
+        wall = bpy.context.active_object
+        wall.name = "Wall"
+        wall.data.materials.append(self.material("wall", Roughness=0.4, Base_Color=(0.1, 0.1, 0.1, 1.0)))
+        d = np.array([0.35, -0.9, 0.25])                   # from the wall's middle toward the camera: grazing
+        d /= np.linalg.norm(d)
+        self.camera(tuple(np.array([-2.0, 0.0, 1.2]) + 6.0 * d),
+                    (np.arccos(d[2]), 0.0, np.arctan2(d[1], d[0]) + np.pi / 2), 3.0, res=RES)
+        ref = self.render("fw_ref", 256)
+        glossy = self.harness.addon_module("bake.shading.glossy")
+        self.sup.select_only([wall, floor])
+        self.assertEqual(bpy.ops.prt.bake_transfer(order=3, mode='INTERREFLECTED', bounces=3, samples=128,
+                                                   target='TEXELS', resolution=RES, texel_density=0.0), {'FINISHED'})
+        shots = {}
+        for fill in (False, True):
+            glossy.FILL_OCCLUDED = fill
+            try:
+                if fill:
+                    self.assertEqual(bpy.ops.prt.remove_shading(), {'FINISHED'})
+                self.assertEqual(bpy.ops.prt.setup_shading(glossy=True), {'FINISHED'})
+            finally:
+                glossy.FILL_OCCLUDED = True
+            shots[fill] = self.render(f"fw_{fill}", 1)
+        m = (ref[..., 3] > 0.999) & (shots[True][..., 3] > 0.999)
+        cols, rows = np.arange(RES)[None, :], np.arange(RES)[:, None]
+        foot = m & (cols > 17) & (cols < 45) & (rows >= 30) & (rows < 46)   # the wall's foot, mirroring the floor
+        top = m & (cols > 17) & (cols < 45) & (rows < 30)
+
+        def err(mask, fill):
+            x, r = shots[fill][mask][:, :3], ref[mask][:, :3]
+            return rel_rms(x, r), float(x.mean() / r.mean())
+        (e0, r0), (e1, r1) = err(m, False), err(m, True)
+        (f0, q0), (f1, q1) = err(foot, False), err(foot, True)
+        t1 = err(top, True)
+        print(f"glossy wall at a grazing view beside a sunlit floor, against Cycles: the picture {100 * e0:.1f}% -> "
+              f"{100 * e1:.1f}% ({r0:.3f} -> {r1:.3f} of the mean), the wall's foot {100 * f0:.1f}% -> {100 * f1:.1f}% "
+              f"({q0:.3f} -> {q1:.3f}), the wall above it {100 * t1[0]:.1f}% ({t1[1]:.3f}) with the fill")
+        self.assertLess(e1, 0.92 * e0)                   # measured 9.0% -> 7.8%
+        self.assertLess(f1, 0.85 * f0)                   # measured 11.0% -> 8.1%
+        self.assertLess(abs(r1 - 1.0), abs(r0 - 1.0))
+        self.assertLess(t1[0], 0.09)                     # the wall above mirrors the sky: 6.1% (5.2% without)
+
+
 class TestGlossyLightMapStack(GlossyGround):
     """The largest light-map layouts with a glossy part: order-8 RGB interreflected transfer, order-8 glossy
     lighting with two zonal lobes, the split sun and up to three Sun lamps. Cycles renders them as Eevee does

@@ -57,6 +57,7 @@ TEXEL_OCCLUSION_ORDER = 3  # ... and from a light map (its group's outputs): see
 ENV_BAR = 0.05            # SH truncation error of P(R) above which a sharp lobe reads a prefiltered image
 ENV_MIN_ROUGHNESS = 0.1   # the prefiltered images resolve lobes down to this roughness; sharper is shaded as it
 LOBE_BUDGET = 0.01        # weighted error of the zonal-lobe sum (ggx.MultiLobe.mean_error) that picks the count
+FILL_OCCLUDED = True      # interreflected bakes: the occluded part of the lobe reflects the point's lighting
 MAX_LOBES = 2             # zonal lobes per SH material (each evaluates the shared basis once more)
 KEY = "prt_glossy"
 VERSION = 1
@@ -527,22 +528,39 @@ def build(tree, plan_, transfer_node, emission, base_color, meta, occlusion_max=
     P = _vmath(tree, 'MAXIMUM', P, 0.0, loc=at(100, 0), parent=frame)
     texels = transfer_node.outputs.get(value_output(0)) is not None      # a light map's group (shading)
     source = transfer_node if texels else None
-    if meta.get("mode") != 'UNSHADOWED':
-        P = _vmath(tree, 'SCALE', P, _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, occlusion_max,
-                                                source), loc=at(250, 0), parent=frame)
-    color, weight = _layers(tree, plan_, mu, P, base_color, at, frame)
+    fill = FILL_OCCLUDED and meta.get("mode") == 'INTERREFLECTED'
     suns = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)[:int(meta.get("suns", 0))]
     first = len(lighting.raw_suns(bpy.context.scene)) if plan_.env is not None else 0
+    bounced = meta.get("sun_bounced") if texels else None           # a light map's material is its own
+    highlights, direct = [], None
     for s, direction in enumerate(suns):
-        if s < first:
+        if s < first and not fill:
             continue               # the world's split suns are in the HDRI's prefiltered image; Sun lamps are not
         k = channels * order_t * order_t + channels * s
         value = transfer_node.outputs[sun_output(s)] if texels else \
             _flat_value(tree, k, channels, at(-600, -900 - 200 * s), frame)
-        bounced = meta.get("sun_bounced") if texels else None       # a light map's material is its own
-        hl = _sun_highlight(tree, plan_, (N, V, mu), direction, s, value, base_color, at, frame,
-                            float(bounced[s]) if bounced is not None and s < len(bounced) else 0.0)
-        color = _vmath(tree, 'ADD', color, hl, loc=at(2300, -900 - 200 * s), parent=frame)
+        vis, mu_l = _sun_visibility(tree, N, direction, s, value, at, frame,
+                                    float(bounced[s]) if bounced is not None and s < len(bounced) else 0.0)
+        if fill:
+            d = _sun_direct(tree, vis, mu_l, s, at, frame)
+            direct = d if direct is None else _vmath(tree, 'ADD', direct, d, loc=at(150, -900 - 200 * s),
+                                                     parent=frame)
+        if s >= first:
+            highlights.append(_sun_highlight(tree, plan_, (N, V, mu), direction, s, vis, mu_l, base_color, at,
+                                             frame))
+    if meta.get("mode") != 'UNSHADOWED':
+        occ = _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, occlusion_max, source)
+        if fill:
+            around = transfer_node.outputs["Lighting"]
+            if direct is not None:
+                around = _vmath(tree, 'MAXIMUM', _vmath(tree, 'SUBTRACT', around, direct, loc=at(150, -60),
+                                                        parent=frame), 0.0, loc=at(200, -60), parent=frame)
+            P = _fill_occluded(tree, P, occ, around, at, frame)
+        else:
+            P = _vmath(tree, 'SCALE', P, occ, loc=at(250, 0), parent=frame)
+    color, weight = _layers(tree, plan_, mu, P, base_color, at, frame)
+    for i, hl in enumerate(highlights):
+        color = _vmath(tree, 'ADD', color, hl, loc=at(2300, -900 - 200 * i), parent=frame)
     _two_emissions(tree, emission, transfer_node.outputs["Color"], weight, color, at, frame)
     return frame
 
@@ -598,6 +616,20 @@ def _sh_radiance(tree, plan_, N, R, mu, at, frame):
     return P
 
 
+def _fill_occluded(tree, P, occ, lighting, at, frame):
+    """P occ + lighting (1 - occ): the lobe's occluded part reflects the surfaces around instead of nothing, at the
+    mean radiance that reaches the point from them: its ``lighting`` ((1/pi) int L V cos with the bounces) less the
+    split suns' direct light (:func:`_sun_direct`). An interreflected bake's only: a shadowed one has no bounced
+    light in its lighting."""
+    mix = tree.nodes.new('ShaderNodeMix')
+    mix.data_type, mix.parent, mix.location, mix.hide = 'VECTOR', frame, at(250, 0), True
+    mix.label = "occluded: the surroundings' light"
+    tree.links.new(occ, mix.inputs["Factor"])
+    tree.links.new(lighting, mix.inputs[4])                  # A (vector): where the lobe is occluded
+    tree.links.new(P, mix.inputs[5])                         # B (vector): where it sees the distant lighting
+    return mix.outputs[1]
+
+
 def _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, cap=OCCLUSION_MAX_ORDER, source=None):
     """The specular occlusion socket: one zonal lobe about the mean direction (``ggx.view_lobe``); ``source``: a
     light map's transfer node, whose outputs hold the transfer (:func:`value_output`)."""
@@ -644,11 +676,38 @@ def _smith_lambda(tree, mu, a2, loc, frame):
     return _math(tree, 'MULTIPLY_ADD', root, 0.5, -0.5, loc=loc, parent=frame)
 
 
-def _sun_highlight(tree, plan_, geom, direction, s, sun_transfer, base_color, at, frame, bounced=0.0):
-    """Split sun s: flux * V * F D G2 / (4 mu_v) * (1 + Fms M(mu)), V = pi * sun transfer / (n.s) clamped to [0, 1];
-    with ``bounced`` b (an interreflected light map's ``sun_bounced``: the sun's bounced share of its column where
-    it shines) V = (that - b) / (1 - b) clamped: 1 where the sun shines, 0 in its shadow, where the column holds
-    only the bounced light."""
+def _sun_visibility(tree, N, direction, s, sun_transfer, at, frame, bounced=0.0):
+    """(V, n.s) sockets of split sun s: V = pi * sun transfer / (n.s) clamped to [0, 1]; with ``bounced`` b (an
+    interreflected light map's ``sun_bounced``: the sun's bounced share of its column where it shines) V = (that -
+    b) / (1 - b) clamped: 1 where the sun shines, 0 in its shadow, where the column holds only the bounced light."""
+    y = -900 - 200 * s
+    sdir = tuple(float(c) for c in direction / np.linalg.norm(direction))
+    mu_l = _vmath(tree, 'DOT_PRODUCT', N, sdir, loc=at(-200, y - 80), parent=frame)
+    vis = _math(tree, 'DIVIDE', _math(tree, 'MULTIPLY', sun_transfer, math.pi, loc=at(300, y - 160), parent=frame),
+                _math(tree, 'MAXIMUM', mu_l, 1e-3, loc=at(300, y - 200), parent=frame), clamp=True,
+                loc=at(400, y - 160), parent=frame)
+    if bounced > 0.0:
+        vis = _math(tree, 'MULTIPLY_ADD', vis, 1.0 / (1.0 - bounced), -bounced / (1.0 - bounced), clamp=True,
+                    loc=at(450, y - 160), parent=frame)
+        vis.node.label = f"sun {s}: bounced share {bounced:.2f} out"
+    return vis, mu_l
+
+
+def _sun_direct(tree, vis, mu_l, s, at, frame):
+    """Split sun s's direct lighting, flux * V * max(n.s, 0) / pi (a vector socket)."""
+    y = -900 - 200 * s
+    k = _math(tree, 'MULTIPLY', _math(tree, 'MAXIMUM', mu_l, 0.0, loc=at(500, y - 240), parent=frame), vis,
+              loc=at(600, y - 240), parent=frame)
+    light = tree.nodes.new('ShaderNodeGroup')
+    light.node_tree = bpy.data.node_groups[nodes.GROUP_NAME]
+    light.parent, light.location, light.hide = frame, at(700, y - 240), True
+    return _vmath(tree, 'SCALE', light.outputs[f"Sun{s}"],
+                  _math(tree, 'MULTIPLY', k, 1.0 / math.pi, loc=at(700, y - 280), parent=frame),
+                  loc=at(800, y - 240), parent=frame)
+
+
+def _sun_highlight(tree, plan_, geom, direction, s, vis, mu_l, base_color, at, frame):
+    """Split sun s: flux * V * F D G2 / (4 mu_v) * (1 + Fms M(mu)), V and n.s of :func:`_sun_visibility`."""
     N, V, mu = geom
     y = -900 - 200 * s
     sdir = tuple(float(c) for c in direction / np.linalg.norm(direction))
@@ -658,7 +717,6 @@ def _sun_highlight(tree, plan_, geom, direction, s, sun_transfer, base_color, at
     ch = _vmath(tree, 'DOT_PRODUCT', N, H, loc=at(-200, y), parent=frame)
     vh = _math(tree, 'MAXIMUM', _vmath(tree, 'DOT_PRODUCT', V, H, loc=at(-200, y - 40), parent=frame), 0.0,
                clamp=True, loc=at(-100, y - 40), parent=frame)
-    mu_l = _vmath(tree, 'DOT_PRODUCT', N, sdir, loc=at(-200, y - 80), parent=frame)
     den = _math(tree, 'MULTIPLY_ADD', _math(tree, 'MULTIPLY', ch, ch, loc=at(0, y), parent=frame), a2 - 1.0, 1.0,
                 loc=at(100, y), parent=frame)
     D = _math(tree, 'DIVIDE', a2 / math.pi, _math(tree, 'MULTIPLY', den, den, loc=at(200, y), parent=frame),
@@ -671,13 +729,6 @@ def _sun_highlight(tree, plan_, geom, direction, s, sun_transfer, base_color, at
                                                                                         loc=at(300, y - 120),
                                                                                         parent=frame),
                                                   loc=at(400, y - 80), parent=frame), loc=at(500, y), parent=frame)
-    vis = _math(tree, 'DIVIDE', _math(tree, 'MULTIPLY', sun_transfer, math.pi, loc=at(300, y - 160), parent=frame),
-                _math(tree, 'MAXIMUM', mu_l, 1e-3, loc=at(300, y - 200), parent=frame), clamp=True,
-                loc=at(400, y - 160), parent=frame)
-    if bounced > 0.0:
-        vis = _math(tree, 'MULTIPLY_ADD', vis, 1.0 / (1.0 - bounced), -bounced / (1.0 - bounced), clamp=True,
-                    loc=at(450, y - 160), parent=frame)
-        vis.node.label = f"sun {s}: bounced share {bounced:.2f} out"
     lit = _math(tree, 'MULTIPLY', _math(tree, 'MULTIPLY', spec, vis, loc=at(600, y), parent=frame),
                 _math(tree, 'GREATER_THAN', mu_l, 0.0, loc=at(500, y - 200), parent=frame), loc=at(700, y), parent=frame)
     F = _fresnel_mix(tree, plan_, vh, mu, base_color, at, y, frame)
