@@ -45,9 +45,9 @@ F_TABLE = 1025                # points of the Fresnel and multiple-scattering ta
 
 
 class SunReflection:
-    """The glossy layers of ``geo`` (``corner_glossy``, ``tri_specular``) at the bounce's hit points: their albedo
-    toward the gathering point (:meth:`hits`) and their reflection of the split suns (directions (S, 3), world space,
-    toward the sun; none: the albedo alone) in the first bounce (:func:`reflection`)."""
+    """The glossy layers of ``geo`` (``corner_glossy``, ``tri_specular``) at the bounce's hit points: their
+    reflection of the split suns (directions (S, 3), world space, toward the sun) in the first bounce
+    (:meth:`hits`, :meth:`entries`; made by :func:`reflection`)."""
 
     def __init__(self, geo, directions, filter_glossy=1.0):
         self.geo = geo
@@ -63,7 +63,7 @@ class SunReflection:
         return len(self.directions)
 
     def hits(self, tri, bc, corners, dirs):
-        """(albedo (H, 3), A_g (H, 3), r (H, S) float32 or None without suns) of hits on triangles ``tri`` at
+        """(albedo (H, 3), A_g (H, 3), r (H, S) float32) of hits on triangles ``tri`` at
         barycentric ``bc`` (corners (H, 3)) of rays ``dirs``: the albedo the bounce reflects (Cycles' at normal
         view), its glossy share, and per sun pi f(o, s) / S(1) - 1: what the first bounce of that sun adds per A_g
         (-1 where the sun or the view is below the hit's shading horizon: the glossy share sends it nowhere toward
@@ -74,8 +74,6 @@ class SunReflection:
         (tests/test_glossy_bounce.py) went from 1.055 of Cycles' mean and 8.2% per vertex to 1.059 and 10.3%."""
         geo = self.geo
         A, Ag = geo.hit_albedo(tri, bc), geo.hit_glossy(tri, bc)
-        if not self.count:
-            return A, Ag, None
         r = np.full((len(tri), self.count), -1.0, dtype=np.float32)
         on = np.flatnonzero(Ag.max(axis=1) > MIN_ALBEDO)            # hits with a glossy share
         if not on.size:
@@ -95,9 +93,7 @@ class SunReflection:
         """The sun reflection entries of hits (``hits``' A_g and r): (rows, cols, weights (E, 3) float32, r (E, S)
         float32), one per hit and gathered column (``cols``, ``shares`` (H, C): the hit's vertices or texels and
         their weights / the row's ray count) with a glossy share: the first bounce of sun s adds w r[s] X0_s(col)
-        to the row. None without suns."""
-        if r is None:
-            return None
+        to the row."""
         keep = np.flatnonzero((shares > 0).ravel() & np.repeat(Ag.max(axis=1) > MIN_ALBEDO, shares.shape[1]))
         h = keep // shares.shape[1]
         w = (Ag.take(h, axis=0) * shares.ravel()[keep, None]).astype(np.float32)
@@ -172,9 +168,9 @@ def blur_alpha(filter_glossy):
 
 
 def reflection(geo, directions, filter_glossy=1.0):
-    """A :class:`SunReflection` when ``geo`` has a measured glossy layer somewhere, else None (the bounce's
-    normal-view albedo is all there is). ``filter_glossy``: the scene's Cycles Filter Glossy."""
-    if geo.corner_glossy is None or not np.any(geo.corner_glossy > MIN_ALBEDO):
+    """A :class:`SunReflection` when there are split suns and ``geo`` has a measured glossy layer somewhere, else
+    None (the bounce's normal-view albedo is all there is). ``filter_glossy``: the scene's Cycles Filter Glossy."""
+    if geo.corner_glossy is None or not len(directions) or not np.any(geo.corner_glossy > MIN_ALBEDO):
         return None
     return SunReflection(geo, directions, filter_glossy)
 
