@@ -416,6 +416,17 @@ class VertexExportTest(GltfCase):
         self.run_mode('INTERREFLECTED', 3)
 
 
+def lookup_tiles(js, binary, tiles, R, uv, cache):
+    """The documented lookup of every tile in ``tiles`` (of an R x R grid) at ``uv``, side by side."""
+    return np.concatenate([doc_lookup(decode_tile(js, binary, tile, cache), tile["x"], tile["y"], R, uv)
+                           for tile in tiles], 1)
+
+
+def texel_centres(R):
+    i, j = np.meshgrid(np.arange(R), np.arange(R))
+    return np.stack([(i.ravel() + 0.5) / R, (j.ravel() + 0.5) / R], 1)
+
+
 class LightMapExportTest(GltfCase):
     R = 32
 
@@ -438,6 +449,22 @@ class LightMapExportTest(GltfCase):
         self.check_root(root, scene)
         (prim,) = self.primitives_of(js, "Ground")
         ext = prim["extensions"][NAME]
+        cache = {}
+        stored, meta, err, bound = self.check_tiles(js, binary, prim, ext, ground, cache)
+        E = self.check_edges(js, binary, ext, meta, cache)
+        lit, img = self.check_shading(js, binary, ext, root, stored, bound, ground, cache)
+        self.check_uv_map(js, binary, prim, ext, ground, meta)
+        print(f"\n[gltf] light map: largest 16-bit error {err.max():.2e}; shading vs Apply Lighting "
+              f"{np.abs(lit - self.images.image_pixels(img)[:, :3]).max():.2e}; {os.path.getsize(path)} bytes")
+        self.check_edges_against_cycles(js, binary, ext, E, root, ground, cache)
+        self.assertEqual(self.bpy.ops.import_scene.gltf(filepath=path), {'FINISHED'})
+        imported = [o for o in self.bpy.data.objects if o.name.startswith("Ground.")]
+        self.assertEqual(len(imported), 1)
+        self.assertEqual(len(imported[0].data.uv_layers), len(ground.data.uv_layers))
+
+    def check_tiles(self, js, binary, prim, ext, ground, cache):
+        """The primitive's layout and NEAREST samplers; its 16-bit tiles equal the store within their quantisation:
+        (stored values, meta, errors, bounds)."""
         R = self.R
         self.assertEqual((ext["target"], ext["resolution"], ext["channels"], ext["values"]), ("TEXELS", R, 3, 33))
         self.assertIn(f"TEXCOORD_{ext['texCoord']}", prim["attributes"])
@@ -448,7 +475,6 @@ class LightMapExportTest(GltfCase):
                 if key in t:
                     s = js["samplers"][js["textures"][t[key]]["sampler"]]
                     self.assertEqual((s["magFilter"], s["minFilter"], s["wrapS"]), (9728, 9728, 33071))
-        cache = {}
         got = tile_values(js, binary, ext["tiles"], R, cache)[:, :33]
         values, meta = self.images.read_transfer(self.bpy, ground.data)
         stored = values[:, :33].astype(np.float64)
@@ -456,51 +482,53 @@ class LightMapExportTest(GltfCase):
         bound = scale[:33] / 131070 + 1e-6 * np.abs(stored) + 1e-7
         err = np.abs(got - stored)
         self.assertTrue(np.all(err <= bound), f"{err.max()} (16-bit bound {scale.max() / 131070})")
-        # The edges: the store's own decode of its sun-edge tiles.
+        return stored, meta, err, bound
+
+    def check_edges(self, js, binary, ext, meta, cache):
+        """The sun-edge tiles equal the store's own decode of its edge tiles; returns the extension's edges."""
         split = self.images.atlas_of(meta)
         pixels = [self.images.image_pixels(self.bpy.data.images[n]) for n in meta["images"]]
         es, eo = self.images.edge_decode_of(meta)
         edges_ref = split.unpack_edges(pixels, es, eo)
         E = ext["edges"]
-        self.assertEqual((E["factor"], E["resolution"]), (int(meta["edge_factor"]), R * int(meta["edge_factor"])))
+        self.assertEqual((E["factor"], E["resolution"]), (int(meta["edge_factor"]), self.R * int(meta["edge_factor"])))
         edges = tile_values(js, binary, E["tiles"], E["resolution"], cache)
         np.testing.assert_allclose(edges, edges_ref, atol=1e-6)
         self.assertGreater(float(np.abs(edges_ref).max()), 0.01)
-        # Shading at the texel centres through the documented lookup = Apply Lighting's texels.
-        i, j = np.meshgrid(np.arange(R), np.arange(R))
-        uv = np.stack([(i.ravel() + 0.5) / R, (j.ravel() + 0.5) / R], 1)
-        t = np.concatenate([doc_lookup(decode_tile(js, binary, tile, cache), tile["x"], tile["y"], R, uv)
-                            for tile in ext["tiles"]], 1)
+        return E
+
+    def check_shading(self, js, binary, ext, root, stored, bound, ground, cache):
+        """Shading at the texel centres through the documented lookup = Apply Lighting's texels; between texel
+        centres and at the UV's edges the lookup is the material's (bilinear over the store's texels)."""
+        R = self.R
+        t = lookup_tiles(js, binary, ext["tiles"], R, texel_centres(R), cache)
         lit = doc_shading(t, ext, root)
         img = self.bpy.data.images[ground.name + " PRT lighting"]
         ref = np.maximum(self.images.image_pixels(img)[:, :3].astype(np.float64), 0)
         self.assertGreater(float(ref.max()), 0.2)
         np.testing.assert_allclose(lit, ref, rtol=1e-3, atol=2e-4)
-        # Between texel centres and at the UV's edges the lookup is the material's: bilinear over the store's texels.
-        rng = np.random.default_rng(2)
-        uvr = rng.uniform(-0.05, 1.05, (500, 2))
-        t = np.concatenate([doc_lookup(decode_tile(js, binary, tile, cache), tile["x"], tile["y"], R, uvr)
-                            for tile in ext["tiles"]], 1)[:, :33]
+        uvr = np.random.default_rng(2).uniform(-0.05, 1.05, (500, 2))
+        t = lookup_tiles(js, binary, ext["tiles"], R, uvr, cache)[:, :33]
         grid = stored.reshape(R, R, 33)
         ref = doc_lookup(np.pad(grid, ((0, 1), (0, 1), (0, 0)), mode='edge'), 0, 0, R, uvr)
         np.testing.assert_allclose(t, ref, atol=float(bound.max()) * 2 + 1e-6)
-        # The UV map is the exported TEXCOORD (glTF v = 1 - Blender v).
+        return lit, img
+
+    def check_uv_map(self, js, binary, prim, ext, ground, meta):
+        """The UV map is the exported TEXCOORD (glTF v = 1 - Blender v); the user's material is exported."""
         tc, _a = accessor(js, binary, prim["attributes"][f"TEXCOORD_{ext['texCoord']}"])
         uvb = np.array([d.uv[:] for d in ground.data.uv_layers[meta["uv_map"]].data])
         got_uv = np.stack([tc[:, 0], 1 - tc[:, 1]], 1)
         self.assertLess(float(np.abs(got_uv[:, None] - uvb[None]).sum(-1).min(1).max()), 1e-6)
         self.assertEqual(js["materials"][prim["material"]]["name"], "ground")
-        print(f"\n[gltf] light map: largest 16-bit error {err.max():.2e}; shading vs Apply Lighting "
-              f"{np.abs(lit - self.images.image_pixels(img)[:, :3]).max():.2e}; {os.path.getsize(path)} bytes")
-        # With the sun edges, at the edge grid's texel centres: the documented formula = Cycles' render of the PRT
-        # material itself (an Emit bake of its Cycles output, over the albedo).
+
+    def check_edges_against_cycles(self, js, binary, ext, E, root, ground, cache):
+        """With the sun edges, at the edge grid's texel centres: the documented formula = Cycles' render of the PRT
+        material itself (an Emit bake of its Cycles output, over the albedo)."""
         RF = E["resolution"]
-        i, j = np.meshgrid(np.arange(RF), np.arange(RF))
-        uvf = np.stack([(i.ravel() + 0.5) / RF, (j.ravel() + 0.5) / RF], 1)
-        t = np.concatenate([doc_lookup(decode_tile(js, binary, tile, cache), tile["x"], tile["y"], R, uvf)
-                            for tile in ext["tiles"]], 1)
-        d = np.concatenate([doc_lookup(decode_tile(js, binary, tile, cache), tile["x"], tile["y"], RF, uvf)
-                            for tile in E["tiles"]], 1)
+        uvf = texel_centres(RF)
+        t = lookup_tiles(js, binary, ext["tiles"], self.R, uvf, cache)
+        d = lookup_tiles(js, binary, E["tiles"], RF, uvf, cache)
         with_edges = doc_shading(t, ext, root, edges=d)
         without = doc_shading(t, ext, root)
         cycles = cycles_emit_bake(ground, RF, samples=1) / np.array([0.7, 0.6, 0.5])
@@ -509,10 +537,6 @@ class LightMapExportTest(GltfCase):
         self.assertGreater(float(np.abs(without - cycles).max()), 20 * float(gap.max()), "the edges matter here")
         print(f"[gltf] light map with sun edges vs Cycles' render of the PRT material: {gap.max() / cycles.max():.2e} "
               f"of the peak (without the edges {np.abs(without - cycles).max() / cycles.max():.2e})")
-        self.assertEqual(self.bpy.ops.import_scene.gltf(filepath=path), {'FINISHED'})
-        imported = [o for o in self.bpy.data.objects if o.name.startswith("Ground.")]
-        self.assertEqual(len(imported), 1)
-        self.assertEqual(len(imported[0].data.uv_layers), len(ground.data.uv_layers))
 
 
 class DaytimeExportTest(GltfCase):
