@@ -278,92 +278,135 @@ METAL = dict(Metallic=1.0, Roughness=0.5, Base_Color=(0.9, 0.6, 0.3, 1.0))
 DIELECTRIC = dict(Roughness=0.4, Base_Color=(0.8, 0.8, 0.8, 1.0))
 
 
-class TestSphere(GlossyCase):
-    """Isolated sphere: the PRT material (order-8 lighting) against Cycles' render of the real Principled BSDF."""
+# The isolated spheres: name -> (HDRI, Principled inputs, reference spp, lighting order, rim checked, Eevee too).
+# Roughness 0.2 and courtyard's 0.3 are sharper than order 8 holds: they read the prefiltered image.
+SPHERES = {
+    "metal sunset": ("sunset", METAL, 512, 8, False, True),
+    "metal forest": ("forest", METAL, 512, 10, False, False),
+    "metal city": ("city", METAL, 512, 10, False, True),
+    "dielectric sunset": ("sunset", DIELECTRIC, 256, 8, True, False),
+    "dielectric forest": ("forest", DIELECTRIC, 256, 8, True, False),
+    "dielectric city": ("city", DIELECTRIC, 256, 8, True, False),
+    "sharp metal sunset": ("sunset", dict(METAL, Roughness=0.2), 2048, 8, False, True),
+    "sharp metal courtyard": ("courtyard", dict(METAL, Roughness=0.3), 256, 8, False, False),
+}
 
-    def compare(self, hdri, inputs, bound, samples, eevee=False, order=8, lobes=None, rim=None):
-        """``rim``: also the bound over the rim (view cosine under 0.3), where a dielectric's Fresnel rises."""
+# The bars: each sphere's error at the reference's seed 0, measured over seeds 0-7 (2026-12-24) by
+# `bench/bench_glossy_bars.py`: the mean + 3 standard deviations of the reference's noise, per Blender (their
+# Cycles differ). Keys: the whole sphere ("whole"), its rim ("rim": view cosine under 0.3, where a dielectric's
+# Fresnel rises) and Eevee's render of the same PRT material ("eevee").
+BARS = {
+    (5, 0): {
+        "metal sunset": {"whole": 0.0425, "eevee": 0.0428},
+        "metal forest": {"whole": 0.0369},
+        "metal city": {"whole": 0.0419, "eevee": 0.0421},
+        "dielectric sunset": {"whole": 0.0181, "rim": 0.0274},
+        "dielectric forest": {"whole": 0.0296, "rim": 0.0642},
+        "dielectric city": {"whole": 0.0318, "rim": 0.0409},
+        "sharp metal sunset": {"whole": 0.0983, "eevee": 0.1026},
+        "sharp metal courtyard": {"whole": 0.1792},
+    },
+    (4, 2): {
+        "metal sunset": {"whole": 0.0466, "eevee": 0.0469},
+        "metal forest": {"whole": 0.037},
+        "metal city": {"whole": 0.0413, "eevee": 0.0416},
+        "dielectric sunset": {"whole": 0.019, "rim": 0.027},
+        "dielectric forest": {"whole": 0.0292, "rim": 0.0607},
+        "dielectric city": {"whole": 0.0312, "rim": 0.0369},
+        "sharp metal sunset": {"whole": 0.1076, "eevee": 0.113},
+        "sharp metal courtyard": {"whole": 0.18},
+    },
+}
+
+
+def glossy_bar(bpy, name, part):
+    return BARS[tuple(bpy.app.version[:2])][name][part]
+
+
+def rim_mask(mask):
+    """The sphere's pixels whose view cosine is under 0.3 (the camera: ortho 2.1 along +Y, a unit sphere)."""
+    c = (np.arange(RES) + 0.5) / RES * 2.1 - 1.05
+    r2 = c[None, :] ** 2 + c[::-1, None] ** 2
+    return mask & (np.sqrt(np.clip(1.0 - r2, 0.0, 1.0)) < 0.3)
+
+
+class SphereCase(GlossyCase):
+    def sphere_errors(self, name, seeds=(0,)):
+        """{"whole", "rim", "eevee"}: per seed of the reference, the PRT material's relative RMS error over the
+        sphere's pixels against Cycles rendering the real Principled BSDF (the parts the sphere's entry checks)."""
+        hdri, inputs, samples, order, rim, eevee = SPHERES[name]
         obj = self.sphere(hdri, self.material(**inputs), order)
-        ref = self.render(f"{hdri}_ref", samples)
+        refs = [self.render(f"{hdri}_ref{seed}", samples, seed=seed) for seed in seeds]
         self.prt_shade(obj)
-        if lobes is not None:
-            nodes = obj.material_slots[0].material.node_tree.nodes
-            self.assertEqual(sum(n.name.startswith("PRT Glossy Radiance") for n in nodes), lobes)
-        prt = self.render(f"{hdri}_prt", 1)
-        mask = (ref[..., 3] > 0.999) & (prt[..., 3] > 0.999)
-        self.assertGreater(mask.sum(), 0.6 * np.pi / 4 * RES * RES)
-        e = rel_rms(prt[mask][:, :3], ref[mask][:, :3])
-        print(f"{hdri} order {order} {inputs}: PRT glossy vs Cycles {100 * e:.1f}%")
-        self.assertLess(e, bound)
-        if rim is not None:
-            c = (np.arange(RES) + 0.5) / RES * 2.1 - 1.05          # the camera: ortho 2.1 along +Y, unit sphere
-            r2 = c[None, :] ** 2 + c[::-1, None] ** 2
-            edge = mask & (np.sqrt(np.clip(1.0 - r2, 0.0, 1.0)) < 0.3)
-            self.assertGreater(edge.sum(), 40)          # 60 of them at 48 x 48
-            er = rel_rms(prt[edge][:, :3], ref[edge][:, :3])
-            print(f"{hdri} order {order} {inputs}: the rim (view cosine < 0.3) {100 * er:.1f}%")
-            self.assertLess(er, rim)
+        prts = {"whole": self.render(f"{hdri}_prt", 1)}
         if eevee:
-            ee = self.render(f"{hdri}_eevee", 1, eevee_engine(self.bpy))
-            m2 = mask & (ee[..., 3] > 0.999)
-            e2 = rel_rms(ee[m2][:, :3], ref[m2][:, :3])
-            print(f"{hdri} order {order} {inputs}: Eevee PRT glossy vs Cycles {100 * e2:.1f}%")
-            self.assertLess(e2, bound)
+            prts["eevee"] = self.render(f"{hdri}_eevee", 1, eevee_engine(self.bpy))
+        errors = {part: [] for part in (("whole", "rim") if rim else ("whole",)) + (("eevee",) if eevee else ())}
+        for ref in refs:
+            for part in errors:
+                prt = prts["eevee" if part == "eevee" else "whole"]
+                mask = (ref[..., 3] > 0.999) & (prt[..., 3] > 0.999)
+                self.assertGreater(mask.sum(), 0.6 * np.pi / 4 * RES * RES)
+                if part == "rim":
+                    mask = rim_mask(mask)
+                    self.assertGreater(mask.sum(), 40)          # 60 of them at 48 x 48
+                errors[part].append(rel_rms(prt[mask][:, :3], ref[mask][:, :3]))
+        return obj, errors
+
+    def check(self, name):
+        obj, errors = self.sphere_errors(name)
+        for part, (e,) in errors.items():
+            bar = glossy_bar(self.bpy, name, part)
+            print(f"{name} ({part}): PRT glossy vs Cycles {100 * e:.2f}% (bar {100 * bar:.2f}%)")
+            self.assertLess(e, bar)
+        return obj
+
+
+class TestSphere(SphereCase):
+    """Isolated sphere: the PRT material (order-8 lighting) against Cycles' render of the real Principled BSDF.
+    Measured (5.0.1; docs/glossy.md): the rough metal under sunset with two zonal lobes 4.1% (one lobe about the
+    mean direction: 6.1%); forest and city hold more than order 8 keeps (their order-8 truncation alone is 4.9% /
+    6.0% of this lobe in numpy), so they are lit at order 10; the default dielectric 1.7 / 2.8 / 3.1%, its rim
+    2.4 / 4.4 / 3.8% (without Fresnel's rise at grazing views, the split sum's B term, the rim was 6.3% off on sunset
+    while the whole sphere stayed within 4%)."""
 
     def test_rough_metal(self):
-        """Roughness 0.5 metal under a smooth sky, order-8 lighting: two zonal lobes, 4.1% (Cycles) / 4.2% (Eevee
-        render of the PRT material); one zonal lobe about the mean direction was 6.1% / 6.2%."""
-        self.compare("sunset", METAL, 0.06, 512, eevee=True, lobes=2)
+        obj = self.check("metal sunset")
+        nodes = obj.material_slots[0].material.node_tree.nodes
+        self.assertEqual(sum(n.name.startswith("PRT Glossy Radiance") for n in nodes), 2)
 
     def test_rough_metal_sharper_hdris(self):
-        """forest and city hold more than order 8 keeps (their order-8 truncation alone is 4.9% / 6.0% of this lobe
-        in numpy): with order-10 lighting the metal is within 6% (Cycles; Eevee for city)."""
         for hdri in ("forest", "city"):
             with self.subTest(hdri=hdri):
                 self.setUp()
-                self.compare(hdri, METAL, 0.06, 512, eevee=hdri == "city", order=10, lobes=2)
+                obj = self.check(f"metal {hdri}")
+                nodes = obj.material_slots[0].material.node_tree.nodes
+                self.assertEqual(sum(n.name.startswith("PRT Glossy Radiance") for n in nodes), 2)
 
     def test_default_dielectric(self):
-        """The default grey dielectric at roughness 0.4 within 4% on three HDRIs (order-8 lighting), and within
-        5.5% on its rim (view cosine under 0.3: 2.4% / 4.4% / 3.8%), where Fresnel rises: without that rise (the
-        split sum's B term) the rim was 6.3% off on sunset while the whole sphere stayed within 4% (2.4%)."""
         for hdri in ("sunset", "forest", "city"):
             with self.subTest(hdri=hdri):
                 self.setUp()
-                self.compare(hdri, DIELECTRIC, 0.04, 256, rim=0.055)
+                self.check(f"dielectric {hdri}")
 
 
-class TestPrefiltered(GlossyCase):
-    """Lobes sharper than order-8 SH holds read the HDRI prefiltered at their roughness (a packed float image)."""
+class TestPrefiltered(SphereCase):
+    """Lobes sharper than order-8 SH holds read the HDRI prefiltered at their roughness (a packed float image):
+    metal at roughness 0.2 under sunset is 47% off with order-8 SH, 6.1% (5.0.1) / 4.2% (4.2.23) with the image
+    (its reference needs 2048 spp: the sun's sharp reflection leaves Cycles 8% noisy at 256); metal at 0.3 under
+    courtyard (a small sun) 28.8% with order-8 SH, 17.0% with the image."""
 
     def env_group(self, obj):
         node = obj.material_slots[0].material.node_tree.nodes["PRT Glossy Radiance"]
         return node.node_tree if node.node_tree.name.startswith("PRT Environment") else None
 
-    def compare(self, hdri, inputs, bound, samples=256, eevee=False):
-        obj = self.sphere(hdri, self.material(**inputs))
-        ref = self.render(f"pf_{hdri}_ref", samples)
-        self.prt_shade(obj)
-        self.assertIsNotNone(self.env_group(obj), "a sharp lobe must read the prefiltered image")
-        errors = []
-        for engine in ('CYCLES',) + ((eevee_engine(self.bpy),) if eevee else ()):
-            prt = self.render(f"pf_{hdri}_{engine}", 1, engine)
-            mask = (ref[..., 3] > 0.999) & (prt[..., 3] > 0.999)
-            self.assertGreater(mask.sum(), 0.6 * np.pi / 4 * RES * RES)
-            errors.append(rel_rms(prt[mask][:, :3], ref[mask][:, :3]))
-            print(f"{hdri} {inputs} {engine}: PRT prefiltered vs Cycles {100 * errors[-1]:.1f}%")
-        for e in errors:
-            self.assertLess(e, bound)
-        return obj
-
     def test_sharp_metal_smooth_sky(self):
-        """Metal at roughness 0.2 under sunset: 47% with order-8 SH, 4.7% (5.0.1) / 7.0% (4.2.23) with the image
-        (Cycles and Eevee); the reference needs 2048 spp: the sun's sharp reflection leaves Cycles 8% noisy at 256."""
-        self.compare("sunset", dict(METAL, Roughness=0.2), 0.09, samples=2048, eevee=True)
+        obj = self.check("sharp metal sunset")
+        self.assertIsNotNone(self.env_group(obj), "a sharp lobe must read the prefiltered image")
 
     def test_sharp_metal_sharp_hdri(self):
-        """Metal at roughness 0.3 under courtyard (a small sun): 28.8% with order-8 SH, 17.8% with the image."""
-        self.compare("courtyard", dict(METAL, Roughness=0.3), 0.21)
+        obj = self.check("sharp metal courtyard")
+        self.assertIsNotNone(self.env_group(obj), "a sharp lobe must read the prefiltered image")
 
     def test_rough_lobes_keep_sh_and_rotation_follows(self):
         """Roughness 0.6 under sunset stays SH (no texture); the image group follows env_rotation and strength."""

@@ -204,6 +204,10 @@ MUTANTS = [
     M("stale-move-never-fires", "bake/shading/stale.py", 'reasons.append("moved")', "pass",
       "a moved object's bake is not marked out of date", "tests/test_sidebar.py", "stale"),
     # --- glossy light maps and own emission (#35, #32) ---
+    M("glossy-ior-low", "bake/shading/glossy.py", 'self.ior = max(float(_value(inp, "IOR", 1.5)), 1.0 + 1e-4)',
+      'self.ior = max(float(_value(inp, "IOR", 1.5)) - 0.1, 1.0 + 1e-4)',
+      "a dielectric's IOR read 0.1 low: its reflection a third dimmer head-on (F0 0.028 for 0.04)",
+      "tests/test_glossy.py", "default_dielectric"),
     M("glossy-fresnel-no-grazing-rise", "bake/shading/glossy.py", "single = _vmath(tree, 'MULTIPLY_ADD', f0, A, B,",
       "single = _vmath(tree, 'MULTIPLY_ADD', f0, A, 0.0,",
       "the glossy lobe's Fresnel without its rise at grazing angles (the split sum's B term): dull rims",
