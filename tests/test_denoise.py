@@ -254,6 +254,37 @@ class TestBakes(DenoiseCase):
         e_plain, e_dn = sup.rel_rms(plain, ref), sup.rel_rms(dn, ref)
         self.assertLess(e_dn, 0.7 * e_plain, (e_plain, e_dn))
 
+    def test_vertices_at_a_sharp_shadow_edge(self):
+        """A 2 x 2 m slab 4 cm above the 41 x 41 ground, its edge 5 cm from a vertex column: the lighting jumps from
+        ~0.02 to ~1.4 within 10 cm. On the vertices next to the edge (an edge of the mesh across which the 2,048-ray
+        bake's lighting changes by more than 0.2) the denoised 32-ray bake is closer to the 2,048-ray bake than the
+        plain one (measured 3.5% against 4.3%; the hovering sphere's soft shadow cannot tell: there a plain neighbour
+        average wins), and over the ground under 0.85x (0.74x). A plain average across the edge: 31% there."""
+        import bpy
+        sup.setup_world(harness.reset())
+        ground = sup.grid("Ground", size=4.0, cuts=40)
+
+        def build(bm, bmesh):
+            bmesh.ops.create_cube(bm, size=1.0)
+            bmesh.ops.scale(bm, vec=(2.0, 2.0, 0.02), verts=bm.verts)
+            bmesh.ops.translate(bm, vec=(-0.95, 0.05, 0.05), verts=bm.verts)
+        sup.bmesh_object("Slab", build)
+        bpy.context.view_layer.update()
+        ref = self.lighting(bpy, ground, 2048, False, seed=5)
+        plain, dn = self.lighting(bpy, ground, 32, False), self.lighting(bpy, ground, 32, True)
+        E = np.array([e.vertices[:] for e in ground.data.edges])
+        lum = ref.mean(axis=1)
+        jump = np.abs(lum[E[:, 0]] - lum[E[:, 1]])
+        self.assertGreater(jump.max(), 1.0, "the slab must cast a sharp edge")
+        near = np.zeros(len(lum), dtype=bool)
+        near[E[jump > 0.2].ravel()] = True
+        self.assertGreater(near.sum(), 100)                # 175 of 1,681
+        e_plain, e_dn = sup.rel_rms(plain[near], ref[near]), sup.rel_rms(dn[near], ref[near])
+        print(f"\nsharp edge, {near.sum()} vertices: plain {100 * e_plain:.2f}%, denoised {100 * e_dn:.2f}% "
+              f"against 2,048 rays")
+        self.assertLess(e_dn, e_plain)
+        self.assertLess(sup.rel_rms(dn, ref), 0.85 * sup.rel_rms(plain, ref))
+
     def test_low_poly_ground_against_cycles(self):
         """A 9 x 9 ground (50 cm between vertices) under the sphere: the shadow's edge falls between vertices, where
         a plain neighbour average would blur it; denoised stays within 0.3 points of the plain bake against Cycles."""
