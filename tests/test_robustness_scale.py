@@ -1,9 +1,10 @@
-"""Scale: a big mesh bakes with bounded memory and working progress/cancel; a scene with 200 objects works.
+"""Scale: a big mesh bakes with memory linear in its vertices and working progress/cancel; a scene with 200 objects
+works.
 
-The 1M-vertex bake is opt-in (PRT_SLOW=1); a 40k-vertex variant always runs. Both print the peak traced memory.
+A 40k- and a 160k-vertex bake print their peak traced memory; the 1M-vertex bake is a benchmark
+(`bench/bench_scale.py`: 1,740 bytes per vertex and about a minute on 2 cores, 2026-12-24).
 """
 
-import os
 import time
 import tracemalloc
 import unittest
@@ -12,7 +13,9 @@ import numpy as np
 
 import test_robustness_support as R
 
-SLOW = os.environ.get("PRT_SLOW") == "1"
+# Peak traced memory per vertex of a shadowed order-3 bake (measured 1,727 at 40k, 1,740 at 1M vertices; 2,066
+# before the corner samples kept their ears' indices instead of their points and the corner albedo was made lazily).
+BYTES_PER_VERTEX = 2000
 
 
 def big_grid(name, n):
@@ -39,7 +42,8 @@ def big_grid(name, n):
 
 class ScaleCase(R.SkyCase):
 
-    def _big_bake(self, n, samples, budget_bytes_per_vertex):
+    def _big_bake(self, n, samples):
+        """The bake's peak traced memory per vertex (bytes)."""
         ob = big_grid("Big", n)
         V = len(ob.data.vertices)
         R.select_only([ob])
@@ -72,17 +76,19 @@ class ScaleCase(R.SkyCase):
               f"{peak / 1e6:.0f} MB ({peak / V:.0f} bytes/vertex)")
         self.assertTrue(result.written)
         self.assertGreater(steps, 3, "no progress steps")
-        self.assertLess(peak, budget_bytes_per_vertex * V, "bake memory is not bounded per vertex")
+        self.assertLess(peak, BYTES_PER_VERTEX * V, "bake memory is not bounded per vertex")
         T, meta = self.storage.read_transfer(ob.data)
         self.assertEqual(T.shape[0], V)
         self.assertTrue(np.isfinite(T).all())
+        return peak / V
 
-    def test_40k_vertex_bake(self):
-        self._big_bake(200, samples=4, budget_bytes_per_vertex=4000)
-
-    @unittest.skipUnless(SLOW, "set PRT_SLOW=1 for the 1M-vertex bake")
-    def test_1m_vertex_bake(self):
-        self._big_bake(1000, samples=4, budget_bytes_per_vertex=2000)
+    def test_memory_linear_in_vertices(self):
+        """40k and 160k vertices: under BYTES_PER_VERTEX each, and the larger no more per vertex than 1.05x the
+        smaller (a cost that grows faster than the mesh shows here, long before a 1M-vertex bake runs out)."""
+        small = self._big_bake(200, samples=4)
+        self.setUp()
+        large = self._big_bake(400, samples=4)
+        self.assertLess(large, 1.05 * small, (small, large))
 
     def test_200_objects(self):
         objs = []

@@ -81,8 +81,8 @@ def cmd_demo(opts, extra):
     return run(py, ["tools/demo.py", *extra])
 
 
-LONG_BENCHES = ("bench_cycles", "bench_room", "bench_relight", "bench_glossy", "bench_glossy_bars", "bench_scan",
-                "bench_lobes", "bench_gltf")
+LONG_BENCHES = ("bench_cycles", "bench_room", "bench_relight", "bench_glossy", "bench_glossy_bars", "bench_scale",
+                "bench_scan", "bench_lobes", "bench_gltf")
 
 
 def cmd_bench(opts, extra):

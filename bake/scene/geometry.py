@@ -192,7 +192,7 @@ class SceneGeometry:
         self.triangles = cat([o.triangles.astype(np.int64) + off for o, off in zip(objects, self.vertex_offset)],
                              (0, 3), np.int64)
         self.tri_albedo = cat([o.tri_albedo for o in objects], (0, 3), np.float64)
-        self.corner_albedo = np.repeat(self.tri_albedo[:, None, :], 3, axis=1)   # (T, 3, 3): bake.scene.albedo
+        self._corner_albedo = None           # (T, 3, 3), made when first read (bounces only): corner_albedo
         self.tri_specular = cat([o.tri_specular for o in objects], (0, 4), np.float64)
         self.corner_glossy = None            # (T, 3, 3) the glossy layer's share of corner_albedo (bake.scene.albedo)
         self.corner_emission = None          # (T, 3, 3) emitted radiance per corner (bake.scene.albedo); None: none
@@ -205,6 +205,13 @@ class SceneGeometry:
             self.diagonal = float(np.linalg.norm(self.positions.max(axis=0) - self.positions.min(axis=0)))
         else:
             self.diagonal = 0.0
+
+    @property
+    def corner_albedo(self):
+        """(T, 3, 3) per triangle corner: the triangle's albedo until bake.scene.albedo puts Cycles' in (in place)."""
+        if self._corner_albedo is None:
+            self._corner_albedo = np.repeat(self.tri_albedo[:, None, :], 3, axis=1)
+        return self._corner_albedo
 
     @property
     def vertex_count(self):

@@ -54,7 +54,7 @@ class Samples:
         self.group_element = self.element[self.group_first]
         self.group_weight = np.bincount(self.group, self.weights, minlength=G)
         self.element_groups = np.bincount(self.group_element, minlength=self.element_count).astype(np.int64)
-        self.face = None          # (N, 3, 3) each sample's own triangle (corner samples), NaN for none
+        self.face = None          # corner samples: EarFaces, rows -> (n, 3, 3) each one's own triangle, NaN for none
         self.footprint = None     # texels: (bary (N, 3), steps (N, 2, 3), corners (N, 3, 3)), see estimate
         self.neighbours = None    # (P, 2) element pairs the denoiser averages over (texels); None: the mesh's edges
         self.texel_size = None    # texels: (N,) the world-space width of each sample's texel (m)
@@ -135,22 +135,37 @@ def corner_samples(arr, obj=None, depsgraph=None, nudge=NUDGE, max_nudge=np.inf,
     baked = np.zeros(arr.vertex_count, dtype=bool)
     baked[arr.bake_rows(every_vertex)] = True
     keep = baked[v] & np.isfinite(pos).all(axis=1)
-    v, pos, nrm, face = v[keep], pos[keep], nrm[keep], face[keep]
+    v, pos, nrm, ears = v[keep], pos[keep], nrm[keep], ears[keep]
     lone = np.flatnonzero(baked & (np.bincount(v, minlength=arr.vertex_count) == 0))   # sampled at the vertex
     v = np.concatenate([v, lone])
     pos = np.concatenate([pos, P[lone]])
     nrm = np.concatenate([nrm, arr.normals[lone]])
-    face = np.concatenate([face, np.full((lone.size, 3, 3), np.nan)])
+    ears = np.concatenate([ears, np.full((lone.size, 3), -1, dtype=ears.dtype)])
     # Groups: the samples of a vertex with the same normal, contiguous (sorted by vertex, then normal).
     key = np.ascontiguousarray(nrm).view(np.int64)                 # exact equality of the normals' bits
     order = np.lexsort((key[:, 2], key[:, 1], key[:, 0], v))
-    v, pos, nrm, face, key = v[order], pos[order], nrm[order], face[order], key[order]
+    v, pos, nrm, ears, key = v[order], pos[order], nrm[order], ears[order], key[order]
     new = np.ones(len(v), dtype=bool)
     new[1:] = (v[1:] != v[:-1]) | np.any(key[1:] != key[:-1], axis=1)
     counts = np.bincount(v, minlength=arr.vertex_count)
     out = Samples('VERTEX', arr.vertex_count, baked, pos, nrm, v, 1.0 / counts[v], np.cumsum(new) - 1)
-    out.face = face
+    out.face = EarFaces(P, ears)
     return out
+
+
+class EarFaces:
+    """Each corner sample's ear triangle, looked up by rows: ``faces[rows]`` is (n, 3, 3), NaN for a sample with
+    none. It holds the ears' vertex indices, not their points (8 times less memory: a 1M-vertex bake keeps
+    millions of corner samples)."""
+
+    def __init__(self, points, ears):
+        self.points, self.ears = points, ears
+
+    def __getitem__(self, rows):
+        ears = self.ears[rows]
+        face = self.points[ears]
+        face[ears[:, 0] < 0] = np.nan
+        return face
 
 
 def _corners(arr, obj, depsgraph):
