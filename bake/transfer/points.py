@@ -141,9 +141,12 @@ def corner_samples(arr, obj=None, depsgraph=None, nudge=NUDGE, max_nudge=np.inf,
     pos = np.concatenate([pos, P[lone]])
     nrm = np.concatenate([nrm, arr.normals[lone]])
     ears = np.concatenate([ears, np.full((lone.size, 3), -1, dtype=ears.dtype)])
-    # Groups: the samples of a vertex with the same normal, contiguous (sorted by vertex, then normal).
+    # Groups: the samples of a vertex with the same normal, contiguous (sorted by vertex, then normal, then where the
+    # corner lies: the order of a mesh's loops, which Blender's own operators may shuffle, does not change which
+    # ray goes where).
     key = np.ascontiguousarray(nrm).view(np.int64)                 # exact equality of the normals' bits
-    order = np.lexsort((key[:, 2], key[:, 1], key[:, 0], v))
+    at = pos - P[v]                                                # where the corner lies from its vertex
+    order = np.lexsort((at[:, 2], at[:, 1], at[:, 0], key[:, 2], key[:, 1], key[:, 0], v))
     v, pos, nrm, ears, key = v[order], pos[order], nrm[order], ears[order], key[order]
     new = np.ones(len(v), dtype=bool)
     new[1:] = (v[1:] != v[:-1]) | np.any(key[1:] != key[:-1], axis=1)
