@@ -209,8 +209,8 @@ class TestAdaptive(AutoCase):
         res = self.T.bake(self.bpy.context, [sphere], self.T.BakeSettings(order=3, samples=256), write=False)
         self.assertEqual(res.rays_per_vertex, 32.0)
         T = res.objects[0].transfer
-        arr = harness.addon_module("bake.scene.geometry").object_arrays(sphere, self.bpy.context.evaluated_depsgraph_get())
-        np.testing.assert_allclose(T, sh.cosine_lobe(arr.normals, 3) / math.pi, atol=1e-6)
+        expected = sup.unoccluded_transfer(sphere, self.bpy.context.evaluated_depsgraph_get(), 3)
+        np.testing.assert_allclose(T, expected, atol=1e-6)
 
     def test_adaptive_matches_fixed_where_it_casts_everything(self):
         """Same per-vertex Sobol sequences: with tolerance 0 an adaptive bake equals the fixed one on every vertex
@@ -228,9 +228,8 @@ class TestAdaptive(AutoCase):
         for f, a in zip(fixed.objects, ada.objects):
             same = np.all(np.abs(f.transfer - a.transfer) < 1e-6, axis=1)
             self.assertGreater(same.mean(), 0.3)
-            arr = harness.addon_module("bake.scene.geometry").object_arrays(self.bpy.data.objects[f.name],
-                                                                   self.bpy.context.evaluated_depsgraph_get())
-            analytic = np.all(np.abs(a.transfer - sh.cosine_lobe(arr.normals, 3) / math.pi) < 1e-6, axis=1)
+            expected = sup.unoccluded_transfer(self.bpy.data.objects[f.name], self.bpy.context.evaluated_depsgraph_get(), 3)
+            analytic = np.all(np.abs(a.transfer - expected) < 1e-6, axis=1)
             self.assertTrue(np.all(same | analytic))
 
     def test_error_against_reference_for_fewer_rays(self):

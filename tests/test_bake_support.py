@@ -219,3 +219,28 @@ def state(mesh):
             a.data.foreach_get("color", buf)
             vals[n] = buf.tobytes()
     return names, meta, vals
+
+
+def unoccluded_transfer(obj, depsgraph, order):
+    """What a vertex bake of a smooth object gives where no ray is occluded, from the mesh's own loops: the cosine
+    lobe about each vertex normal less, per face corner tilted ``lune.MIN_TILT`` or more from its polygon, the light
+    Cycles drops from below the polygon's plane (``bake.transfer.lune.dropped``; the scene's world), averaged over the
+    vertex's corners."""
+    import sh
+    lune = harness.addon_module("bake.transfer.lune")
+    arr = harness.addon_module("bake.scene.geometry").object_arrays(obj, depsgraph)
+    me = obj.data
+    M = np.array(obj.matrix_world, dtype=np.float64)[:3, :3]
+    lv = np.array([lp.vertex_index for lp in me.loops])
+    face = np.concatenate([[p.index] * p.loop_total for p in me.polygons])
+    fn = np.array([p.normal for p in me.polygons], dtype=np.float64) @ np.linalg.inv(M)
+    fn = (fn / np.linalg.norm(fn, axis=1)[:, None])[face]
+    n = arr.normals[lv]
+    tilted = np.einsum("ij,ij->i", n, fn) <= np.cos(lune.MIN_TILT)
+    drop = np.zeros((len(lv), order * order))
+    mis = harness.addon_module("bake.lighting.world").light_sampled(obj.users_scene[0])
+    drop[tilted] = lune.dropped(n[tilted], fn[tilted], order, mis)
+    per_vertex = np.zeros((len(arr.normals), order * order))
+    np.add.at(per_vertex, lv, drop)
+    per_vertex /= np.bincount(lv, minlength=len(arr.normals))[:, None]
+    return sh.cosine_lobe(arr.normals, order) / math.pi - per_vertex

@@ -169,7 +169,12 @@ class TestShadowing(BakeCase):
         ref, _ = self.VS.read_transfer(sphere.data)
         self.bake_op([sphere], mode='SHADOWED', order=3, samples=32)
         got, meta = self.VS.read_transfer(sphere.data)
-        np.testing.assert_allclose(got, ref, atol=1e-6)   # convex: no ray hits, the analytic part is exact
+        # Convex: no ray hits, the analytic part is exact: Unshadowed's cosine lobe less what Cycles drops from below
+        # the faces of the low-poly sphere's tilted smooth normals (bake.transfer.lune; Unshadowed keeps it).
+        import bpy
+        expected = sup.unoccluded_transfer(sphere, bpy.context.evaluated_depsgraph_get(), 3)
+        self.assertGreater(np.abs(ref - expected).max(), 1e-3)
+        np.testing.assert_allclose(got, expected, atol=1e-6)
         self.assertEqual(meta["rays"], 32 * len(sphere.data.vertices))
 
     def test_object_resting_on_the_ground(self):
@@ -289,6 +294,37 @@ class TestShadowing(BakeCase):
         for ob in (sphere, ground, wall):
             ob.scale = (scale,) * 3
         return sphere, ground, wall
+
+    def test_same_bake_whatever_the_loop_order(self):
+        """The same mesh with its faces in another order and each face's loops rotated (as Blender's own operators
+        may leave them): the same transfer on every vertex. Corner samples are ordered by where they lie, not by
+        loop index (before, the rays of a vertex went to its corners in loop order: 0.01 apart on this sphere)."""
+        import bpy
+        harness.reset()
+        sup.setup_world(bpy.context.scene)
+        src = sup.uv_sphere("Src", segments=10, rings=5)
+        verts = [tuple(v.co) for v in src.data.vertices]
+        faces = [tuple(p.vertices) for p in src.data.polygons]
+        bpy.data.objects.remove(src)
+        rng = np.random.default_rng(7)
+        shuffled = [faces[i][k:] + faces[i][:k] for i, k in zip(rng.permutation(len(faces)),
+                                                              rng.integers(0, 3, len(faces)))]
+        sup.grid("Ground", size=4.0, cuts=8)
+        out = []
+        for fs in (faces, shuffled):
+            me = bpy.data.meshes.new("Ball")            # the same names: the rays' scrambles follow the name
+            me.from_pydata(verts, [], fs)
+            me.polygons.foreach_set("use_smooth", [True] * len(fs))
+            me.update()
+            ob = sup.link(bpy.data.objects.new("Ball", me))
+            ob.location = (0.0, 0.0, 1.2)
+            bpy.context.view_layer.update()
+            self.assertEqual(self.bake_op([ob], mode='SHADOWED', order=3, samples=64), {'FINISHED'})
+            out.append(self.VS.read_transfer(me)[0])
+            bpy.data.objects.remove(ob)
+            bpy.data.meshes.remove(me)
+        self.assertGreater(np.abs(out[0]).max(), 0.1)
+        np.testing.assert_allclose(out[1], out[0], atol=1e-6)
 
     def test_invariance_move_and_scale(self):
         results = {}

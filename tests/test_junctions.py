@@ -136,13 +136,58 @@ class TestFlatCube(JunctionCase):
         self.assertLess(err_face, 0.05)
 
 
+class TestLune(unittest.TestCase):
+    """bake.transfer.lune: the light Cycles drops from below a tilted normal's face, against Monte Carlo sums."""
+
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        cls.lune = harness.addon_module("bake.transfer.lune")
+
+    def test_dropped_against_monte_carlo(self):
+        """The lune's integral at orders 3 and 8, with and without the world's light sampling, for a smooth box's
+        corner (54.7 degrees: DC 0.211 of the lobe without, 0.153 with) and a 17-degree tilt, within the sums'
+        noise (2M directions)."""
+        import sh
+        rng = np.random.default_rng(3)
+        d = rng.normal(size=(2_000_000, 3))
+        d /= np.linalg.norm(d, axis=1)[:, None]
+        y00 = 0.5 / np.sqrt(np.pi)
+        for n, dc_none, dc_mis in ((np.ones(3) / np.sqrt(3), 0.2113, 0.1533), (np.array([0.3, 0.0, 0.954]), None, None)):
+            n = n / np.linalg.norm(n)
+            g = np.array([0.0, 0.0, 1.0])
+            for order in (3, 8):
+                for mis in (False, True):
+                    A = self.lune.dropped(n[None], g[None], order, mis)[0]
+                    c = d @ n
+                    m = (c > 0) & (d @ g < 0)
+                    f = (1.0 - self.lune.share(c[m], mis)) * c[m] / np.pi * 4.0 * np.pi / len(d)
+                    ref = (sh.basis(d[m], order, assume_unit=True) * f[:, None]).sum(axis=0)
+                    np.testing.assert_allclose(A, ref, atol=6e-4)
+                    if dc_none is not None:
+                        self.assertAlmostEqual(A[0] / y00, dc_mis if mis else dc_none, places=3)
+
+    def test_share(self):
+        """No world light sampling: nothing kept; else the power heuristic of a uniform light pdf 1/(4 pi) against
+        cos/pi."""
+        c = np.array([0.0, 0.25, 1.0])
+        np.testing.assert_allclose(self.lune.share(c, False), 0.0)
+        np.testing.assert_allclose(self.lune.share(c, True), [1.0, 0.5, 1.0 / 17.0])
+
+
 class TestSplitNormals(JunctionCase):
     """Smooth meshes whose render normals are not the vertex normals: sharp edges split them, custom normals replace
     them. Cycles bakes each corner with its own normal; so does the bake (the vertex normal alone is off)."""
 
-    def sharp_box(self):
+    def sharp_box(self, constant_world=False):
         scene = harness.reset()
         sup.setup_world(scene)
+        if constant_world:                 # a constant white Background: Cycles does not light-sample it
+            tree = scene.world.node_tree
+            tree.nodes.remove(next(n for n in tree.nodes if n.bl_idname == 'ShaderNodeTexEnvironment'))
+            next(n for n in tree.nodes if n.bl_idname == 'ShaderNodeBackground').inputs["Color"].default_value = (
+                1.0, 1.0, 1.0, 1.0)
+            self.assertEqual(self.bpy.ops.prt.world_to_sh(order=3, force=True), {'FINISHED'})
         box = sup.closed_box("Box", size=1.0, cuts=3, inward=False)
         box.data.materials.append(sup.diffuse_material("white"))
         me = box.data
@@ -169,21 +214,34 @@ class TestSplitNormals(JunctionCase):
         self.assertLess(err_sharp, 0.03)            # measured 0.14% at 256 spp
         self.assertLess(err_inside, 0.03)
 
-    @unittest.expectedFailure
     def test_normals_tilted_45_degrees_from_their_face(self):
-        """Known gap: a smooth box's corner vertices (normals 45 degrees and more from each face). Cycles drops part
-        of the light from below the face's plane (its diffuse BSDF's own samples there count zero, its light
-        samples do not: measured 0.85 of a uniform white sky, where counting none of it gives 0.78); the bake
-        counts all of it (1.0), 17% high. Passes once the bake models Cycles' split."""
+        """A smooth box's corner vertices (normals 45 degrees and more from each face). Cycles drops part of the
+        light from below the face's plane (its diffuse BSDF's own samples there count zero; its light samples of
+        an image world count with their MIS weight: bake.transfer.lune): 1.7% at 256 spp (counting all of it, as
+        the bake did, was 17% high; none of it 7.3% low)."""
         ours, ref, _sharp, _inside, corners = self.sharp_box()
-        self.assertLess(sup.rel_rms(ours, ref, corners), 0.05)
+        err = sup.rel_rms(ours, ref, corners)
+        print(f"\nsmooth box corners vs Cycles {CYCLES_SPP} spp: {100 * err:.2f} %")
+        self.assertLess(err, 0.04)
+
+    def test_box_corners_under_a_constant_world(self):
+        """The same corners under a constant white world, which Cycles does not light-sample (its MIS is off): none
+        of the light from below the faces is kept, 0.79 of the sky at every corner (0.85 with the light sampling,
+        1.0 counting all of it); measured 1.3% at 64 spp (0.44% at 256)."""
+        ours, ref, _sharp, _inside, corners = self.sharp_box(constant_world=True)
+        err = sup.rel_rms(ours, ref, corners)
+        print(f"\nsmooth box corners, constant world, vs Cycles {CYCLES_SPP} spp: {100 * err:.2f} % "
+              f"(Cycles {ref[corners].mean():.3f})")
+        self.assertLess(abs(ref[corners].mean() - 0.788), 0.02)          # (1 + cos 54.7 degrees) / 2
+        self.assertLess(err, 0.02)
 
     def test_custom_normals_tilted_toward_the_sun(self):
         """Custom normals tilted 30 degrees toward the sunset's sun: the sun's cosine changes, which Cycles and the
-        bake both see (the vertex normals, straight up, would be far off)."""
+        bake both see (the vertex normals, straight up, would be far off). Order-8 lighting: at order 3 its truncation
+        (1-3%) hides what the bake keeps of the light from below the plane (bake.transfer.lune)."""
         bpy = self.bpy
         harness.reset()
-        self.assertEqual(bpy.ops.prt.load_hdri(filepath=os.path.join(harness.DATA, "hdri", "sunset.exr"), order=3,
+        self.assertEqual(bpy.ops.prt.load_hdri(filepath=os.path.join(harness.DATA, "hdri", "sunset.exr"), order=8,
                                                split_sun=True), {'FINISHED'})
         lighting = harness.addon_module("bake.lighting.lighting")
         s = np.array(lighting.scene_suns(bpy.context.scene)[0][0], dtype=np.float64)
@@ -197,7 +255,7 @@ class TestSplitNormals(JunctionCase):
             me.use_auto_smooth = True
         me.normals_split_custom_set([tuple(normal)] * len(me.loops))
         ref = sup.cycles_bake(ground, samples=CYCLES_SPP)
-        self.bake([ground], mode='SHADOWED', order=3, samples=128)
+        self.bake([ground], mode='SHADOWED', order=8, samples=128)
         ours = sup.prt_lighting(ground)
         err = sup.rel_rms(ours, ref)
         me.normals_split_custom_set([(0.0, 0.0, 1.0)] * len(me.loops))
@@ -206,7 +264,7 @@ class TestSplitNormals(JunctionCase):
         print(f"\ncustom normals tilted 30 degrees toward the sun vs Cycles {CYCLES_SPP} spp: {100 * err:.2f} % "
               f"(Cycles with the normals straight up differs by {100 * gap:.1f} %)")
         self.assertGreater(gap, 0.15)
-        self.assertLess(err, 0.04)                  # measured 2.6% (order-3 SH, 64 spp)
+        self.assertLess(err, 0.03)                  # measured 1.5% / 1.9% (5.0.1 / 4.2.23; order-8 SH, 64 spp)
 
 
 if __name__ == "__main__":

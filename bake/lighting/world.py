@@ -113,6 +113,22 @@ def _mapping_lookup(node):
     return R
 
 
+def light_sampled(scene):
+    """Whether Cycles light-samples ``scene.world`` (the world's MIS): a world that varies over directions, its
+    Sampling Method not None. A constant color is not (Cycles disables the world's MIS there: ``scene/light.cpp``,
+    ``has_surface_spatial_varying``); then only BSDF samples see it (``bake.transfer.lune``)."""
+    world = scene.world
+    if world is None:
+        return False
+    settings = world.get("cycles")            # (not world.cycles: reading it adds Cycles' settings on 4.2)
+    if settings is not None and settings.get("sampling_method", 1) == 0:        # 'NONE'
+        return False
+    try:
+        return analyze(scene).kind != 'COLOR'
+    except WorldError:
+        return True
+
+
 def analyze(scene):
     """Find how ``scene.world`` lights the scene; raises WorldError when it cannot be converted at all."""
     world = scene.world

@@ -387,6 +387,7 @@ def _bounce0(geo, samples, skip, settings, plan, warnings, bases, gather, edges=
     job.gather = gather
     job.sun_discs = np.asarray(plan.sun_discs, dtype=np.float64)
     job.lamps = list(plan.lamps)
+    job.world_mis = plan.world_mis
     job.edges = {}
     T0 = {}
     try:

@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from ... import sh
-from . import bounce, chunked, lamplight, raycast
+from . import bounce, chunked, lamplight, lune, raycast
 from .directions import object_scrambles, split_directions
 
 INV_PI = 1.0 / math.pi
@@ -91,6 +91,7 @@ class Job:
         self.texel_hits = {}      # the same two for texel samples
         self.texel_residual = {}
         self.backend_name = None  # the ray backend that cast (its ``name``), None without rays
+        self.world_mis = True     # Cycles light-samples the world (it varies over directions): lune.share
 
     def bounds_of(self, kind):
         """The Sobol batches elements of sample kind ``kind`` cast."""
@@ -169,6 +170,8 @@ def _chunk(job, oi, smp, ei, rows, start, T, base):
     efg = np.searchsorted(smp.group_element[groups], ei)               # each element's first group (chunk)
     acc = _Sums(smp.group_weight[groups], efg, smp.element_groups[ei], order, gfirst, smp.group_size[groups])
     acc.faces = _face_planes(smp.face[rows], nrm) if smp.face is not None else None
+    acc.normals = nrm
+    lune_T = _lunes(job, acc, nrm, gfirst, smp.group_size[groups]) if acc.faces is not None else 0.0
     acc.contact = contact if smp.face is not None else None
     acc.touch = contact if contact.any() else None                      # their rays: rays.cast_near
     acc.back = np.zeros((m, 2), dtype=np.int64) if texel else None      # back-face hits: all, near
@@ -180,6 +183,8 @@ def _chunk(job, oi, smp, ei, rows, start, T, base):
     hits, residual = job.noise_of(smp.kind)
     hits[oi][ei] = np.stack([acc.hit, acc.cnt], axis=1)
     lobe = sh.cosine_lobe(nrm[gfirst], order) * INV_PI
+    if acc.faces is not None:
+        lobe = lobe - _lune_part(acc, lune_T)
     T[ei, :nn] = _weighted(lobe - acc.occ / np.maximum(acc.n, 1)[:, None], acc.weights(), efg)
     if oi in residual:
         residual[oi][ei] = acc.estimate(np.arange(m))
@@ -190,6 +195,18 @@ def _chunk(job, oi, smp, ei, rows, start, T, base):
         cols = [_sun_visibility(job, origins, nrm, smp, seed, acc), _lamp_light(job, origins, nrm, smp, seed, acc)]
         T[ei, nn:] = _weighted(np.concatenate(cols, axis=1), smp.weights[rows], local)
         yield job.progress.fraction(m), f"{arr.name}: sun and lamp visibility", job.progress.rays
+
+
+def _lunes(job, acc, nrm, gfirst, gsize):
+    """(groups, n*n) the part Cycles drops of the light from below the samples' faces (:mod:`.lune`), averaged over
+    each group's samples (its rays visit them in turn); marks the samples with a lune in ``acc.lune``."""
+    fn = acc.faces[2]
+    acc.lune = lune.tilt_cosines(nrm, fn) <= np.cos(lune.MIN_TILT)
+    out = np.zeros((len(nrm), job.order * job.order))
+    rows = np.flatnonzero(acc.lune)
+    if rows.size:
+        out[rows] = lune.dropped(nrm[rows], fn[rows], job.order, job.world_mis)
+    return np.add.reduceat(out, gfirst, axis=0) / gsize[:, None]
 
 
 class _Sums:
@@ -205,6 +222,11 @@ class _Sums:
         self.back = None          # texels: (elements, 2) rays that hit the back of a face: any, and near one
         self.reach = None         # texels: (rows,) the distance within which a back face counts as near
         self.hit = np.zeros(len(local), dtype=np.int64)          # occluded rays per element
+        self.faces = None         # corner samples: their own triangles' planes (_face_planes)
+        self.normals = None       # (rows, 3) the samples' shading normals
+        self.lune = None          # (rows,) corner samples whose light from below their face is taken out (.lune)
+        self.lune_w = np.zeros(len(w))            # per group: the weight of its rays in the lunes, all and visible
+        self.lune_vis = np.zeros(len(w))
 
     def weights(self):
         """The groups' weights renormalized over those that cast rays (all of them once N_e >= groups)."""
@@ -251,6 +273,27 @@ def _own_face(planes, rs, o, d):
         a, b = F[:, i], F[:, (i + 1) % 3]
         inside &= np.einsum("rj,rj->r", np.cross(b - a, q - a), mb) >= 0
     return below[inside]
+
+
+def _lune_rays(acc, d, rows, hit, rs, groups, world_mis):
+    """Count the rays ``rows`` in the samples' lunes (d (3, R), ``hit`` each ray occluded, ``rs`` its sample) into
+    their groups' weights of the lune, all and visible ((1 - the share Cycles keeps) each): :func:`_lune_part`."""
+    if not rows.size:
+        return
+    w = 1.0 - lune.share(np.einsum("jr,rj->r", d[:, rows].astype(np.float64), acc.normals[rs[rows]]), world_mis)
+    np.add.at(acc.lune_w, groups[rows], w)
+    np.add.at(acc.lune_vis, groups[rows], np.where(hit[rows], 0.0, w))
+
+
+def _lune_part(acc, lune_T):
+    """(groups, n*n) what Cycles drops of the light from below the faces: each group's whole lune (``lune_T``) times
+    the visible share of its rays there (1 where none went there), at most what the group sees at all (the DC term
+    stays >= 0)."""
+    vis = np.where(acc.lune_w > 0, acc.lune_vis / np.where(acc.lune_w > 0, acc.lune_w, 1.0), 1.0)
+    seen = lune_T[:, 0] > 0
+    room = 1.0 / (2.0 * np.sqrt(np.pi)) - acc.occ[:, 0] / np.maximum(acc.n, 1)        # y00 - occluded DC
+    cap = np.where(seen, np.maximum(room, 0.0) / np.where(seen, lune_T[:, 0], 1.0), 1.0)
+    return lune_T * np.minimum(vis, cap)[:, None]
 
 
 def _add_hits(acc, dirs, hitmask, pick, order):
@@ -335,10 +378,14 @@ def _cast_batches(job, bounds, base, ei, origins, F, shifts, ang, acc, msg):
         if acc.contact is not None and acc.contact.any():
             hitmask |= acc.contact[rs].reshape(active.size, L)      # touching another surface: occluded
         acc.hit[active] += hitmask.sum(axis=1)
+        below = lune.below(dirs.reshape(3, -1), acc.faces[2][rs]) if acc.faces is not None else None
+        if below is not None and below.any():
+            _lune_rays(acc, dirs.reshape(3, -1), np.flatnonzero(below & acc.lune[rs]), hitmask.ravel(), rs,
+                       pick.ravel(), job.world_mis)
         if hitmask.any():
             _add_hits(acc, dirs, hitmask, pick, order)
-            if job.need_hits:
-                hit = np.flatnonzero(hitmask.ravel() & (tri >= 0))
+            if job.need_hits:           # (below the face: no bounced light, as Cycles' BSDF samples there)
+                hit = np.flatnonzero(hitmask.ravel() & (tri >= 0) & (True if below is None else ~below))
                 recs.append((active[hit // L], pick.ravel()[hit], o[hit], dirs.reshape(3, -1)[:, hit].T, tri[hit],
                              dist[hit]))
         if nb > 1:

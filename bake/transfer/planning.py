@@ -36,12 +36,15 @@ class BakePlan:
     - ``limit``: the highest order the scene's render engine shows for this mode and these suns (None: no known
       limit), ``limit_by``: what bounds it (for messages); ``notes``: for a fixed order above a renderer's limit,
       the sentences that say so (the operator reports them before the bake starts, the result repeats them);
-    - ``warnings``: for the bake's result.
+    - ``warnings``: for the bake's result;
+    - ``world_mis``: whether Cycles light-samples the world (``world.light_sampled``; what it keeps of the light
+      from below a tilted normal's face, ``bake.transfer.lune``).
     """
 
     def __init__(self, order, auto=None, suns=(), lightings=None, lightings_error=None, stored_order=None,
-                 warnings=(), limit=None, limit_by="", notes=(), sun_discs=None, lamps=()):
+                 warnings=(), limit=None, limit_by="", notes=(), sun_discs=None, lamps=(), world_mis=True):
         self.order = int(order)
+        self.world_mis = bool(world_mis)
         self.auto = auto
         self.suns = list(suns)
         self.lamps = list(lamps)
@@ -90,7 +93,8 @@ def _build_plan(scene, settings):
     engine = scene.render.engine
     channels = schema.mode_channels(settings.mode)
     limit = schema.renderer_max_order(engine, channels, columns)
-    bound = dict(limit=limit, limit_by=schema.renderer_limit_name(engine), sun_discs=discs, lamps=local)
+    bound = dict(limit=limit, limit_by=schema.renderer_limit_name(engine), sun_discs=discs, lamps=local,
+                 world_mis=world.light_sampled(scene))
     if settings.order != AUTO_ORDER:
         notes = schema.render_notes(engine, settings.order, channels, columns)
         cycles = schema.cycles_note(settings.order, channels, columns)      # the bake itself adds Eevee's note
