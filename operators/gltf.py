@@ -176,6 +176,7 @@ class glTF2ExportUserExtension:
                 raise PRTError("the scene has no SH lighting (Convert World): its bake is not exported")
             view_layer = bpy.context.view_layer
             info = collect.describe(bpy.context.scene, blender_object, view_layer)
+            info["swapped"] = state.swapped          # which PRT copy each exported material stands for (glossy)
             for w in info["warnings"]:
                 _report(export_settings, 'WARNING', f"PRT Bake: {w}")
             if kind == 'VERTICES':
@@ -225,7 +226,7 @@ class glTF2ExportUserExtension:
                     buffer_view=self.BinaryData(block.tobytes(), 34962), byte_offset=None, component_type=5123,
                     count=len(block), extensions=None, extras=None, max=None, min=None, name=None, normalized=True,
                     sparse=None, type="VEC4")
-            ext = fmt.vertex_primitive(meta, info["columns"], scale, offset, info["stale"])
+            ext = fmt.vertex_primitive(meta, info["columns"], scale, offset, info["stale"], self._glossy(prim, ob, info))
             self._attach(prim, ext)
 
     def _drop_color_copies(self, prim, floats):
@@ -248,6 +249,11 @@ class glTF2ExportUserExtension:
                 continue
             if same:
                 del prim.attributes[name]
+
+    def _glossy(self, prim, ob, info):
+        """The glossy part of the primitive's PRT material (Set Up's copy behind the exported original), or None."""
+        name = getattr(getattr(prim, "material", None), "name", None)
+        return collect.glossy(ob, name, info["swapped"], info["kind"], info["meta"]) if name is not None else None
 
     def _attach(self, prim, ext):
         if prim.extensions is None:
@@ -287,7 +293,8 @@ class glTF2ExportUserExtension:
             if f"TEXCOORD_{tc}" not in (prim.attributes or {}):
                 raise PRTError(f"the exporter did not write its UV map '{meta['uv_map']}' (TEXCOORD_{tc})")
         for prim in mesh.primitives:
-            self._attach(prim, fmt.texel_primitive(meta, info["columns"], tc, tiles, edges, info["stale"]))
+            self._attach(prim, fmt.texel_primitive(meta, info["columns"], tc, tiles, edges, info["stale"],
+                                                   self._glossy(prim, ob, info)))
 
     # -- scene and root ------------------------------------------------------------------------------------------
     def gather_scene_hook(self, gltf_scene, blender_scene, export_settings):

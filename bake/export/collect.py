@@ -13,7 +13,7 @@ from .. import schema
 from ..errors import BakeError, WorldError
 from ..lighting import daytime, lighting
 from ..scene import materials
-from ..shading import relight, stale
+from ..shading import glossy_params, relight, stale
 from ..store import images, texel_store, vertex_store
 from . import format as fmt
 
@@ -234,6 +234,25 @@ def lighting_attribute(ob, count):
 def quantise_vertices(flat):
     """(codes (N, 4 * count) uint16, scale, offset (4 * count,)) of exported flat vectors."""
     return fmt.quantise_u16(flat)
+
+
+def glossy(ob, material_name, swapped, kind, meta):
+    """The glossy part (``glossy_params.parameters``) of the PRT copy Set Up put in the slot of ``ob`` that exports
+    as the user's material ``material_name`` (``swapped``: :func:`swap_to_originals`' records), or None."""
+    import bpy
+    for ob_name, i, prt_name in swapped:
+        if ob_name != ob.name or i >= len(ob.material_slots):
+            continue
+        user = ob.material_slots[i].material
+        if user is None or user.name != material_name:
+            continue
+        mat = bpy.data.materials.get(prt_name)
+        plan, approximated = glossy_params.material_plan(mat)
+        if plan is None:
+            return None
+        relit = str(mat.get(schema.MATERIAL_LAYOUT_KEY, "")).startswith("relit")
+        return glossy_params.parameters(plan, kind, meta, relit, approximated)
+    return None
 
 
 # ----------------------------------------------------------------------------------------------------------------

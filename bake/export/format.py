@@ -5,8 +5,8 @@
   and of light-map tiles (the same codes split into a high-byte and a low-byte 8-bit image: :func:`split_u16`);
 - the JSON of the root extension (:func:`root_extension`) and of a baked primitive (:func:`vertex_primitive`,
   :func:`texel_primitive`);
-- the documented shading formula (:func:`shade`) and light-map lookup (:func:`tile_lookup`), the reference a viewer
-  implements (the tests check them against the add-on's own shading);
+- the documented shading formula (:func:`shade`, the glossy layer :func:`shade_glossy`) and light-map lookup
+  (:func:`tile_lookup`), the reference a viewer implements (the tests check them against the add-on's own shading);
 - the EXT_lights_image_based fallback: L2 irradiance in glTF's frame without the Condon-Shortley phase
   (:func:`ibl_irradiance`), small RGBD cube faces (:func:`ibl_faces`).
 
@@ -23,7 +23,7 @@ from ..store import png
 
 NAME = "PRTBAKE_transfer"
 IBL_NAME = "EXT_lights_image_based"
-VERSION = 1
+VERSION = 2                          # 2: a primitive's "glossy" (version 1 files have none and read the same)
 ATTR_PREFIX = "_PRT_T"               # the glTF attributes: _PRT_T0, _PRT_T1, ...
 MAX_ORDER = 8                        # the highest transfer order exported (what the add-on's materials shade)
 U16 = 65535
@@ -117,12 +117,15 @@ def root_extension(order, lighting, raw, strength, euler, matrix, suns, frame, y
     return out
 
 
-def _common(target, meta, columns, stale=""):
+def _common(target, meta, columns, stale="", glossy=None):
     order, channels = int(meta["order"]), int(meta["channels"])
     emission = bool(int(meta.get("emission", 0)))
     values = channels * (order * order + len(columns)) + (3 if emission else 0)
-    return {"target": target, "mode": str(meta.get("mode", "")), "order": order, "channels": channels,
-            "values": values, "columns": columns, "emission": emission, "stale": str(stale or "")}
+    out = {"target": target, "mode": str(meta.get("mode", "")), "order": order, "channels": channels,
+           "values": values, "columns": columns, "emission": emission, "stale": str(stale or "")}
+    if glossy:
+        out["glossy"] = glossy
+    return out
 
 
 def columns_json(world_suns, fluxes):
@@ -132,20 +135,21 @@ def columns_json(world_suns, fluxes):
     return [{"sun": s} if s < world_suns else {"flux": _floats(F[s])} for s in range(len(F))]
 
 
-def vertex_primitive(meta, columns, scale, offset, stale=""):
-    """A vertex bake's ``primitive.extensions.PRTBAKE_transfer``; ``scale``/``offset``: 4 per attribute."""
-    out = _common("VERTICES", meta, columns, stale)
+def vertex_primitive(meta, columns, scale, offset, stale="", glossy=None):
+    """A vertex bake's ``primitive.extensions.PRTBAKE_transfer``; ``scale``/``offset``: 4 per attribute;
+    ``glossy``: the material's glossy part (``bake.shading.glossy_params.parameters``) or None."""
+    out = _common("VERTICES", meta, columns, stale, glossy)
     count = len(np.ravel(scale)) // 4
     out["attributes"] = attribute_names(count)
     out["decode"] = {"scale": _floats(scale), "offset": _floats(offset)}
     return out
 
 
-def texel_primitive(meta, columns, tex_coord, tiles, edges=None, stale=""):
+def texel_primitive(meta, columns, tex_coord, tiles, edges=None, stale="", glossy=None):
     """A light map's ``primitive.extensions.PRTBAKE_transfer``; ``tiles``: dicts (encoding, texture, textureLow,
     x, y, scale, offset) with textures as whatever the exporter resolves; ``edges``: dict(factor, resolution,
     tiles) or None."""
-    out = _common("TEXELS", meta, columns, stale)
+    out = _common("TEXELS", meta, columns, stale, glossy)
     out.update(texCoord=int(tex_coord), uvMap=str(meta.get("uv_map", "")), resolution=int(meta["resolution"]),
                tiles=tiles)
     if edges:
@@ -181,6 +185,133 @@ def shade(t, ext, lighting, sun_flux=None, edges=None):
         e = C * (n2 + len(ext["columns"]))
         out = out + t[:, e:e + 3]
     return out
+
+
+def _polyval(c, x):
+    return np.polynomial.polynomial.polyval(x, np.asarray(c, dtype=np.float64))
+
+
+def _mean_transfer(t, ext, i):
+    """The channel mean of SH transfer coefficient i (N,)."""
+    n2, C = int(ext["order"]) ** 2, int(ext["channels"])
+    return t[:, i] if C == 1 else t[:, [i, n2 + i, 2 * n2 + i]].mean(axis=1)
+
+
+def _mean_column(t, ext, s):
+    n2, C = int(ext["order"]) ** 2, int(ext["channels"])
+    return t[:, C * n2 + C * s:C * n2 + C * s + C].mean(axis=1)
+
+
+def _lobe_dir(n, R, t):
+    d = n + t[:, None] * (R - n)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def _occlusion(gl, occ, t, ext, n, R, mu):
+    """The specular occlusion (N,): the visible fraction of one zonal lobe about d = normalize(n + t(mu) (R - n))."""
+    o = int(occ["order"])
+    d = _lobe_dir(n, R, _polyval(occ["t"], mu))
+    Y = sh.basis(d, o)
+    A = sh.cosine_convolution_weights(o)
+    c = np.clip(np.sum(n * d, axis=1), -1.0, 1.0)
+    P = np.polynomial.legendre.legvander(c, o - 1)
+    num = den = 0.0
+    for l in range(o):
+        g = 1.0 if l == 0 else _polyval(occ["g"][l - 1], mu)
+        band = sum(_mean_transfer(t, ext, l * (l + 1) + m) * Y[:, l * (l + 1) + m] for m in range(-l, l + 1))
+        num = num + g * band
+        den = den + g * A[l] / math.pi * (2 * l + 1) / (4 * math.pi) * P[:, l]
+    return np.clip(num / np.maximum(den, 1e-4), 0.0, 1.0)
+
+
+def _radiance(gl, L, n, R, mu):
+    """P (N, 3): the lobes' sum_j sum_l g_l^j(mu) sum_m L_lm y_lm(d_j), g_0^j = 1 / J, clamped at 0."""
+    o, J = int(gl["order"]), len(gl["lobes"])
+    out = np.zeros((len(n), 3))
+    for lobe in gl["lobes"]:
+        Y = sh.basis(_lobe_dir(n, R, _polyval(lobe["t"], mu)), o)
+        for l in range(o):
+            g = 1.0 / J if l == 0 else _polyval(lobe["g"][l - 1], mu)
+            sl = slice(l * l, (l + 1) ** 2)
+            out += g[..., None] * (Y[:, sl] @ L[sl]) if l else g * (Y[:, sl] @ L[sl])
+    return np.maximum(out, 0.0)
+
+
+def _f0(layer, base):
+    return base if layer["f0"] == "baseColor" else np.broadcast_to(np.asarray(layer["f0"], np.float64), base.shape)
+
+
+def _fms(layer, f0):
+    fss = f0 + (1.0 - f0) * layer["sAvg"]
+    return fss * layer["Eavg"] / (1.0 - fss * (1.0 - layer["Eavg"]))
+
+
+def _smith_lambda(mu, a2):
+    return 0.5 * (np.sqrt(1.0 + a2 * (1.0 / np.maximum(mu, 1e-4) ** 2 - 1.0)) - 1.0)
+
+
+def _sun_visibility(sun, T, ndots):
+    """V (N,) of a split sun from its column's channel-mean transfer T: pi T / n.s, less the bounced share."""
+    v = np.clip(math.pi * T / np.maximum(ndots, 1e-3), 0.0, 1.0)
+    b = float(sun.get("bounced", 0.0))
+    return np.clip((v - b) / (1.0 - b), 0.0, 1.0) if b > 0.0 else v
+
+
+def _highlight(gl, sun, flux, vis, ndots, n, v, mu, base):
+    """A split sun's GGX highlight (N, 3): flux V F D G2 / (4 mu) (1 + Fms M(mu)) where n.s > 0."""
+    a2 = float(gl["roughness"]) ** 4
+    s = np.asarray(sun["direction"], np.float64)
+    h = v + s
+    h = h / np.linalg.norm(h, axis=1, keepdims=True)
+    ch = np.sum(n * h, axis=1)
+    vh = np.clip(np.sum(v * h, axis=1), 0.0, 1.0)
+    D = a2 / math.pi / (ch * ch * (a2 - 1.0) + 1.0) ** 2
+    lam = _smith_lambda(mu, a2) + _smith_lambda(np.maximum(ndots, 0.0), a2)
+    spec = D / ((lam + 1.0) * 4.0 * mu) * vis * (ndots > 0.0)
+    F = 0.0
+    for layer in gl["layers"]:
+        f0 = _f0(layer, base)
+        fres = f0 + (1.0 - f0) * _polyval(layer["fresnel"], vh)[:, None]
+        F = F + layer["weight"] * fres * (1.0 + _fms(layer, f0) * _polyval(layer["M"], mu)[:, None])
+    return F * spec[:, None] * np.asarray(flux, np.float64)[None, :]
+
+
+def shade_glossy(t, ext, lighting, fluxes, normals, views, base, diffuse_lighting):
+    """The documented glossy layer (docs/gltf.md, "Glossy") of a primitive with ``ext["glossy"]``: (weight (N,),
+    specular (N, 3)); the color is ``albedo * diffuse_lighting * weight + specular`` (+ the own emission).
+
+    ``t`` (N, >= K) flat vectors, ``lighting`` (k, 3) coefficients (rotated, as shaded), ``fluxes`` (columns, 3) the
+    columns' fluxes, ``normals`` and ``views`` (N, 3) unit vectors in Blender's frame (the view towards the camera),
+    ``base`` (N, 3) the base color, ``diffuse_lighting`` (N, 3) what :func:`shade` returns."""
+    gl = ext["glossy"]
+    t = np.asarray(t, dtype=np.float64)
+    n, v, base = (np.asarray(a, dtype=np.float64).reshape(-1, 3) for a in (normals, views, base))
+    L = np.asarray(lighting, dtype=np.float64).reshape(-1, 3)
+    F = np.asarray(fluxes, dtype=np.float64).reshape(-1, 3)
+    nv = np.sum(n * v, axis=1)
+    mu = np.clip(np.maximum(nv, gl["muMin"]), 0.0, 1.0)
+    R = 2.0 * nv[:, None] * n - v
+    P = _radiance(gl, L, n, R, mu)
+    highlights, direct = np.zeros_like(P), np.zeros_like(P)
+    for sun in gl["suns"]:
+        s = int(sun["column"])
+        ndots = n @ np.asarray(sun["direction"], np.float64)
+        vis = _sun_visibility(sun, _mean_column(t, ext, s), ndots)
+        direct += F[s][None, :] * (np.maximum(ndots, 0.0) * vis / math.pi)[:, None]
+        highlights += _highlight(gl, sun, F[s], vis, ndots, n, v, mu, base)
+    if "occlusion" in gl:
+        occ = _occlusion(gl, gl["occlusion"], t, ext, n, R, mu)[:, None]
+        around = np.maximum(np.asarray(diffuse_lighting, np.float64) - direct, 0.0) if gl.get("fillOccluded") else 0.0
+        P = P * occ + around * (1.0 - occ)
+    spec, weight = highlights, np.zeros(len(n))
+    for layer in gl["layers"]:
+        f0 = _f0(layer, base)
+        S = (f0 * _polyval(layer["A"], mu)[:, None] + _polyval(layer["B"], mu)[:, None]) * \
+            (1.0 + _fms(layer, f0) * _polyval(layer["M"], mu)[:, None])
+        spec = spec + layer["weight"] * S * P
+        if layer["f0"] != "baseColor":
+            weight = weight + layer["weight"] * np.clip(1.0 - S.max(axis=1), 0.0, 1.0)
+    return weight, spec
 
 
 def tile_lookup(pixels, x, y, R, uv):

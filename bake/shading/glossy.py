@@ -746,9 +746,7 @@ def _fresnel_mix(tree, plan_, vh, mu, base_color, at, y, frame):
     out = None
     for weight, shape, f0 in _lobes(plan_, base_color):
         fit = ggx.env_brdf(plan_.roughness, shape)
-        c = np.linspace(0.0, 1.0, 201)
-        s_poly = np.polynomial.polynomial.polyfit(c, ggx.fresnel_shape(c, shape), 8)
-        s_val = _poly(tree, vh, s_poly, loc=at(800, y - 40), parent=frame)
+        s_val = _poly(tree, vh, fresnel_polynomial(shape), loc=at(800, y - 40), parent=frame)
         one_minus = (1.0 - f0) if not isinstance(f0, bpy.types.NodeSocket) else \
             _vmath(tree, 'SUBTRACT', 1.0, f0, loc=at(800, y - 80), parent=frame)
         F = _vmath(tree, 'MULTIPLY_ADD', one_minus, s_val, f0, loc=at(900, y - 40), parent=frame)
@@ -761,16 +759,30 @@ def _fresnel_mix(tree, plan_, vh, mu, base_color, at, y, frame):
     return out
 
 
-def _lobes(plan_, base_color):
-    """[(weight, Fresnel shape, f0)] of the metal and dielectric specular layers (f0: RGB array or a socket)."""
+FRESNEL_DEGREE = 8        # the Fresnel shape s(v.h) of the split suns' highlights, a polynomial of this degree
+
+
+def fresnel_polynomial(shape):
+    """Power-series coefficients (lowest first) of the Fresnel shape s(c) on [0, 1] (``ggx.fresnel_shape``)."""
+    c = np.linspace(0.0, 1.0, 201)
+    return np.polynomial.polynomial.polyfit(c, ggx.fresnel_shape(c, shape), FRESNEL_DEGREE)
+
+
+def layers(plan_):
+    """[(weight, Fresnel shape, f0)] of the metal and dielectric specular layers; f0 None: the Base Color (metal)."""
     out = []
     if plan_.metallic > 0.0:
-        f0 = base_color if isinstance(base_color, bpy.types.NodeSocket) else np.array(base_color[:3], float)
-        out.append((plan_.metallic, "schlick", f0))
+        out.append((plan_.metallic, "schlick", None))
     if plan_.metallic < 1.0:
         f0, eta = ggx.principled_f0(plan_.ior, plan_.level)
         out.append((1.0 - plan_.metallic, round(float(eta), 6), np.clip(f0 * plan_.tint, 0.0, 1.0)))
     return out
+
+
+def _lobes(plan_, base_color):
+    """:func:`layers` with the metal's f0 the Base Color (an RGB array or a socket)."""
+    base = base_color if isinstance(base_color, bpy.types.NodeSocket) else np.array(base_color[:3], float)
+    return [(w, shape, base if f0 is None else f0) for w, shape, f0 in layers(plan_)]
 
 
 def _fms(tree, fit, f0, at, y, frame):

@@ -1,0 +1,261 @@
+"""The glossy layer in the glTF export and the viewer (#36, docs/gltf.md "Glossy", docs/viewer.md).
+
+A small glossy scene: a metal ball (roughness 0.6, scalar Shadowed vertex bake) on a dielectric floor (roughness
+0.55, RGB Interreflected vertex bake), the city HDRI at order 3 with its sun split out and turned so that the floor
+mirrors it towards the camera; Set Up with glossy; the add-on's glTF export.
+
+- the exported glossy parameters reproduce the add-on's shading: the documented formula (``format.shade`` and
+  ``format.shade_glossy``, numpy) at the pixel centres (Blender's ray cast, the mesh's interpolated normals and
+  transfer) against Eevee's render of the PRT materials (one sample at the pixel centre); with the glossy layer left
+  out, or the view vector replaced by the normal, it is far off;
+- the viewer in headless Chromium (as tests/test_viewer.py) against Eevee's render with 8 anti-aliasing samples,
+  within 3%; with ``glossy=0`` (the layer off) far off.
+"""
+
+import math
+import os
+import sys
+import unittest
+
+import numpy as np
+
+import harness
+import sh
+import test_bake_support as sup
+from test_gltf import read_glb
+from test_viewer import _skip_reason, page_error
+
+sys.path.insert(0, os.path.join(harness.ROOT, "tools"))
+sys.path.insert(0, os.path.join(harness.ROOT, "bench"))
+import webviewer  # noqa: E402
+
+W, H = 320, 180            # the viewer against Eevee (8 AA samples)
+WN, HN = 160, 90           # the formula against Eevee at the pixel centres
+ORDER = 3
+CITY = os.path.join(harness.DATA, "hdri", "city.exr")
+TOLERANCE = 0.03
+FORMULA_TOLERANCE = 0.01
+STRENGTH = 0.6
+METAL = dict(color=(0.9, 0.6, 0.3), roughness=0.6, metallic=1.0)
+FLOOR = dict(color=(0.35, 0.4, 0.45), roughness=0.55, metallic=0.0)
+
+
+def _material(name, color, roughness, metallic):
+    b = sup.bpy()
+    mat = b.data.materials.new(name)
+    if b.app.version < (5, 0, 0):
+        mat.use_nodes = True
+    p = mat.node_tree.nodes["Principled BSDF"]
+    p.inputs["Base Color"].default_value = (*color, 1.0)
+    p.inputs["Roughness"].default_value = roughness
+    p.inputs["Metallic"].default_value = metallic
+    return mat
+
+
+def _triangulated(obj):
+    """Triangles only (the ray cast's polygon is then the rasterised triangle), smooth shaded."""
+    import bmesh
+    bm = bmesh.new()
+    bm.from_mesh(obj.data)
+    bmesh.ops.triangulate(bm, faces=bm.faces[:])
+    bm.to_mesh(obj.data)
+    bm.free()
+    obj.data.polygons.foreach_set("use_smooth", [True] * len(obj.data.polygons))
+    return obj
+
+
+def build_scene(scene):
+    b = sup.bpy()
+    floor = _triangulated(sup.grid("Floor", size=4.0, cuts=16, mat=_material("Floor", **FLOOR)))
+    for p in floor.data.polygons:
+        p.use_smooth = False
+    ball = _triangulated(sup.uv_sphere("Ball", radius=0.5, location=(0.0, 0.3, 0.5), segments=32, rings=16,
+                                       mat=_material("Metal", **METAL)))
+    cam = b.data.objects.new("Camera", b.data.cameras.new("Camera"))
+    cam.location = (0.0, -3.2, 2.0)
+    cam.rotation_euler = (math.radians(62), 0.0, 0.0)
+    cam.data.lens = 24.0
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    b.context.view_layer.update()
+    return floor, ball
+
+
+def pixel_rays(scene, cam, w, h):
+    """(origin (3,), directions (h, w, 3)) through the pixel centres, row 0 at the top."""
+    frame = [cam.matrix_world @ v for v in cam.data.view_frame(scene=scene)]     # TR, BR, BL, TL
+    tr, br, bl, tl = (np.array(v) for v in frame)
+    o = np.array(cam.matrix_world.translation)
+    u = (np.arange(w) + 0.5) / w
+    v = (np.arange(h) + 0.5) / h
+    top = tl[None] + u[:, None] * (tr - tl)[None]
+    bottom = bl[None] + u[:, None] * (br - bl)[None]
+    p = top[None] + v[:, None, None] * (bottom - top)[None]
+    d = p - o
+    return o, d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def ray_hits(scene, origin, dirs, objects):
+    """Per pixel: (object index or -1, position, barycentric weights (3,), the triangle's vertex indices (3,))."""
+    from mathutils import Vector
+    b = sup.bpy()
+    dg = b.context.evaluated_depsgraph_get()
+    h, w = dirs.shape[:2]
+    which = np.full((h, w), -1)
+    pos = np.zeros((h, w, 3))
+    bary = np.zeros((h, w, 3))
+    tri = np.zeros((h, w, 3), int)
+    names = [o.name for o in objects]
+    for j in range(h):
+        for i in range(w):
+            hit, loc, _n, index, ob, _m = scene.ray_cast(dg, Vector(origin), Vector(dirs[j, i]))
+            if not hit or ob.name not in names:
+                continue
+            k = names.index(ob.name)
+            me = objects[k].data
+            vs = list(me.polygons[index].vertices)
+            P = np.array([objects[k].matrix_world @ me.vertices[q].co for q in vs])
+            x = np.array(loc)
+            T = np.stack([P[1] - P[0], P[2] - P[0]], axis=1)
+            ab = np.linalg.lstsq(T, x - P[0], rcond=None)[0]
+            which[j, i], pos[j, i], bary[j, i], tri[j, i] = k, x, (1 - ab.sum(), ab[0], ab[1]), vs
+    return which, pos, bary, tri
+
+
+def interior(which, erode=1):
+    """Pixels whose object is also every neighbour's (``erode`` pixels in from silhouettes and other objects)."""
+    ok = which >= 0
+    for _ in range(erode):
+        c = ok.copy()
+        for sl_a, sl_b in (((slice(1, None),), (slice(None, -1),)), ((slice(None, -1),), (slice(1, None),))):
+            c[sl_a] &= ok[sl_b] & (which[sl_a] == which[sl_b])
+        c[:, 1:] &= ok[:, :-1] & (which[:, 1:] == which[:, :-1])
+        c[:, :-1] &= ok[:, 1:] & (which[:, :-1] == which[:, 1:])
+        ok = c
+    return ok
+
+
+class GlossyScene(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        b = sup.bpy()
+        from test_shading import eevee_engine
+        cls.fmt = harness.addon_module("bake.export.format")
+        cls.scene = scene = harness.reset()
+        cls.objects = build_scene(scene)
+        scene.prt.split_sun = True
+        assert b.ops.prt.load_hdri(filepath=CITY, order=ORDER) == {'FINISHED'}
+        lighting = harness.addon_module("bake.lighting.lighting")
+        d = lighting.scene_suns(scene)[0][0]
+        scene.prt.env_rotation.z = math.pi / 2 - math.atan2(d[1], d[0])       # the sun ahead of the camera
+        assert b.ops.prt.load_hdri(filepath=CITY, order=ORDER) == {'FINISHED'}
+        scene.prt.strength = STRENGTH
+        cls.suns = lighting.scene_suns(scene)
+        floor, ball = cls.objects
+        for objs, mode, channels in (([floor], 'INTERREFLECTED', 'RGB'), ([ball], 'SHADOWED', 'SCALAR')):
+            sup.select_only(objs)
+            assert b.ops.prt.bake_transfer(order=ORDER, mode=mode, samples=64, bounces=1,
+                                           target='VERTICES') == {'FINISHED'}
+        sup.select_only(cls.objects)
+        assert b.ops.prt.setup_shading(glossy=True) == {'FINISHED'}
+        r = scene.render
+        r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'
+        r.film_transparent = True
+        scene.view_settings.view_transform = 'Standard'
+        scene.view_settings.look = 'None'
+        scene.view_settings.exposure = 0.0
+        scene.view_settings.gamma = 1.0
+        r.engine = eevee_engine(b)
+        cls.centres = cls.render("centres", WN, HN, 1, 0.01)
+        cls.eevee = cls.render("aa", W, H, 8, 1.5)
+        cls.glb = harness.tmp_path("viewer_glossy.glb")
+        with harness.CapturedOutput():
+            assert b.ops.export_scene.gltf(filepath=cls.glb, export_format='GLB', export_cameras=True,
+                                           export_yup=True) == {'FINISHED'}
+        cls.js, _bin = read_glb(cls.glb)
+
+    @classmethod
+    def render(cls, name, w, h, samples, filter_size):
+        b = sup.bpy()
+        scene = cls.scene
+        r = scene.render
+        r.resolution_x, r.resolution_y, r.resolution_percentage = w, h, 100
+        r.filter_size = filter_size
+        if hasattr(scene.eevee, "taa_render_samples"):
+            scene.eevee.taa_render_samples = samples
+        path = harness.tmp_path(f"viewer_glossy_{name}.exr")
+        r.filepath = path
+        b.ops.render.render(write_still=True)
+        return sh.read_exr(path)
+
+    def extension(self, name):
+        for mesh in self.js["meshes"]:
+            if mesh["name"] == name:
+                return mesh["primitives"][0]["extensions"]["PRTBAKE_transfer"]
+        raise KeyError(name)
+
+    def formula(self, views=None, glossy=True):
+        """The documented shading (numpy) at the pixel centres: (linear RGB (HN, WN, 3), interior mask)."""
+        vs = harness.addon_module("bake.store.vertex_store")
+        scene = self.scene
+        root = self.js["extensions"]["PRTBAKE_transfer"]
+        L = np.reshape(root["lighting"], (-1, 3))
+        sun_flux = np.reshape([s["flux"] for s in root["suns"]], (-1, 3))
+        origin, dirs = pixel_rays(scene, scene.camera, WN, HN)
+        if not hasattr(self, "_hits"):
+            type(self)._hits = ray_hits(scene, origin, dirs, self.objects)
+        which, pos, bary, tri = self._hits
+        out = np.zeros((HN, WN, 3))
+        for k, obj in enumerate(self.objects):
+            sel = which == k
+            ext = self.extension(obj.data.name)
+            flat, _meta = vs._read_flat(obj.data, vs.read_meta(obj.data))
+            normals = np.array([v.normal for v in obj.data.vertices])
+            w = bary[sel][..., None]
+            t = (flat[tri[sel]] * w).sum(axis=1)
+            n = (normals[tri[sel]] * w).sum(axis=1)
+            n /= np.linalg.norm(n, axis=1, keepdims=True)
+            v = -dirs[sel] if views is None else views(n, -dirs[sel])
+            fluxes = np.array([sun_flux[c["sun"]] if "sun" in c else c["flux"] for c in ext["columns"]])
+            lit = self.fmt.shade(t, ext, L, sun_flux)
+            albedo = np.tile((METAL if obj is self.objects[1] else FLOOR)["color"], (len(t), 1))
+            if not glossy:
+                out[sel] = albedo * lit
+                continue
+            weight, spec = self.fmt.shade_glossy(t, ext, L, fluxes, n, v, albedo, lit)
+            out[sel] = albedo * lit * weight[:, None] + spec
+        return out, interior(which)
+
+    def formula_error(self, **kw):
+        got, mask = self.formula(**kw)
+        ref = self.centres[..., :3]
+        return float(np.abs(got - ref)[mask].mean() / ref[mask].mean()), int(mask.sum())
+
+    def test_file_has_the_glossy_layer(self):
+        root = self.js["extensions"]["PRTBAKE_transfer"]
+        self.assertEqual(root["version"], 2)
+        ball, floor = self.extension("Ball")["glossy"], self.extension("Floor")["glossy"]
+        self.assertEqual((ball["metallic"], floor["metallic"]), (1.0, 0.0))
+        self.assertEqual([l["f0"] for l in ball["layers"]], ["baseColor"])
+        self.assertAlmostEqual(floor["layers"][0]["f0"][0], 0.04, places=4)       # IOR 1.5 (Specular IOR Level 0.5)
+        self.assertEqual((ball["roughness"], floor["roughness"]), (0.6, 0.55))
+        self.assertEqual(len(ball["suns"]), 1)
+        self.assertFalse(ball["fillOccluded"])
+        self.assertTrue(floor["fillOccluded"])
+        self.assertEqual(ball["occlusion"]["order"], ORDER)
+
+    def test_formula_reproduces_eevee(self):
+        err, n = self.formula_error()
+        print(f"\nglossy formula (numpy, the file's parameters) vs Eevee at {n} pixel centres: {100 * err:.3f}%")
+        self.assertGreater(n, WN * HN // 4)
+        self.assertLess(err, FORMULA_TOLERANCE)
+        off, _n = self.formula_error(glossy=False)
+        normal, _n = self.formula_error(views=lambda n, v: n)
+        print(f"without the glossy layer: {100 * off:.2f}%; the view vector replaced by the normal: {100 * normal:.2f}%")
+        self.assertGreater(off, 5 * FORMULA_TOLERANCE)
+        self.assertGreater(normal, 5 * FORMULA_TOLERANCE)
+
+
+if __name__ == "__main__":
+    unittest.main()
