@@ -174,6 +174,24 @@ class GlossyScene(unittest.TestCase):
             assert b.ops.export_scene.gltf(filepath=cls.glb, export_format='GLB', export_cameras=True,
                                            export_yup=True) == {'FINISHED'}
         cls.js, _bin = read_glb(cls.glb)
+        cls.browser, why = _skip_reason()
+        cls.page = None
+        if why:
+            cls.why = why
+            return
+        if os.environ.get("PRT_VIEWER_KEEP"):
+            import shutil
+            shutil.copy(cls.glb, os.environ["PRT_VIEWER_KEEP"])
+        server, base = webviewer.serve([cls.glb])
+        try:
+            url = webviewer.page_url(base, cls.glb) + f"&w={W}&h={H}&bare"
+            shots = {k: harness.tmp_path(f"viewer_glossy_{k}.rgba") for k in ("on", "off")}
+            cls.page_run = webviewer.drive(url, [
+                {"op": "pixels", "out": shots["on"]}, {"op": "glossy", "on": False}, {"op": "pixels", "out": shots["off"]},
+                {"op": "info"}], cls.browser)
+        finally:
+            server.shutdown()
+        cls.page = {k: np.fromfile(p, np.uint8).reshape(H, W, 4) for k, p in shots.items()}
 
     @classmethod
     def render(cls, name, w, h, samples, filter_size):
@@ -255,6 +273,31 @@ class GlossyScene(unittest.TestCase):
         print(f"without the glossy layer: {100 * off:.2f}%; the view vector replaced by the normal: {100 * normal:.2f}%")
         self.assertGreater(off, 5 * FORMULA_TOLERANCE)
         self.assertGreater(normal, 5 * FORMULA_TOLERANCE)
+
+    def viewer(self):
+        if self.page is None:
+            self.skipTest(f"the viewer's browser tests: {self.why}")
+        return self.page
+
+    def test_viewer_against_eevee(self):
+        page = self.viewer()
+        errors = [c for c in self.page_run["console"] if c.startswith(("error", "pageerror"))]
+        self.assertEqual(errors, [])
+        err, n = page_error(page["on"], self.eevee)
+        off, _n = page_error(page["off"], self.eevee)
+        keep = os.environ.get("PRT_VIEWER_KEEP")
+        if keep:
+            from test_viewer import srgb8
+            png = harness.addon_module("bake.store.png")
+            b = self.eevee
+            ref = np.concatenate([srgb8(b[..., :3]), np.full(b.shape[:2] + (1,), 255.0)], axis=2).astype(np.uint8)
+            both = np.concatenate([page["on"], ref, page["off"]], axis=1)[::-1]
+            with open(os.path.join(keep, "viewer_glossy_vs_eevee.png"), "wb") as f:
+                f.write(png.encode(np.ascontiguousarray(both)))
+        print(f"\nviewer vs Eevee, glossy: {100 * err:.2f}% over {n} pixels; the glossy layer off: {100 * off:.2f}%")
+        self.assertGreater(n, W * H // 4)
+        self.assertLess(err, TOLERANCE)
+        self.assertGreater(off, 2 * TOLERANCE)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 //   node tests/viewer_driver.mjs '{"chromium": "/usr/bin/chromium", "url": "http://...", "steps": [...]}'
 // Steps: {"op": "rotation", "deg": 90} | {"op": "frame", "frame": 12} | {"op": "pixels", "out": "a.rgba"}
 // (raw RGBA8, row 0 at the top) | {"op": "screenshot", "out": "a.png"} | {"op": "benchmark", "frames": 120} |
-// {"op": "project", "url": "...", "order": 8} | {"op": "hdri", "url": "..."} | {"op": "info"} | {"op": "lighting"}.
+// {"op": "project", "url": "...", "order": 8} | {"op": "hdri", "url": "..."} | {"op": "info"} | {"op": "lighting"} |
+// {"op": "glossy", "on": false} (the glossy layer off or on).
 // Prints one JSON line: {"ready": load seconds, "results": [...], "console": [...]}.
 import { createRequire } from 'node:module';
 import { writeFileSync } from 'node:fs';
@@ -33,6 +34,7 @@ try {
   }
   for (const s of job.steps || []) {
     if (s.op === 'rotation') out.results.push(await page.evaluate((d) => { window.prt.setRotation(d); return window.prt.render(); }, s.deg));
+    else if (s.op === 'glossy') out.results.push(await page.evaluate((on) => { window.prt.setGlossy(on); return window.prt.render(); }, s.on));
     else if (s.op === 'frame') out.results.push(await page.evaluate((f) => { window.prt.setFrame(f); return window.prt.render(); }, s.frame));
     else if (s.op === 'pixels') {
       const p = await page.evaluate(() => window.prt.pixels());

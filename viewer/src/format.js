@@ -12,13 +12,13 @@ export function readExtension(gltf) {
   const prims = [];
   gltf.scene.traverse((o) => {
     const e = o.isMesh && o.userData.gltfExtensions && o.userData.gltfExtensions.PRTBAKE_transfer;
-    if (e) prims.push(readPrimitive(o, e));
+    if (e) prims.push(readPrimitive(o, e, !root || root.yUp !== false));
   });
   if (!root) {
     return { lighting: { order: 1, coeffs: [0, 0, 0], fluxes: [] }, primitives: [],
       info: { prt: false, note: 'no PRTBAKE_transfer lighting in the file' } };
   }
-  if (root.version !== 1) console.warn(`PRTBAKE_transfer version ${root.version}: this viewer reads version 1`);
+  if (root.version > 2) console.warn(`PRTBAKE_transfer version ${root.version}: this viewer reads versions 1 and 2`);
   const order = root.order;
   const suns = root.suns || [];
   const fluxes = suns.flatMap((s) => s.flux);
@@ -36,11 +36,11 @@ export function readExtension(gltf) {
   };
 }
 
-function readPrimitive(mesh, e) {
+function readPrimitive(mesh, e, yUp) {
   const order = e.order, nn = order * order, C = e.channels;
   const columns = e.columns || [];
   const base = { mesh, order, nn, channels: C, suns: columns.length, columns, emission: !!e.emission, K: e.values,
-    mode: e.mode, stale: e.stale || '' };
+    mode: e.mode, stale: e.stale || '', glossy: e.glossy || null, yUp };
   if (e.target === 'TEXELS') {
     return { ...base, kind: 'texel', resolution: e.resolution, texCoord: e.texCoord ?? 0, tiles: e.tiles,
       edges: e.edges || null };

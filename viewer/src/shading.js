@@ -10,6 +10,7 @@
 import * as THREE from 'three';
 import { columnFluxes } from './lighting.js';
 import { loadImage } from './format.js';
+import { glossyVertex } from './glossy.js';
 
 const VERT = /* glsl */ `
 attribute vec3 prtLit;
@@ -19,6 +20,7 @@ varying vec3 vEmit;
 varying vec2 vUv;
 varying vec2 vLmUv;
 varying vec3 vColor;
+//GLOSSY_VDECL
 void main() {
   vLit = vec3(0.0); vEmit = vec3(0.0); vColor = vec3(1.0);
 #ifdef USE_COLOR
@@ -34,6 +36,7 @@ void main() {
   vLmUv = LM_UV;
 #endif
   gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
+  //GLOSSY_VMAIN
 }`;
 
 const FRAG = /* glsl */ `
@@ -48,6 +51,7 @@ uniform vec3 ownEmission;
 #ifdef USE_MAP
 uniform sampler2D map;
 #endif
+//GLOSSY_DECL
 #ifdef LIGHT_MAP
 uniform sampler2D lightTex;   // RGBA32F: the lighting per texel (unclamped); texel (i, j) = tile texel (i, j)
 uniform sampler2D lightTexB;  // between two daytime keys: each key's lighting, blended with lightMix
@@ -94,7 +98,9 @@ void main() {
 #ifdef USE_MAP
   base *= texture(map, vUv).rgb;
 #endif
-  gl_FragColor = vec4((base * (max(lit, vec3(0.0)) + emit) + ownEmission) * exposure, 1.0);
+  vec3 color = base * (max(lit, vec3(0.0)) + emit);
+  //GLOSSY_MAIN
+  gl_FragColor = vec4((color + ownEmission) * exposure, 1.0);
   #include <colorspace_fragment>
 }`;
 
@@ -102,7 +108,7 @@ const UV_NAMES = ['uv', 'uv1', 'uv2', 'uv3'];
 
 export const shared = { exposure: { value: 1 }, defaultMaterials: new Set() };
 
-function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0) {
+function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0, glossy = null) {
   // A primitive without a material: the add-on's albedo 0.8 (Blender's default), not glTF's 1.0 (docs/gltf.md).
   const color = source?.color && !shared.defaultMaterials.has(source) ? source.color.clone()
     : new THREE.Color(0.8, 0.8, 0.8);
@@ -124,9 +130,12 @@ function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0) {
       map: { value: map },
       mapTransform: { value: map ? map.matrix : new THREE.Matrix3() },
       ...extraUniforms,
+      ...(glossy ? glossy.uniforms : {}),
     },
-    vertexShader: (map ? 'uniform mat3 mapTransform;\n' : '') + VERT,
-    fragmentShader: FRAG.replace('//EDGE_SAMPLERS', Array.from({ length: edgeTiles }, (_, j) =>
+    vertexShader: (map ? 'uniform mat3 mapTransform;\n' : '') + VERT.replace('//GLOSSY_VDECL', glossy ? glossy.vert.decl : '')
+      .replace('//GLOSSY_VMAIN', glossy ? glossy.vert.main : ''),
+    fragmentShader: FRAG.replace('//GLOSSY_DECL', glossy ? glossy.frag.decl : '')
+      .replace('//GLOSSY_MAIN', glossy ? glossy.frag.main : '').replace('//EDGE_SAMPLERS', Array.from({ length: edgeTiles }, (_, j) =>
       `uniform sampler2D edgeTex${j};`).join('\n')).replace('//EDGE_SUM', Array.from({ length: edgeTiles }, (_, j) =>
       `{ vec4 d = bilerp4(edgeTex${j}, edgeSize, uv); ` + [0, 1, 2, 3].filter((k) => 4 * j + k < +defines.EDGES)
         .map((k) => `lit += d.${'xyzw'[k]} * edgeF[${4 * j + k}];`).join(' ') + ' }').join('\n')),
@@ -153,7 +162,9 @@ class VertexPrim {
     }
     g.setAttribute('prtLit', this.lit);
     g.setAttribute('prtEmit', new THREE.BufferAttribute(emit, 3));
-    mesh.material = prtMaterial(mesh.material, { VERTEX_BAKE: '' });
+    // The glossy layer (docs/gltf.md, "Glossy"): its parameters from the file, shaded per pixel.
+    this.glossy = t.glossy ? glossyVertex(t, g, t.yUp) : null;
+    mesh.material = prtMaterial(mesh.material, { VERTEX_BAKE: '' }, {}, 0, this.glossy);
   }
 
   relight(lighting) {       // (current lighting)
@@ -175,6 +186,7 @@ class VertexPrim {
       out[3 * v] = r; out[3 * v + 1] = g; out[3 * v + 2] = b;
     }
     this.lit.needsUpdate = true;
+    if (this.glossy) this.glossy.relight(L, F);
   }
 }
 
