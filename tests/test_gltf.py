@@ -248,7 +248,7 @@ class GltfCase(unittest.TestCase):
 
     def check_root(self, root, scene):
         """The root extension against the scene's lighting, by the doc's rules."""
-        self.assertEqual(root["version"], 1)
+        self.assertEqual(root["version"], 2)
         self.assertEqual(root["order"], 3)
         np.testing.assert_allclose(np.reshape(root["raw"], (-1, 3)), COEFFS, atol=1e-12)
         self.assertAlmostEqual(root["strength"], STRENGTH)
@@ -666,6 +666,28 @@ class FormatTest(unittest.TestCase):
         d = np.array([0.1, 0.2, 0.97])
         np.testing.assert_allclose(self.fmt.gltf_direction(d), [0.1, 0.97, -0.2])
         np.testing.assert_allclose(self.fmt.blender_direction(self.fmt.gltf_direction(d)), d)
+
+    def test_glossy_worked_example(self):
+        """docs/gltf.md's glossy worked example, by format.shade_glossy."""
+        z = lambda c, n=7: [c] + [0.0] * (n - 1)      # noqa: E731
+        gl = {"roughness": 0.5, "order": 2, "muMin": 0.05, "metallic": 0.0,
+              "layers": [{"weight": 1.0, "f0": [0.04] * 3, "A": z(0.6), "B": z(0.05), "M": z(0.2), "Eavg": 0.85,
+                          "sAvg": 0.05, "fresnel": z(0.01, 9)}],
+              "lobes": [{"t": z(0.9), "g": [z(0.7)]}], "occlusion": {"order": 2, "t": z(0.8), "g": [z(0.8)]},
+              "fillOccluded": False, "suns": [{"column": 0, "direction": [0.0, 0.6, 0.8], "bounced": 0.0}]}
+        ext = {"order": 2, "channels": 1, "columns": [{"sun": 0}, {"flux": [40, 40, 40]}], "emission": False,
+               "glossy": gl}
+        t = np.array([[0.36, 7.6e-7, 0.30, 7.6e-7, 0.35, 0.0050001]])
+        L = np.zeros((4, 3))
+        L[0], L[2] = [1.0, 1.1, 1.3], [0.5, 0.5, 0.6]
+        sun = np.array([[2.6, 2.34, 1.95]])
+        lit = self.fmt.shade(t, ext, L, sun)
+        albedo = np.array([[0.7, 0.6, 0.5]])
+        weight, spec = self.fmt.shade_glossy(t, ext, L, np.r_[sun, [[40.0, 40, 40]]], [[0, 0, 1.0]], [[0.6, 0, 0.8]],
+                                             albedo, lit)
+        np.testing.assert_allclose(weight, [0.92488], atol=1e-5)
+        np.testing.assert_allclose(spec[0], [0.043034, 0.044042, 0.048759], atol=1e-6)
+        np.testing.assert_allclose(albedo * lit * weight[:, None] + spec, [[1.09185, 0.91250, 0.75652]], atol=1e-5)
 
     def test_png_reads_back(self):
         rng = np.random.default_rng(1)

@@ -238,6 +238,19 @@ MUTANTS = [
       'return [{"flux": _floats(F[s])} for s in range(len(F))]',
       "an exported bake's split suns frozen at the export's flux: daytime keys and Strength no longer move them",
       "tests/test_gltf.py", "vertex"),
+    # --- the glossy layer in the glTF export and the viewer (#36) ---
+    M("gltf-glossy-dropped", "bake/export/collect.py",
+      "return glossy_params.parameters(plan, kind, meta, relit, approximated)", "return None",
+      "the glTF export leaves the glossy layer out: a viewer shows glossy materials diffuse",
+      "tests/test_viewer_glossy.py"),
+    M("viewer-glossy-view-along-normal", "viewer/src/glossy.js",
+      "vec3 V = normalize(gToBlender * (cameraPosition - vPosW));", "vec3 V = normalize(gToBlender * vNormalW);",
+      "the viewer's glossy layer seen along the normal: no grazing Fresnel, highlights and reflections in the wrong "
+      "place", "tests/test_viewer_glossy.py", "viewer"),
+    M("viewer-glossy-view-reversed", "viewer/src/glossy.js",
+      "vec3 V = normalize(gToBlender * (cameraPosition - vPosW));", "vec3 V = normalize(gToBlender * (vPosW - cameraPosition));",
+      "the viewer's glossy view vector points away from the camera: the glossy layer reflects the ground",
+      "tests/test_viewer_glossy.py", "viewer"),
 ]
 
 
