@@ -1,11 +1,12 @@
 """The glossy layer in the glTF export and the viewer (#36, docs/gltf.md "Glossy", docs/viewer.md).
 
 A small glossy scene: a metal ball (roughness 0.6, scalar Shadowed vertex bake) on a dielectric floor (roughness
-0.55, RGB Interreflected vertex bake), the city HDRI at order 3 with its sun split out and turned so that the floor
+0.55, RGB Interreflected vertex bake) and a glossy dielectric shelf above it (roughness 0.6, an RGB Interreflected
+32 x 32 light map with sun edges), the city HDRI at order 3 with its sun split out and turned so that the floor
 mirrors it towards the camera; Set Up with glossy; the add-on's glTF export.
 
 - the exported glossy parameters reproduce the add-on's shading: the documented formula (``format.shade`` and
-  ``format.shade_glossy``, numpy) at the pixel centres (Blender's ray cast, the mesh's interpolated normals and
+  ``format.shade_glossy``, numpy) at the pixel centres of the vertex-baked objects (Blender's ray cast, the mesh's interpolated normals and
   transfer) against Eevee's render of the PRT materials (one sample at the pixel centre); with the glossy layer left
   out, or the view vector replaced by the normal, it is far off;
 - the viewer in headless Chromium (as tests/test_viewer.py) against Eevee's render with 8 anti-aliasing samples,
@@ -38,6 +39,8 @@ FORMULA_TOLERANCE = 0.01
 STRENGTH = 0.6
 METAL = dict(color=(0.9, 0.6, 0.3), roughness=0.6, metallic=1.0)
 FLOOR = dict(color=(0.35, 0.4, 0.45), roughness=0.55, metallic=0.0)
+SHELF = dict(color=(0.2, 0.45, 0.25), roughness=0.6, metallic=0.0)
+LIGHT_MAP = 32
 
 
 def _material(name, color, roughness, metallic):
@@ -71,6 +74,8 @@ def build_scene(scene):
         p.use_smooth = False
     ball = _triangulated(sup.uv_sphere("Ball", radius=0.5, location=(0.0, 0.3, 0.5), segments=32, rings=16,
                                        mat=_material("Metal", **METAL)))
+    import room
+    shelf = room.panel("Shelf", (0.6, -1.2, 0.35), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), 4, 4, _material("Shelf", **SHELF))
     cam = b.data.objects.new("Camera", b.data.cameras.new("Camera"))
     cam.location = (0.0, -3.2, 2.0)
     cam.rotation_euler = (math.radians(62), 0.0, 0.0)
@@ -78,7 +83,7 @@ def build_scene(scene):
     scene.collection.objects.link(cam)
     scene.camera = cam
     b.context.view_layer.update()
-    return floor, ball
+    return floor, ball, shelf
 
 
 def pixel_rays(scene, cam, w, h):
@@ -152,11 +157,13 @@ class GlossyScene(unittest.TestCase):
         assert b.ops.prt.load_hdri(filepath=CITY, order=ORDER) == {'FINISHED'}
         scene.prt.strength = STRENGTH
         cls.suns = lighting.scene_suns(scene)
-        floor, ball = cls.objects
-        for objs, mode, channels in (([floor], 'INTERREFLECTED', 'RGB'), ([ball], 'SHADOWED', 'SCALAR')):
+        floor, ball, shelf = cls.objects
+        for objs, mode, target in (([floor], 'INTERREFLECTED', 'VERTICES'), ([ball], 'SHADOWED', 'VERTICES'),
+                                   ([shelf], 'INTERREFLECTED', 'TEXELS')):
             sup.select_only(objs)
-            assert b.ops.prt.bake_transfer(order=ORDER, mode=mode, samples=64, bounces=1,
-                                           target='VERTICES') == {'FINISHED'}
+            kw = dict(resolution=LIGHT_MAP) if target == 'TEXELS' else {}
+            assert b.ops.prt.bake_transfer(order=ORDER, mode=mode, samples=64, bounces=1, target=target,
+                                           **kw) == {'FINISHED'}
         sup.select_only(cls.objects)
         assert b.ops.prt.setup_shading(glossy=True) == {'FINISHED'}
         r = scene.render
@@ -222,10 +229,10 @@ class GlossyScene(unittest.TestCase):
         sun_flux = np.reshape([s["flux"] for s in root["suns"]], (-1, 3))
         origin, dirs = pixel_rays(scene, scene.camera, WN, HN)
         if not hasattr(self, "_hits"):
-            type(self)._hits = ray_hits(scene, origin, dirs, self.objects)
+            type(self)._hits = ray_hits(scene, origin, dirs, self.objects[:2])     # the shelf: -1
         which, pos, bary, tri = self._hits
         out = np.zeros((HN, WN, 3))
-        for k, obj in enumerate(self.objects):
+        for k, obj in enumerate(self.objects[:2]):           # the vertex bakes
             sel = which == k
             ext = self.extension(obj.data.name)
             flat, _meta = vs._read_flat(obj.data, vs.read_meta(obj.data))
@@ -298,6 +305,46 @@ class GlossyScene(unittest.TestCase):
         self.assertGreater(n, W * H // 4)
         self.assertLess(err, TOLERANCE)
         self.assertGreater(off, 2 * TOLERANCE)
+
+    def test_viewer_light_map_against_eevee(self):
+        """The light-mapped shelf alone (its pixels: the projected quad, 2 pixels in from its edges)."""
+        page = self.viewer()
+        from bpy_extras.object_utils import world_to_camera_view
+        shelf = self.objects[2]
+        from mathutils import Vector
+        co = np.array([tuple(shelf.matrix_world @ v.co) for v in shelf.data.vertices])
+        (x0, y0, z), (x1, y1, _z) = co.min(axis=0), co.max(axis=0)
+        corners = [Vector((x, y, z)) for x, y in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))]
+        uv = np.array([tuple(world_to_camera_view(self.scene, self.scene.camera, c))[:2] for c in corners])
+        px = np.stack([uv[:, 0] * W, (1 - uv[:, 1]) * H], axis=1)
+        lo, hi = px.min(axis=0) + 2, px.max(axis=0) - 2
+        yy, xx = np.mgrid[0:H, 0:W] + 0.5
+        hull = _convex_mask(px, xx, yy, inset=2.0)
+        mask = hull & (xx > lo[0]) & (xx < hi[0]) & (yy > lo[1]) & (yy < hi[1])
+        from test_viewer import srgb8
+        ref = srgb8(self.eevee[..., :3])[mask]
+        err = float(np.abs(page["on"][..., :3][mask] - ref).mean() / ref.mean())
+        off = float(np.abs(page["off"][..., :3][mask] - ref).mean() / ref.mean())
+        print(f"\nthe light-mapped shelf ({int(mask.sum())} pixels): viewer vs Eevee {100 * err:.2f}%, "
+              f"the glossy layer off {100 * off:.2f}%")
+        self.assertGreater(mask.sum(), 500)
+        self.assertLess(err, TOLERANCE)
+        self.assertGreater(off, 2 * TOLERANCE)
+
+
+def _convex_mask(points, xx, yy, inset):
+    """Pixels inside the convex hull of ``points`` (N, 2), at least ``inset`` pixels from its edges."""
+    c = points.mean(axis=0)
+    order = np.argsort(np.arctan2(points[:, 1] - c[1], points[:, 0] - c[0]))
+    hull = points[order]
+    inside = np.ones(xx.shape, bool)
+    for a, b in zip(hull, np.roll(hull, -1, axis=0)):
+        e = b - a
+        nrm = np.array([e[1], -e[0]]) / np.linalg.norm(e)
+        if nrm @ (c - a) < 0:
+            nrm = -nrm
+        inside &= (xx - a[0]) * nrm[0] + (yy - a[1]) * nrm[1] > inset
+    return inside
 
 
 if __name__ == "__main__":

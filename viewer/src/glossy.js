@@ -35,7 +35,8 @@ function bandWeights(n) {
 
 const f = (x) => { const s = Number(x).toPrecision(9); return /[.eE]/.test(s) ? s : `${s}.0`; };
 
-// One vertex-baked primitive's glossy part: attributes on its geometry, defines, uniforms and GLSL for the material.
+// One vertex-baked primitive's glossy part: the occlusion's coefficients and the suns' transfer (channel means) as
+// vertex attributes on its geometry, interpolated by the rasteriser.
 export function glossyVertex(t, geometry, yUp) {
   const g = t.glossy;
   const { values, K, nn, channels: C, count } = t;
@@ -43,7 +44,6 @@ export function glossyVertex(t, geometry, yUp) {
   const meanCol = (v, s) => (C === 1 ? values[v * K + nn + s] : (values[v * K + 3 * nn + 3 * s] + values[v * K + 3 * nn + 3 * s + 1] + values[v * K + 3 * nn + 3 * s + 2]) / 3);
   const occ = g.occlusion ? g.occlusion.order : 0, o2 = occ * occ;
   const suns = g.suns || [];
-  // Attributes (vec4 each): the occlusion's coefficients, then the suns' transfer.
   const packed = (n, get, name) => {
     const names = [];
     for (let a = 0; 4 * a < n; a++) {
@@ -54,8 +54,28 @@ export function glossyVertex(t, geometry, yUp) {
     }
     return names;
   };
-  const occAttrs = packed(o2, mean, 'prtOcc');
-  const sunAttrs = packed(suns.length, (v, k) => meanCol(v, suns[k].column), 'prtSunT');
+  const attrs = [...packed(o2, mean, 'prtOcc'), ...packed(suns.length, (v, k) => meanCol(v, suns[k].column), 'prtSunT')];
+  return glossyPart(g, yUp, {
+    vertDecl: attrs.map((a) => `attribute vec4 ${a};\nvarying vec4 v_${a};`).join('\n'),
+    vertMain: attrs.map((a) => `v_${a} = ${a};`).join(' '),
+    fragDecl: attrs.map((a) => `varying vec4 v_${a};`).join('\n'),
+    occ: (i) => `v_prtOcc${i >> 2}.${'xyzw'[i & 3]}`,
+    sun: (k) => `v_prtSunT${k >> 2}.${'xyzw'[k & 3]}`,
+    uniforms: {},
+  });
+}
+
+// A light map's glossy part: ``occ(i)`` and ``sun(k)`` are GLSL expressions of the channel means at the pixel
+// (the material's four-lookup interpolation of textures decoded once, docs/gltf.md "The lookup").
+export function glossyTexel(g, yUp, occ, sun, uniforms, fragDecl) {
+  return glossyPart(g, yUp, { vertDecl: '', vertMain: '', fragDecl, occ, sun, uniforms });
+}
+
+// The material's part: uniforms, GLSL and what relighting updates. ``src``: where the transfer's channel means come
+// from (vertDecl, vertMain, fragDecl, occ(i), sun(k) expressions, uniforms).
+function glossyPart(g, yUp, src) {
+  const occ = g.occlusion ? g.occlusion.order : 0, o2 = occ * occ;
+  const suns = g.suns || [];
   // Every polynomial in one vec4 array; offsets into it.
   const poly = [];
   const put = (c, n) => { const o = poly.length; for (let k = 0; k < n; k++) poly.push(c[k] ?? 0); return o; };
@@ -72,13 +92,12 @@ export function glossyVertex(t, geometry, yUp) {
     gPoly: { value: Array.from({ length: poly.length / 4 }, (_, i) => new THREE.Vector4(...poly.slice(4 * i, 4 * i + 4))) },
     gSunDir: { value: suns.map((s) => new THREE.Vector3(...s.direction)) },
     gSunFlux: { value: suns.map(() => new THREE.Vector3()) },
+    ...src.uniforms,
   };
   const maxN = Math.max(n, occ, 1);
   const vert = {
-    decl: [...occAttrs, ...sunAttrs].map((a) => `attribute vec4 ${a};\nvarying vec4 v_${a};`).join('\n') +
-      '\nvarying vec3 vNormalW;\nvarying vec3 vPosW;',
-    main: [...occAttrs, ...sunAttrs].map((a) => `v_${a} = ${a};`).join(' ') +
-      ' vNormalW = transpose(inverse(mat3(modelMatrix))) * normal; vPosW = (modelMatrix * vec4(position, 1.0)).xyz;',
+    decl: `${src.vertDecl}\nvarying vec3 vNormalW;\nvarying vec3 vPosW;`,
+    main: `${src.vertMain} vNormalW = transpose(inverse(mat3(modelMatrix))) * normal; vPosW = (modelMatrix * vec4(position, 1.0)).xyz;`,
   };
   const P = (o, x) => `pv(${o}, ${x})`;
   const layerS = (ly, k) => `vec3 f0_${k} = ${ly.base ? 'base' : `vec3(${ly.f0.map(f).join(', ')})`};\n` +
@@ -86,7 +105,7 @@ export function glossyVertex(t, geometry, yUp) {
     `  vec3 fms_${k} = fss_${k} * ${f(ly.Eavg)} / (1.0 - fss_${k} * ${f(1 - ly.Eavg)});\n` +
     `  float M_${k} = ${P(ly.M, 'mu')};\n`;
   const frag = {
-    decl: [...occAttrs, ...sunAttrs].map((a) => `varying vec4 v_${a};`).join('\n') + `
+    decl: `${src.fragDecl}
 varying vec3 vNormalW;
 varying vec3 vPosW;
 uniform float gOn;
@@ -136,7 +155,7 @@ ${lb.g.map((o, l) => `    { float gl = ${P(o, 'mu')}; vec3 s = vec3(0.0); for (i
   vec3 direct = vec3(0.0), highlights = vec3(0.0);
   float a2 = ${f(g.roughness ** 4)};
 ${layers.map(layerS).join('')}
-${suns.map((s, k) => `  { float T = v_prtSunT${k >> 2}.${'xyzw'[k & 3]}; vec3 sd = gSunDir[${k}];
+${suns.map((s, k) => `  { float T = ${src.sun(k)}; vec3 sd = gSunDir[${k}];
     float nd = dot(N, sd);
     float vis = clamp(${f(Math.PI)} * T / max(nd, 1e-3), 0.0, 1.0);
     ${s.bounced > 0 ? `vis = clamp((vis - ${f(s.bounced)}) / ${f(1 - s.bounced)}, 0.0, 1.0);` : ''}
@@ -152,7 +171,7 @@ ${layers.map((ly, j) => `    F += ${f(ly.w)} * (f0_${j} + (1.0 - f0_${j}) * pv8(
     highlights += F * spec * gSunFlux[${k}]; }`).join('\n')}
 ${occP ? `  { vec3 d = normalize(N + ${P(occP.t, 'mu')} * (R - N)); shEval(d, ${occ});
     float T[${o2}];
-${Array.from({ length: o2 }, (_, i) => `    T[${i}] = v_prtOcc${i >> 2}.${'xyzw'[i & 3]};`).join('\n')}
+${Array.from({ length: o2 }, (_, i) => `    T[${i}] = ${src.occ(i)};`).join('\n')}
     float c = clamp(dot(N, d), -1.0, 1.0);
     float Pl[${occ}]; Pl[0] = 1.0; ${occ > 1 ? 'Pl[1] = c;' : ''}
     for (int l = 2; l < ${occ}; l++) Pl[l] = (float(2 * l - 1) * c * Pl[l - 1] - float(l - 1) * Pl[l - 2]) / float(l);

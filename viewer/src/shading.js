@@ -10,7 +10,7 @@
 import * as THREE from 'three';
 import { columnFluxes } from './lighting.js';
 import { loadImage } from './format.js';
-import { glossyVertex } from './glossy.js';
+import { glossyTexel, glossyVertex } from './glossy.js';
 
 const VERT = /* glsl */ `
 attribute vec3 prtLit;
@@ -387,9 +387,47 @@ class TexelPrim {
         extra.edgeF = uniforms.F;
       }
       this.uniforms = uniforms;
-      this.mesh.material = prtMaterial(this.source, defines, extra, edgeTiles);
+      this.glossy = t.glossy ? this.buildGlossy(quad, target, fetch, texUniforms, extra, edgeTiles > 0) : null;
+      this.mesh.material = prtMaterial(this.source, defines, extra, edgeTiles, this.glossy);
     };
     this.source = t.mesh.material;
+  }
+
+  // The glossy layer's channel means per texel (docs/gltf.md, "Glossy"): the occlusion's coefficients and the glossy
+  // suns' column transfer, decoded once into float targets (4 values each: they do not depend on the lighting);
+  // the material reads them with the four-lookup interpolation, the suns' edge corrections added.
+  buildGlossy(quad, target, fetch, texUniforms, extra, edges) {
+    const t = this.t, g = t.glossy, { nn, channels: C } = t, R = t.resolution;
+    const occ = g.occlusion ? g.occlusion.order : 0;
+    const ref = (q) => `t${q >> 2}.${'xyzw'[q & 3]}`;
+    const mean = (qs) => (qs.length === 1 ? ref(qs[0]) : `(${qs.map(ref).join(' + ')}) / ${qs.length}.0`);
+    const chans = (first, stride) => Array.from({ length: C }, (_, c) => first + c * stride);
+    const values = [];
+    for (let i = 0; i < occ * occ; i++) values.push(C === 1 ? [i] : chans(i, nn));
+    for (const sun of g.suns) values.push(C === 1 ? [nn + sun.column] : chans(3 * nn + 3 * sun.column, 1));
+    const names = [];
+    for (let a = 0; 4 * a < values.length; a++) {
+      const group = values.slice(4 * a, 4 * a + 4);
+      const tiles = [...new Set(group.flat().map((q) => q >> 2))].sort((x, y) => x - y);
+      const comps = [0, 1, 2, 3].map((k) => (k < group.length ? mean(group[k]) : '0.0'));
+      const pass = quad(`${this.decls}\nvoid main() {\n ivec2 ij = ivec2(gl_FragCoord.xy);\n` +
+        `${tiles.map((j) => fetch(t.tiles[j], `t${j}`)).join('\n')}\n gl_FragColor = vec4(${comps.join(', ')});\n}`,
+      texUniforms);
+      pass.target = target(R);
+      this.renderTo(pass);
+      names.push(`gTex${a}`);
+      extra[`gTex${a}`] = { value: pass.target.texture };
+    }
+    const at = (k) => `gv${k >> 2}.${'xyzw'[k & 3]}`;
+    const fragDecl = names.map((nm) => `uniform sampler2D ${nm};`).join('\n');
+    // Each sampler read once per pixel into gv<a> by the part's first statement (its expressions read those).
+    const reads = names.map((nm, a) => `vec4 gv${a} = bilerp4(${nm}, lightSize, uv);`).join(' ');
+    const occExpr = (i) => at(i);
+    const sunExpr = (k) => at(occ * occ + k) + (edges ? ` + bilerp4(edgeTex${g.suns[k].column >> 2}, edgeSize, uv).` +
+      'xyzw'[g.suns[k].column & 3] : '');
+    const part = glossyTexel(g, t.yUp, occExpr, sunExpr, {}, fragDecl);
+    part.frag.main = `  ${reads}\n${part.frag.main}`;
+    return part;
   }
 
   renderTo(pass, target = pass.target) {
@@ -521,6 +559,7 @@ class TexelPrim {
     // The edge corrections' fluxes: the current ones (uniforms F, read by the material).
     const F = columnFluxes(cols, current.fluxes);
     this.uniforms.F.value.forEach((v, s) => v.set(F[3 * s] || 0, F[3 * s + 1] || 0, F[3 * s + 2] || 0));
+    if (this.glossy) this.glossy.relight(current.coeffs, F);
   }
 }
 
