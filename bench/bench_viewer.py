@@ -1,10 +1,10 @@
 """The glTF viewer's speed on the demo's room: load time and relighting frame time in headless Chromium.
 
-    .venv/bpy-5.0.1/bin/python bench/bench_viewer.py [--quick] [--glb FILE]
+    .venv/bpy-5.0.1/bin/python bench/bench_viewer.py [--quick] [--glossy] [--glb FILE]
 
 Builds and bakes the demo's room with the demo's bake settings (``bake_room``: Auto Order, Split Sun, Target Auto:
-light maps and a vertex-baked ball; ``--quick``: the room's quick build), Set Up, exports it with the add-on's glTF
-export, then opens the viewer (viewer/, docs/viewer.md) in headless Chromium (software
+light maps and a vertex-baked ball; ``--quick``: the room's quick build), Set Up (diffuse; ``--glossy``: with the
+glossy layer, which the export and the viewer then carry), exports it with the add-on's glTF export, then opens the viewer (viewer/, docs/viewer.md) in headless Chromium (software
 WebGL: SwiftShader) and prints:
 
 - the load time: in the page, from the navigation's start to the first frame on screen (the bundle, the .glb, its
@@ -36,7 +36,7 @@ import webviewer  # noqa: E402
 LOAD_TARGET, FRAME_TARGET = 2.0, 1000.0 / 60.0
 
 
-def bake_room(path, quick):
+def bake_room(path, quick, glossy=False):
     """The demo's room (``bench/room.py``) baked as the demo bakes it (the panel's defaults: Auto Order, Split Sun,
     Target Auto, Interreflected, adaptive), lit by the city HDRI with its sun split out, two daytime keys (the
     sunrise's SH at frame 25), Set Up, exported: the .glb's path."""
@@ -57,12 +57,12 @@ def bake_room(path, quick):
         o.select_set(o in rm.objects)
     bpy.context.view_layer.objects.active = rm.floor
     # glTF carries no procedural base color: the floor's checker is replaced by its first color, so that the
-    # viewer and Eevee shade the same albedo; diffuse Set Up (glTF version 1 has no glossy layer).
+    # viewer and Eevee shade the same albedo. Set Up diffuse unless ``glossy``.
     floor = bpy.data.materials["Floor tiles"]
     for link in list(floor.node_tree.nodes["Principled BSDF"].inputs["Base Color"].links):
         floor.node_tree.links.remove(link)
     assert bpy.ops.prt.bake_transfer(mode='INTERREFLECTED', adaptive=True) == {'FINISHED'}
-    assert bpy.ops.prt.setup_shading(glossy=False) == {'FINISHED'}
+    assert bpy.ops.prt.setup_shading(glossy=glossy) == {'FINISHED'}
     # Eevee before the keys (keyed values override the rotation in Blender), then between them.
     renders = eevee_renders(bpy, scene, [(1, 0.0), (1, 90.0)])
     lighting = harness.addon_module("bake.lighting.lighting")
@@ -118,6 +118,7 @@ def main(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--glb", help="an existing .glb (skip the bake)")
+    ap.add_argument("--glossy", action="store_true", help="Set Up with the glossy layer (exported, shaded by the page)")
     ap.add_argument("--frames", type=int, default=120)
     args = ap.parse_args(argv)
     _bundle, browser, why = webviewer.ready()
@@ -127,7 +128,8 @@ def main(argv):
     glb, renders = args.glb, None
     if not glb:
         import tempfile
-        glb, renders = bake_room(os.path.join(tempfile.mkdtemp(prefix="prt_bench_viewer_"), "room.glb"), args.quick)
+        glb, renders = bake_room(os.path.join(tempfile.mkdtemp(prefix="prt_bench_viewer_"), "room.glb"), args.quick,
+                                 args.glossy)
     print(f"\n{os.path.basename(glb)}: {os.path.getsize(glb) / 2 ** 20:.2f} MB")
     server, base = webviewer.serve([glb])
     rows, loose = [], []

@@ -212,7 +212,7 @@ def render_viewer(glb, output, size, t):
     if why:
         print(f"[demo] no viewer picture: {why}")
         return None
-    print(f"[demo] the viewer (diffuse; no glossy layer): loaded in {out['ready']:.2f} s, relighting "
+    print(f"[demo] the viewer (the glossy layer as exported: docs/gltf.md \"Glossy\"): loaded in {out['ready']:.2f} s, relighting "
           f"{out['results'][-1]['median']:.1f} ms a frame (software WebGL)")
     return png
 
