@@ -13,7 +13,7 @@ from .. import schema
 from ..errors import BakeError, WorldError
 from ..lighting import daytime, lighting
 from ..scene import materials
-from ..shading import glossy_params, relight, stale
+from ..shading import glossy_params, material, relight, stale
 from ..store import images, texel_store, vertex_store
 from . import format as fmt
 
@@ -250,7 +250,7 @@ def glossy(ob, material_name, swapped, kind, meta):
         plan, approximated = glossy_params.material_plan(mat)
         if plan is None:
             return None
-        relit = str(mat.get(schema.MATERIAL_LAYOUT_KEY, "")).startswith("relit")
+        relit = str(mat.get(schema.MATERIAL_LAYOUT_KEY, "")).startswith(material.RELIT)
         return glossy_params.parameters(plan, kind, meta, relit, approximated)
     return None
 

@@ -207,7 +207,7 @@ def _lobe_dir(n, R, t):
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def _occlusion(gl, occ, t, ext, n, R, mu):
+def _occlusion(occ, t, ext, n, R, mu):
     """The specular occlusion (N,): the visible fraction of one zonal lobe about d = normalize(n + t(mu) (R - n))."""
     o = int(occ["order"])
     d = _lobe_dir(n, R, _polyval(occ["t"], mu))
@@ -300,7 +300,7 @@ def shade_glossy(t, ext, lighting, fluxes, normals, views, base, diffuse_lightin
         direct += F[s][None, :] * (np.maximum(ndots, 0.0) * vis / math.pi)[:, None]
         highlights += _highlight(gl, sun, F[s], vis, ndots, n, v, mu, base)
     if "occlusion" in gl:
-        occ = _occlusion(gl, gl["occlusion"], t, ext, n, R, mu)[:, None]
+        occ = _occlusion(gl["occlusion"], t, ext, n, R, mu)[:, None]
         around = np.maximum(np.asarray(diffuse_lighting, np.float64) - direct, 0.0) if gl.get("fillOccluded") else 0.0
         P = P * occ + around * (1.0 - occ)
     spec, weight = highlights, np.zeros(len(n))

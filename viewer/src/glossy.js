@@ -11,10 +11,20 @@
 // rasteriser interpolates, as Blender interpolates the transfer attributes.
 import * as THREE from 'three';
 
-export const glossyShared = { on: { value: 1 } };
+// The glossy layer on or off for every material that has one: a compile-time define (GLOSSY), so that off costs
+// nothing (a branch on a uniform still ran the whole part in software WebGL).
+export const glossyShared = {
+  on: true,
+  materials: new Set(),
+  set(on) {
+    this.on = !!on;
+    for (const m of this.materials) {
+      if (this.on) m.defines.GLOSSY = ''; else delete m.defines.GLOSSY;
+      m.needsUpdate = true;
+    }
+  },
+};
 
-const DEG = 7;          // the env BRDF, lobe and occlusion polynomials: degree 6
-const FDEG = 9;         // the Fresnel shape of the suns' highlights: degree 8
 
 // GLTF (x, y, z) -> Blender (x, -z, y) with "yUp"; column-major for THREE.Matrix3.set (row-major arguments).
 function toBlender(yUp) {
@@ -34,6 +44,44 @@ function bandWeights(n) {
 }
 
 const f = (x) => { const s = Number(x).toPrecision(9); return /[.eE]/.test(s) ? s : `${s}.0`; };
+
+const range = (a, b) => Array.from({ length: Math.max(b - a, 0) }, (_, i) => a + i);
+
+// sum_k c[k] x^k (lowest first) as a GLSL expression with the coefficients as literals (Horner).
+function horner(c, x) {
+  let e = f(c[c.length - 1] ?? 0);
+  for (let k = c.length - 2; k >= 0; k--) e = `${e} * ${x} + ${f(c[k])}`.replace(/^/, '(') + ')';
+  return e;
+}
+
+// GLSL declaring float <name>_i, i < n*n: the real SH basis with the Condon-Shortley phase (sh/basis.py) at the
+// unit vector <d>, unrolled: the associated Legendre recurrence in z with its constants, cos / sin (m phi) sin^m
+// as the real and imaginary parts of (x + i y)^m.
+function shCode(n, d, name) {
+  const out = [];
+  let kmm = 0.28209479177387814;
+  for (let m = 0; m < n; m++) {
+    if (m > 0) {
+      kmm *= -Math.sqrt((2 * m + 1) / (2 * m));
+      out.push(m === 1 ? `float ${name}c1 = ${d}.x, ${name}s1 = ${d}.y;`
+        : `float ${name}c${m} = ${name}c${m - 1} * ${d}.x - ${name}s${m - 1} * ${d}.y, ${name}s${m} = ${name}c${m - 1} * ${d}.y + ${name}s${m - 1} * ${d}.x;`);
+    }
+    for (let l = m; l < n; l++) {
+      const p = `${name}p${l}_${m}`;
+      if (l === m) out.push(`float ${p} = ${f(kmm)};`);
+      else if (l === m + 1) out.push(`float ${p} = ${f(Math.sqrt(2 * m + 3) * kmm)} * ${d}.z;`);
+      else {
+        const a = Math.sqrt((4 * l * l - 1) / (l * l - m * m));
+        const b = Math.sqrt(((l - 1) ** 2 - m * m) / (4 * (l - 1) ** 2 - 1));
+        out.push(`float ${p} = ${f(a)} * ${d}.z * ${name}p${l - 1}_${m} - ${f(a * b)} * ${name}p${l - 2}_${m};`);
+      }
+      const i = l * (l + 1);
+      if (m === 0) out.push(`float ${name}_${i} = ${p};`);
+      else out.push(`float ${name}_${i + m} = ${f(Math.SQRT2)} * ${p} * ${name}c${m}; float ${name}_${i - m} = ${f(Math.SQRT2)} * ${p} * ${name}s${m};`);
+    }
+  }
+  return out.map((x) => `    ${x}`).join('\n');
+}
 
 // One vertex-baked primitive's glossy part: the occlusion's coefficients and the suns' transfer (channel means) as
 // vertex attributes on its geometry, interpolated by the rasteriser.
@@ -72,90 +120,35 @@ export function glossyTexel(g, yUp, occ, sun, uniforms, fragDecl) {
 }
 
 // The material's part: uniforms, GLSL and what relighting updates. ``src``: where the transfer's channel means come
-// from (vertDecl, vertMain, fragDecl, occ(i), sun(k) expressions, uniforms).
+// from (vertDecl, vertMain, fragDecl, occ(i), sun(k) expressions, uniforms). The program is straight-line code
+// with the file's numbers as literals (Horner polynomials, the SH basis unrolled): software WebGL runs arrays with
+// computed indices many times slower.
 function glossyPart(g, yUp, src) {
-  const occ = g.occlusion ? g.occlusion.order : 0, o2 = occ * occ;
+  const occ = g.occlusion ? g.occlusion.order : 0;
   const suns = g.suns || [];
-  // Every polynomial in one vec4 array; offsets into it.
-  const poly = [];
-  const put = (c, n) => { const o = poly.length; for (let k = 0; k < n; k++) poly.push(c[k] ?? 0); return o; };
-  const lobes = g.lobes.map((lobe) => ({ t: put(lobe.t, DEG), g: lobe.g.map((c) => put(c, DEG)) }));
-  const layers = g.layers.map((ly) => ({ A: put(ly.A, DEG), B: put(ly.B, DEG), M: put(ly.M, DEG), F: put(ly.fresnel, FDEG),
-    w: ly.weight, base: ly.f0 === 'baseColor', f0: ly.f0 === 'baseColor' ? [0, 0, 0] : ly.f0, Eavg: ly.Eavg, sAvg: ly.sAvg }));
-  const occP = g.occlusion ? { t: put(g.occlusion.t, DEG), g: g.occlusion.g.map((c) => put(c, DEG)) } : null;
-  while (poly.length % 4) poly.push(0);
-  const n = g.order, J = lobes.length, S = suns.length;
+  const n = g.order, J = g.lobes.length, S = suns.length;
   const uniforms = {
-    gOn: glossyShared.on,
     gToBlender: { value: toBlender(yUp) },
     gL: { value: Array.from({ length: n * n }, () => new THREE.Vector3()) },
-    gPoly: { value: Array.from({ length: poly.length / 4 }, (_, i) => new THREE.Vector4(...poly.slice(4 * i, 4 * i + 4))) },
     gSunDir: { value: suns.map((s) => new THREE.Vector3(...s.direction)) },
     gSunFlux: { value: suns.map(() => new THREE.Vector3()) },
     ...src.uniforms,
   };
-  const maxN = Math.max(n, occ, 1);
   const vert = {
     decl: `${src.vertDecl}\nvarying vec3 vNormalW;\nvarying vec3 vPosW;`,
     main: `${src.vertMain} vNormalW = transpose(inverse(mat3(modelMatrix))) * normal; vPosW = (modelMatrix * vec4(position, 1.0)).xyz;`,
   };
-  const P = (o, x) => `pv(${o}, ${x})`;
-  const layerS = (ly, k) => `vec3 f0_${k} = ${ly.base ? 'base' : `vec3(${ly.f0.map(f).join(', ')})`};\n` +
-    `  vec3 fss_${k} = f0_${k} + (1.0 - f0_${k}) * ${f(ly.sAvg)};\n` +
-    `  vec3 fms_${k} = fss_${k} * ${f(ly.Eavg)} / (1.0 - fss_${k} * ${f(1 - ly.Eavg)});\n` +
-    `  float M_${k} = ${P(ly.M, 'mu')};\n`;
-  const frag = {
-    decl: `${src.fragDecl}
-varying vec3 vNormalW;
-varying vec3 vPosW;
-uniform float gOn;
-uniform mat3 gToBlender;
-uniform vec3 gL[${n * n}];
-uniform vec4 gPoly[${poly.length / 4}];
-${S ? `uniform vec3 gSunDir[${S}];\nuniform vec3 gSunFlux[${S}];` : ''}
-float Ysh[${maxN * maxN}];
-float gp(int i) { return gPoly[i >> 2][i & 3]; }
-float pv(int o, float x) { float a = gp(o + 6); for (int k = 5; k >= 0; k--) a = a * x + gp(o + k); return a; }
-float pv8(int o, float x) { float a = gp(o + 8); for (int k = 7; k >= 0; k--) a = a * x + gp(o + k); return a; }
-// The real SH basis with the Condon-Shortley phase (sh/basis.py) up to order N at unit d, into Ysh.
-void shEval(vec3 d, int N) {
-  float pmm = 0.28209479177387814, cm = 1.0, sm = 0.0;
-  for (int m = 0; m < ${maxN}; m++) {
-    if (m >= N) break;
-    if (m > 0) { pmm *= -sqrt(float(2 * m + 1) / float(2 * m)); float c2 = cm * d.x - sm * d.y; sm = cm * d.y + sm * d.x; cm = c2; }
-    float p2 = 0.0, p1 = 0.0;
-    for (int l = m; l < ${maxN}; l++) {
-      if (l >= N) break;
-      float p, fl = float(l), fm = float(m);
-      if (l == m) p = pmm;
-      else if (l == m + 1) p = sqrt(float(2 * m + 3)) * d.z * pmm;
-      else p = sqrt((4.0 * fl * fl - 1.0) / (fl * fl - fm * fm)) * (d.z * p1 - sqrt(((fl - 1.0) * (fl - 1.0) - fm * fm) / (4.0 * (fl - 1.0) * (fl - 1.0) - 1.0)) * p2);
-      p2 = p1; p1 = p;
-      int i = l * (l + 1);
-      if (m == 0) Ysh[i] = p; else { Ysh[i + m] = 1.4142135623730951 * p * cm; Ysh[i - m] = 1.4142135623730951 * p * sm; }
-    }
-  }
-}
-float smithLambda(float c, float a2) { return 0.5 * (sqrt(1.0 + a2 * (1.0 / (max(c, 1e-4) * max(c, 1e-4)) - 1.0)) - 1.0); }
-`,
-    // In main: base (RGB), lit (unclamped diffuse lighting), emit; writes color.
-    main: `
-  vec3 N = normalize(gToBlender * vNormalW);
-  vec3 V = normalize(gToBlender * (cameraPosition - vPosW));
-  float nv = dot(N, V);
-  float mu = clamp(max(nv, ${f(g.muMin)}), 0.0, 1.0);
-  vec3 R = 2.0 * nv * N - V;
-  vec3 Pg = vec3(0.0);
-${lobes.map((lb) => `  { vec3 d = normalize(N + ${P(lb.t, 'mu')} * (R - N)); shEval(d, ${n});
-    Pg += ${f(1 / J)} * gL[0] * Ysh[0];
-${lb.g.map((o, l) => `    { float gl = ${P(o, 'mu')}; vec3 s = vec3(0.0); for (int i = ${(l + 1) * (l + 1)}; i < ${(l + 2) * (l + 2)}; i++) s += gL[i] * Ysh[i]; Pg += gl * s; }`).join('\n')}
-  }`).join('\n')}
-  Pg = max(Pg, vec3(0.0));
-  vec3 diffuseLit = max(lit, vec3(0.0)) + emit;
-  vec3 direct = vec3(0.0), highlights = vec3(0.0);
-  float a2 = ${f(g.roughness ** 4)};
-${layers.map(layerS).join('')}
-${suns.map((s, k) => `  { float T = ${src.sun(k)}; vec3 sd = gSunDir[${k}];
+  const layers = g.layers.map((ly) => ({ ...ly, base: ly.f0 === 'baseColor' }));
+  const layerS = (ly, k) => `  vec3 f0_${k} = ${ly.base ? 'base' : `vec3(${ly.f0.map(f).join(', ')})`};
+  vec3 fss_${k} = f0_${k} + (1.0 - f0_${k}) * ${f(ly.sAvg)};
+  vec3 fms_${k} = fss_${k} * ${f(ly.Eavg)} / (1.0 - fss_${k} * ${f(1 - ly.Eavg)});
+  float M_${k} = ${horner(ly.M, 'mu')};\n`;
+  const lobe = (lb, j) => `  { vec3 d = normalize(N + (${horner(lb.t, 'mu')}) * (R - N));
+${shCode(n, 'd', `y${j}`)}
+    Pg += ${f(1 / J)} * gL[0] * y${j}_0;
+${lb.g.map((c, k) => { const l = k + 1; return `    Pg += (${horner(c, 'mu')}) * (${range(l * l, (l + 1) * (l + 1)).map((i) => `gL[${i}] * y${j}_${i}`).join(' + ')});`; }).join('\n')}
+  }`;
+  const sun = (s, k) => `  { float T = ${src.sun(k)}; vec3 sd = gSunDir[${k}];
     float nd = dot(N, sd);
     float vis = clamp(${f(Math.PI)} * T / max(nd, 1e-3), 0.0, 1.0);
     ${s.bounced > 0 ? `vis = clamp((vis - ${f(s.bounced)}) / ${f(1 - s.bounced)}, 0.0, 1.0);` : ''}
@@ -164,27 +157,54 @@ ${suns.map((s, k) => `  { float T = ${src.sun(k)}; vec3 sd = gSunDir[${k}];
     float ch = dot(N, Hh), vh = clamp(dot(V, Hh), 0.0, 1.0);
     float den = ch * ch * (a2 - 1.0) + 1.0;
     float D = a2 / ${f(Math.PI)} / (den * den);
-    float lam = smithLambda(mu, a2) + smithLambda(max(nd, 0.0), a2);
+    float lam = lamV + smithLambda(max(nd, 0.0), a2);
     float spec = D / ((lam + 1.0) * 4.0 * mu) * vis * (nd > 0.0 ? 1.0 : 0.0);
     vec3 F = vec3(0.0);
-${layers.map((ly, j) => `    F += ${f(ly.w)} * (f0_${j} + (1.0 - f0_${j}) * pv8(${ly.F}, vh)) * (1.0 + fms_${j} * M_${j});`).join('\n')}
-    highlights += F * spec * gSunFlux[${k}]; }`).join('\n')}
-${occP ? `  { vec3 d = normalize(N + ${P(occP.t, 'mu')} * (R - N)); shEval(d, ${occ});
-    float T[${o2}];
-${Array.from({ length: o2 }, (_, i) => `    T[${i}] = ${src.occ(i)};`).join('\n')}
+${layers.map((ly, j) => `    F += ${f(ly.weight)} * (f0_${j} + (1.0 - f0_${j}) * (${horner(ly.fresnel, 'vh')})) * (1.0 + fms_${j} * M_${j});`).join('\n')}
+    highlights += F * spec * gSunFlux[${k}]; }`;
+  const w = bandWeights(occ);
+  const occlusion = () => `  { vec3 d = normalize(N + (${horner(g.occlusion.t, 'mu')}) * (R - N));
+${shCode(occ, 'd', 'yo')}
     float c = clamp(dot(N, d), -1.0, 1.0);
-    float Pl[${occ}]; Pl[0] = 1.0; ${occ > 1 ? 'Pl[1] = c;' : ''}
-    for (int l = 2; l < ${occ}; l++) Pl[l] = (float(2 * l - 1) * c * Pl[l - 1] - float(l - 1) * Pl[l - 2]) / float(l);
-    float num = T[0] * Ysh[0], dn = ${f(bandWeights(occ)[0])};
-${Array.from({ length: occ - 1 }, (_, k) => { const l = k + 1; return `    { float gl = ${P(occP.g[k], 'mu')}; float s = 0.0; for (int i = ${l * l}; i < ${(l + 1) * (l + 1)}; i++) s += T[i] * Ysh[i]; num += gl * s; dn += gl * ${f(bandWeights(occ)[l])} * Pl[${l}]; }`; }).join('\n')}
+    float P0 = 1.0${occ > 1 ? ', P1 = c' : ''};
+${range(2, occ).map((l) => `    float P${l} = (${f(2 * l - 1)} * c * P${l - 1} - ${f(l - 1)} * P${l - 2}) / ${f(l)};`).join('\n')}
+    float num = (${src.occ(0)}) * yo_0, dn = ${f(w[0])};
+${g.occlusion.g.map((cf, k) => { const l = k + 1; return `    { float gl = ${horner(cf, 'mu')}; num += gl * (${range(l * l, (l + 1) * (l + 1)).map((i) => `(${src.occ(i)}) * yo_${i}`).join(' + ')}); dn += gl * ${f(w[l])} * P${l}; }`; }).join('\n')}
     float o = clamp(num / max(dn, 1e-4), 0.0, 1.0);
-    Pg = ${g.fillOccluded ? 'Pg * o + max(diffuseLit - direct, vec3(0.0)) * (1.0 - o)' : 'Pg * o'}; }` : ''}
+    Pg = ${g.fillOccluded ? 'Pg * o + max(diffuseLit - direct, vec3(0.0)) * (1.0 - o)' : 'Pg * o'}; }`;
+  const frag = {
+    decl: `${src.fragDecl}
+varying vec3 vNormalW;
+varying vec3 vPosW;
+uniform mat3 gToBlender;
+uniform vec3 gL[${n * n}];
+${S ? `uniform vec3 gSunDir[${S}];\nuniform vec3 gSunFlux[${S}];` : ''}
+float smithLambda(float c, float a2) { return 0.5 * (sqrt(1.0 + a2 * (1.0 / (max(c, 1e-4) * max(c, 1e-4)) - 1.0)) - 1.0); }
+`,
+    // In main: base (RGB), lit (unclamped diffuse lighting), emit; replaces color.
+    main: `  {
+  vec3 N = normalize(gToBlender * vNormalW);
+  vec3 V = normalize(gToBlender * (cameraPosition - vPosW));
+  float nv = dot(N, V);
+  float mu = clamp(max(nv, ${f(g.muMin)}), 0.0, 1.0);
+  vec3 R = 2.0 * nv * N - V;
+  vec3 Pg = vec3(0.0);
+${g.lobes.map(lobe).join('\n')}
+  Pg = max(Pg, vec3(0.0));
+  vec3 diffuseLit = max(lit, vec3(0.0)) + emit;
+  vec3 direct = vec3(0.0), highlights = vec3(0.0);
+  float a2 = ${f(g.roughness ** 4)};
+  float lamV = smithLambda(mu, a2);
+${layers.map(layerS).join('')}
+${suns.map(sun).join('\n')}
+${g.occlusion ? occlusion() : ''}
   vec3 specular = highlights;
   float weight = 0.0;
-${layers.map((ly, j) => `  { vec3 S = (f0_${j} * ${P(ly.A, 'mu')} + ${P(ly.B, 'mu')}) * (1.0 + fms_${j} * M_${j});
-    specular += ${f(ly.w)} * S * Pg;
-    ${ly.base ? '' : `weight += ${f(ly.w)} * clamp(1.0 - max(S.r, max(S.g, S.b)), 0.0, 1.0);`} }`).join('\n')}
-  if (gOn != 0.0) color = base * diffuseLit * weight + specular;
+${layers.map((ly, j) => `  { vec3 S = (f0_${j} * (${horner(ly.A, 'mu')}) + (${horner(ly.B, 'mu')})) * (1.0 + fms_${j} * M_${j});
+    specular += ${f(ly.weight)} * S * Pg;
+    ${ly.base ? '' : `weight += ${f(ly.weight)} * clamp(1.0 - max(S.r, max(S.g, S.b)), 0.0, 1.0);`} }`).join('\n')}
+  color = base * diffuseLit * weight + specular;
+  }
 `,
   };
   return {

@@ -15,7 +15,7 @@ const params = new URLSearchParams(location.search);
 const statusEl = document.getElementById('status');
 const status = (s) => { statusEl.textContent = s; };
 if (params.has('bare')) document.body.classList.add('bare');
-if (params.get('glossy') === '0') glossyShared.on.value = 0;      // ?glossy=0: the glossy layer off
+if (params.get('glossy') === '0') glossyShared.on = false;      // ?glossy=0: the glossy layer off
 
 let resolveReady, rejectReady, resolveSettled;
 const settled = new Promise((res) => { resolveSettled = res; });
@@ -135,7 +135,7 @@ async function load(url, t0) {
 
 function setupControls() {
   const glossy = document.getElementById('glossy');
-  glossy.checked = glossyShared.on.value !== 0;
+  glossy.checked = glossyShared.on;
   glossy.onchange = () => api.setGlossy(glossy.checked);
   const rot = document.getElementById('rotation'), rotv = document.getElementById('rotation-value');
   rot.oninput = () => { rotv.textContent = rot.value; api.setRotation(+rot.value); };
@@ -212,7 +212,7 @@ const api = {
   THREE,
   setRotation(deg) { state.lighting.setRotation(deg * Math.PI / 180); requestRender(); },
   setFrame(f) { state.lighting.setFrame(f); requestRender(); },
-  setGlossy(on) { glossyShared.on.value = on ? 1 : 0; requestRender(); },
+  setGlossy(on) { glossyShared.set(on); requestRender(); },
   render() { return drawSync(); },
   frameTimeMs() {
     const t = [...state.frameTimes].sort((a, b) => a - b);

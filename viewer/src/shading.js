@@ -10,7 +10,7 @@
 import * as THREE from 'three';
 import { columnFluxes } from './lighting.js';
 import { loadImage } from './format.js';
-import { glossyTexel, glossyVertex } from './glossy.js';
+import { glossyShared, glossyTexel, glossyVertex } from './glossy.js';
 
 const VERT = /* glsl */ `
 attribute vec3 prtLit;
@@ -135,7 +135,7 @@ function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0, glossy 
     vertexShader: (map ? 'uniform mat3 mapTransform;\n' : '') + VERT.replace('//GLOSSY_VDECL', glossy ? glossy.vert.decl : '')
       .replace('//GLOSSY_VMAIN', glossy ? glossy.vert.main : ''),
     fragmentShader: FRAG.replace('//GLOSSY_DECL', glossy ? glossy.frag.decl : '')
-      .replace('//GLOSSY_MAIN', glossy ? glossy.frag.main : '').replace('//EDGE_SAMPLERS', Array.from({ length: edgeTiles }, (_, j) =>
+      .replace('//GLOSSY_MAIN', glossy ? `#ifdef GLOSSY\n${glossy.frag.main}\n#endif` : '').replace('//EDGE_SAMPLERS', Array.from({ length: edgeTiles }, (_, j) =>
       `uniform sampler2D edgeTex${j};`).join('\n')).replace('//EDGE_SUM', Array.from({ length: edgeTiles }, (_, j) =>
       `{ vec4 d = bilerp4(edgeTex${j}, edgeSize, uv); ` + [0, 1, 2, 3].filter((k) => 4 * j + k < +defines.EDGES)
         .map((k) => `lit += d.${'xyzw'[k]} * edgeF[${4 * j + k}];`).join(' ') + ' }').join('\n')),
@@ -143,6 +143,10 @@ function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0, glossy 
     vertexColors: !!source?.vertexColors,
   });
   if (map) map.updateMatrix();
+  if (glossy) {
+    if (glossyShared.on) mat.defines.GLOSSY = '';
+    glossyShared.materials.add(mat);
+  }
   mat.name = `${source?.name || 'material'} PRT`;
   return mat;
 }
