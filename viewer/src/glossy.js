@@ -7,8 +7,9 @@
 //   the specular occlusion occ from the transfer's channel means (one zonal lobe); P occ (+ the surroundings'
 //   light x (1 - occ) for interreflected bakes); the layers' split-sum albedo S(mu) x P; each split sun's GGX
 //   highlight x its baked visibility; the diffuse under the dielectric layer x (1 - max S).
-// Vertex bakes only: the occlusion's coefficients and the suns' transfer (channel means) are vertex attributes the
-// rasteriser interpolates, as Blender interpolates the transfer attributes.
+// The transfer's channel means it reads (the occlusion's coefficients, the suns' columns): vertex attributes the
+// rasteriser interpolates (vertex bakes, as Blender interpolates the transfer attributes), or per-texel float
+// textures read with the light map's lookup (glossyTexel, made by shading.js' TexelPrim).
 import * as THREE from 'three';
 
 // The glossy layer on or off for every material that has one: a compile-time define (GLOSSY), so that off costs
@@ -24,7 +25,6 @@ export const glossyShared = {
     }
   },
 };
-
 
 // GLTF (x, y, z) -> Blender (x, -z, y) with "yUp"; column-major for THREE.Matrix3.set (row-major arguments).
 function toBlender(yUp) {
