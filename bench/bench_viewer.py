@@ -15,8 +15,9 @@ WebGL: SwiftShader) and prints:
 
 Targets (issue #36): a load under 2 s, relighting at 60 frames per second (16.7 ms); each row says whether it
 meets them. Asserted loosely (the machine is shared: numbers move 2x between runs): exit status 1 when the load
-takes 4 s or more, or a relit frame at 640x360 without MSAA 33 ms or more. ``--glb FILE`` measures an existing
-file instead of baking.
+takes 4 s or more, or a relit frame at 640x360 without MSAA 33 ms or more (not with ``--glossy``: software WebGL
+draws the glossy layer at a few frames per second, docs/viewer.md). ``--glb FILE`` measures an existing file instead
+of baking.
 """
 
 import argparse
@@ -189,9 +190,9 @@ def main(argv):
         print(f"| {label} | {value} | {'yes' if met else 'NO'} |")
     print(f"\ntargets: load < {LOAD_TARGET:.0f} s, frame <= {FRAME_TARGET:.1f} ms (60 fps); software WebGL "
           "(SwiftShader), 2 cores")
-    ok = all(loose)
+    ok = all(loose) or args.glossy      # the glossy layer's times are measured, not asserted (docs/viewer.md)
     print(f"loose check (load < {2 * LOAD_TARGET:.0f} s, 640x360 without MSAA < {2 * FRAME_TARGET:.1f} ms): "
-          f"{'passed' if ok else 'FAILED'}")
+          f"{'passed' if all(loose) else 'FAILED'}" + (" (not asserted with --glossy)" if args.glossy else ""))
     return 0 if ok else 1
 
 
