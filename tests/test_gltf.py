@@ -689,6 +689,23 @@ class FormatTest(unittest.TestCase):
         np.testing.assert_allclose(spec[0], [0.043034, 0.044042, 0.048759], atol=1e-6)
         np.testing.assert_allclose(albedo * lit * weight[:, None] + spec, [[1.09185, 0.91250, 0.75652]], atol=1e-5)
 
+    def test_glossy_empty_lists_left_out(self):
+        """The exporter drops empty lists from extensions: an order-1 occlusion without "g", no "suns"."""
+        z = [0.5] + [0.0] * 6
+        gl = {"roughness": 0.5, "order": 1, "muMin": 0.05, "metallic": 1.0,
+              "layers": [{"weight": 1.0, "f0": "baseColor", "A": z, "B": z, "M": z, "Eavg": 0.9, "sAvg": 0.05,
+                          "fresnel": [0.0] * 9}],
+              "lobes": [{"t": z}], "occlusion": {"order": 1, "t": z}, "fillOccluded": False}
+        ext = {"order": 1, "channels": 1, "columns": [], "emission": False, "glossy": gl}
+        t = np.array([[0.2]])
+        L = np.array([[1.0, 1.0, 1.0]])
+        weight, spec = self.fmt.shade_glossy(t, ext, L, np.zeros((0, 3)), [[0, 0, 1.0]], [[0, 0, 1.0]],
+                                             [[0.5, 0.5, 0.5]], self.fmt.shade(t, ext, L))
+        occ = min(0.2 * 0.282095 / (1 / (4 * math.pi)), 1.0)
+        np.testing.assert_allclose(spec[0], (0.5 * 0.5 + 0.5) * (1 + 0.5 * (0.5 + 0.5 * 0.05) * 0.9 /
+                                   (1 - (0.5 + 0.5 * 0.05) * 0.1)) * 0.282095 * occ, rtol=1e-5)   # y_0 to 6 digits
+        self.assertEqual(weight[0], 0.0)
+
     def test_png_reads_back(self):
         rng = np.random.default_rng(1)
         codes = rng.integers(0, 256, (7, 5, 4)).astype(np.uint8)

@@ -217,7 +217,7 @@ def _occlusion(occ, t, ext, n, R, mu):
     P = np.polynomial.legendre.legvander(c, o - 1)
     num = den = 0.0
     for l in range(o):
-        g = 1.0 if l == 0 else _polyval(occ["g"][l - 1], mu)
+        g = 1.0 if l == 0 else _polyval(occ.get("g", [])[l - 1], mu)
         band = sum(_mean_transfer(t, ext, l * (l + 1) + m) * Y[:, l * (l + 1) + m] for m in range(-l, l + 1))
         num = num + g * band
         den = den + g * A[l] / math.pi * (2 * l + 1) / (4 * math.pi) * P[:, l]
@@ -231,7 +231,7 @@ def _radiance(gl, L, n, R, mu):
     for lobe in gl["lobes"]:
         Y = sh.basis(_lobe_dir(n, R, _polyval(lobe["t"], mu)), o)
         for l in range(o):
-            g = 1.0 / J if l == 0 else _polyval(lobe["g"][l - 1], mu)
+            g = 1.0 / J if l == 0 else _polyval(lobe.get("g", [])[l - 1], mu)
             sl = slice(l * l, (l + 1) ** 2)
             out += g[..., None] * (Y[:, sl] @ L[sl]) if l else g * (Y[:, sl] @ L[sl])
     return np.maximum(out, 0.0)
@@ -293,7 +293,7 @@ def shade_glossy(t, ext, lighting, fluxes, normals, views, base, diffuse_lightin
     R = 2.0 * nv[:, None] * n - v
     P = _radiance(gl, L, n, R, mu)
     highlights, direct = np.zeros_like(P), np.zeros_like(P)
-    for sun in gl["suns"]:
+    for sun in gl.get("suns", []):          # the exporter leaves empty lists out
         s = int(sun["column"])
         ndots = n @ np.asarray(sun["direction"], np.float64)
         vis = _sun_visibility(sun, _mean_column(t, ext, s), ndots)

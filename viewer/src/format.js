@@ -36,11 +36,18 @@ export function readExtension(gltf) {
   };
 }
 
+// A primitive's "glossy" (docs/gltf.md, "Glossy") with its empty lists back: Blender's exporter leaves empty lists
+// out of extensions (an order-1 occlusion's "g", a lobe's "g" at order 1, "suns" without split suns).
+function readGlossy(g) {
+  return { ...g, suns: g.suns || [], lobes: g.lobes.map((lb) => ({ ...lb, g: lb.g || [] })),
+    occlusion: g.occlusion ? { ...g.occlusion, g: g.occlusion.g || [] } : null };
+}
+
 function readPrimitive(mesh, e, yUp) {
   const order = e.order, nn = order * order, C = e.channels;
   const columns = e.columns || [];
   const base = { mesh, order, nn, channels: C, suns: columns.length, columns, emission: !!e.emission, K: e.values,
-    mode: e.mode, stale: e.stale || '', glossy: e.glossy || null, yUp };
+    mode: e.mode, stale: e.stale || '', glossy: e.glossy ? readGlossy(e.glossy) : null, yUp };
   if (e.target === 'TEXELS') {
     return { ...base, kind: 'texel', resolution: e.resolution, texCoord: e.texCoord ?? 0, tiles: e.tiles,
       edges: e.edges || null };
