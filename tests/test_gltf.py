@@ -645,6 +645,54 @@ class HookRegistrationTest(GltfCase):
         self.assertTrue(scene.prt.gltf_export)                 # on by default
 
 
+class GlossyPlanTest(unittest.TestCase):
+    """A PRT copy's glossy part read back for the export (``glossy_params``): the SH path as Set Up built it, and a
+    prefiltered-image material exported as the SH path at the sharpest roughness its order holds."""
+
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        cls.params = harness.addon_module("bake.shading.glossy_params")
+        cls.glossy = harness.addon_module("bake.shading.glossy")
+
+    def prt_copy(self, layout, **inputs):
+        b = sup.bpy()
+        harness.reset()
+        orig = b.data.materials.new("Sharp metal")
+        if b.app.version < (5, 0, 0):
+            orig.use_nodes = True
+        bsdf = orig.node_tree.nodes["Principled BSDF"]
+        for k, v in inputs.items():
+            bsdf.inputs[k].default_value = v
+        prt = orig.copy()
+        prt["prt_original"], prt["prt_layout"] = orig, layout
+        return prt
+
+    def test_image_plan_exported_as_sh(self):
+        prt = self.prt_copy("8:3:s1:g8r0.200e", Metallic=1.0, Roughness=0.2)
+        plan, approximated = self.params.material_plan(prt)
+        self.assertEqual(approximated, 0.2)
+        self.assertEqual(plan.roughness, self.glossy.sharpest_roughness(8))
+        meta = {"order": 8, "channels": 3, "suns": 1, "mode": "INTERREFLECTED", "sun_directions": [0.0, 0.0, 2.0]}
+        out = self.params.parameters(plan, 'TEXELS', meta, approximated=approximated)
+        self.assertEqual(out["approximated"]["roughness"], 0.2)
+        self.assertEqual(out["occlusion"]["order"], self.glossy.texel_occlusion_order(8, 3, 1))
+        self.assertEqual([l["f0"] for l in out["layers"]], ["baseColor"])
+        self.assertEqual(out["suns"], [{"column": 0, "direction": [0.0, 0.0, 1.0], "bounced": 0.0}])
+        self.assertTrue(out["fillOccluded"])
+
+    def test_sh_plan_read_back(self):
+        prt = self.prt_copy("3:1:g3x2r0.600", Metallic=0.0, Roughness=0.6)
+        plan, approximated = self.params.material_plan(prt)
+        self.assertIsNone(approximated)
+        self.assertEqual((plan.order, plan.lobes, plan.roughness, plan.metallic), (3, 2, 0.6, 0.0))
+        out = self.params.parameters(plan, 'VERTICES', {"order": 3, "channels": 1, "mode": "UNSHADOWED"})
+        self.assertNotIn("occlusion", out)
+        self.assertEqual((len(out["lobes"]), len(out["lobes"][0]["g"])), (2, 2))
+        self.assertAlmostEqual(out["layers"][0]["f0"][0], 0.04, places=6)
+        self.assertIsNone(self.params.material_plan(self.prt_copy("3:1"))[0])     # no glossy part
+
+
 class FormatTest(unittest.TestCase):
     """The numpy layer alone."""
 
