@@ -248,7 +248,7 @@ class GltfCase(unittest.TestCase):
 
     def check_root(self, root, scene):
         """The root extension against the scene's lighting, by the doc's rules."""
-        self.assertEqual(root["version"], 1)
+        self.assertEqual(root["version"], 2)
         self.assertEqual(root["order"], 3)
         np.testing.assert_allclose(np.reshape(root["raw"], (-1, 3)), COEFFS, atol=1e-12)
         self.assertAlmostEqual(root["strength"], STRENGTH)
@@ -645,6 +645,54 @@ class HookRegistrationTest(GltfCase):
         self.assertTrue(scene.prt.gltf_export)                 # on by default
 
 
+class GlossyPlanTest(unittest.TestCase):
+    """A PRT copy's glossy part read back for the export (``glossy_params``): the SH path as Set Up built it, and a
+    prefiltered-image material exported as the SH path at the sharpest roughness its order holds."""
+
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        cls.params = harness.addon_module("bake.shading.glossy_params")
+        cls.glossy = harness.addon_module("bake.shading.glossy")
+
+    def prt_copy(self, layout, **inputs):
+        b = sup.bpy()
+        harness.reset()
+        orig = b.data.materials.new("Sharp metal")
+        if b.app.version < (5, 0, 0):
+            orig.use_nodes = True
+        bsdf = orig.node_tree.nodes["Principled BSDF"]
+        for k, v in inputs.items():
+            bsdf.inputs[k].default_value = v
+        prt = orig.copy()
+        prt["prt_original"], prt["prt_layout"] = orig, layout
+        return prt
+
+    def test_image_plan_exported_as_sh(self):
+        prt = self.prt_copy("8:3:s1:g8r0.200e", Metallic=1.0, Roughness=0.2)
+        plan, approximated = self.params.material_plan(prt)
+        self.assertEqual(approximated, 0.2)
+        self.assertEqual(plan.roughness, self.glossy.sharpest_roughness(8))
+        meta = {"order": 8, "channels": 3, "suns": 1, "mode": "INTERREFLECTED", "sun_directions": [0.0, 0.0, 2.0]}
+        out = self.params.parameters(plan, 'TEXELS', meta, approximated=approximated)
+        self.assertEqual(out["approximated"]["roughness"], 0.2)
+        self.assertEqual(out["occlusion"]["order"], self.glossy.texel_occlusion_order(8, 3, 1))
+        self.assertEqual([l["f0"] for l in out["layers"]], ["baseColor"])
+        self.assertEqual(out["suns"], [{"column": 0, "direction": [0.0, 0.0, 1.0], "bounced": 0.0}])
+        self.assertTrue(out["fillOccluded"])
+
+    def test_sh_plan_read_back(self):
+        prt = self.prt_copy("3:1:g3x2r0.600", Metallic=0.0, Roughness=0.6)
+        plan, approximated = self.params.material_plan(prt)
+        self.assertIsNone(approximated)
+        self.assertEqual((plan.order, plan.lobes, plan.roughness, plan.metallic), (3, 2, 0.6, 0.0))
+        out = self.params.parameters(plan, 'VERTICES', {"order": 3, "channels": 1, "mode": "UNSHADOWED"})
+        self.assertNotIn("occlusion", out)
+        self.assertEqual((len(out["lobes"]), len(out["lobes"][0]["g"])), (2, 2))
+        self.assertAlmostEqual(out["layers"][0]["f0"][0], 0.04, places=6)
+        self.assertIsNone(self.params.material_plan(self.prt_copy("3:1"))[0])     # no glossy part
+
+
 class FormatTest(unittest.TestCase):
     """The numpy layer alone."""
 
@@ -666,6 +714,45 @@ class FormatTest(unittest.TestCase):
         d = np.array([0.1, 0.2, 0.97])
         np.testing.assert_allclose(self.fmt.gltf_direction(d), [0.1, 0.97, -0.2])
         np.testing.assert_allclose(self.fmt.blender_direction(self.fmt.gltf_direction(d)), d)
+
+    def test_glossy_worked_example(self):
+        """docs/gltf.md's glossy worked example, by format.shade_glossy."""
+        z = lambda c, n=7: [c] + [0.0] * (n - 1)      # noqa: E731
+        gl = {"roughness": 0.5, "order": 2, "muMin": 0.05, "metallic": 0.0,
+              "layers": [{"weight": 1.0, "f0": [0.04] * 3, "A": z(0.6), "B": z(0.05), "M": z(0.2), "Eavg": 0.85,
+                          "sAvg": 0.05, "fresnel": z(0.01, 9)}],
+              "lobes": [{"t": z(0.9), "g": [z(0.7)]}], "occlusion": {"order": 2, "t": z(0.8), "g": [z(0.8)]},
+              "fillOccluded": False, "suns": [{"column": 0, "direction": [0.0, 0.6, 0.8], "bounced": 0.0}]}
+        ext = {"order": 2, "channels": 1, "columns": [{"sun": 0}, {"flux": [40, 40, 40]}], "emission": False,
+               "glossy": gl}
+        t = np.array([[0.36, 7.6e-7, 0.30, 7.6e-7, 0.35, 0.0050001]])
+        L = np.zeros((4, 3))
+        L[0], L[2] = [1.0, 1.1, 1.3], [0.5, 0.5, 0.6]
+        sun = np.array([[2.6, 2.34, 1.95]])
+        lit = self.fmt.shade(t, ext, L, sun)
+        albedo = np.array([[0.7, 0.6, 0.5]])
+        weight, spec = self.fmt.shade_glossy(t, ext, L, np.r_[sun, [[40.0, 40, 40]]], [[0, 0, 1.0]], [[0.6, 0, 0.8]],
+                                             albedo, lit)
+        np.testing.assert_allclose(weight, [0.92488], atol=1e-5)
+        np.testing.assert_allclose(spec[0], [0.043034, 0.044042, 0.048759], atol=1e-6)
+        np.testing.assert_allclose(albedo * lit * weight[:, None] + spec, [[1.09185, 0.91250, 0.75652]], atol=1e-5)
+
+    def test_glossy_empty_lists_left_out(self):
+        """The exporter drops empty lists from extensions: an order-1 occlusion without "g", no "suns"."""
+        z = [0.5] + [0.0] * 6
+        gl = {"roughness": 0.5, "order": 1, "muMin": 0.05, "metallic": 1.0,
+              "layers": [{"weight": 1.0, "f0": "baseColor", "A": z, "B": z, "M": z, "Eavg": 0.9, "sAvg": 0.05,
+                          "fresnel": [0.0] * 9}],
+              "lobes": [{"t": z}], "occlusion": {"order": 1, "t": z}, "fillOccluded": False}
+        ext = {"order": 1, "channels": 1, "columns": [], "emission": False, "glossy": gl}
+        t = np.array([[0.2]])
+        L = np.array([[1.0, 1.0, 1.0]])
+        weight, spec = self.fmt.shade_glossy(t, ext, L, np.zeros((0, 3)), [[0, 0, 1.0]], [[0, 0, 1.0]],
+                                             [[0.5, 0.5, 0.5]], self.fmt.shade(t, ext, L))
+        occ = min(0.2 * 0.282095 / (1 / (4 * math.pi)), 1.0)
+        np.testing.assert_allclose(spec[0], (0.5 * 0.5 + 0.5) * (1 + 0.5 * (0.5 + 0.5 * 0.05) * 0.9 /
+                                   (1 - (0.5 + 0.5 * 0.05) * 0.1)) * 0.282095 * occ, rtol=1e-5)   # y_0 to 6 digits
+        self.assertEqual(weight[0], 0.0)
 
     def test_png_reads_back(self):
         rng = np.random.default_rng(1)

@@ -10,6 +10,7 @@
 import * as THREE from 'three';
 import { columnFluxes } from './lighting.js';
 import { loadImage } from './format.js';
+import { glossyShared, glossyTexel, glossyVertex } from './glossy.js';
 
 const VERT = /* glsl */ `
 attribute vec3 prtLit;
@@ -19,6 +20,7 @@ varying vec3 vEmit;
 varying vec2 vUv;
 varying vec2 vLmUv;
 varying vec3 vColor;
+//GLOSSY_VDECL
 void main() {
   vLit = vec3(0.0); vEmit = vec3(0.0); vColor = vec3(1.0);
 #ifdef USE_COLOR
@@ -34,6 +36,7 @@ void main() {
   vLmUv = LM_UV;
 #endif
   gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
+  //GLOSSY_VMAIN
 }`;
 
 const FRAG = /* glsl */ `
@@ -48,6 +51,7 @@ uniform vec3 ownEmission;
 #ifdef USE_MAP
 uniform sampler2D map;
 #endif
+//GLOSSY_DECL
 #ifdef LIGHT_MAP
 uniform sampler2D lightTex;   // RGBA32F: the lighting per texel (unclamped); texel (i, j) = tile texel (i, j)
 uniform sampler2D lightTexB;  // between two daytime keys: each key's lighting, blended with lightMix
@@ -94,7 +98,9 @@ void main() {
 #ifdef USE_MAP
   base *= texture(map, vUv).rgb;
 #endif
-  gl_FragColor = vec4((base * (max(lit, vec3(0.0)) + emit) + ownEmission) * exposure, 1.0);
+  vec3 color = base * (max(lit, vec3(0.0)) + emit);
+  //GLOSSY_MAIN
+  gl_FragColor = vec4((color + ownEmission) * exposure, 1.0);
   #include <colorspace_fragment>
 }`;
 
@@ -102,7 +108,7 @@ const UV_NAMES = ['uv', 'uv1', 'uv2', 'uv3'];
 
 export const shared = { exposure: { value: 1 }, defaultMaterials: new Set() };
 
-function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0) {
+function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0, glossy = null) {
   // A primitive without a material: the add-on's albedo 0.8 (Blender's default), not glTF's 1.0 (docs/gltf.md).
   const color = source?.color && !shared.defaultMaterials.has(source) ? source.color.clone()
     : new THREE.Color(0.8, 0.8, 0.8);
@@ -124,9 +130,12 @@ function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0) {
       map: { value: map },
       mapTransform: { value: map ? map.matrix : new THREE.Matrix3() },
       ...extraUniforms,
+      ...(glossy ? glossy.uniforms : {}),
     },
-    vertexShader: (map ? 'uniform mat3 mapTransform;\n' : '') + VERT,
-    fragmentShader: FRAG.replace('//EDGE_SAMPLERS', Array.from({ length: edgeTiles }, (_, j) =>
+    vertexShader: (map ? 'uniform mat3 mapTransform;\n' : '') + VERT.replace('//GLOSSY_VDECL', glossy ? glossy.vert.decl : '')
+      .replace('//GLOSSY_VMAIN', glossy ? glossy.vert.main : ''),
+    fragmentShader: FRAG.replace('//GLOSSY_DECL', glossy ? glossy.frag.decl : '')
+      .replace('//GLOSSY_MAIN', glossy ? `#ifdef GLOSSY\n${glossy.frag.main}\n#endif` : '').replace('//EDGE_SAMPLERS', Array.from({ length: edgeTiles }, (_, j) =>
       `uniform sampler2D edgeTex${j};`).join('\n')).replace('//EDGE_SUM', Array.from({ length: edgeTiles }, (_, j) =>
       `{ vec4 d = bilerp4(edgeTex${j}, edgeSize, uv); ` + [0, 1, 2, 3].filter((k) => 4 * j + k < +defines.EDGES)
         .map((k) => `lit += d.${'xyzw'[k]} * edgeF[${4 * j + k}];`).join(' ') + ' }').join('\n')),
@@ -134,6 +143,10 @@ function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0) {
     vertexColors: !!source?.vertexColors,
   });
   if (map) map.updateMatrix();
+  if (glossy) {
+    if (glossyShared.on) mat.defines.GLOSSY = '';
+    glossyShared.materials.add(mat);
+  }
   mat.name = `${source?.name || 'material'} PRT`;
   return mat;
 }
@@ -153,7 +166,9 @@ class VertexPrim {
     }
     g.setAttribute('prtLit', this.lit);
     g.setAttribute('prtEmit', new THREE.BufferAttribute(emit, 3));
-    mesh.material = prtMaterial(mesh.material, { VERTEX_BAKE: '' });
+    // The glossy layer (docs/gltf.md, "Glossy"): its parameters from the file, shaded per pixel.
+    this.glossy = t.glossy ? glossyVertex(t, g, t.yUp) : null;
+    mesh.material = prtMaterial(mesh.material, { VERTEX_BAKE: '' }, {}, 0, this.glossy);
   }
 
   relight(lighting) {       // (current lighting)
@@ -175,6 +190,7 @@ class VertexPrim {
       out[3 * v] = r; out[3 * v + 1] = g; out[3 * v + 2] = b;
     }
     this.lit.needsUpdate = true;
+    if (this.glossy) this.glossy.relight(L, F);
   }
 }
 
@@ -375,9 +391,47 @@ class TexelPrim {
         extra.edgeF = uniforms.F;
       }
       this.uniforms = uniforms;
-      this.mesh.material = prtMaterial(this.source, defines, extra, edgeTiles);
+      this.glossy = t.glossy ? this.buildGlossy(quad, target, fetch, texUniforms, extra, edgeTiles > 0) : null;
+      this.mesh.material = prtMaterial(this.source, defines, extra, edgeTiles, this.glossy);
     };
     this.source = t.mesh.material;
+  }
+
+  // The glossy layer's channel means per texel (docs/gltf.md, "Glossy"): the occlusion's coefficients and the glossy
+  // suns' column transfer, decoded once into float targets (4 values each: they do not depend on the lighting);
+  // the material reads them with the four-lookup interpolation, the suns' edge corrections added.
+  buildGlossy(quad, target, fetch, texUniforms, extra, edges) {
+    const t = this.t, g = t.glossy, { nn, channels: C } = t, R = t.resolution;
+    const occ = g.occlusion ? g.occlusion.order : 0;
+    const ref = (q) => `t${q >> 2}.${'xyzw'[q & 3]}`;
+    const mean = (qs) => (qs.length === 1 ? ref(qs[0]) : `(${qs.map(ref).join(' + ')}) / ${qs.length}.0`);
+    const chans = (first, stride) => Array.from({ length: C }, (_, c) => first + c * stride);
+    const values = [];
+    for (let i = 0; i < occ * occ; i++) values.push(C === 1 ? [i] : chans(i, nn));
+    for (const sun of g.suns) values.push(C === 1 ? [nn + sun.column] : chans(3 * nn + 3 * sun.column, 1));
+    const names = [];
+    for (let a = 0; 4 * a < values.length; a++) {
+      const group = values.slice(4 * a, 4 * a + 4);
+      const tiles = [...new Set(group.flat().map((q) => q >> 2))].sort((x, y) => x - y);
+      const comps = [0, 1, 2, 3].map((k) => (k < group.length ? mean(group[k]) : '0.0'));
+      const pass = quad(`${this.decls}\nvoid main() {\n ivec2 ij = ivec2(gl_FragCoord.xy);\n` +
+        `${tiles.map((j) => fetch(t.tiles[j], `t${j}`)).join('\n')}\n gl_FragColor = vec4(${comps.join(', ')});\n}`,
+      texUniforms);
+      pass.target = target(R);
+      this.renderTo(pass);
+      names.push(`gTex${a}`);
+      extra[`gTex${a}`] = { value: pass.target.texture };
+    }
+    const at = (k) => `gv${k >> 2}.${'xyzw'[k & 3]}`;
+    const fragDecl = names.map((nm) => `uniform sampler2D ${nm};`).join('\n');
+    // Each sampler read once per pixel into gv<a> by the part's first statement (its expressions read those).
+    const reads = names.map((nm, a) => `vec4 gv${a} = bilerp4(${nm}, lightSize, uv);`).join(' ');
+    const occExpr = (i) => at(i);
+    const sunExpr = (k) => at(occ * occ + k) + (edges ? ` + bilerp4(edgeTex${g.suns[k].column >> 2}, edgeSize, uv).` +
+      'xyzw'[g.suns[k].column & 3] : '');
+    const part = glossyTexel(g, t.yUp, occExpr, sunExpr, {}, fragDecl);
+    part.frag.main = `  ${reads}\n${part.frag.main}`;
+    return part;
   }
 
   renderTo(pass, target = pass.target) {
@@ -509,6 +563,7 @@ class TexelPrim {
     // The edge corrections' fluxes: the current ones (uniforms F, read by the material).
     const F = columnFluxes(cols, current.fluxes);
     this.uniforms.F.value.forEach((v, s) => v.set(F[3 * s] || 0, F[3 * s + 1] || 0, F[3 * s + 2] || 0));
+    if (this.glossy) this.glossy.relight(current.coeffs, F);
   }
 }
 

@@ -1,0 +1,351 @@
+"""The glossy layer in the glTF export and the viewer (#36, docs/gltf.md "Glossy", docs/viewer.md).
+
+A small glossy scene: a metal ball (roughness 0.6, scalar Shadowed vertex bake) on a dielectric floor (roughness
+0.55, RGB Interreflected vertex bake) and a glossy dielectric shelf above it (roughness 0.6, an RGB Interreflected
+32 x 32 light map with sun edges), the city HDRI at order 3 with its sun split out and turned so that the floor
+mirrors it towards the camera; Set Up with glossy; the add-on's glTF export.
+
+- the exported glossy parameters reproduce the add-on's shading: the documented formula (``format.shade`` and
+  ``format.shade_glossy``, numpy) at the pixel centres of the vertex-baked objects (Blender's ray cast, the mesh's interpolated normals and
+  transfer) against Eevee's render of the PRT materials (one sample at the pixel centre); with the glossy layer left
+  out, or the view vector replaced by the normal, it is far off;
+- the viewer in headless Chromium (as tests/test_viewer.py) against Eevee's render with 8 anti-aliasing samples,
+  within 3%; with ``glossy=0`` (the layer off) far off.
+"""
+
+import math
+import os
+import sys
+import unittest
+
+import numpy as np
+
+import harness
+import sh
+import test_bake_support as sup
+from test_gltf import read_glb
+from test_viewer import _skip_reason, page_error
+
+sys.path.insert(0, os.path.join(harness.ROOT, "tools"))
+sys.path.insert(0, os.path.join(harness.ROOT, "bench"))
+import webviewer  # noqa: E402
+
+W, H = 320, 180            # the viewer against Eevee (8 AA samples)
+WN, HN = 160, 90           # the formula against Eevee at the pixel centres
+ORDER = 3
+CITY = os.path.join(harness.DATA, "hdri", "city.exr")
+TOLERANCE = 0.03
+FORMULA_TOLERANCE = 0.01
+STRENGTH = 0.6
+METAL = dict(color=(0.9, 0.6, 0.3), roughness=0.6, metallic=1.0)
+FLOOR = dict(color=(0.35, 0.4, 0.45), roughness=0.55, metallic=0.0)
+SHELF = dict(color=(0.2, 0.45, 0.25), roughness=0.6, metallic=0.0)
+LIGHT_MAP = 32
+
+
+def _material(name, color, roughness, metallic):
+    b = sup.bpy()
+    mat = b.data.materials.new(name)
+    if b.app.version < (5, 0, 0):
+        mat.use_nodes = True
+    p = mat.node_tree.nodes["Principled BSDF"]
+    p.inputs["Base Color"].default_value = (*color, 1.0)
+    p.inputs["Roughness"].default_value = roughness
+    p.inputs["Metallic"].default_value = metallic
+    return mat
+
+
+def _triangulated(obj):
+    """Triangles only (the ray cast's polygon is then the rasterised triangle), smooth shaded."""
+    import bmesh
+    bm = bmesh.new()
+    bm.from_mesh(obj.data)
+    bmesh.ops.triangulate(bm, faces=bm.faces[:])
+    bm.to_mesh(obj.data)
+    bm.free()
+    obj.data.polygons.foreach_set("use_smooth", [True] * len(obj.data.polygons))
+    return obj
+
+
+def build_scene(scene):
+    b = sup.bpy()
+    floor = _triangulated(sup.grid("Floor", size=4.0, cuts=16, mat=_material("Floor", **FLOOR)))
+    for p in floor.data.polygons:
+        p.use_smooth = False
+    ball = _triangulated(sup.uv_sphere("Ball", radius=0.5, location=(0.0, 0.3, 0.5), segments=32, rings=16,
+                                       mat=_material("Metal", **METAL)))
+    import room
+    shelf = room.panel("Shelf", (0.6, -1.2, 0.35), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), 4, 4, _material("Shelf", **SHELF))
+    cam = b.data.objects.new("Camera", b.data.cameras.new("Camera"))
+    cam.location = (0.0, -3.2, 2.0)
+    cam.rotation_euler = (math.radians(62), 0.0, 0.0)
+    cam.data.lens = 24.0
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    b.context.view_layer.update()
+    return floor, ball, shelf
+
+
+def pixel_rays(scene, cam, w, h):
+    """(origin (3,), directions (h, w, 3)) through the pixel centres, row 0 at the top."""
+    frame = [cam.matrix_world @ v for v in cam.data.view_frame(scene=scene)]     # TR, BR, BL, TL
+    tr, br, bl, tl = (np.array(v) for v in frame)
+    o = np.array(cam.matrix_world.translation)
+    u = (np.arange(w) + 0.5) / w
+    v = (np.arange(h) + 0.5) / h
+    top = tl[None] + u[:, None] * (tr - tl)[None]
+    bottom = bl[None] + u[:, None] * (br - bl)[None]
+    p = top[None] + v[:, None, None] * (bottom - top)[None]
+    d = p - o
+    return o, d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def ray_hits(scene, origin, dirs, objects):
+    """Per pixel: (object index or -1, position, barycentric weights (3,), the triangle's vertex indices (3,))."""
+    from mathutils import Vector
+    b = sup.bpy()
+    dg = b.context.evaluated_depsgraph_get()
+    h, w = dirs.shape[:2]
+    which = np.full((h, w), -1)
+    pos = np.zeros((h, w, 3))
+    bary = np.zeros((h, w, 3))
+    tri = np.zeros((h, w, 3), int)
+    names = [o.name for o in objects]
+    for j in range(h):
+        for i in range(w):
+            hit, loc, _n, index, ob, _m = scene.ray_cast(dg, Vector(origin), Vector(dirs[j, i]))
+            if not hit or ob.name not in names:
+                continue
+            k = names.index(ob.name)
+            me = objects[k].data
+            vs = list(me.polygons[index].vertices)
+            P = np.array([objects[k].matrix_world @ me.vertices[q].co for q in vs])
+            x = np.array(loc)
+            T = np.stack([P[1] - P[0], P[2] - P[0]], axis=1)
+            ab = np.linalg.lstsq(T, x - P[0], rcond=None)[0]
+            which[j, i], pos[j, i], bary[j, i], tri[j, i] = k, x, (1 - ab.sum(), ab[0], ab[1]), vs
+    return which, pos, bary, tri
+
+
+def interior(which, erode=1):
+    """Pixels whose object is also every neighbour's (``erode`` pixels in from silhouettes and other objects)."""
+    ok = which >= 0
+    for _ in range(erode):
+        c = ok.copy()
+        for sl_a, sl_b in (((slice(1, None),), (slice(None, -1),)), ((slice(None, -1),), (slice(1, None),))):
+            c[sl_a] &= ok[sl_b] & (which[sl_a] == which[sl_b])
+        c[:, 1:] &= ok[:, :-1] & (which[:, 1:] == which[:, :-1])
+        c[:, :-1] &= ok[:, 1:] & (which[:, :-1] == which[:, 1:])
+        ok = c
+    return ok
+
+
+class GlossyScene(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        b = sup.bpy()
+        from test_shading import eevee_engine
+        cls.fmt = harness.addon_module("bake.export.format")
+        cls.scene = scene = harness.reset()
+        cls.objects = build_scene(scene)
+        scene.prt.split_sun = True
+        assert b.ops.prt.load_hdri(filepath=CITY, order=ORDER) == {'FINISHED'}
+        lighting = harness.addon_module("bake.lighting.lighting")
+        d = lighting.scene_suns(scene)[0][0]
+        scene.prt.env_rotation.z = math.pi / 2 - math.atan2(d[1], d[0])       # the sun ahead of the camera
+        assert b.ops.prt.load_hdri(filepath=CITY, order=ORDER) == {'FINISHED'}
+        scene.prt.strength = STRENGTH
+        cls.suns = lighting.scene_suns(scene)
+        floor, ball, shelf = cls.objects
+        for objs, mode, target in (([floor], 'INTERREFLECTED', 'VERTICES'), ([ball], 'SHADOWED', 'VERTICES'),
+                                   ([shelf], 'INTERREFLECTED', 'TEXELS')):
+            sup.select_only(objs)
+            kw = dict(resolution=LIGHT_MAP) if target == 'TEXELS' else {}
+            assert b.ops.prt.bake_transfer(order=ORDER, mode=mode, samples=64, bounces=1, target=target,
+                                           **kw) == {'FINISHED'}
+        sup.select_only(cls.objects)
+        assert b.ops.prt.setup_shading(glossy=True) == {'FINISHED'}
+        r = scene.render
+        r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'
+        r.film_transparent = True
+        scene.view_settings.view_transform = 'Standard'
+        scene.view_settings.look = 'None'
+        scene.view_settings.exposure = 0.0
+        scene.view_settings.gamma = 1.0
+        r.engine = eevee_engine(b)
+        cls.centres = cls.render("centres", WN, HN, 1, 0.01)
+        cls.eevee = cls.render("aa", W, H, 8, 1.5)
+        cls.glb = harness.tmp_path("viewer_glossy.glb")
+        with harness.CapturedOutput():
+            assert b.ops.export_scene.gltf(filepath=cls.glb, export_format='GLB', export_cameras=True,
+                                           export_yup=True) == {'FINISHED'}
+        cls.js, _bin = read_glb(cls.glb)
+        cls.browser, why = _skip_reason()
+        cls.page = None
+        if why:
+            cls.why = why
+            return
+        if os.environ.get("PRT_VIEWER_KEEP"):
+            import shutil
+            shutil.copy(cls.glb, os.environ["PRT_VIEWER_KEEP"])
+        server, base = webviewer.serve([cls.glb])
+        try:
+            url = webviewer.page_url(base, cls.glb) + f"&w={W}&h={H}&bare"
+            shots = {k: harness.tmp_path(f"viewer_glossy_{k}.rgba") for k in ("on", "off")}
+            cls.page_run = webviewer.drive(url, [
+                {"op": "pixels", "out": shots["on"]}, {"op": "glossy", "on": False}, {"op": "pixels", "out": shots["off"]},
+                {"op": "info"}], cls.browser)
+        finally:
+            server.shutdown()
+        cls.page = {k: np.fromfile(p, np.uint8).reshape(H, W, 4) for k, p in shots.items()}
+
+    @classmethod
+    def render(cls, name, w, h, samples, filter_size):
+        b = sup.bpy()
+        scene = cls.scene
+        r = scene.render
+        r.resolution_x, r.resolution_y, r.resolution_percentage = w, h, 100
+        r.filter_size = filter_size
+        if hasattr(scene.eevee, "taa_render_samples"):
+            scene.eevee.taa_render_samples = samples
+        path = harness.tmp_path(f"viewer_glossy_{name}.exr")
+        r.filepath = path
+        b.ops.render.render(write_still=True)
+        return sh.read_exr(path)
+
+    def extension(self, name):
+        for mesh in self.js["meshes"]:
+            if mesh["name"] == name:
+                return mesh["primitives"][0]["extensions"]["PRTBAKE_transfer"]
+        raise KeyError(name)
+
+    def formula(self, views=None, glossy=True):
+        """The documented shading (numpy) at the pixel centres: (linear RGB (HN, WN, 3), interior mask)."""
+        vs = harness.addon_module("bake.store.vertex_store")
+        scene = self.scene
+        root = self.js["extensions"]["PRTBAKE_transfer"]
+        L = np.reshape(root["lighting"], (-1, 3))
+        sun_flux = np.reshape([s["flux"] for s in root["suns"]], (-1, 3))
+        origin, dirs = pixel_rays(scene, scene.camera, WN, HN)
+        if not hasattr(self, "_hits"):
+            type(self)._hits = ray_hits(scene, origin, dirs, self.objects[:2])     # the shelf: -1
+        which, pos, bary, tri = self._hits
+        out = np.zeros((HN, WN, 3))
+        for k, obj in enumerate(self.objects[:2]):           # the vertex bakes
+            sel = which == k
+            ext = self.extension(obj.data.name)
+            flat, _meta = vs._read_flat(obj.data, vs.read_meta(obj.data))
+            normals = np.array([v.normal for v in obj.data.vertices])
+            w = bary[sel][..., None]
+            t = (flat[tri[sel]] * w).sum(axis=1)
+            n = (normals[tri[sel]] * w).sum(axis=1)
+            n /= np.linalg.norm(n, axis=1, keepdims=True)
+            v = -dirs[sel] if views is None else views(n, -dirs[sel])
+            fluxes = np.array([sun_flux[c["sun"]] if "sun" in c else c["flux"] for c in ext["columns"]])
+            lit = self.fmt.shade(t, ext, L, sun_flux)
+            albedo = np.tile((METAL if obj is self.objects[1] else FLOOR)["color"], (len(t), 1))
+            if not glossy:
+                out[sel] = albedo * lit
+                continue
+            weight, spec = self.fmt.shade_glossy(t, ext, L, fluxes, n, v, albedo, lit)
+            out[sel] = albedo * lit * weight[:, None] + spec
+        return out, interior(which)
+
+    def formula_error(self, **kw):
+        got, mask = self.formula(**kw)
+        ref = self.centres[..., :3]
+        return float(np.abs(got - ref)[mask].mean() / ref[mask].mean()), int(mask.sum())
+
+    def test_file_has_the_glossy_layer(self):
+        root = self.js["extensions"]["PRTBAKE_transfer"]
+        self.assertEqual(root["version"], 2)
+        ball, floor = self.extension("Ball")["glossy"], self.extension("Floor")["glossy"]
+        self.assertEqual((ball["metallic"], floor["metallic"]), (1.0, 0.0))
+        self.assertEqual([l["f0"] for l in ball["layers"]], ["baseColor"])
+        self.assertAlmostEqual(floor["layers"][0]["f0"][0], 0.04, places=4)       # IOR 1.5 (Specular IOR Level 0.5)
+        self.assertEqual((ball["roughness"], floor["roughness"]), (0.6, 0.55))
+        self.assertEqual(len(ball["suns"]), 1)
+        self.assertFalse(ball["fillOccluded"])
+        self.assertTrue(floor["fillOccluded"])
+        self.assertEqual(ball["occlusion"]["order"], ORDER)
+
+    def test_formula_reproduces_eevee(self):
+        err, n = self.formula_error()
+        print(f"\nglossy formula (numpy, the file's parameters) vs Eevee at {n} pixel centres: {100 * err:.3f}%")
+        self.assertGreater(n, WN * HN // 4)
+        self.assertLess(err, FORMULA_TOLERANCE)
+        off, _n = self.formula_error(glossy=False)
+        normal, _n = self.formula_error(views=lambda n, v: n)
+        print(f"without the glossy layer: {100 * off:.2f}%; the view vector replaced by the normal: {100 * normal:.2f}%")
+        self.assertGreater(off, 5 * FORMULA_TOLERANCE)
+        self.assertGreater(normal, 5 * FORMULA_TOLERANCE)
+
+    def viewer(self):
+        if self.page is None:
+            self.skipTest(f"the viewer's browser tests: {self.why}")
+        return self.page
+
+    def test_viewer_against_eevee(self):
+        page = self.viewer()
+        errors = [c for c in self.page_run["console"] if c.startswith(("error", "pageerror"))]
+        self.assertEqual(errors, [])
+        err, n = page_error(page["on"], self.eevee)
+        off, _n = page_error(page["off"], self.eevee)
+        keep = os.environ.get("PRT_VIEWER_KEEP")
+        if keep:
+            from test_viewer import srgb8
+            png = harness.addon_module("bake.store.png")
+            b = self.eevee
+            ref = np.concatenate([srgb8(b[..., :3]), np.full(b.shape[:2] + (1,), 255.0)], axis=2).astype(np.uint8)
+            both = np.concatenate([page["on"], ref, page["off"]], axis=1)[::-1]
+            with open(os.path.join(keep, "viewer_glossy_vs_eevee.png"), "wb") as f:
+                f.write(png.encode(np.ascontiguousarray(both)))
+        print(f"\nviewer vs Eevee, glossy: {100 * err:.2f}% over {n} pixels; the glossy layer off: {100 * off:.2f}%")
+        self.assertGreater(n, W * H // 4)
+        self.assertLess(err, TOLERANCE)
+        self.assertGreater(off, 2 * TOLERANCE)
+
+    def test_viewer_light_map_against_eevee(self):
+        """The light-mapped shelf alone (its pixels: the projected quad, 2 pixels in from its edges)."""
+        page = self.viewer()
+        from bpy_extras.object_utils import world_to_camera_view
+        shelf = self.objects[2]
+        from mathutils import Vector
+        co = np.array([tuple(shelf.matrix_world @ v.co) for v in shelf.data.vertices])
+        (x0, y0, z), (x1, y1, _z) = co.min(axis=0), co.max(axis=0)
+        corners = [Vector((x, y, z)) for x, y in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))]
+        uv = np.array([tuple(world_to_camera_view(self.scene, self.scene.camera, c))[:2] for c in corners])
+        px = np.stack([uv[:, 0] * W, (1 - uv[:, 1]) * H], axis=1)
+        lo, hi = px.min(axis=0) + 2, px.max(axis=0) - 2
+        yy, xx = np.mgrid[0:H, 0:W] + 0.5
+        hull = _convex_mask(px, xx, yy, inset=2.0)
+        mask = hull & (xx > lo[0]) & (xx < hi[0]) & (yy > lo[1]) & (yy < hi[1])
+        from test_viewer import srgb8
+        ref = srgb8(self.eevee[..., :3])[mask]
+        err = float(np.abs(page["on"][..., :3][mask] - ref).mean() / ref.mean())
+        off = float(np.abs(page["off"][..., :3][mask] - ref).mean() / ref.mean())
+        print(f"\nthe light-mapped shelf ({int(mask.sum())} pixels): viewer vs Eevee {100 * err:.2f}%, "
+              f"the glossy layer off {100 * off:.2f}%")
+        self.assertGreater(mask.sum(), 500)
+        self.assertLess(err, TOLERANCE)
+        self.assertGreater(off, 2 * TOLERANCE)
+
+
+def _convex_mask(points, xx, yy, inset):
+    """Pixels inside the convex hull of ``points`` (N, 2), at least ``inset`` pixels from its edges."""
+    c = points.mean(axis=0)
+    order = np.argsort(np.arctan2(points[:, 1] - c[1], points[:, 0] - c[0]))
+    hull = points[order]
+    inside = np.ones(xx.shape, bool)
+    for a, b in zip(hull, np.roll(hull, -1, axis=0)):
+        e = b - a
+        nrm = np.array([e[1], -e[0]]) / np.linalg.norm(e)
+        if nrm @ (c - a) < 0:
+            nrm = -nrm
+        inside &= (xx - a[0]) * nrm[0] + (yy - a[1]) * nrm[1] > inset
+    return inside
+
+
+if __name__ == "__main__":
+    unittest.main()
