@@ -25,7 +25,7 @@ class MutantListTest(unittest.TestCase):
         self.assertGreaterEqual(len(names), 25)
         for m in tool.MUTANTS:
             with self.subTest(m.name):
-                self.assertTrue(m.file.startswith(("bake/", "sh/")), m.file)
+                self.assertTrue(m.file.startswith(("bake/", "sh/", "viewer/src/")), m.file)   # the shipped code
                 self.assertNotEqual(m.original, m.replacement)
                 tool.check(m)                         # raises SystemExit unless the text occurs exactly once
                 self.assertTrue(m.tests)
