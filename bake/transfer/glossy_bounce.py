@@ -89,15 +89,21 @@ class SunReflection:
             r[on[at]] = self.lobes[k].ratio(o[at], n[at], self.directions) - 1.0
         return A, Ag, r
 
-    def entries(self, rows, cols, shares, Ag, r):
+    def entries(self, rows, cols, shares, Ag, r, kept=None):
         """The sun reflection entries of hits (``hits``' A_g and r): (rows, cols, weights (E, 3) float32, r (E, S)
         float32), one per hit and gathered column (``cols``, ``shares`` (H, C): the hit's vertices or texels and
         their weights / the row's ray count) with a glossy share: the first bounce of sun s adds w r[s] X0_s(col)
-        to the row."""
-        keep = np.flatnonzero((shares > 0).ravel() & np.repeat(Ag.max(axis=1) > MIN_ALBEDO, shares.shape[1]))
+        to the row. ``kept``: (the flat indices of ``shares`` > 0, their rows, their cols) when the caller has them:
+        where every hit has a glossy share those are the entries' (the same arrays, not copies)."""
+        glossy = Ag.max(axis=1) > MIN_ALBEDO
+        if kept is not None and glossy.all():
+            keep, er, ec = kept
+        else:
+            keep = np.flatnonzero((shares > 0).ravel() & np.repeat(glossy, shares.shape[1]))
+            er, ec = rows.take(keep // shares.shape[1]), cols.ravel()[keep]
         h = keep // shares.shape[1]
         w = (Ag.take(h, axis=0) * shares.ravel()[keep, None]).astype(np.float32)
-        return rows.take(h), cols.ravel()[keep], w, r.take(h, axis=0).astype(np.float32)
+        return er, ec, w, r.take(h, axis=0)
 
 
 class _Lobe:
@@ -178,24 +184,41 @@ def reflection(geo, directions, filter_glossy=1.0):
 def sun_light(entries, X0, first_sun, count):
     """The glossy reflection of the suns' bounce-0 light, (V, 3, K) (zero but in the sun columns ``first_sun`` ..
     + ``count``), from the reflection entries of :func:`bounce.gather_entries` (each entry tuple's 7th item, None
-    without any) and the bounce-0 transfer X0 (V, C, K), C 1 or 3."""
+    without any) and the bounce-0 transfer X0 (V, C, K), C 1 or 3.
+
+    Each entry tuple is one chunk's: its rows are its own elements', so the parts' row ranges do not overlap and
+    each part is summed alone, in threads (a row's sum runs over its entries in the same order as one sum over all
+    of them: the same bits whatever the chunks were). Overlapping parts (not made by a bake) are summed as one."""
     V, C, K = X0.shape
     out = np.zeros((V, 3, K))
-    parts = [e[6] for e in entries if len(e) > 6 and e[6] is not None]
+    parts = [e[6] for e in entries if len(e) > 6 and e[6] is not None and len(e[6][0])]
     if not parts:
         return out
-    rows, cols, w, r = (np.concatenate([p[i] for p in parts]) for i in range(4))   # one sum: bit-exact whatever
-    grey = C == 1 and bool(np.all(w[:, 0] == w[:, 1]) and np.all(w[:, 0] == w[:, 2]))   # the batches were
+    spans = sorted((int(p[0].min()), int(p[0].max()) + 1, i) for i, p in enumerate(parts))
+    if any(b[0] < a[1] for a, b in zip(spans, spans[1:])):
+        parts = [tuple(np.concatenate([p[i] for p in parts]) for i in range(4))]
+        spans = [(0, V, 0)]
+    grey = C == 1 and all(bool(np.all(p[2][:, 0] == p[2][:, 1]) and np.all(p[2][:, 0] == p[2][:, 2]))
+                          for p in parts)
+    Xs = [np.ascontiguousarray(X0[:, c, first_sun:first_sun + count].T) for c in range(C)]   # (suns, V) each
 
-    def suns(a, b):                           # one sun per thread (bake.transfer.parallel)
-        for s in range(a, b):
-            k = first_sun + s
-            if grey:                          # an untinted glossy layer: one sum for the three channels
-                out[:, :, k] = np.bincount(rows, w[:, 0] * r[:, s] * X0[:, 0, k].take(cols), minlength=V)[:, None]
-                continue
-            for c in range(3):
-                x = X0[:, c if C == 3 else 0, k].take(cols)
-                out[:, c, k] = np.bincount(rows, w[:, c] * r[:, s] * x, minlength=V)
-    parallel.map_pieces(suns, count)
+    def some(a, b):                           # parts a..b-1 (bake.transfer.parallel): rows of their own
+        for lo, hi, i in spans[a:b]:
+            _part_light(out[lo:hi], parts[i], lo, Xs, first_sun, count, grey)
+    parallel.map_pieces(some, len(spans))
     return out
 
+
+def _part_light(out, part, lo, Xs, first_sun, count, grey):
+    """Add one part's reflection entries (rows ``lo`` ..) to ``out`` (its rows' slice of (V, 3, K))."""
+    rows, cols, w, r = part
+    rows = rows - lo
+    n = len(out)
+    for s in range(count):
+        k = first_sun + s
+        if grey:                              # an untinted glossy layer: one sum for the three channels
+            out[:, :, k] += np.bincount(rows, w[:, 0] * r[:, s] * Xs[0][s].take(cols), minlength=n)[:, None]
+            continue
+        for c in range(3):
+            x = Xs[c if len(Xs) == 3 else 0][s].take(cols)
+            out[:, c, k] += np.bincount(rows, w[:, c] * r[:, s] * x, minlength=n)

@@ -205,10 +205,12 @@ class TexelGather:
         cols[t], wts[t] = self._texels(tri[t], bc[t])
         wts /= S[:, None]
         keep = np.flatnonzero(wts.ravel() > 0)
-        a = alb.astype(np.float32)[keep // 4]
+        h = keep // 4
+        a = alb.astype(np.float32).take(h, axis=0)
         w = a * wts.ravel()[keep, None].astype(np.float32)
-        glossy = None if self.reflect is None else self.reflect.entries(rows, cols, wts, Ag, r)
-        return rows[keep // 4], cols.ravel()[keep], w, w * a, glossy
+        er, ec = rows.take(h), cols.ravel()[keep]
+        glossy = None if self.reflect is None else self.reflect.entries(rows, cols, wts, Ag, r, (keep, er, ec))
+        return er, ec, w, w * a, glossy
 
     def _texels(self, tri, bc):
         """(cols (H, 4), weights (H, 4)) of hits at barycentric ``bc`` on light-mapped triangles ``tri``: the
