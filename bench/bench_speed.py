@@ -90,7 +90,9 @@ class Stages:
         self.undo = []
 
     def wrap(self, owner, attr, stage):
-        fn = getattr(owner, attr)
+        fn = getattr(owner, attr, None)
+        if fn is None:                  # another tree's code (bench_compare) may not have it
+            return
         acc_w, acc_c = self.wall, self.cpu
         import inspect
         if inspect.isgeneratorfunction(fn):
@@ -138,7 +140,7 @@ class Stages:
         self.wrap(B, "bounce_steps", "bounces")
         self.wrap(T, "_denoised", "denoise (bounce 0)")
         self.wrap(T, "_commit", "writing")
-        for fn in ("dense_system", "coarse_system", "used_nodes", "_restrict", "_gather_rows", "_add_patches",
+        for fn in ("dense_system", "coarse_system", "used_nodes", "_restrict", "_gather_rows",
                    "_gather"):
             self.wrap(B, fn, f"  bounces: {fn}")
         D = harness.addon_module("bake.transfer.denoise")
@@ -158,7 +160,7 @@ class Stages:
     # Which stages run on every core (bake.transfer.chunked's chunk threads, bake.transfer.parallel's pieces) and up to how many threads
     # (None: any); the rest of a bake is one thread's. Top-level stages only (no overlap).
     PARALLEL = {"estimators (all of bounce 0, with casts)": None, "  sun edges: estimate.sun_only (casts)": None,
-                "  bounces: _gather_rows": 8, "  bounces: _add_patches": None, "  bounces: dense_system": 3}
+                "  bounces: _gather_rows": 8, "  bounces: dense_system": 3}
 
     def amdahl(self, total_wall, cores=(1, 2, 4, 8, 16)):
         """Predicted wall seconds on ``cores`` from a one-thread profile: the parallel stages divided over the threads

@@ -1377,7 +1377,7 @@ class PatchBounceTest(unittest.TestCase):
 
     def test_dense_last_bounce_per_entry(self):
         """``bounce._gather_rows`` (the dense patched last bounce: rows in padded batches, threads, the patches'
-        part per piece of rows) against a sum over every entry, rows of different lengths, X per channel."""
+        part added per row first) against a sum over every entry, rows of different lengths, X per channel."""
         rng = np.random.default_rng(4)
         V, U, K = 200, 17, 6
         lengths = rng.integers(1, 40, V)
@@ -1391,8 +1391,8 @@ class PatchBounceTest(unittest.TestCase):
         np.add.at(want, rows, w[:, :, None] * (X[cols] + Gu[used[cols]]))
         want_m = np.zeros((V, 3))
         np.add.at(want_m, rows, w2 * X2[cols])
-        for batch, cells, threads in ((64, 1 << 21, 2), (7, 50, 3)):
-            with _patched(self.bounce, ROW_BATCH=batch, PATCH_CELLS=cells, THREADS=threads):
+        for batch, threads in ((64, 2), (7, 3)):
+            with _patched(self.bounce, ROW_BATCH=batch, THREADS=threads):
                 G, M = self.bounce._gather_rows(rows, cols, w, X, w2, X2, used, Gu)
             np.testing.assert_allclose(G, want, rtol=0, atol=1e-5 * np.abs(want).max())
             np.testing.assert_allclose(M, want_m, rtol=1e-5)

@@ -25,7 +25,6 @@ FAST_CHUNK = 1 << 13          # the same for the gathers of patched bounces (flo
 DENSE_NODES = 6000            # patches' systems of at most this many nodes in use run dense (float32, 3 x n^2)
 ROW_BATCH = 64                # rows gathered at once by the dense last bounce (:func:`_gather_rows`)
 THREADS = min(8, os.cpu_count() or 1)   # threads of the dense last bounce (numpy releases the GIL)
-PATCH_CELLS = 1 << 21         # (rows x nodes) weights at once in its patches' part (:func:`_add_patches`)
 
 
 def _barycentric(p, a, b, c):
@@ -387,50 +386,28 @@ def _dense_bounces(X0, rows, cols, w, nodes, used, U, bounces, settle=None):
 def _gather_rows(rows, cols, w, X, w2, X2, used, Gu):
     """The last bounce of :func:`bounce_steps` with a dense patches' system: (G (V, 3, K), M (V, 3) or None) as
     :func:`_gather` with ``patches``, G[p] = sum over p's entries of w * (X[q] + Gu[used[q]]). Each row's entries
-    must be one run. The X part per batch of ROW_BATCH rows of about the same entry count (padded with zero
-    weights), a sum of products per row (THREADS threads); the Gu part per piece of whole rows of about PATCH_CELLS
-    (rows x nodes) weights, the piece's dense weights times Gu (one matrix product). float32."""
+    must be one run. What the entries read, X + Gu[used] per row (float32), is made once; then per batch of
+    ROW_BATCH rows of about the same entry count (padded with zero weights), a sum of products per row (THREADS
+    threads). float32."""
     V, C, K = X.shape
     starts = np.flatnonzero(np.concatenate(([True], rows[1:] != rows[:-1]))) if len(rows) else np.zeros(0, np.int64)
     lengths = np.diff(np.append(starts, len(rows)))
     order = np.argsort(lengths, kind="stable")
-    Xz = np.zeros((C, V + 1, K), dtype=np.float32)            # row V: the padding's zero
-    Xz[:, :V] = X.transpose(1, 0, 2)
+    Xz = np.zeros((3, V + 1, K), dtype=np.float32)            # row V: the padding's zero
+    Xz[:, :V] = (X + np.where((used >= 0)[:, None, None], Gu[np.maximum(used, 0)], 0.0)).transpose(1, 0, 2)
     X2z = np.zeros((V + 1, 3)) if X2 is None else np.concatenate([X2, np.zeros((1, 3))])
     G, M = np.zeros((V, 3, K)), (np.zeros((V, 3)) if w2 is not None else None)
 
     def batch(s):
         pick = order[s:s + ROW_BATCH]
         u, q, we, ok, e = rows[starts[pick]], *_padded(starts[pick], lengths[pick], cols, w, V)
-        Y = Xz[0].take(q, axis=0) if C == 1 else None                        # one gather for the three channels
         for ch in range(3):
-            G[u, ch] = np.einsum("blk,bl->bk", Xz[ch].take(q, axis=0) if Y is None else Y, we[:, :, ch])
+            G[u, ch] = np.einsum("blk,bl->bk", Xz[ch].take(q, axis=0), we[:, :, ch])
         if M is not None:
             M[u] = np.einsum("blc,blc->bc", np.where(ok[:, :, None], w2.take(e, axis=0), 0.0), X2z.take(q, axis=0))
     with ThreadPoolExecutor(min(THREADS, parallel.threads())) as pool:
         list(pool.map(batch, range(0, len(order), ROW_BATCH)))
-    _add_patches(G, rows, cols, w, starts, used, Gu)
     return G, M
-
-
-def _add_patches(G, rows, cols, w, starts, used, Gu):
-    """G[p] += sum over p's entries of w * Gu[used[q]], per piece of whole rows (runs at ``starts``): the piece's
-    dense (rows x U) weights per channel (a bincount) times Gu (U, 3, K), float32."""
-    U = Gu.shape[0]
-    Gt = [np.ascontiguousarray(Gu[:, c, :], dtype=np.float32) for c in range(3)]
-    per = max(1, PATCH_CELLS // max(U, 1))
-    lengths = np.diff(np.append(starts, len(rows)))
-
-    def pieces(p0, p1):                       # pieces p0..p1-1 of whole rows: rows of G of their own (bake.transfer.parallel)
-        for first in range(p0 * per, min(p1 * per, len(starts)), per):
-            a, b = starts[first], (starts[first + per] if first + per < len(starts) else len(rows))
-            n = min(per, len(starts) - first)
-            key = np.repeat(np.arange(n) * U, lengths[first:first + n]) + used[cols[a:b]]
-            u = rows[starts[first:first + n]]
-            for c in range(3):
-                A = np.bincount(key, w[a:b, c], minlength=n * U).astype(np.float32).reshape(n, U)
-                G[u, c] += A @ Gt[c]
-    parallel.map_pieces(pieces, -(-len(starts) // per))
 
 
 def _padded(starts, lengths, cols, w, V):
