@@ -89,21 +89,15 @@ class SunReflection:
             r[on[at]] = self.lobes[k].ratio(o[at], n[at], self.directions) - 1.0
         return A, Ag, r
 
-    def entries(self, rows, cols, shares, Ag, r, kept=None):
-        """The sun reflection entries of hits (``hits``' A_g and r): (rows, cols, weights (E, 3) float32, r (E, S)
-        float32), one per hit and gathered column (``cols``, ``shares`` (H, C): the hit's vertices or texels and
-        their weights / the row's ray count) with a glossy share: the first bounce of sun s adds w r[s] X0_s(col)
-        to the row. ``kept``: (the flat indices of ``shares`` > 0, their rows, their cols) when the caller has them:
-        where every hit has a glossy share those are the entries' (the same arrays, not copies)."""
-        glossy = Ag.max(axis=1) > MIN_ALBEDO
-        if kept is not None and glossy.all():
-            keep, er, ec = kept
-        else:
-            keep = np.flatnonzero((shares > 0).ravel() & np.repeat(glossy, shares.shape[1]))
-            er, ec = rows.take(keep // shares.shape[1]), cols.ravel()[keep]
-        h = keep // shares.shape[1]
-        w = (Ag.take(h, axis=0) * shares.ravel()[keep, None]).astype(np.float32)
-        return er, ec, w, r.take(h, axis=0)
+    def entries(self, rows, cols, shares, Ag, r):
+        """The sun reflection entries of hits (``hits``' A_g and r), one per hit with a glossy share: (rows (H,),
+        cols (H, C), shares (H, C) float32, A_g (H, 3) float32, r (H, S) float32), ``cols`` and ``shares`` the hit's
+        gathered vertices or texels and their weights / the row's ray count (a zero share reads nothing): the first
+        bounce of sun s adds A_g r[s] sum_j shares[j] X0_s(cols[j]) to the row (:func:`sun_light`)."""
+        on = Ag.max(axis=1) > MIN_ALBEDO
+        if not on.all():
+            rows, cols, shares, Ag, r = (x[on] for x in (rows, cols, shares, Ag, r))
+        return rows, cols, shares.astype(np.float32), Ag.astype(np.float32), r
 
 
 class _Lobe:
@@ -187,20 +181,23 @@ def sun_light(entries, X0, first_sun, count):
     without any) and the bounce-0 transfer X0 (V, C, K), C 1 or 3.
 
     Each entry tuple is one chunk's: its rows are its own elements', so the parts' row ranges do not overlap and
-    each part is summed alone, in threads (a row's sum runs over its entries in the same order as one sum over all
-    of them: the same bits whatever the chunks were). Overlapping parts (not made by a bake) are summed as one."""
+    each part is summed alone, in threads (a row's sum is its part's alone: the same bits whatever the thread
+    count). Overlapping parts (not made by a bake) are summed one after the other, in their order."""
     V, C, K = X0.shape
     out = np.zeros((V, 3, K))
     parts = [e[6] for e in entries if len(e) > 6 and e[6] is not None and len(e[6][0])]
     if not parts:
         return out
     spans = sorted((int(p[0].min()), int(p[0].max()) + 1, i) for i, p in enumerate(parts))
-    if any(b[0] < a[1] for a, b in zip(spans, spans[1:])):
-        parts = [tuple(np.concatenate([p[i] for p in parts]) for i in range(4))]
-        spans = [(0, V, 0)]
-    grey = C == 1 and all(bool(np.all(p[2][:, 0] == p[2][:, 1]) and np.all(p[2][:, 0] == p[2][:, 2]))
+    overlap = any(b[0] < a[1] for a, b in zip(spans, spans[1:]))
+    grey = C == 1 and all(bool(np.all(p[3][:, 0] == p[3][:, 1]) and np.all(p[3][:, 0] == p[3][:, 2]))
                           for p in parts)
     Xs = [np.ascontiguousarray(X0[:, c, first_sun:first_sun + count].T) for c in range(C)]   # (suns, V) each
+
+    if overlap:
+        for p in parts:
+            _part_light(out, p, 0, Xs, first_sun, count, grey)
+        return out
 
     def some(a, b):                           # parts a..b-1 (bake.transfer.parallel): rows of their own
         for lo, hi, i in spans[a:b]:
@@ -211,14 +208,18 @@ def sun_light(entries, X0, first_sun, count):
 
 def _part_light(out, part, lo, Xs, first_sun, count, grey):
     """Add one part's reflection entries (rows ``lo`` ..) to ``out`` (its rows' slice of (V, 3, K))."""
-    rows, cols, w, r = part
+    rows, cols, shares, Ag, r = part
     rows = rows - lo
     n = len(out)
+
+    def at_hits(x):                           # sum_j shares[j] x[cols[j]] per hit (a -1 col has share 0)
+        return sum(shares[:, j] * x.take(cols[:, j], mode="clip") for j in range(cols.shape[1]))
     for s in range(count):
         k = first_sun + s
         if grey:                              # an untinted glossy layer: one sum for the three channels
-            out[:, :, k] += np.bincount(rows, w[:, 0] * r[:, s] * Xs[0][s].take(cols), minlength=n)[:, None]
+            out[:, :, k] += np.bincount(rows, Ag[:, 0] * r[:, s] * at_hits(Xs[0][s]), minlength=n)[:, None]
             continue
+        y = at_hits(Xs[0][s]) if len(Xs) == 1 else None
         for c in range(3):
-            x = Xs[c if len(Xs) == 3 else 0][s].take(cols)
-            out[:, c, k] += np.bincount(rows, w[:, c] * r[:, s] * x, minlength=n)
+            x = y if y is not None else at_hits(Xs[c][s])
+            out[:, c, k] += np.bincount(rows, Ag[:, c] * r[:, s] * x, minlength=n)

@@ -179,7 +179,7 @@ class TexelGather:
         with ThreadPoolExecutor(2) as pool:
             done = list(pool.map(lambda m: self._entries(geo, rows[m], origins[m], dirs[m], tri[m], dist[m], S[m]),
                                  (low, ~low)))
-        glossy = None if done[0][4] is None else tuple(np.concatenate([d[4][i] for d in done]) for i in range(4))
+        glossy = None if done[0][4] is None else tuple(np.concatenate([d[4][i] for d in done]) for i in range(5))
         return (*(np.concatenate([d[i] for d in done]) for i in range(4)), *emitted, glossy)
 
     def _entries(self, geo, rows, origins, dirs, tri, dist, S):
@@ -209,7 +209,7 @@ class TexelGather:
         a = alb.astype(np.float32).take(h, axis=0)
         w = a * wts.ravel()[keep, None].astype(np.float32)
         er, ec = rows.take(h), cols.ravel()[keep]
-        glossy = None if self.reflect is None else self.reflect.entries(rows, cols, wts, Ag, r, (keep, er, ec))
+        glossy = None if self.reflect is None else self.reflect.entries(rows, cols, wts, Ag, r)
         return er, ec, w, w * a, glossy
 
     def _texels(self, tri, bc):
