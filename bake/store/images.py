@@ -49,6 +49,7 @@ are the old images removed and the new ones renamed, then the metadata written. 
 leaves every old image and mesh as it was.
 """
 
+import os
 import uuid
 from dataclasses import dataclass
 
@@ -450,17 +451,18 @@ def _size(size):
     return (int(size), int(size)) if np.ndim(size) == 0 else tuple(map(int, size))
 
 
-def new_float_image(bpy, name, size, rgba, half=False, file_name=None):
+def new_float_image(bpy, name, size, rgba, half=False, file_name=None, encoded=None):
     """A packed float Non-Color RGBA image of ``rgba`` (w * h, 4) (row 0 = v 0), with a fake user; ``size``:
     (w, h), or one int for a square. ``half``: packed as a half-float ZIP OpenEXR (``bake.store.exr``; values rounded to
-    half floats, about a fifth of the bytes), named ``file_name`` should it be unpacked; else as Blender packs a
-    float image (32-bit, uncompressed)."""
+    half floats, about a fifth of the bytes; ``encoded``: that file's bytes when already made, :func:`_encoded`),
+    named ``file_name`` should it be unpacked; else as Blender packs a float image (32-bit, uncompressed)."""
     w, h = _size(size)
     img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True, is_data=True)
     try:
         rgba = np.ascontiguousarray(rgba, dtype=np.float32)
         if half:
-            _pack_file(bpy, img, exr.encode(rgba.reshape(h, w, 4)), 'OPEN_EXR', file_name or name)
+            data = encoded if encoded is not None else exr.encode(rgba.reshape(h, w, 4))
+            _pack_file(bpy, img, data, 'OPEN_EXR', file_name or name)
         else:
             img.pixels.foreach_set(rgba.ravel())
             img.pack()
@@ -470,14 +472,14 @@ def new_float_image(bpy, name, size, rgba, half=False, file_name=None):
         raise
 
 
-def new_byte_image(bpy, name, size, codes, file_name=None):
+def new_byte_image(bpy, name, size, codes, file_name=None, encoded=None):
     """A packed 8-bit Non-Color RGBA image of ``codes`` (w * h, 4) uint8 (row 0 = v 0; Blender reads code / 255),
-    packed as a PNG (``bake.store.png``), with a fake user."""
+    packed as a PNG (``bake.store.png``; ``encoded``: its bytes when already made), with a fake user."""
     w, h = _size(size)
     img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=False, is_data=True)
     try:
-        _pack_file(bpy, img, png.encode(np.asarray(codes, dtype=np.uint8).reshape(h, w, 4)), 'PNG',
-                   file_name or name)
+        data = encoded if encoded is not None else png.encode(np.asarray(codes, dtype=np.uint8).reshape(h, w, 4))
+        _pack_file(bpy, img, data, 'PNG', file_name or name)
         return _finish_image(img)
     except BaseException:
         bpy.data.images.remove(img)
@@ -556,9 +558,9 @@ def _remove_legacy(bpy, meta):
     return len(names)
 
 
-def _stage(bpy, entry, uid, tmp_names):
-    """Make one object's atlas images under temporary names (appended to ``tmp_names`` as made); returns (its
-    :class:`Split`, (the 8-bit tiles' scale and offset, the edge tiles')))."""
+def _encoded(entry):
+    """One object's atlas without Blender (safe in a thread): (its :class:`Split`, (the 8-bit tiles' scale and
+    offset, the edge tiles'), [(pixels, their PNG or half-float EXR file bytes) per image])."""
     values = np.asarray(entry["values"], dtype=np.float32)
     meta = entry["meta"]
     F, D = entry.get("edges") or (0, None)
@@ -566,16 +568,49 @@ def _stage(bpy, entry, uid, tmp_names):
                        byte_tiles(meta["order"], meta["channels"], values.shape[1]),
                        0 if D is None else D.shape[1], F)
     codes, edge_scale, edge_offset = quantise_signed(D) if atlas.edge else (None, np.zeros((0, 4)), np.zeros((0, 4)))
-    names = image_names(entry["object"], atlas.half.image_count, atlas.image_count - atlas.half.image_count)
     pixels, scale, offset = atlas.pack(values, edge_codes=codes)
+    files = []
     for j, px in enumerate(pixels):
+        w, h = _size(atlas.image_size(j))
+        files.append(png.encode(np.asarray(px, dtype=np.uint8).reshape(h, w, 4)) if atlas.is_byte(j) else
+                     exr.encode(np.ascontiguousarray(px, dtype=np.float32).reshape(h, w, 4)))
+    return atlas, (scale, offset, edge_scale, edge_offset), list(zip(pixels, files))
+
+
+def encode_all(entries):
+    """Every entry's :func:`_encoded` atlas into ``entry["encoded"]``, the entries in threads (numpy and zlib
+    release the GIL: the PNG and EXR encodes of several objects at once)."""
+    from concurrent.futures import ThreadPoolExecutor
+    if len(entries) < 2:
+        for e in entries:
+            e["encoded"] = _encoded(e)
+        return
+    with ThreadPoolExecutor(min(len(entries), _cores())) as pool:
+        for e, enc in zip(entries, pool.map(_encoded, entries)):
+            e["encoded"] = enc
+
+
+def _cores():
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def _stage(bpy, entry, uid, tmp_names):
+    """Make one object's atlas images under temporary names (appended to ``tmp_names`` as made); returns (its
+    :class:`Split`, (the 8-bit tiles' scale and offset, the edge tiles')). The pixels and file bytes are
+    ``entry["encoded"]`` (:func:`encode_all`), or made here."""
+    atlas, decode, images = entry.get("encoded") or _encoded(entry)
+    names = image_names(entry["object"], atlas.half.image_count, atlas.image_count - atlas.half.image_count)
+    for j, (px, data) in enumerate(images):
         size, tmp = atlas.image_size(j), f"{_TMP_PREFIX}{j} {uid}"
-        img = new_byte_image(bpy, tmp, size, px, names[j]) if atlas.is_byte(j) else \
-            new_float_image(bpy, tmp, size, px, half=True, file_name=names[j])
+        img = new_byte_image(bpy, tmp, size, px, names[j], encoded=data) if atlas.is_byte(j) else \
+            new_float_image(bpy, tmp, size, px, half=True, file_name=names[j], encoded=data)
         img[OWNER_KEY] = entry["object"]
         img[UID_KEY] = uid
         tmp_names.append(img.name)
-    return atlas, (scale, offset, edge_scale, edge_offset)
+    return atlas, decode
 
 
 def _record(meta, atlas, names, uid, decode):
@@ -603,6 +638,7 @@ def commit(bpy, entries, vertex_store):
     staged = []
     tmp = []
     try:
+        encode_all(entries)
         for e in entries:
             start = len(tmp)
             uid = uuid.uuid4().hex
