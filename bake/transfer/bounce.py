@@ -159,7 +159,12 @@ def _share(cols, w, nodes, M):
     """R's weights (V, 3) of :func:`coarse_system`: per channel, how much the gather reads each row over what it
     reads of the row's node."""
     V = len(nodes)
-    read = np.stack([np.bincount(cols, w[:, c], minlength=V) for c in range(3)], axis=1)
+    read = np.empty((V, 3))
+
+    def channels(a, b):                       # one channel per thread (bake.transfer.parallel)
+        for c in range(a, b):
+            read[:, c] = np.bincount(cols, w[:, c], minlength=V)
+    parallel.map_pieces(channels, 3)
     total = np.stack([np.bincount(nodes, read[:, c], minlength=M) for c in range(3)], axis=1)[nodes]
     return read / np.where(total > 0, total, 1.0)
 
@@ -169,7 +174,9 @@ def used_nodes(rows, cols, nodes):
     when one of its rows has entries or is read by one."""
     V = len(nodes)
     on = np.zeros(int(nodes.max()) + 1 if V else 0, dtype=bool)
-    on[nodes[(np.bincount(rows, minlength=V) > 0) | (np.bincount(cols, minlength=V) > 0)]] = True
+    has, read = parallel.map_pieces(lambda a, _b: np.bincount((rows, cols)[a], minlength=V) > 0, 2,
+                                     parts=2)
+    on[nodes[has | read]] = True
     index = np.cumsum(on) - 1
     return np.where(on[nodes], index[nodes], -1), int(np.count_nonzero(on))
 
@@ -179,7 +186,11 @@ def dense_system(rows, cols, w, nodes, used, U):
     :func:`used_nodes`): (C (3, U, U) float32, per channel C[c][node row, node col], and R's weights (V, 3)).
     The sums per matrix element in float64 (one bincount over the entries, no sort)."""
     share = _share(cols, w, nodes, int(nodes.max()) + 1)
-    key = used[rows] * np.int64(U) + used[cols]
+    key = np.empty(len(rows), dtype=np.int64)
+
+    def keys(a, b):                           # pieces of the entries (integers: the same whatever the pieces)
+        np.add(used[rows[a:b]] * np.int64(U), used[cols[a:b]], out=key[a:b])
+    parallel.map_pieces(keys, len(rows), minimum=ENTRY_CHUNK)
     C = np.empty((3, U, U), dtype=np.float32)
 
     def channels(a, b):                       # one channel per thread (bake.transfer.parallel)
@@ -244,10 +255,7 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None, settle=None, 
     patches' system is dense (:func:`dense_system`) and the last bounce gathers per batch of rows
     (:func:`_gather_rows`); otherwise sparse (:func:`coarse_system`, :func:`_gather`).
     """
-    rows = np.concatenate([e[0] for e in entries]) if entries else np.zeros(0, np.int64)
-    cols = np.concatenate([e[1] for e in entries]) if entries else np.zeros(0, np.int64)
-    w = np.concatenate([e[2] for e in entries]) if entries else np.zeros((0, 3))
-    w2 = np.concatenate([e[3] for e in entries]) if entries else np.zeros((0, 3))
+    rows, cols, w, w2 = _joined(entries)
     X0 = Tall0 if Tall0.ndim == 3 else Tall0[:, None, :]
     V, K = X0.shape[0], X0.shape[2]
     Xs = X0 if extra is None else X0 + extra                  # the light each bounce starts from
@@ -282,6 +290,14 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None, settle=None, 
     if settle is not None:
         settle.bounces = b + 1 if bounces else 0
     return np.broadcast_to(X, (V, 3, K))
+
+
+def _joined(entries):
+    """(rows, cols, w (E, 3), w2 (E, 3)) of every entry list, one after the other (the four in threads: the copies
+    of a large bake's entries are most of the time its first touch of that much memory costs)."""
+    if not entries:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3))
+    return parallel.map_pieces(lambda i, _b: np.concatenate([e[i] for e in entries]), 4, parts=4)
 
 
 class Settle:
