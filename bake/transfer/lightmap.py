@@ -220,16 +220,15 @@ class TexelGather:
         xy = uv * R[:, None] - 0.5                         # texel centres at integer coordinates
         i0 = np.floor(xy).astype(np.int64)
         f = xy - i0
-        table = self.lut_start[tri]
-        cols, wts = [], []
-        for di in (0, 1):
-            for dj in (0, 1):
-                i = np.clip(i0[:, 0] + di, 0, R - 1)
-                j = np.clip(i0[:, 1] + dj, 0, R - 1)
-                cols.append(self.lut[table + j * R + i])
-                wts.append(np.where(di, f[:, 0], 1 - f[:, 0]) * np.where(dj, f[:, 1], 1 - f[:, 1]))
-        cols, wts = np.stack(cols, axis=1), np.stack(wts, axis=1)
-        wts = np.where(cols >= 0, wts, 0.0)
+        top = R - 1
+        i = [np.minimum(np.maximum(i0[:, 0] + d, 0), top) for d in (0, 1)]
+        j = [np.minimum(np.maximum(i0[:, 1] + d, 0), top) * R + self.lut_start[tri] for d in (0, 1)]
+        fi, fj = (f[:, 0], 1 - f[:, 0]), (f[:, 1], 1 - f[:, 1])
+        cols, wts = np.empty((len(tri), 4), dtype=np.int64), np.empty((len(tri), 4))
+        for n, (di, dj) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+            cols[:, n] = self.lut.take(j[dj] + i[di])
+            np.multiply(fi[1 - di], fj[1 - dj], out=wts[:, n])
+        wts[cols < 0] = 0.0
         tot = wts.sum(axis=1, keepdims=True)
         return cols, wts / np.where(tot > 0, tot, 1.0)
 
