@@ -51,6 +51,7 @@ leaves every old image and mesh as it was.
 
 import os
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -580,7 +581,6 @@ def _encoded(entry):
 def encode_all(entries):
     """Every entry's :func:`_encoded` atlas into ``entry["encoded"]``, the entries in threads (numpy and zlib
     release the GIL: the PNG and EXR encodes of several objects at once)."""
-    from concurrent.futures import ThreadPoolExecutor
     if len(entries) < 2:
         for e in entries:
             e["encoded"] = _encoded(e)
