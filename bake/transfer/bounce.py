@@ -41,7 +41,7 @@ def _barycentric(p, a, b, c):
     w = (d00 * d21 - d01 * d20) / den
     bc = np.stack([1.0 - v - w, v, w], axis=1)
     bc = np.clip(bc, 0.0, 1.0)
-    s = bc.sum(axis=1, keepdims=True)
+    s = (bc[:, 0] + bc[:, 1] + bc[:, 2])[:, None]        # (a 3-wide axis=1 sum costs several times this)
     return np.where(s > 0, bc / np.where(s > 0, s, 1.0), 1.0 / 3.0)
 
 

@@ -75,7 +75,7 @@ class SunReflection:
         geo = self.geo
         A, Ag = geo.hit_albedo(tri, bc), geo.hit_glossy(tri, bc)
         r = np.full((len(tri), self.count), -1.0, dtype=np.float32)
-        on = np.flatnonzero(Ag.max(axis=1) > MIN_ALBEDO)            # hits with a glossy share
+        on = np.flatnonzero(_largest(Ag) > MIN_ALBEDO)               # hits with a glossy share
         if not on.size:
             return A, Ag, r
         n = np.einsum("hk,hkj->hj", bc[on], geo.normals.take(corners[on], axis=0)).astype(np.float32)
@@ -94,7 +94,7 @@ class SunReflection:
         cols (H, C), shares (H, C) float32, A_g (H, 3) float32, r (H, S) float32), ``cols`` and ``shares`` the hit's
         gathered vertices or texels and their weights / the row's ray count (a zero share reads nothing): the first
         bounce of sun s adds A_g r[s] sum_j shares[j] X0_s(cols[j]) to the row (:func:`sun_light`)."""
-        on = Ag.max(axis=1) > MIN_ALBEDO
+        on = _largest(Ag) > MIN_ALBEDO
         if not on.all():
             rows, cols, shares, Ag, r = (x[on] for x in (rows, cols, shares, Ag, r))
         return rows, cols, shares.astype(np.float32), Ag.astype(np.float32), r
@@ -154,6 +154,11 @@ class _Lobe:
             lit = (mu_s > 1e-6) & (mu_o > 1e-6)
             out[:, s] = np.where(lit, scale * F * D * G / np.where(lit, mu_o * mu_s, 1.0), 0.0)
         return out
+
+
+def _largest(A):
+    """The largest of each row's three channels (H,) (a reduction over a 3-wide axis costs several times this)."""
+    return np.maximum(np.maximum(A[:, 0], A[:, 1]), A[:, 2])
 
 
 def blur_alpha(filter_glossy):

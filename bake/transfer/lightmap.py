@@ -229,7 +229,7 @@ class TexelGather:
             cols[:, n] = self.lut.take(j[dj] + i[di])
             np.multiply(fi[1 - di], fj[1 - dj], out=wts[:, n])
         wts[cols < 0] = 0.0
-        tot = wts.sum(axis=1, keepdims=True)
+        tot = (wts[:, 0] + wts[:, 1] + wts[:, 2] + wts[:, 3])[:, None]
         return cols, wts / np.where(tot > 0, tot, 1.0)
 
 
