@@ -159,12 +159,7 @@ def _share(cols, w, nodes, M):
     """R's weights (V, 3) of :func:`coarse_system`: per channel, how much the gather reads each row over what it
     reads of the row's node."""
     V = len(nodes)
-    read = np.empty((V, 3))
-
-    def channels(a, b):                       # one channel per thread (bake.transfer.parallel)
-        for c in range(a, b):
-            read[:, c] = np.bincount(cols, w[:, c], minlength=V)
-    parallel.map_pieces(channels, 3)
+    read = np.stack([np.bincount(cols, w[:, c], minlength=V) for c in range(3)], axis=1)
     total = np.stack([np.bincount(nodes, read[:, c], minlength=M) for c in range(3)], axis=1)[nodes]
     return read / np.where(total > 0, total, 1.0)
 
@@ -174,9 +169,7 @@ def used_nodes(rows, cols, nodes):
     when one of its rows has entries or is read by one."""
     V = len(nodes)
     on = np.zeros(int(nodes.max()) + 1 if V else 0, dtype=bool)
-    has, read = parallel.map_pieces(lambda a, _b: np.bincount((rows, cols)[a], minlength=V) > 0, 2,
-                                     parts=2)
-    on[nodes[has | read]] = True
+    on[nodes[(np.bincount(rows, minlength=V) > 0) | (np.bincount(cols, minlength=V) > 0)]] = True
     index = np.cumsum(on) - 1
     return np.where(on[nodes], index[nodes], -1), int(np.count_nonzero(on))
 
@@ -186,11 +179,7 @@ def dense_system(rows, cols, w, nodes, used, U):
     :func:`used_nodes`): (C (3, U, U) float32, per channel C[c][node row, node col], and R's weights (V, 3)).
     The sums per matrix element in float64 (one bincount over the entries, no sort)."""
     share = _share(cols, w, nodes, int(nodes.max()) + 1)
-    key = np.empty(len(rows), dtype=np.int64)
-
-    def keys(a, b):                           # pieces of the entries (integers: the same whatever the pieces)
-        np.add(used[rows[a:b]] * np.int64(U), used[cols[a:b]], out=key[a:b])
-    parallel.map_pieces(keys, len(rows), minimum=ENTRY_CHUNK)
+    key = used[rows] * np.int64(U) + used[cols]
     C = np.empty((3, U, U), dtype=np.float32)
 
     def channels(a, b):                       # one channel per thread (bake.transfer.parallel)
