@@ -31,6 +31,11 @@ code before Embree and the chunk threads), each process alone on a machine at lo
 | ground 100k, shadowed | 4.25 s | 2.29 s | 3.21 s (1.50) | 1.52 s (1.75) | 2.11x faster |
 | room, interreflected light maps | 19.50 s | 15.38 s | 15.62 s (1.38) | 11.98 s (1.43) | 1.30x faster |
 
+Since then the glossy bounce made the room's bake ~1.3x slower; branch room-speed's work on it (docs/speed.md, "The
+room's light-map bake, again"): ``bench_compare.py --old <b6ea410> --old <9b2121a> --old-variants gn,auto --scenes
+room --repeats 3`` at load 3-6: before 33.74 s (26.5 s CPU), main 33.89 s (32.2 s CPU), room-speed 34.65 s (25.7 s
+CPU): the same wall at that load, 20% less CPU than main.
+
 One core's profile (``--profile`` under ``taskset -c 0``) -> the share that runs in the chunk threads and the
 bounces' pieces, and what 16 cores would give by Amdahl's law: scan 80% (16 cores: 0.46 s, 4.0x one core), ground
 85% (0.46 s, 4.8x), room 78% (4.6 s, 3.2x; its chunks are few per object and a third of the bounces is serial).
