@@ -33,8 +33,8 @@ code before Embree and the chunk threads), each process alone on a machine at lo
 
 Since then the glossy bounce made the room's bake ~1.3x slower; branch room-speed's work on it (docs/speed.md, "The
 room's light-map bake, again"): ``bench_compare.py --old <b6ea410> --old <9b2121a> --old-variants gn,auto --scenes
-room --repeats 3`` at load 3-6: before 33.74 s (26.5 s CPU), main 33.89 s (32.2 s CPU), room-speed 34.65 s (25.7 s
-CPU): the same wall at that load, 20% less CPU than main.
+room --repeats N``, 7 rounds at load 2-6, medians: before 27.80 s (27.4 s CPU), main 31.83 s (33.5 s CPU),
+room-speed 28.70 s (26.4 s CPU): 0.97x before, 1.11x main, 21% less CPU than main (2x not met).
 
 One core's profile (``--profile`` under ``taskset -c 0``) -> the share that runs in the chunk threads and the
 bounces' pieces, and what 16 cores would give by Amdahl's law: scan 80% (16 cores: 0.46 s, 4.0x one core), ground
