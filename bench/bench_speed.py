@@ -31,6 +31,11 @@ code before Embree and the chunk threads), each process alone on a machine at lo
 | ground 100k, shadowed | 4.25 s | 2.29 s | 3.21 s (1.50) | 1.52 s (1.75) | 2.11x faster |
 | room, interreflected light maps | 19.50 s | 15.38 s | 15.62 s (1.38) | 11.98 s (1.43) | 1.30x faster |
 
+Since then the glossy bounce made the room's bake ~1.3x slower; branch room-speed's work on it (docs/speed.md, "The
+room's light-map bake, again"): ``bench_compare.py --old <b6ea410> --old <9b2121a> --old-variants gn,auto --scenes
+room --repeats N``, 7 rounds at load 2-6, medians: before 27.80 s (27.4 s CPU), main 31.83 s (33.5 s CPU),
+room-speed 28.70 s (26.4 s CPU): 0.97x before, 1.11x main, 21% less CPU than main (2x not met).
+
 One core's profile (``--profile`` under ``taskset -c 0``) -> the share that runs in the chunk threads and the
 bounces' pieces, and what 16 cores would give by Amdahl's law: scan 80% (16 cores: 0.46 s, 4.0x one core), ground
 85% (0.46 s, 4.8x), room 78% (4.6 s, 3.2x; its chunks are few per object and a third of the bounces is serial).
@@ -90,7 +95,9 @@ class Stages:
         self.undo = []
 
     def wrap(self, owner, attr, stage):
-        fn = getattr(owner, attr)
+        fn = getattr(owner, attr, None)
+        if fn is None:                  # another tree's code (bench_compare) may not have it
+            return
         acc_w, acc_c = self.wall, self.cpu
         import inspect
         if inspect.isgeneratorfunction(fn):
@@ -138,7 +145,7 @@ class Stages:
         self.wrap(B, "bounce_steps", "bounces")
         self.wrap(T, "_denoised", "denoise (bounce 0)")
         self.wrap(T, "_commit", "writing")
-        for fn in ("dense_system", "coarse_system", "used_nodes", "_restrict", "_gather_rows", "_add_patches",
+        for fn in ("dense_system", "coarse_system", "used_nodes", "_restrict", "_gather_rows",
                    "_gather"):
             self.wrap(B, fn, f"  bounces: {fn}")
         D = harness.addon_module("bake.transfer.denoise")
@@ -158,7 +165,7 @@ class Stages:
     # Which stages run on every core (bake.transfer.chunked's chunk threads, bake.transfer.parallel's pieces) and up to how many threads
     # (None: any); the rest of a bake is one thread's. Top-level stages only (no overlap).
     PARALLEL = {"estimators (all of bounce 0, with casts)": None, "  sun edges: estimate.sun_only (casts)": None,
-                "  bounces: _gather_rows": 8, "  bounces: _add_patches": None, "  bounces: dense_system": 3}
+                "  bounces: _gather_rows": 8, "  bounces: dense_system": 3}
 
     def amdahl(self, total_wall, cores=(1, 2, 4, 8, 16)):
         """Predicted wall seconds on ``cores`` from a one-thread profile: the parallel stages divided over the threads

@@ -75,7 +75,7 @@ class SunReflection:
         geo = self.geo
         A, Ag = geo.hit_albedo(tri, bc), geo.hit_glossy(tri, bc)
         r = np.full((len(tri), self.count), -1.0, dtype=np.float32)
-        on = np.flatnonzero(Ag.max(axis=1) > MIN_ALBEDO)            # hits with a glossy share
+        on = np.flatnonzero(_largest(Ag) > MIN_ALBEDO)               # hits with a glossy share
         if not on.size:
             return A, Ag, r
         n = np.einsum("hk,hkj->hj", bc[on], geo.normals.take(corners[on], axis=0)).astype(np.float32)
@@ -90,14 +90,14 @@ class SunReflection:
         return A, Ag, r
 
     def entries(self, rows, cols, shares, Ag, r):
-        """The sun reflection entries of hits (``hits``' A_g and r): (rows, cols, weights (E, 3) float32, r (E, S)
-        float32), one per hit and gathered column (``cols``, ``shares`` (H, C): the hit's vertices or texels and
-        their weights / the row's ray count) with a glossy share: the first bounce of sun s adds w r[s] X0_s(col)
-        to the row."""
-        keep = np.flatnonzero((shares > 0).ravel() & np.repeat(Ag.max(axis=1) > MIN_ALBEDO, shares.shape[1]))
-        h = keep // shares.shape[1]
-        w = (Ag.take(h, axis=0) * shares.ravel()[keep, None]).astype(np.float32)
-        return rows.take(h), cols.ravel()[keep], w, r.take(h, axis=0).astype(np.float32)
+        """The sun reflection entries of hits (``hits``' A_g and r), one per hit with a glossy share: (rows (H,),
+        cols (H, C), shares (H, C) float32, A_g (H, 3) float32, r (H, S) float32), ``cols`` and ``shares`` the hit's
+        gathered vertices or texels and their weights / the row's ray count (a zero share reads nothing): the first
+        bounce of sun s adds A_g r[s] sum_j shares[j] X0_s(cols[j]) to the row (:func:`sun_light`)."""
+        on = _largest(Ag) > MIN_ALBEDO
+        if not on.all():
+            rows, cols, shares, Ag, r = (x[on] for x in (rows, cols, shares, Ag, r))
+        return rows, cols, shares.astype(np.float32), Ag.astype(np.float32), r
 
 
 class _Lobe:
@@ -156,6 +156,11 @@ class _Lobe:
         return out
 
 
+def _largest(A):
+    """The largest of each row's three channels (H,) (a reduction over a 3-wide axis costs several times this)."""
+    return np.maximum(np.maximum(A[:, 0], A[:, 1]), A[:, 2])
+
+
 def blur_alpha(filter_glossy):
     """The microfacet alpha below which Cycles' Filter Glossy ``filter_glossy`` blurs a glossy closure after the
     first diffuse bounce, averaged over cosine-distributed rays: mean of 0.5 sqrt(max(0, 1 - cos / (pi g))), 0 for
@@ -178,24 +183,48 @@ def reflection(geo, directions, filter_glossy=1.0):
 def sun_light(entries, X0, first_sun, count):
     """The glossy reflection of the suns' bounce-0 light, (V, 3, K) (zero but in the sun columns ``first_sun`` ..
     + ``count``), from the reflection entries of :func:`bounce.gather_entries` (each entry tuple's 7th item, None
-    without any) and the bounce-0 transfer X0 (V, C, K), C 1 or 3."""
+    without any) and the bounce-0 transfer X0 (V, C, K), C 1 or 3.
+
+    Each entry tuple is one chunk's: its rows are its own elements', so the parts' row ranges do not overlap and
+    each part is summed alone, in threads (a row's sum is its part's alone: the same bits whatever the thread
+    count). Overlapping parts (not made by a bake) are summed one after the other, in their order."""
     V, C, K = X0.shape
     out = np.zeros((V, 3, K))
-    parts = [e[6] for e in entries if len(e) > 6 and e[6] is not None]
+    parts = [e[6] for e in entries if len(e) > 6 and e[6] is not None and len(e[6][0])]
     if not parts:
         return out
-    rows, cols, w, r = (np.concatenate([p[i] for p in parts]) for i in range(4))   # one sum: bit-exact whatever
-    grey = C == 1 and bool(np.all(w[:, 0] == w[:, 1]) and np.all(w[:, 0] == w[:, 2]))   # the batches were
+    spans = sorted((int(p[0].min()), int(p[0].max()) + 1, i) for i, p in enumerate(parts))
+    overlap = any(b[0] < a[1] for a, b in zip(spans, spans[1:]))
+    grey = C == 1 and all(bool(np.all(p[3][:, 0] == p[3][:, 1]) and np.all(p[3][:, 0] == p[3][:, 2]))
+                          for p in parts)
+    Xs = [np.ascontiguousarray(X0[:, c, first_sun:first_sun + count].T) for c in range(C)]   # (suns, V) each
 
-    def suns(a, b):                           # one sun per thread (bake.transfer.parallel)
-        for s in range(a, b):
-            k = first_sun + s
-            if grey:                          # an untinted glossy layer: one sum for the three channels
-                out[:, :, k] = np.bincount(rows, w[:, 0] * r[:, s] * X0[:, 0, k].take(cols), minlength=V)[:, None]
-                continue
-            for c in range(3):
-                x = X0[:, c if C == 3 else 0, k].take(cols)
-                out[:, c, k] = np.bincount(rows, w[:, c] * r[:, s] * x, minlength=V)
-    parallel.map_pieces(suns, count)
+    if overlap:
+        for p in parts:
+            _part_light(out, p, 0, Xs, first_sun, count, grey)
+        return out
+
+    def some(a, b):                           # parts a..b-1 (bake.transfer.parallel): rows of their own
+        for lo, hi, i in spans[a:b]:
+            _part_light(out[lo:hi], parts[i], lo, Xs, first_sun, count, grey)
+    parallel.map_pieces(some, len(spans))
     return out
 
+
+def _part_light(out, part, lo, Xs, first_sun, count, grey):
+    """Add one part's reflection entries (rows ``lo`` ..) to ``out`` (its rows' slice of (V, 3, K))."""
+    rows, cols, shares, Ag, r = part
+    rows = rows - lo
+    n = len(out)
+
+    def at_hits(x):                           # sum_j shares[j] x[cols[j]] per hit (a -1 col has share 0)
+        return sum(shares[:, j] * x.take(cols[:, j], mode="clip") for j in range(cols.shape[1]))
+    for s in range(count):
+        k = first_sun + s
+        if grey:                              # an untinted glossy layer: one sum for the three channels
+            out[:, :, k] += np.bincount(rows, Ag[:, 0] * r[:, s] * at_hits(Xs[0][s]), minlength=n)[:, None]
+            continue
+        y = at_hits(Xs[0][s]) if len(Xs) == 1 else None
+        for c in range(3):
+            x = y if y is not None else at_hits(Xs[c][s])
+            out[:, c, k] += np.bincount(rows, Ag[:, c] * r[:, s] * x, minlength=n)

@@ -179,7 +179,7 @@ class TexelGather:
         with ThreadPoolExecutor(2) as pool:
             done = list(pool.map(lambda m: self._entries(geo, rows[m], origins[m], dirs[m], tri[m], dist[m], S[m]),
                                  (low, ~low)))
-        glossy = None if done[0][4] is None else tuple(np.concatenate([d[4][i] for d in done]) for i in range(4))
+        glossy = None if done[0][4] is None else tuple(np.concatenate([d[4][i] for d in done]) for i in range(5))
         return (*(np.concatenate([d[i] for d in done]) for i in range(4)), *emitted, glossy)
 
     def _entries(self, geo, rows, origins, dirs, tri, dist, S):
@@ -205,10 +205,12 @@ class TexelGather:
         cols[t], wts[t] = self._texels(tri[t], bc[t])
         wts /= S[:, None]
         keep = np.flatnonzero(wts.ravel() > 0)
-        a = alb.astype(np.float32)[keep // 4]
+        h = keep // 4
+        a = alb.astype(np.float32).take(h, axis=0)
         w = a * wts.ravel()[keep, None].astype(np.float32)
+        er, ec = rows.take(h), cols.ravel()[keep]
         glossy = None if self.reflect is None else self.reflect.entries(rows, cols, wts, Ag, r)
-        return rows[keep // 4], cols.ravel()[keep], w, w * a, glossy
+        return er, ec, w, w * a, glossy
 
     def _texels(self, tri, bc):
         """(cols (H, 4), weights (H, 4)) of hits at barycentric ``bc`` on light-mapped triangles ``tri``: the
@@ -218,17 +220,16 @@ class TexelGather:
         xy = uv * R[:, None] - 0.5                         # texel centres at integer coordinates
         i0 = np.floor(xy).astype(np.int64)
         f = xy - i0
-        table = self.lut_start[tri]
-        cols, wts = [], []
-        for di in (0, 1):
-            for dj in (0, 1):
-                i = np.clip(i0[:, 0] + di, 0, R - 1)
-                j = np.clip(i0[:, 1] + dj, 0, R - 1)
-                cols.append(self.lut[table + j * R + i])
-                wts.append(np.where(di, f[:, 0], 1 - f[:, 0]) * np.where(dj, f[:, 1], 1 - f[:, 1]))
-        cols, wts = np.stack(cols, axis=1), np.stack(wts, axis=1)
-        wts = np.where(cols >= 0, wts, 0.0)
-        tot = wts.sum(axis=1, keepdims=True)
+        top = R - 1
+        i = [np.minimum(np.maximum(i0[:, 0] + d, 0), top) for d in (0, 1)]
+        j = [np.minimum(np.maximum(i0[:, 1] + d, 0), top) * R + self.lut_start[tri] for d in (0, 1)]
+        fi, fj = (f[:, 0], 1 - f[:, 0]), (f[:, 1], 1 - f[:, 1])
+        cols, wts = np.empty((len(tri), 4), dtype=np.int64), np.empty((len(tri), 4))
+        for n, (di, dj) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+            cols[:, n] = self.lut.take(j[dj] + i[di])
+            np.multiply(fi[1 - di], fj[1 - dj], out=wts[:, n])
+        wts[cols < 0] = 0.0
+        tot = (wts[:, 0] + wts[:, 1] + wts[:, 2] + wts[:, 3])[:, None]
         return cols, wts / np.where(tot > 0, tot, 1.0)
 
 
