@@ -499,6 +499,44 @@ class MarginTest(TexelBakeCase):
                                    rtol=1e-3, atol=1e-5)
 
 
+class MipSeamTest(TexelBakeCase):
+    """Mip-like lookups at an island's border: the ground (under the hovering sphere: its shadow) in one UV island
+    in the middle of a 64 x 64 map, the lighting box-downsampled 2x and 4x as a renderer's mip map does. Every block
+    that covers part of the island stays within one texel's variation (the 99th percentile of the steps between
+    adjacent island texels) of the range of the island texels it covers: the margin holds the island's own values,
+    not black. Measured: 0.011 / 0.013 outside at 2x / 4x, one texel's variation 0.18; without the margin 0.011 /
+    1.20 (the rasterizer's one-texel reach covers 2x). (A map the bake makes packs islands 2-3 texels apart: fine at
+    2x, mixed at 4x: docs/lightmaps.md.)"""
+    R = 64
+    LO, HI = 0.3, 0.6
+
+    def test_downsampled_lookups_at_the_border(self):
+        for loop in self.ground.data.uv_layers.active.data:
+            loop.uv = [self.LO + (self.HI - self.LO) * c for c in loop.uv]
+        self.bake([self.ground], resolution=self.R, samples=128)
+        R = self.R
+        L = self.texel_lighting(self.ground).reshape(R, R, 3).mean(axis=2)        # rows: v
+        c = (np.arange(R) + 0.5) / R
+        inside = (c >= self.LO) & (c <= self.HI)
+        cov = inside[:, None] & inside[None, :]                  # the island's texels, from its UV rectangle
+        steps = np.concatenate([np.abs(np.diff(L, axis=1))[cov[:, 1:] & cov[:, :-1]],
+                                np.abs(np.diff(L, axis=0))[cov[1:] & cov[:-1]]])
+        step = np.percentile(steps, 99)
+        self.assertGreater(np.ptp(L[cov]), 3 * step, "the sphere's shadow must vary the island")
+        for k in (2, 4):
+            blocks = lambda a: a.reshape(R // k, k, R // k, k).transpose(0, 2, 1, 3).reshape(R // k, R // k, k * k)
+            b, v = blocks(cov), blocks(L)
+            mip = v.mean(axis=2)
+            border = b.any(axis=2) & ~b.all(axis=2)
+            lo = np.where(b, v, np.inf).min(axis=2)
+            hi = np.where(b, v, -np.inf).max(axis=2)
+            outside = np.maximum(np.maximum(lo - mip, mip - hi), 0.0)[border]
+            print(f"\n{k}x mip: {int(border.sum())} blocks on the island's border, worst {outside.max():.3f} outside "
+                  f"the range of its texels; one texel's variation {step:.3f}")
+            self.assertGreater(int(border.sum()), 10)
+            self.assertLess(outside.max(), step)
+
+
 class GroundAgainstCyclesTest(TexelBakeCase):
 
     def test_ground_under_sphere(self):

@@ -54,7 +54,7 @@ MUTANTS = [
     # --- the audit's five (issue #32) ---
     M("margin-zero", "bake/scene/texels.py", "DEFAULT_MARGIN = 8 ", "DEFAULT_MARGIN = 0 ",
       "light maps have no dilated margin: bilinear lookups and mip maps at island borders read black", LM,
-      "Dilation or margin"),
+      "Dilation or margin or MipSeam"),
     M("atlas-flip-v", "bake/store/images.py", "tile = padded[:, 4 * j:4 * j + 4].reshape(R, R, 4)",
       "tile = padded[:, 4 * j:4 * j + 4].reshape(R, R, 4)[::-1]",
       "light-map rows written upside down in V: shadows on the wrong side of the object", LM,
