@@ -96,6 +96,18 @@ def build_room(scene):
     return objs
 
 
+
+def bake_and_set_up(b, plan, objects, order, light_map, glossy):
+    """Bake each (objects, mode, target) of ``plan`` (64 rays, 1 bounce; light maps at ``light_map`` texels), then
+    Set Up every one of ``objects`` (with or without the glossy layer)."""
+    for objs, mode, target in plan:
+        sup.select_only(objs)
+        kw = dict(resolution=light_map) if target == 'TEXELS' else {}
+        assert b.ops.prt.bake_transfer(order=order, mode=mode, samples=64, bounces=1, target=target,
+                                       **kw) == {'FINISHED'}
+    sup.select_only(objects)
+    assert b.ops.prt.setup_shading(glossy=glossy) == {'FINISHED'}
+
 class ViewerRoom(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
@@ -117,14 +129,9 @@ class ViewerRoom(unittest.TestCase):
         # Each layout the viewer decodes: the floor an RGB light map (its sun patch: sun edges), the back wall a
         # scalar (Shadowed) light map, the left wall and the box RGB per vertex, the ball scalar per vertex.
         floor, back, left, box, ball = cls.objects
-        for objs, mode, target in (([left, box], 'INTERREFLECTED', 'VERTICES'), ([ball], 'SHADOWED', 'VERTICES'),
-                                   ([floor], 'INTERREFLECTED', 'TEXELS'), ([back], 'SHADOWED', 'TEXELS')):
-            sup.select_only(objs)
-            kw = dict(resolution=LIGHT_MAP) if target == 'TEXELS' else {}
-            assert b.ops.prt.bake_transfer(order=ORDER, mode=mode, samples=64, bounces=1, target=target,
-                                           **kw) == {'FINISHED'}
-        sup.select_only(cls.objects)
-        assert b.ops.prt.setup_shading(glossy=False) == {'FINISHED'}
+        bake_and_set_up(b, [([left, box], 'INTERREFLECTED', 'VERTICES'), ([ball], 'SHADOWED', 'VERTICES'),
+                            ([floor], 'INTERREFLECTED', 'TEXELS'), ([back], 'SHADOWED', 'TEXELS')],
+                        cls.objects, ORDER, LIGHT_MAP, glossy=False)
         r = scene.render
         r.resolution_x, r.resolution_y, r.resolution_percentage = W, H, 100
         r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'

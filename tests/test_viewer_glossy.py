@@ -24,7 +24,7 @@ import harness
 import sh
 import test_bake_support as sup
 from test_gltf import read_glb
-from test_viewer import _skip_reason, page_error
+from test_viewer import _skip_reason, bake_and_set_up, page_error
 
 sys.path.insert(0, os.path.join(harness.ROOT, "tools"))
 sys.path.insert(0, os.path.join(harness.ROOT, "bench"))
@@ -158,14 +158,8 @@ class GlossyScene(unittest.TestCase):
         scene.prt.strength = STRENGTH
         cls.suns = lighting.scene_suns(scene)
         floor, ball, shelf = cls.objects
-        for objs, mode, target in (([floor], 'INTERREFLECTED', 'VERTICES'), ([ball], 'SHADOWED', 'VERTICES'),
-                                   ([shelf], 'INTERREFLECTED', 'TEXELS')):
-            sup.select_only(objs)
-            kw = dict(resolution=LIGHT_MAP) if target == 'TEXELS' else {}
-            assert b.ops.prt.bake_transfer(order=ORDER, mode=mode, samples=64, bounces=1, target=target,
-                                           **kw) == {'FINISHED'}
-        sup.select_only(cls.objects)
-        assert b.ops.prt.setup_shading(glossy=True) == {'FINISHED'}
+        bake_and_set_up(b, [([floor], 'INTERREFLECTED', 'VERTICES'), ([ball], 'SHADOWED', 'VERTICES'),
+                            ([shelf], 'INTERREFLECTED', 'TEXELS')], cls.objects, ORDER, LIGHT_MAP, glossy=True)
         r = scene.render
         r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'
         r.film_transparent = True
