@@ -43,6 +43,7 @@ from ... import sh
 from ...sh import ggx
 from ..lighting import envmap, lighting, nodes
 from ..store import vertex_store
+from . import treebuild
 
 LOBE_MAX_ORDER = 10       # highest SH order evaluated in nodes, where the lighting holds it (100 coefficients)
 ADVISED_ORDER = 8         # the lighting order messages advise (64 coefficients: ~470 nodes in the shared groups)
@@ -238,23 +239,16 @@ def _link_or_set(links, sock, v):
 
 
 def _math(tree, op, *args, clamp=False, loc=(0, 0), parent=None):
-    n = tree.nodes.new('ShaderNodeMath')
-    n.operation = op
-    n.use_clamp = clamp
-    n.hide = True
-    n.location = loc
-    n.parent = parent
+    n = treebuild.node(tree, 'ShaderNodeMath', loc, op, parent)
+    if clamp:
+        n.use_clamp = True
     for i, a in enumerate(args):
         _link_or_set(tree.links, n.inputs[i], a)
     return n.outputs[0]
 
 
 def _vmath(tree, op, *args, loc=(0, 0), parent=None):
-    n = tree.nodes.new('ShaderNodeVectorMath')
-    n.operation = op
-    n.hide = True
-    n.location = loc
-    n.parent = parent
+    n = treebuild.node(tree, 'ShaderNodeVectorMath', loc, op, parent)
     slots = [3] if op == 'SCALE' else []
     for i, a in enumerate(args):
         idx = slots[0] if (op == 'SCALE' and i == 1) else i
@@ -337,6 +331,7 @@ def ensure_basis_group(order):
     gout.location = (150 * (len(ops) // 40 + 1), 0)
     for i, k in enumerate(out):
         g.links.new(vals[k], gout.inputs[f"Y{i}"])
+    treebuild.place(g)
     return g
 
 
@@ -369,6 +364,7 @@ def ensure_radiance_group(order):
         total = acc if total is None else _vmath(g, 'ADD', total, acc, loc=(450, -30 * l * l))
     gout.location = (650, 0)
     g.links.new(total, gout.inputs["Radiance"])
+    treebuild.place(g)
     return g
 
 
@@ -449,6 +445,7 @@ def ensure_occlusion_group(order, channels, order_t=None, inputs=False):
     occ = _math(g, 'DIVIDE', num, den, clamp=True, loc=(1050, 0))
     gout.location = (1200, 0)
     g.links.new(occ, gout.inputs["Occlusion"])
+    treebuild.place(g)
     return g
 
 

@@ -24,7 +24,7 @@ from ..errors import ShadingError
 from ..scene import materials
 from ..lighting import lighting, nodes
 from ..store import images, vertex_store
-from . import glossy as glossy_part, relight
+from . import glossy as glossy_part, relight, treebuild
 
 ORIGINAL_KEY = schema.MATERIAL_ORIGINAL_KEY
 LAYOUT_KEY = schema.MATERIAL_LAYOUT_KEY
@@ -105,9 +105,7 @@ def _attribute_values(group, count):
 def _four_values(group, frame, rgb, alpha, location):
     """The four scalar sockets (R, G, B, A) of an RGBA chunk: a Separate XYZ of ``rgb`` (signed values kept), then
     ``alpha``."""
-    sep = group.nodes.new('ShaderNodeSeparateXYZ')
-    sep.parent = frame
-    sep.location = location
+    sep = _node(group, 'ShaderNodeSeparateXYZ', location, parent=frame, hide=False)
     group.links.new(rgb, sep.inputs[0])
     return [sep.outputs[0], sep.outputs[1], sep.outputs[2], alpha]
 
@@ -143,6 +141,7 @@ def build_transfer_group(name, order, channels, suns, values, emission=False, gl
     _output(group, gin, gout, lighting_out, emitted)
     if glossy:
         _glossy_outputs(group, gout, means, channels, sun_transfer)
+    treebuild.place(group)
     return group
 
 
@@ -192,15 +191,9 @@ def _glossy_outputs(group, gout, means, channels, sun_transfer):
 
 
 def _node(group, idname, location, operation=None, parent=None, hide=True):
-    """A new (hidden) node of ``group`` at ``location``, with its ``operation`` and frame when given."""
-    node = group.nodes.new(idname)
-    if operation is not None:
-        node.operation = operation
-    if parent is not None:
-        node.parent = parent
-    node.location = location
-    node.hide = hide
-    return node
+    """A new (hidden) node of ``group`` at ``location``, with its ``operation`` and frame when given
+    (``treebuild.node``: the group's builder places it)."""
+    return treebuild.node(group, idname, location, operation, parent, hide)
 
 
 def _scalar_dot(group, frame, lnode, flat, n2):
@@ -432,6 +425,7 @@ def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=Non
         glossy_part.build(tree, glossy, g, em, src if src is not None else default, meta, cap)
     if own is not None:
         _add_own_emission(tree, em, own, frame)
+    treebuild.place(tree)
     return mat
 
 
@@ -737,11 +731,9 @@ def _texel_grid(group, frame, uv, kind=""):
 
 
 def _texture(group, frame, interpolation, vector, name, location):
-    tex = group.nodes.new('ShaderNodeTexImage')
-    tex.name = name
+    tex = treebuild.node(group, 'ShaderNodeTexImage', location, parent=frame, name=name)
     tex.interpolation = interpolation
     tex.extension = 'EXTEND'
-    tex.parent, tex.hide, tex.location = frame, True, location
     group.links.new(vector, tex.inputs["Vector"])
     return tex
 
