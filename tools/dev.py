@@ -2,7 +2,8 @@
 """One entry point for developers and CI. Creates its own virtual environments, then runs a job.
 
     python3.11 tools/dev.py demo            # the main job: build, bake and relight a scene (see README)
-    python3.11 tools/dev.py test            # the whole suite on bpy 5.0.1 and on bpy 4.2 LTS
+    python3.11 tools/dev.py test            # the whole suite on bpy 5.0.1 and on bpy 4.2 LTS, side by side
+                                            # (--serial: one after the other)
     python3.11 tools/dev.py test --blender 5.0.1 -- -k world   # one Blender, extra pytest arguments
     python3.11 tools/dev.py bench [name]    # benchmarks under bench/ (prints numbers); `bench cycles` for the
                                             # long speed-against-error run against Cycles
@@ -61,18 +62,50 @@ def run(py, args, **kw):
 
 
 def cmd_test(opts, extra):
+    """The suite on each Blender. Two Blenders run side by side (``--serial``: one after the other): much of the
+    suite is single-threaded (building scenes and node trees, Eevee's shader compiles), so the pair finishes sooner
+    on 2 cores than one after the other. Each run's output goes to its log, printed when the run ends."""
     versions = BLENDERS if opts.blender == "all" else (opts.blender,)
-    results = {}
     viewer_setup()
-    for v in versions:
-        py = ensure_venv(v)
-        t0 = time.time()
-        code = run(py, ["-m", "pytest", "-c", "tests/pytest.ini", "--rootdir", "tests", "tests", *extra])
-        results[v] = (code, time.time() - t0)
+    pys = {v: ensure_venv(v) for v in versions}
+    run(pys[versions[0]], ["-c", "import sys; sys.path.insert(0, 'tools'); import build; build.fetch_wheels()"])
+    args = ["-m", "pytest", "-c", "tests/pytest.ini", "--rootdir", "tests", "tests", *extra]
+    if opts.serial or len(versions) == 1:
+        results = {}
+        for v in versions:
+            t0 = time.time()
+            results[v] = (run(pys[v], args), time.time() - t0)
+    else:
+        results = _side_by_side(pys, args)
     print("\n[dev] test summary")
     for v, (code, secs) in results.items():
         print(f"[dev]   bpy {v}: {'passed' if code == 0 else f'FAILED (exit {code})'} in {secs:.0f} s")
     return 0 if all(c == 0 for c, _ in results.values()) else 1
+
+
+def _side_by_side(pys, args):
+    """Run ``args`` under every python of ``pys`` at once, each into its own log; print each log as its run ends.
+    Returns {version: (exit code, seconds)}."""
+    import tempfile
+    logs = tempfile.mkdtemp(prefix="prt_test_logs_")
+    procs, t0 = {}, time.time()
+    for v, py in pys.items():
+        path = os.path.join(logs, f"bpy-{v}.log")
+        print(f"[dev] $ {os.path.relpath(py, ROOT)} {' '.join(args)}  > {path}", flush=True)
+        procs[v] = (subprocess.Popen([py, *args], cwd=ROOT, stdout=open(path, "w"), stderr=subprocess.STDOUT), path)
+    results, waiting = {}, dict(procs)
+    while waiting:
+        for v, (proc, path) in list(waiting.items()):
+            if proc.poll() is None:
+                continue
+            results[v] = (proc.returncode, time.time() - t0)
+            del waiting[v]
+            print(f"\n[dev] ---- bpy {v}: exit {proc.returncode} after {results[v][1]:.0f} s; its log:", flush=True)
+            with open(path) as f:
+                sys.stdout.write(f.read())
+            sys.stdout.flush()
+        time.sleep(1.0)
+    return {v: results[v] for v in pys}
 
 
 def cmd_demo(opts, extra):
@@ -147,6 +180,8 @@ def main():
     ap.add_argument("command", choices=("test", "demo", "bench", "build", "mutants", "setup", "viewer"))
     ap.add_argument("--blender", default="all", choices=("all", *BLENDERS),
                     help="which bpy version(s) to use (default: all for test, the newest otherwise)")
+    ap.add_argument("--serial", action="store_true",
+                    help="test: run the Blenders one after the other instead of side by side")
     args, extra = ap.parse_known_args()
     extra = [a for a in extra if a != "--"]
     if args.command == "setup":
