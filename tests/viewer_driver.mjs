@@ -4,7 +4,8 @@
 // Steps: {"op": "rotation", "deg": 90} | {"op": "frame", "frame": 12} | {"op": "pixels", "out": "a.rgba"}
 // (raw RGBA8, row 0 at the top) | {"op": "screenshot", "out": "a.png"} | {"op": "benchmark", "frames": 120} |
 // {"op": "project", "url": "...", "order": 8} | {"op": "hdri", "url": "..."} | {"op": "info"} | {"op": "lighting"} |
-// {"op": "glossy", "on": false} (the glossy layer off or on).
+// {"op": "glossy", "on": false} (the glossy layer off or on) | {"op": "glossyExact", "on": true} (its lobes' SH
+// per pixel, not the tables) | {"op": "glossyTurn", "deg": 90} (test hook: the tables read turned).
 // Prints one JSON line: {"ready": load seconds, "results": [...], "console": [...]}.
 import { createRequire } from 'node:module';
 import { writeFileSync } from 'node:fs';
@@ -35,6 +36,8 @@ try {
   for (const s of job.steps || []) {
     if (s.op === 'rotation') out.results.push(await page.evaluate((d) => { window.prt.setRotation(d); return window.prt.render(); }, s.deg));
     else if (s.op === 'glossy') out.results.push(await page.evaluate((on) => { window.prt.setGlossy(on); return window.prt.render(); }, s.on));
+    else if (s.op === 'glossyExact') out.results.push(await page.evaluate((on) => { window.prt.setGlossyExact(on); return window.prt.render(); }, s.on));
+    else if (s.op === 'glossyTurn') out.results.push(await page.evaluate((d) => { window.prt.setGlossyTurn(d); return window.prt.render(); }, s.deg));
     else if (s.op === 'frame') out.results.push(await page.evaluate((f) => { window.prt.setFrame(f); return window.prt.render(); }, s.frame));
     else if (s.op === 'pixels') {
       const p = await page.evaluate(() => window.prt.pixels());

@@ -12,15 +12,25 @@
 // textures read with the light map's lookup (glossyTexel, made by shading.js' TexelPrim).
 import * as THREE from 'three';
 
-// The glossy layer on or off for every material that has one: a compile-time define (GLOSSY), so that off costs
-// nothing (a branch on a uniform still ran the whole part in software WebGL).
+// The glossy layer on or off for every material that has one, and how its lobes are shaded: compile-time defines
+// (GLOSSY, GLOSSY_EXACT), so that off costs nothing (a branch on a uniform still ran the whole part in software
+// WebGL). ``exact``: the lobes' SH evaluated per pixel (the reference); otherwise (the default) read from the lobe
+// tables (LobeTable below), rebuilt when the lighting changes.
 export const glossyShared = {
   on: true,
+  exact: false,
   materials: new Set(),
-  set(on) {
+  tables: new Map(),                 // one per distinct (order, muMin, lobes): materials with the same fit share it
+  renderer: null,
+  rot: { value: new THREE.Vector2(1, 0) },       // (cos, sin) of the viewer's rotation: the tables hold the unrotated lighting
+  mix: { value: new THREE.Vector2(1, 0) },       // the weights of the tables of the two daytime keys bracketing the frame
+  turn: 0,                                       // test hook: an extra turn (radians) of the table lookups only
+  set(on, exact = this.exact) {
     this.on = !!on;
+    this.exact = !!exact;
     for (const m of this.materials) {
       if (this.on) m.defines.GLOSSY = ''; else delete m.defines.GLOSSY;
+      if (this.exact) m.defines.GLOSSY_EXACT = ''; else delete m.defines.GLOSSY_EXACT;
       m.needsUpdate = true;
     }
   },
@@ -83,6 +93,143 @@ function shCode(n, d, name) {
   return out.map((x) => `    ${x}`).join('\n');
 }
 
+// The lobe tables: per distinct fit (order, muMin, lobes), P_j(d, mu) = L_0 y_0(d) / J + sum_{l>=1} g_l^j(mu)
+// sum_m L_lm y_lm(d), the lobe-filtered radiance without the final clamp, for the unrotated lighting, in a float
+// texture: for each lobe j (rows) and each of K view cosines mu_k = muMin + k (1 - muMin) / (K - 1) (columns) an
+// octahedral map of the directions d (Blender's frame), D x D texels plus a one-texel border holding the texels
+// across the octahedral map's folded edges (so the GPU's bilinear filtering is continuous there). Per pixel: d
+// turned back by the viewer's rotation (a rotation of the lighting about Z is one of the directions), two bilinear
+// reads (the slices either side of the pixel's mu) mixed linearly; between two daytime keys the tables of both keys
+// (the lighting is linear in them) mixed. A table is rebuilt in one GPU pass only when the unrotated lighting
+// changes: the load, a new pair of daytime keys, a dropped HDRI; never while the rotation or the time of day
+// between two keys moves.
+export const TABLE = { D: 32, K: 8 };
+
+const OCT_DECODE = `vec3 gOctDecode(vec2 p) {
+  if (abs(p.x) > 1.0) p = vec2(sign(p.x) * 2.0 - p.x, -p.y);      // the border: across the folded edges
+  if (abs(p.y) > 1.0) p = vec2(-p.x, sign(p.y) * 2.0 - p.y);
+  vec3 d = vec3(p, 1.0 - abs(p.x) - abs(p.y));
+  if (d.z < 0.0) d.xy = (1.0 - abs(d.yx)) * vec2(d.x >= 0.0 ? 1.0 : -1.0, d.y >= 0.0 ? 1.0 : -1.0);
+  return normalize(d);
+}`;
+
+class LobeTable {
+  constructor(g) {
+    this.g = g;
+    this.n = g.order; this.J = g.lobes.length;
+    this.D = TABLE.D; this.K = TABLE.K; this.TS = this.D + 2;
+    this.width = this.TS * this.K; this.height = this.TS * this.J;
+    this.ids = [null, null];
+    this.uniforms = { gTabA: { value: null }, gTabB: { value: null } };
+    this.targets = null;
+  }
+
+  // GLSL for the materials: gLobe(table, d, slice k0, weight f, lobe j) (d unit, Blender's frame, unrotated).
+  lookupCode() {
+    const { D, K, TS } = this;
+    return `vec3 gLobe(sampler2D T, vec3 d, float k0, float fk, float row) {
+  d /= abs(d.x) + abs(d.y) + abs(d.z);
+  vec2 p = d.z >= 0.0 ? d.xy : (1.0 - abs(d.yx)) * vec2(d.x >= 0.0 ? 1.0 : -1.0, d.y >= 0.0 ? 1.0 : -1.0);
+  vec2 uv = (vec2(k0, row) * ${f(TS)} + 1.0 + (p * 0.5 + 0.5) * ${f(D)}) * vec2(${f(1 / this.width)}, ${f(1 / this.height)});
+  return mix(texture(T, uv).rgb, texture(T, uv + vec2(${f(TS / this.width)}, 0.0)).rgb, fk);
+}
+// The slice pair for mu: k0 in [0, K - 2], fk the weight of k0 + 1.
+vec2 gSlice(float mu) {
+  float s = clamp((mu - ${f(this.g.muMin)}) * ${f((K - 1) / (1 - this.g.muMin))}, 0.0, ${f(K - 1)});
+  float k0 = min(floor(s), ${f(K - 2)});
+  return vec2(k0, s - k0);
+}`;
+  }
+
+  buildCode() {
+    const { n, J, D, K, TS, g } = this;
+    const lobe = (lb, j) => `  if (row ${j === J - 1 ? '>' : '<'} ${f(j === J - 1 ? j - 0.5 : j + 0.5)}) {
+    P = ${f(1 / J)} * gL[0] * y_0;
+${lb.g.map((c, k) => { const l = k + 1; return `    P += (${horner(c, 'mu')}) * (${range(l * l, (l + 1) * (l + 1)).map((i) => `gL[${i}] * y_${i}`).join(' + ')});`; }).join('\n')}
+  }`;
+    return `uniform vec3 gL[${n * n}];
+${OCT_DECODE}
+void main() {
+  vec2 c = gl_FragCoord.xy;
+  float k = floor(c.x / ${f(TS)}), row = floor(c.y / ${f(TS)});
+  vec3 d = gOctDecode((c - vec2(k, row) * ${f(TS)} - 1.0) * ${f(2 / D)} - 1.0);
+  float mu = ${f(g.muMin)} + k * ${f((1 - g.muMin) / (K - 1))};
+${shCode(n, 'd', 'y')}
+  vec3 P = vec3(0.0);
+${(J === 1 ? [`  {\n    P = gL[0] * y_0;\n${g.lobes[0].g.map((c, k) => { const l = k + 1; return `    P += (${horner(c, 'mu')}) * (${range(l * l, (l + 1) * (l + 1)).map((i) => `gL[${i}] * y_${i}`).join(' + ')});`; }).join('\n')}\n  }`]
+    : g.lobes.map(lobe)).join('\n')}
+  gl_FragColor = vec4(P, 1.0);
+}`;
+  }
+
+  setup(renderer) {
+    const linear = renderer.extensions.has('OES_texture_float_linear');
+    const target = () => new THREE.WebGLRenderTarget(this.width, this.height, {
+      type: linear ? THREE.FloatType : THREE.HalfFloatType, format: THREE.RGBAFormat,
+      minFilter: THREE.LinearFilter, magFilter: THREE.LinearFilter, depthBuffer: false, generateMipmaps: false });
+    this.targets = [target(), target()];
+    this.uniforms.gTabA.value = this.targets[0].texture;
+    this.uniforms.gTabB.value = this.targets[1].texture;
+    this.L = { value: Array.from({ length: this.n * this.n }, () => new THREE.Vector3()) };
+    const mat = new THREE.ShaderMaterial({ uniforms: { gL: this.L },
+      vertexShader: 'void main() { gl_Position = vec4(position.xy, 0.0, 1.0); }',
+      fragmentShader: this.buildCode(), depthTest: false, depthWrite: false });
+    this.scene = new THREE.Scene();
+    const m = new THREE.Mesh(new THREE.PlaneGeometry(2, 2), mat);
+    m.frustumCulled = false;
+    this.scene.add(m);
+    this.camera = new THREE.OrthographicCamera(-1, 1, 1, -1, 0, 1);
+  }
+
+  // Table slot k (0: key a or the only lighting, 1: key b) for the lighting ``id`` (coefficients from coeffs()).
+  ensure(renderer, k, id, coeffs) {
+    if (this.ids[k] === id) return false;
+    if (!this.targets) this.setup(renderer);
+    const L = coeffs();
+    this.L.value.forEach((v, i) => v.set(L[3 * i] || 0, L[3 * i + 1] || 0, L[3 * i + 2] || 0));
+    const prev = renderer.getRenderTarget();
+    renderer.setRenderTarget(this.targets[k]);
+    renderer.render(this.scene, this.camera);
+    renderer.setRenderTarget(prev);
+    this.ids[k] = id;
+    return true;
+  }
+}
+
+function lobeTable(g) {
+  const key = JSON.stringify([g.order, g.muMin, g.lobes]);
+  if (!glossyShared.tables.has(key)) glossyShared.tables.set(key, new LobeTable(g));
+  return glossyShared.tables.get(key);
+}
+
+// Before the materials draw with a new lighting: the tables of the unrotated lighting (both daytime keys around the
+// frame, or the one lighting), the keys' weights and the rotation. Returns the number of tables rebuilt.
+export function updateGlossyTables(renderer, lighting) {
+  const a = lighting.rotation + glossyShared.turn;
+  glossyShared.rot.value.set(Math.cos(a), Math.sin(a));
+  if (!glossyShared.tables.size || glossyShared.exact || !glossyShared.on) return 0;
+  const br = lighting.bracket();
+  let built = 0;
+  let sources;
+  if (br) {
+    const keys = lighting.keys;
+    sources = [[`key${br.i}`, () => keys[br.i].coeffs], [`key${br.i + 1}`, () => keys[br.i + 1].coeffs]];
+    glossyShared.mix.value.set(1 - br.t, br.t);
+  } else {
+    const id = lighting.override ? `hdri${lighting.overrideVersion}` : lighting.keys.length ? lighting.unrotatedId() : 'base';
+    sources = [[id, () => lighting.unrotated().coeffs]];
+    glossyShared.mix.value.set(1, 0);
+  }
+  for (const t of glossyShared.tables.values()) {
+    sources.forEach(([id, get], k) => {
+      // The second key's table only once it has weight (at a key the first alone).
+      if (k === 1 && glossyShared.mix.value.y === 0) return;
+      if (t.ensure(renderer, k, id, get)) built++;
+    });
+  }
+  return built;
+}
+
 // One vertex-baked primitive's glossy part: the occlusion's coefficients and the suns' transfer (channel means) as
 // vertex attributes on its geometry, interpolated by the rasteriser.
 export function glossyVertex(t, geometry, yUp) {
@@ -127,7 +274,9 @@ function glossyPart(g, yUp, src) {
   const occ = g.occlusion ? g.occlusion.order : 0;
   const suns = g.suns || [];
   const n = g.order, J = g.lobes.length, S = suns.length;
+  const table = lobeTable(g);
   const uniforms = {
+    ...table.uniforms, gRot: glossyShared.rot, gMix: glossyShared.mix,
     gToBlender: { value: toBlender(yUp) },
     gL: { value: Array.from({ length: n * n }, () => new THREE.Vector3()) },
     gSunDir: { value: suns.map((s) => new THREE.Vector3(...s.direction)) },
@@ -143,6 +292,12 @@ function glossyPart(g, yUp, src) {
   vec3 fss_${k} = f0_${k} + (1.0 - f0_${k}) * ${f(ly.sAvg)};
   vec3 fms_${k} = fss_${k} * ${f(ly.Eavg)} / (1.0 - fss_${k} * ${f(1 - ly.Eavg)});
   float M_${k} = ${horner(ly.M, 'mu')};\n`;
+  // The table's lobes (the default): the direction, turned back by the viewer's rotation, and two or four reads.
+  const fastLobe = (lb, j) => `  { vec3 d = normalize(N + (${horner(lb.t, 'mu')}) * (R - N));
+    d = vec3(gRot.x * d.x + gRot.y * d.y, gRot.x * d.y - gRot.y * d.x, d.z);
+    Pg += gMix.x * gLobe(gTabA, d, gk.x, gk.y, ${f(j)});
+    if (gMix.y != 0.0) Pg += gMix.y * gLobe(gTabB, d, gk.x, gk.y, ${f(j)}); }`;
+  // The exact lobes (?glossy=exact): the SH basis at each lobe's direction, per pixel.
   const lobe = (lb, j) => `  { vec3 d = normalize(N + (${horner(lb.t, 'mu')}) * (R - N));
 ${shCode(n, 'd', `y${j}`)}
     Pg += ${f(1 / J)} * gL[0] * y${j}_0;
@@ -178,6 +333,11 @@ varying vec3 vNormalW;
 varying vec3 vPosW;
 uniform mat3 gToBlender;
 uniform vec3 gL[${n * n}];
+uniform sampler2D gTabA;
+uniform sampler2D gTabB;
+uniform vec2 gRot;
+uniform vec2 gMix;
+${table.lookupCode()}
 ${S ? `uniform vec3 gSunDir[${S}];\nuniform vec3 gSunFlux[${S}];` : ''}
 float smithLambda(float c, float a2) { return 0.5 * (sqrt(1.0 + a2 * (1.0 / (max(c, 1e-4) * max(c, 1e-4)) - 1.0)) - 1.0); }
 `,
@@ -189,7 +349,12 @@ float smithLambda(float c, float a2) { return 0.5 * (sqrt(1.0 + a2 * (1.0 / (max
   float mu = clamp(max(nv, ${f(g.muMin)}), 0.0, 1.0);
   vec3 R = 2.0 * nv * N - V;
   vec3 Pg = vec3(0.0);
+#ifdef GLOSSY_EXACT
 ${g.lobes.map(lobe).join('\n')}
+#else
+  vec2 gk = gSlice(mu);
+${g.lobes.map(fastLobe).join('\n')}
+#endif
   Pg = max(Pg, vec3(0.0));
   vec3 diffuseLit = max(lit, vec3(0.0)) + emit;
   vec3 direct = vec3(0.0), highlights = vec3(0.0);

@@ -16,6 +16,7 @@ const statusEl = document.getElementById('status');
 const status = (s) => { statusEl.textContent = s; };
 if (params.has('bare')) document.body.classList.add('bare');
 if (params.get('glossy') === '0') glossyShared.on = false;      // ?glossy=0: the glossy layer off
+if (params.get('glossy') === 'exact') glossyShared.exact = true;   // ?glossy=exact: the lobes' SH per pixel (no tables)
 
 let resolveReady, rejectReady, resolveSettled;
 const settled = new Promise((res) => { resolveSettled = res; });
@@ -212,7 +213,11 @@ const api = {
   THREE,
   setRotation(deg) { state.lighting.setRotation(deg * Math.PI / 180); requestRender(); },
   setFrame(f) { state.lighting.setFrame(f); requestRender(); },
-  setGlossy(on) { glossyShared.set(on); requestRender(); },
+  setGlossy(on) { glossyShared.set(on); state.lighting.version++; requestRender(); },
+  // The glossy lobes exact (the SH per pixel) or from the tables (the default).
+  setGlossyExact(exact) { glossyShared.set(glossyShared.on, exact); state.lighting.version++; requestRender(); },
+  // Test hook: turn the lobe tables' lookups alone by `deg` about Z (a wrong table; 0 restores).
+  setGlossyTurn(deg) { glossyShared.turn = deg * Math.PI / 180; state.lighting.version++; requestRender(); },
   render() { return drawSync(); },
   frameTimeMs() {
     const t = [...state.frameTimes].sort((a, b) => a - b);

@@ -10,7 +10,7 @@
 import * as THREE from 'three';
 import { columnFluxes } from './lighting.js';
 import { loadImage } from './format.js';
-import { glossyShared, glossyTexel, glossyVertex } from './glossy.js';
+import { glossyShared, glossyTexel, glossyVertex, updateGlossyTables } from './glossy.js';
 
 const VERT = /* glsl */ `
 attribute vec3 prtLit;
@@ -145,6 +145,7 @@ function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0, glossy 
   if (map) map.updateMatrix();
   if (glossy) {
     if (glossyShared.on) mat.defines.GLOSSY = '';
+    if (glossyShared.exact) mat.defines.GLOSSY_EXACT = '';
     glossyShared.materials.add(mat);
   }
   mat.name = `${source?.name || 'material'} PRT`;
@@ -227,6 +228,8 @@ export async function makeShading(renderer, gltf, ext, options = {}) {
       const bracket = lighting.bracket();
       const rotationChanged = lastRotation !== null && lighting.rotation !== lastRotation;
       lastRotation = lighting.rotation;
+      // The glossy lobe tables (glossy.js): rebuilt only when the unrotated lighting changed.
+      this.tablesBuilt = updateGlossyTables(renderer, lighting);
       for (const p of prims) p.relight(p instanceof TexelPrim ? lighting : cur, cur, bracket, rotationChanged);
       // Unshadowed average: (1/pi) int L cos over the upper hemisphere of a flat patch ~ L_0 * y_0 (the ambient).
       for (const o of plain) {
