@@ -47,7 +47,7 @@ try {
       await page.evaluate(() => window.prt.render());
       await page.locator('canvas').screenshot({ path: s.out });
       out.results.push(s.out);
-    } else if (s.op === 'benchmark') out.results.push(await page.evaluate(([n, d, o]) => window.prt.benchmark(n, d, o), [s.frames || 120, !!s.daytime, !!s.drawOnly]));
+    } else if (s.op === 'benchmark') out.results.push(await page.evaluate(([n, d, o, r]) => window.prt.benchmark(n, d, o, r), [s.frames || 120, !!s.daytime, !!s.drawOnly, !!s.rebuild]));
     else if (s.op === 'project') out.results.push(await page.evaluate(([u, o]) => window.prt.projectHDRI(u, o), [s.url, s.order]));
     else if (s.op === 'hdri') out.results.push(await page.evaluate((u) => window.prt.useHDRI(u), s.url));
     else if (s.op === 'info') out.results.push(await page.evaluate(() => window.prt.info()));

@@ -25,6 +25,7 @@ export const glossyShared = {
   rot: { value: new THREE.Vector2(1, 0) },       // (cos, sin) of the viewer's rotation: the tables hold the unrotated lighting
   mix: { value: new THREE.Vector2(1, 0) },       // the weights of the tables of the two daytime keys bracketing the frame
   turn: 0,                                       // test hook: an extra turn (radians) of the table lookups only
+  invalidate() { for (const t of this.tables.values()) t.stale = true; },   // every table rebuilt at its next use
   set(on, exact = this.exact) {
     this.on = !!on;
     this.exact = !!exact;
@@ -95,7 +96,8 @@ function shCode(n, d, name) {
 
 // The lobe tables: per distinct fit (order, muMin, lobes), P_j(d, mu) = L_0 y_0(d) / J + sum_{l>=1} g_l^j(mu)
 // sum_m L_lm y_lm(d), the lobe-filtered radiance without the final clamp, for the unrotated lighting, in a float
-// texture: for each lobe j (rows) and each of K view cosines mu_k = muMin + k (1 - muMin) / (K - 1) (columns) an
+// texture: for each lobe j (rows) and each of K view cosines mu_k = muMin + (k / (K - 1))^2 (1 - muMin) (columns:
+// denser at grazing views, where the lobes' band factors and directions change fastest) an
 // octahedral map of the directions d (Blender's frame), D x D texels plus a one-texel border holding the texels
 // across the octahedral map's folded edges (so the GPU's bilinear filtering is continuous there). Per pixel: d
 // turned back by the viewer's rotation (a rotation of the lighting about Z is one of the directions), two bilinear
@@ -103,7 +105,7 @@ function shCode(n, d, name) {
 // (the lighting is linear in them) mixed. A table is rebuilt in one GPU pass only when the unrotated lighting
 // changes: the load, a new pair of daytime keys, a dropped HDRI; never while the rotation or the time of day
 // between two keys moves.
-export const TABLE = { D: 32, K: 8 };
+export const TABLE = { D: 64, K: 8 };
 
 const OCT_DECODE = `vec3 gOctDecode(vec2 p) {
   if (abs(p.x) > 1.0) p = vec2(sign(p.x) * 2.0 - p.x, -p.y);      // the border: across the folded edges
@@ -119,23 +121,36 @@ class LobeTable {
     this.n = g.order; this.J = g.lobes.length;
     this.D = TABLE.D; this.K = TABLE.K; this.TS = this.D + 2;
     this.width = this.TS * this.K; this.height = this.TS * this.J;
-    this.ids = [null, null];
     this.uniforms = { gTabA: { value: null }, gTabB: { value: null } };
-    this.targets = null;
+    this.targets = new Map();        // lighting id -> its table (each daytime key's kept; one other: a dropped HDRI)
+    this.scene = null;
   }
 
   // GLSL for the materials: gLobe(table, d, slice k0, weight f, lobe j) (d unit, Blender's frame, unrotated).
   lookupCode() {
     const { D, K, TS } = this;
-    return `vec3 gLobe(sampler2D T, vec3 d, float k0, float fk, float row) {
+    return `#ifdef GLOSSY_FETCH
+vec3 gBilinear(sampler2D T, vec2 xy) {     // xy in texels; the four texels' float values weighted in float
+  vec2 p = xy - 0.5, i0 = floor(p), w = p - i0;
+  ivec2 a = ivec2(i0);
+  return mix(mix(texelFetch(T, a, 0).rgb, texelFetch(T, a + ivec2(1, 0), 0).rgb, w.x),
+             mix(texelFetch(T, a + ivec2(0, 1), 0).rgb, texelFetch(T, a + ivec2(1, 1), 0).rgb, w.x), w.y);
+}
+#endif
+vec3 gLobe(sampler2D T, vec3 d, float k0, float fk, float row) {
   d /= abs(d.x) + abs(d.y) + abs(d.z);
   vec2 p = d.z >= 0.0 ? d.xy : (1.0 - abs(d.yx)) * vec2(d.x >= 0.0 ? 1.0 : -1.0, d.y >= 0.0 ? 1.0 : -1.0);
-  vec2 uv = (vec2(k0, row) * ${f(TS)} + 1.0 + (p * 0.5 + 0.5) * ${f(D)}) * vec2(${f(1 / this.width)}, ${f(1 / this.height)});
+  vec2 xy = vec2(k0, row) * ${f(TS)} + 1.0 + (p * 0.5 + 0.5) * ${f(D)};
+#ifdef GLOSSY_FETCH
+  return mix(gBilinear(T, xy), gBilinear(T, xy + vec2(${f(TS)}, 0.0)), fk);
+#else
+  vec2 uv = xy * vec2(${f(1 / this.width)}, ${f(1 / this.height)});
   return mix(texture(T, uv).rgb, texture(T, uv + vec2(${f(TS / this.width)}, 0.0)).rgb, fk);
+#endif
 }
 // The slice pair for mu: k0 in [0, K - 2], fk the weight of k0 + 1.
 vec2 gSlice(float mu) {
-  float s = clamp((mu - ${f(this.g.muMin)}) * ${f((K - 1) / (1 - this.g.muMin))}, 0.0, ${f(K - 1)});
+  float s = sqrt(clamp((mu - ${f(this.g.muMin)}) * ${f(1 / (1 - this.g.muMin))}, 0.0, 1.0)) * ${f(K - 1)};
   float k0 = min(floor(s), ${f(K - 2)});
   return vec2(k0, s - k0);
 }`;
@@ -153,7 +168,8 @@ void main() {
   vec2 c = gl_FragCoord.xy;
   float k = floor(c.x / ${f(TS)}), row = floor(c.y / ${f(TS)});
   vec3 d = gOctDecode((c - vec2(k, row) * ${f(TS)} - 1.0) * ${f(2 / D)} - 1.0);
-  float mu = ${f(g.muMin)} + k * ${f((1 - g.muMin) / (K - 1))};
+  float q = k * ${f(1 / (K - 1))};
+  float mu = ${f(g.muMin)} + q * q * ${f(1 - g.muMin)};
 ${shCode(n, 'd', 'y')}
   vec3 P = vec3(0.0);
 ${(J === 1 ? [`  {\n    P = gL[0] * y_0;\n${g.lobes[0].g.map((c, k) => { const l = k + 1; return `    P += (${horner(c, 'mu')}) * (${range(l * l, (l + 1) * (l + 1)).map((i) => `gL[${i}] * y_${i}`).join(' + ')});`; }).join('\n')}\n  }`]
@@ -163,13 +179,7 @@ ${(J === 1 ? [`  {\n    P = gL[0] * y_0;\n${g.lobes[0].g.map((c, k) => { const l
   }
 
   setup(renderer) {
-    const linear = renderer.extensions.has('OES_texture_float_linear');
-    const target = () => new THREE.WebGLRenderTarget(this.width, this.height, {
-      type: linear ? THREE.FloatType : THREE.HalfFloatType, format: THREE.RGBAFormat,
-      minFilter: THREE.LinearFilter, magFilter: THREE.LinearFilter, depthBuffer: false, generateMipmaps: false });
-    this.targets = [target(), target()];
-    this.uniforms.gTabA.value = this.targets[0].texture;
-    this.uniforms.gTabB.value = this.targets[1].texture;
+    this.type = renderer.extensions.has('OES_texture_float_linear') ? THREE.FloatType : THREE.HalfFloatType;
     this.L = { value: Array.from({ length: this.n * this.n }, () => new THREE.Vector3()) };
     const mat = new THREE.ShaderMaterial({ uniforms: { gL: this.L },
       vertexShader: 'void main() { gl_Position = vec4(position.xy, 0.0, 1.0); }',
@@ -181,18 +191,35 @@ ${(J === 1 ? [`  {\n    P = gL[0] * y_0;\n${g.lobes[0].g.map((c, k) => { const l
     this.camera = new THREE.OrthographicCamera(-1, 1, 1, -1, 0, 1);
   }
 
-  // Table slot k (0: key a or the only lighting, 1: key b) for the lighting ``id`` (coefficients from coeffs()).
-  ensure(renderer, k, id, coeffs) {
-    if (this.ids[k] === id) return false;
-    if (!this.targets) this.setup(renderer);
+  // The table of the lighting ``id`` (its unrotated coefficients from coeffs()), built by one pass when missing:
+  // [texture, whether it was built now].
+  table(renderer, id, coeffs) {
+    if (this.stale) { this.targets.forEach((t) => t.dispose()); this.targets.clear(); this.stale = false; }
+    let t = this.targets.get(id);
+    if (t) return [t.texture, false];
+    if (!this.scene) this.setup(renderer);
+    if (!id.startsWith('key')) {                       // keep the keys' tables, drop an older HDRI's
+      for (const [k, old] of this.targets) if (!k.startsWith('key')) { old.dispose(); this.targets.delete(k); }
+    }
+    t = new THREE.WebGLRenderTarget(this.width, this.height, { type: this.type, format: THREE.RGBAFormat,
+      minFilter: THREE.LinearFilter, magFilter: THREE.LinearFilter, depthBuffer: false, generateMipmaps: false });
     const L = coeffs();
     this.L.value.forEach((v, i) => v.set(L[3 * i] || 0, L[3 * i + 1] || 0, L[3 * i + 2] || 0));
     const prev = renderer.getRenderTarget();
-    renderer.setRenderTarget(this.targets[k]);
+    renderer.setRenderTarget(t);
     renderer.render(this.scene, this.camera);
     renderer.setRenderTarget(prev);
-    this.ids[k] = id;
-    return true;
+    this.targets.set(id, t);
+    return [t.texture, true];
+  }
+}
+
+// After the first frame (window.prt.settled): every daytime key's tables, so that moving the time of day never
+// waits for one.
+export function prewarmGlossyTables(renderer, lighting) {
+  if (glossyShared.exact || !glossyShared.on || lighting.override) return;
+  for (const t of glossyShared.tables.values()) {
+    lighting.keys.forEach((key, i) => { if (lighting.keys.length > 1) t.table(renderer, `key${i}`, () => key.coeffs); });
   }
 }
 
@@ -216,16 +243,20 @@ export function updateGlossyTables(renderer, lighting) {
     sources = [[`key${br.i}`, () => keys[br.i].coeffs], [`key${br.i + 1}`, () => keys[br.i + 1].coeffs]];
     glossyShared.mix.value.set(1 - br.t, br.t);
   } else {
-    const id = lighting.override ? `hdri${lighting.overrideVersion}` : lighting.keys.length ? lighting.unrotatedId() : 'base';
+    const id = lighting.override ? `hdri${lighting.overrideVersion}` : 'base';     // without two keys: constant
     sources = [[id, () => lighting.unrotated().coeffs]];
     glossyShared.mix.value.set(1, 0);
   }
   for (const t of glossyShared.tables.values()) {
-    sources.forEach(([id, get], k) => {
-      // The second key's table only once it has weight (at a key the first alone).
-      if (k === 1 && glossyShared.mix.value.y === 0) return;
-      if (t.ensure(renderer, k, id, get)) built++;
-    });
+    const [a, builtA] = t.table(renderer, ...sources[0]);
+    t.uniforms.gTabA.value = t.uniforms.gTabB.value = a;
+    built += builtA;
+    // The second key's table once it has weight (at a key the first alone).
+    if (sources.length > 1 && glossyShared.mix.value.y !== 0) {
+      const [b, builtB] = t.table(renderer, ...sources[1]);
+      t.uniforms.gTabB.value = b;
+      built += builtB;
+    }
   }
   return built;
 }

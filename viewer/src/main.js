@@ -9,14 +9,20 @@ import { projectEquirect } from './sh.js';
 import { Lighting } from './lighting.js';
 import { readExtension } from './format.js';
 import { makeShading } from './shading.js';
-import { glossyShared } from './glossy.js';
+import { glossyShared, TABLE } from './glossy.js';
 
 const params = new URLSearchParams(location.search);
 const statusEl = document.getElementById('status');
 const status = (s) => { statusEl.textContent = s; };
 if (params.has('bare')) document.body.classList.add('bare');
 if (params.get('glossy') === '0') glossyShared.on = false;      // ?glossy=0: the glossy layer off
+if (params.get('filter') === 'fetch') glossyShared.fetch = true;   // the lobe tables read with four texelFetch too
 if (params.get('glossy') === 'exact') glossyShared.exact = true;   // ?glossy=exact: the lobes' SH per pixel (no tables)
+if (params.has('glossyTable')) {                                  // ?glossyTable=D,K: the lobe tables' size
+  const [D, K] = params.get('glossyTable').split(',').map(Number);
+  if (D >= 2) TABLE.D = D;
+  if (K >= 2) TABLE.K = K;
+}
 
 let resolveReady, rejectReady, resolveSettled;
 const settled = new Promise((res) => { resolveSettled = res; });
@@ -225,13 +231,15 @@ const api = {
   },
   // Relight and render `frames` frames, the rotation (or with `daytime` the frame, across the keys) moving each
   // frame; the median and all times (ms, the GPU waited for).
-  benchmark(frames = 120, daytime = false, drawOnly = false) {
+  // ``rebuild``: the glossy lobe tables rebuilt every frame too (what any other change of the lighting costs).
+  benchmark(frames = 120, daytime = false, drawOnly = false, rebuild = false) {
     const L = state.lighting, times = [];
     const r0 = L.rotation, f0 = L.frame;
     const k = L.keys, fa = k.length ? k[0].frame : 0, fb = k.length ? k[k.length - 1].frame : 1;
     for (let i = 0; i < frames; i++) {
       if (drawOnly) { /* the same lighting: no relighting */ } else if (daytime) L.setFrame(fa + (fb - fa) * (i + 1) / frames);
       else L.setRotation(r0 + (i + 1) * 0.05);
+      if (rebuild) { glossyShared.invalidate(); L.version++; }
       times.push(drawSync());
     }
     L.setRotation(r0); L.setFrame(f0);
@@ -242,7 +250,7 @@ const api = {
   projectHDRI: async (url, order) => Array.from((await projectHDRI(url, url, order)).coeffs),
   useHDRI: (url) => useHDRI(url, url),
   lighting: () => { const c = state.lighting.current(); return { coeffs: Array.from(c.coeffs), fluxes: Array.from(c.fluxes) }; },
-  info: () => ({ ...state.info, loadSeconds: state.loadSeconds, width: renderer.domElement.width,
+  info: () => ({ ...state.info, glossyTables: glossyShared.tables.size, loadSeconds: state.loadSeconds, width: renderer.domElement.width,
     height: renderer.domElement.height, prewarmed: !!state.prewarmed, programs: renderer.info.programs ? renderer.info.programs.length : null }),
   // The canvas as RGBA8 (sRGB, row 0 at the top), base64: what a screenshot shows.
   pixels() {

@@ -10,7 +10,7 @@
 import * as THREE from 'three';
 import { columnFluxes } from './lighting.js';
 import { loadImage } from './format.js';
-import { glossyShared, glossyTexel, glossyVertex, updateGlossyTables } from './glossy.js';
+import { glossyShared, glossyTexel, glossyVertex, prewarmGlossyTables, updateGlossyTables } from './glossy.js';
 
 const VERT = /* glsl */ `
 attribute vec3 prtLit;
@@ -146,6 +146,7 @@ function prtMaterial(source, defines, extraUniforms = {}, edgeTiles = 0, glossy 
   if (glossy) {
     if (glossyShared.on) mat.defines.GLOSSY = '';
     if (glossyShared.exact) mat.defines.GLOSSY_EXACT = '';
+    if (glossyShared.fetch) mat.defines.GLOSSY_FETCH = '';
     glossyShared.materials.add(mat);
   }
   mat.name = `${source?.name || 'material'} PRT`;
@@ -228,9 +229,10 @@ export async function makeShading(renderer, gltf, ext, options = {}) {
       const bracket = lighting.bracket();
       const rotationChanged = lastRotation !== null && lighting.rotation !== lastRotation;
       lastRotation = lighting.rotation;
-      // The glossy lobe tables (glossy.js): rebuilt only when the unrotated lighting changed.
-      this.tablesBuilt = updateGlossyTables(renderer, lighting);
       for (const p of prims) p.relight(p instanceof TexelPrim ? lighting : cur, cur, bracket, rotationChanged);
+      // The glossy lobe tables (glossy.js), rebuilt only when the unrotated lighting changed: after the primitives,
+      // whose first relighting makes the light maps' materials (and registers their tables).
+      this.tablesBuilt = updateGlossyTables(renderer, lighting);
       // Unshadowed average: (1/pi) int L cos over the upper hemisphere of a flat patch ~ L_0 * y_0 (the ambient).
       for (const o of plain) {
         const a = o.geometry.attributes.prtLit;
@@ -242,6 +244,7 @@ export async function makeShading(renderer, gltf, ext, options = {}) {
     },
     prewarm(lighting) {
       for (const p of prims) if (p.prepareRotation) p.prepareRotation(lighting);
+      prewarmGlossyTables(renderer, lighting);
     },
     report() {
       return prims.map((p) => ({ name: p.mesh.name, kind: p.t.kind, order: p.t.order, channels: p.t.channels,
