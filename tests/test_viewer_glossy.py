@@ -326,6 +326,122 @@ class GlossyScene(unittest.TestCase):
         self.assertGreater(off, 2 * TOLERANCE)
 
 
+HIGH_ORDER = 8              # the lobe tables against the exact per-pixel SH: the file's highest order
+SUNRISE = os.path.join(harness.DATA, "hdri", "sunrise.exr")
+TABLE_TOLERANCE = 0.003    # mean |tables - exact| / mean over the covered pixels, 8-bit sRGB
+TABLE_MAX_LEVELS = 6       # the file's lighting (its sun split out): no pixel further than this in 8-bit levels
+TABLE_FAR_SHARE = 0.03     # the sun left in the order-8 SH (the sunrise key, a dropped HDRI): the share of pixels
+                           # further than TABLE_MAX_LEVELS (its ringing's sharp rings on the metal ball)
+
+
+def page_difference(a, b, levels=TABLE_MAX_LEVELS):
+    """(mean |a - b| / mean b, the largest |a - b| in 8-bit levels, the share of pixels further than ``levels``)
+    over the pixels ``b`` covers (not black)."""
+    a, b = a[..., :3].astype(np.float64), b[..., :3].astype(np.float64)
+    cover = b.sum(axis=-1) > 0
+    d = np.abs(a - b)[cover]
+    return float(d.mean() / b[cover].mean()), float(d.max()), float((d.max(axis=-1) > levels).mean())
+
+
+class GlossyTables(unittest.TestCase):
+    """The page's default glossy path (the lobes read from tables of the lobe-filtered radiance, glossy.js
+    LobeTable) against its exact path (``?glossy=exact``: the SH of each lobe per pixel) on the same scene at order
+    8, sharper materials (the metal ball roughness 0.3, the floor 0.35) and two daytime keys: at the file's
+    lighting, the rotation moved 90 and 200 degrees (the tables hold the unrotated lighting: the lookup turns),
+    halfway between the keys (two tables mixed) and under a dropped HDRI (a rebuilt table). A table read turned by
+    90 degrees about Z (the test hook ``setGlossyTurn``) must be far off."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.browser, why = _skip_reason()
+        if why:
+            raise unittest.SkipTest(f"the viewer's browser tests: {why}")
+        harness.ensure_addon()
+        b = sup.bpy()
+        cls.scene = scene = harness.reset()
+        objects = build_scene(scene)
+        for name, rough in (("Metal", 0.3), ("Floor", 0.35)):
+            b.data.materials[name].node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = rough
+        scene.prt.split_sun = True
+        assert b.ops.prt.load_hdri(filepath=CITY, order=HIGH_ORDER) == {'FINISHED'}
+        lighting = harness.addon_module("bake.lighting.lighting")
+        d = lighting.scene_suns(scene)[0][0]
+        scene.prt.env_rotation.z = math.pi / 2 - math.atan2(d[1], d[0])
+        assert b.ops.prt.load_hdri(filepath=CITY, order=HIGH_ORDER) == {'FINISHED'}
+        scene.prt.strength = STRENGTH
+        floor, ball, shelf = objects
+        bake_and_set_up(b, [([floor], 'INTERREFLECTED', 'VERTICES'), ([ball], 'SHADOWED', 'VERTICES'),
+                            ([shelf], 'INTERREFLECTED', 'TEXELS')], objects, HIGH_ORDER, LIGHT_MAP, glossy=True)
+        daytime = harness.addon_module("bake.lighting.daytime")
+        fluxes = np.array([f for _d, f in lighting.scene_suns(scene)]).reshape(-1, 3)
+        daytime.keyframe(1, lighting.scene_lighting(scene), sun_fluxes=fluxes)
+        daytime.keyframe(25, sh.project_equirect(sh.read_exr(SUNRISE)[..., :3], HIGH_ORDER), sun_fluxes=fluxes / 3)
+        scene.frame_set(1)
+        cls.glb = harness.tmp_path("viewer_glossy_tables.glb")
+        with harness.CapturedOutput():
+            assert b.ops.export_scene.gltf(filepath=cls.glb, export_format='GLB', export_cameras=True,
+                                           export_yup=True) == {'FINISHED'}
+        cls.js, _bin = read_glb(cls.glb)
+        if os.environ.get("PRT_VIEWER_KEEP"):
+            import shutil
+            shutil.copy(cls.glb, os.environ["PRT_VIEWER_KEEP"])
+        views = {"file": (1, 0), "rot90": (1, 90), "rot200": (1, 200), "between": (13, 0), "hdri": None}
+        shot = lambda k: harness.tmp_path(f"viewer_glossy_tables_{k}.rgba")   # noqa: E731
+        steps = []
+        for name, view in views.items():
+            for exact in (False, True):
+                steps.append({"op": "glossyExact", "on": exact})
+                if view is None:
+                    steps += [{"op": "rotation", "deg": 0}, {"op": "frame", "frame": 1},
+                              {"op": "hdri", "url": "files/sunrise.exr"}]
+                else:
+                    steps += [{"op": "rotation", "deg": view[1]}, {"op": "frame", "frame": view[0]}]
+                steps.append({"op": "pixels", "out": shot(f"{name}_{'exact' if exact else 'tables'}")})
+        server, base = webviewer.serve([cls.glb, SUNRISE])
+        try:
+            # Fresh pages: the dropped HDRI stays.
+            run = webviewer.drive(webviewer.page_url(base, cls.glb) + f"&w={W}&h={H}&bare", steps[:-10], cls.browser)
+            hdri = webviewer.drive(webviewer.page_url(base, cls.glb) + f"&w={W}&h={H}&bare", steps[-10:], cls.browser)
+            turned = webviewer.drive(webviewer.page_url(base, cls.glb) + f"&w={W}&h={H}&bare", [
+                {"op": "glossyTurn", "deg": 90}, {"op": "pixels", "out": shot("turned")},
+                {"op": "glossyTurn", "deg": 0}, {"op": "glossy", "on": False}, {"op": "pixels", "out": shot("off")}],
+                cls.browser)
+        finally:
+            server.shutdown()
+        cls.console = run["console"] + hdri["console"] + turned["console"]
+        names = [f"{n}_{m}" for n in views for m in ("tables", "exact")] + ["turned", "off"]
+        cls.px = {k: np.fromfile(shot(k), np.uint8).reshape(H, W, 4) for k in names}
+
+    def test_file_is_order_8(self):
+        orders = [p["extensions"]["PRTBAKE_transfer"]["glossy"]["order"] for m in self.js["meshes"]
+                  for p in m["primitives"] if "glossy" in p.get("extensions", {}).get("PRTBAKE_transfer", {})]
+        self.assertEqual(len(orders), 3)
+        self.assertEqual(max(orders), HIGH_ORDER)
+
+    def test_tables_match_the_exact_path(self):
+        errors = [c for c in self.console if c.startswith(("error", "pageerror"))]
+        self.assertEqual(errors, [])
+        px = self.px
+        glossy = page_difference(px["off"], px["file_exact"])
+        print(f"\nthe glossy layer itself (off vs exact): {100 * glossy[0]:.2f}%")
+        got = {}
+        for view in ("file", "rot90", "rot200", "between", "hdri"):
+            got[view] = err, worst, far = page_difference(px[f"{view}_tables"], px[f"{view}_exact"])
+            print(f"tables vs exact, {view}: {100 * err:.3f}% (largest {worst:.0f} levels, {100 * far:.2f}% of the "
+                  f"pixels further than {TABLE_MAX_LEVELS})")
+        turned = page_difference(px["turned"], px["file_exact"])
+        print(f"a table read turned 90 degrees about Z vs exact: {100 * turned[0]:.2f}% (largest {turned[1]:.0f} "
+              f"levels, {100 * turned[2]:.2f}% further than {TABLE_MAX_LEVELS})")
+        for view, (err, worst, far) in got.items():
+            self.assertLess(err, TABLE_TOLERANCE, view)
+            if view in ("file", "rot90", "rot200"):
+                self.assertLessEqual(worst, TABLE_MAX_LEVELS, view)
+            else:
+                self.assertLess(far, TABLE_FAR_SHARE, view)
+        self.assertGreater(turned[0], 3 * TABLE_TOLERANCE)
+        self.assertGreater(turned[1], TABLE_MAX_LEVELS)
+
+
 def _convex_mask(points, xx, yy, inset):
     """Pixels inside the convex hull of ``points`` (N, 2), at least ``inset`` pixels from its edges."""
     c = points.mean(axis=0)
