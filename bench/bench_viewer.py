@@ -18,6 +18,14 @@ meets them. Asserted loosely (the machine is shared: numbers move 2x between run
 takes 4 s or more, or a relit frame at 640x360 without MSAA 33 ms or more (not with ``--glossy``: software WebGL
 draws the glossy layer at a few frames per second, docs/viewer.md). ``--glb FILE`` measures an existing file instead
 of baking.
+
+With ``--glossy`` the speed rows are measured for three ways of drawing the same file, alternated in rounds
+(``--rounds``) so that all see the same load of the machine: the glossy layer off (``glossy=0``), its lobes exact
+(``glossy=exact``: the SH of each lobe per pixel, the viewer's only path before the lobe tables) and the default (the
+lobe tables, viewer/src/glossy.js); ``--before DIR`` adds an older build of viewer/ (a folder with index.html and
+dist/viewer.js, e.g. ``git archive <commit> viewer``, built). Also: the frame time when every lobe table is rebuilt
+every frame (what a change of the lighting other than the rotation or the time between two keys costs), and the
+tables against the exact path on the page (mean |difference| / mean, the largest difference in 8-bit levels).
 """
 
 import argparse
@@ -121,6 +129,8 @@ def main(argv):
     ap.add_argument("--glb", help="an existing .glb (skip the bake)")
     ap.add_argument("--glossy", action="store_true", help="Set Up with the glossy layer (exported, shaded by the page)")
     ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--rounds", type=int, default=2, help="with --glossy: rounds of the alternated variants")
+    ap.add_argument("--before", help="with --glossy: an older build of viewer/ to measure too")
     args = ap.parse_args(argv)
     _bundle, browser, why = webviewer.ready()
     if why:
@@ -163,6 +173,9 @@ def main(argv):
                 rows.append((f"the page against Eevee (the same PRT materials), frame {frame}"
                              f"{f', rotated {rot:g} degrees' if rot else ''}, {w}x{h}: mean |error| / mean",
                              f"{100 * err:.2f}% ({n} pixels)", err < 0.03))
+        if args.glossy:
+            rows += glossy_rows(glb, base, browser, args)
+            return finish(rows, loose, args)
         load = statistics.median(loads)
         rows.append(("load (navigation to first frame), median of 3", f"{load:.2f} s", load < LOAD_TARGET))
         loose.append(load < 2 * LOAD_TARGET)
@@ -185,6 +198,10 @@ def main(argv):
                 loose += [rot["median"] < 2 * FRAME_TARGET, day["median"] < 2 * FRAME_TARGET]
     finally:
         server.shutdown()
+    return finish(rows, loose, args)
+
+
+def finish(rows, loose, args):
     print("\n| what | measured | target met |\n|---|---|---|")
     for label, value, met in rows:
         print(f"| {label} | {value} | {'yes' if met else 'NO'} |")
@@ -194,6 +211,66 @@ def main(argv):
     print(f"loose check (load < {2 * LOAD_TARGET:.0f} s, 640x360 without MSAA < {2 * FRAME_TARGET:.1f} ms): "
           f"{'passed' if all(loose) else 'FAILED'}" + (" (not asserted with --glossy)" if args.glossy else ""))
     return 0 if ok else 1
+
+
+def glossy_rows(glb, base, browser, args):
+    """The glossy file's speed rows: glossy off / exact / tables (/ ``--before``), alternated; and the tables'
+    error against the exact path."""
+    import numpy as np
+    rows = []
+    w, h = 640, 360
+    steps = []
+    for k, (frame, rot) in enumerate(COMPARE):
+        for exact in (False, True):
+            steps += [{"op": "glossyExact", "on": exact}, {"op": "rotation", "deg": rot}, {"op": "frame", "frame": frame},
+                      {"op": "pixels", "out": os.path.join(os.path.dirname(glb), f"tables{k}_{int(exact)}.rgba")}]
+    webviewer.drive(webviewer.page_url(base, glb) + f"&w={w}&h={h}&bare", steps, browser)
+    for k, (frame, rot) in enumerate(COMPARE):
+        a, b = (np.fromfile(os.path.join(os.path.dirname(glb), f"tables{k}_{e}.rgba"), np.uint8).reshape(h, w, 4)
+                [..., :3].astype(float) for e in (0, 1))
+        cover = b.sum(axis=-1) > 0
+        d = np.abs(a - b)[cover]
+        rows.append((f"the lobe tables against the exact per-pixel SH, frame {frame}"
+                     f"{f', rotated {rot:g} degrees' if rot else ''}, {w}x{h}: mean |difference| / mean, largest",
+                     f"{100 * d.mean() / b[cover].mean():.3f}%, {d.max():.0f} levels", True))
+    variants = [("glossy off (glossy=0)", "&glossy=0", base), ("glossy exact (glossy=exact, the former path)",
+                "&glossy=exact", base), ("glossy from the lobe tables (the default)", "", base)]
+    servers = []
+    if args.before:
+        server, before = webviewer.serve([glb], directory=os.path.abspath(args.before))
+        servers.append(server)
+        variants.append((f"an older viewer build ({args.before})", "", before))
+    times, loads = {}, {}
+    try:
+        for _round in range(args.rounds):
+            for name, query, url_base in variants:
+                for aa in (False, True):
+                    bench = [{"op": "benchmark", "frames": args.frames},
+                             {"op": "benchmark", "frames": args.frames, "daytime": True},
+                             {"op": "benchmark", "frames": args.frames, "drawOnly": True}]
+                    if query == "" and url_base is base:
+                        bench.append({"op": "benchmark", "frames": args.frames, "rebuild": True})
+                    out = webviewer.drive(webviewer.page_url(url_base, glb) + f"&w={w}&h={h}&bare{query}" +
+                                          ("" if aa else "&aa=0"), bench, browser, settle=True)
+                    loads.setdefault(name, []).append(out["ready"])
+                    for kind, r in zip(("rotation", "time of day", "draw only", "tables rebuilt"), out["results"]):
+                        times.setdefault((name, aa, kind), []).extend(r["times"])
+    finally:
+        for server in servers:
+            server.shutdown()
+    for name, _q, _b in variants:
+        rows.append((f"{name}: load (navigation to first frame), median of {len(loads[name])}",
+                     f"{statistics.median(loads[name]):.2f} s", statistics.median(loads[name]) < LOAD_TARGET))
+        for aa in (False, True):
+            got = {kind: statistics.median(times[(name, aa, kind)]) for kind in
+                   ("rotation", "time of day", "draw only", "tables rebuilt") if (name, aa, kind) in times}
+            what = f"{w}x{h}{', MSAA' if aa else ', no MSAA'}"
+            rows.append((f"{name}: {what}, rotation / time of day / draw only"
+                         + (" / every table rebuilt each frame" if "tables rebuilt" in got else "")
+                         + f" (median of {args.rounds} x {args.frames} frames)",
+                         " / ".join(f"{v:.1f}" for v in got.values()) + " ms",
+                         max(got["rotation"], got["time of day"]) <= FRAME_TARGET))
+    return rows
 
 
 if __name__ == "__main__":

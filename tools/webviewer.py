@@ -100,12 +100,12 @@ class _Handler(http.server.SimpleHTTPRequestHandler):
         pass
 
 
-def serve(files=(), port=0):
-    """Start serving viewer/ and ``files`` (paths) on 127.0.0.1 in a thread; returns (server, base URL). Each file
-    is at <base>/files/<its name>; stop with ``server.shutdown()``."""
+def serve(files=(), port=0, directory=VIEWER):
+    """Start serving viewer/ (or another build of it, ``directory``) and ``files`` (paths) on 127.0.0.1 in a
+    thread; returns (server, base URL). Each file is at <base>/files/<its name>; stop with ``server.shutdown()``."""
     mapping = {os.path.basename(f): os.path.abspath(f) for f in files}
     handler = type("Handler", (_Handler,), {"files": mapping})
-    handler = functools.partial(handler, directory=VIEWER)
+    handler = functools.partial(handler, directory=directory)
     server = socketserver.ThreadingTCPServer(("127.0.0.1", port), handler)
     server.daemon_threads = True
     threading.Thread(target=server.serve_forever, daemon=True).start()

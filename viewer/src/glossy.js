@@ -102,9 +102,9 @@ function shCode(n, d, name) {
 // across the octahedral map's folded edges (so the GPU's bilinear filtering is continuous there). Per pixel: d
 // turned back by the viewer's rotation (a rotation of the lighting about Z is one of the directions), two bilinear
 // reads (the slices either side of the pixel's mu) mixed linearly; between two daytime keys the tables of both keys
-// (the lighting is linear in them) mixed. A table is rebuilt in one GPU pass only when the unrotated lighting
-// changes: the load, a new pair of daytime keys, a dropped HDRI; never while the rotation or the time of day
-// between two keys moves.
+// (the lighting is linear in them) mixed. A table is made in one GPU pass per lighting that is not a rotation of
+// another: each daytime key's (kept; all made right after the first frame, prewarmGlossyTables) and a dropped
+// HDRI's; so moving the rotation or the time of day makes none.
 export const TABLE = { D: 64, K: 8 };
 
 const OCT_DECODE = `vec3 gOctDecode(vec2 p) {
