@@ -261,6 +261,11 @@ MUTANTS = [
       "vec3 V = normalize(gToBlender * (cameraPosition - vPosW));", "vec3 V = normalize(gToBlender * (vPosW - cameraPosition));",
       "the viewer's glossy view vector points away from the camera: the glossy layer reflects the ground",
       "tests/test_viewer_glossy.py", "viewer"),
+    M("viewer-glossy-table-rotation-reversed", "viewer/src/glossy.js",
+      "d = vec3(gRot.x * d.x + gRot.y * d.y, gRot.x * d.y - gRot.y * d.x, d.z);",
+      "d = vec3(gRot.x * d.x - gRot.y * d.y, gRot.x * d.y + gRot.y * d.x, d.z);",
+      "the viewer's lobe tables read turned the wrong way by the rotation slider: reflections turn against the "
+      "diffuse lighting", "tests/test_viewer_glossy.py", "tables_match"),
 ]
 
 
