@@ -16,7 +16,7 @@ WebGL: SwiftShader) and prints:
 Targets (issue #36): a load under 2 s, relighting at 60 frames per second (16.7 ms); each row says whether it
 meets them. Asserted loosely (the machine is shared: numbers move 2x between runs): exit status 1 when the load
 takes 4 s or more, or a relit frame at 640x360 without MSAA 33 ms or more (not with ``--glossy``: software WebGL
-draws the glossy layer at a few frames per second, docs/viewer.md). ``--glb FILE`` measures an existing file instead
+draws the glossy layer at about 10-15 frames per second here, docs/viewer.md). ``--glb FILE`` measures an existing file instead
 of baking.
 
 With ``--glossy`` the speed rows are measured for three ways of drawing the same file, alternated in rounds
