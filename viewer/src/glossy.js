@@ -26,6 +26,12 @@ export const glossyShared = {
   mix: { value: new THREE.Vector2(1, 0) },       // the weights of the tables of the two daytime keys bracketing the frame
   turn: 0,                                       // test hook: an extra turn (radians) of the table lookups only
   invalidate() { for (const t of this.tables.values()) t.stale = true; },   // every table rebuilt at its next use
+  // A new file: its materials and tables only (another file's table of the same fit holds another lighting).
+  reset() {
+    for (const t of this.tables.values()) t.targets.forEach((target) => target.dispose());
+    this.tables.clear();
+    this.materials.clear();
+  },
   set(on, exact = this.exact) {
     this.on = !!on;
     this.exact = !!exact;

@@ -198,6 +198,7 @@ class VertexPrim {
 
 export async function makeShading(renderer, gltf, ext, options = {}) {
   const prims = [];
+  glossyShared.reset();
   shared.exposure.value = options.exposure ?? 1;
   gltf.scene.traverse((o) => {
     if (o.isMesh && o.material && !gltf.parser.associations.has(o.material)) shared.defaultMaterials.add(o.material);
