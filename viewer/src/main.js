@@ -213,17 +213,23 @@ document.getElementById('open').addEventListener('change', async (e) => {
   if (file) start(URL.createObjectURL(file));
 });
 
+// After a change of the glossy layer's mode: the next frame relights (and makes the lobe tables it now reads).
+function relit() {
+  if (state.lighting) state.lighting.version++;
+  requestRender();
+}
+
 const api = {
   ready,
   settled,              // after the load: the rotation's programs and harmonics prepared (seconds since navigation)
   THREE,
   setRotation(deg) { state.lighting.setRotation(deg * Math.PI / 180); requestRender(); },
   setFrame(f) { state.lighting.setFrame(f); requestRender(); },
-  setGlossy(on) { glossyShared.set(on); state.lighting.version++; requestRender(); },
+  setGlossy(on) { glossyShared.set(on); relit(); },
   // The glossy lobes exact (the SH per pixel) or from the tables (the default).
-  setGlossyExact(exact) { glossyShared.set(glossyShared.on, exact); state.lighting.version++; requestRender(); },
+  setGlossyExact(exact) { glossyShared.set(glossyShared.on, exact); relit(); },
   // Test hook: turn the lobe tables' lookups alone by `deg` about Z (a wrong table; 0 restores).
-  setGlossyTurn(deg) { glossyShared.turn = deg * Math.PI / 180; state.lighting.version++; requestRender(); },
+  setGlossyTurn(deg) { glossyShared.turn = deg * Math.PI / 180; relit(); },
   render() { return drawSync(); },
   frameTimeMs() {
     const t = [...state.frameTimes].sort((a, b) => a - b);
