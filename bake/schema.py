@@ -58,6 +58,7 @@ LIGHTING_KEY = "prt_lighting"
 RAW_KEY = "prt_lighting_raw"
 ORDER_KEY = "prt_lighting_order"
 SUNS_KEY = "prt_suns"
+SUN_GRADIENTS_KEY = "sun_gradients"   # a light map's metadata: light columns with gradients (bake.transfer.sungrad)
 AUTO_KEY = "prt_auto"
 
 BAKE_MODES = (

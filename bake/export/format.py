@@ -276,6 +276,22 @@ def _highlight(gl, sun, flux, vis, ndots, n, v, mu, base):
     return F * spec[:, None] * np.asarray(flux, np.float64)[None, :]
 
 
+def _gradient_fill(gl, t, ext, F, n, R, mu):
+    """The sun gradients' part of the surroundings' light (N, 3) (docs/gltf.md, "Glossy"): per column s its four
+    values (b1 tangential, b1 . n) after the columns' values, flux_s (g1 (b1t . d) + b1n (g1 d . n - 2/3)) about the
+    occlusion lobe's direction d."""
+    sg = gl["sunGradients"]
+    d = _lobe_dir(n, R, _polyval(gl["occlusion"]["t"], mu))
+    g1 = _polyval(sg["g1"], mu)
+    dn = g1 * np.sum(d * n, axis=1) - 2.0 / 3.0
+    k0 = int(ext["channels"]) * (int(ext["order"]) ** 2 + len(ext["columns"]))
+    out = np.zeros((len(n), 3))
+    for s in range(int(sg["columns"])):
+        b = t[:, k0 + 4 * s:k0 + 4 * s + 4]
+        out += F[s][None, :] * (g1 * np.sum(b[:, :3] * d, axis=1) + b[:, 3] * dn)[:, None]
+    return out
+
+
 def shade_glossy(t, ext, lighting, fluxes, normals, views, base, diffuse_lighting):
     """The documented glossy layer (docs/gltf.md, "Glossy") of a primitive with ``ext["glossy"]``: (weight (N,),
     specular (N, 3)); the color is ``albedo * diffuse_lighting * weight + specular`` (+ the own emission).
@@ -302,6 +318,8 @@ def shade_glossy(t, ext, lighting, fluxes, normals, views, base, diffuse_lightin
     if "occlusion" in gl:
         occ = _occlusion(gl["occlusion"], t, ext, n, R, mu)[:, None]
         around = np.maximum(np.asarray(diffuse_lighting, np.float64) - direct, 0.0) if gl.get("fillOccluded") else 0.0
+        if "sunGradients" in gl:
+            around = np.maximum(around + _gradient_fill(gl, t, ext, F, n, R, mu), 0.0)
         P = P * occ + around * (1.0 - occ)
     spec, weight = highlights, np.zeros(len(n))
     for layer in gl["layers"]:

@@ -460,6 +460,11 @@ def value_output(i):
     return f"T{i}"
 
 
+def gradient_output(s):
+    """A light map's transfer group output: split sun s's gradient (``bake.transfer.sungrad``), a vector."""
+    return f"Sun{s} Gradient"
+
+
 def sun_output(s):
     """A light map's transfer group output: split sun s's transfer, channel mean, its edge correction included."""
     return f"Sun{s} Transfer"
@@ -546,12 +551,17 @@ def build(tree, plan_, transfer_node, emission, base_color, meta, occlusion_max=
             highlights.append(_sun_highlight(tree, plan_, (N, V, mu), direction, s, vis, mu_l, base_color, at,
                                              frame))
     if meta.get("mode") != 'UNSHADOWED':
-        occ = _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, occlusion_max, source)
+        occ, d, polys = _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, occlusion_max, source)
         if fill:
             around = transfer_node.outputs["Lighting"]
             if direct is not None:
                 around = _vmath(tree, 'MAXIMUM', _vmath(tree, 'SUBTRACT', around, direct, loc=at(150, -60),
                                                         parent=frame), 0.0, loc=at(200, -60), parent=frame)
+            grad = _gradient_fill(tree, transfer_node, N, d, _poly(tree, mu, polys["g1"], loc=at(500, -1860),
+                                                                parent=frame), at, frame) if texels else None
+            if grad is not None:
+                around = _vmath(tree, 'MAXIMUM', _vmath(tree, 'ADD', around, grad, loc=at(150, -100),
+                                                        parent=frame), 0.0, loc=at(200, -100), parent=frame)
             P = _fill_occluded(tree, P, occ, around, at, frame)
         else:
             P = _vmath(tree, 'SCALE', P, occ, loc=at(250, 0), parent=frame)
@@ -642,7 +652,28 @@ def _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, cap=OCCLUSIO
     tree.links.new(N, occ.inputs["Normal"])
     for l in range(1, order_o):
         tree.links.new(_poly(tree, mu, polys[f"g{l}"], loc=at(-400, -240 - 40 * l), parent=frame), occ.inputs[f"g{l}"])
-    return occ.outputs["Occlusion"]
+    return occ.outputs["Occlusion"], d, polys
+
+
+def _gradient_fill(tree, transfer_node, N, d, g1, at, frame):
+    """sum_s flux_s (g1 (b1t_s . d) + b1n_s (g1 d . n - 2/3)): the directional part of the surroundings' light about
+    the lobe's direction d (band factor g1), from a light map's sun gradients (``bake.transfer.sungrad``: its
+    group's "Sun<s> Gradient" and "Sun<s> Gradient N" outputs; b1 is the channel mean, the column's RGB flux gives it
+    its color); None without gradients."""
+    total, s = None, 0
+    dn = _math(tree, 'MULTIPLY_ADD', _vmath(tree, 'DOT_PRODUCT', d, N, loc=at(500, -1820), parent=frame), g1,
+               -2.0 / 3.0, loc=at(600, -1820), parent=frame)
+    while transfer_node.outputs.get(gradient_output(s)) is not None:
+        y = -1900 - 120 * s
+        along = _math(tree, 'MULTIPLY', _vmath(tree, 'DOT_PRODUCT', transfer_node.outputs[gradient_output(s)], d,
+                                               loc=at(600, y), parent=frame), g1, loc=at(700, y - 40), parent=frame)
+        along = _math(tree, 'MULTIPLY_ADD', transfer_node.outputs[gradient_output(s) + " N"], dn, along,
+                      loc=at(750, y - 40), parent=frame)
+        term = _vmath(tree, 'SCALE', _sun_flux(tree, s, at, frame), along, loc=at(800, y), parent=frame)
+        term.node.label = f"sun {s}: its bounced light's gradient along the lobe"
+        total = term if total is None else _vmath(tree, 'ADD', total, term, loc=at(900, y), parent=frame)
+        s += 1
+    return total
 
 
 def _flat_value(tree, k, channels, loc, frame):
@@ -690,15 +721,28 @@ def _sun_visibility(tree, N, direction, s, sun_transfer, at, frame, bounced=0.0)
     return vis, mu_l
 
 
+SUN_LIGHT_NODE = "PRT Sun Light"
+
+
+def _sun_flux(tree, s, at, frame):
+    """Split sun s's RGB flux: an output of the one shared lighting group node the glossy part reads its suns from
+    (one instance: Eevee keeps every instance's values in the shader's uniform block, 64 KB, and one per sun and use
+    overflowed it at order 8 with 4 suns)."""
+    light = tree.nodes.get(SUN_LIGHT_NODE)
+    if light is None:
+        light = tree.nodes.new('ShaderNodeGroup')
+        light.node_tree = bpy.data.node_groups[nodes.GROUP_NAME]
+        light.name, light.label = SUN_LIGHT_NODE, "SH Lighting (shared): the suns' flux"
+        light.parent, light.location, light.hide = frame, at(700, -800), True
+    return light.outputs[f"Sun{s}"]
+
+
 def _sun_direct(tree, vis, mu_l, s, at, frame):
     """Split sun s's direct lighting, flux * V * max(n.s, 0) / pi (a vector socket)."""
     y = -900 - 200 * s
     k = _math(tree, 'MULTIPLY', _math(tree, 'MAXIMUM', mu_l, 0.0, loc=at(500, y - 240), parent=frame), vis,
               loc=at(600, y - 240), parent=frame)
-    light = tree.nodes.new('ShaderNodeGroup')
-    light.node_tree = bpy.data.node_groups[nodes.GROUP_NAME]
-    light.parent, light.location, light.hide = frame, at(700, y - 240), True
-    return _vmath(tree, 'SCALE', light.outputs[f"Sun{s}"],
+    return _vmath(tree, 'SCALE', _sun_flux(tree, s, at, frame),
                   _math(tree, 'MULTIPLY', k, 1.0 / math.pi, loc=at(700, y - 280), parent=frame),
                   loc=at(800, y - 240), parent=frame)
 
@@ -729,11 +773,8 @@ def _sun_highlight(tree, plan_, geom, direction, s, vis, mu_l, base_color, at, f
     lit = _math(tree, 'MULTIPLY', _math(tree, 'MULTIPLY', spec, vis, loc=at(600, y), parent=frame),
                 _math(tree, 'GREATER_THAN', mu_l, 0.0, loc=at(500, y - 200), parent=frame), loc=at(700, y), parent=frame)
     F = _fresnel_mix(tree, plan_, vh, mu, base_color, at, y, frame)
-    light = tree.nodes.new('ShaderNodeGroup')
-    light.node_tree = bpy.data.node_groups[nodes.GROUP_NAME]
-    light.parent, light.location, light.hide = frame, at(700, y - 100), True
     out = _vmath(tree, 'MULTIPLY', _vmath(tree, 'SCALE', F, lit, loc=at(1000, y), parent=frame),
-                 light.outputs[f"Sun{s}"], loc=at(1100, y), parent=frame)
+                 _sun_flux(tree, s, at, frame), loc=at(1100, y), parent=frame)
     out.node.label = f"sun {s} highlight"
     return out
 

@@ -110,14 +110,15 @@ def _four_values(group, frame, rgb, alpha, location):
     return [sep.outputs[0], sep.outputs[1], sep.outputs[2], alpha]
 
 
-def build_transfer_group(name, order, channels, suns, values, emission=False, glossy=0):
+def build_transfer_group(name, order, channels, suns, values, emission=False, glossy=0, gradients=0):
     """A new node group ``name`` computing albedo * (max(transfer . L, 0) + emitted) from the flat transfer sockets
     that ``values(group, count)`` makes inside it (``count`` RGBA chunks, four values each; ``emitted``: the baked
     emitted lighting after the suns' values, with ``emission``); ``values.edges(group)``, when the builder has it,
     makes the suns' edge corrections (a light map's sun edges, ``bake.transfer.sunedges``). The stages: the shared lighting
     node, the dot products (:func:`_scalar_dot` / :func:`_rgb_dot`), the split suns (:func:`_add_suns`), the
     emitted lighting (:func:`_emitted`), the output (:func:`_output`). ``glossy`` > 0 also outputs what the glossy
-    part reads (:func:`_glossy_outputs`: the transfer's first ``glossy`` bands and each sun's transfer)."""
+    part reads (:func:`_glossy_outputs`: the transfer's first ``glossy`` bands and each sun's transfer, and with
+    ``gradients`` the first that many suns' gradients, ``bake.transfer.sungrad``, stored after the suns' values)."""
     group = _new_group(name)
     light = nodes.ensure_lighting_group(order * order)
     gin = group.nodes.new('NodeGroupInput')
@@ -141,6 +142,7 @@ def build_transfer_group(name, order, channels, suns, values, emission=False, gl
     _output(group, gin, gout, lighting_out, emitted)
     if glossy:
         _glossy_outputs(group, gout, means, channels, sun_transfer)
+        _gradient_outputs(group, gout, flat, channels * (order * order + suns), gradients)
     treebuild.place(group)
     return group
 
@@ -170,6 +172,21 @@ def _channel_means(group, flat, channels, n2, order_o):
         c.inputs[1].default_value = 1.0 / 3.0
         out.append(c.outputs[0])
     return out
+
+
+def _gradient_outputs(group, gout, flat, first, count):
+    """Outputs of the first ``count`` light columns' gradients (``bake.transfer.sungrad``: four flat values per
+    column from ``first`` on): "Sun<s> Gradient" (the tangential part, a vector) and "Sun<s> Gradient N"."""
+    for s in range(count):
+        vec = _node(group, 'ShaderNodeCombineXYZ', (1100, -1200 - 60 * s))
+        vec.label = f"sun {s} gradient"
+        for c in range(3):
+            group.links.new(flat[first + 4 * s + c], vec.inputs[c])
+        tangent, normal = glossy_part.gradient_output(s), glossy_part.gradient_output(s) + " N"
+        group.interface.new_socket(tangent, in_out='OUTPUT', socket_type='NodeSocketVector')
+        group.interface.new_socket(normal, in_out='OUTPUT', socket_type='NodeSocketFloat')
+        group.links.new(vec.outputs[0], gout.inputs[tangent])
+        group.links.new(flat[first + 4 * s + 3], gout.inputs[normal])
 
 
 def _glossy_outputs(group, gout, means, channels, sun_transfer):
@@ -586,7 +603,7 @@ def _image_values(meta, bilinear=False):
             if j in byte:
                 rgb, alpha = _decoded(group, frame, rgb, alpha, j)
             return _four_values(group, frame, rgb, alpha, (-250, -300 * j))
-        return _LazyTiles(tile, count)
+        return _LazyTiles(tile, max(count, atlas.tiles))      # the suns' gradients after the light's values
 
     def edges(group):
         """The suns' edge corrections: one float socket per sun, from the edge tiles (four suns per tile)."""
@@ -776,18 +793,24 @@ def _socket(sockets, identifier):
 
 
 def _bilinear(group, frame, corners, fx, fy, kind, location):
-    """mix(mix(c00, c10, fx), mix(c01, c11, fx), fy) of four sockets with Mix nodes of ``kind`` (VECTOR or FLOAT)."""
+    """lerp(lerp(c00, c10, fx), lerp(c01, c11, fx), fy) of four sockets, ``kind`` VECTOR or FLOAT, each lerp
+    a + (b - a) f as a Subtract and a Multiply Add (Vector Math or Math). Not Mix nodes: Eevee keeps every unlinked
+    input of a node in the shader's uniform block (64 KB), a Mix node's unused float, vector and color inputs too,
+    and an order-8 RGB light map's 51 tiles of four lookups (six interpolations each) filled most of it."""
     L = group.links
-    suffix = "Vector" if kind == 'VECTOR' else "Float"
+    idname = 'ShaderNodeVectorMath' if kind == 'VECTOR' else 'ShaderNodeMath'
 
-    def mix(a, b, fac, dy):
-        m = _node(group, 'ShaderNodeMix', (location[0] + 60 * (dy > 0), location[1] - dy), parent=frame)
-        m.data_type = kind
-        L.new(fac, _socket(m.inputs, "Factor_Float"))
-        L.new(a, _socket(m.inputs, f"A_{suffix}"))
-        L.new(b, _socket(m.inputs, f"B_{suffix}"))
-        return _socket(m.outputs, f"Result_{suffix}")
-    return mix(mix(corners[0], corners[1], fx, 0), mix(corners[2], corners[3], fx, 40), fy, 80)
+    def lerp(a, b, fac, dy):
+        loc = (location[0] + 60 * (dy > 0), location[1] - dy)
+        d = _node(group, idname, loc, 'SUBTRACT', frame)
+        L.new(b, d.inputs[0])
+        L.new(a, d.inputs[1])
+        m = _node(group, idname, loc, 'MULTIPLY_ADD', frame)
+        L.new(d.outputs[0], m.inputs[0])
+        L.new(fac, m.inputs[1])
+        L.new(a, m.inputs[2])
+        return m.outputs[0]
+    return lerp(lerp(corners[0], corners[1], fx, 0), lerp(corners[2], corners[3], fx, 40), fy, 80)
 
 
 STRUCTURE_KEY = "prt_structure"
@@ -801,6 +824,7 @@ def ensure_texel_group(obj, meta, eevee=False, glossy=0):
     (``_fill_atlas``) instead of built again: Blender's ``nodes.new`` slows down with every node of a tree, so an
     order-8 light map's groups took seconds each."""
     order, channels, suns = int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
+    gradients = int(meta.get(schema.SUN_GRADIENTS_KEY, 0)) if glossy else 0
     name = texel_group_name(obj.name) + (" Eevee" if eevee else "")
     atlas = images.atlas_of(meta)
     key = _texel_layout(obj.name, meta) + ":" + ",".join(meta["images"]) + ":" + meta["uv_map"] + ":" + \
@@ -808,7 +832,7 @@ def ensure_texel_group(obj, meta, eevee=False, glossy=0):
         (f":glossy{glossy}" if glossy else "")
     structure = f"{order}:{channels}:{suns}:{atlas.tiles}:{'bilinear' if eevee else 'linear'}:3:" + \
         ",".join(map(str, atlas.byte_tiles)) + f":edges{atlas.edge.tiles if atlas.edge else 0}" + \
-        (f":glossy{glossy}" if glossy else "")
+        (f":glossy{glossy}" if glossy else "") + (f":grad{gradients}" if gradients else "")
     group = nodes.current_group(name, LAYOUT_KEY, key)
     if group is not None:
         return group
@@ -818,7 +842,7 @@ def ensure_texel_group(obj, meta, eevee=False, glossy=0):
         group.name = name
     else:
         group = build_transfer_group(name, order, channels, suns, _image_values(meta, bilinear=eevee),
-                                     glossy=glossy)
+                                     glossy=glossy, gradients=gradients)
     _fill_atlas(group, meta, eevee)
     group[STRUCTURE_KEY] = structure
     group[LAYOUT_KEY] = key

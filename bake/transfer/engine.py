@@ -73,7 +73,8 @@ from .. import schema
 from ..errors import BakeError
 from ..scene import albedo, geometry, texels
 from ..store import vertex_store
-from . import bounce, convex, denoise, estimate, glossy_bounce, lightmap, planning, points, raycast, sunedges
+from . import (bounce, convex, denoise, estimate, glossy_bounce, lightmap, planning, points, raycast, sunedges,
+               sungrad)
 from .directions import batch_bounds, hemisphere_directions, object_scrambles, sequence_directions  # noqa: F401
 from .settings import (AUTO_BOUNCES, AUTO_ORDER, AUTO_SAMPLES, CHUNK_RAYS, DEFAULT_TOLERANCE, FIRST_BATCH,  # noqa: F401
                        MAX_ORDER, MODES, SHADOW_AWARE_ORDER, BakeSettings)
@@ -113,6 +114,7 @@ class BakeResult:
         self.sun_rays = 0
         self.sun_directions = np.zeros((0, 3))
         self.sun_bounced = {}             # object name -> per split sun, its bounced share where it shines
+        self.sun_gradients = {}           # texel key -> (texels, 4 per sun): bake.transfer.sungrad
         self.lamps = []               # the local lamps baked (``lamps.LocalLamp``), a column each after the suns'
         self.albedo = None              # bake.scene.albedo.AlbedoReport of an interreflected bake
         self.backend = None             # the ray backend that cast ('GEOMETRY_NODES', 'BVH'), None without rays
@@ -230,6 +232,8 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
                                                      texel_samples)
     if settings.mode == 'INTERREFLECTED':
         gather = _reflecting(gather, glossy_bounce.reflection(geo, plan.sun_directions, _filter_glossy(scene)))
+        if isinstance(gather, lightmap.TexelGather) and len(plan.suns):
+            gather.directional = True           # the light maps' sun gradients (bake.transfer.sungrad)
     edge_sets = {key: texel_samples[geo.objects[key[1]].name] for key in samples
                  if key[0] == TEXEL and key[1] not in skip and settings.mode != 'UNSHADOWED' and len(plan.suns)}
     job, T0 = yield from _bounce0(geo, samples, skip, settings, plan, result.warnings, bases, gather,
@@ -238,7 +242,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
         if settings.bounces == AUTO_BOUNCES:
             result.auto_bounces = {}
         final = yield from _interreflect(geo, T0, job, settings, receivers, plan.order ** 2, bases, samples,
-                                         result.auto_bounces, len(plan.suns))
+                                         result.auto_bounces, len(plan.suns), result.sun_gradients, texel_samples)
         result.sun_bounced = {geo.objects[oi].name: _sun_bounced(T0[(kind, oi)], final[(kind, oi)], plan.order ** 2,
                                                                  len(plan.suns)) for kind, oi in receivers}
     else:
@@ -480,7 +484,8 @@ def _rows(geo, key, bases, T0):
     return slice(bases[key], bases[key] + len(T0[key]))
 
 
-def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bounces, suns=0):
+def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bounces, suns=0, gradients=None,
+                  texel_samples=None):
     """The bounced RGB transfer of the receivers (a sub-generator): {key: (E, 3 (n*n + suns) [+ 3])}, SH
     channel-major, then the suns' channels, then (when something emits: ``geo.corner_emission``) the emitted
     lighting's RGB. Texels' rows follow the vertices'; they gather from vertices and from texels. With
@@ -488,7 +493,9 @@ def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bo
     Automatic bounces (``AUTO_BOUNCES``) stop under the error budget (``bounce.Settle``): ``settings.bounces``
     becomes the count that ran and ``auto_bounces`` (a dict) gets bounces, remaining (a fraction) and most. The
     first bounce of the ``suns`` split suns' columns (after the nn SH columns) adds the glossy layers' reflection
-    of them (``glossy_bounce.sun_light``)."""
+    of them (``glossy_bounce.sun_light``). The light maps' sun gradients (``sungrad``, from the gather's
+    directional entries) go into ``gradients``: {texel key: (E, 4 per sun)}: the ``suns`` directional columns (split
+    suns and Sun lamps)."""
     entries, bounces = job.entries, settings.bounces
     kk = next(iter(T0.values())).shape[1] if T0 else nn
     Tall0 = np.zeros((geo.vertex_count + sum(len(T0[key]) for key in bases), kk))
@@ -517,6 +524,14 @@ def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bo
     if settle is not None:
         settings.bounces = settle.bounces
         auto_bounces.update(bounces=settle.bounces, remaining=settle.remaining, most=nb)
+    parts = [e[7] for e in entries if len(e) > 7 and e[7] is not None]
+    if parts and gradients is not None:
+        glossy = [(e[6], e[7][3]) for e in entries if len(e) > 7 and e[7] is not None and e[7][3] is not None]
+        X0 = Tall0 if Tall0.ndim == 3 else Tall0[:, None, :]
+        for key in bases:
+            normals = texel_samples[geo.objects[key[1]].name].normals
+            gradients[key] = sungrad.gradients(parts, X, range(nn, nn + suns), _rows(geo, key, bases, T0), normals,
+                                               glossy, X0, suns)
     final = {}
     for key in receivers:
         Xo = X[_rows(geo, key, bases, T0)]
@@ -544,6 +559,8 @@ def _fill_result(result, geo, receivers, final, job, texel_samples, margin):
                 T = T[:, :-3]
                 result.warnings.append(f"'{arr.name}': light maps do not store emitted light yet: the emitters' "
                                        "light is left out of its light map (bake it to vertices to keep it)")
+            if (kind, oi) in result.sun_gradients:   # after the suns' columns (bake.transfer.sungrad)
+                T = np.concatenate([T, result.sun_gradients[(kind, oi)]], axis=1)
             result.objects.append(lightmap.texel_result(ts, T, back, margin, result.warnings, job.edges.get(oi)))
             continue
         zero = arr.original_invalid()
@@ -672,6 +689,8 @@ def _meta(result, r):
         meta["lamps"] = [lamp.key for lamp in result.lamps]
     if result.sun_bounced.get(r.name):
         meta["sun_bounced"] = result.sun_bounced[r.name]
+    if kind == 'TEXEL' and result.sun_gradients:
+        meta[schema.SUN_GRADIENTS_KEY] = len(result.sun_directions)
     if result.emission:
         meta["emission"] = 1
     if result.auto_samples:

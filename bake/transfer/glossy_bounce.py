@@ -94,10 +94,15 @@ class SunReflection:
         cols (H, C), shares (H, C) float32, A_g (H, 3) float32, r (H, S) float32), ``cols`` and ``shares`` the hit's
         gathered vertices or texels and their weights / the row's ray count (a zero share reads nothing): the first
         bounce of sun s adds A_g r[s] sum_j shares[j] X0_s(cols[j]) to the row (:func:`sun_light`)."""
-        on = _largest(Ag) > MIN_ALBEDO
+        on = self.kept(Ag)
         if not on.all():
             rows, cols, shares, Ag, r = (x[on] for x in (rows, cols, shares, Ag, r))
         return rows, cols, shares.astype(np.float32), Ag.astype(np.float32), r
+
+    @staticmethod
+    def kept(Ag):
+        """Which hits of glossy shares ``Ag`` (H, 3) get a sun reflection entry (:meth:`entries`)."""
+        return _largest(Ag) > MIN_ALBEDO
 
 
 class _Lobe:

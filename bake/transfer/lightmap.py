@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import BakeError
 from ..scene import texels, uvmaps
 from ..store import images, vertex_store
-from . import bounce, denoise
+from . import bounce, denoise, sungrad
 from .points import Samples
 
 PATCH_SIDE = 32              # the bounces past the first read a light map per patch: about this many per side (0: off)
@@ -150,6 +150,8 @@ class TexelGather:
             self.patches.append((ts, base))
         self.lut = np.concatenate(luts)     # every map's flat texel -> bounce-system row (-1: no sample)
         self.reflect = None                 # a glossy_bounce.SunReflection: the glossy layers' sun entries too
+        self.first_texel = min([base for _ts, base in self.patches], default=self.n_rows)
+        self.directional = False            # also the texels' directional entries (sungrad.toward): 8th item
 
     def nodes(self):
         """(n_rows,) int64: the patch of every bounce-system row (``bounce.bounce_steps``' ``nodes``): the texels
@@ -173,20 +175,22 @@ class TexelGather:
         S = np.broadcast_to(np.asarray(S, dtype=np.float64), rows.shape)
         emitted = bounce._emitted(geo, rows, origins, dirs, tri, dist, S)     # of every hit, as gather_entries'
         if len(rows) <= SPLIT_HITS or bounce.THREADS < 2:
-            *entries, glossy = self._entries(geo, rows, origins, dirs, tri, dist, S)
-            return (*entries, *emitted, glossy)
+            *entries, glossy, toward = self._entries(geo, rows, origins, dirs, tri, dist, S)
+            return (*entries, *emitted, glossy, toward)
         low = rows <= (int(rows.min()) + int(rows.max())) // 2
         with ThreadPoolExecutor(2) as pool:
             done = list(pool.map(lambda m: self._entries(geo, rows[m], origins[m], dirs[m], tri[m], dist[m], S[m]),
                                  (low, ~low)))
         glossy = None if done[0][4] is None else tuple(np.concatenate([d[4][i] for d in done]) for i in range(5))
-        return (*(np.concatenate([d[i] for d in done]) for i in range(4)), *emitted, glossy)
+        toward = None if done[0][5] is None else \
+            tuple(None if done[0][5][i] is None else np.concatenate([d[5][i] for d in done]) for i in range(4))
+        return (*(np.concatenate([d[i] for d in done]) for i in range(4)), *emitted, glossy, toward)
 
     def _entries(self, geo, rows, origins, dirs, tri, dist, S):
-        """(rows, cols, w (E, 3) float32, w2 (E, 3) float32, the sun reflection entries or None) of
-        :meth:`__call__` (``S`` one value per hit): up to four entries per front-face hit (its texels, or its
-        triangle's corners), the hits in row order (each row's entries one run); a (row, col) pair may repeat (the
-        bounces sum them)."""
+        """(rows, cols, w (E, 3) float32, w2 (E, 3) float32, the sun reflection entries or None, the texels'
+        directional entries (``sungrad.toward``) or None) of :meth:`__call__` (``S`` one value per hit): up to four
+        entries per front-face hit (its texels, or its triangle's corners), the hits in row order (each row's entries
+        one run); a (row, col) pair may repeat (the bounces sum them)."""
         facing = np.einsum("ij,ij->i", dirs, geo.tri_normals.take(tri, axis=0))
         front = np.flatnonzero(facing < 0)                   # back faces gather nothing
         front = front[np.argsort(rows[front], kind="stable")]
@@ -210,7 +214,12 @@ class TexelGather:
         w = a * wts.ravel()[keep, None].astype(np.float32)
         er, ec = rows.take(h), cols.ravel()[keep]
         glossy = None if self.reflect is None else self.reflect.entries(rows, cols, wts, Ag, r)
-        return er, ec, w, w * a, glossy
+        toward = None
+        if self.directional:
+            hit_dirs = dirs.take(front, axis=0)
+            toward = sungrad.toward(er, ec, w, hit_dirs.take(h, axis=0), self.first_texel) + \
+                (None if glossy is None else hit_dirs[self.reflect.kept(Ag)].astype(np.float32),)
+        return er, ec, w, w * a, glossy, toward
 
     def _texels(self, tri, bc):
         """(cols (H, 4), weights (H, 4)) of hits at barycentric ``bc`` on light-mapped triangles ``tri``: the

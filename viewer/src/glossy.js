@@ -299,8 +299,8 @@ export function glossyVertex(t, geometry, yUp) {
 
 // A light map's glossy part: ``occ(i)`` and ``sun(k)`` are GLSL expressions of the channel means at the pixel
 // (the material's four-lookup interpolation of textures decoded once, docs/gltf.md "The lookup").
-export function glossyTexel(g, yUp, occ, sun, uniforms, fragDecl) {
-  return glossyPart(g, yUp, { vertDecl: '', vertMain: '', fragDecl, occ, sun, uniforms });
+export function glossyTexel(g, yUp, occ, sun, uniforms, fragDecl, grad) {
+  return glossyPart(g, yUp, { vertDecl: '', vertMain: '', fragDecl, occ, sun, uniforms, grad });
 }
 
 // The material's part: uniforms, GLSL and what relighting updates. ``src``: where the transfer's channel means come
@@ -363,7 +363,18 @@ ${range(2, occ).map((l) => `    float P${l} = (${f(2 * l - 1)} * c * P${l - 1} -
     float num = (${src.occ(0)}) * yo_0, dn = ${f(w[0])};
 ${g.occlusion.g.map((cf, k) => { const l = k + 1; return `    { float gl = ${horner(cf, 'mu')}; num += gl * (${range(l * l, (l + 1) * (l + 1)).map((i) => `(${src.occ(i)}) * yo_${i}`).join(' + ')}); dn += gl * ${f(w[l])} * P${l}; }`; }).join('\n')}
     float o = clamp(num / max(dn, 1e-4), 0.0, 1.0);
-    Pg = ${g.fillOccluded ? 'Pg * o + max(diffuseLit - direct, vec3(0.0)) * (1.0 - o)' : 'Pg * o'}; }`;
+    vec3 around = max(diffuseLit - direct, vec3(0.0));
+${gradients()}
+    Pg = ${g.fillOccluded ? 'Pg * o + around * (1.0 - o)' : 'Pg * o'}; }`;
+  // A light map's sun gradients (docs/gltf.md "Glossy"): the surroundings' light about the occlusion lobe's d.
+  const gradients = () => {
+    const G = g.sunGradients && src.grad ? g.sunGradients.columns : 0;
+    if (!G || !g.fillOccluded) return '';
+    const v = (s, c) => src.grad(s, c);
+    return `    { float g1 = ${horner(g.sunGradients.g1, 'mu')}; float gn = g1 * dot(d, N) - ${f(2 / 3)}; vec3 add = vec3(0.0);
+${range(0, G).map((s) => `      add += gSunFlux[${s}] * (g1 * dot(vec3(${v(s, 0)}, ${v(s, 1)}, ${v(s, 2)}), d) + (${v(s, 3)}) * gn);`).join('\n')}
+      around = max(around + add, vec3(0.0)); }`;
+  };
   const frag = {
     decl: `${src.fragDecl}
 varying vec3 vNormalW;

@@ -416,6 +416,8 @@ class TexelPrim {
     const values = [];
     for (let i = 0; i < occ * occ; i++) values.push(C === 1 ? [i] : chans(i, nn));
     for (const sun of g.suns) values.push(C === 1 ? [nn + sun.column] : chans(3 * nn + 3 * sun.column, 1));
+    const G = g.sunGradients ? g.sunGradients.columns : 0;      // 4 values per sun after the columns' values
+    for (let s = 0; s < G; s++) for (let c = 0; c < 4; c++) values.push([C * (nn + t.suns) + 4 * s + c]);
     const names = [];
     for (let a = 0; 4 * a < values.length; a++) {
       const group = values.slice(4 * a, 4 * a + 4);
@@ -436,7 +438,8 @@ class TexelPrim {
     const occExpr = (i) => at(i);
     const sunExpr = (k) => at(occ * occ + k) + (edges ? ` + bilerp4(edgeTex${g.suns[k].column >> 2}, edgeSize, uv).` +
       'xyzw'[g.suns[k].column & 3] : '');
-    const part = glossyTexel(g, t.yUp, occExpr, sunExpr, {}, fragDecl);
+    const gradExpr = (s, c) => at(occ * occ + g.suns.length + 4 * s + c);
+    const part = glossyTexel(g, t.yUp, occExpr, sunExpr, {}, fragDecl, gradExpr);
     part.frag.main = `  ${reads}\n${part.frag.main}`;
     return part;
   }

@@ -1,0 +1,107 @@
+"""The light maps' sun gradients (bake.transfer.sungrad): the fit's algebra on known radiance, then a bake's
+gradients beside a sunlit floor, then what the glossy wall reflects with them against Cycles (test_glossy_lightmap)."""
+
+import unittest
+
+import numpy as np
+
+import harness
+
+
+def cosine_directions(n, count, rng):
+    """``count`` cosine-distributed unit directions about the unit normal ``n``."""
+    u1, u2 = rng.random(count), rng.random(count)
+    r, phi = np.sqrt(u1), 2 * np.pi * u2
+    local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - u1)], axis=1)
+    t = np.cross(n, [0.0, 0.0, 1.0] if abs(n[2]) < 0.9 else [1.0, 0.0, 0.0])
+    t /= np.linalg.norm(t)
+    return local @ np.stack([t, np.cross(n, t), n])
+
+
+class TestFit(unittest.TestCase):
+    """One texel whose rays each hit a surface of their own, that surface's light known: the gradient is the
+    tangential b1 of B(w) = b0 + b1 . w, and 8 / (3 pi) of the light for a bright half-space below a wall."""
+
+    @classmethod
+    def setUpClass(cls):
+        harness.ensure_addon()
+        cls.sg = harness.addon_module("bake.transfer.sungrad")
+
+    def gradient(self, n, radiance, count=1_000_000, seed=1):
+        rng = np.random.default_rng(seed)
+        w = cosine_directions(n, count, rng)
+        B = radiance(w)                                        # the light each ray brings back (per unit albedo)
+        er = np.zeros(count, np.int64)                         # one texel, row 0, after no vertices
+        ec = np.arange(1, count + 1)                           # each ray's hit its own row
+        weights = np.full((count, 3), 1.0 / count, np.float32)   # albedo 1, one ray in count
+        X = np.zeros((count + 1, 3, 2))
+        X[1:, :, 1] = B[:, None]                               # column 1: the sun's (column 0: an SH one)
+        parts = [self.sg.toward(er, ec, weights, w, first_row=0)]
+        return self.sg.gradients(parts, X, range(1, 2), slice(0, 1), n[None, :])[0]
+
+    def test_linear_radiance_comes_back(self):
+        n = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+        b1 = np.array([0.7, 0.2, -0.4])
+        b1 -= (b1 @ n) * n                                     # the tangential part is what the fit keeps
+        g = self.gradient(n, lambda w: 1.0 + w @ (b1 + 0.9 * n))
+        np.testing.assert_allclose(g[:3], b1, atol=0.015)   # 4 sigma of the estimate: 0.0035
+        self.assertAlmostEqual(g[3], 0.9, delta=0.03)       # the normal part: 0.007
+
+    def test_a_bright_floor_below_a_wall(self):
+        n = np.array([1.0, 0.0, 0.0])                          # a wall facing +X, the floor's light below it
+        g = self.gradient(n, lambda w: np.where(w[:, 2] < 0, 2.0, 0.0))
+        np.testing.assert_allclose(g, [0.0, 0.0, -2.0 * 8 / (3 * np.pi), 0.0], atol=0.02)
+
+    def test_rows_of_vertices_are_left_out(self):
+        rng = np.random.default_rng(0)
+        er, ec = np.array([0, 1, 2, 2]), np.array([3, 3, 3, 3])
+        w = np.ones((4, 3), np.float32)
+        d = cosine_directions(np.array([0.0, 0.0, 1.0]), 4, rng)
+        r, c, wd = self.sg.toward(er, ec, w, d, first_row=2)
+        np.testing.assert_array_equal(r, [2, 2])
+        np.testing.assert_allclose(wd[:, :3], d[2:], rtol=1e-6)
+        np.testing.assert_allclose(wd[:, 3], 1.0)
+
+
+class TestBake(unittest.TestCase):
+    """A wall beside a floor in a Sun lamp's light, both light-mapped: the wall's gradient points down, toward the
+    sunlit floor, by about 8 / (3 pi) of its bounced sun light near the floor; stored after the light's values."""
+
+    def test_wall_beside_a_sunlit_floor(self):
+        harness.ensure_addon()
+        import bpy
+        import test_bake_support as sup
+        from test_lamps import sun_lamp
+        from test_shading import constant_world
+        scene = harness.reset()
+        constant_world(bpy, scene, 0.0)
+        self.assertEqual(bpy.ops.prt.world_to_sh(order=2, auto_order=False, split_sun=False), {'FINISHED'})
+        sun_lamp(elevation=60.0, azimuth=0.0, strength=3.0, color=(1.0, 1.0, 1.0), angle=1.0)
+        floor = sup.grid("Floor", size=4.0, cuts=8, mat=sup.diffuse_material("white", (0.8, 0.8, 0.8)))
+        bpy.ops.mesh.primitive_grid_add(x_subdivisions=8, y_subdivisions=8, size=4.0, location=(-2.0, 0.0, 2.0),
+                                        rotation=(0.0, np.pi / 2, 0.0))
+        wall = bpy.context.active_object
+        wall.data.materials.append(sup.diffuse_material("dark", (0.1, 0.1, 0.1)))
+        sup.select_only([wall, floor])
+        self.assertEqual(bpy.ops.prt.bake_transfer(order=2, mode='INTERREFLECTED', bounces=1, samples=256,
+                                                   target='TEXELS', resolution=16, texel_density=0.0), {'FINISHED'})
+        images = harness.addon_module("bake.store.images")
+        atlas_values, meta = images.read_transfer(bpy, wall.data)
+        self.assertEqual(meta["sun_gradients"], 1)
+        atlas = images.atlas_of(meta)
+        pixels = [images.image_pixels(bpy.data.images[n]) for n in meta["images"]]
+        values = atlas.unpack(pixels, *images.decode_of(meta))
+        k = 3 * (4 + 1)                                        # RGB order 2 and one lamp column
+        self.assertEqual(values.shape[1], 4 * atlas.tiles)
+        grad, sun = values[:, k:k + 4], values[:, 3 * 4:3 * 4 + 3].mean(axis=1)
+        normal = np.array([1.0, 0.0, 0.0])                     # the wall faces +X (toward the floor's middle)
+        world = np.asarray(wall.matrix_world)[:3, :3]
+        if (world @ np.array([0.0, 0.0, 1.0])) @ normal < 0:
+            normal = -normal
+        lit = sun > 0.5 * sun.max()
+        print(f"wall beside a sunlit floor: gradient {grad[lit].mean(axis=0).round(3)}, sun column "
+              f"{sun[lit].mean():.3f}")
+        self.assertGreater(lit.sum(), 10)
+        down = -grad[lit][:, 2]
+        self.assertTrue(np.all(np.abs(grad[lit][:, :3] @ normal) < 1e-3))     # tangential
+        self.assertGreater(float(np.median(down)), 0.0)                # toward the floor
