@@ -266,6 +266,15 @@ MUTANTS = [
       "d = vec3(gRot.x * d.x - gRot.y * d.y, gRot.x * d.y + gRot.y * d.x, d.z);",
       "the viewer's lobe tables read turned the wrong way by the rotation slider: reflections turn against the "
       "diffuse lighting", "tests/test_viewer_glossy.py", "tables_match"),
+    M("sun-gradient-normal-part-dropped", "bake/transfer/sungrad.py",
+      "    out[:, :, 3] = NORMAL_FACTOR * (along - 2.0 / 3.0 * m0)", "    out[:, :, 3] = 0.0",
+      "a light map's sun gradients without their normal part: a wall at a grazing view misses the light that "
+      "arrives along it", "tests/test_sun_gradients.py", ""),
+    M("sun-gradient-shader-sign", "bake/shading/glossy.py",
+      "along = _math(tree, 'MULTIPLY', _vmath(tree, 'DOT_PRODUCT', transfer_node.outputs[gradient_output(s)], d,",
+      "along = _math(tree, 'MULTIPLY', _vmath(tree, 'DOT_PRODUCT', transfer_node.outputs[gradient_output(s)], N,",
+      "the glossy fill reads the sun gradient along the normal, not the lobe: a wall mirrors the wrong side of the "
+      "room", "tests/test_glossy_lightmap.py", "occluded_lobe"),
 ]
 
 
