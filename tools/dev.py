@@ -2,8 +2,8 @@
 """One entry point for developers and CI. Creates its own virtual environments, then runs a job.
 
     python3.11 tools/dev.py demo            # the main job: build, bake and relight a scene (see README)
-    python3.11 tools/dev.py test            # the whole suite on bpy 5.0.1 and on bpy 4.2 LTS, side by side
-                                            # (--serial: one after the other)
+    python3.11 tools/dev.py test            # the whole suite on bpy 5.0.1, then on bpy 4.2 LTS
+                                            # (--side-by-side: both at once)
     python3.11 tools/dev.py test --blender 5.0.1 -- -k world   # one Blender, extra pytest arguments
     python3.11 tools/dev.py bench [name]    # benchmarks under bench/ (prints numbers); `bench cycles` for the
                                             # long speed-against-error run against Cycles
@@ -62,15 +62,16 @@ def run(py, args, **kw):
 
 
 def cmd_test(opts, extra):
-    """The suite on each Blender. Two Blenders run side by side (``--serial``: one after the other): much of the
-    suite is single-threaded (building scenes and node trees, Eevee's shader compiles), so the pair finishes sooner
-    on 2 cores than one after the other. Each run's output goes to its log, printed when the run ends."""
+    """The suite on each Blender, one after the other; ``--side-by-side`` runs them at once, each into its own log
+    printed when it ends. Not the default: on this 2-core machine the pair took 951 s (5.0.1) and over 1,400 s
+    (4.2.23) side by side against about 470 s + 440 s one after the other, Eevee's software GL (Mesa llvmpipe) in two
+    processes at once being many times slower than in one."""
     versions = BLENDERS if opts.blender == "all" else (opts.blender,)
     viewer_setup()
     pys = {v: ensure_venv(v) for v in versions}
     run(pys[versions[0]], ["-c", "import sys; sys.path.insert(0, 'tools'); import build; build.fetch_wheels()"])
     args = ["-m", "pytest", "-c", "tests/pytest.ini", "--rootdir", "tests", "tests", *extra]
-    if opts.serial or len(versions) == 1:
+    if not opts.side_by_side or len(versions) == 1:
         results = {}
         for v in versions:
             t0 = time.time()
@@ -180,8 +181,8 @@ def main():
     ap.add_argument("command", choices=("test", "demo", "bench", "build", "mutants", "setup", "viewer"))
     ap.add_argument("--blender", default="all", choices=("all", *BLENDERS),
                     help="which bpy version(s) to use (default: all for test, the newest otherwise)")
-    ap.add_argument("--serial", action="store_true",
-                    help="test: run the Blenders one after the other instead of side by side")
+    ap.add_argument("--side-by-side", action="store_true",
+                    help="test: run the Blenders' suites at once (slower here: Eevee's software GL)")
     args, extra = ap.parse_known_args()
     extra = [a for a in extra if a != "--"]
     if args.command == "setup":
