@@ -64,8 +64,8 @@ def run(py, args, **kw):
 def cmd_test(opts, extra):
     """The suite on each Blender, one after the other; ``--side-by-side`` runs them at once, each into its own log
     printed when it ends. Not the default: on this 2-core machine the pair took 951 s (5.0.1), and 4.2.23 was a
-    third through after 1,200 s, side by side, against about 470 s + 440 s one after the other, Eevee's software GL (Mesa llvmpipe) in two
-    processes at once being many times slower than in one."""
+    third through after 1,200 s, side by side, against about 470 s + 440 s one after the other, Eevee's software GL
+    (Mesa llvmpipe) in two processes at once being many times slower than in one."""
     versions = BLENDERS if opts.blender == "all" else (opts.blender,)
     viewer_setup()
     pys = {v: ensure_venv(v) for v in versions}

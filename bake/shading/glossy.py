@@ -557,8 +557,7 @@ def build(tree, plan_, transfer_node, emission, base_color, meta, occlusion_max=
             if direct is not None:
                 around = _vmath(tree, 'MAXIMUM', _vmath(tree, 'SUBTRACT', around, direct, loc=at(150, -60),
                                                         parent=frame), 0.0, loc=at(200, -60), parent=frame)
-            grad = _gradient_fill(tree, transfer_node, N, d, _poly(tree, mu, polys["g1"], loc=at(500, -1860),
-                                                                parent=frame), at, frame) if texels else None
+            grad = _gradient_fill(tree, transfer_node, N, d, mu, polys["g1"], at, frame)
             if grad is not None:
                 around = _vmath(tree, 'MAXIMUM', _vmath(tree, 'ADD', around, grad, loc=at(150, -100),
                                                         parent=frame), 0.0, loc=at(200, -100), parent=frame)
@@ -655,12 +654,15 @@ def _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, cap=OCCLUSIO
     return occ.outputs["Occlusion"], d, polys
 
 
-def _gradient_fill(tree, transfer_node, N, d, g1, at, frame):
+def _gradient_fill(tree, transfer_node, N, d, mu, g1_poly, at, frame):
     """sum_s flux_s (g1 (b1t_s . d) + b1n_s (g1 d . n - 2/3)): the directional part of the surroundings' light about
-    the lobe's direction d (band factor g1), from a light map's sun gradients (``bake.transfer.sungrad``: its
-    group's "Sun<s> Gradient" and "Sun<s> Gradient N" outputs; b1 is the channel mean, the column's RGB flux gives it
-    its color); None without gradients."""
+    the lobe's direction d (band factor g1, the polynomial ``g1_poly`` in mu), from a light map's sun gradients
+    (``bake.transfer.sungrad``: its group's "Sun<s> Gradient" and "Sun<s> Gradient N" outputs; b1 is the channel
+    mean, the column's RGB flux gives it its color); None without gradients (no nodes made)."""
+    if transfer_node.outputs.get(gradient_output(0)) is None:       # vertex bakes, light maps without suns
+        return None
     total, s = None, 0
+    g1 = _poly(tree, mu, g1_poly, loc=at(500, -1860), parent=frame)
     dn = _math(tree, 'MULTIPLY_ADD', _vmath(tree, 'DOT_PRODUCT', d, N, loc=at(500, -1820), parent=frame), g1,
                -2.0 / 3.0, loc=at(600, -1820), parent=frame)
     while transfer_node.outputs.get(gradient_output(s)) is not None:
