@@ -296,6 +296,18 @@ class glTF2ExportUserExtension:
             self._attach(prim, fmt.texel_primitive(meta, info["columns"], tc, tiles, edges, info["stale"],
                                                    self._glossy(prim, ob, info)))
 
+    # -- materials -----------------------------------------------------------------------------------------------
+    def gather_material_hook(self, gltf_material, blender_material, export_settings):
+        """A Diffuse BSDF's color as glTF's base color (the exporter reads only the Principled BSDF's, and a
+        viewer's albedo would be white: docs/gltf.md)."""
+        state = _state(export_settings)
+        rgba = collect.viewer_base_color(blender_material) if state is not None and state.enabled else None
+        pbr = getattr(gltf_material, "pbr_metallic_roughness", None)
+        if rgba is None or pbr is None or pbr.base_color_texture is not None:
+            return
+        if pbr.base_color_factor is None or all(abs(c - 1.0) < 1e-6 for c in pbr.base_color_factor):
+            pbr.base_color_factor = rgba
+
     # -- scene and root ------------------------------------------------------------------------------------------
     def gather_scene_hook(self, gltf_scene, blender_scene, export_settings):
         state = _state(export_settings)

@@ -459,3 +459,65 @@ def _convex_mask(points, xx, yy, inset):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class DiffuseBsdfFloor(unittest.TestCase):
+    """Was a bug: a light-mapped floor whose material is a Diffuse BSDF (albedo 0.8) in a Sun lamp's light exported
+    white (Blender's exporter reads only a Principled BSDF's color), so the viewer shaded it 1.25x too bright
+    (10.4% from Eevee); the export now writes the Diffuse BSDF's color as the base color."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.browser, why = _skip_reason()
+        if why:
+            raise unittest.SkipTest(f"the viewer's browser tests: {why}")
+        harness.ensure_addon()
+        b = sup.bpy()
+        from test_lamps import sun_lamp
+        from test_shading import constant_world, eevee_engine
+        scene = harness.reset()
+        constant_world(b, scene, 0.1)
+        assert b.ops.prt.world_to_sh(order=2, auto_order=False, split_sun=False) == {'FINISHED'}
+        sun_lamp(elevation=40.0, azimuth=20.0, strength=4.0, color=(1.0, 1.0, 1.0), angle=1.0)
+        floor = sup.grid("Floor", size=4.0, cuts=8, mat=sup.diffuse_material("white", (0.8, 0.8, 0.8)))
+        cam = b.data.objects.new("Camera", b.data.cameras.new("Camera"))
+        cam.location, cam.rotation_euler = (0.0, -5.0, 3.0), (math.radians(55), 0.0, 0.0)
+        scene.collection.objects.link(cam)
+        scene.camera = cam
+        sup.select_only([floor])
+        assert b.ops.prt.bake_transfer(order=2, mode='INTERREFLECTED', bounces=1, samples=32, target='TEXELS',
+                                       resolution=16, texel_density=0.0) == {'FINISHED'}
+        assert b.ops.prt.setup_shading() == {'FINISHED'}
+        r = scene.render
+        r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'
+        r.film_transparent = True
+        scene.view_settings.view_transform, scene.view_settings.look = 'Standard', 'None'
+        scene.view_settings.exposure, scene.view_settings.gamma = 0.0, 1.0
+        r.engine = eevee_engine(b)
+        r.resolution_x, r.resolution_y, r.resolution_percentage = W, H, 100
+        if hasattr(scene.eevee, "taa_render_samples"):
+            scene.eevee.taa_render_samples = 8
+        r.filepath = harness.tmp_path("viewer_floor.exr")
+        b.ops.render.render(write_still=True)
+        cls.eevee = sh.read_exr(r.filepath)
+        glb = harness.tmp_path("viewer_floor.glb")
+        with harness.CapturedOutput():
+            assert b.ops.export_scene.gltf(filepath=glb, export_format='GLB', export_cameras=True,
+                                           export_yup=True) == {'FINISHED'}
+        cls.js, _bin = read_glb(glb)
+        server, base = webviewer.serve([glb])
+        try:
+            shot = harness.tmp_path("viewer_floor.rgba")
+            webviewer.drive(webviewer.page_url(base, glb) + f"&w={W}&h={H}&bare", [{"op": "pixels", "out": shot}],
+                            cls.browser)
+        finally:
+            server.shutdown()
+        cls.page = np.fromfile(shot, np.uint8).reshape(H, W, 4)
+
+    def test_floor_against_eevee(self):
+        mat = self.js["materials"][self.js["meshes"][0]["primitives"][0]["material"]]
+        np.testing.assert_allclose(mat["pbrMetallicRoughness"]["baseColorFactor"], [0.8, 0.8, 0.8, 1.0], atol=1e-6)
+        err, n = page_error(self.page, self.eevee)
+        print(f"\nthe Diffuse BSDF floor: viewer vs Eevee {100 * err:.2f}% over {n} pixels")
+        self.assertGreater(n, 0.2 * W * H)
+        self.assertLess(err, 0.01)

@@ -21,6 +21,17 @@ from . import format as fmt
 # ----------------------------------------------------------------------------------------------------------------
 # The lighting
 
+def viewer_base_color(mat):
+    """The base color (RGBA) a PRT viewer should read for ``mat`` where Blender's glTF exporter writes none: the
+    color of its Diffuse BSDF, or its viewport color without a BSDF (what Set Up shades as the albedo;
+    ``scene.materials.base_color``); None for a Principled BSDF (the exporter reads it) and for a textured color."""
+    bsdf = materials.surface_bsdf(mat)
+    if mat is None or (bsdf is not None and bsdf.bl_idname == 'ShaderNodeBsdfPrincipled'):
+        return None
+    sock, rgba = materials.base_color(mat)
+    return None if sock is not None else [float(c) for c in rgba[:3]] + [1.0]
+
+
 def _key_interpolation(group, frame):
     for fc in daytime.fcurves(group):
         if daytime._PATH.match(fc.data_path):
