@@ -59,6 +59,14 @@ RAW_KEY = "prt_lighting_raw"
 ORDER_KEY = "prt_lighting_order"
 SUNS_KEY = "prt_suns"
 SUN_GRADIENTS_KEY = "sun_gradients"   # a light map's metadata: light columns with gradients (bake.transfer.sungrad)
+SUN_GRADIENT_VALUES_KEY = "sun_gradient_values"   # ... and values per column: absent in older bakes, which have 4
+SUN_GRADIENT_VALUES = 9               # per column: b1 tangential (3), b1 . n, the tangent-plane quadratic (5)
+
+
+def sun_gradient_values(meta):
+    """Values per light column of a light map's sun gradients (``bake.transfer.sungrad``; 4 before the quadratic)."""
+    return int(meta.get(SUN_GRADIENT_VALUES_KEY, 4))
+
 AUTO_KEY = "prt_auto"
 
 BAKE_MODES = (

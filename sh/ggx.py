@@ -350,8 +350,11 @@ def run_program(ops, outputs, dirs):
 # The lobe seen from an oblique view: a zonal fit about its mean direction
 
 def _view_lobe_one(alpha, mu, order):
-    """(t, g) for one view cosine: the lobe's mean direction d = normalize(n + t (R - n)) and its band factors."""
+    """(t, g, k) for one view cosine: the lobe's mean direction d = normalize(n + t (R - n)), its band factors and
+    its tangential spread k = E[(w . t)^2 - (w . b)^2] (t the unit tangent toward R, b = n x t): a tangent-plane
+    quadratic form w^T Q w (Q n = 0, trace 0) averages to k t^T Q t over the lobe."""
     l, w = _view_samples(alpha, mu)
+    k = float(w @ (l[:, 0] ** 2 - l[:, 1] ** 2))
     c = w @ l
     d = c / np.linalg.norm(c)                            # the lobe's mean direction, in the plane of n and R
     g = w @ np.polynomial.legendre.legvander(np.clip(l @ d, -1.0, 1.0), order - 1)
@@ -360,11 +363,12 @@ def _view_lobe_one(alpha, mu, order):
     tan_d = np.tan(theta_d)
     theta_r = np.arccos(np.clip(mu, -1.0, 1.0))
     t = tan_d / (np.sin(theta_r) + tan_d * (1.0 - np.cos(theta_r)))
-    return float(t), g
+    return float(t), g, k
 
 
 class ViewLobe:
-    """Band factors g_l(mu) and the mean-direction blend t(mu) of one roughness, tabulated on mu."""
+    """Band factors g_l(mu), the mean-direction blend t(mu) and the tangential spread k(mu) of one roughness,
+    tabulated on mu."""
 
     def __init__(self, roughness, order):
         self.roughness = check_roughness(roughness)
@@ -374,6 +378,7 @@ class ViewLobe:
         res = [_view_lobe_one(alpha, m, order) for m in self.mu]
         self.t = np.array([r[0] for r in res])
         self.g = np.array([r[1] for r in res])
+        self.k = np.array([r[2] for r in res])
 
     def at(self, mu):
         """(t, g (order,)) interpolated at a view cosine."""
@@ -382,10 +387,13 @@ class ViewLobe:
                                                                 for l in range(self.order)])
 
     def polynomials(self, degree=6, mu_min=0.05):
-        """Power-series coefficients (lowest first) over mu in [mu_min, 1]: {"t": ..., "g<l>": ...} for l >= 1."""
+        """Power-series coefficients (lowest first) over mu in [mu_min, 1]: {"t": ..., "q": ..., "g<l>": ...} for
+        l >= 1; q = k / (1 - mu^2), so that the lobe averages a tangent-plane quadratic form w^T Q w to
+        q R^T Q R (R the mirror direction: R^T Q R = (1 - mu^2) t^T Q t)."""
         ok = self.mu >= mu_min
         x = self.mu[ok]
-        out = {"t": np.polynomial.polynomial.polyfit(x, self.t[ok], degree)}
+        out = {"t": np.polynomial.polynomial.polyfit(x, self.t[ok], degree),
+               "q": np.polynomial.polynomial.polyfit(x, self.k[ok] / (1.0 - x * x), degree)}
         for l in range(1, self.order):
             out[f"g{l}"] = np.polynomial.polynomial.polyfit(x, self.g[ok, l], degree)
         return out

@@ -147,6 +147,19 @@ class TestLobe(unittest.TestCase):
             np.testing.assert_allclose(ggx.view_projection(r, mu, 6), ref / (ref[0] / sh.basis(self.N[None], 1)[0, 0]),
                                        atol=2e-3)
 
+    def test_tangential_spread_against_brute_force(self):
+        """q(mu) of ``view_lobe``'s polynomials: the lobe f cos (400k sphere points) averages a tangent-plane
+        quadratic form w^T Q w (Q n = 0, trace 0) to q R^T Q R, for Q along and across the view plane and mixed."""
+        l, w = sphere_points(400000)
+        for r, mu in ((0.7, 0.15), (0.5, 0.4), (0.3, 0.8)):
+            v = view(mu)
+            lobe = ggx.brdf_cos(np.broadcast_to(v, l.shape), l, self.N, r) * w
+            R = np.array([-v[0], 0.0, mu])
+            q = np.polynomial.polynomial.polyval(mu, ggx.view_lobe(r, 3).polynomials()["q"])
+            for Q in (np.diag([1.0, -1.0, 0.0]), np.array([[0.3, 0.8, 0.0], [0.8, -0.3, 0.0], [0.0, 0.0, 0.0]])):
+                ref = lobe @ np.einsum("ka,ab,kb->k", l, Q, l) / lobe.sum()
+                self.assertAlmostEqual(q * (R @ Q @ R), ref, delta=0.01 * abs(Q).max())
+
     def test_two_zonal_lobes_match_the_oblique_lobe(self):
         """Prefiltered radiance at oblique views: the lobe integrated against random band-limited lighting with a
         natural spectrum (200k points) against one zonal lobe about the mean direction (``view_lobe``), the fitted

@@ -468,7 +468,7 @@ class LightMapExportTest(GltfCase):
         R = self.R
         self.assertEqual((ext["target"], ext["resolution"], ext["channels"], ext["values"]), ("TEXELS", R, 3, 33))
         self.assertIn(f"TEXCOORD_{ext['texCoord']}", prim["attributes"])
-        self.assertEqual(len(ext["tiles"]), 10)          # 33 values and the sun's gradient (4): 37 values
+        self.assertEqual(len(ext["tiles"]), 11)          # 33 values and the sun's gradient (9): 42 values
         self.assertEqual({t["encoding"] for t in ext["tiles"]}, {"U16", "U8"})
         for t in ext["tiles"] + ext["edges"]["tiles"]:
             for key in ("texture", "textureLow"):

@@ -19,8 +19,9 @@ def cosine_directions(n, count, rng):
 
 
 class TestFit(unittest.TestCase):
-    """One texel whose rays each hit a surface of their own, that surface's light known: the gradient is the
-    tangential b1 of B(w) = b0 + b1 . w, and 8 / (3 pi) of the light for a bright half-space below a wall."""
+    """One texel whose rays each hit a surface of their own, that surface's light known: the gradient is b1 and the
+    tangent-plane quadratic Q of B(w) = b0 + b1 . w + w^T Q w, and 8 / (3 pi) of the light (and no quadratic) for a
+    bright half-space below a wall."""
 
     @classmethod
     def setUpClass(cls):
@@ -46,11 +47,24 @@ class TestFit(unittest.TestCase):
         g = self.gradient(n, lambda w: 1.0 + w @ (b1 + 0.9 * n))
         np.testing.assert_allclose(g[:3], b1, atol=0.015)   # 4 sigma of the estimate: 0.0035
         self.assertAlmostEqual(g[3], 0.9, delta=0.03)       # the normal part: 0.007
+        np.testing.assert_allclose(g[4:], 0.0, atol=0.02)   # no quadratic part
+
+    def test_quadratic_radiance_comes_back(self):
+        """A light with a tangent-plane quadratic part, 1.5 + b1 . w + w^T Q w (Q n = 0, trace 0), over a tilted
+        normal: Q's five stored components come back (4 sigma of the estimate: 0.012), b1 still."""
+        n = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+        P = np.eye(3) - np.outer(n, n)
+        Q = P @ np.array([[0.9, -0.4, 0.2], [-0.4, -0.3, 0.5], [0.2, 0.5, 0.1]]) @ P
+        Q -= 0.5 * np.trace(Q) * P
+        b1 = P @ np.array([0.2, 0.1, -0.3])
+        g = self.gradient(n, lambda w: 1.5 + w @ b1 + np.einsum("ka,ab,kb->k", w, Q, w))
+        np.testing.assert_allclose(g[4:], [Q[0, 0], Q[1, 1], Q[0, 1], Q[0, 2], Q[1, 2]], atol=0.012)
+        np.testing.assert_allclose(g[:3], b1, atol=0.015)
 
     def test_a_bright_floor_below_a_wall(self):
         n = np.array([1.0, 0.0, 0.0])                          # a wall facing +X, the floor's light below it
         g = self.gradient(n, lambda w: np.where(w[:, 2] < 0, 2.0, 0.0))
-        np.testing.assert_allclose(g, [0.0, 0.0, -2.0 * 8 / (3 * np.pi), 0.0], atol=0.02)
+        np.testing.assert_allclose(g, [0.0, 0.0, -2.0 * 8 / (3 * np.pi), 0.0] + [0.0] * 5, atol=0.02)
 
     def test_rows_of_vertices_are_left_out(self):
         rng = np.random.default_rng(0)

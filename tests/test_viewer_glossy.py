@@ -457,9 +457,6 @@ def _convex_mask(points, xx, yy, inset):
     return inside
 
 
-if __name__ == "__main__":
-    unittest.main()
-
 
 class DiffuseBsdfFloor(unittest.TestCase):
     """Was a bug: a light-mapped floor whose material is a Diffuse BSDF (albedo 0.8) in a Sun lamp's light exported
@@ -521,3 +518,106 @@ class DiffuseBsdfFloor(unittest.TestCase):
         print(f"\nthe Diffuse BSDF floor: viewer vs Eevee {100 * err:.2f}% over {n} pixels")
         self.assertGreater(n, 0.2 * W * H)
         self.assertLess(err, 0.01)
+
+
+WALL_TOLERANCE = 0.006     # the viewer against Eevee on the wall: both shade the same formula (measured below)
+
+
+class GradientWall(unittest.TestCase):
+    """A dark glossy wall (roughness 0.4) beside a white floor in a Sun lamp's light, both light-mapped and
+    Interreflected, seen at a grazing angle: the wall mirrors the sunlit floor through the light maps' sun gradients
+    (linear and quadratic parts, ``bake.transfer.sungrad``), which the viewer reads from the file as Eevee does."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.browser, why = _skip_reason()
+        if why:
+            raise unittest.SkipTest(f"the viewer's browser tests: {why}")
+        harness.ensure_addon()
+        b = sup.bpy()
+        from test_lamps import sun_lamp
+        from test_shading import constant_world, eevee_engine
+        scene = cls.scene = harness.reset()
+        constant_world(b, scene, 0.1)
+        assert b.ops.prt.world_to_sh(order=3, auto_order=False, split_sun=False) == {'FINISHED'}
+        sun_lamp(elevation=40.0, azimuth=20.0, strength=4.0, color=(1.0, 1.0, 1.0), angle=1.0)
+        floor = sup.grid("Floor", size=4.0, cuts=16, mat=sup.diffuse_material("white", (0.8, 0.8, 0.8)))
+        b.ops.mesh.primitive_grid_add(x_subdivisions=24, y_subdivisions=24, size=4.0, location=(-2.0, 0.0, 2.0),
+                                      rotation=(0.0, np.pi / 2, 0.0))
+        wall = b.context.active_object
+        wall.name = "Wall"
+        wall.data.materials.append(_material("Wall", (0.1, 0.1, 0.1), 0.4, 0.0))
+        d = np.array([0.35, -0.9, 0.25])                   # from the wall's middle toward the camera: grazing
+        d /= np.linalg.norm(d)
+        cam = b.data.objects.new("Camera", b.data.cameras.new("Camera"))
+        cam.location = tuple(np.array([-2.0, 0.0, 1.2]) + 6.0 * d)
+        cam.rotation_euler = (np.arccos(d[2]), 0.0, np.arctan2(d[1], d[0]) + np.pi / 2)
+        cam.data.lens = 30.0
+        scene.collection.objects.link(cam)
+        scene.camera = cam
+        sup.select_only([wall, floor])
+        assert b.ops.prt.bake_transfer(order=3, mode='INTERREFLECTED', bounces=2, samples=128, target='TEXELS',
+                                       resolution=24, texel_density=0.0) == {'FINISHED'}
+        assert b.ops.prt.setup_shading(glossy=True) == {'FINISHED'}
+        cls.meta = harness.addon_module("bake.store.images").read_transfer(b, wall.data)[1]
+        r = scene.render
+        r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'
+        r.film_transparent = True
+        scene.view_settings.view_transform, scene.view_settings.look = 'Standard', 'None'
+        scene.view_settings.exposure, scene.view_settings.gamma = 0.0, 1.0
+        r.engine = eevee_engine(b)
+        r.resolution_x, r.resolution_y, r.resolution_percentage = W, H, 100
+        r.filter_size = 1.5
+        if hasattr(scene.eevee, "taa_render_samples"):
+            scene.eevee.taa_render_samples = 8
+        r.filepath = harness.tmp_path("viewer_wall.exr")
+        b.ops.render.render(write_still=True)
+        cls.eevee = sh.read_exr(r.filepath)
+        glb = harness.tmp_path("viewer_wall.glb")
+        with harness.CapturedOutput():
+            assert b.ops.export_scene.gltf(filepath=glb, export_format='GLB', export_cameras=True,
+                                           export_yup=True) == {'FINISHED'}
+        server, base = webviewer.serve([glb])
+        try:
+            url = webviewer.page_url(base, glb) + f"&w={W}&h={H}&bare"
+            shots = {k: harness.tmp_path(f"viewer_wall_{k}.rgba") for k in ("on", "off")}
+            webviewer.drive(url, [{"op": "pixels", "out": shots["on"]}, {"op": "glossy", "on": False},
+                                  {"op": "pixels", "out": shots["off"]}], cls.browser)
+        finally:
+            server.shutdown()
+        cls.page = {k: np.fromfile(p, np.uint8).reshape(H, W, 4) for k, p in shots.items()}
+        o, dirs = pixel_rays(scene, cam, W, H)
+        dg = b.context.evaluated_depsgraph_get()
+        from mathutils import Vector
+        cls.hit = np.array([[(lambda h: h[4].name if h[0] else "")(scene.ray_cast(dg, Vector(o), Vector(dv)))
+                             for dv in row] for row in dirs])
+
+    def error(self, shot, name):
+        """Mean |viewer - Eevee| / Eevee's mean over the pixels whose centre ray meets object ``name`` (8-bit)."""
+        from test_viewer import srgb8
+        m = self.hit == name
+        ref = srgb8(self.eevee[..., :3])[m]
+        return float(np.abs(self.page[shot][..., :3][m] - ref).mean() / ref.mean()), int(m.sum())
+
+    def test_viewer_against_eevee(self):
+        self.assertEqual(self.meta["sun_gradients"], 1)
+        self.assertEqual(self.meta["sun_gradient_values"], 9)
+        (err, n), (off, _n) = self.error("on", "Wall"), self.error("off", "Wall")
+        keep = os.environ.get("PRT_VIEWER_KEEP")
+        if keep:
+            from test_viewer import srgb8
+            png = harness.addon_module("bake.store.png")
+            b = self.eevee
+            ref = np.concatenate([srgb8(b[..., :3]), np.full(b.shape[:2] + (1,), 255.0)], axis=2).astype(np.uint8)
+            both = np.concatenate([self.page["on"], ref, self.page["off"]], axis=1)[::-1]
+            with open(os.path.join(keep, "viewer_wall_vs_eevee.png"), "wb") as f:
+                f.write(png.encode(np.ascontiguousarray(both)))
+        print(f"\nthe glossy wall beside a sunlit floor (light maps with sun gradients): viewer vs Eevee "
+              f"{100 * err:.2f}% over {n} pixels, the glossy layer off {100 * off:.2f}%")
+        self.assertGreater(n, 0.1 * W * H)
+        self.assertLess(err, WALL_TOLERANCE)
+        self.assertGreater(off, 5 * WALL_TOLERANCE)
+
+
+if __name__ == "__main__":
+    unittest.main()

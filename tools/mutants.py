@@ -267,14 +267,26 @@ MUTANTS = [
       "the viewer's lobe tables read turned the wrong way by the rotation slider: reflections turn against the "
       "diffuse lighting", "tests/test_viewer_glossy.py", "tables_match"),
     M("sun-gradient-normal-part-dropped", "bake/transfer/sungrad.py",
-      "    out[:, :, 3] = NORMAL_FACTOR * (along - 2.0 / 3.0 * m0)", "    out[:, :, 3] = 0.0",
+      "    out[..., 3] = NORMAL_FACTOR * (along - 2.0 / 3.0 * m0)", "    out[..., 3] = 0.0",
       "a light map's sun gradients without their normal part: a wall at a grazing view misses the light that "
       "arrives along it", "tests/test_sun_gradients.py", ""),
     M("sun-gradient-shader-sign", "bake/shading/glossy.py",
-      "along = _math(tree, 'MULTIPLY', _vmath(tree, 'DOT_PRODUCT', transfer_node.outputs[gradient_output(s)], d,",
-      "along = _math(tree, 'MULTIPLY', _vmath(tree, 'DOT_PRODUCT', transfer_node.outputs[gradient_output(s)], N,",
+      "along = _math(tree, 'MULTIPLY', _vmath(tree, 'DOT_PRODUCT', out[gradient_output(s)], d,",
+      "along = _math(tree, 'MULTIPLY', _vmath(tree, 'DOT_PRODUCT', out[gradient_output(s)], N,",
       "the glossy fill reads the sun gradient along the normal, not the lobe: a wall mirrors the wrong side of the "
       "room", "tests/test_glossy_lightmap.py", "occluded_lobe"),
+    M("sun-gradient-quadratic-dropped", "bake/transfer/sungrad.py",
+      "    Q = QUAD_FACTOR * t", "    Q = 0.0 * t",
+      "a light map's sun gradients without their tangent-plane quadratic: a grazing lobe sees the sunlit patch "
+      "smeared", "tests/test_sun_gradients.py", ""),
+    M("sun-gradient-shader-quadratic-dropped", "bake/shading/glossy.py",
+      "along = _math(tree, 'MULTIPLY_ADD', form, q, along,", "along = _math(tree, 'MULTIPLY_ADD', form, 0.0, along,",
+      "the glossy fill leaves the sun gradients' quadratic out: a wall at a grazing view mirrors the room's smeared "
+      "light", "tests/test_glossy_lightmap.py", "occluded_lobe"),
+    M("viewer-sun-gradient-quadratic-dropped", "viewer/src/glossy.js",
+      "const quadTerm = (s) => (g.sunGradients.q ?", "const quadTerm = (s) => (false ?",
+      "the viewer's glossy fill leaves the sun gradients' quadratic out (Blender's material keeps it)",
+      "tests/test_viewer_glossy.py", "GradientWall"),
 ]
 
 

@@ -277,18 +277,26 @@ def _highlight(gl, sun, flux, vis, ndots, n, v, mu, base):
 
 
 def _gradient_fill(gl, t, ext, F, n, R, mu):
-    """The sun gradients' part of the surroundings' light (N, 3) (docs/gltf.md, "Glossy"): per column s its four
-    values (b1 tangential, b1 . n) after the columns' values, flux_s (g1 (b1t . d) + b1n (g1 d . n - 2/3)) about the
-    occlusion lobe's direction d."""
+    """The sun gradients' part of the surroundings' light (N, 3) (docs/gltf.md, "Glossy"): per column s its values
+    b (b1 tangential, b1 . n, then the tangent-plane quadratic Q_xx, Q_yy, Q_xy, Q_xz, Q_yz) after the columns'
+    values, flux_s (g1 (b1t . d) + b1n (g1 d . n - 2/3) + q R^T Q R) about the occlusion lobe's direction d."""
     sg = gl["sunGradients"]
+    per = int(sg.get("values", 4))
     d = _lobe_dir(n, R, _polyval(gl["occlusion"]["t"], mu))
     g1 = _polyval(sg["g1"], mu)
     dn = g1 * np.sum(d * n, axis=1) - 2.0 / 3.0
+    if "q" in sg:
+        q = _polyval(sg["q"], mu)
+        x, y, z = R[:, 0], R[:, 1], R[:, 2]
+        A = np.stack([x * x - z * z, y * y - z * z, 2 * x * y, 2 * x * z, 2 * y * z], axis=1)   # R^T Q R per Q_..
     k0 = int(ext["channels"]) * (int(ext["order"]) ** 2 + len(ext["columns"]))
     out = np.zeros((len(n), 3))
     for s in range(int(sg["columns"])):
-        b = t[:, k0 + 4 * s:k0 + 4 * s + 4]
-        out += F[s][None, :] * (g1 * np.sum(b[:, :3] * d, axis=1) + b[:, 3] * dn)[:, None]
+        b = t[:, k0 + per * s:k0 + per * s + per]
+        along = g1 * np.sum(b[:, :3] * d, axis=1) + b[:, 3] * dn
+        if "q" in sg:
+            along = along + q * np.sum(b[:, 4:9] * A, axis=1)
+        out += F[s][None, :] * along[:, None]
     return out
 
 

@@ -557,7 +557,7 @@ def build(tree, plan_, transfer_node, emission, base_color, meta, occlusion_max=
             if direct is not None:
                 around = _vmath(tree, 'MAXIMUM', _vmath(tree, 'SUBTRACT', around, direct, loc=at(150, -60),
                                                         parent=frame), 0.0, loc=at(200, -60), parent=frame)
-            grad = _gradient_fill(tree, transfer_node, N, d, mu, polys["g1"], at, frame)
+            grad = _gradient_fill(tree, transfer_node, N, d, R, mu, polys, at, frame)
             if grad is not None:
                 around = _vmath(tree, 'MAXIMUM', _vmath(tree, 'ADD', around, grad, loc=at(150, -100),
                                                         parent=frame), 0.0, loc=at(200, -100), parent=frame)
@@ -654,28 +654,61 @@ def _occlusion(tree, plan_, order_t, channels, N, R, mu, at, frame, cap=OCCLUSIO
     return occ.outputs["Occlusion"], d, polys
 
 
-def _gradient_fill(tree, transfer_node, N, d, mu, g1_poly, at, frame):
-    """sum_s flux_s (g1 (b1t_s . d) + b1n_s (g1 d . n - 2/3)): the directional part of the surroundings' light about
-    the lobe's direction d (band factor g1, the polynomial ``g1_poly`` in mu), from a light map's sun gradients
-    (``bake.transfer.sungrad``: its group's "Sun<s> Gradient" and "Sun<s> Gradient N" outputs; b1 is the channel
-    mean, the column's RGB flux gives it its color); None without gradients (no nodes made)."""
+def _gradient_fill(tree, transfer_node, N, d, R, mu, polys, at, frame):
+    """sum_s flux_s (g1 (b1t_s . d) + b1n_s (g1 d . n - 2/3) + q R^T Q_s R): the directional part of the
+    surroundings' light about the lobe's direction d (band factor g1) and mirror direction R (tangential spread q),
+    ``polys`` the view lobe's polynomials in mu, from a light map's sun gradients (``bake.transfer.sungrad``: its
+    group's "Sun<s> Gradient", "... N" and, in bakes with the quadratic part, "... Q" and "... QB" outputs; the fit
+    is the channel mean, the column's RGB flux gives it its color); None without gradients (no nodes made)."""
     if transfer_node.outputs.get(gradient_output(0)) is None:       # vertex bakes, light maps without suns
         return None
     total, s = None, 0
-    g1 = _poly(tree, mu, g1_poly, loc=at(500, -1860), parent=frame)
+    g1 = _poly(tree, mu, polys["g1"], loc=at(500, -1860), parent=frame)
     dn = _math(tree, 'MULTIPLY_ADD', _vmath(tree, 'DOT_PRODUCT', d, N, loc=at(500, -1820), parent=frame), g1,
                -2.0 / 3.0, loc=at(600, -1820), parent=frame)
+    quad = _quad_terms(tree, R, mu, polys["q"], at, frame) \
+        if transfer_node.outputs.get(gradient_output(0) + " Q") is not None else None
     while transfer_node.outputs.get(gradient_output(s)) is not None:
         y = -1900 - 120 * s
-        along = _math(tree, 'MULTIPLY', _vmath(tree, 'DOT_PRODUCT', transfer_node.outputs[gradient_output(s)], d,
+        out = transfer_node.outputs
+        along = _math(tree, 'MULTIPLY', _vmath(tree, 'DOT_PRODUCT', out[gradient_output(s)], d,
                                                loc=at(600, y), parent=frame), g1, loc=at(700, y - 40), parent=frame)
-        along = _math(tree, 'MULTIPLY_ADD', transfer_node.outputs[gradient_output(s) + " N"], dn, along,
-                      loc=at(750, y - 40), parent=frame)
+        along = _math(tree, 'MULTIPLY_ADD', out[gradient_output(s) + " N"], dn, along, loc=at(750, y - 40),
+                      parent=frame)
+        if quad is not None:
+            a, b, q = quad
+            form = _math(tree, 'ADD', _vmath(tree, 'DOT_PRODUCT', out[gradient_output(s) + " Q"], a,
+                                             loc=at(600, y - 80), parent=frame),
+                         _vmath(tree, 'DOT_PRODUCT', out[gradient_output(s) + " QB"], b, loc=at(600, y - 120),
+                                parent=frame), loc=at(700, y - 80), parent=frame)
+            along = _math(tree, 'MULTIPLY_ADD', form, q, along, loc=at(750, y - 80), parent=frame)
         term = _vmath(tree, 'SCALE', _sun_flux(tree, s, at, frame), along, loc=at(800, y), parent=frame)
         term.node.label = f"sun {s}: its bounced light's gradient along the lobe"
         total = term if total is None else _vmath(tree, 'ADD', total, term, loc=at(900, y), parent=frame)
         s += 1
     return total
+
+
+def _quad_terms(tree, R, mu, q_poly, at, frame):
+    """(A, B, q) with R^T Q R = Q_xx A_x + Q_yy A_y + Q_xy A_z + Q_xz B_x + Q_yz B_y for a traceless Q (Q_zz =
+    -Q_xx - Q_yy): A = (Rx^2 - Rz^2, Ry^2 - Rz^2, 2 Rx Ry), B = (2 Rx Rz, 2 Ry Rz, 0); q the lobe's tangential
+    spread over 1 - mu^2 (``sh.ggx.ViewLobe``)."""
+    x, y = at(500, -1760)
+    sep = treebuild.node(tree, 'ShaderNodeSeparateXYZ', (x, y), parent=frame)
+    tree.links.new(R, sep.inputs[0])
+    rx, ry, rz = sep.outputs[0], sep.outputs[1], sep.outputs[2]
+    sq = _vmath(tree, 'MULTIPLY', R, R, loc=(x + 100, y), parent=frame)
+    zz = _math(tree, 'MULTIPLY', rz, rz, loc=(x + 100, y - 40), parent=frame)
+    a = _vmath(tree, 'SUBTRACT', sq, zz, loc=(x + 200, y), parent=frame)          # (x^2 - z^2, y^2 - z^2, 0)
+    xy2 = _math(tree, 'MULTIPLY', _math(tree, 'MULTIPLY', rx, ry, loc=(x + 100, y - 80), parent=frame), 2.0,
+                loc=(x + 200, y - 80), parent=frame)
+    ca = treebuild.node(tree, 'ShaderNodeCombineXYZ', (x + 200, y - 120), parent=frame)
+    tree.links.new(xy2, ca.inputs[2])
+    a = _vmath(tree, 'ADD', a, ca.outputs[0], loc=(x + 300, y), parent=frame)
+    b = _vmath(tree, 'SCALE', R, _math(tree, 'MULTIPLY', rz, 2.0, loc=(x + 100, y - 160), parent=frame),
+               loc=(x + 200, y - 160), parent=frame)                              # (2 x z, 2 y z, 2 z^2): B_z unread
+    q = _poly(tree, mu, q_poly, loc=(x, y - 200), parent=frame)
+    return a, b, q
 
 
 def _flat_value(tree, k, channels, loc, frame):

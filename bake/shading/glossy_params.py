@@ -16,7 +16,7 @@ import re
 import numpy as np
 
 from ...sh import ggx
-from ..schema import MATERIAL_LAYOUT_KEY, SUN_GRADIENTS_KEY
+from ..schema import MATERIAL_LAYOUT_KEY, SUN_GRADIENT_VALUES, SUN_GRADIENTS_KEY, sun_gradient_values
 from ..scene import materials
 from . import glossy
 
@@ -79,8 +79,11 @@ def parameters(plan, kind, meta, relit=False, approximated=None):
                             "g": [_floats(polys[f"g{l}"]) for l in range(1, order_o)]}
         out["fillOccluded"] = bool(glossy.FILL_OCCLUDED and mode == 'INTERREFLECTED')
         grads = int(meta.get(SUN_GRADIENTS_KEY, 0)) if kind == 'TEXELS' and out["fillOccluded"] else 0
-        if grads:               # bake.transfer.sungrad: 4 values per column after the columns' values
-            out["sunGradients"] = {"columns": grads, "g1": _floats(polys["g1"])}
+        if grads:               # bake.transfer.sungrad: per column its values after the columns' values
+            per = sun_gradient_values(meta)
+            out["sunGradients"] = {"columns": grads, "values": per, "g1": _floats(polys["g1"])}
+            if per >= SUN_GRADIENT_VALUES:
+                out["sunGradients"]["q"] = _floats(polys["q"])
     dirs = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)[:int(meta.get("suns", 0))]
     bounced = meta.get("sun_bounced") if kind == 'TEXELS' else None
     out["suns"] = [{"column": s, "direction": _floats(d / np.linalg.norm(d)),

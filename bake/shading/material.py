@@ -110,7 +110,8 @@ def _four_values(group, frame, rgb, alpha, location):
     return [sep.outputs[0], sep.outputs[1], sep.outputs[2], alpha]
 
 
-def build_transfer_group(name, order, channels, suns, values, emission=False, glossy=0, gradients=0):
+def build_transfer_group(name, order, channels, suns, values, emission=False, glossy=0, gradients=0,
+                         gradient_values=schema.SUN_GRADIENT_VALUES):
     """A new node group ``name`` computing albedo * (max(transfer . L, 0) + emitted) from the flat transfer sockets
     that ``values(group, count)`` makes inside it (``count`` RGBA chunks, four values each; ``emitted``: the baked
     emitted lighting after the suns' values, with ``emission``); ``values.edges(group)``, when the builder has it,
@@ -118,7 +119,8 @@ def build_transfer_group(name, order, channels, suns, values, emission=False, gl
     node, the dot products (:func:`_scalar_dot` / :func:`_rgb_dot`), the split suns (:func:`_add_suns`), the
     emitted lighting (:func:`_emitted`), the output (:func:`_output`). ``glossy`` > 0 also outputs what the glossy
     part reads (:func:`_glossy_outputs`: the transfer's first ``glossy`` bands and each sun's transfer, and with
-    ``gradients`` the first that many suns' gradients, ``bake.transfer.sungrad``, stored after the suns' values)."""
+    ``gradients`` the first that many suns' gradients, ``bake.transfer.sungrad``, stored after the suns' values,
+    ``gradient_values`` per sun)."""
     group = _new_group(name)
     light = nodes.ensure_lighting_group(order * order)
     gin = group.nodes.new('NodeGroupInput')
@@ -142,7 +144,7 @@ def build_transfer_group(name, order, channels, suns, values, emission=False, gl
     _output(group, gin, gout, lighting_out, emitted)
     if glossy:
         _glossy_outputs(group, gout, means, channels, sun_transfer)
-        _gradient_outputs(group, gout, flat, channels * (order * order + suns), gradients)
+        _gradient_outputs(group, gout, flat, channels * (order * order + suns), gradients, gradient_values)
     treebuild.place(group)
     return group
 
@@ -174,19 +176,31 @@ def _channel_means(group, flat, channels, n2, order_o):
     return out
 
 
-def _gradient_outputs(group, gout, flat, first, count):
-    """Outputs of the first ``count`` light columns' gradients (``bake.transfer.sungrad``: four flat values per
-    column from ``first`` on): "Sun<s> Gradient" (the tangential part, a vector) and "Sun<s> Gradient N"."""
+def _gradient_outputs(group, gout, flat, first, count, per):
+    """Outputs of the first ``count`` light columns' gradients (``bake.transfer.sungrad``: ``per`` flat values per
+    column from ``first`` on): "Sun<s> Gradient" (the tangential part, a vector), "Sun<s> Gradient N" and, with the
+    quadratic part, "Sun<s> Gradient Q" (Q_xx, Q_yy, Q_xy) and "Sun<s> Gradient QB" (Q_xz, Q_yz, 0)."""
+    def vector(label, sockets, y):
+        vec = _node(group, 'ShaderNodeCombineXYZ', (1100, y))
+        vec.label = label
+        for c, sock in enumerate(sockets):
+            group.links.new(sock, vec.inputs[c])
+        return vec.outputs[0]
+
+    def output(name, kind, sock):
+        group.interface.new_socket(name, in_out='OUTPUT', socket_type=kind)
+        group.links.new(sock, gout.inputs[name])
+
     for s in range(count):
-        vec = _node(group, 'ShaderNodeCombineXYZ', (1100, -1200 - 60 * s))
-        vec.label = f"sun {s} gradient"
-        for c in range(3):
-            group.links.new(flat[first + 4 * s + c], vec.inputs[c])
-        tangent, normal = glossy_part.gradient_output(s), glossy_part.gradient_output(s) + " N"
-        group.interface.new_socket(tangent, in_out='OUTPUT', socket_type='NodeSocketVector')
-        group.interface.new_socket(normal, in_out='OUTPUT', socket_type='NodeSocketFloat')
-        group.links.new(vec.outputs[0], gout.inputs[tangent])
-        group.links.new(flat[first + 4 * s + 3], gout.inputs[normal])
+        k, name = first + per * s, glossy_part.gradient_output(s)
+        output(name, 'NodeSocketVector',
+               vector(f"sun {s} gradient", [flat[k + i] for i in range(3)], -1200 - 180 * s))
+        output(name + " N", 'NodeSocketFloat', flat[k + 3])
+        if per >= schema.SUN_GRADIENT_VALUES:
+            output(name + " Q", 'NodeSocketVector',
+                   vector(f"sun {s} quadratic", [flat[k + i] for i in range(4, 7)], -1260 - 180 * s))
+            output(name + " QB", 'NodeSocketVector',
+                   vector(f"sun {s} quadratic", [flat[k + i] for i in range(7, 9)], -1320 - 180 * s))
 
 
 def _glossy_outputs(group, gout, means, channels, sun_transfer):
@@ -825,6 +839,7 @@ def ensure_texel_group(obj, meta, eevee=False, glossy=0):
     order-8 light map's groups took seconds each."""
     order, channels, suns = int(meta["order"]), int(meta["channels"]), int(meta.get("suns", 0))
     gradients = int(meta.get(schema.SUN_GRADIENTS_KEY, 0)) if glossy else 0
+    per = schema.sun_gradient_values(meta)
     name = texel_group_name(obj.name) + (" Eevee" if eevee else "")
     atlas = images.atlas_of(meta)
     key = _texel_layout(obj.name, meta) + ":" + ",".join(meta["images"]) + ":" + meta["uv_map"] + ":" + \
@@ -832,7 +847,7 @@ def ensure_texel_group(obj, meta, eevee=False, glossy=0):
         (f":glossy{glossy}" if glossy else "")
     structure = f"{order}:{channels}:{suns}:{atlas.tiles}:{'bilinear' if eevee else 'linear'}:3:" + \
         ",".join(map(str, atlas.byte_tiles)) + f":edges{atlas.edge.tiles if atlas.edge else 0}" + \
-        (f":glossy{glossy}" if glossy else "") + (f":grad{gradients}" if gradients else "")
+        (f":glossy{glossy}" if glossy else "") + (f":grad{gradients}x{per}" if gradients else "")
     group = nodes.current_group(name, LAYOUT_KEY, key)
     if group is not None:
         return group
@@ -842,7 +857,7 @@ def ensure_texel_group(obj, meta, eevee=False, glossy=0):
         group.name = name
     else:
         group = build_transfer_group(name, order, channels, suns, _image_values(meta, bilinear=eevee),
-                                     glossy=glossy, gradients=gradients)
+                                     glossy=glossy, gradients=gradients, gradient_values=per)
     _fill_atlas(group, meta, eevee)
     group[STRUCTURE_KEY] = structure
     group[LAYOUT_KEY] = key

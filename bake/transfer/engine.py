@@ -114,7 +114,7 @@ class BakeResult:
         self.sun_rays = 0
         self.sun_directions = np.zeros((0, 3))
         self.sun_bounced = {}             # object name -> per split sun, its bounced share where it shines
-        self.sun_gradients = {}           # texel key -> (texels, 4 per sun): bake.transfer.sungrad
+        self.sun_gradients = {}           # texel key -> (texels, 9 per sun): bake.transfer.sungrad
         self.lamps = []               # the local lamps baked (``lamps.LocalLamp``), a column each after the suns'
         self.albedo = None              # bake.scene.albedo.AlbedoReport of an interreflected bake
         self.backend = None             # the ray backend that cast ('GEOMETRY_NODES', 'BVH'), None without rays
@@ -494,7 +494,7 @@ def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bo
     becomes the count that ran and ``auto_bounces`` (a dict) gets bounces, remaining (a fraction) and most. The
     first bounce of the ``suns`` split suns' columns (after the nn SH columns) adds the glossy layers' reflection
     of them (``glossy_bounce.sun_light``). The light maps' sun gradients (``sungrad``, from the gather's
-    directional entries) go into ``gradients``: {texel key: (E, 4 per sun)}: the ``suns`` directional columns (split
+    directional entries) go into ``gradients``: {texel key: (E, 9 per sun)}: the ``suns`` directional columns (split
     suns and Sun lamps)."""
     entries, bounces = job.entries, settings.bounces
     kk = next(iter(T0.values())).shape[1] if T0 else nn
@@ -691,6 +691,7 @@ def _meta(result, r):
         meta["sun_bounced"] = result.sun_bounced[r.name]
     if kind == 'TEXEL' and result.sun_gradients:
         meta[schema.SUN_GRADIENTS_KEY] = len(result.sun_directions)
+        meta[schema.SUN_GRADIENT_VALUES_KEY] = schema.SUN_GRADIENT_VALUES
     if result.emission:
         meta["emission"] = 1
     if result.auto_samples:

@@ -12,11 +12,21 @@ m1 = (1/N) sum_k B_s(w_k) w_k, estimates of (1/pi) int B_s cos and (1/pi) int B_
 B_s(w) ~ b0 + b1 . w over the hemisphere about the texel's normal n then has, from (1/pi) int w cos dw = 2/3 n and
 (1/pi) int w w^T cos dw = (I + n n^T) / 4, a tangential part 4 (m1 - (m1 . n) n) and a normal part
 b1 . n = 18 (m1 . n - 2/3 m0) (m1 . n and m0 come from the same rays, so the difference is only about twice as
-noisy as the tangential part), and b0 = m0 - 2/3 b1 . n. Those four values are the **sun gradient** a light map
-stores after its light columns' values (per sun: b1's tangential part in world axes, then b1 . n;
-``schema.SUN_GRADIENTS_KEY`` in its metadata counts the suns). A lobe of band factor g1 about direction d
-reflects b0 + g1 b1 . d of that light: the column's bounced light m0 (what the transfer holds) plus
-g1 (b1_t . d) + b1 . n (g1 d . n - 2/3).
+noisy as the tangential part), and b0 = m0 - 2/3 b1 . n.
+
+A linear fit smears a bright, small source (the sunlit patch a wall's grazing lobe looks at): the fit also keeps
+the tangent-plane quadratic part of B_s, w^T Q w with Q n = 0 and trace 0 (the fit's azimuthal band 2 about n;
+in the cosine-weighted hemisphere it is orthogonal to 1, w and the rest of band 2 that matter here: measured on
+Cycles panoramas of the demo's wall, the other quadratic terms add nothing). From m2 = (1/N) sum_k B_s(w_k) w_k w_k^T
+and (1/pi) int (x^2 - y^2)^2 cos dw = 1/6, Q = 12 (P m2 P - tr(P m2 P) / 2 P), P = I - n n^T.
+
+Per sun nine values, the **sun gradient** a light map stores after its light columns' values
+(``schema.SUN_GRADIENT_VALUES``): b1's tangential part in world axes, b1 . n, then Q_xx, Q_yy, Q_xy, Q_xz, Q_yz
+(Q_zz = -Q_xx - Q_yy); ``schema.SUN_GRADIENTS_KEY`` in its metadata counts the suns, ``SUN_GRADIENT_VALUES_KEY`` the
+values per sun (4 in light maps baked before the quadratic part: b1 only). A lobe of band factor g1 about
+direction d and tangential spread k (``sh.ggx.ViewLobe``) reflects b0 + g1 b1 . d + k t^T Q t of that light: the
+column's bounced light m0 (what the transfer holds) plus g1 (b1_t . d) + b1 . n (g1 d . n - 2/3) + q R^T Q R
+(R the mirror direction, q = k / (1 - mu^2)).
 
 B_s(q) at a hit point q is albedo(q) X(q)[sun s], the final transfer of the hit's texels or vertices (every bounce of
 the sun), read through the same gather entries as the bounces (rows, cols, weights): the entries of texel rows keep
@@ -25,8 +35,13 @@ their ray's direction times their weight's channel mean (:func:`toward`).
 
 import numpy as np
 
+from .. import schema
+
 TANGENT_FACTOR = 4.0                  # b1 = 4 m1 tangential: (1/pi) int w w^T cos dw = (I + n n^T) / 4
 NORMAL_FACTOR = 18.0                  # b1 . n = 18 (m1 . n - 2/3 m0) (the fit's normal part)
+QUAD_FACTOR = 12.0                    # Q = 12 x the traceless tangential part of m2: (1/pi) int (x^2 - y^2)^2 cos = 1/6
+VALUES = schema.SUN_GRADIENT_VALUES   # per sun: b1 tangential (3), b1 . n, Q_xx, Q_yy, Q_xy, Q_xz, Q_yz
+_PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))     # m2's six components, in that order
 
 
 def toward(er, ec, w, dirs, first_row):
@@ -44,26 +59,27 @@ def toward(er, ec, w, dirs, first_row):
 
 def gradients(parts, X, sun_columns, rows, normals, glossy=(), X0=None, suns=0):
     """Per row of ``rows`` (a slice of the bounce system's rows, one light map's texels), the light columns'
-    gradients (len, 4 * columns), column-major: (b1 tangential, b1 along the normal) of the fit B ~ b0 + b1 . w;
-    ``parts`` the directional entries (:func:`toward`), X (V, 3, K) the final transfer, ``sun_columns`` the light
-    columns of it, ``normals`` (len, 3) the texels' unit normals. ``glossy``: pairs of a gather's sun reflection
-    entries (``glossy_bounce.SunReflection.entries``) and their rays' directions: the first ``suns`` columns' light
-    that glossy layers reflect toward the texel (from the bounce-0 transfer ``X0`` (V, C, K)) counts too."""
+    gradients (len, VALUES * columns), column-major (the module docstring): b1 tangential, b1 along the normal and
+    the tangent-plane quadratic Q of the fit B ~ b0 + b1 . w + w^T Q w; ``parts`` the directional entries
+    (:func:`toward`), X (V, 3, K) the final transfer, ``sun_columns`` the light columns of it, ``normals`` (len, 3)
+    the texels' unit normals. ``glossy``: pairs of a gather's sun reflection entries
+    (``glossy_bounce.SunReflection.entries``) and their rays' directions: the first ``suns`` columns' light that
+    glossy layers reflect toward the texel (from the bounce-0 transfer ``X0`` (V, C, K)) counts too."""
     n = rows.stop - rows.start
     S = len(sun_columns)
-    m = np.zeros((n, S, 4))                                 # per column: m1 (3), m0
+    m = np.zeros((n, S, 10))                                # per column: m1 (3), m0, m2 (6: _PAIRS)
     if not n or not S:
-        return np.zeros((n, 4 * S))
+        return np.zeros((n, VALUES * S))
     lum = X[:, :, list(sun_columns)].mean(axis=1)          # (V, columns): B / albedo at every row
     for er, ec, wd, *_glossy in parts:
         mine = np.flatnonzero((er >= rows.start) & (er < rows.stop))
         if not mine.size:
             continue
         r, c, d = er.take(mine) - rows.start, ec.take(mine), wd.take(mine, axis=0)
+        unit = d[:, :3] / np.where(d[:, 3:] > 0, d[:, 3:], 1.0)       # the rays' directions
         for s in range(S):
             b = lum[c, s]
-            for k in range(4):
-                m[:, s, k] += np.bincount(r, d[:, k] * b, minlength=n)
+            _accumulate(m[:, s], r, d[:, :3] * b[:, None], d[:, 3] * b, unit, n)
     for (gr, gc, shares, Ag, r), gd in glossy:
         mine = np.flatnonzero((gr >= rows.start) & (gr < rows.stop))
         if not mine.size:
@@ -74,12 +90,34 @@ def gradients(parts, X, sun_columns, rows, normals, glossy=(), X0=None, suns=0):
             x0 = X0[:, :, sun_columns[s]].mean(axis=1)
             b = a * r.take(mine, axis=0)[:, s] * sum(sh[:, j] * x0.take(cc[:, j], mode="clip")
                                                      for j in range(cc.shape[1]))
-            for k in range(3):
-                m[:, s, k] += np.bincount(rr, d[:, k] * b, minlength=n)
-            m[:, s, 3] += np.bincount(rr, b, minlength=n)
-    m1, m0 = m[:, :, :3], m[:, :, 3]
+            _accumulate(m[:, s], rr, d * b[:, None], b, d, n)
+    return _fit(m, normals).reshape(n, VALUES * S)
+
+
+def _accumulate(m, rows, m1, m0, unit, n):
+    """Add per-entry first moments ``m1`` (E, 3), weights ``m0`` (E,) and, with the entries' unit directions, their
+    second moments into ``m`` (n, 10) by row."""
+    for k in range(3):
+        m[:, k] += np.bincount(rows, m1[:, k], minlength=n)
+    m[:, 3] += np.bincount(rows, m0, minlength=n)
+    for k, (i, j) in enumerate(_PAIRS):
+        m[:, 4 + k] += np.bincount(rows, m1[:, i] * unit[:, j], minlength=n)
+
+
+def _fit(m, normals):
+    """(n, S, VALUES) fits from the moments ``m`` (n, S, 10) about the rows' normals (the module docstring)."""
+    m1, m0 = m[..., :3], m[..., 3]
     along = np.einsum("isj,ij->is", m1, normals)
-    out = np.empty((n, S, 4))
-    out[:, :, :3] = TANGENT_FACTOR * (m1 - along[:, :, None] * normals[:, None, :])
-    out[:, :, 3] = NORMAL_FACTOR * (along - 2.0 / 3.0 * m0)
-    return out.reshape(n, 4 * S)
+    out = np.empty(m.shape[:2] + (VALUES,))
+    out[..., :3] = TANGENT_FACTOR * (m1 - along[..., None] * normals[:, None, :])
+    out[..., 3] = NORMAL_FACTOR * (along - 2.0 / 3.0 * m0)
+    m2 = np.empty(m.shape[:2] + (3, 3))
+    for k, (i, j) in enumerate(_PAIRS):
+        m2[..., i, j] = m2[..., j, i] = m[..., 4 + k]
+    P = np.eye(3)[None] - normals[:, :, None] * normals[:, None, :]          # (n, 3, 3)
+    t = np.einsum("iab,isbc,icd->isad", P, m2, P)
+    t -= 0.5 * np.trace(t, axis1=2, axis2=3)[..., None, None] * P[:, None]
+    Q = QUAD_FACTOR * t
+    out[..., 4], out[..., 5], out[..., 6], out[..., 7], out[..., 8] = \
+        Q[..., 0, 0], Q[..., 1, 1], Q[..., 0, 1], Q[..., 0, 2], Q[..., 1, 2]
+    return out

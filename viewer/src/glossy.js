@@ -371,8 +371,12 @@ ${gradients()}
     const G = g.sunGradients && src.grad ? g.sunGradients.columns : 0;
     if (!G || !g.fillOccluded) return '';
     const v = (s, c) => src.grad(s, c);
+    // With the tangent-plane quadratic (values 4..8: Q_xx, Q_yy, Q_xy, Q_xz, Q_yz): + q R^T Q R.
+    const quad = g.sunGradients.q ? `    float q = ${horner(g.sunGradients.q, 'mu')};
+      vec3 qa = vec3(R.x * R.x - R.z * R.z, R.y * R.y - R.z * R.z, 2.0 * R.x * R.y); vec2 qb = 2.0 * R.z * R.xy;\n` : '';
+    const quadTerm = (s) => (g.sunGradients.q ? ` + q * (dot(vec3(${v(s, 4)}, ${v(s, 5)}, ${v(s, 6)}), qa) + dot(vec2(${v(s, 7)}, ${v(s, 8)}), qb))` : '');
     return `    { float g1 = ${horner(g.sunGradients.g1, 'mu')}; float gn = g1 * dot(d, N) - ${f(2 / 3)}; vec3 add = vec3(0.0);
-${range(0, G).map((s) => `      add += gSunFlux[${s}] * (g1 * dot(vec3(${v(s, 0)}, ${v(s, 1)}, ${v(s, 2)}), d) + (${v(s, 3)}) * gn);`).join('\n')}
+${quad}${range(0, G).map((s) => `      add += gSunFlux[${s}] * (g1 * dot(vec3(${v(s, 0)}, ${v(s, 1)}, ${v(s, 2)}), d) + (${v(s, 3)}) * gn${quadTerm(s)});`).join('\n')}
       around = max(around + add, vec3(0.0)); }`;
   };
   const frag = {

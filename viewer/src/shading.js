@@ -416,8 +416,9 @@ class TexelPrim {
     const values = [];
     for (let i = 0; i < occ * occ; i++) values.push(C === 1 ? [i] : chans(i, nn));
     for (const sun of g.suns) values.push(C === 1 ? [nn + sun.column] : chans(3 * nn + 3 * sun.column, 1));
-    const G = g.sunGradients ? g.sunGradients.columns : 0;      // 4 values per sun after the columns' values
-    for (let s = 0; s < G; s++) for (let c = 0; c < 4; c++) values.push([C * (nn + t.suns) + 4 * s + c]);
+    const G = g.sunGradients ? g.sunGradients.columns : 0;      // per sun its values after the columns' values
+    const per = g.sunGradients ? g.sunGradients.values || 4 : 0;
+    for (let s = 0; s < G; s++) for (let c = 0; c < per; c++) values.push([C * (nn + t.suns) + per * s + c]);
     const names = [];
     for (let a = 0; 4 * a < values.length; a++) {
       const group = values.slice(4 * a, 4 * a + 4);
@@ -438,7 +439,7 @@ class TexelPrim {
     const occExpr = (i) => at(i);
     const sunExpr = (k) => at(occ * occ + k) + (edges ? ` + bilerp4(edgeTex${g.suns[k].column >> 2}, edgeSize, uv).` +
       'xyzw'[g.suns[k].column & 3] : '');
-    const gradExpr = (s, c) => at(occ * occ + g.suns.length + 4 * s + c);
+    const gradExpr = (s, c) => at(occ * occ + g.suns.length + per * s + c);
     const part = glossyTexel(g, t.yUp, occExpr, sunExpr, {}, fragDecl, gradExpr);
     part.frag.main = `  ${reads}\n${part.frag.main}`;
     return part;
