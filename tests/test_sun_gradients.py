@@ -119,3 +119,68 @@ class TestBake(unittest.TestCase):
         down = -grad[lit][:, 2]
         self.assertTrue(np.all(np.abs(grad[lit][:, :3] @ normal) < 1e-3))     # tangential
         self.assertGreater(float(np.median(down)), 0.0)                # toward the floor
+
+
+class TestOlderBakes(unittest.TestCase):
+    """Light maps baked before the quadratic part hold four values per sun and no ``sun_gradient_values``: the
+    documented formula reads them at that stride, and Set Up shades them with the linear part alone."""
+
+    def test_formula_reads_four_values_per_sun(self):
+        harness.ensure_addon()
+        fmt = harness.addon_module("bake.export.format")
+        rng = np.random.default_rng(3)
+        N, suns = 50, 2
+        n = rng.normal(size=(N, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        v = rng.normal(size=(N, 3)) + 2 * n
+        v /= np.linalg.norm(v, axis=1, keepdims=True)
+        mu, R = np.sum(n * v, axis=1), 2 * np.sum(n * v, axis=1)[:, None] * n - v
+        ext = {"channels": 3, "order": 2, "columns": [{"sun": 0}, {"sun": 1}]}
+        k0 = 3 * (4 + suns)
+        lin, quad = rng.normal(size=(N, suns, 4)), rng.normal(size=(N, suns, 5))
+        old = np.concatenate([np.zeros((N, k0)), lin.reshape(N, -1)], axis=1)
+        new = np.concatenate([np.zeros((N, k0)), np.concatenate([lin, quad], axis=2).reshape(N, -1)], axis=1)
+        gl = {"occlusion": {"t": [0.5]}, "sunGradients": {"columns": suns, "g1": [0.7]}}
+        F = np.array([[1.0, 2.0, 3.0], [0.5, 0.5, 0.5]])
+        a = fmt._gradient_fill(gl, old, ext, F, n, R, mu)                       # no "values": four per sun
+        gl["sunGradients"].update(values=9, q=[0.3])
+        b = fmt._gradient_fill(gl, new, ext, F, n, R, mu)
+        x, y, z = R.T
+        A = np.stack([x * x - z * z, y * y - z * z, 2 * x * y, 2 * x * z, 2 * y * z], axis=1)
+        np.testing.assert_allclose(b - a, 0.3 * np.einsum("isk,ik->is", quad, A) @ F, atol=1e-12)
+
+    def test_set_up_shades_a_light_map_without_the_quadratic(self):
+        harness.ensure_addon()
+        import bpy
+        import test_bake_support as sup
+        from test_lamps import sun_lamp
+        from test_shading import constant_world
+        scene = harness.reset()
+        constant_world(bpy, scene, 0.1)
+        self.assertEqual(bpy.ops.prt.world_to_sh(order=2, auto_order=False, split_sun=False), {'FINISHED'})
+        sun_lamp(elevation=40.0, azimuth=20.0, strength=4.0, color=(1.0, 1.0, 1.0), angle=1.0)
+        floor = sup.grid("Floor", size=4.0, cuts=8, mat=sup.diffuse_material("white", (0.8, 0.8, 0.8)))
+        bpy.ops.mesh.primitive_grid_add(x_subdivisions=8, y_subdivisions=8, size=4.0, location=(-2.0, 0.0, 2.0),
+                                        rotation=(0.0, np.pi / 2, 0.0))
+        wall = bpy.context.active_object
+        mat = bpy.data.materials.new("glossy wall")
+        if bpy.app.version < (5, 0, 0):
+            mat.use_nodes = True
+        mat.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.4
+        wall.data.materials.append(mat)
+        sup.select_only([wall, floor])
+        self.assertEqual(bpy.ops.prt.bake_transfer(order=2, mode='INTERREFLECTED', bounces=1, samples=64,
+                                                   target='TEXELS', resolution=16, texel_density=0.0), {'FINISHED'})
+        outputs = {}
+        for older in (False, True):
+            if older:                    # what a bake before the quadratic part records (its one sun's four
+                del wall.data["prt"]["sun_gradient_values"]     # values come first either way)
+                self.assertEqual(bpy.ops.prt.remove_shading(), {'FINISHED'})
+            sup.select_only([wall, floor])
+            self.assertEqual(bpy.ops.prt.setup_shading(glossy=True), {'FINISHED'})
+            tree = wall.active_material.node_tree
+            group = next(n.node_tree for n in tree.nodes if n.bl_idname == 'ShaderNodeGroup' and
+                         n.node_tree is not None and "Sun0 Gradient" in n.node_tree.interface.items_tree)
+            outputs[older] = {s.name for s in group.interface.items_tree if s.name.startswith("Sun0 Gradient")}
+        self.assertEqual(outputs[False], {"Sun0 Gradient", "Sun0 Gradient N", "Sun0 Gradient Q", "Sun0 Gradient QB"})
+        self.assertEqual(outputs[True], {"Sun0 Gradient", "Sun0 Gradient N"})

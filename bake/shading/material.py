@@ -844,7 +844,7 @@ def ensure_texel_group(obj, meta, eevee=False, glossy=0):
     atlas = images.atlas_of(meta)
     key = _texel_layout(obj.name, meta) + ":" + ",".join(meta["images"]) + ":" + meta["uv_map"] + ":" + \
         repr(atlas) + ":" + str(meta.get("uid", "")) + (":bilinear" if eevee else "") + \
-        (f":glossy{glossy}" if glossy else "")
+        (f":glossy{glossy}" if glossy else "") + (f":grad{gradients}x{per}" if gradients else "")
     structure = f"{order}:{channels}:{suns}:{atlas.tiles}:{'bilinear' if eevee else 'linear'}:3:" + \
         ",".join(map(str, atlas.byte_tiles)) + f":edges{atlas.edge.tiles if atlas.edge else 0}" + \
         (f":glossy{glossy}" if glossy else "") + (f":grad{gradients}x{per}" if gradients else "")
