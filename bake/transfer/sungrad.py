@@ -75,33 +75,49 @@ def gradients(parts, X, sun_columns, rows, normals, glossy=(), X0=None, suns=0):
         mine = np.flatnonzero((er >= rows.start) & (er < rows.stop))
         if not mine.size:
             continue
-        r, c, d = er.take(mine) - rows.start, ec.take(mine), wd.take(mine, axis=0)
+        r, d = er.take(mine) - rows.start, wd.take(mine, axis=0)
         unit = d[:, :3] / np.where(d[:, 3:] > 0, d[:, 3:], 1.0)       # the rays' directions
+        feats, runs = _features(unit, d[:, 3]), _runs(r)
+        B = lum.take(ec.take(mine), axis=0).astype(np.float32)
         for s in range(S):
-            b = lum[c, s]
-            _accumulate(m[:, s], r, d[:, :3] * b[:, None], d[:, 3] * b, unit, n)
+            _accumulate(m[:, s], runs, feats, B[:, s])
     for (gr, gc, shares, Ag, r), gd in glossy:
         mine = np.flatnonzero((gr >= rows.start) & (gr < rows.stop))
         if not mine.size:
             continue
         rr, cc, sh, a, d = gr.take(mine) - rows.start, gc.take(mine, axis=0), shares.take(mine, axis=0), \
             Ag.take(mine, axis=0).mean(axis=1), gd.take(mine, axis=0)
+        feats, runs = _features(d, np.ones(len(d), np.float32)), _runs(rr)
         for s in range(min(suns, S)):
             x0 = X0[:, :, sun_columns[s]].mean(axis=1)
             b = a * r.take(mine, axis=0)[:, s] * sum(sh[:, j] * x0.take(cc[:, j], mode="clip")
                                                      for j in range(cc.shape[1]))
-            _accumulate(m[:, s], rr, d * b[:, None], b, d, n)
+            _accumulate(m[:, s], runs, feats, b.astype(np.float32))
     return _fit(m, normals).reshape(n, VALUES * S)
 
 
-def _accumulate(m, rows, m1, m0, unit, n):
-    """Add per-entry first moments ``m1`` (E, 3), weights ``m0`` (E,) and, with the entries' unit directions, their
-    second moments into ``m`` (n, 10) by row."""
-    for k in range(3):
-        m[:, k] += np.bincount(rows, m1[:, k], minlength=n)
-    m[:, 3] += np.bincount(rows, m0, minlength=n)
+def _features(unit, weight):
+    """(E, 10) float32 per entry: its ray direction times its weight (3), the weight, then the direction's products
+    (``_PAIRS``) times the weight: what the moments sum."""
+    f = np.empty((len(unit), 10), np.float32)
+    f[:, :3] = unit * weight[:, None]
+    f[:, 3] = weight
     for k, (i, j) in enumerate(_PAIRS):
-        m[:, 4 + k] += np.bincount(rows, m1[:, i] * unit[:, j], minlength=n)
+        f[:, 4 + k] = f[:, i] * unit[:, j]
+    return f
+
+
+def _runs(rows):
+    """(starts, rows) of the runs of equal ``rows`` (a gather's entries come in row order, each row's one run)."""
+    starts = np.flatnonzero(np.concatenate([[True], rows[1:] != rows[:-1]]))
+    return starts, rows.take(starts)
+
+
+def _accumulate(m, runs, feats, b):
+    """Add the entries' moments ``feats`` (E, 10) times their light ``b`` (E,) into ``m`` (n, 10) by row: summed per
+    run of equal rows (:func:`_runs`), the runs added in order."""
+    starts, rows = runs
+    np.add.at(m, rows, np.add.reduceat(feats * b[:, None], starts, axis=0))
 
 
 def _fit(m, normals):
