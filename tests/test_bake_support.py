@@ -122,6 +122,24 @@ def grid(name, size=2.0, cuts=8, location=(0, 0, 0), rotation=(0, 0, 0), mat=Non
     return link(ob, mat)
 
 
+def wall_beside_floor(sky, elevation, azimuth, strength, cuts, wall_material, order=2, floor_cuts=None):
+    """A 4 x 4 m white floor (Diffuse BSDF, albedo 0.8) and a wall standing on its -X edge, facing +X, in a Sun lamp's
+    light (white, 1 degree) under a constant sky converted at ``order``: (wall, floor)."""
+    b = bpy()
+    from test_lamps import sun_lamp
+    from test_shading import constant_world
+    constant_world(b, b.context.scene, sky)
+    assert b.ops.prt.world_to_sh(order=order, auto_order=False, split_sun=False) == {'FINISHED'}
+    sun_lamp(elevation=elevation, azimuth=azimuth, strength=strength, color=(1.0, 1.0, 1.0), angle=1.0)
+    floor = grid("Floor", size=4.0, cuts=floor_cuts or cuts, mat=diffuse_material("white", (0.8, 0.8, 0.8)))
+    b.ops.mesh.primitive_grid_add(x_subdivisions=cuts, y_subdivisions=cuts, size=4.0, location=(-2.0, 0.0, 2.0),
+                                  rotation=(0.0, np.pi / 2, 0.0))
+    wall = b.context.active_object
+    wall.name = "Wall"
+    wall.data.materials.append(wall_material)
+    return wall, floor
+
+
 def closed_box(name="Box", size=2.0, cuts=3, inward=True):
     """A closed, welded, subdivided cube, normals facing in (or out)."""
     import bmesh

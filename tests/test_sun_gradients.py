@@ -85,17 +85,8 @@ class TestBake(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         import test_bake_support as sup
-        from test_lamps import sun_lamp
-        from test_shading import constant_world
-        scene = harness.reset()
-        constant_world(bpy, scene, 0.0)
-        self.assertEqual(bpy.ops.prt.world_to_sh(order=2, auto_order=False, split_sun=False), {'FINISHED'})
-        sun_lamp(elevation=60.0, azimuth=0.0, strength=3.0, color=(1.0, 1.0, 1.0), angle=1.0)
-        floor = sup.grid("Floor", size=4.0, cuts=8, mat=sup.diffuse_material("white", (0.8, 0.8, 0.8)))
-        bpy.ops.mesh.primitive_grid_add(x_subdivisions=8, y_subdivisions=8, size=4.0, location=(-2.0, 0.0, 2.0),
-                                        rotation=(0.0, np.pi / 2, 0.0))
-        wall = bpy.context.active_object
-        wall.data.materials.append(sup.diffuse_material("dark", (0.1, 0.1, 0.1)))
+        harness.reset()
+        wall, floor = sup.wall_beside_floor(0.0, 60.0, 0.0, 3.0, 8, sup.diffuse_material("dark", (0.1, 0.1, 0.1)))
         sup.select_only([wall, floor])
         self.assertEqual(bpy.ops.prt.bake_transfer(order=2, mode='INTERREFLECTED', bounces=1, samples=256,
                                                    target='TEXELS', resolution=16, texel_density=0.0), {'FINISHED'})
@@ -153,21 +144,12 @@ class TestOlderBakes(unittest.TestCase):
         harness.ensure_addon()
         import bpy
         import test_bake_support as sup
-        from test_lamps import sun_lamp
-        from test_shading import constant_world
-        scene = harness.reset()
-        constant_world(bpy, scene, 0.1)
-        self.assertEqual(bpy.ops.prt.world_to_sh(order=2, auto_order=False, split_sun=False), {'FINISHED'})
-        sun_lamp(elevation=40.0, azimuth=20.0, strength=4.0, color=(1.0, 1.0, 1.0), angle=1.0)
-        floor = sup.grid("Floor", size=4.0, cuts=8, mat=sup.diffuse_material("white", (0.8, 0.8, 0.8)))
-        bpy.ops.mesh.primitive_grid_add(x_subdivisions=8, y_subdivisions=8, size=4.0, location=(-2.0, 0.0, 2.0),
-                                        rotation=(0.0, np.pi / 2, 0.0))
-        wall = bpy.context.active_object
+        harness.reset()
         mat = bpy.data.materials.new("glossy wall")
         if bpy.app.version < (5, 0, 0):
             mat.use_nodes = True
         mat.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.4
-        wall.data.materials.append(mat)
+        wall, floor = sup.wall_beside_floor(0.1, 40.0, 20.0, 4.0, 8, mat)
         sup.select_only([wall, floor])
         self.assertEqual(bpy.ops.prt.bake_transfer(order=2, mode='INTERREFLECTED', bounces=1, samples=64,
                                                    target='TEXELS', resolution=16, texel_density=0.0), {'FINISHED'})

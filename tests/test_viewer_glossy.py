@@ -535,18 +535,10 @@ class GradientWall(unittest.TestCase):
             raise unittest.SkipTest(f"the viewer's browser tests: {why}")
         harness.ensure_addon()
         b = sup.bpy()
-        from test_lamps import sun_lamp
-        from test_shading import constant_world, eevee_engine
+        from test_shading import eevee_engine
         scene = cls.scene = harness.reset()
-        constant_world(b, scene, 0.1)
-        assert b.ops.prt.world_to_sh(order=3, auto_order=False, split_sun=False) == {'FINISHED'}
-        sun_lamp(elevation=40.0, azimuth=20.0, strength=4.0, color=(1.0, 1.0, 1.0), angle=1.0)
-        floor = sup.grid("Floor", size=4.0, cuts=16, mat=sup.diffuse_material("white", (0.8, 0.8, 0.8)))
-        b.ops.mesh.primitive_grid_add(x_subdivisions=24, y_subdivisions=24, size=4.0, location=(-2.0, 0.0, 2.0),
-                                      rotation=(0.0, np.pi / 2, 0.0))
-        wall = b.context.active_object
-        wall.name = "Wall"
-        wall.data.materials.append(_material("Wall", (0.1, 0.1, 0.1), 0.4, 0.0))
+        wall, floor = sup.wall_beside_floor(0.1, 40.0, 20.0, 4.0, 24, _material("Wall", (0.1, 0.1, 0.1), 0.4, 0.0),
+                                            order=3, floor_cuts=16)
         d = np.array([0.35, -0.9, 0.25])                   # from the wall's middle toward the camera: grazing
         d /= np.linalg.norm(d)
         cam = b.data.objects.new("Camera", b.data.cameras.new("Camera"))

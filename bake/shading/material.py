@@ -726,8 +726,11 @@ def _fill_lookup(group, tile, tex, lookup, atlas, meta, bilinear):
 
 def _fill_decode(group, tiles, scale, offset, kind=""):
     """Set each 8-bit tile's decode (:func:`_decoded`) of ``tiles`` to its ``scale`` and ``offset`` (B, 4) from the
-    metadata."""
+    metadata; a tile nothing reads has no decode (:class:`_LazyTiles`: the sun gradients' tiles outside glossy
+    parts)."""
     for b, j in enumerate(tiles):
+        if f"PRT {kind}dec {j}" not in group.nodes:
+            continue
         vec, one = group.nodes[f"PRT {kind}dec {j}"], group.nodes[f"PRT {kind}dec {j} a"]
         vec.inputs[1].default_value = [float(x) for x in scale[b, :3]]
         vec.inputs[2].default_value = [float(x) for x in offset[b, :3]]

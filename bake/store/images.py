@@ -162,16 +162,18 @@ class Atlas:
         return np.concatenate(cols, axis=1)
 
 
-def byte_tiles(order, channels, values):
+def byte_tiles(order, channels, values, gradients_from=None):
     """The tiles of a light map of ``values`` values per texel stored in 8 bits: those whose every value is an SH
-    coefficient of band 2 or higher (index 4 or more within its channel's n * n; a last tile's zero padding counts
-    for nothing). The tiles holding a channel's bands 0 and 1 (most of the energy, and the directional part), the
-    split suns' values (sharp shadow edges) or the emitted lighting stay half floats."""
+    coefficient of band 2 or higher (index 4 or more within its channel's n * n) or a sun gradient's (from index
+    ``gradients_from`` on: noisy fits that shade only the glossy fill's directional part); a last tile's zero padding
+    counts for nothing. The tiles holding a channel's bands 0 and 1 (most of the energy, and the directional part),
+    the split suns' values (sharp shadow edges) or the emitted lighting stay half floats."""
     n2, values = int(order) ** 2, int(values)
     sh = int(channels) * n2
+    first = values if gradients_from is None else int(gradients_from)
 
     def eight_bit(j):
-        return all(v < sh and v % n2 >= 4 for v in range(4 * j, min(4 * j + 4, values)))
+        return all((v < sh and v % n2 >= 4) or v >= first for v in range(4 * j, min(4 * j + 4, values)))
     return tuple(j for j in range(image_count(values)) if eight_bit(j))
 
 
@@ -565,8 +567,10 @@ def _encoded(entry):
     values = np.asarray(entry["values"], dtype=np.float32)
     meta = entry["meta"]
     F, D = entry.get("edges") or (0, None)
+    grads = int(meta.get(schema.SUN_GRADIENTS_KEY, 0))
+    first = int(meta["channels"]) * (int(meta["order"]) ** 2 + int(meta.get("suns", 0))) if grads else None
     atlas = Split.plan(entry["resolution"], image_count(values.shape[1]),
-                       byte_tiles(meta["order"], meta["channels"], values.shape[1]),
+                       byte_tiles(meta["order"], meta["channels"], values.shape[1], first),
                        0 if D is None else D.shape[1], F)
     codes, edge_scale, edge_offset = quantise_signed(D) if atlas.edge else (None, np.zeros((0, 4)), np.zeros((0, 4)))
     pixels, scale, offset = atlas.pack(values, edge_codes=codes)
