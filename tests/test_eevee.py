@@ -249,6 +249,46 @@ class EeveeLayouts(unittest.TestCase):
                 self.assertLessEqual(cost.samplers, 3)         # the light-map atlas, the user's texture
 
 
+    def test_lookups_not_transformed(self):
+        """Was a cost: every light-map lookup's Image Texture node (made through the API, its hidden texture mapping
+        an identity not flagged as one) made Eevee transform the lookup's coordinate by a 4x4 matrix and a clamp
+        (``mapping_mat4``), which made llvmpipe's compile of an order-8 light map's glossy material 6.5x slower
+        (199 s -> 30 s; the same pixels). The scene, saved, is rendered by Eevee in a second process whose Mesa
+        writes each shader's source (``MESA_SHADER_DUMP_PATH``): no fragment shader with the light maps' lookups
+        transforms one (the textured layouts' own base-color texture, which has the same unflagged mapping as any
+        Image Texture node a user adds, is flagged in the saved copy first)."""
+        import subprocess
+        b = sup.bpy()
+        blend, dump = harness.tmp_path("eevee_layouts.blend"), harness.tmp_path("shader_dump")
+        os.makedirs(dump, exist_ok=True)
+        users = [n for m in b.data.materials if m.node_tree for n in m.node_tree.nodes
+                 if n.bl_idname == 'ShaderNodeTexImage']
+        for n in users:
+            n.texture_mapping.translation = (0.0, 0.0, 0.0)
+        self.assertTrue(users)
+        b.ops.wm.save_as_mainfile(filepath=blend, copy=True)
+        script = ("import bpy, sys; bpy.ops.wm.open_mainfile(filepath=sys.argv[1]); s = bpy.context.scene; "
+                  "r = s.render; r.resolution_x = r.resolution_y = 32; r.engine = sys.argv[2]; "
+                  "s.eevee.taa_render_samples = 1; r.filepath = sys.argv[3]; bpy.ops.render.render(write_still=True)")
+        env = dict(os.environ, MESA_SHADER_DUMP_PATH=dump)
+        run = subprocess.run([sys.executable, "-c", script, blend, eevee_engine(b),
+                              harness.tmp_path("dumped.png")], env=env, capture_output=True, text=True, timeout=900)
+        self.assertEqual(run.returncode, 0, run.stderr[-2000:])
+        shaders = []
+        for name in os.listdir(dump):
+            if name.startswith("FS_"):
+                with open(os.path.join(dump, name)) as f:
+                    src = f.read()
+                shaders.append((src.count("node_tex_image_linear("), src.count("mapping_mat4(")))
+        if not shaders:
+            self.skipTest("this GL driver writes no shader sources (MESA_SHADER_DUMP_PATH is Mesa's)")
+        light_maps = [(n, m) for n, m in shaders if n >= 16]
+        print(f"\nEevee's fragment shaders with light-map lookups: {len(light_maps)}, lookups / transformed: "
+              f"{', '.join(f'{n}/{m}' for n, m in sorted(light_maps))}")
+        self.assertGreaterEqual(max(n for n, _m in light_maps), 200)        # order 8 RGB with 4 suns: 51 tiles x 4
+        self.assertEqual(max(m for _n, m in light_maps), 0)
+
+
 class EeveeDetector(unittest.TestCase):
     """The checks above can fail: a material sampling 40 distinct images (past the GPU's samplers) is caught by the
     log or by its magenta pixels, as the demo's light maps were before the atlas."""

@@ -287,6 +287,10 @@ MUTANTS = [
       "const quadTerm = (s) => (g.sunGradients.q ?", "const quadTerm = (s) => (false ?",
       "the viewer's glossy fill leaves the sun gradients' quadratic out (Blender's material keeps it)",
       "tests/test_viewer_glossy.py", "GradientWall"),
+    M("texture-mapping-unflagged", "bake/shading/material.py",
+      "    _unit_mapping(tex)\n", "\n",
+      "light-map lookups keep an identity texture mapping not flagged as one: Eevee transforms every lookup's "
+      "coordinate (a 6.5x slower compile, the same pixels)", "tests/test_eevee.py", "lookups_not_transformed"),
 ]
 
 

@@ -765,11 +765,22 @@ def _texel_grid(group, frame, uv, kind=""):
 
 
 def _texture(group, frame, interpolation, vector, name, location):
+    """An Image Texture node reading at ``vector``, its texture mapping marked the identity (:func:`_unit_mapping`)."""
     tex = treebuild.node(group, 'ShaderNodeTexImage', location, parent=frame, name=name)
     tex.interpolation = interpolation
     tex.extension = 'EXTEND'
+    _unit_mapping(tex)
     group.links.new(vector, tex.inputs["Vector"])
     return tex
+
+
+def _unit_mapping(tex):
+    """Mark an Image Texture node's (hidden) texture mapping as the identity it is. A node made through the API
+    has an identity matrix without the flag that says so, which Blender sets only when the mapping is edited, so
+    Eevee transforms every lookup's coordinate by it (a 4x4 matrix and a clamp per lookup); setting the translation
+    sets the flag. Same pixels; Eevee's compile of an order-8 light map's glossy material on llvmpipe 199 s -> 30 s
+    (docs/eevee.md)."""
+    tex.texture_mapping.translation = (0.0, 0.0, 0.0)
 
 
 def _tile_linear(group, frame, grid, j, kind=""):
