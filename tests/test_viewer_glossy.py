@@ -458,6 +458,29 @@ def _convex_mask(points, xx, yy, inset):
 
 
 
+def eevee_and_glb(b, scene, name):
+    """Eevee's render of ``scene`` (W x H, 8 samples, a 1.5 px filter, linear 'Standard' view, transparent film) and
+    its .glb export with the camera: (the render (H, W, 4), the .glb's path), both named ``name``."""
+    from test_shading import eevee_engine
+    r = scene.render
+    r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'
+    r.film_transparent = True
+    scene.view_settings.view_transform, scene.view_settings.look = 'Standard', 'None'
+    scene.view_settings.exposure, scene.view_settings.gamma = 0.0, 1.0
+    r.engine = eevee_engine(b)
+    r.resolution_x, r.resolution_y, r.resolution_percentage = W, H, 100
+    r.filter_size = 1.5
+    if hasattr(scene.eevee, "taa_render_samples"):
+        scene.eevee.taa_render_samples = 8
+    r.filepath = harness.tmp_path(f"{name}.exr")
+    b.ops.render.render(write_still=True)
+    glb = harness.tmp_path(f"{name}.glb")
+    with harness.CapturedOutput():
+        assert b.ops.export_scene.gltf(filepath=glb, export_format='GLB', export_cameras=True,
+                                       export_yup=True) == {'FINISHED'}
+    return sh.read_exr(r.filepath), glb
+
+
 class DiffuseBsdfFloor(unittest.TestCase):
     """Was a bug: a light-mapped floor whose material is a Diffuse BSDF (albedo 0.8) in a Sun lamp's light exported
     white (Blender's exporter reads only a Principled BSDF's color), so the viewer shaded it 1.25x too bright
@@ -471,7 +494,7 @@ class DiffuseBsdfFloor(unittest.TestCase):
         harness.ensure_addon()
         b = sup.bpy()
         from test_lamps import sun_lamp
-        from test_shading import constant_world, eevee_engine
+        from test_shading import constant_world
         scene = harness.reset()
         constant_world(b, scene, 0.1)
         assert b.ops.prt.world_to_sh(order=2, auto_order=False, split_sun=False) == {'FINISHED'}
@@ -485,22 +508,7 @@ class DiffuseBsdfFloor(unittest.TestCase):
         assert b.ops.prt.bake_transfer(order=2, mode='INTERREFLECTED', bounces=1, samples=32, target='TEXELS',
                                        resolution=16, texel_density=0.0) == {'FINISHED'}
         assert b.ops.prt.setup_shading() == {'FINISHED'}
-        r = scene.render
-        r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'
-        r.film_transparent = True
-        scene.view_settings.view_transform, scene.view_settings.look = 'Standard', 'None'
-        scene.view_settings.exposure, scene.view_settings.gamma = 0.0, 1.0
-        r.engine = eevee_engine(b)
-        r.resolution_x, r.resolution_y, r.resolution_percentage = W, H, 100
-        if hasattr(scene.eevee, "taa_render_samples"):
-            scene.eevee.taa_render_samples = 8
-        r.filepath = harness.tmp_path("viewer_floor.exr")
-        b.ops.render.render(write_still=True)
-        cls.eevee = sh.read_exr(r.filepath)
-        glb = harness.tmp_path("viewer_floor.glb")
-        with harness.CapturedOutput():
-            assert b.ops.export_scene.gltf(filepath=glb, export_format='GLB', export_cameras=True,
-                                           export_yup=True) == {'FINISHED'}
+        cls.eevee, glb = eevee_and_glb(b, scene, "viewer_floor")
         cls.js, _bin = read_glb(glb)
         server, base = webviewer.serve([glb])
         try:
@@ -535,7 +543,6 @@ class GradientWall(unittest.TestCase):
             raise unittest.SkipTest(f"the viewer's browser tests: {why}")
         harness.ensure_addon()
         b = sup.bpy()
-        from test_shading import eevee_engine
         scene = cls.scene = harness.reset()
         wall, floor = sup.wall_beside_floor(0.1, 40.0, 20.0, 4.0, 24, _material("Wall", (0.1, 0.1, 0.1), 0.4, 0.0),
                                             order=3, floor_cuts=16)
@@ -552,23 +559,7 @@ class GradientWall(unittest.TestCase):
                                        resolution=24, texel_density=0.0) == {'FINISHED'}
         assert b.ops.prt.setup_shading(glossy=True) == {'FINISHED'}
         cls.meta = harness.addon_module("bake.store.images").read_transfer(b, wall.data)[1]
-        r = scene.render
-        r.image_settings.file_format, r.image_settings.color_depth = 'OPEN_EXR', '32'
-        r.film_transparent = True
-        scene.view_settings.view_transform, scene.view_settings.look = 'Standard', 'None'
-        scene.view_settings.exposure, scene.view_settings.gamma = 0.0, 1.0
-        r.engine = eevee_engine(b)
-        r.resolution_x, r.resolution_y, r.resolution_percentage = W, H, 100
-        r.filter_size = 1.5
-        if hasattr(scene.eevee, "taa_render_samples"):
-            scene.eevee.taa_render_samples = 8
-        r.filepath = harness.tmp_path("viewer_wall.exr")
-        b.ops.render.render(write_still=True)
-        cls.eevee = sh.read_exr(r.filepath)
-        glb = harness.tmp_path("viewer_wall.glb")
-        with harness.CapturedOutput():
-            assert b.ops.export_scene.gltf(filepath=glb, export_format='GLB', export_cameras=True,
-                                           export_yup=True) == {'FINISHED'}
+        cls.eevee, glb = eevee_and_glb(b, scene, "viewer_wall")
         server, base = webviewer.serve([glb])
         try:
             url = webviewer.page_url(base, glb) + f"&w={W}&h={H}&bare"
