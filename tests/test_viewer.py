@@ -47,6 +47,15 @@ def _skip_reason():
     return browser, why
 
 
+def browser_and_bpy():
+    """(the browser, bpy with the add-on) for a browser test's setUpClass, or SkipTest where the viewer cannot run."""
+    browser, why = _skip_reason()
+    if why:
+        raise unittest.SkipTest(f"the viewer's browser tests: {why}")
+    harness.ensure_addon()
+    return browser, sup.bpy()
+
+
 def srgb8(linear):
     """Linear RGB -> 8-bit sRGB codes (float), as the page writes its canvas."""
     x = np.clip(linear, 0.0, 1.0)
@@ -111,11 +120,7 @@ def bake_and_set_up(b, plan, objects, order, light_map, glossy):
 class ViewerRoom(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
-        cls.browser, why = _skip_reason()
-        if why:
-            raise unittest.SkipTest(f"the viewer's browser tests: {why}")
-        harness.ensure_addon()
-        b = sup.bpy()
+        cls.browser, b = browser_and_bpy()
         from test_shading import eevee_engine
         cls.scene = scene = harness.reset()
         cls.objects = build_room(scene)

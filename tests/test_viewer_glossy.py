@@ -24,7 +24,7 @@ import harness
 import sh
 import test_bake_support as sup
 from test_gltf import read_glb
-from test_viewer import _skip_reason, bake_and_set_up, page_error
+from test_viewer import _skip_reason, bake_and_set_up, browser_and_bpy, page_error
 
 sys.path.insert(0, os.path.join(harness.ROOT, "tools"))
 sys.path.insert(0, os.path.join(harness.ROOT, "bench"))
@@ -353,11 +353,7 @@ class GlossyTables(unittest.TestCase):
 
     @classmethod
     def setUpClass(cls):
-        cls.browser, why = _skip_reason()
-        if why:
-            raise unittest.SkipTest(f"the viewer's browser tests: {why}")
-        harness.ensure_addon()
-        b = sup.bpy()
+        cls.browser, b = browser_and_bpy()
         cls.scene = scene = harness.reset()
         objects = build_scene(scene)
         for name, rough in (("Metal", 0.3), ("Floor", 0.35)):
@@ -488,11 +484,7 @@ class DiffuseBsdfFloor(unittest.TestCase):
 
     @classmethod
     def setUpClass(cls):
-        cls.browser, why = _skip_reason()
-        if why:
-            raise unittest.SkipTest(f"the viewer's browser tests: {why}")
-        harness.ensure_addon()
-        b = sup.bpy()
+        cls.browser, b = browser_and_bpy()
         from test_lamps import sun_lamp
         from test_shading import constant_world
         scene = harness.reset()
@@ -538,11 +530,7 @@ class GradientWall(unittest.TestCase):
 
     @classmethod
     def setUpClass(cls):
-        cls.browser, why = _skip_reason()
-        if why:
-            raise unittest.SkipTest(f"the viewer's browser tests: {why}")
-        harness.ensure_addon()
-        b = sup.bpy()
+        cls.browser, b = browser_and_bpy()
         scene = cls.scene = harness.reset()
         wall, floor = sup.wall_beside_floor(0.1, 40.0, 20.0, 4.0, 24, _material("Wall", (0.1, 0.1, 0.1), 0.4, 0.0),
                                             order=3, floor_cuts=16)
