@@ -57,6 +57,13 @@ def synthetic_transfer(p, order, channels, suns=0, emission=False):
     return np.concatenate(cols, axis=1).astype(np.float32)
 
 
+def synthetic_gradients(p, suns):
+    """(N, 9 suns) smooth sun gradients (b1 tangential, b1 . n, Q_xx, Q_yy, Q_xy, Q_xz, Q_yz) for positions p."""
+    wave = 0.6 + 0.4 * np.sin(3.0 * p[:, 0] - 2.0 * p[:, 1])[:, None]
+    one = np.array([0.12, -0.08, 0.05, -0.06, 0.04, -0.03, 0.02, 0.03, -0.02])
+    return np.concatenate([wave * one * (1.0 - 0.3 * s) for s in range(suns)], axis=1).astype(np.float32)
+
+
 def uv_grid(name, location, mat, cuts=6):
     """A 1 m square grid facing +Z with a UV map "UVMap" spanning it (u along x, v along y)."""
     b = sup.bpy()
@@ -84,6 +91,7 @@ LAYOUTS = (
      ("v3rgbsun1", 'VERTICES', 3, 3, 1, False, 'plain'), ("v8rgbsun4", 'VERTICES', 8, 3, 4, False, 'plain'),
      ("v3rgbemit", 'VERTICES', 3, 3, 0, True, 'plain'), ("v8rgbemit", 'VERTICES', 8, 3, 4, True, 'plain'),
      ("v4glossy", 'VERTICES', 4, 1, 0, False, 'glossy'), ("v8glossy", 'VERTICES', 8, 3, 2, False, 'glossy'),
+     ("v8glossyfill", 'VERTICES', 8, 3, 2, False, 'glossy'),
      ("v3tex", 'VERTICES', 3, 1, 0, False, 'texture'), ("v8tex", 'VERTICES', 8, 3, 4, False, 'texture'),
      ("t3unshadowed", 'TEXELS', 3, 1, 0, False, 'plain'), ("t8shadowed", 'TEXELS', 8, 1, 2, False, 'plain'),
      ("t8rgbsun4", 'TEXELS', 8, 3, 4, False, 'plain'), ("t4tex", 'TEXELS', 4, 3, 1, False, 'texture')])
@@ -104,7 +112,11 @@ def _make(i, name, target, order, channels, suns, emission, kind):
                 sun_directions=[float(v) for d, _f in SUNS[:suns] for v in np.asarray(d) / np.linalg.norm(d)])
     if target == 'VERTICES':
         p = np.array([v.co[:2] for v in me.vertices])
-        storage.write_transfer(me, synthetic_transfer(p, order, channels, suns, emission), meta)
+        T = synthetic_transfer(p, order, channels, suns, emission)
+        if name.endswith("fill"):       # the suns' gradients a relit glossy bake keeps (bake.transfer.sungrad)
+            T = np.concatenate([T, synthetic_gradients(p, suns)], axis=1)
+            meta.update(sun_gradients=suns, sun_gradient_values=9)
+        storage.write_transfer(me, T, meta)
     else:
         R = LIGHT_MAP
         c = (np.arange(R) + 0.5) / R - 0.5

@@ -121,7 +121,8 @@ class TestGlossyWallReflectsTheRoom(GlossyGround):
     its glossy layer mirrors the sunlit floor: the part of its lobe the floor occludes from the sky reflects the
     floor's light (the surroundings' light: the point's lighting less the suns' direct light), not nothing."""
 
-    def test_occluded_lobe_reflects_the_surroundings(self):
+    def wall_beside_floor(self):
+        """(wall, floor, Cycles' render of the real materials, masks: the wall, its foot, the wall above it)."""
         from test_lamps import sun_lamp
         from test_shading import constant_world
         bpy = self.bpy
@@ -139,6 +140,14 @@ class TestGlossyWallReflectsTheRoom(GlossyGround):
         self.camera(tuple(np.array([-2.0, 0.0, 1.2]) + 6.0 * d),
                     (np.arccos(d[2]), 0.0, np.arctan2(d[1], d[0]) + np.pi / 2), 3.0, res=RES)
         ref = self.render("fw_ref", 256)
+        cols, rows = np.arange(RES)[None, :], np.arange(RES)[:, None]
+        m = ref[..., 3] > 0.999
+        middle = m & (cols > 17) & (cols < 45)
+        return wall, floor, ref, (m, middle & (rows >= 30) & (rows < 46), middle & (rows < 30))
+
+    def test_occluded_lobe_reflects_the_surroundings(self):
+        bpy = self.bpy
+        wall, floor, ref, (m, foot, top) = self.wall_beside_floor()
         glossy = self.harness.addon_module("bake.shading.glossy")
         self.sup.select_only([wall, floor])
         self.assertEqual(bpy.ops.prt.bake_transfer(order=3, mode='INTERREFLECTED', bounces=3, samples=128,
@@ -153,10 +162,8 @@ class TestGlossyWallReflectsTheRoom(GlossyGround):
             finally:
                 glossy.FILL_OCCLUDED = True
             shots[fill] = self.render(f"fw_{fill}", 1)
-        m = (ref[..., 3] > 0.999) & (shots[True][..., 3] > 0.999)
-        cols, rows = np.arange(RES)[None, :], np.arange(RES)[:, None]
-        foot = m & (cols > 17) & (cols < 45) & (rows >= 30) & (rows < 46)   # the wall's foot, mirroring the floor
-        top = m & (cols > 17) & (cols < 45) & (rows < 30)
+        seen = shots[True][..., 3] > 0.999
+        m, foot, top = m & seen, foot & seen, top & seen
 
         def err(mask, fill):
             x, r = shots[fill][mask][:, :3], ref[mask][:, :3]
@@ -171,6 +178,50 @@ class TestGlossyWallReflectsTheRoom(GlossyGround):
         self.assertLess(f1, 0.72 * f0)                   # measured 11.0% -> 7.1% (8.1% without the sun gradients,
         self.assertLess(abs(r1 - 1.0), abs(r0 - 1.0))    # 7.5% without their quadratic part)
         self.assertLess(t1[0], 0.064)                    # the wall above: 5.9% (6.7% without the gradients' quadratic)
+
+    def test_relit_vertices_reflect_the_sunlit_floor(self):
+        """The same wall baked to vertices at order 5 (RGB past Eevee's attributes: relit): its suns' gradients,
+        kept per vertex and summed under the suns' fluxes on the CPU into three attributes, bring its glossy
+        reflection of the sunlit floor closer to Cycles', as the light map's do."""
+        bpy = self.bpy
+        wall, floor, ref, (m, foot, top) = self.wall_beside_floor()
+        sungrad = self.harness.addon_module("bake.transfer.sungrad")
+        vertex_store = self.harness.addon_module("bake.store.vertex_store")
+        shots = {}
+        for kept in (False, True):
+            sungrad.VERTICES = kept
+            try:
+                self.sup.select_only([wall, floor])
+                self.assertEqual(bpy.ops.prt.bake_transfer(order=5, mode='INTERREFLECTED', bounces=3, samples=256,
+                                                           target='VERTICES'), {'FINISHED'})
+            finally:
+                sungrad.VERTICES = True
+            meta = vertex_store.read_meta(wall.data)
+            self.assertEqual(meta.get("sun_gradients", 0), 1 if kept else 0)
+            self.assertNotIn("sun_gradients", vertex_store.read_meta(floor.data))     # no glossy layer: none kept
+            if kept:
+                self.assertEqual(bpy.ops.prt.remove_shading(), {'FINISHED'})
+            self.assertEqual(bpy.ops.prt.setup_shading(glossy=True), {'FINISHED'})
+            self.assertTrue(self.shading.is_relit(wall.material_slots[0].material))
+            fills = [a.name for a in wall.data.attributes if a.name in vertex_store.FILL_ATTRS]
+            self.assertEqual(fills, list(vertex_store.FILL_ATTRS) if kept else [])
+            shots[kept] = self.render(f"fv_{kept}", 1)
+        seen = shots[True][..., 3] > 0.999
+        m, foot, top = m & seen, foot & seen, top & seen
+
+        def err(mask, kept):
+            x, r = shots[kept][mask][:, :3], ref[mask][:, :3]
+            return rel_rms(x, r), float(x.mean() / r.mean())
+        (e0, r0), (e1, r1) = err(m, False), err(m, True)
+        (f0, q0), (f1, q1) = err(foot, False), err(foot, True)
+        t0, t1 = err(top, False), err(top, True)
+        print(f"relit glossy wall beside a sunlit floor, against Cycles, without -> with the vertices' sun gradients: "
+              f"the wall {100 * e0:.1f}% -> {100 * e1:.1f}% ({r0:.3f} -> {r1:.3f} of the mean), its foot "
+              f"{100 * f0:.1f}% -> {100 * f1:.1f}% ({q0:.3f} -> {q1:.3f}), above it {100 * t0[0]:.1f}% -> "
+              f"{100 * t1[0]:.1f}%")
+        self.assertLess(f1, 0.95 * f0)                   # measured 8.4% -> 7.6%
+        self.assertLess(e1, 0.98 * e0)                   # measured 8.0% -> 7.8%
+        self.assertLess(t1[0], t0[0])                    # measured 5.9% -> 5.6%
 
 
 class TestGlossyLightMapStack(GlossyGround):

@@ -37,7 +37,7 @@ class TestFit(unittest.TestCase):
         weights = np.full((count, 3), 1.0 / count, np.float32)   # albedo 1, one ray in count
         X = np.zeros((count + 1, 3, 2))
         X[1:, :, 1] = B[:, None]                               # column 1: the sun's (column 0: an SH one)
-        parts = [self.sg.toward(er, ec, weights, w, first_row=0)]
+        parts = [self.sg.toward(er, ec, weights, w, np.ones(count + 1, bool))]
         return self.sg.gradients(parts, X, range(1, 2), slice(0, 1), n[None, :])[0]
 
     def test_linear_radiance_comes_back(self):
@@ -66,12 +66,12 @@ class TestFit(unittest.TestCase):
         g = self.gradient(n, lambda w: np.where(w[:, 2] < 0, 2.0, 0.0))
         np.testing.assert_allclose(g, [0.0, 0.0, -2.0 * 8 / (3 * np.pi), 0.0] + [0.0] * 5, atol=0.02)
 
-    def test_rows_of_vertices_are_left_out(self):
+    def test_only_the_wanted_rows_are_kept(self):
         rng = np.random.default_rng(0)
         er, ec = np.array([0, 1, 2, 2]), np.array([3, 3, 3, 3])
         w = np.ones((4, 3), np.float32)
         d = cosine_directions(np.array([0.0, 0.0, 1.0]), 4, rng)
-        r, c, wd = self.sg.toward(er, ec, w, d, first_row=2)
+        r, c, wd = self.sg.toward(er, ec, w, d, np.array([False, False, True, False]))
         np.testing.assert_array_equal(r, [2, 2])
         np.testing.assert_allclose(wd[:, :3], d[2:], rtol=1e-6)
         np.testing.assert_allclose(wd[:, 3], 1.0)

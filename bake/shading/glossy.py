@@ -492,7 +492,7 @@ FRAME_NAME = "PRT Glossy"
 GLOSSY_EMISSION = "PRT Glossy Emission"
 
 
-def build(tree, plan_, transfer_node, emission, base_color, meta, occlusion_max=OCCLUSION_MAX_ORDER):
+def build(tree, plan_, transfer_node, emission, base_color, meta, occlusion_max=OCCLUSION_MAX_ORDER, relit=False):
     """Add the glossy part to a PRT material: the full Principled shading (see the module docstring) as two
     Emission closures, the diffuse under the layers in ``emission`` and the specular layers beside it
     (:func:`_two_emissions`).
@@ -500,7 +500,7 @@ def build(tree, plan_, transfer_node, emission, base_color, meta, occlusion_max=
     ``transfer_node`` is the material's "PRT Transfer" group node (its Color output is albedo * diffuse lighting; a
     light map's group also outputs its transfer's first bands and each sun's transfer: :func:`value_output`,
     :func:`sun_output`), ``base_color`` a socket or an RGBA default, ``meta`` the bake metadata (order, channels,
-    mode)."""
+    mode); ``relit``: the relit layout (its suns' gradients from the CPU's attributes, :func:`_relit_gradient_fill`)."""
     frame = tree.nodes.new('NodeFrame')
     frame.name = FRAME_NAME
     frame.label = (f"PRT glossy: prefiltered environment image" if plan_.env is not None else
@@ -558,6 +558,8 @@ def build(tree, plan_, transfer_node, emission, base_color, meta, occlusion_max=
                 around = _vmath(tree, 'MAXIMUM', _vmath(tree, 'SUBTRACT', around, direct, loc=at(150, -60),
                                                         parent=frame), 0.0, loc=at(200, -60), parent=frame)
             grad = _gradient_fill(tree, transfer_node, N, d, R, mu, polys, at, frame)
+            if grad is None and relit and len(suns):
+                grad = _relit_gradient_fill(tree, N, d, R, mu, polys, at, frame)
             if grad is not None:
                 around = _vmath(tree, 'MAXIMUM', _vmath(tree, 'ADD', around, grad, loc=at(150, -100),
                                                         parent=frame), 0.0, loc=at(200, -100), parent=frame)
@@ -662,31 +664,64 @@ def _gradient_fill(tree, transfer_node, N, d, R, mu, polys, at, frame):
     is the channel mean, the column's RGB flux gives it its color); None without gradients (no nodes made)."""
     if transfer_node.outputs.get(gradient_output(0)) is None:       # vertex bakes, light maps without suns
         return None
+    lobe = _lobe_terms(tree, N, d, R, mu, polys, at, frame,
+                       transfer_node.outputs.get(gradient_output(0) + " Q") is not None)
     total, s = None, 0
-    g1 = _poly(tree, mu, polys["g1"], loc=at(500, -1860), parent=frame)
-    dn = _math(tree, 'MULTIPLY_ADD', _vmath(tree, 'DOT_PRODUCT', d, N, loc=at(500, -1820), parent=frame), g1,
-               -2.0 / 3.0, loc=at(600, -1820), parent=frame)
-    quad = _quad_terms(tree, R, mu, polys["q"], at, frame) \
-        if transfer_node.outputs.get(gradient_output(0) + " Q") is not None else None
     while transfer_node.outputs.get(gradient_output(s)) is not None:
         y = -1900 - 120 * s
         out = transfer_node.outputs
-        along = _math(tree, 'MULTIPLY', _vmath(tree, 'DOT_PRODUCT', out[gradient_output(s)], d,
-                                               loc=at(600, y), parent=frame), g1, loc=at(700, y - 40), parent=frame)
-        along = _math(tree, 'MULTIPLY_ADD', out[gradient_output(s) + " N"], dn, along, loc=at(750, y - 40),
-                      parent=frame)
-        if quad is not None:
-            a, b, q = quad
-            form = _math(tree, 'ADD', _vmath(tree, 'DOT_PRODUCT', out[gradient_output(s) + " Q"], a,
-                                             loc=at(600, y - 80), parent=frame),
-                         _vmath(tree, 'DOT_PRODUCT', out[gradient_output(s) + " QB"], b, loc=at(600, y - 120),
-                                parent=frame), loc=at(700, y - 80), parent=frame)
-            along = _math(tree, 'MULTIPLY_ADD', form, q, along, loc=at(750, y - 80), parent=frame)
+        name = gradient_output(s)
+        along = _along(tree, lobe, out[name], out[name + " N"], out.get(name + " Q"), out.get(name + " QB"), at,
+                       frame, y)
         term = _vmath(tree, 'SCALE', _sun_flux(tree, s, at, frame), along, loc=at(800, y), parent=frame)
         term.node.label = f"sun {s}: its bounced light's gradient along the lobe"
         total = term if total is None else _vmath(tree, 'ADD', total, term, loc=at(900, y), parent=frame)
         s += 1
     return total
+
+
+def _relit_gradient_fill(tree, N, d, R, mu, polys, at, frame):
+    """The relit layout's :func:`_gradient_fill`: the suns' gradients summed by the CPU under their fluxes
+    (``vertex_store.fill_values``) read from the ``FILL_ATTRS`` attributes: (b1t, b1n), (Q_xx, Q_yy, Q_xy, Q_xz),
+    (color, Q_yz); zero where a mesh has none (a bake without gradients)."""
+    a = []
+    for j, name in enumerate(vertex_store.FILL_ATTRS):
+        node = tree.nodes.new('ShaderNodeAttribute')
+        node.attribute_type, node.attribute_name = 'GEOMETRY', name
+        node.parent, node.location, node.hide = frame, at(500, -1900 - 40 * j), True
+        a.append(node)
+    qb = treebuild.node(tree, 'ShaderNodeCombineXYZ', at(600, -2020), parent=frame)
+    tree.links.new(a[1].outputs["Alpha"], qb.inputs[0])
+    tree.links.new(a[2].outputs["Alpha"], qb.inputs[1])
+    lobe = _lobe_terms(tree, N, d, R, mu, polys, at, frame, True)
+    along = _along(tree, lobe, a[0].outputs["Vector"], a[0].outputs["Alpha"], a[1].outputs["Vector"],
+                   qb.outputs[0], at, frame, -1900)
+    term = _vmath(tree, 'SCALE', a[2].outputs["Vector"], along, loc=at(800, -1900), parent=frame)
+    term.node.label = "the suns' bounced light's gradient along the lobe (relit on the CPU)"
+    return term
+
+
+def _lobe_terms(tree, N, d, R, mu, polys, at, frame, quadratic):
+    """(g1, g1 d . n - 2/3, the quadratic's (A, B, q) or None): what every gradient's :func:`_along` reads."""
+    g1 = _poly(tree, mu, polys["g1"], loc=at(500, -1860), parent=frame)
+    dn = _math(tree, 'MULTIPLY_ADD', _vmath(tree, 'DOT_PRODUCT', d, N, loc=at(500, -1820), parent=frame), g1,
+               -2.0 / 3.0, loc=at(600, -1820), parent=frame)
+    return g1, dn, d, (_quad_terms(tree, R, mu, polys["q"], at, frame) if quadratic else None)
+
+
+def _along(tree, lobe, grad, grad_n, q, qb, at, frame, y):
+    """g1 (b1t . d) + b1n (g1 d . n - 2/3) + q (Q . A + QB . B) of one gradient (sockets; ``q`` None: linear)."""
+    g1, dn, d, quad = lobe
+    along = _math(tree, 'MULTIPLY', _vmath(tree, 'DOT_PRODUCT', grad, d, loc=at(600, y), parent=frame), g1,
+                  loc=at(700, y - 40), parent=frame)
+    along = _math(tree, 'MULTIPLY_ADD', grad_n, dn, along, loc=at(750, y - 40), parent=frame)
+    if quad is not None and q is not None:
+        a, b, spread = quad
+        form = _math(tree, 'ADD', _vmath(tree, 'DOT_PRODUCT', q, a, loc=at(600, y - 80), parent=frame),
+                     _vmath(tree, 'DOT_PRODUCT', qb, b, loc=at(600, y - 120), parent=frame), loc=at(700, y - 80),
+                     parent=frame)
+        along = _math(tree, 'MULTIPLY_ADD', form, spread, along, loc=at(750, y - 80), parent=frame)
+    return along
 
 
 def _quad_terms(tree, R, mu, q_poly, at, frame):

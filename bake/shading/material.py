@@ -453,7 +453,7 @@ def ensure_prt_material(original, order, channels, suns=0, glossy=None, meta=Non
         cap = glossy_part.RELIT_OCCLUSION_ORDER if relit else \
             glossy_part.texel_occlusion_order(order, channels, suns) if group is not None else \
             glossy_part.OCCLUSION_MAX_ORDER
-        glossy_part.build(tree, glossy, g, em, src if src is not None else default, meta, cap)
+        glossy_part.build(tree, glossy, g, em, src if src is not None else default, meta, cap, relit)
     if own is not None:
         _add_own_emission(tree, em, own, frame)
     treebuild.place(tree)

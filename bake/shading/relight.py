@@ -1,6 +1,8 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Relighting baked objects on the CPU: per-vertex (or per-texel) lighting under the scene's current SH lighting,
-written into the ``prt_lighting`` color attribute (or the light map's lighting image) (``prt.apply_lighting``).
+written into the ``prt_lighting`` color attribute (or the light map's lighting image) (``prt.apply_lighting``), and
+for bakes with sun gradients (relit glossy objects) the glossy fill's gradient under the suns' fluxes
+(``vertex_store.write_fill``).
 
 The lighting is the one the materials show at the frame (``daytime.current_lighting``: keyframed daytime lighting
 when the group is animated). A bake and the lighting are combined over their common bands. A bake's split suns are
@@ -137,6 +139,9 @@ def apply_lighting(scene, objects, view_layer=None, check_stale=True):
         if store is texel_store:
             texel_store.write_lighting(ob, meta, rgb)
         else:
+            grads = vertex_store.read_sun_gradients(me)       # a relit glossy object's (bake.transfer.sungrad)
+            vertex_store.write_fill(me, vertex_store.fill_values(grads, fluxes)
+                                    if grads is not None and fluxes is not None else None)
             vertex_store.write_lighting(me, rgb)
         out.done.append(ob.name)
     return out

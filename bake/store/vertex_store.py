@@ -12,7 +12,9 @@ K = n*n (scalar transfer, UNSHADOWED/SHADOWED) or K = 3*n*n (RGB transfer, INTER
 red coefficients, then green, then blue; coefficient index i = l(l+1)+m). With S split suns, ``channels`` values per
 sun follow (index K + channels*s + c), in the last attribute's padding when it has room (order 3 scalar: 9 + 1 of
 12 slots). An interreflected bake of a scene where something emits light (``bake.scene.albedo``) then adds the
-emitted lighting's RGB, three values (``emission`` 1 in the metadata; :func:`read_emission`). It is split into
+emitted lighting's RGB, three values (``emission`` 1 in the metadata; :func:`read_emission`); a relit glossy
+object's bake then its suns' gradients, ``sun_gradient_values`` per sun for ``sun_gradients`` suns
+(``bake.transfer.sungrad``; :func:`read_sun_gradients`). It is split into
 chunks of four: FLOAT_COLOR POINT attributes ``prt_t0``, ``prt_t1``, ... where
 attribute j holds values 4j..4j+3 as RGBA (the last one zero-padded). ``mesh["prt"]`` holds the metadata: order,
 mode, samples, bounces, channels (1 or 3), count (attributes), layout, domain ('POINT'; readers take a missing one
@@ -36,6 +38,7 @@ VERSION = "0.1.0"
 PREFIX = "prt_t"
 META_KEY = "prt"
 LIGHTING_ATTR = "prt_lighting"
+FILL_ATTRS = ("prt_fill0", "prt_fill1", "prt_fill2")   # the relit glossy fill's gradient (write_fill)
 EEVEE_MAX_MESH_ATTRIBUTES = schema.EEVEE_MAX_MESH_ATTRIBUTES
 
 
@@ -123,6 +126,21 @@ def read_emission(mesh):
     buf, meta = _read_flat(mesh, meta)
     k = emission_offset(meta)
     return buf[:, k:k + 3]
+
+
+def read_sun_gradients(mesh):
+    """The suns' gradients (V, suns, values) float32 of a baked mesh (``bake.transfer.sungrad``: b1 tangential,
+    b1 . n, then the quadratic's five), or None when its bake kept none."""
+    meta = read_meta(mesh)
+    suns = int(meta.get(schema.SUN_GRADIENTS_KEY, 0)) if meta is not None else 0
+    if not suns:
+        return None
+    per = schema.sun_gradient_values(meta)
+    buf, meta = _read_flat(mesh, meta)
+    k = emission_offset(meta) + (3 if int(meta.get("emission", 0)) else 0)
+    if buf.shape[1] < k + per * suns:
+        raise BakeError(f"Mesh '{mesh.name}': its sun gradients are missing: re-bake")
+    return buf[:, k:k + per * suns].reshape(len(buf), suns, per)
 
 
 def emission_offset(meta):
@@ -256,3 +274,38 @@ def write_lighting(mesh, rgb):
         mesh.attributes.new(LIGHTING_ATTR, 'FLOAT_COLOR', 'POINT')
     mesh.attributes[LIGHTING_ATTR].data.foreach_set("color", rgba.ravel())
     mesh.update()
+
+
+def fill_values(gradients, fluxes):
+    """(V, 12) float32: the relit glossy fill's gradient under the suns' ``fluxes`` (S, 3) from ``gradients``
+    (V, S, 9) (:func:`read_sun_gradients`), four values per ``FILL_ATTRS`` attribute: (b1 tangential, b1 . n),
+    (Q_xx, Q_yy, Q_xy, Q_xz), (the color, Q_yz). The gradient is the suns' sum weighted by each one's channel-mean
+    flux, its color sum_s flux_s |g_s| / sum_s mean(flux_s) |g_s| (1 where no sun shines): the light map's fill
+    colors each sun by its flux (``bake.shading.glossy``), which is the same for one sun or suns of one color."""
+    F = np.asarray(fluxes, dtype=np.float64).reshape(-1, 3)[:gradients.shape[1]]
+    g = np.asarray(gradients, dtype=np.float64)[:, :len(F)]
+    grey = F.mean(axis=1)
+    size = np.linalg.norm(g, axis=2)                                   # (V, S)
+    total = np.einsum("vsk,s->vk", g, grey)
+    weight = size @ grey
+    color = np.ones((len(g), 3))
+    lit = weight > 0
+    color[lit] = (size[lit] @ F) / weight[lit, None]
+    out = np.concatenate([total[:, :8], color, total[:, 8:9]], axis=1)
+    return out.astype(np.float32)
+
+
+def write_fill(mesh, fill):
+    """Write the relit glossy fill (V, 12) (:func:`fill_values`) into the FLOAT_COLOR POINT attributes
+    ``FILL_ATTRS``, four values each; None removes them (a bake without gradients: nothing stale is read)."""
+    for name in FILL_ATTRS:
+        old = mesh.attributes.get(name)
+        if old is not None and (fill is None or old.domain != 'POINT' or old.data_type != 'FLOAT_COLOR'):
+            mesh.attributes.remove(old)
+    if fill is None:
+        return
+    fill = np.asarray(fill, dtype=np.float32)
+    for j, name in enumerate(FILL_ATTRS):
+        if mesh.attributes.get(name) is None:
+            mesh.attributes.new(name, 'FLOAT_COLOR', 'POINT')
+        mesh.attributes[name].data.foreach_set("color", np.ascontiguousarray(fill[:, 4 * j:4 * j + 4]).ravel())

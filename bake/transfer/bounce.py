@@ -17,7 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from . import parallel
+from . import parallel, sungrad
 
 ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (memory bound)
 KEY_PIECE = 1 << 18           # gather entries summed per key at once before summing the pieces (coarse_system)
@@ -63,11 +63,13 @@ def _emitted(geo, rows, origins, dirs, tri, dist, S):
     return uniq, np.stack([np.bincount(inv, le[:, c], minlength=len(uniq)) for c in range(3)], axis=1)
 
 
-def gather_entries(geo, rows, origins, dirs, tri, dist, S, reflect=None):
+def gather_entries(geo, rows, origins, dirs, tri, dist, S, reflect=None, directional=None):
     """Interreflection gather entries for hit rays: (rows, cols, weights (E, 3), squared weights (E, 3)),
     deduplicated and sorted by row, then the direct emission (emit rows, emitted (R, 3)) of :func:`_emitted` (empty
     when nothing emits), then the glossy layers' sun reflection entries (``reflect``, a
-    ``glossy_bounce.SunReflection``: its ``entries``; None without one).
+    ``glossy_bounce.SunReflection``: its ``entries``; None without one), then with ``directional`` ((rows,) bool)
+    those rows' directional entries (``sungrad.toward``, one per hit corner, not deduplicated, and the glossy
+    reflection entries' ray directions: the sun gradients' inputs, as ``lightmap.TexelGather`` makes them).
 
     Entry (p, q, w, w2) means T_b(p) += w * T_{b-1}(q) (per channel): w = albedo(hit point) * barycentric(q) / S,
     where S is the number of rays vertex p cast (a scalar, or one value per hit for adaptive bakes); w2 sums
@@ -79,8 +81,10 @@ def gather_entries(geo, rows, origins, dirs, tri, dist, S, reflect=None):
     front = np.einsum("ij,ij->i", dirs, geo.tri_normals.take(tri, axis=0)) < 0
     S = S[front]
     rows, origins, dirs, tri, dist = rows[front], origins[front], dirs[front], tri[front], dist[front]
+    toward = () if directional is None else (None,)
     if rows.size == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), *emitted, None
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), *emitted, None, \
+            *toward
     corners, bc = _hit_points(geo, origins, dirs, tri, dist)
     valid = geo.valid.take(corners)
     shares = np.where(valid, bc, 0.0) / S[:, None]     # vertices without a normal carry no transfer
@@ -91,7 +95,18 @@ def gather_entries(geo, rows, origins, dirs, tri, dist, S, reflect=None):
         glossy = reflect.entries(rows, corners, shares, Ag, r)
     key = (np.repeat(rows, 3) * np.int64(geo.vertex_count) + corners.ravel())
     w, w2, uniq = entry_weights(key, np.repeat(hit_albedo, 3, axis=0), shares.ravel())
-    return uniq // geo.vertex_count, uniq % geo.vertex_count, w, w2, *emitted, glossy
+    if directional is not None:
+        toward = (_toward(rows, corners, shares, hit_albedo, dirs, directional) +
+                  (None if glossy is None else dirs[reflect.kept(Ag)].astype(np.float32),),)
+    return uniq // geo.vertex_count, uniq % geo.vertex_count, w, w2, *emitted, glossy, *toward
+
+
+def _toward(rows, corners, shares, albedo, dirs, wanted):
+    """``sungrad.toward`` of a vertex gather's hits (one entry per corner with a share, in the hits' order)."""
+    keep = np.flatnonzero((shares > 0).ravel())
+    h = keep // 3
+    w = albedo.astype(np.float32).take(h, axis=0) * shares.ravel()[keep, None].astype(np.float32)
+    return sungrad.toward(rows.take(h), corners.ravel()[keep], w, dirs.take(h, axis=0), wanted)
 
 
 def entry_weights(key, albedo, share):

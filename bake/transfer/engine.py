@@ -89,11 +89,12 @@ NUDGE_BIASES = 3.0            # vertex samples sit at most this many ray offsets
 class ObjectResult:
     """The bake of one object: ``transfer`` (V, K) float32 (layout above) for its original mesh."""
 
-    def __init__(self, name, mesh_name, transfer, zero_normals):
+    def __init__(self, name, mesh_name, transfer, zero_normals, gradients=False):
         self.name = name
         self.mesh_name = mesh_name
         self.transfer = transfer
         self.zero_normals = zero_normals
+        self.gradients = gradients        # the suns' gradients follow everything else (bake.transfer.sungrad)
 
 
 class BakeResult:
@@ -114,7 +115,7 @@ class BakeResult:
         self.sun_rays = 0
         self.sun_directions = np.zeros((0, 3))
         self.sun_bounced = {}             # object name -> per split sun, its bounced share where it shines
-        self.sun_gradients = {}           # texel key -> (texels, 9 per sun): bake.transfer.sungrad
+        self.sun_gradients = {}           # key -> (texels or vertices, 9 per sun): bake.transfer.sungrad
         self.lamps = []               # the local lamps baked (``lamps.LocalLamp``), a column each after the suns'
         self.albedo = None              # bake.scene.albedo.AlbedoReport of an interreflected bake
         self.backend = None             # the ray backend that cast ('GEOMETRY_NODES', 'BVH'), None without rays
@@ -230,10 +231,12 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
     cast_objects, skip = _ray_objects(geo, objects, settings, result)
     samples, receivers, bases, gather = _all_samples(geo, objects, cast_objects, settings, by_name, depsgraph,
                                                      texel_samples)
+    wanted = None
     if settings.mode == 'INTERREFLECTED':
         gather = _reflecting(gather, glossy_bounce.reflection(geo, plan.sun_directions, _filter_glossy(scene)))
-        if isinstance(gather, lightmap.TexelGather) and len(plan.suns):
-            gather.directional = True           # the light maps' sun gradients (bake.transfer.sungrad)
+        if len(plan.suns):                  # the sun gradients' rows (bake.transfer.sungrad)
+            wanted = _gradient_rows(geo, receivers, _row_count(geo, samples, bases))
+            gather = _directional(gather, wanted)
     edge_sets = {key: texel_samples[geo.objects[key[1]].name] for key in samples
                  if key[0] == TEXEL and key[1] not in skip and settings.mode != 'UNSHADOWED' and len(plan.suns)}
     job, T0 = yield from _bounce0(geo, samples, skip, settings, plan, result.warnings, bases, gather,
@@ -242,7 +245,8 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
         if settings.bounces == AUTO_BOUNCES:
             result.auto_bounces = {}
         final = yield from _interreflect(geo, T0, job, settings, receivers, plan.order ** 2, bases, samples,
-                                         result.auto_bounces, len(plan.suns), result.sun_gradients, texel_samples)
+                                         result.auto_bounces, len(plan.suns), result.sun_gradients, texel_samples,
+                                         wanted)
         result.sun_bounced = {geo.objects[oi].name: _sun_bounced(T0[(kind, oi)], final[(kind, oi)], plan.order ** 2,
                                                                  len(plan.suns)) for kind, oi in receivers}
     else:
@@ -322,6 +326,37 @@ def _sun_bounced(T0, final, nn, suns):
         share = float(np.percentile(bounced[lit] / direct[lit], BOUNCED_PERCENTILE)) if lit.any() else 0.0
         out.append(min(max(share, 0.0), 0.9))
     return out
+
+
+def _row_count(geo, samples, bases):
+    """Rows of the bounce system: every vertex, then the light maps' texels (``bases``: where each map starts)."""
+    return geo.vertex_count + sum(samples[key].element_count for key in bases)
+
+
+def _gradient_rows(geo, receivers, n_rows):
+    """(n_rows,) bool: the rows that keep sun gradients (``sungrad``: its module docstring): every light map's
+    texels, and the vertices of vertex receivers with a glossy layer (metallic or a dielectric F0 on any triangle;
+    :func:`_keep_gradients` drops those the relit layout will not read once the order is known)."""
+    wanted = np.zeros(n_rows, dtype=bool)
+    wanted[geo.vertex_count:] = True
+    for kind, oi in receivers:
+        if kind != VERTEX or not sungrad.VERTICES:
+            continue
+        a, b = int(geo.triangle_offset[oi]), int(geo.triangle_offset[oi + 1])
+        spec = geo.tri_specular[a:b]
+        if len(spec) and bool(np.any((spec[:, 1] > 0) | (spec[:, 2] > 0))):
+            wanted[int(geo.vertex_offset[oi]):int(geo.vertex_offset[oi + 1])] = True
+    return wanted
+
+
+def _directional(gather, wanted):
+    """``gather`` that also keeps the ``wanted`` rows' directional entries (the sun gradients' inputs)."""
+    if not wanted.any():
+        return gather
+    if isinstance(gather, lightmap.TexelGather):
+        gather.directional = wanted
+        return gather
+    return functools.partial(gather, directional=wanted)
 
 
 def _reflecting(gather, reflect):
@@ -485,7 +520,7 @@ def _rows(geo, key, bases, T0):
 
 
 def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bounces, suns=0, gradients=None,
-                  texel_samples=None):
+                  texel_samples=None, wanted=None):
     """The bounced RGB transfer of the receivers (a sub-generator): {key: (E, 3 (n*n + suns) [+ 3])}, SH
     channel-major, then the suns' channels, then (when something emits: ``geo.corner_emission``) the emitted
     lighting's RGB. Texels' rows follow the vertices'; they gather from vertices and from texels. With
@@ -493,9 +528,9 @@ def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bo
     Automatic bounces (``AUTO_BOUNCES``) stop under the error budget (``bounce.Settle``): ``settings.bounces``
     becomes the count that ran and ``auto_bounces`` (a dict) gets bounces, remaining (a fraction) and most. The
     first bounce of the ``suns`` split suns' columns (after the nn SH columns) adds the glossy layers' reflection
-    of them (``glossy_bounce.sun_light``). The light maps' sun gradients (``sungrad``, from the gather's
-    directional entries) go into ``gradients``: {texel key: (E, 9 per sun)}: the ``suns`` directional columns (split
-    suns and Sun lamps)."""
+    of them (``glossy_bounce.sun_light``). The sun gradients (``sungrad``, from the gather's directional entries of
+    the ``wanted`` rows: :func:`_gradient_rows`) go into ``gradients``: {key: (E, 9 per sun)}: the ``suns``
+    directional columns (split suns and Sun lamps), for the light maps and the wanted vertex receivers."""
     entries, bounces = job.entries, settings.bounces
     kk = next(iter(T0.values())).shape[1] if T0 else nn
     Tall0 = np.zeros((geo.vertex_count + sum(len(T0[key]) for key in bases), kk))
@@ -528,10 +563,12 @@ def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bo
     if parts and gradients is not None:
         glossy = [(e[6], e[7][3]) for e in entries if len(e) > 7 and e[7] is not None and e[7][3] is not None]
         X0 = Tall0 if Tall0.ndim == 3 else Tall0[:, None, :]
-        for key in bases:
-            normals = texel_samples[geo.objects[key[1]].name].normals
-            gradients[key] = sungrad.gradients(parts, X, range(nn, nn + suns), _rows(geo, key, bases, T0), normals,
-                                               glossy, X0, suns)
+        for key in receivers:
+            rows = _rows(geo, key, bases, T0)
+            if key[0] == VERTEX and not wanted[rows].any():
+                continue
+            normals = texel_samples[geo.objects[key[1]].name].normals if key[0] == TEXEL else geo.normals[rows]
+            gradients[key] = sungrad.gradients(parts, X, range(nn, nn + suns), rows, normals, glossy, X0, suns)
     final = {}
     for key in receivers:
         Xo = X[_rows(geo, key, bases, T0)]
@@ -539,6 +576,16 @@ def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bo
                                     Xo[:, :, nn:kk].transpose(0, 2, 1).reshape(len(Xo), 3 * (kk - nn)),
                                     Xo[:, :, kk:].reshape(len(Xo), 3 * (Xo.shape[2] - kk))], axis=1)
     return final
+
+
+def _keep_gradients(result, key):
+    """A vertex receiver's sun gradients when Set Up will shade it relit (``schema.fits_attributes`` false at the
+    bake's final order: the CPU's relighting reads them), else None (dropped)."""
+    grads = result.sun_gradients.pop(key, None)
+    s = result.settings
+    if grads is None or schema.fits_attributes(s.order, s.channels, result.columns, result.emission):
+        return None
+    return grads
 
 
 def _fill_result(result, geo, receivers, final, job, texel_samples, margin):
@@ -564,7 +611,10 @@ def _fill_result(result, geo, receivers, final, job, texel_samples, margin):
             result.objects.append(lightmap.texel_result(ts, T, back, margin, result.warnings, job.edges.get(oi)))
             continue
         zero = arr.original_invalid()
-        result.objects.append(ObjectResult(arr.name, arr.mesh_name, np.asarray(final[(kind, oi)], np.float32), zero))
+        T, grads = np.asarray(final[(kind, oi)], np.float32), _keep_gradients(result, (kind, oi))
+        if grads is not None:                    # after everything else (bake.store.vertex_store)
+            T = np.concatenate([T, arr.original_values(grads).astype(np.float32)], axis=1)
+        result.objects.append(ObjectResult(arr.name, arr.mesh_name, T, zero, grads is not None))
         if arr.vertex_count == 0:
             result.warnings.append(f"'{arr.name}': the mesh has no vertices: nothing to bake")
         elif zero:
@@ -689,7 +739,7 @@ def _meta(result, r):
         meta["lamps"] = [lamp.key for lamp in result.lamps]
     if result.sun_bounced.get(r.name):
         meta["sun_bounced"] = result.sun_bounced[r.name]
-    if kind == 'TEXEL' and result.sun_gradients:
+    if (kind == 'TEXEL' and result.sun_gradients) or getattr(r, "gradients", False):
         meta[schema.SUN_GRADIENTS_KEY] = len(result.sun_directions)
         meta[schema.SUN_GRADIENT_VALUES_KEY] = schema.SUN_GRADIENT_VALUES
     if result.emission:

@@ -150,8 +150,7 @@ class TexelGather:
             self.patches.append((ts, base))
         self.lut = np.concatenate(luts)     # every map's flat texel -> bounce-system row (-1: no sample)
         self.reflect = None                 # a glossy_bounce.SunReflection: the glossy layers' sun entries too
-        self.first_texel = min([base for _ts, base in self.patches], default=self.n_rows)
-        self.directional = False            # also the texels' directional entries (sungrad.toward): 8th item
+        self.directional = None             # (rows,) bool: these rows' directional entries too (sungrad.toward): 8th item
 
     def nodes(self):
         """(n_rows,) int64: the patch of every bounce-system row (``bounce.bounce_steps``' ``nodes``): the texels
@@ -215,9 +214,9 @@ class TexelGather:
         er, ec = rows.take(h), cols.ravel()[keep]
         glossy = None if self.reflect is None else self.reflect.entries(rows, cols, wts, Ag, r)
         toward = None
-        if self.directional:
+        if self.directional is not None:
             hit_dirs = dirs.take(front, axis=0)
-            toward = sungrad.toward(er, ec, w, hit_dirs.take(h, axis=0), self.first_texel) + \
+            toward = sungrad.toward(er, ec, w, hit_dirs.take(h, axis=0), self.directional) + \
                 (None if glossy is None else hit_dirs[self.reflect.kept(Ag)].astype(np.float32),)
         return er, ec, w, w * a, glossy, toward
 

@@ -1,12 +1,13 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Sun gradients: which way the split suns' bounced light arrives at a light map's texels.
+"""Sun gradients: which way the split suns' bounced light arrives at a light map's texels (and at the vertices of
+relit glossy objects: ``wanted_rows``).
 
 A glossy layer reflects the light that arrives about its mirror direction. Where that direction meets other
 surfaces (a wall seen at a grazing angle mirrors the floor below it), the glossy part reflects their light
 (``bake.shading.glossy``'s fill), which the transfer holds only as its cosine-weighted mean over the hemisphere. The
 sunlit patch on a floor is far brighter than that mean, and a wall's lobe that looks down at it reflects much more.
 
-For each texel p and sun s (the directional columns: split suns and Sun lamps) the bake keeps the moments of the
+For each texel (or vertex) p and sun s (the directional columns: split suns and Sun lamps) the bake keeps the moments of the
 sun's bounced radiance B_s over p's cosine-distributed gathering rays w_k (channel mean): m0 = (1/N) sum_k B_s(w_k) and
 m1 = (1/N) sum_k B_s(w_k) w_k, estimates of (1/pi) int B_s cos and (1/pi) int B_s w cos. The fit
 B_s(w) ~ b0 + b1 . w over the hemisphere about the texel's normal n then has, from (1/pi) int w cos dw = 2/3 n and
@@ -29,8 +30,13 @@ column's bounced light m0 (what the transfer holds) plus g1 (b1_t . d) + b1 . n 
 (R the mirror direction, q = k / (1 - mu^2)).
 
 B_s(q) at a hit point q is albedo(q) X(q)[sun s], the final transfer of the hit's texels or vertices (every bounce of
-the sun), read through the same gather entries as the bounces (rows, cols, weights): the entries of texel rows keep
-their ray's direction times their weight's channel mean (:func:`toward`).
+the sun), read through the same gather entries as the bounces (rows, cols, weights): the entries of the wanted rows
+keep their ray's direction times their weight's channel mean (:func:`toward`).
+
+Which rows: every light map's texels (its material is its own: ``bake.shading.glossy`` reads the gradients from the
+light map), and the vertices of objects Set Up will shade relit (``schema.fits_attributes`` false: the CPU's
+relighting combines their suns' gradients into three attributes, ``vertex_store.FILL_ATTRS``) whose materials
+have a glossy layer. Vertex transfer read in the material has no room for them (Eevee's attributes).
 """
 
 import numpy as np
@@ -42,13 +48,15 @@ NORMAL_FACTOR = 18.0                  # b1 . n = 18 (m1 . n - 2/3 m0) (the fit's
 QUAD_FACTOR = 12.0                    # Q = 12 x the traceless tangential part of m2: (1/pi) int (x^2 - y^2)^2 cos = 1/6
 VALUES = schema.SUN_GRADIENT_VALUES   # per sun: b1 tangential (3), b1 . n, Q_xx, Q_yy, Q_xy, Q_xz, Q_yz
 _PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))     # m2's six components, in that order
+VERTICES = True                       # relit glossy objects' vertices keep gradients too (engine._gradient_rows)
 
 
-def toward(er, ec, w, dirs, first_row):
-    """The directional gather entries of the rows from ``first_row`` on (a light map's texels): (rows, cols,
-    weights (E', 4) float32: the ray direction times the entry's weight, channel mean, then that weight), from gather
-    entries (``er``, ``ec``, ``w`` (E, 3)) and each entry's ray direction ``dirs`` (E, 3)."""
-    keep = np.flatnonzero(er >= first_row)
+def toward(er, ec, w, dirs, wanted):
+    """The directional gather entries of the ``wanted`` rows ((rows,) bool: a light map's texels, a relit glossy
+    object's vertices): (rows, cols, weights (E', 4) float32: the ray direction times the entry's weight, channel
+    mean, then that weight), from gather entries (``er``, ``ec``, ``w`` (E, 3)) and each entry's ray direction
+    ``dirs`` (E, 3)."""
+    keep = np.flatnonzero(wanted.take(er))
     grey = w.take(keep, axis=0).mean(axis=1, dtype=np.float32)
     out = np.empty((keep.size, 4), np.float32)
     out[:, :3] = dirs.take(keep, axis=0)
