@@ -91,7 +91,7 @@ LAYOUTS = (
      ("v3rgbsun1", 'VERTICES', 3, 3, 1, False, 'plain'), ("v8rgbsun4", 'VERTICES', 8, 3, 4, False, 'plain'),
      ("v3rgbemit", 'VERTICES', 3, 3, 0, True, 'plain'), ("v8rgbemit", 'VERTICES', 8, 3, 4, True, 'plain'),
      ("v4glossy", 'VERTICES', 4, 1, 0, False, 'glossy'), ("v8glossy", 'VERTICES', 8, 3, 2, False, 'glossy'),
-     ("v8glossyfill", 'VERTICES', 8, 3, 2, False, 'glossy'),
+     ("v8glossysun4", 'VERTICES', 8, 3, 4, False, 'glossy'), ("v8glossyfill", 'VERTICES', 8, 3, 4, False, 'glossy'),
      ("v3tex", 'VERTICES', 3, 1, 0, False, 'texture'), ("v8tex", 'VERTICES', 8, 3, 4, False, 'texture'),
      ("t3unshadowed", 'TEXELS', 3, 1, 0, False, 'plain'), ("t8shadowed", 'TEXELS', 8, 1, 2, False, 'plain'),
      ("t8rgbsun4", 'TEXELS', 8, 3, 4, False, 'plain'), ("t4tex", 'TEXELS', 4, 3, 1, False, 'texture')])
@@ -245,6 +245,20 @@ class EeveeLayouts(unittest.TestCase):
         for name, e in errors.items():
             with self.subTest(layout=name):
                 self.assertLess(e, 0.02)
+
+    def test_relit_glossy_fill_is_read(self):
+        """The relit glossy layout with the suns' gradients (the CPU's ``prt_fill`` attributes) shades differently
+        from the same layout without them (no such attributes: the material reads 0), in both engines alike (each
+        within 2% of Cycles: above)."""
+        names = [spec[0] for spec in LAYOUTS]
+        i, j = names.index("v8glossysun4"), names.index("v8glossyfill")
+        me = self.objects[j].data
+        self.assertTrue(all(me.attributes.get(a) for a in ("prt_fill0", "prt_fill1", "prt_fill2")))
+        self.assertFalse(any(self.objects[i].data.attributes.get(a) for a in ("prt_fill0", "prt_fill1", "prt_fill2")))
+        for img in (self.cycles, self.eevee):
+            d = sup.rel_rms(self.pixels_of(j, img), self.pixels_of(i, img))
+            print(f"relit glossy layout with / without the fill: {100 * d:.2f}%")
+            self.assertGreater(d, 0.01)                     # measured 3.7% in both
 
     def test_layouts_chosen_and_reported(self):
         relit = {o.name for o in self.objects if self.shading.is_relit(o.material_slots[0].material)}
