@@ -123,18 +123,9 @@ class TestGlossyWallReflectsTheRoom(GlossyGround):
 
     def wall_beside_floor(self):
         """(wall, floor, Cycles' render of the real materials, masks: the wall, its foot, the wall above it)."""
-        from test_lamps import sun_lamp
-        from test_shading import constant_world
-        bpy = self.bpy
-        constant_world(bpy, self.scene, 0.1)
-        self.assertEqual(bpy.ops.prt.world_to_sh(order=3, auto_order=False, split_sun=False), {'FINISHED'})
-        sun_lamp(elevation=40.0, azimuth=20.0, strength=4.0, color=(1.0, 1.0, 1.0), angle=1.0)
-        floor = self.sup.grid("Floor", size=4.0, cuts=16, mat=self.sup.diffuse_material("white", (0.8, 0.8, 0.8)))
-        bpy.ops.mesh.primitive_grid_add(x_subdivisions=24, y_subdivisions=24, size=4.0, location=(-2.0, 0.0, 2.0),
-                                        rotation=(0.0, np.pi / 2, 0.0))
-        wall = bpy.context.active_object
-        wall.name = "Wall"
-        wall.data.materials.append(self.material("wall", Roughness=0.4, Base_Color=(0.1, 0.1, 0.1, 1.0)))
+        wall, floor = self.sup.wall_beside_floor(0.1, 40.0, 20.0, 4.0, 24,
+                                                 self.material("wall", Roughness=0.4, Base_Color=(0.1, 0.1, 0.1, 1.0)),
+                                                 order=3, floor_cuts=16)
         d = np.array([0.35, -0.9, 0.25])                   # from the wall's middle toward the camera: grazing
         d /= np.linalg.norm(d)
         self.camera(tuple(np.array([-2.0, 0.0, 1.2]) + 6.0 * d),

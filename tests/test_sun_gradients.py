@@ -112,6 +112,44 @@ class TestBake(unittest.TestCase):
         self.assertGreater(float(np.median(down)), 0.0)                # toward the floor
 
 
+class TestSummed(unittest.TestCase):
+    """Relit vertices' gradients are summed under the suns' fluxes before shading (``vertex_store.fill_values``;
+    docs/gltf.md, sunGradients.summed): the same as the light maps' per-sun formula for suns of one color, the
+    values after the emission's three."""
+
+    def test_summed_is_per_sun_for_suns_of_one_color(self):
+        harness.ensure_addon()
+        fmt = harness.addon_module("bake.export.format")
+        rng = np.random.default_rng(4)
+        N, suns = 40, 3
+        n = rng.normal(size=(N, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        v = rng.normal(size=(N, 3)) + 2 * n
+        v /= np.linalg.norm(v, axis=1, keepdims=True)
+        mu, R = np.sum(n * v, axis=1), 2 * np.sum(n * v, axis=1)[:, None] * n - v
+        ext = {"channels": 3, "order": 2, "columns": [{"sun": s} for s in range(suns)], "emission": True}
+        grads = rng.normal(size=(N, suns, 9))
+        t = np.concatenate([np.full((N, 3 * (4 + suns) + 3), 7.0), grads.reshape(N, -1)], axis=1)
+        gl = {"occlusion": {"t": [0.5]}, "sunGradients": {"columns": suns, "values": 9, "g1": [0.7], "q": [0.3]}}
+        tint = np.array([1.0, 0.8, 0.6])
+        F = np.array([2.0, 0.5, 1.0])[:, None] * tint                   # one color, three strengths
+        per_sun = fmt._gradient_fill(gl, t, ext, F, n, R, mu)
+        x, y, z = R.T
+        A = np.stack([x * x - z * z, y * y - z * z, 2 * x * y, 2 * x * z, 2 * y * z], axis=1)
+        d = n + 0.5 * (R - n)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        dn = 0.7 * np.sum(d * n, axis=1) - 2 / 3
+        along = 0.7 * np.einsum("isk,ik->is", grads[..., :3], d) + grads[..., 3] * dn[:, None]
+        along += 0.3 * np.einsum("isk,ik->is", grads[..., 4:], A)
+        np.testing.assert_allclose(per_sun, along @ F, atol=1e-12)       # after the emission's values
+        gl["sunGradients"]["summed"] = True
+        np.testing.assert_allclose(fmt._gradient_fill(gl, t, ext, F, n, R, mu), per_sun, rtol=1e-5, atol=1e-5)
+        F2 = F * np.array([[1.0, 1.0, 1.0], [1.0, 0.2, 0.2], [0.2, 0.2, 1.0]])      # three colors: the sum's own
+        summed = fmt._gradient_fill(gl, t, ext, F2, n, R, mu)
+        gl["sunGradients"].pop("summed")
+        self.assertGreater(float(np.abs(summed - fmt._gradient_fill(gl, t, ext, F2, n, R, mu)).max()), 1e-3)
+
+
 class TestOlderBakes(unittest.TestCase):
     """Light maps baked before the quadratic part hold four values per sun and no ``sun_gradient_values``: the
     documented formula reads them at that stride, and Set Up shades them with the linear part alone."""

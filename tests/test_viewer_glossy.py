@@ -528,6 +528,13 @@ class GradientWall(unittest.TestCase):
     Interreflected, seen at a grazing angle: the wall mirrors the sunlit floor through the light maps' sun gradients
     (linear and quadratic parts, ``bake.transfer.sungrad``), which the viewer reads from the file as Eevee does."""
 
+    BAKE = dict(order=3, target='TEXELS', resolution=24, texel_density=0.0)
+    WHAT = "light maps"
+
+    @classmethod
+    def baked_meta(cls, b, wall):
+        return harness.addon_module("bake.store.images").read_transfer(b, wall.data)[1]
+
     @classmethod
     def setUpClass(cls):
         cls.browser, b = browser_and_bpy()
@@ -543,11 +550,10 @@ class GradientWall(unittest.TestCase):
         scene.collection.objects.link(cam)
         scene.camera = cam
         sup.select_only([wall, floor])
-        assert b.ops.prt.bake_transfer(order=3, mode='INTERREFLECTED', bounces=2, samples=128, target='TEXELS',
-                                       resolution=24, texel_density=0.0) == {'FINISHED'}
+        assert b.ops.prt.bake_transfer(mode='INTERREFLECTED', bounces=2, samples=128, **cls.BAKE) == {'FINISHED'}
         assert b.ops.prt.setup_shading(glossy=True) == {'FINISHED'}
-        cls.meta = harness.addon_module("bake.store.images").read_transfer(b, wall.data)[1]
-        cls.eevee, glb = eevee_and_glb(b, scene, "viewer_wall")
+        cls.meta = cls.baked_meta(b, wall)
+        cls.eevee, glb = cls.eevee_glb = eevee_and_glb(b, scene, f"viewer_wall_{cls.BAKE['target'].lower()}")
         server, base = webviewer.serve([glb])
         try:
             url = webviewer.page_url(base, glb) + f"&w={W}&h={H}&bare"
@@ -583,11 +589,32 @@ class GradientWall(unittest.TestCase):
             both = np.concatenate([self.page["on"], ref, self.page["off"]], axis=1)[::-1]
             with open(os.path.join(keep, "viewer_wall_vs_eevee.png"), "wb") as f:
                 f.write(png.encode(np.ascontiguousarray(both)))
-        print(f"\nthe glossy wall beside a sunlit floor (light maps with sun gradients): viewer vs Eevee "
+        print(f"\nthe glossy wall beside a sunlit floor ({self.WHAT} with sun gradients): viewer vs Eevee "
               f"{100 * err:.2f}% over {n} pixels, the glossy layer off {100 * off:.2f}%")
         self.assertGreater(n, 0.1 * W * H)
         self.assertLess(err, WALL_TOLERANCE)
         self.assertGreater(off, 5 * WALL_TOLERANCE)
+
+
+
+class GradientWallRelit(GradientWall):
+    """The same wall and floor baked to vertices at order 5 (RGB past Eevee's attributes: the relit layout): the
+    wall's suns' gradients are summed under the fluxes on the CPU, by the add-on into its attributes and by the
+    viewer on each relight (docs/gltf.md, sunGradients.summed)."""
+
+    BAKE = dict(order=5, target='VERTICES')
+    WHAT = "relit vertices"
+
+    @classmethod
+    def baked_meta(cls, b, wall):
+        return harness.addon_module("bake.store.vertex_store").read_meta(wall.data)
+
+    def test_file_says_summed(self):
+        js = read_glb(self.eevee_glb[1])[0]
+        exts = [p["extensions"]["PRTBAKE_transfer"] for m in js["meshes"] for p in m["primitives"]
+                if "PRTBAKE_transfer" in (p.get("extensions") or {})]
+        sgs = [e["glossy"]["sunGradients"] for e in exts if "sunGradients" in (e.get("glossy") or {})]
+        self.assertEqual([(sg["columns"], sg["values"], sg["summed"]) for sg in sgs], [(1, 9, True)])   # the wall
 
 
 if __name__ == "__main__":

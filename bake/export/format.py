@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from ... import sh
-from ..store import png
+from ..store import png, vertex_store
 
 NAME = "PRTBAKE_transfer"
 IBL_NAME = "EXT_lights_image_based"
@@ -279,7 +279,9 @@ def _highlight(gl, sun, flux, vis, ndots, n, v, mu, base):
 def _gradient_fill(gl, t, ext, F, n, R, mu):
     """The sun gradients' part of the surroundings' light (N, 3) (docs/gltf.md, "Glossy"): per column s its values
     b (b1 tangential, b1 . n, then the tangent-plane quadratic Q_xx, Q_yy, Q_xy, Q_xz, Q_yz) after the columns'
-    values, flux_s (g1 (b1t . d) + b1n (g1 d . n - 2/3) + q R^T Q R) about the occlusion lobe's direction d."""
+    (and the emission's) values, flux_s (g1 (b1t . d) + b1n (g1 d . n - 2/3) + q R^T Q R) about the occlusion
+    lobe's direction d; ``summed`` (relit vertices): the same of the suns' sum under their fluxes, in its color
+    (``vertex_store.fill_values``)."""
     sg = gl["sunGradients"]
     per = int(sg.get("values", 4))
     d = _lobe_dir(n, R, _polyval(gl["occlusion"]["t"], mu))
@@ -289,15 +291,19 @@ def _gradient_fill(gl, t, ext, F, n, R, mu):
         q = _polyval(sg["q"], mu)
         x, y, z = R[:, 0], R[:, 1], R[:, 2]
         A = np.stack([x * x - z * z, y * y - z * z, 2 * x * y, 2 * x * z, 2 * y * z], axis=1)   # R^T Q R per Q_..
-    k0 = int(ext["channels"]) * (int(ext["order"]) ** 2 + len(ext["columns"]))
-    out = np.zeros((len(n), 3))
-    for s in range(int(sg["columns"])):
-        b = t[:, k0 + per * s:k0 + per * s + per]
-        along = g1 * np.sum(b[:, :3] * d, axis=1) + b[:, 3] * dn
-        if "q" in sg:
-            along = along + q * np.sum(b[:, 4:9] * A, axis=1)
-        out += F[s][None, :] * along[:, None]
-    return out
+    k0 = int(ext["channels"]) * (int(ext["order"]) ** 2 + len(ext["columns"])) + (3 if ext.get("emission") else 0)
+    S = int(sg["columns"])
+    b = t[:, k0:k0 + per * S].reshape(len(t), S, per)
+    colors = F[:S][None, :, :]
+    if sg.get("summed"):            # relit vertices: one gradient, the suns' sum, and its color
+        fill = vertex_store.fill_values(np.pad(b, ((0, 0), (0, 0), (0, 9 - per))), F[:S])
+        b = np.concatenate([fill[:, :8], fill[:, 11:12]], axis=1)[:, None, :per]
+        colors = fill[:, None, 8:11].astype(np.float64)
+    along = g1[:, None] * np.einsum("nsk,nk->ns", b[..., :3], d) + b[..., 3] * dn[:, None]
+    if "q" in sg:
+        along = along + q[:, None] * np.einsum("nsk,nk->ns", b[..., 4:9], A)
+    return np.einsum("nsc,ns->nc", np.broadcast_to(colors, (len(t), S, 3)) if not sg.get("summed") else colors,
+                     along)
 
 
 def shade_glossy(t, ext, lighting, fluxes, normals, views, base, diffuse_lighting):

@@ -78,10 +78,12 @@ def parameters(plan, kind, meta, relit=False, approximated=None):
         out["occlusion"] = {"order": order_o, "t": _floats(polys["t"]),
                             "g": [_floats(polys[f"g{l}"]) for l in range(1, order_o)]}
         out["fillOccluded"] = bool(glossy.FILL_OCCLUDED and mode == 'INTERREFLECTED')
-        grads = int(meta.get(SUN_GRADIENTS_KEY, 0)) if kind == 'TEXELS' and out["fillOccluded"] else 0
-        if grads:               # bake.transfer.sungrad: per column its values after the columns' values
+        grads = int(meta.get(SUN_GRADIENTS_KEY, 0)) if (kind == 'TEXELS' or relit) and out["fillOccluded"] else 0
+        if grads:               # bake.transfer.sungrad: per column its values after the columns' (and emission's)
             per = sun_gradient_values(meta)
             out["sunGradients"] = {"columns": grads, "values": per, "g1": _floats(polys["g1"])}
+            if kind != 'TEXELS':          # relit vertices: summed under the fluxes first (vertex_store.fill_values)
+                out["sunGradients"]["summed"] = True
             if per >= SUN_GRADIENT_VALUES:
                 out["sunGradients"]["q"] = _floats(polys["q"])
     dirs = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)[:int(meta.get("suns", 0))]

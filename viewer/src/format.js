@@ -54,7 +54,9 @@ function readPrimitive(mesh, e, yUp) {
   }
   const g = mesh.geometry;
   const count = g.attributes.position.count;
-  const K = e.values;
+  // A relit glossy bake's suns' gradients follow its values (docs/gltf.md "Glossy": sunGradients.summed).
+  const sg = e.glossy && e.glossy.sunGradients;
+  const K = e.values + (sg ? sg.columns * (sg.values || 4) : 0);
   const values = new Float32Array(count * K);
   const { scale, offset } = e.decode;
   e.attributes.forEach((name, j) => {
@@ -67,7 +69,7 @@ function readPrimitive(mesh, e, yUp) {
       for (let v = 0; v < count; v++) values[v * K + idx] = a.getComponent(v, k) * s + o;  // getComponent: code / 65535
     }
   });
-  return { ...base, kind: 'vertex', count, values };
+  return { ...base, kind: 'vertex', K, count, values };
 }
 
 // The PNG images of a light map's tiles, decoded as data: no premultiplication, no color conversion.

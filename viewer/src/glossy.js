@@ -287,14 +287,58 @@ export function glossyVertex(t, geometry, yUp) {
     return names;
   };
   const attrs = [...packed(o2, mean, 'prtOcc'), ...packed(suns.length, (v, k) => meanCol(v, suns[k].column), 'prtSunT')];
-  return glossyPart(g, yUp, {
+  // A relit bake's suns' gradients, summed under the fluxes on each relight (vertexFill) as the add-on does.
+  const fill = g.sunGradients && g.sunGradients.summed && g.fillOccluded ? [0, 1, 2].map((a) => {
+    const attr = new THREE.BufferAttribute(new Float32Array(count * 4), 4);
+    attr.setUsage(THREE.DynamicDrawUsage);
+    geometry.setAttribute(`prtFill${a}`, attr);
+    attrs.push(`prtFill${a}`);
+    return attr;
+  }) : null;
+  const part = glossyPart(g, yUp, {
     vertDecl: attrs.map((a) => `attribute vec4 ${a};\nvarying vec4 v_${a};`).join('\n'),
     vertMain: attrs.map((a) => `v_${a} = ${a};`).join(' '),
     fragDecl: attrs.map((a) => `varying vec4 v_${a};`).join('\n'),
     occ: (i) => `v_prtOcc${i >> 2}.${'xyzw'[i & 3]}`,
     sun: (k) => `v_prtSunT${k >> 2}.${'xyzw'[k & 3]}`,
+    gradSum: fill ? { value: (c) => (c < 8 ? `v_prtFill${c >> 2}.${'xyzw'[c & 3]}` : 'v_prtFill2.w'),
+      color: 'v_prtFill2.xyz' } : null,
     uniforms: {},
   });
+  if (fill) {
+    const relight = part.relight;
+    part.relight = (L, F) => { vertexFill(t, F, fill); relight(L, F); };
+  }
+  return part;
+}
+
+// The relit glossy fill's gradient of every vertex under the columns' fluxes F (bake/store/vertex_store.py
+// fill_values): the suns' gradients summed by their channel-mean flux, and the color of that sum.
+function vertexFill(t, F, attrs) {
+  const sg = t.glossy.sunGradients;
+  const S = sg.columns, per = sg.values || 4;
+  const k0 = t.channels * (t.nn + t.suns) + (t.emission ? 3 : 0);
+  const [a0, a1, a2] = attrs.map((a) => a.array);
+  const tot = new Float64Array(9);
+  for (let v = 0; v < t.count; v++) {
+    tot.fill(0);
+    let weight = 0, cr = 0, cg = 0, cb = 0;
+    for (let s = 0; s < S; s++) {
+      const grey = (F[3 * s] + F[3 * s + 1] + F[3 * s + 2]) / 3;
+      let size = 0;
+      for (let k = 0; k < per; k++) {
+        const b = t.values[v * t.K + k0 + per * s + k];
+        tot[k] += b * grey; size += b * b;
+      }
+      size = Math.sqrt(size);
+      weight += size * grey; cr += size * F[3 * s]; cg += size * F[3 * s + 1]; cb += size * F[3 * s + 2];
+    }
+    const c = weight > 0 ? [cr / weight, cg / weight, cb / weight] : [1, 1, 1];
+    a0.set([tot[0], tot[1], tot[2], tot[3]], 4 * v);
+    a1.set([tot[4], tot[5], tot[6], tot[7]], 4 * v);
+    a2.set([c[0], c[1], c[2], tot[8]], 4 * v);
+  }
+  attrs.forEach((a) => { a.needsUpdate = true; });
 }
 
 // A light map's glossy part: ``occ(i)`` and ``sun(k)`` are GLSL expressions of the channel means at the pixel
@@ -368,15 +412,17 @@ ${gradients()}
     Pg = ${g.fillOccluded ? 'Pg * o + around * (1.0 - o)' : 'Pg * o'}; }`;
   // A light map's sun gradients (docs/gltf.md "Glossy"): the surroundings' light about the occlusion lobe's d.
   const gradients = () => {
-    const G = g.sunGradients && src.grad ? g.sunGradients.columns : 0;
+    // Relit vertices (src.gradSum): one gradient, the suns' sum, in its own color; light maps: one per sun.
+    const G = g.sunGradients && src.gradSum ? 1 : g.sunGradients && src.grad ? g.sunGradients.columns : 0;
     if (!G || !g.fillOccluded) return '';
-    const v = (s, c) => src.grad(s, c);
+    const v = src.gradSum ? (s, c) => src.gradSum.value(c) : (s, c) => src.grad(s, c);
+    const flux = (s) => (src.gradSum ? src.gradSum.color : `gSunFlux[${s}]`);
     // With the tangent-plane quadratic (values 4..8: Q_xx, Q_yy, Q_xy, Q_xz, Q_yz): + q R^T Q R.
     const quad = g.sunGradients.q ? `    float q = ${horner(g.sunGradients.q, 'mu')};
       vec3 qa = vec3(R.x * R.x - R.z * R.z, R.y * R.y - R.z * R.z, 2.0 * R.x * R.y); vec2 qb = 2.0 * R.z * R.xy;\n` : '';
     const quadTerm = (s) => (g.sunGradients.q ? ` + q * (dot(vec3(${v(s, 4)}, ${v(s, 5)}, ${v(s, 6)}), qa) + dot(vec2(${v(s, 7)}, ${v(s, 8)}), qb))` : '');
     return `    { float g1 = ${horner(g.sunGradients.g1, 'mu')}; float gn = g1 * dot(d, N) - ${f(2 / 3)}; vec3 add = vec3(0.0);
-${quad}${range(0, G).map((s) => `      add += gSunFlux[${s}] * (g1 * dot(vec3(${v(s, 0)}, ${v(s, 1)}, ${v(s, 2)}), d) + (${v(s, 3)}) * gn${quadTerm(s)});`).join('\n')}
+${quad}${range(0, G).map((s) => `      add += ${flux(s)} * (g1 * dot(vec3(${v(s, 0)}, ${v(s, 1)}, ${v(s, 2)}), d) + (${v(s, 3)}) * gn${quadTerm(s)});`).join('\n')}
       around = max(around + add, vec3(0.0)); }`;
   };
   const frag = {
