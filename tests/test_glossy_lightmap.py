@@ -136,6 +136,18 @@ class TestGlossyWallReflectsTheRoom(GlossyGround):
         middle = m & (cols > 17) & (cols < 45)
         return wall, floor, ref, (m, middle & (rows >= 30) & (rows < 46), middle & (rows < 30))
 
+    @staticmethod
+    def errors(ref, shots, masks):
+        """{(region, key): (relative RMS, mean ratio)} of ``shots`` {False: .., True: ..} against ``ref`` over the
+        wall, its foot and the wall above it (``masks``), where both pictures see the wall."""
+        seen = shots[True][..., 3] > 0.999
+        out = {}
+        for region, mask in zip(("wall", "foot", "top"), masks):
+            for key, shot in shots.items():
+                x, r = shot[mask & seen][:, :3], ref[mask & seen][:, :3]
+                out[region, key] = (rel_rms(x, r), float(x.mean() / r.mean()))
+        return out
+
     def test_occluded_lobe_reflects_the_surroundings(self):
         bpy = self.bpy
         wall, floor, ref, (m, foot, top) = self.wall_beside_floor()
@@ -153,15 +165,9 @@ class TestGlossyWallReflectsTheRoom(GlossyGround):
             finally:
                 glossy.FILL_OCCLUDED = True
             shots[fill] = self.render(f"fw_{fill}", 1)
-        seen = shots[True][..., 3] > 0.999
-        m, foot, top = m & seen, foot & seen, top & seen
-
-        def err(mask, fill):
-            x, r = shots[fill][mask][:, :3], ref[mask][:, :3]
-            return rel_rms(x, r), float(x.mean() / r.mean())
-        (e0, r0), (e1, r1) = err(m, False), err(m, True)
-        (f0, q0), (f1, q1) = err(foot, False), err(foot, True)
-        t1 = err(top, True)
+        E = self.errors(ref, shots, (m, foot, top))
+        (e0, r0), (e1, r1), (f0, q0), (f1, q1) = E["wall", False], E["wall", True], E["foot", False], E["foot", True]
+        t1 = E["top", True]
         print(f"glossy wall at a grazing view beside a sunlit floor, against Cycles: the picture {100 * e0:.1f}% -> "
               f"{100 * e1:.1f}% ({r0:.3f} -> {r1:.3f} of the mean), the wall's foot {100 * f0:.1f}% -> {100 * f1:.1f}% "
               f"({q0:.3f} -> {q1:.3f}), the wall above it {100 * t1[0]:.1f}% ({t1[1]:.3f}) with the fill")
@@ -197,15 +203,9 @@ class TestGlossyWallReflectsTheRoom(GlossyGround):
             fills = [a.name for a in wall.data.attributes if a.name in vertex_store.FILL_ATTRS]
             self.assertEqual(fills, list(vertex_store.FILL_ATTRS) if kept else [])
             shots[kept] = self.render(f"fv_{kept}", 1)
-        seen = shots[True][..., 3] > 0.999
-        m, foot, top = m & seen, foot & seen, top & seen
-
-        def err(mask, kept):
-            x, r = shots[kept][mask][:, :3], ref[mask][:, :3]
-            return rel_rms(x, r), float(x.mean() / r.mean())
-        (e0, r0), (e1, r1) = err(m, False), err(m, True)
-        (f0, q0), (f1, q1) = err(foot, False), err(foot, True)
-        t0, t1 = err(top, False), err(top, True)
+        E = self.errors(ref, shots, (m, foot, top))
+        (e0, r0), (e1, r1), (f0, q0), (f1, q1) = E["wall", False], E["wall", True], E["foot", False], E["foot", True]
+        t0, t1 = E["top", False], E["top", True]
         print(f"relit glossy wall beside a sunlit floor, against Cycles, without -> with the vertices' sun gradients: "
               f"the wall {100 * e0:.1f}% -> {100 * e1:.1f}% ({r0:.3f} -> {r1:.3f} of the mean), its foot "
               f"{100 * f0:.1f}% -> {100 * f1:.1f}% ({q0:.3f} -> {q1:.3f}), above it {100 * t0[0]:.1f}% -> "

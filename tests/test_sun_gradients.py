@@ -112,6 +112,15 @@ class TestBake(unittest.TestCase):
         self.assertGreater(float(np.median(down)), 0.0)                # toward the floor
 
 
+def random_views(rng, N):
+    """(normals (N, 3), view cosines (N,), mirror directions (N, 3)) of random views above random normals."""
+    n = rng.normal(size=(N, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    v = rng.normal(size=(N, 3)) + 2 * n
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return n, np.sum(n * v, axis=1), 2 * np.sum(n * v, axis=1)[:, None] * n - v
+
+
 class TestSummed(unittest.TestCase):
     """Relit vertices' gradients are summed under the suns' fluxes before shading (``vertex_store.fill_values``;
     docs/gltf.md, sunGradients.summed): the same as the light maps' per-sun formula for suns of one color, the
@@ -122,11 +131,7 @@ class TestSummed(unittest.TestCase):
         fmt = harness.addon_module("bake.export.format")
         rng = np.random.default_rng(4)
         N, suns = 40, 3
-        n = rng.normal(size=(N, 3))
-        n /= np.linalg.norm(n, axis=1, keepdims=True)
-        v = rng.normal(size=(N, 3)) + 2 * n
-        v /= np.linalg.norm(v, axis=1, keepdims=True)
-        mu, R = np.sum(n * v, axis=1), 2 * np.sum(n * v, axis=1)[:, None] * n - v
+        n, mu, R = random_views(rng, N)
         ext = {"channels": 3, "order": 2, "columns": [{"sun": s} for s in range(suns)], "emission": True}
         grads = rng.normal(size=(N, suns, 9))
         t = np.concatenate([np.full((N, 3 * (4 + suns) + 3), 7.0), grads.reshape(N, -1)], axis=1)
@@ -159,11 +164,7 @@ class TestOlderBakes(unittest.TestCase):
         fmt = harness.addon_module("bake.export.format")
         rng = np.random.default_rng(3)
         N, suns = 50, 2
-        n = rng.normal(size=(N, 3))
-        n /= np.linalg.norm(n, axis=1, keepdims=True)
-        v = rng.normal(size=(N, 3)) + 2 * n
-        v /= np.linalg.norm(v, axis=1, keepdims=True)
-        mu, R = np.sum(n * v, axis=1), 2 * np.sum(n * v, axis=1)[:, None] * n - v
+        n, mu, R = random_views(rng, N)
         ext = {"channels": 3, "order": 2, "columns": [{"sun": 0}, {"sun": 1}]}
         k0 = 3 * (4 + suns)
         lin, quad = rng.normal(size=(N, suns, 4)), rng.normal(size=(N, suns, 5))

@@ -271,8 +271,7 @@ MUTANTS = [
       "a light map's sun gradients without their normal part: a wall at a grazing view misses the light that "
       "arrives along it", "tests/test_sun_gradients.py", ""),
     M("sun-gradient-shader-sign", "bake/shading/glossy.py",
-      "along = _math(tree, 'MULTIPLY', _vmath(tree, 'DOT_PRODUCT', out[gradient_output(s)], d,",
-      "along = _math(tree, 'MULTIPLY', _vmath(tree, 'DOT_PRODUCT', out[gradient_output(s)], N,",
+      "    return g1, dn, d, (_quad_terms(", "    return g1, dn, N, (_quad_terms(",
       "the glossy fill reads the sun gradient along the normal, not the lobe: a wall mirrors the wrong side of the "
       "room", "tests/test_glossy_lightmap.py", "occluded_lobe"),
     M("sun-gradient-quadratic-dropped", "bake/transfer/sungrad.py",
@@ -280,13 +279,27 @@ MUTANTS = [
       "a light map's sun gradients without their tangent-plane quadratic: a grazing lobe sees the sunlit patch "
       "smeared", "tests/test_sun_gradients.py", ""),
     M("sun-gradient-shader-quadratic-dropped", "bake/shading/glossy.py",
-      "along = _math(tree, 'MULTIPLY_ADD', form, q, along,", "along = _math(tree, 'MULTIPLY_ADD', form, 0.0, along,",
+      "along = _math(tree, 'MULTIPLY_ADD', form, spread, along,",
+      "along = _math(tree, 'MULTIPLY_ADD', form, 0.0, along,",
       "the glossy fill leaves the sun gradients' quadratic out: a wall at a grazing view mirrors the room's smeared "
       "light", "tests/test_glossy_lightmap.py", "occluded_lobe"),
     M("viewer-sun-gradient-quadratic-dropped", "viewer/src/glossy.js",
       "const quadTerm = (s) => (g.sunGradients.q ?", "const quadTerm = (s) => (false ?",
       "the viewer's glossy fill leaves the sun gradients' quadratic out (Blender's material keeps it)",
       "tests/test_viewer_glossy.py", "GradientWall"),
+    M("relit-fill-packed-wrong", "bake/store/vertex_store.py",
+      "out = np.concatenate([total[:, :8], color, total[:, 8:9]], axis=1)",
+      "out = np.concatenate([total, color], axis=1)",
+      "a relit glossy object's summed sun gradients written in another order than its material reads them: the "
+      "quadratic read as the color", "tests/test_glossy_lightmap.py", "relit_vertices"),
+    M("relit-gradients-not-kept", "bake/transfer/engine.py",
+      "        if kind != VERTEX or not sungrad.VERTICES:", "        if True:",
+      "relit glossy objects keep no sun gradients: a ball's rim mirrors the surroundings' mean light, not the "
+      "sunlit floor", "tests/test_glossy_lightmap.py", "relit_vertices"),
+    M("viewer-relit-fill-dropped", "viewer/src/glossy.js",
+      "const fill = g.sunGradients && g.sunGradients.summed && g.fillOccluded ?", "const fill = false ?",
+      "the viewer leaves a relit glossy object's summed sun gradients out (Blender's material reads them)",
+      "tests/test_viewer_glossy.py", "GradientWallRelit"),
     M("texture-mapping-unflagged", "bake/shading/material.py",
       "    _unit_mapping(tex)\n", "\n",
       "light-map lookups keep an identity texture mapping not flagged as one: Eevee transforms every lookup's "
