@@ -294,16 +294,14 @@ def _gradient_fill(gl, t, ext, F, n, R, mu):
     k0 = int(ext["channels"]) * (int(ext["order"]) ** 2 + len(ext["columns"])) + (3 if ext.get("emission") else 0)
     S = int(sg["columns"])
     b = t[:, k0:k0 + per * S].reshape(len(t), S, per)
-    colors = F[:S][None, :, :]
+    colors = np.broadcast_to(F[None, :S, :], (len(t), S, 3))
     if sg.get("summed"):            # relit vertices: one gradient, the suns' sum, and its color
-        fill = vertex_store.fill_values(np.pad(b, ((0, 0), (0, 0), (0, 9 - per))), F[:S])
-        b = np.concatenate([fill[:, :8], fill[:, 11:12]], axis=1)[:, None, :per]
-        colors = fill[:, None, 8:11].astype(np.float64)
+        fill = vertex_store.fill_values(b, F[:S]).astype(np.float64)
+        b, colors = np.concatenate([fill[:, :8], fill[:, 11:12]], axis=1)[:, None, :per], fill[:, None, 8:11]
     along = g1[:, None] * np.einsum("nsk,nk->ns", b[..., :3], d) + b[..., 3] * dn[:, None]
     if "q" in sg:
         along = along + q[:, None] * np.einsum("nsk,nk->ns", b[..., 4:9], A)
-    return np.einsum("nsc,ns->nc", np.broadcast_to(colors, (len(t), S, 3)) if not sg.get("summed") else colors,
-                     along)
+    return np.einsum("nsc,ns->nc", colors, along)
 
 
 def shade_glossy(t, ext, lighting, fluxes, normals, views, base, diffuse_lighting):

@@ -278,12 +278,13 @@ def write_lighting(mesh, rgb):
 
 def fill_values(gradients, fluxes):
     """(V, 12) float32: the relit glossy fill's gradient under the suns' ``fluxes`` (S, 3) from ``gradients``
-    (V, S, 9) (:func:`read_sun_gradients`), four values per ``FILL_ATTRS`` attribute: (b1 tangential, b1 . n),
+    (V, S, 9 or 4) (:func:`read_sun_gradients`), four values per ``FILL_ATTRS`` attribute: (b1 tangential, b1 . n),
     (Q_xx, Q_yy, Q_xy, Q_xz), (the color, Q_yz). The gradient is the suns' sum weighted by each one's channel-mean
     flux, its color sum_s flux_s |g_s| / sum_s mean(flux_s) |g_s| (1 where no sun shines): the light map's fill
     colors each sun by its flux (``bake.shading.glossy``), which is the same for one sun or suns of one color."""
     F = np.asarray(fluxes, dtype=np.float64).reshape(-1, 3)[:gradients.shape[1]]
     g = np.asarray(gradients, dtype=np.float64)[:, :len(F)]
+    g = np.pad(g, ((0, 0), (0, 0), (0, 9 - g.shape[2])))           # four values per sun: no quadratic part
     grey = F.mean(axis=1)
     size = np.linalg.norm(g, axis=2)                                   # (V, S)
     total = np.einsum("vsk,s->vk", g, grey)
