@@ -88,20 +88,24 @@ def _store(mesh):
 
 
 def _read(objects):
-    """[(object, transfer, meta, store)] of the objects, and the refusals."""
+    """[(object, store, (transfer, meta, sun transfer, sun directions, emission or None, sun gradients or None))]
+    of the objects (a vertex bake's from one read of its attributes), and the refusals."""
     todo, errors = [], []
     for ob in objects:
         me = ob.data
         store = _store(me)
         try:
-            T, meta = store.read_transfer(me)
-            edited = store is vertex_store and schema.edited_since_bake(ob.name, meta, len(me.vertices))
-            if edited:
-                raise BakeError(edited)
+            if store is vertex_store:
+                parts = vertex_store.read_parts(me)
+                edited = schema.edited_since_bake(ob.name, parts[1], len(me.vertices))
+                if edited:
+                    raise BakeError(edited)
+            else:
+                parts = (*store.read_transfer(me), *store.read_sun_transfer(me), None, None)
         except BakeError as ex:
             errors.append(str(ex))
             continue
-        todo.append((ob, T, meta, store))
+        todo.append((ob, store, parts))
     return todo, errors
 
 
@@ -122,7 +126,7 @@ def apply_lighting(scene, objects, view_layer=None, check_stale=True):
         return out
     order = int(round(coeffs.shape[0] ** 0.5))
     occluders = stale.occluder_signature(view_layer) if view_layer is not None else None
-    for ob, T, meta, store in todo:
+    for ob, store, (T, meta, sun_t, sun_dirs, emitted, grads) in todo:
         me = ob.data
         if int(meta["order"]) > order:       # a higher lighting order uses every band of the bake: no loss
             out.warnings.append(f"'{ob.name}': bake order {meta['order']}, lighting order {order}: using the "
@@ -131,15 +135,12 @@ def apply_lighting(scene, objects, view_layer=None, check_stale=True):
                                                                                    view_layer))
         if message:
             out.warnings.append(message)
-        sun_t, sun_dirs = store.read_sun_transfer(me)
         fluxes = _column_fluxes(scene, ob.name, sun_dirs, meta.get("lamps", []), out.warnings) if sun_t.shape[1] \
             else None
-        emitted = vertex_store.read_emission(me) if store is vertex_store else None
         rgb = vertex_store.vertex_lighting(T, meta, coeffs, sun_t, fluxes, emitted)
         if store is texel_store:
             texel_store.write_lighting(ob, meta, rgb)
-        else:
-            grads = vertex_store.read_sun_gradients(me)       # a relit glossy object's (bake.transfer.sungrad)
+        else:                       # a relit glossy object's sun gradients (bake.transfer.sungrad), summed
             vertex_store.write_fill(me, vertex_store.fill_values(grads, fluxes)
                                     if grads is not None and fluxes is not None else None)
             vertex_store.write_lighting(me, rgb)

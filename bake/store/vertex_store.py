@@ -87,14 +87,17 @@ def is_baked(mesh):
     return read_meta(mesh) is not None
 
 
-def read_transfer(mesh):
-    """(transfer (V, K) float32, meta) of a baked mesh; K = channels * order**2. Raises BakeError."""
+def _baked_meta(mesh):
     meta = read_meta(mesh)
     if meta is None:
         raise BakeError(f"Mesh '{mesh.name}' has no PRT transfer: bake it first")
-    buf, meta = _read_flat(mesh, meta)
-    k = int(meta["channels"]) * int(meta["order"]) ** 2
-    return buf[:, :k], meta
+    return meta
+
+
+def read_transfer(mesh):
+    """(transfer (V, K) float32, meta) of a baked mesh; K = channels * order**2. Raises BakeError."""
+    buf, meta = _read_flat(mesh, _baked_meta(mesh))
+    return _transfer_of(buf, meta), meta
 
 
 def read_sun_transfer(mesh):
@@ -104,17 +107,10 @@ def read_sun_transfer(mesh):
     Column ``channels * s + c``: V_s max(n.s, 0) / pi (+ its bounces, channel c, for INTERREFLECTED) of sun s; the
     local lamps' columns (``meta["lamps"]``) follow the split suns' (they have no direction).
     """
-    meta = read_meta(mesh)
-    if meta is None:
-        raise BakeError(f"Mesh '{mesh.name}' has no PRT transfer: bake it first")
-    ns = int(meta.get("suns", 0))
-    dirs = np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)     # lamps: no direction
-    if not ns:
-        return np.zeros((len(mesh.vertices), 0), np.float32), dirs
-    buf, meta = _read_flat(mesh, meta)
-    ch = int(meta["channels"])
-    k = ch * int(meta["order"]) ** 2
-    return buf[:, k:k + ch * ns], dirs
+    meta = _baked_meta(mesh)
+    if not int(meta.get("suns", 0)):
+        return np.zeros((len(mesh.vertices), 0), np.float32), _sun_directions(meta)
+    return _suns_of(*_read_flat(mesh, meta))
 
 
 def read_emission(mesh):
@@ -123,23 +119,54 @@ def read_emission(mesh):
     meta = read_meta(mesh)
     if meta is None or not int(meta.get("emission", 0)):
         return None
-    buf, meta = _read_flat(mesh, meta)
-    k = emission_offset(meta)
-    return buf[:, k:k + 3]
+    return _emission_of(*_read_flat(mesh, meta))
 
 
 def read_sun_gradients(mesh):
     """The suns' gradients (V, suns, values) float32 of a baked mesh (``bake.transfer.sungrad``: b1 tangential,
     b1 . n, then the quadratic's five), or None when its bake kept none."""
     meta = read_meta(mesh)
-    suns = int(meta.get(schema.SUN_GRADIENTS_KEY, 0)) if meta is not None else 0
+    if meta is None or not int(meta.get(schema.SUN_GRADIENTS_KEY, 0)):
+        return None
+    return _gradients_of(mesh.name, *_read_flat(mesh, meta))
+
+
+def read_parts(mesh):
+    """What relighting reads of a baked mesh, from one read of its attributes: (transfer, meta, sun transfer, sun
+    directions, emission or None, sun gradients or None), each as the readers above return it."""
+    buf, meta = _read_flat(mesh, _baked_meta(mesh))
+    return (_transfer_of(buf, meta), meta, *_suns_of(buf, meta), _emission_of(buf, meta),
+            _gradients_of(mesh.name, buf, meta))
+
+
+def _transfer_of(buf, meta):
+    return buf[:, :int(meta["channels"]) * int(meta["order"]) ** 2]
+
+
+def _sun_directions(meta):
+    return np.asarray(meta.get("sun_directions", []), dtype=np.float64).reshape(-1, 3)     # lamps: no direction
+
+
+def _suns_of(buf, meta):
+    ch, k = int(meta["channels"]), int(meta["channels"]) * int(meta["order"]) ** 2
+    return buf[:, k:k + ch * int(meta.get("suns", 0))], _sun_directions(meta)
+
+
+def _emission_of(buf, meta):
+    if not int(meta.get("emission", 0)):
+        return None
+    k = emission_offset(meta)
+    return buf[:, k:k + 3]
+
+
+def _gradients_of(name, buf, meta):
+    suns = int(meta.get(schema.SUN_GRADIENTS_KEY, 0))
     if not suns:
         return None
     per = schema.sun_gradient_values(meta)
-    buf, meta = _read_flat(mesh, meta)
     k = emission_offset(meta) + (3 if int(meta.get("emission", 0)) else 0)
     if buf.shape[1] < k + per * suns:
-        raise BakeError(f"Mesh '{mesh.name}': its sun gradients are missing: re-bake")
+        raise BakeError(f"Mesh '{name}': its sun gradients are missing: re-bake")
     return buf[:, k:k + per * suns].reshape(len(buf), suns, per)
 
 
