@@ -171,7 +171,7 @@ class TestGlossyWallReflectsTheRoom(GlossyGround):
         print(f"glossy wall at a grazing view beside a sunlit floor, against Cycles: the picture {100 * e0:.1f}% -> "
               f"{100 * e1:.1f}% ({r0:.3f} -> {r1:.3f} of the mean), the wall's foot {100 * f0:.1f}% -> {100 * f1:.1f}% "
               f"({q0:.3f} -> {q1:.3f}), the wall above it {100 * t1[0]:.1f}% ({t1[1]:.3f}) with the fill")
-        self.assertLess(e1, 0.92 * e0)                   # measured 9.0% -> 7.8%
+        self.assertLess(e1, 0.92 * e0)                   # measured 9.0% -> 7.4%
         self.assertLess(f1, 0.72 * f0)                   # measured 11.0% -> 7.1% (8.1% without the sun gradients,
         self.assertLess(abs(r1 - 1.0), abs(r0 - 1.0))    # 7.5% without their quadratic part)
         self.assertLess(t1[0], 0.064)                    # the wall above: 5.9% (6.7% without the gradients' quadratic)

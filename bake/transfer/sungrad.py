@@ -54,15 +54,15 @@ VERTICES = True                       # relit glossy objects' vertices keep grad
 def toward(er, ec, w, dirs, wanted):
     """The directional gather entries of the ``wanted`` rows ((rows,) bool: a light map's texels, a relit glossy
     object's vertices): (rows, cols, weights (E', 4) float32: the ray direction times the entry's weight, channel
-    mean, then that weight), from gather entries (``er``, ``ec``, ``w`` (E, 3)) and each entry's ray direction
-    ``dirs`` (E, 3)."""
+    mean, then that weight; rows and columns as int32), from gather entries (``er``, ``ec``, ``w`` (E, 3)) and each
+    entry's ray direction ``dirs`` (E, 3)."""
     keep = np.flatnonzero(wanted.take(er))
     grey = w.take(keep, axis=0).mean(axis=1, dtype=np.float32)
     out = np.empty((keep.size, 4), np.float32)
     out[:, :3] = dirs.take(keep, axis=0)
     out[:, :3] *= grey[:, None]
     out[:, 3] = grey
-    return er.take(keep), ec.take(keep), out
+    return er.take(keep).astype(np.int32), ec.take(keep).astype(np.int32), out     # kept to the end: 24 B each
 
 
 def gradients(parts, X, sun_columns, rows, normals, glossy=(), X0=None, suns=0):
