@@ -14,7 +14,7 @@ sun follow (index K + channels*s + c), in the last attribute's padding when it h
 12 slots). An interreflected bake of a scene where something emits light (``bake.scene.albedo``) then adds the
 emitted lighting's RGB, three values (``emission`` 1 in the metadata; :func:`read_emission`); a relit glossy
 object's bake then its suns' gradients, ``sun_gradient_values`` per sun for ``sun_gradients`` suns
-(``bake.transfer.sungrad``; :func:`read_sun_gradients`). It is split into
+(``bake.transfer.sungrad``; :func:`read_parts`). It is split into
 chunks of four: FLOAT_COLOR POINT attributes ``prt_t0``, ``prt_t1``, ... where
 attribute j holds values 4j..4j+3 as RGBA (the last one zero-padded). ``mesh["prt"]`` holds the metadata: order,
 mode, samples, bounces, channels (1 or 3), count (attributes), layout, domain ('POINT'; readers take a missing one
@@ -122,18 +122,10 @@ def read_emission(mesh):
     return _emission_of(*_read_flat(mesh, meta))
 
 
-def read_sun_gradients(mesh):
-    """The suns' gradients (V, suns, values) float32 of a baked mesh (``bake.transfer.sungrad``: b1 tangential,
-    b1 . n, then the quadratic's five), or None when its bake kept none."""
-    meta = read_meta(mesh)
-    if meta is None or not int(meta.get(schema.SUN_GRADIENTS_KEY, 0)):
-        return None
-    return _gradients_of(mesh.name, *_read_flat(mesh, meta))
-
-
 def read_parts(mesh):
     """What relighting reads of a baked mesh, from one read of its attributes: (transfer, meta, sun transfer, sun
-    directions, emission or None, sun gradients or None), each as the readers above return it."""
+    directions, emission or None, the suns' gradients (V, suns, values) or None: b1 tangential, b1 . n, then the
+    quadratic's five, ``bake.transfer.sungrad``), the first four as the readers above return them."""
     buf, meta = _read_flat(mesh, _baked_meta(mesh))
     return (_transfer_of(buf, meta), meta, *_suns_of(buf, meta), _emission_of(buf, meta),
             _gradients_of(mesh.name, buf, meta))
@@ -305,7 +297,7 @@ def write_lighting(mesh, rgb):
 
 def fill_values(gradients, fluxes):
     """(V, 12) float32: the relit glossy fill's gradient under the suns' ``fluxes`` (S, 3) from ``gradients``
-    (V, S, 9 or 4) (:func:`read_sun_gradients`), four values per ``FILL_ATTRS`` attribute: (b1 tangential, b1 . n),
+    (V, S, 9 or 4) (:func:`read_parts`), four values per ``FILL_ATTRS`` attribute: (b1 tangential, b1 . n),
     (Q_xx, Q_yy, Q_xy, Q_xz), (the color, Q_yz). The gradient is the suns' sum weighted by each one's channel-mean
     flux, its color sum_s flux_s |g_s| / sum_s mean(flux_s) |g_s| (1 where no sun shines): the light map's fill
     colors each sun by its flux (``bake.shading.glossy``), which is the same for one sun or suns of one color."""
