@@ -1556,9 +1556,16 @@ class TexelGatherTest(TexelBakeCase):
         dist = np.array([h[2] for h in hits])
         rows = rng.integers(0, 5, len(k))                  # a few gathering rows
         S = rng.uniform(50.0, 100.0, len(k))
-        r, c, w, _w2, *_ = gather(geo, rows, origins[k], dirs[k], tri, dist, S)
+        for nearest in (True, False):                      # the nearest texel (the default), then bilinear
+            with _patched(self.lm, NEAREST=nearest):
+                self.check_entries(gather, geo, tables, rows, origins[k], dirs[k], tri, dist, S, hits, nearest)
+
+    def check_entries(self, gather, geo, tables, rows, origins, dirs, tri, dist, S, hits, nearest):
+        """The gather's entries of these hits against the per-hit computation (the nearest texel with a sample,
+        or the four around the hit's UV bilinearly)."""
+        r, c, w, _w2, *_ = gather(geo, rows, origins, dirs, tri, dist, S)
         with _patched(self.lm, SPLIT_HITS=16):          # the hits in two threads
-            split = gather(geo, rows, origins[k], dirs[k], tri, dist, S)
+            split = gather(geo, rows, origins, dirs, tri, dist, S)
         np.testing.assert_array_equal(split[0], r)
         np.testing.assert_array_equal(split[1], c)
         np.testing.assert_array_equal(split[2], w)
@@ -1569,11 +1576,11 @@ class TexelGatherTest(TexelBakeCase):
         self.assertTrue(np.all(np.diff(r) >= 0))
         self.assertTrue(np.all(w > 0))
         want, on_maps = {}, 0
-        for i in range(len(k)):
-            if np.dot(dirs[k[i]], geo.tri_normals[tri[i]]) >= 0:
+        for i in range(len(tri)):
+            if np.dot(dirs[i], geo.tri_normals[tri[i]]) >= 0:
                 continue                                     # a back face gathers nothing
             P = geo.positions[geo.triangles[tri[i]]]
-            p = origins[k[i]] + dirs[k[i]] * dist[i]
+            p = origins[i] + dirs[i] * dist[i]
             A = np.column_stack([P[1] - P[0], P[2] - P[0]])
             vw = np.linalg.lstsq(A, p - P[0], rcond=None)[0]
             bc = np.clip([1 - vw.sum(), vw[0], vw[1]], 0, 1)
@@ -1594,6 +1601,9 @@ class TexelGatherTest(TexelBakeCase):
                         e = np.flatnonzero((ts.texels == t) & ts.valid)
                         if e.size and wx * wy > 0:
                             cells.append((first + int(e[0]), wx * wy))
+                if nearest:                                  # the largest bilinear weight alone (ties share)
+                    top = max(wt for _q, wt in cells)
+                    cells = [(q, wt) for q, wt in cells if wt >= top]
                 tot = sum(wt for _q, wt in cells)
                 cells = [(q, wt / tot) for q, wt in cells]
             else:

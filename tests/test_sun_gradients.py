@@ -38,7 +38,8 @@ class TestFit(unittest.TestCase):
         X = np.zeros((count + 1, 3, 2))
         X[1:, :, 1] = B[:, None]                               # column 1: the sun's (column 0: an SH one)
         parts = [self.sg.toward(er, ec, weights, w, np.ones(count + 1, bool))]
-        return self.sg.gradients(parts, X, range(1, 2), slice(0, 1), n[None, :])[0]
+        m = self.sg.moments(parts, X, range(1, 2), len(X))
+        return self.sg.gradients(m, slice(0, 1), n[None, :])[0]
 
     def test_linear_radiance_comes_back(self):
         n = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])

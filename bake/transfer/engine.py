@@ -563,12 +563,13 @@ def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bo
     if parts and gradients is not None:
         glossy = [(e[6], e[7][3]) for e in entries if len(e) > 7 and e[7] is not None and e[7][3] is not None]
         X0 = Tall0 if Tall0.ndim == 3 else Tall0[:, None, :]
+        m = sungrad.moments(parts, X, range(nn, nn + suns), len(X), glossy, X0, suns)
         for key in receivers:
             rows = _rows(geo, key, bases, T0)
             if key[0] == VERTEX and not wanted[rows].any():
                 continue
             normals = texel_samples[geo.objects[key[1]].name].normals if key[0] == TEXEL else geo.normals[rows]
-            gradients[key] = sungrad.gradients(parts, X, range(nn, nn + suns), rows, normals, glossy, X0, suns)
+            gradients[key] = sungrad.gradients(m, rows, normals)
     final = {}
     for key in receivers:
         Xo = X[_rows(geo, key, bases, T0)]

@@ -41,6 +41,7 @@ from .points import Samples
 PATCH_SIDE = 32              # the bounces past the first read a light map per patch: about this many per side (0: off)
 BACKFACE_LIMIT = 0.1          # a texel is invalid when more than this fraction of its rays hit back faces
 KIND = 'TEXEL'                # samples.Samples.kind of texel samples
+NEAREST = True                # TexelGather: a hit reads its nearest texel (False: the four around it, bilinear)
 SPLIT_HITS = 1 << 16          # TexelGather: more hits than this are split in two threads (by row)
 
 
@@ -237,6 +238,9 @@ class TexelGather:
             cols[:, n] = self.lut.take(j[dj] + i[di])
             np.multiply(fi[1 - di], fj[1 - dj], out=wts[:, n])
         wts[cols < 0] = 0.0
+        if NEAREST:                     # the nearest texel with a sample alone (ties share)
+            top = np.maximum(np.maximum(wts[:, 0], wts[:, 1]), np.maximum(wts[:, 2], wts[:, 3]))
+            wts[wts < top[:, None]] = 0.0
         tot = (wts[:, 0] + wts[:, 1] + wts[:, 2] + wts[:, 3])[:, None]
         return cols, wts / np.where(tot > 0, tot, 1.0)
 

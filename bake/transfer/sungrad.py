@@ -65,43 +65,55 @@ def toward(er, ec, w, dirs, wanted):
     return er.take(keep).astype(np.int32), ec.take(keep).astype(np.int32), out     # kept to the end: 24 B each
 
 
-def gradients(parts, X, sun_columns, rows, normals, glossy=(), X0=None, suns=0):
-    """Per row of ``rows`` (a slice of the bounce system's rows, one light map's texels), the light columns'
-    gradients (len, VALUES * columns), column-major (the module docstring): b1 tangential, b1 along the normal and
-    the tangent-plane quadratic Q of the fit B ~ b0 + b1 . w + w^T Q w; ``parts`` the directional entries
-    (:func:`toward`), X (V, 3, K) the final transfer, ``sun_columns`` the light columns of it, ``normals`` (len, 3)
-    the texels' unit normals. ``glossy``: pairs of a gather's sun reflection entries
-    (``glossy_bounce.SunReflection.entries``) and their rays' directions: the first ``suns`` columns' light that
-    glossy layers reflect toward the texel (from the bounce-0 transfer ``X0`` (V, C, K)) counts too."""
-    n = rows.stop - rows.start
+def moments(parts, X, sun_columns, V, glossy=(), X0=None, suns=0):
+    """The light columns' moments of the bounce system's rows that have directional entries, in one pass over
+    ``parts`` (:func:`toward`): (index (V,) int64 of every row into m, -1 for a row without; m (U, columns, 10): m1 (3),
+    m0, m2 (6: ``_PAIRS``)); X (V, 3, K) the final transfer, ``sun_columns`` the light columns of it. ``glossy``:
+    pairs of a gather's sun reflection entries (``glossy_bounce.SunReflection.entries``) and their rays'
+    directions: the first ``suns`` columns' light that glossy layers reflect toward the row (from the bounce-0
+    transfer ``X0`` (V, C, K)) counts too."""
     S = len(sun_columns)
-    m = np.zeros((n, S, 10))                                # per column: m1 (3), m0, m2 (6: _PAIRS)
-    if not n or not S:
-        return np.zeros((n, VALUES * S))
+    on = np.zeros(V, bool)
+    for er, *_rest in parts:
+        on[er] = True
+    for (gr, *_rest), _gd in glossy:
+        on[gr] = True
+    index = np.where(on, np.cumsum(on) - 1, -1)
+    m = np.zeros((int(np.count_nonzero(on)), S, 10))
+    if not S:
+        return index, m
     lum = X[:, :, list(sun_columns)].mean(axis=1)          # (V, columns): B / albedo at every row
     for er, ec, wd, *_glossy in parts:
-        mine = np.flatnonzero((er >= rows.start) & (er < rows.stop))
-        if not mine.size:
+        if not len(er):
             continue
-        r, d = er.take(mine) - rows.start, wd.take(mine, axis=0)
-        unit = d[:, :3] / np.where(d[:, 3:] > 0, d[:, 3:], 1.0)       # the rays' directions
-        feats, runs = _features(unit, d[:, 3]), _runs(r)
-        B = lum.take(ec.take(mine), axis=0).astype(np.float32)
-        for s in range(S):
-            _accumulate(m[:, s], runs, feats, B[:, s])
-    for (gr, gc, shares, Ag, r), gd in glossy:
-        mine = np.flatnonzero((gr >= rows.start) & (gr < rows.stop))
-        if not mine.size:
+        unit = wd[:, :3] / np.where(wd[:, 3:] > 0, wd[:, 3:], 1.0)       # the rays' directions
+        feats, runs = _features(unit, wd[:, 3]), _runs(index.take(er))
+        _accumulate(m, runs, feats, lum.take(ec, axis=0).astype(np.float32))
+    G = min(suns, S) if glossy else 0
+    x0 = X0[:, :, list(sun_columns)[:G]].mean(axis=1) if G else None      # (V, G): the suns' bounce-0 light
+    for (gr, gc, sh, Ag, r), gd in glossy:
+        if not len(gr) or not G:
             continue
-        rr, cc, sh, a, d = gr.take(mine) - rows.start, gc.take(mine, axis=0), shares.take(mine, axis=0), \
-            Ag.take(mine, axis=0).mean(axis=1), gd.take(mine, axis=0)
-        feats, runs = _features(d, np.ones(len(d), np.float32)), _runs(rr)
-        for s in range(min(suns, S)):
-            x0 = X0[:, :, sun_columns[s]].mean(axis=1)
-            b = a * r.take(mine, axis=0)[:, s] * sum(sh[:, j] * x0.take(cc[:, j], mode="clip")
-                                                     for j in range(cc.shape[1]))
-            _accumulate(m[:, s], runs, feats, b.astype(np.float32))
-    return _fit(m, normals).reshape(n, VALUES * S)
+        feats, runs, a = _features(gd, np.ones(len(gd), np.float32)), _runs(index.take(gr)), Ag.mean(axis=1)
+        seen = sum(sh[:, j, None] * x0.take(gc[:, j], axis=0, mode="clip") for j in range(gc.shape[1]))
+        _accumulate(m[:, :G], runs, feats, (a[:, None] * r[:, :G] * seen).astype(np.float32))
+    return index, m
+
+
+def gradients(moments_, rows, normals):
+    """Per row of ``rows`` (a slice of the bounce system's rows, one light map's texels or an object's vertices)
+    the light columns' gradients (len, VALUES * columns), column-major (the module docstring): b1 tangential, b1
+    along the normal and the tangent-plane quadratic Q of the fit B ~ b0 + b1 . w + w^T Q w, from the
+    :func:`moments` of the bake and the rows' unit ``normals`` (len, 3); zero for rows without directional
+    entries."""
+    index, m = moments_
+    n, S = rows.stop - rows.start, m.shape[1]
+    if not n or not S:
+        return np.zeros((n, VALUES * S))
+    i = index[rows]
+    mine = np.where((i >= 0)[:, None, None], m.take(np.maximum(i, 0), axis=0), 0.0) if len(m) else \
+        np.zeros((n, S, 10))
+    return _fit(mine, normals).reshape(n, VALUES * S)
 
 
 def _features(unit, weight):
@@ -121,11 +133,11 @@ def _runs(rows):
     return starts, rows.take(starts)
 
 
-def _accumulate(m, runs, feats, b):
-    """Add the entries' moments ``feats`` (E, 10) times their light ``b`` (E,) into ``m`` (n, 10) by row: summed per
-    run of equal rows (:func:`_runs`), the runs added in order."""
+def _accumulate(m, runs, feats, B):
+    """Add the entries' moments ``feats`` (E, 10) times their light ``B`` (E, columns) into ``m`` (n, columns, 10) by
+    row: summed per run of equal rows (:func:`_runs`), the runs added in order."""
     starts, rows = runs
-    np.add.at(m, rows, np.add.reduceat(feats * b[:, None], starts, axis=0))
+    np.add.at(m, rows, np.add.reduceat(B[:, :, None] * feats[:, None, :], starts, axis=0))
 
 
 def _fit(m, normals):
