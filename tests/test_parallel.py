@@ -74,10 +74,15 @@ class TestSameBitsAnyThreads(ThreadsCase):
                             np.testing.assert_array_equal(a.transfer, b.transfer, err_msg=str(key))
 
     def test_light_map_bakes(self):
-        """Texels with sun edges (fine texels) and bounces gathered from texels."""
+        """Texels with sun edges (fine texels) and bounces gathered from texels; every stored value (the SH
+        transfer, the two suns' columns and their gradients, whose moments split over the threads by sun)."""
         sphere, _ground = self.scene()
         plane = test_lightmap.plane_with_uv("Floor", size=3.0)
         plane.data.materials.append(sphere.data.materials[0])
+        sun = self.bpy.data.objects.new("Sun 2", self.bpy.data.lights.new("Sun 2", 'SUN'))
+        sun.rotation_euler = (math.radians(60), 0.0, math.radians(-50))
+        self.bpy.context.scene.collection.objects.link(sun)
+        images = harness.addon_module('bake.store.images')
         for backend in BACKENDS:
             with self.subTest(backend=backend):
                 out = []
@@ -87,7 +92,10 @@ class TestSameBitsAnyThreads(ThreadsCase):
                     self.assertEqual(self.bpy.ops.prt.bake_transfer(
                         target='TEXELS', resolution=40, order=3, samples=64, mode='INTERREFLECTED', bounces=2,
                         adaptive=True), {'FINISHED'})
-                    out.append(np.array(self.TS.read_transfer(plane.data)[0]))
+                    meta = images.read_meta(plane.data)
+                    pixels = [images.image_pixels(self.bpy.data.images[n]) for n in meta["images"]]
+                    out.append(images.atlas_of(meta).unpack(pixels, *images.decode_of(meta)))
+                self.assertEqual(meta["sun_gradients"], 2)
                 self.assertGreater(float(np.abs(out[0]).max()), 0.0)
                 np.testing.assert_array_equal(out[0], out[1])
 

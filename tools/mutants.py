@@ -270,6 +270,14 @@ MUTANTS = [
       "    out[..., 3] = NORMAL_FACTOR * (along - 2.0 / 3.0 * m0)", "    out[..., 3] = 0.0",
       "a light map's sun gradients without their normal part: a wall at a grazing view misses the light that "
       "arrives along it", "tests/test_sun_gradients.py", ""),
+    M("sun-moments-columns-shifted", "bake/transfer/sungrad.py",
+      "            m[rows, first + s] += sums", "            m[rows, s] += sums",
+      "the sun gradients' moments split over threads by sun write each thread's suns from the first: the bake "
+      "depends on the thread count", "tests/test_parallel.py", "light_map"),
+    M("texel-gather-not-nearest", "bake/transfer/lightmap.py",
+      "            wts[wts < top[:, None]] = 0.0", "            pass",
+      "the light maps' bounce gathers read the four texels around a hit, not its nearest (4x the entries)",
+      "tests/test_lightmap.py", "entries_per_hit"),
     M("sun-gradient-shader-sign", "bake/shading/glossy.py",
       "    return g1, dn, d, (_quad_terms(", "    return g1, dn, N, (_quad_terms(",
       "the glossy fill reads the sun gradient along the normal, not the lobe: a wall mirrors the wrong side of the "

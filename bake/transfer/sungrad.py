@@ -42,6 +42,7 @@ have a glossy layer. Vertex transfer read in the material has no room for them (
 import numpy as np
 
 from .. import schema
+from . import parallel
 
 TANGENT_FACTOR = 4.0                  # b1 = 4 m1 tangential: (1/pi) int w w^T cos dw = (I + n n^T) / 4
 NORMAL_FACTOR = 18.0                  # b1 . n = 18 (m1 . n - 2/3 m0) (the fit's normal part)
@@ -83,20 +84,24 @@ def moments(parts, X, sun_columns, V, glossy=(), X0=None, suns=0):
     if not S:
         return index, m
     lum = X[:, :, list(sun_columns)].mean(axis=1)          # (V, columns): B / albedo at every row
-    for er, ec, wd, *_glossy in parts:
-        if not len(er):
-            continue
-        unit = wd[:, :3] / np.where(wd[:, 3:] > 0, wd[:, 3:], 1.0)       # the rays' directions
-        feats, runs = _features(unit, wd[:, 3]), _runs(index.take(er))
-        _accumulate(m, runs, feats, lum.take(ec, axis=0).astype(np.float32))
     G = min(suns, S) if glossy else 0
     x0 = X0[:, :, list(sun_columns)[:G]].mean(axis=1) if G else None      # (V, G): the suns' bounce-0 light
-    for (gr, gc, sh, Ag, r), gd in glossy:
-        if not len(gr) or not G:
-            continue
-        feats, runs, a = _features(gd, np.ones(len(gd), np.float32)), _runs(index.take(gr)), Ag.mean(axis=1)
-        seen = sum(sh[:, j, None] * x0.take(gc[:, j], axis=0, mode="clip") for j in range(gc.shape[1]))
-        _accumulate(m[:, :G], runs, feats, (a[:, None] * r[:, :G] * seen).astype(np.float32))
+
+    def columns(c0, c1):                                  # columns c0..c1-1 of m (a piece per thread: same bits)
+        for er, ec, wd, *_glossy in parts:
+            if len(er):
+                unit = wd[:, :3] / np.where(wd[:, 3:] > 0, wd[:, 3:], 1.0)       # the rays' directions
+                _accumulate(m, _runs(index.take(er)), _features(unit, wd[:, 3]),
+                            lum[:, c0:c1].take(ec, axis=0).astype(np.float32), c0)
+        g1 = min(c1, G)
+        for (gr, gc, sh, Ag, r), gd in glossy:
+            if len(gr) and c0 < g1:
+                seen = sum(sh[:, j, None] * x0[:, c0:g1].take(gc[:, j], axis=0, mode="clip")
+                           for j in range(gc.shape[1]))
+                B = Ag.mean(axis=1)[:, None] * r[:, c0:g1] * seen
+                _accumulate(m, _runs(index.take(gr)), _features(gd, np.ones(len(gd), np.float32)),
+                            B.astype(np.float32), c0)
+    parallel.map_pieces(columns, S)
     return index, m
 
 
@@ -133,11 +138,19 @@ def _runs(rows):
     return starts, rows.take(starts)
 
 
-def _accumulate(m, runs, feats, B):
-    """Add the entries' moments ``feats`` (E, 10) times their light ``B`` (E, columns) into ``m`` (n, columns, 10) by
-    row: summed per run of equal rows (:func:`_runs`), the runs added in order."""
+def _accumulate(m, runs, feats, B, first=0):
+    """Add the entries' moments ``feats`` (E, 10) times their light ``B`` (E, columns) into ``m`` (n, all columns,
+    10), columns ``first``.. on, by row: summed per run of equal rows (:func:`_runs`), the runs added in order (per
+    column: numpy's reductions and ``add.at`` over a 3-D product cost ~2x; one run per row, the usual case, is a
+    plain indexed add)."""
     starts, rows = runs
-    np.add.at(m, rows, np.add.reduceat(B[:, :, None] * feats[:, None, :], starts, axis=0))
+    unique = len(rows) < 2 or bool(np.all(rows[1:] > rows[:-1]))
+    for s in range(B.shape[1]):
+        sums = np.add.reduceat(feats * B[:, s, None], starts, axis=0)
+        if unique:
+            m[rows, first + s] += sums
+        else:
+            np.add.at(m[:, first + s], rows, sums)
 
 
 def _fit(m, normals):
