@@ -120,8 +120,9 @@ def usable_neighbours(smp, back_fraction):
 
 class TexelGather:
     """The gather entries of hit rays (a drop-in for ``bounce.gather_entries``) when some objects are light-mapped:
-    hits on their triangles gather from their texels (bounce-system rows ``base`` + element), bilinearly at the hit's
-    UV over the covered texels that have a sample; other hits from the hit triangle's vertices.
+    hits on their triangles gather from their texels (bounce-system rows ``base`` + element): the nearest texel to the
+    hit's UV that has a sample (``NEAREST``; else bilinearly over the four around it that have one); other hits from
+    the hit triangle's vertices.
 
     ``maps``: {object index of ``geo``: (texels.TexelSamples, base)}. An object whose evaluated triangles differ
     from the light map's (non-finite vertices left out of the ray geometry) is not mapped: ``mapped`` lists those
@@ -223,7 +224,8 @@ class TexelGather:
 
     def _texels(self, tri, bc):
         """(cols (H, 4), weights (H, 4)) of hits at barycentric ``bc`` on light-mapped triangles ``tri``: the
-        bilinear weights of the four texels around the hit's UV, over those with a sample, normalized."""
+        bilinear weights of the four texels around the hit's UV, over those with a sample, normalized; with
+        ``NEAREST`` only the largest of them (the nearest texel with a sample), weight 1."""
         R = self.tri_res[tri]
         uv = np.einsum("hk,hkj->hj", bc, self.tri_uv.take(tri, axis=0))
         xy = uv * R[:, None] - 0.5                         # texel centres at integer coordinates
