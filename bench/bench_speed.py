@@ -34,7 +34,9 @@ code before Embree and the chunk threads), each process alone on a machine at lo
 Since then the glossy bounce made the room's bake ~1.3x slower; branch room-speed's work on it (docs/speed.md, "The
 room's light-map bake, again"): ``bench_compare.py --old <b6ea410> --old <9b2121a> --old-variants gn,auto --scenes
 room --repeats N``, 7 rounds at load 2-6, medians: before 27.80 s (27.4 s CPU), main 31.83 s (33.5 s CPU),
-room-speed 28.70 s (26.4 s CPU): 0.97x before, 1.11x main, 21% less CPU than main (2x not met).
+room-speed 28.70 s (26.4 s CPU): 0.97x before, 1.11x main, 21% less CPU than main (2x not met). 2026-12-25, the
+light maps' gathers reading a hit's nearest texel (docs/speed.md): ``--old <206b996> --old-variants auto --scenes
+room --repeats 4`` at load 1.8-2.5, medians: main 31.67 s (48.7 s CPU), now 23.20 s (37.4 s CPU): 1.37x.
 
 One core's profile (``--profile`` under ``taskset -c 0``) -> the share that runs in the chunk threads and the
 bounces' pieces, and what 16 cores would give by Amdahl's law: scan 80% (16 cores: 0.46 s, 4.0x one core), ground
