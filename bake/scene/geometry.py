@@ -228,6 +228,22 @@ class SceneGeometry:
             self._bounds = (lo, hi)
         return self._bounds
 
+    def barycentric_frames(self):
+        """(first corners (T, 3), M (T, 2, 3)): a point p's barycentric (v, w) in triangle t (of its second and third
+        corners) is M[t] (p - a[t]), the least-squares solution in the triangle's plane (zero rows for degenerate
+        triangles); made when first asked for (the bounces' hit points), cached."""
+        if getattr(self, "_frames", None) is None:
+            P = self.positions
+            a = P.take(self.triangles[:, 0], axis=0)
+            e0, e1 = P.take(self.triangles[:, 1], axis=0) - a, P.take(self.triangles[:, 2], axis=0) - a
+            d00, d01, d11 = (np.einsum("ij,ij->i", x, y) for x, y in ((e0, e0), (e0, e1), (e1, e1)))
+            den = d00 * d11 - d01 * d01
+            den = np.where(np.abs(den) > 0, den, np.inf)[:, None]
+            M = np.stack([(d11[:, None] * e0 - d01[:, None] * e1) / den,
+                          (d00[:, None] * e1 - d01[:, None] * e0) / den], axis=1)
+            self._frames = (a, M)
+        return self._frames
+
     def hit_albedo(self, tri, bc):
         """Bounce albedo (H, 3) at hit points: barycentric ``bc`` (H, 3) over triangle ``tri``'s corner albedo."""
         return np.einsum("hk,hkc->hc", bc, self.corner_albedo.take(tri, axis=0))

@@ -27,30 +27,24 @@ ROW_BATCH = 64                # rows gathered at once by the dense last bounce (
 THREADS = min(8, os.cpu_count() or 1)   # threads of the dense last bounce (numpy releases the GIL)
 
 
-def _barycentric(p, a, b, c):
-    """Barycentric coordinates (H, 3) of points p in triangles (a, b, c), clamped to the triangle."""
-    v0, v1, v2 = b - a, c - a, p - a
-    d00 = np.einsum("ij,ij->i", v0, v0)
-    d01 = np.einsum("ij,ij->i", v0, v1)
-    d11 = np.einsum("ij,ij->i", v1, v1)
-    d20 = np.einsum("ij,ij->i", v2, v0)
-    d21 = np.einsum("ij,ij->i", v2, v1)
-    den = d00 * d11 - d01 * d01
-    den = np.where(np.abs(den) > 0, den, 1.0)
-    v = (d11 * d20 - d01 * d21) / den
-    w = (d00 * d21 - d01 * d20) / den
-    bc = np.stack([1.0 - v - w, v, w], axis=1)
-    bc = np.clip(bc, 0.0, 1.0)
+def _barycentric(geo, tri, p):
+    """Barycentric coordinates (H, 3) of points p in triangles ``tri``, clamped to the triangle (from each
+    triangle's :meth:`SceneGeometry.barycentric_frames`: two dot products per hit)."""
+    a0, M = geo.barycentric_frames()
+    q = p - a0.take(tri, axis=0)
+    m = M.take(tri, axis=0)
+    bc = np.empty((len(q), 3))
+    bc[:, 1] = m[:, 0, 0] * q[:, 0] + m[:, 0, 1] * q[:, 1] + m[:, 0, 2] * q[:, 2]
+    bc[:, 2] = m[:, 1, 0] * q[:, 0] + m[:, 1, 1] * q[:, 1] + m[:, 1, 2] * q[:, 2]
+    bc[:, 0] = 1.0 - bc[:, 1] - bc[:, 2]
+    np.clip(bc, 0.0, 1.0, out=bc)
     s = (bc[:, 0] + bc[:, 1] + bc[:, 2])[:, None]        # (a 3-wide axis=1 sum costs several times this)
     return np.where(s > 0, bc / np.where(s > 0, s, 1.0), 1.0 / 3.0)
 
 
 def _hit_points(geo, origins, dirs, tri, dist):
     """(corners (H, 3) global vertex indices, barycentric coordinates (H, 3)) of the hit points."""
-    corners = geo.triangles.take(tri, axis=0)
-    p = origins + dirs * dist[:, None]
-    P = geo.positions
-    return corners, _barycentric(p, *(P.take(corners[:, i], axis=0) for i in range(3)))
+    return geo.triangles.take(tri, axis=0), _barycentric(geo, tri, origins + dirs * dist[:, None])
 
 
 def _emitted(geo, rows, origins, dirs, tri, dist, S):
