@@ -1560,6 +1560,36 @@ class TexelGatherTest(TexelBakeCase):
             with _patched(self.lm, NEAREST=nearest):
                 self.check_entries(gather, geo, tables, rows, origins[k], dirs[k], tri, dist, S, hits, nearest)
 
+    def test_nearest_texel_with_a_sample(self):
+        """A hit reads the texel its UV lies in; where that one has no sample, the nearest of the four around the UV
+        that has one (the largest bilinear weight among them); bilinear over those four with NEAREST off. One
+        triangle over a 4 x 4 map whose texel (1, 1) has no sample."""
+        g = object.__new__(self.lm.TexelGather)
+        g.tri_res, g.lut_start = np.array([4]), np.array([0])
+        g.tri_uv = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])            # bc (1 - u - v, u, v) -> UV (u, v)
+        g.lut = np.arange(16)
+        g.lut[1 * 4 + 1] = -1
+        uv = np.array([[0.30, 0.10], [0.30, 0.30], [0.45, 0.33]])             # texel (1, 0); (1, 1) twice
+        bc = np.column_stack([1 - uv.sum(axis=1), uv])
+        tri = np.zeros(3, np.int64)
+        cols, wts = g._texels(tri, bc)
+        got = [{int(c): float(w) for c, w in zip(cr, wr) if w > 0} for cr, wr in zip(cols, wts)]
+        self.assertEqual(got[0], {1: 1.0})                    # its own texel
+        # (0.30, 0.30) * 4 - 0.5 = (0.7, 0.7): the four around are texels (0..1, 0..1); (1, 1) has none, the
+        # largest of the rest: (1, 0) and (0, 1) tie at 0.7 * 0.3 (share), (0, 0) 0.09
+        self.assertEqual(set(got[1]), {1, 4})
+        self.assertAlmostEqual(got[1][1], 0.5)
+        # (0.45, 0.33) -> (1.3, 0.82): texels (1..2, 0..1); without (1, 1): (1, 0) 0.7 * 0.18, (2, 0) 0.3 * 0.18,
+        # (2, 1) 0.3 * 0.82 = 0.246, the largest
+        self.assertEqual(got[2], {6: 1.0})                    # texel (2, 1)
+        with _patched(self.lm, NEAREST=False):
+            cols, wts = g._texels(tri, bc)
+        w = {int(c): float(x) for c, x in zip(cols[2], wts[2]) if x > 0}
+        total = 0.7 * 0.18 + 0.3 * 0.18 + 0.3 * 0.82
+        self.assertEqual(set(w), {1, 2, 6})
+        self.assertAlmostEqual(w[1], 0.7 * 0.18 / total)
+        self.assertAlmostEqual(w[6], 0.3 * 0.82 / total)
+
     def check_entries(self, gather, geo, tables, rows, origins, dirs, tri, dist, S, hits, nearest):
         """The gather's entries of these hits against the per-hit computation (the nearest texel with a sample,
         or the four around the hit's UV bilinearly)."""

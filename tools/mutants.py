@@ -275,9 +275,14 @@ MUTANTS = [
       "the sun gradients' moments split over threads by sun write each thread's suns from the first: the bake "
       "depends on the thread count", "tests/test_parallel.py", "light_map"),
     M("texel-gather-not-nearest", "bake/transfer/lightmap.py",
-      "            wts[wts < top[:, None]] = 0.0", "            pass",
+      "        if not NEAREST:\n            return self._around(tri, uv, R, False)",
+      "        if True:\n            return self._around(tri, uv, R, False)",
       "the light maps' bounce gathers read the four texels around a hit, not its nearest (4x the entries)",
       "tests/test_lightmap.py", "entries_per_hit"),
+    M("texel-gather-fallback-bilinear", "bake/transfer/lightmap.py",
+      "            wts[wts < top[:, None]] = 0.0", "            pass",
+      "a hit whose own texel has no sample reads the four around it bilinearly, not the nearest that has one",
+      "tests/test_lightmap.py", "nearest_texel"),
     M("sun-gradient-shader-sign", "bake/shading/glossy.py",
       "    return g1, dn, d, (_quad_terms(", "    return g1, dn, N, (_quad_terms(",
       "the glossy fill reads the sun gradient along the normal, not the lobe: a wall mirrors the wrong side of the "

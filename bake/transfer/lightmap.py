@@ -223,11 +223,28 @@ class TexelGather:
         return er, ec, w, w * a, glossy, toward
 
     def _texels(self, tri, bc):
-        """(cols (H, 4), weights (H, 4)) of hits at barycentric ``bc`` on light-mapped triangles ``tri``: the
-        bilinear weights of the four texels around the hit's UV, over those with a sample, normalized; with
-        ``NEAREST`` only the largest of them (the nearest texel with a sample), weight 1."""
+        """(cols (H, 4), weights (H, 4)) of hits at barycentric ``bc`` on light-mapped triangles ``tri``: with
+        ``NEAREST`` the texel the hit's UV lies in, weight 1 (the largest of the bilinear weights; a UV on a texel
+        boundary, as on a grid-aligned island's edge, takes the texel above it), or where it has no sample the
+        nearest of the four around the UV that has one (:meth:`_around`); else the bilinear weights of the four.
+        Unused columns weigh 0."""
         R = self.tri_res[tri]
         uv = np.einsum("hk,hkj->hj", bc, self.tri_uv.take(tri, axis=0))
+        if not NEAREST:
+            return self._around(tri, uv, R, False)
+        cell = np.minimum(np.floor(uv * R[:, None]).astype(np.int64), (R - 1)[:, None])
+        np.maximum(cell, 0, out=cell)
+        cols, wts = np.zeros((len(tri), 4), dtype=np.int64), np.zeros((len(tri), 4))
+        cols[:, 0] = self.lut.take(cell[:, 1] * R + cell[:, 0] + self.lut_start[tri])
+        wts[:, 0] = cols[:, 0] >= 0
+        miss = np.flatnonzero(cols[:, 0] < 0)
+        if miss.size:
+            cols[miss], wts[miss] = self._around(tri[miss], uv[miss], R[miss], True)
+        return cols, wts
+
+    def _around(self, tri, uv, R, nearest):
+        """(cols (H, 4), weights (H, 4)): the bilinear weights of the four texels around ``uv`` that have a
+        sample, normalized; with ``nearest`` only the largest of them (ties share)."""
         xy = uv * R[:, None] - 0.5                         # texel centres at integer coordinates
         i0 = np.floor(xy).astype(np.int64)
         f = xy - i0
@@ -240,7 +257,7 @@ class TexelGather:
             cols[:, n] = self.lut.take(j[dj] + i[di])
             np.multiply(fi[1 - di], fj[1 - dj], out=wts[:, n])
         wts[cols < 0] = 0.0
-        if NEAREST:                     # the nearest texel with a sample alone (ties share)
+        if nearest:
             top = np.maximum(np.maximum(wts[:, 0], wts[:, 1]), np.maximum(wts[:, 2], wts[:, 3]))
             wts[wts < top[:, None]] = 0.0
         tot = (wts[:, 0] + wts[:, 1] + wts[:, 2] + wts[:, 3])[:, None]
