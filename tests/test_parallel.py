@@ -118,5 +118,28 @@ class TestCancel(ThreadsCase):
             self.assertTrue(E.available())
 
 
+class TestBlasThreads(ThreadsCase):
+    def test_one_blas_thread_while_a_bake_runs(self):
+        """numpy's OpenBLAS (the PyPI wheels') runs on one thread from a bake's first step to its close, and on
+        its own count again after; nested scopes restore only at the outermost."""
+        before = self.P.blas_threads()
+        self.assertIsNotNone(before, "numpy's OpenBLAS not found")
+        sphere, ground = self.scene()
+        self.P._openblas()[0](2)                  # as on a 2-core machine, whatever this one has
+        self.addCleanup(self.P._openblas()[0], before)
+        steps = self.T.bake_steps(self.bpy.context, [sphere, ground], self.T.BakeSettings(
+            order=3, samples=64, mode='SHADOWED', sun=True, chunk_rays=256), write=False)
+        next(steps)
+        self.assertEqual(self.P.blas_threads(), 1)
+        with self.P.one_blas_thread():
+            pass
+        self.assertEqual(self.P.blas_threads(), 1)
+        steps.close()
+        self.assertEqual(self.P.blas_threads(), 2)
+        self.T.run(self.T.bake_steps(self.bpy.context, [sphere], self.T.BakeSettings(order=2, samples=16),
+                                     write=False))
+        self.assertEqual(self.P.blas_threads(), 2)
+
+
 if __name__ == "__main__":
     unittest.main()

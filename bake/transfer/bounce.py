@@ -392,7 +392,8 @@ def _dense_bounces(X0, rows, cols, w, nodes, used, U, bounces, settle=None):
 
     def step(Xc):
         Xf = Xc.astype(np.float32)
-        return Xc0 + np.stack([C[c] @ Xf[:, c, :] for c in range(3)], axis=1)
+        products = parallel.map_pieces(lambda a, b: [C[c] @ Xf[:, c, :] for c in range(a, b)], 3)
+        return Xc0 + np.stack(sum(products, []), axis=1)
     Xc, done = yield from _patch_bounces(Xc0, step, bounces, settle)
     return Xc - Xc0, done
 

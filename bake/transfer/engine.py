@@ -73,8 +73,8 @@ from .. import schema
 from ..errors import BakeError
 from ..scene import albedo, geometry, texels
 from ..store import vertex_store
-from . import (bounce, convex, denoise, estimate, glossy_bounce, lightmap, planning, points, raycast, sunedges,
-               sungrad)
+from . import (bounce, convex, denoise, estimate, glossy_bounce, lightmap, parallel, planning, points, raycast,
+               sunedges, sungrad)
 from .directions import batch_bounds, hemisphere_directions, object_scrambles, sequence_directions  # noqa: F401
 from .settings import (AUTO_BOUNCES, AUTO_ORDER, AUTO_SAMPLES, CHUNK_RAYS, DEFAULT_TOLERANCE, FIRST_BATCH,  # noqa: F401
                        MAX_ORDER, MODES, SHADOW_AWARE_ORDER, BakeSettings)
@@ -197,10 +197,16 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
     scene geometry -> samples (``samples.corner_samples``, ``lightmap.as_samples``) -> ray backend
     (``rays.make_backend``) -> estimators (``estimate``) -> bounces (``bounce``) -> results and storage.
 
-    Interreflected rays that hit a light-mapped object gather its texels (bilinearly at the hit's UV), hits on the
-    other objects their vertices (``lightmap.TexelGather``); the bounces before the last run per patch of texels
-    (``bounce.bounce_steps``' ``nodes``), the last one per texel.
+    Interreflected rays that hit a light-mapped object gather its texel at the hit's UV (``lightmap.NEAREST``), hits
+    on the other objects their vertices (``lightmap.TexelGather``); the bounces before the last run per patch of
+    texels (``bounce.bounce_steps``' ``nodes``), the last one per texel. numpy's BLAS runs on one thread meanwhile
+    (``parallel.one_blas_thread``: the bake's own threads use the cores).
     """
+    with parallel.one_blas_thread():
+        return (yield from _bake_steps(context_or_scene, objects, settings, write, plan, light_maps))
+
+
+def _bake_steps(context_or_scene, objects, settings, write, plan, light_maps):
     t_start = time.perf_counter()
     settings = BakeSettings(**vars(settings)) if isinstance(settings, BakeSettings) else BakeSettings(**settings)
     settings.validate()

@@ -10,6 +10,9 @@ would be alone (no sum crosses a piece) and put together in piece order.
 them: ``taskset -c 0`` gives 1), or :data:`THREADS` when a test or benchmark sets it.
 """
 
+import contextlib
+import ctypes
+import glob
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -19,6 +22,8 @@ _POOL = None
 _POOL_SIZE = 0
 _LOCK = threading.Lock()
 _LOCAL = threading.local()      # .inside: this thread runs a piece (nested calls then run their pieces in it)
+_BLAS = []                      # [(set, get)] of numpy's OpenBLAS once looked up ([None] where there is none)
+_BLAS_HELD = [0, None]          # how many one_blas_thread() are open, and the thread count they restore
 
 
 def cores():
@@ -76,3 +81,60 @@ def _inside(fn, a, b):
         return fn(a, b)
     finally:
         _LOCAL.inside = was
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """numpy's OpenBLAS on one thread while open (nested or from several threads: the outermost restores it).
+
+    The bake's threads are its own (one per core); OpenBLAS's worker threads beside them, spinning after each
+    matrix product, took a core's share of the CPU (the room's bake: 9 s of kernel time for 19 s of wall time;
+    ``OPENBLAS_NUM_THREADS=1`` ~10% faster). A no-op where numpy's BLAS is not an OpenBLAS this finds."""
+    blas = _openblas()
+    with _LOCK:
+        if blas is not None and _BLAS_HELD[0] == 0:
+            _BLAS_HELD[1] = blas[1]()
+            blas[0](1)
+        _BLAS_HELD[0] += 1
+    try:
+        yield
+    finally:
+        with _LOCK:
+            _BLAS_HELD[0] -= 1
+            if blas is not None and _BLAS_HELD[0] == 0:
+                blas[0](_BLAS_HELD[1])
+
+
+def blas_threads():
+    """numpy's OpenBLAS thread count, or None where :func:`one_blas_thread` finds no OpenBLAS."""
+    blas = _openblas()
+    return None if blas is None else blas[1]()
+
+
+def _openblas():
+    """(set_num_threads, get_num_threads) of the OpenBLAS numpy's wheels bundle (numpy.libs, .libs or .dylibs beside
+    numpy: already loaded, so ctypes finds the same library), or None."""
+    if not _BLAS:
+        import numpy
+        here = os.path.dirname(numpy.__file__)
+        found = None
+        for pattern in ("../numpy.libs/*openblas*", ".libs/*openblas*", ".dylibs/*openblas*"):
+            for path in sorted(glob.glob(os.path.join(here, pattern))):
+                found = found or _blas_calls(path)
+        _BLAS.append(found)
+    return _BLAS[0]
+
+
+def _blas_calls(path):
+    try:
+        lib = ctypes.CDLL(path)
+    except OSError:
+        return None
+    for name in ("scipy_openblas{}64_", "openblas{}64_", "openblas{}"):
+        try:
+            set_, get = getattr(lib, name.format("_set_num_threads")), getattr(lib, name.format("_get_num_threads"))
+        except AttributeError:
+            continue
+        set_.argtypes, set_.restype, get.restype = [ctypes.c_int], None, ctypes.c_int
+        return set_, get
+    return None
