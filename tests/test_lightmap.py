@@ -1413,6 +1413,30 @@ class PatchBounceTest(unittest.TestCase):
                 np.testing.assert_allclose(alone, exact, rtol=0, atol=1e-6 * np.abs(exact).max())
                 np.testing.assert_allclose(moments["alone"], moments["exact"], rtol=1e-6)
 
+    def test_dense_system_per_entry(self):
+        """``bounce.dense_system`` (per block of node rows, the blocks in threads) against a sum over every entry
+        into the whole matrix; the same bits for any block size and thread count (the sums keep the entries'
+        order)."""
+        rng = np.random.default_rng(6)
+        V, E = 120, 3000
+        nodes = np.sort(np.concatenate([np.arange(23), rng.integers(0, 23, V - 23)]))
+        rows = np.repeat(rng.permutation(V), rng.multinomial(E, np.full(V, 1.0 / V)))   # runs, not in row order
+        cols = rng.integers(0, V, E)
+        cols[rows == 7] = 0                                   # a node row whose rows read one node only
+        w = rng.uniform(0.0, 0.1, (E, 3))
+        used, U = self.bounce.used_nodes(rows, cols, nodes)
+        P = harness.addon_module('bake.transfer.parallel')
+        C0, share = self.bounce.dense_system(rows, cols, w, nodes, used, U)
+        key = used[rows] * U + used[cols]                    # every element's sum over its entries in their order
+        want = np.stack([np.bincount(key, w[:, c] * share[rows, c], minlength=U * U).reshape(U, U)
+                         for c in range(3)]).astype(np.float32)
+        np.testing.assert_array_equal(C0, want)
+        self.assertGreater(U, 20)
+        for block, threads in ((5, 1), (5, 3), (U, 2), (1, 2)):
+            with _patched(self.bounce, DENSE_BLOCK=block), _patched(P, THREADS=threads):
+                C, _share = self.bounce.dense_system(rows, cols, w, nodes, used, U)
+            np.testing.assert_array_equal(C, C0, err_msg=f"block {block}, threads {threads}")
+
     def test_dense_last_bounce_per_entry(self):
         """``bounce._gather_rows`` (the dense patched last bounce: rows in padded batches, threads, the patches'
         part added per row first) against a sum over every entry, rows of different lengths, X per channel."""

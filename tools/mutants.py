@@ -283,6 +283,11 @@ MUTANTS = [
       "            wts[wts < top[:, None]] = 0.0", "            pass",
       "a hit whose own texel has no sample reads the four around it bilinearly, not the nearest that has one",
       "tests/test_lightmap.py", "nearest_texel"),
+    M("dense-system-block-offset", "bake/transfer/bounce.py",
+      "            a, n = b * DENSE_BLOCK, min(DENSE_BLOCK, U - b * DENSE_BLOCK)",
+      "            a, n = b * DENSE_BLOCK, DENSE_BLOCK",
+      "the dense patches' system sums its last block of node rows as if it were full (rows past U)",
+      "tests/test_lightmap.py", "dense_system_per_entry"),
     M("sun-gradient-shader-sign", "bake/shading/glossy.py",
       "    return g1, dn, d, (_quad_terms(", "    return g1, dn, N, (_quad_terms(",
       "the glossy fill reads the sun gradient along the normal, not the lobe: a wall mirrors the wrong side of the "

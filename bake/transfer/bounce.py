@@ -23,6 +23,7 @@ ENTRY_CHUNK = 1 << 15         # gather entries processed at once in a bounce (me
 KEY_PIECE = 1 << 18           # gather entries summed per key at once before summing the pieces (coarse_system)
 FAST_CHUNK = 1 << 13          # the same for the gathers of patched bounces (float32, in cache)
 DENSE_NODES = 6000            # patches' systems of at most this many nodes in use run dense (float32, 3 x n^2)
+DENSE_BLOCK = 64              # node rows of the dense system summed at once (:func:`dense_system`)
 ROW_BATCH = 64                # rows gathered at once by the dense last bounce (:func:`_gather_rows`)
 THREADS = min(8, os.cpu_count() or 1)   # threads of the dense last bounce (numpy releases the GIL)
 
@@ -186,15 +187,23 @@ def used_nodes(rows, cols, nodes):
 def dense_system(rows, cols, w, nodes, used, U):
     """:func:`coarse_system`'s C = R W Q as dense matrices over the U nodes in use (``used``, of
     :func:`used_nodes`): (C (3, U, U) float32, per channel C[c][node row, node col], and R's weights (V, 3)).
-    The sums per matrix element in float64 (one bincount over the entries, no sort)."""
+    The sums per matrix element in float64, over the entries in their order, per block of DENSE_BLOCK node rows
+    (the blocks in threads: each a small bincount, where one over all U * U elements made fresh memory that two
+    threads' scattered first writes made the kernel's slowest work: 1.5 s of the room's bake for 0.3 s of sums)."""
     share = _share(cols, w, nodes, int(nodes.max()) + 1)
-    key = used[rows] * np.int64(U) + used[cols]
+    r, c = used[rows], used[cols]
+    order = np.argsort(r.astype(np.int16 if U <= 1 << 15 else np.int64), kind="stable")
+    starts = np.searchsorted(r[order], np.arange(0, U + DENSE_BLOCK, DENSE_BLOCK))
     C = np.empty((3, U, U), dtype=np.float32)
 
-    def channels(a, b):                       # one channel per thread (bake.transfer.parallel)
-        for c in range(a, b):
-            C[c] = np.bincount(key, w[:, c] * share[rows, c], minlength=U * U).reshape(U, U)
-    parallel.map_pieces(channels, 3)
+    def blocks(i, j):                         # node rows DENSE_BLOCK * i ..., in threads (bake.transfer.parallel)
+        for b in range(i, j):
+            a, n = b * DENSE_BLOCK, min(DENSE_BLOCK, U - b * DENSE_BLOCK)
+            e = order[starts[b]:starts[b + 1]]
+            key, sh_ = (r[e] - a) * np.int64(U) + c[e], share[rows[e]]
+            for ch in range(3):
+                C[ch, a:a + n] = np.bincount(key, w[e, ch] * sh_[:, ch], minlength=n * U).reshape(n, U)
+    parallel.map_pieces(blocks, -(-U // DENSE_BLOCK))
     return C, share
 
 
