@@ -118,27 +118,31 @@ class TestCancel(ThreadsCase):
             self.assertTrue(E.available())
 
 
-class TestBlasThreads(ThreadsCase):
-    def test_one_blas_thread_while_a_bake_runs(self):
-        """numpy's OpenBLAS (the PyPI wheels') runs on one thread from a bake's first step to its close, and on
-        its own count again after; nested scopes restore only at the outermost."""
-        before = self.P.blas_threads()
+class TestTunedNumpy(ThreadsCase):
+    def test_tuned_numpy_while_a_bake_runs(self):
+        """numpy's OpenBLAS (the PyPI wheels') runs on one thread and numpy's large arrays get no huge pages from a
+        bake's first step to its close, and both are as they were after; nested scopes restore only at the
+        outermost."""
+        before, huge = self.P.blas_threads(), self.P.huge_pages()
         self.assertIsNotNone(before, "numpy's OpenBLAS not found")
+        self.assertIsNotNone(huge, "numpy's huge-page switch not found")
         sphere, ground = self.scene()
         self.P._openblas()[0](2)                  # as on a 2-core machine, whatever this one has
         self.addCleanup(self.P._openblas()[0], before)
+        was = self.P._hugepage_setter()(True)
+        self.addCleanup(self.P._hugepage_setter(), was)
         steps = self.T.bake_steps(self.bpy.context, [sphere, ground], self.T.BakeSettings(
             order=3, samples=64, mode='SHADOWED', sun=True, chunk_rays=256), write=False)
         next(steps)
-        self.assertEqual(self.P.blas_threads(), 1)
-        with self.P.one_blas_thread():
+        self.assertEqual((self.P.blas_threads(), self.P.huge_pages()), (1, False))
+        with self.P.tuned_numpy():
             pass
-        self.assertEqual(self.P.blas_threads(), 1)
+        self.assertEqual((self.P.blas_threads(), self.P.huge_pages()), (1, False))
         steps.close()
-        self.assertEqual(self.P.blas_threads(), 2)
+        self.assertEqual((self.P.blas_threads(), self.P.huge_pages()), (2, True))
         self.T.run(self.T.bake_steps(self.bpy.context, [sphere], self.T.BakeSettings(order=2, samples=16),
                                      write=False))
-        self.assertEqual(self.P.blas_threads(), 2)
+        self.assertEqual((self.P.blas_threads(), self.P.huge_pages()), (2, True))
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ _POOL_SIZE = 0
 _LOCK = threading.Lock()
 _LOCAL = threading.local()      # .inside: this thread runs a piece (nested calls then run their pieces in it)
 _BLAS = []                      # [(set, get)] of numpy's OpenBLAS once looked up ([None] where there is none)
-_BLAS_HELD = [0, None]          # how many one_blas_thread() are open, and the thread count they restore
+_HELD = [0, None, None]         # how many tuned_numpy() are open; the BLAS threads and huge pages they restore
 
 
 def cores():
@@ -84,29 +84,59 @@ def _inside(fn, a, b):
 
 
 @contextlib.contextmanager
-def one_blas_thread():
-    """numpy's OpenBLAS on one thread while open (nested or from several threads: the outermost restores it).
+def tuned_numpy():
+    """While open (nested, or from several threads: the outermost restores): numpy's OpenBLAS on one thread, and
+    numpy's large arrays without transparent huge pages. A bake holds it from its first step to its last.
 
-    The bake's threads are its own (one per core); OpenBLAS's worker threads beside them, spinning after each
-    matrix product, took a core's share of the CPU (the room's bake: 9 s of kernel time for 19 s of wall time;
-    ``OPENBLAS_NUM_THREADS=1`` ~10% faster). A no-op where numpy's BLAS is not an OpenBLAS this finds."""
-    blas = _openblas()
+    The bake's threads are its own (one per core): OpenBLAS's worker threads beside them, spinning after each
+    matrix product, took a core's share of the CPU (the room's bake: 1.07x faster without them, 10% less CPU). And
+    numpy asks Linux for huge pages for every array of 4 MB or more (``madvise``), so each first write to a fresh
+    2 MB page zeroes all of it: the bake's many large temporaries, some written only in part or scattered, spent
+    a quarter of its CPU time in the kernel (1.3x faster without). Either is a no-op where numpy has no such
+    setting (another BLAS, another system)."""
+    blas, huge = _openblas(), _hugepage_setter()
     with _LOCK:
-        if blas is not None and _BLAS_HELD[0] == 0:
-            _BLAS_HELD[1] = blas[1]()
-            blas[0](1)
-        _BLAS_HELD[0] += 1
+        if _HELD[0] == 0:
+            _HELD[1] = blas[1]() if blas is not None else None
+            _HELD[2] = huge(False) if huge is not None else None
+            if blas is not None:
+                blas[0](1)
+        _HELD[0] += 1
     try:
         yield
     finally:
         with _LOCK:
-            _BLAS_HELD[0] -= 1
-            if blas is not None and _BLAS_HELD[0] == 0:
-                blas[0](_BLAS_HELD[1])
+            _HELD[0] -= 1
+            if _HELD[0] == 0:
+                if blas is not None:
+                    blas[0](_HELD[1])
+                if huge is not None:
+                    huge(_HELD[2])
+
+
+def huge_pages():
+    """Whether numpy asks for transparent huge pages for its large arrays (None where it has no such setting)."""
+    huge = _hugepage_setter()
+    if huge is None:
+        return None
+    was = huge(True)
+    huge(was)
+    return bool(was)
+
+
+def _hugepage_setter():
+    """numpy's own switch of its ``madvise(MADV_HUGEPAGE)`` (returns the previous state), or None."""
+    import importlib
+    for name in ("numpy._core.multiarray", "numpy.core.multiarray"):      # numpy 2, numpy 1
+        try:
+            return importlib.import_module(name)._set_madvise_hugepage
+        except (ImportError, AttributeError):
+            continue
+    return None
 
 
 def blas_threads():
-    """numpy's OpenBLAS thread count, or None where :func:`one_blas_thread` finds no OpenBLAS."""
+    """numpy's OpenBLAS thread count, or None where :func:`tuned_numpy` finds no OpenBLAS."""
     blas = _openblas()
     return None if blas is None else blas[1]()
 
