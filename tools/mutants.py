@@ -286,7 +286,7 @@ MUTANTS = [
     M("tuned-numpy-huge-pages", "bake/transfer/parallel.py",
       "            _HELD[2] = huge(False) if huge is not None else None",
       "            _HELD[2] = huge(True) if huge is not None else None",
-      "the bake's large numpy arrays get transparent huge pages (each first write zeroes 2 MB: 1.3x slower here)",
+      "the bake's large numpy arrays get transparent huge pages (each first write zeroes 2 MB: 1.06x slower here)",
       "tests/test_parallel.py", "tuned_numpy"),
     M("tuned-numpy-blas-threads", "bake/transfer/parallel.py",
       "                blas[0](1)\n", "                pass\n",

@@ -91,9 +91,9 @@ def tuned_numpy():
     The bake's threads are its own (one per core): OpenBLAS's worker threads beside them, spinning after each
     matrix product, took a core's share of the CPU (the room's bake: 1.07x faster without them, 10% less CPU). And
     numpy asks Linux for huge pages for every array of 4 MB or more (``madvise``), so each first write to a fresh
-    2 MB page zeroes all of it: the bake's many large temporaries, some written only in part or scattered, spent
-    a quarter of its CPU time in the kernel (1.3x faster without). Either is a no-op where numpy has no such
-    setting (another BLAS, another system)."""
+    2 MB page zeroes all of it, where the bake's many large temporaries are often written in part or scattered
+    (the room's bake: 1.06x faster without, the two alternated in one process). Either is a no-op where numpy
+    has no such setting (another BLAS, another system)."""
     blas, huge = _openblas(), _hugepage_setter()
     with _LOCK:
         if _HELD[0] == 0:
