@@ -13,9 +13,12 @@ them: ``taskset -c 0`` gives 1), or :data:`THREADS` when a test or benchmark set
 import contextlib
 import ctypes
 import glob
+import importlib
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
+
+import numpy
 
 THREADS = None          # None: the process's cores; an int forces that many (tests, benchmarks)
 _POOL = None
@@ -126,7 +129,6 @@ def huge_pages():
 
 def _hugepage_setter():
     """numpy's own switch of its ``madvise(MADV_HUGEPAGE)`` (returns the previous state), or None."""
-    import importlib
     for name in ("numpy._core.multiarray", "numpy.core.multiarray"):      # numpy 2, numpy 1
         try:
             return importlib.import_module(name)._set_madvise_hugepage
@@ -145,7 +147,6 @@ def _openblas():
     """(set_num_threads, get_num_threads) of the OpenBLAS numpy's wheels bundle (numpy.libs, .libs or .dylibs beside
     numpy: already loaded, so ctypes finds the same library), or None."""
     if not _BLAS:
-        import numpy
         here = os.path.dirname(numpy.__file__)
         found = None
         for pattern in ("../numpy.libs/*openblas*", ".libs/*openblas*", ".dylibs/*openblas*"):
