@@ -2,6 +2,8 @@
 any step size, through every ray backend; a cancelled threaded bake stops its threads and frees its backend."""
 
 import math
+import platform
+import resource
 import unittest
 
 import numpy as np
@@ -143,6 +145,35 @@ class TestTunedNumpy(ThreadsCase):
         self.T.run(self.T.bake_steps(self.bpy.context, [sphere], self.T.BakeSettings(order=2, samples=16),
                                      write=False))
         self.assertEqual((self.P.blas_threads(), self.P.huge_pages()), (2, True))
+
+    def refault(self):
+        """Minor page faults of writing a fresh 64 MB numpy array after one of that size was written and freed
+        (huge pages off: every 4 KB page counts)."""
+        was = self.P._hugepage_setter()(False)
+        try:
+            a = np.ones(8 << 20)
+            del a
+            start = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+            b = np.ones(8 << 20)
+            faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start
+            del b
+            return faults
+        finally:
+            self.P._hugepage_setter()(was)
+
+    @unittest.skipUnless(platform.system() == "Linux" and platform.libc_ver()[0] == "glibc", "glibc's malloc only")
+    def test_freed_memory_reused_during_a_bake(self):
+        """From a bake's first step to its close glibc's malloc keeps the large arrays the bake frees: a new one
+        reuses their pages (no fresh page faults); after it a large array is mapped for itself again, as glibc does
+        by itself (16,384 pages of 4 KB faulted in)."""
+        self.assertIsNotNone(self.P._glibc())
+        sphere, ground = self.scene()
+        steps = self.T.bake_steps(self.bpy.context, [sphere, ground], self.T.BakeSettings(
+            order=3, samples=64, mode='SHADOWED', sun=True, chunk_rays=256), write=False)
+        next(steps)
+        self.assertLess(self.refault(), 200)
+        steps.close()
+        self.assertGreater(self.refault(), 16000)
 
 
 if __name__ == "__main__":

@@ -200,7 +200,7 @@ def bake_steps(context_or_scene, objects, settings, write=True, plan=None, light
     Interreflected rays that hit a light-mapped object gather its texel at the hit's UV (``lightmap.NEAREST``), hits
     on the other objects their vertices (``lightmap.TexelGather``); the bounces before the last run per patch of
     texels (``bounce.bounce_steps``' ``nodes``), the last one per texel. numpy runs tuned for the bake's threads
-    meanwhile (``parallel.tuned_numpy``: BLAS on one thread, no huge pages).
+    meanwhile (``parallel.tuned_numpy``: BLAS on one thread, no huge pages, freed memory kept).
     """
     with parallel.tuned_numpy():
         return (yield from _bake_steps(context_or_scene, objects, settings, write, plan, light_maps))

@@ -15,6 +15,7 @@ import ctypes
 import glob
 import importlib
 import os
+import platform
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
@@ -27,6 +28,17 @@ _LOCK = threading.Lock()
 _LOCAL = threading.local()      # .inside: this thread runs a piece (nested calls then run their pieces in it)
 _BLAS = []                      # [(set, get)] of numpy's OpenBLAS once looked up ([None] where there is none)
 _HELD = [0, None, None]         # how many tuned_numpy() are open; the BLAS threads and huge pages they restore
+_LIBC = []                      # [(mallopt, malloc_trim)] of glibc once looked up ([None] elsewhere)
+
+# glibc's mallopt parameters, and their values during a bake and after it. During a bake no chunk under
+# KEEP_BYTES is mapped for itself nor given back at its free (heaps trimmed only past KEEP_BYTES free), so the
+# bake's large temporaries reuse memory already touched instead of faulting in fresh pages; after it, the values
+# glibc's own adaptive thresholds settle at once a process has freed large arrays (their maxima: the mapping
+# threshold 32 MB, trimming past twice that), then the free memory is given back (malloc_trim).
+M_TRIM_THRESHOLD, M_TOP_PAD, M_MMAP_THRESHOLD = -1, -2, -3
+KEEP_BYTES = 256 << 20
+DURING = ((M_MMAP_THRESHOLD, KEEP_BYTES), (M_TRIM_THRESHOLD, KEEP_BYTES), (M_TOP_PAD, 16 << 20))
+AFTER = ((M_MMAP_THRESHOLD, 32 << 20), (M_TRIM_THRESHOLD, 64 << 20), (M_TOP_PAD, 128 << 10))
 
 
 def cores():
@@ -88,22 +100,27 @@ def _inside(fn, a, b):
 
 @contextlib.contextmanager
 def tuned_numpy():
-    """While open (nested, or from several threads: the outermost restores): numpy's OpenBLAS on one thread, and
-    numpy's large arrays without transparent huge pages. A bake holds it from its first step to its last.
+    """While open (nested, or from several threads: the outermost restores): numpy's OpenBLAS on one thread,
+    numpy's large arrays without transparent huge pages, and glibc's malloc keeping the memory the bake frees
+    (:data:`DURING`, then :data:`AFTER`). A bake holds it from its first step to its last.
 
     The bake's threads are its own (one per core): OpenBLAS's worker threads beside them, spinning after each
     matrix product, took a core's share of the CPU (the room's bake: 1.07x faster without them, 10% less CPU). And
     numpy asks Linux for huge pages for every array of 4 MB or more (``madvise``), so each first write to a fresh
     2 MB page zeroes all of it, where the bake's many large temporaries are often written in part or scattered
-    (the room's bake: 1.06x faster without, the two alternated in one process). Either is a no-op where numpy
-    has no such setting (another BLAS, another system)."""
-    blas, huge = _openblas(), _hugepage_setter()
+    (the room's bake: 1.06x faster without, the two alternated in one process). glibc's malloc maps every
+    allocation past 32 MB for itself and unmaps it at its free, so each of the bake's large temporaries faulted in
+    fresh zeroed pages (1.6 M page faults, a fifth of the room's CPU time in the kernel). Each is a no-op where
+    there is no such setting (another BLAS, another C library)."""
+    blas, huge, libc = _openblas(), _hugepage_setter(), _glibc()
     with _LOCK:
         if _HELD[0] == 0:
             _HELD[1] = blas[1]() if blas is not None else None
             _HELD[2] = huge(False) if huge is not None else None
             if blas is not None:
                 blas[0](1)
+            if libc is not None:
+                _mallopt(libc, DURING)
         _HELD[0] += 1
     try:
         yield
@@ -115,6 +132,30 @@ def tuned_numpy():
                     blas[0](_HELD[1])
                 if huge is not None:
                     huge(_HELD[2])
+                if libc is not None:
+                    _mallopt(libc, AFTER)
+                    libc[1](0)
+
+
+def _mallopt(libc, values):
+    for param, value in values:
+        libc[0](param, value)
+
+
+def _glibc():
+    """(mallopt, malloc_trim) of the process's glibc, or None (another C library: macOS, Windows, musl)."""
+    if not _LIBC:
+        found = None
+        if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
+            try:
+                lib = ctypes.CDLL("libc.so.6")
+                found = lib.mallopt, lib.malloc_trim
+                found[0].argtypes, found[0].restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+                found[1].argtypes, found[1].restype = [ctypes.c_size_t], ctypes.c_int
+            except (OSError, AttributeError):
+                found = None
+        _LIBC.append(found)
+    return _LIBC[0]
 
 
 def huge_pages():
