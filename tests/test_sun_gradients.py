@@ -67,6 +67,77 @@ class TestFit(unittest.TestCase):
         g = self.gradient(n, lambda w: np.where(w[:, 2] < 0, 2.0, 0.0))
         np.testing.assert_allclose(g, [0.0, 0.0, -2.0 * 8 / (3 * np.pi), 0.0] + [0.0] * 5, atol=0.02)
 
+    def entries(self, rng, rows, V, count):
+        """``count`` directional entries of rows ``rows`` (in runs, row order), hitting random rows of V."""
+        er = np.sort(rng.choice(rows, count))
+        d = rng.normal(size=(count, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        grey = rng.random(count).astype(np.float32) + 0.1
+        wd = np.concatenate([d * grey[:, None], grey[:, None]], axis=1).astype(np.float32)
+        return er.astype(np.int32), rng.integers(0, V, count).astype(np.int32), wd
+
+    def glossy(self, rng, er, V, S):
+        """A gather's glossy sun reflection entries for rows ``er`` (4 columns, shares, A_g, r) and their rays."""
+        E = len(er)
+        d = rng.normal(size=(E, 3))
+        return ((er, rng.integers(0, V, (E, 4)), rng.random((E, 4)).astype(np.float32),
+                 rng.random((E, 3)).astype(np.float32), rng.random((E, S)).astype(np.float32)),
+                (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32))
+
+    def reference(self, parts, glossy, X, cols, X0, suns):
+        """The moments summed entry by entry in float64 (np.add.at), from the module docstring's definitions."""
+        V, S = len(X), len(cols)
+        m = np.zeros((V, S, 10))
+
+        def add(rows, unit, weight, B):
+            f = np.concatenate([unit * weight[:, None], weight[:, None]] +
+                               [(unit[:, i] * unit[:, j] * weight)[:, None] for i, j in self.sg._PAIRS], axis=1)
+            np.add.at(m, rows, f[:, None, :] * B[:, :, None])
+        lum = X[:, :, list(cols)].mean(axis=1)
+        for er, ec, wd in parts:
+            w = wd[:, 3].astype(np.float64)
+            add(er, wd[:, :3] / w[:, None], w, lum[ec])
+        G = min(suns, S)
+        x0 = X0[:, :, list(cols)[:G]].mean(axis=1)
+        for (gr, gc, sh, Ag, r), gd in glossy:
+            seen = sum(sh[:, j, None] * x0[gc[:, j]] for j in range(4))
+            B = np.zeros((len(gr), S))
+            B[:, :G] = Ag.mean(axis=1)[:, None] * r[:, :G] * seen
+            add(gr, gd.astype(np.float64), np.ones(len(gr)), B)
+        return m
+
+    def test_moments_in_threads_by_part_or_by_column(self):
+        """The moments of a bake's chunks (each its own rows), with glossy sun reflection entries: by part or by
+        column, in 1-3 threads, blocks of 7 entries or 8,192, the same bits, and the sums of their definitions; a
+        row in two parts is summed by column."""
+        P = harness.addon_module("bake.transfer.parallel")
+        rng = np.random.default_rng(3)
+        V, cols, suns = 400, range(5, 8), 2
+        X, X0 = rng.random((V, 3, 8)), rng.random((V, 1, 8))
+        split = np.sort(rng.choice(np.arange(1, 300), 5, replace=False))
+        rows = np.split(np.arange(300), split)
+        parts = [self.entries(rng, r, V, 40 * len(r)) for r in rows]
+        glossy = [self.glossy(rng, p[0], V, len(cols)) for p in parts]
+        self.assertTrue(self.sg._one_part_per_row(parts, glossy, V))
+        want = self.reference(parts, glossy, X, cols, X0, suns)
+        by_part = self.sg._one_part_per_row
+        got = []
+        for threads, block, mode in ((1, 8192, by_part), (2, 7, by_part), (3, 8192, by_part),
+                                     (2, 8192, lambda *a: False), (1, 7, lambda *a: False)):
+            with self.subTest(threads=threads, block=block, by_part=mode is by_part):
+                for obj, name, value in ((P, "THREADS", threads), (self.sg, "BLOCK", block),
+                                         (self.sg, "_one_part_per_row", mode)):
+                    self.addCleanup(setattr, obj, name, getattr(obj, name))
+                    setattr(obj, name, value)
+                index, m = self.sg.moments(parts, X, cols, V, glossy, X0, suns)
+                np.testing.assert_array_equal(index, np.where(np.arange(V) < 300, np.arange(V), -1))
+                np.testing.assert_allclose(m, want[:300], rtol=1e-5, atol=1e-5 * np.abs(want).max())   # float32 entries
+                got.append(m)
+        for m in got[1:]:
+            np.testing.assert_array_equal(m, got[0])
+        shared = [parts[0], (np.concatenate([parts[1][0], parts[0][0][:1]]),) + parts[1][1:]] + parts[2:]
+        self.assertFalse(by_part(shared, glossy, V))
+
     def test_only_the_wanted_rows_are_kept(self):
         rng = np.random.default_rng(0)
         er, ec = np.array([0, 1, 2, 2]), np.array([3, 3, 3, 3])

@@ -50,6 +50,7 @@ QUAD_FACTOR = 12.0                    # Q = 12 x the traceless tangential part o
 VALUES = schema.SUN_GRADIENT_VALUES   # per sun: b1 tangential (3), b1 . n, Q_xx, Q_yy, Q_xy, Q_xz, Q_yz
 _PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))     # m2's six components, in that order
 VERTICES = True                       # relit glossy objects' vertices keep gradients too (engine._gradient_rows)
+BLOCK = 8192                          # entries per block of the moments' sums (:func:`_accumulate`)
 
 
 def toward(er, ec, w, dirs, wanted):
@@ -72,7 +73,8 @@ def moments(parts, X, sun_columns, V, glossy=(), X0=None, suns=0):
     m0, m2 (6: ``_PAIRS``)); X (V, 3, K) the final transfer, ``sun_columns`` the light columns of it. ``glossy``:
     pairs of a gather's sun reflection entries (``glossy_bounce.SunReflection.entries``) and their rays'
     directions: the first ``suns`` columns' light that glossy layers reflect toward the row (from the bounce-0
-    transfer ``X0`` (V, C, K)) counts too."""
+    transfer ``X0`` (V, C, K)) counts too. In threads by part when every row's entries lie in one part (a bake's
+    chunks: :func:`_one_part_per_row`), else by column; the same bits either way and for any thread count."""
     S = len(sun_columns)
     on = np.zeros(V, bool)
     for er, *_rest in parts:
@@ -85,24 +87,65 @@ def moments(parts, X, sun_columns, V, glossy=(), X0=None, suns=0):
         return index, m
     lum = X[:, :, list(sun_columns)].mean(axis=1)          # (V, columns): B / albedo at every row
     G = min(suns, S) if glossy else 0
-    x0 = X0[:, :, list(sun_columns)[:G]].mean(axis=1) if G else None      # (V, G): the suns' bounce-0 light
+    x0 = X0[:, :, list(sun_columns)[:G]].mean(axis=1).astype(np.float32) if G else None   # (V, G): bounce-0 light
 
-    def columns(c0, c1):                                  # columns c0..c1-1 of m (a piece per thread: same bits)
-        for er, ec, wd, *_glossy in parts:
-            if len(er):
-                unit = wd[:, :3] / np.where(wd[:, 3:] > 0, wd[:, 3:], 1.0)       # the rays' directions
-                _accumulate(m, _runs(index.take(er)), _features(unit, wd[:, 3]),
-                            lum[:, c0:c1].take(ec, axis=0).astype(np.float32), c0)
-        g1 = min(c1, G)
-        for (gr, gc, sh, Ag, r), gd in glossy:
-            if len(gr) and c0 < g1:
-                seen = sum(sh[:, j, None] * x0[:, c0:g1].take(gc[:, j], axis=0, mode="clip")
-                           for j in range(gc.shape[1]))
-                B = Ag.mean(axis=1)[:, None] * r[:, c0:g1] * seen
-                _accumulate(m, _runs(index.take(gr)), _features(gd, np.ones(len(gd), np.float32)),
-                            B.astype(np.float32), c0)
-    parallel.map_pieces(columns, S)
+    if _one_part_per_row(parts, glossy, V):        # the parts in threads, each with every column
+        def chunk(p0, p1):
+            for j in range(p0, p1):
+                _part_moments(m, index, parts[j], lum, 0, S)
+                if glossy:
+                    _glossy_moments(m, index, glossy[j], x0, 0, G)
+        parallel.map_pieces(chunk, len(parts), parts=min(len(parts), 4 * parallel.threads()))
+    else:                                             # the columns in threads, each with every part
+        def columns(c0, c1):
+            for part in parts:
+                _part_moments(m, index, part, lum, c0, c1)
+            for pair in glossy:
+                _glossy_moments(m, index, pair, x0, c0, min(c1, G))
+        parallel.map_pieces(columns, S)
     return index, m
+
+
+def _one_part_per_row(parts, glossy, V):
+    """Whether every row's entries are those of one index j of ``parts`` and of ``glossy`` (paired by index, as a
+    bake's chunks make them: each chunk its own rows). Then each row's sums are made by one part's work, in the order
+    the column split adds them (its directional entries, then its glossy ones): the same bits either way."""
+    if glossy and len(glossy) != len(parts):
+        return False
+    owner = np.full(V, -1, np.int64)
+    for items in (parts, [g[0] for g in glossy]):
+        for j, (er, *_rest) in enumerate(items):
+            seen = owner.take(er)
+            if np.any((seen >= 0) & (seen != j)):
+                return False
+            owner[er] = j
+    return True
+
+
+def _part_moments(m, index, part, lum, c0, c1):
+    """Add one part's directional entries (:func:`toward`) to columns c0..c1-1 of ``m``."""
+    er, ec, wd, *_glossy = part
+    if len(er):
+        unit = wd[:, :3] / np.where(wd[:, 3:] > 0, wd[:, 3:], 1.0)       # the rays' directions
+        _accumulate(m, _runs(index.take(er)), _features(unit, wd[:, 3]),
+                    lum[:, c0:c1].take(ec, axis=0).astype(np.float32), c0)
+
+
+def _glossy_moments(m, index, pair, x0, c0, c1):
+    """Add one gather's glossy sun reflection entries and their rays' directions (``pair``) to columns c0..c1-1 of
+    ``m`` (only the first suns' columns: ``x0`` their bounce-0 light)."""
+    (gr, gc, sh, Ag, r), gd = pair
+    if len(gr) and c0 < c1:
+        x = x0[:, c0:c1]
+        B = x.take(gc[:, 0], axis=0, mode="clip") * sh[:, :1]          # float32 (x0 is), the shares written out
+        for j in range(1, gc.shape[1]):
+            B += x.take(gc[:, j], axis=0, mode="clip") * sh[:, j, None]
+        grey = Ag[:, 0] + Ag[:, 1]
+        grey += Ag[:, 2]
+        grey /= 3
+        B *= grey[:, None]
+        B *= r[:, c0:c1]
+        _accumulate(m, _runs(index.take(gr)), _features(gd, np.ones(len(gd), np.float32)), B, c0)
 
 
 def gradients(moments_, rows, normals):
@@ -141,16 +184,21 @@ def _runs(rows):
 def _accumulate(m, runs, feats, B, first=0):
     """Add the entries' moments ``feats`` (E, 10) times their light ``B`` (E, columns) into ``m`` (n, all columns,
     10), columns ``first``.. on, by row: summed per run of equal rows (:func:`_runs`), the runs added in order (per
-    column: numpy's reductions and ``add.at`` over a 3-D product cost ~2x; one run per row, the usual case, is a
-    plain indexed add)."""
+    column: numpy's reductions and ``add.at`` over a 3-D product cost ~2x). One run per row, the usual case, is a
+    plain indexed add, in blocks of about BLOCK entries (whole runs: each run's sum as over all of them) whose
+    products stay in the cache (1.3x)."""
     starts, rows = runs
-    unique = len(rows) < 2 or bool(np.all(rows[1:] > rows[:-1]))
-    for s in range(B.shape[1]):
-        sums = np.add.reduceat(feats * B[:, s, None], starts, axis=0)
-        if unique:
-            m[rows, first + s] += sums
-        else:
-            np.add.at(m[:, first + s], rows, sums)
+    if len(rows) > 1 and not bool(np.all(rows[1:] > rows[:-1])):
+        for s in range(B.shape[1]):
+            np.add.at(m[:, first + s], rows, np.add.reduceat(feats * B[:, s, None], starts, axis=0))
+        return
+    E = len(feats)
+    cuts = np.unique(np.append(np.searchsorted(starts, np.arange(0, E, BLOCK)), len(starts))).tolist()
+    for c0, c1 in zip(cuts[:-1], cuts[1:]):
+        e0, e1 = int(starts[c0]), (int(starts[c1]) if c1 < len(starts) else E)
+        f, b, at, to = feats[e0:e1], B[e0:e1], starts[c0:c1] - e0, rows[c0:c1]
+        for s in range(B.shape[1]):
+            m[to, first + s] += np.add.reduceat(f * b[:, s, None], at, axis=0)
 
 
 def _fit(m, normals):
