@@ -507,12 +507,14 @@ def _bounce_filter(geo, job, samples, bases):
             joint = (job.texel_residual[oi], records[oi][:, 0]) if kind == TEXEL and denoise.TEXEL_JOINT else None
             parts.append((rows, E, normals, records[oi][:, 1], its, kappa, joint))
 
-    def smooth(_b, G, M):                   # called for the last bounce only
-        for rows, E, normals, rays, its, kappa, joint in parts:
-            if joint is None:
-                G[rows] = denoise.filter_gathered(G[rows], M[rows], rays, E, normals, its, kappa)
-            else:
-                G[rows] = denoise.filter_joint(G[rows], M[rows], rays, *joint, E, normals, its, kappa)
+    def smooth(_b, G, M):                   # called for the last bounce only; the objects in threads (own rows)
+        def some(a, b):
+            for rows, E, normals, rays, its, kappa, joint in parts[a:b]:
+                if joint is None:
+                    G[rows] = denoise.filter_gathered(G[rows], M[rows], rays, E, normals, its, kappa)
+                else:
+                    G[rows] = denoise.filter_joint(G[rows], M[rows], rays, *joint, E, normals, its, kappa)
+        parallel.map_pieces(some, len(parts), parts=len(parts))
         return G
     return smooth
 

@@ -212,7 +212,7 @@ def _fit(m, normals):
     for k, (i, j) in enumerate(_PAIRS):
         m2[..., i, j] = m2[..., j, i] = m[..., 4 + k]
     P = np.eye(3)[None] - normals[:, :, None] * normals[:, None, :]          # (n, 3, 3)
-    t = np.einsum("iab,isbc,icd->isad", P, m2, P)
+    t = P[:, None] @ m2 @ P[:, None]                                            # (n, S, 3, 3): P m2 P
     t -= 0.5 * np.trace(t, axis1=2, axis2=3)[..., None, None] * P[:, None]
     Q = QUAD_FACTOR * t
     out[..., 4], out[..., 5], out[..., 6], out[..., 7], out[..., 8] = \
