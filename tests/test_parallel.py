@@ -75,6 +75,20 @@ class TestSameBitsAnyThreads(ThreadsCase):
                         for a, b in zip(res.objects, ref.objects):
                             np.testing.assert_array_equal(a.transfer, b.transfer, err_msg=str(key))
 
+    def test_every_chunk_step_is_yielded(self):
+        """The chunks' steps come out of a threaded bake one for one, as one thread makes them (what a cancel and the
+        modal operator count), with the same rays at the end."""
+        sphere, ground = self.scene()
+        counts = {}
+        for n in (1, 2, 3):
+            self.threads(n)
+            steps = list(self.T.bake_steps(self.bpy.context, [sphere, ground], self.T.BakeSettings(
+                order=3, samples=64, mode='SHADOWED', sun=True, chunk_rays=256), write=False))
+            counts[n] = (len(steps), steps[-1][2])
+        self.assertGreater(counts[1][0], 20)
+        self.assertEqual(counts[2], counts[1])
+        self.assertEqual(counts[3], counts[1])
+
     def test_light_map_bakes(self):
         """Texels with sun edges (fine texels) and bounces gathered from texels; every stored value (the SH
         transfer, the two suns' columns and their gradients, whose moments split over the threads by sun)."""

@@ -35,6 +35,9 @@ def size(chunk, n):
     return max(1, min(int(chunk), max(MIN_CHUNK, want)))
 
 
+_STEP, _CALL, _DONE = range(3)      # what a chunk thread tells the driving thread (``run``'s queue)
+
+
 class _Cancelled(Exception):
     """The bake was cancelled (or failed elsewhere) while a chunk waited for its cast."""
 
@@ -52,7 +55,7 @@ class _MainThreadBackend:
         if threading.current_thread() is self._main:
             return getattr(self._backend, method)(*args)
         fut = Future()
-        self._calls.put((fut, method, args))
+        self._calls.put((_CALL, fut, method, args))
         return fut.result()
 
     def cast(self, origins, dirs, need_distance=False):
@@ -87,14 +90,13 @@ def run(job, work, n):
         for i in range(n):
             yield from work(job, i)
         return
-    calls = queue.Queue()
+    events = queue.Queue()       # (_STEP, message) | (_CALL, future, method, args) | (_DONE,): the driver sleeps on it
     main = threading.current_thread()
     backend = job.backend
     if backend is not None and not getattr(backend, "threadsafe", False):
-        backend = _MainThreadBackend(backend, calls, main)
+        backend = _MainThreadBackend(backend, events, main)
     stop = threading.Event()
     views = [None] * n
-    stepped = queue.Queue()      # every step a chunk made: (message,), yielded here one for one
 
     def drive(i):
         views[i] = view = _view(job, backend)
@@ -103,7 +105,7 @@ def run(job, work, n):
             for step in steps:
                 if stop.is_set():
                     break
-                stepped.put(step[1])
+                events.put((_STEP, step[1]))         # every step a chunk made, yielded here one for one
         finally:
             steps.close()
 
@@ -113,13 +115,12 @@ def run(job, work, n):
     try:
         while merged < n:
             while nxt < n and sum(not f.done() for f in futures.values()) < threads:
-                futures[nxt] = pool.submit(parallel._inside, lambda i, _b: drive(i), nxt, None)
+                futures[nxt] = fut = pool.submit(parallel._inside, lambda i, _b: drive(i), nxt, None)
+                fut.add_done_callback(lambda _f: events.put((_DONE,)))
                 nxt += 1
-            try:
-                fut, method, args = calls.get(timeout=0.005)
-            except queue.Empty:
-                pass
-            else:
+            event = events.get()
+            if event[0] == _CALL:
+                _kind, fut, method, args = event
                 try:
                     result = getattr(job.backend, method)(*args)
                 except BaseException:            # a failed cast fails the bake, here and now
@@ -134,20 +135,24 @@ def run(job, work, n):
             for f in list(futures.values()):
                 if f.done() and f.exception() is not None and not isinstance(f.exception(), _Cancelled):
                     f.result()
-            while True:                          # the chunks' steps, one step each (as one thread makes them)
-                try:
-                    message = stepped.get_nowait()
-                except queue.Empty:
-                    break
+            if event[0] == _STEP:                # the chunks' steps, one step each (as one thread makes them)
                 running = sum(v.progress.rays for v in list(views) if v is not None)
-                yield job.progress.fraction(), message, job.progress.rays + running
+                yield job.progress.fraction(), event[1], job.progress.rays + running
+        while True:                              # steps still queued when the last chunk was merged
+            try:
+                event = events.get_nowait()
+            except queue.Empty:
+                break
+            if event[0] == _STEP:
+                yield job.progress.fraction(), event[1], job.progress.rays
     finally:
         stop.set()
         # Let the running chunks finish their step: answer their waiting casts with a cancel, then wait for them.
         while any(not f.done() for f in futures.values()):
             try:
-                fut, _method, _args = calls.get(timeout=0.01)
-                fut.set_exception(_Cancelled())
+                event = events.get(timeout=0.01)
             except queue.Empty:
-                pass
+                continue
+            if event[0] == _CALL:
+                event[1].set_exception(_Cancelled())
         pool.shutdown(wait=True)
