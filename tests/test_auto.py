@@ -202,6 +202,20 @@ class TestOrderErrorsPerReceiver(unittest.TestCase):
         self.assertLess(together[1], 0.01)
 
 
+    def test_band_tails_are_the_truncated_dot_products(self):
+        """Every order's tail (the part of T . L from band n on) from one product per lighting equals the dot
+        product of the truncated columns, for per-channel (V, 3, n*n) and scalar (V, n*n) transfer."""
+        T = harness.addon_module("bake.transfer.engine")
+        rng = np.random.default_rng(2)
+        L = rng.normal(size=(25, 3))
+        for Tr in (rng.normal(size=(30, 3, 25)), rng.normal(size=(30, 25))):
+            tails = T._band_tails(Tr, L)
+            self.assertEqual(tails.shape, (30, 3, 6))
+            for n in range(6):
+                want = np.einsum("vci,ic->vc", Tr[..., n * n:], L[n * n:]) if Tr.ndim == 3 else Tr[:, n * n:] @ L[n * n:]
+                np.testing.assert_allclose(tails[..., n], want, rtol=1e-12, atol=1e-12)
+
+
 class TestAdaptive(AutoCase):
     def test_isolated_object_stops_after_first_batch_exactly(self):
         sup.setup_world(self.scene)

@@ -64,6 +64,7 @@ The work is the generator :func:`bake_steps`; results are written only after its
 """
 
 import functools
+import math
 import time
 
 import numpy as np
@@ -640,23 +641,33 @@ def _order_errors(T, sets, sun_lights, n0, hi, starts=(0,)):
     over one receiver's rows: ``starts``, the first row of each), n = n0..hi; T (V, n*n) scalar, or (V, 3, n*n) per
     channel (interreflected) dotted with each channel of L (n*n, 3); S (V, 3) the split suns' light of each lighting
     (``sun_lights``, exact: no truncation). Per receiver, so a dim wall is not judged by the sunlit floor's light."""
-    def dot(Tp, Lp):
-        return Tp @ Lp if Tp.ndim == 2 else np.einsum("vci,ic->vc", Tp, Lp)
-
     starts = np.asarray(starts, dtype=np.int64)
     counts = np.diff(np.append(starts, len(T)))
     errors = {n: 0.0 for n in range(n0, hi + 1)}
     for L, sun_light in zip(sets, sun_lights):
-        full = dot(T, L) + sun_light
+        tails = _band_tails(T, L)
+        full = tails[..., 0] + sun_light
         denom = np.add.reduceat(np.sum(full * full, axis=1), starts) / counts
         lit = denom > 0
         if not lit.any():
             continue
         for n in errors:
-            tail = dot(T[..., n * n:], L[n * n:])
+            tail = tails[..., min(n, tails.shape[-1] - 1)]
             num = np.add.reduceat(np.sum(tail * tail, axis=1), starts) / counts
             errors[n] = max(errors[n], float(np.sqrt(np.max(num[lit] / denom[lit]))))
     return errors
+
+
+def _band_tails(T, L):
+    """(V, C, bands + 1): the part of T . L (:func:`_order_errors`) from SH band l on, l = 0..bands (the last zero),
+    from one product and its sums per band (not one product per truncation)."""
+    P = T[:, None, :] * L.T[None] if T.ndim == 2 else T * L.T[None]           # (V, C, n*n)
+    bands = math.isqrt(P.shape[2])
+    tails = np.zeros(P.shape[:2] + (bands + 1,))
+    if bands:
+        part = np.add.reduceat(P, [l * l for l in range(bands)], axis=2)       # (V, C, bands)
+        tails[..., :bands] = np.cumsum(part[..., ::-1], axis=2)[..., ::-1]
+    return tails
 
 
 def _shadow_aware_order(plan, settings, result, final, receivers):
