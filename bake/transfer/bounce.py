@@ -279,12 +279,12 @@ def bounce_steps(Tall0, entries, bounces, smooth=None, nodes=None, settle=None, 
         if settle is not None:
             settle.one_more()
     for b in range(first, bounces):
-        X2 = None
+        X2 = Y = None
         if smooth is not None:
             Y = X + _patches_per_row(dense, fast, nodes) if first else X        # what this bounce gathers
             X2 = np.einsum("vck,vck->vc", Y, Y)
         if dense is not None:
-            G, M = _gather_rows(rows, cols, w, X, w2 if X2 is not None else None, X2, *dense)
+            G, M = _gather_rows(rows, cols, w, X, w2 if X2 is not None else None, X2, *dense, read=Y)
         else:
             G, M = _gather(rows, cols, w, X, w2 if X2 is not None else None, X2, **fast)
         if extra is not None:
@@ -407,18 +407,20 @@ def _dense_bounces(X0, rows, cols, w, nodes, used, U, bounces, settle=None):
     return Xc - Xc0, done
 
 
-def _gather_rows(rows, cols, w, X, w2, X2, used, Gu):
+def _gather_rows(rows, cols, w, X, w2, X2, used, Gu, read=None):
     """The last bounce of :func:`bounce_steps` with a dense patches' system: (G (V, 3, K), M (V, 3) or None) as
     :func:`_gather` with ``patches``, G[p] = sum over p's entries of w * (X[q] + Gu[used[q]]). Each row's entries
-    must be one run. What the entries read, X + Gu[used] per row (float32), is made once; then per batch of
-    ROW_BATCH rows of about the same entry count (padded with zero weights), a sum of products per row (THREADS
-    threads). float32."""
+    must be one run. What the entries read, X + Gu[used] per row (``read`` when the caller has it:
+    :func:`_patches_per_row`), is made once in float32; then per batch of ROW_BATCH rows of about the same entry
+    count (padded with zero weights), a sum of products per row (THREADS threads). float32."""
     V, C, K = X.shape
     starts = np.flatnonzero(np.concatenate(([True], rows[1:] != rows[:-1]))) if len(rows) else np.zeros(0, np.int64)
     lengths = np.diff(np.append(starts, len(rows)))
     order = np.argsort(lengths, kind="stable")
     Xz = np.zeros((3, V + 1, K), dtype=np.float32)            # row V: the padding's zero
-    Xz[:, :V] = (X + np.where((used >= 0)[:, None, None], Gu[np.maximum(used, 0)], 0.0)).transpose(1, 0, 2)
+    if read is None:
+        read = X + _patches_per_row((used, Gu), None, None)
+    Xz[:, :V] = read.transpose(1, 0, 2)
     X2z = np.zeros((V + 1, 3)) if X2 is None else np.concatenate([X2, np.zeros((1, 3))])
     G, M = np.zeros((V, 3, K)), (np.zeros((V, 3)) if w2 is not None else None)
 
