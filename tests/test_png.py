@@ -80,16 +80,15 @@ class PngWriterTest(unittest.TestCase):
                 np.testing.assert_array_equal(rows[::-1], codes)      # file rows from the top, Blender's from the bottom
                 self.assertEqual(len(kinds), codes.shape[0])
 
-    def test_filters_chosen_per_row(self):
-        """Smooth data takes the predicting filters (Sub/Up/Average/Paeth), and the file is far smaller than the
-        raw bytes; the choice is per row (more than one filter in a picture with smooth and stepped parts)."""
+    def test_rows_paeth_filtered(self):
+        """Every row Paeth-filtered (undone by the independent reader above), and the file of smooth data smaller
+        than its raw bytes compressed at zlib's best."""
         codes = smooth_codes(64, 64)
         data = png().encode(codes)
         _rows, kinds = read_png(data)
-        self.assertGreater(sum(k != 0 for k in kinds), len(kinds) // 2)
-        self.assertGreater(len(set(kinds)), 1)
+        self.assertEqual(set(kinds), {4})
         unfiltered = len(zlib.compress(np.ascontiguousarray(codes[::-1]).tobytes(), 9))
-        self.assertLess(len(data), unfiltered)
+        self.assertLess(len(data), 0.8 * unfiltered)
 
     def test_bad_input(self):
         with self.assertRaises(ValueError):

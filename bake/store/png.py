@@ -2,10 +2,11 @@
 """An 8-bit RGBA PNG file in memory (numpy and zlib only): what a light map's 8-bit atlas is packed into the .blend as.
 
 :func:`encode` writes a PNG of ``(h, w, 4)`` uint8 codes: IHDR (8 bits, color type 6: RGBA, no interlace), one IDAT,
-IEND, and no gAMA, sRGB or iCCP chunk (the codes are data, read as they are). Each row is stored with the PNG filter
-(None, Sub, Up, Average, Paeth) whose filtered bytes have the smallest sum of magnitudes (the PNG specification's
-heuristic: light-map tiles are smooth, so a neighbour predicts a byte well). Rows from the top as the file stores
-them (Blender's pixel row 0, the bottom, is the file's last row).
+IEND, and no gAMA, sRGB or iCCP chunk (the codes are data, read as they are). Every row is stored with the Paeth
+filter (light-map tiles are smooth, so a neighbour predicts a byte well): on the room's eight 8-bit atlases (7.6 M
+pixels) 7.025 MB against 7.001 MB for the PNG specification's per-row choice among the five filters (the smallest
+sum of magnitudes), in a fifth of its time (0.25 s against 1.26 s, one thread). Rows from the top as the file
+stores them (Blender's pixel row 0, the bottom, is the file's last row).
 """
 
 import struct
@@ -30,21 +31,18 @@ def _paeth(a, b, c):
     return np.where((pa <= pb) & (pa <= pc), a, np.where(pb <= pc, b, c)).astype(np.uint8)
 
 
+PAETH = 4                       # the PNG filter type every row is stored with
+
+
 def filter_rows(rows):
-    """(h, 1 + row bytes) uint8: every row of ``rows`` (h, row bytes) with its filter type byte first, the filter
-    chosen per row by the smallest sum of |filtered byte as signed|."""
+    """(h, 1 + row bytes) uint8: every row of ``rows`` (h, row bytes) Paeth-filtered, its filter type byte first."""
     rows = np.asarray(rows, dtype=np.uint8)
     up = np.vstack([np.zeros_like(rows[:1]), rows[:-1]])
     left = np.hstack([np.zeros_like(rows[:, :_BPP]), rows[:, :-_BPP]])
     up_left = np.hstack([np.zeros_like(up[:, :_BPP]), up[:, :-_BPP]])
-    average = ((left.astype(np.uint16) + up) // 2).astype(np.uint8)
-    predicted = [np.zeros_like(rows), left, up, average, _paeth(left, up, up_left)]
-    filtered = np.stack([rows - p for p in predicted])           # uint8 arithmetic wraps modulo 256, as PNG does
-    cost = np.abs(filtered.view(np.int8).astype(np.int32)).sum(axis=2)
-    best = np.argmin(cost, axis=0)
     out = np.empty((rows.shape[0], rows.shape[1] + 1), dtype=np.uint8)
-    out[:, 0] = best
-    out[:, 1:] = filtered[best, np.arange(rows.shape[0])]
+    out[:, 0] = PAETH
+    np.subtract(rows, _paeth(left, up, up_left), out=out[:, 1:])    # uint8 arithmetic wraps modulo 256, as PNG does
     return out
 
 
