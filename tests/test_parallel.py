@@ -177,18 +177,26 @@ class TestTunedNumpy(ThreadsCase):
 
     @unittest.skipUnless(platform.system() == "Linux" and platform.libc_ver()[0] == "glibc", "glibc's malloc only")
     def test_freed_memory_reused_during_a_bake(self):
-        """From a bake's first step to its close glibc's malloc keeps the large arrays the bake frees: a new one
-        reuses their pages (no fresh page faults); after it a large array is mapped for itself again, as glibc does
-        by itself (16,384 pages of 4 KB faulted in)."""
-        self.assertIsNotNone(self.P._glibc())
+        """From a bake's first step glibc's malloc keeps the large arrays the bake frees (``parallel.DURING``): a new
+        one reuses their pages, no fresh page faults. At its close the thresholds glibc's own adaptive ones settle at
+        (``parallel.AFTER``) and ``malloc_trim`` (whether a later array is mapped afresh depends on what the process
+        has left free, so the calls are what is checked there)."""
+        libc = self.P._glibc()
+        self.assertIsNotNone(libc)
+        self.assertEqual(dict(self.P.AFTER)[self.P.M_MMAP_THRESHOLD], 32 << 20)     # glibc's 64-bit maximum
+        calls = []
+        self.P._LIBC[0] = (lambda p, v: calls.append(("mallopt", p, v)) or libc[0](p, v),
+                           lambda pad: calls.append(("trim", pad)) or libc[1](pad))
+        self.addCleanup(self.P._LIBC.__setitem__, 0, libc)
         sphere, ground = self.scene()
         steps = self.T.bake_steps(self.bpy.context, [sphere, ground], self.T.BakeSettings(
             order=3, samples=64, mode='SHADOWED', sun=True, chunk_rays=256), write=False)
         next(steps)
+        during = [("mallopt", p, v) for p, v in self.P.DURING]
+        self.assertEqual(calls, during)
         self.assertLess(self.refault(), 200)
         steps.close()
-        self.assertGreater(self.refault(), 16000)
-
+        self.assertEqual(calls, during + [("mallopt", p, v) for p, v in self.P.AFTER] + [("trim", 0)])
 
 if __name__ == "__main__":
     unittest.main()
