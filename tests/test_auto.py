@@ -202,6 +202,41 @@ class TestOrderErrorsPerReceiver(unittest.TestCase):
         self.assertLess(together[1], 0.01)
 
 
+    def test_order_errors_in_threads_are_the_definition(self):
+        """err(n) in pieces of rows in threads (pieces that cut across receivers, 1-3 threads) equals the definition
+        computed directly (per receiver and lighting the RMS of the truncated tail over the RMS of T . L + S, the
+        largest), and is the same bits for every thread count and piece size."""
+        T = harness.addon_module("bake.transfer.engine")
+        P = harness.addon_module("bake.transfer.parallel")
+        rng = np.random.default_rng(4)
+        Tr = rng.normal(size=(70, 3, 16)) * np.exp(-np.arange(16) / 4.0)
+        sets = [rng.normal(size=(16, 3)) for _ in range(2)]
+        suns = [rng.normal(size=(70, 3)), rng.normal(size=(70, 3))]
+        starts = [0, 9, 40, 41]
+        want = {}
+        for n in (1, 2, 3, 4):
+            worst = 0.0
+            for L, S in zip(sets, suns):
+                full = np.einsum("vci,ic->vc", Tr, L) + S
+                tail = np.einsum("vci,ic->vc", Tr[..., n * n:], L[n * n:])
+                for a, b in zip(starts, starts[1:] + [70]):
+                    worst = max(worst, np.sqrt(np.mean(np.sum(tail[a:b] ** 2, 1)) / np.mean(np.sum(full[a:b] ** 2, 1))))
+            want[n] = worst
+        saved = T.ORDER_ERROR_ROWS, P.THREADS
+        try:
+            got = []
+            for rows, threads in ((4096, 1), (7, 2), (5, 3), (1, 2)):
+                T.ORDER_ERROR_ROWS, P.THREADS = rows, threads
+                got.append(T._order_errors(Tr, sets, suns, 1, 4, starts))
+        finally:
+            T.ORDER_ERROR_ROWS, P.THREADS = saved
+        for n in want:
+            self.assertAlmostEqual(got[0][n], want[n], places=12)
+        self.assertGreater(want[1], want[3])
+        self.assertGreater(want[3], 0.0)
+        self.assertEqual(got[0][4], 0.0)                        # order 4 keeps all 16 columns
+        self.assertTrue(all(g == got[0] for g in got))
+
     def test_band_tails_are_the_truncated_dot_products(self):
         """Every order's tail (the part of T . L from band n on) from one product per lighting equals the dot
         product of the truncated columns, for per-channel (V, 3, n*n) and scalar (V, n*n) transfer."""

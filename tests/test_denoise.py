@@ -86,7 +86,8 @@ class TestFilter(DenoiseCase):
         self.assertTrue(np.any(out[:, 8 - reach] != 0.0))
 
     def test_pieces_change_nothing(self):
-        """The filter works in pieces of FILTER_CHUNK values (memory): any piece size gives the same bits."""
+        """The filter works in pieces of FILTER_CHUNK values (memory), in threads: any piece size and thread count
+        gives the same bits."""
         rng = np.random.default_rng(5)
         texels = np.sort(rng.choice(57 * 57, 2500, replace=False))
         E = self.D.grid_edges(texels, 57, True)
@@ -94,13 +95,14 @@ class TestFilter(DenoiseCase):
         var, normals = 50.0 * (0.5 + rng.random(len(texels))), np.tile([0, 0, 1.0], (len(texels), 1))
         whole = self.D.filter_residual(R, var, E, normals, 3, 0.25)
         self.assertGreater(np.abs(whole - R).max(), 0.1)
-        saved = self.D.FILTER_CHUNK
+        P = harness.addon_module("bake.transfer.parallel")
+        saved = self.D.FILTER_CHUNK, P.THREADS
         try:
-            for chunk in (1, 7, 650, 10_000):
-                self.D.FILTER_CHUNK = chunk
+            for chunk, threads in ((1, 1), (7, 2), (650, 3), (650, 1), (10_000, 2), (100_000, 3)):
+                self.D.FILTER_CHUNK, P.THREADS = chunk, threads
                 np.testing.assert_array_equal(self.D.filter_residual(R, var, E, normals, 3, 0.25), whole)
         finally:
-            self.D.FILTER_CHUNK = saved
+            self.D.FILTER_CHUNK, P.THREADS = saved
 
     def test_no_noise_no_change(self):
         R = np.random.default_rng(0).normal(size=(16, 4))

@@ -111,6 +111,25 @@ class RasterizerTest(unittest.TestCase):
         r = texels().rasterize(np.concatenate([QUAD, QUAD]), 8)
         self.assertEqual(r.overlaps, 12)            # the 16 texels minus the 4 centres on the diagonal
 
+    def test_chunks_and_threads_change_nothing(self):
+        """Overlapping triangles (texels two of them score alike) rasterized in chunks of any size, in the bake's
+        threads (1-3) or without: the same texels, triangles, barycentrics and counts."""
+        T, P = texels(), harness.addon_module("bake.transfer.parallel")
+        rng = np.random.default_rng(8)
+        uv = np.concatenate([rng.uniform(0.05, 0.95, size=(40, 3, 2)), np.concatenate([QUAD] * 3)])
+        whole = T.rasterize(uv, 40)
+        self.assertGreater(whole.overlaps, 50)
+        saved = T.CHUNK_CANDIDATES, P.THREADS
+        try:
+            for chunk, threads, pool in ((1, 1, P), (97, 2, P), (500, 3, P), (500, 2, None), (1 << 21, 3, P)):
+                T.CHUNK_CANDIDATES, P.THREADS = chunk, threads
+                r = T.rasterize(uv, 40, pool=pool)
+                for name in ("texels", "tri", "bary", "border"):
+                    np.testing.assert_array_equal(getattr(r, name), getattr(whole, name), err_msg=f"{name} {chunk}")
+                self.assertEqual(r.overlaps, whole.overlaps)
+        finally:
+            T.CHUNK_CANDIDATES, P.THREADS = saved
+
     def test_uv_problems(self):
         uv = np.concatenate([QUAD, [[[0.1, 0.1], [0.2, 0.2], [0.3, 0.3]]], [[[np.nan, 0], [1, 0], [1, 1]]]])
         bad, zero = texels().uv_problems(uv)
@@ -1454,7 +1473,8 @@ class PatchBounceTest(unittest.TestCase):
         want_m = np.zeros((V, 3))
         np.add.at(want_m, rows, w2 * X2[cols])
         for batch, threads in ((64, 2), (7, 3)):
-            with _patched(self.bounce, ROW_BATCH=batch, THREADS=threads):
+            with _patched(self.bounce, ROW_BATCH=batch), _patched(harness.addon_module('bake.transfer.parallel'),
+                                                                THREADS=threads):
                 G, M = self.bounce._gather_rows(rows, cols, w, X, w2, X2, used, Gu)
             np.testing.assert_allclose(G, want, rtol=0, atol=1e-5 * np.abs(want).max())
             np.testing.assert_allclose(M, want_m, rtol=1e-5)

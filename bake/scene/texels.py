@@ -175,40 +175,57 @@ def _score_chunk(P, t, col, row, reach):
     return score, bc, mn > _STRICT, covered
 
 
-def rasterize(uv, resolution, reach=BILINEAR_REACH):
+def rasterize(uv, resolution, reach=BILINEAR_REACH, pool=None):
     """Rasterize UV triangles ``uv`` (T, 3, 2) (non-degenerate, finite) into a :class:`Raster` of R x R texels.
 
     A texel gets a sample when the square of half-size ``reach`` (texels) about its centre overlaps a triangle:
     0.5 is the texel's own square; the default 1.0 also covers the texels just outside an island that bilinear
-    lookups inside it read, so those hold clamped surface values too, not the dilation's averages."""
+    lookups inside it read, so those hold clamped surface values too, not the dilation's averages.
+
+    The triangles go in chunks of about ``CHUNK_CANDIDATES`` (triangle, texel) candidates held at once; with a
+    ``pool`` (``bake.transfer.parallel``: ``threads()``, ``map_each``) the chunks run in its threads. A texel's
+    candidates are ranked by score and then by triangle (a stable sort of the chunks in triangle order), so neither
+    changes the result."""
     R = int(resolution)
     P = np.asarray(uv, dtype=np.float64) * R - 0.5          # texel centres at integer coordinates
     T = len(P)
     _, _, _, n = _candidates(P, R, np.arange(T), reach)
-    keys, scores, tris, bcs, strict_keys = [], [], [], [], []
-    start = 0
-    while start < T:                                         # triangles in chunks of ~CHUNK_CANDIDATES candidates
-        stop = start + max(1, int(np.searchsorted(np.cumsum(n[start:]), CHUNK_CANDIDATES)))
-        t, col, row, _ = _candidates(P[start:stop], R, np.arange(start, stop), reach)
-        score, bc, strict, covered = _score_chunk(P, t, col, row, reach)
-        key = row * R + col
-        keys.append(key[covered])
-        scores.append(score[covered])
-        tris.append(t[covered])
-        bcs.append(bc[covered])
-        strict_keys.append(key[strict])
-        start = stop
-    key = np.concatenate(keys) if keys else np.zeros(0, np.int64)
-    score = np.concatenate(scores) if scores else np.zeros(0)
-    tri = np.concatenate(tris) if tris else np.zeros(0, np.int64)
-    bc = np.concatenate(bcs) if bcs else np.zeros((0, 3))
+    threads = pool.threads() if pool is not None else 1
+    bounds = _chunk_bounds(n, max(1, min(CHUNK_CANDIDATES // threads, -(-int(n.sum()) // threads))))
+    done = (pool.map_each if pool is not None else _serial)(lambda ab: _raster_chunk(P, R, *ab, reach), bounds)
+    key, score, tri, bc, sk = (np.concatenate(parts) for parts in zip(*done)) if done else (
+        np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, np.int64))
     order = np.lexsort((-score, key))                         # per texel, best score first
     key, score, tri, bc = key[order], score[order], tri[order], bc[order]
     first = np.concatenate(([True], key[1:] != key[:-1])) if len(key) else np.zeros(0, bool)
-    sk = np.concatenate(strict_keys) if strict_keys else np.zeros(0, np.int64)
     uniq, counts = np.unique(sk, return_counts=True)
     overlaps = int(np.count_nonzero(counts > 1))
     return Raster(R, key[first], tri[first], bc[first], score[first] < 1.0 - 1e-9, overlaps)
+
+
+def _serial(fn, items):
+    return [fn(x) for x in items]
+
+
+def _chunk_bounds(n, size):
+    """[(start, stop)] of consecutive triangles whose candidate counts ``n`` sum to about ``size`` each (at least
+    one triangle a chunk)."""
+    bounds, start, ends = [], 0, np.cumsum(n)
+    while start < len(n):
+        before = ends[start - 1] if start else 0
+        stop = start + max(1, int(np.searchsorted(ends[start:] - before, size)))
+        bounds.append((start, min(stop, len(n))))
+        start = stop
+    return bounds
+
+
+def _raster_chunk(P, R, start, stop, reach):
+    """(keys, scores, triangles, barycentrics) of the texels triangles start..stop of ``P`` cover, and the keys of
+    those inside a triangle strictly (:func:`rasterize`)."""
+    t, col, row, _ = _candidates(P[start:stop], R, np.arange(start, stop), reach)
+    score, bc, strict, covered = _score_chunk(P, t, col, row, reach)
+    key = row * R + col
+    return key[covered], score[covered], t[covered], bc[covered], key[strict]
 
 
 def uv_problems(uv, area3d=None):
@@ -482,9 +499,9 @@ def light_map_error(obj, depsgraph, uv_map=""):
 
 
 
-def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):
+def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0, pool=None):
     """The :class:`TexelSamples` of a mesh object's evaluated surface over a UV map, at ``resolution`` or, with a
-    ``density`` > 0 (texels per metre), at :func:`density_resolution`. Raises TexelError for an object without that
+    ``density`` > 0 (texels per metre), at :func:`density_resolution` (rasterized in ``pool``'s threads, if any). Raises TexelError for an object without that
     UV map, non-finite UVs or zero-area UV triangles (naming the object and the fix)."""
     uv_name, cn, uv, loops, verts, A, tri_p, area3d, where = _checked_uv(obj, depsgraph, uv_map)
     keep = np.flatnonzero(area3d > 0)
@@ -494,7 +511,7 @@ def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0):
             raise TexelError(f"{where}: {density:g} texels per metre need a {resolution}-texel light map, more than "
                              f"{MAX_RESOLUTION}: lower the texel density")
     R = check_resolution(resolution)
-    raster = rasterize(uv[loops[keep]], R)
+    raster = rasterize(uv[loops[keep]], R, pool=pool)
     tri = keep[raster.tri]
     bc = raster.bary
     positions = np.einsum("nk,nkj->nj", bc, tri_p[tri])

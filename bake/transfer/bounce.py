@@ -12,8 +12,6 @@ emission is two-sided). It is one more RGB column of the bounce-0 transfer and b
 the environment.
 """
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -25,7 +23,6 @@ FAST_CHUNK = 1 << 13          # the same for the gathers of patched bounces (flo
 DENSE_NODES = 6000            # patches' systems of at most this many nodes in use run dense (float32, 3 x n^2)
 DENSE_BLOCK = 64              # node rows of the dense system summed at once (:func:`dense_system`)
 ROW_BATCH = 64                # rows gathered at once by the dense last bounce (:func:`_gather_rows`)
-THREADS = min(8, os.cpu_count() or 1)   # threads of the dense last bounce (numpy releases the GIL)
 
 
 def _barycentric(geo, tri, p):
@@ -412,7 +409,7 @@ def _gather_rows(rows, cols, w, X, w2, X2, used, Gu, read=None):
     :func:`_gather` with ``patches``, G[p] = sum over p's entries of w * (X[q] + Gu[used[q]]). Each row's entries
     must be one run. What the entries read, X + Gu[used] per row (``read`` when the caller has it:
     :func:`_patches_per_row`), is made once in float32; then per batch of ROW_BATCH rows of about the same entry
-    count (padded with zero weights), a sum of products per row (THREADS threads). float32."""
+    count (padded with zero weights), a sum of products per row (the batches in threads). float32."""
     V, C, K = X.shape
     starts = np.flatnonzero(np.concatenate(([True], rows[1:] != rows[:-1]))) if len(rows) else np.zeros(0, np.int64)
     lengths = np.diff(np.append(starts, len(rows)))
@@ -431,8 +428,7 @@ def _gather_rows(rows, cols, w, X, w2, X2, used, Gu, read=None):
             G[u, ch] = np.einsum("blk,bl->bk", Xz[ch].take(q, axis=0), we[:, :, ch])
         if M is not None:
             M[u] = np.einsum("blc,blc->bc", np.where(ok[:, :, None], w2.take(e, axis=0), 0.0), X2z.take(q, axis=0))
-    with ThreadPoolExecutor(min(THREADS, parallel.threads())) as pool:
-        list(pool.map(batch, range(0, len(order), ROW_BATCH)))
+    parallel.map_each(batch, range(0, len(order), ROW_BATCH))
     return G, M
 
 

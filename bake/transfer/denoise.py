@@ -67,6 +67,8 @@ import math
 
 import numpy as np
 
+from . import parallel
+
 KAPPA = 0.25             # range scale: squared differences up to ~2 KAPPA x the expected noise are averaged
 NORMAL_POWER = 4         # neighbours across a crease (normals apart) weigh less
 ITERATIONS = 1
@@ -151,7 +153,9 @@ def _pieces(starts, n, size):
 
 def filter_residual(R, var, E, normals, iterations=ITERATIONS, kappa=KAPPA):
     """R (V, K) averaged over the edges E with the bilateral weights of the module docstring (float32). Works in
-    pieces of about ``FILTER_CHUNK`` values (a 2048 x 2048 light map has 16 million neighbour pairs)."""
+    pieces of about ``FILTER_CHUNK`` values held at once (a 2048 x 2048 light map has 16 million neighbour pairs),
+    the pieces in threads: a piece's weights are its edges' own, its sums its vertices' own (the pieces are cut where
+    a vertex's pairs begin), so the bits are those of one piece at a time."""
     if len(E) == 0 or not np.any(var > 0):
         return R
     a, b = E[:, 0], E[:, 1]
@@ -159,27 +163,29 @@ def filter_residual(R, var, E, normals, iterations=ITERATIONS, kappa=KAPPA):
     # Both directions of every edge, sorted by the vertex they add to: one gather and one reduceat per piece.
     dst, src = np.concatenate([a, b]), np.concatenate([b, a])
     order = np.argsort(dst, kind="stable")
-    src = src[order]
+    src, edge = src[order], np.where(order < len(a), order, order - len(a))     # each pair's edge
     starts = np.flatnonzero(np.concatenate(([True], dst[order][1:] != dst[order][:-1])))
     rows = dst[order][starts]
     R = np.asarray(R, dtype=np.float32)
-    size = max(1, FILTER_CHUNK // max(1, R.shape[1]))
+    size = max(1, FILTER_CHUNK // max(1, R.shape[1] * parallel.threads()))
     pieces = _pieces(starts, len(src), size)
     w = np.empty(len(a))
     for _ in range(iterations):
-        for s in range(0, len(a), size):
-            e = s + size
+        def weights(s, e):
             D = R[a[s:e]] - R[b[s:e]]
             s2 = var[a[s:e]] + var[b[s:e]]
             d2 = np.einsum("ij,ij->i", D, D)
             w[s:e] = crease[s:e] * np.where(s2 > 0, np.exp(-d2 / np.maximum(2.0 * kappa * s2, 1e-300)), 0.0)
-        wd = np.concatenate([w, w])[order].astype(np.float32)
+        parallel.map_pieces(weights, len(a), parts=max(parallel.threads(), -(-len(a) // size)))
         acc = R.copy()
         tot = np.ones(len(R), np.float32)
-        for s, e, i0, i1 in pieces:
-            local = starts[i0:i1] - s
-            acc[rows[i0:i1]] += np.add.reduceat(wd[s:e, None] * R[src[s:e]], local, axis=0)
-            tot[rows[i0:i1]] += np.add.reduceat(wd[s:e], local)
+
+        def sums(piece):
+            s, e, i0, i1 = piece
+            local, wd = starts[i0:i1] - s, w[edge[s:e]].astype(np.float32)
+            acc[rows[i0:i1]] += np.add.reduceat(wd[:, None] * R[src[s:e]], local, axis=0)
+            tot[rows[i0:i1]] += np.add.reduceat(wd, local)
+        parallel.map_each(sums, pieces)
         R = acc / tot[:, None]
         var = var / 2.0
     return R

@@ -81,6 +81,7 @@ from .settings import (AUTO_BOUNCES, AUTO_ORDER, AUTO_SAMPLES, CHUNK_RAYS, DEFAU
                        MAX_ORDER, MODES, SHADOW_AWARE_ORDER, BakeSettings)
 
 BIAS_FACTOR = 1e-4
+ORDER_ERROR_ROWS = 4096       # rows per thread of Auto Order's truncation errors (_order_errors)
 NUDGE_BIASES = 3.0            # vertex samples sit at most this many ray offsets into their faces (samples.NUDGE)
 
 
@@ -640,22 +641,39 @@ def _order_errors(T, sets, sun_lights, n0, hi, starts=(0,)):
     """err(n) = max over the lightings and the receivers of RMS_v |sum_{i >= n^2} T_i L_i| / RMS_v |T . L + S| (v
     over one receiver's rows: ``starts``, the first row of each), n = n0..hi; T (V, n*n) scalar, or (V, 3, n*n) per
     channel (interreflected) dotted with each channel of L (n*n, 3); S (V, 3) the split suns' light of each lighting
-    (``sun_lights``, exact: no truncation). Per receiver, so a dim wall is not judged by the sunlit floor's light."""
+    (``sun_lights``, exact: no truncation). Per receiver, so a dim wall is not judged by the sunlit floor's light.
+    The rows' sums in threads (:func:`_row_squares`), the receivers' in one reduceat."""
     starts = np.asarray(starts, dtype=np.int64)
     counts = np.diff(np.append(starts, len(T)))
-    errors = {n: 0.0 for n in range(n0, hi + 1)}
+    ns = list(range(n0, hi + 1))
+    errors = {n: 0.0 for n in ns}
     for L, sun_light in zip(sets, sun_lights):
-        tails = _band_tails(T, L)
-        full = tails[..., 0] + sun_light
-        denom = np.add.reduceat(np.sum(full * full, axis=1), starts) / counts
-        lit = denom > 0
+        sq = np.concatenate(parallel.map_pieces(lambda a, b: _row_squares(T[a:b], L, _row_slice(sun_light, a, b), ns),
+                                                len(T), minimum=ORDER_ERROR_ROWS))
+        sums = np.stack([np.add.reduceat(np.ascontiguousarray(c), starts) for c in sq.T], 1) / counts[:, None]
+        lit = sums[:, 0] > 0
         if not lit.any():
             continue
-        for n in errors:
-            tail = tails[..., min(n, tails.shape[-1] - 1)]
-            num = np.add.reduceat(np.sum(tail * tail, axis=1), starts) / counts
-            errors[n] = max(errors[n], float(np.sqrt(np.max(num[lit] / denom[lit]))))
+        for k, n in enumerate(ns):
+            errors[n] = max(errors[n], float(np.sqrt(np.max(sums[lit, 1 + k] / sums[lit, 0]))))
     return errors
+
+
+def _row_slice(x, a, b):
+    """Rows a..b of ``x``, or ``x`` itself when it is a scalar (no split suns)."""
+    return x[a:b] if np.ndim(x) else x
+
+
+def _row_squares(T, L, sun_light, ns):
+    """(V, 1 + len(ns)): per row, |T . L + S|^2 summed over the channels, then |sum_{i >= n^2} T_i L_i|^2 for each
+    n of ``ns`` (:func:`_order_errors`)."""
+    tails = _band_tails(T, L)
+    full = tails[..., 0] + sun_light
+    cols = [np.sum(full * full, axis=1)]
+    for n in ns:
+        tail = tails[..., min(n, tails.shape[-1] - 1)]
+        cols.append(np.sum(tail * tail, axis=1))
+    return np.stack(cols, axis=1)
 
 
 def _band_tails(T, L):

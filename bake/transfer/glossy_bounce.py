@@ -56,7 +56,7 @@ class SunReflection:
         self.min_alpha = max(ROUGHNESS_FLOOR ** 2, blur_alpha(filter_glossy))
         kinds, inv = np.unique(geo.tri_specular, axis=0, return_inverse=True)      # a few materials' layers
         self.tri_kind = inv.ravel().astype(np.int32)
-        self.lobes = [_Lobe(*k, self.min_alpha) for k in kinds]
+        self.lobes = parallel.map_each(lambda k: _Lobe(*k, self.min_alpha), kinds)     # tables in threads
 
     @property
     def count(self):

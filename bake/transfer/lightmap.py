@@ -28,14 +28,13 @@ Denoising (``bake.transfer.denoise``): texels are filtered over their grid neigh
 """
 
 import math
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from ..errors import BakeError
 from ..scene import texels, uvmaps
 from ..store import images, vertex_store
-from . import bounce, denoise, sungrad
+from . import bounce, denoise, parallel, sungrad
 from .points import Samples
 
 PATCH_SIDE = 32              # the bounces past the first read a light map per patch: about this many per side (0: off)
@@ -67,9 +66,9 @@ class LightMaps:
 
     def _samples(self, ob, depsgraph):
         if self.uv_map:                                  # named: that one, whatever it is
-            return texels.texel_samples(ob, depsgraph, self.resolution, self.uv_map, self.density)
+            return texels.texel_samples(ob, depsgraph, self.resolution, self.uv_map, self.density, parallel)
         try:
-            ts = texels.texel_samples(ob, depsgraph, self.resolution, "", self.density)
+            ts = texels.texel_samples(ob, depsgraph, self.resolution, "", self.density, parallel)
             reason = uvmaps.unfit_reason(ts)
         except texels.TexelError as ex:
             if not uvmaps.curable(ob, ex):
@@ -80,7 +79,7 @@ class LightMaps:
             return ts
         name = uvmaps.ensure(ob, ts.resolution if ts is not None else self._resolution_guess(ob, depsgraph))
         depsgraph.update()
-        made = texels.texel_samples(ob, depsgraph, self.resolution, name, self.density)
+        made = texels.texel_samples(ob, depsgraph, self.resolution, name, self.density, parallel)
         made.uv_reason = f"made for it: {reason}"
         made.warnings.insert(0, f"'{ob.name}': light map over {name!r}, a UV map made for it ({reason}; "
                                 f"{uvmaps.how_made(ob)}; its own UV maps are unchanged)")
@@ -172,16 +171,15 @@ class TexelGather:
 
     def __call__(self, geo, rows, origins, dirs, tri, dist, S):
         """``bounce.gather_entries``' results for these hits. More than SPLIT_HITS hits: the rows below and above
-        the middle of their range in two threads (numpy releases the GIL), the results one after the other."""
+        the middle of their range in two pieces (threads outside the chunks' own), the results one after the other."""
         S = np.broadcast_to(np.asarray(S, dtype=np.float64), rows.shape)
         emitted = bounce._emitted(geo, rows, origins, dirs, tri, dist, S)     # of every hit, as gather_entries'
-        if len(rows) <= SPLIT_HITS or bounce.THREADS < 2:
+        if len(rows) <= SPLIT_HITS or parallel.threads() < 2:
             *entries, glossy, toward = self._entries(geo, rows, origins, dirs, tri, dist, S)
             return (*entries, *emitted, glossy, toward)
         low = rows <= (int(rows.min()) + int(rows.max())) // 2
-        with ThreadPoolExecutor(2) as pool:
-            done = list(pool.map(lambda m: self._entries(geo, rows[m], origins[m], dirs[m], tri[m], dist[m], S[m]),
-                                 (low, ~low)))
+        done = parallel.map_each(lambda m: self._entries(geo, rows[m], origins[m], dirs[m], tri[m], dist[m], S[m]),
+                                 (low, ~low))
         glossy = None if done[0][4] is None else tuple(np.concatenate([d[4][i] for d in done]) for i in range(5))
         toward = None if done[0][5] is None else \
             tuple(None if done[0][5][i] is None else np.concatenate([d[5][i] for d in done]) for i in range(4))

@@ -87,6 +87,14 @@ def map_pieces(fn, n, minimum=1, parts=None):
     return [first] + [f.result() for f in futures]
 
 
+def map_each(fn, items):
+    """``[fn(x) for x in items]``, one item a piece (:func:`map_pieces`): for a few independent pieces of work of
+    about the same size (objects, materials, batches already cut to size)."""
+    items = list(items)
+    return [y for part in map_pieces(lambda a, b: [fn(x) for x in items[a:b]], len(items), parts=len(items))
+            for y in part]
+
+
 def _inside(fn, a, b):
     """``fn(a, b)`` marked as a piece: a nested :func:`map_pieces` runs in this thread (no pool thread waits for
     another)."""

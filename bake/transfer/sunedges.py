@@ -26,7 +26,7 @@ light map's 8-bit image (``images.Split``). Apply Lighting and ``read_transfer``
 import numpy as np
 
 from ..scene import texels
-from . import estimate
+from . import estimate, parallel
 from .points import Samples
 
 FACTOR = 5                 # fine texels per light-map texel along each side (odd: :func:`factor`)
@@ -97,7 +97,7 @@ def fine_samples(ts, F, parents):
     uvt, tri_p, corner_n, A, area3d, keep = ts.surface
     R, RF = ts.resolution, ts.resolution * F
     keep = keep[_touching(uvt[keep], parents.reshape(R, R), R)]
-    raster = texels.rasterize(uvt[keep], RF)
+    raster = texels.rasterize(uvt[keep], RF, pool=parallel)
     fine = raster.texels
     mine = parents[_parent(fine, R, F)]
     fine, local, bc = fine[mine], raster.tri[mine], raster.bary[mine]
