@@ -74,6 +74,7 @@ class TestManifestAndBuild(unittest.TestCase):
     def test_build_validate_and_install_zip(self):
         """Build the zip, then install it in a fresh Blender (own user resources) as a user does."""
         out = tempfile.mkdtemp(prefix="prt_dist_")
+        self.addCleanup(shutil.rmtree, out, True)
         build = subprocess.run([sys.executable, os.path.join(ROOT, "tools", "build.py"), "--output-dir", out],
                                capture_output=True, text=True, cwd=ROOT)
         self.assertEqual(build.returncode, 0, build.stdout + build.stderr)
@@ -103,6 +104,7 @@ class TestManifestAndBuild(unittest.TestCase):
             print("INSTALLED-OK")
         """)
         user = tempfile.mkdtemp(prefix="prt_user_")
+        self.addCleanup(shutil.rmtree, user, True)
         env = dict(os.environ, BLENDER_USER_RESOURCES=user)
         run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env)
         self.assertIn("INSTALLED-OK", run.stdout, run.stdout[-3000:] + run.stderr[-3000:])
