@@ -162,6 +162,46 @@ class TestSameHits(RaysCase):
         np.testing.assert_array_equal(vis, [-1, -1, -1, -1])
 
 
+class TestNearestRange(RaysCase):
+    def test_small_tree_answers_as_the_whole_scene(self):
+        """Range queries near the ground (a sphere's lowest points, a box's foot) through a tree of only the
+        triangles they can reach: the same (triangle, location, distance) sets as the whole scene's BVHTree; the
+        Geometry Nodes and Embree backends answer so without building the whole tree; a query over most of the
+        scene is left to the whole tree."""
+        harness.reset()
+        sphere = sup.uv_sphere(radius=0.6, location=(0, 0, 0.6), segments=16, rings=8)
+        self.bpy.ops.mesh.primitive_cube_add(size=0.5, location=(1.0, 0.5, 0.25))
+        box = self.bpy.context.object
+        ground = sup.grid("Ground", size=3, cuts=30)
+        geo = self.geometry([sphere, box, ground])
+        rng = np.random.default_rng(3)
+        mine = geo.positions[:geo.vertex_offset[2]]                         # the sphere's and the box's
+        pts = np.concatenate([mine[mine[:, 2] < 0.05] + [0, 0, 1e-4],
+                              rng.uniform([0.7, 0.2, -0.01], [1.3, 0.8, 0.01], (20, 3))])
+        whole = self.oracle(geo)
+
+        def key(hits):
+            return sorted((int(i), tuple(loc), float(d)) for loc, _n, i, d in hits)
+        want = [key(h) for h in whole.find_nearest_range(pts, 0.05)]
+        self.assertGreater(sum(map(len, want)), len(pts))                  # points with several triangles near
+        got = self.M.nearest_range(geo, pts, 0.05)
+        self.assertEqual([key(h) for h in got], want)
+        self.assertLess(len(geo.near_rows(pts, 0.05)), 0.25 * len(geo.triangles))
+        backends = [self.G.AutoRays(geo, self.R.BVHBackend, [])]
+        try:
+            backends.append(harness.addon_module('bake.transfer.rays_embree').AutoEmbree(geo, self.R.BVHBackend))
+        except Exception:                                                   # noqa: BLE001 - no Embree wheel here
+            pass
+        for b in backends:
+            try:
+                self.assertEqual([key(h) for h in b.find_nearest_range(pts, 0.05)], want)
+                self.assertIsNone(b._other)                                 # the whole tree not built
+            finally:
+                b.close()
+        spread = geo.positions[::3]
+        self.assertIsNone(self.M.nearest_range(geo, spread, 0.05))
+
+
 class TestNoTrace(RaysCase):
     def scene(self):
         bpy = self.bpy

@@ -18,9 +18,13 @@ Conventions:
   Subdivision Surface the vertex at its limit position, for Mirror and Array the first copy).
 """
 
+from itertools import repeat
+
 import numpy as np
 
 from . import materials, modifiers, visibility
+
+NEAR_SHARE = 0.25     # a range query reaching more of the scene's triangles than this uses the whole scene's BVHTree
 
 class MeshArrays:
     """One evaluated object in world space.
@@ -262,11 +266,40 @@ class SceneGeometry:
                 return i
         return -1
 
-    def bvh(self):
-        """A ``mathutils.bvhtree.BVHTree`` over all world-space triangles (triangle index = row of ``triangles``)."""
+    def bvh(self, rows=None):
+        """A ``mathutils.bvhtree.BVHTree`` over all world-space triangles (triangle index = row of ``triangles``),
+        or over the triangles ``rows`` only (triangle index i = row ``rows[i]``)."""
         from mathutils.bvhtree import BVHTree
-        return BVHTree.FromPolygons(self.positions.tolist(), self.triangles.tolist(), all_triangles=True,
+        if rows is None:
+            return BVHTree.FromPolygons(self.positions.tolist(), self.triangles.tolist(), all_triangles=True,
+                                        epsilon=0.0)
+        used, local = np.unique(self.triangles[rows], return_inverse=True)
+        return BVHTree.FromPolygons(self.positions[used].tolist(), local.reshape(-1, 3).tolist(), all_triangles=True,
                                     epsilon=0.0)
+
+    def near_rows(self, points, radius):
+        """The rows of the triangles whose bounding boxes come within ``radius`` of the bounding box of ``points``
+        (P, 3): every triangle a range query of those points can find."""
+        corners = self.positions[self.triangles]                          # (T, 3, 3)
+        lo, hi = np.min(points, axis=0) - radius, np.max(points, axis=0) + radius
+        return np.flatnonzero(np.all((corners.max(axis=1) >= lo) & (corners.min(axis=1) <= hi), axis=1))
+
+
+def nearest_range(geo, points, radius):
+    """``BVHTree.find_nearest_range(point, radius)`` of each of ``points`` (a list per point of (location, normal,
+    row of ``geo.triangles``, distance)) through a BVHTree of only the triangles it can find
+    (:meth:`SceneGeometry.near_rows`): the answers of the whole scene's tree, in another order, for the cost of a few
+    triangles (a bake's ray origins near another object are few: a model's feet on its ground). None when they are
+    more than ``NEAR_SHARE`` of the scene's: the whole scene's tree does as well then."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    rows = geo.near_rows(points, radius) if len(points) else np.zeros(0, np.int64)
+    if len(rows) > NEAR_SHARE * len(geo.triangles):
+        return None
+    if not len(rows):
+        return [[] for _p in points]
+    tree = geo.bvh(rows)
+    return [[(loc, nrm, int(rows[i]), d) for loc, nrm, i, d in hits]
+            for hits in map(tree.find_nearest_range, points.tolist(), repeat(float(radius)))]
 
 
 def occluder_objects(view_layer, warnings=None):

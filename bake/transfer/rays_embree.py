@@ -30,6 +30,7 @@ import numpy as np
 
 from . import parallel
 from ..errors import BakeError
+from ..scene import geometry
 
 try:                          # the bundled wheel of this platform; none: the bake casts through Geometry Nodes
     from embreex import mesh_construction as _mesh_construction
@@ -154,6 +155,10 @@ class AutoEmbree:
         return self._bvh().cast(origins, dirs, need_distance)
 
     def find_nearest_range(self, points, radius):
+        if self._other is None:          # before the whole scene's tree is built, one of the few triangles near
+            near = geometry.nearest_range(self._geo, points, radius)
+            if near is not None:
+                return near
         return self._bvh().find_nearest_range(points, radius)
 
     def close(self):

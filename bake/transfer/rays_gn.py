@@ -25,6 +25,7 @@ import weakref
 import numpy as np
 
 from ..errors import BakeError
+from ..scene import geometry
 
 TRI_ATTR = "prt_tri"         # FACE int on the target: the row of SceneGeometry.triangles
 DIR_ATTR = "dir"             # POINT float vector on the rays: the ray direction
@@ -333,6 +334,10 @@ class AutoRays:
         return self._bvh().cast(origins, dirs, need_distance)
 
     def find_nearest_range(self, points, radius):
+        if self._other is None:          # before the whole scene's tree is built, one of the few triangles near
+            near = geometry.nearest_range(self._geo, points, radius)
+            if near is not None:
+                return near
         return self._bvh().find_nearest_range(points, radius)
 
     def close(self):
