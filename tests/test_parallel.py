@@ -57,6 +57,35 @@ class ThreadsCase(unittest.TestCase):
 
 
 class TestSameBitsAnyThreads(ThreadsCase):
+    def test_corner_samples(self):
+        """The vertex samples of a mesh with flat faces (a bevelled, subdivided cube: split normals) made by
+        ranges of vertices in 1-3 threads: the same samples (positions, normals, vertices, weights, groups, ears) as
+        in one piece, sorted by vertex."""
+        bpy = self.bpy
+        harness.reset()
+        bpy.ops.mesh.primitive_cube_add(size=1.0)
+        cube = bpy.context.object
+        cube.modifiers.new("bevel", 'BEVEL').segments = 3
+        cube.modifiers.new("sub", 'SUBSURF').levels = 1
+        G = harness.addon_module('bake.scene.geometry')
+        pts = harness.addon_module('bake.transfer.points')
+        dg = bpy.context.evaluated_depsgraph_get()
+        arr = G.object_arrays(cube, dg, receiver=False)
+
+        def samples():
+            smp = pts.object_samples(arr, True, cube, dg)
+            return [smp.positions, smp.normals, smp.element, smp.weights, smp.group, smp.face.ears]
+        self.threads(1)
+        whole = samples()
+        self.assertGreater(len(np.unique(whole[4])), arr.vertex_count)          # vertices with several normals
+        self.assertTrue(np.all(np.diff(whole[2]) >= 0))
+        saved = pts.MIN_PIECE_VERTICES
+        self.addCleanup(setattr, pts, "MIN_PIECE_VERTICES", saved)
+        for threads, least in ((2, 7), (3, 50), (2, saved)):
+            self.P.THREADS, pts.MIN_PIECE_VERTICES = threads, least
+            for got, want in zip(samples(), whole):
+                np.testing.assert_array_equal(got, want, err_msg=f"threads {threads}, pieces of {least}")
+
     def test_vertex_bakes(self):
         sphere, ground = self.scene()
         for backend in BACKENDS:

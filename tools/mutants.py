@@ -374,6 +374,11 @@ MUTANTS = [
       "        return np.flatnonzero(np.all(corners.max(axis=1) >= lo, axis=1))",
       "the small tree of a range query takes every triangle above the points' box (none of the scene's "
       "triangles left out: the whole tree's cost)", "tests/test_rays.py", "small_tree"),
+    M("corner-pieces-overlap", "bake/transfer/points.py",
+      "        c = np.flatnonzero((v >= a) & (v < b)) if len(ranges) > 1 else slice(None)",
+      "        c = np.flatnonzero((v >= a) & (v <= b)) if len(ranges) > 1 else slice(None)",
+      "the corner samples made by ranges of vertices give each range's last vertex's corners to the next range too",
+      "tests/test_parallel.py", "corner_samples"),
     M("texture-mapping-unflagged", "bake/shading/material.py",
       "    _unit_mapping(tex)\n", "\n",
       "light-map lookups keep an identity texture mapping not flagged as one: Eevee transforms every lookup's "

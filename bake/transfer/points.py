@@ -29,9 +29,12 @@ sample lying on another object's surface (a box's bottom on the floor) as occlud
 
 import numpy as np
 
+from . import parallel
+
 NUDGE = 0.02        # corner samples: the fraction of the way from the vertex toward its triangle's centroid
 SAMPLING = 'corners'        # the bake's vertex samples, recorded in the metadata
 SMOOTH_TOLERANCE = 1e-5     # a corner normal this close to the vertex normal (per component) is the vertex normal
+MIN_PIECE_VERTICES = 8192   # corner samples are made in threads by ranges of at least this many vertices
 
 
 class Samples:
@@ -124,6 +127,26 @@ def corner_samples(arr, obj=None, depsgraph=None, nudge=NUDGE, max_nudge=np.inf,
     ear (the triangle of the previous, this and the next corner of its face: from the topology alone, so the same
     on every evaluation); ``face`` holds each sample's ear (N, 3, 3)."""
     ears, v, cn, cn_ok = _corners(arr, obj, depsgraph)
+    baked = np.zeros(arr.vertex_count, dtype=bool)
+    baked[arr.bake_rows(every_vertex)] = True
+    ranges = parallel.pieces(arr.vertex_count, parallel.threads(), MIN_PIECE_VERTICES)
+
+    def piece(a, b):            # the corners of vertices a..b-1, sorted (every key begins with the vertex)
+        c = np.flatnonzero((v >= a) & (v < b)) if len(ranges) > 1 else slice(None)
+        return _sorted_corners(arr, ears[c], v[c], cn[c], cn_ok[c], baked, a, b, nudge, max_nudge)
+    v, pos, nrm, ears, key = (np.concatenate(x) for x in zip(*parallel.map_pieces(piece, arr.vertex_count,
+                                                                                   MIN_PIECE_VERTICES)))
+    new = np.ones(len(v), dtype=bool)
+    new[1:] = (v[1:] != v[:-1]) | np.any(key[1:] != key[:-1], axis=1)
+    counts = np.bincount(v, minlength=arr.vertex_count)
+    out = Samples('VERTEX', arr.vertex_count, baked, pos, nrm, v, 1.0 / counts[v], np.cumsum(new) - 1)
+    out.face = EarFaces(arr.positions, ears)
+    return out
+
+
+def _sorted_corners(arr, ears, v, cn, cn_ok, baked, a, b, nudge, max_nudge):
+    """(vertices, positions, normals, ears, normal bits) of the samples of vertices a..b-1 from their corners (a
+    baked vertex without one: a sample at the vertex), sorted (:func:`corner_samples`)."""
     P = arr.positions
     face = P[ears]
     step = face.mean(axis=1) - P[v]
@@ -132,28 +155,19 @@ def corner_samples(arr, obj=None, depsgraph=None, nudge=NUDGE, max_nudge=np.inf,
     # A smooth corner (its normal the vertex normal, to rounding) or a degenerate one takes the vertex normal.
     smooth = ~cn_ok | (np.abs(cn - arr.normals[v]).max(axis=1) < SMOOTH_TOLERANCE)
     nrm = np.where(smooth[:, None], arr.normals[v], cn)
-    baked = np.zeros(arr.vertex_count, dtype=bool)
-    baked[arr.bake_rows(every_vertex)] = True
     keep = baked[v] & np.isfinite(pos).all(axis=1)
     v, pos, nrm, ears = v[keep], pos[keep], nrm[keep], ears[keep]
-    lone = np.flatnonzero(baked & (np.bincount(v, minlength=arr.vertex_count) == 0))   # sampled at the vertex
+    lone = a + np.flatnonzero(baked[a:b] & (np.bincount(v - a, minlength=b - a) == 0))    # sampled at the vertex
     v = np.concatenate([v, lone])
     pos = np.concatenate([pos, P[lone]])
     nrm = np.concatenate([nrm, arr.normals[lone]])
     ears = np.concatenate([ears, np.full((lone.size, 3), -1, dtype=ears.dtype)])
-    # Groups: the samples of a vertex with the same normal, contiguous (sorted by vertex, then normal, then where the
-    # corner lies: the order of a mesh's loops, which Blender's own operators may shuffle, does not change which
-    # ray goes where).
+    # Sorted by vertex, then normal, then where the corner lies: the order of a mesh's loops, which Blender's own
+    # operators may shuffle, does not change which ray goes where.
     key = np.ascontiguousarray(nrm).view(np.int64)                 # exact equality of the normals' bits
     at = pos - P[v]                                                # where the corner lies from its vertex
     order = np.lexsort((at[:, 2], at[:, 1], at[:, 0], key[:, 2], key[:, 1], key[:, 0], v))
-    v, pos, nrm, ears, key = v[order], pos[order], nrm[order], ears[order], key[order]
-    new = np.ones(len(v), dtype=bool)
-    new[1:] = (v[1:] != v[:-1]) | np.any(key[1:] != key[:-1], axis=1)
-    counts = np.bincount(v, minlength=arr.vertex_count)
-    out = Samples('VERTEX', arr.vertex_count, baked, pos, nrm, v, 1.0 / counts[v], np.cumsum(new) - 1)
-    out.face = EarFaces(P, ears)
-    return out
+    return v[order], pos[order], nrm[order], ears[order], key[order]
 
 
 class EarFaces:
