@@ -56,6 +56,40 @@ class SettleTest(unittest.TestCase):
                                / np.sqrt(np.mean(exact ** 2, axis=0))).max()
                         self.assertGreater(err, 0.8 * budget)
 
+    def test_each_receiver_judged_by_its_own_light(self):
+        """A bright receiver that bounces little light (a sunlit floor) and a dim one lit only by what reaches it
+        from the other and then bounces within it, slowly converging (a wall facing the window): judged over all
+        rows the stop leaves most of the dim receiver's light out; judged per receiver (``owner``) it is under the
+        budget, on every bounce over the rows and on the patches' system (against that system run to the end)."""
+        B = self.bounce
+        rng = np.random.default_rng(7)
+        V, per = 300, 12
+        rows = np.repeat(np.arange(V), per)
+        bright = rows < 150
+        from_bright = bright | (rng.random(rows.size) < 0.02)           # the dim rows mostly gather the dim
+        cols = np.where(from_bright, rng.integers(0, 150, rows.size), rng.integers(150, V, rows.size))
+        w = np.where(bright[:, None], rng.uniform(0.0, 0.1 / per, (rows.size, 3)),
+                     rng.uniform(0.0, 1.9 / per, (rows.size, 3)))
+        T0 = np.zeros((V, 3))
+        T0[:150] = 10.0 + 10.0 * rng.random((150, 3))
+        entries = [(rows, cols, w, 0.5 * w)]
+        owner = (np.arange(V) >= 150).astype(np.int64)
+        for nodes in (None, np.arange(V) // 2):
+            exact = _drain(B.bounce_steps(T0, entries, 800, None, nodes))
+
+            def dim_error(X):
+                e, x = X[150:] - exact[150:], exact[150:]
+                return (np.sqrt(np.mean(e ** 2, axis=0)) / np.sqrt(np.mean(x ** 2, axis=0))).max()
+            with self.subTest(patches=nodes is not None):
+                overall = B.Settle(0.02, range(3))
+                X = _drain(B.bounce_steps(T0, entries, 200, None, nodes, overall))
+                self.assertGreater(dim_error(X), 0.5)
+                each = B.Settle(0.02, range(3), owner)
+                Y = _drain(B.bounce_steps(T0, entries, 200, None, nodes, each))
+                self.assertLess(dim_error(Y), 0.02)
+                self.assertGreater(each.bounces, 10 * overall.bounces)
+                self.assertLess(abs(each.remaining - dim_error(Y)), 0.25 * dim_error(Y))
+
     def test_smooth_once_on_the_last_bounce(self):
         """The denoise hook sees the last bounce only, whichever bounce the stop makes last."""
         B = self.bounce

@@ -311,22 +311,51 @@ class Settle:
     the light still to come after bounce b is about |Delta_b| r / (1 - r). The bounces stop when that is under
     ``budget`` (a fraction) of the transfer in every channel and column, or when the first bounce changed it by
     less than a tenth of the budget; ``remaining`` is the largest such fraction (its estimate of what the stop
-    leaves out)."""
+    leaves out).
 
-    def __init__(self, budget, columns):
+    With ``owner`` (V,) (each row's receiver, -1 for rows not judged: occluders) the RMS are per receiver, so a wall
+    lit only by the light the others bounce is judged by its own light, not by the sunlit floor's (as Auto Order
+    judges its receivers); the patches' bounces are judged per receiver through :meth:`owners`."""
+
+    def __init__(self, budget, columns, owner=None):
         self.budget = float(budget)
         self.columns = np.asarray(columns, dtype=np.int64)
+        self.owner = None if owner is None else np.asarray(owner, dtype=np.int64)
         self.bounces, self.remaining, self._last = 0, None, None
         self._tail = self._ratio = np.zeros(0)
 
-    def done(self, b, before, after, ahead=0):
+    def owners(self, index, count):
+        """The receivers of ``count`` states (the patches' system) whose row ``v`` is state ``index[v]`` (-1: none),
+        or None without owners."""
+        if self.owner is None:
+            return None
+        out = np.full(count, -1, dtype=np.int64)
+        ok = index >= 0
+        out[index[ok]] = self.owner[ok]
+        return out
+
+    def _rms(self, Y, owner):
+        """RMS over the rows of Y (S, C, k): (1, C, k), or per receiver of ``owner`` (S,) (receivers, C, k)."""
+        if owner is None:
+            return np.sqrt(np.mean(np.square(Y), axis=0))[None]
+        on = owner >= 0
+        g, Y2 = owner[on], np.square(Y[on]).reshape(int(np.count_nonzero(on)), -1)
+        n = int(g.max()) + 1 if g.size else 0
+        sums = np.stack([np.bincount(g, Y2[:, j], minlength=n) for j in range(Y2.shape[1])], axis=1)
+        counts = np.bincount(g, minlength=n)
+        sums = sums[counts > 0] / counts[counts > 0, None]
+        return np.sqrt(sums).reshape((-1,) + Y.shape[1:])
+
+    def done(self, b, before, after, ahead=0, owner=None):
         """Whether bounce ``b`` (``before`` -> ``after``, (V, C, K)) leaves less than the budget to come, with
-        ``ahead`` more bounces that will run anyway (:meth:`one_more` then accounts for each)."""
-        d = np.sqrt(np.mean(np.square(after[:, :, self.columns] - before[:, :, self.columns]), axis=0))
-        x = np.sqrt(np.mean(np.square(after[:, :, self.columns]), axis=0))
+        ``ahead`` more bounces that will run anyway (:meth:`one_more` then accounts for each); ``owner`` the rows'
+        receivers (default: :attr:`owner`, for bounces over the rows)."""
+        owner = self.owner if owner is None else owner
+        d = self._rms(after[:, :, self.columns] - before[:, :, self.columns], owner)
+        x = self._rms(after[:, :, self.columns], owner)
         on = x > 0
         change = d[on] / x[on]
-        if self._last is None or b == 1:
+        if self._last is None or b == 1 or self._last.shape[0] != d.shape[0]:
             r = np.full(change.shape, np.inf)
         else:
             prev = np.broadcast_to(self._last, d.shape)[on]
@@ -373,18 +402,19 @@ def _coarse_bounces(X0, rows, cols, w, nodes, bounces, settle=None):
 
     def step(Xc):
         return Xc0 + _gather(cr, cc, cw, Xc, dtype=np.float32, chunk=FAST_CHUNK)[0]
-    Xc, done = yield from _patch_bounces(Xc0, step, bounces, settle)
+    owner = settle.owners(nodes, M) if settle is not None else None
+    Xc, done = yield from _patch_bounces(Xc0, step, bounces, settle, owner)
     return Xc - Xc0, done
 
 
-def _patch_bounces(Xc0, step, bounces, settle):
+def _patch_bounces(Xc0, step, bounces, settle, owner=None):
     """Run ``step`` (X_{b-1} -> X_b on the patches) for b = 1..B-1, or until ``settle`` says the rest is under its
-    budget (a sub-generator): (X_b, b)."""
+    budget (a sub-generator; ``owner`` the patches' receivers): (X_b, b)."""
     Xc, b = Xc0, 0
     for b in range(1, bounces):
         before, Xc = Xc, step(Xc)
         yield b, bounces
-        if settle is not None and settle.done(b, before, Xc, ahead=1):
+        if settle is not None and settle.done(b, before, Xc, ahead=1, owner=owner):
             break
     return Xc, b
 
@@ -400,7 +430,8 @@ def _dense_bounces(X0, rows, cols, w, nodes, used, U, bounces, settle=None):
         Xf = Xc.astype(np.float32)
         products = parallel.map_pieces(lambda a, b: [C[c] @ Xf[:, c, :] for c in range(a, b)], 3)
         return Xc0 + np.stack(sum(products, []), axis=1)
-    Xc, done = yield from _patch_bounces(Xc0, step, bounces, settle)
+    owner = settle.owners(used, U) if settle is not None else None
+    Xc, done = yield from _patch_bounces(Xc0, step, bounces, settle, owner)
     return Xc - Xc0, done
 
 

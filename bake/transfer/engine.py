@@ -552,8 +552,11 @@ def _interreflect(geo, T0, job, settings, receivers, nn, bases, samples, auto_bo
     smooth = _bounce_filter(geo, job, samples, bases) if settings.denoise else None
     nodes = job.gather.nodes() if isinstance(job.gather, lightmap.TexelGather) else None
     settle = None
-    if bounces == AUTO_BOUNCES:             # judged in the SH DC term and every light's and emission's column
-        settle = bounce.Settle(settings.error_budget / 100.0, [0, *range(nn, Tall0.shape[-1])])
+    if bounces == AUTO_BOUNCES:             # judged in the SH DC term and every light's and emission's column,
+        owner = np.full(len(Tall0), -1, dtype=np.int64)          # per receiver
+        for i, key in enumerate(receivers):
+            owner[_rows(geo, key, bases, T0)] = i
+        settle = bounce.Settle(settings.error_budget / 100.0, [0, *range(nn, Tall0.shape[-1])], owner)
         bounces = schema.MAX_AUTO_BOUNCES
     extra = None
     if suns and any(len(e) > 6 and e[6] is not None for e in entries):
