@@ -171,6 +171,26 @@ class SkylightRoomTest(unittest.TestCase):
         self.assertLess(two.mean(), 0.6 * ref.mean())
 
 
+class BesideABrightGroundTest(unittest.TestCase):
+    """The skylight room baked together with a ground under the open sky beside it (its light all direct: nothing
+    to bounce, and more vertices than the room's): judged over all rows the ground's light would hide the room's
+    (a few bounces); judged per receiver the room still bounces 10 times or more, as alone."""
+
+    setUp = SkylightRoomTest.setUp
+
+    def test_judged_by_its_own_light(self):
+        ground = sup.grid("Ground", size=6.0, cuts=70, location=(8.0, 0.0, -2.0))
+        ground.data.materials.append(sup.diffuse_material("Ground", (0.8, 0.8, 0.8)))
+        sup.select_only([self.room, ground])
+        result, text = reported(self.b.ops.prt.bake_transfer, mode='INTERREFLECTED', order=3, samples=256,
+                                adaptive=False, bounces=-1, target='VERTICES')
+        self.assertEqual(result, {'FINISHED'}, text)
+        self.assertGreater(len(ground.data.vertices), 2 * len(self.room.data.vertices))
+        meta = self.storage.read_meta(self.room.data)
+        self.assertGreaterEqual(int(meta["bounces"]), 10, text)
+        self.assertLess(float(meta["bounce_remaining"]), 2.0)
+
+
 class AutoBouncesSettingsTest(unittest.TestCase):
     """The panel's Auto Bounces (on by default) reaches the operator as -1; the presets set it."""
 

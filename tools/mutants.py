@@ -379,6 +379,15 @@ MUTANTS = [
       "        c = np.flatnonzero((v >= a) & (v <= b)) if len(ranges) > 1 else slice(None)",
       "the corner samples made by ranges of vertices give each range's last vertex's corners to the next range too",
       "tests/test_parallel.py", "corner_samples"),
+    M("auto-bounces-one-judge", "bake/transfer/engine.py",
+      "            owner[_rows(geo, key, bases, T0)] = i\n", "            owner[_rows(geo, key, bases, T0)] = 0\n",
+      "Auto Bounces judges every receiver's rows together: a dim room beside a sunlit ground stops after a few "
+      "bounces", "tests/test_auto_bounces.py", "judged_by_its_own_light"),
+    M("auto-bounces-rms-over-all", "bake/transfer/bounce.py",
+      "        if owner is None:\n            return np.sqrt(np.mean(np.square(Y), axis=0))[None]",
+      "        if True:\n            return np.sqrt(np.mean(np.square(Y), axis=0))[None]",
+      "the bounces' stop takes the RMS over every row whatever the receivers (the sunlit floor hides the walls' "
+      "light still to come)", "tests/test_auto_bounces.py", "own_light"),
     M("texture-mapping-unflagged", "bake/shading/material.py",
       "    _unit_mapping(tex)\n", "\n",
       "light-map lookups keep an identity texture mapping not flagged as one: Eevee transforms every lookup's "
