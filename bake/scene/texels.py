@@ -501,8 +501,9 @@ def light_map_error(obj, depsgraph, uv_map=""):
 
 def texel_samples(obj, depsgraph, resolution, uv_map="", density=0.0, pool=None):
     """The :class:`TexelSamples` of a mesh object's evaluated surface over a UV map, at ``resolution`` or, with a
-    ``density`` > 0 (texels per metre), at :func:`density_resolution` (rasterized in ``pool``'s threads, if any). Raises TexelError for an object without that
-    UV map, non-finite UVs or zero-area UV triangles (naming the object and the fix)."""
+    ``density`` > 0 (texels per metre), at :func:`density_resolution` (rasterized in ``pool``'s threads, if any).
+    Raises TexelError for an object without that UV map, non-finite UVs or zero-area UV triangles (naming the
+    object and the fix)."""
     uv_name, cn, uv, loops, verts, A, tri_p, area3d, where = _checked_uv(obj, depsgraph, uv_map)
     keep = np.flatnonzero(area3d > 0)
     if density > 0:
