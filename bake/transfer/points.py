@@ -136,7 +136,7 @@ def corner_samples(arr, obj=None, depsgraph=None, nudge=NUDGE, max_nudge=np.inf,
         return _sorted_corners(arr, ears[c], v[c], cn[c], cn_ok[c], baked, a, b, nudge, max_nudge)
     v, pos, nrm, ears, key = (np.concatenate(x) for x in zip(*parallel.map_pieces(piece, arr.vertex_count,
                                                                                    MIN_PIECE_VERTICES)))
-    new = np.ones(len(v), dtype=bool)
+    new = np.ones(len(v), dtype=bool)                 # groups: the samples of a vertex with the same normal
     new[1:] = (v[1:] != v[:-1]) | np.any(key[1:] != key[:-1], axis=1)
     counts = np.bincount(v, minlength=arr.vertex_count)
     out = Samples('VERTEX', arr.vertex_count, baked, pos, nrm, v, 1.0 / counts[v], np.cumsum(new) - 1)
