@@ -375,8 +375,8 @@ MUTANTS = [
       "the small tree of a range query takes every triangle above the points' box (none of the scene's "
       "triangles left out: the whole tree's cost)", "tests/test_rays.py", "small_tree"),
     M("corner-pieces-overlap", "bake/transfer/points.py",
-      "        c = np.flatnonzero((v >= a) & (v < b)) if len(ranges) > 1 else slice(None)",
-      "        c = np.flatnonzero((v >= a) & (v <= b)) if len(ranges) > 1 else slice(None)",
+      "        picks = [np.flatnonzero((corners[1] >= a) & (corners[1] < b)) for a, b in ranges]",
+      "        picks = [np.flatnonzero((corners[1] >= a) & (corners[1] <= b)) for a, b in ranges]",
       "the corner samples made by ranges of vertices give each range's last vertex's corners to the next range too",
       "tests/test_parallel.py", "corner_samples"),
     M("auto-bounces-one-judge", "bake/transfer/engine.py",

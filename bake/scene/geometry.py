@@ -25,6 +25,7 @@ import numpy as np
 from . import materials, modifiers, visibility
 
 NEAR_SHARE = 0.25     # a range query reaching more of the scene's triangles than this uses the whole scene's BVHTree
+NEAR_BLOCK = 1 << 15  # triangles whose bounding boxes a range query's filter makes at once (SceneGeometry.near_rows)
 
 class MeshArrays:
     """One evaluated object in world space.
@@ -279,10 +280,14 @@ class SceneGeometry:
 
     def near_rows(self, points, radius):
         """The rows of the triangles whose bounding boxes come within ``radius`` of the bounding box of ``points``
-        (P, 3): every triangle a range query of those points can find."""
-        corners = self.positions[self.triangles]                          # (T, 3, 3)
+        (P, 3): every triangle a range query of those points can find (in blocks of NEAR_BLOCK triangles: the
+        corners of all of them would be 72 bytes a triangle at once)."""
         lo, hi = np.min(points, axis=0) - radius, np.max(points, axis=0) + radius
-        return np.flatnonzero(np.all((corners.max(axis=1) >= lo) & (corners.min(axis=1) <= hi), axis=1))
+        out = [np.zeros(0, np.int64)]
+        for s in range(0, len(self.triangles), NEAR_BLOCK):
+            corners = self.positions[self.triangles[s:s + NEAR_BLOCK]]          # (block, 3, 3)
+            out.append(s + np.flatnonzero(np.all((corners.max(axis=1) >= lo) & (corners.min(axis=1) <= hi), axis=1)))
+        return np.concatenate(out)
 
 
 def nearest_range(geo, points, radius):

@@ -126,16 +126,20 @@ def corner_samples(arr, obj=None, depsgraph=None, nudge=NUDGE, max_nudge=np.inf,
     every triangle corner is a corner, with the vertex normal. A corner's sample moves toward the centroid of its
     ear (the triangle of the previous, this and the next corner of its face: from the topology alone, so the same
     on every evaluation); ``face`` holds each sample's ear (N, 3, 3)."""
-    ears, v, cn, cn_ok = _corners(arr, obj, depsgraph)
+    corners = list(_corners(arr, obj, depsgraph))          # ears, v, cn, cn_ok: handed on, then dropped
     baked = np.zeros(arr.vertex_count, dtype=bool)
     baked[arr.bake_rows(every_vertex)] = True
     ranges = parallel.pieces(arr.vertex_count, parallel.threads(), MIN_PIECE_VERTICES)
-
-    def piece(a, b):            # the corners of vertices a..b-1, sorted (every key begins with the vertex)
-        c = np.flatnonzero((v >= a) & (v < b)) if len(ranges) > 1 else slice(None)
-        return _sorted_corners(arr, ears[c], v[c], cn[c], cn_ok[c], baked, a, b, nudge, max_nudge)
-    v, pos, nrm, ears, key = (np.concatenate(x) for x in zip(*parallel.map_pieces(piece, arr.vertex_count,
-                                                                                   MIN_PIECE_VERTICES)))
+    if len(ranges) > 1:                                    # the corners of vertices a..b-1 (the vertex leads every key)
+        picks = [np.flatnonzero((corners[1] >= a) & (corners[1] < b)) for a, b in ranges]
+        corners = [[x[c] for x in corners] for c in picks]
+        del picks
+    else:
+        corners = [corners]
+    work = [(cs, a, b) for cs, (a, b) in zip(corners, ranges)]
+    del corners
+    v, pos, nrm, ears, key = _joined(parallel.map_each(
+        lambda job: _sorted_corners(arr, job, baked, nudge, max_nudge), work))
     new = np.ones(len(v), dtype=bool)                 # groups: the samples of a vertex with the same normal
     new[1:] = (v[1:] != v[:-1]) | np.any(key[1:] != key[:-1], axis=1)
     counts = np.bincount(v, minlength=arr.vertex_count)
@@ -144,9 +148,27 @@ def corner_samples(arr, obj=None, depsgraph=None, nudge=NUDGE, max_nudge=np.inf,
     return out
 
 
-def _sorted_corners(arr, ears, v, cn, cn_ok, baked, a, b, nudge, max_nudge):
+def _joined(parts):
+    """The pieces' arrays, field by field, one after the other (one piece: its own arrays; several: each field's
+    pieces freed once joined, so that at most one field is held twice)."""
+    if len(parts) == 1:
+        return parts[0]
+    parts = [list(p) for p in parts]
+    out = []
+    for k in range(len(parts[0])):
+        out.append(np.concatenate([p[k] for p in parts]))
+        for p in parts:
+            p[k] = None
+    return out
+
+
+def _sorted_corners(arr, job, baked, nudge, max_nudge):
     """(vertices, positions, normals, ears, normal bits) of the samples of vertices a..b-1 from their corners (a
-    baked vertex without one: a sample at the vertex), sorted (:func:`corner_samples`)."""
+    baked vertex without one: a sample at the vertex), sorted (:func:`corner_samples`). ``job``: ([ears, corner
+    vertices, corner normals, normal ok], a, b); the list is emptied (its arrays freed as they are replaced)."""
+    corners, a, b = job
+    ears, v, cn, cn_ok = corners
+    corners.clear()
     P = arr.positions
     face = P[ears]
     step = face.mean(axis=1) - P[v]
