@@ -370,8 +370,9 @@ MUTANTS = [
       "the small tree's range queries answer with its own triangle numbers, not the scene's rows (contact "
       "origins judged against the wrong objects)", "tests/test_rays.py", "small_tree"),
     M("nearest-range-box-low-only", "bake/scene/geometry.py",
-      "        return np.flatnonzero(np.all((corners.max(axis=1) >= lo) & (corners.min(axis=1) <= hi), axis=1))",
-      "        return np.flatnonzero(np.all(corners.max(axis=1) >= lo, axis=1))",
+      "            out.append(s + np.flatnonzero(np.all((corners.max(axis=1) >= lo) & (corners.min(axis=1) <= hi), "
+      "axis=1)))",
+      "            out.append(s + np.flatnonzero(np.all(corners.max(axis=1) >= lo, axis=1)))",
       "the small tree of a range query takes every triangle above the points' box (none of the scene's "
       "triangles left out: the whole tree's cost)", "tests/test_rays.py", "small_tree"),
     M("corner-pieces-overlap", "bake/transfer/points.py",
