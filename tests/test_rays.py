@@ -167,7 +167,7 @@ class TestNearestRange(RaysCase):
         """Range queries near the ground (a sphere's lowest points, a box's foot) through a tree of only the
         triangles they can reach: the same (triangle, location, distance) sets as the whole scene's BVHTree; the
         Geometry Nodes and Embree backends answer so without building the whole tree; a query over most of the
-        scene is left to the whole tree."""
+        scene, or past NEAR_SCANS filters of the scene's triangles, is left to the whole tree."""
         harness.reset()
         sphere = sup.uv_sphere(radius=0.6, location=(0, 0, 0.6), segments=16, rings=8)
         self.bpy.ops.mesh.primitive_cube_add(size=0.5, location=(1.0, 0.5, 0.25))
@@ -200,6 +200,10 @@ class TestNearestRange(RaysCase):
                 b.close()
         spread = geo.positions[::3]
         self.assertIsNone(self.M.nearest_range(geo, spread, 0.05))
+        # Queried from many chunks, the filter's scans of every triangle stop at NEAR_SCANS (then the whole tree).
+        geo = self.geometry([sphere, box, ground])
+        got = [self.M.nearest_range(geo, pts, 0.05) for _ in range(self.M.NEAR_SCANS + 1)]
+        self.assertEqual([g is None for g in got], [False] * self.M.NEAR_SCANS + [True])
 
 
 class TestNoTrace(RaysCase):

@@ -25,6 +25,7 @@ import numpy as np
 from . import materials, modifiers, visibility
 
 NEAR_SHARE = 0.25     # a range query reaching more of the scene's triangles than this uses the whole scene's BVHTree
+NEAR_SCANS = 8        # range queries filter the scene's triangles this many times at most, then use its whole tree
 NEAR_BLOCK = 1 << 15  # triangles whose bounding boxes a range query's filter makes at once (SceneGeometry.near_rows)
 
 class MeshArrays:
@@ -197,6 +198,7 @@ class SceneGeometry:
         self.triangles = cat([o.triangles.astype(np.int64) + off for o, off in zip(objects, self.vertex_offset)],
                              (0, 3), np.int64)
         self.tri_albedo = cat([o.tri_albedo for o in objects], (0, 3), np.float64)
+        self.near_scanned = 0                # triangles the range queries' filter has looked at (nearest_range)
         self._corner_albedo = None           # (T, 3, 3), made when first read (bounces only): corner_albedo
         self.tri_specular = cat([o.tri_specular for o in objects], (0, 4), np.float64)
         self.corner_glossy = None            # (T, 3, 3) the glossy layer's share of corner_albedo (bake.scene.albedo)
@@ -295,7 +297,11 @@ def nearest_range(geo, points, radius):
     row of ``geo.triangles``, distance)) through a BVHTree of only the triangles it can find
     (:meth:`SceneGeometry.near_rows`): the answers of the whole scene's tree, in another order, for the cost of a few
     triangles (a bake's ray origins near another object are few: a model's feet on its ground). None when they are
-    more than ``NEAR_SHARE`` of the scene's: the whole scene's tree does as well then."""
+    more than ``NEAR_SHARE`` of the scene's, or once the filter has looked at the scene's triangles ``NEAR_SCANS``
+    times (a large scene queried from many chunks): the whole scene's tree does as well then."""
+    if geo.near_scanned >= NEAR_SCANS * len(geo.triangles):
+        return None
+    geo.near_scanned += len(geo.triangles)
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     rows = geo.near_rows(points, radius) if len(points) else np.zeros(0, np.int64)
     if len(rows) > NEAR_SHARE * len(geo.triangles):
